@@ -1,0 +1,243 @@
+"""The ``gearwatch`` command line (typer + rich).
+
+Machine-readable output (``--json``) goes to stdout and nothing else does; tables, progress bars
+and errors go to stderr or the terminal. Every user error exits with code 2 and one line on stderr.
+"""
+
+from __future__ import annotations
+
+import enum
+import functools
+import json
+import math
+import sys
+from collections.abc import Callable
+from pathlib import Path
+from typing import Annotated, Any, TypeVar
+
+import typer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
+from rich.table import Table
+
+from twin.errors import TwinError
+from twin.lubrication import lubrication_along_path
+from twin.presets import PRESET_NAMES
+from twin.wear import WearSettings, simulate_wear
+
+from service.errors import ServiceError
+from service.twin_views import (
+    DEFAULT_PRESET,
+    TwinContext,
+    geometry_payload,
+    lubrication_payload,
+    resolve,
+    wear_payload,
+)
+
+app = typer.Typer(help="gearwatch: gearbox condition monitoring with a physics digital twin.",
+                  no_args_is_help=True, pretty_exceptions_enable=False, add_completion=False)
+twin_app = typer.Typer(help="The digital twin: geometry, lubrication, wear.", no_args_is_help=True)
+app.add_typer(twin_app, name="twin")
+
+out = Console(soft_wrap=True)
+err = Console(stderr=True, soft_wrap=True)
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+class ConventionChoice(str, enum.Enum):
+    iso = "iso"
+    paper = "paper"
+
+
+class FilmFormulaChoice(str, enum.Enum):
+    dh1966 = "dh1966"
+    dh1977 = "dh1977"
+
+
+class AsperityChoice(str, enum.Enum):
+    C = "C"
+    A = "A"
+    B = "B"
+
+
+def _cli_errors(fn: F) -> F:
+    """Turn the twin's and the service's errors into one line on stderr and exit code 2."""
+
+    @functools.wraps(fn)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        try:
+            return fn(*args, **kwargs)
+        except (TwinError, ServiceError) as exc:
+            err.print(f"error: {exc}", markup=False, highlight=False)
+            raise typer.Exit(2) from None
+
+    return wrapper  # type: ignore[return-value]
+
+
+PresetOpt = Annotated[str | None, typer.Option("--preset", help=f"Gearbox preset ({', '.join(PRESET_NAMES)}); default {DEFAULT_PRESET}.")]
+GearFileOpt = Annotated[Path | None, typer.Option("--gear-file", help="Gearbox specification, JSON or TOML.")]
+StageOpt = Annotated[int | None, typer.Option("--stage", help="Stage number (1-based); default: the monitored stage.")]
+ConventionOpt = Annotated[ConventionChoice, typer.Option("--convention", help="Geometry convention.")]
+SpeedOpt = Annotated[float | None, typer.Option("--speed-rpm", help="Speed of the pair's driving member, rpm.")]
+TorqueOpt = Annotated[float | None, typer.Option("--torque-nm", help="Torque on the pair's driving member, N m.")]
+JsonOpt = Annotated[bool, typer.Option("--json", help="Machine-readable JSON on stdout.")]
+
+
+def _context(preset: str | None, gear_file: Path | None, stage: int | None, convention: ConventionChoice,
+             speed_rpm: float | None, torque_nm: float | None) -> TwinContext:
+    return resolve(preset, gear_file, stage, convention.value, speed_rpm, torque_nm)
+
+
+def _emit_json(payload: dict[str, Any]) -> None:
+    sys.stdout.write(json.dumps(payload, allow_nan=False) + "\n")
+
+
+def _parse_hours(text: str) -> list[float]:
+    try:
+        hours = [float(h) for h in text.split(",") if h.strip()]
+    except ValueError:
+        raise ServiceError(f"--hours={text!r}: give comma-separated numbers, e.g. 180,360,540,720") from None
+    if not hours or any(not math.isfinite(h) or h < 0 for h in hours):
+        raise ServiceError(f"--hours={text!r}: give one or more finite numbers >= 0")
+    if any(b < a for a, b in zip(hours, hours[1:])):
+        raise ServiceError(f"--hours={text!r}: give the hours in increasing order")
+    return hours
+
+
+def _warn(ctx: TwinContext) -> None:
+    for w in ctx.geometry.warnings:
+        err.print(f"warning: {w}", markup=False, highlight=False)
+
+
+@twin_app.command("geometry")
+@_cli_errors
+def twin_geometry(preset: PresetOpt = None, gear_file: GearFileOpt = None, stage: StageOpt = None,
+                  convention: ConventionOpt = ConventionChoice.iso, speed_rpm: SpeedOpt = None,
+                  torque_nm: TorqueOpt = None, as_json: JsonOpt = False) -> None:
+    """Gear-pair geometry: pressure angles, contact ratios, path of contact, mesh frequency."""
+    ctx = _context(preset, gear_file, stage, convention, speed_rpm, torque_nm)
+    payload = geometry_payload(ctx)
+    if as_json:
+        _emit_json(payload)
+        return
+    _warn(ctx)
+    table = Table(title=f"{ctx.label} ({payload['convention']} convention)")
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    rows = [
+        ("transverse pressure angle", f"{payload['transverse_pressure_angle_deg']:.4f} deg"),
+        ("operating pressure angle", f"{payload['operating_pressure_angle_deg']:.4f} deg"),
+        ("base helix angle", f"{payload['base_helix_angle_deg']:.4f} deg"),
+        ("profile shift driver / driven", f"{payload['profile_shift']['driver']:+.4f} / {payload['profile_shift']['driven']:+.4f}"),
+        ("centre distance (standard)", f"{payload['centre_distance_mm']:.4f} ({payload['standard_centre_distance_mm']:.4f}) mm"),
+        ("transverse base pitch", f"{payload['base_pitch_transverse_mm']:.4f} mm"),
+        ("transverse contact ratio (formula)", f"{payload['transverse_contact_ratio']:.4f}"),
+        ("transverse contact ratio (feasible)", f"{payload['transverse_contact_ratio_feasible']:.4f}"),
+        ("overlap ratio", f"{payload['overlap_ratio']:.4f}"),
+        ("interference", "yes" if payload["interference"] else "no"),
+        ("contact line mean / max / min", "{mean:.2f} / {max:.2f} / {min:.2f} mm".format(**payload["contact_line_length_mm"])),
+        ("mesh frequency", f"{payload['mesh_frequency_hz']:.3f} Hz"),
+        ("shaft speeds driver / driven", f"{payload['shaft_speeds_rpm']['driver']:.3f} / {payload['shaft_speeds_rpm']['driven']:.3f} rpm"),
+    ]
+    for name, value in rows:
+        table.add_row(name, value)
+    out.print(table)
+
+
+@twin_app.command("lubrication")
+@_cli_errors
+def twin_lubrication(preset: PresetOpt = None, gear_file: GearFileOpt = None, stage: StageOpt = None,
+                     convention: ConventionOpt = ConventionChoice.iso, speed_rpm: SpeedOpt = None,
+                     torque_nm: TorqueOpt = None,
+                     film_formula: Annotated[FilmFormulaChoice, typer.Option("--film-formula", help="Dowson-Higginson 1966 (paper Eq. 3) or 1977.")] = FilmFormulaChoice.dh1966,
+                     points: Annotated[int, typer.Option("--points", help="Points along the path of contact.")] = 101,
+                     as_json: JsonOpt = False) -> None:
+    """Film-thickness ratio lambda along the line of action and the lubrication regime."""
+    ctx = _context(preset, gear_file, stage, convention, speed_rpm, torque_nm)
+    result = lubrication_along_path(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant,
+                                    points=points, formula=film_formula.value)
+    payload = lubrication_payload(ctx, result)
+    if as_json:
+        _emit_json(payload)
+        return
+    _warn(ctx)
+    table = Table(title=f"{ctx.label}: lubrication ({film_formula.value})")
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    table.add_row("lambda at the pitch point", f"{result.lambda_pitch:.3f}")
+    table.add_row("lambda min / max on the path", f"{result.lambda_min:.3f} / {result.lambda_max:.3f}")
+    table.add_row("regime", result.regime)
+    table.add_row("h_min at the pitch point", f"{result.film_thickness_pitch_m * 1e6:.3f} um")
+    table.add_row("paper (Fig. 4, known discrepancy)", "1.48 low-speed / 5 high-speed")
+    out.print(table)
+
+
+@twin_app.command("wear")
+@_cli_errors
+def twin_wear(preset: PresetOpt = None, gear_file: GearFileOpt = None, stage: StageOpt = None,
+              convention: ConventionOpt = ConventionChoice.iso, speed_rpm: SpeedOpt = None,
+              torque_nm: TorqueOpt = None,
+              hours: Annotated[str, typer.Option("--hours", help="Operating hours, comma-separated.")] = "180,360,540,720",
+              profile_cells: Annotated[int, typer.Option("--profile-cells", help="Grid nodes along the profile.")] = WearSettings().profile_cells,
+              width_cells: Annotated[int, typer.Option("--width-cells", help="Grid nodes across the face width.")] = WearSettings().width_cells,
+              asperity_variant: Annotated[AsperityChoice, typer.Option("--asperity-variant", help="Sign variant of paper Eq. 8's exponents.")] = AsperityChoice.C,
+              as_json: JsonOpt = False) -> None:
+    """Mixed-EHL Archard wear of both flanks over operating hours."""
+    ctx = _context(preset, gear_file, stage, convention, speed_rpm, torque_nm)
+    settings = WearSettings(profile_cells=profile_cells, width_cells=width_cells, asperity_variant=asperity_variant.value)
+    with Progress(TextColumn("wear"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
+                  console=err, transient=True, disable=not err.is_terminal) as bar:
+        task = bar.add_task("wear", total=1.0)
+        result = simulate_wear(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, _parse_hours(hours), settings,
+                               progress=lambda f: bar.update(task, completed=f))
+    payload = wear_payload(ctx, result)
+    if as_json:
+        _emit_json(payload)
+        return
+    _warn(ctx)
+    out.print(wear_table(ctx, payload))
+
+
+def wear_table(ctx: TwinContext, payload: dict[str, Any]) -> Table:
+    table = Table(title=f"{ctx.label}: maximum wear depth ({payload['convention']} geometry)")
+    table.add_column("hours", justify="right")
+    table.add_column("mixed-EHL max depth, um", justify="right")
+    table.add_column("dry Archard max depth, um", justify="right")
+    for h, d, dry in zip(payload["hours"], payload["max_depth_um"], payload["dry_archard_max_depth_um"]):
+        table.add_row(f"{h:g}", f"{d:.2f}", f"{dry:.0f}")
+    table.caption = (f"deepest on the {payload['max_depth_member']} ({ctx.geometry.teeth[0 if payload['max_depth_member'] == 'driver' else 1]} teeth), "
+                     f"{payload['max_depth_region']} region; paper Fig. 7: about 10 um at 720 h")
+    return table
+
+
+@app.command("demo")
+@_cli_errors
+def demo() -> None:
+    """The main job: the twin summary of the paper's gearbox and its wear table."""
+    summary = Table(title="gearwatch twin: paper GB2 (Sun et al. 2021), test condition 1039 rpm motor, full load")
+    for col in ("stage", "teeth", "mesh Hz", "eps_a", "eps_b", "lambda", "regime", "paper"):
+        summary.add_column(col, justify="right")
+    paper_lambda = ("1.48", "5")
+    for stage in (1, 2):
+        ctx = resolve("paper-gb2", None, stage, "iso")
+        g = geometry_payload(ctx)
+        lub = lubrication_payload(ctx, lubrication_along_path(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant))
+        summary.add_row(str(stage), f"{g['teeth']['driver']}/{g['teeth']['driven']}", f"{g['mesh_frequency_hz']:.2f}",
+                        f"{g['transverse_contact_ratio_feasible']:.4f}", f"{g['overlap_ratio']:.4f}",
+                        f"{lub['lambda_pitch']:.3f}", lub["regime"], paper_lambda[stage - 1])
+    summary.caption = ("eps_a: feasible transverse contact ratio (ISO geometry at 74 mm); lambda at the pitch point, "
+                       "paper Eq. 3; the paper's Fig. 4 values do not follow from its stated inputs (docs/model.md)")
+    out.print(summary)
+    ctx = resolve("paper-gb2", None, 1, "iso")
+    result = simulate_wear(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, [180, 360, 540, 720])
+    out.print(wear_table(ctx, wear_payload(ctx, result)))
+
+
+def main() -> None:
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,43 @@
+"""Read a gearbox specification from a JSON or TOML gear file (the I/O edge of ``twin.spec``)."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+from twin.spec import Gearbox, gearbox_from_dict
+
+from service.errors import GearFileError
+
+MAX_GEAR_FILE_BYTES = 1 << 20
+
+
+def load_gearbox(path: str | Path) -> Gearbox:
+    """Parse ``path`` (``.json`` or ``.toml``; other names are sniffed by content) into a Gearbox.
+
+    Raises :class:`GearFileError` for unreadable or malformed files and lets
+    :class:`twin.errors.SpecError` through for well-formed files with bad values.
+    """
+    p = Path(path)
+    try:
+        if p.stat().st_size > MAX_GEAR_FILE_BYTES:
+            raise GearFileError(f"gear file {str(p)!r} is larger than {MAX_GEAR_FILE_BYTES} bytes; is it a gear file?")
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise GearFileError(f"gear file {str(p)!r} does not exist") from None
+    except IsADirectoryError:
+        raise GearFileError(f"gear file {str(p)!r} is a directory; give a .json or .toml file") from None
+    except UnicodeDecodeError:
+        raise GearFileError(f"gear file {str(p)!r} is not UTF-8 text; give a .json or .toml file") from None
+    except OSError as exc:
+        raise GearFileError(f"gear file {str(p)!r} cannot be read: {exc.strerror}") from None
+    suffix = p.suffix.lower()
+    as_json = suffix == ".json" or (suffix != ".toml" and text.lstrip().startswith(("{", "[")))
+    try:
+        data = json.loads(text) if as_json else tomllib.loads(text)
+    except json.JSONDecodeError as exc:
+        raise GearFileError(f"gear file {str(p)!r} is not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise GearFileError(f"gear file {str(p)!r} is not valid TOML: {exc}") from None
+    return gearbox_from_dict(data)

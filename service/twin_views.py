@@ -1,0 +1,195 @@
+"""What the twin commands show: resolve the user's choice of gearbox, stage and operating point,
+and turn twin results into the JSON payloads of the CLI contract (units converted here, at the edge).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from twin.contact import angular_speeds, mesh_frequency_hz
+from twin.errors import SpecError
+from twin.geometry import MeshGeometry, mesh_geometry, total_contact_line_length
+from twin.lubrication import PAPER_LAMBDA, LubricationResult
+from twin.presets import preset
+from twin.spec import Convention, Gearbox, GearPair, OperatingPoint
+from twin.wear import WearResult
+
+from service.gearfile import load_gearbox
+
+DEFAULT_PRESET = "paper-gb2-stage1"
+RPM_PER_RAD_S = 60 / (2 * math.pi)
+
+
+@dataclass(frozen=True, slots=True)
+class TwinContext:
+    """One monitored pair at one operating point, as the user chose it."""
+
+    source: str
+    gearbox: Gearbox
+    stage_index: int
+    pair: GearPair
+    op: OperatingPoint
+    geometry: MeshGeometry
+
+    @property
+    def label(self) -> str:
+        return f"{self.source} stage {self.stage_index + 1}: {self.pair.driver.teeth}/{self.pair.driven.teeth}"
+
+
+def resolve(
+    preset_name: str | None = None,
+    gear_file: str | Path | None = None,
+    stage: int | None = None,
+    convention: Convention | None = None,
+    speed_rpm: float | None = None,
+    torque_nm: float | None = None,
+) -> TwinContext:
+    """The pair and operating point for the CLI options (``stage`` 1-based; defaults from the gearbox)."""
+    if preset_name is not None and gear_file is not None:
+        raise SpecError("--preset/--gear-file", f"{preset_name} / {gear_file}", "give one of them, not both")
+    if gear_file is not None:
+        box, source = load_gearbox(gear_file), str(gear_file)
+    else:
+        box, source = preset(preset_name or DEFAULT_PRESET), preset_name or DEFAULT_PRESET
+    index = box.monitored_stage if stage is None else stage - 1
+    pair = box.stage(index)
+    if convention is not None:
+        pair = pair.with_convention(convention)
+    op = box.stage_operating_point(index)
+    if speed_rpm is not None:
+        if not (math.isfinite(speed_rpm) and speed_rpm > 0):
+            raise SpecError("--speed-rpm", speed_rpm, "must be a number > 0")
+        op = replace(op, speed_rad_s=speed_rpm / RPM_PER_RAD_S)
+    if torque_nm is not None:
+        if not (math.isfinite(torque_nm) and torque_nm >= 0):
+            raise SpecError("--torque-nm", torque_nm, "must be a number >= 0")
+        op = replace(op, torque_nm=torque_nm)
+    return TwinContext(source, box, index, pair, op, mesh_geometry(pair))
+
+
+def _mm(x: float) -> float:
+    return float(x) * 1e3
+
+
+def _pair_mm(values: tuple[float, float]) -> dict[str, float]:
+    return {"driver": _mm(values[0]), "driven": _mm(values[1])}
+
+
+def geometry_payload(ctx: TwinContext) -> dict[str, Any]:
+    g, pair, op = ctx.geometry, ctx.pair, ctx.op
+    w1, w2 = angular_speeds(pair, op)
+    phase = np.linspace(0.0, 1.0, 2048, endpoint=False)
+    length = total_contact_line_length(g, phase)
+    return {
+        "source": ctx.source,
+        "stage": ctx.stage_index + 1,
+        "name": pair.name,
+        "teeth": {"driver": g.teeth[0], "driven": g.teeth[1]},
+        "convention": g.convention,
+        "normal_module_mm": _mm(g.normal_module_m),
+        "transverse_module_mm": _mm(g.transverse_module_m),
+        "helix_angle_deg": math.degrees(g.helix_angle_rad),
+        "base_helix_angle_deg": math.degrees(g.base_helix_angle_rad),
+        "normal_pressure_angle_deg": math.degrees(g.normal_pressure_angle_rad),
+        "transverse_pressure_angle_deg": math.degrees(g.transverse_pressure_angle_rad),
+        "operating_pressure_angle_deg": math.degrees(g.operating_pressure_angle_rad),
+        "face_width_mm": _mm(g.face_width_m),
+        "centre_distance_mm": _mm(g.centre_distance_m),
+        "standard_centre_distance_mm": _mm(g.standard_centre_distance_m),
+        "profile_shift": {"driver": g.profile_shift[0], "driven": g.profile_shift[1]},
+        "reference_radius_mm": _pair_mm(g.reference_radius_m),
+        "base_radius_mm": _pair_mm(g.base_radius_m),
+        "tip_radius_mm": _pair_mm(g.tip_radius_m),
+        "root_radius_mm": _pair_mm(g.root_radius_m),
+        "base_pitch_transverse_mm": _mm(g.base_pitch_transverse_m),
+        "base_pitch_normal_mm": _mm(g.base_pitch_normal_m),
+        "line_of_action_mm": _mm(g.line_of_action_m),
+        "path_of_contact_mm": {
+            "start": _mm(g.start_of_contact_m),
+            "end": _mm(g.end_of_contact_m),
+            "start_feasible": _mm(g.path_start_m),
+            "end_feasible": _mm(g.path_end_m),
+            "pitch_point": _mm(g.pitch_point_m),
+        },
+        "transverse_contact_ratio": g.transverse_contact_ratio,
+        "transverse_contact_ratio_feasible": g.transverse_contact_ratio_feasible,
+        "overlap_ratio": g.overlap_ratio,
+        "total_contact_ratio": g.total_contact_ratio,
+        "interference": g.interference,
+        "contact_line_length_mm": {
+            "mean": _mm(length.mean()),
+            "max": _mm(length.max()),
+            "min": _mm(length.min()),
+        },
+        "mesh_frequency_hz": mesh_frequency_hz(pair, op),
+        "mesh_period_ms": 1e3 / mesh_frequency_hz(pair, op) if op.speed_rad_s > 0 else None,
+        "shaft_speeds_rpm": {"driver": w1 * RPM_PER_RAD_S, "driven": w2 * RPM_PER_RAD_S},
+        "torque_nm": {"driver": op.torque_nm, "driven": op.torque_nm * pair.gear_ratio},
+        "warnings": list(g.warnings),
+    }
+
+
+def lubrication_payload(ctx: TwinContext, result: LubricationResult) -> dict[str, Any]:
+    return {
+        "source": ctx.source,
+        "stage": ctx.stage_index + 1,
+        "convention": ctx.geometry.convention,
+        "formula": result.formula,
+        "lambda_pitch": result.lambda_pitch,
+        "lambda_min": result.lambda_min,
+        "lambda_max": result.lambda_max,
+        "regime": result.regime,
+        "film_thickness_pitch_um": result.film_thickness_pitch_m * 1e6,
+        "composite_roughness_um": result.composite_roughness_m * 1e6,
+        "load_per_length_n_per_mm": result.load_per_length_n_m * 1e-3,
+        "loa_position_mm": (result.s_m * 1e3).tolist(),
+        "lambda": result.lambda_.tolist(),
+        "known_discrepancy": {
+            "paper_lambda": PAPER_LAMBDA,
+            "note": "The paper's Fig. 4 values are not reproducible from its stated inputs under any "
+            "convention checked (physics-reference section 0 item 4); gearwatch evaluates Eq. 3 as printed.",
+        },
+    }
+
+
+def wear_payload(ctx: TwinContext, result: WearResult) -> dict[str, Any]:
+    profile_mm = (result.profile_s_m * 1e3).tolist()
+    width_mm = (result.width_z_m * 1e3).tolist()
+    last = result.depth_m[-1] * 1e6
+    members = {
+        name: {
+            "teeth": ctx.geometry.teeth[i],
+            "max_depth_um": float(last[i].max()),
+            "depth_um": last[i].tolist(),
+            "profile_mm": profile_mm,
+            "width_mm": width_mm,
+        }
+        for i, name in enumerate(("driver", "driven"))
+    }
+    s = result.settings
+    return {
+        "source": ctx.source,
+        "stage": ctx.stage_index + 1,
+        "convention": ctx.geometry.convention,
+        "hours": result.hours.tolist(),
+        "max_depth_um": (result.max_depth_m * 1e6).tolist(),
+        "max_depth_member": result.max_depth_member,
+        "max_depth_region": result.max_depth_region,
+        "max_depth_position_mm": result.max_depth_position_m * 1e3,
+        "dry_archard_max_depth_um": (result.dry_archard_max_depth_m * 1e6).tolist(),
+        "pitch_point_mm": result.pitch_point_m * 1e3,
+        "profile_mm": profile_mm,
+        "width_mm": width_mm,
+        "members": members,
+        "grid": {"profile": s.profile_cells, "width": s.width_cells},
+        "asperity_variant": s.asperity_variant,
+        "updates": result.updates,
+        "mean_update_interval_mesh_cycles": result.mean_update_cycles,
+        "operating_point": {"speed_rpm": ctx.op.speed_rpm, "torque_nm": ctx.op.torque_nm,
+                            "bulk_temperature_c": ctx.op.bulk_temperature_k - 273.15},
+    }

@@ -1,0 +1,169 @@
+"""CLI contract of the twin commands (issue "Twin I"): names other tools rely on."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+TABLE2 = {
+    "paper-gb1-stage1": (22.22, 2.8902, 1.6514),
+    "paper-gb1-stage2": (20.48, 1.2889, 1.5927),
+    "paper-gb2-stage1": (20.48, 1.2889, 1.5927),
+    "paper-gb2-stage2": (22.22, 2.8902, 1.6518),
+}
+
+SPUR_TOML = """
+name = "spur test pair"
+[[stages]]
+normal_module_mm = 3.0
+helix_angle_deg = 0.0
+face_width_mm = 20.0
+[stages.driver]
+teeth = 28
+[stages.driven]
+teeth = 47
+[operating_point]
+speed_rpm = 1500
+torque_nm = 150
+"""
+
+
+@pytest.mark.contract
+@pytest.mark.parametrize("name", sorted(TABLE2))
+def test_geometry_json_contract(cli_json, name: str) -> None:
+    data = cli_json("twin", "geometry", "--preset", name, "--convention", "paper")
+    for key in ("transverse_pressure_angle_deg", "overlap_ratio", "transverse_contact_ratio",
+                "transverse_contact_ratio_feasible", "base_pitch_transverse_mm", "interference",
+                "mesh_frequency_hz", "shaft_speeds_rpm", "convention", "profile_shift"):
+        assert key in data, key
+    assert set(data["shaft_speeds_rpm"]) == {"driver", "driven"}
+    assert set(data["profile_shift"]) == {"driver", "driven"}
+    assert data["convention"] == "paper"
+    alpha, eps_b, eps_a = TABLE2[name]
+    assert round(data["transverse_pressure_angle_deg"], 2) == alpha
+    assert f"{data['overlap_ratio']:.4g}" == f"{eps_b:.4g}"
+    assert f"{data['transverse_contact_ratio']:.4g}" == f"{eps_a:.4g}"
+    assert isinstance(data["interference"], bool)
+
+
+@pytest.mark.contract
+def test_geometry_defaults_and_overrides(cli_json) -> None:
+    data = cli_json("twin", "geometry")
+    assert data["convention"] == "iso"
+    assert data["mesh_frequency_hz"] == pytest.approx(200.56, rel=1e-4)
+    assert data["profile_shift"]["driven"] == pytest.approx(0.30)
+    faster = cli_json("twin", "geometry", "--speed-rpm", "407.9156")
+    assert faster["mesh_frequency_hz"] == pytest.approx(2 * 200.558, rel=1e-4)
+    assert faster["shaft_speeds_rpm"]["driven"] == pytest.approx(407.9156 * 59 / 13)
+    stage2 = cli_json("twin", "geometry", "--preset", "paper-gb2", "--stage", "2")
+    assert stage2["teeth"] == {"driver": 47, "driven": 58}
+    assert stage2["mesh_frequency_hz"] == pytest.approx(725.10, rel=1e-4)
+
+
+@pytest.mark.contract
+def test_lubrication_json_contract(cli_json) -> None:
+    data = cli_json("twin", "lubrication", "--convention", "paper")
+    for key in ("lambda_pitch", "lambda_min", "lambda_max", "regime", "loa_position_mm", "lambda"):
+        assert key in data, key
+    assert len(data["loa_position_mm"]) == len(data["lambda"]) > 10
+    assert data["lambda_pitch"] == pytest.approx(0.341, rel=0.02)
+    assert data["regime"] == "boundary"
+    assert data["lambda_min"] <= data["lambda_pitch"] <= data["lambda_max"]
+    assert data["known_discrepancy"]["paper_lambda"]
+    high = cli_json("twin", "lubrication", "--preset", "paper-gb2", "--stage", "2", "--convention", "paper")
+    assert high["lambda_pitch"] == pytest.approx(0.938, rel=0.02)
+
+
+@pytest.mark.contract
+def test_wear_json_contract(cli_json) -> None:
+    data = cli_json("twin", "wear", "--hours", "180,360,540,720")
+    assert data["hours"] == [180, 360, 540, 720]
+    assert len(data["max_depth_um"]) == 4 and len(data["dry_archard_max_depth_um"]) == 4
+    assert data["max_depth_member"] in ("driver", "driven")
+    assert data["max_depth_region"] in ("root", "pitch", "tip")
+    for member in ("driver", "driven"):
+        m = data["members"][member]
+        grid = m["depth_um"]
+        assert len(grid) == len(m["profile_mm"]) and all(len(row) == len(m["width_mm"]) for row in grid)
+    top = max(max(row) for row in data["members"][data["max_depth_member"]]["depth_um"])
+    assert top == pytest.approx(data["max_depth_um"][-1])
+    assert data["max_depth_um"] == sorted(data["max_depth_um"])
+
+
+@pytest.mark.contract
+def test_gear_file_json_and_toml(cli_json, tmp_path: Path) -> None:
+    spur = tmp_path / "spur.toml"
+    spur.write_text(SPUR_TOML)
+    geo = cli_json("twin", "geometry", "--gear-file", str(spur))
+    assert geo["overlap_ratio"] == 0.0
+    assert geo["mesh_frequency_hz"] == pytest.approx(28 * 1500 / 60)
+    wear = cli_json("twin", "wear", "--gear-file", str(spur), "--hours", "100")
+    assert wear["max_depth_um"][0] > 0
+    helical = tmp_path / "pair.json"
+    helical.write_text(json.dumps({
+        "driver": {"teeth": 59}, "driven": {"teeth": 13}, "normal_module_mm": 2, "helix_angle_deg": 13,
+        "face_width_mm": 36, "centre_distance_mm": 74, "composite_roughness_um": 1.1,
+        "operating_point": {"speed_rpm": 203.957781, "torque_nm": 491.7},
+    }))
+    a = cli_json("twin", "lubrication", "--gear-file", str(helical))
+    b = cli_json("twin", "lubrication")
+    assert a["lambda_pitch"] == pytest.approx(b["lambda_pitch"], rel=1e-4)
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["twin", "geometry", "--preset", "nope"], "preset='nope'"),
+    (["twin", "geometry", "--stage", "3"], "stage"),
+    (["twin", "geometry", "--speed-rpm", "-5"], "--speed-rpm"),
+    (["twin", "wear", "--hours", "abc"], "--hours"),
+    (["twin", "wear", "--hours", "360,180"], "increasing"),
+    (["twin", "geometry", "--gear-file", "/nonexistent/gear.toml"], "does not exist"),
+    (["twin", "geometry", "--preset", "paper-gb2", "--gear-file", "x.toml"], "not both"),
+])
+def test_cli_errors_are_one_line(cli, args, needle) -> None:
+    code, out, err = cli(*args)
+    assert code == 2
+    assert out == ""
+    assert needle in err
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("content, needle", [
+    ("{not json", "not valid JSON"),
+    ("stages = [", "not valid TOML"),
+    ('{"driver": {"teeth": 0}, "driven": {"teeth": 13}, "normal_module_mm": 2, "helix_angle_deg": 13, '
+     '"face_width_mm": 36, "operating_point": {"speed_rpm": 100, "torque_nm": 10}}', "teeth=0"),
+    ('{"driver": {"teeth": 59}, "driven": {"teeth": 13}, "normal_module_mm": 2, "helix_angle_deg": 47, '
+     '"face_width_mm": 36, "operating_point": {"speed_rpm": 100, "torque_nm": 10}}', "helix_angle_deg"),
+    ('{"driver": {"teeth": 59}, "driven": {"teeth": 13}, "normal_module_mm": 2, "helix_angle_deg": 13, '
+     '"face_width_mm": 36, "centre_distance_mm": 50, "operating_point": {"speed_rpm": 100, "torque_nm": 10}}',
+     "centre_distance_mm=50"),
+])
+def test_bad_gear_files(cli, tmp_path: Path, content: str, needle: str) -> None:
+    path = tmp_path / ("g.json" if content.startswith("{") else "g.toml")
+    path.write_text(content)
+    code, out, err = cli("twin", "geometry", "--gear-file", str(path))
+    assert code == 2 and out == ""
+    assert needle in err and "Traceback" not in err
+
+
+@pytest.mark.contract
+def test_console_script_json_stdout_is_pure() -> None:
+    exe = Path(sys.executable).with_name("gearwatch")
+    proc = subprocess.run([str(exe), "twin", "geometry", "--convention", "paper", "--json"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    data = json.loads(proc.stdout)
+    assert math.isclose(data["transverse_contact_ratio"], 1.5927, rel_tol=1e-4)
+
+
+@pytest.mark.contract
+def test_demo_prints_summary_and_wear_table(cli) -> None:
+    code, out, err = cli("demo")
+    assert code == 0, err
+    assert "200.56" in out and "59/13" in out and "47/58" in out
+    assert "720" in out and "root" in out

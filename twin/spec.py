@@ -1,0 +1,429 @@
+"""Validated, frozen specifications of gears, gear pairs, gearboxes, lubricants and operating points.
+
+Everything is SI inside (m, rad, Pa, N m, rad/s, K). Conversion from the user-facing units of a
+gear file (mm, deg, rpm, degC) happens in :func:`gearbox_from_dict`, the one edge where dicts
+(parsed from JSON or TOML by the caller) become specs. Validation runs once, at construction, and
+raises :class:`twin.errors.SpecError` naming the field and the value.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, Literal
+
+from twin.errors import SpecError
+
+Convention = Literal["iso", "paper"]
+CONVENTIONS: tuple[str, ...] = ("iso", "paper")
+Member = Literal["driver", "driven"]
+
+
+def _positive(name: str, value: float) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+        raise SpecError(name, value, "must be a finite number > 0")
+
+
+def _nonnegative(name: str, value: float) -> None:
+    if not (isinstance(value, (int, float)) and math.isfinite(value) and value >= 0):
+        raise SpecError(name, value, "must be a finite number >= 0")
+
+
+@dataclass(frozen=True, slots=True)
+class Material:
+    """Material and surface of one gear.
+
+    Defaults are the paper's Table 1/2 values for case-hardened steel (E = 200 GPa, nu = 0.28,
+    Vickers hardness 6.865e9 Pa, roughness Rq 0.8 um). ``thermal_effusivity`` (sqrt(k rho c),
+    W s^0.5 m^-2 K^-1) enters only the Blok flash temperature; 1.3e4 is steel's value
+    (k = 46 W/m K, rho = 7850 kg/m^3, c = 470 J/kg K). The paper lists k_c without a value.
+    """
+
+    youngs_modulus_pa: float = 200e9
+    poisson_ratio: float = 0.28
+    hardness_pa: float = 6.865e9
+    roughness_rq_m: float = 0.8e-6
+    thermal_effusivity: float = 1.3e4
+
+    def __post_init__(self) -> None:
+        _positive("youngs_modulus_pa", self.youngs_modulus_pa)
+        if not (isinstance(self.poisson_ratio, (int, float)) and 0 <= self.poisson_ratio < 0.5):
+            raise SpecError("poisson_ratio", self.poisson_ratio, "must be in [0, 0.5)")
+        _positive("hardness_pa", self.hardness_pa)
+        _nonnegative("roughness_rq_m", self.roughness_rq_m)
+        _positive("thermal_effusivity", self.thermal_effusivity)
+
+
+@dataclass(frozen=True, slots=True)
+class Gear:
+    """One member of a pair.
+
+    ``profile_shift`` is the ISO 21771 coefficient x; ``None`` lets the ``iso`` convention choose
+    it (see :func:`twin.geometry.resolve_profile_shifts`). ``bore_radius_m`` is the inner rim
+    radius of the gear body, used by the fillet-foundation stiffness (Twin II); ``None`` means the
+    documented default of that model.
+    """
+
+    teeth: int
+    profile_shift: float | None = None
+    bore_radius_m: float | None = None
+    material: Material = field(default_factory=Material)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.teeth, bool) or not isinstance(self.teeth, int) or self.teeth < 5:
+            raise SpecError("teeth", self.teeth, "must be an integer >= 5")
+        if self.profile_shift is not None and not (
+            isinstance(self.profile_shift, (int, float)) and -1.5 <= self.profile_shift <= 1.5
+        ):
+            raise SpecError("profile_shift", self.profile_shift, "must be in [-1.5, 1.5] or null")
+        if self.bore_radius_m is not None:
+            _positive("bore_radius_m", self.bore_radius_m)
+
+
+@dataclass(frozen=True, slots=True)
+class GearPair:
+    """A helical (or spur, helix 0) external gear pair; ``driver`` drives ``driven``.
+
+    ``centre_distance_m`` ``None`` means the standard (unshifted) centre distance a0.
+    ``convention`` selects the tip/root geometry (see :mod:`twin.geometry`): ``iso`` (ISO 21771,
+    addendum ha* m_n with profile shift at the real centre distance) or ``paper`` (the transverse
+    section treated as a spur gear of module m_t at a0, which reproduces the paper's Table 2).
+    ``composite_roughness_m`` overrides R_e = sqrt(Rq1^2 + Rq2^2) (the paper's Table 1 states
+    1.1 um while Table 2's 0.8 um per flank gives 1.13 um).
+    """
+
+    driver: Gear
+    driven: Gear
+    normal_module_m: float
+    helix_angle_rad: float
+    face_width_m: float
+    normal_pressure_angle_rad: float = math.radians(20.0)
+    centre_distance_m: float | None = None
+    convention: Convention = "iso"
+    addendum_coefficient: float = 1.0
+    dedendum_coefficient: float = 1.25
+    composite_roughness_m: float | None = None
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        _positive("normal_module_m", self.normal_module_m)
+        if not (isinstance(self.helix_angle_rad, (int, float)) and 0 <= self.helix_angle_rad < math.radians(45)):
+            raise SpecError(
+                "helix_angle_deg", round(math.degrees(self.helix_angle_rad), 6), "must be in [0, 45) deg"
+            )
+        if not (
+            isinstance(self.normal_pressure_angle_rad, (int, float))
+            and math.radians(10) <= self.normal_pressure_angle_rad <= math.radians(35)
+        ):
+            raise SpecError(
+                "normal_pressure_angle_deg",
+                round(math.degrees(self.normal_pressure_angle_rad), 6),
+                "must be in [10, 35] deg",
+            )
+        _positive("face_width_m", self.face_width_m)
+        if self.centre_distance_m is not None:
+            _positive("centre_distance_m", self.centre_distance_m)
+        if self.convention not in CONVENTIONS:
+            raise SpecError("convention", self.convention, f"must be one of {CONVENTIONS}")
+        _positive("addendum_coefficient", self.addendum_coefficient)
+        _positive("dedendum_coefficient", self.dedendum_coefficient)
+        if self.dedendum_coefficient <= self.addendum_coefficient:
+            raise SpecError(
+                "dedendum_coefficient", self.dedendum_coefficient, "must exceed addendum_coefficient (tip clearance)"
+            )
+        if self.composite_roughness_m is not None:
+            _nonnegative("composite_roughness_m", self.composite_roughness_m)
+
+    @property
+    def gear_ratio(self) -> float:
+        """z_driven / z_driver (> 1 for a reduction)."""
+        return self.driven.teeth / self.driver.teeth
+
+    def member(self, which: Member) -> Gear:
+        if which not in ("driver", "driven"):
+            raise SpecError("member", which, "must be 'driver' or 'driven'")
+        return self.driver if which == "driver" else self.driven
+
+    def swapped(self) -> GearPair:
+        """The same pair with the roles of driver and driven exchanged."""
+        return replace(self, driver=self.driven, driven=self.driver)
+
+    def with_convention(self, convention: Convention) -> GearPair:
+        return replace(self, convention=convention)
+
+    @property
+    def effective_composite_roughness_m(self) -> float:
+        if self.composite_roughness_m is not None:
+            return self.composite_roughness_m
+        return math.hypot(self.driver.material.roughness_rq_m, self.driven.material.roughness_rq_m)
+
+
+@dataclass(frozen=True, slots=True)
+class FilmDefect:
+    """Parameters of the fractional film defect (paper Eq. 7; physics-reference 3.3).
+
+    The paper does not state them. Defaults are chosen inside the published ranges
+    (Stolarski, *Tribology in Machine Design*: X ~ 1e-9 m, t0 ~ 1e-13..1e-12 s, E_a ~ 10..60 kJ/mol)
+    so that the paper's condition gives the paper's wear depth; see ``docs/model.md``.
+    X = 1e-9 m (Stolarski's molecular-size estimate) and t0 = 1e-13 s (the fast end of the range)
+    are kept; E_a = 34.5 kJ/mol is the one value calibrated: with it ``paper-gb2-stage1`` at the
+    test condition reaches 9.9 um maximum depth after 720 h (paper Fig. 7: about 10 um). The
+    physics-reference's illustrative 40 kJ/mol gives 2.5 um.
+    """
+
+    molecule_spacing_m: float = 1.0e-9
+    vibration_period_s: float = 1.0e-13
+    heat_of_adsorption_j_mol: float = 34.5e3
+
+    def __post_init__(self) -> None:
+        _positive("molecule_spacing_m", self.molecule_spacing_m)
+        _positive("vibration_period_s", self.vibration_period_s)
+        _positive("heat_of_adsorption_j_mol", self.heat_of_adsorption_j_mol)
+
+
+@dataclass(frozen=True, slots=True)
+class Lubricant:
+    """Lubricant at the operating temperature (paper Table 1).
+
+    The paper's eta0 = 0.2883 Pa s is ISO VG 320 gear oil at 40 degC (320 mm^2/s x ~900 kg/m^3),
+    which is why the preset bulk temperature is 40 degC.
+    """
+
+    dynamic_viscosity_pa_s: float = 0.2883
+    pressure_viscosity_pa_inv: float = 2.03e-8
+    film_defect: FilmDefect = field(default_factory=FilmDefect)
+
+    def __post_init__(self) -> None:
+        _positive("dynamic_viscosity_pa_s", self.dynamic_viscosity_pa_s)
+        _positive("pressure_viscosity_pa_inv", self.pressure_viscosity_pa_inv)
+
+
+@dataclass(frozen=True, slots=True)
+class OperatingPoint:
+    """Speed and torque of the driving member of one pair, and the bulk oil temperature."""
+
+    speed_rad_s: float
+    torque_nm: float
+    bulk_temperature_k: float = 313.15
+
+    def __post_init__(self) -> None:
+        _nonnegative("speed_rad_s", self.speed_rad_s)
+        _nonnegative("torque_nm", self.torque_nm)
+        if not (isinstance(self.bulk_temperature_k, (int, float)) and 200 <= self.bulk_temperature_k <= 500):
+            raise SpecError("bulk_temperature_k", self.bulk_temperature_k, "must be in [200, 500] K")
+
+    @classmethod
+    def from_rpm(cls, speed_rpm: float, torque_nm: float, bulk_temperature_c: float = 40.0) -> OperatingPoint:
+        _nonnegative("speed_rpm", speed_rpm)
+        return cls(speed_rpm * 2 * math.pi / 60, torque_nm, bulk_temperature_c + 273.15)
+
+    @property
+    def speed_rpm(self) -> float:
+        return self.speed_rad_s * 60 / (2 * math.pi)
+
+
+@dataclass(frozen=True, slots=True)
+class Gearbox:
+    """Stages in series: the driven member of stage k shares a shaft with the driver of stage k+1.
+
+    ``operating_point`` is that of the first stage's driver; the stages' own operating points follow
+    from the tooth ratios without losses (:meth:`stage_operating_point`). ``monitored_stage`` is the
+    0-based index of the stage that wears (the CLI's ``--stage`` is 1-based).
+    """
+
+    name: str
+    stages: tuple[GearPair, ...]
+    operating_point: OperatingPoint
+    lubricant: Lubricant = field(default_factory=Lubricant)
+    monitored_stage: int = 0
+    description: str = ""
+    notes: tuple[str, ...] = ()
+
+    def __post_init__(self) -> None:
+        if not self.stages:
+            raise SpecError("stages", list(self.stages), "must hold at least one gear pair")
+        if not (isinstance(self.monitored_stage, int) and 0 <= self.monitored_stage < len(self.stages)):
+            raise SpecError(
+                "monitored_stage", self.monitored_stage, f"must index one of the {len(self.stages)} stages"
+            )
+
+    def stage_operating_point(self, index: int) -> OperatingPoint:
+        """Operating point of stage ``index``'s driver (lossless kinematics and torque)."""
+        if not (0 <= index < len(self.stages)):
+            raise SpecError("stage", index + 1, f"must be 1..{len(self.stages)}")
+        speed, torque = self.operating_point.speed_rad_s, self.operating_point.torque_nm
+        for pair in self.stages[:index]:
+            speed /= pair.gear_ratio
+            torque *= pair.gear_ratio
+        return replace(self.operating_point, speed_rad_s=speed, torque_nm=torque)
+
+    def stage(self, index: int) -> GearPair:
+        if not (0 <= index < len(self.stages)):
+            raise SpecError("stage", index + 1, f"must be 1..{len(self.stages)}")
+        return self.stages[index]
+
+
+# ----------------------------------------------------------------------------------------------
+# The dict edge: gear files (JSON/TOML parsed by the caller) in user units.
+
+_MATERIAL_KEYS = {
+    "youngs_modulus_gpa": ("youngs_modulus_pa", 1e9),
+    "poisson_ratio": ("poisson_ratio", 1.0),
+    "hardness_pa": ("hardness_pa", 1.0),
+    "roughness_um": ("roughness_rq_m", 1e-6),
+    "thermal_effusivity": ("thermal_effusivity", 1.0),
+}
+
+
+def _take(data: Mapping[str, Any], where: str, allowed: set[str]) -> None:
+    if not isinstance(data, Mapping):
+        raise SpecError(where, data, "must be an object")
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise SpecError(f"{where}.{unknown[0]}", data[unknown[0]], f"unknown key; allowed: {sorted(allowed)}")
+
+
+def _number(data: Mapping[str, Any], key: str, where: str) -> float:
+    value = data[key]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SpecError(f"{where}.{key}", value, "must be a number")
+    return float(value)
+
+
+def _material(data: Mapping[str, Any], where: str) -> Material:
+    _take(data, where, set(_MATERIAL_KEYS))
+    kwargs = {_MATERIAL_KEYS[k][0]: _number(data, k, where) * _MATERIAL_KEYS[k][1] for k in data}
+    return Material(**kwargs)
+
+
+def _gear(data: Mapping[str, Any], where: str) -> Gear:
+    _take(data, where, {"teeth", "profile_shift", "bore_radius_mm", "material"})
+    if "teeth" not in data:
+        raise SpecError(f"{where}.teeth", None, "is required")
+    teeth = data["teeth"]
+    if isinstance(teeth, float) and teeth.is_integer():
+        teeth = int(teeth)
+    shift = data.get("profile_shift")
+    bore = data.get("bore_radius_mm")
+    return Gear(
+        teeth=teeth,
+        profile_shift=None if shift is None else _number(data, "profile_shift", where),
+        bore_radius_m=None if bore is None else _number(data, "bore_radius_mm", where) * 1e-3,
+        material=_material(data.get("material", {}), f"{where}.material"),
+    )
+
+
+def pair_from_dict(data: Mapping[str, Any], where: str = "stage") -> GearPair:
+    """Build a :class:`GearPair` from a dict in gear-file units (mm, deg)."""
+    required = {"driver", "driven", "normal_module_mm", "helix_angle_deg", "face_width_mm"}
+    optional = {
+        "normal_pressure_angle_deg",
+        "centre_distance_mm",
+        "convention",
+        "addendum_coefficient",
+        "dedendum_coefficient",
+        "composite_roughness_um",
+        "name",
+    }
+    _take(data, where, required | optional)
+    missing = sorted(required - set(data))
+    if missing:
+        raise SpecError(f"{where}.{missing[0]}", None, "is required")
+    kwargs: dict[str, Any] = {
+        "driver": _gear(data["driver"], f"{where}.driver"),
+        "driven": _gear(data["driven"], f"{where}.driven"),
+        "normal_module_m": _number(data, "normal_module_mm", where) * 1e-3,
+        "helix_angle_rad": math.radians(_number(data, "helix_angle_deg", where)),
+        "face_width_m": _number(data, "face_width_mm", where) * 1e-3,
+    }
+    if "helix_angle_deg" in data and not 0 <= data["helix_angle_deg"] < 45:
+        raise SpecError(f"{where}.helix_angle_deg", data["helix_angle_deg"], "must be in [0, 45) deg")
+    if "normal_pressure_angle_deg" in data:
+        kwargs["normal_pressure_angle_rad"] = math.radians(_number(data, "normal_pressure_angle_deg", where))
+    if data.get("centre_distance_mm") is not None:
+        kwargs["centre_distance_m"] = _number(data, "centre_distance_mm", where) * 1e-3
+    for key in ("addendum_coefficient", "dedendum_coefficient"):
+        if key in data:
+            kwargs[key] = _number(data, key, where)
+    if data.get("composite_roughness_um") is not None:
+        kwargs["composite_roughness_m"] = _number(data, "composite_roughness_um", where) * 1e-6
+    if "convention" in data:
+        kwargs["convention"] = data["convention"]
+    if "name" in data:
+        kwargs["name"] = str(data["name"])
+    return GearPair(**kwargs)
+
+
+def gearbox_from_dict(data: Mapping[str, Any]) -> Gearbox:
+    """Build a :class:`Gearbox` from a parsed gear file.
+
+    Accepted shapes: a gearbox ``{"name", "stages": [pair, ...], "operating_point": {...},
+    "lubricant": {...}, "monitored_stage": 1}`` (``monitored_stage`` 1-based), or a single pair at
+    the top level (with an optional ``operating_point`` and ``lubricant``). ``operating_point`` is
+    ``{"speed_rpm", "torque_nm", "bulk_temperature_c"}`` of the first stage's driver.
+    """
+    if not isinstance(data, Mapping):
+        raise SpecError("gear file", type(data).__name__, "must hold an object at the top level")
+    top = {"name", "description", "stages", "operating_point", "lubricant", "monitored_stage"}
+    if "stages" in data:
+        _take(data, "gearbox", top)
+        stages_data = data["stages"]
+        if not isinstance(stages_data, list) or not stages_data:
+            raise SpecError("gearbox.stages", stages_data, "must be a non-empty list of gear pairs")
+        stages = tuple(pair_from_dict(s, f"stages[{i + 1}]") for i, s in enumerate(stages_data))
+    else:
+        pair_keys = {f.name for f in fields(GearPair)} | {
+            "normal_module_mm",
+            "helix_angle_deg",
+            "face_width_mm",
+            "normal_pressure_angle_deg",
+            "centre_distance_mm",
+            "composite_roughness_um",
+        }
+        pair_data = {k: v for k, v in data.items() if k in pair_keys and k not in top}
+        _take(data, "gear file", set(pair_data) | top)
+        stages = (pair_from_dict(pair_data, "pair"),)
+    op_data = data.get("operating_point")
+    if op_data is None:
+        raise SpecError("operating_point", None, "is required: {speed_rpm, torque_nm[, bulk_temperature_c]}")
+    _take(op_data, "operating_point", {"speed_rpm", "torque_nm", "bulk_temperature_c"})
+    for key in ("speed_rpm", "torque_nm"):
+        if key not in op_data:
+            raise SpecError(f"operating_point.{key}", None, "is required")
+    op = OperatingPoint.from_rpm(
+        _number(op_data, "speed_rpm", "operating_point"),
+        _number(op_data, "torque_nm", "operating_point"),
+        _number(op_data, "bulk_temperature_c", "operating_point") if "bulk_temperature_c" in op_data else 40.0,
+    )
+    lub_data = data.get("lubricant", {})
+    _take(
+        lub_data,
+        "lubricant",
+        {"viscosity_pa_s", "pressure_viscosity_pa_inv", "molecule_spacing_m", "vibration_period_s", "heat_of_adsorption_kj_mol"},
+    )
+    defect_kwargs: dict[str, float] = {}
+    if "molecule_spacing_m" in lub_data:
+        defect_kwargs["molecule_spacing_m"] = _number(lub_data, "molecule_spacing_m", "lubricant")
+    if "vibration_period_s" in lub_data:
+        defect_kwargs["vibration_period_s"] = _number(lub_data, "vibration_period_s", "lubricant")
+    if "heat_of_adsorption_kj_mol" in lub_data:
+        defect_kwargs["heat_of_adsorption_j_mol"] = _number(lub_data, "heat_of_adsorption_kj_mol", "lubricant") * 1e3
+    lub_kwargs: dict[str, Any] = {"film_defect": FilmDefect(**defect_kwargs)}
+    if "viscosity_pa_s" in lub_data:
+        lub_kwargs["dynamic_viscosity_pa_s"] = _number(lub_data, "viscosity_pa_s", "lubricant")
+    if "pressure_viscosity_pa_inv" in lub_data:
+        lub_kwargs["pressure_viscosity_pa_inv"] = _number(lub_data, "pressure_viscosity_pa_inv", "lubricant")
+    monitored = data.get("monitored_stage", 1)
+    if isinstance(monitored, bool) or not isinstance(monitored, int):
+        raise SpecError("monitored_stage", monitored, "must be a 1-based stage number")
+    if not 1 <= monitored <= len(stages):
+        raise SpecError("monitored_stage", monitored, f"must be 1..{len(stages)}")
+    return Gearbox(
+        name=str(data.get("name", "custom")),
+        stages=stages,
+        operating_point=op,
+        lubricant=Lubricant(**lub_kwargs),
+        monitored_stage=monitored - 1,
+        description=str(data.get("description", "")),
+    )
