@@ -10,6 +10,7 @@ import enum
 import functools
 import json
 import math
+import os
 import sys
 from collections.abc import Callable
 from pathlib import Path
@@ -236,7 +237,15 @@ def demo() -> None:
 
 
 def main() -> None:
-    app()
+    """Console entry point. An unexpected error is a bug: one line and exit 1, unless GEARWATCH_DEBUG=1."""
+    try:
+        app()
+    except Exception as exc:  # the last resort; user errors were handled in the commands
+        if os.environ.get("GEARWATCH_DEBUG") == "1":
+            raise
+        err.print(f"internal error ({type(exc).__name__}: {exc}); please report it, rerun with GEARWATCH_DEBUG=1 "
+                  "for the traceback", markup=False, highlight=False)
+        sys.exit(1)
 
 
 if __name__ == "__main__":

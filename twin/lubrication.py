@@ -110,6 +110,9 @@ def lubrication_along_path(
     # Node spacing keeps both ends inside the path: at a clipped end rho -> 0 and lambda -> 0.
     g = geom.path_length_m
     s = geom.path_start_m + g * (np.arange(points) + 0.5) / points
+    if op.torque_nm <= 0 or op.speed_rad_s <= 0:
+        raise SpecError("torque_nm/speed", (op.torque_nm, op.speed_rpm),
+                        "the film thickness needs a loaded, turning contact: give torque and speed > 0")
     e_prime = ehl_modulus(pair.driver.material, pair.driven.material)
     f_t, _, _ = transmitted_forces(geom, op)
     w = f_t / geom.face_width_m

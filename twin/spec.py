@@ -20,9 +20,11 @@ CONVENTIONS: tuple[str, ...] = ("iso", "paper")
 Member = Literal["driver", "driven"]
 
 
-def _positive(name: str, value: float) -> None:
+def _positive(name: str, value: float, upper: float | None = None) -> None:
     if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
         raise SpecError(name, value, "must be a finite number > 0")
+    if upper is not None and value > upper:
+        raise SpecError(name, value, f"must be at most {upper:g} (is the unit right?)")
 
 
 def _nonnegative(name: str, value: float) -> None:
@@ -71,14 +73,14 @@ class Gear:
     material: Material = field(default_factory=Material)
 
     def __post_init__(self) -> None:
-        if isinstance(self.teeth, bool) or not isinstance(self.teeth, int) or self.teeth < 5:
-            raise SpecError("teeth", self.teeth, "must be an integer >= 5")
+        if isinstance(self.teeth, bool) or not isinstance(self.teeth, int) or not 5 <= self.teeth <= 2000:
+            raise SpecError("teeth", self.teeth, "must be an integer in [5, 2000]")
         if self.profile_shift is not None and not (
             isinstance(self.profile_shift, (int, float)) and -1.5 <= self.profile_shift <= 1.5
         ):
             raise SpecError("profile_shift", self.profile_shift, "must be in [-1.5, 1.5] or null")
         if self.bore_radius_m is not None:
-            _positive("bore_radius_m", self.bore_radius_m)
+            _positive("bore_radius_m", self.bore_radius_m, 20.0)
 
 
 @dataclass(frozen=True, slots=True)
@@ -107,7 +109,8 @@ class GearPair:
     name: str = ""
 
     def __post_init__(self) -> None:
-        _positive("normal_module_m", self.normal_module_m)
+        # Upper bounds catch unit slips (mm given as m) long before the numbers overflow.
+        _positive("normal_module_m", self.normal_module_m, 0.1)
         if not (isinstance(self.helix_angle_rad, (int, float)) and 0 <= self.helix_angle_rad < math.radians(45)):
             raise SpecError(
                 "helix_angle_deg", round(math.degrees(self.helix_angle_rad), 6), "must be in [0, 45) deg"
@@ -121,9 +124,9 @@ class GearPair:
                 round(math.degrees(self.normal_pressure_angle_rad), 6),
                 "must be in [10, 35] deg",
             )
-        _positive("face_width_m", self.face_width_m)
+        _positive("face_width_m", self.face_width_m, 5.0)
         if self.centre_distance_m is not None:
-            _positive("centre_distance_m", self.centre_distance_m)
+            _positive("centre_distance_m", self.centre_distance_m, 50.0)
         if self.convention not in CONVENTIONS:
             raise SpecError("convention", self.convention, f"must be one of {CONVENTIONS}")
         _positive("addendum_coefficient", self.addendum_coefficient)
@@ -294,7 +297,11 @@ def _number(data: Mapping[str, Any], key: str, where: str) -> float:
 def _material(data: Mapping[str, Any], where: str) -> Material:
     _take(data, where, set(_MATERIAL_KEYS))
     kwargs = {_MATERIAL_KEYS[k][0]: _number(data, k, where) * _MATERIAL_KEYS[k][1] for k in data}
-    return Material(**kwargs)
+    try:
+        return Material(**kwargs)
+    except SpecError as exc:
+        key = next(k for k, (name, _) in _MATERIAL_KEYS.items() if name == exc.field)
+        raise SpecError(f"{where}.{key}", data[key], exc.requirement) from None
 
 
 def _gear(data: Mapping[str, Any], where: str) -> Gear:
@@ -312,6 +319,14 @@ def _gear(data: Mapping[str, Any], where: str) -> Gear:
         bore_radius_m=None if bore is None else _number(data, "bore_radius_mm", where) * 1e-3,
         material=_material(data.get("material", {}), f"{where}.material"),
     )
+
+
+_PAIR_FILE_KEYS = {
+    "normal_module_m": "normal_module_mm",
+    "face_width_m": "face_width_mm",
+    "centre_distance_m": "centre_distance_mm",
+    "composite_roughness_m": "composite_roughness_um",
+}
 
 
 def pair_from_dict(data: Mapping[str, Any], where: str = "stage") -> GearPair:
@@ -352,7 +367,11 @@ def pair_from_dict(data: Mapping[str, Any], where: str = "stage") -> GearPair:
         kwargs["convention"] = data["convention"]
     if "name" in data:
         kwargs["name"] = str(data["name"])
-    return GearPair(**kwargs)
+    try:
+        return GearPair(**kwargs)
+    except SpecError as exc:
+        file_key = _PAIR_FILE_KEYS.get(exc.field, exc.field)
+        raise SpecError(f"{where}.{file_key}", data.get(file_key, exc.value), exc.requirement) from None
 
 
 def gearbox_from_dict(data: Mapping[str, Any]) -> Gearbox:

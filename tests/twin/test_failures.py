@@ -28,6 +28,8 @@ def pair(**kw):
     (lambda: pair(helix_angle_rad=-0.1), "helix_angle_deg"),
     (lambda: pair(normal_module_m=-2e-3), "normal_module_m"),
     (lambda: pair(normal_module_m=float("nan")), "normal_module_m"),
+    (lambda: pair(normal_module_m=2.0), "normal_module_m"),  # 2 m: mm given as m
+    (lambda: Gear(20000), "teeth"),
     (lambda: pair(face_width_m=0.0), "face_width_m"),
     (lambda: pair(centre_distance_m=-1.0), "centre_distance_m"),
     (lambda: pair(convention="metric"), "convention"),
@@ -61,6 +63,17 @@ def test_contact_ratio_below_one() -> None:
                                dedendum_coefficient=0.7))
 
 
+def test_zero_load_has_no_film() -> None:
+    from dataclasses import replace
+
+    from twin.lubrication import lubrication_along_path
+
+    box = preset("paper-gb2-stage1")
+    p = box.stage(0)
+    with pytest.raises(SpecError, match="loaded, turning contact"):
+        lubrication_along_path(mesh_geometry(p), p, replace(box.stage_operating_point(0), torque_nm=0.0), box.lubricant)
+
+
 def test_gearbox_and_dict_errors() -> None:
     with pytest.raises(SpecError, match="stages"):
         Gearbox("x", (), OperatingPoint(1.0, 1.0))
@@ -79,6 +92,7 @@ def test_gearbox_and_dict_errors() -> None:
         ({k: v for k, v in base.items() if k != "operating_point"}, "operating_point"),
         ({k: v for k, v in base.items() if k != "face_width_mm"}, "face_width_mm"),
         ({**base, "operating_point": {"speed_rpm": 200}}, "torque_nm"),
+        ({**base, "driver": {"teeth": 59, "material": {"youngs_modulus_gpa": -1}}}, r"driver\.material\.youngs_modulus_gpa"),
     ]:
         with pytest.raises(TwinError, match=match):
             gearbox_from_dict(broken)
