@@ -24,7 +24,7 @@ def _positive(name: str, value: float, upper: float | None = None) -> None:
     if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
         raise SpecError(name, value, "must be a finite number > 0")
     if upper is not None and value > upper:
-        raise SpecError(name, value, f"must be at most {upper:g} (is the unit right?)")
+        raise SpecError(name, value, f"must be at most {upper:g} m (is the unit right?)")
 
 
 def _nonnegative(name: str, value: float) -> None:
