@@ -28,6 +28,7 @@ test-all: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_wear.py
+	$(BIN)/python benchmarks/bench_stiffness.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info

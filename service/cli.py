@@ -24,6 +24,7 @@ from rich.table import Table
 from twin.errors import TwinError
 from twin.lubrication import lubrication_along_path
 from twin.presets import PRESET_NAMES
+from twin.stiffness import DEFAULT_DAMPING_RATIO, StiffnessSettings
 from twin.wear import WearSettings, simulate_wear
 
 from service.errors import ServiceError
@@ -33,6 +34,8 @@ from service.twin_views import (
     geometry_payload,
     lubrication_payload,
     resolve,
+    stiffness_payload,
+    stiffness_states,
     wear_payload,
 )
 
@@ -199,6 +202,41 @@ def twin_wear(preset: PresetOpt = None, gear_file: GearFileOpt = None, stage: St
         return
     _warn(ctx)
     out.print(wear_table(ctx, payload))
+
+
+@twin_app.command("stiffness")
+@_cli_errors
+def twin_stiffness(preset: PresetOpt = None, gear_file: GearFileOpt = None, stage: StageOpt = None,
+                   convention: ConventionOpt = ConventionChoice.iso, speed_rpm: SpeedOpt = None,
+                   torque_nm: TorqueOpt = None,
+                   hours: Annotated[str, typer.Option("--hours", help="Wear states in operating hours (0 = healthy).")] = "0",
+                   points_per_mesh: Annotated[int, typer.Option("--points-per-mesh", help="Samples per mesh period.")] = StiffnessSettings().points_per_mesh,
+                   slices: Annotated[int, typer.Option("--slices", help="Slices across the face width.")] = StiffnessSettings().slices,
+                   damping_ratio: Annotated[float, typer.Option("--damping-ratio", help="Mesh damping ratio xi (Eq. 27).")] = DEFAULT_DAMPING_RATIO,
+                   as_json: JsonOpt = False) -> None:
+    """Time-varying mesh stiffness (potential energy method) of healthy and worn flanks."""
+    ctx = _context(preset, gear_file, stage, convention, speed_rpm, torque_nm)
+    settings = StiffnessSettings(slices=slices, points_per_mesh=points_per_mesh)
+    with Progress(TextColumn("wear"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
+                  console=err, transient=True, disable=not err.is_terminal) as bar:
+        task = bar.add_task("wear", total=1.0)
+        states = stiffness_states(ctx, _parse_hours(hours), settings,
+                                  progress=lambda f: bar.update(task, completed=f))
+    payload = stiffness_payload(ctx, states, damping_ratio)
+    if as_json:
+        _emit_json(payload)
+        return
+    _warn(ctx)
+    table = Table(title=f"{ctx.label}: mesh stiffness along the transverse line of action")
+    for col in ("hours", "wear um", "mean 1e8 N/m", "max", "min", "p-p/mean", "STE um"):
+        table.add_column(col, justify="right")
+    for i, h in enumerate(payload["hours"]):
+        table.add_row(f"{h:g}", f"{payload['wear_max_depth_um'][i]:.2f}", f"{payload['mean_n_per_m'][i] / 1e8:.5f}",
+                      f"{payload['max_n_per_m'][i] / 1e8:.4f}", f"{payload['min_n_per_m'][i] / 1e8:.4f}",
+                      f"{payload['peak_to_peak_ratio'][i]:.4f}", f"{payload['static_te_mean_um'][i]:.3f}")
+    table.caption = (f"normal of the plane of action: x {payload['normal_to_transverse_factor']:.4f}; "
+                     f"mesh damping (xi {damping_ratio:g}) {payload['mesh_damping']['mean_n_s_per_m']:.0f} N s/m")
+    out.print(table)
 
 
 def wear_table(ctx: TwinContext, payload: dict[str, Any]) -> Table:

@@ -17,7 +17,8 @@ from twin.geometry import MeshGeometry, mesh_geometry, total_contact_line_length
 from twin.lubrication import PAPER_LAMBDA, LubricationResult
 from twin.presets import preset
 from twin.spec import Convention, Gearbox, GearPair, OperatingPoint
-from twin.wear import WearResult
+from twin.stiffness import FlankWear, MeshStiffness, StiffnessSettings, equivalent_mass, gear_body, mesh_damping, mesh_stiffness
+from twin.wear import WearResult, WearSettings, simulate_wear
 
 from service.gearfile import load_gearbox
 
@@ -192,4 +193,72 @@ def wear_payload(ctx: TwinContext, result: WearResult) -> dict[str, Any]:
         "mean_update_interval_mesh_cycles": result.mean_update_cycles,
         "operating_point": {"speed_rpm": ctx.op.speed_rpm, "torque_nm": ctx.op.torque_nm,
                             "bulk_temperature_c": ctx.op.bulk_temperature_k - 273.15},
+    }
+
+
+@dataclass(frozen=True, slots=True)
+class StiffnessStates:
+    """Mesh stiffness of one pair at a series of wear states (operating hours at ``ctx.op``)."""
+
+    hours: list[float]
+    wear_max_depth_m: list[float]
+    results: list[MeshStiffness]
+    healthy: MeshStiffness
+
+
+def stiffness_states(ctx: TwinContext, hours: list[float], settings: StiffnessSettings,
+                     wear_settings: WearSettings | None = None, progress=None) -> StiffnessStates:
+    """Healthy stiffness, and that of the wear model's flanks at every requested hour (0 h: healthy)."""
+    healthy = mesh_stiffness(ctx.geometry, ctx.pair, ctx.op, settings)
+    worn_hours = [h for h in hours if h > 0]
+    wear = (simulate_wear(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, worn_hours, wear_settings,
+                          progress=progress) if worn_hours else None)
+    results, depths = [], []
+    for h in hours:
+        if h > 0 and wear is not None:
+            i = worn_hours.index(h)
+            flank = FlankWear(wear.profile_s_m, wear.width_z_m, wear.depth_m[i])
+            results.append(mesh_stiffness(ctx.geometry, ctx.pair, ctx.op, settings, wear=flank))
+            depths.append(flank.max_depth_m)
+        else:
+            results.append(healthy)
+            depths.append(0.0)
+    return StiffnessStates(hours, depths, results, healthy)
+
+
+def stiffness_payload(ctx: TwinContext, states: StiffnessStates, damping_ratio: float) -> dict[str, Any]:
+    res, healthy = states.results, states.healthy
+    bodies = [gear_body(ctx.geometry, ctx.pair, m) for m in (0, 1)]
+    m_e = equivalent_mass(bodies[0].inertia_kg_m2, bodies[1].inertia_kg_m2, *ctx.geometry.base_radius_m)
+    cos2 = math.cos(ctx.geometry.base_helix_angle_rad) ** 2
+    loaded = healthy.single_pair_n_per_m[healthy.single_pair_n_per_m > 0]
+    return {
+        "source": ctx.source,
+        "stage": ctx.stage_index + 1,
+        "convention": ctx.geometry.convention,
+        "direction": healthy.direction,
+        "normal_to_transverse_factor": 1 / cos2,
+        "hours": states.hours,
+        "wear_max_depth_um": [d * 1e6 for d in states.wear_max_depth_m],
+        "mean_n_per_m": [r.mean_n_per_m for r in res],
+        "max_n_per_m": [r.max_n_per_m for r in res],
+        "min_n_per_m": [r.min_n_per_m for r in res],
+        "peak_to_peak_ratio": [r.peak_to_peak_ratio for r in res],
+        "geometric_mean_n_per_m": [float(r.geometric_n_per_m.mean()) for r in res],
+        "static_te_mean_um": [float(r.static_te_m.mean()) * 1e6 for r in res],
+        "static_te_peak_to_peak_um": [float(np.ptp(r.static_te_m)) * 1e6 for r in res],
+        "harmonics_n_per_m": [r.harmonics().tolist() for r in res],
+        "mesh_phase": healthy.mesh_phase.tolist(),
+        "total_n_per_m": healthy.total_n_per_m.tolist(),
+        "single_pair_max_n_per_m": float(loaded.max()),
+        "single_pair_mean_n_per_m": float(loaded.mean()),
+        "compliance_mean_m2_per_n": healthy.compliance_mean,
+        "transmitted_force_n": healthy.transmitted_force_n,
+        "mesh_damping": {
+            "damping_ratio": damping_ratio,
+            "equivalent_mass_kg": m_e,
+            "mean_n_s_per_m": float(mesh_damping(healthy.total_n_per_m, m_e, damping_ratio).mean()),
+        },
+        "gear_bodies": {name: {"mass_kg": b.mass_kg, "inertia_kg_m2": b.inertia_kg_m2}
+                        for name, b in zip(("driver", "driven"), bodies)},
     }

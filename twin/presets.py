@@ -13,6 +13,9 @@ Assumed values (not in the paper), each inside a published range:
   of the drive, lossless through the gears (physics-reference 2.4): 491.6 N m on the 59-tooth wheel.
 * Bulk oil temperature 40 degC: Table 1's eta0 = 0.2883 Pa s is ISO VG 320 at 40 degC.
 * Composite roughness R_e = 1.1 um as Table 1 states (Table 2's 0.8 um per flank would give 1.13).
+* Bore of the 59-tooth wheel 35 mm (r_int = 17.5 mm, physics-reference 4.3); the other gears take
+  the default r_int = r_f / 2 (the 13-tooth pinion is cut on its shaft). The mean mesh stiffness of
+  stage 1 moves between 4.7e8 and 5.4e8 N/m over plausible bores (physics-reference 4.3).
 * Centre distance 74 mm for every pair (Table 2). With the ``iso`` convention the 13-tooth pinion
   takes x = +0.30 (undercut-free), the wheel the rest of the shift sum.
 """
@@ -39,10 +42,17 @@ _NOTES = (
 )
 
 
+WHEEL_59_BORE_RADIUS_M = 17.5e-3
+
+
+def _gear(z: int) -> Gear:
+    return Gear(z, bore_radius_m=WHEEL_59_BORE_RADIUS_M if z == 59 else None)
+
+
 def _pair(z1: int, z2: int, module_mm: float, helix_deg: float, width_mm: float, name: str) -> GearPair:
     return GearPair(
-        driver=Gear(z1),
-        driven=Gear(z2),
+        driver=_gear(z1),
+        driven=_gear(z2),
         normal_module_m=module_mm * 1e-3,
         helix_angle_rad=math.radians(helix_deg),
         face_width_m=width_mm * 1e-3,

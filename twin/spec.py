@@ -47,9 +47,11 @@ class Material:
     hardness_pa: float = 6.865e9
     roughness_rq_m: float = 0.8e-6
     thermal_effusivity: float = 1.3e4
+    density_kg_m3: float = 7850.0
 
     def __post_init__(self) -> None:
         _positive("youngs_modulus_pa", self.youngs_modulus_pa)
+        _positive("density_kg_m3", self.density_kg_m3, 1e5)
         if not (isinstance(self.poisson_ratio, (int, float)) and 0 <= self.poisson_ratio < 0.5):
             raise SpecError("poisson_ratio", self.poisson_ratio, "must be in [0, 0.5)")
         _positive("hardness_pa", self.hardness_pa)
@@ -63,8 +65,9 @@ class Gear:
 
     ``profile_shift`` is the ISO 21771 coefficient x; ``None`` lets the ``iso`` convention choose
     it (see :func:`twin.geometry.resolve_profile_shifts`). ``bore_radius_m`` is the inner rim
-    radius of the gear body, used by the fillet-foundation stiffness (Twin II); ``None`` means the
-    documented default of that model.
+    radius of the gear body: it sets the fillet-foundation stiffness (h_f = r_f / r_int, Sainsot
+    et al. 2004) and the body's mass and inertia. ``None`` means r_int = r_f / 2 (h_f = 2, a gear
+    cut on its shaft or a solid body; inside the fit's validity range 1.4..7).
     """
 
     teeth: int
@@ -170,14 +173,14 @@ class FilmDefect:
     (Stolarski, *Tribology in Machine Design*: X ~ 1e-9 m, t0 ~ 1e-13..1e-12 s, E_a ~ 10..60 kJ/mol)
     so that the paper's condition gives the paper's wear depth; see ``docs/model.md``.
     X = 1e-9 m (Stolarski's molecular-size estimate) and t0 = 1e-13 s (the fast end of the range)
-    are kept; E_a = 34.5 kJ/mol is the one value calibrated: with it ``paper-gb2-stage1`` at the
-    test condition reaches 9.9 um maximum depth after 720 h (paper Fig. 7: about 10 um). The
-    physics-reference's illustrative 40 kJ/mol gives 2.5 um.
+    are kept; E_a = 34.0 kJ/mol is the one value calibrated: with it ``paper-gb2-stage1`` at the
+    test condition reaches 10.0 um maximum depth after 720 h (paper Fig. 7: about 10 um). The
+    physics-reference's illustrative 40 kJ/mol gives 1.7 um.
     """
 
     molecule_spacing_m: float = 1.0e-9
     vibration_period_s: float = 1.0e-13
-    heat_of_adsorption_j_mol: float = 34.5e3
+    heat_of_adsorption_j_mol: float = 34.0e3
 
     def __post_init__(self) -> None:
         _positive("molecule_spacing_m", self.molecule_spacing_m)
@@ -276,6 +279,7 @@ _MATERIAL_KEYS = {
     "hardness_pa": ("hardness_pa", 1.0),
     "roughness_um": ("roughness_rq_m", 1e-6),
     "thermal_effusivity": ("thermal_effusivity", 1.0),
+    "density_kg_m3": ("density_kg_m3", 1.0),
 }
 
 

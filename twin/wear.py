@@ -9,8 +9,8 @@ Paper section 2.2-2.3 (Eq. 4-11, 18) in the form of physics-reference section 3:
   temperature (section 3.7); L_a the asperity load ratio (Eq. 8) whose prefactor exponent signs the
   text lost (section 3.4): a documented switch, :data:`ASPERITY_EXPONENTS`;
 * the local load per unit length w comes from load sharing among every slice of every tooth pair
-  in mesh, with the worn gap of both flanks opening the contact (section 4.7), so wear
-  redistributes the load as it grows;
+  in mesh, with the potential-energy slice stiffness and the worn gap of both flanks opening the
+  contact (section 4.7), so wear redistributes the load as it grows;
 * the grid has nodes over the feasible active profile (LOA coordinate s, from N1; ends
   included, :func:`profile_nodes`) times the face width (z, edges included); a cell is in contact when the pair's contact line passes it,
   s_pair(t) - z tan(beta_b) = s (section 3.8); every tooth of a member is taken to wear alike;
@@ -37,6 +37,7 @@ from twin.contact import contact_kinematics, ehl_modulus, transmitted_forces
 from twin.errors import SpecError
 from twin.geometry import MeshGeometry
 from twin.loadshare import solve_approach
+from twin.stiffness import tooth_compliance
 from twin.spec import FilmDefect, GearPair, Lubricant, OperatingPoint
 
 GAS_CONSTANT = 8.314462618  # J/(mol K)
@@ -119,9 +120,8 @@ def wear_increment_per_pass(
 class WearSettings:
     """Numerics and model switches of the wear simulation (defaults documented in docs/model.md).
 
-    ``single_stiffness_n_per_m2`` is the mesh stiffness per unit face width of one slice, used for
-    load sharing when no stiffness profile is passed: 1.4e10 N/m^2 is ISO 6336-1's c' = 14
-    N/(mm um) for solid steel gears. ``friction_coefficient`` enters only the flash temperature.
+    ``friction_coefficient`` enters only the flash temperature. Load sharing uses the
+    potential-energy stiffness per unit width of the healthy flank (:mod:`twin.stiffness`).
     """
 
     profile_cells: int = 40
@@ -129,7 +129,6 @@ class WearSettings:
     wear_coefficient_m2_n: float = 1.0e-16
     asperity_variant: AsperityVariant = "C"
     friction_coefficient: float = 0.05
-    single_stiffness_n_per_m2: float = 1.4e10
     max_increment_m: float = 0.25e-6
     max_update_hours: float = 36.0
 
@@ -138,7 +137,7 @@ class WearSettings:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or not 4 <= value <= 2000:
                 raise SpecError(name, value, "must be an integer in [4, 2000]")
-        for name in ("wear_coefficient_m2_n", "single_stiffness_n_per_m2", "max_increment_m", "max_update_hours"):
+        for name in ("wear_coefficient_m2_n", "max_increment_m", "max_update_hours"):
             value = getattr(self, name)
             if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
                 raise SpecError(name, value, "must be a finite number > 0")
@@ -289,9 +288,9 @@ def simulate_wear(
 ) -> WearResult:
     """Mixed-EHL wear of both flanks after each of ``hours`` (paper Eq. 6-11, 18; Fig. 6-7).
 
-    ``stiffness_per_width_n_per_m2`` optionally gives the slice stiffness per unit width at the
-    profile cells (a potential-energy profile, Twin II); default: constant
-    ``settings.single_stiffness_n_per_m2``. ``progress`` is called with the fraction done.
+    ``stiffness_per_width_n_per_m2`` optionally gives the slice stiffness per unit width (N/m^2) at
+    the profile nodes; default: the potential-energy profile of the healthy pair
+    (:func:`twin.stiffness.tooth_compliance`). ``progress`` is called with the fraction done.
     """
     settings = settings or WearSettings()
     h_req = np.asarray(hours, dtype=float).ravel()
@@ -301,7 +300,7 @@ def simulate_wear(
         raise SpecError("hours", h_req.tolist(), "must be in increasing order")
     n_p, n_w = settings.profile_cells, settings.width_cells
     if stiffness_per_width_n_per_m2 is None:
-        k_profile = np.full(n_p, settings.single_stiffness_n_per_m2)
+        k_profile = tooth_compliance(geom, pair, profile_nodes(geom, n_p)).stiffness_per_width
     else:
         k_profile = np.asarray(stiffness_per_width_n_per_m2, dtype=float)
         if k_profile.shape != (n_p,) or not np.all(np.isfinite(k_profile)) or np.any(k_profile <= 0):

@@ -167,3 +167,31 @@ def test_demo_prints_summary_and_wear_table(cli) -> None:
     assert code == 0, err
     assert "200.56" in out and "59/13" in out and "47/58" in out
     assert "720" in out and "root" in out
+
+
+@pytest.mark.contract
+def test_stiffness_json_contract(cli_json, tmp_path: Path) -> None:
+    data = cli_json("twin", "stiffness", "--convention", "paper")
+    assert data["hours"] == [0]
+    for key in ("mean_n_per_m", "max_n_per_m", "min_n_per_m", "peak_to_peak_ratio", "static_te_mean_um"):
+        assert isinstance(data[key], list) and len(data[key]) == 1, key
+    assert len(data["mesh_phase"]) == len(data["total_n_per_m"]) == 512
+    assert data["mean_n_per_m"][0] == pytest.approx(5.16e8, rel=0.10)
+    assert abs(data["peak_to_peak_ratio"][0] - 0.125) < 0.03
+    assert data["direction"] == "transverse line of action"
+    worn = cli_json("twin", "stiffness", "--hours", "0,180,360,540,720", "--points-per-mesh", "128")
+    assert len(worn["mean_n_per_m"]) == 5 and len(worn["total_n_per_m"]) == 128
+    assert worn["mean_n_per_m"] == sorted(worn["mean_n_per_m"], reverse=True)
+    assert worn["static_te_mean_um"] == sorted(worn["static_te_mean_um"])
+    spur = tmp_path / "spur.toml"
+    spur.write_text(SPUR_TOML)
+    spur_data = cli_json("twin", "stiffness", "--gear-file", str(spur))
+    assert spur_data["peak_to_peak_ratio"][0] > 0.3  # one and two pairs alternate
+    assert spur_data["normal_to_transverse_factor"] == 1.0
+
+
+def test_stiffness_bad_options(cli) -> None:
+    code, out, err = cli("twin", "stiffness", "--points-per-mesh", "2")
+    assert code == 2 and "points_per_mesh" in err and out == ""
+    code, out, err = cli("twin", "stiffness", "--damping-ratio", "3")
+    assert code == 2 and "damping_ratio" in err

@@ -1,0 +1,492 @@
+"""Time-varying mesh stiffness of healthy and worn helical gears by the potential-energy method.
+
+Paper section 3.1-3.2 (Eq. 19-27) in the form of physics-reference section 4:
+
+* per unit face width, each member's tooth is a non-uniform cantilever on the base circle with
+  bending, shear and axial-compression compliances (Eq. 20-22, closed integrands of reference 4.2,
+  Gauss-Legendre quadrature), a constant-thickness shank between base and root circle where the
+  root lies below the base circle, and the fillet-foundation compliance of Sainsot, Velex &
+  Duverger (2004) (Eq. 23, reference 4.3); Hertzian contact after Yang & Lin (Eq. 19) with the EHL
+  modulus E' for dissimilar materials; all in series (Eq. 25);
+* the helical pair is a stack of staggered spur slices (Fig. 9, Eq. 26): a tooth pair whose z = 0
+  face sits at LOA position s0 puts slice z at s0 - z tan(beta_b); a slice is in contact on the
+  feasible path of contact;
+* worn flanks (Eq. 24, reference 4.6): material removed along the profile normal thins each slice's
+  loaded flank by h_w / cos(alpha) at the section of the worn point, and the worn depth of both
+  flanks opens a gap that takes slices out of contact under load (reference 4.6-4.7).
+
+Direction: every stiffness here acts along the **transverse line of action** (the slice sum of
+reference 4.5, the convention of its reference numbers). The normal of the plane of action is
+k_n = k_m / cos^2(beta_b); the dynamic model converts.
+
+Simplifications, each documented in docs/model.md: the load application point on a worn flank is
+kept at its unworn LOA position (wear moves it by h_w / cos(beta_b), under 0.1 % of the path), and
+the section's centroid shift from one-sided thinning is neglected.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from twin.contact import ehl_modulus, transmitted_forces
+from twin.errors import SpecError, TwinError
+from twin.geometry import MeshGeometry, involute
+from twin.loadshare import solve_approach
+from twin.spec import Gear, GearPair, OperatingPoint
+
+#: Sainsot et al. (2004) fillet-foundation fit X* = A/theta_f^2 + B h_f^2 + C h_f/theta_f + D/theta_f
+#: + E h_f + F, rows L*, M*, P*, Q*; columns A..F (physics-reference 4.3, checked against ROSS).
+SAINSOT_COEFFICIENTS = np.array([
+    [-5.574e-5, -1.9986e-3, -2.3015e-4, 4.7702e-3, 0.0271, 6.8045],
+    [60.111e-5, 28.100e-3, -83.431e-4, -9.9256e-3, 0.1624, 0.9086],
+    [-50.952e-5, 185.50e-3, 0.0538e-4, 53.300e-3, 0.2895, 0.9236],
+    [-6.2042e-5, 9.0889e-3, -4.0964e-4, 7.8297e-3, -0.1472, 0.6904],
+])
+DEFAULT_DAMPING_RATIO = 0.07  # mesh damping ratio xi, inside the published 0.03-0.1 (reference 4.8)
+Member = Literal[0, 1]
+
+
+@dataclass(frozen=True, slots=True)
+class StiffnessSettings:
+    """Numerics of the stiffness model.
+
+    ``slices`` across the face (reference: 100-200 suffice), ``points_per_mesh`` samples per mesh
+    period, ``quadrature_nodes`` Gauss-Legendre nodes per compliance integral, ``table_points``
+    LOA positions at which the per-width stiffness is tabulated and then interpolated.
+    """
+
+    slices: int = 120
+    points_per_mesh: int = 512
+    quadrature_nodes: int = 40
+    table_points: int = 801
+
+    def __post_init__(self) -> None:
+        for name, low in (("slices", 1), ("points_per_mesh", 8), ("quadrature_nodes", 4), ("table_points", 8)):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= 100_000:
+                raise SpecError(name, value, f"must be an integer in [{low}, 100000]")
+
+
+@dataclass(frozen=True, slots=True)
+class FlankWear:
+    """Normal wear depth (m) of both flanks on a grid: ``depth_m`` (2, profile, width), member 0 the
+    driver; ``profile_s_m`` the LOA positions (from N1) of the profile nodes, ``width_z_m`` the face
+    positions. This is what :class:`twin.wear.WearResult` produces at one operating hour."""
+
+    profile_s_m: NDArray[np.float64]
+    width_z_m: NDArray[np.float64]
+    depth_m: NDArray[np.float64]
+
+    def __post_init__(self) -> None:
+        s = np.asarray(self.profile_s_m, dtype=float)
+        z = np.asarray(self.width_z_m, dtype=float)
+        d = np.asarray(self.depth_m, dtype=float)
+        if d.shape != (2, s.size, z.size):
+            raise SpecError("depth_m", d.shape, f"must have shape (2, {s.size}, {z.size})")
+        if s.size < 2 or np.any(np.diff(s) <= 0) or z.size < 1 or np.any(np.diff(z) <= 0):
+            raise SpecError("profile_s_m/width_z_m", (s.size, z.size), "must be increasing grids (>= 2 profile nodes)")
+        if not np.all(np.isfinite(d)):
+            raise SpecError("depth_m", "non-finite", "wear depths must be finite")
+        if np.any(d < 0):
+            raise SpecError("depth_m", float(d.min()), "wear depth must be >= 0 (material is removed, not added)")
+
+    @classmethod
+    def uniform(cls, geom: MeshGeometry, depth_m: float | tuple[float, float]) -> FlankWear:
+        """The same depth everywhere on the active flank of each member."""
+        d = np.broadcast_to(np.asarray(depth_m, dtype=float), (2,))
+        s = np.array([geom.path_start_m, geom.path_end_m])
+        z = np.array([0.0, geom.face_width_m])
+        return cls(s, z, np.broadcast_to(d[:, None, None], (2, 2, 2)).copy())
+
+    def column(self, member: int, z_m: ArrayLike) -> NDArray[np.float64]:
+        """Depth profile (profile nodes x len(z)) of ``member`` interpolated across the face."""
+        z = np.asarray(z_m, dtype=float)
+        d = self.depth_m[member]
+        if self.width_z_m.size == 1:
+            return np.repeat(d, z.size, axis=1)
+        idx = np.clip(np.searchsorted(self.width_z_m, z) - 1, 0, self.width_z_m.size - 2)
+        w = np.clip((z - self.width_z_m[idx]) / (self.width_z_m[idx + 1] - self.width_z_m[idx]), 0.0, 1.0)
+        return d[:, idx] * (1 - w) + d[:, idx + 1] * w
+
+    @property
+    def max_depth_m(self) -> float:
+        return float(self.depth_m.max())
+
+
+@dataclass(frozen=True, slots=True)
+class ToothCompliance:
+    """Per-unit-width compliances (m^2/N, i.e. 1/(N/m per m of width)) at LOA positions ``s_m``.
+
+    ``bending``, ``shear``, ``axial``, ``fillet`` have shape (2, n) for driver and driven;
+    ``hertz`` shape (n,). ``stiffness_per_width`` is 1 / (sum of all), N/m^2 (Eq. 25).
+    """
+
+    s_m: NDArray[np.float64]
+    hertz: NDArray[np.float64]
+    bending: NDArray[np.float64]
+    shear: NDArray[np.float64]
+    axial: NDArray[np.float64]
+    fillet: NDArray[np.float64]
+
+    @property
+    def total(self) -> NDArray[np.float64]:
+        return self.hertz + (self.bending + self.shear + self.axial + self.fillet).sum(axis=0)
+
+    @property
+    def stiffness_per_width(self) -> NDArray[np.float64]:
+        return 1.0 / self.total
+
+
+def half_tooth_angle_base(gear_teeth: int, profile_shift: float, geom: MeshGeometry) -> float:
+    """alpha_2 = (pi/2 + 2 x tan(alpha_n)) / z + inv(alpha_t): half tooth angle on the base circle
+    of the transverse section (physics-reference 4.2)."""
+    return (math.pi / 2 + 2 * profile_shift * math.tan(geom.normal_pressure_angle_rad)) / gear_teeth + float(
+        involute(geom.transverse_pressure_angle_rad))
+
+
+def bore_radius(gear: Gear, root_radius_m: float) -> float:
+    """r_int: the gear's bore, or r_f / 2 where none is given (h_f = 2)."""
+    return gear.bore_radius_m if gear.bore_radius_m is not None else root_radius_m / 2
+
+
+def sainsot_coefficients(theta_f: ArrayLike, h_f: float) -> NDArray[np.float64]:
+    """(L*, M*, P*, Q*) of the fillet-foundation fit (paper Eq. 23; Sainsot et al. 2004), shape (4, ...)."""
+    t = np.asarray(theta_f, dtype=float)
+    a, b, c, d, e, f = (SAINSOT_COEFFICIENTS[:, i].reshape((4,) + (1,) * t.ndim) for i in range(6))
+    return a / t**2 + b * h_f**2 + c * h_f / t + d / t + e * h_f + f
+
+
+def member_compliance(
+    geom: MeshGeometry,
+    pair: GearPair,
+    member: int,
+    rho_m: ArrayLike,
+    *,
+    nodes: int = 40,
+    wear_depth_m: NDArray[np.float64] | None = None,
+    wear_rho_m: NDArray[np.float64] | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Bending, shear, axial and fillet compliance per unit width (m^2/N) of one member's tooth loaded
+    at radius of curvature ``rho_m`` (paper Eq. 20-23; physics-reference 4.2-4.3).
+
+    ``wear_depth_m`` (n_rho_wear, ...) with ``wear_rho_m`` (n_rho_wear,) gives the normal wear of the
+    loaded flank as a function of the flank's radius of curvature (columns broadcast against
+    ``rho_m``'s trailing axes); it thins the sections it passes (reference 4.6).
+    """
+    gear = pair.member("driver" if member == 0 else "driven")
+    mat = gear.material
+    e_mod, nu = mat.youngs_modulus_pa, mat.poisson_ratio
+    rb, rf = geom.base_radius_m[member], geom.root_radius_m[member]
+    x = geom.profile_shift[member]
+    a2 = half_tooth_angle_base(gear.teeth, x, geom)
+    rho = np.asarray(rho_m, dtype=float)
+    a1 = rho / rb - a2  # load angle at the contact (reference 4.2)
+    a_up = upper_section_angle(rb, rf, a2)
+    bending, shear, axial = involute_compliance(a1, a2, a_up, rb, e_mod, nu, nodes=nodes, member=member,
+                                                wear_depth_m=wear_depth_m, wear_rho_m=wear_rho_m)
+    ca1, sa1 = np.cos(a1), np.sin(a1)
+    if rf < rb:
+        # constant-thickness shank from the base circle down to the root circle (reference 4.2)
+        hb = rb * math.sin(a2)
+        x1 = rb * math.cos(a2) - math.sqrt(rf**2 - hb**2)
+        a0 = rb * (1 - ca1 * math.cos(a2))
+        bending = bending + ((a0 + x1 * ca1) ** 3 - a0**3) / (2 * ca1 * e_mod * hb**3)
+        shear = shear + 1.2 * (1 + nu) * ca1**2 * x1 / (e_mod * hb)
+        axial = axial + sa1**2 * x1 / (2 * e_mod * hb)
+        theta_f = math.asin(hb / rf)
+    else:
+        theta_f = a2 - float(involute(math.acos(rb / rf)))
+    h_f = rf / bore_radius(gear, rf)
+    lstar, mstar, pstar, qstar = sainsot_coefficients(np.asarray(theta_f), h_f)
+    u_f = rb / ca1 - rf
+    s_f = 2 * rf * theta_f
+    fillet = ca1**2 / e_mod * (lstar * (u_f / s_f) ** 2 + mstar * (u_f / s_f) + pstar * (1 + qstar * np.tan(a1) ** 2))
+    return bending, shear, axial, fillet
+
+
+def involute_compliance(
+    load_angle: NDArray[np.float64], a2: float, a_up: float, rb: float, e_mod: float, nu: float, *,
+    nodes: int = 40, member: int = 0, wear_depth_m: NDArray[np.float64] | None = None,
+    wear_rho_m: NDArray[np.float64] | None = None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Bending, shear and axial compliance per unit width (m^2/N) of the involute part of the tooth,
+    from the contact (alpha = -alpha_1) to ``a_up``: the closed integrands of physics-reference 4.2
+    (paper Eq. 20-22) by ``nodes``-point Gauss-Legendre quadrature, vectorised over contacts."""
+    a1 = np.asarray(load_angle, dtype=float)
+    gx, gw = np.polynomial.legendre.leggauss(nodes)
+    lo = -a1
+    half = 0.5 * (a_up - lo)
+    alpha = lo[..., None] + half[..., None] * (gx + 1.0)  # (..., nodes)
+    weight = half[..., None] * gw
+    roll = a2 - alpha
+    h_over_rb = np.sin(alpha) + roll * np.cos(alpha)
+    if wear_depth_m is not None:
+        hw = _interp_wear(rb * roll, wear_rho_m, wear_depth_m, a1.shape)
+        h_over_rb = h_over_rb - hw / (2 * rb * np.cos(alpha))
+        if np.any(h_over_rb <= 0):
+            raise TwinError(
+                f"wear deeper than the tooth: the worn {('driver', 'driven')[member]} section thickness reaches zero "
+                f"(max wear {float(np.max(wear_depth_m)) * 1e6:.1f} um)")
+    ca1 = np.cos(a1)[..., None]
+    sa1 = np.sin(a1)[..., None]
+    dx = roll * np.cos(alpha)
+    arm = 1.0 + ca1 * (roll * np.sin(alpha) - np.cos(alpha))
+    bending = (3 * arm**2 * dx / (2 * e_mod * h_over_rb**3) * weight).sum(-1)
+    shear = (1.2 * (1 + nu) * dx * ca1**2 / (e_mod * h_over_rb) * weight).sum(-1)
+    axial = (dx * sa1**2 / (2 * e_mod * h_over_rb) * weight).sum(-1)
+    return bending, shear, axial
+
+
+def upper_section_angle(rb: float, rf: float, a2: float) -> float:
+    """alpha_up: the integral runs to the base circle (alpha_2) where the root lies below it, else to
+    the root circle, alpha_2 - sqrt((r_f/r_b)^2 - 1) (physics-reference 4.2)."""
+    return a2 if rf <= rb else a2 - math.sqrt((rf / rb) ** 2 - 1.0)
+
+
+def _interp_wear(rho_q: NDArray[np.float64], rho_nodes: NDArray[np.float64] | None,
+                 depth: NDArray[np.float64], lead_shape: tuple[int, ...]) -> NDArray[np.float64]:
+    """Wear depth at flank radii ``rho_q`` (lead..., nodes); ``depth`` (n_nodes, cols) with the columns
+    matching the last lead axis (or a single profile). Zero outside the worn (active) profile."""
+    if rho_nodes is None:
+        raise SpecError("wear_rho_m", None, "is required with wear_depth_m")
+    order = np.argsort(rho_nodes)
+    r = rho_nodes[order]
+    d = depth[order]
+    if d.ndim == 1:
+        return np.interp(rho_q, r, d, left=0.0, right=0.0)
+    # one column per entry of the last lead axis
+    out = np.empty_like(rho_q)
+    for j in range(d.shape[1]):
+        out[..., j, :] = np.interp(rho_q[..., j, :], r, d[:, j], left=0.0, right=0.0)
+    return out
+
+
+def hertz_compliance_per_width(pair: GearPair) -> float:
+    """1/k_h per unit width with k_h = pi E' L / 4 (paper Eq. 19, Yang & Lin; E' = E/(1-nu^2) for equal materials)."""
+    return 4.0 / (math.pi * ehl_modulus(pair.driver.material, pair.driven.material))
+
+
+def tooth_compliance(geom: MeshGeometry, pair: GearPair, s_m: ArrayLike, *, nodes: int = 40,
+                     wear: FlankWear | None = None, z_m: ArrayLike | None = None) -> ToothCompliance:
+    """Per-width compliances of the pair at LOA positions ``s_m`` (Eq. 19-25).
+
+    With ``wear``, ``s_m`` has shape (n_s, n_z) matching the face positions ``z_m`` (n_z,): each
+    column is one slice with its own worn profile.
+    """
+    s = np.asarray(s_m, dtype=float)
+    if np.any(s < geom.path_start_m - 1e-9) or np.any(s > geom.path_end_m + 1e-9):
+        raise SpecError("s_m", (float(s.min()), float(s.max())), "contact positions must lie on the feasible path of contact")
+    rho = geom.radii_of_curvature(s)
+    parts = []
+    for m in (0, 1):
+        if wear is None:
+            parts.append(member_compliance(geom, pair, m, rho[m], nodes=nodes))
+        else:
+            if z_m is None or s.ndim != 2:
+                raise SpecError("z_m", z_m, "give the slice positions and s of shape (n_s, n_z) with wear")
+            cols = wear.column(m, z_m)  # (profile nodes, n_z)
+            rho_nodes = geom.radii_of_curvature(wear.profile_s_m)[m]
+            parts.append(member_compliance(geom, pair, m, rho[m], nodes=nodes, wear_depth_m=cols, wear_rho_m=rho_nodes))
+    bending, shear, axial, fillet = (np.stack([parts[0][i], parts[1][i]]) for i in range(4))
+    return ToothCompliance(s, np.full(s.shape, hertz_compliance_per_width(pair)), bending, shear, axial, fillet)
+
+
+@dataclass(frozen=True, slots=True)
+class MeshStiffness:
+    """Mesh stiffness over one mesh period, along the **transverse line of action** (N/m).
+
+    ``total_n_per_m``: tangent stiffness under the transmitted load, the sum over slices in contact
+    (a worn gap larger than the approach takes a slice out); for healthy flanks it equals
+    ``geometric_n_per_m``, the sum over every slice on the path (thickness effect only, the
+    paper's coupling). ``static_te_m``: loaded static transmission error (approach) along the
+    transverse LOA. ``single_pair_*``: one tooth pair over its whole engagement, phase in mesh
+    periods from its first contact. ``slice_*`` arrays (phase, contacts) are the layout the
+    dynamic model needs: per-slice stiffness (N/m) and worn gap (m, transverse LOA).
+    ``compliance_mean`` gives each component's mean per-width compliance over the path (m^2/N).
+    ``direction`` says which direction the stiffness acts in; k_n = k_m / cos^2(beta_b).
+    """
+
+    mesh_phase: NDArray[np.float64]
+    total_n_per_m: NDArray[np.float64]
+    geometric_n_per_m: NDArray[np.float64]
+    static_te_m: NDArray[np.float64]
+    single_pair_phase: NDArray[np.float64]
+    single_pair_n_per_m: NDArray[np.float64]
+    slice_stiffness_n_per_m: NDArray[np.float64]
+    slice_gap_m: NDArray[np.float64]
+    slice_position_m: NDArray[np.float64]
+    compliance_mean: dict[str, float]
+    transmitted_force_n: float
+    base_helix_angle_rad: float
+    direction: str = "transverse line of action"
+
+    @property
+    def mean_n_per_m(self) -> float:
+        return float(self.total_n_per_m.mean())
+
+    @property
+    def max_n_per_m(self) -> float:
+        return float(self.total_n_per_m.max())
+
+    @property
+    def min_n_per_m(self) -> float:
+        return float(self.total_n_per_m.min())
+
+    @property
+    def peak_to_peak_ratio(self) -> float:
+        """(max - min) / mean, a fraction."""
+        return (self.max_n_per_m - self.min_n_per_m) / self.mean_n_per_m
+
+    @property
+    def normal_n_per_m(self) -> NDArray[np.float64]:
+        """Stiffness along the normal of the plane of action, k_n = k_m / cos^2(beta_b) (reference 4.5, 5.2)."""
+        return self.total_n_per_m / math.cos(self.base_helix_angle_rad) ** 2
+
+    def harmonics(self, orders: int = 4) -> NDArray[np.float64]:
+        """Amplitudes of mesh orders 1..``orders`` of ``total_n_per_m`` (N/m)."""
+        spec = np.fft.rfft(self.total_n_per_m) / self.total_n_per_m.size
+        return 2 * np.abs(spec[1:orders + 1])
+
+
+def _stiffness_table(geom: MeshGeometry, pair: GearPair, settings: StiffnessSettings,
+                     wear: FlankWear | None, z: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """k'(s) (N/m^2) tabulated on the path: (table,) healthy, or (table, slices) with wear."""
+    s_tab = np.linspace(geom.path_start_m, geom.path_end_m, settings.table_points)
+    if wear is None:
+        return s_tab, tooth_compliance(geom, pair, s_tab, nodes=settings.quadrature_nodes).stiffness_per_width
+    # the compliance integrals run per wear-grid column; slices interpolate between columns
+    zc = np.unique(np.clip(wear.width_z_m, 0.0, geom.face_width_m))
+    grid = np.broadcast_to(s_tab[:, None], (s_tab.size, zc.size))
+    k_cols = tooth_compliance(geom, pair, grid, nodes=settings.quadrature_nodes, wear=wear, z_m=zc).stiffness_per_width
+    if zc.size == 1:
+        return s_tab, np.repeat(k_cols, z.size, axis=1)
+    idx = np.clip(np.searchsorted(zc, z) - 1, 0, zc.size - 2)
+    w = np.clip((z - zc[idx]) / (zc[idx + 1] - zc[idx]), 0.0, 1.0)
+    return s_tab, k_cols[:, idx] * (1 - w) + k_cols[:, idx + 1] * w
+
+
+def _lookup(s_tab: NDArray[np.float64], table: NDArray[np.float64], pos: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Interpolate the table at positions ``pos`` (..., slices); column-wise where the table is 2-D."""
+    ds = s_tab[1] - s_tab[0]
+    q = np.clip((pos - s_tab[0]) / ds, 0.0, s_tab.size - 1.0)
+    i0 = np.minimum(q.astype(np.intp), s_tab.size - 2)
+    f = q - i0
+    if table.ndim == 1:
+        return table[i0] * (1 - f) + table[i0 + 1] * f
+    col = np.broadcast_to(np.arange(table.shape[1]), pos.shape)
+    return table[i0, col] * (1 - f) + table[i0 + 1, col] * f
+
+
+def mesh_stiffness(
+    geom: MeshGeometry,
+    pair: GearPair,
+    op: OperatingPoint,
+    settings: StiffnessSettings | None = None,
+    *,
+    wear: FlankWear | None = None,
+) -> MeshStiffness:
+    """TVMS of the helical pair, healthy or worn (paper Eq. 24-26, Fig. 12a; physics-reference 4.4-4.7).
+
+    ``op`` supplies the transmitted load for load sharing and the static transmission error.
+    """
+    settings = settings or StiffnessSettings()
+    if wear is not None and wear.max_depth_m == 0.0:
+        wear = None  # zero wear is the healthy flank, by the same arithmetic
+    n_s, n_t = settings.slices, settings.points_per_mesh
+    b = geom.face_width_m
+    dz = b / n_s
+    z = (np.arange(n_s) + 0.5) * dz
+    tb = math.tan(geom.base_helix_angle_rad)
+    pbt = geom.base_pitch_transverse_m
+    s_tab, k_tab = _stiffness_table(geom, pair, settings, wear, z)
+    start, end = geom.path_start_m, geom.path_end_m
+    tol = 1e-12 * geom.path_length_m
+
+    def slice_layout(s0: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        pos = s0[..., None] - z * tb
+        on = (pos >= start - tol) & (pos <= end + tol)
+        k = np.where(on, _lookup(s_tab, k_tab, np.clip(pos, start, end)) * dz, 0.0)
+        return pos, k
+
+    phase = np.arange(n_t) / n_t
+    n_pairs = math.ceil((geom.path_length_m + b * tb) / pbt) + 1
+    s0 = start + (phase[:, None] + np.arange(n_pairs)) * pbt  # (phase, pair): pair j entered j periods ago
+    pos, k = slice_layout(s0)  # (phase, pair, slice)
+    pos = pos.reshape(n_t, -1)
+    k = k.reshape(n_t, -1)
+    cos_bb = math.cos(geom.base_helix_angle_rad)
+    if wear is None:
+        gap = np.zeros_like(k)
+    else:
+        gap = np.zeros_like(k)
+        on = k > 0
+        for m in (0, 1):
+            cols = wear.column(m, z)  # (profile nodes, slices)
+            zi = np.broadcast_to(np.tile(np.arange(n_s), n_pairs), pos.shape)
+            gap += _interp_profile(wear.profile_s_m, cols, np.clip(pos, start, end), zi)
+        gap = np.where(on, gap / cos_bb, 0.0)
+    _, force_bt, _ = transmitted_forces(geom, op)
+    geometric = k.sum(axis=1)
+    if force_bt > 0:
+        delta = solve_approach(k, gap, force_bt)
+        total = np.where(delta[:, None] > gap, k, 0.0).sum(axis=1)
+    else:
+        delta = np.zeros(n_t)
+        total = np.where(gap <= 0, k, 0.0).sum(axis=1)
+    n_eng = math.ceil(geom.total_contact_ratio)
+    sp_phase = np.arange(n_eng * n_t) / n_t
+    _, k_single = slice_layout(start + sp_phase * pbt)
+    comp = tooth_compliance(geom, pair, np.linspace(start, end, 201), nodes=settings.quadrature_nodes)
+    means = {
+        "hertz": float(comp.hertz.mean()),
+        **{f"{name}_{who}": float(getattr(comp, name)[i].mean())
+           for name in ("bending", "shear", "axial", "fillet") for i, who in enumerate(("driver", "driven"))},
+    }
+    return MeshStiffness(phase, total, geometric, delta, sp_phase, k_single.sum(axis=-1), k, gap, pos, means,
+                         force_bt, geom.base_helix_angle_rad)
+
+
+def _interp_profile(s_nodes: NDArray[np.float64], cols: NDArray[np.float64], pos: NDArray[np.float64],
+                    col_index: NDArray[np.intp]) -> NDArray[np.float64]:
+    """Depth at LOA positions ``pos`` in the given columns of ``cols`` (profile nodes, columns)."""
+    q = np.interp(pos, s_nodes, np.arange(s_nodes.size, dtype=float))
+    i0 = np.minimum(q.astype(np.intp), s_nodes.size - 2)
+    f = q - i0
+    inside = (pos >= s_nodes[0]) & (pos <= s_nodes[-1])
+    return np.where(inside, cols[i0, col_index] * (1 - f) + cols[i0 + 1, col_index] * f, 0.0)
+
+
+def equivalent_mass(inertia_driver: float, inertia_driven: float, rb_driver: float, rb_driven: float) -> float:
+    """m_e = I1 I2 / (I1 rb2^2 + I2 rb1^2), kg (physics-reference 4.8)."""
+    return inertia_driver * inertia_driven / (inertia_driver * rb_driven**2 + inertia_driven * rb_driver**2)
+
+
+def mesh_damping(stiffness_n_per_m: ArrayLike, equivalent_mass_kg: float,
+                 damping_ratio: float = DEFAULT_DAMPING_RATIO) -> NDArray[np.float64]:
+    """c_m(t) = 2 xi sqrt(k_m(t) m_e), N s/m (paper Eq. 27 in its standard form; reference 4.8)."""
+    if not 0 <= damping_ratio < 1:
+        raise SpecError("damping_ratio", damping_ratio, "must be in [0, 1)")
+    return 2 * damping_ratio * np.sqrt(np.asarray(stiffness_n_per_m, dtype=float) * equivalent_mass_kg)
+
+
+@dataclass(frozen=True, slots=True)
+class GearBody:
+    """Mass (kg) and polar moment of inertia (kg m^2) of a gear body: a disk of the reference radius
+    and the face width with the bore removed (physics-reference 5.5)."""
+
+    mass_kg: float
+    inertia_kg_m2: float
+
+
+def gear_body(geom: MeshGeometry, pair: GearPair, member: int) -> GearBody:
+    gear = pair.member("driver" if member == 0 else "driven")
+    r_out = geom.reference_radius_m[member]
+    r_in = bore_radius(gear, geom.root_radius_m[member])
+    rho = gear.material.density_kg_m3
+    mass = rho * math.pi * geom.face_width_m * (r_out**2 - r_in**2)
+    return GearBody(mass, 0.5 * mass * (r_out**2 + r_in**2))
