@@ -11,13 +11,11 @@ per contact position; the ratio says how much the vectorised Gauss-Legendre tabu
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
-from scipy import integrate
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
@@ -30,6 +28,7 @@ from twin.stiffness import (  # noqa: E402
     StiffnessSettings,
     half_tooth_angle_base,
     involute_compliance,
+    involute_compliance_quad,
     mesh_stiffness,
     upper_section_angle,
 )
@@ -37,18 +36,6 @@ from twin.wear import simulate_wear  # noqa: E402
 
 BUDGET_S = 2.0
 HOURS = [144, 288, 432, 576, 720]
-
-
-def quad_member(a1: float, a2: float, a_up: float, e: float, nu: float) -> tuple[float, float, float]:
-    h = lambda a: math.sin(a) + (a2 - a) * math.cos(a)  # noqa: E731
-    opts = dict(epsabs=0, epsrel=1e-12, limit=200)
-    return (
-        integrate.quad(lambda a: 3 * (1 + math.cos(a1) * ((a2 - a) * math.sin(a) - math.cos(a))) ** 2
-                       * (a2 - a) * math.cos(a) / (2 * e * h(a) ** 3), -a1, a_up, **opts)[0],
-        integrate.quad(lambda a: 1.2 * (1 + nu) * (a2 - a) * math.cos(a) * math.cos(a1) ** 2 / (e * h(a)),
-                       -a1, a_up, **opts)[0],
-        integrate.quad(lambda a: (a2 - a) * math.cos(a) * math.sin(a1) ** 2 / (2 * e * h(a)), -a1, a_up, **opts)[0],
-    )
 
 
 def main() -> None:
@@ -83,7 +70,7 @@ def main() -> None:
         rho = s if member == 0 else geom.line_of_action_m - s
         a1 = rho / rb - a2
         t0 = time.perf_counter()
-        ref = np.array([quad_member(x, a2, a_up, e, nu) for x in a1]).T
+        ref = np.array([involute_compliance_quad(x, a2, a_up, e, nu) for x in a1]).T
         t_quad += time.perf_counter() - t0
         ours = np.array(involute_compliance(a1, a2, a_up, rb, e, nu, nodes=settings.quadrature_nodes))
         # per-position cost at the size the model uses: the whole stiffness table at once

@@ -6,13 +6,14 @@ and errors go to stderr or the terminal. Every user error exits with code 2 and 
 
 from __future__ import annotations
 
+import contextlib
 import enum
 import functools
 import json
 import math
 import os
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
 
@@ -110,6 +111,15 @@ def _parse_hours(text: str) -> list[float]:
     return hours
 
 
+@contextlib.contextmanager
+def _progress(label: str) -> Iterator[Callable[[float], None]]:
+    """A progress bar on stderr (only on a terminal); yields the callback taking the fraction done."""
+    with Progress(TextColumn(label), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
+                  console=err, transient=True, disable=not err.is_terminal) as bar:
+        task = bar.add_task(label, total=1.0)
+        yield lambda fraction: bar.update(task, completed=fraction)
+
+
 def _warn(ctx: TwinContext) -> None:
     for w in ctx.geometry.warnings:
         err.print(f"warning: {w}", markup=False, highlight=False)
@@ -191,11 +201,9 @@ def twin_wear(preset: PresetOpt = None, gear_file: GearFileOpt = None, stage: St
     """Mixed-EHL Archard wear of both flanks over operating hours."""
     ctx = _context(preset, gear_file, stage, convention, speed_rpm, torque_nm)
     settings = WearSettings(profile_cells=profile_cells, width_cells=width_cells, asperity_variant=asperity_variant.value)
-    with Progress(TextColumn("wear"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
-                  console=err, transient=True, disable=not err.is_terminal) as bar:
-        task = bar.add_task("wear", total=1.0)
+    with _progress("wear") as report:
         result = simulate_wear(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, _parse_hours(hours), settings,
-                               progress=lambda f: bar.update(task, completed=f))
+                               progress=report)
     payload = wear_payload(ctx, result)
     if as_json:
         _emit_json(payload)
@@ -217,11 +225,8 @@ def twin_stiffness(preset: PresetOpt = None, gear_file: GearFileOpt = None, stag
     """Time-varying mesh stiffness (potential energy method) of healthy and worn flanks."""
     ctx = _context(preset, gear_file, stage, convention, speed_rpm, torque_nm)
     settings = StiffnessSettings(slices=slices, points_per_mesh=points_per_mesh)
-    with Progress(TextColumn("wear"), BarColumn(), TextColumn("{task.percentage:>3.0f}%"), TimeElapsedColumn(),
-                  console=err, transient=True, disable=not err.is_terminal) as bar:
-        task = bar.add_task("wear", total=1.0)
-        states = stiffness_states(ctx, _parse_hours(hours), settings,
-                                  progress=lambda f: bar.update(task, completed=f))
+    with _progress("wear") as report:
+        states = stiffness_states(ctx, _parse_hours(hours), settings, progress=report)
     payload = stiffness_payload(ctx, states, damping_ratio)
     if as_json:
         _emit_json(payload)

@@ -242,6 +242,24 @@ def involute_compliance(
     return bending, shear, axial
 
 
+def involute_compliance_quad(load_angle: float, a2: float, a_up: float, e_mod: float, nu: float,
+                             epsrel: float = 1e-12) -> tuple[float, float, float]:
+    """The same three integrals as :func:`involute_compliance`, written out separately and integrated
+    adaptively with ``scipy.integrate.quad``: the oracle the quadrature is checked against."""
+    from scipy import integrate
+
+    a1 = float(load_angle)
+    h = lambda a: math.sin(a) + (a2 - a) * math.cos(a)  # noqa: E731
+    opts = dict(epsabs=0.0, epsrel=epsrel, limit=200)
+    bending = integrate.quad(lambda a: 3 * (1 + math.cos(a1) * ((a2 - a) * math.sin(a) - math.cos(a))) ** 2
+                             * (a2 - a) * math.cos(a) / (2 * e_mod * h(a) ** 3), -a1, a_up, **opts)[0]
+    shear = integrate.quad(lambda a: 1.2 * (1 + nu) * (a2 - a) * math.cos(a) * math.cos(a1) ** 2 / (e_mod * h(a)),
+                           -a1, a_up, **opts)[0]
+    axial = integrate.quad(lambda a: (a2 - a) * math.cos(a) * math.sin(a1) ** 2 / (2 * e_mod * h(a)),
+                           -a1, a_up, **opts)[0]
+    return bending, shear, axial
+
+
 def upper_section_angle(rb: float, rf: float, a2: float) -> float:
     """alpha_up: the integral runs to the base circle (alpha_2) where the root lies below it, else to
     the root circle, alpha_2 - sqrt((r_f/r_b)^2 - 1) (physics-reference 4.2)."""

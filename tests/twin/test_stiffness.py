@@ -24,6 +24,7 @@ from twin.stiffness import (
     gear_body,
     half_tooth_angle_base,
     involute_compliance,
+    involute_compliance_quad,
     mesh_damping,
     mesh_stiffness,
     tooth_compliance,
@@ -113,18 +114,6 @@ def test_convergence_of_the_mean() -> None:
         assert mesh_stiffness(geom, pair, op, fine).mean_n_per_m == pytest.approx(base, rel=5e-3)
 
 
-def quad_compliance(a1: float, a2: float, a_up: float, e: float, nu: float) -> tuple[float, float, float]:
-    """The integrands of physics-reference 4.2, written out again and integrated adaptively."""
-    h = lambda a: math.sin(a) + (a2 - a) * math.cos(a)  # noqa: E731
-    opts = dict(epsabs=0, epsrel=1e-12, limit=200)
-    bend = integrate.quad(lambda a: 3 * (1 + math.cos(a1) * ((a2 - a) * math.sin(a) - math.cos(a))) ** 2
-                          * (a2 - a) * math.cos(a) / (2 * e * h(a) ** 3), -a1, a_up, **opts)[0]
-    shear = integrate.quad(lambda a: 1.2 * (1 + nu) * (a2 - a) * math.cos(a) * math.cos(a1) ** 2 / (e * h(a)),
-                           -a1, a_up, **opts)[0]
-    axial = integrate.quad(lambda a: (a2 - a) * math.cos(a) * math.sin(a1) ** 2 / (2 * e * h(a)), -a1, a_up, **opts)[0]
-    return bend, shear, axial
-
-
 def test_quadrature_against_scipy_quad() -> None:
     """Gauss-Legendre compliance integrals of both members match scipy.integrate.quad within 1e-6."""
     pair, geom, _, _ = case("paper-gb2-stage1")
@@ -138,7 +127,7 @@ def test_quadrature_against_scipy_quad() -> None:
         rho = rho if member == 0 else geom.line_of_action_m - rho
         a1 = rho / rb - a2
         ours = np.array(involute_compliance(a1, a2, a_up, rb, e, nu))
-        ref = np.array([quad_compliance(x, a2, a_up, e, nu) for x in a1]).T
+        ref = np.array([involute_compliance_quad(x, a2, a_up, e, nu) for x in a1]).T
         assert np.max(np.abs(ours / ref - 1)) < 1e-6
 
 
