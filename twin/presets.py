@@ -16,6 +16,8 @@ Assumed values (not in the paper), each inside a published range:
 * Bore of the 59-tooth wheel 35 mm (r_int = 17.5 mm, physics-reference 4.3); the other gears take
   the default r_int = r_f / 2 (the 13-tooth pinion is cut on its shaft). The mean mesh stiffness of
   stage 1 moves between 4.7e8 and 5.4e8 N/m over plausible bores (physics-reference 4.3).
+* The 13-tooth pinion is cut on a 25 x 200 mm shaft that the dynamic model lumps with it
+  (m = 0.93 kg, I = 7.4e-5 kg m^2 with the body; physics-reference 5.5); other gears: body only.
 * Centre distance 74 mm for every pair (Table 2). With the ``iso`` convention the 13-tooth pinion
   takes x = +0.30 (undercut-free), the wheel the rest of the shift sum.
 """
@@ -45,8 +47,15 @@ _NOTES = (
 WHEEL_59_BORE_RADIUS_M = 17.5e-3
 
 
+PINION_13_SHAFT_M = (25e-3, 200e-3)  # diameter, length (physics-reference 5.5, assumed)
+
+
 def _gear(z: int) -> Gear:
-    return Gear(z, bore_radius_m=WHEEL_59_BORE_RADIUS_M if z == 59 else None)
+    if z == 59:
+        return Gear(z, bore_radius_m=WHEEL_59_BORE_RADIUS_M)
+    if z == 13:
+        return Gear(z, shaft_diameter_m=PINION_13_SHAFT_M[0], shaft_length_m=PINION_13_SHAFT_M[1])
+    return Gear(z)
 
 
 def _pair(z1: int, z2: int, module_mm: float, helix_deg: float, width_mm: float, name: str) -> GearPair:

@@ -68,14 +68,24 @@ class Gear:
     radius of the gear body: it sets the fillet-foundation stiffness (h_f = r_f / r_int, Sainsot
     et al. 2004) and the body's mass and inertia. ``None`` means r_int = r_f / 2 (h_f = 2, a gear
     cut on its shaft or a solid body; inside the fit's validity range 1.4..7).
+    ``shaft_diameter_m``/``shaft_length_m``: a solid shaft lumped with the gear in the dynamic model
+    (mass and inertia the bearings carry); ``None``: the gear body alone.
     """
 
     teeth: int
     profile_shift: float | None = None
     bore_radius_m: float | None = None
     material: Material = field(default_factory=Material)
+    shaft_diameter_m: float | None = None
+    shaft_length_m: float | None = None
 
     def __post_init__(self) -> None:
+        if (self.shaft_diameter_m is None) != (self.shaft_length_m is None):
+            raise SpecError("shaft_diameter_m/shaft_length_m", (self.shaft_diameter_m, self.shaft_length_m),
+                            "give both or neither")
+        if self.shaft_diameter_m is not None:
+            _positive("shaft_diameter_m", self.shaft_diameter_m, 5.0)
+            _positive("shaft_length_m", self.shaft_length_m, 50.0)
         if isinstance(self.teeth, bool) or not isinstance(self.teeth, int) or not 5 <= self.teeth <= 2000:
             raise SpecError("teeth", self.teeth, "must be an integer in [5, 2000]")
         if self.profile_shift is not None and not (
@@ -309,7 +319,7 @@ def _material(data: Mapping[str, Any], where: str) -> Material:
 
 
 def _gear(data: Mapping[str, Any], where: str) -> Gear:
-    _take(data, where, {"teeth", "profile_shift", "bore_radius_mm", "material"})
+    _take(data, where, {"teeth", "profile_shift", "bore_radius_mm", "material", "shaft_diameter_mm", "shaft_length_mm"})
     if "teeth" not in data:
         raise SpecError(f"{where}.teeth", None, "is required")
     teeth = data["teeth"]
@@ -322,6 +332,8 @@ def _gear(data: Mapping[str, Any], where: str) -> Gear:
         profile_shift=None if shift is None else _number(data, "profile_shift", where),
         bore_radius_m=None if bore is None else _number(data, "bore_radius_mm", where) * 1e-3,
         material=_material(data.get("material", {}), f"{where}.material"),
+        shaft_diameter_m=(_number(data, "shaft_diameter_mm", where) * 1e-3 if "shaft_diameter_mm" in data else None),
+        shaft_length_m=(_number(data, "shaft_length_mm", where) * 1e-3 if "shaft_length_mm" in data else None),
     )
 
 

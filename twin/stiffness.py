@@ -501,10 +501,18 @@ class GearBody:
     inertia_kg_m2: float
 
 
-def gear_body(geom: MeshGeometry, pair: GearPair, member: int) -> GearBody:
+def gear_body(geom: MeshGeometry, pair: GearPair, member: int, *, with_shaft: bool = False) -> GearBody:
+    """The gear body (a disk of the reference radius, bore removed); with ``with_shaft``, plus the
+    solid shaft the gear spec lumps with it (the 13-tooth pinion cut on its shaft)."""
     gear = pair.member("driver" if member == 0 else "driven")
     r_out = geom.reference_radius_m[member]
-    r_in = bore_radius(gear, geom.root_radius_m[member])
     rho = gear.material.density_kg_m3
+    if with_shaft and gear.shaft_diameter_m is not None:
+        # a pinion cut on its shaft: a solid body plus the whole shaft, as physics-reference 5.5 lumps it
+        r_s = gear.shaft_diameter_m / 2
+        body = rho * math.pi * geom.face_width_m * r_out**2
+        shaft = rho * math.pi * gear.shaft_length_m * r_s**2
+        return GearBody(body + shaft, 0.5 * body * r_out**2 + 0.5 * shaft * r_s**2)
+    r_in = bore_radius(gear, geom.root_radius_m[member])
     mass = rho * math.pi * geom.face_width_m * (r_out**2 - r_in**2)
     return GearBody(mass, 0.5 * mass * (r_out**2 + r_in**2))
