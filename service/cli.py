@@ -25,16 +25,25 @@ from rich.table import Table
 from twin.errors import TwinError
 from twin.lubrication import lubrication_along_path
 from twin.presets import PRESET_NAMES
+from twin.curves import CurveSettings
 from twin.stiffness import DEFAULT_DAMPING_RATIO, StiffnessSettings
+from twin.synthesis import SynthesisSpec
 from twin.wear import WearSettings, simulate_wear
 
 from service.errors import ServiceError
+from service.records import write_record
 from service.twin_views import (
     DEFAULT_PRESET,
     TwinContext,
     geometry_payload,
+    PAPER_FIG14,
+    build_curve,
+    curve_states,
+    curves_payload,
     lubrication_payload,
+    params_payload,
     resolve,
+    simulate_record,
     stiffness_payload,
     stiffness_states,
     wear_payload,
@@ -242,6 +251,154 @@ def twin_stiffness(preset: PresetOpt = None, gear_file: GearFileOpt = None, stag
     table.caption = (f"normal of the plane of action: x {payload['normal_to_transverse_factor']:.4f}; "
                      f"mesh damping (xi {damping_ratio:g}) {payload['mesh_damping']['mean_n_s_per_m']:.0f} N s/m")
     out.print(table)
+
+
+class CouplingChoice(str, enum.Enum):
+    full = "full"
+    paper = "paper"
+
+
+def _parse_numbers(option: str, text: str) -> list[float]:
+    try:
+        values = [float(h) for h in text.split(",") if h.strip()]
+    except ValueError:
+        raise ServiceError(f"{option}={text!r}: give comma-separated numbers") from None
+    if not values or any(not math.isfinite(v) or v < 0 for v in values):
+        raise ServiceError(f"{option}={text!r}: give one or more finite numbers >= 0")
+    if any(b <= a for a, b in zip(values, values[1:])):
+        raise ServiceError(f"{option}={text!r}: give the values in increasing order")
+    return values
+
+
+def _parse_sets(items: list[str]) -> dict[str, float]:
+    changes: dict[str, float] = {}
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep or not name.strip():
+            raise ServiceError(f"--set {item!r}: write NAME=VALUE (names as `gearwatch twin params` lists them)")
+        try:
+            changes[name.strip()] = float(value)
+        except ValueError:
+            raise ServiceError(f"--set {item!r}: VALUE must be a number") from None
+    return changes
+
+
+@twin_app.command("params")
+@_cli_errors
+def twin_params(preset: PresetOpt = None, gear_file: GearFileOpt = None, stage: StageOpt = None,
+                convention: ConventionOpt = ConventionChoice.iso, as_json: JsonOpt = False) -> None:
+    """Every parameter of the dynamic model with its value and unit (names for `simulate --set`)."""
+    ctx = _context(preset, gear_file, stage, convention, None, None)
+    payload = params_payload(ctx)
+    if as_json:
+        _emit_json(payload)
+        return
+    table = Table(title=f"{ctx.label}: dynamic model parameters")
+    for col in ("name", "value", "unit"):
+        table.add_column(col)
+    for name, item in payload.items():
+        table.add_row(name, f"{item['value']:.6g}", str(item["unit"]))
+    out.print(table)
+
+
+@twin_app.command("curves")
+@_cli_errors
+def twin_curves(preset: PresetOpt = None, gear_file: GearFileOpt = None, stage: StageOpt = None,
+                convention: ConventionOpt = ConventionChoice.iso, speed_rpm: SpeedOpt = None,
+                torque_nm: TorqueOpt = None,
+                hours: Annotated[str | None, typer.Option("--hours", help="Wear states in operating hours at the reference condition.")] = None,
+                depths_um: Annotated[str | None, typer.Option("--depths-um", help="Wear states as maximum depths, um (instead of --hours).")] = None,
+                harmonics: Annotated[int, typer.Option("--harmonics", help="Mesh harmonics to report.")] = 4,
+                wear_coupling: Annotated[CouplingChoice, typer.Option("--wear-coupling", help="How wear enters the dynamics.")] = CouplingChoice.full,
+                as_json: JsonOpt = False) -> None:
+    """Twin curves: expected sensor amplitudes of mesh harmonics 1..N versus wear depth."""
+    if hours is not None and depths_um is not None:
+        raise ServiceError("--hours and --depths-um: give one of them, not both")
+    ctx = _context(preset, gear_file, stage, convention, speed_rpm, torque_nm)
+    settings = CurveSettings(harmonics=harmonics, wear_coupling=wear_coupling.value)
+    with _progress("wear") as report:
+        states = curve_states(ctx, None if depths_um is not None else _parse_numbers("--hours", hours or "0,180,360,540,720"),
+                              None if depths_um is None else _parse_numbers("--depths-um", depths_um), progress=report)
+    curve = build_curve(ctx, states, settings)
+    payload = curves_payload(ctx, curve)
+    if as_json:
+        _emit_json(payload)
+        return
+    _warn(ctx)
+    table = Table(title=f"{ctx.label}: twin curve at {curve.speed_rpm:.2f} rpm, {curve.torque_nm:.1f} N m "
+                        f"({curve.wear_coupling} coupling)")
+    table.add_column("hours", justify="right")
+    table.add_column("wear um", justify="right")
+    for k in range(curve.harmonics):
+        table.add_column(f"h{k + 1} m/s^2", justify="right")
+    for i in range(curve.wear_depth_um.size):
+        table.add_row(f"{curve.hours[i]:.0f}", f"{curve.wear_depth_um[i]:.2f}",
+                      *[f"{curve.amplitudes_m_s2[k, i]:.4f}" for k in range(curve.harmonics)])
+    table.caption = (f"mesh {curve.mesh_frequency_hz:.2f} Hz; sensor {curve.sensor.label}; trends "
+                     f"{', '.join(curve.trends())}; {PAPER_FIG14}")
+    out.print(table)
+
+
+@app.command("simulate")
+@_cli_errors
+def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: .wav, .npz or .csv.")],
+             duration: Annotated[float, typer.Option("--duration", help="Record length, s.")],
+             fs: Annotated[float, typer.Option("--fs", help="Sampling rate, Hz.")],
+             preset: PresetOpt = None, gear_file: GearFileOpt = None, stage: StageOpt = None,
+             convention: ConventionOpt = ConventionChoice.iso, speed_rpm: SpeedOpt = None,
+             torque_nm: TorqueOpt = None,
+             hours: Annotated[float | None, typer.Option("--hours", help="Wear state: operating hours at the reference condition.")] = None,
+             depth_um: Annotated[float | None, typer.Option("--depth-um", help="Wear state: maximum wear depth, um.")] = None,
+             snr_db: Annotated[float, typer.Option("--snr-db", help="Signal-to-noise ratio, dB.")] = 20.0,
+             gain: Annotated[float, typer.Option("--gain", help="Overall gain of the transfer path.")] = 1.0,
+             path_seed: Annotated[int, typer.Option("--path-seed", help="Seed of the transfer path (shared by records of one machine).")] = 0,
+             seed: Annotated[int, typer.Option("--seed", help="Seed of the noise and the speed fluctuation.")] = 0,
+             speed_drift_pct: Annotated[float, typer.Option("--speed-drift-pct", help="Linear speed change over the record, %.")] = 0.0,
+             speed_fluctuation_pct: Annotated[float, typer.Option("--speed-fluctuation-pct", help="RMS of the slow speed wander, %.")] = 0.2,
+             other_mesh_hz: Annotated[list[float] | None, typer.Option("--other-mesh-hz", help="Other meshes in Hz (default: the gearbox's other stages).")] = None,
+             set_: Annotated[list[str] | None, typer.Option("--set", help="NAME=VALUE: change a dynamic parameter for this record only.")] = None,
+             wear_coupling: Annotated[CouplingChoice, typer.Option("--wear-coupling", help="How wear enters the dynamics.")] = CouplingChoice.full,
+             as_json: JsonOpt = False) -> None:
+    """Synthesise a vibration record (vibration + tacho) for a wear state, with its ground truth."""
+    ctx = _context(preset, gear_file, stage, convention, speed_rpm, torque_nm)
+    shaft_hz = ctx.op.speed_rad_s / (2 * math.pi)
+    if other_mesh_hz:
+        if any(not (math.isfinite(f) and f > 0) for f in other_mesh_hz):
+            raise ServiceError(f"--other-mesh-hz {other_mesh_hz}: give frequencies > 0")
+        orders = tuple(f / shaft_hz for f in other_mesh_hz)
+    else:
+        orders = ctx.gearbox.other_mesh_orders(ctx.stage_index)
+    synthesis = SynthesisSpec(duration_s=duration, fs_hz=fs, snr_db=snr_db, gain=gain, path_seed=path_seed, seed=seed,
+                              speed_fluctuation_pct=speed_fluctuation_pct, speed_drift_pct=speed_drift_pct,
+                              other_mesh_orders=orders)
+    sim = simulate_record(ctx, hours=hours, depth_um=depth_um, synthesis=synthesis, changes=_parse_sets(set_ or []),
+                          settings=CurveSettings(harmonics=1, wear_coupling=wear_coupling.value))
+    written = write_record(sim.record, out_path)
+    rec = sim.record
+    truth = {
+        "wear_depth_um": rec.wear_depth_um,
+        "hours": rec.hours,
+        "mesh_frequency_hz": rec.mesh_frequency_hz,
+        "shaft_hz": rec.shaft_hz,
+        "mesh_order": rec.mesh_order,
+        "fs": rec.fs_hz,
+        "seed": rec.seed,
+        "path_seed": rec.path_seed,
+        "gain": gain,
+        "snr_db": snr_db,
+        "duration_s": rec.duration_s,
+        "samples": int(rec.vibration.size),
+        "out": str(written),
+        "other_mesh_orders": list(orders),
+        "solver": sim.solver,
+        "wear_coupling": wear_coupling.value,
+        "parameters": {k: v["value"] for k, v in sim.spec.parameters().items()},
+    }
+    if as_json:
+        _emit_json(truth)
+        return
+    out.print(f"wrote {written}: {rec.duration_s:g} s at {rec.fs_hz:g} Hz, wear {rec.wear_depth_um:.2f} um "
+              f"({rec.hours:.0f} h), mesh {rec.mesh_frequency_hz:.2f} Hz = order {rec.mesh_order} of {rec.shaft_hz:.4f} Hz")
 
 
 def wear_table(ctx: TwinContext, payload: dict[str, Any]) -> Table:

@@ -17,6 +17,9 @@ from twin.geometry import MeshGeometry, mesh_geometry, total_contact_line_length
 from twin.lubrication import PAPER_LAMBDA, LubricationResult
 from twin.presets import preset
 from twin.spec import Convention, Gearbox, GearPair, OperatingPoint
+from twin.synthesis import SynthesisSpec, SyntheticRecord, synthesize
+from twin.curves import CurveSettings, TwinCurve, WearState, twin_curve, wear_states
+from twin.dynamics import DynamicsSpec, MeshExcitation, Sensor, default_dynamics_spec, steady_response
 from twin.stiffness import FlankWear, MeshStiffness, StiffnessSettings, equivalent_mass, gear_body, mesh_damping, mesh_stiffness
 from twin.wear import WearResult, WearSettings, simulate_wear
 
@@ -36,6 +39,7 @@ class TwinContext:
     pair: GearPair
     op: OperatingPoint
     geometry: MeshGeometry
+    reference_op: OperatingPoint
 
     @property
     def label(self) -> str:
@@ -61,7 +65,7 @@ def resolve(
     pair = box.stage(index)
     if convention is not None:
         pair = pair.with_convention(convention)
-    op = box.stage_operating_point(index)
+    op = reference = box.stage_operating_point(index)
     if speed_rpm is not None:
         if not (math.isfinite(speed_rpm) and speed_rpm > 0):
             raise SpecError("--speed-rpm", speed_rpm, "must be a number > 0")
@@ -70,7 +74,7 @@ def resolve(
         if not (math.isfinite(torque_nm) and torque_nm >= 0):
             raise SpecError("--torque-nm", torque_nm, "must be a number >= 0")
         op = replace(op, torque_nm=torque_nm)
-    return TwinContext(source, box, index, pair, op, mesh_geometry(pair))
+    return TwinContext(source, box, index, pair, op, mesh_geometry(pair), reference)
 
 
 def _mm(x: float) -> float:
@@ -262,3 +266,81 @@ def stiffness_payload(ctx: TwinContext, states: StiffnessStates, damping_ratio: 
         "gear_bodies": {name: {"mass_kg": b.mass_kg, "inertia_kg_m2": b.inertia_kg_m2}
                         for name, b in zip(("driver", "driven"), bodies)},
     }
+
+
+def dynamics_spec(ctx: TwinContext, changes: dict[str, float] | None = None) -> DynamicsSpec:
+    spec = default_dynamics_spec(ctx.geometry, ctx.pair)
+    return spec.with_values(changes) if changes else spec
+
+
+def params_payload(ctx: TwinContext) -> dict[str, Any]:
+    return dynamics_spec(ctx).parameters()
+
+
+def curve_states(ctx: TwinContext, hours: list[float] | None, depths_um: list[float] | None,
+                 progress=None) -> list[WearState]:
+    """Wear states at the reference operating point of the stage (the preset's or the file's)."""
+    return wear_states(ctx.geometry, ctx.pair, ctx.reference_op, ctx.gearbox.lubricant, hours=hours,
+                       depths_m=None if depths_um is None else [d * 1e-6 for d in depths_um], progress=progress)
+
+
+def build_curve(ctx: TwinContext, states: list[WearState], settings: CurveSettings,
+                spec: DynamicsSpec | None = None, sensor: Sensor | None = None) -> TwinCurve:
+    return twin_curve(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, states, spec or dynamics_spec(ctx),
+                      sensor, settings, reference_op=ctx.reference_op)
+
+
+PAPER_FIG14 = "the paper's Fig. 14 (simulated) and Fig. 18 (measured) show all four harmonics rising with wear"
+
+
+def curves_payload(ctx: TwinContext, curve: TwinCurve) -> dict[str, Any]:
+    solvers = sorted(set(curve.solvers))
+    return {
+        "source": ctx.source,
+        "stage": ctx.stage_index + 1,
+        "convention": ctx.geometry.convention,
+        "hours": curve.hours.tolist(),
+        "wear_depth_um": curve.wear_depth_um.tolist(),
+        "mesh_frequency_hz": curve.mesh_frequency_hz,
+        "amplitudes": curve.amplitudes_m_s2.tolist(),
+        "integral_vibration": curve.integral_vibration_m_s2.tolist(),
+        "units": "m/s^2",
+        "sensor": {"label": curve.sensor.label, "weights": dict(curve.sensor.weights)},
+        "solver": solvers[0] if len(solvers) == 1 else "; ".join(solvers),
+        "solvers": list(curve.solvers),
+        "wear_coupling": curve.wear_coupling,
+        "trends": curve.trends(),
+        "paper": PAPER_FIG14,
+        "speed_rpm": curve.speed_rpm,
+        "torque_nm": curve.torque_nm,
+        "reference_operating_point": {"speed_rpm": ctx.reference_op.speed_rpm, "torque_nm": ctx.reference_op.torque_nm},
+        "input_hash": curve.input_hash,
+    }
+
+
+@dataclass(frozen=True, slots=True)
+class Simulation:
+    record: SyntheticRecord
+    state: WearState
+    solver: str
+    spec: DynamicsSpec
+
+
+def simulate_record(ctx: TwinContext, *, hours: float | None, depth_um: float | None, synthesis: SynthesisSpec,
+                    changes: dict[str, float] | None = None, sensor: Sensor | None = None,
+                    settings: CurveSettings | None = None) -> Simulation:
+    """One synthetic record for a wear state; ``changes`` alter the dynamics for this record only
+    (deliberate model mismatch against the twin)."""
+    settings = settings or CurveSettings(harmonics=1)
+    if (hours is None) == (depth_um is None):
+        raise SpecError("--hours/--depth-um", (hours, depth_um), "give exactly one of them")
+    states = curve_states(ctx, None if hours is None else [hours], None if depth_um is None else [depth_um])
+    state = states[0]
+    spec = dynamics_spec(ctx, changes)
+    stiff = mesh_stiffness(ctx.geometry, ctx.pair, ctx.reference_op, settings.stiffness_settings(), wear=state.wear)
+    exc = MeshExcitation.from_stiffness(stiff, ctx.geometry, settings.wear_coupling)
+    resp = steady_response(exc, spec, ctx.geometry, ctx.pair, ctx.op, sensor)
+    shaft_hz = ctx.op.speed_rad_s / (2 * math.pi)
+    record = synthesize(resp.sensor_m_s2, shaft_hz, ctx.pair.driver.teeth, synthesis,
+                        wear_depth_um=state.max_depth_m * 1e6, hours=state.hours)
+    return Simulation(record, state, resp.solver, spec)

@@ -203,7 +203,10 @@ class MeshExcitation:
         k = k[:, used] / cos_bb**2
         pos = stiffness.slice_position_m[:, used]
         gap = stiffness.slice_gap_m[:, used] * cos_bb if coupling == "full" else np.zeros_like(k)
-        sign = np.sign(pos - geom.pitch_point_m)
+        # a slice's contact line crosses the pitch point over its LOA extent: its friction turns over
+        # gradually (the mean sign over the strip); spur contact lines turn over at once
+        half = stiffness.slice_half_width_m
+        sign = np.clip((pos - geom.pitch_point_m) / half, -1.0, 1.0) if half > 0 else np.sign(pos - geom.pitch_point_m)
         return cls(stiffness.mesh_phase, k, np.where(k > 0, gap, 0.0), np.where(k > 0, sign, 0.0), pos,
                    geom.line_of_action_m - pos, coupling)
 
@@ -458,6 +461,42 @@ def steady_response(
     return replace(march, solver=f"time marching (active set did not settle in {max_active_set_iterations} passes)")
 
 
+def _march(model: _Model, x: NDArray[np.float64]):
+    """Fixed-step RK4, one mesh period per iteration: yields the states at the period's steps."""
+    h, n = model.h, model.steps
+    while True:
+        xs = np.empty((n, 14))
+        for i in range(n):
+            xs[i] = x
+            r = 2 * i
+            k1 = model.rhs(x, r)
+            k2 = model.rhs(x + 0.5 * h * k1, r + 1)
+            k3 = model.rhs(x + 0.5 * h * k2, r + 1)
+            k4 = model.rhs(x + h * k3, r + 2)
+            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        yield xs
+
+
+@dataclass(frozen=True, slots=True)
+class TransientResponse:
+    """States (steps, 14) of a fixed-length RK4 run: positions in :data:`COORDINATES` order, then
+    velocities; ``time_s`` from the start."""
+
+    time_s: NDArray[np.float64]
+    states: NDArray[np.float64]
+
+
+def transient(exc: MeshExcitation, spec: DynamicsSpec, geom: MeshGeometry, pair: GearPair, op: OperatingPoint,
+              *, periods: int, initial: NDArray[np.float64] | None = None) -> TransientResponse:
+    """``periods`` mesh periods of RK4 from ``initial`` (default: rest), e.g. to watch transients die out."""
+    if isinstance(periods, bool) or not isinstance(periods, int) or not 1 <= periods <= 100_000:
+        raise SpecError("periods", periods, "must be an integer in [1, 100000]")
+    model = _Model(spec, geom, pair, op, exc, Sensor())
+    march = _march(model, np.zeros(14) if initial is None else np.asarray(initial, dtype=float).copy())
+    states = np.concatenate([next(march) for _ in range(periods)])
+    return TransientResponse(np.arange(states.shape[0]) * model.h, states)
+
+
 def time_march(
     exc: MeshExcitation,
     spec: DynamicsSpec,
@@ -476,20 +515,10 @@ def time_march(
     until the sensor's harmonic amplitudes 1..``harmonics`` change by less than ``tolerance``
     (relative) from one mesh period to the next; returns the last period."""
     model = _Model(spec, geom, pair, op, exc, sensor or Sensor())
-    x = np.zeros(14) if initial is None else np.asarray(initial, dtype=float).copy()
-    h, n = model.h, model.steps
+    march = _march(model, np.zeros(14) if initial is None else np.asarray(initial, dtype=float).copy())
     previous = None
-    lost = False
     for period in range(1, max_periods + 1):
-        xs = np.empty((n, 14))
-        for i in range(n):
-            xs[i] = x
-            r = 2 * i
-            k1 = model.rhs(x, r)
-            k2 = model.rhs(x + 0.5 * h * k1, r + 1)
-            k3 = model.rhs(x + 0.5 * h * k2, r + 1)
-            k4 = model.rhs(x + h * k3, r + 2)
-            x = x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        xs = next(march)
         delta = np.repeat(xs[:, :7] @ model.sys.g, 2)
         lost = bool(np.any((exc.stiffness_n > 0) & (exc.gap_n >= delta[:, None])))
         resp = model.response(xs, delta, "time marching (RK4)", period, lost)

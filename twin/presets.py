@@ -95,8 +95,9 @@ def _gb2() -> Gearbox:
 
 
 def _single(box: Gearbox, index: int, name: str) -> Gearbox:
+    # the other stage still meshes beside this one: keep it as a companion mesh for synthesis
     return Gearbox(name, (box.stages[index],), box.stage_operating_point(index), box.lubricant, 0,
-                   f"{box.description}; stage {index + 1} alone", box.notes)
+                   f"{box.description}; stage {index + 1} alone", box.notes, box.other_mesh_orders(index))
 
 
 def _build() -> dict[str, Gearbox]:

@@ -246,6 +246,8 @@ class Gearbox:
     ``operating_point`` is that of the first stage's driver; the stages' own operating points follow
     from the tooth ratios without losses (:meth:`stage_operating_point`). ``monitored_stage`` is the
     0-based index of the stage that wears (the CLI's ``--stage`` is 1-based).
+    ``companion_mesh_orders``: meshes of stages outside this specification that a sensor on it
+    hears (a single stage cut out of a larger gearbox), in orders of the first stage's driver shaft.
     """
 
     name: str
@@ -255,8 +257,11 @@ class Gearbox:
     monitored_stage: int = 0
     description: str = ""
     notes: tuple[str, ...] = ()
+    companion_mesh_orders: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
+        if any(not (isinstance(o, (int, float)) and math.isfinite(o) and o > 0) for o in self.companion_mesh_orders):
+            raise SpecError("companion_mesh_orders", self.companion_mesh_orders, "must be positive orders")
         if not self.stages:
             raise SpecError("stages", list(self.stages), "must hold at least one gear pair")
         if not (isinstance(self.monitored_stage, int) and 0 <= self.monitored_stage < len(self.stages)):
@@ -273,6 +278,13 @@ class Gearbox:
             speed /= pair.gear_ratio
             torque *= pair.gear_ratio
         return replace(self.operating_point, speed_rad_s=speed, torque_nm=torque)
+
+    def other_mesh_orders(self, index: int) -> tuple[float, ...]:
+        """Mesh orders of every other stage (and the companions) relative to stage ``index``'s driver shaft."""
+        base = self.stage_operating_point(index).speed_rad_s / self.operating_point.speed_rad_s
+        orders = [pair.driver.teeth * (self.stage_operating_point(j).speed_rad_s / self.operating_point.speed_rad_s) / base
+                  for j, pair in enumerate(self.stages) if j != index]
+        return tuple(orders) + tuple(o / base for o in self.companion_mesh_orders)
 
     def stage(self, index: int) -> GearPair:
         if not (0 <= index < len(self.stages)):

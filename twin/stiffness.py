@@ -324,7 +324,8 @@ class MeshStiffness:
     paper's coupling). ``static_te_m``: loaded static transmission error (approach) along the
     transverse LOA. ``single_pair_*``: one tooth pair over its whole engagement, phase in mesh
     periods from its first contact. ``slice_*`` arrays (phase, contacts) are the layout the
-    dynamic model needs: per-slice stiffness (N/m) and worn gap (m, transverse LOA).
+    dynamic model needs: per-slice stiffness (N/m) and worn gap (m, transverse LOA);
+    ``slice_half_width_m`` is half the LOA extent of one slice's contact line (0 for spur gears).
     ``compliance_mean`` gives each component's mean per-width compliance over the path (m^2/N).
     ``direction`` says which direction the stiffness acts in; k_n = k_m / cos^2(beta_b).
     """
@@ -341,6 +342,7 @@ class MeshStiffness:
     compliance_mean: dict[str, float]
     transmitted_force_n: float
     base_helix_angle_rad: float
+    slice_half_width_m: float = 0.0
     direction: str = "transverse line of action"
 
     @property
@@ -425,10 +427,18 @@ def mesh_stiffness(
     start, end = geom.path_start_m, geom.path_end_m
     tol = 1e-12 * geom.path_length_m
 
+    half = 0.5 * dz * tb  # a slice is a strip: its contact line spans +-half around its centre on the LOA
+
     def slice_layout(s0: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         pos = s0[..., None] - z * tb
-        on = (pos >= start - tol) & (pos <= end + tol)
-        k = np.where(on, _lookup(s_tab, k_tab, np.clip(pos, start, end)) * dz, 0.0)
+        if half > 0:
+            # the strip enters and leaves the path gradually (its in-path fraction), so the total
+            # stiffness has no artificial steps at the slice-passing rate (which would excite and
+            # alias into the mesh harmonics of the dynamic response)
+            inside = np.clip((np.minimum(pos + half, end) - np.maximum(pos - half, start)) / (2 * half), 0.0, 1.0)
+        else:
+            inside = ((pos >= start - tol) & (pos <= end + tol)).astype(float)  # spur: the whole line at once
+        k = inside * _lookup(s_tab, k_tab, np.clip(pos, start, end)) * dz
         return pos, k
 
     phase = np.arange(n_t) / n_t
@@ -466,7 +476,7 @@ def mesh_stiffness(
            for name in ("bending", "shear", "axial", "fillet") for i, who in enumerate(("driver", "driven"))},
     }
     return MeshStiffness(phase, total, geometric, delta, sp_phase, k_single.sum(axis=-1), k, gap, pos, means,
-                         force_bt, geom.base_helix_angle_rad)
+                         force_bt, geom.base_helix_angle_rad, half)
 
 
 def _interp_profile(s_nodes: NDArray[np.float64], cols: NDArray[np.float64], pos: NDArray[np.float64],

@@ -1,0 +1,51 @@
+"""Write synthetic records to WAV, NPZ or CSV (the file edge of ``twin.synthesis``).
+
+WAV: float32, channel 0 vibration (m/s^2), channel 1 tacho (V). NPZ: arrays ``vibration``,
+``tacho`` and scalar ``fs``. CSV: header ``time_s,vibration,tacho`` (fs follows from the time
+column). Files are written to a temporary name and renamed, so a failure leaves no half file.
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+from scipy.io import wavfile
+
+from twin.synthesis import SyntheticRecord
+
+from service.errors import ServiceError
+
+RECORD_FORMATS = (".wav", ".npz", ".csv")
+
+
+def write_record(record: SyntheticRecord, path: str | Path) -> Path:
+    out = Path(path)
+    suffix = out.suffix.lower()
+    if suffix not in RECORD_FORMATS:
+        raise ServiceError(f"--out {str(out)!r}: unsupported extension; use one of {', '.join(RECORD_FORMATS)}")
+    if not out.parent.exists():
+        raise ServiceError(f"--out {str(out)!r}: the folder {str(out.parent)!r} does not exist")
+    if suffix == ".wav" and abs(record.fs_hz - round(record.fs_hz)) > 1e-9:
+        raise ServiceError(f"--fs {record.fs_hz}: a WAV file needs an integer sampling rate; use .npz or .csv")
+    fd, tmp = tempfile.mkstemp(prefix=".gearwatch-", suffix=suffix, dir=out.parent)
+    os.close(fd)
+    try:
+        if suffix == ".wav":
+            wavfile.write(tmp, int(round(record.fs_hz)), np.stack([record.vibration, record.tacho], axis=1))
+        elif suffix == ".npz":
+            with open(tmp, "wb") as fh:
+                np.savez(fh, vibration=record.vibration, tacho=record.tacho, fs=np.float64(record.fs_hz))
+        else:
+            t = np.arange(record.vibration.size) / record.fs_hz
+            np.savetxt(tmp, np.column_stack([t, record.vibration, record.tacho]), delimiter=",",
+                       header="time_s,vibration,tacho", comments="", fmt=("%.9g", "%.7g", "%.4g"))
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, out)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return out

@@ -1,0 +1,159 @@
+"""Synthetic vibration records: the test bench for the DSP.
+
+A record is the sensor's steady response for one wear state, repeated at the instantaneous mesh
+phase of a shaft whose speed fluctuates slightly, seen through a transfer path, plus the other
+stages' meshes and broadband noise, with a once-per-revolution tachometer on the reference shaft
+(the driving member's shaft of the monitored pair; its mesh sits at order = its tooth count).
+
+Randomness only through explicit generators: ``path_seed`` draws the transfer path (a gain and a
+phase per mesh harmonic, and the other meshes' levels), so a baseline and a later record on the same
+machine share it; ``seed`` draws only the noise and the speed fluctuation.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from twin.errors import SpecError
+
+#: Spread of the per-harmonic path gain (log-normal sigma) and of the other meshes' levels.
+PATH_GAIN_SIGMA = 0.3
+
+
+@dataclass(frozen=True, slots=True)
+class SynthesisSpec:
+    """What to synthesise. ``snr_db``: mean power of the deterministic signal (this mesh and the
+    other meshes) over that of the white noise. ``speed_fluctuation_pct``: RMS of a slow random
+    speed wander (0.1-1 Hz); ``speed_drift_pct``: a linear change of speed over the record.
+    ``other_mesh_orders``: the other stages' meshes in orders of the reference shaft,
+    ``other_mesh_level``: their amplitude relative to this mesh's first harmonic."""
+
+    duration_s: float
+    fs_hz: float
+    snr_db: float = 20.0
+    gain: float = 1.0
+    path_seed: int = 0
+    seed: int = 0
+    speed_fluctuation_pct: float = 0.2
+    speed_drift_pct: float = 0.0
+    other_mesh_orders: tuple[float, ...] = ()
+    other_mesh_level: float = 0.5
+    tacho_volts: float = 5.0
+    tacho_duty: float = 0.05
+
+    def __post_init__(self) -> None:
+        checks = [
+            ("duration_s", self.duration_s, 0 < self.duration_s <= 3600),
+            ("fs_hz", self.fs_hz, 100 <= self.fs_hz <= 1e6),
+            ("snr_db", self.snr_db, -40 <= self.snr_db <= 200),
+            ("gain", self.gain, 0 < self.gain < 1e9),
+            ("speed_fluctuation_pct", self.speed_fluctuation_pct, 0 <= self.speed_fluctuation_pct <= 10),
+            ("speed_drift_pct", self.speed_drift_pct, -50 <= self.speed_drift_pct <= 50),
+            ("other_mesh_level", self.other_mesh_level, 0 <= self.other_mesh_level <= 100),
+            ("tacho_duty", self.tacho_duty, 0 < self.tacho_duty < 1),
+        ]
+        for name, value, ok in checks:
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and ok):
+                raise SpecError(name, value, "is outside its valid range")
+        for name in ("seed", "path_seed"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise SpecError(name, value, "must be an integer >= 0")
+        if any(not (math.isfinite(o) and o > 0) for o in self.other_mesh_orders):
+            raise SpecError("other_mesh_orders", self.other_mesh_orders, "must be positive orders")
+
+
+@dataclass(frozen=True, slots=True)
+class SyntheticRecord:
+    """A synthetic record and its ground truth. ``vibration`` in m/s^2, ``tacho`` in volts."""
+
+    fs_hz: float
+    vibration: NDArray[np.float32]
+    tacho: NDArray[np.float32]
+    shaft_hz: float
+    mesh_order: int
+    mesh_frequency_hz: float
+    wear_depth_um: float
+    hours: float
+    seed: int
+    path_seed: int
+    path_gains: NDArray[np.float64]
+
+    @property
+    def duration_s(self) -> float:
+        return self.vibration.size / self.fs_hz
+
+
+def _speed_profile(t: NDArray[np.float64], spec: SynthesisSpec, rng: np.random.Generator) -> NDArray[np.float64]:
+    """Relative speed 1 + wander(t) + drift(t): a sum of slow sinusoids with random phases."""
+    rel = np.ones_like(t)
+    if spec.speed_fluctuation_pct > 0:
+        freqs = rng.uniform(0.1, 1.0, 4)
+        phases = rng.uniform(0, 2 * np.pi, 4)
+        wander = np.sum(np.sin(2 * np.pi * freqs[:, None] * t + phases[:, None]), axis=0)
+        rel += spec.speed_fluctuation_pct / 100 * wander / math.sqrt(2.0)  # 4 unit sines: RMS sqrt(2)
+    if spec.speed_drift_pct:
+        rel += spec.speed_drift_pct / 100 * (t / max(t[-1], 1e-12))
+    return rel
+
+
+def synthesize(
+    sensor_period_m_s2: NDArray[np.float64],
+    shaft_hz: float,
+    mesh_order: int,
+    spec: SynthesisSpec,
+    *,
+    wear_depth_um: float = float("nan"),
+    hours: float = float("nan"),
+) -> SyntheticRecord:
+    """A record of the sensor signal ``sensor_period_m_s2`` (one mesh period, equally spaced samples
+    of the steady response) on a shaft turning at ``shaft_hz`` with ``mesh_order`` teeth."""
+    period = np.asarray(sensor_period_m_s2, dtype=float)
+    if period.ndim != 1 or period.size < 8 or not np.all(np.isfinite(period)):
+        raise SpecError("sensor_period_m_s2", period.shape, "must be a finite 1-D period of >= 8 samples")
+    if not (math.isfinite(shaft_hz) and shaft_hz > 0):
+        raise SpecError("shaft_hz", shaft_hz, "must be > 0")
+    n = int(round(spec.duration_s * spec.fs_hz))
+    if n < 16:
+        raise SpecError("duration_s", spec.duration_s, "gives fewer than 16 samples at this fs")
+    path_rng = np.random.default_rng([spec.path_seed, 1])
+    rng = np.random.default_rng([spec.seed, 2])
+    t = np.arange(n) / spec.fs_hz
+    rel = _speed_profile(t, spec, rng)
+    if np.any(rel <= 0):
+        raise SpecError("speed_drift_pct", spec.speed_drift_pct, "makes the speed reach zero")
+    # shaft angle in revolutions, by trapezoidal integration of the speed
+    revs = np.concatenate([[0.0], np.cumsum(0.5 * (rel[1:] + rel[:-1]) / spec.fs_hz)]) * shaft_hz
+    mesh_hz_max = shaft_hz * mesh_order * float(rel.max())
+    k_max = int(min(period.size // 2 - 1, math.floor(0.5 * spec.fs_hz / mesh_hz_max * 0.98)))
+    if k_max < 1:
+        raise SpecError("fs_hz", spec.fs_hz, f"is below twice the mesh frequency ({mesh_hz_max:.1f} Hz)")
+    coeff = np.fft.rfft(period - period.mean()) / period.size
+    draws = 64
+    gains = np.exp(PATH_GAIN_SIGMA * path_rng.standard_normal(draws))
+    phases = path_rng.uniform(0, 2 * np.pi, draws)
+    k = np.arange(1, k_max + 1)
+    path = spec.gain * gains[(k - 1) % draws] * np.exp(1j * phases[(k - 1) % draws])
+    # the path-shaped period, band-limited below Nyquist, read at the instantaneous mesh phase
+    shaped = np.zeros(period.size // 2 + 1, dtype=complex)
+    shaped[k] = coeff[k] * path
+    table = np.fft.irfft(shaped * period.size, n=period.size)
+    mesh_phase = np.mod(revs * mesh_order, 1.0) * period.size
+    i0 = mesh_phase.astype(np.int64) % period.size
+    frac = mesh_phase - np.floor(mesh_phase)
+    signal = table[i0] * (1 - frac) + table[(i0 + 1) % period.size] * frac
+    h1 = 2 * abs(shaped[1])
+    for order in spec.other_mesh_orders:
+        if order * shaft_hz * float(rel.max()) < 0.5 * spec.fs_hz:
+            level = spec.other_mesh_level * h1 * math.exp(PATH_GAIN_SIGMA * path_rng.standard_normal())
+            signal = signal + level * np.cos(2 * np.pi * order * revs + path_rng.uniform(0, 2 * np.pi))
+    power = float(np.mean(signal**2))
+    noise = rng.standard_normal(n) * math.sqrt(power / 10 ** (spec.snr_db / 10)) if power > 0 else np.zeros(n)
+    tacho = np.where(np.mod(revs, 1.0) < spec.tacho_duty, spec.tacho_volts, 0.0)
+    return SyntheticRecord(spec.fs_hz, (signal + noise).astype(np.float32), tacho.astype(np.float32), shaft_hz,
+                           mesh_order, shaft_hz * mesh_order, wear_depth_um, hours, spec.seed, spec.path_seed,
+                           spec.gain * gains[: min(draws, k_max)])
