@@ -195,3 +195,96 @@ def test_stiffness_bad_options(cli) -> None:
     assert code == 2 and "points_per_mesh" in err and out == ""
     code, out, err = cli("twin", "stiffness", "--damping-ratio", "3")
     assert code == 2 and "damping_ratio" in err
+
+
+@pytest.mark.contract
+def test_params_json_contract(cli_json) -> None:
+    data = cli_json("twin", "params")
+    assert data["friction_coefficient"] == {"value": 0.05, "unit": "1"}
+    assert data["driven_bearing_radial_n_per_m"]["unit"] == "N/m"
+    assert all(set(v) == {"value", "unit"} for v in data.values())
+
+
+@pytest.mark.contract
+def test_curves_json_contract(cli_json) -> None:
+    data = cli_json("twin", "curves", "--hours", "0,360,720", "--harmonics", "3")
+    for key in ("hours", "wear_depth_um", "mesh_frequency_hz", "amplitudes", "units", "sensor", "solver"):
+        assert key in data, key
+    assert data["hours"] == [0, 360, 720]
+    assert len(data["amplitudes"]) == 3 and all(len(row) == 3 for row in data["amplitudes"])
+    assert data["units"] == "m/s^2"
+    assert data["mesh_frequency_hz"] == pytest.approx(200.558, rel=1e-5)
+    assert data["solver"].startswith("periodic")
+    paper = cli_json("twin", "curves", "--depths-um", "0,5", "--wear-coupling", "paper")
+    assert paper["wear_coupling"] == "paper" and paper["wear_depth_um"] == pytest.approx([0, 5])
+
+
+@pytest.mark.contract
+@pytest.mark.parametrize("suffix", [".wav", ".npz", ".csv"])
+def test_simulate_contract_and_round_trip(cli_json, tmp_path: Path, suffix: str) -> None:
+    import numpy as np
+    from scipy.io import wavfile
+
+    out = tmp_path / f"rec{suffix}"
+    truth = cli_json("simulate", "--hours", "360", "--duration", "3", "--fs", "12800", "--snr-db", "40",
+                     "--gain", "2", "--path-seed", "5", "--seed", "9", "--out", str(out))
+    for key in ("wear_depth_um", "hours", "mesh_frequency_hz", "shaft_hz", "mesh_order", "fs", "seed", "path_seed"):
+        assert key in truth, key
+    assert truth["mesh_order"] == 59 and truth["seed"] == 9 and truth["path_seed"] == 5
+    assert truth["mesh_frequency_hz"] == pytest.approx(truth["shaft_hz"] * 59)
+    if suffix == ".wav":
+        fs, data = wavfile.read(out)
+        assert data.dtype == np.float32 and data.shape == (3 * 12800, 2)
+        vib, tacho = data[:, 0], data[:, 1]
+    elif suffix == ".npz":
+        with np.load(out, allow_pickle=False) as z:
+            vib, tacho, fs = z["vibration"], z["tacho"], float(z["fs"])
+    else:
+        table = np.loadtxt(out, delimiter=",", skiprows=1)
+        fs = 1 / np.diff(table[:, 0]).mean()
+        vib, tacho = table[:, 1], table[:, 2]
+    assert fs == pytest.approx(12800, rel=1e-6)
+    edges = np.flatnonzero(np.diff((tacho > 2.5).astype(int)) == 1)
+    assert fs / np.diff(edges).mean() == pytest.approx(truth["shaft_hz"], rel=5e-3)
+    spec = np.abs(np.fft.rfft(vib * np.hanning(vib.size)))
+    f = np.fft.rfftfreq(vib.size, 1 / fs)
+    i = np.argmin(abs(f - truth["mesh_frequency_hz"]))
+    assert spec[i - 3:i + 4].max() > 20 * np.median(spec)
+
+
+def test_simulate_same_samples_as_twin(cli_json, tmp_path: Path) -> None:
+    """The WAV holds exactly the float32 samples the twin synthesised (no rescaling, no dither)."""
+    import numpy as np
+    from scipy.io import wavfile
+
+    from service.twin_views import resolve, simulate_record
+    from twin.synthesis import SynthesisSpec
+
+    out = tmp_path / "r.wav"
+    cli_json("simulate", "--depth-um", "4", "--duration", "1", "--fs", "8000", "--seed", "3", "--out", str(out))
+    ctx = resolve()
+    sim = simulate_record(ctx, hours=None, depth_um=4.0, synthesis=SynthesisSpec(
+        duration_s=1.0, fs_hz=8000.0, seed=3, other_mesh_orders=ctx.gearbox.other_mesh_orders(0)))
+    _, data = wavfile.read(out)
+    np.testing.assert_array_equal(data[:, 0], sim.record.vibration)
+    np.testing.assert_array_equal(data[:, 1], sim.record.tacho)
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["simulate", "--hours", "1", "--duration", "1", "--fs", "8000", "--out", "x.mp3"], "unsupported extension"),
+    (["simulate", "--duration", "1", "--fs", "8000", "--out", "x.wav"], "exactly one"),
+    (["simulate", "--hours", "1", "--depth-um", "2", "--duration", "1", "--fs", "8000", "--out", "x.wav"], "exactly one"),
+    (["simulate", "--hours", "1", "--duration", "1", "--fs", "300", "--out", "x.wav"], "fs_hz"),
+    (["simulate", "--hours", "1", "--duration", "1", "--fs", "8000", "--out", "x.wav", "--set", "mu"], "NAME=VALUE"),
+    (["simulate", "--hours", "1", "--duration", "1", "--fs", "8000", "--out", "x.wav", "--set", "mass=2"], "unknown"),
+    (["simulate", "--hours", "1", "--duration", "1", "--fs", "8000.5", "--out", "x.wav"], "integer sampling rate"),
+    (["simulate", "--hours", "1", "--duration", "1", "--fs", "8000", "--out", "/nonexistent/dir/x.wav"], "does not exist"),
+    (["twin", "curves", "--hours", "0,1", "--depths-um", "1"], "not both"),
+    (["twin", "curves", "--depths-um", "5,1"], "increasing"),
+])
+def test_simulate_and_curves_errors(cli, tmp_path: Path, monkeypatch, args, needle) -> None:
+    monkeypatch.chdir(tmp_path)
+    code, out, err = cli(*args)
+    assert code == 2, err
+    assert needle in err and "Traceback" not in err
+    assert not list(tmp_path.glob("*.wav"))  # nothing half-written
