@@ -342,6 +342,14 @@ class SteadyResponse:
         x = self.sensor_m_s2 if signal is None else signal
         return 2 * np.abs(np.fft.rfft(x)[1:count + 1]) / x.size
 
+    def spectrum(self, signal: NDArray[np.float64] | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Amplitude spectrum of one period of ``signal`` (default: the sensor): frequencies (Hz, the
+        mesh harmonics 0..N/2) and single-sided amplitudes."""
+        x = self.sensor_m_s2 if signal is None else signal
+        amp = 2 * np.abs(np.fft.rfft(x)) / x.size
+        amp[0] /= 2
+        return np.arange(amp.size) * self.mesh_frequency_hz, amp
+
     def integral_vibration(self, count: int = 4) -> NDArray[np.float64]:
         """Eq. 31 at mesh harmonics 1..count: sqrt((|X|^2 + |Y|^2 + |Z|^2) / 3) of the sensor member's
         bearing accelerations."""
@@ -528,6 +536,21 @@ def time_march(
                 return resp
         previous = amps
     raise TwinError(f"time marching did not settle within {max_periods} mesh periods (tolerance {tolerance})")
+
+
+SolverMethod = Literal["periodic", "time-marching"]
+
+
+def solve_response(exc: MeshExcitation, spec: DynamicsSpec, geom: MeshGeometry, pair: GearPair,
+                   op: OperatingPoint, sensor: Sensor | None = None, *,
+                   method: SolverMethod = "periodic") -> SteadyResponse:
+    """The steady response by either solver: ``periodic`` (:func:`steady_response`, what the service
+    uses) or ``time-marching`` (:func:`time_march` from rest, the reference)."""
+    if method == "periodic":
+        return steady_response(exc, spec, geom, pair, op, sensor)
+    if method == "time-marching":
+        return time_march(exc, spec, geom, pair, op, sensor)
+    raise SpecError("method", method, "must be 'periodic' or 'time-marching'")
 
 
 def natural_frequencies_hz(spec: DynamicsSpec, geom: MeshGeometry, mesh_stiffness_n_per_m: float) -> NDArray[np.float64]:

@@ -16,6 +16,7 @@ from twin.dynamics import (
     Sensor,
     default_dynamics_spec,
     natural_frequencies_hz,
+    solve_response,
     steady_response,
     time_march,
     transient,
@@ -179,3 +180,15 @@ def test_contact_loss_is_detected_and_iterated() -> None:
     assert r.solver.startswith("periodic")
     marched = time_march(exc2, spec, geom, pair, op, tolerance=1e-6)
     assert r.harmonics(r.dte_m) == pytest.approx(marched.harmonics(marched.dte_m), rel=0.01)
+
+
+def test_one_interface_and_spectrum(stage1) -> None:
+    pair, geom, op, spec, healthy, _ = stage1
+    periodic = solve_response(healthy, spec, geom, pair, op, method="periodic")
+    marched = solve_response(healthy, spec, geom, pair, op, method="time-marching")
+    assert periodic.harmonics() == pytest.approx(marched.harmonics(), rel=0.01)
+    f, amp = periodic.spectrum()
+    assert f[1] == pytest.approx(periodic.mesh_frequency_hz)
+    assert amp[1:5] == pytest.approx(periodic.harmonics())
+    with pytest.raises(SpecError, match="method"):
+        solve_response(healthy, spec, geom, pair, op, method="euler")
