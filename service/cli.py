@@ -22,6 +22,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
+from dsp.errors import DSPError
 from twin.errors import TwinError
 from twin.lubrication import lubrication_along_path
 from twin.presets import PRESET_NAMES
@@ -83,7 +84,7 @@ def _cli_errors(fn: F) -> F:
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
             return fn(*args, **kwargs)
-        except (TwinError, ServiceError) as exc:
+        except (TwinError, ServiceError, DSPError) as exc:
             err.print(f"error: {exc}", markup=False, highlight=False)
             raise typer.Exit(2) from None
 
@@ -399,6 +400,98 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
         return
     out.print(f"wrote {written}: {rec.duration_s:g} s at {rec.fs_hz:g} Hz, wear {rec.wear_depth_um:.2f} um "
               f"({rec.hours:.0f} h), mesh {rec.mesh_frequency_hz:.2f} Hz = order {rec.mesh_order} of {rec.shaft_hz:.4f} Hz")
+
+
+@app.command("analyze")
+@_cli_errors
+def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record (WAV, CSV, NPY/NPZ, MAT, TDMS, UFF, HDF5; may be gzipped).")],
+                preset: PresetOpt = None, gear_file: GearFileOpt = None,
+                teeth: Annotated[int | None, typer.Option("--teeth", help="Tooth count of the gear on the reference shaft (no twin curve).")] = None,
+                stage: StageOpt = None,
+                shaft_rpm: Annotated[float | None, typer.Option("--shaft-rpm", help="Nominal speed of the reference shaft, rpm.")] = None,
+                shaft_hz: Annotated[float | None, typer.Option("--shaft-hz", help="Nominal speed of the reference shaft, Hz.")] = None,
+                speed_rpm: SpeedOpt = None, torque_nm: TorqueOpt = None,
+                fs: Annotated[float | None, typer.Option("--fs", help="Sampling rate, Hz (where the file lacks it).")] = None,
+                channel: Annotated[str | None, typer.Option("--channel", help="Vibration channel: index or name.")] = None,
+                tacho_channel: Annotated[str | None, typer.Option("--tacho-channel", help="Tacho channel: index or name.")] = None,
+                pulses_per_rev: Annotated[int, typer.Option("--pulses-per-rev", help="Tacho pulses per revolution.")] = 1,
+                baseline: Annotated[list[Path] | None, typer.Option("--baseline", help="Baseline record(s) at a known wear state.")] = None,
+                baseline_depth_um: Annotated[float, typer.Option("--baseline-depth-um", help="Wear depth of the baselines, um.")] = 0.0,
+                unit: Annotated[str | None, typer.Option("--unit", help="Unit of the vibration channel: m/s^2, g, mm/s^2, V.")] = None,
+                sensitivity: Annotated[float | None, typer.Option("--sensitivity", help="Sensor sensitivity for volts, V per (m/s^2).")] = None,
+                as_json: JsonOpt = False) -> None:
+    """Analyse a record: speed, TSA, mesh harmonics, indicators, and the wear estimate."""
+    from dsp.analysis import AnalysisOptions
+
+    from service.ingest import ReadOptions, read_record
+    from service.pipeline import analysis_curve, calibration_from, run_analysis
+    from service.settings import Settings
+
+    if shaft_rpm is not None and shaft_hz is not None:
+        raise ServiceError("--shaft-rpm and --shaft-hz: give one of them")
+    if sum(x is not None for x in (preset, gear_file, teeth)) > 1:
+        raise ServiceError("--preset, --gear-file and --teeth: give one of them")
+    if pulses_per_rev < 1:
+        raise ServiceError(f"--pulses-per-rev {pulses_per_rev}: must be >= 1")
+    nominal = shaft_hz if shaft_hz is not None else (shaft_rpm / 60 if shaft_rpm is not None else None)
+    if nominal is not None and not (math.isfinite(nominal) and nominal > 0):
+        raise ServiceError("the shaft speed must be > 0")
+    read = ReadOptions(fs_hz=fs, vibration=channel, tacho=tacho_channel, unit=unit, sensitivity_v_per_m_s2=sensitivity)
+    rec = read_record(file, read)
+    ctx = curve = key = calibration = curve_shaft = None
+    if preset is not None or gear_file is not None:
+        ctx = _context(preset, gear_file, stage, ConventionChoice.iso, speed_rpm, torque_nm)
+        teeth = ctx.pair.driver.teeth
+        curve_shaft = ctx.op.speed_rad_s / (2 * math.pi)
+        if nominal is None and speed_rpm is not None:
+            nominal = speed_rpm / 60
+    options = AnalysisOptions(teeth=teeth, shaft_hz=nominal, pulses_per_rev=pulses_per_rev)
+    if ctx is not None:
+        with err.status("twin curve ...") if err.is_terminal else contextlib.nullcontext():
+            curve, key, _ = analysis_curve(ctx, Settings().cache_dir)
+        if baseline:
+            calibration = calibration_from([read_record(b, read) for b in baseline], options, curve, baseline_depth_um)
+    elif baseline:
+        raise ServiceError("--baseline needs a gear model (--preset or --gear-file) to calibrate against")
+    result = run_analysis(rec, options, curve=curve, curve_key=key, calibration=calibration, curve_shaft_hz=curve_shaft)
+    payload = result.to_dict()
+    payload["record"] = {"file": str(file), "fs": rec.fs_hz, "samples": rec.samples,
+                         "channels": [c.name for c in rec.channels],
+                         "vibration_channel": rec.channels[rec.vibration].name,
+                         "tacho_channel": None if rec.tacho is None else rec.channels[rec.tacho].name,
+                         "candidates": [rec.channels[i].name for i in rec.candidates], "metadata": {
+                             k: v for k, v in rec.metadata.items() if isinstance(v, (int, float, str))}}
+    if as_json:
+        _emit_json(payload)
+        return
+    _print_analysis(payload)
+
+
+def _print_analysis(p: dict[str, Any]) -> None:
+    sp, mesh = p["speed"], p["mesh"]
+    out.print(f"speed {sp['shaft_rpm']:.2f} rpm ({sp['source']}, variation {sp['variation_pct']:.2f} %), "
+              f"TSA over {p['tsa']['revolutions']} revolutions")
+    if mesh["teeth"]:
+        out.print(f"mesh at order {mesh['order']} ({mesh['frequency_hz']:.2f} Hz): "
+                  f"{'found' if mesh['found'] else 'NOT found'}, {mesh['snr_db']:.1f} dB over the local floor")
+    table = Table(title="mesh harmonics")
+    for col in ("k", "order", "Hz", "amplitude"):
+        table.add_column(col, justify="right")
+    for h in p["harmonics"]:
+        table.add_row(str(h["k"]), str(h["order"]), f"{h['frequency_hz']:.2f}", f"{h['amplitude']:.5g}")
+    out.print(table)
+    ind = Table(title="indicators")
+    ind.add_column("name")
+    ind.add_column("value", justify="right")
+    for k, v in p["indicators"].items():
+        ind.add_row(k, "-" if v is None else f"{v:.4g}")
+    out.print(ind)
+    w = p["wear"]
+    if w:
+        out.print(f"wear {w['depth_um']:.2f} um (95 % {w['ci95_um'][0]:.2f}-{w['ci95_um'][1]:.2f}), state {w['state']}, "
+                  f"{'calibrated' if w['calibrated'] else 'NOT calibrated'}, ~{w['hours_equivalent']:.0f} h at the reference condition")
+    for warning in p["quality"]["warnings"]:
+        err.print(f"warning: {warning}", markup=False, highlight=False)
 
 
 def wear_table(ctx: TwinContext, payload: dict[str, Any]) -> Table:

@@ -22,6 +22,8 @@ from twin.errors import SpecError
 
 #: Spread of the per-harmonic path gain (log-normal sigma) and of the other meshes' levels.
 PATH_GAIN_SIGMA = 0.3
+#: Rise and fall time of the tacho pulses, in samples.
+TACHO_RISE_SAMPLES = 3.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -153,7 +155,15 @@ def synthesize(
             signal = signal + level * np.cos(2 * np.pi * order * revs + path_rng.uniform(0, 2 * np.pi))
     power = float(np.mean(signal**2))
     noise = rng.standard_normal(n) * math.sqrt(power / 10 ** (spec.snr_db / 10)) if power > 0 else np.zeros(n)
-    tacho = np.where(np.mod(revs, 1.0) < spec.tacho_duty, spec.tacho_volts, 0.0)
+    # pulse edges ramp over TACHO_RISE_SAMPLES, as a DAQ's anti-alias filter leaves them: a sampled
+    # perfect step would hide where within the sample interval the edge fell (+-0.5 sample jitter)
+    per_sample = shaft_hz * rel / spec.fs_hz  # revolutions per sample
+    u = np.mod(revs, 1.0)
+    to_rise = (np.mod(u + 0.5, 1.0) - 0.5) / per_sample
+    to_fall = (np.mod(u - spec.tacho_duty + 0.5, 1.0) - 0.5) / per_sample
+    up = np.clip(0.5 + to_rise / TACHO_RISE_SAMPLES, 0.0, 1.0)
+    down = np.clip(0.5 - to_fall / TACHO_RISE_SAMPLES, 0.0, 1.0)
+    tacho = spec.tacho_volts * np.minimum(up, down)
     return SyntheticRecord(spec.fs_hz, (signal + noise).astype(np.float32), tacho.astype(np.float32), shaft_hz,
                            mesh_order, shaft_hz * mesh_order, wear_depth_um, hours, spec.seed, spec.path_seed,
                            spec.gain * gains[: min(draws, k_max)])

@@ -1,0 +1,71 @@
+"""Gear condition indicators (Lebold, McClintic, Campbell, Byington & Maynard, 2000; Zakrajsek,
+Townsend & Decker, 1993). Each docstring says which signal it is computed on."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dsp.spectra import order_spectrum, sideband_amplitudes
+from dsp.tsa import difference_signal, mesh_orders, regular_signal, residual_signal
+
+
+def normalized_moment(x: NDArray[np.float64], order: int) -> float:
+    """N^(k/2 - 1) sum (x - mean)^k / (sum (x - mean)^2)^(k/2): kurtosis for k = 4 (3 for Gaussian
+    noise), M6A- and M8A-type moments for k = 6, 8."""
+    d = x - x.mean()
+    s2 = float(np.sum(d * d))
+    if s2 == 0:
+        return float("nan")
+    return float(x.size ** (order / 2 - 1) * np.sum(d**order) / s2 ** (order / 2))
+
+
+def rms(x: NDArray[np.float64]) -> float:
+    return float(np.sqrt(np.mean(x * x)))
+
+
+def gear_indicators(tsa: NDArray[np.float64], teeth: int | None) -> dict[str, float]:
+    """All indicators of one TSA (one revolution of the reference shaft).
+
+    * ``rms``, ``peak``, ``crest_factor`` (peak / RMS), ``kurtosis``: of the TSA without its mean.
+    * ``fm0``: peak-to-peak of the TSA over the sum of the mesh-harmonic amplitudes.
+    * ``fm4``: kurtosis of the difference signal; ``m6a``, ``m8a``: its 6th and 8th normalized moments.
+    * ``na4``: kurtosis of the residual signal (single-record form: the variance is this record's,
+      not the run's average; with a run history Lebold's NA4 divides by the run's mean variance).
+    * ``nb4``: kurtosis of the envelope of the band of the first mesh harmonic +- half a mesh spacing.
+    * ``energy_ratio``: RMS of the difference signal over RMS of the regular signal.
+    * ``sideband_level_factor``: the first-order sidebands of the first mesh harmonic over the TSA's
+      standard deviation.
+
+    Without a tooth count only the first four are defined; the rest are NaN.
+    """
+    x = tsa - tsa.mean()
+    out = {"rms": rms(x), "peak": float(np.max(np.abs(x)))}
+    out["crest_factor"] = out["peak"] / out["rms"] if out["rms"] > 0 else float("nan")
+    out["kurtosis"] = normalized_moment(x, 4)
+    names = ("fm0", "fm4", "na4", "nb4", "m6a", "m8a", "energy_ratio", "sideband_level_factor")
+    if not teeth or teeth >= tsa.size // 2:
+        return out | {n: float("nan") for n in names}
+    spec = order_spectrum(tsa)
+    mesh = mesh_orders(teeth, tsa.size)
+    diff = difference_signal(tsa, teeth)
+    resid = residual_signal(tsa, teeth)
+    reg = regular_signal(tsa, teeth)
+    harm_sum = float(np.sum(spec[mesh]))
+    out["fm0"] = float(np.ptp(tsa)) / harm_sum if harm_sum > 0 else float("nan")
+    out["fm4"] = normalized_moment(diff, 4)
+    out["m6a"] = normalized_moment(diff, 6)
+    out["m8a"] = normalized_moment(diff, 8)
+    out["na4"] = normalized_moment(resid, 4)
+    # NB4: envelope of the band around the first mesh harmonic (frequency-domain Hilbert transform)
+    full = np.fft.fft(tsa - tsa.mean())
+    band = np.zeros_like(full)
+    lo, hi = max(1, teeth - teeth // 2), min(tsa.size // 2 - 1, teeth + teeth // 2)
+    band[lo:hi + 1] = 2 * full[lo:hi + 1]
+    envelope = np.abs(np.fft.ifft(band))
+    out["nb4"] = normalized_moment(envelope, 4)
+    r_reg = rms(reg)
+    out["energy_ratio"] = rms(diff) / r_reg if r_reg > 0 else float("nan")
+    side = sideband_amplitudes(spec, teeth, 1)
+    out["sideband_level_factor"] = float(np.sum(side)) / float(np.std(tsa)) if np.std(tsa) > 0 else float("nan")
+    return out

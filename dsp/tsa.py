@@ -1,0 +1,106 @@
+"""Angular resampling (computed order tracking) and the time-synchronous average.
+
+The record is resampled at ``points_per_rev`` equal angles per revolution of the reference shaft
+(the times from the speed profile, the samples by 4-point cubic Lagrange interpolation), cut into
+whole revolutions and averaged. The regular, residual and difference signals follow Lebold,
+McClintic, Campbell, Byington & Maynard (2000) and the MATLAB Predictive Maintenance Toolbox
+``tsaregular``/``tsaresidual``/``tsadifference``: regular = shaft orders 1..``shaft_orders`` and the
+mesh harmonics; residual = TSA minus the regular signal; difference = residual minus the mesh
+harmonics' first-order sidebands.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dsp.errors import SignalTooShort
+from dsp.speed import SpeedProfile
+
+MIN_REVOLUTIONS = 3
+
+
+def points_per_revolution(fs_hz: float, shaft_hz: float) -> int:
+    """The power of two at or above the samples per revolution (no decimation, FFT-friendly)."""
+    return 1 << max(5, int(math.ceil(math.log2(fs_hz / shaft_hz))))
+
+
+def cubic_interpolate(x: NDArray[np.float64], position: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``x`` at fractional sample positions by 4-point cubic Lagrange interpolation (ends clamped)."""
+    i = np.floor(position).astype(np.int64)
+    f = position - i
+    n = x.size
+    xm1 = x[np.clip(i - 1, 0, n - 1)]
+    x0 = x[np.clip(i, 0, n - 1)]
+    x1 = x[np.clip(i + 1, 0, n - 1)]
+    x2 = x[np.clip(i + 2, 0, n - 1)]
+    fm1, f1, f2 = f + 1.0, f - 1.0, f - 2.0
+    return (-f * f1 * f2 / 6.0) * xm1 + (fm1 * f1 * f2 / 2.0) * x0 + (-fm1 * f * f2 / 2.0) * x1 + (fm1 * f * f1 / 6.0) * x2
+
+
+@dataclass(frozen=True, slots=True)
+class AngularRecord:
+    """The record at equal shaft angles: ``revolutions`` x ``points_per_rev`` samples."""
+
+    samples: NDArray[np.float64]
+
+    @property
+    def revolutions(self) -> int:
+        return self.samples.shape[0]
+
+    @property
+    def points_per_rev(self) -> int:
+        return self.samples.shape[1]
+
+    def tsa(self) -> NDArray[np.float64]:
+        """The time-synchronous average: the mean over revolutions."""
+        return self.samples.mean(axis=0)
+
+
+def angular_resample(x: NDArray[np.float64], fs_hz: float, speed: SpeedProfile, points_per_rev: int) -> AngularRecord:
+    """Computed order tracking over every whole revolution that the speed profile covers."""
+    r0, r1 = speed.revolution_span
+    t_end = (x.size - 3) / fs_hz
+    r1 = min(r1, float(np.interp(t_end, speed.knot_t_s, speed.knot_rev)))
+    r0 = max(r0, float(np.interp(1.0 / fs_hz, speed.knot_t_s, speed.knot_rev)))
+    n_rev = int(math.floor(r1 - r0))
+    if n_rev < MIN_REVOLUTIONS:
+        raise SignalTooShort(f"the record covers {max(r1 - r0, 0):.2f} revolutions of the reference shaft; the average "
+                             f"needs at least {MIN_REVOLUTIONS}: record longer (>= {MIN_REVOLUTIONS / speed.shaft_hz:.2f} s)")
+    # times of the angle grid: exact at a coarse grid of 16 points per revolution, linear in between
+    coarse = r0 + np.arange(n_rev * 16 + 1) / 16
+    t_coarse = speed.times_at(coarse)
+    fine = np.arange(n_rev * points_per_rev) / points_per_rev * 16
+    t = np.interp(fine, np.arange(coarse.size, dtype=float), t_coarse)
+    return AngularRecord(cubic_interpolate(x, t * fs_hz).reshape(n_rev, points_per_rev))
+
+
+def _keep_orders(signal: NDArray[np.float64], orders: set[int]) -> NDArray[np.float64]:
+    spec = np.fft.rfft(signal)
+    mask = np.zeros(spec.size, dtype=bool)
+    idx = [o for o in orders if 0 < o < spec.size]
+    mask[idx] = True
+    return np.fft.irfft(np.where(mask, spec, 0.0), n=signal.size)
+
+
+def mesh_orders(teeth: int, points_per_rev: int) -> list[int]:
+    return [k * teeth for k in range(1, points_per_rev // (2 * teeth) + 1) if k * teeth < points_per_rev // 2]
+
+
+def regular_signal(tsa: NDArray[np.float64], teeth: int, shaft_orders: int = 3) -> NDArray[np.float64]:
+    """Shaft orders 1..shaft_orders and every mesh harmonic (tsaregular)."""
+    return _keep_orders(tsa, set(range(1, shaft_orders + 1)) | set(mesh_orders(teeth, tsa.size)))
+
+
+def residual_signal(tsa: NDArray[np.float64], teeth: int, shaft_orders: int = 3) -> NDArray[np.float64]:
+    """The TSA without its mean and its regular signal (tsaresidual)."""
+    return tsa - tsa.mean() - regular_signal(tsa, teeth, shaft_orders)
+
+
+def difference_signal(tsa: NDArray[np.float64], teeth: int, shaft_orders: int = 3) -> NDArray[np.float64]:
+    """The residual without the mesh harmonics' first-order sidebands (tsadifference)."""
+    side = {o + d for o in mesh_orders(teeth, tsa.size) for d in (-1, 1)}
+    return residual_signal(tsa, teeth, shaft_orders) - _keep_orders(tsa, side)

@@ -1,0 +1,108 @@
+"""The analysis pipeline that wires the twin and the DSP together: twin curves for a gear pair at
+an operating point (cached on disk by their input hash), baselines into a calibration, a record
+into an analysis."""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dsp.analysis import Analysis, AnalysisOptions, analyze, measure
+from dsp.recording import Recording
+from dsp.wear import Calibration, CurveArrays, calibrate
+from twin.curves import CurveSettings, fingerprint, twin_curve, wear_states
+
+from service.errors import ServiceError
+from service.twin_views import TwinContext, dynamics_spec
+
+#: Wear states of the analysis curve (maximum depth, um): dense where wear starts.
+ANALYSIS_DEPTHS_UM = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0, 12.0, 15.0, 20.0)
+#: Harmonics the analysis curve holds; a record uses those below 45 % of its fs.
+ANALYSIS_HARMONICS = 64
+SPEED_MISMATCH_WARN = 0.02
+
+
+def curve_key(ctx: TwinContext, settings: CurveSettings, depths_um: tuple[float, ...]) -> str:
+    """The cache key: a hash of every input of the curve, computed without computing the curve."""
+    return fingerprint(ctx.pair, ctx.gearbox.lubricant, ctx.reference_op, ctx.op, dynamics_spec(ctx), settings,
+                       list(depths_um), "analysis-curve")
+
+
+def analysis_curve(ctx: TwinContext, cache_dir: Path | None, *, settings: CurveSettings | None = None,
+                   depths_um: tuple[float, ...] = ANALYSIS_DEPTHS_UM) -> tuple[CurveArrays, str, bool]:
+    """The twin curve for analysing records of this pair at ``ctx.op``: (curve, key, from_cache)."""
+    settings = settings or CurveSettings(harmonics=ANALYSIS_HARMONICS)
+    key = curve_key(ctx, settings, depths_um)
+    path = None if cache_dir is None else Path(cache_dir) / f"curve-{key[:32]}.npz"
+    if path is not None and path.exists():
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                if str(z["key"]) == key:
+                    return CurveArrays(z["depth_um"], z["hours"], z["amplitudes"]), key, True
+        except (OSError, ValueError, KeyError):
+            pass  # a damaged cache entry is recomputed and replaced
+    states = wear_states(ctx.geometry, ctx.pair, ctx.reference_op, ctx.gearbox.lubricant,
+                         depths_m=[d * 1e-6 for d in depths_um])
+    curve = twin_curve(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, states, dynamics_spec(ctx),
+                       settings=settings, reference_op=ctx.reference_op)
+    arrays = CurveArrays(curve.wear_depth_um, curve.hours, curve.amplitudes_m_s2)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz")
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                np.savez(fh, key=np.str_(key), depth_um=arrays.depth_um, hours=arrays.hours,
+                         amplitudes=arrays.amplitudes)
+            os.replace(tmp, path)
+        except OSError:
+            Path(tmp).unlink(missing_ok=True)
+    return arrays, key, False
+
+
+@dataclass(frozen=True, slots=True)
+class PipelineResult:
+    analysis: Analysis
+    curve_key: str | None
+    calibration: Calibration | None
+
+    def to_dict(self) -> dict[str, Any]:
+        out = self.analysis.to_dict()
+        out["curve"] = None if self.curve_key is None else {"input_hash": self.curve_key}
+        if self.calibration is not None:
+            out["calibration"] = {"baselines": self.calibration.baselines,
+                                  "baseline_depth_um": self.calibration.baseline_depth_um}
+        return out
+
+
+def calibration_from(baselines: list[Recording], options: AnalysisOptions, curve: CurveArrays,
+                     baseline_depth_um: float) -> Calibration:
+    measured = []
+    for rec in baselines:
+        m = measure(rec, options)
+        if m.harmonics is None or not m.mesh_found:
+            raise ServiceError("a baseline record shows no gear mesh: it cannot calibrate the asset")
+        measured.append((m.harmonics.amplitude, m.harmonics.stderr))
+    return calibrate(measured, curve, baseline_depth_um)
+
+
+def run_analysis(rec: Recording, options: AnalysisOptions, *, curve: CurveArrays | None = None,
+                 curve_key: str | None = None, calibration: Calibration | None = None,
+                 curve_shaft_hz: float | None = None) -> PipelineResult:
+    result = analyze(rec, options, curve, calibration)
+    if curve_shaft_hz is not None:
+        measured = result.measurement.speed.shaft_hz
+        if abs(measured / curve_shaft_hz - 1) > SPEED_MISMATCH_WARN:
+            result = Analysis(result.measurement, result.wear, result.reported_harmonics, result.warnings + (
+                f"the record runs at {measured * 60:.1f} rpm but the twin curve is for {curve_shaft_hz * 60:.1f} rpm: "
+                "give --speed-rpm for the curve",))
+    return PipelineResult(result, curve_key, calibration)
+
+
+def dump(payload: dict[str, Any]) -> str:
+    return json.dumps(payload, allow_nan=False)

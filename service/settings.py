@@ -1,0 +1,19 @@
+"""Settings of the service and the CLI, from the environment (prefix ``GEARWATCH_``)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from platformdirs import user_cache_dir, user_data_dir
+from pydantic import Field
+from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class Settings(BaseSettings):
+    """``GEARWATCH_CACHE_DIR``: where twin curves are cached (default: the user cache directory).
+    ``GEARWATCH_DATA_DIR``: the service's data (database file, raw uploads)."""
+
+    model_config = SettingsConfigDict(env_prefix="GEARWATCH_", extra="ignore")
+
+    cache_dir: Path = Field(default_factory=lambda: Path(user_cache_dir("gearwatch")))
+    data_dir: Path = Field(default_factory=lambda: Path(user_data_dir("gearwatch")))
