@@ -188,6 +188,8 @@ class Analysis:
                 "fit_residual": w.fit_residual,
                 "at_range_edge": w.at_range_edge,
                 "harmonics_used": int(w.expected.size),
+                "model": w.model,
+                "plausible_models": list(w.plausible_models),
                 "expected": w.expected.tolist(),
                 "measured": w.measured.tolist(),
             }

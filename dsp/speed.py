@@ -120,62 +120,81 @@ def _variation(t: NDArray[np.float64], rev: NDArray[np.float64]) -> float:
     return float(100 * (speed.max() - speed.min()) / speed.mean())
 
 
-def _spectrum(x: NDArray[np.float64], fs_hz: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    w = np.hanning(x.size)
-    amp = np.abs(np.fft.rfft((x - x.mean()) * w)) * (2 / w.sum())
-    return np.fft.rfftfreq(x.size, 1 / fs_hz), amp
+def _floor(amp: NDArray[np.float64], block: int = 256) -> NDArray[np.float64]:
+    """A local noise floor: the median of blocks of ``block`` bins, interpolated between blocks."""
+    n = amp.size // block
+    if n < 2:
+        return np.full_like(amp, float(np.median(amp)) or 1e-300)
+    med = np.median(amp[: n * block].reshape(n, block), axis=1)
+    centres = (np.arange(n) + 0.5) * block
+    return np.maximum(np.interp(np.arange(amp.size), centres, med), 1e-300)
 
 
 def comb_search(freqs: NDArray[np.float64], amp: NDArray[np.float64], teeth: int, f_lo: float, f_hi: float,
-                harmonics: int = 5) -> tuple[float, float]:
-    """Shaft frequency whose mesh comb (k * teeth * f, k = 1..harmonics, with the first-order shaft
-    sidebands at half weight) stands highest above the spectrum's median; returns (f, score)."""
+                fs_hz: float) -> tuple[float, float]:
+    """The shaft frequency f whose mesh comb k * teeth * f (every k below 45 % of fs, at least 2)
+    is best filled with spectral lines; returns (f, score).
+
+    Each comb point counts as a line by its level over the local floor (0 at 6 dB, 1 at 20 dB and
+    above, linear between); with n lines among K points the score is n^2 / K. A comb at m f holds
+    only the true comb's every m-th line (n and K both / m: the score / m); one at f / m puts half
+    its points on noise (K x m, n unchanged); a comb of only a few very strong lines cannot outvote
+    a full one. This keeps sensors whose spectrum is dominated by high harmonics from locking onto
+    a multiple of the speed.
+    """
     df = freqs[1] - freqs[0]
-    nyq = freqs[-1]
-    floor = float(np.median(amp[amp > 0])) if np.any(amp > 0) else 1.0
-    step = max(df / (teeth * harmonics), f_lo * 2e-4)
+    snr = 20 * np.log10(np.maximum(amp, 1e-300) / _floor(amp, 64))
+    line = np.clip((snr - 6.0) / 14.0, 0.0, 1.0)
+    line = np.maximum(np.maximum(line, np.roll(line, 1)), np.roll(line, -1))  # +-1 bin of tolerance
+    f_hi = min(f_hi, 0.45 * fs_hz / (2 * teeth))  # at least two harmonics in the band
+    step = max(df / (2 * teeth), f_lo * 2e-4)
     cand = np.arange(f_lo, f_hi, step)
     if cand.size == 0:
         raise MissingSpeedReference(f"no shaft speed between {f_lo:.4g} and {f_hi:.4g} Hz fits this record's bandwidth")
-    # local maxima over +-1 bin make the lookup tolerant to the candidate grid
-    peak = np.maximum(np.maximum(amp, np.roll(amp, 1)), np.roll(amp, -1))
-
-    def at(f: NDArray[np.float64]) -> NDArray[np.float64]:
-        idx = np.rint(f / df).astype(np.int64)
-        ok = (idx > 0) & (f < nyq)
-        return np.where(ok, peak[np.clip(idx, 0, amp.size - 1)], 0.0)
-
-    score = np.zeros_like(cand)
-    for k in range(1, harmonics + 1):
-        fm = k * teeth * cand
-        score += at(fm) + 0.5 * (at(fm - cand) + at(fm + cand))
+    score = np.empty(cand.size)
+    for i, c in enumerate(cand):
+        k = np.arange(1, int(0.45 * fs_hz / (teeth * c)) + 1)
+        n = line[np.rint(k * teeth * c / df).astype(np.int64)].sum()
+        score[i] = n * n / k.size
     best = int(np.argmax(score))
-    return float(cand[best]), float(score[best] / floor)
+    return float(cand[best]), float(score[best])
+
+
+def _welch(x: NDArray[np.float64], fs_hz: float, seconds: float = 2.0) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Welch amplitude spectrum with ~``seconds`` segments: lines stay sharp under slow speed wander."""
+    from scipy.signal import welch
+
+    nper = min(x.size, 1 << int(math.ceil(math.log2(seconds * fs_hz))))
+    f, p = welch(x - x.mean(), fs=fs_hz, window="hann", nperseg=nper, scaling="spectrum")
+    return f, np.sqrt(2 * p)
 
 
 def speed_from_vibration(x: NDArray[np.float64], fs_hz: float, teeth: int, *, nominal_hz: float | None = None,
-                         search_pct: float = 3.0) -> SpeedProfile:
+                         search_pct: float = 1.0) -> SpeedProfile:
     """Shaft speed from the vibration alone (or refined from a nominal speed): comb search with the
     tooth count, then tracking of the strongest mesh harmonic's phase.
 
     Without ``nominal_hz`` the search spans shaft speeds from 3 revolutions in the record up to the
-    one whose mesh sits at 45 % of fs.
+    one whose mesh sits at 45 % of fs; with it, +-``search_pct`` around it (1 %: a drive's or an RPM
+    channel's speed is that good, and a wider window lets the comb find lines in any rich spectrum,
+    e.g. at -1.9 % on the gearless CWRU record).
     """
     if not isinstance(teeth, int) or teeth < 1:
         raise MissingSpeedReference("finding the speed from the vibration needs the tooth count: give --teeth, "
                                     "--preset or --gear-file, or a speed (--shaft-rpm) or a tacho")
     duration = x.size / fs_hz
-    freqs, amp = _spectrum(x, fs_hz)
+    freqs, amp = _welch(x, fs_hz)
     if nominal_hz is not None:
         lo, hi = nominal_hz * (1 - search_pct / 100), nominal_hz * (1 + search_pct / 100)
         source: SpeedSource = "nominal-refined"
     else:
-        lo, hi = 3.0 / duration, 0.45 * fs_hz / teeth
+        lo, hi = max(3.0 / duration, freqs[1] * 4 / teeth), 0.45 * fs_hz / teeth
         source = "vibration"
-    f0, _ = comb_search(freqs, amp, teeth, lo, hi)
-    # strongest of the first mesh harmonics, for phase tracking
+    f0, _ = comb_search(freqs, amp, teeth, lo, hi, fs_hz)
+    # track the strongest of the first three mesh harmonics (higher ones leave the tracking band
+    # when the speed drifts: it is +-0.45 shaft orders wide)
     df = freqs[1] - freqs[0]
-    ks = [k for k in range(1, 6) if k * teeth * f0 < 0.45 * fs_hz]
+    ks = [k for k in range(1, 4) if k * teeth * f0 < 0.45 * fs_hz]
     levels = [amp[int(round(k * teeth * f0 / df))] for k in ks]
     k_best = ks[int(np.argmax(levels))]
     return _track(x, fs_hz, f0, k_best * teeth, source)

@@ -65,7 +65,10 @@ def angular_resample(x: NDArray[np.float64], fs_hz: float, speed: SpeedProfile, 
     r0, r1 = speed.revolution_span
     t_end = (x.size - 3) / fs_hz
     r1 = min(r1, float(np.interp(t_end, speed.knot_t_s, speed.knot_rev)))
-    r0 = max(r0, float(np.interp(1.0 / fs_hz, speed.knot_t_s, speed.knot_rev)))
+    # whole revolutions from the speed reference's zero, clear of the first samples (interpolation)
+    first = float(np.interp(1.0 / fs_hz, speed.knot_t_s, speed.knot_rev))
+    if first > r0:
+        r0 += math.ceil(first - r0)
     n_rev = int(math.floor(r1 - r0))
     if n_rev < MIN_REVOLUTIONS:
         raise SignalTooShort(f"the record covers {max(r1 - r0, 0):.2f} revolutions of the reference shaft; the average "

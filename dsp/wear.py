@@ -12,12 +12,19 @@ is {d : chi^2(d) - chi^2_min <= 3.84 s^2}, with s^2 = max(1, chi^2_min / (K - 1)
 its error bars (a model that is wrong for this machine) widens the interval instead of lying.
 Without calibration the overall gain is a free parameter and each harmonic carries the path's
 unknown per-harmonic gain (``UNCALIBRATED_PATH_SIGMA``), which the interval reflects.
+
+The twin's own parameters are uncertain too. A curve may carry ``alternatives``: the same wear
+states computed with the uncertain parameters at the ends of their ranges. The measurement is
+fitted against each (calibrated against each with the same baselines): a profile likelihood over
+this discrete set of twins. The estimate is the best-fitting twin's; the interval is the union of
+the intervals of every twin whose chi^2_min lies within 3.84 s^2 of the best. ``model`` names the
+twin the data favour.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -41,10 +48,16 @@ class CurveArrays:
     depth_um: NDArray[np.float64]
     hours: NDArray[np.float64]
     amplitudes: NDArray[np.float64]
+    alternatives: NDArray[np.float64] | None = None
+    alternative_labels: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         d = np.asarray(self.depth_um, dtype=float)
         a = np.asarray(self.amplitudes, dtype=float)
+        if self.alternatives is not None:
+            alt = np.asarray(self.alternatives, dtype=float)
+            if alt.ndim != 3 or alt.shape[1:] != a.shape or np.any(~np.isfinite(alt)) or np.any(alt <= 0):
+                raise DSPError(f"curve alternatives of shape {alt.shape} must be (n, {a.shape[0]}, {a.shape[1]}), finite, > 0")
         if d.ndim != 1 or d.size < 2 or np.any(np.diff(d) <= 0):
             raise DSPError(f"curve depths {d.tolist()} must be >= 2 increasing values")
         if a.ndim != 2 or a.shape[1] != d.size:
@@ -56,21 +69,35 @@ class CurveArrays:
     def harmonics(self) -> int:
         return int(np.asarray(self.amplitudes).shape[0])
 
-    def at(self, depth_um: float) -> NDArray[np.float64]:
-        """Amplitudes at a depth, interpolated linearly in log amplitude."""
-        la = np.log(np.asarray(self.amplitudes, dtype=float))
+    def at(self, depth_um: float, amplitudes: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
+        """Amplitudes at a depth, interpolated linearly in log amplitude (of ``amplitudes``, default
+        the nominal curve's)."""
+        la = np.log(np.asarray(self.amplitudes if amplitudes is None else amplitudes, dtype=float))
         return np.exp(np.array([np.interp(depth_um, self.depth_um, row) for row in la]))
+
+    def variant(self, index: int) -> CurveArrays:
+        """Alternative ``index`` as a curve of its own."""
+        assert self.alternatives is not None
+        return CurveArrays(self.depth_um, self.hours, np.asarray(self.alternatives)[index])
 
 
 @dataclass(frozen=True, slots=True)
 class Calibration:
     """Per-harmonic gains (measured / expected) and their log uncertainty, from baselines at
-    ``baseline_depth_um``."""
+    ``baseline_depth_um``; ``baseline_log_amplitude`` keeps the baselines' mean log amplitudes so
+    gains can be formed against another curve (:meth:`for_curve`)."""
 
     gains: NDArray[np.float64]
     log_sigma: NDArray[np.float64]
     baseline_depth_um: float
     baselines: int
+    baseline_log_amplitude: NDArray[np.float64]
+
+    def for_curve(self, curve: CurveArrays) -> Calibration:
+        k = min(curve.harmonics, self.baseline_log_amplitude.size)
+        gains = np.exp(self.baseline_log_amplitude[:k]) / curve.at(self.baseline_depth_um)[:k]
+        return Calibration(gains, self.log_sigma[:k], self.baseline_depth_um, self.baselines,
+                           self.baseline_log_amplitude[:k])
 
 
 def calibrate(measured: list[tuple[NDArray[np.float64], NDArray[np.float64]]], curve: CurveArrays,
@@ -88,14 +115,14 @@ def calibrate(measured: list[tuple[NDArray[np.float64], NDArray[np.float64]]], c
         amp, err = np.asarray(amp[:k], float), np.asarray(err[:k], float)
         if np.any(amp <= 0):
             raise DSPError("a baseline has a zero harmonic amplitude: it cannot calibrate that harmonic")
-        logs.append(np.log(amp / expected))
+        logs.append(np.log(amp))
         var.append((err / amp) ** 2)
     logs_a, var_a = np.array(logs), np.array(var)
     n = len(measured)
     mean = logs_a.mean(axis=0)
     spread = logs_a.var(axis=0, ddof=1) if n > 1 else np.zeros(k)
     sigma = np.sqrt(var_a.mean(axis=0) / n + spread / n)
-    return Calibration(np.exp(mean), sigma, float(baseline_depth_um), n)
+    return Calibration(np.exp(mean) / expected, sigma, float(baseline_depth_um), n, mean)
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,6 +141,9 @@ class WearEstimate:
     expected: NDArray[np.float64]
     measured: NDArray[np.float64]
     at_range_edge: bool
+    chi2: float = float("nan")
+    model: str = "nominal"
+    plausible_models: tuple[str, ...] = ("nominal",)
 
 
 def classify(depth_um: float, thresholds_um: tuple[float, float, float] = DEFAULT_THRESHOLDS_UM) -> str:
@@ -128,7 +158,32 @@ def estimate_wear(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], 
                   calibration: Calibration | None = None, *,
                   thresholds_um: tuple[float, float, float] = DEFAULT_THRESHOLDS_UM,
                   model_sigma: float = MODEL_SIGMA, grid_points: int = 2001) -> WearEstimate:
-    """Best-fitting wear depth and its 95 % interval (module docstring)."""
+    """Best-fitting wear depth and its 95 % interval, widened by the alternatives (module docstring)."""
+    fits = [_fit(amplitudes, stderr, curve, calibration, thresholds_um, model_sigma, grid_points)]
+    labels = ["nominal"]
+    if curve.alternatives is not None:
+        for j in range(np.asarray(curve.alternatives).shape[0]):
+            alt = curve.variant(j)
+            cal = None if calibration is None else calibration.for_curve(alt)
+            fits.append(_fit(amplitudes, stderr, alt, cal, thresholds_um, model_sigma, grid_points))
+            labels.append(curve.alternative_labels[j] if j < len(curve.alternative_labels) else f"alternative {j + 1}")
+    if len(fits) == 1:
+        return fits[0]
+    chi2 = np.array([f.chi2 for f in fits])
+    best = int(np.argmin(chi2))
+    k = fits[best].expected.size
+    dof = k - 1 if calibration is not None else k - 2
+    scale = max(1.0, chi2[best] / dof) if dof > 0 else 1.0
+    plausible = [i for i in range(len(fits)) if chi2[i] - chi2[best] <= 3.84 * scale]
+    lo = min(fits[i].ci95_um[0] for i in plausible)
+    hi = max(fits[i].ci95_um[1] for i in plausible)
+    return replace(fits[best], ci95_um=(lo, hi), model=labels[best], plausible_models=tuple(labels[i] for i in plausible))
+
+
+def _fit(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], curve: CurveArrays,
+         calibration: Calibration | None, thresholds_um: tuple[float, float, float], model_sigma: float,
+         grid_points: int) -> WearEstimate:
+    """The fit against one curve."""
     k = min(curve.harmonics, np.asarray(amplitudes).size)
     amp = np.asarray(amplitudes, dtype=float)[:k]
     err = np.asarray(stderr, dtype=float)[:k]
@@ -172,4 +227,4 @@ def estimate_wear(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], 
     measured = amp / calibration.gains[:k] if calibration is not None else amp / math.exp(float(gain[best]))
     return WearEstimate(depth, (float(grid[lo_i]), float(grid[hi_i])), hours, classify(depth, thresholds_um),
                         calibration is not None, float(math.sqrt(chi2_min / k)), expected, measured,
-                        best in (0, grid.size - 1))
+                        best in (0, grid.size - 1), chi2_min)

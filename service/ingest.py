@@ -162,6 +162,10 @@ def _is_text(head: bytes) -> bool:
 
 
 def _read_wav(data: bytes) -> _Raw:
+    declared = int.from_bytes(data[4:8], "little") + 8
+    if declared > len(data) + 1:  # a pad byte may be missing
+        raise UnreadableRecord(f"the WAV file is truncated: its header declares {declared} bytes but the file has "
+                               f"{len(data)}; copy or export it again")
     try:
         import soundfile as sf
     except ImportError:  # pragma: no cover - soundfile is in the formats extra
@@ -395,11 +399,10 @@ def _read_text(data: bytes, options: ReadOptions) -> _Raw:
 
 
 def _delimiter(lines: list[str]) -> str | None:
-    """The separator that splits every sample line into the same number (> 1) of fields, preferring
-    ';', tab, ','; None for whitespace."""
+    """The separator found in every sample line, preferring ';', tab, ','; None for whitespace.
+    (A ragged file is then caught by the parser's column count.)"""
     for d in (";", "\t", ","):
-        counts = {ln.count(d) for ln in lines}
-        if len(counts) == 1 and counts.pop() > 0:
+        if all(d in ln for ln in lines):
             return d
     return None
 

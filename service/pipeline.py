@@ -16,7 +16,7 @@ import numpy as np
 from dsp.analysis import Analysis, AnalysisOptions, analyze, measure
 from dsp.recording import Recording
 from dsp.wear import Calibration, CurveArrays, calibrate
-from twin.curves import CurveSettings, fingerprint, twin_curve, wear_states
+from twin.curves import CurveSettings, excitations, fingerprint, twin_curve, wear_states
 
 from service.errors import ServiceError
 from service.twin_views import TwinContext, dynamics_spec
@@ -26,12 +26,34 @@ ANALYSIS_DEPTHS_UM = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.
 #: Harmonics the analysis curve holds; a record uses those below 45 % of its fs.
 ANALYSIS_HARMONICS = 64
 SPEED_MISMATCH_WARN = 0.02
+#: The twin's uncertain dynamic parameters and the ends of their plausible ranges, as factors on the
+#: defaults: friction and mesh damping within a factor 2 (published 0.03-0.08 and 0.03-0.1 around
+#: 0.05 and 0.07), bearing stiffness +-30 %. The wear interval includes every alternative's estimate.
+PARAMETER_ALTERNATIVES: tuple[dict[str, float], ...] = (
+    {"friction_coefficient": 0.5},
+    {"friction_coefficient": 2.0},
+    {"mesh_damping_ratio": 0.5},
+    {"mesh_damping_ratio": 2.0},
+    {"driver_bearing_radial_n_per_m": 0.7, "driver_bearing_axial_n_per_m": 0.7,
+     "driven_bearing_radial_n_per_m": 0.7, "driven_bearing_axial_n_per_m": 0.7},
+    {"driver_bearing_radial_n_per_m": 1.3, "driver_bearing_axial_n_per_m": 1.3,
+     "driven_bearing_radial_n_per_m": 1.3, "driven_bearing_axial_n_per_m": 1.3},
+)
+
+
+def alternative_labels() -> tuple[str, ...]:
+    """Names of the alternative twins, e.g. 'friction_coefficient x2'."""
+    def name(alt: dict[str, float]) -> str:
+        keys = sorted(alt)
+        what = "bearing stiffness" if all("bearing" in k for k in keys) else ", ".join(keys)
+        return f"{what} x{next(iter(alt.values())):g}"
+    return tuple(name(a) for a in PARAMETER_ALTERNATIVES)
 
 
 def curve_key(ctx: TwinContext, settings: CurveSettings, depths_um: tuple[float, ...]) -> str:
     """The cache key: a hash of every input of the curve, computed without computing the curve."""
     return fingerprint(ctx.pair, ctx.gearbox.lubricant, ctx.reference_op, ctx.op, dynamics_spec(ctx), settings,
-                       list(depths_um), "analysis-curve")
+                       list(depths_um), list(PARAMETER_ALTERNATIVES), "analysis-curve")
 
 
 def analysis_curve(ctx: TwinContext, cache_dir: Path | None, *, settings: CurveSettings | None = None,
@@ -44,21 +66,34 @@ def analysis_curve(ctx: TwinContext, cache_dir: Path | None, *, settings: CurveS
         try:
             with np.load(path, allow_pickle=False) as z:
                 if str(z["key"]) == key:
-                    return CurveArrays(z["depth_um"], z["hours"], z["amplitudes"]), key, True
+                    return (CurveArrays(z["depth_um"], z["hours"], z["amplitudes"], z["alternatives"],
+                                        alternative_labels()), key, True)
         except (OSError, ValueError, KeyError):
             pass  # a damaged cache entry is recomputed and replaced
     states = wear_states(ctx.geometry, ctx.pair, ctx.reference_op, ctx.gearbox.lubricant,
                          depths_m=[d * 1e-6 for d in depths_um])
-    curve = twin_curve(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, states, dynamics_spec(ctx),
-                       settings=settings, reference_op=ctx.reference_op)
-    arrays = CurveArrays(curve.wear_depth_um, curve.hours, curve.amplitudes_m_s2)
+    excs = excitations(ctx.geometry, ctx.pair, ctx.reference_op, states, settings)
+    spec = dynamics_spec(ctx)
+
+    def curve_with(s):
+        return twin_curve(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, states, s, settings=settings,
+                          reference_op=ctx.reference_op, excitation=excs)
+
+    nominal = twin_curve(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, states, spec, settings=settings,
+                         reference_op=ctx.reference_op, excitation=excs)
+    params = spec.parameters()
+    alternatives = np.stack([
+        curve_with(spec.with_values({k: params[k]["value"] * f for k, f in alt.items()})).amplitudes_m_s2
+        for alt in PARAMETER_ALTERNATIVES])
+    arrays = CurveArrays(nominal.wear_depth_um, nominal.hours, nominal.amplitudes_m_s2, alternatives,
+                         alternative_labels())
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz")
         try:
             with os.fdopen(fd, "wb") as fh:
                 np.savez(fh, key=np.str_(key), depth_um=arrays.depth_um, hours=arrays.hours,
-                         amplitudes=arrays.amplitudes)
+                         amplitudes=arrays.amplitudes, alternatives=arrays.alternatives)
             os.replace(tmp, path)
         except OSError:
             Path(tmp).unlink(missing_ok=True)
