@@ -45,8 +45,9 @@ def mesh_harmonics(angular: AngularRecord, teeth: int, count: int) -> Harmonics:
     ppr = angular.points_per_rev
     ks = np.array([k for k in range(1, count + 1) if k * teeth < ppr // 2], dtype=np.int64)
     orders = ks * teeth
-    # one FFT per revolution; only the mesh orders are kept
-    per_rev = np.fft.rfft(angular.samples, axis=1)[:, orders] * (2.0 / ppr)
+    # one FFT per revolution, in blocks of revolutions; only the mesh orders are kept
+    per_rev = np.concatenate([np.fft.rfft(angular.samples[i:i + 16], axis=1)[:, orders]
+                              for i in range(0, angular.revolutions, 16)]) * (2.0 / ppr)
     mean = per_rev.mean(axis=0)
     n = per_rev.shape[0]
     stderr = np.sqrt(np.sum(np.abs(per_rev - mean) ** 2, axis=0) / max(n - 1, 1) / n)
@@ -89,10 +90,26 @@ def mesh_found(snr_db: NDArray[np.float64]) -> bool:
 
 def amplitude_spectrum(x: NDArray[np.float64], fs_hz: float) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.complex128]]:
     """Hann-windowed amplitude spectrum of the raw signal in Hz, amplitude-corrected (a sine of
-    amplitude A shows A at its bin); also returns the complex spectrum for reuse."""
-    w = np.hanning(x.size)
-    spec = np.fft.rfft((x - x.mean()) * w)
-    amp = np.abs(spec) * (2.0 / w.sum())
+    amplitude A shows A at its bin); also returns the plain (unwindowed) complex spectrum for reuse.
+
+    The periodic Hann window's spectrum is the plain one convolved with (-1/4, 1/2, -1/4), so one
+    FFT serves both; its coherent gain is 1/2.
+    """
+    spec = np.fft.rfft(x)
+    spec[0] = 0.0  # the mean only sits in the DC bin: no copy of the record to subtract it
+    amp = np.empty(spec.size)
+    scale = 4.0 / x.size
+    step = 1 << 16
+    for a in range(0, spec.size, step):  # in blocks of bins: small temporaries
+        lo, hi = max(a - 1, 0), min(a + step + 1, spec.size)
+        seg = spec[lo:hi]
+        hann = 0.5 * seg
+        hann[1:-1] -= 0.25 * (seg[:-2] + seg[2:])
+        if lo == 0:
+            hann[0] -= 0.5 * seg[1].real
+        if hi == spec.size:
+            hann[-1] -= 0.5 * seg[-2].real
+        amp[a:min(a + step, spec.size)] = np.abs(hann[a - lo: a - lo + min(step, spec.size - a)]) * scale
     return np.fft.rfftfreq(x.size, 1.0 / fs_hz), amp, spec
 
 
@@ -122,15 +139,15 @@ class EnvelopeSpectrum:
 
 def envelope_spectrum(spec: NDArray[np.complex128], n: int, fs_hz: float, band_lo_hz: float,
                       band_hi_hz: float) -> EnvelopeSpectrum:
-    """Envelope spectrum from a record's (windowed) complex spectrum: the band-pass is a selection of
-    bins, the analytic band signal their inverse FFT at a decimated rate, the envelope its modulus
-    (band-pass + Hilbert, done in the frequency domain)."""
+    """Envelope spectrum from a record's complex spectrum: the band-pass is a selection of bins, the
+    analytic band signal their inverse FFT at a rate of the band's width (base band), the envelope
+    its modulus (band-pass + Hilbert, done in the frequency domain)."""
     nyq = fs_hz / 2
     if not (0 < band_lo_hz < band_hi_hz <= nyq):
         raise InvalidRecording(f"envelope band {band_lo_hz:g}-{band_hi_hz:g} Hz must lie within 0-{nyq:g} Hz")
     df = fs_hz / n
     i0, i1 = int(math.ceil(band_lo_hz / df)), int(math.floor(band_hi_hz / df))
-    m = 1 << int(math.ceil(math.log2(max(16, 2 * (i1 - i0 + 1)))))
+    m = 1 << int(math.ceil(math.log2(max(16, i1 - i0 + 1))))
     band = np.zeros(m, dtype=complex)
     band[: i1 - i0 + 1] = spec[i0:i1 + 1]
     env = np.abs(np.fft.ifft(band)) * (m / n) * 2

@@ -59,7 +59,7 @@ def pulse_times(tacho: NDArray[np.float64], fs_hz: float, *, threshold: float | 
     """Rising-edge times (s) of a pulse train: a Schmitt trigger at ``threshold`` +- ``hysteresis``/2
     (defaults: mid-range and 20 % of the range), each edge timed by linear interpolation where the
     signal crosses the threshold."""
-    x = np.asarray(tacho, dtype=np.float64)
+    x = np.asarray(tacho)
     lo, hi = float(np.min(x)), float(np.max(x))
     span = hi - lo
     if not span > 0:
@@ -67,19 +67,29 @@ def pulse_times(tacho: NDArray[np.float64], fs_hz: float, *, threshold: float | 
                                     "(give --shaft-rpm or let the speed be found from the vibration)")
     thr = lo + 0.5 * span if threshold is None else threshold
     hyst = 0.2 * span if hysteresis is None else hysteresis
-    state = np.where(x > thr + hyst / 2, 1, np.where(x < thr - hyst / 2, 0, -1)).astype(np.int8)
-    known = np.flatnonzero(state >= 0)
-    if known.size == 0:
-        return np.empty(0)
-    # forward-fill the Schmitt state between the hysteresis levels
-    last = np.maximum.accumulate(np.where(state >= 0, np.arange(x.size), 0))
-    filled = state[last]
-    filled[: known[0]] = state[known[0]]
-    rising = np.flatnonzero((filled[1:] == 1) & (filled[:-1] == 0)) + 1
+    above = x > thr + hyst / 2
+    below = x < thr - hyst / 2
+    starts = np.flatnonzero(above[1:] & ~above[:-1]) + 1  # first sample of each run above the upper level
+    ends = np.flatnonzero(above[:-1] & ~above[1:])  # last sample of each such run
+    # Schmitt trigger: a run above counts as a rising edge only if the signal went below the lower
+    # level since the previous run above (noise between the levels does not re-trigger)
+    keep = []
+    prev_end = -1
+    for s_ in starts:
+        earlier = ends[ends < s_]
+        e = int(earlier[-1]) if earlier.size else -1
+        if e == -1 and prev_end == -1:
+            keep.append(bool(below[:s_].any()))
+        else:
+            keep.append(bool(below[e + 1:s_].any()))
+        prev_end = e
+    rising = starts[np.array(keep, dtype=bool)] if starts.size else starts
     # time each edge at the last upward threshold crossing before it, interpolated between samples
     cross = np.flatnonzero((x[:-1] <= thr) & (x[1:] > thr))
-    at = cross[np.clip(np.searchsorted(cross, rising, side="right") - 1, 0, max(cross.size - 1, 0))] if cross.size else rising - 1
-    a, b = x[at], x[at + 1]
+    if rising.size == 0 or cross.size == 0:
+        return np.empty(0)
+    at = cross[np.clip(np.searchsorted(cross, rising, side="right") - 1, 0, cross.size - 1)]
+    a, b = x[at].astype(np.float64), x[at + 1].astype(np.float64)
     frac = np.where(b != a, (thr - a) / np.where(b != a, b - a, 1.0), 0.0)
     times = (at + frac) / fs_hz
     return times

@@ -29,16 +29,20 @@ def points_per_revolution(fs_hz: float, shaft_hz: float) -> int:
 
 
 def cubic_interpolate(x: NDArray[np.float64], position: NDArray[np.float64]) -> NDArray[np.float64]:
-    """``x`` at fractional sample positions by 4-point cubic Lagrange interpolation (ends clamped)."""
-    i = np.floor(position).astype(np.int64)
-    f = position - i
+    """``x`` at fractional sample positions by 4-point cubic Lagrange interpolation (ends clamped):
+    the cubic through x[i-1..i+2] in power form, evaluated by Horner's rule."""
     n = x.size
-    xm1 = x[np.clip(i - 1, 0, n - 1)]
-    x0 = x[np.clip(i, 0, n - 1)]
-    x1 = x[np.clip(i + 1, 0, n - 1)]
-    x2 = x[np.clip(i + 2, 0, n - 1)]
-    fm1, f1, f2 = f + 1.0, f - 1.0, f - 2.0
-    return (-f * f1 * f2 / 6.0) * xm1 + (fm1 * f1 * f2 / 2.0) * x0 + (-fm1 * f * f2 / 2.0) * x1 + (fm1 * f * f1 / 6.0) * x2
+    pos = np.clip(position, 0.0, n - 1.0)
+    i = pos.astype(np.int64)
+    f = pos - i
+    xm1 = x[np.maximum(i - 1, 0)]
+    x0 = x[i]
+    x1 = x[np.minimum(i + 1, n - 1)]
+    x2 = x[np.minimum(i + 2, n - 1)]
+    c3 = (x2 - xm1) / 6.0 + (x0 - x1) * 0.5
+    c2 = (xm1 + x1) * 0.5 - x0
+    c1 = x1 - x0 - c2 - c3
+    return x0 + f * (c1 + f * (c2 + f * c3))
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,12 +77,18 @@ def angular_resample(x: NDArray[np.float64], fs_hz: float, speed: SpeedProfile, 
     if n_rev < MIN_REVOLUTIONS:
         raise SignalTooShort(f"the record covers {max(r1 - r0, 0):.2f} revolutions of the reference shaft; the average "
                              f"needs at least {MIN_REVOLUTIONS}: record longer (>= {MIN_REVOLUTIONS / speed.shaft_hz:.2f} s)")
-    # times of the angle grid: exact at a coarse grid of 16 points per revolution, linear in between
+    # times of the angle grid: exact (spline) at 16 points per revolution, linear in between; the
+    # samples in blocks of revolutions, so no full-length temporaries are built
     coarse = r0 + np.arange(n_rev * 16 + 1) / 16
-    t_coarse = speed.times_at(coarse)
-    fine = np.arange(n_rev * points_per_rev) / points_per_rev * 16
-    t = np.interp(fine, np.arange(coarse.size, dtype=float), t_coarse)
-    return AngularRecord(cubic_interpolate(x, t * fs_hz).reshape(n_rev, points_per_rev))
+    t_coarse = speed.times_at(coarse) * fs_hz
+    out = np.empty((n_rev, points_per_rev))
+    frac = np.arange(points_per_rev) * (16.0 / points_per_rev)
+    block = 8
+    for a in range(0, n_rev, block):
+        revs = np.arange(a, min(a + block, n_rev))
+        position = np.interp((revs[:, None] * 16 + frac[None, :]).ravel(), np.arange(coarse.size, dtype=float), t_coarse)
+        out[a:a + revs.size] = cubic_interpolate(x, position).reshape(revs.size, points_per_rev)
+    return AngularRecord(out)
 
 
 def _keep_orders(signal: NDArray[np.float64], orders: set[int]) -> NDArray[np.float64]:

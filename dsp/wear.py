@@ -157,7 +157,7 @@ def classify(depth_um: float, thresholds_um: tuple[float, float, float] = DEFAUL
 def estimate_wear(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], curve: CurveArrays,
                   calibration: Calibration | None = None, *,
                   thresholds_um: tuple[float, float, float] = DEFAULT_THRESHOLDS_UM,
-                  model_sigma: float = MODEL_SIGMA, grid_points: int = 2001) -> WearEstimate:
+                  model_sigma: float = MODEL_SIGMA, grid_points: int = 801) -> WearEstimate:
     """Best-fitting wear depth and its 95 % interval, widened by the alternatives (module docstring)."""
     fits = [_fit(amplitudes, stderr, curve, calibration, thresholds_um, model_sigma, grid_points)]
     labels = ["nominal"]

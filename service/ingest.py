@@ -172,7 +172,7 @@ def _read_wav(data: bytes) -> _Raw:
         raise UnsupportedFormat("reading WAV needs the soundfile package: pip install 'gearwatch[formats]'") from None
     try:
         with sf.SoundFile(io.BytesIO(data)) as f:
-            frames = f.read(dtype="float64", always_2d=True)
+            frames = f.read(dtype="float32", always_2d=True)  # float32 holds 24-bit PCM exactly
             fs = float(f.samplerate)
             subtype = f.subtype
             info = f.extra_info if hasattr(f, "extra_info") else ""
@@ -180,7 +180,7 @@ def _read_wav(data: bytes) -> _Raw:
         raise UnreadableRecord(f"the WAV file cannot be decoded ({exc}); it may be truncated: export it again") from None
     # PCM is read as full-scale floats; float WAVs keep their physical values
     unit = "m/s^2" if subtype in ("FLOAT", "DOUBLE") else "full-scale"
-    chans = [(f"ch{i}", frames[:, i].copy(), unit) for i in range(frames.shape[1])]
+    chans = [(f"ch{i}", np.ascontiguousarray(frames[:, i]), unit) for i in range(frames.shape[1])]
     return _Raw(fs, chans, {"format": "wav", "wav_subtype": subtype, "wav_info": str(info)[:500]}, "wav")
 
 
@@ -381,15 +381,14 @@ def _read_text(data: bytes, options: ReadOptions) -> _Raw:
     meta: dict[str, Any] = {"format": "csv"}
     time_idx = next((i for i, n in enumerate(names) if re.match(r"^(t|time)(\b|_|\s|\[|\()", n.strip().lower())), None)
     if time_idx is not None and arr.shape[0] > 2:
-        dt = np.diff(arr[:, time_idx])
-        step = float(np.median(dt))
-        if step > 0 and np.allclose(dt, step, rtol=1e-3, atol=1e-12):
-            span = float(arr[-1, time_idx] - arr[0, time_idx])
-            fs = (arr.shape[0] - 1) / span
+        t = arr[:, time_idx]
+        step = (t[-1] - t[0]) / (t.size - 1)
+        # evenly spaced within a quarter sample (printed times are rounded, so steps jitter a little)
+        if step > 0 and np.max(np.abs(t - (t[0] + step * np.arange(t.size)))) < 0.25 * step:
+            fs = 1.0 / step
             if abs(fs - round(fs)) < 1e-6 * fs:
                 fs = float(round(fs))  # the time column's rounding, not a fractional rate
-            unit = names[time_idx].lower()
-            if "ms" in unit:
+            if "ms" in names[time_idx].lower():
                 fs *= 1000.0
         else:
             raise UnreadableRecord(f"the time column {names[time_idx]!r} is not evenly spaced: resample the record "
@@ -429,11 +428,14 @@ def _to_recording(raw: _Raw, options: ReadOptions) -> Recording:
         if unit == "full-scale":
             unit = options.unit or "m/s^2"
         channels.append(Channel(name, data, unit))
+    if not raw.channels:
+        raise UnreadableRecord(f"the {raw.fmt} record holds no channel")
     try:
         rec = build_recording(fs, channels, vibration=options.vibration, tacho=options.tacho, metadata=raw.metadata)
         unit = options.unit or rec.channels[rec.vibration].unit
         vib = rec.channels[rec.vibration]
-        converted = to_m_s2(vib.data, unit, options.sensitivity_v_per_m_s2)
+        # the analysis works in float64; other channels (a tacho) may stay as read
+        converted = to_m_s2(vib.data.astype(np.float64, copy=False), unit, options.sensitivity_v_per_m_s2)
         if converted is not vib.data:
             chans = list(rec.channels)
             chans[rec.vibration] = Channel(vib.name, converted, "m/s^2")

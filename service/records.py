@@ -41,7 +41,7 @@ def write_record(record: SyntheticRecord, path: str | Path) -> Path:
         else:
             t = np.arange(record.vibration.size) / record.fs_hz
             np.savetxt(tmp, np.column_stack([t, record.vibration, record.tacho]), delimiter=",",
-                       header="time_s,vibration,tacho", comments="", fmt=("%.9g", "%.7g", "%.4g"))
+                       header="time_s,vibration,tacho", comments="", fmt=("%.10f", "%.7g", "%.4g"))
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, out)

@@ -1,0 +1,122 @@
+"""Benchmark: the analysis pipeline on a 30 s, 25.6 kHz record with vibration and tacho (issue "DSP").
+
+Timed in-process (interpreter start and imports excluded, the twin curve already cached): read the
+WAV or NPY file, speed from the tacho, angular resampling and TSA, spectra, indicators, mesh
+detection, the wear match. Baseline, in the same run: one numpy.fft.rfft of the vibration channel
+(float64). Also: CSV parsing throughput of the same record, and the pipeline's peak traced memory
+above the interpreter's baseline against the record's float64 size (both channels).
+
+    .venv/bin/python benchmarks/bench_dsp.py
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import sys
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _results import write_section  # noqa: E402
+
+from dsp.analysis import AnalysisOptions, analyze  # noqa: E402
+from dsp.wear import calibrate  # noqa: E402
+from service.ingest import read_bytes, read_record  # noqa: E402
+from service.pipeline import analysis_curve  # noqa: E402
+from service.records import write_record  # noqa: E402
+from service.twin_views import resolve, simulate_record  # noqa: E402
+from twin.synthesis import SynthesisSpec  # noqa: E402
+
+DURATION, FS = 30.0, 25600.0
+
+
+def best_of(n, fn):
+    times, out = [], None
+    for _ in range(n):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return min(times), out
+
+
+def main() -> None:
+    ctx = resolve("paper-gb2-stage1")
+    tmp = Path(tempfile.mkdtemp(prefix="gearwatch-bench-"))
+    curve, _, _ = analysis_curve(ctx, tmp / "cache")
+    spec = SynthesisSpec(duration_s=DURATION, fs_hz=FS, snr_db=20.0, gain=2.0, path_seed=1, seed=1, speed_drift_pct=1.0,
+                         other_mesh_orders=ctx.gearbox.other_mesh_orders(0))
+    record = simulate_record(ctx, hours=None, depth_um=6.0, synthesis=spec).record
+    base = simulate_record(ctx, hours=None, depth_um=0.0, synthesis=spec).record
+    paths = {ext: write_record(record, tmp / f"rec{ext}") for ext in (".wav", ".npz", ".csv")}
+    options = AnalysisOptions(teeth=59)
+    base_rec = read_record(write_record(base, tmp / "base.wav"))
+    from dsp.analysis import measure
+    m0 = measure(base_rec, options)
+    cal = calibrate([(m0.harmonics.amplitude, m0.harmonics.stderr)], curve, 0.0)
+
+    x = record.vibration.astype(np.float64)
+    t_fft, _ = best_of(10, lambda: np.fft.rfft(x))
+
+    def pipeline(path: Path):
+        rec = read_record(path)
+        return analyze(rec, options, curve, cal)
+
+    pipeline(paths[".wav"])  # warm-up
+    t_wav, result = best_of(5, lambda: pipeline(paths[".wav"]))
+    t_npz, _ = best_of(5, lambda: pipeline(paths[".npz"]))
+    # where the time goes (one run)
+    t0 = time.perf_counter()
+    rec = read_record(paths[".wav"])
+    t_read = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    m = measure(rec, options)
+    t_measure = time.perf_counter() - t0
+
+    csv_bytes = paths[".csv"].read_bytes()
+    t_csv, _ = best_of(3, lambda: read_bytes(csv_bytes, "rec.csv"))
+    mb_s = len(csv_bytes) / t_csv / 1e6
+
+    record_bytes = record.vibration.size * 8 * 2  # both channels as float64
+    tracemalloc.start()
+    base_mem = tracemalloc.get_traced_memory()[0]
+    pipeline(paths[".wav"])
+    peak = tracemalloc.get_traced_memory()[1] - base_mem
+    tracemalloc.stop()
+
+    w = result.wear
+    lines = [
+        "Command: `.venv/bin/python benchmarks/bench_dsp.py`",
+        "",
+        f"Record: {DURATION:g} s at {FS:g} Hz ({record.vibration.size} samples), vibration + tacho, 1 % speed drift, "
+        f"wear 6.00 um; the twin curve cached ({curve.harmonics} harmonics, {curve.depth_um.size} states, "
+        f"{0 if curve.alternatives is None else curve.alternatives.shape[0]} alternative twins).",
+        "",
+        f"- Baseline: one `numpy.fft.rfft` of the record: **{t_fft * 1e3:.1f} ms**.",
+        f"- Whole pipeline from a WAV file: **{t_wav * 1e3:.0f} ms** = **{t_wav / t_fft:.1f} x** the rfft "
+        f"(target <= 10 x: {'met' if t_wav / t_fft <= 10 else 'MISSED'}); from NPZ: {t_npz * 1e3:.0f} ms = {t_npz / t_fft:.1f} x.",
+        f"  Split of one run: read {t_read * 1e3:.0f} ms, measure (speed, TSA, spectra, indicators) "
+        f"{t_measure * 1e3:.0f} ms, the rest (match against the curve and its alternatives).",
+        f"- CSV of the same record ({len(csv_bytes) / 1e6:.1f} MB): parsed in {t_csv:.3f} s = **{mb_s:.0f} MB/s** "
+        f"(target >= 30 MB/s: {'met' if mb_s >= 30 else 'MISSED'}).",
+        f"- Peak traced memory of the WAV pipeline above the baseline: **{peak / 2**20:.1f} MiB** = "
+        f"**{peak / record_bytes:.2f} x** the record's float64 size ({record_bytes / 2**20:.1f} MiB for both channels; "
+        f"target <= 4 x: {'met' if peak / record_bytes <= 4 else 'MISSED'}).",
+        f"- Result: {result.measurement.angular.revolutions} revolutions, wear {w.depth_um:.2f} um "
+        f"(95 % {w.ci95_um[0]:.2f}-{w.ci95_um[1]:.2f}), model {w.model!r}.",
+    ]
+    body = "\n".join(lines)
+    write_section("DSP: analysis pipeline (bench_dsp.py)", body)
+    print(body)
+    for p in tmp.rglob("*"):
+        if p.is_file():
+            p.unlink()
+
+
+if __name__ == "__main__":
+    main()
