@@ -29,12 +29,12 @@ from dsp.speed import SpeedProfile, pulse_times, speed_constant, speed_from_puls
 from dsp.tsa import AngularRecord, angular_resample, points_per_revolution
 from dsp.wear import DEFAULT_THRESHOLDS_UM, Calibration, CurveArrays, WearEstimate, estimate_wear
 
-#: FM4 (kurtosis of the difference signal) above this, with a difference signal carrying at least
-#: LOCAL_FAULT_ENERGY_RATIO of the regular signal's RMS, marks an impulsive, local defect rather
-#: than distributed wear (Zakrajsek et al. 1993: FM4 ~3 for a healthy gear). The energy condition
-#: keeps a clean record's tiny deterministic residue (kurtosis is scale-free) from raising it.
-LOCAL_FAULT_FM4 = 4.5
-LOCAL_FAULT_ENERGY_RATIO = 0.05
+#: FM4 (kurtosis of the difference signal) above this marks an impulsive, local defect rather than
+#: distributed wear. Zakrajsek et al. (1993) put a healthy gear at ~3 and faults above ~4; gearwatch
+#: uses 8 because kurtosis is scale-free and a clean record's tiny deterministic residue
+#: (interpolation, speed tracking) reaches 3.5-6 on synthetic records, noise-free ones included,
+#: while one damaged tooth of 4 m/s^2 on a 13 m/s^2 RMS record gives ~50.
+LOCAL_FAULT_FM4 = 8.0
 SPEED_VARIATION_WARN_PCT = 5.0
 FEW_REVOLUTIONS = 10
 
@@ -87,9 +87,7 @@ class Measurement:
 
     def local_fault_suspected(self) -> bool:
         fm4 = self.indicators.get("fm4", float("nan"))
-        er = self.indicators.get("energy_ratio", float("nan"))
-        return (self.mesh_found and math.isfinite(fm4) and fm4 > LOCAL_FAULT_FM4 and math.isfinite(er)
-                and er > LOCAL_FAULT_ENERGY_RATIO)
+        return self.teeth is not None and math.isfinite(fm4) and fm4 > LOCAL_FAULT_FM4
 
 
 def _speed(rec: Recording, opt: AnalysisOptions) -> SpeedProfile:
@@ -225,6 +223,9 @@ def analyze(rec: Recording, opt: AnalysisOptions | None = None, curve: CurveArra
     m = measurement or measure(rec, opt)
     warnings = list(m.warnings)
     wear = None
+    if m.local_fault_suspected() and not m.mesh_found:
+        warnings.append(f"local fault suspected: FM4 = {m.indicators['fm4']:.2f} > {LOCAL_FAULT_FM4} with an "
+                        "impulsive difference signal strong enough to hide the mesh harmonics")
     if curve is not None and m.harmonics is not None:
         if not m.mesh_found:
             warnings.append("no wear estimate: the gear mesh was not found in the record")

@@ -1,0 +1,57 @@
+"""Accuracy figures of the wear estimate (issue "DSP"): the closed loop of tests/dsp, reported.
+
+20 seeded cases with the twin on both sides, then 10 per model mismatch (the synthesis changed
+against the twin with `simulate --set`), each with a baseline record at 0 um through the same path.
+
+    .venv/bin/python benchmarks/bench_closed_loop.py
+"""
+
+from __future__ import annotations
+
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from _results import write_section  # noqa: E402
+
+from tests.dsp.closed_loop import run_cases, summary  # noqa: E402
+from tests.dsp.test_closed_loop import MISMATCHES, OFF_GRID  # noqa: E402
+
+
+def main() -> None:
+    cache = Path(tempfile.mkdtemp(prefix="gearwatch-curves-"))
+    rows = []
+    t0 = time.perf_counter()
+    rows.append(("same model (twin on both sides)", summary(run_cases(20, cache))))
+    for name, changes in {**MISMATCHES, **OFF_GRID}.items():
+        tag = " (between/beyond the alternative twins)" if name in OFF_GRID else ""
+        rows.append((name + tag, summary(run_cases(10, cache, seed=7, changes=changes))))
+    elapsed = time.perf_counter() - t0
+    lines = [
+        "Command: `.venv/bin/python benchmarks/bench_closed_loop.py`",
+        "",
+        "Records synthesised by the twin (30 s at 25.6 kHz, SNR 10-30 dB, 1 % speed drift, the 47/58 stage's mesh",
+        "present, random overall gain and path seed), analysed against the twin curve after calibration on a 0 um",
+        "baseline through the same path. Targets: same model, >= 90 % within 20 % (or 1 um) and >= 85 % coverage;",
+        "mismatch, >= 80 % within 35 % or >= 80 % coverage.",
+        "",
+        "| case | n | within 20 % or 1 um | within 35 % or 1 um | 95 % interval covers | median rel. error | max rel. error | median half-width (um) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, f in rows:
+        lines.append(f"| {name} | {f['cases']} | {100 * f['within_20pct_or_1um']:.0f} % | {100 * f['within_35pct_or_1um']:.0f} % | "
+                     f"{100 * f['ci95_coverage']:.0f} % | {100 * f['median_rel_error']:.1f} % | "
+                     f"{100 * f['max_rel_error']:.1f} % | {f['median_ci_halfwidth_um']:.2f} |")
+    lines += ["", f"Run time {elapsed:.0f} s."]
+    body = "\n".join(lines)
+    write_section("DSP: wear estimate accuracy (bench_closed_loop.py)", body)
+    print(body)
+
+
+if __name__ == "__main__":
+    main()

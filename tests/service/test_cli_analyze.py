@@ -1,0 +1,104 @@
+"""CLI contract of `gearwatch analyze` (issue "DSP") and its errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from service.records import write_record
+from service.twin_views import resolve, simulate_record
+from twin.synthesis import SynthesisSpec
+
+
+@pytest.fixture(scope="module")
+def records(tmp_path_factory):
+    d = tmp_path_factory.mktemp("records")
+    ctx = resolve()
+    spec = dict(duration_s=20.0, fs_hz=25600.0, snr_db=20.0, gain=3.0, path_seed=11,
+                other_mesh_orders=ctx.gearbox.other_mesh_orders(0))
+    base = simulate_record(ctx, hours=None, depth_um=0.0, synthesis=SynthesisSpec(**spec, seed=1)).record
+    worn = simulate_record(ctx, hours=None, depth_um=8.0, synthesis=SynthesisSpec(**spec, seed=2)).record
+    out = {"base": write_record(base, d / "base.wav"), "worn": write_record(worn, d / "worn.wav"),
+           "worn_npz": write_record(worn, d / "worn.npz")}
+    # a broken tooth: one impulse per revolution of the reference shaft, on the worn record
+    rev = (np.diff((worn.tacho > 2.5).astype(int)) == 1).nonzero()[0]
+    broken = worn.vibration.copy()
+    for i in rev:
+        broken[i + 300:i + 330] += 4.0 * np.hanning(30)
+    from dataclasses import replace
+
+    out["broken"] = write_record(replace(worn, vibration=broken.astype(np.float32)), d / "broken.wav")
+    return out
+
+
+@pytest.mark.contract
+def test_analyze_json_contract(cli, records, tmp_path, monkeypatch) -> None:
+    monkeypatch.setenv("GEARWATCH_CACHE_DIR", str(tmp_path / "cache"))
+    code, out, err = cli("analyze", str(records["worn"]), "--preset", "paper-gb2-stage1",
+                         "--baseline", str(records["base"]), "--json")
+    assert code == 0, err
+    d = json.loads(out)
+    assert set(d["speed"]) >= {"source", "shaft_hz", "variation_pct"} and d["speed"]["source"] == "tacho"
+    assert set(d["tsa"]) >= {"revolutions", "points_per_rev"}
+    assert set(d["mesh"]) >= {"found", "snr_db", "teeth", "order", "frequency_hz"} and d["mesh"]["found"]
+    assert d["mesh"]["order"] == 59
+    assert [h["k"] for h in d["harmonics"]] == [1, 2, 3, 4]
+    assert all(set(h) == {"k", "order", "frequency_hz", "amplitude"} for h in d["harmonics"])
+    names = {"rms", "peak", "crest_factor", "kurtosis", "fm0", "fm4", "na4", "nb4", "m6a", "m8a", "energy_ratio",
+             "sideband_level_factor"}
+    assert names <= set(d["indicators"])
+    w = d["wear"]
+    assert set(w) >= {"depth_um", "ci95_um", "hours_equivalent", "state", "calibrated", "fit_residual"}
+    assert w["calibrated"] is True and w["state"] == "mild"
+    assert w["ci95_um"][0] <= 8.0 <= w["ci95_um"][1] and abs(w["depth_um"] - 8.0) < 1.6
+    assert isinstance(d["quality"]["warnings"], list)
+    # the curve is cached: a second run reuses it
+    assert list((tmp_path / "cache").glob("curve-*.npz"))
+    code, out2, _ = cli("analyze", str(records["worn_npz"]), "--preset", "paper-gb2-stage1", "--json")
+    u = json.loads(out2)["wear"]
+    assert u["calibrated"] is False and u["ci95_um"][1] - u["ci95_um"][0] > w["ci95_um"][1] - w["ci95_um"][0]
+
+
+def test_analyze_without_gear_model_has_no_wear(cli, records) -> None:
+    code, out, _ = cli("analyze", str(records["worn"]), "--teeth", "59", "--json")
+    d = json.loads(out)
+    assert code == 0 and d["wear"] is None and d["mesh"]["found"]
+
+
+@pytest.mark.contract
+def test_local_fault_is_not_reported_as_wear(cli, records, tmp_path, monkeypatch) -> None:
+    monkeypatch.setenv("GEARWATCH_CACHE_DIR", str(tmp_path / "cache"))
+    code, out, err = cli("analyze", str(records["broken"]), "--preset", "paper-gb2-stage1",
+                         "--baseline", str(records["base"]), "--json")
+    d = json.loads(out)
+    assert d["indicators"]["fm4"] > 8
+    assert d["wear"]["state"] == "local fault suspected"
+    assert any("local fault suspected" in w for w in d["quality"]["warnings"])
+
+
+@pytest.mark.parametrize("args, needle", [
+    (["analyze", "/nonexistent.wav", "--teeth", "59"], "does not exist"),
+    (["analyze", "{worn}", "--teeth", "59", "--channel", "7"], "does not exist"),
+    (["analyze", "{worn}", "--teeth", "59", "--tacho-channel", "x"], "not found"),
+    (["analyze", "{worn}", "--teeth", "59", "--shaft-rpm", "100", "--shaft-hz", "2"], "one of them"),
+    (["analyze", "{worn}", "--teeth", "59", "--preset", "paper-gb2"], "one of them"),
+    (["analyze", "{worn}", "--teeth", "59", "--baseline", "{base}"], "needs a gear model"),
+    (["analyze", "{worn}", "--teeth", "59", "--pulses-per-rev", "0"], "pulses-per-rev"),
+])
+def test_analyze_errors_are_one_line(cli, records, args, needle) -> None:
+    args = [a.format(worn=records["worn"], base=records["base"]) for a in args]
+    code, out, err = cli(*args)
+    assert code == 2, err
+    assert needle in err and "Traceback" not in err and len(err.strip().splitlines()) == 1 and out == ""
+
+
+def test_analyze_short_record_and_missing_fs(cli, tmp_path: Path) -> None:
+    short = tmp_path / "short.npy"
+    np.save(short, np.sin(np.arange(20000) * 0.3))
+    code, _, err = cli("analyze", str(short), "--teeth", "59", "--fs", "25600", "--shaft-rpm", "20")
+    assert code == 2 and "revolutions" in err
+    code, _, err = cli("analyze", str(short), "--teeth", "59")
+    assert code == 2 and "give fs" in err
