@@ -21,6 +21,18 @@ def write_section(name: str, body: str) -> None:
     RESULTS.write_text(text, encoding="utf-8")
 
 
+def best_of(n: int, fn):
+    """(fastest wall time of ``n`` calls, the last result)."""
+    import time
+
+    times, out = [], None
+    for _ in range(n):
+        t0 = time.perf_counter()
+        out = fn()
+        times.append(time.perf_counter() - t0)
+    return min(times), out
+
+
 def _cores() -> int:
     import os
 

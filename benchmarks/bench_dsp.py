@@ -23,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _results import write_section  # noqa: E402
+from _results import best_of, write_section  # noqa: E402
 
 from dsp.analysis import AnalysisOptions, analyze  # noqa: E402
 from dsp.wear import calibrate  # noqa: E402
@@ -35,14 +35,6 @@ from twin.synthesis import SynthesisSpec  # noqa: E402
 
 DURATION, FS = 30.0, 25600.0
 
-
-def best_of(n, fn):
-    times, out = [], None
-    for _ in range(n):
-        t0 = time.perf_counter()
-        out = fn()
-        times.append(time.perf_counter() - t0)
-    return min(times), out
 
 
 def main() -> None:

@@ -18,7 +18,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _results import write_section  # noqa: E402
+from _results import best_of, write_section  # noqa: E402
 
 from twin.geometry import mesh_geometry  # noqa: E402
 from twin.presets import preset  # noqa: E402
@@ -27,14 +27,6 @@ from twin.wear import WearSettings, simulate_wear  # noqa: E402
 BUDGET_S = 10.0
 HOURS = [180, 360, 540, 720]
 
-
-def best_of(n: int, fn):
-    times, result = [], None
-    for _ in range(n):
-        t0 = time.perf_counter()
-        result = fn()
-        times.append(time.perf_counter() - t0)
-    return min(times), result
 
 
 def main() -> None:

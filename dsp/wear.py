@@ -16,9 +16,10 @@ unknown per-harmonic gain (``UNCALIBRATED_PATH_SIGMA``), which the interval refl
 The twin's own parameters are uncertain too. A curve may carry ``alternatives``: the same wear
 states computed with the uncertain parameters at the ends of their ranges. The measurement is
 fitted against each (calibrated against each with the same baselines): a profile likelihood over
-this discrete set of twins. The estimate is the best-fitting twin's; the interval is the union of
-the intervals of every twin whose chi^2_min lies within 3.84 s^2 of the best. ``model`` names the
-twin the data favour.
+this discrete set of twins. The estimate is the nominal twin's unless an alternative fits
+significantly better (chi^2 lower by more than 3.84 s^2), then that alternative's; the interval is
+the union of the intervals of every twin within that threshold of the best. ``model`` names the
+twin the estimate comes from.
 """
 
 from __future__ import annotations
@@ -175,6 +176,8 @@ def estimate_wear(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], 
     dof = k - 1 if calibration is not None else k - 2
     scale = max(1.0, chi2[best] / dof) if dof > 0 else 1.0
     plausible = [i for i in range(len(fits)) if chi2[i] - chi2[best] <= 3.84 * scale]
+    if 0 in plausible:
+        best = 0  # the nominal twin stands unless an alternative fits significantly better
     lo = min(fits[i].ci95_um[0] for i in plausible)
     hi = max(fits[i].ci95_um[1] for i in plausible)
     return replace(fits[best], ci95_um=(lo, hi), model=labels[best], plausible_models=tuple(labels[i] for i in plausible))

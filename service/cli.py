@@ -13,6 +13,7 @@ import json
 import math
 import os
 import sys
+import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Annotated, Any, TypeVar
@@ -527,6 +528,43 @@ def demo() -> None:
     ctx = resolve("paper-gb2", None, 1, "iso")
     result = simulate_wear(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, [180, 360, 540, 720])
     out.print(wear_table(ctx, wear_payload(ctx, result)))
+    _demo_closed_loop()
+
+
+def _demo_closed_loop() -> None:
+    """Records synthesised by the twin at 0-720 h, analysed against the twin curve after calibration
+    on the 0 h record: true against estimated wear."""
+    from dsp.analysis import AnalysisOptions, measure
+    from dsp.wear import calibrate, estimate_wear
+
+    from service.ingest import read_record
+    from service.pipeline import analysis_curve
+    from service.settings import Settings
+
+    ctx = resolve("paper-gb2-stage1")
+    with err.status("building the twin curve (once; cached) ...") if err.is_terminal else contextlib.nullcontext():
+        curve, _, cached = analysis_curve(ctx, Settings().cache_dir)
+    options = AnalysisOptions(teeth=ctx.pair.driver.teeth)
+    table = Table(title="closed loop: synthetic records (30 s, 25.6 kHz, SNR 20 dB, 1 % speed drift) through an "
+                        "unknown transfer path, calibrated on the 0 h record")
+    for col in ("hours", "true wear um", "estimate um", "95 % interval um", "state", "twin"):
+        table.add_column(col, justify="right")
+    calibration = None
+    with tempfile.TemporaryDirectory(prefix="gearwatch-demo-") as tmp:
+        for i, hours in enumerate((0, 180, 360, 540, 720)):
+            spec = SynthesisSpec(duration_s=30.0, fs_hz=25600.0, snr_db=20.0, gain=2.5, path_seed=42, seed=i,
+                                 speed_drift_pct=1.0, other_mesh_orders=ctx.gearbox.other_mesh_orders(0))
+            sim = simulate_record(ctx, hours=float(hours) if hours else None, depth_um=None if hours else 0.0,
+                                  synthesis=spec)
+            rec = read_record(write_record(sim.record, Path(tmp) / f"record-{hours}h.wav"))
+            m = measure(rec, options)
+            if calibration is None:
+                calibration = calibrate([(m.harmonics.amplitude, m.harmonics.stderr)], curve, 0.0)
+            w = estimate_wear(m.harmonics.amplitude, m.harmonics.stderr, curve, calibration)
+            table.add_row(str(hours), f"{sim.record.wear_depth_um:.2f}", f"{w.depth_um:.2f}",
+                          f"{w.ci95_um[0]:.2f}-{w.ci95_um[1]:.2f}", w.state, w.model)
+    out.print(table)
+    out.print("Try it on your own file: gearwatch analyze FILE --preset paper-gb2-stage1 --baseline BASELINE --json")
 
 
 def main() -> None:

@@ -45,7 +45,7 @@ def alternative_labels() -> tuple[str, ...]:
     """Names of the alternative twins, e.g. 'friction_coefficient x2'."""
     def name(alt: dict[str, float]) -> str:
         keys = sorted(alt)
-        what = "bearing stiffness" if all("bearing" in k for k in keys) else ", ".join(keys)
+        what = "bearings" if all("bearing" in k for k in keys) else ", ".join(k.replace("_coefficient", "").replace("_ratio", "") for k in keys)
         return f"{what} x{next(iter(alt.values())):g}"
     return tuple(name(a) for a in PARAMETER_ALTERNATIVES)
 

@@ -162,11 +162,13 @@ def test_console_script_json_stdout_is_pure() -> None:
 
 
 @pytest.mark.contract
-def test_demo_prints_summary_and_wear_table(cli) -> None:
+def test_demo_prints_summary_wear_table_and_closed_loop(cli, tmp_path, monkeypatch) -> None:
+    monkeypatch.setenv("GEARWATCH_CACHE_DIR", str(tmp_path))
     code, out, err = cli("demo")
     assert code == 0, err
     assert "200.56" in out and "59/13" in out and "47/58" in out
     assert "720" in out and "root" in out
+    assert "closed loop" in out and "healthy" in out and "gearwatch analyze" in out
 
 
 @pytest.mark.contract
