@@ -24,6 +24,7 @@ from dsp.spectra import (
     mesh_found,
     mesh_harmonics,
     order_spectrum,
+    sideband_amplitudes,
 )
 from dsp.speed import SpeedProfile, pulse_times, speed_constant, speed_from_pulses, speed_from_vibration
 from dsp.tsa import AngularRecord, angular_resample, points_per_revolution
@@ -162,7 +163,9 @@ class Analysis:
         harmonics = []
         if m.harmonics is not None:
             for k, o, a in zip(m.harmonics.k[: self.reported_harmonics], m.harmonics.orders, m.harmonics.amplitude):
-                harmonics.append({"k": int(k), "order": int(o), "frequency_hz": float(o * shaft), "amplitude": float(a)})
+                harmonics.append({"k": int(k), "order": int(o), "frequency_hz": float(o * shaft), "amplitude": float(a),
+                                  "sidebands": {"orders": [int(o) + d for d in (-3, -2, -1, 1, 2, 3)],
+                                                "amplitude": sideband_amplitudes(m.order_amplitude, int(o), 3).tolist()}})
         mesh = {
             "found": bool(m.mesh_found),
             "snr_db": None if m.mesh_snr_db is None else _finite(m.mesh_snr_db),

@@ -4,7 +4,6 @@ into an analysis."""
 
 from __future__ import annotations
 
-import json
 import os
 import tempfile
 from dataclasses import dataclass
@@ -137,7 +136,3 @@ def run_analysis(rec: Recording, options: AnalysisOptions, *, curve: CurveArrays
                 f"the record runs at {measured * 60:.1f} rpm but the twin curve is for {curve_shaft_hz * 60:.1f} rpm: "
                 "give --speed-rpm for the curve",))
     return PipelineResult(result, curve_key, calibration)
-
-
-def dump(payload: dict[str, Any]) -> str:
-    return json.dumps(payload, allow_nan=False)

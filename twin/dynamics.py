@@ -38,7 +38,7 @@ from typing import ClassVar, Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from twin.contact import angular_speeds, mesh_frequency_hz, transmitted_forces
+from twin.contact import mesh_frequency_hz, transmitted_forces
 from twin.errors import SpecError, TwinError
 from twin.geometry import MeshGeometry
 from twin.spec import GearPair, OperatingPoint
@@ -572,8 +572,3 @@ def natural_frequencies_hz(spec: DynamicsSpec, geom: MeshGeometry, mesh_stiffnes
                   spec.driven_bearing_axial_n_per_m, spec.driven_bearing_radial_n_per_m, 0.0])
     w2 = eigh(kn * np.outer(g, g) + kb, mass, eigvals_only=True)
     return np.sqrt(np.clip(w2, 0.0, None)) / (2 * math.pi)
-
-
-def shaft_speeds_hz(pair: GearPair, op: OperatingPoint) -> tuple[float, float]:
-    w1, w2 = angular_speeds(pair, op)
-    return w1 / (2 * math.pi), w2 / (2 * math.pi)

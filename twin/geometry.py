@@ -37,19 +37,6 @@ def involute(angle_rad: ArrayLike) -> NDArray[np.float64]:
     return np.tan(a) - a
 
 
-def _inverse_involute(value: float) -> float:
-    """alpha with inv(alpha) = value, by Newton iteration from Cheng's start value."""
-    if value <= 0:
-        raise GeometryError(f"involute value {value!r} must be > 0")
-    a = (3 * value) ** (1 / 3)
-    for _ in range(50):
-        step = (math.tan(a) - a - value) / math.tan(a) ** 2
-        a -= step
-        if abs(step) < 1e-15:
-            break
-    return a
-
-
 def transverse_pressure_angle(normal_pressure_angle_rad: float, helix_angle_rad: float) -> float:
     """alpha_t = atan(tan(alpha_n) / cos(beta)) (physics-reference 1.1)."""
     return math.atan(math.tan(normal_pressure_angle_rad) / math.cos(helix_angle_rad))
@@ -113,21 +100,10 @@ class MeshGeometry:
         """eps_gamma = eps_alpha (feasible) + eps_beta (physics-reference 1.4)."""
         return self.transverse_contact_ratio_feasible + self.overlap_ratio
 
-    @property
-    def helix_stagger_m(self) -> float:
-        """LOA offset across the face: b tan(beta_b) = eps_beta p_bt."""
-        return self.face_width_m * math.tan(self.base_helix_angle_rad)
-
     def radii_of_curvature(self, s_m: ArrayLike) -> NDArray[np.float64]:
         """rho1 = s, rho2 = N1N2 - s at LOA positions s, shape (2, ...) (physics-reference 1.3)."""
         s = np.asarray(s_m, dtype=float)
         return np.stack([s, self.line_of_action_m - s])
-
-    def profile_radius(self, s_m: ArrayLike) -> NDArray[np.float64]:
-        """Radius on each member's flank of the contact at LOA position s, shape (2, ...)."""
-        rho = self.radii_of_curvature(s_m)
-        rb = np.asarray(self.base_radius_m)[:, None] if rho.ndim > 1 else np.asarray(self.base_radius_m)
-        return np.sqrt(rho**2 + rb.reshape(rb.shape + (1,) * (rho.ndim - rb.ndim)) ** 2)
 
 
 def resolve_profile_shifts(pair: GearPair) -> tuple[tuple[float, float], float, tuple[str, ...]]:

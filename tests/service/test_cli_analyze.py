@@ -46,7 +46,8 @@ def test_analyze_json_contract(cli, records, tmp_path, monkeypatch) -> None:
     assert set(d["mesh"]) >= {"found", "snr_db", "teeth", "order", "frequency_hz"} and d["mesh"]["found"]
     assert d["mesh"]["order"] == 59
     assert [h["k"] for h in d["harmonics"]] == [1, 2, 3, 4]
-    assert all(set(h) == {"k", "order", "frequency_hz", "amplitude"} for h in d["harmonics"])
+    assert all(set(h) >= {"k", "order", "frequency_hz", "amplitude"} for h in d["harmonics"])
+    assert d["harmonics"][0]["sidebands"]["orders"] == [56, 57, 58, 60, 61, 62]
     names = {"rms", "peak", "crest_factor", "kurtosis", "fm0", "fm4", "na4", "nb4", "m6a", "m8a", "energy_ratio",
              "sideband_level_factor"}
     assert names <= set(d["indicators"])

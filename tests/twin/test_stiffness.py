@@ -236,3 +236,9 @@ def test_bad_wear_input() -> None:
         StiffnessSettings(slices=0)
     with pytest.raises(SpecError, match="feasible path"):
         tooth_compliance(geom, pair, np.array([0.0]))
+
+
+def test_normal_direction_conversion() -> None:
+    pair, geom, op, _ = case("paper-gb2-stage1")
+    r = mesh_stiffness(geom, pair, op)
+    assert r.normal_n_per_m.mean() / r.mean_n_per_m == pytest.approx(1.047, abs=1e-3)  # 1 / cos^2(beta_b)

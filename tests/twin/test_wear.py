@@ -142,3 +142,19 @@ def test_refinement_converges(stage1) -> None:
     fine = simulate_wear(geom, pair, op, lub, [720], WearSettings(profile_cells=80, width_cells=48,
                                                                     max_increment_m=0.125e-6)).max_depth_m[-1]
     assert fine == pytest.approx(base, rel=0.02)
+
+
+def test_hertz_contact_reference_values(stage1) -> None:
+    """physics-reference 3.5: stage 1 at w = F_n / L_mean = 1.618e5 N/m, the pitch point: a_h 85.2 um, p0 1.21 GPa
+    (paper geometry); Eq. 12-13 with E* = E'/2."""
+    from twin.contact import contact_kinematics, ehl_modulus, hertz_half_width, hertz_modulus, hertz_peak_pressure
+
+    box = preset("paper-gb2-stage1")
+    pair = box.stage(0).with_convention("paper")
+    geom = mesh_geometry(pair)
+    kin = contact_kinematics(geom, pair, box.stage_operating_point(0), [geom.pitch_point_m])
+    e_star = hertz_modulus(pair.driver.material, pair.driven.material)
+    assert e_star == pytest.approx(ehl_modulus(pair.driver.material, pair.driven.material) / 2)
+    assert e_star == pytest.approx(108.5e9, rel=1e-3)
+    assert hertz_half_width(1.618e5, kin.equivalent_radius_m, e_star)[0] == pytest.approx(85.2e-6, rel=0.01)
+    assert hertz_peak_pressure(1.618e5, kin.equivalent_radius_m, e_star)[0] == pytest.approx(1.21e9, rel=0.01)
