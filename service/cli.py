@@ -567,6 +567,96 @@ def _demo_closed_loop() -> None:
     out.print("Try it on your own file: gearwatch analyze FILE --preset paper-gb2-stage1 --baseline BASELINE --json")
 
 
+keys_app = typer.Typer(help="API keys of the service.", no_args_is_help=True)
+db_app = typer.Typer(help="The service's database.", no_args_is_help=True)
+app.add_typer(keys_app, name="keys")
+app.add_typer(db_app, name="db")
+
+
+def _sessions():
+    from db.migrate import upgrade
+    from db.session import make_engine, session_factory
+
+    from service.settings import Settings
+
+    url = Settings().database
+    upgrade(url)
+    return session_factory(make_engine(url))
+
+
+@keys_app.command("create")
+@_cli_errors
+def keys_create(name: Annotated[str, typer.Option("--name", help="A name for the key.")],
+                scope: Annotated[str, typer.Option("--scope", help="read, write or admin.")],
+                as_json: JsonOpt = False) -> None:
+    """Create an API key; it is printed once and stored hashed."""
+    from service.keys import create_key
+
+    with _sessions()() as session:
+        key = create_key(session, name, scope)
+    if as_json:
+        _emit_json({"key": key, "name": name, "scope": scope})
+    else:
+        out.print(key, markup=False, highlight=False)
+
+
+@keys_app.command("list")
+@_cli_errors
+def keys_list(as_json: JsonOpt = False) -> None:
+    """The API keys (names, scopes, dates; never the keys)."""
+    from service.keys import list_keys
+
+    with _sessions()() as session:
+        keys = list_keys(session)
+    rows = [{"name": k.name, "scope": k.scope, "created_at": k.created_at.isoformat(),
+             "revoked_at": k.revoked_at.isoformat() if k.revoked_at else None} for k in keys]
+    if as_json:
+        _emit_json({"data": rows, "count": len(rows)})
+        return
+    table = Table(title="API keys")
+    for col in ("name", "scope", "created", "revoked"):
+        table.add_column(col)
+    for r in rows:
+        table.add_row(r["name"], r["scope"], r["created_at"], r["revoked_at"] or "-")
+    out.print(table)
+
+
+@keys_app.command("revoke")
+@_cli_errors
+def keys_revoke(name: Annotated[str, typer.Argument(help="Name of the key to revoke.")]) -> None:
+    """Revoke an API key."""
+    from service.keys import revoke_key
+
+    with _sessions()() as session:
+        revoke_key(session, name)
+    out.print(f"revoked {name}")
+
+
+@db_app.command("upgrade")
+@_cli_errors
+def db_upgrade() -> None:
+    """Create the database or migrate it to the current schema."""
+    from db.migrate import upgrade
+
+    from service.settings import Settings
+
+    url = Settings().database
+    upgrade(url)
+    out.print(f"database at {url} is up to date")
+
+
+@app.command("serve")
+@_cli_errors
+def serve(host: Annotated[str, typer.Option("--host", help="Interface to listen on.")] = "127.0.0.1",
+          port: Annotated[int, typer.Option("--port", help="Port.")] = 8000) -> None:
+    """Run the REST API (uvicorn)."""
+    import uvicorn
+
+    from service.app import create_app
+
+    uvicorn.run(create_app(), host=host, port=port)
+
+
 def main() -> None:
     """Console entry point. An unexpected error is a bug: one line and exit 1, unless GEARWATCH_DEBUG=1."""
     try:

@@ -11,9 +11,15 @@ from pydantic_settings import BaseSettings, SettingsConfigDict
 
 class Settings(BaseSettings):
     """``GEARWATCH_CACHE_DIR``: where twin curves are cached (default: the user cache directory).
-    ``GEARWATCH_DATA_DIR``: the service's data (database file, raw uploads)."""
+    ``GEARWATCH_DATA_DIR``: the service's data (database file, raw uploads).
+    ``GEARWATCH_DATABASE_URL``: any SQLAlchemy URL; default a SQLite file in the data directory."""
 
     model_config = SettingsConfigDict(env_prefix="GEARWATCH_", extra="ignore")
 
     cache_dir: Path = Field(default_factory=lambda: Path(user_cache_dir("gearwatch")))
     data_dir: Path = Field(default_factory=lambda: Path(user_data_dir("gearwatch")))
+    database_url: str | None = None
+
+    @property
+    def database(self) -> str:
+        return self.database_url or f"sqlite:///{self.data_dir / 'gearwatch.db'}"

@@ -1,0 +1,98 @@
+"""Assets: create, list, get, update, delete. Functions a CLI command and a route can both call."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from db.models import Asset
+from dsp.wear import DEFAULT_THRESHOLDS_UM
+from twin.errors import TwinError
+from twin.presets import preset as load_preset
+from twin.spec import gearbox_from_dict
+
+from service.errors import Conflict, NotFound, ServiceError
+
+DEFAULT_WEAR_LIMIT_UM = 20.0
+
+
+def _check_spec(preset: str | None, gearbox: dict[str, Any] | None, stage: int | None) -> None:
+    if (preset is None) == (gearbox is None):
+        raise ServiceError("give either preset (e.g. 'paper-gb2-stage1') or gearbox (a gear-file object), not both")
+    try:
+        box = load_preset(preset) if preset is not None else gearbox_from_dict(gearbox or {})
+        if stage is not None:
+            box.stage(stage - 1)
+    except TwinError as exc:
+        raise ServiceError(f"gearbox specification: {exc}") from None
+
+
+def _check_thresholds(thresholds: list[float], limit: float) -> None:
+    if len(thresholds) != 3 or not all(isinstance(t, (int, float)) for t in thresholds) or \
+            not 0 < thresholds[0] < thresholds[1] < thresholds[2]:
+        raise ServiceError(f"thresholds_um={thresholds!r}: give three increasing depths > 0 (mild, moderate, severe)")
+    if not limit > 0:
+        raise ServiceError(f"wear_limit_um={limit!r} must be > 0")
+
+
+def create_asset(session: Session, *, name: str, preset: str | None = None, gearbox: dict[str, Any] | None = None,
+                 stage: int | None = None, tags: list[str] | None = None, thresholds_um: list[float] | None = None,
+                 wear_limit_um: float = DEFAULT_WEAR_LIMIT_UM, sensor: dict[str, Any] | None = None) -> Asset:
+    _check_spec(preset, gearbox, stage)
+    thresholds = list(thresholds_um or DEFAULT_THRESHOLDS_UM)
+    _check_thresholds(thresholds, wear_limit_um)
+    asset = Asset(name=name, preset=preset, gearbox=gearbox, stage=stage, tags=sorted(set(tags or [])),
+                  thresholds_um=thresholds, wear_limit_um=float(wear_limit_um), sensor=sensor or {})
+    session.add(asset)
+    try:
+        session.commit()
+    except IntegrityError:
+        session.rollback()
+        raise Conflict(f"an asset named {name!r} exists already; choose another name") from None
+    return asset
+
+
+def get_asset(session: Session, asset_id: int) -> Asset:
+    asset = session.get(Asset, asset_id)
+    if asset is None:
+        raise NotFound(f"no asset with id {asset_id}")
+    return asset
+
+
+def list_assets(session: Session, *, limit: int = 50, offset: int = 0, tag: str | None = None) -> tuple[list[Asset], int]:
+    rows = session.scalars(select(Asset).order_by(Asset.id)).all()
+    if tag is not None:
+        rows = [a for a in rows if tag in (a.tags or [])]
+    return list(rows[offset:offset + limit]), len(rows)
+
+
+def update_asset(session: Session, asset_id: int, changes: dict[str, Any]) -> Asset:
+    asset = get_asset(session, asset_id)
+    allowed = {"name", "tags", "thresholds_um", "wear_limit_um", "sensor"}
+    unknown = sorted(set(changes) - allowed)
+    if unknown:
+        raise ServiceError(f"cannot change {unknown[0]!r}; changeable: {sorted(allowed)} (create a new asset for "
+                           "another gearbox)")
+    thresholds = changes.get("thresholds_um", asset.thresholds_um)
+    limit = changes.get("wear_limit_um", asset.wear_limit_um)
+    _check_thresholds(list(thresholds), limit)
+    for key, value in changes.items():
+        setattr(asset, key, sorted(set(value)) if key == "tags" else value)
+    try:
+        session.commit()
+    except IntegrityError:
+        session.rollback()
+        raise Conflict(f"an asset named {changes.get('name')!r} exists already") from None
+    return asset
+
+
+def delete_asset(session: Session, asset_id: int) -> None:
+    session.delete(get_asset(session, asset_id))
+    session.commit()
+
+
+def count_assets(session: Session) -> int:
+    return int(session.scalar(select(func.count(Asset.id))) or 0)
