@@ -5,7 +5,6 @@ from __future__ import annotations
 from typing import Any
 
 from sqlalchemy import func, select
-from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from db.models import Asset
@@ -14,7 +13,8 @@ from twin.errors import TwinError
 from twin.presets import preset as load_preset
 from twin.spec import gearbox_from_dict
 
-from service.errors import Conflict, NotFound, ServiceError
+from service.errors import NotFound, ServiceError
+from service.storage import commit_unique
 
 DEFAULT_WEAR_LIMIT_UM = 20.0
 
@@ -47,11 +47,7 @@ def create_asset(session: Session, *, name: str, preset: str | None = None, gear
     asset = Asset(name=name, preset=preset, gearbox=gearbox, stage=stage, tags=sorted(set(tags or [])),
                   thresholds_um=thresholds, wear_limit_um=float(wear_limit_um), sensor=sensor or {})
     session.add(asset)
-    try:
-        session.commit()
-    except IntegrityError:
-        session.rollback()
-        raise Conflict(f"an asset named {name!r} exists already; choose another name") from None
+    commit_unique(session, f"an asset named {name!r} exists already; choose another name")
     return asset
 
 
@@ -81,11 +77,7 @@ def update_asset(session: Session, asset_id: int, changes: dict[str, Any]) -> As
     _check_thresholds(list(thresholds), limit)
     for key, value in changes.items():
         setattr(asset, key, sorted(set(value)) if key == "tags" else value)
-    try:
-        session.commit()
-    except IntegrityError:
-        session.rollback()
-        raise Conflict(f"an asset named {changes.get('name')!r} exists already") from None
+    commit_unique(session, f"an asset named {changes.get('name')!r} exists already")
     return asset
 
 

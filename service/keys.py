@@ -9,12 +9,12 @@ from dataclasses import dataclass
 from datetime import datetime
 
 from sqlalchemy import select
-from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
 from db.models import ApiKey, utcnow
 
-from service.errors import Conflict, Forbidden, NotFound, ServiceError, Unauthorized
+from service.errors import Forbidden, NotFound, ServiceError, Unauthorized
+from service.storage import commit_unique
 
 SCOPES = ("read", "write", "admin")
 PREFIX = "gw_"
@@ -40,11 +40,7 @@ def create_key(session: Session, name: str, scope: str) -> str:
         raise ServiceError(f"name={name!r}: give a name of 1-200 characters")
     key = PREFIX + secrets.token_urlsafe(32)
     session.add(ApiKey(name=name, key_hash=hash_key(key), scope=scope))
-    try:
-        session.commit()
-    except IntegrityError:
-        session.rollback()
-        raise Conflict(f"an API key named {name!r} exists already; revoke it or choose another name") from None
+    commit_unique(session, f"an API key named {name!r} exists already; revoke it or choose another name")
     return key
 
 
