@@ -11,8 +11,6 @@ above the interpreter's baseline against the record's float64 size (both channel
 
 from __future__ import annotations
 
-import io
-import os
 import sys
 import tempfile
 import time
@@ -67,7 +65,7 @@ def main() -> None:
     rec = read_record(paths[".wav"])
     t_read = time.perf_counter() - t0
     t0 = time.perf_counter()
-    m = measure(rec, options)
+    measure(rec, options)
     t_measure = time.perf_counter() - t0
 
     csv_bytes = paths[".csv"].read_bytes()

@@ -73,17 +73,10 @@ def pulse_times(tacho: NDArray[np.float64], fs_hz: float, *, threshold: float | 
     ends = np.flatnonzero(above[:-1] & ~above[1:])  # last sample of each such run
     # Schmitt trigger: a run above counts as a rising edge only if the signal went below the lower
     # level since the previous run above (noise between the levels does not re-trigger)
-    keep = []
-    prev_end = -1
-    for s_ in starts:
-        earlier = ends[ends < s_]
-        e = int(earlier[-1]) if earlier.size else -1
-        if e == -1 and prev_end == -1:
-            keep.append(bool(below[:s_].any()))
-        else:
-            keep.append(bool(below[e + 1:s_].any()))
-        prev_end = e
-    rising = starts[np.array(keep, dtype=bool)] if starts.size else starts
+    i = np.searchsorted(ends, starts) - 1
+    last_end = np.where(i >= 0, ends[np.maximum(i, 0)] if ends.size else -1, -1)
+    keep = np.array([below[e + 1:s_].any() for e, s_ in zip(last_end, starts)], dtype=bool)
+    rising = starts[keep] if starts.size else starts
     # time each edge at the last upward threshold crossing before it, interpolated between samples
     cross = np.flatnonzero((x[:-1] <= thr) & (x[1:] > thr))
     if rising.size == 0 or cross.size == 0:

@@ -110,16 +110,21 @@ def _emit_json(payload: dict[str, Any]) -> None:
     sys.stdout.write(json.dumps(payload, allow_nan=False) + "\n")
 
 
-def _parse_hours(text: str) -> list[float]:
+def _parse_numbers(option: str, text: str, *, strict: bool = True) -> list[float]:
+    """Comma-separated numbers >= 0 in increasing order (``strict``: no repeats)."""
     try:
-        hours = [float(h) for h in text.split(",") if h.strip()]
+        values = [float(h) for h in text.split(",") if h.strip()]
     except ValueError:
-        raise ServiceError(f"--hours={text!r}: give comma-separated numbers, e.g. 180,360,540,720") from None
-    if not hours or any(not math.isfinite(h) or h < 0 for h in hours):
-        raise ServiceError(f"--hours={text!r}: give one or more finite numbers >= 0")
-    if any(b < a for a, b in zip(hours, hours[1:])):
-        raise ServiceError(f"--hours={text!r}: give the hours in increasing order")
-    return hours
+        raise ServiceError(f"{option}={text!r}: give comma-separated numbers, e.g. 180,360,540,720") from None
+    if not values or any(not math.isfinite(v) or v < 0 for v in values):
+        raise ServiceError(f"{option}={text!r}: give one or more finite numbers >= 0")
+    if any(b <= a if strict else b < a for a, b in zip(values, values[1:])):
+        raise ServiceError(f"{option}={text!r}: give the values in increasing order")
+    return values
+
+
+def _parse_hours(text: str) -> list[float]:
+    return _parse_numbers("--hours", text, strict=False)
 
 
 @contextlib.contextmanager
@@ -258,18 +263,6 @@ def twin_stiffness(preset: PresetOpt = None, gear_file: GearFileOpt = None, stag
 class CouplingChoice(str, enum.Enum):
     full = "full"
     paper = "paper"
-
-
-def _parse_numbers(option: str, text: str) -> list[float]:
-    try:
-        values = [float(h) for h in text.split(",") if h.strip()]
-    except ValueError:
-        raise ServiceError(f"{option}={text!r}: give comma-separated numbers") from None
-    if not values or any(not math.isfinite(v) or v < 0 for v in values):
-        raise ServiceError(f"{option}={text!r}: give one or more finite numbers >= 0")
-    if any(b <= a for a, b in zip(values, values[1:])):
-        raise ServiceError(f"{option}={text!r}: give the values in increasing order")
-    return values
 
 
 def _parse_sets(items: list[str]) -> dict[str, float]:

@@ -78,8 +78,7 @@ def analysis_curve(ctx: TwinContext, cache_dir: Path | None, *, settings: CurveS
         return twin_curve(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, states, s, settings=settings,
                           reference_op=ctx.reference_op, excitation=excs)
 
-    nominal = twin_curve(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, states, spec, settings=settings,
-                         reference_op=ctx.reference_op, excitation=excs)
+    nominal = curve_with(spec)
     params = spec.parameters()
     alternatives = np.stack([
         curve_with(spec.with_values({k: params[k]["value"] * f for k, f in alt.items()})).amplitudes_m_s2

@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, is_dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from twin.dynamics import DynamicsSpec, MeshExcitation, Sensor, SteadyResponse, WearCoupling, steady_response
+from twin.dynamics import DynamicsSpec, MeshExcitation, Sensor, WearCoupling, steady_response
 from twin.errors import SpecError
 from twin.geometry import MeshGeometry
 from twin.spec import GearPair, Lubricant, OperatingPoint
@@ -185,11 +185,6 @@ class TwinCurve:
         return out
 
 
-def _responses(excs: Sequence[MeshExcitation], spec: DynamicsSpec, geom: MeshGeometry, pair: GearPair,
-               op: OperatingPoint, sensor: Sensor) -> list[SteadyResponse]:
-    return [steady_response(e, spec, geom, pair, op, sensor) for e in excs]
-
-
 def twin_curve(
     geom: MeshGeometry,
     pair: GearPair,
@@ -207,7 +202,7 @@ def twin_curve(
     settings = settings or CurveSettings()
     sensor = sensor or Sensor()
     excs = list(excitation) if excitation is not None else excitations(geom, pair, op, states, settings)
-    res = _responses(excs, spec, geom, pair, op, sensor)
+    res = [steady_response(e, spec, geom, pair, op, sensor) for e in excs]
     amps = np.stack([r.harmonics(count=settings.harmonics) for r in res], axis=1)
     integral = np.stack([r.integral_vibration(settings.harmonics) for r in res], axis=1)
     depth = np.array([s.max_depth_m for s in states]) * 1e6
