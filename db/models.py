@@ -52,6 +52,9 @@ class Asset(Base):
     thresholds_um: Mapped[list] = mapped_column(JSON, nullable=False)
     wear_limit_um: Mapped[float] = mapped_column(nullable=False)
     tags: Mapped[list] = mapped_column(JSON, default=list)
+    #: ``{"speed_rpm": [lo, hi], "torque_nm": [lo, hi]}`` of the monitored stage's driver; null means
+    #: the default, nominal x [0.5, 1.5] (``service.assets.operating_range_of``).
+    operating_range: Mapped[dict | None] = mapped_column(JSON)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, onupdate=utcnow, nullable=False)
 

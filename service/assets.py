@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 from sqlalchemy import func, select
@@ -13,10 +14,13 @@ from twin.errors import TwinError
 from twin.presets import preset as load_preset
 from twin.spec import gearbox_from_dict
 
-from service.errors import ServiceError
+from service.errors import InvalidInput, ServiceError
 from service.storage import commit_unique, get_or_404
 
 DEFAULT_WEAR_LIMIT_UM = 20.0
+#: The default operating range: the nominal operating point times these factors.
+DEFAULT_RANGE_FACTORS = (0.5, 1.5)
+OPERATING_RANGE_KEYS = ("speed_rpm", "torque_nm")
 
 
 def _check_spec(preset: str | None, gearbox: dict[str, Any] | None, stage: int | None) -> None:
@@ -38,14 +42,53 @@ def _check_thresholds(thresholds: list[float], limit: float) -> None:
         raise ServiceError(f"wear_limit_um={limit!r} must be > 0")
 
 
+def _check_range(rng: dict[str, Any]) -> dict[str, list[float]]:
+    """An operating range as stored: both keys, each ``[lo, hi]`` finite with ``lo <= hi``, speed > 0,
+    torque >= 0. A key left out takes the default when the range is read."""
+    unknown = sorted(set(rng) - set(OPERATING_RANGE_KEYS))
+    if unknown:
+        raise InvalidInput(f"operating_range: unknown key {unknown[0]!r}; give {list(OPERATING_RANGE_KEYS)}")
+    out: dict[str, list[float]] = {}
+    for key, value in rng.items():
+        ok = isinstance(value, (list, tuple)) and len(value) == 2 and \
+            all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)
+        if not ok or not value[0] <= value[1] or (value[0] <= 0 if key == "speed_rpm" else value[0] < 0):
+            bound = "> 0" if key == "speed_rpm" else ">= 0"
+            raise InvalidInput(f"operating_range.{key}={value!r}: give [lo, hi] with {bound} <= lo <= hi, finite")
+        out[key] = [float(value[0]), float(value[1])]
+    return out
+
+
+def nominal_operating_point(asset: Asset) -> tuple[float, float]:
+    """(speed in rpm, torque in N m) of the monitored stage's driver at the asset's gearbox's own
+    operating point."""
+    box = load_preset(asset.preset) if asset.preset else gearbox_from_dict(asset.gearbox or {})
+    index = box.monitored_stage if asset.stage is None else asset.stage - 1
+    op = box.stage_operating_point(index)
+    return op.speed_rpm, op.torque_nm
+
+
+def operating_range_of(asset: Asset) -> dict[str, list[float]]:
+    """The asset's operating range, each key filled with the default (nominal x [0.5, 1.5]) where
+    the asset does not set it."""
+    speed, torque = nominal_operating_point(asset)
+    lo, hi = DEFAULT_RANGE_FACTORS
+    out = {"speed_rpm": [speed * lo, speed * hi], "torque_nm": [torque * lo, torque * hi]}
+    out.update(asset.operating_range or {})
+    return out
+
+
 def create_asset(session: Session, *, name: str, preset: str | None = None, gearbox: dict[str, Any] | None = None,
                  stage: int | None = None, tags: list[str] | None = None, thresholds_um: list[float] | None = None,
-                 wear_limit_um: float = DEFAULT_WEAR_LIMIT_UM, sensor: dict[str, Any] | None = None) -> Asset:
+                 wear_limit_um: float = DEFAULT_WEAR_LIMIT_UM, sensor: dict[str, Any] | None = None,
+                 operating_range: dict[str, Any] | None = None) -> Asset:
     _check_spec(preset, gearbox, stage)
     thresholds = list(thresholds_um or DEFAULT_THRESHOLDS_UM)
     _check_thresholds(thresholds, wear_limit_um)
+    rng = None if operating_range is None else _check_range(operating_range)
     asset = Asset(name=name, preset=preset, gearbox=gearbox, stage=stage, tags=sorted(set(tags or [])),
-                  thresholds_um=thresholds, wear_limit_um=float(wear_limit_um), sensor=sensor or {})
+                  thresholds_um=thresholds, wear_limit_um=float(wear_limit_um), sensor=sensor or {},
+                  operating_range=rng)
     session.add(asset)
     commit_unique(session, f"an asset named {name!r} exists already; choose another name")
     return asset
@@ -73,7 +116,7 @@ def list_assets(session: Session, *, limit: int = 50, offset: int = 0, tag: str 
 
 def update_asset(session: Session, asset_id: int, changes: dict[str, Any]) -> Asset:
     asset = get_asset(session, asset_id)
-    allowed = {"name", "tags", "thresholds_um", "wear_limit_um", "sensor"}
+    allowed = {"name", "tags", "thresholds_um", "wear_limit_um", "sensor", "operating_range"}
     unknown = sorted(set(changes) - allowed)
     if unknown:
         raise ServiceError(f"cannot change {unknown[0]!r}; changeable: {sorted(allowed)} (create a new asset for "
@@ -81,6 +124,9 @@ def update_asset(session: Session, asset_id: int, changes: dict[str, Any]) -> As
     thresholds = changes.get("thresholds_um", asset.thresholds_um)
     limit = changes.get("wear_limit_um", asset.wear_limit_um)
     _check_thresholds(list(thresholds), limit)
+    if changes.get("operating_range") is not None:
+        # A PATCH of the range replaces the keys it names and keeps the others.
+        changes = {**changes, "operating_range": {**(asset.operating_range or {}), **_check_range(changes["operating_range"])}}
     for key, value in changes.items():
         setattr(asset, key, sorted(set(value)) if key == "tags" else value)
     commit_unique(session, f"an asset named {changes.get('name')!r} exists already")

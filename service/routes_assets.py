@@ -6,7 +6,9 @@ from datetime import datetime
 from typing import Annotated, Any
 
 from fastapi import APIRouter, Query, Response
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from db.models import Asset
 
 from service import assets as asset_logic
 from service.deps import SessionDep, scope
@@ -24,6 +26,8 @@ class AssetCreate(BaseModel):
     thresholds_um: list[float] | None = None
     wear_limit_um: float = asset_logic.DEFAULT_WEAR_LIMIT_UM
     sensor: dict[str, Any] | None = None
+    #: {"speed_rpm": [lo, hi], "torque_nm": [lo, hi]}; a key left out is nominal x [0.5, 1.5].
+    operating_range: dict[str, list[float]] | None = None
 
 
 class AssetUpdate(BaseModel):
@@ -33,6 +37,7 @@ class AssetUpdate(BaseModel):
     thresholds_um: list[float] | None = None
     wear_limit_um: float | None = None
     sensor: dict[str, Any] | None = None
+    operating_range: dict[str, list[float]] | None = None
 
 
 class AssetPublic(BaseModel):
@@ -46,8 +51,18 @@ class AssetPublic(BaseModel):
     thresholds_um: list[float]
     wear_limit_um: float
     sensor: dict[str, Any] | None
+    #: The effective range: what the asset sets, the default (nominal x [0.5, 1.5]) elsewhere.
+    operating_range: dict[str, list[float]]
     created_at: datetime
     updated_at: datetime
+
+    @model_validator(mode="before")
+    @classmethod
+    def _effective_range(cls, value: Any) -> Any:
+        if isinstance(value, Asset):
+            fields = {name: getattr(value, name) for name in cls.model_fields if name != "operating_range"}
+            return {**fields, "operating_range": asset_logic.operating_range_of(value)}
+        return value
 
 
 class AssetsPublic(BaseModel):

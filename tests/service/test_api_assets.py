@@ -105,3 +105,17 @@ def test_backend_is_the_selected_one(client, settings) -> None:
     from tests.service.conftest import postgres_wanted
 
     assert client.app.state.engine.dialect.name == ("postgresql" if postgres_wanted() else "sqlite")
+
+
+def test_operating_range_defaults_to_nominal_and_is_settable(client, keys) -> None:
+    write_headers = h(keys["write"])
+    a = client.post("/api/v1/assets", json={"name": "rng", "preset": "paper-gb2-stage1"}, headers=write_headers).json()
+    speed, torque = a["operating_range"]["speed_rpm"], a["operating_range"]["torque_nm"]
+    assert speed[1] / speed[0] == pytest.approx(3.0) and torque[1] / torque[0] == pytest.approx(3.0)
+    r = client.patch(f"/api/v1/assets/{a['id']}", json={"operating_range": {"torque_nm": [100, 900]}},
+                     headers=write_headers)
+    assert r.status_code == 200, r.text
+    assert r.json()["operating_range"] == {"speed_rpm": speed, "torque_nm": [100.0, 900.0]}
+    bad = client.patch(f"/api/v1/assets/{a['id']}", json={"operating_range": {"speed_rpm": [300, 100]}},
+                       headers=write_headers)
+    assert bad.status_code == 422 and "operating_range.speed_rpm" in bad.json()["detail"]
