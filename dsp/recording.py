@@ -91,16 +91,17 @@ def is_pulse_train(x: NDArray[np.float64]) -> bool:
     return int(np.count_nonzero(np.diff(near_hi.astype(np.int8)) == 1)) >= 2
 
 
-def _index(channels: tuple[Channel, ...], which: int | str, role: str) -> int:
+def channel_index(names: list[str], which: int | str, role: str) -> int:
+    """The index of the channel ``which`` (a name, or a 0-based index as int or digits) among
+    ``names``; :class:`UnknownChannel` naming the role when there is none."""
     if isinstance(which, str) and not which.lstrip("-").isdigit():
-        names = [c.name for c in channels]
         if which not in names:
             raise UnknownChannel(f"{role} channel {which!r} not found; the file has {names}")
         return names.index(which)
     i = int(which)
-    if not 0 <= i < len(channels):
-        raise UnknownChannel(f"{role} channel {i} does not exist; the file has {len(channels)} channels (0-based: "
-                             f"{[c.name for c in channels]})")
+    if not 0 <= i < len(names):
+        raise UnknownChannel(f"{role} channel {i} does not exist; the file has {len(names)} channels (0-based: "
+                             f"{names})")
     return i
 
 
@@ -124,8 +125,9 @@ def build_recording(
         raise InvalidRecording(f"fs={fs_hz!r}: the sampling rate must be a positive number of Hz")
     if not chans:
         raise InvalidRecording("the file holds no numeric channel: give a file with at least one signal")
-    t_idx = None if tacho is None else _index(chans, tacho, "tacho")
-    v_idx = None if vibration is None else _index(chans, vibration, "vibration")
+    names = [c.name for c in chans]
+    t_idx = None if tacho is None else channel_index(names, tacho, "tacho")
+    v_idx = None if vibration is None else channel_index(names, vibration, "vibration")
     if t_idx is None:
         pulses = [i for i, c in enumerate(chans) if i != v_idx and is_pulse_train(c.data)]
         t_idx = pulses[0] if pulses else None
