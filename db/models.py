@@ -91,6 +91,9 @@ class Record(Base):
     content_hash: Mapped[str] = mapped_column(String(64), nullable=False)
     blob: Mapped[str] = mapped_column(String(300), nullable=False)
     filename: Mapped[str] = mapped_column(String(300), nullable=False)
+    #: the name as the client sent it, escaped (service.filenames.escaped_filename); ``filename``
+    #: is the sanitised one
+    original_filename: Mapped[str | None] = mapped_column(Text)
     size_bytes: Mapped[int] = mapped_column(Integer, nullable=False)
     fs_hz: Mapped[float] = mapped_column(Float, nullable=False)
     samples: Mapped[int] = mapped_column(Integer, nullable=False)

@@ -118,7 +118,12 @@ class BlobStore:
         staged.path.unlink(missing_ok=True)
 
     def read(self, rel: str) -> bytes:
+        with self.open(rel) as fh:
+            return fh.read()
+
+    def open(self, rel: str) -> BinaryIO:
+        """A stored file, open for reading (readers take it as a stream: no copy in memory)."""
         try:
-            return self.path(rel).read_bytes()
+            return open(self.path(rel), "rb")
         except FileNotFoundError:
             raise ServiceError(f"the raw file {rel!r} is missing from the blob store {str(self.root)!r}") from None

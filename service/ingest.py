@@ -32,9 +32,9 @@ import warnings
 import zipfile
 import zlib
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from functools import cache
-from itertools import chain, islice
+from itertools import chain
 from pathlib import Path
 from typing import IO, Any
 
@@ -835,7 +835,7 @@ def _read_text(fh: IO[bytes], options: ReadOptions) -> _Raw:
     if keep is not None:
         meta["channels_not_read"] = [names[i] for i in range(ncol) if i not in keep and i != time_idx]
     arr = blocks[0] if len(blocks) == 1 else np.concatenate(blocks)
-    del blocks
+    blocks = []  # the pieces go as soon as they are joined
     pos = {c: j for j, c in enumerate(order)}
     if time_idx is not None and arr.shape[0] > 2:
         t = arr[:, pos[time_idx]]

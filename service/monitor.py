@@ -16,10 +16,10 @@ import threading
 from collections import defaultdict
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from functools import lru_cache
 from datetime import datetime, timezone
-from pathlib import Path
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
@@ -37,10 +37,11 @@ from dsp.wear import Calibration, CurveArrays, calibrate
 from twin.presets import preset as load_preset
 from twin.spec import gearbox_from_dict
 
+from service.assets import nominal_operating_point
 from service.blobs import BlobStore, Staged
 from service.storage import get_or_404
 from service.errors import InvalidInput, NotFound, ServiceError
-from service.ingest import ReadOptions, read_bytes
+from service.ingest import FS_BOUNDS_HZ, ReadOptions, RecordTooLarge, read_file
 from service.pipeline import (
     ANALYSIS_DEPTHS_UM,
     ANALYSIS_HARMONICS,
@@ -67,10 +68,40 @@ PLOT_SPECTRUM_POINTS = 4096
 #: Twin curves a monitor holds in memory (about 60 kB each); the database holds them all.
 CURVES_HELD = 64
 HARMONIC_METRICS = tuple(f"h{k}" for k in range(1, REPORTED_HARMONICS + 1))
+OUT_OF_MEMORY = ("the analysis of this record needs more memory than an analysis process may use "
+                 "(GEARWATCH_ANALYSIS_MEMORY_BYTES); nothing was stored: send a shorter record")
 
 
 class BaselineError(InvalidInput):
     """A baseline that cannot calibrate the asset."""
+
+
+#: Bounds of the upload's form fields, inclusive: (low, high, unit); outside them the value is not a
+#: physical one for a gearbox record (the README's table of upload fields lists them).
+FIELD_BOUNDS: dict[str, tuple[float, float, str]] = {
+    "fs": (FS_BOUNDS_HZ[0], FS_BOUNDS_HZ[1], "Hz"),
+    "speed_rpm": (1.0, 1e5, "rpm"),
+    "torque_nm": (0.0, 1e7, "N m"),
+    "operating_hours": (0.0, 1e6, "h"),
+    "baseline_depth_um": (0.0, 1e3, "um"),
+    "pulses_per_rev": (1, 10_000, "pulses"),
+}
+#: A torque this many times above or below the asset's nominal one is not its load.
+TORQUE_FACTOR = 10.0
+#: Record times taken: the epoch (before it no digital record) to 2200 (times stay representable
+#: in every time zone and bucket arithmetic).
+RECORDED_AT_BOUNDS = (datetime(1970, 1, 1, tzinfo=timezone.utc), datetime(2200, 1, 1, tzinfo=timezone.utc))
+
+
+def check_bounds(name: str, value: float | None) -> None:
+    """422 naming ``name`` and its bound when ``value`` (given) is not finite or outside
+    :data:`FIELD_BOUNDS`."""
+    if value is None:
+        return
+    lo, hi, unit = FIELD_BOUNDS[name]
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise InvalidInput(f"{name}={value!r} is outside its bounds: {name} must be a number from {lo:g} to {hi:g} "
+                           f"{unit}")
 
 
 @dataclass(frozen=True, slots=True)
@@ -87,22 +118,22 @@ class UploadMeta:
     tacho_channel: str | None = None
     pulses_per_rev: int = 1
     filename: str = "upload"
+    original_filename: str | None = None
 
-    def check(self) -> None:
-        for name in ("operating_hours", "speed_rpm", "torque_nm", "baseline_depth_um", "fs"):
-            v = getattr(self, name)
-            if v is not None and not math.isfinite(v):
-                raise InvalidInput(f"{name}={v!r} must be a finite number")
-        if self.operating_hours is not None and self.operating_hours < 0:
-            raise InvalidInput(f"operating_hours={self.operating_hours!r} must be >= 0")
-        if self.speed_rpm is not None and self.speed_rpm <= 0:
-            raise InvalidInput(f"speed_rpm={self.speed_rpm!r} must be > 0")
-        if self.torque_nm is not None and self.torque_nm < 0:
-            raise InvalidInput(f"torque_nm={self.torque_nm!r} must be >= 0")
-        if self.baseline_depth_um is not None and self.baseline_depth_um < 0:
-            raise InvalidInput(f"baseline_depth_um={self.baseline_depth_um!r} must be >= 0")
-        if self.pulses_per_rev < 1:
-            raise InvalidInput(f"pulses_per_rev={self.pulses_per_rev!r} must be >= 1")
+    def check(self, nominal_torque_nm: float | None = None) -> None:
+        """The bounds of every field (:data:`FIELD_BOUNDS`; the torque also within
+        :data:`TORQUE_FACTOR` of the asset's nominal one, when given)."""
+        for name in ("operating_hours", "speed_rpm", "torque_nm", "baseline_depth_um", "fs", "pulses_per_rev"):
+            check_bounds(name, getattr(self, name))
+        if self.torque_nm is not None and nominal_torque_nm is not None and nominal_torque_nm > 0:
+            lo, hi = nominal_torque_nm / TORQUE_FACTOR, nominal_torque_nm * TORQUE_FACTOR
+            if not lo <= self.torque_nm <= hi:
+                raise InvalidInput(f"torque_nm={self.torque_nm!r} is outside its bounds: within {TORQUE_FACTOR:g}x of "
+                                   f"the asset's nominal {nominal_torque_nm:.6g} N m, from {lo:.6g} to {hi:.6g} N m")
+        lo_t, hi_t = RECORDED_AT_BOUNDS
+        if self.recorded_at is not None and not lo_t <= self.recorded_at < hi_t:
+            raise InvalidInput(f"recorded_at={self.recorded_at.isoformat()!r} is outside its bounds: from "
+                               f"{lo_t.isoformat()} to before {hi_t.isoformat()}")
 
 
 def meta_of(record: Record) -> UploadMeta:
@@ -184,13 +215,29 @@ class Monitor:
         Python and numpy, so processes use every core where threads share one interpreter lock), or
         in the calling thread."""
         if self.settings.analysis_workers <= 0:
-            return run_job(job)
+            try:
+                return run_job(job)
+            except MemoryError:
+                raise RecordTooLarge(OUT_OF_MEMORY) from None
         with self._pool_guard:
             if self._pool is None:
                 self._pool = ProcessPoolExecutor(max_workers=self.settings.analysis_workers,
-                                                 mp_context=multiprocessing.get_context("spawn"))
+                                                 mp_context=multiprocessing.get_context("spawn"),
+                                                 initializer=limit_memory,
+                                                 initargs=(self.settings.analysis_memory_bytes,))
             pool = self._pool
-        out = pool.submit(run_job_in_worker, job).result()
+        try:
+            out = pool.submit(run_job_in_worker, job).result()
+        except BrokenProcessPool:
+            # a process died (killed, or a library that aborts where it cannot allocate): the next
+            # job gets a new pool; this one is refused, as a record too large for the ceiling
+            with self._pool_guard:
+                if self._pool is pool:
+                    self._pool = None
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise RecordTooLarge(f"the analysis process ended while analysing this record (most likely at its "
+                                 f"memory ceiling, GEARWATCH_ANALYSIS_MEMORY_BYTES="
+                                 f"{self.settings.analysis_memory_bytes}); nothing was stored") from None
         if isinstance(out, JobFailed):
             raise out.exception()
         return out
@@ -249,14 +296,15 @@ class Monitor:
         return ReadOptions(fs_hz=meta.fs, vibration=_channel(meta.vibration_channel),
                            tacho=_channel(meta.tacho_channel), unit=sensor.get("unit"),
                            sensitivity_v_per_m_s2=sensor.get("sensitivity_v_per_m_s2"),
-                           max_bytes=self.settings.max_upload_bytes)
+                           max_bytes=self.settings.max_upload_bytes, max_samples=self.settings.max_samples)
 
     def plot(self, record: Record, asset: Asset) -> dict[str, Any]:
         """A stored record's TSA waveform, its order spectrum and the record's amplitude spectrum
         (decimated to ``PLOT_SPECTRUM_POINTS`` by maximum per bin, so peaks survive), for plotting:
         measured again from the raw file."""
         meta = meta_of(record)
-        rec = read_bytes(self.blobs.read(record.blob), meta.filename, self.read_options(asset, meta))
+        with self.blobs.open(record.blob) as fh:
+            rec = read_file(fh, meta.filename, self.read_options(asset, meta))
         ctx = asset_context(asset, record.speed_rpm, record.torque_nm)
         m = measure(rec, analysis_options(ctx, asset, meta.pulses_per_rev))
         teeth = ctx.pair.driver.teeth
@@ -291,6 +339,8 @@ class Monitor:
         digest = staged.digest
         with self.sessions() as s:
             asset = get_or_404(s, Asset, asset_id)
+            if meta.torque_nm is not None:
+                meta.check(nominal_operating_point(asset)[1])
             existing = s.scalar(select(Record).where(Record.asset_id == asset_id, Record.content_hash == digest))
             if existing is not None:
                 return Stored(existing, self._analysis_of(s, existing.id), True)
@@ -307,7 +357,8 @@ class Monitor:
         with self.sessions() as s:
             record = Record(asset_id=asset_id, recorded_at=recorded_at, operating_hours=meta.operating_hours,
                             speed_rpm=meta.speed_rpm, torque_nm=meta.torque_nm, content_hash=digest, blob=rel,
-                            filename=meta.filename[:300], size_bytes=staged.size, fs_hz=done.fs_hz,
+                            filename=meta.filename[:300], original_filename=meta.original_filename,
+                            size_bytes=staged.size, fs_hz=done.fs_hz,
                             samples=done.samples, channels=done.channels,
                             read_options={"fs": meta.fs, "vibration_channel": meta.vibration_channel,
                                           "tacho_channel": meta.tacho_channel, "pulses_per_rev": meta.pulses_per_rev,
@@ -485,10 +536,11 @@ def run_job(job: AnalysisJob) -> AnalysisDone:
     """Read, measure, calibrate (from the stored baselines plus this record, if it is one) and
     estimate: the pure part of an upload."""
     try:
-        data = Path(job.path).read_bytes()
+        fh = open(job.path, "rb")
     except FileNotFoundError:
         raise ServiceError(f"the raw file {job.path!r} is missing") from None
-    rec = read_bytes(data, job.meta.filename, job.read)
+    with fh:
+        rec = read_file(fh, job.meta.filename, job.read)
     m = measure(rec, job.options)
     measured = measured_of(m, job.curve_shaft_hz)
     baselines = list(job.baselines)
@@ -512,6 +564,21 @@ def run_job_in_worker(job: AnalysisJob) -> AnalysisDone | JobFailed:
         return run_job(job)
     except (ServiceError, DSPError, TwinError) as exc:
         return JobFailed(type(exc), str(exc))
+    except MemoryError:  # the ceiling of limit_memory: this job fails, the process lives on
+        return JobFailed(RecordTooLarge, OUT_OF_MEMORY)
+
+
+def limit_memory(address_space_bytes: int) -> None:
+    """Initializer of an analysis process: cap its address space (RLIMIT_AS), so a record that
+    needs more than the ceiling raises MemoryError in its own job instead of growing the machine's
+    memory; 0 leaves the process unlimited."""
+    if address_space_bytes <= 0:
+        return
+    import resource
+
+    _, hard = resource.getrlimit(resource.RLIMIT_AS)
+    soft = address_space_bytes if hard == resource.RLIM_INFINITY else min(address_space_bytes, hard)
+    resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
 
 
 def calibration_of(baselines: list[tuple[float, dict[str, Any]]], curve: CurveArrays) -> Calibration | None:

@@ -16,7 +16,10 @@ def parse_time(name: str, value: str | None) -> datetime | None:
         t = datetime.fromisoformat(value)
     except ValueError:
         raise InvalidInput(f"{name}={value!r} is not an ISO 8601 time, e.g. 2026-12-01T08:00:00Z") from None
-    return t.replace(tzinfo=timezone.utc) if t.tzinfo is None else t.astimezone(timezone.utc)
+    try:
+        return t.replace(tzinfo=timezone.utc) if t.tzinfo is None else t.astimezone(timezone.utc)
+    except OverflowError:  # year 1 east of UTC, or year 9999 west of it
+        raise InvalidInput(f"{name}={value!r} is out of range: in UTC it is before year 1 or after year 9999") from None
 
 
 def parse_float(name: str, value: str | None) -> float | None:

@@ -29,6 +29,7 @@ from twin.synthesis import SynthesisSpec
 from service.deps import MonitorDep, SessionDep, scope
 from service.storage import get_or_404
 from service.errors import NotFound, ServiceError
+from service.filenames import content_disposition
 from service.params import parse_time
 from service.monitor import Monitor, asset_context, rebuild_derived
 from service.pipeline import alternative_labels
@@ -51,6 +52,9 @@ class RecordPublic(BaseModel):
     torque_nm: float | None
     content_hash: str
     filename: str
+    original_filename: str | None = Field(default=None, description=(
+        "The file name as the client sent it, control characters and '%' percent-encoded (UTF-8); "
+        "`filename` is the stored, sanitised name."))
     size_bytes: int
     fs_hz: float
     samples: int
@@ -201,9 +205,9 @@ def get_record(record_id: int, session: SessionDep) -> Any:
 def download_record(record_id: int, session: SessionDep, monitor: MonitorDep) -> Response:
     record = get_or_404(session, Record, record_id)
     data = monitor.blobs.read(record.blob)
-    name = record.filename.replace('"', "")
     return Response(data, media_type="application/octet-stream",
-                    headers={"Content-Disposition": f'attachment; filename="{name}"', "ETag": f'"{record.content_hash}"'})
+                    headers={"Content-Disposition": content_disposition(record.filename),
+                             "ETag": f'"{record.content_hash}"'})
 
 
 @router.get("/records/{record_id}/plot", operation_id="getRecordPlot", tags=["records"], dependencies=[scope("read")])
@@ -302,9 +306,9 @@ def synthetic_record(asset_id: int, body: SyntheticBody, session: SessionDep) ->
     with tempfile.TemporaryDirectory(prefix="gearwatch-synth-") as tmp:
         path = write_record(sim.record, Path(tmp) / f"synthetic.{body.format}")
         data = path.read_bytes()
-    name = f"{asset.name}-{sim.record.wear_depth_um:.2f}um.{body.format}".replace('"', "")
+    name = f"{asset.name}-{sim.record.wear_depth_um:.2f}um.{body.format}"
     return Response(data, media_type=MEDIA[body.format], headers={
-        "Content-Disposition": f'attachment; filename="{name}"',
+        "Content-Disposition": content_disposition(name),
         "X-Gearwatch-Wear-Depth-Um": f"{sim.record.wear_depth_um:.6g}",
         "X-Gearwatch-Hours": f"{sim.record.hours:.6g}",
         "X-Gearwatch-Mesh-Frequency-Hz": f"{sim.record.mesh_frequency_hz:.6g}"})

@@ -17,7 +17,9 @@ class Settings(BaseSettings):
     ``GEARWATCH_MAX_UPLOAD_BYTES``: the largest upload the API takes (413 beyond).
     ``GEARWATCH_SCHEDULER_TICK_S``: seconds between the scheduler's checks for due reports.
     ``GEARWATCH_ANALYSIS_WORKERS``: processes that analyse uploads (default: the cores, at most 4;
-    0 analyses in the request's thread)."""
+    0 analyses in the request's thread).
+    ``GEARWATCH_MAX_SAMPLES``: the samples a record may hold over the channels read (413 beyond).
+    ``GEARWATCH_ANALYSIS_MEMORY_BYTES``: the address-space ceiling of each analysis process (0: none)."""
 
     model_config = SettingsConfigDict(env_prefix="GEARWATCH_", extra="ignore")
 
@@ -27,6 +29,12 @@ class Settings(BaseSettings):
     max_upload_bytes: int = Field(default=256 * 1024 * 1024, gt=0)
     #: Processes that analyse uploads (0: in the request's worker thread).
     analysis_workers: int = Field(default_factory=lambda: min(4, os.cpu_count() or 1), ge=0)
+    #: Samples over the channels read (vibration and tacho), checked from the file's headers before
+    #: anything is allocated: 16 M is 10 min at 25.6 kHz with a tacho.
+    max_samples: int = Field(default=16_000_000, gt=0)
+    #: Address space of an analysis process (RLIMIT_AS): a record that gets past the header checks
+    #: and still needs more fails its own job with a 413, never the server. 0: no ceiling.
+    analysis_memory_bytes: int = Field(default=3 * 1024**3, ge=0)
     #: Seconds between the scheduler's checks for due reports.
     scheduler_tick_s: float = Field(default=30.0, gt=0)
 

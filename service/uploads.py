@@ -25,7 +25,8 @@ from starlette.requests import ClientDisconnect, Request
 
 from service.blobs import BlobStore, Staged, StagingFile, UploadTooLarge
 from service.errors import InvalidInput, ServiceError
-from service.monitor import Monitor, Stored, UploadMeta
+from service.filenames import escaped_filename, safe_filename
+from service.monitor import Monitor, Stored, UploadMeta, check_bounds
 from service.params import parse_float, parse_time
 
 FILE_FIELD = "file"
@@ -34,6 +35,7 @@ MAX_FIELD_BYTES = 64 * 1024
 #: what a form may add to the file (boundaries, part headers, the text fields) before the
 #: Content-Length alone shows the upload is over the limit
 FORM_OVERHEAD_BYTES = MAX_FIELDS * MAX_FIELD_BYTES
+MAX_CHANNEL_CHARS = 256
 
 
 class UploadAbandoned(ServiceError):
@@ -162,11 +164,17 @@ async def receive_upload(request: Request, blobs: BlobStore, limit: int) -> Uplo
 
 
 def upload_meta(form: UploadForm) -> UploadMeta:
-    """The upload's metadata from its form fields (absent ones: the defaults; 422 naming a bad one)."""
+    """The upload's metadata from its form fields (absent ones: the defaults; 422 naming a bad one,
+    its bounds checked by :meth:`UploadMeta.check`)."""
     f = form.fields
     ppr = parse_float("pulses_per_rev", f.get("pulses_per_rev"))
+    check_bounds("pulses_per_rev", ppr)  # before int(): inf and nan have no integer
     if ppr is not None and ppr != int(ppr):
         raise InvalidInput(f"pulses_per_rev={f['pulses_per_rev']!r} must be a whole number")
+    for name in ("vibration_channel", "tacho_channel"):
+        if len(f.get(name) or "") > MAX_CHANNEL_CHARS:
+            raise InvalidInput(f"{name} is {len(f[name])} characters long: give a channel's name or 0-based index "
+                               f"(at most {MAX_CHANNEL_CHARS} characters)")
     return UploadMeta(recorded_at=parse_time("recorded_at", f.get("recorded_at") or None),
                       operating_hours=parse_float("operating_hours", f.get("operating_hours")),
                       speed_rpm=parse_float("speed_rpm", f.get("speed_rpm")),
@@ -174,7 +182,7 @@ def upload_meta(form: UploadForm) -> UploadMeta:
                       baseline_depth_um=parse_float("baseline_depth_um", f.get("baseline_depth_um")),
                       fs=parse_float("fs", f.get("fs")), vibration_channel=f.get("vibration_channel") or None,
                       tacho_channel=f.get("tacho_channel") or None, pulses_per_rev=1 if ppr is None else int(ppr),
-                      filename=form.filename)
+                      filename=safe_filename(form.filename), original_filename=escaped_filename(form.filename))
 
 
 def store_upload(monitor: Monitor, asset_id: int, form: UploadForm) -> Stored:

@@ -1,0 +1,24 @@
+"""records keep the file name as the client sent it (escaped) beside the sanitised one
+
+Revision ID: 0010
+Revises: 0004
+"""
+from __future__ import annotations
+
+import sqlalchemy as sa
+from alembic import op
+
+revision = "0010"
+down_revision = "0004"
+branch_labels = None
+depends_on = None
+
+
+def upgrade() -> None:
+    with op.batch_alter_table("records") as batch:
+        batch.add_column(sa.Column("original_filename", sa.Text, nullable=True))
+
+
+def downgrade() -> None:
+    with op.batch_alter_table("records") as batch:
+        batch.drop_column("original_filename")
