@@ -950,13 +950,13 @@ def _recording(raw: _Raw, options: ReadOptions) -> Recording:
     if not raw.channels:
         raise UnreadableRecord(f"the {raw.fmt} record holds no channel")
     columns, metadata = _select(raw, options)
-    selected = len(columns) < len(raw.channels)
+    # a reader or _select that left channels out kept the vibration first, then the tacho
+    selected = "channels_not_read" in metadata
     channels = []
     for col in columns:
         unit = (options.unit or "m/s^2") if col.unit == "full-scale" else col.unit
         channels.append(Channel(col.name, col.load(), unit))
     try:
-        # the roles were settled while selecting: the vibration first, then the tacho
         rec = build_recording(fs, channels, vibration=0 if selected else options.vibration,
                               tacho=(1 if len(columns) > 1 else None) if selected else options.tacho,
                               metadata=metadata)

@@ -12,6 +12,13 @@ from service.cli import app
 SHARED = Path(__file__).resolve().parents[1].parent / "shared"
 
 
+@pytest.fixture(scope="session")
+def curve_cache(tmp_path_factory) -> Path:
+    """One twin-curve cache for the session (service and security tests): the analysis curve takes
+    ~12 s to build."""
+    return tmp_path_factory.mktemp("curve-cache")
+
+
 @pytest.fixture
 def cli():
     """Run the gearwatch CLI in-process; returns (exit_code, stdout, stderr)."""

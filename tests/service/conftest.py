@@ -7,7 +7,6 @@ from __future__ import annotations
 import os
 import uuid
 from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
@@ -24,12 +23,6 @@ PG_ADMIN_URL = os.environ.get("GEARWATCH_TEST_POSTGRES_URL", "postgresql+psycopg
 
 def postgres_wanted() -> bool:
     return os.environ.get("GEARWATCH_TEST_DATABASE", "sqlite") == "postgresql"
-
-
-@pytest.fixture(scope="session")
-def curve_cache(tmp_path_factory) -> Path:
-    """One twin-curve cache for the session: the analysis curve takes ~12 s to build."""
-    return tmp_path_factory.mktemp("curve-cache")
 
 
 def _pg_database() -> Iterator[str]:

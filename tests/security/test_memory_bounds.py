@@ -1,0 +1,120 @@
+"""Issue item 2, memory is bounded: every decompression bomb and every file declaring more than it
+holds answers 413 (problem+json, nothing stored) from a real ``gearwatch serve``, with the peak
+resident memory (VmHWM) of the server process and of its analysis process under 512 MB; a file
+of many channels is read for its vibration and tacho alone; a record that passes the header
+checks but needs more memory than the analysis process's ceiling fails its own job with a 413
+and the pool lives on."""
+
+from __future__ import annotations
+
+import gzip
+import io
+
+import httpx
+import numpy as np
+import pytest
+
+from service.ingest import ReadOptions, RecordTooLarge, read_bytes
+from service.monitor import Monitor, UploadMeta
+from tests.security import bombs
+from tests.security.procmem import analysis_processes, peak_mb, reset_peak
+from tests.security.server import start_server
+from tests.service.helpers import synthetic_wav
+
+PEAK_LIMIT_MB = 512
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory, curve_cache):
+    srv = start_server(tmp_path_factory.mktemp("bomb-server"), curve_cache)
+    try:
+        # a valid record first: the analysis process is started and the twin curve is loaded
+        r = srv.upload(synthetic_wav(0.0, 3), "valid.wav")
+        assert r.status_code == 201, r.text
+        yield srv
+    finally:
+        srv.stop()
+
+
+@pytest.mark.parametrize("bomb", list(bombs.BOMBS))
+def test_bomb_answers_413_within_memory(server, bomb: str) -> None:
+    build, name, form = bombs.BOMBS[bomb]
+    data = build()
+    workers = analysis_processes(server.proc.pid)
+    assert len(workers) == 1
+    for pid in (server.proc.pid, *workers):
+        reset_peak(pid)
+    r = server.upload(data, name, **form)
+    assert r.status_code == 413, r.text
+    assert r.headers["content-type"].startswith("application/problem+json")
+    assert "GEARWATCH_MAX_SAMPLES" in r.json()["detail"]
+    assert analysis_processes(server.proc.pid) == workers  # the same process: it did not die
+    server_mb, worker_mb = peak_mb(server.proc.pid), peak_mb(workers[0])
+    assert server_mb < PEAK_LIMIT_MB and worker_mb < PEAK_LIMIT_MB, (bomb, server_mb, worker_mb)
+    records = httpx.get(f"{server.url}/api/v1/assets/{server.asset_id}/records",
+                        headers={"X-API-Key": server.key}).json()
+    assert [rec["filename"] for rec in records["data"]] == ["valid.wav"]
+
+
+def _columns_csv(rows: int, channels: int, tacho_at: int) -> bytes:
+    t = np.arange(rows) / 25600.0
+    cols = [np.sin(2 * np.pi * (100 + 10 * i) * t) for i in range(channels)]
+    cols[tacho_at] = np.where(np.mod(t * 20, 1.0) < 0.1, 5.0, 0.0)
+    return "\n".join(",".join(f"{c[k]:.4f}" for c in cols) for k in range(rows)).encode()
+
+
+def _columns_npy(rows: int, channels: int, tacho_at: int) -> bytes:
+    t = np.arange(rows) / 25600.0
+    a = np.column_stack([np.sin(2 * np.pi * (100 + 10 * i) * t) for i in range(channels)])
+    a[:, tacho_at] = np.where(np.mod(t * 20, 1.0) < 0.1, 5.0, 0.0)
+    buf = io.BytesIO()
+    np.save(buf, a)
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize("make, name", [(_columns_csv, "many.csv"), (_columns_npy, "many.npy")])
+def test_many_channels_over_the_budget_read_only_vibration_and_tacho(make, name: str) -> None:
+    # 28 channels of 5,000 rows: 140,000 samples in all, 10,000 over the vibration and the tacho
+    data = make(5000, 28, tacho_at=6)
+    options = ReadOptions(fs_hz=25600, max_samples=20_000)
+    rec = read_bytes(data, name, options)
+    assert len(rec.channels) == 2 and rec.vibration == 0 and rec.tacho == 1
+    assert rec.channels[rec.tacho].name in ("ch6",) and len(rec.metadata["channels_not_read"]) == 26
+    whole = read_bytes(data, name, ReadOptions(fs_hz=25600))  # within the default budget: every channel
+    assert len(whole.channels) == 28 and whole.tacho == 6
+    np.testing.assert_array_equal(rec.vibration_signal, whole.vibration_signal)
+    named = read_bytes(data, name, ReadOptions(fs_hz=25600, max_samples=20_000, vibration="ch3", tacho=6))
+    np.testing.assert_array_equal(named.vibration_signal, whole.channels[3].data)
+    with pytest.raises(RecordTooLarge, match="GEARWATCH_MAX_SAMPLES"):
+        read_bytes(data, name, ReadOptions(fs_hz=25600, max_samples=9_000))
+
+
+def test_analysis_memory_ceiling_fails_one_job_and_the_pool_lives(settings, keys, asset) -> None:
+    # headers within a generous budget, but more than the analysis process may hold: a MemoryError
+    # in the job, answered 413; the next upload is analysed by the same pool
+    from db.session import make_engine, session_factory
+
+    n = 25_000_000  # 200 MB of float64, a sine repeating every 64 samples (a 1 MB gzip)
+    buf = io.BytesIO()
+    with gzip.GzipFile(fileobj=buf, mode="wb", compresslevel=1) as gz:
+        gz.write(bombs._npy_header((n,)))
+        chunk = np.tile(np.sin(2 * np.pi * np.arange(64) / 64), (1 << 20) // 64).astype("<f8").tobytes()
+        for _ in range(n // (1 << 20)):
+            gz.write(chunk)
+        gz.write(chunk[: 8 * (n % (1 << 20))])
+    engine = make_engine(settings.database)
+    monitor = Monitor(settings.model_copy(update={"analysis_workers": 1, "max_samples": 10**9,
+                                                  "analysis_memory_bytes": CEILING}), session_factory(engine))
+    try:
+        with pytest.raises(RecordTooLarge, match="GEARWATCH_ANALYSIS_MEMORY_BYTES"):
+            monitor.upload(asset["id"], buf.getvalue(), UploadMeta(fs=25600.0, filename="big.npy.gz"))
+        stored = monitor.upload(asset["id"], synthetic_wav(0.0, 4), UploadMeta(filename="ok.wav"))
+        assert not stored.duplicate and stored.record.filename == "ok.wav"
+    finally:
+        monitor.close()
+        engine.dispose()
+
+
+#: the address space an analysis process may take in the ceiling test: room for the interpreter,
+#: numpy, scipy and the analysis of a 4 s record, not for 320 MB read and analysed
+CEILING = 1_000_000_000
