@@ -947,6 +947,10 @@ def _recording(raw: _Raw, options: ReadOptions) -> Recording:
                                "(--fs HZ on the command line, the form field fs in the API)")
     if not (math.isfinite(fs) and fs > 0):
         raise MissingParameter(f"fs={fs!r} must be a positive sampling rate in Hz")
+    lo, hi = FS_BOUNDS_HZ
+    if not lo <= fs <= hi:
+        source = "given" if options.fs_hz is not None else f"carried by the {raw.fmt} file"
+        raise UnreadableRecord(f"fs={fs!r} ({source}) is outside its bounds: fs must be from {lo:g} to {hi:g} Hz")
     if not raw.channels:
         raise UnreadableRecord(f"the {raw.fmt} record holds no channel")
     columns, metadata = _select(raw, options)
