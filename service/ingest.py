@@ -249,8 +249,7 @@ def _is_text(head: bytes) -> bool:
 
 def _over_budget(samples: int, options: ReadOptions, what: str) -> RecordTooLarge:
     return RecordTooLarge(f"{what} holds {samples:,} samples over the channels read, over the budget of "
-                          f"{options.max_samples:,} (GEARWATCH_MAX_SAMPLES): send a shorter record, or name the "
-                          "vibration_channel and tacho_channel so that only those are read")
+                          f"{options.max_samples:,} (GEARWATCH_MAX_SAMPLES): send a shorter record")
 
 
 def _size(fh: IO[bytes]) -> int:
@@ -619,12 +618,14 @@ def _read_hdf5(fh: IO[bytes], options: ReadOptions, matlab: bool) -> _Raw:
     items = []
     for name, ds in datasets:
         def load(ds: Any = ds) -> np.ndarray:
+            _check_hdf5_chunks(ds, options)
             try:
                 return ds[()]
             except OSError as exc:
                 raise UnreadableRecord(f"the HDF5 dataset {ds.name!r} cannot be read ({exc})") from None
 
         def channel(i: int, ds: Any = ds) -> np.ndarray:
+            _check_hdf5_chunks(ds, options)
             try:
                 return ds[:, i] if ds.shape[0] >= ds.shape[1] else ds[i, :]
             except OSError as exc:
@@ -671,6 +672,28 @@ def _hdf5_datasets(f: Any) -> list[tuple[str, Any]]:
 
     f.visititems(visit)
     return out
+
+
+def _check_hdf5_chunks(ds: Any, options: ReadOptions) -> None:
+    """Refuse a deflate-compressed dataset with a chunk that inflates past its declared size:
+    HDF5's deflate filter grows its buffer until the stream ends, so a declared shape alone does
+    not bound it. Each stored chunk is inflated here into at most its size plus one byte."""
+    import h5py
+
+    plist = ds.id.get_create_plist()
+    if plist.get_layout() != h5py.h5d.CHUNKED or not any(plist.get_filter(i)[0] == 1
+                                                          for i in range(plist.get_nfilters())):
+        return
+    limit = math.prod(ds.chunks) * ds.dtype.itemsize
+    for i in range(ds.id.get_num_chunks()):
+        _, raw = ds.id.read_direct_chunk(ds.id.get_chunk_info(i).chunk_offset)
+        try:
+            inflated = len(zlib.decompressobj().decompress(raw, limit + 1))
+        except zlib.error:
+            continue  # not deflated (a filter skipped for this chunk) or damaged: HDF5 says which
+        if inflated > limit:
+            raise RecordTooLarge(f"a compressed chunk of the HDF5 dataset {ds.name!r} inflates past its declared "
+                                 f"{limit:,} bytes: the file is crafted or damaged; save it again")
 
 
 def _read_tdms(fh: IO[bytes], options: ReadOptions) -> _Raw:
@@ -914,9 +937,9 @@ def _select(raw: _Raw, options: ReadOptions) -> tuple[list[_Column], dict[str, A
     if sum(c.samples_allocated for c in cols) <= options.max_samples:
         return cols, raw.metadata
     label = f"the {raw.fmt} record"
-    smallest = sorted(c.samples_allocated for c in cols)[:2]
-    if sum(smallest) > options.max_samples and (len(cols) > 1 or smallest[0] > options.max_samples):
-        raise _over_budget(sum(smallest) if len(cols) > 1 else smallest[0], options, label)
+    smallest = sum(sorted(c.samples_allocated for c in cols)[:2])  # the least a vibration and a tacho take
+    if smallest > options.max_samples:
+        raise _over_budget(smallest, options, label)
     for c in cols:  # a column looked at while finding the roles is read too
         if c.samples_allocated > options.max_samples:
             raise _over_budget(c.samples_allocated, options, label)

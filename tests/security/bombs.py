@@ -114,6 +114,19 @@ def hdf5_filter(data_bytes: int = 400 * MiB) -> bytes:
     return _hdf5(build)
 
 
+def hdf5_chunk_inflating(data_bytes: int = 400 * MiB) -> bytes:
+    """An HDF5 file whose one deflated chunk, declared 8 kB, inflates to ``data_bytes``."""
+    comp = zlib.compressobj(1)
+    zero = bytes(MiB)
+    raw = b"".join([comp.compress(zero) for _ in range(data_bytes // MiB)] + [comp.flush()])
+
+    def build(f) -> None:
+        d = f.create_dataset("acc", shape=(1024,), dtype="f8", chunks=(1024,), compression="gzip")
+        d.id.write_direct_chunk((0,), raw)
+
+    return _hdf5(build)
+
+
 def hdf5_external_storage(target: Path, samples: int = 4096, matlab: bool = False) -> bytes:
     """An HDF5 (or MAT v7.3) file whose dataset's raw data is the file ``target`` of the server."""
     return _hdf5(lambda f: f.create_dataset("acc", shape=(samples,), dtype="f8",
@@ -164,6 +177,7 @@ BOMBS: dict[str, tuple[Callable[[], bytes], str, dict[str, str]]] = {
     ".npz member, 400 MB inflated": (npz_member, "bomb.npz", {"fs": "25600"}),
     "HDF5 declaring 80 GB": (hdf5_declared, "bomb.h5", {"fs": "25600"}),
     "HDF5 gzip filter, 400 MB inflated": (hdf5_filter, "bomb.h5", {"fs": "25600"}),
+    "HDF5 chunk declared 8 kB, 400 MB inflated": (hdf5_chunk_inflating, "bomb.h5", {"fs": "25600"}),
     "MAT v5 zlib element, 400 MB inflated": (mat5_zlib, "bomb.mat", {"fs": "25600"}),
     "gzip WAV of 10^8 samples": (wav_gzip, "bomb.wav.gz", {}),
 }

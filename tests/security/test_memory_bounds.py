@@ -47,7 +47,7 @@ def test_bomb_answers_413_within_memory(server, bomb: str) -> None:
     r = server.upload(data, name, **form)
     assert r.status_code == 413, r.text
     assert r.headers["content-type"].startswith("application/problem+json")
-    assert "GEARWATCH_MAX_SAMPLES" in r.json()["detail"]
+    assert "GEARWATCH_MAX_SAMPLES" in r.json()["detail"] or "inflates past" in r.json()["detail"]
     assert analysis_processes(server.proc.pid) == workers  # the same process: it did not die
     server_mb, worker_mb = peak_mb(server.proc.pid), peak_mb(workers[0])
     assert server_mb < PEAK_LIMIT_MB and worker_mb < PEAK_LIMIT_MB, (bomb, server_mb, worker_mb)
