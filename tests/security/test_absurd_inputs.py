@@ -16,25 +16,28 @@ from service.monitor import FIELD_BOUNDS, UploadMeta
 from tests.service.helpers import PRESET, h, synthetic_wav, upload
 
 
-@pytest.mark.parametrize("field, value, bound", [
+ABSURD = [
     ("fs", "1e-300", "from 100 to 1e+06 Hz"),
     ("fs", "1e300", "from 100 to 1e+06 Hz"),
     ("fs", "99.9", "from 100 to 1e+06 Hz"),
     ("speed_rpm", "1e300", "from 1 to 100000 rpm"),
     ("speed_rpm", "0.5", "from 1 to 100000 rpm"),
+    ("speed_rpm", "inf", "from 1 to 100000 rpm"),
     ("torque_nm", "1e300", "from 0 to 1e+07 N m"),
     ("torque_nm", "-1", "from 0 to 1e+07 N m"),
     ("operating_hours", "-1", "from 0 to 1e+06 h"),
     ("operating_hours", "1e7", "from 0 to 1e+06 h"),
     ("pulses_per_rev", "10001", "from 1 to 10000 pulses"),
     ("baseline_depth_um", "-0.1", "from 0 to 1000 um"),
-    ("speed_rpm", "inf", "from 1 to 100000 rpm"),
-])
-def test_absurd_field_is_422_naming_field_and_bound(client, keys, asset, field: str, value: str, bound: str) -> None:
-    r = upload(client, keys["write"], asset["id"], synthetic_wav(0.0, 0), **{field: value})
-    assert r.status_code == 422, r.text
-    detail = r.json()["detail"]
-    assert detail.startswith(f"{field}=") and bound in detail, detail
+]
+
+
+def test_absurd_fields_are_422_naming_field_and_bound(client, keys, asset) -> None:
+    for field, value, bound in ABSURD:
+        r = upload(client, keys["write"], asset["id"], synthetic_wav(0.0, 0), **{field: value})
+        assert r.status_code == 422, (field, value, r.text)
+        detail = r.json()["detail"]
+        assert detail.startswith(f"{field}=") and bound in detail, (field, value, detail)
     assert client.get(f"/api/v1/assets/{asset['id']}/records", headers=h(keys["read"])).json()["count"] == 0
 
 

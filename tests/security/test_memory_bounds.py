@@ -28,9 +28,6 @@ PEAK_LIMIT_MB = 512
 def server(tmp_path_factory, curve_cache):
     srv = start_server(tmp_path_factory.mktemp("bomb-server"), curve_cache)
     try:
-        # a valid record first: the analysis process is started and the twin curve is loaded
-        r = srv.upload(synthetic_wav(0.0, 3), "valid.wav")
-        assert r.status_code == 201, r.text
         yield srv
     finally:
         srv.stop()
@@ -40,20 +37,20 @@ def server(tmp_path_factory, curve_cache):
 def test_bomb_answers_413_within_memory(server, bomb: str) -> None:
     build, name, form = bombs.BOMBS[bomb]
     data = build()
-    workers = analysis_processes(server.proc.pid)
-    assert len(workers) == 1
-    for pid in (server.proc.pid, *workers):
+    before = analysis_processes(server.proc.pid)  # none before the first upload starts one
+    for pid in (server.proc.pid, *before):
         reset_peak(pid)
     r = server.upload(data, name, **form)
     assert r.status_code == 413, r.text
     assert r.headers["content-type"].startswith("application/problem+json")
     assert "GEARWATCH_MAX_SAMPLES" in r.json()["detail"] or "inflates past" in r.json()["detail"]
-    assert analysis_processes(server.proc.pid) == workers  # the same process: it did not die
+    workers = analysis_processes(server.proc.pid)
+    assert len(workers) == 1 and set(before) <= set(workers)  # the same process: it did not die
     server_mb, worker_mb = peak_mb(server.proc.pid), peak_mb(workers[0])
     assert server_mb < PEAK_LIMIT_MB and worker_mb < PEAK_LIMIT_MB, (bomb, server_mb, worker_mb)
     records = httpx.get(f"{server.url}/api/v1/assets/{server.asset_id}/records",
                         headers={"X-API-Key": server.key}).json()
-    assert [rec["filename"] for rec in records["data"]] == ["valid.wav"]
+    assert records["count"] == 0
 
 
 def _columns_csv(rows: int, channels: int, tacho_at: int) -> bytes:
@@ -89,26 +86,27 @@ def test_many_channels_over_the_budget_read_only_vibration_and_tacho(make, name:
         read_bytes(data, name, ReadOptions(fs_hz=25600, max_samples=9_000))
 
 
+@pytest.mark.slow  # a process pool of its own and a 120 MB record: ~15 s
 def test_analysis_memory_ceiling_fails_one_job_and_the_pool_lives(settings, keys, asset) -> None:
     # headers within a generous budget, but more than the analysis process may hold: a MemoryError
     # in the job, answered 413; the next upload is analysed by the same pool
     from db.session import make_engine, session_factory
 
-    n = 25_000_000  # 200 MB of float64, a sine repeating every 64 samples (a 1 MB gzip)
+    n = 60_000_000  # 120 MB of int16 (a 0.9 MB gzip), 480 MB once converted to float64
     buf = io.BytesIO()
     with gzip.GzipFile(fileobj=buf, mode="wb", compresslevel=1) as gz:
-        gz.write(bombs._npy_header((n,)))
-        chunk = np.tile(np.sin(2 * np.pi * np.arange(64) / 64), (1 << 20) // 64).astype("<f8").tobytes()
+        gz.write(bombs._npy_header((n,), "<i2"))
+        chunk = np.tile((1000 * np.sin(2 * np.pi * np.arange(64) / 64)).astype("<i2"), (1 << 20) // 64).tobytes()
         for _ in range(n // (1 << 20)):
             gz.write(chunk)
-        gz.write(chunk[: 8 * (n % (1 << 20))])
+        gz.write(chunk[: 2 * (n % (1 << 20))])
     engine = make_engine(settings.database)
     monitor = Monitor(settings.model_copy(update={"analysis_workers": 1, "max_samples": 10**9,
                                                   "analysis_memory_bytes": CEILING}), session_factory(engine))
     try:
         with pytest.raises(RecordTooLarge, match="GEARWATCH_ANALYSIS_MEMORY_BYTES"):
             monitor.upload(asset["id"], buf.getvalue(), UploadMeta(fs=25600.0, filename="big.npy.gz"))
-        stored = monitor.upload(asset["id"], synthetic_wav(0.0, 4), UploadMeta(filename="ok.wav"))
+        stored = monitor.upload(asset["id"], synthetic_wav(0.0, 0), UploadMeta(filename="ok.wav"))
         assert not stored.duplicate and stored.record.filename == "ok.wav"
     finally:
         monitor.close()
@@ -116,5 +114,6 @@ def test_analysis_memory_ceiling_fails_one_job_and_the_pool_lives(settings, keys
 
 
 #: the address space an analysis process may take in the ceiling test: room for the interpreter,
-#: numpy, scipy and the analysis of a 4 s record, not for 320 MB read and analysed
-CEILING = 1_000_000_000
+#: its libraries (about 310 MB of address space) and the analysis of a 4 s record, not for 120 MB
+#: read and converted to 480 MB
+CEILING = 800_000_000

@@ -6,11 +6,10 @@ from __future__ import annotations
 from urllib.parse import unquote
 
 import httpx
-import pytest
 
 from service.filenames import content_disposition, escaped_filename, safe_filename
 from tests.security import bombs
-from tests.service.helpers import h, synthetic_wav, upload
+from tests.service.helpers import h, synthetic_wav, upload, variant
 
 
 def _count(client, keys, asset) -> int:
@@ -35,18 +34,18 @@ def test_huge_declared_size(client, keys, asset) -> None:
     assert _count(client, keys, asset) == 0
 
 
-@pytest.mark.parametrize("when", ["0001-01-01T00:00:00+01:00", "9999-12-31T23:59:59-01:00", "1969-12-31T23:59:59Z",
-                                  "2200-01-01T00:00:00Z"])
-def test_recorded_at_overflow(client, keys, asset, when: str) -> None:
-    detail = _problem(upload(client, keys["write"], asset["id"], synthetic_wav(0.0, 0), recorded_at=when), 422)
-    assert "recorded_at" in detail
+def test_recorded_at_overflow(client, keys, asset) -> None:
+    for when in ("0001-01-01T00:00:00+01:00", "9999-12-31T23:59:59-01:00", "1969-12-31T23:59:59Z",
+                 "2200-01-01T00:00:00Z"):
+        detail = _problem(upload(client, keys["write"], asset["id"], synthetic_wav(0.0, 0), recorded_at=when), 422)
+        assert detail.startswith("recorded_at=") and ("out of range" in detail or "outside its bounds" in detail), detail
     assert _count(client, keys, asset) == 0
 
 
-@pytest.mark.parametrize("value", ["1e309", "nan", "-inf", "2.5", "0"])
-def test_pulses_per_rev_not_a_count(client, keys, asset, value: str) -> None:
-    detail = _problem(upload(client, keys["write"], asset["id"], synthetic_wav(0.0, 0), pulses_per_rev=value), 422)
-    assert "pulses_per_rev" in detail
+def test_pulses_per_rev_not_a_count(client, keys, asset) -> None:
+    for value in ("1e309", "nan", "-inf", "2.5", "0"):
+        detail = _problem(upload(client, keys["write"], asset["id"], synthetic_wav(0.0, 0), pulses_per_rev=value), 422)
+        assert "pulses_per_rev" in detail, (value, detail)
     assert _count(client, keys, asset) == 0
 
 
@@ -77,22 +76,23 @@ def test_download_unicode_filename_rfc6266(client, keys, asset) -> None:
     assert unquote(disposition.split("filename*=UTF-8''")[1]) == "振动.wav"
 
 
-@pytest.mark.parametrize("raw_name, stored", [(b"line\nbreak.wav", "line_break.wav"), (b"nul\x00byte.wav", "nul_byte.wav"),
-                                              (b"../../etc/passwd.wav", "passwd.wav"),
-                                              (b"tab\tdel\x7f.wav", "tab_del_.wav")])
-def test_filename_with_control_characters(client, keys, asset, raw_name: bytes, stored: str) -> None:
-    wav = synthetic_wav(0.0, 0)
-    body, ctype = _raw_multipart(raw_name, wav)
-    r = client.post(f"/api/v1/assets/{asset['id']}/records", content=body,
-                    headers={**h(keys["write"]), "Content-Type": ctype})
-    assert r.status_code == 201, r.text
-    record = r.json()
-    assert record["filename"] == stored
-    assert unquote(record["original_filename"]) == raw_name.decode()  # the name as sent, kept as data
-    got = _download(client, keys, record["id"])
-    assert got.content == wav and got.headers["content-disposition"] == f'attachment; filename="{stored}"'
-    listed = client.get(f"/api/v1/records/{record['id']}", headers=h(keys["read"])).json()
-    assert listed["filename"] == stored
+NAMES = [(b"line\nbreak.wav", "line_break.wav"), (b"nul\x00byte.wav", "nul_byte.wav"),
+         (b"../../etc/passwd.wav", "passwd.wav"), (b"tab\tdel\x7f.wav", "tab_del_.wav")]
+
+
+def test_filename_with_control_characters(client, keys, asset) -> None:
+    for seed, (raw_name, stored) in enumerate(NAMES):
+        wav = variant(synthetic_wav(0.0, 0), seed)  # other bytes each: not a duplicate of the one before
+        body, ctype = _raw_multipart(raw_name, wav)
+        r = client.post(f"/api/v1/assets/{asset['id']}/records", content=body,
+                        headers={**h(keys["write"]), "Content-Type": ctype})
+        assert r.status_code == 201, r.text
+        record = r.json()
+        assert record["filename"] == stored
+        assert unquote(record["original_filename"]) == raw_name.decode()  # the name as sent, kept as data
+        got = _download(client, keys, record["id"])
+        assert got.content == wav and got.headers["content-disposition"] == f'attachment; filename="{stored}"'
+        assert client.get(f"/api/v1/records/{record['id']}", headers=h(keys["read"])).json()["filename"] == stored
 
 
 def test_filename_helpers() -> None:
