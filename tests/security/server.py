@@ -1,5 +1,6 @@
 """``gearwatch serve`` as a subprocess on a free port, over a fresh data directory with one asset
-and a write key: what a hostile client reaches, with the server's own process to measure."""
+(its twin curve stored) and a write key: what a hostile client reaches, with the server's own
+process to measure."""
 
 from __future__ import annotations
 
@@ -19,6 +20,7 @@ from db.migrate import upgrade
 from db.session import make_engine, session_factory
 from service import assets as asset_logic
 from service.keys import create_key
+from service.monitor import Monitor, asset_context
 from service.settings import Settings
 
 PRESET = "paper-gb2-stage1"
@@ -55,9 +57,16 @@ def start_server(tmp: Path, cache_dir: Path, env: dict[str, str] | None = None) 
     settings = Settings(data_dir=tmp / "data", cache_dir=cache_dir, database_url=None)
     upgrade(settings.database)
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s:
+    sessions = session_factory(engine)
+    with sessions() as s:
         key = create_key(s, "attacker", "write")
-        asset_id = asset_logic.create_asset(s, name="gb2", preset=PRESET).id
+        asset = asset_logic.create_asset(s, name="gb2", preset=PRESET)
+        asset_id = asset.id
+    # the asset's twin curve into its database first (from the cache when there): the server's
+    # memory then shows what an upload costs, not a curve build
+    monitor = Monitor(settings, sessions)
+    monitor.curve(asset_context(asset))
+    monitor.close()
     engine.dispose()
     port = _free_port()
     exe = shutil.which("gearwatch", path=str(Path(sys.executable).parent)) or "gearwatch"
