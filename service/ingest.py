@@ -51,7 +51,7 @@ MAX_SAMPLES = 16_000_000
 MIN_SAMPLES = 16
 #: Frames of a WAV read at a time, characters of a text record parsed at a time, and the longest
 #: line taken (a record's row is short).
-CSV_CHUNK_ROWS = 65_536
+WAV_BLOCK_FRAMES = 65_536
 TEXT_PIECE_CHARS = 1 << 20
 MAX_LINE_CHARS = 1 << 20
 #: The sampling rates a record may have, Hz: outside them no gear mesh can be resolved or the
@@ -293,7 +293,7 @@ def _read_wav(fh: IO[bytes], options: ReadOptions) -> _Raw:
         out = np.empty(frames, dtype=np.float32)
         done = 0
         with opened() as f:
-            for block in f.blocks(blocksize=CSV_CHUNK_ROWS, dtype="float32", always_2d=True):
+            for block in f.blocks(blocksize=WAV_BLOCK_FRAMES, dtype="float32", always_2d=True):
                 out[done:done + block.shape[0]] = block[:, i]
                 done += block.shape[0]
         return out[:done]
@@ -362,7 +362,7 @@ def _read_into(fh: IO[bytes], out: np.ndarray, where: str) -> None:
         done += n
 
 
-def _npy_channel(fh: IO[bytes], hdr: _NpyHeader, base: int, i: int, where: str) -> np.ndarray:
+def _npy_channel(fh: IO[bytes], hdr: _NpyHeader, i: int, where: str) -> np.ndarray:
     """Channel ``i`` of a 2-D array (a column when it has more rows than columns), reading the file
     a block at a time so the other channels are never held."""
     rows, cols = hdr.shape
@@ -372,10 +372,10 @@ def _npy_channel(fh: IO[bytes], hdr: _NpyHeader, base: int, i: int, where: str) 
     isz = hdr.dtype.itemsize
     out = np.empty(n, dtype=hdr.dtype)
     if contiguous:
-        fh.seek(base + hdr.offset + i * n * isz)
+        fh.seek(hdr.offset + i * n * isz)
         _read_into(fh, out, where)
         return out
-    fh.seek(base + hdr.offset)
+    fh.seek(hdr.offset)
     step = max(1, (1 << 22) // (k * isz))
     for start in range(0, n, step):
         block = np.empty((min(step, n - start), k), dtype=hdr.dtype)
@@ -384,7 +384,7 @@ def _npy_channel(fh: IO[bytes], hdr: _NpyHeader, base: int, i: int, where: str) 
     return out
 
 
-def _npy_columns(fh: IO[bytes], hdr: _NpyHeader, base: int, key: str, options: ReadOptions,
+def _npy_columns(fh: IO[bytes], hdr: _NpyHeader, key: str, options: ReadOptions,
                  where: str, whole: Callable[[], np.ndarray]) -> list[_Column]:
     """The channels of one array: read whole (``whole``, cached) when the file's channels fit the
     budget, else each channel on its own."""
@@ -400,7 +400,7 @@ def _npy_columns(fh: IO[bytes], hdr: _NpyHeader, base: int, key: str, options: R
         arr = cache(lambda: _numeric_columns(whole(), where))
         return [_Column(f"{key}[{i}]" if key else f"ch{i}", n, lambda i=i: arr()[i][1]) for i in range(k)]
     return [_Column(f"{key}[{i}]" if key else f"ch{i}", n,
-                    lambda i=i: _npy_channel(fh, hdr, base, i, where).astype(np.float64, copy=False))
+                    lambda i=i: _npy_channel(fh, hdr, i, where).astype(np.float64, copy=False))
             for i in range(k)]
 
 
@@ -413,7 +413,7 @@ def _read_npy(fh: IO[bytes], options: ReadOptions) -> _Raw:
         fh.seek(hdr.offset)
         return _npy_array(fh, hdr, where)
 
-    cols = _npy_columns(fh, hdr, 0, "", options, where, whole)
+    cols = _npy_columns(fh, hdr, "", options, where, whole)
     if len(cols) == 1:
         cols = [_Column("ch0", cols[0].size, cols[0].load)]
     return _Raw(None, cols, {"format": "npy"}, "npy")
@@ -458,10 +458,10 @@ def _read_npz(fh: IO[bytes], options: ReadOptions) -> _Raw:
         if hdr.dtype.kind not in "iuf":
             continue
         if len(hdr.shape) == 1 and size >= MIN_SAMPLES:
-            chans.append(_Column(key, size, lambda whole=whole: whole().astype(np.float64)))
+            chans.append(_Column(key, size, lambda whole=whole: whole().astype(np.float64, copy=False)))
         elif len(hdr.shape) == 2 and min(hdr.shape) >= 1 and max(hdr.shape) >= MIN_SAMPLES:
             stream = _Seekable(member)
-            chans += _npy_columns(stream, hdr, 0, key, options, where, whole)
+            chans += _npy_columns(stream, hdr, key, options, where, whole)
     if not chans:
         raise UnreadableRecord("the .npz file holds no numeric signal of >= 16 samples")
     return _Raw(fs, chans, {"format": "npz"}, "npz")
@@ -496,7 +496,7 @@ class _Var:
     channel: Callable[[int], np.ndarray] | None = None
 
 
-def _from_variables(items: list[_Var], fmt: str, metadata: dict[str, float] | None = None) -> _Raw:
+def _from_variables(items: list[_Var], fmt: str) -> _Raw:
     """Signals: numeric arrays of >= 1000 samples, in file order; scalars named like fs or rpm are metadata."""
     fs, meta, chans = None, {"format": fmt}, []
     for var in items:

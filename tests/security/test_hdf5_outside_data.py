@@ -42,27 +42,16 @@ def test_hdf5_external_raw_storage_same_answer_whether_the_target_exists(client,
     assert str(existing.parent) not in said_existing
 
 
-def test_hdf5_external_link(client, keys, asset, tmp_path) -> None:
+@pytest.mark.parametrize("build", [bombs.hdf5_external_link, bombs.hdf5_virtual], ids=["external_link", "virtual_dataset"])
+def test_hdf5_external_link_and_virtual_dataset(client, keys, asset, tmp_path, build) -> None:
     import h5py
     import numpy as np
 
     target = tmp_path / "server-side.h5"
     with h5py.File(target, "w") as f:
         f["acc"] = np.sin(np.arange(4096.0))
-    said_existing = _refused(client, keys, asset, bombs.hdf5_external_link(target), "x.h5")
-    said_missing = _refused(client, keys, asset, bombs.hdf5_external_link(tmp_path / "missing.h5"), "x.h5")
-    assert said_existing == said_missing == HDF5_OUTSIDE
-
-
-def test_hdf5_virtual_dataset(client, keys, asset, tmp_path) -> None:
-    import h5py
-    import numpy as np
-
-    target = tmp_path / "server-side.h5"
-    with h5py.File(target, "w") as f:
-        f["acc"] = np.sin(np.arange(4096.0))
-    said_existing = _refused(client, keys, asset, bombs.hdf5_virtual(target), "x.h5")
-    said_missing = _refused(client, keys, asset, bombs.hdf5_virtual(tmp_path / "missing.h5"), "x.h5")
+    said_existing = _refused(client, keys, asset, build(target), "x.h5")
+    said_missing = _refused(client, keys, asset, build(tmp_path / "missing.h5"), "x.h5")
     assert said_existing == said_missing == HDF5_OUTSIDE
 
 
