@@ -13,6 +13,7 @@ import io
 import httpx
 import numpy as np
 import pytest
+import soundfile as sf
 
 from service.ingest import ReadOptions, RecordTooLarge, read_bytes
 from service.monitor import Monitor, UploadMeta
@@ -69,18 +70,46 @@ def _columns_npy(rows: int, channels: int, tacho_at: int) -> bytes:
     return buf.getvalue()
 
 
-@pytest.mark.parametrize("make, name", [(_columns_csv, "many.csv"), (_columns_npy, "many.npy")])
+def _columns(rows: int, channels: int, tacho_at: int) -> np.ndarray:
+    return np.load(io.BytesIO(_columns_npy(rows, channels, tacho_at)))
+
+
+def _columns_wav(rows: int, channels: int, tacho_at: int) -> bytes:
+    buf = io.BytesIO()
+    sf.write(buf, _columns(rows, channels, tacho_at), 25600, format="WAV", subtype="FLOAT")
+    return buf.getvalue()
+
+
+def _columns_npz(rows: int, channels: int, tacho_at: int) -> bytes:
+    buf = io.BytesIO()
+    np.savez_compressed(buf, ch=_columns(rows, channels, tacho_at))
+    return buf.getvalue()
+
+
+def _columns_hdf5(rows: int, channels: int, tacho_at: int) -> bytes:
+    import h5py
+
+    buf = io.BytesIO()
+    with h5py.File(buf, "w") as f:
+        f.create_dataset("ch", data=_columns(rows, channels, tacho_at), chunks=(1000, 4), compression="gzip")
+    return buf.getvalue()
+
+
+@pytest.mark.parametrize("make, name", [(_columns_csv, "many.csv"), (_columns_npy, "many.npy"),
+                                        (_columns_wav, "many.wav"), (_columns_npz, "many.npz"),
+                                        (_columns_hdf5, "many.h5")])
 def test_many_channels_over_the_budget_read_only_vibration_and_tacho(make, name: str) -> None:
     # 28 channels of 5,000 rows: 140,000 samples in all, 10,000 over the vibration and the tacho
     data = make(5000, 28, tacho_at=6)
     options = ReadOptions(fs_hz=25600, max_samples=20_000)
     rec = read_bytes(data, name, options)
     assert len(rec.channels) == 2 and rec.vibration == 0 and rec.tacho == 1
-    assert rec.channels[rec.tacho].name in ("ch6",) and len(rec.metadata["channels_not_read"]) == 26
+    assert rec.channels[rec.tacho].name in ("ch6", "ch[6]") and len(rec.metadata["channels_not_read"]) == 26
     whole = read_bytes(data, name, ReadOptions(fs_hz=25600))  # within the default budget: every channel
     assert len(whole.channels) == 28 and whole.tacho == 6
     np.testing.assert_array_equal(rec.vibration_signal, whole.vibration_signal)
-    named = read_bytes(data, name, ReadOptions(fs_hz=25600, max_samples=20_000, vibration="ch3", tacho=6))
+    named = read_bytes(data, name, ReadOptions(fs_hz=25600, max_samples=20_000, vibration=whole.channels[3].name,
+                                               tacho=6))
     np.testing.assert_array_equal(named.vibration_signal, whole.channels[3].data)
     with pytest.raises(RecordTooLarge, match="GEARWATCH_MAX_SAMPLES"):
         read_bytes(data, name, ReadOptions(fs_hz=25600, max_samples=9_000))
