@@ -30,7 +30,7 @@ class Settings(BaseSettings):
     #: Processes that analyse uploads (0: in the request's worker thread).
     analysis_workers: int = Field(default_factory=lambda: min(4, os.cpu_count() or 1), ge=0)
     #: Samples over the channels read (vibration and tacho), checked from the file's headers before
-    #: anything is allocated: 16 M is 10 min at 25.6 kHz with a tacho.
+    #: anything is allocated: 16 M is 5 min at 25.6 kHz with a tacho (10 min without).
     max_samples: int = Field(default=16_000_000, gt=0)
     #: Address space of an analysis process (RLIMIT_AS): a record that gets past the header checks
     #: and still needs more fails its own job with a 413, never the server. 0: no ceiling.
