@@ -27,7 +27,8 @@ from dsp.errors import DSPError
 from twin.errors import TwinError
 
 from service import assets as asset_logic
-from service import routes_assets, routes_dashboard, routes_records, routes_reports, web
+from service import routes_assets, routes_dashboard, routes_keys, routes_records, routes_reports, web
+from service.access import ApiGate, check_metrics_access
 from service.deps import SessionDep
 from service.errors import ServiceError
 from service.metrics import Metrics, RequestMetrics
@@ -38,11 +39,12 @@ PROBLEM = "application/problem+json"
 log = logging.getLogger("gearwatch.api")
 
 
-def problem(status: int, title: str, detail: str, instance: str | None = None) -> JSONResponse:
+def problem(status: int, title: str, detail: str, instance: str | None = None,
+            headers: dict[str, str] | None = None) -> JSONResponse:
     body: dict[str, Any] = {"type": "about:blank", "title": title, "status": status, "detail": detail}
     if instance:
         body["instance"] = instance
-    return JSONResponse(body, status_code=status, media_type=PROBLEM)
+    return JSONResponse(body, status_code=status, media_type=PROBLEM, headers=headers)
 
 
 def create_app(settings: Settings | None = None, *, with_scheduler: bool = False) -> FastAPI:
@@ -79,7 +81,7 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
 
     @app.exception_handler(ServiceError)
     async def service_error(request: Request, exc: ServiceError) -> JSONResponse:
-        return problem(exc.status, exc.title, str(exc), request.url.path)
+        return problem(exc.status, exc.title, str(exc), request.url.path, exc.headers)
 
     @app.exception_handler(TwinError)
     @app.exception_handler(DSPError)
@@ -102,12 +104,16 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         return problem(500, "Internal server error", f"{type(exc).__name__}: the error is logged; please report it",
                        request.url.path)
 
+    # the gate inside the metrics, so its refusals are counted too
+    app.add_middleware(ApiGate, max_json_bytes=settings.max_json_bytes)
     app.add_middleware(RequestMetrics)
 
     @app.get("/metrics", operation_id="metrics", tags=["health"], response_class=Response,
              responses={200: {"content": {CONTENT_TYPE_LATEST: {}}}})
     def metrics_endpoint(request: Request) -> Response:
-        """Prometheus metrics (see :mod:`service.metrics`)."""
+        """Prometheus metrics (see :mod:`service.metrics`): with ``GEARWATCH_METRICS_TOKEN`` set, for
+        ``Authorization: Bearer TOKEN``; unset, for loopback clients only."""
+        check_metrics_access(request, settings.metrics_token)
         return Response(request.app.state.metrics.render(), media_type=CONTENT_TYPE_LATEST)
 
     @app.get("/healthz", operation_id="healthz", tags=["health"])
@@ -123,7 +129,7 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
     async def sign_in(request: Request, exc: web.SignInRequired) -> Response:
         return RedirectResponse(f"/login?next={quote(exc.next_url)}&message={quote(exc.message)}", status_code=303)
 
-    for module in (routes_assets, routes_records, routes_dashboard, routes_reports, web):
+    for module in (routes_assets, routes_records, routes_dashboard, routes_reports, routes_keys, web):
         app.include_router(module.router)
     app.mount("/static", StaticFiles(packages=[("service", "static")]), name="static")
     return app

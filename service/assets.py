@@ -78,6 +78,20 @@ def operating_range_of(asset: Asset) -> dict[str, list[float]]:
     return out
 
 
+def outside_operating_range(asset: Asset, speed_rpm: float | None, torque_nm: float | None) -> str | None:
+    """Why the operating point (None: the nominal value) lies outside the asset's operating range,
+    in words quoting the value and the range; None when it lies inside."""
+    rng = operating_range_of(asset)
+    nominal = dict(zip(OPERATING_RANGE_KEYS, nominal_operating_point(asset)))
+    for key, value in (("speed_rpm", speed_rpm), ("torque_nm", torque_nm)):
+        v = nominal[key] if value is None else value
+        lo, hi = rng[key]
+        if not lo <= v <= hi:
+            return (f"{key}={v:g} is outside the asset's operating range [{lo:g}, {hi:g}] "
+                    "(set operating_range on the asset to widen it)")
+    return None
+
+
 def create_asset(session: Session, *, name: str, preset: str | None = None, gearbox: dict[str, Any] | None = None,
                  stage: int | None = None, tags: list[str] | None = None, thresholds_um: list[float] | None = None,
                  wear_limit_um: float = DEFAULT_WEAR_LIMIT_UM, sensor: dict[str, Any] | None = None,

@@ -17,12 +17,11 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import BinaryIO
 
-from service.errors import ServiceError
+from service.errors import ContentTooLarge, ServiceError
 
 
-class UploadTooLarge(ServiceError):
-    status = 413
-    title = "Content too large"
+class UploadTooLarge(ContentTooLarge):
+    """An upload over ``GEARWATCH_MAX_UPLOAD_BYTES``."""
 
 
 @dataclass(frozen=True, slots=True)

@@ -9,7 +9,8 @@ from typing import Annotated, Any
 from fastapi import Depends, Header, Request
 from sqlalchemy.orm import Session
 
-from service.keys import authorize
+from service.access import principal
+from service.keys import Principal
 from service.monitor import Monitor
 
 
@@ -22,23 +23,18 @@ def get_session(request: Request) -> Iterator[Session]:
 SessionDep = Annotated[Session, Depends(get_session)]
 
 
-def _key(x_api_key: str | None, authorization: str | None) -> str | None:
-    if x_api_key:
-        return x_api_key
-    if authorization and authorization.lower().startswith("bearer "):
-        return authorization[7:].strip()
-    return None
-
-
 def scope(needed: str) -> Any:
-    """A dependency that admits keys whose scope covers ``needed``."""
+    """A dependency that admits keys whose scope covers ``needed``. :class:`service.access.ApiGate`
+    reads ``needed`` off it and checks it before the body is read; here the key holder it admitted
+    is handed to the route. The header parameters are unused but document the two ways to send a key."""
 
     def dependency(request: Request, x_api_key: Annotated[str | None, Header()] = None,
-                   authorization: Annotated[str | None, Header()] = None) -> str:
-        # a short session of its own: a long upload must not hold a pooled connection for the check
-        with request.app.state.sessions() as session:
-            return authorize(session, _key(x_api_key, authorization), needed)
+                   authorization: Annotated[str | None, Header()] = None) -> Principal:
+        who = principal(request)
+        who.require(needed)
+        return who
 
+    dependency.needed_scope = needed  # type: ignore[attr-defined]
     return Depends(dependency)
 
 

@@ -10,6 +10,11 @@ class ServiceError(Exception):
     status = 400
     title = "Bad request"
 
+    @property
+    def headers(self) -> dict[str, str]:
+        """Headers the answer carries besides the problem body (``Retry-After``, ...)."""
+        return {}
+
 
 class NotFound(ServiceError):
     status = 404
@@ -45,3 +50,30 @@ class NotAcceptable(ServiceError):
 
 class GearFileError(ServiceError):
     """A gear file that cannot be read or parsed."""
+
+
+class _RetryLater(ServiceError):
+    """A refusal the client may repeat after ``retry_after_s`` seconds (the ``Retry-After`` header)."""
+
+    def __init__(self, message: str, retry_after_s: int) -> None:
+        super().__init__(message)
+        self.retry_after_s = retry_after_s
+
+    @property
+    def headers(self) -> dict[str, str]:
+        return {"Retry-After": str(self.retry_after_s)}
+
+
+class TooManyRequests(_RetryLater):
+    status = 429
+    title = "Too many requests"
+
+
+class Unavailable(_RetryLater):
+    status = 503
+    title = "Service unavailable"
+
+
+class ContentTooLarge(ServiceError):
+    status = 413
+    title = "Content too large"

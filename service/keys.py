@@ -13,7 +13,7 @@ from sqlalchemy.orm import Session
 
 from db.models import ApiKey, utcnow
 
-from service.errors import Forbidden, NotFound, ServiceError, Unauthorized
+from service.errors import Forbidden, InvalidInput, NotFound, Unauthorized
 from service.storage import commit_unique
 
 SCOPES = ("read", "write", "admin")
@@ -35,37 +35,78 @@ class KeyInfo:
 def create_key(session: Session, name: str, scope: str) -> str:
     """A new key (returned once, stored hashed)."""
     if scope not in SCOPES:
-        raise ServiceError(f"scope={scope!r}: choose one of {', '.join(SCOPES)}")
+        raise InvalidInput(f"scope={scope!r}: choose one of {', '.join(SCOPES)}")
     if not name or len(name) > 200:
-        raise ServiceError(f"name={name!r}: give a name of 1-200 characters")
+        raise InvalidInput(f"name={name!r}: give a name of 1-200 characters")
     key = PREFIX + secrets.token_urlsafe(32)
     session.add(ApiKey(name=name, key_hash=hash_key(key), scope=scope))
     commit_unique(session, f"an API key named {name!r} exists already; revoke it or choose another name")
     return key
 
 
+def _info(row: ApiKey) -> KeyInfo:
+    return KeyInfo(row.name, row.scope, row.created_at, row.revoked_at)
+
+
 def list_keys(session: Session) -> list[KeyInfo]:
-    rows = session.scalars(select(ApiKey).order_by(ApiKey.id)).all()
-    return [KeyInfo(r.name, r.scope, r.created_at, r.revoked_at) for r in rows]
+    return [_info(r) for r in session.scalars(select(ApiKey).order_by(ApiKey.id))]
 
 
-def revoke_key(session: Session, name: str) -> None:
+def _row(session: Session, name: str) -> ApiKey:
     row = session.scalar(select(ApiKey).where(ApiKey.name == name))
     if row is None:
         raise NotFound(f"no API key named {name!r}")
+    return row
+
+
+def get_key(session: Session, name: str) -> KeyInfo:
+    return _info(_row(session, name))
+
+
+def revoke_key(session: Session, name: str) -> None:
+    row = _row(session, name)
     if row.revoked_at is None:
         row.revoked_at = utcnow()
         session.commit()
 
 
-def authorize(session: Session, key: str | None, needed: str) -> str:
-    """The key's name when it is valid and its scope covers ``needed``."""
+@dataclass(frozen=True, slots=True)
+class Principal:
+    """Who sent a request: the name and scope of a valid, unrevoked key."""
+
+    name: str
+    scope: str
+
+    def covers(self, needed: str) -> bool:
+        return SCOPES.index(self.scope) >= SCOPES.index(needed)
+
+    def require(self, needed: str) -> str:
+        """The key's name when its scope covers ``needed``; :class:`Forbidden` naming both otherwise."""
+        if not self.covers(needed):
+            raise Forbidden(f"the key {self.name!r} has scope {self.scope!r}; this needs {needed!r}")
+        return self.name
+
+
+def key_from_headers(x_api_key: str | None, authorization: str | None) -> str | None:
+    """The key a request carries: ``X-API-Key``, else ``Authorization: Bearer KEY``."""
+    if x_api_key:
+        return x_api_key
+    if authorization and authorization.lower().startswith("bearer "):
+        return authorization[7:].strip()
+    return None
+
+
+def authenticate(session: Session, key: str | None) -> Principal:
+    """The holder of ``key``; :class:`Unauthorized` when it is missing, unknown or revoked."""
     if not key:
         raise Unauthorized("send an API key in the X-API-Key header (or Authorization: Bearer KEY); "
                            "create one with `gearwatch keys create --name NAME --scope read|write|admin`")
     row = session.scalar(select(ApiKey).where(ApiKey.key_hash == hash_key(key)))
     if row is None or row.revoked_at is not None:
         raise Unauthorized("the API key is unknown or revoked")
-    if SCOPES.index(row.scope) < SCOPES.index(needed):
-        raise Forbidden(f"the key {row.name!r} has scope {row.scope!r}; this needs {needed!r}")
-    return row.name
+    return Principal(row.name, row.scope)
+
+
+def authorize(session: Session, key: str | None, needed: str) -> str:
+    """The key's name when it is valid and its scope covers ``needed``."""
+    return authenticate(session, key).require(needed)

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import multiprocessing
 import threading
+import time
 from collections import defaultdict
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
@@ -37,9 +38,11 @@ from dsp.wear import Calibration, CurveArrays, calibrate
 from twin.presets import preset as load_preset
 from twin.spec import gearbox_from_dict
 
+from service.assets import outside_operating_range
 from service.blobs import BlobStore, Staged
+from service.slots import Slots
 from service.storage import get_or_404
-from service.errors import InvalidInput, NotFound, ServiceError
+from service.errors import Forbidden, InvalidInput, NotFound, ServiceError, Unavailable
 from service.ingest import ReadOptions, read_bytes
 from service.pipeline import (
     ANALYSIS_DEPTHS_UM,
@@ -67,6 +70,16 @@ PLOT_SPECTRUM_POINTS = 4096
 #: Twin curves a monitor holds in memory (about 60 kB each); the database holds them all.
 CURVES_HELD = 64
 HARMONIC_METRICS = tuple(f"h{k}" for k in range(1, REPORTED_HARMONICS + 1))
+#: What a refused curve build tells the client to wait (a build takes ~12 s on one core).
+CURVE_BUILD_RETRY_S = 15
+#: How often a background job (re-estimate, re-analysis) looks for a free curve-build slot.
+CURVE_BUILD_POLL_S = 0.5
+
+
+def no_curve_wear(reason: str) -> dict[str, Any]:
+    """The ``wear`` of an analysis at an operating point outside the asset's range: no twin curve
+    was built for it, so there is no depth (the record is stored and measured all the same)."""
+    return {"depth_um": None, "state": "no_model", "reason_code": "no_curve", "reason": reason}
 
 
 class BaselineError(InvalidInput):
@@ -135,7 +148,7 @@ def metrics_of(payload: dict[str, Any]) -> dict[str, list[float]]:
     """Trend metrics of an analysis: name -> [value, lo, hi] (lo = hi = value without an interval)."""
     out: dict[str, list[float]] = {}
     wear = payload.get("wear")
-    if wear:
+    if wear and wear["depth_um"] is not None:
         out["wear_depth_um"] = [wear["depth_um"], wear["ci95_um"][0], wear["ci95_um"][1]]
     for name, v in (payload.get("indicators") or {}).items():
         if v is not None and math.isfinite(v):
@@ -178,6 +191,11 @@ class Monitor:
         self._locks_guard = threading.Lock()
         self._pool: ProcessPoolExecutor | None = None
         self._pool_guard = threading.Lock()
+        locks = settings.data_dir / "locks"
+        #: curve builds at once, shared with every process over this data directory
+        self.curve_builds = Slots(locks / "curve-builds", settings.max_curve_builds)
+        #: uploads at once per API key (the group), likewise shared
+        self.upload_slots = Slots(locks / "uploads", settings.max_uploads_per_key)
 
     def _run(self, job: AnalysisJob) -> AnalysisDone:
         """Run an analysis in the process pool (``analysis_workers`` > 0: the analysis is CPU-bound
@@ -202,8 +220,12 @@ class Monitor:
                 self._pool = None
 
     # -- twin curves -------------------------------------------------------------------------------
-    def curve(self, ctx: TwinContext) -> tuple[CurveArrays, str]:
-        """The analysis curve of ``ctx``: from the database, else built once and stored."""
+    def curve(self, ctx: TwinContext, *, may_build: bool = True, wait: bool = False) -> tuple[CurveArrays, str]:
+        """The analysis curve of ``ctx``: from the database, else built once and stored.
+
+        ``may_build=False``: :class:`Forbidden` instead of a build (a read key's request). A build
+        takes one of the ``GEARWATCH_MAX_CURVE_BUILDS`` slots: none free, :class:`Unavailable` (503
+        with Retry-After), or with ``wait`` (background jobs) the call waits for one."""
         key = curve_key_of(ctx)
         cached = self._curves.get(key)  # the key hashes every input, so a held curve is never stale
         if cached is not None:
@@ -211,13 +233,13 @@ class Monitor:
         with self._locks_guard:
             lock = self._curve_locks[key]
         with lock:
-            curve = self._load_or_build(ctx, key)
+            curve = self._load_or_build(ctx, key, may_build, wait)
             self._curves[key] = curve
             while len(self._curves) > CURVES_HELD:
                 self._curves.pop(next(iter(self._curves)))  # the oldest
             return curve, key
 
-    def _load_or_build(self, ctx: TwinContext, key: str) -> CurveArrays:
+    def _load_or_build(self, ctx: TwinContext, key: str, may_build: bool, wait: bool) -> CurveArrays:
         """From the database, else built (and stored: another process may win the insert)."""
         with self.sessions() as s:
             row = s.scalar(select(TwinCurveRow).where(TwinCurveRow.key == key))
@@ -227,7 +249,18 @@ class Monitor:
                 except (ValueError, KeyError, OSError):
                     s.delete(row)  # damaged: rebuilt below
                     s.commit()
-        curve, key, _ = analysis_curve(ctx, self.settings.cache_dir)
+        if not may_build:
+            raise Forbidden(f"the twin curve at speed_rpm={ctx.op.speed_rpm:g}, torque_nm={ctx.op.torque_nm:g} is not "
+                            "built yet, and building one needs scope 'write'")
+        while True:
+            with self.curve_builds.hold() as slot:
+                if slot is not None:
+                    curve, key, _ = analysis_curve(ctx, self.settings.cache_dir)
+                    break
+            if not wait:
+                raise Unavailable(f"{self.settings.max_curve_builds} twin curves are being built "
+                                  "(GEARWATCH_MAX_CURVE_BUILDS); try again shortly", CURVE_BUILD_RETRY_S)
+            time.sleep(CURVE_BUILD_POLL_S)
         with self.sessions() as s:
             s.add(TwinCurveRow(key=key, arrays=curve_to_bytes(curve, key)))
             try:
@@ -296,10 +329,14 @@ class Monitor:
                 return Stored(existing, self._analysis_of(s, existing.id), True)
             baselines = self._baselines(s, asset_id)
         ctx = asset_context(asset, meta.speed_rpm, meta.torque_nm)
-        curve, key = self.curve(ctx)
+        outside = outside_operating_range(asset, meta.speed_rpm, meta.torque_nm)
+        if outside is not None and meta.baseline_depth_um is not None:
+            raise BaselineError(f"a calibration baseline needs a twin curve at its operating point: {outside}")
+        # outside the range: stored and measured without a curve build (no depth)
+        curve, key = (None, None) if outside is not None else self.curve(ctx)
         job = AnalysisJob(str(staged.path), meta, self.read_options(asset, meta),
                           analysis_options(ctx, asset, meta.pulses_per_rev), curve, key,
-                          ctx.op.speed_rad_s / (2 * math.pi), baselines)
+                          ctx.op.speed_rad_s / (2 * math.pi), baselines, no_curve_reason=outside)
         done = self._run(job)
         payload, measured = done.payload, done.measured
         recorded_at = meta.recorded_at or datetime.now(timezone.utc)
@@ -385,8 +422,13 @@ class Monitor:
                     continue
                 rec = records[row.record_id]
                 op = (rec.speed_rpm, rec.torque_nm)
+                outside = outside_operating_range(asset, *op)
+                if outside is not None:  # the range may have changed since the analysis
+                    _fill(row, {**row.payload, "wear": no_curve_wear(outside), "curve": None}, row.measured, None)
+                    changed += 1
+                    continue
                 if op not in curves:
-                    curve, key = self.curve(asset_context(asset, *op))
+                    curve, key = self.curve(asset_context(asset, *op), wait=True)
                     curves[op] = (curve, key, calibration_of(baselines, curve))
                 curve, key, calibration = curves[op]
                 payload = reestimated(row.payload, row.measured, curve, calibration, asset)
@@ -427,11 +469,13 @@ class Monitor:
     def _reanalyze_one(self, s: Session, asset: Asset, record: Record) -> None:
         meta = meta_of(record)
         ctx = asset_context(asset, record.speed_rpm, record.torque_nm)
-        curve, key = self.curve(ctx)
+        outside = outside_operating_range(asset, record.speed_rpm, record.torque_nm)
+        curve, key = (None, None) if outside is not None else self.curve(ctx, wait=True)
         # uncalibrated here; the asset's reestimate() after all its records applies the baselines
         done = self._run(AnalysisJob(str(self.blobs.path(record.blob)), meta, self.read_options(asset, meta),
                                      analysis_options(ctx, asset, meta.pulses_per_rev), curve, key,
-                                     ctx.op.speed_rad_s / (2 * math.pi), [], calibrate=False))
+                                     ctx.op.speed_rad_s / (2 * math.pi), [], calibrate=False,
+                                     no_curve_reason=outside))
         row = s.scalar(select(Analysis).where(Analysis.record_id == record.id))
         if row is None:
             row = Analysis(record_id=record.id, asset_id=asset.id, recorded_at=record.recorded_at)
@@ -449,11 +493,13 @@ class AnalysisJob:
     meta: UploadMeta
     read: ReadOptions
     options: AnalysisOptions
-    curve: CurveArrays
-    curve_key: str
+    curve: CurveArrays | None
+    curve_key: str | None
     curve_shaft_hz: float
     baselines: list[tuple[float, dict[str, Any]]]
     calibrate: bool = True
+    #: set when the operating point lies outside the asset's range (then ``curve`` is None)
+    no_curve_reason: str | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -497,9 +543,11 @@ def run_job(job: AnalysisJob) -> AnalysisDone:
             raise BaselineError("this record shows no gear mesh, so it cannot be a calibration baseline; "
                                 "upload it without baseline_depth_um or check the sensor and tooth count")
         baselines.append((job.meta.baseline_depth_um, measured))
-    calibration = calibration_of(baselines, job.curve) if job.calibrate else None
+    calibration = calibration_of(baselines, job.curve) if job.calibrate and job.curve is not None else None
     payload = analyze(rec, job.options, job.curve, calibration, measurement=m).to_dict()
-    payload["curve"] = {"input_hash": job.curve_key}
+    if job.no_curve_reason is not None:
+        payload["wear"] = no_curve_wear(job.no_curve_reason)
+    payload["curve"] = None if job.curve_key is None else {"input_hash": job.curve_key}
     # the measurement's warnings (with the speed check against the curve) first, as a re-estimate has them
     later = [w for w in payload["quality"]["warnings"] if w not in measured["warnings"]]
     payload["quality"]["warnings"] = measured["warnings"] + later
@@ -575,9 +623,9 @@ def _fill(row: Analysis, payload: dict[str, Any], measured: dict[str, Any], key:
     row.measured = measured
     row.state = None if wear is None else wear["state"]
     row.wear_depth_um = None if wear is None else wear["depth_um"]
-    row.wear_lo_um = None if wear is None else wear["ci95_um"][0]
-    row.wear_hi_um = None if wear is None else wear["ci95_um"][1]
-    row.calibrated = bool(wear and wear["calibrated"])
+    # a wear without a depth (no curve) has no interval
+    row.wear_lo_um, row.wear_hi_um = (None, None) if wear is None else wear.get("ci95_um", (None, None))
+    row.calibrated = bool(wear and wear.get("calibrated"))
     row.code_version = CODE_VERSION
     row.curve_hash = key
     row.created_at = datetime.now(timezone.utc)

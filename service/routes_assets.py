@@ -94,7 +94,7 @@ def update_asset(asset_id: int, body: AssetUpdate, session: SessionDep) -> Any:
     return asset_logic.update_asset(session, asset_id, body.model_dump(exclude_unset=True))
 
 
-@router.delete("/assets/{asset_id}", status_code=204, operation_id="deleteAsset", dependencies=[scope("write")])
+@router.delete("/assets/{asset_id}", status_code=204, operation_id="deleteAsset", dependencies=[scope("admin")])
 def delete_asset(asset_id: int, session: SessionDep) -> Response:
     asset_logic.delete_asset(session, asset_id)
     return Response(status_code=204)

@@ -26,19 +26,24 @@ from starlette.concurrency import run_in_threadpool
 from db.models import Analysis, Asset, Baseline, Record
 from twin.synthesis import SynthesisSpec
 
+from service.access import allow_body
+from service.assets import outside_operating_range
 from service.deps import MonitorDep, SessionDep, scope
+from service.keys import Principal
 from service.storage import get_or_404
-from service.errors import NotFound, ServiceError
+from service.errors import InvalidInput, NotFound, ServiceError, TooManyRequests
 from service.params import parse_time
 from service.monitor import Monitor, asset_context, rebuild_derived
 from service.pipeline import alternative_labels
 from service.records import write_record
 from service.twin_views import simulate_record
-from service.uploads import UploadForm, receive_upload, store_upload
+from service.uploads import FORM_OVERHEAD_BYTES, UploadForm, receive_upload, store_upload
 
 router = APIRouter(prefix="/api/v1")
 
 MAX_SYNTHETIC_SAMPLES = 4_000_000
+#: What a refused upload tells the client to wait: about one upload's analysis.
+UPLOAD_RETRY_S = 5
 
 
 class RecordPublic(BaseModel):
@@ -151,16 +156,25 @@ def _store_upload(monitor: Monitor, metrics: Any, asset_id: int, form: UploadFor
 
 
 @router.post("/assets/{asset_id}/records", status_code=201, response_model=RecordWithAnalysis,
-             operation_id="uploadRecord", tags=["records"], dependencies=[scope("write")], openapi_extra=UPLOAD_BODY,
+             operation_id="uploadRecord", tags=["records"], openapi_extra=UPLOAD_BODY,
              responses={200: {"description": "The same bytes were uploaded for this asset before: that record."},
                         413: {"description": "Too large"}, 415: {"description": "Unsupported format"},
                         422: {"description": "Unreadable or meaningless content"}})
-async def upload_record(asset_id: int, request: Request, monitor: MonitorDep) -> Any:
+async def upload_record(asset_id: int, request: Request, monitor: MonitorDep,
+                        who: Annotated[Principal, scope("write")]) -> Any:
     """Upload one record (multipart field ``file`` plus the optional fields of the form) and answer
     with the stored record and its analysis. The body is streamed into the staging area as it
-    arrives; the analysis and the database work run off the event loop."""
-    form = await receive_upload(request, monitor.blobs, monitor.settings.max_upload_bytes)
-    body, duplicate = await run_in_threadpool(_store_upload, monitor, request.app.state.metrics, asset_id, form)
+    arrives; the analysis and the database work run off the event loop. A key runs at most
+    ``GEARWATCH_MAX_UPLOADS_PER_KEY`` uploads at once (429 with Retry-After beyond)."""
+    limit = monitor.settings.max_upload_bytes
+    with monitor.upload_slots.hold(who.name) as slot:
+        if slot is None:
+            raise TooManyRequests(f"the key {who.name!r} has {monitor.settings.max_uploads_per_key} uploads running "
+                                  "(GEARWATCH_MAX_UPLOADS_PER_KEY); send this one when one of them is done",
+                                  UPLOAD_RETRY_S)
+        allow_body(request, limit + FORM_OVERHEAD_BYTES)
+        form = await receive_upload(request, monitor.blobs, limit)
+        body, duplicate = await run_in_threadpool(_store_upload, monitor, request.app.state.metrics, asset_id, form)
     if duplicate:
         return JSONResponse(RecordWithAnalysis.model_validate(body).model_dump(mode="json"), status_code=200)
     return body
@@ -213,7 +227,7 @@ def record_plot(record_id: int, session: SessionDep, monitor: MonitorDep) -> dic
 
 
 @router.delete("/records/{record_id}", status_code=204, operation_id="deleteRecord", tags=["records"],
-               dependencies=[scope("write")])
+               dependencies=[scope("admin")])
 def delete_record(record_id: int, session: SessionDep, monitor: MonitorDep) -> Response:
     """Delete a record and its analysis (the raw file stays in the content store while any asset
     uses the same bytes; an unreferenced file is left for ``gearwatch`` housekeeping)."""
@@ -268,13 +282,19 @@ def clear_baselines(asset_id: int, monitor: MonitorDep) -> dict[str, Any]:
     return {"asset_id": asset_id, "reestimated": monitor.clear_baselines(asset_id)}
 
 
-@router.get("/assets/{asset_id}/twin/curve", operation_id="getTwinCurve", tags=["twin"], dependencies=[scope("read")])
-def twin_curve(asset_id: int, session: SessionDep, monitor: MonitorDep,
+@router.get("/assets/{asset_id}/twin/curve", operation_id="getTwinCurve", tags=["twin"])
+def twin_curve(asset_id: int, session: SessionDep, monitor: MonitorDep, who: Annotated[Principal, scope("read")],
                speed_rpm: float | None = None, torque_nm: float | None = None) -> dict[str, Any]:
-    """The twin curve the asset's analyses use at its (or the given) operating point."""
+    """The twin curve the asset's analyses use at its (or the given) operating point, which must
+    lie inside the asset's ``operating_range`` (422 outside). A curve not built yet is built for a
+    key of scope write (a read key gets 403); at most ``GEARWATCH_MAX_CURVE_BUILDS`` builds run at
+    once (503 with Retry-After beyond)."""
     asset = get_or_404(session, Asset, asset_id)
+    outside = outside_operating_range(asset, speed_rpm, torque_nm)
+    if outside is not None:
+        raise InvalidInput(outside)
     ctx = asset_context(asset, speed_rpm, torque_nm)
-    curve, key = monitor.curve(ctx)
+    curve, key = monitor.curve(ctx, may_build=who.covers("write"))
     return {"input_hash": key, "wear_depth_um": curve.depth_um.tolist(), "hours": curve.hours.tolist(),
             "amplitudes": curve.amplitudes.tolist(), "units": "m/s^2 (at the twin's sensor, before calibration)",
             "alternatives": {"labels": list(alternative_labels()), "amplitudes": np.asarray(curve.alternatives).tolist()},

@@ -113,7 +113,7 @@ def update_schedule(schedule_id: int, body: ScheduleUpdate, session: SessionDep)
 
 
 @router.delete("/report-schedules/{schedule_id}", status_code=204, operation_id="deleteReportSchedule",
-               dependencies=[scope("write")])
+               dependencies=[scope("admin")])
 def delete_schedule(schedule_id: int, session: SessionDep) -> Response:
     session.delete(get_or_404(session, ReportSchedule, schedule_id))
     session.commit()

@@ -17,7 +17,14 @@ class Settings(BaseSettings):
     ``GEARWATCH_MAX_UPLOAD_BYTES``: the largest upload the API takes (413 beyond).
     ``GEARWATCH_SCHEDULER_TICK_S``: seconds between the scheduler's checks for due reports.
     ``GEARWATCH_ANALYSIS_WORKERS``: processes that analyse uploads (default: the cores, at most 4;
-    0 analyses in the request's thread)."""
+    0 analyses in the request's thread).
+    ``GEARWATCH_MAX_JSON_BYTES``: the largest JSON (any non-upload) body an ``/api`` route takes (413 beyond).
+    ``GEARWATCH_MAX_CURVE_BUILDS``: twin curves built at once (503 with Retry-After beyond).
+    ``GEARWATCH_HEADER_TIMEOUT_S``, ``GEARWATCH_BODY_TIMEOUT_S``, ``GEARWATCH_MIN_BODY_RATE_BPS``: how
+    long ``gearwatch serve`` waits for a request's headers, between two chunks of its body, and the
+    body rate it needs after the first 10 s; a connection past them is closed.
+    ``GEARWATCH_MAX_UPLOADS_PER_KEY``: uploads one API key may run at once (429 with Retry-After beyond).
+    ``GEARWATCH_METRICS_TOKEN``: the Bearer token ``/metrics`` needs; unset, only loopback clients get it."""
 
     model_config = SettingsConfigDict(env_prefix="GEARWATCH_", extra="ignore")
 
@@ -29,6 +36,13 @@ class Settings(BaseSettings):
     analysis_workers: int = Field(default_factory=lambda: min(4, os.cpu_count() or 1), ge=0)
     #: Seconds between the scheduler's checks for due reports.
     scheduler_tick_s: float = Field(default=30.0, gt=0)
+    max_json_bytes: int = Field(default=65536, gt=0)
+    max_curve_builds: int = Field(default=2, ge=1)
+    header_timeout_s: float = Field(default=10.0, gt=0)
+    body_timeout_s: float = Field(default=60.0, gt=0)
+    min_body_rate_bps: float = Field(default=10000.0, ge=0)
+    max_uploads_per_key: int = Field(default=8, ge=1)
+    metrics_token: str | None = Field(default=None, min_length=16)
 
     @property
     def database(self) -> str:

@@ -35,7 +35,7 @@ def test_create_asset_contract_and_409(client, keys) -> None:
     ("get", "/api/v1/assets/1", None, "read"),
     ("post", "/api/v1/assets", {"name": "x", "preset": "paper-gb2-stage1"}, "write"),
     ("patch", "/api/v1/assets/1", {"tags": ["a"]}, "write"),
-    ("delete", "/api/v1/assets/1", None, "write"),
+    ("delete", "/api/v1/assets/1", None, "admin"),
 ])
 def test_scopes(client, keys, method, path, body, needed) -> None:
     client.post("/api/v1/assets", json={"name": "seed", "preset": "paper-gb2-stage1"}, headers=h(keys["admin"]))
@@ -44,8 +44,8 @@ def test_scopes(client, keys, method, path, body, needed) -> None:
     assert none.status_code == 401 and none.headers["content-type"].startswith("application/problem+json")
     bad = getattr(client, method)(path, headers=h("gw_not-a-key"), **kwargs)
     assert bad.status_code == 401
-    if needed != "read":
-        low = getattr(client, method)(path, headers=h(keys["read"]), **kwargs)
+    for lower in ("read", "write")[:("read", "write", "admin").index(needed)]:
+        low = getattr(client, method)(path, headers=h(keys[lower]), **kwargs)
         assert low.status_code == 403 and "scope" in low.json()["detail"]
     ok = getattr(client, method)(path, headers=h(keys[needed]), **kwargs)
     assert ok.status_code in (200, 201, 204), ok.text
@@ -65,7 +65,8 @@ def test_list_paging_filter_update_delete_and_errors(client, keys) -> None:
     for bad, needle in [({"thresholds_um": [10, 5, 20]}, "increasing"), ({"stage": 2}, "stage")]:
         r = client.patch(f"/api/v1/assets/{aid}", json=bad, headers=w)
         assert r.status_code in (400, 422) and needle in r.json()["detail"]
-    assert client.delete(f"/api/v1/assets/{aid}", headers=w).status_code == 204
+    assert client.delete(f"/api/v1/assets/{aid}", headers=w).status_code == 403  # deleting needs admin
+    assert client.delete(f"/api/v1/assets/{aid}", headers=h(keys["admin"])).status_code == 204
     missing = client.get(f"/api/v1/assets/{aid}", headers=w)
     assert missing.status_code == 404 and missing.json()["title"] == "Not found"
     for body, needle in [({"name": "p", "preset": "nope"}, "preset"),

@@ -131,7 +131,7 @@ def test_rollups_match_the_analyses_after_changes(client, keys, run, settings) -
     assert snapshot() == incremental and len(incremental) > 6
     engine.dispose()
     rd = h(keys["read"])
-    client.delete(f"/api/v1/records/{recs[3]['id']}", headers=h(keys["write"]))
+    assert client.delete(f"/api/v1/records/{recs[3]['id']}", headers=h(keys["admin"])).status_code == 204
     client.put(f"/api/v1/records/{recs[1]['id']}/baseline", json={"depth_um": 0.0}, headers=h(keys["write"]))
     raw = client.get(f"/api/v1/assets/{aid}/trend", headers=rd).json()["points"]
     day = client.get(f"/api/v1/assets/{aid}/trend", params={"bucket": "day"}, headers=rd).json()["points"]

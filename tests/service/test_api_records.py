@@ -233,7 +233,8 @@ def test_records_queries_download_plot_delete(client, keys, asset) -> None:
     assert z == 59 and plot["order_spectrum"]["mesh_orders"][0] == z and orders[z] > 5 * np.median(orders[1:z])
     assert len(plot["spectrum"]["frequency_hz"]) == len(plot["spectrum"]["amplitude"]) <= 4096
     assert client.get("/api/v1/records/999", headers=h(rd)).status_code == 404
-    assert client.delete(f"/api/v1/records/{ids[2]}", headers=h(w)).status_code == 204
+    assert client.delete(f"/api/v1/records/{ids[2]}", headers=h(w)).status_code == 403  # deleting needs admin
+    assert client.delete(f"/api/v1/records/{ids[2]}", headers=h(keys["admin"])).status_code == 204
     assert records_stored(client, rd, aid) == 2
     points = client.get(f"/api/v1/assets/{aid}/trend", params={"bucket": "day"}, headers=h(rd)).json()["points"]
     assert len(points) == 2

@@ -12,6 +12,11 @@ from tests.service.helpers import h
 
 #: (method, path) -> scope; GET is read and everything else write unless listed here.
 READ_POSTS = {("POST", "/api/v1/assets/{asset_id}/twin/synthetic")}
+#: deleting data and managing keys needs admin
+ADMIN = {("DELETE", "/api/v1/assets/{asset_id}"), ("DELETE", "/api/v1/records/{record_id}"),
+         ("DELETE", "/api/v1/report-schedules/{schedule_id}"), ("POST", "/api/v1/keys"), ("GET", "/api/v1/keys"),
+         ("DELETE", "/api/v1/keys/{name}")}
+SCOPES = ("read", "write", "admin")
 
 
 def api_routes() -> list[tuple[str, str]]:
@@ -20,6 +25,8 @@ def api_routes() -> list[tuple[str, str]]:
 
 
 def needed(method: str, path: str) -> str:
+    if (method, path) in ADMIN:
+        return "admin"
     return "read" if method == "GET" or (method, path) in READ_POSTS else "write"
 
 
@@ -27,6 +34,7 @@ def test_every_route_is_listed_and_guarded() -> None:
     routes = api_routes()
     assert len(routes) >= 30
     assert ("POST", "/api/v1/assets/{asset_id}/records") in routes and ("GET", "/api/v1/fleet/health") in routes
+    assert ADMIN <= set(routes)
 
 
 @pytest.mark.contract
@@ -39,9 +47,9 @@ def test_scope_of_every_route(client, keys, method, path) -> None:
         assert r.status_code == 401, (method, path, r.status_code)
         assert r.headers["content-type"].startswith("application/problem+json") and r.json()["status"] == 401
     scope = needed(method, path)
-    if scope == "write":
-        low = call(url, headers=h(keys["read"]))
-        assert low.status_code == 403 and "scope" in low.json()["detail"], (method, path)
+    for lower in SCOPES[:SCOPES.index(scope)]:
+        low = call(url, headers=h(keys[lower]))
+        assert low.status_code == 403 and "scope" in low.json()["detail"], (method, path, lower)
     ok = call(url, headers=h(keys[scope]))
     assert ok.status_code not in (401, 403), (method, path, ok.text)
     admin = call(url, headers={"Authorization": f"Bearer {keys['admin']}"})

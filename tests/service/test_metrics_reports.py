@@ -7,9 +7,18 @@ import re
 from xml.etree import ElementTree
 
 import pytest
+from fastapi.testclient import TestClient
 from prometheus_client.parser import text_string_to_metric_families
 
+from service.app import create_app
 from tests.service.helpers import h, synthetic_wav, upload
+
+
+@pytest.fixture
+def client(settings, keys):
+    """A loopback client: without GEARWATCH_METRICS_TOKEN, /metrics answers loopback clients only."""
+    with TestClient(create_app(settings), client=("127.0.0.1", 50000)) as c:
+        yield c
 
 
 @pytest.mark.contract

@@ -66,7 +66,8 @@ def test_schedule_api_and_validation(client, keys, asset) -> None:
     sid = ok.json()["id"]
     assert client.patch(f"/api/v1/report-schedules/{sid}", json={"enabled": False}, headers=w).json()["enabled"] is False
     assert client.get("/api/v1/report-schedules", headers=h(keys["read"])).json()["count"] == 1
-    assert client.delete(f"/api/v1/report-schedules/{sid}", headers=w).status_code == 204
+    assert client.delete(f"/api/v1/report-schedules/{sid}", headers=w).status_code == 403  # needs admin
+    assert client.delete(f"/api/v1/report-schedules/{sid}", headers=h(keys["admin"])).status_code == 204
     assert client.get(f"/api/v1/report-schedules/{sid}", headers=h(keys["read"])).status_code == 404
 
 
