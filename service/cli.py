@@ -663,8 +663,12 @@ def serve(host: Annotated[str, typer.Option("--host", help="Interface to listen 
     import uvicorn
 
     from service.app import create_app
+    from service.server import guarded_protocol
+    from service.settings import Settings
 
-    uvicorn.run(create_app(with_scheduler=with_scheduler), host=host, port=port)
+    settings = Settings()
+    uvicorn.run(create_app(settings, with_scheduler=with_scheduler), host=host, port=port,
+                http=guarded_protocol(settings))
 
 
 @app.command("scheduler")

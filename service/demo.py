@@ -49,8 +49,12 @@ class DemoRow:
 class ServerThread:
     """uvicorn in a background thread (so the demo can talk to it over HTTP, as a user would)."""
 
-    def __init__(self, app: Any, host: str, port: int) -> None:
-        self.server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning"))
+    def __init__(self, app: Any, host: str, port: int, settings: Settings | None = None) -> None:
+        from service.server import guarded_protocol
+
+        # the timeouts of `gearwatch serve` (``settings``, default from the environment)
+        self.server = uvicorn.Server(uvicorn.Config(app, host=host, port=port, log_level="warning",
+                                                    http=guarded_protocol(settings or Settings())))
         self.thread = threading.Thread(target=self.server.run, name="gearwatch-uvicorn", daemon=True)
 
     def start(self, timeout_s: float = 60.0) -> None:
@@ -121,7 +125,7 @@ def start_server(settings: Settings, host: str, port: int, with_scheduler: bool 
 
     if not port_free(host, port):
         raise ServiceError(f"port {port} on {host} is in use: give another with --port")
-    server = ServerThread(create_app(settings, with_scheduler=with_scheduler), host, port)
+    server = ServerThread(create_app(settings, with_scheduler=with_scheduler), host, port, settings)
     server.start()
     return server
 

@@ -242,7 +242,8 @@ def test_records_queries_download_plot_delete(client, keys, asset) -> None:
 
 def test_twin_curve_and_synthetic_record(client, keys, asset) -> None:
     rd = keys["read"]
-    curve = client.get(f"/api/v1/assets/{asset['id']}/twin/curve", headers=h(rd)).json()
+    # building the (uncached) curve needs write; tests/security/test_access_curves.py has the rules
+    curve = client.get(f"/api/v1/assets/{asset['id']}/twin/curve", headers=h(keys["write"])).json()
     amps = np.array(curve["amplitudes"])
     assert amps.shape == (64, len(curve["wear_depth_um"])) and curve["wear_depth_um"][0] == 0.0
     assert len(curve["alternatives"]["labels"]) == np.array(curve["alternatives"]["amplitudes"]).shape[0] == 6
