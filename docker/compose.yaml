@@ -2,6 +2,9 @@
 # database in a named volume (WAL mode lets them share it); Prometheus scrapes /metrics and Grafana
 # shows the provisioned dashboard on :3000. For a server database set
 # GEARWATCH_DATABASE_URL (e.g. postgresql+psycopg://user:pass@db:5432/gearwatch) in both services.
+# /metrics needs a Bearer token (GEARWATCH_METRICS_TOKEN), which Prometheus reads as a secret from
+# the same variable: put it in docker/.env once, e.g.
+#   echo "GEARWATCH_METRICS_TOKEN=$(openssl rand -hex 32)" > docker/.env
 #   docker compose -f docker/compose.yaml up -d
 #   docker compose -f docker/compose.yaml exec api gearwatch keys create --name me --scope admin
 name: gearwatch
@@ -14,6 +17,7 @@ x-gearwatch: &gearwatch
   environment:
     GEARWATCH_DATA_DIR: /data
     GEARWATCH_CACHE_DIR: /cache
+    GEARWATCH_METRICS_TOKEN: ${GEARWATCH_METRICS_TOKEN:?set GEARWATCH_METRICS_TOKEN (see the top of docker/compose.yaml)}
   volumes:
     - gearwatch-data:/data
     - gearwatch-cache:/cache
@@ -46,6 +50,8 @@ services:
     volumes:
       - ./prometheus/prometheus.yml:/etc/prometheus/prometheus.yml:ro
       - prometheus-data:/prometheus
+    secrets:
+      - metrics_token  # /run/secrets/metrics_token, the scrape's Bearer credentials
     ports:
       - "9090:9090"
     depends_on: [api]
@@ -63,6 +69,10 @@ services:
       - "3000:3000"
     depends_on: [prometheus]
     restart: unless-stopped
+
+secrets:
+  metrics_token:
+    environment: GEARWATCH_METRICS_TOKEN
 
 volumes:
   gearwatch-data:

@@ -92,10 +92,36 @@ def test_prometheus_and_grafana_provisioning() -> None:
     import tempfile
     from pathlib import Path as P
 
-    with tempfile.TemporaryDirectory() as tmp, TestClient(create_app(Settings(data_dir=P(tmp), cache_dir=P(tmp)))) as c:
+    token = "t" * 32
+    with tempfile.TemporaryDirectory() as tmp, \
+            TestClient(create_app(Settings(data_dir=P(tmp), cache_dir=P(tmp), metrics_token=token))) as c:
         c.get("/healthz")
-        exported = c.get("/metrics").text
+        exported = c.get("/metrics", headers={"Authorization": f"Bearer {token}"}).text
     for name in used:
         base = re.sub(r"_(bucket|count|sum|total)$", "", name)
         assert f"# TYPE {base} " in exported or f"# TYPE {name} " in exported, name
     assert {"gearwatch_wear_depth_um", "gearwatch_asset_state"} <= used
+
+
+def test_metrics_scraped_with_the_compose_token(tmp_path) -> None:
+    """compose gives the API a metrics token and Prometheus the same one (a secret from the same
+    variable) as Bearer credentials; the app refuses /metrics without it."""
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app
+    from service.settings import Settings
+
+    spec = yaml.safe_load((DOCKER / "compose.yaml").read_text())
+    api_env = spec["x-gearwatch"]["environment"]
+    assert re.fullmatch(r"\$\{GEARWATCH_METRICS_TOKEN:\?.+\}", api_env["GEARWATCH_METRICS_TOKEN"])
+    assert spec["services"]["api"]["environment"]["GEARWATCH_METRICS_TOKEN"] == api_env["GEARWATCH_METRICS_TOKEN"]
+    assert spec["secrets"]["metrics_token"] == {"environment": "GEARWATCH_METRICS_TOKEN"}
+    assert "metrics_token" in spec["services"]["prometheus"]["secrets"]
+    job = yaml.safe_load((DOCKER / "prometheus" / "prometheus.yml").read_text())["scrape_configs"][0]
+    assert job["authorization"] == {"type": "Bearer", "credentials_file": "/run/secrets/metrics_token"}
+    token = "s3cret-token-of-the-deployment"
+    with TestClient(create_app(Settings(data_dir=tmp_path, cache_dir=tmp_path, metrics_token=token))) as c:
+        assert c.get("/metrics").status_code == 401
+        assert c.get("/metrics", headers={"Authorization": "Bearer wrong-token-of-32-characters"}).status_code == 401
+        ok = c.get("/metrics", headers={"Authorization": f"Bearer {token}"})
+        assert ok.status_code == 200 and "# TYPE gearwatch_wear_depth_um gauge" in ok.text
