@@ -1,0 +1,134 @@
+"""Item 2 of issue 13: a read key cannot make the service build twin curves (CPU and a database
+row each); operating points must lie inside the asset's operating range; builds are bounded."""
+
+from __future__ import annotations
+
+import pytest
+from fastapi.testclient import TestClient
+from sqlalchemy import func, select
+
+from db.models import TwinCurveRow
+from db.session import make_engine, session_factory
+from service.app import create_app
+from service.slots import Slots
+from service.twin_views import resolve
+from tests.service.conftest import curve_cache, database_url, keys, settings  # noqa: F401 (fixtures)
+from tests.service.helpers import PRESET, h, synthetic_wav, upload
+
+NOMINAL_RPM = resolve(PRESET).op.speed_rpm
+NOMINAL_NM = resolve(PRESET).op.torque_nm
+
+
+@pytest.fixture
+def client(settings, keys):
+    with TestClient(create_app(settings)) as c:
+        yield c
+
+
+@pytest.fixture
+def aid(client, keys) -> int:
+    r = client.post("/api/v1/assets", json={"name": "gb", "preset": PRESET}, headers=h(keys["write"]))
+    return r.json()["id"]
+
+
+def curve_rows(settings) -> int:
+    engine = make_engine(settings.database)
+    with session_factory(engine)() as s:
+        n = s.scalar(select(func.count(TwinCurveRow.id)))
+    engine.dispose()
+    return int(n or 0)
+
+
+def test_read_key_gets_cached_curves_only(client, keys, aid, settings) -> None:
+    url = f"/api/v1/assets/{aid}/twin/curve"
+    refused = client.get(url, headers=h(keys["read"]))
+    assert refused.status_code == 403 and refused.headers["content-type"].startswith("application/problem+json")
+    assert "'write'" in refused.json()["detail"] and "not built" in refused.json()["detail"]
+    assert curve_rows(settings) == 0
+    built = client.get(url, headers=h(keys["write"]))
+    assert built.status_code == 200 and curve_rows(settings) == 1
+    cached = client.get(url, headers=h(keys["read"]))
+    assert cached.status_code == 200 and cached.json()["input_hash"] == built.json()["input_hash"]
+    # a point on the same 1 % grid step is the same curve: cached too
+    near = client.get(url, params={"speed_rpm": NOMINAL_RPM * 1.002}, headers=h(keys["read"]))
+    assert near.status_code == 200 and near.json()["input_hash"] == built.json()["input_hash"]
+    # another point in range is not built yet: refused again, nothing stored
+    other = client.get(url, params={"speed_rpm": NOMINAL_RPM * 1.2}, headers=h(keys["read"]))
+    assert other.status_code == 403 and curve_rows(settings) == 1
+
+
+@pytest.mark.parametrize("params, words", [
+    ({"speed_rpm": NOMINAL_RPM * 0.49}, "speed_rpm="),
+    ({"speed_rpm": NOMINAL_RPM * 1.51}, "speed_rpm="),
+    ({"torque_nm": NOMINAL_NM * 1.6}, "torque_nm="),
+    ({"torque_nm": NOMINAL_NM * 0.2, "speed_rpm": NOMINAL_RPM}, "torque_nm="),
+])
+def test_curve_outside_the_operating_range_is_422(client, keys, aid, settings, params, words) -> None:
+    for scope in ("read", "write", "admin"):
+        r = client.get(f"/api/v1/assets/{aid}/twin/curve", params=params, headers=h(keys[scope]))
+        assert r.status_code == 422, (scope, r.text)
+        detail = r.json()["detail"]
+        assert words in detail and "operating range" in detail
+    assert curve_rows(settings) == 0
+
+
+def test_the_asset_range_decides(client, keys, aid, settings) -> None:
+    """A range set on the asset excluding the nominal point: the default curve request is 422 too."""
+    w = h(keys["write"])
+    r = client.patch(f"/api/v1/assets/{aid}", json={"operating_range": {"speed_rpm": [NOMINAL_RPM * 1.1,
+                                                                                       NOMINAL_RPM * 1.3]}}, headers=w)
+    assert r.status_code == 200, r.text
+    refused = client.get(f"/api/v1/assets/{aid}/twin/curve", headers=w)
+    assert refused.status_code == 422 and f"[{NOMINAL_RPM * 1.1:g}, {NOMINAL_RPM * 1.3:g}]" in refused.json()["detail"]
+    assert curve_rows(settings) == 0
+
+
+def test_upload_outside_the_range_is_stored_without_a_curve(client, keys, aid, settings) -> None:
+    w = keys["write"]
+    r = upload(client, w, aid, synthetic_wav(2.0, 3), speed_rpm=NOMINAL_RPM * 1.8)
+    assert r.status_code == 201, r.text
+    body = r.json()
+    wear = body["analysis"]["wear"]
+    assert set(wear) == {"depth_um", "state", "reason_code", "reason"}
+    assert wear["depth_um"] is None and wear["state"] == "no_model" and wear["reason_code"] == "no_curve"
+    assert "speed_rpm=" in wear["reason"] and "operating range" in wear["reason"]
+    assert body["analysis"]["mesh"]["found"] is not None and body["analysis"]["harmonics"]  # measured all the same
+    assert body["analysis_meta"]["curve_hash"] is None and body["wear_depth_um"] is None
+    assert curve_rows(settings) == 0  # no build
+    # stored: listed, and in the trend without a depth
+    assert client.get(f"/api/v1/records/{body['id']}", headers=h(keys["read"])).json()["analysis"]["wear"] == wear
+    listed = client.get(f"/api/v1/assets/{aid}/records", headers=h(keys["read"])).json()
+    assert listed["count"] == 1 and listed["data"][0]["state"] == "no_model"
+    metrics = client.get(f"/api/v1/assets/{aid}/metrics", headers=h(keys["read"])).json()["data"]
+    assert "rms" in metrics and "wear_depth_um" not in metrics
+    # a baseline needs a curve: refused, nothing stored
+    base = upload(client, w, aid, synthetic_wav(0.0, 4), speed_rpm=NOMINAL_RPM * 1.8, baseline_depth_um=0)
+    assert base.status_code == 422 and "baseline" in base.json()["detail"] and "operating range" in base.json()["detail"]
+    assert client.get(f"/api/v1/assets/{aid}/records", headers=h(keys["read"])).json()["count"] == 1
+    assert not list((settings.data_dir / "blobs" / ".staging").glob("*"))
+
+
+def test_builds_are_bounded(client, keys, aid, settings) -> None:
+    """With every build slot taken (here by this process; another API process takes the same lock
+    files), a request that needs a build is 503 with Retry-After, an upload too, and nothing stays."""
+    slots = Slots(settings.data_dir / "locks" / "curve-builds", settings.max_curve_builds)
+    assert settings.max_curve_builds == 2
+    with slots.hold() as first, slots.hold() as second:
+        assert (first, second) == (0, 1)
+        busy = client.get(f"/api/v1/assets/{aid}/twin/curve", headers=h(keys["write"]))
+        assert busy.status_code == 503 and busy.headers["retry-after"] == "15", busy.text
+        assert "GEARWATCH_MAX_CURVE_BUILDS" in busy.json()["detail"]
+        up = upload(client, keys["write"], aid, synthetic_wav(0.0, 5))
+        assert up.status_code == 503 and up.headers["retry-after"] == "15"
+        assert client.get(f"/api/v1/assets/{aid}/records", headers=h(keys["read"])).json()["count"] == 0
+        assert not list((settings.data_dir / "blobs" / ".staging").glob("*"))
+        assert curve_rows(settings) == 0
+    with slots.hold() as one:
+        assert one == 0
+        # one slot free: the build runs (the nominal curve comes from the session's file cache)
+        assert client.get(f"/api/v1/assets/{aid}/twin/curve", headers=h(keys["write"])).status_code == 200
+    assert curve_rows(settings) == 1
+    # built curves need no slot
+    with slots.hold(), slots.hold():
+        assert client.get(f"/api/v1/assets/{aid}/twin/curve", headers=h(keys["read"])).status_code == 200
+        assert upload(client, keys["write"], aid, synthetic_wav(0.0, 5)).status_code == 201
