@@ -63,7 +63,7 @@ def expected_at_sensor(latest: Analysis) -> list[float] | None:
     values times the per-harmonic gain the fit used (raw measured / calibrated measured)."""
     wear = latest.payload.get("wear")
     raw = (latest.measured or {}).get("amplitude")
-    if not wear or not raw:
+    if not wear or not raw or "expected" not in wear:  # no fit (no curve at the record's operating point)
         return None
     exp, cal = wear["expected"], wear["measured"]
     return [e * r / c for e, r, c in zip(exp, raw, cal) if c > 0]
