@@ -35,9 +35,10 @@ PRINCIPAL = "gearwatch_principal"
 BODY_LIMIT = "gearwatch_body_limit"
 
 
-def allow_body(request: Request, limit_bytes: int) -> None:
-    """Let this request's body be up to ``limit_bytes`` (call before reading it)."""
-    request.scope["state"][BODY_LIMIT] = limit_bytes
+def allow_body(request: Request, limit_bytes: int, setting: str) -> None:
+    """Let this request's body be up to ``limit_bytes`` (call before reading it); ``setting`` names
+    the limit in the 413."""
+    request.scope["state"][BODY_LIMIT] = (limit_bytes, setting)
 
 
 def principal(request: Request) -> Principal:
@@ -80,12 +81,11 @@ class ApiGate:
             who = await run_in_threadpool(self._authenticate, scope, key)
         except Unauthorized as exc:
             # the body stays unread: close the connection rather than drain it
-            await send_problem(scope, receive, send, exc, {"WWW-Authenticate": 'Bearer realm="gearwatch"',
-                                                           "Connection": "close"})
+            await send_problem(scope, receive, send, exc, {"Connection": "close"})
             return
         state = scope.setdefault("state", {})
         state[PRINCIPAL] = who
-        state[BODY_LIMIT] = self.max_json_bytes
+        state[BODY_LIMIT] = (self.max_json_bytes, "GEARWATCH_MAX_JSON_BYTES")
         await self._capped(scope, receive, send)
 
     @staticmethod
@@ -99,19 +99,19 @@ class ApiGate:
         state = scope["state"]
         declared = _header(scope, b"content-length")
         received = 0
-        over: int | None = None  # the limit passed
+        over: tuple[int, str] | None = None  # the limit passed, and its name
         started = False
 
         async def counting_receive() -> Message:
             nonlocal received, over
             limit = state[BODY_LIMIT]
-            if received == 0 and declared is not None and declared.strip().isdigit() and int(declared) > limit:
+            if received == 0 and declared is not None and declared.strip().isdigit() and int(declared) > limit[0]:
                 over = limit  # before a byte is read
                 return {"type": "http.disconnect"}
             message = await receive()
             if message["type"] == "http.request":
                 received += len(message.get("body", b""))
-                if received > limit:
+                if received > limit[0]:
                     over = limit
                     return {"type": "http.disconnect"}
             return message
@@ -130,8 +130,7 @@ class ApiGate:
             if over is None or started:
                 raise
         if over is not None and not started:
-            setting = "GEARWATCH_MAX_JSON_BYTES" if over == self.max_json_bytes else "the route's limit"
-            exc = ContentTooLarge(f"the request body is over the {over}-byte limit ({setting})")
+            exc = ContentTooLarge(f"the request body is over the {over[0]}-byte limit ({over[1]})")
             await send_problem(scope, receive, send, exc, {"Connection": "close"})
 
 

@@ -30,6 +30,10 @@ class Unauthorized(ServiceError):
     status = 401
     title = "Unauthorized"
 
+    @property
+    def headers(self) -> dict[str, str]:
+        return {"WWW-Authenticate": 'Bearer realm="gearwatch"'}  # a 401 names its scheme (RFC 9110)
+
 
 class Forbidden(ServiceError):
     status = 403

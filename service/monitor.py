@@ -388,6 +388,9 @@ class Monitor:
             analysis = self._analysis_of(s, record_id)
             if not (analysis.measured or {}).get("mesh_found"):
                 raise BaselineError(f"record {record_id} shows no gear mesh, so it cannot be a calibration baseline")
+            outside = outside_operating_range(s.get(Asset, asset_id), record.speed_rpm, record.torque_nm)
+            if outside is not None:
+                raise BaselineError(f"a calibration baseline needs a twin curve at its operating point: {outside}")
             others = {round(d, 9) for d, _ in self._baselines(s, asset_id)}
             if others and others != {round(depth_um, 9)}:
                 raise BaselineError(f"the asset's baselines are at {sorted(others)} um, not {depth_um} um: an asset "

@@ -172,7 +172,7 @@ async def upload_record(asset_id: int, request: Request, monitor: MonitorDep,
             raise TooManyRequests(f"the key {who.name!r} has {monitor.settings.max_uploads_per_key} uploads running "
                                   "(GEARWATCH_MAX_UPLOADS_PER_KEY); send this one when one of them is done",
                                   UPLOAD_RETRY_S)
-        allow_body(request, limit + FORM_OVERHEAD_BYTES)
+        allow_body(request, limit + FORM_OVERHEAD_BYTES, "GEARWATCH_MAX_UPLOAD_BYTES")
         form = await receive_upload(request, monitor.blobs, limit)
         body, duplicate = await run_in_threadpool(_store_upload, monitor, request.app.state.metrics, asset_id, form)
     if duplicate:

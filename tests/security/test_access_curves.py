@@ -108,6 +108,23 @@ def test_upload_outside_the_range_is_stored_without_a_curve(client, keys, aid, s
     assert not list((settings.data_dir / "blobs" / ".staging").glob("*"))
 
 
+def test_estimates_follow_the_current_range(client, keys, aid) -> None:
+    """A range narrowed after the uploads: a re-estimate turns their estimates into no_curve, and
+    such a record cannot be made a baseline."""
+    w, rd = h(keys["write"]), h(keys["read"])
+    ids = [upload(client, keys["write"], aid, synthetic_wav(d, 6 + i)).json()["id"] for i, d in enumerate((0.0, 4.0))]
+    assert client.get(f"/api/v1/records/{ids[1]}", headers=rd).json()["analysis"]["wear"]["depth_um"] is not None
+    narrowed = {"operating_range": {"speed_rpm": [NOMINAL_RPM * 1.1, NOMINAL_RPM * 1.4]}}
+    assert client.patch(f"/api/v1/assets/{aid}", json=narrowed, headers=w).status_code == 200
+    refused = client.put(f"/api/v1/records/{ids[0]}/baseline", json={"depth_um": 0}, headers=w)
+    assert refused.status_code == 422 and "operating range" in refused.json()["detail"]
+    assert client.delete(f"/api/v1/assets/{aid}/baselines", headers=w).json()["reestimated"] == 2
+    for rid in ids:
+        wear = client.get(f"/api/v1/records/{rid}", headers=rd).json()["analysis"]["wear"]
+        assert wear["state"] == "no_model" and wear["reason_code"] == "no_curve" and wear["depth_um"] is None
+    assert client.get(f"/api/v1/assets/{aid}/baselines", headers=rd).json()["count"] == 0
+
+
 def test_builds_are_bounded(client, keys, aid, settings) -> None:
     """With every build slot taken (here by this process; another API process takes the same lock
     files), a request that needs a build is 503 with Retry-After, an upload too, and nothing stays."""

@@ -30,6 +30,7 @@ def test_with_token_only_the_token_opens_it(settings, keys, host) -> None:
             assert r.status_code == 401, (headers, r.status_code)
             assert r.headers["content-type"].startswith("application/problem+json")
             assert "secret-turbine" not in r.text and "GEARWATCH_METRICS_TOKEN" in r.json()["detail"]
+            assert r.headers["www-authenticate"].startswith("Bearer")
         ok = c.get("/metrics", headers={"Authorization": f"Bearer {TOKEN}"})
         assert ok.status_code == 200 and 'asset="secret-turbine"' in ok.text
 
