@@ -19,7 +19,14 @@ class Settings(BaseSettings):
     ``GEARWATCH_ANALYSIS_WORKERS``: processes that analyse uploads (default: the cores, at most 4;
     0 analyses in the request's thread).
     ``GEARWATCH_MAX_SAMPLES``: the samples a record may hold over the channels read (413 beyond).
-    ``GEARWATCH_ANALYSIS_MEMORY_BYTES``: the address-space ceiling of each analysis process (0: none)."""
+    ``GEARWATCH_ANALYSIS_MEMORY_BYTES``: the address-space ceiling of each analysis process (0: none).
+    ``GEARWATCH_MAX_JSON_BYTES``: the largest JSON (any non-upload) body an ``/api`` route takes (413 beyond).
+    ``GEARWATCH_MAX_CURVE_BUILDS``: twin curves built at once (503 with Retry-After beyond).
+    ``GEARWATCH_HEADER_TIMEOUT_S``, ``GEARWATCH_BODY_TIMEOUT_S``, ``GEARWATCH_MIN_BODY_RATE_BPS``: how
+    long ``gearwatch serve`` waits for a request's headers, between two chunks of its body, and the
+    body rate it needs after the first 10 s; a connection past them is closed.
+    ``GEARWATCH_MAX_UPLOADS_PER_KEY``: uploads one API key may run at once (429 with Retry-After beyond).
+    ``GEARWATCH_METRICS_TOKEN``: the Bearer token ``/metrics`` needs; unset, only loopback clients get it."""
 
     model_config = SettingsConfigDict(env_prefix="GEARWATCH_", extra="ignore")
 
@@ -37,6 +44,13 @@ class Settings(BaseSettings):
     analysis_memory_bytes: int = Field(default=3 * 1024**3, ge=0)
     #: Seconds between the scheduler's checks for due reports.
     scheduler_tick_s: float = Field(default=30.0, gt=0)
+    max_json_bytes: int = Field(default=65536, gt=0)
+    max_curve_builds: int = Field(default=2, ge=1)
+    header_timeout_s: float = Field(default=10.0, gt=0)
+    body_timeout_s: float = Field(default=60.0, gt=0)
+    min_body_rate_bps: float = Field(default=10000.0, ge=0)
+    max_uploads_per_key: int = Field(default=8, ge=1)
+    metrics_token: str | None = Field(default=None, min_length=16)
 
     @property
     def database(self) -> str:

@@ -233,7 +233,8 @@ def test_records_queries_download_plot_delete(client, keys, asset) -> None:
     assert z == 59 and plot["order_spectrum"]["mesh_orders"][0] == z and orders[z] > 5 * np.median(orders[1:z])
     assert len(plot["spectrum"]["frequency_hz"]) == len(plot["spectrum"]["amplitude"]) <= 4096
     assert client.get("/api/v1/records/999", headers=h(rd)).status_code == 404
-    assert client.delete(f"/api/v1/records/{ids[2]}", headers=h(w)).status_code == 204
+    assert client.delete(f"/api/v1/records/{ids[2]}", headers=h(w)).status_code == 403  # deleting needs admin
+    assert client.delete(f"/api/v1/records/{ids[2]}", headers=h(keys["admin"])).status_code == 204
     assert records_stored(client, rd, aid) == 2
     points = client.get(f"/api/v1/assets/{aid}/trend", params={"bucket": "day"}, headers=h(rd)).json()["points"]
     assert len(points) == 2
@@ -241,7 +242,8 @@ def test_records_queries_download_plot_delete(client, keys, asset) -> None:
 
 def test_twin_curve_and_synthetic_record(client, keys, asset) -> None:
     rd = keys["read"]
-    curve = client.get(f"/api/v1/assets/{asset['id']}/twin/curve", headers=h(rd)).json()
+    # building the (uncached) curve needs write; tests/security/test_access_curves.py has the rules
+    curve = client.get(f"/api/v1/assets/{asset['id']}/twin/curve", headers=h(keys["write"])).json()
     amps = np.array(curve["amplitudes"])
     assert amps.shape == (64, len(curve["wear_depth_um"])) and curve["wear_depth_um"][0] == 0.0
     assert len(curve["alternatives"]["labels"]) == np.array(curve["alternatives"]["amplitudes"]).shape[0] == 6
