@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 from contextlib import asynccontextmanager
+from collections.abc import Mapping
 from typing import Any
 from urllib.parse import quote
 
@@ -20,6 +21,7 @@ from fastapi.responses import JSONResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy import text
 from starlette.exceptions import HTTPException as StarletteHTTPException
+from starlette.routing import Match, Mount
 
 from db.migrate import upgrade
 from db.session import make_engine, session_factory
@@ -27,9 +29,10 @@ from dsp.errors import DSPError
 from twin.errors import TwinError
 
 from service import assets as asset_logic
+from service import openapi as api_document
 from service import routes_assets, routes_dashboard, routes_records, routes_reports, web
 from service.deps import SessionDep
-from service.errors import ServiceError
+from service.errors import ServiceError, public_text, title_of, validation_detail
 from service.metrics import Metrics, RequestMetrics
 from service.monitor import CODE_VERSION, Monitor
 from service.settings import Settings
@@ -38,11 +41,26 @@ PROBLEM = "application/problem+json"
 log = logging.getLogger("gearwatch.api")
 
 
-def problem(status: int, title: str, detail: str, instance: str | None = None) -> JSONResponse:
-    body: dict[str, Any] = {"type": "about:blank", "title": title, "status": status, "detail": detail}
+def problem(status: int, *, detail: str, instance: str | None = None,
+            headers: Mapping[str, str] | None = None) -> JSONResponse:
+    """An RFC 9457 problem answer, titled by its status (:func:`service.errors.title_of`: one title
+    per status). Keyword-only, so a call that still passes a title fails loudly."""
+    body: dict[str, Any] = {"type": "about:blank", "title": title_of(status), "status": status,
+                            "detail": public_text(detail)}
     if instance:
         body["instance"] = instance
-    return JSONResponse(body, status_code=status, media_type=PROBLEM)
+    return JSONResponse(body, status_code=status, media_type=PROBLEM, headers=headers)
+
+
+METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS")
+
+
+def allowed_methods(app: FastAPI, scope: Mapping[str, Any]) -> str:
+    """The ``Allow`` of a 405 (RFC 9110 section 15.5.6): every method some route takes at the path
+    (mounts, which take any path below them, answer their own 405s)."""
+    routes = [r for r in app.router.routes if not isinstance(r, Mount)]
+    return ", ".join(m for m in METHODS
+                     if any(r.matches({**scope, "method": m})[0] == Match.FULL for r in routes))
 
 
 def create_app(settings: Settings | None = None, *, with_scheduler: bool = False) -> FastAPI:
@@ -79,28 +97,30 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
 
     @app.exception_handler(ServiceError)
     async def service_error(request: Request, exc: ServiceError) -> JSONResponse:
-        return problem(exc.status, exc.title, str(exc), request.url.path)
+        return problem(exc.status, detail=str(exc), instance=request.url.path)
 
     @app.exception_handler(TwinError)
     @app.exception_handler(DSPError)
     async def input_error(request: Request, exc: Exception) -> JSONResponse:
-        return problem(422, "Unprocessable content", str(exc), request.url.path)
+        return problem(422, detail=str(exc), instance=request.url.path)
 
     @app.exception_handler(RequestValidationError)
     async def validation_error(request: Request, exc: RequestValidationError) -> JSONResponse:
-        parts = ["{}: {}".format(".".join(str(p) for p in e["loc"]), e["msg"]) for e in exc.errors()]
-        return problem(422, "Unprocessable content", "; ".join(parts), request.url.path)
+        return problem(422, detail=validation_detail(exc.errors()), instance=request.url.path)
 
     @app.exception_handler(StarletteHTTPException)
     async def http_error(request: Request, exc: StarletteHTTPException) -> JSONResponse:
-        title = {404: "Not found", 405: "Method not allowed"}.get(exc.status_code, "Error")
-        return problem(exc.status_code, title, str(exc.detail), request.url.path)
+        headers = dict(exc.headers or {})
+        if exc.status_code == 405:
+            # Starlette's Allow names the methods of the first route of the path only
+            headers["Allow"] = allowed_methods(request.app, request.scope) or headers.get("Allow", "")
+        return problem(exc.status_code, detail=str(exc.detail), instance=request.url.path, headers=headers)
 
     @app.exception_handler(Exception)
     async def internal_error(request: Request, exc: Exception) -> JSONResponse:
         log.exception("unhandled error on %s", request.url.path)
-        return problem(500, "Internal server error", f"{type(exc).__name__}: the error is logged; please report it",
-                       request.url.path)
+        return problem(500, detail=f"{type(exc).__name__}: the error is logged; please report it",
+                       instance=request.url.path)
 
     app.add_middleware(RequestMetrics)
 
@@ -126,4 +146,5 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
     for module in (routes_assets, routes_records, routes_dashboard, routes_reports, web):
         app.include_router(module.router)
     app.mount("/static", StaticFiles(packages=[("service", "static")]), name="static")
+    api_document.install(app)
     return app

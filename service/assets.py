@@ -121,6 +121,11 @@ def update_asset(session: Session, asset_id: int, changes: dict[str, Any]) -> As
     if unknown:
         raise ServiceError(f"cannot change {unknown[0]!r}; changeable: {sorted(allowed)} (create a new asset for "
                            "another gearbox)")
+    nulls = [key for key in ("name", "tags", "thresholds_um", "wear_limit_um") if key in changes and changes[key] is None]
+    if nulls:
+        raise InvalidInput(f"{nulls[0]}=null: give a value, or leave {nulls[0]!r} out to keep it")
+    if "sensor" in changes and changes["sensor"] is None:  # as on create: no sensor data is {}
+        changes = {**changes, "sensor": {}}
     thresholds = changes.get("thresholds_um", asset.thresholds_um)
     limit = changes.get("wear_limit_um", asset.wear_limit_um)
     _check_thresholds(list(thresholds), limit)

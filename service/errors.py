@@ -2,46 +2,74 @@
 
 from __future__ import annotations
 
+import re
+from collections.abc import Mapping, Sequence
+from http import HTTPStatus
+from typing import Any
+
+#: The ``title`` of a problem (RFC 9457) by status. Its ``type`` is always ``about:blank``, for which
+#: the RFC asks the title to be the status's phrase: so one title per status, whichever error raised it.
+TITLES = {400: "Bad request", 401: "Unauthorized", 403: "Forbidden", 404: "Not found", 405: "Method not allowed",
+          406: "Not acceptable", 409: "Conflict", 413: "Content too large", 415: "Unsupported media type",
+          422: "Unprocessable content", 429: "Too many requests", 500: "Internal server error",
+          503: "Service unavailable"}
+
+
+def title_of(status: int) -> str:
+    """The problem title of ``status`` (the HTTP phrase for one not in :data:`TITLES`)."""
+    try:
+        return TITLES.get(status) or HTTPStatus(status).phrase
+    except ValueError:
+        return "Error"
+
 
 class ServiceError(Exception):
     """Root of the errors raised by :mod:`service`; the message says what to do. ``status`` is the
-    HTTP status the API answers with (RFC 9457 problem+json), ``title`` its short name."""
+    HTTP status the API answers with (RFC 9457 problem+json, titled by :func:`title_of`)."""
 
     status = 400
-    title = "Bad request"
 
 
 class NotFound(ServiceError):
     status = 404
-    title = "Not found"
 
 
 class Conflict(ServiceError):
     status = 409
-    title = "Conflict"
 
 
 class Unauthorized(ServiceError):
     status = 401
-    title = "Unauthorized"
 
 
 class Forbidden(ServiceError):
     status = 403
-    title = "Forbidden"
 
 
 class InvalidInput(ServiceError):
     """A parameter with a bad value (the message quotes it)."""
 
     status = 422
-    title = "Unprocessable content"
 
 
 class NotAcceptable(ServiceError):
     status = 406
-    title = "Not acceptable"
 
 
 class GearFileError(ServiceError):
     """A gear file that cannot be read or parsed."""
+
+
+#: A Python repr such as ``<_io.BytesIO object at 0x7f...>`` that a library put in its message: it
+#: tells the client nothing and the server's memory layout a little.
+_REPR = re.compile(r"<[^<>]* at 0x[0-9a-fA-F]+>")
+
+
+def public_text(text: str) -> str:
+    """``text`` fit for a client: Python reprs of objects replaced by "the input"."""
+    return _REPR.sub("the input", text)
+
+
+def validation_detail(errors: Sequence[Mapping[str, Any]]) -> str:
+    """The ``detail`` of a 422 for a request that fails validation: ``where: what`` per error."""
+    return "; ".join("{}: {}".format(".".join(str(p) for p in e["loc"]), e["msg"]) for e in errors)

@@ -4,8 +4,18 @@
 from __future__ import annotations
 
 from datetime import datetime, timezone
+from typing import Annotated
+
+from annotated_types import Ge, Le
 
 from service.errors import InvalidInput
+
+INT64_MAX = 2**63 - 1
+#: An integer of a path, a query or a body that reaches the database (ids, offsets, counts): both
+#: SQLite's INTEGER and PostgreSQL's BIGINT are 64-bit signed, and a larger value overflows inside
+#: the driver (a 500) instead of a 422 naming the parameter. Every such integer takes this type,
+#: narrowed further where it has a smaller sane range.
+Int64 = Annotated[int, Ge(-INT64_MAX - 1), Le(INT64_MAX)]
 
 
 def parse_time(name: str, value: str | None) -> datetime | None:

@@ -38,7 +38,6 @@ FORM_OVERHEAD_BYTES = MAX_FIELDS * MAX_FIELD_BYTES
 
 class UploadAbandoned(ServiceError):
     status = 400
-    title = "Upload abandoned"
 
 
 @dataclass(frozen=True, slots=True)

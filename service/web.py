@@ -30,6 +30,7 @@ from service.errors import Forbidden, NotFound, ServiceError, Unauthorized
 from service.keys import authorize
 from service.reports import build_report, default_period, environment, expected_at_sensor, gearbox_summary
 from service.uploads import receive_upload, store_upload
+from service.params import Int64
 
 router = APIRouter(include_in_schema=False)
 COOKIE = "gearwatch_key"
@@ -137,7 +138,7 @@ def fleet_page(request: Request) -> HTMLResponse:
 
 
 @router.get("/assets/{asset_id}", response_class=HTMLResponse)
-def asset_page(request: Request, asset_id: int, page: int = 1, message: str = "", error: str = "") -> HTMLResponse:
+def asset_page(request: Request, asset_id: Int64, page: Int64 = 1, message: str = "", error: str = "") -> HTMLResponse:
     name = user(request)
     monitor = request.app.state.monitor
     with request.app.state.sessions() as s:
@@ -182,7 +183,7 @@ def asset_page(request: Request, asset_id: int, page: int = 1, message: str = ""
 
 
 @router.post("/assets/{asset_id}/upload")
-async def upload_form(request: Request, asset_id: int) -> Response:
+async def upload_form(request: Request, asset_id: Int64) -> Response:
     monitor = request.app.state.monitor
     base = f"/assets/{asset_id}"
     try:
@@ -199,7 +200,7 @@ async def upload_form(request: Request, asset_id: int) -> Response:
 
 
 @router.get("/reports/{report_id}", response_class=HTMLResponse)
-def report_page(request: Request, report_id: int) -> Response:
+def report_page(request: Request, report_id: Int64) -> Response:
     user(request)
     with request.app.state.sessions() as s:
         report = get_or_404(s, Report, report_id)
@@ -207,7 +208,7 @@ def report_page(request: Request, report_id: int) -> Response:
 
 
 @router.get("/reports/{report_id}/pdf")
-def report_pdf(request: Request, report_id: int) -> Response:
+def report_pdf(request: Request, report_id: Int64) -> Response:
     user(request)
     with request.app.state.sessions() as s:
         report = s.get(Report, report_id)
@@ -218,7 +219,7 @@ def report_pdf(request: Request, report_id: int) -> Response:
 
 
 @router.post("/assets/{asset_id}/reports")
-def report_now(request: Request, asset_id: int) -> Response:
+def report_now(request: Request, asset_id: Int64) -> Response:
     try:
         user(request, "write")
     except Forbidden as exc:

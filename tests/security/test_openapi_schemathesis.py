@@ -1,0 +1,111 @@
+"""Schemathesis over the whole OpenAPI document, in-process (ASGI), once with an admin key and once
+with none: no server error and no answer outside the documented statuses, content types, headers
+and schemas.
+
+A seeded asset with a record, a report and a schedule makes the cases reach past the 404s: half
+of the generated ids of a path are replaced by the seeded ones (the DELETEs run last, so the data
+is there for the rest, the deepest paths first, so a record's baseline goes before the record). The twin curve of the seeded asset is asked at its operating point only (a
+curve at another point is a build of ~12 s: its cost rules are tested on their own).
+
+Each operation gets ``EXAMPLES`` generated cases (derandomized: the same cases every run), without
+shrinking, so the run stays within its budget; every failure of every operation is collected and
+reported together. (Schemathesis' pytest integration is not used: its lazy-fixture loader does not
+run under the pytest this project installs; the strategies are driven by hypothesis directly.)"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+import schemathesis
+from fastapi.testclient import TestClient
+from hypothesis import HealthCheck, Phase, given
+from hypothesis import settings as hypothesis_settings
+from schemathesis.checks import not_a_server_error
+from schemathesis.specs.openapi.checks import (content_type_conformance, response_headers_conformance,
+                                               response_schema_conformance, status_code_conformance)
+
+from service.app import create_app
+from tests.service.helpers import PRESET, h, synthetic_wav, upload
+
+CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_headers_conformance,
+          response_schema_conformance]
+EXAMPLES = 20
+KEY_HEADERS = ("x-api-key", "authorization")
+#: the whole run (both keys) must stay inside the issue's budget
+BUDGET_S = 180.0
+
+
+def seed(client: TestClient, key: str) -> dict[str, int]:
+    """An asset with a record, a report and a report schedule: their ids by path parameter."""
+    a = client.post("/api/v1/assets", json={"name": "seeded", "preset": PRESET}, headers=h(key)).json()
+    r = upload(client, key, a["id"], synthetic_wav(2.0, 7), "seeded.wav", recorded_at="2026-11-01T06:00:00Z")
+    assert r.status_code == 201, r.text
+    report = client.post(f"/api/v1/assets/{a['id']}/reports", headers=h(key)).json()
+    schedule = client.post("/api/v1/report-schedules", json={"name": "seeded", "asset_id": a["id"], "interval_s": 3600},
+                           headers=h(key)).json()
+    return {"asset_id": a["id"], "record_id": r.json()["id"], "report_id": report["id"], "schedule_id": schedule["id"]}
+
+
+def _aim(case, ids: dict[str, int]) -> None:
+    """Half of the generated ids (the even ones) replaced by the seeded ones."""
+    params = case.path_parameters or {}
+    for name, value in params.items():
+        if name in ids and isinstance(value, int) and value % 2 == 0:
+            params[name] = ids[name]
+    if case.path.endswith("/twin/curve") and params.get("asset_id") == ids["asset_id"] and case.query:
+        case.query = {k: v for k, v in case.query.items() if k not in ("speed_rpm", "torque_nm")}
+
+
+def fuzz(app, key: str | None, ids: dict[str, int]) -> tuple[list[str], dict[tuple[str, str], set[int]]]:
+    """Failures (one line each) and the statuses seen per operation."""
+    schema = schemathesis.openapi.from_asgi("/openapi.json", app)
+    failures: list[str] = []
+    seen: dict[tuple[str, str], set[int]] = {}
+    operations = sorted((result.ok() for result in schema.get_all_operations()),
+                        key=lambda op: (op.method == "delete", -len(op.path) if op.method == "delete" else 0))
+    for operation in operations:
+        label = (operation.method.upper(), operation.path)
+        seen[label] = set()
+
+        @given(case=operation.as_strategy())
+        @hypothesis_settings(max_examples=EXAMPLES, deadline=None, derandomize=True, database=None,
+                             phases=[Phase.explicit, Phase.generate], suppress_health_check=list(HealthCheck))
+        def run(case) -> None:
+            # the key travels as the documented header parameters: drop what was generated for them
+            headers = {k: v for k, v in (case.headers or {}).items() if k.lower() not in KEY_HEADERS}
+            if key is not None:
+                headers["X-API-Key"] = key
+            case.headers = headers
+            _aim(case, ids)
+            try:
+                response = case.call()
+            except Exception as exc:  # the app raised: a 500 the in-process transport re-raises
+                failures.append(f"{label[0]} {label[1]} -> server error {type(exc).__name__}: {exc}"[:600])
+                return
+            seen[label].add(response.status_code)
+            try:
+                case.validate_response(response, checks=CHECKS)
+            except (Exception, BaseExceptionGroup) as exc:  # collected: every operation is tried
+                failures.append(f"{label[0]} {label[1]} -> {response.status_code}: {str(exc).strip()[:600]}")
+
+        run()
+    return failures, seen
+
+
+@pytest.mark.contract
+def test_schemathesis_with_an_admin_key_and_without_a_key(settings, keys) -> None:
+    app = create_app(settings)
+    with TestClient(app) as client:  # runs the lifespan: the database, the monitor
+        ids = seed(client, keys["admin"])
+        t0 = time.perf_counter()
+        anonymous_failures, anonymous = fuzz(app, None, ids)
+        failures, seen = fuzz(app, keys["admin"], ids)
+        elapsed = time.perf_counter() - t0
+    assert failures + anonymous_failures == [], "\n".join(failures + anonymous_failures)
+    assert len(seen) >= 30
+    # without a key every /api operation is refused, whatever else is wrong with the request
+    assert all(statuses == {401} for (_, path), statuses in anonymous.items() if path.startswith("/api/")), anonymous
+    # with the admin key the run gets past the key check everywhere
+    assert all(401 not in statuses and 403 not in statuses for statuses in seen.values()), seen
+    assert elapsed < BUDGET_S, f"the run took {elapsed:.0f} s"
