@@ -74,6 +74,20 @@ class ApiKey(Base):
     note: Mapped[str | None] = mapped_column(Text)
 
 
+class WebSession(Base):
+    """A signed-in dashboard session: the SHA-256 of its random id (the browser's cookie holds the
+    id, signed; the API key itself never leaves the server after sign-in), the key it acts for,
+    when it ends. Revoking or deleting the key ends its sessions; signing out deletes the row."""
+
+    __tablename__ = "web_sessions"
+
+    id_hash: Mapped[str] = mapped_column(String(64), primary_key=True)
+    key_id: Mapped[int] = mapped_column(ForeignKey("api_keys.id", ondelete="CASCADE"), index=True, nullable=False)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+    expires_at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)
+    revoked_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
+
+
 class Record(Base):
     """One uploaded vibration record: its metadata, the SHA-256 of its bytes and where the bytes live
     (a path relative to the data directory's blob store). The same bytes for the same asset are one

@@ -32,26 +32,14 @@ from service import assets as asset_logic
 from service import openapi as api_document
 from service import routes_assets, routes_dashboard, routes_records, routes_reports, web
 from service.deps import SessionDep
-from service.errors import ServiceError, public_text, title_of, validation_detail
+from service.errors import ServiceError, problem, validation_detail
 from service.metrics import Metrics, RequestMetrics
 from service.monitor import CODE_VERSION, Monitor
+from service.sessions import WebSessions, load_secret
 from service.settings import Settings
+from service.web_guard import WebGuard
 
-PROBLEM = "application/problem+json"
 log = logging.getLogger("gearwatch.api")
-
-
-def problem(status: int, *, detail: str, instance: str | None = None,
-            headers: Mapping[str, str] | None = None) -> JSONResponse:
-    """An RFC 9457 problem answer, titled by its status (:func:`service.errors.title_of`: one title
-    per status). Keyword-only, so a call that still passes a title fails loudly."""
-    body: dict[str, Any] = {"type": "about:blank", "title": title_of(status), "status": status,
-                            "detail": public_text(detail)}
-    if instance:
-        body["instance"] = instance
-    return JSONResponse(body, status_code=status, media_type=PROBLEM, headers=headers)
-
-
 METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS")
 
 
@@ -77,6 +65,7 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         app.state.sessions = session_factory(engine)
         app.state.monitor = Monitor(settings, app.state.sessions)
         app.state.metrics = Metrics(app.state.sessions)
+        app.state.web_sessions = WebSessions(app.state.sessions, load_secret(settings), settings.session_ttl_s)
         scheduler = None
         if with_scheduler:
             from service.scheduler import Scheduler
@@ -123,6 +112,7 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
                        instance=request.url.path)
 
     app.add_middleware(RequestMetrics)
+    app.add_middleware(WebGuard)
 
     @app.get("/metrics", operation_id="metrics", tags=["health"], response_class=Response,
              responses={200: {"content": {CONTENT_TYPE_LATEST: {}}}})

@@ -7,6 +7,10 @@ from collections.abc import Mapping, Sequence
 from http import HTTPStatus
 from typing import Any
 
+from starlette.responses import JSONResponse
+
+PROBLEM = "application/problem+json"
+
 #: The ``title`` of a problem (RFC 9457) by status. Its ``type`` is always ``about:blank``, for which
 #: the RFC asks the title to be the status's phrase: so one title per status, whichever error raised it.
 TITLES = {400: "Bad request", 401: "Unauthorized", 403: "Forbidden", 404: "Not found", 405: "Method not allowed",
@@ -73,3 +77,14 @@ def public_text(text: str) -> str:
 def validation_detail(errors: Sequence[Mapping[str, Any]]) -> str:
     """The ``detail`` of a 422 for a request that fails validation: ``where: what`` per error."""
     return "; ".join("{}: {}".format(".".join(str(p) for p in e["loc"]), e["msg"]) for e in errors)
+
+
+def problem(status: int, *, detail: str, instance: str | None = None,
+            headers: Mapping[str, str] | None = None) -> JSONResponse:
+    """An RFC 9457 problem answer, titled by its status (:func:`title_of`: one title per status),
+    its detail without Python reprs. Keyword-only, so a call that still passes a title fails loudly."""
+    body: dict[str, Any] = {"type": "about:blank", "title": title_of(status), "status": status,
+                            "detail": public_text(detail)}
+    if instance:
+        body["instance"] = instance
+    return JSONResponse(body, status_code=status, media_type=PROBLEM, headers=headers)

@@ -113,14 +113,36 @@ def summary_page(lines: list[tuple[str, str]], title: str) -> Figure:
 
 def svg(fig: Figure, label: str) -> str:
     """The figure as inline SVG with an accessible name (the XML prolog, the RDF metadata and the
-    fixed size removed)."""
+    fixed size removed), styled by presentation attributes only (see :func:`without_inline_style`);
+    its size comes from the page's ``svg.chart`` rule."""
     buf = io.StringIO()
     fig.savefig(buf, format="svg", metadata={"Date": None})
     text = buf.getvalue()
     text = text[text.index("<svg"):]
     text = re.sub(r"<metadata>.*?</metadata>\s*", "", text, count=1, flags=re.S)
     text = re.sub(r'<svg([^>]*?) width="[^"]*" height="[^"]*"', r'<svg\1', text, count=1)
-    return text.replace("<svg", f'<svg role="img" aria-label="{label}" style="width:100%;height:auto"', 1)
+    return without_inline_style(text.replace("<svg", f'<svg role="img" aria-label="{label}" class="chart"', 1))
+
+
+#: matplotlib's one style sheet of an SVG, first in its ``<defs>``:
+#: ``*{stroke-linejoin: round; stroke-linecap: butt}``
+_SVG_STYLE_SHEET = re.compile(r"(<svg\b[^>]*?)(>\s*<defs>)\s*<style[^>]*>\s*\*\s*\{([^}]*)\}\s*</style>")
+_STYLE_ATTRIBUTE = re.compile(r' style="([^"]*)"')
+
+
+def _attributes(declarations: str) -> str:
+    pairs = (d.split(":", 1) for d in declarations.split(";") if ":" in d)
+    return "".join(f' {name.strip()}="{value.strip()}"' for name, value in pairs)
+
+
+def without_inline_style(html: str) -> str:
+    """``html`` with matplotlib's SVG styling as presentation attributes, so a page can forbid
+    inline style (Content-Security-Policy ``style-src 'self'``): each ``style="..."`` becomes the
+    attributes of the same names (matplotlib writes only SVG presentation properties there), and
+    each SVG's style sheet, which sets two inherited properties on every element, becomes
+    attributes of its ``<svg>`` element. Also applied to stored reports made before."""
+    html = _SVG_STYLE_SHEET.sub(lambda m: m.group(1) + _attributes(m.group(3)) + m.group(2), html)
+    return _STYLE_ATTRIBUTE.sub(lambda m: _attributes(m.group(1)), html)
 
 
 def pdf(pages: list[Figure], title: str) -> bytes:

@@ -66,6 +66,11 @@ def authorize(session: Session, key: str | None, needed: str) -> str:
     row = session.scalar(select(ApiKey).where(ApiKey.key_hash == hash_key(key)))
     if row is None or row.revoked_at is not None:
         raise Unauthorized("the API key is unknown or revoked")
-    if SCOPES.index(row.scope) < SCOPES.index(needed):
-        raise Forbidden(f"the key {row.name!r} has scope {row.scope!r}; this needs {needed!r}")
+    check_scope(row.name, row.scope, needed)
     return row.name
+
+
+def check_scope(name: str, scope: str, needed: str) -> None:
+    """:class:`Forbidden` unless a key's ``scope`` covers ``needed``."""
+    if SCOPES.index(scope) < SCOPES.index(needed):
+        raise Forbidden(f"the key {name!r} has scope {scope!r}; this needs {needed!r}")

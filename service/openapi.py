@@ -17,7 +17,7 @@ from typing import Any
 
 from fastapi import FastAPI
 
-PROBLEM = "application/problem+json"
+from service.errors import PROBLEM
 PROBLEM_REF = "#/components/schemas/Problem"
 
 #: RFC 9457 section 3.1; ``detail`` always says what was wrong and what to do. Further members

@@ -18,6 +18,7 @@ from service.reports import build_report, default_period
 from service.scheduler import check_schedule
 from service.storage import commit_unique, get_or_404
 from service.params import Int64
+from service.web_guard import stored_document
 
 router = APIRouter(prefix="/api/v1", tags=["reports"])
 
@@ -202,7 +203,7 @@ def get_report(report_id: Int64, request: Request, session: SessionDep) -> Respo
     if chosen is None:
         raise NotAcceptable(f"the report is available as {', '.join(offered)}")
     if chosen == "text/html":
-        return Response(report.html, media_type="text/html; charset=utf-8")
+        return stored_document(report.html)
     if chosen == "application/pdf":
         return Response(report.pdf, media_type="application/pdf",
                         headers={"Content-Disposition": f'inline; filename="report-{report.id}.pdf"'})

@@ -6,7 +6,7 @@ import os
 from pathlib import Path
 
 from platformdirs import user_cache_dir, user_data_dir
-from pydantic import Field
+from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -17,7 +17,10 @@ class Settings(BaseSettings):
     ``GEARWATCH_MAX_UPLOAD_BYTES``: the largest upload the API takes (413 beyond).
     ``GEARWATCH_SCHEDULER_TICK_S``: seconds between the scheduler's checks for due reports.
     ``GEARWATCH_ANALYSIS_WORKERS``: processes that analyse uploads (default: the cores, at most 4;
-    0 analyses in the request's thread)."""
+    0 analyses in the request's thread).
+    ``GEARWATCH_SESSION_SECRET``: the key that signs dashboard session cookies and CSRF tokens
+    (default: generated once into ``session-secret`` in the data directory, so every process on one
+    data directory agrees). ``GEARWATCH_SESSION_TTL_S``: how long a dashboard sign-in lasts."""
 
     model_config = SettingsConfigDict(env_prefix="GEARWATCH_", extra="ignore")
 
@@ -29,6 +32,10 @@ class Settings(BaseSettings):
     analysis_workers: int = Field(default_factory=lambda: min(4, os.cpu_count() or 1), ge=0)
     #: Seconds between the scheduler's checks for due reports.
     scheduler_tick_s: float = Field(default=30.0, gt=0)
+    #: Signs dashboard session cookies and CSRF tokens; None: the data directory's generated one.
+    session_secret: SecretStr | None = Field(default=None, min_length=32)
+    #: Seconds a dashboard sign-in lasts (a working day by default).
+    session_ttl_s: float = Field(default=8 * 3600.0, gt=0)
 
     @property
     def database(self) -> str:

@@ -2,14 +2,18 @@
 no JavaScript needed): the fleet page at ``/``, an asset page with its charts, records, upload form
 and reports, the report pages, and a sign-in form.
 
-Sign-in: the form takes an API key and keeps it in an HttpOnly, SameSite=Strict session cookie (no
-expiry: it ends with the browser session); an ``X-API-Key`` header works as well, for scripts. The
-key is checked on every request like the API's, so revoking it signs the browser out.
+Sign-in: the form takes an API key and starts a server-side session (:mod:`service.sessions`);
+the browser keeps only the session's signed id, in an HttpOnly, SameSite=Strict cookie that ends
+with the session (``GEARWATCH_SESSION_TTL_S``). Revoking the key, or signing out, ends it. An
+``X-API-Key`` header works for the pages as well, for scripts. Every form carries the page's CSRF
+token (``csrf_token``, given to every template by :func:`render`); :mod:`service.web_guard`
+checks it, and the Origin, on every state-changing request.
 """
 
 from __future__ import annotations
 
 import math
+import secrets
 from typing import Annotated, Any
 from urllib.parse import quote
 
@@ -27,13 +31,13 @@ from service import figures, iso20816
 from service.dashboard import STATE_ORDER, fleet_health, latest_analyses, state_of, trend, wear_rate
 from service.storage import get_or_404
 from service.errors import Forbidden, NotFound, ServiceError, Unauthorized
-from service.keys import authorize
+from service.keys import authorize, check_scope
 from service.reports import build_report, default_period, environment, expected_at_sensor, gearbox_summary
 from service.uploads import receive_upload, store_upload
 from service.params import Int64
+from service.web_guard import LOGIN_COOKIE, SESSION_COOKIE, stored_document
 
 router = APIRouter(include_in_schema=False)
-COOKIE = "gearwatch_key"
 SPARK_DAYS = 30
 #: Days per sparkline point (15 points for the 30 days: enough for a trend at 120 px).
 SPARK_STEP_DAYS = 2
@@ -49,21 +53,47 @@ class SignInRequired(Exception):
         self.message = message
 
 
-def _key(request: Request) -> str | None:
-    return request.headers.get("x-api-key") or request.cookies.get(COOKIE)
-
-
 def user(request: Request, needed: str = "read") -> str:
-    with request.app.state.sessions() as s:
-        try:
-            return authorize(s, _key(request), needed)
-        except Unauthorized as exc:
-            raise SignInRequired(str(request.url.path), str(exc) if _key(request) else "") from None
+    """The name of the key the request acts for (by ``X-API-Key`` or by the session cookie), whose
+    scope covers ``needed``: :class:`SignInRequired` without one, :class:`Forbidden` below the scope."""
+    key = request.headers.get("x-api-key")
+    if key:
+        with request.app.state.sessions() as s:
+            try:
+                return authorize(s, key, needed)
+            except Unauthorized as exc:
+                raise SignInRequired(str(request.url.path), str(exc)) from None
+    cookie = request.cookies.get(SESSION_COOKIE)
+    signed_in = request.app.state.web_sessions.resolve(cookie)
+    if signed_in is None:
+        raise SignInRequired(str(request.url.path),
+                             "the session has ended (signed out, expired or its key revoked): sign in again"
+                             if cookie else "")
+    check_scope(signed_in.key_name, signed_in.scope, needed)
+    request.state.session_cookie = cookie
+    return signed_in.key_name
+
+
+def _cookie(response: Response, request: Request, name: str, value: str, max_age: int | None = None) -> None:
+    response.set_cookie(name, value, max_age=max_age, httponly=True, samesite="strict",
+                        secure=request.url.scheme == "https")
 
 
 def render(request: Request, template: str, status: int = 200, **context: Any) -> HTMLResponse:
-    html = environment().get_template(template).render(request=request, **context)
-    return HTMLResponse(html, status_code=status)
+    """A page of ``template``. Every template gets ``csrf_token``, the token of the page's session
+    (or, before sign-in, of a pre-session cookie set here): a form needs only
+    ``<input type="hidden" name="csrf_token" value="{{ csrf_token }}">`` (first in a multipart form)."""
+    sessions = request.app.state.web_sessions
+    cookie = getattr(request.state, "session_cookie", None) or request.cookies.get(LOGIN_COOKIE)
+    new_login = None
+    if not cookie:
+        cookie = new_login = secrets.token_urlsafe(32)
+    html = environment().get_template(template).render(request=request, csrf_token=sessions.csrf_token(cookie),
+                                                       **context)
+    response = HTMLResponse(html, status_code=status)
+    if new_login:
+        _cookie(response, request, LOGIN_COOKIE, new_login)
+    return response
 
 
 def sparkline(values: list[float], width: int = 120, height: int = 28, zero_based: bool = True) -> str:
@@ -90,21 +120,26 @@ def login_form(request: Request, next: str = "/", message: str = "") -> HTMLResp
 
 @router.post("/login")
 def login(request: Request, key: Annotated[str, Form()], next: Annotated[str, Form()] = "/") -> Response:
-    with request.app.state.sessions() as s:
-        try:
-            authorize(s, key.strip(), "read")
-        except Unauthorized as exc:
-            return render(request, "login.html.j2", status=401, next=next, message=str(exc))
+    """Start a session for the key (the form's CSRF token and Origin are checked before: a sign-in
+    cannot be forged from another site). A session the browser had is ended."""
+    sessions = request.app.state.web_sessions
+    try:
+        cookie = sessions.start(key.strip())
+    except Unauthorized as exc:
+        return render(request, "login.html.j2", status=401, next=next, message=str(exc))
+    sessions.end(request.cookies.get(SESSION_COOKIE))
     target = next if next.startswith("/") and not next.startswith("//") else "/"
     response = RedirectResponse(target, status_code=303)
-    response.set_cookie(COOKIE, key.strip(), httponly=True, samesite="strict", secure=request.url.scheme == "https")
+    _cookie(response, request, SESSION_COOKIE, cookie, max_age=int(sessions.ttl_s))
+    response.delete_cookie(LOGIN_COOKIE, httponly=True, samesite="strict")
     return response
 
 
 @router.post("/logout")
-def logout() -> Response:
+def logout(request: Request) -> Response:
+    request.app.state.web_sessions.end(request.cookies.get(SESSION_COOKIE))
     response = RedirectResponse("/login", status_code=303)
-    response.delete_cookie(COOKIE)
+    response.delete_cookie(SESSION_COOKIE, httponly=True, samesite="strict")
     return response
 
 
@@ -204,7 +239,7 @@ def report_page(request: Request, report_id: Int64) -> Response:
     user(request)
     with request.app.state.sessions() as s:
         report = get_or_404(s, Report, report_id)
-        return HTMLResponse(report.html)
+        return stored_document(report.html)
 
 
 @router.get("/reports/{report_id}/pdf")

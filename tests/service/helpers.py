@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import io
+import re
 import tempfile
 from functools import lru_cache
 from pathlib import Path
@@ -47,3 +48,14 @@ def variant(wav: bytes, seed: int, level: float = 1e-4) -> bytes:
 def upload(client, key: str, asset_id: int, data: bytes, name: str = "r.wav", **form):
     return client.post(f"/api/v1/assets/{asset_id}/records", files={"file": (name, data)},
                        data={k: str(v) for k, v in form.items()}, headers=h(key))
+
+
+#: what a browser sends with a form of the test client's site (service.web_guard checks it)
+ORIGIN = {"Origin": "http://testserver"}
+
+
+def csrf(page_html: str) -> str:
+    """The CSRF token of a dashboard page's forms."""
+    found = re.search(r'name="csrf_token" value="([^"]+)"', page_html)
+    assert found, "the page has no form with a CSRF token"
+    return found.group(1)

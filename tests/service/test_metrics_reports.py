@@ -9,7 +9,7 @@ from xml.etree import ElementTree
 import pytest
 from prometheus_client.parser import text_string_to_metric_families
 
-from tests.service.helpers import h, synthetic_wav, upload
+from tests.service.helpers import ORIGIN, csrf, h, synthetic_wav, upload
 
 
 @pytest.mark.contract
@@ -81,20 +81,25 @@ def test_web_pages_without_browser(client, keys, asset) -> None:
     r = client.get("/", follow_redirects=False)
     assert r.status_code == 303 and r.headers["location"].startswith("/login")
     assert client.get("/", headers=h(keys["read"])).status_code == 200
-    bad = client.post("/login", data={"key": "gw_nope", "next": "/"})
+    token = csrf(client.get("/login").text)
+    bad = client.post("/login", data={"key": "gw_nope", "next": "/", "csrf_token": token}, headers=ORIGIN)
     assert bad.status_code == 401 and "unknown or revoked" in bad.text
-    ok = client.post("/login", data={"key": keys["read"], "next": "//evil.example/"}, follow_redirects=False)
+    ok = client.post("/login", data={"key": keys["read"], "next": "//evil.example/", "csrf_token": token},
+                     headers=ORIGIN, follow_redirects=False)
     assert ok.status_code == 303 and ok.headers["location"] == "/"
     cookie = ok.headers["set-cookie"].lower()
-    assert "httponly" in cookie and "samesite=strict" in cookie and "max-age" not in cookie
+    assert "httponly" in cookie and "samesite=strict" in cookie and "max-age=28800" in cookie
+    assert keys["read"].lower() not in cookie
     page = client.get(f"/assets/{asset['id']}")
     assert page.status_code == 200 and 'id="wear-chart"' in page.text and "<script" not in page.text
-    denied = client.post(f"/assets/{asset['id']}/upload", files={"file": ("r.wav", synthetic_wav(2.0, 1))},
-                         follow_redirects=False)
+    token = csrf(page.text)
+    denied = client.post(f"/assets/{asset['id']}/upload", data={"csrf_token": token},
+                         files={"file": ("r.wav", synthetic_wav(2.0, 1))}, headers=ORIGIN, follow_redirects=False)
     assert denied.status_code == 303 and "scope" in denied.headers["location"]
     assert client.get(f"/api/v1/assets/{asset['id']}/records", headers=h(keys["read"])).json()["count"] == 1
-    report = client.post(f"/assets/{asset['id']}/reports", follow_redirects=False)
+    report = client.post(f"/assets/{asset['id']}/reports", data={"csrf_token": token}, headers=ORIGIN,
+                         follow_redirects=False)
     assert report.status_code == 303 and "Report%20not%20built" in report.headers["location"]
-    client.post("/logout")
+    client.post("/logout", data={"csrf_token": token}, headers=ORIGIN)
     assert client.get("/", follow_redirects=False).status_code == 303
     assert client.get("/static/gearwatch.css").status_code == 200
