@@ -30,7 +30,7 @@ from twin.errors import TwinError
 from service import figures, iso20816
 from service.dashboard import STATE_ORDER, fleet_health, latest_analyses, state_of, trend, wear_rate
 from service.storage import get_or_404
-from service.errors import Forbidden, NotFound, ServiceError, Unauthorized
+from service.errors import Forbidden, NotFound, ServiceError, Unauthorized, public_text
 from service.keys import authorize, check_scope
 from service.reports import build_report, default_period, environment, expected_at_sensor, gearbox_summary
 from service.uploads import receive_upload, store_upload
@@ -227,7 +227,8 @@ async def upload_form(request: Request, asset_id: Int64) -> Response:
         stored = await run_in_threadpool(store_upload, monitor, asset_id, form)
     except (ServiceError, DSPError, TwinError) as exc:  # back to the form, said plainly; nothing stored
         # (a key without write scope lands here too: Forbidden is a ServiceError)
-        return RedirectResponse(f"{base}?error={quote('Upload rejected: ' + str(exc))}#upload", status_code=303)
+        return RedirectResponse(f"{base}?error={quote('Upload rejected: ' + public_text(str(exc)))}#upload",
+                                status_code=303)
     wear = (stored.analysis.payload or {}).get("wear")
     what = "already stored" if stored.duplicate else "stored"
     msg = f"record {stored.record.id} {what}" + (f": wear {wear['depth_um']:.2f} µm, {wear['state']}" if wear else "")

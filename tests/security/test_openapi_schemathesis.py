@@ -1,6 +1,6 @@
 """Schemathesis over the whole OpenAPI document, in-process (ASGI), once with an admin key and once
-with none: no server error and no answer outside the documented statuses, content types, headers
-and schemas.
+with none: no server error, no answer outside the documented statuses, content types, headers
+and schemas, and no answer holding a traceback or a Python repr.
 
 A seeded asset with a record, a report and a schedule makes the cases reach past the 404s: half
 of the generated ids of a path are replaced by the seeded ones (the DELETEs run last, so the data
@@ -32,6 +32,8 @@ CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance,
           response_schema_conformance]
 EXAMPLES = 20
 KEY_HEADERS = ("x-api-key", "authorization")
+#: what no answer may hold: a traceback, a Python repr of an object
+LEAKS = ("Traceback", "object at 0x")
 #: the whole run (both keys) must stay inside the issue's budget
 BUDGET_S = 180.0
 
@@ -84,6 +86,8 @@ def fuzz(app, key: str | None, ids: dict[str, int]) -> tuple[list[str], dict[tup
                 failures.append(f"{label[0]} {label[1]} -> server error {type(exc).__name__}: {exc}"[:600])
                 return
             seen[label].add(response.status_code)
+            if any(leak in response.text for leak in LEAKS):
+                failures.append(f"{label[0]} {label[1]} -> {response.status_code} leaks: {response.text[:300]}")
             try:
                 case.validate_response(response, checks=CHECKS)
             except (Exception, BaseExceptionGroup) as exc:  # collected: every operation is tried
