@@ -5,7 +5,8 @@ schema). Which statuses an operation can answer follows from its shape, so they 
 from the generated document instead of by hand on each route: every ``/api`` operation needs a key
 (401, 403); a path parameter or an id in the body names something that may not exist (404); any
 parameter or body can fail validation (422), or query values or a body contradict each other
-(400); a body can be too large or of the wrong type (413, 415) and a created or changed name can clash (409); an upload can be one too many
+(400); a body can be too large or of the wrong type (413, 415) and a name created or changed by a
+JSON body can clash (409); an upload can be one too many
 of its key's (429). A status a route declares itself (406 of a report, 503 of a busy resource)
 gets the same problem content.
 """
@@ -79,7 +80,7 @@ def error_statuses(spec: dict[str, Any], path: str, method: str, operation: dict
         out |= {413, 415}
         if any(name.endswith("_id") for name in _body_fields(spec, body)):
             out.add(404)
-        if method in BODY_METHODS:
+        if method in BODY_METHODS and "application/json" in body.get("content", {}):
             out.add(409)
         if "multipart/form-data" in body.get("content", {}):
             out.add(429)
