@@ -4,11 +4,12 @@ and schemas, and no answer holding a traceback or a Python repr.
 
 A seeded asset with a record, a report and a schedule makes the cases reach past the 404s: half
 of the generated ids of a path are replaced by the seeded ones (the DELETEs run last, so the data
-is there for the rest, the deepest paths first, so a record's baseline goes before the record). The twin curve of the seeded asset is asked at its operating point only (a
-curve at another point is a build of ~12 s: its cost rules are tested on their own).
+is there for the rest, the deepest paths first, so a record's baseline goes before the record).
+The twin curve of the seeded asset is asked at its operating point only (a curve at another point
+is a build of ~12 s: its cost rules are tested on their own).
 
-Each operation gets ``EXAMPLES`` generated cases (derandomized: the same cases every run), without
-shrinking, so the run stays within its budget; every failure of every operation is collected and
+Each operation gets a bounded number of generated cases (``EXAMPLES``, fewer where noted;
+derandomized: the same cases every run), without shrinking, so the run stays within its budget; every failure of every operation is collected and
 reported together. (Schemathesis' pytest integration is not used: its lazy-fixture loader does not
 run under the pytest this project installs; the strategies are driven by hypothesis directly.)"""
 
@@ -30,10 +31,14 @@ from tests.service.helpers import PRESET, h, synthetic_wav, upload
 
 CHECKS = [not_a_server_error, status_code_conformance, content_type_conformance, response_headers_conformance,
           response_schema_conformance]
-EXAMPLES = 20
+#: cases per operation with the admin key; a report build (figures and a PDF) costs seconds, so
+#: its operation gets fewer; without a key every case stops at the key check, so few show it
+EXAMPLES = 15
+FEWER = {("POST", "/api/v1/assets/{asset_id}/reports"): 5, ("POST", "/api/v1/fleet/reports"): 5}
+ANONYMOUS_EXAMPLES = 5
 KEY_HEADERS = ("x-api-key", "authorization")
 #: what no answer may hold: a traceback, a Python repr of an object
-LEAKS = ("Traceback", "object at 0x")
+LEAKS = (b"Traceback", b"object at 0x")
 #: the whole run (both keys) must stay inside the issue's budget
 BUDGET_S = 180.0
 
@@ -70,8 +75,10 @@ def fuzz(app, key: str | None, ids: dict[str, int]) -> tuple[list[str], dict[tup
         label = (operation.method.upper(), operation.path)
         seen[label] = set()
 
+        examples = ANONYMOUS_EXAMPLES if key is None else FEWER.get(label, EXAMPLES)
+
         @given(case=operation.as_strategy())
-        @hypothesis_settings(max_examples=EXAMPLES, deadline=None, derandomize=True, database=None,
+        @hypothesis_settings(max_examples=examples, deadline=None, derandomize=True, database=None,
                              phases=[Phase.explicit, Phase.generate], suppress_health_check=list(HealthCheck))
         def run(case) -> None:
             # the key travels as the documented header parameters: drop what was generated for them
@@ -86,8 +93,8 @@ def fuzz(app, key: str | None, ids: dict[str, int]) -> tuple[list[str], dict[tup
                 failures.append(f"{label[0]} {label[1]} -> server error {type(exc).__name__}: {exc}"[:600])
                 return
             seen[label].add(response.status_code)
-            if any(leak in response.text for leak in LEAKS):
-                failures.append(f"{label[0]} {label[1]} -> {response.status_code} leaks: {response.text[:300]}")
+            if any(leak in response.content for leak in LEAKS):
+                failures.append(f"{label[0]} {label[1]} -> {response.status_code} leaks: {response.content[:300]!r}")
             try:
                 case.validate_response(response, checks=CHECKS)
             except (Exception, BaseExceptionGroup) as exc:  # collected: every operation is tried
