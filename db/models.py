@@ -77,7 +77,8 @@ class ApiKey(Base):
 class WebSession(Base):
     """A signed-in dashboard session: the SHA-256 of its random id (the browser's cookie holds the
     id, signed; the API key itself never leaves the server after sign-in), the key it acts for,
-    when it ends. Revoking or deleting the key ends its sessions; signing out deletes the row."""
+    when it ends. Revoking the key marks its sessions revoked, deleting it deletes them; signing out
+    deletes the row, and rows past their expiry are purged at the next sign-in."""
 
     __tablename__ = "web_sessions"
 

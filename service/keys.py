@@ -8,10 +8,10 @@ import secrets
 from dataclasses import dataclass
 from datetime import datetime
 
-from sqlalchemy import select
+from sqlalchemy import select, update
 from sqlalchemy.orm import Session
 
-from db.models import ApiKey, utcnow
+from db.models import ApiKey, WebSession, utcnow
 
 from service.errors import Forbidden, NotFound, ServiceError, Unauthorized
 from service.storage import commit_unique
@@ -55,6 +55,9 @@ def revoke_key(session: Session, name: str) -> None:
         raise NotFound(f"no API key named {name!r}")
     if row.revoked_at is None:
         row.revoked_at = utcnow()
+        # its dashboard sessions end with it (each request checks the key too)
+        session.execute(update(WebSession).where(WebSession.key_id == row.id, WebSession.revoked_at.is_(None))
+                        .values(revoked_at=row.revoked_at))
         session.commit()
 
 

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 from datetime import timedelta
 from pathlib import Path
 
-from sqlalchemy import select
+from sqlalchemy import delete, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from db.models import ApiKey, WebSession, utcnow
@@ -47,9 +47,13 @@ def load_secret(settings: Settings) -> bytes:
     if settings.session_secret is not None:
         return settings.session_secret.get_secret_value().encode()
     path = settings.data_dir / SECRET_FILE
-    if not path.exists():
-        _create_secret(path)
-    secret = path.read_bytes().strip()
+    try:
+        if not path.exists():
+            _create_secret(path)
+        secret = path.read_bytes().strip()
+    except OSError as exc:
+        raise ServiceError(f"the session secret {str(path)!r} cannot be made or read ({exc.strerror}): "
+                           "make the data directory writable or set GEARWATCH_SESSION_SECRET") from None
     if len(secret) < 2 * SECRET_BYTES:
         raise ServiceError(f"the session secret {str(path)!r} is shorter than {2 * SECRET_BYTES} characters: "
                            "delete it (a new one is made; everyone signs in again) or set GEARWATCH_SESSION_SECRET")
@@ -106,6 +110,8 @@ class WebSessions:
             key_id = s.scalar(select(ApiKey.id).where(ApiKey.name == authorize(s, key, "read")))
             session_id = secrets.token_urlsafe(SECRET_BYTES)
             now = utcnow()
+            # ended sessions are kept only until they would have expired
+            s.execute(delete(WebSession).where(WebSession.expires_at <= now))
             s.add(WebSession(id_hash=_hash(session_id), key_id=key_id, created_at=now, expires_at=now + timedelta(seconds=self.ttl_s)))
             s.commit()
         return f"{session_id}.{self._mac('session', session_id)}"

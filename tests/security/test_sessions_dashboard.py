@@ -200,6 +200,11 @@ def test_revoking_the_key_ends_its_sessions(client, keys, settings) -> None:
     r = client.get("/", follow_redirects=False)
     assert r.status_code == 303 and r.headers["location"].startswith("/login")
     assert "revoked" in r.headers["location"]
+    engine, factory = db_sessions(settings)
+    with factory() as s:
+        assert all(row.revoked_at is not None for row in s.scalars(sa.select(WebSession)))
+    engine.dispose()
+    assert count_sessions(settings) == 1
 
 
 def test_deleting_the_key_deletes_its_sessions(client, settings) -> None:
@@ -241,6 +246,18 @@ def test_expired_forged_and_signed_out_sessions_are_refused(client, keys, settin
     assert SESSION_COOKIE not in client.cookies
     assert count_sessions(settings) == 0
     assert page_with(client, fresh) == 303
+
+
+def test_expired_sessions_are_purged_at_the_next_sign_in(client, keys, settings) -> None:
+    with TestClient(client.app) as other:
+        sign_in(other, keys["read"])
+    engine, factory = db_sessions(settings)
+    with factory() as s:
+        s.execute(sa.update(WebSession).values(expires_at=utcnow() - timedelta(seconds=1)))
+        s.commit()
+    engine.dispose()
+    sign_in(client, keys["read"])
+    assert count_sessions(settings) == 1
 
 
 def test_the_scope_is_the_keys_at_each_request(client, keys, seeded) -> None:
