@@ -205,9 +205,10 @@ class WebGuard:
         headers = Headers(scope=scope)
         try:
             if not same_origin(headers):
-                raise Refused("this request does not come from a page of this site (its Origin or Referer names "
-                              f"{headers.get('origin') or headers.get('referer') or 'nothing'}): refused as a possible "
-                              "cross-site request forgery; submit the form from the site's own page")
+                source = (headers.get("origin") or headers.get("referer") or "nothing")[:200]
+                raise Refused(f"this request does not come from a page of this site (its Origin or Referer names "
+                              f"{source}): refused as a possible cross-site request forgery; submit the form from "
+                              "the site's own page")
             token, read = await _read_token(headers, receive)
             cookies = cookie_parser(headers.get("cookie", ""))
             sessions = scope["app"].state.web_sessions
