@@ -26,7 +26,7 @@ from starlette.concurrency import run_in_threadpool
 from starlette.requests import Request
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from service.errors import ContentTooLarge, Forbidden, ServiceError, Unauthorized
+from service.errors import ContentTooLarge, Forbidden, ServiceError, Unauthorized, problem
 from service.keys import Principal, authenticate, key_from_headers
 
 API_PREFIX = "/api/"
@@ -52,9 +52,7 @@ def principal(request: Request) -> Principal:
 async def send_problem(scope: Scope, receive: Receive, send: Send, exc: ServiceError,
                        headers: dict[str, str] | None = None) -> None:
     """Answer ``exc`` as problem+json from middleware (the app's exception handlers are further in)."""
-    from service.app import problem  # the app imports this module
-
-    response = problem(exc.status, exc.title, str(exc), scope["path"], {**exc.headers, **(headers or {})})
+    response = problem(exc.status, detail=str(exc), instance=scope["path"], headers={**exc.headers, **(headers or {})})
     await response(scope, receive, send)
 
 

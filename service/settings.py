@@ -6,7 +6,7 @@ import os
 from pathlib import Path
 
 from platformdirs import user_cache_dir, user_data_dir
-from pydantic import Field
+from pydantic import Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
 
 
@@ -26,7 +26,11 @@ class Settings(BaseSettings):
     long ``gearwatch serve`` waits for a request's headers, between two chunks of its body, and the
     body rate it needs after the first 10 s; a connection past them is closed.
     ``GEARWATCH_MAX_UPLOADS_PER_KEY``: uploads one API key may run at once (429 with Retry-After beyond).
-    ``GEARWATCH_METRICS_TOKEN``: the Bearer token ``/metrics`` needs; unset, only loopback clients get it."""
+    ``GEARWATCH_METRICS_TOKEN``: the Bearer token ``/metrics`` needs; unset, only loopback clients get it.
+
+    ``GEARWATCH_SESSION_SECRET``: the key that signs dashboard session cookies and CSRF tokens
+    (default: generated once into ``session-secret`` in the data directory, so every process on one
+    data directory agrees). ``GEARWATCH_SESSION_TTL_S``: how long a dashboard sign-in lasts."""
 
     model_config = SettingsConfigDict(env_prefix="GEARWATCH_", extra="ignore")
 
@@ -51,6 +55,10 @@ class Settings(BaseSettings):
     min_body_rate_bps: float = Field(default=10000.0, ge=0)
     max_uploads_per_key: int = Field(default=8, ge=1)
     metrics_token: str | None = Field(default=None, min_length=16)
+    #: Signs dashboard session cookies and CSRF tokens; None: the data directory's generated one.
+    session_secret: SecretStr | None = Field(default=None, min_length=32)
+    #: Seconds a dashboard sign-in lasts (a working day by default).
+    session_ttl_s: float = Field(default=8 * 3600.0, gt=0)
 
     @property
     def database(self) -> str:

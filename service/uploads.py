@@ -40,7 +40,6 @@ MAX_CHANNEL_CHARS = 256
 
 class UploadAbandoned(ServiceError):
     status = 400
-    title = "Upload abandoned"
 
 
 @dataclass(frozen=True, slots=True)
