@@ -94,7 +94,7 @@ def bench_report(n: int = 10_000) -> str:
 
     def build():
         with sessions() as s:
-            report = build_report(s, asset.id, start, period_end, monitor=monitor)
+            report = build_report(s, asset.id, start, period_end)
             s.commit()
             return report
 
@@ -102,13 +102,14 @@ def bench_report(n: int = 10_000) -> str:
     assert report.summary["records_in_period"] == n and len(report.summary["figures"]) == 3
 
     # baseline: the same three figures to PNG, nothing else
+    from service import views
     from service.reports import expected_at_sensor
     from db.models import Analysis, Record
     from sqlalchemy import select
 
     with sessions() as s:
         latest = s.scalar(select(Analysis).where(Analysis.asset_id == asset.id).order_by(Analysis.recorded_at.desc()))
-        plot = monitor.plot(s.get(Record, latest.record_id), s.get(type(asset), asset.id))
+        plot = views.plot_of(s, s.get(Record, latest.record_id))
         points = report.summary["wear_trend"]
 
     def png_only():

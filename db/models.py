@@ -80,7 +80,9 @@ class Record(Base):
     record."""
 
     __tablename__ = "records"
-    __table_args__ = (UniqueConstraint("asset_id", "content_hash"), Index("ix_records_asset_time", "asset_id", "recorded_at"))
+    __table_args__ = (UniqueConstraint("asset_id", "content_hash"), Index("ix_records_asset_time", "asset_id", "recorded_at"),
+                      # housekeeping asks which blobs any record references
+                      Index("ix_records_content_hash", "content_hash"))
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     asset_id: Mapped[int] = mapped_column(ForeignKey("assets.id", ondelete="CASCADE"), nullable=False)
@@ -228,3 +230,51 @@ class Report(Base):
     html: Mapped[str] = mapped_column(Text, nullable=False)
     pdf: Mapped[bytes | None] = mapped_column(LargeBinary)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+
+
+class OutboxMessage(Base):
+    """A notification to deliver, written in the same transaction as what it announces (so a crash
+    loses neither): ``channel`` names the sender (``webhook``; later ``email``, ``mqtt``), ``target``
+    its address, ``payload`` the JSON sent identically on every attempt. A drainer claims a row
+    by moving ``claimed_until`` into the future (one claimant per row), then marks it delivered or
+    schedules the next attempt with backoff; ``abandoned_at`` once the attempts are spent."""
+
+    __tablename__ = "outbox"
+    __table_args__ = (Index("ix_outbox_pending", "delivered_at", "abandoned_at", "next_attempt_at"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    channel: Mapped[str] = mapped_column(String(40), nullable=False)
+    target: Mapped[str] = mapped_column(String(500), nullable=False)
+    payload: Mapped[dict] = mapped_column(JSON, nullable=False)
+    attempts: Mapped[int] = mapped_column(Integer, default=0, server_default="0", nullable=False)
+    next_attempt_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+    claimed_until: Mapped[datetime | None] = mapped_column(UTCDateTime)
+    last_error: Mapped[str | None] = mapped_column(Text)
+    delivered_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
+    abandoned_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+
+
+class AnalysisView(Base):
+    """What pages plot of a record's analysis, stored with it (``service.views``): compressed NPZ
+    arrays, in a table of their own so that queries over analyses never load them."""
+
+    __tablename__ = "analysis_views"
+
+    record_id: Mapped[int] = mapped_column(ForeignKey("records.id", ondelete="CASCADE"), primary_key=True)
+    arrays: Mapped[bytes] = mapped_column(LargeBinary, nullable=False)
+    code_version: Mapped[str] = mapped_column(String(40), nullable=False)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+
+
+class UploadClaim(Base):
+    """An upload of these bytes for this asset being analysed: taken before the analysis, removed
+    in the transaction that stores the record (or when the upload is rejected). The primary key
+    lets one of several identical simultaneous uploads analyse; the others wait for its record.
+    ``claimed_until`` is a lease its holder renews, so a crashed holder's claim is taken over."""
+
+    __tablename__ = "upload_claims"
+
+    asset_id: Mapped[int] = mapped_column(ForeignKey("assets.id", ondelete="CASCADE"), primary_key=True)
+    content_hash: Mapped[str] = mapped_column(String(64), primary_key=True)
+    claimed_until: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)

@@ -3,12 +3,14 @@
 Every error answers as RFC 9457 problem+json from one hierarchy (:class:`service.errors.ServiceError`
 and the twin's and DSP's errors, which are the user's input errors). Every ``/api`` route needs an
 API key of the right scope (``X-API-Key`` or ``Authorization: Bearer``). The database is created and
-migrated when the app starts.
+migrated when the app starts, and the blob store's housekeeping runs then in a thread of its own
+(it is safe beside uploads, also of other processes: ``service.housekeeping``).
 """
 
 from __future__ import annotations
 
 import logging
+import threading
 from contextlib import asynccontextmanager
 from typing import Any
 from urllib.parse import quote
@@ -30,6 +32,7 @@ from service import assets as asset_logic
 from service import routes_assets, routes_dashboard, routes_records, routes_reports, web
 from service.deps import SessionDep
 from service.errors import ServiceError
+from service.housekeeping import housekeep
 from service.metrics import Metrics, RequestMetrics
 from service.monitor import CODE_VERSION, Monitor
 from service.settings import Settings
@@ -43,6 +46,13 @@ def problem(status: int, title: str, detail: str, instance: str | None = None) -
     if instance:
         body["instance"] = instance
     return JSONResponse(body, status_code=status, media_type=PROBLEM)
+
+
+def _housekeeping(monitor: Monitor, grace_s: float) -> None:
+    try:
+        housekeep(monitor.blobs, monitor.sessions, grace_s)
+    except Exception:  # the start of the service must not depend on it; the scheduler runs it again
+        log.exception("housekeeping at start failed")
 
 
 def create_app(settings: Settings | None = None, *, with_scheduler: bool = False) -> FastAPI:
@@ -59,11 +69,14 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         app.state.sessions = session_factory(engine)
         app.state.monitor = Monitor(settings, app.state.sessions)
         app.state.metrics = Metrics(app.state.sessions)
+        cleaning = threading.Thread(target=_housekeeping, args=(app.state.monitor, settings.housekeeping_grace_s),
+                                    name="gearwatch-housekeeping", daemon=True)
+        cleaning.start()
         scheduler = None
         if with_scheduler:
             from service.scheduler import Scheduler
 
-            scheduler = Scheduler(app.state.sessions, settings.scheduler_tick_s, app.state.monitor)
+            scheduler = Scheduler(app.state.sessions, settings)
             scheduler.start()
         app.state.scheduler = scheduler
         try:
@@ -71,6 +84,7 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         finally:
             if scheduler is not None:
                 scheduler.shutdown()
+            cleaning.join()
             app.state.monitor.close()
             engine.dispose()
 

@@ -5,7 +5,10 @@ hashed (so it is never held in memory twice and an analysis worker can read it f
 upload is accepted it is *committed*: fsynced, renamed to its final name and the folder fsynced,
 before any row points to it; when it is rejected the staged file is removed. A crash leaves at worst
 an unreferenced staged or complete file, never a row without its file or a half-written file under
-a final name. The same bytes are stored once.
+a final name. The same bytes are stored once. ``service.housekeeping`` removes what a crash or a
+deleted record left behind, once it is older than a grace period by its modification time: so a
+commit gives the final file the time of the commit (a rename keeps the staged file's time, which
+can be as old as the upload's wait for an analysis).
 """
 
 from __future__ import annotations
@@ -20,9 +23,20 @@ from typing import BinaryIO
 from service.errors import ServiceError
 
 
+STAGING = ".staging"
+
+
 class UploadTooLarge(ServiceError):
     status = 413
     title = "Content too large"
+
+
+class BlobGone(ServiceError):
+    """A record's raw file is no longer in the blob store (removed by hand, or a store not restored
+    from a backup); its stored analysis and plots remain."""
+
+    status = 410
+    title = "Gone"
 
 
 @dataclass(frozen=True, slots=True)
@@ -73,6 +87,10 @@ def _fsync_dir(path: Path) -> None:
 class BlobStore:
     root: Path
 
+    @property
+    def staging(self) -> Path:
+        return self.root / STAGING
+
     def relpath(self, digest: str) -> str:
         return f"{digest[:2]}/{digest}"
 
@@ -84,7 +102,7 @@ class BlobStore:
 
     def open_staging(self, limit: int) -> StagingFile:
         """A new file in the staging area to write an upload into (:class:`StagingFile`)."""
-        staging = self.root / ".staging"
+        staging = self.staging
         staging.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(prefix="upload-", dir=staging)
         return StagingFile(Path(tmp), os.fdopen(fd, "wb"), limit)
@@ -103,12 +121,20 @@ class BlobStore:
         """Make a staged upload permanent; returns its relative path. Idempotent per content."""
         rel = self.relpath(staged.digest)
         final = self.root / rel
-        if final.exists() and final.stat().st_size == staged.size:
-            self.discard(staged)
-            return rel
+        try:
+            if final.stat().st_size == staged.size:
+                # the same bytes are stored already (perhaps unreferenced, awaiting housekeeping):
+                # a fresh time keeps housekeeping off it until this upload's record is committed;
+                # housekeeping re-checks the time after moving a file aside, so the two never race
+                os.utime(final)
+                self.discard(staged)
+                return rel
+        except FileNotFoundError:
+            pass
         final.parent.mkdir(parents=True, exist_ok=True)
         with open(staged.path, "rb+") as fh:
             os.fsync(fh.fileno())
+        os.utime(staged.path)  # the grace period of housekeeping counts from the commit
         os.replace(staged.path, final)
         _fsync_dir(final.parent)
         return rel
@@ -121,4 +147,5 @@ class BlobStore:
         try:
             return self.path(rel).read_bytes()
         except FileNotFoundError:
-            raise ServiceError(f"the raw file {rel!r} is missing from the blob store {str(self.root)!r}") from None
+            raise BlobGone(f"the raw file {rel!r} is no longer in the blob store {str(self.root)!r}; the record's "
+                           "analysis and plots are kept") from None

@@ -669,28 +669,27 @@ def serve(host: Annotated[str, typer.Option("--host", help="Interface to listen 
 
 @app.command("scheduler")
 @_cli_errors
-def scheduler_cmd(once: Annotated[bool, typer.Option("--once", help="Build what is due now and exit.")] = False) -> None:
-    """Run the report scheduler as its own process (beside `gearwatch serve` without --with-scheduler)."""
+def scheduler_cmd(once: Annotated[bool, typer.Option("--once", help="Build what is due now, deliver due notifications and exit.")] = False) -> None:
+    """Run the report scheduler as its own process (beside `gearwatch serve` without --with-scheduler):
+    due reports, their webhooks (the outbox) and the blob store's housekeeping."""
     import signal
     import threading
 
     from service.scheduler import Scheduler
     from service.settings import Settings
 
-    from service.monitor import Monitor
-
     sessions = _sessions()
-    monitor = Monitor(Settings(), sessions)
+    settings = Settings()
     if once:
+        from service.outbox import Outbox
         from service.scheduler import ReportRunner
 
-        runner = ReportRunner(sessions, monitor)
-        made = runner.run_due()
-        runner.close()
-        monitor.close()
-        out.print(f"{len(made)} report(s) built")
+        made = ReportRunner(sessions).run_due()
+        drained = Outbox(sessions, settings.outbox_backoff_s).drain()
+        out.print(f"{len(made)} report(s) built, {drained.delivered} notification(s) delivered"
+                  + (f", {drained.failed} to be retried" if drained.failed else ""))
         return
-    sched = Scheduler(sessions, Settings().scheduler_tick_s, monitor)
+    sched = Scheduler(sessions, settings)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     sched.start()
@@ -702,27 +701,47 @@ def scheduler_cmd(once: Annotated[bool, typer.Option("--once", help="Build what 
         pass
     finally:
         sched.shutdown()
-        monitor.close()
+
+
+@app.command("housekeeping")
+@_cli_errors
+def housekeeping_cmd(as_json: JsonOpt = False) -> None:
+    """Remove staging files of unfinished uploads and blobs no record references, once older than
+    GEARWATCH_HOUSEKEEPING_GRACE_S (safe while uploads run); expired upload claims too."""
+    from service.blobs import BlobStore
+    from service.housekeeping import housekeep
+    from service.settings import Settings
+
+    settings = Settings()
+    done = housekeep(BlobStore(settings.data_dir / "blobs"), _sessions(), settings.housekeeping_grace_s)
+    if as_json:
+        _emit_json(done.to_dict())
+    else:
+        out.print(f"removed {done.staging_removed} staging file(s) and {done.blobs_removed} unreferenced blob(s), "
+                  f"{done.bytes_freed} bytes; {done.claims_removed} expired upload claim(s)")
 
 
 @app.command("reanalyze")
 @_cli_errors
 def reanalyze(asset: Annotated[int | None, typer.Option("--asset", help="Only this asset id (default: every asset).")] = None,
               as_json: JsonOpt = False) -> None:
-    """Analyse stored records again from their raw files (after a code or twin-curve change)."""
+    """Analyse stored records again from their raw files (after a code or twin-curve change), and
+    store what pages plot of them (records stored before gearwatch kept it get it so); records whose
+    raw file is gone keep their analysis."""
     from service.monitor import Monitor
     from service.settings import Settings
 
     monitor = Monitor(Settings(), _sessions())
     try:
         with _progress("re-analysing") as bar:
-            n = monitor.reanalyze(asset, progress=lambda done, total: bar(done / max(total, 1)))
+            done = monitor.reanalyze(asset, progress=lambda done, total: bar(done / max(total, 1)))
     finally:
         monitor.close()
     if as_json:
-        _emit_json({"reanalyzed": n})
+        _emit_json({"reanalyzed": done.reanalyzed, "raw_missing": done.raw_missing})
     else:
-        out.print(f"re-analysed {n} record(s)")
+        out.print(f"re-analysed {done.reanalyzed} record(s)" +
+                  (f"; {done.raw_missing} kept as they were (raw file gone)" if done.raw_missing else ""))
 
 
 def main() -> None:

@@ -2,33 +2,37 @@
 
 A :class:`Monitor` holds what the service needs to turn an upload into a stored, analysed record:
 the settings, the session factory, the blob store, and one lock per twin curve so a curve is built
-once even when many uploads for a new asset arrive together. The order of an upload is: read and
-validate the bytes (nothing stored on failure), analyse them (outside any transaction), write the
-raw bytes as a content-addressed file (fsynced), then commit the record, its analysis, its baseline
-mark and the metric rollups in one transaction.
+once even when many uploads for a new asset arrive together. The order of an upload is: claim its
+content hash for the asset (``upload_claims``: of identical simultaneous uploads one analyses, the
+others wait for its record and answer it as a duplicate), read, validate and analyse the bytes
+(outside any transaction), write the raw bytes as a content-addressed file (fsynced), then commit
+the record, its analysis, its stored view data, its baseline mark, the metric rollups, the twin
+curve (if new) and the end of the claim in one transaction. A rejected upload leaves no row.
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import multiprocessing
 import threading
+import time
 from collections import defaultdict
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from functools import lru_cache
-from datetime import datetime, timezone
+from datetime import datetime, timedelta, timezone
 from pathlib import Path
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
 import numpy as np
-from sqlalchemy import delete, func, select
-from sqlalchemy.exc import IntegrityError
+from sqlalchemy import delete, func, select, update
+from sqlalchemy.exc import IntegrityError, SQLAlchemyError
 from sqlalchemy.orm import Session, sessionmaker
 
-from db.models import Analysis, Asset, AssetLatest, Baseline, DailyRollup, MetricRollup, Record, TwinCurveRow
+from db.models import Analysis, Asset, AssetLatest, Baseline, DailyRollup, MetricRollup, Record, TwinCurveRow, UploadClaim
 from dsp.analysis import LOCAL_FAULT_FM4, AnalysisOptions, analyze, estimate_from_harmonics, measure, wear_dict
 from dsp.errors import DSPError
 from twin.curves import CurveSettings
@@ -37,9 +41,9 @@ from dsp.wear import Calibration, CurveArrays, calibrate
 from twin.presets import preset as load_preset
 from twin.spec import gearbox_from_dict
 
-from service.blobs import BlobStore, Staged
+from service.blobs import BlobGone, BlobStore, Staged
 from service.storage import get_or_404
-from service.errors import InvalidInput, NotFound, ServiceError
+from service.errors import Conflict, InvalidInput, NotFound, ServiceError
 from service.ingest import ReadOptions, read_bytes
 from service.pipeline import (
     ANALYSIS_DEPTHS_UM,
@@ -52,6 +56,9 @@ from service.pipeline import (
 )
 from service.settings import Settings
 from service.twin_views import TwinContext, context_for
+from service.views import put_view, view_bytes
+
+log = logging.getLogger("gearwatch.monitor")
 
 try:
     CODE_VERSION = version("gearwatch")
@@ -63,10 +70,15 @@ except PackageNotFoundError:  # running from a source tree that is not installed
 SPEED_GRID = 0.01
 TORQUE_GRID = 0.10
 REPORTED_HARMONICS = 4
-PLOT_SPECTRUM_POINTS = 4096
 #: Twin curves a monitor holds in memory (about 60 kB each); the database holds them all.
 CURVES_HELD = 64
 HARMONIC_METRICS = tuple(f"h{k}" for k in range(1, REPORTED_HARMONICS + 1))
+#: An upload claim lasts this long unless its holder renews it (every third of it, while the
+#: analysis runs): a killed process's claim is taken over by the next upload of the same bytes
+#: within a minute.
+CLAIM_LEASE_S = 60.0
+#: How long an identical upload waits for the one analysing its bytes before it answers 409.
+CLAIM_WAIT_S = 900.0
 
 
 class BaselineError(InvalidInput):
@@ -178,6 +190,11 @@ class Monitor:
         self._locks_guard = threading.Lock()
         self._pool: ProcessPoolExecutor | None = None
         self._pool_guard = threading.Lock()
+        self._stored_curves: set[str] = set()  # keys known to be in the database
+        self._held: set[tuple[int, str]] = set()  # upload claims this monitor holds
+        self._claims_guard = threading.Lock()
+        self._renewer: threading.Thread | None = None
+        self._closed = threading.Event()
 
     def _run(self, job: AnalysisJob) -> AnalysisDone:
         """Run an analysis in the process pool (``analysis_workers`` > 0: the analysis is CPU-bound
@@ -196,45 +213,55 @@ class Monitor:
         return out
 
     def close(self) -> None:
+        self._closed.set()
         with self._pool_guard:
             if self._pool is not None:
                 self._pool.shutdown(wait=True, cancel_futures=True)
                 self._pool = None
 
     # -- twin curves -------------------------------------------------------------------------------
-    def curve(self, ctx: TwinContext) -> tuple[CurveArrays, str]:
-        """The analysis curve of ``ctx``: from the database, else built once and stored."""
+    def curve(self, ctx: TwinContext, store: bool = True) -> tuple[CurveArrays, str]:
+        """The analysis curve of ``ctx``: held, from the database, else built once; a built one is
+        stored in the database unless ``store`` is False (an upload stores it in the transaction
+        of its record, so that a rejected upload leaves no row)."""
         key = curve_key_of(ctx)
-        cached = self._curves.get(key)  # the key hashes every input, so a held curve is never stale
-        if cached is not None:
-            return cached, key
-        with self._locks_guard:
-            lock = self._curve_locks[key]
-        with lock:
-            curve = self._load_or_build(ctx, key)
-            self._curves[key] = curve
-            while len(self._curves) > CURVES_HELD:
-                self._curves.pop(next(iter(self._curves)))  # the oldest
-            return curve, key
+        curve = self._curves.get(key)  # the key hashes every input, so a held curve is never stale
+        if curve is None:
+            with self._locks_guard:
+                lock = self._curve_locks[key]
+            with lock:
+                curve = self._curves.get(key) or self._load_or_build(ctx, key)
+                self._curves[key] = curve
+                while len(self._curves) > CURVES_HELD:
+                    self._curves.pop(next(iter(self._curves)))  # the oldest
+        if store and key not in self._stored_curves:
+            with self.sessions() as s:
+                self._store_curve(s, key, curve)
+                s.commit()
+            self._stored_curves.add(key)
+        return curve, key
 
     def _load_or_build(self, ctx: TwinContext, key: str) -> CurveArrays:
-        """From the database, else built (and stored: another process may win the insert)."""
+        """From the database, else built (not stored: see :meth:`curve`)."""
         with self.sessions() as s:
             row = s.scalar(select(TwinCurveRow).where(TwinCurveRow.key == key))
             if row is not None:
                 try:
-                    return curve_from_bytes(row.arrays, key)
+                    curve = curve_from_bytes(row.arrays, key)
                 except (ValueError, KeyError, OSError):
                     s.delete(row)  # damaged: rebuilt below
                     s.commit()
-        curve, key, _ = analysis_curve(ctx, self.settings.cache_dir)
-        with self.sessions() as s:
-            s.add(TwinCurveRow(key=key, arrays=curve_to_bytes(curve, key)))
-            try:
-                s.commit()
-            except IntegrityError:  # another process stored it first: same inputs, same curve
-                s.rollback()
-        return curve
+                else:
+                    self._stored_curves.add(key)
+                    return curve
+        return analysis_curve(ctx, self.settings.cache_dir)[0]
+
+    @staticmethod
+    def _store_curve(s: Session, key: str, curve: CurveArrays) -> None:
+        """Add the curve's row unless it is there (another process may have stored it first: same
+        inputs, same curve)."""
+        s.execute(_upserts(s.get_bind().dialect.name)[TwinCurveRow], {"key": key, "arrays": curve_to_bytes(curve, key),
+                                                                      "created_at": datetime.now(timezone.utc)})
 
     # -- calibration -------------------------------------------------------------------------------
     def _baselines(self, s: Session, asset_id: int) -> list[tuple[float, dict[str, Any]]]:
@@ -251,32 +278,6 @@ class Monitor:
                            sensitivity_v_per_m_s2=sensor.get("sensitivity_v_per_m_s2"),
                            max_bytes=self.settings.max_upload_bytes)
 
-    def plot(self, record: Record, asset: Asset) -> dict[str, Any]:
-        """A stored record's TSA waveform, its order spectrum and the record's amplitude spectrum
-        (decimated to ``PLOT_SPECTRUM_POINTS`` by maximum per bin, so peaks survive), for plotting:
-        measured again from the raw file."""
-        meta = meta_of(record)
-        rec = read_bytes(self.blobs.read(record.blob), meta.filename, self.read_options(asset, meta))
-        ctx = asset_context(asset, record.speed_rpm, record.torque_nm)
-        m = measure(rec, analysis_options(ctx, asset, meta.pulses_per_rev))
-        teeth = ctx.pair.driver.teeth
-        orders = min(m.order_amplitude.size, 5 * teeth + 1)
-        amp = m.spectrum_amplitude
-        step = max(1, math.ceil(amp.size / PLOT_SPECTRUM_POINTS))
-        bins = amp.size // step
-        return {
-            "record_id": record.id,
-            "shaft_hz": m.speed.shaft_hz,
-            "teeth": teeth,
-            "tsa": {"angle_rad": np.linspace(0, 2 * np.pi, m.tsa.size, endpoint=False).tolist(),
-                    "amplitude": m.tsa.tolist(), "revolutions": m.angular.revolutions, "units": "m/s^2"},
-            "order_spectrum": {"order": list(range(orders)), "amplitude": m.order_amplitude[:orders].tolist(),
-                               "mesh_orders": [k * teeth for k in range(1, 5) if k * teeth < orders]},
-            "spectrum": {"frequency_hz": m.spectrum_hz[: bins * step : step].tolist(),
-                         "amplitude": amp[: bins * step].reshape(bins, step).max(axis=1).tolist(),
-                         "decimation": step, "units": "m/s^2"},
-        }
-
     def upload(self, asset_id: int, upload: bytes | Staged, meta: UploadMeta) -> Stored:
         """Read, analyse and store one upload (bytes, or already staged by the route); see the
         module docstring for the order. A rejected upload leaves nothing behind."""
@@ -290,13 +291,28 @@ class Monitor:
         meta.check()
         digest = staged.digest
         with self.sessions() as s:
-            asset = get_or_404(s, Asset, asset_id)
+            get_or_404(s, Asset, asset_id)
             existing = s.scalar(select(Record).where(Record.asset_id == asset_id, Record.content_hash == digest))
             if existing is not None:
                 return Stored(existing, self._analysis_of(s, existing.id), True)
+        existing = self._claim(asset_id, digest)
+        if existing is not None:  # another upload of the same bytes stored them meanwhile
+            with self.sessions() as s:
+                return Stored(existing, self._analysis_of(s, existing.id), True)
+        try:
+            return self._analyse_and_store(asset_id, staged, meta)
+        except BaseException:
+            self._release(asset_id, digest)
+            raise
+
+    def _analyse_and_store(self, asset_id: int, staged: Staged, meta: UploadMeta) -> Stored:
+        """The analysis and the transaction of a claimed upload (which ends the claim)."""
+        digest = staged.digest
+        with self.sessions() as s:
+            asset = get_or_404(s, Asset, asset_id)
             baselines = self._baselines(s, asset_id)
         ctx = asset_context(asset, meta.speed_rpm, meta.torque_nm)
-        curve, key = self.curve(ctx)
+        curve, key = self.curve(ctx, store=False)
         job = AnalysisJob(str(staged.path), meta, self.read_options(asset, meta),
                           analysis_options(ctx, asset, meta.pulses_per_rev), curve, key,
                           ctx.op.speed_rad_s / (2 * math.pi), baselines)
@@ -315,22 +331,99 @@ class Monitor:
             s.add(record)
             try:
                 s.flush()
-            except IntegrityError:  # the same bytes arrived concurrently: that one is the record
+            except IntegrityError:  # only when this claim expired and another upload took it over
                 s.rollback()
                 existing = s.scalar(select(Record).where(Record.asset_id == asset_id, Record.content_hash == digest))
                 if existing is None:
                     raise
+                self._release(asset_id, digest)
                 return Stored(existing, self._analysis_of(s, existing.id), True)
             row = analysis_row(record, payload, measured, key)
             s.add(row)
             if meta.baseline_depth_um is not None:
                 s.add(Baseline(asset_id=asset_id, record_id=record.id, depth_um=meta.baseline_depth_um))
             s.flush()
+            put_view(s, record.id, done.views, CODE_VERSION)
             add_derived(s, row)
+            if key not in self._stored_curves:
+                self._store_curve(s, key, curve)
+            s.execute(delete(UploadClaim).where(UploadClaim.asset_id == asset_id, UploadClaim.content_hash == digest))
             s.commit()
+            self._stored_curves.add(key)
+            with self._claims_guard:
+                self._held.discard((asset_id, digest))
             if meta.baseline_depth_um is not None and baselines:
                 self.reestimate(asset_id, skip_record=record.id)  # the new baseline recalibrates the others
             return Stored(record, row, False)
+
+    # -- upload claims -----------------------------------------------------------------------------
+    def _claim(self, asset_id: int, digest: str) -> Record | None:
+        """Claim the analysis of ``digest`` for the asset: None once this upload holds the claim,
+        else the record another upload of the same bytes stored while this one waited. A claim
+        whose lease ran out (its holder was killed) is taken over."""
+        deadline = time.monotonic() + CLAIM_WAIT_S
+        poll = 0.02
+        key = (UploadClaim.asset_id == asset_id, UploadClaim.content_hash == digest)
+        while True:
+            now = datetime.now(timezone.utc)
+            until = now + timedelta(seconds=CLAIM_LEASE_S)
+            with self.sessions() as s:
+                s.add(UploadClaim(asset_id=asset_id, content_hash=digest, claimed_until=until))
+                try:
+                    s.commit()
+                    claimed = True
+                except IntegrityError:
+                    s.rollback()
+                    claimed = s.execute(update(UploadClaim).where(*key, UploadClaim.claimed_until < now)
+                                        .values(claimed_until=until)).rowcount == 1
+                    s.commit()
+                    get_or_404(s, Asset, asset_id)  # (an asset deleted meanwhile fails the insert too)
+                # the holder commits its record and ends its claim in one transaction: look after claiming
+                existing = s.scalar(select(Record).where(Record.asset_id == asset_id, Record.content_hash == digest))
+            if claimed and existing is not None:
+                self._release(asset_id, digest, held=False)
+            if existing is not None:
+                return existing
+            if claimed:
+                with self._claims_guard:
+                    self._held.add((asset_id, digest))
+                    if self._renewer is None:
+                        self._renewer = threading.Thread(target=self._renew_claims, name="gearwatch-claims",
+                                                         daemon=True)
+                        self._renewer.start()
+                return None
+            if time.monotonic() > deadline:
+                raise Conflict(f"the same bytes (SHA-256 {digest}) are being analysed for asset {asset_id} by another "
+                               f"upload for over {CLAIM_WAIT_S:.0f} s; send the upload again later")
+            time.sleep(poll)
+            poll = min(2 * poll, 0.25)
+
+    def _release(self, asset_id: int, digest: str, held: bool = True) -> None:
+        """End a claim without a record (the upload was rejected or found its record)."""
+        with self.sessions() as s:
+            s.execute(delete(UploadClaim).where(UploadClaim.asset_id == asset_id, UploadClaim.content_hash == digest))
+            s.commit()
+        if held:
+            with self._claims_guard:
+                self._held.discard((asset_id, digest))
+
+    def _renew_claims(self) -> None:
+        """Extend the lease of the claims this monitor holds, while it runs."""
+        while not self._closed.wait(CLAIM_LEASE_S / 3):
+            with self._claims_guard:
+                held = sorted(self._held)
+            if not held:
+                continue
+            until = datetime.now(timezone.utc) + timedelta(seconds=CLAIM_LEASE_S)
+            try:
+                with self.sessions() as s:
+                    for asset_id, digest in held:
+                        s.execute(update(UploadClaim).where(UploadClaim.asset_id == asset_id,
+                                                            UploadClaim.content_hash == digest)
+                                  .values(claimed_until=until))
+                    s.commit()
+            except SQLAlchemyError as exc:  # the next round tries again; the lease has two more rounds
+                log.warning("renewing %d upload claim(s) failed: %s", len(held), exc)
 
     @staticmethod
     def _analysis_of(s: Session, record_id: int) -> Analysis:
@@ -399,8 +492,9 @@ class Monitor:
         return changed
 
     # -- re-analysis -------------------------------------------------------------------------------
-    def reanalyze(self, asset_id: int | None = None, progress: Callable[[int, int], None] | None = None) -> int:
-        """Analyse stored records again from their raw files (after a code or curve change)."""
+    def reanalyze(self, asset_id: int | None = None, progress: Callable[[int, int], None] | None = None) -> Reanalysed:
+        """Analyse stored records again from their raw files (after a code or curve change), their
+        stored view data with them; a record whose raw file is gone keeps what it has."""
         with self.sessions() as s:
             q = select(Record.id, Record.asset_id).order_by(Record.asset_id, Record.recorded_at)
             if asset_id is not None:
@@ -409,20 +503,24 @@ class Monitor:
             todo = s.execute(q).all()
         assets = sorted({a for _, a in todo})
         # baselines first, so the records after them are calibrated with the new measurement
-        done = 0
+        done = missing = 0
         for aid in assets:
             with self.sessions() as s:
                 asset = s.get(Asset, aid)
                 base_ids = set(s.scalars(select(Baseline.record_id).where(Baseline.asset_id == aid)))
                 recs = s.scalars(select(Record).where(Record.asset_id == aid)).all()
                 for record in sorted(recs, key=lambda r: (r.id not in base_ids, r.recorded_at)):
-                    self._reanalyze_one(s, asset, record)
+                    try:
+                        self._reanalyze_one(s, asset, record)
+                    except BlobGone as exc:
+                        log.warning("record %d not re-analysed: %s", record.id, exc)
+                        missing += 1
                     done += 1
                     if progress is not None:
                         progress(done, len(todo))
                 s.commit()
             self.reestimate(aid)
-        return done
+        return Reanalysed(done - missing, missing)
 
     def _reanalyze_one(self, s: Session, asset: Asset, record: Record) -> None:
         meta = meta_of(record)
@@ -437,7 +535,16 @@ class Monitor:
             row = Analysis(record_id=record.id, asset_id=asset.id, recorded_at=record.recorded_at)
             s.add(row)
         _fill(row, done.payload, done.measured, key)
+        put_view(s, record.id, done.views, CODE_VERSION)
         s.flush()
+
+
+@dataclass(frozen=True, slots=True)
+class Reanalysed:
+    """What :meth:`Monitor.reanalyze` did: records analysed again, records whose raw file is gone."""
+
+    reanalyzed: int
+    raw_missing: int
 
 
 @dataclass(frozen=True, slots=True)
@@ -465,6 +572,7 @@ class AnalysisDone:
     tacho: str | None
     payload: dict[str, Any]
     measured: dict[str, Any]
+    views: bytes  # service.views.view_bytes
 
 
 @dataclass(frozen=True, slots=True)
@@ -487,7 +595,7 @@ def run_job(job: AnalysisJob) -> AnalysisDone:
     try:
         data = Path(job.path).read_bytes()
     except FileNotFoundError:
-        raise ServiceError(f"the raw file {job.path!r} is missing") from None
+        raise BlobGone(f"the raw file {job.path!r} is no longer in the blob store") from None
     rec = read_bytes(data, job.meta.filename, job.read)
     m = measure(rec, job.options)
     measured = measured_of(m, job.curve_shaft_hz)
@@ -504,7 +612,8 @@ def run_job(job: AnalysisJob) -> AnalysisDone:
     later = [w for w in payload["quality"]["warnings"] if w not in measured["warnings"]]
     payload["quality"]["warnings"] = measured["warnings"] + later
     return AnalysisDone(rec.fs_hz, rec.samples, [c.name for c in rec.channels], rec.channels[rec.vibration].name,
-                        None if rec.tacho is None else rec.channels[rec.tacho].name, payload, measured)
+                        None if rec.tacho is None else rec.channels[rec.tacho].name, payload, measured,
+                        view_bytes(m, job.options.teeth))
 
 
 def run_job_in_worker(job: AnalysisJob) -> AnalysisDone | JobFailed:
@@ -592,8 +701,8 @@ def analysis_row(record: Record, payload: dict[str, Any], measured: dict[str, An
 # -- derived data: rollups and the latest analysis --------------------------------------------------
 @lru_cache(maxsize=None)
 def _upserts(dialect: str) -> dict[type, Any]:
-    """The statements that fold one analysis into the derived tables, per dialect: built once, since
-    every upload runs them (their parameters are the rows)."""
+    """The statements that fold one analysis into the derived tables (and add a twin curve unless it
+    is there), per dialect: built once, since every upload runs them (their parameters are the rows)."""
     if dialect == "sqlite":
         from sqlalchemy.dialects.sqlite import insert
     elif dialect == "postgresql":
@@ -608,6 +717,7 @@ def _upserts(dialect: str) -> dict[type, Any]:
         out[table] = stmt.on_conflict_do_update(index_elements=[t.asset_id, t.metric, t[key]], set_={
             "n": t.n + ex.n, "total": t.total + ex.total, "vmin": least(t.vmin, ex.vmin),
             "vmax": greatest(t.vmax, ex.vmax), "lo": least(t.lo, ex.lo), "hi": greatest(t.hi, ex.hi)})
+    out[TwinCurveRow] = insert(TwinCurveRow).on_conflict_do_nothing(index_elements=[TwinCurveRow.__table__.c.key])
     stmt = insert(AssetLatest)
     t, ex = AssetLatest.__table__.c, stmt.excluded
     out[AssetLatest] = stmt.on_conflict_do_update(

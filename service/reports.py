@@ -23,7 +23,7 @@ from sqlalchemy.orm import Session
 
 from db.models import Analysis, Asset, Baseline, Record, Report
 
-from service import figures, iso20816
+from service import figures, iso20816, views
 from service.dashboard import fleet_health, state_of, trend, wear_rate
 from service.storage import get_or_404
 from service.errors import ServiceError
@@ -113,15 +113,14 @@ def asset_summary(s: Session, asset: Asset, start: datetime, end: datetime) -> t
     return summary, latest
 
 
-def _asset_figures(s: Session, asset: Asset, summary: dict[str, Any], latest: Analysis | None,
-                   monitor: Any) -> list[tuple[str, Any]]:
+def _asset_figures(s: Session, asset: Asset, summary: dict[str, Any], latest: Analysis | None) -> list[tuple[str, Any]]:
     figs = [("Wear trend", figures.wear_trend(summary["wear_trend"], asset.thresholds_um, asset.wear_limit_um,
                                               summary["wear_rate"], f"{asset.name}: wear depth over the period"))]
-    if latest is not None and monitor is not None:
+    if latest is not None:
         record = s.get(Record, latest.record_id)
         try:
-            plot = monitor.plot(record, asset)
-        except ServiceError as exc:  # a raw file gone missing must not cost the whole report
+            plot = views.plot_of(s, record)
+        except ServiceError as exc:  # a record without stored plot data must not cost the whole report
             summary["warnings"] = list(summary["warnings"]) + [f"latest record's spectrum unavailable: {exc}"]
         else:
             figs.append(("TSA order spectrum", figures.order_spectrum(
@@ -160,9 +159,9 @@ def _summary_lines(summary: dict[str, Any]) -> list[tuple[str, str]]:
 
 
 def build_report(s: Session, asset_id: int | None, start: datetime, end: datetime,
-                 schedule_id: int | None = None, monitor: Any = None) -> Report:
+                 schedule_id: int | None = None) -> Report:
     """Build and add (not commit) the report of an asset, or of the fleet with ``asset_id`` None.
-    ``monitor`` gives access to the raw files for the spectrum and TSA figures."""
+    The spectrum and TSA figures come from the latest record's stored view data (no raw file)."""
     if start >= end:
         raise ServiceError(f"from={start.isoformat()} must be before to={end.isoformat()}")
     now = datetime.now(timezone.utc)
@@ -173,7 +172,7 @@ def build_report(s: Session, asset_id: int | None, start: datetime, end: datetim
         body, latest = asset_summary(s, asset, start, end)
         summary |= body
         title = f"Health report: {asset.name}"
-        figs = _asset_figures(s, asset, summary, latest, monitor)
+        figs = _asset_figures(s, asset, summary, latest)
         pages = [figures.summary_page(_summary_lines(summary), title)] + [f for _, f in figs]
     else:
         summary["fleet"] = fleet_health(s)

@@ -34,6 +34,7 @@ from service.monitor import Monitor, asset_context, rebuild_derived
 from service.pipeline import alternative_labels
 from service.records import write_record
 from service.twin_views import simulate_record
+from service import views
 from service.uploads import UploadForm, receive_upload, store_upload
 
 router = APIRouter(prefix="/api/v1")
@@ -197,7 +198,8 @@ def get_record(record_id: int, session: SessionDep) -> Any:
 
 @router.get("/records/{record_id}/raw", operation_id="downloadRecord", tags=["records"],
             dependencies=[scope("read")], response_class=Response,
-            responses={200: {"content": {"application/octet-stream": {}}}})
+            responses={200: {"content": {"application/octet-stream": {}}},
+                       410: {"description": "The raw file is no longer in the blob store (the analysis is kept)."}})
 def download_record(record_id: int, session: SessionDep, monitor: MonitorDep) -> Response:
     record = get_or_404(session, Record, record_id)
     data = monitor.blobs.read(record.blob)
@@ -207,16 +209,16 @@ def download_record(record_id: int, session: SessionDep, monitor: MonitorDep) ->
 
 
 @router.get("/records/{record_id}/plot", operation_id="getRecordPlot", tags=["records"], dependencies=[scope("read")])
-def record_plot(record_id: int, session: SessionDep, monitor: MonitorDep) -> dict[str, Any]:
-    record = get_or_404(session, Record, record_id)
-    return monitor.plot(record, session.get(Asset, record.asset_id))
+def record_plot(record_id: int, session: SessionDep) -> dict[str, Any]:
+    """What the pages plot of the record (stored with its analysis: no raw file is read)."""
+    return views.plot_of(session, get_or_404(session, Record, record_id))
 
 
 @router.delete("/records/{record_id}", status_code=204, operation_id="deleteRecord", tags=["records"],
                dependencies=[scope("write")])
 def delete_record(record_id: int, session: SessionDep, monitor: MonitorDep) -> Response:
     """Delete a record and its analysis (the raw file stays in the content store while any asset
-    uses the same bytes; an unreferenced file is left for ``gearwatch`` housekeeping)."""
+    uses the same bytes; ``gearwatch housekeeping`` removes it once no record references it)."""
     record = get_or_404(session, Record, record_id)
     asset_id = record.asset_id
     was_baseline = _baseline_of(session, record_id) is not None

@@ -12,7 +12,7 @@ from sqlalchemy import func, select
 
 from db.models import Asset, Report, ReportSchedule
 
-from service.deps import MonitorDep, SessionDep, scope
+from service.deps import SessionDep, scope
 from service.errors import NotAcceptable, NotFound, ServiceError
 from service.reports import build_report, default_period
 from service.scheduler import check_schedule
@@ -135,12 +135,11 @@ def _period(session: Any, asset_id: int | None, body: ReportBody | None) -> tupl
 
 @router.post("/assets/{asset_id}/reports", status_code=201, operation_id="createAssetReport",
              dependencies=[scope("write")])
-def create_asset_report(asset_id: int, session: SessionDep, monitor: MonitorDep,
-                        body: ReportBody | None = None) -> dict[str, Any]:
+def create_asset_report(asset_id: int, session: SessionDep, body: ReportBody | None = None) -> dict[str, Any]:
     """Build the asset's health report now (default period: its first record to now)."""
     get_or_404(session, Asset, asset_id)
     start, end = _period(session, asset_id, body)
-    report = build_report(session, asset_id, start, end, monitor=monitor)
+    report = build_report(session, asset_id, start, end)
     session.commit()
     return _report_public(report)
 

@@ -6,21 +6,18 @@ previous fire time (the first at the anchor). A period's report is due once the 
 Each tick (APScheduler, in its in-process thread pool) builds every due report that is not in the
 database yet, oldest first. The unique constraint on (schedule, period start) makes this idempotent:
 after a restart the first tick builds what came due while it was down (nothing skipped), and a
-second scheduler racing this one loses the insert instead of making a second report.
+second scheduler racing this one loses the insert instead of making a second report. A schedule's
+webhook is an outbox message written in the report's transaction (``service.outbox``), which the
+scheduler delivers on its own tick, with retries that survive restarts. The scheduler also runs
+the blob store's housekeeping (``service.housekeeping``) every ``GEARWATCH_HOUSEKEEPING_INTERVAL_S``.
 """
 
 from __future__ import annotations
 
-import json
 import logging
 import re
-import time
-import urllib.error
-import urllib.request
-from collections.abc import Iterator
-from concurrent.futures import ThreadPoolExecutor
+from collections.abc import Callable, Iterator
 from datetime import datetime, timedelta, timezone
-from typing import Any
 
 from apscheduler.schedulers.background import BackgroundScheduler
 from apscheduler.triggers.cron import CronTrigger
@@ -31,8 +28,12 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from db.models import ReportSchedule, Report
 
+from service.blobs import BlobStore
 from service.errors import ServiceError
+from service.housekeeping import housekeep
+from service.outbox import Outbox, enqueue
 from service.reports import build_report
+from service.settings import Settings
 
 log = logging.getLogger("gearwatch.scheduler")
 
@@ -40,8 +41,6 @@ log = logging.getLogger("gearwatch.scheduler")
 #: minute-interval schedule is caught up over several ticks, not in one).
 MAX_CATCH_UP = 50
 MIN_INTERVAL_S = 60
-WEBHOOK_ATTEMPTS = 4
-WEBHOOK_TIMEOUT_S = 10.0
 
 
 _DOW = ("sun", "mon", "tue", "wed", "thu", "fri", "sat", "sun")
@@ -99,12 +98,10 @@ def periods(schedule: ReportSchedule, after: datetime | None, now: datetime) -> 
 
 
 class ReportRunner:
-    """Builds due reports and delivers their webhooks; one per process."""
+    """Builds due reports (and their webhooks' outbox messages)."""
 
-    def __init__(self, sessions: sessionmaker[Session], monitor: Any = None) -> None:
+    def __init__(self, sessions: sessionmaker[Session]) -> None:
         self.sessions = sessions
-        self.monitor = monitor
-        self._webhooks = ThreadPoolExecutor(max_workers=2, thread_name_prefix="gearwatch-webhook")
 
     def run_due(self, now: datetime | None = None) -> list[int]:
         """Build every due report; the ids of those this call made."""
@@ -127,7 +124,11 @@ class ReportRunner:
     def _build(self, sched: ReportSchedule, start: datetime, end: datetime) -> int | None:
         with self.sessions() as s:
             try:
-                report = build_report(s, sched.asset_id, start, end, schedule_id=sched.id, monitor=self.monitor)
+                report = build_report(s, sched.asset_id, start, end, schedule_id=sched.id)
+                s.flush()  # the report's id, for its webhook
+                if sched.webhook_url:
+                    enqueue(s, "webhook", sched.webhook_url, {"report_id": report.id, "schedule": sched.name,
+                                                              **report.summary})
                 s.commit()
             except IntegrityError:
                 s.rollback()  # made by another scheduler: idempotent
@@ -137,50 +138,41 @@ class ReportRunner:
                 log.warning("schedule %s: report for %s-%s failed: %s", sched.name, start, end, exc)
                 return None
             log.info("schedule %s: report %s for %s-%s", sched.name, report.id, start, end)
-            if sched.webhook_url:
-                self._webhooks.submit(deliver, sched.webhook_url, {"report_id": report.id, "schedule": sched.name,
-                                                                   **report.summary})
             return report.id
-
-    def close(self) -> None:
-        self._webhooks.shutdown(wait=False, cancel_futures=True)
-
-
-def deliver(url: str, body: dict[str, Any], attempts: int = WEBHOOK_ATTEMPTS, backoff_s: float = 1.0) -> bool:
-    """POST ``body`` as JSON to ``url``, retried with exponential backoff; True when delivered."""
-    data = json.dumps(body, default=str).encode()
-    for attempt in range(attempts):
-        req = urllib.request.Request(url, data=data, method="POST", headers={"Content-Type": "application/json",
-                                                                             "User-Agent": "gearwatch"})
-        try:
-            with urllib.request.urlopen(req, timeout=WEBHOOK_TIMEOUT_S) as resp:
-                if 200 <= resp.status < 300:
-                    return True
-        except (urllib.error.URLError, OSError) as exc:
-            log.warning("webhook %s attempt %d failed: %s", url, attempt + 1, exc)
-        time.sleep(backoff_s * 2**attempt)
-    return False
 
 
 class Scheduler:
-    """APScheduler in the background: one job that ticks ``runner.run_due`` every ``tick_s``, first
-    right at start (catching up what came due while stopped)."""
+    """APScheduler in the background, three jobs: due reports every ``scheduler_tick_s`` and due
+    outbox messages every ``outbox_tick_s``, both first right at start (catching up what came due
+    while stopped), and housekeeping every ``housekeeping_interval_s`` (the service runs it at its
+    start already)."""
 
-    def __init__(self, sessions: sessionmaker[Session], tick_s: float, monitor: Any = None) -> None:
-        self.runner = ReportRunner(sessions, monitor)
+    def __init__(self, sessions: sessionmaker[Session], settings: Settings) -> None:
+        self.runner = ReportRunner(sessions)
+        self.outbox = Outbox(sessions, settings.outbox_backoff_s)
+        blobs = BlobStore(settings.data_dir / "blobs")
+        now = datetime.now(timezone.utc)
         self._aps = BackgroundScheduler(timezone=timezone.utc)
-        self._aps.add_job(self._tick, IntervalTrigger(seconds=tick_s), id="reports", max_instances=1,
-                          coalesce=True, next_run_time=datetime.now(timezone.utc))
-
-    def _tick(self) -> None:
-        try:
-            self.runner.run_due()
-        except Exception:  # a failing tick must not stop the scheduler; the next tick retries
-            log.exception("report tick failed")
+        for name, fn, every, first in (
+                ("reports", self.runner.run_due, settings.scheduler_tick_s, now),
+                ("outbox", self.outbox.drain, settings.outbox_tick_s, now),
+                ("housekeeping", lambda: housekeep(blobs, sessions, settings.housekeeping_grace_s),
+                 settings.housekeeping_interval_s, now + timedelta(seconds=settings.housekeeping_interval_s))):
+            self._aps.add_job(_logged(name, fn), IntervalTrigger(seconds=every), id=name, max_instances=1,
+                              coalesce=True, next_run_time=first)
 
     def start(self) -> None:
         self._aps.start()
 
     def shutdown(self) -> None:
         self._aps.shutdown(wait=True)
-        self.runner.close()
+
+
+def _logged(name: str, fn: Callable[[], object]) -> Callable[[], None]:
+    def job() -> None:
+        try:
+            fn()
+        except Exception:  # a failing tick must not stop the scheduler; the next tick retries
+            log.exception("%s tick failed", name)
+
+    return job

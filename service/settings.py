@@ -17,7 +17,12 @@ class Settings(BaseSettings):
     ``GEARWATCH_MAX_UPLOAD_BYTES``: the largest upload the API takes (413 beyond).
     ``GEARWATCH_SCHEDULER_TICK_S``: seconds between the scheduler's checks for due reports.
     ``GEARWATCH_ANALYSIS_WORKERS``: processes that analyse uploads (default: the cores, at most 4;
-    0 analyses in the request's thread)."""
+    0 analyses in the request's thread).
+    ``GEARWATCH_HOUSEKEEPING_GRACE_S``: age (by modification time) past which staging files and
+    unreferenced blobs are removed by housekeeping; ``GEARWATCH_HOUSEKEEPING_INTERVAL_S``: how often
+    the scheduler runs it.
+    ``GEARWATCH_OUTBOX_TICK_S``: seconds between the scheduler's deliveries of due notifications;
+    ``GEARWATCH_OUTBOX_BACKOFF_S``: the wait after a first failed delivery (doubled per attempt)."""
 
     model_config = SettingsConfigDict(env_prefix="GEARWATCH_", extra="ignore")
 
@@ -29,6 +34,12 @@ class Settings(BaseSettings):
     analysis_workers: int = Field(default_factory=lambda: min(4, os.cpu_count() or 1), ge=0)
     #: Seconds between the scheduler's checks for due reports.
     scheduler_tick_s: float = Field(default=30.0, gt=0)
+    #: Staging files and unreferenced blobs younger than this (seconds, by mtime) are never removed:
+    #: longer than any upload waits between its last write and its record's commit.
+    housekeeping_grace_s: float = Field(default=3600.0, ge=0)
+    housekeeping_interval_s: float = Field(default=3600.0, gt=0)
+    outbox_tick_s: float = Field(default=5.0, gt=0)
+    outbox_backoff_s: float = Field(default=30.0, gt=0)
 
     @property
     def database(self) -> str:

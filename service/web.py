@@ -23,7 +23,7 @@ from db.models import Analysis, Asset, AssetLatest, Baseline, DailyRollup, Recor
 from dsp.errors import DSPError
 from twin.errors import TwinError
 
-from service import figures, iso20816
+from service import figures, iso20816, views
 from service.dashboard import STATE_ORDER, fleet_health, latest_analyses, state_of, trend, wear_rate
 from service.storage import get_or_404
 from service.errors import Forbidden, NotFound, ServiceError, Unauthorized
@@ -139,7 +139,6 @@ def fleet_page(request: Request) -> HTMLResponse:
 @router.get("/assets/{asset_id}", response_class=HTMLResponse)
 def asset_page(request: Request, asset_id: int, page: int = 1, message: str = "", error: str = "") -> HTMLResponse:
     name = user(request)
-    monitor = request.app.state.monitor
     with request.app.state.sessions() as s:
         asset = get_or_404(s, Asset, asset_id)
         latest = latest_analyses(s, [asset_id]).get(asset_id)
@@ -167,7 +166,7 @@ def asset_page(request: Request, asset_id: int, page: int = 1, message: str = ""
         spectrum_svg = None
         if latest is not None:
             try:
-                plot = monitor.plot(s.get(Record, latest.record_id), asset)
+                plot = views.plot_of(s, s.get(Record, latest.record_id))
                 spectrum_svg = figures.svg(figures.order_spectrum(plot, expected_at_sensor(latest),
                                                                   "latest record: TSA order spectrum"),
                                            "Order spectrum of the latest record with the mesh harmonics marked")
@@ -226,7 +225,7 @@ def report_now(request: Request, asset_id: int) -> Response:
                                 status_code=303)
     with request.app.state.sessions() as s:
         start, end = default_period(s, asset_id)
-        report = build_report(s, asset_id, start, end, monitor=request.app.state.monitor)
+        report = build_report(s, asset_id, start, end)
         s.commit()
         rid = report.id
     return RedirectResponse(f"/reports/{rid}", status_code=303)

@@ -1,13 +1,11 @@
 """Report schedules and reports: periods, idempotence across restarts and racing schedulers,
-content negotiation, webhooks, the scheduler in the app and as its own command."""
+content negotiation, the scheduler in the app and as its own command (webhooks: test_outbox.py)."""
 
 from __future__ import annotations
 
-import json
 import threading
 import time
 from datetime import datetime, timedelta, timezone
-from http.server import BaseHTTPRequestHandler, HTTPServer
 
 import pytest
 from fastapi.testclient import TestClient
@@ -18,7 +16,7 @@ from db.session import make_engine, session_factory
 from service.app import create_app
 from service.reports import build_report
 from service.routes_reports import negotiate
-from service.scheduler import ReportRunner, deliver, periods
+from service.scheduler import ReportRunner, periods
 from tests.service.helpers import h, synthetic_wav, upload
 
 T0 = datetime(2026, 6, 1, tzinfo=timezone.utc)
@@ -96,37 +94,6 @@ def test_report_on_demand_by_accept(client, keys, asset) -> None:
     assert bad.status_code == 400 and "before" in bad.json()["detail"]
 
 
-class _Hook(BaseHTTPRequestHandler):
-    received: list = []
-    fail_first = 0
-
-    def do_POST(self):  # noqa: N802 - http.server's name
-        body = self.rfile.read(int(self.headers["Content-Length"]))
-        if _Hook.fail_first > 0:
-            _Hook.fail_first -= 1
-            self.send_response(503)
-            self.end_headers()
-            return
-        _Hook.received.append(json.loads(body))
-        self.send_response(204)
-        self.end_headers()
-
-    def log_message(self, *args):
-        pass
-
-
-def test_webhook_is_retried() -> None:
-    server = HTTPServer(("127.0.0.1", 0), _Hook)
-    threading.Thread(target=server.serve_forever, daemon=True).start()
-    _Hook.received, _Hook.fail_first = [], 2
-    try:
-        assert deliver(f"http://127.0.0.1:{server.server_port}/hook", {"x": 1}, backoff_s=0.01)
-        assert _Hook.received == [{"x": 1}]
-        assert not deliver("http://127.0.0.1:9/nothing", {"x": 1}, attempts=2, backoff_s=0.01)
-    finally:
-        server.shutdown()
-
-
 @pytest.mark.contract
 def test_scheduled_reports_on_time_once_across_restarts(client, keys, asset, settings) -> None:
     """Due periods are built once: a second tick, a restarted runner and a racing runner add none;
@@ -144,7 +111,6 @@ def test_scheduled_reports_on_time_once_across_restarts(client, keys, asset, set
     made = first.run_due(now)
     assert len(made) == 3
     assert first.run_due(now) == []
-    first.close()
     restarted = ReportRunner(sessions)
     assert restarted.run_due(now) == []
     # two hours later, after a stop: both due periods, once, even with two runners racing

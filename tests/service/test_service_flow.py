@@ -152,7 +152,7 @@ def test_reanalyze_command(settings, keys, client, cli, monkeypatch) -> None:
     monkeypatch.setenv("GEARWATCH_CACHE_DIR", str(settings.cache_dir))
     code, out, err = cli("reanalyze", "--json")
     assert code == 0, err
-    assert json.loads(out) == {"reanalyzed": 2}
+    assert json.loads(out) == {"reanalyzed": 2, "raw_missing": 0}
     again = client.get(f"/api/v1/records/{worn['id']}", headers=h(keys["read"])).json()
     assert again["analysis"]["wear"] == worn["analysis"]["wear"]
     assert again["analysis_meta"]["analysed_at"] > worn["analysis_meta"]["analysed_at"]

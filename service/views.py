@@ -1,0 +1,130 @@
+"""What pages plot of an analysis, computed once with the analysis and stored with it (table
+``analysis_views``), so that no page, report or plot request reads or re-analyses a raw file:
+
+- the TSA order spectrum up to ``5 x teeth + 3`` orders, at full resolution (one line per order:
+  the TSA spans one revolution), which the report marks the mesh harmonics and the twin's
+  expectation on;
+- the record's Hann amplitude spectrum in Hz as ``SPECTRUM_BINS`` peak-hold bins (each the largest
+  line of its bin, so peaks survive the decimation);
+- the TSA waveform decimated for plotting: the smallest and largest sample of each of
+  ``TSA_BUCKETS`` buckets, at their own angles (a plot of them draws the same envelope as the full
+  waveform), kept whole when it is short;
+- the envelope spectrum up to ``ENVELOPE_ORDERS`` shaft orders, as at most ``ENVELOPE_BINS``
+  peak-hold bins.
+
+Stored as compressed NPZ (float32 amplitudes): about 30 kB per analysis, whatever the record's
+length (docs/model.md, "Stored view data"; the size is checked in tests/service/test_stored_views.py).
+"""
+
+from __future__ import annotations
+
+import io
+import math
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+from sqlalchemy.orm import Session
+
+from db.models import AnalysisView, Record
+from dsp.analysis import Measurement
+
+from service.errors import NotFound
+
+ORDER_HARMONICS = 5
+EXTRA_ORDERS = 3
+SPECTRUM_BINS = 4096
+TSA_BUCKETS = 1024
+ENVELOPE_ORDERS = 20
+ENVELOPE_BINS = 2048
+#: The mesh harmonics marked on the order spectrum.
+MARKED_HARMONICS = 5
+
+
+def _peak_hold(amp: NDArray[np.float64], bins: int) -> tuple[NDArray[np.float32], int]:
+    """``amp`` in at most ``bins`` bins of ``step`` lines, each the largest of its lines; (bins, step)."""
+    step = max(1, math.ceil(amp.size / bins))
+    n = math.ceil(amp.size / step)
+    padded = np.zeros(n * step)
+    padded[: amp.size] = amp
+    return padded.reshape(n, step).max(axis=1).astype(np.float32), step
+
+
+def _min_max(x: NDArray[np.float64], buckets: int) -> tuple[NDArray[np.int32], NDArray[np.float32]]:
+    """The indices and values of the smallest and largest sample of each bucket, in index order."""
+    if x.size <= 2 * buckets:
+        return np.arange(x.size, dtype=np.int32), x.astype(np.float32)
+    step = math.ceil(x.size / buckets)
+    n = math.ceil(x.size / step)
+    padded = np.full(n * step, x[-1])  # the padding repeats the last sample: never a new extreme
+    padded[: x.size] = x
+    rows = padded.reshape(n, step)
+    base = np.arange(n)[:, None] * step
+    pair = np.sort(np.stack([rows.argmin(axis=1), rows.argmax(axis=1)], axis=1) + base, axis=1)
+    index = np.minimum(pair.ravel(), x.size - 1).astype(np.int32)
+    return index, x[index].astype(np.float32)
+
+
+def view_bytes(m: Measurement, teeth: int) -> bytes:
+    """The view data of a measurement of a gear with ``teeth`` teeth, as compressed NPZ bytes."""
+    orders = min(m.order_amplitude.size, ORDER_HARMONICS * teeth + EXTRA_ORDERS + 1)
+    spectrum, spectrum_step = _peak_hold(m.spectrum_amplitude, SPECTRUM_BINS)
+    tsa_index, tsa_amp = _min_max(m.tsa, TSA_BUCKETS)
+    shaft = m.speed.shaft_hz
+    env = m.envelope
+    within = env.freqs_hz <= ENVELOPE_ORDERS * shaft
+    envelope, envelope_step = _peak_hold(env.amplitude[within], ENVELOPE_BINS)
+    buf = io.BytesIO()
+    np.savez_compressed(
+        buf, order_amplitude=m.order_amplitude[:orders].astype(np.float32),
+        spectrum_amplitude=spectrum, spectrum_step=spectrum_step, spectrum_df_hz=m.fs_hz / m.samples,
+        tsa_index=tsa_index, tsa_amplitude=tsa_amp, tsa_points=m.tsa.size,
+        envelope_amplitude=envelope, envelope_step=envelope_step,
+        envelope_df_hz=float(env.freqs_hz[1] - env.freqs_hz[0]) if env.freqs_hz.size > 1 else 0.0,
+        envelope_band_hz=np.array([env.band_lo_hz, env.band_hi_hz]),
+        shaft_hz=shaft, teeth=teeth, revolutions=m.angular.revolutions)
+    return buf.getvalue()
+
+
+def plot_from_bytes(record_id: int, data: bytes) -> dict[str, Any]:
+    """The plot object of the API (``GET /records/{id}/plot``) from stored view data."""
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        teeth, shaft = int(z["teeth"]), float(z["shaft_hz"])
+        orders = z["order_amplitude"].astype(float)
+        spectrum, step, df = z["spectrum_amplitude"].astype(float), int(z["spectrum_step"]), float(z["spectrum_df_hz"])
+        points = int(z["tsa_points"])
+        envelope, env_step, env_df = z["envelope_amplitude"].astype(float), int(z["envelope_step"]), float(z["envelope_df_hz"])
+        return {
+            "record_id": record_id,
+            "shaft_hz": shaft,
+            "teeth": teeth,
+            "tsa": {"angle_rad": (z["tsa_index"] * (2 * np.pi / points)).tolist(),
+                    "amplitude": z["tsa_amplitude"].astype(float).tolist(), "revolutions": int(z["revolutions"]),
+                    "points": points, "units": "m/s^2"},
+            "order_spectrum": {"order": list(range(orders.size)), "amplitude": orders.tolist(),
+                               "mesh_orders": [k * teeth for k in range(1, MARKED_HARMONICS + 1) if k * teeth < orders.size]},
+            "spectrum": {"frequency_hz": (np.arange(spectrum.size) * step * df).tolist(), "amplitude": spectrum.tolist(),
+                         "decimation": step, "units": "m/s^2"},
+            "envelope": {"order": (np.arange(envelope.size) * env_step * env_df / shaft).tolist(),
+                         "amplitude": envelope.tolist(), "decimation": env_step,
+                         "band_hz": z["envelope_band_hz"].astype(float).tolist(), "units": "m/s^2"},
+        }
+
+
+def plot_of(s: Session, record: Record) -> dict[str, Any]:
+    """The stored plot data of a record; :class:`NotFound` when it has none (a record stored before
+    view data were: ``gearwatch reanalyze`` fills them)."""
+    row = s.get(AnalysisView, record.id)
+    if row is None:
+        raise NotFound(f"record {record.id} has no stored plot data; run `gearwatch reanalyze` to compute it "
+                       "from the raw file")
+    return plot_from_bytes(record.id, row.arrays)
+
+
+def put_view(s: Session, record_id: int, data: bytes, code_version: str) -> None:
+    """Store (or replace) a record's view data in the session's transaction."""
+    row = s.get(AnalysisView, record_id)
+    if row is None:
+        s.add(AnalysisView(record_id=record_id, arrays=data, code_version=code_version))
+    else:
+        row.arrays, row.code_version = data, code_version
