@@ -3,7 +3,9 @@
 - ``gearwatch_http_request_duration_seconds{method, route, status}``: latency histogram by route
   template (``/api/v1/records/{record_id}``, never the concrete path, so labels stay bounded);
 - ``gearwatch_analyses_total{outcome}`` and ``gearwatch_analysis_duration_seconds``: uploads
-  analysed (``stored``, ``duplicate``, ``rejected``) and how long an analysis took;
+  analysed (``stored``, ``rejected``) and how long an analysis took;
+- ``gearwatch_duplicate_uploads_total``: uploads of bytes the asset has already, answered with
+  that record and not analysed (also those that waited for an identical upload's analysis);
 - ``gearwatch_errors_total{status}``: error answers (4xx and 5xx);
 - ``gearwatch_wear_depth_um{asset}``, ``gearwatch_wear_ci95_low_um{asset}``,
   ``gearwatch_wear_ci95_high_um{asset}``, ``gearwatch_asset_state{asset, state}`` (1 for the latest
@@ -65,6 +67,8 @@ class Metrics:
                                  ["method", "route", "status"], buckets=LATENCY_BUCKETS, registry=self.registry)
         self.errors = Counter("gearwatch_errors_total", "Error answers", ["status"], registry=self.registry)
         self.analyses = Counter("gearwatch_analyses_total", "Uploads analysed", ["outcome"], registry=self.registry)
+        self.duplicates = Counter("gearwatch_duplicate_uploads", "Uploads of stored bytes, answered without an analysis",
+                                  registry=self.registry)
         self.analysis_seconds = Histogram("gearwatch_analysis_duration_seconds", "Time to read, analyse and store an upload",
                                           buckets=LATENCY_BUCKETS, registry=self.registry)
         self.registry.register(AssetCollector(sessions))

@@ -144,8 +144,11 @@ def _store_upload(monitor: Monitor, metrics: Any, asset_id: int, form: UploadFor
     except Exception:
         metrics.analyses.labels("rejected").inc()
         raise
-    metrics.analysis_seconds.observe(time.perf_counter() - t0)
-    metrics.analyses.labels("duplicate" if stored.duplicate else "stored").inc()
+    if stored.duplicate:
+        metrics.duplicates.inc()
+    else:
+        metrics.analysis_seconds.observe(time.perf_counter() - t0)
+        metrics.analyses.labels("stored").inc()
     with monitor.sessions() as s:
         baseline = _baseline_of(s, stored.record.id)
     return _with_analysis(stored.record, stored.analysis, baseline, stored.duplicate), stored.duplicate
