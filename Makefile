@@ -40,7 +40,8 @@ system-deps:
 # Fast subset plus every test that guards a contract (marked `contract`, slow or not); then the
 # service's database tests again on PostgreSQL (skipped, saying so, where no server answers).
 PG_TESTS := tests/service/test_api_assets.py tests/service/test_api_records.py tests/service/test_api_dashboard.py \
-            tests/service/test_reports_scheduler.py tests/service/test_service_flow.py
+            tests/service/test_reports_scheduler.py tests/service/test_service_flow.py tests/service/test_outbox.py \
+            tests/service/test_dedupe.py
 test: $(STAMP) system-deps
 	$(BIN)/python -m pytest -q -m "not slow or contract"
 	GEARWATCH_TEST_DATABASE=postgresql $(BIN)/python -m pytest -q -m "not slow or contract" -k "not demo" $(PG_TESTS)

@@ -13,8 +13,15 @@
    range of an asset with 1,000,000 stored analyses (SQLite, seeded: one analysis every 30 s for
    347 days); p95 over repeated queries, in-process (ASGI, no network). Baseline, in the same run:
    the same day buckets computed directly from the analyses table with SQL GROUP BY.
+3. Asset page under upload load (``--only page``, with part 1 in the same run): ``GET /assets/{id}``
+   one request at a time while 8 clients keep uploading distinct records of the same asset to the
+   same uvicorn process (each a fresh 30 s, 25.6 kHz WAV as in part 1); p50/p95 of the page and the
+   upload throughput beside it. Before: the page's plot read again from the latest record's raw
+   file and measured (benchmarks/_rereading_app.py: the service as it was before view data were
+   stored); after: the stored view data. Target: p95 < 300 ms.
 
     .venv/bin/python benchmarks/bench_service.py [--uploads-per-client 6] [--analyses 1000000]
+    .venv/bin/python benchmarks/bench_service.py --only page --rounds 2 --uploads-per-client 4
 """
 
 from __future__ import annotations
@@ -164,6 +171,100 @@ def bench_uploads(per_client: int, workers: int, rounds: int) -> str:
             "Latency with 8 clients in flight on 2 cores is mostly queueing: each request waits for the ones ahead of it.\n")
 
 
+def _page_setup() -> tuple[Settings, Path, int, str, str, bytes]:
+    """A data directory with one asset, its baseline and a first record; (settings, cache, asset
+    id, write key, read key, the worn record every upload varies)."""
+    tmp = Path(tempfile.mkdtemp(prefix="gearwatch-bench-page-"))
+    cache = Path(os.environ.get("GEARWATCH_CACHE_DIR", tmp / "cache"))
+    settings = Settings(data_dir=tmp / "data", cache_dir=cache)
+    upgrade(settings.database)
+    engine = make_engine(settings.database)
+    sessions = session_factory(engine)
+    with sessions() as s:
+        write, read = create_key(s, "bench", "write"), create_key(s, "page", "read")
+        asset = asset_logic.create_asset(s, name="bench", preset="paper-gb2-stage1")
+    monitor = Monitor(settings, sessions)
+    monitor.curve(asset_context(asset))
+    monitor.upload(asset.id, synthetic_wav(0.0, 0, duration_s=30.0, fs=25600.0), UploadMeta(baseline_depth_um=0))
+    base = synthetic_wav(4.0, 1, duration_s=30.0, fs=25600.0)
+    monitor.upload(asset.id, variant(base, 1), UploadMeta())
+    monitor.close()
+    engine.dispose()
+    return settings, cache, asset.id, write, read, base
+
+
+def page_under_load(target: str, samples: int, setup: tuple[Settings, Path, int, str, str, bytes],
+                    seed0: int) -> tuple[np.ndarray, float, int]:
+    """Asset-page latencies (s) with 8 upload clients running beside them; (latencies, uploads/s
+    during the sampling, failures)."""
+    settings, cache, asset_id, write, read, base = setup
+    env = {"GEARWATCH_DATA_DIR": str(settings.data_dir), "GEARWATCH_CACHE_DIR": str(cache),
+           "GEARWATCH_ANALYSIS_WORKERS": str(os.cpu_count() or 1)}
+    app_dir = Path(__file__).parent if target.startswith("_") else ROOT
+    proc, url = start_uvicorn(target, env, app_dir, True, 1)
+    stop = threading.Event()
+    seeds = iter(range(seed0, seed0 + 1_000_000))
+    lock = threading.Lock()
+    uploaded: list[float] = []
+    failures = 0
+
+    def uploader() -> None:
+        nonlocal failures
+        with httpx.Client(base_url=url, headers={"X-API-Key": write}, timeout=300) as c:
+            while not stop.is_set():
+                with lock:
+                    seed = next(seeds)
+                r = c.post(f"/api/v1/assets/{asset_id}/records", files={"file": ("r.wav", variant(base, seed), "audio/wav")})
+                with lock:
+                    uploaded.append(time.perf_counter())
+                    failures += r.status_code != 201
+
+    threads = [threading.Thread(target=uploader) for _ in range(CLIENTS)]
+    latencies = []
+    try:
+        for th in threads:
+            th.start()
+        with httpx.Client(base_url=url, headers={"X-API-Key": read}, timeout=300) as c:
+            while len(uploaded) < 2 * CLIENTS:  # the load running (and the analysis processes spawned)
+                time.sleep(0.1)
+            t_start = time.perf_counter()
+            for _ in range(samples):
+                t0 = time.perf_counter()
+                r = c.get(f"/assets/{asset_id}")
+                latencies.append(time.perf_counter() - t0)
+                assert r.status_code == 200 and "Order spectrum of the latest record" in r.text, r.text[:300]
+            t_end = time.perf_counter()
+    finally:
+        stop.set()
+        for th in threads:
+            th.join()
+        proc.terminate()
+        proc.wait(timeout=30)
+    during = sum(t_start <= t <= t_end for t in uploaded) / (t_end - t_start)
+    return np.array(latencies), during, failures
+
+
+def bench_page(samples_before: int, samples_after: int) -> str:
+    setup = _page_setup()
+    rows, p95 = [], {}
+    for label, target, samples, seed0 in (
+            ("before: plot re-read and measured from the raw file", "_rereading_app:create_app", samples_before, 10**6),
+            ("after: stored view data", "service.app:create_app", samples_after, 2 * 10**6)):
+        lat, rate, fails = page_under_load(target, samples, setup, seed0)
+        p95[label] = np.percentile(lat, 95) * 1000
+        rows.append(f"| {label} | {samples} | {np.percentile(lat, 50) * 1000:.0f} | {p95[label]:.0f} | {lat.max() * 1000:.0f} | "
+                    f"{rate:.2f} | {fails} |")
+    before, after = p95.values()
+    return ("Asset page `GET /assets/{id}` (HTML with the wear-trend and order-spectrum SVGs, indicator sparklines, "
+            f"records, reports), one request at a time, while {CLIENTS} clients keep uploading distinct 30 s, 25.6 kHz "
+            "WAV records of the same asset to the same uvicorn process (1 worker, analysis processes = cores); "
+            "both on loopback, load generator in the same machine:\n\n"
+            "| asset page | requests | p50 ms | p95 ms | max ms | uploads/s beside it | upload failures |\n"
+            "|---|---|---|---|---|---|---|\n" + "\n".join(rows) +
+            f"\n\n**Asset page p95 {after:.0f} ms** (target < 300 ms), before {before:.0f} ms "
+            f"({before / after:.0f}x).\n")
+
+
 def seed_analyses(url: str, n: int) -> tuple[int, float]:
     """One asset with ``n`` records and analyses, one every 30 s, through SQLAlchemy Core in bulk;
     then the rollups through the service's own rebuild."""
@@ -260,8 +361,20 @@ def main() -> None:
     ap.add_argument("--analyses", type=int, default=1_000_000)
     ap.add_argument("--workers", type=int, nargs="+", default=[1], help="uvicorn workers (each setting is run)")
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--only", choices=("uploads", "trend"), help="run one part (RESULTS.md is written only for both)")
+    ap.add_argument("--only", choices=("uploads", "trend", "page"),
+                    help="run one part (RESULTS.md is written for uploads + trend, and for page, which runs uploads too)")
+    ap.add_argument("--page-samples", type=int, nargs=2, default=[15, 40], metavar=("BEFORE", "AFTER"))
     args = ap.parse_args()
+    if args.only == "page":
+        uploads = "\n".join(bench_uploads(args.uploads_per_client, w, args.rounds) for w in args.workers)
+        print(uploads)
+        page = bench_page(*args.page_samples)
+        print(page)
+        write_section("Service: asset page under upload load (bench_service.py)",
+                      f"Command: `.venv/bin/python benchmarks/bench_service.py --only page --rounds {args.rounds} "
+                      f"--uploads-per-client {args.uploads_per_client}`\n\n" + page + "\nUpload throughput in the same "
+                      "run (part 1, shortened):\n\n" + uploads)
+        return
     uploads = "\n".join(bench_uploads(args.uploads_per_client, w, args.rounds) for w in args.workers) if args.only != "trend" else ""
     print(uploads)
     if args.only == "uploads":

@@ -23,7 +23,7 @@ from db.models import Analysis, Asset, AssetLatest, Baseline, DailyRollup, Recor
 from dsp.errors import DSPError
 from twin.errors import TwinError
 
-from service import figures, iso20816, views
+from service import charts, iso20816, views
 from service.dashboard import STATE_ORDER, fleet_health, latest_analyses, state_of, trend, wear_rate
 from service.storage import get_or_404
 from service.errors import Forbidden, NotFound, ServiceError, Unauthorized
@@ -161,15 +161,15 @@ def asset_page(request: Request, asset_id: int, page: int = 1, message: str = ""
             if pts:
                 indicator_trends.append((metric, pts[-1]["value"], sparkline([p["value"] for p in pts], 160, 32, zero_based=False)))
         reports = s.scalars(select(Report).where(Report.asset_id == asset_id).order_by(Report.id.desc()).limit(10)).all()
-        wear_svg = figures.svg(figures.wear_trend(wear_points, asset.thresholds_um, asset.wear_limit_um, rate,
-                                                  f"{asset.name}: wear depth"), "Wear depth trend with its 95 % interval")
+        # hand-made SVG (service.charts): matplotlib's figures cost more than the page may take
+        wear_svg = charts.wear_trend(wear_points, asset.thresholds_um, asset.wear_limit_um, rate,
+                                     f"{asset.name}: wear depth", "Wear depth trend with its 95 % interval")
         spectrum_svg = None
         if latest is not None:
             try:
                 plot = views.plot_of(s, s.get(Record, latest.record_id))
-                spectrum_svg = figures.svg(figures.order_spectrum(plot, expected_at_sensor(latest),
-                                                                  "latest record: TSA order spectrum"),
-                                           "Order spectrum of the latest record with the mesh harmonics marked")
+                spectrum_svg = charts.order_spectrum(plot, expected_at_sensor(latest), "latest record: TSA order spectrum",
+                                                     "Order spectrum of the latest record with the mesh harmonics marked")
             except ServiceError:
                 spectrum_svg = None
         level = None if latest is None else iso20816.level(latest.payload, asset.sensor)
