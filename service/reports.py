@@ -12,6 +12,7 @@ provenance (code version, twin-curve hashes, the records used).
 
 from __future__ import annotations
 
+import functools
 import math
 from datetime import datetime, timedelta, timezone
 from typing import Any
@@ -33,7 +34,10 @@ from service.monitor import CODE_VERSION, asset_context
 RAW_TREND_MAX = 2000
 
 
+@functools.cache
 def environment() -> Environment:
+    """The templates' environment, made once: it keeps the compiled templates (compiling the asset
+    page's takes longer than rendering it)."""
     return Environment(loader=PackageLoader("service", "templates"), autoescape=select_autoescape(["html", "j2"]))
 
 
