@@ -36,6 +36,7 @@ import threading
 import time
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
+from typing import Any
 
 import httpx
 import numpy as np
@@ -106,21 +107,32 @@ def load(url: str, path: str, bodies: list[bytes], headers: dict[str, str]) -> t
     return time.perf_counter() - t0, np.array(latencies), failures
 
 
-def bench_uploads(per_client: int, workers: int, rounds: int) -> str:
-    tmp = Path(tempfile.mkdtemp(prefix="gearwatch-bench-svc-"))
+def _store(prefix: str) -> tuple[Settings, Path, Monitor, Any, str, str]:
+    """A fresh data directory with one asset (its twin curve built, its 0 um baseline uploaded);
+    (settings, curve cache, monitor, asset, write key, read key). Close the monitor and dispose of
+    its engine after use."""
+    tmp = Path(tempfile.mkdtemp(prefix=prefix))
     cache = Path(os.environ.get("GEARWATCH_CACHE_DIR", tmp / "cache"))
     settings = Settings(data_dir=tmp / "data", cache_dir=cache)
     upgrade(settings.database)
-    engine = make_engine(settings.database)
-    sessions = session_factory(engine)
+    sessions = session_factory(make_engine(settings.database))
     with sessions() as s:
-        key = create_key(s, "bench", "write")
+        write, read = create_key(s, "bench", "write"), create_key(s, "page", "read")
         asset = asset_logic.create_asset(s, name="bench", preset="paper-gb2-stage1")
     monitor = Monitor(settings, sessions)
     monitor.curve(asset_context(asset))  # the twin curve is built once per asset, before the timing
     monitor.upload(asset.id, synthetic_wav(0.0, 0, duration_s=30.0, fs=25600.0), UploadMeta(baseline_depth_um=0))
+    return settings, cache, monitor, asset, write, read
+
+
+def _close(monitor: Monitor) -> None:
     monitor.close()
-    engine.dispose()
+    monitor.sessions.kw["bind"].dispose()
+
+
+def bench_uploads(per_client: int, workers: int, rounds: int) -> str:
+    settings, cache, monitor, asset, key, _ = _store("gearwatch-bench-svc-")
+    _close(monitor)
     base = synthetic_wav(4.0, 1, duration_s=30.0, fs=25600.0)
     n = CLIENTS * per_client
     # distinct bytes for every gearwatch upload (a repeat would be recognised, not analysed)
@@ -174,22 +186,10 @@ def bench_uploads(per_client: int, workers: int, rounds: int) -> str:
 def _page_setup() -> tuple[Settings, Path, int, str, str, bytes]:
     """A data directory with one asset, its baseline and a first record; (settings, cache, asset
     id, write key, read key, the worn record every upload varies)."""
-    tmp = Path(tempfile.mkdtemp(prefix="gearwatch-bench-page-"))
-    cache = Path(os.environ.get("GEARWATCH_CACHE_DIR", tmp / "cache"))
-    settings = Settings(data_dir=tmp / "data", cache_dir=cache)
-    upgrade(settings.database)
-    engine = make_engine(settings.database)
-    sessions = session_factory(engine)
-    with sessions() as s:
-        write, read = create_key(s, "bench", "write"), create_key(s, "page", "read")
-        asset = asset_logic.create_asset(s, name="bench", preset="paper-gb2-stage1")
-    monitor = Monitor(settings, sessions)
-    monitor.curve(asset_context(asset))
-    monitor.upload(asset.id, synthetic_wav(0.0, 0, duration_s=30.0, fs=25600.0), UploadMeta(baseline_depth_um=0))
+    settings, cache, monitor, asset, write, read = _store("gearwatch-bench-page-")
     base = synthetic_wav(4.0, 1, duration_s=30.0, fs=25600.0)
     monitor.upload(asset.id, variant(base, 1), UploadMeta())
-    monitor.close()
-    engine.dispose()
+    _close(monitor)
     return settings, cache, asset.id, write, read, base
 
 

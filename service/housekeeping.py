@@ -90,23 +90,14 @@ def _blobs(root: Path) -> Iterator[Path]:
 def housekeep(blobs: BlobStore, sessions: sessionmaker[Session], grace_s: float, now: float | None = None) -> Housekept:
     """Remove stale staging files, unreferenced blobs and expired upload claims (module docstring)."""
     cutoff = (time.time() if now is None else now) - grace_s
-    staging = freed = removed = 0
+    staging = 0
     if not blobs.root.exists():
         return Housekept(0, 0, 0, _expired_claims(sessions))
     trash = blobs.root / TRASH
     trash.mkdir(exist_ok=True)
     # 1. a previous run killed after moving files aside: put back what is referenced or recent
-    left = {f.name: f for f in trash.iterdir() if _DIGEST.fullmatch(f.name)}
-    if left:
-        with sessions() as s:
-            keep = _referenced(s, left)
-        for name, f in left.items():
-            st = _old(f, cutoff)
-            if name in keep or st is None:
-                _restore(blobs, f)
-            else:
-                freed += _unlink(f, st)
-                removed += 1
+    removed, freed = _settle(blobs, sessions, {f.name: f for f in trash.iterdir() if _DIGEST.fullmatch(f.name)},
+                             cutoff)
     # 2. staging files of uploads that never finished (a crash, a killed worker)
     if blobs.staging.exists():
         for f in blobs.staging.iterdir():
@@ -130,21 +121,31 @@ def housekeep(blobs: BlobStore, sessions: sessionmaker[Session], grace_s: float,
                 _restore(blobs, aside)
             else:
                 moved[name] = aside
-        if moved:
-            with sessions() as s:
-                now_referenced = _referenced(s, moved)
-            for name, aside in moved.items():
-                st = _old(aside, cutoff)
-                if name in now_referenced or st is None:
-                    _restore(blobs, aside)
-                else:
-                    freed += _unlink(aside, st)
-                    removed += 1
+        n, size = _settle(blobs, sessions, moved, cutoff)
+        removed, freed = removed + n, freed + size
     out = Housekept(staging, removed, freed, _expired_claims(sessions))
     if staging or removed or out.claims_removed:
         log.info("housekeeping: %d staging file(s), %d unreferenced blob(s), %d bytes, %d expired claim(s)",
                  staging, removed, freed, out.claims_removed)
     return out
+
+
+def _settle(blobs: BlobStore, sessions: sessionmaker[Session], aside: dict[str, Path], cutoff: float) -> tuple[int, int]:
+    """Blobs moved aside (digest -> path): put back those a record references or an upload
+    refreshed, remove the others; (removed, bytes freed)."""
+    if not aside:
+        return 0, 0
+    with sessions() as s:
+        referenced = _referenced(s, aside)
+    removed = freed = 0
+    for name, path in aside.items():
+        st = _old(path, cutoff)
+        if name in referenced or st is None:
+            _restore(blobs, path)
+        else:
+            freed += _unlink(path, st)
+            removed += 1
+    return removed, freed
 
 
 def _restore(blobs: BlobStore, aside: Path) -> None:
