@@ -27,6 +27,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import socket
 import subprocess
@@ -130,7 +131,17 @@ def _close(monitor: Monitor) -> None:
     monitor.sessions.kw["bind"].dispose()
 
 
-def bench_uploads(per_client: int, workers: int, rounds: int) -> str:
+def _main_endpoint(main_src: Path, cache: Path) -> tuple[dict[str, str], str]:
+    """The service as on another source tree (``git archive main | tar -x -C DIR``), for the same
+    run: its own data directory, and an admin key made by its CLI; (environment, key)."""
+    data = Path(tempfile.mkdtemp(prefix="gearwatch-bench-main-")) / "data"
+    env = {"PYTHONPATH": str(main_src), "GEARWATCH_DATA_DIR": str(data), "GEARWATCH_CACHE_DIR": str(cache)}
+    made = subprocess.run([sys.executable, "-m", "service.cli", "keys", "create", "--name", "bench", "--scope", "admin",
+                           "--json"], env={**os.environ, **env}, cwd=main_src, capture_output=True, text=True, check=True)
+    return env, json.loads(made.stdout)["key"]
+
+
+def bench_uploads(per_client: int, workers: int, rounds: int, main_src: Path | None = None) -> str:
     settings, cache, monitor, asset, key, _ = _store("gearwatch-bench-svc-")
     _close(monitor)
     base = synthetic_wav(4.0, 1, duration_s=30.0, fs=25600.0)
@@ -140,20 +151,29 @@ def bench_uploads(per_client: int, workers: int, rounds: int) -> str:
     env = {"GEARWATCH_DATA_DIR": str(settings.data_dir), "GEARWATCH_CACHE_DIR": str(cache),
            "GEARWATCH_ANALYSIS_WORKERS": str(max(1, (os.cpu_count() or 1) // workers))}
     servers = {}
-    endpoints = [("bare", "_bare_app:app", Path(__file__).parent, False, "/upload", {}),
+    endpoints = [("bare", "_bare_app:app", Path(__file__).parent, False, "/upload", {}, env),
                  ("gearwatch", "service.app:create_app", ROOT, True, f"/api/v1/assets/{asset.id}/records",
-                  {"X-API-Key": key})]
-    walls: dict[str, list[float]] = {"bare": [], "gearwatch": []}
-    lats: dict[str, list[np.ndarray]] = {"bare": [], "gearwatch": []}
-    fails = {"bare": 0, "gearwatch": 0}
+                  {"X-API-Key": key}, env)]
+    if main_src is not None:
+        main_env, main_key = _main_endpoint(main_src, cache)
+        endpoints.append(("main", "service.app:create_app", main_src, True, "/api/v1/assets/1/records",
+                          {"X-API-Key": main_key}, env | main_env))
+    walls: dict[str, list[float]] = {e[0]: [] for e in endpoints}
+    lats: dict[str, list[np.ndarray]] = {e[0]: [] for e in endpoints}
+    fails = {e[0]: 0 for e in endpoints}
     try:
-        for name, target, app_dir, factory, path, headers in endpoints:
-            servers[name] = start_uvicorn(target, env, app_dir, factory, workers)
+        for name, target, app_dir, factory, path, headers, server_env in endpoints:
+            servers[name] = start_uvicorn(target, server_env, app_dir, factory, workers)
+            if name == "main":  # its asset and baseline, through its own API
+                with httpx.Client(base_url=servers[name][1], headers=headers, timeout=600) as c:
+                    c.post("/api/v1/assets", json={"name": "bench", "preset": "paper-gb2-stage1"}).raise_for_status()
+                    c.post(path, files={"file": ("b.wav", synthetic_wav(0.0, 0, duration_s=30.0, fs=25600.0))},
+                           data={"baseline_depth_um": "0"}).raise_for_status()
             load(servers[name][1], path, bodies[:n], headers)  # warm-up round (spawns the analysis processes)
-        # interleaved rounds, so that both endpoints see the same machine noise
+        # interleaved rounds, so that every endpoint sees the same machine noise
         for r in range(rounds):
             chunk = bodies[(r + 1) * n:(r + 2) * n]
-            for name, _, _, _, path, headers in endpoints:
+            for name, _, _, _, path, headers, _ in endpoints:
                 wall, lat, fail = load(servers[name][1], path, chunk, headers)
                 walls[name].append(wall)
                 lats[name].append(lat)
@@ -165,13 +185,22 @@ def bench_uploads(per_client: int, workers: int, rounds: int) -> str:
     ratios = [bw / gw for bw, gw in zip(walls["bare"], walls["gearwatch"])]
     ratio = float(np.median(ratios))
     rows = []
-    for label, name in (("bare endpoint (read + one rfft)", "bare"), ("gearwatch upload + analysis + store", "gearwatch")):
+    labels = [("bare endpoint (read + one rfft)", "bare"), ("gearwatch upload + analysis + store", "gearwatch")]
+    if main_src is not None:
+        labels.append(("the same on main's code (before this branch)", "main"))
+    for label, name in labels:
         lat = np.concatenate(lats[name])
         tp = np.median([n / w for w in walls[name]])
         rows.append(f"| {label} | {tp:.2f} | {np.percentile(lat, 50) * 1000:.0f} | {np.percentile(lat, 95) * 1000:.0f} | "
                     f"{np.percentile(lat, 99) * 1000:.0f} | {fails[name]} |")
     g99 = np.percentile(np.concatenate(lats["gearwatch"]), 99) * 1000
     size = len(base) / 1e6
+    versus_main = ""
+    if main_src is not None:
+        main_ratios = [bw / mw for bw, mw in zip(walls["bare"], walls["main"])]
+        same = [mw / gw for mw, gw in zip(walls["main"], walls["gearwatch"])]
+        versus_main = (f" main's code in the same rounds: {np.median(main_ratios):.2f} of the bare endpoint; this branch "
+                       f"{np.median(same):.2f} of main's throughput (rounds {', '.join(f'{x:.2f}' for x in same)}).")
     return (f"Uploads of distinct 30 s, 25.6 kHz float32 WAV records ({size:.1f} MB, vibration + tacho), {rounds} interleaved "
             f"rounds of {n} per endpoint after a warm-up round, {CLIENTS} concurrent clients, uvicorn with {workers} "
             f"worker(s) for both endpoints on loopback (gearwatch: {env['GEARWATCH_ANALYSIS_WORKERS']} analysis processes "
@@ -179,8 +208,8 @@ def bench_uploads(per_client: int, workers: int, rounds: int) -> str:
             "latency: all rounds pooled.\n\n"
             "| endpoint | uploads/s | p50 ms | p95 ms | p99 ms | failures |\n|---|---|---|---|---|---|\n" + "\n".join(rows) +
             f"\n\n**Throughput ratio gearwatch / bare: {ratio:.2f}** (median of the rounds' ratios "
-            f"{', '.join(f'{x:.2f}' for x in ratios)}; target >= 0.40); gearwatch p99 {g99:.0f} ms (target < 1000 ms). "
-            "Latency with 8 clients in flight on 2 cores is mostly queueing: each request waits for the ones ahead of it.\n")
+            f"{', '.join(f'{x:.2f}' for x in ratios)}; target >= 0.40); gearwatch p99 {g99:.0f} ms (target < 1000 ms)."
+            f"{versus_main} Latency with 8 clients in flight on 2 cores is mostly queueing: each request waits for the ones ahead of it.\n")
 
 
 def _page_setup() -> tuple[Settings, Path, int, str, str, bytes]:
@@ -364,9 +393,11 @@ def main() -> None:
     ap.add_argument("--only", choices=("uploads", "trend", "page"),
                     help="run one part (RESULTS.md is written for uploads + trend, and for page, which runs uploads too)")
     ap.add_argument("--page-samples", type=int, nargs=2, default=[15, 40], metavar=("BEFORE", "AFTER"))
+    ap.add_argument("--main-src", type=Path, help="a source tree of main (git archive main | tar -x -C DIR): its "
+                                                 "uploads measured in the same rounds")
     args = ap.parse_args()
     if args.only == "page":
-        uploads = "\n".join(bench_uploads(args.uploads_per_client, w, args.rounds) for w in args.workers)
+        uploads = "\n".join(bench_uploads(args.uploads_per_client, w, args.rounds, args.main_src) for w in args.workers)
         print(uploads)
         page = bench_page(*args.page_samples)
         print(page)

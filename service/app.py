@@ -84,7 +84,7 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         finally:
             if scheduler is not None:
                 scheduler.shutdown()
-            cleaning.join()
+            cleaning.join(timeout=30)  # a run over a large store goes on in the background; the next one redoes it
             app.state.monitor.close()
             engine.dispose()
 

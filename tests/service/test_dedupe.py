@@ -134,3 +134,30 @@ def test_a_rejected_upload_leaves_no_row(client, keys, asset, settings) -> None:
     assert upload(client, keys["write"], asset["id"], synthetic_wav(0.0, 0)).status_code == 201
     counts = _counts(settings)
     assert counts["twin_curves"] == 1 and counts["records"] == 1 and counts["analysis_views"] == 1
+
+
+def test_a_held_claim_is_renewed_while_its_analysis_runs(settings, keys, monkeypatch) -> None:
+    from service.monitor import Monitor
+
+    monkeypatch.setattr(monitor_module, "CLAIM_LEASE_S", 0.6)
+    engine = make_engine(settings.database)
+    sessions = session_factory(engine)
+    with sessions() as s:
+        from service.assets import create_asset
+
+        aid = create_asset(s, name="lease", preset=PRESET).id
+    monitor = Monitor(settings, sessions)
+    try:
+        assert monitor._claim(aid, "ab" * 32) is None
+        with sessions() as s:
+            first = s.scalar(select(UploadClaim.claimed_until))
+        time.sleep(1.0)  # longer than the lease: only the renewal keeps it
+        with sessions() as s:
+            renewed = s.scalar(select(UploadClaim.claimed_until))
+        assert renewed > first and renewed > datetime.now(timezone.utc)
+        monitor._release(aid, "ab" * 32)
+        with sessions() as s:
+            assert s.scalar(select(func.count()).select_from(UploadClaim)) == 0
+    finally:
+        monitor.close()
+        engine.dispose()
