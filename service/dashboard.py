@@ -60,16 +60,26 @@ def trend(s: Session, asset_id: int, metric: str, start: datetime | None = None,
 
 
 def _raw_points(s: Session, asset_id: int, metric: str, start: datetime | None, end: datetime) -> list[dict[str, Any]]:
-    q = select(Analysis.recorded_at, Analysis.metrics, Analysis.record_id).where(
-        Analysis.asset_id == asset_id, Analysis.recorded_at <= end)
+    return raw_series(s, asset_id, (metric,), start, end)[metric]
+
+
+def raw_series(s: Session, asset_id: int, metrics: tuple[str, ...], start: datetime | None = None,
+               end: datetime | None = None) -> dict[str, list[dict[str, Any]]]:
+    """Every record's point of each of ``metrics`` (as in :func:`trend` without buckets), in one
+    pass over the analyses: a page with several trends decodes each analysis's metrics once."""
+    q = select(Analysis.recorded_at, Analysis.metrics, Analysis.record_id).where(Analysis.asset_id == asset_id)
+    if end is not None:
+        q = q.where(Analysis.recorded_at <= end)
     if start is not None:
         q = q.where(Analysis.recorded_at >= start)
-    points = []
-    for t, metrics, record_id in s.execute(q.order_by(Analysis.recorded_at).limit(MAX_POINTS)):
-        v = (metrics or {}).get(metric)
-        if v is not None:
-            points.append({"t": t.isoformat(), "value": v[0], "lo": v[1], "hi": v[2], "record_id": record_id})
-    return points
+    out: dict[str, list[dict[str, Any]]] = {m: [] for m in metrics}
+    for t, values, record_id in s.execute(q.order_by(Analysis.recorded_at).limit(MAX_POINTS)):
+        when = t.isoformat()
+        for metric, points in out.items():
+            v = (values or {}).get(metric)
+            if v is not None:
+                points.append({"t": when, "value": v[0], "lo": v[1], "hi": v[2], "record_id": record_id})
+    return out
 
 
 def _bucket_points(s: Session, asset_id: int, metric: str, start: datetime | None, end: datetime, width_h: int,

@@ -24,7 +24,7 @@ from dsp.errors import DSPError
 from twin.errors import TwinError
 
 from service import charts, iso20816, views
-from service.dashboard import STATE_ORDER, fleet_health, latest_analyses, state_of, trend, wear_rate
+from service.dashboard import STATE_ORDER, fleet_health, latest_analyses, raw_series, state_of, trend, wear_rate
 from service.storage import get_or_404
 from service.errors import Forbidden, NotFound, ServiceError, Unauthorized
 from service.keys import authorize
@@ -150,13 +150,16 @@ def asset_page(request: Request, asset_id: int, page: int = 1, message: str = ""
                             .where(Record.asset_id == asset_id)
                             .order_by(Record.recorded_at.desc(), Record.id.desc())
                             .limit(RECORDS_PER_PAGE).offset((page - 1) * RECORDS_PER_PAGE)).all()
-        wear_points = trend(s, asset_id, "wear_depth_um", bucket=None if total <= 2000 else "day")["points"] if total else []
+        # up to 500 records every trend shows every record, read in one pass; beyond, day buckets
+        raw = raw_series(s, asset_id, ("wear_depth_um", *INDICATOR_TRENDS)) if total <= 500 else None
+        wear_points = raw["wear_depth_um"] if raw is not None else \
+            trend(s, asset_id, "wear_depth_um", bucket=None if total <= 2000 else "day")["points"]
         rate = wear_rate(s, asset_id)
         indicator_trends = []
         for metric in INDICATOR_TRENDS:
             try:
-                pts = trend(s, asset_id, metric, bucket=None if total <= 500 else "day")["points"] if total else []
-            except ServiceError:
+                pts = raw[metric] if raw is not None else trend(s, asset_id, metric, bucket="day")["points"]
+            except ServiceError:  # a metric this asset's analyses do not have
                 continue
             if pts:
                 indicator_trends.append((metric, pts[-1]["value"], sparkline([p["value"] for p in pts], 160, 32, zero_based=False)))
