@@ -397,13 +397,16 @@ def main() -> None:
                                                  "uploads measured in the same rounds")
     args = ap.parse_args()
     if args.only == "page":
+        load_before = os.getloadavg()[0]
         uploads = "\n".join(bench_uploads(args.uploads_per_client, w, args.rounds, args.main_src) for w in args.workers)
         print(uploads)
         page = bench_page(*args.page_samples)
         print(page)
         write_section("Service: asset page under upload load (bench_service.py)",
-                      f"Command: `.venv/bin/python benchmarks/bench_service.py --only page --rounds {args.rounds} "
-                      f"--uploads-per-client {args.uploads_per_client}`\n\n" + page + "\nUpload throughput in the same "
+                      f"Command: `.venv/bin/python benchmarks/bench_service.py {' '.join(sys.argv[1:])}`\n\n"
+                      f"Load average of the machine (1 min) {load_before:.1f} before and {os.getloadavg()[0]:.1f} after the "
+                      "run, on 2 cores: figures above ~2 mean other jobs took most of the CPU and every figure here is "
+                      "slower than on a quiet machine; compare the rows of one run, not runs.\n\n" + page + "\nUpload throughput in the same "
                       "run (part 1, shortened):\n\n" + uploads)
         return
     uploads = "\n".join(bench_uploads(args.uploads_per_client, w, args.rounds) for w in args.workers) if args.only != "trend" else ""
