@@ -13,13 +13,21 @@
    range of an asset with 1,000,000 stored analyses (SQLite, seeded: one analysis every 30 s for
    347 days); p95 over repeated queries, in-process (ASGI, no network). Baseline, in the same run:
    the same day buckets computed directly from the analyses table with SQL GROUP BY.
+3. Asset page under upload load (``--only page``, with part 1 in the same run): ``GET /assets/{id}``
+   one request at a time while 8 clients keep uploading distinct records of the same asset to the
+   same uvicorn process (each a fresh 30 s, 25.6 kHz WAV as in part 1); p50/p95 of the page and the
+   upload throughput beside it. Before: the page's plot read again from the latest record's raw
+   file and measured (benchmarks/_rereading_app.py: the service as it was before view data were
+   stored); after: the stored view data. Target: p95 < 300 ms.
 
     .venv/bin/python benchmarks/bench_service.py [--uploads-per-client 6] [--analyses 1000000]
+    .venv/bin/python benchmarks/bench_service.py --only page --rounds 2 --uploads-per-client 4
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import socket
 import subprocess
@@ -29,6 +37,7 @@ import threading
 import time
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
+from typing import Any
 
 import httpx
 import numpy as np
@@ -99,21 +108,42 @@ def load(url: str, path: str, bodies: list[bytes], headers: dict[str, str]) -> t
     return time.perf_counter() - t0, np.array(latencies), failures
 
 
-def bench_uploads(per_client: int, workers: int, rounds: int) -> str:
-    tmp = Path(tempfile.mkdtemp(prefix="gearwatch-bench-svc-"))
+def _store(prefix: str) -> tuple[Settings, Path, Monitor, Any, str, str]:
+    """A fresh data directory with one asset (its twin curve built, its 0 um baseline uploaded);
+    (settings, curve cache, monitor, asset, write key, read key). Close the monitor and dispose of
+    its engine after use."""
+    tmp = Path(tempfile.mkdtemp(prefix=prefix))
     cache = Path(os.environ.get("GEARWATCH_CACHE_DIR", tmp / "cache"))
     settings = Settings(data_dir=tmp / "data", cache_dir=cache)
     upgrade(settings.database)
-    engine = make_engine(settings.database)
-    sessions = session_factory(engine)
+    sessions = session_factory(make_engine(settings.database))
     with sessions() as s:
-        key = create_key(s, "bench", "write")
+        write, read = create_key(s, "bench", "write"), create_key(s, "page", "read")
         asset = asset_logic.create_asset(s, name="bench", preset="paper-gb2-stage1")
     monitor = Monitor(settings, sessions)
     monitor.curve(asset_context(asset))  # the twin curve is built once per asset, before the timing
     monitor.upload(asset.id, synthetic_wav(0.0, 0, duration_s=30.0, fs=25600.0), UploadMeta(baseline_depth_um=0))
+    return settings, cache, monitor, asset, write, read
+
+
+def _close(monitor: Monitor) -> None:
     monitor.close()
-    engine.dispose()
+    monitor.sessions.kw["bind"].dispose()
+
+
+def _main_endpoint(main_src: Path, cache: Path) -> tuple[dict[str, str], str]:
+    """The service as on another source tree (``git archive main | tar -x -C DIR``), for the same
+    run: its own data directory, and an admin key made by its CLI; (environment, key)."""
+    data = Path(tempfile.mkdtemp(prefix="gearwatch-bench-main-")) / "data"
+    env = {"PYTHONPATH": str(main_src), "GEARWATCH_DATA_DIR": str(data), "GEARWATCH_CACHE_DIR": str(cache)}
+    made = subprocess.run([sys.executable, "-m", "service.cli", "keys", "create", "--name", "bench", "--scope", "admin",
+                           "--json"], env={**os.environ, **env}, cwd=main_src, capture_output=True, text=True, check=True)
+    return env, json.loads(made.stdout)["key"]
+
+
+def bench_uploads(per_client: int, workers: int, rounds: int, main_src: Path | None = None) -> str:
+    settings, cache, monitor, asset, key, _ = _store("gearwatch-bench-svc-")
+    _close(monitor)
     base = synthetic_wav(4.0, 1, duration_s=30.0, fs=25600.0)
     n = CLIENTS * per_client
     # distinct bytes for every gearwatch upload (a repeat would be recognised, not analysed)
@@ -121,20 +151,29 @@ def bench_uploads(per_client: int, workers: int, rounds: int) -> str:
     env = {"GEARWATCH_DATA_DIR": str(settings.data_dir), "GEARWATCH_CACHE_DIR": str(cache),
            "GEARWATCH_ANALYSIS_WORKERS": str(max(1, (os.cpu_count() or 1) // workers))}
     servers = {}
-    endpoints = [("bare", "_bare_app:app", Path(__file__).parent, False, "/upload", {}),
+    endpoints = [("bare", "_bare_app:app", Path(__file__).parent, False, "/upload", {}, env),
                  ("gearwatch", "service.app:create_app", ROOT, True, f"/api/v1/assets/{asset.id}/records",
-                  {"X-API-Key": key})]
-    walls: dict[str, list[float]] = {"bare": [], "gearwatch": []}
-    lats: dict[str, list[np.ndarray]] = {"bare": [], "gearwatch": []}
-    fails = {"bare": 0, "gearwatch": 0}
+                  {"X-API-Key": key}, env)]
+    if main_src is not None:
+        main_env, main_key = _main_endpoint(main_src, cache)
+        endpoints.append(("main", "service.app:create_app", main_src, True, "/api/v1/assets/1/records",
+                          {"X-API-Key": main_key}, env | main_env))
+    walls: dict[str, list[float]] = {e[0]: [] for e in endpoints}
+    lats: dict[str, list[np.ndarray]] = {e[0]: [] for e in endpoints}
+    fails = {e[0]: 0 for e in endpoints}
     try:
-        for name, target, app_dir, factory, path, headers in endpoints:
-            servers[name] = start_uvicorn(target, env, app_dir, factory, workers)
+        for name, target, app_dir, factory, path, headers, server_env in endpoints:
+            servers[name] = start_uvicorn(target, server_env, app_dir, factory, workers)
+            if name == "main":  # its asset and baseline, through its own API
+                with httpx.Client(base_url=servers[name][1], headers=headers, timeout=600) as c:
+                    c.post("/api/v1/assets", json={"name": "bench", "preset": "paper-gb2-stage1"}).raise_for_status()
+                    c.post(path, files={"file": ("b.wav", synthetic_wav(0.0, 0, duration_s=30.0, fs=25600.0))},
+                           data={"baseline_depth_um": "0"}).raise_for_status()
             load(servers[name][1], path, bodies[:n], headers)  # warm-up round (spawns the analysis processes)
-        # interleaved rounds, so that both endpoints see the same machine noise
+        # interleaved rounds, so that every endpoint sees the same machine noise
         for r in range(rounds):
             chunk = bodies[(r + 1) * n:(r + 2) * n]
-            for name, _, _, _, path, headers in endpoints:
+            for name, _, _, _, path, headers, _ in endpoints:
                 wall, lat, fail = load(servers[name][1], path, chunk, headers)
                 walls[name].append(wall)
                 lats[name].append(lat)
@@ -146,13 +185,22 @@ def bench_uploads(per_client: int, workers: int, rounds: int) -> str:
     ratios = [bw / gw for bw, gw in zip(walls["bare"], walls["gearwatch"])]
     ratio = float(np.median(ratios))
     rows = []
-    for label, name in (("bare endpoint (read + one rfft)", "bare"), ("gearwatch upload + analysis + store", "gearwatch")):
+    labels = [("bare endpoint (read + one rfft)", "bare"), ("gearwatch upload + analysis + store", "gearwatch")]
+    if main_src is not None:
+        labels.append(("the same on main's code (before this branch)", "main"))
+    for label, name in labels:
         lat = np.concatenate(lats[name])
         tp = np.median([n / w for w in walls[name]])
         rows.append(f"| {label} | {tp:.2f} | {np.percentile(lat, 50) * 1000:.0f} | {np.percentile(lat, 95) * 1000:.0f} | "
                     f"{np.percentile(lat, 99) * 1000:.0f} | {fails[name]} |")
     g99 = np.percentile(np.concatenate(lats["gearwatch"]), 99) * 1000
     size = len(base) / 1e6
+    versus_main = ""
+    if main_src is not None:
+        main_ratios = [bw / mw for bw, mw in zip(walls["bare"], walls["main"])]
+        same = [mw / gw for mw, gw in zip(walls["main"], walls["gearwatch"])]
+        versus_main = (f" main's code in the same rounds: {np.median(main_ratios):.2f} of the bare endpoint; this branch "
+                       f"{np.median(same):.2f} of main's throughput (rounds {', '.join(f'{x:.2f}' for x in same)}).")
     return (f"Uploads of distinct 30 s, 25.6 kHz float32 WAV records ({size:.1f} MB, vibration + tacho), {rounds} interleaved "
             f"rounds of {n} per endpoint after a warm-up round, {CLIENTS} concurrent clients, uvicorn with {workers} "
             f"worker(s) for both endpoints on loopback (gearwatch: {env['GEARWATCH_ANALYSIS_WORKERS']} analysis processes "
@@ -160,8 +208,90 @@ def bench_uploads(per_client: int, workers: int, rounds: int) -> str:
             "latency: all rounds pooled.\n\n"
             "| endpoint | uploads/s | p50 ms | p95 ms | p99 ms | failures |\n|---|---|---|---|---|---|\n" + "\n".join(rows) +
             f"\n\n**Throughput ratio gearwatch / bare: {ratio:.2f}** (median of the rounds' ratios "
-            f"{', '.join(f'{x:.2f}' for x in ratios)}; target >= 0.40); gearwatch p99 {g99:.0f} ms (target < 1000 ms). "
-            "Latency with 8 clients in flight on 2 cores is mostly queueing: each request waits for the ones ahead of it.\n")
+            f"{', '.join(f'{x:.2f}' for x in ratios)}; target >= 0.40); gearwatch p99 {g99:.0f} ms (target < 1000 ms)."
+            f"{versus_main} Latency with 8 clients in flight on 2 cores is mostly queueing: each request waits for the ones ahead of it.\n")
+
+
+def _page_setup() -> tuple[Settings, Path, int, str, str, bytes]:
+    """A data directory with one asset, its baseline and a first record; (settings, cache, asset
+    id, write key, read key, the worn record every upload varies)."""
+    settings, cache, monitor, asset, write, read = _store("gearwatch-bench-page-")
+    base = synthetic_wav(4.0, 1, duration_s=30.0, fs=25600.0)
+    monitor.upload(asset.id, variant(base, 1), UploadMeta())
+    _close(monitor)
+    return settings, cache, asset.id, write, read, base
+
+
+def page_under_load(target: str, samples: int, setup: tuple[Settings, Path, int, str, str, bytes],
+                    seed0: int) -> tuple[np.ndarray, float, int]:
+    """Asset-page latencies (s) with 8 upload clients running beside them; (latencies, uploads/s
+    during the sampling, failures)."""
+    settings, cache, asset_id, write, read, base = setup
+    env = {"GEARWATCH_DATA_DIR": str(settings.data_dir), "GEARWATCH_CACHE_DIR": str(cache),
+           "GEARWATCH_ANALYSIS_WORKERS": str(os.cpu_count() or 1)}
+    app_dir = Path(__file__).parent if target.startswith("_") else ROOT
+    proc, url = start_uvicorn(target, env, app_dir, True, 1)
+    stop = threading.Event()
+    seeds = iter(range(seed0, seed0 + 1_000_000))
+    lock = threading.Lock()
+    uploaded: list[float] = []
+    failures = 0
+
+    def uploader() -> None:
+        nonlocal failures
+        with httpx.Client(base_url=url, headers={"X-API-Key": write}, timeout=300) as c:
+            while not stop.is_set():
+                with lock:
+                    seed = next(seeds)
+                r = c.post(f"/api/v1/assets/{asset_id}/records", files={"file": ("r.wav", variant(base, seed), "audio/wav")})
+                with lock:
+                    uploaded.append(time.perf_counter())
+                    failures += r.status_code != 201
+
+    threads = [threading.Thread(target=uploader) for _ in range(CLIENTS)]
+    latencies = []
+    try:
+        for th in threads:
+            th.start()
+        with httpx.Client(base_url=url, headers={"X-API-Key": read}, timeout=300) as c:
+            while len(uploaded) < 2 * CLIENTS:  # the load running (and the analysis processes spawned)
+                time.sleep(0.1)
+            t_start = time.perf_counter()
+            for _ in range(samples):
+                t0 = time.perf_counter()
+                r = c.get(f"/assets/{asset_id}")
+                latencies.append(time.perf_counter() - t0)
+                assert r.status_code == 200 and "Order spectrum of the latest record" in r.text, r.text[:300]
+            t_end = time.perf_counter()
+    finally:
+        stop.set()
+        for th in threads:
+            th.join()
+        proc.terminate()
+        proc.wait(timeout=30)
+    during = sum(t_start <= t <= t_end for t in uploaded) / (t_end - t_start)
+    return np.array(latencies), during, failures
+
+
+def bench_page(samples_before: int, samples_after: int) -> str:
+    setup = _page_setup()
+    rows, p95 = [], {}
+    for label, target, samples, seed0 in (
+            ("before: plot re-read and measured from the raw file", "_rereading_app:create_app", samples_before, 10**6),
+            ("after: stored view data", "service.app:create_app", samples_after, 2 * 10**6)):
+        lat, rate, fails = page_under_load(target, samples, setup, seed0)
+        p95[label] = np.percentile(lat, 95) * 1000
+        rows.append(f"| {label} | {samples} | {np.percentile(lat, 50) * 1000:.0f} | {p95[label]:.0f} | {lat.max() * 1000:.0f} | "
+                    f"{rate:.2f} | {fails} |")
+    before, after = p95.values()
+    return ("Asset page `GET /assets/{id}` (HTML with the wear-trend and order-spectrum SVGs, indicator sparklines, "
+            f"records, reports), one request at a time, while {CLIENTS} clients keep uploading distinct 30 s, 25.6 kHz "
+            "WAV records of the same asset to the same uvicorn process (1 worker, analysis processes = cores); "
+            "both on loopback, load generator in the same machine:\n\n"
+            "| asset page | requests | p50 ms | p95 ms | max ms | uploads/s beside it | upload failures |\n"
+            "|---|---|---|---|---|---|---|\n" + "\n".join(rows) +
+            f"\n\n**Asset page p95 {after:.0f} ms** (target < 300 ms), before {before:.0f} ms "
+            f"({before / after:.0f}x).\n")
 
 
 def seed_analyses(url: str, n: int) -> tuple[int, float]:
@@ -260,8 +390,25 @@ def main() -> None:
     ap.add_argument("--analyses", type=int, default=1_000_000)
     ap.add_argument("--workers", type=int, nargs="+", default=[1], help="uvicorn workers (each setting is run)")
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--only", choices=("uploads", "trend"), help="run one part (RESULTS.md is written only for both)")
+    ap.add_argument("--only", choices=("uploads", "trend", "page"),
+                    help="run one part (RESULTS.md is written for uploads + trend, and for page, which runs uploads too)")
+    ap.add_argument("--page-samples", type=int, nargs=2, default=[15, 40], metavar=("BEFORE", "AFTER"))
+    ap.add_argument("--main-src", type=Path, help="a source tree of main (git archive main | tar -x -C DIR): its "
+                                                 "uploads measured in the same rounds")
     args = ap.parse_args()
+    if args.only == "page":
+        load_before = os.getloadavg()[0]
+        uploads = "\n".join(bench_uploads(args.uploads_per_client, w, args.rounds, args.main_src) for w in args.workers)
+        print(uploads)
+        page = bench_page(*args.page_samples)
+        print(page)
+        write_section("Service: asset page under upload load (bench_service.py)",
+                      f"Command: `.venv/bin/python benchmarks/bench_service.py {' '.join(sys.argv[1:])}`\n\n"
+                      f"Load average of the machine (1 min) {load_before:.1f} before and {os.getloadavg()[0]:.1f} after the "
+                      "run, on 2 cores: figures above ~2 mean other jobs took most of the CPU and every figure here is "
+                      "slower than on a quiet machine; compare the rows of one run, not runs.\n\n" + page + "\nUpload throughput in the same "
+                      "run (part 1, shortened):\n\n" + uploads)
+        return
     uploads = "\n".join(bench_uploads(args.uploads_per_client, w, args.rounds) for w in args.workers) if args.only != "trend" else ""
     print(uploads)
     if args.only == "uploads":

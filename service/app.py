@@ -3,12 +3,14 @@
 Every error answers as RFC 9457 problem+json from one hierarchy (:class:`service.errors.ServiceError`
 and the twin's and DSP's errors, which are the user's input errors). Every ``/api`` route needs an
 API key of the right scope (``X-API-Key`` or ``Authorization: Bearer``). The database is created and
-migrated when the app starts.
+migrated when the app starts, and the blob store's housekeeping runs then in a thread of its own
+(it is safe beside uploads, also of other processes: ``service.housekeeping``).
 """
 
 from __future__ import annotations
 
 import logging
+import threading
 from contextlib import asynccontextmanager
 from collections.abc import Mapping
 from typing import Any
@@ -34,6 +36,7 @@ from service import routes_assets, routes_dashboard, routes_keys, routes_records
 from service.access import ApiGate, check_metrics_access
 from service.deps import SessionDep
 from service.errors import ServiceError, problem, validation_detail
+from service.housekeeping import housekeep
 from service.metrics import Metrics, RequestMetrics
 from service.monitor import CODE_VERSION, Monitor
 from service.sessions import WebSessions, load_secret
@@ -52,6 +55,13 @@ def allowed_methods(app: FastAPI, scope: Mapping[str, Any]) -> str:
                      if any(r.matches({**scope, "method": m})[0] == Match.FULL for r in routes))
 
 
+def _housekeeping(monitor: Monitor, grace_s: float) -> None:
+    try:
+        housekeep(monitor.blobs, monitor.sessions, grace_s)
+    except Exception:  # the start of the service must not depend on it; the scheduler runs it again
+        log.exception("housekeeping at start failed")
+
+
 def create_app(settings: Settings | None = None, *, with_scheduler: bool = False) -> FastAPI:
     """The application over ``settings``' database and data directory; ``with_scheduler`` runs the
     report scheduler inside the app's process (the single-machine default of ``gearwatch serve``)."""
@@ -67,11 +77,14 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         app.state.monitor = Monitor(settings, app.state.sessions)
         app.state.metrics = Metrics(app.state.sessions)
         app.state.web_sessions = WebSessions(app.state.sessions, load_secret(settings), settings.session_ttl_s)
+        cleaning = threading.Thread(target=_housekeeping, args=(app.state.monitor, settings.housekeeping_grace_s),
+                                    name="gearwatch-housekeeping", daemon=True)
+        cleaning.start()
         scheduler = None
         if with_scheduler:
             from service.scheduler import Scheduler
 
-            scheduler = Scheduler(app.state.sessions, settings.scheduler_tick_s, app.state.monitor)
+            scheduler = Scheduler(app.state.sessions, settings)
             scheduler.start()
         app.state.scheduler = scheduler
         try:
@@ -79,6 +92,7 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         finally:
             if scheduler is not None:
                 scheduler.shutdown()
+            cleaning.join(timeout=30)  # a run over a large store goes on in the background; the next one redoes it
             app.state.monitor.close()
             engine.dispose()
 

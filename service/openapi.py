@@ -3,7 +3,7 @@
 Every error the API gives is an RFC 9457 problem (``application/problem+json``, the ``Problem``
 schema). Which statuses an operation can answer follows from its shape, so they are added here
 from the generated document instead of by hand on each route: every ``/api`` operation needs a key
-(401, 403); a path parameter or an id in the body names something that may not exist (404); any
+(401, 403), and so does ``/metrics`` (its token, or loopback only); a path parameter or an id in the body names something that may not exist (404); any
 parameter or body can fail validation (422), or query values or a body contradict each other
 (400); a body can be too large or of the wrong type (413, 415) and a name created or changed by a
 JSON body can clash (409); an upload can be one too many
@@ -68,7 +68,7 @@ def error_statuses(spec: dict[str, Any], path: str, method: str, operation: dict
     params = operation.get("parameters", [])
     body = operation.get("requestBody")
     out: set[int] = set()
-    if path.startswith("/api/"):
+    if path.startswith("/api/") or path == "/metrics":  # /metrics: a token, or loopback clients only
         out |= {401, 403}
     if any(p["in"] == "path" for p in params):
         out.add(404)

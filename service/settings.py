@@ -30,7 +30,13 @@ class Settings(BaseSettings):
 
     ``GEARWATCH_SESSION_SECRET``: the key that signs dashboard session cookies and CSRF tokens
     (default: generated once into ``session-secret`` in the data directory, so every process on one
-    data directory agrees). ``GEARWATCH_SESSION_TTL_S``: how long a dashboard sign-in lasts."""
+    data directory agrees). ``GEARWATCH_SESSION_TTL_S``: how long a dashboard sign-in lasts.
+
+    ``GEARWATCH_HOUSEKEEPING_GRACE_S``: age (by modification time) past which staging files and
+    unreferenced blobs are removed by housekeeping; ``GEARWATCH_HOUSEKEEPING_INTERVAL_S``: how often
+    the scheduler runs it.
+    ``GEARWATCH_OUTBOX_TICK_S``: seconds between the scheduler's deliveries of due notifications;
+    ``GEARWATCH_OUTBOX_BACKOFF_S``: the wait after a first failed delivery (doubled per attempt)."""
 
     model_config = SettingsConfigDict(env_prefix="GEARWATCH_", extra="ignore")
 
@@ -59,6 +65,12 @@ class Settings(BaseSettings):
     session_secret: SecretStr | None = Field(default=None, min_length=32)
     #: Seconds a dashboard sign-in lasts (a working day by default).
     session_ttl_s: float = Field(default=8 * 3600.0, gt=0)
+    #: Staging files and unreferenced blobs younger than this (seconds, by mtime) are never removed:
+    #: longer than any upload waits between its last write and its record's commit.
+    housekeeping_grace_s: float = Field(default=3600.0, ge=0)
+    housekeeping_interval_s: float = Field(default=3600.0, gt=0)
+    outbox_tick_s: float = Field(default=5.0, gt=0)
+    outbox_backoff_s: float = Field(default=30.0, gt=0)
 
     @property
     def database(self) -> str:

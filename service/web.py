@@ -27,8 +27,8 @@ from db.models import Analysis, Asset, AssetLatest, Baseline, DailyRollup, Recor
 from dsp.errors import DSPError
 from twin.errors import TwinError
 
-from service import figures, iso20816
-from service.dashboard import STATE_ORDER, fleet_health, latest_analyses, state_of, trend, wear_rate
+from service import charts, iso20816, views
+from service.dashboard import STATE_ORDER, fleet_health, latest_analyses, raw_series, state_of, trend, wear_rate
 from service.storage import get_or_404
 from service.errors import Forbidden, NotFound, ServiceError, Unauthorized, public_text
 from service.keys import Principal, authorize
@@ -175,7 +175,6 @@ def fleet_page(request: Request) -> HTMLResponse:
 @router.get("/assets/{asset_id}", response_class=HTMLResponse)
 def asset_page(request: Request, asset_id: Int64, page: Int64 = 1, message: str = "", error: str = "") -> HTMLResponse:
     name = user(request)
-    monitor = request.app.state.monitor
     with request.app.state.sessions() as s:
         asset = get_or_404(s, Asset, asset_id)
         latest = latest_analyses(s, [asset_id]).get(asset_id)
@@ -187,26 +186,29 @@ def asset_page(request: Request, asset_id: Int64, page: Int64 = 1, message: str 
                             .where(Record.asset_id == asset_id)
                             .order_by(Record.recorded_at.desc(), Record.id.desc())
                             .limit(RECORDS_PER_PAGE).offset((page - 1) * RECORDS_PER_PAGE)).all()
-        wear_points = trend(s, asset_id, "wear_depth_um", bucket=None if total <= 2000 else "day")["points"] if total else []
+        # up to 500 records every trend shows every record, read in one pass; beyond, day buckets
+        raw = raw_series(s, asset_id, ("wear_depth_um", *INDICATOR_TRENDS)) if total <= 500 else None
+        wear_points = raw["wear_depth_um"] if raw is not None else \
+            trend(s, asset_id, "wear_depth_um", bucket=None if total <= 2000 else "day")["points"]
         rate = wear_rate(s, asset_id)
         indicator_trends = []
         for metric in INDICATOR_TRENDS:
             try:
-                pts = trend(s, asset_id, metric, bucket=None if total <= 500 else "day")["points"] if total else []
-            except ServiceError:
+                pts = raw[metric] if raw is not None else trend(s, asset_id, metric, bucket="day")["points"]
+            except ServiceError:  # a metric this asset's analyses do not have
                 continue
             if pts:
                 indicator_trends.append((metric, pts[-1]["value"], sparkline([p["value"] for p in pts], 160, 32, zero_based=False)))
         reports = s.scalars(select(Report).where(Report.asset_id == asset_id).order_by(Report.id.desc()).limit(10)).all()
-        wear_svg = figures.svg(figures.wear_trend(wear_points, asset.thresholds_um, asset.wear_limit_um, rate,
-                                                  f"{asset.name}: wear depth"), "Wear depth trend with its 95 % interval")
+        # hand-made SVG (service.charts): matplotlib's figures cost more than the page may take
+        wear_svg = charts.wear_trend(wear_points, asset.thresholds_um, asset.wear_limit_um, rate,
+                                     f"{asset.name}: wear depth", "Wear depth trend with its 95 % interval")
         spectrum_svg = None
         if latest is not None:
             try:
-                plot = monitor.plot(s.get(Record, latest.record_id), asset)
-                spectrum_svg = figures.svg(figures.order_spectrum(plot, expected_at_sensor(latest),
-                                                                  "latest record: TSA order spectrum"),
-                                           "Order spectrum of the latest record with the mesh harmonics marked")
+                plot = views.plot_of(s, s.get(Record, latest.record_id))
+                spectrum_svg = charts.order_spectrum(plot, expected_at_sensor(latest), "latest record: TSA order spectrum",
+                                                     "Order spectrum of the latest record with the mesh harmonics marked")
             except ServiceError:
                 spectrum_svg = None
         level = None if latest is None else iso20816.level(latest.payload, asset.sensor)
@@ -231,7 +233,13 @@ async def upload_form(request: Request, asset_id: Int64) -> Response:
                                 status_code=303)
     wear = (stored.analysis.payload or {}).get("wear")
     what = "already stored" if stored.duplicate else "stored"
-    msg = f"record {stored.record.id} {what}" + (f": wear {wear['depth_um']:.2f} µm, {wear['state']}" if wear else "")
+    if not wear:
+        said = ""
+    elif wear.get("depth_um") is None:  # no depth can be stated: say why
+        said = f": no wear depth ({wear.get('reason') or wear['state']})"
+    else:
+        said = f": wear {wear['depth_um']:.2f} µm, {wear['state']}"
+    msg = f"record {stored.record.id} {what}{said}"
     return RedirectResponse(f"{base}?message={quote(msg)}#records", status_code=303)
 
 
@@ -263,7 +271,7 @@ def report_now(request: Request, asset_id: Int64) -> Response:
                                 status_code=303)
     with request.app.state.sessions() as s:
         start, end = default_period(s, asset_id)
-        report = build_report(s, asset_id, start, end, monitor=request.app.state.monitor)
+        report = build_report(s, asset_id, start, end)
         s.commit()
         rid = report.id
     return RedirectResponse(f"/reports/{rid}", status_code=303)

@@ -117,6 +117,8 @@ def test_schemathesis_with_an_admin_key_and_without_a_key(settings, keys) -> Non
     assert len(seen) >= 30
     # without a key every /api operation is refused, whatever else is wrong with the request
     assert all(statuses == {401} for (_, path), statuses in anonymous.items() if path.startswith("/api/")), anonymous
-    # with the admin key the run gets past the key check everywhere
-    assert all(401 not in statuses and 403 not in statuses for statuses in seen.values()), seen
+    # with the admin key the run gets past the key check everywhere (/metrics has its own guard: a
+    # token, or loopback clients only, and the test client is neither)
+    assert all(401 not in statuses and 403 not in statuses
+               for op, statuses in seen.items() if op != ("GET", "/metrics")), seen
     assert elapsed < BUDGET_S, f"the run took {elapsed:.0f} s"
