@@ -10,12 +10,13 @@ from annotated_types import Ge, Le
 
 from service.errors import InvalidInput
 
-INT64_MAX = 2**63 - 1
-#: An integer of a path, a query or a body that reaches the database (ids, offsets, counts): both
-#: SQLite's INTEGER and PostgreSQL's BIGINT are 64-bit signed, and a larger value overflows inside
-#: the driver (a 500) instead of a 422 naming the parameter. Every such integer takes this type,
-#: narrowed further where it has a smaller sane range.
-Int64 = Annotated[int, Ge(-INT64_MAX - 1), Le(INT64_MAX)]
+DB_INT_MAX = 2**31 - 1
+#: An integer of a path, a query or a body that reaches the database (ids, offsets, counts): the
+#: tables' integer columns are PostgreSQL INTEGER (32-bit signed; SQLite's are 64-bit), and a value
+#: beyond overflows inside the driver (a 500) instead of a 422 naming the parameter. Every such
+#: integer takes this type (no table holds two billion rows), narrowed further where it has a
+#: smaller sane range.
+DbInt = Annotated[int, Ge(-DB_INT_MAX - 1), Le(DB_INT_MAX)]
 
 
 def parse_time(name: str, value: str | None) -> datetime | None:

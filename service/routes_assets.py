@@ -12,7 +12,7 @@ from db.models import Asset
 
 from service import assets as asset_logic
 from service.deps import SessionDep, scope
-from service.params import Int64
+from service.params import DbInt
 
 router = APIRouter(prefix="/api/v1", tags=["assets"])
 
@@ -22,7 +22,7 @@ class AssetCreate(BaseModel):
     name: str = Field(min_length=1, max_length=200)
     preset: str | None = None
     gearbox: dict[str, Any] | None = None
-    stage: Int64 | None = Field(default=None, ge=1)
+    stage: DbInt | None = Field(default=None, ge=1)
     tags: list[str] = Field(default_factory=list)
     thresholds_um: list[float] | None = None
     wear_limit_um: float = asset_logic.DEFAULT_WEAR_LIMIT_UM
@@ -79,23 +79,23 @@ def create_asset(body: AssetCreate, session: SessionDep) -> Any:
 
 @router.get("/assets", response_model=AssetsPublic, operation_id="listAssets", dependencies=[scope("read")])
 def list_assets(session: SessionDep, limit: Annotated[int, Query(ge=1, le=1000)] = 50,
-                offset: Annotated[Int64, Query(ge=0)] = 0, tag: str | None = None, state: str | None = None) -> Any:
+                offset: Annotated[DbInt, Query(ge=0)] = 0, tag: str | None = None, state: str | None = None) -> Any:
     rows, count = asset_logic.list_assets(session, limit=limit, offset=offset, tag=tag, state=state)
     return {"data": rows, "count": count}
 
 
 @router.get("/assets/{asset_id}", response_model=AssetPublic, operation_id="getAsset", dependencies=[scope("read")])
-def get_asset(asset_id: Int64, session: SessionDep) -> Any:
+def get_asset(asset_id: DbInt, session: SessionDep) -> Any:
     return asset_logic.get_asset(session, asset_id)
 
 
 @router.patch("/assets/{asset_id}", response_model=AssetPublic, operation_id="updateAsset",
               dependencies=[scope("write")])
-def update_asset(asset_id: Int64, body: AssetUpdate, session: SessionDep) -> Any:
+def update_asset(asset_id: DbInt, body: AssetUpdate, session: SessionDep) -> Any:
     return asset_logic.update_asset(session, asset_id, body.model_dump(exclude_unset=True))
 
 
 @router.delete("/assets/{asset_id}", status_code=204, operation_id="deleteAsset", dependencies=[scope("write")])
-def delete_asset(asset_id: Int64, session: SessionDep) -> Response:
+def delete_asset(asset_id: DbInt, session: SessionDep) -> Response:
     asset_logic.delete_asset(session, asset_id)
     return Response(status_code=204)

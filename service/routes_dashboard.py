@@ -11,13 +11,13 @@ from db.models import Asset
 from service import dashboard
 from service.storage import get_or_404
 from service.deps import SessionDep, scope
-from service.params import Int64, parse_time
+from service.params import DbInt, parse_time
 
 router = APIRouter(prefix="/api/v1", tags=["dashboard"])
 
 
 @router.get("/assets/{asset_id}/trend", operation_id="getTrend", dependencies=[scope("read")])
-def get_trend(asset_id: Int64, session: SessionDep, metric: str = "wear_depth_um",
+def get_trend(asset_id: DbInt, session: SessionDep, metric: str = "wear_depth_um",
               from_: Annotated[str | None, Query(alias="from")] = None, to: str | None = None,
               bucket: Annotated[str | None, Query(pattern="^(hour|day|week)$")] = None,
               agg: Annotated[str, Query(pattern="^(mean|min|max)$")] = "mean") -> dict[str, Any]:
@@ -27,14 +27,14 @@ def get_trend(asset_id: Int64, session: SessionDep, metric: str = "wear_depth_um
 
 
 @router.get("/assets/{asset_id}/metrics", operation_id="listMetrics", dependencies=[scope("read")])
-def list_metrics(asset_id: Int64, session: SessionDep) -> dict[str, Any]:
+def list_metrics(asset_id: DbInt, session: SessionDep) -> dict[str, Any]:
     get_or_404(session, Asset, asset_id)
     names = dashboard.known_metrics(session, asset_id)
     return {"data": names, "count": len(names)}
 
 
 @router.get("/assets/{asset_id}/wear-rate", operation_id="getWearRate", dependencies=[scope("read")])
-def get_wear_rate(asset_id: Int64, session: SessionDep, limit_um: float | None = None) -> dict[str, Any]:
+def get_wear_rate(asset_id: DbInt, session: SessionDep, limit_um: float | None = None) -> dict[str, Any]:
     """Wear rate and projected operating hours to the wear limit (the asset's, or ``limit_um``)."""
     return dashboard.wear_rate(session, asset_id, limit_um)
 

@@ -29,7 +29,7 @@ from twin.synthesis import SynthesisSpec
 from service.deps import MonitorDep, SessionDep, scope
 from service.storage import get_or_404
 from service.errors import NotFound, ServiceError
-from service.params import Int64, parse_time
+from service.params import DbInt, parse_time
 from service.monitor import Monitor, asset_context, rebuild_derived
 from service.pipeline import alternative_labels
 from service.records import write_record
@@ -155,7 +155,7 @@ def _store_upload(monitor: Monitor, metrics: Any, asset_id: int, form: UploadFor
              responses={200: {"description": "The same bytes were uploaded for this asset before: that record."},
                         413: {"description": "Too large"}, 415: {"description": "Unsupported format"},
                         422: {"description": "Unreadable or meaningless content"}})
-async def upload_record(asset_id: Int64, request: Request, monitor: MonitorDep) -> Any:
+async def upload_record(asset_id: DbInt, request: Request, monitor: MonitorDep) -> Any:
     """Upload one record (multipart field ``file`` plus the optional fields of the form) and answer
     with the stored record and its analysis. The body is streamed into the staging area as it
     arrives; the analysis and the database work run off the event loop."""
@@ -168,8 +168,8 @@ async def upload_record(asset_id: Int64, request: Request, monitor: MonitorDep) 
 
 @router.get("/assets/{asset_id}/records", response_model=RecordsPublic, operation_id="listRecords",
             tags=["records"], dependencies=[scope("read")])
-def list_records(asset_id: Int64, session: SessionDep, limit: Annotated[int, Query(ge=1, le=1000)] = 50,
-                 offset: Annotated[Int64, Query(ge=0)] = 0, from_: Annotated[str | None, Query(alias="from")] = None,
+def list_records(asset_id: DbInt, session: SessionDep, limit: Annotated[int, Query(ge=1, le=1000)] = 50,
+                 offset: Annotated[DbInt, Query(ge=0)] = 0, from_: Annotated[str | None, Query(alias="from")] = None,
                  to: str | None = None, order: Annotated[str, Query(pattern="^(asc|desc)$")] = "desc") -> Any:
     get_or_404(session, Asset, asset_id)
     cond = [Record.asset_id == asset_id]
@@ -189,7 +189,7 @@ def list_records(asset_id: Int64, session: SessionDep, limit: Annotated[int, Que
 
 @router.get("/records/{record_id}", response_model=RecordWithAnalysis, operation_id="getRecord", tags=["records"],
             dependencies=[scope("read")])
-def get_record(record_id: Int64, session: SessionDep) -> Any:
+def get_record(record_id: DbInt, session: SessionDep) -> Any:
     record = get_or_404(session, Record, record_id)
     analysis = session.scalar(select(Analysis).where(Analysis.record_id == record_id))
     return _with_analysis(record, analysis, _baseline_of(session, record_id))
@@ -198,7 +198,7 @@ def get_record(record_id: Int64, session: SessionDep) -> Any:
 @router.get("/records/{record_id}/raw", operation_id="downloadRecord", tags=["records"],
             dependencies=[scope("read")], response_class=Response,
             responses={200: {"content": {"application/octet-stream": {}}}})
-def download_record(record_id: Int64, session: SessionDep, monitor: MonitorDep) -> Response:
+def download_record(record_id: DbInt, session: SessionDep, monitor: MonitorDep) -> Response:
     record = get_or_404(session, Record, record_id)
     data = monitor.blobs.read(record.blob)
     name = record.filename.replace('"', "")
@@ -207,14 +207,14 @@ def download_record(record_id: Int64, session: SessionDep, monitor: MonitorDep) 
 
 
 @router.get("/records/{record_id}/plot", operation_id="getRecordPlot", tags=["records"], dependencies=[scope("read")])
-def record_plot(record_id: Int64, session: SessionDep, monitor: MonitorDep) -> dict[str, Any]:
+def record_plot(record_id: DbInt, session: SessionDep, monitor: MonitorDep) -> dict[str, Any]:
     record = get_or_404(session, Record, record_id)
     return monitor.plot(record, session.get(Asset, record.asset_id))
 
 
 @router.delete("/records/{record_id}", status_code=204, operation_id="deleteRecord", tags=["records"],
                dependencies=[scope("write")])
-def delete_record(record_id: Int64, session: SessionDep, monitor: MonitorDep) -> Response:
+def delete_record(record_id: DbInt, session: SessionDep, monitor: MonitorDep) -> Response:
     """Delete a record and its analysis (the raw file stays in the content store while any asset
     uses the same bytes; an unreferenced file is left for ``gearwatch`` housekeeping)."""
     record = get_or_404(session, Record, record_id)
@@ -231,7 +231,7 @@ def delete_record(record_id: Int64, session: SessionDep, monitor: MonitorDep) ->
 
 @router.put("/records/{record_id}/baseline", operation_id="setBaseline", tags=["calibration"],
             dependencies=[scope("write")])
-def set_baseline(record_id: Int64, body: BaselineBody, session: SessionDep, monitor: MonitorDep) -> dict[str, Any]:
+def set_baseline(record_id: DbInt, body: BaselineBody, session: SessionDep, monitor: MonitorDep) -> dict[str, Any]:
     """Mark the record as a calibration baseline at a known wear depth; the asset's wear estimates
     are recomputed with the new calibration."""
     record = get_or_404(session, Record, record_id)
@@ -241,7 +241,7 @@ def set_baseline(record_id: Int64, body: BaselineBody, session: SessionDep, moni
 
 @router.delete("/records/{record_id}/baseline", operation_id="unsetBaseline", tags=["calibration"],
                dependencies=[scope("write")])
-def unset_baseline(record_id: Int64, session: SessionDep, monitor: MonitorDep) -> dict[str, Any]:
+def unset_baseline(record_id: DbInt, session: SessionDep, monitor: MonitorDep) -> dict[str, Any]:
     record = get_or_404(session, Record, record_id)
     row = session.scalar(select(Baseline).where(Baseline.record_id == record_id))
     if row is None:
@@ -253,7 +253,7 @@ def unset_baseline(record_id: Int64, session: SessionDep, monitor: MonitorDep) -
 
 @router.get("/assets/{asset_id}/baselines", operation_id="listBaselines", tags=["calibration"],
             dependencies=[scope("read")])
-def list_baselines(asset_id: Int64, session: SessionDep) -> dict[str, Any]:
+def list_baselines(asset_id: DbInt, session: SessionDep) -> dict[str, Any]:
     get_or_404(session, Asset, asset_id)
     rows = session.execute(select(Baseline, Record.recorded_at).join(Record, Record.id == Baseline.record_id)
                            .where(Baseline.asset_id == asset_id).order_by(Baseline.id)).all()
@@ -264,12 +264,12 @@ def list_baselines(asset_id: Int64, session: SessionDep) -> dict[str, Any]:
 
 @router.delete("/assets/{asset_id}/baselines", operation_id="clearBaselines", tags=["calibration"],
                dependencies=[scope("write")])
-def clear_baselines(asset_id: Int64, monitor: MonitorDep) -> dict[str, Any]:
+def clear_baselines(asset_id: DbInt, monitor: MonitorDep) -> dict[str, Any]:
     return {"asset_id": asset_id, "reestimated": monitor.clear_baselines(asset_id)}
 
 
 @router.get("/assets/{asset_id}/twin/curve", operation_id="getTwinCurve", tags=["twin"], dependencies=[scope("read")])
-def twin_curve(asset_id: Int64, session: SessionDep, monitor: MonitorDep,
+def twin_curve(asset_id: DbInt, session: SessionDep, monitor: MonitorDep,
                speed_rpm: float | None = None, torque_nm: float | None = None) -> dict[str, Any]:
     """The twin curve the asset's analyses use at its (or the given) operating point."""
     asset = get_or_404(session, Asset, asset_id)
@@ -288,7 +288,7 @@ MEDIA = {"wav": "audio/wav", "npz": "application/octet-stream", "csv": "text/csv
 @router.post("/assets/{asset_id}/twin/synthetic", operation_id="synthesizeRecord", tags=["twin"],
              dependencies=[scope("read")], response_class=Response,
              responses={200: {"content": {"audio/wav": {}, "text/csv": {}, "application/octet-stream": {}}}})
-def synthetic_record(asset_id: Int64, body: SyntheticBody, session: SessionDep) -> Response:
+def synthetic_record(asset_id: DbInt, body: SyntheticBody, session: SessionDep) -> Response:
     """A synthetic record of the asset for a wear state (give ``depth_um`` or ``hours``): vibration
     (channel 0, m/s^2) and a once-per-revolution tacho (channel 1); the truth is in the headers."""
     asset = get_or_404(session, Asset, asset_id)

@@ -17,7 +17,7 @@ from service.errors import NotAcceptable, NotFound, ServiceError
 from service.reports import build_report, default_period
 from service.scheduler import check_schedule
 from service.storage import commit_unique, get_or_404
-from service.params import Int64
+from service.params import DbInt
 from service.web_guard import stored_document
 
 router = APIRouter(prefix="/api/v1", tags=["reports"])
@@ -28,9 +28,9 @@ FORMATS = ("json", "html")
 class ScheduleCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: str = Field(min_length=1, max_length=200)
-    asset_id: Int64 | None = Field(default=None, description="The asset; none for a fleet report.")
+    asset_id: DbInt | None = Field(default=None, description="The asset; none for a fleet report.")
     cron: str | None = Field(default=None, description="Crontab expression in UTC, e.g. '0 6 * * 1'.")
-    interval_s: Int64 | None = Field(default=None, description="Or a fixed period in seconds (>= 60).")
+    interval_s: DbInt | None = Field(default=None, description="Or a fixed period in seconds (>= 60).")
     anchor: datetime | None = Field(default=None, description="Start of the first period (default: now).")
     format: str = Field(default="html", pattern="^(json|html)$")
     webhook_url: str | None = Field(default=None, max_length=500, pattern="^https?://")
@@ -93,7 +93,7 @@ def create_schedule(body: ScheduleCreate, session: SessionDep) -> Any:
 
 @router.get("/report-schedules", operation_id="listReportSchedules", dependencies=[scope("read")])
 def list_schedules(session: SessionDep, limit: Annotated[int, Query(ge=1, le=1000)] = 50,
-                   offset: Annotated[Int64, Query(ge=0)] = 0) -> dict[str, Any]:
+                   offset: Annotated[DbInt, Query(ge=0)] = 0) -> dict[str, Any]:
     count = session.scalar(select(func.count(ReportSchedule.id))) or 0
     rows = session.scalars(select(ReportSchedule).order_by(ReportSchedule.id).limit(limit).offset(offset)).all()
     return {"data": [SchedulePublic.model_validate(r).model_dump(mode="json") for r in rows], "count": int(count)}
@@ -101,13 +101,13 @@ def list_schedules(session: SessionDep, limit: Annotated[int, Query(ge=1, le=100
 
 @router.get("/report-schedules/{schedule_id}", response_model=SchedulePublic, operation_id="getReportSchedule",
             dependencies=[scope("read")])
-def get_schedule(schedule_id: Int64, session: SessionDep) -> Any:
+def get_schedule(schedule_id: DbInt, session: SessionDep) -> Any:
     return get_or_404(session, ReportSchedule, schedule_id)
 
 
 @router.patch("/report-schedules/{schedule_id}", response_model=SchedulePublic, operation_id="updateReportSchedule",
               dependencies=[scope("write")])
-def update_schedule(schedule_id: Int64, body: ScheduleUpdate, session: SessionDep) -> Any:
+def update_schedule(schedule_id: DbInt, body: ScheduleUpdate, session: SessionDep) -> Any:
     row = get_or_404(session, ReportSchedule, schedule_id)
     for k, v in body.model_dump(exclude_unset=True).items():
         setattr(row, k, v)
@@ -117,7 +117,7 @@ def update_schedule(schedule_id: Int64, body: ScheduleUpdate, session: SessionDe
 
 @router.delete("/report-schedules/{schedule_id}", status_code=204, operation_id="deleteReportSchedule",
                dependencies=[scope("write")])
-def delete_schedule(schedule_id: Int64, session: SessionDep) -> Response:
+def delete_schedule(schedule_id: DbInt, session: SessionDep) -> Response:
     session.delete(get_or_404(session, ReportSchedule, schedule_id))
     session.commit()
     return Response(status_code=204)
@@ -138,7 +138,7 @@ def _period(session: Any, asset_id: int | None, body: ReportBody | None) -> tupl
 
 @router.post("/assets/{asset_id}/reports", status_code=201, operation_id="createAssetReport",
              dependencies=[scope("write")])
-def create_asset_report(asset_id: Int64, session: SessionDep, monitor: MonitorDep,
+def create_asset_report(asset_id: DbInt, session: SessionDep, monitor: MonitorDep,
                         body: ReportBody | None = None) -> dict[str, Any]:
     """Build the asset's health report now (default period: its first record to now)."""
     get_or_404(session, Asset, asset_id)
@@ -157,8 +157,8 @@ def create_fleet_report(session: SessionDep, body: ReportBody | None = None) -> 
 
 
 @router.get("/reports", operation_id="listReports", dependencies=[scope("read")])
-def list_reports(session: SessionDep, asset_id: Int64 | None = None, schedule_id: Int64 | None = None,
-                 limit: Annotated[int, Query(ge=1, le=1000)] = 50, offset: Annotated[Int64, Query(ge=0)] = 0) -> dict[str, Any]:
+def list_reports(session: SessionDep, asset_id: DbInt | None = None, schedule_id: DbInt | None = None,
+                 limit: Annotated[int, Query(ge=1, le=1000)] = 50, offset: Annotated[DbInt, Query(ge=0)] = 0) -> dict[str, Any]:
     cond = []
     if asset_id is not None:
         cond.append(Report.asset_id == asset_id)
@@ -196,7 +196,7 @@ def negotiate(accept: str, offered: list[str]) -> str | None:
 @router.get("/reports/{report_id}", operation_id="getReport", dependencies=[scope("read")],
             responses={200: {"content": {"application/json": {}, "text/html": {}, "application/pdf": {}}},
                        406: {"description": "None of the accepted media types is available"}})
-def get_report(report_id: Int64, request: Request, session: SessionDep) -> Response:
+def get_report(report_id: DbInt, request: Request, session: SessionDep) -> Response:
     report = get_or_404(session, Report, report_id)
     offered = ["application/json", "text/html"] + (["application/pdf"] if report.pdf else [])
     chosen = negotiate(request.headers.get("accept", ""), offered)

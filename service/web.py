@@ -34,7 +34,7 @@ from service.errors import Forbidden, NotFound, ServiceError, Unauthorized, publ
 from service.keys import authorize, check_scope
 from service.reports import build_report, default_period, environment, expected_at_sensor, gearbox_summary
 from service.uploads import receive_upload, store_upload
-from service.params import Int64
+from service.params import DbInt
 from service.web_guard import LOGIN_COOKIE, SESSION_COOKIE, stored_document
 
 router = APIRouter(include_in_schema=False)
@@ -173,7 +173,7 @@ def fleet_page(request: Request) -> HTMLResponse:
 
 
 @router.get("/assets/{asset_id}", response_class=HTMLResponse)
-def asset_page(request: Request, asset_id: Int64, page: Int64 = 1, message: str = "", error: str = "") -> HTMLResponse:
+def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str = "", error: str = "") -> HTMLResponse:
     name = user(request)
     monitor = request.app.state.monitor
     with request.app.state.sessions() as s:
@@ -218,7 +218,7 @@ def asset_page(request: Request, asset_id: Int64, page: Int64 = 1, message: str 
 
 
 @router.post("/assets/{asset_id}/upload")
-async def upload_form(request: Request, asset_id: Int64) -> Response:
+async def upload_form(request: Request, asset_id: DbInt) -> Response:
     monitor = request.app.state.monitor
     base = f"/assets/{asset_id}"
     try:
@@ -236,7 +236,7 @@ async def upload_form(request: Request, asset_id: Int64) -> Response:
 
 
 @router.get("/reports/{report_id}", response_class=HTMLResponse)
-def report_page(request: Request, report_id: Int64) -> Response:
+def report_page(request: Request, report_id: DbInt) -> Response:
     user(request)
     with request.app.state.sessions() as s:
         report = get_or_404(s, Report, report_id)
@@ -244,7 +244,7 @@ def report_page(request: Request, report_id: Int64) -> Response:
 
 
 @router.get("/reports/{report_id}/pdf")
-def report_pdf(request: Request, report_id: Int64) -> Response:
+def report_pdf(request: Request, report_id: DbInt) -> Response:
     user(request)
     with request.app.state.sessions() as s:
         report = s.get(Report, report_id)
@@ -255,7 +255,7 @@ def report_pdf(request: Request, report_id: Int64) -> Response:
 
 
 @router.post("/assets/{asset_id}/reports")
-def report_now(request: Request, asset_id: Int64) -> Response:
+def report_now(request: Request, asset_id: DbInt) -> Response:
     try:
         user(request, "write")
     except Forbidden as exc:

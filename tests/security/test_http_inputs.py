@@ -1,6 +1,7 @@
-"""Integers of paths, queries and bodies beyond the databases' 64 bits (issue 12 item 3): each was a
-500 from an overflow inside the SQLite driver (``/api/v1/assets/9223372036854775808/records``,
-``/api/v1/report-schedules?offset=18446744073709551616``); now a 422 naming the parameter. Every
+"""Integers of paths, queries and bodies beyond the databases' integer columns (issue 12 item 3):
+each was a 500 from an overflow inside the driver (SQLite at 2^63:
+``/api/v1/assets/9223372036854775808/records``, ``/api/v1/report-schedules?offset=18446744073709551616``;
+PostgreSQL's INTEGER already at 2^31); now a 422 naming the parameter, on both databases. Every
 integer parameter of every route is bounded, so a route added later without the bound fails here."""
 
 from __future__ import annotations
@@ -11,10 +12,10 @@ import pytest
 
 from service import web
 from service.app import create_app
-from service.params import INT64_MAX
+from service.params import DB_INT_MAX
 from tests.service.helpers import h
 
-TOO_BIG = 2**63
+TOO_BIG = DB_INT_MAX + 1
 HUGE = 2**64
 
 
@@ -36,7 +37,7 @@ def _url(path: str, value: int | None = None, target: str | None = None) -> str:
     return re.sub(r"\{([^}]+)\}", lambda m: str(value if m.group(1) == target else 1), path)
 
 
-def test_every_integer_parameter_is_bounded_to_64_bits() -> None:
+def test_every_integer_parameter_is_bounded_to_the_columns() -> None:
     spec = create_app().openapi()
     params = integer_parameters()
     assert len(params) >= 30
@@ -44,7 +45,7 @@ def test_every_integer_parameter_is_bounded_to_64_bits() -> None:
         op = spec["paths"][path][method.lower()]
         schema = next(p["schema"] for p in op["parameters"] if p["name"] == name)
         bounded = [t for t in [schema] + schema.get("anyOf", []) if t.get("type") == "integer"]
-        assert all(t.get("maximum", TOO_BIG) <= INT64_MAX and t.get("minimum", -TOO_BIG - 1) >= -TOO_BIG
+        assert all(t.get("maximum", TOO_BIG) <= DB_INT_MAX and t.get("minimum", -TOO_BIG - 1) >= -TOO_BIG
                    for t in bounded), (method, path, name, schema)
     # the dashboard's routes, outside the document, take the same type
     for route in web.router.routes:
@@ -55,7 +56,7 @@ def test_every_integer_parameter_is_bounded_to_64_bits() -> None:
 
 @pytest.mark.parametrize("method, path, where, name", integer_parameters())
 def test_a_too_large_integer_is_a_422_naming_it(client, keys, method, path, where, name) -> None:
-    for value in (TOO_BIG, HUGE, -TOO_BIG - 1):
+    for value in (TOO_BIG, 2**63, HUGE, -TOO_BIG - 1):
         if where == "path":
             url, params = _url(path, value, name), {}
         else:
@@ -66,12 +67,12 @@ def test_a_too_large_integer_is_a_422_naming_it(client, keys, method, path, wher
         assert f"{where}.{name}" in r.json()["detail"], r.json()
 
 
-def test_the_largest_64_bit_id_is_taken(client, keys) -> None:
-    """The bound is the database's, not lower: 2^63 - 1 is a valid id that names nothing."""
-    for url in (f"/api/v1/assets/{INT64_MAX}/records", f"/api/v1/records/{INT64_MAX}"):
+def test_the_largest_id_is_taken(client, keys) -> None:
+    """The bound is the columns', not lower: 2^31 - 1 is a valid id that names nothing."""
+    for url in (f"/api/v1/assets/{DB_INT_MAX}/records", f"/api/v1/records/{DB_INT_MAX}"):
         r = client.get(url, headers=h(keys["read"]))
         assert r.status_code == 404, r.text
-    r = client.get("/api/v1/report-schedules", params={"offset": INT64_MAX}, headers=h(keys["read"]))
+    r = client.get("/api/v1/report-schedules", params={"offset": DB_INT_MAX}, headers=h(keys["read"]))
     assert r.status_code == 200 and r.json()["data"] == []
 
 
