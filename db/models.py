@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import datetime, timezone
 from typing import Any
 
-from sqlalchemy import JSON, Boolean, DateTime, Float, ForeignKey, Index, Integer, LargeBinary, String, Text, TypeDecorator, UniqueConstraint
+from sqlalchemy import JSON, Boolean, DateTime, Float, ForeignKey, Index, Integer, LargeBinary, String, Text, TypeDecorator, UniqueConstraint, text
 from sqlalchemy.orm import DeclarativeBase, Mapped, declared_attr, mapped_column
 
 
@@ -55,6 +55,9 @@ class Asset(Base):
     #: ``{"speed_rpm": [lo, hi], "torque_nm": [lo, hi]}`` of the monitored stage's driver; null means
     #: the default, nominal x [0.5, 1.5] (``service.assets.operating_range_of``).
     operating_range: Mapped[dict | None] = mapped_column(JSON)
+    #: Where the asset sits: "site/area/machine" segments ("" is the root); alarm rules attach to
+    #: path prefixes (``service.hierarchy``).
+    path: Mapped[str] = mapped_column(String(500), nullable=False, default="", server_default="", index=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, onupdate=utcnow, nullable=False)
 
@@ -228,3 +231,97 @@ class Report(Base):
     html: Mapped[str] = mapped_column(Text, nullable=False)
     pdf: Mapped[bytes | None] = mapped_column(LargeBinary)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+
+
+class AlarmRule(Base):
+    """An alarm rule on a path prefix ("" is the root), inherited down the tree; a rule deeper in the
+    tree overrides one of the same name above it. ``alert``/``danger`` are numbers or
+    "threshold:mild|moderate|severe" (the asset's own thresholds). See ``service.alarms``."""
+
+    __tablename__ = "alarm_rules"
+    __table_args__ = (UniqueConstraint("path", "name"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    name: Mapped[str] = mapped_column(String(100), nullable=False)
+    path: Mapped[str] = mapped_column(String(500), nullable=False, index=True)
+    metric: Mapped[str] = mapped_column(String(60), nullable=False)
+    comparison: Mapped[str] = mapped_column(String(1), nullable=False)
+    alert: Mapped[Any] = mapped_column(JSON)
+    danger: Mapped[Any] = mapped_column(JSON)
+    deadband: Mapped[float] = mapped_column(Float, nullable=False, default=0.0)
+    delay_records: Mapped[int] = mapped_column(Integer, nullable=False, default=0)
+    delay_hours: Mapped[float] = mapped_column(Float, nullable=False, default=0.0)
+    speed_rpm_range: Mapped[list | None] = mapped_column(JSON)
+    torque_nm_range: Mapped[list | None] = mapped_column(JSON)
+    basis: Mapped[str] = mapped_column(String(10), nullable=False, default="value")
+    enabled: Mapped[bool] = mapped_column(Boolean, nullable=False, default=True)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+    updated_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, onupdate=utcnow, nullable=False)
+
+
+class Alarm(Base):
+    """One alarm of an asset under a rule (by name), from raised to cleared. At most one alarm per
+    asset and rule is open (not cleared): the partial unique index keeps it so under races."""
+
+    __tablename__ = "alarms"
+    __table_args__ = (
+        Index("uq_alarms_open", "asset_id", "rule", unique=True, sqlite_where=text("state != 'cleared'"),
+              postgresql_where=text("state != 'cleared'")),
+        Index("ix_alarms_state", "state"),
+    )
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    asset_id: Mapped[int] = mapped_column(ForeignKey("assets.id", ondelete="CASCADE"), nullable=False)
+    rule: Mapped[str] = mapped_column(String(100), nullable=False)
+    rule_path: Mapped[str] = mapped_column(String(500), nullable=False)
+    metric: Mapped[str] = mapped_column(String(60), nullable=False)
+    level: Mapped[str] = mapped_column(String(10), nullable=False)
+    #: active | acknowledged | shelved | cleared (a shelved alarm past ``shelved_until`` reads as
+    #: active or acknowledged again: ``service.alarm_store.effective_state``)
+    state: Mapped[str] = mapped_column(String(16), nullable=False)
+    value: Mapped[float | None] = mapped_column(Float)
+    raised_at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)
+    #: the record whose value raised it (the episode's identity when the asset is re-evaluated)
+    raised_record_id: Mapped[int | None] = mapped_column(ForeignKey("records.id", ondelete="SET NULL"))
+    acknowledged_by: Mapped[str | None] = mapped_column(String(200))
+    acknowledged_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
+    comment: Mapped[str | None] = mapped_column(Text)
+    shelved_until: Mapped[datetime | None] = mapped_column(UTCDateTime)
+    cleared_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
+
+
+class AlarmEvent(Base):
+    """A transition of an alarm: the audit log, written once and never changed. ``key`` is unique
+    per alarm ("raised", "escalated", "cleared"; user actions carry their time), so a re-evaluation
+    that finds the same transition again adds nothing."""
+
+    __tablename__ = "alarm_events"
+    __table_args__ = (UniqueConstraint("alarm_id", "key"), Index("ix_alarm_events_asset", "asset_id", "id"))
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    alarm_id: Mapped[int] = mapped_column(ForeignKey("alarms.id", ondelete="CASCADE"), nullable=False)
+    asset_id: Mapped[int] = mapped_column(ForeignKey("assets.id", ondelete="CASCADE"), nullable=False)
+    kind: Mapped[str] = mapped_column(String(16), nullable=False)
+    key: Mapped[str] = mapped_column(String(60), nullable=False)
+    at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)
+    by: Mapped[str | None] = mapped_column(String(200))
+    cause: Mapped[str | None] = mapped_column(String(40))
+    level: Mapped[str | None] = mapped_column(String(10))
+    value: Mapped[float | None] = mapped_column(Float)
+    #: a plain number, no foreign key: deleting the record must not rewrite the log
+    record_id: Mapped[int | None] = mapped_column(Integer)
+    comment: Mapped[str | None] = mapped_column(Text)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+
+
+class AlarmState(Base):
+    """The evaluation state of a rule on an asset (pending counts, the open episode), so a new record
+    advances it by one step instead of replaying the asset's history. ``last_sample`` names the
+    sample an asset-level rule last saw (its latest analysis), so a tick without news is no step."""
+
+    __tablename__ = "alarm_states"
+
+    asset_id: Mapped[int] = mapped_column(ForeignKey("assets.id", ondelete="CASCADE"), primary_key=True)
+    rule: Mapped[str] = mapped_column(String(100), primary_key=True)
+    state: Mapped[dict] = mapped_column(JSON, nullable=False)
+    last_sample: Mapped[str | None] = mapped_column(String(100))

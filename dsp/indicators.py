@@ -12,6 +12,11 @@ from dsp.spectra import order_spectrum, sideband_amplitudes
 from dsp.tsa import difference_signal, mesh_orders, regular_signal, residual_signal
 
 
+#: Indicators that need the tooth count (NaN without it), and every name :func:`gear_indicators` gives.
+TOOTH_INDICATORS = ("fm0", "fm4", "na4", "nb4", "m6a", "m8a", "energy_ratio", "sideband_level_factor")
+INDICATOR_NAMES = ("rms", "peak", "crest_factor", "kurtosis", *TOOTH_INDICATORS)
+
+
 def normalized_moment(x: NDArray[np.float64], order: int) -> float:
     """N^(k/2 - 1) sum (x - mean)^k / (sum (x - mean)^2)^(k/2): kurtosis for k = 4 (3 for Gaussian
     noise), M6A- and M8A-type moments for k = 6, 8."""
@@ -45,9 +50,8 @@ def gear_indicators(tsa: NDArray[np.float64], teeth: int | None) -> dict[str, fl
     out = {"rms": rms(x), "peak": float(np.max(np.abs(x)))}
     out["crest_factor"] = out["peak"] / out["rms"] if out["rms"] > 0 else float("nan")
     out["kurtosis"] = normalized_moment(x, 4)
-    names = ("fm0", "fm4", "na4", "nb4", "m6a", "m8a", "energy_ratio", "sideband_level_factor")
     if not teeth or teeth >= tsa.size // 2:
-        return out | {n: float("nan") for n in names}
+        return out | {n: float("nan") for n in TOOTH_INDICATORS}
     spec = order_spectrum(tsa)
     mesh = mesh_orders(teeth, tsa.size)
     diff = difference_signal(tsa, teeth)

@@ -15,6 +15,7 @@ from twin.presets import preset as load_preset
 from twin.spec import gearbox_from_dict
 
 from service.errors import InvalidInput, ServiceError
+from service.hierarchy import check_path, in_subtree
 from service.storage import commit_unique, get_or_404
 
 DEFAULT_WEAR_LIMIT_UM = 20.0
@@ -81,14 +82,15 @@ def operating_range_of(asset: Asset) -> dict[str, list[float]]:
 def create_asset(session: Session, *, name: str, preset: str | None = None, gearbox: dict[str, Any] | None = None,
                  stage: int | None = None, tags: list[str] | None = None, thresholds_um: list[float] | None = None,
                  wear_limit_um: float = DEFAULT_WEAR_LIMIT_UM, sensor: dict[str, Any] | None = None,
-                 operating_range: dict[str, Any] | None = None) -> Asset:
+                 operating_range: dict[str, Any] | None = None, path: str = "") -> Asset:
     _check_spec(preset, gearbox, stage)
+    path = check_path(path)
     thresholds = list(thresholds_um or DEFAULT_THRESHOLDS_UM)
     _check_thresholds(thresholds, wear_limit_um)
     rng = None if operating_range is None else _check_range(operating_range)
     asset = Asset(name=name, preset=preset, gearbox=gearbox, stage=stage, tags=sorted(set(tags or [])),
                   thresholds_um=thresholds, wear_limit_um=float(wear_limit_um), sensor=sensor or {},
-                  operating_range=rng)
+                  operating_range=rng, path=path)
     session.add(asset)
     commit_unique(session, f"an asset named {name!r} exists already; choose another name")
     return asset
@@ -100,12 +102,15 @@ def get_asset(session: Session, asset_id: int) -> Asset:
 
 
 def list_assets(session: Session, *, limit: int = 50, offset: int = 0, tag: str | None = None,
-                state: str | None = None) -> tuple[list[Asset], int]:
+                state: str | None = None, path: str | None = None) -> tuple[list[Asset], int]:
     """Assets by id; ``tag`` keeps those with the tag, ``state`` those whose latest analysis has
-    that state ('no data' for assets without records)."""
+    that state ('no data' for assets without records), ``path`` those in that subtree."""
     from service.dashboard import latest_states, state_of
 
-    rows = session.scalars(select(Asset).order_by(Asset.id)).all()
+    q = select(Asset).order_by(Asset.id)
+    if path is not None:
+        q = q.where(in_subtree(Asset.path, check_path(path)))
+    rows = session.scalars(q).all()
     if tag is not None:
         rows = [a for a in rows if tag in (a.tags or [])]
     if state is not None:
@@ -115,8 +120,10 @@ def list_assets(session: Session, *, limit: int = 50, offset: int = 0, tag: str 
 
 
 def update_asset(session: Session, asset_id: int, changes: dict[str, Any]) -> Asset:
+    from service.alarm_store import reevaluate
+
     asset = get_asset(session, asset_id)
-    allowed = {"name", "tags", "thresholds_um", "wear_limit_um", "sensor", "operating_range"}
+    allowed = {"name", "tags", "thresholds_um", "wear_limit_um", "sensor", "operating_range", "path"}
     unknown = sorted(set(changes) - allowed)
     if unknown:
         raise ServiceError(f"cannot change {unknown[0]!r}; changeable: {sorted(allowed)} (create a new asset for "
@@ -127,9 +134,16 @@ def update_asset(session: Session, asset_id: int, changes: dict[str, Any]) -> As
     if changes.get("operating_range") is not None:
         # A PATCH of the range replaces the keys it names and keeps the others.
         changes = {**changes, "operating_range": {**(asset.operating_range or {}), **_check_range(changes["operating_range"])}}
+    if "path" in changes:
+        changes = {**changes, "path": check_path(changes["path"])}
+    # the rules that apply, or their threshold levels, may change: the alarms follow
+    alarms_change = changes.get("path", asset.path) != asset.path or list(thresholds) != list(asset.thresholds_um)
     for key, value in changes.items():
         setattr(asset, key, sorted(set(value)) if key == "tags" else value)
     commit_unique(session, f"an asset named {changes.get('name')!r} exists already")
+    if alarms_change:
+        reevaluate(session, asset_id, "asset changed")
+        session.commit()
     return asset
 
 

@@ -24,6 +24,7 @@ from dsp.wear import STATES
 
 from service.storage import get_or_404
 from service.errors import ServiceError
+from service.hierarchy import check_path, in_subtree
 from service.monitor import hour_of
 
 BUCKET_HOURS = {"hour": 1, "day": 24, "week": 168}
@@ -135,15 +136,18 @@ STATE_ORDER = {"local fault suspected": 5, "severe": 4, "moderate": 3, "mild": 2
                "no data": -1}
 
 
-def fleet_health(s: Session) -> dict[str, Any]:
-    """``{"assets": [{"id", "name", "state", "wear_depth_um", "last_record_at"}], "counts": {state: n}}``,
-    worst first."""
+def fleet_health(s: Session, path: str | None = None) -> dict[str, Any]:
+    """``{"assets": [{"id", "name", "path", "state", "wear_depth_um", "last_record_at"}], "counts": {state: n}}``,
+    worst first; ``path``: only that subtree."""
     latest = latest_states(s)
     items = []
-    for asset_id, name, tags in s.execute(select(Asset.id, Asset.name, Asset.tags).order_by(Asset.id)):
+    q = select(Asset.id, Asset.name, Asset.tags, Asset.path).order_by(Asset.id)
+    if path is not None:
+        q = q.where(in_subtree(Asset.path, check_path(path)))
+    for asset_id, name, tags, asset_path in s.execute(q):
         row = latest.get(asset_id)
         items.append({
-            "id": asset_id, "name": name, "state": state_of(row),
+            "id": asset_id, "name": name, "path": asset_path, "state": state_of(row),
             "wear_depth_um": None if row is None else row.wear_depth_um,
             "wear_ci95_um": None if row is None or row.wear_lo_um is None else [row.wear_lo_um, row.wear_hi_um],
             "last_record_at": None if row is None else row.recorded_at.isoformat(),

@@ -8,7 +8,9 @@
 - ``gearwatch_wear_depth_um{asset}``, ``gearwatch_wear_ci95_low_um{asset}``,
   ``gearwatch_wear_ci95_high_um{asset}``, ``gearwatch_asset_state{asset, state}`` (1 for the latest
   state) and ``gearwatch_asset_last_record_timestamp_seconds{asset}``: read from the database at
-  each scrape, one series per asset, never per record.
+  each scrape, one series per asset, never per record;
+- ``gearwatch_alarms_active{level="alert|danger"}``: standing alarms (active or acknowledged, not
+  shelved), read at each scrape.
 """
 
 from __future__ import annotations
@@ -58,6 +60,21 @@ class AssetCollector(Collector):
         yield from (depth, lo, hi, state, last)
 
 
+class AlarmCollector(Collector):
+    def __init__(self, sessions: sessionmaker[Session]) -> None:
+        self.sessions = sessions
+
+    def collect(self) -> Iterator[Any]:
+        from service.alarm_store import standing_counts
+
+        active = GaugeMetricFamily("gearwatch_alarms_active", "Standing alarms (active or acknowledged, not shelved)",
+                                   labels=["level"])
+        with self.sessions() as s:
+            for level, n in sorted(standing_counts(s).items()):
+                active.add_metric([level], n)
+        yield active
+
+
 class Metrics:
     def __init__(self, sessions: sessionmaker[Session]) -> None:
         self.registry = CollectorRegistry()
@@ -68,6 +85,7 @@ class Metrics:
         self.analysis_seconds = Histogram("gearwatch_analysis_duration_seconds", "Time to read, analyse and store an upload",
                                           buckets=LATENCY_BUCKETS, registry=self.registry)
         self.registry.register(AssetCollector(sessions))
+        self.registry.register(AlarmCollector(sessions))
 
     def observe_request(self, method: str, route: str, status: int, seconds: float) -> None:
         self.latency.labels(method, route, str(status)).observe(seconds)

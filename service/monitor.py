@@ -37,6 +37,7 @@ from dsp.wear import Calibration, CurveArrays, calibrate
 from twin.presets import preset as load_preset
 from twin.spec import gearbox_from_dict
 
+from service import alarm_store
 from service.blobs import BlobStore, Staged
 from service.storage import get_or_404
 from service.errors import InvalidInput, NotFound, ServiceError
@@ -326,6 +327,7 @@ class Monitor:
             if meta.baseline_depth_um is not None:
                 s.add(Baseline(asset_id=asset_id, record_id=record.id, depth_um=meta.baseline_depth_um))
             s.flush()
+            alarm_store.on_analysis(s, asset_id, record, row)  # before add_derived moves the latest pointer
             add_derived(s, row)
             s.commit()
             if meta.baseline_depth_um is not None and baselines:
@@ -370,9 +372,10 @@ class Monitor:
             s.commit()
         return self.reestimate(asset_id)
 
-    def reestimate(self, asset_id: int, skip_record: int | None = None) -> int:
+    def reestimate(self, asset_id: int, skip_record: int | None = None, cause: str = "recalibration") -> int:
         """Re-estimate the wear of every analysis of the asset from its stored harmonics (after a
-        change of the baselines); returns how many analyses changed."""
+        change of the baselines) and re-evaluate its alarms (``cause`` on what that changes);
+        returns how many analyses changed."""
         with self.sessions() as s:
             asset = s.get(Asset, asset_id)
             baselines = self._baselines(s, asset_id)
@@ -395,6 +398,7 @@ class Monitor:
                 changed += 1
             s.flush()
             rebuild_derived(s, asset_id)
+            alarm_store.reevaluate(s, asset_id, cause)
             s.commit()
         return changed
 
@@ -421,7 +425,7 @@ class Monitor:
                     if progress is not None:
                         progress(done, len(todo))
                 s.commit()
-            self.reestimate(aid)
+            self.reestimate(aid, cause="reanalysis")
         return done
 
     def _reanalyze_one(self, s: Session, asset: Asset, record: Record) -> None:

@@ -28,6 +28,8 @@ class AssetCreate(BaseModel):
     sensor: dict[str, Any] | None = None
     #: {"speed_rpm": [lo, hi], "torque_nm": [lo, hi]}; a key left out is nominal x [0.5, 1.5].
     operating_range: dict[str, list[float]] | None = None
+    #: "site/area/machine" ("" is the root): where alarm rules attach and the fleet tree groups.
+    path: str = Field(default="", max_length=500)
 
 
 class AssetUpdate(BaseModel):
@@ -38,6 +40,7 @@ class AssetUpdate(BaseModel):
     wear_limit_um: float | None = None
     sensor: dict[str, Any] | None = None
     operating_range: dict[str, list[float]] | None = None
+    path: str | None = Field(default=None, max_length=500)
 
 
 class AssetPublic(BaseModel):
@@ -53,6 +56,7 @@ class AssetPublic(BaseModel):
     sensor: dict[str, Any] | None
     #: The effective range: what the asset sets, the default (nominal x [0.5, 1.5]) elsewhere.
     operating_range: dict[str, list[float]]
+    path: str
     created_at: datetime
     updated_at: datetime
 
@@ -78,8 +82,9 @@ def create_asset(body: AssetCreate, session: SessionDep) -> Any:
 
 @router.get("/assets", response_model=AssetsPublic, operation_id="listAssets", dependencies=[scope("read")])
 def list_assets(session: SessionDep, limit: Annotated[int, Query(ge=1, le=1000)] = 50,
-                offset: Annotated[int, Query(ge=0)] = 0, tag: str | None = None, state: str | None = None) -> Any:
-    rows, count = asset_logic.list_assets(session, limit=limit, offset=offset, tag=tag, state=state)
+                offset: Annotated[int, Query(ge=0)] = 0, tag: str | None = None, state: str | None = None,
+                path: Annotated[str | None, Query(description="a subtree: 'site/' matches site and below")] = None) -> Any:
+    rows, count = asset_logic.list_assets(session, limit=limit, offset=offset, tag=tag, state=state, path=path)
     return {"data": rows, "count": count}
 
 

@@ -8,7 +8,7 @@ from fastapi import APIRouter, Query
 
 from db.models import Asset
 
-from service import dashboard
+from service import alarm_store, dashboard
 from service.storage import get_or_404
 from service.deps import SessionDep, scope
 from service.params import parse_time
@@ -40,5 +40,10 @@ def get_wear_rate(asset_id: int, session: SessionDep, limit_um: float | None = N
 
 
 @router.get("/fleet/health", operation_id="getFleetHealth", dependencies=[scope("read")])
-def get_fleet_health(session: SessionDep) -> dict[str, Any]:
-    return dashboard.fleet_health(session)
+def get_fleet_health(session: SessionDep, path: Annotated[str | None, Query(
+        description="a subtree: 'site/' matches site and below")] = None) -> dict[str, Any]:
+    """Every asset (of the ``path`` subtree), worst first, each with its ``alarm_level`` (the
+    highest standing alarm) and ``stale`` flag (older than its ``data_age_h`` rule)."""
+    fleet = dashboard.fleet_health(session, path)
+    alarm_store.annotate(session, fleet["assets"])
+    return fleet

@@ -26,6 +26,7 @@ from starlette.concurrency import run_in_threadpool
 from db.models import Analysis, Asset, Baseline, Record
 from twin.synthesis import SynthesisSpec
 
+from service import alarm_store
 from service.deps import MonitorDep, SessionDep, scope
 from service.storage import get_or_404
 from service.errors import NotFound, ServiceError
@@ -223,6 +224,7 @@ def delete_record(record_id: int, session: SessionDep, monitor: MonitorDep) -> R
     session.delete(record)
     session.flush()
     rebuild_derived(session, asset_id)
+    alarm_store.reevaluate(session, asset_id, "record deleted")
     session.commit()
     if was_baseline:
         monitor.reestimate(asset_id)

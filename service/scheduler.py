@@ -31,6 +31,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from db.models import ReportSchedule, Report
 
+from service import alarm_store
 from service.errors import ServiceError
 from service.reports import build_report
 
@@ -163,13 +164,17 @@ def deliver(url: str, body: dict[str, Any], attempts: int = WEBHOOK_ATTEMPTS, ba
 
 
 class Scheduler:
-    """APScheduler in the background: one job that ticks ``runner.run_due`` every ``tick_s``, first
-    right at start (catching up what came due while stopped)."""
+    """APScheduler in the background: two jobs every ``tick_s``, first right at start: one ticks
+    ``runner.run_due`` (catching up what came due while stopped), one steps the asset alarm rules
+    (``alarm_store.tick``: wear rate, hours to the limit, data age)."""
 
     def __init__(self, sessions: sessionmaker[Session], tick_s: float, monitor: Any = None) -> None:
         self.runner = ReportRunner(sessions, monitor)
+        self.sessions = sessions
         self._aps = BackgroundScheduler(timezone=timezone.utc)
         self._aps.add_job(self._tick, IntervalTrigger(seconds=tick_s), id="reports", max_instances=1,
+                          coalesce=True, next_run_time=datetime.now(timezone.utc))
+        self._aps.add_job(self._alarm_tick, IntervalTrigger(seconds=tick_s), id="alarms", max_instances=1,
                           coalesce=True, next_run_time=datetime.now(timezone.utc))
 
     def _tick(self) -> None:
@@ -177,6 +182,13 @@ class Scheduler:
             self.runner.run_due()
         except Exception:  # a failing tick must not stop the scheduler; the next tick retries
             log.exception("report tick failed")
+
+    def _alarm_tick(self) -> None:
+        try:
+            with self.sessions() as s:
+                alarm_store.tick(s)
+        except Exception:  # as for reports: the next tick retries
+            log.exception("alarm tick failed")
 
     def start(self) -> None:
         self._aps.start()
