@@ -73,7 +73,8 @@ def severity(status: str | None) -> int:
 
 
 def worst(statuses: Iterable[str | None]) -> str | None:
-    ranked = [s for s in statuses if s is not None]
+    """The worst of ``statuses`` in today's vocabulary (None: none given)."""
+    ranked = [STATE_ALIASES.get(s, s) for s in statuses if s is not None]
     return min(ranked, key=severity) if ranked else None
 
 

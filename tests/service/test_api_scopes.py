@@ -12,6 +12,8 @@ from tests.service.helpers import h
 
 #: (method, path) -> scope; GET is read and everything else write unless listed here.
 READ_POSTS = {("POST", "/api/v1/assets/{asset_id}/twin/synthetic")}
+ADMIN_ROUTES = {("POST", "/api/v1/alarm-rules"), ("PATCH", "/api/v1/alarm-rules/{rule_id}"),
+                ("DELETE", "/api/v1/alarm-rules/{rule_id}")}
 
 
 def api_routes() -> list[tuple[str, str]]:
@@ -20,6 +22,8 @@ def api_routes() -> list[tuple[str, str]]:
 
 
 def needed(method: str, path: str) -> str:
+    if (method, path) in ADMIN_ROUTES:
+        return "admin"
     return "read" if method == "GET" or (method, path) in READ_POSTS else "write"
 
 
@@ -39,9 +43,10 @@ def test_scope_of_every_route(client, keys, method, path) -> None:
         assert r.status_code == 401, (method, path, r.status_code)
         assert r.headers["content-type"].startswith("application/problem+json") and r.json()["status"] == 401
     scope = needed(method, path)
-    if scope == "write":
-        low = call(url, headers=h(keys["read"]))
-        assert low.status_code == 403 and "scope" in low.json()["detail"], (method, path)
+    lower = {"write": ["read"], "admin": ["read", "write"]}.get(scope, [])
+    for weak in lower:
+        low = call(url, headers=h(keys[weak]))
+        assert low.status_code == 403 and "scope" in low.json()["detail"], (method, path, weak)
     ok = call(url, headers=h(keys[scope]))
     assert ok.status_code not in (401, 403), (method, path, ok.text)
     admin = call(url, headers={"Authorization": f"Bearer {keys['admin']}"})
