@@ -27,7 +27,7 @@ from dsp.errors import DSPError
 from twin.errors import TwinError
 
 from service import assets as asset_logic
-from service import routes_alarms, routes_assets, routes_dashboard, routes_records, routes_reports, web
+from service import routes_alarms, routes_assets, routes_dashboard, routes_records, routes_reports, web, web_alarms
 from service.deps import SessionDep
 from service.errors import ServiceError
 from service.metrics import Metrics, RequestMetrics
@@ -123,7 +123,7 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
     async def sign_in(request: Request, exc: web.SignInRequired) -> Response:
         return RedirectResponse(f"/login?next={quote(exc.next_url)}&message={quote(exc.message)}", status_code=303)
 
-    for module in (routes_assets, routes_records, routes_dashboard, routes_reports, routes_alarms, web):
+    for module in (routes_assets, routes_records, routes_dashboard, routes_reports, routes_alarms, web, web_alarms):
         app.include_router(module.router)
     app.mount("/static", StaticFiles(packages=[("service", "static")]), name="static")
     return app

@@ -23,7 +23,7 @@ from db.models import Analysis, Asset, AssetLatest, Baseline, DailyRollup, Recor
 from dsp.errors import DSPError
 from twin.errors import TwinError
 
-from service import figures, iso20816
+from service import figures, iso20816, web_alarms
 from service.dashboard import STATE_ORDER, fleet_health, latest_analyses, state_of, trend, wear_rate
 from service.storage import get_or_404
 from service.errors import Forbidden, NotFound, ServiceError, Unauthorized
@@ -107,11 +107,11 @@ def logout() -> Response:
     return response
 
 
-def fleet_rows(s: Any) -> dict[str, Any]:
+def fleet_rows(s: Any, path: str | None = None) -> dict[str, Any]:
     """Every asset with its latest state, wear and interval, last record and a sparkline of its daily
     mean wear, in steps of ``SPARK_STEP_DAYS``, over the ``SPARK_DAYS`` days up to its latest record
-    (the daily rollups joined to the latest-analysis pointers); worst first."""
-    fleet = fleet_health(s)
+    (the daily rollups joined to the latest-analysis pointers); worst first; ``path``: one subtree."""
+    fleet = fleet_health(s, path)
     r, latest = DailyRollup, AssetLatest
     step = (r.day // SPARK_STEP_DAYS).label("step")
     rows = s.execute(select(r.asset_id, step, func.sum(r.total) / func.sum(r.n))
@@ -128,12 +128,14 @@ def fleet_rows(s: Any) -> dict[str, Any]:
 
 
 @router.get("/", response_class=HTMLResponse)
-def fleet_page(request: Request) -> HTMLResponse:
+def fleet_page(request: Request, path: str | None = None, message: str = "", error: str = "") -> HTMLResponse:
     name = user(request)
     with request.app.state.sessions() as s:
-        fleet = fleet_rows(s)
+        fleet = fleet_rows(s, path or None)
+        alarms = web_alarms.fleet_view(s, fleet["assets"], path or None)
     counts = sorted(((state, n) for state, n in fleet["counts"].items() if n), key=lambda kv: -STATE_ORDER.get(kv[0], 1))
-    return render(request, "fleet.html.j2", user=name, assets=fleet["assets"], counts=counts)
+    return render(request, "fleet.html.j2", user=name, assets=fleet["assets"], counts=counts, message=message,
+                  error=error, here=str(request.url.path) + (f"?path={quote(path)}" if path else ""), **alarms)
 
 
 @router.get("/assets/{asset_id}", response_class=HTMLResponse)
@@ -174,7 +176,9 @@ def asset_page(request: Request, asset_id: int, page: int = 1, message: str = ""
             except ServiceError:
                 spectrum_svg = None
         level = None if latest is None else iso20816.level(latest.payload, asset.sensor)
+        alarms = web_alarms.asset_view(s, asset_id, asset.path, None if latest is None else latest.recorded_at)
         return render(request, "asset.html.j2", user=name, asset=asset, gearbox=gearbox_summary(asset),
+                      here=f"/assets/{asset_id}", **alarms,
                       state=state_of(latest), latest=latest, records=records, total=total, page=page,
                       pages=max(1, math.ceil(total / RECORDS_PER_PAGE)), rate=rate, wear_svg=wear_svg,
                       spectrum_svg=spectrum_svg, indicator_trends=indicator_trends, reports=reports, level=level,

@@ -247,3 +247,42 @@ def test_rule_scopes_conflicts_and_bad_paths(client, keys) -> None:
                 "/api/v1/events?cursor=abc", "/api/v1/alarms?state=loud"):
         r = client.get(url, headers=h(keys["read"]))
         assert r.status_code == 422, (url, r.text)
+
+
+def test_pages_show_alarms_first_and_take_the_forms(client, keys) -> None:
+    """The fleet page: standing alarms above the tree and the table, assets with alarms first, the
+    tree rolled up; the asset page: its alarms, the forms, the event history."""
+    from service import alarm_store
+
+    w = h(keys["write"])
+    ids = {}
+    for name, path in (("quiet-1", "north/wtg-01/gb"), ("late", "north/wtg-02/gb"), ("south-1", "south/wtg-01/gb")):
+        ids[name] = client.post("/api/v1/assets", json={"name": name, "preset": PRESET, "path": path}, headers=w).json()["id"]
+    client.post("/api/v1/alarm-rules", json={"name": "age", "path": "north/wtg-02", "metric": "data_age_h", "alert": 1},
+                headers=h(keys["admin"]))
+    with client.app.state.sessions() as s:
+        alarm_store.tick(s, now=datetime.now(timezone.utc) + timedelta(hours=2))
+    page = client.get("/", headers=w).text
+    assert page.index('id="alarms-table"') < page.index('id="tree"') < page.index('id="fleet"')
+    table = page[page.index('id="fleet"'):]
+    assert table.index(f'data-asset="{ids["late"]}"') < table.index(f'data-asset="{ids["quiet-1"]}"')
+    assert 'data-node="north"><details open><summary>north <span class="state state-alert">alert</span>' in page
+    assert 'data-node="south"><details open><summary>south <span class="state state-no-data">no data</span>' in page
+    assert page.count('name="csrf_token"') == 2 and page.count('method="post" action="/alarms/') == 2
+    assert client.get("/", params={"path": "south"}, headers=w).text.count("data-asset=") == 1
+    alarm_id = client.get("/api/v1/alarms", headers=w).json()["data"][0]["id"]
+    here = f"/assets/{ids['late']}"
+    asset_page = client.get(here, headers=w).text
+    assert 'id="alarms-table"' in asset_page and asset_page.count("data-event=") == 1
+    r = client.post(f"/alarms/{alarm_id}/ack", data={"comment": "crew on site", "next": here}, headers=h(keys["read"]),
+                    follow_redirects=False)
+    assert r.status_code == 303 and "error=" in r.headers["location"] and "scope" in r.headers["location"]
+    r = client.post(f"/alarms/{alarm_id}/ack", data={"comment": "crew on site", "next": here}, headers=w,
+                    follow_redirects=False)
+    assert r.status_code == 303 and r.headers["location"].startswith(here + "?message=")
+    r = client.post(f"/alarms/{alarm_id}/shelve", data={"hours": "8", "next": "//evil.example"}, headers=w,
+                    follow_redirects=False)
+    assert r.status_code == 303 and r.headers["location"].startswith("/?message=")
+    log = client.get(here, headers=w).text
+    assert log.count("data-event=") == 3 and "crew on site" in log and "write-key" in log
+    assert client.get("/api/v1/alarms", params={"state": "shelved"}, headers=w).json()["count"] == 1
