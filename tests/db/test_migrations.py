@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from datetime import datetime, timezone
 
+import pytest
 import sqlalchemy as sa
 
 from db.migrate import alembic_config, upgrade
@@ -50,4 +51,33 @@ def test_upgrade_from_0002_fills_derived_tables(tmp_path) -> None:
     assert "asset_latest" not in sa.inspect(engine).get_table_names()
     upgrade(url)
     assert "asset_latest" in sa.inspect(make_engine(url)).get_table_names()
+    engine.dispose()
+
+
+def test_0009_moves_assets_to_the_root_and_downgrades(tmp_path) -> None:
+    from alembic import command
+
+    url = f"sqlite:///{tmp_path / 'c.db'}"
+    upgrade(url, "0004")
+    engine = make_engine(url)
+    t = datetime(2026, 1, 2, tzinfo=timezone.utc).replace(tzinfo=None)
+    with engine.begin() as c:
+        c.execute(sa.text("INSERT INTO assets (id, name, preset, thresholds_um, wear_limit_um, created_at, updated_at) "
+                          "VALUES (1, 'a', 'paper-gb2-stage1', '[5, 10, 20]', 20, :t, :t)"), {"t": t})
+    upgrade(url, "0009")
+    with engine.connect() as c:
+        assert c.execute(sa.text("SELECT path FROM assets")).all() == [("",)]
+    tables = set(sa.inspect(engine).get_table_names())
+    assert {"alarm_rules", "alarms", "alarm_events", "alarm_states"} <= tables
+    with engine.begin() as c:  # one open alarm per asset and rule, any number of cleared ones
+        for state in ("cleared", "cleared", "active"):
+            c.execute(sa.text("INSERT INTO alarms (asset_id, rule, rule_path, metric, level, state, raised_at) "
+                              "VALUES (1, 'wear', '', 'wear_depth_um', 'alert', :s, :t)"), {"s": state, "t": t})
+    with pytest.raises(sa.exc.IntegrityError), engine.begin() as c:
+        c.execute(sa.text("INSERT INTO alarms (asset_id, rule, rule_path, metric, level, state, raised_at) "
+                          "VALUES (1, 'wear', '', 'wear_depth_um', 'alert', 'acknowledged', :t)"), {"t": t})
+    command.downgrade(alembic_config(url), "0004")
+    assert "alarms" not in sa.inspect(engine).get_table_names()
+    assert "path" not in {c["name"] for c in sa.inspect(engine).get_columns("assets")}
+    upgrade(url, "0009")
     engine.dispose()
