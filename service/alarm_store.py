@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 from typing import Any
 
-from sqlalchemy import and_, case, func, select
+from sqlalchemy import and_, bindparam, case, func, select
 from sqlalchemy.orm import Session
 
 from db.models import Alarm, AlarmEvent, AlarmRule, AlarmState, Analysis, Asset, AssetLatest, Record
@@ -41,7 +41,8 @@ def _now() -> datetime:
 
 
 # -- rules ------------------------------------------------------------------------------------------
-def rule_of(row: AlarmRule) -> Rule:
+def rule_of(row: Any) -> Rule:
+    """A rule from its row (an ORM object or a Core row: the same attribute names)."""
     return Rule(name=row.name, path=row.path, metric=row.metric, comparison=row.comparison, alert=row.alert,
                 danger=row.danger, deadband=row.deadband, delay_records=row.delay_records, delay_hours=row.delay_hours,
                 speed_rpm_range=None if row.speed_rpm_range is None else tuple(row.speed_rpm_range),
@@ -51,8 +52,32 @@ def rule_of(row: AlarmRule) -> Rule:
 
 def rules_for(s: Session, path: str) -> dict[str, Rule]:
     """The rules that apply to an asset at ``path``, by name."""
-    rows = s.scalars(select(AlarmRule).where(AlarmRule.path.in_(prefixes(path))))
+    # Core rows, not ORM objects: every upload reads these, and mapping 50 objects costs more than
+    # evaluating them
+    rows = s.execute(select(*AlarmRule.__table__.c).where(AlarmRule.path.in_(prefixes(path))))
     return effective(rule_of(r) for r in rows)
+
+
+class RuleCache:
+    """The rules of one database held in memory for the uploads, checked against a version (count,
+    newest change and highest id of the rules: one index-only query) on every use, so a change by
+    any process is seen at the next upload. Reading and mapping 50 rules costs several times what
+    evaluating them does."""
+
+    def __init__(self) -> None:
+        self._version: tuple[Any, ...] | None = None
+        self._rules: list[Rule] = []
+        self._by_path: dict[str, dict[str, Rule]] = {}
+
+    def rules_for(self, s: Session, path: str) -> dict[str, Rule]:
+        version = tuple(s.execute(select(func.count(), func.max(AlarmRule.updated_at), func.max(AlarmRule.id))).one())
+        if version != self._version:
+            rules = [rule_of(r) for r in s.execute(select(*AlarmRule.__table__.c))]
+            self._rules, self._by_path, self._version = rules, {}, version
+        found = self._by_path.get(path)
+        if found is None:
+            found = self._by_path[path] = effective(r for r in self._rules if under(path, r.path))
+        return found
 
 
 def rule_public(rule: Rule, thresholds_um: list[float] | None = None) -> dict[str, Any]:
@@ -161,47 +186,84 @@ def _event(s: Session, alarm: Alarm, kind: str, at: datetime, *, key: str | None
                      level=alarm.level, value=value, record_id=record_id, comment=comment))
 
 
-def _apply(s: Session, asset_id: int, rule: Rule, tr: Transition, opened: dict[str, Alarm], cause: str) -> None:
-    alarm = opened.get(rule.name)
-    if tr.kind == "raised":
-        alarm = Alarm(asset_id=asset_id, rule=rule.name, rule_path=rule.path, metric=rule.metric, level=tr.level,
-                      state="active", value=tr.value, raised_at=tr.at, raised_record_id=tr.record_id)
-        s.add(alarm)
-        s.flush()
-        opened[rule.name] = alarm
-    elif alarm is None:  # a state without its alarm (deleted with its asset's rows): nothing to move
-        return
-    elif tr.kind == "escalated":
-        alarm.level, alarm.value = tr.level, tr.value
-        if alarm.state == "acknowledged":  # a new level needs a new acknowledgement
-            alarm.state, alarm.acknowledged_by, alarm.acknowledged_at = "active", None, None
-    else:
-        alarm.state, alarm.cleared_at = "cleared", tr.at
-        del opened[rule.name]
-    _event(s, alarm, tr.kind, tr.at, cause=cause, value=tr.value, record_id=tr.record_id)
+_T = AlarmState.__table__  # the states are written through Core in bulk
+_STATE_INSERT = _T.insert().values(asset_id=bindparam("a"), rule=bindparam("r"), state=bindparam("st"),
+                                   last_sample=bindparam("last"))
+_STATE_UPDATE = _T.update().where(_T.c.asset_id == bindparam("a"), _T.c.rule == bindparam("r")) \
+    .values(state=bindparam("st"), last_sample=bindparam("last"))
+_STATE_DELETE = _T.delete().where(_T.c.asset_id == bindparam("a"), _T.c.rule == bindparam("r"))
 
 
-def _close(s: Session, alarm: Alarm, cause: str, now: datetime) -> None:
-    alarm.state, alarm.cleared_at = "cleared", now
-    _event(s, alarm, "cleared", now, cause=cause)
+class _Ledger:
+    """One asset's rule states and open alarms during an evaluation. States are read in one query
+    and written back at the end, only those that changed; a rule at rest (``State()``) has no row.
+    Open alarms are read when the first transition needs them. A ledger ends with :meth:`write`."""
 
+    def __init__(self, s: Session, asset_id: int) -> None:
+        self.s, self.asset_id = s, asset_id
+        t = AlarmState.__table__.c
+        rows = s.execute(select(t.rule, t.state, t.last_sample).where(t.asset_id == asset_id))
+        self.stored = {r.rule: (State.from_json(r.state), r.last_sample) for r in rows}
+        self.changed: dict[str, tuple[State, str | None]] = {}
+        self._opened: dict[str, Alarm] | None = None
 
-def _open_alarms(s: Session, asset_id: int) -> dict[str, Alarm]:
-    return {a.rule: a for a in s.scalars(select(Alarm).where(Alarm.asset_id == asset_id, Alarm.state != "cleared"))}
+    @property
+    def opened(self) -> dict[str, Alarm]:
+        if self._opened is None:
+            self._opened = {a.rule: a for a in self.s.scalars(
+                select(Alarm).where(Alarm.asset_id == self.asset_id, Alarm.state != "cleared"))}
+        return self._opened
 
+    def state(self, name: str) -> tuple[State, str | None]:
+        return self.changed.get(name) or self.stored.get(name) or (State(), None)
 
-def _states(s: Session, asset_id: int) -> dict[str, AlarmState]:
-    return {r.rule: r for r in s.scalars(select(AlarmState).where(AlarmState.asset_id == asset_id))}
+    def set(self, name: str, state: State, last_sample: str | None = None) -> None:
+        if (state, last_sample) != self.state(name):
+            self.changed[name] = (state, last_sample)
 
+    def drop_except(self, names: set[str]) -> None:
+        """Forget the states of rules that no longer apply."""
+        for name in set(self.stored) - names:
+            self.changed[name] = (State(), None)
 
-def _save(s: Session, rows: dict[str, AlarmState], asset_id: int, name: str, state: State,
-          last_sample: str | None = None) -> None:
-    row = rows.get(name)
-    if row is None:
-        row = rows[name] = AlarmState(asset_id=asset_id, rule=name, state=state.to_json(), last_sample=last_sample)
-        s.add(row)
-    else:
-        row.state, row.last_sample = state.to_json(), last_sample
+    def apply(self, rule: Rule, tr: Transition, cause: str) -> None:
+        opened = self.opened
+        alarm = opened.get(rule.name)
+        if tr.kind == "raised":
+            alarm = Alarm(asset_id=self.asset_id, rule=rule.name, rule_path=rule.path, metric=rule.metric,
+                          level=tr.level, state="active", value=tr.value, raised_at=tr.at, raised_record_id=tr.record_id)
+            self.s.add(alarm)
+            self.s.flush()
+            opened[rule.name] = alarm
+        elif alarm is None:  # a state whose alarm was deleted with its rows: nothing to move
+            return
+        elif tr.kind == "escalated":
+            alarm.level, alarm.value = tr.level, tr.value
+            if alarm.state == "acknowledged":  # a new level needs a new acknowledgement
+                alarm.state, alarm.acknowledged_by, alarm.acknowledged_at = "active", None, None
+        else:
+            alarm.state, alarm.cleared_at = "cleared", tr.at
+            del opened[rule.name]
+        _event(self.s, alarm, tr.kind, tr.at, cause=cause, value=tr.value, record_id=tr.record_id)
+
+    def close(self, name: str, cause: str, now: datetime) -> None:
+        alarm = self.opened.pop(name)
+        alarm.state, alarm.cleared_at = "cleared", now
+        _event(self.s, alarm, "cleared", now, cause=cause)
+
+    def write(self) -> None:
+        """The changed states in at most three statements (executemany)."""
+        new, moved, gone = [], [], []
+        for name, (state, last) in self.changed.items():
+            row = {"a": self.asset_id, "r": name, "st": state.to_json(), "last": last}
+            if state == State() and last is None:
+                if name in self.stored:
+                    gone.append(row)
+            else:
+                (moved if name in self.stored else new).append(row)
+        for stmt, rows in ((_STATE_INSERT, new), (_STATE_UPDATE, moved), (_STATE_DELETE, gone)):
+            if rows:
+                self.s.execute(stmt, rows)
 
 
 def _lock(s: Session, asset_id: int) -> Asset:
@@ -214,30 +276,30 @@ def _lock(s: Session, asset_id: int) -> Asset:
 
 
 # -- evaluation -------------------------------------------------------------------------------------
-def on_analysis(s: Session, asset_id: int, record: Record, analysis: Analysis) -> None:
+def on_analysis(s: Session, asset_id: int, record: Record, analysis: Analysis, cache: RuleCache | None = None) -> None:
     """Evaluate the record rules for a new analysis, in the caller's transaction (before the asset's
-    latest-analysis pointer moves to it)."""
+    latest-analysis pointer moves to it); ``cache`` holds the rules between uploads."""
     asset = _lock(s, asset_id)
     newest = s.scalar(select(AssetLatest.recorded_at).where(AssetLatest.asset_id == asset_id))
     if newest is not None and newest > analysis.recorded_at:  # out of order: the sequence changed
         _replay(s, asset, "value")
         return
-    rules = [r for r in rules_for(s, asset.path).values() if not r.asset_level]
+    applying = rules_for(s, asset.path) if cache is None else cache.rules_for(s, asset.path)
+    rules = [r for r in applying.values() if not r.asset_level]
     if not rules:
         return
-    rows, opened = _states(s, asset_id), _open_alarms(s, asset_id)
+    book = _Ledger(s, asset_id)
     obs = observation(analysis, record)
     for rule in rules:
         sample = sample_of(rule, obs)
         if sample.value is None:
             continue
-        row = rows.get(rule.name)
-        before = State() if row is None else State.from_json(row.state)
+        before, _ = book.state(rule.name)
         after, transitions = step(rule.levels(asset.thresholds_um), before, sample)
         for tr in transitions:
-            _apply(s, asset_id, rule, tr, opened, "value")
-        if after != before:
-            _save(s, rows, asset_id, rule.name, after)
+            book.apply(rule, tr, "value")
+        book.set(rule.name, after)
+    book.write()
 
 
 def reevaluate(s: Session, asset_id: int, cause: str, now: datetime | None = None) -> None:
@@ -257,30 +319,28 @@ def _replay(s: Session, asset: Asset, cause: str, now: datetime | None = None) -
     now = now or _now()
     rules = rules_for(s, asset.path)
     record_rules = [r for r in rules.values() if not r.asset_level]
-    rows, opened = _states(s, asset.id), _open_alarms(s, asset.id)
+    book = _Ledger(s, asset.id)
     observations = _observations(s, asset.id) if record_rules else []
     for rule in record_rules:
         final, transitions = run(rule.levels(asset.thresholds_um), (sample_of(rule, o) for o in observations))
-        alarm = opened.get(rule.name)
+        alarm = book.opened.get(rule.name)
         if alarm is not None and (final.level is None or alarm.raised_record_id != final.raised_record):
-            _close(s, alarm, cause, now)
-            del opened[rule.name]
+            book.close(rule.name, cause, now)
             alarm = None
         if final.level is not None:
             start = max(i for i, tr in enumerate(transitions) if tr.kind == "raised")
             episode = transitions[start:]
             if alarm is None:
                 for tr in episode:
-                    _apply(s, asset.id, rule, tr, opened, cause)
+                    book.apply(rule, tr, cause)
             elif alarm.level == "alert" and final.level == "danger":
-                _apply(s, asset.id, rule, episode[-1], opened, cause)
-        _save(s, rows, asset.id, rule.name, final)
-    for name in list(opened):
+                book.apply(rule, episode[-1], cause)
+        book.set(rule.name, final, book.state(rule.name)[1])
+    for name in list(book.opened):
         if name not in rules:  # its rule was deleted or moved away from the asset
-            _close(s, opened.pop(name), cause, now)
-    for name, row in rows.items():
-        if name not in rules:
-            s.delete(row)
+            book.close(name, cause, now)
+    book.drop_except(set(rules))
+    book.write()
 
 
 def _asset_values(s: Session, asset: Asset, now: datetime) -> tuple[dict[str, tuple[Any, ...]], str | None, int | None]:
@@ -311,20 +371,19 @@ def _step_asset(s: Session, asset: Asset, rules: dict[str, Rule], now: datetime,
     if not asset_rules:
         return
     values, identity, record_id = _asset_values(s, asset, now)
-    rows, opened = _states(s, asset.id), _open_alarms(s, asset.id)
+    book = _Ledger(s, asset.id)
     for rule in asset_rules:
-        row = rows.get(rule.name)
+        before, last = book.state(rule.name)
         sample_key = None if rule.metric == "data_age_h" else identity
-        if sample_key is not None and row is not None and row.last_sample == sample_key:
+        if sample_key is not None and last == sample_key:
             continue
         triple = values.get(rule.metric)
         sample = Sample(now, None if triple is None else rule.pick(*triple), record_id)
-        before = State() if row is None else State.from_json(row.state)
         after, transitions = step(rule.levels(asset.thresholds_um), before, sample)
         for tr in transitions:
-            _apply(s, asset.id, rule, tr, opened, cause)
-        if after != before or (row.last_sample if row else None) != sample_key:
-            _save(s, rows, asset.id, rule.name, after, sample_key)
+            book.apply(rule, tr, cause)
+        book.set(rule.name, after, sample_key)
+    book.write()
 
 
 def tick(s: Session, now: datetime | None = None) -> int:

@@ -179,6 +179,8 @@ class Monitor:
         self._locks_guard = threading.Lock()
         self._pool: ProcessPoolExecutor | None = None
         self._pool_guard = threading.Lock()
+        #: the alarm rules between uploads (checked against the database's on each)
+        self.rules = alarm_store.RuleCache()
 
     def _run(self, job: AnalysisJob) -> AnalysisDone:
         """Run an analysis in the process pool (``analysis_workers`` > 0: the analysis is CPU-bound
@@ -327,7 +329,7 @@ class Monitor:
             if meta.baseline_depth_um is not None:
                 s.add(Baseline(asset_id=asset_id, record_id=record.id, depth_um=meta.baseline_depth_um))
             s.flush()
-            alarm_store.on_analysis(s, asset_id, record, row)  # before add_derived moves the latest pointer
+            alarm_store.on_analysis(s, asset_id, record, row, self.rules)  # before add_derived moves the latest pointer
             add_derived(s, row)
             s.commit()
             if meta.baseline_depth_um is not None and baselines:
