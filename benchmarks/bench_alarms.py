@@ -186,7 +186,8 @@ def bench_fleet_page(requests: int) -> str:
     with TestClient(create_app(settings)) as c:
         page = c.get("/", headers=headers)
         assert page.status_code == 200 and page.text.count("data-asset=") == 1000, page.status_code
-        assert page.text.count('data-alarm="') == 100 and page.text.count("data-node=") == 1110
+        # the page lists the first 25 of the 100 alarms; the 1,000 machines are their assets' rows
+        assert page.text.count('data-alarm="') == 25 and page.text.count("data-node=") == 110
         for _ in range(requests):  # interleaved against machine noise
             for url in lat:
                 t0 = time.perf_counter()
@@ -198,7 +199,7 @@ def bench_fleet_page(requests: int) -> str:
                      for u, v in lat.items())
     p95 = np.percentile(lat["/"], 95) * 1000
     return (f"The fleet page with 1,000 assets in a 3-level tree (10 sites x 10 areas x 10 machines: 1,110 tree "
-            f"nodes), 100 standing alarms, sparklines from 30 days of daily rollups; {requests} requests each, "
+            f"nodes), 100 standing alarms (the first 25 listed with their forms), sparklines from 30 days of daily rollups; {requests} requests each, "
             f"in-process through the ASGI app with the key check (page {size_kb:.0f} kB):\n\n"
             f"| request | p50 ms | p95 ms |\n|---|---|---|\n{rows}\n\n"
             f"**Fleet page p95 {p95:.0f} ms** (target < 200 ms); the baseline is the same fleet as JSON.\n")

@@ -167,7 +167,7 @@ def sample_of(rule: Rule, obs: Observation) -> Sample:
         v = obs.change_p_value
         return Sample(obs.at, rule.pick(v, v, v), obs.record_id)
     triple = obs.metrics.get(rule.metric)
-    if triple is None:
+    if triple is None or triple[0] is None:  # no value (a wear estimate without a depth): no bound either
         return Sample(obs.at, None, obs.record_id)
     return Sample(obs.at, rule.pick(*triple), obs.record_id)
 
@@ -423,11 +423,13 @@ def alarm_public(alarm: Alarm, state: str, asset: str, path: str) -> dict[str, A
 
 
 def list_alarms(s: Session, *, state: str | None = None, path: str | None = None, asset_id: int | None = None,
-                limit: int = 100, offset: int = 0, now: datetime | None = None) -> tuple[list[dict[str, Any]], int]:
-    """Alarms, standing ones first (danger before alert), then newest first."""
+                limit: int = 100, offset: int = 0, open_only: bool = False,
+                now: datetime | None = None) -> tuple[list[dict[str, Any]], int]:
+    """Alarms (``open_only``: not cleared), standing ones first (danger before alert), then newest
+    first."""
     now = now or _now()
     eff = effective_state(now).label("eff")
-    cond = []
+    cond = [Alarm.state != "cleared"] if open_only else []
     if state is not None:
         if state not in ALARM_STATES:
             raise InvalidInput(f"state={state!r}: choose one of {', '.join(ALARM_STATES)}")

@@ -72,12 +72,6 @@ def severity(status: str | None) -> int:
     return _RANK.get(status, _RANK["no_model"])
 
 
-def worst(statuses: Iterable[str | None]) -> str | None:
-    """The worst of ``statuses`` in today's vocabulary (None: none given)."""
-    ranked = [STATE_ALIASES.get(s, s) for s in statuses if s is not None]
-    return min(ranked, key=severity) if ranked else None
-
-
 @dataclass(slots=True)
 class Node:
     """A node of the tree: its path, the assets directly at it, its children; ``state`` and ``alarm``
@@ -119,10 +113,39 @@ def tree(items: Iterable[dict[str, Any]]) -> Node:
 
 
 def _roll_up(node: Node) -> None:
+    # ranks, not names, in the loops: this runs for every node of a 1,000-asset fleet on each page
+    none = len(SEVERITY)
+    state, alarm = none, none
     for child in node.children:
         _roll_up(child)
-    node.state = worst([a["state"] for a in node.assets] + [c.state for c in node.children])
-    node.alarm = worst([a.get("alarm_level") for a in node.assets] + [c.alarm for c in node.children])
+        state = min(state, severity(child.state) if child.state else none)
+        alarm = min(alarm, severity(child.alarm) if child.alarm else none)
+    ranked = []
+    for a in node.assets:
+        s = severity(a["state"])
+        al = severity(a["alarm_level"]) if a.get("alarm_level") else none
+        state, alarm = min(state, s), min(alarm, al)
+        ranked.append((min(s, al), a["name"], a))
+    node.state = None if state == none else SEVERITY[state]
+    node.alarm = None if alarm == none else SEVERITY[alarm]
     node.count = len(node.assets) + sum(c.count for c in node.children)
-    node.children.sort(key=lambda c: (severity(c.status), c.label))
-    node.assets.sort(key=lambda a: (severity(a.get("alarm_level") or a["state"]), a["name"]))
+    if len(node.children) > 1:
+        node.children.sort(key=lambda c: (severity(c.status), c.label))
+    if len(ranked) > 1:
+        ranked.sort(key=lambda r: r[:2])
+        node.assets = [r[2] for r in ranked]
+
+
+def table_rows(node: Node, depth: int = 0) -> list[tuple[str, Any, int]]:
+    """The subtree below ``node`` as table rows in tree order: ("node", Node, depth) heads a part
+    of the tree, ("asset", item, depth) is an asset; a leaf node holding one asset (a machine) is
+    that asset's row. Child nodes first, then the node's own assets, each worst first."""
+    out: list[tuple[str, Any, int]] = []
+    for child in node.children:
+        if not child.children and len(child.assets) == 1:
+            out.append(("asset", child.assets[0], depth))
+        else:
+            out.append(("node", child, depth))
+            out += table_rows(child, depth + 1)
+    out += [("asset", a, depth) for a in node.assets]
+    return out

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import math
 from datetime import datetime, timedelta, timezone
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -33,7 +34,10 @@ from service.monitor import CODE_VERSION, asset_context
 RAW_TREND_MAX = 2000
 
 
+@lru_cache(maxsize=1)
 def environment() -> Environment:
+    """The templates' environment, made once: it caches the compiled templates, and compiling the
+    fleet page's again on every request cost more than rendering it."""
     return Environment(loader=PackageLoader("service", "templates"), autoescape=select_autoescape(["html", "j2"]))
 
 

@@ -13,7 +13,6 @@ import math
 from typing import Annotated, Any
 from urllib.parse import quote
 
-import numpy as np
 from fastapi import APIRouter, Form, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from sqlalchemy import func, select
@@ -75,9 +74,9 @@ def sparkline(values: list[float], width: int = 120, height: int = 28, zero_base
     hi = max(vals)
     if hi <= lo:
         hi = lo + (abs(lo) or 1.0)
-    xs = 2 + np.arange(len(vals)) * ((width - 4) / (len(vals) - 1))
-    ys = height - 2 - (np.asarray(vals) - lo) / (hi - lo) * (height - 4)
-    pts = " ".join(map("{:.1f},{:.1f}".format, xs.tolist(), ys.tolist()))
+    # plain Python: numpy's per-call overhead exceeds the work for 15 points, 1,000 times a page
+    dx, dy = (width - 4) / (len(vals) - 1), (height - 4) / (hi - lo)
+    pts = " ".join(f"{2 + i * dx:.1f},{height - 2 - (v - lo) * dy:.1f}" for i, v in enumerate(vals))
     return (f'<svg class="spark" viewBox="0 0 {width} {height}" width="{width}" height="{height}" aria-hidden="true" '
             f'focusable="false"><polyline fill="none" stroke="#08306b" stroke-width="1.5" points="{pts}"/></svg>')
 

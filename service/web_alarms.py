@@ -14,33 +14,33 @@ from sqlalchemy.orm import Session
 
 from service import alarm_store
 from service.errors import ServiceError
-from service.hierarchy import prefixes, tree
+from service.hierarchy import prefixes, table_rows, tree
 
 router = APIRouter(include_in_schema=False)
 #: Shelving choices of the form, hours (the API takes any time up to 30 days ahead).
 SHELVE_HOURS = (1, 8, 24, 72, 168)
-ALARMS_SHOWN = 100
+#: Alarms a page lists (the standing ones first); the count says how many there are.
+ALARMS_SHOWN = 25
 EVENTS_SHOWN = 50
 
 
 def fleet_view(s: Session, assets: list[dict[str, Any]], path: str | None) -> dict[str, Any]:
-    """Annotate the fleet's assets with their alarm level and stale flag and put those with standing
-    alarms first (danger, then alert; the state order within); the standing alarms and the tree."""
+    """Annotate the fleet's assets with their alarm level and stale flag; the open alarms (standing
+    ones first) and the table rows of the tree, alarms first at every level."""
     alarm_store.annotate(s, assets)
     assets.sort(key=lambda a: {"danger": 0, "alert": 1}.get(a["alarm_level"], 2))  # stable: state order within
-    alarms, count = alarm_store.list_alarms(s, path=path, limit=ALARMS_SHOWN, state=None)
-    standing = [a for a in alarms if a["state"] in ("active", "acknowledged", "shelved")]
-    return {"alarms": standing, "alarm_count": count, "tree": tree(assets), "path": path or "",
+    alarms, count = alarm_store.list_alarms(s, path=path, limit=ALARMS_SHOWN, open_only=True)
+    return {"alarms": alarms, "alarm_count": count, "rows": table_rows(tree(assets)), "path": path or "",
             "crumbs": prefixes(path or "")[1:], "shelve_hours": SHELVE_HOURS}
 
 
 def asset_view(s: Session, asset_id: int, path: str, last_record_at: datetime | None) -> dict[str, Any]:
     """The asset's open alarms first, its event history (newest first) and its stale flag."""
-    alarms, _ = alarm_store.list_alarms(s, asset_id=asset_id, limit=ALARMS_SHOWN)
+    alarms, _ = alarm_store.list_alarms(s, asset_id=asset_id, limit=ALARMS_SHOWN, open_only=True)
     item = {"id": asset_id, "path": path, "last_record_at": None if last_record_at is None else last_record_at.isoformat()}
     alarm_store.annotate(s, [item])
     events = alarm_store.list_events(s, asset_id=asset_id, order="desc", limit=EVENTS_SHOWN)["data"]
-    return {"alarms": [a for a in alarms if a["state"] != "cleared"], "events": events, "stale": item["stale"],
+    return {"alarms": alarms, "events": events, "stale": item["stale"],
             "crumbs": prefixes(path)[1:], "shelve_hours": SHELVE_HOURS}
 
 

@@ -9,7 +9,7 @@ import pytest
 
 from service.alarms import Rule, Sample, check_rule, effective, run
 from service.errors import InvalidInput
-from service.hierarchy import check_path, prefixes, severity, tree, under
+from service.hierarchy import check_path, prefixes, severity, table_rows, tree, under
 
 T0 = datetime(2026, 1, 1, tzinfo=timezone.utc)
 
@@ -137,5 +137,28 @@ def test_tree_rolls_the_worst_up() -> None:
     l1 = next(c for c in s1.children if c.label == "l1")
     assert l1.state == "unexplained" and l1.alarm is None
     assert s1.children[0].label == "l2"  # its alert first
+    rows = [(kind, x.path if kind == "node" else x["id"], depth) for kind, x, depth in table_rows(root)]
+    # a machine holding one asset is the asset's row; the root's own asset after the sites
+    assert rows == [("node", "s1", 0), ("node", "s1/l2", 1), ("asset", 3, 2), ("node", "s1/l1", 1), ("asset", 2, 2),
+                    ("asset", 1, 2), ("node", "s2", 0), ("node", "s2/l1", 1), ("asset", 4, 2), ("asset", 5, 0)], rows
     assert severity("danger") < severity("alert") < severity("severe") < severity("unexplained") < severity("mild")
     assert severity("healthy") < severity("unknown") == severity("no_model") < severity(None)
+
+
+def test_samples_from_an_analysis() -> None:
+    """What a record rule reads: the metric (its interval for "bound"), ``change.p_value`` when the
+    analysis carries one, nothing for a wear estimate without a depth, nothing outside the band."""
+    from service.alarm_store import Observation, sample_of
+
+    obs = Observation(T0, 7, {"wear_depth_um": [9.0, 8.0, 10.0], "fm4": [3.5, 3.5, 3.5]}, 200.0, None, 0.002)
+    assert sample_of(check_rule(UP), obs).value == 9.0
+    assert sample_of(check_rule(UP | {"basis": "bound"}), obs).value == 8.0
+    assert sample_of(check_rule(UP | {"metric": "fm4"}), obs).value == 3.5
+    assert sample_of(check_rule(UP | {"metric": "h3"}), obs).value is None
+    p = check_rule({"name": "change", "metric": "change_p_value", "comparison": "<", "alert": 0.01, "danger": 0.001})
+    assert sample_of(p, obs).value == 0.002 and events(p, [0.5, 0.002, 0.0005, 0.2]) == \
+        [("raised", "alert", 1), ("escalated", "danger", 2), ("cleared", "danger", 3)]
+    assert sample_of(p, Observation(T0, 7, {}, None, None, None)).value is None
+    no_depth = Observation(T0, 7, {"wear_depth_um": [None, 2.0, 30.0]}, None, None, None)
+    assert sample_of(check_rule(UP | {"basis": "bound"}), no_depth).value is None
+    assert sample_of(check_rule(UP | {"speed_rpm_range": [100, 150]}), obs).value is None

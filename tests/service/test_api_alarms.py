@@ -263,11 +263,14 @@ def test_pages_show_alarms_first_and_take_the_forms(client, keys) -> None:
     with client.app.state.sessions() as s:
         alarm_store.tick(s, now=datetime.now(timezone.utc) + timedelta(hours=2))
     page = client.get("/", headers=w).text
-    assert page.index('id="alarms-table"') < page.index('id="tree"') < page.index('id="fleet"')
+    assert page.index('id="alarms-table"') < page.index('id="fleet"')
     table = page[page.index('id="fleet"'):]
-    assert table.index(f'data-asset="{ids["late"]}"') < table.index(f'data-asset="{ids["quiet-1"]}"')
-    assert 'data-node="north"><details open><summary>north <span class="state state-alert">alert</span>' in page
-    assert 'data-node="south"><details open><summary>south <span class="state state-no-data">no data</span>' in page
+    # tree order, alarms first at every level: north (its alert rolled up) before south
+    order = re.findall(r'data-(node|asset)="([^"]+)"', table)
+    assert order == [("node", "north"), ("node", "north/wtg-02"), ("asset", str(ids["late"])), ("node", "north/wtg-01"),
+                     ("asset", str(ids["quiet-1"])), ("node", "south"), ("node", "south/wtg-01"),
+                     ("asset", str(ids["south-1"]))], order
+    assert re.search(r'data-node="north">.*?<td class="state state-alert" colspan="5">alert, no data</td>', table, re.S)
     assert page.count('name="csrf_token"') == 2 and page.count('method="post" action="/alarms/') == 2
     assert client.get("/", params={"path": "south"}, headers=w).text.count("data-asset=") == 1
     alarm_id = client.get("/api/v1/alarms", headers=w).json()["data"][0]["id"]
