@@ -20,6 +20,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import tempfile
 import time
@@ -77,30 +78,31 @@ def bench_uploads(n: int) -> str:
     assert n_rules == {ruled: 50, bare: 0}, n_rules
     monitor = Monitor(settings, sessions)
     base = synthetic_wav(6.0, 7, duration_s=30.0, fs=25600.0)
-    spent: list[float] = []
+    spent: list[tuple[float, float]] = []
     inner = alarm_store.on_analysis
 
     def timed(*args, **kwargs):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         try:
             return inner(*args, **kwargs)
         finally:
-            spent.append(time.perf_counter() - t0)
+            spent.append((time.perf_counter() - t0, time.thread_time() - c0))
 
     alarm_store.on_analysis = timed
     t0 = datetime(2026, 1, 1, tzinfo=timezone.utc)
-    times: dict[int, list[float]] = {ruled: [], bare: []}
-    evals: dict[int, list[float]] = {ruled: [], bare: []}
+    # (wall, CPU of this thread): the analysis runs in this thread, so its CPU time is the upload's
+    # work with the least disturbance from the other processes of the machine
+    times: dict[int, list[tuple[float, float]]] = {ruled: [], bare: []}
+    evals: dict[int, list[tuple[float, float]]] = {ruled: [], bare: []}
     try:
         for i in range(n + 1):  # the first round warms the curve and the code paths, not counted
             for asset_id in ((ruled, bare) if i % 2 else (bare, ruled)):
                 data = variant(base, 1000 * asset_id + i)
                 meta = UploadMeta(recorded_at=t0 + timedelta(hours=i), operating_hours=float(i), filename="r.wav")
-                start = time.perf_counter()
+                start, cpu = time.perf_counter(), time.thread_time()
                 monitor.upload(asset_id, data, meta)
-                dt = time.perf_counter() - start
                 if i:
-                    times[asset_id].append(dt)
+                    times[asset_id].append((time.perf_counter() - start, time.thread_time() - cpu))
                     evals[asset_id].append(spent[-1])
     finally:
         alarm_store.on_analysis = inner
@@ -109,20 +111,24 @@ def bench_uploads(n: int) -> str:
         alarms, _ = alarm_store.list_alarms(s, asset_id=ruled)
     engine.dispose()
     assert len(alarms) == 5 and all(a["state"] == "active" for a in alarms), alarms
-    med = {a: float(np.median(v)) * 1000 for a, v in times.items()}
-    ev = {a: float(np.median(v)) * 1000 for a, v in evals.items()}
-    share = ev[ruled] / med[ruled] * 100
-    diff = (med[ruled] - med[bare]) / med[bare] * 100
+    med = {a: np.median(np.array(v), axis=0) * 1000 for a, v in times.items()}  # (wall, CPU)
+    ev = {a: np.median(np.array(v), axis=0) * 1000 for a, v in evals.items()}
+    added = ev[ruled] - ev[bare]  # what the 50 rules cost beyond the evaluation's fixed queries
+    share_wall, share_cpu = ev[ruled][0] / med[ruled][0] * 100, ev[ruled][1] / med[ruled][1] * 100
+    rows = "\n".join(
+        f"| {label} | {nr} | {med[a][0]:.1f} | {med[a][1]:.1f} | {ev[a][0]:.2f} | {ev[a][1]:.2f} |"
+        for label, nr, a in ((f"`{PATH}`", "50 (5 raised, their states written each upload)", ruled),
+                             ("baseline `bare/gb`", "0", bare)))
     return ("Uploads in-process (`Monitor.upload`, analysis in the calling thread: the whole server-side time, "
-            f"no network), {n} distinct 30 s, 25.6 kHz WAV records (6.1 MB) per asset, alternating:\n\n"
-            "| asset | rules on its path | upload median ms | p90 ms | `on_analysis` median ms |\n|---|---|---|---|---|\n"
-            f"| `{PATH}` | 50 (5 raised, states written each upload) | {med[ruled]:.1f} | "
-            f"{np.percentile(times[ruled], 90) * 1000:.1f} | {ev[ruled]:.2f} |\n"
-            f"| baseline `bare/gb` | 0 | {med[bare]:.1f} | {np.percentile(times[bare], 90) * 1000:.1f} | {ev[bare]:.2f} |\n\n"
-            f"**Rule evaluation with 50 rules: {ev[ruled]:.2f} ms = {share:.1f} % of the upload's server time** "
-            f"(target <= 5 %), measured inside the upload's transaction. The difference of the two assets' "
-            f"medians is {diff:+.1f} %: the analysis varies between uploads by more than the evaluation costs, which is "
-            "why the evaluation is timed directly.\n")
+            f"no network), {n} distinct 30 s, 25.6 kHz WAV records (6.1 MB) per asset, alternating; medians, wall "
+            "time and this thread's CPU time:\n\n"
+            "| asset | rules on its path | upload ms | upload CPU ms | `on_analysis` ms | `on_analysis` CPU ms |\n"
+            f"|---|---|---|---|---|---|\n{rows}\n\n"
+            f"**Rule evaluation with 50 rules: {ev[ruled][0]:.2f} ms wall = {share_wall:.1f} % of the upload's server "
+            f"time ({ev[ruled][1]:.2f} ms CPU = {share_cpu:.1f} % of its CPU time)** (target <= 5 %), timed inside the "
+            f"upload's transaction; {added[1]:.2f} ms CPU of it is the 50 rules, the rest the evaluation's fixed "
+            "queries (asset lock, newest record, rule version), as with no rule. The two assets' upload medians differ "
+            "by more than that from upload to upload, which is why the evaluation is timed directly.\n")
 
 
 def seed_fleet(settings: Settings) -> str:
@@ -183,6 +189,7 @@ def bench_fleet_page(requests: int) -> str:
     key = seed_fleet(settings)
     headers = {"X-API-Key": key}
     lat: dict[str, list[float]] = {"/": [], "/api/v1/fleet/health": []}
+    cpu: dict[str, list[float]] = {u: [] for u in lat}
     with TestClient(create_app(settings)) as c:
         page = c.get("/", headers=headers)
         assert page.status_code == 200 and page.text.count("data-asset=") == 1000, page.status_code
@@ -190,19 +197,24 @@ def bench_fleet_page(requests: int) -> str:
         assert page.text.count('data-alarm="') == 25 and page.text.count("data-node=") == 110
         for _ in range(requests):  # interleaved against machine noise
             for url in lat:
-                t0 = time.perf_counter()
+                t0, c0 = time.perf_counter(), time.process_time()
                 r = c.get(url, headers=headers)
                 lat[url].append(time.perf_counter() - t0)
+                cpu[url].append(time.process_time() - c0)
                 assert r.status_code == 200
     size_kb = len(page.content) / 1024
-    rows = "\n".join(f"| `GET {u}` | {np.percentile(v, 50) * 1000:.1f} | {np.percentile(v, 95) * 1000:.1f} |"
+    rows = "\n".join(f"| `GET {u}` | {np.percentile(v, 50) * 1000:.1f} | {np.percentile(v, 95) * 1000:.1f} | "
+                     f"{np.percentile(cpu[u], 50) * 1000:.1f} | {np.percentile(cpu[u], 95) * 1000:.1f} |"
                      for u, v in lat.items())
     p95 = np.percentile(lat["/"], 95) * 1000
+    load = os.getloadavg()[0]
     return (f"The fleet page with 1,000 assets in a 3-level tree (10 sites x 10 areas x 10 machines: 1,110 tree "
             f"nodes), 100 standing alarms (the first 25 listed with their forms), sparklines from 30 days of daily rollups; {requests} requests each, "
             f"in-process through the ASGI app with the key check (page {size_kb:.0f} kB):\n\n"
-            f"| request | p50 ms | p95 ms |\n|---|---|---|\n{rows}\n\n"
-            f"**Fleet page p95 {p95:.0f} ms** (target < 200 ms); the baseline is the same fleet as JSON.\n")
+            f"| request | p50 ms | p95 ms | CPU p50 ms | CPU p95 ms |\n|---|---|---|---|---|\n{rows}\n\n"
+            f"**Fleet page p95 {p95:.0f} ms** (target < 200 ms); the baseline is the same fleet as JSON. CPU is this "
+            "process's CPU time per request (the server runs in its threads): the figure other processes on the "
+            f"machine disturb least; the load average was {load:.1f} on {os.cpu_count()} cores during the run.\n")
 
 
 def main() -> None:

@@ -92,8 +92,9 @@ class Node:
 
 
 def tree(items: Iterable[dict[str, Any]]) -> Node:
-    """The tree of ``items`` (dicts with ``path``, ``state`` and ``alarm_level``, None without an
-    active alarm), worst rolled up to every node; children and assets worst first, then by name."""
+    """The tree of ``items`` (dicts with ``path``, ``name``, ``state`` and ``alarm_level``, None
+    without an active alarm), worst rolled up to every node; children worst first, then by name;
+    assets worst first, then in the order given."""
     root = Node("", "all assets")
     nodes = {"": root}
     for item in items:
@@ -125,15 +126,15 @@ def _roll_up(node: Node) -> None:
         s = severity(a["state"])
         al = severity(a["alarm_level"]) if a.get("alarm_level") else none
         state, alarm = min(state, s), min(alarm, al)
-        ranked.append((min(s, al), a["name"], a))
+        ranked.append((min(s, al), a))
     node.state = None if state == none else SEVERITY[state]
     node.alarm = None if alarm == none else SEVERITY[alarm]
     node.count = len(node.assets) + sum(c.count for c in node.children)
     if len(node.children) > 1:
         node.children.sort(key=lambda c: (severity(c.status), c.label))
-    if len(ranked) > 1:
-        ranked.sort(key=lambda r: r[:2])
-        node.assets = [r[2] for r in ranked]
+    if len(ranked) > 1:  # stable: assets of one rank keep the order they came in (the fleet's: most worn first)
+        ranked.sort(key=lambda r: r[0])
+        node.assets = [r[1] for r in ranked]
 
 
 def table_rows(node: Node, depth: int = 0) -> list[tuple[str, Any, int]]:
