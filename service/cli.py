@@ -669,8 +669,10 @@ def serve(host: Annotated[str, typer.Option("--host", help="Interface to listen 
 
 @app.command("scheduler")
 @_cli_errors
-def scheduler_cmd(once: Annotated[bool, typer.Option("--once", help="Build what is due now and exit.")] = False) -> None:
-    """Run the report scheduler as its own process (beside `gearwatch serve` without --with-scheduler)."""
+def scheduler_cmd(once: Annotated[bool, typer.Option(
+        "--once", help="Build what is due now, step the asset alarm rules once and exit.")] = False) -> None:
+    """Run the scheduler (reports, asset alarm rules) as its own process (beside `gearwatch serve`
+    without --with-scheduler)."""
     import signal
     import threading
 
@@ -684,11 +686,15 @@ def scheduler_cmd(once: Annotated[bool, typer.Option("--once", help="Build what 
     if once:
         from service.scheduler import ReportRunner
 
+        from service.alarm_store import tick
+
         runner = ReportRunner(sessions, monitor)
         made = runner.run_due()
         runner.close()
         monitor.close()
-        out.print(f"{len(made)} report(s) built")
+        with sessions() as s:
+            stepped = tick(s)
+        out.print(f"{len(made)} report(s) built; asset alarm rules stepped on {stepped} asset(s)")
         return
     sched = Scheduler(sessions, Settings().scheduler_tick_s, monitor)
     stop = threading.Event()

@@ -6,6 +6,7 @@ log's cursor and the alarm metric."""
 from __future__ import annotations
 
 import re
+import time
 from datetime import datetime, timedelta, timezone
 
 import pytest
@@ -289,3 +290,24 @@ def test_pages_show_alarms_first_and_take_the_forms(client, keys) -> None:
     log = client.get(here, headers=w).text
     assert log.count("data-event=") == 3 and "crew on site" in log and "write-key" in log
     assert client.get("/api/v1/alarms", params={"state": "shelved"}, headers=w).json()["count"] == 1
+
+
+def test_the_scheduler_in_the_app_steps_asset_rules(settings, keys) -> None:
+    from fastapi.testclient import TestClient
+
+    from service.app import create_app
+
+    fast = settings.model_copy(update={"scheduler_tick_s": 0.2})
+    with TestClient(create_app(fast, with_scheduler=True)) as c:
+        c.post("/api/v1/assets", json={"name": "new", "preset": PRESET, "path": "yard/gb"}, headers=h(keys["write"]))
+        # no record since its creation for more than 0.5 s: data age past the level
+        r = c.post("/api/v1/alarm-rules", json={"name": "age", "path": "yard", "metric": "data_age_h",
+                                                "alert": 0.5 / 3600}, headers=h(keys["admin"]))
+        assert r.status_code == 201
+        deadline = time.monotonic() + 20
+        while time.monotonic() < deadline:
+            data = c.get("/api/v1/alarms", headers=h(keys["read"])).json()["data"]
+            if data:
+                break
+            time.sleep(0.2)
+        assert [(a["rule"], a["level"], a["state"]) for a in data] == [("age", "alert", "active")]

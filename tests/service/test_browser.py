@@ -41,11 +41,15 @@ def _free_port() -> int:
 
 @pytest.fixture
 def site(client, keys, settings):
-    """Three assets (worn, healthy, no data), served on a free port."""
+    """Three assets (worn, healthy, no data), served on a free port; the worn one at a path under an
+    alarm rule that its last record raises."""
     w = keys["write"]
     assets = {}
+    rule = {"name": "wear", "path": "farm-1", "metric": "wear_depth_um", "alert": 6.0, "danger": 12.0}
+    assert client.post("/api/v1/alarm-rules", json=rule, headers=h(keys["admin"])).status_code == 201
     for name, depths in (("pump-healthy", [0.0, 0.5]), ("wind-worn", [0.0, 4.0, 8.0]), ("spare", [])):
-        a = client.post("/api/v1/assets", json={"name": name, "preset": PRESET}, headers=h(w)).json()
+        path = "farm-1/wtg-07/gb" if name == "wind-worn" else ""
+        a = client.post("/api/v1/assets", json={"name": name, "preset": PRESET, "path": path}, headers=h(w)).json()
         assets[name] = a["id"]
         for i, d in enumerate(depths):
             form = {"recorded_at": f"2026-11-{i + 1:02d}T06:00:00Z", "operating_hours": 200 * i}
@@ -118,8 +122,10 @@ def test_dashboard_in_chromium(site, browser, keys, tmp_path) -> None:
     assert "unknown or revoked" in browser.page_source
     browser.find_element(By.ID, "key").send_keys(keys["write"] + Keys.ENTER)
     WebDriverWait(browser, 60).until(EC.presence_of_element_located((By.ID, "fleet")))
-    # fleet page: worst first
-    rows = browser.find_elements(By.CSS_SELECTOR, "#fleet tbody tr")
+    # fleet page: the alarm first, then the tree, worst first
+    assert browser.find_elements(By.CSS_SELECTOR, "#alarms-table tr[data-level=alert]")
+    assert browser.find_element(By.CSS_SELECTOR, "#fleet tr[data-node=farm-1]").text.startswith("farm-1")
+    rows = browser.find_elements(By.CSS_SELECTOR, "#fleet tbody tr[data-asset]")
     names = [r.find_element(By.TAG_NAME, "a").text for r in rows]
     assert names == ["wind-worn", "pump-healthy", "spare"], names
     severities = [int(r.get_attribute("data-severity")) for r in rows]
@@ -137,6 +143,14 @@ def test_dashboard_in_chromium(site, browser, keys, tmp_path) -> None:
     assert before == 3
     assert axe_violations(browser) == []
     shots(browser, "asset")
+    # acknowledge the alarm through its form: the event history shows who and why
+    browser.find_element(By.CSS_SELECTOR, "#alarms-table input[name=comment]").send_keys("inspection booked")
+    browser.find_element(By.CSS_SELECTOR, "#alarms-table form[action$='/ack'] button").click()
+    status = WebDriverWait(browser, 60).until(EC.presence_of_element_located((By.CSS_SELECTOR, "p.message"))).text
+    assert "acknowledged" in status
+    events = browser.find_elements(By.CSS_SELECTOR, "#events-table tbody tr[data-event]")
+    assert [e.find_elements(By.TAG_NAME, "td")[1].text for e in events] == ["acknowledged", "raised"]
+    assert "inspection booked" in events[0].text
     # upload through the form: the record appears in the table
     record = tmp_path / "from-the-browser.wav"
     record.write_bytes(synthetic_wav(6.0, 99))
