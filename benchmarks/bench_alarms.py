@@ -12,15 +12,18 @@
    machines), each with a latest analysis and 30 days of daily rollups (the sparklines), 100
    standing alarms; in-process through the ASGI app with the key check, p95 of repeated requests.
    Baseline, in the same run: ``GET /api/v1/fleet/health`` (the same assets as JSON, no tree, no
-   HTML). Target: p95 < 200 ms.
+   HTML), and with ``--baseline-rev`` that revision's fleet page on the same seed (its own process).
+   Target: p95 < 200 ms.
 
-    .venv/bin/python benchmarks/bench_alarms.py [--uploads 12] [--requests 40]
+    .venv/bin/python benchmarks/bench_alarms.py [--uploads 12] [--requests 40] [--baseline-rev main]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
 import sys
 import tempfile
 import time
@@ -39,7 +42,6 @@ from db.migrate import upgrade  # noqa: E402
 from db.session import make_engine, session_factory  # noqa: E402
 from service import alarm_store  # noqa: E402
 from service import assets as asset_logic  # noqa: E402
-from service.keys import create_key  # noqa: E402
 from service.monitor import Monitor, UploadMeta  # noqa: E402
 from service.settings import Settings  # noqa: E402
 from tests.service.helpers import synthetic_wav, variant  # noqa: E402
@@ -131,99 +133,56 @@ def bench_uploads(n: int) -> str:
             "by more than that from upload to upload, which is why the evaluation is timed directly.\n")
 
 
-def seed_fleet(settings: Settings) -> str:
-    """1,000 assets in 10 x 10 x 10, each with one record, its analysis, 30 days of daily rollups and
-    the latest-analysis pointer; 100 standing alarms with their raised events. Returns a read key."""
-    import sqlalchemy as sa
+def bench_fleet_page(requests: int, baseline_rev: str | None) -> str:
+    """The branch's page in this process; ``baseline_rev``'s (a source tree extracted with ``git
+    archive``) in a subprocess on the same seed; two rounds each, alternating, against machine noise."""
+    import _fleet_page
 
-    from db.models import Alarm, AlarmEvent, Analysis, Asset, AssetLatest, DailyRollup, Record
-
-    upgrade(settings.database)
-    engine = make_engine(settings.database)
-    now = datetime.now(timezone.utc)
-    rng = np.random.default_rng(3)
-    states = ("healthy", "mild", "moderate", "severe", "local fault suspected")
-    assets, recs, ans, latest, daily, alarms, events = [], [], [], [], [], [], []
-    for i in range(1000):
-        aid = i + 1
-        path = f"site-{i // 100}/area-{i // 10 % 10}/gb-{i % 10}"
-        assets.append({"id": aid, "name": f"gb-{i:04d}", "preset": "paper-gb2-stage1", "thresholds_um": [5, 10, 20],
-                       "wear_limit_um": 20.0, "tags": [], "sensor": {}, "path": path, "created_at": now, "updated_at": now})
-        t = now - timedelta(hours=float(rng.uniform(1, 100)))
-        d = float(rng.uniform(0, 15))
-        recs.append({"id": aid, "asset_id": aid, "recorded_at": t, "content_hash": f"{aid:064x}", "blob": f"x/{aid}",
-                     "filename": "r.wav", "size_bytes": 1, "fs_hz": 25600.0, "samples": 1, "channels": [],
-                     "read_options": {}, "created_at": t})
-        ans.append({"id": aid, "record_id": aid, "asset_id": aid, "recorded_at": t, "state": states[i % 5],
-                    "wear_depth_um": d, "wear_lo_um": d - 0.5, "wear_hi_um": d + 0.5, "calibrated": True, "payload": {},
-                    "metrics": {"wear_depth_um": [d, d - 0.5, d + 0.5]}, "code_version": "bench", "created_at": t})
-        hour = int(t.timestamp() // 3600)
-        latest.append({"asset_id": aid, "analysis_id": aid, "recorded_at": t, "hour": hour})
-        for k in range(30):
-            v = d * (1 - k / 60)
-            daily.append({"asset_id": aid, "metric": "wear_depth_um", "day": hour // 24 - k, "n": 1, "total": v,
-                          "vmin": v, "vmax": v, "lo": v - 0.5, "hi": v + 0.5})
-        if i % 10 == 3:
-            level = "danger" if i % 20 == 3 else "alert"
-            alarms.append({"id": len(alarms) + 1, "asset_id": aid, "rule": "wear", "rule_path": "", "metric": "wear_depth_um",
-                           "level": level, "state": "active", "value": d, "raised_at": t, "raised_record_id": aid})
-            events.append({"alarm_id": len(alarms), "asset_id": aid, "kind": "raised", "key": "raised", "at": t,
-                           "level": level, "value": d, "record_id": aid, "created_at": t})
-    with engine.begin() as c:
-        for table, rows in ((Asset, assets), (Record, recs), (Analysis, ans), (AssetLatest, latest),
-                            (DailyRollup, daily), (Alarm, alarms), (AlarmEvent, events)):
-            c.execute(sa.insert(table), rows)
-    with session_factory(engine)() as s:
-        key = create_key(s, "bench", "read")
-    engine.dispose()
-    return key
-
-
-def bench_fleet_page(requests: int) -> str:
-    from fastapi.testclient import TestClient
-
-    from service.app import create_app
-
-    tmp = Path(tempfile.mkdtemp(prefix="gearwatch-bench-fleet-"))
-    settings = Settings(data_dir=tmp, cache_dir=tmp / "cache", analysis_workers=0)
-    key = seed_fleet(settings)
-    headers = {"X-API-Key": key}
-    lat: dict[str, list[float]] = {"/": [], "/api/v1/fleet/health": []}
-    cpu: dict[str, list[float]] = {u: [] for u in lat}
-    with TestClient(create_app(settings)) as c:
-        page = c.get("/", headers=headers)
-        assert page.status_code == 200 and page.text.count("data-asset=") == 1000, page.status_code
-        # the page lists the first 25 of the 100 alarms; the 1,000 machines are their assets' rows
-        assert page.text.count('data-alarm="') == 25 and page.text.count("data-node=") == 110
-        for _ in range(requests):  # interleaved against machine noise
-            for url in lat:
-                t0, c0 = time.perf_counter(), time.process_time()
-                r = c.get(url, headers=headers)
-                lat[url].append(time.perf_counter() - t0)
-                cpu[url].append(time.process_time() - c0)
-                assert r.status_code == 200
-    size_kb = len(page.content) / 1024
-    rows = "\n".join(f"| `GET {u}` | {np.percentile(v, 50) * 1000:.1f} | {np.percentile(v, 95) * 1000:.1f} | "
-                     f"{np.percentile(cpu[u], 50) * 1000:.1f} | {np.percentile(cpu[u], 95) * 1000:.1f} |"
-                     for u, v in lat.items())
-    p95 = np.percentile(lat["/"], 95) * 1000
+    runs: dict[str, list[dict]] = {"this revision": []}
+    tree = None
+    if baseline_rev:
+        tree = Path(tempfile.mkdtemp(prefix="gearwatch-baseline-"))
+        archive = subprocess.run(["git", "archive", baseline_rev], cwd=ROOT, check=True, capture_output=True).stdout
+        subprocess.run(["tar", "-x", "-C", str(tree)], input=archive, check=True)
+        runs[f"baseline `{baseline_rev}`"] = []
+    for _ in range(2):
+        runs["this revision"].append(_fleet_page.measure(requests // 2))
+        if tree is not None:
+            out = subprocess.run([sys.executable, str(Path(__file__).with_name("_fleet_page.py")), "--tree", str(tree),
+                                  "--requests", str(requests // 2)], check=True, capture_output=True, text=True).stdout
+            runs[f"baseline `{baseline_rev}`"].append(json.loads(out.strip().splitlines()[-1]))
+    ours = runs["this revision"][0]
+    # the page lists the first 25 of the 100 alarms; the 1,000 machines are their assets' rows
+    assert ours["alarms"] == 25 and ours["nodes"] == 110, (ours["alarms"], ours["nodes"])
+    lines = []
+    for label, rs in runs.items():
+        for url in ("/", "/api/v1/fleet/health"):
+            wall = np.concatenate([r["wall"][url] for r in rs])
+            cpu = np.concatenate([r["cpu"][url] for r in rs])
+            lines.append(f"| {label} | `GET {url}` | {np.percentile(wall, 50):.1f} | {np.percentile(wall, 95):.1f} | "
+                         f"{np.percentile(cpu, 50):.1f} | {np.percentile(cpu, 95):.1f} |")
+    page = np.concatenate([r["wall"]["/"] for r in runs["this revision"]])
+    p95 = np.percentile(page, 95)
     load = os.getloadavg()[0]
-    return (f"The fleet page with 1,000 assets in a 3-level tree (10 sites x 10 areas x 10 machines: 1,110 tree "
-            f"nodes), 100 standing alarms (the first 25 listed with their forms), sparklines from 30 days of daily rollups; {requests} requests each, "
-            f"in-process through the ASGI app with the key check (page {size_kb:.0f} kB):\n\n"
-            f"| request | p50 ms | p95 ms | CPU p50 ms | CPU p95 ms |\n|---|---|---|---|---|\n{rows}\n\n"
-            f"**Fleet page p95 {p95:.0f} ms** (target < 200 ms); the baseline is the same fleet as JSON. CPU is this "
-            "process's CPU time per request (the server runs in its threads): the figure other processes on the "
-            f"machine disturb least; the load average was {load:.1f} on {os.cpu_count()} cores during the run.\n")
+    return ("The fleet page with 1,000 assets in a 3-level tree (10 sites x 10 areas x 10 machines: 1,110 tree "
+            f"nodes), 100 standing alarms (the first 25 listed with their forms), sparklines from 30 days of daily "
+            f"rollups (page {ours['page_kb']:.0f} kB); {requests} requests each, in-process through the ASGI app with "
+            "the key check. The baseline revision's page (no tree, no alarms) on the same seed, in its own process:\n\n"
+            "| revision | request | p50 ms | p95 ms | CPU p50 ms | CPU p95 ms |\n|---|---|---|---|---|---|\n"
+            + "\n".join(lines) +
+            f"\n\n**Fleet page p95 {p95:.0f} ms** (target < 200 ms). CPU is the process's CPU time per request (the "
+            "server runs in its threads): the figure the other processes of the machine disturb least; the load "
+            f"average was {load:.1f} on {os.cpu_count()} cores during the run.\n")
 
 
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--uploads", type=int, default=12)
     ap.add_argument("--requests", type=int, default=40)
+    ap.add_argument("--baseline-rev", default=None, help="also time this git revision's fleet page (e.g. main)")
     args = ap.parse_args()
     t0 = time.perf_counter()
-    body = bench_uploads(args.uploads) + "\n" + bench_fleet_page(args.requests)
+    body = bench_uploads(args.uploads) + "\n" + bench_fleet_page(args.requests, args.baseline_rev)
     body += f"\nRun time {time.perf_counter() - t0:.0f} s.\n"
     write_section("Service: alarms (bench_alarms.py)",
                   "Command: `.venv/bin/python benchmarks/bench_alarms.py`\n\n" + body)
