@@ -334,7 +334,9 @@ def _replay(s: Session, asset: Asset, cause: str, now: datetime | None = None) -
                 for tr in episode:
                     book.apply(rule, tr, cause)
             elif alarm.level == "alert" and final.level == "danger":
-                book.apply(rule, episode[-1], cause)
+                # the same episode reached danger: by an escalation, or raised there at once now
+                tr = next(tr for tr in episode if tr.level == "danger")
+                book.apply(rule, Transition("escalated", "danger", tr.value, tr.at, tr.record_id), cause)
         book.set(rule.name, final, book.state(rule.name)[1])
     for name in list(book.opened):
         if name not in rules:  # its rule was deleted or moved away from the asset

@@ -311,3 +311,33 @@ def test_the_scheduler_in_the_app_steps_asset_rules(settings, keys) -> None:
                 break
             time.sleep(0.2)
         assert [(a["rule"], a["level"], a["state"]) for a in data] == [("age", "alert", "active")]
+
+
+def test_replay_escalates_an_episode_that_now_starts_at_danger(client, keys) -> None:
+    """Re-evaluation on stored analyses (no upload): the same raising record now past danger at
+    once escalates the open alarm (cause given), it does not raise a second one."""
+    from db.models import Analysis, Record
+    from service import alarm_store
+
+    a = client.post("/api/v1/assets", json={"name": "direct", "preset": PRESET, "path": "x/y"},
+                    headers=h(keys["write"])).json()
+    client.post("/api/v1/alarm-rules", json=RULE | {"path": "x"}, headers=h(keys["admin"]))
+    with client.app.state.sessions() as s:
+        rec = Record(asset_id=a["id"], recorded_at=T0, content_hash="0" * 64, blob="x", filename="r", size_bytes=1,
+                     fs_hz=1.0, samples=1, channels=[], read_options={})
+        s.add(rec)
+        s.flush()
+        row = Analysis(record_id=rec.id, asset_id=a["id"], recorded_at=T0, payload={}, code_version="test",
+                       metrics={"wear_depth_um": [9.0, 8.5, 9.5]})
+        s.add(row)
+        s.flush()
+        alarm_store.on_analysis(s, a["id"], rec, row)
+        s.commit()
+        row.metrics = {"wear_depth_um": [15.0, 14.5, 15.5]}
+        s.flush()
+        alarm_store.reevaluate(s, a["id"], "recalibration")
+        s.commit()
+    data = client.get("/api/v1/alarms", params={"asset_id": a["id"]}, headers=h(keys["read"])).json()["data"]
+    assert [(x["level"], x["state"], x["raised_record_id"]) for x in data] == [("danger", "active", rec.id)]
+    log = [(e["kind"], e["level"], e["cause"]) for e in events_of(client, keys["read"], asset_id=a["id"])]
+    assert log == [("raised", "alert", "value"), ("escalated", "danger", "recalibration")]
