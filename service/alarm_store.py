@@ -239,8 +239,10 @@ class _Ledger:
             return
         elif tr.kind == "escalated":
             alarm.level, alarm.value = tr.level, tr.value
-            if alarm.state == "acknowledged":  # a new level needs a new acknowledgement
-                alarm.state, alarm.acknowledged_by, alarm.acknowledged_at = "active", None, None
+            # a new level needs a new acknowledgement (a shelved alarm stays shelved)
+            alarm.acknowledged_by, alarm.acknowledged_at = None, None
+            if alarm.state == "acknowledged":
+                alarm.state = "active"
         else:
             alarm.state, alarm.cleared_at = "cleared", tr.at
             del opened[rule.name]
