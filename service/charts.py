@@ -80,7 +80,7 @@ def _axes(f: _Frame, xticks: Sequence[tuple[float, str]], yticks: Sequence[float
 
 
 def _svg(label: str, body: list[str]) -> str:
-    return (f'<svg role="img" aria-label="{escape(label)}" viewBox="0 0 {WIDTH} {HEIGHT}" style="width:100%;height:auto" '
+    return (f'<svg role="img" aria-label="{escape(label)}" viewBox="0 0 {WIDTH} {HEIGHT}" class="chart" '
             f'xmlns="http://www.w3.org/2000/svg" font-family="sans-serif"><title>{escape(label)}</title>'
             + "".join(body) + "</svg>")
 

@@ -673,9 +673,10 @@ def serve(host: Annotated[str, typer.Option("--host", help="Interface to listen 
 
 @app.command("scheduler")
 @_cli_errors
-def scheduler_cmd(once: Annotated[bool, typer.Option("--once", help="Build what is due now, deliver due notifications and exit.")] = False) -> None:
-    """Run the report scheduler as its own process (beside `gearwatch serve` without --with-scheduler):
-    due reports, their webhooks (the outbox) and the blob store's housekeeping."""
+def scheduler_cmd(once: Annotated[bool, typer.Option(
+        "--once", help="Build what is due now, step the asset alarm rules, deliver due notifications and exit.")] = False) -> None:
+    """Run the scheduler as its own process (beside `gearwatch serve` without --with-scheduler): due
+    reports, asset alarm rules, their webhooks (the outbox) and the blob store's housekeeping."""
     import signal
     import threading
 
@@ -688,9 +689,14 @@ def scheduler_cmd(once: Annotated[bool, typer.Option("--once", help="Build what 
         from service.outbox import Outbox
         from service.scheduler import ReportRunner
 
+        from service.alarm_store import tick
+
         made = ReportRunner(sessions).run_due()
+        with sessions() as s:
+            stepped = tick(s)
         drained = Outbox(sessions, settings.outbox_backoff_s).drain()
-        out.print(f"{len(made)} report(s) built, {drained.delivered} notification(s) delivered"
+        out.print(f"{len(made)} report(s) built; asset alarm rules stepped on {stepped} asset(s); "
+                  f"{drained.delivered} notification(s) delivered"
                   + (f", {drained.failed} to be retried" if drained.failed else ""))
         return
     sched = Scheduler(sessions, settings)

@@ -41,6 +41,7 @@ from dsp.wear import Calibration, CurveArrays, calibrate
 from twin.presets import preset as load_preset
 from twin.spec import gearbox_from_dict
 
+from service import alarm_store
 from service.assets import nominal_operating_point, outside_operating_range
 from service.blobs import BlobGone, BlobStore, Staged
 from service.slots import Slots
@@ -242,6 +243,8 @@ class Monitor:
         self._claims_guard = threading.Lock()
         self._renewer: threading.Thread | None = None
         self._closed = threading.Event()
+        #: the alarm rules between uploads (checked against the database's on each)
+        self.rules = alarm_store.RuleCache()
 
     def _run(self, job: AnalysisJob) -> AnalysisDone:
         """Run an analysis in the process pool (``analysis_workers`` > 0: the analysis is CPU-bound
@@ -428,6 +431,7 @@ class Monitor:
             if meta.baseline_depth_um is not None:
                 s.add(Baseline(asset_id=asset_id, record_id=record.id, depth_um=meta.baseline_depth_um))
             s.flush()
+            alarm_store.on_analysis(s, asset_id, record, row, self.rules)  # before add_derived moves the latest pointer
             put_view(s, record.id, done.views, CODE_VERSION)
             add_derived(s, row)
             if key is not None and key not in self._stored_curves:
@@ -552,9 +556,10 @@ class Monitor:
             s.commit()
         return self.reestimate(asset_id)
 
-    def reestimate(self, asset_id: int, skip_record: int | None = None) -> int:
+    def reestimate(self, asset_id: int, skip_record: int | None = None, cause: str = "recalibration") -> int:
         """Re-estimate the wear of every analysis of the asset from its stored harmonics (after a
-        change of the baselines); returns how many analyses changed."""
+        change of the baselines) and re-evaluate its alarms (``cause`` on what that changes);
+        returns how many analyses changed."""
         with self.sessions() as s:
             asset = s.get(Asset, asset_id)
             baselines = self._baselines(s, asset_id)
@@ -582,6 +587,7 @@ class Monitor:
                 changed += 1
             s.flush()
             rebuild_derived(s, asset_id)
+            alarm_store.reevaluate(s, asset_id, cause)
             s.commit()
         return changed
 
@@ -613,7 +619,7 @@ class Monitor:
                     if progress is not None:
                         progress(done, len(todo))
                 s.commit()
-            self.reestimate(aid)
+            self.reestimate(aid, cause="reanalysis")
         return Reanalysed(done - missing, missing)
 
     def _reanalyze_one(self, s: Session, asset: Asset, record: Record) -> None:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import functools
 import math
 from datetime import datetime, timedelta, timezone
+from functools import lru_cache
 from typing import Any
 
 import numpy as np

@@ -28,6 +28,7 @@ from twin.synthesis import SynthesisSpec
 
 from service.access import allow_body
 from service.assets import outside_operating_range
+from service import alarm_store
 from service.deps import MonitorDep, SessionDep, scope
 from service.keys import Principal
 from service.storage import get_or_404
@@ -246,6 +247,7 @@ def delete_record(record_id: DbInt, session: SessionDep, monitor: MonitorDep) ->
     session.delete(record)
     session.flush()
     rebuild_derived(session, asset_id)
+    alarm_store.reevaluate(session, asset_id, "record deleted")
     session.commit()
     if was_baseline:
         monitor.reestimate(asset_id)

@@ -28,6 +28,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from db.models import ReportSchedule, Report
 
+from service import alarm_store
 from service.blobs import BlobStore
 from service.errors import ServiceError
 from service.housekeeping import housekeep
@@ -142,19 +143,26 @@ class ReportRunner:
 
 
 class Scheduler:
-    """APScheduler in the background, three jobs: due reports every ``scheduler_tick_s`` and due
-    outbox messages every ``outbox_tick_s``, both first right at start (catching up what came due
-    while stopped), and housekeeping every ``housekeeping_interval_s`` (the service runs it at its
-    start already)."""
+    """APScheduler in the background, four jobs: due reports every ``scheduler_tick_s``, the asset
+    alarm rules (``alarm_store.tick``: wear rate, hours to the limit, data age) on the same tick,
+    and due outbox messages every ``outbox_tick_s``, all first right at start (catching up what came
+    due while stopped), and housekeeping every ``housekeeping_interval_s`` (the service runs it at
+    its start already)."""
 
     def __init__(self, sessions: sessionmaker[Session], settings: Settings) -> None:
         self.runner = ReportRunner(sessions)
         self.outbox = Outbox(sessions, settings.outbox_backoff_s)
         blobs = BlobStore(settings.data_dir / "blobs")
+
+        def alarm_tick() -> None:
+            with sessions() as s:
+                alarm_store.tick(s)
+
         now = datetime.now(timezone.utc)
         self._aps = BackgroundScheduler(timezone=timezone.utc)
         for name, fn, every, first in (
                 ("reports", self.runner.run_due, settings.scheduler_tick_s, now),
+                ("alarms", alarm_tick, settings.scheduler_tick_s, now),
                 ("outbox", self.outbox.drain, settings.outbox_tick_s, now),
                 ("housekeeping", lambda: housekeep(blobs, sessions, settings.housekeeping_grace_s),
                  settings.housekeeping_interval_s, now + timedelta(seconds=settings.housekeeping_interval_s))):

@@ -17,7 +17,6 @@ import secrets
 from typing import Annotated, Any
 from urllib.parse import quote
 
-import numpy as np
 from fastapi import APIRouter, Form, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from sqlalchemy import func, select
@@ -27,7 +26,7 @@ from db.models import Analysis, Asset, AssetLatest, Baseline, DailyRollup, Recor
 from dsp.errors import DSPError
 from twin.errors import TwinError
 
-from service import charts, iso20816, views
+from service import charts, iso20816, views, web_alarms
 from service.dashboard import STATE_ORDER, fleet_health, latest_analyses, raw_series, state_of, trend, wear_rate
 from service.storage import get_or_404
 from service.errors import Forbidden, NotFound, ServiceError, Unauthorized, public_text
@@ -106,9 +105,9 @@ def sparkline(values: list[float], width: int = 120, height: int = 28, zero_base
     hi = max(vals)
     if hi <= lo:
         hi = lo + (abs(lo) or 1.0)
-    xs = 2 + np.arange(len(vals)) * ((width - 4) / (len(vals) - 1))
-    ys = height - 2 - (np.asarray(vals) - lo) / (hi - lo) * (height - 4)
-    pts = " ".join(map("{:.1f},{:.1f}".format, xs.tolist(), ys.tolist()))
+    # plain Python: numpy's per-call overhead exceeds the work for 15 points, 1,000 times a page
+    dx, dy = (width - 4) / (len(vals) - 1), (height - 4) / (hi - lo)
+    pts = " ".join(f"{2 + i * dx:.1f},{height - 2 - (v - lo) * dy:.1f}" for i, v in enumerate(vals))
     return (f'<svg class="spark" viewBox="0 0 {width} {height}" width="{width}" height="{height}" aria-hidden="true" '
             f'focusable="false"><polyline fill="none" stroke="#08306b" stroke-width="1.5" points="{pts}"/></svg>')
 
@@ -143,11 +142,11 @@ def logout(request: Request) -> Response:
     return response
 
 
-def fleet_rows(s: Any) -> dict[str, Any]:
+def fleet_rows(s: Any, path: str | None = None) -> dict[str, Any]:
     """Every asset with its latest state, wear and interval, last record and a sparkline of its daily
     mean wear, in steps of ``SPARK_STEP_DAYS``, over the ``SPARK_DAYS`` days up to its latest record
-    (the daily rollups joined to the latest-analysis pointers); worst first."""
-    fleet = fleet_health(s)
+    (the daily rollups joined to the latest-analysis pointers); worst first; ``path``: one subtree."""
+    fleet = fleet_health(s, path)
     r, latest = DailyRollup, AssetLatest
     step = (r.day // SPARK_STEP_DAYS).label("step")
     rows = s.execute(select(r.asset_id, step, func.sum(r.total) / func.sum(r.n))
@@ -164,12 +163,14 @@ def fleet_rows(s: Any) -> dict[str, Any]:
 
 
 @router.get("/", response_class=HTMLResponse)
-def fleet_page(request: Request) -> HTMLResponse:
+def fleet_page(request: Request, path: str | None = None, message: str = "", error: str = "") -> HTMLResponse:
     name = user(request)
     with request.app.state.sessions() as s:
-        fleet = fleet_rows(s)
+        fleet = fleet_rows(s, path or None)
+        alarms = web_alarms.fleet_view(s, fleet["assets"], path or None)
     counts = sorted(((state, n) for state, n in fleet["counts"].items() if n), key=lambda kv: -STATE_ORDER.get(kv[0], 1))
-    return render(request, "fleet.html.j2", user=name, assets=fleet["assets"], counts=counts)
+    return render(request, "fleet.html.j2", user=name, assets=fleet["assets"], counts=counts, message=message,
+                  error=error, here=str(request.url.path) + (f"?path={quote(path)}" if path else ""), **alarms)
 
 
 @router.get("/assets/{asset_id}", response_class=HTMLResponse)
@@ -212,7 +213,9 @@ def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str 
             except ServiceError:
                 spectrum_svg = None
         level = None if latest is None else iso20816.level(latest.payload, asset.sensor)
+        alarms = web_alarms.asset_view(s, asset_id, asset.path, None if latest is None else latest.recorded_at)
         return render(request, "asset.html.j2", user=name, asset=asset, gearbox=gearbox_summary(asset),
+                      here=f"/assets/{asset_id}", **alarms,
                       state=state_of(latest), latest=latest, records=records, total=total, page=page,
                       pages=max(1, math.ceil(total / RECORDS_PER_PAGE)), rate=rate, wear_svg=wear_svg,
                       spectrum_svg=spectrum_svg, indicator_trends=indicator_trends, reports=reports, level=level,

@@ -15,7 +15,10 @@ from tests.service.test_api_scopes import ADMIN, SCOPES, api_routes, needed
 
 NEW_ADMIN_ROUTES = {("POST", "/api/v1/keys"), ("GET", "/api/v1/keys"), ("DELETE", "/api/v1/keys/{name}"),
                     ("DELETE", "/api/v1/assets/{asset_id}"), ("DELETE", "/api/v1/records/{record_id}"),
-                    ("DELETE", "/api/v1/report-schedules/{schedule_id}")}
+                    ("DELETE", "/api/v1/report-schedules/{schedule_id}"),
+                    # changing alarm rules (issue 18) needs admin too
+                    ("POST", "/api/v1/alarm-rules"), ("PATCH", "/api/v1/alarm-rules/{rule_id}"),
+                    ("DELETE", "/api/v1/alarm-rules/{rule_id}")}
 
 
 @pytest.fixture

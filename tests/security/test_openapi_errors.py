@@ -53,7 +53,7 @@ def test_the_statuses_each_operation_can_answer(spec, method, path, statuses) ->
 
 def test_every_api_operation_documents_the_key_answers(spec) -> None:
     for path, method, op in operations(spec):
-        if path.startswith("/api/"):
+        if path.startswith("/api/") or path == "/metrics":  # /metrics: its token, or loopback only
             assert {"401", "403"} <= set(op["responses"]), (method, path)
         else:
             assert "401" not in op["responses"], (method, path)

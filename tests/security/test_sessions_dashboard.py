@@ -230,7 +230,7 @@ def test_expired_forged_and_signed_out_sessions_are_refused(client, keys, settin
     cookie = sign_in(client, keys["read"])
     session_id, mac = cookie.rsplit(".", 1)
     assert page_with(client, cookie) == 200
-    for forged in (f"{session_id}.{'0' * len(mac)}", f"{session_id[:-1]}A.{mac}", session_id, ".", "x.y"):
+    for forged in (f"{session_id}.{'0' * len(mac)}", f"{session_id[:-1]}{'B' if session_id.endswith('A') else 'A'}.{mac}", session_id, ".", "x.y"):
         assert page_with(client, forged) == 303, forged
     engine, factory = db_sessions(settings)
     with factory() as s:

@@ -71,7 +71,8 @@ def keys(settings) -> dict[str, str]:
 
 @pytest.fixture
 def client(settings, keys) -> Iterator[TestClient]:
-    with TestClient(create_app(settings)) as c:
+    # a loopback client: /metrics answers loopback clients only when GEARWATCH_METRICS_TOKEN is unset
+    with TestClient(create_app(settings), client=("127.0.0.1", 50000)) as c:
         yield c
 
 
