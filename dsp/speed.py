@@ -17,8 +17,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dsp.errors import InvalidRecording, MissingSpeedReference
+from dsp.orders import angle_from_speeds, short_time_speed, track_phase
+from dsp.speedsearch import Kinematics, SpeedSearch, search_speed
 
-SpeedSource = Literal["tacho", "pulse-times", "nominal-refined", "nominal", "vibration"]
+SpeedSource = Literal["tacho", "pulse-times", "nominal", "vibration"]
 
 
 @dataclass(frozen=True, slots=True)
@@ -35,6 +37,12 @@ class SpeedProfile:
     shaft_hz: float
     variation_pct: float
     warnings: tuple[str, ...] = ()
+    #: How sure the speed is, in [0, 1]: 1 from a tacho or given pulses, the search's confidence
+    #: from the vibration, 0 for a speed taken as given with nothing in the record to confirm it.
+    confidence: float = 1.0
+    #: (shaft_hz, score) of the best other hypotheses of the vibration search, best first.
+    alternatives: tuple[tuple[float, float], ...] = ()
+    search: SpeedSearch | None = None
 
     def times_at(self, revolutions: NDArray[np.float64]) -> NDArray[np.float64]:
         """Times (s) at which the shaft reaches ``revolutions``: a cubic spline through the knots.
@@ -123,112 +131,46 @@ def _variation(t: NDArray[np.float64], rev: NDArray[np.float64]) -> float:
     return float(100 * (speed.max() - speed.min()) / speed.mean())
 
 
-def _floor(amp: NDArray[np.float64], block: int = 256) -> NDArray[np.float64]:
-    """A local noise floor: the median of blocks of ``block`` bins, interpolated between blocks."""
-    n = amp.size // block
-    if n < 2:
-        return np.full_like(amp, float(np.median(amp)) or 1e-300)
-    med = np.median(amp[: n * block].reshape(n, block), axis=1)
-    centres = (np.arange(n) + 0.5) * block
-    return np.maximum(np.interp(np.arange(amp.size), centres, med), 1e-300)
+#: Lines followed by the short-time speed: the strongest, at least this far over the floor.
+TRACK_LINE_DB = 10.0
+TRACK_LINES = 12
 
 
-def comb_search(freqs: NDArray[np.float64], amp: NDArray[np.float64], teeth: int, f_lo: float, f_hi: float,
-                fs_hz: float) -> tuple[float, float]:
-    """The shaft frequency f whose mesh comb k * teeth * f (every k below 45 % of fs, at least 2)
-    is best filled with spectral lines; returns (f, score).
-
-    Each comb point counts as a line by its level over the local floor (0 at 6 dB, 1 at 20 dB and
-    above, linear between); with n lines among K points the score is n^2 / K. A comb at m f holds
-    only the true comb's every m-th line (n and K both / m: the score / m); one at f / m puts half
-    its points on noise (K x m, n unchanged); a comb of only a few very strong lines cannot outvote
-    a full one. This keeps sensors whose spectrum is dominated by high harmonics from locking onto
-    a multiple of the speed.
-    """
-    df = freqs[1] - freqs[0]
-    snr = 20 * np.log10(np.maximum(amp, 1e-300) / _floor(amp, 64))
-    line = np.clip((snr - 6.0) / 14.0, 0.0, 1.0)
-    line = np.maximum(np.maximum(line, np.roll(line, 1)), np.roll(line, -1))  # +-1 bin of tolerance
-    f_hi = min(f_hi, 0.45 * fs_hz / (2 * teeth))  # at least two harmonics in the band
-    step = max(df / (2 * teeth), f_lo * 2e-4)
-    cand = np.arange(f_lo, f_hi, step)
-    if cand.size == 0:
-        raise MissingSpeedReference(f"no shaft speed between {f_lo:.4g} and {f_hi:.4g} Hz fits this record's bandwidth")
-    score = np.empty(cand.size)
-    for i, c in enumerate(cand):
-        k = np.arange(1, int(0.45 * fs_hz / (teeth * c)) + 1)
-        n = line[np.rint(k * teeth * c / df).astype(np.int64)].sum()
-        score[i] = n * n / k.size
-    best = int(np.argmax(score))
-    return float(cand[best]), float(score[best])
-
-
-def _welch(x: NDArray[np.float64], fs_hz: float, seconds: float = 2.0) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Welch amplitude spectrum with ~``seconds`` segments: lines stay sharp under slow speed wander."""
-    from scipy.signal import welch
-
-    nper = min(x.size, 1 << int(math.ceil(math.log2(seconds * fs_hz))))
-    f, p = welch(x - x.mean(), fs=fs_hz, window="hann", nperseg=nper, scaling="spectrum")
-    return f, np.sqrt(2 * p)
-
-
-def speed_from_vibration(x: NDArray[np.float64], fs_hz: float, teeth: int, *, nominal_hz: float | None = None,
-                         search_pct: float = 1.0) -> SpeedProfile:
-    """Shaft speed from the vibration alone (or refined from a nominal speed): comb search with the
-    tooth count, then tracking of the strongest mesh harmonic's phase.
-
-    Without ``nominal_hz`` the search spans shaft speeds from 3 revolutions in the record up to the
-    one whose mesh sits at 45 % of fs; with it, +-``search_pct`` around it (1 %: a drive's or an RPM
-    channel's speed is that good, and a wider window lets the comb find lines in any rich spectrum,
-    e.g. at -1.9 % on the gearless CWRU record).
-    """
-    if not isinstance(teeth, int) or teeth < 1:
+def speed_from_vibration(x: NDArray[np.float64], fs_hz: float, kinematics: Kinematics | int, *,
+                         window_hz: tuple[float, float] | None = None) -> SpeedProfile:
+    """Shaft speed from the vibration alone: the joint-hypothesis search (:mod:`dsp.speedsearch`)
+    over the plausible speeds, then order tracking (:mod:`dsp.orders`). ``window_hz``: the prior's
+    speed window (a nominal speed and its tolerance, or an operating range)."""
+    kin = Kinematics(kinematics) if isinstance(kinematics, int) else kinematics
+    if not isinstance(kin.teeth, int) or kin.teeth < 1:
         raise MissingSpeedReference("finding the speed from the vibration needs the tooth count: give --teeth, "
                                     "--preset or --gear-file, or a speed (--shaft-rpm) or a tacho")
+    search = search_speed(x, fs_hz, kin, window_hz=window_hz)
     duration = x.size / fs_hz
-    freqs, amp = _welch(x, fs_hz)
-    if nominal_hz is not None:
-        lo, hi = nominal_hz * (1 - search_pct / 100), nominal_hz * (1 + search_pct / 100)
-        source: SpeedSource = "nominal-refined"
+    warnings: list[str] = []
+    coarse = search.speed_at(np.arange(x.size) / fs_hz)
+    lines = sorted(((lvl, o) for o, lvl in search.line_levels.items() if lvl >= TRACK_LINE_DB), reverse=True)
+    t_s, f_s = short_time_speed(x, fs_hz, coarse, [o for _, o in lines[:TRACK_LINES]])
+    if t_s.size >= 4:
+        knot_t, knot_rev = angle_from_speeds(t_s, f_s, duration, fs_hz)
     else:
-        lo, hi = max(3.0 / duration, freqs[1] * 4 / teeth), 0.45 * fs_hz / teeth
-        source = "vibration"
-    f0, _ = comb_search(freqs, amp, teeth, lo, hi, fs_hz)
-    # track the strongest of the first three mesh harmonics (higher ones leave the tracking band
-    # when the speed drifts: it is +-0.45 shaft orders wide)
-    df = freqs[1] - freqs[0]
-    ks = [k for k in range(1, 4) if k * teeth * f0 < 0.45 * fs_hz]
-    levels = [amp[int(round(k * teeth * f0 / df))] for k in ks]
-    k_best = ks[int(np.argmax(levels))]
-    return _track(x, fs_hz, f0, k_best * teeth, source)
-
-
-def _track(x: NDArray[np.float64], fs_hz: float, shaft_hz: float, order: int, source: SpeedSource) -> SpeedProfile:
-    """Revolutions over time from the phase of the order-``order`` tone: the band within half the
-    shaft-sideband spacing of it, shifted to base band and decimated, unwrapped."""
-    n = x.size
-    spec = np.fft.rfft(x - x.mean())
-    df = fs_hz / n
-    fc = order * shaft_hz
-    half = 0.45 * shaft_hz  # stay clear of the first-order shaft sidebands
-    i0, i1 = int(math.floor((fc - half) / df)), int(math.ceil((fc + half) / df))
-    i0, i1 = max(i0, 1), min(i1, spec.size - 1)
-    band = np.zeros(1 << int(math.ceil(math.log2(max(8, 4 * (i1 - i0 + 1))))), dtype=complex)
-    centre = int(round(fc / df))
-    for i in range(i0, i1 + 1):
-        band[(i - centre) % band.size] = spec[i]
-    z = np.fft.ifft(band)
-    t = np.arange(band.size) * (n / band.size) / fs_hz
-    phase = np.unwrap(np.angle(z)) + 2 * np.pi * centre * df * t
-    # drop the ends, where the band edges and the record edges distort the phase
-    keep = (t > 0.02 * t[-1]) & (t < 0.98 * t[-1])
-    tk, rev = t[keep], phase[keep] / (2 * np.pi * order)
-    rev -= rev[0]
-    if not np.all(np.diff(rev) > 0):
-        raise MissingSpeedReference(f"the order-{order} mesh tone is too weak to track the speed: give a speed "
-                                    "(--shaft-rpm) or a tacho")
-    shaft = float((rev[-1] - rev[0]) / (tk[-1] - tk[0]))
-    return SpeedProfile(source, tk, rev, shaft, _variation(tk, rev))
+        knot_t = np.linspace(0.0, duration, 65)
+        knot_rev = search.shaft_hz * duration / search.ramp * math.exp(-search.ramp / 2) * \
+            (np.exp(search.ramp * knot_t / duration) - 1) if abs(search.ramp) > 1e-9 else search.shaft_hz * knot_t
+    if lines:
+        try:
+            knot_t, knot_rev = track_phase(x, fs_hz, knot_t, knot_rev, lines[0][1])
+        except MissingSpeedReference:
+            warnings.append(f"the order-{lines[0][1]:g} line could not be tracked: the angle follows the "
+                            "short-time speed only")
+    else:
+        warnings.append("no line of the gear mesh stands 10 dB over the floor: the speed is the best comb's, "
+                        "not tracked within the record")
+    shaft = float((knot_rev[-1] - knot_rev[0]) / (knot_t[-1] - knot_t[0]))
+    return SpeedProfile("vibration", knot_t, knot_rev, shaft, _variation(knot_t, knot_rev), tuple(warnings),
+                        confidence=search.confidence,
+                        alternatives=tuple((c.shaft_hz, c.score) for c in search.alternatives),
+                        search=search)
 
 
 def speed_constant(shaft_hz: float, duration_s: float, source: SpeedSource = "nominal") -> SpeedProfile:
@@ -236,4 +178,4 @@ def speed_constant(shaft_hz: float, duration_s: float, source: SpeedSource = "no
     if not (math.isfinite(shaft_hz) and shaft_hz > 0):
         raise InvalidRecording(f"shaft speed {shaft_hz!r} Hz must be > 0")
     t = np.array([0.0, duration_s])
-    return SpeedProfile(source, t, t * shaft_hz, float(shaft_hz), 0.0)
+    return SpeedProfile(source, t, t * shaft_hz, float(shaft_hz), 0.0, confidence=0.0)

@@ -1,0 +1,112 @@
+"""Tacho-less order tracking: the shaft angle over time from the vibration.
+
+Two steps after the speed search (:mod:`dsp.speedsearch`) has given the speed and its ramp:
+
+1. **Short-time speed** (the zoom): in windows of ~1/4 s (hop 1/8 s), the speed within +-1.5 %
+   of the coarse trajectory that best fills the strong lines of the hypothesis (the power at
+   order x speed, summed over the lines; the peak refined by parabolic interpolation). Many lines
+   at once keep this robust where one line would be lost in noise; the high orders make it precise.
+   The speeds, smoothed and integrated, give a first angle that follows ramps and slow wander.
+2. **Phase of one line**: the record is demodulated by the first angle at the line's order
+   (x exp(-i 2 pi order angle)), low-passed to +-0.45 shaft orders (clear of the first-order
+   sidebands) and decimated; the unwrapped phase of what remains corrects the angle. This is the
+   band-pass / analytic signal / unwrapped phase of tacho-less order tracking, with the band
+   following the machine instead of sitting still.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dsp.errors import MissingSpeedReference
+
+#: Short-time speed windows and their hop, s (at least 2**9 samples).
+WINDOW_S, HOP_S = 0.25, 0.125
+#: The short-time speed is searched within this relative distance of the coarse trajectory.
+ZOOM = 0.015
+#: Half-width of the demodulated band, in shaft orders.
+BAND_ORDERS = 0.45
+
+
+def short_time_speed(x: NDArray[np.float64], fs_hz: float, coarse: NDArray[np.float64], orders: list[float],
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Window centre times (s) and speeds (Hz) from the lines at ``orders``; ``coarse`` is the
+    coarse speed at every sample."""
+    n = 1 << max(9, int(round(math.log2(WINDOW_S * fs_hz))))
+    hop = n // 2
+    if x.size < 2 * n or not orders:
+        return np.empty(0), np.empty(0)
+    starts = np.arange(0, x.size - n + 1, hop)
+    frames = np.lib.stride_tricks.sliding_window_view(x, n)[starts]
+    power = np.abs(np.fft.rfft((frames - frames.mean(axis=1, keepdims=True)) * np.hanning(n), axis=1)) ** 2
+    df = fs_hz / n
+    centres = starts + n // 2
+    f_coarse = coarse[centres]
+    rel = np.linspace(-ZOOM, ZOOM, 121)
+    o = np.asarray(orders, dtype=float)
+    # bins of every (window, candidate, line); the power interpolated linearly between bins
+    pos = (f_coarse[:, None, None] * (1 + rel)[None, :, None] * o[None, None, :]) / df
+    ok = pos < power.shape[1] - 2
+    pos = np.where(ok, pos, 0.0)
+    i = pos.astype(np.int64)
+    w = pos - i
+    rows = np.arange(power.shape[0])[:, None, None]
+    # each line normalised by its own level in the window, so the strongest does not decide alone
+    p = (power[rows, i] * (1 - w) + power[rows, i + 1] * w) * ok
+    p /= np.maximum(p.max(axis=1, keepdims=True), 1e-300)
+    score = p.sum(axis=2)
+    best = np.clip(np.argmax(score, axis=1), 1, rel.size - 2)
+    r = np.arange(score.shape[0])
+    a, b, c = score[r, best - 1], score[r, best], score[r, best + 1]
+    denom = a - 2 * b + c
+    shift = np.where(denom < 0, 0.5 * (a - c) / np.where(denom < 0, denom, -1.0), 0.0)
+    step = rel[1] - rel[0]
+    speed = f_coarse * (1 + rel[best] + np.clip(shift, -1, 1) * step)
+    return centres / fs_hz, speed
+
+
+def angle_from_speeds(t_s: NDArray[np.float64], speed_hz: NDArray[np.float64], duration_s: float,
+                      fs_hz: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Knots (times, revolutions) of the angle whose speed passes through ``speed_hz`` at ``t_s``:
+    outliers (more than 4 median deviations from a running median of 5) replaced by that median,
+    the speed held at the ends, integrated by the trapezoidal rule on a grid of 1/64 s."""
+    from scipy.ndimage import median_filter
+
+    med = median_filter(speed_hz, size=5, mode="nearest")
+    dev = np.abs(speed_hz - med)
+    mad = max(float(np.median(dev)), 1e-12)
+    clean = np.where(dev > 4 * 1.4826 * mad, med, speed_hz)
+    grid = np.arange(0.0, duration_s + 1 / 64, 1 / 64)
+    f = np.interp(grid, t_s, clean)
+    rev = np.concatenate([[0.0], np.cumsum(0.5 * (f[1:] + f[:-1]) * np.diff(grid))])
+    return grid, rev
+
+
+def track_phase(x: NDArray[np.float64], fs_hz: float, knot_t: NDArray[np.float64], knot_rev: NDArray[np.float64],
+                order: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Times and revolutions from the phase of the order-``order`` line around the angle given by
+    the knots (module docstring, step 2)."""
+    n = x.size
+    t = np.arange(n) / fs_hz
+    first = np.interp(t, knot_t, knot_rev)
+    z = (x - x.mean()) * np.exp(-2j * np.pi * order * first)
+    spec = np.fft.fft(z)
+    df = fs_hz / n
+    shaft = float((knot_rev[-1] - knot_rev[0]) / (knot_t[-1] - knot_t[0]))
+    half = int(math.floor(BAND_ORDERS * shaft / df))
+    size = 1 << int(math.ceil(math.log2(max(8, 4 * (2 * half + 1)))))
+    band = np.zeros(size, dtype=complex)
+    band[: half + 1] = spec[: half + 1]
+    band[size - half:] = spec[n - half:] if half else band[size - half:]
+    zd = np.fft.ifft(band)
+    td = np.arange(size) * (n / size) / fs_hz
+    psi = np.unwrap(np.angle(zd))
+    rev = np.interp(td, knot_t, knot_rev) + psi / (2 * np.pi * order)
+    keep = (td > 0.02 * td[-1]) & (td < 0.98 * td[-1])  # the band's edges distort the ends
+    tk, rk = td[keep], rev[keep] - rev[keep][0]
+    if tk.size < 4 or not np.all(np.diff(rk) > 0):
+        raise MissingSpeedReference(f"the order-{order:g} line is too weak to track the speed")
+    return tk, rk
