@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from dsp.errors import MissingSpeedReference
+from dsp.errors import InvalidRecording, MissingSpeedReference
 from dsp.indicators import band_velocity_rms_mm_s, gear_indicators
 from dsp.recording import Recording, validate_recording
 from dsp.spectra import (
@@ -28,6 +28,8 @@ from dsp.spectra import (
     sideband_amplitudes,
 )
 from dsp.speed import SpeedProfile, pulse_times, speed_constant, speed_from_pulses, speed_from_vibration
+from dsp.speedsearch import Kinematics
+from dsp.states import WearState, state_of_estimate
 from dsp.tsa import AngularRecord, angular_resample, points_per_revolution
 from dsp.wear import DEFAULT_THRESHOLDS_UM, Calibration, CurveArrays, WearEstimate, estimate_wear
 
@@ -39,6 +41,25 @@ from dsp.wear import DEFAULT_THRESHOLDS_UM, Calibration, CurveArrays, WearEstima
 LOCAL_FAULT_FM4 = 8.0
 SPEED_VARIATION_WARN_PCT = 5.0
 FEW_REVOLUTIONS = 10
+#: Significance of the speed search (robust deviations of the best score over the median) below
+#: which no mesh is claimed on a vibration-derived speed: gearless records reach 2-7.5 (the shared
+#: CWRU files, tooth counts 13-80), gearboxes 11-23 (SpectraQuest, synthetic records at 10 dB).
+MESH_SIGNIFICANCE = 10.0
+#: Default tolerance of a nominal speed, %: the measured speed must lie within it.
+SPEED_TOLERANCE_PCT = 10.0
+#: Below this confidence a speed found from the vibration is reported as uncertain.
+SPEED_CONFIDENCE_WARN = 0.5
+NO_GEAR_MODEL = ("no gear model given (--preset, --gear-file or --teeth): the speed is taken as given and no gear mesh "
+                 "or wear is computed")
+
+
+@dataclass(frozen=True, slots=True)
+class Finding:
+    """An error-level finding: the analysis ran, but a result it would give is not to be trusted
+    (``code`` for machines, ``message`` for people)."""
+
+    code: str
+    message: str
 
 
 @dataclass(frozen=True, slots=True)
@@ -46,7 +67,10 @@ class AnalysisOptions:
     """What the analysis knows besides the record.
 
     ``teeth``: tooth count of the gear on the reference shaft (the mesh sits at that order).
-    ``shaft_hz``: a nominal speed of that shaft, refined from the vibration when ``teeth`` is known.
+    ``shaft_orders``, ``mesh_orders``: the gearbox's other shafts and meshes in orders of the
+    reference shaft (they join the speed hypothesis).
+    ``shaft_hz``: a nominal speed of that shaft: a prior, with ``speed_tolerance_pct`` around it
+    (or the window ``speed_range_hz``, an operating range); the measured speed must lie within it.
     ``pulse_times_s``: given tacho pulse times (used when the record has no tacho channel).
     ``harmonics``: how many mesh harmonics to report; the fit uses as many as the curve holds.
     ``envelope_band_hz``: band of the envelope spectrum (default fs/6 to 5 fs/12: 2-5 kHz at 12 kHz).
@@ -54,11 +78,35 @@ class AnalysisOptions:
 
     teeth: int | None = None
     shaft_hz: float | None = None
+    speed_tolerance_pct: float = SPEED_TOLERANCE_PCT
+    speed_range_hz: tuple[float, float] | None = None
+    shaft_orders: tuple[float, ...] = ()
+    mesh_orders: tuple[float, ...] = ()
     pulses_per_rev: int = 1
     pulse_times_s: NDArray[np.float64] | None = None
     harmonics: int = 4
     envelope_band_hz: tuple[float, float] | None = None
     thresholds_um: tuple[float, float, float] = DEFAULT_THRESHOLDS_UM
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.speed_tolerance_pct) and 0 < self.speed_tolerance_pct < 100):
+            raise InvalidRecording(f"speed tolerance {self.speed_tolerance_pct!r} % must be between 0 and 100")
+        if self.speed_range_hz is not None:
+            lo, hi = self.speed_range_hz
+            if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo <= hi):
+                raise InvalidRecording(f"speed range {self.speed_range_hz!r} Hz must be 0 < lo <= hi")
+
+    def speed_prior(self, metadata_rpm: float | None = None) -> tuple[float | None, tuple[float, float] | None]:
+        """(nominal speed, window) in Hz: the operating range when given, else the nominal speed
+        (this or the record's own, ``metadata_rpm``) +- the tolerance; (None, None) without one."""
+        nominal = self.shaft_hz if self.shaft_hz is not None else (None if not metadata_rpm else metadata_rpm / 60.0)
+        if self.speed_range_hz is not None:
+            lo, hi = self.speed_range_hz
+            return (nominal if nominal is not None else math.sqrt(lo * hi)), (float(lo), float(hi))
+        if nominal is None:
+            return None, None
+        tol = self.speed_tolerance_pct / 100
+        return nominal, (nominal * (1 - tol), nominal * (1 + tol))
 
 
 @dataclass(frozen=True, slots=True)
@@ -80,6 +128,22 @@ class Measurement:
     warnings: tuple[str, ...]
     velocity_rms_mm_s: float = float("nan")
     velocity_band_hz: tuple[float, float] = (float("nan"), float("nan"))
+    errors: tuple[Finding, ...] = ()
+    channel: str = ""
+    nominal_hz: float | None = None
+    window_hz: tuple[float, float] | None = None
+
+    @property
+    def tolerance_pct(self) -> float | None:
+        """The window's widest relative distance from the nominal speed, %."""
+        if self.nominal_hz is None or self.window_hz is None:
+            return None
+        lo, hi = self.window_hz
+        return 100 * max(hi / self.nominal_hz - 1, 1 - lo / self.nominal_hz)
+
+    @property
+    def speed_error(self) -> str | None:
+        return next((e.message for e in self.errors if e.code == "speed_mismatch"), None)
 
     # The raw spectrum in Hz is kept as the plain rfft of the record (``spectrum``, DC zeroed); its
     # Hann amplitude is computed when asked for, since only plots need it.
@@ -94,19 +158,23 @@ class Measurement:
 
     @property
     def mesh_found(self) -> bool:
-        return self.harmonic_snr_db is not None and mesh_found(self.harmonic_snr_db)
+        """The mesh harmonics stand out of the TSA (:func:`dsp.spectra.mesh_found`) and, where the
+        speed came from the vibration, its hypothesis stands out of the search's background: the
+        best comb of a gearless record lines up with some lines by construction."""
+        if self.harmonic_snr_db is None or not mesh_found(self.harmonic_snr_db):
+            return False
+        search = self.speed.search
+        return search is None or search.significance >= MESH_SIGNIFICANCE
 
     @property
     def mesh_snr_db(self) -> float | None:
         """The strongest of the checked harmonics over its local floor, dB."""
         return None if self.harmonic_snr_db is None or self.harmonic_snr_db.size == 0 else float(self.harmonic_snr_db.max())
 
-    def local_fault_suspected(self) -> bool:
-        fm4 = self.indicators.get("fm4", float("nan"))
-        return self.teeth is not None and math.isfinite(fm4) and fm4 > LOCAL_FAULT_FM4
 
 
-def _speed(rec: Recording, opt: AnalysisOptions) -> SpeedProfile:
+def _speed(rec: Recording, opt: AnalysisOptions, window: tuple[float, float] | None,
+           nominal: float | None) -> SpeedProfile:
     x = rec.vibration_signal
     if rec.tacho is not None:
         times = pulse_times(rec.tacho_signal, rec.fs_hz)
@@ -117,23 +185,43 @@ def _speed(rec: Recording, opt: AnalysisOptions) -> SpeedProfile:
         return speed_from_pulses(times, opt.pulses_per_rev, source="tacho")
     if opt.pulse_times_s is not None:
         return speed_from_pulses(np.asarray(opt.pulse_times_s, float), opt.pulses_per_rev, source="pulse-times")
-    nominal = opt.shaft_hz
-    if nominal is None and rec.metadata.get("speed_rpm"):
-        nominal = float(rec.metadata["speed_rpm"]) / 60.0
     if opt.teeth:
-        return speed_from_vibration(x, rec.fs_hz, opt.teeth, nominal_hz=nominal)
+        kin = Kinematics(opt.teeth, tuple(opt.shaft_orders), tuple(opt.mesh_orders))
+        return speed_from_vibration(x, rec.fs_hz, kin, window_hz=window)
     if nominal is not None:
         return speed_constant(nominal, rec.duration_s)
     raise MissingSpeedReference("no speed reference: the record has no tacho and no speed; give --shaft-rpm, "
                                 "or --teeth/--preset so the speed can be found from the gear mesh")
 
 
+def _speed_findings(speed: SpeedProfile, window: tuple[float, float] | None,
+                    nominal: float | None) -> tuple[list[Finding], list[str]]:
+    """The speed outside the prior's window is an error (no wear depth on the wrong orders); a
+    speed found from the vibration with a low confidence, a warning naming the alternatives."""
+    errors, warnings = [], []
+    f = speed.shaft_hz
+    if window is not None and not window[0] <= f <= window[1]:
+        errors.append(Finding("speed_mismatch", (
+            f"the record runs at {f * 60:.1f} rpm ({f:.4g} Hz), outside the expected {window[0] * 60:.1f}-"
+            f"{window[1] * 60:.1f} rpm{'' if nominal is None else f' around the nominal {nominal * 60:.1f} rpm'}: "
+            "this is not the operating point the gear model describes (or not this machine); no wear depth is "
+            "stated. Give the record's speed, or check the asset and the sensor")))
+    if speed.source == "vibration" and speed.confidence < SPEED_CONFIDENCE_WARN:
+        alt = ", ".join(f"{a * 60:.1f}" for a, _ in speed.alternatives[:3])
+        warnings.append(f"the speed found from the vibration is uncertain (confidence {speed.confidence:.2f}); "
+                        f"other candidates: {alt} rpm. Give the speed (--shaft-rpm) or a tacho to be sure")
+    return errors, warnings
+
+
 def measure(rec: Recording, opt: AnalysisOptions | None = None) -> Measurement:
     """Speed, angular resampling, TSA, spectra, mesh detection and indicators of one record."""
     opt = opt or AnalysisOptions()
     warnings = list(validate_recording(rec))
-    speed = _speed(rec, opt)
-    warnings += list(speed.warnings)
+    meta_rpm = rec.metadata.get("speed_rpm")
+    nominal, window = opt.speed_prior(float(meta_rpm) if isinstance(meta_rpm, (int, float)) and meta_rpm > 0 else None)
+    speed = _speed(rec, opt, window, nominal)
+    errors, speed_warnings = _speed_findings(speed, window, nominal)
+    warnings += list(speed.warnings) + speed_warnings
     if speed.variation_pct > SPEED_VARIATION_WARN_PCT:
         warnings.append(f"speed varied by {speed.variation_pct:.1f} % over the record: order tracking compensates, "
                         "but the operating point is not steady")
@@ -160,18 +248,23 @@ def measure(rec: Recording, opt: AnalysisOptions | None = None) -> Measurement:
     velocity, velocity_band = band_velocity_rms_mm_s(cspec, x.size, rec.fs_hz)
     lo, hi = opt.envelope_band_hz or (rec.fs_hz / 6, 5 * rec.fs_hz / 12)
     envelope = envelope_spectrum(cspec, x.size, rec.fs_hz, lo, hi)
+    if teeth is None:
+        warnings.append(NO_GEAR_MODEL)
     return Measurement(speed, angular, tsa, spec, harmonics, snr, indicators, envelope, cspec, rec.fs_hz, x.size, teeth,
-                       tuple(warnings), velocity, velocity_band)
+                       tuple(warnings), velocity, velocity_band, tuple(errors), rec.channels[rec.vibration].name,
+                       nominal, window)
 
 
 @dataclass(frozen=True, slots=True)
 class Analysis:
-    """A measurement and its wear estimate (None without a curve or without a mesh)."""
+    """A measurement and its wear judgement: ``wear`` the estimate where a depth can be stated
+    (else None), ``state`` the wear state (None without a gear model, see :mod:`dsp.states`)."""
 
     measurement: Measurement
     wear: WearEstimate | None
     reported_harmonics: int
     warnings: tuple[str, ...] = field(default=())
+    state: WearState | None = None
 
     def to_dict(self) -> dict[str, Any]:
         m = self.measurement
@@ -192,14 +285,18 @@ class Analysis:
             "snr_threshold_db": MESH_SNR_THRESHOLD_DB,
             "harmonics_required": MESH_HARMONICS_REQUIRED,
         }
-        wear = wear_dict(self.wear, m.local_fault_suspected())
         env = m.envelope
         order_axis = env.freqs_hz / shaft
         window = np.flatnonzero((order_axis >= 1.5) & (order_axis <= 12))
         top = window[np.argsort(env.amplitude[window])[::-1][:5]]
+        sp = m.speed
         return {
-            "speed": {"source": m.speed.source, "shaft_hz": shaft, "shaft_rpm": shaft * 60,
-                      "variation_pct": m.speed.variation_pct},
+            "channel": m.channel,
+            "speed": {"source": sp.source, "shaft_hz": shaft, "shaft_rpm": shaft * 60,
+                      "variation_pct": sp.variation_pct, "confidence": float(np.clip(sp.confidence, 0.0, 1.0)),
+                      "alternatives": [{"shaft_hz": float(f), "score": _finite(v)} for f, v in sp.alternatives],
+                      "nominal_hz": m.nominal_hz, "tolerance_pct": m.tolerance_pct,
+                      "range_hz": None if m.window_hz is None else list(m.window_hz)},
             "tsa": {"revolutions": m.angular.revolutions, "points_per_rev": m.angular.points_per_rev},
             "mesh": mesh,
             "harmonics": harmonics,
@@ -209,10 +306,11 @@ class Analysis:
                 "peak_order": float(env.peak(1.5 * shaft, 12 * shaft) / shaft),
                 "top_orders": [float(order_axis[i]) for i in top],
             },
-            "wear": wear,
+            "wear": wear_dict(self.wear, self.state),
             "vibration_level": {"velocity_rms_mm_s": _finite(m.velocity_rms_mm_s),
                                 "band_hz": list(m.velocity_band_hz)},
-            "quality": {"warnings": list(self.warnings)},
+            "quality": {"warnings": list(self.warnings), "errors": [{"code": e.code, "message": e.message}
+                                                                    for e in m.errors]},
         }
 
 
@@ -220,16 +318,19 @@ def _finite(v: float) -> float | None:
     return float(v) if v is not None and math.isfinite(v) else None
 
 
-def wear_dict(w: WearEstimate | None, local_fault: bool) -> dict[str, Any] | None:
-    """The ``wear`` object of the analysis JSON."""
-    if w is None:
+def wear_dict(w: WearEstimate | None, state: WearState | None) -> dict[str, Any] | None:
+    """The ``wear`` object of the analysis JSON: None without a gear model; without a depth,
+    ``depth_um`` null with the state and its reason."""
+    if state is None:
         return None
-    return {
+    out: dict[str, Any] = {"depth_um": None, "ci95_um": None, "state": state.state, "wear_state": state.state,
+                           "reason_code": state.reason_code, "reason": state.reason}
+    if w is None:
+        return out
+    return out | {
         "depth_um": w.depth_um,
         "ci95_um": list(w.ci95_um),
         "hours_equivalent": w.hours_equivalent,
-        "state": "local fault suspected" if local_fault else w.state,
-        "wear_state": w.state,
         "calibrated": w.calibrated,
         "fit_residual": w.fit_residual,
         "at_range_edge": w.at_range_edge,
@@ -244,40 +345,54 @@ def wear_dict(w: WearEstimate | None, local_fault: bool) -> dict[str, Any] | Non
 def estimate_from_harmonics(amplitude: NDArray[np.float64] | None, stderr: NDArray[np.float64] | None,
                             mesh_is_found: bool, fm4: float, curve: CurveArrays | None,
                             calibration: Calibration | None = None,
-                            thresholds_um: tuple[float, float, float] = DEFAULT_THRESHOLDS_UM,
-                            ) -> tuple[WearEstimate | None, tuple[str, ...]]:
+                            thresholds_um: tuple[float, float, float] = DEFAULT_THRESHOLDS_UM, *,
+                            speed_error: str | None = None,
+                            ) -> tuple[WearEstimate | None, WearState, tuple[str, ...]]:
     """The wear step of :func:`analyze` alone, from measured mesh harmonics (so a stored
-    measurement can be re-estimated after a recalibration): the estimate and its warnings."""
+    measurement can be re-estimated after a recalibration): the estimate (None where no depth can
+    be stated), the state with its reason, and the warnings. ``speed_error``: the measurement's
+    speed-mismatch finding, if any."""
     warnings: list[str] = []
     local_fault = math.isfinite(fm4) and fm4 > LOCAL_FAULT_FM4
-    wear = None
     if local_fault and not mesh_is_found:
         warnings.append(f"local fault suspected: FM4 = {fm4:.2f} > {LOCAL_FAULT_FM4} with an "
                         "impulsive difference signal strong enough to hide the mesh harmonics")
-    if curve is not None and amplitude is not None and stderr is not None:
-        if not mesh_is_found:
-            warnings.append("no wear estimate: the gear mesh was not found in the record")
-        else:
-            wear = estimate_wear(np.asarray(amplitude, float), np.asarray(stderr, float), curve, calibration,
-                                 thresholds_um=thresholds_um)
-            if calibration is None:
-                warnings.append("not calibrated: no baseline record, so the transfer path is unknown and the "
-                                "interval is wide; add a baseline at a known wear state")
-            if wear.at_range_edge:
-                warnings.append(f"the best fit lies at the edge of the curve's range ({wear.depth_um:.2f} um)")
-            if local_fault:
-                warnings.append(f"local fault suspected: FM4 = {fm4:.2f} > {LOCAL_FAULT_FM4} "
-                                "(an impulsive residual, like a cracked or broken tooth), not reported as wear")
-    return wear, tuple(warnings)
+    if curve is None:
+        return None, WearState.without_depth("no_curve", "no twin curve for this record (a tooth count alone gives "
+                                             "the mesh, not its wear): give --preset or --gear-file"), tuple(warnings)
+    if speed_error is not None:
+        return None, WearState.without_depth("speed_mismatch", speed_error), tuple(warnings)
+    if amplitude is None or stderr is None or not mesh_is_found:
+        warnings.append("no wear estimate: the gear mesh was not found in the record")
+        return None, WearState.without_depth("no_mesh", "the modelled gear mesh is not in the record: check the "
+                                             "tooth count, the speed and the sensor"), tuple(warnings)
+    if local_fault:
+        warnings.append(f"local fault suspected: FM4 = {fm4:.2f} > {LOCAL_FAULT_FM4} "
+                        "(an impulsive residual, like a cracked or broken tooth), not reported as wear")
+        return None, WearState.without_depth("local_fault", f"local fault suspected: FM4 = {fm4:.2f} > "
+                                             f"{LOCAL_FAULT_FM4} (an impulsive residual, like a cracked or broken "
+                                             "tooth); distributed wear does not explain it"), tuple(warnings)
+    wear = estimate_wear(np.asarray(amplitude, float), np.asarray(stderr, float), curve, calibration,
+                         thresholds_um=thresholds_um)
+    if calibration is None:
+        warnings.append("not calibrated: no baseline record, so the transfer path is unknown and the "
+                        "interval is wide; add a baseline at a known wear state")
+    if wear.at_range_edge:
+        warnings.append(f"the best fit lies at the edge of the curve's range ({wear.depth_um:.2f} um)")
+    return wear, state_of_estimate(wear.depth_um, wear.ci95_um, thresholds_um), tuple(warnings)
 
 
 def analyze(rec: Recording, opt: AnalysisOptions | None = None, curve: CurveArrays | None = None,
             calibration: Calibration | None = None, *, measurement: Measurement | None = None) -> Analysis:
-    """Measure the record and, with a curve, estimate the wear."""
+    """Measure the record and judge its wear: with a tooth count the wear object always comes
+    (without a curve: no_model, reason no_curve); without one there is no mesh and no wear."""
     opt = opt or AnalysisOptions()
     m = measurement or measure(rec, opt)
-    fm4 = m.indicators.get("fm4", float("nan")) if m.teeth is not None else float("nan")
+    if m.teeth is None:
+        return Analysis(m, None, opt.harmonics, m.warnings)
+    fm4 = m.indicators.get("fm4", float("nan"))
     h = m.harmonics
-    wear, warnings = estimate_from_harmonics(None if h is None else h.amplitude, None if h is None else h.stderr,
-                                             m.mesh_found, fm4, curve, calibration, opt.thresholds_um)
-    return Analysis(m, wear, opt.harmonics, m.warnings + warnings)
+    wear, state, warnings = estimate_from_harmonics(
+        None if h is None else h.amplitude, None if h is None else h.stderr, m.mesh_found, fm4, curve, calibration,
+        opt.thresholds_um, speed_error=m.speed_error)
+    return Analysis(m, wear, opt.harmonics, m.warnings + warnings, state)

@@ -30,7 +30,7 @@ array additions.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
@@ -53,8 +53,24 @@ MAINS_WINDOW = 0.005
 MAINS_LINE_DB = 10.0
 #: Group weights: the mesh comb carries the decision, the shafts and the other meshes confirm.
 WEIGHT_MESH, WEIGHT_SHAFT, WEIGHT_OTHERS = 1.0, 0.5, 0.5
+#: Shaft sidebands of the mesh comb scored (+-1..SIDEBANDS orders) and their weight.
+SIDEBANDS = 3
+WEIGHT_SIDEBANDS = 0.5
+#: Shaft-line evidence (in line-strength spreads) a multiple must carry to outrank a candidate.
+SHAFT_EVIDENT = 8.0
 #: Speed ramps searched: log(end speed / start speed) within +-RAMP_MAX.
 RAMP_MAX = 0.10
+#: The slowest candidate turns this often in the record (the average needs at least 3 whole
+#: revolutions after the tracker's trimmed ends).
+MIN_REVOLUTIONS = 5.0
+#: A candidate's score must stand this many robust deviations over the median score to be
+#: credible at all (confidence 0 there, 1 at twice this).
+SIGNIFICANT = 5.0
+#: A best candidate scoring this fraction above its best rival is a clear winner (confidence 1
+#: where it is also significant); a tie gives 0.
+CLEAR_MARGIN = 0.6
+#: A speed outside the prior's window is taken only at this confidence or above.
+LEAVE_PRIOR_CONFIDENCE = 0.5
 #: Two candidates closer than this (relative) are the same speed.
 SAME_SPEED = 0.01
 
@@ -148,7 +164,9 @@ def _mains(mean_db: NDArray[np.float64], df: float, fs_hz: float) -> tuple[NDArr
             if hi + 1 >= mean_db.size or lo < 2:
                 break
             i = lo + int(np.argmax(mean_db[lo:hi + 1]))
-            if mean_db[i] >= MAINS_LINE_DB and (best is None or mean_db[i] > best[0]):
+            # a line's peak inside the window: not the skirt of a stronger line beside it
+            peak = lo < i < hi and mean_db[i] >= mean_db[i - 1] and mean_db[i] >= mean_db[i + 1]
+            if peak and mean_db[i] >= MAINS_LINE_DB and (best is None or mean_db[i] > best[0]):
                 a, b, c = mean_db[i - 1], mean_db[i], mean_db[i + 1]
                 shift = 0.5 * (a - c) / (a - 2 * b + c) if (a - 2 * b + c) < 0 else 0.0
                 best = (float(mean_db[i]), (i + shift) * df / n)
@@ -198,7 +216,7 @@ class _Grid:
         # (fmax.reduceat would ignore NaN; a masked bin inside a wide cell only hides that bin)
         self.values = np.fmax.reduceat(s2, start)
         self.values[start >= s.size - 1] = np.nan
-        self.f0 = f0
+        self.f0, self.df = f0, df
         # the chance level and spread of the strength at a random frequency (bins, not log cells:
         # the predicted lines of a comb are evenly spread in frequency): the null of every group
         band = s[int(f0 / df):int(f1 / df) + 1]
@@ -249,13 +267,67 @@ def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np
             a += aa
             m += mm
         between = np.maximum(between, _mean(a, m))
-    null = np.maximum(between, grid.chance)
+    excess = between
+    if g.base >= 8 and float(g.base).is_integer():
+        # with an even tooth count the midpoints are integer shaft orders, where a rich spectrum has
+        # lines anyway: only their excess over other off-comb integer orders (a quarter of the
+        # mesh spacing away) says that the comb is a multiple of the true one
+        q = round(g.base / 4)
+        a1, n1 = _fill(grid.values, grid.f0, g.base * k + q, u0, count)
+        a2, n2 = _fill(grid.values, grid.f0, g.base * k - q, u0, count)
+        excess = between - np.maximum(_mean(a1 + a2, n1 + n2), grid.chance) + grid.chance
+    null = np.maximum(excess, grid.chance)
     return np.sqrt(n) * (np.where(n > 0, 0.5 * (f_all + weakest), 0.0) - null) / grid.spread
 
 
-def _scores(grids: list[_Grid], groups: list[_Group], u0: float, count: int) -> NDArray[np.float64]:
-    """Per segment, the score of candidates f = exp(u0 + j LOG_STEP), j < count: (segments x count)."""
-    return np.array([sum(g.weight * _group_evidence(grid, g, u0, count) for g in groups) for grid in grids])
+def _sideband_evidence(grid: _Grid, teeth: int, u0: float, count: int) -> NDArray[np.float64]:
+    """sqrt(n) (F - chance) of the shaft sidebands k x teeth +- j (j = 1..3) of the mesh comb: a
+    mesh modulated by its shaft. A sideband closer than 3 bins to its mesh line is not resolved
+    and does not count (the skirt of a strong line is not a sideband)."""
+    k = np.arange(1, MESH_HARMONICS + 1)
+    speeds = np.exp(u0 + np.arange(count) * LOG_STEP)
+    acc, n = np.zeros(count), np.zeros(count)
+    for j in range(1, SIDEBANDS + 1):
+        a1, n1 = _fill(grid.values, grid.f0, teeth * k + j, u0, count)
+        a2, n2 = _fill(grid.values, grid.f0, teeth * k - j, u0, count)
+        resolved = j * speeds >= 3 * grid.df
+        acc += np.where(resolved, a1 + a2, 0.0)
+        n += np.where(resolved, n1 + n2, 0.0)
+    return np.sqrt(n) * (_mean(acc, n) - grid.chance) / grid.spread
+
+
+def _scores(grids: list[_Grid], kin: Kinematics | None, u0: float,
+            count: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per segment, the score of candidates f = exp(u0 + j LOG_STEP), j < count, and the reference
+    shaft's own share of it: two (segments x count) arrays."""
+    groups = _groups(kin)
+    total, shaft = np.zeros((len(grids), count)), np.zeros((len(grids), count))
+    for i, grid in enumerate(grids):
+        for g in groups:
+            e = g.weight * _group_evidence(grid, g, u0, count)
+            total[i] += e
+            if g is groups[0]:
+                shaft[i] = e
+        if kin is not None:
+            total[i] += WEIGHT_SIDEBANDS * _sideband_evidence(grid, kin.teeth, u0, count)
+    return total, shaft
+
+
+def _multiple_penalty(shaft: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Per candidate c, how much more shaft-line evidence its best integer multiple m c (m >= 2)
+    carries than c itself, where that multiple's is evident: a candidate whose mesh comb is
+    really the shaft-line series of a faster shaft (c = f / teeth in a spectrum rich in shaft
+    harmonics) loses to it, since the shaft lines it predicts itself are missing."""
+    count = shaft.size
+    best = np.full(count, -np.inf)
+    for m in range(2, shaft.size):
+        d = int(round(math.log(m) / LOG_STEP))
+        if d >= count:
+            break
+        shifted = np.full(count, -np.inf)
+        shifted[:count - d] = shaft[d:]
+        best = np.maximum(best, shifted)
+    return np.where(best >= WEIGHT_SHAFT * SHAFT_EVIDENT, np.maximum(0.0, best - shaft), 0.0)
 
 
 def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *,
@@ -270,10 +342,10 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     mask, mains = _mains(mean_db, df, fs_hz)
     f_line_lo, f_line_hi = 4 * df, BAND_FRACTION * fs_hz
     if kin is not None:
-        f_lo = max(3.0 / duration, f_line_lo / kin.teeth)
+        f_lo = max(MIN_REVOLUTIONS / duration, f_line_lo / kin.teeth)
         f_hi = f_line_hi / (2 * kin.teeth)  # at least two mesh harmonics in the band
     else:
-        f_lo, f_hi = max(3.0 / duration, f_line_lo), f_line_hi / 2
+        f_lo, f_hi = max(MIN_REVOLUTIONS / duration, f_line_lo), f_line_hi / 2
     if window_hz is not None:
         # the prior's window is always searched, even where the plausible range would stop
         f_lo, f_hi = min(f_lo, window_hz[0] * 0.5), max(f_hi, min(window_hz[1] * 1.5, f_line_hi))
@@ -284,35 +356,45 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     grids = [_Grid(s, mask, df, f_line_lo, f_line_hi) for s in strength]
     u0 = math.log(f_lo)
     count = int(math.log(f_hi / f_lo) / LOG_STEP) + 1
-    per_segment = _scores(grids, _groups(kin), u0, count)
-    total, ramp_of = _along_ramps(per_segment, times / duration - 0.5)
+    per_segment, per_segment_shaft = _scores(grids, kin, u0, count)
+    tau = times / duration - 0.5
+    total, ramp_of = _along_ramps(per_segment, tau)
+    shaft, _ = _along_ramps(per_segment_shaft, tau)
+    total = total - _multiple_penalty(np.nan_to_num(shaft, nan=-np.inf))
     u = u0 + np.arange(count) * LOG_STEP
     speeds = np.exp(u)
-    valid = np.isfinite(total)
-    best = int(np.nanargmax(np.where(valid, total, -np.inf)))
+    total = np.where(np.isfinite(total), total, -np.inf)
+    background = float(np.median(total[np.isfinite(total)]))
+    spread = float(1.4826 * np.median(np.abs(total[np.isfinite(total)] - background))) or 1e-9
+
+    def judged(i: int) -> tuple[tuple[Candidate, ...], float, float]:
+        """The alternatives of candidate i, its significance and its confidence: the relative
+        margin over the best alternative, times how far it stands out of the score's background."""
+        alternatives = _alternatives(speeds, total, i, float(ramp_of[i]))
+        significance = (float(total[i]) - background) / spread
+        rival = max((c.score for c in alternatives), default=0.0)
+        margin = 1.0 - max(rival, 0.0) / total[i] if total[i] > 0 else 0.0
+        return alternatives, significance, float(np.clip(margin / CLEAR_MARGIN, 0.0, 1.0) *
+                                                 np.clip((significance - SIGNIFICANT) / SIGNIFICANT, 0.0, 1.0))
+
+    best = int(np.argmax(total))
+    alternatives, significance, confidence = judged(best)
     in_window = True
     if window_hz is not None:
         inside = (speeds >= window_hz[0]) & (speeds <= window_hz[1])
-        if inside.any():
-            bi = int(np.flatnonzero(inside)[np.argmax(total[inside])])
-            in_window = not total[best] > 2.0 * max(total[bi], 0.0) or inside[best]
-            if in_window:
-                best = bi
-        else:
-            in_window = False
-    f_best = float(speeds[best])
-    alternatives = _alternatives(speeds, total, best, float(ramp_of[best]))
-    background = float(np.median(total))
-    spread = float(1.4826 * np.median(np.abs(total - background))) or 1e-9
-    significance = (float(total[best]) - background) / spread
-    rival = max((c.score for c in alternatives), default=0.0)
-    margin = 1.0 - max(rival, 0.0) / total[best] if total[best] > 0 else 0.0
-    confidence = float(np.clip(margin, 0.0, 1.0) * np.clip((significance - 5.0) / 10.0, 0.0, 1.0))
-    search = SpeedSearch(f_best, float(ramp_of[best]), float(total[best]), confidence, alternatives, background,
-                         significance, tuple(mains), {}, window_hz, in_window, duration)
+        # the prior stands unless a speed outside it explains the record confidently and at least
+        # twice as well as the best inside (a gearless record's best comb must not drag it away)
+        inside_best = int(np.flatnonzero(inside)[np.argmax(total[inside])]) if inside.any() else None
+        leave = not inside[best] and confidence >= LEAVE_PRIOR_CONFIDENCE and \
+            (inside_best is None or total[best] >= 2.0 * max(total[inside_best], 0.0))
+        if not inside[best] and not leave and inside_best is not None:
+            best = inside_best
+            alternatives, significance, confidence = judged(best)
+        in_window = bool(inside[best])
+    search = SpeedSearch(float(speeds[best]), float(ramp_of[best]), float(total[best]), confidence, alternatives,
+                         background, significance, tuple(mains), {}, window_hz, in_window, duration)
     levels = _line_levels(dbs, mask, df, times, search, kin)
-    return SpeedSearch(f_best, search.ramp, search.score, confidence, alternatives, background, significance,
-                       tuple(mains), levels, window_hz, in_window, duration)
+    return replace(search, line_levels=levels)
 
 
 def _along_ramps(per_segment: NDArray[np.float64], tau: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -356,10 +438,14 @@ def _alternatives(speeds: NDArray[np.float64], total: NDArray[np.float64], best:
             i = near[np.argmax(score[near])]
             out[float(speeds[i])] = float(score[i])
     peaks = np.flatnonzero((score[1:-1] >= score[:-2]) & (score[1:-1] >= score[2:])) + 1
-    peaks = peaks[np.abs(np.log(speeds[peaks] / f)) > same]
+    peaks = peaks[(np.abs(np.log(speeds[peaks] / f)) > same) & (score[peaks] > 0)]
     chosen: list[int] = []
     for i in peaks[np.argsort(score[peaks])[::-1]]:
-        if all(abs(math.log(speeds[i] / speeds[j])) > same for j in chosen):
+        # a distinct hypothesis: the score dips to half of it between it and every one taken
+        # (a shoulder of the best peak is the same speed, blurred by the spectrum's resolution)
+        distinct = all(abs(math.log(speeds[i] / speeds[j])) > same and
+                       score[min(i, j):max(i, j) + 1].min() < 0.5 * score[i] for j in [best, *chosen])
+        if distinct:
             chosen.append(int(i))
         if len(chosen) == n:
             break

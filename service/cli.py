@@ -26,6 +26,7 @@ from dsp.errors import DSPError
 from twin.errors import TwinError
 from twin.lubrication import lubrication_along_path
 from twin.presets import PRESET_NAMES
+from dsp.analysis import SPEED_TOLERANCE_PCT
 from twin.curves import CurveSettings
 from twin.stiffness import DEFAULT_DAMPING_RATIO, StiffnessSettings
 from twin.synthesis import SynthesisSpec
@@ -395,14 +396,18 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
               f"({rec.hours:.0f} h), mesh {rec.mesh_frequency_hz:.2f} Hz = order {rec.mesh_order} of {rec.shaft_hz:.4f} Hz")
 
 
+AnalyzePresetOpt = Annotated[str | None, typer.Option("--preset", help=f"Gearbox preset ({', '.join(PRESET_NAMES)}): the twin for a wear estimate. Without --preset, --gear-file or --teeth no mesh or wear is computed.")]
+
+
 @app.command("analyze")
 @_cli_errors
 def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record (WAV, CSV, NPY/NPZ, MAT, TDMS, UFF, HDF5; may be gzipped).")],
-                preset: PresetOpt = None, gear_file: GearFileOpt = None,
+                preset: AnalyzePresetOpt = None, gear_file: GearFileOpt = None,
                 teeth: Annotated[int | None, typer.Option("--teeth", help="Tooth count of the gear on the reference shaft (no twin curve).")] = None,
                 stage: StageOpt = None,
-                shaft_rpm: Annotated[float | None, typer.Option("--shaft-rpm", help="Nominal speed of the reference shaft, rpm.")] = None,
+                shaft_rpm: Annotated[float | None, typer.Option("--shaft-rpm", help="Nominal speed of the reference shaft, rpm (a prior: the measured speed must lie within the tolerance).")] = None,
                 shaft_hz: Annotated[float | None, typer.Option("--shaft-hz", help="Nominal speed of the reference shaft, Hz.")] = None,
+                speed_tolerance_pct: Annotated[float, typer.Option("--speed-tolerance-pct", help="Tolerance of the nominal speed, %.")] = SPEED_TOLERANCE_PCT,
                 speed_rpm: SpeedOpt = None, torque_nm: TorqueOpt = None,
                 fs: Annotated[float | None, typer.Option("--fs", help="Sampling rate, Hz (where the file lacks it).")] = None,
                 channel: Annotated[str | None, typer.Option("--channel", help="Vibration channel: index or name.")] = None,
@@ -417,7 +422,7 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
     from dsp.analysis import AnalysisOptions
 
     from service.ingest import ReadOptions, read_record
-    from service.pipeline import analysis_curve, calibration_from, run_analysis
+    from service.pipeline import analysis_curve, analysis_options, analysis_payload, calibration_from
     from service.settings import Settings
 
     if shaft_rpm is not None and shaft_hz is not None:
@@ -426,28 +431,32 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
         raise ServiceError("--preset, --gear-file and --teeth: give one of them")
     if pulses_per_rev < 1:
         raise ServiceError(f"--pulses-per-rev {pulses_per_rev}: must be >= 1")
+    if not (math.isfinite(speed_tolerance_pct) and 0 < speed_tolerance_pct < 100):
+        raise ServiceError(f"--speed-tolerance-pct {speed_tolerance_pct}: give a number between 0 and 100")
     nominal = shaft_hz if shaft_hz is not None else (shaft_rpm / 60 if shaft_rpm is not None else None)
     if nominal is not None and not (math.isfinite(nominal) and nominal > 0):
         raise ServiceError("the shaft speed must be > 0")
+    if nominal is None and speed_rpm is not None:
+        nominal = speed_rpm / 60
     read = ReadOptions(fs_hz=fs, vibration=channel, tacho=tacho_channel, unit=unit, sensitivity_v_per_m_s2=sensitivity)
     rec = read_record(file, read)
-    ctx = curve = key = calibration = curve_shaft = None
+    curve = key = calibration = curve_shaft = None
     if preset is not None or gear_file is not None:
         ctx = _context(preset, gear_file, stage, ConventionChoice.iso, speed_rpm, torque_nm)
-        teeth = ctx.pair.driver.teeth
         curve_shaft = ctx.op.speed_rad_s / (2 * math.pi)
-        if nominal is None and speed_rpm is not None:
-            nominal = speed_rpm / 60
-    options = AnalysisOptions(teeth=teeth, shaft_hz=nominal, pulses_per_rev=pulses_per_rev)
-    if ctx is not None:
+        options = analysis_options(ctx, nominal_hz=nominal, tolerance_pct=speed_tolerance_pct,
+                                   pulses_per_rev=pulses_per_rev)
         with err.status("twin curve ...") if err.is_terminal else contextlib.nullcontext():
             curve, key, _ = analysis_curve(ctx, Settings().cache_dir)
         if baseline:
             calibration = calibration_from([read_record(b, read) for b in baseline], options, curve, baseline_depth_um)
     elif baseline:
         raise ServiceError("--baseline needs a gear model (--preset or --gear-file) to calibrate against")
-    result = run_analysis(rec, options, curve=curve, curve_key=key, calibration=calibration, curve_shaft_hz=curve_shaft)
-    payload = result.to_dict()
+    else:
+        options = AnalysisOptions(teeth=teeth, shaft_hz=nominal, speed_tolerance_pct=speed_tolerance_pct,
+                                  pulses_per_rev=pulses_per_rev)
+    payload, _, _ = analysis_payload(rec, options, curve=curve, curve_key=key, calibration=calibration,
+                                     curve_shaft_hz=curve_shaft)
     payload["record"] = {"file": str(file), "fs": rec.fs_hz, "samples": rec.samples,
                          "channels": [c.name for c in rec.channels],
                          "vibration_channel": rec.channels[rec.vibration].name,
@@ -462,8 +471,8 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
 
 def _print_analysis(p: dict[str, Any]) -> None:
     sp, mesh = p["speed"], p["mesh"]
-    out.print(f"speed {sp['shaft_rpm']:.2f} rpm ({sp['source']}, variation {sp['variation_pct']:.2f} %), "
-              f"TSA over {p['tsa']['revolutions']} revolutions")
+    out.print(f"speed {sp['shaft_rpm']:.2f} rpm ({sp['source']}, confidence {sp['confidence']:.2f}, variation "
+              f"{sp['variation_pct']:.2f} %), TSA over {p['tsa']['revolutions']} revolutions of channel {p['channel']}")
     if mesh["teeth"]:
         out.print(f"mesh at order {mesh['order']} ({mesh['frequency_hz']:.2f} Hz): "
                   f"{'found' if mesh['found'] else 'NOT found'}, {mesh['snr_db']:.1f} dB over the local floor")
@@ -480,9 +489,13 @@ def _print_analysis(p: dict[str, Any]) -> None:
         ind.add_row(k, "-" if v is None else f"{v:.4g}")
     out.print(ind)
     w = p["wear"]
-    if w:
+    if w and w["depth_um"] is not None:
         out.print(f"wear {w['depth_um']:.2f} um (95 % {w['ci95_um'][0]:.2f}-{w['ci95_um'][1]:.2f}), state {w['state']}, "
                   f"{'calibrated' if w['calibrated'] else 'NOT calibrated'}, ~{w['hours_equivalent']:.0f} h at the reference condition")
+    elif w:
+        out.print(f"no wear depth: state {w['state']} ({w['reason_code']}): {w['reason']}", markup=False, highlight=False)
+    for e in p["quality"]["errors"]:
+        err.print(f"error ({e['code']}): {e['message']}", markup=False, highlight=False)
     for warning in p["quality"]["warnings"]:
         err.print(f"warning: {warning}", markup=False, highlight=False)
 

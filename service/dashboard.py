@@ -20,7 +20,7 @@ from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
 from db.models import Analysis, Asset, AssetLatest, DailyRollup, MetricRollup, Record
-from dsp.wear import STATES
+from dsp.states import FLEET_ORDER, NO_MODEL
 
 from service.storage import get_or_404
 from service.errors import ServiceError
@@ -126,13 +126,14 @@ def latest_states(s: Session) -> dict[int, Latest]:
 
 
 def state_of(row: Analysis | Latest | None) -> str:
+    """The wear state of an asset's latest analysis ('no data' without one)."""
     if row is None:
         return "no data"
-    return row.state or "unknown"
+    return row.state or NO_MODEL
 
 
-STATE_ORDER = {"local fault suspected": 5, "severe": 4, "moderate": 3, "mild": 2, "unknown": 1, "healthy": 0,
-               "no data": -1}
+#: Severity of each state for sorting, worst highest (dsp.states.FLEET_ORDER).
+STATE_ORDER = {state: len(FLEET_ORDER) - i for i, state in enumerate(FLEET_ORDER)}
 
 
 def fleet_health(s: Session) -> dict[str, Any]:
@@ -149,8 +150,8 @@ def fleet_health(s: Session) -> dict[str, Any]:
             "last_record_at": None if row is None else row.recorded_at.isoformat(),
             "tags": tags or [],
         })
-    items.sort(key=lambda x: (-STATE_ORDER.get(x["state"], 1), -(x["wear_depth_um"] or 0.0), x["name"]))
-    counts = {state: 0 for state in (*STATES, "local fault suspected", "unknown", "no data")}
+    items.sort(key=lambda x: (-STATE_ORDER.get(x["state"], 0), -(x["wear_depth_um"] or 0.0), x["name"]))
+    counts = {state: 0 for state in FLEET_ORDER}
     for x in items:
         counts[x["state"]] = counts.get(x["state"], 0) + 1
     return {"assets": items, "counts": counts}

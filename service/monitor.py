@@ -29,7 +29,7 @@ from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
 from db.models import Analysis, Asset, AssetLatest, Baseline, DailyRollup, MetricRollup, Record, TwinCurveRow
-from dsp.analysis import LOCAL_FAULT_FM4, AnalysisOptions, analyze, estimate_from_harmonics, measure, wear_dict
+from dsp.analysis import AnalysisOptions, estimate_from_harmonics, measure, wear_dict
 from dsp.errors import DSPError
 from twin.curves import CurveSettings
 from twin.errors import TwinError
@@ -41,14 +41,16 @@ from service.blobs import BlobStore, Staged
 from service.storage import get_or_404
 from service.errors import InvalidInput, NotFound, ServiceError
 from service.ingest import ReadOptions, read_bytes
+from service.assets import nominal_operating_point
 from service.pipeline import (
     ANALYSIS_DEPTHS_UM,
     ANALYSIS_HARMONICS,
     analysis_curve,
+    analysis_options,
+    analysis_payload,
     curve_from_bytes,
     curve_key,
     curve_to_bytes,
-    speed_mismatch,
 )
 from service.settings import Settings
 from service.twin_views import TwinContext, context_for
@@ -135,7 +137,7 @@ def metrics_of(payload: dict[str, Any]) -> dict[str, list[float]]:
     """Trend metrics of an analysis: name -> [value, lo, hi] (lo = hi = value without an interval)."""
     out: dict[str, list[float]] = {}
     wear = payload.get("wear")
-    if wear:
+    if wear and wear.get("depth_um") is not None:  # no depth, no point in the trends and rollups
         out["wear_depth_um"] = [wear["depth_um"], wear["ci95_um"][0], wear["ci95_um"][1]]
     for name, v in (payload.get("indicators") or {}).items():
         if v is not None and math.isfinite(v):
@@ -258,7 +260,7 @@ class Monitor:
         meta = meta_of(record)
         rec = read_bytes(self.blobs.read(record.blob), meta.filename, self.read_options(asset, meta))
         ctx = asset_context(asset, record.speed_rpm, record.torque_nm)
-        m = measure(rec, analysis_options(ctx, asset, meta.pulses_per_rev))
+        m = measure(rec, record_options(ctx, asset, meta))
         teeth = ctx.pair.driver.teeth
         orders = min(m.order_amplitude.size, 5 * teeth + 1)
         amp = m.spectrum_amplitude
@@ -298,7 +300,7 @@ class Monitor:
         ctx = asset_context(asset, meta.speed_rpm, meta.torque_nm)
         curve, key = self.curve(ctx)
         job = AnalysisJob(str(staged.path), meta, self.read_options(asset, meta),
-                          analysis_options(ctx, asset, meta.pulses_per_rev), curve, key,
+                          record_options(ctx, asset, meta), curve, key,
                           ctx.op.speed_rad_s / (2 * math.pi), baselines)
         done = self._run(job)
         payload, measured = done.payload, done.measured
@@ -430,7 +432,7 @@ class Monitor:
         curve, key = self.curve(ctx)
         # uncalibrated here; the asset's reestimate() after all its records applies the baselines
         done = self._run(AnalysisJob(str(self.blobs.path(record.blob)), meta, self.read_options(asset, meta),
-                                     analysis_options(ctx, asset, meta.pulses_per_rev), curve, key,
+                                     record_options(ctx, asset, meta), curve, key,
                                      ctx.op.speed_rad_s / (2 * math.pi), [], calibrate=False))
         row = s.scalar(select(Analysis).where(Analysis.record_id == record.id))
         if row is None:
@@ -490,19 +492,17 @@ def run_job(job: AnalysisJob) -> AnalysisDone:
         raise ServiceError(f"the raw file {job.path!r} is missing") from None
     rec = read_bytes(data, job.meta.filename, job.read)
     m = measure(rec, job.options)
-    measured = measured_of(m, job.curve_shaft_hz)
     baselines = list(job.baselines)
     if job.meta.baseline_depth_um is not None:
-        if not measured["mesh_found"]:
+        if not m.mesh_found:
             raise BaselineError("this record shows no gear mesh, so it cannot be a calibration baseline; "
                                 "upload it without baseline_depth_um or check the sensor and tooth count")
-        baselines.append((job.meta.baseline_depth_um, measured))
+        h = m.harmonics
+        baselines.append((job.meta.baseline_depth_um, {"amplitude": h.amplitude.tolist(), "stderr": h.stderr.tolist()}))
     calibration = calibration_of(baselines, job.curve) if job.calibrate else None
-    payload = analyze(rec, job.options, job.curve, calibration, measurement=m).to_dict()
-    payload["curve"] = {"input_hash": job.curve_key}
-    # the measurement's warnings (with the speed check against the curve) first, as a re-estimate has them
-    later = [w for w in payload["quality"]["warnings"] if w not in measured["warnings"]]
-    payload["quality"]["warnings"] = measured["warnings"] + later
+    payload, measured, _ = analysis_payload(rec, job.options, curve=job.curve, curve_key=job.curve_key,
+                                            calibration=calibration, curve_shaft_hz=job.curve_shaft_hz, measurement=m)
+    payload.pop("calibration", None)  # the service reports its calibration on the asset
     return AnalysisDone(rec.fs_hz, rec.samples, [c.name for c in rec.channels], rec.channels[rec.vibration].name,
                         None if rec.tacho is None else rec.channels[rec.tacho].name, payload, measured)
 
@@ -532,39 +532,31 @@ def curve_key_of(ctx: TwinContext) -> str:
     return curve_key(ctx, CurveSettings(harmonics=ANALYSIS_HARMONICS), ANALYSIS_DEPTHS_UM)
 
 
-def analysis_options(ctx: TwinContext, asset: Asset, pulses_per_rev: int = 1) -> AnalysisOptions:
-    return AnalysisOptions(teeth=ctx.pair.driver.teeth, shaft_hz=ctx.op.speed_rad_s / (2 * math.pi),
-                           pulses_per_rev=pulses_per_rev, harmonics=REPORTED_HARMONICS,
-                           thresholds_um=tuple(asset.thresholds_um))
-
-
-def measured_of(m: Any, curve_shaft: float) -> dict[str, Any]:
-    """What a re-estimate needs of a measurement, as JSON (``curve_shaft``: the shaft speed of the
-    twin curve, Hz)."""
-    warnings = list(m.warnings)
-    mismatch = speed_mismatch(m.speed.shaft_hz, curve_shaft, "speed_rpm with the upload")
-    if mismatch:
-        warnings.append(mismatch)
-    h = m.harmonics
-    return {
-        "amplitude": None if h is None else [float(v) for v in h.amplitude],
-        "stderr": None if h is None else [float(v) for v in h.stderr],
-        "mesh_found": bool(m.mesh_found),
-        "fm4": float(m.indicators.get("fm4", float("nan"))) if m.teeth is not None else None,
-        "shaft_hz": float(m.speed.shaft_hz),
-        "warnings": warnings,
-    }
+def record_options(ctx: TwinContext, asset: Asset, meta: UploadMeta) -> AnalysisOptions:
+    """The analysis options of an upload: the speed prior is the upload's speed_rpm (+- the default
+    tolerance), else the asset's operating range where it sets one, else the asset's nominal
+    operating point (+- the tolerance)."""
+    nominal_rpm, _ = nominal_operating_point(asset)
+    rng = (asset.operating_range or {}).get("speed_rpm")
+    if meta.speed_rpm is not None:
+        nominal, window = meta.speed_rpm / 60, None
+    else:
+        nominal, window = nominal_rpm / 60, None if not rng else (rng[0] / 60, rng[1] / 60)
+    return analysis_options(ctx, nominal_hz=nominal, range_hz=window, pulses_per_rev=meta.pulses_per_rev,
+                            harmonics=REPORTED_HARMONICS, thresholds_um=tuple(asset.thresholds_um))
 
 
 def reestimated(payload: dict[str, Any], measured: dict[str, Any], curve: CurveArrays,
                 calibration: Calibration | None, asset: Asset) -> dict[str, Any]:
     fm4 = measured.get("fm4")
     fm4 = float("nan") if fm4 is None else float(fm4)
-    wear, warnings = estimate_from_harmonics(measured["amplitude"], measured["stderr"], measured["mesh_found"], fm4,
-                                             curve, calibration, tuple(asset.thresholds_um))
+    wear, state, warnings = estimate_from_harmonics(measured["amplitude"], measured["stderr"], measured["mesh_found"],
+                                                    fm4, curve, calibration, tuple(asset.thresholds_um),
+                                                    speed_error=measured.get("speed_error"))
     out = dict(payload)
-    out["wear"] = wear_dict(wear, math.isfinite(fm4) and fm4 > LOCAL_FAULT_FM4)
-    out["quality"] = {"warnings": list(measured.get("warnings", [])) + list(warnings)}
+    out["wear"] = wear_dict(wear, state)
+    out["quality"] = {"warnings": list(measured.get("warnings", [])) + list(warnings),
+                      "errors": list((payload.get("quality") or {}).get("errors", []))}
     return out
 
 
@@ -573,11 +565,12 @@ def _fill(row: Analysis, payload: dict[str, Any], measured: dict[str, Any], key:
     row.payload = payload
     row.metrics = metrics_of(payload)
     row.measured = measured
+    depth = None if wear is None else wear["depth_um"]
     row.state = None if wear is None else wear["state"]
-    row.wear_depth_um = None if wear is None else wear["depth_um"]
-    row.wear_lo_um = None if wear is None else wear["ci95_um"][0]
-    row.wear_hi_um = None if wear is None else wear["ci95_um"][1]
-    row.calibrated = bool(wear and wear["calibrated"])
+    row.wear_depth_um = depth
+    row.wear_lo_um = None if depth is None else wear["ci95_um"][0]
+    row.wear_hi_um = None if depth is None else wear["ci95_um"][1]
+    row.calibrated = bool(depth is not None and wear.get("calibrated"))
     row.code_version = CODE_VERSION
     row.curve_hash = key
     row.created_at = datetime.now(timezone.utc)

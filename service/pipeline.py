@@ -5,16 +5,17 @@ into an analysis."""
 from __future__ import annotations
 
 import io
+import math
 import os
 import tempfile
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from dsp.analysis import Analysis, AnalysisOptions, analyze, measure
+from dsp.analysis import SPEED_TOLERANCE_PCT, Analysis, AnalysisOptions, Measurement, analyze, measure
 from dsp.recording import Recording
+from dsp.wear import DEFAULT_THRESHOLDS_UM
 from dsp.wear import Calibration, CurveArrays, calibrate
 from twin.curves import CurveSettings, excitations, fingerprint, twin_curve, wear_states
 
@@ -111,21 +112,6 @@ def analysis_curve(ctx: TwinContext, cache_dir: Path | None, *, settings: CurveS
     return arrays, key, False
 
 
-@dataclass(frozen=True, slots=True)
-class PipelineResult:
-    analysis: Analysis
-    curve_key: str | None
-    calibration: Calibration | None
-
-    def to_dict(self) -> dict[str, Any]:
-        out = self.analysis.to_dict()
-        out["curve"] = None if self.curve_key is None else {"input_hash": self.curve_key}
-        if self.calibration is not None:
-            out["calibration"] = {"baselines": self.calibration.baselines,
-                                  "baseline_depth_um": self.calibration.baseline_depth_um}
-        return out
-
-
 def calibration_from(baselines: list[Recording], options: AnalysisOptions, curve: CurveArrays,
                      baseline_depth_um: float) -> Calibration:
     measured = []
@@ -137,21 +123,74 @@ def calibration_from(baselines: list[Recording], options: AnalysisOptions, curve
     return calibrate(measured, curve, baseline_depth_um)
 
 
-def run_analysis(rec: Recording, options: AnalysisOptions, *, curve: CurveArrays | None = None,
-                 curve_key: str | None = None, calibration: Calibration | None = None,
-                 curve_shaft_hz: float | None = None) -> PipelineResult:
-    result = analyze(rec, options, curve, calibration)
-    if curve_shaft_hz is not None:
-        warning = speed_mismatch(result.measurement.speed.shaft_hz, curve_shaft_hz, "--speed-rpm")
-        if warning:
-            result = Analysis(result.measurement, result.wear, result.reported_harmonics, result.warnings + (warning,))
-    return PipelineResult(result, curve_key, calibration)
+def kinematic_orders(ctx: TwinContext) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The gearbox's other shafts and meshes in orders of the monitored pair's driver shaft (the
+    reference shaft of the analysis): (shaft orders, mesh orders)."""
+    box, ref = ctx.gearbox, ctx.gearbox.stage_operating_point(ctx.stage_index).speed_rad_s
+    shafts: set[float] = set()
+    for j, pair in enumerate(box.stages):
+        w = box.stage_operating_point(j).speed_rad_s / ref
+        shafts |= {round(w, 9), round(w / pair.gear_ratio, 9)}
+    shafts.discard(1.0)
+    return tuple(sorted(shafts)), tuple(box.other_mesh_orders(ctx.stage_index))
 
 
-def speed_mismatch(measured_hz: float, curve_hz: float, option: str) -> str | None:
-    """The warning when a record runs off the twin curve's speed by more than ``SPEED_MISMATCH_WARN``;
-    ``option`` names how the user gives the speed (CLI option or form field)."""
+def analysis_options(ctx: TwinContext, *, nominal_hz: float | None = None,
+                     range_hz: tuple[float, float] | None = None,
+                     tolerance_pct: float = SPEED_TOLERANCE_PCT, pulses_per_rev: int = 1, harmonics: int = 4,
+                     thresholds_um: tuple[float, float, float] = DEFAULT_THRESHOLDS_UM) -> AnalysisOptions:
+    """The options of a record of the pair ``ctx``, for the CLI and the service alike: the tooth
+    count and the gearbox's orders, and the speed prior (``nominal_hz`` +- ``tolerance_pct``, or
+    the window ``range_hz``; default the context's operating point +- the tolerance)."""
+    shafts, meshes = kinematic_orders(ctx)
+    nominal = nominal_hz if nominal_hz is not None else ctx.op.speed_rad_s / (2 * math.pi)
+    return AnalysisOptions(teeth=ctx.pair.driver.teeth, shaft_hz=nominal, speed_tolerance_pct=tolerance_pct,
+                           speed_range_hz=range_hz, shaft_orders=shafts, mesh_orders=meshes,
+                           pulses_per_rev=pulses_per_rev, harmonics=harmonics, thresholds_um=thresholds_um)
+
+
+def measured_of(m: Measurement, curve_shaft_hz: float | None) -> dict[str, Any]:
+    """What a re-estimate needs of a measurement, as JSON (``curve_shaft_hz``: the shaft speed of
+    the twin curve, Hz; None without a curve)."""
+    warnings = list(m.warnings)
+    mismatch = None if curve_shaft_hz is None else speed_mismatch(m.speed.shaft_hz, curve_shaft_hz)
+    if mismatch:
+        warnings.append(mismatch)
+    h = m.harmonics
+    return {
+        "amplitude": None if h is None else [float(v) for v in h.amplitude],
+        "stderr": None if h is None else [float(v) for v in h.stderr],
+        "mesh_found": bool(m.mesh_found),
+        "fm4": float(m.indicators.get("fm4", float("nan"))) if m.teeth is not None else None,
+        "shaft_hz": float(m.speed.shaft_hz),
+        "speed_error": m.speed_error,
+        "warnings": warnings,
+    }
+
+
+def analysis_payload(rec: Recording, options: AnalysisOptions, *, curve: CurveArrays | None = None,
+                     curve_key: str | None = None, calibration: Calibration | None = None,
+                     curve_shaft_hz: float | None = None, measurement: Measurement | None = None,
+                     ) -> tuple[dict[str, Any], dict[str, Any], Analysis]:
+    """One record through the analysis, the one code path of ``gearwatch analyze`` and of an
+    upload: (the analysis JSON, the measurement a re-estimate needs, the analysis)."""
+    m = measurement or measure(rec, options)
+    measured = measured_of(m, curve_shaft_hz)
+    result = analyze(rec, options, curve, calibration, measurement=m)
+    payload = result.to_dict()
+    payload["curve"] = None if curve_key is None else {"input_hash": curve_key}
+    # the measurement's warnings (with the speed check against the curve) first, as a re-estimate has them
+    later = [w for w in payload["quality"]["warnings"] if w not in measured["warnings"]]
+    payload["quality"]["warnings"] = measured["warnings"] + later
+    if calibration is not None:
+        payload["calibration"] = {"baselines": calibration.baselines,
+                                  "baseline_depth_um": calibration.baseline_depth_um}
+    return payload, measured, result
+
+
+def speed_mismatch(measured_hz: float, curve_hz: float) -> str | None:
+    """The warning when a record runs off the twin curve's speed by more than ``SPEED_MISMATCH_WARN``."""
     if abs(measured_hz / curve_hz - 1) <= SPEED_MISMATCH_WARN:
         return None
     return (f"the record runs at {measured_hz * 60:.1f} rpm but the twin curve is for {curve_hz * 60:.1f} rpm: "
-            f"give {option} for the curve")
+            "give the record's speed (--speed-rpm, or speed_rpm with the upload) for the curve")

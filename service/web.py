@@ -123,7 +123,7 @@ def fleet_rows(s: Any) -> dict[str, Any]:
         series.setdefault(asset_id, []).append(mean)
     for a in fleet["assets"]:
         a["spark"] = sparkline(series.get(a["id"], []))
-        a["severity"] = STATE_ORDER.get(a["state"], 1)
+        a["severity"] = STATE_ORDER.get(a["state"], 0)
     return fleet
 
 
@@ -132,7 +132,7 @@ def fleet_page(request: Request) -> HTMLResponse:
     name = user(request)
     with request.app.state.sessions() as s:
         fleet = fleet_rows(s)
-    counts = sorted(((state, n) for state, n in fleet["counts"].items() if n), key=lambda kv: -STATE_ORDER.get(kv[0], 1))
+    counts = sorted(((state, n) for state, n in fleet["counts"].items() if n), key=lambda kv: -STATE_ORDER.get(kv[0], 0))
     return render(request, "fleet.html.j2", user=name, assets=fleet["assets"], counts=counts)
 
 
@@ -194,7 +194,9 @@ async def upload_form(request: Request, asset_id: int) -> Response:
         return RedirectResponse(f"{base}?error={quote('Upload rejected: ' + str(exc))}#upload", status_code=303)
     wear = (stored.analysis.payload or {}).get("wear")
     what = "already stored" if stored.duplicate else "stored"
-    msg = f"record {stored.record.id} {what}" + (f": wear {wear['depth_um']:.2f} µm, {wear['state']}" if wear else "")
+    msg = f"record {stored.record.id} {what}" + (
+        "" if not wear else f": wear {wear['depth_um']:.2f} µm, {wear['state']}" if wear["depth_um"] is not None
+        else f": {wear['state']} ({wear['reason_code']})")
     return RedirectResponse(f"{base}?message={quote(msg)}#records", status_code=303)
 
 
