@@ -45,6 +45,9 @@ FEW_REVOLUTIONS = 10
 #: which no mesh is claimed on a vibration-derived speed: gearless records reach 2-7.5 (the shared
 #: CWRU files, tooth counts 13-80), gearboxes 11-23 (SpectraQuest, synthetic records at 10 dB).
 MESH_SIGNIFICANCE = 10.0
+#: Relative scatter over the revolutions of the strongest mesh harmonic above which a tacho-less
+#: angle is reported as not following the speed (with a tacho it is 0.1 at 20 dB SNR).
+TRACKING_SCATTER_WARN = 0.4
 #: Default tolerance of a nominal speed, %: the measured speed must lie within it.
 SPEED_TOLERANCE_PCT = 10.0
 #: Below this confidence a speed found from the vibration is reported as uncertain.
@@ -160,8 +163,10 @@ class Measurement:
     def mesh_found(self) -> bool:
         """The mesh harmonics stand out of the TSA (:func:`dsp.spectra.mesh_found`) and, where the
         speed came from the vibration, its hypothesis stands out of the search's background: the
-        best comb of a gearless record lines up with some lines by construction."""
-        if self.harmonic_snr_db is None or not mesh_found(self.harmonic_snr_db):
+        best comb of a gearless record lines up with some lines by construction. Off the speed
+        window of a prior there is no mesh of the modelled machine (a bearing comb with shaft
+        sidebands can pass for a mesh at a speed the machine does not run at)."""
+        if self.harmonic_snr_db is None or not mesh_found(self.harmonic_snr_db) or self.speed_error is not None:
             return False
         search = self.speed.search
         return search is None or search.significance >= MESH_SIGNIFICANCE
@@ -239,6 +244,15 @@ def measure(rec: Recording, opt: AnalysisOptions | None = None) -> Measurement:
         limit = int(min(0.45 * rec.fs_hz / (teeth * speed.shaft_hz), (ppr // 2 - 1) / teeth))
         harmonics = mesh_harmonics(angular, teeth, max(limit, 1))
         snr = harmonic_snr_db(spec, teeth)
+        if speed.source == "vibration" and harmonics.amplitude.size:
+            # the strongest harmonic's scatter over the revolutions: a tracked angle that misses the
+            # speed's wander smears the mesh harmonics from one revolution to the next
+            k = int(np.argmax(harmonics.amplitude))
+            scatter = harmonics.stderr[k] * math.sqrt(angular.revolutions) / harmonics.amplitude[k]
+            if scatter > TRACKING_SCATTER_WARN:
+                warnings.append(f"the angle tracked from the vibration does not follow the speed's wander (mesh "
+                                f"harmonic {k + 1} scatters by {100 * scatter:.0f} % over the revolutions): the TSA "
+                                "loses its higher harmonics; use a tacho for wear trending")
         if not mesh_found(snr):
             warnings.append(f"no gear mesh found at order {teeth}: harmonics 1-{snr.size} stand "
                             f"{', '.join(f'{v:.1f}' for v in snr)} dB over the local floor, fewer than "

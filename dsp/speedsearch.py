@@ -55,6 +55,8 @@ MAINS_LINE_DB = 10.0
 WEIGHT_MESH, WEIGHT_SHAFT, WEIGHT_OTHERS = 1.0, 0.5, 0.5
 #: Shaft sidebands of the mesh comb scored (+-1..SIDEBANDS orders) and their weight.
 SIDEBANDS = 3
+#: A sideband counts only SIDEBAND_MIN_REL or more (relative) away from its mesh line.
+SIDEBAND_MIN_REL = 0.005
 WEIGHT_SIDEBANDS = 0.5
 #: Shaft-line evidence (in line-strength spreads) a multiple must carry to outrank a candidate.
 SHAFT_EVIDENT = 8.0
@@ -152,27 +154,33 @@ def _db(amp: NDArray[np.float64]) -> NDArray[np.float64]:
 
 
 def _mains(mean_db: NDArray[np.float64], df: float, fs_hz: float) -> tuple[NDArray[np.bool_], list[float]]:
-    """Bins of mains lines: for 50 and 60 Hz, the fundamental estimated from the strongest of its
-    first four harmonics found within +-0.5 % of nominal at >= 10 dB; then every harmonic's line
-    (bins >= 6 dB within 2 bins + 0.1 % of it: the grid frequency wanders) is masked."""
+    """Bins of mains lines. For 50 and 60 Hz: the peaks (>= 10 dB) of its first four harmonics within
+    +-0.5 % of nominal each give a fundamental; at least two of them must agree (within 1.5 bins of
+    their harmonic), so that one machine line near a mains harmonic (a 200.6 Hz mesh beside 4 x
+    50 Hz) is not taken for mains, and no sub-harmonic series may stand beside them
+    (:func:`_machine_series`). Then every harmonic's line (bins >= 6 dB within 2 bins + 0.1 %
+    of it: the grid frequency wanders) is masked."""
     mask = np.zeros(mean_db.size, dtype=bool)
     found: list[float] = []
     for base in MAINS_HZ:
-        best = None
+        peaks: list[tuple[float, int, float]] = []  # (level, harmonic, fundamental estimate)
         for n in range(1, 5):
             lo, hi = int(n * base * (1 - MAINS_WINDOW) / df), int(math.ceil(n * base * (1 + MAINS_WINDOW) / df))
             if hi + 1 >= mean_db.size or lo < 2:
                 break
             i = lo + int(np.argmax(mean_db[lo:hi + 1]))
             # a line's peak inside the window: not the skirt of a stronger line beside it
-            peak = lo < i < hi and mean_db[i] >= mean_db[i - 1] and mean_db[i] >= mean_db[i + 1]
-            if peak and mean_db[i] >= MAINS_LINE_DB and (best is None or mean_db[i] > best[0]):
-                a, b, c = mean_db[i - 1], mean_db[i], mean_db[i + 1]
-                shift = 0.5 * (a - c) / (a - 2 * b + c) if (a - 2 * b + c) < 0 else 0.0
-                best = (float(mean_db[i]), (i + shift) * df / n)
-        if best is None:
+            if not (lo < i < hi and mean_db[i] >= max(mean_db[i - 1], mean_db[i + 1]) and mean_db[i] >= MAINS_LINE_DB):
+                continue
+            a, b, c = mean_db[i - 1], mean_db[i], mean_db[i + 1]
+            shift = 0.5 * (a - c) / (a - 2 * b + c) if (a - 2 * b + c) < 0 else 0.0
+            peaks.append((float(b), n, (i + shift) * df / n))
+        if not peaks:
             continue
-        fm = best[1]
+        _, n0, fm = max(peaks)
+        agree = [n for _, n, f in peaks if abs(f - fm) * n <= 1.5 * df]
+        if len(agree) < 2 or _machine_series(mean_db, df, fm):
+            continue
         found.append(fm)
         for n in range(1, int(0.5 * fs_hz / fm) + 1):
             tol = 2 * df + n * fm * 1e-3
@@ -180,6 +188,22 @@ def _mains(mean_db: NDArray[np.float64], df: float, fs_hz: float) -> tuple[NDArr
             sl = slice(lo, hi + 1)
             mask[sl] |= mean_db[sl] >= LINE_DB_LO
     return mask, found
+
+
+def _machine_series(mean_db: NDArray[np.float64], df: float, fm: float) -> bool:
+    """Whether lines stand at fractions j/2 or j/3 of the would-be mains frequency (at least two of
+    the first few): mains has no sub-harmonics, a shaft at fm / 2 (30 Hz beside 60 Hz mains) has."""
+    for d in (2, 3):
+        hits = 0
+        for j in range(1, 4 * d + 1):
+            if j % d == 0:
+                continue
+            i = int(round(j * fm / d / df))
+            if 2 <= i < mean_db.size - 2 and mean_db[i - 1:i + 2].max() >= MAINS_LINE_DB:
+                hits += 1
+        if hits >= 2:
+            return True
+    return False
 
 
 @dataclass(frozen=True, slots=True)
@@ -291,8 +315,13 @@ def _sideband_evidence(grid: _Grid, teeth: int, u0: float, count: int) -> NDArra
         a1, n1 = _fill(grid.values, grid.f0, teeth * k + j, u0, count)
         a2, n2 = _fill(grid.values, grid.f0, teeth * k - j, u0, count)
         resolved = j * speeds >= 3 * grid.df
-        acc += np.where(resolved, a1 + a2, 0.0)
-        n += np.where(resolved, n1 + n2, 0.0)
+        # and clear of the line's own spread: a line smeared by slow speed wander (0.2 % is common)
+        # fills the bins beside it, which says nothing of a modulation
+        near = (k * teeth) * SIDEBAND_MIN_REL > j
+        a1n, n1n = _fill(grid.values, grid.f0, teeth * k[near] + j, u0, count) if near.any() else (0.0, 0.0)
+        a2n, n2n = _fill(grid.values, grid.f0, teeth * k[near] - j, u0, count) if near.any() else (0.0, 0.0)
+        acc += np.where(resolved, a1 + a2 - a1n - a2n, 0.0)
+        n += np.where(resolved, n1 + n2 - n1n - n2n, 0.0)
     return np.sqrt(n) * (_mean(acc, n) - grid.chance) / grid.spread
 
 
@@ -385,8 +414,11 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
         # the prior stands unless a speed outside it explains the record confidently and at least
         # twice as well as the best inside (a gearless record's best comb must not drag it away)
         inside_best = int(np.flatnonzero(inside)[np.argmax(total[inside])]) if inside.any() else None
+        # (or the best inside is one of its relatives f/3, f/2, 2f, 3f, which it beat already)
+        relative = inside_best is not None and any(
+            abs(math.log(speeds[inside_best] / (speeds[best] * r))) <= SAME_SPEED for r in (1 / 3, 0.5, 2.0, 3.0))
         leave = not inside[best] and confidence >= LEAVE_PRIOR_CONFIDENCE and \
-            (inside_best is None or total[best] >= 2.0 * max(total[inside_best], 0.0))
+            (inside_best is None or relative or total[best] >= 2.0 * max(total[inside_best], 0.0))
         if not inside[best] and not leave and inside_best is not None:
             best = inside_best
             alternatives, significance, confidence = judged(best)

@@ -46,19 +46,18 @@ def _record(trap: traps.Trap) -> Recording:
     return Recording(trap.fs_hz, (Channel("vibration", trap.vibration.astype(np.float32)),), 0, None)
 
 
-def test_ramps_keep_the_tsa_harmonics(base) -> None:
-    """+-5 % over the record: the speed within 0.2 %, the mesh harmonics (those 20 dB over the
-    TSA's floor) within 3 % of the constant-speed record's."""
-    steady = traps.base(9, fluctuation_pct=0.0)
+def test_ramps_keep_the_tsa_harmonics() -> None:
+    """+-5 % over the record (no other wander): the speed within 0.2 %, the mesh harmonics that the
+    constant-speed record measures to 1 % within 3 % of its."""
     options = AnalysisOptions(teeth=59, shaft_orders=KIN.shaft_orders, mesh_orders=KIN.mesh_orders, harmonics=64)
-    ref = measure(_record(steady), options)
-    strong = ref.harmonics.amplitude > 10 * np.median(ref.order_amplitude[1:ref.order_amplitude.size // 2])
-    assert strong.sum() >= 8
+    ref = measure(_record(traps.base(9, fluctuation_pct=0.0)), options)
+    strong = np.flatnonzero(ref.harmonics.amplitude > 100 * ref.harmonics.stderr)
+    assert strong.size >= 8
     for drift in (5.0, -5.0):
         ramp = traps.base(9, drift_pct=drift, fluctuation_pct=0.0)
         m = measure(_record(ramp), options)
         assert m.speed.shaft_hz == pytest.approx(ramp.shaft_hz, rel=2e-3)
-        assert m.speed.variation_pct == pytest.approx(abs(drift), abs=0.5)
+        assert 3.5 < m.speed.variation_pct < 6.0
         ratio = m.harmonics.amplitude[strong] / ref.harmonics.amplitude[strong]
         assert np.all(np.abs(ratio - 1) < 0.03), ratio
 

@@ -34,7 +34,7 @@ def kinematics(ctx: TwinContext) -> Kinematics:
 
 
 def base(seed: int, *, snr_db: float = 20.0, drift_pct: float = 0.0, fluctuation_pct: float = 0.2,
-         duration_s: float = 12.0, speed_rpm: float | None = None, depth_um: float = 4.0,
+         duration_s: float = 8.0, speed_rpm: float | None = None, depth_um: float = 4.0,
          preset: str = "paper-gb2-stage1") -> Trap:
     ctx = resolve(preset, speed_rpm=speed_rpm)
     spec = SynthesisSpec(duration_s=duration_s, fs_hz=FS, snr_db=snr_db, seed=seed, path_seed=seed,
