@@ -68,6 +68,12 @@ def main() -> None:
     measure(rec, options)
     t_measure = time.perf_counter() - t0
 
+    # without the tacho: the speed from the vibration (joint-hypothesis search and order tracking)
+    from dsp.recording import Channel, Recording
+    bare = Recording(FS, (Channel("vibration", record.vibration.astype(np.float64)),), 0, None)
+    t_bare, bare_result = best_of(3, lambda: analyze(bare, options, curve, cal))
+    bare_err = bare_result.measurement.speed.shaft_hz / result.measurement.speed.shaft_hz - 1
+
     csv_bytes = paths[".csv"].read_bytes()
     t_csv, _ = best_of(3, lambda: read_bytes(csv_bytes, "rec.csv"))
     mb_s = len(csv_bytes) / t_csv / 1e6
@@ -92,6 +98,9 @@ def main() -> None:
         f"(target <= 10 x: {'met' if t_wav / t_fft <= 10 else 'MISSED'}); from NPZ: {t_npz * 1e3:.0f} ms = {t_npz / t_fft:.1f} x.",
         f"  Split of one run: read {t_read * 1e3:.0f} ms, measure (speed, TSA, spectra, indicators) "
         f"{t_measure * 1e3:.0f} ms, the rest (match against the curve and its alternatives).",
+        f"- Without the tacho (speed searched and tracked from the vibration, in memory): {t_bare * 1e3:.0f} ms = "
+        f"{t_bare / t_fft:.1f} x the rfft (no target); speed {100 * bare_err:+.3f} % from the tacho's, confidence "
+        f"{bare_result.measurement.speed.confidence:.2f}.",
         f"- CSV of the same record ({len(csv_bytes) / 1e6:.1f} MB): parsed in {t_csv:.3f} s = **{mb_s:.0f} MB/s** "
         f"(target >= 30 MB/s: {'met' if mb_s >= 30 else 'MISSED'}).",
         f"- Peak traced memory of the WAV pipeline above the baseline: **{peak / 2**20:.1f} MiB** = "

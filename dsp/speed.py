@@ -1,10 +1,9 @@
 """Speed reference of the reference shaft: revolutions as a function of time.
 
 In order of preference: a tachometer channel (pulse times by threshold with hysteresis, any number
-of pulses per revolution), given pulse times, a nominal speed refined from the vibration, or the
-vibration alone (the strongest harmonic comb consistent with the tooth count). From the vibration
-the slow speed variation is tracked by the phase of the strongest mesh harmonic (a band around it,
-shifted to base band), which is computed order tracking without a tacho.
+of pulses per revolution), given pulse times, the vibration (the joint hypothesis of the shafts'
+and meshes' lines, :mod:`dsp.speedsearch`, within a prior's speed window where one is given, then
+tacho-less order tracking, :mod:`dsp.orders`), or a given speed taken as it is.
 """
 
 from __future__ import annotations

@@ -53,7 +53,11 @@ def test_analyze_json_contract(cli, records, tmp_path, monkeypatch) -> None:
     assert names <= set(d["indicators"])
     w = d["wear"]
     assert set(w) >= {"depth_um", "ci95_um", "hours_equivalent", "state", "calibrated", "fit_residual"}
-    assert w["calibrated"] is True and w["state"] == "mild"
+    assert w["calibrated"] is True and w["state"] == "mild" and w["wear_state"] == "mild" and w["reason_code"] is None
+    assert d["channel"] == "vibration" and d["quality"]["errors"] == []
+    sp = d["speed"]
+    assert sp["confidence"] == 1.0 and sp["nominal_hz"] == pytest.approx(sp["shaft_hz"], rel=0.02)
+    assert sp["tolerance_pct"] == pytest.approx(10.0) and isinstance(sp["alternatives"], list)
     assert w["ci95_um"][0] <= 8.0 <= w["ci95_um"][1] and abs(w["depth_um"] - 8.0) < 1.6
     assert isinstance(d["quality"]["warnings"], list)
     # the curve is cached: a second run reuses it
@@ -66,7 +70,14 @@ def test_analyze_json_contract(cli, records, tmp_path, monkeypatch) -> None:
 def test_analyze_without_gear_model_has_no_wear(cli, records) -> None:
     code, out, _ = cli("analyze", str(records["worn"]), "--teeth", "59", "--json")
     d = json.loads(out)
-    assert code == 0 and d["wear"] is None and d["mesh"]["found"]
+    assert code == 0 and d["mesh"]["found"]
+    assert d["wear"]["depth_um"] is None and d["wear"]["state"] == "no_model" and d["wear"]["reason_code"] == "no_curve"
+    code, out, _ = cli("analyze", str(records["worn"]), "--json")
+    d = json.loads(out)
+    assert code == 0 and d["wear"] is None and d["mesh"]["teeth"] is None
+    assert any("no gear model given" in w for w in d["quality"]["warnings"])
+    code, out, _ = cli("analyze", "--help")
+    assert "default" not in out.split("--preset")[1].split("--gear-file")[0]
 
 
 @pytest.mark.contract
@@ -76,7 +87,8 @@ def test_local_fault_is_not_reported_as_wear(cli, records, tmp_path, monkeypatch
                          "--baseline", str(records["base"]), "--json")
     d = json.loads(out)
     assert d["indicators"]["fm4"] > 8
-    assert d["wear"]["state"] == "local fault suspected"
+    assert d["wear"]["state"] == "unexplained" and d["wear"]["reason_code"] == "local_fault"
+    assert d["wear"]["depth_um"] is None and "FM4" in d["wear"]["reason"]
     assert any("local fault suspected" in w for w in d["quality"]["warnings"])
 
 
