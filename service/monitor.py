@@ -41,7 +41,6 @@ from service.blobs import BlobStore, Staged
 from service.storage import get_or_404
 from service.errors import InvalidInput, NotFound, ServiceError
 from service.ingest import ReadOptions, read_bytes
-from service.assets import nominal_operating_point
 from service.pipeline import (
     ANALYSIS_DEPTHS_UM,
     ANALYSIS_HARMONICS,
@@ -536,12 +535,11 @@ def record_options(ctx: TwinContext, asset: Asset, meta: UploadMeta) -> Analysis
     """The analysis options of an upload: the speed prior is the upload's speed_rpm (+- the default
     tolerance), else the asset's operating range where it sets one, else the asset's nominal
     operating point (+- the tolerance)."""
-    nominal_rpm, _ = nominal_operating_point(asset)
     rng = (asset.operating_range or {}).get("speed_rpm")
     if meta.speed_rpm is not None:
         nominal, window = meta.speed_rpm / 60, None
-    else:
-        nominal, window = nominal_rpm / 60, None if not rng else (rng[0] / 60, rng[1] / 60)
+    else:  # the asset's nominal operating point (the context's, as `gearwatch analyze --preset` has it)
+        nominal, window = None, None if not rng else (rng[0] / 60, rng[1] / 60)
     return analysis_options(ctx, nominal_hz=nominal, range_hz=window, pulses_per_rev=meta.pulses_per_rev,
                             harmonics=REPORTED_HARMONICS, thresholds_um=tuple(asset.thresholds_um))
 
