@@ -399,7 +399,7 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     def judged(i: int) -> tuple[tuple[Candidate, ...], float, float]:
         """The alternatives of candidate i, its significance and its confidence: the relative
         margin over the best alternative, times how far it stands out of the score's background."""
-        alternatives = _alternatives(speeds, total, i, float(ramp_of[i]))
+        alternatives = _alternatives(speeds, total, i, float(ramp_of[i]), None if kin is None else kin.teeth)
         significance = (float(total[i]) - background) / spread
         rival = max((c.score for c in alternatives), default=0.0)
         margin = 1.0 - max(rival, 0.0) / total[i] if total[i] > 0 else 0.0
@@ -456,15 +456,17 @@ def _along_ramps(per_segment: NDArray[np.float64], tau: NDArray[np.float64]) -> 
 
 
 def _alternatives(speeds: NDArray[np.float64], total: NDArray[np.float64], best: int, ramp: float,
-                  n: int = 4) -> tuple[Candidate, ...]:
+                  teeth: int | None = None, n: int = 4) -> tuple[Candidate, ...]:
     """The best local maxima not within SAME_SPEED (plus half the ramp: the speeds the machine
-    passes through) of the chosen speed, and the relatives f/3, f/2, 2f, 3f (the best candidate
-    within SAME_SPEED / 2 of each), best first."""
+    passes through) of the chosen speed, and the relatives f/3, f/2, 2f, 3f and f/teeth, teeth f
+    (a comb alone cannot tell a shaft at f from one at teeth f; the best candidate within
+    SAME_SPEED / 2 of each), best first."""
     f = speeds[best]
     same = SAME_SPEED + abs(ramp) / 2
     score = np.where(np.isfinite(total), total, -np.inf)
     out: dict[float, float] = {}
-    for ratio in (1 / 3, 0.5, 2.0, 3.0):
+    ratios = (1 / 3, 0.5, 2.0, 3.0) + (() if teeth is None else (1 / teeth, float(teeth)))
+    for ratio in ratios:
         near = np.flatnonzero(np.abs(np.log(speeds / (f * ratio))) <= SAME_SPEED / 2)
         if near.size:
             i = near[np.argmax(score[near])]
