@@ -54,7 +54,7 @@ def test_analyze_json_contract(cli, records, tmp_path, monkeypatch) -> None:
     w = d["wear"]
     assert set(w) >= {"depth_um", "ci95_um", "hours_equivalent", "state", "calibrated", "fit_residual"}
     assert w["calibrated"] is True and w["state"] == "mild" and w["wear_state"] == "mild" and w["reason_code"] is None
-    assert d["channel"] == "vibration" and d["quality"]["errors"] == []
+    assert d["channel"] == d["record"]["vibration_channel"] and d["quality"]["errors"] == []
     sp = d["speed"]
     assert sp["confidence"] == 1.0 and sp["nominal_hz"] == pytest.approx(sp["shaft_hz"], rel=0.02)
     assert sp["tolerance_pct"] == pytest.approx(10.0) and isinstance(sp["alternatives"], list)
