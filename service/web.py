@@ -158,7 +158,7 @@ def fleet_rows(s: Any, path: str | None = None) -> dict[str, Any]:
         series.setdefault(asset_id, []).append(mean)
     for a in fleet["assets"]:
         a["spark"] = sparkline(series.get(a["id"], []))
-        a["severity"] = STATE_ORDER.get(a["state"], 1)
+        a["severity"] = STATE_ORDER.get(a["state"], 0)
     return fleet
 
 
@@ -168,7 +168,7 @@ def fleet_page(request: Request, path: str | None = None, message: str = "", err
     with request.app.state.sessions() as s:
         fleet = fleet_rows(s, path or None)
         alarms = web_alarms.fleet_view(s, fleet["assets"], path or None)
-    counts = sorted(((state, n) for state, n in fleet["counts"].items() if n), key=lambda kv: -STATE_ORDER.get(kv[0], 1))
+    counts = sorted(((state, n) for state, n in fleet["counts"].items() if n), key=lambda kv: -STATE_ORDER.get(kv[0], 0))
     return render(request, "fleet.html.j2", user=name, assets=fleet["assets"], counts=counts, message=message,
                   error=error, here=str(request.url.path) + (f"?path={quote(path)}" if path else ""), **alarms)
 

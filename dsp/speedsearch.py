@@ -1,0 +1,513 @@
+"""Shaft speed from the vibration as a joint hypothesis (no tacho).
+
+A candidate reference-shaft speed f predicts lines at known orders: the shaft line and its
+harmonics (1..10), the mesh comb k x teeth (k = 1..64, below 45 % of fs) and, when the gearbox is
+known, the other shafts and meshes of the train at their kinematic orders. Each candidate is scored
+by how well the spectrum fills its predicted lines, in a way that makes sub-harmonics (f/2, f/3)
+and multiples (2f, 3f) lose, the trap of pitch detection (harmonic sum vs product, the
+sub-harmonic-to-harmonic ratio of Sun 2002):
+
+* the spectrum is whitened (divided by a running-median floor) and turned into a line strength
+  s in [0, 1] (0 at 6 dB over the floor, 1 at 20 dB and above): a few very strong lines (mains,
+  shaft harmonics) weigh no more than a full comb of ordinary ones;
+* mains lines (50 and 60 Hz and their harmonics, found within +-0.5 % of nominal) are masked: a
+  masked point is unknown, neither filled nor empty;
+* per group of lines with orders b x k (k = 1..K): fill F = mean s; the weakest residue class of k
+  (k odd, k even, k mod 3 = 0, 1, 2) must be filled too (a comb at f/2 leaves its odd members
+  empty); and the points between the members ((k - 1/2) b, (k - 1/3) b, (k - 2/3) b) must be
+  empty (a comb at 2f or 3f has the true comb's other members there). The group's evidence is
+  E = (F + F_weakest class) / 2 - F_between; the score is the weighted sum of the groups' E.
+
+Ramps: the record is cut into segments, each scored on its own, and the segments' scores are
+summed along speed ramps (log speed linear in time, up to +-10 % over the record): the best ramp
+gives a coarse speed trajectory that the order tracking (:mod:`dsp.orders`) refines.
+
+Candidates are laid on a logarithmic grid (relative step ``LOG_STEP``) so that every predicted
+line is a fixed shift of the candidate index: a score over ~10^5 candidates costs a few hundred
+array additions.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from dsp.errors import MissingSpeedReference
+
+#: Relative step of the candidate grid (and of the log-frequency grid of the spectrum).
+LOG_STEP = 2e-4
+#: Shaft harmonics scored for each shaft; mesh harmonics at most.
+SHAFT_HARMONICS = 10
+MESH_HARMONICS = 64
+#: Lines are scored up to this fraction of fs (anti-alias filters roll off above).
+BAND_FRACTION = 0.45
+#: Line strength: 0 at LINE_DB_LO over the floor, 1 at LINE_DB_HI and above.
+LINE_DB_LO, LINE_DB_HI = 6.0, 20.0
+#: Mains: nominal frequencies, the search window around each harmonic's nominal frequency for the
+#: fundamental estimate, and the level a line must reach to be treated as mains.
+MAINS_HZ = (50.0, 60.0)
+MAINS_WINDOW = 0.005
+MAINS_LINE_DB = 10.0
+#: Group weights: the mesh comb carries the decision, the shafts and the other meshes confirm.
+WEIGHT_MESH, WEIGHT_SHAFT, WEIGHT_OTHERS = 1.0, 0.5, 0.5
+#: Shaft sidebands of the mesh comb scored (+-1..SIDEBANDS orders) and their weight.
+SIDEBANDS = 3
+#: A sideband counts only SIDEBAND_MIN_REL or more (relative) away from its mesh line.
+SIDEBAND_MIN_REL = 0.005
+WEIGHT_SIDEBANDS = 0.5
+#: Shaft-line evidence (in line-strength spreads) a multiple must carry to outrank a candidate.
+SHAFT_EVIDENT = 8.0
+#: Speed ramps searched: log(end speed / start speed) within +-RAMP_MAX.
+RAMP_MAX = 0.10
+#: The slowest candidate turns this often in the record (the average needs at least 3 whole
+#: revolutions after the tracker's trimmed ends).
+MIN_REVOLUTIONS = 5.0
+#: A candidate's score must stand this many robust deviations over the median score to be
+#: credible at all (confidence 0 there, 1 at twice this).
+SIGNIFICANT = 5.0
+#: A best candidate scoring this fraction above its best rival is a clear winner (confidence 1
+#: where it is also significant); a tie gives 0.
+CLEAR_MARGIN = 0.6
+#: A speed outside the prior's window is taken only at this confidence or above.
+LEAVE_PRIOR_CONFIDENCE = 0.5
+#: Two candidates closer than this (relative) are the same speed.
+SAME_SPEED = 0.01
+
+
+@dataclass(frozen=True, slots=True)
+class Kinematics:
+    """What the gearbox predicts, in orders of the reference shaft: ``teeth`` of its gear (the mesh
+    sits at that order), ``shaft_orders`` of the other shafts, ``mesh_orders`` of the other meshes."""
+
+    teeth: int
+    shaft_orders: tuple[float, ...] = ()
+    mesh_orders: tuple[float, ...] = ()
+
+
+@dataclass(frozen=True, slots=True)
+class Candidate:
+    shaft_hz: float
+    score: float
+
+
+@dataclass(frozen=True, slots=True)
+class SpeedSearch:
+    """The search's answer: the best candidate (speed at the record's middle), its ramp
+    (log(end / start speed)), the segment grid it was scored on, the alternatives (the best
+    non-equivalent candidates and the explicit relatives f/3, f/2, 2f, 3f), a confidence in [0, 1]
+    and the mask of mains lines (frequencies in Hz, for the tracker to avoid)."""
+
+    shaft_hz: float
+    ramp: float
+    score: float
+    confidence: float
+    alternatives: tuple[Candidate, ...]
+    background: float
+    significance: float
+    mains_hz: tuple[float, ...]
+    line_levels: dict[float, float]
+    window_hz: tuple[float, float] | None
+    in_window: bool
+    duration_s: float
+
+    def speed_at(self, t_s: NDArray[np.float64]) -> NDArray[np.float64]:
+        """The coarse speed trajectory, Hz: log speed linear in time through the middle."""
+        return self.shaft_hz * np.exp(self.ramp * (np.asarray(t_s) / self.duration_s - 0.5))
+
+
+def _floor(amp: NDArray[np.float64], block: int = 256) -> NDArray[np.float64]:
+    """A local noise floor: the median of blocks of ``block`` bins, interpolated between blocks."""
+    n = amp.size // block
+    if n < 2:
+        return np.full_like(amp, float(np.median(amp)) or 1e-300)
+    med = np.median(amp[: n * block].reshape(n, block), axis=1)
+    centres = (np.arange(n) + 0.5) * block
+    return np.maximum(np.interp(np.arange(amp.size), centres, med), 1e-300)
+
+
+def _segment_spectra(x: NDArray[np.float64], fs_hz: float) -> tuple[NDArray[np.float64], float, NDArray[np.float64]]:
+    """Hann amplitude spectra of ~2.5 s windows (a power of two, at most half the record), 50 %
+    overlap, grouped into at most 6 segments (power averaged within a segment): (segments x bins,
+    bin width, segment centre times)."""
+    n = x.size
+    nfft = 1 << int(math.floor(math.log2(max(64, min(n // 2, 2.56 * fs_hz)))))
+    hop = nfft // 2
+    starts = np.arange(0, n - nfft + 1, hop)
+    win = np.hanning(nfft)
+    groups = np.array_split(starts, min(6, starts.size))
+    spectra, times = [], []
+    for g in groups:
+        p = np.zeros(nfft // 2 + 1)
+        for s in g:
+            seg = x[s:s + nfft]
+            p += np.abs(np.fft.rfft((seg - seg.mean()) * win)) ** 2
+        spectra.append(np.sqrt(p / g.size))
+        times.append((g[0] + g[-1] + nfft) / 2 / fs_hz)
+    return np.array(spectra), fs_hz / nfft, np.array(times)
+
+
+def _db(amp: NDArray[np.float64]) -> NDArray[np.float64]:
+    return 20 * np.log10(np.maximum(amp, 1e-300) / _floor(amp))
+
+
+def _mains(mean_db: NDArray[np.float64], df: float, fs_hz: float) -> tuple[NDArray[np.bool_], list[float]]:
+    """Bins of mains lines. For 50 and 60 Hz: the peaks (>= 10 dB) of its first four harmonics within
+    +-0.5 % of nominal each give a fundamental; at least two of them must agree (within 1.5 bins of
+    their harmonic), so that one machine line near a mains harmonic (a 200.6 Hz mesh beside 4 x
+    50 Hz) is not taken for mains, and no sub-harmonic series may stand beside them
+    (:func:`_machine_series`). Then every harmonic's line (bins >= 6 dB within 2 bins + 0.1 %
+    of it: the grid frequency wanders) is masked."""
+    mask = np.zeros(mean_db.size, dtype=bool)
+    found: list[float] = []
+    for base in MAINS_HZ:
+        peaks: list[tuple[float, int, float]] = []  # (level, harmonic, fundamental estimate)
+        for n in range(1, 5):
+            lo, hi = int(n * base * (1 - MAINS_WINDOW) / df), int(math.ceil(n * base * (1 + MAINS_WINDOW) / df))
+            if hi + 1 >= mean_db.size or lo < 2:
+                break
+            i = lo + int(np.argmax(mean_db[lo:hi + 1]))
+            # a line's peak inside the window: not the skirt of a stronger line beside it
+            if not (lo < i < hi and mean_db[i] >= max(mean_db[i - 1], mean_db[i + 1]) and mean_db[i] >= MAINS_LINE_DB):
+                continue
+            a, b, c = mean_db[i - 1], mean_db[i], mean_db[i + 1]
+            shift = 0.5 * (a - c) / (a - 2 * b + c) if (a - 2 * b + c) < 0 else 0.0
+            peaks.append((float(b), n, (i + shift) * df / n))
+        if not peaks:
+            continue
+        _, n0, fm = max(peaks)
+        agree = [n for _, n, f in peaks if abs(f - fm) * n <= 1.5 * df]
+        if len(agree) < 2 or _machine_series(mean_db, df, fm):
+            continue
+        found.append(fm)
+        for n in range(1, int(0.5 * fs_hz / fm) + 1):
+            tol = 2 * df + n * fm * 1e-3
+            lo, hi = max(int((n * fm - tol) / df), 0), min(int(math.ceil((n * fm + tol) / df)), mean_db.size - 1)
+            sl = slice(lo, hi + 1)
+            mask[sl] |= mean_db[sl] >= LINE_DB_LO
+    return mask, found
+
+
+def _machine_series(mean_db: NDArray[np.float64], df: float, fm: float) -> bool:
+    """Whether lines stand at fractions j/2 or j/3 of the would-be mains frequency (at least two of
+    the first few): mains has no sub-harmonics, a shaft at fm / 2 (30 Hz beside 60 Hz mains) has."""
+    for d in (2, 3):
+        hits = 0
+        for j in range(1, 4 * d + 1):
+            if j % d == 0:
+                continue
+            i = int(round(j * fm / d / df))
+            if 2 <= i < mean_db.size - 2 and mean_db[i - 1:i + 2].max() >= MAINS_LINE_DB:
+                hits += 1
+        if hits >= 2:
+            return True
+    return False
+
+
+@dataclass(frozen=True, slots=True)
+class _Group:
+    """Lines ``base x k`` (k = 1..harmonics) and their weight in the score."""
+
+    base: float
+    harmonics: int
+    weight: float
+
+
+def _groups(kin: Kinematics | None) -> list[_Group]:
+    groups = [_Group(1.0, SHAFT_HARMONICS, WEIGHT_SHAFT)]
+    if kin is not None:
+        groups.append(_Group(float(kin.teeth), MESH_HARMONICS, WEIGHT_MESH))
+        others = [(o, SHAFT_HARMONICS) for o in kin.shaft_orders] + \
+                 [(o, max(1, min(MESH_HARMONICS, int(MESH_HARMONICS * kin.teeth / o)))) for o in kin.mesh_orders]
+        for o, h in others:
+            groups.append(_Group(float(o), h, WEIGHT_OTHERS / len(others)))
+    return groups
+
+
+class _Grid:
+    """Line strengths of one segment on a log-frequency grid from ``f0``, step ``LOG_STEP``: each
+    cell holds the strongest bin it covers (and the bin above its lower edge), masked cells NaN."""
+
+    def __init__(self, strength: NDArray[np.float64], mask: NDArray[np.bool_], df: float, f0: float, f1: float):
+        cells = int(math.floor(math.log(f1 / f0) / LOG_STEP)) + 1
+        edges = f0 * np.exp((np.arange(cells + 1) - 0.5) * LOG_STEP)
+        s = np.where(mask, np.nan, strength)
+        s2 = np.fmax(s, np.concatenate([s[1:], s[-1:]]))  # the bracketing pair of a point between bins
+        start = np.clip((edges[:-1] / df).astype(np.int64), 0, s.size - 1)
+        # a cell narrower than a bin holds its bin pair; a wider one the maximum over its bins
+        # (fmax.reduceat would ignore NaN; a masked bin inside a wide cell only hides that bin)
+        self.values = np.fmax.reduceat(s2, start)
+        self.values[start >= s.size - 1] = np.nan
+        self.f0, self.df = f0, df
+        # the chance level and spread of the strength at a random frequency (bins, not log cells:
+        # the predicted lines of a comb are evenly spread in frequency): the null of every group
+        band = s[int(f0 / df):int(f1 / df) + 1]
+        self.chance = float(np.nanmean(band))
+        self.spread = max(float(np.nanstd(band)), 1e-3)
+
+
+def _fill(values: NDArray[np.float64], f0: float, orders: NDArray[np.float64], u0: float,
+          count: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Sum of the line strengths at ``orders`` x each candidate, and how many were not masked."""
+    acc, n = np.zeros(count), np.zeros(count)
+    for o in orders:
+        d = int(round((u0 + math.log(o) - math.log(f0)) / LOG_STEP))
+        lo, hi = max(0, -d), min(count, values.size - d)
+        if hi <= lo:
+            continue
+        v = values[lo + d:hi + d]
+        ok = ~np.isnan(v)
+        acc[lo:hi] += np.where(ok, v, 0.0)
+        n[lo:hi] += ok
+    return acc, n
+
+
+def _mean(acc: NDArray[np.float64], n: NDArray[np.float64]) -> NDArray[np.float64]:
+    return np.where(n > 0, acc / np.maximum(n, 1), 0.0)
+
+
+def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np.float64]:
+    """sqrt(n) ((F + F_weakest class) / 2 - max(F_between, chance)) of one group of n points
+    (module docstring), in units of the segment's line-strength spread."""
+    k = np.arange(1, g.harmonics + 1)
+    moduli = (2, 3) if g.harmonics >= 3 else (2,) if g.harmonics == 2 else ()
+    classes = [(m, r) for m in moduli for r in range(m)]
+    sums = {c: _fill(grid.values, grid.f0, g.base * k[k % c[0] == c[1]], u0, count) for c in classes}
+    if 2 in moduli:
+        acc, n = sums[(2, 0)][0] + sums[(2, 1)][0], sums[(2, 0)][1] + sums[(2, 1)][1]
+    else:
+        acc, n = _fill(grid.values, grid.f0, g.base * k, u0, count)
+    f_all = _mean(acc, n)
+    weakest = f_all.copy()
+    for a, m in sums.values():
+        weakest = np.where(m > 0, np.minimum(weakest, _mean(a, m)), weakest)
+    between = np.zeros(count)
+    for fracs in ((0.5,), (1 / 3, 2 / 3)):
+        a, m = np.zeros(count), np.zeros(count)
+        for fr in fracs:
+            aa, mm = _fill(grid.values, grid.f0, g.base * (k - fr), u0, count)
+            a += aa
+            m += mm
+        between = np.maximum(between, _mean(a, m))
+    excess = between
+    if g.base >= 8 and float(g.base).is_integer():
+        # with an even tooth count the midpoints are integer shaft orders, where a rich spectrum has
+        # lines anyway: only their excess over other off-comb integer orders (a quarter of the
+        # mesh spacing away) says that the comb is a multiple of the true one
+        q = round(g.base / 4)
+        a1, n1 = _fill(grid.values, grid.f0, g.base * k + q, u0, count)
+        a2, n2 = _fill(grid.values, grid.f0, g.base * k - q, u0, count)
+        excess = between - np.maximum(_mean(a1 + a2, n1 + n2), grid.chance) + grid.chance
+    null = np.maximum(excess, grid.chance)
+    return np.sqrt(n) * (np.where(n > 0, 0.5 * (f_all + weakest), 0.0) - null) / grid.spread
+
+
+def _sideband_evidence(grid: _Grid, teeth: int, u0: float, count: int) -> NDArray[np.float64]:
+    """sqrt(n) (F - chance) of the shaft sidebands k x teeth +- j (j = 1..3) of the mesh comb: a
+    mesh modulated by its shaft. A sideband closer than 3 bins to its mesh line is not resolved
+    and does not count (the skirt of a strong line is not a sideband)."""
+    k = np.arange(1, MESH_HARMONICS + 1)
+    speeds = np.exp(u0 + np.arange(count) * LOG_STEP)
+    acc, n = np.zeros(count), np.zeros(count)
+    for j in range(1, SIDEBANDS + 1):
+        a1, n1 = _fill(grid.values, grid.f0, teeth * k + j, u0, count)
+        a2, n2 = _fill(grid.values, grid.f0, teeth * k - j, u0, count)
+        resolved = j * speeds >= 3 * grid.df
+        # and clear of the line's own spread: a line smeared by slow speed wander (0.2 % is common)
+        # fills the bins beside it, which says nothing of a modulation
+        near = (k * teeth) * SIDEBAND_MIN_REL > j
+        a1n, n1n = _fill(grid.values, grid.f0, teeth * k[near] + j, u0, count) if near.any() else (0.0, 0.0)
+        a2n, n2n = _fill(grid.values, grid.f0, teeth * k[near] - j, u0, count) if near.any() else (0.0, 0.0)
+        acc += np.where(resolved, a1 + a2 - a1n - a2n, 0.0)
+        n += np.where(resolved, n1 + n2 - n1n - n2n, 0.0)
+    return np.sqrt(n) * (_mean(acc, n) - grid.chance) / grid.spread
+
+
+def _scores(grids: list[_Grid], kin: Kinematics | None, u0: float,
+            count: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Per segment, the score of candidates f = exp(u0 + j LOG_STEP), j < count, and the reference
+    shaft's own share of it: two (segments x count) arrays."""
+    groups = _groups(kin)
+    total, shaft = np.zeros((len(grids), count)), np.zeros((len(grids), count))
+    for i, grid in enumerate(grids):
+        for g in groups:
+            e = g.weight * _group_evidence(grid, g, u0, count)
+            total[i] += e
+            if g is groups[0]:
+                shaft[i] = e
+        if kin is not None:
+            total[i] += WEIGHT_SIDEBANDS * _sideband_evidence(grid, kin.teeth, u0, count)
+    return total, shaft
+
+
+def _multiple_penalty(shaft: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Per candidate c, how much more shaft-line evidence its best integer multiple m c (m >= 2)
+    carries than c itself, where that multiple's is evident: a candidate whose mesh comb is
+    really the shaft-line series of a faster shaft (c = f / teeth in a spectrum rich in shaft
+    harmonics) loses to it, since the shaft lines it predicts itself are missing."""
+    count = shaft.size
+    best = np.full(count, -np.inf)
+    for m in range(2, shaft.size):
+        d = int(round(math.log(m) / LOG_STEP))
+        if d >= count:
+            break
+        shifted = np.full(count, -np.inf)
+        shifted[:count - d] = shaft[d:]
+        best = np.maximum(best, shifted)
+    return np.where(best >= WEIGHT_SHAFT * SHAFT_EVIDENT, np.maximum(0.0, best - shaft), 0.0)
+
+
+def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *,
+                 window_hz: tuple[float, float] | None = None) -> SpeedSearch:
+    """The best joint hypothesis over the plausible speeds (module docstring). ``window_hz``: the
+    prior's speed window; the best candidate inside it is taken unless one outside scores at least
+    twice as high (then ``in_window`` is False: the machine runs off its prior)."""
+    duration = x.size / fs_hz
+    spectra, df, times = _segment_spectra(x, fs_hz)
+    dbs = np.array([_db(a) for a in spectra])
+    mean_db = _db(np.sqrt(np.mean(spectra**2, axis=0)))
+    mask, mains = _mains(mean_db, df, fs_hz)
+    f_line_lo, f_line_hi = 4 * df, BAND_FRACTION * fs_hz
+    if kin is not None:
+        f_lo = max(MIN_REVOLUTIONS / duration, f_line_lo / kin.teeth)
+        f_hi = f_line_hi / (2 * kin.teeth)  # at least two mesh harmonics in the band
+    else:
+        f_lo, f_hi = max(MIN_REVOLUTIONS / duration, f_line_lo), f_line_hi / 2
+    if window_hz is not None:
+        # the prior's window is always searched, even where the plausible range would stop
+        f_lo, f_hi = min(f_lo, window_hz[0] * 0.5), max(f_hi, min(window_hz[1] * 1.5, f_line_hi))
+    if not f_hi > f_lo:
+        raise MissingSpeedReference(f"no shaft speed between {f_lo:.4g} and {f_hi:.4g} Hz fits this record's "
+                                    "bandwidth and length")
+    strength = np.clip((dbs - LINE_DB_LO) / (LINE_DB_HI - LINE_DB_LO), 0.0, 1.0)
+    grids = [_Grid(s, mask, df, f_line_lo, f_line_hi) for s in strength]
+    u0 = math.log(f_lo)
+    count = int(math.log(f_hi / f_lo) / LOG_STEP) + 1
+    per_segment, per_segment_shaft = _scores(grids, kin, u0, count)
+    tau = times / duration - 0.5
+    total, ramp_of = _along_ramps(per_segment, tau)
+    shaft, _ = _along_ramps(per_segment_shaft, tau)
+    total = total - _multiple_penalty(np.nan_to_num(shaft, nan=-np.inf))
+    u = u0 + np.arange(count) * LOG_STEP
+    speeds = np.exp(u)
+    total = np.where(np.isfinite(total), total, -np.inf)
+    background = float(np.median(total[np.isfinite(total)]))
+    spread = float(1.4826 * np.median(np.abs(total[np.isfinite(total)] - background))) or 1e-9
+
+    def judged(i: int) -> tuple[tuple[Candidate, ...], float, float]:
+        """The alternatives of candidate i, its significance and its confidence: the relative
+        margin over the best alternative, times how far it stands out of the score's background."""
+        alternatives = _alternatives(speeds, total, i, float(ramp_of[i]), None if kin is None else kin.teeth)
+        significance = (float(total[i]) - background) / spread
+        rival = max((c.score for c in alternatives), default=0.0)
+        margin = 1.0 - max(rival, 0.0) / total[i] if total[i] > 0 else 0.0
+        return alternatives, significance, float(np.clip(margin / CLEAR_MARGIN, 0.0, 1.0) *
+                                                 np.clip((significance - SIGNIFICANT) / SIGNIFICANT, 0.0, 1.0))
+
+    best = int(np.argmax(total))
+    alternatives, significance, confidence = judged(best)
+    in_window = True
+    if window_hz is not None:
+        inside = (speeds >= window_hz[0]) & (speeds <= window_hz[1])
+        # the prior stands unless a speed outside it explains the record confidently and at least
+        # twice as well as the best inside (a gearless record's best comb must not drag it away)
+        inside_best = int(np.flatnonzero(inside)[np.argmax(total[inside])]) if inside.any() else None
+        # (or the best inside is one of its relatives f/3, f/2, 2f, 3f, which it beat already)
+        relative = inside_best is not None and any(
+            abs(math.log(speeds[inside_best] / (speeds[best] * r))) <= SAME_SPEED for r in (1 / 3, 0.5, 2.0, 3.0))
+        leave = not inside[best] and confidence >= LEAVE_PRIOR_CONFIDENCE and \
+            (inside_best is None or relative or total[best] >= 2.0 * max(total[inside_best], 0.0))
+        if not inside[best] and not leave and inside_best is not None:
+            best = inside_best
+            alternatives, significance, confidence = judged(best)
+        in_window = bool(inside[best])
+    search = SpeedSearch(float(speeds[best]), float(ramp_of[best]), float(total[best]), confidence, alternatives,
+                         background, significance, tuple(mains), {}, window_hz, in_window, duration)
+    levels = _line_levels(dbs, mask, df, times, search, kin)
+    return replace(search, line_levels=levels)
+
+
+def _along_ramps(per_segment: NDArray[np.float64], tau: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The segments' scores summed along log-speed ramps (shifts of tau x ramp / LOG_STEP cells);
+    per candidate the best ramp's mean score and that ramp."""
+    count = per_segment.shape[1]
+    if per_segment.shape[0] < 2:
+        return per_segment[0], np.zeros(count)
+    step = 4 * LOG_STEP  # a segment at most one cell off the exact ramp
+    ramps = np.arange(-RAMP_MAX, RAMP_MAX + step / 2, step)
+    best = np.full(count, -np.inf)
+    best_ramp = np.zeros(count)
+    for r in ramps:
+        acc = np.zeros(count)
+        n = np.zeros(count)
+        for seg, t in zip(per_segment, tau):
+            d = int(round(r * t / LOG_STEP))
+            lo, hi = max(0, -d), min(count, count - d)
+            acc[lo:hi] += seg[lo + d:hi + d]
+            n[lo:hi] += 1
+        mean = np.where(n == per_segment.shape[0], acc / np.maximum(n, 1), -np.inf)
+        # a tie keeps the smaller |ramp|
+        better = (mean > best + 1e-12) | ((mean >= best - 1e-12) & (abs(r) < np.abs(best_ramp)) & np.isfinite(mean))
+        best = np.where(better, mean, best)
+        best_ramp = np.where(better, r, best_ramp)
+    return np.where(np.isfinite(best), best, np.nan), best_ramp
+
+
+def _alternatives(speeds: NDArray[np.float64], total: NDArray[np.float64], best: int, ramp: float,
+                  teeth: int | None = None, n: int = 4) -> tuple[Candidate, ...]:
+    """The best local maxima not within SAME_SPEED (plus half the ramp: the speeds the machine
+    passes through) of the chosen speed, and the relatives f/3, f/2, 2f, 3f and f/teeth, teeth f
+    (a comb alone cannot tell a shaft at f from one at teeth f; the best candidate within
+    SAME_SPEED / 2 of each), best first."""
+    f = speeds[best]
+    same = SAME_SPEED + abs(ramp) / 2
+    score = np.where(np.isfinite(total), total, -np.inf)
+    out: dict[float, float] = {}
+    ratios = (1 / 3, 0.5, 2.0, 3.0) + (() if teeth is None else (1 / teeth, float(teeth)))
+    for ratio in ratios:
+        near = np.flatnonzero(np.abs(np.log(speeds / (f * ratio))) <= SAME_SPEED / 2)
+        if near.size:
+            i = near[np.argmax(score[near])]
+            out[float(speeds[i])] = float(score[i])
+    peaks = np.flatnonzero((score[1:-1] >= score[:-2]) & (score[1:-1] >= score[2:])) + 1
+    peaks = peaks[(np.abs(np.log(speeds[peaks] / f)) > same) & (score[peaks] > 0)]
+    chosen: list[int] = []
+    for i in peaks[np.argsort(score[peaks])[::-1]]:
+        # a distinct hypothesis: the score dips to half of it between it and every one taken
+        # (a shoulder of the best peak is the same speed, blurred by the spectrum's resolution)
+        distinct = all(abs(math.log(speeds[i] / speeds[j])) > same and
+                       score[min(i, j):max(i, j) + 1].min() < 0.5 * score[i] for j in [best, *chosen])
+        if distinct:
+            chosen.append(int(i))
+        if len(chosen) == n:
+            break
+    for i in chosen:
+        out[float(speeds[i])] = float(score[i])
+    return tuple(Candidate(k, v) for k, v in sorted(out.items(), key=lambda kv: -kv[1]) if math.isfinite(v))
+
+
+def _line_levels(dbs: NDArray[np.float64], mask: NDArray[np.bool_], df: float, times: NDArray[np.float64],
+                 search: SpeedSearch, kin: Kinematics | None) -> dict[float, float]:
+    """Mean level (dB over the floor, along the speed trajectory) of each line the tracker may
+    follow: the mesh harmonics, or the shaft harmonics without a tooth count. Lines whose tracking
+    band (+-0.5 shaft orders along the trajectory) touches a mains line are left out."""
+    speeds = search.speed_at(times)
+    fmax = BAND_FRACTION * df * (dbs.shape[1] - 1) / 0.5
+    orders = [kin.teeth * k for k in range(1, MESH_HARMONICS + 1)] if kin is not None else list(range(1, SHAFT_HARMONICS + 1))
+    out: dict[float, float] = {}
+    for o in orders:
+        if (o + 0.5) * speeds.max() > min(fmax, BAND_FRACTION * 2 * df * (dbs.shape[1] - 1)):
+            break
+        level, clean = [], True
+        for seg, f in zip(dbs, speeds):
+            lo, hi = int((o - 0.5) * f / df), int(math.ceil((o + 0.5) * f / df))
+            if mask[lo:hi + 1].any():
+                clean = False
+                break
+            i = int(round(o * f / df))
+            level.append(float(seg[max(i - 1, 0):i + 2].max()))
+        if clean:
+            out[float(o)] = float(np.mean(level))
+    return out
