@@ -16,7 +16,7 @@ from db.models import AnalysisView
 from db.session import make_engine, session_factory
 from dsp.analysis import measure
 from service.ingest import read_bytes
-from service.monitor import analysis_options, asset_context, meta_of
+from service.monitor import asset_context, meta_of, record_options
 from service.views import ENVELOPE_BINS, ENVELOPE_ORDERS, SPECTRUM_BINS, TSA_BUCKETS
 from tests.service.helpers import h, synthetic_wav, upload
 
@@ -36,7 +36,7 @@ def _measurement(settings, record_id: int, wav: bytes):
         meta = meta_of(record)
         rec = read_bytes(wav, meta.filename, monitor.read_options(asset, meta))
         ctx = asset_context(asset, record.speed_rpm, record.torque_nm)
-        m = measure(rec, analysis_options(ctx, asset, meta.pulses_per_rev))
+        m = measure(rec, record_options(ctx, asset, meta))
     engine.dispose()
     return m
 

@@ -20,5 +20,6 @@ def upgrade() -> None:
 
 
 def downgrade() -> None:
-    with op.batch_alter_table("assets") as batch:
-        batch.drop_column("operating_range")
+    # plain ALTER TABLE ... DROP COLUMN (SQLite >= 3.35, PostgreSQL): a batch copy would drop and
+    # re-create the table, and with foreign keys on, SQLite's ON DELETE CASCADE would empty its children
+    op.execute("ALTER TABLE assets DROP COLUMN operating_range")

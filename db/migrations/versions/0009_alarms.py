@@ -99,6 +99,7 @@ def downgrade() -> None:
     op.drop_table("alarms")
     op.drop_index("ix_alarm_rules_path", "alarm_rules")
     op.drop_table("alarm_rules")
-    with op.batch_alter_table("assets") as batch:
-        batch.drop_index("ix_assets_path")
-        batch.drop_column("path")
+    op.drop_index("ix_assets_path", "assets")
+    # plain ALTER TABLE ... DROP COLUMN (SQLite >= 3.35, PostgreSQL): a batch copy would drop and
+    # re-create the table, and with foreign keys on, SQLite's ON DELETE CASCADE would empty its children
+    op.execute("ALTER TABLE assets DROP COLUMN path")
