@@ -270,8 +270,10 @@ class _Ledger:
 
 def _lock(s: Session, asset_id: int) -> Asset:
     """The asset, its row locked on PostgreSQL (SQLite has one writer anyway): uploads of one asset
-    evaluate its rules one after the other, never from the same stored state."""
-    asset = s.scalar(select(Asset).where(Asset.id == asset_id).with_for_update())
+    evaluate its rules one after the other, never from the same stored state. FOR NO KEY UPDATE,
+    not FOR UPDATE: each upload's record insert already holds the row's KEY SHARE lock (its foreign
+    key), which FOR UPDATE conflicts with, so two uploads each waited for the other (a deadlock)."""
+    asset = s.scalar(select(Asset).where(Asset.id == asset_id).with_for_update(key_share=True))
     if asset is None:
         raise NotFound(f"no asset with id {asset_id}")
     return asset
