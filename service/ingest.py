@@ -77,7 +77,6 @@ class UnsupportedFormat(IngestError):
 
 class RecordTooLarge(IngestError):
     status = 413
-    title = "Content too large"
 
 
 class UnreadableRecord(IngestError):
