@@ -19,7 +19,7 @@ from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 from typing import Any
 
-from sqlalchemy import and_, bindparam, case, func, select
+from sqlalchemy import and_, bindparam, case, func, select, update
 from sqlalchemy.orm import Session
 
 from db.models import Alarm, AlarmEvent, AlarmRule, AlarmState, Analysis, Asset, AssetLatest, Record
@@ -273,6 +273,12 @@ def _lock(s: Session, asset_id: int) -> Asset:
     evaluate its rules one after the other, never from the same stored state. FOR NO KEY UPDATE,
     not FOR UPDATE: each upload's record insert already holds the row's KEY SHARE lock (its foreign
     key), which FOR UPDATE conflicts with, so two uploads each waited for the other (a deadlock)."""
+    if s.get_bind().dialect.name == "sqlite":
+        # SQLite ignores FOR UPDATE and begins a transaction as a reader: two evaluations would both
+        # read "no open alarm" and both insert one (the second a UNIQUE violation, a 500). A write as
+        # the first step takes the database's one write lock, so evaluations follow one another
+        # (updated_at set to itself, so that its onupdate does not pretend the asset changed).
+        s.execute(update(Asset).where(Asset.id == asset_id).values(updated_at=Asset.updated_at))
     asset = s.scalar(select(Asset).where(Asset.id == asset_id).with_for_update(key_share=True))
     if asset is None:
         raise NotFound(f"no asset with id {asset_id}")
@@ -400,7 +406,9 @@ def tick(s: Session, now: datetime | None = None) -> int:
         return 0
     by_path: dict[str, dict[str, Rule]] = {}
     stepped = 0
-    for asset_id, path in s.execute(select(Asset.id, Asset.path).order_by(Asset.id)).all():
+    assets = s.execute(select(Asset.id, Asset.path).order_by(Asset.id)).all()
+    s.commit()  # end the read: each asset's step below starts with its lock (see _lock)
+    for asset_id, path in assets:
         if path not in by_path:
             by_path[path] = effective(r for r in rules if under(path, r.path))
         if any(r.asset_level for r in by_path[path].values()):

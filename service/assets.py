@@ -134,8 +134,6 @@ def list_assets(session: Session, *, limit: int = 50, offset: int = 0, tag: str 
 
 
 def update_asset(session: Session, asset_id: int, changes: dict[str, Any]) -> Asset:
-    from service.alarm_store import reevaluate
-
     asset = get_asset(session, asset_id)
     allowed = {"name", "tags", "thresholds_um", "wear_limit_um", "sensor", "operating_range", "path"}
     unknown = sorted(set(changes) - allowed)
@@ -155,14 +153,9 @@ def update_asset(session: Session, asset_id: int, changes: dict[str, Any]) -> As
         changes = {**changes, "operating_range": {**(asset.operating_range or {}), **_check_range(changes["operating_range"])}}
     if "path" in changes:
         changes = {**changes, "path": check_path(changes["path"])}
-    # the rules that apply, or their threshold levels, may change: the alarms follow
-    alarms_change = changes.get("path", asset.path) != asset.path or list(thresholds) != list(asset.thresholds_um)
     for key, value in changes.items():
         setattr(asset, key, sorted(set(value)) if key == "tags" else value)
     commit_unique(session, f"an asset named {changes.get('name')!r} exists already")
-    if alarms_change:
-        reevaluate(session, asset_id, "asset changed")
-        session.commit()
     return asset
 
 

@@ -25,7 +25,11 @@ from dsp.states import FLEET_ORDER, NO_MODEL
 from service.storage import get_or_404
 from service.errors import ServiceError
 from service.hierarchy import check_path, in_subtree
-from service.monitor import hour_of
+
+
+def hour_of(t: datetime) -> int:
+    """Whole hours since the Unix epoch (the rollup bucket of ``t``)."""
+    return math.floor(t.timestamp() / 3600)
 
 BUCKET_HOURS = {"hour": 1, "day": 24, "week": 168}
 AGGREGATES = ("mean", "min", "max")

@@ -43,6 +43,7 @@ from twin.spec import gearbox_from_dict
 
 from service import alarm_store
 from service.assets import nominal_operating_point, outside_operating_range
+from service.dashboard import hour_of
 from service.blobs import BlobGone, BlobStore, Staged
 from service.slots import Slots
 from service.storage import get_or_404
@@ -180,11 +181,6 @@ def _channel(value: str | None) -> int | str | None:
     if value is None or value == "":
         return None
     return int(value) if value.strip().lstrip("-").isdigit() else value
-
-
-def hour_of(t: datetime) -> int:
-    """Whole hours since the Unix epoch (the rollup bucket of ``t``)."""
-    return math.floor(t.timestamp() / 3600)
 
 
 def metrics_of(payload: dict[str, Any]) -> dict[str, list[float]]:

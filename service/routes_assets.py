@@ -10,6 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from db.models import Asset
 
+from service import alarm_store
 from service import assets as asset_logic
 from service.deps import SessionDep, scope
 from service.params import DbInt
@@ -97,7 +98,14 @@ def get_asset(asset_id: DbInt, session: SessionDep) -> Any:
 @router.patch("/assets/{asset_id}", response_model=AssetPublic, operation_id="updateAsset",
               dependencies=[scope("write")])
 def update_asset(asset_id: DbInt, body: AssetUpdate, session: SessionDep) -> Any:
-    return asset_logic.update_asset(session, asset_id, body.model_dump(exclude_unset=True))
+    asset = asset_logic.get_asset(session, asset_id)
+    before = (asset.path, list(asset.thresholds_um))
+    asset = asset_logic.update_asset(session, asset_id, body.model_dump(exclude_unset=True))
+    # the rules that apply, or their threshold levels, may have changed: the alarms follow
+    if (asset.path, list(asset.thresholds_um)) != before:
+        alarm_store.reevaluate(session, asset_id, "asset changed")
+        session.commit()
+    return asset
 
 
 @router.delete("/assets/{asset_id}", status_code=204, operation_id="deleteAsset", dependencies=[scope("admin")])
