@@ -210,8 +210,10 @@ def test_webhooks_survive_a_receiver_outage_and_a_scheduler_kill(settings, sessi
     port = _free_port()
     url = f"http://127.0.0.1:{port}/hook"  # nothing listens there yet: the receiver is down
     with sessions() as s:
-        s.add(ReportSchedule(name="minutely", interval_s=60, format="html", webhook_url=url,
-                             anchor=datetime.now(timezone.utc) - timedelta(minutes=5, seconds=10)))
+        # five hourly periods due at once, and the sixth 50 min away: however slow the machine, the
+        # test sees exactly five reports
+        s.add(ReportSchedule(name="hourly", interval_s=3600, format="html", webhook_url=url,
+                             anchor=datetime.now(timezone.utc) - timedelta(hours=5, minutes=10)))
         s.commit()
     procs = [_scheduler(settings)]
     receiver = None
