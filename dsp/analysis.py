@@ -11,7 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dsp.errors import InvalidRecording, MissingSpeedReference
-from dsp.indicators import band_velocity_rms_mm_s, gear_indicators
+from dsp.indicators import band_velocity_rms_mm_s, gear_indicators, raw_indicators
 from dsp.recording import Recording, validate_recording
 from dsp.spectra import (
     MESH_HARMONICS_REQUIRED,
@@ -257,7 +257,7 @@ def measure(rec: Recording, opt: AnalysisOptions | None = None) -> Measurement:
             warnings.append(f"no gear mesh found at order {teeth}: harmonics 1-{snr.size} stand "
                             f"{', '.join(f'{v:.1f}' for v in snr)} dB over the local floor, fewer than "
                             f"{MESH_HARMONICS_REQUIRED} reach {MESH_SNR_THRESHOLD_DB:g} dB; check the tooth count and the sensor")
-    indicators = gear_indicators(tsa, teeth)
+    indicators = gear_indicators(tsa, teeth) | raw_indicators(x)
     cspec = real_spectrum(x)
     velocity, velocity_band = band_velocity_rms_mm_s(cspec, x.size, rec.fs_hz)
     lo, hi = opt.envelope_band_hz or (rec.fs_hz / 6, 5 * rec.fs_hz / 12)

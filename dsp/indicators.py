@@ -14,7 +14,9 @@ from dsp.tsa import difference_signal, mesh_orders, regular_signal, residual_sig
 
 #: Indicators that need the tooth count (NaN without it), and every name :func:`gear_indicators` gives.
 TOOTH_INDICATORS = ("fm0", "fm4", "na4", "nb4", "m6a", "m8a", "energy_ratio", "sideband_level_factor")
-INDICATOR_NAMES = ("rms", "peak", "crest_factor", "kurtosis", *TOOTH_INDICATORS)
+#: Of the raw vibration, not the TSA: a bearing's impulses average out of the TSA (issue 20, item 5).
+RAW_INDICATORS = ("raw_rms", "raw_peak", "raw_kurtosis")
+INDICATOR_NAMES = ("rms", "peak", "crest_factor", "kurtosis", *TOOTH_INDICATORS, *RAW_INDICATORS)
 
 
 def normalized_moment(x: NDArray[np.float64], order: int) -> float:
@@ -29,6 +31,13 @@ def normalized_moment(x: NDArray[np.float64], order: int) -> float:
 
 def rms(x: NDArray[np.float64]) -> float:
     return float(np.sqrt(np.mean(x * x)))
+
+
+def raw_indicators(x: NDArray[np.float64]) -> dict[str, float]:
+    """``raw_rms``, ``raw_peak`` (largest absolute sample), ``raw_kurtosis``: of the record's vibration
+    samples without their mean, in its units (m/s^2 once read), before any averaging."""
+    d = x - x.mean()
+    return {"raw_rms": rms(d), "raw_peak": float(np.max(np.abs(d))), "raw_kurtosis": normalized_moment(d, 4)}
 
 
 def gear_indicators(tsa: NDArray[np.float64], teeth: int | None) -> dict[str, float]:

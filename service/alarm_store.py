@@ -555,28 +555,35 @@ def standing_counts(s: Session, now: datetime | None = None) -> dict[str, int]:
     return {"alert": 0, "danger": 0} | {level: int(n) for level, n in rows}
 
 
+#: An asset's data are stale past this age where no ``data_age_h`` rule applies (issue 20, item 10).
+DEFAULT_STALE_H = 7 * 24.0
+
+
 def annotate(s: Session, items: Iterable[dict[str, Any]], now: datetime | None = None) -> None:
     """Add ``alarm_level`` (the highest standing alarm, or None) and ``stale`` (the last record, or
-    the asset's creation without one, is older than the lowest level of its ``data_age_h`` rule)
-    to fleet items (dicts with ``id``, ``path``, ``last_record_at``)."""
+    the asset's creation without one, is older than the lowest level of its ``data_age_h`` rule,
+    or than :data:`DEFAULT_STALE_H` without one) to fleet items (dicts with ``id``, ``path``,
+    ``last_record_at``)."""
     now = now or _now()
     levels = standing_levels(s, now)
     rules = [rule_of(r) for r in s.scalars(select(AlarmRule).where(AlarmRule.metric == "data_age_h"))]
-    created = dict(s.execute(select(Asset.id, Asset.created_at)).all()) if rules else {}
-    limit_at: dict[str, float | None] = {}
+    created: dict[int, datetime] | None = None  # read once, for the first asset without a record
+    limit_at: dict[str, float] = {}
     for item in items:
         item["alarm_level"] = levels.get(item["id"])
-        item["stale"] = False
-        if not rules:
-            continue
         path = item["path"]
         if path not in limit_at:
-            limit_at[path] = _age_limit(rules, path)
-        hours = limit_at[path]
-        if hours is None:
-            continue
-        last = datetime.fromisoformat(item["last_record_at"]) if item["last_record_at"] else created.get(item["id"])
-        item["stale"] = last is not None and (now - last).total_seconds() / 3600 > hours
+            limit = _age_limit(rules, path) if rules else None
+            limit_at[path] = DEFAULT_STALE_H if limit is None else limit
+        if item["last_record_at"]:
+            last = datetime.fromisoformat(item["last_record_at"])
+        else:
+            if created is None:
+                created = dict(s.execute(select(Asset.id, Asset.created_at)).all())
+            last = created.get(item["id"])
+        if last is not None and last.tzinfo is None:
+            last = last.replace(tzinfo=timezone.utc)
+        item["stale"] = last is not None and (now - last).total_seconds() / 3600 > limit_at[path]
 
 
 def _age_limit(rules: list[Rule], path: str) -> float | None:

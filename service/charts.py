@@ -109,20 +109,25 @@ def _time_ticks(t0: float, t1: float) -> list[tuple[float, str]]:
 
 
 def wear_trend(points: list[dict[str, Any]], thresholds_um: Sequence[float], limit_um: float,
-               rate: dict[str, Any] | None, title: str, label: str) -> str:
-    """The wear estimates with their 95 % band, the state thresholds, the wear limit and the
-    projection to it (as :func:`service.figures.wear_trend`)."""
+               rate: dict[str, Any] | None, title: str, label: str, empty: str = "no wear estimates yet") -> str:
+    """The wear estimates with their 95 % band, the state thresholds, the wear limit, the fitted
+    wear-rate line over the estimates and its continuation, dashed, to the limit (as
+    :func:`service.figures.wear_trend`); ``empty``: the text of a chart without estimates."""
     if not points:
         f = _Frame(0, 1, 0, limit_um * 1.08)
         body = _axes(f, [], nice_ticks(0, f.y1), "", "maximum wear depth, µm", title)
-        body.append(_text(WIDTH / 2, HEIGHT / 2, "no wear estimates yet"))
+        body.append(_text(WIDTH / 2, HEIGHT / 2, empty))
         return _svg(label, body)
     t = [datetime.fromisoformat(p["t"]).timestamp() for p in points]
     t_end = t[-1]
-    projection = None
-    if rate and rate.get("calendar_hours_to_limit"):
-        t_end = t[-1] + rate["calendar_hours_to_limit"] * 3600
-        projection = (t[-1], rate["current_depth_um"], t_end, limit_um)
+    fitted = projection = None
+    if rate and rate.get("fit_start_at") and rate.get("current_depth_um") is not None:
+        t_fit0, t_fit1 = (datetime.fromisoformat(rate[k]).timestamp() for k in ("fit_start_at", "fit_end_at"))
+        fitted = (t_fit0, rate["fit_start_depth_um"], t_fit1, rate["current_depth_um"])
+        if rate.get("calendar_hours_to_limit"):
+            # the fitted line continues, dashed, from its own end: no jump from the last estimate
+            t_end = t_fit1 + rate["calendar_hours_to_limit"] * 3600
+            projection = (t_fit1, rate["current_depth_um"], t_end, limit_um)
     top = max(max(p["hi"] for p in points), limit_um) * 1.08
     f = _Frame(t[0], t_end if t_end > t[0] else t[0] + 3600, 0, top)
     body = _axes(f, _time_ticks(f.x0, f.x1), nice_ticks(0, top), "", "maximum wear depth, µm", title)
@@ -133,10 +138,14 @@ def wear_trend(points: list[dict[str, Any]], thresholds_um: Sequence[float], lim
     body.append(f'<polyline points="{line}" fill="none" stroke="#08306b" stroke-width="1.5"/>')
     if len(points) <= 200:
         body += [f'<circle cx="{f.x(x):.1f}" cy="{f.y(p["value"]):.1f}" r="2.5" fill="#08306b"/>' for x, p in zip(t, points)]
+    if fitted is not None:
+        x0, y0, x1, y1 = fitted
+        body.append(f'<line class="fit" x1="{f.x(x0):.1f}" y1="{f.y(y0):.1f}" x2="{f.x(x1):.1f}" y2="{f.y(y1):.1f}" '
+                    'stroke="#b35806" stroke-width="1.5"/>')
     if projection is not None:
         x0, y0, x1, y1 = projection
-        body.append(f'<line x1="{f.x(x0):.1f}" y1="{f.y(y0):.1f}" x2="{f.x(x1):.1f}" y2="{f.y(y1):.1f}" '
-                    'stroke="#08306b" stroke-dasharray="5 3"/>')
+        body.append(f'<line class="projection" x1="{f.x(x0):.1f}" y1="{f.y(y0):.1f}" x2="{f.x(x1):.1f}" '
+                    f'y2="{f.y(y1):.1f}" stroke="#b35806" stroke-width="1.5" stroke-dasharray="5 3"/>')
     for (name, y), colour in zip(zip(("mild", "moderate", "severe"), thresholds_um), STATE_COLOURS[1:]):
         body.append(f'<line x1="{LEFT}" y1="{f.y(y):.1f}" x2="{WIDTH - RIGHT}" y2="{f.y(y):.1f}" stroke="{colour}" '
                     'stroke-dasharray="2 3"/>')
@@ -146,7 +155,9 @@ def wear_trend(points: list[dict[str, Any]], thresholds_um: Sequence[float], lim
     body += _legend([('<rect x="-6" y="-4" width="12" height="8" fill="#4575b4" fill-opacity="0.25"/>', "95 % interval"),
                      ('<line x1="-6" y1="0" x2="6" y2="0" stroke="#08306b" stroke-width="1.5"/>', "wear depth estimate"),
                      ('<line x1="-6" y1="0" x2="6" y2="0" stroke="#67001f" stroke-width="1.2"/>',
-                      f"wear limit {limit_um:g} µm")])
+                      f"wear limit {limit_um:g} µm")]
+                    + ([('<line x1="-6" y1="0" x2="6" y2="0" stroke="#b35806" stroke-width="1.5" stroke-dasharray="4 2"/>',
+                         "fitted wear rate, dashed: projection")] if fitted is not None else []))
     return _svg(label, body)
 
 

@@ -26,7 +26,7 @@ from dsp.errors import DSPError
 from twin.errors import TwinError
 from twin.lubrication import lubrication_along_path
 from twin.presets import PRESET_NAMES
-from dsp.analysis import SPEED_TOLERANCE_PCT
+from dsp.analysis import NO_GEAR_MODEL, SPEED_TOLERANCE_PCT
 from twin.curves import CurveSettings
 from twin.stiffness import DEFAULT_DAMPING_RATIO, StiffnessSettings
 from twin.synthesis import SynthesisSpec
@@ -34,6 +34,7 @@ from twin.wear import WearSettings, simulate_wear
 
 from service.errors import ServiceError
 from service.records import write_record
+from service.units import indicator_label, micro, record_unit
 from service.twin_views import (
     DEFAULT_PRESET,
     TwinContext,
@@ -91,6 +92,10 @@ def _cli_errors(fn: F) -> F:
 
     return wrapper  # type: ignore[return-value]
 
+
+#: simulate's defaults: 10 s at 25.6 kHz (a common data collector's setting; issue 20, item 8).
+SIMULATE_DURATION_S = 10.0
+SIMULATE_FS_HZ = 25600.0
 
 PresetOpt = Annotated[str | None, typer.Option("--preset", help=f"Gearbox preset ({', '.join(PRESET_NAMES)}); default {DEFAULT_PRESET}.")]
 GearFileOpt = Annotated[Path | None, typer.Option("--gear-file", help="Gearbox specification, JSON or TOML.")]
@@ -199,7 +204,7 @@ def twin_lubrication(preset: PresetOpt = None, gear_file: GearFileOpt = None, st
     table.add_row("lambda at the pitch point", f"{result.lambda_pitch:.3f}")
     table.add_row("lambda min / max on the path", f"{result.lambda_min:.3f} / {result.lambda_max:.3f}")
     table.add_row("regime", result.regime)
-    table.add_row("h_min at the pitch point", f"{result.film_thickness_pitch_m * 1e6:.3f} um")
+    table.add_row("h_min at the pitch point", f"{result.film_thickness_pitch_m * 1e6:.3f} {micro()}")
     table.add_row("paper (Fig. 4, known discrepancy)", "1.48 low-speed / 5 high-speed")
     out.print(table)
 
@@ -249,7 +254,7 @@ def twin_stiffness(preset: PresetOpt = None, gear_file: GearFileOpt = None, stag
         return
     _warn(ctx)
     table = Table(title=f"{ctx.label}: mesh stiffness along the transverse line of action")
-    for col in ("hours", "wear um", "mean 1e8 N/m", "max", "min", "p-p/mean", "STE um"):
+    for col in ("hours", f"wear {micro()}", "mean 1e8 N/m", "max", "min", "p-p/mean", f"STE {micro()}"):
         table.add_column(col, justify="right")
     for i, h in enumerate(payload["hours"]):
         table.add_row(f"{h:g}", f"{payload['wear_max_depth_um'][i]:.2f}", f"{payload['mean_n_per_m'][i] / 1e8:.5f}",
@@ -302,7 +307,7 @@ def twin_curves(preset: PresetOpt = None, gear_file: GearFileOpt = None, stage: 
                 convention: ConventionOpt = ConventionChoice.iso, speed_rpm: SpeedOpt = None,
                 torque_nm: TorqueOpt = None,
                 hours: Annotated[str | None, typer.Option("--hours", help="Wear states in operating hours at the reference condition.")] = None,
-                depths_um: Annotated[str | None, typer.Option("--depths-um", help="Wear states as maximum depths, um (instead of --hours).")] = None,
+                depths_um: Annotated[str | None, typer.Option("--depths-um", help=f"Wear states as maximum depths, {micro()} (instead of --hours).")] = None,
                 harmonics: Annotated[int, typer.Option("--harmonics", help="Mesh harmonics to report.")] = 4,
                 wear_coupling: Annotated[CouplingChoice, typer.Option("--wear-coupling", help="How wear enters the dynamics.")] = CouplingChoice.full,
                 as_json: JsonOpt = False) -> None:
@@ -323,7 +328,7 @@ def twin_curves(preset: PresetOpt = None, gear_file: GearFileOpt = None, stage: 
     table = Table(title=f"{ctx.label}: twin curve at {curve.speed_rpm:.2f} rpm, {curve.torque_nm:.1f} N m "
                         f"({curve.wear_coupling} coupling)")
     table.add_column("hours", justify="right")
-    table.add_column("wear um", justify="right")
+    table.add_column(f"wear {micro()}", justify="right")
     for k in range(curve.harmonics):
         table.add_column(f"h{k + 1} m/s^2", justify="right")
     for i in range(curve.wear_depth_um.size):
@@ -337,13 +342,13 @@ def twin_curves(preset: PresetOpt = None, gear_file: GearFileOpt = None, stage: 
 @app.command("simulate")
 @_cli_errors
 def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: .wav, .npz or .csv.")],
-             duration: Annotated[float, typer.Option("--duration", help="Record length, s.")],
-             fs: Annotated[float, typer.Option("--fs", help="Sampling rate, Hz.")],
+             duration: Annotated[float, typer.Option("--duration", help="Record length, s.")] = SIMULATE_DURATION_S,
+             fs: Annotated[float, typer.Option("--fs", help="Sampling rate, Hz.")] = SIMULATE_FS_HZ,
              preset: PresetOpt = None, gear_file: GearFileOpt = None, stage: StageOpt = None,
              convention: ConventionOpt = ConventionChoice.iso, speed_rpm: SpeedOpt = None,
              torque_nm: TorqueOpt = None,
              hours: Annotated[float | None, typer.Option("--hours", help="Wear state: operating hours at the reference condition.")] = None,
-             depth_um: Annotated[float | None, typer.Option("--depth-um", help="Wear state: maximum wear depth, um.")] = None,
+             depth_um: Annotated[float | None, typer.Option("--depth-um", help=f"Wear state: maximum wear depth, {micro()}.")] = None,
              snr_db: Annotated[float, typer.Option("--snr-db", help="Signal-to-noise ratio, dB.")] = 20.0,
              gain: Annotated[float, typer.Option("--gain", help="Overall gain of the transfer path.")] = 1.0,
              path_seed: Annotated[int, typer.Option("--path-seed", help="Seed of the transfer path (shared by records of one machine).")] = 0,
@@ -355,6 +360,9 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
              wear_coupling: Annotated[CouplingChoice, typer.Option("--wear-coupling", help="How wear enters the dynamics.")] = CouplingChoice.full,
              as_json: JsonOpt = False) -> None:
     """Synthesise a vibration record (vibration + tacho) for a wear state, with its ground truth."""
+    for name, value in (("--hours", hours), ("--depth-um", depth_um), ("--duration", duration), ("--fs", fs)):
+        if value is not None and not (math.isfinite(value) and value >= 0):
+            raise ServiceError(f"{name} {value:g}: must be a finite number >= 0")
     ctx = _context(preset, gear_file, stage, convention, speed_rpm, torque_nm)
     shaft_hz = ctx.op.speed_rad_s / (2 * math.pi)
     if other_mesh_hz:
@@ -366,8 +374,9 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
     synthesis = SynthesisSpec(duration_s=duration, fs_hz=fs, snr_db=snr_db, gain=gain, path_seed=path_seed, seed=seed,
                               speed_fluctuation_pct=speed_fluctuation_pct, speed_drift_pct=speed_drift_pct,
                               other_mesh_orders=orders)
-    sim = simulate_record(ctx, hours=hours, depth_um=depth_um, synthesis=synthesis, changes=_parse_sets(set_ or []),
-                          settings=CurveSettings(harmonics=1, wear_coupling=wear_coupling.value))
+    with _progress("wear simulation") as bar:
+        sim = simulate_record(ctx, hours=hours, depth_um=depth_um, synthesis=synthesis, changes=_parse_sets(set_ or []),
+                              settings=CurveSettings(harmonics=1, wear_coupling=wear_coupling.value), progress=bar)
     written = write_record(sim.record, out_path)
     rec = sim.record
     truth = {
@@ -392,7 +401,7 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
     if as_json:
         _emit_json(truth)
         return
-    out.print(f"wrote {written}: {rec.duration_s:g} s at {rec.fs_hz:g} Hz, wear {rec.wear_depth_um:.2f} um "
+    out.print(f"wrote {written}: {rec.duration_s:g} s at {rec.fs_hz:g} Hz, wear {rec.wear_depth_um:.2f} {micro()} "
               f"({rec.hours:.0f} h), mesh {rec.mesh_frequency_hz:.2f} Hz = order {rec.mesh_order} of {rec.shaft_hz:.4f} Hz")
 
 
@@ -409,12 +418,13 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
                 shaft_hz: Annotated[float | None, typer.Option("--shaft-hz", help="Nominal speed of the reference shaft, Hz.")] = None,
                 speed_tolerance_pct: Annotated[float, typer.Option("--speed-tolerance-pct", help="Tolerance of the nominal speed, %.")] = SPEED_TOLERANCE_PCT,
                 speed_rpm: SpeedOpt = None, torque_nm: TorqueOpt = None,
-                fs: Annotated[float | None, typer.Option("--fs", help="Sampling rate, Hz (where the file lacks it).")] = None,
+                fs: Annotated[float | None, typer.Option("--fs", help="Sampling rate, Hz (where the file lacks it; one the file contradicts is an error unless --force-fs).")] = None,
+                force_fs: Annotated[bool, typer.Option("--force-fs", help="Use --fs even where the file carries another rate.")] = False,
                 channel: Annotated[str | None, typer.Option("--channel", help="Vibration channel: index or name.")] = None,
                 tacho_channel: Annotated[str | None, typer.Option("--tacho-channel", help="Tacho channel: index or name.")] = None,
                 pulses_per_rev: Annotated[int, typer.Option("--pulses-per-rev", help="Tacho pulses per revolution.")] = 1,
                 baseline: Annotated[list[Path] | None, typer.Option("--baseline", help="Baseline record(s) at a known wear state.")] = None,
-                baseline_depth_um: Annotated[float, typer.Option("--baseline-depth-um", help="Wear depth of the baselines, um.")] = 0.0,
+                baseline_depth_um: Annotated[float, typer.Option("--baseline-depth-um", help=f"Wear depth of the baselines, {micro()}.")] = 0.0,
                 unit: Annotated[str | None, typer.Option("--unit", help="Unit of the vibration channel: m/s^2, g, mm/s^2, V.")] = None,
                 sensitivity: Annotated[float | None, typer.Option("--sensitivity", help="Sensor sensitivity for volts, V per (m/s^2).")] = None,
                 as_json: JsonOpt = False) -> None:
@@ -438,7 +448,10 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
         raise ServiceError("the shaft speed must be > 0")
     if nominal is None and speed_rpm is not None:
         nominal = speed_rpm / 60
-    read = ReadOptions(fs_hz=fs, vibration=channel, tacho=tacho_channel, unit=unit, sensitivity_v_per_m_s2=sensitivity)
+    if unit is not None:
+        record_unit(unit)
+    read = ReadOptions(fs_hz=fs, vibration=channel, tacho=tacho_channel, unit=unit, sensitivity_v_per_m_s2=sensitivity,
+                       force_fs=force_fs)
     rec = read_record(file, read)
     curve = key = calibration = curve_shaft = None
     if preset is not None or gear_file is not None:
@@ -457,7 +470,7 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
                                   pulses_per_rev=pulses_per_rev)
     payload, _, _ = analysis_payload(rec, options, curve=curve, curve_key=key, calibration=calibration,
                                      curve_shaft_hz=curve_shaft)
-    payload["record"] = {"file": str(file), "fs": rec.fs_hz, "samples": rec.samples,
+    payload["record"] = {"file": str(file), "fs": rec.fs_hz, "samples": rec.samples, "unit": unit or "m/s^2",
                          "channels": [c.name for c in rec.channels],
                          "vibration_channel": rec.channels[rec.vibration].name,
                          "tacho_channel": None if rec.tacho is None else rec.channels[rec.tacho].name,
@@ -470,45 +483,63 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
 
 
 def _print_analysis(p: dict[str, Any]) -> None:
-    sp, mesh = p["speed"], p["mesh"]
+    """The analysis as text: amplitudes in m/s^2 (the record's own unit stated), TSA indicators
+    apart from the raw signal's, the envelope's strongest peak in orders and Hz."""
+    sp, mesh, um = p["speed"], p["mesh"], micro()
+    rec = p.get("record") or {}
     out.print(f"speed {sp['shaft_rpm']:.2f} rpm ({sp['source']}, confidence {sp['confidence']:.2f}, variation "
-              f"{sp['variation_pct']:.2f} %), TSA over {p['tsa']['revolutions']} revolutions of channel {p['channel']}")
+              f"{sp['variation_pct']:.2f} %), TSA over {p['tsa']['revolutions']} revolutions of channel {p['channel']}",
+              markup=False, highlight=False)
+    if rec.get("unit"):
+        out.print(f"vibration unit {rec['unit']}" + ("" if rec["unit"] == "m/s^2" else ", converted: amplitudes in m/s^2"),
+                  markup=False, highlight=False)
     if mesh["teeth"]:
         out.print(f"mesh at order {mesh['order']} ({mesh['frequency_hz']:.2f} Hz): "
                   f"{'found' if mesh['found'] else 'NOT found'}, {mesh['snr_db']:.1f} dB over the local floor")
-    table = Table(title="mesh harmonics")
-    for col in ("k", "order", "Hz", "amplitude"):
-        table.add_column(col, justify="right")
-    for h in p["harmonics"]:
-        table.add_row(str(h["k"]), str(h["order"]), f"{h['frequency_hz']:.2f}", f"{h['amplitude']:.5g}")
-    out.print(table)
-    ind = Table(title="indicators")
+        table = Table(title="mesh harmonics")
+        for col in ("k", "order", "Hz", "amplitude, m/s^2"):
+            table.add_column(col, justify="right")
+        for h in p["harmonics"]:
+            table.add_row(str(h["k"]), str(h["order"]), f"{h['frequency_hz']:.2f}", f"{h['amplitude']:.5g}")
+        out.print(table)
+    else:
+        out.print("no gear model given: the mesh harmonics, the tooth indicators (fm0, fm4, na4, ...) and the wear "
+                  "depth were not computed; give --preset (or --gear-file, or --teeth for the harmonics alone) for them",
+                  markup=False, highlight=False)
+    ind = Table(title="indicators (rms, peak, kurtosis: of the TSA, for trends; raw_*: of the raw signal)")
     ind.add_column("name")
     ind.add_column("value", justify="right")
     for k, v in p["indicators"].items():
-        ind.add_row(k, "-" if v is None else f"{v:.4g}")
+        if v is not None:
+            ind.add_row(indicator_label(k, "m/s^2"), f"{v:.4g}")
     out.print(ind)
+    env = p.get("envelope") or {}
+    if env.get("peak_order") is not None:
+        out.print(f"envelope spectrum ({env['band_hz'][0]:.0f}-{env['band_hz'][1]:.0f} Hz band): strongest peak at order "
+                  f"{env['peak_order']:.3f} = {env['peak_order'] * sp['shaft_hz']:.2f} Hz", markup=False, highlight=False)
     w = p["wear"]
     if w and w["depth_um"] is not None:
-        out.print(f"wear {w['depth_um']:.2f} um (95 % {w['ci95_um'][0]:.2f}-{w['ci95_um'][1]:.2f}), state {w['state']}, "
-                  f"{'calibrated' if w['calibrated'] else 'NOT calibrated'}, ~{w['hours_equivalent']:.0f} h at the reference condition")
+        out.print(f"wear {w['depth_um']:.2f} {um} (95 % {w['ci95_um'][0]:.2f}-{w['ci95_um'][1]:.2f} {um}), state {w['state']}, "
+                  f"{'calibrated' if w['calibrated'] else 'NOT calibrated'}, ~{w['hours_equivalent']:.0f} h at the reference condition",
+                  markup=False, highlight=False)
     elif w:
         out.print(f"no wear depth: state {w['state']} ({w['reason_code']}): {w['reason']}", markup=False, highlight=False)
     for e in p["quality"]["errors"]:
         err.print(f"error ({e['code']}): {e['message']}", markup=False, highlight=False)
     for warning in p["quality"]["warnings"]:
-        err.print(f"warning: {warning}", markup=False, highlight=False)
+        if mesh["teeth"] or warning != NO_GEAR_MODEL:  # said above, in its place
+            err.print(f"warning: {warning}", markup=False, highlight=False)
 
 
 def wear_table(ctx: TwinContext, payload: dict[str, Any]) -> Table:
     table = Table(title=f"{ctx.label}: maximum wear depth ({payload['convention']} geometry)")
     table.add_column("hours", justify="right")
-    table.add_column("mixed-EHL max depth, um", justify="right")
-    table.add_column("dry Archard max depth, um", justify="right")
+    table.add_column(f"mixed-EHL max depth, {micro()}", justify="right")
+    table.add_column(f"dry Archard max depth, {micro()}", justify="right")
     for h, d, dry in zip(payload["hours"], payload["max_depth_um"], payload["dry_archard_max_depth_um"]):
         table.add_row(f"{h:g}", f"{d:.2f}", f"{dry:.0f}")
     table.caption = (f"deepest on the {payload['max_depth_member']} ({ctx.geometry.teeth[0 if payload['max_depth_member'] == 'driver' else 1]} teeth), "
-                     f"{payload['max_depth_region']} region; paper Fig. 7: about 10 um at 720 h")
+                     f"{payload['max_depth_region']} region; paper Fig. 7: about 10 {micro()} at 720 h")
     return table
 
 
@@ -561,7 +592,7 @@ def demo(host: Annotated[str, typer.Option("--host", help="Interface to serve on
             report = client.post(f"/api/v1/assets/{asset_id}/reports").json()
         table = Table(title=f"closed loop through the service: {len(rows)} synthetic records (20 s, 25.6 kHz, SNR 20 dB, "
                             "1 % speed drift) through an unknown transfer path; the 0 h record is the baseline")
-        for col in ("hours", "record", "true wear um", "estimate um", "95 % interval um", "state"):
+        for col in ("hours", "record", f"true wear {micro()}", f"estimate {micro()}", f"95 % interval {micro()}", "state"):
             table.add_column(col, justify="right")
         for r in rows:
             table.add_row(f"{r.hours:g}", f"{r.record_id}{' (again)' if r.duplicate else ''}", f"{r.true_um:.2f}",
@@ -767,16 +798,40 @@ def reanalyze(asset: Annotated[int | None, typer.Option("--asset", help="Only th
                   (f"; {done.raw_missing} kept as they were (raw file gone)" if done.raw_missing else ""))
 
 
+def _warning_line(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+                  file: Any = None, line: str | None = None) -> None:
+    """A library's warning (numpy's on a text file, say) as one line, without its source line."""
+    err.print(f"warning: {message}", markup=False, highlight=False)
+
+
 def main() -> None:
-    """Console entry point. An unexpected error is a bug: one line and exit 1, unless GEARWATCH_DEBUG=1."""
+    """Console entry point. A usage error (a missing or malformed option) is one line on stderr and
+    exit code 2, like every user error; an unexpected error is a bug: one line and exit 1, unless
+    GEARWATCH_DEBUG=1."""
+    import warnings
+
+    import click
+
+    warnings.showwarning = _warning_line
     try:
-        app()
+        code = app(standalone_mode=False)
+    except click.exceptions.UsageError as exc:
+        hint = f" (see gearwatch {exc.ctx.command_path.split(' ', 1)[-1]} --help)" if exc.ctx and " " in exc.ctx.command_path else ""
+        err.print(f"error: {exc.format_message()}{hint}", markup=False, highlight=False)
+        sys.exit(2)
+    except click.exceptions.Abort:
+        err.print("error: aborted", markup=False, highlight=False)
+        sys.exit(130)
+    except click.exceptions.ClickException as exc:
+        err.print(f"error: {exc.format_message()}", markup=False, highlight=False)
+        sys.exit(exc.exit_code)
     except Exception as exc:  # the last resort; user errors were handled in the commands
         if os.environ.get("GEARWATCH_DEBUG") == "1":
             raise
         err.print(f"internal error ({type(exc).__name__}: {exc}); please report it, rerun with GEARWATCH_DEBUG=1 "
                   "for the traceback", markup=False, highlight=False)
         sys.exit(1)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":

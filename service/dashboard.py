@@ -185,7 +185,8 @@ def wear_rate(s: Session, asset_id: int, limit_um: float | None = None) -> dict[
                      .order_by(Analysis.recorded_at)).all()
     out: dict[str, Any] = {"asset_id": asset_id, "wear_limit_um": limit, "points": len(rows), "basis": None,
                            "rate_um_per_hour": None, "rate_ci95": None, "current_depth_um": None,
-                           "hours_to_limit": None, "hours_to_limit_ci95": None, "calendar_hours_to_limit": None}
+                           "hours_to_limit": None, "hours_to_limit_ci95": None, "calendar_hours_to_limit": None,
+                           "date_to_limit": None, "date_to_limit_ci95": None}
     if len(rows) < 2:
         out["note"] = "needs at least two wear estimates"
         return out
@@ -213,7 +214,8 @@ def wear_rate(s: Session, asset_id: int, limit_um: float | None = None) -> dict[
     current = float(ym + slope * (x[-1] - xm))
     out.update(basis="operating_hours" if use_op else "calendar_hours", rate_um_per_hour=float(slope),
                rate_ci95=[float(slope - 1.96 * se), float(slope + 1.96 * se)], current_depth_um=current,
-               at_hours=float(x[-1]))
+               at_hours=float(x[-1]), fit_start_depth_um=float(ym + slope * (x[0] - xm)),
+               fit_start_at=rows[0][0].isoformat(), fit_end_at=rows[-1][0].isoformat())
     remaining = limit - current
     if remaining <= 0:
         out.update(hours_to_limit=0.0, hours_to_limit_ci95=[0.0, 0.0])
@@ -228,4 +230,9 @@ def wear_rate(s: Session, asset_id: int, limit_um: float | None = None) -> dict[
         calendar_span = (rows[-1][0] - rows[0][0]).total_seconds() / 3600
         ratio = 1.0 if not use_op else (calendar_span / float(np.ptp(x)) if calendar_span > 0 else None)
         out["calendar_hours_to_limit"] = None if ratio is None else out["hours_to_limit"] * ratio
+        if ratio is not None:  # the dates, from the last estimate on, at the same ratio
+            last = rows[-1][0] if rows[-1][0].tzinfo else rows[-1][0].replace(tzinfo=timezone.utc)
+            out["date_to_limit"] = (last + timedelta(hours=out["hours_to_limit"] * ratio)).isoformat()
+            out["date_to_limit_ci95"] = [None if h is None else (last + timedelta(hours=h * ratio)).isoformat()
+                                         for h in out["hours_to_limit_ci95"]]
     return out

@@ -13,10 +13,22 @@ from typing import Any
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.backends.backend_pdf import PdfPages
-from matplotlib.figure import Figure
+from matplotlib.figure import Figure, SubFigure
+
+from service.units import unit_label
 
 STATE_COLOURS = ("#1b7837", "#b8860b", "#d95f02", "#b2182b")
 INK = "#1a1a1a"
+
+
+#: A4 portrait, inches: every page of a report's PDF (issue 20, item 12).
+A4_IN = (8.27, 11.69)
+#: Report figures per A4 page of the PDF.
+FIGURES_PER_PAGE = 2
+#: The smallest font and line a report figure uses, pt (legible at A4, checked in the tests).
+MIN_FONT_PT = 8.0
+MIN_LINE_PT = 0.8
+Parent = Figure | SubFigure
 
 
 def _figure(width: float = 8.0, height: float = 3.6) -> Figure:
@@ -26,8 +38,11 @@ def _figure(width: float = 8.0, height: float = 3.6) -> Figure:
 
 
 def wear_trend(points: list[dict[str, Any]], thresholds_um: list[float], limit_um: float,
-               rate: dict[str, Any] | None, title: str) -> Figure:
-    fig = _figure()
+               rate: dict[str, Any] | None, title: str, parent: Parent | None = None,
+               empty: str = "no wear estimates in the period") -> Parent:
+    """The wear estimates with their band, the fitted wear-rate line over them continued dashed to
+    the limit, the thresholds and the limit; drawn into ``parent`` (a new figure without one)."""
+    fig = parent if parent is not None else _figure()
     ax = fig.add_subplot()
     if points:
         t = [datetime.fromisoformat(p["t"]) for p in points]
@@ -36,13 +51,17 @@ def wear_trend(points: list[dict[str, Any]], thresholds_um: list[float], limit_u
         hi = np.array([p["hi"] for p in points])
         ax.fill_between(t, lo, hi, color="#4575b4", alpha=0.25, linewidth=0, label="95 % interval")
         ax.plot(t, v, color="#08306b", marker="o", markersize=3, linewidth=1.5, label="wear depth estimate")
-        if rate and rate.get("calendar_hours_to_limit"):
-            t_end = t[-1] + timedelta(hours=rate["calendar_hours_to_limit"])
-            ax.plot([t[-1], t_end], [rate["current_depth_um"], limit_um], color="#08306b", linestyle="--",
-                    linewidth=1, label="projection to the limit")
+        if rate and rate.get("fit_start_at") and rate.get("current_depth_um") is not None:
+            t0, t1 = (datetime.fromisoformat(rate[k]) for k in ("fit_start_at", "fit_end_at"))
+            ax.plot([t0, t1], [rate["fit_start_depth_um"], rate["current_depth_um"]], color="#b35806",
+                    linewidth=1.5, label="fitted wear rate")
+            if rate.get("calendar_hours_to_limit"):
+                t_end = t1 + timedelta(hours=rate["calendar_hours_to_limit"])
+                ax.plot([t1, t_end], [rate["current_depth_um"], limit_um], color="#b35806", linestyle="--",
+                        linewidth=1.5, label="projection to the limit")
         top = max(float(np.nanmax(hi)), limit_um) * 1.08
     else:
-        ax.text(0.5, 0.5, "no wear estimates in the period", transform=ax.transAxes, ha="center", va="center")
+        ax.text(0.5, 0.5, empty, transform=ax.transAxes, ha="center", va="center", fontsize=9, wrap=True)
         top = limit_um * 1.08
     for (name, y), colour in zip(zip(("mild", "moderate", "severe"), thresholds_um), STATE_COLOURS[1:]):
         ax.axhline(y, color=colour, linewidth=1, linestyle=":")
@@ -54,13 +73,17 @@ def wear_trend(points: list[dict[str, Any]], thresholds_um: list[float], limit_u
     ax.set_title(title, fontsize=10, loc="left")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left")
-    fig.autofmt_xdate()
+    for label in ax.get_xticklabels():
+        label.set_rotation(20)
+        label.set_horizontalalignment("right")
     return fig
 
 
-def order_spectrum(plot: dict[str, Any], expected_sensor: list[float] | None, title: str) -> Figure:
-    """The TSA order spectrum, the mesh harmonics marked, the twin's expected amplitude beside each."""
-    fig = _figure()
+def order_spectrum(plot: dict[str, Any], expected_sensor: list[float] | None, title: str,
+                   parent: Parent | None = None) -> Parent:
+    """The TSA order spectrum, the mesh harmonics marked, the twin's expected amplitude beside each,
+    the largest other line labelled with its order (issue 20, item 11)."""
+    fig = parent if parent is not None else _figure()
     ax = fig.add_subplot()
     orders = np.asarray(plot["order_spectrum"]["order"])
     amp = np.asarray(plot["order_spectrum"]["amplitude"])
@@ -72,43 +95,132 @@ def order_spectrum(plot: dict[str, Any], expected_sensor: list[float] | None, ti
         if expected_sensor is not None and k <= len(expected_sensor):
             ax.plot([o + 0.35 * teeth / 10], [expected_sensor[k - 1]], "D", color="#2166ac", markersize=5,
                     markerfacecolor="none", label="twin expectation" if k == 1 else None)
-    ax.set_xlabel(f"order of the shaft (mesh at order {teeth})")
-    ax.set_ylabel("amplitude, m/s²")
+    other = largest_unmarked(plot)
+    if other is not None:
+        o, a = other
+        ax.annotate(f"order {o}", (o, a), xytext=(0, 5), textcoords="offset points", ha="center", fontsize=8)
+    ax.set_xlabel(order_axis_label(plot))
+    ax.set_ylabel(f"amplitude, {unit_label(plot['tsa'].get('units', 'm/s^2'))}")
     ax.set_title(title, fontsize=10, loc="left")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper right")
     return fig
 
 
-def tsa_waveform(plot: dict[str, Any], title: str) -> Figure:
-    fig = _figure(height=3.0)
-    ax = fig.add_subplot()
+#: Mesh periods the TSA waveform's zoom shows: a few tooth passes, drawn as a legible line.
+ZOOM_MESH_PERIODS = 3
+
+
+def tsa_waveform(plot: dict[str, Any], title: str, parent: Parent | None = None) -> Parent:
+    """The TSA over the revolution as its envelope (the band between each bucket's smallest and
+    largest sample: a line through 2,000 points is a solid block at report size) and, beside it,
+    the first ``ZOOM_MESH_PERIODS`` mesh periods as a line."""
+    fig = parent if parent is not None else _figure(height=3.0)
+    whole, zoom = fig.subplots(1, 2, width_ratios=(2, 1))
     angle = np.degrees(np.asarray(plot["tsa"]["angle_rad"]))
-    ax.plot(angle, plot["tsa"]["amplitude"], color="#08306b", linewidth=0.8)
-    ax.set_xlim(0, 360)
-    ax.set_xlabel("shaft angle, degrees")
-    ax.set_ylabel("TSA, m/s²")
-    ax.set_title(title, fontsize=10, loc="left")
-    ax.grid(alpha=0.3)
+    amp = np.asarray(plot["tsa"]["amplitude"])
+    unit = unit_label(plot["tsa"].get("units", "m/s^2"))
+    pairs = angle.size // 2
+    if pairs >= 8 and angle.size == 2 * pairs:
+        a = angle.reshape(pairs, 2).mean(axis=1)
+        v = amp.reshape(pairs, 2)
+        whole.fill_between(a, v.min(axis=1), v.max(axis=1), color="#4575b4", alpha=0.6, linewidth=MIN_LINE_PT,
+                           edgecolor="#08306b")
+    else:
+        whole.plot(angle, amp, color="#08306b", linewidth=MIN_LINE_PT)
+    whole.set_xlim(0, 360)
+    whole.set_xlabel("shaft angle, degrees")
+    whole.set_ylabel(f"TSA, {unit}")
+    whole.set_title(title, fontsize=10, loc="left")
+    whole.grid(alpha=0.3)
+    span = ZOOM_MESH_PERIODS * 360.0 / max(int(plot.get("teeth") or 1), 1)
+    keep = angle <= span
+    zoom.plot(angle[keep], amp[keep], color="#08306b", linewidth=1.0)
+    zoom.set_xlim(0, span)
+    zoom.set_xlabel("shaft angle, degrees")
+    zoom.set_title(f"first {ZOOM_MESH_PERIODS} mesh periods", fontsize=9, loc="left")
+    zoom.grid(alpha=0.3)
     return fig
 
 
-def summary_page(lines: list[tuple[str, str]], title: str) -> Figure:
-    """A text page (A4 portrait) for the PDF: a title and label/value rows."""
-    fig = Figure(figsize=(8.27, 11.69), dpi=100)
+def order_axis_label(plot: dict[str, Any]) -> str:
+    """The order axis names its shaft: orders of the shaft the TSA was taken on, at its speed."""
+    shaft_hz = plot.get("shaft_hz")
+    at = f" at {shaft_hz:.2f} Hz" if shaft_hz else ""
+    return f"order of the {plot['teeth']}-tooth gear's shaft{at} (mesh at order {plot['teeth']})"
+
+
+def largest_unmarked(plot: dict[str, Any]) -> tuple[int, float] | None:
+    """The largest line of the order spectrum that is not a marked mesh harmonic nor next to one
+    (order 0 aside): a page labels it with its order."""
+    spec = plot["order_spectrum"]
+    amp = np.asarray(spec["amplitude"], float)
+    if amp.size < 3:
+        return None
+    masked = amp.copy()
+    masked[0] = -np.inf
+    for o in spec["mesh_orders"]:
+        masked[max(o - 1, 0): o + 2] = -np.inf
+    o = int(np.argmax(masked))
+    if not np.isfinite(masked[o]) or masked[o] <= 0:
+        return None
+    return o, float(amp[o])
+
+
+def a4_page() -> Figure:
+    fig = Figure(figsize=A4_IN, dpi=100)
     FigureCanvasAgg(fig)
-    fig.text(0.08, 0.95, title, fontsize=16, weight="bold", va="top", color=INK)
-    y = 0.9
+    return fig
+
+
+#: Characters of a value per line on a summary page (10 pt at 58 % of A4's width).
+_VALUE_CHARS = 62
+
+
+def _wrapped(value: str) -> list[str]:
+    import textwrap
+
+    return textwrap.wrap(value, _VALUE_CHARS) or [""]
+
+
+def summary_pages(lines: list[tuple[str, str]], title: str) -> list[Figure]:
+    """Text pages (A4 portrait) for the PDF: a title and label/value rows, long values wrapped, as
+    many pages as the rows take (a section heading is a row with an empty value)."""
+    pages: list[Figure] = []
+    fig, y = None, 0.0
     for label, value in lines:
-        if label == "":
+        rows = _wrapped(value)
+        if fig is None or y - 0.02 * len(rows) < 0.07:
+            fig = a4_page()
+            pages.append(fig)
+            fig.text(0.08, 0.95, title if len(pages) == 1 else f"{title} (continued)", fontsize=16 if len(pages) == 1
+                     else 12, weight="bold", va="top", color=INK)
+            y = 0.9
+        if label == "" and value == "":
             y -= 0.012
             continue
         fig.text(0.08, y, label, fontsize=10, va="top", weight="bold" if value == "" else "normal", color=INK)
-        fig.text(0.42, y, value, fontsize=10, va="top", color=INK, wrap=True)
-        y -= 0.024
-        if y < 0.05:
-            break
-    return fig
+        for row in rows:
+            fig.text(0.40, y, row, fontsize=10, va="top", color=INK)
+            y -= 0.02
+        y -= 0.004
+    return pages
+
+
+def figure_pages(figs: list[tuple[str, Any]]) -> list[Figure]:
+    """A4 pages holding the report's figures, ``FIGURES_PER_PAGE`` to a page, each under its
+    caption; ``figs``: (caption, draw), ``draw(parent)`` drawing one figure into a sub-figure."""
+    pages = []
+    for i in range(0, len(figs), FIGURES_PER_PAGE):
+        fig = Figure(figsize=A4_IN, dpi=100, layout="constrained")
+        FigureCanvasAgg(fig)
+        fig.get_layout_engine().set(rect=(0.05, 0.05, 0.9, 0.9))
+        subs = fig.subfigures(FIGURES_PER_PAGE, 1)
+        for (caption, draw), sub in zip(figs[i:i + FIGURES_PER_PAGE], subs):
+            draw(sub)
+            sub.suptitle(caption, fontsize=12, weight="bold", x=0.0, ha="left")
+        pages.append(fig)
+    return pages
 
 
 def svg(fig: Figure, label: str) -> str:
@@ -146,8 +258,11 @@ def without_inline_style(html: str) -> str:
 
 
 def pdf(pages: list[Figure], title: str) -> bytes:
+    """The pages as a PDF, each numbered "page i of n" at its foot (the pages are A4: see
+    :func:`summary_pages` and :func:`figure_pages`)."""
     buf = io.BytesIO()
     with PdfPages(buf, metadata={"Title": title, "Creator": "gearwatch", "CreationDate": None}) as doc:
-        for fig in pages:
+        for i, fig in enumerate(pages, start=1):
+            fig.text(0.5, 0.02, f"{title}: page {i} of {len(pages)}", ha="center", va="bottom", fontsize=8, color=INK)
             doc.savefig(fig)
     return buf.getvalue()

@@ -91,10 +91,21 @@ class ChannelNotFound(IngestError):
     status = 422
 
 
+class FsMismatch(IngestError):
+    """A given fs that the file's own contradicts (issue 20, item 7)."""
+
+    status = 422
+
+
+#: A given fs and the file's agree within this fraction (a header's rounding, not another rate).
+FS_AGREE = 1e-3
+
+
 @dataclass(frozen=True, slots=True)
 class ReadOptions:
-    """What the user tells the reader: ``fs_hz`` where the format lacks it, channel roles (index or
-    name), the vibration unit and a sensitivity for volts, and metadata to attach. ``max_bytes``
+    """What the user tells the reader: ``fs_hz`` where the format lacks it (one the file contradicts
+    is an error unless ``force_fs``), channel roles (index or name), the vibration unit and a
+    sensitivity for volts, and metadata to attach. ``max_bytes``
     caps the (decompressed) file, ``max_samples`` the samples over the channels read."""
 
     fs_hz: float | None = None
@@ -102,6 +113,7 @@ class ReadOptions:
     tacho: int | str | None = None
     unit: str | None = None
     sensitivity_v_per_m_s2: float | None = None
+    force_fs: bool = False
     max_bytes: int = MAX_RECORD_BYTES
     max_samples: int = MAX_SAMPLES
 
@@ -963,6 +975,9 @@ def _to_recording(raw: _Raw, options: ReadOptions) -> Recording:
 def _recording(raw: _Raw, options: ReadOptions) -> Recording:
     fs = raw.fs_hz
     if options.fs_hz is not None:
+        if raw.fs_hz is not None and not options.force_fs and not math.isclose(raw.fs_hz, options.fs_hz, rel_tol=FS_AGREE):
+            raise FsMismatch(f"fs={options.fs_hz:g} disagrees with the {raw.fmt} file's own {raw.fs_hz:g} Hz: drop fs "
+                             "to use the file's, or force yours (--force-fs on the command line, force_fs=true in the API)")
         fs = options.fs_hz
     if fs is None:
         raise MissingParameter(f"the {raw.fmt} record does not carry its sampling rate: give fs "

@@ -142,6 +142,8 @@ class UploadMeta:
     vibration_channel: str | None = None
     tacho_channel: str | None = None
     pulses_per_rev: int = 1
+    unit: str | None = None
+    force_fs: bool = False
     filename: str = "upload"
     original_filename: str | None = None
 
@@ -355,8 +357,8 @@ class Monitor:
     # -- upload ------------------------------------------------------------------------------------
     def read_options(self, asset: Asset, meta: UploadMeta) -> ReadOptions:
         sensor = asset.sensor or {}
-        return ReadOptions(fs_hz=meta.fs, vibration=_channel(meta.vibration_channel),
-                           tacho=_channel(meta.tacho_channel), unit=sensor.get("unit"),
+        return ReadOptions(fs_hz=meta.fs, vibration=_channel(meta.vibration_channel), force_fs=meta.force_fs,
+                           tacho=_channel(meta.tacho_channel), unit=meta.unit or sensor.get("unit"),
                            sensitivity_v_per_m_s2=sensor.get("sensitivity_v_per_m_s2"),
                            max_bytes=self.settings.max_upload_bytes, max_samples=self.settings.max_samples)
 

@@ -41,3 +41,15 @@ def parse_float(name: str, value: str | None) -> float | None:
         return float(value)
     except ValueError:
         raise InvalidInput(f"{name}={value!r} is not a number") from None
+
+
+def parse_bool(name: str, value: str | None) -> bool:
+    """A form's boolean: true/false, 1/0, yes/no, on (a checkbox); False for an empty value."""
+    if value is None or value.strip() == "":
+        return False
+    v = value.strip().lower()
+    if v in ("true", "1", "yes", "on"):
+        return True
+    if v in ("false", "0", "no", "off"):
+        return False
+    raise InvalidInput(f"{name}={value!r} is not a boolean: give true or false")

@@ -23,10 +23,11 @@ from jinja2 import Environment, PackageLoader, select_autoescape
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from db.models import Analysis, Asset, Baseline, Record, Report
+from db.models import Analysis, AnalysisView, Asset, Baseline, Record, Report
 
-from service import figures, iso20816, views
-from service.dashboard import fleet_health, state_of, trend, wear_rate
+from service import figures, gaps, iso20816, views
+from service.dashboard import fleet_health, known_metrics, state_of, trend, wear_rate
+from service.units import SENSOR_UNITS, indicator_label, sensor_unit, unit_label
 from service.storage import get_or_404
 from service.errors import ServiceError
 from service.monitor import CODE_VERSION, asset_context
@@ -39,7 +40,9 @@ RAW_TREND_MAX = 2000
 def environment() -> Environment:
     """The templates' environment, made once: it keeps the compiled templates (compiling the asset
     page's takes longer than rendering it)."""
-    return Environment(loader=PackageLoader("service", "templates"), autoescape=select_autoescape(["html", "j2"]))
+    env = Environment(loader=PackageLoader("service", "templates"), autoescape=select_autoescape(["html", "j2"]))
+    env.globals.update(indicator_label=indicator_label, unit_label=unit_label, sensor_units=SENSOR_UNITS)
+    return env
 
 
 def gearbox_summary(asset: Asset) -> dict[str, Any]:
@@ -84,17 +87,20 @@ def asset_summary(s: Session, asset: Asset, start: datetime, end: datetime) -> t
         Analysis.asset_id == asset.id, Analysis.recorded_at >= start, Analysis.recorded_at < end).distinct())) - {None})
     baselines = s.scalar(select(func.count(Baseline.id)).where(Baseline.asset_id == asset.id)) or 0
     bucket = None if in_period[0] <= RAW_TREND_MAX else "day"
+    has_wear = "wear_depth_um" in known_metrics(s, asset.id)  # none of its records has an estimate: gaps says why
     points = trend(s, asset.id, "wear_depth_um", start, end - timedelta(microseconds=1), bucket=bucket)["points"] \
-        if in_period[0] else []
+        if in_period[0] and has_wear else []
     base_ind = _baseline_indicators(s, asset.id)
     indicators = []
     for k, v in ((latest.payload.get("indicators") or {}) if latest else {}).items():
         b = base_ind.get(k)
         change = None if v is None or b is None or b == 0 else 100.0 * (v - b) / abs(b)
         indicators.append({"name": k, "value": v, "baseline": b, "change_pct": change})
+    rate = wear_rate(s, asset.id)
     summary = {
         "asset": {"id": asset.id, "name": asset.name, "preset": asset.preset, "stage": asset.stage,
-                  "tags": asset.tags or [], "thresholds_um": asset.thresholds_um, "wear_limit_um": asset.wear_limit_um},
+                  "tags": asset.tags or [], "thresholds_um": asset.thresholds_um, "wear_limit_um": asset.wear_limit_um,
+                  "sensor_unit": sensor_unit(asset)},
         "gearbox": gearbox_summary(asset),
         "state": state_of(latest),
         "wear": None if latest is None or latest.wear_depth_um is None else {
@@ -105,7 +111,8 @@ def asset_summary(s: Session, asset: Asset, start: datetime, end: datetime) -> t
         "harmonics": [] if latest is None else latest.payload.get("harmonics", []),
         "vibration_level": None if latest is None else iso20816.level(latest.payload, asset.sensor),
         "warnings": [] if latest is None else latest.payload.get("quality", {}).get("warnings", []),
-        "wear_rate": wear_rate(s, asset.id),
+        "wear_rate": rate,
+        "missing": gaps.missing(latest, rate, spectrum=latest is None or s.get(AnalysisView, latest.record_id) is not None),
         "wear_trend": points,
         "wear_trend_bucket": bucket,
         "records_in_period": int(in_period[0]),
@@ -119,8 +126,12 @@ def asset_summary(s: Session, asset: Asset, start: datetime, end: datetime) -> t
 
 
 def _asset_figures(s: Session, asset: Asset, summary: dict[str, Any], latest: Analysis | None) -> list[tuple[str, Any]]:
-    figs = [("Wear trend", figures.wear_trend(summary["wear_trend"], asset.thresholds_um, asset.wear_limit_um,
-                                              summary["wear_rate"], f"{asset.name}: wear depth over the period"))]
+    """(caption, draw) per figure: ``draw(parent)`` draws it into a figure or an A4 page's sub-figure."""
+    why = gaps.wear_missing(latest)
+    figs = [("Wear trend", functools.partial(
+        figures.wear_trend, summary["wear_trend"], asset.thresholds_um, asset.wear_limit_um, summary["wear_rate"],
+        f"{asset.name}: wear depth over the period",
+        empty="no wear estimates in the period" if why is None else "no wear estimates: " + why.split(": ", 1)[-1][:80]))]
     if latest is not None:
         record = s.get(Record, latest.record_id)
         try:
@@ -128,36 +139,66 @@ def _asset_figures(s: Session, asset: Asset, summary: dict[str, Any], latest: An
         except ServiceError as exc:  # a record without stored plot data must not cost the whole report
             summary["warnings"] = list(summary["warnings"]) + [f"latest record's spectrum unavailable: {exc}"]
         else:
-            figs.append(("TSA order spectrum", figures.order_spectrum(
-                plot, expected_at_sensor(latest), f"TSA order spectrum of record {record.id} "
+            figs.append(("TSA order spectrum", functools.partial(
+                figures.order_spectrum, plot, expected_at_sensor(latest), f"TSA order spectrum of record {record.id} "
                 f"({record.recorded_at:%Y-%m-%d %H:%M} UTC)")))
-            figs.append(("TSA waveform", figures.tsa_waveform(plot, f"TSA waveform, {plot['tsa']['revolutions']} revolutions")))
+            figs.append(("TSA waveform", functools.partial(
+                figures.tsa_waveform, plot, f"TSA waveform, {plot['tsa']['revolutions']} revolutions")))
     return figs
 
 
+def projection_text(rate: dict[str, Any], unit: str = "µm") -> str:
+    """The projection to the wear limit in words: hours and date, each with its 95 % interval."""
+    if rate.get("hours_to_limit") is None:
+        return rate.get("note") or "not available"
+    ci = rate.get("hours_to_limit_ci95") or [None, None]
+    hours = f"{rate['hours_to_limit']:.0f} h"
+    if ci[0] is not None:
+        hours += f" (95 % {ci[0]:.0f}-{'open' if ci[1] is None else f'{ci[1]:.0f}'} h)"
+    text = f"{hours} at {rate['rate_um_per_hour'] * 1000:.2f} nm/h ({(rate.get('basis') or '').replace('_', ' ')})"
+    if rate.get("date_to_limit"):
+        dci = rate.get("date_to_limit_ci95") or [None, None]
+        text += f"; reached about {rate['date_to_limit'][:10]}"
+        if dci[0] is not None:
+            text += f" (95 % {dci[0][:10]} to {'open' if dci[1] is None else dci[1][:10]})"
+    return text
+
+
 def _summary_lines(summary: dict[str, Any]) -> list[tuple[str, str]]:
+    """The PDF's text: every section of the HTML report, in its order (a row with an empty value is
+    a section heading)."""
     a, g, w = summary["asset"], summary["gearbox"], summary["wear"]
-    lines = [("Asset", a["name"]), ("Gearbox", f"{g['source']}, stage {g['stage']}: {g['teeth'][0]}/{g['teeth'][1]} teeth, "
-                                                f"mn {g['normal_module_mm']:.2f} mm, helix {g['helix_angle_deg']:.1f}°"),
+    unit = unit_label(a.get("sensor_unit") or "m/s^2")
+    lines = [("Summary", ""), ("Asset", a["name"] + (f" ({', '.join(a['tags'])})" if a["tags"] else "")),
+             ("Gearbox", f"{g['source']}, stage {g['stage']} of {g['stages']}: {g['teeth'][0]}/{g['teeth'][1]} teeth, "
+                         f"normal module {g['normal_module_mm']:.2f} mm, helix {g['helix_angle_deg']:.1f}°, face width "
+                         f"{g['face_width_mm']:.0f} mm"),
              ("Operating point", f"{g['speed_rpm']:.1f} rpm, {g['torque_nm']:.1f} N m; mesh {g['mesh_frequency_hz']:.1f} Hz"),
              ("Period", f"{summary['period']['from'][:16]} to {summary['period']['to'][:16]} UTC"),
-             ("", ""), ("State", summary["state"])]
-    if w:
-        lines.append(("Wear depth", f"{w['depth_um']:.2f} µm (95 % {w['ci95_um'][0]:.2f}-{w['ci95_um'][1]:.2f} µm)"
-                                    f"{'' if w['calibrated'] else ', not calibrated'}"))
-    rate = summary["wear_rate"]
-    if rate.get("hours_to_limit") is not None:
-        lines.append(("To the wear limit", f"about {rate['hours_to_limit']:.0f} h at {rate['rate_um_per_hour'] * 1000:.1f} nm/h"))
+             ("State", summary["state"])]
+    lines.append(("Wear depth", f"{w['depth_um']:.2f} µm (95 % interval {w['ci95_um'][0]:.2f}-{w['ci95_um'][1]:.2f} µm)"
+                                f"{'' if w['calibrated'] else ', not calibrated'}" if w else "no estimate"))
+    lines.append(("Limits", f"thresholds {', '.join(f'{x:g}' for x in a['thresholds_um'])} µm (mild, moderate, severe); "
+                            f"wear limit {a['wear_limit_um']:g} µm"))
+    lines.append(("Projection", projection_text(summary["wear_rate"])))
     lvl = summary["vibration_level"]
-    if lvl:
-        lines.append(("Vibration level", f"{lvl['velocity_rms_mm_s']:.2f} mm/s r.m.s. ({lvl['band_hz'][0]:g}-"
-                                         f"{lvl['band_hz'][1]:g} Hz), ISO 20816 zone {lvl['zone']}"))
-    lines += [("Records in period", str(summary["records_in_period"])), ("", ""), ("Indicators", "")]
+    lines.append(("Vibration level", f"{lvl['velocity_rms_mm_s']:.2f} mm/s r.m.s. ({lvl['band_hz'][0]:g}-"
+                                     f"{lvl['band_hz'][1]:g} Hz), ISO 20816 zone {lvl['zone']}" if lvl else "not available"))
+    lines.append(("Sensor unit", f"{a.get('sensor_unit') or 'm/s^2'} (amplitudes below in {unit})"))
+    lines.append(("Records", f"{summary['records_in_period']} in the period; {summary['baselines']} calibration baseline(s)"))
+    if summary.get("missing"):
+        lines += [("", ""), ("What is missing", "")] + [("  missing", x) for x in summary["missing"]]
+    lines += [("", ""), ("Indicators of the latest record", "")]
     for ind in summary["indicators"]:
         change = "" if ind["change_pct"] is None else f"  ({ind['change_pct']:+.1f} % vs baseline)"
-        lines.append((f"  {ind['name']}", ("-" if ind["value"] is None else f"{ind['value']:.4g}") + change))
-    if summary["warnings"]:
-        lines += [("", ""), ("Data quality", "")] + [("  warning", x[:90]) for x in summary["warnings"]]
+        lines.append((f"  {indicator_label(ind['name'], unit)}", ("-" if ind["value"] is None else f"{ind['value']:.4g}") + change))
+    lines += [("", ""), ("Mesh harmonics of the latest record", "")]
+    for hm in summary["harmonics"]:
+        lines.append((f"  {hm['k']}×", f"{hm['frequency_hz']:.1f} Hz, {hm['amplitude']:.4g} {unit}"))
+    if not summary["harmonics"]:
+        lines.append(("  -", "none computed"))
+    lines += [("", ""), ("Data quality", "")]
+    lines += [("  warning", x) for x in summary["warnings"]] or [("  -", "No warnings.")]
     p = summary["provenance"]
     lines += [("", ""), ("gearwatch", p["code_version"]), ("Twin curve", ", ".join(h[:16] for h in p["curve_hashes"]) or "-")]
     return lines
@@ -178,7 +219,7 @@ def build_report(s: Session, asset_id: int | None, start: datetime, end: datetim
         summary |= body
         title = f"Health report: {asset.name}"
         figs = _asset_figures(s, asset, summary, latest)
-        pages = [figures.summary_page(_summary_lines(summary), title)] + [f for _, f in figs]
+        pages = figures.summary_pages(_summary_lines(summary), title) + figures.figure_pages(figs)
     else:
         summary["fleet"] = fleet_health(s)
         summary["provenance"] = {"code_version": CODE_VERSION}
@@ -186,11 +227,12 @@ def build_report(s: Session, asset_id: int | None, start: datetime, end: datetim
         figs = []
         lines = [(a["name"], f"{a['state']}" + ("" if a["wear_depth_um"] is None else f", {a['wear_depth_um']:.2f} µm"))
                  for a in summary["fleet"]["assets"]]
-        pages = [figures.summary_page([("Period", f"{start:%Y-%m-%d %H:%M} to {end:%Y-%m-%d %H:%M} UTC"), ("", "")] + lines,
-                                      title)]
-    svgs = [(name, figures.svg(fig, name)) for name, fig in figs]
+        pages = figures.summary_pages([("Period", f"{start:%Y-%m-%d %H:%M} to {end:%Y-%m-%d %H:%M} UTC"), ("", ""),
+                                       ("Fleet", "")] + lines, title)
+    svgs = [(name, figures.svg(draw(None), name)) for name, draw in figs]
     summary["figures"] = [name for name, _ in svgs]
-    html = environment().get_template("report.html.j2").render(title=title, r=summary, figures=svgs)
+    html = environment().get_template("report.html.j2").render(title=title, r=summary, figures=svgs,
+                                                               projection=projection_text(summary.get("wear_rate") or {}))
     report = Report(schedule_id=schedule_id, asset_id=asset_id, period_start=start, period_end=end,
                     summary=summary, html=html, pdf=figures.pdf(pages, title))
     s.add(report)

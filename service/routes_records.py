@@ -137,10 +137,14 @@ class UploadFields(BaseModel):
     speed_rpm: str | None = Field(default=None, description="Default: the asset's operating point.")
     torque_nm: str | None = Field(default=None, description="Default: the asset's operating point.")
     baseline_depth_um: str | None = Field(default=None, description="Marks the record as a calibration baseline.")
-    fs: str | None = Field(default=None, description="Sampling rate, Hz, where the format lacks it.")
+    fs: str | None = Field(default=None, description="Sampling rate, Hz, where the format lacks it; one that "
+                           "contradicts the file's own is rejected (422) unless force_fs=true.")
+    force_fs: str | None = Field(default=None, description="true: use fs even where the file carries another rate.")
     vibration_channel: str | None = None
     tacho_channel: str | None = None
     pulses_per_rev: str | None = None
+    unit: str | None = Field(default=None, description="The vibration's unit for this record (m/s^2, g, mm/s^2, V); "
+                             "default: the asset's sensor.unit.")
 
 
 UPLOAD_BODY = {"requestBody": {"required": True, "content": {

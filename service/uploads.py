@@ -27,7 +27,8 @@ from service.blobs import BlobStore, Staged, StagingFile, UploadTooLarge
 from service.errors import InvalidInput, ServiceError
 from service.filenames import escaped_filename, safe_filename
 from service.monitor import Monitor, Stored, UploadMeta, check_bounds
-from service.params import parse_float, parse_time
+from service.params import parse_bool, parse_float, parse_time
+from service.units import record_unit
 
 FILE_FIELD = "file"
 MAX_FIELDS = 64
@@ -181,6 +182,7 @@ def upload_meta(form: UploadForm) -> UploadMeta:
                       baseline_depth_um=parse_float("baseline_depth_um", f.get("baseline_depth_um")),
                       fs=parse_float("fs", f.get("fs")), vibration_channel=f.get("vibration_channel") or None,
                       tacho_channel=f.get("tacho_channel") or None, pulses_per_rev=1 if ppr is None else int(ppr),
+                      unit=record_unit(f.get("unit") or None), force_fs=parse_bool("force_fs", f.get("force_fs")),
                       filename=safe_filename(form.filename), original_filename=escaped_filename(form.filename))
 
 

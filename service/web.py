@@ -26,13 +26,14 @@ from db.models import Analysis, Asset, AssetLatest, Baseline, DailyRollup, Recor
 from dsp.errors import DSPError
 from twin.errors import TwinError
 
-from service import charts, iso20816, views, web_alarms
+from service import charts, gaps, iso20816, views, web_alarms
 from service.dashboard import STATE_ORDER, fleet_health, latest_analyses, raw_series, state_of, trend, wear_rate
 from service.storage import get_or_404
 from service.errors import Forbidden, NotFound, ServiceError, Unauthorized, public_text
 from service.keys import Principal, authorize
 from service.reports import build_report, default_period, environment, expected_at_sensor, gearbox_summary
 from service.uploads import receive_upload, store_upload
+from service.units import sensor_unit
 from service.params import DbInt
 from service.web_guard import LOGIN_COOKIE, SESSION_COOKIE, stored_document
 
@@ -189,8 +190,11 @@ def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str 
                             .limit(RECORDS_PER_PAGE).offset((page - 1) * RECORDS_PER_PAGE)).all()
         # up to 500 records every trend shows every record, read in one pass; beyond, day buckets
         raw = raw_series(s, asset_id, ("wear_depth_um", *INDICATOR_TRENDS)) if total <= 500 else None
-        wear_points = raw["wear_depth_um"] if raw is not None else \
-            trend(s, asset_id, "wear_depth_um", bucket=None if total <= 2000 else "day")["points"]
+        try:
+            wear_points = raw["wear_depth_um"] if raw is not None else \
+                trend(s, asset_id, "wear_depth_um", bucket=None if total <= 2000 else "day")["points"]
+        except ServiceError:  # no record of the asset has a wear estimate: the page says why (gaps)
+            wear_points = []
         rate = wear_rate(s, asset_id)
         indicator_trends = []
         for metric in INDICATOR_TRENDS:
@@ -213,13 +217,14 @@ def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str 
             except ServiceError:
                 spectrum_svg = None
         level = None if latest is None else iso20816.level(latest.payload, asset.sensor)
+        missing = gaps.missing(latest, rate, spectrum_svg is not None)
         alarms = web_alarms.asset_view(s, asset_id, asset.path, None if latest is None else latest.recorded_at)
         return render(request, "asset.html.j2", user=name, asset=asset, gearbox=gearbox_summary(asset),
                       here=f"/assets/{asset_id}", **alarms,
                       state=state_of(latest), latest=latest, records=records, total=total, page=page,
                       pages=max(1, math.ceil(total / RECORDS_PER_PAGE)), rate=rate, wear_svg=wear_svg,
                       spectrum_svg=spectrum_svg, indicator_trends=indicator_trends, reports=reports, level=level,
-                      message=message, error=error)
+                      missing=missing, sensor_unit=sensor_unit(asset), message=message, error=error)
 
 
 @router.post("/assets/{asset_id}/upload")

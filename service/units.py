@@ -1,0 +1,80 @@
+"""Units as every output states them (issue 20, items 5, 6 and 15).
+
+- The vibration's unit is the asset's ``sensor.unit`` (one of :data:`SENSOR_UNITS`; ``V`` needs
+  ``sensor.sensitivity_v_per_m_s2``), or an upload's ``unit`` field for one record. The reader
+  converts to m/s^2, so every amplitude gearwatch gives is in m/s^2; outputs say which unit the
+  record was in.
+- One spelling per medium: pages and PDFs write ``µm`` and ``m/s²``; JSON keys and values keep
+  ``um`` and ``m/s^2``; the command line writes ``µm`` where its output encoding is UTF-8 and ``um``
+  elsewhere (:func:`micro`).
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any, TextIO
+
+from service.errors import InvalidInput
+
+#: The units a vibration channel may be in (service.ingest converts each to m/s^2).
+SENSOR_UNITS = ("m/s^2", "g", "mm/s^2", "V")
+DEFAULT_UNIT = "m/s^2"
+
+#: What each indicator is of, and its unit (None: dimensionless), for the labels of every view.
+INDICATORS: dict[str, tuple[str, str | None]] = {
+    "rms": ("r.m.s. of the TSA", "m/s^2"),
+    "peak": ("peak of the TSA", "m/s^2"),
+    "crest_factor": ("crest factor of the TSA", None),
+    "kurtosis": ("kurtosis of the TSA", None),
+    "raw_rms": ("r.m.s. of the raw signal", "m/s^2"),
+    "raw_peak": ("peak of the raw signal", "m/s^2"),
+    "raw_kurtosis": ("kurtosis of the raw signal", None),
+    "fm0": ("FM0", None), "fm4": ("FM4", None), "na4": ("NA4", None), "nb4": ("NB4", None),
+    "m6a": ("M6A", None), "m8a": ("M8A", None), "energy_ratio": ("energy ratio", None),
+    "sideband_level_factor": ("sideband level factor", None),
+    "velocity_rms_mm_s": ("velocity r.m.s. (ISO 20816 band)", "mm/s"),
+}
+
+
+def unit_label(unit: str) -> str:
+    """A unit as pages write it: ``m/s^2`` as ``m/s²``, ``um`` as ``µm``."""
+    return unit.replace("^2", "²") if unit != "um" else "µm"
+
+
+def indicator_label(name: str, unit: str = "m/s²") -> str:
+    """``rms`` as "rms: r.m.s. of the TSA, m/s²": the trend metric's name, what it is of, its unit
+    (``unit``: how the medium spells m/s^2)."""
+    what, u = INDICATORS.get(name, (None, None))
+    if what is None:
+        return name
+    shown = None if u is None else (unit if u == "m/s^2" else u)
+    return f"{name}: {what}" + ("" if shown is None else f", {shown}")
+
+
+def sensor_unit(asset: Any) -> str:
+    """The unit of the asset's vibration channel (``sensor.unit``; m/s^2 when unset)."""
+    return (asset.sensor or {}).get("unit") or DEFAULT_UNIT
+
+
+def check_sensor(sensor: dict[str, Any] | None) -> None:
+    """A sensor object's ``unit`` is one of :data:`SENSOR_UNITS`, and volts come with a sensitivity."""
+    if not sensor:
+        return
+    unit = sensor.get("unit")
+    if unit is not None and unit not in SENSOR_UNITS:
+        raise InvalidInput(f"sensor.unit={unit!r}: choose one of {', '.join(SENSOR_UNITS)}")
+    if unit == "V" and not sensor.get("sensitivity_v_per_m_s2"):
+        raise InvalidInput("sensor.unit='V' needs sensor.sensitivity_v_per_m_s2 (V per m/s^2) to convert the record")
+
+
+def record_unit(unit: str | None) -> str | None:
+    """An upload's ``unit`` field (one record's override of ``sensor.unit``), checked."""
+    if unit is not None and unit not in SENSOR_UNITS:
+        raise InvalidInput(f"unit={unit!r}: choose one of {', '.join(SENSOR_UNITS)}")
+    return unit
+
+
+def micro(stream: TextIO | None = None) -> str:
+    """``µm`` where ``stream`` (stdout) encodes UTF-8, else ``um``."""
+    enc = (getattr(stream or sys.stdout, "encoding", None) or "").lower().replace("-", "")
+    return "µm" if enc.startswith("utf") else "um"
