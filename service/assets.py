@@ -14,6 +14,7 @@ from twin.errors import TwinError
 from twin.presets import preset as load_preset
 from twin.spec import gearbox_from_dict
 
+from service.units import check_sensor
 from service.errors import InvalidInput, ServiceError
 from service.hierarchy import check_path, in_subtree
 from service.storage import commit_unique, get_or_404
@@ -98,6 +99,7 @@ def create_asset(session: Session, *, name: str, preset: str | None = None, gear
                  wear_limit_um: float = DEFAULT_WEAR_LIMIT_UM, sensor: dict[str, Any] | None = None,
                  operating_range: dict[str, Any] | None = None, path: str = "") -> Asset:
     _check_spec(preset, gearbox, stage)
+    check_sensor(sensor)
     path = check_path(path)
     thresholds = list(thresholds_um or DEFAULT_THRESHOLDS_UM)
     _check_thresholds(thresholds, wear_limit_um)
@@ -147,6 +149,7 @@ def update_asset(session: Session, asset_id: int, changes: dict[str, Any]) -> As
         raise InvalidInput(f"{nulls[0]}=null: give a value, or leave {nulls[0]!r} out to keep it")
     if "sensor" in changes and changes["sensor"] is None:  # as on create: no sensor data is {}
         changes = {**changes, "sensor": {}}
+    check_sensor(changes.get("sensor"))
     thresholds = changes.get("thresholds_um", asset.thresholds_um)
     limit = changes.get("wear_limit_um", asset.wear_limit_um)
     _check_thresholds(list(thresholds), limit)

@@ -14,7 +14,7 @@ from datetime import datetime, timezone
 from html import escape
 from typing import Any
 
-from service.figures import INK, STATE_COLOURS
+from service.figures import INK, STATE_COLOURS, largest_unmarked, order_axis_label
 
 WIDTH, HEIGHT = 800, 320
 LEFT, RIGHT, TOP, BOTTOM = 64, 16, 30, 46
@@ -172,13 +172,17 @@ def order_spectrum(plot: dict[str, Any], expected_sensor: list[float] | None, ti
     top = max([max(amp, default=0.0)] + [e for _, e in expected]) * 1.15 or 1.0
     f = _Frame(-0.5, len(amp) - 0.5, 0, top)
     xticks = [(k * teeth, f"{k * teeth}") for k in range(0, len(amp) // teeth + 1)]
-    body = _axes(f, xticks, nice_ticks(0, top), f"order of the shaft (mesh at order {teeth})", "amplitude, m/s²", title)
+    body = _axes(f, xticks, nice_ticks(0, top), order_axis_label(plot), "amplitude, m/s²", title)
     base = f.y(0)
     stems = "".join(f"M{f.x(o):.1f} {base:.1f}V{f.y(a):.1f}" for o, a in enumerate(amp))
     body.append(f'<path d="{stems}" stroke="#4d4d4d" stroke-width="0.8"/>')
     for k, o, a in marks:
         body.append(f'<circle cx="{f.x(o):.1f}" cy="{f.y(a):.1f}" r="4" fill="#b2182b"/>')
         body.append(_text(f.x(o), f.y(a) - 8, f"{k}×", size=10))
+    other = largest_unmarked(plot)
+    if other is not None:
+        o, a = other
+        body.append(_text(f.x(o), f.y(a) - 6, f"order {o}", size=10, extra=' class="order-label"'))
     for o, e in expected:
         x, y = f.x(o), f.y(e)
         body.append(f'<path d="M{x:.1f} {y - 5:.1f}L{x + 5:.1f} {y:.1f}L{x:.1f} {y + 5:.1f}L{x - 5:.1f} {y:.1f}Z" '

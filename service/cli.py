@@ -810,19 +810,25 @@ def main() -> None:
     GEARWATCH_DEBUG=1."""
     import warnings
 
-    import click
+    try:  # typer >= 0.2x carries its own click
+        from typer._click import exceptions as click_errors
+    except ImportError:  # pragma: no cover - an older typer on click
+        from click import exceptions as click_errors
 
     warnings.showwarning = _warning_line
+    if len(sys.argv) <= 1:  # no arguments: the help, as typer shows it
+        app()
     try:
         code = app(standalone_mode=False)
-    except click.exceptions.UsageError as exc:
-        hint = f" (see gearwatch {exc.ctx.command_path.split(' ', 1)[-1]} --help)" if exc.ctx and " " in exc.ctx.command_path else ""
+    except click_errors.UsageError as exc:
+        path = exc.ctx.command_path if exc.ctx else ""
+        hint = f" (see {path} --help)" if path else ""
         err.print(f"error: {exc.format_message()}{hint}", markup=False, highlight=False)
         sys.exit(2)
-    except click.exceptions.Abort:
+    except typer.Abort:
         err.print("error: aborted", markup=False, highlight=False)
         sys.exit(130)
-    except click.exceptions.ClickException as exc:
+    except click_errors.ClickException as exc:
         err.print(f"error: {exc.format_message()}", markup=False, highlight=False)
         sys.exit(exc.exit_code)
     except Exception as exc:  # the last resort; user errors were handled in the commands

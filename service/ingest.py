@@ -815,10 +815,17 @@ def _data_lines(piece: str, n: int) -> tuple[list[str], int]:
 
 
 def _read_text(fh: IO[bytes], options: ReadOptions) -> _Raw:
+    pieces = _text_pieces(fh)
+    try:
+        return _parse_text(pieces, options)
+    finally:  # while the file is open: the pieces' text wrapper detaches from it
+        pieces.close()
+
+
+def _parse_text(pieces: Iterator[str], options: ReadOptions) -> _Raw:
     """Rows parsed a piece at a time, so memory follows the samples kept, not the text. When the
     columns together pass the budget, only the vibration and tacho columns (and a time column)
     are kept from then on."""
-    pieces = _text_pieces(fh)
     piece = next(pieces, "")
     lines, first_end = _data_lines(piece, 21)
     if not lines:

@@ -163,7 +163,7 @@ def lubrication_payload(ctx: TwinContext, result: LubricationResult) -> dict[str
         "known_discrepancy": {
             "paper_lambda": PAPER_LAMBDA,
             "note": "The paper's Fig. 4 values are not reproducible from its stated inputs under any "
-            "convention checked (physics-reference section 0 item 4); gearwatch evaluates Eq. 3 as printed.",
+            "convention checked (docs/model.md section 3, Lubrication: known discrepancy); gearwatch evaluates Eq. 3 as printed.",
         },
     }
 

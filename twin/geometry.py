@@ -187,7 +187,7 @@ def mesh_geometry(pair: GearPair) -> MeshGeometry:
         if pair.centre_distance_m is not None and abs(pair.centre_distance_m - a0) > 1e-9:
             warnings.append(
                 f"paper convention uses the standard centre distance a0 = {a0 * 1e3:.4f} mm, not the stated "
-                f"{pair.centre_distance_m * 1e3:.4f} mm (which would need x1+x2 != 0; physics-reference section 0 item 2)"
+                f"{pair.centre_distance_m * 1e3:.4f} mm (which would need x1+x2 != 0; docs/model.md section 2, Geometry)"
             )
     else:
         shifts, a, shift_warnings = resolve_profile_shifts(pair)

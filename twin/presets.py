@@ -37,8 +37,8 @@ CENTRE_DISTANCE_M = 74e-3
 COMPOSITE_ROUGHNESS_M = 1.1e-6
 
 _NOTES = (
-    "driver order: assumption A (49 drives 55 in GB1; physics-reference 1.8)",
-    "full load = 15 kW motor rated torque 96.52 N m at the motor, lossless (assumed; physics-reference 2.4)",
+    "driver order: assumption A (49 drives 55 in GB1; docs/model.md section 1)",
+    "full load = 15 kW motor rated torque 96.52 N m at the motor, lossless (assumed; docs/model.md section 1)",
     "bulk oil temperature 40 degC, where ISO VG 320 has Table 1's 0.2883 Pa s (assumed)",
     "composite roughness 1.1 um as in Table 1",
 )
