@@ -272,17 +272,21 @@ def test_item12_pdf_a4_numbered_every_section_legible(client, keys, asset) -> No
 
 
 def test_item14_warnings_cite_docs_model() -> None:
-    import service.twin_views as tv
-    import twin.geometry as geo
+    """What users read (geometry warnings, the lubrication note, the presets' assumptions) cites
+    docs/model.md sections that exist, never the physics reference users do not have."""
+    from service.twin_views import lubrication_payload, resolve
     import twin.presets as presets
+    from twin.lubrication import lubrication_along_path
 
-    for module in (tv, geo, presets):
-        source = Path(module.__file__).read_text()
-        for literal in re.findall(r'f?"([^"\n]*physics-reference[^"\n]*)"', source):
-            pytest.fail(f"{module.__name__} says {literal!r} to users: cite docs/model.md")
+    ctx = resolve("paper-gb2", None, 1, "paper")
+    lub = lubrication_payload(ctx, lubrication_along_path(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant))
+    said = [*ctx.geometry.warnings, lub["known_discrepancy"]["note"], *presets._NOTES]
+    assert any("docs/model.md section 2" in w for w in ctx.geometry.warnings)
     model = (ROOT / "docs" / "model.md").read_text()
-    for cited in re.findall(r"docs/model\.md section (\d+)", Path(geo.__file__).read_text() + Path(tv.__file__).read_text()):
-        assert re.search(rf"^## {cited}\. ", model, re.M), cited
+    for text in said:
+        assert "physics-reference" not in text, text
+        for cited in re.findall(r"docs/model\.md section (\d+)", text):
+            assert re.search(rf"^## {cited}\. ", model, re.M), text
 
 
 def test_item15_one_spelling_per_medium(client, keys, asset) -> None:
