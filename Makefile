@@ -6,7 +6,7 @@ VENV   ?= .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 
-.PHONY: demo test test-all bench install system-deps clean
+.PHONY: demo test test-all bench install system-deps screenshots clean
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -49,6 +49,13 @@ test: $(STAMP) system-deps
 test-all: $(STAMP) system-deps
 	$(BIN)/python -m pytest -q
 	GEARWATCH_TEST_DATABASE=postgresql $(BIN)/python -m pytest -q $(PG_TESTS)
+
+# Every page at 1280 and 390 px and each page of a report's PDF as PNG, for a reviewer to look at
+# (build/screenshots/, not committed): the browser test, writing there.
+screenshots: $(STAMP) system-deps
+	rm -rf build/screenshots && mkdir -p build/screenshots
+	GEARWATCH_SCREENSHOTS=$(CURDIR)/build/screenshots $(BIN)/python -m pytest -q -p no:cacheprovider tests/service/test_browser.py
+	@ls build/screenshots
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_wear.py

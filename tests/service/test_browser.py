@@ -1,8 +1,11 @@
 """The web dashboard in a real browser: headless Chromium (Debian's chromium and chromium-driver)
 driven by selenium against the app served by uvicorn on loopback, on a seeded database. Checks the
-sign-in, the fleet page order, the asset page charts, an upload through the form, accessibility with
-axe-core (no serious or critical violation) and saves screenshots at 1280 and 390 px under
-``test-output/screenshots``. ``make test`` installs Chromium with apt-get and axe-core with npm
+sign-in, the fleet page order, the asset page charts, an upload through the form, and on every
+page at 1280 and 390 px: nothing wider than the window (``scrollWidth <= innerWidth``) and
+accessibility with axe-core (no serious or critical violation); saves screenshots of each under
+``test-output/screenshots`` (``GEARWATCH_TEST_OUTPUT``; ``make screenshots`` puts them, and the
+report's PDF pages as PNG, in ``build/screenshots``). Waits are for conditions, and elements are
+found again after every page change (a reference into the page before goes stale). ``make test`` installs Chromium with apt-get and axe-core with npm
 when they are absent; the test skips, saying which, only where they could not be installed."""
 
 from __future__ import annotations
@@ -20,7 +23,8 @@ from service.demo import ServerThread
 from tests.service.helpers import PRESET, h, synthetic_wav, upload
 
 ROOT = Path(__file__).resolve().parents[2]
-OUTPUT = Path(os.environ.get("GEARWATCH_TEST_OUTPUT", ROOT / "test-output")) / "screenshots"
+OUTPUT = Path(os.environ.get("GEARWATCH_SCREENSHOTS") or Path(os.environ.get("GEARWATCH_TEST_OUTPUT", ROOT / "test-output")) / "screenshots")
+WIDTHS = (1280, 390)
 AXE = Path(os.environ.get("GEARWATCH_AXE_JS", ROOT / "build" / "npm" / "node_modules" / "axe-core" / "axe.min.js"))
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 CHROMEDRIVER = shutil.which("chromedriver")
@@ -41,19 +45,22 @@ def _free_port() -> int:
 
 @pytest.fixture
 def site(client, keys, settings):
-    """Three assets (worn, healthy, no data), served on a free port; the worn one at a path under an
-    alarm rule that its last record raises."""
+    """Four assets (worn, healthy, no data, and one whose records have no wear estimate), served on a
+    free port; the worn one at a path under an alarm rule that its last record raises."""
     w = keys["write"]
     assets = {}
     rule = {"name": "wear", "path": "farm-1", "metric": "wear_depth_um", "alert": 6.0, "danger": 12.0}
     assert client.post("/api/v1/alarm-rules", json=rule, headers=h(keys["admin"])).status_code == 201
-    for name, depths in (("pump-healthy", [0.0, 0.5]), ("wind-worn", [0.0, 4.0, 8.0]), ("spare", [])):
+    for name, depths in (("pump-healthy", [0.0, 0.5]), ("wind-worn", [0.0, 4.0, 8.0]), ("spare", []), ("no-model", [3.0])):
         path = "farm-1/wtg-07/gb" if name == "wind-worn" else ""
-        a = client.post("/api/v1/assets", json={"name": name, "preset": PRESET, "path": path}, headers=h(w)).json()
+        spec = {"name": name, "preset": PRESET, "path": path}
+        if name == "no-model":  # its nominal point outside its range: no curve, no wear estimate
+            spec["operating_range"] = {"speed_rpm": [300.0, 400.0]}
+        a = client.post("/api/v1/assets", json=spec, headers=h(w)).json()
         assets[name] = a["id"]
         for i, d in enumerate(depths):
             form = {"recorded_at": f"2026-11-{i + 1:02d}T06:00:00Z", "operating_hours": 200 * i}
-            if i == 0:
+            if i == 0 and name != "no-model":
                 form["baseline_depth_um"] = 0
             assert upload(client, w, a["id"], synthetic_wav(d, 70 + i), f"{name}-{i}.wav", **form).status_code == 201
     port = _free_port()
@@ -92,18 +99,43 @@ def axe_violations(driver) -> list[dict]:
     return [v for v in result if v.get("impact") in ("serious", "critical")]
 
 
-def shots(driver, name: str) -> None:
+def _loaded(driver) -> None:
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    WebDriverWait(driver, 60).until(lambda d: d.execute_script("return document.readyState") == "complete")
+
+
+def check_page(driver, name: str) -> None:
+    """At each of ``WIDTHS``: nothing wider than the window, no serious or critical axe violation,
+    and a screenshot of the whole page."""
     OUTPUT.mkdir(parents=True, exist_ok=True)
-    for width in (1280, 390):
+    _loaded(driver)
+    for width in WIDTHS:
         driver.set_window_size(width, 900)
+        _loaded(driver)
+        wide = driver.execute_script("return [document.scrollingElement.scrollWidth, window.innerWidth]")
+        assert wide[0] <= wide[1], f"{name} is {wide[0]} px wide in a {wide[1]} px window"
+        found = axe_violations(driver)
+        assert found == [], f"{name} at {width} px: " + "; ".join(f"{v['id']}: {v.get('help', '')}" for v in found)
         height = driver.execute_script("return document.documentElement.scrollHeight")
         driver.set_window_size(width, min(max(height, 600), 6000))
         path = OUTPUT / f"{name}-{width}.png"
         assert driver.save_screenshot(str(path)) and path.stat().st_size > 5000
-        if width == 390:  # readable on a phone: nothing wider than the screen
-            overflow = driver.execute_script("return document.documentElement.scrollWidth")
-            assert overflow <= 400, f"{name} is {overflow} px wide at 390 px"
     driver.set_window_size(1280, 900)
+
+
+def submit(driver, button_css: str, then_css: str):
+    """Click the button and wait for the next page (the old one gone stale, the new one's
+    ``then_css`` present); the element found there, fresh."""
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support import expected_conditions as EC
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    old = driver.find_element(By.TAG_NAME, "html")
+    driver.find_element(By.CSS_SELECTOR, button_css).click()
+    WebDriverWait(driver, 60).until(EC.staleness_of(old))
+    _loaded(driver)
+    return WebDriverWait(driver, 60).until(EC.presence_of_element_located((By.CSS_SELECTOR, then_css)))
 
 
 def test_dashboard_in_chromium(site, browser, keys, tmp_path) -> None:
@@ -112,75 +144,94 @@ def test_dashboard_in_chromium(site, browser, keys, tmp_path) -> None:
     from selenium.webdriver.support import expected_conditions as EC
     from selenium.webdriver.support.ui import WebDriverWait
 
+    def find(css: str):
+        return browser.find_elements(By.CSS_SELECTOR, css)
+
     url, assets = site
     browser.get(url + "/")
-    assert "/login" in browser.current_url
-    assert axe_violations(browser) == []
-    field = browser.find_element(By.ID, "key")
-    field.send_keys("gw_wrong")
-    field.send_keys(Keys.ENTER)
-    assert "unknown or revoked" in browser.page_source
-    browser.find_element(By.ID, "key").send_keys(keys["write"] + Keys.ENTER)
-    WebDriverWait(browser, 60).until(EC.presence_of_element_located((By.ID, "fleet")))
+    WebDriverWait(browser, 60).until(EC.url_contains("/login"))
+    check_page(browser, "login")
+    browser.find_element(By.ID, "key").send_keys("gw_wrong")
+    error = submit(browser, "form[action='/login'] button[type=submit]", "p.error")
+    assert "unknown or revoked" in error.text
+    browser.find_element(By.ID, "key").send_keys(keys["write"])
+    submit(browser, "form[action='/login'] button[type=submit]", "#fleet")
     # fleet page: the alarm first, then the tree, worst first
-    assert browser.find_elements(By.CSS_SELECTOR, "#alarms-table tr[data-level=alert]")
+    assert find("#alarms-table tr[data-level=alert]")
     assert browser.find_element(By.CSS_SELECTOR, "#fleet tr[data-node=farm-1]").text.startswith("farm-1")
-    rows = browser.find_elements(By.CSS_SELECTOR, "#fleet tbody tr[data-asset]")
-    names = [r.find_element(By.TAG_NAME, "a").text for r in rows]
-    assert names == ["wind-worn", "pump-healthy", "spare"], names
-    severities = [int(r.get_attribute("data-severity")) for r in rows]
+    names = [r.find_element(By.TAG_NAME, "a").text for r in find("#fleet tbody tr[data-asset]")]
+    assert names == ["wind-worn", "pump-healthy", "no-model", "spare"], names
+    severities = [int(r.get_attribute("data-severity")) for r in find("#fleet tbody tr[data-asset]")]
     assert severities == sorted(severities, reverse=True)
-    assert rows[0].find_elements(By.CSS_SELECTOR, "svg.spark")
-    assert axe_violations(browser) == []
-    shots(browser, "fleet")
+    assert find("#fleet tbody tr[data-asset] svg.spark")
+    check_page(browser, "fleet")
     # asset page: the trend chart and the latest spectrum
-    rows[0].find_element(By.TAG_NAME, "a").click()
+    browser.get(f"{url}/assets/{assets['wind-worn']}")
     WebDriverWait(browser, 60).until(EC.presence_of_element_located((By.ID, "wear-chart")))
     assert browser.find_element(By.TAG_NAME, "h1").text == "wind-worn"
-    assert browser.find_elements(By.CSS_SELECTOR, "#wear-chart svg[role=img]")
-    assert browser.find_elements(By.CSS_SELECTOR, "#spectrum-chart svg[role=img]")
-    before = len(browser.find_elements(By.CSS_SELECTOR, "#records-table tbody tr[data-record]"))
+    assert find("#wear-chart svg[role=img]") and find("#spectrum-chart svg[role=img]")
+    before = len(find("#records-table tbody tr[data-record]"))
     assert before == 3
-    assert axe_violations(browser) == []
-    shots(browser, "asset")
+    check_page(browser, "asset")
     # acknowledge the alarm through its form: the event history shows who and why
     browser.find_element(By.CSS_SELECTOR, "#alarms-table input[name=comment]").send_keys("inspection booked")
-    browser.find_element(By.CSS_SELECTOR, "#alarms-table form[action$='/ack'] button").click()
-    status = WebDriverWait(browser, 60).until(EC.presence_of_element_located((By.CSS_SELECTOR, "p.message"))).text
-    assert "acknowledged" in status
-    events = browser.find_elements(By.CSS_SELECTOR, "#events-table tbody tr[data-event]")
+    status = submit(browser, "#alarms-table form[action$='/ack'] button", "p.message")
+    assert "acknowledged" in status.text
+    events = find("#events-table tbody tr[data-event]")
     assert [e.find_elements(By.TAG_NAME, "td")[1].text for e in events] == ["acknowledged", "raised"]
-    assert "inspection booked" in events[0].text
-    # upload through the form: the record appears in the table
+    assert "inspection booked" in find("#events-table tbody tr[data-event]")[0].text
+    # upload through the form, fs and channels given as the API's fields: the record appears
     record = tmp_path / "from-the-browser.wav"
     record.write_bytes(synthetic_wav(6.0, 99))
     browser.find_element(By.ID, "file").send_keys(str(record))
     browser.find_element(By.ID, "recorded_at").send_keys("2026-11-20T06:00:00Z")
     browser.find_element(By.ID, "operating_hours").send_keys("600")
-    browser.find_element(By.CSS_SELECTOR, "form.upload button[type=submit]").click()
-    status = WebDriverWait(browser, 60).until(EC.presence_of_element_located((By.CSS_SELECTOR, "p.message"))).text
-    assert "stored" in status and "wear" in status
-    rows = browser.find_elements(By.CSS_SELECTOR, "#records-table tbody tr[data-record]")
-    assert len(rows) == before + 1
-    assert "from-the-browser.wav" in rows[0].text
+    browser.find_element(By.ID, "fs").send_keys("12800")
+    status = submit(browser, "form.upload button[type=submit]", "p.message")
+    assert "stored" in status.text and "wear" in status.text
+    rows = find("#records-table tbody tr[data-record]")
+    assert len(rows) == before + 1 and "from-the-browser.wav" in rows[0].text
     # a bad upload comes back to the form with the reason, nothing stored
     bad = tmp_path / "notes.bin"
     bad.write_bytes(b"\x00\x01binary junk" * 50)
     browser.find_element(By.ID, "file").send_keys(str(bad))
-    browser.find_element(By.CSS_SELECTOR, "form.upload button[type=submit]").click()
-    error = WebDriverWait(browser, 60).until(EC.presence_of_element_located((By.CSS_SELECTOR, "p.error")))
+    error = submit(browser, "form.upload button[type=submit]", "p.error")
     assert "unsupported format" in error.text
-    assert len(browser.find_elements(By.CSS_SELECTOR, "#records-table tbody tr[data-record]")) == before + 1
+    assert len(find("#records-table tbody tr[data-record]")) == before + 1
     # keyboard: the skip link is the first focus and leads to the content
     from selenium.webdriver.common.action_chains import ActionChains
 
     browser.get(f"{url}/assets/{assets['wind-worn']}")
+    _loaded(browser)
     ActionChains(browser).send_keys(Keys.TAB).perform()
     assert browser.switch_to.active_element.get_attribute("class") == "skip"
     # a report from the asset page, viewed in the browser
-    browser.find_element(By.CSS_SELECTOR, "form[action$='/reports'] button").click()
+    submit(browser, "form[action$='/reports'] button", "h1")
     WebDriverWait(browser, 60).until(EC.url_contains("/reports/"))
     assert browser.find_element(By.TAG_NAME, "h1").text == "Health report: wind-worn"
-    assert len(browser.find_elements(By.CSS_SELECTOR, "figure svg")) == 3
-    assert axe_violations(browser) == []
-    shots(browser, "report")
+    assert len(find("figure svg")) == 3
+    check_page(browser, "report")
+    report_url = browser.current_url
+    # the asset without a wear estimate: its page and its report say what is missing
+    browser.get(f"{url}/assets/{assets['no-model']}")
+    WebDriverWait(browser, 60).until(EC.presence_of_element_located((By.ID, "missing")))
+    assert "no_curve" in browser.find_element(By.ID, "missing").text
+    check_page(browser, "asset-no-wear")
+    submit(browser, "form[action$='/reports'] button", "h1")
+    WebDriverWait(browser, 60).until(EC.url_contains("/reports/"))
+    assert "What is missing" in browser.page_source
+    check_page(browser, "report-no-wear")
+    if os.environ.get("GEARWATCH_SCREENSHOTS"):  # make screenshots: the PDF's pages as PNG too
+        pdf_pages_png(f"{report_url}/pdf", keys["read"])
+
+
+def pdf_pages_png(pdf_url: str, key: str) -> None:
+    import urllib.request
+
+    import pypdfium2
+
+    request = urllib.request.Request(pdf_url, headers={"X-API-Key": key})
+    with urllib.request.urlopen(request, timeout=60) as r:
+        doc = pypdfium2.PdfDocument(r.read())
+    for i, page in enumerate(doc, start=1):
+        page.render(scale=1.5).to_pil().save(OUTPUT / f"report-pdf-page-{i}.png")
