@@ -93,6 +93,8 @@ def no_curve_wear(reason: str) -> dict[str, Any]:
 #: analysis runs): a killed process's claim is taken over by the next upload of the same bytes
 #: within a minute.
 CLAIM_LEASE_S = 60.0
+#: Seconds a running analysis has to finish when the service stops, before its process is ended.
+POOL_STOP_S = 10.0
 #: How long an identical upload waits for the one analysing its bytes before it answers 409.
 CLAIM_WAIT_S = 900.0
 
@@ -282,11 +284,26 @@ class Monitor:
         return out
 
     def close(self) -> None:
+        """Stop the analysis processes with the server (issue 20, item 13): queued jobs are
+        cancelled, running ones get ``POOL_STOP_S`` to finish, then their processes are ended; and
+        the multiprocessing resource tracker the spawned pool started is stopped too."""
         self._closed.set()
         with self._pool_guard:
-            if self._pool is not None:
-                self._pool.shutdown(wait=True, cancel_futures=True)
-                self._pool = None
+            pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        processes = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        deadline = time.monotonic() + POOL_STOP_S
+        for p in processes:
+            p.join(timeout=max(deadline - time.monotonic(), 0.0))
+            if p.is_alive():
+                p.terminate()
+                p.join(timeout=5.0)
+        if not multiprocessing.active_children():  # no other pool of this process still needs it
+            from multiprocessing import resource_tracker
+
+            resource_tracker._resource_tracker._stop()  # the stdlib's own exit hook, run now: no orphan
 
     # -- twin curves -------------------------------------------------------------------------------
     def curve(self, ctx: TwinContext, store: bool = True, *, may_build: bool = True,
