@@ -154,8 +154,9 @@ def test_item5_6_unit_per_record_and_labels(client, keys) -> None:
                       headers=w).json()["id"]
     wav = synthetic_wav(1.0, 24, duration_s=2.0)
     as_is = upload(client, keys["write"], aid, wav, recorded_at="2026-03-01T08:00:00Z").json()["analysis"]
-    in_g = upload(client, keys["write"], aid, variant(wav, 1, level=0.0), unit="g",
-                  recorded_at="2026-03-02T08:00:00Z").json()["analysis"]
+    r = upload(client, keys["write"], aid, variant(wav, 1, level=1e-5), unit="g", recorded_at="2026-03-02T08:00:00Z")
+    assert r.status_code == 201 and not r.json().get("duplicate"), r.text
+    in_g = r.json()["analysis"]
     for name in ("raw_rms", "raw_peak", "rms"):
         assert in_g["indicators"][name] / as_is["indicators"][name] == pytest.approx(9.80665, rel=1e-3), name
     assert in_g["indicators"]["raw_kurtosis"] == pytest.approx(as_is["indicators"]["raw_kurtosis"], rel=1e-3)
