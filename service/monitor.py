@@ -300,6 +300,9 @@ class Monitor:
             if p.is_alive():
                 p.terminate()
                 p.join(timeout=5.0)
+        # the executor's own thread releases its queues' semaphores (through the tracker) as it ends:
+        # stopping the tracker before that would start a new one for the releases
+        pool.shutdown(wait=True)
         if not multiprocessing.active_children():  # no other pool of this process still needs it
             from multiprocessing import resource_tracker
 
