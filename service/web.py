@@ -42,7 +42,7 @@ SPARK_DAYS = 30
 #: Days per sparkline point (15 points for the 30 days: enough for a trend at 120 px).
 SPARK_STEP_DAYS = 2
 RECORDS_PER_PAGE = 25
-INDICATOR_TRENDS = ("rms", "kurtosis", "fm0", "fm4", "na4", "h1", "h2", "velocity_rms_mm_s")
+INDICATOR_TRENDS = ("rms", "kurtosis", "raw_rms", "raw_kurtosis", "fm0", "fm4", "na4", "h1", "h2", "velocity_rms_mm_s")
 
 
 class SignInRequired(Exception):

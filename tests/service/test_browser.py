@@ -168,7 +168,7 @@ def test_dashboard_in_chromium(site, browser, keys, tmp_path) -> None:
     # asset page: the trend chart and the latest spectrum
     browser.get(f"{url}/assets/{assets['wind-worn']}")
     WebDriverWait(browser, 60).until(EC.presence_of_element_located((By.ID, "wear-chart")))
-    assert browser.find_element(By.TAG_NAME, "h1").text == "wind-worn"
+    assert browser.find_element(By.TAG_NAME, "h1").text in ("wind-worn", "wind-worn stale")  # records of 2026-11
     assert find("#wear-chart svg[role=img]") and find("#spectrum-chart svg[role=img]")
     before = len(find("#records-table tbody tr[data-record]"))
     assert before == 3

@@ -162,6 +162,7 @@ def test_item5_6_unit_per_record_and_labels(client, keys) -> None:
     assert in_g["indicators"]["raw_kurtosis"] == pytest.approx(as_is["indicators"]["raw_kurtosis"], rel=1e-3)
     assert upload(client, keys["write"], aid, wav, unit="furlong").status_code == 422
     page = client.get(f"/assets/{aid}", headers=h(keys["read"])).text
+    assert 'id="indicators-table"' in page, page[page.find("<main"):][:3000]
     assert "rms: r.m.s. of the TSA, m/s²" in page and "raw_rms: r.m.s. of the raw signal, m/s²" in page
     assert 'id="asset-unit">m/s²' in page
 
