@@ -4,6 +4,7 @@ re-analysis commands."""
 from __future__ import annotations
 
 import json
+import re
 import threading
 from datetime import datetime, timedelta, timezone
 
@@ -128,7 +129,7 @@ def test_demo_no_serve(cli, tmp_path, monkeypatch, curve_cache) -> None:
     assert code == 0, err
     # the twin summary and wear table of the paper's gearbox come first
     assert "200.56" in out and "59/13" in out and "47/58" in out and "root" in out
-    assert "true wear um" in out and f"http://127.0.0.1:{port}" in out and "API key: gw_" in out
+    assert re.search(r"true wear (µm|um)", out) and f"http://127.0.0.1:{port}" in out and "API key: gw_" in out
     rows = []
     for line in out.splitlines():
         cells = [c.strip() for c in line.strip().strip("│").split("│")]
