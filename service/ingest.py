@@ -91,10 +91,21 @@ class ChannelNotFound(IngestError):
     status = 422
 
 
+class FsMismatch(IngestError):
+    """A given fs that the file's own contradicts (issue 20, item 7)."""
+
+    status = 422
+
+
+#: A given fs and the file's agree within this fraction (a header's rounding, not another rate).
+FS_AGREE = 1e-3
+
+
 @dataclass(frozen=True, slots=True)
 class ReadOptions:
-    """What the user tells the reader: ``fs_hz`` where the format lacks it, channel roles (index or
-    name), the vibration unit and a sensitivity for volts, and metadata to attach. ``max_bytes``
+    """What the user tells the reader: ``fs_hz`` where the format lacks it (one the file contradicts
+    is an error unless ``force_fs``), channel roles (index or name), the vibration unit and a
+    sensitivity for volts, and metadata to attach. ``max_bytes``
     caps the (decompressed) file, ``max_samples`` the samples over the channels read."""
 
     fs_hz: float | None = None
@@ -102,6 +113,7 @@ class ReadOptions:
     tacho: int | str | None = None
     unit: str | None = None
     sensitivity_v_per_m_s2: float | None = None
+    force_fs: bool = False
     max_bytes: int = MAX_RECORD_BYTES
     max_samples: int = MAX_SAMPLES
 
@@ -803,10 +815,17 @@ def _data_lines(piece: str, n: int) -> tuple[list[str], int]:
 
 
 def _read_text(fh: IO[bytes], options: ReadOptions) -> _Raw:
+    pieces = _text_pieces(fh)
+    try:
+        return _parse_text(pieces, options)
+    finally:  # while the file is open: the pieces' text wrapper detaches from it
+        pieces.close()
+
+
+def _parse_text(pieces: Iterator[str], options: ReadOptions) -> _Raw:
     """Rows parsed a piece at a time, so memory follows the samples kept, not the text. When the
     columns together pass the budget, only the vibration and tacho columns (and a time column)
     are kept from then on."""
-    pieces = _text_pieces(fh)
     piece = next(pieces, "")
     lines, first_end = _data_lines(piece, 21)
     if not lines:
@@ -963,6 +982,9 @@ def _to_recording(raw: _Raw, options: ReadOptions) -> Recording:
 def _recording(raw: _Raw, options: ReadOptions) -> Recording:
     fs = raw.fs_hz
     if options.fs_hz is not None:
+        if raw.fs_hz is not None and not options.force_fs and not math.isclose(raw.fs_hz, options.fs_hz, rel_tol=FS_AGREE):
+            raise FsMismatch(f"fs={options.fs_hz:g} disagrees with the {raw.fmt} file's own {raw.fs_hz:g} Hz: drop fs "
+                             "to use the file's, or force yours (--force-fs on the command line, force_fs=true in the API)")
         fs = options.fs_hz
     if fs is None:
         raise MissingParameter(f"the {raw.fmt} record does not carry its sampling rate: give fs "

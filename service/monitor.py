@@ -94,6 +94,8 @@ def no_curve_wear(reason: str) -> dict[str, Any]:
 #: analysis runs): a killed process's claim is taken over by the next upload of the same bytes
 #: within a minute.
 CLAIM_LEASE_S = 60.0
+#: Seconds a running analysis has to finish when the service stops, before its process is ended.
+POOL_STOP_S = 10.0
 #: How long an identical upload waits for the one analysing its bytes before it answers 409.
 CLAIM_WAIT_S = 900.0
 
@@ -143,6 +145,8 @@ class UploadMeta:
     vibration_channel: str | None = None
     tacho_channel: str | None = None
     pulses_per_rev: int = 1
+    unit: str | None = None
+    force_fs: bool = False
     filename: str = "upload"
     original_filename: str | None = None
 
@@ -276,11 +280,29 @@ class Monitor:
         return out
 
     def close(self) -> None:
+        """Stop the analysis processes with the server (issue 20, item 13): queued jobs are
+        cancelled, running ones get ``POOL_STOP_S`` to finish, then their processes are ended; and
+        the multiprocessing resource tracker the spawned pool started is stopped too."""
         self._closed.set()
         with self._pool_guard:
-            if self._pool is not None:
-                self._pool.shutdown(wait=True, cancel_futures=True)
-                self._pool = None
+            pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        processes = list((getattr(pool, "_processes", None) or {}).values())
+        pool.shutdown(wait=False, cancel_futures=True)
+        deadline = time.monotonic() + POOL_STOP_S
+        for p in processes:
+            p.join(timeout=max(deadline - time.monotonic(), 0.0))
+            if p.is_alive():
+                p.terminate()
+                p.join(timeout=5.0)
+        # the executor's own thread releases its queues' semaphores (through the tracker) as it ends:
+        # stopping the tracker before that would start a new one for the releases
+        pool.shutdown(wait=True)
+        if not multiprocessing.active_children():  # no other pool of this process still needs it
+            from multiprocessing import resource_tracker
+
+            resource_tracker._resource_tracker._stop()  # the stdlib's own exit hook, run now: no orphan
 
     # -- twin curves -------------------------------------------------------------------------------
     def curve(self, ctx: TwinContext, store: bool = True, *, may_build: bool = True,
@@ -351,8 +373,8 @@ class Monitor:
     # -- upload ------------------------------------------------------------------------------------
     def read_options(self, asset: Asset, meta: UploadMeta) -> ReadOptions:
         sensor = asset.sensor or {}
-        return ReadOptions(fs_hz=meta.fs, vibration=_channel(meta.vibration_channel),
-                           tacho=_channel(meta.tacho_channel), unit=sensor.get("unit"),
+        return ReadOptions(fs_hz=meta.fs, vibration=_channel(meta.vibration_channel), force_fs=meta.force_fs,
+                           tacho=_channel(meta.tacho_channel), unit=meta.unit or sensor.get("unit"),
                            sensitivity_v_per_m_s2=sensor.get("sensitivity_v_per_m_s2"),
                            max_bytes=self.settings.max_upload_bytes, max_samples=self.settings.max_samples)
 
