@@ -261,7 +261,8 @@ class OutboxMessage(Base):
     schedules the next attempt with backoff; ``abandoned_at`` once the attempts are spent."""
 
     __tablename__ = "outbox"
-    __table_args__ = (Index("ix_outbox_pending", "delivered_at", "abandoned_at", "next_attempt_at"),)
+    __table_args__ = (Index("ix_outbox_pending", "delivered_at", "abandoned_at", "next_attempt_at"),
+                      Index("ix_outbox_subscription", "subscription_id", "id"))
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     channel: Mapped[str] = mapped_column(String(40), nullable=False)
@@ -273,6 +274,28 @@ class OutboxMessage(Base):
     last_error: Mapped[str | None] = mapped_column(Text)
     delivered_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
     abandoned_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+    #: the subscription an alarm notification is for, and the event it announces (plain numbers, no
+    #: foreign keys: the delivery log outlives neither and is never rewritten by a delete)
+    subscription_id: Mapped[int | None] = mapped_column(Integer)
+    event_id: Mapped[int | None] = mapped_column(Integer)
+
+
+class Subscription(Base):
+    """Who hears of alarm events: the events of assets at ``path`` and below, of level ``min_level``
+    or higher and of ``kinds`` (null: every kind), sent by ``channel`` (webhook, email, mqtt) to
+    ``target`` (a URL, an address, a topic prefix). ``secret`` signs webhooks; it is never shown."""
+
+    __tablename__ = "subscriptions"
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    path: Mapped[str] = mapped_column(String(500), nullable=False)
+    min_level: Mapped[str] = mapped_column(String(10), nullable=False)
+    kinds: Mapped[list | None] = mapped_column(JSON)
+    channel: Mapped[str] = mapped_column(String(20), nullable=False)
+    target: Mapped[str] = mapped_column(String(500), nullable=False)
+    secret: Mapped[str | None] = mapped_column(Text)
+    created_by: Mapped[str | None] = mapped_column(String(200))
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
 
 

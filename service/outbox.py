@@ -1,8 +1,8 @@
 """The outbox: notifications written in the same transaction as what they announce, delivered
 afterwards, at least once, by whichever process drains it (the scheduler today).
 
-A row names its ``channel`` (the sender: ``webhook`` today; the alarms add e-mail and MQTT), its
-``target`` (the channel's address: a URL) and its ``payload`` (JSON, sent byte for byte the same on
+A row names its ``channel`` (the sender: ``webhook``, ``email``, ``mqtt``: ``service.channels``), its
+``target`` (the channel's address: a URL, an address, a topic) and its ``payload`` (JSON, sent byte for byte the same on
 every attempt, with the row's id as the delivery id, so a receiver can deduplicate). A drainer
 claims a due row with one conditional UPDATE (``claimed_until`` moved into the future where it is
 past or unset: plain SQL, the same on SQLite and PostgreSQL), so of several drainers exactly one
@@ -16,11 +16,14 @@ id and payload).
 
 from __future__ import annotations
 
+import hashlib
+import hmac
 import json
 import logging
 import urllib.error
 import urllib.request
 from collections.abc import Callable, Mapping
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 from typing import Any
@@ -28,13 +31,14 @@ from typing import Any
 from sqlalchemy import or_, select, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from db.models import OutboxMessage
+from db.models import OutboxMessage, Subscription
 
 from service.errors import ServiceError
 
 log = logging.getLogger("gearwatch.outbox")
 
 DELIVERY_HEADER = "X-Gearwatch-Delivery"
+SIGNATURE_HEADER = "X-Gearwatch-Signature"
 WEBHOOK_TIMEOUT_S = 10.0
 #: A claimed row is another drainer's again after this (a drainer killed mid-delivery); longer
 #: than any one delivery takes.
@@ -47,24 +51,59 @@ DRAIN_BATCH = 100
 
 
 class DeliveryFailed(ServiceError):
-    """One attempt of a delivery failed; the message says why (kept as the row's ``last_error``)."""
+    """One attempt of a delivery failed; the message says why (kept as the row's ``last_error``).
+    ``server_down``: the server was not reached at all (refused, timed out), so the drain leaves the
+    rest of that server's messages for the next drain instead of waiting out each of them."""
+
+    def __init__(self, message: str, *, server_down: bool = False) -> None:
+        super().__init__(message)
+        self.server_down = server_down
 
 
-#: A channel's sender: (target, delivery id, body) -> None, or :class:`DeliveryFailed`.
-Sender = Callable[[str, int, bytes], None]
+#: The channels a message may name (their senders: ``SENDERS`` here, ``service.channels`` for all).
+CHANNELS = ("webhook", "email", "mqtt")
 
 
-def send_webhook(url: str, delivery_id: int, body: bytes) -> None:
-    """POST the body as JSON to ``url``; any 2xx answer is a delivery."""
-    req = urllib.request.Request(url, data=body, method="POST", headers={
-        "Content-Type": "application/json", "User-Agent": "gearwatch", DELIVERY_HEADER: str(delivery_id)})
+@dataclass(frozen=True, slots=True)
+class Delivery:
+    """One attempt's view of a message: what a sender needs. ``body`` is the same bytes on every
+    attempt; ``secret`` is the subscription's webhook secret (None for a report's webhook)."""
+
+    id: int
+    channel: str
+    target: str
+    body: bytes
+    created_at: datetime
+    secret: str | None = None
+    subscription_id: int | None = None
+
+
+#: A channel's sender: delivers one message, or raises :class:`DeliveryFailed`. A sender may have
+#: ``server_of(target) -> str`` (by default the target itself): after a ``server_down`` failure the
+#: drain leaves the rest of that server's messages for the next drain.
+Sender = Callable[[Delivery], None]
+
+
+def signature(secret: str, body: bytes) -> str:
+    """``X-Gearwatch-Signature``: ``sha256=`` and the hex HMAC-SHA256 of the body keyed by the secret."""
+    return "sha256=" + hmac.new(secret.encode(), body, hashlib.sha256).hexdigest()
+
+
+def send_webhook(d: Delivery) -> None:
+    """POST the body as JSON to the target URL (signed when the delivery has a secret); any 2xx
+    answer is a delivery."""
+    url = d.target
+    headers = {"Content-Type": "application/json", "User-Agent": "gearwatch", DELIVERY_HEADER: str(d.id)}
+    if d.secret:
+        headers[SIGNATURE_HEADER] = signature(d.secret, d.body)
+    req = urllib.request.Request(url, data=d.body, method="POST", headers=headers)
     try:
         with urllib.request.urlopen(req, timeout=WEBHOOK_TIMEOUT_S) as resp:
             status = resp.status
     except urllib.error.HTTPError as exc:
         raise DeliveryFailed(f"{url} answered HTTP {exc.code}") from None
     except (urllib.error.URLError, OSError) as exc:
-        raise DeliveryFailed(f"{url} unreachable: {getattr(exc, 'reason', exc)}") from None
+        raise DeliveryFailed(f"{url} unreachable: {getattr(exc, 'reason', exc)}", server_down=True) from None
     if not 200 <= status < 300:
         raise DeliveryFailed(f"{url} answered HTTP {status}")
 
@@ -77,12 +116,14 @@ def body_of(payload: dict[str, Any]) -> bytes:
     return json.dumps(payload, sort_keys=True, separators=(",", ":"), default=str).encode()
 
 
-def enqueue(s: Session, channel: str, target: str, payload: dict[str, Any]) -> OutboxMessage:
+def enqueue(s: Session, channel: str, target: str, payload: dict[str, Any], *, subscription_id: int | None = None,
+            event_id: int | None = None) -> OutboxMessage:
     """Add a notification to the session's transaction (it is sent once that commits)."""
-    if channel not in SENDERS:
-        raise ServiceError(f"outbox channel {channel!r} is unknown; channels: {', '.join(sorted(SENDERS))}")
+    if channel not in CHANNELS:
+        raise ServiceError(f"outbox channel {channel!r} is unknown; channels: {', '.join(CHANNELS)}")
     msg = OutboxMessage(channel=channel, target=target, payload=payload, attempts=0,
-                        next_attempt_at=datetime.now(timezone.utc))
+                        next_attempt_at=datetime.now(timezone.utc), subscription_id=subscription_id,
+                        event_id=event_id)
     s.add(msg)
     return msg
 
@@ -110,22 +151,41 @@ class Outbox:
         return timedelta(seconds=min(self.backoff_s * 2 ** (attempts - 1), MAX_BACKOFF_S))
 
     def drain(self) -> Drained:
-        """Deliver every due message this drainer can claim."""
+        """Deliver every due message this drainer can claim: each channel in a thread of its own, so
+        a channel whose server is down or slow never holds up another."""
         now = datetime.now(timezone.utc)
         o = OutboxMessage
         with self.sessions() as s:
-            due = s.scalars(select(o.id).where(o.delivered_at.is_(None), o.abandoned_at.is_(None),
-                                               o.next_attempt_at <= now, o.channel.in_(list(self.senders)),
-                                               or_(o.claimed_until.is_(None), o.claimed_until < now))
-                            .order_by(o.next_attempt_at, o.id).limit(DRAIN_BATCH)).all()
+            due = s.execute(select(o.id, o.channel, o.target).where(
+                o.delivered_at.is_(None), o.abandoned_at.is_(None), o.next_attempt_at <= now,
+                o.channel.in_(list(self.senders)), or_(o.claimed_until.is_(None), o.claimed_until < now))
+                .order_by(o.next_attempt_at, o.id).limit(DRAIN_BATCH)).all()
+        by_channel: dict[str, list[tuple[int, str]]] = {}
+        for msg_id, channel, target in due:
+            by_channel.setdefault(channel, []).append((msg_id, target))
+        if len(by_channel) <= 1:
+            results = [self._drain_channel(ch, ids) for ch, ids in by_channel.items()]
+        else:
+            with ThreadPoolExecutor(len(by_channel), thread_name_prefix="outbox") as pool:
+                results = list(pool.map(lambda item: self._drain_channel(*item), by_channel.items()))
+        return Drained(*(sum(r[i] for r in results) for i in range(3)))
+
+    def _drain_channel(self, channel: str, due: list[tuple[int, str]]) -> tuple[int, int, int]:
+        sender = self.senders[channel]
+        server_of = getattr(sender, "server_of", lambda target: target)
+        down: set[str] = set()  # servers that failed in this drain: their other messages wait for the next
         delivered = failed = abandoned = 0
-        for msg_id in due:
+        for msg_id, target in due:
+            if server_of(target) in down:
+                continue
             msg = self._claim(msg_id)
             if msg is None:
                 continue  # another drainer has it
             try:
-                self.senders[msg.channel](msg.target, msg.id, body_of(msg.payload))
+                sender(self._delivery(msg))
             except DeliveryFailed as exc:
+                if exc.server_down:
+                    down.add(server_of(msg.target))
                 gave_up = msg.attempts >= MAX_ATTEMPTS
                 self._finish(msg.id, last_error=str(exc)[:2000], abandoned=gave_up,
                              next_attempt_at=datetime.now(timezone.utc) + self.backoff(msg.attempts))
@@ -136,7 +196,15 @@ class Outbox:
             else:
                 self._finish(msg.id, delivered=True)
                 delivered += 1
-        return Drained(delivered, failed, abandoned)
+        return delivered, failed, abandoned
+
+    def _delivery(self, msg: OutboxMessage) -> Delivery:
+        secret = None
+        if msg.subscription_id is not None:
+            with self.sessions() as s:
+                secret = s.scalar(select(Subscription.secret).where(Subscription.id == msg.subscription_id))
+        return Delivery(msg.id, msg.channel, msg.target, body_of(msg.payload), msg.created_at, secret,
+                        msg.subscription_id)
 
     def _claim(self, msg_id: int) -> OutboxMessage | None:
         """Claim one message for one attempt (counted now, so a drainer killed mid-attempt counts

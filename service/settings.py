@@ -36,7 +36,12 @@ class Settings(BaseSettings):
     unreferenced blobs are removed by housekeeping; ``GEARWATCH_HOUSEKEEPING_INTERVAL_S``: how often
     the scheduler runs it.
     ``GEARWATCH_OUTBOX_TICK_S``: seconds between the scheduler's deliveries of due notifications;
-    ``GEARWATCH_OUTBOX_BACKOFF_S``: the wait after a first failed delivery (doubled per attempt)."""
+    ``GEARWATCH_OUTBOX_BACKOFF_S``: the wait after a first failed delivery (doubled per attempt).
+
+    Alarm notifications (``service.channels``): ``GEARWATCH_SMTP_URL`` (``smtp://user:pass@host:port``
+    or ``smtps://``; STARTTLS when the server offers it), ``GEARWATCH_SMTP_FROM`` (the sender address),
+    ``GEARWATCH_MQTT_URL`` (``mqtt://user:pass@host:port`` or ``mqtts://``), ``GEARWATCH_PUBLIC_URL``
+    (where people reach the dashboard: the e-mails link to the asset page under it)."""
 
     model_config = SettingsConfigDict(env_prefix="GEARWATCH_", extra="ignore")
 
@@ -71,6 +76,10 @@ class Settings(BaseSettings):
     housekeeping_interval_s: float = Field(default=3600.0, gt=0)
     outbox_tick_s: float = Field(default=5.0, gt=0)
     outbox_backoff_s: float = Field(default=30.0, gt=0)
+    smtp_url: SecretStr | None = None
+    smtp_from: str = "gearwatch@localhost"
+    mqtt_url: SecretStr | None = None
+    public_url: str = "http://127.0.0.1:8000"
 
     @property
     def database(self) -> str:
