@@ -24,6 +24,7 @@ from sqlalchemy.orm import Session
 
 from db.models import Alarm, AlarmEvent, AlarmRule, AlarmState, Analysis, Asset, AssetLatest, Record
 
+from service import notifications
 from service.alarms import Rule, Sample, State, Transition, check_rule, default_rules, effective, run, step
 from service.errors import Conflict, InvalidInput, NotFound
 from service.hierarchy import check_path, in_subtree, prefixes, under
@@ -182,8 +183,13 @@ def _observations(s: Session, asset_id: int) -> list[Observation]:
 def _event(s: Session, alarm: Alarm, kind: str, at: datetime, *, key: str | None = None, by: str | None = None,
            cause: str | None = None, value: float | None = None, record_id: int | None = None,
            comment: str | None = None) -> None:
-    s.add(AlarmEvent(alarm_id=alarm.id, asset_id=alarm.asset_id, kind=kind, key=key or kind, at=at, by=by, cause=cause,
-                     level=alarm.level, value=value, record_id=record_id, comment=comment))
+    event = AlarmEvent(alarm_id=alarm.id, asset_id=alarm.asset_id, kind=kind, key=key or kind, at=at, by=by,
+                       cause=cause, level=alarm.level, value=value, record_id=record_id, comment=comment)
+    s.add(event)
+    s.flush()  # its id: the notifications name it
+    asset = s.get(Asset, alarm.asset_id)  # in the session already (locked or read by the caller)
+    notifications.on_event(s, asset, alarm, event, event_public(event, alarm.rule),
+                           alarm_public(alarm, alarm.state, asset.name, asset.path))
 
 
 _T = AlarmState.__table__  # the states are written through Core in bulk

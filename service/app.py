@@ -32,8 +32,8 @@ from twin.errors import TwinError
 
 from service import assets as asset_logic
 from service import openapi as api_document
-from service import (routes_alarms, routes_assets, routes_dashboard, routes_keys, routes_records, routes_reports, web,
-                     web_alarms)
+from service import (routes_alarms, routes_assets, routes_dashboard, routes_keys, routes_records, routes_reports,
+                     routes_subscriptions, web, web_alarms)
 from service.access import ApiGate, check_metrics_access
 from service.deps import SessionDep
 from service.errors import ServiceError, problem, validation_detail
@@ -153,8 +153,8 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
     async def sign_in(request: Request, exc: web.SignInRequired) -> Response:
         return RedirectResponse(f"/login?next={quote(exc.next_url)}&message={quote(exc.message)}", status_code=303)
 
-    for module in (routes_assets, routes_records, routes_dashboard, routes_reports, routes_keys, routes_alarms, web,
-                   web_alarms):
+    for module in (routes_assets, routes_records, routes_dashboard, routes_reports, routes_keys, routes_alarms,
+                   routes_subscriptions, web, web_alarms):
         app.include_router(module.router)
     app.mount("/static", StaticFiles(packages=[("service", "static")]), name="static")
     api_document.install(app)

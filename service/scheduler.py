@@ -30,6 +30,7 @@ from db.models import ReportSchedule, Report
 
 from service import alarm_store
 from service.blobs import BlobStore
+from service.channels import senders
 from service.errors import ServiceError
 from service.housekeeping import housekeep
 from service.outbox import Outbox, enqueue
@@ -151,7 +152,7 @@ class Scheduler:
 
     def __init__(self, sessions: sessionmaker[Session], settings: Settings) -> None:
         self.runner = ReportRunner(sessions)
-        self.outbox = Outbox(sessions, settings.outbox_backoff_s)
+        self.outbox = Outbox(sessions, settings.outbox_backoff_s, senders(settings))
         blobs = BlobStore(settings.data_dir / "blobs")
 
         def alarm_tick() -> None:
