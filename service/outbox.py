@@ -141,10 +141,11 @@ class Outbox:
     """Drains the outbox of one database with the given senders (one per channel)."""
 
     def __init__(self, sessions: sessionmaker[Session], backoff_s: float = 30.0,
-                 senders: Mapping[str, Sender] = SENDERS) -> None:
+                 senders: Mapping[str, Sender] = SENDERS, claim_lease_s: float = CLAIM_LEASE_S) -> None:
         self.sessions = sessions
         self.backoff_s = backoff_s
         self.senders = senders
+        self.claim_lease_s = claim_lease_s
 
     def backoff(self, attempts: int) -> timedelta:
         """The wait after the ``attempts``-th failed attempt."""
@@ -214,7 +215,8 @@ class Outbox:
         with self.sessions() as s:
             claimed = s.execute(update(o).where(o.id == msg_id, o.delivered_at.is_(None), o.abandoned_at.is_(None),
                                                 or_(o.claimed_until.is_(None), o.claimed_until < now))
-                                .values(claimed_until=now + timedelta(seconds=CLAIM_LEASE_S), attempts=o.attempts + 1)
+                                .values(claimed_until=now + timedelta(seconds=self.claim_lease_s),
+                                                        attempts=o.attempts + 1)
                                 ).rowcount == 1
             s.commit()
             return s.get(o, msg_id) if claimed else None

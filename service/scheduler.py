@@ -152,7 +152,7 @@ class Scheduler:
 
     def __init__(self, sessions: sessionmaker[Session], settings: Settings) -> None:
         self.runner = ReportRunner(sessions)
-        self.outbox = Outbox(sessions, settings.outbox_backoff_s, senders(settings))
+        self.outbox = Outbox(sessions, settings.outbox_backoff_s, senders(settings), settings.outbox_claim_lease_s)
         blobs = BlobStore(settings.data_dir / "blobs")
 
         def alarm_tick() -> None:

@@ -36,7 +36,8 @@ class Settings(BaseSettings):
     unreferenced blobs are removed by housekeeping; ``GEARWATCH_HOUSEKEEPING_INTERVAL_S``: how often
     the scheduler runs it.
     ``GEARWATCH_OUTBOX_TICK_S``: seconds between the scheduler's deliveries of due notifications;
-    ``GEARWATCH_OUTBOX_BACKOFF_S``: the wait after a first failed delivery (doubled per attempt).
+    ``GEARWATCH_OUTBOX_BACKOFF_S``: the wait after a first failed delivery (doubled per attempt);
+    ``GEARWATCH_OUTBOX_CLAIM_LEASE_S``: how long a claimed delivery is its drainer's alone.
 
     Alarm notifications (``service.channels``): ``GEARWATCH_SMTP_URL`` (``smtp://user:pass@host:port``
     or ``smtps://``; STARTTLS when the server offers it), ``GEARWATCH_SMTP_FROM`` (the sender address),
@@ -76,6 +77,9 @@ class Settings(BaseSettings):
     housekeeping_interval_s: float = Field(default=3600.0, gt=0)
     outbox_tick_s: float = Field(default=5.0, gt=0)
     outbox_backoff_s: float = Field(default=30.0, gt=0)
+    #: A claimed message is another drainer's again after this (its drainer died mid-delivery);
+    #: longer than any one delivery takes (the senders time out after 10 s).
+    outbox_claim_lease_s: float = Field(default=60.0, gt=0)
     smtp_url: SecretStr | None = None
     smtp_from: str = "gearwatch@localhost"
     mqtt_url: SecretStr | None = None

@@ -81,3 +81,33 @@ def asset(client, keys) -> dict:
     r = client.post("/api/v1/assets", json={"name": "gb2", "preset": PRESET}, headers=h(keys["write"]))
     assert r.status_code == 201, r.text
     return r.json()
+
+
+def _answers(host: str, port: int) -> bool:
+    import socket
+
+    try:
+        with socket.create_connection((host, port), timeout=1.0):
+            return True
+    except OSError:
+        return False
+
+
+@pytest.fixture(scope="session")
+def mqtt_broker() -> tuple[str, int]:
+    """The machine's Mosquitto on 127.0.0.1:1883, started (``mosquitto -d``, left running like the
+    machine's other services) when nothing answers there."""
+    import shutil
+    import subprocess
+    import time
+
+    host, port = "127.0.0.1", 1883
+    if not _answers(host, port):
+        if shutil.which("mosquitto") is None:
+            pytest.skip("no MQTT broker on 127.0.0.1:1883 and no mosquitto to start")
+        subprocess.run(["mosquitto", "-d"], check=True)
+        deadline = time.monotonic() + 10
+        while not _answers(host, port):
+            assert time.monotonic() < deadline, "mosquitto -d started but nothing answers on 127.0.0.1:1883"
+            time.sleep(0.1)
+    return host, port
