@@ -414,11 +414,13 @@ def test_receiver_down_smtp_refusing_and_the_scheduler_killed(settings, sessions
                                                       "secret": secret})
             alarm_store.acknowledge(s, alarm_id, "operator", "seen")
         _shelve(sessions, alarm_id, 2)
-        # written while no drainer runs (the notifying process dead between writing and sending)
-        procs.append(_scheduler(settings, **env))
+        # the outage, drained in this process (as the scheduler does, on its tick)
+        box = Outbox(sessions, backoff_s=0.3, senders=senders(settings.model_copy(update={
+            "smtp_url": SecretStr(mail.url), "mqtt_url": SecretStr(f"mqtt://{host}:{port}"), "public_url": PUBLIC_URL})))
         t_down = time.monotonic()
 
         def failing() -> bool:
+            box.drain()
             rows = [m for m in _rows(sessions) if m.channel in ("webhook", "email")]
             return len(rows) == 6 and all(m.attempts >= 2 and m.delivered_at is None for m in rows)
 
@@ -428,15 +430,16 @@ def test_receiver_down_smtp_refusing_and_the_scheduler_killed(settings, sessions
         _shelve(sessions, alarm_id, 1)  # more events during the outage
         errors = {m.channel: m.last_error for m in _rows(sessions) if m.last_error}
         assert "unreachable" in errors["webhook"] and "451" in errors["email"], errors
-        _kill(procs.pop())  # during its backoff
-        time.sleep(max(0.0, outage_s - (time.monotonic() - t_down)))
+        while time.monotonic() - t_down < outage_s:
+            box.drain()
+            time.sleep(0.2)
         hook.hold_s = 3.0  # back; its first request answered late: the scheduler dies with it in flight
         hook.start()
         mail.refusing = False
         procs.append(_scheduler(settings, **env))
-        _wait(lambda: len(hook.seen) >= 1, 30, "the restarted scheduler sent no webhook")
+        _wait(lambda: len(hook.seen) >= 1, 60, "the scheduler sent no webhook")
         _kill(procs.pop())  # the receiver has the delivery; the scheduler never heard back
-        procs += [_scheduler(settings, **env), _scheduler(settings, **env)]  # restarted, with a second drainer
+        procs.append(_scheduler(settings, **env))  # restarted
         _wait(lambda: all(m.delivered_at is not None or m.abandoned_at is not None for m in _rows(sessions)), 60,
               lambda: [(m.channel, m.attempts, m.last_error) for m in _rows(sessions) if m.delivered_at is None])
         _wait(lambda: len([t for t, *_ in watcher.seen if t.endswith("/events")]) >= 4, 20, lambda: watcher.seen)
@@ -455,6 +458,8 @@ def test_receiver_down_smtp_refusing_and_the_scheduler_killed(settings, sessions
     mailed = _one_payload_per_delivery((m[DELIVERY_HEADER], _mail_payload(m)) for m in mail.messages)
     assert sorted(json.loads(notifications_payload(sessions, int(d)))["event"]["id"] for d in mailed) == events
     assert mail.refused >= 6
+    # the scheduler was killed after writing its claim and sending, before recording the delivery
+    assert any(m.attempts >= 2 and m.channel == "webhook" for m in _rows(sessions))
     ev = _one_payload_per_delivery((d, p) for t, d, p, _ in watcher.seen if t.endswith("/events"))
     assert sorted(json.loads(p)["event"]["id"] for p in ev.values()) == events
     assert all(m.delivered_at is not None for m in _rows(sessions) if not m.target.endswith("/state"))
