@@ -335,7 +335,7 @@ def test_a_wear_run_reaches_webhook_email_and_mqtt_once_per_event(client, keys, 
     assert sorted(json.loads(p)["event"]["id"] for p in _one_payload_per_delivery(ev).values()) == ids
     state = json.loads(_retained(host, port, f"{base}/state"))
     assert (state["asset_id"], state["alarm_level"], state["event_id"]) == (a["id"], "danger", ids[-1])
-    assert state["state"] in ("moderate", "severe") and len(state["alarms"]) == 1
+    assert state["state"] == r.json()["analysis"]["wear"]["state"] and len(state["alarms"]) == 1
     log = client.get(f"/api/v1/subscriptions/{subs['mqtt']['id']}/deliveries", headers=h(adm)).json()
     assert log["count"] == 4  # two events, two states (the first superseded before it went out)
     assert sorted(d["status"] for d in log["data"]) == ["abandoned", "delivered", "delivered", "delivered"]
