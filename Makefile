@@ -20,7 +20,8 @@ demo: $(STAMP)
 	$(BIN)/gearwatch demo
 
 # What the browser test needs beyond Python: Debian's chromium and chromium-driver (apt-get, when
-# absent and a package manager is there) and axe-core from the npm registry (pinned, into build/).
+# absent and a package manager is there) and axe-core from the npm registry (pinned, into build/);
+# the notification tests' MQTT broker, Debian's mosquitto (started by tests/service/conftest.py).
 AXE_VERSION := 4.14.1
 system-deps:
 	@if ! command -v chromium >/dev/null 2>&1 || ! command -v chromedriver >/dev/null 2>&1; then \
@@ -29,6 +30,11 @@ system-deps:
 	    $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq chromium chromium-driver \
 	      || echo "warning: chromium could not be installed; the browser test will skip"; \
 	  else echo "warning: no apt-get; the browser test will skip"; fi; \
+	fi
+	@if ! command -v mosquitto >/dev/null 2>&1 && command -v apt-get >/dev/null 2>&1; then \
+	  SUDO=$$( [ "$$(id -u)" = 0 ] || echo sudo ); \
+	  $$SUDO apt-get update -qq && DEBIAN_FRONTEND=noninteractive $$SUDO apt-get install -y -qq mosquitto \
+	    || echo "warning: mosquitto could not be installed; the MQTT tests will skip"; \
 	fi
 	@if [ ! -f build/npm/node_modules/axe-core/axe.min.js ]; then \
 	  if command -v npm >/dev/null 2>&1; then \
