@@ -40,6 +40,9 @@ from service.channels import MQTT_DELIVERY_PROPERTY, senders
 from service.outbox import DELIVERY_HEADER, SIGNATURE_HEADER, Outbox
 from tests.service.helpers import PRESET, h, synthetic_wav, upload
 
+# the test's SMTP server takes a login without TLS: on loopback, nothing to protect
+pytestmark = pytest.mark.filterwarnings("ignore:Requiring AUTH while not requiring TLS")
+
 SECRET = "s3cret-of-the-receiver-0123456789"
 SMTP_LOGIN = ("gearwatch", "pw-of-the-mail-relay")
 PUBLIC_URL = "https://gearwatch.example.org"
