@@ -275,6 +275,26 @@ def _local_load(mesh: _Mesh, gap_m: NDArray[np.float64], force_n: float) -> NDAr
     return k_ref * np.clip(delta - e_ref, 0.0, None) / mesh.weight[None, :]
 
 
+@dataclass(frozen=True, slots=True)
+class LoadHistory:
+    """Piecewise-constant operating points: ``points[i]`` runs from ``start_hours[i]`` to the next
+    start (the last to the end of the simulation). The first start is 0 h."""
+
+    start_hours: tuple[float, ...]
+    points: tuple[OperatingPoint, ...]
+
+    def __post_init__(self) -> None:
+        starts = np.asarray(self.start_hours, dtype=float)
+        if starts.size == 0 or starts.size != len(self.points):
+            raise SpecError("load_history", (starts.size, len(self.points)), "needs one start hour per operating point, at least one")
+        if not np.all(np.isfinite(starts)) or starts[0] != 0.0 or np.any(np.diff(starts) <= 0):
+            raise SpecError("load_history.start_hours", starts.tolist(), "must start at 0 and increase strictly")
+
+    def index_at(self, seconds: float) -> int:
+        """The segment in force at ``seconds`` (a boundary belongs to the segment it starts)."""
+        return int(np.searchsorted(np.asarray(self.start_hours) * 3600.0, seconds * (1 + 1e-12), side="right") - 1)
+
+
 def simulate_wear(
     geom: MeshGeometry,
     pair: GearPair,
@@ -285,12 +305,16 @@ def simulate_wear(
     *,
     stiffness_per_width_n_per_m2: ArrayLike | None = None,
     progress: Callable[[float], None] | None = None,
+    load_history: LoadHistory | None = None,
 ) -> WearResult:
     """Mixed-EHL wear of both flanks after each of ``hours`` (paper Eq. 6-11, 18; Fig. 6-7).
 
     ``stiffness_per_width_n_per_m2`` optionally gives the slice stiffness per unit width (N/m^2) at
     the profile nodes; default: the potential-energy profile of the healthy pair
     (:func:`twin.stiffness.tooth_compliance`). ``progress`` is called with the fraction done.
+    ``load_history`` runs the flanks through piecewise-constant operating points instead of ``op``
+    alone, the worn profile carried across each change (no update straddles one); ``op`` then only
+    sets the unworn ``load_per_length_n_m`` and the dry reference.
     """
     settings = settings or WearSettings()
     h_req = np.asarray(hours, dtype=float).ravel()
@@ -306,47 +330,23 @@ def simulate_wear(
         if k_profile.shape != (n_p,) or not np.all(np.isfinite(k_profile)) or np.any(k_profile <= 0):
             raise SpecError("stiffness_per_width_n_per_m2", k_profile.shape, f"must be {n_p} finite values > 0")
     mesh = _layout(geom, settings, k_profile)
-    _, force_bt, _ = transmitted_forces(geom, op)
-    kin = contact_kinematics(geom, pair, op, mesh.s)
-    u = kin.surface_speed_m_s  # (2, n_p)
-    us = np.abs(kin.sliding_speed_m_s)
-    radius = kin.equivalent_radius_m
-    m1, m2 = pair.driver.material, pair.driven.material
-    e_prime = ehl_modulus(m1, m2)
+    history = load_history or LoadHistory((0.0,), (op,))
+    rates = [_rate_model(mesh, geom, pair, p, lubricant, settings) for p in history.points]
+    changes = np.asarray(history.start_hours[1:], dtype=float) * 3600.0
     rev_hz = np.array([op.speed_rad_s, op.speed_rad_s / pair.gear_ratio]) / (2 * math.pi)
-    hardness = min(m1.hardness_pa, m2.hardness_pa)
-    effusivity = math.sqrt(m1.thermal_effusivity * m2.thermal_effusivity)
-    speed_group = lubricant.dynamic_viscosity_pa_s * kin.rolling_speed_m_s / (e_prime * radius)
-    material_group = lubricant.pressure_viscosity_pa_inv * e_prime
-    roughness_group = pair.effective_composite_roughness_m / radius
-    cos_bb = math.cos(geom.base_helix_angle_rad)
-
-    def wear_rate(depth: NDArray[np.float64], lubricated: bool = True) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Wear rate dh/dt (m/s) of both members, and the local w, for the current depth maps."""
-        w = _local_load(mesh, (depth[0] + depth[1]) / cos_bb, force_bt)  # (n_p, n_w)
-        if lubricated:
-            ah = np.sqrt(8 * w * radius[:, None] / (math.pi * e_prime))
-            t_s = op.bulk_temperature_k + flash_temperature_k(
-                settings.friction_coefficient, w, u[0][:, None], u[1][:, None], ah, effusivity)
-            psi = fractional_film_defect(us[:, None], t_s, lubricant.film_defect)
-            la = asperity_load_ratio_pct(w / (e_prime * radius[:, None]), speed_group[:, None], material_group,
-                                         hardness / e_prime, roughness_group[:, None], settings.asperity_variant)
-            share = psi * la / 100.0
-        else:
-            share = np.ones_like(w)
-        per_pass = wear_increment_per_pass(settings.wear_coefficient_m2_n, share[None], w[None], us[None, :, None],
-                                           u[:, :, None])
-        return per_pass * rev_hz[:, None, None], w
 
     depth = np.zeros((2, n_p, n_w))
-    dry_rate, w0 = wear_rate(depth, lubricated=False)
+    dry_rate, w0 = _rate_model(mesh, geom, pair, op, lubricant, settings)(depth, False)
     out = np.empty((h_req.size, 2, n_p, n_w))
     t, updates, end = 0.0, 0, float(h_req[-1]) * 3600.0
     for n, target in enumerate(h_req * 3600.0):
         while t < target * (1 - 1e-12):
-            rate, _ = wear_rate(depth)
+            segment = history.index_at(t)
+            rate, _ = rates[segment](depth, True)
             peak = float(rate.max())
             dt = target - t
+            if segment < changes.size:
+                dt = min(dt, changes[segment] - t)
             dt = min(dt, settings.max_update_hours * 3600.0)
             if peak > 0:
                 dt = min(dt, settings.max_increment_m / peak)
@@ -363,3 +363,43 @@ def simulate_wear(
     cycles = end * mesh_hz / updates if updates else 0.0
     return WearResult(h_req, out, dry, mesh.s, mesh.z, w0, geom.pitch_point_m, geom.path_start_m,
                       geom.path_end_m, updates, cycles, settings)
+
+
+RateModel = Callable[[NDArray[np.float64], bool], tuple[NDArray[np.float64], NDArray[np.float64]]]
+
+
+def _rate_model(mesh: _Mesh, geom: MeshGeometry, pair: GearPair, op: OperatingPoint, lubricant: Lubricant,
+                settings: WearSettings) -> RateModel:
+    """Wear rate dh/dt (m/s) of both members, and the local w, for given depth maps at ``op``."""
+    _, force_bt, _ = transmitted_forces(geom, op)
+    kin = contact_kinematics(geom, pair, op, mesh.s)
+    u = kin.surface_speed_m_s  # (2, n_p)
+    us = np.abs(kin.sliding_speed_m_s)
+    radius = kin.equivalent_radius_m
+    m1, m2 = pair.driver.material, pair.driven.material
+    e_prime = ehl_modulus(m1, m2)
+    rev_hz = np.array([op.speed_rad_s, op.speed_rad_s / pair.gear_ratio]) / (2 * math.pi)
+    hardness = min(m1.hardness_pa, m2.hardness_pa)
+    effusivity = math.sqrt(m1.thermal_effusivity * m2.thermal_effusivity)
+    speed_group = lubricant.dynamic_viscosity_pa_s * kin.rolling_speed_m_s / (e_prime * radius)
+    material_group = lubricant.pressure_viscosity_pa_inv * e_prime
+    roughness_group = pair.effective_composite_roughness_m / radius
+    cos_bb = math.cos(geom.base_helix_angle_rad)
+
+    def wear_rate(depth: NDArray[np.float64], lubricated: bool = True) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        w = _local_load(mesh, (depth[0] + depth[1]) / cos_bb, force_bt)  # (n_p, n_w)
+        if lubricated:
+            ah = np.sqrt(8 * w * radius[:, None] / (math.pi * e_prime))
+            t_s = op.bulk_temperature_k + flash_temperature_k(
+                settings.friction_coefficient, w, u[0][:, None], u[1][:, None], ah, effusivity)
+            psi = fractional_film_defect(us[:, None], t_s, lubricant.film_defect)
+            la = asperity_load_ratio_pct(w / (e_prime * radius[:, None]), speed_group[:, None], material_group,
+                                         hardness / e_prime, roughness_group[:, None], settings.asperity_variant)
+            share = psi * la / 100.0
+        else:
+            share = np.ones_like(w)
+        per_pass = wear_increment_per_pass(settings.wear_coefficient_m2_n, share[None], w[None], us[None, :, None],
+                                           u[:, :, None])
+        return per_pass * rev_hz[:, None, None], w
+
+    return wear_rate

@@ -1,0 +1,224 @@
+"""The twin's wear law over a load history (docs/model.md section 4, "Wear over a load history").
+
+:func:`tabulate_wear_rate` runs :func:`twin.wear.simulate_wear` once per point of a speed x torque
+grid and keeps the rate of the maximum depth, g(h_max, speed, torque) in um/h, as a function of the
+depth reached (wear slows as the flank conforms, so g falls with h_max). :func:`depth_history_um`
+integrates dh/dt = s g(h, n_i, T_i) over a piecewise-constant load history for many wear-rate scales
+s at once (s multiplies the wear coefficient, so it rescales time).
+
+The integration runs on the reference point's clock: with g(h, op) = g_ref(h) rho(h, op), the
+depth after u reference hours is H_ref(u), and an interval of length dt at op adds
+s rho(h_mid, op) dt reference hours. rho (the load factor) varies slowly with h, so it is taken at
+the interval's mid depth, found by fixed-point iteration: second order in the depth change of one
+interval, exact at the reference point. The depth dependence of g between records is what carries
+the worn profile; the profile's shape at a given h_max is that grown at the interval's own point
+(checked against simulate_wear with the profile carried, tests/twin/test_wear_law.py).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from twin.errors import SpecError
+from twin.geometry import MeshGeometry
+from twin.spec import GearPair, Lubricant, OperatingPoint
+from twin.wear import WearSettings, simulate_wear
+
+#: Fixed-point sweeps for the mid-interval depth; the change after the third is below 1e-4 of the
+#: depth on the paper's gearbox under +-25 % torque steps.
+MIDPOINT_SWEEPS = 4
+
+
+@dataclass(frozen=True, slots=True)
+class WearRateTable:
+    """g(h_max, speed, torque) on a grid: ``rate_um_h`` has shape (speed, torque, depth).
+
+    ``depth_um`` is uniform from 0. ``member_fraction`` (2, depth) is each member's maximum depth
+    over the overall maximum at the reference point (driver, driven), to compare an inspection of
+    either member. ``reference`` indexes the reference (nominal) point in the grid.
+    """
+
+    depth_um: NDArray[np.float64]
+    speed_rpm: NDArray[np.float64]
+    torque_nm: NDArray[np.float64]
+    rate_um_h: NDArray[np.float64]
+    member_fraction: NDArray[np.float64]
+    reference: tuple[int, int]
+
+    def __post_init__(self) -> None:
+        d = self.depth_um
+        if d.ndim != 1 or d.size < 3 or d[0] != 0.0 or not np.allclose(np.diff(d), d[1] - d[0]):
+            raise SpecError("depth_um", d.shape, "must be a uniform grid from 0 with at least 3 values")
+        shape = (self.speed_rpm.size, self.torque_nm.size, d.size)
+        if self.rate_um_h.shape != shape or not np.all(np.isfinite(self.rate_um_h)) or np.any(self.rate_um_h <= 0):
+            raise SpecError("rate_um_h", self.rate_um_h.shape, f"must be {shape} finite values > 0")
+        for name in ("speed_rpm", "torque_nm"):
+            v = getattr(self, name)
+            if v.ndim != 1 or v.size < 1 or np.any(v <= 0) or np.any(np.diff(v) <= 0):
+                raise SpecError(name, v.tolist(), "must be increasing values > 0")
+
+    @property
+    def reference_rate_um_h(self) -> NDArray[np.float64]:
+        return self.rate_um_h[self.reference]
+
+    @property
+    def reference_hours(self) -> NDArray[np.float64]:
+        """Hours at the reference point to reach each depth of the grid (trapezoid on 1/g)."""
+        inv = 1.0 / self.reference_rate_um_h
+        step = self.depth_um[1] - self.depth_um[0]
+        return np.concatenate([[0.0], np.cumsum(0.5 * (inv[1:] + inv[:-1]) * step)])
+
+    def load_factor(self, speed_rpm: ArrayLike, torque_nm: ArrayLike) -> NDArray[np.float64]:
+        """rho(h, op) = g(h, op) / g_ref(h) for each operating point: shape (points, depth).
+
+        Bilinear in log speed and log torque between grid points (wear rates follow power laws of
+        the load to first order); clamped to the grid's edges beyond it.
+        """
+        speed = np.atleast_1d(np.asarray(speed_rpm, dtype=float))
+        torque = np.atleast_1d(np.asarray(torque_nm, dtype=float))
+        log_rho = np.log(self.rate_um_h / self.reference_rate_um_h[None, None, :])
+        i0, fi = _bracket(self.speed_rpm, speed)
+        j0, fj = _bracket(self.torque_nm, torque)
+        i1 = np.minimum(i0 + 1, self.speed_rpm.size - 1)
+        j1 = np.minimum(j0 + 1, self.torque_nm.size - 1)
+        out = ((1 - fi) * (1 - fj))[:, None] * log_rho[i0, j0] + ((1 - fi) * fj)[:, None] * log_rho[i0, j1] \
+            + (fi * (1 - fj))[:, None] * log_rho[i1, j0] + (fi * fj)[:, None] * log_rho[i1, j1]
+        return np.exp(out)
+
+    def to_arrays(self) -> dict[str, NDArray[np.float64]]:
+        return {"depth_um": self.depth_um, "speed_rpm": self.speed_rpm, "torque_nm": self.torque_nm,
+                "rate_um_h": self.rate_um_h, "member_fraction": self.member_fraction,
+                "reference": np.asarray(self.reference, dtype=float)}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, NDArray[np.float64]]) -> WearRateTable:
+        ref = np.asarray(arrays["reference"]).astype(int)
+        return cls(np.asarray(arrays["depth_um"], float), np.asarray(arrays["speed_rpm"], float),
+                   np.asarray(arrays["torque_nm"], float), np.asarray(arrays["rate_um_h"], float),
+                   np.asarray(arrays["member_fraction"], float), (int(ref[0]), int(ref[1])))
+
+
+def _bracket(grid: NDArray[np.float64], x: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+    """Lower index and fraction of ``x`` on ``grid`` in log space, clamped to the grid."""
+    if grid.size == 1:
+        return np.zeros(x.size, dtype=np.intp), np.zeros(x.size)
+    lg = np.log(grid)
+    lx = np.log(np.clip(x, grid[0], grid[-1]))
+    i0 = np.clip(np.searchsorted(lg, lx, side="right") - 1, 0, grid.size - 2)
+    return i0, np.clip((lx - lg[i0]) / (lg[i0 + 1] - lg[i0]), 0.0, 1.0)
+
+
+@dataclass(frozen=True, slots=True)
+class TableGrid:
+    """Where the wear rate is tabulated: factors on the nominal speed and torque, the depth grid,
+    and the hours each run is sampled at (a run that stays shallower than ``depth_max_um`` keeps its
+    last rate beyond: wear slows with depth, so that errs towards an earlier limit)."""
+
+    speed_factors: tuple[float, ...] = (0.75, 1.0, 1.25)
+    torque_factors: tuple[float, ...] = (0.5, 0.75, 1.0, 1.25, 1.5)
+    depth_max_um: float = 40.0
+    depth_step_um: float = 0.25
+    hours: tuple[float, ...] = tuple(float(h) for h in np.geomspace(2.0, 40000.0, 36))
+
+    def __post_init__(self) -> None:
+        for name in ("speed_factors", "torque_factors"):
+            v = np.asarray(getattr(self, name), dtype=float)
+            if v.size < 1 or np.any(v <= 0) or np.any(np.diff(v) <= 0) or not np.any(np.isclose(v, 1.0)):
+                raise SpecError(name, list(v), "must be increasing factors > 0 that include 1.0")
+        if not (0 < self.depth_step_um < self.depth_max_um and math.isfinite(self.depth_max_um)):
+            raise SpecError("depth_step_um", (self.depth_step_um, self.depth_max_um), "must be in (0, depth_max_um)")
+
+
+def tabulate_wear_rate(geom: MeshGeometry, pair: GearPair, nominal: OperatingPoint, lubricant: Lubricant,
+                       grid: TableGrid | None = None, settings: WearSettings | None = None) -> WearRateTable:
+    """g(h_max, speed, torque) from one :func:`simulate_wear` run per grid point (with ``settings``;
+    the wear coefficient is the twin's, s = 1)."""
+    grid = grid or TableGrid()
+    settings = settings or WearSettings()
+    depth = np.arange(0.0, grid.depth_max_um + 0.5 * grid.depth_step_um, grid.depth_step_um)
+    speeds = nominal.speed_rpm * np.asarray(grid.speed_factors)
+    torques = nominal.torque_nm * np.asarray(grid.torque_factors)
+    rate = np.empty((speeds.size, torques.size, depth.size))
+    ref = (int(np.argmin(np.abs(np.asarray(grid.speed_factors) - 1))), int(np.argmin(np.abs(np.asarray(grid.torque_factors) - 1))))
+    fraction = np.ones((2, depth.size))
+    for i, n in enumerate(speeds):
+        for j, torque in enumerate(torques):
+            op = replace(nominal, speed_rad_s=n * 2 * math.pi / 60, torque_nm=float(torque))
+            result = simulate_wear(geom, pair, op, lubricant, grid.hours, settings)
+            h = np.concatenate([[0.0], result.max_depth_m * 1e6])
+            t = np.concatenate([[0.0], np.asarray(grid.hours)])
+            rate[i, j] = _rate_on_grid(t, h, depth)
+            if (i, j) == ref:
+                per_member = np.concatenate([[[1.0, 1.0]], result.depth_m.reshape(len(grid.hours), 2, -1).max(axis=2)
+                                             / np.maximum(result.max_depth_m, 1e-30)[:, None]])
+                for m in range(2):
+                    fraction[m] = np.interp(depth, h, per_member[:, m])
+    return WearRateTable(depth, speeds, torques, rate, fraction, ref)
+
+
+def _rate_on_grid(t_h: NDArray[np.float64], h_um: NDArray[np.float64], depth_um: NDArray[np.float64]) -> NDArray[np.float64]:
+    """dh/dt at each grid depth from a run's (hours, depth) samples: the slope of each sample
+    interval placed at its mid depth, interpolated; the last slope beyond the deepest sample."""
+    keep = np.concatenate([[True], np.diff(h_um) > 0])
+    t_h, h_um = t_h[keep], h_um[keep]
+    slope = np.diff(h_um) / np.diff(t_h)
+    mid = 0.5 * (h_um[1:] + h_um[:-1])
+    return np.interp(depth_um, mid, slope)
+
+
+def _reference_depth(table: WearRateTable, u_h: NDArray[np.float64]) -> NDArray[np.float64]:
+    """H_ref(u): the depth after ``u_h`` hours at the reference point (constant rate beyond the grid)."""
+    clock = table.reference_hours
+    d = table.depth_um
+    inside = np.interp(u_h, clock, d)
+    beyond = d[-1] + (u_h - clock[-1]) * table.reference_rate_um_h[-1]
+    return np.where(u_h > clock[-1], beyond, inside)
+
+
+def row_interp(rows: NDArray[np.float64], depth_um: NDArray[np.float64], h: NDArray[np.float64]) -> NDArray[np.float64]:
+    """rows[j](h[..., j]) by linear interpolation on the uniform ``depth_um``, constant beyond it.
+    ``rows`` is (M, D), ``h`` is (..., M)."""
+    step = depth_um[1] - depth_um[0]
+    q = np.clip(h / step, 0.0, depth_um.size - 1.0)
+    i0 = np.minimum(q.astype(np.intp), depth_um.size - 2)
+    f = q - i0
+    j = np.arange(rows.shape[0])
+    return rows[j, i0] * (1 - f) + rows[j, i0 + 1] * f
+
+
+def integrate_segments(table: WearRateTable, durations_h: ArrayLike, load_factors: NDArray[np.float64],
+                       scale: ArrayLike) -> NDArray[np.float64]:
+    """Depth (um) at the end of each of M consecutive segments from 0 h and 0 um, for each scale.
+
+    ``durations_h`` (M,), ``load_factors`` (M, D) the rho rows of each segment's operating point,
+    ``scale`` (S,): returns (S, M).
+    """
+    dt = np.asarray(durations_h, dtype=float)
+    s = np.atleast_1d(np.asarray(scale, dtype=float))[:, None]
+    end = np.zeros((s.shape[0], dt.size))
+    for _ in range(MIDPOINT_SWEEPS):
+        start = np.concatenate([np.zeros((s.shape[0], 1)), end[:, :-1]], axis=1)
+        rho = row_interp(load_factors, table.depth_um, 0.5 * (start + end))
+        end = _reference_depth(table, np.cumsum(s * rho * dt[None, :], axis=1))
+    return end
+
+
+def depth_history_um(table: WearRateTable, hours: Sequence[float] | ArrayLike, speed_rpm: ArrayLike,
+                     torque_nm: ArrayLike, scale: ArrayLike = 1.0) -> NDArray[np.float64]:
+    """Maximum depth (um) at each of ``hours`` (increasing, from a new flank at 0 h), the point
+    ``(speed_rpm[i], torque_nm[i])`` running from ``hours[i]`` to ``hours[i+1]`` (and the first one
+    from 0 h): shape (scales, hours)."""
+    t = np.asarray(hours, dtype=float)
+    if t.ndim != 1 or t.size == 0 or not np.all(np.isfinite(t)) or t[0] < 0 or np.any(np.diff(t) < 0):
+        raise SpecError("hours", t.tolist()[:10], "must be increasing finite values >= 0")
+    rho = table.load_factor(speed_rpm, torque_nm)
+    if rho.shape[0] != t.size:
+        raise SpecError("speed_rpm/torque_nm", rho.shape[0], f"need one operating point per hour ({t.size})")
+    # the segment ending at hours[k] ran at the point of record k-1 (the first at record 0's)
+    ops = np.concatenate([[0], np.arange(t.size - 1)])
+    return integrate_segments(table, np.diff(t, prepend=0.0), rho[ops], scale)
