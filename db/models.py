@@ -393,3 +393,42 @@ class AlarmState(Base):
     rule: Mapped[str] = mapped_column(String(100), primary_key=True)
     state: Mapped[dict] = mapped_column(JSON, nullable=False)
     last_sample: Mapped[str | None] = mapped_column(String(100))
+
+
+class Inspection(Base):
+    """A direct wear measurement of the asset at a stop (profilometer, replica, borescope), the
+    twin's strongest observation (issue 24). Changed only by admin keys; every change is kept in
+    :class:`InspectionChange`."""
+
+    __tablename__ = "inspections"
+    __table_args__ = (Index("ix_inspections_asset", "asset_id", "operating_hours"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    asset_id: Mapped[int] = mapped_column(ForeignKey("assets.id", ondelete="CASCADE"), nullable=False)
+    inspected_at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)
+    operating_hours: Mapped[float] = mapped_column(Float, nullable=False)
+    max_wear_depth_um: Mapped[float] = mapped_column(Float, nullable=False)
+    uncertainty_um: Mapped[float] = mapped_column(Float, nullable=False)
+    member: Mapped[str] = mapped_column(String(10), nullable=False)
+    method: Mapped[str] = mapped_column(String(20), nullable=False)
+    note: Mapped[str | None] = mapped_column(Text)
+    created_by: Mapped[str] = mapped_column(String(200), nullable=False)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+    updated_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, onupdate=utcnow, nullable=False)
+
+
+class InspectionChange(Base):
+    """One change of an inspection (created, updated, deleted) with the values after it (before it,
+    for a deletion) and who made it. ``inspection_id`` is a plain number: deleting the inspection
+    must not rewrite its history."""
+
+    __tablename__ = "inspection_changes"
+    __table_args__ = (Index("ix_inspection_changes_inspection", "inspection_id", "id"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    inspection_id: Mapped[int] = mapped_column(Integer, nullable=False)
+    asset_id: Mapped[int] = mapped_column(ForeignKey("assets.id", ondelete="CASCADE"), nullable=False)
+    action: Mapped[str] = mapped_column(String(10), nullable=False)
+    values: Mapped[dict] = mapped_column(JSON, nullable=False)
+    by: Mapped[str] = mapped_column(String(200), nullable=False)
+    at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)

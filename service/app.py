@@ -32,7 +32,7 @@ from twin.errors import TwinError
 
 from service import assets as asset_logic
 from service import openapi as api_document
-from service import (routes_alarms, routes_assets, routes_dashboard, routes_keys, routes_records, routes_reports, web,
+from service import (routes_alarms, routes_assets, routes_dashboard, routes_keys, routes_prognosis, routes_records, routes_reports, web,
                      web_alarms)
 from service.access import ApiGate, check_metrics_access
 from service.deps import SessionDep
@@ -153,7 +153,7 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
     async def sign_in(request: Request, exc: web.SignInRequired) -> Response:
         return RedirectResponse(f"/login?next={quote(exc.next_url)}&message={quote(exc.message)}", status_code=303)
 
-    for module in (routes_assets, routes_records, routes_dashboard, routes_reports, routes_keys, routes_alarms, web,
+    for module in (routes_assets, routes_records, routes_dashboard, routes_reports, routes_keys, routes_alarms, routes_prognosis, web,
                    web_alarms):
         app.include_router(module.router)
     app.mount("/static", StaticFiles(packages=[("service", "static")]), name="static")

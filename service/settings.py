@@ -36,7 +36,9 @@ class Settings(BaseSettings):
     unreferenced blobs are removed by housekeeping; ``GEARWATCH_HOUSEKEEPING_INTERVAL_S``: how often
     the scheduler runs it.
     ``GEARWATCH_OUTBOX_TICK_S``: seconds between the scheduler's deliveries of due notifications;
-    ``GEARWATCH_OUTBOX_BACKOFF_S``: the wait after a first failed delivery (doubled per attempt)."""
+    ``GEARWATCH_OUTBOX_BACKOFF_S``: the wait after a first failed delivery (doubled per attempt).
+    ``GEARWATCH_WEAR_TABLE_*``: the grid of the asset's wear-rate table for the prognosis (built
+    once per asset on its first prognosis; JSON lists for the factors)."""
 
     model_config = SettingsConfigDict(env_prefix="GEARWATCH_", extra="ignore")
 
@@ -71,6 +73,13 @@ class Settings(BaseSettings):
     housekeeping_interval_s: float = Field(default=3600.0, gt=0)
     outbox_tick_s: float = Field(default=5.0, gt=0)
     outbox_backoff_s: float = Field(default=30.0, gt=0)
+    #: The wear-rate table of the prognosis (issue 24): grid cells of each simulate_wear run, the
+    #: speed and torque factors on the nominal point, and the deepest tabulated depth (um).
+    wear_table_profile_cells: int = Field(default=20, ge=4, le=2000)
+    wear_table_width_cells: int = Field(default=12, ge=4, le=2000)
+    wear_table_speed_factors: list[float] = Field(default_factory=lambda: [0.75, 1.0, 1.25])
+    wear_table_torque_factors: list[float] = Field(default_factory=lambda: [0.5, 0.75, 1.0, 1.25, 1.5])
+    wear_table_depth_um: float = Field(default=40.0, gt=0)
 
     @property
     def database(self) -> str:

@@ -306,6 +306,7 @@ def simulate_wear(
     stiffness_per_width_n_per_m2: ArrayLike | None = None,
     progress: Callable[[float], None] | None = None,
     load_history: LoadHistory | None = None,
+    stop_depth_m: float | None = None,
 ) -> WearResult:
     """Mixed-EHL wear of both flanks after each of ``hours`` (paper Eq. 6-11, 18; Fig. 6-7).
 
@@ -314,7 +315,9 @@ def simulate_wear(
     (:func:`twin.stiffness.tooth_compliance`). ``progress`` is called with the fraction done.
     ``load_history`` runs the flanks through piecewise-constant operating points instead of ``op``
     alone, the worn profile carried across each change (no update straddles one); ``op`` then only
-    sets the unworn ``load_per_length_n_m`` and the dry reference.
+    sets the unworn ``load_per_length_n_m`` and the dry reference. With ``stop_depth_m`` the run
+    ends at the first of ``hours`` where the largest depth has passed it (the result holds the
+    hours up to that one).
     """
     settings = settings or WearSettings()
     h_req = np.asarray(hours, dtype=float).ravel()
@@ -356,6 +359,9 @@ def simulate_wear(
             if progress is not None and end > 0:
                 progress(min(t / end, 1.0))
         out[n] = depth
+        if stop_depth_m is not None and float(depth.max()) >= stop_depth_m:
+            h_req, out = h_req[: n + 1], out[: n + 1]
+            break
     if progress is not None:
         progress(1.0)
     dry = dry_rate[None] * (h_req * 3600.0)[:, None, None, None]

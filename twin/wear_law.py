@@ -116,8 +116,8 @@ def _bracket(grid: NDArray[np.float64], x: NDArray[np.float64]) -> tuple[NDArray
 @dataclass(frozen=True, slots=True)
 class TableGrid:
     """Where the wear rate is tabulated: factors on the nominal speed and torque, the depth grid,
-    and the hours each run is sampled at (a run that stays shallower than ``depth_max_um`` keeps its
-    last rate beyond: wear slows with depth, so that errs towards an earlier limit)."""
+    and the hours each run is sampled at, each run stopping once past ``depth_max_um`` (one that stays
+    shallower keeps its last rate beyond: wear slows with depth, so that errs towards an earlier limit)."""
 
     speed_factors: tuple[float, ...] = (0.75, 1.0, 1.25)
     torque_factors: tuple[float, ...] = (0.5, 0.75, 1.0, 1.25, 1.5)
@@ -149,13 +149,13 @@ def tabulate_wear_rate(geom: MeshGeometry, pair: GearPair, nominal: OperatingPoi
     for i, n in enumerate(speeds):
         for j, torque in enumerate(torques):
             op = replace(nominal, speed_rad_s=n * 2 * math.pi / 60, torque_nm=float(torque))
-            result = simulate_wear(geom, pair, op, lubricant, grid.hours, settings)
+            result = simulate_wear(geom, pair, op, lubricant, grid.hours, settings, stop_depth_m=grid.depth_max_um * 1e-6)
             h = np.concatenate([[0.0], result.max_depth_m * 1e6])
-            t = np.concatenate([[0.0], np.asarray(grid.hours)])
+            t = np.concatenate([[0.0], result.hours])
             rate[i, j] = _rate_on_grid(t, h, depth)
             if (i, j) == ref:
-                per_member = np.concatenate([[[1.0, 1.0]], result.depth_m.reshape(len(grid.hours), 2, -1).max(axis=2)
-                                             / np.maximum(result.max_depth_m, 1e-30)[:, None]])
+                fr = result.depth_m.reshape(result.hours.size, 2, -1).max(axis=2) / np.maximum(result.max_depth_m, 1e-30)[:, None]
+                per_member = np.concatenate([fr[:1], fr])  # the shape of the first sample at 0 um
                 for m in range(2):
                     fraction[m] = np.interp(depth, h, per_member[:, m])
     return WearRateTable(depth, speeds, torques, rate, fraction, ref)

@@ -1,0 +1,104 @@
+"""Inspections (admin changes, every change kept) and the twin prognosis contract (issue 24)."""
+
+from __future__ import annotations
+
+from datetime import datetime, timedelta, timezone
+
+import numpy as np
+import pytest
+
+from db.models import Analysis, Record
+from db.session import make_engine, session_factory
+from service.settings import Settings
+from tests.service.helpers import PRESET, h
+
+INSPECTION = {"inspected_at": "2026-11-01T08:00:00Z", "operating_hours": 300.0, "max_wear_depth_um": 6.0,
+              "uncertainty_um": 1.0, "member": "driven", "method": "profilometer", "note": "replica at stop 3"}
+
+
+@pytest.fixture
+def settings(tmp_path, curve_cache, database_url) -> Settings:
+    # a small wear-rate table (one speed, three torques, 8 x 6 cells): the contract, not the accuracy
+    return Settings(data_dir=tmp_path / "data", cache_dir=curve_cache, database_url=database_url, analysis_workers=0,
+                    wear_table_profile_cells=8, wear_table_width_cells=6, wear_table_speed_factors=[1.0],
+                    wear_table_torque_factors=[0.75, 1.0, 1.25], wear_table_depth_um=30.0)
+
+
+def _add_analyses(settings: Settings, asset_id: int) -> None:
+    """Stored analyses as issue 17 writes them (a profile and a fitted torque) and as older ones do
+    (depth and interval only)."""
+    engine = make_engine(settings.database)
+    t0 = datetime(2026, 10, 20, tzinfo=timezone.utc)
+    grid = np.linspace(0.0, 20.0, 41)
+    with session_factory(engine)() as s:
+        for i, hours in enumerate((24.0, 96.0, 192.0, 288.0)):
+            depth = 1.0 + 0.018 * hours
+            rec = Record(asset_id=asset_id, recorded_at=t0 + timedelta(hours=hours), operating_hours=hours,
+                         torque_nm=None, content_hash=f"{i:064d}", blob=f"b{i}", filename="r.wav", size_bytes=1,
+                         fs_hz=12800.0, samples=1, channels=["v"], read_options={})
+            s.add(rec)
+            s.flush()
+            wear = {"depth_um": depth, "ci95_um": [depth - 2.0, depth + 2.0], "state": "healthy"}
+            if i % 2:
+                wear["loglik"] = {"depth_um": grid.tolist(), "value": (-0.5 * ((grid - depth) / 1.0) ** 2).tolist()}
+                wear["operating_point"] = {"torque_nm": 520.0, "torque_ci95_nm": [480.0, 560.0], "source": "fitted"}
+            s.add(Analysis(record_id=rec.id, asset_id=asset_id, recorded_at=rec.recorded_at, state="healthy",
+                           wear_depth_um=depth, wear_lo_um=depth - 2.0, wear_hi_um=depth + 2.0, payload={"wear": wear},
+                           metrics={}, code_version="test"))
+        s.commit()
+    engine.dispose()
+
+
+def test_inspections_admin_only_and_every_change_kept(client, keys, asset) -> None:
+    url = f"/api/v1/assets/{asset['id']}/inspections"
+    assert client.post(url, json=INSPECTION, headers=h(keys["write"])).status_code == 403
+    r = client.post(url, json=INSPECTION, headers=h(keys["admin"]))
+    assert r.status_code == 201, r.text
+    made = r.json()
+    assert made["max_wear_depth_um"] == 6.0 and made["created_by"] == "admin-key"
+    bad = client.post(url, json={**INSPECTION, "uncertainty_um": -1}, headers=h(keys["admin"]))
+    assert bad.status_code == 422 and "uncertainty_um=-1" in bad.json()["detail"]
+    assert client.post(url, json={**INSPECTION, "inspected_at": "yesterday"}, headers=h(keys["admin"])).status_code == 422
+    assert client.post(url, json={**INSPECTION, "member": "sun"}, headers=h(keys["admin"])).status_code == 422
+    one = f"{url}/{made['id']}"
+    assert client.patch(one, json={"max_wear_depth_um": 6.5}, headers=h(keys["write"])).status_code == 403
+    r = client.patch(one, json={"max_wear_depth_um": 6.5}, headers=h(keys["admin"]))
+    assert r.status_code == 200 and r.json()["max_wear_depth_um"] == 6.5
+    listed = client.get(url, headers=h(keys["read"])).json()
+    assert listed["count"] == 1 and listed["data"][0]["max_wear_depth_um"] == 6.5
+    assert client.delete(one, headers=h(keys["admin"])).status_code == 204
+    assert client.get(url, headers=h(keys["read"])).json()["count"] == 0
+    history = client.get(f"{url}/history", headers=h(keys["read"])).json()["data"]
+    assert [c["action"] for c in history] == ["create", "update", "delete"]
+    assert [c["values"]["max_wear_depth_um"] for c in history] == [6.0, 6.5, 6.5]
+    assert {c["by"] for c in history} == {"admin-key"}
+    assert client.get("/api/v1/assets/999/inspections", headers=h(keys["read"])).status_code == 404
+
+
+def test_prognosis_contract_and_what_an_inspection_does(client, keys, asset, settings) -> None:
+    _add_analyses(settings, asset["id"])
+    url = f"/api/v1/assets/{asset['id']}/prognosis"
+    before = client.get(url, headers=h(keys["read"]))
+    assert before.status_code == 200, before.text
+    p = before.json()
+    assert p["method"] == "twin"
+    for key in ("wear_rate_scale", "bias_um", "expected_depth_um", "hours_to_limit", "date_to_limit"):
+        assert set(p[key]) >= {"median", "ci90"} and len(p[key]["ci90"]) == 2
+    assert set(p["linear"]) >= {"hours_to_limit", "ci90"}
+    assert p["inputs"]["records"] == 4 and p["inputs"]["inspections"] == 0
+    assert p["inputs"]["likelihood_profiles"] == 2 and p["inputs"]["gaussian_fallback"] == 2
+    lo, hi = p["hours_to_limit"]["ci90"]
+    assert lo <= p["hours_to_limit"]["median"] <= hi
+    datetime.fromisoformat(p["date_to_limit"]["median"])
+    # an inspection far deeper than the twin's default: the scale rises, the limit comes nearer
+    r = client.post(f"/api/v1/assets/{asset['id']}/inspections",
+                    json={**INSPECTION, "max_wear_depth_um": 14.0, "uncertainty_um": 0.5}, headers=h(keys["admin"]))
+    assert r.status_code == 201
+    after = client.get(url, headers=h(keys["read"])).json()
+    assert after["inputs"]["inspections"] == 1
+    assert after["wear_rate_scale"]["median"] > 1.5 * p["wear_rate_scale"]["median"]
+    assert after["hours_to_limit"]["median"] < p["hours_to_limit"]["median"]
+    assert abs(after["expected_depth_um"]["median"] - 14.0) < 2.0
+    ci = after["wear_rate_scale"]["ci90"]
+    assert ci[1] - ci[0] < p["wear_rate_scale"]["ci90"][1] - p["wear_rate_scale"]["ci90"][0]
+    assert client.get("/api/v1/assets/999/prognosis", headers=h(keys["read"])).status_code == 404
