@@ -204,6 +204,15 @@ def twin_lubrication(preset: PresetOpt = None, gear_file: GearFileOpt = None, st
     out.print(table)
 
 
+WearRateScaleOpt = Annotated[float, typer.Option("--wear-rate-scale", help="The machine's wear rate over the twin's (multiplies the wear coefficient; 1.0: the twin as calibrated).")]
+
+
+def _checked_scale(scale: float) -> float:
+    if not (math.isfinite(scale) and scale > 0):
+        raise ServiceError(f"--wear-rate-scale {scale!r}: give a number > 0")
+    return scale
+
+
 @twin_app.command("wear")
 @_cli_errors
 def twin_wear(preset: PresetOpt = None, gear_file: GearFileOpt = None, stage: StageOpt = None,
@@ -213,14 +222,16 @@ def twin_wear(preset: PresetOpt = None, gear_file: GearFileOpt = None, stage: St
               profile_cells: Annotated[int, typer.Option("--profile-cells", help="Grid nodes along the profile.")] = WearSettings().profile_cells,
               width_cells: Annotated[int, typer.Option("--width-cells", help="Grid nodes across the face width.")] = WearSettings().width_cells,
               asperity_variant: Annotated[AsperityChoice, typer.Option("--asperity-variant", help="Sign variant of paper Eq. 8's exponents.")] = AsperityChoice.C,
+              wear_rate_scale: WearRateScaleOpt = 1.0,
               as_json: JsonOpt = False) -> None:
     """Mixed-EHL Archard wear of both flanks over operating hours."""
     ctx = _context(preset, gear_file, stage, convention, speed_rpm, torque_nm)
-    settings = WearSettings(profile_cells=profile_cells, width_cells=width_cells, asperity_variant=asperity_variant.value)
+    settings = WearSettings(profile_cells=profile_cells, width_cells=width_cells, asperity_variant=asperity_variant.value,
+                            wear_coefficient_m2_n=WearSettings().wear_coefficient_m2_n * _checked_scale(wear_rate_scale))
     with _progress("wear") as report:
         result = simulate_wear(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, _parse_hours(hours), settings,
                                progress=report)
-    payload = wear_payload(ctx, result)
+    payload = {**wear_payload(ctx, result), "wear_rate_scale": wear_rate_scale}
     if as_json:
         _emit_json(payload)
         return
@@ -353,9 +364,13 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
              other_mesh_hz: Annotated[list[float] | None, typer.Option("--other-mesh-hz", help="Other meshes in Hz (default: the gearbox's other stages).")] = None,
              set_: Annotated[list[str] | None, typer.Option("--set", help="NAME=VALUE: change a dynamic parameter for this record only.")] = None,
              wear_coupling: Annotated[CouplingChoice, typer.Option("--wear-coupling", help="How wear enters the dynamics.")] = CouplingChoice.full,
+             wear_rate_scale: WearRateScaleOpt = 1.0,
              as_json: JsonOpt = False) -> None:
     """Synthesise a vibration record (vibration + tacho) for a wear state, with its ground truth."""
     ctx = _context(preset, gear_file, stage, convention, speed_rpm, torque_nm)
+    _checked_scale(wear_rate_scale)
+    if depth_um is not None and wear_rate_scale != 1.0:
+        raise ServiceError("--wear-rate-scale applies to --hours (the depth after those hours); --depth-um gives the depth itself")
     shaft_hz = ctx.op.speed_rad_s / (2 * math.pi)
     if other_mesh_hz:
         if any(not (math.isfinite(f) and f > 0) for f in other_mesh_hz):
@@ -366,13 +381,16 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
     synthesis = SynthesisSpec(duration_s=duration, fs_hz=fs, snr_db=snr_db, gain=gain, path_seed=path_seed, seed=seed,
                               speed_fluctuation_pct=speed_fluctuation_pct, speed_drift_pct=speed_drift_pct,
                               other_mesh_orders=orders)
-    sim = simulate_record(ctx, hours=hours, depth_um=depth_um, synthesis=synthesis, changes=_parse_sets(set_ or []),
+    # the wear coefficient times s is the twin's wear after s times the hours (dh/dt is proportional to it)
+    sim = simulate_record(ctx, hours=None if hours is None else hours * wear_rate_scale, depth_um=depth_um,
+                          synthesis=synthesis, changes=_parse_sets(set_ or []),
                           settings=CurveSettings(harmonics=1, wear_coupling=wear_coupling.value))
     written = write_record(sim.record, out_path)
     rec = sim.record
     truth = {
         "wear_depth_um": rec.wear_depth_um,
-        "hours": rec.hours,
+        "hours": rec.hours if hours is None else hours,
+        "wear_rate_scale": wear_rate_scale,
         "mesh_frequency_hz": rec.mesh_frequency_hz,
         "shaft_hz": rec.shaft_hz,
         "mesh_order": rec.mesh_order,
@@ -393,7 +411,7 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
         _emit_json(truth)
         return
     out.print(f"wrote {written}: {rec.duration_s:g} s at {rec.fs_hz:g} Hz, wear {rec.wear_depth_um:.2f} um "
-              f"({rec.hours:.0f} h), mesh {rec.mesh_frequency_hz:.2f} Hz = order {rec.mesh_order} of {rec.shaft_hz:.4f} Hz")
+              f"({truth['hours']:.0f} h), mesh {rec.mesh_frequency_hz:.2f} Hz = order {rec.mesh_order} of {rec.shaft_hz:.4f} Hz")
 
 
 AnalyzePresetOpt = Annotated[str | None, typer.Option("--preset", help=f"Gearbox preset ({', '.join(PRESET_NAMES)}): the twin for a wear estimate. Without --preset, --gear-file or --teeth no mesh or wear is computed.")]
