@@ -22,11 +22,15 @@ from twin.errors import SpecError
 from twin.wear_law import WearRateTable, integrate_segments, row_interp
 
 #: Records are pooled into at most this many consecutive groups (profiles summed, evaluated at the
-#: group's mean hours); below it every record is its own group. 10,000 hourly records in 256 groups
-#: is 40 h per group, over which the depth changes by far less than a likelihood profile's width.
-MAX_GROUPS = 256
-SCALE_POINTS = 161
-BIAS_POINTS = 41
+#: group's mean hours); below it every record is its own group. 10,000 hourly records in 64 groups
+#: is 157 h per group: the profiles of a group are evaluated at its mean depth (its trend is lost, the
+#: trajectory's shape over 64 groups is not).
+MAX_GROUPS = 64
+SCALE_POINTS = 49
+BIAS_POINTS = 25
+#: The fine grid spans the coarse grid's points within this many nats of its maximum (and one more
+#: point each side): 20 nats leave out less than 1e-8 of the mass.
+SUPPORT_NATS = 20.0
 #: Grid half-width in prior standard deviations.
 GRID_SIGMAS = 4.5
 
@@ -130,12 +134,6 @@ def _summary(values: NDArray[np.float64], weights: NDArray[np.float64], horizon:
     return Summary(cap(mid), (cap(lo), cap(hi)))
 
 
-def _groups(n: int, max_groups: int) -> NDArray[np.intp]:
-    """Group index of each of n records: consecutive, equal counts."""
-    size = max(1, math.ceil(n / max_groups))
-    return np.arange(n) // size
-
-
 def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: float,
            future_load_factor: NDArray[np.float64], prior: Prior | None = None, horizon_h: float = 2.0e5,
            ahead_h: tuple[float, ...] = (720.0, 4380.0)) -> Prognosis:
@@ -144,59 +142,74 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
     prior = prior or Prior()
     if not (math.isfinite(limit_um) and limit_um > 0):
         raise SpecError("limit_um", limit_um, "must be > 0")
-    log_s = np.log(prior.scale_median) + prior.scale_log_sigma * np.linspace(-GRID_SIGMAS, GRID_SIGMAS, SCALE_POINTS)
-    bias = prior.bias_sigma_um * np.linspace(-GRID_SIGMAS, GRID_SIGMAS, BIAS_POINTS)
-    log_post = -0.5 * ((log_s - np.log(prior.scale_median)) / prior.scale_log_sigma) ** 2
-    log_post = log_post[:, None] - 0.5 * (bias / prior.bias_sigma_um)[None, :] ** 2  # (S, B)
-    s = np.exp(log_s)
-
-    # evaluation times: the end of each record group, each inspection and now; the segment ending
-    # at a time runs at the point of the last record before it (the first record's before it)
+    # evaluation times: the end of each record group, each inspection and now. The segment ending
+    # at a group's end runs at the time-weighted mean point of the intervals it spans (an interval
+    # ending at record i ran at record i-1's point, the first at record 0's); a segment ending at an
+    # inspection or now at the point of the last record before it.
     n = obs.record_hours.size
-    rho_records = table.load_factor(obs.record_speed_rpm, obs.record_torque_nm) if n else np.asarray(future_load_factor, dtype=float)[None]
-    group = _groups(n, MAX_GROUPS)
-    n_groups = int(group[-1]) + 1 if n else 0
-    ends = obs.record_hours[np.searchsorted(group, np.arange(n_groups), side="right") - 1] if n else np.zeros(0)
+    factors = table.load_factors
+    size = max(1, math.ceil(n / MAX_GROUPS))
+    starts = np.arange(0, n, size)
+    n_groups = starts.size
+    ends = obs.record_hours[np.minimum(starts + size, n) - 1] if n else np.zeros(0)
     all_hours = np.concatenate([ends, obs.inspection_hours, [now_hours]])
     order = np.argsort(all_hours, kind="stable")
     t_sorted = all_hours[order]
-    previous = np.searchsorted(obs.record_hours, t_sorted, side="left") - 1 if n else np.zeros(t_sorted.size, dtype=np.intp)
-    rho_sorted = rho_records[np.maximum(previous, 0)]
-    if n > n_groups:
-        # a pooled group's segment runs at the time-weighted mean point of the intervals it spans
+    rho_sorted = np.empty((t_sorted.size, table.depth_um.size))
+    is_end = order < n_groups
+    if n:
+        weights = table.corner_weights(obs.record_speed_rpm, obs.record_torque_nm)
         dt = np.diff(obs.record_hours, prepend=0.0)
-        run_rho = rho_records[np.maximum(np.arange(n) - 1, 0)]
-        pooled_rho = np.zeros((n_groups, table.depth_um.size))
-        np.add.at(pooled_rho, group, run_rho * dt[:, None])
-        span = np.bincount(group, weights=dt, minlength=n_groups)
-        pooled_rho = np.where(span[:, None] > 0, pooled_rho / np.maximum(span, 1e-300)[:, None], 1.0)
-        is_end = order < n_groups
-        rho_sorted[is_end] = np.where(span[order[is_end]][:, None] > 0, pooled_rho[order[is_end]], rho_sorted[is_end])
+        run = weights[np.maximum(np.arange(n) - 1, 0)]
+        span = np.add.reduceat(dt, starts)
+        pooled = np.add.reduceat(run * dt[:, None], starts, axis=0)
+        pooled = np.where(span[:, None] > 0, pooled / np.maximum(span, 1e-300)[:, None], run[np.minimum(starts + size, n) - 1])
+        rho_sorted[is_end] = pooled[order[is_end]] @ factors
+        previous = np.maximum(np.searchsorted(obs.record_hours, t_sorted[~is_end], side="left") - 1, 0)
+        rho_sorted[~is_end] = weights[previous] @ factors
+    else:
+        rho_sorted[:] = np.asarray(future_load_factor, dtype=float)[None]
     durations = np.diff(t_sorted, prepend=0.0)
-    depth = integrate_segments(table, durations, rho_sorted, s)  # (S, T)
-    at = np.empty_like(depth)
-    at[:, order] = depth
-    group_depth, inspect_depth, now_depth = at[:, :n_groups], at[:, n_groups:-1], at[:, -1]
-
     if n:
         # group profiles summed; a group is evaluated at its depth interpolated to its mean hours
-        pooled = np.zeros((n_groups, obs.loglik.shape[1]))
-        np.add.at(pooled, group, obs.loglik)
-        mean_hours = np.bincount(group, weights=obs.record_hours) / np.bincount(group)
-        starts = np.concatenate([[0.0], ends[:-1]])
-        prev = np.concatenate([np.zeros((s.size, 1)), group_depth[:, :-1]], axis=1)
-        frac = np.where(ends > starts, (mean_hours - starts) / np.maximum(ends - starts, 1e-300), 1.0)
-        h_group = prev + (group_depth - prev) * frac[None, :]
-        grid = obs.loglik_depth_um
-        x = (h_group[:, :, None] + bias[None, None, :] - grid[0])  # (S, C, B)
-        pooled_rows = pooled - pooled.max(axis=1, keepdims=True)
-        ll = row_interp(pooled_rows, grid - grid[0], np.moveaxis(x, 1, -1))  # (S, B, C)
-        log_post = log_post + ll.sum(axis=-1)
-    if obs.inspection_hours.size:
-        member = table.member_fraction[obs.inspection_member]  # (K, D)
-        frac_k = row_interp(member, table.depth_um, inspect_depth)  # (S, K)
-        z = (inspect_depth * frac_k - obs.inspection_depth_um[None, :]) / obs.inspection_sigma_um[None, :]
-        log_post = log_post - 0.5 * (z**2).sum(axis=1)[:, None]
+        pooled_ll = np.add.reduceat(obs.loglik, starts, axis=0)
+        pooled_ll -= pooled_ll.max(axis=1, keepdims=True)
+        mean_hours = np.add.reduceat(obs.record_hours, starts) / np.diff(np.append(starts, n))
+        begins = np.concatenate([[0.0], ends[:-1]])
+        frac = np.where(ends > begins, (mean_hours - begins) / np.maximum(ends - begins, 1e-300), 1.0)
+    grid = obs.loglik_depth_um
+    member = table.member_fraction[obs.inspection_member]  # (K, D)
+
+    def log_posterior(log_s: NDArray[np.float64], bias: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Log posterior on the (log s, b) grid, and the depth now at each s."""
+        lp = -0.5 * ((log_s - math.log(prior.scale_median)) / prior.scale_log_sigma) ** 2
+        lp = lp[:, None] - 0.5 * (bias / prior.bias_sigma_um)[None, :] ** 2  # (S, B)
+        depth = integrate_segments(table, durations, rho_sorted, np.exp(log_s))  # (S, T)
+        at = np.empty_like(depth)
+        at[:, order] = depth
+        group_depth, inspect_depth = at[:, :n_groups], at[:, n_groups:-1]
+        if n:
+            prev = np.concatenate([np.zeros((log_s.size, 1)), group_depth[:, :-1]], axis=1)
+            h_group = prev + (group_depth - prev) * frac[None, :]
+            x = h_group[:, None, :] + bias[None, :, None] - grid[0]  # (S, B, C)
+            lp = lp + row_interp(pooled_ll, grid - grid[0], x).sum(axis=-1)
+        if obs.inspection_hours.size:
+            frac_k = row_interp(member, table.depth_um, inspect_depth)  # (S, K)
+            z = (inspect_depth * frac_k - obs.inspection_depth_um[None, :]) / obs.inspection_sigma_um[None, :]
+            lp = lp - 0.5 * (z**2).sum(axis=1)[:, None]
+        return lp, at[:, -1]
+
+    # a coarse grid over the prior, then a fine one over where the coarse posterior has mass
+    log_s = math.log(prior.scale_median) + prior.scale_log_sigma * np.linspace(-GRID_SIGMAS, GRID_SIGMAS, SCALE_POINTS)
+    bias = prior.bias_sigma_um * np.linspace(-GRID_SIGMAS, GRID_SIGMAS, BIAS_POINTS)
+    log_post, _ = log_posterior(log_s, bias)
+    mass = log_post > log_post.max() - SUPPORT_NATS
+    i = np.flatnonzero(mass.any(axis=1))
+    j = np.flatnonzero(mass.any(axis=0))
+    log_s = np.linspace(log_s[max(i[0] - 1, 0)], log_s[min(i[-1] + 1, log_s.size - 1)], SCALE_POINTS)
+    bias = np.linspace(bias[max(j[0] - 1, 0)], bias[min(j[-1] + 1, bias.size - 1)], BIAS_POINTS)
+    log_post, now_depth = log_posterior(log_s, bias)
+    s = np.exp(log_s)
     post = np.exp(log_post - log_post.max())
     post /= post.sum()
     w_s, w_b = post.sum(axis=1), post.sum(axis=0)

@@ -73,22 +73,33 @@ class WearRateTable:
         step = self.depth_um[1] - self.depth_um[0]
         return np.concatenate([[0.0], np.cumsum(0.5 * (inv[1:] + inv[:-1]) * step)])
 
-    def load_factor(self, speed_rpm: ArrayLike, torque_nm: ArrayLike) -> NDArray[np.float64]:
-        """rho(h, op) = g(h, op) / g_ref(h) for each operating point: shape (points, depth).
+    def corner_weights(self, speed_rpm: ArrayLike, torque_nm: ArrayLike) -> NDArray[np.float64]:
+        """Interpolation weights of each operating point on the grid's points: (points, speed x torque).
 
-        Bilinear in log speed and log torque between grid points (wear rates follow power laws of
-        the load to first order); clamped to the grid's edges beyond it.
+        Bilinear in log speed and log torque (wear rates follow power laws of the load to first
+        order), clamped to the grid's edges beyond it. Linear in the table, so the mean load factor
+        of many points is that of their summed weights.
         """
         speed = np.atleast_1d(np.asarray(speed_rpm, dtype=float))
         torque = np.atleast_1d(np.asarray(torque_nm, dtype=float))
-        log_rho = np.log(self.rate_um_h / self.reference_rate_um_h[None, None, :])
+        n_s, n_t = self.speed_rpm.size, self.torque_nm.size
         i0, fi = _bracket(self.speed_rpm, speed)
         j0, fj = _bracket(self.torque_nm, torque)
-        i1 = np.minimum(i0 + 1, self.speed_rpm.size - 1)
-        j1 = np.minimum(j0 + 1, self.torque_nm.size - 1)
-        out = ((1 - fi) * (1 - fj))[:, None] * log_rho[i0, j0] + ((1 - fi) * fj)[:, None] * log_rho[i0, j1] \
-            + (fi * (1 - fj))[:, None] * log_rho[i1, j0] + (fi * fj)[:, None] * log_rho[i1, j1]
-        return np.exp(out)
+        i1, j1 = np.minimum(i0 + 1, n_s - 1), np.minimum(j0 + 1, n_t - 1)
+        base = np.arange(speed.size)[:, None] * (n_s * n_t)
+        index = base + np.stack([i0 * n_t + j0, i0 * n_t + j1, i1 * n_t + j0, i1 * n_t + j1], axis=1)
+        w = np.stack([(1 - fi) * (1 - fj), (1 - fi) * fj, fi * (1 - fj), fi * fj], axis=1)
+        # corners coincide at a clamped edge: their weights add
+        return np.bincount(index.ravel(), weights=w.ravel(), minlength=speed.size * n_s * n_t).reshape(speed.size, -1)
+
+    @property
+    def load_factors(self) -> NDArray[np.float64]:
+        """rho(h, op) = g(h, op) / g_ref(h) at each grid point: (speed x torque, depth)."""
+        return (self.rate_um_h / self.reference_rate_um_h[None, None, :]).reshape(-1, self.depth_um.size)
+
+    def load_factor(self, speed_rpm: ArrayLike, torque_nm: ArrayLike) -> NDArray[np.float64]:
+        """rho(h, op) for each operating point: (points, depth)."""
+        return self.corner_weights(speed_rpm, torque_nm) @ self.load_factors
 
     def to_arrays(self) -> dict[str, NDArray[np.float64]]:
         return {"depth_um": self.depth_um, "speed_rpm": self.speed_rpm, "torque_nm": self.torque_nm,
@@ -187,8 +198,9 @@ def row_interp(rows: NDArray[np.float64], depth_um: NDArray[np.float64], h: NDAr
     q = np.clip(h / step, 0.0, depth_um.size - 1.0)
     i0 = np.minimum(q.astype(np.intp), depth_um.size - 2)
     f = q - i0
-    j = np.arange(rows.shape[0])
-    return rows[j, i0] * (1 - f) + rows[j, i0 + 1] * f
+    flat = np.arange(rows.shape[0]) * rows.shape[1] + i0  # flat indices: np.take beats 2-D fancy indexing
+    values = rows.ravel()
+    return np.take(values, flat) * (1 - f) + np.take(values, flat + 1) * f
 
 
 def integrate_segments(table: WearRateTable, durations_h: ArrayLike, load_factors: NDArray[np.float64],
