@@ -109,22 +109,25 @@ def _time_ticks(t0: float, t1: float) -> list[tuple[float, str]]:
 
 
 def wear_trend(points: list[dict[str, Any]], thresholds_um: Sequence[float], limit_um: float,
-               rate: dict[str, Any] | None, title: str, label: str) -> str:
-    """The wear estimates with their 95 % band, the state thresholds, the wear limit and the
-    projection to it (as :func:`service.figures.wear_trend`)."""
-    if not points:
+               rate: dict[str, Any] | None, title: str, label: str,
+               inspections: Sequence[dict[str, Any]] = ()) -> str:
+    """The wear estimates with their 95 % band, the inspections as points with 95 % error bars, the
+    state thresholds, the wear limit and the projection to it (as :func:`service.figures.wear_trend`)."""
+    if not points and not inspections:
         f = _Frame(0, 1, 0, limit_um * 1.08)
         body = _axes(f, [], nice_ticks(0, f.y1), "", "maximum wear depth, µm", title)
         body.append(_text(WIDTH / 2, HEIGHT / 2, "no wear estimates yet"))
         return _svg(label, body)
     t = [datetime.fromisoformat(p["t"]).timestamp() for p in points]
-    t_end = t[-1]
+    t_insp = [datetime.fromisoformat(p["t"]).timestamp() for p in inspections]
+    t_all = sorted(t + t_insp)
+    t_end = t_all[-1]
     projection = None
-    if rate and rate.get("calendar_hours_to_limit"):
-        t_end = t[-1] + rate["calendar_hours_to_limit"] * 3600
-        projection = (t[-1], rate["current_depth_um"], t_end, limit_um)
-    top = max(max(p["hi"] for p in points), limit_um) * 1.08
-    f = _Frame(t[0], t_end if t_end > t[0] else t[0] + 3600, 0, top)
+    if points and rate and rate.get("calendar_hours_to_limit"):
+        t_end = max(t_end, t[-1] + rate["calendar_hours_to_limit"] * 3600)
+        projection = (t[-1], rate["current_depth_um"], t[-1] + rate["calendar_hours_to_limit"] * 3600, limit_um)
+    top = max(max([p["hi"] for p in [*points, *inspections]]), limit_um) * 1.08
+    f = _Frame(t_all[0], t_end if t_end > t_all[0] else t_all[0] + 3600, 0, top)
     body = _axes(f, _time_ticks(f.x0, f.x1), nice_ticks(0, top), "", "maximum wear depth, µm", title)
     band = [f"{f.x(x):.1f},{f.y(p['hi']):.1f}" for x, p in zip(t, points)]
     band += [f"{f.x(x):.1f},{f.y(p['lo']):.1f}" for x, p in zip(reversed(t), reversed(points))]
@@ -133,6 +136,12 @@ def wear_trend(points: list[dict[str, Any]], thresholds_um: Sequence[float], lim
     body.append(f'<polyline points="{line}" fill="none" stroke="#08306b" stroke-width="1.5"/>')
     if len(points) <= 200:
         body += [f'<circle cx="{f.x(x):.1f}" cy="{f.y(p["value"]):.1f}" r="2.5" fill="#08306b"/>' for x, p in zip(t, points)]
+    for x, p in zip(t_insp, inspections):
+        cx, cy = f.x(x), f.y(p["depth_um"])
+        body.append(f'<path d="M{cx:.1f} {f.y(p["hi"]):.1f}V{f.y(max(p["lo"], 0.0)):.1f}M{cx - 4:.1f} {f.y(p["hi"]):.1f}'
+                    f'H{cx + 4:.1f}M{cx - 4:.1f} {f.y(max(p["lo"], 0.0)):.1f}H{cx + 4:.1f}" stroke="#b35806" stroke-width="1.3"/>')
+        body.append(f'<path d="M{cx:.1f} {cy - 5:.1f}L{cx + 5:.1f} {cy:.1f}L{cx:.1f} {cy + 5:.1f}L{cx - 5:.1f} {cy:.1f}Z" '
+                    'fill="#b35806"/>')
     if projection is not None:
         x0, y0, x1, y1 = projection
         body.append(f'<line x1="{f.x(x0):.1f}" y1="{f.y(y0):.1f}" x2="{f.x(x1):.1f}" y2="{f.y(y1):.1f}" '
@@ -146,7 +155,8 @@ def wear_trend(points: list[dict[str, Any]], thresholds_um: Sequence[float], lim
     body += _legend([('<rect x="-6" y="-4" width="12" height="8" fill="#4575b4" fill-opacity="0.25"/>', "95 % interval"),
                      ('<line x1="-6" y1="0" x2="6" y2="0" stroke="#08306b" stroke-width="1.5"/>', "wear depth estimate"),
                      ('<line x1="-6" y1="0" x2="6" y2="0" stroke="#67001f" stroke-width="1.2"/>',
-                      f"wear limit {limit_um:g} µm")])
+                      f"wear limit {limit_um:g} µm")]
+                    + ([('<path d="M0 -5L5 0L0 5L-5 0Z" fill="#b35806"/>', "inspection (95 % error bar)")] if inspections else []))
     return _svg(label, body)
 
 

@@ -26,9 +26,15 @@ def _figure(width: float = 8.0, height: float = 3.6) -> Figure:
 
 
 def wear_trend(points: list[dict[str, Any]], thresholds_um: list[float], limit_um: float,
-               rate: dict[str, Any] | None, title: str) -> Figure:
+               rate: dict[str, Any] | None, title: str, inspections: list[dict[str, Any]] | None = None) -> Figure:
     fig = _figure()
     ax = fig.add_subplot()
+    inspections = inspections or []
+    if inspections:
+        ti = [datetime.fromisoformat(p["t"]) for p in inspections]
+        d = np.array([p["depth_um"] for p in inspections])
+        ax.errorbar(ti, d, yerr=1.96 * np.array([p["uncertainty_um"] for p in inspections]), fmt="D", color="#b35806",
+                    markersize=5, capsize=3, label="inspection (95 % error bar)")
     if points:
         t = [datetime.fromisoformat(p["t"]) for p in points]
         v = np.array([p["value"] for p in points])
@@ -40,7 +46,9 @@ def wear_trend(points: list[dict[str, Any]], thresholds_um: list[float], limit_u
             t_end = t[-1] + timedelta(hours=rate["calendar_hours_to_limit"])
             ax.plot([t[-1], t_end], [rate["current_depth_um"], limit_um], color="#08306b", linestyle="--",
                     linewidth=1, label="projection to the limit")
-        top = max(float(np.nanmax(hi)), limit_um) * 1.08
+        top = max(float(np.nanmax(hi)), limit_um, *[p["hi"] for p in inspections]) * 1.08
+    elif inspections:
+        top = max(limit_um, *[p["hi"] for p in inspections]) * 1.08
     else:
         ax.text(0.5, 0.5, "no wear estimates in the period", transform=ax.transAxes, ha="center", va="center")
         top = limit_um * 1.08

@@ -111,3 +111,10 @@ def history(s: Session, asset_id: int, inspection_id: int | None = None) -> list
         q = q.where(InspectionChange.inspection_id == inspection_id)
     return [{"id": c.id, "inspection_id": c.inspection_id, "action": c.action, "values": c.values, "by": c.by,
              "at": c.at.isoformat()} for c in s.scalars(q.order_by(InspectionChange.id))]
+
+
+def trend_points(s: Session, asset_id: int) -> list[dict[str, Any]]:
+    """The asset's inspections as wear-trend points with 95 % error bars (depth +- 1.96 sigma)."""
+    return [{"t": x.inspected_at.isoformat(), "depth_um": x.max_wear_depth_um, "uncertainty_um": x.uncertainty_um,
+             "lo": x.max_wear_depth_um - 1.96 * x.uncertainty_um, "hi": x.max_wear_depth_um + 1.96 * x.uncertainty_um,
+             "member": x.member, "method": x.method, "operating_hours": x.operating_hours} for x in rows(s, asset_id)]

@@ -190,11 +190,3 @@ def prognosis(s: Session, asset_id: int, settings: Settings) -> dict[str, Any]:
         "expected_depth_ahead_um": [{"hours_ahead": a, **_summary(x)} for a, x in result.depth_ahead_um],
         "calendar_hours_per_operating_hour": calendar_per_hour,
     }
-
-
-def inspection_points(s: Session, asset_id: int) -> list[dict[str, Any]]:
-    """Inspections as wear-trend points with their error bars (1 sigma and 95 %)."""
-    return [{"t": x.inspected_at, "depth_um": x.max_wear_depth_um, "uncertainty_um": x.uncertainty_um,
-             "lo": x.max_wear_depth_um - 1.96 * x.uncertainty_um, "hi": x.max_wear_depth_um + 1.96 * x.uncertainty_um,
-             "member": x.member, "method": x.method} for x in inspections.rows(s, asset_id)]
-

@@ -25,7 +25,7 @@ from sqlalchemy.orm import Session
 
 from db.models import Analysis, Asset, Baseline, Record, Report
 
-from service import figures, iso20816, views
+from service import figures, inspections, iso20816, views
 from service.dashboard import fleet_health, state_of, trend, wear_rate
 from service.storage import get_or_404
 from service.errors import ServiceError
@@ -108,6 +108,7 @@ def asset_summary(s: Session, asset: Asset, start: datetime, end: datetime) -> t
         "wear_rate": wear_rate(s, asset.id),
         "wear_trend": points,
         "wear_trend_bucket": bucket,
+        "inspections": inspections.trend_points(s, asset.id),
         "records_in_period": int(in_period[0]),
         "first_record_at": None if in_period[1] is None else in_period[1].isoformat(),
         "last_record_at": None if in_period[2] is None else in_period[2].isoformat(),
@@ -120,7 +121,8 @@ def asset_summary(s: Session, asset: Asset, start: datetime, end: datetime) -> t
 
 def _asset_figures(s: Session, asset: Asset, summary: dict[str, Any], latest: Analysis | None) -> list[tuple[str, Any]]:
     figs = [("Wear trend", figures.wear_trend(summary["wear_trend"], asset.thresholds_um, asset.wear_limit_um,
-                                              summary["wear_rate"], f"{asset.name}: wear depth over the period"))]
+                                              summary["wear_rate"], f"{asset.name}: wear depth over the period",
+                                              summary["inspections"]))]
     if latest is not None:
         record = s.get(Record, latest.record_id)
         try:

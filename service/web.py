@@ -26,7 +26,7 @@ from db.models import Analysis, Asset, AssetLatest, Baseline, DailyRollup, Recor
 from dsp.errors import DSPError
 from twin.errors import TwinError
 
-from service import charts, iso20816, views, web_alarms
+from service import charts, inspections, iso20816, views, web_alarms
 from service.dashboard import STATE_ORDER, fleet_health, latest_analyses, raw_series, state_of, trend, wear_rate
 from service.storage import get_or_404
 from service.errors import Forbidden, NotFound, ServiceError, Unauthorized, public_text
@@ -203,7 +203,8 @@ def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str 
         reports = s.scalars(select(Report).where(Report.asset_id == asset_id).order_by(Report.id.desc()).limit(10)).all()
         # hand-made SVG (service.charts): matplotlib's figures cost more than the page may take
         wear_svg = charts.wear_trend(wear_points, asset.thresholds_um, asset.wear_limit_um, rate,
-                                     f"{asset.name}: wear depth", "Wear depth trend with its 95 % interval")
+                                     f"{asset.name}: wear depth", "Wear depth trend with its 95 % interval",
+                                     inspections.trend_points(s, asset_id))
         spectrum_svg = None
         if latest is not None:
             try:

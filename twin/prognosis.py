@@ -39,14 +39,14 @@ GRID_SIGMAS = 4.5
 class Prior:
     """s ~ LogNormal(log median, log_sigma); b ~ Normal(0, bias_sigma_um).
 
-    log_sigma 0.7: the asperity-load variants alone span 1.7-27 um at the same inputs (a factor 16,
-    +-2 sigma); bias_sigma_um 2 um: the spread of the calibrated synthetic estimates about the truth
-    in the closed loop (docs/model.md section 7) doubled for unmodelled transfer-path drift.
+    log_sigma 0.7 (the issue's choice): the asperity-load variants alone span 1.7-27 um at the same
+    inputs. bias_sigma_um 1 um: calibrated synthetic estimates under twin mismatch err by a median
+    of up to 6 % (bench_closed_loop.py), about 0.6 um at 10 um; 1 um leaves room for path drift.
     """
 
     scale_median: float = 1.0
     scale_log_sigma: float = 0.7
-    bias_sigma_um: float = 2.0
+    bias_sigma_um: float = 1.0
 
     def __post_init__(self) -> None:
         for name in ("scale_median", "scale_log_sigma", "bias_sigma_um"):

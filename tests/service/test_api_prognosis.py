@@ -102,3 +102,18 @@ def test_prognosis_contract_and_what_an_inspection_does(client, keys, asset, set
     ci = after["wear_rate_scale"]["ci90"]
     assert ci[1] - ci[0] < p["wear_rate_scale"]["ci90"][1] - p["wear_rate_scale"]["ci90"][0]
     assert client.get("/api/v1/assets/999/prognosis", headers=h(keys["read"])).status_code == 404
+
+
+def test_inspections_on_the_wear_trend_and_in_reports(client, keys, asset) -> None:
+    from service import charts
+
+    r = client.post(f"/api/v1/assets/{asset['id']}/inspections", json=INSPECTION, headers=h(keys["admin"]))
+    assert r.status_code == 201
+    report = client.post(f"/api/v1/assets/{asset['id']}/reports", headers=h(keys["write"]))
+    assert report.status_code == 201, report.text
+    got = client.get(f"/api/v1/reports/{report.json()['id']}", headers={**h(keys["read"]), "Accept": "application/json"})
+    shown = got.json()["summary"]["inspections"]
+    assert len(shown) == 1 and shown[0]["depth_um"] == 6.0
+    assert shown[0]["lo"] == pytest.approx(6.0 - 1.96) and shown[0]["hi"] == pytest.approx(6.0 + 1.96)
+    svg = charts.wear_trend([], [5.0, 10.0, 20.0], 20.0, None, "t", "l", shown)
+    assert "inspection (95 % error bar)" in svg and "no wear estimates yet" not in svg

@@ -1,0 +1,236 @@
+"""Twin prognosis (issue 24): hours to the wear limit on 10 seeded synthetic machines, and the
+latency of GET /api/v1/assets/{id}/prognosis with 10,000 records and 5 inspections.
+
+Each machine has its own twin mismatch: a wear-rate scale s drawn log-normal (sigma 0.5) and a
+friction coefficient (flash temperature) perturbed by log-normal 0.2; its true wear is
+``simulate_wear`` under its own load history (torque uniform in nominal x [0.75, 1.25], a new value
+every 24 h, the worn profile carried) to the 20 um limit. Records every 24 h carry the torque in
+force until the next one. The vibration estimates are NOT run through the vibration pipeline here:
+each record's single-record likelihood is generated from a model of the estimator's error taken
+from bench_closed_loop.py's figures under twin mismatch (median relative error up to 6 %, 95 %
+half-widths 0.3-0.7 um): a machine-level error shared by all its records, N(0, 0.3 um) plus
+N(0, 5 %) of the depth, and per record N(0, sigma_i) with sigma_i = 0.2 um + 3 % of the depth, the
+interval it reports; the record stores depth and 95 % interval, so the service takes its Gaussian
+fallback. Everything else is the service's own path: records and analyses
+stored in its database, inspections over the API, the prognosis over the API.
+
+    .venv/bin/python benchmarks/bench_prognosis.py
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import tempfile
+import time
+from dataclasses import replace
+from datetime import datetime, timedelta, timezone
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(Path(__file__).parent))
+
+from fastapi.testclient import TestClient  # noqa: E402
+
+from _results import write_section  # noqa: E402
+from db.migrate import upgrade  # noqa: E402
+from db.models import Analysis, Asset, Record  # noqa: E402
+from db.session import make_engine, session_factory  # noqa: E402
+from service.app import create_app  # noqa: E402
+from service.keys import create_key  # noqa: E402
+from service.prognosis import table_settings, wear_table  # noqa: E402
+from service.settings import Settings  # noqa: E402
+from twin.geometry import mesh_geometry  # noqa: E402
+from twin.presets import preset  # noqa: E402
+from twin.wear import LoadHistory, simulate_wear  # noqa: E402
+
+PRESET = "paper-gb2-stage1"
+LIMIT_UM = 20.0
+MACHINES = 10
+T0 = datetime(2026, 1, 1, tzinfo=timezone.utc)
+
+
+def truth_of(seed: int) -> dict:
+    """One machine: its scale, its load per 24 h, and its true depth every 24 h to the limit."""
+    rng = np.random.default_rng(1000 + seed)
+    scale = float(np.exp(rng.normal(0.0, 0.5)))
+    friction = float(0.05 * np.exp(rng.normal(0.0, 0.2)))
+    box = preset(PRESET)
+    pair = box.stage(box.monitored_stage)
+    op = box.stage_operating_point(box.monitored_stage)
+    geom = mesh_geometry(pair)
+    _, wear_settings = table_settings(Settings())
+    settings = replace(wear_settings, wear_coefficient_m2_n=wear_settings.wear_coefficient_m2_n * scale,
+                       friction_coefficient=friction)
+    end = min(60000.0, 3.0 * 2500.0 / scale)
+    starts = np.arange(0.0, end, 24.0)
+    factors = rng.uniform(0.75, 1.25, starts.size)
+    history = LoadHistory(tuple(starts), tuple(replace(op, torque_nm=op.torque_nm * f) for f in factors))
+    hours = np.arange(24.0, end + 1.0, 24.0)
+    result = simulate_wear(geom, pair, op, box.lubricant, hours, settings, load_history=history,
+                           stop_depth_m=LIMIT_UM * 1e-6)
+    depth = result.max_depth_m * 1e6
+    if depth[-1] < LIMIT_UM:
+        raise RuntimeError(f"machine {seed} does not reach the limit by {end:g} h")
+    k = int(np.argmax(depth >= LIMIT_UM))
+    h_prev, d_prev = (0.0, 0.0) if k == 0 else (result.hours[k - 1], depth[k - 1])
+    limit_h = h_prev + (LIMIT_UM - d_prev) / (depth[k] - d_prev) * (result.hours[k] - h_prev)
+    return {"seed": seed, "scale": scale, "friction": friction, "hours": result.hours, "depth": depth,
+            "torque": op.torque_nm * factors, "limit_h": float(limit_h), "bias": float(rng.normal(0.0, 0.3)),
+            "gain": float(rng.normal(0.0, 0.05)),
+            "rng": rng}
+
+
+def add_records(settings: Settings, asset_id: int, hours: np.ndarray, torque: np.ndarray, depth: np.ndarray,
+                sigma: np.ndarray) -> None:
+    engine = make_engine(settings.database)
+    with session_factory(engine)() as s:
+        for i, (h, tq, d, sg) in enumerate(zip(hours, torque, depth, sigma)):
+            rec = Record(asset_id=asset_id, recorded_at=T0 + timedelta(hours=float(h)), operating_hours=float(h),
+                         torque_nm=float(tq), content_hash=f"{asset_id:08d}{i:056d}", blob=f"b{asset_id}-{i}",
+                         filename="r.wav", size_bytes=1, fs_hz=12800.0, samples=1, channels=["v"], read_options={})
+            s.add(rec)
+            s.flush()
+            lo, hi = float(d - 1.96 * sg), float(d + 1.96 * sg)
+            s.add(Analysis(record_id=rec.id, asset_id=asset_id, recorded_at=rec.recorded_at, state="healthy",
+                           wear_depth_um=float(d), wear_lo_um=lo, wear_hi_um=hi,
+                           payload={"wear": {"depth_um": float(d), "ci95_um": [lo, hi]}}, metrics={}, code_version="bench"))
+        s.commit()
+    engine.dispose()
+
+
+def run_case(client: TestClient, admin: str, settings: Settings, m: dict, name: str, until_h: float,
+             inspect_at: tuple[float, ...]) -> dict:
+    r = client.post("/api/v1/assets", json={"name": name, "preset": PRESET}, headers={"X-API-Key": admin})
+    asset_id = r.json()["id"]
+    keep = m["hours"] <= until_h - 12.0  # records every 24 h before the inspection / now
+    hours, true = m["hours"][keep], m["depth"][keep]
+    torque = m["torque"][np.searchsorted(np.arange(0.0, 1e6, 24.0), hours, side="right") - 1]
+    sigma = 0.2 + 0.03 * true
+    noise = np.random.default_rng(m["seed"] * 7 + len(inspect_at)).normal(0.0, 1.0, hours.size)
+    add_records(settings, asset_id, hours, torque, true * (1 + m["gain"]) + m["bias"] + sigma * noise, sigma)
+    rng = np.random.default_rng(m["seed"] * 11 + len(inspect_at))
+    for at in inspect_at:
+        measured = float(np.interp(at, m["hours"], m["depth"]) + rng.normal(0.0, 1.0))
+        r = client.post(f"/api/v1/assets/{asset_id}/inspections", headers={"X-API-Key": admin}, json={
+            "inspected_at": (T0 + timedelta(hours=at)).isoformat(), "operating_hours": at,
+            "max_wear_depth_um": measured, "uncertainty_um": 1.0, "member": "driven", "method": "profilometer"})
+        assert r.status_code == 201, r.text
+    p = client.get(f"/api/v1/assets/{asset_id}/prognosis", headers={"X-API-Key": admin}).json()
+    now = p["at_operating_hours"]
+    truth = m["limit_h"] - now
+    med, (lo, hi) = p["hours_to_limit"]["median"], p["hours_to_limit"]["ci90"]
+    lin = p["linear"]["hours_to_limit"]
+    return {"truth": truth, "median": med, "lo": lo, "hi": hi, "err": abs(med - truth) / truth,
+            "covered": lo <= truth <= (math.inf if hi is None else hi), "linear": lin,
+            "linear_err": None if lin is None else abs(lin - truth) / truth, "scale": p["wear_rate_scale"]["median"]}
+
+
+def latency(client: TestClient, admin: str, settings: Settings) -> dict:
+    r = client.post("/api/v1/assets", json={"name": "big", "preset": PRESET}, headers={"X-API-Key": admin})
+    asset_id = r.json()["id"]
+    rng = np.random.default_rng(5)
+    hours = np.arange(1.0, 10001.0)
+    depth = 20.0 * (hours / 10000.0) ** 0.55
+    sigma = 0.5 + 0.1 * depth
+    t = time.perf_counter()
+    add_records(settings, asset_id, hours, 491.7 * rng.uniform(0.75, 1.25, hours.size), depth + sigma * rng.normal(size=hours.size), sigma)
+    fill_s = time.perf_counter() - t
+    for k, at in enumerate((1000.0, 3000.0, 5000.0, 7000.0, 9000.0)):
+        client.post(f"/api/v1/assets/{asset_id}/inspections", headers={"X-API-Key": admin}, json={
+            "inspected_at": (T0 + timedelta(hours=at)).isoformat(), "operating_hours": at,
+            "max_wear_depth_um": float(20.0 * (at / 10000.0) ** 0.55), "uncertainty_um": 1.0, "member": "driven",
+            "method": "replica"})
+    out = {"fill_s": fill_s}
+    for label, url in (("prognosis", f"/api/v1/assets/{asset_id}/prognosis"), ("wear_rate", f"/api/v1/assets/{asset_id}/wear-rate")):
+        client.get(url, headers={"X-API-Key": admin})  # warm
+        times = []
+        for _ in range(40):
+            t = time.perf_counter()
+            r = client.get(url, headers={"X-API-Key": admin})
+            times.append(time.perf_counter() - t)
+            assert r.status_code == 200, r.text
+        out[label] = (float(np.percentile(times, 50)) * 1e3, float(np.percentile(times, 95)) * 1e3)
+    out["inputs"] = client.get(f"/api/v1/assets/{asset_id}/prognosis", headers={"X-API-Key": admin}).json()["inputs"]
+    return out
+
+
+def main() -> None:
+    with tempfile.TemporaryDirectory() as tmp:
+        settings = Settings(data_dir=Path(tmp) / "data", cache_dir=Path(tmp) / "cache",
+                            database_url=f"sqlite:///{tmp}/bench.db", analysis_workers=0)
+        upgrade(settings.database)
+        engine = make_engine(settings.database)
+        with session_factory(engine)() as s:
+            admin = create_key(s, "bench-admin", "admin")
+        with TestClient(create_app(settings), client=("127.0.0.1", 50000)) as client:
+            r = client.post("/api/v1/assets", json={"name": "table", "preset": PRESET}, headers={"X-API-Key": admin})
+            t = time.perf_counter()
+            with session_factory(engine)() as s:
+                wear_table(s, s.get(Asset, r.json()["id"]), settings)
+            table_s = time.perf_counter() - t
+            print(f"wear-rate table built in {table_s:.1f} s", flush=True)
+            rows = []
+            for seed in range(MACHINES):
+                m = truth_of(seed)
+                one = run_case(client, admin, settings, m, f"m{seed}-one", 300.0, (300.0,))
+                two = run_case(client, admin, settings, m, f"m{seed}-two", 500.0, (300.0, 500.0))
+                none = run_case(client, admin, settings, m, f"m{seed}-none", 300.0, ())
+                rows.append((m, one, two, none))
+                print(seed, f"s={m['scale']:.2f} limit at {m['limit_h']:.0f} h", {k: round(v["err"], 3) for k, v in
+                                                                                   (("one", one), ("two", two), ("none", none))}, flush=True)
+            lat = latency(client, admin, settings)
+        engine.dispose()
+
+    def count(key: str, tol: float) -> tuple[int, int]:
+        idx = {"one": 1, "two": 2, "none": 3}[key]
+        return (sum(1 for r in rows if r[idx]["err"] <= tol), sum(1 for r in rows if r[idx]["covered"]))
+
+    def fmt(x: float | None) -> str:
+        return "beyond" if x is None else f"{x:.0f}"
+
+    lines = ["| machine | true s | friction | limit at h | truth from 300 h | twin + 1 inspection: median [90 %] | err | "
+             "twin, no inspection: median [90 %] | err | linear fit | err | truth from 500 h | twin + 2 inspections: median [90 %] | err |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for m, one, two, none in rows:
+        lines.append(f"| {m['seed']} | {m['scale']:.2f} | {m['friction']:.3f} | {m['limit_h']:.0f} | {one['truth']:.0f} | "
+                     f"{fmt(one['median'])} [{fmt(one['lo'])}, {fmt(one['hi'])}] | {one['err']:.1%} | "
+                     f"{fmt(none['median'])} [{fmt(none['lo'])}, {fmt(none['hi'])}] | {none['err']:.1%} | "
+                     f"{fmt(one['linear'])} | {'-' if one['linear_err'] is None else format(one['linear_err'], '.1%')} | "
+                     f"{two['truth']:.0f} | {fmt(two['median'])} [{fmt(two['lo'])}, {fmt(two['hi'])}] | {two['err']:.1%} |")
+    w1, c1 = count("one", 0.15)
+    w2, c2 = count("two", 0.10)
+    wn, cn = count("none", 0.15)
+    wl = sum(1 for r in rows if r[1]["linear_err"] is not None and r[1]["linear_err"] <= 0.15)
+    body = f"""Command: `.venv/bin/python benchmarks/bench_prognosis.py` (paper GB2 stage 1, wear limit {LIMIT_UM:g} um;
+wear-rate table: the service default grid, 3 speeds x 5 torques, 20 x 12 cells, built in {table_s:.0f} s on
+this loaded machine). Ten machines (seeds 0-9): s ~ log-normal(0, 0.5), friction 0.05 x log-normal(0, 0.2),
+true wear `simulate_wear` under the machine's own torque history (uniform +-25 %, new every 24 h, worn profile
+carried); records every 24 h. **The vibration estimates come from a model of the estimator's error, not the
+vibration pipeline** (from bench_closed_loop.py's mismatch figures: per machine N(0, 0.3 um) + N(0, 5 %) of the
+depth, per record N(0, 0.2 um + 3 % of depth); stored as depth and 95 % interval, so the service's Gaussian
+fallback likelihood is what is used). Profilometer inspections
+(1 um) of the driven pinion. Truth: hours from the prognosis time until `simulate_wear` crosses the limit.
+
+| case | median within tolerance | 90 % interval covers |
+|---|---|---|
+| twin + inspection at 300 h (tolerance 15 %) | **{w1} / 10** | **{c1} / 10** |
+| twin + inspections at 300 h and 500 h (tolerance 10 %) | **{w2} / 10** | **{c2} / 10** |
+| twin, no inspection, at 300 h (baseline, 15 %) | {wn} / 10 | {cn} / 10 |
+| linear fit of the vibration depths at 300 h (baseline, GET .../wear-rate, 15 %) | {wl} / 10 | - |
+
+{chr(10).join(lines)}
+
+Latency (in-process HTTP client, SQLite, {lat['inputs']['records']} records and {lat['inputs']['inspections']} inspections,
+40 calls after one warm-up, same run): `GET .../prognosis` p50 {lat['prognosis'][0]:.0f} ms, **p95 {lat['prognosis'][1]:.0f} ms**;
+baseline `GET .../wear-rate` p50 {lat['wear_rate'][0]:.0f} ms, p95 {lat['wear_rate'][1]:.0f} ms. (Filling the 10,000 rows took {lat['fill_s']:.0f} s.)
+The machine was shared with other engineers' jobs (load average about 10 on 2 cores) while this ran."""
+    write_section("Twin prognosis (bench_prognosis.py)", body)
+    print(body)
+
+
+if __name__ == "__main__":
+    main()
