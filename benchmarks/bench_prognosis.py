@@ -20,6 +20,7 @@ stored in its database, inspections over the API, the prognosis over the API.
 from __future__ import annotations
 
 import math
+import os
 import sys
 import tempfile
 import time
@@ -28,6 +29,7 @@ from datetime import datetime, timedelta, timezone
 from pathlib import Path
 
 import numpy as np
+import sqlalchemy as sa
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -86,18 +88,25 @@ def truth_of(seed: int) -> dict:
 
 def add_records(settings: Settings, asset_id: int, hours: np.ndarray, torque: np.ndarray, depth: np.ndarray,
                 sigma: np.ndarray) -> None:
+    """Records and their analyses as the service stores them (bulk inserts: 10,000 ORM objects
+    would take minutes on this machine)."""
     engine = make_engine(settings.database)
     with session_factory(engine)() as s:
-        for i, (h, tq, d, sg) in enumerate(zip(hours, torque, depth, sigma)):
-            rec = Record(asset_id=asset_id, recorded_at=T0 + timedelta(hours=float(h)), operating_hours=float(h),
-                         torque_nm=float(tq), content_hash=f"{asset_id:08d}{i:056d}", blob=f"b{asset_id}-{i}",
-                         filename="r.wav", size_bytes=1, fs_hz=12800.0, samples=1, channels=["v"], read_options={})
-            s.add(rec)
-            s.flush()
+        first = (s.scalar(sa.select(sa.func.max(Record.id))) or 0) + 1
+        ids = range(first, first + hours.size)
+        at = [T0 + timedelta(hours=float(h)) for h in hours]
+        s.execute(sa.insert(Record), [dict(id=i, asset_id=asset_id, recorded_at=t, operating_hours=float(h), torque_nm=float(tq),
+                                           content_hash=f"{i:064d}", blob=f"b{i}", filename="r.wav", size_bytes=1, fs_hz=12800.0,
+                                           samples=1, channels=["v"], read_options={}, created_at=T0)
+                                      for i, t, h, tq in zip(ids, at, hours, torque)])
+        rows = []
+        for i, t, d, sg in zip(ids, at, depth, sigma):
             lo, hi = float(d - 1.96 * sg), float(d + 1.96 * sg)
-            s.add(Analysis(record_id=rec.id, asset_id=asset_id, recorded_at=rec.recorded_at, state="healthy",
-                           wear_depth_um=float(d), wear_lo_um=lo, wear_hi_um=hi,
-                           payload={"wear": {"depth_um": float(d), "ci95_um": [lo, hi]}}, metrics={}, code_version="bench"))
+            rows.append(dict(record_id=i, asset_id=asset_id, recorded_at=t, state="healthy", wear_depth_um=float(d),
+                             wear_lo_um=lo, wear_hi_um=hi, calibrated=False,
+                             payload={"wear": {"depth_um": float(d), "ci95_um": [lo, hi]}}, metrics={},
+                             code_version="bench", created_at=T0))
+        s.execute(sa.insert(Analysis), rows)
         s.commit()
     engine.dispose()
 
@@ -205,6 +214,7 @@ def main() -> None:
     w2, c2 = count("two", 0.10)
     wn, cn = count("none", 0.15)
     wl = sum(1 for r in rows if r[1]["linear_err"] is not None and r[1]["linear_err"] <= 0.15)
+    load = os.getloadavg()[0]
     body = f"""Command: `.venv/bin/python benchmarks/bench_prognosis.py` (paper GB2 stage 1, wear limit {LIMIT_UM:g} um;
 wear-rate table: the service default grid, 3 speeds x 5 torques, 20 x 12 cells, built in {table_s:.0f} s on
 this loaded machine). Ten machines (seeds 0-9): s ~ log-normal(0, 0.5), friction 0.05 x log-normal(0, 0.2),
@@ -227,7 +237,7 @@ fallback likelihood is what is used). Profilometer inspections
 Latency (in-process HTTP client, SQLite, {lat['inputs']['records']} records and {lat['inputs']['inspections']} inspections,
 40 calls after one warm-up, same run): `GET .../prognosis` p50 {lat['prognosis'][0]:.0f} ms, **p95 {lat['prognosis'][1]:.0f} ms**;
 baseline `GET .../wear-rate` p50 {lat['wear_rate'][0]:.0f} ms, p95 {lat['wear_rate'][1]:.0f} ms. (Filling the 10,000 rows took {lat['fill_s']:.0f} s.)
-The machine was shared with other engineers' jobs (load average about 10 on 2 cores) while this ran."""
+The machine was shared with other engineers' jobs while this ran (load average {load:.0f} on 2 cores at the end)."""
     write_section("Twin prognosis (bench_prognosis.py)", body)
     print(body)
 

@@ -171,6 +171,21 @@ def fleet_health(s: Session, path: str | None = None) -> dict[str, Any]:
     return {"assets": items, "counts": counts}
 
 
+def line_fit(x: np.ndarray, y: np.ndarray, sigma: np.ndarray) -> tuple[float, float, float]:
+    """(slope, its standard error, the line at the last x) of the weighted least-squares line
+    (weights 1/sigma^2; x spans more than one value)."""
+    w = 1 / sigma**2
+    xm = np.sum(w * x) / np.sum(w)
+    ym = np.sum(w * y) / np.sum(w)
+    sxx = np.sum(w * (x - xm) ** 2)
+    slope = float(np.sum(w * (x - xm) * (y - ym)) / sxx)
+    resid = y - (ym + slope * (x - xm))
+    dof = max(len(x) - 2, 1)
+    # scale by the fit's own scatter when it exceeds the error bars (as in the wear fit)
+    scale = max(1.0, float(np.sum(w * resid**2)) / dof)
+    return slope, math.sqrt(scale / sxx), float(ym + slope * (x[-1] - xm))
+
+
 def wear_rate(s: Session, asset_id: int, limit_um: float | None = None) -> dict[str, Any]:
     """Weighted least-squares line through the wear estimates (weights from their intervals) against
     operating hours where every record has them, else against calendar hours; the projected hours
@@ -200,17 +215,7 @@ def wear_rate(s: Session, asset_id: int, limit_um: float | None = None) -> dict[
     if np.ptp(x) <= 0:
         out["note"] = "all wear estimates are at the same hour"
         return out
-    w = 1 / sigma**2
-    xm = np.sum(w * x) / np.sum(w)
-    ym = np.sum(w * y) / np.sum(w)
-    sxx = np.sum(w * (x - xm) ** 2)
-    slope = np.sum(w * (x - xm) * (y - ym)) / sxx
-    resid = y - (ym + slope * (x - xm))
-    dof = max(len(x) - 2, 1)
-    # scale by the fit's own scatter when it exceeds the error bars (as in the wear fit)
-    scale = max(1.0, float(np.sum(w * resid**2)) / dof)
-    se = math.sqrt(scale / sxx)
-    current = float(ym + slope * (x[-1] - xm))
+    slope, se, current = line_fit(x, y, sigma)
     out.update(basis="operating_hours" if use_op else "calendar_hours", rate_um_per_hour=float(slope),
                rate_ci95=[float(slope - 1.96 * se), float(slope + 1.96 * se)], current_depth_um=current,
                at_hours=float(x[-1]))

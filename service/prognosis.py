@@ -13,11 +13,12 @@ from __future__ import annotations
 
 import hashlib
 import io
+import json
 from datetime import datetime, timedelta
 from typing import Any
 
 import numpy as np
-from sqlalchemy import select
+from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
@@ -30,10 +31,11 @@ from twin.wear_law import TableGrid, WearRateTable, tabulate_wear_rate
 from service import dashboard, inspections
 from service.monitor import asset_context
 from service.settings import Settings
+from service.twin_views import TwinContext
 from service.storage import get_or_404
 
 #: The common depth grid of the fallback profiles (um), when no record carries issue 17's grid.
-FALLBACK_GRID_UM = np.arange(0.0, 60.0 + 0.125, 0.25)
+FALLBACK_GRID_UM = np.arange(0.0, 60.0 + 0.25, 0.5)
 #: Operating hours of the "recent load spectrum" the prognosis assumes from now on.
 RECENT_HOURS = 720.0
 #: 90 % two-sided normal quantile, for the linear fit's interval.
@@ -62,13 +64,19 @@ def _from_bytes(data: bytes, key: str) -> WearRateTable:
         return WearRateTable.from_arrays({k: z[k] for k in z.files if k != "key"})
 
 
-def wear_table(s: Session, asset: Asset, settings: Settings) -> WearRateTable:
+def table_key(ctx: TwinContext, settings: Settings) -> str:
+    """The store key of the wear-rate table: a hash of every input."""
+    grid, wear_settings = table_settings(settings)
+    return "wear-law-" + hashlib.sha256(fingerprint(ctx.pair, ctx.gearbox.lubricant, ctx.op, grid, wear_settings,
+                                                    "wear-rate-table").encode()).hexdigest()[:54]
+
+
+def wear_table(s: Session, asset: Asset, settings: Settings, ctx: TwinContext | None = None) -> WearRateTable:
     """The asset's wear-rate table: built once (one simulate_wear run per grid point) and kept in
     the twin-curve store under a key of every input."""
-    ctx = asset_context(asset)
+    ctx = ctx or asset_context(asset)
     grid, wear_settings = table_settings(settings)
-    key = "wear-law-" + hashlib.sha256(fingerprint(ctx.pair, ctx.gearbox.lubricant, ctx.op, grid, wear_settings,
-                                                   "wear-rate-table").encode()).hexdigest()[:54]
+    key = table_key(ctx, settings)
     row = s.scalar(select(TwinCurveRow).where(TwinCurveRow.key == key))
     if row is not None:
         try:
@@ -98,55 +106,80 @@ def _date(at: datetime, hours: float | None, calendar_per_hour: float) -> str | 
         return None
 
 
-def _profiles(wear: list[dict[str, Any] | None], depth: list[float | None], lo: list[float | None],
-              hi: list[float | None]) -> tuple[np.ndarray, np.ndarray, int, int]:
-    """The likelihood rows on one grid: issue 17's profiles where present (its fixed grid), the
-    Gaussian fallback elsewhere, a flat row for records without a depth. Returns grid, rows and
-    how many rows are profiles and fallbacks."""
-    given = [w.get("loglik") if isinstance(w, dict) else None for w in wear]
-    first = next((g for g in given if isinstance(g, dict) and g.get("depth_um")), None)
-    grid = FALLBACK_GRID_UM if first is None else np.asarray(first["depth_um"], dtype=float)
-    if grid.size < 2 or not np.allclose(np.diff(grid), grid[1] - grid[0]):  # make any grid uniform
-        grid = np.linspace(float(grid[0]), float(grid[-1]), max(2 * grid.size, 2))
-    rows = np.zeros((len(wear), grid.size))
-    profiles = fallbacks = 0
-    for i, g in enumerate(given):
-        if isinstance(g, dict) and g.get("depth_um") and g.get("value"):
-            rows[i] = np.interp(grid, np.asarray(g["depth_um"], float), np.asarray(g["value"], float))
-            profiles += 1
-        elif depth[i] is not None and lo[i] is not None and hi[i] is not None:
-            rows[i] = gaussian_loglik(grid, [depth[i]], [[lo[i], hi[i]]])[0]
-            fallbacks += 1
-    return grid, rows, profiles, fallbacks
+def _profiles(loglik_json: list[str | None], depth: np.ndarray, lo: np.ndarray, hi: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """The likelihood rows on one grid: issue 17's profiles (JSON text) where present, on its fixed
+    grid, the Gaussian fallback elsewhere, a flat row for records without a depth. Returns the grid,
+    the rows and how many rows are profiles and fallbacks."""
+    given = {i: json.loads(text) for i, text in enumerate(loglik_json) if text is not None}
+    given = {i: g for i, g in given.items() if isinstance(g, dict) and g.get("depth_um") and g.get("value")}
+    grid = FALLBACK_GRID_UM
+    if given:
+        first = np.asarray(next(iter(given.values()))["depth_um"], dtype=float)
+        # the profiles' own range, on a uniform grid at least as fine as theirs
+        grid = np.linspace(float(first[0]), float(first[-1]), max(2 * first.size, 2))
+    rows = np.zeros((depth.size, grid.size))
+    fallback = np.isfinite(depth) & np.isfinite(lo) & np.isfinite(hi)
+    fallback[list(given)] = False
+    rows[fallback] = gaussian_loglik(grid, depth[fallback], np.stack([lo[fallback], hi[fallback]], axis=1))
+    for i, g in given.items():
+        rows[i] = np.interp(grid, np.asarray(g["depth_um"], float), np.asarray(g["value"], float))
+    return grid, rows, len(given), int(fallback.sum())
+
+
+def _linear(hours: np.ndarray, depth: np.ndarray, lo: np.ndarray, hi: np.ndarray, limit_um: float) -> dict[str, Any]:
+    """The data-only line of ``GET .../wear-rate`` over the same records (those with operating
+    hours), with a 90 % interval of the hours to the limit from the slope's."""
+    ok = np.isfinite(depth) & np.isfinite(lo) & np.isfinite(hi)
+    out: dict[str, Any] = {"hours_to_limit": None, "ci90": [None, None],
+                           "label": "data-only weighted line through the vibration estimates (as GET .../wear-rate)"}
+    if ok.sum() < 2 or np.ptp(hours[ok]) <= 0:
+        return out
+    slope, se, current = dashboard.line_fit(hours[ok], depth[ok], np.maximum((hi[ok] - lo[ok]) / 3.92, 1e-3))
+    remaining = limit_um - current
+    if remaining <= 0:
+        out.update(hours_to_limit=0.0, ci90=[0.0, 0.0])
+    elif slope > 0:
+        fast, slow = slope + Z90 * se, slope - Z90 * se
+        out.update(hours_to_limit=remaining / slope, ci90=[remaining / fast, remaining / slow if slow > 0 else None])
+    return out
 
 
 def prognosis(s: Session, asset_id: int, settings: Settings) -> dict[str, Any]:
     """``GET /api/v1/assets/{id}/prognosis`` (contract of issue 24)."""
     asset = get_or_404(s, Asset, asset_id)
-    table = wear_table(s, asset, settings)
     ctx = asset_context(asset)
+    table = wear_table(s, asset, settings, ctx)
     nominal_rpm, nominal_nm = ctx.op.speed_rpm, ctx.op.torque_nm
     wear = Analysis.payload["wear"]
-    rows = s.execute(select(Record.operating_hours, Record.recorded_at, Record.speed_rpm, Record.torque_nm,
-                            Analysis.wear_depth_um, Analysis.wear_lo_um, Analysis.wear_hi_um,
-                            wear["loglik"], wear["operating_point"])
+    # JSON as text: most analyses have neither key, and decoding every null row costs more than the update
+    rows = s.execute(select(Record.operating_hours, Record.speed_rpm, Record.torque_nm, Analysis.wear_depth_um,
+                            Analysis.wear_lo_um, Analysis.wear_hi_um, wear["loglik"].as_string(),
+                            wear["operating_point"]["torque_nm"].as_float())
                      .join(Analysis, Analysis.record_id == Record.id)
                      .where(Record.asset_id == asset_id, Record.operating_hours.is_not(None))
                      .order_by(Record.operating_hours, Record.id)).all()
-    hours = np.array([r[0] for r in rows], dtype=float)
-    speed = np.array([nominal_rpm if r[2] is None else r[2] for r in rows], dtype=float)
-    fitted = [r[8].get("torque_nm") if isinstance(r[8], dict) else None for r in rows]
-    torque = np.array([f if f is not None else (nominal_nm if r[3] is None else r[3]) for f, r in zip(fitted, rows)],
-                      dtype=float)
-    grid, loglik, profiles, fallbacks = _profiles([{"loglik": r[7]} for r in rows], [r[4] for r in rows], [r[5] for r in rows],
-                                       [r[6] for r in rows])
+    cols = list(zip(*rows)) if rows else [()] * 8
+    nan = float("nan")
+
+    def column(k: int, default: float = nan) -> np.ndarray:
+        return np.array([default if v is None else v for v in cols[k]], dtype=float)
+
+    hours = column(0)
+    speed = column(1, nominal_rpm)
+    # issue 17's fitted torque, else the record's given torque, else the nominal
+    torque = np.where(np.isfinite(column(7)), column(7), column(2, nominal_nm))
+    depth, lo, hi = column(3), column(4), column(5)
+    grid, loglik, profiles, fallbacks = _profiles(list(cols[6]), depth, lo, hi)
     found = inspections.rows(s, asset_id)
     obs = Observations(hours, speed, torque, grid, loglik,
                        np.array([x.operating_hours for x in found], float),
                        np.array([x.max_wear_depth_um for x in found], float),
                        np.array([x.uncertainty_um for x in found], float),
                        np.array([0 if x.member == "driver" else 1 for x in found], dtype=np.intp))
-    times = [r[1] for r in rows] + [x.inspected_at for x in found]
+    first_at, last_at = s.execute(select(func.min(Record.recorded_at), func.max(Record.recorded_at))
+                                  .where(Record.asset_id == asset_id, Record.operating_hours.is_not(None))).one()
+    times = [t for t in (last_at, *[x.inspected_at for x in found]) if t is not None]
     now_hours = float(max([*hours.tolist(), *obs.inspection_hours.tolist(), 0.0]))
     at = max(times) if times else asset.created_at
     # the recent load spectrum: the records of the last RECENT_HOURS, weighted by the hours each ran
@@ -159,19 +192,9 @@ def prognosis(s: Session, asset_id: int, settings: Settings) -> dict[str, Any]:
         future = table.load_factor([nominal_rpm], [nominal_nm])[0]
     calendar_per_hour = 1.0
     if hours.size >= 2 and np.ptp(hours) > 0:
-        span = (max(r[1] for r in rows) - min(r[1] for r in rows)).total_seconds() / 3600
+        span = (last_at - first_at).total_seconds() / 3600
         calendar_per_hour = span / float(np.ptp(hours)) if span > 0 else 1.0
     result = update(table, obs, now_hours, asset.wear_limit_um, future)
-    linear = dashboard.wear_rate(s, asset_id)
-    lin_hours, lin_ci = linear["hours_to_limit"], [None, None]
-    if lin_hours is not None and linear["rate_ci95"] is not None and lin_hours > 0:
-        slope = linear["rate_um_per_hour"]
-        se = (linear["rate_ci95"][1] - linear["rate_ci95"][0]) / 3.92
-        remaining = lin_hours * slope
-        fast, slow = slope + Z90 * se, slope - Z90 * se
-        lin_ci = [remaining / fast, remaining / slow if slow > 0 else None]
-    elif lin_hours == 0:
-        lin_ci = [0.0, 0.0]
     h = result.hours_to_limit
     return {
         "method": "twin",
@@ -181,7 +204,7 @@ def prognosis(s: Session, asset_id: int, settings: Settings) -> dict[str, Any]:
         "hours_to_limit": _summary(h),
         "date_to_limit": {"median": _date(at, h.median, calendar_per_hour),
                           "ci90": [_date(at, h.ci90[0], calendar_per_hour), _date(at, h.ci90[1], calendar_per_hour)]},
-        "linear": {"hours_to_limit": lin_hours, "ci90": lin_ci, "label": "data-only weighted line (GET .../wear-rate)"},
+        "linear": _linear(hours, depth, lo, hi, asset.wear_limit_um),
         "inputs": {"inspections": len(found), "records": int(hours.size), "likelihood_profiles": profiles,
                    "gaussian_fallback": fallbacks},
         "wear_limit_um": asset.wear_limit_um,

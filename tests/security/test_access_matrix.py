@@ -18,7 +18,11 @@ NEW_ADMIN_ROUTES = {("POST", "/api/v1/keys"), ("GET", "/api/v1/keys"), ("DELETE"
                     ("DELETE", "/api/v1/report-schedules/{schedule_id}"),
                     # changing alarm rules (issue 18) needs admin too
                     ("POST", "/api/v1/alarm-rules"), ("PATCH", "/api/v1/alarm-rules/{rule_id}"),
-                    ("DELETE", "/api/v1/alarm-rules/{rule_id}")}
+                    ("DELETE", "/api/v1/alarm-rules/{rule_id}"),
+                    # changing inspections (issue 24)
+                    ("POST", "/api/v1/assets/{asset_id}/inspections"),
+                    ("PATCH", "/api/v1/assets/{asset_id}/inspections/{inspection_id}"),
+                    ("DELETE", "/api/v1/assets/{asset_id}/inspections/{inspection_id}")}
 
 
 @pytest.fixture

@@ -18,7 +18,11 @@ ADMIN = {("DELETE", "/api/v1/assets/{asset_id}"), ("DELETE", "/api/v1/records/{r
          ("DELETE", "/api/v1/keys/{name}"),
          # changing alarm rules needs admin too
          ("POST", "/api/v1/alarm-rules"), ("PATCH", "/api/v1/alarm-rules/{rule_id}"),
-         ("DELETE", "/api/v1/alarm-rules/{rule_id}")}
+         ("DELETE", "/api/v1/alarm-rules/{rule_id}"),
+         # inspections are changed only by admin keys (issue 24)
+         ("POST", "/api/v1/assets/{asset_id}/inspections"),
+         ("PATCH", "/api/v1/assets/{asset_id}/inspections/{inspection_id}"),
+         ("DELETE", "/api/v1/assets/{asset_id}/inspections/{inspection_id}")}
 SCOPES = ("read", "write", "admin")
 
 
