@@ -56,7 +56,11 @@ def database_url(tmp_path) -> Iterator[str]:
 def settings(tmp_path, curve_cache, database_url) -> Settings:
     # analyses in the request's thread: a process pool per test would spawn interpreters for
     # nothing; test_concurrent_uploads_over_a_real_server runs the pool
-    return Settings(data_dir=tmp_path / "data", cache_dir=curve_cache, database_url=database_url, analysis_workers=0)
+    # a small wear-rate table for the prognosis (one speed, three torques, 8 x 6 cells): any test that
+    # reaches GET .../prognosis (the schemathesis run does) builds it in seconds, not minutes
+    return Settings(data_dir=tmp_path / "data", cache_dir=curve_cache, database_url=database_url, analysis_workers=0,
+                    wear_table_profile_cells=8, wear_table_width_cells=6, wear_table_speed_factors=[1.0],
+                    wear_table_torque_factors=[0.75, 1.0, 1.25], wear_table_depth_um=30.0)
 
 
 @pytest.fixture

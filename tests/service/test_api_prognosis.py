@@ -16,14 +16,6 @@ INSPECTION = {"inspected_at": "2026-11-01T08:00:00Z", "operating_hours": 300.0, 
               "uncertainty_um": 1.0, "member": "driven", "method": "profilometer", "note": "replica at stop 3"}
 
 
-@pytest.fixture
-def settings(tmp_path, curve_cache, database_url) -> Settings:
-    # a small wear-rate table (one speed, three torques, 8 x 6 cells): the contract, not the accuracy
-    return Settings(data_dir=tmp_path / "data", cache_dir=curve_cache, database_url=database_url, analysis_workers=0,
-                    wear_table_profile_cells=8, wear_table_width_cells=6, wear_table_speed_factors=[1.0],
-                    wear_table_torque_factors=[0.75, 1.0, 1.25], wear_table_depth_um=30.0)
-
-
 def _add_analyses(settings: Settings, asset_id: int) -> None:
     """Stored analyses as issue 17 writes them (a profile and a fitted torque) and as older ones do
     (depth and interval only)."""
