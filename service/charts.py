@@ -108,28 +108,35 @@ def _time_ticks(t0: float, t1: float) -> list[tuple[float, str]]:
     return ticks
 
 
+INSPECTION = "#762a83"  # inspections: purple, apart from the fit's orange, the estimates' blue, the states' colours
+
+
 def wear_trend(points: list[dict[str, Any]], thresholds_um: Sequence[float], limit_um: float,
-               rate: dict[str, Any] | None, title: str, label: str, empty: str = "no wear estimates yet") -> str:
-    """The wear estimates with their 95 % band, the state thresholds, the wear limit, the fitted
-    wear-rate line over the estimates and its continuation, dashed, to the limit (as
-    :func:`service.figures.wear_trend`); ``empty``: the text of a chart without estimates."""
-    if not points:
+               rate: dict[str, Any] | None, title: str, label: str, empty: str = "no wear estimates yet",
+               inspections: Sequence[dict[str, Any]] = ()) -> str:
+    """The wear estimates with their 95 % band, the inspections as points with 95 % error bars, the
+    state thresholds, the wear limit, the fitted wear-rate line over the estimates and its
+    continuation, dashed, to the limit (as :func:`service.figures.wear_trend`); ``empty``: the text of
+    a chart without estimates or inspections."""
+    if not points and not inspections:
         f = _Frame(0, 1, 0, limit_um * 1.08)
         body = _axes(f, [], nice_ticks(0, f.y1), "", "maximum wear depth, µm", title)
         body.append(_text(WIDTH / 2, HEIGHT / 2, empty))
         return _svg(label, body)
     t = [datetime.fromisoformat(p["t"]).timestamp() for p in points]
-    t_end = t[-1]
+    t_insp = [datetime.fromisoformat(p["t"]).timestamp() for p in inspections]
+    t_all = sorted(t + t_insp)
+    t_end = t_all[-1]
     fitted = projection = None
-    if rate and rate.get("fit_start_at") and rate.get("current_depth_um") is not None:
+    if points and rate and rate.get("fit_start_at") and rate.get("current_depth_um") is not None:
         t_fit0, t_fit1 = (datetime.fromisoformat(rate[k]).timestamp() for k in ("fit_start_at", "fit_end_at"))
         fitted = (t_fit0, rate["fit_start_depth_um"], t_fit1, rate["current_depth_um"])
         if rate.get("calendar_hours_to_limit"):
             # the fitted line continues, dashed, from its own end: no jump from the last estimate
-            t_end = t_fit1 + rate["calendar_hours_to_limit"] * 3600
-            projection = (t_fit1, rate["current_depth_um"], t_end, limit_um)
-    top = max(max(p["hi"] for p in points), limit_um) * 1.08
-    f = _Frame(t[0], t_end if t_end > t[0] else t[0] + 3600, 0, top)
+            t_end = max(t_end, t_fit1 + rate["calendar_hours_to_limit"] * 3600)
+            projection = (t_fit1, rate["current_depth_um"], t_fit1 + rate["calendar_hours_to_limit"] * 3600, limit_um)
+    top = max(max([p["hi"] for p in [*points, *inspections]]), limit_um) * 1.08
+    f = _Frame(t_all[0], t_end if t_end > t_all[0] else t_all[0] + 3600, 0, top)
     body = _axes(f, _time_ticks(f.x0, f.x1), nice_ticks(0, top), "", "maximum wear depth, µm", title)
     band = [f"{f.x(x):.1f},{f.y(p['hi']):.1f}" for x, p in zip(t, points)]
     band += [f"{f.x(x):.1f},{f.y(p['lo']):.1f}" for x, p in zip(reversed(t), reversed(points))]
@@ -142,6 +149,13 @@ def wear_trend(points: list[dict[str, Any]], thresholds_um: Sequence[float], lim
         x0, y0, x1, y1 = fitted
         body.append(f'<line class="fit" x1="{f.x(x0):.1f}" y1="{f.y(y0):.1f}" x2="{f.x(x1):.1f}" y2="{f.y(y1):.1f}" '
                     'stroke="#b35806" stroke-width="1.5"/>')
+    for x, p in zip(t_insp, inspections):
+        cx, cy = f.x(x), f.y(p["depth_um"])
+        body.append(f'<path d="M{cx:.1f} {f.y(p["hi"]):.1f}V{f.y(max(p["lo"], 0.0)):.1f}M{cx - 4:.1f} {f.y(p["hi"]):.1f}'
+                    f'H{cx + 4:.1f}M{cx - 4:.1f} {f.y(max(p["lo"], 0.0)):.1f}H{cx + 4:.1f}" stroke="{INSPECTION}" '
+                    'stroke-width="1.3"/>')
+        body.append(f'<path d="M{cx:.1f} {cy - 5:.1f}L{cx + 5:.1f} {cy:.1f}L{cx:.1f} {cy + 5:.1f}L{cx - 5:.1f} {cy:.1f}Z" '
+                    f'fill="{INSPECTION}"/>')
     if projection is not None:
         x0, y0, x1, y1 = projection
         body.append(f'<line class="projection" x1="{f.x(x0):.1f}" y1="{f.y(y0):.1f}" x2="{f.x(x1):.1f}" '
@@ -157,7 +171,9 @@ def wear_trend(points: list[dict[str, Any]], thresholds_um: Sequence[float], lim
                      ('<line x1="-6" y1="0" x2="6" y2="0" stroke="#67001f" stroke-width="1.2"/>',
                       f"wear limit {limit_um:g} µm")]
                     + ([('<line x1="-6" y1="0" x2="6" y2="0" stroke="#b35806" stroke-width="1.5" stroke-dasharray="4 2"/>',
-                         "fitted wear rate, dashed: projection")] if fitted is not None else []))
+                         "fitted wear rate, dashed: projection")] if fitted is not None else [])
+                    + ([(f'<path d="M0 -5L5 0L0 5L-5 0Z" fill="{INSPECTION}"/>', "inspection (95 % error bar)")]
+                       if inspections else []))
     return _svg(label, body)
 
 

@@ -39,11 +39,18 @@ def _figure(width: float = 8.0, height: float = 3.6) -> Figure:
 
 def wear_trend(points: list[dict[str, Any]], thresholds_um: list[float], limit_um: float,
                rate: dict[str, Any] | None, title: str, parent: Parent | None = None,
-               empty: str = "no wear estimates in the period") -> Parent:
-    """The wear estimates with their band, the fitted wear-rate line over them continued dashed to
-    the limit, the thresholds and the limit; drawn into ``parent`` (a new figure without one)."""
+               empty: str = "no wear estimates in the period", inspections: list[dict[str, Any]] | None = None) -> Parent:
+    """The wear estimates with their band, the inspections with 95 % error bars, the fitted
+    wear-rate line over the estimates continued dashed to the limit, the thresholds and the limit;
+    drawn into ``parent`` (a new figure without one)."""
     fig = parent if parent is not None else _figure()
     ax = fig.add_subplot()
+    inspections = inspections or []
+    if inspections:
+        ti = [datetime.fromisoformat(p["t"]) for p in inspections]
+        d = np.array([p["depth_um"] for p in inspections])
+        ax.errorbar(ti, d, yerr=1.96 * np.array([p["uncertainty_um"] for p in inspections]), fmt="D", color="#762a83",
+                    markersize=5, capsize=3, label="inspection (95 % error bar)")
     if points:
         t = [datetime.fromisoformat(p["t"]) for p in points]
         v = np.array([p["value"] for p in points])
@@ -59,7 +66,9 @@ def wear_trend(points: list[dict[str, Any]], thresholds_um: list[float], limit_u
                 t_end = t1 + timedelta(hours=rate["calendar_hours_to_limit"])
                 ax.plot([t1, t_end], [rate["current_depth_um"], limit_um], color="#b35806", linestyle="--",
                         linewidth=1.5, label="projection to the limit")
-        top = max(float(np.nanmax(hi)), limit_um) * 1.08
+        top = max(float(np.nanmax(hi)), limit_um, *[p["hi"] for p in inspections]) * 1.08
+    elif inspections:
+        top = max(limit_um, *[p["hi"] for p in inspections]) * 1.08
     else:
         ax.text(0.5, 0.5, empty, transform=ax.transAxes, ha="center", va="center", fontsize=9, wrap=True)
         top = limit_um * 1.08

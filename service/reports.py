@@ -25,7 +25,7 @@ from sqlalchemy.orm import Session
 
 from db.models import Analysis, AnalysisView, Asset, Baseline, Record, Report
 
-from service import figures, gaps, iso20816, views
+from service import figures, gaps, inspections, iso20816, views
 from service.dashboard import fleet_health, known_metrics, state_of, trend, wear_rate
 from service.units import SENSOR_UNITS, indicator_label, sensor_unit, unit_label
 from service.storage import get_or_404
@@ -115,6 +115,7 @@ def asset_summary(s: Session, asset: Asset, start: datetime, end: datetime) -> t
         "missing": gaps.missing(latest, rate, spectrum=latest is None or s.get(AnalysisView, latest.record_id) is not None),
         "wear_trend": points,
         "wear_trend_bucket": bucket,
+        "inspections": inspections.trend_points(s, asset.id),
         "records_in_period": int(in_period[0]),
         "first_record_at": None if in_period[1] is None else in_period[1].isoformat(),
         "last_record_at": None if in_period[2] is None else in_period[2].isoformat(),
@@ -131,7 +132,8 @@ def _asset_figures(s: Session, asset: Asset, summary: dict[str, Any], latest: An
     figs = [("Wear trend", functools.partial(
         figures.wear_trend, summary["wear_trend"], asset.thresholds_um, asset.wear_limit_um, summary["wear_rate"],
         f"{asset.name}: wear depth over the period",
-        empty="no wear estimates in the period" if why is None else "no wear estimates: " + why.split(": ", 1)[-1][:80]))]
+        empty="no wear estimates in the period" if why is None else "no wear estimates: " + why.split(": ", 1)[-1][:80],
+        inspections=summary["inspections"]))]
     if latest is not None:
         record = s.get(Record, latest.record_id)
         try:

@@ -38,6 +38,8 @@ class Settings(BaseSettings):
     ``GEARWATCH_OUTBOX_TICK_S``: seconds between the scheduler's deliveries of due notifications;
     ``GEARWATCH_OUTBOX_BACKOFF_S``: the wait after a first failed delivery (doubled per attempt);
     ``GEARWATCH_OUTBOX_CLAIM_LEASE_S``: how long a claimed delivery is its drainer's alone.
+    ``GEARWATCH_WEAR_TABLE_*``: the grid of the asset's wear-rate table for the prognosis (built
+    once per asset on its first prognosis; JSON lists for the factors).
 
     Alarm notifications (``service.channels``): ``GEARWATCH_SMTP_URL`` (``smtp://user:pass@host:port``
     or ``smtps://``; STARTTLS when the server offers it), ``GEARWATCH_SMTP_FROM`` (the sender address),
@@ -84,6 +86,13 @@ class Settings(BaseSettings):
     smtp_from: str = "gearwatch@localhost"
     mqtt_url: SecretStr | None = None
     public_url: str = "http://127.0.0.1:8000"
+    #: The wear-rate table of the prognosis (issue 24): grid cells of each simulate_wear run, the
+    #: speed and torque factors on the nominal point, and the deepest tabulated depth (um).
+    wear_table_profile_cells: int = Field(default=20, ge=4, le=2000)
+    wear_table_width_cells: int = Field(default=12, ge=4, le=2000)
+    wear_table_speed_factors: list[float] = Field(default_factory=lambda: [0.75, 1.0, 1.25])
+    wear_table_torque_factors: list[float] = Field(default_factory=lambda: [0.5, 0.75, 1.0, 1.25, 1.5])
+    wear_table_depth_um: float = Field(default=40.0, gt=0)
 
     @property
     def database(self) -> str:

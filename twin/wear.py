@@ -275,6 +275,26 @@ def _local_load(mesh: _Mesh, gap_m: NDArray[np.float64], force_n: float) -> NDAr
     return k_ref * np.clip(delta - e_ref, 0.0, None) / mesh.weight[None, :]
 
 
+@dataclass(frozen=True, slots=True)
+class LoadHistory:
+    """Piecewise-constant operating points: ``points[i]`` runs from ``start_hours[i]`` to the next
+    start (the last to the end of the simulation). The first start is 0 h."""
+
+    start_hours: tuple[float, ...]
+    points: tuple[OperatingPoint, ...]
+
+    def __post_init__(self) -> None:
+        starts = np.asarray(self.start_hours, dtype=float)
+        if starts.size == 0 or starts.size != len(self.points):
+            raise SpecError("load_history", (starts.size, len(self.points)), "needs one start hour per operating point, at least one")
+        if not np.all(np.isfinite(starts)) or starts[0] != 0.0 or np.any(np.diff(starts) <= 0):
+            raise SpecError("load_history.start_hours", starts.tolist(), "must start at 0 and increase strictly")
+
+    def index_at(self, seconds: float) -> int:
+        """The segment in force at ``seconds`` (a boundary belongs to the segment it starts)."""
+        return int(np.searchsorted(np.asarray(self.start_hours) * 3600.0, seconds * (1 + 1e-12), side="right") - 1)
+
+
 def simulate_wear(
     geom: MeshGeometry,
     pair: GearPair,
@@ -285,12 +305,19 @@ def simulate_wear(
     *,
     stiffness_per_width_n_per_m2: ArrayLike | None = None,
     progress: Callable[[float], None] | None = None,
+    load_history: LoadHistory | None = None,
+    stop_depth_m: float | None = None,
 ) -> WearResult:
     """Mixed-EHL wear of both flanks after each of ``hours`` (paper Eq. 6-11, 18; Fig. 6-7).
 
     ``stiffness_per_width_n_per_m2`` optionally gives the slice stiffness per unit width (N/m^2) at
     the profile nodes; default: the potential-energy profile of the healthy pair
     (:func:`twin.stiffness.tooth_compliance`). ``progress`` is called with the fraction done.
+    ``load_history`` runs the flanks through piecewise-constant operating points instead of ``op``
+    alone, the worn profile carried across each change (no update straddles one); ``op`` then only
+    sets the unworn ``load_per_length_n_m`` and the dry reference. With ``stop_depth_m`` the run
+    ends at the first of ``hours`` where the largest depth has passed it (the result holds the
+    hours up to that one).
     """
     settings = settings or WearSettings()
     h_req = np.asarray(hours, dtype=float).ravel()
@@ -306,6 +333,50 @@ def simulate_wear(
         if k_profile.shape != (n_p,) or not np.all(np.isfinite(k_profile)) or np.any(k_profile <= 0):
             raise SpecError("stiffness_per_width_n_per_m2", k_profile.shape, f"must be {n_p} finite values > 0")
     mesh = _layout(geom, settings, k_profile)
+    history = load_history or LoadHistory((0.0,), (op,))
+    rates = [_rate_model(mesh, geom, pair, p, lubricant, settings) for p in history.points]
+    changes = np.asarray(history.start_hours[1:], dtype=float) * 3600.0
+    rev_hz = np.array([op.speed_rad_s, op.speed_rad_s / pair.gear_ratio]) / (2 * math.pi)
+
+    depth = np.zeros((2, n_p, n_w))
+    dry_rate, w0 = _rate_model(mesh, geom, pair, op, lubricant, settings)(depth, False)
+    out = np.empty((h_req.size, 2, n_p, n_w))
+    t, updates, end = 0.0, 0, float(h_req[-1]) * 3600.0
+    for n, target in enumerate(h_req * 3600.0):
+        while t < target * (1 - 1e-12):
+            segment = history.index_at(t)
+            rate, _ = rates[segment](depth, True)
+            peak = float(rate.max())
+            dt = target - t
+            if segment < changes.size:
+                dt = min(dt, changes[segment] - t)
+            dt = min(dt, settings.max_update_hours * 3600.0)
+            if peak > 0:
+                dt = min(dt, settings.max_increment_m / peak)
+            depth = depth + rate * dt
+            t += dt
+            updates += 1
+            if progress is not None and end > 0:
+                progress(min(t / end, 1.0))
+        out[n] = depth
+        if stop_depth_m is not None and float(depth.max()) >= stop_depth_m:
+            h_req, out = h_req[: n + 1], out[: n + 1]
+            break
+    if progress is not None:
+        progress(1.0)
+    dry = dry_rate[None] * (h_req * 3600.0)[:, None, None, None]
+    mesh_hz = rev_hz[0] * pair.driver.teeth
+    cycles = end * mesh_hz / updates if updates else 0.0
+    return WearResult(h_req, out, dry, mesh.s, mesh.z, w0, geom.pitch_point_m, geom.path_start_m,
+                      geom.path_end_m, updates, cycles, settings)
+
+
+RateModel = Callable[[NDArray[np.float64], bool], tuple[NDArray[np.float64], NDArray[np.float64]]]
+
+
+def _rate_model(mesh: _Mesh, geom: MeshGeometry, pair: GearPair, op: OperatingPoint, lubricant: Lubricant,
+                settings: WearSettings) -> RateModel:
+    """Wear rate dh/dt (m/s) of both members, and the local w, for given depth maps at ``op``."""
     _, force_bt, _ = transmitted_forces(geom, op)
     kin = contact_kinematics(geom, pair, op, mesh.s)
     u = kin.surface_speed_m_s  # (2, n_p)
@@ -322,7 +393,6 @@ def simulate_wear(
     cos_bb = math.cos(geom.base_helix_angle_rad)
 
     def wear_rate(depth: NDArray[np.float64], lubricated: bool = True) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Wear rate dh/dt (m/s) of both members, and the local w, for the current depth maps."""
         w = _local_load(mesh, (depth[0] + depth[1]) / cos_bb, force_bt)  # (n_p, n_w)
         if lubricated:
             ah = np.sqrt(8 * w * radius[:, None] / (math.pi * e_prime))
@@ -338,28 +408,4 @@ def simulate_wear(
                                            u[:, :, None])
         return per_pass * rev_hz[:, None, None], w
 
-    depth = np.zeros((2, n_p, n_w))
-    dry_rate, w0 = wear_rate(depth, lubricated=False)
-    out = np.empty((h_req.size, 2, n_p, n_w))
-    t, updates, end = 0.0, 0, float(h_req[-1]) * 3600.0
-    for n, target in enumerate(h_req * 3600.0):
-        while t < target * (1 - 1e-12):
-            rate, _ = wear_rate(depth)
-            peak = float(rate.max())
-            dt = target - t
-            dt = min(dt, settings.max_update_hours * 3600.0)
-            if peak > 0:
-                dt = min(dt, settings.max_increment_m / peak)
-            depth = depth + rate * dt
-            t += dt
-            updates += 1
-            if progress is not None and end > 0:
-                progress(min(t / end, 1.0))
-        out[n] = depth
-    if progress is not None:
-        progress(1.0)
-    dry = dry_rate[None] * (h_req * 3600.0)[:, None, None, None]
-    mesh_hz = rev_hz[0] * pair.driver.teeth
-    cycles = end * mesh_hz / updates if updates else 0.0
-    return WearResult(h_req, out, dry, mesh.s, mesh.z, w0, geom.pitch_point_m, geom.path_start_m,
-                      geom.path_end_m, updates, cycles, settings)
+    return wear_rate

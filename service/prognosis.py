@@ -1,0 +1,215 @@
+"""The asset's twin prognosis (issue 24): gather its load history, vibration likelihoods and
+inspections, hand them to :func:`twin.prognosis.update`, and answer in the contract's shape.
+
+Per record: the operating point is the analysis's ``wear.operating_point.torque_nm`` (issue 17,
+fitted from the vibration) when present, else the record's given torque, else the asset's nominal;
+the speed is the record's given one or the nominal. The likelihood is the analysis's
+``wear.loglik`` profile (issue 17) when present, else a Gaussian from its ``depth_um`` and
+``ci95_um`` (:func:`twin.prognosis.gaussian_loglik`: the fallback for records analysed before it).
+Only records with operating hours enter: the wear law runs on operating hours.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+from datetime import datetime, timedelta
+from typing import Any
+
+import numpy as np
+from sqlalchemy import func, select
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session
+
+from db.models import Analysis, Asset, Record, TwinCurveRow
+from twin.curves import fingerprint
+from twin.prognosis import Observations, Summary, gaussian_loglik, update
+from twin.wear import WearSettings
+from twin.wear_law import TableGrid, WearRateTable, tabulate_wear_rate
+
+from service import dashboard, inspections
+from service.monitor import asset_context
+from service.settings import Settings
+from service.twin_views import TwinContext
+from service.storage import get_or_404
+
+#: The common depth grid of the fallback profiles (um), when no record carries issue 17's grid.
+FALLBACK_GRID_UM = np.arange(0.0, 60.0 + 0.25, 0.5)
+#: Operating hours of the "recent load spectrum" the prognosis assumes from now on.
+RECENT_HOURS = 720.0
+#: 90 % two-sided normal quantile, for the linear fit's interval.
+Z90 = 1.6448536269514722
+
+
+def table_settings(settings: Settings) -> tuple[TableGrid, WearSettings]:
+    """The grid and numerics of the asset's wear-rate table (coarser than ``twin wear``'s default
+    40 x 24 cells: the integrated depth is checked against simulate_wear on the same grid)."""
+    grid = TableGrid(speed_factors=tuple(settings.wear_table_speed_factors),
+                     torque_factors=tuple(settings.wear_table_torque_factors), depth_max_um=settings.wear_table_depth_um)
+    return grid, WearSettings(profile_cells=settings.wear_table_profile_cells, width_cells=settings.wear_table_width_cells,
+                              max_update_hours=400.0)
+
+
+def _to_bytes(table: WearRateTable, key: str) -> bytes:
+    buf = io.BytesIO()
+    np.savez(buf, key=np.str_(key), **table.to_arrays())
+    return buf.getvalue()
+
+
+def _from_bytes(data: bytes, key: str) -> WearRateTable:
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        if str(z["key"]) != key:
+            raise ValueError("the stored table belongs to other inputs")
+        return WearRateTable.from_arrays({k: z[k] for k in z.files if k != "key"})
+
+
+def table_key(ctx: TwinContext, settings: Settings) -> str:
+    """The store key of the wear-rate table: a hash of every input."""
+    grid, wear_settings = table_settings(settings)
+    return "wear-law-" + hashlib.sha256(fingerprint(ctx.pair, ctx.gearbox.lubricant, ctx.op, grid, wear_settings,
+                                                    "wear-rate-table").encode()).hexdigest()[:54]
+
+
+def wear_table(s: Session, asset: Asset, settings: Settings, ctx: TwinContext | None = None) -> WearRateTable:
+    """The asset's wear-rate table: built once (one simulate_wear run per grid point) and kept in
+    the twin-curve store under a key of every input."""
+    ctx = ctx or asset_context(asset)
+    grid, wear_settings = table_settings(settings)
+    key = table_key(ctx, settings)
+    row = s.scalar(select(TwinCurveRow).where(TwinCurveRow.key == key))
+    if row is not None:
+        try:
+            return _from_bytes(row.arrays, key)
+        except (ValueError, KeyError, OSError):
+            s.delete(row)
+            s.commit()
+    table = tabulate_wear_rate(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, grid, wear_settings)
+    try:
+        s.add(TwinCurveRow(key=key, arrays=_to_bytes(table, key)))
+        s.commit()
+    except IntegrityError:  # another request stored it first: same inputs, same table
+        s.rollback()
+    return table
+
+
+def _summary(x: Summary) -> dict[str, Any]:
+    return {"median": x.median, "ci90": list(x.ci90)}
+
+
+def _date(at: datetime, hours: float | None, calendar_per_hour: float) -> str | None:
+    if hours is None:
+        return None
+    try:
+        return (at + timedelta(hours=hours * calendar_per_hour)).isoformat()
+    except OverflowError:
+        return None
+
+
+def _profiles(loglik_json: list[str | None], depth: np.ndarray, lo: np.ndarray, hi: np.ndarray
+              ) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """The likelihood rows on one grid: issue 17's profiles (JSON text) where present, on its fixed
+    grid, the Gaussian fallback elsewhere, a flat row for records without a depth. Returns the grid,
+    the rows and how many rows are profiles and fallbacks."""
+    given = {i: json.loads(text) for i, text in enumerate(loglik_json) if text is not None}
+    given = {i: g for i, g in given.items() if isinstance(g, dict) and g.get("depth_um") and g.get("value")}
+    grid = FALLBACK_GRID_UM
+    if given:
+        first = np.asarray(next(iter(given.values()))["depth_um"], dtype=float)
+        # the profiles' own range, on a uniform grid at least as fine as theirs
+        grid = np.linspace(float(first[0]), float(first[-1]), max(2 * first.size, 2))
+    rows = np.zeros((depth.size, grid.size))
+    fallback = np.isfinite(depth) & np.isfinite(lo) & np.isfinite(hi)
+    fallback[list(given)] = False
+    rows[fallback] = gaussian_loglik(grid, depth[fallback], np.stack([lo[fallback], hi[fallback]], axis=1))
+    for i, g in given.items():
+        rows[i] = np.interp(grid, np.asarray(g["depth_um"], float), np.asarray(g["value"], float))
+    return grid, rows, len(given), int(fallback.sum())
+
+
+def _linear(hours: np.ndarray, depth: np.ndarray, lo: np.ndarray, hi: np.ndarray, limit_um: float) -> dict[str, Any]:
+    """The data-only line of ``GET .../wear-rate`` over the same records (those with operating
+    hours), with a 90 % interval of the hours to the limit from the slope's."""
+    ok = np.isfinite(depth) & np.isfinite(lo) & np.isfinite(hi)
+    out: dict[str, Any] = {"hours_to_limit": None, "ci90": [None, None],
+                           "label": "data-only weighted line through the vibration estimates (as GET .../wear-rate)"}
+    if ok.sum() < 2 or np.ptp(hours[ok]) <= 0:
+        return out
+    slope, se, current = dashboard.line_fit(hours[ok], depth[ok], np.maximum((hi[ok] - lo[ok]) / 3.92, 1e-3))
+    remaining = limit_um - current
+    if remaining <= 0:
+        out.update(hours_to_limit=0.0, ci90=[0.0, 0.0])
+    elif slope > 0:
+        fast, slow = slope + Z90 * se, slope - Z90 * se
+        out.update(hours_to_limit=remaining / slope, ci90=[remaining / fast, remaining / slow if slow > 0 else None])
+    return out
+
+
+def prognosis(s: Session, asset_id: int, settings: Settings) -> dict[str, Any]:
+    """``GET /api/v1/assets/{id}/prognosis`` (contract of issue 24)."""
+    asset = get_or_404(s, Asset, asset_id)
+    ctx = asset_context(asset)
+    table = wear_table(s, asset, settings, ctx)
+    nominal_rpm, nominal_nm = ctx.op.speed_rpm, ctx.op.torque_nm
+    wear = Analysis.payload["wear"]
+    # JSON as text: most analyses have neither key, and decoding every null row costs more than the update
+    rows = s.execute(select(Record.operating_hours, Record.speed_rpm, Record.torque_nm, Analysis.wear_depth_um,
+                            Analysis.wear_lo_um, Analysis.wear_hi_um, wear["loglik"].as_string(),
+                            wear["operating_point"]["torque_nm"].as_float())
+                     .join(Analysis, Analysis.record_id == Record.id)
+                     .where(Record.asset_id == asset_id, Record.operating_hours.is_not(None))
+                     .order_by(Record.operating_hours, Record.id)).all()
+    cols = list(zip(*rows)) if rows else [()] * 8
+    nan = float("nan")
+
+    def column(k: int, default: float = nan) -> np.ndarray:
+        return np.array([default if v is None else v for v in cols[k]], dtype=float)
+
+    hours = column(0)
+    speed = column(1, nominal_rpm)
+    # issue 17's fitted torque, else the record's given torque, else the nominal
+    torque = np.where(np.isfinite(column(7)), column(7), column(2, nominal_nm))
+    depth, lo, hi = column(3), column(4), column(5)
+    grid, loglik, profiles, fallbacks = _profiles(list(cols[6]), depth, lo, hi)
+    found = inspections.rows(s, asset_id)
+    obs = Observations(hours, speed, torque, grid, loglik,
+                       np.array([x.operating_hours for x in found], float),
+                       np.array([x.max_wear_depth_um for x in found], float),
+                       np.array([x.uncertainty_um for x in found], float),
+                       np.array([0 if x.member == "driver" else 1 for x in found], dtype=np.intp))
+    first_at, last_at = s.execute(select(func.min(Record.recorded_at), func.max(Record.recorded_at))
+                                  .where(Record.asset_id == asset_id, Record.operating_hours.is_not(None))).one()
+    times = [t for t in (last_at, *[x.inspected_at for x in found]) if t is not None]
+    now_hours = float(max([*hours.tolist(), *obs.inspection_hours.tolist(), 0.0]))
+    at = max(times) if times else asset.created_at
+    # the recent load spectrum: the records of the last RECENT_HOURS, weighted by the hours each ran
+    if hours.size:
+        recent = hours >= now_hours - RECENT_HOURS
+        spans = np.diff(np.append(hours, now_hours))[recent]
+        weights = spans if spans.sum() > 0 else np.ones(int(recent.sum()))
+        future = np.average(table.load_factor(speed[recent], torque[recent]), axis=0, weights=weights)
+    else:
+        future = table.load_factor([nominal_rpm], [nominal_nm])[0]
+    calendar_per_hour = 1.0
+    if hours.size >= 2 and np.ptp(hours) > 0:
+        span = (last_at - first_at).total_seconds() / 3600
+        calendar_per_hour = span / float(np.ptp(hours)) if span > 0 else 1.0
+    result = update(table, obs, now_hours, asset.wear_limit_um, future)
+    h = result.hours_to_limit
+    return {
+        "method": "twin",
+        "wear_rate_scale": _summary(result.wear_rate_scale),
+        "bias_um": _summary(result.bias_um),
+        "expected_depth_um": _summary(result.expected_depth_um),
+        "hours_to_limit": _summary(h),
+        "date_to_limit": {"median": _date(at, h.median, calendar_per_hour),
+                          "ci90": [_date(at, h.ci90[0], calendar_per_hour), _date(at, h.ci90[1], calendar_per_hour)]},
+        "linear": _linear(hours, depth, lo, hi, asset.wear_limit_um),
+        "inputs": {"inspections": len(found), "records": int(hours.size), "likelihood_profiles": profiles,
+                   "gaussian_fallback": fallbacks},
+        "wear_limit_um": asset.wear_limit_um,
+        "at_operating_hours": now_hours,
+        "at": at.isoformat(),
+        "expected_depth_ahead_um": [{"hours_ahead": a, **_summary(x)} for a, x in result.depth_ahead_um],
+        "calendar_hours_per_operating_hour": calendar_per_hour,
+    }
