@@ -1,7 +1,7 @@
 """subscriptions to alarm events (webhook, e-mail, MQTT); outbox rows name their subscription and event
 
 Revision ID: 0014
-Revises: 0010
+Revises: 0013
 """
 from __future__ import annotations
 
