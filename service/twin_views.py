@@ -20,6 +20,7 @@ from twin.spec import Convention, Gearbox, GearPair, OperatingPoint
 from twin.synthesis import SynthesisSpec, SyntheticRecord, synthesize
 from twin.curves import CurveSettings, TwinCurve, WearState, twin_curve, wear_states
 from twin.dynamics import DynamicsSpec, MeshExcitation, Sensor, default_dynamics_spec, steady_response
+from twin.imperfections import WEAR_STEP, GearImperfections, imperfect_period
 from twin.stiffness import FlankWear, MeshStiffness, StiffnessSettings, equivalent_mass, gear_body, mesh_damping, mesh_stiffness
 from twin.wear import WearResult, WearSettings, simulate_wear
 
@@ -334,7 +335,8 @@ class Simulation:
 
 def simulate_record(ctx: TwinContext, *, hours: float | None, depth_um: float | None, synthesis: SynthesisSpec,
                     changes: dict[str, float] | None = None, sensor: Sensor | None = None,
-                    settings: CurveSettings | None = None) -> Simulation:
+                    settings: CurveSettings | None = None,
+                    imperfections: GearImperfections | None = None) -> Simulation:
     """One synthetic record for a wear state; ``changes`` alter the dynamics for this record only
     (deliberate model mismatch against the twin)."""
     settings = settings or CurveSettings(harmonics=1)
@@ -347,6 +349,25 @@ def simulate_record(ctx: TwinContext, *, hours: float | None, depth_um: float | 
     exc = MeshExcitation.from_stiffness(stiff, ctx.geometry, settings.wear_coupling)
     resp = steady_response(exc, spec, ctx.geometry, ctx.pair, ctx.op, sensor)
     shaft_hz = ctx.op.speed_rad_s / (2 * math.pi)
-    record = synthesize(resp.sensor_m_s2, shaft_hz, ctx.pair.driver.teeth, synthesis,
-                        wear_depth_um=state.max_depth_m * 1e6, hours=state.hours)
+    signal, periods = resp.sensor_m_s2, 1
+    if imperfections is not None and not imperfections.ideal:
+        signal, periods = imperfect_signal(ctx, state, stiff, exc, spec, resp.sensor_m_s2, imperfections, settings,
+                                           sensor)
+    record = synthesize(signal, shaft_hz, ctx.pair.driver.teeth, synthesis,
+                        wear_depth_um=state.max_depth_m * 1e6, hours=state.hours, periods=periods)
     return Simulation(record, state, resp.solver, spec)
+
+
+def imperfect_signal(ctx: TwinContext, state: WearState, stiff: MeshStiffness, exc: MeshExcitation, spec: DynamicsSpec,
+                     healthy: np.ndarray, imperfections: GearImperfections, settings: CurveSettings,
+                     sensor: Sensor | None) -> tuple[np.ndarray, int]:
+    """The sensor signal of imperfect gears over their repeat span (:mod:`twin.imperfections`); the
+    wear scatter's slope from the same state with every depth times (1 + WEAR_STEP)."""
+    more_worn = None
+    if imperfections.wear_scatter_pct and state.wear is not None and state.max_depth_m > 0:
+        worn = FlankWear(state.wear.profile_s_m, state.wear.width_z_m, state.wear.depth_m * (1 + WEAR_STEP))
+        stiff2 = mesh_stiffness(ctx.geometry, ctx.pair, ctx.reference_op, settings.stiffness_settings(), wear=worn)
+        exc2 = MeshExcitation.from_stiffness(stiff2, ctx.geometry, settings.wear_coupling)
+        more_worn = steady_response(exc2, spec, ctx.geometry, ctx.pair, ctx.op, sensor).sensor_m_s2
+    return imperfect_period(healthy, exc, stiff, spec, ctx.geometry, ctx.pair, ctx.op, imperfections, sensor,
+                            more_worn=more_worn)

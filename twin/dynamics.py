@@ -362,7 +362,7 @@ class _Model:
     """The equations of motion of one excitation, shared by the two solvers."""
 
     def __init__(self, spec: DynamicsSpec, geom: MeshGeometry, pair: GearPair, op: OperatingPoint,
-                 exc: MeshExcitation, sensor: Sensor) -> None:
+                 exc: MeshExcitation, sensor: Sensor, periods: int = 1) -> None:
         if op.speed_rad_s <= 0:
             raise SpecError("speed_rpm", op.speed_rpm, "the dynamics needs a turning gear: speed > 0")
         self.exc, self.sensor = exc, sensor
@@ -372,7 +372,8 @@ class _Model:
         if self.samples % 2:
             raise SpecError("phase samples", self.samples, "must be even (RK4 half steps)")
         self.steps = self.samples // 2
-        self.h = 1.0 / (self.f_mesh * self.steps)
+        # an excitation may span several mesh periods (one tooth's cycle perturbed among them)
+        self.h = periods / (self.f_mesh * self.steps)
 
     def matrices_at(self, delta_n: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """A, b at all 2N+1 stage samples (the last wraps to the period start) for approaches delta_n."""
@@ -429,6 +430,7 @@ def steady_response(
     sensor: Sensor | None = None,
     *,
     max_active_set_iterations: int = 30,
+    periods: int = 1,
 ) -> SteadyResponse:
     """Periodic steady-state response by shooting on the exact RK4 one-period map.
 
@@ -437,9 +439,12 @@ def steady_response(
     their product, solved directly: (I - Phi) x0 = q_total. Contact loss makes the active set
     depend on the response: it is iterated to a fixed point (each pass one linear solve), and if it
     does not settle the result comes from time marching. ``solver`` says which was used.
-    The step is T_m / (samples / 2), the excitation's phase samples being the RK4 half steps.
+    The step is T_m / (samples / 2), the excitation's phase samples being the RK4 half steps;
+    ``periods`` > 1: the excitation spans that many mesh periods (the step is scaled to match).
     """
-    model = _Model(spec, geom, pair, op, exc, sensor or Sensor())
+    if isinstance(periods, bool) or not isinstance(periods, int) or periods < 1:
+        raise SpecError("periods", periods, "must be an integer >= 1")
+    model = _Model(spec, geom, pair, op, exc, sensor or Sensor(), periods)
     # start from the static approach: the smallest delta_N carrying the load with rigid bearings
     delta = np.full(model.samples, np.inf)
     solver = "periodic (linear shooting)"
@@ -465,6 +470,9 @@ def steady_response(
                 solver = f"periodic (shooting, {iteration + 1} active-set passes)"
             return model.response(xs, new_delta, solver, 1, bool(lost))
         delta = new_delta
+    if periods > 1:
+        raise TwinError(f"periodic solver: the active set did not settle in {max_active_set_iterations} passes "
+                        f"over {periods} mesh periods")
     march = time_march(exc, spec, geom, pair, op, model.sensor, initial=xs[0])
     return replace(march, solver=f"time marching (active set did not settle in {max_active_set_iterations} passes)")
 

@@ -111,9 +111,12 @@ def synthesize(
     *,
     wear_depth_um: float = float("nan"),
     hours: float = float("nan"),
+    periods: int = 1,
 ) -> SyntheticRecord:
     """A record of the sensor signal ``sensor_period_m_s2`` (one mesh period, equally spaced samples
-    of the steady response) on a shaft turning at ``shaft_hz`` with ``mesh_order`` teeth."""
+    of the steady response) on a shaft turning at ``shaft_hz`` with ``mesh_order`` teeth.
+    ``periods`` > 1: the signal spans that many mesh periods from the tacho's zero (imperfect gears,
+    :mod:`twin.imperfections`); the path treats each line as the mesh harmonic nearest to it."""
     period = np.asarray(sensor_period_m_s2, dtype=float)
     if period.ndim != 1 or period.size < 8 or not np.all(np.isfinite(period)):
         raise SpecError("sensor_period_m_s2", period.shape, "must be a finite 1-D period of >= 8 samples")
@@ -131,7 +134,9 @@ def synthesize(
     # shaft angle in revolutions, by trapezoidal integration of the speed
     revs = np.concatenate([[0.0], np.cumsum(0.5 * (rel[1:] + rel[:-1]) / spec.fs_hz)]) * shaft_hz
     mesh_hz_max = shaft_hz * mesh_order * float(rel.max())
-    k_max = int(min(period.size // 2 - 1, math.floor(0.5 * spec.fs_hz / mesh_hz_max * 0.98)))
+    if isinstance(periods, bool) or not isinstance(periods, int) or periods < 1:
+        raise SpecError("periods", periods, "must be an integer >= 1")
+    k_max = int(min(period.size // 2 - 1, math.floor(0.5 * spec.fs_hz / mesh_hz_max * periods * 0.98)))
     if k_max < 1:
         raise SpecError("fs_hz", spec.fs_hz, f"is below twice the mesh frequency ({mesh_hz_max:.1f} Hz)")
     coeff = np.fft.rfft(period - period.mean()) / period.size
@@ -139,16 +144,17 @@ def synthesize(
     gains = np.exp(PATH_GAIN_SIGMA * path_rng.standard_normal(draws))
     phases = path_rng.uniform(0, 2 * np.pi, draws)
     k = np.arange(1, k_max + 1)
-    path = spec.gain * gains[(k - 1) % draws] * np.exp(1j * phases[(k - 1) % draws])
+    h = np.maximum(np.rint(k / periods).astype(np.int64), 1)  # the mesh harmonic nearest each line
+    path = spec.gain * gains[(h - 1) % draws] * np.exp(1j * phases[(h - 1) % draws])
     # the path-shaped period, band-limited below Nyquist, read at the instantaneous mesh phase
     shaped = np.zeros(period.size // 2 + 1, dtype=complex)
     shaped[k] = coeff[k] * path
     table = np.fft.irfft(shaped * period.size, n=period.size)
-    mesh_phase = np.mod(revs * mesh_order, 1.0) * period.size
+    mesh_phase = np.mod(revs * mesh_order / periods, 1.0) * period.size
     i0 = mesh_phase.astype(np.int64) % period.size
     frac = mesh_phase - np.floor(mesh_phase)
     signal = table[i0] * (1 - frac) + table[(i0 + 1) % period.size] * frac
-    h1 = 2 * abs(shaped[1])
+    h1 = 2 * abs(shaped[periods])
     for order in spec.other_mesh_orders:
         if order * shaft_hz * float(rel.max()) < 0.5 * spec.fs_hz:
             level = spec.other_mesh_level * h1 * math.exp(PATH_GAIN_SIGMA * path_rng.standard_normal())
