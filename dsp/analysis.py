@@ -5,12 +5,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
-from dsp.errors import InvalidRecording, MissingSpeedReference
+from dsp.change import ChangeResult, FeatureSet, ShaftSegments, change_test, record_features
+from dsp.errors import DSPError, InvalidRecording, MissingSpeedReference
+from dsp.localfault import LocalFault, ShaftAverage, ShaftReference, local_fault, shaft_average
 from dsp.indicators import band_velocity_rms_mm_s, gear_indicators
 from dsp.recording import Recording, validate_recording
 from dsp.spectra import (
@@ -33,12 +35,6 @@ from dsp.states import WearState, state_of_estimate
 from dsp.tsa import AngularRecord, angular_resample, points_per_revolution
 from dsp.wear import DEFAULT_THRESHOLDS_UM, Calibration, CurveArrays, WearEstimate, estimate_wear
 
-#: FM4 (kurtosis of the difference signal) above this marks an impulsive, local defect rather than
-#: distributed wear. Zakrajsek et al. (1993) put a healthy gear at ~3 and faults above ~4; gearwatch
-#: uses 8 because kurtosis is scale-free and a clean record's tiny deterministic residue
-#: (interpolation, speed tracking) reaches 3.5-6 on synthetic records, noise-free ones included,
-#: while one damaged tooth of 4 m/s^2 on a 13 m/s^2 RMS record gives ~50.
-LOCAL_FAULT_FM4 = 8.0
 SPEED_VARIATION_WARN_PCT = 5.0
 FEW_REVOLUTIONS = 10
 #: Significance of the speed search (robust deviations of the best score over the median) below
@@ -77,6 +73,9 @@ class AnalysisOptions:
     ``pulse_times_s``: given tacho pulse times (used when the record has no tacho channel).
     ``harmonics``: how many mesh harmonics to report; the fit uses as many as the curve holds.
     ``envelope_band_hz``: band of the envelope spectrum (default fs/6 to 5 fs/12: 2-5 kHz at 12 kHz).
+    ``mating_teeth``: tooth count of the other gear of the mesh (its shaft gets its own TSA for the
+    local-fault test); ``engagement_teeth``: mesh cycles one tooth stays in contact (the total
+    contact ratio); ``change_alpha``: the change test's significance level.
     """
 
     teeth: int | None = None
@@ -90,6 +89,9 @@ class AnalysisOptions:
     harmonics: int = 4
     envelope_band_hz: tuple[float, float] | None = None
     thresholds_um: tuple[float, float, float] = DEFAULT_THRESHOLDS_UM
+    mating_teeth: int | None = None
+    engagement_teeth: float = 1.0
+    change_alpha: float = 1e-3
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.speed_tolerance_pct) and 0 < self.speed_tolerance_pct < 100):
@@ -135,6 +137,16 @@ class Measurement:
     channel: str = ""
     nominal_hz: float | None = None
     window_hz: tuple[float, float] | None = None
+    shafts: tuple[ShaftAverage, ...] = ()
+    features: FeatureSet | None = None
+
+    @property
+    def angle_reference(self) -> bool:
+        """Whether the shaft angles are tied to a tacho (then a damaged tooth has an index)."""
+        return self.speed.source in ("tacho", "pulse-times")
+
+    def shaft_references(self, max_points: int | None = None) -> tuple[ShaftReference, ...]:
+        return tuple(a.reference(max_points) for a in self.shafts)
 
     @property
     def tolerance_pct(self) -> float | None:
@@ -262,11 +274,25 @@ def measure(rec: Recording, opt: AnalysisOptions | None = None) -> Measurement:
     velocity, velocity_band = band_velocity_rms_mm_s(cspec, x.size, rec.fs_hz)
     lo, hi = opt.envelope_band_hz or (rec.fs_hz / 6, 5 * rec.fs_hz / 12)
     envelope = envelope_spectrum(cspec, x.size, rec.fs_hz, lo, hi)
+    shafts: list[ShaftAverage] = []
+    features = None
     if teeth is None:
         warnings.append(NO_GEAR_MODEL)
+    elif teeth < angular.points_per_rev // 4:
+        shafts.append(ShaftAverage("driver", 1.0, teeth, angular, rec.fs_hz / speed.shaft_hz))
+        if opt.mating_teeth:
+            try:
+                shafts.append(shaft_average(x, rec.fs_hz, speed, name="driven", order=teeth / opt.mating_teeth,
+                                            teeth=opt.mating_teeth))
+            except DSPError as exc:
+                warnings.append(f"no average of the driven shaft: {exc}")
+        try:
+            features = record_features([ShaftSegments(a.name, a.teeth, a.angular.samples) for a in shafts], x, rec.fs_hz)
+        except DSPError as exc:
+            warnings.append(f"no change features: {exc}")
     return Measurement(speed, angular, tsa, spec, harmonics, snr, indicators, envelope, cspec, rec.fs_hz, x.size, teeth,
                        tuple(warnings), velocity, velocity_band, tuple(errors), rec.channels[rec.vibration].name,
-                       nominal, window)
+                       nominal, window, tuple(shafts), features)
 
 
 @dataclass(frozen=True, slots=True)
@@ -279,6 +305,8 @@ class Analysis:
     reported_harmonics: int
     warnings: tuple[str, ...] = field(default=())
     state: WearState | None = None
+    change: ChangeResult | None = None
+    local_fault: LocalFault | None = None
 
     def to_dict(self) -> dict[str, Any]:
         m = self.measurement
@@ -321,6 +349,8 @@ class Analysis:
                 "top_orders": [float(order_axis[i]) for i in top],
             },
             "wear": wear_dict(self.wear, self.state),
+            "change": None if self.change is None else self.change.to_dict(),
+            "local_fault": None if self.local_fault is None else self.local_fault.to_dict(),
             "vibration_level": {"velocity_rms_mm_s": _finite(m.velocity_rms_mm_s),
                                 "band_hz": list(m.velocity_band_hz)},
             "quality": {"warnings": list(self.warnings), "errors": [{"code": e.code, "message": e.message}
@@ -357,7 +387,7 @@ def wear_dict(w: WearEstimate | None, state: WearState | None) -> dict[str, Any]
 
 
 def estimate_from_harmonics(amplitude: NDArray[np.float64] | None, stderr: NDArray[np.float64] | None,
-                            mesh_is_found: bool, fm4: float, curve: CurveArrays | None,
+                            mesh_is_found: bool, local_fault_found: bool, curve: CurveArrays | None,
                             calibration: Calibration | None = None,
                             thresholds_um: tuple[float, float, float] = DEFAULT_THRESHOLDS_UM, *,
                             speed_error: str | None = None,
@@ -365,12 +395,10 @@ def estimate_from_harmonics(amplitude: NDArray[np.float64] | None, stderr: NDArr
     """The wear step of :func:`analyze` alone, from measured mesh harmonics (so a stored
     measurement can be re-estimated after a recalibration): the estimate (None where no depth can
     be stated), the state with its reason, and the warnings. ``speed_error``: the measurement's
-    speed-mismatch finding, if any."""
+    speed-mismatch finding, if any; ``local_fault_found``: the local-fault test's finding
+    (:mod:`dsp.localfault`)."""
     warnings: list[str] = []
-    local_fault = math.isfinite(fm4) and fm4 > LOCAL_FAULT_FM4
-    if local_fault and not mesh_is_found:
-        warnings.append(f"local fault suspected: FM4 = {fm4:.2f} > {LOCAL_FAULT_FM4} with an "
-                        "impulsive difference signal strong enough to hide the mesh harmonics")
+    local_fault = bool(local_fault_found)
     if curve is None:
         return None, WearState.without_depth("no_curve", "no twin curve for this record (a tooth count alone gives "
                                              "the mesh, not its wear): give --preset or --gear-file"), tuple(warnings)
@@ -381,11 +409,11 @@ def estimate_from_harmonics(amplitude: NDArray[np.float64] | None, stderr: NDArr
         return None, WearState.without_depth("no_mesh", "the modelled gear mesh is not in the record: check the "
                                              "tooth count, the speed and the sensor"), tuple(warnings)
     if local_fault:
-        warnings.append(f"local fault suspected: FM4 = {fm4:.2f} > {LOCAL_FAULT_FM4} "
-                        "(an impulsive residual, like a cracked or broken tooth), not reported as wear")
-        return None, WearState.without_depth("local_fault", f"local fault suspected: FM4 = {fm4:.2f} > "
-                                             f"{LOCAL_FAULT_FM4} (an impulsive residual, like a cracked or broken "
-                                             "tooth); distributed wear does not explain it"), tuple(warnings)
+        warnings.append("local fault: vibration concentrated at one angle of a shaft (like a cracked or broken "
+                        "tooth), not reported as wear")
+        return None, WearState.without_depth("local_fault", "local fault: the mesh vibration changes at one angle "
+                                             "of a shaft (like a cracked or broken tooth); distributed wear does "
+                                             "not explain it"), tuple(warnings)
     wear = estimate_wear(np.asarray(amplitude, float), np.asarray(stderr, float), curve, calibration,
                          thresholds_um=thresholds_um)
     if calibration is None:
@@ -396,17 +424,52 @@ def estimate_from_harmonics(amplitude: NDArray[np.float64] | None, stderr: NDArr
     return wear, state_of_estimate(wear.depth_um, wear.ci95_um, thresholds_um), tuple(warnings)
 
 
+@dataclass(frozen=True, slots=True)
+class BaselineData:
+    """What the change and local-fault tests need of one baseline record: its change features and
+    its shaft averages (either may be missing: a record stored before they were kept)."""
+
+    features: FeatureSet | None
+    shafts: tuple[ShaftReference, ...] = ()
+
+    @classmethod
+    def of(cls, m: Measurement) -> BaselineData:
+        return cls(m.features, m.shaft_references())
+
+
+def findings(m: Measurement, baselines: Sequence[BaselineData], opt: AnalysisOptions) -> tuple[ChangeResult | None, LocalFault | None]:
+    """The change test against the baselines (None without baseline features) and the local-fault
+    test of the shafts (None without a shaft average)."""
+    feats = [b.features for b in baselines if b.features is not None]
+    change = None
+    if feats and m.features is not None:
+        try:
+            change = change_test(m.features, feats, alpha=opt.change_alpha)
+        except DSPError:
+            change = None
+    lf = None
+    if m.shafts:
+        refs: dict[str, list[ShaftReference]] = {}
+        for b in baselines:
+            for r in b.shafts:
+                refs.setdefault(r.name, []).append(r)
+        lf = local_fault(list(m.shafts), refs, angle_reference=m.angle_reference, engagement_teeth=opt.engagement_teeth)
+    return change, lf
+
+
 def analyze(rec: Recording, opt: AnalysisOptions | None = None, curve: CurveArrays | None = None,
-            calibration: Calibration | None = None, *, measurement: Measurement | None = None) -> Analysis:
+            calibration: Calibration | None = None, *, measurement: Measurement | None = None,
+            baselines: Sequence[BaselineData] = ()) -> Analysis:
     """Measure the record and judge its wear: with a tooth count the wear object always comes
-    (without a curve: no_model, reason no_curve); without one there is no mesh and no wear."""
+    (without a curve: no_model, reason no_curve); without one there is no mesh and no wear.
+    ``baselines``: the asset's baseline records, for the change and local-fault tests."""
     opt = opt or AnalysisOptions()
     m = measurement or measure(rec, opt)
     if m.teeth is None:
         return Analysis(m, None, opt.harmonics, m.warnings)
-    fm4 = m.indicators.get("fm4", float("nan"))
+    change, lf = findings(m, baselines, opt)
     h = m.harmonics
     wear, state, warnings = estimate_from_harmonics(
-        None if h is None else h.amplitude, None if h is None else h.stderr, m.mesh_found, fm4, curve, calibration,
-        opt.thresholds_um, speed_error=m.speed_error)
-    return Analysis(m, wear, opt.harmonics, m.warnings + warnings, state)
+        None if h is None else h.amplitude, None if h is None else h.stderr, m.mesh_found,
+        lf is not None and lf.found, curve, calibration, opt.thresholds_um, speed_error=m.speed_error)
+    return Analysis(m, wear, opt.harmonics, m.warnings + warnings, state, change, lf)

@@ -353,8 +353,17 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
              other_mesh_hz: Annotated[list[float] | None, typer.Option("--other-mesh-hz", help="Other meshes in Hz (default: the gearbox's other stages).")] = None,
              set_: Annotated[list[str] | None, typer.Option("--set", help="NAME=VALUE: change a dynamic parameter for this record only.")] = None,
              wear_coupling: Annotated[CouplingChoice, typer.Option("--wear-coupling", help="How wear enters the dynamics.")] = CouplingChoice.full,
+             wear_scatter_pct: Annotated[float, typer.Option("--wear-scatter-pct", help="RMS of each tooth's wear depth about the mean, %.")] = 0.0,
+             pitch_error_um: Annotated[float, typer.Option("--pitch-error-um", help="RMS tooth position error of each gear, um.")] = 0.0,
+             runout_um: Annotated[float, typer.Option("--runout-um", help="Run-out (eccentricity) of each gear, um.")] = 0.0,
+             tooth_damage: Annotated[list[str] | None, typer.Option("--tooth-damage", help="TOOTH:PCT: the tooth (from 0) loses PCT % of its mesh stiffness over its whole mesh cycle.")] = None,
+             tooth_damage_member: Annotated[str, typer.Option("--tooth-damage-member", help="driver|driven: the gear of --tooth-damage (default the driven member, the paper's pinion).")] = "driven",
              as_json: JsonOpt = False) -> None:
     """Synthesise a vibration record (vibration + tacho) for a wear state, with its ground truth."""
+    from service.imperfections_cli import imperfections_of, imperfections_truth
+
+    imperfections = imperfections_of(wear_scatter_pct, pitch_error_um, runout_um, tooth_damage or [],
+                                     tooth_damage_member, path_seed)
     ctx = _context(preset, gear_file, stage, convention, speed_rpm, torque_nm)
     shaft_hz = ctx.op.speed_rad_s / (2 * math.pi)
     if other_mesh_hz:
@@ -367,7 +376,8 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
                               speed_fluctuation_pct=speed_fluctuation_pct, speed_drift_pct=speed_drift_pct,
                               other_mesh_orders=orders)
     sim = simulate_record(ctx, hours=hours, depth_um=depth_um, synthesis=synthesis, changes=_parse_sets(set_ or []),
-                          settings=CurveSettings(harmonics=1, wear_coupling=wear_coupling.value))
+                          settings=CurveSettings(harmonics=1, wear_coupling=wear_coupling.value),
+                          imperfections=imperfections)
     written = write_record(sim.record, out_path)
     rec = sim.record
     truth = {
@@ -388,6 +398,7 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
         "solver": sim.solver,
         "wear_coupling": wear_coupling.value,
         "parameters": {k: v["value"] for k, v in sim.spec.parameters().items()},
+        "imperfections": imperfections_truth(imperfections, ctx.pair.driver.teeth, ctx.pair.driven.teeth),
     }
     if as_json:
         _emit_json(truth)
@@ -422,7 +433,7 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
     from dsp.analysis import AnalysisOptions
 
     from service.ingest import ReadOptions, read_record
-    from service.pipeline import analysis_curve, analysis_options, analysis_payload, calibration_from
+    from service.pipeline import analysis_curve, analysis_options, analysis_payload, baselines_of, calibration_from
     from service.settings import Settings
 
     if shaft_rpm is not None and shaft_hz is not None:
@@ -448,15 +459,17 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
                                    pulses_per_rev=pulses_per_rev)
         with err.status("twin curve ...") if err.is_terminal else contextlib.nullcontext():
             curve, key, _ = analysis_curve(ctx, Settings().cache_dir)
-        if baseline:
-            calibration = calibration_from([read_record(b, read) for b in baseline], options, curve, baseline_depth_um)
-    elif baseline:
-        raise ServiceError("--baseline needs a gear model (--preset or --gear-file) to calibrate against")
+        base_recs = [read_record(b, read) for b in baseline or []]
+        if base_recs:
+            calibration = calibration_from(base_recs, options, curve, baseline_depth_um)
+    elif baseline and teeth is None:
+        raise ServiceError("--baseline needs a gear model (--preset, --gear-file or --teeth) to compare against")
     else:
         options = AnalysisOptions(teeth=teeth, shaft_hz=nominal, speed_tolerance_pct=speed_tolerance_pct,
                                   pulses_per_rev=pulses_per_rev)
+        base_recs = [read_record(b, read) for b in baseline or []]
     payload, _, _ = analysis_payload(rec, options, curve=curve, curve_key=key, calibration=calibration,
-                                     curve_shaft_hz=curve_shaft)
+                                     curve_shaft_hz=curve_shaft, baselines=baselines_of(base_recs, options))
     payload["record"] = {"file": str(file), "fs": rec.fs_hz, "samples": rec.samples,
                          "channels": [c.name for c in rec.channels],
                          "vibration_channel": rec.channels[rec.vibration].name,

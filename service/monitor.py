@@ -48,6 +48,7 @@ from service.slots import Slots
 from service.storage import get_or_404
 from service.errors import Conflict, Forbidden, InvalidInput, NotFound, ServiceError, Unavailable
 from service.ingest import FS_BOUNDS_HZ, ReadOptions, RecordTooLarge, read_file
+from service.baseline_data import baseline_data, keep_shaft_averages, local_fault_of
 from service.pipeline import (
     ANALYSIS_DEPTHS_UM,
     ANALYSIS_HARMONICS,
@@ -713,7 +714,10 @@ def run_job(job: AnalysisJob) -> AnalysisDone:
         baselines.append((job.meta.baseline_depth_um, {"amplitude": h.amplitude.tolist(), "stderr": h.stderr.tolist()}))
     calibration = calibration_of(baselines, job.curve) if job.calibrate and job.curve is not None else None
     payload, measured, _ = analysis_payload(rec, job.options, curve=job.curve, curve_key=job.curve_key,
-                                            calibration=calibration, curve_shaft_hz=job.curve_shaft_hz, measurement=m)
+                                            calibration=calibration, curve_shaft_hz=job.curve_shaft_hz, measurement=m,
+                                            baselines=baseline_data([b for _, b in job.baselines]))
+    if job.meta.baseline_depth_um is not None:
+        keep_shaft_averages(measured, m)
     payload.pop("calibration", None)  # the service reports its calibration on the asset
     if job.no_curve_reason is not None:
         payload["wear"] = no_curve_wear(job.no_curve_reason)
@@ -777,10 +781,8 @@ def record_options(ctx: TwinContext, asset: Asset, meta: UploadMeta) -> Analysis
 
 def reestimated(payload: dict[str, Any], measured: dict[str, Any], curve: CurveArrays,
                 calibration: Calibration | None, asset: Asset) -> dict[str, Any]:
-    fm4 = measured.get("fm4")
-    fm4 = float("nan") if fm4 is None else float(fm4)
     wear, state, warnings = estimate_from_harmonics(measured["amplitude"], measured["stderr"], measured["mesh_found"],
-                                                    fm4, curve, calibration, tuple(asset.thresholds_um),
+                                                    local_fault_of(measured), curve, calibration, tuple(asset.thresholds_um),
                                                     speed_error=measured.get("speed_error"))
     out = dict(payload)
     out["wear"] = wear_dict(wear, state)

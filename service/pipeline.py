@@ -9,11 +9,11 @@ import math
 import os
 import tempfile
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 
-from dsp.analysis import SPEED_TOLERANCE_PCT, Analysis, AnalysisOptions, Measurement, analyze, measure
+from dsp.analysis import SPEED_TOLERANCE_PCT, Analysis, AnalysisOptions, BaselineData, Measurement, analyze, measure
 from dsp.recording import Recording
 from dsp.wear import DEFAULT_THRESHOLDS_UM
 from dsp.wear import Calibration, CurveArrays, calibrate
@@ -112,6 +112,11 @@ def analysis_curve(ctx: TwinContext, cache_dir: Path | None, *, settings: CurveS
     return arrays, key, False
 
 
+def baselines_of(baselines: list[Recording], options: AnalysisOptions) -> list[BaselineData]:
+    """The change and local-fault data of baseline records (the CLI's ``--baseline`` files)."""
+    return [BaselineData.of(measure(rec, options)) for rec in baselines]
+
+
 def calibration_from(baselines: list[Recording], options: AnalysisOptions, curve: CurveArrays,
                      baseline_depth_um: float) -> Calibration:
     measured = []
@@ -146,7 +151,8 @@ def analysis_options(ctx: TwinContext, *, nominal_hz: float | None = None,
     nominal = nominal_hz if nominal_hz is not None else ctx.op.speed_rad_s / (2 * math.pi)
     return AnalysisOptions(teeth=ctx.pair.driver.teeth, shaft_hz=nominal, speed_tolerance_pct=tolerance_pct,
                            speed_range_hz=range_hz, shaft_orders=shafts, mesh_orders=meshes,
-                           pulses_per_rev=pulses_per_rev, harmonics=harmonics, thresholds_um=thresholds_um)
+                           pulses_per_rev=pulses_per_rev, harmonics=harmonics, thresholds_um=thresholds_um,
+                           mating_teeth=ctx.pair.driven.teeth, engagement_teeth=ctx.geometry.total_contact_ratio)
 
 
 def measured_of(m: Measurement, curve_shaft_hz: float | None) -> dict[str, Any]:
@@ -165,18 +171,22 @@ def measured_of(m: Measurement, curve_shaft_hz: float | None) -> dict[str, Any]:
         "shaft_hz": float(m.speed.shaft_hz),
         "speed_error": m.speed_error,
         "warnings": warnings,
+        "change_features": None if m.features is None else m.features.to_dict(),
     }
 
 
 def analysis_payload(rec: Recording, options: AnalysisOptions, *, curve: CurveArrays | None = None,
                      curve_key: str | None = None, calibration: Calibration | None = None,
                      curve_shaft_hz: float | None = None, measurement: Measurement | None = None,
+                     baselines: Sequence[BaselineData] = (),
                      ) -> tuple[dict[str, Any], dict[str, Any], Analysis]:
     """One record through the analysis, the one code path of ``gearwatch analyze`` and of an
-    upload: (the analysis JSON, the measurement a re-estimate needs, the analysis)."""
+    upload: (the analysis JSON, the measurement a re-estimate needs, the analysis). ``baselines``:
+    the asset's baseline records for the change and local-fault tests (service/baseline_data.py)."""
     m = measurement or measure(rec, options)
     measured = measured_of(m, curve_shaft_hz)
-    result = analyze(rec, options, curve, calibration, measurement=m)
+    result = analyze(rec, options, curve, calibration, measurement=m, baselines=baselines)
+    measured["local_fault_found"] = bool(result.local_fault is not None and result.local_fault.found)
     payload = result.to_dict()
     payload["curve"] = None if curve_key is None else {"input_hash": curve_key}
     # the measurement's warnings (with the speed check against the curve) first, as a re-estimate has them

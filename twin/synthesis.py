@@ -150,7 +150,9 @@ def synthesize(
     shaped = np.zeros(period.size // 2 + 1, dtype=complex)
     shaped[k] = coeff[k] * path
     table = np.fft.irfft(shaped * period.size, n=period.size)
-    mesh_phase = np.mod(revs * mesh_order / periods, 1.0) * period.size
+    # a span of several mesh periods starts at the first tacho edge a trigger can see (revolution 1;
+    # the edge at t = 0 has no low level before it), so the tooth count starts there
+    mesh_phase = np.mod((revs - 1 if periods > 1 else revs) * mesh_order / periods, 1.0) * period.size
     i0 = mesh_phase.astype(np.int64) % period.size
     frac = mesh_phase - np.floor(mesh_phase)
     signal = table[i0] * (1 - frac) + table[(i0 + 1) % period.size] * frac
