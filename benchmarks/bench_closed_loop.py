@@ -21,6 +21,7 @@ from _results import write_section  # noqa: E402
 
 from tests.dsp.closed_loop import run_cases, summary  # noqa: E402
 from tests.dsp.test_closed_loop import MISMATCHES, OFF_GRID  # noqa: E402
+from twin.imperfections import GearImperfections  # noqa: E402
 
 
 def main() -> None:
@@ -53,5 +54,42 @@ def main() -> None:
     print(body)
 
 
+#: Imperfect gears of the second table (issue 16): 5 % wear scatter, 1 um tooth position error,
+#: 5 um run-out, each case's machine drawn from its path seed.
+IMPERFECT = GearImperfections(wear_scatter_pct=5.0, pitch_error_um=1.0, runout_um=5.0)
+
+
+def imperfect_table(n: int = 8) -> None:
+    """The same seeded cases with ideal and with imperfect teeth (issue 16: within 5 points)."""
+    cache = Path(tempfile.mkdtemp(prefix="gearwatch-curves-"))
+    t0 = time.perf_counter()
+    rows = [("ideal teeth", summary(run_cases(n, cache))),
+            ("imperfect teeth (5 % wear scatter, 1 um position error, 5 um run-out)",
+             summary(run_cases(n, cache, imperfections=IMPERFECT)))]
+    elapsed = time.perf_counter() - t0
+    lines = [
+        "Command: `.venv/bin/python benchmarks/bench_closed_loop.py --imperfect`",
+        "",
+        f"The first {n} cases of the same-model row above (same seeds), synthesised once with identical teeth and",
+        "once with imperfect gears (twin/imperfections.py; the response over the hunting period), baseline and",
+        "worn record on the same machine. Target: each figure within 5 points of the ideal-teeth row.",
+        "",
+        "| teeth | n | within 20 % or 1 um | within 35 % or 1 um | 95 % interval covers | median rel. error | max rel. error | median half-width (um) |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for name, f in rows:
+        lines.append(f"| {name} | {f['cases']} | {100 * f['within_20pct_or_1um']:.0f} % | {100 * f['within_35pct_or_1um']:.0f} % | "
+                     f"{100 * f['ci95_coverage']:.0f} % | {100 * f['median_rel_error']:.1f} % | "
+                     f"{100 * f['max_rel_error']:.1f} % | {f['median_ci_halfwidth_um']:.2f} |")
+    lines += ["", f"Run time {elapsed:.0f} s."]
+    body = "\n".join(lines)
+    write_section("DSP: wear estimate with imperfect gears (bench_closed_loop.py --imperfect)", body)
+    print(body)
+
+
 if __name__ == "__main__":
-    main()
+    if "--imperfect" in sys.argv[1:]:
+        imperfect_table()
+    else:
+        main()
+        imperfect_table()

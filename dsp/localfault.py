@@ -36,8 +36,8 @@ from dsp.tsa import AngularRecord, angular_resample, difference_signal, points_p
 #: The local finding is made at this p-value of the strongest window.
 LOCAL_FAULT_P = 1e-3
 #: The strongest window over the median window, dB: against a baseline, and alone.
-MIN_SEVERITY_DB = 6.0
-MIN_SEVERITY_ALONE_DB = 9.0
+MIN_SEVERITY_DB = 10.0
+MIN_SEVERITY_ALONE_DB = 12.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -4,7 +4,7 @@ against the twin curve after calibration on a baseline through the same path."""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -13,6 +13,7 @@ from dsp.recording import Channel, build_recording
 from dsp.wear import calibrate, estimate_wear
 from service.pipeline import analysis_curve
 from service.twin_views import resolve, simulate_record
+from twin.imperfections import GearImperfections
 from twin.synthesis import SynthesisSpec
 
 
@@ -37,16 +38,20 @@ class Case:
         return self.ci95_um[0] <= self.truth_um <= self.ci95_um[1]
 
 
-def _recording(ctx, depth_um, spec, changes):
-    sim = simulate_record(ctx, hours=None, depth_um=depth_um, synthesis=spec, changes=changes)
+def _recording(ctx, depth_um, spec, changes, imperfections=None):
+    sim = simulate_record(ctx, hours=None, depth_um=depth_um, synthesis=spec, changes=changes,
+                          imperfections=imperfections)
     r = sim.record
     return build_recording(r.fs_hz, [Channel("vibration", r.vibration.astype(float)),
                                      Channel("tacho", r.tacho.astype(float))])
 
 
 def run_cases(n: int, cache_dir, *, seed: int = 2021, changes: dict[str, float] | None = None,
-              duration_s: float = 30.0, fs_hz: float = 25600.0) -> list[Case]:
-    """``n`` seeded cases; ``changes`` alter the synthesis against the twin (model mismatch)."""
+              duration_s: float = 30.0, fs_hz: float = 25600.0,
+              imperfections: GearImperfections | None = None) -> list[Case]:
+    """``n`` seeded cases; ``changes`` alter the synthesis against the twin (model mismatch);
+    ``imperfections``: the gears' (their draw seeded by each case's path seed, so a case's baseline
+    and worn record share the machine's teeth)."""
     ctx = resolve("paper-gb2-stage1")
     curve, _, _ = analysis_curve(ctx, cache_dir)
     rng = np.random.default_rng(seed)
@@ -63,8 +68,9 @@ def run_cases(n: int, cache_dir, *, seed: int = 2021, changes: dict[str, float] 
             return SynthesisSpec(duration_s=duration_s, fs_hz=fs_hz, snr_db=snr_db, gain=gain, path_seed=path_seed,
                                  seed=seed_, speed_drift_pct=1.0, other_mesh_orders=others)
 
-        base = measure(_recording(ctx, 0.0, spec(10_000 + i, snr), changes), options)
-        worn = measure(_recording(ctx, truth, spec(i, snr), changes), options)
+        imp = None if imperfections is None else replace(imperfections, seed=path_seed)
+        base = measure(_recording(ctx, 0.0, spec(10_000 + i, snr), changes, imp), options)
+        worn = measure(_recording(ctx, truth, spec(i, snr), changes, imp), options)
         cal = calibrate([(base.harmonics.amplitude, base.harmonics.stderr)], curve, 0.0)
         est = estimate_wear(worn.harmonics.amplitude, worn.harmonics.stderr, curve, cal)
         cases.append(Case(truth, est.depth_um, est.ci95_um, snr))
