@@ -62,7 +62,14 @@ def test_analyze_json_contract(cli, records, tmp_path, monkeypatch) -> None:
     assert isinstance(d["quality"]["warnings"], list)
     # the curve is cached: a second run reuses it
     assert list((tmp_path / "cache").glob("curve-*.npz"))
+    # issue 16: the change test against the --baseline, and the local-fault finding
+    assert set(d["change"]) >= {"statistic", "p_value", "significant", "drivers"}
+    assert isinstance(d["change"]["significant"], bool) and 0 <= d["change"]["p_value"] <= 1
+    assert all(set(x) == {"feature", "value", "baseline", "z"} for x in d["change"]["drivers"])
+    assert set(d["local_fault"]) >= {"found", "shaft", "tooth", "severity_db", "indicators"}
+    assert d["local_fault"]["found"] is False and d["local_fault"]["tooth"] is None
     code, out2, _ = cli("analyze", str(records["worn_npz"]), "--preset", "paper-gb2-stage1", "--json")
+    assert json.loads(out2)["change"] is None
     u = json.loads(out2)["wear"]
     assert u["calibrated"] is False and u["ci95_um"][1] - u["ci95_um"][0] > w["ci95_um"][1] - w["ci95_um"][0]
 
@@ -86,10 +93,15 @@ def test_local_fault_is_not_reported_as_wear(cli, records, tmp_path, monkeypatch
     code, out, err = cli("analyze", str(records["broken"]), "--preset", "paper-gb2-stage1",
                          "--baseline", str(records["base"]), "--json")
     d = json.loads(out)
-    assert d["indicators"]["fm4"] > 8
+    lf = d["local_fault"]
+    assert lf["found"] and lf["shaft"] == "driver" and isinstance(lf["tooth"], int) and lf["severity_db"] > 10
+    assert set(lf["indicators"]) == {"driver", "driven"} and "na4" in lf["indicators"]["driver"]
     assert d["wear"]["state"] == "unexplained" and d["wear"]["reason_code"] == "local_fault"
-    assert d["wear"]["depth_um"] is None and "FM4" in d["wear"]["reason"]
-    assert any("local fault suspected" in w for w in d["quality"]["warnings"])
+    assert d["wear"]["depth_um"] is None and "local fault" in d["wear"]["reason"]
+    assert any("local fault" in w for w in d["quality"]["warnings"])
+    ch = d["change"]
+    assert ch["significant"] and ch["p_value"] < 1e-3 and ch["drivers"]
+    assert set(ch["drivers"][0]) == {"feature", "value", "baseline", "z"}
 
 
 @pytest.mark.parametrize("args, needle", [
