@@ -82,7 +82,7 @@ def period_signal(depth_um: float = 0.0, torque_factor: float = 1.0, damage: tup
     return out, periods
 
 
-def recording(signal: tuple[np.ndarray, int], *, seed: int, snr_db: float = 20.0, duration_s: float = 20.0,
+def recording(signal: tuple[np.ndarray, int], *, seed: int, snr_db: float = 20.0, duration_s: float = 12.0,
               fs_hz: float = 25600.0) -> Recording:
     ctx = context()
     shaft_hz = ctx.op.speed_rad_s / (2 * math.pi)

@@ -34,7 +34,8 @@ from service.pipeline import analysis_options  # noqa: E402
 
 SQ = ROOT.parent / "shared" / "data" / "spectraquest-gearbox"
 TORQUES = (0.97, 0.985, 1.0, 1.015, 1.03)
-LOSSES = (1.0, 2.0, 3.0, 5.0, 7.0, 10.0)
+LOSSES = (2.0, 5.0, 10.0)
+DURATION_S = 12.0
 
 
 def _options() -> AnalysisOptions:
@@ -42,6 +43,7 @@ def _options() -> AnalysisOptions:
 
 
 def _run(rec, opt, base):
+    print('.', end='', flush=True)
     m = measure(rec, opt)
     change, lf = findings(m, base, opt)
     return m, change, lf
@@ -152,7 +154,7 @@ def main() -> None:
         "Command: `.venv/bin/python benchmarks/bench_change.py`",
         "",
         "Synthetic: paper-gb2-stage1 with imperfect gears (5 % wear scatter, 1 um tooth position error, 5 um run-out;",
-        "twin/imperfections.py), 20 s at 25.6 kHz with tacho, 20 dB SNR, the other stage's mesh, 0.2 % speed wander;",
+        "twin/imperfections.py), 12 s at 25.6 kHz with tacho, 20 dB SNR, the other stage's mesh, 0.2 % speed wander;",
         "baseline: 2 records at the nominal torque. `significant` at p < 0.001.",
         "",
         "| records | n | change | local fault | other |",

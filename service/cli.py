@@ -365,6 +365,11 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
     imperfections = imperfections_of(wear_scatter_pct, pitch_error_um, runout_um, tooth_damage or [],
                                      tooth_damage_member, path_seed)
     ctx = _context(preset, gear_file, stage, convention, speed_rpm, torque_nm)
+    for d in imperfections.damage:
+        z = ctx.pair.driver.teeth if d.member == "driver" else ctx.pair.driven.teeth
+        if d.tooth >= z:
+            raise ServiceError(f"--tooth-damage {d.tooth}:{d.stiffness_loss_pct:g}: the {d.member} has {z} teeth "
+                               f"(0 to {z - 1})")
     shaft_hz = ctx.op.speed_rad_s / (2 * math.pi)
     if other_mesh_hz:
         if any(not (math.isfinite(f) and f > 0) for f in other_mesh_hz):
