@@ -180,5 +180,27 @@ def main() -> None:
     print(body)
 
 
+def spectraquest_only() -> None:
+    t0 = time.perf_counter()
+    rows = spectraquest()
+    body = "\n".join([
+        "Command: `.venv/bin/python benchmarks/bench_change.py --part spectraquest`",
+        "",
+        "The shared SpectraQuest pair (load 0; no tacho, so no tooth index; `--teeth 32`, fs taken as 12.8 kHz).",
+        "The only load in the shared folder, so the held-out checks are the other channels and other splits.",
+        "",
+        "| case | significant | statistic | local fault |",
+        "|---|---|---|---|",
+        *rows,
+        "",
+        f"Run time {time.perf_counter() - t0:.0f} s.",
+    ])
+    write_section("Change detection: SpectraQuest (bench_change.py --part spectraquest)", body)
+    print(body)
+
+
 if __name__ == "__main__":
-    main()
+    if sys.argv[1:] == ["--part", "spectraquest"]:
+        spectraquest_only()
+    else:
+        main()

@@ -49,6 +49,16 @@ def test_upload_contract_matches_analyze_json(client, keys, asset, cli_json, tmp
     assert set(a) >= set(cli_payload) - {"record"}
     assert set(a["wear"]) == set(cli_payload["wear"])
     assert set(a["indicators"]) == set(cli_payload["indicators"])
+    # issue 16: the first baseline has nothing to compare against; a later record of the same machine
+    # is tested against the stored baseline features and shaft averages (no raw file re-read)
+    assert a["change"] is None and a["local_fault"]["found"] is False
+    later = upload(client, keys["write"], asset["id"], synthetic_wav(0.0, 5), "later.wav").json()["analysis"]
+    ch = later["change"]
+    assert set(ch) >= {"statistic", "p_value", "significant", "drivers"} and ch["baselines"] == 1
+    assert ch["significant"] is False and all(set(d) == {"feature", "value", "baseline", "z"} for d in ch["drivers"])
+    lf = later["local_fault"]
+    assert lf["found"] is False and lf["tooth"] is None and set(lf["indicators"]) == {"driver", "driven"}
+    assert "na4" in lf["indicators"]["driven"] and later["wear"]["state"] == "healthy"
 
 
 def test_upload_defaults_and_duplicate(client, keys, asset, settings) -> None:
