@@ -9,7 +9,9 @@ Real part: the shared SpectraQuest pair (load 0, no tacho, 32-tooth input pinion
 12.8 kHz): broken against healthy, healthy halves against each other, and the held-out checks
 (the broken record's halves, thirds of each record, the other three channels).
 
-    .venv/bin/python benchmarks/bench_change.py
+    .venv/bin/python benchmarks/bench_change.py                    # every part
+    .venv/bin/python benchmarks/bench_change.py --part damage      # one of healthy-a, healthy-b, damage, wear,
+                                                                   # scan-20db, scan-10db, spectraquest
 """
 
 from __future__ import annotations
@@ -49,56 +51,88 @@ def _run(rec, opt, base):
     return m, change, lf
 
 
-def synthetic() -> tuple[list[str], dict[str, object]]:
+def _baselines(opt, snr_db: float = 20.0) -> list[BaselineData]:
+    return [BaselineData.of(measure(recording(period_signal(), seed=s, snr_db=snr_db), opt)) for s in (9001, 9002)]
+
+
+def part_healthy(half: int) -> str:
+    """Healthy records (new seeds, torque -3..+3 %) against the 2-record baseline: false alarms."""
     opt = _options()
-    z2 = context().pair.driven.teeth
-    base = [BaselineData.of(measure(recording(period_signal(), seed=s), opt)) for s in (9001, 9002)]
-    rows, figs = [], {}
-    healthy = []
-    for i in range(20):
+    base = _baselines(opt)
+    out = []
+    for i in range(10 * half, 10 * half + 10):
         tf = TORQUES[i % len(TORQUES)]
-        _, ch, lf = _run(recording(period_signal(torque_factor=tf), seed=100 + i), opt, base)
-        healthy.append((ch.significant, lf.found, ch.p_value))
-    fa = sum(s for s, _, _ in healthy)
-    fa_lf = sum(f for _, f, _ in healthy)
-    rows.append(f"| healthy, torque -3..+3 % | 20 | {fa} significant (target <= 1) | local fault in {fa_lf} | "
-                f"min p {min(p for *_, p in healthy):.2g} |")
-    dmg = []
+        m, ch, lf = _run(recording(period_signal(torque_factor=tf), seed=100 + i), opt, base)
+        out.append(f"| {100 + i} | {100 * (tf - 1):+.1f} % | {ch.significant} | {ch.p_value:.3g} | {lf.found} | "
+                   f"{lf.severity_db:.1f} | {m.indicators['fm4'] > 8} |")
+    head = ["| seed | torque | significant | p | local fault | severity dB | old rule FM4 > 8 |", "|---|---|---|---|---|---|---|"]
+    return "\n".join(head + out)
+
+
+def part_damage() -> str:
+    """A driven tooth at 10 % stiffness loss (the tooth varies with the seed)."""
+    opt = _options()
+    base = _baselines(opt)
+    z2 = context().pair.driven.teeth
+    out = []
     for i in range(10):
         tooth = (3 * i + 1) % z2
         m, ch, lf = _run(recording(period_signal(damage=("driven", tooth, 10.0)), seed=200 + i), opt, base)
-        dmg.append((ch.significant, lf.found and lf.shaft == "driven", lf.found and lf.tooth == tooth,
-                    m.indicators["fm4"] > 8))
-    rows.append(f"| driven tooth, 10 % stiffness loss | 10 | {sum(d[0] for d in dmg)} significant (>= 9) | "
-                f"right shaft {sum(d[1] for d in dmg)} (>= 9), right tooth {sum(d[2] for d in dmg)} (>= 8) | "
-                f"old rule FM4 > 8: {sum(d[3] for d in dmg)} |")
-    wear = []
+        out.append(f"| {200 + i} | {tooth} | {ch.significant} | {ch.p_value:.3g} | {lf.found} | {lf.shaft} | {lf.tooth} | "
+                   f"{lf.severity_db:.1f} | {m.indicators['fm4'] > 8} |")
+    head = ["| seed | damaged driven tooth | significant | p | local fault | shaft | tooth | severity dB | old rule FM4 > 8 |",
+            "|---|---|---|---|---|---|---|---|---|"]
+    return "\n".join(head + out)
+
+
+def part_wear() -> str:
+    """5 um of uniform wear."""
+    opt = _options()
+    base = _baselines(opt)
+    out = []
     for i in range(10):
         _, ch, lf = _run(recording(period_signal(depth_um=5.0), seed=300 + i), opt, base)
-        wear.append((ch.significant, lf.found))
-    rows.append(f"| 5 um uniform wear | 10 | {sum(w[0] for w in wear)} significant (>= 9) | "
-                f"local fault in {sum(w[1] for w in wear)} | |")
-    smallest = {}
-    for snr in (20.0, 10.0):
-        base_snr = base if snr == 20.0 else [BaselineData.of(measure(recording(period_signal(), seed=s, snr_db=snr), opt))
-                                              for s in (9001, 9002)]
-        smallest[snr] = None
-        for loss in LOSSES:
-            hits = 0
-            for i in range(5):
-                tooth = (5 * i + 2) % z2
-                _, _, lf = _run(recording(period_signal(damage=("driven", tooth, loss)), seed=400 + i, snr_db=snr),
-                                opt, base_snr)
-                hits += bool(lf.found and lf.shaft == "driven")
-            if hits >= 4:
-                smallest[snr] = (loss, hits)
-                break
-    old_fa = 0
-    for i in range(5):
-        m = measure(recording(period_signal(torque_factor=TORQUES[i]), seed=100 + i), opt)
-        old_fa += m.indicators["fm4"] > 8
-    figs.update(false_alarms=fa, smallest=smallest, old_fa=old_fa)
-    return rows, figs
+        out.append(f"| {300 + i} | {ch.significant} | {ch.p_value:.3g} | {', '.join(d.feature for d in ch.drivers[:2])} | "
+                   f"{lf.found} |")
+    head = ["| seed | significant | p | drivers | local fault |", "|---|---|---|---|---|"]
+    return "\n".join(head + out)
+
+
+def part_scan(snr_db: float) -> str:
+    """The smallest stiffness loss of a driven tooth found in >= 4 of 5 seeds, scanning upwards."""
+    opt = _options()
+    base = _baselines(opt, snr_db)
+    z2 = context().pair.driven.teeth
+    out = []
+    for loss in LOSSES:
+        hits = 0
+        for i in range(5):
+            tooth = (5 * i + 2) % z2
+            _, _, lf = _run(recording(period_signal(damage=("driven", tooth, loss)), seed=400 + i, snr_db=snr_db),
+                            opt, base)
+            hits += bool(lf.found and lf.shaft == "driven")
+        out.append(f"| {snr_db:g} dB | {loss:g} % | {hits}/5 |")
+        if hits >= 4:
+            break
+    head = ["| SNR | stiffness loss | found on the driven shaft |", "|---|---|---|"]
+    return "\n".join(head + out)
+
+
+PARTS = {"healthy-a": lambda: part_healthy(0), "healthy-b": lambda: part_healthy(1), "damage": part_damage,
+         "wear": part_wear, "scan-20db": lambda: part_scan(20.0), "scan-10db": lambda: part_scan(10.0)}
+INTRO = ("Synthetic: paper-gb2-stage1 with imperfect gears (5 % wear scatter, 1 um tooth position error, 5 um "
+         "run-out; twin/imperfections.py), 12 s at 25.6 kHz with tacho, 20 dB SNR unless said, the other stage's "
+         "mesh, 0.2 % speed wander; baseline: 2 records of the same machine at the nominal torque; `significant` at "
+         "p < 0.001. The old rule's column is the same-run baseline (FM4 > 8 on the reference shaft's TSA).")
+
+
+def run_part(name: str) -> None:
+    t0 = time.perf_counter()
+    table = PARTS[name]()
+    body = "\n".join([f"Command: `.venv/bin/python benchmarks/bench_change.py --part {name}`", "", INTRO, "", table, "",
+                       f"Run time {time.perf_counter() - t0:.0f} s."])
+    write_section(f"Change detection: {name} (bench_change.py)", body)
+    print(body)
 
 
 def _sq(name: str, channel: int = 0):
@@ -140,46 +174,6 @@ def spectraquest() -> list[str]:
     return rows
 
 
-def main() -> None:
-    t0 = time.perf_counter()
-    syn_rows, figs = synthetic()
-    t_syn = time.perf_counter() - t0
-    sq_rows = spectraquest()
-    elapsed = time.perf_counter() - t0
-    sm = figs["smallest"]
-
-    def fmt(v):
-        return "none of " + ", ".join(f"{x:g}" for x in LOSSES) + " %" if v is None else f"{v[0]:g} % ({v[1]}/5)"
-    lines = [
-        "Command: `.venv/bin/python benchmarks/bench_change.py`",
-        "",
-        "Synthetic: paper-gb2-stage1 with imperfect gears (5 % wear scatter, 1 um tooth position error, 5 um run-out;",
-        "twin/imperfections.py), 12 s at 25.6 kHz with tacho, 20 dB SNR, the other stage's mesh, 0.2 % speed wander;",
-        "baseline: 2 records at the nominal torque. `significant` at p < 0.001.",
-        "",
-        "| records | n | change | local fault | other |",
-        "|---|---|---|---|---|",
-        *syn_rows,
-        "",
-        f"Smallest stiffness loss of a driven tooth found (local_fault.found on the driven shaft in >= 4 of 5 seeds, "
-        f"losses {', '.join(f'{x:g}' for x in LOSSES)} %): **{fmt(sm[20.0])} at 20 dB, {fmt(sm[10.0])} at 10 dB**.",
-        f"Same-run baseline, the old rule (FM4 > 8 on the reference shaft's TSA): fires on {figs['old_fa']} of 5 healthy "
-        "imperfect-gear records (the table's damage row gives its hits on damaged ones).",
-        "",
-        "SpectraQuest (shared/data, load 0; no tacho, so no tooth index; the only load in the shared folder, so the",
-        "held-out checks are the other channels and other splits):",
-        "",
-        "| case | significant | statistic | local fault |",
-        "|---|---|---|---|",
-        *sq_rows,
-        "",
-        f"Run time {elapsed:.0f} s (synthetic {t_syn:.0f} s).",
-    ]
-    body = "\n".join(lines)
-    write_section("Change detection and local faults (bench_change.py)", body)
-    print(body)
-
-
 def spectraquest_only() -> None:
     t0 = time.perf_counter()
     rows = spectraquest()
@@ -200,7 +194,12 @@ def spectraquest_only() -> None:
 
 
 if __name__ == "__main__":
-    if sys.argv[1:] == ["--part", "spectraquest"]:
+    args = sys.argv[1:]
+    if args == ["--part", "spectraquest"]:
         spectraquest_only()
+    elif len(args) == 2 and args[0] == "--part" and args[1] in PARTS:
+        run_part(args[1])
     else:
-        main()
+        for part in PARTS:  # every part in turn (they run as separate processes just as well)
+            run_part(part)
+        spectraquest_only()
