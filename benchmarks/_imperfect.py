@@ -15,7 +15,7 @@ from dsp.recording import Channel, Recording, build_recording
 from service.twin_views import TwinContext, curve_states, dynamics_spec, resolve
 from twin.curves import CurveSettings
 from twin.dynamics import MeshExcitation, steady_response
-from twin.imperfections import (UNIT_GAP_M, WEAR_STEP, GearImperfections, _place, cycle_sequences, one_cycle_response,
+from twin.imperfections import (UNIT_GAP_M, WEAR_STEP, GearImperfections, place_cycles, cycle_sequences, one_cycle_response,
                                 pair_share, response_periods)
 from twin.stiffness import FlankWear, mesh_stiffness
 from twin.synthesis import SynthesisSpec, synthesize
@@ -72,13 +72,13 @@ def period_signal(depth_um: float = 0.0, torque_factor: float = 1.0, damage: tup
     periods = response_periods(MACHINE, z1, z2)
     steps = healthy.size
     seq = cycle_sequences(MACHINE, z1, z2, ctx.geometry)
-    out = np.tile(healthy, periods) + _place(unit, seq.te_n_m / UNIT_GAP_M, steps)
+    out = np.tile(healthy, periods) + place_cycles(unit, seq.te_n_m / UNIT_GAP_M, steps)
     if slope is not None:
-        out += _place(share[:: exc.phase.size // steps], seq.wear_eps, steps) * np.tile(slope, periods)
+        out += place_cycles(share[:: exc.phase.size // steps], seq.wear_eps, steps) * np.tile(slope, periods)
     if damage is not None:
         member, tooth, loss = damage
         engaged = (seq.driver_tooth if member == "driver" else seq.driven_tooth) == tooth
-        out += _place(_damage_kernel(depth_um, torque_factor, loss), engaged.astype(float), steps)
+        out += place_cycles(_damage_kernel(depth_um, torque_factor, loss), engaged.astype(float), steps)
     return out, periods
 
 

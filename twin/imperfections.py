@@ -198,7 +198,7 @@ def one_cycle_response(exc: MeshExcitation, share: NDArray[np.float64], spec: Dy
     return resp.sensor_m_s2 - np.tile(healthy, periods)
 
 
-def _place(kernel: NDArray[np.float64], weights: NDArray[np.float64], steps: int) -> NDArray[np.float64]:
+def place_cycles(kernel: NDArray[np.float64], weights: NDArray[np.float64], steps: int) -> NDArray[np.float64]:
     """sum_m weights[m] kernel(t - m T), circular over len(weights) periods (FFT convolution)."""
     total = weights.size * steps
     folded = np.zeros(total)
@@ -233,14 +233,14 @@ def imperfect_period(healthy: NDArray[np.float64], exc: MeshExcitation, stiffnes
     out = np.tile(healthy, periods)
     if np.any(seq.te_n_m):
         unit = one_cycle_response(exc, share, spec, geom, pair, op, sensor, healthy, gap_n_m=UNIT_GAP_M)
-        out += _place(unit, seq.te_n_m / UNIT_GAP_M, steps)
+        out += place_cycles(unit, seq.te_n_m / UNIT_GAP_M, steps)
     for k, d in enumerate(imp.damage):
         kernel = one_cycle_response(exc, share, spec, geom, pair, op, sensor, healthy,
                                     stiffness_loss=d.stiffness_loss_pct / 100)
-        out += _place(kernel, (seq.damage_index == k).astype(float), steps)
+        out += place_cycles(kernel, (seq.damage_index == k).astype(float), steps)
     if more_worn is not None and imp.wear_scatter_pct:
         # each pair's depth factor weighted by its load share: the blend is as smooth as the mesh
         slope = (np.asarray(more_worn, float) - healthy) / WEAR_STEP
-        eps = _place(share[:: n // steps], seq.wear_eps, steps)
+        eps = place_cycles(share[:: n // steps], seq.wear_eps, steps)
         out += eps * np.tile(slope, periods)
     return out, periods

@@ -8,7 +8,7 @@ import pytest
 
 from twin.errors import SpecError
 from twin.geometry import mesh_geometry
-from twin.imperfections import GearImperfections, ToothDamage, _place, cycle_sequences, response_periods
+from twin.imperfections import GearImperfections, ToothDamage, place_cycles, cycle_sequences, response_periods
 from twin.presets import preset
 from twin.synthesis import SynthesisSpec, synthesize
 
@@ -58,7 +58,7 @@ def test_placement_is_the_sum_of_shifted_kernels() -> None:
     for m in range(periods):
         for i, v in enumerate(kernel):
             direct[(m * steps + i) % direct.size] += w[m] * v
-    assert np.allclose(_place(kernel, w, steps), direct)
+    assert np.allclose(place_cycles(kernel, w, steps), direct)
 
 
 def test_synthesis_over_several_identical_periods_is_the_one_period_record() -> None:
