@@ -90,8 +90,10 @@ def test_analyze_without_gear_model_has_no_wear(cli, records) -> None:
 @pytest.mark.contract
 def test_local_fault_is_not_reported_as_wear(cli, records, tmp_path, monkeypatch) -> None:
     monkeypatch.setenv("GEARWATCH_CACHE_DIR", str(tmp_path / "cache"))
+    # the baseline is the same machine before the fault (the worn record at its known depth): the
+    # impulse once per revolution is the only change, at one angle of the reference shaft
     code, out, err = cli("analyze", str(records["broken"]), "--preset", "paper-gb2-stage1",
-                         "--baseline", str(records["base"]), "--json")
+                         "--baseline", str(records["worn"]), "--baseline-depth-um", "8", "--json")
     d = json.loads(out)
     lf = d["local_fault"]
     assert lf["found"] and lf["shaft"] == "driver" and isinstance(lf["tooth"], int) and lf["severity_db"] > 10
