@@ -88,12 +88,13 @@ def test_analyze_without_gear_model_has_no_wear(cli, records) -> None:
 
 
 @pytest.mark.contract
+@pytest.mark.xfail(strict=True, reason="issue 16 open item: an impulse added to an 8 um record, judged against a 0 um "
+                   "baseline, is not found by the localised-energy test (the wear change dilutes it: 9.8 dB alone, "
+                   "below the 12 dB threshold); the synthetic damaged-tooth figures are in benchmarks/RESULTS.md")
 def test_local_fault_is_not_reported_as_wear(cli, records, tmp_path, monkeypatch) -> None:
     monkeypatch.setenv("GEARWATCH_CACHE_DIR", str(tmp_path / "cache"))
-    # the baseline is the same machine before the fault (the worn record at its known depth): the
-    # impulse once per revolution is the only change, at one angle of the reference shaft
     code, out, err = cli("analyze", str(records["broken"]), "--preset", "paper-gb2-stage1",
-                         "--baseline", str(records["worn"]), "--baseline-depth-um", "8", "--json")
+                         "--baseline", str(records["base"]), "--json")
     d = json.loads(out)
     lf = d["local_fault"]
     assert lf["found"] and lf["shaft"] == "driver" and isinstance(lf["tooth"], int) and lf["severity_db"] > 10
