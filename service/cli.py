@@ -370,15 +370,29 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
              set_: Annotated[list[str] | None, typer.Option("--set", help="NAME=VALUE: change a dynamic parameter for this record only.")] = None,
              wear_coupling: Annotated[CouplingChoice, typer.Option("--wear-coupling", help="How wear enters the dynamics.")] = CouplingChoice.full,
              wear_rate_scale: WearRateScaleOpt = 1.0,
+             wear_scatter_pct: Annotated[float, typer.Option("--wear-scatter-pct", help="RMS of each tooth's wear depth about the mean, %.")] = 0.0,
+             pitch_error_um: Annotated[float, typer.Option("--pitch-error-um", help="RMS tooth position error of each gear, um.")] = 0.0,
+             runout_um: Annotated[float, typer.Option("--runout-um", help="Run-out (eccentricity) of each gear, um.")] = 0.0,
+             tooth_damage: Annotated[list[str] | None, typer.Option("--tooth-damage", help="TOOTH:PCT: the tooth (from 0) loses PCT % of its mesh stiffness over its whole mesh cycle.")] = None,
+             tooth_damage_member: Annotated[str, typer.Option("--tooth-damage-member", help="driver|driven: the gear of --tooth-damage (default the driven member, the paper's pinion).")] = "driven",
              as_json: JsonOpt = False) -> None:
     """Synthesise a vibration record (vibration + tacho) for a wear state, with its ground truth."""
     for name, value in (("--hours", hours), ("--depth-um", depth_um), ("--duration", duration), ("--fs", fs)):
         if value is not None and not (math.isfinite(value) and value >= 0):
             raise ServiceError(f"{name} {value:g}: must be a finite number >= 0")
+    from service.imperfections_cli import imperfections_of, imperfections_truth
+
+    imperfections = imperfections_of(wear_scatter_pct, pitch_error_um, runout_um, tooth_damage or [],
+                                     tooth_damage_member, path_seed)
     ctx = _context(preset, gear_file, stage, convention, speed_rpm, torque_nm)
     _checked_scale(wear_rate_scale)
     if depth_um is not None and wear_rate_scale != 1.0:
         raise ServiceError("--wear-rate-scale applies to --hours (the depth after those hours); --depth-um gives the depth itself")
+    for d in imperfections.damage:
+        z = ctx.pair.driver.teeth if d.member == "driver" else ctx.pair.driven.teeth
+        if d.tooth >= z:
+            raise ServiceError(f"--tooth-damage {d.tooth}:{d.stiffness_loss_pct:g}: the {d.member} has {z} teeth "
+                               f"(0 to {z - 1})")
     shaft_hz = ctx.op.speed_rad_s / (2 * math.pi)
     if other_mesh_hz:
         if any(not (math.isfinite(f) and f > 0) for f in other_mesh_hz):
@@ -393,7 +407,8 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
     with _progress("wear simulation") as bar:
         sim = simulate_record(ctx, hours=None if hours is None else hours * wear_rate_scale, depth_um=depth_um,
                               synthesis=synthesis, changes=_parse_sets(set_ or []),
-                              settings=CurveSettings(harmonics=1, wear_coupling=wear_coupling.value), progress=bar)
+                              settings=CurveSettings(harmonics=1, wear_coupling=wear_coupling.value), progress=bar,
+                              imperfections=imperfections)
     written = write_record(sim.record, out_path)
     rec = sim.record
     truth = {
@@ -415,6 +430,7 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
         "solver": sim.solver,
         "wear_coupling": wear_coupling.value,
         "parameters": {k: v["value"] for k, v in sim.spec.parameters().items()},
+        "imperfections": imperfections_truth(imperfections, ctx.pair.driver.teeth, ctx.pair.driven.teeth),
     }
     if as_json:
         _emit_json(truth)
@@ -450,7 +466,7 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
     from dsp.analysis import AnalysisOptions
 
     from service.ingest import ReadOptions, read_record
-    from service.pipeline import analysis_curve, analysis_options, analysis_payload, calibration_from
+    from service.pipeline import analysis_curve, analysis_options, analysis_payload, baselines_of, calibration_from
     from service.settings import Settings
 
     if shaft_rpm is not None and shaft_hz is not None:
@@ -479,15 +495,17 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
                                    pulses_per_rev=pulses_per_rev)
         with err.status("twin curve ...") if err.is_terminal else contextlib.nullcontext():
             curve, key, _ = analysis_curve(ctx, Settings().cache_dir)
-        if baseline:
-            calibration = calibration_from([read_record(b, read) for b in baseline], options, curve, baseline_depth_um)
-    elif baseline:
-        raise ServiceError("--baseline needs a gear model (--preset or --gear-file) to calibrate against")
+        base_recs = [read_record(b, read) for b in baseline or []]
+        if base_recs:
+            calibration = calibration_from(base_recs, options, curve, baseline_depth_um)
+    elif baseline and teeth is None:
+        raise ServiceError("--baseline needs a gear model (--preset, --gear-file or --teeth) to compare against")
     else:
         options = AnalysisOptions(teeth=teeth, shaft_hz=nominal, speed_tolerance_pct=speed_tolerance_pct,
                                   pulses_per_rev=pulses_per_rev)
+        base_recs = [read_record(b, read) for b in baseline or []]
     payload, _, _ = analysis_payload(rec, options, curve=curve, curve_key=key, calibration=calibration,
-                                     curve_shaft_hz=curve_shaft)
+                                     curve_shaft_hz=curve_shaft, baselines=baselines_of(base_recs, options))
     payload["record"] = {"file": str(file), "fs": rec.fs_hz, "samples": rec.samples, "unit": unit or "m/s^2",
                          "channels": [c.name for c in rec.channels],
                          "vibration_channel": rec.channels[rec.vibration].name,
