@@ -76,8 +76,14 @@ def seed(url: str) -> str:
     with engine.begin() as c:
         for table, batch in rows.items():
             c.execute(sa.insert(table), batch)
+    refresh = None
+    if hasattr(models.AssetLatest, "wear_spark_um"):  # kept beside the latest pointer when an analysis is stored
+        from service.sparklines import refresh
     with session_factory(engine)() as s:
         key = create_key(s, "bench", "read")
+        for aid in range(1, ASSETS + 1) if refresh is not None else ():
+            refresh(s, aid)
+        s.commit()
     engine.dispose()
     return key
 
@@ -86,6 +92,7 @@ def measure(requests: int) -> dict[str, Any]:
     """Seed a fresh database and time both requests, interleaved: wall and process CPU per request,
     milliseconds; the page's size and rows."""
     from fastapi.testclient import TestClient
+    from sqlalchemy import event
 
     from service.app import create_app
     from service.settings import Settings
@@ -96,17 +103,24 @@ def measure(requests: int) -> dict[str, Any]:
     urls = ("/", "/api/v1/fleet/health")
     wall: dict[str, list[float]] = {u: [] for u in urls}
     cpu: dict[str, list[float]] = {u: [] for u in urls}
-    with TestClient(create_app(settings)) as c:
+    queries: dict[str, list[int]] = {u: [] for u in urls}
+    app = create_app(settings)
+    with TestClient(app) as c:
+        count = [0]
+        event.listen(app.state.sessions.kw["bind"], "before_cursor_execute",
+                     lambda *a, **k: count.__setitem__(0, count[0] + 1))
         page = c.get("/", headers=headers)
         assert page.status_code == 200 and page.text.count("data-asset=") == ASSETS, page.status_code
         for _ in range(requests):  # interleaved against machine noise
             for url in urls:
+                count[0] = 0
                 t0, c0 = time.perf_counter(), time.process_time()
                 assert c.get(url, headers=headers).status_code == 200
                 wall[url].append((time.perf_counter() - t0) * 1000)
                 cpu[url].append((time.process_time() - c0) * 1000)
-    return {"wall": wall, "cpu": cpu, "page_kb": len(page.content) / 1024, "alarms": page.text.count('data-alarm="'),
-            "nodes": page.text.count("data-node=")}
+                queries[url].append(count[0])
+    return {"wall": wall, "cpu": cpu, "queries": queries, "page_kb": len(page.content) / 1024,
+            "alarms": page.text.count('data-alarm="'), "nodes": page.text.count("data-node=")}
 
 
 if __name__ == "__main__":

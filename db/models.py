@@ -215,6 +215,9 @@ class AssetLatest(Base):
     recorded_at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)
     #: ``recorded_at`` in hours since the Unix epoch (the rollups' unit), for index range joins
     hour: Mapped[int] = mapped_column(Integer, nullable=False)
+    #: the fleet page's sparkline: mean wear depth per step of the days up to ``recorded_at``
+    #: (service.sparklines), kept with every analysis stored; None: not computed (yet)
+    wear_spark_um: Mapped[list | None] = mapped_column(JSON)
 
 
 class ReportSchedule(Base):
@@ -240,7 +243,7 @@ class Report(Base):
     constraint makes a report idempotent across restarts and racing schedulers)."""
 
     __tablename__ = "reports"
-    __table_args__ = (UniqueConstraint("schedule_id", "period_start"),)
+    __table_args__ = (UniqueConstraint("schedule_id", "period_start"), Index("ix_reports_asset", "asset_id", "id"))
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     schedule_id: Mapped[int | None] = mapped_column(ForeignKey("report_schedules.id", ondelete="SET NULL"))

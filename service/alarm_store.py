@@ -445,10 +445,12 @@ def list_alarms(s: Session, *, state: str | None = None, path: str | None = None
     if asset_id is not None:
         cond.append(Alarm.asset_id == asset_id)
     base = select(Alarm, eff, Asset.name, Asset.path).join(Asset, Asset.id == Alarm.asset_id).where(*cond)
-    count = s.scalar(select(func.count()).select_from(base.subquery())) or 0
     standing = case((eff.in_(("active", "acknowledged")), 0), else_=1)
     rows = s.execute(base.order_by(standing, case((Alarm.level == "danger", 0), else_=1), Alarm.raised_at.desc(),
-                                   Alarm.id.desc()).limit(limit).offset(offset))
+                                   Alarm.id.desc()).limit(limit).offset(offset)).all()
+    # a page that is not full ends the list: its length gives the count without a second query
+    count = offset + len(rows) if len(rows) < limit and (rows or offset == 0) else \
+        s.scalar(select(func.count()).select_from(base.subquery())) or 0
     return [alarm_public(a, e, name, p) for a, e, name, p in rows], int(count)
 
 
@@ -556,16 +558,28 @@ def standing_counts(s: Session, now: datetime | None = None) -> dict[str, int]:
 
 
 def annotate(s: Session, items: Iterable[dict[str, Any]], now: datetime | None = None) -> None:
-    """Add ``alarm_level`` (the highest standing alarm, or None) and ``stale`` (the last record, or
-    the asset's creation without one, is older than the lowest level of its ``data_age_h`` rule)
-    to fleet items (dicts with ``id``, ``path``, ``last_record_at``)."""
+    """Add ``alarm_level`` (the highest standing alarm, or None) and ``stale`` (see
+    :func:`mark_stale`) to fleet items (dicts with ``id``, ``path``, ``last_record_at``)."""
     now = now or _now()
+    items = list(items)
     levels = standing_levels(s, now)
-    rules = [rule_of(r) for r in s.scalars(select(AlarmRule).where(AlarmRule.metric == "data_age_h"))]
-    created = dict(s.execute(select(Asset.id, Asset.created_at)).all()) if rules else {}
-    limit_at: dict[str, float | None] = {}
     for item in items:
         item["alarm_level"] = levels.get(item["id"])
+    mark_stale(s, items, now)
+
+
+def mark_stale(s: Session, items: Iterable[dict[str, Any]], now: datetime | None = None) -> None:
+    """Add ``stale`` to fleet items (dicts with ``id``, ``path``, ``last_record_at``): the last
+    record, or the asset's creation without one, is older than the lowest level of its
+    ``data_age_h`` rule."""
+    now = now or _now()
+    items = list(items)
+    rules = [rule_of(r) for r in s.scalars(select(AlarmRule).where(AlarmRule.metric == "data_age_h"))]
+    never = [item["id"] for item in items if not item["last_record_at"]]
+    created = dict(s.execute(select(Asset.id, Asset.created_at).where(Asset.id.in_(never))).all()) \
+        if rules and never else {}
+    limit_at: dict[str, float | None] = {}
+    for item in items:
         item["stale"] = False
         if not rules:
             continue

@@ -47,13 +47,18 @@ class Staged:
 
 
 class StagingFile:
-    """An upload being written into the staging area: :meth:`write` hashes and counts every chunk
-    (any bytes-like object) and raises :class:`UploadTooLarge` past the limit; :meth:`done` closes
-    it as :class:`Staged`, :meth:`abort` removes it."""
+    """An upload being written into the staging area: :meth:`write` counts every chunk (any
+    bytes-like object) and raises :class:`UploadTooLarge` past the limit; :meth:`done` closes it
+    and hashes it as :class:`Staged`, :meth:`abort` removes it.
+
+    The hash is taken in :meth:`done`, from the closed file (read back from the page cache), not
+    chunk by chunk in :meth:`write`: the route writes the chunks on the event loop as they arrive,
+    and SHA-256 of a 6 MB record there took a quarter of the event loop's time under an 8-client
+    upload load, holding up every other request's response; :meth:`done` runs in a worker thread,
+    where hashlib releases the interpreter lock while it hashes."""
 
     def __init__(self, path: Path, fh: BinaryIO, limit: int) -> None:
         self.path, self._fh, self._limit = path, fh, limit
-        self._digest = hashlib.sha256()
         self.size = 0
 
     def write(self, chunk: bytes | memoryview) -> None:
@@ -61,12 +66,14 @@ class StagingFile:
         if self.size > self._limit:
             raise UploadTooLarge(f"the upload is over the {self._limit}-byte limit (GEARWATCH_MAX_UPLOAD_BYTES); "
                                  "split the record")
-        self._digest.update(chunk)
         self._fh.write(chunk)
 
     def done(self) -> Staged:
+        """Close and hash the file (blocking: off the event loop)."""
         self._fh.close()
-        return Staged(self.path, self._digest.hexdigest(), self.size)
+        with open(self.path, "rb") as fh:
+            digest = hashlib.file_digest(fh, "sha256").hexdigest()
+        return Staged(self.path, digest, self.size)
 
     def abort(self) -> None:
         self._fh.close()

@@ -41,7 +41,7 @@ from dsp.wear import Calibration, CurveArrays, calibrate
 from twin.presets import preset as load_preset
 from twin.spec import gearbox_from_dict
 
-from service import alarm_store
+from service import alarm_store, sparklines
 from service.assets import nominal_operating_point, outside_operating_range
 from service.blobs import BlobGone, BlobStore, Staged
 from service.slots import Slots
@@ -850,6 +850,7 @@ def add_derived(s: Session, row: Analysis) -> None:
         s.execute(upserts[DailyRollup], [r | {"day": hour // 24} for r in base])
     s.execute(upserts[AssetLatest], {"asset_id": row.asset_id, "analysis_id": row.id, "recorded_at": row.recorded_at,
                                      "hour": hour})
+    sparklines.refresh(s, row.asset_id)
 
 
 def rebuild_derived(s: Session, asset_id: int) -> None:
@@ -877,6 +878,7 @@ def rebuild_derived(s: Session, asset_id: int) -> None:
     if latest is not None:
         s.add(AssetLatest(asset_id=asset_id, analysis_id=latest[1], recorded_at=latest[0], hour=hour_of(latest[0])))
         s.flush()
+        sparklines.refresh(s, asset_id)
 
 
 def _fold(acc: dict[tuple[str, int], list[float]], key: tuple[str, int], new: list[float]) -> None:

@@ -4,10 +4,12 @@ Starlette's form parser spools a file part into a temporary file, handing every 
 once the part passes 1 MB, and the route then copies that file into the staging area while hashing
 it: two copies and ~100 thread hand-offs for a 6 MB record, on the process that also serves every
 other request. Here python-multipart's streaming parser runs as the body arrives and the file part
-goes straight into the staging file and its hash (one copy; each chunk is a memory view of what
-the socket delivered). Text fields are collected, small and few. This runs on the event loop, as
-Starlette's own parsing does: per chunk of ~64 KB the parse, the hash and the write into the page
-cache take tens of microseconds, between awaits; the analysis and the database work run elsewhere.
+goes straight into the staging file (one copy; each chunk is a memory view of what the socket
+delivered). Text fields are collected, small and few. This runs on the event loop, as Starlette's
+own parsing does: per chunk of ~64 KB the parse and the write into the page cache take microseconds,
+between awaits. The SHA-256 is taken once the body is in, in a worker thread (``StagingFile.done``:
+on the event loop it held up every other request under upload load); the analysis and the database
+work run elsewhere too.
 
 The part named ``file`` is the record; other text parts are the form fields. A rejected request
 (not a form, no file, a second file, a field too large, a body cut before its closing boundary,
@@ -21,6 +23,7 @@ from dataclasses import dataclass, field
 
 from python_multipart.exceptions import FormParserError
 from python_multipart.multipart import MultipartParser, parse_options_header
+from starlette.concurrency import run_in_threadpool
 from starlette.requests import ClientDisconnect, Request
 
 from service.blobs import BlobStore, Staged, StagingFile, UploadTooLarge
@@ -159,7 +162,12 @@ async def receive_upload(request: Request, blobs: BlobStore, limit: int) -> Uplo
         raise
     if reader.staging is None:
         raise InvalidInput(f"the form has no {FILE_FIELD!r} field: attach the record as {FILE_FIELD!r}")
-    return UploadForm(reader.staging.done(), reader.filename, reader.fields)
+    try:
+        staged = await run_in_threadpool(reader.staging.done)  # the hash: off the event loop
+    except BaseException:
+        reader.staging.abort()
+        raise
+    return UploadForm(staged, reader.filename, reader.fields)
 
 
 def upload_meta(form: UploadForm) -> UploadMeta:

@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
+from sqlalchemy import select
 from sqlalchemy.orm import Session
 
 from db.models import AnalysisView, Record
@@ -101,14 +102,32 @@ def plot_from_bytes(record_id: int, data: bytes) -> dict[str, Any]:
             "tsa": {"angle_rad": (z["tsa_index"] * (2 * np.pi / points)).tolist(),
                     "amplitude": z["tsa_amplitude"].astype(float).tolist(), "revolutions": int(z["revolutions"]),
                     "points": points, "units": "m/s^2"},
-            "order_spectrum": {"order": list(range(orders.size)), "amplitude": orders.tolist(),
-                               "mesh_orders": [k * teeth for k in range(1, MARKED_HARMONICS + 1) if k * teeth < orders.size]},
+            "order_spectrum": _order_spectrum(orders, teeth),
             "spectrum": {"frequency_hz": (np.arange(spectrum.size) * step * df).tolist(), "amplitude": spectrum.tolist(),
                          "decimation": step, "units": "m/s^2"},
             "envelope": {"order": (np.arange(envelope.size) * env_step * env_df / shaft).tolist(),
                          "amplitude": envelope.tolist(), "decimation": env_step,
                          "band_hz": z["envelope_band_hz"].astype(float).tolist(), "units": "m/s^2"},
         }
+
+
+def _order_spectrum(orders: NDArray[np.float64], teeth: int) -> dict[str, Any]:
+    return {"order": list(range(orders.size)), "amplitude": orders.tolist(),
+            "mesh_orders": [k * teeth for k in range(1, MARKED_HARMONICS + 1) if k * teeth < orders.size]}
+
+
+def order_spectrum_of(s: Session, record_id: int) -> dict[str, Any]:
+    """The part of a record's plot data (:func:`plot_of`) that the asset page draws: ``teeth``
+    and ``order_spectrum``, read without decoding the other arrays (the page's budget is under
+    upload load); :class:`NotFound` as :func:`plot_of`."""
+    data = s.scalar(select(AnalysisView.arrays).where(AnalysisView.record_id == record_id))
+    if data is None:
+        raise NotFound(f"record {record_id} has no stored plot data; run `gearwatch reanalyze` to compute it "
+                       "from the raw file")
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:  # members are inflated when read
+        teeth = int(z["teeth"])
+        return {"record_id": record_id, "teeth": teeth,
+                "order_spectrum": _order_spectrum(z["order_amplitude"].astype(float), teeth)}
 
 
 def plot_of(s: Session, record: Record) -> dict[str, Any]:

@@ -20,13 +20,14 @@ from urllib.parse import quote
 from fastapi import APIRouter, Form, Request
 from fastapi.responses import HTMLResponse, RedirectResponse, Response
 from sqlalchemy import func, select
+from sqlalchemy.orm import load_only
 from starlette.concurrency import run_in_threadpool
 
-from db.models import Analysis, Asset, AssetLatest, Baseline, DailyRollup, Record, Report
+from db.models import Analysis, Asset, Baseline, Record, Report
 from dsp.errors import DSPError
 from twin.errors import TwinError
 
-from service import charts, iso20816, views, web_alarms
+from service import charts, iso20816, sparklines, views, web_alarms
 from service.dashboard import STATE_ORDER, fleet_health, latest_analyses, raw_series, state_of, trend, wear_rate
 from service.storage import get_or_404
 from service.errors import Forbidden, NotFound, ServiceError, Unauthorized, public_text
@@ -37,9 +38,6 @@ from service.params import DbInt
 from service.web_guard import LOGIN_COOKIE, SESSION_COOKIE, stored_document
 
 router = APIRouter(include_in_schema=False)
-SPARK_DAYS = 30
-#: Days per sparkline point (15 points for the 30 days: enough for a trend at 120 px).
-SPARK_STEP_DAYS = 2
 RECORDS_PER_PAGE = 25
 INDICATOR_TRENDS = ("rms", "kurtosis", "fm0", "fm4", "na4", "h1", "h2", "velocity_rms_mm_s")
 
@@ -95,23 +93,6 @@ def render(request: Request, template: str, status: int = 200, **context: Any) -
     return response
 
 
-def sparkline(values: list[float], width: int = 120, height: int = 28, zero_based: bool = True) -> str:
-    """A small inline SVG polyline (hand-made: matplotlib costs ~50 ms a figure, and the fleet page
-    draws one per asset)."""
-    vals = [v for v in values if v is not None and math.isfinite(v)]
-    if len(vals) < 2:
-        return ""
-    lo = min(0.0, min(vals)) if zero_based else min(vals)
-    hi = max(vals)
-    if hi <= lo:
-        hi = lo + (abs(lo) or 1.0)
-    # plain Python: numpy's per-call overhead exceeds the work for 15 points, 1,000 times a page
-    dx, dy = (width - 4) / (len(vals) - 1), (height - 4) / (hi - lo)
-    pts = " ".join(f"{2 + i * dx:.1f},{height - 2 - (v - lo) * dy:.1f}" for i, v in enumerate(vals))
-    return (f'<svg class="spark" viewBox="0 0 {width} {height}" width="{width}" height="{height}" aria-hidden="true" '
-            f'focusable="false"><polyline fill="none" stroke="#08306b" stroke-width="1.5" points="{pts}"/></svg>')
-
-
 @router.get("/login", response_class=HTMLResponse)
 def login_form(request: Request, next: str = "/", message: str = "") -> HTMLResponse:
     return render(request, "login.html.j2", next=next if next.startswith("/") else "/", message=message)
@@ -144,20 +125,12 @@ def logout(request: Request) -> Response:
 
 def fleet_rows(s: Any, path: str | None = None) -> dict[str, Any]:
     """Every asset with its latest state, wear and interval, last record and a sparkline of its daily
-    mean wear, in steps of ``SPARK_STEP_DAYS``, over the ``SPARK_DAYS`` days up to its latest record
-    (the daily rollups joined to the latest-analysis pointers); worst first; ``path``: one subtree."""
+    mean wear (:mod:`service.sparklines`: kept with the latest-analysis pointers); worst first;
+    ``path``: one subtree."""
     fleet = fleet_health(s, path)
-    r, latest = DailyRollup, AssetLatest
-    step = (r.day // SPARK_STEP_DAYS).label("step")
-    rows = s.execute(select(r.asset_id, step, func.sum(r.total) / func.sum(r.n))
-                     .join(latest, latest.asset_id == r.asset_id)
-                     .where(r.metric == "wear_depth_um", r.day > latest.hour // 24 - SPARK_DAYS)
-                     .group_by(r.asset_id, step).order_by(r.asset_id, step))
-    series: dict[int, list[float]] = {}
-    for asset_id, _, mean in rows:
-        series.setdefault(asset_id, []).append(mean)
+    series = sparklines.fleet_points(s)
     for a in fleet["assets"]:
-        a["spark"] = sparkline(series.get(a["id"], []))
+        a["spark"] = sparklines.svg(series.get(a["id"]) or ())
         a["severity"] = STATE_ORDER.get(a["state"], 0)
     return fleet
 
@@ -181,7 +154,11 @@ def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str 
         latest = latest_analyses(s, [asset_id]).get(asset_id)
         total = s.scalar(select(func.count(Record.id)).where(Record.asset_id == asset_id)) or 0
         page = max(1, min(page, max(1, math.ceil(total / RECORDS_PER_PAGE))))
+        # the columns the table shows: each analysis's JSON (payload, metrics) decoded for nothing
+        # cost the page more than the rest of its queries
         records = s.execute(select(Record, Analysis, Baseline.depth_um)
+                            .options(load_only(Record.id, Record.recorded_at, Record.operating_hours, Record.filename),
+                                     load_only(Analysis.id, Analysis.state, Analysis.wear_depth_um))
                             .outerjoin(Analysis, Analysis.record_id == Record.id)
                             .outerjoin(Baseline, Baseline.record_id == Record.id)
                             .where(Record.asset_id == asset_id)
@@ -199,15 +176,17 @@ def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str 
             except ServiceError:  # a metric this asset's analyses do not have
                 continue
             if pts:
-                indicator_trends.append((metric, pts[-1]["value"], sparkline([p["value"] for p in pts], 160, 32, zero_based=False)))
-        reports = s.scalars(select(Report).where(Report.asset_id == asset_id).order_by(Report.id.desc()).limit(10)).all()
+                indicator_trends.append((metric, pts[-1]["value"], sparklines.svg([p["value"] for p in pts], 160, 32, zero_based=False)))
+        # not their HTML and PDF documents: ``pdf`` says whether there is one
+        reports = s.execute(select(Report.id, Report.period_start, Report.period_end, Report.pdf.is_not(None).label("pdf"))
+                            .where(Report.asset_id == asset_id).order_by(Report.id.desc()).limit(10)).all()
         # hand-made SVG (service.charts): matplotlib's figures cost more than the page may take
         wear_svg = charts.wear_trend(wear_points, asset.thresholds_um, asset.wear_limit_um, rate,
                                      f"{asset.name}: wear depth", "Wear depth trend with its 95 % interval")
         spectrum_svg = None
         if latest is not None:
             try:
-                plot = views.plot_of(s, s.get(Record, latest.record_id))
+                plot = views.order_spectrum_of(s, latest.record_id)
                 spectrum_svg = charts.order_spectrum(plot, expected_at_sensor(latest), "latest record: TSA order spectrum",
                                                      "Order spectrum of the latest record with the mesh harmonics marked")
             except ServiceError:

@@ -39,7 +39,7 @@ def asset_view(s: Session, asset_id: int, path: str, last_record_at: datetime | 
     """The asset's open alarms first, its event history (newest first) and its stale flag."""
     alarms, _ = alarm_store.list_alarms(s, asset_id=asset_id, limit=ALARMS_SHOWN, open_only=True)
     item = {"id": asset_id, "path": path, "last_record_at": None if last_record_at is None else last_record_at.isoformat()}
-    alarm_store.annotate(s, [item])
+    alarm_store.mark_stale(s, [item])  # the page shows no roll-up: no standing level needed
     events = alarm_store.list_events(s, asset_id=asset_id, order="desc", limit=EVENTS_SHOWN)["data"]
     return {"alarms": alarms, "events": events, "stale": item["stale"],
             "crumbs": prefixes(path)[1:], "shelve_hours": SHELVE_HOURS}
