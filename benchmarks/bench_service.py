@@ -223,13 +223,13 @@ def _page_setup() -> tuple[Settings, Path, int, str, str, bytes]:
 
 
 def page_under_load(target: str, samples: int, setup: tuple[Settings, Path, int, str, str, bytes],
-                    seed0: int) -> tuple[np.ndarray, float, int]:
+                    seed0: int, extra_env: dict[str, str] | None = None) -> tuple[np.ndarray, float, int]:
     """Asset-page latencies (s) with 8 upload clients running beside them; (latencies, uploads/s
     during the sampling, failures)."""
     settings, cache, asset_id, write, read, base = setup
     env = {"GEARWATCH_DATA_DIR": str(settings.data_dir), "GEARWATCH_CACHE_DIR": str(cache),
-           "GEARWATCH_ANALYSIS_WORKERS": str(os.cpu_count() or 1)}
-    app_dir = Path(__file__).parent if target.startswith("_") else ROOT
+           "GEARWATCH_ANALYSIS_WORKERS": str(os.cpu_count() or 1)} | (extra_env or {})
+    app_dir = Path(__file__).parent if target.startswith("_") else Path(env.get("PYTHONPATH", ROOT))
     proc, url = start_uvicorn(target, env, app_dir, True, 1)
     stop = threading.Event()
     seeds = iter(range(seed0, seed0 + 1_000_000))
@@ -273,25 +273,71 @@ def page_under_load(target: str, samples: int, setup: tuple[Settings, Path, int,
     return np.array(latencies), during, failures
 
 
-def bench_page(samples_before: int, samples_after: int) -> str:
+def _main_page_setup(main_src: Path) -> tuple[tuple[Settings, Path, int, str, str, bytes], dict[str, str]]:
+    """:func:`_page_setup` made by another source tree's code (its own schema); (setup, environment)."""
+    # the tree's packages imported first: bench_service puts this tree on the path when imported
+    code = ("import json, sys; import db, dsp, service, tests, twin; sys.path.insert(0, sys.argv[1]); "
+            "import bench_service as b; "
+            "st, cache, aid, w, r, _ = b._page_setup(); "
+            "print(json.dumps([str(st.data_dir), str(cache), aid, w, r]))")
+    env = {**os.environ, "PYTHONPATH": str(main_src)}
+    out = subprocess.run([sys.executable, "-c", code, str(Path(__file__).parent)], env=env, cwd=main_src,
+                         capture_output=True, text=True, check=True).stdout
+    data, cache, aid, w, r = json.loads(out.strip().splitlines()[-1])
+    return (Settings(data_dir=Path(data), cache_dir=Path(cache)), Path(cache), aid, w, r,
+            synthetic_wav(4.0, 1, duration_s=30.0, fs=25600.0)), {"PYTHONPATH": str(main_src)}
+
+
+def page_cost(tree: Path, requests: int, records: int) -> dict[str, Any]:
+    """The asset page in-process (benchmarks/_asset_page.py) on ``tree``'s code, in its own process."""
+    cache = os.environ.get("GEARWATCH_CACHE_DIR", str(ROOT / "build" / "bench-cache"))
+    out = subprocess.run([sys.executable, str(Path(__file__).with_name("_asset_page.py")), "--tree", str(tree),
+                          "--requests", str(requests), "--records", str(records), "--cache-dir", cache],
+                         env={**os.environ, "PYTHONPATH": str(tree)}, cwd=tree, capture_output=True, text=True,
+                         check=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def bench_page(samples_before: int, samples_after: int, main_src: Path | None = None) -> str:
     setup = _page_setup()
+    runs: list[tuple[str, str, int, int, Any, dict[str, str]]] = [
+        ("before stored views: plot re-read and measured from the raw file", "_rereading_app:create_app", samples_before,
+         10**6, setup, {})]
+    if main_src is not None:
+        main_setup, main_env = _main_page_setup(main_src)
+        runs.append(("main's code (before this branch)", "service.app:create_app", samples_after, 3 * 10**6, main_setup,
+                     main_env))
+    runs.append(("this branch", "service.app:create_app", samples_after, 2 * 10**6, setup, {}))
     rows, p95 = [], {}
-    for label, target, samples, seed0 in (
-            ("before: plot re-read and measured from the raw file", "_rereading_app:create_app", samples_before, 10**6),
-            ("after: stored view data", "service.app:create_app", samples_after, 2 * 10**6)):
-        lat, rate, fails = page_under_load(target, samples, setup, seed0)
+    for label, target, samples, seed0, where, extra_env in runs:
+        lat, rate, fails = page_under_load(target, samples, where, seed0, extra_env)
         p95[label] = np.percentile(lat, 95) * 1000
         rows.append(f"| {label} | {samples} | {np.percentile(lat, 50) * 1000:.0f} | {p95[label]:.0f} | {lat.max() * 1000:.0f} | "
                     f"{rate:.2f} | {fails} |")
-    before, after = p95.values()
+    before, after = p95[runs[0][0]], p95["this branch"]
+    cost = ""
+    if main_src is not None:
+        trees = (("main's code (before this branch)", main_src), ("this branch", ROOT))
+        measured = {label: page_cost(tree, 30, 60) for label, tree in trees}
+        lines = [f"| {label} | {m['records']} | {np.percentile(m['cpu'], 50):.1f} | {np.percentile(m['cpu'], 95):.1f} | "
+                 f"{np.percentile(m['wall'], 50):.1f} | {int(np.median(m['queries']))} | {m['page_kb']:.0f} |"
+                 for label, m in measured.items()]
+        cpu = [np.percentile(m["cpu"], 50) for m in measured.values()]
+        cost = ("\nThe page's own cost, in-process (ASGI, no network, no upload load; benchmarks/_asset_page.py), one "
+                "asset with 60 analysed records, 30 requests: process CPU time per request (the figure the machine's "
+                "other jobs disturb least) and SQL statements per request:\n\n"
+                "| revision | records | CPU p50 ms | CPU p95 ms | wall p50 ms | SQL statements | page kB |\n"
+                "|---|---|---|---|---|---|---|\n" + "\n".join(lines) +
+                f"\n\nCPU per page: {cpu[0]:.1f} -> {cpu[1]:.1f} ms ({cpu[0] / cpu[1]:.1f}x less).\n")
     return ("Asset page `GET /assets/{id}` (HTML with the wear-trend and order-spectrum SVGs, indicator sparklines, "
             f"records, reports), one request at a time, while {CLIENTS} clients keep uploading distinct 30 s, 25.6 kHz "
             "WAV records of the same asset to the same uvicorn process (1 worker, analysis processes = cores); "
             "both on loopback, load generator in the same machine:\n\n"
             "| asset page | requests | p50 ms | p95 ms | max ms | uploads/s beside it | upload failures |\n"
             "|---|---|---|---|---|---|---|\n" + "\n".join(rows) +
-            f"\n\n**Asset page p95 {after:.0f} ms** (target < 300 ms), before {before:.0f} ms "
-            f"({before / after:.0f}x).\n")
+            f"\n\n**Asset page p95 {after:.0f} ms** (target < 300 ms), before the stored views {before:.0f} ms "
+            f"({before / after:.0f}x)" + (f", main's code {p95[runs[1][0]]:.0f} ms" if main_src is not None else "") +
+            ".\n" + cost)
 
 
 def seed_analyses(url: str, n: int) -> tuple[int, float]:
@@ -400,7 +446,7 @@ def main() -> None:
         load_before = os.getloadavg()[0]
         uploads = "\n".join(bench_uploads(args.uploads_per_client, w, args.rounds, args.main_src) for w in args.workers)
         print(uploads)
-        page = bench_page(*args.page_samples)
+        page = bench_page(*args.page_samples, args.main_src)
         print(page)
         write_section("Service: asset page under upload load (bench_service.py)",
                       f"Command: `.venv/bin/python benchmarks/bench_service.py {' '.join(sys.argv[1:])}`\n\n"
