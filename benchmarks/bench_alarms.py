@@ -159,20 +159,25 @@ def bench_fleet_page(requests: int, baseline_rev: str | None) -> str:
         for url in ("/", "/api/v1/fleet/health"):
             wall = np.concatenate([r["wall"][url] for r in rs])
             cpu = np.concatenate([r["cpu"][url] for r in rs])
+            queries = [q for r in rs for q in r.get("queries", {}).get(url, [])]
             lines.append(f"| {label} | `GET {url}` | {np.percentile(wall, 50):.1f} | {np.percentile(wall, 95):.1f} | "
-                         f"{np.percentile(cpu, 50):.1f} | {np.percentile(cpu, 95):.1f} |")
+                         f"{np.percentile(cpu, 50):.1f} | {np.percentile(cpu, 95):.1f} | "
+                         f"{int(np.median(queries)) if queries else '-'} |")
     page = np.concatenate([r["wall"]["/"] for r in runs["this revision"]])
     p95 = np.percentile(page, 95)
     load = os.getloadavg()[0]
+    cpu_of = {label: np.percentile(np.concatenate([r["cpu"]["/"] for r in rs]), 50) for label, rs in runs.items()}
+    versus = "".join(f" CPU per page {cpu_of[label]:.1f} ms at {label} against {cpu_of['this revision']:.1f} ms here "
+                     f"({cpu_of[label] / cpu_of['this revision']:.1f}x)." for label in cpu_of if label != "this revision")
     return ("The fleet page with 1,000 assets in a 3-level tree (10 sites x 10 areas x 10 machines: 1,110 tree "
             f"nodes), 100 standing alarms (the first 25 listed with their forms), sparklines from 30 days of daily "
             f"rollups (page {ours['page_kb']:.0f} kB); {requests} requests each, in-process through the ASGI app with "
             "the key check. The baseline revision's page (no tree, no alarms) on the same seed, in its own process:\n\n"
-            "| revision | request | p50 ms | p95 ms | CPU p50 ms | CPU p95 ms |\n|---|---|---|---|---|---|\n"
+            "| revision | request | p50 ms | p95 ms | CPU p50 ms | CPU p95 ms | SQL statements |\n|---|---|---|---|---|---|---|\n"
             + "\n".join(lines) +
             f"\n\n**Fleet page p95 {p95:.0f} ms** (target < 200 ms). CPU is the process's CPU time per request (the "
             "server runs in its threads): the figure the other processes of the machine disturb least; the load "
-            f"average was {load:.1f} on {os.cpu_count()} cores during the run.\n")
+            f"average was {load:.1f} on {os.cpu_count()} cores during the run.{versus}\n")
 
 
 def main() -> None:

@@ -150,19 +150,23 @@ STATE_ORDER = {state: len(FLEET_ORDER) - i for i, state in enumerate(FLEET_ORDER
 def fleet_health(s: Session, path: str | None = None) -> dict[str, Any]:
     """``{"assets": [{"id", "name", "path", "state", "wear_depth_um", "last_record_at"}], "counts": {state: n}}``,
     worst first; ``path``: only that subtree."""
-    latest = latest_states(s)
-    items = []
-    q = select(Asset.id, Asset.name, Asset.tags, Asset.path).order_by(Asset.id)
+    a, latest = Analysis, AssetLatest
+    # one pass over the assets with their latest analysis's columns, as plain rows (no ORM objects:
+    # a 1,000-asset fleet page spent a fifth of its time building them)
+    q = (select(Asset.id, Asset.name, Asset.tags, Asset.path, latest.asset_id, a.state, a.wear_depth_um, a.wear_lo_um,
+                a.wear_hi_um, a.recorded_at)
+         .outerjoin(latest, latest.asset_id == Asset.id).outerjoin(a, a.id == latest.analysis_id).order_by(Asset.id))
     if path is not None:
         q = q.where(in_subtree(Asset.path, check_path(path)))
-    for asset_id, name, tags, asset_path in s.execute(q):
-        row = latest.get(asset_id)
+    items = []
+    for asset_id, name, tags, asset_path, has_latest, state, depth, lo, hi, recorded_at in s.connection().execute(q):
+        if has_latest is None or recorded_at is None:
+            state, depth, lo, last = "no data", None, None, None
+        else:
+            state, last = state or NO_MODEL, recorded_at.isoformat()
         items.append({
-            "id": asset_id, "name": name, "path": asset_path, "state": state_of(row),
-            "wear_depth_um": None if row is None else row.wear_depth_um,
-            "wear_ci95_um": None if row is None or row.wear_lo_um is None else [row.wear_lo_um, row.wear_hi_um],
-            "last_record_at": None if row is None else row.recorded_at.isoformat(),
-            "tags": tags or [],
+            "id": asset_id, "name": name, "path": asset_path, "state": state, "wear_depth_um": depth,
+            "wear_ci95_um": None if lo is None else [lo, hi], "last_record_at": last, "tags": tags or [],
         })
     items.sort(key=lambda x: (-STATE_ORDER.get(x["state"], 0), -(x["wear_depth_um"] or 0.0), x["name"]))
     counts = {state: 0 for state in FLEET_ORDER}
