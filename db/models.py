@@ -100,7 +100,8 @@ class Record(Base):
     __tablename__ = "records"
     __table_args__ = (UniqueConstraint("asset_id", "content_hash"), Index("ix_records_asset_time", "asset_id", "recorded_at"),
                       # housekeeping asks which blobs any record references
-                      Index("ix_records_content_hash", "content_hash"))
+                      Index("ix_records_content_hash", "content_hash"),
+                      Index("ix_records_status_queued", "status", "queued_at"))
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     asset_id: Mapped[int] = mapped_column(ForeignKey("assets.id", ondelete="CASCADE"), nullable=False)
@@ -120,6 +121,14 @@ class Record(Base):
     channels: Mapped[list] = mapped_column(JSON, nullable=False)
     read_options: Mapped[dict] = mapped_column(JSON, nullable=False)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+    #: ``queued`` (stored, its analysis a job on the queue), ``analysed`` or ``failed`` (``error``
+    #: says why); embedded mode analyses before storing, so its records are always ``analysed``
+    status: Mapped[str] = mapped_column(String(16), nullable=False, default="analysed", server_default="analysed")
+    error: Mapped[str | None] = mapped_column(Text)
+    #: failed analysis jobs of the record so far (``GEARWATCH_JOB_MAX_RETRIES`` of them: ``failed``)
+    attempts: Mapped[int] = mapped_column(Integer, nullable=False, default=0, server_default="0")
+    #: when the record was last put on the queue (the sweeper re-enqueues it past GEARWATCH_QUEUE_SWEEP_S)
+    queued_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
 
 
 class Analysis(Base):
@@ -298,6 +307,17 @@ class UploadClaim(Base):
 
     asset_id: Mapped[int] = mapped_column(ForeignKey("assets.id", ondelete="CASCADE"), primary_key=True)
     content_hash: Mapped[str] = mapped_column(String(64), primary_key=True)
+    claimed_until: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)
+
+
+class CurveClaim(Base):
+    """A twin curve being built (queued mode): the primary key lets one worker of any host build a
+    curve key while the others wait for its row; ``claimed_until`` is a lease its holder renews, so
+    a killed builder's claim is taken over."""
+
+    __tablename__ = "curve_claims"
+
+    key: Mapped[str] = mapped_column(String(64), primary_key=True)
     claimed_until: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)
 
 

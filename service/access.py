@@ -22,11 +22,12 @@ from __future__ import annotations
 import hmac
 import ipaddress
 
+from sqlalchemy.exc import InterfaceError, OperationalError
 from starlette.concurrency import run_in_threadpool
 from starlette.requests import Request
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
-from service.errors import ContentTooLarge, Forbidden, ServiceError, Unauthorized, problem
+from service.errors import ContentTooLarge, Forbidden, ServiceError, Unauthorized, database_unavailable, problem
 from service.keys import Principal, authenticate, key_from_headers
 
 API_PREFIX = "/api/"
@@ -80,6 +81,9 @@ class ApiGate:
         except Unauthorized as exc:
             # the body stays unread: close the connection rather than drain it
             await send_problem(scope, receive, send, exc, {"Connection": "close"})
+            return
+        except (OperationalError, InterfaceError):  # the database is down: nothing was read or stored
+            await send_problem(scope, receive, send, database_unavailable(), {"Connection": "close"})
             return
         state = scope.setdefault("state", {})
         state[PRINCIPAL] = who

@@ -22,6 +22,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, RedirectResponse
 from fastapi.staticfiles import StaticFiles
 from sqlalchemy import text
+from sqlalchemy.exc import InterfaceError, OperationalError
 from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match, Mount
 
@@ -36,7 +37,7 @@ from service import (routes_alarms, routes_assets, routes_dashboard, routes_keys
                      web_alarms)
 from service.access import ApiGate, check_metrics_access
 from service.deps import SessionDep
-from service.errors import ServiceError, problem, validation_detail
+from service.errors import ServiceError, database_unavailable, problem, validation_detail
 from service.housekeeping import housekeep
 from service.metrics import Metrics, RequestMetrics
 from service.monitor import CODE_VERSION, Monitor
@@ -78,6 +79,11 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         app.state.monitor = Monitor(settings, app.state.sessions)
         app.state.metrics = Metrics(app.state.sessions)
         app.state.web_sessions = WebSessions(app.state.sessions, load_secret(settings), settings.session_ttl_s)
+        app.state.queue = None
+        if settings.queue_url:
+            from service.queue import Queue
+
+            app.state.queue = Queue.of(settings)
         cleaning = threading.Thread(target=_housekeeping, args=(app.state.monitor, settings.housekeeping_grace_s),
                                     name="gearwatch-housekeeping", daemon=True)
         cleaning.start()
@@ -85,7 +91,7 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         if with_scheduler:
             from service.scheduler import Scheduler
 
-            scheduler = Scheduler(app.state.sessions, settings)
+            scheduler = Scheduler(app.state.sessions, settings, app.state.queue)
             scheduler.start()
         app.state.scheduler = scheduler
         try:
@@ -95,6 +101,8 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
                 scheduler.shutdown()
             cleaning.join(timeout=30)  # a run over a large store goes on in the background; the next one redoes it
             app.state.monitor.close()
+            if app.state.queue is not None:
+                app.state.queue.close()
             engine.dispose()
 
     app = FastAPI(title="gearwatch", version=CODE_VERSION, lifespan=lifespan,
@@ -120,6 +128,13 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
             # Starlette's Allow names the methods of the first route of the path only
             headers["Allow"] = allowed_methods(request.app, request.scope) or headers.get("Allow", "")
         return problem(exc.status_code, detail=str(exc.detail), instance=request.url.path, headers=headers)
+
+    @app.exception_handler(OperationalError)
+    @app.exception_handler(InterfaceError)
+    async def database_down(request: Request, exc: Exception) -> JSONResponse:
+        log.warning("database unavailable on %s: %s", request.url.path, exc)
+        unavailable = database_unavailable()
+        return problem(503, detail=str(unavailable), instance=request.url.path, headers=unavailable.headers)
 
     @app.exception_handler(Exception)
     async def internal_error(request: Request, exc: Exception) -> JSONResponse:
@@ -159,3 +174,20 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
     app.mount("/static", StaticFiles(packages=[("service", "static")]), name="static")
     api_document.install(app)
     return app
+
+
+def serve_workers(settings: Settings, host: str, port: int, workers: int, with_scheduler: bool) -> None:
+    """``gearwatch serve --workers N``: uvicorn's worker processes over one port, each building the
+    app from the environment; their metrics add up (prometheus-client multiprocess mode over a
+    fresh ``PROMETHEUS_MULTIPROC_DIR`` unless one is given)."""
+    import os
+    import tempfile
+
+    import uvicorn
+
+    if with_scheduler:
+        raise ServiceError("--with-scheduler runs in one process: with --workers, run `gearwatch scheduler` beside")
+    upgrade(settings.database)  # once, before the workers race to
+    os.environ.setdefault("PROMETHEUS_MULTIPROC_DIR", tempfile.mkdtemp(prefix="gearwatch-api-metrics-"))
+    uvicorn.run("service.app:create_app", factory=True, host=host, port=port, workers=workers,
+                http="service.server:EnvironmentGuardedH11Protocol")

@@ -671,7 +671,9 @@ def db_upgrade() -> None:
 @_cli_errors
 def serve(host: Annotated[str, typer.Option("--host", help="Interface to listen on.")] = "127.0.0.1",
           port: Annotated[int, typer.Option("--port", help="Port.")] = 8000,
-          with_scheduler: Annotated[bool, typer.Option("--with-scheduler", help="Run the report scheduler in this process.")] = False) -> None:
+          with_scheduler: Annotated[bool, typer.Option("--with-scheduler", help="Run the report scheduler in this process.")] = False,
+          workers: Annotated[int, typer.Option("--workers", min=1, max=64, help=(
+              "uvicorn worker processes (their /metrics add up across them).")]) = 1) -> None:
     """Run the REST API (uvicorn); settings from GEARWATCH_DATABASE_URL and GEARWATCH_DATA_DIR."""
     import uvicorn
 
@@ -680,8 +682,13 @@ def serve(host: Annotated[str, typer.Option("--host", help="Interface to listen 
     from service.settings import Settings
 
     settings = Settings()
-    uvicorn.run(create_app(settings, with_scheduler=with_scheduler), host=host, port=port,
-                http=guarded_protocol(settings))
+    if workers == 1:
+        uvicorn.run(create_app(settings, with_scheduler=with_scheduler), host=host, port=port,
+                    http=guarded_protocol(settings))
+        return
+    from service.app import serve_workers
+
+    serve_workers(settings, host, port, workers, with_scheduler)
 
 
 @app.command("scheduler")
@@ -712,7 +719,9 @@ def scheduler_cmd(once: Annotated[bool, typer.Option(
                   f"{drained.delivered} notification(s) delivered"
                   + (f", {drained.failed} to be retried" if drained.failed else ""))
         return
-    sched = Scheduler(sessions, settings)
+    from service.queue import Queue
+
+    sched = Scheduler(sessions, settings, Queue.of(settings) if settings.queue_url else None)
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     sched.start()
@@ -724,6 +733,20 @@ def scheduler_cmd(once: Annotated[bool, typer.Option(
         pass
     finally:
         sched.shutdown()
+
+
+@app.command("worker")
+@_cli_errors
+def worker_cmd(processes: Annotated[int, typer.Option("--processes", min=1, max=64, help="Worker processes.")] = 1,
+               threads: Annotated[int, typer.Option("--threads", min=1, max=64, help="Job threads per process.")] = 1) -> None:
+    """Run queue workers (GEARWATCH_QUEUE_URL): analyses of queued uploads, re-analyses, twin-curve
+    builds, reports and the outbox; their metrics on GEARWATCH_WORKER_METRICS_PORT."""
+    from service.queue import exec_worker
+    from service.settings import Settings
+
+    settings = Settings()
+    _sessions()  # the database migrated before any process takes a job
+    exec_worker(settings, processes, threads)
 
 
 @app.command("housekeeping")
@@ -747,12 +770,32 @@ def housekeeping_cmd(as_json: JsonOpt = False) -> None:
 @app.command("reanalyze")
 @_cli_errors
 def reanalyze(asset: Annotated[int | None, typer.Option("--asset", help="Only this asset id (default: every asset).")] = None,
+              failed: Annotated[bool, typer.Option("--failed", help=(
+                  "Queued mode: put the records whose analysis failed on the queue again.")]) = False,
               as_json: JsonOpt = False) -> None:
     """Analyse stored records again from their raw files (after a code or twin-curve change), and
     store what pages plot of them (records stored before gearwatch kept it get it so); records whose
     raw file is gone keep their analysis."""
     from service.monitor import Monitor
     from service.settings import Settings
+
+    if failed:
+        from service.jobs import requeue_failed
+        from service.queue import Queue, QueueError
+
+        settings = Settings()
+        if settings.queue_url is None:
+            raise QueueError("--failed needs GEARWATCH_QUEUE_URL: in embedded mode no analysis is left failed")
+        queue = Queue.of(settings)
+        try:
+            n = requeue_failed(_sessions(), queue, asset)
+        finally:
+            queue.close()
+        if as_json:
+            _emit_json({"requeued": n})
+        else:
+            out.print(f"put {n} failed record(s) on the queue again")
+        return
 
     monitor = Monitor(Settings(), _sessions())
     try:

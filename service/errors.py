@@ -93,6 +93,12 @@ class Unavailable(_RetryLater):
     status = 503
 
 
+def database_unavailable() -> Unavailable:
+    """The 503 of a request the database could not serve (down or restarting): a transaction that
+    did not commit stored nothing."""
+    return Unavailable("the database is unavailable; nothing of this request was stored: try again shortly", 5)
+
+
 class ContentTooLarge(ServiceError):
     status = 413
 #: A Python repr such as ``<_io.BytesIO object at 0x7f...>`` or ``<_io.BufferedReader name='/...'>``

@@ -13,10 +13,15 @@
   each scrape, one series per asset, never per record;
 - ``gearwatch_alarms_active{level="alert|danger"}``: standing alarms (active or acknowledged, not
   shelved), read at each scrape.
+
+With ``PROMETHEUS_MULTIPROC_DIR`` set (``gearwatch serve --workers N`` sets it), the counters and
+histograms of every process on that directory are added up at each scrape (prometheus-client's
+multiprocess mode), so any uvicorn worker answering ``/metrics`` tells the whole server's story.
 """
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Iterator
 from typing import Any
@@ -31,6 +36,8 @@ from starlette.types import ASGIApp, Message, Receive, Scope, Send
 from db.models import Asset
 
 LATENCY_BUCKETS = (0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0)
+#: Queue jobs run from milliseconds (a no-op) to minutes (a twin-curve build on a busy core).
+JOB_BUCKETS = (0.01, 0.05, 0.1, 0.25, 0.5, 1.0, 2.5, 5.0, 10.0, 30.0, 60.0, 120.0, 300.0)
 
 
 class AssetCollector(Collector):
@@ -90,6 +97,7 @@ class Metrics:
                                           buckets=LATENCY_BUCKETS, registry=self.registry)
         self.registry.register(AssetCollector(sessions))
         self.registry.register(AlarmCollector(sessions))
+        self._sessions = sessions
 
     def observe_request(self, method: str, route: str, status: int, seconds: float) -> None:
         self.latency.labels(method, route, str(status)).observe(seconds)
@@ -97,7 +105,16 @@ class Metrics:
             self.errors.labels(str(status)).inc()
 
     def render(self) -> bytes:
-        return generate_latest(self.registry)
+        if not os.environ.get("PROMETHEUS_MULTIPROC_DIR"):
+            return generate_latest(self.registry)
+        from prometheus_client.multiprocess import MultiProcessCollector
+
+        # the process's own values are in the directory too; the database gauges are read once
+        registry = CollectorRegistry()
+        MultiProcessCollector(registry)
+        registry.register(AssetCollector(self._sessions))
+        registry.register(AlarmCollector(self._sessions))
+        return generate_latest(registry)
 
 
 class RequestMetrics:

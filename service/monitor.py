@@ -427,16 +427,7 @@ class Monitor:
                     raise
                 self._release(asset_id, digest)
                 return Stored(existing, self._analysis_of(s, existing.id), True)
-            row = analysis_row(record, payload, measured, key)
-            s.add(row)
-            if meta.baseline_depth_um is not None:
-                s.add(Baseline(asset_id=asset_id, record_id=record.id, depth_um=meta.baseline_depth_um))
-            s.flush()
-            alarm_store.on_analysis(s, asset_id, record, row, self.rules)  # before add_derived moves the latest pointer
-            put_view(s, record.id, done.views, CODE_VERSION)
-            add_derived(s, row)
-            if key is not None and key not in self._stored_curves:
-                self._store_curve(s, key, curve)
+            row = self.store_analysis(s, record, done, key, curve, meta.baseline_depth_um)
             s.execute(delete(UploadClaim).where(UploadClaim.asset_id == asset_id, UploadClaim.content_hash == digest))
             s.commit()
             if key is not None:
@@ -446,6 +437,24 @@ class Monitor:
             if meta.baseline_depth_um is not None and baselines:
                 self.reestimate(asset_id, skip_record=record.id)  # the new baseline recalibrates the others
             return Stored(record, row, False)
+
+    def store_analysis(self, s: Session, record: Record, done: AnalysisDone, key: str | None,
+                       curve: CurveArrays | None, baseline_depth_um: float | None) -> Analysis:
+        """Add a stored record's analysis to the transaction ``s``: its row (the unique
+        ``analyses.record_id`` fails the flush of a second one), its baseline mark, its alarm steps,
+        its stored view data, the derived rollups and the twin curve if new (an upload's request,
+        and a queue worker's job)."""
+        row = analysis_row(record, done.payload, done.measured, key)
+        s.add(row)
+        if baseline_depth_um is not None:
+            s.add(Baseline(asset_id=record.asset_id, record_id=record.id, depth_um=baseline_depth_um))
+        s.flush()
+        alarm_store.on_analysis(s, record.asset_id, record, row, self.rules)  # before add_derived moves the latest pointer
+        put_view(s, record.id, done.views, CODE_VERSION)
+        add_derived(s, row)
+        if key is not None and key not in self._stored_curves:
+            self._store_curve(s, key, curve)
+        return row
 
     # -- upload claims -----------------------------------------------------------------------------
     def _claim(self, asset_id: int, digest: str) -> Record | None:

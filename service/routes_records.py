@@ -9,6 +9,7 @@ never blocks the event loop.
 
 from __future__ import annotations
 
+import asyncio
 import math
 import tempfile
 import time
@@ -41,12 +42,16 @@ from service.records import write_record
 from service.twin_views import simulate_record
 from service import views
 from service.uploads import FORM_OVERHEAD_BYTES, UploadForm, receive_upload, store_upload
+from service.jobs import accept_upload
 
 router = APIRouter(prefix="/api/v1")
 
 MAX_SYNTHETIC_SAMPLES = 4_000_000
 #: What a refused upload tells the client to wait: about one upload's analysis.
 UPLOAD_RETRY_S = 5
+#: The longest ``?wait=`` of a queued upload, and how often it looks at its record meanwhile.
+MAX_WAIT_S = 60
+WAIT_POLL_S = 0.1
 
 
 class RecordPublic(BaseModel):
@@ -70,6 +75,10 @@ class RecordPublic(BaseModel):
     state: str | None = None
     wear_depth_um: float | None = None
     created_at: datetime
+    status: str = Field(default="analysed", description=(
+        "`queued` (stored; its analysis is a job on the queue), `analysed` or `failed` (`error` says why). "
+        "Always `analysed` in embedded mode."))
+    error: str | None = None
 
 
 class RecordWithAnalysis(RecordPublic):
@@ -164,18 +173,57 @@ def _store_upload(monitor: Monitor, metrics: Any, asset_id: int, form: UploadFor
     return _with_analysis(stored.record, stored.analysis, baseline, stored.duplicate), stored.duplicate
 
 
+def _accept_upload(monitor: Monitor, queue: Any, asset_id: int, form: UploadForm) -> tuple[dict[str, Any], bool]:
+    accepted = accept_upload(monitor, queue, asset_id, form)
+    with monitor.sessions() as s:
+        baseline = _baseline_of(s, accepted.record.id)
+    return _with_analysis(accepted.record, accepted.analysis, baseline, accepted.duplicate), accepted.duplicate
+
+
+def _record_now(monitor: Monitor, record_id: int) -> dict[str, Any] | None:
+    with monitor.sessions() as s:
+        record = s.get(Record, record_id)
+        if record is None:
+            return None
+        analysis = s.scalar(select(Analysis).where(Analysis.record_id == record_id))
+        return _with_analysis(record, analysis, _baseline_of(s, record_id))
+
+
+async def _queued_answer(monitor: Monitor, body: dict[str, Any], wait_s: float) -> JSONResponse:
+    """202 with the queued record and where to poll it, or 201 once its job ended within ``wait_s``."""
+    deadline = time.monotonic() + wait_s
+    while wait_s > 0 and time.monotonic() < deadline:
+        await asyncio.sleep(WAIT_POLL_S)
+        now = await run_in_threadpool(_record_now, monitor, body["id"])
+        if now is None or now["status"] != "queued":
+            body = now or body
+            break
+    status = 202 if body["status"] == "queued" else 201
+    return JSONResponse(RecordWithAnalysis.model_validate(body).model_dump(mode="json"), status_code=status,
+                        headers={"Location": f"/api/v1/records/{body['id']}"})
+
+
 @router.post("/assets/{asset_id}/records", status_code=201, response_model=RecordWithAnalysis,
              operation_id="uploadRecord", tags=["records"], openapi_extra=UPLOAD_BODY,
              responses={200: {"description": "The same bytes were uploaded for this asset before: that record."},
+                        202: {"description": "Queued mode: the record is stored with status `queued` and "
+                                             "`analysis: null`; poll `Location`.", "model": RecordWithAnalysis},
                         413: {"description": "Too large"}, 415: {"description": "Unsupported format"},
                         422: {"description": "Unreadable or meaningless content"}})
 async def upload_record(asset_id: DbInt, request: Request, monitor: MonitorDep,
-                        who: Annotated[Principal, scope("write")]) -> Any:
+                        who: Annotated[Principal, scope("write")],
+                        wait: Annotated[float, Query(ge=0, le=MAX_WAIT_S, description=(
+                            "Queued mode: wait up to this many seconds for the analysis (201 when it ends in "
+                            "time, else 202). Embedded mode always answers with the analysis."))] = 0) -> Any:
     """Upload one record (multipart field ``file`` plus the optional fields of the form) and answer
     with the stored record and its analysis. The body is streamed into the staging area as it
     arrives; the analysis and the database work run off the event loop. A key runs at most
-    ``GEARWATCH_MAX_UPLOADS_PER_KEY`` uploads at once (429 with Retry-After beyond)."""
+    ``GEARWATCH_MAX_UPLOADS_PER_KEY`` uploads at once (429 with Retry-After beyond). In queued mode
+    (``GEARWATCH_QUEUE_URL``) every check that needs no analysis runs first (4xx, nothing stored);
+    the record is then stored ``queued``, its analysis put on the job queue, and the answer is 202
+    with ``Location`` to poll (or 201 with ``?wait=``, when the analysis ends in time)."""
     limit = monitor.settings.max_upload_bytes
+    queue = getattr(request.app.state, "queue", None)
     with monitor.upload_slots.hold(who.name) as slot:
         if slot is None:
             raise TooManyRequests(f"the key {who.name!r} has {monitor.settings.max_uploads_per_key} uploads running "
@@ -183,7 +231,12 @@ async def upload_record(asset_id: DbInt, request: Request, monitor: MonitorDep,
                                   UPLOAD_RETRY_S)
         allow_body(request, limit + FORM_OVERHEAD_BYTES, "GEARWATCH_MAX_UPLOAD_BYTES")
         form = await receive_upload(request, monitor.blobs, limit)
-        body, duplicate = await run_in_threadpool(_store_upload, monitor, request.app.state.metrics, asset_id, form)
+        if queue is not None:
+            body, duplicate = await run_in_threadpool(_accept_upload, monitor, queue, asset_id, form)
+        else:
+            body, duplicate = await run_in_threadpool(_store_upload, monitor, request.app.state.metrics, asset_id, form)
+    if queue is not None and not duplicate:
+        return await _queued_answer(monitor, body, wait)
     if duplicate:
         return JSONResponse(RecordWithAnalysis.model_validate(body).model_dump(mode="json"), status_code=200)
     return body

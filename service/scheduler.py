@@ -10,6 +10,8 @@ second scheduler racing this one loses the insert instead of making a second rep
 webhook is an outbox message written in the report's transaction (``service.outbox``), which the
 scheduler delivers on its own tick, with retries that survive restarts. The scheduler also runs
 the blob store's housekeeping (``service.housekeeping``) every ``GEARWATCH_HOUSEKEEPING_INTERVAL_S``.
+In queued mode (a :class:`service.queue.Queue`) the reports and the outbox are jobs for the workers,
+and a sweeper puts records left ``queued`` past ``GEARWATCH_QUEUE_SWEEP_S`` on the queue again.
 """
 
 from __future__ import annotations
@@ -18,6 +20,7 @@ import logging
 import re
 from collections.abc import Callable, Iterator
 from datetime import datetime, timedelta, timezone
+from typing import TYPE_CHECKING
 
 from apscheduler.schedulers.background import BackgroundScheduler
 from apscheduler.triggers.cron import CronTrigger
@@ -35,6 +38,9 @@ from service.housekeeping import housekeep
 from service.outbox import Outbox, enqueue
 from service.reports import build_report
 from service.settings import Settings
+
+if TYPE_CHECKING:
+    from service.queue import Queue
 
 log = logging.getLogger("gearwatch.scheduler")
 
@@ -149,7 +155,7 @@ class Scheduler:
     due while stopped), and housekeeping every ``housekeeping_interval_s`` (the service runs it at
     its start already)."""
 
-    def __init__(self, sessions: sessionmaker[Session], settings: Settings) -> None:
+    def __init__(self, sessions: sessionmaker[Session], settings: Settings, queue: Queue | None = None) -> None:
         self.runner = ReportRunner(sessions)
         self.outbox = Outbox(sessions, settings.outbox_backoff_s)
         blobs = BlobStore(settings.data_dir / "blobs")
@@ -158,14 +164,29 @@ class Scheduler:
             with sessions() as s:
                 alarm_store.tick(s)
 
+        reports, outbox = self.runner.run_due, self.outbox.drain
         now = datetime.now(timezone.utc)
+        jobs: list[tuple[str, Callable[[], object], float, datetime]] = []
+        if queue is not None:
+            from service.jobs import sweep
+            from service.queue import DRAIN_OUTBOX, MAKE_REPORTS
+
+            def reports() -> None:
+                queue.enqueue(MAKE_REPORTS)
+
+            def outbox() -> None:
+                queue.enqueue(DRAIN_OUTBOX)
+
+            every = min(max(settings.queue_sweep_s / 4, 0.5), 60.0)
+            jobs.append(("sweeper", lambda: sweep(sessions, queue, settings.queue_sweep_s), every, now))
         self._aps = BackgroundScheduler(timezone=timezone.utc)
         for name, fn, every, first in (
-                ("reports", self.runner.run_due, settings.scheduler_tick_s, now),
+                ("reports", reports, settings.scheduler_tick_s, now),
                 ("alarms", alarm_tick, settings.scheduler_tick_s, now),
-                ("outbox", self.outbox.drain, settings.outbox_tick_s, now),
+                ("outbox", outbox, settings.outbox_tick_s, now),
                 ("housekeeping", lambda: housekeep(blobs, sessions, settings.housekeeping_grace_s),
-                 settings.housekeeping_interval_s, now + timedelta(seconds=settings.housekeeping_interval_s))):
+                 settings.housekeeping_interval_s, now + timedelta(seconds=settings.housekeeping_interval_s)),
+                *jobs):
             self._aps.add_job(_logged(name, fn), IntervalTrigger(seconds=every), id=name, max_instances=1,
                               coalesce=True, next_run_time=first)
 

@@ -22,6 +22,7 @@ upload.
 from __future__ import annotations
 
 import asyncio
+import functools
 import logging
 import time
 
@@ -122,3 +123,21 @@ def guarded_protocol(settings: Settings) -> type[GuardedH11Protocol]:
     return type("GearwatchH11Protocol", (GuardedH11Protocol,), {
         "header_timeout_s": settings.header_timeout_s, "body_timeout_s": settings.body_timeout_s,
         "min_body_rate_bps": settings.min_body_rate_bps})
+
+
+@functools.cache
+def _environment_settings() -> Settings:
+    return Settings()
+
+
+class EnvironmentGuardedH11Protocol(GuardedH11Protocol):
+    """The guarded protocol with the timeouts of the environment's settings: uvicorn's worker
+    processes (``gearwatch serve --workers N``) import the protocol class by name, so it cannot be
+    one made by :func:`guarded_protocol`."""
+
+    def __init__(self, *args: object, **kwargs: object) -> None:
+        settings = _environment_settings()
+        self.header_timeout_s = settings.header_timeout_s
+        self.body_timeout_s = settings.body_timeout_s
+        self.min_body_rate_bps = settings.min_body_rate_bps
+        super().__init__(*args, **kwargs)

@@ -36,7 +36,17 @@ class Settings(BaseSettings):
     unreferenced blobs are removed by housekeeping; ``GEARWATCH_HOUSEKEEPING_INTERVAL_S``: how often
     the scheduler runs it.
     ``GEARWATCH_OUTBOX_TICK_S``: seconds between the scheduler's deliveries of due notifications;
-    ``GEARWATCH_OUTBOX_BACKOFF_S``: the wait after a first failed delivery (doubled per attempt)."""
+    ``GEARWATCH_OUTBOX_BACKOFF_S``: the wait after a first failed delivery (doubled per attempt).
+
+    ``GEARWATCH_QUEUE_URL``: ``redis://...`` or ``amqp://...`` selects queued mode (uploads are
+    analysed by ``gearwatch worker`` processes through Dramatiq); unset, embedded mode.
+    ``GEARWATCH_QUEUE_NAMESPACE``: the prefix of the queue's names (Redis keys, RabbitMQ queues), so
+    several installations share one broker. ``GEARWATCH_JOB_MAX_RETRIES``: failed attempts after
+    which a record is ``failed``; ``GEARWATCH_JOB_BACKOFF_S``: the wait before the first retry
+    (doubled per retry). ``GEARWATCH_QUEUE_SWEEP_S``: age of a ``queued`` record past which the
+    scheduler puts it on the queue again. ``GEARWATCH_QUEUE_HEARTBEAT_S``: how long a Redis worker
+    may be silent before its unacknowledged jobs go to another (RabbitMQ redelivers on the closed
+    connection). ``GEARWATCH_WORKER_METRICS_PORT``: where ``gearwatch worker`` serves its metrics."""
 
     model_config = SettingsConfigDict(env_prefix="GEARWATCH_", extra="ignore")
 
@@ -71,6 +81,13 @@ class Settings(BaseSettings):
     housekeeping_interval_s: float = Field(default=3600.0, gt=0)
     outbox_tick_s: float = Field(default=5.0, gt=0)
     outbox_backoff_s: float = Field(default=30.0, gt=0)
+    queue_url: str | None = Field(default=None, pattern=r"^(redis|rediss|amqp|amqps)://")
+    queue_namespace: str = Field(default="gearwatch", pattern=r"^[A-Za-z0-9_.-]{1,100}$")
+    job_max_retries: int = Field(default=3, ge=1)
+    job_backoff_s: float = Field(default=5.0, gt=0)
+    queue_sweep_s: float = Field(default=300.0, gt=0)
+    queue_heartbeat_s: float = Field(default=60.0, gt=0)
+    worker_metrics_port: int = Field(default=9191, ge=0, le=65535)
 
     @property
     def database(self) -> str:
