@@ -673,7 +673,7 @@ def serve(host: Annotated[str, typer.Option("--host", help="Interface to listen 
           port: Annotated[int, typer.Option("--port", help="Port.")] = 8000,
           with_scheduler: Annotated[bool, typer.Option("--with-scheduler", help="Run the report scheduler in this process.")] = False,
           workers: Annotated[int, typer.Option("--workers", min=1, max=64, help=(
-              "uvicorn worker processes (their /metrics add up across them).")]) = 1) -> None:
+              "uvicorn worker processes (their /metrics add up across them)."))] = 1) -> None:
     """Run the REST API (uvicorn); settings from GEARWATCH_DATABASE_URL and GEARWATCH_DATA_DIR."""
     import uvicorn
 
@@ -771,7 +771,7 @@ def housekeeping_cmd(as_json: JsonOpt = False) -> None:
 @_cli_errors
 def reanalyze(asset: Annotated[int | None, typer.Option("--asset", help="Only this asset id (default: every asset).")] = None,
               failed: Annotated[bool, typer.Option("--failed", help=(
-                  "Queued mode: put the records whose analysis failed on the queue again.")]) = False,
+                  "Queued mode: put the records whose analysis failed on the queue again."))] = False,
               as_json: JsonOpt = False) -> None:
     """Analyse stored records again from their raw files (after a code or twin-curve change), and
     store what pages plot of them (records stored before gearwatch kept it get it so); records whose
