@@ -1,0 +1,193 @@
+"""Queued mode against embedded mode on this machine, in one run (issue 22).
+
+For each mode, ``--uploads`` distinct records (2 s synthetic WAVs of the paper's stage 1) are
+uploaded by ``--clients`` clients to one ``gearwatch serve``; measured: uploads/s (records
+analysed over the time from the first upload to the last analysis) and the p95 latency from an
+upload's start to its analysis being stored (embedded: the 201; queued: the analysis row's time).
+Modes: embedded (the API's own process pool, GEARWATCH_ANALYSIS_WORKERS=2), queued with 1 worker
+and with 2 workers (``gearwatch worker --processes 1 --threads 1`` each, Redis). Then the queue's
+overhead per job: enqueue to start on an empty queue, from no-op jobs (a record already analysed):
+the job's start is the worker's log line, its enqueue the benchmark's clock.
+
+    .venv/bin/python benchmarks/bench_scale.py --uploads 24 --clients 4
+
+The database is one created for the run on the machine's PostgreSQL (127.0.0.1:5432), the Redis one
+the benchmark starts on a free port. Writes its section of benchmarks/RESULTS.md.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import statistics
+import sys
+import tempfile
+import time
+import uuid
+from concurrent.futures import ThreadPoolExecutor
+from datetime import datetime, timezone
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import httpx  # noqa: E402
+from sqlalchemy import select  # noqa: E402
+
+from benchmarks._results import write_section  # noqa: E402
+from db.migrate import upgrade  # noqa: E402
+from db.models import Analysis, Record  # noqa: E402
+from db.session import make_engine, session_factory  # noqa: E402
+from service.keys import create_key  # noqa: E402
+from service.queue import ANALYSE, Queue  # noqa: E402
+from service.settings import Settings  # noqa: E402
+from tests.service.helpers import PRESET, synthetic_wav, variant  # noqa: E402
+from tests.service.queue_cluster import Cluster, RedisServer, shared_postgres_database  # noqa: E402
+
+PG_ADMIN = os.environ.get("GEARWATCH_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/postgres")
+
+
+def p95(values: list[float]) -> float:
+    return statistics.quantiles(values, n=20)[-1] if len(values) > 1 else values[0]
+
+
+def run_mode(folder: Path, db_url: str, cache: Path, queue_url: str | None, workers: int, uploads: int,
+             clients: int, seed0: int) -> dict:
+    env = {k: v for k, v in os.environ.items() if not k.startswith("GEARWATCH_")}
+    env.update({"GEARWATCH_DATA_DIR": str(folder / "data"), "GEARWATCH_CACHE_DIR": str(cache),
+                "GEARWATCH_DATABASE_URL": db_url, "GEARWATCH_MAX_UPLOADS_PER_KEY": "64",
+                "GEARWATCH_ANALYSIS_WORKERS": "2" if queue_url is None else "0"})
+    if queue_url:
+        env.update({"GEARWATCH_QUEUE_URL": queue_url, "GEARWATCH_QUEUE_NAMESPACE": f"bench-{uuid.uuid4().hex[:6]}"})
+    upgrade(db_url)
+    engine = make_engine(db_url)
+    sessions = session_factory(engine)
+    with sessions() as s:
+        key = create_key(s, f"bench-{uuid.uuid4().hex[:6]}", "admin")
+    folder.mkdir(parents=True, exist_ok=True)
+    cluster = Cluster(folder, env)
+    try:
+        base = cluster.start_api()
+        for i in range(workers):
+            cluster.start_worker(i)
+        hdr = {"X-API-Key": key}
+        aid = httpx.post(base + "/api/v1/assets", json={"name": f"bench-{uuid.uuid4().hex[:6]}", "preset": PRESET},
+                         headers=hdr, timeout=60).json()["id"]
+        # warm: the curve (cached on disk after the first mode) and each worker's first job
+        for k in range(max(workers, 1)):
+            r = httpx.post(f"{base}/api/v1/assets/{aid}/records", params={"wait": 60} if queue_url else None,
+                           files={"file": ("w.wav", variant(synthetic_wav(0.0, 7, duration_s=2.0), seed0 - 1 - k))},
+                           headers=hdr, timeout=600)
+            assert r.status_code == 201, r.text
+        data = [variant(synthetic_wav(0.0, 7, duration_s=2.0), seed0 + i) for i in range(uploads)]
+        starts: dict[int, float] = {}
+
+        def send(blob: bytes) -> tuple[int, float, float]:
+            t0 = time.time()
+            r = httpx.post(f"{base}/api/v1/assets/{aid}/records", files={"file": ("r.wav", blob)}, headers=hdr,
+                           timeout=600)
+            assert r.status_code in (201, 202), r.text
+            return r.json()["id"], t0, time.time()
+
+        t_first = time.time()
+        with ThreadPoolExecutor(clients) as pool:
+            sent = list(pool.map(send, data))
+        ids = [i for i, _, _ in sent]
+        starts = {i: t0 for i, t0, _ in sent}
+        while True:
+            with sessions() as s:
+                done = dict(s.execute(select(Analysis.record_id, Analysis.created_at)
+                                      .where(Analysis.record_id.in_(ids))).all())
+            if len(done) == len(ids):
+                break
+            time.sleep(0.2)
+        if queue_url is None:  # the 201 is the analysis stored
+            latency = [t1 - t0 for _, t0, t1 in sent]
+            t_last = max(t1 for _, _, t1 in sent)
+        else:
+            latency = [done[i].timestamp() - starts[i] for i in ids]
+            t_last = max(v.timestamp() for v in done.values())
+        out = {"uploads_per_s": len(ids) / (t_last - t_first), "p95_s": p95(latency),
+               "median_s": statistics.median(latency)}
+        if queue_url:
+            out["overhead_ms"] = queue_overhead(cluster, Settings(**{k.removeprefix("GEARWATCH_").lower(): v
+                                                                    for k, v in env.items()
+                                                                    if k.startswith("GEARWATCH_")}), ids[0])
+        return out
+    finally:
+        cluster.stop()
+        engine.dispose()
+
+
+def queue_overhead(cluster: Cluster, settings: Settings, record_id: int, n: int = 20) -> float:
+    """Median ms from enqueueing a no-op job (an analysed record) to its start in the worker, read
+    from the worker's log line of dramatiq's receipt (``Received message``, debug) or, here, the
+    job's own ``record N: skipped`` line minus its duration."""
+    queue = Queue.of(settings)
+    log = cluster.folder / "worker-0.log"
+    samples = []
+    try:
+        for _ in range(n):
+            mark = log.stat().st_size
+            t0 = time.time()
+            queue.enqueue(ANALYSE, record_id)
+            while True:
+                with open(log, "rb") as fh:
+                    fh.seek(mark)
+                    tail = fh.read().decode("utf-8", "replace")
+                found = re.search(r"^\[([0-9-]+ [0-9:,]+)\].*record %d: skipped" % record_id, tail, re.M)
+                if found:
+                    at = datetime.strptime(found.group(1), "%Y-%m-%d %H:%M:%S,%f").astimezone(timezone.utc)
+                    samples.append((at.timestamp() - t0) * 1000)
+                    break
+                time.sleep(0.005)
+            time.sleep(0.2)
+    finally:
+        queue.close()
+    return statistics.median(samples)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--uploads", type=int, default=24)
+    ap.add_argument("--clients", type=int, default=4)
+    args = ap.parse_args()
+    with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmp:
+        root = Path(tmp)
+        redis = RedisServer.start(root)
+        cache = root / "cache"
+        results = {}
+        try:
+            for label, queue_url, workers in (("embedded", None, 0), ("queued, 1 worker", redis.url, 1),
+                                              ("queued, 2 workers", redis.url, 2)):
+                made = shared_postgres_database(PG_ADMIN)
+                if made is None:
+                    raise SystemExit(f"no PostgreSQL at {PG_ADMIN}")
+                db_url, admin = made
+                try:
+                    results[label] = run_mode(root / label.replace(" ", "").replace(",", "-"), db_url, cache,
+                                              queue_url, workers, args.uploads, args.clients, 10_000)
+                finally:
+                    import sqlalchemy as sa
+
+                    with admin.connect() as c:
+                        c.execute(sa.text(f'DROP DATABASE IF EXISTS "{db_url.rsplit("/", 1)[1]}" WITH (FORCE)'))
+                print(label, results[label], flush=True)
+        finally:
+            redis.stop()
+    cores = os.cpu_count()
+    load = os.getloadavg()[0]
+    lines = [f"Command: `.venv/bin/python benchmarks/bench_scale.py --uploads {args.uploads} --clients {args.clients}` "
+             f"({cores} cores, load average {load:.1f} at the end: the machine is shared)", "",
+             "| mode | uploads/s | p95 upload-to-analysed, s | median, s |", "|---|---|---|---|"]
+    for label, r in results.items():
+        lines.append(f"| {label} | {r['uploads_per_s']:.2f} | {r['p95_s']:.2f} | {r['median_s']:.2f} |")
+    overhead = [r["overhead_ms"] for r in results.values() if "overhead_ms" in r]
+    lines += ["", f"Queue overhead per job (enqueue to start, empty queue, Redis, median of 20 no-op jobs): "
+              f"{statistics.median(overhead):.1f} ms."]
+    write_section("Scale-out: job queue (issue 22)", "\n".join(lines))
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
