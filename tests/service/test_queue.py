@@ -35,7 +35,7 @@ pytestmark = pytest.mark.skipif(shutil.which("redis-server") is None, reason="re
 #: Short records: the queue is under test, not the analysis.
 DURATION_S = 2.0
 #: The broker's heartbeat in the tests: a killed worker's job moves on within seconds.
-HEARTBEAT_S = 3
+HEARTBEAT_S = 10
 
 
 def _record(seed: int) -> bytes:
