@@ -33,6 +33,7 @@ from service.errors import Forbidden, NotFound, ServiceError, Unauthorized, publ
 from service.keys import Principal, authorize
 from service.reports import build_report, default_period, environment, expected_at_sensor, gearbox_summary
 from service.uploads import receive_upload, store_upload
+from service.jobs import accept_upload
 from service.params import DbInt
 from service.web_guard import LOGIN_COOKIE, SESSION_COOKIE, stored_document
 
@@ -229,6 +230,12 @@ async def upload_form(request: Request, asset_id: DbInt) -> Response:
     try:
         await run_in_threadpool(user, request, "write")  # before the body is read
         form = await receive_upload(request, monitor.blobs, monitor.settings.max_upload_bytes)
+        queue = getattr(request.app.state, "queue", None)
+        if queue is not None:  # queued mode: stored now, analysed by a worker
+            accepted = await run_in_threadpool(accept_upload, monitor, queue, asset_id, form)
+            what = "already stored" if accepted.duplicate else "stored; its analysis is queued"
+            return RedirectResponse(f"{base}?message={quote(f'record {accepted.record.id} {what}')}#records",
+                                    status_code=303)
         stored = await run_in_threadpool(store_upload, monitor, asset_id, form)
     except (ServiceError, DSPError, TwinError) as exc:  # back to the form, said plainly; nothing stored
         # (a key without write scope lands here too: Forbidden is a ServiceError)
