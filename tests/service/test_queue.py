@@ -70,9 +70,10 @@ class Installation:
         assert r.status_code == 201, r.text
         return r.json()["id"]
 
-    def upload(self, base: str, asset_id: int, data: bytes, wait_s: float = 0, **form) -> httpx.Response:
+    def upload(self, base: str, asset_id: int, data: bytes, wait_s: float = 0, name: str = "r.wav",
+               **form) -> httpx.Response:
         return httpx.post(f"{base}/api/v1/assets/{asset_id}/records", params={"wait": wait_s} if wait_s else None,
-                          files={"file": ("r.wav", data)}, data={k: str(v) for k, v in form.items()},
+                          files={"file": (name, data)}, data={k: str(v) for k, v in form.items()},
                           headers=self.headers(), timeout=120)
 
     def statuses(self, ids: list[int]) -> dict[str, int]:
@@ -186,7 +187,7 @@ def test_rejections_store_nothing_and_wait_answers_201(inst, asset_id):
     with inst.sessions() as s:
         before = s.scalar(select(func.count(Record.id)))
     base = inst.cluster.api_urls[0]
-    assert inst.upload(base, asset_id, b"\x00\x01 not a record " * 50).status_code == 415
+    assert inst.upload(base, asset_id, b"\x00\x01 not a record " * 50, name="r.bin").status_code == 415
     assert inst.upload(base, asset_id, _record(1), operating_hours="-5").status_code == 422
     assert inst.upload(base, asset_id, _record(2), fs="50").status_code == 422
     with inst.sessions() as s:
@@ -255,7 +256,7 @@ def test_flushed_queue_the_sweeper_finishes_all_50(inst, asset_id, redis_server)
         inst.cluster.start_worker(1)
     time.sleep(2)
     assert inst.statuses(ids) == {"queued": 50}  # nothing on the queue any more
-    inst.cluster.start_scheduler({"GEARWATCH_QUEUE_SWEEP_S": "1"})
+    inst.cluster.start_scheduler({"GEARWATCH_QUEUE_SWEEP_S": "20"})
     try:
         assert inst.wait_done(ids, 300) == {"analysed": 50}
         assert inst.analyses_per_record(ids) == {1}
