@@ -57,7 +57,10 @@ def make_broker(settings: Settings, middleware: list[Any] | None = None) -> dram
                                               maintenance_chance=REDIS_MAINTENANCE_CHANCE)
     else:
         # heartbeats of the AMQP connection find a dead worker; its unacknowledged jobs are redelivered
-        broker = RabbitmqBroker(url=url, middleware=middleware, heartbeat=max(1, int(settings.queue_heartbeat_s)))
+        # (pika takes the heartbeat from the URL; one the URL sets is kept)
+        if "heartbeat=" not in url:
+            url += ("&" if "?" in url else "?") + f"heartbeat={max(1, int(settings.queue_heartbeat_s))}"
+        broker = RabbitmqBroker(url=url, middleware=middleware)
     broker.declare_queue(queue_name(settings))
     return broker
 

@@ -28,11 +28,23 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+class ProcessDied(AssertionError):
+    pass
+
+
+def _alive(proc: subprocess.Popen, log: Path) -> bool:
+    if proc.poll() is not None:
+        raise ProcessDied(f"{log.name} ended with {proc.returncode}: {log.read_text(errors='replace')[-1500:]}")
+    return True
+
+
 def wait_for(check, timeout_s: float, what: str, poll_s: float = 0.2):
     deadline = time.monotonic() + timeout_s
     while True:
         try:
             got = check()
+        except ProcessDied:
+            raise
         except Exception:  # a server not up yet
             got = None
         if got:
@@ -163,7 +175,9 @@ class Cluster:
         self.api_ports.append(port)
         self.apis.append(self._spawn(f"api-{port}", ["serve", "--port", str(port)]))
         url = f"http://127.0.0.1:{port}"
-        wait_for(lambda: httpx.get(url + "/healthz", timeout=2).status_code == 200, 120, f"the API on {port}")
+        proc = self.apis[-1]
+        wait_for(lambda: _alive(proc, self.folder / f"api-{port}.log")
+                 and httpx.get(url + "/healthz", timeout=2).status_code == 200, 300, f"the API on {port}")
         return url
 
     @property
@@ -174,7 +188,9 @@ class Cluster:
         port = self.worker_ports.setdefault(i, free_port())
         self.workers[i] = self._spawn(f"worker-{i}", ["worker", "--processes", "1", "--threads", "1"],
                                       {"GEARWATCH_WORKER_METRICS_PORT": str(port)})
-        wait_for(lambda: httpx.get(f"http://127.0.0.1:{port}/metrics", timeout=2).status_code == 200, 120,
+        proc = self.workers[i]
+        wait_for(lambda: _alive(proc, self.folder / f"worker-{i}.log")
+                 and httpx.get(f"http://127.0.0.1:{port}/metrics", timeout=2).status_code == 200, 300,
                  f"worker {i}'s metrics")
 
     def worker_metric(self, i: int, name: str) -> float:
