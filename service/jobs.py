@@ -165,7 +165,8 @@ def analyse_record(monitor: Monitor, record_id: int, curve_built: Callable[[], N
                                record_options(ctx, asset, meta), curve, key, ctx.op.speed_rad_s / (2 * math.pi),
                                baselines, no_curve_reason=outside))
     with monitor.sessions() as s:
-        record = s.get(Record, record_id)
+        # the row lock orders two workers finishing the same record: the second sees it analysed
+        record = s.scalar(select(Record).where(Record.id == record_id).with_for_update())
         if record is None or record.status != "queued":
             return "skipped"
         try:
