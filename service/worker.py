@@ -43,6 +43,8 @@ log = logging.getLogger("gearwatch.worker")
 #: GEARWATCH_JOB_MAX_RETRIES; these bound a job whose very bookkeeping fails (the database down).
 BROKER_RETRIES = 30
 MAX_BACKOFF_S = 300.0
+#: Dramatiq's default of 10 minutes per job is short for a twin-curve build on a busy core.
+JOB_TIME_LIMIT_S = 3600
 
 
 @dataclass
@@ -133,6 +135,7 @@ def declare(broker: dramatiq.Broker, settings: Settings) -> dict[str, dramatiq.A
                      (MAKE_REPORTS, make_reports), (DRAIN_OUTBOX, drain_outbox)):
         out[name] = dramatiq.actor(_timed(name, fn), actor_name=name, queue_name=queue_name(settings), broker=broker,
                                    max_retries=BROKER_RETRIES, min_backoff=backoff_ms,
+                                   time_limit=JOB_TIME_LIMIT_S * 1000,
                                    max_backoff=int(max(MAX_BACKOFF_S, settings.job_backoff_s) * 1000))
     return out
 
