@@ -256,7 +256,7 @@ def test_flushed_queue_the_sweeper_finishes_all_50(inst, asset_id, redis_server)
         inst.cluster.start_worker(1)
     time.sleep(2)
     assert inst.statuses(ids) == {"queued": 50}  # nothing on the queue any more
-    inst.cluster.start_scheduler({"GEARWATCH_QUEUE_SWEEP_S": "20"})
+    inst.cluster.start_scheduler({"GEARWATCH_QUEUE_SWEEP_S": "5"})
     try:
         assert inst.wait_done(ids, 300) == {"analysed": 50}
         assert inst.analyses_per_record(ids) == {1}
