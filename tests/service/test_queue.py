@@ -130,8 +130,19 @@ def postgres(tmp_path_factory):
         c.execute(sa.text(f'DROP DATABASE IF EXISTS "{url.rsplit("/", 1)[1]}" WITH (FORCE)'))
 
 
+def _warm_curve(cache: Path) -> None:
+    """The preset's analysis curve into the session's cache before any worker starts: a build takes
+    minutes on a loaded machine, and the tests time the queue, not the twin (the curve race builds
+    a curve of its own)."""
+    from service.monitor import asset_context
+    from service.pipeline import analysis_curve
+
+    analysis_curve(asset_context(Asset(name=PRESET, preset=PRESET)), cache)
+
+
 @pytest.fixture(scope="module")
 def inst(tmp_path_factory, redis_server, postgres, curve_cache):
+    _warm_curve(curve_cache)
     installation = Installation(tmp_path_factory.mktemp("queued"), postgres[0], redis_server.url,
                                 f"gwtest-{uuid.uuid4().hex[:8]}", curve_cache)
     try:
