@@ -124,17 +124,19 @@ def queue_overhead(cluster: Cluster, settings: Settings, record_id: int, n: int 
     from the worker's log line of dramatiq's receipt (``Received message``, debug) or, here, the
     job's own ``record N: skipped`` line minus its duration."""
     queue = Queue.of(settings)
-    log = cluster.folder / "worker-0.log"
+    logs = sorted(cluster.folder.glob("worker-*.log"))  # whichever worker takes the job
     samples = []
     try:
         for _ in range(n):
-            mark = log.stat().st_size
+            marks = {log: log.stat().st_size for log in logs}
             t0 = time.time()
             queue.enqueue(ANALYSE, record_id)
             while True:
-                with open(log, "rb") as fh:
-                    fh.seek(mark)
-                    tail = fh.read().decode("utf-8", "replace")
+                tail = ""
+                for log, mark in marks.items():
+                    with open(log, "rb") as fh:
+                        fh.seek(mark)
+                        tail += fh.read().decode("utf-8", "replace")
                 found = re.search(r"^\[([0-9-]+ [0-9:,]+)\].*record %d: skipped" % record_id, tail, re.M)
                 if found:
                     at = datetime.strptime(found.group(1), "%Y-%m-%d %H:%M:%S,%f").astimezone(timezone.utc)
