@@ -44,7 +44,17 @@ class Settings(BaseSettings):
     Alarm notifications (``service.channels``): ``GEARWATCH_SMTP_URL`` (``smtp://user:pass@host:port``
     or ``smtps://``; STARTTLS when the server offers it), ``GEARWATCH_SMTP_FROM`` (the sender address),
     ``GEARWATCH_MQTT_URL`` (``mqtt://user:pass@host:port`` or ``mqtts://``), ``GEARWATCH_PUBLIC_URL``
-    (where people reach the dashboard: the e-mails link to the asset page under it)."""
+    (where people reach the dashboard: the e-mails link to the asset page under it).
+
+    ``GEARWATCH_QUEUE_URL``: ``redis://...`` or ``amqp://...`` selects queued mode (uploads are
+    analysed by ``gearwatch worker`` processes through Dramatiq); unset, embedded mode.
+    ``GEARWATCH_QUEUE_NAMESPACE``: the prefix of the queue's names (Redis keys, RabbitMQ queues), so
+    several installations share one broker. ``GEARWATCH_JOB_MAX_RETRIES``: failed attempts after
+    which a record is ``failed``; ``GEARWATCH_JOB_BACKOFF_S``: the wait before the first retry
+    (doubled per retry). ``GEARWATCH_QUEUE_SWEEP_S``: age of a ``queued`` record past which the
+    scheduler puts it on the queue again. ``GEARWATCH_QUEUE_HEARTBEAT_S``: how long a Redis worker
+    may be silent before its unacknowledged jobs go to another (RabbitMQ redelivers on the closed
+    connection). ``GEARWATCH_WORKER_METRICS_PORT``: where ``gearwatch worker`` serves its metrics."""
 
     model_config = SettingsConfigDict(env_prefix="GEARWATCH_", extra="ignore")
 
@@ -93,6 +103,13 @@ class Settings(BaseSettings):
     wear_table_speed_factors: list[float] = Field(default_factory=lambda: [0.75, 1.0, 1.25])
     wear_table_torque_factors: list[float] = Field(default_factory=lambda: [0.5, 0.75, 1.0, 1.25, 1.5])
     wear_table_depth_um: float = Field(default=40.0, gt=0)
+    queue_url: str | None = Field(default=None, pattern=r"^(redis|rediss|amqp|amqps)://")
+    queue_namespace: str = Field(default="gearwatch", pattern=r"^[A-Za-z0-9_.-]{1,100}$")
+    job_max_retries: int = Field(default=3, ge=1)
+    job_backoff_s: float = Field(default=5.0, gt=0)
+    queue_sweep_s: float = Field(default=300.0, gt=0)
+    queue_heartbeat_s: float = Field(default=60.0, gt=0)
+    worker_metrics_port: int = Field(default=9191, ge=0, le=65535)
 
     @property
     def database(self) -> str:

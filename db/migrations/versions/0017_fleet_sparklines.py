@@ -7,7 +7,7 @@ read with the pointer. The asset page lists an asset's newest reports: ``ix_repo
 them without walking every asset's reports.
 
 Revision ID: 0017
-Revises: 0014
+Revises: 0015
 """
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ import sqlalchemy as sa
 from alembic import op
 
 revision = "0017"
-down_revision = "0014"
+down_revision = "0015"
 branch_labels = None
 depends_on = None
 
