@@ -25,9 +25,9 @@ def measure(requests: int, records: int, cache_dir: str, data_dir: str | None = 
 
     from db.migrate import upgrade
     from db.session import make_engine, session_factory
-    from service import assets as asset_logic
+    from service.fleet import assets as asset_logic
     from service.app import create_app
-    from service.keys import create_key
+    from service.access.keys import create_key
     from service.monitor import Monitor, UploadMeta
     from service.settings import Settings
     from tests.service.helpers import synthetic_wav, variant

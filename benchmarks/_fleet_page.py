@@ -30,7 +30,7 @@ def seed(url: str) -> str:
     from db import models
     from db.migrate import upgrade
     from db.session import make_engine, session_factory
-    from service.keys import create_key
+    from service.access.keys import create_key
 
     upgrade(url)
     engine = make_engine(url)
@@ -78,7 +78,7 @@ def seed(url: str) -> str:
             c.execute(sa.insert(table), batch)
     refresh = None
     if hasattr(models.AssetLatest, "wear_spark_um"):  # kept beside the latest pointer when an analysis is stored
-        from service.sparklines import refresh
+        from service.fleet.sparklines import refresh
     with session_factory(engine)() as s:
         key = create_key(s, "bench", "read")
         for aid in range(1, ASSETS + 1) if refresh is not None else ():

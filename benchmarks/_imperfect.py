@@ -12,7 +12,7 @@ from functools import lru_cache
 import numpy as np
 
 from dsp.recording import Channel, Recording, build_recording
-from service.twin_views import TwinContext, curve_states, dynamics_spec, resolve
+from service.analysis.twin_views import TwinContext, curve_states, dynamics_spec, resolve
 from twin.curves import CurveSettings
 from twin.dynamics import MeshExcitation, steady_response
 from twin.imperfections import (UNIT_GAP_M, WEAR_STEP, GearImperfections, place_cycles, cycle_sequences, one_cycle_response,

@@ -11,9 +11,9 @@ from sqlalchemy.orm import Session
 
 from db.models import Asset, Record
 from dsp.analysis import measure
-from service import views
+from service.analysis import views
 from service.app import create_app as create_service_app
-from service.ingest import read_bytes
+from service.ingest.readers import read_bytes
 from service.monitor import Monitor, analysis_options, asset_context, meta_of
 from service.settings import Settings
 

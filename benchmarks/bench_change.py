@@ -31,8 +31,8 @@ from _results import write_section  # noqa: E402
 
 from dsp.analysis import AnalysisOptions, BaselineData, findings, measure  # noqa: E402
 from dsp.recording import Channel, build_recording  # noqa: E402
-from service.ingest import ReadOptions, read_record  # noqa: E402
-from service.pipeline import analysis_options  # noqa: E402
+from service.ingest.readers import ReadOptions, read_record  # noqa: E402
+from service.analysis.pipeline import analysis_options  # noqa: E402
 
 SQ = ROOT.parent / "shared" / "data" / "spectraquest-gearbox"
 TORQUES = (0.97, 0.985, 1.0, 1.015, 1.03)

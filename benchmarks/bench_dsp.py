@@ -25,10 +25,10 @@ from _results import best_of, write_section  # noqa: E402
 
 from dsp.analysis import AnalysisOptions, analyze  # noqa: E402
 from dsp.wear import calibrate  # noqa: E402
-from service.ingest import read_bytes, read_record  # noqa: E402
-from service.pipeline import analysis_curve  # noqa: E402
-from service.records import write_record  # noqa: E402
-from service.twin_views import resolve, simulate_record  # noqa: E402
+from service.ingest.readers import read_bytes, read_record  # noqa: E402
+from service.analysis.pipeline import analysis_curve  # noqa: E402
+from service.analysis.synthetic_files import write_record  # noqa: E402
+from service.analysis.twin_views import resolve, simulate_record  # noqa: E402
 from twin.synthesis import SynthesisSpec  # noqa: E402
 
 DURATION, FS = 30.0, 25600.0

@@ -42,7 +42,7 @@ from db.migrate import upgrade  # noqa: E402
 from db.models import Analysis, Asset, Record  # noqa: E402
 from db.session import make_engine, session_factory  # noqa: E402
 from service.app import create_app  # noqa: E402
-from service.keys import create_key  # noqa: E402
+from service.access.keys import create_key  # noqa: E402
 from service.prognosis import table_settings, wear_table  # noqa: E402
 from service.settings import Settings  # noqa: E402
 from twin.geometry import mesh_geometry  # noqa: E402

@@ -31,8 +31,8 @@ from _results import best_of, write_section  # noqa: E402
 
 from db.migrate import upgrade  # noqa: E402
 from db.session import make_engine, session_factory  # noqa: E402
-from service import assets as asset_logic  # noqa: E402
-from service.keys import create_key  # noqa: E402
+from service.fleet import assets as asset_logic  # noqa: E402
+from service.access.keys import create_key  # noqa: E402
 from service.monitor import Monitor, UploadMeta, asset_context, rebuild_derived  # noqa: E402
 from service.settings import Settings  # noqa: E402
 from tests.service.helpers import synthetic_wav  # noqa: E402
@@ -71,8 +71,8 @@ def seed(engine, asset_ids: list[int], per_asset: int, start: datetime, first_id
 
 
 def bench_report(n: int = 10_000) -> str:
-    from service import figures
-    from service.reports import build_report
+    from service.reports import figures
+    from service.reports.health import build_report
 
     tmp = Path(tempfile.mkdtemp(prefix="gearwatch-bench-report-"))
     settings = Settings(data_dir=tmp, cache_dir=Path(__import__("os").environ.get("GEARWATCH_CACHE_DIR", tmp / "cache")))
@@ -102,8 +102,8 @@ def bench_report(n: int = 10_000) -> str:
     assert report.summary["records_in_period"] == n and len(report.summary["figures"]) == 3
 
     # baseline: the same three figures to PNG, nothing else
-    from service import views
-    from service.reports import expected_at_sensor
+    from service.analysis import views
+    from service.reports.health import expected_at_sensor
     from db.models import Analysis, Record
     from sqlalchemy import select
 

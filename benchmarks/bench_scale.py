@@ -38,8 +38,8 @@ from benchmarks._results import write_section  # noqa: E402
 from db.migrate import upgrade  # noqa: E402
 from db.models import Analysis, Record  # noqa: E402
 from db.session import make_engine, session_factory  # noqa: E402
-from service.keys import create_key  # noqa: E402
-from service.queue import ANALYSE, Queue  # noqa: E402
+from service.access.keys import create_key  # noqa: E402
+from service.jobs.queue import ANALYSE, Queue  # noqa: E402
 from service.settings import Settings  # noqa: E402
 from tests.service.helpers import PRESET, synthetic_wav, variant  # noqa: E402
 from tests.service.queue_cluster import Cluster, RedisServer, shared_postgres_database  # noqa: E402

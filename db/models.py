@@ -53,10 +53,10 @@ class Asset(Base):
     wear_limit_um: Mapped[float] = mapped_column(nullable=False)
     tags: Mapped[list] = mapped_column(JSON, default=list)
     #: ``{"speed_rpm": [lo, hi], "torque_nm": [lo, hi]}`` of the monitored stage's driver; null means
-    #: the default, nominal x [0.5, 1.5] (``service.assets.operating_range_of``).
+    #: the default, nominal x [0.5, 1.5] (``service.fleet.assets.operating_range_of``).
     operating_range: Mapped[dict | None] = mapped_column(JSON)
     #: Where the asset sits: "site/area/machine" segments ("" is the root); alarm rules attach to
-    #: path prefixes (``service.hierarchy``).
+    #: path prefixes (``service.fleet.hierarchy``).
     path: Mapped[str] = mapped_column(String(500), nullable=False, default="", server_default="", index=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, onupdate=utcnow, nullable=False)
@@ -112,7 +112,7 @@ class Record(Base):
     content_hash: Mapped[str] = mapped_column(String(64), nullable=False)
     blob: Mapped[str] = mapped_column(String(300), nullable=False)
     filename: Mapped[str] = mapped_column(String(300), nullable=False)
-    #: the name as the client sent it, escaped (service.filenames.escaped_filename); ``filename``
+    #: the name as the client sent it, escaped (service.ingest.filenames.escaped_filename); ``filename``
     #: is the sanitised one
     original_filename: Mapped[str | None] = mapped_column(Text)
     size_bytes: Mapped[int] = mapped_column(Integer, nullable=False)
@@ -225,7 +225,7 @@ class AssetLatest(Base):
     #: ``recorded_at`` in hours since the Unix epoch (the rollups' unit), for index range joins
     hour: Mapped[int] = mapped_column(Integer, nullable=False)
     #: the fleet page's sparkline: mean wear depth per step of the days up to ``recorded_at``
-    #: (service.sparklines), kept with every analysis stored; None: not computed (yet)
+    #: (service.fleet.sparklines), kept with every analysis stored; None: not computed (yet)
     wear_spark_um: Mapped[list | None] = mapped_column(JSON)
 
 
@@ -312,7 +312,7 @@ class Subscription(Base):
 
 
 class AnalysisView(Base):
-    """What pages plot of a record's analysis, stored with it (``service.views``): compressed NPZ
+    """What pages plot of a record's analysis, stored with it (``service.analysis.views``): compressed NPZ
     arrays, in a table of their own so that queries over analyses never load them."""
 
     __tablename__ = "analysis_views"
@@ -350,7 +350,7 @@ class CurveClaim(Base):
 class AlarmRule(Base):
     """An alarm rule on a path prefix ("" is the root), inherited down the tree; a rule deeper in the
     tree overrides one of the same name above it. ``alert``/``danger`` are numbers or
-    "threshold:mild|moderate|severe" (the asset's own thresholds). See ``service.alarms``."""
+    "threshold:mild|moderate|severe" (the asset's own thresholds). See ``service.alarms.rules``."""
 
     __tablename__ = "alarm_rules"
     __table_args__ = (UniqueConstraint("path", "name"),)
@@ -391,7 +391,7 @@ class Alarm(Base):
     metric: Mapped[str] = mapped_column(String(60), nullable=False)
     level: Mapped[str] = mapped_column(String(10), nullable=False)
     #: active | acknowledged | shelved | cleared (a shelved alarm past ``shelved_until`` reads as
-    #: active or acknowledged again: ``service.alarm_store.effective_state``)
+    #: active or acknowledged again: ``service.alarms.store.effective_state``)
     state: Mapped[str] = mapped_column(String(16), nullable=False)
     value: Mapped[float | None] = mapped_column(Float)
     raised_at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)

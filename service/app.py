@@ -4,7 +4,7 @@ Every error answers as RFC 9457 problem+json from one hierarchy (:class:`service
 and the twin's and DSP's errors, which are the user's input errors). Every ``/api`` route needs an
 API key of the right scope (``X-API-Key`` or ``Authorization: Bearer``). The database is created and
 migrated when the app starts, and the blob store's housekeeping runs then in a thread of its own
-(it is safe beside uploads, also of other processes: ``service.housekeeping``).
+(it is safe beside uploads, also of other processes: ``service.jobs.housekeeping``).
 """
 
 from __future__ import annotations
@@ -31,19 +31,27 @@ from db.session import make_engine, session_factory
 from dsp.errors import DSPError
 from twin.errors import TwinError
 
-from service import assets as asset_logic
-from service import openapi as api_document
-from service import (routes_alarms, routes_assets, routes_dashboard, routes_keys, routes_prognosis, routes_records,
-                     routes_reports, routes_subscriptions, web, web_alarms)
-from service.access import ApiGate, check_metrics_access
-from service.deps import SessionDep
+from service.fleet import assets as asset_logic
+from service.api import openapi as api_document
+from service.api import alarms as routes_alarms
+from service.api import assets as routes_assets
+from service.api import dashboard as routes_dashboard
+from service.api import keys as routes_keys
+from service.api import prognosis as routes_prognosis
+from service.api import records as routes_records
+from service.api import reports as routes_reports
+from service.api import subscriptions as routes_subscriptions
+from service.web import pages as web
+from service.web import alarms as web_alarms
+from service.access.gate import ApiGate, check_metrics_access
+from service.api.deps import SessionDep
 from service.errors import ServiceError, database_unavailable, problem, validation_detail
-from service.housekeeping import housekeep
+from service.jobs.housekeeping import housekeep
 from service.metrics import Metrics, RequestMetrics
 from service.monitor import CODE_VERSION, Monitor
-from service.sessions import WebSessions, load_secret
+from service.web.sessions import WebSessions, load_secret
 from service.settings import Settings
-from service.web_guard import WebGuard
+from service.web.guard import WebGuard
 
 log = logging.getLogger("gearwatch.api")
 METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS")
@@ -81,7 +89,7 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         app.state.web_sessions = WebSessions(app.state.sessions, load_secret(settings), settings.session_ttl_s)
         app.state.queue = None
         if settings.queue_url:
-            from service.queue import Queue
+            from service.jobs.queue import Queue
 
             app.state.queue = Queue.of(settings)
         cleaning = threading.Thread(target=_housekeeping, args=(app.state.monitor, settings.housekeeping_grace_s),
@@ -89,7 +97,7 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         cleaning.start()
         scheduler = None
         if with_scheduler:
-            from service.scheduler import Scheduler
+            from service.jobs.scheduler import Scheduler
 
             scheduler = Scheduler(app.state.sessions, settings, app.state.queue)
             scheduler.start()

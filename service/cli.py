@@ -33,9 +33,9 @@ from twin.synthesis import SynthesisSpec
 from twin.wear import WearSettings, simulate_wear
 
 from service.errors import ServiceError
-from service.records import write_record
+from service.analysis.synthetic_files import write_record
 from service.units import indicator_label, micro, record_unit
-from service.twin_views import (
+from service.analysis.twin_views import (
     DEFAULT_PRESET,
     TwinContext,
     geometry_payload,
@@ -380,7 +380,7 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
     for name, value in (("--hours", hours), ("--depth-um", depth_um), ("--duration", duration), ("--fs", fs)):
         if value is not None and not (math.isfinite(value) and value >= 0):
             raise ServiceError(f"{name} {value:g}: must be a finite number >= 0")
-    from service.imperfections_cli import imperfections_of, imperfections_truth
+    from service.analysis.imperfections_cli import imperfections_of, imperfections_truth
 
     imperfections = imperfections_of(wear_scatter_pct, pitch_error_um, runout_um, tooth_damage or [],
                                      tooth_damage_member, path_seed)
@@ -465,8 +465,8 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
     """Analyse a record: speed, TSA, mesh harmonics, indicators, and the wear estimate."""
     from dsp.analysis import AnalysisOptions
 
-    from service.ingest import ReadOptions, read_record
-    from service.pipeline import analysis_curve, analysis_options, analysis_payload, baselines_of, calibration_from
+    from service.ingest.readers import ReadOptions, read_record
+    from service.analysis.pipeline import analysis_curve, analysis_options, analysis_payload, baselines_of, calibration_from
     from service.settings import Settings
 
     if shaft_rpm is not None and shaft_hz is not None:
@@ -679,7 +679,7 @@ def keys_create(name: Annotated[str, typer.Option("--name", help="A name for the
                 scope: Annotated[str, typer.Option("--scope", help="read, write or admin.")],
                 as_json: JsonOpt = False) -> None:
     """Create an API key; it is printed once and stored hashed."""
-    from service.keys import create_key
+    from service.access.keys import create_key
 
     with _sessions()() as session:
         key = create_key(session, name, scope)
@@ -693,7 +693,7 @@ def keys_create(name: Annotated[str, typer.Option("--name", help="A name for the
 @_cli_errors
 def keys_list(as_json: JsonOpt = False) -> None:
     """The API keys (names, scopes, dates; never the keys)."""
-    from service.keys import list_keys
+    from service.access.keys import list_keys
 
     with _sessions()() as session:
         keys = list_keys(session)
@@ -714,7 +714,7 @@ def keys_list(as_json: JsonOpt = False) -> None:
 @_cli_errors
 def keys_revoke(name: Annotated[str, typer.Argument(help="Name of the key to revoke.")]) -> None:
     """Revoke an API key."""
-    from service.keys import revoke_key
+    from service.access.keys import revoke_key
 
     with _sessions()() as session:
         revoke_key(session, name)
@@ -767,16 +767,16 @@ def scheduler_cmd(once: Annotated[bool, typer.Option(
     import signal
     import threading
 
-    from service.scheduler import Scheduler
+    from service.jobs.scheduler import Scheduler
     from service.settings import Settings
 
     sessions = _sessions()
     settings = Settings()
     if once:
-        from service.outbox import Outbox
-        from service.scheduler import ReportRunner
+        from service.notify.outbox import Outbox
+        from service.jobs.scheduler import ReportRunner
 
-        from service.alarm_store import tick
+        from service.alarms.store import tick
 
         made = ReportRunner(sessions).run_due()
         with sessions() as s:
@@ -786,7 +786,7 @@ def scheduler_cmd(once: Annotated[bool, typer.Option(
                   f"{drained.delivered} notification(s) delivered"
                   + (f", {drained.failed} to be retried" if drained.failed else ""))
         return
-    from service.queue import Queue
+    from service.jobs.queue import Queue
 
     sched = Scheduler(sessions, settings, Queue.of(settings) if settings.queue_url else None)
     stop = threading.Event()
@@ -808,7 +808,7 @@ def worker_cmd(processes: Annotated[int, typer.Option("--processes", min=1, max=
                threads: Annotated[int, typer.Option("--threads", min=1, max=64, help="Job threads per process.")] = 1) -> None:
     """Run queue workers (GEARWATCH_QUEUE_URL): analyses of queued uploads, re-analyses, twin-curve
     builds, reports and the outbox; their metrics on GEARWATCH_WORKER_METRICS_PORT."""
-    from service.queue import exec_worker
+    from service.jobs.queue import exec_worker
     from service.settings import Settings
 
     settings = Settings()
@@ -821,8 +821,8 @@ def worker_cmd(processes: Annotated[int, typer.Option("--processes", min=1, max=
 def housekeeping_cmd(as_json: JsonOpt = False) -> None:
     """Remove staging files of unfinished uploads and blobs no record references, once older than
     GEARWATCH_HOUSEKEEPING_GRACE_S (safe while uploads run); expired upload claims too."""
-    from service.blobs import BlobStore
-    from service.housekeeping import housekeep
+    from service.ingest.blobs import BlobStore
+    from service.jobs.housekeeping import housekeep
     from service.settings import Settings
 
     settings = Settings()
@@ -847,8 +847,8 @@ def reanalyze(asset: Annotated[int | None, typer.Option("--asset", help="Only th
     from service.settings import Settings
 
     if failed:
-        from service.jobs import requeue_failed
-        from service.queue import Queue, QueueError
+        from service.jobs.queued import requeue_failed
+        from service.jobs.queue import Queue, QueueError
 
         settings = Settings()
         if settings.queue_url is None:

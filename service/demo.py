@@ -23,9 +23,9 @@ import uvicorn
 from twin.synthesis import SynthesisSpec
 
 from service.errors import ServiceError
-from service.records import write_record
+from service.analysis.synthetic_files import write_record
 from service.settings import Settings
-from service.twin_views import resolve, simulate_record
+from service.analysis.twin_views import resolve, simulate_record
 
 ASSET = "demo-paper-gb2"
 PRESET = "paper-gb2-stage1"
@@ -135,7 +135,7 @@ def demo_key(settings: Settings) -> str:
     from db.migrate import upgrade
     from db.session import make_engine, session_factory
 
-    from service.keys import create_key
+    from service.access.keys import create_key
 
     upgrade(settings.database)
     engine = make_engine(settings.database)

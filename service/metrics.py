@@ -45,7 +45,7 @@ class AssetCollector(Collector):
         self.sessions = sessions
 
     def collect(self) -> Iterator[Any]:
-        from service.dashboard import latest_states, state_of
+        from service.fleet.trends import latest_states, state_of
 
         depth = GaugeMetricFamily("gearwatch_wear_depth_um", "Latest wear depth estimate per asset, um", labels=["asset"])
         lo = GaugeMetricFamily("gearwatch_wear_ci95_low_um", "Lower end of its 95 % interval, um", labels=["asset"])
@@ -74,7 +74,7 @@ class AlarmCollector(Collector):
         self.sessions = sessions
 
     def collect(self) -> Iterator[Any]:
-        from service.alarm_store import standing_counts
+        from service.alarms.store import standing_counts
 
         active = GaugeMetricFamily("gearwatch_alarms_active", "Standing alarms (active or acknowledged, not shelved)",
                                    labels=["level"])

@@ -41,16 +41,17 @@ from dsp.wear import Calibration, CurveArrays, calibrate
 from twin.presets import preset as load_preset
 from twin.spec import gearbox_from_dict
 
-from service import alarm_store, sparklines
-from service.assets import nominal_operating_point, outside_operating_range
-from service.dashboard import hour_of
-from service.blobs import BlobGone, BlobStore, Staged
+from service.alarms import store as alarm_store
+from service.fleet import sparklines
+from service.fleet.assets import nominal_operating_point, outside_operating_range
+from service.fleet.trends import hour_of
+from service.ingest.blobs import BlobGone, BlobStore, Staged
 from service.slots import Slots
 from service.storage import get_or_404
 from service.errors import Conflict, Forbidden, InvalidInput, NotFound, ServiceError, Unavailable
-from service.ingest import FS_BOUNDS_HZ, ReadOptions, RecordTooLarge, read_file
-from service.baseline_data import baseline_data, keep_shaft_averages, local_fault_of
-from service.pipeline import (
+from service.ingest.readers import FS_BOUNDS_HZ, ReadOptions, RecordTooLarge, read_file
+from service.analysis.baseline_data import baseline_data, keep_shaft_averages, local_fault_of
+from service.analysis.pipeline import (
     ANALYSIS_DEPTHS_UM,
     ANALYSIS_HARMONICS,
     analysis_curve,
@@ -61,8 +62,8 @@ from service.pipeline import (
     curve_to_bytes,
 )
 from service.settings import Settings
-from service.twin_views import TwinContext, context_for
-from service.views import put_view, view_bytes
+from service.analysis.twin_views import TwinContext, context_for
+from service.analysis.views import put_view, view_bytes
 
 log = logging.getLogger("gearwatch.monitor")
 
@@ -705,7 +706,7 @@ class AnalysisDone:
     tacho: str | None
     payload: dict[str, Any]
     measured: dict[str, Any]
-    views: bytes  # service.views.view_bytes
+    views: bytes  # service.analysis.views.view_bytes
 
 
 @dataclass(frozen=True, slots=True)

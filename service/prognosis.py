@@ -28,10 +28,11 @@ from twin.prognosis import Observations, Summary, gaussian_loglik, update
 from twin.wear import WearSettings
 from twin.wear_law import TableGrid, WearRateTable, tabulate_wear_rate
 
-from service import dashboard, inspections
+from service.fleet import trends as dashboard
+from service.fleet import inspections
 from service.monitor import asset_context
 from service.settings import Settings
-from service.twin_views import TwinContext
+from service.analysis.twin_views import TwinContext
 from service.storage import get_or_404
 
 #: The common depth grid of the fallback profiles (um), when no record carries issue 17's grid.

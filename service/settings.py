@@ -41,7 +41,7 @@ class Settings(BaseSettings):
     ``GEARWATCH_WEAR_TABLE_*``: the grid of the asset's wear-rate table for the prognosis (built
     once per asset on its first prognosis; JSON lists for the factors).
 
-    Alarm notifications (``service.channels``): ``GEARWATCH_SMTP_URL`` (``smtp://user:pass@host:port``
+    Alarm notifications (``service.notify.channels``): ``GEARWATCH_SMTP_URL`` (``smtp://user:pass@host:port``
     or ``smtps://``; STARTTLS when the server offers it), ``GEARWATCH_SMTP_FROM`` (the sender address),
     ``GEARWATCH_MQTT_URL`` (``mqtt://user:pass@host:port`` or ``mqtts://``), ``GEARWATCH_PUBLIC_URL``
     (where people reach the dashboard: the e-mails link to the asset page under it).

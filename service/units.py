@@ -16,7 +16,7 @@ from typing import Any, TextIO
 
 from service.errors import InvalidInput
 
-#: The units a vibration channel may be in (service.ingest converts each to m/s^2).
+#: The units a vibration channel may be in (service.ingest.readers converts each to m/s^2).
 SENSOR_UNITS = ("m/s^2", "g", "mm/s^2", "V")
 DEFAULT_UNIT = "m/s^2"
 

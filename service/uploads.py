@@ -26,9 +26,9 @@ from python_multipart.multipart import MultipartParser, parse_options_header
 from starlette.concurrency import run_in_threadpool
 from starlette.requests import ClientDisconnect, Request
 
-from service.blobs import BlobStore, Staged, StagingFile, UploadTooLarge
+from service.ingest.blobs import BlobStore, Staged, StagingFile, UploadTooLarge
 from service.errors import InvalidInput, ServiceError
-from service.filenames import escaped_filename, safe_filename
+from service.ingest.filenames import escaped_filename, safe_filename
 from service.monitor import Monitor, Stored, UploadMeta, check_bounds
 from service.params import parse_bool, parse_float, parse_time
 from service.units import record_unit

@@ -11,8 +11,8 @@ import numpy as np
 from dsp.analysis import AnalysisOptions, measure
 from dsp.recording import Channel, build_recording
 from dsp.wear import calibrate, estimate_wear
-from service.pipeline import analysis_curve
-from service.twin_views import resolve, simulate_record
+from service.analysis.pipeline import analysis_curve
+from service.analysis.twin_views import resolve, simulate_record
 from twin.imperfections import GearImperfections
 from twin.synthesis import SynthesisSpec
 

@@ -11,7 +11,7 @@ from dsp.analysis import AnalysisOptions, analyze, measure
 from dsp.recording import Channel, Recording
 from dsp.speed import speed_from_vibration
 from dsp.wear import CurveArrays
-from service.twin_views import resolve
+from service.analysis.twin_views import resolve
 from tests.dsp import traps
 
 CTX = resolve("paper-gb2-stage1")

@@ -82,7 +82,7 @@ def test_tacho_tsa_with_speed_drift_matches_constant_speed() -> None:
 
 
 def test_speed_without_tacho_on_synthetic_records() -> None:
-    from service.twin_views import resolve, simulate_record
+    from service.analysis.twin_views import resolve, simulate_record
     from twin.synthesis import SynthesisSpec
 
     ctx = resolve()

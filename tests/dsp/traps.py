@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 
 from dsp.speed import pulse_times, speed_from_pulses
 from dsp.speedsearch import Kinematics
-from service.twin_views import TwinContext, resolve, simulate_record
+from service.analysis.twin_views import TwinContext, resolve, simulate_record
 from twin.synthesis import SynthesisSpec
 
 FS = 25600.0

@@ -17,7 +17,7 @@ import httpx
 
 from db.migrate import upgrade
 from db.session import make_engine, session_factory
-from service.keys import create_key
+from service.access.keys import create_key
 
 ROOT = Path(__file__).resolve().parents[2]
 

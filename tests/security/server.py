@@ -18,8 +18,8 @@ import httpx
 
 from db.migrate import upgrade
 from db.session import make_engine, session_factory
-from service import assets as asset_logic
-from service.keys import create_key
+from service.fleet import assets as asset_logic
+from service.access.keys import create_key
 from service.monitor import Monitor, asset_context
 from service.settings import Settings
 

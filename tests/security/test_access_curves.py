@@ -11,7 +11,7 @@ from db.models import TwinCurveRow
 from db.session import make_engine, session_factory
 from service.app import create_app
 from service.slots import Slots
-from service.twin_views import resolve
+from service.analysis.twin_views import resolve
 from tests.service.helpers import PRESET, h, synthetic_wav, upload
 
 NOMINAL_RPM = resolve(PRESET).op.speed_rpm

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import pytest
 
-from service.ingest import HDF5_OUTSIDE, ReadOptions, UnreadableRecord, read_bytes
+from service.ingest.readers import HDF5_OUTSIDE, ReadOptions, UnreadableRecord, read_bytes
 from tests.security import bombs
 from tests.service.helpers import h, upload
 

@@ -10,7 +10,7 @@ import re
 
 import pytest
 
-from service import web
+from service.web import pages as web
 from service.app import create_app
 from service.params import DB_INT_MAX
 from tests.service.helpers import h

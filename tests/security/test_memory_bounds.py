@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 import soundfile as sf
 
-from service.ingest import ReadOptions, RecordTooLarge, read_bytes
+from service.ingest.readers import ReadOptions, RecordTooLarge, read_bytes
 from service.monitor import Monitor, UploadMeta
 from tests.security import bombs
 from tests.security.procmem import analysis_processes, peak_mb, reset_peak

@@ -7,7 +7,7 @@ from urllib.parse import unquote
 
 import httpx
 
-from service.filenames import content_disposition, escaped_filename, safe_filename
+from service.ingest.filenames import content_disposition, escaped_filename, safe_filename
 from tests.security import bombs
 from tests.service.helpers import h, synthetic_wav, upload, variant
 

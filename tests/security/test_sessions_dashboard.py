@@ -21,11 +21,11 @@ from pydantic import SecretStr
 
 from db.models import WebSession, utcnow
 from db.session import make_engine, session_factory
-from service import web
+from service.web import pages as web
 from service.app import create_app
-from service.keys import create_key, revoke_key
-from service.sessions import SECRET_FILE
-from service.web_guard import CSP, LOGIN_COOKIE, SESSION_COOKIE
+from service.access.keys import create_key, revoke_key
+from service.web.sessions import SECRET_FILE
+from service.web.guard import CSP, LOGIN_COOKIE, SESSION_COOKIE
 from tests.service.helpers import ORIGIN, csrf, h, synthetic_wav, upload
 
 

@@ -14,7 +14,7 @@ from fastapi.testclient import TestClient
 from db.migrate import upgrade
 from db.session import make_engine, session_factory
 from service.app import create_app
-from service.keys import create_key
+from service.access.keys import create_key
 from service.settings import Settings
 from tests.service.helpers import PRESET, h
 

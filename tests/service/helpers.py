@@ -22,8 +22,8 @@ def h(key: str) -> dict[str, str]:
 def synthetic_wav(depth_um: float, seed: int, duration_s: float = 4.0, fs: float = 12800.0) -> bytes:
     """A WAV record (vibration, tacho) of the paper's stage 1 at ``depth_um``, through a fixed
     unknown transfer path."""
-    from service.records import write_record
-    from service.twin_views import resolve, simulate_record
+    from service.analysis.synthetic_files import write_record
+    from service.analysis.twin_views import resolve, simulate_record
     from twin.synthesis import SynthesisSpec
 
     ctx = resolve(PRESET)
@@ -50,7 +50,7 @@ def upload(client, key: str, asset_id: int, data: bytes, name: str = "r.wav", **
                        data={k: str(v) for k, v in form.items()}, headers=h(key))
 
 
-#: what a browser sends with a form of the test client's site (service.web_guard checks it)
+#: what a browser sends with a form of the test client's site (service.web.guard checks it)
 ORIGIN = {"Origin": "http://testserver"}
 
 

@@ -7,9 +7,9 @@ from datetime import datetime, timedelta, timezone
 
 import pytest
 
-from service.alarms import Rule, Sample, check_rule, effective, run
+from service.alarms.rules import Rule, Sample, check_rule, effective, run
 from service.errors import InvalidInput
-from service.hierarchy import check_path, prefixes, severity, table_rows, tree, under
+from service.fleet.hierarchy import check_path, prefixes, severity, table_rows, tree, under
 
 T0 = datetime(2026, 1, 1, tzinfo=timezone.utc)
 
@@ -148,7 +148,7 @@ def test_tree_rolls_the_worst_up() -> None:
 def test_samples_from_an_analysis() -> None:
     """What a record rule reads: the metric (its interval for "bound"), ``change.p_value`` when the
     analysis carries one, nothing for a wear estimate without a depth, nothing outside the band."""
-    from service.alarm_store import Observation, sample_of
+    from service.alarms.store import Observation, sample_of
 
     obs = Observation(T0, 7, {"wear_depth_um": [9.0, 8.0, 10.0], "fm4": [3.5, 3.5, 3.5]}, 200.0, None, 0.002)
     assert sample_of(check_rule(UP), obs).value == 9.0

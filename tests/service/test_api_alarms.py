@@ -155,7 +155,7 @@ def test_default_rule_from_the_asset_thresholds(client, keys) -> None:
 
 
 def test_asset_rules_on_the_tick_stale_and_shelving(client, keys, settings) -> None:
-    from service import alarm_store
+    from service.alarms import store as alarm_store
 
     w, rd = h(keys["write"]), h(keys["read"])
     a = client.post("/api/v1/assets", json={"name": "quiet", "preset": PRESET, "path": "north/wtg-07/gearbox"},
@@ -253,7 +253,7 @@ def test_rule_scopes_conflicts_and_bad_paths(client, keys) -> None:
 def test_pages_show_alarms_first_and_take_the_forms(client, keys) -> None:
     """The fleet page: standing alarms above the tree and the table, assets with alarms first, the
     tree rolled up; the asset page: its alarms, the forms, the event history."""
-    from service import alarm_store
+    from service.alarms import store as alarm_store
 
     w = h(keys["write"])
     ids = {}
@@ -321,7 +321,7 @@ def test_replay_escalates_an_episode_that_now_starts_at_danger(client, keys) -> 
     """Re-evaluation on stored analyses (no upload): the same raising record now past danger at
     once escalates the open alarm (cause given), it does not raise a second one."""
     from db.models import Analysis, Record
-    from service import alarm_store
+    from service.alarms import store as alarm_store
 
     a = client.post("/api/v1/assets", json={"name": "direct", "preset": PRESET, "path": "x/y"},
                     headers=h(keys["write"])).json()

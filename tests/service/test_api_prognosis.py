@@ -97,7 +97,7 @@ def test_prognosis_contract_and_what_an_inspection_does(client, keys, asset, set
 
 
 def test_inspections_on_the_wear_trend_and_in_reports(client, keys, asset) -> None:
-    from service import charts
+    from service.web import charts
 
     r = client.post(f"/api/v1/assets/{asset['id']}/inspections", json=INSPECTION, headers=h(keys["admin"]))
     assert r.status_code == 201

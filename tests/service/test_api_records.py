@@ -295,7 +295,7 @@ def test_curve_cached_in_database_and_shared_near_the_operating_point(client, ke
 
     from db.models import TwinCurveRow
     from db.session import make_engine, session_factory
-    from service.twin_views import resolve
+    from service.analysis.twin_views import resolve
 
     nominal_rpm = resolve(PRESET).op.speed_rpm
     first = upload(client, keys["write"], asset["id"], synthetic_wav(0.0, 0)).json()

@@ -5,7 +5,7 @@ from __future__ import annotations
 from datetime import datetime, timedelta, timezone
 from xml.etree import ElementTree
 
-from service import charts
+from service.web import charts
 
 NS = "{http://www.w3.org/2000/svg}"
 

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from service.records import write_record
-from service.twin_views import resolve, simulate_record
+from service.analysis.synthetic_files import write_record
+from service.analysis.twin_views import resolve, simulate_record
 from twin.synthesis import SynthesisSpec
 
 

@@ -249,7 +249,7 @@ def test_simulate_same_samples_as_twin(cli_json, tmp_path: Path) -> None:
     import numpy as np
     from scipy.io import wavfile
 
-    from service.twin_views import resolve, simulate_record
+    from service.analysis.twin_views import resolve, simulate_record
     from twin.synthesis import SynthesisSpec
 
     out = tmp_path / "r.wav"

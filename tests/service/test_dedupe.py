@@ -143,7 +143,7 @@ def test_a_held_claim_is_renewed_while_its_analysis_runs(settings, keys, monkeyp
     engine = make_engine(settings.database)
     sessions = session_factory(engine)
     with sessions() as s:
-        from service.assets import create_asset
+        from service.fleet.assets import create_asset
 
         aid = create_asset(s, name="lease", preset=PRESET).id
     monitor = Monitor(settings, sessions)

@@ -22,9 +22,9 @@ from sqlalchemy import func, select
 
 from db.models import Record, UploadClaim
 from db.session import make_engine, session_factory
-from service.blobs import BlobStore
+from service.ingest.blobs import BlobStore
 from service.demo import ServerThread
-from service.housekeeping import housekeep
+from service.jobs.housekeeping import housekeep
 from tests.service.helpers import PRESET, h, synthetic_wav, upload, variant
 
 HOUR_AGO = time.time() - 3600 - 60

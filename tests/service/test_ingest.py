@@ -11,7 +11,7 @@ import pytest
 import soundfile as sf
 from scipy.io import savemat
 
-from service.ingest import (
+from service.ingest.readers import (
     ChannelNotFound,
     MissingParameter,
     ReadOptions,

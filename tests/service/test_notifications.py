@@ -35,9 +35,10 @@ from sqlalchemy import select
 from db.migrate import upgrade
 from db.models import Alarm, AlarmEvent, Asset, OutboxMessage
 from db.session import make_engine, session_factory
-from service import alarm_store, notifications
-from service.channels import MQTT_DELIVERY_PROPERTY, senders
-from service.outbox import DELIVERY_HEADER, SIGNATURE_HEADER, Outbox
+from service.alarms import store as alarm_store
+from service.notify import subscriptions as notifications
+from service.notify.channels import MQTT_DELIVERY_PROPERTY, senders
+from service.notify.outbox import DELIVERY_HEADER, SIGNATURE_HEADER, Outbox
 from tests.service.helpers import PRESET, h, synthetic_wav, upload
 
 # the test's SMTP server takes a login without TLS: on loopback, nothing to protect
@@ -351,7 +352,7 @@ def test_a_wear_run_reaches_webhook_email_and_mqtt_once_per_event(client, keys, 
 # -- faults -----------------------------------------------------------------------------------------
 def _alarm(sessions, path: str = "plant/line") -> tuple[int, int]:
     """An asset at ``path`` with an active danger alarm (its events come from acknowledging and
-    shelving it, through ``service.alarm_store`` as the API does)."""
+    shelving it, through ``service.alarms.store`` as the API does)."""
     with sessions() as s:
         asset = Asset(name=f"gb-{uuid.uuid4().hex[:6]}", preset=PRESET, thresholds_um=[5.0, 10.0, 15.0],
                       wear_limit_um=20.0, path=path)

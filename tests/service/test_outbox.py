@@ -24,10 +24,10 @@ from sqlalchemy import func, select
 from db.migrate import upgrade
 from db.models import OutboxMessage, Report, ReportSchedule
 from db.session import make_engine, session_factory
-from service import outbox as outbox_module
+from service.notify import outbox as outbox_module
 from service.errors import ServiceError
-from service.outbox import DELIVERY_HEADER, Outbox, body_of, enqueue
-from service.scheduler import ReportRunner
+from service.notify.outbox import DELIVERY_HEADER, Outbox, body_of, enqueue
+from service.jobs.scheduler import ReportRunner
 
 
 class Receiver:

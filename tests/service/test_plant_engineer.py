@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from scipy.io import wavfile
 
-from service.routes_records import UploadFields
+from service.api.records import UploadFields
 from tests.service.helpers import ORIGIN, PRESET, csrf, h, synthetic_wav, upload, variant
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -182,7 +182,7 @@ def test_item10_fleet_health_stale_and_last_record(client, keys, asset) -> None:
 
 
 def test_item9_projection_dates_and_the_chart(client, keys, asset) -> None:
-    from service import charts
+    from service.web import charts
 
     t0 = datetime(2026, 5, 1, tzinfo=timezone.utc)
     for i, d in enumerate((0.0, 3.0, 6.0)):
@@ -211,7 +211,8 @@ def test_item9_projection_dates_and_the_chart(client, keys, asset) -> None:
 
 
 def test_item11_order_axis_and_the_largest_other_line() -> None:
-    from service import charts, figures
+    from service.web import charts
+    from service.reports import figures
 
     amp = [0.01] * 300
     for k in range(1, 6):
@@ -231,7 +232,7 @@ def test_item11_order_axis_and_the_largest_other_line() -> None:
 def test_item12_pdf_a4_numbered_every_section_legible(client, keys, asset) -> None:
     from pypdf import PdfReader
 
-    from service import figures
+    from service.reports import figures
 
     for i, d in enumerate((0.0, 4.0)):
         form = {"recorded_at": f"2026-06-0{i + 1}T00:00:00Z", "operating_hours": 300 * i}
@@ -255,7 +256,7 @@ def test_item12_pdf_a4_numbered_every_section_legible(client, keys, asset) -> No
         assert needle in whole, needle
     # the figures on the objects: fonts >= 8 pt, lines >= 0.8 pt, the TSA an envelope not a block
     summary = client.get(f"/api/v1/reports/{rid}", headers=h(keys["read"])).json()["summary"]
-    from service.views import plot_of
+    from service.analysis.views import plot_of
     from db.models import Record
 
     with client.app.state.sessions() as s:
@@ -276,7 +277,7 @@ def test_item12_pdf_a4_numbered_every_section_legible(client, keys, asset) -> No
 def test_item14_warnings_cite_docs_model() -> None:
     """What users read (geometry warnings, the lubrication note, the presets' assumptions) cites
     docs/model.md sections that exist, never the physics reference users do not have."""
-    from service.twin_views import lubrication_payload, resolve
+    from service.analysis.twin_views import lubrication_payload, resolve
     import twin.presets as presets
     from twin.lubrication import lubrication_along_path
 

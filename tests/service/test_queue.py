@@ -21,10 +21,10 @@ from sqlalchemy import func, select
 from db.migrate import upgrade
 from db.models import Analysis, Asset, Record, TwinCurveRow
 from db.session import make_engine, session_factory
-from service.blobs import BlobStore
-from service.housekeeping import housekeep
-from service.keys import create_key
-from service.queue import ANALYSE, Queue
+from service.ingest.blobs import BlobStore
+from service.jobs.housekeeping import housekeep
+from service.access.keys import create_key
+from service.jobs.queue import ANALYSE, Queue
 from service.settings import Settings
 from tests.service.conftest import PG_ADMIN_URL
 from tests.service.helpers import PRESET, synthetic_wav, variant
@@ -135,7 +135,7 @@ def _warm_curve(cache: Path) -> None:
     minutes on a loaded machine, and the tests time the queue, not the twin (the curve race builds
     a curve of its own)."""
     from service.monitor import asset_context
-    from service.pipeline import analysis_curve
+    from service.analysis.pipeline import analysis_curve
 
     analysis_curve(asset_context(Asset(name=PRESET, preset=PRESET)), cache)
 

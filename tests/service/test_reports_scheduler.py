@@ -14,9 +14,9 @@ from sqlalchemy import func, select
 from db.models import Report
 from db.session import make_engine, session_factory
 from service.app import create_app
-from service.reports import build_report
-from service.routes_reports import negotiate
-from service.scheduler import ReportRunner, periods
+from service.reports.health import build_report
+from service.api.reports import negotiate
+from service.jobs.scheduler import ReportRunner, periods
 from tests.service.helpers import h, synthetic_wav, upload
 
 T0 = datetime(2026, 6, 1, tzinfo=timezone.utc)

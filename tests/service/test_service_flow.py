@@ -16,7 +16,7 @@ from sqlalchemy import func, select
 from db.models import Analysis, Record
 from db.session import make_engine, session_factory
 from service.demo import ServerThread, port_free
-from service.scheduler import ReportRunner
+from service.jobs.scheduler import ReportRunner
 from tests.service.helpers import PRESET, h, synthetic_wav, upload, variant
 
 

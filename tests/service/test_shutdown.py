@@ -16,7 +16,7 @@ import pytest
 
 from db.migrate import upgrade
 from db.session import make_engine, session_factory
-from service.keys import create_key
+from service.access.keys import create_key
 from service.settings import Settings
 from tests.service.helpers import PRESET, h, synthetic_wav
 

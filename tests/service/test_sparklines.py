@@ -1,4 +1,4 @@
-"""The fleet page's sparklines kept with the latest pointer (service.sparklines): after uploads in
+"""The fleet page's sparklines kept with the latest pointer (service.fleet.sparklines): after uploads in
 and out of time order and after a record is deleted, the kept points are those computed from the
 rollups, and the fleet page draws them."""
 
@@ -8,7 +8,7 @@ from datetime import datetime, timedelta, timezone
 
 from db.models import AssetLatest
 from db.session import make_engine, session_factory
-from service import sparklines
+from service.fleet import sparklines
 from tests.service.helpers import h, synthetic_wav, upload
 
 

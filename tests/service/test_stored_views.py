@@ -15,9 +15,9 @@ from sqlalchemy import delete, func, select
 from db.models import AnalysisView
 from db.session import make_engine, session_factory
 from dsp.analysis import measure
-from service.ingest import read_bytes
+from service.ingest.readers import read_bytes
 from service.monitor import asset_context, meta_of, record_options
-from service.views import ENVELOPE_BINS, ENVELOPE_ORDERS, SPECTRUM_BINS, TSA_BUCKETS
+from service.analysis.views import ENVELOPE_BINS, ENVELOPE_ORDERS, SPECTRUM_BINS, TSA_BUCKETS
 from tests.service.helpers import h, synthetic_wav, upload
 
 TEETH = 59  # the driver of the paper's stage 1

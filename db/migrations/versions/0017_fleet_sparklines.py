@@ -2,7 +2,7 @@
 
 The fleet page draws, per asset, the daily mean wear over the 30 days up to its latest record in
 2-day steps. Grouping the daily rollups of every asset on every request cost most of the page at
-1,000 assets; the points are now computed when an analysis is stored (``service.sparklines``) and
+1,000 assets; the points are now computed when an analysis is stored (``service.fleet.sparklines``) and
 read with the pointer. The asset page lists an asset's newest reports: ``ix_reports_asset`` finds
 them without walking every asset's reports.
 
@@ -19,7 +19,7 @@ down_revision = "0015"
 branch_labels = None
 depends_on = None
 
-#: as service.sparklines (a migration keeps its own copy: it must not change with the code)
+#: as service.fleet.sparklines (a migration keeps its own copy: it must not change with the code)
 SPARK_DAYS = 30
 SPARK_STEP_DAYS = 2
 

@@ -1,0 +1,1 @@
+"""Analyses of records against the twin: the pipeline, what pages store of it, twin views, gear files."""

@@ -1,0 +1,206 @@
+"""The analysis pipeline that wires the twin and the DSP together: twin curves for a gear pair at
+an operating point (cached on disk by their input hash), baselines into a calibration, a record
+into an analysis."""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from dsp.analysis import SPEED_TOLERANCE_PCT, Analysis, AnalysisOptions, BaselineData, Measurement, analyze, measure
+from dsp.recording import Recording
+from dsp.wear import DEFAULT_THRESHOLDS_UM
+from dsp.wear import Calibration, CurveArrays, calibrate
+from twin.curves import CurveSettings, excitations, fingerprint, twin_curve, wear_states
+
+from service.errors import ServiceError
+from service.analysis.twin_views import TwinContext, dynamics_spec
+
+#: Wear states of the analysis curve (maximum depth, um): dense where wear starts.
+ANALYSIS_DEPTHS_UM = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0, 12.0, 15.0, 20.0)
+#: Harmonics the analysis curve holds; a record uses those below 45 % of its fs.
+ANALYSIS_HARMONICS = 64
+SPEED_MISMATCH_WARN = 0.02
+#: The twin's uncertain dynamic parameters and the ends of their plausible ranges, as factors on the
+#: defaults: friction and mesh damping within a factor 2 (published 0.03-0.08 and 0.03-0.1 around
+#: 0.05 and 0.07), bearing stiffness +-30 %. The wear interval includes every alternative's estimate.
+PARAMETER_ALTERNATIVES: tuple[dict[str, float], ...] = (
+    {"friction_coefficient": 0.5},
+    {"friction_coefficient": 2.0},
+    {"mesh_damping_ratio": 0.5},
+    {"mesh_damping_ratio": 2.0},
+    {"driver_bearing_radial_n_per_m": 0.7, "driver_bearing_axial_n_per_m": 0.7,
+     "driven_bearing_radial_n_per_m": 0.7, "driven_bearing_axial_n_per_m": 0.7},
+    {"driver_bearing_radial_n_per_m": 1.3, "driver_bearing_axial_n_per_m": 1.3,
+     "driven_bearing_radial_n_per_m": 1.3, "driven_bearing_axial_n_per_m": 1.3},
+)
+
+
+def alternative_labels() -> tuple[str, ...]:
+    """Names of the alternative twins, e.g. 'friction_coefficient x2'."""
+    def name(alt: dict[str, float]) -> str:
+        keys = sorted(alt)
+        what = "bearings" if all("bearing" in k for k in keys) else ", ".join(k.replace("_coefficient", "").replace("_ratio", "") for k in keys)
+        return f"{what} x{next(iter(alt.values())):g}"
+    return tuple(name(a) for a in PARAMETER_ALTERNATIVES)
+
+
+def curve_to_bytes(curve: CurveArrays, key: str) -> bytes:
+    """The curve as NPZ bytes (for the disk cache and the database)."""
+    buf = io.BytesIO()
+    np.savez(buf, key=np.str_(key), depth_um=curve.depth_um, hours=curve.hours, amplitudes=curve.amplitudes,
+             alternatives=curve.alternatives)
+    return buf.getvalue()
+
+
+def curve_from_bytes(data: bytes, key: str) -> CurveArrays:
+    """Inverse of :func:`curve_to_bytes`; ValueError when the bytes are not the curve of ``key``."""
+    with np.load(io.BytesIO(data), allow_pickle=False) as z:
+        if str(z["key"]) != key:
+            raise ValueError("the stored curve belongs to other inputs")
+        return CurveArrays(z["depth_um"], z["hours"], z["amplitudes"], z["alternatives"], alternative_labels())
+
+
+def curve_key(ctx: TwinContext, settings: CurveSettings, depths_um: tuple[float, ...]) -> str:
+    """The cache key: a hash of every input of the curve, computed without computing the curve."""
+    return fingerprint(ctx.pair, ctx.gearbox.lubricant, ctx.reference_op, ctx.op, dynamics_spec(ctx), settings,
+                       list(depths_um), list(PARAMETER_ALTERNATIVES), "analysis-curve")
+
+
+def analysis_curve(ctx: TwinContext, cache_dir: Path | None, *, settings: CurveSettings | None = None,
+                   depths_um: tuple[float, ...] = ANALYSIS_DEPTHS_UM) -> tuple[CurveArrays, str, bool]:
+    """The twin curve for analysing records of this pair at ``ctx.op``: (curve, key, from_cache)."""
+    settings = settings or CurveSettings(harmonics=ANALYSIS_HARMONICS)
+    key = curve_key(ctx, settings, depths_um)
+    path = None if cache_dir is None else Path(cache_dir) / f"curve-{key[:32]}.npz"
+    if path is not None and path.exists():
+        try:
+            return curve_from_bytes(path.read_bytes(), key), key, True
+        except (OSError, ValueError, KeyError):
+            pass  # a damaged cache entry is recomputed and replaced
+    states = wear_states(ctx.geometry, ctx.pair, ctx.reference_op, ctx.gearbox.lubricant,
+                         depths_m=[d * 1e-6 for d in depths_um])
+    excs = excitations(ctx.geometry, ctx.pair, ctx.reference_op, states, settings)
+    spec = dynamics_spec(ctx)
+
+    def curve_with(s):
+        return twin_curve(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, states, s, settings=settings,
+                          reference_op=ctx.reference_op, excitation=excs)
+
+    nominal = curve_with(spec)
+    params = spec.parameters()
+    alternatives = np.stack([
+        curve_with(spec.with_values({k: params[k]["value"] * f for k, f in alt.items()})).amplitudes_m_s2
+        for alt in PARAMETER_ALTERNATIVES])
+    arrays = CurveArrays(nominal.wear_depth_um, nominal.hours, nominal.amplitudes_m_s2, alternatives,
+                         alternative_labels())
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz")
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(curve_to_bytes(arrays, key))
+            os.replace(tmp, path)
+        except OSError:
+            Path(tmp).unlink(missing_ok=True)
+    return arrays, key, False
+
+
+def baselines_of(baselines: list[Recording], options: AnalysisOptions) -> list[BaselineData]:
+    """The change and local-fault data of baseline records (the CLI's ``--baseline`` files)."""
+    return [BaselineData.of(measure(rec, options)) for rec in baselines]
+
+
+def calibration_from(baselines: list[Recording], options: AnalysisOptions, curve: CurveArrays,
+                     baseline_depth_um: float) -> Calibration:
+    measured = []
+    for rec in baselines:
+        m = measure(rec, options)
+        if m.harmonics is None or not m.mesh_found:
+            raise ServiceError("a baseline record shows no gear mesh: it cannot calibrate the asset")
+        measured.append((m.harmonics.amplitude, m.harmonics.stderr))
+    return calibrate(measured, curve, baseline_depth_um)
+
+
+def kinematic_orders(ctx: TwinContext) -> tuple[tuple[float, ...], tuple[float, ...]]:
+    """The gearbox's other shafts and meshes in orders of the monitored pair's driver shaft (the
+    reference shaft of the analysis): (shaft orders, mesh orders)."""
+    box, ref = ctx.gearbox, ctx.gearbox.stage_operating_point(ctx.stage_index).speed_rad_s
+    shafts: set[float] = set()
+    for j, pair in enumerate(box.stages):
+        w = box.stage_operating_point(j).speed_rad_s / ref
+        shafts |= {round(w, 9), round(w / pair.gear_ratio, 9)}
+    shafts.discard(1.0)
+    return tuple(sorted(shafts)), tuple(box.other_mesh_orders(ctx.stage_index))
+
+
+def analysis_options(ctx: TwinContext, *, nominal_hz: float | None = None,
+                     range_hz: tuple[float, float] | None = None,
+                     tolerance_pct: float = SPEED_TOLERANCE_PCT, pulses_per_rev: int = 1, harmonics: int = 4,
+                     thresholds_um: tuple[float, float, float] = DEFAULT_THRESHOLDS_UM) -> AnalysisOptions:
+    """The options of a record of the pair ``ctx``, for the CLI and the service alike: the tooth
+    count and the gearbox's orders, and the speed prior (``nominal_hz`` +- ``tolerance_pct``, or
+    the window ``range_hz``; default the context's operating point +- the tolerance)."""
+    shafts, meshes = kinematic_orders(ctx)
+    nominal = nominal_hz if nominal_hz is not None else ctx.op.speed_rad_s / (2 * math.pi)
+    return AnalysisOptions(teeth=ctx.pair.driver.teeth, shaft_hz=nominal, speed_tolerance_pct=tolerance_pct,
+                           speed_range_hz=range_hz, shaft_orders=shafts, mesh_orders=meshes,
+                           pulses_per_rev=pulses_per_rev, harmonics=harmonics, thresholds_um=thresholds_um,
+                           mating_teeth=ctx.pair.driven.teeth, engagement_teeth=ctx.geometry.total_contact_ratio)
+
+
+def measured_of(m: Measurement, curve_shaft_hz: float | None) -> dict[str, Any]:
+    """What a re-estimate needs of a measurement, as JSON (``curve_shaft_hz``: the shaft speed of
+    the twin curve, Hz; None without a curve)."""
+    warnings = list(m.warnings)
+    mismatch = None if curve_shaft_hz is None else speed_mismatch(m.speed.shaft_hz, curve_shaft_hz)
+    if mismatch:
+        warnings.append(mismatch)
+    h = m.harmonics
+    return {
+        "amplitude": None if h is None else [float(v) for v in h.amplitude],
+        "stderr": None if h is None else [float(v) for v in h.stderr],
+        "mesh_found": bool(m.mesh_found),
+        "fm4": float(m.indicators.get("fm4", float("nan"))) if m.teeth is not None else None,
+        "shaft_hz": float(m.speed.shaft_hz),
+        "speed_error": m.speed_error,
+        "warnings": warnings,
+        "change_features": None if m.features is None else m.features.to_dict(),
+    }
+
+
+def analysis_payload(rec: Recording, options: AnalysisOptions, *, curve: CurveArrays | None = None,
+                     curve_key: str | None = None, calibration: Calibration | None = None,
+                     curve_shaft_hz: float | None = None, measurement: Measurement | None = None,
+                     baselines: Sequence[BaselineData] = (),
+                     ) -> tuple[dict[str, Any], dict[str, Any], Analysis]:
+    """One record through the analysis, the one code path of ``gearwatch analyze`` and of an
+    upload: (the analysis JSON, the measurement a re-estimate needs, the analysis). ``baselines``:
+    the asset's baseline records for the change and local-fault tests (service/analysis/baseline_data.py)."""
+    m = measurement or measure(rec, options)
+    measured = measured_of(m, curve_shaft_hz)
+    result = analyze(rec, options, curve, calibration, measurement=m, baselines=baselines)
+    measured["local_fault_found"] = bool(result.local_fault is not None and result.local_fault.found)
+    payload = result.to_dict()
+    payload["curve"] = None if curve_key is None else {"input_hash": curve_key}
+    # the measurement's warnings (with the speed check against the curve) first, as a re-estimate has them
+    later = [w for w in payload["quality"]["warnings"] if w not in measured["warnings"]]
+    payload["quality"]["warnings"] = measured["warnings"] + later
+    if calibration is not None:
+        payload["calibration"] = {"baselines": calibration.baselines,
+                                  "baseline_depth_um": calibration.baseline_depth_um}
+    return payload, measured, result
+
+
+def speed_mismatch(measured_hz: float, curve_hz: float) -> str | None:
+    """The warning when a record runs off the twin curve's speed by more than ``SPEED_MISMATCH_WARN``."""
+    if abs(measured_hz / curve_hz - 1) <= SPEED_MISMATCH_WARN:
+        return None
+    return (f"the record runs at {measured_hz * 60:.1f} rpm but the twin curve is for {curve_hz * 60:.1f} rpm: "
+            "give the record's speed (--speed-rpm, or speed_rpm with the upload) for the curve")

@@ -1,0 +1,1 @@
+"""The REST API: its routers, their shared dependencies and the OpenAPI error answers."""

@@ -1,0 +1,220 @@
+"""Alarm rules (admin scope to change, read to list), alarms with acknowledgement and shelving
+(write scope), and the event log with cursor paging."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Query, Response
+from pydantic import BaseModel, ConfigDict, Field
+
+from db.models import Asset
+
+from service.alarms import store as alarm_store
+from service.api.deps import SessionDep, scope
+from service.access.keys import Principal
+from service.params import DbInt
+from service.storage import get_or_404
+
+router = APIRouter(prefix="/api/v1", tags=["alarms"])
+
+PATH_QUERY = Query(description="a subtree: 'site/' matches site and below", max_length=500)
+LevelField = float | str | None
+LEVEL_HELP = "a number, or 'threshold:mild', 'threshold:moderate', 'threshold:severe' (the asset's own thresholds)"
+
+
+class RuleCreate(BaseModel):
+    """A rule; the fields are checked by ``service.alarms.rules.check_rule`` (422 naming the field)."""
+
+    model_config = ConfigDict(extra="forbid")
+    name: str = Field(max_length=100)
+    path: str = Field(default="", max_length=500, description="the prefix it applies to; '' is the root")
+    metric: str
+    comparison: str = Field(default=">", description="'>': alarm above the levels, '<': below")
+    alert: LevelField = Field(default=None, description=LEVEL_HELP)
+    danger: LevelField = Field(default=None, description=LEVEL_HELP)
+    deadband: float = Field(default=0.0, description="clears once the value is back past the level by this much")
+    delay_records: int = Field(default=0, description="consecutive records beyond a level waited out before it raises")
+    delay_hours: float = Field(default=0.0, description="hours beyond a level before it raises")
+    speed_rpm_range: list[float] | None = None
+    torque_nm_range: list[float] | None = None
+    basis: str = Field(default="value", description="'bound': the 95 % interval end farthest from the alarm side")
+    enabled: bool = True
+
+
+class RuleUpdate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str | None = Field(default=None, max_length=100)
+    path: str | None = Field(default=None, max_length=500)
+    metric: str | None = None
+    comparison: str | None = None
+    alert: LevelField = None
+    danger: LevelField = None
+    deadband: float | None = None
+    delay_records: int | None = None
+    delay_hours: float | None = None
+    speed_rpm_range: list[float] | None = None
+    torque_nm_range: list[float] | None = None
+    basis: str | None = None
+    enabled: bool | None = None
+
+
+class RulePublic(BaseModel):
+    id: int | None
+    implicit: bool
+    name: str
+    path: str
+    metric: str
+    comparison: str
+    alert: LevelField
+    danger: LevelField
+    deadband: float
+    delay_records: int
+    delay_hours: float
+    speed_rpm_range: list[float] | None
+    torque_nm_range: list[float] | None
+    basis: str
+    enabled: bool
+    levels: dict[str, float | None] | None = None
+
+
+class RulesPublic(BaseModel):
+    data: list[RulePublic]
+    count: int
+
+
+class AlarmPublic(BaseModel):
+    id: int
+    asset_id: int
+    asset: str
+    path: str
+    rule: str
+    rule_path: str
+    metric: str
+    level: str
+    state: str
+    value: float | None
+    raised_at: datetime
+    raised_record_id: int | None
+    acknowledged_by: str | None
+    acknowledged_at: datetime | None
+    comment: str | None
+    shelved_until: datetime | None
+    cleared_at: datetime | None
+
+
+class AlarmsPublic(BaseModel):
+    data: list[AlarmPublic]
+    count: int
+
+
+class AckBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    comment: str | None = Field(default=None, max_length=2000)
+
+
+class ShelveBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    until: datetime = Field(description="ISO 8601; at most 30 days ahead")
+    comment: str | None = Field(default=None, max_length=2000)
+
+
+class EventPublic(BaseModel):
+    id: int
+    alarm_id: int
+    asset_id: int
+    rule: str | None
+    kind: str
+    at: datetime
+    by: str | None
+    cause: str | None
+    level: str | None
+    value: float | None
+    record_id: int | None
+    comment: str | None
+
+
+class EventsPublic(BaseModel):
+    data: list[EventPublic]
+    next_cursor: str | None
+    has_more: bool
+
+
+@router.get("/alarm-rules", response_model=RulesPublic, operation_id="listAlarmRules", dependencies=[scope("read")])
+def list_rules(session: SessionDep, path: Annotated[str | None, PATH_QUERY] = None) -> Any:
+    """The explicit rules (of the ``path`` subtree) and the root's implicit defaults (``id`` null)."""
+    data = alarm_store.list_rules(session, path)
+    return {"data": data, "count": len(data)}
+
+
+@router.post("/alarm-rules", status_code=201, response_model=RulePublic, operation_id="createAlarmRule",
+             dependencies=[scope("admin")])
+def create_rule(body: RuleCreate, session: SessionDep) -> Any:
+    """Create a rule; the assets below its path are evaluated against it at once."""
+    return alarm_store.create_rule(session, body.model_dump())
+
+
+@router.get("/alarm-rules/{rule_id}", response_model=RulePublic, operation_id="getAlarmRule",
+            dependencies=[scope("read")])
+def get_rule(rule_id: DbInt, session: SessionDep) -> Any:
+    return alarm_store.get_rule(session, rule_id)
+
+
+@router.patch("/alarm-rules/{rule_id}", response_model=RulePublic, operation_id="updateAlarmRule",
+              dependencies=[scope("admin")])
+def update_rule(rule_id: DbInt, body: RuleUpdate, session: SessionDep) -> Any:
+    return alarm_store.update_rule(session, rule_id, body.model_dump(exclude_unset=True))
+
+
+@router.delete("/alarm-rules/{rule_id}", status_code=204, operation_id="deleteAlarmRule",
+               dependencies=[scope("admin")])
+def delete_rule(rule_id: DbInt, session: SessionDep) -> Response:
+    alarm_store.delete_rule(session, rule_id)
+    return Response(status_code=204)
+
+
+@router.get("/assets/{asset_id}/alarm-rules", response_model=RulesPublic, operation_id="listAssetAlarmRules",
+            dependencies=[scope("read")])
+def asset_rules(asset_id: DbInt, session: SessionDep) -> Any:
+    """The rules that apply to the asset (the deepest of each name), with their levels in numbers."""
+    asset = get_or_404(session, Asset, asset_id)
+    rules = alarm_store.rules_for(session, asset.path)
+    data = [alarm_store.rule_public(r, asset.thresholds_um) for _, r in sorted(rules.items())]
+    return {"data": data, "count": len(data)}
+
+
+@router.get("/alarms", response_model=AlarmsPublic, operation_id="listAlarms", dependencies=[scope("read")])
+def list_alarms(session: SessionDep,
+                state: Literal["active", "acknowledged", "shelved", "cleared"] | None = None,
+                path: Annotated[str | None, PATH_QUERY] = None, asset_id: DbInt | None = None,
+                limit: Annotated[DbInt, Query(ge=1, le=1000)] = 100, offset: Annotated[DbInt, Query(ge=0)] = 0) -> Any:
+    """Alarms, standing ones first (danger before alert), then newest first."""
+    data, count = alarm_store.list_alarms(session, state=state, path=path, asset_id=asset_id, limit=limit,
+                                          offset=offset)
+    return {"data": data, "count": count}
+
+
+@router.post("/alarms/{alarm_id}/ack", response_model=AlarmPublic, operation_id="acknowledgeAlarm",
+             responses={404: {"description": "Unknown alarm"}, 409: {"description": "Cleared or acknowledged"}})
+def acknowledge(alarm_id: DbInt, body: AckBody, session: SessionDep, who: Annotated[Principal, scope("write")]) -> Any:
+    """Acknowledge an alarm with a comment; it stands until its value clears it."""
+    return alarm_store.acknowledge(session, alarm_id, who.name, body.comment)
+
+
+@router.post("/alarms/{alarm_id}/shelve", response_model=AlarmPublic, operation_id="shelveAlarm",
+             responses={404: {"description": "Unknown alarm"}, 409: {"description": "Cleared"}})
+def shelve(alarm_id: DbInt, body: ShelveBody, session: SessionDep, who: Annotated[Principal, scope("write")]) -> Any:
+    """Shelve an alarm until a time: it leaves the standing alarms until then (it still clears)."""
+    return alarm_store.shelve(session, alarm_id, who.name, body.until, body.comment)
+
+
+@router.get("/events", response_model=EventsPublic, operation_id="listEvents", dependencies=[scope("read")])
+def list_events(session: SessionDep, cursor: str | None = None, limit: Annotated[DbInt, Query(ge=1, le=1000)] = 100,
+                order: Literal["asc", "desc"] = "asc", asset_id: DbInt | None = None, alarm_id: DbInt | None = None,
+                kind: Literal["raised", "escalated", "acknowledged", "shelved", "cleared"] | None = None,
+                path: Annotated[str | None, PATH_QUERY] = None) -> Any:
+    """The alarm events (the audit log) by id: ``asc`` after ``cursor``, ``desc`` before it; pass
+    ``next_cursor`` back for the next page."""
+    return alarm_store.list_events(session, cursor=cursor, limit=limit, order=order, asset_id=asset_id,
+                                   alarm_id=alarm_id, kind=kind, path=path)

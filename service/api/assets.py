@@ -1,0 +1,114 @@
+"""Assets: create (preset or full gearbox), list (paged, by tag or state), get, update, delete."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query, Response
+from pydantic import BaseModel, ConfigDict, Field, model_validator
+
+from db.models import Asset
+
+from service.alarms import store as alarm_store
+from service.fleet import assets as asset_logic
+from service.api.deps import SessionDep, scope
+from service.params import DbInt
+
+router = APIRouter(prefix="/api/v1", tags=["assets"])
+
+
+class AssetCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str = Field(min_length=1, max_length=200)
+    preset: str | None = None
+    gearbox: dict[str, Any] | None = None
+    stage: DbInt | None = Field(default=None, ge=1)
+    tags: list[str] = Field(default_factory=list)
+    thresholds_um: list[float] | None = None
+    wear_limit_um: float = asset_logic.DEFAULT_WEAR_LIMIT_UM
+    sensor: dict[str, Any] | None = None
+    #: {"speed_rpm": [lo, hi], "torque_nm": [lo, hi]}; a key left out is nominal x [0.5, 1.5].
+    operating_range: dict[str, list[float]] | None = None
+    #: "site/area/machine" ("" is the root): where alarm rules attach and the fleet tree groups.
+    path: str = Field(default="", max_length=500)
+
+
+class AssetUpdate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str | None = Field(default=None, min_length=1, max_length=200)
+    tags: list[str] | None = None
+    thresholds_um: list[float] | None = None
+    wear_limit_um: float | None = None
+    sensor: dict[str, Any] | None = None
+    operating_range: dict[str, list[float]] | None = None
+    path: str | None = Field(default=None, max_length=500)
+
+
+class AssetPublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+    id: int
+    name: str
+    preset: str | None
+    gearbox: dict[str, Any] | None
+    stage: int | None
+    tags: list[str]
+    thresholds_um: list[float]
+    wear_limit_um: float
+    sensor: dict[str, Any] | None
+    #: The effective range: what the asset sets, the default (nominal x [0.5, 1.5]) elsewhere.
+    operating_range: dict[str, list[float]]
+    path: str
+    created_at: datetime
+    updated_at: datetime
+
+    @model_validator(mode="before")
+    @classmethod
+    def _effective_range(cls, value: Any) -> Any:
+        if isinstance(value, Asset):
+            fields = {name: getattr(value, name) for name in cls.model_fields if name != "operating_range"}
+            return {**fields, "operating_range": asset_logic.operating_range_of(value)}
+        return value
+
+
+class AssetsPublic(BaseModel):
+    data: list[AssetPublic]
+    count: int
+
+
+@router.post("/assets", status_code=201, response_model=AssetPublic, operation_id="createAsset",
+             dependencies=[scope("write")])
+def create_asset(body: AssetCreate, session: SessionDep) -> Any:
+    return asset_logic.create_asset(session, **body.model_dump())
+
+
+@router.get("/assets", response_model=AssetsPublic, operation_id="listAssets", dependencies=[scope("read")])
+def list_assets(session: SessionDep, limit: Annotated[int, Query(ge=1, le=1000)] = 50,
+                offset: Annotated[DbInt, Query(ge=0)] = 0, tag: str | None = None, state: str | None = None,
+                path: Annotated[str | None, Query(description="a subtree: 'site/' matches site and below")] = None) -> Any:
+    rows, count = asset_logic.list_assets(session, limit=limit, offset=offset, tag=tag, state=state, path=path)
+    return {"data": rows, "count": count}
+
+
+@router.get("/assets/{asset_id}", response_model=AssetPublic, operation_id="getAsset", dependencies=[scope("read")])
+def get_asset(asset_id: DbInt, session: SessionDep) -> Any:
+    return asset_logic.get_asset(session, asset_id)
+
+
+@router.patch("/assets/{asset_id}", response_model=AssetPublic, operation_id="updateAsset",
+              dependencies=[scope("write")])
+def update_asset(asset_id: DbInt, body: AssetUpdate, session: SessionDep) -> Any:
+    asset = asset_logic.get_asset(session, asset_id)
+    before = (asset.path, list(asset.thresholds_um))
+    asset = asset_logic.update_asset(session, asset_id, body.model_dump(exclude_unset=True))
+    # the rules that apply, or their threshold levels, may have changed: the alarms follow
+    if (asset.path, list(asset.thresholds_um)) != before:
+        alarm_store.reevaluate(session, asset_id, "asset changed")
+        session.commit()
+    return asset
+
+
+@router.delete("/assets/{asset_id}", status_code=204, operation_id="deleteAsset", dependencies=[scope("admin")])
+def delete_asset(asset_id: DbInt, session: SessionDep) -> Response:
+    asset_logic.delete_asset(session, asset_id)
+    return Response(status_code=204)

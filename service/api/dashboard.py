@@ -1,0 +1,50 @@
+"""Dashboard queries: metric trends, fleet health, wear rate with the projection to the limit."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query
+
+from db.models import Asset
+
+from service.alarms import store as alarm_store
+from service.fleet import trends as dashboard
+from service.storage import get_or_404
+from service.api.deps import SessionDep, scope
+from service.params import DbInt, parse_time
+
+router = APIRouter(prefix="/api/v1", tags=["dashboard"])
+
+
+@router.get("/assets/{asset_id}/trend", operation_id="getTrend", dependencies=[scope("read")])
+def get_trend(asset_id: DbInt, session: SessionDep, metric: str = "wear_depth_um",
+              from_: Annotated[str | None, Query(alias="from")] = None, to: str | None = None,
+              bucket: Annotated[str | None, Query(pattern="^(hour|day|week)$")] = None,
+              agg: Annotated[str, Query(pattern="^(mean|min|max)$")] = "mean") -> dict[str, Any]:
+    """Trend of ``metric`` (``wear_depth_um``, an indicator of ``analyze``, ``h1``..``h4``) from
+    ``from`` (default: the first record) to ``to`` (default: now); without ``bucket``, every record."""
+    return dashboard.trend(session, asset_id, metric, parse_time("from", from_), parse_time("to", to), bucket, agg)
+
+
+@router.get("/assets/{asset_id}/metrics", operation_id="listMetrics", dependencies=[scope("read")])
+def list_metrics(asset_id: DbInt, session: SessionDep) -> dict[str, Any]:
+    get_or_404(session, Asset, asset_id)
+    names = dashboard.known_metrics(session, asset_id)
+    return {"data": names, "count": len(names)}
+
+
+@router.get("/assets/{asset_id}/wear-rate", operation_id="getWearRate", dependencies=[scope("read")])
+def get_wear_rate(asset_id: DbInt, session: SessionDep, limit_um: float | None = None) -> dict[str, Any]:
+    """Wear rate and projected operating hours to the wear limit (the asset's, or ``limit_um``)."""
+    return dashboard.wear_rate(session, asset_id, limit_um)
+
+
+@router.get("/fleet/health", operation_id="getFleetHealth", dependencies=[scope("read")])
+def get_fleet_health(session: SessionDep, path: Annotated[str | None, Query(
+        description="a subtree: 'site/' matches site and below")] = None) -> dict[str, Any]:
+    """Every asset (of the ``path`` subtree), worst first, each with its ``alarm_level`` (the
+    highest standing alarm) and ``stale`` flag (older than its ``data_age_h`` rule)."""
+    fleet = dashboard.fleet_health(session, path)
+    alarm_store.annotate(session, fleet["assets"])
+    return fleet

@@ -1,0 +1,45 @@
+"""Dependencies shared by the routers: the request's database session, the app's monitor, and API
+key scopes. Module-level, because FastAPI resolves the annotations of route signatures here."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from typing import Annotated, Any
+
+from fastapi import Depends, Header, Request
+from sqlalchemy.orm import Session
+
+from service.access.gate import principal
+from service.access.keys import Principal
+from service.monitor import Monitor
+
+
+def get_session(request: Request) -> Iterator[Session]:
+    """A session of the app's own database (each app has its own engine: nothing global)."""
+    with request.app.state.sessions() as session:
+        yield session
+
+
+SessionDep = Annotated[Session, Depends(get_session)]
+
+
+def scope(needed: str) -> Any:
+    """A dependency that admits keys whose scope covers ``needed``. :class:`service.access.gate.ApiGate`
+    reads ``needed`` off it and checks it before the body is read; here the key holder it admitted
+    is handed to the route. The header parameters are unused but document the two ways to send a key."""
+
+    def dependency(request: Request, x_api_key: Annotated[str | None, Header()] = None,
+                   authorization: Annotated[str | None, Header()] = None) -> Principal:
+        who = principal(request)
+        who.require(needed)
+        return who
+
+    dependency.needed_scope = needed  # type: ignore[attr-defined]
+    return Depends(dependency)
+
+
+def get_monitor(request: Request) -> Monitor:
+    return request.app.state.monitor
+
+
+MonitorDep = Annotated[Monitor, Depends(get_monitor)]

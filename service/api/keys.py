@@ -1,0 +1,60 @@
+"""API keys on the API, for admin keys: create (the key shown once), list, revoke. The same
+functions as ``gearwatch keys`` (:mod:`service.access.keys`)."""
+
+from __future__ import annotations
+
+from datetime import datetime
+from typing import Any, Literal
+
+from fastapi import APIRouter, Response
+from pydantic import BaseModel, ConfigDict, Field
+
+from service.access import keys as key_logic
+from service.api.deps import SessionDep, scope
+
+router = APIRouter(prefix="/api/v1", tags=["keys"], dependencies=[scope("admin")])
+
+
+class KeyCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str = Field(min_length=1, max_length=200)
+    scope: Literal["read", "write", "admin"]
+
+
+class KeyPublic(BaseModel):
+    name: str
+    scope: str
+    created_at: datetime
+    revoked_at: datetime | None
+
+
+class KeyCreated(KeyPublic):
+    key: str = Field(description="The key itself: shown this once, stored only as its hash.")
+
+
+class KeysPublic(BaseModel):
+    data: list[KeyPublic]
+    count: int
+
+
+def _public(info: key_logic.KeyInfo) -> dict[str, Any]:
+    return {"name": info.name, "scope": info.scope, "created_at": info.created_at, "revoked_at": info.revoked_at}
+
+
+@router.post("/keys", status_code=201, response_model=KeyCreated, operation_id="createKey")
+def create_key(body: KeyCreate, session: SessionDep) -> Any:
+    key = key_logic.create_key(session, body.name, body.scope)
+    return _public(key_logic.get_key(session, body.name)) | {"key": key}
+
+
+@router.get("/keys", response_model=KeysPublic, operation_id="listKeys")
+def list_keys(session: SessionDep) -> Any:
+    rows = key_logic.list_keys(session)
+    return {"data": [_public(k) for k in rows], "count": len(rows)}
+
+
+@router.delete("/keys/{name}", status_code=204, operation_id="revokeKey")
+def revoke_key(name: str, session: SessionDep) -> Response:
+    """Revoke the key: every request with it is refused from now on (revoking a revoked key is a no-op)."""
+    key_logic.revoke_key(session, name)
+    return Response(status_code=204)

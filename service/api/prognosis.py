@@ -1,0 +1,79 @@
+"""Inspections (admin scope to change, read to list) and the twin prognosis of an asset (issue 24)."""
+
+from __future__ import annotations
+
+from typing import Annotated, Any, Literal
+
+from fastapi import APIRouter, Response
+from pydantic import BaseModel, ConfigDict, Field
+
+from service import prognosis
+from service.fleet import inspections
+from service.api.deps import MonitorDep, SessionDep, scope
+from service.access.keys import Principal
+from service.params import DbInt
+
+router = APIRouter(prefix="/api/v1", tags=["prognosis"])
+
+Admin = Annotated[Principal, scope("admin")]
+
+
+class InspectionCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    inspected_at: str = Field(max_length=64, description="ISO 8601 time of the inspection")
+    operating_hours: float = Field(description="running hours of the gearbox at the inspection, 0 to 10^6")
+    max_wear_depth_um: float = Field(description="the deepest wear measured on the member, um (0 to 1000)")
+    uncertainty_um: float = Field(description="1-sigma uncertainty of the depth, um (> 0)")
+    member: Literal["driver", "driven"]
+    method: Literal["profilometer", "replica", "visual", "other"]
+    note: str | None = Field(default=None, max_length=2000)
+
+
+class InspectionUpdate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    inspected_at: str | None = Field(default=None, max_length=64)
+    operating_hours: float | None = None
+    max_wear_depth_um: float | None = None
+    uncertainty_um: float | None = None
+    member: Literal["driver", "driven"] | None = None
+    method: Literal["profilometer", "replica", "visual", "other"] | None = None
+    note: str | None = Field(default=None, max_length=2000)
+
+
+@router.post("/assets/{asset_id}/inspections", status_code=201, operation_id="createInspection")
+def create_inspection(asset_id: DbInt, body: InspectionCreate, session: SessionDep, who: Admin) -> dict[str, Any]:
+    """Record an inspection (admin scope; kept in the inspection's history)."""
+    return inspections.create(session, asset_id, body.model_dump(), who.name)
+
+
+@router.get("/assets/{asset_id}/inspections", operation_id="listInspections", dependencies=[scope("read")])
+def list_inspections(asset_id: DbInt, session: SessionDep) -> dict[str, Any]:
+    data = inspections.listing(session, asset_id)
+    return {"data": data, "count": len(data)}
+
+
+@router.patch("/assets/{asset_id}/inspections/{inspection_id}", operation_id="updateInspection")
+def update_inspection(asset_id: DbInt, inspection_id: DbInt, body: InspectionUpdate, session: SessionDep,
+                      who: Admin) -> dict[str, Any]:
+    return inspections.update(session, asset_id, inspection_id, body.model_dump(exclude_unset=True), who.name)
+
+
+@router.delete("/assets/{asset_id}/inspections/{inspection_id}", status_code=204, operation_id="deleteInspection")
+def delete_inspection(asset_id: DbInt, inspection_id: DbInt, session: SessionDep, who: Admin) -> Response:
+    inspections.delete(session, asset_id, inspection_id, who.name)
+    return Response(status_code=204)
+
+
+@router.get("/assets/{asset_id}/inspections/history", operation_id="listInspectionChanges",
+            dependencies=[scope("read")])
+def inspection_history(asset_id: DbInt, session: SessionDep, inspection_id: DbInt | None = None) -> dict[str, Any]:
+    """Every change of the asset's inspections (or of one), oldest first, with who made it."""
+    data = inspections.history(session, asset_id, inspection_id)
+    return {"data": data, "count": len(data)}
+
+
+@router.get("/assets/{asset_id}/prognosis", operation_id="getPrognosis", dependencies=[scope("read")])
+def get_prognosis(asset_id: DbInt, session: SessionDep, monitor: MonitorDep) -> dict[str, Any]:
+    """The twin's wear law updated by the asset's inspections and vibration records: expected depth
+    now, hours and date to the wear limit (90 % intervals), beside the data-only linear fit."""
+    return prognosis.prognosis(session, asset_id, monitor.settings)

@@ -1,0 +1,398 @@
+"""Records: upload with analysis, list, get, raw download, plot arrays, delete; calibration baselines;
+the asset's twin curve and synthetic records.
+
+The routes are plain ``def`` functions, which FastAPI runs in its worker thread pool, but for the
+upload: it reads its body as a stream into the staging area (:mod:`service.uploads`), then stores
+and analyses in that thread pool, the analysis itself in the monitor's process pool, so an upload
+never blocks the event loop.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import tempfile
+import time
+from datetime import datetime
+from pathlib import Path
+from typing import Annotated, Any
+
+import numpy as np
+from fastapi import APIRouter, Query, Request, Response
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel, ConfigDict, Field
+from sqlalchemy import func, select
+from starlette.concurrency import run_in_threadpool
+
+from db.models import Analysis, Asset, Baseline, Record
+from twin.synthesis import SynthesisSpec
+
+from service.access.gate import allow_body
+from service.fleet.assets import outside_operating_range
+from service.alarms import store as alarm_store
+from service.api.deps import MonitorDep, SessionDep, scope
+from service.access.keys import Principal
+from service.storage import get_or_404
+from service.errors import InvalidInput, NotFound, ServiceError, TooManyRequests
+from service.ingest.filenames import content_disposition
+from service.params import DbInt, parse_time
+from service.monitor import Monitor, asset_context, rebuild_derived
+from service.analysis.pipeline import alternative_labels
+from service.analysis.synthetic_files import write_record
+from service.analysis.twin_views import simulate_record
+from service.analysis import views
+from service.uploads import FORM_OVERHEAD_BYTES, UploadForm, receive_upload, store_upload
+from service.jobs.queued import accept_upload
+
+router = APIRouter(prefix="/api/v1")
+
+MAX_SYNTHETIC_SAMPLES = 4_000_000
+#: What a refused upload tells the client to wait: about one upload's analysis.
+UPLOAD_RETRY_S = 5
+#: The longest ``?wait=`` of a queued upload, and how often it looks at its record meanwhile.
+MAX_WAIT_S = 60
+WAIT_POLL_S = 0.1
+
+
+class RecordPublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+    id: int
+    asset_id: int
+    recorded_at: datetime
+    operating_hours: float | None
+    speed_rpm: float | None
+    torque_nm: float | None
+    content_hash: str
+    filename: str
+    original_filename: str | None = Field(default=None, description=(
+        "The file name as the client sent it, control characters and '%' percent-encoded (UTF-8); "
+        "`filename` is the stored, sanitised name."))
+    size_bytes: int
+    fs_hz: float
+    samples: int
+    channels: list[str]
+    baseline_depth_um: float | None = None
+    state: str | None = None
+    wear_depth_um: float | None = None
+    created_at: datetime
+    status: str = Field(default="analysed", description=(
+        "`queued` (stored; its analysis is a job on the queue), `analysed` or `failed` (`error` says why). "
+        "Always `analysed` in embedded mode."))
+    error: str | None = None
+
+
+class RecordWithAnalysis(RecordPublic):
+    analysis: dict[str, Any] | None
+    duplicate: bool = False
+    analysis_meta: dict[str, Any] | None = None
+
+
+class RecordsPublic(BaseModel):
+    data: list[RecordPublic]
+    count: int
+
+
+class BaselineBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    depth_um: float = Field(ge=0, description="The known wear depth of the record, um (0 for a new gear).")
+
+
+class SyntheticBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    depth_um: float | None = Field(default=None, ge=0)
+    hours: float | None = Field(default=None, ge=0)
+    duration_s: float = Field(default=10.0, gt=0)
+    fs: float = Field(default=25600.0, gt=0)
+    snr_db: float = 20.0
+    gain: float = Field(default=1.0, gt=0)
+    seed: int = 0
+    path_seed: int = 0
+    format: str = Field(default="wav", pattern="^(wav|npz|csv)$")
+
+
+def _public(record: Record, analysis: Analysis | None, baseline: float | None) -> dict[str, Any]:
+    out = RecordPublic.model_validate(record).model_dump()
+    out["baseline_depth_um"] = baseline
+    if analysis is not None:
+        out["state"] = analysis.state
+        out["wear_depth_um"] = analysis.wear_depth_um
+    return out
+
+
+def _with_analysis(record: Record, analysis: Analysis | None, baseline: float | None,
+                   duplicate: bool = False) -> dict[str, Any]:
+    out = _public(record, analysis, baseline)
+    out["analysis"] = None if analysis is None else analysis.payload
+    out["analysis_meta"] = None if analysis is None else {
+        "code_version": analysis.code_version, "curve_hash": analysis.curve_hash,
+        "analysed_at": analysis.created_at.isoformat(), "calibrated": analysis.calibrated}
+    out["duplicate"] = duplicate
+    return out
+
+
+def _baseline_of(session: Any, record_id: int) -> float | None:
+    return session.scalar(select(Baseline.depth_um).where(Baseline.record_id == record_id))
+
+
+class UploadFields(BaseModel):
+    """One record and what the format does not say about it. Numbers are sent as text fields."""
+
+    # documents the request body; the route reads the body as a stream (service.uploads)
+    model_config = ConfigDict(title="UploadRecordForm")
+
+    file: bytes = Field(description="The record: WAV, CSV/TXT, NPY/NPZ, MAT, TDMS, UFF or HDF5, optionally gzipped.")
+    recorded_at: str | None = Field(default=None, description="ISO 8601; default: now.")
+    operating_hours: str | None = None
+    speed_rpm: str | None = Field(default=None, description="Default: the asset's operating point.")
+    torque_nm: str | None = Field(default=None, description="Default: the asset's operating point.")
+    baseline_depth_um: str | None = Field(default=None, description="Marks the record as a calibration baseline.")
+    fs: str | None = Field(default=None, description="Sampling rate, Hz, where the format lacks it; one that "
+                           "contradicts the file's own is rejected (422) unless force_fs=true.")
+    force_fs: str | None = Field(default=None, description="true: use fs even where the file carries another rate.")
+    vibration_channel: str | None = None
+    tacho_channel: str | None = None
+    pulses_per_rev: str | None = None
+    unit: str | None = Field(default=None, description="The vibration's unit for this record (m/s^2, g, mm/s^2, V); "
+                             "default: the asset's sensor.unit.")
+
+
+UPLOAD_BODY = {"requestBody": {"required": True, "content": {
+    "multipart/form-data": {"schema": UploadFields.model_json_schema()}}}}
+
+
+def _store_upload(monitor: Monitor, metrics: Any, asset_id: int, form: UploadForm) -> tuple[dict[str, Any], bool]:
+    t0 = time.perf_counter()
+    try:
+        stored = store_upload(monitor, asset_id, form)
+    except Exception:
+        metrics.analyses.labels("rejected").inc()
+        raise
+    if stored.duplicate:
+        metrics.duplicates.inc()
+    else:
+        metrics.analysis_seconds.observe(time.perf_counter() - t0)
+        metrics.analyses.labels("stored").inc()
+    with monitor.sessions() as s:
+        baseline = _baseline_of(s, stored.record.id)
+    return _with_analysis(stored.record, stored.analysis, baseline, stored.duplicate), stored.duplicate
+
+
+def _accept_upload(monitor: Monitor, queue: Any, asset_id: int, form: UploadForm) -> tuple[dict[str, Any], bool]:
+    accepted = accept_upload(monitor, queue, asset_id, form)
+    with monitor.sessions() as s:
+        baseline = _baseline_of(s, accepted.record.id)
+    return _with_analysis(accepted.record, accepted.analysis, baseline, accepted.duplicate), accepted.duplicate
+
+
+def _record_now(monitor: Monitor, record_id: int) -> dict[str, Any] | None:
+    with monitor.sessions() as s:
+        record = s.get(Record, record_id)
+        if record is None:
+            return None
+        analysis = s.scalar(select(Analysis).where(Analysis.record_id == record_id))
+        return _with_analysis(record, analysis, _baseline_of(s, record_id))
+
+
+async def _queued_answer(monitor: Monitor, body: dict[str, Any], wait_s: float) -> JSONResponse:
+    """202 with the queued record and where to poll it, or 201 once its job ended within ``wait_s``."""
+    deadline = time.monotonic() + wait_s
+    while wait_s > 0 and time.monotonic() < deadline:
+        await asyncio.sleep(WAIT_POLL_S)
+        now = await run_in_threadpool(_record_now, monitor, body["id"])
+        if now is None or now["status"] != "queued":
+            body = now or body
+            break
+    status = 202 if body["status"] == "queued" else 201
+    return JSONResponse(RecordWithAnalysis.model_validate(body).model_dump(mode="json"), status_code=status,
+                        headers={"Location": f"/api/v1/records/{body['id']}"})
+
+
+@router.post("/assets/{asset_id}/records", status_code=201, response_model=RecordWithAnalysis,
+             operation_id="uploadRecord", tags=["records"], openapi_extra=UPLOAD_BODY,
+             responses={200: {"description": "The same bytes were uploaded for this asset before: that record."},
+                        202: {"description": "Queued mode: the record is stored with status `queued` and "
+                                             "`analysis: null`; poll `Location`.", "model": RecordWithAnalysis},
+                        413: {"description": "Too large"}, 415: {"description": "Unsupported format"},
+                        422: {"description": "Unreadable or meaningless content"}})
+async def upload_record(asset_id: DbInt, request: Request, monitor: MonitorDep,
+                        who: Annotated[Principal, scope("write")],
+                        wait: Annotated[float, Query(ge=0, le=MAX_WAIT_S, description=(
+                            "Queued mode: wait up to this many seconds for the analysis (201 when it ends in "
+                            "time, else 202). Embedded mode always answers with the analysis."))] = 0) -> Any:
+    """Upload one record (multipart field ``file`` plus the optional fields of the form) and answer
+    with the stored record and its analysis. The body is streamed into the staging area as it
+    arrives; the analysis and the database work run off the event loop. A key runs at most
+    ``GEARWATCH_MAX_UPLOADS_PER_KEY`` uploads at once (429 with Retry-After beyond). In queued mode
+    (``GEARWATCH_QUEUE_URL``) every check that needs no analysis runs first (4xx, nothing stored);
+    the record is then stored ``queued``, its analysis put on the job queue, and the answer is 202
+    with ``Location`` to poll (or 201 with ``?wait=``, when the analysis ends in time)."""
+    limit = monitor.settings.max_upload_bytes
+    queue = getattr(request.app.state, "queue", None)
+    with monitor.upload_slots.hold(who.name) as slot:
+        if slot is None:
+            raise TooManyRequests(f"the key {who.name!r} has {monitor.settings.max_uploads_per_key} uploads running "
+                                  "(GEARWATCH_MAX_UPLOADS_PER_KEY); send this one when one of them is done",
+                                  UPLOAD_RETRY_S)
+        allow_body(request, limit + FORM_OVERHEAD_BYTES, "GEARWATCH_MAX_UPLOAD_BYTES")
+        form = await receive_upload(request, monitor.blobs, limit)
+        if queue is not None:
+            body, duplicate = await run_in_threadpool(_accept_upload, monitor, queue, asset_id, form)
+        else:
+            body, duplicate = await run_in_threadpool(_store_upload, monitor, request.app.state.metrics, asset_id, form)
+    if queue is not None and not duplicate:
+        return await _queued_answer(monitor, body, wait)
+    if duplicate:
+        return JSONResponse(RecordWithAnalysis.model_validate(body).model_dump(mode="json"), status_code=200)
+    return body
+
+
+@router.get("/assets/{asset_id}/records", response_model=RecordsPublic, operation_id="listRecords",
+            tags=["records"], dependencies=[scope("read")])
+def list_records(asset_id: DbInt, session: SessionDep, limit: Annotated[int, Query(ge=1, le=1000)] = 50,
+                 offset: Annotated[DbInt, Query(ge=0)] = 0, from_: Annotated[str | None, Query(alias="from")] = None,
+                 to: str | None = None, order: Annotated[str, Query(pattern="^(asc|desc)$")] = "desc") -> Any:
+    get_or_404(session, Asset, asset_id)
+    cond = [Record.asset_id == asset_id]
+    start, end = parse_time("from", from_), parse_time("to", to)
+    if start is not None:
+        cond.append(Record.recorded_at >= start)
+    if end is not None:
+        cond.append(Record.recorded_at <= end)
+    count = session.scalar(select(func.count(Record.id)).where(*cond)) or 0
+    key = Record.recorded_at.desc() if order == "desc" else Record.recorded_at.asc()
+    rows = session.execute(select(Record, Analysis, Baseline.depth_um)
+                           .outerjoin(Analysis, Analysis.record_id == Record.id)
+                           .outerjoin(Baseline, Baseline.record_id == Record.id)
+                           .where(*cond).order_by(key, Record.id.desc()).limit(limit).offset(offset)).all()
+    return {"data": [_public(r, a, b) for r, a, b in rows], "count": int(count)}
+
+
+@router.get("/records/{record_id}", response_model=RecordWithAnalysis, operation_id="getRecord", tags=["records"],
+            dependencies=[scope("read")])
+def get_record(record_id: DbInt, session: SessionDep) -> Any:
+    record = get_or_404(session, Record, record_id)
+    analysis = session.scalar(select(Analysis).where(Analysis.record_id == record_id))
+    return _with_analysis(record, analysis, _baseline_of(session, record_id))
+
+
+@router.get("/records/{record_id}/raw", operation_id="downloadRecord", tags=["records"],
+            dependencies=[scope("read")], response_class=Response,
+            responses={200: {"content": {"application/octet-stream": {}}},
+                       410: {"description": "The raw file is no longer in the blob store (the analysis is kept)."}})
+def download_record(record_id: DbInt, session: SessionDep, monitor: MonitorDep) -> Response:
+    record = get_or_404(session, Record, record_id)
+    data = monitor.blobs.read(record.blob)
+    return Response(data, media_type="application/octet-stream",
+                    headers={"Content-Disposition": content_disposition(record.filename),
+                             "ETag": f'"{record.content_hash}"'})
+
+
+@router.get("/records/{record_id}/plot", operation_id="getRecordPlot", tags=["records"], dependencies=[scope("read")])
+def record_plot(record_id: DbInt, session: SessionDep) -> dict[str, Any]:
+    """What the pages plot of the record (stored with its analysis: no raw file is read)."""
+    return views.plot_of(session, get_or_404(session, Record, record_id))
+
+
+@router.delete("/records/{record_id}", status_code=204, operation_id="deleteRecord", tags=["records"],
+               dependencies=[scope("admin")])
+def delete_record(record_id: DbInt, session: SessionDep, monitor: MonitorDep) -> Response:
+    """Delete a record and its analysis (the raw file stays in the content store while any asset
+    uses the same bytes; ``gearwatch housekeeping`` removes it once no record references it)."""
+    record = get_or_404(session, Record, record_id)
+    asset_id = record.asset_id
+    was_baseline = _baseline_of(session, record_id) is not None
+    session.delete(record)
+    session.flush()
+    rebuild_derived(session, asset_id)
+    alarm_store.reevaluate(session, asset_id, "record deleted")
+    session.commit()
+    if was_baseline:
+        monitor.reestimate(asset_id)
+    return Response(status_code=204)
+
+
+@router.put("/records/{record_id}/baseline", operation_id="setBaseline", tags=["calibration"],
+            dependencies=[scope("write")])
+def set_baseline(record_id: DbInt, body: BaselineBody, session: SessionDep, monitor: MonitorDep) -> dict[str, Any]:
+    """Mark the record as a calibration baseline at a known wear depth; the asset's wear estimates
+    are recomputed with the new calibration."""
+    record = get_or_404(session, Record, record_id)
+    n = monitor.set_baseline(record.asset_id, record_id, body.depth_um)
+    return {"record_id": record_id, "depth_um": body.depth_um, "reestimated": n}
+
+
+@router.delete("/records/{record_id}/baseline", operation_id="unsetBaseline", tags=["calibration"],
+               dependencies=[scope("write")])
+def unset_baseline(record_id: DbInt, session: SessionDep, monitor: MonitorDep) -> dict[str, Any]:
+    record = get_or_404(session, Record, record_id)
+    row = session.scalar(select(Baseline).where(Baseline.record_id == record_id))
+    if row is None:
+        raise NotFound(f"record {record_id} is not a baseline")
+    session.delete(row)
+    session.commit()
+    return {"record_id": record_id, "reestimated": monitor.reestimate(record.asset_id)}
+
+
+@router.get("/assets/{asset_id}/baselines", operation_id="listBaselines", tags=["calibration"],
+            dependencies=[scope("read")])
+def list_baselines(asset_id: DbInt, session: SessionDep) -> dict[str, Any]:
+    get_or_404(session, Asset, asset_id)
+    rows = session.execute(select(Baseline, Record.recorded_at).join(Record, Record.id == Baseline.record_id)
+                           .where(Baseline.asset_id == asset_id).order_by(Baseline.id)).all()
+    data = [{"record_id": b.record_id, "depth_um": b.depth_um, "recorded_at": t.isoformat(),
+             "marked_at": b.created_at.isoformat()} for b, t in rows]
+    return {"data": data, "count": len(data)}
+
+
+@router.delete("/assets/{asset_id}/baselines", operation_id="clearBaselines", tags=["calibration"],
+               dependencies=[scope("write")])
+def clear_baselines(asset_id: DbInt, monitor: MonitorDep) -> dict[str, Any]:
+    return {"asset_id": asset_id, "reestimated": monitor.clear_baselines(asset_id)}
+
+
+@router.get("/assets/{asset_id}/twin/curve", operation_id="getTwinCurve", tags=["twin"])
+def twin_curve(asset_id: DbInt, session: SessionDep, monitor: MonitorDep, who: Annotated[Principal, scope("read")],
+               speed_rpm: float | None = None, torque_nm: float | None = None) -> dict[str, Any]:
+    """The twin curve the asset's analyses use at its (or the given) operating point, which must
+    lie inside the asset's ``operating_range`` (422 outside). A curve not built yet is built for a
+    key of scope write (a read key gets 403); at most ``GEARWATCH_MAX_CURVE_BUILDS`` builds run at
+    once (503 with Retry-After beyond)."""
+    asset = get_or_404(session, Asset, asset_id)
+    outside = outside_operating_range(asset, speed_rpm, torque_nm)
+    if outside is not None:
+        raise InvalidInput(outside)
+    ctx = asset_context(asset, speed_rpm, torque_nm)
+    curve, key = monitor.curve(ctx, may_build=who.covers("write"))
+    return {"input_hash": key, "wear_depth_um": curve.depth_um.tolist(), "hours": curve.hours.tolist(),
+            "amplitudes": curve.amplitudes.tolist(), "units": "m/s^2 (at the twin's sensor, before calibration)",
+            "alternatives": {"labels": list(alternative_labels()), "amplitudes": np.asarray(curve.alternatives).tolist()},
+            "speed_rpm": ctx.op.speed_rpm, "torque_nm": ctx.op.torque_nm, "teeth": ctx.pair.driver.teeth,
+            "mesh_frequency_hz": ctx.pair.driver.teeth * ctx.op.speed_rad_s / (2 * math.pi)}
+
+
+MEDIA = {"wav": "audio/wav", "npz": "application/octet-stream", "csv": "text/csv"}
+
+
+@router.post("/assets/{asset_id}/twin/synthetic", operation_id="synthesizeRecord", tags=["twin"],
+             dependencies=[scope("read")], response_class=Response,
+             responses={200: {"content": {"audio/wav": {}, "text/csv": {}, "application/octet-stream": {}}}})
+def synthetic_record(asset_id: DbInt, body: SyntheticBody, session: SessionDep) -> Response:
+    """A synthetic record of the asset for a wear state (give ``depth_um`` or ``hours``): vibration
+    (channel 0, m/s^2) and a once-per-revolution tacho (channel 1); the truth is in the headers."""
+    asset = get_or_404(session, Asset, asset_id)
+    if body.duration_s * body.fs > MAX_SYNTHETIC_SAMPLES:
+        raise ServiceError(f"duration_s x fs = {body.duration_s * body.fs:.0f} samples is over {MAX_SYNTHETIC_SAMPLES}")
+    ctx = asset_context(asset)
+    spec = SynthesisSpec(duration_s=body.duration_s, fs_hz=body.fs, snr_db=body.snr_db, gain=body.gain,
+                         seed=body.seed, path_seed=body.path_seed,
+                         other_mesh_orders=ctx.gearbox.other_mesh_orders(ctx.stage_index))
+    sim = simulate_record(ctx, hours=body.hours, depth_um=body.depth_um, synthesis=spec)
+    with tempfile.TemporaryDirectory(prefix="gearwatch-synth-") as tmp:
+        path = write_record(sim.record, Path(tmp) / f"synthetic.{body.format}")
+        data = path.read_bytes()
+    name = f"{asset.name}-{sim.record.wear_depth_um:.2f}um.{body.format}"
+    return Response(data, media_type=MEDIA[body.format], headers={
+        "Content-Disposition": content_disposition(name),
+        "X-Gearwatch-Wear-Depth-Um": f"{sim.record.wear_depth_um:.6g}",
+        "X-Gearwatch-Hours": f"{sim.record.hours:.6g}",
+        "X-Gearwatch-Mesh-Frequency-Hz": f"{sim.record.mesh_frequency_hz:.6g}"})

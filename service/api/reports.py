@@ -1,0 +1,209 @@
+"""Report schedules and reports. A report answers by the ``Accept`` header: JSON (default), HTML."""
+
+from __future__ import annotations
+
+from datetime import datetime, timezone
+from typing import Annotated, Any
+
+from fastapi import APIRouter, Query, Request, Response
+from fastapi.responses import JSONResponse
+from pydantic import BaseModel, ConfigDict, Field
+from sqlalchemy import func, select
+
+from db.models import Asset, Report, ReportSchedule
+
+from service.api.deps import SessionDep, scope
+from service.errors import NotAcceptable, NotFound, ServiceError
+from service.reports.health import build_report, default_period
+from service.jobs.scheduler import check_schedule
+from service.storage import commit_unique, get_or_404
+from service.params import DbInt
+from service.web.guard import stored_document
+
+router = APIRouter(prefix="/api/v1", tags=["reports"])
+
+FORMATS = ("json", "html")
+
+
+class ScheduleCreate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str = Field(min_length=1, max_length=200)
+    asset_id: DbInt | None = Field(default=None, description="The asset; none for a fleet report.")
+    cron: str | None = Field(default=None, description="Crontab expression in UTC, e.g. '0 6 * * 1'.")
+    interval_s: DbInt | None = Field(default=None, description="Or a fixed period in seconds (>= 60).")
+    anchor: datetime | None = Field(default=None, description="Start of the first period (default: now).")
+    format: str = Field(default="html", pattern="^(json|html)$")
+    webhook_url: str | None = Field(default=None, max_length=500, pattern="^https?://")
+    enabled: bool = True
+
+
+class ScheduleUpdate(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    # left out: unchanged; null is refused (422), as a schedule is on or off
+    enabled: bool = Field(default=None)
+    webhook_url: str | None = Field(default=None, max_length=500, pattern="^https?://")
+
+
+class SchedulePublic(BaseModel):
+    model_config = ConfigDict(from_attributes=True)
+    id: int
+    name: str
+    asset_id: int | None
+    cron: str | None
+    interval_s: int | None
+    anchor: datetime
+    format: str
+    webhook_url: str | None
+    enabled: bool
+    created_at: datetime
+
+
+class ReportBody(BaseModel):
+    model_config = ConfigDict(extra="forbid", populate_by_name=True)
+    from_: datetime | None = Field(default=None, alias="from")
+    to: datetime | None = None
+
+
+def _utc(t: datetime | None) -> datetime | None:
+    if t is None:
+        return None
+    return t.replace(tzinfo=timezone.utc) if t.tzinfo is None else t.astimezone(timezone.utc)
+
+
+def _report_public(r: Report) -> dict[str, Any]:
+    return {"id": r.id, "schedule_id": r.schedule_id, "asset_id": r.asset_id, "period_start": r.period_start.isoformat(),
+            "period_end": r.period_end.isoformat(), "created_at": r.created_at.isoformat(),
+            "state": r.summary.get("state"), "formats": ["application/json", "text/html"] + (
+                ["application/pdf"] if r.pdf else [])}
+
+
+@router.post("/report-schedules", status_code=201, response_model=SchedulePublic, operation_id="createReportSchedule",
+             dependencies=[scope("write")])
+def create_schedule(body: ScheduleCreate, session: SessionDep) -> Any:
+    check_schedule(body.cron, body.interval_s)
+    if body.asset_id is not None and session.get(Asset, body.asset_id) is None:
+        raise NotFound(f"no asset with id {body.asset_id}")
+    row = ReportSchedule(name=body.name, asset_id=body.asset_id, cron=body.cron, interval_s=body.interval_s,
+                         anchor=_utc(body.anchor) or datetime.now(timezone.utc), format=body.format,
+                         webhook_url=body.webhook_url, enabled=body.enabled)
+    session.add(row)
+    commit_unique(session, f"a report schedule named {body.name!r} exists already")
+    return row
+
+
+@router.get("/report-schedules", operation_id="listReportSchedules", dependencies=[scope("read")])
+def list_schedules(session: SessionDep, limit: Annotated[int, Query(ge=1, le=1000)] = 50,
+                   offset: Annotated[DbInt, Query(ge=0)] = 0) -> dict[str, Any]:
+    count = session.scalar(select(func.count(ReportSchedule.id))) or 0
+    rows = session.scalars(select(ReportSchedule).order_by(ReportSchedule.id).limit(limit).offset(offset)).all()
+    return {"data": [SchedulePublic.model_validate(r).model_dump(mode="json") for r in rows], "count": int(count)}
+
+
+@router.get("/report-schedules/{schedule_id}", response_model=SchedulePublic, operation_id="getReportSchedule",
+            dependencies=[scope("read")])
+def get_schedule(schedule_id: DbInt, session: SessionDep) -> Any:
+    return get_or_404(session, ReportSchedule, schedule_id)
+
+
+@router.patch("/report-schedules/{schedule_id}", response_model=SchedulePublic, operation_id="updateReportSchedule",
+              dependencies=[scope("write")])
+def update_schedule(schedule_id: DbInt, body: ScheduleUpdate, session: SessionDep) -> Any:
+    row = get_or_404(session, ReportSchedule, schedule_id)
+    for k, v in body.model_dump(exclude_unset=True).items():
+        setattr(row, k, v)
+    session.commit()
+    return row
+
+
+@router.delete("/report-schedules/{schedule_id}", status_code=204, operation_id="deleteReportSchedule",
+               dependencies=[scope("admin")])
+def delete_schedule(schedule_id: DbInt, session: SessionDep) -> Response:
+    session.delete(get_or_404(session, ReportSchedule, schedule_id))
+    session.commit()
+    return Response(status_code=204)
+
+
+def _period(session: Any, asset_id: int | None, body: ReportBody | None) -> tuple[datetime, datetime]:
+    start, end = _utc(body.from_) if body else None, _utc(body.to) if body else None
+    if asset_id is not None and (start is None or end is None):
+        d_start, d_end = default_period(session, asset_id)
+        start, end = start or d_start, end or d_end
+    now = datetime.now(timezone.utc)
+    end = end or now
+    start = start or end.replace(hour=0, minute=0, second=0, microsecond=0)
+    if start >= end:
+        raise ServiceError(f"from={start.isoformat()} must be before to={end.isoformat()}")
+    return start, end
+
+
+@router.post("/assets/{asset_id}/reports", status_code=201, operation_id="createAssetReport",
+             dependencies=[scope("write")])
+def create_asset_report(asset_id: DbInt, session: SessionDep, body: ReportBody | None = None) -> dict[str, Any]:
+    """Build the asset's health report now (default period: its first record to now)."""
+    get_or_404(session, Asset, asset_id)
+    start, end = _period(session, asset_id, body)
+    report = build_report(session, asset_id, start, end)
+    session.commit()
+    return _report_public(report)
+
+
+@router.post("/fleet/reports", status_code=201, operation_id="createFleetReport", dependencies=[scope("write")])
+def create_fleet_report(session: SessionDep, body: ReportBody | None = None) -> dict[str, Any]:
+    start, end = _period(session, None, body)
+    report = build_report(session, None, start, end)
+    session.commit()
+    return _report_public(report)
+
+
+@router.get("/reports", operation_id="listReports", dependencies=[scope("read")])
+def list_reports(session: SessionDep, asset_id: DbInt | None = None, schedule_id: DbInt | None = None,
+                 limit: Annotated[int, Query(ge=1, le=1000)] = 50, offset: Annotated[DbInt, Query(ge=0)] = 0) -> dict[str, Any]:
+    cond = []
+    if asset_id is not None:
+        cond.append(Report.asset_id == asset_id)
+    if schedule_id is not None:
+        cond.append(Report.schedule_id == schedule_id)
+    count = session.scalar(select(func.count(Report.id)).where(*cond)) or 0
+    rows = session.scalars(select(Report).where(*cond).order_by(Report.id.desc()).limit(limit).offset(offset)).all()
+    return {"data": [_report_public(r) for r in rows], "count": int(count)}
+
+
+def negotiate(accept: str, offered: list[str]) -> str | None:
+    """The offered media type the Accept header prefers (q-values honoured); None if none fits."""
+    if not accept.strip():
+        return offered[0]
+    prefs = []
+    for i, part in enumerate(accept.split(",")):
+        fields = [f.strip() for f in part.split(";")]
+        q = 1.0
+        for f in fields[1:]:
+            if f.startswith("q="):
+                try:
+                    q = float(f[2:])
+                except ValueError:
+                    q = 0.0
+        prefs.append((q, -i, fields[0].lower()))
+    for q, _, mt in sorted(prefs, reverse=True):
+        if q <= 0:
+            continue
+        for o in offered:
+            if mt in (o, "*/*") or (mt.endswith("/*") and o.startswith(mt[:-1])):
+                return o
+    return None
+
+
+@router.get("/reports/{report_id}", operation_id="getReport", dependencies=[scope("read")],
+            responses={200: {"content": {"application/json": {}, "text/html": {}, "application/pdf": {}}},
+                       406: {"description": "None of the accepted media types is available"}})
+def get_report(report_id: DbInt, request: Request, session: SessionDep) -> Response:
+    report = get_or_404(session, Report, report_id)
+    offered = ["application/json", "text/html"] + (["application/pdf"] if report.pdf else [])
+    chosen = negotiate(request.headers.get("accept", ""), offered)
+    if chosen is None:
+        raise NotAcceptable(f"the report is available as {', '.join(offered)}")
+    if chosen == "text/html":
+        return stored_document(report.html)
+    if chosen == "application/pdf":
+        return Response(report.pdf, media_type="application/pdf",
+                        headers={"Content-Disposition": f'inline; filename="report-{report.id}.pdf"'})
+    return JSONResponse(_report_public(report) | {"summary": report.summary})

@@ -1,0 +1,1 @@
+"""Assets, their site/area/machine hierarchy, trends and fleet health."""

@@ -1,0 +1,171 @@
+"""Assets: create, list, get, update, delete. Functions a CLI command and a route can both call."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from db.models import Asset
+from dsp.wear import DEFAULT_THRESHOLDS_UM
+from twin.errors import TwinError
+from twin.presets import preset as load_preset
+from twin.spec import gearbox_from_dict
+
+from service.units import check_sensor
+from service.errors import InvalidInput, ServiceError
+from service.fleet.hierarchy import check_path, in_subtree
+from service.storage import commit_unique, get_or_404
+
+DEFAULT_WEAR_LIMIT_UM = 20.0
+#: The default operating range: the nominal operating point times these factors.
+DEFAULT_RANGE_FACTORS = (0.5, 1.5)
+OPERATING_RANGE_KEYS = ("speed_rpm", "torque_nm")
+
+
+def _check_spec(preset: str | None, gearbox: dict[str, Any] | None, stage: int | None) -> None:
+    if (preset is None) == (gearbox is None):
+        raise ServiceError("give either preset (e.g. 'paper-gb2-stage1') or gearbox (a gear-file object), not both")
+    try:
+        box = load_preset(preset) if preset is not None else gearbox_from_dict(gearbox or {})
+        if stage is not None:
+            box.stage(stage - 1)
+    except TwinError as exc:
+        raise ServiceError(f"gearbox specification: {exc}") from None
+
+
+def _check_thresholds(thresholds: list[float], limit: float) -> None:
+    if len(thresholds) != 3 or not all(isinstance(t, (int, float)) for t in thresholds) or \
+            not 0 < thresholds[0] < thresholds[1] < thresholds[2]:
+        raise ServiceError(f"thresholds_um={thresholds!r}: give three increasing depths > 0 (mild, moderate, severe)")
+    if not limit > 0:
+        raise ServiceError(f"wear_limit_um={limit!r} must be > 0")
+
+
+def _check_range(rng: dict[str, Any]) -> dict[str, list[float]]:
+    """An operating range as stored: both keys, each ``[lo, hi]`` finite with ``lo <= hi``, speed > 0,
+    torque >= 0. A key left out takes the default when the range is read."""
+    unknown = sorted(set(rng) - set(OPERATING_RANGE_KEYS))
+    if unknown:
+        raise InvalidInput(f"operating_range: unknown key {unknown[0]!r}; give {list(OPERATING_RANGE_KEYS)}")
+    out: dict[str, list[float]] = {}
+    for key, value in rng.items():
+        ok = isinstance(value, (list, tuple)) and len(value) == 2 and \
+            all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in value)
+        if not ok or not value[0] <= value[1] or (value[0] <= 0 if key == "speed_rpm" else value[0] < 0):
+            bound = "> 0" if key == "speed_rpm" else ">= 0"
+            raise InvalidInput(f"operating_range.{key}={value!r}: give [lo, hi] with {bound} <= lo <= hi, finite")
+        out[key] = [float(value[0]), float(value[1])]
+    return out
+
+
+def nominal_operating_point(asset: Asset) -> tuple[float, float]:
+    """(speed in rpm, torque in N m) of the monitored stage's driver at the asset's gearbox's own
+    operating point."""
+    box = load_preset(asset.preset) if asset.preset else gearbox_from_dict(asset.gearbox or {})
+    index = box.monitored_stage if asset.stage is None else asset.stage - 1
+    op = box.stage_operating_point(index)
+    return op.speed_rpm, op.torque_nm
+
+
+def operating_range_of(asset: Asset) -> dict[str, list[float]]:
+    """The asset's operating range, each key filled with the default (nominal x [0.5, 1.5]) where
+    the asset does not set it."""
+    speed, torque = nominal_operating_point(asset)
+    lo, hi = DEFAULT_RANGE_FACTORS
+    out = {"speed_rpm": [speed * lo, speed * hi], "torque_nm": [torque * lo, torque * hi]}
+    out.update(asset.operating_range or {})
+    return out
+
+
+def outside_operating_range(asset: Asset, speed_rpm: float | None, torque_nm: float | None) -> str | None:
+    """Why the operating point (None: the nominal value) lies outside the asset's operating range,
+    in words quoting the value and the range; None when it lies inside."""
+    rng = operating_range_of(asset)
+    nominal = dict(zip(OPERATING_RANGE_KEYS, nominal_operating_point(asset)))
+    for key, value in (("speed_rpm", speed_rpm), ("torque_nm", torque_nm)):
+        v = nominal[key] if value is None else value
+        lo, hi = rng[key]
+        if not lo <= v <= hi:
+            return (f"{key}={v:g} is outside the asset's operating range [{lo:g}, {hi:g}] "
+                    "(set operating_range on the asset to widen it)")
+    return None
+
+
+def create_asset(session: Session, *, name: str, preset: str | None = None, gearbox: dict[str, Any] | None = None,
+                 stage: int | None = None, tags: list[str] | None = None, thresholds_um: list[float] | None = None,
+                 wear_limit_um: float = DEFAULT_WEAR_LIMIT_UM, sensor: dict[str, Any] | None = None,
+                 operating_range: dict[str, Any] | None = None, path: str = "") -> Asset:
+    _check_spec(preset, gearbox, stage)
+    check_sensor(sensor)
+    path = check_path(path)
+    thresholds = list(thresholds_um or DEFAULT_THRESHOLDS_UM)
+    _check_thresholds(thresholds, wear_limit_um)
+    rng = None if operating_range is None else _check_range(operating_range)
+    asset = Asset(name=name, preset=preset, gearbox=gearbox, stage=stage, tags=sorted(set(tags or [])),
+                  thresholds_um=thresholds, wear_limit_um=float(wear_limit_um), sensor=sensor or {},
+                  operating_range=rng, path=path)
+    session.add(asset)
+    commit_unique(session, f"an asset named {name!r} exists already; choose another name")
+    return asset
+
+
+def get_asset(session: Session, asset_id: int) -> Asset:
+    asset = get_or_404(session, Asset, asset_id)
+    return asset
+
+
+def list_assets(session: Session, *, limit: int = 50, offset: int = 0, tag: str | None = None,
+                state: str | None = None, path: str | None = None) -> tuple[list[Asset], int]:
+    """Assets by id; ``tag`` keeps those with the tag, ``state`` those whose latest analysis has
+    that state ('no data' for assets without records), ``path`` those in that subtree."""
+    from service.fleet.trends import latest_states, state_of
+
+    q = select(Asset).order_by(Asset.id)
+    if path is not None:
+        q = q.where(in_subtree(Asset.path, check_path(path)))
+    rows = session.scalars(q).all()
+    if tag is not None:
+        rows = [a for a in rows if tag in (a.tags or [])]
+    if state is not None:
+        latest = latest_states(session)
+        rows = [a for a in rows if state_of(latest.get(a.id)) == state]
+    return list(rows[offset:offset + limit]), len(rows)
+
+
+def update_asset(session: Session, asset_id: int, changes: dict[str, Any]) -> Asset:
+    asset = get_asset(session, asset_id)
+    allowed = {"name", "tags", "thresholds_um", "wear_limit_um", "sensor", "operating_range", "path"}
+    unknown = sorted(set(changes) - allowed)
+    if unknown:
+        raise ServiceError(f"cannot change {unknown[0]!r}; changeable: {sorted(allowed)} (create a new asset for "
+                           "another gearbox)")
+    nulls = [key for key in ("name", "tags", "thresholds_um", "wear_limit_um") if key in changes and changes[key] is None]
+    if nulls:
+        raise InvalidInput(f"{nulls[0]}=null: give a value, or leave {nulls[0]!r} out to keep it")
+    if "sensor" in changes and changes["sensor"] is None:  # as on create: no sensor data is {}
+        changes = {**changes, "sensor": {}}
+    check_sensor(changes.get("sensor"))
+    thresholds = changes.get("thresholds_um", asset.thresholds_um)
+    limit = changes.get("wear_limit_um", asset.wear_limit_um)
+    _check_thresholds(list(thresholds), limit)
+    if changes.get("operating_range") is not None:
+        # A PATCH of the range replaces the keys it names and keeps the others.
+        changes = {**changes, "operating_range": {**(asset.operating_range or {}), **_check_range(changes["operating_range"])}}
+    if "path" in changes:
+        changes = {**changes, "path": check_path(changes["path"])}
+    for key, value in changes.items():
+        setattr(asset, key, sorted(set(value)) if key == "tags" else value)
+    commit_unique(session, f"an asset named {changes.get('name')!r} exists already")
+    return asset
+
+
+def delete_asset(session: Session, asset_id: int) -> None:
+    session.delete(get_asset(session, asset_id))
+    session.commit()
+
+
+def count_assets(session: Session) -> int:
+    return int(session.scalar(select(func.count(Asset.id))) or 0)

@@ -1,0 +1,251 @@
+"""Dashboard queries: metric trends, fleet health, wear rate and the projection to the wear limit.
+
+Bucketed trends read the rollups (hourly ``metric_rollups`` for hour buckets, ``metric_rollups_daily``
+for day and week buckets), so their cost grows with the number of hours or days in the range, not
+with the number of analyses. In a bucket, ``value`` is the mean (or min or
+max, ``agg``) of the metric, and ``lo``/``hi`` the lowest lower and highest upper interval bound (for
+metrics without an interval: the smallest and largest value): the band holds every record's interval.
+Bucketed ranges are whole hours (UTC); day and week buckets start at 00:00 UTC, weeks on Mondays.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from datetime import datetime, timedelta, timezone
+from typing import Any
+
+import numpy as np
+from sqlalchemy import func, select
+from sqlalchemy.orm import Session
+
+from db.models import Analysis, Asset, AssetLatest, DailyRollup, MetricRollup, Record
+from dsp.states import FLEET_ORDER, NO_MODEL
+
+from service.storage import get_or_404
+from service.errors import ServiceError
+from service.fleet.hierarchy import check_path, in_subtree
+
+
+def hour_of(t: datetime) -> int:
+    """Whole hours since the Unix epoch (the rollup bucket of ``t``)."""
+    return math.floor(t.timestamp() / 3600)
+
+BUCKET_HOURS = {"hour": 1, "day": 24, "week": 168}
+AGGREGATES = ("mean", "min", "max")
+#: 1970-01-01 was a Thursday: shifting by 3 days makes week buckets start on Mondays.
+_WEEK_SHIFT_H = 72
+MAX_POINTS = 100_000
+EPOCH = datetime(1970, 1, 1, tzinfo=timezone.utc)
+
+
+def known_metrics(s: Session, asset_id: int) -> list[str]:
+    rows = s.scalars(select(DailyRollup.metric).where(DailyRollup.asset_id == asset_id).distinct())
+    return sorted(rows)
+
+
+def trend(s: Session, asset_id: int, metric: str, start: datetime | None = None, end: datetime | None = None,
+          bucket: str | None = None, agg: str = "mean") -> dict[str, Any]:
+    """``{"metric", "points": [{"t", "value", "lo", "hi"}]}`` (``n`` too, per bucket)."""
+    get_or_404(s, Asset, asset_id)
+    if bucket is not None and bucket not in BUCKET_HOURS:
+        raise ServiceError(f"bucket={bucket!r}: choose one of {', '.join(BUCKET_HOURS)} (or none for every record)")
+    if agg not in AGGREGATES:
+        raise ServiceError(f"agg={agg!r}: choose one of {', '.join(AGGREGATES)}")
+    end = end or datetime.now(timezone.utc)
+    if start is not None and start > end:
+        raise ServiceError(f"from={start.isoformat()} is after to={end.isoformat()}")
+    base: dict[str, Any] = {"metric": metric, "bucket": bucket, "agg": agg if bucket else None}
+    known = known_metrics(s, asset_id)
+    if known and metric not in known:
+        raise ServiceError(f"metric={metric!r} is not recorded for this asset; metrics: {', '.join(known)}")
+    if bucket is None:
+        return base | {"points": _raw_points(s, asset_id, metric, start, end)}
+    return base | {"points": _bucket_points(s, asset_id, metric, start, end, BUCKET_HOURS[bucket], agg)}
+
+
+def _raw_points(s: Session, asset_id: int, metric: str, start: datetime | None, end: datetime) -> list[dict[str, Any]]:
+    return raw_series(s, asset_id, (metric,), start, end)[metric]
+
+
+def raw_series(s: Session, asset_id: int, metrics: tuple[str, ...], start: datetime | None = None,
+               end: datetime | None = None) -> dict[str, list[dict[str, Any]]]:
+    """Every record's point of each of ``metrics`` (as in :func:`trend` without buckets), in one
+    pass over the analyses: a page with several trends decodes each analysis's metrics once."""
+    q = select(Analysis.recorded_at, Analysis.metrics, Analysis.record_id).where(Analysis.asset_id == asset_id)
+    if end is not None:
+        q = q.where(Analysis.recorded_at <= end)
+    if start is not None:
+        q = q.where(Analysis.recorded_at >= start)
+    out: dict[str, list[dict[str, Any]]] = {m: [] for m in metrics}
+    for t, values, record_id in s.execute(q.order_by(Analysis.recorded_at).limit(MAX_POINTS)):
+        when = t.isoformat()
+        for metric, points in out.items():
+            v = (values or {}).get(metric)
+            if v is not None:
+                points.append({"t": when, "value": v[0], "lo": v[1], "hi": v[2], "record_id": record_id})
+    return out
+
+
+def _bucket_points(s: Session, asset_id: int, metric: str, start: datetime | None, end: datetime, width_h: int,
+                   agg: str) -> list[dict[str, Any]]:
+    # hour buckets read the hourly rollups, day and week buckets the daily ones
+    if width_h == 1:
+        r, unit, first, last, width, shift = MetricRollup, MetricRollup.hour, hour_of, hour_of, 1, 0
+    else:
+        r, unit, width = DailyRollup, DailyRollup.day, width_h // 24
+        first = last = lambda t: hour_of(t) // 24  # noqa: E731
+        shift = _WEEK_SHIFT_H // 24 if width_h == BUCKET_HOURS["week"] else 0
+    # floor division (SQLAlchemy 2 renders // as integer division on SQLite and PostgreSQL)
+    key = ((unit + shift) // width).label("b")
+    q = select(key, func.sum(r.n), func.sum(r.total), func.min(r.vmin), func.max(r.vmax), func.min(r.lo),
+               func.max(r.hi)).where(r.asset_id == asset_id, r.metric == metric, unit <= last(end))
+    if start is not None:
+        q = q.where(unit >= first(start))
+    points = []
+    step_h = 1 if width_h == 1 else 24
+    for b, n, total, vmin, vmax, lo, hi in s.execute(q.group_by(key).order_by(key)):
+        value = total / n if agg == "mean" else (vmin if agg == "min" else vmax)
+        t = EPOCH + timedelta(hours=(int(b) * width - shift) * step_h)
+        points.append({"t": t.isoformat(), "value": value, "lo": lo, "hi": hi, "n": int(n)})
+    return points
+
+
+def latest_analyses(s: Session, asset_ids: list[int] | None = None) -> dict[int, Analysis]:
+    """The newest analysis (by recording time) of each asset, from the ``asset_latest`` pointers."""
+    q = select(Analysis).join(AssetLatest, AssetLatest.analysis_id == Analysis.id)
+    if asset_ids is not None:
+        q = q.where(AssetLatest.asset_id.in_(asset_ids))
+    return {row.asset_id: row for row in s.scalars(q)}
+
+
+@dataclass(frozen=True, slots=True)
+class Latest:
+    """The columns of an asset's newest analysis that fleet views need (not its payload)."""
+
+    analysis_id: int
+    record_id: int
+    state: str | None
+    wear_depth_um: float | None
+    wear_lo_um: float | None
+    wear_hi_um: float | None
+    recorded_at: datetime
+
+
+def latest_states(s: Session) -> dict[int, Latest]:
+    """Per asset, the summary of its newest analysis: one row per asset, no JSON decoded."""
+    a = Analysis
+    rows = s.execute(select(a.asset_id, a.id, a.record_id, a.state, a.wear_depth_um, a.wear_lo_um, a.wear_hi_um,
+                            a.recorded_at).join(AssetLatest, AssetLatest.analysis_id == a.id))
+    return {r[0]: Latest(*r[1:]) for r in rows}
+
+
+def state_of(row: Analysis | Latest | None) -> str:
+    """The wear state of an asset's latest analysis ('no data' without one)."""
+    if row is None:
+        return "no data"
+    return row.state or NO_MODEL
+
+
+#: Severity of each state for sorting, worst highest (dsp.states.FLEET_ORDER).
+STATE_ORDER = {state: len(FLEET_ORDER) - i for i, state in enumerate(FLEET_ORDER)}
+
+
+def fleet_health(s: Session, path: str | None = None) -> dict[str, Any]:
+    """``{"assets": [{"id", "name", "path", "state", "wear_depth_um", "last_record_at"}], "counts": {state: n}}``,
+    worst first; ``path``: only that subtree."""
+    a, latest = Analysis, AssetLatest
+    # one pass over the assets with their latest analysis's columns, as plain rows (no ORM objects:
+    # a 1,000-asset fleet page spent a fifth of its time building them)
+    q = (select(Asset.id, Asset.name, Asset.tags, Asset.path, latest.asset_id, a.state, a.wear_depth_um, a.wear_lo_um,
+                a.wear_hi_um, a.recorded_at)
+         .outerjoin(latest, latest.asset_id == Asset.id).outerjoin(a, a.id == latest.analysis_id).order_by(Asset.id))
+    if path is not None:
+        q = q.where(in_subtree(Asset.path, check_path(path)))
+    items = []
+    for asset_id, name, tags, asset_path, has_latest, state, depth, lo, hi, recorded_at in s.connection().execute(q):
+        if has_latest is None or recorded_at is None:
+            state, depth, lo, last = "no data", None, None, None
+        else:
+            state, last = state or NO_MODEL, recorded_at.isoformat()
+        items.append({
+            "id": asset_id, "name": name, "path": asset_path, "state": state, "wear_depth_um": depth,
+            "wear_ci95_um": None if lo is None else [lo, hi], "last_record_at": last, "tags": tags or [],
+        })
+    items.sort(key=lambda x: (-STATE_ORDER.get(x["state"], 0), -(x["wear_depth_um"] or 0.0), x["name"]))
+    counts = {state: 0 for state in FLEET_ORDER}
+    for x in items:
+        counts[x["state"]] = counts.get(x["state"], 0) + 1
+    return {"assets": items, "counts": counts}
+
+
+def line_fit(x: np.ndarray, y: np.ndarray, sigma: np.ndarray) -> tuple[float, float, float]:
+    """(slope, its standard error, the line at the last x) of the weighted least-squares line
+    (weights 1/sigma^2; x spans more than one value)."""
+    w = 1 / sigma**2
+    xm = np.sum(w * x) / np.sum(w)
+    ym = np.sum(w * y) / np.sum(w)
+    sxx = np.sum(w * (x - xm) ** 2)
+    slope = float(np.sum(w * (x - xm) * (y - ym)) / sxx)
+    resid = y - (ym + slope * (x - xm))
+    dof = max(len(x) - 2, 1)
+    # scale by the fit's own scatter when it exceeds the error bars (as in the wear fit)
+    scale = max(1.0, float(np.sum(w * resid**2)) / dof)
+    return slope, math.sqrt(scale / sxx), float(ym + slope * (x[-1] - xm))
+
+
+def wear_rate(s: Session, asset_id: int, limit_um: float | None = None) -> dict[str, Any]:
+    """Weighted least-squares line through the wear estimates (weights from their intervals) against
+    operating hours where every record has them, else against calendar hours; the projected hours
+    until the wear limit, with a 95 % interval from the slope's."""
+    asset = get_or_404(s, Asset, asset_id)
+    limit = asset.wear_limit_um if limit_um is None else limit_um
+    if not (math.isfinite(limit) and limit > 0):
+        raise ServiceError(f"limit_um={limit!r} must be > 0")
+    rows = s.execute(select(Analysis.recorded_at, Analysis.wear_depth_um, Analysis.wear_lo_um, Analysis.wear_hi_um,
+                            Record.operating_hours).join(Record, Record.id == Analysis.record_id)
+                     .where(Analysis.asset_id == asset_id, Analysis.wear_depth_um.is_not(None))
+                     .order_by(Analysis.recorded_at)).all()
+    out: dict[str, Any] = {"asset_id": asset_id, "wear_limit_um": limit, "points": len(rows), "basis": None,
+                           "rate_um_per_hour": None, "rate_ci95": None, "current_depth_um": None,
+                           "hours_to_limit": None, "hours_to_limit_ci95": None, "calendar_hours_to_limit": None,
+                           "date_to_limit": None, "date_to_limit_ci95": None}
+    if len(rows) < 2:
+        out["note"] = "needs at least two wear estimates"
+        return out
+    use_op = all(r[4] is not None for r in rows)
+    if use_op:
+        x = np.array([r[4] for r in rows], float)
+    else:
+        t0 = rows[0][0]
+        x = np.array([(r[0] - t0).total_seconds() / 3600 for r in rows])
+    y = np.array([r[1] for r in rows], float)
+    sigma = np.maximum(np.array([(r[3] - r[2]) / 3.92 for r in rows], float), 1e-3)
+    if np.ptp(x) <= 0:
+        out["note"] = "all wear estimates are at the same hour"
+        return out
+    slope, se, current = line_fit(x, y, sigma)
+    out.update(basis="operating_hours" if use_op else "calendar_hours", rate_um_per_hour=float(slope),
+               rate_ci95=[float(slope - 1.96 * se), float(slope + 1.96 * se)], current_depth_um=current,
+               at_hours=float(x[-1]), fit_start_depth_um=float(ym + slope * (x[0] - xm)),
+               fit_start_at=rows[0][0].isoformat(), fit_end_at=rows[-1][0].isoformat())
+    remaining = limit - current
+    if remaining <= 0:
+        out.update(hours_to_limit=0.0, hours_to_limit_ci95=[0.0, 0.0])
+    elif slope > 0:
+        fast, slow = slope + 1.96 * se, slope - 1.96 * se
+        out.update(hours_to_limit=float(remaining / slope),
+                   hours_to_limit_ci95=[float(remaining / fast), float(remaining / slow) if slow > 0 else None])
+    else:
+        out["note"] = "no wear progression measurable: the wear rate is not above zero"
+    if out["hours_to_limit"] is not None:
+        # calendar time to the limit, at the records' own ratio of calendar to operating hours
+        calendar_span = (rows[-1][0] - rows[0][0]).total_seconds() / 3600
+        ratio = 1.0 if not use_op else (calendar_span / float(np.ptp(x)) if calendar_span > 0 else None)
+        out["calendar_hours_to_limit"] = None if ratio is None else out["hours_to_limit"] * ratio
+        if ratio is not None:  # the dates, from the last estimate on, at the same ratio
+            last = rows[-1][0] if rows[-1][0].tzinfo else rows[-1][0].replace(tzinfo=timezone.utc)
+            out["date_to_limit"] = (last + timedelta(hours=out["hours_to_limit"] * ratio)).isoformat()
+            out["date_to_limit_ci95"] = [None if h is None else (last + timedelta(hours=h * ratio)).isoformat()
+                                         for h in out["hours_to_limit_ci95"]]
+    return out

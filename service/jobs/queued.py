@@ -1,0 +1,308 @@
+"""Queued mode's work, apart from the queue itself (:mod:`service.jobs.queue`) and its actors
+(:mod:`service.jobs.worker`): accepting an upload in the API, analysing a stored record in a worker, one
+build per twin-curve key across hosts, failures, the sweeper and re-queueing failed records.
+
+An accepted upload is checked before anything is stored as far as no analysis is needed: the form
+fields and their bounds, then the file read as the analysis reads it (format from the header,
+declared sizes, the sample budget; an unreadable file is a 4xx). Then its blob is committed and its
+record with ``status = "queued"``, and the id goes on the queue. A worker's job is idempotent: a
+record no longer ``queued`` (analysed, failed, deleted) is a no-op, and two workers finishing the
+same record store one analysis (the unique ``analyses.record_id``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from datetime import datetime, timedelta, timezone
+
+from sqlalchemy import delete, or_, select, update
+from sqlalchemy.exc import IntegrityError
+from sqlalchemy.orm import Session, sessionmaker
+
+from db.models import Analysis, Asset, CurveClaim, Record, TwinCurveRow
+from dsp.errors import DSPError
+from dsp.wear import CurveArrays
+from twin.errors import TwinError
+
+from service.fleet.assets import nominal_operating_point, outside_operating_range
+from service.errors import ServiceError
+from service.ingest.readers import read_file
+from service.monitor import (AnalysisJob, BaselineError, Monitor, UploadMeta, asset_context, curve_key_of, meta_of,
+                             record_options, run_job)
+from service.jobs.queue import ANALYSE, Queue, QueueError
+from service.storage import get_or_404
+from service.analysis.twin_views import TwinContext
+from service.uploads import UploadForm, upload_meta
+
+log = logging.getLogger("gearwatch.jobs")
+
+#: A curve-build claim lasts this long unless its builder renews it (every third of it): a killed
+#: builder's key is taken over by a waiting worker within two minutes.
+CURVE_LEASE_S = 120.0
+CURVE_POLL_S = 0.5
+#: Records the sweeper puts on the queue per tick at most (the next tick goes on).
+SWEEP_BATCH = 1000
+MAX_ERROR_CHARS = 2000
+
+
+@dataclass(frozen=True, slots=True)
+class Accepted:
+    """An upload accepted in queued mode: its record, and its analysis when the same bytes were
+    stored (and maybe analysed) before (``duplicate``)."""
+
+    record: Record
+    analysis: Analysis | None
+    duplicate: bool
+
+
+def accept_upload(monitor: Monitor, queue: Queue, asset_id: int, form: UploadForm) -> Accepted:
+    """Check, stage and store an upload as a ``queued`` record, and enqueue its analysis (blocking:
+    run it off the event loop). A rejection stores nothing; the staged file is gone afterwards."""
+    try:
+        accepted = _accept(monitor, asset_id, form)
+    finally:
+        monitor.blobs.discard(form.staged)  # a no-op once committed (the file has moved)
+    if not accepted.duplicate:
+        try:
+            queue.enqueue(ANALYSE, accepted.record.id)
+        except QueueError as exc:  # the record is committed: the sweeper enqueues it again
+            log.warning("record %d stays queued for the sweeper: %s", accepted.record.id, exc)
+    return accepted
+
+
+def _accept(monitor: Monitor, asset_id: int, form: UploadForm) -> Accepted:
+    meta = upload_meta(form)
+    meta.check()
+    staged = form.staged
+    with monitor.sessions() as s:
+        asset = get_or_404(s, Asset, asset_id)
+        if meta.torque_nm is not None:
+            meta.check(nominal_operating_point(asset)[1])
+        existing = s.scalar(select(Record).where(Record.asset_id == asset_id, Record.content_hash == staged.digest))
+        if existing is not None:
+            return Accepted(existing, _analysis(s, existing.id), True)
+    outside = outside_operating_range(asset, meta.speed_rpm, meta.torque_nm)
+    if outside is not None and meta.baseline_depth_um is not None:
+        raise BaselineError(f"a calibration baseline needs a twin curve at its operating point: {outside}")
+    # the reader's checks, as the analysis will make them: a file that fails here is a 4xx
+    with open(staged.path, "rb") as fh:
+        rec = read_file(fh, meta.filename, monitor.read_options(asset, meta))
+    channels, vibration = [c.name for c in rec.channels], rec.channels[rec.vibration].name
+    tacho = None if rec.tacho is None else rec.channels[rec.tacho].name
+    fs_hz, samples = rec.fs_hz, rec.samples
+    del rec  # the arrays go before the database work
+    rel = monitor.blobs.commit(staged)
+    now = datetime.now(timezone.utc)
+    with monitor.sessions() as s:
+        record = Record(asset_id=asset_id, recorded_at=meta.recorded_at or now, operating_hours=meta.operating_hours,
+                        speed_rpm=meta.speed_rpm, torque_nm=meta.torque_nm, content_hash=staged.digest, blob=rel,
+                        filename=meta.filename[:300], original_filename=meta.original_filename,
+                        size_bytes=staged.size, fs_hz=fs_hz, samples=samples, channels=channels,
+                        read_options={"fs": meta.fs, "vibration_channel": meta.vibration_channel,
+                                      "tacho_channel": meta.tacho_channel, "pulses_per_rev": meta.pulses_per_rev,
+                                      "vibration": vibration, "tacho": tacho,
+                                      "baseline_depth_um": meta.baseline_depth_um},
+                        status="queued", queued_at=now)
+        s.add(record)
+        try:
+            s.commit()
+        except IntegrityError:  # the same bytes arrived together: the first insert's record answers
+            s.rollback()
+            existing = s.scalar(select(Record).where(Record.asset_id == asset_id,
+                                                     Record.content_hash == staged.digest))
+            if existing is None:
+                raise
+            return Accepted(existing, _analysis(s, existing.id), True)
+    return Accepted(record, None, False)
+
+
+def _analysis(s: Session, record_id: int) -> Analysis | None:
+    return s.scalar(select(Analysis).where(Analysis.record_id == record_id))
+
+
+def queued_meta(record: Record) -> UploadMeta:
+    """What the analysis of a queued record needs of its upload's form."""
+    base = meta_of(record)
+    ro = record.read_options or {}
+    return UploadMeta(fs=base.fs, vibration_channel=base.vibration_channel, tacho_channel=base.tacho_channel,
+                      pulses_per_rev=base.pulses_per_rev, speed_rpm=base.speed_rpm, torque_nm=base.torque_nm,
+                      filename=base.filename, recorded_at=record.recorded_at,
+                      operating_hours=record.operating_hours, baseline_depth_um=ro.get("baseline_depth_um"))
+
+
+def is_input_error(exc: BaseException) -> bool:
+    """A failure the same bytes would meet again (the content, not the machine): no retry."""
+    if isinstance(exc, ServiceError):
+        return exc.status < 500
+    return isinstance(exc, (DSPError, TwinError))
+
+
+def analyse_record(monitor: Monitor, record_id: int, curve_built: Callable[[], None]) -> str:
+    """The analysis job of a queued record; what it did: ``analysed``, or ``skipped`` (the record is
+    gone, not queued, or another worker stored its analysis first)."""
+    with monitor.sessions() as s:
+        record = s.get(Record, record_id)
+        if record is None or record.status != "queued":
+            return "skipped"
+        if _analysis(s, record_id) is not None:  # stored, and the status not yet: finish it
+            s.execute(update(Record).where(Record.id == record_id).values(status="analysed", error=None))
+            s.commit()
+            return "skipped"
+        asset = s.get(Asset, record.asset_id)
+        baselines = monitor._baselines(s, record.asset_id)
+    meta = queued_meta(record)
+    ctx = asset_context(asset, record.speed_rpm, record.torque_nm)
+    outside = outside_operating_range(asset, record.speed_rpm, record.torque_nm)
+    if outside is not None and meta.baseline_depth_um is not None:
+        raise BaselineError(f"a calibration baseline needs a twin curve at its operating point: {outside}")
+    curve, key = (None, None) if outside is not None else ensure_curve(monitor, ctx, curve_built)
+    done = run_job(AnalysisJob(str(monitor.blobs.path(record.blob)), meta, monitor.read_options(asset, meta),
+                               record_options(ctx, asset, meta), curve, key, ctx.op.speed_rad_s / (2 * math.pi),
+                               baselines, no_curve_reason=outside))
+    with monitor.sessions() as s:
+        # the row lock orders two workers finishing the same record: the second sees it analysed
+        record = s.scalar(select(Record).where(Record.id == record_id).with_for_update())
+        if record is None or record.status != "queued":
+            return "skipped"
+        try:
+            monitor.store_analysis(s, record, done, key, curve, meta.baseline_depth_um)
+        except IntegrityError:  # another worker stored it (a redelivered or swept job)
+            s.rollback()
+            return "skipped"
+        record.status, record.error = "analysed", None
+        s.commit()
+    if meta.baseline_depth_um is not None and baselines:
+        monitor.reestimate(record.asset_id, skip_record=record_id)  # the new baseline recalibrates the others
+    return "analysed"
+
+
+def note_failure(sessions: sessionmaker[Session], record_id: int, exc: BaseException, max_retries: int,
+                 final: bool) -> bool:
+    """Count a failed analysis of the record; True once it is ``failed`` (``final``, or its
+    ``max_retries``-th failure), with ``error`` saying why."""
+    error = str(exc) if is_input_error(exc) else f"{type(exc).__name__}: {exc}"
+    with sessions() as s:
+        record = s.scalar(select(Record).where(Record.id == record_id).with_for_update())
+        if record is None or record.status != "queued":
+            return True
+        record.attempts += 1
+        if final or record.attempts >= max_retries:
+            record.status = "failed"
+            record.error = (error if final else f"{record.attempts} attempts failed; the last: {error}")[:MAX_ERROR_CHARS]
+        s.commit()
+        return record.status == "failed"
+
+
+# -- one build per curve key -------------------------------------------------------------------------
+def ensure_curve(monitor: Monitor, ctx: TwinContext, built: Callable[[], None]) -> tuple[CurveArrays, str]:
+    """The analysis curve of ``ctx``, built by at most one worker of any host at a time: the first
+    to claim the key in the database builds and stores it (and calls ``built``), the others wait for
+    its row."""
+    key = curve_key_of(ctx)
+    while True:
+        if _curve_stored(monitor.sessions, key):
+            return monitor.curve(ctx, wait=True)
+        if _claim_curve(monitor.sessions, key):
+            stop = threading.Event()
+            renewer = threading.Thread(target=_renew_curve_claim, args=(monitor.sessions, key, stop),
+                                       name="gearwatch-curve-claim", daemon=True)
+            renewer.start()
+            try:
+                if _curve_stored(monitor.sessions, key):  # stored between the look and the claim
+                    return monitor.curve(ctx, wait=True)
+                out = monitor.curve(ctx, store=True, wait=True)
+                built()
+                return out
+            finally:
+                stop.set()
+                renewer.join()
+                with monitor.sessions() as s:
+                    s.execute(delete(CurveClaim).where(CurveClaim.key == key))
+                    s.commit()
+        time.sleep(CURVE_POLL_S)
+
+
+def _curve_stored(sessions: sessionmaker[Session], key: str) -> bool:
+    with sessions() as s:
+        return s.scalar(select(TwinCurveRow.id).where(TwinCurveRow.key == key)) is not None
+
+
+def _claim_curve(sessions: sessionmaker[Session], key: str) -> bool:
+    now = datetime.now(timezone.utc)
+    until = now + timedelta(seconds=CURVE_LEASE_S)
+    with sessions() as s:
+        s.add(CurveClaim(key=key, claimed_until=until))
+        try:
+            s.commit()
+            return True
+        except IntegrityError:
+            s.rollback()
+        # a lease run out is a builder that died: take it over
+        taken = s.execute(update(CurveClaim).where(CurveClaim.key == key, CurveClaim.claimed_until < now)
+                          .values(claimed_until=until)).rowcount == 1
+        s.commit()
+        return taken
+
+
+def _renew_curve_claim(sessions: sessionmaker[Session], key: str, stop: threading.Event) -> None:
+    while not stop.wait(CURVE_LEASE_S / 3):
+        try:
+            with sessions() as s:
+                s.execute(update(CurveClaim).where(CurveClaim.key == key).values(
+                    claimed_until=datetime.now(timezone.utc) + timedelta(seconds=CURVE_LEASE_S)))
+                s.commit()
+        except Exception as exc:  # the next round tries again; the lease has two more rounds
+            log.warning("renewing the curve claim %s failed: %s", key, exc)
+
+
+# -- the sweeper and re-queueing -----------------------------------------------------------------------
+def sweep(sessions: sessionmaker[Session], queue: Queue, older_than_s: float) -> int:
+    """Put records ``queued`` for longer than ``older_than_s`` on the queue again (a broker that lost
+    its queue loses no work); how many."""
+    now = datetime.now(timezone.utc)
+    cutoff = now - timedelta(seconds=older_than_s)
+    with sessions() as s:
+        ids = list(s.scalars(select(Record.id).where(Record.status == "queued",
+                                                     or_(Record.queued_at < cutoff, Record.queued_at.is_(None)))
+                             .order_by(Record.queued_at, Record.id).limit(SWEEP_BATCH)))
+    sent = _enqueue_all(queue, ids)
+    if sent:
+        with sessions() as s:
+            s.execute(update(Record).where(Record.id.in_(sent)).values(queued_at=now))
+            s.commit()
+        log.info("sweeper: %d queued record(s) put on the queue again", len(sent))
+    return len(sent)
+
+
+def requeue_failed(sessions: sessionmaker[Session], queue: Queue, asset_id: int | None = None) -> int:
+    """Queue the ``failed`` records (of one asset) again with their attempts reset; how many."""
+    now = datetime.now(timezone.utc)
+    with sessions() as s:
+        q = select(Record.id).where(Record.status == "failed")
+        if asset_id is not None:
+            get_or_404(s, Asset, asset_id)
+            q = q.where(Record.asset_id == asset_id)
+        ids = list(s.scalars(q.order_by(Record.id)))
+        if ids:
+            s.execute(update(Record).where(Record.id.in_(ids)).values(status="queued", error=None, attempts=0,
+                                                                    queued_at=now))
+            s.commit()
+    _enqueue_all(queue, ids)  # those not sent stay queued for the sweeper
+    return len(ids)
+
+
+def _enqueue_all(queue: Queue, ids: list[int]) -> list[int]:
+    sent: list[int] = []
+    for record_id in ids:
+        try:
+            queue.enqueue(ANALYSE, record_id)
+        except QueueError as exc:
+            log.warning("%d record(s) not put on the queue: %s", len(ids) - len(sent), exc)
+            break
+        sent.append(record_id)
+    return sent

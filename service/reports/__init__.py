@@ -1,0 +1,1 @@
+"""Health reports (JSON, HTML, PDF) and their figures."""

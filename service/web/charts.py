@@ -1,0 +1,210 @@
+"""The web pages' charts as hand-made inline SVG: the wear trend (estimate, 95 % band, thresholds,
+wear limit, projection) and the TSA order spectrum (lines per order, mesh harmonics, the twin's
+expectation). Reports draw the same figures with matplotlib (:mod:`service.reports.figures`, for their PDF),
+which costs 100-400 ms a figure on this machine's class of hardware: more than the asset page may
+take under upload load (p95 < 300 ms); these take about a millisecond. Coordinates are in a fixed
+``viewBox`` that the page scales to its width."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from html import escape
+from typing import Any
+
+from service.reports.figures import INK, STATE_COLOURS, largest_unmarked, order_axis_label
+
+WIDTH, HEIGHT = 800, 320
+LEFT, RIGHT, TOP, BOTTOM = 64, 16, 30, 46
+GRID = "#d9d9d9"
+_TIME_STEPS_S = (1, 10, 60, 300, 900, 1800, 3600, 3 * 3600, 6 * 3600, 12 * 3600, 86400, 2 * 86400, 7 * 86400, 14 * 86400, 30 * 86400,
+                 91 * 86400, 182 * 86400, 365 * 86400)
+
+
+def nice_ticks(lo: float, hi: float, count: int = 5) -> list[float]:
+    """Round tick values (1, 2 or 5 times a power of ten apart) covering [lo, hi]."""
+    if not hi > lo:
+        return [lo]
+    raw = (hi - lo) / count
+    power = 10 ** math.floor(math.log10(raw))
+    step = next(m * power for m in (1, 2, 5, 10) if m * power >= raw)
+    first = math.ceil(lo / step - 1e-9) * step
+    return [first + i * step for i in range(int((hi - first) / step + 1e-9) + 1)]
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.4g}"
+
+
+@dataclass(frozen=True, slots=True)
+class _Frame:
+    """Data ranges mapped onto the plot area of the view box."""
+
+    x0: float
+    x1: float
+    y0: float
+    y1: float
+
+    def x(self, v: float) -> float:
+        return LEFT + (v - self.x0) / (self.x1 - self.x0) * (WIDTH - LEFT - RIGHT)
+
+    def y(self, v: float) -> float:
+        return HEIGHT - BOTTOM - (v - self.y0) / (self.y1 - self.y0) * (HEIGHT - TOP - BOTTOM)
+
+
+def _text(x: float, y: float, s: str, anchor: str = "middle", size: int = 11, colour: str = INK, extra: str = "") -> str:
+    return (f'<text x="{x:.1f}" y="{y:.1f}" font-size="{size}" text-anchor="{anchor}" fill="{colour}"{extra}>'
+            f"{escape(s)}</text>")
+
+
+def _axes(f: _Frame, xticks: Sequence[tuple[float, str]], yticks: Sequence[float], xlabel: str, ylabel: str,
+          title: str) -> list[str]:
+    out = []
+    for v in yticks:
+        y = f.y(v)
+        out.append(f'<line x1="{LEFT}" y1="{y:.1f}" x2="{WIDTH - RIGHT}" y2="{y:.1f}" stroke="{GRID}"/>')
+        out.append(_text(LEFT - 6, y + 4, _fmt(v), "end"))
+    for v, label in xticks:
+        x = f.x(v)
+        out.append(f'<line x1="{x:.1f}" y1="{TOP}" x2="{x:.1f}" y2="{HEIGHT - BOTTOM}" stroke="{GRID}"/>')
+        out.append(_text(x, HEIGHT - BOTTOM + 16, label))
+    out.append(f'<rect x="{LEFT}" y="{TOP}" width="{WIDTH - LEFT - RIGHT}" height="{HEIGHT - TOP - BOTTOM}" '
+               f'fill="none" stroke="{INK}"/>')
+    out.append(_text((LEFT + WIDTH - RIGHT) / 2, HEIGHT - 8, xlabel))
+    mid = (TOP + HEIGHT - BOTTOM) / 2
+    out.append(_text(14, mid, ylabel, extra=f' transform="rotate(-90 14 {mid:.1f})"'))
+    out.append(_text(LEFT, TOP - 10, title, "start", 13))
+    return out
+
+
+def _svg(label: str, body: list[str]) -> str:
+    return (f'<svg role="img" aria-label="{escape(label)}" viewBox="0 0 {WIDTH} {HEIGHT}" class="chart" '
+            f'xmlns="http://www.w3.org/2000/svg" font-family="sans-serif"><title>{escape(label)}</title>'
+            + "".join(body) + "</svg>")
+
+
+def _legend(items: Sequence[tuple[str, str]]) -> list[str]:
+    """(swatch SVG at the origin, label) rows in the top left of the plot area."""
+    out = []
+    for i, (swatch, label) in enumerate(items):
+        y = TOP + 16 + 15 * i
+        out.append(f'<g transform="translate({LEFT + 14},{y - 4})">{swatch}</g>')
+        out.append(_text(LEFT + 26, y, label, "start", 10))
+    return out
+
+
+def _time_ticks(t0: float, t1: float) -> list[tuple[float, str]]:
+    span = max(t1 - t0, 1.0)
+    step = next((s for s in _TIME_STEPS_S if span / s <= 6), _TIME_STEPS_S[-1] * math.ceil(span / 6 / _TIME_STEPS_S[-1]))
+    fmt = "%H:%M:%S" if step < 60 else ("%m-%d %H:%M" if step < 86400 else ("%Y-%m-%d" if step < 91 * 86400 else "%Y-%m"))
+    first = math.ceil(t0 / step) * step
+    ticks = []
+    t = first
+    while t <= t1:
+        ticks.append((t, datetime.fromtimestamp(t, timezone.utc).strftime(fmt)))
+        t += step
+    return ticks
+
+
+INSPECTION = "#762a83"  # inspections: purple, apart from the fit's orange, the estimates' blue, the states' colours
+
+
+def wear_trend(points: list[dict[str, Any]], thresholds_um: Sequence[float], limit_um: float,
+               rate: dict[str, Any] | None, title: str, label: str, empty: str = "no wear estimates yet",
+               inspections: Sequence[dict[str, Any]] = ()) -> str:
+    """The wear estimates with their 95 % band, the inspections as points with 95 % error bars, the
+    state thresholds, the wear limit, the fitted wear-rate line over the estimates and its
+    continuation, dashed, to the limit (as :func:`service.reports.figures.wear_trend`); ``empty``: the text of
+    a chart without estimates or inspections."""
+    if not points and not inspections:
+        f = _Frame(0, 1, 0, limit_um * 1.08)
+        body = _axes(f, [], nice_ticks(0, f.y1), "", "maximum wear depth, µm", title)
+        body.append(_text(WIDTH / 2, HEIGHT / 2, empty))
+        return _svg(label, body)
+    t = [datetime.fromisoformat(p["t"]).timestamp() for p in points]
+    t_insp = [datetime.fromisoformat(p["t"]).timestamp() for p in inspections]
+    t_all = sorted(t + t_insp)
+    t_end = t_all[-1]
+    fitted = projection = None
+    if points and rate and rate.get("fit_start_at") and rate.get("current_depth_um") is not None:
+        t_fit0, t_fit1 = (datetime.fromisoformat(rate[k]).timestamp() for k in ("fit_start_at", "fit_end_at"))
+        fitted = (t_fit0, rate["fit_start_depth_um"], t_fit1, rate["current_depth_um"])
+        if rate.get("calendar_hours_to_limit"):
+            # the fitted line continues, dashed, from its own end: no jump from the last estimate
+            t_end = max(t_end, t_fit1 + rate["calendar_hours_to_limit"] * 3600)
+            projection = (t_fit1, rate["current_depth_um"], t_fit1 + rate["calendar_hours_to_limit"] * 3600, limit_um)
+    top = max(max([p["hi"] for p in [*points, *inspections]]), limit_um) * 1.08
+    f = _Frame(t_all[0], t_end if t_end > t_all[0] else t_all[0] + 3600, 0, top)
+    body = _axes(f, _time_ticks(f.x0, f.x1), nice_ticks(0, top), "", "maximum wear depth, µm", title)
+    band = [f"{f.x(x):.1f},{f.y(p['hi']):.1f}" for x, p in zip(t, points)]
+    band += [f"{f.x(x):.1f},{f.y(p['lo']):.1f}" for x, p in zip(reversed(t), reversed(points))]
+    body.append(f'<polygon points="{" ".join(band)}" fill="#4575b4" fill-opacity="0.25"/>')
+    line = " ".join(f"{f.x(x):.1f},{f.y(p['value']):.1f}" for x, p in zip(t, points))
+    body.append(f'<polyline points="{line}" fill="none" stroke="#08306b" stroke-width="1.5"/>')
+    if len(points) <= 200:
+        body += [f'<circle cx="{f.x(x):.1f}" cy="{f.y(p["value"]):.1f}" r="2.5" fill="#08306b"/>' for x, p in zip(t, points)]
+    if fitted is not None:
+        x0, y0, x1, y1 = fitted
+        body.append(f'<line class="fit" x1="{f.x(x0):.1f}" y1="{f.y(y0):.1f}" x2="{f.x(x1):.1f}" y2="{f.y(y1):.1f}" '
+                    'stroke="#b35806" stroke-width="1.5"/>')
+    for x, p in zip(t_insp, inspections):
+        cx, cy = f.x(x), f.y(p["depth_um"])
+        body.append(f'<path d="M{cx:.1f} {f.y(p["hi"]):.1f}V{f.y(max(p["lo"], 0.0)):.1f}M{cx - 4:.1f} {f.y(p["hi"]):.1f}'
+                    f'H{cx + 4:.1f}M{cx - 4:.1f} {f.y(max(p["lo"], 0.0)):.1f}H{cx + 4:.1f}" stroke="{INSPECTION}" '
+                    'stroke-width="1.3"/>')
+        body.append(f'<path d="M{cx:.1f} {cy - 5:.1f}L{cx + 5:.1f} {cy:.1f}L{cx:.1f} {cy + 5:.1f}L{cx - 5:.1f} {cy:.1f}Z" '
+                    f'fill="{INSPECTION}"/>')
+    if projection is not None:
+        x0, y0, x1, y1 = projection
+        body.append(f'<line class="projection" x1="{f.x(x0):.1f}" y1="{f.y(y0):.1f}" x2="{f.x(x1):.1f}" '
+                    f'y2="{f.y(y1):.1f}" stroke="#b35806" stroke-width="1.5" stroke-dasharray="5 3"/>')
+    for (name, y), colour in zip(zip(("mild", "moderate", "severe"), thresholds_um), STATE_COLOURS[1:]):
+        body.append(f'<line x1="{LEFT}" y1="{f.y(y):.1f}" x2="{WIDTH - RIGHT}" y2="{f.y(y):.1f}" stroke="{colour}" '
+                    'stroke-dasharray="2 3"/>')
+        body.append(_text(WIDTH - RIGHT - 4, f.y(y) - 3, name, "end", 10, colour))
+    body.append(f'<line x1="{LEFT}" y1="{f.y(limit_um):.1f}" x2="{WIDTH - RIGHT}" y2="{f.y(limit_um):.1f}" '
+                'stroke="#67001f" stroke-width="1.2"/>')
+    body += _legend([('<rect x="-6" y="-4" width="12" height="8" fill="#4575b4" fill-opacity="0.25"/>', "95 % interval"),
+                     ('<line x1="-6" y1="0" x2="6" y2="0" stroke="#08306b" stroke-width="1.5"/>', "wear depth estimate"),
+                     ('<line x1="-6" y1="0" x2="6" y2="0" stroke="#67001f" stroke-width="1.2"/>',
+                      f"wear limit {limit_um:g} µm")]
+                    + ([('<line x1="-6" y1="0" x2="6" y2="0" stroke="#b35806" stroke-width="1.5" stroke-dasharray="4 2"/>',
+                         "fitted wear rate, dashed: projection")] if fitted is not None else [])
+                    + ([(f'<path d="M0 -5L5 0L0 5L-5 0Z" fill="{INSPECTION}"/>', "inspection (95 % error bar)")]
+                       if inspections else []))
+    return _svg(label, body)
+
+
+def order_spectrum(plot: dict[str, Any], expected_sensor: list[float] | None, title: str, label: str) -> str:
+    """The TSA order spectrum, the mesh harmonics marked, the twin's expected amplitude beside each
+    (as :func:`service.reports.figures.order_spectrum`)."""
+    spec = plot["order_spectrum"]
+    amp, teeth = spec["amplitude"], plot["teeth"]
+    marks = [(k, o, amp[o]) for k, o in enumerate(spec["mesh_orders"], start=1)]
+    expected = [] if expected_sensor is None else [(o + 0.35 * teeth / 10, expected_sensor[k - 1])
+                                                   for k, o, _ in marks if k <= len(expected_sensor)]
+    top = max([max(amp, default=0.0)] + [e for _, e in expected]) * 1.15 or 1.0
+    f = _Frame(-0.5, len(amp) - 0.5, 0, top)
+    xticks = [(k * teeth, f"{k * teeth}") for k in range(0, len(amp) // teeth + 1)]
+    body = _axes(f, xticks, nice_ticks(0, top), order_axis_label(plot), "amplitude, m/s²", title)
+    base = f.y(0)
+    stems = "".join(f"M{f.x(o):.1f} {base:.1f}V{f.y(a):.1f}" for o, a in enumerate(amp))
+    body.append(f'<path d="{stems}" stroke="#4d4d4d" stroke-width="0.8"/>')
+    for k, o, a in marks:
+        body.append(f'<circle cx="{f.x(o):.1f}" cy="{f.y(a):.1f}" r="4" fill="#b2182b"/>')
+        body.append(_text(f.x(o), f.y(a) - 8, f"{k}×", size=10))
+    other = largest_unmarked(plot)
+    if other is not None:
+        o, a = other
+        body.append(_text(f.x(o), f.y(a) - 6, f"order {o}", size=10, extra=' class="order-label"'))
+    for o, e in expected:
+        x, y = f.x(o), f.y(e)
+        body.append(f'<path d="M{x:.1f} {y - 5:.1f}L{x + 5:.1f} {y:.1f}L{x:.1f} {y + 5:.1f}L{x - 5:.1f} {y:.1f}Z" '
+                    'fill="none" stroke="#2166ac" stroke-width="1.3"/>')
+    legend = [('<circle r="4" fill="#b2182b"/>', "measured mesh harmonic")]
+    if expected:
+        legend.append(('<path d="M0 -5L5 0L0 5L-5 0Z" fill="none" stroke="#2166ac" stroke-width="1.3"/>',
+                       "twin expectation"))
+    return _svg(label, body + _legend(legend))

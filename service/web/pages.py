@@ -1,0 +1,278 @@
+"""The web dashboard, server-rendered (Jinja2; the pages carry their data and charts as inline SVG,
+no JavaScript needed): the fleet page at ``/``, an asset page with its charts, records, upload form
+and reports, the report pages, and a sign-in form.
+
+Sign-in: the form takes an API key and starts a server-side session (:mod:`service.web.sessions`);
+the browser keeps only the session's signed id, in an HttpOnly, SameSite=Strict cookie that ends
+with the session (``GEARWATCH_SESSION_TTL_S``). Revoking the key, or signing out, ends it. An
+``X-API-Key`` header works for the pages as well, for scripts. Every form carries the page's CSRF
+token (``csrf_token``, given to every template by :func:`render`); :mod:`service.web.guard`
+checks it, and the Origin, on every state-changing request.
+"""
+
+from __future__ import annotations
+
+import math
+import secrets
+from typing import Annotated, Any
+from urllib.parse import quote
+
+from fastapi import APIRouter, Form, Request
+from fastapi.responses import HTMLResponse, RedirectResponse, Response
+from sqlalchemy import func, select
+from sqlalchemy.orm import load_only
+from starlette.concurrency import run_in_threadpool
+
+from db.models import Analysis, Asset, Baseline, Record, Report
+from dsp.errors import DSPError
+from twin.errors import TwinError
+
+from service.web import charts
+from service.reports import gaps
+from service.fleet import inspections
+from service.analysis import iso20816
+from service.fleet import sparklines
+from service.analysis import views
+from service.web import alarms as web_alarms
+from service.fleet.trends import STATE_ORDER, fleet_health, latest_analyses, raw_series, state_of, trend, wear_rate
+from service.storage import get_or_404
+from service.errors import Forbidden, NotFound, ServiceError, Unauthorized, public_text
+from service.access.keys import Principal, authorize
+from service.reports.health import build_report, default_period, environment, expected_at_sensor, gearbox_summary
+from service.uploads import receive_upload, store_upload
+from service.units import sensor_unit
+from service.jobs.queued import accept_upload
+from service.params import DbInt
+from service.web.guard import LOGIN_COOKIE, SESSION_COOKIE, stored_document
+
+router = APIRouter(include_in_schema=False)
+RECORDS_PER_PAGE = 25
+INDICATOR_TRENDS = ("rms", "kurtosis", "raw_rms", "raw_kurtosis", "fm0", "fm4", "na4", "h1", "h2", "velocity_rms_mm_s")
+
+
+class SignInRequired(Exception):
+    """Raised by a page without a valid key: answered by a redirect to the sign-in form."""
+
+    def __init__(self, next_url: str, message: str = "") -> None:
+        self.next_url = next_url
+        self.message = message
+
+
+def user(request: Request, needed: str = "read") -> str:
+    """The name of the key the request acts for (by ``X-API-Key`` or by the session cookie), whose
+    scope covers ``needed``: :class:`SignInRequired` without one, :class:`Forbidden` below the scope."""
+    key = request.headers.get("x-api-key")
+    if key:
+        with request.app.state.sessions() as s:
+            try:
+                return authorize(s, key, needed)
+            except Unauthorized as exc:
+                raise SignInRequired(str(request.url.path), str(exc)) from None
+    cookie = request.cookies.get(SESSION_COOKIE)
+    signed_in = request.app.state.web_sessions.resolve(cookie)
+    if signed_in is None:
+        raise SignInRequired(str(request.url.path),
+                             "the session has ended (signed out, expired or its key revoked): sign in again"
+                             if cookie else "")
+    Principal(signed_in.key_name, signed_in.scope).require(needed)
+    request.state.session_cookie = cookie
+    return signed_in.key_name
+
+
+def _cookie(response: Response, request: Request, name: str, value: str, max_age: int | None = None) -> None:
+    response.set_cookie(name, value, max_age=max_age, httponly=True, samesite="strict",
+                        secure=request.url.scheme == "https")
+
+
+def render(request: Request, template: str, status: int = 200, **context: Any) -> HTMLResponse:
+    """A page of ``template``. Every template gets ``csrf_token``, the token of the page's session
+    (or, before sign-in, of a pre-session cookie set here): a form needs only
+    ``<input type="hidden" name="csrf_token" value="{{ csrf_token }}">`` (first in a multipart form)."""
+    sessions = request.app.state.web_sessions
+    cookie = getattr(request.state, "session_cookie", None) or request.cookies.get(LOGIN_COOKIE)
+    new_login = None
+    if not cookie:
+        cookie = new_login = secrets.token_urlsafe(32)
+    html = environment().get_template(template).render(request=request, csrf_token=sessions.csrf_token(cookie),
+                                                       **context)
+    response = HTMLResponse(html, status_code=status)
+    if new_login:
+        _cookie(response, request, LOGIN_COOKIE, new_login)
+    return response
+
+
+@router.get("/login", response_class=HTMLResponse)
+def login_form(request: Request, next: str = "/", message: str = "") -> HTMLResponse:
+    return render(request, "login.html.j2", next=next if next.startswith("/") else "/", message=message)
+
+
+@router.post("/login")
+def login(request: Request, key: Annotated[str, Form()], next: Annotated[str, Form()] = "/") -> Response:
+    """Start a session for the key (the form's CSRF token and Origin are checked before: a sign-in
+    cannot be forged from another site). A session the browser had is ended."""
+    sessions = request.app.state.web_sessions
+    try:
+        cookie = sessions.start(key.strip())
+    except Unauthorized as exc:
+        return render(request, "login.html.j2", status=401, next=next, message=str(exc))
+    sessions.end(request.cookies.get(SESSION_COOKIE))
+    target = next if next.startswith("/") and not next.startswith("//") else "/"
+    response = RedirectResponse(target, status_code=303)
+    _cookie(response, request, SESSION_COOKIE, cookie, max_age=int(sessions.ttl_s))
+    response.delete_cookie(LOGIN_COOKIE, httponly=True, samesite="strict")
+    return response
+
+
+@router.post("/logout")
+def logout(request: Request) -> Response:
+    request.app.state.web_sessions.end(request.cookies.get(SESSION_COOKIE))
+    response = RedirectResponse("/login", status_code=303)
+    response.delete_cookie(SESSION_COOKIE, httponly=True, samesite="strict")
+    return response
+
+
+def fleet_rows(s: Any, path: str | None = None) -> dict[str, Any]:
+    """Every asset with its latest state, wear and interval, last record and a sparkline of its daily
+    mean wear (:mod:`service.fleet.sparklines`: kept with the latest-analysis pointers); worst first;
+    ``path``: one subtree."""
+    fleet = fleet_health(s, path)
+    series = sparklines.fleet_points(s)
+    for a in fleet["assets"]:
+        a["spark"] = sparklines.svg(series.get(a["id"]) or ())
+        a["severity"] = STATE_ORDER.get(a["state"], 0)
+    return fleet
+
+
+@router.get("/", response_class=HTMLResponse)
+def fleet_page(request: Request, path: str | None = None, message: str = "", error: str = "") -> HTMLResponse:
+    name = user(request)
+    with request.app.state.sessions() as s:
+        fleet = fleet_rows(s, path or None)
+        alarms = web_alarms.fleet_view(s, fleet["assets"], path or None)
+    counts = sorted(((state, n) for state, n in fleet["counts"].items() if n), key=lambda kv: -STATE_ORDER.get(kv[0], 0))
+    return render(request, "fleet.html.j2", user=name, assets=fleet["assets"], counts=counts, message=message,
+                  error=error, here=str(request.url.path) + (f"?path={quote(path)}" if path else ""), **alarms)
+
+
+@router.get("/assets/{asset_id}", response_class=HTMLResponse)
+def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str = "", error: str = "") -> HTMLResponse:
+    name = user(request)
+    with request.app.state.sessions() as s:
+        asset = get_or_404(s, Asset, asset_id)
+        latest = latest_analyses(s, [asset_id]).get(asset_id)
+        total = s.scalar(select(func.count(Record.id)).where(Record.asset_id == asset_id)) or 0
+        page = max(1, min(page, max(1, math.ceil(total / RECORDS_PER_PAGE))))
+        # the columns the table shows: each analysis's JSON (payload, metrics) decoded for nothing
+        # cost the page more than the rest of its queries
+        records = s.execute(select(Record, Analysis, Baseline.depth_um)
+                            .options(load_only(Record.id, Record.recorded_at, Record.operating_hours, Record.filename),
+                                     load_only(Analysis.id, Analysis.state, Analysis.wear_depth_um))
+                            .outerjoin(Analysis, Analysis.record_id == Record.id)
+                            .outerjoin(Baseline, Baseline.record_id == Record.id)
+                            .where(Record.asset_id == asset_id)
+                            .order_by(Record.recorded_at.desc(), Record.id.desc())
+                            .limit(RECORDS_PER_PAGE).offset((page - 1) * RECORDS_PER_PAGE)).all()
+        # up to 500 records every trend shows every record, read in one pass; beyond, day buckets
+        raw = raw_series(s, asset_id, ("wear_depth_um", *INDICATOR_TRENDS)) if total <= 500 else None
+        try:
+            wear_points = raw["wear_depth_um"] if raw is not None else \
+                trend(s, asset_id, "wear_depth_um", bucket=None if total <= 2000 else "day")["points"]
+        except ServiceError:  # no record of the asset has a wear estimate: the page says why (gaps)
+            wear_points = []
+        rate = wear_rate(s, asset_id)
+        indicator_trends = []
+        for metric in INDICATOR_TRENDS:
+            try:
+                pts = raw[metric] if raw is not None else trend(s, asset_id, metric, bucket="day")["points"]
+            except ServiceError:  # a metric this asset's analyses do not have
+                continue
+            if pts:
+                indicator_trends.append((metric, pts[-1]["value"], sparklines.svg([p["value"] for p in pts], 160, 32, zero_based=False)))
+        # not their HTML and PDF documents: ``pdf`` says whether there is one
+        reports = s.execute(select(Report.id, Report.period_start, Report.period_end, Report.pdf.is_not(None).label("pdf"))
+                            .where(Report.asset_id == asset_id).order_by(Report.id.desc()).limit(10)).all()
+        # hand-made SVG (service.web.charts): matplotlib's figures cost more than the page may take
+        wear_svg = charts.wear_trend(wear_points, asset.thresholds_um, asset.wear_limit_um, rate,
+                                     f"{asset.name}: wear depth", "Wear depth trend with its 95 % interval",
+                                     inspections=inspections.trend_points(s, asset_id))
+        spectrum_svg = None
+        if latest is not None:
+            try:
+                plot = views.order_spectrum_of(s, latest.record_id)
+                spectrum_svg = charts.order_spectrum(plot, expected_at_sensor(latest), "latest record: TSA order spectrum",
+                                                     "Order spectrum of the latest record with the mesh harmonics marked")
+            except ServiceError:
+                spectrum_svg = None
+        level = None if latest is None else iso20816.level(latest.payload, asset.sensor)
+        missing = gaps.missing(latest, rate, spectrum_svg is not None)
+        alarms = web_alarms.asset_view(s, asset_id, asset.path, None if latest is None else latest.recorded_at)
+        return render(request, "asset.html.j2", user=name, asset=asset, gearbox=gearbox_summary(asset),
+                      here=f"/assets/{asset_id}", **alarms,
+                      state=state_of(latest), latest=latest, records=records, total=total, page=page,
+                      pages=max(1, math.ceil(total / RECORDS_PER_PAGE)), rate=rate, wear_svg=wear_svg,
+                      spectrum_svg=spectrum_svg, indicator_trends=indicator_trends, reports=reports, level=level,
+                      missing=missing, sensor_unit=sensor_unit(asset), message=message, error=error)
+
+
+@router.post("/assets/{asset_id}/upload")
+async def upload_form(request: Request, asset_id: DbInt) -> Response:
+    monitor = request.app.state.monitor
+    base = f"/assets/{asset_id}"
+    try:
+        await run_in_threadpool(user, request, "write")  # before the body is read
+        form = await receive_upload(request, monitor.blobs, monitor.settings.max_upload_bytes)
+        queue = getattr(request.app.state, "queue", None)
+        if queue is not None:  # queued mode: stored now, analysed by a worker
+            accepted = await run_in_threadpool(accept_upload, monitor, queue, asset_id, form)
+            what = "already stored" if accepted.duplicate else "stored; its analysis is queued"
+            return RedirectResponse(f"{base}?message={quote(f'record {accepted.record.id} {what}')}#records",
+                                    status_code=303)
+        stored = await run_in_threadpool(store_upload, monitor, asset_id, form)
+    except (ServiceError, DSPError, TwinError) as exc:  # back to the form, said plainly; nothing stored
+        # (a key without write scope lands here too: Forbidden is a ServiceError)
+        return RedirectResponse(f"{base}?error={quote('Upload rejected: ' + public_text(str(exc)))}#upload",
+                                status_code=303)
+    wear = (stored.analysis.payload or {}).get("wear")
+    what = "already stored" if stored.duplicate else "stored"
+    if not wear:
+        said = ""
+    elif wear.get("depth_um") is None:  # no depth can be stated: say why
+        said = f": no wear depth ({wear.get('reason') or wear['state']})"
+    else:
+        said = f": wear {wear['depth_um']:.2f} µm, {wear['state']}"
+    msg = f"record {stored.record.id} {what}{said}"
+    return RedirectResponse(f"{base}?message={quote(msg)}#records", status_code=303)
+
+
+@router.get("/reports/{report_id}", response_class=HTMLResponse)
+def report_page(request: Request, report_id: DbInt) -> Response:
+    user(request)
+    with request.app.state.sessions() as s:
+        report = get_or_404(s, Report, report_id)
+        return stored_document(report.html)
+
+
+@router.get("/reports/{report_id}/pdf")
+def report_pdf(request: Request, report_id: DbInt) -> Response:
+    user(request)
+    with request.app.state.sessions() as s:
+        report = s.get(Report, report_id)
+        if report is None or report.pdf is None:
+            raise NotFound(f"no PDF for report {report_id}")
+        return Response(report.pdf, media_type="application/pdf",
+                        headers={"Content-Disposition": f'inline; filename="report-{report_id}.pdf"'})
+
+
+@router.post("/assets/{asset_id}/reports")
+def report_now(request: Request, asset_id: DbInt) -> Response:
+    try:
+        user(request, "write")
+    except Forbidden as exc:
+        return RedirectResponse(f"/assets/{asset_id}?error={quote('Report not built: ' + str(exc))}#reports",
+                                status_code=303)
+    with request.app.state.sessions() as s:
+        start, end = default_period(s, asset_id)
+        report = build_report(s, asset_id, start, end)
+        s.commit()
+        rid = report.id
+    return RedirectResponse(f"/reports/{rid}", status_code=303)
