@@ -24,6 +24,17 @@ from tests.dsp.test_closed_loop import MISMATCHES, OFF_GRID  # noqa: E402
 from twin.imperfections import GearImperfections  # noqa: E402
 
 
+
+def accuracy_table(first: str, rows: list[tuple[str, dict]]) -> list[str]:
+    """The accuracy figures (:func:`tests.dsp.closed_loop.summary`), a row per case, as Markdown lines."""
+    out = [f"| {first} | n | within 20 % or 1 um | within 35 % or 1 um | 95 % interval covers | median rel. error | "
+           "max rel. error | median half-width (um) |", "|---|---|---|---|---|---|---|---|"]
+    for name, f in rows:
+        out.append(f"| {name} | {f['cases']} | {100 * f['within_20pct_or_1um']:.0f} % | {100 * f['within_35pct_or_1um']:.0f} % | "
+                   f"{100 * f['ci95_coverage']:.0f} % | {100 * f['median_rel_error']:.1f} % | "
+                   f"{100 * f['max_rel_error']:.1f} % | {f['median_ci_halfwidth_um']:.2f} |")
+    return out
+
 def main() -> None:
     cache = Path(tempfile.mkdtemp(prefix="gearwatch-curves-"))
     rows = []
@@ -41,13 +52,8 @@ def main() -> None:
         "baseline through the same path. Targets: same model, >= 90 % within 20 % (or 1 um) and >= 85 % coverage;",
         "mismatch, >= 80 % within 35 % or >= 80 % coverage.",
         "",
-        "| case | n | within 20 % or 1 um | within 35 % or 1 um | 95 % interval covers | median rel. error | max rel. error | median half-width (um) |",
-        "|---|---|---|---|---|---|---|---|",
     ]
-    for name, f in rows:
-        lines.append(f"| {name} | {f['cases']} | {100 * f['within_20pct_or_1um']:.0f} % | {100 * f['within_35pct_or_1um']:.0f} % | "
-                     f"{100 * f['ci95_coverage']:.0f} % | {100 * f['median_rel_error']:.1f} % | "
-                     f"{100 * f['max_rel_error']:.1f} % | {f['median_ci_halfwidth_um']:.2f} |")
+    lines += accuracy_table("case", rows)
     lines += ["", f"Run time {elapsed:.0f} s."]
     body = "\n".join(lines)
     write_section("DSP: wear estimate accuracy (bench_closed_loop.py)", body)
@@ -74,13 +80,8 @@ def imperfect_table(n: int = 8) -> None:
         "once with imperfect gears (twin/imperfections.py; the response over the hunting period), baseline and",
         "worn record on the same machine. Target: each figure within 5 points of the ideal-teeth row.",
         "",
-        "| teeth | n | within 20 % or 1 um | within 35 % or 1 um | 95 % interval covers | median rel. error | max rel. error | median half-width (um) |",
-        "|---|---|---|---|---|---|---|---|",
     ]
-    for name, f in rows:
-        lines.append(f"| {name} | {f['cases']} | {100 * f['within_20pct_or_1um']:.0f} % | {100 * f['within_35pct_or_1um']:.0f} % | "
-                     f"{100 * f['ci95_coverage']:.0f} % | {100 * f['median_rel_error']:.1f} % | "
-                     f"{100 * f['max_rel_error']:.1f} % | {f['median_ci_halfwidth_um']:.2f} |")
+    lines += accuracy_table("teeth", rows)
     lines += ["", f"Run time {elapsed:.0f} s."]
     body = "\n".join(lines)
     write_section("DSP: wear estimate with imperfect gears (bench_closed_loop.py --imperfect)", body)

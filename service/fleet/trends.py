@@ -227,7 +227,7 @@ def wear_rate(s: Session, asset_id: int, limit_um: float | None = None) -> dict[
     slope, se, current = line_fit(x, y, sigma)
     out.update(basis="operating_hours" if use_op else "calendar_hours", rate_um_per_hour=float(slope),
                rate_ci95=[float(slope - 1.96 * se), float(slope + 1.96 * se)], current_depth_um=current,
-               at_hours=float(x[-1]), fit_start_depth_um=float(ym + slope * (x[0] - xm)),
+               at_hours=float(x[-1]), fit_start_depth_um=float(current + slope * (x[0] - x[-1])),
                fit_start_at=rows[0][0].isoformat(), fit_end_at=rows[-1][0].isoformat())
     remaining = limit - current
     if remaining <= 0:

@@ -62,4 +62,4 @@ def test_sampling_rate_carried_by_the_file_is_bounded() -> None:
     with pytest.raises(UnreadableRecord, match=r"fs=50.0 \(carried by the wav file\) is outside its bounds"):
         read_bytes(buf.getvalue(), "slow.wav")
     with pytest.raises(UnreadableRecord, match="from 100 to 1e"):
-        read_bytes(buf.getvalue(), "slow.wav", ReadOptions(fs_hz=2e6))
+        read_bytes(buf.getvalue(), "slow.wav", ReadOptions(fs_hz=2e6, force_fs=True))

@@ -19,6 +19,10 @@ NEW_ADMIN_ROUTES = {("POST", "/api/v1/keys"), ("GET", "/api/v1/keys"), ("DELETE"
                     # changing alarm rules (issue 18) needs admin too
                     ("POST", "/api/v1/alarm-rules"), ("PATCH", "/api/v1/alarm-rules/{rule_id}"),
                     ("DELETE", "/api/v1/alarm-rules/{rule_id}"),
+                    # subscriptions (issue 19) carry targets and secrets: admin only, reading too
+                    ("POST", "/api/v1/subscriptions"), ("GET", "/api/v1/subscriptions"),
+                    ("GET", "/api/v1/subscriptions/{subscription_id}"), ("DELETE", "/api/v1/subscriptions/{subscription_id}"),
+                    ("GET", "/api/v1/subscriptions/{subscription_id}/deliveries"),
                     # changing inspections (issue 24)
                     ("POST", "/api/v1/assets/{asset_id}/inspections"),
                     ("PATCH", "/api/v1/assets/{asset_id}/inspections/{inspection_id}"),

@@ -107,5 +107,5 @@ def test_inspections_on_the_wear_trend_and_in_reports(client, keys, asset) -> No
     shown = got.json()["summary"]["inspections"]
     assert len(shown) == 1 and shown[0]["depth_um"] == 6.0
     assert shown[0]["lo"] == pytest.approx(6.0 - 1.96) and shown[0]["hi"] == pytest.approx(6.0 + 1.96)
-    svg = charts.wear_trend([], [5.0, 10.0, 20.0], 20.0, None, "t", "l", shown)
+    svg = charts.wear_trend([], [5.0, 10.0, 20.0], 20.0, None, "t", "l", inspections=shown)
     assert "inspection (95 % error bar)" in svg and "no wear estimates yet" not in svg

@@ -113,7 +113,7 @@ def test_local_fault_is_not_reported_as_wear(cli, records, tmp_path, monkeypatch
     (["analyze", "{worn}", "--teeth", "59", "--tacho-channel", "x"], "not found"),
     (["analyze", "{worn}", "--teeth", "59", "--shaft-rpm", "100", "--shaft-hz", "2"], "one of them"),
     (["analyze", "{worn}", "--teeth", "59", "--preset", "paper-gb2"], "one of them"),
-    (["analyze", "{worn}", "--teeth", "59", "--baseline", "{base}"], "needs a gear model"),
+    (["analyze", "{worn}", "--baseline", "{base}"], "needs a gear model"),
     (["analyze", "{worn}", "--teeth", "59", "--pulses-per-rev", "0"], "pulses-per-rev"),
 ])
 def test_analyze_errors_are_one_line(cli, records, args, needle) -> None:
