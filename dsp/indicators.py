@@ -20,13 +20,19 @@ INDICATOR_NAMES = ("rms", "peak", "crest_factor", "kurtosis", *TOOTH_INDICATORS,
 
 
 def normalized_moment(x: NDArray[np.float64], order: int) -> float:
-    """N^(k/2 - 1) sum (x - mean)^k / (sum (x - mean)^2)^(k/2): kurtosis for k = 4 (3 for Gaussian
-    noise), M6A- and M8A-type moments for k = 6, 8."""
+    """N^(k/2 - 1) sum (x - mean)^k / (sum (x - mean)^2)^(k/2), k >= 2: kurtosis for k = 4 (3 for
+    Gaussian noise), M6A- and M8A-type moments for k = 6, 8."""
     d = x - x.mean()
-    s2 = float(np.sum(d * d))
+    d2 = d * d
+    s2 = float(np.sum(d2))
     if s2 == 0:
         return float("nan")
-    return float(x.size ** (order / 2 - 1) * np.sum(d**order) / s2 ** (order / 2))
+    # the power by repeated products: numpy's ``d**k`` calls pow() per element for k other than 2,
+    # ~100x slower, and the raw record has 10^6 samples
+    dk = d2 * d if order % 2 else d2
+    for _ in range(order // 2 - 1):
+        dk = dk * d2
+    return float(x.size ** (order / 2 - 1) * np.sum(dk) / s2 ** (order / 2))
 
 
 def rms(x: NDArray[np.float64]) -> float:

@@ -15,6 +15,7 @@ from __future__ import annotations
 import logging
 import math
 import multiprocessing
+import os
 import threading
 import time
 from collections import defaultdict
@@ -249,7 +250,7 @@ class Monitor:
         #: the alarm rules between uploads (checked against the database's on each)
         self.rules = alarm_store.RuleCache()
 
-    def _run(self, job: AnalysisJob) -> AnalysisDone:
+    def run_analysis(self, job: AnalysisJob) -> AnalysisDone:
         """Run an analysis in the process pool (``analysis_workers`` > 0: the analysis is CPU-bound
         Python and numpy, so processes use every core where threads share one interpreter lock), or
         in the calling thread."""
@@ -262,8 +263,9 @@ class Monitor:
             if self._pool is None:
                 self._pool = ProcessPoolExecutor(max_workers=self.settings.analysis_workers,
                                                  mp_context=multiprocessing.get_context("spawn"),
-                                                 initializer=limit_memory,
-                                                 initargs=(self.settings.analysis_memory_bytes,))
+                                                 initializer=init_analysis_process,
+                                                 initargs=(self.settings.analysis_memory_bytes,
+                                                           self.settings.analysis_nice))
             pool = self._pool
         try:
             out = pool.submit(run_job_in_worker, job).result()
@@ -424,7 +426,7 @@ class Monitor:
         job = AnalysisJob(str(staged.path), meta, self.read_options(asset, meta),
                           record_options(ctx, asset, meta), curve, key,
                           ctx.op.speed_rad_s / (2 * math.pi), baselines, no_curve_reason=outside)
-        done = self._run(job)
+        done = self.run_analysis(job)
         payload, measured = done.payload, done.measured
         recorded_at = meta.recorded_at or datetime.now(timezone.utc)
         rel = self.blobs.commit(staged)
@@ -658,7 +660,7 @@ class Monitor:
         outside = outside_operating_range(asset, record.speed_rpm, record.torque_nm)
         curve, key = (None, None) if outside is not None else self.curve(ctx, wait=True)
         # uncalibrated here; the asset's reestimate() after all its records applies the baselines
-        done = self._run(AnalysisJob(str(self.blobs.path(record.blob)), meta, self.read_options(asset, meta),
+        done = self.run_analysis(AnalysisJob(str(self.blobs.path(record.blob)), meta, self.read_options(asset, meta),
                                      record_options(ctx, asset, meta), curve, key,
                                      ctx.op.speed_rad_s / (2 * math.pi), [], calibrate=False,
                                      no_curve_reason=outside))
@@ -759,14 +761,16 @@ def run_job_in_worker(job: AnalysisJob) -> AnalysisDone | JobFailed:
         return run_job(job)
     except (ServiceError, DSPError, TwinError) as exc:
         return JobFailed(type(exc), str(exc))
-    except MemoryError:  # the ceiling of limit_memory: this job fails, the process lives on
+    except MemoryError:  # the ceiling of init_analysis_process: this job fails, the process lives on
         return JobFailed(RecordTooLarge, OUT_OF_MEMORY)
 
 
-def limit_memory(address_space_bytes: int) -> None:
+def init_analysis_process(address_space_bytes: int, nice: int) -> None:
     """Initializer of an analysis process: cap its address space (RLIMIT_AS), so a record that
     needs more than the ceiling raises MemoryError in its own job instead of growing the machine's
-    memory; 0 leaves the process unlimited."""
+    memory (0 leaves the process unlimited); and lower its CPU priority by ``nice``."""
+    if nice:
+        os.nice(nice)
     if address_space_bytes <= 0:
         return
     import resource

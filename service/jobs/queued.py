@@ -33,7 +33,7 @@ from service.fleet.assets import nominal_operating_point, outside_operating_rang
 from service.errors import ServiceError
 from service.ingest.readers import read_file
 from service.monitor import (AnalysisJob, BaselineError, Monitor, UploadMeta, asset_context, curve_key_of, meta_of,
-                             record_options, run_job)
+                             record_options)
 from service.jobs.queue import ANALYSE, Queue, QueueError
 from service.storage import get_or_404
 from service.analysis.twin_views import TwinContext
@@ -161,7 +161,9 @@ def analyse_record(monitor: Monitor, record_id: int, curve_built: Callable[[], N
     if outside is not None and meta.baseline_depth_um is not None:
         raise BaselineError(f"a calibration baseline needs a twin curve at its operating point: {outside}")
     curve, key = (None, None) if outside is not None else ensure_curve(monitor, ctx, curve_built)
-    done = run_job(AnalysisJob(str(monitor.blobs.path(record.blob)), meta, monitor.read_options(asset, meta),
+    # through the monitor's analysis processes, as in embedded mode: the memory ceiling
+    # (GEARWATCH_ANALYSIS_MEMORY_BYTES) holds in a worker too, and a crash ends a pool process, not the worker
+    done = monitor.run_analysis(AnalysisJob(str(monitor.blobs.path(record.blob)), meta, monitor.read_options(asset, meta),
                                record_options(ctx, asset, meta), curve, key, ctx.op.speed_rad_s / (2 * math.pi),
                                baselines, no_curve_reason=outside))
     with monitor.sessions() as s:

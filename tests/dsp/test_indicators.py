@@ -58,3 +58,14 @@ def test_band_velocity_rms_of_sines() -> None:
     assert band == (10.0, 1000.0) and abs(v - 5 / np.sqrt(2)) < 1e-6
     v, band = band_velocity_rms_mm_s(np.fft.rfft(inside[:20000]), 20000, 2000.0)
     assert band == (10.0, 900.0)
+
+
+@pytest.mark.parametrize("order", [2, 3, 4, 5, 6, 8])
+def test_normalized_moment_is_the_standardized_moment(order: int) -> None:
+    # scipy's standardized moment m_k / m_2^(k/2) is the same quantity: kurtosis for k = 4 (not
+    # excess), M6A/M8A-type moments for 6 and 8; on a skewed, heavy-tailed sample with an offset
+    from scipy import stats
+
+    x = 3.0 + np.random.default_rng(order).standard_gamma(2.0, 50_001)
+    expected = stats.moment(x, order) / stats.moment(x, 2) ** (order / 2)
+    assert normalized_moment(x, order) == pytest.approx(expected, rel=1e-10)

@@ -115,13 +115,10 @@ def test_many_channels_over_the_budget_read_only_vibration_and_tacho(make, name:
         read_bytes(data, name, ReadOptions(fs_hz=25600, max_samples=9_000))
 
 
-@pytest.mark.slow  # a process pool of its own and a 120 MB record: ~15 s
-def test_analysis_memory_ceiling_fails_one_job_and_the_pool_lives(settings, keys, asset) -> None:
-    # headers within a generous budget, but more than the analysis process may hold: a MemoryError
-    # in the job, answered 413; the next upload is analysed by the same pool
-    from db.session import make_engine, session_factory
-
-    n = 60_000_000  # 120 MB of int16 (a 0.9 MB gzip), 480 MB once converted to float64
+def _big_npy_gz() -> bytes:
+    """120 MB of int16 (a 0.9 MB gzip), 480 MB once converted to float64: headers within a generous
+    budget, but more than an analysis process of CEILING may hold."""
+    n = 60_000_000
     buf = io.BytesIO()
     with gzip.GzipFile(fileobj=buf, mode="wb", compresslevel=1) as gz:
         gz.write(bombs._npy_header((n,), "<i2"))
@@ -129,14 +126,56 @@ def test_analysis_memory_ceiling_fails_one_job_and_the_pool_lives(settings, keys
         for _ in range(n // (1 << 20)):
             gz.write(chunk)
         gz.write(chunk[: 2 * (n % (1 << 20))])
+    return buf.getvalue()
+
+
+def _ceiling_monitor(settings) -> tuple[Monitor, object]:
+    from db.session import make_engine, session_factory
+
     engine = make_engine(settings.database)
-    monitor = Monitor(settings.model_copy(update={"analysis_workers": 1, "max_samples": 10**9,
-                                                  "analysis_memory_bytes": CEILING}), session_factory(engine))
+    return Monitor(settings.model_copy(update={"analysis_workers": 1, "max_samples": 10**9,
+                                               "analysis_memory_bytes": CEILING}), session_factory(engine)), engine
+
+
+@pytest.mark.slow  # a process pool of its own and a 120 MB record: ~15 s
+def test_analysis_memory_ceiling_fails_one_job_and_the_pool_lives(settings, keys, asset) -> None:
+    # a MemoryError in the job, answered 413; the next upload is analysed by the same pool
+    monitor, engine = _ceiling_monitor(settings)
     try:
         with pytest.raises(RecordTooLarge, match="GEARWATCH_ANALYSIS_MEMORY_BYTES"):
-            monitor.upload(asset["id"], buf.getvalue(), UploadMeta(fs=25600.0, filename="big.npy.gz"))
+            monitor.upload(asset["id"], _big_npy_gz(), UploadMeta(fs=25600.0, filename="big.npy.gz"))
         stored = monitor.upload(asset["id"], synthetic_wav(0.0, 0), UploadMeta(filename="ok.wav"))
         assert not stored.duplicate and stored.record.filename == "ok.wav"
+    finally:
+        monitor.close()
+        engine.dispose()
+
+
+@pytest.mark.slow  # as above, through a queue worker's job
+def test_queue_worker_job_keeps_the_memory_ceiling(settings, keys, asset) -> None:
+    # queued mode: the worker's job runs the same analysis processes, so the record past the ceiling
+    # fails for good (an input error: no retry) and the worker's next job is analysed
+    from db.models import Analysis, Record
+    from service.jobs import queued
+    from service.uploads import UploadForm
+
+    monitor, engine = _ceiling_monitor(settings)
+    try:
+        ids = []
+        for data, name in ((_big_npy_gz(), "big.npy.gz"), (synthetic_wav(0.0, 0), "ok.wav")):
+            staged = monitor.blobs.stage_bytes(data, len(data) + 1)
+            fields = {"fs": "25600"} if name.endswith(".npy.gz") else {}
+            ids.append(queued._accept(monitor, asset["id"], UploadForm(staged, name, fields)).record.id)
+        big, ok = ids
+        with pytest.raises(RecordTooLarge, match="GEARWATCH_ANALYSIS_MEMORY_BYTES") as raised:
+            queued.analyse_record(monitor, big, lambda: None)
+        assert queued.is_input_error(raised.value)
+        assert queued.note_failure(monitor.sessions, big, raised.value, 3, final=True)
+        assert queued.analyse_record(monitor, ok, lambda: None) == "analysed"
+        with monitor.sessions() as s:
+            assert s.get(Record, big).status == "failed" and "GEARWATCH_ANALYSIS_MEMORY_BYTES" in s.get(Record, big).error
+            assert s.get(Record, ok).status == "analysed"
+            assert s.query(Analysis).filter(Analysis.record_id.in_(ids)).count() == 1
     finally:
         monitor.close()
         engine.dispose()
