@@ -278,10 +278,12 @@ def _main_page_setup(main_src: Path) -> tuple[tuple[Settings, Path, int, str, st
     # the tree's packages imported first: bench_service puts this tree on the path when imported
     code = ("import json, sys; import db, dsp, service, tests, twin; sys.path.insert(0, sys.argv[1]); "
             "import bench_service as b; "
+            # and first again for the analysis processes it spawns, which import by sys.path afresh
+            "sys.path.insert(0, sys.argv[2]); "
             "st, cache, aid, w, r, _ = b._page_setup(); "
             "print(json.dumps([str(st.data_dir), str(cache), aid, w, r]))")
     env = {**os.environ, "PYTHONPATH": str(main_src)}
-    out = subprocess.run([sys.executable, "-c", code, str(Path(__file__).parent)], env=env, cwd=main_src,
+    out = subprocess.run([sys.executable, "-c", code, str(Path(__file__).parent), str(main_src)], env=env, cwd=main_src,
                          capture_output=True, text=True, check=True).stdout
     data, cache, aid, w, r = json.loads(out.strip().splitlines()[-1])
     return (Settings(data_dir=Path(data), cache_dir=Path(cache)), Path(cache), aid, w, r,

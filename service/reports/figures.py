@@ -8,14 +8,16 @@ from __future__ import annotations
 import io
 import re
 from datetime import datetime, timedelta
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from matplotlib.backends.backend_agg import FigureCanvasAgg
-from matplotlib.backends.backend_pdf import PdfPages
-from matplotlib.figure import Figure, SubFigure
 
 from service.units import unit_label
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure, SubFigure
+
+    Parent = Figure | SubFigure
 
 STATE_COLOURS = ("#1b7837", "#b8860b", "#d95f02", "#b2182b")
 INK = "#1a1a1a"
@@ -28,13 +30,22 @@ FIGURES_PER_PAGE = 2
 #: The smallest font and line a report figure uses, pt (legible at A4, checked in the tests).
 MIN_FONT_PT = 8.0
 MIN_LINE_PT = 0.8
-Parent = Figure | SubFigure
+
+
+def _canvas(**figure: Any) -> Figure:
+    """A matplotlib figure on its own Agg canvas. matplotlib is imported here, on the first figure:
+    it is a third of the import time of every process (API workers, queue workers, the CLI) that
+    may never draw one."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(dpi=100, **figure)
+    FigureCanvasAgg(fig)
+    return fig
 
 
 def _figure(width: float = 8.0, height: float = 3.6) -> Figure:
-    fig = Figure(figsize=(width, height), dpi=100, layout="constrained")
-    FigureCanvasAgg(fig)
-    return fig
+    return _canvas(figsize=(width, height), layout="constrained")
 
 
 def wear_trend(points: list[dict[str, Any]], thresholds_um: list[float], limit_um: float,
@@ -177,9 +188,7 @@ def largest_unmarked(plot: dict[str, Any]) -> tuple[int, float] | None:
 
 
 def a4_page() -> Figure:
-    fig = Figure(figsize=A4_IN, dpi=100)
-    FigureCanvasAgg(fig)
-    return fig
+    return _canvas(figsize=A4_IN)
 
 
 #: Characters of a value per line on a summary page (10 pt at 58 % of A4's width).
@@ -221,8 +230,7 @@ def figure_pages(figs: list[tuple[str, Any]]) -> list[Figure]:
     caption; ``figs``: (caption, draw), ``draw(parent)`` drawing one figure into a sub-figure."""
     pages = []
     for i in range(0, len(figs), FIGURES_PER_PAGE):
-        fig = Figure(figsize=A4_IN, dpi=100, layout="constrained")
-        FigureCanvasAgg(fig)
+        fig = _canvas(figsize=A4_IN, layout="constrained")
         fig.get_layout_engine().set(rect=(0.05, 0.05, 0.9, 0.9))
         subs = fig.subfigures(FIGURES_PER_PAGE, 1)
         for (caption, draw), sub in zip(figs[i:i + FIGURES_PER_PAGE], subs):
@@ -269,6 +277,8 @@ def without_inline_style(html: str) -> str:
 def pdf(pages: list[Figure], title: str) -> bytes:
     """The pages as a PDF, each numbered "page i of n" at its foot (the pages are A4: see
     :func:`summary_pages` and :func:`figure_pages`)."""
+    from matplotlib.backends.backend_pdf import PdfPages
+
     buf = io.BytesIO()
     with PdfPages(buf, metadata={"Title": title, "Creator": "gearwatch", "CreationDate": None}) as doc:
         for i, fig in enumerate(pages, start=1):

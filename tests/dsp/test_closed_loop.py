@@ -42,9 +42,14 @@ def test_closed_loop_same_model(curve_cache) -> None:
     assert figures["ci95_coverage"] >= 0.85
 
 
+#: The mismatch cases `make test` runs (one of the alternatives' own, one between them): each case
+#: builds its own twin and analyses 10 records; `make test-all` runs all seven.
+IN_FAST_SUBSET = ("friction x2", "friction x1.5, bearings -15 %")
+
+
 @pytest.mark.slow
-@pytest.mark.contract
-@pytest.mark.parametrize("name", sorted(MISMATCHES) + sorted(OFF_GRID))
+@pytest.mark.parametrize("name", [pytest.param(n, marks=pytest.mark.contract) if n in IN_FAST_SUBSET else n
+                                  for n in sorted(MISMATCHES) + sorted(OFF_GRID)])
 def test_closed_loop_model_mismatch(curve_cache, name: str) -> None:
     """The synthesis differs from the twin; the estimate stays within 35 % in >= 80 % of the cases,
     or its interval widens so that it still covers the truth in >= 80 %."""
