@@ -15,7 +15,6 @@ from __future__ import annotations
 import logging
 import math
 import multiprocessing
-import os
 import threading
 import time
 from collections import defaultdict
@@ -263,9 +262,8 @@ class Monitor:
             if self._pool is None:
                 self._pool = ProcessPoolExecutor(max_workers=self.settings.analysis_workers,
                                                  mp_context=multiprocessing.get_context("spawn"),
-                                                 initializer=init_analysis_process,
-                                                 initargs=(self.settings.analysis_memory_bytes,
-                                                           self.settings.analysis_nice))
+                                                 initializer=limit_memory,
+                                                 initargs=(self.settings.analysis_memory_bytes,))
             pool = self._pool
         try:
             out = pool.submit(run_job_in_worker, job).result()
@@ -761,16 +759,14 @@ def run_job_in_worker(job: AnalysisJob) -> AnalysisDone | JobFailed:
         return run_job(job)
     except (ServiceError, DSPError, TwinError) as exc:
         return JobFailed(type(exc), str(exc))
-    except MemoryError:  # the ceiling of init_analysis_process: this job fails, the process lives on
+    except MemoryError:  # the ceiling of limit_memory: this job fails, the process lives on
         return JobFailed(RecordTooLarge, OUT_OF_MEMORY)
 
 
-def init_analysis_process(address_space_bytes: int, nice: int) -> None:
+def limit_memory(address_space_bytes: int) -> None:
     """Initializer of an analysis process: cap its address space (RLIMIT_AS), so a record that
     needs more than the ceiling raises MemoryError in its own job instead of growing the machine's
-    memory (0 leaves the process unlimited); and lower its CPU priority by ``nice``."""
-    if nice:
-        os.nice(nice)
+    memory; 0 leaves the process unlimited."""
     if address_space_bytes <= 0:
         return
     import resource

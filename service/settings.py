@@ -20,8 +20,6 @@ class Settings(BaseSettings):
     0 analyses in the request's thread).
     ``GEARWATCH_MAX_SAMPLES``: the samples a record may hold over the channels read (413 beyond).
     ``GEARWATCH_ANALYSIS_MEMORY_BYTES``: the address-space ceiling of each analysis process (0: none).
-    ``GEARWATCH_ANALYSIS_NICE``: how much lower than the server's the analysis processes' CPU priority is
-    (default 10; 0 the same).
     ``GEARWATCH_MAX_JSON_BYTES``: the largest JSON (any non-upload) body an ``/api`` route takes (413 beyond).
     ``GEARWATCH_MAX_CURVE_BUILDS``: twin curves built at once (503 with Retry-After beyond).
     ``GEARWATCH_HEADER_TIMEOUT_S``, ``GEARWATCH_BODY_TIMEOUT_S``, ``GEARWATCH_MIN_BODY_RATE_BPS``: how
@@ -72,10 +70,6 @@ class Settings(BaseSettings):
     #: Address space of an analysis process (RLIMIT_AS): a record that gets past the header checks
     #: and still needs more fails its own job with a 413, never the server. 0: no ceiling.
     analysis_memory_bytes: int = Field(default=3 * 1024**3, ge=0)
-    #: Added to the analysis processes' nice value: on cores the analyses saturate, requests (pages,
-    #: the checks of an upload) still get the CPU at once; analyses only take what requests leave,
-    #: so their throughput on an otherwise idle machine is the same.
-    analysis_nice: int = Field(default=10, ge=0, le=19)
     #: Seconds between the scheduler's checks for due reports.
     scheduler_tick_s: float = Field(default=30.0, gt=0)
     max_json_bytes: int = Field(default=65536, gt=0)
