@@ -131,8 +131,11 @@ class OwnPostgres:
 
     def pg_ctl_start(self) -> None:
         opts = f"-p {self.port} -k {self.folder} -c listen_addresses=127.0.0.1 -c fsync=off -c max_connections=200"
-        subprocess.run([*self.prefix, "pg_ctl", "-D", str(self.folder / "data"), "-l", str(self.folder / "log"),
-                        "-o", opts, "-w", "-t", "60", "start"], check=True, capture_output=True, timeout=90)
+        done = subprocess.run([*self.prefix, "pg_ctl", "-D", str(self.folder / "data"), "-l", str(self.folder / "log"),
+                               "-o", opts, "-w", "-t", "60", "start"], capture_output=True, text=True, timeout=90)
+        if done.returncode != 0:  # what pg_ctl and the server said, not only the exit status
+            log = (self.folder / "log").read_text()[-1500:] if (self.folder / "log").exists() else ""
+            raise RuntimeError(f"pg_ctl start failed ({done.returncode}): {done.stdout} {done.stderr}\n{log}")
 
     def pg_ctl_stop(self) -> None:
         subprocess.run([*self.prefix, "pg_ctl", "-D", str(self.folder / "data"), "-m", "fast", "-w", "stop"],
