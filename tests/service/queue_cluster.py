@@ -141,6 +141,10 @@ class OwnPostgres:
         subprocess.run([*self.prefix, "pg_ctl", "-D", str(self.folder / "data"), "-m", "fast", "-w", "stop"],
                        check=True, capture_output=True, timeout=90)
 
+    def running(self) -> bool:
+        return subprocess.run([*self.prefix, "pg_ctl", "-D", str(self.folder / "data"), "status"],
+                              capture_output=True, timeout=30).returncode == 0
+
 
 def shared_postgres_database(admin_url: str) -> tuple[str, object] | None:
     """A database created for the run on the machine's PostgreSQL (and its admin engine), or None."""
