@@ -137,13 +137,22 @@ class OwnPostgres:
             log = (self.folder / "log").read_text()[-1500:] if (self.folder / "log").exists() else ""
             raise RuntimeError(f"pg_ctl start failed ({done.returncode}): {done.stdout} {done.stderr}\n{log}")
 
-    def pg_ctl_stop(self) -> None:
-        subprocess.run([*self.prefix, "pg_ctl", "-D", str(self.folder / "data"), "-m", "fast", "-w", "stop"],
+    def pg_ctl_stop(self, mode: str = "fast") -> None:
+        subprocess.run([*self.prefix, "pg_ctl", "-D", str(self.folder / "data"), "-m", mode, "-w", "stop"],
                        check=True, capture_output=True, timeout=90)
 
-    def running(self) -> bool:
-        return subprocess.run([*self.prefix, "pg_ctl", "-D", str(self.folder / "data"), "status"],
-                              capture_output=True, timeout=30).returncode == 0
+    def remove(self) -> None:
+        """Stop the cluster for good at the end: fast, else immediate (a loaded machine can take
+        longer than pg_ctl waits), and nothing when it is not running any more."""
+        for mode in ("fast", "immediate"):
+            if subprocess.run([*self.prefix, "pg_ctl", "-D", str(self.folder / "data"), "status"],
+                              capture_output=True, timeout=30).returncode != 0:
+                return
+            try:
+                self.pg_ctl_stop(mode)
+                return
+            except subprocess.CalledProcessError:
+                continue
 
 
 def shared_postgres_database(admin_url: str) -> tuple[str, object] | None:

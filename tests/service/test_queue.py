@@ -117,8 +117,7 @@ def postgres(tmp_path_factory):
     own = OwnPostgres.start(tmp_path_factory.mktemp("pg") / "cluster")
     if isinstance(own, OwnPostgres):
         yield own.url, own
-        if own.running():  # the end of the module: a cluster already gone is what the teardown wants
-            own.pg_ctl_stop()
+        own.remove()
         return
     shared = shared_postgres_database(PG_ADMIN_URL)
     if shared is None:
