@@ -94,8 +94,11 @@ def measure(requests: int) -> dict[str, Any]:
     from fastapi.testclient import TestClient
     from sqlalchemy import event
 
-    from service.app import create_app
+    import service.app
     from service.settings import Settings
+
+    # the app as `gearwatch serve` makes it, where the revision has that function
+    create_app = getattr(service.app, "create_served_app", service.app.create_app)
 
     tmp = Path(tempfile.mkdtemp(prefix="gearwatch-bench-fleet-"))
     settings = Settings(data_dir=tmp, cache_dir=tmp / "cache", analysis_workers=0)

@@ -9,6 +9,7 @@ migrated when the app starts, and the blob store's housekeeping runs then in a t
 
 from __future__ import annotations
 
+import gc
 import logging
 import threading
 from contextlib import asynccontextmanager
@@ -184,6 +185,18 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
     return app
 
 
+def create_served_app(settings: Settings | None = None, *, with_scheduler: bool = False) -> FastAPI:
+    """The app of ``gearwatch serve`` (each uvicorn worker's factory): :func:`create_app`, then what
+    startup made (modules, routes, templates: most of the process's objects) moved out of the
+    garbage collector's way. Every full collection walked them all, ~100-150 ms each, and a page
+    that builds many objects (the fleet page of 1,000 assets) triggered one every few requests: its
+    p95. Only a long-lived server process does this; tests build many apps in one process."""
+    app = create_app(settings, with_scheduler=with_scheduler)
+    gc.collect()
+    gc.freeze()
+    return app
+
+
 def serve_workers(settings: Settings, host: str, port: int, workers: int, with_scheduler: bool) -> None:
     """``gearwatch serve --workers N``: uvicorn's worker processes over one port, each building the
     app from the environment; their metrics add up (prometheus-client multiprocess mode over a
@@ -197,5 +210,5 @@ def serve_workers(settings: Settings, host: str, port: int, workers: int, with_s
         raise ServiceError("--with-scheduler runs in one process: with --workers, run `gearwatch scheduler` beside")
     upgrade(settings.database)  # once, before the workers race to
     os.environ.setdefault("PROMETHEUS_MULTIPROC_DIR", tempfile.mkdtemp(prefix="gearwatch-api-metrics-"))
-    uvicorn.run("service.app:create_app", factory=True, host=host, port=port, workers=workers,
+    uvicorn.run("service.app:create_served_app", factory=True, host=host, port=port, workers=workers,
                 http="service.server:EnvironmentGuardedH11Protocol")

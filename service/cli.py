@@ -744,13 +744,13 @@ def serve(host: Annotated[str, typer.Option("--host", help="Interface to listen 
     """Run the REST API (uvicorn); settings from GEARWATCH_DATABASE_URL and GEARWATCH_DATA_DIR."""
     import uvicorn
 
-    from service.app import create_app
+    from service.app import create_served_app
     from service.server import guarded_protocol
     from service.settings import Settings
 
     settings = Settings()
     if workers == 1:
-        uvicorn.run(create_app(settings, with_scheduler=with_scheduler), host=host, port=port,
+        uvicorn.run(create_served_app(settings, with_scheduler=with_scheduler), host=host, port=port,
                     http=guarded_protocol(settings))
         return
     from service.app import serve_workers
