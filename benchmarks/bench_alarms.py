@@ -172,7 +172,8 @@ def bench_fleet_page(requests: int, baseline_rev: str | None) -> str:
     return ("The fleet page with 1,000 assets in a 3-level tree (10 sites x 10 areas x 10 machines: 1,110 tree "
             f"nodes), 100 standing alarms (the first 25 listed with their forms), sparklines from 30 days of daily "
             f"rollups (page {ours['page_kb']:.0f} kB); {requests} requests each, in-process through the ASGI app with "
-            "the key check. The baseline revision's page (no tree, no alarms) on the same seed, in its own process:\n\n"
+            "the key check. The baseline revision's page (with whatever tree and alarms its schema has) on the same seed, in "
+            "its own process:\n\n"
             "| revision | request | p50 ms | p95 ms | CPU p50 ms | CPU p95 ms | SQL statements |\n|---|---|---|---|---|---|---|\n"
             + "\n".join(lines) +
             f"\n\n**Fleet page p95 {p95:.0f} ms** (target < 200 ms). CPU is the process's CPU time per request (the "
@@ -189,8 +190,8 @@ def main() -> None:
     t0 = time.perf_counter()
     body = bench_uploads(args.uploads) + "\n" + bench_fleet_page(args.requests, args.baseline_rev)
     body += f"\nRun time {time.perf_counter() - t0:.0f} s.\n"
-    write_section("Service: alarms (bench_alarms.py)",
-                  "Command: `.venv/bin/python benchmarks/bench_alarms.py`\n\n" + body)
+    command = " ".join(["`.venv/bin/python benchmarks/bench_alarms.py", *sys.argv[1:]]) + "`"
+    write_section("Service: alarms (bench_alarms.py)", f"Command: {command}\n\n" + body)
     print(body)
 
 
