@@ -58,6 +58,9 @@ class Asset(Base):
     #: Where the asset sits: "site/area/machine" segments ("" is the root); alarm rules attach to
     #: path prefixes (``service.fleet.hierarchy``).
     path: Mapped[str] = mapped_column(String(500), nullable=False, default="", server_default="", index=True)
+    #: days after which housekeeping removes the raw files of the asset's records (by recording
+    #: time); null: GEARWATCH_RAW_RETENTION_DAYS applies (and unset there too: kept forever)
+    raw_retention_days: Mapped[float | None] = mapped_column(Float)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
     updated_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, onupdate=utcnow, nullable=False)
 
@@ -129,6 +132,9 @@ class Record(Base):
     attempts: Mapped[int] = mapped_column(Integer, nullable=False, default=0, server_default="0")
     #: when the record was last put on the queue (the sweeper re-enqueues it past GEARWATCH_QUEUE_SWEEP_S)
     queued_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
+    #: when retention removed the raw file (its analysis and stored views stay); null: the raw file
+    #: is kept, and housekeeping keeps its blob
+    raw_expired_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
 
 
 class Analysis(Base):

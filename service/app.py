@@ -67,7 +67,7 @@ def allowed_methods(app: FastAPI, scope: Mapping[str, Any]) -> str:
 
 def _housekeeping(monitor: Monitor, grace_s: float) -> None:
     try:
-        housekeep(monitor.blobs, monitor.sessions, grace_s)
+        housekeep(monitor.blobs, monitor.sessions, grace_s, retention_days=monitor.settings.raw_retention_days)
     except Exception:  # the start of the service must not depend on it; the scheduler runs it again
         log.exception("housekeeping at start failed")
 

@@ -819,19 +819,23 @@ def worker_cmd(processes: Annotated[int, typer.Option("--processes", min=1, max=
 @app.command("housekeeping")
 @_cli_errors
 def housekeeping_cmd(as_json: JsonOpt = False) -> None:
-    """Remove staging files of unfinished uploads and blobs no record references, once older than
-    GEARWATCH_HOUSEKEEPING_GRACE_S (safe while uploads run); expired upload claims too."""
-    from service.ingest.blobs import BlobStore
+    """Expire the raw files of records past GEARWATCH_RAW_RETENTION_DAYS (or their asset's
+    raw_retention_days), then remove staging files of unfinished uploads and blobs no unexpired
+    record references, once older than GEARWATCH_HOUSEKEEPING_GRACE_S (safe while uploads run);
+    expired upload claims too. Works on either blob store (GEARWATCH_BLOB_URL)."""
+    from service.ingest.blobs import open_blob_store
     from service.jobs.housekeeping import housekeep
     from service.settings import Settings
 
     settings = Settings()
-    done = housekeep(BlobStore(settings.data_dir / "blobs"), _sessions(), settings.housekeeping_grace_s)
+    done = housekeep(open_blob_store(settings), _sessions(), settings.housekeeping_grace_s,
+                     retention_days=settings.raw_retention_days)
     if as_json:
         _emit_json(done.to_dict())
     else:
-        out.print(f"removed {done.staging_removed} staging file(s) and {done.blobs_removed} unreferenced blob(s), "
-                  f"{done.bytes_freed} bytes; {done.claims_removed} expired upload claim(s)")
+        out.print(f"{done.raw_expired} record(s) past their raw-file retention; removed {done.staging_removed} "
+                  f"staging file(s) and {done.blobs_removed} unreferenced blob(s), {done.bytes_freed} bytes; "
+                  f"{done.claims_removed} expired upload claim(s)")
 
 
 @app.command("reanalyze")

@@ -19,7 +19,9 @@ import os
 import threading
 import time
 from collections import defaultdict
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -46,7 +48,7 @@ from service.alarms import store as alarm_store
 from service.fleet import sparklines
 from service.fleet.assets import nominal_operating_point, outside_operating_range
 from service.fleet.trends import hour_of
-from service.ingest.blobs import BlobGone, BlobStore, Staged
+from service.ingest.blobs import BlobGone, BlobStore, Staged, open_blob_store
 from service.slots import Slots
 from service.storage import get_or_404
 from service.errors import Conflict, Forbidden, InvalidInput, NotFound, ServiceError, Unavailable
@@ -231,7 +233,7 @@ class Monitor:
     def __init__(self, settings: Settings, sessions: sessionmaker[Session]) -> None:
         self.settings = settings
         self.sessions = sessions
-        self.blobs = BlobStore(settings.data_dir / "blobs")
+        self.blobs: BlobStore = open_blob_store(settings)
         self._curve_locks: defaultdict[str, threading.Lock] = defaultdict(threading.Lock)
         self._curves: dict[str, CurveArrays] = {}
         self._locks_guard = threading.Lock()
@@ -623,6 +625,15 @@ class Monitor:
             s.commit()
         return changed
 
+    # -- raw files ---------------------------------------------------------------------------------
+    @contextmanager
+    def raw_file(self, record: Record) -> Iterator[Path]:
+        """The record's raw file as a local path while the block runs (:meth:`BlobStore.local`);
+        :class:`RawExpired` once retention removed it, :class:`BlobGone` when it is missing."""
+        check_raw(record)
+        with self.blobs.local(record.blob) as path:
+            yield path
+
     # -- re-analysis -------------------------------------------------------------------------------
     def reanalyze(self, asset_id: int | None = None, progress: Callable[[int, int], None] | None = None) -> Reanalysed:
         """Analyse stored records again from their raw files (after a code or curve change), their
@@ -660,10 +671,11 @@ class Monitor:
         outside = outside_operating_range(asset, record.speed_rpm, record.torque_nm)
         curve, key = (None, None) if outside is not None else self.curve(ctx, wait=True)
         # uncalibrated here; the asset's reestimate() after all its records applies the baselines
-        done = self.run_analysis(AnalysisJob(str(self.blobs.path(record.blob)), meta, self.read_options(asset, meta),
-                                     record_options(ctx, asset, meta), curve, key,
-                                     ctx.op.speed_rad_s / (2 * math.pi), [], calibrate=False,
-                                     no_curve_reason=outside))
+        with self.raw_file(record) as path:
+            done = self.run_analysis(AnalysisJob(str(path), meta, self.read_options(asset, meta),
+                                                 record_options(ctx, asset, meta), curve, key,
+                                                 ctx.op.speed_rad_s / (2 * math.pi), [], calibrate=False,
+                                                 no_curve_reason=outside))
         row = s.scalar(select(Analysis).where(Analysis.record_id == record.id))
         if row is None:
             row = Analysis(record_id=record.id, asset_id=asset.id, recorded_at=record.recorded_at)
@@ -671,6 +683,20 @@ class Monitor:
         _fill(row, done.payload, done.measured, key)
         put_view(s, record.id, done.views, CODE_VERSION)
         s.flush()
+
+
+class RawExpired(BlobGone):
+    """The record's raw file was removed by the retention (``GEARWATCH_RAW_RETENTION_DAYS`` or the
+    asset's ``raw_retention_days``); its analysis and stored views are kept."""
+
+
+def check_raw(record: Record) -> None:
+    """:class:`RawExpired` saying when and why, if retention removed the record's raw file."""
+    if record.raw_expired_at is not None:
+        raise RawExpired(f"the raw file of record {record.id} expired on {record.raw_expired_at:%Y-%m-%d} under the "
+                         f"raw-file retention (GEARWATCH_RAW_RETENTION_DAYS, or the asset's raw_retention_days): "
+                         f"it was recorded {record.recorded_at:%Y-%m-%d}; its analysis, trends and stored plots "
+                         "are kept")
 
 
 @dataclass(frozen=True, slots=True)

@@ -37,6 +37,13 @@ class Settings(BaseSettings):
     ``GEARWATCH_HOUSEKEEPING_GRACE_S``: age (by modification time) past which staging files and
     unreferenced blobs are removed by housekeeping; ``GEARWATCH_HOUSEKEEPING_INTERVAL_S``: how often
     the scheduler runs it.
+    ``GEARWATCH_RAW_RETENTION_DAYS``: records older than this (by recording time) lose their raw file
+    to housekeeping, their analyses and stored views kept (unset: raw files are kept forever; an
+    asset's ``raw_retention_days`` overrides it).
+    ``GEARWATCH_BLOB_URL``: where raw files live: a directory (default ``<data dir>/blobs``) or
+    ``s3://bucket/prefix`` (S3-compatible object storage through boto3: endpoint and credentials
+    from ``AWS_ENDPOINT_URL``, ``AWS_ACCESS_KEY_ID``, ``AWS_SECRET_ACCESS_KEY``, ``AWS_REGION``);
+    ``GEARWATCH_BLOB_CHUNK_BYTES``: the part size of multipart uploads to it (S3's minimum is 5 MiB).
     ``GEARWATCH_OUTBOX_TICK_S``: seconds between the scheduler's deliveries of due notifications;
     ``GEARWATCH_OUTBOX_BACKOFF_S``: the wait after a first failed delivery (doubled per attempt);
     ``GEARWATCH_OUTBOX_CLAIM_LEASE_S``: how long a claimed delivery is its drainer's alone.
@@ -93,6 +100,9 @@ class Settings(BaseSettings):
     #: longer than any upload waits between its last write and its record's commit.
     housekeeping_grace_s: float = Field(default=3600.0, ge=0)
     housekeeping_interval_s: float = Field(default=3600.0, gt=0)
+    raw_retention_days: float | None = Field(default=None, gt=0)
+    blob_url: str | None = Field(default=None, min_length=1)
+    blob_chunk_bytes: int = Field(default=8 * 1024 * 1024, ge=5 * 1024 * 1024)
     outbox_tick_s: float = Field(default=5.0, gt=0)
     outbox_backoff_s: float = Field(default=30.0, gt=0)
     #: A claimed message is another drainer's again after this (its drainer died mid-delivery);

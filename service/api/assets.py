@@ -32,6 +32,9 @@ class AssetCreate(BaseModel):
     operating_range: dict[str, list[float]] | None = None
     #: "site/area/machine" ("" is the root): where alarm rules attach and the fleet tree groups.
     path: str = Field(default="", max_length=500)
+    raw_retention_days: float | None = Field(default=None, gt=0, le=36500, description=(
+        "Days after which housekeeping removes the raw files of this asset's records (by recording time), "
+        "keeping their analyses; null: GEARWATCH_RAW_RETENTION_DAYS applies (unset there: kept forever)."))
 
 
 class AssetUpdate(BaseModel):
@@ -43,6 +46,9 @@ class AssetUpdate(BaseModel):
     sensor: dict[str, Any] | None = None
     operating_range: dict[str, list[float]] | None = None
     path: str | None = Field(default=None, max_length=500)
+    raw_retention_days: float | None = Field(default=None, gt=0, le=36500, description=(
+        "Days after which housekeeping removes the raw files of this asset's records (by recording time), "
+        "keeping their analyses; null: GEARWATCH_RAW_RETENTION_DAYS applies (unset there: kept forever)."))
 
 
 class AssetPublic(BaseModel):
@@ -59,6 +65,7 @@ class AssetPublic(BaseModel):
     #: The effective range: what the asset sets, the default (nominal x [0.5, 1.5]) elsewhere.
     operating_range: dict[str, list[float]]
     path: str
+    raw_retention_days: float | None = None
     created_at: datetime
     updated_at: datetime
 

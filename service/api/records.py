@@ -15,11 +15,11 @@ import tempfile
 import time
 from datetime import datetime
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated, Any, Literal
 
 import numpy as np
 from fastapi import APIRouter, Query, Request, Response
-from fastapi.responses import JSONResponse
+from fastapi.responses import JSONResponse, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
 from sqlalchemy import func, select
 from starlette.concurrency import run_in_threadpool
@@ -36,7 +36,7 @@ from service.storage import get_or_404
 from service.errors import InvalidInput, NotFound, ServiceError, TooManyRequests
 from service.ingest.filenames import content_disposition
 from service.params import DbInt, parse_time
-from service.monitor import Monitor, asset_context, rebuild_derived
+from service.monitor import Monitor, asset_context, check_raw, rebuild_derived
 from service.analysis.pipeline import alternative_labels
 from service.analysis.synthetic_files import write_record
 from service.analysis.twin_views import simulate_record
@@ -79,6 +79,10 @@ class RecordPublic(BaseModel):
         "`queued` (stored; its analysis is a job on the queue), `analysed` or `failed` (`error` says why). "
         "Always `analysed` in embedded mode."))
     error: str | None = None
+    raw: Literal["present", "expired"] = Field(default="present", description=(
+        "`expired`: the raw file was removed by the raw-file retention (GEARWATCH_RAW_RETENTION_DAYS or "
+        "the asset's `raw_retention_days`), its analysis and stored plots kept; the raw download answers 410."))
+    raw_expired_at: datetime | None = None
 
 
 class RecordWithAnalysis(RecordPublic):
@@ -113,6 +117,7 @@ class SyntheticBody(BaseModel):
 def _public(record: Record, analysis: Analysis | None, baseline: float | None) -> dict[str, Any]:
     out = RecordPublic.model_validate(record).model_dump()
     out["baseline_depth_um"] = baseline
+    out["raw"] = "present" if record.raw_expired_at is None else "expired"
     if analysis is not None:
         out["state"] = analysis.state
         out["wear_depth_um"] = analysis.wear_depth_um
@@ -278,13 +283,16 @@ def get_record(record_id: DbInt, session: SessionDep) -> Any:
 @router.get("/records/{record_id}/raw", operation_id="downloadRecord", tags=["records"],
             dependencies=[scope("read")], response_class=Response,
             responses={200: {"content": {"application/octet-stream": {}}},
-                       410: {"description": "The raw file is no longer in the blob store (the analysis is kept)."}})
+                       410: {"description": "The raw file is no longer in the blob store: expired under the "
+                                            "raw-file retention, or missing (the analysis is kept)."}})
 def download_record(record_id: DbInt, session: SessionDep, monitor: MonitorDep) -> Response:
     record = get_or_404(session, Record, record_id)
-    data = monitor.blobs.read(record.blob)
-    return Response(data, media_type="application/octet-stream",
-                    headers={"Content-Disposition": content_disposition(record.filename),
-                             "ETag": f'"{record.content_hash}"'})
+    check_raw(record)
+    # streamed a chunk at a time (opened first, so a missing blob is a 410 before any byte)
+    return StreamingResponse(monitor.blobs.chunks(record.blob), media_type="application/octet-stream",
+                             headers={"Content-Disposition": content_disposition(record.filename),
+                                      "Content-Length": str(record.size_bytes),
+                                      "ETag": f'"{record.content_hash}"'})
 
 
 @router.get("/records/{record_id}/plot", operation_id="getRecordPlot", tags=["records"], dependencies=[scope("read")])

@@ -97,7 +97,8 @@ def outside_operating_range(asset: Asset, speed_rpm: float | None, torque_nm: fl
 def create_asset(session: Session, *, name: str, preset: str | None = None, gearbox: dict[str, Any] | None = None,
                  stage: int | None = None, tags: list[str] | None = None, thresholds_um: list[float] | None = None,
                  wear_limit_um: float = DEFAULT_WEAR_LIMIT_UM, sensor: dict[str, Any] | None = None,
-                 operating_range: dict[str, Any] | None = None, path: str = "") -> Asset:
+                 operating_range: dict[str, Any] | None = None, path: str = "",
+                 raw_retention_days: float | None = None) -> Asset:
     _check_spec(preset, gearbox, stage)
     check_sensor(sensor)
     path = check_path(path)
@@ -106,7 +107,7 @@ def create_asset(session: Session, *, name: str, preset: str | None = None, gear
     rng = None if operating_range is None else _check_range(operating_range)
     asset = Asset(name=name, preset=preset, gearbox=gearbox, stage=stage, tags=sorted(set(tags or [])),
                   thresholds_um=thresholds, wear_limit_um=float(wear_limit_um), sensor=sensor or {},
-                  operating_range=rng, path=path)
+                  operating_range=rng, path=path, raw_retention_days=raw_retention_days)
     session.add(asset)
     commit_unique(session, f"an asset named {name!r} exists already; choose another name")
     return asset
@@ -137,7 +138,8 @@ def list_assets(session: Session, *, limit: int = 50, offset: int = 0, tag: str 
 
 def update_asset(session: Session, asset_id: int, changes: dict[str, Any]) -> Asset:
     asset = get_asset(session, asset_id)
-    allowed = {"name", "tags", "thresholds_um", "wear_limit_um", "sensor", "operating_range", "path"}
+    allowed = {"name", "tags", "thresholds_um", "wear_limit_um", "sensor", "operating_range", "path",
+               "raw_retention_days"}
     unknown = sorted(set(changes) - allowed)
     if unknown:
         raise ServiceError(f"cannot change {unknown[0]!r}; changeable: {sorted(allowed)} (create a new asset for "

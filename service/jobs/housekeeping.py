@@ -1,4 +1,11 @@
-"""Housekeeping of the blob store: what a crash or a deleted record left behind.
+"""Housekeeping of the blob store: what a crash or a deleted record left behind, and raw files past
+their retention.
+
+Retention first: the records older (by recording time) than their asset's ``raw_retention_days``,
+or else ``GEARWATCH_RAW_RETENTION_DAYS``, are marked ``raw_expired_at`` (their analyses, stored
+views, rollups and reports stay). A blob is *referenced* while a record not expired names it:
+records of several assets can share one blob (dedupe is per asset), so the bytes go only when the
+last of them expires or is deleted.
 
 It removes only (1) staging files and (2) blobs that no record references, and each only once its
 modification time is older than the grace period (``GEARWATCH_HOUSEKEEPING_GRACE_S``). That makes
@@ -16,6 +23,14 @@ database, without any lock between them:
   killed in between leaves the file in ``.trash``, and the next run puts back what is referenced
   or recent before it removes anything.
 
+In object storage (:class:`S3BlobStore`) there is no rename: a candidate (``LastModified`` older
+than the grace period, no record) has its ``LastModified`` read again just before it is deleted, so
+an upload that renewed it meanwhile keeps it; what is left is the one round trip between that read
+and the delete, where a second upload of the same unreferenced bytes could lose its blob (a
+``410`` on its raw download; its analysis is stored). Uploads of the same bytes to one asset are
+duplicates and never reach the store, so this needs the same bytes from another asset in that
+instant, after the first copy had been unreferenced for the whole grace period.
+
 Expired upload claims (of a process killed during an analysis) are removed as well.
 """
 
@@ -27,16 +42,16 @@ import re
 import time
 from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass
-from datetime import datetime, timezone
+from datetime import datetime, timedelta, timezone
 from pathlib import Path
 from typing import Any
 
-from sqlalchemy import delete, select
+from sqlalchemy import delete, select, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from db.models import Record, UploadClaim
+from db.models import Asset, Record, UploadClaim
 
-from service.ingest.blobs import BlobStore
+from service.ingest.blobs import BlobStore, DirectoryBlobStore, S3BlobStore
 
 log = logging.getLogger("gearwatch.housekeeping")
 
@@ -48,12 +63,15 @@ BATCH = 500
 
 @dataclass(frozen=True, slots=True)
 class Housekept:
-    """What one run removed: staging files, unreferenced blobs, their bytes, expired claims."""
+    """What one run removed: staging files, unreferenced blobs, their bytes, expired claims, and
+    the records whose raw file expired in this run (their blobs counted in ``blobs_removed`` once no
+    other record keeps them)."""
 
     staging_removed: int
     blobs_removed: int
     bytes_freed: int
     claims_removed: int
+    raw_expired: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -72,8 +90,8 @@ def _referenced(s: Session, digests: Iterable[str]) -> set[str]:
     items = list(digests)
     found: set[str] = set()
     for i in range(0, len(items), BATCH):
-        found.update(s.scalars(select(Record.content_hash).where(Record.content_hash.in_(items[i:i + BATCH]))
-                               .distinct()))
+        found.update(s.scalars(select(Record.content_hash).where(Record.content_hash.in_(items[i:i + BATCH]),
+                                                                 Record.raw_expired_at.is_(None)).distinct()))
     return found
 
 
@@ -87,25 +105,97 @@ def _blobs(root: Path) -> Iterator[Path]:
                 yield f
 
 
-def housekeep(blobs: BlobStore, sessions: sessionmaker[Session], grace_s: float, now: float | None = None) -> Housekept:
-    """Remove stale staging files, unreferenced blobs and expired upload claims (module docstring)."""
-    cutoff = (time.time() if now is None else now) - grace_s
-    staging = 0
-    if not blobs.root.exists():
-        return Housekept(0, 0, 0, _expired_claims(sessions))
-    trash = blobs.root / TRASH
-    trash.mkdir(exist_ok=True)
-    # 1. a previous run killed after moving files aside: put back what is referenced or recent
-    removed, freed = _settle(blobs, sessions, {f.name: f for f in trash.iterdir() if _DIGEST.fullmatch(f.name)},
-                             cutoff)
-    # 2. staging files of uploads that never finished (a crash, a killed worker)
+def housekeep(blobs: BlobStore, sessions: sessionmaker[Session], grace_s: float, now: float | None = None, *,
+              retention_days: float | None = None) -> Housekept:
+    """Mark the records past their raw-file retention, then remove stale staging files,
+    unreferenced blobs and expired upload claims (module docstring)."""
+    now = time.time() if now is None else now
+    cutoff = now - grace_s
+    expired = expire_raw(sessions, retention_days, datetime.fromtimestamp(now, timezone.utc))
+    # 1. staging files of uploads that never finished (a crash, a killed worker), and local copies
+    # of object-store blobs a killed analysis left
+    staging = freed = 0
     if blobs.staging.exists():
         for f in blobs.staging.iterdir():
             st = _old(f, cutoff)
             if st is not None and f.is_file():
                 freed += _unlink(f, st)
                 staging += 1
-    # 3. blobs no record references: moved aside, checked again, then removed
+    # 2. blobs no record references (or only expired records)
+    if isinstance(blobs, S3BlobStore):
+        removed, size = _sweep_objects(blobs, sessions, cutoff)
+    elif isinstance(blobs, DirectoryBlobStore):
+        removed, size = _sweep_directory(blobs, sessions, cutoff)
+    else:
+        raise TypeError(f"housekeeping knows no blob store {blobs!r}")
+    out = Housekept(staging, removed, freed + size, _expired_claims(sessions), expired)
+    if staging or removed or out.claims_removed or expired:
+        log.info("housekeeping: %d raw file(s) expired, %d staging file(s), %d unreferenced blob(s), %d bytes, "
+                 "%d expired claim(s)", expired, staging, removed, out.bytes_freed, out.claims_removed)
+    return out
+
+
+def expire_raw(sessions: sessionmaker[Session], retention_days: float | None, now: datetime) -> int:
+    """Mark ``raw_expired_at`` on the records past their asset's retention (its own
+    ``raw_retention_days``, else ``retention_days``; neither: kept); the records marked. A queued
+    record keeps its raw file until it is analysed."""
+    marked = 0
+    with sessions() as s:
+        own = sorted(set(s.scalars(select(Asset.raw_retention_days).where(Asset.raw_retention_days.is_not(None)))))
+        groups: list[tuple[float, Any]] = [(d, Asset.raw_retention_days == d) for d in own]
+        if retention_days is not None:
+            groups.append((retention_days, Asset.raw_retention_days.is_(None)))
+        for days, which in groups:
+            # one statement per distinct retention, not per asset
+            n = s.execute(update(Record).where(Record.asset_id.in_(select(Asset.id).where(which)),
+                                               Record.recorded_at < now - timedelta(days=days),
+                                               Record.raw_expired_at.is_(None), Record.status != "queued")
+                          .values(raw_expired_at=now).execution_options(synchronize_session=False)).rowcount
+            marked += int(n or 0)
+        s.commit()
+    return marked
+
+
+def _sweep_objects(blobs: S3BlobStore, sessions: sessionmaker[Session], cutoff: float) -> tuple[int, int]:
+    """Unreferenced objects older than ``cutoff``: each read again just before its delete
+    (module docstring); (removed, bytes freed)."""
+    removed = freed = 0
+    batch: list[tuple[str, int]] = []
+
+    def settle() -> None:
+        nonlocal removed, freed
+        with sessions() as s:
+            referenced = _referenced(s, (d for d, _ in batch))
+        for digest, size in batch:
+            if digest in referenced:
+                continue
+            mtime = blobs.mtime(digest)
+            if mtime is None or mtime >= cutoff:  # gone, or an upload renewed it just now
+                continue
+            blobs.remove(digest)
+            removed, freed = removed + 1, freed + size
+        batch.clear()
+
+    for blob in blobs.blobs():
+        if blob.mtime < cutoff:
+            batch.append((blob.digest, blob.size))
+            if len(batch) >= BATCH:
+                settle()
+    if batch:
+        settle()
+    return removed, freed
+
+
+def _sweep_directory(blobs: DirectoryBlobStore, sessions: sessionmaker[Session], cutoff: float) -> tuple[int, int]:
+    """Unreferenced files older than ``cutoff``: moved aside, checked again, removed (module
+    docstring); (removed, bytes freed)."""
+    if not blobs.root.exists():
+        return 0, 0
+    trash = blobs.root / TRASH
+    trash.mkdir(exist_ok=True)
+    # a previous run killed after moving files aside: put back what is referenced or recent
+    removed, freed = _settle(blobs, sessions, {f.name: f for f in trash.iterdir() if _DIGEST.fullmatch(f.name)},
+                             cutoff)
     old = {f.name: f for f in _blobs(blobs.root) if _old(f, cutoff) is not None}
     if old:
         with sessions() as s:
@@ -123,14 +213,10 @@ def housekeep(blobs: BlobStore, sessions: sessionmaker[Session], grace_s: float,
                 moved[name] = aside
         n, size = _settle(blobs, sessions, moved, cutoff)
         removed, freed = removed + n, freed + size
-    out = Housekept(staging, removed, freed, _expired_claims(sessions))
-    if staging or removed or out.claims_removed:
-        log.info("housekeeping: %d staging file(s), %d unreferenced blob(s), %d bytes, %d expired claim(s)",
-                 staging, removed, freed, out.claims_removed)
-    return out
+    return removed, freed
 
 
-def _settle(blobs: BlobStore, sessions: sessionmaker[Session], aside: dict[str, Path], cutoff: float) -> tuple[int, int]:
+def _settle(blobs: DirectoryBlobStore, sessions: sessionmaker[Session], aside: dict[str, Path], cutoff: float) -> tuple[int, int]:
     """Blobs moved aside (digest -> path): put back those a record references or an upload
     refreshed, remove the others; (removed, bytes freed)."""
     if not aside:
@@ -148,7 +234,7 @@ def _settle(blobs: BlobStore, sessions: sessionmaker[Session], aside: dict[str, 
     return removed, freed
 
 
-def _restore(blobs: BlobStore, aside: Path) -> None:
+def _restore(blobs: DirectoryBlobStore, aside: Path) -> None:
     final = blobs.root / blobs.relpath(aside.name)
     final.parent.mkdir(parents=True, exist_ok=True)
     try:

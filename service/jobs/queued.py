@@ -163,9 +163,11 @@ def analyse_record(monitor: Monitor, record_id: int, curve_built: Callable[[], N
     curve, key = (None, None) if outside is not None else ensure_curve(monitor, ctx, curve_built)
     # through the monitor's analysis processes, as in embedded mode: the memory ceiling
     # (GEARWATCH_ANALYSIS_MEMORY_BYTES) holds in a worker too, and a crash ends a pool process, not the worker
-    done = monitor.run_analysis(AnalysisJob(str(monitor.blobs.path(record.blob)), meta, monitor.read_options(asset, meta),
-                               record_options(ctx, asset, meta), curve, key, ctx.op.speed_rad_s / (2 * math.pi),
-                               baselines, no_curve_reason=outside))
+    with monitor.raw_file(record) as path:
+        done = monitor.run_analysis(AnalysisJob(str(path), meta, monitor.read_options(asset, meta),
+                                                record_options(ctx, asset, meta), curve, key,
+                                                ctx.op.speed_rad_s / (2 * math.pi), baselines,
+                                                no_curve_reason=outside))
     with monitor.sessions() as s:
         # the row lock orders two workers finishing the same record: the second sees it analysed
         record = s.scalar(select(Record).where(Record.id == record_id).with_for_update())

@@ -32,7 +32,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from db.models import ReportSchedule, Report
 
 from service.alarms import store as alarm_store
-from service.ingest.blobs import BlobStore
+from service.ingest.blobs import open_blob_store
 from service.notify.channels import senders
 from service.errors import ServiceError
 from service.jobs.housekeeping import housekeep
@@ -159,7 +159,7 @@ class Scheduler:
     def __init__(self, sessions: sessionmaker[Session], settings: Settings, queue: Queue | None = None) -> None:
         self.runner = ReportRunner(sessions)
         self.outbox = Outbox(sessions, settings.outbox_backoff_s, senders(settings), settings.outbox_claim_lease_s)
-        blobs = BlobStore(settings.data_dir / "blobs")
+        blobs = open_blob_store(settings)
 
         def alarm_tick() -> None:
             with sessions() as s:
@@ -185,7 +185,8 @@ class Scheduler:
                 ("reports", reports, settings.scheduler_tick_s, now),
                 ("alarms", alarm_tick, settings.scheduler_tick_s, now),
                 ("outbox", outbox, settings.outbox_tick_s, now),
-                ("housekeeping", lambda: housekeep(blobs, sessions, settings.housekeeping_grace_s),
+                ("housekeeping", lambda: housekeep(blobs, sessions, settings.housekeeping_grace_s,
+                                                   retention_days=settings.raw_retention_days),
                  settings.housekeeping_interval_s, now + timedelta(seconds=settings.housekeeping_interval_s)),
                 *jobs):
             self._aps.add_job(_logged(name, fn), IntervalTrigger(seconds=every), id=name, max_instances=1,

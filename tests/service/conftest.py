@@ -1,6 +1,8 @@
 """Fixtures of the service tests: a fresh database per test (SQLite in the test's folder, or a
-fresh PostgreSQL database when ``GEARWATCH_TEST_DATABASE=postgresql``), API keys of every scope,
-and synthetic records of the paper's gearbox (the twin curve is built once per test session)."""
+fresh PostgreSQL database when ``GEARWATCH_TEST_DATABASE=postgresql``), a blob store per test (a
+folder in the test's data directory, or a fresh prefix on a local S3 server when
+``GEARWATCH_TEST_BLOB_STORE=s3``: ``tests/service/s3.py``), API keys of every scope, and synthetic
+records of the paper's gearbox (the twin curve is built once per test session)."""
 
 from __future__ import annotations
 
@@ -17,6 +19,7 @@ from service.app import create_app
 from service.access.keys import create_key
 from service.settings import Settings
 from tests.service.helpers import PRESET, h
+from tests.service.s3 import S3Server, s3_wanted
 
 PG_ADMIN_URL = os.environ.get("GEARWATCH_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/test")
 
@@ -52,13 +55,39 @@ def database_url(tmp_path) -> Iterator[str]:
         yield f"sqlite:///{tmp_path / 'gearwatch.db'}"
 
 
+@pytest.fixture(scope="session")
+def s3_server(tmp_path_factory) -> Iterator[S3Server]:
+    """moto's S3 server for the session; boto3 finds it through the ``AWS_*`` variables, set here
+    for the session (so the API, worker and scheduler processes a test starts inherit them)."""
+    server = S3Server.start(tmp_path_factory.mktemp("s3") / "moto.log")
+    saved = {k: os.environ.get(k) for k in server.env}
+    os.environ.update(server.env)
+    try:
+        yield server
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+        server.stop()
+
+
 @pytest.fixture
-def settings(tmp_path, curve_cache, database_url) -> Settings:
+def blob_url(request) -> str | None:
+    """The test's ``GEARWATCH_BLOB_URL``: None (the data directory's folder), or a fresh prefix on
+    the local S3 server when ``GEARWATCH_TEST_BLOB_STORE=s3``."""
+    return request.getfixturevalue("s3_server").url() if s3_wanted() else None
+
+
+@pytest.fixture
+def settings(tmp_path, curve_cache, database_url, blob_url) -> Settings:
     # analyses in the request's thread: a process pool per test would spawn interpreters for
     # nothing; test_concurrent_uploads_over_a_real_server runs the pool
     # a small wear-rate table for the prognosis (one speed, three torques, 8 x 6 cells): any test that
     # reaches GET .../prognosis (the schemathesis run does) builds it in seconds, not minutes
     return Settings(data_dir=tmp_path / "data", cache_dir=curve_cache, database_url=database_url, analysis_workers=0,
+                    blob_url=blob_url,
                     wear_table_profile_cells=8, wear_table_width_cells=6, wear_table_speed_factors=[1.0],
                     wear_table_torque_factors=[0.75, 1.0, 1.25], wear_table_depth_um=30.0)
 

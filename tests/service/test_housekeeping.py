@@ -22,7 +22,7 @@ from sqlalchemy import func, select
 
 from db.models import Record, UploadClaim
 from db.session import make_engine, session_factory
-from service.ingest.blobs import BlobStore
+from service.ingest.blobs import DirectoryBlobStore as BlobStore
 from service.demo import ServerThread
 from service.jobs.housekeeping import housekeep
 from tests.service.helpers import PRESET, h, synthetic_wav, upload, variant
@@ -93,7 +93,8 @@ def test_housekeeping_removes_only_old_leftovers(client, keys, asset, settings, 
     code, out, err = cli("housekeeping", "--json")
     assert code == 0, err
     assert json.loads(out) == {"staging_removed": 1, "blobs_removed": 2,
-                               "bytes_freed": 5000 + 3800 + deleted["size_bytes"], "claims_removed": 0}
+                               "bytes_freed": 5000 + 3800 + deleted["size_bytes"], "claims_removed": 0,
+                               "raw_expired": 0}
     assert kept_path.exists() and not gone_blob.exists() and not orphan.exists() and not stale.exists()
     assert young_orphan.exists() and fresh.exists()
     assert client.get(f"/api/v1/records/{kept['id']}/raw", headers=h(keys["read"])).status_code == 200

@@ -21,13 +21,14 @@ from sqlalchemy import func, select
 from db.migrate import upgrade
 from db.models import Analysis, Asset, Record, TwinCurveRow
 from db.session import make_engine, session_factory
-from service.ingest.blobs import BlobStore
+from service.ingest.blobs import S3BlobStore, open_blob_store
 from service.jobs.housekeeping import housekeep
 from service.access.keys import create_key
 from service.jobs.queue import ANALYSE, Queue
 from service.settings import Settings
 from tests.service.conftest import PG_ADMIN_URL
 from tests.service.helpers import PRESET, synthetic_wav, variant
+from tests.service.s3 import s3_wanted
 from tests.service.queue_cluster import Cluster, OwnPostgres, RedisServer, shared_postgres_database, wait_for
 
 pytestmark = pytest.mark.skipif(shutil.which("redis-server") is None, reason="redis-server is not installed")
@@ -43,11 +44,12 @@ def _record(seed: int) -> bytes:
 
 
 class Installation:
-    def __init__(self, folder: Path, db_url: str, queue_url: str, namespace: str, curve_cache: Path) -> None:
+    def __init__(self, folder: Path, db_url: str, queue_url: str, namespace: str, curve_cache: Path,
+                 blob_url: str | None = None) -> None:
         self.folder = folder
         self.db_url = db_url
         self.settings = Settings(data_dir=folder / "data", cache_dir=curve_cache, database_url=db_url,
-                                 queue_url=queue_url, queue_namespace=namespace)
+                                 queue_url=queue_url, queue_namespace=namespace, blob_url=blob_url)
         upgrade(db_url)
         self.engine = make_engine(db_url)
         self.sessions = session_factory(self.engine)
@@ -59,6 +61,8 @@ class Installation:
                     "GEARWATCH_QUEUE_NAMESPACE": namespace, "GEARWATCH_QUEUE_HEARTBEAT_S": str(HEARTBEAT_S),
                     "GEARWATCH_JOB_BACKOFF_S": "0.2", "GEARWATCH_ANALYSIS_WORKERS": "0",
                     "GEARWATCH_MAX_UPLOADS_PER_KEY": "64", "GEARWATCH_HOUSEKEEPING_GRACE_S": "3600"})
+        if blob_url is not None:
+            env["GEARWATCH_BLOB_URL"] = blob_url
         self.cluster = Cluster(folder, env)
 
     def headers(self) -> dict[str, str]:
@@ -141,10 +145,10 @@ def _warm_curve(cache: Path) -> None:
 
 
 @pytest.fixture(scope="module")
-def inst(tmp_path_factory, redis_server, postgres, curve_cache):
+def inst(request, tmp_path_factory, redis_server, postgres, curve_cache):
     _warm_curve(curve_cache)
     installation = Installation(tmp_path_factory.mktemp("queued"), postgres[0], redis_server.url,
-                                f"gwtest-{uuid.uuid4().hex[:8]}", curve_cache)
+                                f"gwtest-{uuid.uuid4().hex[:8]}", curve_cache, _blob_url(request))
     try:
         installation.cluster.start_api()
         installation.cluster.start_api()
@@ -174,13 +178,21 @@ def _uploads_flow(inst: Installation, asset_id: int, n: int, first_seed: int, ti
     got = httpx.get(inst.cluster.api_urls[1] + answers[0].headers["Location"], headers=inst.headers(), timeout=30)
     assert got.json()["status"] == "analysed" and got.json()["analysis"]["wear"]["depth_um"] is not None
     # housekeeping (grace 0) removes nothing a record references, and leaves nothing unreferenced
-    housekeep(BlobStore(inst.settings.data_dir / "blobs"), inst.sessions, 0.0)
+    housekeep(open_blob_store(inst.settings), inst.sessions, 0.0)
     with inst.sessions() as s:
         referenced = set(s.scalars(select(Record.blob)))
     assert _blob_files(inst) == referenced and len(referenced - before) == n
 
 
+def _blob_url(request) -> str | None:
+    """A fresh prefix on the local S3 server under ``GEARWATCH_TEST_BLOB_STORE=s3`` (tests/service/s3.py)."""
+    return request.getfixturevalue("s3_server").url() if s3_wanted() else None
+
+
 def _blob_files(inst: Installation) -> set[str]:
+    store = open_blob_store(inst.settings)
+    if isinstance(store, S3BlobStore):
+        return {store.relpath(b.digest) for b in store.blobs()}
     root = inst.settings.data_dir / "blobs"
     return {str(p.relative_to(root)) for p in root.rglob("*") if p.is_file() and "staging" not in p.parts}
 
@@ -210,6 +222,7 @@ def test_rejections_store_nothing_and_wait_answers_201(inst, asset_id):
     assert again.status_code == 200 and again.json()["duplicate"] is True
 
 
+@pytest.mark.skipif(s3_wanted(), reason="the poison is a folder where the directory store expects a file")
 def test_poison_record_fails_after_3_attempts_and_others_flow(inst, asset_id):
     r = inst.upload(inst.cluster.api_urls[0], asset_id, _record(20), wait_s=60)
     assert r.status_code == 201

@@ -9,7 +9,7 @@ import hashlib
 import pytest
 from starlette.requests import Request
 
-from service.ingest.blobs import BlobStore
+from service.ingest.blobs import DirectoryBlobStore as BlobStore
 from service.uploads import UploadAbandoned, receive_upload
 
 BOUNDARY = "b0undary"
