@@ -100,7 +100,8 @@ def test_housekeeping_removes_only_old_leftovers(client, keys, asset, settings, 
     assert client.get(f"/api/v1/records/{kept['id']}/raw", headers=h(keys["read"])).status_code == 200
     # nothing old is left: a second run removes nothing
     code, out, _ = cli("housekeeping", "--json")
-    assert json.loads(out) == {"staging_removed": 0, "blobs_removed": 0, "bytes_freed": 0, "claims_removed": 0}
+    assert json.loads(out) == {"staging_removed": 0, "blobs_removed": 0, "bytes_freed": 0, "claims_removed": 0,
+                               "raw_expired": 0}
 
 
 @pytest.mark.contract

@@ -19,14 +19,11 @@ depends_on = None
 
 
 def upgrade() -> None:
-    with op.batch_alter_table("assets") as batch:
-        batch.add_column(sa.Column("raw_retention_days", sa.Float, nullable=True))
-    with op.batch_alter_table("records") as batch:
-        batch.add_column(sa.Column("raw_expired_at", sa.DateTime(timezone=True), nullable=True))
+    op.add_column("assets", sa.Column("raw_retention_days", sa.Float, nullable=True))
+    op.add_column("records", sa.Column("raw_expired_at", sa.DateTime(timezone=True), nullable=True))
 
 
 def downgrade() -> None:
-    with op.batch_alter_table("records") as batch:
-        batch.drop_column("raw_expired_at")
-    with op.batch_alter_table("assets") as batch:
-        batch.drop_column("raw_retention_days")
+    # plain ALTER TABLE ... DROP COLUMN: a batch copy would cascade-delete the children on SQLite
+    op.execute("ALTER TABLE records DROP COLUMN raw_expired_at")
+    op.execute("ALTER TABLE assets DROP COLUMN raw_retention_days")
