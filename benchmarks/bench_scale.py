@@ -1,4 +1,5 @@
-"""Queued mode against embedded mode on this machine, in one run (issue 22).
+"""Queued mode against embedded mode, and the S3 blob store beside the directory store, on this
+machine, in one run (issues 22 and 23).
 
 For each mode, ``--uploads`` distinct records (2 s synthetic WAVs of the paper's stage 1) are
 uploaded by ``--clients`` clients to one ``gearwatch serve``; measured: uploads/s (records
@@ -11,8 +12,18 @@ the job's start is the worker's log line, its enqueue the benchmark's clock.
 
     .venv/bin/python benchmarks/bench_scale.py --uploads 24 --clients 4
 
+The blob stores (issue 23, ``--stores``): queued with 1 worker on the directory store and on an
+S3 store (moto's standalone server, the tests' local S3 server, started on a free port;
+``GEARWATCH_BLOB_URL=s3://...``), uploads/s of both in the same run, and per record: the CPU
+seconds of the API's and of the worker's processes (their process trees, from /proc), the
+database's growth (PostgreSQL's table and index sizes) and the blob bytes. ``--record-s`` and
+``--fs`` give the records' length and rate (the capacity model of docs/scaling.md uses the issue's
+30 s at 25.6 kHz). ``--quick`` runs only the store modes, with 6 uploads by 2 clients:
+
+    .venv/bin/python benchmarks/bench_scale.py --stores --quick --record-s 30 --fs 25600
+
 The database is one created for the run on the machine's PostgreSQL (127.0.0.1:5432), the Redis one
-the benchmark starts on a free port. Writes its section of benchmarks/RESULTS.md.
+the benchmark starts on a free port. Writes its section(s) of benchmarks/RESULTS.md.
 """
 
 from __future__ import annotations
@@ -43,6 +54,7 @@ from service.jobs.queue import ANALYSE, Queue  # noqa: E402
 from service.settings import Settings  # noqa: E402
 from tests.service.helpers import PRESET, synthetic_wav, variant  # noqa: E402
 from tests.service.queue_cluster import Cluster, RedisServer, shared_postgres_database  # noqa: E402
+from tests.service.s3 import S3Server  # noqa: E402
 
 PG_ADMIN = os.environ.get("GEARWATCH_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/postgres")
 
@@ -51,9 +63,34 @@ def p95(values: list[float]) -> float:
     return statistics.quantiles(values, n=20)[-1] if len(values) > 1 else values[0]
 
 
+def session_cpu_s(sid: int) -> float:
+    """CPU seconds (user + system, with reaped children) of the processes of session ``sid`` (a
+    process the Cluster started, with its workers' forks)."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:  # gone meanwhile
+            continue
+        if int(fields[3]) == sid:  # field 6 of stat, the session id
+            total += sum(int(v) for v in fields[11:15])  # utime, stime, cutime, cstime
+    return total / tick
+
+
+def database_bytes(sessions) -> int:
+    from sqlalchemy import text
+
+    with sessions() as s:
+        return int(s.scalar(text("SELECT sum(pg_total_relation_size(c.oid)) FROM pg_class c "
+                                 "WHERE c.relkind = 'r' AND c.relnamespace = 'public'::regnamespace")))
+
+
 def run_mode(folder: Path, db_url: str, cache: Path, queue_url: str | None, workers: int, uploads: int,
-             clients: int, seed0: int) -> dict:
+             clients: int, seed0: int, extra_env: dict[str, str] | None = None, record_s: float = 2.0,
+             fs: float = 12800.0) -> dict:
     env = {k: v for k, v in os.environ.items() if not k.startswith("GEARWATCH_")}
+    env.update(extra_env or {})
     env.update({"GEARWATCH_DATA_DIR": str(folder / "data"), "GEARWATCH_CACHE_DIR": str(cache),
                 "GEARWATCH_DATABASE_URL": db_url, "GEARWATCH_MAX_UPLOADS_PER_KEY": "64",
                 "GEARWATCH_ANALYSIS_WORKERS": "2" if queue_url is None else "0"})
@@ -76,10 +113,15 @@ def run_mode(folder: Path, db_url: str, cache: Path, queue_url: str | None, work
         # warm: the curve (cached on disk after the first mode) and each worker's first job
         for k in range(max(workers, 1)):
             r = httpx.post(f"{base}/api/v1/assets/{aid}/records", params={"wait": 60} if queue_url else None,
-                           files={"file": ("w.wav", variant(synthetic_wav(0.0, 7, duration_s=2.0), seed0 - 1 - k))},
+                           files={"file": ("w.wav", variant(synthetic_wav(0.0, 7, duration_s=record_s, fs=fs),
+                                                            seed0 - 1 - k))},
                            headers=hdr, timeout=600)
             assert r.status_code == 201, r.text
-        data = [variant(synthetic_wav(0.0, 7, duration_s=2.0), seed0 + i) for i in range(uploads)]
+        wav = synthetic_wav(0.0, 7, duration_s=record_s, fs=fs)
+        data = [variant(wav, seed0 + i) for i in range(uploads)]
+        db0 = database_bytes(sessions)
+        cpu0 = {"api": session_cpu_s(cluster.apis[0].pid),
+                "worker": sum(session_cpu_s(p.pid) for p in cluster.workers.values())}
         starts: dict[int, float] = {}
 
         def send(blob: bytes) -> tuple[int, float, float]:
@@ -108,7 +150,10 @@ def run_mode(folder: Path, db_url: str, cache: Path, queue_url: str | None, work
             latency = [done[i].timestamp() - starts[i] for i in ids]
             t_last = max(v.timestamp() for v in done.values())
         out = {"uploads_per_s": len(ids) / (t_last - t_first), "p95_s": p95(latency),
-               "median_s": statistics.median(latency)}
+               "median_s": statistics.median(latency),
+               "api_cpu_s": (session_cpu_s(cluster.apis[0].pid) - cpu0["api"]) / len(ids),
+               "worker_cpu_s": (sum(session_cpu_s(p.pid) for p in cluster.workers.values()) - cpu0["worker"]) / len(ids),
+               "db_bytes": (database_bytes(sessions) - db0) / len(ids), "blob_bytes": len(data[0])}
         if queue_url:
             out["overhead_ms"] = queue_overhead(cluster, Settings(**{k.removeprefix("GEARWATCH_").lower(): v
                                                                     for k, v in env.items()
@@ -149,46 +194,84 @@ def queue_overhead(cluster: Cluster, settings: Settings, record_id: int, n: int 
     return statistics.median(samples)
 
 
+def _with_database(fn):
+    made = shared_postgres_database(PG_ADMIN)
+    if made is None:
+        raise SystemExit(f"no PostgreSQL at {PG_ADMIN}")
+    db_url, admin = made
+    try:
+        return fn(db_url)
+    finally:
+        import sqlalchemy as sa
+
+        with admin.connect() as c:
+            c.execute(sa.text(f'DROP DATABASE IF EXISTS "{db_url.rsplit("/", 1)[1]}" WITH (FORCE)'))
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--uploads", type=int, default=24)
     ap.add_argument("--clients", type=int, default=4)
+    ap.add_argument("--stores", action="store_true", help="the blob stores too: directory and S3, queued, 1 worker")
+    ap.add_argument("--quick", action="store_true", help="only the store modes, 6 uploads by 2 clients")
+    ap.add_argument("--record-s", type=float, default=2.0, help="seconds per record")
+    ap.add_argument("--fs", type=float, default=12800.0, help="sampling rate of the records, Hz")
     args = ap.parse_args()
+    if args.quick:
+        args.stores, args.uploads, args.clients = True, 6, 2
     with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmp:
         root = Path(tmp)
         redis = RedisServer.start(root)
+        s3 = S3Server.start(root / "moto.log") if args.stores else None
         cache = root / "cache"
-        results = {}
+        results, stores = {}, {}
+        modes = [] if args.quick else [("embedded", None, 0), ("queued, 1 worker", redis.url, 1),
+                                       ("queued, 2 workers", redis.url, 2)]
         try:
-            for label, queue_url, workers in (("embedded", None, 0), ("queued, 1 worker", redis.url, 1),
-                                              ("queued, 2 workers", redis.url, 2)):
-                made = shared_postgres_database(PG_ADMIN)
-                if made is None:
-                    raise SystemExit(f"no PostgreSQL at {PG_ADMIN}")
-                db_url, admin = made
-                try:
-                    results[label] = run_mode(root / label.replace(" ", "").replace(",", "-"), db_url, cache,
-                                              queue_url, workers, args.uploads, args.clients, 10_000)
-                finally:
-                    import sqlalchemy as sa
-
-                    with admin.connect() as c:
-                        c.execute(sa.text(f'DROP DATABASE IF EXISTS "{db_url.rsplit("/", 1)[1]}" WITH (FORCE)'))
+            for label, queue_url, workers in modes:
+                results[label] = _with_database(lambda db: run_mode(
+                    root / label.replace(" ", "").replace(",", "-"), db, cache, queue_url, workers, args.uploads,
+                    args.clients, 10_000, record_s=args.record_s, fs=args.fs))
                 print(label, results[label], flush=True)
+            if s3 is not None:
+                for label, env in (("directory", {}),
+                                   ("S3 (moto server)", {**s3.env, "GEARWATCH_BLOB_URL": s3.url()})):
+                    stores[label] = _with_database(lambda db: run_mode(
+                        root / ("store-" + label.split()[0]), db, cache, redis.url, 1, args.uploads, args.clients,
+                        20_000, extra_env=env, record_s=args.record_s, fs=args.fs))
+                    print(label, stores[label], flush=True)
         finally:
             redis.stop()
+            if s3 is not None:
+                s3.stop()
     cores = os.cpu_count()
     load = os.getloadavg()[0]
-    lines = [f"Command: `.venv/bin/python benchmarks/bench_scale.py --uploads {args.uploads} --clients {args.clients}` "
-             f"({cores} cores, load average {load:.1f} at the end: the machine is shared)", "",
-             "| mode | uploads/s | p95 upload-to-analysed, s | median, s |", "|---|---|---|---|"]
-    for label, r in results.items():
-        lines.append(f"| {label} | {r['uploads_per_s']:.2f} | {r['p95_s']:.2f} | {r['median_s']:.2f} |")
-    overhead = [r["overhead_ms"] for r in results.values() if "overhead_ms" in r]
-    lines += ["", f"Queue overhead per job (enqueue to start, empty queue, Redis, median of 20 no-op jobs): "
-              f"{statistics.median(overhead):.1f} ms."]
-    write_section("Scale-out: job queue (issue 22)", "\n".join(lines))
-    print("\n".join(lines))
+    command = (f"`.venv/bin/python benchmarks/bench_scale.py --uploads {args.uploads} --clients {args.clients}"
+               f"{' --stores' if args.stores else ''}{' --quick' if args.quick else ''} --record-s {args.record_s:g} "
+               f"--fs {args.fs:g}` ({cores} cores, load average {load:.1f} at the end: the machine is shared)")
+    if results:
+        lines = [f"Command: {command}", "",
+                 "| mode | uploads/s | p95 upload-to-analysed, s | median, s |", "|---|---|---|---|"]
+        for label, r in results.items():
+            lines.append(f"| {label} | {r['uploads_per_s']:.2f} | {r['p95_s']:.2f} | {r['median_s']:.2f} |")
+        overhead = [r["overhead_ms"] for r in results.values() if "overhead_ms" in r]
+        lines += ["", f"Queue overhead per job (enqueue to start, empty queue, Redis, median of 20 no-op jobs): "
+                  f"{statistics.median(overhead):.1f} ms."]
+        write_section("Scale-out: job queue (issue 22)", "\n".join(lines))
+        print("\n".join(lines))
+    if stores:
+        lines = [f"Command: {command}", "",
+                 f"Queued mode, 1 worker (`--processes 1 --threads 1`), {args.uploads} uploads of "
+                 f"{args.record_s:g} s records at {args.fs:g} Hz (vibration + tacho WAV) by {args.clients} clients; "
+                 "per record: CPU of the API's and the worker's process trees, database growth (tables and indexes), "
+                 "blob bytes.", "",
+                 "| blob store | uploads/s | p95 upload-to-analysed, s | API CPU s/record | worker CPU s/record "
+                 "| DB bytes/record | blob bytes/record |", "|---|---|---|---|---|---|---|"]
+        for label, r in stores.items():
+            lines.append(f"| {label} | {r['uploads_per_s']:.3f} | {r['p95_s']:.1f} | {r['api_cpu_s']:.2f} | "
+                         f"{r['worker_cpu_s']:.2f} | {r['db_bytes']:.0f} | {r['blob_bytes']} |")
+        write_section("Scale-out II: blob stores (issue 23)", "\n".join(lines))
+        print("\n".join(lines))
 
 
 if __name__ == "__main__":

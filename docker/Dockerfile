@@ -9,8 +9,10 @@ COPY twin ./twin
 COPY dsp ./dsp
 COPY db ./db
 COPY service ./service
+# the extras to install: compose.scaled.yaml adds postgres (the PostgreSQL driver)
+ARG EXTRAS=formats
 RUN /opt/gearwatch/bin/python -m pip install --no-cache-dir --upgrade pip \
- && /opt/gearwatch/bin/python -m pip install --no-cache-dir '.[formats]'
+ && /opt/gearwatch/bin/python -m pip install --no-cache-dir ".[${EXTRAS}]"
 
 FROM python:3.11-slim AS runtime
 RUN apt-get update && apt-get install -y --no-install-recommends libsndfile1 \

@@ -125,3 +125,66 @@ def test_metrics_scraped_with_the_compose_token(tmp_path) -> None:
         assert c.get("/metrics", headers={"Authorization": "Bearer wrong-token-of-32-characters"}).status_code == 401
         ok = c.get("/metrics", headers={"Authorization": f"Bearer {token}"})
         assert ok.status_code == 200 and "# TYPE gearwatch_wear_depth_um gauge" in ok.text
+
+
+SCALED = DOCKER / "compose.scaled.yaml"
+
+
+def _gearwatch_services(spec: dict) -> dict[str, dict]:
+    return {name: svc for name, svc in spec["services"].items() if svc.get("image") == "gearwatch:latest"}
+
+
+@pytest.mark.contract
+def test_the_scaled_compose_runs_the_parts_with_commands_and_settings_that_exist() -> None:
+    """compose.scaled.yaml (issue 23): PostgreSQL, Redis, 2 API replicas behind one port, 2 workers,
+    the scheduler, Prometheus, Grafana and an S3-compatible store; every gearwatch command and
+    option it runs is the CLI's, every GEARWATCH_ variable it sets or reads is a setting, the image's
+    extras are the project's."""
+    import tomllib
+
+    from service.settings import Settings
+
+    text = SCALED.read_text()
+    spec = yaml.safe_load(text)
+    services = spec["services"]
+    images = {name: svc.get("image", "") for name, svc in services.items()}
+    assert images["postgres"].startswith("postgres:") and images["redis"].startswith("redis:")
+    assert images["minio"].startswith("minio/minio") and images["prometheus"].startswith("prom/prometheus")
+    assert images["grafana"].startswith("grafana/grafana") and images["proxy"].startswith("nginx:")
+    ours = _gearwatch_services(spec)
+    apis = [n for n, s in ours.items() if s.get("command", [None])[0] == "serve"]
+    workers = [n for n, s in ours.items() if s.get("command", [None])[0] == "worker"]
+    assert len(apis) == 2 and "ports" not in services[apis[0]] and services["proxy"]["ports"] == ["8000:8000"]
+    assert sum(services[n].get("deploy", {}).get("replicas", 1) for n in workers) == 2
+    assert [n for n, s in ours.items() if s.get("command") == ["scheduler"]] == ["scheduler"]
+    # the proxy balances over exactly the API replicas, Prometheus scrapes them and the workers
+    conf = (DOCKER / "nginx" / "nginx.conf").read_text()
+    assert sorted(re.findall(r"server (\S+):8000", conf)) == sorted(apis)
+    prom = yaml.safe_load((DOCKER / "prometheus" / "prometheus.scaled.yml").read_text())
+    assert services["prometheus"]["volumes"][0].startswith("./prometheus/prometheus.scaled.yml:")
+    jobs = {j["job_name"]: j for j in prom["scrape_configs"]}
+    assert sorted(jobs["gearwatch"]["static_configs"][0]["targets"]) == sorted(f"{n}:8000" for n in apis)
+    assert jobs["gearwatch-workers"]["dns_sd_configs"][0]["names"] == workers
+    assert jobs["gearwatch-workers"]["dns_sd_configs"][0]["port"] == Settings().worker_metrics_port
+    # every command runs and takes its options
+    for name, svc in ours.items():
+        argv = list(svc["command"])
+        sub = [a for a in argv if not a.startswith("-")]
+        sub = sub[:2] if sub and sub[0] in ("db", "keys", "twin") else sub[:1]
+        code, out, err = _invoke(sub + ["--help"])
+        assert code == 0, (name, argv, err)
+        for opt in (a for a in argv if a.startswith("--")):
+            assert opt in out, (name, opt)
+    # every GEARWATCH_ variable is a setting (set in the environment, or read as ${...})
+    env = spec["x-gearwatch"]["environment"]
+    used = set(re.findall(r"\bGEARWATCH_[A-Z0-9_]+", text))
+    fields = {f"GEARWATCH_{f.upper()}" for f in Settings.model_fields}
+    assert used and used <= fields, sorted(used - fields)
+    assert env["GEARWATCH_BLOB_URL"].startswith("s3://") and env["AWS_ENDPOINT_URL"] == "http://minio:9000"
+    assert env["GEARWATCH_QUEUE_URL"].startswith("redis://redis:")
+    assert env["GEARWATCH_DATABASE_URL"].startswith("postgresql+psycopg://") and "@postgres:5432/" in env["GEARWATCH_DATABASE_URL"]
+    # the image is built with extras the project has (the PostgreSQL driver among them)
+    extras = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]["optional-dependencies"])
+    wanted = set(spec["x-gearwatch"]["build"]["args"]["EXTRAS"].split(","))
+    assert "postgres" in wanted and wanted <= extras
+    assert re.search(r"^ARG EXTRAS=formats$", (DOCKER / "Dockerfile").read_text(), re.M)
