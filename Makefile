@@ -52,9 +52,15 @@ test: $(STAMP) system-deps
 	$(BIN)/python -m pytest -q -m "not slow or contract"
 	GEARWATCH_TEST_DATABASE=postgresql $(BIN)/python -m pytest -q -m "not slow or contract" -k "not demo" $(PG_TESTS)
 
+# The API and worker suites again with the raw files in S3 (moto's S3 server, started by the tests:
+# tests/service/s3.py); `make test` runs the S3 smoke test of tests/service/test_blob_store.py.
+S3_TESTS := tests/service/test_api_assets.py tests/service/test_api_records.py tests/service/test_api_dashboard.py \
+            tests/service/test_service_flow.py tests/service/test_dedupe.py tests/service/test_retention.py \
+            tests/service/test_queue.py
 test-all: $(STAMP) system-deps
 	$(BIN)/python -m pytest -q
 	GEARWATCH_TEST_DATABASE=postgresql $(BIN)/python -m pytest -q $(PG_TESTS)
+	GEARWATCH_TEST_BLOB_STORE=s3 $(BIN)/python -m pytest -q $(S3_TESTS)
 
 # Every page at 1280 and 390 px and each page of a report's PDF as PNG, for a reviewer to look at
 # (build/screenshots/, not committed): the browser test, writing there.

@@ -59,3 +59,17 @@ def csrf(page_html: str) -> str:
     found = re.search(r'name="csrf_token" value="([^"]+)"', page_html)
     assert found, "the page has no form with a CSRF token"
     return found.group(1)
+
+
+def blob_files(settings) -> list:
+    """Every file of the settings' blob store, committed or staged: in a directory store the files
+    under its folder; in an S3 store its objects and the local staging folder's files."""
+    from service.ingest.blobs import S3BlobStore, open_blob_store
+
+    store = open_blob_store(settings)
+    if isinstance(store, S3BlobStore):
+        staged = [p for p in store.staging.iterdir() if p.is_file()] if store.staging.exists() else []
+        return [store.relpath(b.digest) for b in store.blobs()] + staged
+    root = store.root
+    return [p for p in root.rglob("*") if p.is_file()] if root.exists() else []
+

@@ -12,18 +12,13 @@ from fastapi.testclient import TestClient
 from scipy.io import savemat, wavfile
 
 from service.app import create_app
-from tests.service.helpers import PRESET, h, synthetic_wav, upload
+from tests.service.helpers import PRESET, blob_files, h, synthetic_wav, upload
 
 PROBLEM = "application/problem+json"
 
 
 def records_stored(client, key, asset_id) -> int:
     return client.get(f"/api/v1/assets/{asset_id}/records", headers=h(key)).json()["count"]
-
-
-def blob_files(settings) -> list:
-    root = settings.data_dir / "blobs"
-    return [p for p in root.rglob("*") if p.is_file()] if root.exists() else []
 
 
 @pytest.mark.contract

@@ -18,7 +18,7 @@ from db.models import Base, Record, UploadClaim
 from db.session import make_engine, session_factory
 from service import monitor as monitor_module
 from service.demo import ServerThread
-from tests.service.helpers import PRESET, h, synthetic_wav, upload, variant
+from tests.service.helpers import PRESET, blob_files, h, synthetic_wav, upload, variant
 
 #: Tables an upload may write to; a rejected one must leave each of them as it was.
 UPLOAD_TABLES = ("records", "analyses", "analysis_views", "baselines", "twin_curves", "upload_claims", "metric_rollups",
@@ -129,8 +129,7 @@ def test_a_rejected_upload_leaves_no_row(client, keys, asset, settings) -> None:
                 upload(client, keys["write"], asset["id"], synthetic_wav(0.0, 0), fs="-5")]
     assert [r.status_code for r in rejected] == [415, 422, 422], [r.text for r in rejected]
     assert _counts(settings) == empty
-    assert not list((settings.data_dir / "blobs").glob("??/*"))
-    assert not list((settings.data_dir / "blobs" / ".staging").iterdir())
+    assert blob_files(settings) == []
     assert upload(client, keys["write"], asset["id"], synthetic_wav(0.0, 0)).status_code == 201
     counts = _counts(settings)
     assert counts["twin_curves"] == 1 and counts["records"] == 1 and counts["analysis_views"] == 1
