@@ -104,6 +104,9 @@ services:
   worker:
     <<: [*gearwatch, *after-migrate]
     command: ["worker", "--processes", "1", "--threads", "1"]
+    environment:
+      <<: *gearwatch-env
+      GEARWATCH_WORKER_METRICS_HOST: 0.0.0.0  # for Prometheus, on the compose network only (no port published)
     deploy:
       replicas: 2
     healthcheck:

@@ -63,7 +63,8 @@ class Settings(BaseSettings):
     (doubled per retry). ``GEARWATCH_QUEUE_SWEEP_S``: age of a ``queued`` record past which the
     scheduler puts it on the queue again. ``GEARWATCH_QUEUE_HEARTBEAT_S``: how long a Redis worker
     may be silent before its unacknowledged jobs go to another (RabbitMQ redelivers on the closed
-    connection). ``GEARWATCH_WORKER_METRICS_PORT``: where ``gearwatch worker`` serves its metrics."""
+    connection). ``GEARWATCH_WORKER_METRICS_PORT``, ``GEARWATCH_WORKER_METRICS_HOST``: where
+    ``gearwatch worker`` serves its metrics (default 127.0.0.1)."""
 
     model_config = SettingsConfigDict(env_prefix="GEARWATCH_", extra="ignore")
 
@@ -126,6 +127,9 @@ class Settings(BaseSettings):
     queue_sweep_s: float = Field(default=300.0, gt=0)
     queue_heartbeat_s: float = Field(default=60.0, gt=0)
     worker_metrics_port: int = Field(default=9191, ge=0, le=65535)
+    #: loopback by default: the worker's metrics have no token (a container sets 0.0.0.0 on its
+    #: private network, for Prometheus: docker/compose.scaled.yaml)
+    worker_metrics_host: str = "127.0.0.1"
 
     @property
     def database(self) -> str:

@@ -153,7 +153,7 @@ class QueueDepth(Collector):
 
 def serve_metrics() -> None:
     """Dramatiq fork function (``--fork-function service.jobs.worker:serve_metrics``): the metrics of
-    every worker process of this ``gearwatch worker`` on ``GEARWATCH_WORKER_METRICS_PORT``."""
+    every worker process of this ``gearwatch worker`` on ``GEARWATCH_WORKER_METRICS_HOST``:``GEARWATCH_WORKER_METRICS_PORT``."""
     from prometheus_client import start_http_server
     from prometheus_client.multiprocess import MultiProcessCollector
 
@@ -161,7 +161,7 @@ def serve_metrics() -> None:
     registry = CollectorRegistry()
     MultiProcessCollector(registry)
     registry.register(QueueDepth(session_factory(make_engine(settings.database))))
-    start_http_server(settings.worker_metrics_port, addr="127.0.0.1", registry=registry)
+    start_http_server(settings.worker_metrics_port, addr=settings.worker_metrics_host, registry=registry)
     threading.Event().wait()
 
 

@@ -166,6 +166,7 @@ def test_the_scaled_compose_runs_the_parts_with_commands_and_settings_that_exist
     assert sorted(jobs["gearwatch"]["static_configs"][0]["targets"]) == sorted(f"{n}:8000" for n in apis)
     assert jobs["gearwatch-workers"]["dns_sd_configs"][0]["names"] == workers
     assert jobs["gearwatch-workers"]["dns_sd_configs"][0]["port"] == Settings().worker_metrics_port
+    assert all(services[n]["environment"]["GEARWATCH_WORKER_METRICS_HOST"] == "0.0.0.0" for n in workers)
     # every command runs and takes its options
     for name, svc in ours.items():
         argv = list(svc["command"])
