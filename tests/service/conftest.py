@@ -74,10 +74,15 @@ def s3_server(tmp_path_factory) -> Iterator[S3Server]:
 
 
 @pytest.fixture
-def blob_url(request) -> str | None:
+def blob_url(request, monkeypatch) -> str | None:
     """The test's ``GEARWATCH_BLOB_URL``: None (the data directory's folder), or a fresh prefix on
-    the local S3 server when ``GEARWATCH_TEST_BLOB_STORE=s3``."""
-    return request.getfixturevalue("s3_server").url() if s3_wanted() else None
+    the local S3 server when ``GEARWATCH_TEST_BLOB_STORE=s3``, also in the environment (for the CLI
+    commands a test runs in-process)."""
+    if not s3_wanted():
+        return None
+    url = request.getfixturevalue("s3_server").url()
+    monkeypatch.setenv("GEARWATCH_BLOB_URL", url)
+    return url
 
 
 @pytest.fixture

@@ -91,8 +91,6 @@ def test_housekeeping_cli_reports_raw_expired(client, keys, asset, settings, ses
     for name, value in (("GEARWATCH_DATABASE_URL", settings.database), ("GEARWATCH_DATA_DIR", str(settings.data_dir)),
                         ("GEARWATCH_RAW_RETENTION_DAYS", "30")):
         monkeypatch.setenv(name, value)
-    if settings.blob_url is not None:
-        monkeypatch.setenv("GEARWATCH_BLOB_URL", settings.blob_url)
     code, out, err = cli("housekeeping", "--json")
     assert code == 0, err
     got = json.loads(out)
