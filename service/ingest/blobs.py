@@ -27,7 +27,6 @@ from abc import ABC, abstractmethod
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
-from datetime import datetime
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO
 from urllib.parse import urlsplit
@@ -367,6 +366,8 @@ class S3BlobStore(BlobStore):
     # -- housekeeping ------------------------------------------------------------------------------
     def blobs(self) -> Iterator[StoredBlob]:
         """Every committed blob under the prefix (listed a page at a time)."""
+        from botocore.exceptions import BotoCoreError, ClientError
+
         pages = self.client.get_paginator("list_objects_v2")
         start = f"{self.prefix}/" if self.prefix else ""
         try:
@@ -375,22 +376,18 @@ class S3BlobStore(BlobStore):
                     rel = obj["Key"][len(start):]
                     m = BLOB_REL.fullmatch(rel)
                     if m is not None:
-                        yield StoredBlob(m.group(2), int(obj["Size"]), _unix(obj["LastModified"]))
-        except Exception as exc:  # botocore's errors: the run fails saying which store
+                        yield StoredBlob(m.group(2), int(obj["Size"]), obj["LastModified"].timestamp())
+        except (BotoCoreError, ClientError) as exc:  # the run fails saying which store
             raise self._unavailable(exc, "list the blobs") from None
 
     def mtime(self, digest: str) -> float | None:
         """The blob's LastModified (Unix s), None when it is gone."""
         head = self._head(self.key(self.relpath(digest)))
-        return None if head is None else _unix(head["LastModified"])
+        return None if head is None else head["LastModified"].timestamp()
 
     def remove(self, digest: str) -> None:
         self._call("remove a blob", self.client.delete_object, Bucket=self.bucket,
                    Key=self.key(self.relpath(digest)))
-
-
-def _unix(t: datetime) -> float:
-    return t.timestamp()
 
 
 def open_blob_store(settings: Settings) -> BlobStore:
