@@ -7,9 +7,9 @@ views, rollups and reports stay). A blob is *referenced* while a record not expi
 records of several assets can share one blob (dedupe is per asset), so the bytes go only when the
 last of them expires or is deleted.
 
-It removes only (1) staging files and (2) blobs that no record references, and each only once its
-modification time is older than the grace period (``GEARWATCH_HOUSEKEEPING_GRACE_S``). That makes
-it safe while uploads run, also with several API processes (or hosts) on one blob store and one
+It removes only (1) staging files and (2) blobs that no record references (or only expired ones),
+and each only once its modification time is older than the grace period
+(``GEARWATCH_HOUSEKEEPING_GRACE_S``). That makes it safe while uploads run, also with several API processes (or hosts) on one blob store and one
 database, without any lock between them:
 
 - a staging file being written is touched by every write, and one waiting for its analysis is
@@ -27,9 +27,8 @@ In object storage (:class:`S3BlobStore`) there is no rename: a candidate (``Last
 than the grace period, no record) has its ``LastModified`` read again just before it is deleted, so
 an upload that renewed it meanwhile keeps it; what is left is the one round trip between that read
 and the delete, where a second upload of the same unreferenced bytes could lose its blob (a
-``410`` on its raw download; its analysis is stored). Uploads of the same bytes to one asset are
-duplicates and never reach the store, so this needs the same bytes from another asset in that
-instant, after the first copy had been unreferenced for the whole grace period.
+``410`` on its raw download; its analysis is stored). That needs an upload of bytes that no
+record has kept for the whole grace period (deleted or expired), arriving in that instant.
 
 Expired upload claims (of a process killed during an analysis) are removed as well.
 """
