@@ -297,6 +297,7 @@ class S3BlobStore(BlobStore):
         return BlobStoreUnavailable(f"the object store {self.url!r} failed to {what}: {exc}")
 
     def _call(self, what: str, fn: Any, **kw: Any) -> Any:
+        from boto3.exceptions import S3UploadFailedError
         from botocore.exceptions import BotoCoreError, ClientError
 
         try:
@@ -305,7 +306,7 @@ class S3BlobStore(BlobStore):
             if exc.response.get("Error", {}).get("Code") in ("404", "NoSuchKey", "NotFound"):
                 raise
             raise self._unavailable(exc, what) from None
-        except BotoCoreError as exc:
+        except (BotoCoreError, S3UploadFailedError) as exc:  # the transfer manager wraps its failures
             raise self._unavailable(exc, what) from None
 
     def _head(self, key: str) -> dict[str, Any] | None:

@@ -13,18 +13,15 @@ import hashlib
 import os
 import time
 import tracemalloc
-from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
-from sqlalchemy import update
 
 from db.migrate import upgrade
-from db.models import Record
 from db.session import make_engine, session_factory
 from service.app import create_app
 from service.access.keys import create_key
-from service.ingest.blobs import (BlobGone, BlobUrlError, DirectoryBlobStore, S3BlobStore, Staged,
+from service.ingest.blobs import (BlobGone, BlobStoreUnavailable, BlobUrlError, DirectoryBlobStore, S3BlobStore,
                                   open_blob_store)
 from service.jobs.housekeeping import housekeep
 from service.settings import Settings
@@ -178,3 +175,11 @@ def test_a_directory_download_streams(client, keys, asset, settings) -> None:
     with client.stream("GET", f"/api/v1/records/{rec['id']}/raw", headers=h(keys["read"])) as r:
         assert r.status_code == 200 and r.headers["content-length"] == str(len(data))
         assert b"".join(r.iter_bytes()) == data
+
+
+def test_a_missing_bucket_is_a_503_saying_which_store(tmp_path, s3_server) -> None:
+    store = open_blob_store(Settings(data_dir=tmp_path, blob_url="s3://no-such-bucket/raw"))
+    staged = store.stage_bytes(b"x" * 100, MiB)
+    with pytest.raises(BlobStoreUnavailable, match=r"'s3://no-such-bucket/raw' failed to store a blob") as err:
+        store.commit(staged)
+    assert err.value.status == 503 and not staged.path.exists()
