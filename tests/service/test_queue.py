@@ -328,7 +328,7 @@ def test_postgres_stopped_5_s_under_load(inst, asset_id, postgres):
     with inst.sessions() as s:
         rows = s.execute(select(Record.id, Record.blob).where(Record.asset_id == asset_id)).all()
     assert inst.wait_done([i for i, _ in rows], 300) == {"analysed": len(rows)}
-    assert all((inst.settings.data_dir / "blobs" / blob).is_file() for _, blob in rows)
+    assert {blob for _, blob in rows} <= _blob_files(inst)
 
 
 @pytest.mark.slow
