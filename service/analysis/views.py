@@ -20,7 +20,11 @@ from __future__ import annotations
 
 import io
 import math
-from typing import Any
+import re
+import struct
+import zlib
+from collections.abc import Sequence
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import NDArray
@@ -138,6 +142,95 @@ def plot_of(s: Session, record: Record) -> dict[str, Any]:
         raise NotFound(f"record {record.id} has no stored plot data; run `gearwatch reanalyze` to compute it "
                        "from the raw file")
     return plot_from_bytes(record.id, row.arrays)
+
+
+SpectrumKind = Literal["order", "hz", "envelope"]
+#: The most records one spectra request (a waterfall) reads.
+MAX_SPECTRA = 500
+
+
+#: a ZIP member's local header: signature, flags, method, compressed and inflated sizes, name and
+#: extra field lengths (APPNOTE.TXT 4.3.7)
+_LOCAL_HEADER = struct.Struct("<4s2xHH8xIIHH")
+
+
+#: the header of a 0-d or 1-d C-order NPY array (what view data hold); others are left to numpy
+_NPY_HEADER = re.compile(rb"\{'descr': '([<>|][a-z]\d+)', 'fortran_order': False, 'shape': \((\d*),?\), \}")
+
+
+def _npy(npy: bytes) -> NDArray[Any]:
+    """An array from NPY bytes; the header of a plain one matched directly (numpy's reader
+    evaluates it as a Python literal, a third of the time of reading a small member)."""
+    if npy[:6] == b"\x93NUMPY" and npy[6] == 1:
+        (length,) = struct.unpack_from("<H", npy, 8)
+        found = _NPY_HEADER.match(npy, 10, 10 + length)
+        if found is not None:
+            shape = (int(found[2]),) if found[2] else ()
+            return np.frombuffer(npy, np.dtype(found[1].decode()), count=int(np.prod(shape)), offset=10 + length).reshape(shape)
+    return np.lib.format.read_array(io.BytesIO(npy), allow_pickle=False)
+
+
+def _members(data: bytes, names: Sequence[str]) -> dict[str, NDArray[Any]] | None:
+    """The named arrays of stored view data (an NPZ file) read by walking its local headers, or
+    None where the file is not as ``np.savez_compressed`` writes it (the caller reads it with
+    ``np.load``). A waterfall reads a few members of hundreds of records: ``np.load`` parses the
+    whole central directory of each first, which was half the waterfall's time."""
+    wanted, out, at = {f"{n}.npy" for n in names}, {}, 0
+    while len(out) < len(wanted) and at + _LOCAL_HEADER.size <= len(data):
+        sig, flags, method, packed, size, name_len, extra_len = _LOCAL_HEADER.unpack_from(data, at)
+        if sig != b"PK\x03\x04" or flags & 0x08 or method not in (0, 8):
+            return None  # not a member, or no sizes in its header (a data descriptor)
+        start = at + _LOCAL_HEADER.size + name_len + extra_len
+        if packed == 0xFFFFFFFF:  # ZIP64 (numpy writes it): the sizes are in the extra field 0x0001
+            extra = data[start - extra_len: start]
+            if len(extra) < 20 or extra[:2] != b"\x01\x00":
+                return None
+            size, packed = struct.unpack_from("<QQ", extra, 4)
+        name = data[at + _LOCAL_HEADER.size: at + _LOCAL_HEADER.size + name_len].decode("utf-8", "replace")
+        if name in wanted:
+            raw = data[start: start + packed]
+            npy = zlib.decompress(raw, -15, size) if method == 8 else raw
+            out[name[:-4]] = _npy(npy)
+        at = start + packed
+    return out if len(out) == len(wanted) else None
+
+
+_SPECTRUM_MEMBERS: dict[str, tuple[str, ...]] = {
+    "order": ("order_amplitude",), "hz": ("spectrum_amplitude", "spectrum_step", "spectrum_df_hz"),
+    "envelope": ("envelope_amplitude", "envelope_step", "envelope_df_hz", "shaft_hz")}
+
+
+def spectrum_from_bytes(data: bytes, kind: SpectrumKind) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """(x, amplitude) of one stored spectrum: ``order`` the TSA order spectrum (x in orders of the
+    TSA's shaft), ``hz`` the Hz spectrum's peak-hold bins (x in Hz), ``envelope`` the envelope
+    spectrum's bins (x in shaft orders); only the arrays of that spectrum are inflated."""
+    z = _members(data, _SPECTRUM_MEMBERS[kind])
+    if z is None:
+        with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+            z = {name: npz[name] for name in _SPECTRUM_MEMBERS[kind]}
+    if kind == "order":
+        amp = z["order_amplitude"].astype(float)
+        return np.arange(amp.size, dtype=float), amp
+    if kind == "hz":
+        amp = z["spectrum_amplitude"].astype(float)
+        return np.arange(amp.size) * int(z["spectrum_step"]) * float(z["spectrum_df_hz"]), amp
+    amp = z["envelope_amplitude"].astype(float)
+    return np.arange(amp.size) * int(z["envelope_step"]) * float(z["envelope_df_hz"]) / float(z["shaft_hz"]), amp
+
+
+def spectra_of(s: Session, asset_id: int, kind: SpectrumKind, limit: int) -> list[dict[str, Any]]:
+    """The stored ``kind`` spectra of the asset's latest ``limit`` records that have view data,
+    oldest first (the order a waterfall draws them): ``record_id``, ``recorded_at``, ``x``,
+    ``amplitude``. No raw file is read."""
+    rows = s.execute(select(Record.id, Record.recorded_at, AnalysisView.arrays)
+                     .join(AnalysisView, AnalysisView.record_id == Record.id)
+                     .where(Record.asset_id == asset_id)
+                     .order_by(Record.recorded_at.desc(), Record.id.desc()).limit(limit)).all()
+    out = []
+    for record_id, recorded_at, data in reversed(rows):
+        x, amp = spectrum_from_bytes(data, kind)
+        out.append({"record_id": record_id, "recorded_at": recorded_at, "x": x.tolist(), "amplitude": amp.tolist()})
+    return out
 
 
 def put_view(s: Session, record_id: int, data: bytes, code_version: str) -> None:

@@ -21,6 +21,7 @@ import numpy as np
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
+from pydantic_core import to_json
 from sqlalchemy import func, select
 from starlette.concurrency import run_in_threadpool
 
@@ -90,6 +91,21 @@ class RecordWithAnalysis(RecordPublic):
 class RecordsPublic(BaseModel):
     data: list[RecordPublic]
     count: int
+
+
+class SpectrumPublic(BaseModel):
+    record_id: int
+    recorded_at: datetime
+    x: list[float]
+    amplitude: list[float]
+
+
+class SpectraPublic(BaseModel):
+    data: list[SpectrumPublic]
+    count: int
+    kind: views.SpectrumKind
+    x_unit: str = Field(description="`order` (of the TSA's shaft) for the order and envelope spectra, `Hz` for the Hz spectrum.")
+    units: str = Field(default="m/s^2", description="The amplitudes' unit.")
 
 
 class BaselineBody(BaseModel):
@@ -265,6 +281,22 @@ def list_records(asset_id: DbInt, session: SessionDep, limit: Annotated[int, Que
                            .outerjoin(Baseline, Baseline.record_id == Record.id)
                            .where(*cond).order_by(key, Record.id.desc()).limit(limit).offset(offset)).all()
     return {"data": [_public(r, a, b) for r, a, b in rows], "count": int(count)}
+
+
+@router.get("/assets/{asset_id}/spectra", response_model=SpectraPublic, operation_id="listSpectra", tags=["records"],
+            dependencies=[scope("read")])
+def list_spectra(asset_id: DbInt, session: SessionDep, kind: views.SpectrumKind = "order",
+                 limit: Annotated[int, Query(ge=1, le=views.MAX_SPECTRA)] = 50) -> Any:
+    """The stored spectra of the asset's latest ``limit`` records, oldest first (a waterfall's
+    rows): the TSA order spectrum, the Hz spectrum or the envelope spectrum, as stored with each
+    analysis (no raw file is read)."""
+    get_or_404(session, Asset, asset_id)
+    data = views.spectra_of(session, asset_id, kind, limit)
+    body = {"data": data, "count": len(data), "kind": kind, "x_unit": "Hz" if kind == "hz" else "order",
+            "units": "m/s^2"}
+    # encoded by pydantic-core directly: validating and encoding 200 spectra through the response
+    # model took longer than reading them (the model documents the answer)
+    return Response(to_json(body), media_type="application/json")
 
 
 @router.get("/records/{record_id}", response_model=RecordWithAnalysis, operation_id="getRecord", tags=["records"],

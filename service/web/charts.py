@@ -14,6 +14,8 @@ from datetime import datetime, timezone
 from html import escape
 from typing import Any
 
+import numpy as np
+
 from service.reports.figures import INK, STATE_COLOURS, largest_unmarked, order_axis_label
 
 WIDTH, HEIGHT = 800, 320
@@ -208,3 +210,78 @@ def order_spectrum(plot: dict[str, Any], expected_sensor: list[float] | None, ti
         legend.append(('<path d="M0 -5L5 0L0 5L-5 0Z" fill="none" stroke="#2166ac" stroke-width="1.3"/>',
                        "twin expectation"))
     return _svg(label, body + _legend(legend))
+
+
+#: The share of the plot height one trace of a waterfall may rise above its baseline.
+WATERFALL_RISE = 0.35
+#: How far right the oldest trace of a waterfall sits, in view-box units (the cascade's depth).
+WATERFALL_SKEW = 60
+
+
+def waterfall(spectra: Sequence[dict[str, Any]], teeth: int, title: str, label: str) -> str:
+    """A cascade of order spectra over records (``spectra`` as :func:`service.analysis.views.spectra_of`
+    gives them, oldest first): each record's spectrum a line above its own baseline, the oldest at
+    the back (top right), the newest in front, each trace hiding what lies behind it; the mesh
+    harmonics' orders gridded. A line that grows over records (a developing fault) rises from the
+    back to the front."""
+    n = len(spectra)
+    orders = max(len(sp["amplitude"]) for sp in spectra)
+    top = max(max(sp["amplitude"], default=0.0) for sp in spectra) or 1.0
+    plot_w = WIDTH - LEFT - RIGHT - WATERFALL_SKEW
+    plot_h = HEIGHT - TOP - BOTTOM
+    rise = WATERFALL_RISE * plot_h
+    depth = plot_h - rise  # the baselines' spread, newest at the bottom
+
+    def at(i: int) -> tuple[float, float]:  # the origin of trace i (0 the oldest)
+        back = 1.0 - i / (n - 1) if n > 1 else 0.0
+        return LEFT + WATERFALL_SKEW * back, HEIGHT - BOTTOM - depth * back
+
+    scale_x = plot_w / max(orders - 1, 1)
+    body = []
+    for k in range(0, orders // teeth + 1):
+        x0, y0 = at(n - 1)
+        x1, y1 = at(0)
+        x = k * teeth * scale_x
+        body.append(f'<line x1="{x0 + x:.1f}" y1="{y0:.1f}" x2="{x1 + x:.1f}" y2="{y1 - rise:.1f}" stroke="{GRID}"/>')
+        body.append(_text(x0 + x, HEIGHT - BOTTOM + 16, f"{k * teeth}"))
+    # tenths of view-box units, as whole numbers relative to the previous point: a fifth of the text
+    # of absolute decimals; every trace's steps at once, written through a table of the few
+    # distinct numbers (formatting 200 traces of 300 lines one number at a time took 50 ms)
+    origins = np.array([at(i) for i in range(n)]) * 10
+    paths = []
+    for i, sp in enumerate(spectra):
+        amp = np.asarray(sp["amplitude"], float)
+        xs = np.rint(origins[i, 0] + np.arange(amp.size) * scale_x * 10)
+        ys = np.rint(origins[i, 1] - amp / top * rise * 10)
+        start = np.rint(origins[i])
+        steps = np.empty(2 * amp.size + 2)
+        steps[0:-2:2] = np.diff(xs, prepend=start[0])
+        steps[1:-2:2] = np.diff(ys, prepend=start[1])
+        steps[-2:] = 0, start[1] - ys[-1]  # back down to the baseline
+        paths.append((sp["record_id"], start.astype(int), steps.astype(np.int64)))
+    every = np.concatenate([p[2] for p in paths])
+    low = int(every.min())
+    table = np.array([str(v) for v in range(low, int(every.max()) + 1)], dtype=object)
+    for i, (record_id, (x0_, y0_), steps) in enumerate(paths):
+        d = f"M{x0_} {y0_}l{' '.join(table[steps - low].tolist())}"
+        front = i == n - 1
+        # one open path from the baseline and back to it, filled white: the fill (closed along the
+        # baseline) hides the older traces behind it, the stroke draws the trace alone
+        body.append(f'<path class="trace" data-record="{record_id}" d="{d}" transform="scale(0.1)" '
+                    f'fill="#ffffff" stroke="{INK if front else "#4d4d4d"}" stroke-width="{12 if front else 7}"/>')
+    for i in sorted({0, n - 1, *range(0, n, max(1, n // 4))}):
+        ox, oy = at(i)
+        when = spectra[i]["recorded_at"]
+        stamp = when.strftime("%Y-%m-%d") if isinstance(when, datetime) else str(when)[:10]
+        body.append(_text(ox - 4, oy + 3, stamp, "end", 9))
+    x0, y0 = at(n - 1)
+    body.append(f'<line x1="{x0:.1f}" y1="{y0:.1f}" x2="{x0 + plot_w:.1f}" y2="{y0:.1f}" stroke="{INK}"/>')
+    # the amplitude scale: a bar of the full trace height at the front's right end
+    xb = x0 + plot_w + 6
+    body.append(f'<line x1="{xb:.1f}" y1="{y0:.1f}" x2="{xb:.1f}" y2="{y0 - rise:.1f}" stroke="{INK}" stroke-width="2"/>')
+    body.append(_text(xb + 4, y0 - rise / 2, f"{_fmt(top)}", "start", 9))
+    body.append(_text(xb + 4, y0 - rise / 2 + 11, "m/s²", "start", 9))
+    body.append(_text((LEFT + WIDTH - RIGHT) / 2, HEIGHT - 8,
+                      f"order of the {teeth}-tooth gear's shaft (mesh at order {teeth}); newest record in front"))
+    body.append(_text(LEFT, TOP - 10, title, "start", 13))
+    return _svg(label, body)

@@ -36,7 +36,7 @@ from service.analysis import views
 from service.web import alarms as web_alarms
 from service.fleet.trends import STATE_ORDER, fleet_health, latest_analyses, raw_series, state_of, trend, wear_rate
 from service.storage import get_or_404
-from service.errors import Forbidden, NotFound, ServiceError, Unauthorized, public_text
+from service.errors import Forbidden, InvalidInput, NotFound, ServiceError, Unauthorized, public_text
 from service.access.keys import Principal, authorize
 from service.reports.health import build_report, default_period, environment, expected_at_sensor, gearbox_summary
 from service.uploads import receive_upload, store_upload
@@ -47,6 +47,9 @@ from service.web.guard import LOGIN_COOKIE, SESSION_COOKIE, stored_document
 
 router = APIRouter(include_in_schema=False)
 RECORDS_PER_PAGE = 25
+#: The records the asset page's waterfall shows (its own page, ``/assets/{id}/waterfall``, up to
+#: ``views.MAX_SPECTRA``): enough to see a line grow, few enough for the page's weight.
+PAGE_WATERFALL_RECORDS = 40
 INDICATOR_TRENDS = ("rms", "kurtosis", "raw_rms", "raw_kurtosis", "fm0", "fm4", "na4", "h1", "h2", "velocity_rms_mm_s")
 
 
@@ -203,6 +206,7 @@ def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str 
                                                      "Order spectrum of the latest record with the mesh harmonics marked")
             except ServiceError:
                 spectrum_svg = None
+        waterfall_svg = waterfall_of(s, asset_id, PAGE_WATERFALL_RECORDS)
         level = None if latest is None else iso20816.level(latest.payload, asset.sensor)
         missing = gaps.missing(latest, rate, spectrum_svg is not None)
         alarms = web_alarms.asset_view(s, asset_id, asset.path, None if latest is None else latest.recorded_at)
@@ -210,8 +214,34 @@ def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str 
                       here=f"/assets/{asset_id}", **alarms,
                       state=state_of(latest), latest=latest, records=records, total=total, page=page,
                       pages=max(1, math.ceil(total / RECORDS_PER_PAGE)), rate=rate, wear_svg=wear_svg,
-                      spectrum_svg=spectrum_svg, indicator_trends=indicator_trends, reports=reports, level=level,
+                      spectrum_svg=spectrum_svg, waterfall_svg=waterfall_svg, waterfall_max=views.MAX_SPECTRA,
+                      indicator_trends=indicator_trends, reports=reports, level=level,
                       missing=missing, sensor_unit=sensor_unit(asset), message=message, error=error)
+
+
+def waterfall_of(s: Any, asset_id: int, records: int) -> str | None:
+    """The waterfall SVG of the asset's latest ``records`` order spectra, from the stored view data;
+    None below two records with them."""
+    spectra = views.spectra_of(s, asset_id, "order", records)
+    if len(spectra) < 2:
+        return None
+    teeth = views.order_spectrum_of(s, spectra[-1]["record_id"])["teeth"]
+    return charts.waterfall(spectra, teeth, f"order spectra of the latest {len(spectra)} records",
+                            f"Waterfall of the order spectra of the latest {len(spectra)} records, newest in front")
+
+
+@router.get("/assets/{asset_id}/waterfall")
+def waterfall_page(request: Request, asset_id: DbInt, records: DbInt = 200) -> Response:
+    """The waterfall alone, as an SVG document of up to ``views.MAX_SPECTRA`` records."""
+    user(request)
+    if not 2 <= records <= views.MAX_SPECTRA:
+        raise InvalidInput(f"records={records} is not between 2 and {views.MAX_SPECTRA}")
+    with request.app.state.sessions() as s:
+        get_or_404(s, Asset, asset_id)
+        svg = waterfall_of(s, asset_id, records)
+    if svg is None:
+        raise NotFound(f"asset {asset_id} has fewer than two records with stored spectra: no waterfall yet")
+    return Response(svg, media_type="image/svg+xml")
 
 
 @router.post("/assets/{asset_id}/upload")
