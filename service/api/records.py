@@ -22,7 +22,7 @@ from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 from pydantic_core import to_json
-from sqlalchemy import func, select
+from sqlalchemy import select
 from starlette.concurrency import run_in_threadpool
 
 from db.models import Analysis, Asset, Baseline, Record
@@ -42,6 +42,8 @@ from service.analysis.pipeline import alternative_labels
 from service.analysis.synthetic_files import write_record
 from service.analysis.twin_views import simulate_record
 from service.analysis import views
+from service.api.dashboard import CSV_TOO
+from service.fleet import export
 from service.uploads import FORM_OVERHEAD_BYTES, UploadForm, receive_upload, store_upload
 from service.jobs.queued import accept_upload
 
@@ -263,10 +265,12 @@ async def upload_record(asset_id: DbInt, request: Request, monitor: MonitorDep,
 
 
 @router.get("/assets/{asset_id}/records", response_model=RecordsPublic, operation_id="listRecords",
-            tags=["records"], dependencies=[scope("read")])
-def list_records(asset_id: DbInt, session: SessionDep, limit: Annotated[int, Query(ge=1, le=1000)] = 50,
+            tags=["records"], dependencies=[scope("read")], responses=CSV_TOO)
+def list_records(asset_id: DbInt, session: SessionDep, request: Request,
+                 limit: Annotated[int, Query(ge=1, le=1000)] = 50,
                  offset: Annotated[DbInt, Query(ge=0)] = 0, from_: Annotated[str | None, Query(alias="from")] = None,
                  to: str | None = None, order: Annotated[str, Query(pattern="^(asc|desc)$")] = "desc") -> Any:
+    """``Accept: text/csv``: the page of records as a table (``export.RECORD_COLUMNS``)."""
     get_or_404(session, Asset, asset_id)
     cond = [Record.asset_id == asset_id]
     start, end = parse_time("from", from_), parse_time("to", to)
@@ -274,24 +278,24 @@ def list_records(asset_id: DbInt, session: SessionDep, limit: Annotated[int, Que
         cond.append(Record.recorded_at >= start)
     if end is not None:
         cond.append(Record.recorded_at <= end)
-    count = session.scalar(select(func.count(Record.id)).where(*cond)) or 0
-    key = Record.recorded_at.desc() if order == "desc" else Record.recorded_at.asc()
-    rows = session.execute(select(Record, Analysis, Baseline.depth_um)
-                           .outerjoin(Analysis, Analysis.record_id == Record.id)
-                           .outerjoin(Baseline, Baseline.record_id == Record.id)
-                           .where(*cond).order_by(key, Record.id.desc()).limit(limit).offset(offset)).all()
-    return {"data": [_public(r, a, b) for r, a, b in rows], "count": int(count)}
+    rows, count = export.record_rows(session, cond, newest_first=order == "desc", limit=limit, offset=offset)
+    if export.wants_csv(request.headers.get("accept", "")):
+        return export.csv_response(export.records_csv(rows), f"asset-{asset_id}-records.csv")
+    return {"data": [_public(r, a, b) for r, a, b in rows], "count": count}
 
 
 @router.get("/assets/{asset_id}/spectra", response_model=SpectraPublic, operation_id="listSpectra", tags=["records"],
-            dependencies=[scope("read")])
-def list_spectra(asset_id: DbInt, session: SessionDep, kind: views.SpectrumKind = "order",
+            dependencies=[scope("read")], responses=CSV_TOO)
+def list_spectra(asset_id: DbInt, session: SessionDep, request: Request, kind: views.SpectrumKind = "order",
                  limit: Annotated[int, Query(ge=1, le=views.MAX_SPECTRA)] = 50) -> Any:
     """The stored spectra of the asset's latest ``limit`` records, oldest first (a waterfall's
     rows): the TSA order spectrum, the Hz spectrum or the envelope spectrum, as stored with each
-    analysis (no raw file is read)."""
+    analysis (no raw file is read). ``Accept: text/csv``: ``x,amplitude`` of one record,
+    ``record_id,x,amplitude`` of several."""
     get_or_404(session, Asset, asset_id)
     data = views.spectra_of(session, asset_id, kind, limit)
+    if export.wants_csv(request.headers.get("accept", "")):
+        return export.csv_response(export.spectra_csv(data), f"asset-{asset_id}-{kind}-spectra.csv")
     body = {"data": data, "count": len(data), "kind": kind, "x_unit": "Hz" if kind == "hz" else "order",
             "units": "m/s^2"}
     # encoded by pydantic-core directly: validating and encoding 200 spectra through the response

@@ -19,6 +19,7 @@ from service.jobs.scheduler import check_schedule
 from service.storage import commit_unique, get_or_404
 from service.params import DbInt
 from service.web.guard import stored_document
+from service.fleet.export import negotiate
 
 router = APIRouter(prefix="/api/v1", tags=["reports"])
 
@@ -166,30 +167,6 @@ def list_reports(session: SessionDep, asset_id: DbInt | None = None, schedule_id
     count = session.scalar(select(func.count(Report.id)).where(*cond)) or 0
     rows = session.scalars(select(Report).where(*cond).order_by(Report.id.desc()).limit(limit).offset(offset)).all()
     return {"data": [_report_public(r) for r in rows], "count": int(count)}
-
-
-def negotiate(accept: str, offered: list[str]) -> str | None:
-    """The offered media type the Accept header prefers (q-values honoured); None if none fits."""
-    if not accept.strip():
-        return offered[0]
-    prefs = []
-    for i, part in enumerate(accept.split(",")):
-        fields = [f.strip() for f in part.split(";")]
-        q = 1.0
-        for f in fields[1:]:
-            if f.startswith("q="):
-                try:
-                    q = float(f[2:])
-                except ValueError:
-                    q = 0.0
-        prefs.append((q, -i, fields[0].lower()))
-    for q, _, mt in sorted(prefs, reverse=True):
-        if q <= 0:
-            continue
-        for o in offered:
-            if mt in (o, "*/*") or (mt.endswith("/*") and o.startswith(mt[:-1])):
-                return o
-    return None
 
 
 @router.get("/reports/{report_id}", operation_id="getReport", dependencies=[scope("read")],

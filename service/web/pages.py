@@ -28,6 +28,8 @@ from dsp.errors import DSPError
 from twin.errors import TwinError
 
 from service.web import charts
+from service.alarms import store as alarm_store
+from service.fleet import export
 from service.reports import gaps
 from service.fleet import inspections
 from service.analysis import iso20816
@@ -154,7 +156,8 @@ def fleet_page(request: Request, path: str | None = None, message: str = "", err
         alarms = web_alarms.fleet_view(s, fleet["assets"], path or None)
     counts = sorted(((state, n) for state, n in fleet["counts"].items() if n), key=lambda kv: -STATE_ORDER.get(kv[0], 0))
     return render(request, "fleet.html.j2", user=name, assets=fleet["assets"], counts=counts, message=message,
-                  error=error, here=str(request.url.path) + (f"?path={quote(path)}" if path else ""), **alarms)
+                  error=error, here=str(request.url.path) + (f"?path={quote(path)}" if path else ""),
+                  csv_url="/fleet.csv" + (f"?path={quote(path)}" if path else ""), **alarms)
 
 
 @router.get("/assets/{asset_id}", response_class=HTMLResponse)
@@ -215,6 +218,7 @@ def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str 
                       state=state_of(latest), latest=latest, records=records, total=total, page=page,
                       pages=max(1, math.ceil(total / RECORDS_PER_PAGE)), rate=rate, wear_svg=wear_svg,
                       spectrum_svg=spectrum_svg, waterfall_svg=waterfall_svg, waterfall_max=views.MAX_SPECTRA,
+                      waterfall_records=PAGE_WATERFALL_RECORDS,
                       indicator_trends=indicator_trends, reports=reports, level=level,
                       missing=missing, sensor_unit=sensor_unit(asset), message=message, error=error)
 
@@ -242,6 +246,47 @@ def waterfall_page(request: Request, asset_id: DbInt, records: DbInt = 200) -> R
     if svg is None:
         raise NotFound(f"asset {asset_id} has fewer than two records with stored spectra: no waterfall yet")
     return Response(svg, media_type="image/svg+xml")
+
+
+@router.get("/assets/{asset_id}/trend.csv")
+def trend_download(request: Request, asset_id: DbInt, metric: str = "wear_depth_um") -> Response:
+    """The page's trends as CSV (as ``GET /api/v1/assets/{id}/trend`` with ``Accept: text/csv``)."""
+    user(request)
+    with request.app.state.sessions() as s:
+        get_or_404(s, Asset, asset_id)
+        return export.csv_response(export.trend_csv(trend(s, asset_id, metric)), f"asset-{asset_id}-{metric}.csv")
+
+
+@router.get("/assets/{asset_id}/spectra.csv")
+def spectra_download(request: Request, asset_id: DbInt, kind: views.SpectrumKind = "order", records: DbInt = 1) -> Response:
+    """The latest ``records`` stored spectra as CSV (as ``GET /api/v1/assets/{id}/spectra``)."""
+    user(request)
+    if not 1 <= records <= views.MAX_SPECTRA:
+        raise InvalidInput(f"records={records} is not between 1 and {views.MAX_SPECTRA}")
+    with request.app.state.sessions() as s:
+        get_or_404(s, Asset, asset_id)
+        spectra = views.spectra_of(s, asset_id, kind, records)
+    return export.csv_response(export.spectra_csv(spectra), f"asset-{asset_id}-{kind}-spectra.csv")
+
+
+@router.get("/assets/{asset_id}/records.csv")
+def records_download(request: Request, asset_id: DbInt) -> Response:
+    """Every record of the asset as CSV, newest first."""
+    user(request)
+    with request.app.state.sessions() as s:
+        get_or_404(s, Asset, asset_id)
+        rows, _ = export.record_rows(s, [Record.asset_id == asset_id])
+        return export.csv_response(export.records_csv(rows), f"asset-{asset_id}-records.csv")
+
+
+@router.get("/fleet.csv")
+def fleet_download(request: Request, path: str | None = None) -> Response:
+    """The fleet's health as CSV (as ``GET /api/v1/fleet/health``)."""
+    user(request)
+    with request.app.state.sessions() as s:
+        fleet = fleet_health(s, path or None)
+        alarm_store.annotate(s, fleet["assets"])
+    return export.csv_response(export.fleet_csv(fleet["assets"]), "fleet-health.csv")
 
 
 @router.post("/assets/{asset_id}/upload")

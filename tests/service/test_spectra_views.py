@@ -89,3 +89,74 @@ def test_stored_spectra_read_alike_however_the_npz_was_written() -> None:
             got_x, got_amp = views.spectrum_from_bytes(data, kind)
             np.testing.assert_allclose(got_x, x)
             np.testing.assert_array_equal(got_amp, amp)
+
+
+def _csv(response) -> list[dict[str, str]]:
+    import csv
+    import io
+
+    assert response.status_code == 200, response.text
+    assert response.headers["content-type"].startswith("text/csv")
+    assert response.headers["content-disposition"].startswith("attachment; filename=")
+    return list(csv.DictReader(io.StringIO(response.text)))
+
+
+def _num(text: str) -> float | None:
+    return None if text == "" else float(text)
+
+
+def test_csv_exports_parse_back_to_the_json(client, keys, asset, two_records) -> None:
+    from datetime import datetime
+
+    read, as_csv = h(keys["read"]), {**h(keys["read"]), "Accept": "text/csv"}
+    base = f"/api/v1/assets/{asset['id']}"
+    # trends: t,value,lo,hi
+    for params in ({"metric": "wear_depth_um"}, {"metric": "rms"}, {"metric": "rms", "bucket": "day"}):
+        points = client.get(f"{base}/trend", params=params, headers=read).json()["points"]
+        rows = _csv(client.get(f"{base}/trend", params=params, headers=as_csv))
+        assert list(rows[0])[:4] == ["t", "value", "lo", "hi"] and len(rows) == len(points) > 0
+        for row, p in zip(rows, points):
+            assert datetime.fromisoformat(row["t"]) == datetime.fromisoformat(p["t"])
+            assert [_num(row[k]) for k in ("value", "lo", "hi")] == [p["value"], p["lo"], p["hi"]]
+    # spectra: x,amplitude of one record; record_id,x,amplitude of several
+    for kind in ("order", "hz", "envelope"):
+        one = client.get(f"{base}/spectra", params={"kind": kind, "limit": 1}, headers=read).json()["data"][0]
+        rows = _csv(client.get(f"{base}/spectra", params={"kind": kind, "limit": 1}, headers=as_csv))
+        assert list(rows[0]) == ["x", "amplitude"]
+        assert [float(r["x"]) for r in rows] == one["x"] and [float(r["amplitude"]) for r in rows] == one["amplitude"]
+    both = client.get(f"{base}/spectra", headers=read).json()["data"]
+    rows = _csv(client.get(f"{base}/spectra", headers=as_csv))
+    assert list(rows[0]) == ["record_id", "x", "amplitude"]
+    assert [(int(r["record_id"]), float(r["x"]), float(r["amplitude"])) for r in rows] == \
+        [(d["record_id"], x, a) for d in both for x, a in zip(d["x"], d["amplitude"])]
+    # records
+    records = client.get(f"{base}/records", headers=read).json()["data"]
+    rows = _csv(client.get(f"{base}/records", headers=as_csv))
+    assert [int(r["id"]) for r in rows] == [r["id"] for r in records]
+    for row, rec in zip(rows, records):
+        for key in ("operating_hours", "fs_hz", "wear_depth_um", "baseline_depth_um", "size_bytes", "samples"):
+            assert _num(row[key]) == rec[key], key
+        for key in ("filename", "content_hash", "status"):
+            assert row[key] == rec[key]
+        assert (row["state"] or None) == rec["state"]
+        assert datetime.fromisoformat(row["recorded_at"]) == datetime.fromisoformat(rec["recorded_at"])
+    # fleet health
+    fleet = client.get("/api/v1/fleet/health", headers=read).json()["assets"]
+    rows = _csv(client.get("/api/v1/fleet/health", headers=as_csv))
+    assert [int(r["id"]) for r in rows] == [a["id"] for a in fleet]
+    for row, a in zip(rows, fleet):
+        assert (row["name"], row["path"], row["state"]) == (a["name"], a["path"], a["state"])
+        assert _num(row["wear_depth_um"]) == a["wear_depth_um"]
+        assert [_num(row["wear_lo_um"]), _num(row["wear_hi_um"])] == (a["wear_ci95_um"] or [None, None])
+        assert row["stale"] == str(a["stale"]).lower() and (row["alarm_level"] or None) == a["alarm_level"]
+    # without an Accept for CSV, JSON as before; the pages link to the same tables
+    assert client.get("/api/v1/fleet/health", headers={**read, "Accept": "*/*"}).headers["content-type"] == "application/json"
+    page = client.get(f"/assets/{asset['id']}", headers=read).text
+    for link in (f"/assets/{asset['id']}/trend.csv?metric=wear_depth_um", f"/assets/{asset['id']}/spectra.csv?kind=order",
+                 f"/assets/{asset['id']}/records.csv"):
+        assert f'href="{link}"' in page
+        assert _csv(client.get(link, headers=read))
+    assert _csv(client.get(f"/assets/{asset['id']}/spectra.csv", params={"records": 2}, headers=read)) == \
+        _csv(client.get(f"{base}/spectra", params={"limit": 2}, headers=as_csv))
+    assert 'href="/fleet.csv"' in client.get("/", headers=read).text
+    assert _csv(client.get("/fleet.csv", headers=read)) == rows
