@@ -240,6 +240,40 @@ class OperatingPoint:
 
 
 @dataclass(frozen=True, slots=True)
+class Bearing:
+    """A rolling-element bearing: ``balls`` rolling elements of ``ball_diameter_m`` on
+    ``pitch_diameter_m``, at ``contact_angle_rad`` (0 for a deep-groove ball bearing under radial
+    load). Its defect orders: :func:`twin.kinematics.defect_orders`."""
+
+    balls: int
+    ball_diameter_m: float
+    pitch_diameter_m: float
+    contact_angle_rad: float = 0.0
+    name: str = ""
+
+    def __post_init__(self) -> None:
+        if isinstance(self.balls, bool) or not isinstance(self.balls, int) or not 3 <= self.balls <= 200:
+            raise SpecError("balls", self.balls, "must be a whole number in [3, 200]")
+        _positive("ball_diameter_m", self.ball_diameter_m, 1.0)
+        _positive("pitch_diameter_m", self.pitch_diameter_m, 10.0)
+        if not self.ball_diameter_m < self.pitch_diameter_m:
+            raise SpecError("ball_diameter_m", self.ball_diameter_m,
+                            f"must be below the pitch diameter ({self.pitch_diameter_m} m)")
+        if not (math.isfinite(self.contact_angle_rad) and 0 <= self.contact_angle_rad < math.pi / 2):
+            raise SpecError("contact_angle_rad", self.contact_angle_rad, "must be in [0, pi/2)")
+
+
+@dataclass(frozen=True, slots=True)
+class MountedBearing:
+    """A bearing on the shaft of stage ``stage``'s (0-based) ``member``. Bearings are kept apart from
+    the gears: they do not enter the mesh dynamics, so a twin curve is the same with or without them."""
+
+    stage: int
+    member: Member
+    bearing: Bearing
+
+
+@dataclass(frozen=True, slots=True)
 class Gearbox:
     """Stages in series: the driven member of stage k shares a shaft with the driver of stage k+1.
 
@@ -248,6 +282,7 @@ class Gearbox:
     0-based index of the stage that wears (the CLI's ``--stage`` is 1-based).
     ``companion_mesh_orders``: meshes of stages outside this specification that a sensor on it
     hears (a single stage cut out of a larger gearbox), in orders of the first stage's driver shaft.
+    ``bearings``: the rolling-element bearings the gear file gives, on the shafts of the stages' members.
     """
 
     name: str
@@ -258,6 +293,8 @@ class Gearbox:
     description: str = ""
     notes: tuple[str, ...] = ()
     companion_mesh_orders: tuple[float, ...] = ()
+    #: the bearings the gear file gives (``[[stages.driver.bearings]]``), for their defect orders
+    bearings: tuple[MountedBearing, ...] = ()
 
     def __post_init__(self) -> None:
         if any(not (isinstance(o, (int, float)) and math.isfinite(o) and o > 0) for o in self.companion_mesh_orders):
@@ -328,6 +365,47 @@ def _material(data: Mapping[str, Any], where: str) -> Material:
     except SpecError as exc:
         key = next(k for k, (name, _) in _MATERIAL_KEYS.items() if name == exc.field)
         raise SpecError(f"{where}.{key}", data[key], exc.requirement) from None
+
+
+_BEARING_KEYS = {"balls", "ball_diameter_mm", "pitch_diameter_mm", "contact_angle_deg", "name"}
+
+
+def _bearing(data: Mapping[str, Any], where: str) -> Bearing:
+    _take(data, where, _BEARING_KEYS)
+    for key in ("balls", "ball_diameter_mm", "pitch_diameter_mm"):
+        if key not in data:
+            raise SpecError(f"{where}.{key}", None, "is required")
+    balls = data["balls"]
+    if isinstance(balls, float) and balls.is_integer():
+        balls = int(balls)
+    file_keys = {"balls": "balls", "ball_diameter_m": "ball_diameter_mm", "pitch_diameter_m": "pitch_diameter_mm",
+                 "contact_angle_rad": "contact_angle_deg"}
+    try:
+        return Bearing(balls=balls, ball_diameter_m=_number(data, "ball_diameter_mm", where) * 1e-3,
+                       pitch_diameter_m=_number(data, "pitch_diameter_mm", where) * 1e-3,
+                       contact_angle_rad=math.radians(_number(data, "contact_angle_deg", where))
+                       if "contact_angle_deg" in data else 0.0,
+                       name=str(data.get("name", "")))
+    except SpecError as exc:
+        key = file_keys.get(exc.field, exc.field)
+        raise SpecError(f"{where}.{key}", data.get(key, exc.value), exc.requirement) from None
+
+
+def _bearings_of(stage: Mapping[str, Any], index: int, where: str) -> tuple[dict[str, Any], list[MountedBearing]]:
+    """The stage's dict without its members' ``bearings`` lists, and those bearings."""
+    if not isinstance(stage, Mapping):
+        return stage, []
+    out, mounted = dict(stage), []
+    for member in ("driver", "driven"):
+        gear = stage.get(member)
+        if isinstance(gear, Mapping) and "bearings" in gear:
+            listed = gear["bearings"]
+            if not isinstance(listed, list):
+                raise SpecError(f"{where}.{member}.bearings", listed, "must be a list of bearings")
+            mounted += [MountedBearing(index, member, _bearing(b, f"{where}.{member}.bearings[{i + 1}]"))
+                        for i, b in enumerate(listed)]
+            out[member] = {k: v for k, v in gear.items() if k != "bearings"}
+    return out, mounted
 
 
 def _gear(data: Mapping[str, Any], where: str) -> Gear:
@@ -418,7 +496,9 @@ def gearbox_from_dict(data: Mapping[str, Any]) -> Gearbox:
         stages_data = data["stages"]
         if not isinstance(stages_data, list) or not stages_data:
             raise SpecError("gearbox.stages", stages_data, "must be a non-empty list of gear pairs")
-        stages = tuple(pair_from_dict(s, f"stages[{i + 1}]") for i, s in enumerate(stages_data))
+        parsed = [_bearings_of(s, i, f"stages[{i + 1}]") for i, s in enumerate(stages_data)]
+        stages = tuple(pair_from_dict(s, f"stages[{i + 1}]") for i, (s, _) in enumerate(parsed))
+        bearings = tuple(b for _, mounted in parsed for b in mounted)
     else:
         pair_keys = {f.name for f in fields(GearPair)} | {
             "normal_module_mm",
@@ -430,7 +510,9 @@ def gearbox_from_dict(data: Mapping[str, Any]) -> Gearbox:
         }
         pair_data = {k: v for k, v in data.items() if k in pair_keys and k not in top}
         _take(data, "gear file", set(pair_data) | top)
+        pair_data, mounted = _bearings_of(pair_data, 0, "pair")
         stages = (pair_from_dict(pair_data, "pair"),)
+        bearings = tuple(mounted)
     op_data = data.get("operating_point")
     if op_data is None:
         raise SpecError("operating_point", None, "is required: {speed_rpm, torque_nm[, bulk_temperature_c]}")
@@ -473,4 +555,5 @@ def gearbox_from_dict(data: Mapping[str, Any]) -> Gearbox:
         lubricant=Lubricant(**lub_kwargs),
         monitored_stage=monitored - 1,
         description=str(data.get("description", "")),
+        bearings=bearings,
     )
