@@ -69,7 +69,7 @@ def shaft_orders(gearbox: Gearbox, reference_stage: int) -> tuple[float, ...]:
 def train_markers(gearbox: Gearbox, reference_stage: int, max_order: float, *, harmonics: int = 5,
                   sidebands: int = 2) -> tuple[Marker, ...]:
     """Every shaft, every mesh (``harmonics`` of them) with ``sidebands`` sidebands of each of its
-    two shafts either side, and every bearing's defect orders, up to ``max_order`` of
+    two shafts either side, the companion meshes, and every bearing's defect orders, up to ``max_order`` of
     ``reference_stage``'s driver shaft, sorted by order."""
     if not (isinstance(harmonics, int) and harmonics >= 1):
         raise SpecError("harmonics", harmonics, "must be a whole number >= 1")
@@ -86,6 +86,8 @@ def train_markers(gearbox: Gearbox, reference_stage: int, max_order: float, *, h
                     for sign, mark in ((-1, "−"), (1, "+")):
                         out.append(Marker(k * mesh + sign * side * shafts[shaft], "sideband",
                                           f"{k}× mesh {j + 1} {mark}{side}× shaft {shaft + 1}"))
+    for c, order in enumerate(gearbox.companion_mesh_orders):  # meshes outside the specification
+        out += [Marker(k * order * shafts[0], "mesh", f"{k}× companion mesh {c + 1}") for k in range(1, harmonics + 1)]
     for mounted in gearbox.bearings:
         shaft = mounted.stage + (1 if mounted.member == "driven" else 0)
         d = defect_orders(mounted.bearing)

@@ -20,6 +20,7 @@ from twin.spec import Convention, Gearbox, GearPair, OperatingPoint
 from twin.synthesis import SynthesisSpec, SyntheticRecord, synthesize
 from twin.curves import CurveSettings, TwinCurve, WearState, twin_curve, wear_states
 from twin.dynamics import DynamicsSpec, MeshExcitation, Sensor, default_dynamics_spec, steady_response
+from twin.kinematics import train_markers
 from twin.imperfections import WEAR_STEP, GearImperfections, imperfect_period
 from twin.stiffness import FlankWear, MeshStiffness, StiffnessSettings, equivalent_mass, gear_body, mesh_damping, mesh_stiffness
 from twin.wear import WearResult, WearSettings, simulate_wear
@@ -373,3 +374,13 @@ def imperfect_signal(ctx: TwinContext, state: WearState, stiff: MeshStiffness, e
         more_worn = steady_response(exc2, spec, ctx.geometry, ctx.pair, ctx.op, sensor).sensor_m_s2
     return imperfect_period(healthy, exc, stiff, spec, ctx.geometry, ctx.pair, ctx.op, imperfections, sensor,
                             more_worn=more_worn)
+
+
+def spectrum_markers(ctx: TwinContext, max_order: float) -> list[dict[str, Any]]:
+    """The train's kinematic lines up to ``max_order`` (:func:`twin.kinematics.train_markers`:
+    every shaft, every mesh with its shaft sidebands, the gear file's bearings' defect orders) in
+    orders of the monitored stage's driver shaft, the axis of the order and envelope spectra
+    (times ``shaft_hz`` for the Hz spectrum): ``order``, ``kind``, ``label``."""
+    return [{"order": m.order, "kind": m.kind, "label": m.label}
+            for m in train_markers(ctx.gearbox, ctx.stage_index, max_order)]
+

@@ -40,7 +40,7 @@ from service.params import DbInt, parse_time
 from service.monitor import Monitor, asset_context, rebuild_derived
 from service.analysis.pipeline import alternative_labels
 from service.analysis.synthetic_files import write_record
-from service.analysis.twin_views import simulate_record
+from service.analysis.twin_views import simulate_record, spectrum_markers
 from service.analysis import views
 from service.api.dashboard import CSV_TOO
 from service.fleet import export
@@ -325,8 +325,15 @@ def download_record(record_id: DbInt, session: SessionDep, monitor: MonitorDep) 
 
 @router.get("/records/{record_id}/plot", operation_id="getRecordPlot", tags=["records"], dependencies=[scope("read")])
 def record_plot(record_id: DbInt, session: SessionDep) -> dict[str, Any]:
-    """What the pages plot of the record (stored with its analysis: no raw file is read)."""
-    return views.plot_of(session, get_or_404(session, Record, record_id))
+    """What the pages plot of the record (stored with its analysis: no raw file is read), with
+    ``markers``: the gear train's kinematic lines (every shaft, every mesh with its shaft sidebands,
+    the gear file's bearings' BPFO/BPFI/BSF/FTF) as {``order``, ``kind``, ``label``} in orders of the
+    TSA's shaft, up to the order and envelope spectra's last order."""
+    record = get_or_404(session, Record, record_id)
+    plot = views.plot_of(session, record)
+    top = max(plot["order_spectrum"]["order"][-1], plot["envelope"]["order"][-1] if plot["envelope"]["order"] else 0.0)
+    plot["markers"] = spectrum_markers(asset_context(get_or_404(session, Asset, record.asset_id)), top)
+    return plot
 
 
 @router.delete("/records/{record_id}", status_code=204, operation_id="deleteRecord", tags=["records"],

@@ -179,9 +179,44 @@ def wear_trend(points: list[dict[str, Any]], thresholds_um: Sequence[float], lim
     return _svg(label, body)
 
 
-def order_spectrum(plot: dict[str, Any], expected_sensor: list[float] | None, title: str, label: str) -> str:
+#: how the train's kinematic lines (service.analysis.twin_views.spectrum_markers) are drawn: colour,
+#: dashes, and whether the line spans the plot (else a tick at the top of the plot area)
+MARKER_STYLE = {"mesh": ("#d6604d", "4 3", True), "sideband": ("#e08214", "", False), "shaft": ("#1b7837", "", False),
+                "bpfo": ("#762a83", "1 2", True), "bpfi": ("#762a83", "1 2", True), "bsf": ("#762a83", "1 2", True),
+                "ftf": ("#762a83", "1 2", True)}
+_MARKER_LEGEND = {"mesh": "mesh harmonics of every stage", "sideband": "mesh ± shaft sidebands", "shaft": "shaft orders",
+                  "bpfo": "bearing defect orders (BPFO, BPFI, BSF, FTF)"}
+
+
+def _markers(f: _Frame, markers: Sequence[dict[str, Any]]) -> tuple[list[str], list[tuple[str, str]]]:
+    """The markers' SVG (each a line with its label as a tooltip, its order in ``data-order``) and
+    their legend rows."""
+    out, kinds = [], set()
+    for m in markers:
+        colour, dash, full = MARKER_STYLE[m["kind"]]
+        x = f.x(m["order"])
+        y1 = HEIGHT - BOTTOM if full else TOP + 10
+        dashes = f' stroke-dasharray="{dash}"' if dash else ""
+        out.append(f'<g class="marker marker-{m["kind"]}" data-order="{m["order"]:.6g}"><title>{escape(m["label"])} '
+                   f'(order {m["order"]:.4g})</title><line x1="{x:.1f}" y1="{TOP}" x2="{x:.1f}" y2="{y1:.1f}" '
+                   f'stroke="{colour}" stroke-width="1"{dashes}/></g>')
+        if m["kind"] in ("bpfo", "bpfi", "bsf", "ftf"):
+            out.append(_text(x + 2, TOP + 20, m["kind"].upper(), "start", 9, colour))
+        kinds.add("bpfo" if m["kind"] in ("bpfi", "bsf", "ftf") else m["kind"])
+    legend = []
+    for kind in ("mesh", "sideband", "shaft", "bpfo"):
+        if kind in kinds:
+            colour, dash, _ = MARKER_STYLE[kind]
+            dashes = f' stroke-dasharray="{dash}"' if dash else ""
+            legend.append((f'<line x1="-6" y1="0" x2="6" y2="0" stroke="{colour}"{dashes}/>', _MARKER_LEGEND[kind]))
+    return out, legend
+
+
+def order_spectrum(plot: dict[str, Any], expected_sensor: list[float] | None, title: str, label: str,
+                   markers: Sequence[dict[str, Any]] = ()) -> str:
     """The TSA order spectrum, the mesh harmonics marked, the twin's expected amplitude beside each
-    (as :func:`service.reports.figures.order_spectrum`)."""
+    (as :func:`service.reports.figures.order_spectrum`), and the train's kinematic ``markers``
+    (:func:`service.analysis.twin_views.spectrum_markers`) within its orders."""
     spec = plot["order_spectrum"]
     amp, teeth = spec["amplitude"], plot["teeth"]
     marks = [(k, o, amp[o]) for k, o in enumerate(spec["mesh_orders"], start=1)]
@@ -191,6 +226,8 @@ def order_spectrum(plot: dict[str, Any], expected_sensor: list[float] | None, ti
     f = _Frame(-0.5, len(amp) - 0.5, 0, top)
     xticks = [(k * teeth, f"{k * teeth}") for k in range(0, len(amp) // teeth + 1)]
     body = _axes(f, xticks, nice_ticks(0, top), order_axis_label(plot), "amplitude, m/s²", title)
+    marker_svg, marker_legend = _markers(f, [m for m in markers if m["order"] <= f.x1])
+    body += marker_svg
     base = f.y(0)
     stems = "".join(f"M{f.x(o):.1f} {base:.1f}V{f.y(a):.1f}" for o, a in enumerate(amp))
     body.append(f'<path d="{stems}" stroke="#4d4d4d" stroke-width="0.8"/>')
@@ -209,7 +246,7 @@ def order_spectrum(plot: dict[str, Any], expected_sensor: list[float] | None, ti
     if expected:
         legend.append(('<path d="M0 -5L5 0L0 5L-5 0Z" fill="none" stroke="#2166ac" stroke-width="1.3"/>',
                        "twin expectation"))
-    return _svg(label, body + _legend(legend))
+    return _svg(label, body + _legend(legend + marker_legend))
 
 
 #: The share of the plot height one trace of a waterfall may rise above its baseline.

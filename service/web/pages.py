@@ -43,6 +43,8 @@ from service.access.keys import Principal, authorize
 from service.reports.health import build_report, default_period, environment, expected_at_sensor, gearbox_summary
 from service.uploads import receive_upload, store_upload
 from service.units import sensor_unit
+from service.analysis.twin_views import spectrum_markers
+from service.monitor import asset_context
 from service.jobs.queued import accept_upload
 from service.params import DbInt
 from service.web.guard import LOGIN_COOKIE, SESSION_COOKIE, stored_document
@@ -205,9 +207,11 @@ def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str 
         if latest is not None:
             try:
                 plot = views.order_spectrum_of(s, latest.record_id)
+                markers = spectrum_markers(asset_context(asset), len(plot["order_spectrum"]["amplitude"]))
                 spectrum_svg = charts.order_spectrum(plot, expected_at_sensor(latest), "latest record: TSA order spectrum",
-                                                     "Order spectrum of the latest record with the mesh harmonics marked")
-            except ServiceError:
+                                                     "Order spectrum of the latest record with the mesh harmonics marked",
+                                                     markers)
+            except (ServiceError, TwinError):
                 spectrum_svg = None
         waterfall_svg = waterfall_of(s, asset_id, PAGE_WATERFALL_RECORDS)
         level = None if latest is None else iso20816.level(latest.payload, asset.sensor)

@@ -160,3 +160,39 @@ def test_csv_exports_parse_back_to_the_json(client, keys, asset, two_records) ->
         _csv(client.get(f"{base}/spectra", params={"limit": 2}, headers=as_csv))
     assert 'href="/fleet.csv"' in client.get("/", headers=read).text
     assert _csv(client.get("/fleet.csv", headers=read)) == rows
+
+
+def test_spectra_mark_the_trains_own_lines(client, keys, asset, two_records) -> None:
+    import re
+
+    plot = client.get(f"/api/v1/records/{two_records[1]['id']}/plot", headers=h(keys["read"])).json()
+    kinds = {m["kind"] for m in plot["markers"]}
+    assert {"shaft", "mesh", "sideband"} <= kinds  # a preset without bearings: no bearing orders
+    teeth = plot["teeth"]
+    by = {m["label"]: m["order"] for m in plot["markers"]}
+    assert by["1× mesh 1"] == pytest.approx(teeth) and by["shaft 1"] == pytest.approx(1.0)
+    assert by["2× mesh 1 +1× shaft 1"] == pytest.approx(2 * teeth + 1)
+    page = client.get(f"/assets/{asset['id']}", headers=h(keys["read"])).text
+    drawn = {float(o) for o in re.findall(r'class="marker marker-sideband" data-order="([^"]+)"', page)}
+    assert {2 * teeth - 1, 2 * teeth + 1} <= drawn and "mesh ± shaft sidebands" in page
+
+
+def test_bearing_orders_are_drawn_on_the_order_spectrum() -> None:
+    import re
+
+    from service.analysis.twin_views import context_for, spectrum_markers
+    from service.web import charts
+    from tests.twin.test_kinematics import GEAR_FILE
+    from twin.kinematics import defect_orders
+    from twin.spec import gearbox_from_dict
+
+    box = gearbox_from_dict(GEAR_FILE)
+    ctx = context_for(box, "two-stage")  # the monitored stage 2: TSA on the intermediate shaft (3x input)
+    plot = {"teeth": 25, "shaft_hz": 8.33, "order_spectrum": {"order": list(range(130)), "amplitude": [0.01] * 130,
+                                                              "mesh_orders": [25, 50, 75, 100, 125]}}
+    svg = charts.order_spectrum(plot, None, "t", "l", spectrum_markers(ctx, 129))
+    drawn = {(kind, float(o)) for kind, o in re.findall(r'class="marker marker-(\w+)" data-order="([^"]+)"', svg)}
+    d = defect_orders(box.bearings[0].bearing)
+    for kind in ("bpfo", "bpfi", "bsf", "ftf"):
+        assert any(k == kind and o == pytest.approx(3 * getattr(d, kind), rel=1e-4) for k, o in drawn), kind
+    assert "bearing defect orders (BPFO, BPFI, BSF, FTF)" in svg and "BPFO 6205" in svg

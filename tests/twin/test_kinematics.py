@@ -77,7 +77,12 @@ def test_bearings_leave_the_twin_unchanged() -> None:
                                      "driven": {k: v for k, v in s["driven"].items() if k != "bearings"}}
                                     for s in GEAR_FILE["stages"]]}
     assert gearbox_from_dict(bare).stages == gearbox_from_dict(GEAR_FILE).stages  # the curves' fingerprint
-    assert preset("paper-gb2-stage1").bearings == ()
+    stage1 = preset("paper-gb2-stage1")
+    assert stage1.bearings == ()
+    # a stage cut out of a larger gearbox marks the meshes a sensor on it hears from the others
+    companions = sorted(m.order for m in train_markers(stage1, 0, 400.0) if "companion" in m.label)
+    expected = sorted(k * o for o in stage1.companion_mesh_orders for k in range(1, 6) if k * o <= 400.0)
+    assert expected and companions == pytest.approx(expected)
 
 
 @pytest.mark.parametrize("bearing, field, words", [
