@@ -121,8 +121,8 @@ def _order_spectrum(orders: NDArray[np.float64], teeth: int) -> dict[str, Any]:
 
 
 def order_spectrum_of(s: Session, record_id: int) -> dict[str, Any]:
-    """The part of a record's plot data (:func:`plot_of`) that the asset page draws: ``teeth``
-    and ``order_spectrum``, read without decoding the other arrays (the page's budget is under
+    """The part of a record's plot data (:func:`plot_of`) that the asset page draws: ``teeth``,
+    ``shaft_hz`` and ``order_spectrum``, read without decoding the other arrays (the page's budget is under
     upload load); :class:`NotFound` as :func:`plot_of`."""
     data = s.scalar(select(AnalysisView.arrays).where(AnalysisView.record_id == record_id))
     if data is None:
@@ -130,7 +130,7 @@ def order_spectrum_of(s: Session, record_id: int) -> dict[str, Any]:
                        "from the raw file")
     with np.load(io.BytesIO(data), allow_pickle=False) as z:  # members are inflated when read
         teeth = int(z["teeth"])
-        return {"record_id": record_id, "teeth": teeth,
+        return {"record_id": record_id, "teeth": teeth, "shaft_hz": float(z["shaft_hz"]),
                 "order_spectrum": _order_spectrum(z["order_amplitude"].astype(float), teeth)}
 
 

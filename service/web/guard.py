@@ -1,7 +1,8 @@
 """The dashboard's guard: one ASGI middleware in front of every route.
 
-Every answer gets the security headers: a strict Content-Security-Policy (the pages use no script
-and load only the site's own stylesheet; inline SVG charts carry presentation attributes, not
+Every answer gets the security headers: a strict Content-Security-Policy (the pages load only the
+site's own stylesheet and scripts, no inline script: the spectrum viewer, ``static/spectrum.js``,
+reads its data from a JSON data block; inline SVG charts carry presentation attributes, not
 style), ``X-Frame-Options: DENY``, ``Referrer-Policy: same-origin`` (no URL leaves the site in a
 Referer; same-origin form posts still carry their Origin) and ``X-Content-Type-Options: nosniff``.
 The interactive API documentation pages (``/docs``, ``/redoc``) keep their own policy: they load
@@ -51,7 +52,7 @@ CSRF_FIELD = "csrf_token"
 SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 MAX_FORM_BYTES = 64 * 1024
 
-CSP = ("default-src 'none'; style-src 'self'; img-src 'self' data:; form-action 'self'; "
+CSP = ("default-src 'none'; script-src 'self'; style-src 'self'; img-src 'self' data:; form-action 'self'; "
        "frame-ancestors 'none'; base-uri 'none'")
 HEADERS = {"Content-Security-Policy": CSP, "X-Frame-Options": "DENY", "Referrer-Policy": "same-origin",
            "X-Content-Type-Options": "nosniff"}

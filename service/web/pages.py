@@ -12,6 +12,7 @@ checks it, and the Origin, on every state-changing request.
 
 from __future__ import annotations
 
+import json
 import math
 import secrets
 from typing import Annotated, Any
@@ -43,6 +44,7 @@ from service.access.keys import Principal, authorize
 from service.reports.health import build_report, default_period, environment, expected_at_sensor, gearbox_summary
 from service.uploads import receive_upload, store_upload
 from service.units import sensor_unit
+from service.reports.figures import order_axis_label
 from service.analysis.twin_views import spectrum_markers
 from service.monitor import asset_context
 from service.jobs.queued import accept_upload
@@ -203,7 +205,7 @@ def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str 
         wear_svg = charts.wear_trend(wear_points, asset.thresholds_um, asset.wear_limit_um, rate,
                                      f"{asset.name}: wear depth", "Wear depth trend with its 95 % interval",
                                      inspections=inspections.trend_points(s, asset_id))
-        spectrum_svg = None
+        spectrum_svg = spectrum_data = None
         if latest is not None:
             try:
                 plot = views.order_spectrum_of(s, latest.record_id)
@@ -211,8 +213,9 @@ def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str 
                 spectrum_svg = charts.order_spectrum(plot, expected_at_sensor(latest), "latest record: TSA order spectrum",
                                                      "Order spectrum of the latest record with the mesh harmonics marked",
                                                      markers)
+                spectrum_data = viewer_data(plot, markers)
             except (ServiceError, TwinError):
-                spectrum_svg = None
+                spectrum_svg = spectrum_data = None
         waterfall_svg = waterfall_of(s, asset_id, PAGE_WATERFALL_RECORDS)
         level = None if latest is None else iso20816.level(latest.payload, asset.sensor)
         missing = gaps.missing(latest, rate, spectrum_svg is not None)
@@ -221,10 +224,19 @@ def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str 
                       here=f"/assets/{asset_id}", **alarms,
                       state=state_of(latest), latest=latest, records=records, total=total, page=page,
                       pages=max(1, math.ceil(total / RECORDS_PER_PAGE)), rate=rate, wear_svg=wear_svg,
-                      spectrum_svg=spectrum_svg, waterfall_svg=waterfall_svg, waterfall_max=views.MAX_SPECTRA,
+                      spectrum_svg=spectrum_svg, spectrum_data=spectrum_data, waterfall_svg=waterfall_svg, waterfall_max=views.MAX_SPECTRA,
                       waterfall_records=PAGE_WATERFALL_RECORDS,
                       indicator_trends=indicator_trends, reports=reports, level=level,
                       missing=missing, sensor_unit=sensor_unit(asset), message=message, error=error)
+
+
+def viewer_data(plot: dict[str, Any], markers: list[dict[str, Any]]) -> str:
+    """The order spectrum as the JSON data block of the page's spectrum viewer (static/spectrum.js),
+    safe inside a ``<script type="application/json">`` (no ``<`` left to close it)."""
+    spec = plot["order_spectrum"]
+    data = {"x": spec["order"], "amplitude": spec["amplitude"], "x_unit": "order", "x_label": order_axis_label(plot),
+            "shaft_hz": plot["shaft_hz"], "unit": "m/s²", "markers": markers}
+    return json.dumps(data, ensure_ascii=False).replace("<", "\\u003c")
 
 
 def waterfall_of(s: Any, asset_id: int, records: int) -> str | None:

@@ -295,14 +295,18 @@ def test_every_answer_carries_the_security_headers(client, keys, seeded) -> None
         assert r.headers["content-security-policy"] == CSP, path
         assert r.headers["x-frame-options"] == "DENY" and r.headers["referrer-policy"] == "same-origin", path
         assert r.headers["x-content-type-options"] == "nosniff"
-    assert "frame-ancestors 'none'" in CSP and "'unsafe-inline'" not in CSP and "script-src" not in CSP
-    assert CSP.startswith("default-src 'none'")  # no script, object, frame or connection at all
+    assert "frame-ancestors 'none'" in CSP and "'unsafe-inline'" not in CSP and "script-src 'self';" in CSP
+    assert CSP.startswith("default-src 'none'")  # no object, frame or connection; scripts of the site only
     sign_in(client, keys["read"])
     for path in ("/", f"/assets/{seeded['asset']}"):
         r = client.get(path)
         assert r.headers["content-security-policy"] == CSP
-        # what the policy forbids is not on the pages: the charts are styled by attributes
-        assert "<script" not in r.text and " style=" not in r.text and "<style" not in r.text, path
+        # what the policy forbids is not on the pages: the charts are styled by attributes, and the
+        # only scripts are the site's own files and JSON data blocks (no inline script)
+        scripts = re.findall(r"<script([^>]*)>", r.text)
+        assert all(re.fullmatch(r' src="/static/[\w.-]+\.js" defer', s) or s.startswith(' type="application/json"')
+                   for s in scripts), (path, scripts)
+        assert " style=" not in r.text and "<style" not in r.text, path
     # a stored report has its own style sheet: allowed by its hash, nothing else inline
     for r in (client.get(f"/reports/{seeded['report']}"),
               client.get(f"/api/v1/reports/{seeded['report']}", headers={**h(keys["read"]), "Accept": "text/html"})):

@@ -1,0 +1,225 @@
+/* gearwatch spectrum viewer: progressive enhancement of a server-drawn spectrum figure.
+ *
+ * A <figure data-spectrum="ID"> holds the server's static SVG and a JSON data block
+ * <script type="application/json" id="ID"> {x, amplitude, x_label, shaft_hz, unit, markers}.
+ * With this script the static SVG is replaced by one drawn here, in the same view box, with
+ * zoom (buttons, wheel, + and - keys), pan (drag, arrow keys), a cursor readout (order, Hz,
+ * amplitude of the nearest line) and, on a click, harmonic cursors (k x the picked line) or
+ * sideband cursors (the picked line +- n x a shaft order). Without it the static figure stays.
+ * No dependencies; the figure's state is in its data-x0 / data-x1 attributes (for tests too).
+ */
+(function () {
+  "use strict";
+  var NS = "http://www.w3.org/2000/svg";
+  var W = 800, H = 320, L = 64, R = 16, T = 30, B = 46;
+  var HARMONICS = 20, SIDEBANDS = 5;
+  var MARKER_COLOURS = {mesh: "#d6604d", sideband: "#e08214", shaft: "#1b7837",
+                        bpfo: "#762a83", bpfi: "#762a83", bsf: "#762a83", ftf: "#762a83"};
+
+  function el(name, attrs, parent, text) {
+    var e = document.createElementNS(NS, name);
+    for (var k in attrs) { e.setAttribute(k, attrs[k]); }
+    if (text !== undefined) { e.textContent = text; }
+    if (parent) { parent.appendChild(e); }
+    return e;
+  }
+
+  function fmt(v) { return Math.abs(v) >= 1e4 || (v !== 0 && Math.abs(v) < 1e-3) ? v.toExponential(3) : String(+v.toPrecision(4)); }
+
+  function ticks(lo, hi, count) {
+    var raw = (hi - lo) / count, p = Math.pow(10, Math.floor(Math.log10(raw))), step = p;
+    [1, 2, 5, 10].some(function (m) { step = m * p; return m * p >= raw; });
+    var out = [];
+    for (var v = Math.ceil(lo / step - 1e-9) * step; v <= hi + 1e-9; v += step) { out.push(+v.toPrecision(12)); }
+    return out;
+  }
+
+  /* index of the x nearest v (x ascending) */
+  function nearest(x, v) {
+    var lo = 0, hi = x.length - 1;
+    while (hi - lo > 1) { var mid = (lo + hi) >> 1; if (x[mid] < v) { lo = mid; } else { hi = mid; } }
+    return Math.abs(x[lo] - v) <= Math.abs(x[hi] - v) ? lo : hi;
+  }
+
+  function Viewer(fig, data) {
+    this.fig = fig; this.d = data;
+    this.full = [data.x[0], data.x[data.x.length - 1]];
+    this.x0 = this.full[0]; this.x1 = this.full[1];
+    this.picked = null;
+    this.mode = "harmonics";
+    var shafts = (data.markers || []).filter(function (m) { return m.kind === "shaft"; });
+    this.spacing = shafts.length ? shafts[0].order : 1;
+    this.build(shafts);
+    this.draw();
+  }
+
+  Viewer.prototype.build = function (shafts) {
+    var self = this, fig = this.fig, id = fig.getAttribute("data-spectrum");
+    var old = fig.querySelector("svg");
+    var bar = document.createElement("div");
+    bar.className = "spectrum-tools";
+    function button(label, cls, fn) {
+      var b = document.createElement("button");
+      b.type = "button"; b.textContent = label; b.className = cls;
+      b.addEventListener("click", fn); bar.appendChild(b); return b;
+    }
+    button("Zoom in", "zoom-in", function () { self.zoom(0.5); });
+    button("Zoom out", "zoom-out", function () { self.zoom(2); });
+    button("Reset", "zoom-reset", function () { self.x0 = self.full[0]; self.x1 = self.full[1]; self.draw(); });
+    var label = document.createElement("label");
+    label.textContent = "Cursors ";
+    var mode = document.createElement("select");
+    mode.className = "cursor-mode"; mode.id = id + "-mode";
+    [["harmonics", "harmonics (k × line)"], ["sidebands", "sidebands (line ± n × shaft)"], ["none", "none"]]
+      .forEach(function (o) { var op = document.createElement("option"); op.value = o[0]; op.textContent = o[1]; mode.appendChild(op); });
+    mode.addEventListener("change", function () { self.mode = mode.value; self.draw(); });
+    label.appendChild(mode); bar.appendChild(label);
+    if (shafts.length) {
+      var sl = document.createElement("label");
+      sl.textContent = " spacing ";
+      var sp = document.createElement("select");
+      sp.className = "sideband-shaft";
+      shafts.forEach(function (m) { var op = document.createElement("option"); op.value = m.order; op.textContent = m.label + " (" + fmt(m.order) + ")"; sp.appendChild(op); });
+      sp.addEventListener("change", function () { self.spacing = parseFloat(sp.value); self.draw(); });
+      sl.appendChild(sp); bar.appendChild(sl);
+    }
+    this.readout = document.createElement("output");
+    this.readout.className = "spectrum-readout";
+    this.readout.setAttribute("aria-live", "polite");
+    this.readout.textContent = "Point at the spectrum for a reading; click to pick a line.";
+    bar.appendChild(this.readout);
+    this.svg = el("svg", {viewBox: "0 0 " + W + " " + H, "class": "chart interactive", role: "img",
+                          "aria-label": (old && old.getAttribute("aria-label")) || "spectrum", "font-family": "sans-serif"});
+    el("title", {}, this.svg, (old && old.getAttribute("aria-label")) || "spectrum");
+    this.layer = el("g", {}, this.svg);
+    var hit = el("rect", {x: L, y: T, width: W - L - R, height: H - T - B, fill: "#ffffff", "fill-opacity": "0", "class": "hit"}, this.svg);
+    this.hover = el("line", {x1: 0, x2: 0, y1: T, y2: H - B, stroke: "#2166ac", "stroke-width": 1, visibility: "hidden", "class": "hover"}, this.svg);
+    if (old) { fig.replaceChild(this.svg, old); } else { fig.insertBefore(this.svg, fig.firstChild); }
+    fig.insertBefore(bar, this.svg);
+    fig.setAttribute("data-enhanced", "true");
+    var drag = null;
+    hit.addEventListener("pointerdown", function (e) { drag = {x: self.toX(e), moved: false, x0: self.x0, x1: self.x1}; });
+    hit.addEventListener("pointermove", function (e) {
+      var v = self.toX(e);
+      if (drag && Math.abs(v - drag.x) > (self.x1 - self.x0) / 200 && e.buttons) {
+        drag.moved = true; self.pan(drag.x - v, drag); return;
+      }
+      self.read(v);
+    });
+    hit.addEventListener("pointerup", function (e) { if (drag && !drag.moved) { self.pick(self.toX(e)); } drag = null; });
+    hit.addEventListener("pointerleave", function () { drag = null; self.hover.setAttribute("visibility", "hidden"); });
+    hit.addEventListener("wheel", function (e) { e.preventDefault(); self.zoom(e.deltaY < 0 ? 0.8 : 1.25, self.toX(e)); }, {passive: false});
+    fig.addEventListener("keydown", function (e) {
+      var span = self.x1 - self.x0, keys = {"+": function () { self.zoom(0.5); }, "-": function () { self.zoom(2); },
+        ArrowLeft: function () { self.pan(-span / 10); }, ArrowRight: function () { self.pan(span / 10); }};
+      if (keys[e.key] && e.target === fig) { e.preventDefault(); keys[e.key](); }
+    });
+  };
+
+  Viewer.prototype.sx = function (v) { return L + (v - this.x0) / (this.x1 - this.x0) * (W - L - R); };
+  Viewer.prototype.toX = function (e) {
+    var pt = this.svg.createSVGPoint(); pt.x = e.clientX; pt.y = e.clientY;
+    var p = pt.matrixTransform(this.svg.getScreenCTM().inverse());
+    return this.x0 + (p.x - L) / (W - L - R) * (this.x1 - this.x0);
+  };
+
+  Viewer.prototype.zoom = function (factor, about) {
+    var c = about === undefined ? (this.x0 + this.x1) / 2 : about, span = this.x1 - this.x0;
+    var minSpan = Math.max(4 * (this.d.x[1] - this.d.x[0]), 1e-9), full = this.full[1] - this.full[0];
+    var s = Math.min(Math.max(span * factor, minSpan), full);
+    var x0 = c - (c - this.x0) / span * s;
+    this.x0 = Math.min(Math.max(x0, this.full[0]), this.full[1] - s); this.x1 = this.x0 + s;
+    this.draw();
+  };
+
+  Viewer.prototype.pan = function (by, from) {
+    var a = from ? from.x0 : this.x0, span = this.x1 - this.x0;
+    this.x0 = Math.min(Math.max(a + by, this.full[0]), this.full[1] - span); this.x1 = this.x0 + span;
+    this.draw();
+  };
+
+  Viewer.prototype.read = function (v) {
+    var d = this.d, i = nearest(d.x, v), x = d.x[i];
+    this.hover.setAttribute("x1", this.sx(x)); this.hover.setAttribute("x2", this.sx(x));
+    this.hover.setAttribute("visibility", "visible");
+    var order = d.x_unit === "Hz" ? x / d.shaft_hz : x, hz = d.x_unit === "Hz" ? x : x * d.shaft_hz;
+    this.readout.setAttribute("data-order", order); this.readout.setAttribute("data-hz", hz);
+    this.readout.setAttribute("data-amplitude", d.amplitude[i]);
+    this.readout.textContent = "order " + fmt(order) + ", " + fmt(hz) + " Hz, " + fmt(d.amplitude[i]) + " " + d.unit;
+  };
+
+  Viewer.prototype.pick = function (v) {
+    var d = this.d, lo = nearest(d.x, v), best = lo, step = d.x[1] - d.x[0];
+    /* the picked line: the largest within two bins of the pointer */
+    for (var i = Math.max(0, lo - 2); i <= Math.min(d.x.length - 1, lo + 2); i++) { if (d.amplitude[i] > d.amplitude[best]) { best = i; } }
+    this.picked = Math.abs(d.x[best] - v) <= 2 * step ? d.x[best] : d.x[lo];
+    this.read(this.picked);
+    this.draw();
+  };
+
+  Viewer.prototype.cursors = function () {
+    var p = this.picked, out = [];
+    if (p === null || this.mode === "none" || p <= 0) { return out; }
+    if (this.mode === "harmonics") {
+      for (var k = 1; k <= HARMONICS && k * p <= this.full[1]; k++) { out.push({x: k * p, cls: "cursor-harmonic", label: k + "×"}); }
+    } else {
+      var s = this.d.x_unit === "Hz" ? this.spacing * this.d.shaft_hz : this.spacing;
+      out.push({x: p, cls: "cursor-centre", label: "0"});
+      for (var n = 1; n <= SIDEBANDS; n++) {
+        out.push({x: p - n * s, cls: "cursor-sideband", label: "−" + n});
+        out.push({x: p + n * s, cls: "cursor-sideband", label: "+" + n});
+      }
+    }
+    return out;
+  };
+
+  Viewer.prototype.draw = function () {
+    var d = this.d, g = this.layer, self = this;
+    while (g.firstChild) { g.removeChild(g.firstChild); }
+    this.fig.setAttribute("data-x0", this.x0); this.fig.setAttribute("data-x1", this.x1);
+    var i0 = nearest(d.x, this.x0), i1 = nearest(d.x, this.x1), top = 0;
+    for (var i = i0; i <= i1; i++) { top = Math.max(top, d.amplitude[i]); }
+    top = top * 1.15 || 1;
+    var sy = function (a) { return H - B - a / top * (H - T - B); };
+    ticks(0, top, 5).forEach(function (v) {
+      el("line", {x1: L, x2: W - R, y1: sy(v), y2: sy(v), stroke: "#d9d9d9"}, g);
+      el("text", {x: L - 6, y: sy(v) + 4, "font-size": 11, "text-anchor": "end", fill: "#1a1a1a"}, g, fmt(v));
+    });
+    ticks(this.x0, this.x1, 6).forEach(function (v) {
+      el("line", {x1: self.sx(v), x2: self.sx(v), y1: T, y2: H - B, stroke: "#d9d9d9"}, g);
+      el("text", {x: self.sx(v), y: H - B + 16, "font-size": 11, "text-anchor": "middle", fill: "#1a1a1a", "class": "x-tick"}, g, fmt(v));
+    });
+    el("rect", {x: L, y: T, width: W - L - R, height: H - T - B, fill: "none", stroke: "#1a1a1a"}, g);
+    el("text", {x: (L + W - R) / 2, y: H - 8, "font-size": 11, "text-anchor": "middle", fill: "#1a1a1a"}, g, d.x_label);
+    el("text", {x: 14, y: (T + H - B) / 2, "font-size": 11, "text-anchor": "middle", fill: "#1a1a1a",
+                transform: "rotate(-90 14 " + (T + H - B) / 2 + ")"}, g, "amplitude, " + d.unit);
+    var path = [];
+    for (i = i0; i <= i1; i++) { path.push("M" + self.sx(d.x[i]).toFixed(1) + " " + sy(0).toFixed(1) + "V" + sy(d.amplitude[i]).toFixed(1)); }
+    el("path", {d: path.join(""), stroke: "#4d4d4d", "stroke-width": 0.8, "class": "stems"}, g);
+    (d.markers || []).forEach(function (m) {
+      var x = d.x_unit === "Hz" ? m.order * d.shaft_hz : m.order;
+      if (x < self.x0 || x > self.x1) { return; }
+      var full = m.kind !== "sideband" && m.kind !== "shaft";
+      var line = el("line", {x1: self.sx(x), x2: self.sx(x), y1: T, y2: full ? H - B : T + 10, stroke: MARKER_COLOURS[m.kind] || "#999",
+                             "stroke-dasharray": m.kind === "mesh" ? "4 3" : (full ? "1 2" : "none"), "class": "marker marker-" + m.kind,
+                             "data-order": m.order}, g);
+      el("title", {}, line, m.label + " (order " + fmt(m.order) + ")");
+    });
+    this.cursors().forEach(function (c) {
+      if (c.x < self.x0 || c.x > self.x1) { return; }
+      el("line", {x1: self.sx(c.x), x2: self.sx(c.x), y1: T, y2: H - B, stroke: "#2166ac", "stroke-width": 1.2,
+                  "stroke-dasharray": "6 2", "class": "cursor " + c.cls, "data-x": c.x}, g);
+      el("text", {x: self.sx(c.x) + 2, y: T + 12, "font-size": 10, fill: "#2166ac"}, g, c.label);
+    });
+  };
+
+  function start() {
+    var figs = document.querySelectorAll("figure[data-spectrum]");
+    for (var i = 0; i < figs.length; i++) {
+      var block = document.getElementById(figs[i].getAttribute("data-spectrum"));
+      if (!block) { continue; }
+      try { figs[i].gearwatchViewer = new Viewer(figs[i], JSON.parse(block.textContent)); } catch (err) { /* the static figure stays */ }
+    }
+  }
+  if (document.readyState === "loading") { document.addEventListener("DOMContentLoaded", start); } else { start(); }
+}());
