@@ -43,6 +43,7 @@ from service.api import reports as routes_reports
 from service.api import subscriptions as routes_subscriptions
 from service.web import pages as web
 from service.web import alarms as web_alarms
+from service.web import manage as web_manage
 from service.access.gate import ApiGate, check_metrics_access
 from service.api.deps import SessionDep
 from service.errors import ServiceError, database_unavailable, problem, validation_detail
@@ -177,7 +178,7 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         return RedirectResponse(f"/login?next={quote(exc.next_url)}&message={quote(exc.message)}", status_code=303)
 
     for module in (routes_assets, routes_records, routes_dashboard, routes_reports, routes_keys, routes_alarms,
-                   routes_prognosis, routes_subscriptions, web, web_alarms):
+                   routes_prognosis, routes_subscriptions, web, web_alarms, web_manage):
         app.include_router(module.router)
     app.mount("/static", StaticFiles(packages=[("service", "static")]), name="static")
     api_document.install(app)

@@ -23,6 +23,15 @@ def zone(velocity_rms_mm_s: float | None, boundaries: tuple[float, float, float]
     return ZONES[-1]
 
 
+def basis(sensor: dict[str, Any] | None) -> str:
+    """What an asset's zones are after: the part and group of the standard, and the boundaries."""
+    own = (sensor or {}).get("iso20816_boundaries_mm_s")
+    bounds = tuple(own or GROUP2_RIGID_MM_S)
+    which = ("ISO 20816-3 zones with this asset's own boundaries" if own else
+             "ISO 20816-3, group 2 (15-300 kW), rigid foundation")
+    return f"{which}: A/B {bounds[0]:g}, B/C {bounds[1]:g}, C/D {bounds[2]:g} mm/s r.m.s. (10 Hz-1 kHz)"
+
+
 def level(payload: dict[str, Any], sensor: dict[str, Any] | None) -> dict[str, Any] | None:
     """The vibration level of an analysis with its zone, or None where the record has none."""
     vib = payload.get("vibration_level") or {}

@@ -27,6 +27,7 @@ from starlette.concurrency import run_in_threadpool
 from db.models import Analysis, Asset, Baseline, Record, Report
 from dsp.errors import DSPError
 from twin.errors import TwinError
+from twin.presets import PRESET_NAMES
 
 from service.web import charts
 from service.alarms import store as alarm_store
@@ -161,7 +162,7 @@ def fleet_page(request: Request, path: str | None = None, message: str = "", err
     counts = sorted(((state, n) for state, n in fleet["counts"].items() if n), key=lambda kv: -STATE_ORDER.get(kv[0], 0))
     return render(request, "fleet.html.j2", user=name, assets=fleet["assets"], counts=counts, message=message,
                   error=error, here=str(request.url.path) + (f"?path={quote(path)}" if path else ""),
-                  csv_url="/fleet.csv" + (f"?path={quote(path)}" if path else ""), **alarms)
+                  csv_url="/fleet.csv" + (f"?path={quote(path)}" if path else ""), presets=PRESET_NAMES, **alarms)
 
 
 @router.get("/assets/{asset_id}", response_class=HTMLResponse)
@@ -227,6 +228,7 @@ def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str 
                       spectrum_svg=spectrum_svg, spectrum_data=spectrum_data, waterfall_svg=waterfall_svg, waterfall_max=views.MAX_SPECTRA,
                       waterfall_records=PAGE_WATERFALL_RECORDS,
                       indicator_trends=indicator_trends, reports=reports, level=level,
+                      iso_basis=iso20816.basis(asset.sensor), sensor=asset.sensor or {},
                       missing=missing, sensor_unit=sensor_unit(asset), message=message, error=error)
 
 

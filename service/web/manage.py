@@ -1,0 +1,152 @@
+"""Managing assets from the dashboard (write scope, as the API's routes they mirror): create an asset
+from a preset or an uploaded gear file, change its thresholds, wear limit, path, sensor unit and
+ISO 20816 zone boundaries, and mark a record as a calibration baseline. Every form carries the
+page's CSRF token (checked with the Origin by :mod:`service.web.guard` before the route runs);
+each answers with a redirect to the page, saying what was done or why not."""
+
+from __future__ import annotations
+
+import json
+import math
+import tomllib
+from typing import Annotated
+from urllib.parse import quote
+
+from fastapi import APIRouter, Form, Request
+from fastapi.responses import RedirectResponse, Response
+from starlette.datastructures import UploadFile
+
+from db.models import Record
+from twin.errors import TwinError
+from twin.spec import gearbox_from_dict
+
+from service.alarms import store as alarm_store
+from service.analysis.gearfile import MAX_GEAR_FILE_BYTES
+from service.errors import GearFileError, InvalidInput, ServiceError, public_text
+from service.fleet import assets as asset_logic
+from service.params import DbInt
+from service.storage import get_or_404
+from service.web.pages import user
+
+router = APIRouter(include_in_schema=False)
+
+
+def _back(url: str, *, message: str = "", error: str = "", anchor: str = "") -> Response:
+    said = f"message={quote(message)}" if message else f"error={quote(error)}"
+    return RedirectResponse(f"{url}{'&' if '?' in url else '?'}{said}{anchor}", status_code=303)
+
+
+def _gear_file(name: str, data: bytes) -> dict:
+    """A gear file's contents (JSON or TOML, by its name or else its first character), checked as a gearbox."""
+    if len(data) > MAX_GEAR_FILE_BYTES:
+        raise GearFileError(f"gear file {name!r} is larger than {MAX_GEAR_FILE_BYTES} bytes; is it a gear file?")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise GearFileError(f"gear file {name!r} is not UTF-8 text; give a .json or .toml file") from None
+    as_json = name.lower().endswith(".json") or (not name.lower().endswith(".toml") and text.lstrip().startswith("{"))
+    try:
+        parsed = json.loads(text) if as_json else tomllib.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise GearFileError(f"gear file {name!r} is not valid {'JSON' if as_json else 'TOML'}: {exc}") from None
+    gearbox_from_dict(parsed)  # SpecError naming the field
+    return parsed
+
+
+@router.post("/assets/new")
+async def create_asset_form(request: Request) -> Response:
+    """A multipart form (``csrf_token`` first): ``name``, ``preset`` or a ``gear_file``, ``path``."""
+    try:
+        user(request, "write")
+        form = await request.form(max_files=1, max_fields=10)
+        name = str(form.get("name") or "").strip()
+        preset = str(form.get("preset") or "") or None
+        upload = form.get("gear_file")
+        gearbox = None
+        if isinstance(upload, UploadFile) and upload.filename:
+            gearbox = _gear_file(upload.filename, await upload.read(MAX_GEAR_FILE_BYTES + 1))
+            preset = None
+        if not name:
+            raise InvalidInput("name='': give the asset a name")
+        if preset is None and gearbox is None:
+            raise InvalidInput("choose a preset or upload a gear file")
+        with request.app.state.sessions() as s:
+            asset = asset_logic.create_asset(s, name=name, preset=preset, gearbox=gearbox,
+                                             path=str(form.get("path") or ""))
+            asset_id = asset.id
+    except (ServiceError, TwinError) as exc:
+        return _back("/", error="Asset not created: " + public_text(str(exc)), anchor="#new-asset")
+    return _back(f"/assets/{asset_id}", message=f"asset {name!r} created")
+
+
+def _numbers(field: str, text: str, count: int) -> list[float] | None:
+    """``count`` numbers from a form field (commas or spaces between), None for an empty field."""
+    if not text.strip():
+        return None
+    try:
+        values = [float(v) for v in text.replace(",", " ").split()]
+    except ValueError:
+        raise InvalidInput(f"{field}={text!r}: give {count} numbers") from None
+    if len(values) != count or not all(math.isfinite(v) and v > 0 for v in values):
+        raise InvalidInput(f"{field}={text!r}: give {count} positive numbers")
+    return values
+
+
+@router.post("/assets/{asset_id}/settings")
+def settings_form(request: Request, asset_id: DbInt, thresholds_um: Annotated[str, Form(max_length=200)],
+                  wear_limit_um: Annotated[str, Form(max_length=50)], path: Annotated[str, Form(max_length=500)] = "",
+                  unit: Annotated[str, Form(max_length=20)] = "m/s^2",
+                  sensitivity_v_per_m_s2: Annotated[str, Form(max_length=50)] = "",
+                  iso20816_boundaries_mm_s: Annotated[str, Form(max_length=200)] = "") -> Response:
+    """Thresholds (mild, moderate, severe, µm), the wear limit, the path, the sensor's unit (and its
+    sensitivity for volts) and the ISO 20816 zone boundaries (A/B, B/C, C/D in mm/s; empty: the
+    standard's for group 2 on a rigid foundation): as ``PATCH /api/v1/assets/{id}``."""
+    page = f"/assets/{asset_id}"
+    try:
+        user(request, "write")
+        thresholds = _numbers("thresholds_um", thresholds_um, 3)
+        limit = _numbers("wear_limit_um", wear_limit_um, 1)
+        bounds = _numbers("iso20816_boundaries_mm_s", iso20816_boundaries_mm_s, 3)
+        if bounds is not None and not bounds[0] < bounds[1] < bounds[2]:
+            raise InvalidInput(f"iso20816_boundaries_mm_s={iso20816_boundaries_mm_s!r}: give three increasing values")
+        with request.app.state.sessions() as s:
+            asset = asset_logic.get_asset(s, asset_id)
+            sensor = {k: v for k, v in (asset.sensor or {}).items()
+                      if k not in ("unit", "sensitivity_v_per_m_s2", "iso20816_boundaries_mm_s")}
+            sensor["unit"] = unit
+            if sensitivity_v_per_m_s2.strip():
+                sensor["sensitivity_v_per_m_s2"] = _numbers("sensitivity_v_per_m_s2", sensitivity_v_per_m_s2, 1)[0]
+            if bounds is not None:
+                sensor["iso20816_boundaries_mm_s"] = bounds
+            changes = {"path": path.strip(), "sensor": sensor}
+            if thresholds is not None:
+                changes["thresholds_um"] = thresholds
+            if limit is not None:
+                changes["wear_limit_um"] = limit[0]
+            before = (asset.path, list(asset.thresholds_um))
+            asset = asset_logic.update_asset(s, asset_id, changes)
+            if (asset.path, list(asset.thresholds_um)) != before:  # as the API: the alarms follow
+                alarm_store.reevaluate(s, asset_id, "asset changed")
+                s.commit()
+    except (ServiceError, TwinError) as exc:
+        return _back(page, error="Settings not saved: " + public_text(str(exc)), anchor="#settings")
+    return _back(page, message="settings saved", anchor="#settings")
+
+
+@router.post("/records/{record_id}/baseline")
+def baseline_form(request: Request, record_id: DbInt, depth_um: Annotated[str, Form(max_length=50)] = "0") -> Response:
+    """Mark the record as a calibration baseline at ``depth_um`` (as ``PUT /api/v1/records/{id}/baseline``)."""
+    with request.app.state.sessions() as s:
+        asset_id = get_or_404(s, Record, record_id).asset_id
+    page = f"/assets/{asset_id}"
+    try:
+        user(request, "write")
+        try:
+            depth = float(depth_um or "0")
+        except ValueError:
+            raise InvalidInput(f"depth_um={depth_um!r}: give the record's known wear depth in µm (0 for a new gear)") from None
+        n = request.app.state.monitor.set_baseline(asset_id, record_id, depth)  # refuses a depth < 0
+    except (ServiceError, TwinError) as exc:
+        return _back(page, error="Baseline not set: " + public_text(str(exc)), anchor="#records")
+    return _back(page, message=f"record {record_id} is a baseline at {depth:g} µm; {n} estimates recomputed",
+                 anchor="#records")
