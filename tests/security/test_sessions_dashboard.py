@@ -21,6 +21,7 @@ from pydantic import SecretStr
 
 from db.models import WebSession, utcnow
 from db.session import make_engine, session_factory
+from service.web import manage as web_manage
 from service.web import pages as web
 from service.app import create_app
 from service.access.keys import create_key, revoke_key
@@ -97,6 +98,8 @@ def test_session_cookie_holds_no_key_and_is_stored_hashed(client, keys, settings
 
 
 def test_every_form_of_every_page_carries_the_csrf_token(client, keys, seeded) -> None:
+    # a record that is not a baseline: its row has the form that marks it as one
+    assert upload(client, keys["write"], seeded["asset"], synthetic_wav(3.0, 1)).status_code == 201
     login = client.get("/login").text
     sign_in(client, keys["write"])
     pages = {"/login": login, "/": client.get("/").text, f"/assets/{seeded['asset']}": client.get(f"/assets/{seeded['asset']}").text}
@@ -108,9 +111,10 @@ def test_every_form_of_every_page_carries_the_csrf_token(client, keys, seeded) -
             assert form["csrf"], (path, form)
             if form["enctype"] == "multipart/form-data":  # read by the guard before the file part
                 assert form["inputs"][0] == "csrf_token", (path, form)
-            actions.add(re.sub(r"/\d+/", "/{asset_id}/", form["action"]))
-    # every state-changing route of the dashboard has its form on a page
-    routes = {r.path for r in web.router.routes if set(getattr(r, "methods", ())) - {"GET", "HEAD"}}
+            actions.add(re.sub(r"/\d+/", "/{id}/", form["action"]))
+    # every state-changing route of the dashboard (the alarms' forms are tested with alarms) has its form on a page
+    routes = {re.sub(r"\{[a-z_]+\}", "{id}", r.path) for module in (web, web_manage) for r in module.router.routes
+              if set(getattr(r, "methods", ())) - {"GET", "HEAD"}}
     assert routes == actions, (routes, actions)
 
 

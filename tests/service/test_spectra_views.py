@@ -46,7 +46,7 @@ def test_spectra_refuse_bad_queries(client, keys, asset) -> None:
     assert missing.status_code == 404 and missing.headers["content-type"].startswith("application/problem+json")
 
 
-def test_asset_page_draws_the_waterfall_of_the_stored_spectra(client, keys, asset, two_records) -> None:
+def test_asset_page_draws_the_waterfall_and_the_static_spectrum(client, keys, asset, two_records) -> None:
     page = client.get(f"/assets/{asset['id']}", headers=h(keys["read"]))
     assert page.status_code == 200
     assert 'aria-label="Waterfall of the order spectra of the latest 2 records, newest in front"' in page.text
@@ -57,6 +57,15 @@ def test_asset_page_draws_the_waterfall_of_the_stored_spectra(client, keys, asse
     assert alone.text.startswith("<svg") and alone.text.count('class="trace"') == 2
     bad = client.get(f"/assets/{asset['id']}/waterfall", params={"records": 1}, headers=h(keys["read"]))
     assert bad.status_code == 422 and "records=1" in bad.text
+    # without JavaScript the page is whole: the static spectrum, its data block for the viewer
+    page = page.text
+    start = page.index('<figure id="spectrum-chart"')
+    figure = page[start:page.index("</figure>", start)]
+    assert 'data-spectrum="spectrum-data"' in figure and '<svg role="img"' in figure and "<path d=" in figure
+    assert '<script type="application/json" id="spectrum-data">' in page and 'src="/static/spectrum.js"' in page
+    js = client.get("/static/spectrum.js")
+    assert js.status_code == 200 and len(js.content) < 40_000  # small and vendored: no CDN, no framework
+    assert "http" not in js.text.replace("http://www.w3.org/2000/svg", "")
 
 
 def test_stored_spectra_read_alike_however_the_npz_was_written() -> None:
@@ -196,3 +205,4 @@ def test_bearing_orders_are_drawn_on_the_order_spectrum() -> None:
     for kind in ("bpfo", "bpfi", "bsf", "ftf"):
         assert any(k == kind and o == pytest.approx(3 * getattr(d, kind), rel=1e-4) for k, o in drawn), kind
     assert "bearing defect orders (BPFO, BPFI, BSF, FTF)" in svg and "BPFO 6205" in svg
+

@@ -1,8 +1,7 @@
 """The spectrum viewer (static/spectrum.js) in headless Chromium, as tests/service/test_browser.py
 drives it: zoom narrows the axis, synthetic pointer events give a readout of the stored line under
 the pointer, a sideband cursor marks the picked line +- n shaft orders, axe finds no serious or
-critical violation at 1280 and 390 px; and without JavaScript the page still carries the static
-figure."""
+critical violation at 1280 and 390 px (the page without JavaScript: test_spectra_views.py)."""
 
 from __future__ import annotations
 
@@ -29,18 +28,6 @@ def served(client, keys, asset, settings):
     server.start()
     yield f"http://127.0.0.1:{port}", asset["id"], plot
     server.stop()
-
-
-def test_the_page_without_javascript_keeps_the_static_figure(client, keys, asset) -> None:
-    upload(client, keys["write"], asset["id"], synthetic_wav(0.0, 0), baseline_depth_um=0)
-    page = client.get(f"/assets/{asset['id']}", headers=h(keys["read"])).text
-    start = page.index('<figure id="spectrum-chart"')
-    figure = page[start:page.index("</figure>", start)]
-    assert 'data-spectrum="spectrum-data"' in figure and '<svg role="img"' in figure and "<path d=" in figure
-    assert '<script type="application/json" id="spectrum-data">' in page and 'src="/static/spectrum.js"' in page
-    js = client.get("/static/spectrum.js")
-    assert js.status_code == 200 and len(js.content) < 40_000  # small and vendored: no CDN, no framework
-    assert "http" not in js.text.replace("http://www.w3.org/2000/svg", "")
 
 
 def _point_at(driver, order: float, kind: str = "pointermove", buttons: int = 0) -> None:
