@@ -21,7 +21,8 @@ import numpy as np
 from fastapi import APIRouter, Query, Request, Response
 from fastapi.responses import JSONResponse, StreamingResponse
 from pydantic import BaseModel, ConfigDict, Field
-from sqlalchemy import func, select
+from pydantic_core import to_json
+from sqlalchemy import select
 from starlette.concurrency import run_in_threadpool
 
 from db.models import Analysis, Asset, Baseline, Record
@@ -39,8 +40,10 @@ from service.params import DbInt, parse_time
 from service.monitor import Monitor, asset_context, check_raw, rebuild_derived
 from service.analysis.pipeline import alternative_labels
 from service.analysis.synthetic_files import write_record
-from service.analysis.twin_views import simulate_record
+from service.analysis.twin_views import simulate_record, spectrum_markers
 from service.analysis import views
+from service.api.dashboard import CSV_TOO
+from service.fleet import export
 from service.uploads import FORM_OVERHEAD_BYTES, UploadForm, receive_upload, store_upload
 from service.jobs.queued import accept_upload
 
@@ -94,6 +97,21 @@ class RecordWithAnalysis(RecordPublic):
 class RecordsPublic(BaseModel):
     data: list[RecordPublic]
     count: int
+
+
+class SpectrumPublic(BaseModel):
+    record_id: int
+    recorded_at: datetime
+    x: list[float]
+    amplitude: list[float]
+
+
+class SpectraPublic(BaseModel):
+    data: list[SpectrumPublic]
+    count: int
+    kind: views.SpectrumKind
+    x_unit: str = Field(description="`order` (of the TSA's shaft) for the order and envelope spectra, `Hz` for the Hz spectrum.")
+    units: str = Field(default="m/s^2", description="The amplitudes' unit.")
 
 
 class BaselineBody(BaseModel):
@@ -252,10 +270,12 @@ async def upload_record(asset_id: DbInt, request: Request, monitor: MonitorDep,
 
 
 @router.get("/assets/{asset_id}/records", response_model=RecordsPublic, operation_id="listRecords",
-            tags=["records"], dependencies=[scope("read")])
-def list_records(asset_id: DbInt, session: SessionDep, limit: Annotated[int, Query(ge=1, le=1000)] = 50,
+            tags=["records"], dependencies=[scope("read")], responses=CSV_TOO)
+def list_records(asset_id: DbInt, session: SessionDep, request: Request,
+                 limit: Annotated[int, Query(ge=1, le=1000)] = 50,
                  offset: Annotated[DbInt, Query(ge=0)] = 0, from_: Annotated[str | None, Query(alias="from")] = None,
                  to: str | None = None, order: Annotated[str, Query(pattern="^(asc|desc)$")] = "desc") -> Any:
+    """``Accept: text/csv``: the page of records as a table (``export.RECORD_COLUMNS``)."""
     get_or_404(session, Asset, asset_id)
     cond = [Record.asset_id == asset_id]
     start, end = parse_time("from", from_), parse_time("to", to)
@@ -263,13 +283,29 @@ def list_records(asset_id: DbInt, session: SessionDep, limit: Annotated[int, Que
         cond.append(Record.recorded_at >= start)
     if end is not None:
         cond.append(Record.recorded_at <= end)
-    count = session.scalar(select(func.count(Record.id)).where(*cond)) or 0
-    key = Record.recorded_at.desc() if order == "desc" else Record.recorded_at.asc()
-    rows = session.execute(select(Record, Analysis, Baseline.depth_um)
-                           .outerjoin(Analysis, Analysis.record_id == Record.id)
-                           .outerjoin(Baseline, Baseline.record_id == Record.id)
-                           .where(*cond).order_by(key, Record.id.desc()).limit(limit).offset(offset)).all()
-    return {"data": [_public(r, a, b) for r, a, b in rows], "count": int(count)}
+    rows, count = export.record_rows(session, cond, newest_first=order == "desc", limit=limit, offset=offset)
+    if export.wants_csv(request.headers.get("accept", "")):
+        return export.csv_response(export.records_csv(rows), f"asset-{asset_id}-records.csv")
+    return {"data": [_public(r, a, b) for r, a, b in rows], "count": count}
+
+
+@router.get("/assets/{asset_id}/spectra", response_model=SpectraPublic, operation_id="listSpectra", tags=["records"],
+            dependencies=[scope("read")], responses=CSV_TOO)
+def list_spectra(asset_id: DbInt, session: SessionDep, request: Request, kind: views.SpectrumKind = "order",
+                 limit: Annotated[int, Query(ge=1, le=views.MAX_SPECTRA)] = 50) -> Any:
+    """The stored spectra of the asset's latest ``limit`` records, oldest first (a waterfall's
+    rows): the TSA order spectrum, the Hz spectrum or the envelope spectrum, as stored with each
+    analysis (no raw file is read). ``Accept: text/csv``: ``x,amplitude`` of one record,
+    ``record_id,x,amplitude`` of several."""
+    get_or_404(session, Asset, asset_id)
+    data = views.spectra_of(session, asset_id, kind, limit)
+    if export.wants_csv(request.headers.get("accept", "")):
+        return export.csv_response(export.spectra_csv(data), f"asset-{asset_id}-{kind}-spectra.csv")
+    body = {"data": data, "count": len(data), "kind": kind, "x_unit": "Hz" if kind == "hz" else "order",
+            "units": "m/s^2"}
+    # encoded by pydantic-core directly: validating and encoding 200 spectra through the response
+    # model took longer than reading them (the model documents the answer)
+    return Response(to_json(body), media_type="application/json")
 
 
 @router.get("/records/{record_id}", response_model=RecordWithAnalysis, operation_id="getRecord", tags=["records"],
@@ -297,8 +333,15 @@ def download_record(record_id: DbInt, session: SessionDep, monitor: MonitorDep) 
 
 @router.get("/records/{record_id}/plot", operation_id="getRecordPlot", tags=["records"], dependencies=[scope("read")])
 def record_plot(record_id: DbInt, session: SessionDep) -> dict[str, Any]:
-    """What the pages plot of the record (stored with its analysis: no raw file is read)."""
-    return views.plot_of(session, get_or_404(session, Record, record_id))
+    """What the pages plot of the record (stored with its analysis: no raw file is read), with
+    ``markers``: the gear train's kinematic lines (every shaft, every mesh with its shaft sidebands,
+    the gear file's bearings' BPFO/BPFI/BSF/FTF) as {``order``, ``kind``, ``label``} in orders of the
+    TSA's shaft, up to the order and envelope spectra's last order."""
+    record = get_or_404(session, Record, record_id)
+    plot = views.plot_of(session, record)
+    top = max(plot["order_spectrum"]["order"][-1], plot["envelope"]["order"][-1] if plot["envelope"]["order"] else 0.0)
+    plot["markers"] = spectrum_markers(asset_context(get_or_404(session, Asset, record.asset_id)), top)
+    return plot
 
 
 @router.delete("/records/{record_id}", status_code=204, operation_id="deleteRecord", tags=["records"],
