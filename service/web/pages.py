@@ -12,6 +12,7 @@ checks it, and the Origin, on every state-changing request.
 
 from __future__ import annotations
 
+import json
 import math
 import secrets
 from typing import Annotated, Any
@@ -26,8 +27,11 @@ from starlette.concurrency import run_in_threadpool
 from db.models import Analysis, Asset, Baseline, Record, Report
 from dsp.errors import DSPError
 from twin.errors import TwinError
+from twin.presets import PRESET_NAMES
 
 from service.web import charts
+from service.alarms import store as alarm_store
+from service.fleet import export
 from service.reports import gaps
 from service.fleet import inspections
 from service.analysis import iso20816
@@ -36,17 +40,23 @@ from service.analysis import views
 from service.web import alarms as web_alarms
 from service.fleet.trends import STATE_ORDER, fleet_health, latest_analyses, raw_series, state_of, trend, wear_rate
 from service.storage import get_or_404
-from service.errors import Forbidden, NotFound, ServiceError, Unauthorized, public_text
+from service.errors import Forbidden, InvalidInput, NotFound, ServiceError, Unauthorized, public_text
 from service.access.keys import Principal, authorize
 from service.reports.health import build_report, default_period, environment, expected_at_sensor, gearbox_summary
 from service.uploads import receive_upload, store_upload
 from service.units import sensor_unit
+from service.reports.figures import order_axis_label
+from service.analysis.twin_views import spectrum_markers
+from service.monitor import asset_context
 from service.jobs.queued import accept_upload
 from service.params import DbInt
 from service.web.guard import LOGIN_COOKIE, SESSION_COOKIE, stored_document
 
 router = APIRouter(include_in_schema=False)
 RECORDS_PER_PAGE = 25
+#: The records the asset page's waterfall shows (its own page, ``/assets/{id}/waterfall``, up to
+#: ``views.MAX_SPECTRA``): enough to see a line grow, few enough for the page's weight.
+PAGE_WATERFALL_RECORDS = 40
 INDICATOR_TRENDS = ("rms", "kurtosis", "raw_rms", "raw_kurtosis", "fm0", "fm4", "na4", "h1", "h2", "velocity_rms_mm_s")
 
 
@@ -151,7 +161,8 @@ def fleet_page(request: Request, path: str | None = None, message: str = "", err
         alarms = web_alarms.fleet_view(s, fleet["assets"], path or None)
     counts = sorted(((state, n) for state, n in fleet["counts"].items() if n), key=lambda kv: -STATE_ORDER.get(kv[0], 0))
     return render(request, "fleet.html.j2", user=name, assets=fleet["assets"], counts=counts, message=message,
-                  error=error, here=str(request.url.path) + (f"?path={quote(path)}" if path else ""), **alarms)
+                  error=error, here=str(request.url.path) + (f"?path={quote(path)}" if path else ""),
+                  csv_url="/fleet.csv" + (f"?path={quote(path)}" if path else ""), presets=PRESET_NAMES, **alarms)
 
 
 @router.get("/assets/{asset_id}", response_class=HTMLResponse)
@@ -195,14 +206,18 @@ def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str 
         wear_svg = charts.wear_trend(wear_points, asset.thresholds_um, asset.wear_limit_um, rate,
                                      f"{asset.name}: wear depth", "Wear depth trend with its 95 % interval",
                                      inspections=inspections.trend_points(s, asset_id))
-        spectrum_svg = None
+        spectrum_svg = spectrum_data = None
         if latest is not None:
             try:
                 plot = views.order_spectrum_of(s, latest.record_id)
+                markers = spectrum_markers(asset_context(asset), len(plot["order_spectrum"]["amplitude"]))
                 spectrum_svg = charts.order_spectrum(plot, expected_at_sensor(latest), "latest record: TSA order spectrum",
-                                                     "Order spectrum of the latest record with the mesh harmonics marked")
-            except ServiceError:
-                spectrum_svg = None
+                                                     "Order spectrum of the latest record with the mesh harmonics marked",
+                                                     markers)
+                spectrum_data = viewer_data(plot, markers)
+            except (ServiceError, TwinError):
+                spectrum_svg = spectrum_data = None
+        waterfall_svg = waterfall_of(s, asset_id, PAGE_WATERFALL_RECORDS)
         level = None if latest is None else iso20816.level(latest.payload, asset.sensor)
         missing = gaps.missing(latest, rate, spectrum_svg is not None)
         alarms = web_alarms.asset_view(s, asset_id, asset.path, None if latest is None else latest.recorded_at)
@@ -210,8 +225,86 @@ def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str 
                       here=f"/assets/{asset_id}", **alarms,
                       state=state_of(latest), latest=latest, records=records, total=total, page=page,
                       pages=max(1, math.ceil(total / RECORDS_PER_PAGE)), rate=rate, wear_svg=wear_svg,
-                      spectrum_svg=spectrum_svg, indicator_trends=indicator_trends, reports=reports, level=level,
+                      spectrum_svg=spectrum_svg, spectrum_data=spectrum_data, waterfall_svg=waterfall_svg, waterfall_max=views.MAX_SPECTRA,
+                      waterfall_records=PAGE_WATERFALL_RECORDS,
+                      indicator_trends=indicator_trends, reports=reports, level=level,
+                      iso_basis=iso20816.basis(asset.sensor), sensor=asset.sensor or {},
                       missing=missing, sensor_unit=sensor_unit(asset), message=message, error=error)
+
+
+def viewer_data(plot: dict[str, Any], markers: list[dict[str, Any]]) -> str:
+    """The order spectrum as the JSON data block of the page's spectrum viewer (static/spectrum.js),
+    safe inside a ``<script type="application/json">`` (no ``<`` left to close it)."""
+    spec = plot["order_spectrum"]
+    data = {"x": spec["order"], "amplitude": spec["amplitude"], "x_unit": "order", "x_label": order_axis_label(plot),
+            "shaft_hz": plot["shaft_hz"], "unit": "m/s²", "markers": markers}
+    return json.dumps(data, ensure_ascii=False).replace("<", "\\u003c")
+
+
+def waterfall_of(s: Any, asset_id: int, records: int) -> str | None:
+    """The waterfall SVG of the asset's latest ``records`` order spectra, from the stored view data;
+    None below two records with them."""
+    spectra = views.spectra_of(s, asset_id, "order", records)
+    if len(spectra) < 2:
+        return None
+    teeth = views.order_spectrum_of(s, spectra[-1]["record_id"])["teeth"]
+    return charts.waterfall(spectra, teeth, f"order spectra of the latest {len(spectra)} records",
+                            f"Waterfall of the order spectra of the latest {len(spectra)} records, newest in front")
+
+
+@router.get("/assets/{asset_id}/waterfall")
+def waterfall_page(request: Request, asset_id: DbInt, records: DbInt = 200) -> Response:
+    """The waterfall alone, as an SVG document of up to ``views.MAX_SPECTRA`` records."""
+    user(request)
+    if not 2 <= records <= views.MAX_SPECTRA:
+        raise InvalidInput(f"records={records} is not between 2 and {views.MAX_SPECTRA}")
+    with request.app.state.sessions() as s:
+        get_or_404(s, Asset, asset_id)
+        svg = waterfall_of(s, asset_id, records)
+    if svg is None:
+        raise NotFound(f"asset {asset_id} has fewer than two records with stored spectra: no waterfall yet")
+    return Response(svg, media_type="image/svg+xml")
+
+
+@router.get("/assets/{asset_id}/trend.csv")
+def trend_download(request: Request, asset_id: DbInt, metric: str = "wear_depth_um") -> Response:
+    """The page's trends as CSV (as ``GET /api/v1/assets/{id}/trend`` with ``Accept: text/csv``)."""
+    user(request)
+    with request.app.state.sessions() as s:
+        get_or_404(s, Asset, asset_id)
+        return export.csv_response(export.trend_csv(trend(s, asset_id, metric)), f"asset-{asset_id}-{metric}.csv")
+
+
+@router.get("/assets/{asset_id}/spectra.csv")
+def spectra_download(request: Request, asset_id: DbInt, kind: views.SpectrumKind = "order", records: DbInt = 1) -> Response:
+    """The latest ``records`` stored spectra as CSV (as ``GET /api/v1/assets/{id}/spectra``)."""
+    user(request)
+    if not 1 <= records <= views.MAX_SPECTRA:
+        raise InvalidInput(f"records={records} is not between 1 and {views.MAX_SPECTRA}")
+    with request.app.state.sessions() as s:
+        get_or_404(s, Asset, asset_id)
+        spectra = views.spectra_of(s, asset_id, kind, records)
+    return export.csv_response(export.spectra_csv(spectra), f"asset-{asset_id}-{kind}-spectra.csv")
+
+
+@router.get("/assets/{asset_id}/records.csv")
+def records_download(request: Request, asset_id: DbInt) -> Response:
+    """Every record of the asset as CSV, newest first."""
+    user(request)
+    with request.app.state.sessions() as s:
+        get_or_404(s, Asset, asset_id)
+        rows, _ = export.record_rows(s, [Record.asset_id == asset_id])
+        return export.csv_response(export.records_csv(rows), f"asset-{asset_id}-records.csv")
+
+
+@router.get("/fleet.csv")
+def fleet_download(request: Request, path: str | None = None) -> Response:
+    """The fleet's health as CSV (as ``GET /api/v1/fleet/health``)."""
+    user(request)
+    with request.app.state.sessions() as s:
+        fleet = fleet_health(s, path or None)
+        alarm_store.annotate(s, fleet["assets"])
+    return export.csv_response(export.fleet_csv(fleet["assets"]), "fleet-health.csv")
 
 
 @router.post("/assets/{asset_id}/upload")
