@@ -5,8 +5,8 @@ reference shaft (the monitored stage's driver shaft: the shaft the TSA is taken 
 Pure kinematics of the machine, computed from its specification (``twin.spec``) without any
 signal: they live in the twin, not in ``dsp/`` (which never sees a gearbox specification). The
 bearing defect frequencies are those of a rolling-element bearing with a rotating inner ring and
-a stationary outer ring, without slip (Randall, *Vibration-based Condition Monitoring*, Wiley
-2011, Eq. 2.13-2.16; also Harris & Kotzalas, *Rolling Bearing Analysis*, 5th ed., 2007, ch. 8):
+a stationary outer ring, without slip (the textbook formulas, e.g. Randall, *Vibration-based
+Condition Monitoring*, Wiley 2011, ch. 2):
 
 - FTF  = 1/2 (1 - d/D cos phi)                 (cage, fundamental train)
 - BPFO = n/2 (1 - d/D cos phi)                 (ball pass, outer race)
