@@ -256,7 +256,7 @@ class DirectoryBlobStore(BlobStore):
     @contextmanager
     def local(self, rel: str) -> Iterator[Path]:
         path = self.path(rel)
-        if not path.is_file():
+        if not path.exists():  # gone; anything else there fails in the reading, as a crash (retried)
             raise self._gone(rel)
         yield path
 
