@@ -16,12 +16,10 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import gc
 import hashlib
 import os
 import sys
 import tempfile
-import tracemalloc
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
@@ -31,21 +29,11 @@ from service.ingest.blobs import BlobStore, open_blob_store  # noqa: E402
 from service.settings import Settings  # noqa: E402
 from service.uploads import receive_upload  # noqa: E402
 from tests.service.s3 import S3Server  # noqa: E402
+from tests.service.test_blob_store import _traced_peak as traced_peak  # noqa: E402
 from tests.service.test_uploads import _body, _request  # noqa: E402
 
 MiB = 1024 * 1024
 
-
-def traced_peak(fn) -> int:
-    gc.collect()
-    tracemalloc.start()
-    try:
-        base = tracemalloc.get_traced_memory()[0]
-        tracemalloc.reset_peak()
-        fn()
-        return tracemalloc.get_traced_memory()[1] - base
-    finally:
-        tracemalloc.stop()
 
 
 def measure(store: BlobStore, data: bytes) -> tuple[int, int]:
