@@ -124,6 +124,23 @@ def check_page(driver, name: str) -> None:
     driver.set_window_size(1280, 900)
 
 
+def _gone(element) -> bool:
+    """Whether ``element``'s page has been replaced: stale, or, while chromedriver is between the two
+    documents, "Node with given id does not belong to the document" (an unknown error, not a
+    StaleElementReferenceException, which is all ``EC.staleness_of`` expects)."""
+    from selenium.common.exceptions import StaleElementReferenceException, WebDriverException
+
+    try:
+        element.is_enabled()
+    except StaleElementReferenceException:
+        return True
+    except WebDriverException as exc:
+        if "does not belong to the document" in (exc.msg or ""):
+            return True
+        raise
+    return False
+
+
 def submit(driver, button_css: str, then_css: str):
     """Click the button and wait for the next page (the old one gone stale, the new one's
     ``then_css`` present); the element found there, fresh."""
@@ -133,7 +150,7 @@ def submit(driver, button_css: str, then_css: str):
 
     old = driver.find_element(By.TAG_NAME, "html")
     driver.find_element(By.CSS_SELECTOR, button_css).click()
-    WebDriverWait(driver, 60).until(EC.staleness_of(old))
+    WebDriverWait(driver, 60).until(lambda _: _gone(old))
     _loaded(driver)
     return WebDriverWait(driver, 60).until(EC.presence_of_element_located((By.CSS_SELECTOR, then_css)))
 
