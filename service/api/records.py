@@ -339,7 +339,7 @@ def record_plot(record_id: DbInt, session: SessionDep) -> dict[str, Any]:
     TSA's shaft, up to the order and envelope spectra's last order."""
     record = get_or_404(session, Record, record_id)
     plot = views.plot_of(session, record)
-    top = max(plot["order_spectrum"]["order"][-1], plot["envelope"]["order"][-1] if plot["envelope"]["order"] else 0.0)
+    top = max([0.0, *plot["order_spectrum"]["order"][-1:], *plot["envelope"]["order"][-1:]])
     plot["markers"] = spectrum_markers(asset_context(get_or_404(session, Asset, record.asset_id)), top)
     return plot
 
