@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import tomllib
 from pathlib import Path
+from typing import Any
 
 from twin.spec import Gearbox, gearbox_from_dict
 
@@ -23,21 +24,31 @@ def load_gearbox(path: str | Path) -> Gearbox:
     try:
         if p.stat().st_size > MAX_GEAR_FILE_BYTES:
             raise GearFileError(f"gear file {str(p)!r} is larger than {MAX_GEAR_FILE_BYTES} bytes; is it a gear file?")
-        text = p.read_text(encoding="utf-8")
+        data = p.read_bytes()
     except FileNotFoundError:
         raise GearFileError(f"gear file {str(p)!r} does not exist") from None
     except IsADirectoryError:
         raise GearFileError(f"gear file {str(p)!r} is a directory; give a .json or .toml file") from None
-    except UnicodeDecodeError:
-        raise GearFileError(f"gear file {str(p)!r} is not UTF-8 text; give a .json or .toml file") from None
     except OSError as exc:
         raise GearFileError(f"gear file {str(p)!r} cannot be read: {exc.strerror}") from None
-    suffix = p.suffix.lower()
+    return gearbox_from_dict(parse_gear_file(str(p), data))
+
+
+def parse_gear_file(name: str, data: bytes) -> dict[str, Any]:
+    """The contents of a gear file called ``name`` (``.json`` or ``.toml``; other names are sniffed
+    by content), not yet checked as a gearbox: :class:`GearFileError` when it is too large, not
+    UTF-8, or malformed."""
+    if len(data) > MAX_GEAR_FILE_BYTES:
+        raise GearFileError(f"gear file {name!r} is larger than {MAX_GEAR_FILE_BYTES} bytes; is it a gear file?")
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError:
+        raise GearFileError(f"gear file {name!r} is not UTF-8 text; give a .json or .toml file") from None
+    suffix = Path(name).suffix.lower()
     as_json = suffix == ".json" or (suffix != ".toml" and text.lstrip().startswith(("{", "[")))
     try:
-        data = json.loads(text) if as_json else tomllib.loads(text)
+        return json.loads(text) if as_json else tomllib.loads(text)
     except json.JSONDecodeError as exc:
-        raise GearFileError(f"gear file {str(p)!r} is not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
+        raise GearFileError(f"gear file {name!r} is not valid JSON: {exc.msg} at line {exc.lineno} column {exc.colno}") from None
     except tomllib.TOMLDecodeError as exc:
-        raise GearFileError(f"gear file {str(p)!r} is not valid TOML: {exc}") from None
-    return gearbox_from_dict(data)
+        raise GearFileError(f"gear file {name!r} is not valid TOML: {exc}") from None

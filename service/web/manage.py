@@ -6,9 +6,7 @@ each answers with a redirect to the page, saying what was done or why not."""
 
 from __future__ import annotations
 
-import json
 import math
-import tomllib
 from typing import Annotated
 from urllib.parse import quote
 
@@ -21,8 +19,8 @@ from twin.errors import TwinError
 from twin.spec import gearbox_from_dict
 
 from service.alarms import store as alarm_store
-from service.analysis.gearfile import MAX_GEAR_FILE_BYTES
-from service.errors import GearFileError, InvalidInput, ServiceError, public_text
+from service.analysis.gearfile import MAX_GEAR_FILE_BYTES, parse_gear_file
+from service.errors import InvalidInput, ServiceError, public_text
 from service.fleet import assets as asset_logic
 from service.params import DbInt
 from service.storage import get_or_404
@@ -37,19 +35,9 @@ def _back(url: str, *, message: str = "", error: str = "", anchor: str = "") -> 
 
 
 def _gear_file(name: str, data: bytes) -> dict:
-    """A gear file's contents (JSON or TOML, by its name or else its first character), checked as a gearbox."""
-    if len(data) > MAX_GEAR_FILE_BYTES:
-        raise GearFileError(f"gear file {name!r} is larger than {MAX_GEAR_FILE_BYTES} bytes; is it a gear file?")
-    try:
-        text = data.decode("utf-8")
-    except UnicodeDecodeError:
-        raise GearFileError(f"gear file {name!r} is not UTF-8 text; give a .json or .toml file") from None
-    as_json = name.lower().endswith(".json") or (not name.lower().endswith(".toml") and text.lstrip().startswith("{"))
-    try:
-        parsed = json.loads(text) if as_json else tomllib.loads(text)
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise GearFileError(f"gear file {name!r} is not valid {'JSON' if as_json else 'TOML'}: {exc}") from None
-    gearbox_from_dict(parsed)  # SpecError naming the field
+    """A gear file's contents, checked as a gearbox (:class:`twin.errors.SpecError` naming the field)."""
+    parsed = parse_gear_file(name, data)
+    gearbox_from_dict(parsed)
     return parsed
 
 
