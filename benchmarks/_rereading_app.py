@@ -24,7 +24,7 @@ def plot_from_raw_file(s: Session, record: Record) -> dict[str, Any]:
     asset = s.get(Asset, record.asset_id)
     meta = meta_of(record)
     rec = read_bytes(b"".join(monitor.blobs.chunks(record.blob)), meta.filename, monitor.read_options(asset, meta))
-    ctx = asset_context(asset, record.speed_rpm, record.torque_nm)
+    ctx = asset_context(asset, record.speed_rpm)
     m = measure(rec, analysis_options(ctx, asset, meta.pulses_per_rev))
     return views.plot_from_bytes(record.id, views.view_bytes(m, ctx.pair.driver.teeth))
 

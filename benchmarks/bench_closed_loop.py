@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import sys
 import tempfile
+
+import numpy as np
 import time
 from pathlib import Path
 
@@ -88,9 +90,108 @@ def imperfect_table(n: int = 8) -> None:
     print(body)
 
 
+def _unexplained_cases(cache: Path) -> list[str]:
+    """Records the twin cannot explain: a worn record's harmonics 9-16 x5 (white noise shaped to the
+    baseline's spectrum is not among them yet)."""
+    from tests.dsp.closed_loop import _Bench
+
+    bench = _Bench(cache)
+    rng = np.random.default_rng([17, 99])
+    out = []
+    for i in range(5):
+        m = bench.machine(rng, {}, None)
+        cal = bench.calibration(bench.measure(m, 0.0, 1.0, 1.0, 60_000 + i))
+        worn = bench.measure(m, float(rng.uniform(2.0, 15.0)), 1.0, 1.0, 61_000 + i)
+        amp = worn.harmonics.amplitude.copy()
+        amp[8:16] *= 5.0
+        band = bench.estimate(_with_amplitude(worn, amp), cal, None)
+        out.append(f"| band x5, case {i} | {band[1].state} ({band[1].reason_code}) | {band[0].gof_p_value:.1e} |")
+    return out
+
+
+def _with_amplitude(m, amp):
+    from dataclasses import replace
+
+    return replace(m, harmonics=replace(m.harmonics, amplitude=amp))
+
+
+def mismatch_table() -> None:
+    """Issue 17: the continuous mismatch, the same model under load and speed, 0 um records at
+    another load, unexplained records and the tracked estimate."""
+    from tests.dsp.closed_loop import SAME_MODEL, perturbed_summary, run_perturbed, run_tracked
+
+    cache = Path(tempfile.mkdtemp(prefix="gearwatch-curves-"))
+    t0 = time.perf_counter()
+    n = 40
+    rows = []
+    for label, kwargs in [("continuous mismatch, seed set 17", {"seed": 17}),
+                          ("continuous mismatch, seed set 18", {"seed": 18}),
+                          ("continuous mismatch, torque given (5 %), seed set 17", {"seed": 17, "torque_given": True}),
+                          ("same model, load +-25 % and speed +-3 %, seed set 17", {"seed": 17, "ranges": SAME_MODEL}),
+                          ("same model, load +-25 % and speed +-3 %, seed set 18", {"seed": 18, "ranges": SAME_MODEL})]:
+        rows.append((label, perturbed_summary(run_perturbed(n, cache, **kwargs))))
+    zero = run_perturbed(20, cache, seed=19, ranges=SAME_MODEL, depth_um=(0.0, 0.0))
+    zero_ok = sum(c.ci95_um is not None and c.ci95_um[0] <= 0.0 and c.ci95_um[1] <= 2.0 for c in zero)
+    zero_mm = run_perturbed(20, cache, seed=19, depth_um=(0.0, 0.0))
+    zero_mm_ok = sum(c.ci95_um is not None and c.ci95_um[0] <= 0.0 and c.ci95_um[1] <= 2.0 for c in zero_mm)
+    track_rows = []
+    for label, seeds, fixed in [("same model", range(5), None), ("friction x1.5 (a common mismatch)", [5],
+                                                                {"friction_coefficient": 1.5})]:
+        for seed in seeds:
+            singles, tracked = run_tracked(20, cache, seed=seed, fixed_changes=fixed)
+            pairs = [(c, t) for c, t in zip(singles, tracked) if t is not None and c.ci95_um is not None]
+            single_hw = float(np.median([c.halfwidth_um for c, _ in pairs]))
+            track_hw = float(np.median([(t.ci95_um[1] - t.ci95_um[0]) / 2 for _, t in pairs]))
+            cover = float(np.mean([t.ci95_um[0] <= c.truth_um <= t.ci95_um[1] for c, t in pairs]))
+            single_cover = float(np.mean([c.covered for c, _ in pairs]))
+            track_rows.append(f"| {label}, run {seed} | {len(pairs)} | {single_hw:.2f} | {track_hw:.2f} | "
+                              f"{track_hw / single_hw:.2f} | {100 * single_cover:.0f} % | {100 * cover:.0f} % |")
+    unexplained = _unexplained_cases(cache)
+    elapsed = time.perf_counter() - t0
+    lines = [
+        "Command: `.venv/bin/python benchmarks/bench_closed_loop.py --mismatch`",
+        "",
+        f"{n} seeded cases per row (tests/dsp/closed_loop.py `run_perturbed`), 30 s at 25.6 kHz, 1 % speed drift, the",
+        "47/58 mesh present, a transfer path smooth in frequency with three resonances drawn per case",
+        "(twin/synthesis.py `transfer_path`), a baseline at 0 um at its own torque (x0.9-1.1, not told to the fit).",
+        "Continuous mismatch, all at once: record torque x0.75-1.25, speed x0.97-1.03, bearing stiffness x0.6-1.5,",
+        "mesh damping x0.5-2, friction x0.5-2, driver and driven mass (and inertia) x0.85-1.15, lubricant viscosity",
+        "x0.7-1.3, SNR 10-30 dB. The record's torque is fitted unless the row says it is given. Targets: >= 85 %",
+        "within 25 % (or 1 um) and >= 85 % coverage (unexplained counts as a miss), unexplained <= 5 % of same-model",
+        "cases, median half-width <= 3 um for truths of 8-12 um.",
+        "",
+        "| case | n | within 25 % or 1 um | 95 % interval covers | unexplained | median half-width, truth 8-12 um (um) | median half-width (um) |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for label, f in rows:
+        lines.append(f"| {label} | {f['cases']} | {100 * f['within_25pct_or_1um']:.0f} % | {100 * f['ci95_coverage']:.0f} % | "
+                     f"{100 * f['unexplained']:.0f} % | {f['median_halfwidth_8_12_um']:.2f} | {f['median_halfwidth_um']:.2f} |")
+    lines += ["", f"Records at 0 um with another torque than the baseline's (seed set 19, 20 each): the interval contains 0 "
+              f"with its upper end <= 2 um in {zero_ok}/20 (same model, load and speed varied; target >= 90 %) and "
+              f"{zero_mm_ok}/20 (continuous mismatch).",
+              "",
+              "Tracked estimate (service/analysis/tracking.py's growth bound; 20 records a day apart, wear 5 -> 7.85 um,",
+              "each record at its own torque x0.75-1.25 and speed x0.97-1.03; medians over the records with a tracked",
+              "estimate). Target: tracked half-width <= 0.7 x the single-record one, covering the truth in >= 90 %.",
+              "",
+              "| run | records | single half-width (um) | tracked half-width (um) | ratio | single covers | tracked covers |",
+              "|---|---|---|---|---|---|---|", *track_rows,
+              "",
+              "Records the twin cannot explain (goodness of fit against its reference distribution, dsp/wear.py):",
+              "",
+              "| record | state | p-value |", "|---|---|---|", *unexplained,
+              "", f"Run time {elapsed:.0f} s."]
+    body = "\n".join(lines)
+    write_section("DSP: wear estimate under load, speed and model mismatch (bench_closed_loop.py --mismatch)", body)
+    print(body)
+
+
 if __name__ == "__main__":
     if "--imperfect" in sys.argv[1:]:
         imperfect_table()
+    elif "--mismatch" in sys.argv[1:]:
+        mismatch_table()
     else:
         main()
         imperfect_table()
+        mismatch_table()

@@ -33,7 +33,7 @@ from dsp.speed import SpeedProfile, pulse_times, speed_constant, speed_from_puls
 from dsp.speedsearch import Kinematics
 from dsp.states import WearState, state_of_estimate
 from dsp.tsa import AngularRecord, angular_resample, points_per_revolution
-from dsp.wear import DEFAULT_THRESHOLDS_UM, Calibration, CurveArrays, WearEstimate, estimate_wear
+from dsp.wear import DEFAULT_THRESHOLDS_UM, LOGLIK_GRID_UM, TORQUE_UNCERTAINTY_PCT, Calibration, CurveArrays, WearEstimate, estimate_wear
 
 SPEED_VARIATION_WARN_PCT = 5.0
 FEW_REVOLUTIONS = 10
@@ -76,6 +76,8 @@ class AnalysisOptions:
     ``mating_teeth``: tooth count of the other gear of the mesh (its shaft gets its own TSA for the
     local-fault test); ``engagement_teeth``: mesh cycles one tooth stays in contact (the total
     contact ratio); ``change_alpha``: the change test's significance level.
+    ``torque_nm``: the record's torque when known (a prior of the wear fit, +-
+    ``torque_uncertainty_pct``); unknown, the fit profiles it over the curve's torque range.
     """
 
     teeth: int | None = None
@@ -92,8 +94,14 @@ class AnalysisOptions:
     mating_teeth: int | None = None
     engagement_teeth: float = 1.0
     change_alpha: float = 1e-3
+    torque_nm: float | None = None
+    torque_uncertainty_pct: float = TORQUE_UNCERTAINTY_PCT
 
     def __post_init__(self) -> None:
+        if self.torque_nm is not None and not (math.isfinite(self.torque_nm) and self.torque_nm > 0):
+            raise InvalidRecording(f"torque {self.torque_nm!r} N m must be a positive number")
+        if not (math.isfinite(self.torque_uncertainty_pct) and 0 < self.torque_uncertainty_pct < 100):
+            raise InvalidRecording(f"torque uncertainty {self.torque_uncertainty_pct!r} % must be between 0 and 100")
         if not (math.isfinite(self.speed_tolerance_pct) and 0 < self.speed_tolerance_pct < 100):
             raise InvalidRecording(f"speed tolerance {self.speed_tolerance_pct!r} % must be between 0 and 100")
         if self.speed_range_hz is not None:
@@ -297,8 +305,9 @@ def measure(rec: Recording, opt: AnalysisOptions | None = None) -> Measurement:
 
 @dataclass(frozen=True, slots=True)
 class Analysis:
-    """A measurement and its wear judgement: ``wear`` the estimate where a depth can be stated
-    (else None), ``state`` the wear state (None without a gear model, see :mod:`dsp.states`)."""
+    """A measurement and its wear judgement: ``wear`` the fit where one was made (else None; its
+    depth stands only when ``state`` has no ``reason_code``: a ``poor_fit`` keeps the fit for its
+    goodness of fit), ``state`` the wear state (None without a gear model, see :mod:`dsp.states`)."""
 
     measurement: Measurement
     wear: WearEstimate | None
@@ -371,6 +380,9 @@ def wear_dict(w: WearEstimate | None, state: WearState | None) -> dict[str, Any]
                            "reason_code": state.reason_code, "reason": state.reason}
     if w is None:
         return out
+    gof = {"statistic": _finite(w.gof_statistic), "p_value": _finite(w.gof_p_value)}
+    if state.reason_code is not None:  # a fit was made but states no depth (poor_fit): its test stays
+        return out | {"gof": gof}
     return out | {
         "depth_um": w.depth_um,
         "ci95_um": list(w.ci95_um),
@@ -381,6 +393,12 @@ def wear_dict(w: WearEstimate | None, state: WearState | None) -> dict[str, Any]
         "harmonics_used": int(w.expected.size),
         "model": w.model,
         "plausible_models": list(w.plausible_models),
+        "operating_point": {"torque_nm": _finite(w.operating_point.torque_nm),
+                            "torque_ci95_nm": [_finite(v) for v in w.operating_point.torque_ci95_nm],
+                            "source": w.operating_point.source},
+        "gof": gof,
+        "loglik": {"depth_um": LOGLIK_GRID_UM.tolist(), "value": [round(float(v), 3) for v in w.loglik]},
+        "tracked": None,
         "expected": w.expected.tolist(),
         "measured": w.measured.tolist(),
     }
@@ -390,13 +408,16 @@ def estimate_from_harmonics(amplitude: NDArray[np.float64] | None, stderr: NDArr
                             mesh_is_found: bool, local_fault_found: bool, curve: CurveArrays | None,
                             calibration: Calibration | None = None,
                             thresholds_um: tuple[float, float, float] = DEFAULT_THRESHOLDS_UM, *,
-                            speed_error: str | None = None,
+                            speed_error: str | None = None, torque_nm: float | None = None,
+                            torque_uncertainty_pct: float = TORQUE_UNCERTAINTY_PCT, mesh_hz: float | None = None,
                             ) -> tuple[WearEstimate | None, WearState, tuple[str, ...]]:
     """The wear step of :func:`analyze` alone, from measured mesh harmonics (so a stored
     measurement can be re-estimated after a recalibration): the estimate (None where no depth can
     be stated), the state with its reason, and the warnings. ``speed_error``: the measurement's
     speed-mismatch finding, if any; ``local_fault_found``: the local-fault test's finding
-    (:mod:`dsp.localfault`)."""
+    (:mod:`dsp.localfault`); ``torque_nm`` the record's torque when known, ``mesh_hz`` its
+    measured mesh frequency (:func:`dsp.wear.estimate_wear`). A fit the twin cannot explain at any
+    admissible torque ends ``unexplained`` (``poor_fit``), without a depth."""
     warnings: list[str] = []
     local_fault = bool(local_fault_found)
     if curve is None:
@@ -415,12 +436,23 @@ def estimate_from_harmonics(amplitude: NDArray[np.float64] | None, stderr: NDArr
                                              "of a shaft (like a cracked or broken tooth); distributed wear does "
                                              "not explain it"), tuple(warnings)
     wear = estimate_wear(np.asarray(amplitude, float), np.asarray(stderr, float), curve, calibration,
+                         torque_nm=torque_nm, torque_uncertainty_pct=torque_uncertainty_pct, mesh_hz=mesh_hz,
                          thresholds_um=thresholds_um)
     if calibration is None:
         warnings.append("not calibrated: no baseline record, so the transfer path is unknown and the "
                         "interval is wide; add a baseline at a known wear state")
+    if wear.poor_fit:
+        warnings.append(f"the twin does not explain the record's harmonics (goodness of fit p = {wear.gof_p_value:.1e}, "
+                        f"chi2/dof {wear.gof_statistic:.2f}): no wear depth")
+        return wear, WearState.without_depth(
+            "poor_fit", f"the twin does not explain the record's mesh harmonics at any admissible torque "
+                        f"(goodness of fit p = {wear.gof_p_value:.1e}): check the sensor, the transfer path and the "
+                        "gear data"), tuple(warnings)
     if wear.at_range_edge:
         warnings.append(f"the best fit lies at the edge of the curve's range ({wear.depth_um:.2f} um)")
+    if wear.operating_point.at_range_edge:
+        warnings.append(f"the fitted torque lies at the edge of the curve's torque range "
+                        f"({wear.operating_point.torque_nm:.4g} N m): give the record's torque, or widen the range")
     return wear, state_of_estimate(wear.depth_um, wear.ci95_um, thresholds_um), tuple(warnings)
 
 
@@ -471,5 +503,7 @@ def analyze(rec: Recording, opt: AnalysisOptions | None = None, curve: CurveArra
     h = m.harmonics
     wear, state, warnings = estimate_from_harmonics(
         None if h is None else h.amplitude, None if h is None else h.stderr, m.mesh_found,
-        lf is not None and lf.found, curve, calibration, opt.thresholds_um, speed_error=m.speed_error)
+        lf is not None and lf.found, curve, calibration, opt.thresholds_um, speed_error=m.speed_error,
+        torque_nm=opt.torque_nm, torque_uncertainty_pct=opt.torque_uncertainty_pct,
+        mesh_hz=None if opt.teeth is None else m.speed.shaft_hz * opt.teeth)
     return Analysis(m, wear, opt.harmonics, m.warnings + warnings, state, change, lf)

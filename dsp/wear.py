@@ -1,34 +1,42 @@
 """Wear estimate by matching measured mesh harmonics against a twin curve.
 
 The curve arrives as plain arrays (:class:`CurveArrays`): wear depth (um) -> expected sensor
-amplitude per harmonic. The transfer path between gear and sensor is unknown, so an asset is
-calibrated from baseline records at a known wear state: one gain per harmonic (measured over
-expected, geometric mean over baselines). The fit works in log amplitude:
+amplitude per harmonic, over a torque axis (the operating point is a nuisance of the fit). The
+transfer path between gear and sensor is unknown, so an asset is calibrated from baseline records
+at a known wear state, each against the curve at its own torque: the gains are the path and
+nothing else (measured over expected, geometric mean over baselines), tied to frequency (the
+baseline's harmonic frequencies), so a record at another speed reads the path where its harmonics
+fall. The fit works in log amplitude over a depth x torque grid:
 
-    r_k(d) = log(A_k / g_k) - log C_k(d),   sigma_k^2 = (stderr_k / A_k)^2 + sigma_gain,k^2 + sigma_model^2
+    r_k(d, T) = log(A_k / g_k) - log C_k(d, T)
+    chi^2(d, T) = r^T Sigma^-1 r + ((log T - log T0) / sigma_T)^2      (the prior: given torque)
+    Sigma = D + U U^T,   D_kk = (stderr_k / A_k)^2 + sigma_gain,k^2 + sigma_model^2
 
-and chi^2(d) = sum_k r_k^2 / sigma_k^2 on a fine grid of d over the curve's range. The 95 % interval
-is {d : chi^2(d) - chi^2_min <= 3.84 s^2}, with s^2 = max(1, chi^2_min / (K - 1)): a fit worse than
-its error bars (a model that is wrong for this machine) widens the interval instead of lying.
-Without calibration the overall gain is a free parameter and each harmonic carries the path's
-unknown per-harmonic gain (``UNCALIBRATED_PATH_SIGMA``), which the interval reflects.
-
-The twin's own parameters are uncertain too. A curve may carry ``alternatives``: the same wear
-states computed with the uncertain parameters at the ends of their ranges. The measurement is
-fitted against each (calibrated against each with the same baselines): a profile likelihood over
-this discrete set of twins. The estimate is the nominal twin's unless an alternative fits
-significantly better (chi^2 lower by more than 3.84 s^2), then that alternative's; the interval is
-the union of the intervals of every twin within that threshold of the best. ``model`` names the
-twin the estimate comes from.
+``U`` is the model discrepancy: a column per alternative twin (the uncertain parameters at the
+ends of their ranges, each end taken as one standard deviation: scale 1/sqrt(2) per end), the
+change of log amplitude from the baseline's depth to d that the alternative predicts beyond the
+nominal twin. Harmonics that move together under a parameter change count as one witness there,
+not as many (Woodbury's identity keeps the solve at J x J per depth). Torque is profiled out
+(``operating_point`` reports its fit); the 95 % depth interval is {d : chi^2_prof(d) - chi^2_min
+<= 3.84 s^2}, s^2 = max(1, r / r_ref) with r = chi^2_min / dof and r_ref the reference median.
+Goodness of fit: r against its reference distribution, found by simulating records of machines the
+twin claims to cover (``GOF_LOG_MEDIAN``, ``GOF_LOG_SIGMA``; r is not chi^2(dof) / dof because the
+per-harmonic standard errors are conservative and no machine is the twin); a record with a p-value
+below ``GOF_ALPHA`` is one the twin cannot explain at any admissible torque.
+Without calibration the overall gain is a free parameter (a broad column of U) and each harmonic
+carries the path's unknown per-harmonic gain (``UNCALIBRATED_PATH_SIGMA``).
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import NDArray
+from scipy import stats
 
 from dsp.errors import DSPError
 
@@ -36,6 +44,29 @@ from dsp.errors import DSPError
 MODEL_SIGMA = 0.05
 #: Spread of an unknown transfer path's per-harmonic gain (log-normal sigma), used uncalibrated.
 UNCALIBRATED_PATH_SIGMA = 0.5
+#: Prior width of the overall log gain without calibration: wide enough to leave it free.
+UNCALIBRATED_GAIN_SIGMA = 5.0
+#: Each alternative twin sits at one end of its parameter's plausible range: one standard
+#: deviation, split over the two ends of a parameter (two columns of U).
+DISCREPANCY_SCALE = 1.0 / math.sqrt(2.0)
+#: Default uncertainty of a given torque (percent), and of a baseline's torque when none is given
+#: (it is then taken as the curve's nominal).
+TORQUE_UNCERTAINTY_PCT = 5.0
+BASELINE_TORQUE_UNCERTAINTY_PCT = 10.0
+#: The reference distribution of the goodness-of-fit statistic r = chi^2_min / dof: log r ~
+#: N(GOF_LOG_MEDIAN, GOF_LOG_SIGMA), fitted to simulated records of machines the twin claims to
+#: cover (same model and the continuous mismatch of benchmarks/bench_closed_loop.py --mismatch,
+#: seed set 17; checked on seed set 18). Not chi^2(dof): the per-harmonic standard errors are
+#: conservative (r is about 0.4 for the twin's own records) and a real machine is never the twin.
+GOF_LOG_MEDIAN = math.log(0.6)
+GOF_LOG_SIGMA = 0.5
+#: A fit with a p-value below this is a record the twin does not explain.
+GOF_ALPHA = 1e-3
+#: The fixed depth grid of every stored likelihood profile (um): later estimates (the tracked one,
+#: the prognosis) combine analyses on it without re-reading records.
+LOGLIK_GRID_UM = np.round(np.arange(0, 201) * 0.1, 10)
+DEPTH_GRID_POINTS = 401
+TORQUE_GRID_POINTS = 33
 #: Default state thresholds on the wear depth (um): a convention of gearwatch, not a standard.
 DEFAULT_THRESHOLDS_UM = (5.0, 10.0, 20.0)
 STATES = ("healthy", "mild", "moderate", "severe")
@@ -44,87 +75,195 @@ STATES = ("healthy", "mild", "moderate", "severe")
 @dataclass(frozen=True, slots=True)
 class CurveArrays:
     """A twin curve as arrays: ``depth_um`` (states,), ``hours`` (states,), ``amplitudes``
-    (harmonics, states) in the sensor's unit."""
+    (harmonics, states) in the sensor's unit at the nominal torque ``nominal_torque_nm``;
+    ``alternatives`` (twins, harmonics, states) the alternative twins there. ``torque_nm`` (T,)
+    with ``torque_amplitudes`` (T, harmonics, states): the nominal twin over the torque range the
+    fit may use (without them the torque is known). ``mesh_hz``: the curve's mesh frequency."""
 
     depth_um: NDArray[np.float64]
     hours: NDArray[np.float64]
     amplitudes: NDArray[np.float64]
     alternatives: NDArray[np.float64] | None = None
     alternative_labels: tuple[str, ...] = ()
+    torque_nm: NDArray[np.float64] | None = None
+    torque_amplitudes: NDArray[np.float64] | None = None
+    nominal_torque_nm: float = float("nan")
+    mesh_hz: float = float("nan")
 
     def __post_init__(self) -> None:
         d = np.asarray(self.depth_um, dtype=float)
         a = np.asarray(self.amplitudes, dtype=float)
-        if self.alternatives is not None:
-            alt = np.asarray(self.alternatives, dtype=float)
-            if alt.ndim != 3 or alt.shape[1:] != a.shape or np.any(~np.isfinite(alt)) or np.any(alt <= 0):
-                raise DSPError(f"curve alternatives of shape {alt.shape} must be (n, {a.shape[0]}, {a.shape[1]}), finite, > 0")
         if d.ndim != 1 or d.size < 2 or np.any(np.diff(d) <= 0):
             raise DSPError(f"curve depths {d.tolist()} must be >= 2 increasing values")
         if a.ndim != 2 or a.shape[1] != d.size:
             raise DSPError(f"curve amplitudes of shape {a.shape} must be (harmonics, {d.size})")
         if np.any(~np.isfinite(a)) or np.any(a <= 0):
             raise DSPError("curve amplitudes must be finite and > 0")
+        if self.alternatives is not None:
+            alt = np.asarray(self.alternatives, dtype=float)
+            if alt.ndim != 3 or alt.shape[1:] != a.shape or np.any(~np.isfinite(alt)) or np.any(alt <= 0):
+                raise DSPError(f"curve alternatives of shape {alt.shape} must be (n, {a.shape[0]}, {a.shape[1]}), finite, > 0")
+        if (self.torque_nm is None) != (self.torque_amplitudes is None):
+            raise DSPError("a curve's torque axis needs both torque_nm and torque_amplitudes")
+        if self.torque_nm is not None:
+            t = np.asarray(self.torque_nm, dtype=float)
+            ta = np.asarray(self.torque_amplitudes, dtype=float)
+            if t.ndim != 1 or t.size < 2 or np.any(~np.isfinite(t)) or np.any(t <= 0) or np.any(np.diff(t) <= 0):
+                raise DSPError(f"curve torques {t.tolist()} must be >= 2 increasing positive values")
+            if ta.shape != (t.size, *a.shape) or np.any(~np.isfinite(ta)) or np.any(ta <= 0):
+                raise DSPError(f"curve torque amplitudes of shape {ta.shape} must be ({t.size}, {a.shape[0]}, "
+                               f"{a.shape[1]}), finite, > 0")
+            if not (math.isfinite(self.nominal_torque_nm) and t[0] <= self.nominal_torque_nm <= t[-1]):
+                raise DSPError(f"the nominal torque {self.nominal_torque_nm!r} N m must lie in the curve's "
+                               f"torque range {t[0]:g}-{t[-1]:g} N m")
 
     @property
     def harmonics(self) -> int:
         return int(np.asarray(self.amplitudes).shape[0])
 
-    def at(self, depth_um: float, amplitudes: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
-        """Amplitudes at a depth, interpolated linearly in log amplitude (of ``amplitudes``, default
-        the nominal curve's)."""
-        la = np.log(np.asarray(self.amplitudes if amplitudes is None else amplitudes, dtype=float))
-        i, w = _interpolation(np.atleast_1d(float(depth_um)), np.asarray(self.depth_um, dtype=float))
-        return np.exp(la[:, i[0]] * (1 - w[0]) + la[:, i[0] + 1] * w[0])
+    @property
+    def torque_range_nm(self) -> tuple[float, float] | None:
+        return None if self.torque_nm is None else (float(self.torque_nm[0]), float(self.torque_nm[-1]))
 
-    def variant(self, index: int) -> CurveArrays:
-        """Alternative ``index`` as a curve of its own."""
-        assert self.alternatives is not None
-        return CurveArrays(self.depth_um, self.hours, np.asarray(self.alternatives)[index])
+    def log_table(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(log torques (T,), log amplitudes (T, harmonics, states)); T = 1 (the nominal torque, or
+        nan when the curve has none) without a torque axis."""
+        if self.torque_nm is None:
+            return np.array([math.log(self.nominal_torque_nm) if self.nominal_torque_nm > 0 else math.nan]), \
+                np.log(np.asarray(self.amplitudes, dtype=float))[None]
+        return np.log(np.asarray(self.torque_nm, dtype=float)), np.log(np.asarray(self.torque_amplitudes, dtype=float))
+
+    def at(self, depth_um: float, torque_nm: float | None = None) -> NDArray[np.float64]:
+        """Amplitudes at a depth (linear in log amplitude) and a torque (linear in log amplitude over
+        log torque, clamped to the axis; default the nominal)."""
+        lt, table = self.log_table()
+        i, w = _interpolation(np.atleast_1d(float(depth_um)), np.asarray(self.depth_um, dtype=float))
+        at_depth = table[:, :, i[0]] * (1 - w[0]) + table[:, :, i[0] + 1] * w[0]  # (T, harmonics)
+        if lt.size == 1 or torque_nm is None:
+            return np.exp(at_depth[0] if lt.size == 1 else _at_log_torque(at_depth, lt, math.log(self.nominal_torque_nm)))
+        return np.exp(_at_log_torque(at_depth, lt, math.log(torque_nm)))
+
+
+def _at_log_torque(values: NDArray[np.float64], log_torques: NDArray[np.float64], log_t: float) -> NDArray[np.float64]:
+    j, w = _interpolation(np.atleast_1d(log_t), log_torques)
+    return values[j[0]] * (1 - w[0]) + values[j[0] + 1] * w[0]
+
+
+@dataclass(frozen=True, slots=True)
+class BaselineHarmonics:
+    """One baseline record's mesh harmonics (``amplitude``, ``stderr``) and its operating point:
+    ``torque_nm`` (None: unknown, taken as the curve's nominal), ``mesh_hz`` (None: the curve's)
+    and ``curve``, the twin at the baseline's speed when that is not the calibrating curve's."""
+
+    amplitude: NDArray[np.float64]
+    stderr: NDArray[np.float64]
+    torque_nm: float | None = None
+    mesh_hz: float | None = None
+    curve: CurveArrays | None = None
 
 
 @dataclass(frozen=True, slots=True)
 class Calibration:
-    """Per-harmonic gains (measured / expected) and their log uncertainty, from baselines at
-    ``baseline_depth_um``; ``baseline_log_amplitude`` keeps the baselines' mean log amplitudes so
-    gains can be formed against another curve (:meth:`for_curve`)."""
+    """The transfer path from baselines at ``baseline_depth_um``: per-harmonic gains (measured over
+    the curve at each baseline's own torque) and their independent log uncertainty, at the harmonic
+    frequencies k x ``mesh_hz`` (nan: the gains are by harmonic index). ``torque_columns`` (harmonics,
+    baselines): the correlated part, how an error of each baseline's torque moves every gain at once."""
 
     gains: NDArray[np.float64]
     log_sigma: NDArray[np.float64]
     baseline_depth_um: float
     baselines: int
-    baseline_log_amplitude: NDArray[np.float64]
+    mesh_hz: float = float("nan")
+    torque_columns: NDArray[np.float64] | None = None
 
-    def for_curve(self, curve: CurveArrays) -> Calibration:
-        k = min(curve.harmonics, self.baseline_log_amplitude.size)
-        gains = np.exp(self.baseline_log_amplitude[:k]) / curve.at(self.baseline_depth_um)[:k]
-        return Calibration(gains, self.log_sigma[:k], self.baseline_depth_um, self.baselines,
-                           self.baseline_log_amplitude[:k])
+    def covered_harmonics(self, mesh_hz: float | None) -> int:
+        """How many harmonics of a mesh at ``mesh_hz`` lie within the baselines' harmonic frequencies."""
+        if mesh_hz is None or not math.isfinite(self.mesh_hz) or not math.isfinite(mesh_hz) or mesh_hz <= 0:
+            return int(self.gains.size)
+        return int(min(self.gains.size, math.floor(self.gains.size * self.mesh_hz / mesh_hz * (1 + 1e-9))))
+
+    def at(self, mesh_hz: float | None, harmonics: int
+           ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """(gains, log sigma, torque columns (harmonics, baselines)) of the first ``harmonics``
+        harmonics of a mesh at ``mesh_hz``: the path read at their frequencies, interpolated in log
+        gain between the baseline's harmonics (with an interpolation error growing with the gain
+        step between neighbours)."""
+        k = harmonics
+        if self.gains.size < k:
+            raise DSPError(f"the calibration has {self.gains.size} harmonics, the fit needs {k}")
+        cols = np.zeros((self.gains.size, 0)) if self.torque_columns is None else np.asarray(self.torque_columns)
+        if mesh_hz is None or not math.isfinite(self.mesh_hz) or not math.isfinite(mesh_hz) or mesh_hz <= 0:
+            return self.gains[:k], self.log_sigma[:k], cols[:k]
+        i, w = _interpolation(np.arange(1, k + 1) * mesh_hz, np.arange(1, self.gains.size + 1) * self.mesh_hz)
+        lg = np.log(self.gains)
+        gains = np.exp(lg[i] * (1 - w) + lg[i + 1] * w)
+        sigma = np.sqrt((self.log_sigma[i] * (1 - w)) ** 2 + (self.log_sigma[i + 1] * w) ** 2
+                        + (np.abs(lg[i + 1] - lg[i]) * np.minimum(w, 1 - w)) ** 2)
+        return gains, sigma, cols[i] * (1 - w)[:, None] + cols[i + 1] * w[:, None]
 
 
-def calibrate(measured: list[tuple[NDArray[np.float64], NDArray[np.float64]]], curve: CurveArrays,
-              baseline_depth_um: float = 0.0) -> Calibration:
-    """Gains from one or more baselines: (amplitudes, stderr) per baseline record, at a known depth."""
+def calibrate(measured: Sequence[BaselineHarmonics], curve: CurveArrays, baseline_depth_um: float = 0.0) -> Calibration:
+    """The path from one or more baselines at a known depth, each against the curve at its own
+    torque (a torque not given: the nominal, +- ``BASELINE_TORQUE_UNCERTAINTY_PCT``)."""
     if not measured:
         raise DSPError("calibration needs at least one baseline record")
     if not curve.depth_um[0] <= baseline_depth_um <= curve.depth_um[-1]:
         raise DSPError(f"baseline depth {baseline_depth_um} um is outside the curve's range "
                        f"{curve.depth_um[0]:g}-{curve.depth_um[-1]:g} um")
-    k = min(curve.harmonics, min(a.size for a, _ in measured))
-    expected = curve.at(baseline_depth_um)[:k]
-    logs, var = [], []
-    for amp, err in measured:
-        amp, err = np.asarray(amp[:k], float), np.asarray(err[:k], float)
-        if np.any(amp <= 0):
+    k = min(curve.harmonics, min(np.asarray(b.amplitude).size for b in measured))
+    meshes = [b.mesh_hz for b in measured if b.mesh_hz is not None and math.isfinite(b.mesh_hz) and b.mesh_hz > 0]
+    ref_hz = float(np.mean(meshes)) if len(meshes) == len(measured) else float("nan")
+    logs, var, cols = [], [], []
+    for b in measured:
+        amp, err = np.asarray(b.amplitude, float)[:k], np.asarray(b.stderr, float)[:k]
+        if np.any(~np.isfinite(amp)) or np.any(amp <= 0):
             raise DSPError("a baseline has a zero harmonic amplitude: it cannot calibrate that harmonic")
-        logs.append(np.log(amp))
-        var.append((err / amp) ** 2)
+        own = b.curve or curve
+        if own.harmonics < k:
+            raise DSPError(f"a baseline's curve has {own.harmonics} harmonics, the calibration needs {k}")
+        torque = b.torque_nm if b.torque_nm is not None else own.nominal_torque_nm
+        pct = TORQUE_UNCERTAINTY_PCT if b.torque_nm is not None else BASELINE_TORQUE_UNCERTAINTY_PCT
+        lg = np.log(amp) - np.log(own.at(baseline_depth_um, torque if math.isfinite(torque) else None)[:k])
+        v = (err / amp) ** 2
+        col = _torque_column(own, baseline_depth_um, torque, pct)[:k]
+        if math.isfinite(ref_hz):  # onto the common frequencies of the baselines' harmonics
+            i, w = _interpolation(np.arange(1, k + 1) * ref_hz, np.arange(1, k + 1) * float(b.mesh_hz))
+            lg, v, col = (x[i] * (1 - w) + x[i + 1] * w for x in (lg, v, col))
+        logs.append(lg)
+        var.append(v)
+        cols.append(col)
     logs_a, var_a = np.array(logs), np.array(var)
     n = len(measured)
-    mean = logs_a.mean(axis=0)
     spread = logs_a.var(axis=0, ddof=1) if n > 1 else np.zeros(k)
     sigma = np.sqrt(var_a.mean(axis=0) / n + spread / n)
-    return Calibration(np.exp(mean) / expected, sigma, float(baseline_depth_um), n, mean)
+    # each baseline's torque error moves all its gains together: a column each, weighted 1/n as the
+    # mean of the baselines' log gains weighs it
+    return Calibration(np.exp(logs_a.mean(axis=0)), sigma, float(baseline_depth_um), n, ref_hz,
+                       np.stack(cols, axis=1) / n)
+
+
+def _torque_column(curve: CurveArrays, depth_um: float, torque_nm: float, pct: float) -> NDArray[np.float64]:
+    """How the log amplitudes move with a torque known to +- ``pct``: one standard deviation of log
+    torque times the slope d log C_k / d log T (first order)."""
+    if curve.torque_nm is None or not math.isfinite(torque_nm):
+        return np.zeros(curve.harmonics)
+    step = math.log1p(pct / 100)
+    lo, hi = max(torque_nm * math.exp(-step), curve.torque_nm[0]), min(torque_nm * math.exp(step), curve.torque_nm[-1])
+    if hi <= lo:
+        return np.zeros(curve.harmonics)
+    slope = (np.log(curve.at(depth_um, hi)) - np.log(curve.at(depth_um, lo))) / math.log(hi / lo)
+    return slope * step
+
+
+@dataclass(frozen=True, slots=True)
+class OperatingPointFit:
+    """The record's torque: ``torque_nm`` with ``torque_ci95_nm``; ``source`` "given" (a prior
+    from the record) or "fitted" (from the vibration alone, over the curve's torque range)."""
+
+    torque_nm: float
+    torque_ci95_nm: tuple[float, float]
+    source: str
+    at_range_edge: bool = False
 
 
 @dataclass(frozen=True, slots=True)
@@ -132,7 +271,9 @@ class WearEstimate:
     """The estimate: ``depth_um`` with ``ci95_um`` (lo, hi); ``hours_equivalent`` at the curve's
     reference condition; ``state``; ``fit_residual`` (RMS of the normalised residuals);
     ``expected``/``measured`` per harmonic (measured divided by the calibration gains);
-    ``at_range_edge`` where the best fit sits at an end of the curve."""
+    ``at_range_edge`` where the best fit sits at an end of the curve; ``operating_point`` the
+    fitted torque; ``gof_statistic`` (chi^2 / dof) with ``gof_p_value`` against its reference;
+    ``loglik`` the profile log-likelihood on :data:`LOGLIK_GRID_UM` (0 at its maximum)."""
 
     depth_um: float
     ci95_um: tuple[float, float]
@@ -143,9 +284,17 @@ class WearEstimate:
     expected: NDArray[np.float64]
     measured: NDArray[np.float64]
     at_range_edge: bool
-    chi2: float = float("nan")
+    chi2: float
+    operating_point: OperatingPointFit
+    gof_statistic: float
+    gof_p_value: float
+    loglik: NDArray[np.float64]
     model: str = "nominal"
     plausible_models: tuple[str, ...] = ("nominal",)
+
+    @property
+    def poor_fit(self) -> bool:
+        return self.gof_p_value < GOF_ALPHA
 
 
 def classify(depth_um: float, thresholds_um: tuple[float, float, float] = DEFAULT_THRESHOLDS_UM) -> str:
@@ -156,34 +305,6 @@ def classify(depth_um: float, thresholds_um: tuple[float, float, float] = DEFAUL
     return STATES[int(np.searchsorted([a, b, c], depth_um, side="right"))]
 
 
-def estimate_wear(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], curve: CurveArrays,
-                  calibration: Calibration | None = None, *,
-                  thresholds_um: tuple[float, float, float] = DEFAULT_THRESHOLDS_UM,
-                  model_sigma: float = MODEL_SIGMA, grid_points: int = 801) -> WearEstimate:
-    """Best-fitting wear depth and its 95 % interval, widened by the alternatives (module docstring)."""
-    fits = [_fit(amplitudes, stderr, curve, calibration, thresholds_um, model_sigma, grid_points)]
-    labels = ["nominal"]
-    if curve.alternatives is not None:
-        for j in range(np.asarray(curve.alternatives).shape[0]):
-            alt = curve.variant(j)
-            cal = None if calibration is None else calibration.for_curve(alt)
-            fits.append(_fit(amplitudes, stderr, alt, cal, thresholds_um, model_sigma, grid_points))
-            labels.append(curve.alternative_labels[j] if j < len(curve.alternative_labels) else f"alternative {j + 1}")
-    if len(fits) == 1:
-        return fits[0]
-    chi2 = np.array([f.chi2 for f in fits])
-    best = int(np.argmin(chi2))
-    k = fits[best].expected.size
-    dof = k - 1 if calibration is not None else k - 2
-    scale = max(1.0, chi2[best] / dof) if dof > 0 else 1.0
-    plausible = [i for i in range(len(fits)) if chi2[i] - chi2[best] <= 3.84 * scale]
-    if 0 in plausible:
-        best = 0  # the nominal twin stands unless an alternative fits significantly better
-    lo = min(fits[i].ci95_um[0] for i in plausible)
-    hi = max(fits[i].ci95_um[1] for i in plausible)
-    return replace(fits[best], ci95_um=(lo, hi), model=labels[best], plausible_models=tuple(labels[i] for i in plausible))
-
-
 def _interpolation(x: NDArray[np.float64], xp: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
     """Left indices and weights of linear interpolation at ``x`` in increasing ``xp`` (clamped to its
     ends, as numpy.interp): one computation serves every harmonic row."""
@@ -192,53 +313,197 @@ def _interpolation(x: NDArray[np.float64], xp: NDArray[np.float64]) -> tuple[NDA
     return i, (x - xp[i]) / (xp[i + 1] - xp[i])
 
 
-def _fit(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], curve: CurveArrays,
-         calibration: Calibration | None, thresholds_um: tuple[float, float, float], model_sigma: float,
-         grid_points: int) -> WearEstimate:
-    """The fit against one curve."""
+def _on_depths(log_amplitudes: NDArray[np.float64], depth_um: NDArray[np.float64], grid: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Log amplitudes (..., states) interpolated onto the depth grid: (..., grid)."""
+    i, w = _interpolation(grid, depth_um)
+    return log_amplitudes[..., i] * (1 - w) + log_amplitudes[..., i + 1] * w
+
+
+def _interval(within: NDArray[np.bool_], best: int) -> tuple[int, int]:
+    """The connected run of ``within`` around ``best``, or the whole plausible span when there are
+    several minima."""
+    lo = hi = best
+    while lo > 0 and within[lo - 1]:
+        lo -= 1
+    while hi < within.size - 1 and within[hi + 1]:
+        hi += 1
+    inside = np.flatnonzero(within)
+    if inside.size and not (inside[0] >= lo and inside[-1] <= hi):
+        lo, hi = int(inside[0]), int(inside[-1])
+    return lo, hi
+
+
+def estimate_wear(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], curve: CurveArrays,
+                  calibration: Calibration | None = None, *, torque_nm: float | None = None,
+                  torque_uncertainty_pct: float = TORQUE_UNCERTAINTY_PCT, mesh_hz: float | None = None,
+                  thresholds_um: tuple[float, float, float] = DEFAULT_THRESHOLDS_UM,
+                  model_sigma: float = MODEL_SIGMA, grid_points: int = DEPTH_GRID_POINTS) -> WearEstimate:
+    """Best-fitting wear depth and its 95 % interval with the torque profiled out and the model
+    discrepancy of the alternative twins as a correlated error (module docstring). ``torque_nm``:
+    the record's torque when known (a prior, +- ``torque_uncertainty_pct``); ``mesh_hz``: the
+    record's measured mesh frequency (where its harmonics read the calibrated path)."""
+    if torque_nm is not None and not (math.isfinite(torque_nm) and torque_nm > 0):
+        raise DSPError(f"torque {torque_nm!r} N m must be a positive number")
+    if not (math.isfinite(torque_uncertainty_pct) and 0 < torque_uncertainty_pct < 100):
+        raise DSPError(f"torque uncertainty {torque_uncertainty_pct!r} % must be between 0 and 100")
     k = min(curve.harmonics, np.asarray(amplitudes).size)
+    if calibration is not None:  # only harmonics whose frequencies the baselines' path covers
+        k = min(k, calibration.covered_harmonics(mesh_hz))
     amp = np.asarray(amplitudes, dtype=float)[:k]
     err = np.asarray(stderr, dtype=float)[:k]
-    if np.any(~np.isfinite(amp)) or np.any(amp <= 0):
-        raise DSPError("measured harmonic amplitudes must be finite and > 0 to estimate wear")
-    grid = np.linspace(curve.depth_um[0], curve.depth_um[-1], grid_points)
-    log_curve = np.log(np.asarray(curve.amplitudes, dtype=float)[:k])
-    i, w = _interpolation(grid, np.asarray(curve.depth_um, dtype=float))
-    model = log_curve[:, i] * (1 - w) + log_curve[:, i + 1] * w  # (k, grid), linear in log amplitude
-    var = (err / amp) ** 2 + model_sigma**2
-    if calibration is not None:
-        if calibration.gains.size < k:
-            raise DSPError(f"the calibration has {calibration.gains.size} harmonics, the fit needs {k}")
-        target = np.log(amp / calibration.gains[:k])
-        var = var + calibration.log_sigma[:k] ** 2
-        resid = target[:, None] - model
-        dof = k - 1
+    if k < 2 or np.any(~np.isfinite(amp)) or np.any(amp <= 0):
+        raise DSPError("measured harmonic amplitudes must be >= 2, finite and > 0 to estimate wear")
+    depth = np.asarray(curve.depth_um, dtype=float)
+    grid = np.linspace(depth[0], depth[-1], grid_points)
+    lt_curve, table = curve.log_table()
+    on_grid = _on_depths(table[:, :k], depth, grid)  # (T, k, G)
+    if lt_curve.size > 1:
+        lt = np.linspace(lt_curve[0], lt_curve[-1], TORQUE_GRID_POINTS)
+        j, w = _interpolation(lt, lt_curve)
+        model = on_grid[j] * (1 - w)[:, None, None] + on_grid[j + 1] * w[:, None, None]  # (M, k, G)
     else:
-        # a free overall gain, profiled out analytically (weighted mean of the log ratio)
+        lt, model = lt_curve, on_grid
+    var = (err / amp) ** 2 + model_sigma**2
+    nominal = _on_depths(np.log(np.asarray(curve.amplitudes, dtype=float))[:k], depth, grid)  # (k, G)
+    columns = []
+    if calibration is not None:
+        gains, gain_sigma, torque_columns = calibration.at(mesh_hz, k)
+        target = np.log(amp / gains)
+        var = var + gain_sigma**2
+        columns += [np.broadcast_to(c, (grid.size, k)) for c in torque_columns.T]
+        at_base = np.interp(calibration.baseline_depth_um, grid, np.arange(grid.size))
+        nominal_change = nominal - _row_at(nominal, at_base)[:, None]
+    else:
+        target = np.log(amp)
         var = var + UNCALIBRATED_PATH_SIGMA**2
-        w = 1.0 / var
-        diff = np.log(amp)[:, None] - model
-        gain = (w[:, None] * diff).sum(axis=0) / w.sum()
-        resid = diff - gain
-        dof = k - 2
-    chi2 = (resid**2 / var[:, None]).sum(axis=0)
-    best = int(np.argmin(chi2))
-    chi2_min = float(chi2[best])
-    scale = max(1.0, chi2_min / dof) if dof > 0 else 1.0
-    within = chi2 - chi2_min <= 3.84 * scale
-    inside = np.flatnonzero(within)
-    # the interval is the connected run around the best fit
-    lo_i = hi_i = best
-    while lo_i > 0 and within[lo_i - 1]:
-        lo_i -= 1
-    while hi_i < within.size - 1 and within[hi_i + 1]:
-        hi_i += 1
-    if inside.size and not (inside[0] >= lo_i and inside[-1] <= hi_i):
-        lo_i, hi_i = int(inside[0]), int(inside[-1])  # several minima: report the whole plausible span
-    depth = float(grid[best])
-    hours = float(np.interp(depth, curve.depth_um, curve.hours))
-    expected = np.exp(model[:, best])
-    measured = amp / calibration.gains[:k] if calibration is not None else amp / math.exp(float(gain[best]))
-    return WearEstimate(depth, (float(grid[lo_i]), float(grid[hi_i])), hours, classify(depth, thresholds_um),
-                        calibration is not None, float(math.sqrt(chi2_min / k)), expected, measured,
-                        best in (0, grid.size - 1), chi2_min)
+        columns.append(np.full((grid.size, k), UNCALIBRATED_GAIN_SIGMA))
+    alternatives = [] if curve.alternatives is None else list(np.log(np.asarray(curve.alternatives, dtype=float))[:, :k])
+    alt_on_grid = [_on_depths(a, depth, grid) for a in alternatives]
+    for a in alt_on_grid:
+        if calibration is not None:
+            delta = (a - _row_at(a, at_base)[:, None]) - nominal_change
+        else:
+            delta = a - nominal
+        columns.append(DISCREPANCY_SCALE * delta.T)  # (G, k)
+    resid = target[None, :, None] - model  # (M, k, G)
+    chi2 = np.einsum("mkg,k->mg", resid**2, 1.0 / var)
+    if columns:
+        u = np.stack(columns, axis=2)  # (G, k, J)
+        u_over = u / var[None, :, None]
+        b = np.einsum("mkg,gkj->mgj", resid, u_over)
+        a_mat = np.eye(u.shape[2])[None] + np.einsum("gkj,gki->gji", u_over, u)
+        chi2 = chi2 - np.einsum("mgj,gji,mgi->mg", b, np.linalg.inv(a_mat), b)
+    given = torque_nm is not None and lt.size > 1
+    if given:
+        chi2 = chi2 + ((lt - math.log(torque_nm)) / math.log1p(torque_uncertainty_pct / 100))[:, None] ** 2
+    profile = chi2.min(axis=0)
+    best = int(np.argmin(profile))
+    best_m = int(np.argmin(chi2[:, best]))
+    chi2_min = float(profile[best])
+    dof = max(1, k - 1 - (1 if lt.size > 1 and not given else 0) - (1 if calibration is None else 0))
+    # a fit worse than the twin's typical one widens the interval by as much (Birge ratio against the
+    # reference median, not against 1)
+    statistic = chi2_min / dof
+    scale = max(1.0, statistic / math.exp(GOF_LOG_MEDIAN))
+    lo_i, hi_i = _interval(profile - chi2_min <= 3.84 * scale, best)
+    torque_profile = chi2.min(axis=1)
+    t_lo, t_hi = _interval(torque_profile - chi2_min <= 3.84 * scale, best_m)
+    if math.isfinite(lt[best_m]):
+        op = OperatingPointFit(float(math.exp(lt[best_m])), (float(math.exp(lt[t_lo])), float(math.exp(lt[t_hi]))),
+                               "given" if torque_nm is not None else "fitted",
+                               lt.size > 1 and best_m in (0, lt.size - 1))
+    else:
+        op = OperatingPointFit(float("nan"), (float("nan"), float("nan")), "given" if torque_nm is not None else "fitted")
+    loglik = np.interp(LOGLIK_GRID_UM, grid, -0.5 * (profile - chi2_min) / scale)
+    loglik = loglik - loglik.max()  # 0 at the stored grid's best point
+    d = float(grid[best])
+    expected = np.exp(model[best_m, :, best])
+    if calibration is not None:
+        measured = amp / gains
+    else:
+        measured = amp / math.exp(float(np.sum((target - model[best_m, :, best]) / var) / np.sum(1 / var)))
+    labels, plausible = _plausible_models(curve, target, var, model[best_m], nominal, alt_on_grid,
+                                          None if calibration is None else at_base, scale)
+    return WearEstimate(d, (float(grid[lo_i]), float(grid[hi_i])), float(np.interp(d, depth, curve.hours)),
+                        classify(d, thresholds_um), calibration is not None, float(math.sqrt(chi2_min / k)), expected,
+                        measured, best in (0, grid.size - 1), chi2_min, op, statistic,
+                        gof_p_value(statistic), loglik, labels, plausible)
+
+
+def gof_p_value(statistic: float) -> float:
+    """P(r >= statistic) under the reference distribution of the goodness of fit (log-normal)."""
+    if not statistic > 0:
+        return 1.0
+    return float(stats.norm.sf((math.log(statistic) - GOF_LOG_MEDIAN) / GOF_LOG_SIGMA))
+
+
+def _row_at(values: NDArray[np.float64], index: float) -> NDArray[np.float64]:
+    """Rows (k, G) read at a fractional grid index."""
+    i = int(min(math.floor(index), values.shape[1] - 2))
+    w = index - i
+    return values[:, i] * (1 - w) + values[:, i + 1] * w
+
+
+def _plausible_models(curve: CurveArrays, target: NDArray[np.float64], var: NDArray[np.float64],
+                      model: NDArray[np.float64], nominal: NDArray[np.float64], alternatives: list[NDArray[np.float64]],
+                      at_base: float | None, scale: float) -> tuple[str, tuple[str, ...]]:
+    """Which twins fit about as well as the nominal one at the fitted torque (each calibrated
+    against itself, independent errors): the twin the data point to, and the plausible set."""
+    if not alternatives:
+        return "nominal", ("nominal",)
+
+    def best_chi2(m: NDArray[np.float64], shift: NDArray[np.float64]) -> float:
+        r = (target + shift)[:, None] - m
+        if at_base is None:  # a free gain
+            r = r - (r / var[:, None]).sum(axis=0) / (1 / var).sum()
+        return float(((r**2) / var[:, None]).sum(axis=0).min())
+
+    torque_shift = model - nominal  # the fitted torque's effect, carried to every twin
+    fits = [best_chi2(model, np.zeros_like(target))]
+    for a in alternatives:
+        shift = np.zeros_like(target) if at_base is None else _row_at(a, at_base) - _row_at(nominal, at_base)
+        fits.append(best_chi2(a + torque_shift, shift))
+    names = ("nominal", *[curve.alternative_labels[j] if j < len(curve.alternative_labels) else f"alternative {j + 1}"
+                          for j in range(len(alternatives))])
+    chi = np.array(fits)
+    best = int(np.argmin(chi))
+    plausible = [i for i in range(chi.size) if chi[i] - chi[best] <= 3.84 * scale]
+    chosen = 0 if 0 in plausible else best  # the nominal twin stands unless another fits significantly better
+    return names[chosen], tuple(names[i] for i in plausible)
+
+
+@dataclass(frozen=True, slots=True)
+class TrackedEstimate:
+    """The wear depth at the newest of a run of records, from all of them: ``depth_um`` with
+    ``ci95_um``, over ``records`` records."""
+
+    depth_um: float
+    ci95_um: tuple[float, float]
+    records: int
+
+
+def track(loglik: NDArray[np.float64], hours: NDArray[np.float64], max_rate_um_per_h: float) -> TrackedEstimate:
+    """The tracked estimate from the records' profile log-likelihoods (N, G) on
+    :data:`LOGLIK_GRID_UM`, oldest first, at ``hours`` (N,): wear does not decrease, and between
+    two records it grows by at most ``max_rate_um_per_h`` times the hours between them. A max-plus
+    recursion (the profile likelihood of the newest depth over every admissible path):
+    L_n(d) = l_n(d) + max_{d - W_n <= d' <= d} L_{n-1}(d'), W_n = rate x (t_n - t_{n-1})."""
+    ll = np.asarray(loglik, dtype=float)
+    t = np.asarray(hours, dtype=float)
+    if ll.ndim != 2 or ll.shape[1] != LOGLIK_GRID_UM.size or t.shape != (ll.shape[0],) or ll.shape[0] == 0:
+        raise DSPError(f"tracking needs (N, {LOGLIK_GRID_UM.size}) likelihoods and N hours, got {ll.shape} and {t.shape}")
+    if not (math.isfinite(max_rate_um_per_h) and max_rate_um_per_h > 0):
+        raise DSPError(f"maximum wear rate {max_rate_um_per_h!r} um/h must be > 0")
+    step = float(LOGLIK_GRID_UM[1] - LOGLIK_GRID_UM[0])
+    acc = ll[0].copy()
+    for n in range(1, ll.shape[0]):
+        dt = max(0.0, float(t[n] - t[n - 1]))
+        width = int(min(acc.size - 1, math.ceil(max_rate_um_per_h * dt / step)))
+        if width:
+            padded = np.concatenate([np.full(width, -np.inf), acc])
+            acc = sliding_window_view(padded, width + 1).max(axis=1)
+        acc = acc + ll[n]
+    acc = acc - acc.max()
+    best = int(np.argmax(acc))
+    lo, hi = _interval(acc >= -1.92, best)
+    return TrackedEstimate(float(LOGLIK_GRID_UM[best]), (float(LOGLIK_GRID_UM[lo]), float(LOGLIK_GRID_UM[hi])), int(ll.shape[0]))

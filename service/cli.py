@@ -7,6 +7,7 @@ and errors go to stderr or the terminal. Every user error exits with code 2 and 
 from __future__ import annotations
 
 import contextlib
+from dataclasses import replace
 import enum
 import functools
 import json
@@ -442,6 +443,19 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
 AnalyzePresetOpt = Annotated[str | None, typer.Option("--preset", help=f"Gearbox preset ({', '.join(PRESET_NAMES)}): the twin for a wear estimate. Without --preset, --gear-file or --teeth no mesh or wear is computed.")]
 
 
+def _torque_range(text: str | None) -> tuple[float, float] | None:
+    """``--torque-range-nm LO,HI`` as numbers, 0 < LO < HI."""
+    if text is None:
+        return None
+    try:
+        lo, hi = (float(x) for x in text.split(","))
+    except ValueError:
+        raise ServiceError(f"--torque-range-nm {text!r}: give LO,HI in N m, e.g. 250,750") from None
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
+        raise ServiceError(f"--torque-range-nm {text!r}: give 0 < LO < HI")
+    return lo, hi
+
+
 @app.command("analyze")
 @_cli_errors
 def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record (WAV, CSV, NPY/NPZ, MAT, TDMS, UFF, HDF5; may be gzipped).")],
@@ -461,8 +475,12 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
                 baseline_depth_um: Annotated[float, typer.Option("--baseline-depth-um", help=f"Wear depth of the baselines, {micro()}.")] = 0.0,
                 unit: Annotated[str | None, typer.Option("--unit", help="Unit of the vibration channel: m/s^2, g, mm/s^2, V.")] = None,
                 sensitivity: Annotated[float | None, typer.Option("--sensitivity", help="Sensor sensitivity for volts, V per (m/s^2).")] = None,
+                torque_range_nm: Annotated[str | None, typer.Option("--torque-range-nm", help="LO,HI: the torques the record may run at, N m (the fit's range for an unknown torque; default the gearbox's nominal x [0.5, 1.5]).")] = None,
+                torque_uncertainty_pct: Annotated[float, typer.Option("--torque-uncertainty-pct", help="Uncertainty of --torque-nm, %.")] = 5.0,
+                baseline_torque_nm: Annotated[float | None, typer.Option("--baseline-torque-nm", help="Torque of the --baseline records, N m (default: unknown, the nominal +- 10 %).")] = None,
                 as_json: JsonOpt = False) -> None:
-    """Analyse a record: speed, TSA, mesh harmonics, indicators, and the wear estimate."""
+    """Analyse a record: speed, TSA, mesh harmonics, indicators, and the wear estimate (with
+    --torque-nm a prior on the record's load, else the load is fitted over --torque-range-nm)."""
     from dsp.analysis import AnalysisOptions
 
     from service.ingest.readers import ReadOptions, read_record
@@ -489,15 +507,18 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
     rec = read_record(file, read)
     curve = key = calibration = curve_shaft = None
     if preset is not None or gear_file is not None:
-        ctx = _context(preset, gear_file, stage, ConventionChoice.iso, speed_rpm, torque_nm)
+        # the curve at the gearbox's own torque over the torque range; --torque-nm is a prior of the fit
+        ctx = replace(_context(preset, gear_file, stage, ConventionChoice.iso, speed_rpm, None),
+                      torque_range_nm=_torque_range(torque_range_nm))
         curve_shaft = ctx.op.speed_rad_s / (2 * math.pi)
-        options = analysis_options(ctx, nominal_hz=nominal, tolerance_pct=speed_tolerance_pct,
-                                   pulses_per_rev=pulses_per_rev)
+        options = replace(analysis_options(ctx, nominal_hz=nominal, tolerance_pct=speed_tolerance_pct,
+                                           pulses_per_rev=pulses_per_rev),
+                          torque_nm=torque_nm, torque_uncertainty_pct=torque_uncertainty_pct)
         with err.status("twin curve ...") if err.is_terminal else contextlib.nullcontext():
             curve, key, _ = analysis_curve(ctx, Settings().cache_dir)
         base_recs = [read_record(b, read) for b in baseline or []]
         if base_recs:
-            calibration = calibration_from(base_recs, options, curve, baseline_depth_um)
+            calibration = calibration_from(base_recs, options, curve, baseline_depth_um, baseline_torque_nm)
     elif baseline and teeth is None:
         raise ServiceError("--baseline needs a gear model (--preset, --gear-file or --teeth) to compare against")
     else:

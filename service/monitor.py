@@ -23,11 +23,11 @@ from contextlib import contextmanager
 from pathlib import Path
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from datetime import datetime, timedelta, timezone
 from importlib.metadata import PackageNotFoundError, version
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 from sqlalchemy import delete, func, select, update
@@ -39,13 +39,14 @@ from dsp.analysis import AnalysisOptions, estimate_from_harmonics, measure, wear
 from dsp.errors import DSPError
 from twin.curves import CurveSettings
 from twin.errors import TwinError
-from dsp.wear import Calibration, CurveArrays, calibrate
+from dsp.wear import BaselineHarmonics, Calibration, CurveArrays, calibrate
 from twin.presets import preset as load_preset
 from twin.spec import gearbox_from_dict
 
 from service.alarms import store as alarm_store
 from service.fleet import sparklines
-from service.fleet.assets import nominal_operating_point, outside_operating_range
+from service.analysis.tracking import TRACK_WINDOW, RunPoint, loglik_of, max_rate_um_per_h, tracked
+from service.fleet.assets import nominal_operating_point, operating_range_of, outside_operating_range
 from service.fleet.trends import hour_of
 from service.ingest.blobs import BlobGone, BlobStore, Staged, open_blob_store
 from service.slots import Slots
@@ -77,7 +78,8 @@ except PackageNotFoundError:  # running from a source tree that is not installed
 #: Operating points of uploads are snapped to these relative steps of the asset's nominal one, so a
 #: twin curve serves every record near it (the analysis warns beyond 2 % speed mismatch anyway).
 SPEED_GRID = 0.01
-TORQUE_GRID = 0.10
+#: The lowest torque of an asset's curve, as a factor on the nominal.
+MIN_TORQUE_FACTOR = 0.25
 REPORTED_HARMONICS = 4
 #: Twin curves a monitor holds in memory (about 60 kB each); the database holds them all.
 CURVES_HELD = 64
@@ -197,6 +199,9 @@ def metrics_of(payload: dict[str, Any]) -> dict[str, list[float]]:
     wear = payload.get("wear")
     if wear and wear.get("depth_um") is not None:  # no depth, no point in the trends and rollups
         out["wear_depth_um"] = [wear["depth_um"], wear["ci95_um"][0], wear["ci95_um"][1]]
+        t = wear.get("tracked")
+        if t:
+            out["wear_depth_tracked_um"] = [t["depth_um"], t["ci95_um"][0], t["ci95_um"][1]]
     for name, v in (payload.get("indicators") or {}).items():
         if v is not None and math.isfinite(v):
             out[name] = [v, v, v]
@@ -209,21 +214,27 @@ def metrics_of(payload: dict[str, Any]) -> dict[str, list[float]]:
     return out
 
 
-def asset_context(asset: Asset, speed_rpm: float | None = None, torque_nm: float | None = None) -> TwinContext:
-    """The twin context of an asset, at its nominal operating point or near the given one (snapped
-    to the operating-point grid)."""
+def asset_context(asset: Asset, speed_rpm: float | None = None) -> TwinContext:
+    """The twin context of an asset, at its nominal speed or near the given one (snapped to the
+    speed grid), over the torques of its operating range (the curve's torque axis: a record's torque
+    is a prior of the fit, not a curve of its own)."""
     box = load_preset(asset.preset) if asset.preset else gearbox_from_dict(asset.gearbox or {})
     nominal = context_for(box, asset.preset or asset.name, asset.stage)
-    speed = torque = None
+    speed = None
     if speed_rpm is not None:
         steps = round((speed_rpm / nominal.op.speed_rpm - 1) / SPEED_GRID)
         speed = None if steps == 0 else nominal.op.speed_rpm * (1 + SPEED_GRID * steps)
-    if torque_nm is not None and nominal.op.torque_nm > 0:
-        steps = round((torque_nm / nominal.op.torque_nm - 1) / TORQUE_GRID)
-        torque = None if steps == 0 else max(nominal.op.torque_nm * (1 + TORQUE_GRID * steps), 0.0)
-    if speed is None and torque is None:
-        return nominal
-    return context_for(box, asset.preset or asset.name, asset.stage, speed_rpm=speed, torque_nm=torque)
+    ctx = nominal if speed is None else context_for(box, asset.preset or asset.name, asset.stage, speed_rpm=speed)
+    return replace(ctx, torque_range_nm=curve_torque_range(asset, ctx.op.torque_nm))
+
+
+def curve_torque_range(asset: Asset, nominal_torque_nm: float) -> tuple[float, float]:
+    """The torque axis of the asset's curves: its operating range's torques, at least
+    ``MIN_TORQUE_FACTOR`` x the nominal (the twin has no meaning near zero load) and at least
+    +-5 % wide around the nominal."""
+    lo, hi = operating_range_of(asset)["torque_nm"]
+    lo = max(lo, nominal_torque_nm * MIN_TORQUE_FACTOR)
+    return min(lo, nominal_torque_nm / 1.05), max(hi, nominal_torque_nm * 1.05, lo * 1.1)
 
 
 class Monitor:
@@ -369,10 +380,13 @@ class Monitor:
 
     # -- calibration -------------------------------------------------------------------------------
     def _baselines(self, s: Session, asset_id: int) -> list[tuple[float, dict[str, Any]]]:
-        rows = s.execute(select(Baseline.depth_um, Analysis.measured)
+        """(depth, measurement) of the asset's baselines, each measurement with its record's given
+        torque (``torque_nm``, None when not given): a baseline is calibrated at its own load."""
+        rows = s.execute(select(Baseline.depth_um, Analysis.measured, Record.torque_nm)
                          .join(Analysis, Analysis.record_id == Baseline.record_id)
+                         .join(Record, Record.id == Baseline.record_id)
                          .where(Baseline.asset_id == asset_id).order_by(Baseline.id)).all()
-        return [(d, m) for d, m in rows if m and m.get("amplitude")]
+        return [(d, {**m, "torque_nm": t}) for d, m, t in rows if m and m.get("amplitude")]
 
     # -- upload ------------------------------------------------------------------------------------
     def read_options(self, asset: Asset, meta: UploadMeta) -> ReadOptions:
@@ -417,7 +431,7 @@ class Monitor:
         with self.sessions() as s:
             asset = get_or_404(s, Asset, asset_id)
             baselines = self._baselines(s, asset_id)
-        ctx = asset_context(asset, meta.speed_rpm, meta.torque_nm)
+        ctx = asset_context(asset, meta.speed_rpm)
         outside = outside_operating_range(asset, meta.speed_rpm, meta.torque_nm)
         if outside is not None and meta.baseline_depth_um is not None:
             raise BaselineError(f"a calibration baseline needs a twin curve at its operating point: {outside}")
@@ -465,8 +479,12 @@ class Monitor:
         """Add a stored record's analysis to the transaction ``s``: its row (the unique
         ``analyses.record_id`` fails the flush of a second one), its baseline mark, its alarm steps,
         its stored view data, the derived rollups and the twin curve if new (an upload's request,
-        and a queue worker's job)."""
-        row = analysis_row(record, done.payload, done.measured, key)
+        and a queue worker's job); the wear's tracked estimate over the asset's run of records."""
+        payload = done.payload
+        if curve is not None and (payload.get("wear") or {}).get("depth_um") is not None:
+            run = previous_run(s, record) + [RunPoint(record.recorded_at, record.operating_hours, loglik_of(payload["wear"]))]
+            payload = {**payload, "wear": {**payload["wear"], "tracked": tracked(run, max_rate_um_per_h(curve))}}
+        row = analysis_row(record, payload, done.measured, key)
         s.add(row)
         if baseline_depth_um is not None:
             s.add(Baseline(asset_id=record.asset_id, record_id=record.id, depth_um=baseline_depth_um))
@@ -597,26 +615,27 @@ class Monitor:
             baselines = self._baselines(s, asset_id)
             rows = s.scalars(select(Analysis).where(Analysis.asset_id == asset_id)).all()
             changed = 0
-            curves: dict[tuple[float | None, float | None], tuple[CurveArrays, str, Calibration | None]] = {}
+            curves: dict[float | None, tuple[CurveArrays, str, Calibration | None]] = {}
             records = {r.id: r for r in s.scalars(select(Record).where(Record.asset_id == asset_id))}
             for row in rows:
                 if row.record_id == skip_record or not row.measured or not row.measured.get("amplitude"):
                     continue
                 rec = records[row.record_id]
-                op = (rec.speed_rpm, rec.torque_nm)
-                outside = outside_operating_range(asset, *op)
+                outside = outside_operating_range(asset, rec.speed_rpm, rec.torque_nm)
                 if outside is not None:  # the range may have changed since the analysis
                     _fill(row, {**row.payload, "wear": no_curve_wear(outside), "curve": None}, row.measured, None)
                     changed += 1
                     continue
-                if op not in curves:
-                    curve, key = self.curve(asset_context(asset, *op), wait=True)
-                    curves[op] = (curve, key, calibration_of(baselines, curve))
-                curve, key, calibration = curves[op]
-                payload = reestimated(row.payload, row.measured, curve, calibration, asset)
+                if rec.speed_rpm not in curves:
+                    ctx = asset_context(asset, rec.speed_rpm)
+                    curve, key = self.curve(ctx, wait=True)
+                    curves[rec.speed_rpm] = (curve, key, calibration_of(baselines, curve, ctx.pair.driver.teeth))
+                curve, key, calibration = curves[rec.speed_rpm]
+                payload = reestimated(row.payload, row.measured, curve, calibration, asset, rec.torque_nm)
                 payload["curve"] = {"input_hash": key}
                 _fill(row, payload, row.measured, key)
                 changed += 1
+            retrack(rows, records, curves)
             s.flush()
             rebuild_derived(s, asset_id)
             alarm_store.reevaluate(s, asset_id, cause)
@@ -665,7 +684,7 @@ class Monitor:
 
     def _reanalyze_one(self, s: Session, asset: Asset, record: Record) -> None:
         meta = meta_of(record)
-        ctx = asset_context(asset, record.speed_rpm, record.torque_nm)
+        ctx = asset_context(asset, record.speed_rpm)
         outside = outside_operating_range(asset, record.speed_rpm, record.torque_nm)
         curve, key = (None, None) if outside is not None else self.curve(ctx, wait=True)
         # uncalibrated here; the asset's reestimate() after all its records applies the baselines
@@ -765,8 +784,11 @@ def run_job(job: AnalysisJob) -> AnalysisDone:
             raise BaselineError("this record shows no gear mesh, so it cannot be a calibration baseline; "
                                 "upload it without baseline_depth_um or check the sensor and tooth count")
         h = m.harmonics
-        baselines.append((job.meta.baseline_depth_um, {"amplitude": h.amplitude.tolist(), "stderr": h.stderr.tolist()}))
-    calibration = calibration_of(baselines, job.curve) if job.calibrate and job.curve is not None else None
+        baselines.append((job.meta.baseline_depth_um, {"amplitude": h.amplitude.tolist(), "stderr": h.stderr.tolist(),
+                                                       "shaft_hz": float(m.speed.shaft_hz),
+                                                       "torque_nm": job.meta.torque_nm}))
+    calibration = (calibration_of(baselines, job.curve, job.options.teeth)
+                   if job.calibrate and job.curve is not None else None)
     payload, measured, _ = analysis_payload(rec, job.options, curve=job.curve, curve_key=job.curve_key,
                                             calibration=calibration, curve_shaft_hz=job.curve_shaft_hz, measurement=m,
                                             baselines=baseline_data([b for _, b in job.baselines]))
@@ -802,14 +824,20 @@ def limit_memory(address_space_bytes: int) -> None:
     resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
 
 
-def calibration_of(baselines: list[tuple[float, dict[str, Any]]], curve: CurveArrays) -> Calibration | None:
+def calibration_of(baselines: list[tuple[float, dict[str, Any]]], curve: CurveArrays,
+                   teeth: int | None) -> Calibration | None:
+    """The asset's calibration from its baselines' measurements, each at its own torque and with
+    its harmonics at its own frequencies (its measured speed x ``teeth``), against ``curve`` (the
+    curve at the record's speed: a baseline at another given speed is read on it too)."""
     if not baselines:
         return None
     depths = {round(d, 9) for d, _ in baselines}
     if len(depths) > 1:
         raise BaselineError(f"the asset's baselines have different wear depths {sorted(depths)} um: "
                             "an asset is calibrated at one known wear state; clear the baselines first")
-    measured = [(np.asarray(m["amplitude"], float), np.asarray(m["stderr"], float)) for _, m in baselines]
+    measured = [BaselineHarmonics(np.asarray(m["amplitude"], float), np.asarray(m["stderr"], float), m.get("torque_nm"),
+                                  m["shaft_hz"] * teeth if teeth and m.get("shaft_hz") else None)
+                for _, m in baselines]
     try:
         return calibrate(measured, curve, baselines[0][0])
     except DSPError as exc:
@@ -829,20 +857,53 @@ def record_options(ctx: TwinContext, asset: Asset, meta: UploadMeta) -> Analysis
         nominal, window = meta.speed_rpm / 60, None
     else:  # the asset's nominal operating point (the context's, as `gearwatch analyze --preset` has it)
         nominal, window = None, None if not rng else (rng[0] / 60, rng[1] / 60)
-    return analysis_options(ctx, nominal_hz=nominal, range_hz=window, pulses_per_rev=meta.pulses_per_rev,
-                            harmonics=REPORTED_HARMONICS, thresholds_um=tuple(asset.thresholds_um))
+    return replace(analysis_options(ctx, nominal_hz=nominal, range_hz=window, pulses_per_rev=meta.pulses_per_rev,
+                                    harmonics=REPORTED_HARMONICS, thresholds_um=tuple(asset.thresholds_um)),
+                   torque_nm=meta.torque_nm)
 
 
 def reestimated(payload: dict[str, Any], measured: dict[str, Any], curve: CurveArrays,
-                calibration: Calibration | None, asset: Asset) -> dict[str, Any]:
+                calibration: Calibration | None, asset: Asset, torque_nm: float | None) -> dict[str, Any]:
+    teeth = (payload.get("mesh") or {}).get("teeth")
+    mesh_hz = measured["shaft_hz"] * teeth if teeth and measured.get("shaft_hz") else None
     wear, state, warnings = estimate_from_harmonics(measured["amplitude"], measured["stderr"], measured["mesh_found"],
                                                     local_fault_of(measured), curve, calibration, tuple(asset.thresholds_um),
-                                                    speed_error=measured.get("speed_error"))
+                                                    speed_error=measured.get("speed_error"), torque_nm=torque_nm,
+                                                    mesh_hz=mesh_hz)
     out = dict(payload)
     out["wear"] = wear_dict(wear, state)
     out["quality"] = {"warnings": list(measured.get("warnings", [])) + list(warnings),
                       "errors": list((payload.get("quality") or {}).get("errors", []))}
     return out
+
+
+def previous_run(s: Session, record: Record) -> list[RunPoint]:
+    """The asset's analyses with a depth before ``record`` (the last ``TRACK_WINDOW``), oldest first."""
+    loglik = Analysis.payload["wear"]["loglik"].as_string()
+    rows = s.execute(select(Analysis.recorded_at, Record.operating_hours, loglik)
+                     .join(Record, Record.id == Analysis.record_id)
+                     .where(Analysis.asset_id == record.asset_id, Analysis.record_id != record.id,
+                            Analysis.wear_depth_um.is_not(None), Analysis.recorded_at <= record.recorded_at)
+                     .order_by(Analysis.recorded_at.desc(), Analysis.id.desc()).limit(TRACK_WINDOW)).all()
+    return [RunPoint(t, h, loglik_of({"depth_um": 0.0, "loglik": ll})) for t, h, ll in reversed(rows)]
+
+
+def retrack(rows: Sequence[Analysis], records: dict[int, Record],
+            curves: dict[float | None, tuple[CurveArrays, str, Calibration | None]]) -> None:
+    """The tracked estimate of every re-estimated analysis of an asset, in recording order."""
+    if not curves:
+        return
+    rate = max_rate_um_per_h(next(iter(curves.values()))[0])
+    run: list[RunPoint] = []
+    for row in sorted(rows, key=lambda r: (r.recorded_at, r.id)):
+        wear = (row.payload or {}).get("wear")
+        ll = loglik_of(wear)
+        if ll is None:
+            continue
+        rec = records[row.record_id]
+        run.append(RunPoint(rec.recorded_at, rec.operating_hours, ll))
+        payload = {**row.payload, "wear": {**wear, "tracked": tracked(run[-TRACK_WINDOW:], rate)}}
+        _fill(row, payload, row.measured, row.curve_hash)
 
 
 def _fill(row: Analysis, payload: dict[str, Any], measured: dict[str, Any], key: str | None) -> None:

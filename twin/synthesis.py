@@ -5,9 +5,10 @@ phase of a shaft whose speed fluctuates slightly, seen through a transfer path, 
 stages' meshes and broadband noise, with a once-per-revolution tachometer on the reference shaft
 (the driving member's shaft of the monitored pair; its mesh sits at order = its tooth count).
 
-Randomness only through explicit generators: ``path_seed`` draws the transfer path (a gain and a
-phase per mesh harmonic, and the other meshes' levels), so a baseline and a later record on the same
-machine share it; ``seed`` draws only the noise and the speed fluctuation.
+Randomness only through explicit generators: ``path_seed`` draws the transfer path (a function of
+frequency, :func:`transfer_path`, and the other meshes' levels), so a baseline and a later record on
+the same machine share it, also at another speed, where the harmonics read it at other frequencies;
+``seed`` draws only the noise and the speed fluctuation.
 """
 
 from __future__ import annotations
@@ -20,8 +21,12 @@ from numpy.typing import NDArray
 
 from twin.errors import SpecError
 
-#: Spread of the per-harmonic path gain (log-normal sigma) and of the other meshes' levels.
+#: Spread of the path's smooth gain ripple (log-normal sigma) and of the other meshes' levels.
 PATH_GAIN_SIGMA = 0.3
+#: The path's structural resonances: how many, their band (Hz) and damping ratios.
+PATH_RESONANCES = 3
+PATH_RESONANCE_BAND_HZ = (800.0, 9000.0)
+PATH_DAMPING_RANGE = (0.08, 0.25)
 #: Rise and fall time of the tacho pulses, in samples.
 TACHO_RISE_SAMPLES = 3.0
 
@@ -83,11 +88,39 @@ class SyntheticRecord:
     hours: float
     seed: int
     path_seed: int
-    path_gains: NDArray[np.float64]
+    path_gains: NDArray[np.float64]  # |path| at the mesh harmonics 1..64 (or fewer, below Nyquist)
 
     @property
     def duration_s(self) -> float:
         return self.vibration.size / self.fs_hz
+
+
+def transfer_path(frequency_hz: NDArray[np.float64], path_seed: int) -> NDArray[np.complex128]:
+    """The transfer path from mesh to sensor at ``frequency_hz``: smooth in frequency, as a structure
+    is, with a few resonances (unit-gain single-degree-of-freedom responses, frequencies
+    log-uniform over ``PATH_RESONANCE_BAND_HZ``) on a random ripple of sigma ``PATH_GAIN_SIGMA`` in
+    log gain over log frequency. Normalised to a median gain of 1 over 100 Hz-10 kHz, so ``gain``
+    of :class:`SynthesisSpec` sets the level."""
+    rng = np.random.default_rng([path_seed, 3])
+    f = np.asarray(frequency_hz, dtype=float)
+    lo, hi = PATH_RESONANCE_BAND_HZ
+    fr = np.exp(rng.uniform(math.log(lo), math.log(hi), PATH_RESONANCES))
+    zeta = rng.uniform(*PATH_DAMPING_RANGE, PATH_RESONANCES)
+    share = rng.uniform(0.2, 0.6, PATH_RESONANCES)  # how much of the response each mode carries
+    ripple_k = rng.uniform(0.5, 3.0, 4)  # cycles per decade
+    ripple_phase = rng.uniform(0, 2 * np.pi, 4)
+
+    def response(x: NDArray[np.float64]) -> NDArray[np.complex128]:
+        r = np.ones_like(x, dtype=complex)
+        for fn, z, a in zip(fr, zeta, share):
+            u = x / fn
+            r = r * (1.0 + a * u**2 / (1.0 - u**2 + 2j * z * u))  # 1 below the mode, a peak at it, 1 - a above
+        decade = np.log10(np.maximum(x, 1.0))
+        ripple = PATH_GAIN_SIGMA / math.sqrt(2.0) * np.sum(np.cos(2 * np.pi * ripple_k[:, None] * decade + ripple_phase[:, None]), axis=0)
+        return r * np.exp(ripple)
+
+    norm = float(np.median(np.abs(response(np.geomspace(100.0, 10000.0, 400)))))
+    return response(f) / norm
 
 
 def _speed_profile(t: NDArray[np.float64], spec: SynthesisSpec, rng: np.random.Generator) -> NDArray[np.float64]:
@@ -140,12 +173,10 @@ def synthesize(
     if k_max < 1:
         raise SpecError("fs_hz", spec.fs_hz, f"is below twice the mesh frequency ({mesh_hz_max:.1f} Hz)")
     coeff = np.fft.rfft(period - period.mean()) / period.size
-    draws = 64
-    gains = np.exp(PATH_GAIN_SIGMA * path_rng.standard_normal(draws))
-    phases = path_rng.uniform(0, 2 * np.pi, draws)
     k = np.arange(1, k_max + 1)
-    h = np.maximum(np.rint(k / periods).astype(np.int64), 1)  # the mesh harmonic nearest each line
-    path = spec.gain * gains[(h - 1) % draws] * np.exp(1j * phases[(h - 1) % draws])
+    # each line at its own frequency through the path (a span of several periods has lines between
+    # the mesh harmonics); the path at the mean speed, which the record's slow wander barely moves
+    path = spec.gain * transfer_path(k * shaft_hz * mesh_order / periods, spec.path_seed)
     # the path-shaped period, band-limited below Nyquist, read at the instantaneous mesh phase
     shaped = np.zeros(period.size // 2 + 1, dtype=complex)
     shaped[k] = coeff[k] * path
@@ -174,4 +205,5 @@ def synthesize(
     tacho = spec.tacho_volts * np.minimum(up, down)
     return SyntheticRecord(spec.fs_hz, (signal + noise).astype(np.float32), tacho.astype(np.float32), shaft_hz,
                            mesh_order, shaft_hz * mesh_order, wear_depth_um, hours, spec.seed, spec.path_seed,
-                           spec.gain * gains[: min(draws, k_max)])
+                           np.abs(spec.gain * transfer_path(np.arange(1, min(64, k_max // periods) + 1) * shaft_hz
+                                                            * mesh_order, spec.path_seed)))

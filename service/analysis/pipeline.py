@@ -8,6 +8,7 @@ import io
 import math
 import os
 import tempfile
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -16,7 +17,7 @@ import numpy as np
 from dsp.analysis import SPEED_TOLERANCE_PCT, Analysis, AnalysisOptions, BaselineData, Measurement, analyze, measure
 from dsp.recording import Recording
 from dsp.wear import DEFAULT_THRESHOLDS_UM
-from dsp.wear import Calibration, CurveArrays, calibrate
+from dsp.wear import BaselineHarmonics, Calibration, CurveArrays, calibrate
 from twin.curves import CurveSettings, excitations, fingerprint, twin_curve, wear_states
 
 from service.errors import ServiceError
@@ -27,6 +28,13 @@ ANALYSIS_DEPTHS_UM = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.
 #: Harmonics the analysis curve holds; a record uses those below 45 % of its fs.
 ANALYSIS_HARMONICS = 64
 SPEED_MISMATCH_WARN = 0.02
+#: The analysis curve's torque axis: this many points, uniform in log torque over the torque range
+#: (default the reference torque x these factors, the default operating range), so the fit can
+#: profile out the load. A worn mesh responds non-linearly at low load (the wear gap against a
+#: smaller static deflection): with 5 linear nodes the interpolated log amplitude at 0.625 x the
+#: nominal torque and 10 um was off by up to 0.44 (rms 0.07) over harmonics 1-57; see docs/model.md.
+TORQUE_NODES = 9
+DEFAULT_TORQUE_FACTORS = (0.5, 1.5)
 #: The twin's uncertain dynamic parameters and the ends of their plausible ranges, as factors on the
 #: defaults: friction and mesh damping within a factor 2 (published 0.03-0.08 and 0.03-0.1 around
 #: 0.05 and 0.07), bearing stiffness +-30 %. The wear interval includes every alternative's estimate.
@@ -55,7 +63,8 @@ def curve_to_bytes(curve: CurveArrays, key: str) -> bytes:
     """The curve as NPZ bytes (for the disk cache and the database)."""
     buf = io.BytesIO()
     np.savez(buf, key=np.str_(key), depth_um=curve.depth_um, hours=curve.hours, amplitudes=curve.amplitudes,
-             alternatives=curve.alternatives)
+             alternatives=curve.alternatives, torque_nm=curve.torque_nm, torque_amplitudes=curve.torque_amplitudes,
+             nominal_torque_nm=curve.nominal_torque_nm, mesh_hz=curve.mesh_hz)
     return buf.getvalue()
 
 
@@ -64,13 +73,33 @@ def curve_from_bytes(data: bytes, key: str) -> CurveArrays:
     with np.load(io.BytesIO(data), allow_pickle=False) as z:
         if str(z["key"]) != key:
             raise ValueError("the stored curve belongs to other inputs")
-        return CurveArrays(z["depth_um"], z["hours"], z["amplitudes"], z["alternatives"], alternative_labels())
+        return CurveArrays(z["depth_um"], z["hours"], z["amplitudes"], z["alternatives"], alternative_labels(),
+                           z["torque_nm"], z["torque_amplitudes"], float(z["nominal_torque_nm"]), float(z["mesh_hz"]))
+
+
+def curve_torques_nm(ctx: TwinContext) -> tuple[float, ...]:
+    """The torque axis of the analysis curve: ``TORQUE_NODES`` points over the context's torque
+    range (default its reference torque x ``DEFAULT_TORQUE_FACTORS``), and the context's own torque."""
+    ref = ctx.reference_op.torque_nm
+    lo, hi = ctx.torque_range_nm or (ref * DEFAULT_TORQUE_FACTORS[0], ref * DEFAULT_TORQUE_FACTORS[1])
+    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
+        raise ServiceError(f"torque range {(lo, hi)!r} N m must be 0 < lo < hi")
+    nodes = set(np.geomspace(lo, hi, TORQUE_NODES).tolist())
+    if lo < ctx.op.torque_nm < hi:  # the nominal as a node, in place of an inner node close to it
+        nodes = {t for t in nodes if t in (lo, hi) or abs(math.log(t / ctx.op.torque_nm)) > 0.05} | {ctx.op.torque_nm}
+    return tuple(sorted(nodes))
+
+
+def nominal_curve_torque(ctx: TwinContext) -> float:
+    """The torque of the curve's nominal slice (its views, its alternatives): the context's, within the axis."""
+    nodes = curve_torques_nm(ctx)
+    return float(min(max(ctx.op.torque_nm, nodes[0]), nodes[-1]))
 
 
 def curve_key(ctx: TwinContext, settings: CurveSettings, depths_um: tuple[float, ...]) -> str:
     """The cache key: a hash of every input of the curve, computed without computing the curve."""
     return fingerprint(ctx.pair, ctx.gearbox.lubricant, ctx.reference_op, ctx.op, dynamics_spec(ctx), settings,
-                       list(depths_um), list(PARAMETER_ALTERNATIVES), "analysis-curve")
+                       list(depths_um), list(PARAMETER_ALTERNATIVES), list(curve_torques_nm(ctx)), "analysis-curve-2")
 
 
 def analysis_curve(ctx: TwinContext, cache_dir: Path | None, *, settings: CurveSettings | None = None,
@@ -89,17 +118,23 @@ def analysis_curve(ctx: TwinContext, cache_dir: Path | None, *, settings: CurveS
     excs = excitations(ctx.geometry, ctx.pair, ctx.reference_op, states, settings)
     spec = dynamics_spec(ctx)
 
-    def curve_with(s):
-        return twin_curve(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, states, s, settings=settings,
-                          reference_op=ctx.reference_op, excitation=excs)
+    torques = curve_torques_nm(ctx)
+    nominal_torque = nominal_curve_torque(ctx)
 
-    nominal = curve_with(spec)
+    def curve_with(s, torque_nm: float):
+        return twin_curve(ctx.geometry, ctx.pair, replace(ctx.op, torque_nm=torque_nm), ctx.gearbox.lubricant, states,
+                          s, settings=settings, reference_op=ctx.reference_op, excitation=excs)
+
+    by_torque = {t: curve_with(spec, t) for t in torques}
+    nominal = by_torque.get(nominal_torque) or curve_with(spec, nominal_torque)
     params = spec.parameters()
     alternatives = np.stack([
-        curve_with(spec.with_values({k: params[k]["value"] * f for k, f in alt.items()})).amplitudes_m_s2
+        curve_with(spec.with_values({k: params[k]["value"] * f for k, f in alt.items()}), nominal_torque).amplitudes_m_s2
         for alt in PARAMETER_ALTERNATIVES])
     arrays = CurveArrays(nominal.wear_depth_um, nominal.hours, nominal.amplitudes_m_s2, alternatives,
-                         alternative_labels())
+                         alternative_labels(), np.array(torques),
+                         np.stack([by_torque[t].amplitudes_m_s2 for t in torques]), nominal_torque,
+                         nominal.mesh_frequency_hz)
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz")
@@ -118,13 +153,15 @@ def baselines_of(baselines: list[Recording], options: AnalysisOptions) -> list[B
 
 
 def calibration_from(baselines: list[Recording], options: AnalysisOptions, curve: CurveArrays,
-                     baseline_depth_um: float) -> Calibration:
+                     baseline_depth_um: float, torque_nm: float | None = None) -> Calibration:
+    """The calibration of the CLI's ``--baseline`` records (at ``torque_nm`` when known)."""
     measured = []
     for rec in baselines:
         m = measure(rec, options)
         if m.harmonics is None or not m.mesh_found:
             raise ServiceError("a baseline record shows no gear mesh: it cannot calibrate the asset")
-        measured.append((m.harmonics.amplitude, m.harmonics.stderr))
+        measured.append(BaselineHarmonics(m.harmonics.amplitude, m.harmonics.stderr, torque_nm,
+                                          m.speed.shaft_hz * options.teeth if options.teeth else None))
     return calibrate(measured, curve, baseline_depth_um)
 
 

@@ -42,6 +42,8 @@ class TwinContext:
     op: OperatingPoint
     geometry: MeshGeometry
     reference_op: OperatingPoint
+    #: the torques the analysis may meet (its curve's torque axis); None: the reference x [0.5, 1.5]
+    torque_range_nm: tuple[float, float] | None = None
 
     @property
     def label(self) -> str:

@@ -412,7 +412,7 @@ def twin_curve(asset_id: DbInt, session: SessionDep, monitor: MonitorDep, who: A
     outside = outside_operating_range(asset, speed_rpm, torque_nm)
     if outside is not None:
         raise InvalidInput(outside)
-    ctx = asset_context(asset, speed_rpm, torque_nm)
+    ctx = asset_context(asset, speed_rpm)
     curve, key = monitor.curve(ctx, may_build=who.covers("write"))
     return {"input_hash": key, "wear_depth_um": curve.depth_um.tolist(), "hours": curve.hours.tolist(),
             "amplitudes": curve.amplitudes.tolist(), "units": "m/s^2 (at the twin's sensor, before calibration)",

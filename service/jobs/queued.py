@@ -156,7 +156,7 @@ def analyse_record(monitor: Monitor, record_id: int, curve_built: Callable[[], N
         asset = s.get(Asset, record.asset_id)
         baselines = monitor._baselines(s, record.asset_id)
     meta = queued_meta(record)
-    ctx = asset_context(asset, record.speed_rpm, record.torque_nm)
+    ctx = asset_context(asset, record.speed_rpm)
     outside = outside_operating_range(asset, record.speed_rpm, record.torque_nm)
     if outside is not None and meta.baseline_depth_um is not None:
         raise BaselineError(f"a calibration baseline needs a twin curve at its operating point: {outside}")

@@ -112,7 +112,7 @@ def build_curve(rt: Runtime, asset_id: int, speed_rpm: float | None, torque_nm: 
     with rt.sessions() as s:
         asset = s.get(Asset, asset_id)
     if asset is not None:
-        jobs.ensure_curve(rt.monitor, asset_context(asset, speed_rpm, torque_nm), rt.curve_builds.inc)
+        jobs.ensure_curve(rt.monitor, asset_context(asset, speed_rpm), rt.curve_builds.inc)
 
 
 def make_reports(rt: Runtime) -> None:

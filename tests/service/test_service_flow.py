@@ -39,6 +39,16 @@ def test_full_flow(client, keys, settings) -> None:
         assert wear["ci95_um"][0] - 0.5 <= depth <= wear["ci95_um"][1] + 0.5
     trend = client.get(f"/api/v1/assets/{asset['id']}/trend", params={"bucket": "day"}, headers=rd).json()
     assert len(trend["points"]) == 4 and np.all(np.diff([p["value"] for p in trend["points"]]) > 0)
+    # issue 17's contract: the fitted load, the goodness of fit, the stored profile, the tracked estimate
+    assert wear["operating_point"]["source"] == "fitted" and wear["operating_point"]["torque_nm"] > 0
+    lo_t, hi_t = wear["operating_point"]["torque_ci95_nm"]
+    assert lo_t <= wear["operating_point"]["torque_nm"] <= hi_t
+    assert 0 < wear["gof"]["p_value"] <= 1 and wear["gof"]["statistic"] > 0
+    assert len(wear["loglik"]["depth_um"]) == len(wear["loglik"]["value"]) and max(wear["loglik"]["value"]) == 0
+    assert wear["tracked"] is not None and wear["tracked"]["ci95_um"][0] - 0.5 <= 9.0 <= wear["tracked"]["ci95_um"][1] + 0.5
+    tracked = client.get(f"/api/v1/assets/{asset['id']}/trend", params={"metric": "wear_depth_tracked_um"},
+                         headers=rd).json()
+    assert len(tracked["points"]) == 2  # from the third record with a depth on (the baseline's is the first)
     fleet = client.get("/api/v1/fleet/health", headers=rd).json()
     assert fleet["assets"][0]["name"] == "rig-7" and fleet["assets"][0]["wear_depth_um"] > 7
     sched = client.post("/api/v1/report-schedules", headers=w, json={

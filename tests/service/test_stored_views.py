@@ -35,7 +35,7 @@ def _measurement(settings, record_id: int, wav: bytes):
         monitor = Monitor(settings, session_factory(engine))
         meta = meta_of(record)
         rec = read_bytes(wav, meta.filename, monitor.read_options(asset, meta))
-        ctx = asset_context(asset, record.speed_rpm, record.torque_nm)
+        ctx = asset_context(asset, record.speed_rpm)
         m = measure(rec, record_options(ctx, asset, meta))
     engine.dispose()
     return m
