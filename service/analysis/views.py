@@ -24,7 +24,8 @@ import re
 import struct
 import zlib
 from collections.abc import Sequence
-from typing import Any, Literal
+from datetime import datetime
+from typing import Any, Literal, cast, get_args
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,7 +35,8 @@ from sqlalchemy.orm import Session
 from db.models import AnalysisView, Record
 from dsp.analysis import Measurement
 
-from service.errors import NotFound
+from service.errors import InvalidInput, NotFound
+from service.params import parse_float
 
 ORDER_HARMONICS = 5
 EXTRA_ORDERS = 3
@@ -218,18 +220,74 @@ def spectrum_from_bytes(data: bytes, kind: SpectrumKind) -> tuple[NDArray[np.flo
     return np.arange(amp.size) * int(z["envelope_step"]) * float(z["envelope_df_hz"]) / float(z["shaft_hz"]), amp
 
 
-def spectra_of(s: Session, asset_id: int, kind: SpectrumKind, limit: int) -> list[dict[str, Any]]:
-    """The stored ``kind`` spectra of the asset's latest ``limit`` records that have view data,
-    oldest first (the order a waterfall draws them): ``record_id``, ``recorded_at``, ``x``,
-    ``amplitude``. No raw file is read."""
+def _latest_views(s: Session, asset_id: int, limit: int) -> list[tuple[int, datetime, bytes]]:
+    """(record id, recorded at, view data) of the asset's latest ``limit`` records that have view
+    data, oldest first."""
     rows = s.execute(select(Record.id, Record.recorded_at, AnalysisView.arrays)
                      .join(AnalysisView, AnalysisView.record_id == Record.id)
                      .where(Record.asset_id == asset_id)
                      .order_by(Record.recorded_at.desc(), Record.id.desc()).limit(limit)).all()
+    return [tuple(r) for r in reversed(rows)]
+
+
+def spectra_of(s: Session, asset_id: int, kind: SpectrumKind, limit: int) -> list[dict[str, Any]]:
+    """The stored ``kind`` spectra of the asset's latest ``limit`` records that have view data,
+    oldest first (the order a waterfall draws them): ``record_id``, ``recorded_at``, ``x``,
+    ``amplitude``. No raw file is read."""
     out = []
-    for record_id, recorded_at, data in reversed(rows):
+    for record_id, recorded_at, data in _latest_views(s, asset_id, limit):
         x, amp = spectrum_from_bytes(data, kind)
         out.append({"record_id": record_id, "recorded_at": recorded_at, "x": x.tolist(), "amplitude": amp.tolist()})
+    return out
+
+
+def spectrum_kind(kind: str) -> SpectrumKind:
+    """``kind`` checked against :data:`SpectrumKind`, :class:`InvalidInput` quoting it otherwise."""
+    if kind not in get_args(SpectrumKind):
+        raise InvalidInput(f"kind={kind!r} is not a stored spectrum: give one of {', '.join(get_args(SpectrumKind))}")
+    return cast(SpectrumKind, kind)
+
+
+def line_query(kind: str, x: str | None, width: str | None) -> tuple[SpectrumKind, float, float | None]:
+    """A line trend's query as text (the API's and the pages'), checked: its kind, ``x`` and
+    ``width`` (None: the nearest line); :class:`InvalidInput` quoting a bad one."""
+    at = parse_float("x", x)
+    if at is None:
+        raise InvalidInput("x= is empty: give the line's order (or its Hz for kind=hz)")
+    return spectrum_kind(kind), at, parse_float("width", width)
+
+
+def line_trend(s: Session, asset_id: int, kind: SpectrumKind, x: float, width: float | None = None,
+               limit: int = MAX_SPECTRA) -> list[dict[str, Any]]:
+    """One line of the ``kind`` spectrum over the asset's latest ``limit`` records, oldest first,
+    from their stored spectra (no raw file is read): per record the largest line within ``width``
+    of ``x`` (the nearest line without ``width``, or when none lies that close), as
+    ``record_id``, ``recorded_at``, ``x`` (where that line is) and ``amplitude``. A record whose
+    spectrum ends more than a line short of ``x`` (another sampling rate) is left out.
+    :class:`InvalidInput`, quoting the value, for an ``x`` or ``width`` that is not a finite number
+    >= 0, or an ``x`` outside every stored spectrum of the asset."""
+    if not (math.isfinite(x) and x >= 0):
+        raise InvalidInput(f"x={x!r} is not a finite number >= 0")
+    if width is not None and not (math.isfinite(width) and width >= 0):
+        raise InvalidInput(f"width={width!r} is not a finite number >= 0")
+    out, top = [], 0.0
+    for record_id, recorded_at, data in _latest_views(s, asset_id, limit):
+        xs, amp = spectrum_from_bytes(data, kind)
+        if xs.size < 2:
+            continue
+        step = float(xs[1] - xs[0])
+        top = max(top, float(xs[-1]))
+        if x > xs[-1] + step:
+            continue
+        i = int(np.abs(xs - x).argmin())
+        if width is not None:
+            near = np.flatnonzero(np.abs(xs - x) <= width)
+            if near.size:
+                i = int(near[amp[near].argmax()])
+        out.append({"record_id": record_id, "recorded_at": recorded_at, "x": float(xs[i]), "amplitude": float(amp[i])})
+    if top and not out:
+        unit = "Hz" if kind == "hz" else "orders"
+        raise InvalidInput(f"x={x!r} is outside the stored {kind} spectra of asset {asset_id}: 0 to {top:.6g} {unit}")
     return out
 
 

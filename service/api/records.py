@@ -19,7 +19,7 @@ from typing import Annotated, Any, Literal
 
 import numpy as np
 from fastapi import APIRouter, Query, Request, Response
-from fastapi.responses import JSONResponse, StreamingResponse
+from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 from pydantic_core import to_json
 from sqlalchemy import select
@@ -36,6 +36,7 @@ from service.access.keys import Principal
 from service.storage import get_or_404
 from service.errors import InvalidInput, NotFound, ServiceError, TooManyRequests
 from service.ingest.filenames import content_disposition
+from service.ingest.downloads import raw_download
 from service.params import DbInt, parse_time
 from service.monitor import Monitor, asset_context, check_raw, rebuild_derived
 from service.analysis.pipeline import alternative_labels
@@ -112,6 +113,23 @@ class SpectraPublic(BaseModel):
     kind: views.SpectrumKind
     x_unit: str = Field(description="`order` (of the TSA's shaft) for the order and envelope spectra, `Hz` for the Hz spectrum.")
     units: str = Field(default="m/s^2", description="The amplitudes' unit.")
+
+
+class LinePoint(BaseModel):
+    record_id: int
+    recorded_at: datetime
+    x: float = Field(description="Where the line is in this record's spectrum (its nearest or largest line).")
+    amplitude: float
+
+
+class LineTrendPublic(BaseModel):
+    data: list[LinePoint]
+    count: int
+    kind: views.SpectrumKind
+    x: float
+    width: float | None
+    x_unit: str
+    units: str = "m/s^2"
 
 
 class BaselineBody(BaseModel):
@@ -308,6 +326,28 @@ def list_spectra(asset_id: DbInt, session: SessionDep, request: Request, kind: v
     return Response(to_json(body), media_type="application/json")
 
 
+@router.get("/assets/{asset_id}/spectra/line", response_model=LineTrendPublic, operation_id="getSpectrumLineTrend",
+            tags=["records"], dependencies=[scope("read")], responses=CSV_TOO)
+def spectrum_line_trend(asset_id: DbInt, session: SessionDep, request: Request,
+                        x: Annotated[str, Query(description="The line: an order (order and envelope spectra) or Hz.")],
+                        kind: Annotated[str, Query(description="`order`, `hz` or `envelope`.")] = "order",
+                        width: Annotated[str | None, Query(description=(
+                            "Take the largest line within +-width of x (same unit); default: the nearest line."))] = None,
+                        limit: Annotated[int, Query(ge=1, le=views.MAX_SPECTRA)] = views.MAX_SPECTRA) -> Any:
+    """The amplitude of one line of the stored spectra over the asset's latest ``limit`` records,
+    oldest first (a line picked in the spectrum, trended): read from the spectra stored with each
+    analysis, no raw file. 422, quoting the value, for an unknown ``kind``, a non-numeric ``x`` or
+    ``width``, or an ``x`` outside the stored spectra. ``Accept: text/csv``: ``t,value,record_id,x``."""
+    # kind, x and width are read as text so that a bad one is refused with its value quoted
+    spectrum, at, half = views.line_query(kind, x, width)
+    get_or_404(session, Asset, asset_id)
+    data = views.line_trend(session, asset_id, spectrum, at, half, limit)
+    if export.wants_csv(request.headers.get("accept", "")):
+        return export.csv_response(export.line_csv(data), f"asset-{asset_id}-{kind}-line-{at:g}.csv")
+    return {"data": data, "count": len(data), "kind": spectrum, "x": at, "width": half,
+            "x_unit": "Hz" if spectrum == "hz" else "order", "units": "m/s^2"}
+
+
 @router.get("/records/{record_id}", response_model=RecordWithAnalysis, operation_id="getRecord", tags=["records"],
             dependencies=[scope("read")])
 def get_record(record_id: DbInt, session: SessionDep) -> Any:
@@ -324,11 +364,7 @@ def get_record(record_id: DbInt, session: SessionDep) -> Any:
 def download_record(record_id: DbInt, session: SessionDep, monitor: MonitorDep) -> Response:
     record = get_or_404(session, Record, record_id)
     check_raw(record)
-    # streamed a chunk at a time (opened first, so a missing blob is a 410 before any byte)
-    return StreamingResponse(monitor.blobs.chunks(record.blob), media_type="application/octet-stream",
-                             headers={"Content-Disposition": content_disposition(record.filename),
-                                      "Content-Length": str(record.size_bytes),
-                                      "ETag": f'"{record.content_hash}"'})
+    return raw_download(monitor.blobs, record)
 
 
 @router.get("/records/{record_id}/plot", operation_id="getRecordPlot", tags=["records"], dependencies=[scope("read")])

@@ -1,5 +1,6 @@
 """CSV exports of the dashboard's views: a trend (``t,value,lo,hi``), spectra (``x,amplitude``, with
-``record_id`` first when there are several records), an asset's records and the fleet's health.
+``record_id`` first when there are several records), a spectrum line's trend over records
+(``t,value,record_id,x``), an asset's records and the fleet's health.
 The API gives them for ``Accept: text/csv`` on the JSON routes; the pages link to the same tables.
 
 Numbers are written as Python's ``repr`` (the shortest text that reads back as the same float), an
@@ -23,6 +24,8 @@ from db.models import Analysis, Baseline, Record
 
 CSV_MEDIA_TYPE = "text/csv"
 TREND_COLUMNS = ("t", "value", "lo", "hi")
+#: a line's trend over records: the trends' ``t,value``, then where in each record's spectrum it is
+LINE_COLUMNS = ("t", "value", "record_id", "x")
 RECORD_COLUMNS = ("id", "recorded_at", "operating_hours", "speed_rpm", "torque_nm", "filename", "size_bytes", "fs_hz",
                   "samples", "baseline_depth_um", "state", "wear_depth_um", "status", "error", "content_hash", "created_at")
 FLEET_COLUMNS = ("id", "name", "path", "state", "wear_depth_um", "wear_lo_um", "wear_hi_um", "last_record_at",
@@ -101,6 +104,11 @@ def spectra_csv(spectra: Sequence[dict[str, Any]]) -> str:
         return csv_text(("x", "amplitude"), zip(spectra[0]["x"], spectra[0]["amplitude"]))
     return csv_text(("record_id", "x", "amplitude"),
                     ((sp["record_id"], x, a) for sp in spectra for x, a in zip(sp["x"], sp["amplitude"])))
+
+
+def line_csv(points: Sequence[dict[str, Any]]) -> str:
+    """A line's trend of :func:`service.analysis.views.line_trend`: ``t,value,record_id,x``."""
+    return csv_text(LINE_COLUMNS, ((p["recorded_at"], p["amplitude"], p["record_id"], p["x"]) for p in points))
 
 
 def record_rows(s: Session, cond: Sequence[Any], *, newest_first: bool = True, limit: int | None = None,
