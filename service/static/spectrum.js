@@ -1,11 +1,15 @@
 /* gearwatch spectrum viewer: progressive enhancement of a server-drawn spectrum figure.
  *
  * A <figure data-spectrum="ID"> holds the server's static SVG and a JSON data block
- * <script type="application/json" id="ID"> {x, amplitude, x_label, shaft_hz, unit, markers}.
+ * <script type="application/json" id="ID"> {x, amplitude, x_unit, x_label, shaft_hz, unit, markers,
+ * trend_url, and on the order spectrum mesh and expected: the measured mesh harmonics and the twin's
+ * expectation, drawn as the static figure draws them, with the same legend}.
  * With this script the static SVG is replaced by one drawn here, in the same view box, with
  * zoom (buttons, wheel, + and - keys), pan (drag, arrow keys), a cursor readout (order, Hz,
  * amplitude of the nearest line) and, on a click, harmonic cursors (k x the picked line) or
- * sideband cursors (the picked line +- n x a shaft order). Without it the static figure stays.
+ * sideband cursors (the picked line +- n x a shaft order), and "Trend this line": the picked
+ * line's amplitude over the asset's records, the server's SVG of trend_url shown as an image below
+ * (an image, not a fetch: the page's policy allows no connection). Without it the static figure stays.
  * No dependencies; the figure's state is in its data-x0 / data-x1 attributes (for tests too).
  */
 (function () {
@@ -15,6 +19,10 @@
   var HARMONICS = 20, SIDEBANDS = 5;
   var MARKER_COLOURS = {mesh: "#d6604d", sideband: "#e08214", shaft: "#1b7837",
                         bpfo: "#762a83", bpfi: "#762a83", bsf: "#762a83", ftf: "#762a83"};
+  /* the legend rows of service/web/charts.py, in its order */
+  var MARKER_LEGEND = [["mesh", "mesh harmonics of every stage"], ["sideband", "mesh ± shaft sidebands"],
+                       ["shaft", "shaft orders"], ["bpfo", "bearing defect orders (BPFO, BPFI, BSF, FTF)"]];
+  var BEARING = {bpfo: 1, bpfi: 1, bsf: 1, ftf: 1};
 
   function el(name, attrs, parent, text) {
     var e = document.createElementNS(NS, name);
@@ -83,6 +91,8 @@
       sp.addEventListener("change", function () { self.spacing = parseFloat(sp.value); self.draw(); });
       sl.appendChild(sp); bar.appendChild(sl);
     }
+    this.trendButton = button("Trend this line", "trend-line", function () { self.trend(); });
+    this.trendButton.disabled = true;
     this.readout = document.createElement("output");
     this.readout.className = "spectrum-readout";
     this.readout.setAttribute("aria-live", "polite");
@@ -96,6 +106,10 @@
     this.hover = el("line", {x1: 0, x2: 0, y1: T, y2: H - B, stroke: "#2166ac", "stroke-width": 1, visibility: "hidden", "class": "hover"}, this.svg);
     if (old) { fig.replaceChild(this.svg, old); } else { fig.insertBefore(this.svg, fig.firstChild); }
     fig.insertBefore(bar, this.svg);
+    this.trendBox = document.createElement("div");
+    this.trendBox.className = "line-trend";
+    this.trendBox.setAttribute("aria-live", "polite");
+    fig.insertBefore(this.trendBox, this.svg.nextSibling);
     fig.setAttribute("data-enhanced", "true");
     var drag = null;
     hit.addEventListener("pointerdown", function (e) { drag = {x: self.toX(e), moved: false, x0: self.x0, x1: self.x1}; });
@@ -154,7 +168,24 @@
     for (var i = Math.max(0, lo - 2); i <= Math.min(d.x.length - 1, lo + 2); i++) { if (d.amplitude[i] > d.amplitude[best]) { best = i; } }
     this.picked = Math.abs(d.x[best] - v) <= 2 * step ? d.x[best] : d.x[lo];
     this.read(this.picked);
+    this.trendButton.disabled = false;
     this.draw();
+  };
+
+  /* the picked line's trend over the records: the server draws it (trend_url), shown as an image */
+  Viewer.prototype.trend = function () {
+    if (this.picked === null || !this.d.trend_url) { return; }
+    var what = this.d.x_unit === "Hz" ? fmt(this.picked) + " Hz" : "order " + fmt(this.picked);
+    var img = document.createElement("img"), link = document.createElement("a");
+    img.src = this.d.trend_url + "&x=" + encodeURIComponent(this.picked);
+    img.alt = "Amplitude of the line at " + what + " over the asset's records";
+    img.className = "line-trend-chart";
+    img.setAttribute("data-x", this.picked);
+    link.href = img.src.replace("/line.svg?", "/line.csv?");
+    link.className = "download"; link.setAttribute("download", "");
+    link.textContent = "Download the trend of the line at " + what + " (CSV)";
+    while (this.trendBox.firstChild) { this.trendBox.removeChild(this.trendBox.firstChild); }
+    this.trendBox.appendChild(img); this.trendBox.appendChild(link);
   };
 
   Viewer.prototype.cursors = function () {
@@ -179,6 +210,7 @@
     this.fig.setAttribute("data-x0", this.x0); this.fig.setAttribute("data-x1", this.x1);
     var i0 = nearest(d.x, this.x0), i1 = nearest(d.x, this.x1), top = 0;
     for (var i = i0; i <= i1; i++) { top = Math.max(top, d.amplitude[i]); }
+    (d.expected || []).forEach(function (e) { if (e.x >= self.x0 && e.x <= self.x1) { top = Math.max(top, e.amplitude); } });
     top = top * 1.15 || 1;
     var sy = function (a) { return H - B - a / top * (H - T - B); };
     ticks(0, top, 5).forEach(function (v) {
@@ -204,6 +236,37 @@
                              "stroke-dasharray": m.kind === "mesh" ? "4 3" : (full ? "1 2" : "none"), "class": "marker marker-" + m.kind,
                              "data-order": m.order}, g);
       el("title", {}, line, m.label + " (order " + fmt(m.order) + ")");
+    });
+    var kinds = {};
+    (d.markers || []).forEach(function (m) { kinds[BEARING[m.kind] ? "bpfo" : m.kind] = true; });
+    var legend = [];
+    (d.mesh || []).forEach(function (m) {
+      if (m.x < self.x0 || m.x > self.x1) { return; }
+      el("circle", {cx: self.sx(m.x), cy: sy(m.amplitude), r: 4, fill: "#b2182b", "class": "mesh-harmonic", "data-x": m.x}, g);
+      el("text", {x: self.sx(m.x), y: sy(m.amplitude) - 8, "font-size": 10, "text-anchor": "middle", fill: "#1a1a1a"}, g, m.label);
+    });
+    (d.expected || []).forEach(function (e) {
+      if (e.x < self.x0 || e.x > self.x1) { return; }
+      var x = self.sx(e.x), y = sy(e.amplitude);
+      el("path", {d: "M" + x + " " + (y - 5) + "L" + (x + 5) + " " + y + "L" + x + " " + (y + 5) + "L" + (x - 5) + " " + y + "Z",
+                  fill: "none", stroke: "#2166ac", "stroke-width": 1.3, "class": "twin-expected", "data-x": e.x,
+                  "data-amplitude": e.amplitude}, g);
+    });
+    if ((d.mesh || []).length) { legend.push(["circle", {r: 4, fill: "#b2182b"}, "measured mesh harmonic"]); }
+    if ((d.expected || []).length) {
+      legend.push(["path", {d: "M0 -5L5 0L0 5L-5 0Z", fill: "none", stroke: "#2166ac", "stroke-width": 1.3}, "twin expectation"]);
+    }
+    MARKER_LEGEND.forEach(function (k) {
+      if (!kinds[k[0]]) { return; }
+      var line = {x1: -6, y1: 0, x2: 6, y2: 0, stroke: MARKER_COLOURS[k[0]]};
+      if (k[0] === "mesh") { line["stroke-dasharray"] = "4 3"; } else if (k[0] === "bpfo") { line["stroke-dasharray"] = "1 2"; }
+      legend.push(["line", line, k[1]]);
+    });
+    var box = el("g", {"class": "legend"}, g);
+    legend.forEach(function (row, n) {
+      var y = T + 16 + 15 * n;
+      el(row[0], row[1], el("g", {transform: "translate(" + (L + 14) + "," + (y - 4) + ")"}, box));
+      el("text", {x: L + 26, y: y, "font-size": 10, fill: "#1a1a1a", "class": "legend-label"}, box, row[2]);
     });
     this.cursors().forEach(function (c) {
       if (c.x < self.x0 || c.x > self.x1) { return; }

@@ -188,13 +188,16 @@ _MARKER_LEGEND = {"mesh": "mesh harmonics of every stage", "sideband": "mesh ± 
                   "bpfo": "bearing defect orders (BPFO, BPFI, BSF, FTF)"}
 
 
-def _markers(f: _Frame, markers: Sequence[dict[str, Any]]) -> tuple[list[str], list[tuple[str, str]]]:
+def _markers(f: _Frame, markers: Sequence[dict[str, Any]], scale: float = 1.0) -> tuple[list[str], list[tuple[str, str]]]:
     """The markers' SVG (each a line with its label as a tooltip, its order in ``data-order``) and
-    their legend rows."""
+    their legend rows; ``scale``: the axis's unit per order (the shaft's Hz on a Hz axis), and
+    only the markers within the axis drawn."""
     out, kinds = [], set()
     for m in markers:
+        if not f.x0 <= m["order"] * scale <= f.x1:
+            continue
         colour, dash, full = MARKER_STYLE[m["kind"]]
-        x = f.x(m["order"])
+        x = f.x(m["order"] * scale)
         y1 = HEIGHT - BOTTOM if full else TOP + 10
         dashes = f' stroke-dasharray="{dash}"' if dash else ""
         out.append(f'<g class="marker marker-{m["kind"]}" data-order="{m["order"]:.6g}"><title>{escape(m["label"])} '
@@ -212,6 +215,60 @@ def _markers(f: _Frame, markers: Sequence[dict[str, Any]]) -> tuple[list[str], l
     return out, legend
 
 
+#: how far right of its mesh harmonic the twin's expectation is drawn, in tenths of the gear's teeth
+#: (beside the measured line, not on it)
+EXPECTED_OFFSET = 0.35
+
+
+def mesh_marks(plot: dict[str, Any], expected_sensor: Sequence[float] | None
+               ) -> tuple[list[tuple[int, int, float]], list[tuple[float, float]]]:
+    """The order spectrum's measured mesh harmonics as (k, order, amplitude) and the twin's
+    expected amplitude of each as (order where it is drawn, amplitude): the static figure and the
+    interactive viewer draw the same."""
+    amp, teeth = plot["order_spectrum"]["amplitude"], plot["teeth"]
+    marks = [(k, o, amp[o]) for k, o in enumerate(plot["order_spectrum"]["mesh_orders"], start=1)]
+    expected = [] if expected_sensor is None else [(o + EXPECTED_OFFSET * teeth / 10, expected_sensor[k - 1])
+                                                   for k, o, _ in marks if k <= len(expected_sensor)]
+    return marks, expected
+
+
+def line_spectrum(x: Sequence[float], amp: Sequence[float], x_label: str, title: str, label: str,
+                  markers: Sequence[dict[str, Any]] = (), scale: float = 1.0) -> str:
+    """A spectrum of lines at ``x`` (the Hz spectrum's or the envelope spectrum's peak-hold bins)
+    with the train's kinematic ``markers`` within it, placed at their order times ``scale`` (the
+    shaft's Hz on a Hz axis)."""
+    if len(x) < 2:
+        f = _Frame(0, 1, 0, 1)
+        return _svg(label, _axes(f, [], [], x_label, "amplitude, m/s²", title) + [_text(WIDTH / 2, HEIGHT / 2, "no lines")])
+    top = max(amp, default=0.0) * 1.15 or 1.0
+    f = _Frame(x[0], x[-1], 0, top)
+    xticks = [(v, _fmt(v)) for v in nice_ticks(x[0], x[-1], 6)]
+    body = _axes(f, xticks, nice_ticks(0, top), x_label, "amplitude, m/s²", title)
+    marker_svg, legend = _markers(f, markers, scale)
+    base = f.y(0)
+    body += marker_svg
+    stems = "".join(f"M{f.x(v):.1f} {base:.1f}V{f.y(a):.1f}" for v, a in zip(x, amp))
+    body.append(f'<path d="{stems}" stroke="#4d4d4d" stroke-width="0.8"/>')
+    return _svg(label, body + _legend(legend))
+
+
+def line_trend(points: Sequence[dict[str, Any]], title: str, label: str, empty: str = "no record has this line") -> str:
+    """A spectrum line's amplitude over records (:func:`service.analysis.views.line_trend`): a line
+    through a point per record, each point's record in ``data-record``."""
+    if not points:
+        f = _Frame(0, 1, 0, 1)
+        return _svg(label, _axes(f, [], [], "", "amplitude, m/s²", title) + [_text(WIDTH / 2, HEIGHT / 2, empty)])
+    t = [p["recorded_at"].timestamp() for p in points]
+    top = max(p["amplitude"] for p in points) * 1.15 or 1.0
+    f = _Frame(t[0], t[-1] if t[-1] > t[0] else t[0] + 3600, 0, top)
+    body = _axes(f, _time_ticks(f.x0, f.x1), nice_ticks(0, top), "", "amplitude, m/s²", title)
+    line = " ".join(f"{f.x(v):.1f},{f.y(p['amplitude']):.1f}" for v, p in zip(t, points))
+    body.append(f'<polyline points="{line}" fill="none" stroke="#08306b" stroke-width="1.5"/>')
+    body += [f'<circle class="point" data-record="{p["record_id"]}" data-amplitude="{p["amplitude"]!r}" '
+             f'cx="{f.x(v):.1f}" cy="{f.y(p["amplitude"]):.1f}" r="2.5" fill="#08306b"/>' for v, p in zip(t, points)]
+    return _svg(label, body)
+
+
 def order_spectrum(plot: dict[str, Any], expected_sensor: list[float] | None, title: str, label: str,
                    markers: Sequence[dict[str, Any]] = ()) -> str:
     """The TSA order spectrum, the mesh harmonics marked, the twin's expected amplitude beside each
@@ -219,14 +276,12 @@ def order_spectrum(plot: dict[str, Any], expected_sensor: list[float] | None, ti
     (:func:`service.analysis.twin_views.spectrum_markers`) within its orders."""
     spec = plot["order_spectrum"]
     amp, teeth = spec["amplitude"], plot["teeth"]
-    marks = [(k, o, amp[o]) for k, o in enumerate(spec["mesh_orders"], start=1)]
-    expected = [] if expected_sensor is None else [(o + 0.35 * teeth / 10, expected_sensor[k - 1])
-                                                   for k, o, _ in marks if k <= len(expected_sensor)]
+    marks, expected = mesh_marks(plot, expected_sensor)
     top = max([max(amp, default=0.0)] + [e for _, e in expected]) * 1.15 or 1.0
     f = _Frame(-0.5, len(amp) - 0.5, 0, top)
     xticks = [(k * teeth, f"{k * teeth}") for k in range(0, len(amp) // teeth + 1)]
     body = _axes(f, xticks, nice_ticks(0, top), order_axis_label(plot), "amplitude, m/s²", title)
-    marker_svg, marker_legend = _markers(f, [m for m in markers if m["order"] <= f.x1])
+    marker_svg, marker_legend = _markers(f, markers)
     body += marker_svg
     base = f.y(0)
     stems = "".join(f"M{f.x(o):.1f} {base:.1f}V{f.y(a):.1f}" for o, a in enumerate(amp))

@@ -47,7 +47,8 @@ from service.uploads import receive_upload, store_upload
 from service.units import sensor_unit
 from service.reports.figures import order_axis_label
 from service.analysis.twin_views import spectrum_markers
-from service.monitor import asset_context
+from service.monitor import asset_context, check_raw
+from service.ingest.downloads import raw_download
 from service.jobs.queued import accept_upload
 from service.params import DbInt
 from service.web.guard import LOGIN_COOKIE, SESSION_COOKIE, stored_document
@@ -206,39 +207,86 @@ def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str 
         wear_svg = charts.wear_trend(wear_points, asset.thresholds_um, asset.wear_limit_um, rate,
                                      f"{asset.name}: wear depth", "Wear depth trend with its 95 % interval",
                                      inspections=inspections.trend_points(s, asset_id))
-        spectrum_svg = spectrum_data = None
-        if latest is not None:
-            try:
-                plot = views.order_spectrum_of(s, latest.record_id)
-                markers = spectrum_markers(asset_context(asset), len(plot["order_spectrum"]["amplitude"]))
-                spectrum_svg = charts.order_spectrum(plot, expected_at_sensor(latest), "latest record: TSA order spectrum",
-                                                     "Order spectrum of the latest record with the mesh harmonics marked",
-                                                     markers)
-                spectrum_data = viewer_data(plot, markers)
-            except (ServiceError, TwinError):
-                spectrum_svg = spectrum_data = None
+        spectra = [] if latest is None else spectrum_figures(s, asset, latest, "latest record")
         waterfall_svg = waterfall_of(s, asset_id, PAGE_WATERFALL_RECORDS)
         level = None if latest is None else iso20816.level(latest.payload, asset.sensor)
-        missing = gaps.missing(latest, rate, spectrum_svg is not None)
+        missing = gaps.missing(latest, rate, bool(spectra))
         alarms = web_alarms.asset_view(s, asset_id, asset.path, None if latest is None else latest.recorded_at)
         return render(request, "asset.html.j2", user=name, asset=asset, gearbox=gearbox_summary(asset),
                       here=f"/assets/{asset_id}", **alarms,
                       state=state_of(latest), latest=latest, records=records, total=total, page=page,
                       pages=max(1, math.ceil(total / RECORDS_PER_PAGE)), rate=rate, wear_svg=wear_svg,
-                      spectrum_svg=spectrum_svg, spectrum_data=spectrum_data, waterfall_svg=waterfall_svg, waterfall_max=views.MAX_SPECTRA,
+                      spectra=spectra, waterfall_svg=waterfall_svg, waterfall_max=views.MAX_SPECTRA,
                       waterfall_records=PAGE_WATERFALL_RECORDS,
                       indicator_trends=indicator_trends, reports=reports, level=level,
                       iso_basis=iso20816.basis(asset.sensor), sensor=asset.sensor or {},
                       missing=missing, sensor_unit=sensor_unit(asset), message=message, error=error)
 
 
-def viewer_data(plot: dict[str, Any], markers: list[dict[str, Any]]) -> str:
-    """The order spectrum as the JSON data block of the page's spectrum viewer (static/spectrum.js),
-    safe inside a ``<script type="application/json">`` (no ``<`` left to close it)."""
-    spec = plot["order_spectrum"]
-    data = {"x": spec["order"], "amplitude": spec["amplitude"], "x_unit": "order", "x_label": order_axis_label(plot),
-            "shaft_hz": plot["shaft_hz"], "unit": "m/s²", "markers": markers}
+def viewer_data(x: list[float], amplitude: list[float], x_unit: str, x_label: str, shaft_hz: float,
+                markers: list[dict[str, Any]], trend_url: str, **extra: Any) -> str:
+    """A spectrum as the JSON data block of the page's spectrum viewer (static/spectrum.js), safe
+    inside a ``<script type="application/json">`` (no ``<`` left to close it). ``trend_url``: the
+    line trend's SVG (``x=`` appended by the viewer); ``extra``: ``mesh`` and ``expected`` of the
+    order spectrum (:func:`charts.mesh_marks`) as {``x``, ``amplitude``, ``label``}."""
+    data = {"x": x, "amplitude": amplitude, "x_unit": x_unit, "x_label": x_label, "shaft_hz": shaft_hz, "unit": "m/s²",
+            "markers": markers, "trend_url": trend_url, **extra}
     return json.dumps(data, ensure_ascii=False).replace("<", "\\u003c")
+
+
+#: the spectra of a record the pages draw: kind, the figure's element id (the asset page's order
+#: spectrum kept its first one, ``spectrum-chart``; its data block's is ``-data`` for ``-chart``),
+#: its title, its caption
+SPECTRUM_FIGURES = (
+    ("order", "spectrum-chart", "TSA order spectrum",
+     "TSA order spectrum, in orders of the monitored gear's shaft: mesh harmonics (dots), the twin's expectation "
+     "(diamonds), the largest other line labelled with its order"),
+    ("hz", "spectrum-hz-chart", "Hz spectrum",
+     "Amplitude spectrum in Hz (peak-hold bins: each the largest line of its bin), the gear train's lines at "
+     "their order times the shaft's speed"),
+    ("envelope", "spectrum-envelope-chart", "envelope spectrum",
+     "Envelope spectrum of the demodulated band, in shaft orders: where bearing defects and local faults show"),
+)
+
+
+def spectrum_figures(s: Any, asset: Asset, analysis: Analysis, what: str) -> list[dict[str, Any]]:
+    """The three stored spectra of the analysis's record (:data:`SPECTRUM_FIGURES`), each a static
+    SVG (the page without JavaScript) and the viewer's JSON data block, with the train's markers in
+    the axis's unit and, on the order spectrum, the twin's expected mesh harmonics; ``what`` names
+    the record in the titles. Empty when the record has no stored plot data or the gear train
+    cannot be resolved (the page says what is missing)."""
+    try:
+        plot = views.plot_of(s, get_or_404(s, Record, analysis.record_id))
+        ctx = asset_context(asset)
+    except (ServiceError, TwinError):
+        return []
+    shaft_hz, expected_sensor = plot["shaft_hz"], expected_at_sensor(analysis)
+    trend = f"/assets/{asset.id}/line.svg?kind="
+    order = plot["order_spectrum"]
+    marks, expected = charts.mesh_marks(plot, expected_sensor)
+    axes = {"order": (order["order"], order["amplitude"], "order", order_axis_label(plot)),
+            "hz": (plot["spectrum"]["frequency_hz"], plot["spectrum"]["amplitude"], "Hz", "frequency, Hz"),
+            "envelope": (plot["envelope"]["order"], plot["envelope"]["amplitude"], "order",
+                         f"envelope order of the {plot['teeth']}-tooth gear's shaft at {shaft_hz:.2f} Hz")}
+    out = []
+    for kind, element, name, caption in SPECTRUM_FIGURES:
+        x, amp, unit, x_label = axes[kind]
+        scale = shaft_hz if unit == "Hz" else 1.0
+        markers = spectrum_markers(ctx, (x[-1] if x else 0.0) / scale)
+        # the order spectrum's label as before the other two joined it ("Order spectrum of the ...")
+        title = f"{what}: {name}"
+        label = f"{name.removeprefix('TSA ').capitalize()} of the {what} with the gear train's lines marked"
+        if kind == "order":
+            svg = charts.order_spectrum(plot, expected_sensor, title, label, markers)
+            extra = {"mesh": [{"x": o, "amplitude": a, "label": f"{k}×"} for k, o, a in marks],
+                     "expected": [{"x": o, "amplitude": e, "label": "twin expectation"} for o, e in expected]}
+        else:
+            svg = charts.line_spectrum(x, amp, x_label, title, label, markers, scale)
+            extra = {}
+        out.append({"kind": kind, "id": element, "data_id": element.replace("-chart", "-data"), "svg": svg, "caption": caption, "unit": unit,
+                    "trend_url": trend + kind, "data": viewer_data(x, amp, unit, x_label, shaft_hz, markers, trend + kind,
+                                                                   **extra)})
+    return out
 
 
 def waterfall_of(s: Any, asset_id: int, records: int) -> str | None:
@@ -264,6 +312,73 @@ def waterfall_page(request: Request, asset_id: DbInt, records: DbInt = 200) -> R
     if svg is None:
         raise NotFound(f"asset {asset_id} has fewer than two records with stored spectra: no waterfall yet")
     return Response(svg, media_type="image/svg+xml")
+
+
+def _line(request: Request, asset_id: int, kind: str, x: str, width: str | None) -> tuple[str, list[dict[str, Any]]]:
+    """The line trend of the page's query (as ``GET /api/v1/assets/{id}/spectra/line``) and its
+    name for titles and file names."""
+    user(request)
+    spectrum, at, half = views.line_query(kind, x, width)
+    with request.app.state.sessions() as s:
+        get_or_404(s, Asset, asset_id)
+        points = views.line_trend(s, asset_id, spectrum, at, half)
+    where = f"{at:g} Hz" if spectrum == "hz" else f"order {at:g}"
+    return f"{spectrum} spectrum line at {where}", points
+
+
+@router.get("/assets/{asset_id}/line.svg")
+def line_trend_page(request: Request, asset_id: DbInt, x: str = "", kind: str = "order", width: str | None = None) -> Response:
+    """A line of the stored spectra trended over the asset's records, as an SVG document: the
+    viewer's "trend this line" shows it in the page, the static figure's form links to it."""
+    name, points = _line(request, asset_id, kind, x, width)
+    svg = charts.line_trend(points, f"{name}, over {len(points)} records",
+                            f"Amplitude of the {name} over the asset's records")
+    return Response(svg, media_type="image/svg+xml")
+
+
+@router.get("/assets/{asset_id}/line.csv")
+def line_trend_download(request: Request, asset_id: DbInt, x: str = "", kind: str = "order",
+                        width: str | None = None) -> Response:
+    """The line trend as CSV (as ``GET /api/v1/assets/{id}/spectra/line`` with ``Accept: text/csv``)."""
+    name, points = _line(request, asset_id, kind, x, width)
+    return export.csv_response(export.line_csv(points), f"asset-{asset_id}-{name}.csv")
+
+
+def _record_of(s: Any, asset_id: int, record_id: int) -> Record:
+    """The record, which must be the asset's (:class:`NotFound` otherwise: the URL names both)."""
+    record = get_or_404(s, Record, record_id)
+    if record.asset_id != asset_id:
+        raise NotFound(f"asset {asset_id} has no record {record_id}")
+    return record
+
+
+@router.get("/assets/{asset_id}/records/{record_id}", response_class=HTMLResponse)
+def record_page(request: Request, asset_id: DbInt, record_id: DbInt) -> HTMLResponse:
+    """One record: its metadata, data quality, wear estimate and state, its three stored spectra
+    (interactive with JavaScript), its raw file (or when the retention removed it)."""
+    name = user(request)
+    with request.app.state.sessions() as s:
+        asset = get_or_404(s, Asset, asset_id)
+        record = _record_of(s, asset_id, record_id)
+        analysis = s.scalar(select(Analysis).where(Analysis.record_id == record_id))
+        baseline = s.scalar(select(Baseline.depth_um).where(Baseline.record_id == record_id))
+        spectra = [] if analysis is None else spectrum_figures(s, asset, analysis, f"record {record_id}")
+        wear = ((analysis.payload or {}).get("wear") or {}) if analysis is not None else {}
+        quality = ((analysis.payload or {}).get("quality") or {}) if analysis is not None else {}
+        return render(request, "record.html.j2", user=name, asset=asset, record=record, analysis=analysis,
+                      baseline=baseline, spectra=spectra, wear=wear, warnings=quality.get("warnings") or [],
+                      errors=quality.get("errors") or [], state=record.status if record.status != "analysed"
+                      else state_of(analysis), here=f"/assets/{asset_id}/records/{record_id}")
+
+
+@router.get("/assets/{asset_id}/records/{record_id}/raw")
+def record_raw(request: Request, asset_id: DbInt, record_id: DbInt) -> Response:
+    """The record's raw file (as ``GET /api/v1/records/{id}/raw``); 410 once the retention removed it."""
+    user(request)
+    with request.app.state.sessions() as s:
+        record = _record_of(s, asset_id, record_id)
+        check_raw(record)
+        return raw_download(request.app.state.monitor.blobs, record)
 
 
 @router.get("/assets/{asset_id}/trend.csv")

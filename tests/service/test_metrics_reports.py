@@ -101,9 +101,10 @@ def test_web_pages_without_browser(client, keys, asset) -> None:
     assert keys["read"].lower() not in cookie
     page = client.get(f"/assets/{asset['id']}")
     assert page.status_code == 200 and 'id="wear-chart"' in page.text
-    # no inline script: the spectrum viewer is the site's own file, its data a JSON block
-    assert all(s in (' src="/static/spectrum.js" defer', ' type="application/json" id="spectrum-data"')
-               for s in re.findall(r"<script([^>]*)>", page.text))
+    # no inline script: the spectrum viewer is the site's own file, its data a JSON block per spectrum
+    assert sorted(re.findall(r"<script([^>]*)>", page.text)) == [
+        ' src="/static/spectrum.js" defer', ' type="application/json" id="spectrum-data"',
+        ' type="application/json" id="spectrum-envelope-data"', ' type="application/json" id="spectrum-hz-data"']
     token = csrf(page.text)
     denied = client.post(f"/assets/{asset['id']}/upload", data={"csrf_token": token},
                          files={"file": ("r.wav", synthetic_wav(2.0, 1))}, headers=ORIGIN, follow_redirects=False)
