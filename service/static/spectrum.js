@@ -234,7 +234,7 @@
       var full = m.kind !== "sideband" && m.kind !== "shaft";
       var line = el("line", {x1: self.sx(x), x2: self.sx(x), y1: T, y2: full ? H - B : T + 10, stroke: MARKER_COLOURS[m.kind] || "#999",
                              "stroke-dasharray": m.kind === "mesh" ? "4 3" : (full ? "1 2" : "none"), "class": "marker marker-" + m.kind,
-                             "data-order": m.order}, g);
+                             "data-order": m.order, "data-x": x}, g);
       el("title", {}, line, m.label + " (order " + fmt(m.order) + ")");
     });
     var kinds = {};

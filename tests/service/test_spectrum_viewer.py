@@ -1,7 +1,9 @@
 """The spectrum viewer (static/spectrum.js) in headless Chromium, as tests/service/test_browser.py
 drives it: zoom narrows the axis, synthetic pointer events give a readout of the stored line under
 the pointer, a sideband cursor marks the picked line +- n shaft orders, axe finds no serious or
-critical violation at 1280 and 390 px (the page without JavaScript: test_spectra_views.py)."""
+critical violation at 1280 and 390 px (the page without JavaScript: test_spectra_views.py); the
+same for the Hz and envelope spectra on the record page, the twin's expectation and legend
+redrawn, and a picked line's trend shown without a reload."""
 
 from __future__ import annotations
 
@@ -30,17 +32,18 @@ def served(client, keys, asset, settings):
     server.stop()
 
 
-def _point_at(driver, order: float, kind: str = "pointermove", buttons: int = 0) -> None:
-    """A synthetic pointer event over the spectrum at ``order`` (screen position from the SVG's own
-    transform and the viewer's current axis)."""
+def _point_at(driver, order: float, kind: str = "pointermove", buttons: int = 0, figure: str = "spectrum-chart") -> None:
+    """A synthetic pointer event over the spectrum of ``figure`` at ``order`` (or Hz, on the Hz
+    spectrum; screen position from the SVG's own transform and the viewer's current axis)."""
     driver.execute_script("""
-        const fig = document.getElementById('spectrum-chart'), svg = fig.querySelector('svg.interactive');
+        const fig = document.getElementById(arguments[3]), svg = fig.querySelector('svg.interactive');
+        fig.scrollIntoView();
         const x0 = +fig.dataset.x0, x1 = +fig.dataset.x1, vx = 64 + (arguments[0] - x0) / (x1 - x0) * (800 - 64 - 16);
         const pt = svg.createSVGPoint(); pt.x = vx; pt.y = 150;
         const p = pt.matrixTransform(svg.getScreenCTM());
         svg.querySelector('rect.hit').dispatchEvent(new PointerEvent(arguments[1],
             {bubbles: true, clientX: p.x, clientY: p.y, buttons: arguments[2], pointerId: 1}));
-    """, order, kind, buttons)
+    """, order, kind, buttons, figure)
 
 
 def test_spectrum_viewer_in_chromium(served, browser, keys) -> None:
@@ -85,4 +88,70 @@ def test_spectrum_viewer_in_chromium(served, browser, keys) -> None:
     assert harmonics == pytest.approx([k * teeth for k in range(1, len(harmonics) + 1)]) and len(harmonics) == 5
     # the train's markers are drawn by the viewer too
     assert fig.find_elements(By.CSS_SELECTOR, "line.marker-sideband")
+    # the static figure's twin expectation and legend, redrawn by the viewer (one diamond a mesh harmonic)
+    expected = browser.execute_script("return JSON.parse(document.getElementById('spectrum-data').textContent).expected")
+    drawn = fig.find_elements(By.CSS_SELECTOR, "svg.interactive path.twin-expected")
+    assert len(expected) >= 1 and len(drawn) == len(expected)
+    assert [float(d.get_attribute("data-amplitude")) for d in drawn] == pytest.approx([e["amplitude"] for e in expected])
+    legend = [t.text for t in fig.find_elements(By.CSS_SELECTOR, "svg.interactive g.legend text")]
+    assert legend[:2] == ["measured mesh harmonic", "twin expectation"] and "mesh ± shaft sidebands" in legend
+    # trend the picked line: the server's SVG of its amplitude over the records, shown without a reload
+    page = browser.find_element(By.TAG_NAME, "html")
+    fig.find_element(By.CSS_SELECTOR, "button.trend-line").click()
+    WebDriverWait(browser, 60).until(lambda d: d.execute_script(
+        "const i = document.querySelector('#spectrum-chart img.line-trend-chart'); return i && i.complete && i.naturalWidth > 0"))
+    trend = fig.find_element(By.CSS_SELECTOR, "img.line-trend-chart")
+    assert float(trend.get_attribute("data-x")) == teeth and f"x={teeth}" in trend.get_attribute("src")
+    assert "kind=order" in trend.get_attribute("src") and page.is_enabled()  # the same page: no reload
     check_page(browser, "asset-spectrum-viewer")
+
+
+def test_hz_and_envelope_viewers_on_the_record_page(served, browser, keys) -> None:
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support import expected_conditions as EC
+    from selenium.webdriver.support.ui import Select, WebDriverWait
+
+    url, asset_id, plot = served
+    browser.get(url + "/login")
+    browser.find_element(By.ID, "key").send_keys(keys["read"])
+    browser.find_element(By.CSS_SELECTOR, "form[action='/login'] button[type=submit]").click()
+    WebDriverWait(browser, 60).until(EC.presence_of_element_located((By.ID, "fleet")))
+    browser.get(f"{url}/assets/{asset_id}/records/{plot['record_id']}")
+    for element in ("spectrum-chart", "spectrum-hz-chart", "spectrum-envelope-chart"):
+        WebDriverWait(browser, 60).until(EC.presence_of_element_located((By.CSS_SELECTOR, f"#{element}[data-enhanced=true]")))
+    shaft_hz = plot["shaft_hz"]
+    # the Hz spectrum: zoom, a cursor on its stored line, the train's markers at order x shaft Hz
+    fig = browser.find_element(By.ID, "spectrum-hz-chart")
+    hz, amp = plot["spectrum"]["frequency_hz"], plot["spectrum"]["amplitude"]
+    assert float(fig.get_attribute("data-x1")) == pytest.approx(hz[-1])
+    fig.find_element(By.CSS_SELECTOR, "button.zoom-in").click()
+    assert float(fig.get_attribute("data-x1")) - float(fig.get_attribute("data-x0")) == pytest.approx(hz[-1] / 2)
+    fig.find_element(By.CSS_SELECTOR, "button.zoom-reset").click()
+    mesh_hz = plot["teeth"] * shaft_hz
+    _point_at(browser, mesh_hz, figure="spectrum-hz-chart")
+    readout = fig.find_element(By.CSS_SELECTOR, "output.spectrum-readout")
+    at = float(readout.get_attribute("data-hz"))
+    step = hz[1] - hz[0]
+    assert abs(at - mesh_hz) <= step
+    assert float(readout.get_attribute("data-amplitude")) == pytest.approx(amp[round(at / step)], rel=1e-6)
+    assert float(readout.get_attribute("data-order")) == pytest.approx(at / shaft_hz, rel=1e-6)
+    markers = fig.find_elements(By.CSS_SELECTOR, "svg.interactive line.marker")
+    assert markers and all(float(m.get_attribute("data-x")) == pytest.approx(float(m.get_attribute("data-order")) * shaft_hz)
+                           for m in markers)
+    # sidebands around the picked line: +-n shaft orders, in Hz
+    Select(fig.find_element(By.CSS_SELECTOR, "select.cursor-mode")).select_by_value("sidebands")
+    _point_at(browser, mesh_hz, "pointerdown", 1, figure="spectrum-hz-chart")
+    _point_at(browser, mesh_hz, "pointerup", figure="spectrum-hz-chart")
+    centre = float(fig.find_element(By.CSS_SELECTOR, "line.cursor-centre").get_attribute("data-x"))
+    assert abs(centre - mesh_hz) <= 2 * step
+    marks = sorted(float(c.get_attribute("data-x")) for c in fig.find_elements(By.CSS_SELECTOR, "line.cursor-sideband"))
+    assert marks == pytest.approx(sorted(centre + s * n * shaft_hz for n in range(1, 6) for s in (-1, 1)))
+    # the envelope spectrum, in shaft orders: the readout is the stored line's
+    env = browser.find_element(By.ID, "spectrum-envelope-chart")
+    orders, env_amp = plot["envelope"]["order"], plot["envelope"]["amplitude"]
+    _point_at(browser, 1.0, figure="spectrum-envelope-chart")
+    readout = env.find_element(By.CSS_SELECTOR, "output.spectrum-readout")
+    got = float(readout.get_attribute("data-order"))
+    i = min(range(len(orders)), key=lambda k: abs(orders[k] - got))
+    assert abs(got - 1.0) <= orders[1] - orders[0] and float(readout.get_attribute("data-amplitude")) == pytest.approx(env_amp[i], rel=1e-6)
+    check_page(browser, "record-spectra")
