@@ -1,7 +1,7 @@
 /* gearwatch spectrum viewer: progressive enhancement of a server-drawn spectrum figure.
  *
  * A <figure data-spectrum="ID"> holds the server's static SVG and a JSON data block
- * <script type="application/json" id="ID"> {x, amplitude, x_unit, x_label, shaft_hz, unit, markers,
+ * <script type="application/json" id="ID"> {x0, dx (the lines' x: x0 + i dx), amplitude, x_unit, x_label, shaft_hz, unit, markers,
  * trend_url, and on the order spectrum mesh and expected: the measured mesh harmonics and the twin's
  * expectation, drawn as the static figure draws them, with the same legend}.
  * With this script the static SVG is replaced by one drawn here, in the same view box, with
@@ -50,6 +50,7 @@
   }
 
   function Viewer(fig, data) {
+    data.x = data.amplitude.map(function (_, i) { return data.x0 + i * data.dx; });
     this.fig = fig; this.d = data;
     this.full = [data.x[0], data.x[data.x.length - 1]];
     this.x0 = this.full[0]; this.x1 = this.full[1];

@@ -247,7 +247,12 @@ def line_spectrum(x: Sequence[float], amp: Sequence[float], x_label: str, title:
     marker_svg, legend = _markers(f, markers, scale)
     base = f.y(0)
     body += marker_svg
-    stems = "".join(f"M{f.x(v):.1f} {base:.1f}V{f.y(a):.1f}" for v, a in zip(x, amp))
+    # at most a stem a view-box unit, each the largest line of its group: the Hz spectrum's 4,096
+    # bins in 736 units drew the same figure with five times the text
+    group = math.ceil(len(amp) / (WIDTH - LEFT - RIGHT))
+    held = np.pad(np.asarray(amp, float), (0, -len(amp) % group)).reshape(-1, group)
+    at = held.argmax(axis=1) + np.arange(held.shape[0]) * group
+    stems = "".join(f"M{f.x(x[i]):.1f} {base:.1f}V{f.y(amp[i]):.1f}" for i in at.tolist())
     body.append(f'<path d="{stems}" stroke="#4d4d4d" stroke-width="0.8"/>')
     return _svg(label, body + _legend(legend))
 

@@ -226,11 +226,13 @@ def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str 
 def viewer_data(x: list[float], amplitude: list[float], x_unit: str, x_label: str, shaft_hz: float,
                 markers: list[dict[str, Any]], trend_url: str, **extra: Any) -> str:
     """A spectrum as the JSON data block of the page's spectrum viewer (static/spectrum.js), safe
-    inside a ``<script type="application/json">`` (no ``<`` left to close it). ``trend_url``: the
-    line trend's SVG (``x=`` appended by the viewer); ``extra``: ``mesh`` and ``expected`` of the
-    order spectrum (:func:`charts.mesh_marks`) as {``x``, ``amplitude``, ``label``}."""
-    data = {"x": x, "amplitude": amplitude, "x_unit": x_unit, "x_label": x_label, "shaft_hz": shaft_hz, "unit": "m/s²",
-            "markers": markers, "trend_url": trend_url, **extra}
+    inside a ``<script type="application/json">`` (no ``<`` left to close it). The stored spectra's
+    lines are evenly spaced, so ``x`` goes as its first value and step (``x0``, ``dx``): a list of
+    the Hz spectrum's 4,096 was a fifth of the asset page. ``trend_url``: the line trend's SVG
+    (``x=`` appended by the viewer); ``extra``: ``mesh`` and ``expected`` of the order spectrum
+    (:func:`charts.mesh_marks`) as {``x``, ``amplitude``, ``label``}."""
+    data = {"x0": x[0], "dx": x[1] - x[0], "amplitude": amplitude, "x_unit": x_unit, "x_label": x_label,
+            "shaft_hz": shaft_hz, "unit": "m/s²", "markers": markers, "trend_url": trend_url, **extra}
     return json.dumps(data, ensure_ascii=False).replace("<", "\\u003c")
 
 
@@ -260,6 +262,8 @@ def spectrum_figures(s: Any, asset: Asset, analysis: Analysis, what: str) -> lis
         ctx = asset_context(asset)
     except (ServiceError, TwinError):
         return []
+    if min(len(plot["order_spectrum"]["order"]), len(plot["spectrum"]["amplitude"]), len(plot["envelope"]["order"])) < 2:
+        return []  # nothing a viewer can draw (a record of under two lines of any spectrum)
     shaft_hz, expected_sensor = plot["shaft_hz"], expected_at_sensor(analysis)
     trend = f"/assets/{asset.id}/line.svg?kind="
     order = plot["order_spectrum"]
@@ -272,7 +276,7 @@ def spectrum_figures(s: Any, asset: Asset, analysis: Analysis, what: str) -> lis
     for kind, element, name, caption in SPECTRUM_FIGURES:
         x, amp, unit, x_label = axes[kind]
         scale = shaft_hz if unit == "Hz" else 1.0
-        markers = spectrum_markers(ctx, (x[-1] if x else 0.0) / scale)
+        markers = spectrum_markers(ctx, x[-1] / scale)
         # the order spectrum's label as before the other two joined it ("Order spectrum of the ...")
         title = f"{what}: {name}"
         label = f"{name.removeprefix('TSA ').capitalize()} of the {what} with the gear train's lines marked"

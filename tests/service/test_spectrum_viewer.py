@@ -46,18 +46,27 @@ def _point_at(driver, order: float, kind: str = "pointermove", buttons: int = 0,
     """, order, kind, buttons, figure)
 
 
-def test_spectrum_viewer_in_chromium(served, browser, keys) -> None:
+def _open(driver, key: str, url: str, page: str, figures: tuple[str, ...]) -> None:
+    """Sign in with ``key``, open ``page`` and wait until the viewer has taken over its ``figures``."""
     from selenium.webdriver.common.by import By
     from selenium.webdriver.support import expected_conditions as EC
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    driver.get(url + "/login")
+    driver.find_element(By.ID, "key").send_keys(key)
+    driver.find_element(By.CSS_SELECTOR, "form[action='/login'] button[type=submit]").click()
+    WebDriverWait(driver, 60).until(EC.presence_of_element_located((By.ID, "fleet")))
+    driver.get(url + page)
+    for element in figures:
+        WebDriverWait(driver, 60).until(EC.presence_of_element_located((By.CSS_SELECTOR, f"#{element}[data-enhanced=true]")))
+
+
+def test_spectrum_viewer_in_chromium(served, browser, keys) -> None:
+    from selenium.webdriver.common.by import By
     from selenium.webdriver.support.ui import Select, WebDriverWait
 
     url, asset_id, plot = served
-    browser.get(url + "/login")
-    browser.find_element(By.ID, "key").send_keys(keys["read"])
-    browser.find_element(By.CSS_SELECTOR, "form[action='/login'] button[type=submit]").click()
-    WebDriverWait(browser, 60).until(EC.presence_of_element_located((By.ID, "fleet")))
-    browser.get(f"{url}/assets/{asset_id}")
-    WebDriverWait(browser, 60).until(EC.presence_of_element_located((By.CSS_SELECTOR, "#spectrum-chart[data-enhanced=true]")))
+    _open(browser, keys["read"], url, f"/assets/{asset_id}", ("spectrum-chart",))
     fig = browser.find_element(By.ID, "spectrum-chart")
     amp, teeth = plot["order_spectrum"]["amplitude"], plot["teeth"]
     assert float(fig.get_attribute("data-x0")) == 0 and float(fig.get_attribute("data-x1")) == len(amp) - 1
@@ -108,17 +117,11 @@ def test_spectrum_viewer_in_chromium(served, browser, keys) -> None:
 
 def test_hz_and_envelope_viewers_on_the_record_page(served, browser, keys) -> None:
     from selenium.webdriver.common.by import By
-    from selenium.webdriver.support import expected_conditions as EC
-    from selenium.webdriver.support.ui import Select, WebDriverWait
+    from selenium.webdriver.support.ui import Select
 
     url, asset_id, plot = served
-    browser.get(url + "/login")
-    browser.find_element(By.ID, "key").send_keys(keys["read"])
-    browser.find_element(By.CSS_SELECTOR, "form[action='/login'] button[type=submit]").click()
-    WebDriverWait(browser, 60).until(EC.presence_of_element_located((By.ID, "fleet")))
-    browser.get(f"{url}/assets/{asset_id}/records/{plot['record_id']}")
-    for element in ("spectrum-chart", "spectrum-hz-chart", "spectrum-envelope-chart"):
-        WebDriverWait(browser, 60).until(EC.presence_of_element_located((By.CSS_SELECTOR, f"#{element}[data-enhanced=true]")))
+    _open(browser, keys["read"], url, f"/assets/{asset_id}/records/{plot['record_id']}",
+          ("spectrum-chart", "spectrum-hz-chart", "spectrum-envelope-chart"))
     shaft_hz = plot["shaft_hz"]
     # the Hz spectrum: zoom, a cursor on its stored line, the train's markers at order x shaft Hz
     fig = browser.find_element(By.ID, "spectrum-hz-chart")
