@@ -122,14 +122,18 @@ def _order_spectrum(orders: NDArray[np.float64], teeth: int) -> dict[str, Any]:
             "mesh_orders": [k * teeth for k in range(1, MARKED_HARMONICS + 1) if k * teeth < orders.size]}
 
 
+def _no_view(record_id: int) -> NotFound:
+    return NotFound(f"record {record_id} has no stored plot data; run `gearwatch reanalyze` to compute it "
+                    "from the raw file")
+
+
 def order_spectrum_of(s: Session, record_id: int) -> dict[str, Any]:
     """The part of a record's plot data (:func:`plot_of`) that the asset page draws: ``teeth``,
     ``shaft_hz`` and ``order_spectrum``, read without decoding the other arrays (the page's budget is under
     upload load); :class:`NotFound` as :func:`plot_of`."""
     data = s.scalar(select(AnalysisView.arrays).where(AnalysisView.record_id == record_id))
     if data is None:
-        raise NotFound(f"record {record_id} has no stored plot data; run `gearwatch reanalyze` to compute it "
-                       "from the raw file")
+        raise _no_view(record_id)
     with np.load(io.BytesIO(data), allow_pickle=False) as z:  # members are inflated when read
         teeth = int(z["teeth"])
         return {"record_id": record_id, "teeth": teeth, "shaft_hz": float(z["shaft_hz"]),
@@ -141,8 +145,7 @@ def plot_of(s: Session, record: Record) -> dict[str, Any]:
     view data were: ``gearwatch reanalyze`` fills them)."""
     row = s.get(AnalysisView, record.id)
     if row is None:
-        raise NotFound(f"record {record.id} has no stored plot data; run `gearwatch reanalyze` to compute it "
-                       "from the raw file")
+        raise _no_view(record.id)
     return plot_from_bytes(record.id, row.arrays)
 
 
@@ -239,6 +242,16 @@ def spectra_of(s: Session, asset_id: int, kind: SpectrumKind, limit: int) -> lis
         x, amp = spectrum_from_bytes(data, kind)
         out.append({"record_id": record_id, "recorded_at": recorded_at, "x": x.tolist(), "amplitude": amp.tolist()})
     return out
+
+
+def record_spectrum(s: Session, record: Record, kind: SpectrumKind) -> dict[str, Any]:
+    """One record's stored ``kind`` spectrum as :func:`spectra_of` gives each; :class:`NotFound`
+    as :func:`plot_of` when it has none."""
+    row = s.get(AnalysisView, record.id)
+    if row is None:
+        raise _no_view(record.id)
+    x, amp = spectrum_from_bytes(row.arrays, kind)
+    return {"record_id": record.id, "recorded_at": record.recorded_at, "x": x.tolist(), "amplitude": amp.tolist()}
 
 
 def spectrum_kind(kind: str) -> SpectrumKind:

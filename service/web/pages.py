@@ -375,6 +375,16 @@ def record_page(request: Request, asset_id: DbInt, record_id: DbInt) -> HTMLResp
                       else state_of(analysis), here=f"/assets/{asset_id}/records/{record_id}")
 
 
+@router.get("/assets/{asset_id}/records/{record_id}/spectrum.csv")
+def record_spectrum_download(request: Request, asset_id: DbInt, record_id: DbInt, kind: str = "order") -> Response:
+    """One stored spectrum of the record as CSV (``x,amplitude``, as the asset's ``spectra.csv``)."""
+    user(request)
+    spectrum = views.spectrum_kind(kind)
+    with request.app.state.sessions() as s:
+        data = views.record_spectrum(s, _record_of(s, asset_id, record_id), spectrum)
+    return export.csv_response(export.spectra_csv([data]), f"record-{record_id}-{spectrum}-spectrum.csv")
+
+
 @router.get("/assets/{asset_id}/records/{record_id}/raw")
 def record_raw(request: Request, asset_id: DbInt, record_id: DbInt) -> Response:
     """The record's raw file (as ``GET /api/v1/records/{id}/raw``); 410 once the retention removed it."""

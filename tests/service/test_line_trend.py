@@ -126,6 +126,17 @@ def test_record_page(client, keys, asset, three_records) -> None:
                           ("spectrum-envelope-chart", "spectrum-envelope-data")):
         assert f'<figure id="{element}"' in text and f'<script type="application/json" id="{data}">' in text
     assert "twin expectation" in text and f"record {record['id']}: Hz spectrum" in text
+    # each spectrum's CSV: this record's stored lines
+    for kind, part, key in (("order", "order_spectrum", "order"), ("hz", "spectrum", "frequency_hz"),
+                            ("envelope", "envelope", "order")):
+        link = f"{url}/spectrum.csv?kind={kind}"
+        assert f'href="{link}"' in text
+        rows = list(csv.DictReader(io.StringIO(client.get(link, headers=h(keys["read"])).text)))
+        plot = client.get(f"/api/v1/records/{record['id']}/plot", headers=h(keys["read"])).json()[part]
+        assert [float(r["x"]) for r in rows] == pytest.approx(plot[key]) and \
+            [float(r["amplitude"]) for r in rows] == plot["amplitude"]
+    bad = client.get(f"{url}/spectrum.csv", params={"kind": "cepstrum"}, headers=h(keys["read"]))
+    assert bad.status_code == 422 and "'cepstrum'" in bad.json()["detail"]
     # the raw file, as the API gives it
     link = re.search(r'href="(/assets/\d+/records/\d+/raw)"', text)[1]
     raw = client.get(link, headers=h(keys["read"]))
