@@ -284,10 +284,11 @@ def spectrum_figures(s: Any, asset: Asset, analysis: Analysis, what: str) -> lis
             svg = charts.order_spectrum(plot, expected_sensor, title, label, markers)
             extra = {"mesh": [{"x": o, "amplitude": a, "label": f"{k}×"} for k, o, a in marks],
                      "expected": [{"x": o, "amplitude": e, "label": "twin expectation"} for o, e in expected]}
+            links = [(f"{k}× mesh", f"{trend}{kind}&x={o}") for k, o, _ in marks]  # the lines trended most
         else:
             svg = charts.line_spectrum(x, amp, x_label, title, label, markers, scale)
-            extra = {}
-        out.append({"kind": kind, "id": element, "data_id": element.replace("-chart", "-data"), "svg": svg, "caption": caption, "unit": unit,
+            extra, links = {}, []
+        out.append({"kind": kind, "id": element, "data_id": element.replace("-chart", "-data"), "svg": svg, "links": links, "caption": caption, "unit": unit,
                     "trend_url": trend + kind, "data": viewer_data(x, amp, unit, x_label, shaft_hz, markers, trend + kind,
                                                                    **extra)})
     return out

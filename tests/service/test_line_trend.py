@@ -108,6 +108,12 @@ def test_the_pages_line_trend_is_an_svg_of_the_same_points(client, keys, asset, 
     for kind in ("order", "hz", "envelope"):
         assert f'<input type="hidden" name="kind" value="{kind}">' in page
     assert page.count(f'action="/assets/{asset["id"]}/line.svg"') == 3
+    # and links to the mesh harmonics' trends
+    teeth = client.get(f"/api/v1/records/{three_records[0]['id']}/plot", headers=h(keys["read"])).json()["teeth"]
+    link = f'/assets/{asset["id"]}/line.svg?kind=order&amp;x={teeth}'
+    assert f'<a href="{link}">1× mesh</a>' in page
+    mesh = client.get(link.replace("&amp;", "&"), headers=h(keys["read"]))
+    assert mesh.status_code == 200 and f"order spectrum line at order {teeth}, over 3 records" in mesh.text
     assert client.get(f"/assets/{asset['id']}/line.svg", params={"x": 20}, follow_redirects=False).status_code == 303  # sign in first
 
 
