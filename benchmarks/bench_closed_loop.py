@@ -186,11 +186,58 @@ def mismatch_table() -> None:
     print(body)
 
 
+#: Harmonic bands of the sensitivity table (1-based, inclusive): 57 harmonics at 25.6 kHz for stage 1.
+BANDS = ((1, 4), (5, 8), (9, 16), (17, 32), (33, 57))
+
+
+def sensitivity_table() -> None:
+    """Issue 17: each harmonic band's sensitivity (mean and RMS over the band of the change of log
+    amplitude) to wear, torque, speed, the transfer path and the alternative twins' parameters."""
+    from service.analysis.pipeline import analysis_curve
+    from service.analysis.twin_views import context_for, resolve
+    from twin.synthesis import transfer_path
+
+    cache = Path(tempfile.mkdtemp(prefix="gearwatch-curves-"))
+    ctx = resolve("paper-gb2-stage1")
+    curve = analysis_curve(ctx, cache)[0]
+    faster = analysis_curve(context_for(ctx.gearbox, "paper-gb2-stage1", speed_rpm=ctx.op.speed_rpm * 1.01), cache)[0]
+    k = 57
+    t = curve.nominal_torque_nm
+    la = lambda c, d, torque=None: np.log(c.at(d, torque)[:k])  # noqa: E731
+    rows = {"wear 0 -> 10 um": la(curve, 10.0) - la(curve, 0.0),
+            "torque +10 % (at 10 um)": la(curve, 10.0, 1.1 * t) - la(curve, 10.0, t),
+            "torque +10 %, its effect on the wear signature": (la(curve, 10.0, 1.1 * t) - la(curve, 0.0, 1.1 * t))
+            - (la(curve, 10.0, t) - la(curve, 0.0, t)),
+            "speed +1 % (the twin's resonances against the mesh, at 10 um)": la(faster, 10.0) - la(curve, 10.0)}
+    mesh_hz = curve.mesh_hz
+    f = np.arange(1, k + 1) * mesh_hz
+    path = np.array([np.log(np.abs(transfer_path(f * 1.03, s)) / np.abs(transfer_path(f, s))) for s in range(20)])
+    rows["path read 3 % higher in frequency (20 paths, RMS)"] = np.sqrt(np.mean(path**2, axis=0))
+    for j, label in enumerate(curve.alternative_labels):
+        alt = np.log(np.asarray(curve.alternatives)[j, :k])
+        d10 = int(np.searchsorted(curve.depth_um, 10.0))
+        rows[f"{label}: on the wear signature"] = (alt[:, d10] - alt[:, 0]) - (la(curve, 10.0) - la(curve, 0.0))
+    head = "| change | " + " | ".join(f"h{a}-{b}" for a, b in BANDS) + " |"
+    lines = ["Command: `.venv/bin/python benchmarks/bench_closed_loop.py --sensitivity`", "",
+             "Paper GB2 stage 1, the analysis curve (nominal speed and torque); per band of mesh harmonics the mean and",
+             "(in brackets) the RMS over the band of the change of log amplitude (0.10 = about 10 %). 'On the wear",
+             "signature': how the change alters log A(10 um) - log A(0 um), what a calibrated fit reads as wear.", "",
+             head, "|---|" + "---|" * len(BANDS)]
+    for label, v in rows.items():
+        cells = [f"{np.mean(v[a - 1:b]):+.3f} ({np.sqrt(np.mean(v[a - 1:b] ** 2)):.3f})" for a, b in BANDS]
+        lines.append(f"| {label} | " + " | ".join(cells) + " |")
+    body = "\n".join(lines)
+    write_section("DSP: sensitivity of the harmonic bands (bench_closed_loop.py --sensitivity)", body)
+    print(body)
+
+
 if __name__ == "__main__":
     if "--imperfect" in sys.argv[1:]:
         imperfect_table()
     elif "--mismatch" in sys.argv[1:]:
         mismatch_table()
+    elif "--sensitivity" in sys.argv[1:]:
+        sensitivity_table()
     else:
         main()
         imperfect_table()

@@ -45,7 +45,7 @@ from twin.spec import gearbox_from_dict
 
 from service.alarms import store as alarm_store
 from service.fleet import sparklines
-from service.analysis.tracking import TRACK_WINDOW, RunPoint, loglik_of, max_rate_um_per_h, tracked
+from service.analysis.tracking import TRACK_WINDOW, RunPoint, loglik_of, tracked
 from service.fleet.assets import nominal_operating_point, operating_range_of, outside_operating_range
 from service.fleet.trends import hour_of
 from service.ingest.blobs import BlobGone, BlobStore, Staged, open_blob_store
@@ -483,7 +483,7 @@ class Monitor:
         payload = done.payload
         if curve is not None and (payload.get("wear") or {}).get("depth_um") is not None:
             run = previous_run(s, record) + [RunPoint(record.recorded_at, record.operating_hours, loglik_of(payload["wear"]))]
-            payload = {**payload, "wear": {**payload["wear"], "tracked": tracked(run, max_rate_um_per_h(curve))}}
+            payload = {**payload, "wear": {**payload["wear"], "tracked": tracked(run, curve)}}
         row = analysis_row(record, payload, done.measured, key)
         s.add(row)
         if baseline_depth_um is not None:
@@ -893,7 +893,7 @@ def retrack(rows: Sequence[Analysis], records: dict[int, Record],
     """The tracked estimate of every re-estimated analysis of an asset, in recording order."""
     if not curves:
         return
-    rate = max_rate_um_per_h(next(iter(curves.values()))[0])
+    curve = next(iter(curves.values()))[0]
     run: list[RunPoint] = []
     for row in sorted(rows, key=lambda r: (r.recorded_at, r.id)):
         wear = (row.payload or {}).get("wear")
@@ -902,7 +902,7 @@ def retrack(rows: Sequence[Analysis], records: dict[int, Record],
             continue
         rec = records[row.record_id]
         run.append(RunPoint(rec.recorded_at, rec.operating_hours, ll))
-        payload = {**row.payload, "wear": {**wear, "tracked": tracked(run[-TRACK_WINDOW:], rate)}}
+        payload = {**row.payload, "wear": {**wear, "tracked": tracked(run[-TRACK_WINDOW:], curve)}}
         _fill(row, payload, row.measured, row.curve_hash)
 
 

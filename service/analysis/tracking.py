@@ -3,10 +3,12 @@ likelihoods of its run of records (:func:`dsp.wear.track`), stored with each ana
 ``wear.tracked`` and trended as ``wear_depth_tracked_um``.
 
 Wear does not decrease, and between two records it grows by at most ``RATE_FACTOR`` times the
-twin curve's fastest wear rate at the reference condition (a load of 1.5 x the nominal wears about
-twice as fast; the factor leaves room for a twin that is slow) over the hours between them:
-operating hours when both records give them, else the time between their ``recorded_at`` (an upper
-bound of the running time). Only the last ``TRACK_WINDOW`` records with a likelihood enter: the
+twin curve's wear rate at the reference condition over the hours between them: operating hours when
+both records give them, else the time between their ``recorded_at`` (an upper bound of the running
+time). The rate is the curve's at the depth of the oldest record of the window (the twin's wear
+slows as the flank conforms, so that bounds the whole window). The factor: paper GB2 stage 1 wears
+1.7 x as fast at 1.5 x the nominal torque (`simulate_wear`, 400 h: 6.3, 8.2 and 10.2 um at 1.0,
+1.25 and 1.5 x); 2 covers the operating range's top load. Only the last ``TRACK_WINDOW`` records with a likelihood enter: the
 growth bound lets older ones say little about now, and the upload stays O(1).
 """
 
@@ -24,7 +26,7 @@ from dsp.wear import LOGLIK_GRID_UM, CurveArrays, track
 
 TRACK_WINDOW = 20
 MIN_RECORDS = 3
-RATE_FACTOR = 3.0
+RATE_FACTOR = 2.0
 
 
 @dataclass(frozen=True, slots=True)
@@ -37,13 +39,20 @@ class RunPoint:
     loglik: list[float] | None
 
 
-def max_rate_um_per_h(curve: CurveArrays) -> float:
-    """``RATE_FACTOR`` x the curve's fastest growth of depth per operating hour."""
+def max_rate_um_per_h(curve: CurveArrays, from_depth_um: float = 0.0) -> float:
+    """``RATE_FACTOR`` x the curve's fastest growth of depth per operating hour at or above
+    ``from_depth_um``."""
     d, h = np.asarray(curve.depth_um, float), np.asarray(curve.hours, float)
     ok = np.isfinite(h)
-    slope = np.diff(d[ok]) / np.maximum(np.diff(h[ok]), 1e-9)
-    slope = slope[np.isfinite(slope) & (slope > 0)]
-    return RATE_FACTOR * float(slope.max()) if slope.size else 1.0
+    d, h = d[ok], h[ok]
+    slope = np.diff(d) / np.maximum(np.diff(h), 1e-9)
+    keep = np.isfinite(slope) & (slope > 0) & (d[1:] > from_depth_um)
+    return RATE_FACTOR * float(slope[keep].max()) if np.any(keep) else RATE_FACTOR * float(np.nanmax(slope, initial=1.0))
+
+
+def window_rate(curve: CurveArrays, logliks: Sequence[Sequence[float]]) -> float:
+    """The growth bound of a window of records: the rate at the oldest one's best depth."""
+    return max_rate_um_per_h(curve, float(LOGLIK_GRID_UM[int(np.argmax(logliks[0]))]))
 
 
 def loglik_of(wear: dict[str, Any] | None) -> list[float] | None:
@@ -58,14 +67,15 @@ def loglik_of(wear: dict[str, Any] | None) -> list[float] | None:
     return list(ll["value"])
 
 
-def tracked(run: Sequence[RunPoint], rate_um_per_h: float) -> dict[str, Any] | None:
+def tracked(run: Sequence[RunPoint], curve: CurveArrays) -> dict[str, Any] | None:
     """``wear.tracked`` of the newest point of ``run`` (oldest first): {depth_um, ci95_um,
     records}, or None before ``MIN_RECORDS`` records with a likelihood (or when the newest has none)."""
     points = [p for p in run if p.loglik is not None][-TRACK_WINDOW:]
     if len(points) < MIN_RECORDS or run[-1].loglik is None:
         return None
     hours = _elapsed_hours(points)
-    t = track(np.array([p.loglik for p in points]), hours, rate_um_per_h)
+    logliks = [p.loglik for p in points]
+    t = track(np.array(logliks), hours, window_rate(curve, logliks))
     return {"depth_um": t.depth_um, "ci95_um": list(t.ci95_um), "records": t.records}
 
 

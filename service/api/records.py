@@ -450,10 +450,15 @@ def twin_curve(asset_id: DbInt, session: SessionDep, monitor: MonitorDep, who: A
         raise InvalidInput(outside)
     ctx = asset_context(asset, speed_rpm)
     curve, key = monitor.curve(ctx, may_build=who.covers("write"))
+    torque = curve.nominal_torque_nm if torque_nm is None else torque_nm
+    # the curve holds a torque axis: the amplitudes at the asked torque, read off it
+    amplitudes = np.stack([curve.at(d, torque) for d in curve.depth_um], axis=1)
     return {"input_hash": key, "wear_depth_um": curve.depth_um.tolist(), "hours": curve.hours.tolist(),
-            "amplitudes": curve.amplitudes.tolist(), "units": "m/s^2 (at the twin's sensor, before calibration)",
-            "alternatives": {"labels": list(alternative_labels()), "amplitudes": np.asarray(curve.alternatives).tolist()},
-            "speed_rpm": ctx.op.speed_rpm, "torque_nm": ctx.op.torque_nm, "teeth": ctx.pair.driver.teeth,
+            "amplitudes": amplitudes.tolist(), "units": "m/s^2 (at the twin's sensor, before calibration)",
+            "alternatives": {"labels": list(alternative_labels()), "amplitudes": np.asarray(curve.alternatives).tolist(),
+                             "torque_nm": curve.nominal_torque_nm},
+            "torque_axis_nm": None if curve.torque_nm is None else np.asarray(curve.torque_nm).tolist(),
+            "speed_rpm": ctx.op.speed_rpm, "torque_nm": torque, "teeth": ctx.pair.driver.teeth,
             "mesh_frequency_hz": ctx.pair.driver.teeth * ctx.op.speed_rad_s / (2 * math.pi)}
 
 

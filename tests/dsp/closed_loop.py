@@ -246,13 +246,12 @@ def run_tracked(records: int, cache_dir, *, seed: int, fixed_changes: dict[str, 
     (+-25 %) and speed (+-3 %): the single-record cases and the tracked estimate after each
     (:func:`dsp.wear.track` at the service's growth bound)."""
     from dsp.wear import track
-    from service.analysis.tracking import TRACK_WINDOW, max_rate_um_per_h
+    from service.analysis.tracking import TRACK_WINDOW, window_rate
 
     bench = _Bench(cache_dir)
     rng = np.random.default_rng([seed, 18])
     m = bench.machine(rng, {}, fixed_changes)
     cal = bench.calibration(bench.measure(m, 0.0, 1.0, 1.0, 40_000 + seed))
-    rate = max_rate_um_per_h(bench.curve_at(0))
     singles, tracked, ll, hours = [], [], [], []
     for i in range(records):
         torque_f, speed_f = float(rng.uniform(0.75, 1.25)), float(rng.uniform(0.97, 1.03))
@@ -263,7 +262,9 @@ def run_tracked(records: int, cache_dir, *, seed: int, fixed_changes: dict[str, 
         if case.loglik is not None:
             ll.append(case.loglik)
             hours.append(hours_per_record * i)
-        tracked.append(track(np.array(ll[-TRACK_WINDOW:]), np.array(hours[-TRACK_WINDOW:]), rate) if len(ll) >= 3 else None)
+        window = ll[-TRACK_WINDOW:]
+        tracked.append(track(np.array(window), np.array(hours[-TRACK_WINDOW:]), window_rate(bench.curve_at(0), window))
+                       if len(ll) >= 3 else None)
     return singles, tracked
 
 

@@ -103,11 +103,14 @@ def test_deeper_override_wins_and_bound_raises_later(client, keys, run) -> None:
     aid, recs = run
     rd, adm = h(keys["read"]), h(keys["admin"])
     wear = [r["analysis"]["wear"] for r in recs]
-    # a level that record k's value passes but its interval does not (and record k+1's does)
-    k = next(i for i in range(1, len(wear) - 1)
-             if wear[i - 1]["depth_um"] < wear[i]["ci95_um"][0] and wear[i]["ci95_um"][0] < wear[i]["depth_um"]
-             and wear[i + 1]["ci95_um"][0] > (wear[i]["ci95_um"][0] + wear[i]["depth_um"]) / 2)
-    level = (wear[k]["ci95_um"][0] + wear[k]["depth_um"]) / 2
+    # a level that record k's value passes first, while no interval's lower end passes it before
+    # record k+1's: above every earlier value and every lower end up to k, below value k and lower end k+1
+    def window(i: int) -> tuple[float, float]:
+        below = max([w["depth_um"] for w in wear[:i]] + [w["ci95_um"][0] for w in wear[:i + 1]])
+        return below, min(wear[i]["depth_um"], wear[i + 1]["ci95_um"][0])
+
+    k = next(i for i in range(1, len(wear) - 1) if window(i)[0] < window(i)[1])
+    level = sum(window(k)) / 2
     for basis in ("value", "bound"):
         r = client.post("/api/v1/alarm-rules", json={"name": f"w-{basis}", "path": "site-a", "metric": "wear_depth_um",
                                                      "alert": level, "basis": basis}, headers=adm)
