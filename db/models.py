@@ -484,3 +484,15 @@ class InspectionChange(Base):
     values: Mapped[dict] = mapped_column(JSON, nullable=False)
     by: Mapped[str] = mapped_column(String(200), nullable=False)
     at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+
+
+class PrognosisSummary(Base):
+    """The asset's last ``GET .../prognosis`` answer (issue 24) and the hash of the inputs it was
+    computed from (service/prognosis.py): a GET with the same inputs answers it without the update."""
+
+    __tablename__ = "prognosis_summaries"
+
+    asset_id: Mapped[int] = mapped_column(ForeignKey("assets.id", ondelete="CASCADE"), primary_key=True)
+    inputs_key: Mapped[str] = mapped_column(String(64), nullable=False)
+    body: Mapped[dict] = mapped_column(JSON, nullable=False)
+    computed_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, onupdate=utcnow, nullable=False)

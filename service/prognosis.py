@@ -14,15 +14,18 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import logging
+import threading
+import time
 from datetime import datetime, timedelta
 from typing import Any
 
 import numpy as np
 from sqlalchemy import func, select
 from sqlalchemy.exc import IntegrityError
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, sessionmaker
 
-from db.models import Analysis, Asset, Record, TwinCurveRow
+from db.models import Analysis, Asset, InspectionChange, PrognosisSummary, Record, TwinCurveRow
 from twin.curves import fingerprint
 from twin.prognosis import Observations, Summary, gaussian_loglik, update
 from twin.wear import WearSettings
@@ -30,7 +33,8 @@ from twin.wear_law import TableGrid, WearRateTable, tabulate_wear_rate
 
 from service.fleet import trends as dashboard
 from service.fleet import inspections
-from service.monitor import asset_context
+from service.errors import Unavailable
+from service.monitor import Monitor, asset_context
 from service.settings import Settings
 from service.analysis.twin_views import TwinContext
 from service.storage import get_or_404
@@ -41,6 +45,15 @@ FALLBACK_GRID_UM = np.arange(0.0, 60.0 + 0.25, 0.5)
 RECENT_HOURS = 720.0
 #: 90 % two-sided normal quantile, for the linear fit's interval.
 Z90 = 1.6448536269514722
+#: Retry-After (s) of the 503 while the wear-rate table is built: about one build on a quiet core.
+PREPARING_RETRY_S = 15
+#: How often a table build waiting for a free build slot looks again (s).
+TABLE_SLOT_POLL_S = 1.0
+#: Part of every stored answer's key: a change of the answer's shape or of the update makes the
+#: stored answers stale.
+SUMMARY_VERSION = 1
+
+log = logging.getLogger("gearwatch.prognosis")
 
 
 def table_settings(settings: Settings) -> tuple[TableGrid, WearSettings]:
@@ -72,26 +85,72 @@ def table_key(ctx: TwinContext, settings: Settings) -> str:
                                                     "wear-rate-table").encode()).hexdigest()[:54]
 
 
-def wear_table(s: Session, asset: Asset, settings: Settings, ctx: TwinContext | None = None) -> WearRateTable:
-    """The asset's wear-rate table: built once (one simulate_wear run per grid point) and kept in
-    the twin-curve store under a key of every input."""
-    ctx = ctx or asset_context(asset)
-    grid, wear_settings = table_settings(settings)
-    key = table_key(ctx, settings)
+def stored_table(s: Session, key: str) -> WearRateTable | None:
+    """The wear-rate table stored under ``key``, or None (a damaged row is dropped: it is rebuilt)."""
     row = s.scalar(select(TwinCurveRow).where(TwinCurveRow.key == key))
-    if row is not None:
-        try:
-            return _from_bytes(row.arrays, key)
-        except (ValueError, KeyError, OSError):
-            s.delete(row)
-            s.commit()
-    table = tabulate_wear_rate(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, grid, wear_settings)
+    if row is None:
+        return None
     try:
-        s.add(TwinCurveRow(key=key, arrays=_to_bytes(table, key)))
+        return _from_bytes(row.arrays, key)
+    except (ValueError, KeyError, OSError):
+        s.delete(row)
         s.commit()
-    except IntegrityError:  # another request stored it first: same inputs, same table
-        s.rollback()
+        return None
+
+
+def build_table(sessions: sessionmaker[Session], asset_id: int, settings: Settings) -> WearRateTable | None:
+    """Build the asset's wear-rate table (one simulate_wear run per grid point: seconds on a quiet
+    core, minutes on a busy one) and store it in the twin-curve store under a key of every input;
+    None when the asset is gone. No session is held during the build."""
+    with sessions() as s:
+        asset = s.get(Asset, asset_id)
+        if asset is None:
+            return None
+        ctx = asset_context(asset)
+        key = table_key(ctx, settings)
+        table = stored_table(s, key)
+    if table is not None:
+        return table
+    grid, wear_settings = table_settings(settings)
+    table = tabulate_wear_rate(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, grid, wear_settings)
+    with sessions() as s:
+        try:
+            s.add(TwinCurveRow(key=key, arrays=_to_bytes(table, key)))
+            s.commit()
+        except IntegrityError:  # another process stored it first: same inputs, same table
+            s.rollback()
     return table
+
+
+#: Table keys this process is building; a second request for one starts no second build.
+_building: set[str] = set()
+_building_guard = threading.Lock()
+
+
+def prepare_table(monitor: Monitor, asset_id: int, key: str) -> None:
+    """Build the table of ``key`` in a background thread unless this process builds it already; the
+    build waits for one of the ``GEARWATCH_MAX_CURVE_BUILDS`` slots twin curves use (the same CPU).
+    Two processes asked at once may both build it: the store keeps one, nothing is wrong."""
+    with _building_guard:
+        if key in _building:
+            return
+        _building.add(key)
+
+    def run() -> None:
+        try:
+            while True:
+                with monitor.curve_builds.hold() as slot:
+                    if slot is not None:
+                        build_table(monitor.sessions, asset_id, monitor.settings)
+                        return
+                time.sleep(TABLE_SLOT_POLL_S)
+        except Exception:  # logged; the next GET starts another build
+            log.exception("building the wear-rate table %s of asset %d failed", key, asset_id)
+        finally:
+            with _building_guard:
+                _building.discard(key)
+
+    threading.Thread(target=run, name="gearwatch-wear-table", daemon=True).start()
 
 
 def _summary(x: Summary) -> dict[str, Any]:
@@ -146,11 +205,59 @@ def _linear(hours: np.ndarray, depth: np.ndarray, lo: np.ndarray, hi: np.ndarray
     return out
 
 
-def prognosis(s: Session, asset_id: int, settings: Settings) -> dict[str, Any]:
-    """``GET /api/v1/assets/{id}/prognosis`` (contract of issue 24)."""
+def _inputs_key(s: Session, asset: Asset, table: str) -> str:
+    """A hash of everything the answer depends on, from three aggregate queries (a few ms for 10,000
+    records): the table's key (gearbox and settings), the wear limit, the records with operating
+    hours (count, last id, sums of their hours and given points, first and last times), their
+    analyses (count, last id, last analysed at: a re-analysis writes created_at anew, sums of depth
+    and interval) and the inspections' change history (every create, update and delete appends)."""
+    with_hours = (Record.asset_id == asset.id, Record.operating_hours.is_not(None))
+    records = s.execute(select(func.count(), func.max(Record.id), func.sum(Record.operating_hours), func.sum(Record.speed_rpm),
+                               func.sum(Record.torque_nm), func.min(Record.recorded_at), func.max(Record.recorded_at))
+                        .where(*with_hours)).one()
+    analyses = s.execute(select(func.count(), func.max(Analysis.id), func.max(Analysis.created_at), func.sum(Analysis.wear_depth_um),
+                                func.sum(Analysis.wear_lo_um), func.sum(Analysis.wear_hi_um))
+                         .where(Analysis.asset_id == asset.id)).one()
+    changes = s.execute(select(func.count(), func.max(InspectionChange.id)).where(InspectionChange.asset_id == asset.id)).one()
+    text = repr((SUMMARY_VERSION, table, asset.wear_limit_um, asset.created_at, tuple(records), tuple(analyses), tuple(changes)))
+    return hashlib.sha256(text.encode()).hexdigest()
+
+
+def prognosis(s: Session, asset_id: int, monitor: Monitor) -> dict[str, Any]:
+    """``GET /api/v1/assets/{id}/prognosis`` (contract of issue 24).
+
+    The answer is kept per asset under :func:`_inputs_key`: while the inputs are unchanged a GET is
+    that key and one row's lookup, and a new record, analysis or inspection change runs the update
+    once. Without the asset's wear-rate table (a new gearbox or new table settings) the answer is
+    :class:`Unavailable` (503 with Retry-After, "being prepared") and the table is built in the
+    background: never inside a request."""
     asset = get_or_404(s, Asset, asset_id)
     ctx = asset_context(asset)
-    table = wear_table(s, asset, settings, ctx)
+    key = table_key(ctx, monitor.settings)
+    inputs = _inputs_key(s, asset, key)
+    kept = s.get(PrognosisSummary, asset_id)
+    if kept is not None and kept.inputs_key == inputs:
+        return kept.body
+    table = stored_table(s, key)
+    if table is None:
+        prepare_table(monitor, asset_id, key)
+        raise Unavailable("the prognosis is being prepared: the wear-rate table of the asset's gearbox is being built "
+                          "(once per gearbox and table settings); try again shortly", PREPARING_RETRY_S)
+    body = _answer(s, asset, ctx, table)
+    if kept is None:
+        s.add(PrognosisSummary(asset_id=asset_id, inputs_key=inputs, body=body))
+    else:
+        kept.inputs_key, kept.body = inputs, body
+    try:
+        s.commit()
+    except IntegrityError:  # a concurrent GET stored its answer first: the same inputs, the same answer
+        s.rollback()
+    return body
+
+
+def _answer(s: Session, asset: Asset, ctx: TwinContext, table: WearRateTable) -> dict[str, Any]:
+    """The update over the asset's stored records and inspections, in the contract's shape."""
+    asset_id = asset.id
     nominal_rpm, nominal_nm = ctx.op.speed_rpm, ctx.op.torque_nm
     wear = Analysis.payload["wear"]
     # JSON as text: most analyses have neither key, and decoding every null row costs more than the update
@@ -161,10 +268,10 @@ def prognosis(s: Session, asset_id: int, settings: Settings) -> dict[str, Any]:
                      .where(Record.asset_id == asset_id, Record.operating_hours.is_not(None))
                      .order_by(Record.operating_hours, Record.id)).all()
     cols = list(zip(*rows)) if rows else [()] * 8
-    nan = float("nan")
 
-    def column(k: int, default: float = nan) -> np.ndarray:
-        return np.array([default if v is None else v for v in cols[k]], dtype=float)
+    def column(k: int, default: float = float("nan")) -> np.ndarray:
+        values = np.array(cols[k], dtype=float)  # None becomes NaN
+        return np.where(np.isnan(values), default, values)
 
     hours = column(0)
     speed = column(1, nominal_rpm)

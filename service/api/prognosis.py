@@ -75,5 +75,7 @@ def inspection_history(asset_id: DbInt, session: SessionDep, inspection_id: DbIn
 @router.get("/assets/{asset_id}/prognosis", operation_id="getPrognosis", dependencies=[scope("read")])
 def get_prognosis(asset_id: DbInt, session: SessionDep, monitor: MonitorDep) -> dict[str, Any]:
     """The twin's wear law updated by the asset's inspections and vibration records: expected depth
-    now, hours and date to the wear limit (90 % intervals), beside the data-only linear fit."""
-    return prognosis.prognosis(session, asset_id, monitor.settings)
+    now, hours and date to the wear limit (90 % intervals), beside the data-only linear fit. 503
+    with Retry-After while the wear-rate table of the asset's gearbox is being prepared (once per
+    gearbox and table settings, in the background): ask again then."""
+    return prognosis.prognosis(session, asset_id, monitor)

@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import time
 from datetime import datetime, timedelta, timezone
 
 import numpy as np
 import pytest
+from sqlalchemy import select
 
 from db.models import Analysis, Record
 from db.session import make_engine, session_factory
@@ -67,11 +69,23 @@ def test_inspections_admin_only_and_every_change_kept(client, keys, asset) -> No
     assert client.get("/api/v1/assets/999/inspections", headers=h(keys["read"])).status_code == 404
 
 
+def _prepared(client, url: str, key: str):
+    """The first GET of a gearbox's prognosis is 503 "being prepared" while its wear-rate table is
+    built in the background; then it answers."""
+    first = client.get(url, headers=h(key))
+    assert first.status_code == 503, first.text
+    assert "being prepared" in first.json()["detail"] and int(first.headers["Retry-After"]) > 0
+    deadline = time.monotonic() + 120.0
+    while (r := client.get(url, headers=h(key))).status_code == 503 and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert r.status_code == 200, r.text
+    return r
+
+
 def test_prognosis_contract_and_what_an_inspection_does(client, keys, asset, settings) -> None:
     _add_analyses(settings, asset["id"])
     url = f"/api/v1/assets/{asset['id']}/prognosis"
-    before = client.get(url, headers=h(keys["read"]))
-    assert before.status_code == 200, before.text
+    before = _prepared(client, url, keys["read"])
     p = before.json()
     assert p["method"] == "twin"
     for key in ("wear_rate_scale", "bias_um", "expected_depth_um", "hours_to_limit", "date_to_limit"):
@@ -109,3 +123,27 @@ def test_inspections_on_the_wear_trend_and_in_reports(client, keys, asset) -> No
     assert shown[0]["lo"] == pytest.approx(6.0 - 1.96) and shown[0]["hi"] == pytest.approx(6.0 + 1.96)
     svg = charts.wear_trend([], [5.0, 10.0, 20.0], 20.0, None, "t", "l", inspections=shown)
     assert "inspection (95 % error bar)" in svg and "no wear estimates yet" not in svg
+
+
+def test_prognosis_answer_is_kept_until_an_input_changes(client, keys, asset, settings, monkeypatch) -> None:
+    from service import prognosis
+
+    _add_analyses(settings, asset["id"])
+    url = f"/api/v1/assets/{asset['id']}/prognosis"
+    first = _prepared(client, url, keys["read"]).json()
+
+    def no_update(*_args, **_kwargs):
+        raise AssertionError("the update ran although no input changed")
+
+    monkeypatch.setattr(prognosis, "update", no_update)
+    assert client.get(url, headers=h(keys["read"])).json() == first
+    # a re-analysis rewrites an analysis in place (a new created_at and depth): the update runs again
+    engine = make_engine(settings.database)
+    with session_factory(engine)() as s:
+        row = s.scalars(select(Analysis).where(Analysis.asset_id == asset["id"]).order_by(Analysis.id)).first()
+        row.wear_depth_um, row.created_at = row.wear_depth_um + 1.0, datetime.now(timezone.utc)
+        s.commit()
+    engine.dispose()
+    monkeypatch.undo()
+    again = client.get(url, headers=h(keys["read"]))
+    assert again.status_code == 200 and again.json() != first
