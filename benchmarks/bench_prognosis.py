@@ -19,6 +19,7 @@ stored in its database, inspections over the API, the prognosis over the API.
 
 from __future__ import annotations
 
+import argparse
 import math
 import os
 import sys
@@ -39,11 +40,11 @@ from fastapi.testclient import TestClient  # noqa: E402
 
 from _results import write_section  # noqa: E402
 from db.migrate import upgrade  # noqa: E402
-from db.models import Analysis, Asset, Record  # noqa: E402
+from db.models import Analysis, Record  # noqa: E402
 from db.session import make_engine, session_factory  # noqa: E402
 from service.app import create_app  # noqa: E402
 from service.access.keys import create_key  # noqa: E402
-from service.prognosis import table_settings, wear_table  # noqa: E402
+from service.prognosis import build_table, table_settings  # noqa: E402
 from service.settings import Settings  # noqa: E402
 from twin.geometry import mesh_geometry  # noqa: E402
 from twin.presets import preset  # noqa: E402
@@ -53,6 +54,8 @@ PRESET = "paper-gb2-stage1"
 LIMIT_UM = 20.0
 MACHINES = 10
 T0 = datetime(2026, 1, 1, tzinfo=timezone.utc)
+#: Profilometer inspections (1 um) of the two-inspection case; the one-inspection case has the first.
+INSPECTION_HOURS = (300.0, 500.0)
 
 
 def truth_of(seed: int) -> dict:
@@ -80,10 +83,14 @@ def truth_of(seed: int) -> dict:
     k = int(np.argmax(depth >= LIMIT_UM))
     h_prev, d_prev = (0.0, 0.0) if k == 0 else (result.hours[k - 1], depth[k - 1])
     limit_h = h_prev + (LIMIT_UM - d_prev) / (depth[k] - d_prev) * (result.hours[k] - h_prev)
+    bias, gain = float(rng.normal(0.0, 0.3)), float(rng.normal(0.0, 0.05))
+    # one error per record hour and per inspection hour, drawn once: the cases of a machine differ
+    # only in which inspections they see (a draw per case made "no inspection" vs "one inspection"
+    # a comparison of two noise realisations, which moved the count from 8 to 5 of 10 by itself)
     return {"seed": seed, "scale": scale, "friction": friction, "hours": result.hours, "depth": depth,
-            "torque": op.torque_nm * factors, "limit_h": float(limit_h), "bias": float(rng.normal(0.0, 0.3)),
-            "gain": float(rng.normal(0.0, 0.05)),
-            "rng": rng}
+            "torque": op.torque_nm * factors, "limit_h": float(limit_h), "bias": bias, "gain": gain,
+            "record_noise": rng.normal(0.0, 1.0, result.hours.size),
+            "inspection_error": dict(zip(INSPECTION_HOURS, rng.normal(0.0, 1.0, len(INSPECTION_HOURS)).tolist()))}
 
 
 def add_records(settings: Settings, asset_id: int, hours: np.ndarray, torque: np.ndarray, depth: np.ndarray,
@@ -119,11 +126,10 @@ def run_case(client: TestClient, admin: str, settings: Settings, m: dict, name: 
     hours, true = m["hours"][keep], m["depth"][keep]
     torque = m["torque"][np.searchsorted(np.arange(0.0, 1e6, 24.0), hours, side="right") - 1]
     sigma = 0.2 + 0.03 * true
-    noise = np.random.default_rng(m["seed"] * 7 + len(inspect_at)).normal(0.0, 1.0, hours.size)
+    noise = m["record_noise"][keep]
     add_records(settings, asset_id, hours, torque, true * (1 + m["gain"]) + m["bias"] + sigma * noise, sigma)
-    rng = np.random.default_rng(m["seed"] * 11 + len(inspect_at))
     for at in inspect_at:
-        measured = float(np.interp(at, m["hours"], m["depth"]) + rng.normal(0.0, 1.0))
+        measured = float(np.interp(at, m["hours"], m["depth"]) + m["inspection_error"][at])
         r = client.post(f"/api/v1/assets/{asset_id}/inspections", headers={"X-API-Key": admin}, json={
             "inspected_at": (T0 + timedelta(hours=at)).isoformat(), "operating_hours": at,
             "max_wear_depth_um": measured, "uncertainty_um": 1.0, "member": "driven", "method": "profilometer"})
@@ -139,6 +145,7 @@ def run_case(client: TestClient, admin: str, settings: Settings, m: dict, name: 
 
 
 def latency(client: TestClient, admin: str, settings: Settings) -> dict:
+    load = os.getloadavg()
     r = client.post("/api/v1/assets", json={"name": "big", "preset": PRESET}, headers={"X-API-Key": admin})
     asset_id = r.json()["id"]
     rng = np.random.default_rng(5)
@@ -148,12 +155,22 @@ def latency(client: TestClient, admin: str, settings: Settings) -> dict:
     t = time.perf_counter()
     add_records(settings, asset_id, hours, 491.7 * rng.uniform(0.75, 1.25, hours.size), depth + sigma * rng.normal(size=hours.size), sigma)
     fill_s = time.perf_counter() - t
-    for k, at in enumerate((1000.0, 3000.0, 5000.0, 7000.0, 9000.0)):
-        client.post(f"/api/v1/assets/{asset_id}/inspections", headers={"X-API-Key": admin}, json={
+    for at in (1000.0, 3000.0, 5000.0, 7000.0, 9000.0):
+        made = client.post(f"/api/v1/assets/{asset_id}/inspections", headers={"X-API-Key": admin}, json={
             "inspected_at": (T0 + timedelta(hours=at)).isoformat(), "operating_hours": at,
             "max_wear_depth_um": float(20.0 * (at / 10000.0) ** 0.55), "uncertainty_um": 1.0, "member": "driven",
             "method": "replica"})
-    out = {"fill_s": fill_s}
+    out = {"fill_s": fill_s, "load": load}
+    # the update's own cost: each change of an inspection (here its note) is a new input
+    times = []
+    for k in range(20):
+        client.patch(f"/api/v1/assets/{asset_id}/inspections/{made.json()['id']}", headers={"X-API-Key": admin},
+                     json={"note": f"revision {k}"})
+        t = time.perf_counter()
+        r = client.get(f"/api/v1/assets/{asset_id}/prognosis", headers={"X-API-Key": admin})
+        times.append(time.perf_counter() - t)
+        assert r.status_code == 200, r.text
+    out["prognosis_update"] = (float(np.percentile(times, 50)) * 1e3, float(np.percentile(times, 95)) * 1e3)
     for label, url in (("prognosis", f"/api/v1/assets/{asset_id}/prognosis"), ("wear_rate", f"/api/v1/assets/{asset_id}/wear-rate")):
         client.get(url, headers={"X-API-Key": admin})  # warm
         times = []
@@ -167,7 +184,49 @@ def latency(client: TestClient, admin: str, settings: Settings) -> dict:
     return out
 
 
+def accuracy(client: TestClient, admin: str, settings: Settings, seeds: range) -> tuple[str, str]:
+    """The three cases and the linear fit on the machines of ``seeds``: (summary rows, machine table)."""
+    rows = []
+    for seed in seeds:
+        m = truth_of(seed)
+        one = run_case(client, admin, settings, m, f"m{seed}-one", 300.0, INSPECTION_HOURS[:1])
+        two = run_case(client, admin, settings, m, f"m{seed}-two", 500.0, INSPECTION_HOURS)
+        none = run_case(client, admin, settings, m, f"m{seed}-none", 300.0, ())
+        rows.append((m, one, two, none))
+        print(seed, f"s={m['scale']:.2f} limit at {m['limit_h']:.0f} h", {k: round(v["err"], 3) for k, v in
+                                                                           (("one", one), ("two", two), ("none", none))}, flush=True)
+
+    def count(idx: int, tol: float) -> str:
+        return (f"{sum(1 for r in rows if r[idx]['err'] <= tol)} / {len(rows)} | "
+                f"{sum(1 for r in rows if r[idx]['covered'])} / {len(rows)}")
+
+    def fmt(x: float | None) -> str:
+        return "beyond" if x is None else f"{x:.0f}"
+
+    name = f"seeds {seeds.start}-{seeds.stop - 1}"
+    linear = sum(1 for r in rows if r[1]["linear_err"] is not None and r[1]["linear_err"] <= 0.15)
+    summary = [f"| {name} | twin + inspection at 300 h (15 %) | **{count(1, 0.15)}** |",
+               f"| {name} | twin + inspections at 300 h and 500 h (10 %) | **{count(2, 0.10)}** |",
+               f"| {name} | twin, no inspection, at 300 h (15 %) | {count(3, 0.15)} |",
+               f"| {name} | linear fit of the vibration depths at 300 h (GET .../wear-rate, 15 %) | {linear} / {len(rows)} | - |"]
+    lines = ["| machine | true s | friction | limit at h | truth from 300 h | twin + 1 inspection: median [90 %] | err | "
+             "twin, no inspection: median [90 %] | err | linear fit | err | truth from 500 h | twin + 2 inspections: median [90 %] | err |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for m, one, two, none in rows:
+        lines.append(f"| {m['seed']} | {m['scale']:.2f} | {m['friction']:.3f} | {m['limit_h']:.0f} | {one['truth']:.0f} | "
+                     f"{fmt(one['median'])} [{fmt(one['lo'])}, {fmt(one['hi'])}] | {one['err']:.1%} | "
+                     f"{fmt(none['median'])} [{fmt(none['lo'])}, {fmt(none['hi'])}] | {none['err']:.1%} | "
+                     f"{fmt(one['linear'])} | {'-' if one['linear_err'] is None else format(one['linear_err'], '.1%')} | "
+                     f"{two['truth']:.0f} | {fmt(two['median'])} [{fmt(two['lo'])}, {fmt(two['hi'])}] | {two['err']:.1%} |")
+    return "\n".join(summary), "\n".join(lines)
+
+
 def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--part", choices=("all", "accuracy", "latency"), default="all")
+    parser.add_argument("--seed-sets", type=int, nargs="+", default=[0, 10], metavar="FIRST",
+                        help=f"first seed of each set of {MACHINES} machines (default: 0 10, i.e. seeds 0-9 and 10-19)")
+    args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
         settings = Settings(data_dir=Path(tmp) / "data", cache_dir=Path(tmp) / "cache",
                             database_url=f"sqlite:///{tmp}/bench.db", analysis_workers=0)
@@ -178,68 +237,47 @@ def main() -> None:
         with TestClient(create_app(settings), client=("127.0.0.1", 50000)) as client:
             r = client.post("/api/v1/assets", json={"name": "table", "preset": PRESET}, headers={"X-API-Key": admin})
             t = time.perf_counter()
-            with session_factory(engine)() as s:
-                wear_table(s, s.get(Asset, r.json()["id"]), settings)
+            build_table(session_factory(engine), r.json()["id"], settings)
             table_s = time.perf_counter() - t
             print(f"wear-rate table built in {table_s:.1f} s", flush=True)
-            rows = []
-            for seed in range(MACHINES):
-                m = truth_of(seed)
-                one = run_case(client, admin, settings, m, f"m{seed}-one", 300.0, (300.0,))
-                two = run_case(client, admin, settings, m, f"m{seed}-two", 500.0, (300.0, 500.0))
-                none = run_case(client, admin, settings, m, f"m{seed}-none", 300.0, ())
-                rows.append((m, one, two, none))
-                print(seed, f"s={m['scale']:.2f} limit at {m['limit_h']:.0f} h", {k: round(v["err"], 3) for k, v in
-                                                                                   (("one", one), ("two", two), ("none", none))}, flush=True)
-            lat = latency(client, admin, settings)
+            sets = [accuracy(client, admin, settings, range(first, first + MACHINES))
+                    for first in (args.seed_sets if args.part in ("all", "accuracy") else [])]
+            lat = latency(client, admin, settings) if args.part in ("all", "latency") else None
         engine.dispose()
-
-    def count(key: str, tol: float) -> tuple[int, int]:
-        idx = {"one": 1, "two": 2, "none": 3}[key]
-        return (sum(1 for r in rows if r[idx]["err"] <= tol), sum(1 for r in rows if r[idx]["covered"]))
-
-    def fmt(x: float | None) -> str:
-        return "beyond" if x is None else f"{x:.0f}"
-
-    lines = ["| machine | true s | friction | limit at h | truth from 300 h | twin + 1 inspection: median [90 %] | err | "
-             "twin, no inspection: median [90 %] | err | linear fit | err | truth from 500 h | twin + 2 inspections: median [90 %] | err |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for m, one, two, none in rows:
-        lines.append(f"| {m['seed']} | {m['scale']:.2f} | {m['friction']:.3f} | {m['limit_h']:.0f} | {one['truth']:.0f} | "
-                     f"{fmt(one['median'])} [{fmt(one['lo'])}, {fmt(one['hi'])}] | {one['err']:.1%} | "
-                     f"{fmt(none['median'])} [{fmt(none['lo'])}, {fmt(none['hi'])}] | {none['err']:.1%} | "
-                     f"{fmt(one['linear'])} | {'-' if one['linear_err'] is None else format(one['linear_err'], '.1%')} | "
-                     f"{two['truth']:.0f} | {fmt(two['median'])} [{fmt(two['lo'])}, {fmt(two['hi'])}] | {two['err']:.1%} |")
-    w1, c1 = count("one", 0.15)
-    w2, c2 = count("two", 0.10)
-    wn, cn = count("none", 0.15)
-    wl = sum(1 for r in rows if r[1]["linear_err"] is not None and r[1]["linear_err"] <= 0.15)
-    load = os.getloadavg()[0]
-    body = f"""Command: `.venv/bin/python benchmarks/bench_prognosis.py` (paper GB2 stage 1, wear limit {LIMIT_UM:g} um;
-wear-rate table: the service default grid, 3 speeds x 5 torques, 20 x 12 cells, built in {table_s:.0f} s on
-this loaded machine). Ten machines (seeds 0-9): s ~ log-normal(0, 0.5), friction 0.05 x log-normal(0, 0.2),
+    command = " ".join(["`.venv/bin/python benchmarks/bench_prognosis.py", *sys.argv[1:]]) + "`"
+    if sets:
+        body = f"""Command: {command} (paper GB2 stage 1, wear limit {LIMIT_UM:g} um;
+wear-rate table: the service default grid, 3 speeds x 5 torques, 20 x 12 cells, built in {table_s:.0f} s).
+Machines: s ~ log-normal(0, 0.5), friction 0.05 x log-normal(0, 0.2),
 true wear `simulate_wear` under the machine's own torque history (uniform +-25 %, new every 24 h, worn profile
 carried); records every 24 h. **The vibration estimates come from a model of the estimator's error, not the
 vibration pipeline** (from bench_closed_loop.py's mismatch figures: per machine N(0, 0.3 um) + N(0, 5 %) of the
 depth, per record N(0, 0.2 um + 3 % of depth); stored as depth and 95 % interval, so the service's Gaussian
-fallback likelihood is what is used). Profilometer inspections
-(1 um) of the driven pinion. Truth: hours from the prognosis time until `simulate_wear` crosses the limit.
+fallback likelihood is what is used). Profilometer inspections (1 um) of the driven member, the deeper one.
+Each machine's record and inspection errors are drawn once and shared by its three cases, so the cases differ
+only in the inspections they see. Truth: hours from the prognosis time until `simulate_wear` crosses the limit.
 
-| case | median within tolerance | 90 % interval covers |
+| seeds | case (tolerance) | median within tolerance | 90 % interval covers |
+|---|---|---|---|
+{chr(10).join(summary for summary, _ in sets)}
+
+{(chr(10) * 2).join(table for _, table in sets)}"""
+        write_section("Twin prognosis (bench_prognosis.py)", body)
+        print(body)
+    if lat is not None:
+        body = f"""Command: {command}; in-process HTTP client, SQLite, {lat['inputs']['records']} records and
+{lat['inputs']['inspections']} inspections, 40 calls each after one warm-up, same run:
+
+| request | p50 ms | p95 ms |
 |---|---|---|
-| twin + inspection at 300 h (tolerance 15 %) | **{w1} / 10** | **{c1} / 10** |
-| twin + inspections at 300 h and 500 h (tolerance 10 %) | **{w2} / 10** | **{c2} / 10** |
-| twin, no inspection, at 300 h (baseline, 15 %) | {wn} / 10 | {cn} / 10 |
-| linear fit of the vibration depths at 300 h (baseline, GET .../wear-rate, 15 %) | {wl} / 10 | - |
+| `GET .../prognosis` (the cached summary: inputs unchanged) | {lat['prognosis'][0]:.1f} | **{lat['prognosis'][1]:.1f}** |
+| `GET .../prognosis` after each new inspection (the update runs) | {lat['prognosis_update'][0]:.0f} | {lat['prognosis_update'][1]:.0f} |
+| baseline `GET .../wear-rate` over the same rows | {lat['wear_rate'][0]:.0f} | {lat['wear_rate'][1]:.0f} |
 
-{chr(10).join(lines)}
-
-Latency (in-process HTTP client, SQLite, {lat['inputs']['records']} records and {lat['inputs']['inspections']} inspections,
-40 calls after one warm-up, same run): `GET .../prognosis` p50 {lat['prognosis'][0]:.0f} ms, **p95 {lat['prognosis'][1]:.0f} ms**;
-baseline `GET .../wear-rate` p50 {lat['wear_rate'][0]:.0f} ms, p95 {lat['wear_rate'][1]:.0f} ms. (Filling the 10,000 rows took {lat['fill_s']:.0f} s.)
-The machine was shared with other engineers' jobs while this ran (load average {load:.0f} on 2 cores at the end)."""
-    write_section("Twin prognosis (bench_prognosis.py)", body)
-    print(body)
+`uptime` load average {lat['load'][0]:.1f} before, {os.getloadavg()[0]:.1f} after, on {os.cpu_count()} cores shared with
+other jobs. (Filling the 10,000 rows took {lat['fill_s']:.0f} s.)"""
+        write_section("Twin prognosis latency (bench_prognosis.py --part latency)", body)
+        print(body)
 
 
 if __name__ == "__main__":
