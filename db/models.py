@@ -104,7 +104,9 @@ class Record(Base):
     __table_args__ = (UniqueConstraint("asset_id", "content_hash"), Index("ix_records_asset_time", "asset_id", "recorded_at"),
                       # housekeeping asks which blobs any record references
                       Index("ix_records_content_hash", "content_hash"),
-                      Index("ix_records_status_queued", "status", "queued_at"))
+                      Index("ix_records_status_queued", "status", "queued_at"),
+                      # the prognosis: its inputs' key counts them, its update reads them in hours order
+                      Index("ix_records_asset_hours", "asset_id", "operating_hours"))
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     asset_id: Mapped[int] = mapped_column(ForeignKey("assets.id", ondelete="CASCADE"), nullable=False)
@@ -144,7 +146,9 @@ class Analysis(Base):
     recalibration without reading the raw file again."""
 
     __tablename__ = "analyses"
-    __table_args__ = (Index("ix_analyses_asset_time", "asset_id", "recorded_at"),)
+    __table_args__ = (Index("ix_analyses_asset_time", "asset_id", "recorded_at"),
+                      # the prognosis inputs' key: count, last id and last analysed at, from the index alone
+                      Index("ix_analyses_asset_created", "asset_id", "created_at"))
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     record_id: Mapped[int] = mapped_column(ForeignKey("records.id", ondelete="CASCADE"), unique=True, nullable=False)

@@ -206,17 +206,15 @@ def _linear(hours: np.ndarray, depth: np.ndarray, lo: np.ndarray, hi: np.ndarray
 
 
 def _inputs_key(s: Session, asset: Asset, table: str) -> str:
-    """A hash of everything the answer depends on, from three aggregate queries (a few ms for 10,000
-    records): the table's key (gearbox and settings), the wear limit, the records with operating
-    hours (count, last id, sums of their hours and given points, first and last times), their
-    analyses (count, last id, last analysed at: a re-analysis writes created_at anew, sums of depth
-    and interval) and the inspections' change history (every create, update and delete appends)."""
-    with_hours = (Record.asset_id == asset.id, Record.operating_hours.is_not(None))
-    records = s.execute(select(func.count(), func.max(Record.id), func.sum(Record.operating_hours), func.sum(Record.speed_rpm),
-                               func.sum(Record.torque_nm), func.min(Record.recorded_at), func.max(Record.recorded_at))
-                        .where(*with_hours)).one()
-    analyses = s.execute(select(func.count(), func.max(Analysis.id), func.max(Analysis.created_at), func.sum(Analysis.wear_depth_um),
-                                func.sum(Analysis.wear_lo_um), func.sum(Analysis.wear_hi_um))
+    """A hash of everything the answer depends on, from three aggregates that the indexes answer
+    alone (about a millisecond each for 10,000 records): the table's key (gearbox and settings), the
+    wear limit, the records with operating hours (count, last id: a record's hours and given point
+    never change), their analyses (count, last id, last ``created_at``, which every analysis and
+    re-analysis writes anew, in the same row as the depth and the profile) and the inspections'
+    change history (every create, update and delete appends a row)."""
+    records = s.execute(select(func.count(), func.max(Record.id))
+                        .where(Record.asset_id == asset.id, Record.operating_hours.is_not(None))).one()
+    analyses = s.execute(select(func.count(), func.max(Analysis.id), func.max(Analysis.created_at))
                          .where(Analysis.asset_id == asset.id)).one()
     changes = s.execute(select(func.count(), func.max(InspectionChange.id)).where(InspectionChange.asset_id == asset.id)).one()
     text = repr((SUMMARY_VERSION, table, asset.wear_limit_um, asset.created_at, tuple(records), tuple(analyses), tuple(changes)))
