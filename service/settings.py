@@ -46,7 +46,7 @@ class Settings(BaseSettings):
     ``GEARWATCH_OUTBOX_BACKOFF_S``: the wait after a first failed delivery (doubled per attempt);
     ``GEARWATCH_OUTBOX_CLAIM_LEASE_S``: how long a claimed delivery is its drainer's alone.
     ``GEARWATCH_WEAR_TABLE_*``: the grid of the asset's wear-rate table for the prognosis (built
-    once per asset on its first prognosis; JSON lists for the factors).
+    once per gearbox in the background after its first prognosis request; JSON lists for the factors).
 
     Alarm notifications (``service.notify.channels``): ``GEARWATCH_SMTP_URL`` (``smtp://user:pass@host:port``
     or ``smtps://``; STARTTLS when the server offers it), ``GEARWATCH_SMTP_FROM`` (the sender address),
