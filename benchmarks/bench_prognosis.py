@@ -14,7 +14,7 @@ interval it reports; the record stores depth and 95 % interval, so the service t
 fallback. Everything else is the service's own path: records and analyses
 stored in its database, inspections over the API, the prognosis over the API.
 
-    .venv/bin/python benchmarks/bench_prognosis.py
+    .venv/bin/python benchmarks/bench_prognosis.py [--part accuracy|latency] [--seed-sets 0 10]
 """
 
 from __future__ import annotations
@@ -196,17 +196,18 @@ def accuracy(client: TestClient, admin: str, settings: Settings, seeds: range) -
         print(seed, f"s={m['scale']:.2f} limit at {m['limit_h']:.0f} h", {k: round(v["err"], 3) for k, v in
                                                                            (("one", one), ("two", two), ("none", none))}, flush=True)
 
-    def count(idx: int, tol: float) -> str:
-        return (f"{sum(1 for r in rows if r[idx]['err'] <= tol)} / {len(rows)} | "
-                f"{sum(1 for r in rows if r[idx]['covered'])} / {len(rows)}")
+    def count(idx: int, tol: float, bold: str = "") -> str:
+        within = sum(1 for r in rows if r[idx]["err"] <= tol)
+        covered = sum(1 for r in rows if r[idx]["covered"])
+        return f"{bold}{within} / {len(rows)}{bold} | {bold}{covered} / {len(rows)}{bold}"
 
     def fmt(x: float | None) -> str:
         return "beyond" if x is None else f"{x:.0f}"
 
     name = f"seeds {seeds.start}-{seeds.stop - 1}"
     linear = sum(1 for r in rows if r[1]["linear_err"] is not None and r[1]["linear_err"] <= 0.15)
-    summary = [f"| {name} | twin + inspection at 300 h (15 %) | **{count(1, 0.15)}** |",
-               f"| {name} | twin + inspections at 300 h and 500 h (10 %) | **{count(2, 0.10)}** |",
+    summary = [f"| {name} | twin + inspection at 300 h (15 %) | {count(1, 0.15, '**')} |",
+               f"| {name} | twin + inspections at 300 h and 500 h (10 %) | {count(2, 0.10, '**')} |",
                f"| {name} | twin, no inspection, at 300 h (15 %) | {count(3, 0.15)} |",
                f"| {name} | linear fit of the vibration depths at 300 h (GET .../wear-rate, 15 %) | {linear} / {len(rows)} | - |"]
     lines = ["| machine | true s | friction | limit at h | truth from 300 h | twin + 1 inspection: median [90 %] | err | "
@@ -271,12 +272,12 @@ only in the inspections they see. Truth: hours from the prognosis time until `si
 | request | p50 ms | p95 ms |
 |---|---|---|
 | `GET .../prognosis` (the cached summary: inputs unchanged) | {lat['prognosis'][0]:.1f} | **{lat['prognosis'][1]:.1f}** |
-| `GET .../prognosis` after each new inspection (the update runs) | {lat['prognosis_update'][0]:.0f} | {lat['prognosis_update'][1]:.0f} |
+| `GET .../prognosis` after each inspection change (the update runs) | {lat['prognosis_update'][0]:.0f} | {lat['prognosis_update'][1]:.0f} |
 | baseline `GET .../wear-rate` over the same rows | {lat['wear_rate'][0]:.0f} | {lat['wear_rate'][1]:.0f} |
 
 `uptime` load average {lat['load'][0]:.1f} before, {os.getloadavg()[0]:.1f} after, on {os.cpu_count()} cores shared with
 other jobs. (Filling the 10,000 rows took {lat['fill_s']:.0f} s.)"""
-        write_section("Twin prognosis latency (bench_prognosis.py --part latency)", body)
+        write_section("Twin prognosis latency (bench_prognosis.py)", body)
         print(body)
 
 
