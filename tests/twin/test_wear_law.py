@@ -1,4 +1,5 @@
-"""The wear law over a load history against simulate_wear carrying the worn profile (issue 24)."""
+"""The wear law over a load history against simulate_wear carrying the worn profile, and the update
+recovering a machine's wear-rate scale from an inspection (issue 24)."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import pytest
 from twin.geometry import mesh_geometry
 from twin.presets import preset
 from twin.wear import LoadHistory, WearSettings, simulate_wear
+from twin.prognosis import Observations, update
 from twin.wear_law import TableGrid, depth_history_um, tabulate_wear_rate
 
 #: The coarse grid the service tabulates with (service/prognosis.py), both sides alike.
@@ -60,3 +62,22 @@ def test_scale_rescales_time(paper) -> None:
     hours = np.array([100.0, 200.0, 400.0, 800.0])
     depth = depth_history_um(table, hours, np.full(4, op.speed_rpm), np.full(4, op.torque_nm), [1.0, 2.0])
     assert np.allclose(depth[1, :3], depth[0, 1:], rtol=1e-6)
+
+
+def test_an_exact_inspection_recovers_the_scale_and_the_limit(paper) -> None:
+    """The check behind docs/model.md's finding that the update is not why an inspection seemed to
+    hurt: a machine wearing 1.6 times the twin's rate at constant load, no vibration records, one
+    near-exact inspection of the driven member (the deeper one) at 300 h."""
+    geom, pair, op, lub, table = paper
+    scale, limit_um = 1.6, 12.0
+    hours = np.arange(10.0, 4000.0, 10.0)
+    truth = simulate_wear(geom, pair, op, lub, hours, replace(SETTINGS, wear_coefficient_m2_n=SETTINGS.wear_coefficient_m2_n * scale),
+                          stop_depth_m=limit_um * 1e-6)
+    depth = truth.max_depth_m * 1e6
+    limit_h = np.interp(limit_um, depth, truth.hours)
+    none = np.zeros(0)
+    obs = Observations(none, none, none, np.array([0.0, 1.0]), np.zeros((0, 2)), np.array([300.0]),
+                       np.array([np.interp(300.0, truth.hours, depth)]), np.array([0.05]), np.array([1]))
+    p = update(table, obs, 300.0, limit_um, table.load_factor([op.speed_rpm], [op.torque_nm])[0])
+    assert p.wear_rate_scale.median == pytest.approx(scale, rel=0.02)
+    assert p.hours_to_limit.median == pytest.approx(limit_h - 300.0, rel=0.02)
