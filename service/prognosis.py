@@ -45,7 +45,7 @@ FALLBACK_GRID_UM = np.arange(0.0, 60.0 + 0.25, 0.5)
 RECENT_HOURS = 720.0
 #: 90 % two-sided normal quantile, for the linear fit's interval.
 Z90 = 1.6448536269514722
-#: Retry-After (s) of the 503 while the wear-rate table is built: about one build on a quiet core.
+#: Retry-After (s) of the 503 while the wear-rate table is built (4-7 s on a quiet core, minutes on a busy one).
 PREPARING_RETRY_S = 15
 #: How often a table build waiting for a free build slot looks again (s).
 TABLE_SLOT_POLL_S = 1.0
