@@ -44,11 +44,13 @@ from db.models import Analysis, Record  # noqa: E402
 from db.session import make_engine, session_factory  # noqa: E402
 from service.app import create_app  # noqa: E402
 from service.access.keys import create_key  # noqa: E402
-from service.prognosis import build_table, table_settings  # noqa: E402
+from service.prognosis import FALLBACK_GRID_UM, build_table, recent_load_factor, table_settings  # noqa: E402
 from service.settings import Settings  # noqa: E402
 from twin.geometry import mesh_geometry  # noqa: E402
 from twin.presets import preset  # noqa: E402
+from twin.prognosis import Observations, gaussian_loglik, update  # noqa: E402
 from twin.wear import LoadHistory, simulate_wear  # noqa: E402
+from twin.wear_law import WearRateTable, tabulate_wear_rate  # noqa: E402
 
 PRESET = "paper-gb2-stage1"
 LIMIT_UM = 20.0
@@ -58,15 +60,19 @@ T0 = datetime(2026, 1, 1, tzinfo=timezone.utc)
 INSPECTION_HOURS = (300.0, 500.0)
 
 
+def paper() -> tuple:
+    """The benchmark's gearbox: (gearbox, monitored pair, its nominal point, its mesh geometry)."""
+    box = preset(PRESET)
+    pair = box.stage(box.monitored_stage)
+    return box, pair, box.stage_operating_point(box.monitored_stage), mesh_geometry(pair)
+
+
 def truth_of(seed: int) -> dict:
     """One machine: its scale, its load per 24 h, and its true depth every 24 h to the limit."""
     rng = np.random.default_rng(1000 + seed)
     scale = float(np.exp(rng.normal(0.0, 0.5)))
     friction = float(0.05 * np.exp(rng.normal(0.0, 0.2)))
-    box = preset(PRESET)
-    pair = box.stage(box.monitored_stage)
-    op = box.stage_operating_point(box.monitored_stage)
-    geom = mesh_geometry(pair)
+    box, pair, op, geom = paper()
     _, wear_settings = table_settings(Settings())
     settings = replace(wear_settings, wear_coefficient_m2_n=wear_settings.wear_coefficient_m2_n * scale,
                        friction_coefficient=friction)
@@ -118,18 +124,24 @@ def add_records(settings: Settings, asset_id: int, hours: np.ndarray, torque: np
     engine.dispose()
 
 
+def case_data(m: dict, until_h: float, inspect_at: tuple[float, ...]) -> dict:
+    """What a case stores: records every 24 h before ``until_h`` (hours, the torque in force until
+    the next record, the vibration depth and its 1-sigma) and the inspections' measured depths."""
+    keep = m["hours"] <= until_h - 12.0
+    hours, true = m["hours"][keep], m["depth"][keep]
+    sigma = 0.2 + 0.03 * true
+    return {"hours": hours, "torque": m["torque"][np.searchsorted(np.arange(0.0, 1e6, 24.0), hours, side="right") - 1],
+            "depth": true * (1 + m["gain"]) + m["bias"] + sigma * m["record_noise"][keep], "sigma": sigma,
+            "inspections": [(at, float(np.interp(at, m["hours"], m["depth"]) + m["inspection_error"][at])) for at in inspect_at]}
+
+
 def run_case(client: TestClient, admin: str, settings: Settings, m: dict, name: str, until_h: float,
              inspect_at: tuple[float, ...]) -> dict:
     r = client.post("/api/v1/assets", json={"name": name, "preset": PRESET}, headers={"X-API-Key": admin})
     asset_id = r.json()["id"]
-    keep = m["hours"] <= until_h - 12.0  # records every 24 h before the inspection / now
-    hours, true = m["hours"][keep], m["depth"][keep]
-    torque = m["torque"][np.searchsorted(np.arange(0.0, 1e6, 24.0), hours, side="right") - 1]
-    sigma = 0.2 + 0.03 * true
-    noise = m["record_noise"][keep]
-    add_records(settings, asset_id, hours, torque, true * (1 + m["gain"]) + m["bias"] + sigma * noise, sigma)
-    for at in inspect_at:
-        measured = float(np.interp(at, m["hours"], m["depth"]) + m["inspection_error"][at])
+    case = case_data(m, until_h, inspect_at)
+    add_records(settings, asset_id, case["hours"], case["torque"], case["depth"], case["sigma"])
+    for at, measured in case["inspections"]:
         r = client.post(f"/api/v1/assets/{asset_id}/inspections", headers={"X-API-Key": admin}, json={
             "inspected_at": (T0 + timedelta(hours=at)).isoformat(), "operating_hours": at,
             "max_wear_depth_um": measured, "uncertainty_um": 1.0, "member": "driven", "method": "profilometer"})
@@ -142,6 +154,49 @@ def run_case(client: TestClient, admin: str, settings: Settings, m: dict, name: 
     return {"truth": truth, "median": med, "lo": lo, "hi": hi, "err": abs(med - truth) / truth,
             "covered": lo <= truth <= (math.inf if hi is None else hi), "linear": lin,
             "linear_err": None if lin is None else abs(lin - truth) / truth, "scale": p["wear_rate_scale"]["median"]}
+
+
+def direct_case(table: WearRateTable, m: dict, until_h: float, inspect_at: tuple[float, ...]) -> dict:
+    """One case through :func:`twin.prognosis.update` with the inputs the service would give it (the
+    Gaussian fallback on its grid, the nominal speed, the recent load spectrum), for tables the
+    service does not build."""
+    _, _, op, _ = paper()
+    case = case_data(m, until_h, inspect_at)
+    hours, depth, sigma = case["hours"], case["depth"], case["sigma"]
+    at = np.array([a for a, _ in case["inspections"]])
+    speed = np.full(hours.size, op.speed_rpm)
+    obs = Observations(hours, speed, case["torque"], FALLBACK_GRID_UM,
+                       gaussian_loglik(FALLBACK_GRID_UM, depth, np.stack([depth - 1.96 * sigma, depth + 1.96 * sigma], axis=1)),
+                       at, np.array([d for _, d in case["inspections"]]), np.ones(at.size), np.ones(at.size, dtype=np.intp))
+    now = float(max(hours.max(), at.max(initial=0.0)))
+    p = update(table, obs, now, LIMIT_UM, recent_load_factor(table, hours, speed, case["torque"], now, (op.speed_rpm, op.torque_nm)))
+    truth = m["limit_h"] - now
+    lo, hi = p.hours_to_limit.ci90
+    return {"err": abs(p.hours_to_limit.median - truth) / truth, "covered": lo <= truth <= (math.inf if hi is None else hi)}
+
+
+def oracle(seeds: range) -> list[str]:
+    """The same cases on the update directly: with the service's table (it must give the API's
+    counts) and with a table built at each machine's own friction coefficient (a twin without the
+    friction mismatch): rows of counts."""
+    box, pair, op, geom = paper()
+    grid, wear_settings = table_settings(Settings())
+    service_table = tabulate_wear_rate(geom, pair, op, box.lubricant, grid, wear_settings)
+    cases = (("one", 300.0, INSPECTION_HOURS[:1], 0.15), ("two", 500.0, INSPECTION_HOURS, 0.10), ("none", 300.0, (), 0.15))
+    found: dict[str, dict[str, list[dict]]] = {"service": {c[0]: [] for c in cases}, "own": {c[0]: [] for c in cases}}
+    for seed in seeds:
+        m = truth_of(seed)
+        own = tabulate_wear_rate(geom, pair, op, box.lubricant, grid, replace(wear_settings, friction_coefficient=m["friction"]))
+        for name, until_h, inspect_at, _ in cases:
+            found["service"][name].append(direct_case(service_table, m, until_h, inspect_at))
+            found["own"][name].append(direct_case(own, m, until_h, inspect_at))
+        print(seed, "oracle", {k: round(v[-1]["err"], 3) for k, v in found["own"].items()}, flush=True)
+    rows = []
+    for label, key in (("the service's table (friction 0.05)", "service"), ("a table at the machine's own friction", "own")):
+        cells = [f"{sum(r['err'] <= tol for r in found[key][name])} / {len(seeds)} and "
+                 f"{sum(r['covered'] for r in found[key][name])} / {len(seeds)}" for name, _, _, tol in cases]
+        rows.append(f"| {seeds.start}-{seeds.stop - 1} | {label} | " + " | ".join(cells) + " |")
+    return rows
 
 
 def latency(client: TestClient, admin: str, settings: Settings) -> dict:
@@ -224,10 +279,25 @@ def accuracy(client: TestClient, admin: str, settings: Settings, seeds: range) -
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--part", choices=("all", "accuracy", "latency"), default="all")
+    parser.add_argument("--part", choices=("all", "accuracy", "latency", "oracle"), default="all",
+                        help="all: accuracy and latency; oracle: the accuracy cases with the twin at each machine's own friction")
     parser.add_argument("--seed-sets", type=int, nargs="+", default=[0, 10], metavar="FIRST",
                         help=f"first seed of each set of {MACHINES} machines (default: 0 10, i.e. seeds 0-9 and 10-19)")
     args = parser.parse_args()
+    command = " ".join(["`.venv/bin/python benchmarks/bench_prognosis.py", *sys.argv[1:]]) + "`"
+    if args.part == "oracle":
+        rows = [row for first in args.seed_sets for row in oracle(range(first, first + MACHINES))]
+        body = f"""Command: {command}. The accuracy cases of "Twin prognosis" on `twin.prognosis.update` directly,
+with the inputs the service gives it: once with the service's wear-rate table (the same counts as through
+the API) and once with a table built at each machine's own friction coefficient, i.e. a twin without the
+friction mismatch. Cells: median within tolerance and 90 % interval covering the truth.
+
+| seeds | twin's table | one inspection at 300 h (15 %) | two, 300 h and 500 h (10 %) | no inspection (15 %) |
+|---|---|---|---|---|
+{chr(10).join(rows)}"""
+        write_section("Twin prognosis: the friction mismatch (bench_prognosis.py --part oracle)", body)
+        print(body)
+        return
     with tempfile.TemporaryDirectory() as tmp:
         settings = Settings(data_dir=Path(tmp) / "data", cache_dir=Path(tmp) / "cache",
                             database_url=f"sqlite:///{tmp}/bench.db", analysis_workers=0)
@@ -245,7 +315,6 @@ def main() -> None:
                     for first in (args.seed_sets if args.part in ("all", "accuracy") else [])]
             lat = latency(client, admin, settings) if args.part in ("all", "latency") else None
         engine.dispose()
-    command = " ".join(["`.venv/bin/python benchmarks/bench_prognosis.py", *sys.argv[1:]]) + "`"
     if sets:
         body = f"""Command: {command} (paper GB2 stage 1, wear limit {LIMIT_UM:g} um;
 wear-rate table: the service default grid, 3 speeds x 5 torques, 20 x 12 cells, built in {table_s:.0f} s).

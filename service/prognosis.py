@@ -205,6 +205,19 @@ def _linear(hours: np.ndarray, depth: np.ndarray, lo: np.ndarray, hi: np.ndarray
     return out
 
 
+def recent_load_factor(table: WearRateTable, hours: np.ndarray, speed_rpm: np.ndarray, torque_nm: np.ndarray,
+                       now_hours: float, nominal: tuple[float, float]) -> np.ndarray:
+    """The load factor row the prognosis assumes from now on: the recent load spectrum, the records
+    of the last RECENT_HOURS weighted by the hours each ran (until the next record or now); the
+    nominal point without records."""
+    if not hours.size:
+        return table.load_factor([nominal[0]], [nominal[1]])[0]
+    recent = hours >= now_hours - RECENT_HOURS
+    spans = np.diff(np.append(hours, now_hours))[recent]
+    weights = spans if spans.sum() > 0 else np.ones(int(recent.sum()))
+    return np.average(table.load_factor(speed_rpm[recent], torque_nm[recent]), axis=0, weights=weights)
+
+
 def _inputs_key(s: Session, asset: Asset, table: str) -> str:
     """A hash of everything the answer depends on, from three aggregates that the indexes answer
     alone (about a millisecond each for 10,000 records): the table's key (gearbox and settings), the
@@ -288,14 +301,7 @@ def _answer(s: Session, asset: Asset, ctx: TwinContext, table: WearRateTable) ->
     times = [t for t in (last_at, *[x.inspected_at for x in found]) if t is not None]
     now_hours = float(max([*hours.tolist(), *obs.inspection_hours.tolist(), 0.0]))
     at = max(times) if times else asset.created_at
-    # the recent load spectrum: the records of the last RECENT_HOURS, weighted by the hours each ran
-    if hours.size:
-        recent = hours >= now_hours - RECENT_HOURS
-        spans = np.diff(np.append(hours, now_hours))[recent]
-        weights = spans if spans.sum() > 0 else np.ones(int(recent.sum()))
-        future = np.average(table.load_factor(speed[recent], torque[recent]), axis=0, weights=weights)
-    else:
-        future = table.load_factor([nominal_rpm], [nominal_nm])[0]
+    future = recent_load_factor(table, hours, speed, torque, now_hours, (nominal_rpm, nominal_nm))
     calendar_per_hour = 1.0
     if hours.size >= 2 and np.ptp(hours) > 0:
         span = (last_at - first_at).total_seconds() / 3600
