@@ -33,7 +33,6 @@ from twin.wear_law import TableGrid, WearRateTable, tabulate_wear_rate
 
 from service.fleet import trends as dashboard
 from service.fleet import inspections
-from service.errors import Unavailable
 from service.monitor import Monitor, asset_context
 from service.settings import Settings
 from service.analysis.twin_views import TwinContext
@@ -45,7 +44,7 @@ FALLBACK_GRID_UM = np.arange(0.0, 60.0 + 0.25, 0.5)
 RECENT_HOURS = 720.0
 #: 90 % two-sided normal quantile, for the linear fit's interval.
 Z90 = 1.6448536269514722
-#: Retry-After (s) of the 503 while the wear-rate table is built (4-7 s on a quiet core, minutes on a busy one).
+#: Retry-After (s) of the 202 while the wear-rate table is built (4-7 s on a quiet core, minutes on a busy one).
 PREPARING_RETRY_S = 15
 #: How often a table build waiting for a free build slot looks again (s).
 TABLE_SLOT_POLL_S = 1.0
@@ -234,14 +233,14 @@ def _inputs_key(s: Session, asset: Asset, table: str) -> str:
     return hashlib.sha256(text.encode()).hexdigest()
 
 
-def prognosis(s: Session, asset_id: int, monitor: Monitor) -> dict[str, Any]:
-    """``GET /api/v1/assets/{id}/prognosis`` (contract of issue 24).
+def prognosis(s: Session, asset_id: int, monitor: Monitor) -> dict[str, Any] | None:
+    """``GET /api/v1/assets/{id}/prognosis`` (contract of issue 24), or None while it is being
+    prepared.
 
     The answer is kept per asset under :func:`_inputs_key`: while the inputs are unchanged a GET is
     that key and one row's lookup, and a new record, analysis or inspection change runs the update
-    once. Without the asset's wear-rate table (a new gearbox or new table settings) the answer is
-    :class:`Unavailable` (503 with Retry-After, "being prepared") and the table is built in the
-    background: never inside a request."""
+    once. Without the asset's wear-rate table (a new gearbox or new table settings) the table is
+    built in the background, never inside a request, and the answer is None (the route's 202)."""
     asset = get_or_404(s, Asset, asset_id)
     ctx = asset_context(asset)
     key = table_key(ctx, monitor.settings)
@@ -252,8 +251,7 @@ def prognosis(s: Session, asset_id: int, monitor: Monitor) -> dict[str, Any]:
     table = stored_table(s, key)
     if table is None:
         prepare_table(monitor, asset_id, key)
-        raise Unavailable("the prognosis is being prepared: the wear-rate table of the asset's gearbox is being built "
-                          "(once per gearbox and table settings); try again shortly", PREPARING_RETRY_S)
+        return None
     body = _answer(s, asset, ctx, table)
     if kept is None:
         s.add(PrognosisSummary(asset_id=asset_id, inputs_key=inputs, body=body))

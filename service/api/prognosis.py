@@ -5,6 +5,7 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Response
+from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
 from service import prognosis
@@ -72,10 +73,31 @@ def inspection_history(asset_id: DbInt, session: SessionDep, inspection_id: DbIn
     return {"data": data, "count": len(data)}
 
 
-@router.get("/assets/{asset_id}/prognosis", operation_id="getPrognosis", dependencies=[scope("read")])
-def get_prognosis(asset_id: DbInt, session: SessionDep, monitor: MonitorDep) -> dict[str, Any]:
+class Preparing(BaseModel):
+    """The 202 of a prognosis being prepared."""
+
+    status: Literal["preparing"]
+    detail: str
+    retry_after_s: int
+
+
+PREPARING = {202: {"model": Preparing, "description": "The prognosis is being prepared: the wear-rate table of the "
+                   "asset's gearbox is being built in the background (once per gearbox and table settings); ask "
+                   "again after Retry-After seconds",
+                   "headers": {"Retry-After": {"description": "seconds to wait", "schema": {"type": "integer"}}}}}
+
+
+@router.get("/assets/{asset_id}/prognosis", operation_id="getPrognosis", dependencies=[scope("read")],
+            responses=PREPARING)
+def get_prognosis(asset_id: DbInt, session: SessionDep, monitor: MonitorDep) -> Any:
     """The twin's wear law updated by the asset's inspections and vibration records: expected depth
-    now, hours and date to the wear limit (90 % intervals), beside the data-only linear fit. 503
-    with Retry-After while the wear-rate table of the asset's gearbox is being prepared (once per
-    gearbox and table settings, in the background): ask again then."""
-    return prognosis.prognosis(session, asset_id, monitor)
+    now, hours and date to the wear limit (90 % intervals), beside the data-only linear fit. 202
+    with Retry-After while the wear-rate table of the asset's gearbox is being prepared: a request
+    never waits for the build (seconds to minutes); ask again then."""
+    body = prognosis.prognosis(session, asset_id, monitor)
+    if body is not None:
+        return body
+    wait = prognosis.PREPARING_RETRY_S
+    return JSONResponse(Preparing(status="preparing", retry_after_s=wait, detail=(
+        "the prognosis is being prepared: the wear-rate table of the asset's gearbox is being built; "
+        f"ask again in {wait} s")).model_dump(), status_code=202, headers={"Retry-After": str(wait)})

@@ -70,13 +70,14 @@ def test_inspections_admin_only_and_every_change_kept(client, keys, asset) -> No
 
 
 def _prepared(client, url: str, key: str):
-    """The first GET of a gearbox's prognosis is 503 "being prepared" while its wear-rate table is
+    """The first GET of a gearbox's prognosis is 202 "being prepared" while its wear-rate table is
     built in the background; then it answers."""
     first = client.get(url, headers=h(key))
-    assert first.status_code == 503, first.text
-    assert "being prepared" in first.json()["detail"] and int(first.headers["Retry-After"]) > 0
+    assert first.status_code == 202, first.text
+    assert first.json()["status"] == "preparing" and "being prepared" in first.json()["detail"]
+    assert int(first.headers["Retry-After"]) == first.json()["retry_after_s"] > 0
     deadline = time.monotonic() + 120.0
-    while (r := client.get(url, headers=h(key))).status_code == 503 and time.monotonic() < deadline:
+    while (r := client.get(url, headers=h(key))).status_code == 202 and time.monotonic() < deadline:
         time.sleep(0.2)
     assert r.status_code == 200, r.text
     return r
