@@ -269,13 +269,14 @@ def _answer(s: Session, asset: Asset, ctx: TwinContext, table: WearRateTable) ->
     asset_id = asset.id
     nominal_rpm, nominal_nm = ctx.op.speed_rpm, ctx.op.torque_nm
     wear = Analysis.payload["wear"]
-    # JSON as text: most analyses have neither key, and decoding every null row costs more than the update
-    rows = s.execute(select(Record.operating_hours, Record.speed_rpm, Record.torque_nm, Analysis.wear_depth_um,
-                            Analysis.wear_lo_um, Analysis.wear_hi_um, wear["loglik"].as_string(),
-                            wear["operating_point"]["torque_nm"].as_float())
-                     .join(Analysis, Analysis.record_id == Record.id)
-                     .where(Record.asset_id == asset_id, Record.operating_hours.is_not(None))
-                     .order_by(Record.operating_hours, Record.id)).all()
+    # JSON as text: most analyses have neither key, and decoding every null row costs more than the
+    # update; plain rows from the connection: the ORM's row processing of 10,000 rows costs as much
+    rows = s.connection().execute(
+        select(Record.operating_hours, Record.speed_rpm, Record.torque_nm, Analysis.wear_depth_um, Analysis.wear_lo_um,
+               Analysis.wear_hi_um, wear["loglik"].as_string(), wear["operating_point"]["torque_nm"].as_float())
+        .join(Analysis, Analysis.record_id == Record.id)
+        .where(Record.asset_id == asset_id, Record.operating_hours.is_not(None))
+        .order_by(Record.operating_hours, Record.id)).all()
     cols = list(zip(*rows)) if rows else [()] * 8
 
     def column(k: int, default: float = float("nan")) -> np.ndarray:
