@@ -14,7 +14,7 @@ interval it reports; the record stores depth and 95 % interval, so the service t
 fallback. Everything else is the service's own path: records and analyses
 stored in its database, inspections over the API, the prognosis over the API.
 
-    .venv/bin/python benchmarks/bench_prognosis.py [--part accuracy|latency] [--seed-sets 0 10]
+    .venv/bin/python benchmarks/bench_prognosis.py [--part accuracy|latency|oracle] [--seed-sets 0 10]
 """
 
 from __future__ import annotations
