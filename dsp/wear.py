@@ -18,7 +18,8 @@ change of log amplitude from the baseline's depth to d that the alternative pred
 nominal twin. Harmonics that move together under a parameter change count as one witness there,
 not as many (Woodbury's identity keeps the solve at J x J per depth). Torque is profiled out
 (``operating_point`` reports its fit); the 95 % depth interval is {d : chi^2_prof(d) - chi^2_min
-<= 3.84 s^2}, s^2 = max(1, r / r_ref) with r = chi^2_min / dof and r_ref the reference median.
+<= 3.84 s^2}, s^2 = max(1, r / ``TYPICAL_FIT``) with r = chi^2_min / dof (the twin's own records
+give about 0.4).
 Goodness of fit: r against its reference distribution, found by simulating records of machines the
 twin claims to cover (``GOF_LOG_MEDIAN``, ``GOF_LOG_SIGMA``; r is not chi^2(dof) / dof because the
 per-harmonic standard errors are conservative and no machine is the twin); a record with a p-value
@@ -55,11 +56,15 @@ TORQUE_UNCERTAINTY_PCT = 5.0
 BASELINE_TORQUE_UNCERTAINTY_PCT = 10.0
 #: The reference distribution of the goodness-of-fit statistic r = chi^2_min / dof: log r ~
 #: N(GOF_LOG_MEDIAN, GOF_LOG_SIGMA), fitted to simulated records of machines the twin claims to
-#: cover (same model and the continuous mismatch of benchmarks/bench_closed_loop.py --mismatch,
-#: seed set 17; checked on seed set 18). Not chi^2(dof): the per-harmonic standard errors are
-#: conservative (r is about 0.4 for the twin's own records) and a real machine is never the twin.
-GOF_LOG_MEDIAN = math.log(0.6)
-GOF_LOG_SIGMA = 0.5
+#: cover (benchmarks/bench_closed_loop.py --mismatch, the continuous mismatch of seed set 17: 40
+#: records, r 0.42-5.1; checked on seed set 18). Not chi^2(dof): the per-harmonic standard errors
+#: are conservative and a real machine is never the twin.
+GOF_LOG_MEDIAN = 0.323
+GOF_LOG_SIGMA = 0.61
+#: r of the twin's own records (the median of the same-model cases of seed set 17, load and speed
+#: varied): a fit worse than that widens the interval by the ratio (a Birge ratio against the
+#: twin's typical fit, not against 1).
+TYPICAL_FIT = 0.40
 #: A fit with a p-value below this is a record the twin does not explain.
 GOF_ALPHA = 1e-3
 #: The fixed depth grid of every stored likelihood profile (um): later estimates (the tracked one,
@@ -401,10 +406,8 @@ def estimate_wear(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], 
     best_m = int(np.argmin(chi2[:, best]))
     chi2_min = float(profile[best])
     dof = max(1, k - 1 - (1 if lt.size > 1 and not given else 0) - (1 if calibration is None else 0))
-    # a fit worse than the twin's typical one widens the interval by as much (Birge ratio against the
-    # reference median, not against 1)
     statistic = chi2_min / dof
-    scale = max(1.0, statistic / math.exp(GOF_LOG_MEDIAN))
+    scale = max(1.0, statistic / TYPICAL_FIT)
     lo_i, hi_i = _interval(profile - chi2_min <= 3.84 * scale, best)
     torque_profile = chi2.min(axis=1)
     t_lo, t_hi = _interval(torque_profile - chi2_min <= 3.84 * scale, best_m)
