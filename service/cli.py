@@ -579,6 +579,11 @@ def _print_analysis(p: dict[str, Any]) -> None:
         out.print(f"wear {w['depth_um']:.2f} {um} (95 % {w['ci95_um'][0]:.2f}-{w['ci95_um'][1]:.2f} {um}), state {w['state']}, "
                   f"{'calibrated' if w['calibrated'] else 'NOT calibrated'}, ~{w['hours_equivalent']:.0f} h at the reference condition",
                   markup=False, highlight=False)
+        op, gof = w.get("operating_point") or {}, w.get("gof") or {}
+        if op.get("torque_nm") is not None:
+            lo, hi = op["torque_ci95_nm"]
+            out.print(f"load {op['torque_nm']:.4g} N m ({op['source']}; 95 % {lo:.4g}-{hi:.4g} N m), goodness of fit "
+                      f"p = {gof.get('p_value', float('nan')):.2g}", markup=False, highlight=False)
     elif w:
         out.print(f"no wear depth: state {w['state']} ({w['reason_code']}): {w['reason']}", markup=False, highlight=False)
     for e in p["quality"]["errors"]:
