@@ -114,6 +114,8 @@ class Record(Base):
     operating_hours: Mapped[float | None] = mapped_column(Float)
     speed_rpm: Mapped[float | None] = mapped_column(Float)
     torque_nm: Mapped[float | None] = mapped_column(Float)
+    #: how well ``torque_nm`` is known, percent (None: the default, dsp.wear.TORQUE_UNCERTAINTY_PCT)
+    torque_uncertainty_pct: Mapped[float | None] = mapped_column(Float)
     content_hash: Mapped[str] = mapped_column(String(64), nullable=False)
     blob: Mapped[str] = mapped_column(String(300), nullable=False)
     filename: Mapped[str] = mapped_column(String(300), nullable=False)

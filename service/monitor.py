@@ -39,7 +39,7 @@ from dsp.analysis import AnalysisOptions, estimate_from_harmonics, measure, wear
 from dsp.errors import DSPError
 from twin.curves import CurveSettings
 from twin.errors import TwinError
-from dsp.wear import BaselineHarmonics, Calibration, CurveArrays, calibrate
+from dsp.wear import TORQUE_UNCERTAINTY_PCT, BaselineHarmonics, Calibration, CurveArrays, calibrate
 from twin.presets import preset as load_preset
 from twin.spec import gearbox_from_dict
 
@@ -116,6 +116,7 @@ FIELD_BOUNDS: dict[str, tuple[float, float, str]] = {
     "fs": (FS_BOUNDS_HZ[0], FS_BOUNDS_HZ[1], "Hz"),
     "speed_rpm": (1.0, 1e5, "rpm"),
     "torque_nm": (0.0, 1e7, "N m"),
+    "torque_uncertainty_pct": (0.1, 99.0, "%"),
     "operating_hours": (0.0, 1e6, "h"),
     "baseline_depth_um": (0.0, 1e3, "um"),
     "pulses_per_rev": (1, 10_000, "pulses"),
@@ -146,6 +147,7 @@ class UploadMeta:
     operating_hours: float | None = None
     speed_rpm: float | None = None
     torque_nm: float | None = None
+    torque_uncertainty_pct: float | None = None
     baseline_depth_um: float | None = None
     fs: float | None = None
     vibration_channel: str | None = None
@@ -159,7 +161,8 @@ class UploadMeta:
     def check(self, nominal_torque_nm: float | None = None) -> None:
         """The bounds of every field (:data:`FIELD_BOUNDS`; the torque also within
         :data:`TORQUE_FACTOR` of the asset's nominal one, when given)."""
-        for name in ("operating_hours", "speed_rpm", "torque_nm", "baseline_depth_um", "fs", "pulses_per_rev"):
+        for name in ("operating_hours", "speed_rpm", "torque_nm", "torque_uncertainty_pct", "baseline_depth_um", "fs",
+                     "pulses_per_rev"):
             check_bounds(name, getattr(self, name))
         if self.torque_nm is not None and nominal_torque_nm is not None and nominal_torque_nm > 0:
             lo, hi = nominal_torque_nm / TORQUE_FACTOR, nominal_torque_nm * TORQUE_FACTOR
@@ -177,7 +180,8 @@ def meta_of(record: Record) -> UploadMeta:
     ro = record.read_options or {}
     return UploadMeta(fs=ro.get("fs"), vibration_channel=ro.get("vibration_channel"),
                       tacho_channel=ro.get("tacho_channel"), pulses_per_rev=ro.get("pulses_per_rev") or 1,
-                      speed_rpm=record.speed_rpm, torque_nm=record.torque_nm, filename=record.filename)
+                      speed_rpm=record.speed_rpm, torque_nm=record.torque_nm,
+                      torque_uncertainty_pct=record.torque_uncertainty_pct, filename=record.filename)
 
 
 @dataclass(frozen=True, slots=True)
@@ -446,7 +450,8 @@ class Monitor:
         rel = self.blobs.commit(staged)
         with self.sessions() as s:
             record = Record(asset_id=asset_id, recorded_at=recorded_at, operating_hours=meta.operating_hours,
-                            speed_rpm=meta.speed_rpm, torque_nm=meta.torque_nm, content_hash=digest, blob=rel,
+                            speed_rpm=meta.speed_rpm, torque_nm=meta.torque_nm,
+                            torque_uncertainty_pct=meta.torque_uncertainty_pct, content_hash=digest, blob=rel,
                             filename=meta.filename[:300], original_filename=meta.original_filename,
                             size_bytes=staged.size, fs_hz=done.fs_hz,
                             samples=done.samples, channels=done.channels,
@@ -631,7 +636,8 @@ class Monitor:
                     curve, key = self.curve(ctx, wait=True)
                     curves[rec.speed_rpm] = (curve, key, calibration_of(baselines, curve, ctx.pair.driver.teeth))
                 curve, key, calibration = curves[rec.speed_rpm]
-                payload = reestimated(row.payload, row.measured, curve, calibration, asset, rec.torque_nm)
+                payload = reestimated(row.payload, row.measured, curve, calibration, asset, rec.torque_nm,
+                                      rec.torque_uncertainty_pct or TORQUE_UNCERTAINTY_PCT)
                 payload["curve"] = {"input_hash": key}
                 _fill(row, payload, row.measured, key)
                 changed += 1
@@ -859,17 +865,19 @@ def record_options(ctx: TwinContext, asset: Asset, meta: UploadMeta) -> Analysis
         nominal, window = None, None if not rng else (rng[0] / 60, rng[1] / 60)
     return replace(analysis_options(ctx, nominal_hz=nominal, range_hz=window, pulses_per_rev=meta.pulses_per_rev,
                                     harmonics=REPORTED_HARMONICS, thresholds_um=tuple(asset.thresholds_um)),
-                   torque_nm=meta.torque_nm)
+                   torque_nm=meta.torque_nm,
+                   torque_uncertainty_pct=meta.torque_uncertainty_pct or TORQUE_UNCERTAINTY_PCT)
 
 
 def reestimated(payload: dict[str, Any], measured: dict[str, Any], curve: CurveArrays,
-                calibration: Calibration | None, asset: Asset, torque_nm: float | None) -> dict[str, Any]:
+                calibration: Calibration | None, asset: Asset, torque_nm: float | None,
+                torque_uncertainty_pct: float) -> dict[str, Any]:
     teeth = (payload.get("mesh") or {}).get("teeth")
     mesh_hz = measured["shaft_hz"] * teeth if teeth and measured.get("shaft_hz") else None
     wear, state, warnings = estimate_from_harmonics(measured["amplitude"], measured["stderr"], measured["mesh_found"],
                                                     local_fault_of(measured), curve, calibration, tuple(asset.thresholds_um),
                                                     speed_error=measured.get("speed_error"), torque_nm=torque_nm,
-                                                    mesh_hz=mesh_hz)
+                                                    torque_uncertainty_pct=torque_uncertainty_pct, mesh_hz=mesh_hz)
     out = dict(payload)
     out["wear"] = wear_dict(wear, state)
     out["quality"] = {"warnings": list(measured.get("warnings", [])) + list(warnings),

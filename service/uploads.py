@@ -187,6 +187,7 @@ def upload_meta(form: UploadForm) -> UploadMeta:
                       operating_hours=parse_float("operating_hours", f.get("operating_hours")),
                       speed_rpm=parse_float("speed_rpm", f.get("speed_rpm")),
                       torque_nm=parse_float("torque_nm", f.get("torque_nm")),
+                      torque_uncertainty_pct=parse_float("torque_uncertainty_pct", f.get("torque_uncertainty_pct")),
                       baseline_depth_um=parse_float("baseline_depth_um", f.get("baseline_depth_um")),
                       fs=parse_float("fs", f.get("fs")), vibration_channel=f.get("vibration_channel") or None,
                       tacho_channel=f.get("tacho_channel") or None, pulses_per_rev=1 if ppr is None else int(ppr),

@@ -66,6 +66,7 @@ class RecordPublic(BaseModel):
     operating_hours: float | None
     speed_rpm: float | None
     torque_nm: float | None
+    torque_uncertainty_pct: float | None = None
     content_hash: str
     filename: str
     original_filename: str | None = Field(default=None, description=(
@@ -185,7 +186,9 @@ class UploadFields(BaseModel):
     recorded_at: str | None = Field(default=None, description="ISO 8601; default: now.")
     operating_hours: str | None = None
     speed_rpm: str | None = Field(default=None, description="Default: the asset's operating point.")
-    torque_nm: str | None = Field(default=None, description="Default: the asset's operating point.")
+    torque_nm: str | None = Field(default=None, description="A prior of the wear fit's torque; default: unknown, "
+                                  "fitted over the asset's operating range.")
+    torque_uncertainty_pct: str | None = Field(default=None, description="How well torque_nm is known, %; default 5.")
     baseline_depth_um: str | None = Field(default=None, description="Marks the record as a calibration baseline.")
     fs: str | None = Field(default=None, description="Sampling rate, Hz, where the format lacks it; one that "
                            "contradicts the file's own is rejected (422) unless force_fs=true.")

@@ -100,7 +100,8 @@ def _accept(monitor: Monitor, asset_id: int, form: UploadForm) -> Accepted:
     now = datetime.now(timezone.utc)
     with monitor.sessions() as s:
         record = Record(asset_id=asset_id, recorded_at=meta.recorded_at or now, operating_hours=meta.operating_hours,
-                        speed_rpm=meta.speed_rpm, torque_nm=meta.torque_nm, content_hash=staged.digest, blob=rel,
+                        speed_rpm=meta.speed_rpm, torque_nm=meta.torque_nm,
+                        torque_uncertainty_pct=meta.torque_uncertainty_pct, content_hash=staged.digest, blob=rel,
                         filename=meta.filename[:300], original_filename=meta.original_filename,
                         size_bytes=staged.size, fs_hz=fs_hz, samples=samples, channels=channels,
                         read_options={"fs": meta.fs, "vibration_channel": meta.vibration_channel,
@@ -131,7 +132,7 @@ def queued_meta(record: Record) -> UploadMeta:
     ro = record.read_options or {}
     return UploadMeta(fs=base.fs, vibration_channel=base.vibration_channel, tacho_channel=base.tacho_channel,
                       pulses_per_rev=base.pulses_per_rev, speed_rpm=base.speed_rpm, torque_nm=base.torque_nm,
-                      filename=base.filename, recorded_at=record.recorded_at,
+                      torque_uncertainty_pct=base.torque_uncertainty_pct, filename=base.filename, recorded_at=record.recorded_at,
                       operating_hours=record.operating_hours, baseline_depth_um=ro.get("baseline_depth_um"))
 
 

@@ -29,6 +29,8 @@ ABSURD = [
     ("operating_hours", "1e7", "from 0 to 1e+06 h"),
     ("pulses_per_rev", "10001", "from 1 to 10000 pulses"),
     ("baseline_depth_um", "-0.1", "from 0 to 1000 um"),
+    ("torque_uncertainty_pct", "0", "from 0.1 to 99 %"),
+    ("torque_uncertainty_pct", "150", "from 0.1 to 99 %"),
 ]
 
 

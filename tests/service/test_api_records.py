@@ -213,6 +213,24 @@ def test_baseline_recalibrates_the_asset(client, keys, asset) -> None:
     assert again["analysis"]["wear"]["calibrated"] is False
 
 
+def test_a_given_torque_is_the_fits_prior_and_kept(client, keys, asset) -> None:
+    """Issue 17: a record's torque_nm with torque_uncertainty_pct is a prior of the wear fit (source
+    "given", an interval about as narrow as the prior), stored with the record and used again by a
+    re-estimate; without them the torque is fitted."""
+    aid, w = asset["id"], keys["write"]
+    upload(client, w, aid, synthetic_wav(0.0, 0), baseline_depth_um=0)
+    fitted = upload(client, w, aid, synthetic_wav(6.0, 4)).json()
+    given = upload(client, w, aid, synthetic_wav(6.0, 5), torque_nm="491.7", torque_uncertainty_pct="2").json()
+    assert given["torque_uncertainty_pct"] == 2.0
+    op_f, op_g = fitted["analysis"]["wear"]["operating_point"], given["analysis"]["wear"]["operating_point"]
+    assert op_f["source"] == "fitted" and op_g["source"] == "given"
+    width = lambda op: op["torque_ci95_nm"][1] - op["torque_ci95_nm"][0]  # noqa: E731
+    assert width(op_g) < 0.5 * width(op_f) and width(op_g) < 0.1 * 491.7, (op_f, op_g)
+    assert client.delete(f"/api/v1/assets/{aid}/baselines", headers=h(w)).status_code == 200  # re-estimates all
+    again = client.get(f"/api/v1/records/{given['id']}", headers=h(keys["read"])).json()["analysis"]["wear"]
+    assert again["operating_point"]["source"] == "given" and width(again["operating_point"]) < 0.1 * 491.7
+
+
 def test_records_queries_download_plot_delete(client, keys, asset) -> None:
     aid, w, rd = asset["id"], keys["write"], keys["read"]
     ids = []
