@@ -157,14 +157,13 @@ def _at_log_torque(values: NDArray[np.float64], log_torques: NDArray[np.float64]
 @dataclass(frozen=True, slots=True)
 class BaselineHarmonics:
     """One baseline record's mesh harmonics (``amplitude``, ``stderr``) and its operating point:
-    ``torque_nm`` (None: unknown, taken as the curve's nominal), ``mesh_hz`` (None: the curve's)
-    and ``curve``, the twin at the baseline's speed when that is not the calibrating curve's."""
+    ``torque_nm`` (None: unknown, taken as the curve's nominal) and ``mesh_hz`` (None: the gains
+    are by harmonic index)."""
 
     amplitude: NDArray[np.float64]
     stderr: NDArray[np.float64]
     torque_nm: float | None = None
     mesh_hz: float | None = None
-    curve: CurveArrays | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -181,9 +180,13 @@ class Calibration:
     mesh_hz: float = float("nan")
     torque_columns: NDArray[np.float64] | None = None
 
+    def _by_frequency(self, mesh_hz: float | None) -> bool:
+        """Whether the gains are read by frequency for a mesh at ``mesh_hz`` (else by index)."""
+        return mesh_hz is not None and math.isfinite(self.mesh_hz) and math.isfinite(mesh_hz) and mesh_hz > 0
+
     def covered_harmonics(self, mesh_hz: float | None) -> int:
         """How many harmonics of a mesh at ``mesh_hz`` lie within the baselines' harmonic frequencies."""
-        if mesh_hz is None or not math.isfinite(self.mesh_hz) or not math.isfinite(mesh_hz) or mesh_hz <= 0:
+        if not self._by_frequency(mesh_hz):
             return int(self.gains.size)
         return int(min(self.gains.size, math.floor(self.gains.size * self.mesh_hz / mesh_hz * (1 + 1e-9))))
 
@@ -197,7 +200,7 @@ class Calibration:
         if self.gains.size < k:
             raise DSPError(f"the calibration has {self.gains.size} harmonics, the fit needs {k}")
         cols = np.zeros((self.gains.size, 0)) if self.torque_columns is None else np.asarray(self.torque_columns)
-        if mesh_hz is None or not math.isfinite(self.mesh_hz) or not math.isfinite(mesh_hz) or mesh_hz <= 0:
+        if not self._by_frequency(mesh_hz):
             return self.gains[:k], self.log_sigma[:k], cols[:k]
         i, w = _interpolation(np.arange(1, k + 1) * mesh_hz, np.arange(1, self.gains.size + 1) * self.mesh_hz)
         lg = np.log(self.gains)
@@ -223,14 +226,11 @@ def calibrate(measured: Sequence[BaselineHarmonics], curve: CurveArrays, baselin
         amp, err = np.asarray(b.amplitude, float)[:k], np.asarray(b.stderr, float)[:k]
         if np.any(~np.isfinite(amp)) or np.any(amp <= 0):
             raise DSPError("a baseline has a zero harmonic amplitude: it cannot calibrate that harmonic")
-        own = b.curve or curve
-        if own.harmonics < k:
-            raise DSPError(f"a baseline's curve has {own.harmonics} harmonics, the calibration needs {k}")
-        torque = b.torque_nm if b.torque_nm is not None else own.nominal_torque_nm
+        torque = b.torque_nm if b.torque_nm is not None else curve.nominal_torque_nm
         pct = TORQUE_UNCERTAINTY_PCT if b.torque_nm is not None else BASELINE_TORQUE_UNCERTAINTY_PCT
-        lg = np.log(amp) - np.log(own.at(baseline_depth_um, torque if math.isfinite(torque) else None)[:k])
+        lg = np.log(amp) - np.log(curve.at(baseline_depth_um, torque if math.isfinite(torque) else None)[:k])
         v = (err / amp) ** 2
-        col = _torque_column(own, baseline_depth_um, torque, pct)[:k]
+        col = _torque_column(curve, baseline_depth_um, torque, pct)[:k]
         if math.isfinite(ref_hz):  # onto the common frequencies of the baselines' harmonics
             i, w = _interpolation(np.arange(1, k + 1) * ref_hz, np.arange(1, k + 1) * float(b.mesh_hz))
             lg, v, col = (x[i] * (1 - w) + x[i + 1] * w for x in (lg, v, col))
@@ -376,8 +376,8 @@ def estimate_wear(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], 
         target = np.log(amp / gains)
         var = var + gain_sigma**2
         columns += [np.broadcast_to(c, (grid.size, k)) for c in torque_columns.T]
-        at_base = np.interp(calibration.baseline_depth_um, grid, np.arange(grid.size))
-        nominal_change = nominal - _row_at(nominal, at_base)[:, None]
+        base = np.array([calibration.baseline_depth_um])
+        nominal_change = nominal - _on_depths(nominal, grid, base)
     else:
         target = np.log(amp)
         var = var + UNCALIBRATED_PATH_SIGMA**2
@@ -386,7 +386,7 @@ def estimate_wear(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], 
     alt_on_grid = [_on_depths(a, depth, grid) for a in alternatives]
     for a in alt_on_grid:
         if calibration is not None:
-            delta = (a - _row_at(a, at_base)[:, None]) - nominal_change
+            delta = (a - _on_depths(a, grid, base)) - nominal_change
         else:
             delta = a - nominal
         columns.append(DISCREPANCY_SCALE * delta.T)  # (G, k)
@@ -411,12 +411,12 @@ def estimate_wear(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], 
     lo_i, hi_i = _interval(profile - chi2_min <= 3.84 * scale, best)
     torque_profile = chi2.min(axis=1)
     t_lo, t_hi = _interval(torque_profile - chi2_min <= 3.84 * scale, best_m)
+    source = "given" if torque_nm is not None else "fitted"
     if math.isfinite(lt[best_m]):
         op = OperatingPointFit(float(math.exp(lt[best_m])), (float(math.exp(lt[t_lo])), float(math.exp(lt[t_hi]))),
-                               "given" if torque_nm is not None else "fitted",
-                               lt.size > 1 and best_m in (0, lt.size - 1))
-    else:
-        op = OperatingPointFit(float("nan"), (float("nan"), float("nan")), "given" if torque_nm is not None else "fitted")
+                               source, lt.size > 1 and best_m in (0, lt.size - 1))
+    else:  # a curve without a torque axis or a nominal torque
+        op = OperatingPointFit(float("nan"), (float("nan"), float("nan")), source)
     loglik = np.interp(LOGLIK_GRID_UM, grid, -0.5 * (profile - chi2_min) / scale)
     loglik = loglik - loglik.max()  # 0 at the stored grid's best point
     d = float(grid[best])
@@ -425,8 +425,8 @@ def estimate_wear(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], 
         measured = amp / gains
     else:
         measured = amp / math.exp(float(np.sum((target - model[best_m, :, best]) / var) / np.sum(1 / var)))
-    labels, plausible = _plausible_models(curve, target, var, model[best_m], nominal, alt_on_grid,
-                                          None if calibration is None else at_base, scale)
+    labels, plausible = _plausible_models(curve, target, var, model[best_m], nominal, alt_on_grid, grid,
+                                          None if calibration is None else base, scale)
     return WearEstimate(d, (float(grid[lo_i]), float(grid[hi_i])), float(np.interp(d, depth, curve.hours)),
                         classify(d, thresholds_um), calibration is not None, float(math.sqrt(chi2_min / k)), expected,
                         measured, best in (0, grid.size - 1), chi2_min, op, statistic,
@@ -440,16 +440,10 @@ def gof_p_value(statistic: float) -> float:
     return float(stats.norm.sf((math.log(statistic) - GOF_LOG_MEDIAN) / GOF_LOG_SIGMA))
 
 
-def _row_at(values: NDArray[np.float64], index: float) -> NDArray[np.float64]:
-    """Rows (k, G) read at a fractional grid index."""
-    i = int(min(math.floor(index), values.shape[1] - 2))
-    w = index - i
-    return values[:, i] * (1 - w) + values[:, i + 1] * w
-
-
 def _plausible_models(curve: CurveArrays, target: NDArray[np.float64], var: NDArray[np.float64],
                       model: NDArray[np.float64], nominal: NDArray[np.float64], alternatives: list[NDArray[np.float64]],
-                      at_base: float | None, scale: float) -> tuple[str, tuple[str, ...]]:
+                      grid: NDArray[np.float64], base: NDArray[np.float64] | None,
+                      scale: float) -> tuple[str, tuple[str, ...]]:
     """Which twins fit about as well as the nominal one at the fitted torque (each calibrated
     against itself, independent errors): the twin the data point to, and the plausible set."""
     if not alternatives:
@@ -457,14 +451,14 @@ def _plausible_models(curve: CurveArrays, target: NDArray[np.float64], var: NDAr
 
     def best_chi2(m: NDArray[np.float64], shift: NDArray[np.float64]) -> float:
         r = (target + shift)[:, None] - m
-        if at_base is None:  # a free gain
+        if base is None:  # a free gain
             r = r - (r / var[:, None]).sum(axis=0) / (1 / var).sum()
         return float(((r**2) / var[:, None]).sum(axis=0).min())
 
     torque_shift = model - nominal  # the fitted torque's effect, carried to every twin
     fits = [best_chi2(model, np.zeros_like(target))]
     for a in alternatives:
-        shift = np.zeros_like(target) if at_base is None else _row_at(a, at_base) - _row_at(nominal, at_base)
+        shift = np.zeros_like(target) if base is None else (_on_depths(a, grid, base) - _on_depths(nominal, grid, base))[:, 0]
         fits.append(best_chi2(a + torque_shift, shift))
     names = ("nominal", *[curve.alternative_labels[j] if j < len(curve.alternative_labels) else f"alternative {j + 1}"
                           for j in range(len(alternatives))])

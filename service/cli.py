@@ -447,13 +447,10 @@ def _torque_range(text: str | None) -> tuple[float, float] | None:
     """``--torque-range-nm LO,HI`` as numbers, 0 < LO < HI."""
     if text is None:
         return None
-    try:
-        lo, hi = (float(x) for x in text.split(","))
-    except ValueError:
-        raise ServiceError(f"--torque-range-nm {text!r}: give LO,HI in N m, e.g. 250,750") from None
-    if not (math.isfinite(lo) and math.isfinite(hi) and 0 < lo < hi):
-        raise ServiceError(f"--torque-range-nm {text!r}: give 0 < LO < HI")
-    return lo, hi
+    values = _parse_numbers("--torque-range-nm", text)
+    if len(values) != 2 or values[0] <= 0:
+        raise ServiceError(f"--torque-range-nm={text!r}: give LO,HI in N m with 0 < LO < HI, e.g. 250,750")
+    return values[0], values[1]
 
 
 @app.command("analyze")

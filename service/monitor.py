@@ -45,7 +45,7 @@ from twin.spec import gearbox_from_dict
 
 from service.alarms import store as alarm_store
 from service.fleet import sparklines
-from service.analysis.tracking import TRACK_WINDOW, RunPoint, loglik_of, tracked
+from service.analysis.tracking import TRACK_WINDOW, RunPoint, loglik_of, profile_values, tracked
 from service.fleet.assets import nominal_operating_point, operating_range_of, outside_operating_range
 from service.fleet.trends import hour_of
 from service.ingest.blobs import BlobGone, BlobStore, Staged, open_blob_store
@@ -893,7 +893,7 @@ def previous_run(s: Session, record: Record) -> list[RunPoint]:
                      .where(Analysis.asset_id == record.asset_id, Analysis.record_id != record.id,
                             Analysis.wear_depth_um.is_not(None), Analysis.recorded_at <= record.recorded_at)
                      .order_by(Analysis.recorded_at.desc(), Analysis.id.desc()).limit(TRACK_WINDOW)).all()
-    return [RunPoint(t, h, loglik_of({"depth_um": 0.0, "loglik": ll})) for t, h, ll in reversed(rows)]
+    return [RunPoint(t, h, profile_values(ll)) for t, h, ll in reversed(rows)]
 
 
 def retrack(rows: Sequence[Analysis], records: dict[int, Record],

@@ -126,7 +126,7 @@ def analysis_curve(ctx: TwinContext, cache_dir: Path | None, *, settings: CurveS
                           s, settings=settings, reference_op=ctx.reference_op, excitation=excs)
 
     by_torque = {t: curve_with(spec, t) for t in torques}
-    nominal = by_torque.get(nominal_torque) or curve_with(spec, nominal_torque)
+    nominal = by_torque[nominal_torque]  # a node: the context's torque, or an end of the axis
     params = spec.parameters()
     alternatives = np.stack([
         curve_with(spec.with_values({k: params[k]["value"] * f for k, f in alt.items()}), nominal_torque).amplitudes_m_s2

@@ -59,7 +59,11 @@ def loglik_of(wear: dict[str, Any] | None) -> list[float] | None:
     """The stored profile of an analysis's ``wear`` object, when it states a depth on today's grid."""
     if not wear or wear.get("depth_um") is None:
         return None
-    ll = wear.get("loglik")
+    return profile_values(wear.get("loglik"))
+
+
+def profile_values(ll: dict[str, Any] | str | None) -> list[float] | None:
+    """The values of a stored ``wear.loglik`` (as JSON or its text), when on today's grid."""
     if isinstance(ll, str):
         ll = json.loads(ll)
     if not ll or len(ll.get("value") or []) != LOGLIK_GRID_UM.size:

@@ -192,7 +192,7 @@ class _Bench:
         from dsp.wear import BaselineHarmonics, calibrate
 
         return calibrate([BaselineHarmonics(base.harmonics.amplitude, base.harmonics.stderr, None,
-                                            base.speed.shaft_hz * self.teeth, self.curve_at(0))], self.curve_at(0), 0.0)
+                                            base.speed.shaft_hz * self.teeth)], self.curve_at(0), 0.0)
 
     def estimate(self, worn, cal, torque_nm: float | None):
         """The record's estimate on the curve at its speed (snapped), as the service makes it."""
