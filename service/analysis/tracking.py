@@ -46,8 +46,9 @@ def max_rate_um_per_h(curve: CurveArrays, from_depth_um: float = 0.0) -> float:
     ok = np.isfinite(h)
     d, h = d[ok], h[ok]
     slope = np.diff(d) / np.maximum(np.diff(h), 1e-9)
-    keep = np.isfinite(slope) & (slope > 0) & (d[1:] > from_depth_um)
-    return RATE_FACTOR * float(slope[keep].max()) if np.any(keep) else RATE_FACTOR * float(np.nanmax(slope, initial=1.0))
+    # beyond the curve's deepest state its last segment holds
+    keep = np.isfinite(slope) & (slope > 0) & (d[1:] > min(from_depth_um, d[-2]))
+    return RATE_FACTOR * (float(slope[keep].max()) if np.any(keep) else 1.0)
 
 
 def window_rate(curve: CurveArrays, logliks: Sequence[Sequence[float]]) -> float:
