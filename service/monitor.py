@@ -27,7 +27,7 @@ from dataclasses import dataclass, replace
 from functools import lru_cache
 from datetime import datetime, timedelta, timezone
 from importlib.metadata import PackageNotFoundError, version
-from typing import Any, Sequence
+from typing import Any, Sequence, TypeVar
 
 import numpy as np
 from sqlalchemy import delete, func, select, update
@@ -69,6 +69,7 @@ from service.analysis.twin_views import TwinContext, context_for
 from service.analysis.views import put_view, view_bytes
 
 log = logging.getLogger("gearwatch.monitor")
+T = TypeVar("T")
 
 try:
     CODE_VERSION = version("gearwatch")
@@ -260,6 +261,7 @@ class Monitor:
         self.upload_slots = Slots(locks / "uploads", settings.max_uploads_per_key)
         self._stored_curves: set[str] = set()  # keys known to be in the database
         self._held: set[tuple[int, str]] = set()  # upload claims this monitor holds
+        self._background: set[str] = set()  # keys of the builds running in this monitor's threads
         self._claims_guard = threading.Lock()
         self._renewer: threading.Thread | None = None
         self._closed = threading.Event()
@@ -366,14 +368,39 @@ class Monitor:
         if not may_build:
             raise Forbidden(f"the twin curve at speed_rpm={ctx.op.speed_rpm:g}, torque_nm={ctx.op.torque_nm:g} is not "
                             "built yet, and building one needs scope 'write'")
+        return self.in_build_slot(lambda: analysis_curve(ctx, self.settings.cache_dir)[0], wait=wait)
+
+    def in_build_slot(self, build: Callable[[], T], *, wait: bool) -> T:
+        """``build()`` holding one of the ``GEARWATCH_MAX_CURVE_BUILDS`` slots (twin curves, wear-rate
+        tables: the same CPU); none free, :class:`Unavailable`, or with ``wait`` the call waits for one."""
         while True:
             with self.curve_builds.hold() as slot:
                 if slot is not None:
-                    return analysis_curve(ctx, self.settings.cache_dir)[0]
+                    return build()
             if not wait:
                 raise Unavailable(f"{self.settings.max_curve_builds} twin curves are being built "
                                   "(GEARWATCH_MAX_CURVE_BUILDS); try again shortly", CURVE_BUILD_RETRY_S)
             time.sleep(CURVE_BUILD_POLL_S)
+
+    def build_in_background(self, key: str, build: Callable[[], object]) -> None:
+        """Run ``build`` in a thread of its own in a build slot (:meth:`in_build_slot`, waiting),
+        unless this monitor builds ``key`` already. A failure is logged; the next call starts another.
+        Two processes asked at once may both build: the store keeps one, nothing is wrong."""
+        with self._locks_guard:
+            if key in self._background:
+                return
+            self._background.add(key)
+
+        def run() -> None:
+            try:
+                self.in_build_slot(build, wait=True)
+            except Exception:
+                log.exception("the background build %s failed", key)
+            finally:
+                with self._locks_guard:
+                    self._background.discard(key)
+
+        threading.Thread(target=run, name=f"gearwatch-build-{key[:12]}", daemon=True).start()
 
     @staticmethod
     def _store_curve(s: Session, key: str, curve: CurveArrays) -> None:

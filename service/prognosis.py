@@ -14,9 +14,6 @@ from __future__ import annotations
 import hashlib
 import io
 import json
-import logging
-import threading
-import time
 from datetime import datetime, timedelta
 from typing import Any
 
@@ -46,13 +43,9 @@ RECENT_HOURS = 720.0
 Z90 = 1.6448536269514722
 #: Retry-After (s) of the 202 while the wear-rate table is built (4-7 s on a quiet core, minutes on a busy one).
 PREPARING_RETRY_S = 15
-#: How often a table build waiting for a free build slot looks again (s).
-TABLE_SLOT_POLL_S = 1.0
 #: Part of every stored answer's key: a change of the answer's shape or of the update makes the
 #: stored answers stale.
 SUMMARY_VERSION = 1
-
-log = logging.getLogger("gearwatch.prognosis")
 
 
 def table_settings(settings: Settings) -> tuple[TableGrid, WearSettings]:
@@ -119,37 +112,6 @@ def build_table(sessions: sessionmaker[Session], asset_id: int, settings: Settin
         except IntegrityError:  # another process stored it first: same inputs, same table
             s.rollback()
     return table
-
-
-#: Table keys this process is building; a second request for one starts no second build.
-_building: set[str] = set()
-_building_guard = threading.Lock()
-
-
-def prepare_table(monitor: Monitor, asset_id: int, key: str) -> None:
-    """Build the table of ``key`` in a background thread unless this process builds it already; the
-    build waits for one of the ``GEARWATCH_MAX_CURVE_BUILDS`` slots twin curves use (the same CPU).
-    Two processes asked at once may both build it: the store keeps one, nothing is wrong."""
-    with _building_guard:
-        if key in _building:
-            return
-        _building.add(key)
-
-    def run() -> None:
-        try:
-            while True:
-                with monitor.curve_builds.hold() as slot:
-                    if slot is not None:
-                        build_table(monitor.sessions, asset_id, monitor.settings)
-                        return
-                time.sleep(TABLE_SLOT_POLL_S)
-        except Exception:  # logged; the next GET starts another build
-            log.exception("building the wear-rate table %s of asset %d failed", key, asset_id)
-        finally:
-            with _building_guard:
-                _building.discard(key)
-
-    threading.Thread(target=run, name="gearwatch-wear-table", daemon=True).start()
 
 
 def _summary(x: Summary) -> dict[str, Any]:
@@ -250,7 +212,8 @@ def prognosis(s: Session, asset_id: int, monitor: Monitor) -> dict[str, Any] | N
         return kept.body
     table = stored_table(s, key)
     if table is None:
-        prepare_table(monitor, asset_id, key)
+        # in the background, in one of the build slots twin curves use (the same CPU)
+        monitor.build_in_background(key, lambda: build_table(monitor.sessions, asset_id, monitor.settings))
         return None
     body = _answer(s, asset, ctx, table)
     if kept is None:
