@@ -10,16 +10,21 @@ fall. The fit works in log amplitude over a depth x torque grid:
 
     r_k(d, T) = log(A_k / g_k) - log C_k(d, T)
     chi^2(d, T) = r^T Sigma^-1 r + ((log T - log T0) / sigma_T)^2      (the prior: given torque)
-    Sigma = D + U U^T,   D_kk = (stderr_k / A_k)^2 + sigma_gain,k^2 + sigma_model^2
+    Sigma = D + U U^T,   D_kk = (stderr_k / A_k)^2 + sigma_gain,k^2 + sigma_reading,k^2 + sigma_model^2
 
 ``U`` is the model discrepancy: a column per alternative twin (the uncertain parameters at the
-ends of their ranges, each end taken as one standard deviation: scale 1/sqrt(2) per end), the
-change of log amplitude from the baseline's depth to d that the alternative predicts beyond the
-nominal twin. Harmonics that move together under a parameter change count as one witness there,
-not as many (Woodbury's identity keeps the solve at J x J per depth). Torque is profiled out
-(``operating_point`` reports its fit); the 95 % depth interval is {d : chi^2_prof(d) - chi^2_min
-<= 3.84 s^2}, s^2 = max(1, r / ``TYPICAL_FIT``) with r = chi^2_min / dof (the twin's own records
-give about 0.4).
+ends of their ranges, each end two standard deviations away: scale 1/2 per end), the change of
+log amplitude from the baseline's state (its depth, on the twin at its own speed) to the record's
+(d, on the twin at the record's speed) that the alternative predicts beyond the nominal twin: a
+machine whose resonances are not the twin's also responds otherwise to a change of speed. Harmonics
+that move together under a parameter change count as one witness there, not as many (Woodbury's
+identity keeps the solve at J x J per depth). sigma_reading: a record at another speed reads the
+baselines' gains at other frequencies, and whether a gain belongs to the frequency (the path) or
+to the harmonic (the twin's error of that harmonic's excitation) is unknown; half the difference
+of the two readings is one standard deviation. Torque is profiled out (``operating_point``
+reports its fit); the 95 % depth interval is {d : chi^2_prof(d) - chi^2_min <= 3.84 s^2},
+s^2 = max(1, r / r_typical) with r = chi^2_min / dof and r_typical the median of its reference
+distribution (a Birge ratio against a typical machine's fit).
 Goodness of fit: r against its reference distribution, found by simulating records of machines the
 twin claims to cover (``GOF_LOG_MEDIAN``, ``GOF_LOG_SIGMA``; r is not chi^2(dof) / dof because the
 per-harmonic standard errors are conservative and no machine is the twin); a record with a p-value
@@ -41,15 +46,21 @@ from scipy import stats
 
 from dsp.errors import DSPError
 
-#: Relative model error per harmonic assumed in every fit (the twin is a model).
-MODEL_SIGMA = 0.05
+#: Relative model error per harmonic assumed in every fit, beyond the alternatives' correlated
+#: discrepancy: what no alternative twin spans (masses, lubricant, their combinations). Chosen on
+#: the continuous mismatch of seed set 17 (benchmarks/bench_closed_loop.py --mismatch; 0.05-0.2
+#: tried, 0.12 the narrowest intervals that cover) and checked on seed set 18 (docs/model.md).
+MODEL_SIGMA = 0.12
 #: Spread of an unknown transfer path's per-harmonic gain (log-normal sigma), used uncalibrated.
 UNCALIBRATED_PATH_SIGMA = 0.5
 #: Prior width of the overall log gain without calibration: wide enough to leave it free.
 UNCALIBRATED_GAIN_SIGMA = 5.0
-#: Each alternative twin sits at one end of its parameter's plausible range: one standard
-#: deviation, split over the two ends of a parameter (two columns of U).
-DISCREPANCY_SCALE = 1.0 / math.sqrt(2.0)
+#: Each alternative twin sits at one end of its parameter's plausible range, taken as a 95 % range:
+#: two standard deviations from the nominal (a column of U per end).
+DISCREPANCY_SCALE = 0.5
+#: The standard deviation of a gain read at another frequency, as a share of the difference
+#: between its reading by frequency and by harmonic index (module docstring).
+PATH_READING_SHARE = 0.5
 #: Default uncertainty of a given torque (percent), and of a baseline's torque when none is given
 #: (it is then taken as the curve's nominal).
 TORQUE_UNCERTAINTY_PCT = 5.0
@@ -57,14 +68,11 @@ BASELINE_TORQUE_UNCERTAINTY_PCT = 10.0
 #: The reference distribution of the goodness-of-fit statistic r = chi^2_min / dof: log r ~
 #: N(GOF_LOG_MEDIAN, GOF_LOG_SIGMA), fitted to simulated records of machines the twin claims to
 #: cover (benchmarks/bench_closed_loop.py --mismatch, the continuous mismatch of seed set 17: 40
-#: records, r 0.42-5.1; checked on seed set 18). Not chi^2(dof): the per-harmonic standard errors
-#: are conservative and a real machine is never the twin.
-GOF_LOG_MEDIAN = 0.323
-GOF_LOG_SIGMA = 0.61
-#: r of the twin's own records (the median of the same-model cases of seed set 17, load and speed
-#: varied): a fit worse than that widens the interval by the ratio (a Birge ratio against the
-#: twin's typical fit, not against 1).
-TYPICAL_FIT = 0.40
+#: records, r 0.21-1.21; seed set 18: median log r -0.85, r at most 0.94). Not chi^2(dof): the
+#: per-harmonic standard errors are conservative and a real machine is never the twin. A fit
+#: worse than the median widens the interval by the ratio.
+GOF_LOG_MEDIAN = -0.832
+GOF_LOG_SIGMA = 0.37
 #: A fit with a p-value below this is a record the twin does not explain.
 GOF_ALPHA = 1e-3
 #: The fixed depth grid of every stored likelihood profile (um): later estimates (the tracked one,
@@ -171,7 +179,10 @@ class Calibration:
     """The transfer path from baselines at ``baseline_depth_um``: per-harmonic gains (measured over
     the curve at each baseline's own torque) and their independent log uncertainty, at the harmonic
     frequencies k x ``mesh_hz`` (nan: the gains are by harmonic index). ``torque_columns`` (harmonics,
-    baselines): the correlated part, how an error of each baseline's torque moves every gain at once."""
+    baselines): the correlated part, how an error of each baseline's torque moves every gain at once.
+    ``twin_log_amplitude`` (harmonics,) and ``twin_log_alternatives`` (alternatives, harmonics): the
+    log amplitudes of the nominal and the alternative twins at the baselines' state, on the curve
+    they were calibrated on (its speed, its nominal torque), by harmonic index."""
 
     gains: NDArray[np.float64]
     log_sigma: NDArray[np.float64]
@@ -179,6 +190,8 @@ class Calibration:
     baselines: int
     mesh_hz: float = float("nan")
     torque_columns: NDArray[np.float64] | None = None
+    twin_log_amplitude: NDArray[np.float64] | None = None
+    twin_log_alternatives: NDArray[np.float64] | None = None
 
     def _by_frequency(self, mesh_hz: float | None) -> bool:
         """Whether the gains are read by frequency for a mesh at ``mesh_hz`` (else by index)."""
@@ -195,7 +208,8 @@ class Calibration:
         """(gains, log sigma, torque columns (harmonics, baselines)) of the first ``harmonics``
         harmonics of a mesh at ``mesh_hz``: the path read at their frequencies, interpolated in log
         gain between the baseline's harmonics (with an interpolation error growing with the gain
-        step between neighbours)."""
+        step between neighbours, and ``PATH_READING_SHARE`` of the difference from the gain of the
+        same harmonic index)."""
         k = harmonics
         if self.gains.size < k:
             raise DSPError(f"the calibration has {self.gains.size} harmonics, the fit needs {k}")
@@ -204,9 +218,11 @@ class Calibration:
             return self.gains[:k], self.log_sigma[:k], cols[:k]
         i, w = _interpolation(np.arange(1, k + 1) * mesh_hz, np.arange(1, self.gains.size + 1) * self.mesh_hz)
         lg = np.log(self.gains)
-        gains = np.exp(lg[i] * (1 - w) + lg[i + 1] * w)
+        read = lg[i] * (1 - w) + lg[i + 1] * w
         sigma = np.sqrt((self.log_sigma[i] * (1 - w)) ** 2 + (self.log_sigma[i + 1] * w) ** 2
-                        + (np.abs(lg[i + 1] - lg[i]) * np.minimum(w, 1 - w)) ** 2)
+                        + (np.abs(lg[i + 1] - lg[i]) * np.minimum(w, 1 - w)) ** 2
+                        + (PATH_READING_SHARE * (read - lg[:k])) ** 2)
+        gains = np.exp(read)
         return gains, sigma, cols[i] * (1 - w)[:, None] + cols[i + 1] * w[:, None]
 
 
@@ -241,10 +257,15 @@ def calibrate(measured: Sequence[BaselineHarmonics], curve: CurveArrays, baselin
     n = len(measured)
     spread = logs_a.var(axis=0, ddof=1) if n > 1 else np.zeros(k)
     sigma = np.sqrt(var_a.mean(axis=0) / n + spread / n)
+    depth = np.asarray(curve.depth_um, dtype=float)
+    base = np.array([float(baseline_depth_um)])
+    alternatives = None if curve.alternatives is None else \
+        _on_depths(np.log(np.asarray(curve.alternatives, dtype=float))[:, :k], depth, base)[..., 0]
     # each baseline's torque error moves all its gains together: a column each, weighted 1/n as the
     # mean of the baselines' log gains weighs it
     return Calibration(np.exp(logs_a.mean(axis=0)), sigma, float(baseline_depth_um), n, ref_hz,
-                       np.stack(cols, axis=1) / n)
+                       np.stack(cols, axis=1) / n,
+                       _on_depths(np.log(np.asarray(curve.amplitudes, dtype=float))[:k], depth, base)[:, 0], alternatives)
 
 
 def _torque_column(curve: CurveArrays, depth_um: float, torque_nm: float, pct: float) -> NDArray[np.float64]:
@@ -377,16 +398,22 @@ def estimate_wear(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], 
         var = var + gain_sigma**2
         columns += [np.broadcast_to(c, (grid.size, k)) for c in torque_columns.T]
         base = np.array([calibration.baseline_depth_um])
-        nominal_change = nominal - _on_depths(nominal, grid, base)
+        # the change from the baselines' state on their twin (at their speed) to the record's
+        twin_at_base = calibration.twin_log_amplitude
+        same_twins = twin_at_base is not None and curve.alternatives is not None and \
+            calibration.twin_log_alternatives is not None and \
+            calibration.twin_log_alternatives.shape[0] == np.asarray(curve.alternatives).shape[0]
+        nominal_change = nominal - (twin_at_base[:k, None] if same_twins else _on_depths(nominal, grid, base))
     else:
         target = np.log(amp)
         var = var + UNCALIBRATED_PATH_SIGMA**2
         columns.append(np.full((grid.size, k), UNCALIBRATED_GAIN_SIGMA))
     alternatives = [] if curve.alternatives is None else list(np.log(np.asarray(curve.alternatives, dtype=float))[:, :k])
     alt_on_grid = [_on_depths(a, depth, grid) for a in alternatives]
-    for a in alt_on_grid:
+    for j, a in enumerate(alt_on_grid):
         if calibration is not None:
-            delta = (a - _on_depths(a, grid, base)) - nominal_change
+            at_base = calibration.twin_log_alternatives[j, :k, None] if same_twins else _on_depths(a, grid, base)
+            delta = (a - at_base) - nominal_change
         else:
             delta = a - nominal
         columns.append(DISCREPANCY_SCALE * delta.T)  # (G, k)
@@ -407,7 +434,7 @@ def estimate_wear(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], 
     chi2_min = float(profile[best])
     dof = max(1, k - 1 - (1 if lt.size > 1 and not given else 0) - (1 if calibration is None else 0))
     statistic = chi2_min / dof
-    scale = max(1.0, statistic / TYPICAL_FIT)
+    scale = max(1.0, statistic / math.exp(GOF_LOG_MEDIAN))
     lo_i, hi_i = _interval(profile - chi2_min <= 3.84 * scale, best)
     torque_profile = chi2.min(axis=1)
     t_lo, t_hi = _interval(torque_profile - chi2_min <= 3.84 * scale, best_m)
