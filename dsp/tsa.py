@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from dsp.errors import SignalTooShort
+from dsp.errors import DSPError, SignalTooShort
 from dsp.speed import SpeedProfile
 
 MIN_REVOLUTIONS = 3
@@ -87,7 +87,10 @@ class AngularRecord:
 
 
 def angular_resample(x: NDArray[np.float64], fs_hz: float, speed: SpeedProfile, points_per_rev: int) -> AngularRecord:
-    """Computed order tracking over every whole revolution that the speed profile covers."""
+    """Computed order tracking over every whole revolution that the speed profile covers;
+    ``points_per_rev`` a multiple of 16 (:func:`points_per_revolution` gives a power of two >= 32)."""
+    if points_per_rev < 16 or points_per_rev % 16:
+        raise DSPError(f"{points_per_rev=} is not a multiple of 16")
     r0, r1 = speed.revolution_span
     t_end = (x.size - 3) / fs_hz
     r1 = min(r1, float(np.interp(t_end, speed.knot_t_s, speed.knot_rev)))
@@ -104,13 +107,17 @@ def angular_resample(x: NDArray[np.float64], fs_hz: float, speed: SpeedProfile, 
     coarse = r0 + np.arange(n_rev * 16 + 1) / 16
     t_coarse = speed.times_at(coarse) * fs_hz
     out = np.empty((n_rev, points_per_rev))
-    frac = np.arange(points_per_rev) * (16.0 / points_per_rev)
+    # every 1/16 revolution holds the same fractions of its step, so the linear interpolation is an
+    # outer product (what np.interp computes on this grid, without its search per point)
+    step = points_per_rev // 16
+    frac = np.arange(step) * (1.0 / step)
+    slope = np.diff(t_coarse)
     block = 8
     xp = _pad(x)
     for a in range(0, n_rev, block):
-        revs = np.arange(a, min(a + block, n_rev))
-        position = np.interp((revs[:, None] * 16 + frac[None, :]).ravel(), np.arange(coarse.size, dtype=float), t_coarse)
-        out[a:a + revs.size] = _cubic_padded(xp, position, x.size).reshape(revs.size, points_per_rev)
+        b = min(a + block, n_rev)
+        position = slope[16 * a:16 * b, None] * frac[None, :] + t_coarse[16 * a:16 * b, None]
+        out[a:b] = _cubic_padded(xp, position.ravel(), x.size).reshape(b - a, points_per_rev)
     return AngularRecord(out)
 
 
