@@ -34,7 +34,7 @@ from scipy import stats
 
 from dsp.errors import DSPError
 from dsp.indicators import normalized_moment, rms
-from dsp.tsa import difference_signal, regular_signal
+from dsp.tsa import tsa_signals
 
 #: Parts each record is cut into for its within-record scatter.
 SEGMENTS = 8
@@ -98,8 +98,8 @@ def _tsa_features(name: str, tsa: NDArray[np.float64], teeth: int, *, reference:
         carrier = amp[k * teeth]
         for d in SIDEBANDS:
             out[f"{name}_h{k}_sb{d:+d}_db"] = _db(amp[k * teeth + d] / carrier) if carrier > 0 else 0.0
-    diff = difference_signal(tsa, teeth)
-    reg = regular_signal(tsa, teeth)
+    signals = tsa_signals(tsa, teeth)
+    diff, reg = signals.difference, signals.regular
     out[f"{name}_fm4"] = normalized_moment(diff, 4)
     # the strongest tooth-pitch window of the difference signal over the median one: a damaged tooth
     # concentrates it in angle, wear and load do not

@@ -9,7 +9,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dsp.spectra import order_spectrum, sideband_amplitudes
-from dsp.tsa import difference_signal, mesh_orders, regular_signal, residual_signal
+from dsp.tsa import mesh_orders, tsa_signals
 
 
 #: Indicators that need the tooth count (NaN without it), and every name :func:`gear_indicators` gives.
@@ -69,9 +69,8 @@ def gear_indicators(tsa: NDArray[np.float64], teeth: int | None) -> dict[str, fl
         return out | {n: float("nan") for n in TOOTH_INDICATORS}
     spec = order_spectrum(tsa)
     mesh = mesh_orders(teeth, tsa.size)
-    diff = difference_signal(tsa, teeth)
-    resid = residual_signal(tsa, teeth)
-    reg = regular_signal(tsa, teeth)
+    signals = tsa_signals(tsa, teeth)
+    diff, resid, reg = signals.difference, signals.residual, signals.regular
     harm_sum = float(np.sum(spec[mesh]))
     out["fm0"] = float(np.ptp(tsa)) / harm_sum if harm_sum > 0 else float("nan")
     out["fm4"] = normalized_moment(diff, 4)

@@ -31,7 +31,7 @@ from scipy import stats
 from dsp.errors import DSPError
 from dsp.indicators import normalized_moment
 from dsp.speed import SpeedProfile
-from dsp.tsa import AngularRecord, angular_resample, difference_signal, points_per_revolution, residual_signal
+from dsp.tsa import AngularRecord, angular_resample, points_per_revolution, residual_signal, tsa_signals
 
 #: The local finding is made at this p-value of the strongest window.
 LOCAL_FAULT_P = 1e-3
@@ -178,8 +178,8 @@ def shaft_finding(avg: ShaftAverage, baselines: list[ShaftReference], *, angle_r
     """The local-fault test of one shaft against its baselines' averages (alone without them)."""
     tsa = avg.tsa
     z = avg.teeth
-    resid = residual_signal(tsa, z)
-    diff = difference_signal(tsa, z)
+    signals = tsa_signals(tsa, z)
+    resid, diff = signals.residual, signals.difference
     env, phase = demodulation(tsa, z)
     ind: dict[str, float] = {"fm4": normalized_moment(diff, 4)}
     base_tsas = [b.tsa for b in baselines]

@@ -121,29 +121,48 @@ def angular_resample(x: NDArray[np.float64], fs_hz: float, speed: SpeedProfile, 
     return AngularRecord(out)
 
 
-def _keep_orders(signal: NDArray[np.float64], orders: set[int]) -> NDArray[np.float64]:
-    spec = np.fft.rfft(signal)
-    mask = np.zeros(spec.size, dtype=bool)
-    idx = [o for o in orders if 0 < o < spec.size]
-    mask[idx] = True
-    return np.fft.irfft(np.where(mask, spec, 0.0), n=signal.size)
+@dataclass(frozen=True, slots=True)
+class TsaSignals:
+    """The regular, residual and difference signals of one TSA (see the module docstring)."""
+
+    regular: NDArray[np.float64]
+    residual: NDArray[np.float64]
+    difference: NDArray[np.float64]
 
 
 def mesh_orders(teeth: int, points_per_rev: int) -> list[int]:
     return [k * teeth for k in range(1, points_per_rev // (2 * teeth) + 1) if k * teeth < points_per_rev // 2]
 
 
+def _kept(spec: NDArray[np.complex128], orders: set[int], n: int) -> NDArray[np.float64]:
+    """The signal of ``n`` samples made of the orders ``orders`` of its spectrum ``spec``."""
+    mask = np.zeros(spec.size, dtype=bool)
+    mask[[o for o in orders if 0 < o < spec.size]] = True
+    return np.fft.irfft(np.where(mask, spec, 0.0), n=n)
+
+
+def tsa_signals(tsa: NDArray[np.float64], teeth: int, shaft_orders: int = 3) -> TsaSignals:
+    """Regular (shaft orders 1..shaft_orders and every mesh harmonic: tsaregular), residual (the TSA
+    without its mean and its regular signal: tsaresidual) and difference (the residual without the
+    mesh harmonics' first-order sidebands: tsadifference) signals, from one FFT of the TSA."""
+    spec = np.fft.rfft(tsa)
+    mesh = mesh_orders(teeth, tsa.size)
+    regular = _kept(spec, set(range(1, shaft_orders + 1)) | set(mesh), tsa.size)
+    residual = tsa - tsa.mean() - regular
+    difference = residual - _kept(spec, {o + d for o in mesh for d in (-1, 1)}, tsa.size)
+    return TsaSignals(regular, residual, difference)
+
+
 def regular_signal(tsa: NDArray[np.float64], teeth: int, shaft_orders: int = 3) -> NDArray[np.float64]:
     """Shaft orders 1..shaft_orders and every mesh harmonic (tsaregular)."""
-    return _keep_orders(tsa, set(range(1, shaft_orders + 1)) | set(mesh_orders(teeth, tsa.size)))
+    return tsa_signals(tsa, teeth, shaft_orders).regular
 
 
 def residual_signal(tsa: NDArray[np.float64], teeth: int, shaft_orders: int = 3) -> NDArray[np.float64]:
     """The TSA without its mean and its regular signal (tsaresidual)."""
-    return tsa - tsa.mean() - regular_signal(tsa, teeth, shaft_orders)
+    return tsa_signals(tsa, teeth, shaft_orders).residual
 
 
 def difference_signal(tsa: NDArray[np.float64], teeth: int, shaft_orders: int = 3) -> NDArray[np.float64]:
     """The residual without the mesh harmonics' first-order sidebands (tsadifference)."""
-    side = {o + d for o in mesh_orders(teeth, tsa.size) for d in (-1, 1)}
-    return residual_signal(tsa, teeth, shaft_orders) - _keep_orders(tsa, side)
+    return tsa_signals(tsa, teeth, shaft_orders).difference
