@@ -114,11 +114,12 @@ def _tsa_features(name: str, tsa: NDArray[np.float64], teeth: int, *, reference:
 def _band_features(x: NDArray[np.float64], fs_hz: float) -> dict[str, float]:
     spec = np.abs(np.fft.rfft(x - x.mean())) ** 2
     f = np.fft.rfftfreq(x.size, 1.0 / fs_hz)
-    edges = np.geomspace(BAND_EDGES_FS[0] * fs_hz, BAND_EDGES_FS[1] * fs_hz, BANDS + 1)
-    total = float(spec[(f >= edges[0]) & (f < edges[-1])].sum())
+    # the bins of each band [lo, hi) as a slice of the ascending frequencies, not a mask per band
+    edges = np.searchsorted(f, np.geomspace(BAND_EDGES_FS[0] * fs_hz, BAND_EDGES_FS[1] * fs_hz, BANDS + 1))
+    total = float(spec[edges[0]:edges[-1]].sum())
     out = {}
     for i in range(BANDS):
-        band = float(spec[(f >= edges[i]) & (f < edges[i + 1])].sum())
+        band = float(spec[edges[i]:edges[i + 1]].sum())
         out[f"band{i + 1}_rel_db"] = 10 * math.log10(max(band, _TINY) / max(total, _TINY))
     return out
 
@@ -137,8 +138,8 @@ def record_features(shafts: list[ShaftSegments], x: NDArray[np.float64], fs_hz: 
     per: list[dict[str, float]] = [dict() for _ in range(n_seg)]
     for i, s in enumerate(shafts):
         parts = np.array_split(np.arange(s.samples.shape[0]), n_seg)
-        for j, idx in enumerate(parts):
-            per[j] |= _tsa_features(s.name, s.samples[idx].mean(axis=0), s.teeth, reference=i == 0)
+        for j, idx in enumerate(parts):  # consecutive revolutions: a view, not a copy of the part
+            per[j] |= _tsa_features(s.name, s.samples[idx[0]:idx[-1] + 1].mean(axis=0), s.teeth, reference=i == 0)
     for j, chunk in enumerate(np.array_split(np.asarray(x, float), n_seg)):
         per[j] |= _band_features(chunk, fs_hz)
     names = [k for k in per[0] if all(k in p and math.isfinite(p[k]) for p in per)]
