@@ -86,7 +86,8 @@ def _db(x: float) -> float:
 
 
 def _tsa_features(name: str, tsa: NDArray[np.float64], teeth: int, *, reference: bool) -> dict[str, float]:
-    amp = 2 * np.abs(np.fft.rfft(tsa)) / tsa.size
+    signals = tsa_signals(tsa, teeth)
+    amp = 2 * np.abs(signals.spectrum) / tsa.size
     out: dict[str, float] = {}
     ks = [k for k in range(1, MESH_HARMONICS + 1) if k * teeth + max(SIDEBANDS) < amp.size - 1]
     if reference and ks:
@@ -98,7 +99,6 @@ def _tsa_features(name: str, tsa: NDArray[np.float64], teeth: int, *, reference:
         carrier = amp[k * teeth]
         for d in SIDEBANDS:
             out[f"{name}_h{k}_sb{d:+d}_db"] = _db(amp[k * teeth + d] / carrier) if carrier > 0 else 0.0
-    signals = tsa_signals(tsa, teeth)
     diff, reg = signals.difference, signals.regular
     out[f"{name}_fm4"] = normalized_moment(diff, 4)
     # the strongest tooth-pitch window of the difference signal over the median one: a damaged tooth

@@ -123,8 +123,10 @@ def angular_resample(x: NDArray[np.float64], fs_hz: float, speed: SpeedProfile, 
 
 @dataclass(frozen=True, slots=True)
 class TsaSignals:
-    """The regular, residual and difference signals of one TSA (see the module docstring)."""
+    """The regular, residual and difference signals of one TSA (see the module docstring), and the
+    TSA's ``spectrum`` (its rfft) they are made from."""
 
+    spectrum: NDArray[np.complex128]
     regular: NDArray[np.float64]
     residual: NDArray[np.float64]
     difference: NDArray[np.float64]
@@ -150,7 +152,7 @@ def tsa_signals(tsa: NDArray[np.float64], teeth: int, shaft_orders: int = 3) -> 
     regular = _kept(spec, set(range(1, shaft_orders + 1)) | set(mesh), tsa.size)
     residual = tsa - tsa.mean() - regular
     difference = residual - _kept(spec, {o + d for o in mesh for d in (-1, 1)}, tsa.size)
-    return TsaSignals(regular, residual, difference)
+    return TsaSignals(spec, regular, residual, difference)
 
 
 def regular_signal(tsa: NDArray[np.float64], teeth: int, shaft_orders: int = 3) -> NDArray[np.float64]:
