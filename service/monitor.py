@@ -281,7 +281,7 @@ class Monitor:
             if self._pool is None:
                 self._pool = ProcessPoolExecutor(max_workers=self.settings.analysis_workers,
                                                  mp_context=multiprocessing.get_context("spawn"),
-                                                 initializer=limit_memory,
+                                                 initializer=init_analysis_process,
                                                  initargs=(self.settings.analysis_memory_bytes,))
             pool = self._pool
         try:
@@ -844,8 +844,40 @@ def run_job_in_worker(job: AnalysisJob) -> AnalysisDone | JobFailed:
         return JobFailed(RecordTooLarge, OUT_OF_MEMORY)
 
 
+#: Freed memory an analysis process keeps for its next records (glibc's trim threshold), and the
+#: size from which an array gets its own mapping (its mmap threshold: glibc's ceiling of its own
+#: dynamic one). An analysis allocates and frees some 45 MB of full-length temporaries per 30 s,
+#: 25.6 kHz record; memory handed back to the system is faulted in again page by page next time:
+#: 11,000 page faults, about 40 ms of a 155 ms analysis's CPU time.
+ANALYSIS_HEAP_KEEP_BYTES = 256 * 1024**2
+ANALYSIS_MMAP_THRESHOLD_BYTES = 32 * 1024**2
+#: mallopt(3) parameters (malloc.h)
+_M_TRIM_THRESHOLD, _M_MMAP_THRESHOLD = -1, -3
+
+
+def init_analysis_process(address_space_bytes: int) -> None:
+    """Initializer of an analysis process: its memory ceiling (:func:`limit_memory`) and its freed
+    memory kept for the next record (:func:`keep_freed_memory`)."""
+    limit_memory(address_space_bytes)
+    keep_freed_memory(ANALYSIS_HEAP_KEEP_BYTES, ANALYSIS_MMAP_THRESHOLD_BYTES)
+
+
+def keep_freed_memory(keep_bytes: int, mmap_threshold_bytes: int) -> bool:
+    """Let glibc's malloc keep up to ``keep_bytes`` of freed memory instead of returning it to the
+    system, and serve allocations below ``mmap_threshold_bytes`` from that memory; whether it could
+    (False where the C library is not glibc: nothing changes there)."""
+    import ctypes
+    import ctypes.util
+
+    name = ctypes.util.find_library("c")
+    mallopt = getattr(ctypes.CDLL(name), "mallopt", None) if name else None
+    if mallopt is None:
+        return False
+    return bool(mallopt(_M_TRIM_THRESHOLD, keep_bytes)) and bool(mallopt(_M_MMAP_THRESHOLD, mmap_threshold_bytes))
+
+
 def limit_memory(address_space_bytes: int) -> None:
-    """Initializer of an analysis process: cap its address space (RLIMIT_AS), so a record that
+    """The memory ceiling of an analysis process: its address space (RLIMIT_AS), so a record that
     needs more than the ceiling raises MemoryError in its own job instead of growing the machine's
     memory; 0 leaves the process unlimited."""
     if address_space_bytes <= 0:
