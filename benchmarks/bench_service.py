@@ -19,8 +19,12 @@
    upload throughput beside it. Before: the page's plot read again from the latest record's raw
    file and measured (benchmarks/_rereading_app.py: the service as it was before view data were
    stored); after: the stored view data. Target: p95 < 300 ms.
+4. Analysis CPU (``--only uploads``, with part 1): the CPU time of one upload's analysis inside an
+   analysis process, on this tree and (``--main-src``) on main's, alternating
+   (benchmarks/_analysis_cpu.py): the figure behind part 1's ratio that other jobs disturb least.
 
     .venv/bin/python benchmarks/bench_service.py [--uploads-per-client 6] [--analyses 1000000]
+    .venv/bin/python benchmarks/bench_service.py --only uploads --rounds 3 --uploads-per-client 3 --main-src DIR
     .venv/bin/python benchmarks/bench_service.py --only page --rounds 2 --uploads-per-client 4
 """
 
@@ -300,6 +304,37 @@ def page_cost(tree: Path, requests: int, records: int) -> dict[str, Any]:
     return json.loads(out.strip().splitlines()[-1])
 
 
+def analysis_cpu(tree: Path, records: int) -> list[float]:
+    """CPU ms per upload's analysis in an analysis process (benchmarks/_analysis_cpu.py) on ``tree``'s code."""
+    cache = os.environ.get("GEARWATCH_CACHE_DIR", str(ROOT / "build" / "bench-cache"))
+    out = subprocess.run([sys.executable, str(Path(__file__).with_name("_analysis_cpu.py")), "--tree", str(tree),
+                          "--records", str(records), "--cache-dir", cache],
+                         env={**os.environ, "PYTHONPATH": str(tree)}, cwd=tree, capture_output=True, text=True,
+                         check=True).stdout
+    return json.loads(out.strip().splitlines()[-1])["cpu_ms"]
+
+
+def bench_analysis_cpu(records: int, main_src: Path | None) -> str:
+    """The analysis's CPU per upload on this tree (and main's), the trees alternating in two passes
+    so that both see the same machine noise."""
+    trees = ([("main's code (before this branch)", main_src)] if main_src is not None else []) + [("this branch", ROOT)]
+    cpu: dict[str, list[float]] = {label: [] for label, _ in trees}
+    for _ in range(2):
+        for label, tree in trees:
+            cpu[label] += analysis_cpu(tree, records)
+    rows = [f"| {label} | {len(v)} | {np.median(v):.1f} | {np.min(v):.1f} | {np.percentile(v, 90):.1f} |"
+            for label, v in cpu.items()]
+    ratio = ""
+    if main_src is not None:
+        before, after = (np.median(v) for v in cpu.values())
+        ratio = f" Median CPU per analysis {before:.0f} -> {after:.0f} ms ({before / after:.2f}x less)."
+    return ("CPU time of one upload's analysis (`run_job`: read, measure, calibrate, estimate, view data) on distinct "
+            "30 s, 25.6 kHz WAV records with a 0 um baseline, timed inside an analysis process made as the service's "
+            "pool makes it (benchmarks/_analysis_cpu.py; process CPU time, the figure the machine's other jobs disturb "
+            "least):\n\n| revision | analyses | CPU p50 ms | CPU min ms | CPU p90 ms |\n|---|---|---|---|---|\n" +
+            "\n".join(rows) + f"\n\n{ratio.strip()}\n")
+
+
 def bench_page(samples_before: int, samples_after: int, main_src: Path | None = None) -> str:
     setup = _page_setup()
     runs: list[tuple[str, str, int, int, Any, dict[str, str]]] = [
@@ -439,10 +474,13 @@ def main() -> None:
     ap.add_argument("--workers", type=int, nargs="+", default=[1], help="uvicorn workers (each setting is run)")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--only", choices=("uploads", "trend", "page"),
-                    help="run one part (RESULTS.md is written for uploads + trend, and for page, which runs uploads too)")
+                    help="run one part (RESULTS.md is written for uploads + trend; for uploads alone, with the analysis's "
+                         "CPU per upload; for page, which runs uploads too)")
     ap.add_argument("--page-samples", type=int, nargs=2, default=[15, 40], metavar=("BEFORE", "AFTER"))
     ap.add_argument("--main-src", type=Path, help="a source tree of main (git archive main | tar -x -C DIR): its "
                                                  "uploads measured in the same rounds")
+    ap.add_argument("--analysis-records", type=int, default=10,
+                    help="distinct records per revision and pass of the analysis CPU (--only uploads)")
     args = ap.parse_args()
     if args.only == "page":
         load_before = os.getloadavg()[0]
@@ -457,9 +495,18 @@ def main() -> None:
                       "slower than on a quiet machine; compare the rows of one run, not runs.\n\n" + page + "\nUpload throughput in the same "
                       "run (part 1, shortened):\n\n" + uploads)
         return
-    uploads = "\n".join(bench_uploads(args.uploads_per_client, w, args.rounds) for w in args.workers) if args.only != "trend" else ""
+    load_before = os.getloadavg()[0]
+    uploads = ("\n".join(bench_uploads(args.uploads_per_client, w, args.rounds, args.main_src) for w in args.workers)
+               if args.only != "trend" else "")
     print(uploads)
     if args.only == "uploads":
+        cpu = bench_analysis_cpu(args.analysis_records, args.main_src)
+        print(cpu)
+        write_section("Service: upload throughput and analysis CPU (bench_service.py --only uploads)",
+                      f"Command: `.venv/bin/python benchmarks/bench_service.py {' '.join(sys.argv[1:])}`\n\n"
+                      f"Load average of the machine (1 min) {load_before:.1f} before and {os.getloadavg()[0]:.1f} after the "
+                      "run, on 2 cores: figures above ~2 mean other jobs took most of the CPU; compare the rows of one "
+                      "run, not runs.\n\n" + uploads + "\n" + cpu)
         return
     trend = bench_trend(args.analyses)
     print(trend)
