@@ -240,6 +240,10 @@ class _Grid:
         # (fmax.reduceat would ignore NaN; a masked bin inside a wide cell only hides that bin)
         self.values = np.fmax.reduceat(s2, start)
         self.values[start >= s.size - 1] = np.nan
+        # the cells as :func:`_fill` sums them, once per segment rather than once per line summed:
+        # a masked cell adds nothing and is not counted
+        self.present = ~np.isnan(self.values)
+        self.filled = np.where(self.present, self.values, 0.0)
         self.f0, self.df = f0, df
         # the chance level and spread of the strength at a random frequency (bins, not log cells:
         # the predicted lines of a comb are evenly spread in frequency): the null of every group
@@ -248,19 +252,17 @@ class _Grid:
         self.spread = max(float(np.nanstd(band)), 1e-3)
 
 
-def _fill(values: NDArray[np.float64], f0: float, orders: NDArray[np.float64], u0: float,
+def _fill(grid: _Grid, orders: NDArray[np.float64], u0: float,
           count: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Sum of the line strengths at ``orders`` x each candidate, and how many were not masked."""
+    """Sum of the segment's line strengths at ``orders`` x each candidate, and how many were not masked."""
     acc, n = np.zeros(count), np.zeros(count)
     for o in orders:
-        d = int(round((u0 + math.log(o) - math.log(f0)) / LOG_STEP))
-        lo, hi = max(0, -d), min(count, values.size - d)
+        d = int(round((u0 + math.log(o) - math.log(grid.f0)) / LOG_STEP))
+        lo, hi = max(0, -d), min(count, grid.values.size - d)
         if hi <= lo:
             continue
-        v = values[lo + d:hi + d]
-        ok = ~np.isnan(v)
-        acc[lo:hi] += np.where(ok, v, 0.0)
-        n[lo:hi] += ok
+        acc[lo:hi] += grid.filled[lo + d:hi + d]
+        n[lo:hi] += grid.present[lo + d:hi + d]
     return acc, n
 
 
@@ -274,11 +276,11 @@ def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np
     k = np.arange(1, g.harmonics + 1)
     moduli = (2, 3) if g.harmonics >= 3 else (2,) if g.harmonics == 2 else ()
     classes = [(m, r) for m in moduli for r in range(m)]
-    sums = {c: _fill(grid.values, grid.f0, g.base * k[k % c[0] == c[1]], u0, count) for c in classes}
+    sums = {c: _fill(grid, g.base * k[k % c[0] == c[1]], u0, count) for c in classes}
     if 2 in moduli:
         acc, n = sums[(2, 0)][0] + sums[(2, 1)][0], sums[(2, 0)][1] + sums[(2, 1)][1]
     else:
-        acc, n = _fill(grid.values, grid.f0, g.base * k, u0, count)
+        acc, n = _fill(grid, g.base * k, u0, count)
     f_all = _mean(acc, n)
     weakest = f_all.copy()
     for a, m in sums.values():
@@ -287,7 +289,7 @@ def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np
     for fracs in ((0.5,), (1 / 3, 2 / 3)):
         a, m = np.zeros(count), np.zeros(count)
         for fr in fracs:
-            aa, mm = _fill(grid.values, grid.f0, g.base * (k - fr), u0, count)
+            aa, mm = _fill(grid, g.base * (k - fr), u0, count)
             a += aa
             m += mm
         between = np.maximum(between, _mean(a, m))
@@ -297,8 +299,8 @@ def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np
         # lines anyway: only their excess over other off-comb integer orders (a quarter of the
         # mesh spacing away) says that the comb is a multiple of the true one
         q = round(g.base / 4)
-        a1, n1 = _fill(grid.values, grid.f0, g.base * k + q, u0, count)
-        a2, n2 = _fill(grid.values, grid.f0, g.base * k - q, u0, count)
+        a1, n1 = _fill(grid, g.base * k + q, u0, count)
+        a2, n2 = _fill(grid, g.base * k - q, u0, count)
         excess = between - np.maximum(_mean(a1 + a2, n1 + n2), grid.chance) + grid.chance
     null = np.maximum(excess, grid.chance)
     return np.sqrt(n) * (np.where(n > 0, 0.5 * (f_all + weakest), 0.0) - null) / grid.spread
@@ -312,14 +314,14 @@ def _sideband_evidence(grid: _Grid, teeth: int, u0: float, count: int) -> NDArra
     speeds = np.exp(u0 + np.arange(count) * LOG_STEP)
     acc, n = np.zeros(count), np.zeros(count)
     for j in range(1, SIDEBANDS + 1):
-        a1, n1 = _fill(grid.values, grid.f0, teeth * k + j, u0, count)
-        a2, n2 = _fill(grid.values, grid.f0, teeth * k - j, u0, count)
+        a1, n1 = _fill(grid, teeth * k + j, u0, count)
+        a2, n2 = _fill(grid, teeth * k - j, u0, count)
         resolved = j * speeds >= 3 * grid.df
         # and clear of the line's own spread: a line smeared by slow speed wander (0.2 % is common)
         # fills the bins beside it, which says nothing of a modulation
         near = (k * teeth) * SIDEBAND_MIN_REL > j
-        a1n, n1n = _fill(grid.values, grid.f0, teeth * k[near] + j, u0, count) if near.any() else (0.0, 0.0)
-        a2n, n2n = _fill(grid.values, grid.f0, teeth * k[near] - j, u0, count) if near.any() else (0.0, 0.0)
+        a1n, n1n = _fill(grid, teeth * k[near] + j, u0, count) if near.any() else (0.0, 0.0)
+        a2n, n2n = _fill(grid, teeth * k[near] - j, u0, count) if near.any() else (0.0, 0.0)
         acc += np.where(resolved, a1 + a2 - a1n - a2n, 0.0)
         n += np.where(resolved, n1 + n2 - n1n - n2n, 0.0)
     return np.sqrt(n) * (_mean(acc, n) - grid.chance) / grid.spread
