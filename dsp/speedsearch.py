@@ -441,15 +441,18 @@ def _along_ramps(per_segment: NDArray[np.float64], tau: NDArray[np.float64]) -> 
     ramps = np.arange(-RAMP_MAX, RAMP_MAX + step / 2, step)
     best = np.full(count, -np.inf)
     best_ramp = np.zeros(count)
+    segments = per_segment.shape[0]
     for r in ramps:
         acc = np.zeros(count)
-        n = np.zeros(count)
+        # the candidates every segment's shifted score reaches: the intersection of their ranges
+        first, end = 0, count
         for seg, t in zip(per_segment, tau):
             d = int(round(r * t / LOG_STEP))
             lo, hi = max(0, -d), min(count, count - d)
             acc[lo:hi] += seg[lo + d:hi + d]
-            n[lo:hi] += 1
-        mean = np.where(n == per_segment.shape[0], acc / np.maximum(n, 1), -np.inf)
+            first, end = max(first, lo), min(end, hi)
+        mean = np.full(count, -np.inf)
+        mean[first:end] = acc[first:end] / segments
         # a tie keeps the smaller |ramp|
         better = (mean > best + 1e-12) | ((mean >= best - 1e-12) & (abs(r) < np.abs(best_ramp)) & np.isfinite(mean))
         best = np.where(better, mean, best)
