@@ -34,7 +34,7 @@ from scipy import stats
 
 from dsp.errors import DSPError
 from dsp.indicators import normalized_moment, rms
-from dsp.tsa import difference_signal, regular_signal
+from dsp.tsa import tsa_signals
 
 #: Parts each record is cut into for its within-record scatter.
 SEGMENTS = 8
@@ -86,7 +86,8 @@ def _db(x: float) -> float:
 
 
 def _tsa_features(name: str, tsa: NDArray[np.float64], teeth: int, *, reference: bool) -> dict[str, float]:
-    amp = 2 * np.abs(np.fft.rfft(tsa)) / tsa.size
+    signals = tsa_signals(tsa, teeth)
+    amp = 2 * np.abs(signals.spectrum) / tsa.size
     out: dict[str, float] = {}
     ks = [k for k in range(1, MESH_HARMONICS + 1) if k * teeth + max(SIDEBANDS) < amp.size - 1]
     if reference and ks:
@@ -98,8 +99,7 @@ def _tsa_features(name: str, tsa: NDArray[np.float64], teeth: int, *, reference:
         carrier = amp[k * teeth]
         for d in SIDEBANDS:
             out[f"{name}_h{k}_sb{d:+d}_db"] = _db(amp[k * teeth + d] / carrier) if carrier > 0 else 0.0
-    diff = difference_signal(tsa, teeth)
-    reg = regular_signal(tsa, teeth)
+    diff, reg = signals.difference, signals.regular
     out[f"{name}_fm4"] = normalized_moment(diff, 4)
     # the strongest tooth-pitch window of the difference signal over the median one: a damaged tooth
     # concentrates it in angle, wear and load do not
@@ -114,11 +114,12 @@ def _tsa_features(name: str, tsa: NDArray[np.float64], teeth: int, *, reference:
 def _band_features(x: NDArray[np.float64], fs_hz: float) -> dict[str, float]:
     spec = np.abs(np.fft.rfft(x - x.mean())) ** 2
     f = np.fft.rfftfreq(x.size, 1.0 / fs_hz)
-    edges = np.geomspace(BAND_EDGES_FS[0] * fs_hz, BAND_EDGES_FS[1] * fs_hz, BANDS + 1)
-    total = float(spec[(f >= edges[0]) & (f < edges[-1])].sum())
+    # the bins of each band [lo, hi) as a slice of the ascending frequencies, not a mask per band
+    edges = np.searchsorted(f, np.geomspace(BAND_EDGES_FS[0] * fs_hz, BAND_EDGES_FS[1] * fs_hz, BANDS + 1))
+    total = float(spec[edges[0]:edges[-1]].sum())
     out = {}
     for i in range(BANDS):
-        band = float(spec[(f >= edges[i]) & (f < edges[i + 1])].sum())
+        band = float(spec[edges[i]:edges[i + 1]].sum())
         out[f"band{i + 1}_rel_db"] = 10 * math.log10(max(band, _TINY) / max(total, _TINY))
     return out
 
@@ -137,8 +138,8 @@ def record_features(shafts: list[ShaftSegments], x: NDArray[np.float64], fs_hz: 
     per: list[dict[str, float]] = [dict() for _ in range(n_seg)]
     for i, s in enumerate(shafts):
         parts = np.array_split(np.arange(s.samples.shape[0]), n_seg)
-        for j, idx in enumerate(parts):
-            per[j] |= _tsa_features(s.name, s.samples[idx].mean(axis=0), s.teeth, reference=i == 0)
+        for j, idx in enumerate(parts):  # consecutive revolutions: a view, not a copy of the part
+            per[j] |= _tsa_features(s.name, s.samples[idx[0]:idx[-1] + 1].mean(axis=0), s.teeth, reference=i == 0)
     for j, chunk in enumerate(np.array_split(np.asarray(x, float), n_seg)):
         per[j] |= _band_features(chunk, fs_hz)
     names = [k for k in per[0] if all(k in p and math.isfinite(p[k]) for p in per)]

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from dsp.errors import SignalTooShort
+from dsp.errors import DSPError, SignalTooShort
 from dsp.speed import SpeedProfile
 
 MIN_REVOLUTIONS = 3
@@ -87,7 +87,10 @@ class AngularRecord:
 
 
 def angular_resample(x: NDArray[np.float64], fs_hz: float, speed: SpeedProfile, points_per_rev: int) -> AngularRecord:
-    """Computed order tracking over every whole revolution that the speed profile covers."""
+    """Computed order tracking over every whole revolution that the speed profile covers;
+    ``points_per_rev`` a multiple of 16 (:func:`points_per_revolution` gives a power of two >= 32)."""
+    if points_per_rev < 16 or points_per_rev % 16:
+        raise DSPError(f"{points_per_rev=} is not a multiple of 16")
     r0, r1 = speed.revolution_span
     t_end = (x.size - 3) / fs_hz
     r1 = min(r1, float(np.interp(t_end, speed.knot_t_s, speed.knot_rev)))
@@ -104,39 +107,64 @@ def angular_resample(x: NDArray[np.float64], fs_hz: float, speed: SpeedProfile, 
     coarse = r0 + np.arange(n_rev * 16 + 1) / 16
     t_coarse = speed.times_at(coarse) * fs_hz
     out = np.empty((n_rev, points_per_rev))
-    frac = np.arange(points_per_rev) * (16.0 / points_per_rev)
+    # every 1/16 revolution holds the same fractions of its step, so the linear interpolation is an
+    # outer product (what np.interp computes on this grid, without its search per point)
+    step = points_per_rev // 16
+    frac = np.arange(step) * (1.0 / step)
+    slope = np.diff(t_coarse)
     block = 8
     xp = _pad(x)
     for a in range(0, n_rev, block):
-        revs = np.arange(a, min(a + block, n_rev))
-        position = np.interp((revs[:, None] * 16 + frac[None, :]).ravel(), np.arange(coarse.size, dtype=float), t_coarse)
-        out[a:a + revs.size] = _cubic_padded(xp, position, x.size).reshape(revs.size, points_per_rev)
+        b = min(a + block, n_rev)
+        position = slope[16 * a:16 * b, None] * frac[None, :] + t_coarse[16 * a:16 * b, None]
+        out[a:b] = _cubic_padded(xp, position.ravel(), x.size).reshape(b - a, points_per_rev)
     return AngularRecord(out)
 
 
-def _keep_orders(signal: NDArray[np.float64], orders: set[int]) -> NDArray[np.float64]:
-    spec = np.fft.rfft(signal)
-    mask = np.zeros(spec.size, dtype=bool)
-    idx = [o for o in orders if 0 < o < spec.size]
-    mask[idx] = True
-    return np.fft.irfft(np.where(mask, spec, 0.0), n=signal.size)
+@dataclass(frozen=True, slots=True)
+class TsaSignals:
+    """The regular, residual and difference signals of one TSA (see the module docstring), and the
+    TSA's ``spectrum`` (its rfft) they are made from."""
+
+    spectrum: NDArray[np.complex128]
+    regular: NDArray[np.float64]
+    residual: NDArray[np.float64]
+    difference: NDArray[np.float64]
 
 
 def mesh_orders(teeth: int, points_per_rev: int) -> list[int]:
     return [k * teeth for k in range(1, points_per_rev // (2 * teeth) + 1) if k * teeth < points_per_rev // 2]
 
 
+def _kept(spec: NDArray[np.complex128], orders: set[int], n: int) -> NDArray[np.float64]:
+    """The signal of ``n`` samples made of the orders ``orders`` of its spectrum ``spec``."""
+    mask = np.zeros(spec.size, dtype=bool)
+    mask[[o for o in orders if 0 < o < spec.size]] = True
+    return np.fft.irfft(np.where(mask, spec, 0.0), n=n)
+
+
+def tsa_signals(tsa: NDArray[np.float64], teeth: int, shaft_orders: int = 3) -> TsaSignals:
+    """Regular (shaft orders 1..shaft_orders and every mesh harmonic: tsaregular), residual (the TSA
+    without its mean and its regular signal: tsaresidual) and difference (the residual without the
+    mesh harmonics' first-order sidebands: tsadifference) signals, from one FFT of the TSA."""
+    spec = np.fft.rfft(tsa)
+    mesh = mesh_orders(teeth, tsa.size)
+    regular = _kept(spec, set(range(1, shaft_orders + 1)) | set(mesh), tsa.size)
+    residual = tsa - tsa.mean() - regular
+    difference = residual - _kept(spec, {o + d for o in mesh for d in (-1, 1)}, tsa.size)
+    return TsaSignals(spec, regular, residual, difference)
+
+
 def regular_signal(tsa: NDArray[np.float64], teeth: int, shaft_orders: int = 3) -> NDArray[np.float64]:
     """Shaft orders 1..shaft_orders and every mesh harmonic (tsaregular)."""
-    return _keep_orders(tsa, set(range(1, shaft_orders + 1)) | set(mesh_orders(teeth, tsa.size)))
+    return tsa_signals(tsa, teeth, shaft_orders).regular
 
 
 def residual_signal(tsa: NDArray[np.float64], teeth: int, shaft_orders: int = 3) -> NDArray[np.float64]:
     """The TSA without its mean and its regular signal (tsaresidual)."""
-    return tsa - tsa.mean() - regular_signal(tsa, teeth, shaft_orders)
+    return tsa_signals(tsa, teeth, shaft_orders).residual
 
 
 def difference_signal(tsa: NDArray[np.float64], teeth: int, shaft_orders: int = 3) -> NDArray[np.float64]:
     """The residual without the mesh harmonics' first-order sidebands (tsadifference)."""
-    side = {o + d for o in mesh_orders(teeth, tsa.size) for d in (-1, 1)}
-    return residual_signal(tsa, teeth, shaft_orders) - _keep_orders(tsa, side)
+    return tsa_signals(tsa, teeth, shaft_orders).difference
