@@ -41,6 +41,12 @@ class WearRateTable:
     ``depth_um`` is uniform from 0. ``member_fraction`` (2, depth) is each member's maximum depth
     over the overall maximum at the reference point (driver, driven), to compare an inspection of
     either member. ``reference`` indexes the reference (nominal) point in the grid.
+    ``friction_factors`` (F,), increasing and including 1, are factors on the twin's friction
+    coefficient and ``friction_rate_um_h`` (F, depth) the rate at the reference point with each: the
+    friction dimension of the prognosis (friction enters the flash temperature, so it changes how the
+    rate falls with depth, which a scale cannot). The load factor rho is the twin's friction's at
+    every friction (rho's own change with friction, about 5 % at +-25 % torque for friction x 0.7,
+    mostly cancels over a load spectrum around the nominal). None: the twin's friction alone.
     """
 
     depth_um: NDArray[np.float64]
@@ -49,8 +55,18 @@ class WearRateTable:
     rate_um_h: NDArray[np.float64]
     member_fraction: NDArray[np.float64]
     reference: tuple[int, int]
+    friction_factors: NDArray[np.float64] | None = None
+    friction_rate_um_h: NDArray[np.float64] | None = None
 
     def __post_init__(self) -> None:
+        if self.friction_factors is None:
+            object.__setattr__(self, "friction_factors", np.ones(1))
+            object.__setattr__(self, "friction_rate_um_h", self.rate_um_h[self.reference][None, :].copy())
+        f, fr = self.friction_factors, self.friction_rate_um_h
+        if (f.ndim != 1 or f.size < 1 or np.any(f <= 0) or np.any(np.diff(f) <= 0) or not np.any(np.isclose(f, 1.0))
+                or fr is None or fr.shape != (f.size, self.depth_um.size) or not np.all(np.isfinite(fr)) or np.any(fr <= 0)):
+            raise SpecError("friction_factors", np.asarray(f).tolist(), "must be increasing factors > 0 including 1.0, "
+                            "with a positive rate row each")
         d = self.depth_um
         if d.ndim != 1 or d.size < 3 or d[0] != 0.0 or not np.allclose(np.diff(d), d[1] - d[0]):
             raise SpecError("depth_um", d.shape, "must be a uniform grid from 0 with at least 3 values")
@@ -69,9 +85,18 @@ class WearRateTable:
     @property
     def reference_hours(self) -> NDArray[np.float64]:
         """Hours at the reference point to reach each depth of the grid (trapezoid on 1/g)."""
-        inv = 1.0 / self.reference_rate_um_h
-        step = self.depth_um[1] - self.depth_um[0]
-        return np.concatenate([[0.0], np.cumsum(0.5 * (inv[1:] + inv[:-1]) * step)])
+        return rate_clock(self.depth_um, self.reference_rate_um_h)
+
+    def reference_rate_at_friction(self, log_factor: ArrayLike) -> NDArray[np.float64]:
+        """The reference point's rate (um/h) at friction factors exp(``log_factor``): (F, depth), log
+        rate linear in log friction between the tabulated factors, clamped to their range."""
+        lf = np.atleast_1d(np.asarray(log_factor, dtype=float))
+        nodes = np.log(self.friction_factors)
+        if nodes.size == 1:
+            return np.repeat(self.friction_rate_um_h, lf.size, axis=0)
+        i0, f = _bracket(self.friction_factors, np.exp(lf))
+        log_rate = np.log(self.friction_rate_um_h)
+        return np.exp(log_rate[i0] * (1 - f)[:, None] + log_rate[i0 + 1] * f[:, None])
 
     def corner_weights(self, speed_rpm: ArrayLike, torque_nm: ArrayLike) -> NDArray[np.float64]:
         """Interpolation weights of each operating point on the grid's points: (points, speed x torque).
@@ -98,20 +123,26 @@ class WearRateTable:
         return (self.rate_um_h / self.reference_rate_um_h[None, None, :]).reshape(-1, self.depth_um.size)
 
     def load_factor(self, speed_rpm: ArrayLike, torque_nm: ArrayLike) -> NDArray[np.float64]:
-        """rho(h, op) for each operating point: (points, depth)."""
-        return self.corner_weights(speed_rpm, torque_nm) @ self.load_factors
+        """rho(h, op) for each operating point: (points, depth). Log rho bilinear in log speed and
+        log torque: exact for a power law. (Linear rho, as before, overestimates between grid points:
+        rho grows as about T^1.8 on the paper's gearbox, and the chord of that between 0.75 and 1
+        times the nominal lies 3 % above it midway; over a +-25 % spectrum that made the integrated
+        wear 2 % faster than simulate_wear's, benchmarks/RESULTS.md "Twin prognosis".)"""
+        return np.exp(self.corner_weights(speed_rpm, torque_nm) @ np.log(self.load_factors))
 
     def to_arrays(self) -> dict[str, NDArray[np.float64]]:
         return {"depth_um": self.depth_um, "speed_rpm": self.speed_rpm, "torque_nm": self.torque_nm,
                 "rate_um_h": self.rate_um_h, "member_fraction": self.member_fraction,
-                "reference": np.asarray(self.reference, dtype=float)}
+                "reference": np.asarray(self.reference, dtype=float), "friction_factors": self.friction_factors,
+                "friction_rate_um_h": self.friction_rate_um_h}
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, NDArray[np.float64]]) -> WearRateTable:
         ref = np.asarray(arrays["reference"]).astype(int)
+        friction = {k: np.asarray(arrays[k], float) for k in ("friction_factors", "friction_rate_um_h") if k in arrays}
         return cls(np.asarray(arrays["depth_um"], float), np.asarray(arrays["speed_rpm"], float),
                    np.asarray(arrays["torque_nm"], float), np.asarray(arrays["rate_um_h"], float),
-                   np.asarray(arrays["member_fraction"], float), (int(ref[0]), int(ref[1])))
+                   np.asarray(arrays["member_fraction"], float), (int(ref[0]), int(ref[1])), **friction)
 
 
 def _bracket(grid: NDArray[np.float64], x: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
@@ -128,16 +159,19 @@ def _bracket(grid: NDArray[np.float64], x: NDArray[np.float64]) -> tuple[NDArray
 class TableGrid:
     """Where the wear rate is tabulated: factors on the nominal speed and torque, the depth grid,
     and the hours each run is sampled at, each run stopping once past ``depth_max_um`` (one that stays
-    shallower keeps its last rate beyond: wear slows with depth, so that errs towards an earlier limit)."""
+    shallower keeps its last rate beyond: wear slows with depth, so that errs towards an earlier limit).
+    ``friction_factors``: factors on the friction coefficient at which the reference point is run
+    again (one run each): the prognosis's friction dimension, +-3 prior sigma of 0.2 in log."""
 
     speed_factors: tuple[float, ...] = (0.75, 1.0, 1.25)
     torque_factors: tuple[float, ...] = (0.5, 0.75, 1.0, 1.25, 1.5)
     depth_max_um: float = 40.0
     depth_step_um: float = 0.25
     hours: tuple[float, ...] = tuple(float(h) for h in np.geomspace(2.0, 40000.0, 36))
+    friction_factors: tuple[float, ...] = tuple(round(float(np.exp(x)), 6) for x in (-0.6, -0.3, 0.0, 0.3, 0.6))
 
     def __post_init__(self) -> None:
-        for name in ("speed_factors", "torque_factors"):
+        for name in ("speed_factors", "torque_factors", "friction_factors"):
             v = np.asarray(getattr(self, name), dtype=float)
             if v.size < 1 or np.any(v <= 0) or np.any(np.diff(v) <= 0) or not np.any(np.isclose(v, 1.0)):
                 raise SpecError(name, list(v), "must be increasing factors > 0 that include 1.0")
@@ -157,6 +191,14 @@ def tabulate_wear_rate(geom: MeshGeometry, pair: GearPair, nominal: OperatingPoi
     rate = np.empty((speeds.size, torques.size, depth.size))
     ref = (int(np.argmin(np.abs(np.asarray(grid.speed_factors) - 1))), int(np.argmin(np.abs(np.asarray(grid.torque_factors) - 1))))
     fraction = np.ones((2, depth.size))
+    friction = np.asarray(grid.friction_factors, dtype=float)
+    friction_rate = np.empty((friction.size, depth.size))
+    for k, factor in enumerate(friction):
+        if math.isclose(factor, 1.0):
+            continue
+        run = replace(settings, friction_coefficient=settings.friction_coefficient * float(factor))
+        result = simulate_wear(geom, pair, nominal, lubricant, grid.hours, run, stop_depth_m=grid.depth_max_um * 1e-6)
+        friction_rate[k] = _rate_on_grid(np.concatenate([[0.0], result.hours]), np.concatenate([[0.0], result.max_depth_m * 1e6]), depth)
     for i, n in enumerate(speeds):
         for j, torque in enumerate(torques):
             op = replace(nominal, speed_rad_s=n * 2 * math.pi / 60, torque_nm=float(torque))
@@ -169,7 +211,8 @@ def tabulate_wear_rate(geom: MeshGeometry, pair: GearPair, nominal: OperatingPoi
                 per_member = np.concatenate([fr[:1], fr])  # the shape of the first sample at 0 um
                 for m in range(2):
                     fraction[m] = np.interp(depth, h, per_member[:, m])
-    return WearRateTable(depth, speeds, torques, rate, fraction, ref)
+    friction_rate[np.isclose(friction, 1.0)] = rate[ref]
+    return WearRateTable(depth, speeds, torques, rate, fraction, ref, friction, friction_rate)
 
 
 def _rate_on_grid(t_h: NDArray[np.float64], h_um: NDArray[np.float64], depth_um: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -182,12 +225,23 @@ def _rate_on_grid(t_h: NDArray[np.float64], h_um: NDArray[np.float64], depth_um:
     return np.interp(depth_um, mid, slope)
 
 
-def _reference_depth(table: WearRateTable, u_h: NDArray[np.float64]) -> NDArray[np.float64]:
-    """H_ref(u): the depth after ``u_h`` hours at the reference point (constant rate beyond the grid)."""
-    clock = table.reference_hours
+def rate_clock(depth_um: NDArray[np.float64], rate_um_h: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Hours to reach each depth of the uniform grid at the rate row(s) ``rate_um_h`` (trapezoid on 1/g)."""
+    inv = 1.0 / rate_um_h
+    step = depth_um[1] - depth_um[0]
+    cum = np.cumsum(0.5 * (inv[..., 1:] + inv[..., :-1]) * step, axis=-1)
+    return np.concatenate([np.zeros(cum.shape[:-1] + (1,)), cum], axis=-1)
+
+
+def _reference_depth(table: WearRateTable, u_h: NDArray[np.float64], rate_um_h: NDArray[np.float64] | None = None
+                     ) -> NDArray[np.float64]:
+    """H_ref(u): the depth after ``u_h`` hours at the reference point (constant rate beyond the grid),
+    at the reference rate row ``rate_um_h`` (default the twin's)."""
+    rate = table.reference_rate_um_h if rate_um_h is None else rate_um_h
+    clock = rate_clock(table.depth_um, rate)
     d = table.depth_um
     inside = np.interp(u_h, clock, d)
-    beyond = d[-1] + (u_h - clock[-1]) * table.reference_rate_um_h[-1]
+    beyond = d[-1] + (u_h - clock[-1]) * rate[-1]
     return np.where(u_h > clock[-1], beyond, inside)
 
 
@@ -204,11 +258,12 @@ def row_interp(rows: NDArray[np.float64], depth_um: NDArray[np.float64], h: NDAr
 
 
 def integrate_segments(table: WearRateTable, durations_h: ArrayLike, load_factors: NDArray[np.float64],
-                       scale: ArrayLike) -> NDArray[np.float64]:
+                       scale: ArrayLike, reference_rate_um_h: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
     """Depth (um) at the end of each of M consecutive segments from 0 h and 0 um, for each scale.
 
     ``durations_h`` (M,), ``load_factors`` (M, D) the rho rows of each segment's operating point,
-    ``scale`` (S,): returns (S, M).
+    ``scale`` (S,): returns (S, M). ``reference_rate_um_h`` (D,): the reference point's rate row
+    (another friction's, :meth:`WearRateTable.reference_rate_at_friction`; default the twin's).
     """
     dt = np.asarray(durations_h, dtype=float)
     s = np.atleast_1d(np.asarray(scale, dtype=float))[:, None]
@@ -216,7 +271,7 @@ def integrate_segments(table: WearRateTable, durations_h: ArrayLike, load_factor
     for _ in range(MIDPOINT_SWEEPS):
         start = np.concatenate([np.zeros((s.shape[0], 1)), end[:, :-1]], axis=1)
         rho = row_interp(load_factors, table.depth_um, 0.5 * (start + end))
-        end = _reference_depth(table, np.cumsum(s * rho * dt[None, :], axis=1))
+        end = _reference_depth(table, np.cumsum(s * rho * dt[None, :], axis=1), reference_rate_um_h)
     return end
 
 
