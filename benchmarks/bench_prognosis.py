@@ -44,7 +44,7 @@ from db.models import Analysis, Record  # noqa: E402
 from db.session import make_engine, session_factory  # noqa: E402
 from service.app import create_app  # noqa: E402
 from service.access.keys import create_key  # noqa: E402
-from service.prognosis import FALLBACK_GRID_UM, build_table, recent_load_factor, table_settings  # noqa: E402
+from service.prognosis import FALLBACK_GRID_UM, build_table, recent_load_factor, recent_load_spread, table_settings  # noqa: E402
 from service.settings import Settings  # noqa: E402
 from twin.geometry import mesh_geometry  # noqa: E402
 from twin.presets import preset  # noqa: E402
@@ -169,7 +169,8 @@ def direct_case(table: WearRateTable, m: dict, until_h: float, inspect_at: tuple
                        gaussian_loglik(FALLBACK_GRID_UM, depth, np.stack([depth - 1.96 * sigma, depth + 1.96 * sigma], axis=1)),
                        at, np.array([d for _, d in case["inspections"]]), np.ones(at.size), np.ones(at.size, dtype=np.intp))
     now = float(max(hours.max(), at.max(initial=0.0)))
-    p = update(table, obs, now, LIMIT_UM, recent_load_factor(table, hours, speed, case["torque"], now, (op.speed_rpm, op.torque_nm)))
+    p = update(table, obs, now, LIMIT_UM, recent_load_factor(table, hours, speed, case["torque"], now, (op.speed_rpm, op.torque_nm)),
+               future_load_log_sigma=recent_load_spread(table, hours, speed, case["torque"], now))
     truth = m["limit_h"] - now
     lo, hi = p.hours_to_limit.ci90
     return {"err": abs(p.hours_to_limit.median - truth) / truth, "covered": lo <= truth <= (math.inf if hi is None else hi)}

@@ -45,7 +45,7 @@ Z90 = 1.6448536269514722
 PREPARING_RETRY_S = 15
 #: Part of every stored answer's key: a change of the answer's shape or of the update makes the
 #: stored answers stale.
-SUMMARY_VERSION = 1
+SUMMARY_VERSION = 2
 
 
 def table_settings(settings: Settings) -> tuple[TableGrid, WearSettings]:
@@ -179,6 +179,25 @@ def recent_load_factor(table: WearRateTable, hours: np.ndarray, speed_rpm: np.nd
     return np.average(table.load_factor(speed_rpm[recent], torque_nm[recent]), axis=0, weights=weights)
 
 
+def recent_load_spread(table: WearRateTable, hours: np.ndarray, speed_rpm: np.ndarray, torque_nm: np.ndarray,
+                       now_hours: float) -> float:
+    """The standard error (log) of the recent spectrum's mean load factor as a forecast of the
+    future's: the time-weighted spread of the recent records' log rho (each averaged over the
+    table's depths) over the square root of their effective number. The records' loads are taken
+    as independent draws of the load process (a load that drifts or cycles slowly is more uncertain
+    than this says). 0 with fewer than two recent records."""
+    recent = hours >= now_hours - RECENT_HOURS
+    if recent.sum() < 2:
+        return 0.0
+    spans = np.diff(np.append(hours, now_hours))[recent]
+    w = spans if spans.sum() > 0 else np.ones(int(recent.sum()))
+    r = np.log(table.load_factor(speed_rpm[recent], torque_nm[recent])).mean(axis=1)
+    mean = np.average(r, weights=w)
+    var = np.average((r - mean) ** 2, weights=w)
+    n_eff = w.sum() ** 2 / (w**2).sum()
+    return float(np.sqrt(var / n_eff))
+
+
 def _inputs_key(s: Session, asset: Asset, table: str) -> str:
     """A hash of everything the answer depends on, from three aggregates that the indexes answer
     alone (about a millisecond each for 10,000 records): the table's key (gearbox and settings), the
@@ -268,12 +287,15 @@ def _answer(s: Session, asset: Asset, ctx: TwinContext, table: WearRateTable) ->
     if hours.size >= 2 and np.ptp(hours) > 0:
         span = (last_at - first_at).total_seconds() / 3600
         calendar_per_hour = span / float(np.ptp(hours)) if span > 0 else 1.0
-    result = update(table, obs, now_hours, asset.wear_limit_um, future)
+    spread = recent_load_spread(table, hours, speed, torque, now_hours)
+    result = update(table, obs, now_hours, asset.wear_limit_um, future, future_load_log_sigma=spread)
     h = result.hours_to_limit
     return {
         "method": "twin",
         "wear_rate_scale": _summary(result.wear_rate_scale),
         "bias_um": _summary(result.bias_um),
+        "vibration_gain": _summary(result.gain),
+        "friction_factor": _summary(result.friction_factor),
         "expected_depth_um": _summary(result.expected_depth_um),
         "hours_to_limit": _summary(h),
         "date_to_limit": {"median": _date(at, h.median, calendar_per_hour),
@@ -286,4 +308,5 @@ def _answer(s: Session, asset: Asset, ctx: TwinContext, table: WearRateTable) ->
         "at": at.isoformat(),
         "expected_depth_ahead_um": [{"hours_ahead": a, **_summary(x)} for a, x in result.depth_ahead_um],
         "calendar_hours_per_operating_hour": calendar_per_hour,
+        "future_load_log_sigma": spread,
     }

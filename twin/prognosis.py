@@ -19,15 +19,22 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from twin.errors import SpecError
-from twin.wear_law import WearRateTable, integrate_segments, row_interp
+from twin.wear_law import WearRateTable, integrate_segments, rate_clock, row_interp
 
 #: Records are pooled into at most this many consecutive groups (profiles summed, evaluated at the
 #: group's mean hours); below it every record is its own group. 10,000 hourly records in 64 groups
 #: is 157 h per group: the profiles of a group are evaluated at its mean depth (its trend is lost, the
 #: trajectory's shape over 64 groups is not).
 MAX_GROUPS = 64
-SCALE_POINTS = 49
-BIAS_POINTS = 25
+SCALE_POINTS = 41
+BIAS_POINTS = 17
+GAIN_POINTS = 13
+#: The friction factor's grid: this many points over +-FRICTION_SIGMAS prior sigma (within the
+#: table's tabulated factors), fixed (the records and inspections inform it weakly).
+FRICTION_POINTS = 7
+FRICTION_SIGMAS = 3.0
+#: Gauss-Hermite points of the future load factor's uncertainty.
+LOAD_POINTS = 7
 #: The fine grid spans the coarse grid's points within this many nats of its maximum (and one more
 #: point each side): 20 nats leave out less than 1e-8 of the mass.
 SUPPORT_NATS = 20.0
@@ -37,19 +44,26 @@ GRID_SIGMAS = 4.5
 
 @dataclass(frozen=True, slots=True)
 class Prior:
-    """s ~ LogNormal(log median, log_sigma); b ~ Normal(0, bias_sigma_um).
+    """s ~ LogNormal(log median, log_sigma); b ~ Normal(0, bias_sigma_um); the vibration depths'
+    gain c ~ Normal(0, gain_sigma); the friction factor f ~ LogNormal(0, friction_log_sigma).
 
     log_sigma 0.7 (the issue's choice): the asperity-load variants alone span 1.7-27 um at the same
     inputs. bias_sigma_um 1 um: calibrated synthetic estimates under twin mismatch err by a median
     of up to 6 % (bench_closed_loop.py), about 0.6 um at 10 um; 1 um leaves room for path drift.
+    gain_sigma 0.06: the same figure read as a relative error, which it is (the error of a
+    calibration, a path or a load grows with the depth). friction_log_sigma 0.2: the spread of the
+    twin's friction coefficient that issue 13's mismatch benchmark assumes (bench_closed_loop.py
+    --mismatch, and the accuracy benchmark's machines: so these are the best case for this prior).
     """
 
     scale_median: float = 1.0
     scale_log_sigma: float = 0.7
     bias_sigma_um: float = 1.0
+    gain_sigma: float = 0.06
+    friction_log_sigma: float = 0.2
 
     def __post_init__(self) -> None:
-        for name in ("scale_median", "scale_log_sigma", "bias_sigma_um"):
+        for name in ("scale_median", "scale_log_sigma", "bias_sigma_um", "gain_sigma", "friction_log_sigma"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise SpecError(name, v, "must be a finite number > 0")
@@ -112,6 +126,8 @@ class Prognosis:
 
     wear_rate_scale: Summary
     bias_um: Summary
+    gain: Summary
+    friction_factor: Summary
     expected_depth_um: Summary
     hours_to_limit: Summary
     depth_ahead_um: tuple[tuple[float, Summary], ...]
@@ -136,18 +152,25 @@ def _summary(values: NDArray[np.float64], weights: NDArray[np.float64], horizon:
 
 def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: float,
            future_load_factor: NDArray[np.float64], prior: Prior | None = None, horizon_h: float = 2.0e5,
-           ahead_h: tuple[float, ...] = (720.0, 4380.0)) -> Prognosis:
-    """Posterior over (s, b) and the prognosis at ``now_hours`` under ``future_load_factor`` (the
-    rho row, over ``table.depth_um``, of the load spectrum expected from now on)."""
+           ahead_h: tuple[float, ...] = (720.0, 4380.0), future_load_log_sigma: float = 0.0) -> Prognosis:
+    """Posterior over (s, f, b, c) and the prognosis at ``now_hours`` under ``future_load_factor``
+    (the rho row, over ``table.depth_um``, of the load spectrum expected from now on).
+    ``future_load_log_sigma``: the uncertainty (log, 1 sigma) of that spectrum's mean load factor
+    as a forecast of the future's (the recent spectrum is a sample of the load); the future rate is
+    multiplied by a log-normal factor of it, marginalised by Gauss-Hermite quadrature.
+
+    A vibration record reads x_i = (1 + c) h_i(s, f) + b; an inspection reads its member's share of
+    h(s, f). f (the friction factor) is a fixed grid of FRICTION_POINTS over the table's friction
+    range; s, b and c a coarse grid over the prior, then a fine one where the posterior has mass.
+    """
     prior = prior or Prior()
     if not (math.isfinite(limit_um) and limit_um > 0):
         raise SpecError("limit_um", limit_um, "must be > 0")
     # evaluation times: the end of each record group, each inspection and now. The segment ending
-    # at a group's end runs at the time-weighted mean point of the intervals it spans (an interval
-    # ending at record i ran at record i-1's point, the first at record 0's); a segment ending at an
-    # inspection or now at the point of the last record before it.
+    # at a group's end runs at the time-weighted mean load factor of the intervals it spans (an
+    # interval ending at record i ran at record i-1's point, the first at record 0's); a segment
+    # ending at an inspection or now at the point of the last record before it.
     n = obs.record_hours.size
-    factors = table.load_factors
     size = max(1, math.ceil(n / MAX_GROUPS))
     starts = np.arange(0, n, size)
     n_groups = starts.size
@@ -158,15 +181,15 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
     rho_sorted = np.empty((t_sorted.size, table.depth_um.size))
     is_end = order < n_groups
     if n:
-        weights = table.corner_weights(obs.record_speed_rpm, obs.record_torque_nm)
+        rho = table.load_factor(obs.record_speed_rpm, obs.record_torque_nm)  # (N, D)
         dt = np.diff(obs.record_hours, prepend=0.0)
-        run = weights[np.maximum(np.arange(n) - 1, 0)]
+        run = rho[np.maximum(np.arange(n) - 1, 0)]
         span = np.add.reduceat(dt, starts)
         pooled = np.add.reduceat(run * dt[:, None], starts, axis=0)
         pooled = np.where(span[:, None] > 0, pooled / np.maximum(span, 1e-300)[:, None], run[np.minimum(starts + size, n) - 1])
-        rho_sorted[is_end] = pooled[order[is_end]] @ factors
+        rho_sorted[is_end] = pooled[order[is_end]]
         previous = np.maximum(np.searchsorted(obs.record_hours, t_sorted[~is_end], side="left") - 1, 0)
-        rho_sorted[~is_end] = weights[previous] @ factors
+        rho_sorted[~is_end] = rho[previous]
     else:
         rho_sorted[:] = np.asarray(future_load_factor, dtype=float)[None]
     durations = np.diff(t_sorted, prepend=0.0)
@@ -180,54 +203,104 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
     grid = obs.loglik_depth_um
     member = table.member_fraction[obs.inspection_member]  # (K, D)
 
-    def log_posterior(log_s: NDArray[np.float64], bias: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Log posterior on the (log s, b) grid, and the depth now at each s."""
-        lp = -0.5 * ((log_s - math.log(prior.scale_median)) / prior.scale_log_sigma) ** 2
-        lp = lp[:, None] - 0.5 * (bias / prior.bias_sigma_um)[None, :] ** 2  # (S, B)
-        depth = integrate_segments(table, durations, rho_sorted, np.exp(log_s))  # (S, T)
-        at = np.empty_like(depth)
-        at[:, order] = depth
-        group_depth, inspect_depth = at[:, :n_groups], at[:, n_groups:-1]
-        if n:
-            prev = np.concatenate([np.zeros((log_s.size, 1)), group_depth[:, :-1]], axis=1)
-            h_group = prev + (group_depth - prev) * frac[None, :]
-            x = h_group[:, None, :] + bias[None, :, None] - grid[0]  # (S, B, C)
-            lp = lp + row_interp(pooled_ll, grid - grid[0], x).sum(axis=-1)
+    # the friction grid: +-FRICTION_SIGMAS prior sigma, within the tabulated factors
+    nodes = np.log(table.friction_factors)
+    if nodes.size > 1:
+        reach = min(FRICTION_SIGMAS * prior.friction_log_sigma, -nodes[0], nodes[-1])
+        log_f = np.linspace(-reach, reach, FRICTION_POINTS)
+    else:
+        log_f = np.zeros(1)
+    f_rate = table.reference_rate_at_friction(log_f)  # (F, D)
+    lp_f = -0.5 * (log_f / prior.friction_log_sigma) ** 2
+
+    def depths(log_s: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Depth at each evaluation time, in input order: (S, F, T)."""
+        s = np.exp(log_s)
+        out = np.empty((s.size, log_f.size, t_sorted.size))
+        for k in range(log_f.size):
+            out[:, k][:, order] = integrate_segments(table, durations, rho_sorted, s, f_rate[k])
+        return out
+
+    def log_posterior(log_s: NDArray[np.float64], bias: NDArray[np.float64], gain: NDArray[np.float64]
+                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Log posterior on the (log s, log f, b, c) grid, and the depth now at each (s, f)."""
+        lp_s = -0.5 * ((log_s - math.log(prior.scale_median)) / prior.scale_log_sigma) ** 2
+        lp_b = -0.5 * (bias / prior.bias_sigma_um) ** 2
+        lp_c = -0.5 * (gain / prior.gain_sigma) ** 2
+        at = depths(log_s)
+        group_depth, inspect_depth = at[..., :n_groups], at[..., n_groups:-1]
+        lp_sf = lp_s[:, None] + lp_f[None, :]
         if obs.inspection_hours.size:
-            frac_k = row_interp(member, table.depth_um, inspect_depth)  # (S, K)
-            z = (inspect_depth * frac_k - obs.inspection_depth_um[None, :]) / obs.inspection_sigma_um[None, :]
-            lp = lp - 0.5 * (z**2).sum(axis=1)[:, None]
-        return lp, at[:, -1]
+            flat = inspect_depth.reshape(-1, inspect_depth.shape[-1])
+            frac_k = row_interp(member, table.depth_um, flat)
+            z = (flat * frac_k - obs.inspection_depth_um[None, :]) / obs.inspection_sigma_um[None, :]
+            lp_sf = lp_sf - 0.5 * (z**2).sum(axis=1).reshape(lp_sf.shape)
+        lp = (lp_sf[:, :, None, None] + lp_b[None, None, :, None] + lp_c[None, None, None, :])  # (S, F, B, C)
+        if n:
+            prev = np.concatenate([np.zeros(group_depth.shape[:-1] + (1,)), group_depth[..., :-1]], axis=-1)
+            h_group = prev + (group_depth - prev) * frac  # (S, F, G)
+            gain1 = 1.0 + gain
+            for k in range(log_f.size):  # one friction at a time: (S, B, C, G) at most
+                x = h_group[:, k, None, None, :] * gain1[None, None, :, None] + (bias - grid[0])[None, :, None, None]
+                lp[:, k] += row_interp(pooled_ll, grid - grid[0], x).sum(axis=-1)
+        return lp, at[..., -1]
 
     # a coarse grid over the prior, then a fine one over where the coarse posterior has mass
     log_s = math.log(prior.scale_median) + prior.scale_log_sigma * np.linspace(-GRID_SIGMAS, GRID_SIGMAS, SCALE_POINTS)
     bias = prior.bias_sigma_um * np.linspace(-GRID_SIGMAS, GRID_SIGMAS, BIAS_POINTS)
-    log_post, _ = log_posterior(log_s, bias)
+    gain = prior.gain_sigma * np.linspace(-GRID_SIGMAS, GRID_SIGMAS, GAIN_POINTS)
+    log_post, _ = log_posterior(log_s, bias, gain)
     mass = log_post > log_post.max() - SUPPORT_NATS
-    i = np.flatnonzero(mass.any(axis=1))
-    j = np.flatnonzero(mass.any(axis=0))
-    log_s = np.linspace(log_s[max(i[0] - 1, 0)], log_s[min(i[-1] + 1, log_s.size - 1)], SCALE_POINTS)
-    bias = np.linspace(bias[max(j[0] - 1, 0)], bias[min(j[-1] + 1, bias.size - 1)], BIAS_POINTS)
-    log_post, now_depth = log_posterior(log_s, bias)
+
+    def refined(values: NDArray[np.float64], axis: int, points: int) -> NDArray[np.float64]:
+        i = np.flatnonzero(mass.any(axis=tuple(a for a in range(4) if a != axis)))
+        return np.linspace(values[max(i[0] - 1, 0)], values[min(i[-1] + 1, values.size - 1)], points)
+
+    log_s, bias, gain = refined(log_s, 0, SCALE_POINTS), refined(bias, 2, BIAS_POINTS), refined(gain, 3, GAIN_POINTS)
+    log_post, now_depth = log_posterior(log_s, bias, gain)
     s = np.exp(log_s)
     post = np.exp(log_post - log_post.max())
     post /= post.sum()
-    w_s, w_b = post.sum(axis=1), post.sum(axis=0)
+    w_sf = post.sum(axis=(2, 3))  # (S, F)
+    w_b, w_c = post.sum(axis=(0, 1, 3)), post.sum(axis=(0, 1, 2))
 
-    # time to the limit from the depth now at the expected load: T(h) = integral of dh / (g_ref rho)
+    # time to the limit from the depth now at the expected load: T(h) = integral of dh / (g_ref,f rho)
     rho_future = np.asarray(future_load_factor, dtype=float)
-    rate = table.reference_rate_um_h * rho_future
-    clock = np.concatenate([[0.0], np.cumsum(0.5 * (1 / rate[1:] + 1 / rate[:-1]) * (table.depth_um[1] - table.depth_um[0]))])
+    rate = f_rate * rho_future[None, :]  # (F, D)
+    clock = rate_clock(table.depth_um, rate)  # (F, D)
+    d = table.depth_um
 
     def future_clock(h: NDArray[np.float64]) -> NDArray[np.float64]:
-        beyond = clock[-1] + (h - table.depth_um[-1]) / rate[-1]
-        return np.where(h > table.depth_um[-1], beyond, np.interp(h, table.depth_um, clock))
+        """Hours at the future load to reach depth h (S, F) from 0, per friction."""
+        out = np.empty_like(h)
+        for k in range(log_f.size):
+            beyond = clock[k, -1] + (h[:, k] - d[-1]) / rate[k, -1]
+            out[:, k] = np.where(h[:, k] > d[-1], beyond, np.interp(h[:, k], d, clock[k]))
+        return out
 
     def future_depth(c: NDArray[np.float64]) -> NDArray[np.float64]:
-        beyond = table.depth_um[-1] + (c - clock[-1]) * rate[-1]
-        return np.where(c > clock[-1], beyond, np.interp(c, clock, table.depth_um))
+        out = np.empty_like(c)
+        for k in range(log_f.size):
+            beyond = d[-1] + (c[:, k] - clock[k, -1]) * rate[k, -1]
+            out[:, k] = np.where(c[:, k] > clock[k, -1], beyond, np.interp(c[:, k], clock[k], d))
+        return out
 
-    to_limit = np.maximum(future_clock(np.full(1, float(limit_um)))[0] - future_clock(now_depth), 0.0) / s
-    ahead = tuple((float(a), _summary(future_depth(future_clock(now_depth) + s * a), w_s)) for a in ahead_h)
-    return Prognosis(_summary(s, w_s), _summary(bias, w_b), _summary(now_depth, w_s),
-                     _summary(to_limit, w_s, horizon_h), ahead, float(now_hours), s, w_s)
+    now_clock = future_clock(now_depth)
+    to_limit = np.maximum(future_clock(np.full_like(now_depth, float(limit_um))) - now_clock, 0.0) / s[:, None]
+    w = w_sf.ravel()
+    if not (math.isfinite(future_load_log_sigma) and future_load_log_sigma >= 0):
+        raise SpecError("future_load_log_sigma", future_load_log_sigma, "must be a finite number >= 0")
+    if future_load_log_sigma > 0:
+        z, wz = np.polynomial.hermite_e.hermegauss(LOAD_POINTS)
+        load = np.exp(future_load_log_sigma * z)  # the future rate's factor
+        wz = wz / wz.sum()
+    else:
+        load, wz = np.ones(1), np.ones(1)
+    w_all = (w[:, None] * wz[None, :]).ravel()
+    ahead = tuple((float(a), _summary(np.stack([future_depth(now_clock + s[:, None] * a * q).ravel() for q in load], axis=1).ravel(),
+                                      w_all)) for a in ahead_h)
+    s_all = np.broadcast_to(s[:, None], w_sf.shape).ravel()
+    f_all = np.broadcast_to(np.exp(log_f)[None, :], w_sf.shape).ravel()
+    return Prognosis(_summary(s_all, w), _summary(bias, w_b), _summary(gain, w_c), _summary(f_all, w),
+                     _summary(now_depth.ravel(), w), _summary((to_limit.ravel()[:, None] / load[None, :]).ravel(), w_all, horizon_h),
+                     ahead, float(now_hours), s, w_sf.sum(axis=1))

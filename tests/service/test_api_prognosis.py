@@ -106,8 +106,9 @@ def test_prognosis_contract_and_what_an_inspection_does(client, keys, asset, set
     assert after["wear_rate_scale"]["median"] > 1.5 * p["wear_rate_scale"]["median"]
     assert after["hours_to_limit"]["median"] < p["hours_to_limit"]["median"]
     assert abs(after["expected_depth_um"]["median"] - 14.0) < 2.0
+    # s is log-normal: its interval narrows as a ratio (hi / lo), the width at a scale 2.5 times larger is no measure
     ci = after["wear_rate_scale"]["ci90"]
-    assert ci[1] - ci[0] < p["wear_rate_scale"]["ci90"][1] - p["wear_rate_scale"]["ci90"][0]
+    assert ci[1] / ci[0] < p["wear_rate_scale"]["ci90"][1] / p["wear_rate_scale"]["ci90"][0]
     assert client.get("/api/v1/assets/999/prognosis", headers=h(keys["read"])).status_code == 404
 
 

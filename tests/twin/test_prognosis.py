@@ -1,0 +1,84 @@
+"""The update's unknowns on a synthetic wear law (no simulate_wear: a power law in torque and a rate
+that falls with depth), where the truth is known exactly (issue 24)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from twin.prognosis import Observations, gaussian_loglik, update
+from twin.wear_law import WearRateTable, depth_history_um, rate_clock
+
+DEPTH = np.arange(0.0, 40.25, 0.25)
+TORQUE = np.array([0.5, 0.75, 1.0, 1.25, 1.5]) * 500.0
+FRICTION = np.exp(np.array([-0.6, -0.3, 0.0, 0.3, 0.6]))
+EXPONENT = 1.8
+
+
+def _rate(h: np.ndarray, friction: float = 1.0) -> np.ndarray:
+    """g_ref(h) in um/h: 0.04 at 0 um, falling as the flank conforms; lower friction wears slower
+    early (the shape changes, as the flash temperature does in the twin)."""
+    return 0.04 * friction ** (1.0 - h / 40.0) / (1.0 + h / 4.0)
+
+
+def _table() -> WearRateTable:
+    rate = (TORQUE / 500.0)[:, None] ** EXPONENT * _rate(DEPTH)[None, :]
+    return WearRateTable(DEPTH, np.array([1500.0]), TORQUE, rate[None], np.ones((2, DEPTH.size)), (0, 2),
+                         FRICTION, np.stack([_rate(DEPTH, f) for f in FRICTION]))
+
+
+def _truth(scale: float, friction: float, hours: np.ndarray) -> np.ndarray:
+    """Depth at constant nominal load: H(s t) on the clock of g_ref at that friction."""
+    clock = rate_clock(DEPTH, _rate(DEPTH, friction))
+    return np.interp(scale * hours, clock, DEPTH)
+
+
+def test_load_factor_is_exact_for_a_power_law() -> None:
+    table = _table()
+    torque = np.array([400.0, 437.5, 560.0, 700.0])
+    rho = table.load_factor(np.full(torque.size, 1500.0), torque)
+    assert np.allclose(rho, (torque / 500.0)[:, None] ** EXPONENT, rtol=1e-9)
+    # the integrated depth under alternating load follows the mean rate, not the chord's
+    hours = np.arange(24.0, 721.0, 24.0)
+    alternating = np.where(np.arange(hours.size) % 2 == 0, 0.875, 1.125) * 500.0
+    ran = (np.concatenate([alternating[:1], alternating[:-1]]) / 500.0) ** EXPONENT  # each 24 h ran at the record before
+    mean_rho = ran.mean()
+    depth = depth_history_um(table, hours, np.full(hours.size, 1500.0), alternating)[0, -1]
+    assert depth == pytest.approx(_truth(mean_rho, 1.0, np.array([720.0]))[0], rel=0.005)
+
+
+def test_a_gain_in_the_vibration_depths_is_not_read_as_a_faster_wear_rate() -> None:
+    """Records 12 % too deep (a gain, not an offset) and two good inspections: the old update (an
+    additive bias only) took the records' slope as wear and ended 20 % early on a benchmark machine
+    (docs/model.md). With the gain an unknown, the inspections fix the level and the limit follows."""
+    table = _table()
+    scale, gain = 0.8, 0.12
+    hours = np.arange(24.0, 500.0, 24.0)
+    true = _truth(scale, 1.0, hours)
+    rng = np.random.default_rng(3)
+    sigma = 0.05 + 0.01 * true
+    measured = true * (1 + gain) + sigma * rng.normal(size=hours.size)
+    grid = np.arange(0.0, 60.25, 0.25)
+    at = np.array([300.0, 500.0])
+    obs = Observations(hours, np.full(hours.size, 1500.0), np.full(hours.size, 500.0), grid,
+                       gaussian_loglik(grid, measured, np.stack([measured - 1.96 * sigma, measured + 1.96 * sigma], axis=1)),
+                       at, _truth(scale, 1.0, at), np.full(2, 0.1), np.ones(2, dtype=np.intp))
+    p = update(table, obs, 500.0, 20.0, table.load_factor([1500.0], [500.0])[0])
+    limit_h = np.interp(20.0, _truth(scale, 1.0, np.arange(0.0, 20000.0, 1.0)), np.arange(0.0, 20000.0, 1.0))
+    assert p.gain.median == pytest.approx(gain, abs=0.03)
+    assert p.wear_rate_scale.median == pytest.approx(scale, rel=0.05)
+    assert p.hours_to_limit.median == pytest.approx(limit_h - 500.0, rel=0.05)
+
+
+def test_future_load_uncertainty_widens_the_interval_not_the_median() -> None:
+    table = _table()
+    none = np.zeros(0)
+    obs = Observations(none, none, none, np.array([0.0, 1.0]), np.zeros((0, 2)), np.array([300.0]),
+                       _truth(1.0, 1.0, np.array([300.0])), np.array([0.2]), np.array([1]))
+    rho = table.load_factor([1500.0], [500.0])[0]
+    sure = update(table, obs, 300.0, 20.0, rho)
+    unsure = update(table, obs, 300.0, 20.0, rho, future_load_log_sigma=0.1)
+    lo, hi = sure.hours_to_limit.ci90
+    lo2, hi2 = unsure.hours_to_limit.ci90
+    assert lo2 < lo and hi2 > hi
+    assert unsure.hours_to_limit.median == pytest.approx(sure.hours_to_limit.median, rel=0.02)
