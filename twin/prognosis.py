@@ -26,12 +26,15 @@ from twin.wear_law import WearRateTable, integrate_segments, rate_clock, row_int
 #: is 157 h per group: the profiles of a group are evaluated at its mean depth (its trend is lost, the
 #: trajectory's shape over 64 groups is not).
 MAX_GROUPS = 64
-SCALE_POINTS = 41
-BIAS_POINTS = 17
-GAIN_POINTS = 13
+SCALE_POINTS = 33
+BIAS_POINTS = 13
+GAIN_POINTS = 9
+#: The coarse grid only finds where the posterior has mass (its points within SUPPORT_NATS of the
+#: maximum, and one more each side, bound the fine grid): (s, b, c) points.
+COARSE_POINTS = (25, 9, 7)
 #: The friction factor's grid: this many points over +-FRICTION_SIGMAS prior sigma (within the
 #: table's tabulated factors), fixed (the records and inspections inform it weakly).
-FRICTION_POINTS = 7
+FRICTION_POINTS = 5
 FRICTION_SIGMAS = 3.0
 #: Gauss-Hermite points of the future load factor's uncertainty.
 LOAD_POINTS = 7
@@ -213,23 +216,23 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
     f_rate = table.reference_rate_at_friction(log_f)  # (F, D)
     lp_f = -0.5 * (log_f / prior.friction_log_sigma) ** 2
 
-    def depths(log_s: NDArray[np.float64]) -> NDArray[np.float64]:
-        """Depth at each evaluation time, in input order: (S, F, T)."""
+    def depths(log_s: NDArray[np.float64], fk: NDArray[np.intp]) -> NDArray[np.float64]:
+        """Depth at each evaluation time, in input order: (S, F, T) at the friction points ``fk``."""
         s = np.exp(log_s)
-        out = np.empty((s.size, log_f.size, t_sorted.size))
-        for k in range(log_f.size):
-            out[:, k][:, order] = integrate_segments(table, durations, rho_sorted, s, f_rate[k])
+        out = np.empty((s.size, fk.size, t_sorted.size))
+        for j, k in enumerate(fk):
+            out[:, j][:, order] = integrate_segments(table, durations, rho_sorted, s, f_rate[k])
         return out
 
-    def log_posterior(log_s: NDArray[np.float64], bias: NDArray[np.float64], gain: NDArray[np.float64]
-                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Log posterior on the (log s, log f, b, c) grid, and the depth now at each (s, f)."""
+    def log_posterior(log_s: NDArray[np.float64], fk: NDArray[np.intp], bias: NDArray[np.float64],
+                      gain: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Log posterior on the (log s, log f[fk], b, c) grid, and the depth now at each (s, f)."""
         lp_s = -0.5 * ((log_s - math.log(prior.scale_median)) / prior.scale_log_sigma) ** 2
         lp_b = -0.5 * (bias / prior.bias_sigma_um) ** 2
         lp_c = -0.5 * (gain / prior.gain_sigma) ** 2
-        at = depths(log_s)
+        at = depths(log_s, fk)
         group_depth, inspect_depth = at[..., :n_groups], at[..., n_groups:-1]
-        lp_sf = lp_s[:, None] + lp_f[None, :]
+        lp_sf = lp_s[:, None] + lp_f[None, fk]
         if obs.inspection_hours.size:
             flat = inspect_depth.reshape(-1, inspect_depth.shape[-1])
             frac_k = row_interp(member, table.depth_um, flat)
@@ -240,24 +243,29 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
             prev = np.concatenate([np.zeros(group_depth.shape[:-1] + (1,)), group_depth[..., :-1]], axis=-1)
             h_group = prev + (group_depth - prev) * frac  # (S, F, G)
             gain1 = 1.0 + gain
-            for k in range(log_f.size):  # one friction at a time: (S, B, C, G) at most
-                x = h_group[:, k, None, None, :] * gain1[None, None, :, None] + (bias - grid[0])[None, :, None, None]
-                lp[:, k] += row_interp(pooled_ll, grid - grid[0], x).sum(axis=-1)
+            for j in range(fk.size):  # one friction at a time: (S, B, C, G) at most
+                x = h_group[:, j, None, None, :] * gain1[None, None, :, None] + (bias - grid[0])[None, :, None, None]
+                lp[:, j] += row_interp(pooled_ll, grid - grid[0], x).sum(axis=-1)
         return lp, at[..., -1]
 
-    # a coarse grid over the prior, then a fine one over where the coarse posterior has mass
-    log_s = math.log(prior.scale_median) + prior.scale_log_sigma * np.linspace(-GRID_SIGMAS, GRID_SIGMAS, SCALE_POINTS)
-    bias = prior.bias_sigma_um * np.linspace(-GRID_SIGMAS, GRID_SIGMAS, BIAS_POINTS)
-    gain = prior.gain_sigma * np.linspace(-GRID_SIGMAS, GRID_SIGMAS, GAIN_POINTS)
-    log_post, _ = log_posterior(log_s, bias, gain)
-    mass = log_post > log_post.max() - SUPPORT_NATS
-
-    def refined(values: NDArray[np.float64], axis: int, points: int) -> NDArray[np.float64]:
+    def refined(values: NDArray[np.float64], mass: NDArray[np.bool_], axis: int, points: int) -> NDArray[np.float64]:
         i = np.flatnonzero(mass.any(axis=tuple(a for a in range(4) if a != axis)))
         return np.linspace(values[max(i[0] - 1, 0)], values[min(i[-1] + 1, values.size - 1)], points)
 
-    log_s, bias, gain = refined(log_s, 0, SCALE_POINTS), refined(bias, 2, BIAS_POINTS), refined(gain, 3, GAIN_POINTS)
-    log_post, now_depth = log_posterior(log_s, bias, gain)
+    # a coarse grid over the prior (the friction grid's ends and middle), then twice a fine one over
+    # where the last grid's posterior has mass: the second pass resolves a posterior narrower than the
+    # first fine grid's spacing (10,000 records fix s within a percent)
+    log_s = math.log(prior.scale_median) + prior.scale_log_sigma * np.linspace(-GRID_SIGMAS, GRID_SIGMAS, COARSE_POINTS[0])
+    bias = prior.bias_sigma_um * np.linspace(-GRID_SIGMAS, GRID_SIGMAS, COARSE_POINTS[1])
+    gain = prior.gain_sigma * np.linspace(-GRID_SIGMAS, GRID_SIGMAS, COARSE_POINTS[2])
+    every = np.arange(log_f.size)
+    fk = np.unique([0, log_f.size // 2, log_f.size - 1])
+    for points in (COARSE_POINTS, (SCALE_POINTS, BIAS_POINTS, GAIN_POINTS), (SCALE_POINTS, BIAS_POINTS, GAIN_POINTS)):
+        if points is not COARSE_POINTS:
+            mass = log_post > log_post.max() - SUPPORT_NATS
+            log_s, bias, gain = refined(log_s, mass, 0, points[0]), refined(bias, mass, 2, points[1]), refined(gain, mass, 3, points[2])
+            fk = every
+        log_post, now_depth = log_posterior(log_s, fk, bias, gain)
     s = np.exp(log_s)
     post = np.exp(log_post - log_post.max())
     post /= post.sum()
