@@ -14,7 +14,7 @@ interval it reports; the record stores depth and 95 % interval, so the service t
 fallback. Everything else is the service's own path: records and analyses
 stored in its database, inspections over the API, the prognosis over the API.
 
-    .venv/bin/python benchmarks/bench_prognosis.py [--part accuracy|latency|oracle] [--seed-sets 0 10]
+    .venv/bin/python benchmarks/bench_prognosis.py [--part accuracy|latency|oracle] [--seed-sets 0 10 20]
 """
 
 from __future__ import annotations
@@ -135,6 +135,17 @@ def case_data(m: dict, until_h: float, inspect_at: tuple[float, ...]) -> dict:
             "inspections": [(at, float(np.interp(at, m["hours"], m["depth"]) + m["inspection_error"][at])) for at in inspect_at]}
 
 
+def own_chance(median: float, lo: float, hi: float | None, tol: float) -> float:
+    """The chance, by the prognosis's own posterior (log-normal through its median and 90 %
+    interval), that the truth is within ``tol`` of the median: what a calibrated posterior expects
+    its within-tolerance count to be, whatever the truth."""
+    if hi is None or not (0 < lo < median < hi):
+        return 0.0
+    sigma = math.log(hi / lo) / (2 * 1.6448536269514722)
+    phi = lambda x: 0.5 * (1 + math.erf(x / math.sqrt(2)))  # noqa: E731
+    return phi(-math.log(1 - tol) / sigma) - phi(-math.log(1 + tol) / sigma)
+
+
 def run_case(client: TestClient, admin: str, settings: Settings, m: dict, name: str, until_h: float,
              inspect_at: tuple[float, ...]) -> dict:
     r = client.post("/api/v1/assets", json={"name": name, "preset": PRESET}, headers={"X-API-Key": admin})
@@ -153,7 +164,9 @@ def run_case(client: TestClient, admin: str, settings: Settings, m: dict, name: 
     lin = p["linear"]["hours_to_limit"]
     return {"truth": truth, "median": med, "lo": lo, "hi": hi, "err": abs(med - truth) / truth,
             "covered": lo <= truth <= (math.inf if hi is None else hi), "linear": lin,
-            "linear_err": None if lin is None else abs(lin - truth) / truth, "scale": p["wear_rate_scale"]["median"]}
+            "linear_err": None if lin is None else abs(lin - truth) / truth, "scale": p["wear_rate_scale"]["median"],
+            "gain": p["vibration_gain"]["median"],
+            "chance": {tol: own_chance(med, lo, hi, tol) for tol in (0.10, 0.15)}}
 
 
 def direct_case(table: WearRateTable, m: dict, until_h: float, inspect_at: tuple[float, ...]) -> dict:
@@ -187,7 +200,8 @@ def oracle(seeds: range) -> list[str]:
     found: dict[str, dict[str, list[dict]]] = {"service": {c[0]: [] for c in cases}, "own": {c[0]: [] for c in cases}}
     for seed in seeds:
         m = truth_of(seed)
-        own = tabulate_wear_rate(geom, pair, op, box.lubricant, grid, replace(wear_settings, friction_coefficient=m["friction"]))
+        own = tabulate_wear_rate(geom, pair, op, box.lubricant, replace(grid, friction_factors=(1.0,)),
+                                 replace(wear_settings, friction_coefficient=m["friction"]))
         for name, until_h, inspect_at, _ in cases:
             found["service"][name].append(direct_case(service_table, m, until_h, inspect_at))
             found["own"][name].append(direct_case(own, m, until_h, inspect_at))
@@ -255,7 +269,8 @@ def accuracy(client: TestClient, admin: str, settings: Settings, seeds: range) -
     def count(idx: int, tol: float, bold: str = "") -> str:
         within = sum(1 for r in rows if r[idx]["err"] <= tol)
         covered = sum(1 for r in rows if r[idx]["covered"])
-        return f"{bold}{within} / {len(rows)}{bold} | {bold}{covered} / {len(rows)}{bold}"
+        expected = sum(r[idx]["chance"][tol] for r in rows)
+        return f"{bold}{within} / {len(rows)}{bold} | {bold}{covered} / {len(rows)}{bold} | {expected:.1f}"
 
     def fmt(x: float | None) -> str:
         return "beyond" if x is None else f"{x:.0f}"
@@ -265,12 +280,12 @@ def accuracy(client: TestClient, admin: str, settings: Settings, seeds: range) -
     summary = [f"| {name} | twin + inspection at 300 h (15 %) | {count(1, 0.15, '**')} |",
                f"| {name} | twin + inspections at 300 h and 500 h (10 %) | {count(2, 0.10, '**')} |",
                f"| {name} | twin, no inspection, at 300 h (15 %) | {count(3, 0.15)} |",
-               f"| {name} | linear fit of the vibration depths at 300 h (GET .../wear-rate, 15 %) | {linear} / {len(rows)} | - |"]
-    lines = ["| machine | true s | friction | limit at h | truth from 300 h | twin + 1 inspection: median [90 %] | err | "
+               f"| {name} | linear fit of the vibration depths at 300 h (GET .../wear-rate, 15 %) | {linear} / {len(rows)} | - | - |"]
+    lines = ["| machine | true s | friction | gain of its records | limit at h | truth from 300 h | twin + 1 inspection: median [90 %] | err | "
              "twin, no inspection: median [90 %] | err | linear fit | err | truth from 500 h | twin + 2 inspections: median [90 %] | err |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for m, one, two, none in rows:
-        lines.append(f"| {m['seed']} | {m['scale']:.2f} | {m['friction']:.3f} | {m['limit_h']:.0f} | {one['truth']:.0f} | "
+        lines.append(f"| {m['seed']} | {m['scale']:.2f} | {m['friction']:.3f} | {m['gain']:+.3f} | {m['limit_h']:.0f} | {one['truth']:.0f} | "
                      f"{fmt(one['median'])} [{fmt(one['lo'])}, {fmt(one['hi'])}] | {one['err']:.1%} | "
                      f"{fmt(none['median'])} [{fmt(none['lo'])}, {fmt(none['hi'])}] | {none['err']:.1%} | "
                      f"{fmt(one['linear'])} | {'-' if one['linear_err'] is None else format(one['linear_err'], '.1%')} | "
@@ -282,16 +297,16 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--part", choices=("all", "accuracy", "latency", "oracle"), default="all",
                         help="all: accuracy and latency; oracle: the accuracy cases with the twin at each machine's own friction")
-    parser.add_argument("--seed-sets", type=int, nargs="+", default=[0, 10], metavar="FIRST",
-                        help=f"first seed of each set of {MACHINES} machines (default: 0 10, i.e. seeds 0-9 and 10-19)")
+    parser.add_argument("--seed-sets", type=int, nargs="+", default=[0, 10, 20], metavar="FIRST",
+                        help=f"first seed of each set of {MACHINES} machines (default: 0 10 20, i.e. seeds 0-9, 10-19 and 20-29)")
     args = parser.parse_args()
     command = " ".join(["`.venv/bin/python benchmarks/bench_prognosis.py", *sys.argv[1:]]) + "`"
     if args.part == "oracle":
         rows = [row for first in args.seed_sets for row in oracle(range(first, first + MACHINES))]
         body = f"""Command: {command}. The accuracy cases of "Twin prognosis" on `twin.prognosis.update` directly,
 with the inputs the service gives it: once with the service's wear-rate table (the same counts as through
-the API) and once with a table built at each machine's own friction coefficient, i.e. a twin without the
-friction mismatch. Cells: median within tolerance and 90 % interval covering the truth.
+the API) and once with a table built at each machine's own friction coefficient and no friction dimension,
+i.e. a twin without the friction mismatch. Cells: median within tolerance and 90 % interval covering the truth.
 
 | seeds | twin's table | one inspection at 300 h (15 %) | two, 300 h and 500 h (10 %) | no inspection (15 %) |
 |---|---|---|---|---|
@@ -308,7 +323,7 @@ friction mismatch. Cells: median within tolerance and 90 % interval covering the
             admin = create_key(s, "bench-admin", "admin")
         with TestClient(create_app(settings), client=("127.0.0.1", 50000)) as client:
             r = client.post("/api/v1/assets", json={"name": "table", "preset": PRESET}, headers={"X-API-Key": admin})
-            t = time.perf_counter()
+            t, table_load = time.perf_counter(), os.getloadavg()[0]
             build_table(session_factory(engine), r.json()["id"], settings)
             table_s = time.perf_counter() - t
             print(f"wear-rate table built in {table_s:.1f} s", flush=True)
@@ -318,7 +333,8 @@ friction mismatch. Cells: median within tolerance and 90 % interval covering the
         engine.dispose()
     if sets:
         body = f"""Command: {command} (paper GB2 stage 1, wear limit {LIMIT_UM:g} um;
-wear-rate table: the service default grid, 3 speeds x 5 torques, 20 x 12 cells, built in {table_s:.0f} s).
+wear-rate table: the service default grid, 3 speeds x 5 torques and the reference point at 4 more friction
+coefficients, 20 x 12 cells, built in {table_s:.0f} s at a load average of {table_load:.1f}).
 Machines: s ~ log-normal(0, 0.5), friction 0.05 x log-normal(0, 0.2),
 true wear `simulate_wear` under the machine's own torque history (uniform +-25 %, new every 24 h, worn profile
 carried); records every 24 h. **The vibration estimates come from a model of the estimator's error, not the
@@ -327,9 +343,12 @@ depth, per record N(0, 0.2 um + 3 % of depth); stored as depth and 95 % interval
 fallback likelihood is what is used). Profilometer inspections (1 um) of the driven member, the deeper one.
 Each machine's record and inspection errors are drawn once and shared by its three cases, so the cases differ
 only in the inspections they see. Truth: hours from the prognosis time until `simulate_wear` crosses the limit.
+Last column: the sum over the machines of the chance, by each prognosis's own posterior (log-normal through its
+median and 90 % interval), that the truth lies within the tolerance: what a calibrated posterior of that width
+expects to score, whatever the truth.
 
-| seeds | case (tolerance) | median within tolerance | 90 % interval covers |
-|---|---|---|---|
+| seeds | case (tolerance) | median within tolerance | 90 % interval covers | expected within tolerance by the posterior's own width |
+|---|---|---|---|---|
 {chr(10).join(summary for summary, _ in sets)}
 
 {(chr(10) * 2).join(table for _, table in sets)}"""

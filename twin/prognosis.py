@@ -1,13 +1,15 @@
 """Bayesian update of the twin's wear law from inspections and vibration records, and the prognosis
 to the wear limit (docs/model.md section 4, "A twin that learns").
 
-Unknowns: the wear-rate scale s (the true wear coefficient over the twin's; log-normal prior) and
-an asset-level bias b (um) added to every vibration depth of the asset (calibration error plus model
-discrepancy; normal prior). The true maximum depth at record i is h_i(s), integrated over the load
-history by :mod:`twin.wear_law`. An inspection j measures its member's depth with Gaussian error of
-its own uncertainty; a vibration record i contributes its single-record log-likelihood profile
-l_i(x) at x = h_i(s) + b. The posterior is evaluated on a grid over (log s, b): exact up to the
-grid, no sampling. Pure arrays in, a frozen result out (no service).
+Unknowns: the wear-rate scale s (the true wear coefficient over the twin's; log-normal prior), a
+factor f on the twin's friction coefficient (log-normal prior; it changes the shape of the wear
+law, which s cannot), and an asset-level offset b (um) and gain c of every vibration depth of the
+asset (calibration error plus model discrepancy; normal priors). The true maximum depth at record i
+is h_i(s, f), integrated over the load history by :mod:`twin.wear_law`. An inspection j measures
+its member's depth with Gaussian error of its own uncertainty; a vibration record i contributes its
+single-record log-likelihood profile l_i(x) at x = (1 + c) h_i(s, f) + b. The posterior is
+evaluated on a grid over (log s, log f, b, c): exact up to the grid, no sampling. Pure arrays in, a
+frozen result out (no service).
 """
 
 from __future__ import annotations
@@ -51,8 +53,9 @@ class Prior:
     gain c ~ Normal(0, gain_sigma); the friction factor f ~ LogNormal(0, friction_log_sigma).
 
     log_sigma 0.7 (the issue's choice): the asperity-load variants alone span 1.7-27 um at the same
-    inputs. bias_sigma_um 1 um: calibrated synthetic estimates under twin mismatch err by a median
-    of up to 6 % (bench_closed_loop.py), about 0.6 um at 10 um; 1 um leaves room for path drift.
+    inputs. bias_sigma_um 1 um: chosen before the gain, when b carried the relative error too
+    (calibrated synthetic estimates under twin mismatch err by a median of up to 6 %,
+    bench_closed_loop.py, about 0.6 um at 10 um, plus path drift); wide for an offset alone.
     gain_sigma 0.06: the same figure read as a relative error, which it is (the error of a
     calibration, a path or a load grows with the depth). friction_log_sigma 0.2: the spread of the
     twin's friction coefficient that issue 13's mismatch benchmark assumes (bench_closed_loop.py
