@@ -165,13 +165,15 @@ def _at_log_torque(values: NDArray[np.float64], log_torques: NDArray[np.float64]
 @dataclass(frozen=True, slots=True)
 class BaselineHarmonics:
     """One baseline record's mesh harmonics (``amplitude``, ``stderr``) and its operating point:
-    ``torque_nm`` (None: unknown, taken as the curve's nominal) and ``mesh_hz`` (None: the gains
-    are by harmonic index)."""
+    ``torque_nm`` (None: unknown, taken as the curve's nominal), ``mesh_hz`` (None: the gains
+    are by harmonic index) and ``curve``, the twin at its own speed (None: the curve it is
+    calibrated on)."""
 
     amplitude: NDArray[np.float64]
     stderr: NDArray[np.float64]
     torque_nm: float | None = None
     mesh_hz: float | None = None
+    curve: CurveArrays | None = None
 
 
 @dataclass(frozen=True, slots=True)
@@ -227,26 +229,30 @@ class Calibration:
 
 
 def calibrate(measured: Sequence[BaselineHarmonics], curve: CurveArrays, baseline_depth_um: float = 0.0) -> Calibration:
-    """The path from one or more baselines at a known depth, each against the curve at its own
-    torque (a torque not given: the nominal, +- ``BASELINE_TORQUE_UNCERTAINTY_PCT``)."""
+    """The path from one or more baselines at a known depth, each against the twin at its own speed
+    (its ``curve``, else ``curve``) and its own torque (a torque not given: the nominal,
+    +- ``BASELINE_TORQUE_UNCERTAINTY_PCT``)."""
     if not measured:
         raise DSPError("calibration needs at least one baseline record")
     if not curve.depth_um[0] <= baseline_depth_um <= curve.depth_um[-1]:
         raise DSPError(f"baseline depth {baseline_depth_um} um is outside the curve's range "
                        f"{curve.depth_um[0]:g}-{curve.depth_um[-1]:g} um")
-    k = min(curve.harmonics, min(np.asarray(b.amplitude).size for b in measured))
+    twins = [b.curve if b.curve is not None else curve for b in measured]
+    k = min(min(c.harmonics for c in twins), min(np.asarray(b.amplitude).size for b in measured))
+    if len({None if c.alternatives is None else np.asarray(c.alternatives).shape[0] for c in twins}) > 1:
+        raise DSPError("the baselines' curves must have the same alternative twins")
     meshes = [b.mesh_hz for b in measured if b.mesh_hz is not None and math.isfinite(b.mesh_hz) and b.mesh_hz > 0]
     ref_hz = float(np.mean(meshes)) if len(meshes) == len(measured) else float("nan")
     logs, var, cols = [], [], []
-    for b in measured:
+    for b, twin in zip(measured, twins):
         amp, err = np.asarray(b.amplitude, float)[:k], np.asarray(b.stderr, float)[:k]
         if np.any(~np.isfinite(amp)) or np.any(amp <= 0):
             raise DSPError("a baseline has a zero harmonic amplitude: it cannot calibrate that harmonic")
-        torque = b.torque_nm if b.torque_nm is not None else curve.nominal_torque_nm
+        torque = b.torque_nm if b.torque_nm is not None else twin.nominal_torque_nm
         pct = TORQUE_UNCERTAINTY_PCT if b.torque_nm is not None else BASELINE_TORQUE_UNCERTAINTY_PCT
-        lg = np.log(amp) - np.log(curve.at(baseline_depth_um, torque if math.isfinite(torque) else None)[:k])
+        lg = np.log(amp) - np.log(twin.at(baseline_depth_um, torque if math.isfinite(torque) else None)[:k])
         v = (err / amp) ** 2
-        col = _torque_column(curve, baseline_depth_um, torque, pct)[:k]
+        col = _torque_column(twin, baseline_depth_um, torque, pct)[:k]
         if math.isfinite(ref_hz):  # onto the common frequencies of the baselines' harmonics
             i, w = _interpolation(np.arange(1, k + 1) * ref_hz, np.arange(1, k + 1) * float(b.mesh_hz))
             lg, v, col = (x[i] * (1 - w) + x[i + 1] * w for x in (lg, v, col))
@@ -257,15 +263,16 @@ def calibrate(measured: Sequence[BaselineHarmonics], curve: CurveArrays, baselin
     n = len(measured)
     spread = logs_a.var(axis=0, ddof=1) if n > 1 else np.zeros(k)
     sigma = np.sqrt(var_a.mean(axis=0) / n + spread / n)
-    depth = np.asarray(curve.depth_um, dtype=float)
+    # the twins' state at the baselines (their speeds, the nominal torque), averaged as the gains are
     base = np.array([float(baseline_depth_um)])
-    alternatives = None if curve.alternatives is None else \
-        _on_depths(np.log(np.asarray(curve.alternatives, dtype=float))[:, :k], depth, base)[..., 0]
+    nominal = np.mean([_on_depths(np.log(np.asarray(c.amplitudes, dtype=float))[:k], np.asarray(c.depth_um, dtype=float), base)[:, 0]
+                       for c in twins], axis=0)
+    alternatives = None if twins[0].alternatives is None else np.mean(
+        [_on_depths(np.log(np.asarray(c.alternatives, dtype=float))[:, :k], np.asarray(c.depth_um, dtype=float), base)[..., 0] for c in twins], axis=0)
     # each baseline's torque error moves all its gains together: a column each, weighted 1/n as the
     # mean of the baselines' log gains weighs it
     return Calibration(np.exp(logs_a.mean(axis=0)), sigma, float(baseline_depth_um), n, ref_hz,
-                       np.stack(cols, axis=1) / n,
-                       _on_depths(np.log(np.asarray(curve.amplitudes, dtype=float))[:k], depth, base)[:, 0], alternatives)
+                       np.stack(cols, axis=1) / n, nominal, alternatives)
 
 
 def _torque_column(curve: CurveArrays, depth_um: float, torque_nm: float, pct: float) -> NDArray[np.float64]:

@@ -412,12 +412,23 @@ class Monitor:
     # -- calibration -------------------------------------------------------------------------------
     def _baselines(self, s: Session, asset_id: int) -> list[tuple[float, dict[str, Any]]]:
         """(depth, measurement) of the asset's baselines, each measurement with its record's given
-        torque (``torque_nm``, None when not given): a baseline is calibrated at its own load."""
-        rows = s.execute(select(Baseline.depth_um, Analysis.measured, Record.torque_nm)
+        torque and speed (``torque_nm``, ``speed_rpm``, None when not given): a baseline is
+        calibrated at its own operating point."""
+        rows = s.execute(select(Baseline.depth_um, Analysis.measured, Record.torque_nm, Record.speed_rpm)
                          .join(Analysis, Analysis.record_id == Baseline.record_id)
                          .join(Record, Record.id == Baseline.record_id)
                          .where(Baseline.asset_id == asset_id).order_by(Baseline.id)).all()
-        return [(d, {**m, "torque_nm": t}) for d, m, t in rows if m and m.get("amplitude")]
+        return [(d, {**m, "torque_nm": t, "speed_rpm": n}) for d, m, t, n in rows if m and m.get("amplitude")]
+
+    def _baseline_curves(self, asset: Asset, baselines: list[tuple[float, dict[str, Any]]], key: str | None,
+                         **how: bool) -> tuple[CurveArrays | None, ...]:
+        """Each baseline's twin at its own given speed, None where that is the curve ``key`` (the
+        record's); ``how``: :meth:`curve`'s ``store`` and ``wait``."""
+        out: list[CurveArrays | None] = []
+        for _, m in baselines:
+            ctx = asset_context(asset, m.get("speed_rpm"))
+            out.append(None if key is None or curve_key_of(ctx) == key else self.curve(ctx, **how)[0])
+        return tuple(out)
 
     # -- upload ------------------------------------------------------------------------------------
     def read_options(self, asset: Asset, meta: UploadMeta) -> ReadOptions:
@@ -470,7 +481,8 @@ class Monitor:
         curve, key = (None, None) if outside is not None else self.curve(ctx, store=False)
         job = AnalysisJob(str(staged.path), meta, self.read_options(asset, meta),
                           record_options(ctx, asset, meta), curve, key,
-                          ctx.op.speed_rad_s / (2 * math.pi), baselines, no_curve_reason=outside)
+                          ctx.op.speed_rad_s / (2 * math.pi), baselines, no_curve_reason=outside,
+                          baseline_curves=self._baseline_curves(asset, baselines, key, store=False))
         done = self.run_analysis(job)
         payload, measured = done.payload, done.measured
         recorded_at = meta.recorded_at or datetime.now(timezone.utc)
@@ -661,7 +673,8 @@ class Monitor:
                 if rec.speed_rpm not in curves:
                     ctx = asset_context(asset, rec.speed_rpm)
                     curve, key = self.curve(ctx, wait=True)
-                    curves[rec.speed_rpm] = (curve, key, calibration_of(baselines, curve, ctx.pair.driver.teeth))
+                    curves[rec.speed_rpm] = (curve, key, calibration_of(
+                        baselines, curve, ctx.pair.driver.teeth, self._baseline_curves(asset, baselines, key, wait=True)))
                 curve, key, calibration = curves[rec.speed_rpm]
                 payload = reestimated(row.payload, row.measured, curve, calibration, asset, rec.torque_nm,
                                       rec.torque_uncertainty_pct or TORQUE_UNCERTAINTY_PCT)
@@ -773,6 +786,8 @@ class AnalysisJob:
     calibrate: bool = True
     #: set when the operating point lies outside the asset's range (then ``curve`` is None)
     no_curve_reason: str | None = None
+    #: each of ``baselines``' twin at its own speed (None: ``curve``)
+    baseline_curves: tuple[CurveArrays | None, ...] = ()
 
 
 @dataclass(frozen=True, slots=True)
@@ -820,7 +835,7 @@ def run_job(job: AnalysisJob) -> AnalysisDone:
         baselines.append((job.meta.baseline_depth_um, {"amplitude": h.amplitude.tolist(), "stderr": h.stderr.tolist(),
                                                        "shaft_hz": float(m.speed.shaft_hz),
                                                        "torque_nm": job.meta.torque_nm}))
-    calibration = (calibration_of(baselines, job.curve, job.options.teeth)
+    calibration = (calibration_of(baselines, job.curve, job.options.teeth, (*job.baseline_curves, None))
                    if job.calibrate and job.curve is not None else None)
     payload, measured, _ = analysis_payload(rec, job.options, curve=job.curve, curve_key=job.curve_key,
                                             calibration=calibration, curve_shaft_hz=job.curve_shaft_hz, measurement=m,
@@ -889,11 +904,12 @@ def limit_memory(address_space_bytes: int) -> None:
     resource.setrlimit(resource.RLIMIT_AS, (soft, hard))
 
 
-def calibration_of(baselines: list[tuple[float, dict[str, Any]]], curve: CurveArrays,
-                   teeth: int | None) -> Calibration | None:
-    """The asset's calibration from its baselines' measurements, each at its own torque and with
-    its harmonics at its own frequencies (its measured speed x ``teeth``), against ``curve`` (the
-    curve at the record's speed: a baseline at another given speed is read on it too)."""
+def calibration_of(baselines: list[tuple[float, dict[str, Any]]], curve: CurveArrays, teeth: int | None,
+                   own_curves: tuple[CurveArrays | None, ...] = ()) -> Calibration | None:
+    """The asset's calibration from its baselines' measurements, each at its own torque, with its
+    harmonics at its own frequencies (its measured speed x ``teeth``) and against the twin at its
+    own given speed (``own_curves``, aligned with ``baselines``; None or missing: ``curve``, the
+    record's)."""
     if not baselines:
         return None
     depths = {round(d, 9) for d, _ in baselines}
@@ -901,8 +917,9 @@ def calibration_of(baselines: list[tuple[float, dict[str, Any]]], curve: CurveAr
         raise BaselineError(f"the asset's baselines have different wear depths {sorted(depths)} um: "
                             "an asset is calibrated at one known wear state; clear the baselines first")
     measured = [BaselineHarmonics(np.asarray(m["amplitude"], float), np.asarray(m["stderr"], float), m.get("torque_nm"),
-                                  m["shaft_hz"] * teeth if teeth and m.get("shaft_hz") else None)
-                for _, m in baselines]
+                                  m["shaft_hz"] * teeth if teeth and m.get("shaft_hz") else None,
+                                  own_curves[i] if i < len(own_curves) else None)
+                for i, (_, m) in enumerate(baselines)]
     try:
         return calibrate(measured, curve, baselines[0][0])
     except DSPError as exc:

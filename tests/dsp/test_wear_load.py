@@ -75,3 +75,31 @@ def test_tracking_lets_wear_grow_but_not_shrink() -> None:
     assert shrink.depth_um > 8.0
     grow = track(np.array([_gaussian(2.0, 0.5)] * 3 + [_gaussian(10.0, 0.5)]), np.array([0.0, 1, 2, 1000]), 0.01)
     assert abs(grow.depth_um - 10.0) < 0.5
+
+
+@pytest.mark.contract
+def test_a_baseline_is_read_on_the_twin_at_its_own_speed(curve_cache) -> None:
+    """A baseline recorded where the twin responds otherwise (its own curve: here the record's with
+    every harmonic changed by up to +-35 %, as a speed change across resonances does): calibrated on
+    its own twin, the gains are the path and the record's depth comes back; read on the record's
+    twin, the response difference leaves a misfit no depth explains (or the depth is off)."""
+    from dataclasses import replace
+
+    from dsp.wear import BaselineHarmonics, calibrate, estimate_wear
+    from service.analysis.pipeline import analysis_curve
+    from service.analysis.twin_views import resolve
+
+    curve = analysis_curve(resolve("paper-gb2-stage1"), curve_cache)[0]
+    k = 57
+    shift = np.exp(0.3 * np.sin(np.arange(curve.harmonics) * 1.3))
+    own = replace(curve, amplitudes=curve.amplitudes * shift[:, None], alternatives=curve.alternatives * shift[None, :, None],
+                  torque_amplitudes=curve.torque_amplitudes * shift[None, :, None])
+    path = np.exp(np.random.default_rng(5).normal(0.0, 0.5, k))
+    base_amp, amp = own.at(0.0)[:k] * path, curve.at(6.0)[:k] * path
+    own_cal = calibrate([BaselineHarmonics(base_amp, base_amp * 0.01, curve=own)], curve)
+    np.testing.assert_allclose(own_cal.gains, path, rtol=1e-9)
+    np.testing.assert_allclose(own_cal.twin_log_amplitude, np.log(own.at(0.0)[:k]), rtol=1e-9)
+    right = estimate_wear(amp, amp * 0.01, curve, own_cal)
+    assert abs(right.depth_um - 6.0) < 0.3 and right.ci95_um[0] <= 6.0 <= right.ci95_um[1], right.ci95_um
+    wrong = estimate_wear(amp, amp * 0.01, curve, calibrate([BaselineHarmonics(base_amp, base_amp * 0.01)], curve))
+    assert not right.poor_fit and (wrong.poor_fit or abs(wrong.depth_um - 6.0) > 1.0), (wrong.depth_um, wrong.gof_p_value)
