@@ -24,6 +24,7 @@ from _results import write_section  # noqa: E402
 from tests.dsp.closed_loop import run_cases, summary  # noqa: E402
 from tests.dsp.test_closed_loop import MISMATCHES, OFF_GRID  # noqa: E402
 from twin.imperfections import GearImperfections  # noqa: E402
+from twin.synthesis import SynthesisSpec  # noqa: E402
 
 
 
@@ -91,8 +92,11 @@ def imperfect_table(n: int = 8) -> None:
 
 
 def _unexplained_cases(cache: Path) -> list[str]:
-    """Records the twin cannot explain: a worn record's harmonics 9-16 x5 (white noise shaped to the
-    baseline's spectrum is not among them yet)."""
+    """Records the twin cannot explain: a worn record's harmonics 9-16 x5, and white noise shaped to
+    the baseline's spectrum (its amplitude spectrum with random phases, the tacho kept)."""
+    from dsp.analysis import measure
+    from dsp.recording import Channel, build_recording
+    from service.analysis.twin_views import context_for, simulate_record
     from tests.dsp.closed_loop import _Bench
 
     bench = _Bench(cache)
@@ -106,7 +110,39 @@ def _unexplained_cases(cache: Path) -> list[str]:
         amp[8:16] *= 5.0
         band = bench.estimate(_with_amplitude(worn, amp), cal, None)
         out.append(f"| band x5, case {i} | {band[1].state} ({band[1].reason_code}) | {band[0].gof_p_value:.1e} |")
+    for i in range(5):
+        m = bench.machine(rng, {}, None)
+        cal = bench.calibration(bench.measure(m, 0.0, 1.0, 1.0, 62_000 + i))
+        ctx = context_for(m["box"], "truth", speed_rpm=bench.ctx.op.speed_rpm, torque_nm=bench.nominal_torque_nm)
+        spec = SynthesisSpec(duration_s=bench.duration_s, fs_hz=bench.fs_hz, snr_db=m["draws"]["snr_db"], gain=m["gain"],
+                             path_seed=m["path_seed"], seed=63_000 + i, speed_drift_pct=1.0,
+                             other_mesh_orders=bench.others)
+        r = simulate_record(ctx, hours=None, depth_um=0.0, synthesis=spec, changes=m["changes"]).record
+        spectrum = np.fft.rfft(r.vibration.astype(float))
+        noise = np.fft.irfft(np.abs(spectrum) * np.exp(2j * np.pi * rng.random(spectrum.size)), n=r.vibration.size)
+        shaped = measure(build_recording(r.fs_hz, [Channel("vibration", noise), Channel("tacho", r.tacho.astype(float))]),
+                         bench.options)
+        wear, state, _ = bench.estimate(shaped, cal, None) if shaped.mesh_found else (None, None, None)
+        out.append(f"| white noise shaped to the baseline's spectrum, case {i} | "
+                   + (f"{state.state} ({state.reason_code}) | {wear.gof_p_value:.1e} |" if state is not None
+                      else "no mesh found (no depth) | - |"))
     return out
+
+
+def unexplained_table() -> None:
+    """Issue 17: records the twin cannot explain, alone (they are also part of --mismatch)."""
+    cache = Path(tempfile.mkdtemp(prefix="gearwatch-curves-"))
+    t0 = time.perf_counter()
+    rows = _unexplained_cases(cache)
+    lines = ["Command: `.venv/bin/python benchmarks/bench_closed_loop.py --unexplained`", "",
+             "Records the twin cannot explain, on machines drawn as in --mismatch's continuous mismatch at the nominal",
+             "load and speed, calibrated on a 0 um baseline: a worn record (2-15 um) with harmonics 9-16 multiplied",
+             "by 5, and white noise with the amplitude spectrum of a 0 um record of the machine (random phases; its",
+             "tacho kept). Target: no depth, `unexplained` (goodness of fit against its reference, dsp/wear.py).", "",
+             "| record | state | p-value |", "|---|---|---|", *rows, "", f"Run time {time.perf_counter() - t0:.0f} s."]
+    body = "\n".join(lines)
+    write_section("DSP: records the twin cannot explain (bench_closed_loop.py --unexplained)", body)
+    print(body)
 
 
 def _with_amplitude(m, amp):
@@ -238,6 +274,8 @@ if __name__ == "__main__":
         mismatch_table()
     elif "--sensitivity" in sys.argv[1:]:
         sensitivity_table()
+    elif "--unexplained" in sys.argv[1:]:
+        unexplained_table()
     else:
         main()
         imperfect_table()

@@ -73,6 +73,12 @@ BASELINE_TORQUE_UNCERTAINTY_PCT = 10.0
 #: worse than the median widens the interval by the ratio.
 GOF_LOG_MEDIAN = -0.832
 GOF_LOG_SIGMA = 0.37
+#: The same reference without a calibration, where the path's unknown per-harmonic gains dominate
+#: (the uncalibrated fits of the same 40 records: r 0.45-7.9; seed set 18: median log r 0.73).
+#: The interval is still widened against the calibrated median: an uncalibrated fit is that much
+#: less certain.
+GOF_UNCALIBRATED_LOG_MEDIAN = 0.796
+GOF_UNCALIBRATED_LOG_SIGMA = 0.595
 #: A fit with a p-value below this is a record the twin does not explain.
 GOF_ALPHA = 1e-3
 #: The fixed depth grid of every stored likelihood profile (um): later estimates (the tracked one,
@@ -464,14 +470,16 @@ def estimate_wear(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], 
     return WearEstimate(d, (float(grid[lo_i]), float(grid[hi_i])), float(np.interp(d, depth, curve.hours)),
                         classify(d, thresholds_um), calibration is not None, float(math.sqrt(chi2_min / k)), expected,
                         measured, best in (0, grid.size - 1), chi2_min, op, statistic,
-                        gof_p_value(statistic), loglik, labels, plausible)
+                        gof_p_value(statistic, calibration is not None), loglik, labels, plausible)
 
 
-def gof_p_value(statistic: float) -> float:
-    """P(r >= statistic) under the reference distribution of the goodness of fit (log-normal)."""
+def gof_p_value(statistic: float, calibrated: bool = True) -> float:
+    """P(r >= statistic) under the reference distribution of the goodness of fit (log-normal), of a
+    calibrated fit or an uncalibrated one."""
     if not statistic > 0:
         return 1.0
-    return float(stats.norm.sf((math.log(statistic) - GOF_LOG_MEDIAN) / GOF_LOG_SIGMA))
+    median, sigma = (GOF_LOG_MEDIAN, GOF_LOG_SIGMA) if calibrated else (GOF_UNCALIBRATED_LOG_MEDIAN, GOF_UNCALIBRATED_LOG_SIGMA)
+    return float(stats.norm.sf((math.log(statistic) - median) / sigma))
 
 
 def _plausible_models(curve: CurveArrays, target: NDArray[np.float64], var: NDArray[np.float64],
