@@ -161,7 +161,9 @@ def test_scheduler_command_once(settings, keys, cli, monkeypatch) -> None:
     with session_factory(engine)() as s:
         from db.models import ReportSchedule
 
-        s.add(ReportSchedule(name="daily", cron="0 0 * * *", anchor=datetime.now(timezone.utc) - timedelta(days=2, hours=1),
+        # an hour before the midnight before last: two periods due at any time of day
+        midnight = datetime.now(timezone.utc).replace(hour=0, minute=0, second=0, microsecond=0)
+        s.add(ReportSchedule(name="daily", cron="0 0 * * *", anchor=midnight - timedelta(days=1, hours=1),
                              format="html", enabled=True))
         s.commit()
     code, out, err = cli("scheduler", "--once")

@@ -53,7 +53,9 @@ def test_full_flow(client, keys, settings) -> None:
     assert fleet["assets"][0]["name"] == "rig-7" and fleet["assets"][0]["wear_depth_um"] > 7
     sched = client.post("/api/v1/report-schedules", headers=w, json={
         "name": "rig-7-daily", "asset_id": asset["id"], "cron": "0 0 * * *",
-        "anchor": (datetime.now(timezone.utc) - timedelta(days=1, hours=1)).isoformat()}).json()
+        # an hour before the last midnight: one period due at any time of day (now - 25 h held two
+        # midnights between 00:00 and 01:00 UTC)
+        "anchor": (_last_midnight() - timedelta(hours=1)).isoformat()}).json()
     engine = make_engine(settings.database)
     made = ReportRunner(session_factory(engine)).run_due()
     engine.dispose()
@@ -62,6 +64,10 @@ def test_full_flow(client, keys, settings) -> None:
     assert reports["count"] == 1
     html = client.get(f"/api/v1/reports/{reports['data'][0]['id']}", headers={**rd, "Accept": "text/html"}).text
     assert "rig-7" in html
+
+
+def _last_midnight() -> datetime:
+    return datetime.now(timezone.utc).replace(hour=0, minute=0, second=0, microsecond=0)
 
 
 def _free_port() -> int:
