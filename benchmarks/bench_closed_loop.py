@@ -24,7 +24,6 @@ from _results import write_section  # noqa: E402
 from tests.dsp.closed_loop import run_cases, summary  # noqa: E402
 from tests.dsp.test_closed_loop import MISMATCHES, OFF_GRID  # noqa: E402
 from twin.imperfections import GearImperfections  # noqa: E402
-from twin.synthesis import SynthesisSpec  # noqa: E402
 
 
 
@@ -94,9 +93,9 @@ def imperfect_table(n: int = 8) -> None:
 def _unexplained_cases(cache: Path) -> list[str]:
     """Records the twin cannot explain: a worn record's harmonics 9-16 x5, and white noise shaped to
     the baseline's spectrum (its amplitude spectrum with random phases, the tacho kept)."""
+    from dataclasses import replace
+
     from dsp.analysis import measure
-    from dsp.recording import Channel, build_recording
-    from service.analysis.twin_views import context_for, simulate_record
     from tests.dsp.closed_loop import _Bench
 
     bench = _Bench(cache)
@@ -113,15 +112,13 @@ def _unexplained_cases(cache: Path) -> list[str]:
     for i in range(5):
         m = bench.machine(rng, {}, None)
         cal = bench.calibration(bench.measure(m, 0.0, 1.0, 1.0, 62_000 + i))
-        ctx = context_for(m["box"], "truth", speed_rpm=bench.ctx.op.speed_rpm, torque_nm=bench.nominal_torque_nm)
-        spec = SynthesisSpec(duration_s=bench.duration_s, fs_hz=bench.fs_hz, snr_db=m["draws"]["snr_db"], gain=m["gain"],
-                             path_seed=m["path_seed"], seed=63_000 + i, speed_drift_pct=1.0,
-                             other_mesh_orders=bench.others)
-        r = simulate_record(ctx, hours=None, depth_um=0.0, synthesis=spec, changes=m["changes"]).record
-        spectrum = np.fft.rfft(r.vibration.astype(float))
-        noise = np.fft.irfft(np.abs(spectrum) * np.exp(2j * np.pi * rng.random(spectrum.size)), n=r.vibration.size)
-        shaped = measure(build_recording(r.fs_hz, [Channel("vibration", noise), Channel("tacho", r.tacho.astype(float))]),
-                         bench.options)
+        rec = bench.recording(m, 0.0, 1.0, 1.0, 63_000 + i)
+        x = rec.vibration_signal
+        spectrum = np.fft.rfft(x)
+        noise = np.fft.irfft(np.abs(spectrum) * np.exp(2j * np.pi * rng.random(spectrum.size)), n=x.size)
+        channels = list(rec.channels)
+        channels[rec.vibration] = replace(channels[rec.vibration], data=noise)
+        shaped = measure(replace(rec, channels=tuple(channels)), bench.options)
         wear, state, _ = bench.estimate(shaped, cal, None) if shaped.mesh_found else (None, None, None)
         out.append(f"| white noise shaped to the baseline's spectrum, case {i} | "
                    + (f"{state.state} ({state.reason_code}) | {wear.gof_p_value:.1e} |" if state is not None

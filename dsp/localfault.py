@@ -31,7 +31,7 @@ from scipy import stats
 from dsp.errors import DSPError
 from dsp.indicators import normalized_moment
 from dsp.speed import SpeedProfile
-from dsp.tsa import AngularRecord, angular_resample, points_per_revolution, residual_signal, tsa_signals
+from dsp.tsa import AngularRecord, angular_resample, points_per_revolution, tsa_signals
 
 #: The local finding is made at this p-value of the strongest window.
 LOCAL_FAULT_P = 1e-3
@@ -185,7 +185,7 @@ def shaft_finding(avg: ShaftAverage, baselines: list[ShaftReference], *, angle_r
     base_tsas = [b.tsa for b in baselines]
     if base_tsas:
         # run-history forms (Lebold et al. 2000): the 4th moment over the baselines' mean variance squared
-        var_r = float(np.mean([np.var(residual_signal(b, z)) for b in base_tsas]))
+        var_r = float(np.mean([np.var(tsa_signals(b, z).residual) for b in base_tsas]))
         var_e = float(np.mean([np.var(demodulation(b, z)[0]) for b in base_tsas]))
         ind["na4"] = float(np.mean((resid - resid.mean()) ** 4) / var_r**2) if var_r > 0 else float("nan")
         ind["nb4"] = float(np.mean((env - env.mean()) ** 4) / var_e**2) if var_e > 0 else float("nan")

@@ -154,17 +154,3 @@ def tsa_signals(tsa: NDArray[np.float64], teeth: int, shaft_orders: int = 3) -> 
     difference = residual - _kept(spec, {o + d for o in mesh for d in (-1, 1)}, tsa.size)
     return TsaSignals(spec, regular, residual, difference)
 
-
-def regular_signal(tsa: NDArray[np.float64], teeth: int, shaft_orders: int = 3) -> NDArray[np.float64]:
-    """Shaft orders 1..shaft_orders and every mesh harmonic (tsaregular)."""
-    return tsa_signals(tsa, teeth, shaft_orders).regular
-
-
-def residual_signal(tsa: NDArray[np.float64], teeth: int, shaft_orders: int = 3) -> NDArray[np.float64]:
-    """The TSA without its mean and its regular signal (tsaresidual)."""
-    return tsa_signals(tsa, teeth, shaft_orders).residual
-
-
-def difference_signal(tsa: NDArray[np.float64], teeth: int, shaft_orders: int = 3) -> NDArray[np.float64]:
-    """The residual without the mesh harmonics' first-order sidebands (tsadifference)."""
-    return tsa_signals(tsa, teeth, shaft_orders).difference

@@ -835,7 +835,7 @@ def run_job(job: AnalysisJob) -> AnalysisDone:
         baselines.append((job.meta.baseline_depth_um, {"amplitude": h.amplitude.tolist(), "stderr": h.stderr.tolist(),
                                                        "shaft_hz": float(m.speed.shaft_hz),
                                                        "torque_nm": job.meta.torque_nm}))
-    calibration = (calibration_of(baselines, job.curve, job.options.teeth, (*job.baseline_curves, None))
+    calibration = (calibration_of(baselines, job.curve, job.options.teeth, job.baseline_curves)
                    if job.calibrate and job.curve is not None else None)
     payload, measured, _ = analysis_payload(rec, job.options, curve=job.curve, curve_key=job.curve_key,
                                             calibration=calibration, curve_shaft_hz=job.curve_shaft_hz, measurement=m,

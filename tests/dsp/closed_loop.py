@@ -179,14 +179,18 @@ class _Bench:
                 "box": replace(box, lubricant=lube), "gain": float(np.exp(rng.normal(0.0, 1.0))),
                 "path_seed": int(rng.integers(1 << 30))}
 
-    def measure(self, m: dict, depth_um: float, speed_f: float, torque_f: float, seed: int):
+    def recording(self, m: dict, depth_um: float, speed_f: float, torque_f: float, seed: int):
+        """A record of machine ``m`` at ``depth_um``, speed and torque x the factors."""
         from service.analysis.twin_views import context_for
 
         ctx = context_for(m["box"], "truth", speed_rpm=self.ctx.op.speed_rpm * speed_f,
                           torque_nm=self.nominal_torque_nm * torque_f)
         spec = SynthesisSpec(duration_s=self.duration_s, fs_hz=self.fs_hz, snr_db=m["draws"]["snr_db"], gain=m["gain"],
                              path_seed=m["path_seed"], seed=seed, speed_drift_pct=1.0, other_mesh_orders=self.others)
-        return measure(_recording(ctx, depth_um, spec, m["changes"]), self.options)
+        return _recording(ctx, depth_um, spec, m["changes"])
+
+    def measure(self, m: dict, depth_um: float, speed_f: float, torque_f: float, seed: int):
+        return measure(self.recording(m, depth_um, speed_f, torque_f, seed), self.options)
 
     def calibration(self, base):
         from dsp.wear import BaselineHarmonics, calibrate

@@ -7,14 +7,7 @@ import pytest
 
 from dsp.errors import MissingSpeedReference, SignalTooShort
 from dsp.speed import pulse_times, speed_constant, speed_from_pulses, speed_from_vibration
-from dsp.tsa import (
-    angular_resample,
-    cubic_interpolate,
-    difference_signal,
-    points_per_revolution,
-    regular_signal,
-    residual_signal,
-)
+from dsp.tsa import angular_resample, cubic_interpolate, points_per_revolution, tsa_signals
 
 FS = 10000.0
 
@@ -100,12 +93,10 @@ def test_regular_residual_difference_split() -> None:
     ppr, teeth = 1024, 20
     th = 2 * np.pi * np.arange(ppr) / ppr
     tsa = np.sin(teeth * th) + 0.3 * np.sin((teeth + 1) * th) + 0.1 * np.sin(7 * th) + 0.05 * np.sin(2 * th)
-    reg = regular_signal(tsa, teeth)
-    assert np.allclose(reg, np.sin(teeth * th) + 0.05 * np.sin(2 * th), atol=1e-12)
-    res = residual_signal(tsa, teeth)
-    assert np.allclose(res, 0.3 * np.sin((teeth + 1) * th) + 0.1 * np.sin(7 * th), atol=1e-12)
-    diff = difference_signal(tsa, teeth)
-    assert np.allclose(diff, 0.1 * np.sin(7 * th), atol=1e-12)
+    signals = tsa_signals(tsa, teeth)
+    assert np.allclose(signals.regular, np.sin(teeth * th) + 0.05 * np.sin(2 * th), atol=1e-12)
+    assert np.allclose(signals.residual, 0.3 * np.sin((teeth + 1) * th) + 0.1 * np.sin(7 * th), atol=1e-12)
+    assert np.allclose(signals.difference, 0.1 * np.sin(7 * th), atol=1e-12)
 
 
 def test_speed_reference_failures() -> None:
