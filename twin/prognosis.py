@@ -172,6 +172,8 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
     prior = prior or Prior()
     if not (math.isfinite(limit_um) and limit_um > 0):
         raise SpecError("limit_um", limit_um, "must be > 0")
+    if not (math.isfinite(future_load_log_sigma) and future_load_log_sigma >= 0):
+        raise SpecError("future_load_log_sigma", future_load_log_sigma, "must be a finite number >= 0")
     # evaluation times: the end of each record group, each inspection and now. The segment ending
     # at a group's end runs at the time-weighted mean load factor of the intervals it spans (an
     # interval ending at record i ran at record i-1's point, the first at record 0's); a segment
@@ -299,8 +301,6 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
     now_clock = future_clock(now_depth)
     to_limit = np.maximum(future_clock(np.full_like(now_depth, float(limit_um))) - now_clock, 0.0) / s[:, None]
     w = w_sf.ravel()
-    if not (math.isfinite(future_load_log_sigma) and future_load_log_sigma >= 0):
-        raise SpecError("future_load_log_sigma", future_load_log_sigma, "must be a finite number >= 0")
     if future_load_log_sigma > 0:
         z, wz = np.polynomial.hermite_e.hermegauss(LOAD_POINTS)
         load = np.exp(future_load_log_sigma * z)  # the future rate's factor

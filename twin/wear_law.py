@@ -91,8 +91,7 @@ class WearRateTable:
         """The reference point's rate (um/h) at friction factors exp(``log_factor``): (F, depth), log
         rate linear in log friction between the tabulated factors, clamped to their range."""
         lf = np.atleast_1d(np.asarray(log_factor, dtype=float))
-        nodes = np.log(self.friction_factors)
-        if nodes.size == 1:
+        if self.friction_factors.size == 1:
             return np.repeat(self.friction_rate_um_h, lf.size, axis=0)
         i0, f = _bracket(self.friction_factors, np.exp(lf))
         log_rate = np.log(self.friction_rate_um_h)
