@@ -24,7 +24,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import best_of, write_section  # noqa: E402
 
 from dsp.analysis import AnalysisOptions, analyze  # noqa: E402
-from dsp.wear import calibrate  # noqa: E402
+from dsp.wear import BaselineHarmonics, calibrate  # noqa: E402
 from service.ingest.readers import read_bytes, read_record  # noqa: E402
 from service.analysis.pipeline import analysis_curve  # noqa: E402
 from service.analysis.synthetic_files import write_record  # noqa: E402
@@ -48,7 +48,7 @@ def main() -> None:
     base_rec = read_record(write_record(base, tmp / "base.wav"))
     from dsp.analysis import measure
     m0 = measure(base_rec, options)
-    cal = calibrate([(m0.harmonics.amplitude, m0.harmonics.stderr)], curve, 0.0)
+    cal = calibrate([BaselineHarmonics(m0.harmonics.amplitude, m0.harmonics.stderr, mesh_hz=m0.speed.shaft_hz * 59)], curve, 0.0)
 
     x = record.vibration.astype(np.float64)
     t_fft, _ = best_of(10, lambda: np.fft.rfft(x))

@@ -398,10 +398,15 @@ def estimate_wear(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], 
     on_grid = _on_depths(table[:, :k], depth, grid)  # (T, k, G)
     if lt_curve.size > 1:
         lt = np.linspace(lt_curve[0], lt_curve[-1], TORQUE_GRID_POINTS)
-        j, w = _interpolation(lt, lt_curve)
-        model = on_grid[j] * (1 - w)[:, None, None] + on_grid[j + 1] * w[:, None, None]  # (M, k, G)
+        lo, w = _interpolation(lt, lt_curve)
     else:
-        lt, model = lt_curve, on_grid
+        lt, lo, w = lt_curve, np.zeros(1, dtype=np.intp), np.zeros(1)
+    hi = np.minimum(lo + 1, lt_curve.size - 1)
+
+    def model_at(m: int) -> NDArray[np.float64]:
+        """The twin at the m-th torque of ``lt``: (k, G), linear in log torque between the curve's."""
+        return on_grid[lo[m]] * (1 - w[m]) + on_grid[hi[m]] * w[m]
+
     var = (err / amp) ** 2 + model_sigma**2
     nominal = _on_depths(np.log(np.asarray(curve.amplitudes, dtype=float))[:k], depth, grid)  # (k, G)
     columns = []
@@ -430,14 +435,18 @@ def estimate_wear(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], 
         else:
             delta = a - nominal
         columns.append(DISCREPANCY_SCALE * delta.T)  # (G, k)
-    resid = target[None, :, None] - model  # (M, k, G)
-    chi2 = np.einsum("mkg,k->mg", resid**2, 1.0 / var)
+    # The residual at torque m is (1 - w) r_lo + w r_hi of the curve's own torques' residuals r, so
+    # its quadratic forms follow from theirs: no (M, k, G) array is built.
+    resid = (target[:, None] - on_grid).transpose(2, 0, 1)  # (G, T, k)
+    s_tt = resid @ (resid / var).transpose(0, 2, 1)  # (G, T, T)
+    chi2 = ((1 - w) ** 2 * s_tt[:, lo, lo] + 2 * w * (1 - w) * s_tt[:, lo, hi] + w**2 * s_tt[:, hi, hi]).T  # (M, G)
     if columns:
         u = np.stack(columns, axis=2)  # (G, k, J)
         u_over = u / var[None, :, None]
-        b = np.einsum("mkg,gkj->mgj", resid, u_over)
-        a_mat = np.eye(u.shape[2])[None] + np.einsum("gkj,gki->gji", u_over, u)
-        chi2 = chi2 - np.einsum("mgj,gji,mgi->mg", b, np.linalg.inv(a_mat), b)
+        b_t = resid @ u_over  # (G, T, J)
+        b = b_t[:, lo] * (1 - w)[None, :, None] + b_t[:, hi] * w[None, :, None]  # (G, M, J)
+        a_mat = np.eye(u.shape[2])[None] + u_over.transpose(0, 2, 1) @ u
+        chi2 = chi2 - np.sum((b @ np.linalg.inv(a_mat)) * b, axis=2).T
     given = torque_nm is not None and lt.size > 1
     if given:
         chi2 = chi2 + ((lt - math.log(torque_nm)) / math.log1p(torque_uncertainty_pct / 100))[:, None] ** 2
@@ -460,12 +469,13 @@ def estimate_wear(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], 
     loglik = np.interp(LOGLIK_GRID_UM, grid, -0.5 * (profile - chi2_min) / scale)
     loglik = loglik - loglik.max()  # 0 at the stored grid's best point
     d = float(grid[best])
-    expected = np.exp(model[best_m, :, best])
+    fitted = model_at(best_m)  # (k, G)
+    expected = np.exp(fitted[:, best])
     if calibration is not None:
         measured = amp / gains
     else:
-        measured = amp / math.exp(float(np.sum((target - model[best_m, :, best]) / var) / np.sum(1 / var)))
-    labels, plausible = _plausible_models(curve, target, var, model[best_m], nominal, alt_on_grid, grid,
+        measured = amp / math.exp(float(np.sum((target - fitted[:, best]) / var) / np.sum(1 / var)))
+    labels, plausible = _plausible_models(curve, target, var, fitted, nominal, alt_on_grid, grid,
                                           None if calibration is None else base, scale)
     return WearEstimate(d, (float(grid[lo_i]), float(grid[hi_i])), float(np.interp(d, depth, curve.hours)),
                         classify(d, thresholds_um), calibration is not None, float(math.sqrt(chi2_min / k)), expected,
