@@ -163,15 +163,18 @@ def mismatch_table() -> None:
                           ("same model, load +-25 % and speed +-3 %, seed set 17", {"seed": 17, "ranges": SAME_MODEL}),
                           ("same model, load +-25 % and speed +-3 %, seed set 18", {"seed": 18, "ranges": SAME_MODEL})]:
         rows.append((label, perturbed_summary(run_perturbed(n, cache, **kwargs))))
-    zero = run_perturbed(20, cache, seed=19, ranges=SAME_MODEL, depth_um=(0.0, 0.0))
-    zero_ok = sum(c.ci95_um is not None and c.ci95_um[0] <= 0.0 and c.ci95_um[1] <= 2.0 for c in zero)
-    zero_mm = run_perturbed(20, cache, seed=19, depth_um=(0.0, 0.0))
-    zero_mm_ok = sum(c.ci95_um is not None and c.ci95_um[0] <= 0.0 and c.ci95_um[1] <= 2.0 for c in zero_mm)
+    def zero_ok(cases) -> int:
+        return sum(c.ci95_um is not None and c.ci95_um[0] <= 0.0 and c.ci95_um[1] <= 2.0 for c in cases)
+
+    zero = {(seed, same): zero_ok(run_perturbed(20, cache, seed=seed, ranges=SAME_MODEL if same else None, depth_um=(0.0, 0.0)))
+            for seed in (19, 21) for same in (True, False)}
     track_rows = []
-    for label, seeds, fixed in [("same model", range(5), None), ("friction x1.5 (a common mismatch)", [5],
-                                                                {"friction_coefficient": 1.5})]:
+    for label, seeds, kwargs in [("same model", range(5), {}),
+                                 ("friction x1.5 (a common mismatch)", [5], {"fixed_changes": {"friction_coefficient": 1.5}}),
+                                 ("stopped for 10 records, then 0.3 um a record", [6], {"stopped_records": 10, "um_per_record": 0.3}),
+                                 ("standing still at 6 um", [7], {"start_um": 6.0, "um_per_record": 0.0})]:
         for seed in seeds:
-            singles, tracked = run_tracked(20, cache, seed=seed, fixed_changes=fixed)
+            singles, tracked = run_tracked(20, cache, seed=seed, **kwargs)
             pairs = [(c, t) for c, t in zip(singles, tracked) if t is not None and c.ci95_um is not None]
             single_hw = float(np.median([c.halfwidth_um for c, _ in pairs]))
             track_hw = float(np.median([(t.ci95_um[1] - t.ci95_um[0]) / 2 for _, t in pairs]))
@@ -199,13 +202,14 @@ def mismatch_table() -> None:
     for label, f in rows:
         lines.append(f"| {label} | {f['cases']} | {100 * f['within_25pct_or_1um']:.0f} % | {100 * f['ci95_coverage']:.0f} % | "
                      f"{100 * f['unexplained']:.0f} % | {f['median_halfwidth_8_12_um']:.2f} | {f['median_halfwidth_um']:.2f} |")
-    lines += ["", f"Records at 0 um with another torque than the baseline's (seed set 19, 20 each): the interval contains 0 "
-              f"with its upper end <= 2 um in {zero_ok}/20 (same model, load and speed varied; target >= 90 %) and "
-              f"{zero_mm_ok}/20 (continuous mismatch).",
+    lines += ["", "Records at 0 um with another torque than the baseline's (20 each): the interval contains 0 with its upper "
+              f"end <= 2 um in {zero[19, True]}/20 and {zero[21, True]}/20 (seed sets 19 and 21; same model, load and speed "
+              f"varied; target >= 90 %) and {zero[19, False]}/20 and {zero[21, False]}/20 (continuous mismatch).",
               "",
-              "Tracked estimate (service/analysis/tracking.py's growth bound; 20 records a day apart, wear 5 -> 7.85 um,",
-              "each record at its own torque x0.75-1.25 and speed x0.97-1.03; medians over the records with a tracked",
-              "estimate). Target: tracked half-width <= 0.7 x the single-record one, covering the truth in >= 90 %.",
+              "Tracked estimate (dsp.wear.track with service/analysis/tracking.py's rate bound and window; 20 records a",
+              "day apart, wear 5 -> 7.85 um unless the row says otherwise, each record at its own torque x0.75-1.25 and",
+              "speed x0.97-1.03, the hours wall-clock; medians over the records with a tracked estimate). Target: tracked",
+              "half-width <= 0.7 x the single-record one, covering the truth in >= 90 %.",
               "",
               "| run | records | single half-width (um) | tracked half-width (um) | ratio | single covers | tracked covers |",
               "|---|---|---|---|---|---|---|", *track_rows,

@@ -40,7 +40,6 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import NDArray
 from scipy import stats
 
@@ -531,12 +530,22 @@ class TrackedEstimate:
     records: int
 
 
+RATE_GRID_POINTS = 25
+
+
 def track(loglik: NDArray[np.float64], hours: NDArray[np.float64], max_rate_um_per_h: float) -> TrackedEstimate:
     """The tracked estimate from the records' profile log-likelihoods (N, G) on
-    :data:`LOGLIK_GRID_UM`, oldest first, at ``hours`` (N,): wear does not decrease, and between
-    two records it grows by at most ``max_rate_um_per_h`` times the hours between them. A max-plus
-    recursion (the profile likelihood of the newest depth over every admissible path):
-    L_n(d) = l_n(d) + max_{d - W_n <= d' <= d} L_{n-1}(d'), W_n = rate x (t_n - t_{n-1})."""
+    :data:`LOGLIK_GRID_UM`, oldest first, at ``hours`` (N,): the posterior of the newest depth
+    under a wear path that does not decrease and moves slowly. Between two records the depth grows
+    by an amount uniform on [0, 2 rho dt]: the run's mean rate ``rho`` (flat on [0,
+    ``max_rate_um_per_h``], marginalised) with each interval free to run from a stop to twice it,
+    as load and stops make it. A forward filter per rate (the uniform growth a box filter by
+    cumulative sums), the rates weighted by their evidence; the interval is the posterior's 2.5 and
+    97.5 % quantiles, the depth its median.
+
+    Why not a straight line through the run (a common rate): a machine that stops and then runs
+    hard leaves it outside its interval; why not any monotone path within a rate bound (the profile
+    over paths): the old records then say almost nothing about now."""
     ll = np.asarray(loglik, dtype=float)
     t = np.asarray(hours, dtype=float)
     if ll.ndim != 2 or ll.shape[1] != LOGLIK_GRID_UM.size or t.shape != (ll.shape[0],) or ll.shape[0] == 0:
@@ -544,15 +553,25 @@ def track(loglik: NDArray[np.float64], hours: NDArray[np.float64], max_rate_um_p
     if not (math.isfinite(max_rate_um_per_h) and max_rate_um_per_h > 0):
         raise DSPError(f"maximum wear rate {max_rate_um_per_h!r} um/h must be > 0")
     step = float(LOGLIK_GRID_UM[1] - LOGLIK_GRID_UM[0])
-    acc = ll[0].copy()
+    rates = np.linspace(0.0, max_rate_um_per_h, RATE_GRID_POINTS)
+    size = LOGLIK_GRID_UM.size
+    peak = ll.max(axis=1)
+    like = np.exp(ll - peak[:, None])  # each record's likelihood, 1 at its best depth
+    p = np.broadcast_to(like[0], (rates.size, size)) / like[0].sum()
+    log_evidence = np.full(rates.size, math.log(like[0].sum()) + peak[0])
+    below = np.arange(size)
     for n in range(1, ll.shape[0]):
         dt = max(0.0, float(t[n] - t[n - 1]))
-        width = int(min(acc.size - 1, math.ceil(max_rate_um_per_h * dt / step)))
-        if width:
-            padded = np.concatenate([np.full(width, -np.inf), acc])
-            acc = sliding_window_view(padded, width + 1).max(axis=1)
-        acc = acc + ll[n]
-    acc = acc - acc.max()
-    best = int(np.argmax(acc))
-    lo, hi = _interval(acc >= -1.92, best)
-    return TrackedEstimate(float(LOGLIK_GRID_UM[best]), (float(LOGLIK_GRID_UM[lo]), float(LOGLIK_GRID_UM[hi])), int(ll.shape[0]))
+        width = np.minimum(size - 1, np.rint(2 * rates * dt / step)).astype(np.int64)  # (R,)
+        c = np.concatenate([np.zeros((rates.size, 1)), np.cumsum(p, axis=1)], axis=1)
+        lo = np.maximum(below[None, :] - width[:, None], 0)
+        p = (c[:, 1:] - np.take_along_axis(c, lo, axis=1)) / (width + 1)[:, None]  # mean over the admissible start depths
+        q = p * like[n]
+        total = q.sum(axis=1)
+        log_evidence += np.log(np.maximum(total, 1e-300)) + peak[n]
+        p = q / np.maximum(total, 1e-300)[:, None]
+    weight = np.exp(log_evidence - log_evidence.max())
+    posterior = weight @ p
+    cdf = np.cumsum(posterior) / posterior.sum()
+    lo_i, mid, hi_i = (min(size - 1, int(np.searchsorted(cdf, q))) for q in (0.025, 0.5, 0.975))
+    return TrackedEstimate(float(LOGLIK_GRID_UM[mid]), (float(LOGLIK_GRID_UM[lo_i]), float(LOGLIK_GRID_UM[hi_i])), int(ll.shape[0]))

@@ -2,14 +2,19 @@
 likelihoods of its run of records (:func:`dsp.wear.track`), stored with each analysis as
 ``wear.tracked`` and trended as ``wear_depth_tracked_um``.
 
-Wear does not decrease, and between two records it grows by at most ``RATE_FACTOR`` times the
-twin curve's wear rate at the reference condition over the hours between them: operating hours when
-both records give them, else the time between their ``recorded_at`` (an upper bound of the running
-time). The rate is the curve's at the depth of the oldest record of the window (the twin's wear
-slows as the flank conforms, so that bounds the whole window). The factor: paper GB2 stage 1 wears
-1.7 x as fast at 1.5 x the nominal torque (`simulate_wear`, 400 h: 6.3, 8.2 and 10.2 um at 1.0,
-1.25 and 1.5 x); 2 covers the operating range's top load. Only the last ``TRACK_WINDOW`` records with a likelihood enter: the
-growth bound lets older ones say little about now, and the upload stays O(1).
+Wear does not decrease and moves slowly: between two records it grows by up to twice the run's
+mean rate over the hours between them (dsp.wear.track), the mean rate unknown up to
+``RATE_FACTOR`` times the twin curve's wear rate at the reference condition. Hours are operating
+hours when both records give them, else the time between their ``recorded_at`` (an upper bound of
+the running time). The rate is the curve's at the depth of the oldest record of the window (the
+twin's wear slows as the flank conforms, so that bounds the whole window). The factor: paper GB2
+stage 1 wears 1.7 x as fast at 1.5 x the nominal torque (`simulate_wear`, 400 h: 6.3, 8.2 and
+10.2 um at 1.0, 1.25 and 1.5 x), and a machine may wear faster than its twin (issue 20's wear-rate
+scale, log-normal sigma 0.7): 4 covers the operating range's top load on a machine wearing 2.3 x
+as fast as its twin. Only the last ``TRACK_WINDOW`` records with a likelihood enter: over a longer
+run a stop followed by hard running is no longer a path of one mean rate (20 records a day apart,
+stopped for 10 then wearing at twice the mean rate: the interval held the truth in 72-100 % of
+records with 20, in all of them with 14 or 10), and the upload stays O(1).
 """
 
 from __future__ import annotations
@@ -24,9 +29,9 @@ import numpy as np
 
 from dsp.wear import LOGLIK_GRID_UM, CurveArrays, track
 
-TRACK_WINDOW = 20
+TRACK_WINDOW = 14
 MIN_RECORDS = 3
-RATE_FACTOR = 2.0
+RATE_FACTOR = 4.0
 
 
 @dataclass(frozen=True, slots=True)

@@ -243,12 +243,13 @@ def run_perturbed(n: int, cache_dir, *, seed: int = 17, ranges: dict | None = No
 
 
 def run_tracked(records: int, cache_dir, *, seed: int, fixed_changes: dict[str, float] | None = None,
-                start_um: float = 5.0, um_per_record: float = 0.15, hours_per_record: float = 24.0
-                ) -> tuple[list[Perturbed], list]:
+                start_um: float = 5.0, um_per_record: float = 0.15, hours_per_record: float = 24.0,
+                stopped_records: int = 0) -> tuple[list[Perturbed], list]:
     """One machine (the twin, or the twin with ``fixed_changes``) over ``records`` records a day
-    apart, wear growing from ``start_um`` by ``um_per_record``, each at its own random torque
-    (+-25 %) and speed (+-3 %): the single-record cases and the tracked estimate after each
-    (:func:`dsp.wear.track` at the service's growth bound)."""
+    apart, wear growing from ``start_um`` by ``um_per_record`` (after ``stopped_records`` records
+    of a machine standing still, its clock running on), each at its own random torque (+-25 %)
+    and speed (+-3 %): the single-record cases and the tracked estimate after each
+    (:func:`dsp.wear.track` at the service's rate bound and window)."""
     from dsp.wear import track
     from service.analysis.tracking import TRACK_WINDOW, window_rate
 
@@ -259,7 +260,7 @@ def run_tracked(records: int, cache_dir, *, seed: int, fixed_changes: dict[str, 
     singles, tracked, ll, hours = [], [], [], []
     for i in range(records):
         torque_f, speed_f = float(rng.uniform(0.75, 1.25)), float(rng.uniform(0.97, 1.03))
-        truth = start_um + um_per_record * i
+        truth = start_um + um_per_record * max(0, i - stopped_records)
         wear, state, _ = bench.estimate(bench.measure(m, truth, speed_f, torque_f, 50_000 + 100 * seed + i), cal, None)
         case = _case(truth, wear, state, bench.nominal_torque_nm * torque_f, m["draws"])
         singles.append(case)

@@ -67,6 +67,23 @@ def test_tracking_narrows_a_run_and_keeps_the_truth() -> None:
     assert t.ci95_um[0] <= truth[-1] <= t.ci95_um[1] and t.records == 20
 
 
+def test_tracking_follows_a_stop_then_hard_running() -> None:
+    """A machine standing still for 10 days (its clock running on), then wearing 0.3 um a day, a
+    record a day at +-0.9 um (1 sigma; a common rate through the run would miss the newest depth),
+    the last 14 records (the service's window): over 20 seeded runs the newest tracked interval
+    holds the truth in >= 18 and its median half-width is <= 0.7 x a record's."""
+    hours = np.arange(20) * 24.0
+    truth = 5.0 + 0.3 * np.maximum(0, np.arange(20) - 10)
+    held, widths = 0, []
+    for seed in range(20):
+        rng = np.random.default_rng([seed, 7])
+        ll = np.array([_gaussian(t + rng.normal(0, 0.9), 0.9) for t in truth])
+        t = track(ll[-14:], hours[-14:], max_rate_um_per_h=0.05)
+        held += t.ci95_um[0] <= truth[-1] <= t.ci95_um[1]
+        widths.append((t.ci95_um[1] - t.ci95_um[0]) / 2)
+    assert held >= 18 and float(np.median(widths)) <= 0.7 * 1.96 * 0.9, (held, np.median(widths))
+
+
 def test_tracking_lets_wear_grow_but_not_shrink() -> None:
     """Wear does not decrease: records at 10 um then one at 4 um leave the newest depth near 10 (its
     own record alone would say 4); growth is bounded by the rate: old records at 2 um do not hold
