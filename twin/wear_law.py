@@ -97,24 +97,19 @@ class WearRateTable:
         log_rate = np.log(self.friction_rate_um_h)
         return np.exp(log_rate[i0] * (1 - f)[:, None] + log_rate[i0 + 1] * f[:, None])
 
-    def corner_weights(self, speed_rpm: ArrayLike, torque_nm: ArrayLike) -> NDArray[np.float64]:
-        """Interpolation weights of each operating point on the grid's points: (points, speed x torque).
-
-        Bilinear in log speed and log torque (wear rates follow power laws of the load to first
-        order), clamped to the grid's edges beyond it. Linear in the table, so the mean load factor
-        of many points is that of their summed weights.
-        """
+    def _corners(self, speed_rpm: ArrayLike, torque_nm: ArrayLike) -> tuple[NDArray[np.intp], NDArray[np.float64]]:
+        """The four grid points around each operating point (flat speed x torque indices) and their
+        weights: (points, 4) each. Bilinear in log speed and log torque (wear rates follow power
+        laws of the load to first order), clamped to the grid's edges beyond it, where corners
+        coincide."""
         speed = np.atleast_1d(np.asarray(speed_rpm, dtype=float))
         torque = np.atleast_1d(np.asarray(torque_nm, dtype=float))
         n_s, n_t = self.speed_rpm.size, self.torque_nm.size
         i0, fi = _bracket(self.speed_rpm, speed)
         j0, fj = _bracket(self.torque_nm, torque)
         i1, j1 = np.minimum(i0 + 1, n_s - 1), np.minimum(j0 + 1, n_t - 1)
-        base = np.arange(speed.size)[:, None] * (n_s * n_t)
-        index = base + np.stack([i0 * n_t + j0, i0 * n_t + j1, i1 * n_t + j0, i1 * n_t + j1], axis=1)
-        w = np.stack([(1 - fi) * (1 - fj), (1 - fi) * fj, fi * (1 - fj), fi * fj], axis=1)
-        # corners coincide at a clamped edge: their weights add
-        return np.bincount(index.ravel(), weights=w.ravel(), minlength=speed.size * n_s * n_t).reshape(speed.size, -1)
+        index = np.stack([i0 * n_t + j0, i0 * n_t + j1, i1 * n_t + j0, i1 * n_t + j1], axis=1)
+        return index, np.stack([(1 - fi) * (1 - fj), (1 - fi) * fj, fi * (1 - fj), fi * fj], axis=1)
 
     @property
     def load_factors(self) -> NDArray[np.float64]:
@@ -127,7 +122,14 @@ class WearRateTable:
         rho grows as about T^1.8 on the paper's gearbox, and the chord of that between 0.75 and 1
         times the nominal lies 3 % above it midway; over a +-25 % spectrum that made the integrated
         wear 2 % faster than simulate_wear's, benchmarks/RESULTS.md "Twin prognosis".)"""
-        return np.exp(self.corner_weights(speed_rpm, torque_nm) @ np.log(self.load_factors))
+        index, w = self._corners(speed_rpm, torque_nm)
+        log_rho = np.log(self.load_factors)
+        # the four corner rows gathered, not a dense (points, 15) weight matrix (11 of each row's
+        # 15 weights zero) times the table: 30 instead of 47 ms for 10,000 points, most of it the exp
+        out = w[:, :1] * log_rho[index[:, 0]]
+        for k in range(1, 4):
+            out += w[:, k:k + 1] * log_rho[index[:, k]]
+        return np.exp(out, out=out)
 
     def to_arrays(self) -> dict[str, NDArray[np.float64]]:
         return {"depth_um": self.depth_um, "speed_rpm": self.speed_rpm, "torque_nm": self.torque_nm,
@@ -248,12 +250,20 @@ def row_interp(rows: NDArray[np.float64], depth_um: NDArray[np.float64], h: NDAr
     """rows[j](h[..., j]) by linear interpolation on the uniform ``depth_um``, constant beyond it.
     ``rows`` is (M, D), ``h`` is (..., M)."""
     step = depth_um[1] - depth_um[0]
-    q = np.clip(h / step, 0.0, depth_um.size - 1.0)
-    i0 = np.minimum(q.astype(np.intp), depth_um.size - 2)
-    f = q - i0
-    flat = np.arange(rows.shape[0]) * rows.shape[1] + i0  # flat indices: np.take beats 2-D fancy indexing
+    last = depth_um.size - 1
+    q = np.clip(h / step, 0.0, last)
+    # in place where it can be, and values[1:] for the upper neighbours: the update runs this on
+    # millions of points, and each pass and temporary array left out is a tenth of its time
+    flat = q.astype(np.intp)
+    np.minimum(flat, last - 1, out=flat)
+    q -= flat  # the fraction
+    flat += np.arange(rows.shape[0]) * rows.shape[1]  # flat indices: np.take beats 2-D fancy indexing
     values = rows.ravel()
-    return np.take(values, flat) * (1 - f) + np.take(values, flat + 1) * f
+    lo, out = np.take(values, flat), np.take(values[1:], flat)
+    out -= lo
+    out *= q
+    out += lo
+    return out
 
 
 def integrate_segments(table: WearRateTable, durations_h: ArrayLike, load_factors: NDArray[np.float64],
