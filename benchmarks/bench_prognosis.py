@@ -48,7 +48,7 @@ from service.prognosis import FALLBACK_GRID_UM, build_table, recent_load_factor,
 from service.settings import Settings  # noqa: E402
 from twin.geometry import mesh_geometry  # noqa: E402
 from twin.presets import preset  # noqa: E402
-from twin.prognosis import Observations, gaussian_loglik, update  # noqa: E402
+from twin.prognosis import Observations, gaussian_loglik, group_records, update  # noqa: E402
 from twin.wear import LoadHistory, simulate_wear  # noqa: E402
 from twin.wear_law import WearRateTable, tabulate_wear_rate  # noqa: E402
 
@@ -178,8 +178,8 @@ def direct_case(table: WearRateTable, m: dict, until_h: float, inspect_at: tuple
     hours, depth, sigma = case["hours"], case["depth"], case["sigma"]
     at = np.array([a for a, _ in case["inspections"]])
     speed = np.full(hours.size, op.speed_rpm)
-    obs = Observations(hours, speed, case["torque"], FALLBACK_GRID_UM,
-                       gaussian_loglik(FALLBACK_GRID_UM, depth, np.stack([depth - 1.96 * sigma, depth + 1.96 * sigma], axis=1)),
+    loglik = gaussian_loglik(FALLBACK_GRID_UM, depth, np.stack([depth - 1.96 * sigma, depth + 1.96 * sigma], axis=1))
+    obs = Observations(group_records(table, hours, speed, case["torque"], FALLBACK_GRID_UM, loglik),
                        at, np.array([d for _, d in case["inspections"]]), np.ones(at.size), np.ones(at.size, dtype=np.intp))
     now = float(max(hours.max(), at.max(initial=0.0)))
     p = update(table, obs, now, LIMIT_UM, recent_load_factor(table, hours, speed, case["torque"], now, (op.speed_rpm, op.torque_nm)),
@@ -251,6 +251,16 @@ def latency(client: TestClient, admin: str, settings: Settings) -> dict:
             assert r.status_code == 200, r.text
         out[label] = (float(np.percentile(times, 50)) * 1e3, float(np.percentile(times, 95)) * 1e3)
     out["inputs"] = client.get(f"/api/v1/assets/{asset_id}/prognosis", headers={"X-API-Key": admin}).json()["inputs"]
+    # a new record is a new input of the records' part too: all rows are read and grouped again
+    times = []
+    for k in range(20):
+        at = np.array([10001.0 + k])
+        add_records(settings, asset_id, at, np.array([491.7]), 20.0 * (at / 10000.0) ** 0.55, np.array([2.5]))
+        t = time.perf_counter()
+        r = client.get(f"/api/v1/assets/{asset_id}/prognosis", headers={"X-API-Key": admin})
+        times.append(time.perf_counter() - t)
+        assert r.status_code == 200, r.text
+    out["prognosis_record"] = (float(np.percentile(times, 50)) * 1e3, float(np.percentile(times, 95)) * 1e3)
     return out
 
 
@@ -356,12 +366,13 @@ expects to score, whatever the truth.
         print(body)
     if lat is not None:
         body = f"""Command: {command}; in-process HTTP client, SQLite, {lat['inputs']['records']} records and
-{lat['inputs']['inspections']} inspections, 40 calls each after one warm-up, same run:
+{lat['inputs']['inspections']} inspections, 40 calls each after one warm-up (20 for each update row), same run:
 
 | request | p50 ms | p95 ms |
 |---|---|---|
 | `GET .../prognosis` (the cached summary: inputs unchanged) | {lat['prognosis'][0]:.1f} | **{lat['prognosis'][1]:.1f}** |
-| `GET .../prognosis` after each inspection change (the update runs) | {lat['prognosis_update'][0]:.0f} | {lat['prognosis_update'][1]:.0f} |
+| `GET .../prognosis` after each inspection change (the update runs on the kept record arrays) | {lat['prognosis_update'][0]:.0f} | **{lat['prognosis_update'][1]:.0f}** |
+| `GET .../prognosis` after each new record (the update runs, all rows read and grouped again; 20 calls) | {lat['prognosis_record'][0]:.0f} | {lat['prognosis_record'][1]:.0f} |
 | baseline `GET .../wear-rate` over the same rows | {lat['wear_rate'][0]:.0f} | {lat['wear_rate'][1]:.0f} |
 
 `uptime` load average {lat['load'][0]:.1f} before, {os.getloadavg()[0]:.1f} after, on {os.cpu_count()} cores shared with

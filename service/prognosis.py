@@ -14,17 +14,19 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+from collections.abc import Callable
+from dataclasses import dataclass
 from datetime import datetime, timedelta
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
-from sqlalchemy import func, select
+from sqlalchemy import delete, func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
 from db.models import Analysis, Asset, InspectionChange, PrognosisSummary, Record, TwinCurveRow
 from twin.curves import fingerprint
-from twin.prognosis import Observations, Summary, gaussian_loglik, update
+from twin.prognosis import Observations, RecordGroups, Summary, gaussian_loglik, group_records, update
 from twin.wear import WearSettings
 from twin.wear_law import TableGrid, WearRateTable, tabulate_wear_rate
 
@@ -46,6 +48,13 @@ PREPARING_RETRY_S = 15
 #: Part of every stored answer's key: a change of the answer's shape or of the update makes the
 #: stored answers stale.
 SUMMARY_VERSION = 2
+#: Part of the key of the kept record arrays (:class:`AssetRecords`): a change of what they hold or
+#: of how the records are read makes them stale.
+RECORDS_VERSION = 1
+#: Store-key prefix of an asset's kept record arrays, followed by the asset's id and a hash.
+RECORDS_PREFIX = "prognosis-records-"
+
+T = TypeVar("T")
 
 
 def table_settings(settings: Settings) -> tuple[TableGrid, WearSettings]:
@@ -57,17 +66,17 @@ def table_settings(settings: Settings) -> tuple[TableGrid, WearSettings]:
                               max_update_hours=400.0)
 
 
-def _to_bytes(table: WearRateTable, key: str) -> bytes:
+def _to_bytes(arrays: dict[str, np.ndarray], key: str) -> bytes:
     buf = io.BytesIO()
-    np.savez(buf, key=np.str_(key), **table.to_arrays())
+    np.savez(buf, key=np.str_(key), **arrays)
     return buf.getvalue()
 
 
-def _from_bytes(data: bytes, key: str) -> WearRateTable:
+def _from_bytes(data: bytes, key: str) -> dict[str, np.ndarray]:
     with np.load(io.BytesIO(data), allow_pickle=False) as z:
         if str(z["key"]) != key:
-            raise ValueError("the stored table belongs to other inputs")
-        return WearRateTable.from_arrays({k: z[k] for k in z.files if k != "key"})
+            raise ValueError("the stored arrays belong to other inputs")
+        return {k: z[k] for k in z.files if k != "key"}
 
 
 def table_key(ctx: TwinContext, settings: Settings) -> str:
@@ -77,17 +86,23 @@ def table_key(ctx: TwinContext, settings: Settings) -> str:
                                                     "wear-rate-table").encode()).hexdigest()[:54]
 
 
-def stored_table(s: Session, key: str) -> WearRateTable | None:
-    """The wear-rate table stored under ``key``, or None (a damaged row is dropped: it is rebuilt)."""
+def _stored(s: Session, key: str, parse: Callable[[dict[str, np.ndarray]], T]) -> T | None:
+    """What the twin-curve store holds under ``key``, read by ``parse``, or None (a damaged row is
+    dropped: it is rebuilt)."""
     row = s.scalar(select(TwinCurveRow).where(TwinCurveRow.key == key))
     if row is None:
         return None
     try:
-        return _from_bytes(row.arrays, key)
+        return parse(_from_bytes(row.arrays, key))
     except (ValueError, KeyError, OSError):
         s.delete(row)
         s.commit()
         return None
+
+
+def stored_table(s: Session, key: str) -> WearRateTable | None:
+    """The wear-rate table stored under ``key``, or None."""
+    return _stored(s, key, WearRateTable.from_arrays)
 
 
 def build_table(sessions: sessionmaker[Session], asset_id: int, settings: Settings) -> WearRateTable | None:
@@ -107,7 +122,7 @@ def build_table(sessions: sessionmaker[Session], asset_id: int, settings: Settin
     table = tabulate_wear_rate(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, grid, wear_settings)
     with sessions() as s:
         try:
-            s.add(TwinCurveRow(key=key, arrays=_to_bytes(table, key)))
+            s.add(TwinCurveRow(key=key, arrays=_to_bytes(table.to_arrays(), key)))
             s.commit()
         except IntegrityError:  # another process stored it first: same inputs, same table
             s.rollback()
@@ -198,20 +213,24 @@ def recent_load_spread(table: WearRateTable, hours: np.ndarray, speed_rpm: np.nd
     return float(np.sqrt(var / n_eff))
 
 
-def _inputs_key(s: Session, asset: Asset, table: str) -> str:
-    """A hash of everything the answer depends on, from three aggregates that the indexes answer
-    alone (about a millisecond each for 10,000 records): the table's key (gearbox and settings), the
-    wear limit, the records with operating hours (count, last id: a record's hours and given point
-    never change), their analyses (count, last id, last ``created_at``, which every analysis and
-    re-analysis writes anew, in the same row as the depth and the profile) and the inspections'
-    change history (every create, update and delete appends a row)."""
+def _keys(s: Session, asset: Asset, table: str) -> tuple[str, str]:
+    """The store key of the asset's record arrays and a hash of everything the answer depends on,
+    from three aggregates that the indexes answer alone (about a millisecond each for 10,000
+    records). The records' key: the table's key (gearbox and settings), the records with operating
+    hours (count, last id: a record's hours and given point never change) and their analyses (count,
+    last id, last ``created_at``, which every analysis and re-analysis writes anew, in the same row
+    as the depth and the profile). The answer's: that, the wear limit and the inspections' change
+    history (every create, update and delete appends a row)."""
     records = s.execute(select(func.count(), func.max(Record.id))
                         .where(Record.asset_id == asset.id, Record.operating_hours.is_not(None))).one()
     analyses = s.execute(select(func.count(), func.max(Analysis.id), func.max(Analysis.created_at))
                          .where(Analysis.asset_id == asset.id)).one()
     changes = s.execute(select(func.count(), func.max(InspectionChange.id)).where(InspectionChange.asset_id == asset.id)).one()
-    text = repr((SUMMARY_VERSION, table, asset.wear_limit_um, asset.created_at, tuple(records), tuple(analyses), tuple(changes)))
-    return hashlib.sha256(text.encode()).hexdigest()
+    prefix = f"{RECORDS_PREFIX}{asset.id}-"
+    digest = hashlib.sha256(repr((RECORDS_VERSION, table, asset.created_at, tuple(records), tuple(analyses))).encode())
+    records_key = prefix + digest.hexdigest()[:64 - len(prefix)]  # the store's keys are 64 characters
+    text = repr((SUMMARY_VERSION, records_key, asset.wear_limit_um, tuple(changes)))
+    return records_key, hashlib.sha256(text.encode()).hexdigest()
 
 
 def prognosis(s: Session, asset_id: int, monitor: Monitor) -> dict[str, Any] | None:
@@ -220,12 +239,13 @@ def prognosis(s: Session, asset_id: int, monitor: Monitor) -> dict[str, Any] | N
 
     The answer is kept per asset under :func:`_inputs_key`: while the inputs are unchanged a GET is
     that key and one row's lookup, and a new record, analysis or inspection change runs the update
-    once. Without the asset's wear-rate table (a new gearbox or new table settings) the table is
+    once (an inspection change alone with the asset's kept record arrays, :func:`asset_records`).
+    Without the asset's wear-rate table (a new gearbox or new table settings) the table is
     built in the background, never inside a request, and the answer is None (the route's 202)."""
     asset = get_or_404(s, Asset, asset_id)
     ctx = asset_context(asset)
     key = table_key(ctx, monitor.settings)
-    inputs = _inputs_key(s, asset, key)
+    records_key, inputs = _keys(s, asset, key)
     kept = s.get(PrognosisSummary, asset_id)
     if kept is not None and kept.inputs_key == inputs:
         return kept.body
@@ -234,7 +254,7 @@ def prognosis(s: Session, asset_id: int, monitor: Monitor) -> dict[str, Any] | N
         # in the background, in one of the build slots twin curves use (the same CPU)
         monitor.build_in_background(key, lambda: build_table(monitor.sessions, asset_id, monitor.settings))
         return None
-    body = _answer(s, asset, ctx, table)
+    body = _answer(s, asset, ctx, table, asset_records(s, asset_id, ctx, table, records_key))
     if kept is None:
         s.add(PrognosisSummary(asset_id=asset_id, inputs_key=inputs, body=body))
     else:
@@ -246,9 +266,53 @@ def prognosis(s: Session, asset_id: int, monitor: Monitor) -> dict[str, Any] | N
     return body
 
 
-def _answer(s: Session, asset: Asset, ctx: TwinContext, table: WearRateTable) -> dict[str, Any]:
-    """The update over the asset's stored records and inspections, in the contract's shape."""
-    asset_id = asset.id
+@dataclass(frozen=True, slots=True)
+class AssetRecords:
+    """The asset's records as the update reads them (those with operating hours, in their order):
+    everything the answer needs but the inspections and the wear limit. ``groups`` for the update;
+    the vibration depths and their 95 % intervals (um, NaN without) for the linear fit; how many
+    records carry a likelihood profile and how many the Gaussian fallback; the first and last
+    record times (None without records)."""
+
+    groups: RecordGroups
+    depth_um: np.ndarray
+    lo_um: np.ndarray
+    hi_um: np.ndarray
+    profiles: int
+    fallbacks: int
+    first_at: datetime | None
+    last_at: datetime | None
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        times = [np.str_("" if t is None else t.isoformat()) for t in (self.first_at, self.last_at)]
+        return {**{f"groups_{k}": v for k, v in self.groups.to_arrays().items()}, "depth_um": self.depth_um,
+                "lo_um": self.lo_um, "hi_um": self.hi_um, "counts": np.array([self.profiles, self.fallbacks]),
+                "first_at": times[0], "last_at": times[1]}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> AssetRecords:
+        groups = RecordGroups.from_arrays({k.removeprefix("groups_"): v for k, v in arrays.items() if k.startswith("groups_")})
+        first, last = (datetime.fromisoformat(str(arrays[k])) if str(arrays[k]) else None for k in ("first_at", "last_at"))
+        profiles, fallbacks = (int(x) for x in arrays["counts"])
+        return cls(groups, arrays["depth_um"], arrays["lo_um"], arrays["hi_um"], profiles, fallbacks, first, last)
+
+
+def asset_records(s: Session, asset_id: int, ctx: TwinContext, table: WearRateTable, key: str) -> AssetRecords:
+    """The asset's record arrays kept under ``key`` (:func:`_keys`), else read from its records and
+    analyses and added to the session under it, in place of the asset's older ones (the caller
+    commits). Reading and grouping 10,000 rows is most of an update's time, and an inspection
+    change leaves them as they were."""
+    kept = _stored(s, key, AssetRecords.from_arrays)
+    if kept is not None:
+        return kept
+    records = _read_records(s, asset_id, ctx, table)
+    s.execute(delete(TwinCurveRow).where(TwinCurveRow.key.startswith(f"{RECORDS_PREFIX}{asset_id}-")))
+    s.add(TwinCurveRow(key=key, arrays=_to_bytes(records.to_arrays(), key)))
+    return records
+
+
+def _read_records(s: Session, asset_id: int, ctx: TwinContext, table: WearRateTable) -> AssetRecords:
+    """The asset's records with operating hours, from one query of the columns the update reads."""
     nominal_rpm, nominal_nm = ctx.op.speed_rpm, ctx.op.torque_nm
     wear = Analysis.payload["wear"]
     # JSON as text: most analyses have neither key, and decoding every null row costs more than the
@@ -271,16 +335,25 @@ def _answer(s: Session, asset: Asset, ctx: TwinContext, table: WearRateTable) ->
     torque = np.where(np.isfinite(column(7)), column(7), column(2, nominal_nm))
     depth, lo, hi = column(3), column(4), column(5)
     grid, loglik, profiles, fallbacks = _profiles(list(cols[6]), depth, lo, hi)
-    found = inspections.rows(s, asset_id)
-    obs = Observations(hours, speed, torque, grid, loglik,
-                       np.array([x.operating_hours for x in found], float),
+    first_at, last_at = s.execute(select(func.min(Record.recorded_at), func.max(Record.recorded_at))
+                                  .where(Record.asset_id == asset_id, Record.operating_hours.is_not(None))).one()
+    return AssetRecords(group_records(table, hours, speed, torque, grid, loglik), depth, lo, hi, profiles, fallbacks,
+                        first_at, last_at)
+
+
+def _answer(s: Session, asset: Asset, ctx: TwinContext, table: WearRateTable, records: AssetRecords) -> dict[str, Any]:
+    """The update over the asset's records and stored inspections, in the contract's shape."""
+    nominal_rpm, nominal_nm = ctx.op.speed_rpm, ctx.op.torque_nm
+    groups = records.groups
+    hours, speed, torque = groups.record_hours, groups.record_speed_rpm, groups.record_torque_nm
+    found = inspections.rows(s, asset.id)
+    obs = Observations(groups, np.array([x.operating_hours for x in found], float),
                        np.array([x.max_wear_depth_um for x in found], float),
                        np.array([x.uncertainty_um for x in found], float),
                        np.array([0 if x.member == "driver" else 1 for x in found], dtype=np.intp))
-    first_at, last_at = s.execute(select(func.min(Record.recorded_at), func.max(Record.recorded_at))
-                                  .where(Record.asset_id == asset_id, Record.operating_hours.is_not(None))).one()
+    first_at, last_at = records.first_at, records.last_at
     times = [t for t in (last_at, *[x.inspected_at for x in found]) if t is not None]
-    now_hours = float(max([*hours.tolist(), *obs.inspection_hours.tolist(), 0.0]))
+    now_hours = float(max(hours.max(initial=0.0), obs.inspection_hours.max(initial=0.0)))
     at = max(times) if times else asset.created_at
     future = recent_load_factor(table, hours, speed, torque, now_hours, (nominal_rpm, nominal_nm))
     calendar_per_hour = 1.0
@@ -300,9 +373,9 @@ def _answer(s: Session, asset: Asset, ctx: TwinContext, table: WearRateTable) ->
         "hours_to_limit": _summary(h),
         "date_to_limit": {"median": _date(at, h.median, calendar_per_hour),
                           "ci90": [_date(at, h.ci90[0], calendar_per_hour), _date(at, h.ci90[1], calendar_per_hour)]},
-        "linear": _linear(hours, depth, lo, hi, asset.wear_limit_um),
-        "inputs": {"inspections": len(found), "records": int(hours.size), "likelihood_profiles": profiles,
-                   "gaussian_fallback": fallbacks},
+        "linear": _linear(hours, records.depth_um, records.lo_um, records.hi_um, asset.wear_limit_um),
+        "inputs": {"inspections": len(found), "records": int(hours.size), "likelihood_profiles": records.profiles,
+                   "gaussian_fallback": records.fallbacks},
         "wear_limit_um": asset.wear_limit_um,
         "at_operating_hours": now_hours,
         "at": at.isoformat(),

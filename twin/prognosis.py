@@ -15,7 +15,7 @@ frozen result out (no service).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -76,33 +76,87 @@ class Prior:
 
 
 @dataclass(frozen=True, slots=True)
-class Observations:
-    """What the update sees; hours are operating hours, increasing for the records.
+class RecordGroups:
+    """The records' part of the update, which the inspections do not change (so a caller can keep
+    it while only inspections change: pooling 10,000 records costs more than the rest of the update).
 
-    ``record_*`` (N,): hours, and the operating point from that record to the next. ``loglik`` (N, G)
-    the records' log-likelihood profiles on ``loglik_depth_um`` (uniform, G >= 2), or N = 0.
-    ``inspection_*`` (K,): hours, measured depth, 1-sigma uncertainty, member (0 driver, 1 driven).
+    ``record_*`` (N,): hours (increasing) and the operating point from that record to the next.
+    ``end_hours`` (M,): the last hours of each of the M consecutive groups (M = 0 without records);
+    ``fraction`` (M,): where the group's mean hours lie between the previous group's end and its own;
+    ``load_factor`` (M, D): the time-weighted mean rho row of the intervals the group spans;
+    ``loglik`` (M, G): the group's summed profiles on ``loglik_depth_um``, 0 at each row's maximum.
+    Made by :func:`group_records`.
     """
 
     record_hours: NDArray[np.float64]
     record_speed_rpm: NDArray[np.float64]
     record_torque_nm: NDArray[np.float64]
     loglik_depth_um: NDArray[np.float64]
+    end_hours: NDArray[np.float64]
+    fraction: NDArray[np.float64]
+    load_factor: NDArray[np.float64]
     loglik: NDArray[np.float64]
+
+    def to_arrays(self) -> dict[str, NDArray[np.float64]]:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, NDArray[np.float64]]) -> RecordGroups:
+        return cls(**{f.name: np.asarray(arrays[f.name], dtype=float) for f in fields(cls)})
+
+
+def group_records(table: WearRateTable, record_hours: NDArray[np.float64], record_speed_rpm: NDArray[np.float64],
+                  record_torque_nm: NDArray[np.float64], loglik_depth_um: NDArray[np.float64],
+                  loglik: NDArray[np.float64]) -> RecordGroups:
+    """Pool the records into at most MAX_GROUPS consecutive groups for :func:`update`.
+
+    ``record_*`` (N,) as in :class:`RecordGroups`; ``loglik`` (N, G) the records' log-likelihood
+    profiles on ``loglik_depth_um`` (uniform, G >= 2), or N = 0. An interval ending at record i ran
+    at record i-1's point (the first at record 0's).
+    """
+    n = record_hours.size
+    if record_speed_rpm.size != n or record_torque_nm.size != n or loglik.shape[0] != n:
+        raise SpecError("records", n, "need hours, speed, torque and a likelihood row per record")
+    if n and np.any(np.diff(record_hours) < 0):
+        raise SpecError("record_hours", record_hours[:5].tolist(), "must be increasing")
+    g = loglik_depth_um
+    if g.size < 2 or loglik.shape[1] != g.size or not np.allclose(np.diff(g), g[1] - g[0]) or g[1] <= g[0]:
+        raise SpecError("loglik_depth_um", g.size, "must be a uniform increasing grid matching the profiles")
+    if not n:
+        return RecordGroups(record_hours, record_speed_rpm, record_torque_nm, g, np.zeros(0), np.zeros(0),
+                            np.zeros((0, table.depth_um.size)), np.zeros((0, g.size)))
+    size = max(1, math.ceil(n / MAX_GROUPS))
+    starts = np.arange(0, n, size)
+    last = np.minimum(starts + size, n) - 1
+    ends = record_hours[last]
+    rho = table.load_factor(record_speed_rpm, record_torque_nm)  # (N, D)
+    dt = np.diff(record_hours, prepend=0.0)
+    run = rho[np.maximum(np.arange(n) - 1, 0)]
+    span = np.add.reduceat(dt, starts)
+    pooled = np.add.reduceat(run * dt[:, None], starts, axis=0)
+    pooled = np.where(span[:, None] > 0, pooled / np.maximum(span, 1e-300)[:, None], run[last])
+    # group profiles summed; a group is evaluated at its depth interpolated to its mean hours
+    pooled_ll = np.add.reduceat(loglik, starts, axis=0)
+    pooled_ll -= pooled_ll.max(axis=1, keepdims=True)
+    mean_hours = np.add.reduceat(record_hours, starts) / np.diff(np.append(starts, n))
+    begins = np.concatenate([[0.0], ends[:-1]])
+    frac = np.where(ends > begins, (mean_hours - begins) / np.maximum(ends - begins, 1e-300), 1.0)
+    return RecordGroups(record_hours, record_speed_rpm, record_torque_nm, g, ends, frac, pooled, pooled_ll)
+
+
+@dataclass(frozen=True, slots=True)
+class Observations:
+    """What the update sees; hours are operating hours. ``records`` from :func:`group_records`;
+    ``inspection_*`` (K,): hours, measured depth, 1-sigma uncertainty, member (0 driver, 1 driven).
+    """
+
+    records: RecordGroups
     inspection_hours: NDArray[np.float64]
     inspection_depth_um: NDArray[np.float64]
     inspection_sigma_um: NDArray[np.float64]
     inspection_member: NDArray[np.intp]
 
     def __post_init__(self) -> None:
-        n = self.record_hours.size
-        if self.record_speed_rpm.size != n or self.record_torque_nm.size != n or self.loglik.shape[0] != n:
-            raise SpecError("records", n, "need hours, speed, torque and a likelihood row per record")
-        if n and np.any(np.diff(self.record_hours) < 0):
-            raise SpecError("record_hours", self.record_hours[:5].tolist(), "must be increasing")
-        g = self.loglik_depth_um
-        if g.size < 2 or self.loglik.shape[1] != g.size or not np.allclose(np.diff(g), g[1] - g[0]) or g[1] <= g[0]:
-            raise SpecError("loglik_depth_um", g.size, "must be a uniform increasing grid matching the profiles")
         k = self.inspection_hours.size
         if not (self.inspection_depth_um.size == self.inspection_sigma_um.size == self.inspection_member.size == k):
             raise SpecError("inspections", k, "need hours, depth, uncertainty and member per inspection")
@@ -156,6 +210,46 @@ def _summary(values: NDArray[np.float64], weights: NDArray[np.float64], horizon:
     return Summary(cap(mid), (cap(lo), cap(hi)))
 
 
+class _ProfileSum:
+    """sum over the groups g of l_g((1 + c) h_g + b), the groups' pooled profiles read at the
+    vibration depths, on an (S, B, C) grid; linear interpolation on the profiles' uniform grid,
+    constant beyond it (as :func:`twin.wear_law.row_interp`).
+
+    The work arrays (S, B, C, G), about 2 MB each, are allocated once per update and reused by every
+    friction and pass: fresh ones per call were returned to the system and page-faulted in anew
+    each time, which was most of the update's time (the answer for 10,000 records and 5 inspections:
+    131 ms p50 with fresh arrays, 46 ms with these, at a load average of 1.8 on 2 cores).
+    """
+
+    def __init__(self, loglik: NDArray[np.float64], depth_um: NDArray[np.float64], size: int) -> None:
+        self._values = np.ascontiguousarray(loglik).ravel()
+        self._offsets = np.arange(loglik.shape[0]) * loglik.shape[1]  # flat row starts
+        self._start, self._step, self._last = float(depth_um[0]), float(depth_um[1] - depth_um[0]), depth_um.size - 1
+        self._q, self._lo, self._hi = np.empty(size), np.empty(size), np.empty(size)
+        self._index = np.empty(size, dtype=np.intp)
+
+    def __call__(self, h: NDArray[np.float64], bias: NDArray[np.float64], gain: NDArray[np.float64]) -> NDArray[np.float64]:
+        """``h`` (S, G) depths, ``bias`` (B,), ``gain`` (C,): (S, B, C)."""
+        shape = (h.shape[0], bias.size, gain.size, h.shape[1])
+        n = math.prod(shape)
+        q, lo, hi = (a[:n].reshape(shape) for a in (self._q, self._lo, self._hi))
+        index = self._index[:n].reshape(shape)
+        # the position on the profiles' grid, in steps: ((1 + c) h + b - start) / step
+        np.multiply((h / self._step)[:, None, None, :], (1.0 + gain)[None, None, :, None], out=q)
+        q += ((bias - self._start) / self._step)[None, :, None, None]
+        np.clip(q, 0.0, self._last, out=q)
+        np.copyto(index, q, casting="unsafe")  # floor: q >= 0
+        np.minimum(index, self._last - 1, out=index)
+        q -= index  # the fraction
+        index += self._offsets
+        np.take(self._values, index, out=lo)
+        np.take(self._values[1:], index, out=hi)
+        hi -= lo
+        hi *= q
+        hi += lo
+        return hi.sum(axis=-1)
+
+
 def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: float,
            future_load_factor: NDArray[np.float64], prior: Prior | None = None, horizon_h: float = 2.0e5,
            ahead_h: tuple[float, ...] = (720.0, 4380.0), future_load_log_sigma: float = 0.0) -> Prognosis:
@@ -175,40 +269,25 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
     if not (math.isfinite(future_load_log_sigma) and future_load_log_sigma >= 0):
         raise SpecError("future_load_log_sigma", future_load_log_sigma, "must be a finite number >= 0")
     # evaluation times: the end of each record group, each inspection and now. The segment ending
-    # at a group's end runs at the time-weighted mean load factor of the intervals it spans (an
-    # interval ending at record i ran at record i-1's point, the first at record 0's); a segment
-    # ending at an inspection or now at the point of the last record before it.
-    n = obs.record_hours.size
-    size = max(1, math.ceil(n / MAX_GROUPS))
-    starts = np.arange(0, n, size)
-    n_groups = starts.size
-    ends = obs.record_hours[np.minimum(starts + size, n) - 1] if n else np.zeros(0)
-    all_hours = np.concatenate([ends, obs.inspection_hours, [now_hours]])
+    # at a group's end runs at the group's mean load factor; a segment ending at an inspection or
+    # now at the point of the last record before it.
+    rec = obs.records
+    n_groups = rec.end_hours.size
+    all_hours = np.concatenate([rec.end_hours, obs.inspection_hours, [now_hours]])
     order = np.argsort(all_hours, kind="stable")
     t_sorted = all_hours[order]
     rho_sorted = np.empty((t_sorted.size, table.depth_um.size))
     is_end = order < n_groups
-    if n:
-        rho = table.load_factor(obs.record_speed_rpm, obs.record_torque_nm)  # (N, D)
-        dt = np.diff(obs.record_hours, prepend=0.0)
-        run = rho[np.maximum(np.arange(n) - 1, 0)]
-        span = np.add.reduceat(dt, starts)
-        pooled = np.add.reduceat(run * dt[:, None], starts, axis=0)
-        pooled = np.where(span[:, None] > 0, pooled / np.maximum(span, 1e-300)[:, None], run[np.minimum(starts + size, n) - 1])
-        rho_sorted[is_end] = pooled[order[is_end]]
-        previous = np.maximum(np.searchsorted(obs.record_hours, t_sorted[~is_end], side="left") - 1, 0)
-        rho_sorted[~is_end] = rho[previous]
+    if n_groups:
+        rho_sorted[is_end] = rec.load_factor[order[is_end]]
+        previous = np.maximum(np.searchsorted(rec.record_hours, t_sorted[~is_end], side="left") - 1, 0)
+        rho_sorted[~is_end] = table.load_factor(rec.record_speed_rpm[previous], rec.record_torque_nm[previous])
     else:
         rho_sorted[:] = np.asarray(future_load_factor, dtype=float)[None]
     durations = np.diff(t_sorted, prepend=0.0)
-    if n:
-        # group profiles summed; a group is evaluated at its depth interpolated to its mean hours
-        pooled_ll = np.add.reduceat(obs.loglik, starts, axis=0)
-        pooled_ll -= pooled_ll.max(axis=1, keepdims=True)
-        mean_hours = np.add.reduceat(obs.record_hours, starts) / np.diff(np.append(starts, n))
-        begins = np.concatenate([[0.0], ends[:-1]])
-        frac = np.where(ends > begins, (mean_hours - begins) / np.maximum(ends - begins, 1e-300), 1.0)
-    grid = obs.loglik_depth_um
+    frac = rec.fraction
+    profile_sum = _ProfileSum(rec.loglik, rec.loglik_depth_um,
+                              max(math.prod(COARSE_POINTS), SCALE_POINTS * BIAS_POINTS * GAIN_POINTS) * n_groups)
     member = table.member_fraction[obs.inspection_member]  # (K, D)
 
     # the friction grid: +-FRICTION_SIGMAS prior sigma, within the tabulated factors
@@ -244,13 +323,11 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
             z = (flat * frac_k - obs.inspection_depth_um[None, :]) / obs.inspection_sigma_um[None, :]
             lp_sf = lp_sf - 0.5 * (z**2).sum(axis=1).reshape(lp_sf.shape)
         lp = (lp_sf[:, :, None, None] + lp_b[None, None, :, None] + lp_c[None, None, None, :])  # (S, F, B, C)
-        if n:
+        if n_groups:
             prev = np.concatenate([np.zeros(group_depth.shape[:-1] + (1,)), group_depth[..., :-1]], axis=-1)
             h_group = prev + (group_depth - prev) * frac  # (S, F, G)
-            gain1 = 1.0 + gain
             for j in range(fk.size):  # one friction at a time: (S, B, C, G) at most
-                x = h_group[:, j, None, None, :] * gain1[None, None, :, None] + (bias - grid[0])[None, :, None, None]
-                lp[:, j] += row_interp(pooled_ll, grid - grid[0], x).sum(axis=-1)
+                lp[:, j] += profile_sum(h_group[:, j], bias, gain)
         return lp, at[..., -1]
 
     def refined(values: NDArray[np.float64], mass: NDArray[np.bool_], axis: int, points: int) -> NDArray[np.float64]:

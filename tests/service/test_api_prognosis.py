@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from sqlalchemy import select
 
-from db.models import Analysis, Record
+from db.models import Analysis, Record, TwinCurveRow
 from db.session import make_engine, session_factory
 from service.settings import Settings
 from tests.service.helpers import PRESET, h
@@ -149,3 +149,34 @@ def test_prognosis_answer_is_kept_until_an_input_changes(client, keys, asset, se
     monkeypatch.undo()
     again = client.get(url, headers=h(keys["read"]))
     assert again.status_code == 200 and again.json() != first
+
+
+def test_an_inspection_change_reuses_the_asset_record_arrays(client, keys, asset, settings, monkeypatch) -> None:
+    """The records' part of the update is kept under a key of the records and their analyses: an
+    inspection change reruns the update without reading them again, a re-analysis reads them anew
+    and replaces the asset's kept arrays (one row per asset)."""
+    from service import prognosis
+
+    _add_analyses(settings, asset["id"])
+    url = f"/api/v1/assets/{asset['id']}/prognosis"
+    first = _prepared(client, url, keys["read"]).json()
+
+    def no_read(*_args, **_kwargs):
+        raise AssertionError("the records were read again although only an inspection changed")
+
+    monkeypatch.setattr(prognosis, "_read_records", no_read)
+    assert client.post(f"/api/v1/assets/{asset['id']}/inspections", json=INSPECTION, headers=h(keys["admin"])).status_code == 201
+    inspected = client.get(url, headers=h(keys["read"])).json()
+    assert inspected["inputs"]["inspections"] == 1 and inspected["inputs"]["records"] == first["inputs"]["records"]
+    assert inspected["hours_to_limit"] != first["hours_to_limit"]
+    monkeypatch.undo()
+    engine = make_engine(settings.database)
+    with session_factory(engine)() as s:
+        row = s.scalars(select(Analysis).where(Analysis.asset_id == asset["id"]).order_by(Analysis.id)).first()
+        row.wear_depth_um, row.created_at = row.wear_depth_um + 1.0, datetime.now(timezone.utc)
+        s.commit()
+    assert client.get(url, headers=h(keys["read"])).json()["expected_depth_um"] != inspected["expected_depth_um"]
+    with session_factory(engine)() as s:
+        kept = s.scalars(select(TwinCurveRow.key).where(TwinCurveRow.key.startswith(f"{prognosis.RECORDS_PREFIX}{asset['id']}-"))).all()
+    engine.dispose()
+    assert len(kept) == 1

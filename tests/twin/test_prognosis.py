@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from twin.prognosis import Observations, gaussian_loglik, update
+from twin.prognosis import Observations, gaussian_loglik, group_records, update
 from twin.wear_law import WearRateTable, depth_history_um, rate_clock
 
 DEPTH = np.arange(0.0, 40.25, 0.25)
@@ -60,8 +60,8 @@ def test_a_gain_in_the_vibration_depths_is_not_read_as_a_faster_wear_rate() -> N
     measured = true * (1 + gain) + sigma * rng.normal(size=hours.size)
     grid = np.arange(0.0, 60.25, 0.25)
     at = np.array([300.0, 500.0])
-    obs = Observations(hours, np.full(hours.size, 1500.0), np.full(hours.size, 500.0), grid,
-                       gaussian_loglik(grid, measured, np.stack([measured - 1.96 * sigma, measured + 1.96 * sigma], axis=1)),
+    loglik = gaussian_loglik(grid, measured, np.stack([measured - 1.96 * sigma, measured + 1.96 * sigma], axis=1))
+    obs = Observations(group_records(table, hours, np.full(hours.size, 1500.0), np.full(hours.size, 500.0), grid, loglik),
                        at, _truth(scale, 1.0, at), np.full(2, 0.1), np.ones(2, dtype=np.intp))
     p = update(table, obs, 500.0, 20.0, table.load_factor([1500.0], [500.0])[0])
     limit_h = np.interp(20.0, _truth(scale, 1.0, np.arange(0.0, 20000.0, 1.0)), np.arange(0.0, 20000.0, 1.0))
@@ -73,7 +73,7 @@ def test_a_gain_in_the_vibration_depths_is_not_read_as_a_faster_wear_rate() -> N
 def test_future_load_uncertainty_widens_the_interval_not_the_median() -> None:
     table = _table()
     none = np.zeros(0)
-    obs = Observations(none, none, none, np.array([0.0, 1.0]), np.zeros((0, 2)), np.array([300.0]),
+    obs = Observations(group_records(table, none, none, none, np.array([0.0, 1.0]), np.zeros((0, 2))), np.array([300.0]),
                        _truth(1.0, 1.0, np.array([300.0])), np.array([0.2]), np.array([1]))
     rho = table.load_factor([1500.0], [500.0])[0]
     sure = update(table, obs, 300.0, 20.0, rho)
