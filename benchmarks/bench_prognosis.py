@@ -185,14 +185,15 @@ def direct_case(table: WearRateTable, m: dict, until_h: float, inspect_at: tuple
     p = update(table, obs, now, LIMIT_UM, recent_load_factor(table, hours, speed, case["torque"], now, (op.speed_rpm, op.torque_nm)),
                future_load_log_sigma=recent_load_spread(table, hours, speed, case["torque"], now))
     truth = m["limit_h"] - now
-    lo, hi = p.hours_to_limit.ci90
-    return {"err": abs(p.hours_to_limit.median - truth) / truth, "covered": lo <= truth <= (math.inf if hi is None else hi)}
+    med, (lo, hi) = p.hours_to_limit.median, p.hours_to_limit.ci90
+    return {"err": abs(med - truth) / truth, "covered": lo <= truth <= (math.inf if hi is None else hi),
+            "chance": {tol: own_chance(med, lo, hi, tol) for tol in (0.10, 0.15)}}
 
 
 def oracle(seeds: range) -> list[str]:
     """The same cases on the update directly: with the service's table (it must give the API's
     counts) and with a table built at each machine's own friction coefficient (a twin without the
-    friction mismatch): rows of counts."""
+    friction mismatch): rows of counts, each with the count its posteriors' own widths expect."""
     box, pair, op, geom = paper()
     grid, wear_settings = table_settings(Settings())
     service_table = tabulate_wear_rate(geom, pair, op, box.lubricant, grid, wear_settings)
@@ -209,7 +210,8 @@ def oracle(seeds: range) -> list[str]:
     rows = []
     for label, key in (("the service's table (friction 0.05)", "service"), ("a table at the machine's own friction", "own")):
         cells = [f"{sum(r['err'] <= tol for r in found[key][name])} / {len(seeds)} and "
-                 f"{sum(r['covered'] for r in found[key][name])} / {len(seeds)}" for name, _, _, tol in cases]
+                 f"{sum(r['covered'] for r in found[key][name])} / {len(seeds)} "
+                 f"(expected {sum(r['chance'][tol] for r in found[key][name]):.1f})" for name, _, _, tol in cases]
         rows.append(f"| {seeds.start}-{seeds.stop - 1} | {label} | " + " | ".join(cells) + " |")
     return rows
 
@@ -316,7 +318,10 @@ def main() -> None:
         body = f"""Command: {command}. The accuracy cases of "Twin prognosis" on `twin.prognosis.update` directly,
 with the inputs the service gives it: once with the service's wear-rate table (the same counts as through
 the API) and once with a table built at each machine's own friction coefficient and no friction dimension,
-i.e. a twin without the friction mismatch. Cells: median within tolerance and 90 % interval covering the truth.
+i.e. a twin without the friction mismatch. Cells: median within tolerance and 90 % interval covering the truth,
+and in brackets the count expected within tolerance by the posterior's own width (as in "Twin prognosis": the
+sum over the machines of each posterior's own chance, log-normal through its median and 90 % interval, that
+the truth lies within the tolerance; what a calibrated posterior of that width scores, whatever the truth).
 
 | seeds | twin's table | one inspection at 300 h (15 %) | two, 300 h and 500 h (10 %) | no inspection (15 %) |
 |---|---|---|---|---|
