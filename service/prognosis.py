@@ -237,7 +237,7 @@ def prognosis(s: Session, asset_id: int, monitor: Monitor) -> dict[str, Any] | N
     """``GET /api/v1/assets/{id}/prognosis`` (contract of issue 24), or None while it is being
     prepared.
 
-    The answer is kept per asset under :func:`_inputs_key`: while the inputs are unchanged a GET is
+    The answer is kept per asset under :func:`_keys`: while the inputs are unchanged a GET is
     that key and one row's lookup, and a new record, analysis or inspection change runs the update
     once (an inspection change alone with the asset's kept record arrays, :func:`asset_records`).
     Without the asset's wear-rate table (a new gearbox or new table settings) the table is

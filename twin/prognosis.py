@@ -83,7 +83,8 @@ class RecordGroups:
     ``record_*`` (N,): hours (increasing) and the operating point from that record to the next.
     ``end_hours`` (M,): the last hours of each of the M consecutive groups (M = 0 without records);
     ``fraction`` (M,): where the group's mean hours lie between the previous group's end and its own;
-    ``load_factor`` (M, D): the time-weighted mean rho row of the intervals the group spans;
+    ``load_factor`` (M, D): the time-weighted mean rho row of the intervals the group spans, on the
+    table given to :func:`group_records` (:func:`update` must be given the same table);
     ``loglik`` (M, G): the group's summed profiles on ``loglik_depth_um``, 0 at each row's maximum.
     Made by :func:`group_records`.
     """
@@ -272,6 +273,8 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
     # at a group's end runs at the group's mean load factor; a segment ending at an inspection or
     # now at the point of the last record before it.
     rec = obs.records
+    if rec.load_factor.shape[1] != table.depth_um.size:
+        raise SpecError("records", rec.load_factor.shape, f"were grouped on another table (its depth grid has {table.depth_um.size} points)")
     n_groups = rec.end_hours.size
     all_hours = np.concatenate([rec.end_hours, obs.inspection_hours, [now_hours]])
     order = np.argsort(all_hours, kind="stable")
