@@ -333,8 +333,9 @@ def test_postgres_stopped_5_s_under_load(inst, asset_id, postgres):
 
 @pytest.mark.slow
 def test_two_workers_racing_for_a_new_curve_build_it_once(inst):
-    # the uploads' torque (1.4 x nominal) snaps to an operating point no other test uses: a new curve key
-    aid = inst.asset("gb2-new-point")
+    # a torque range no other test uses: a new curve key (the curve spans the asset's range, so a
+    # record's torque alone no longer makes one)
+    aid = inst.asset("gb2-new-point", operating_range={"torque_nm": [350.0, 900.0]})
     before = inst.cluster.worker_metric(0, "gearwatch_curve_builds_total") + \
         inst.cluster.worker_metric(1, "gearwatch_curve_builds_total")
     with inst.sessions() as s:
