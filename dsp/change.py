@@ -111,17 +111,30 @@ def _tsa_features(name: str, tsa: NDArray[np.float64], teeth: int, *, reference:
     return out
 
 
-def _band_features(x: NDArray[np.float64], fs_hz: float) -> dict[str, float]:
-    spec = np.abs(np.fft.rfft(x - x.mean())) ** 2
-    f = np.fft.rfftfreq(x.size, 1.0 / fs_hz)
+def _band_features(x: NDArray[np.float64], fs_hz: float, parts: int) -> list[dict[str, float]]:
+    """The relative band levels of each of ``parts`` consecutive parts of ``x``, cut as
+    numpy.array_split cuts it (its first ``extra`` parts one sample longer)."""
+    size, extra = divmod(x.size, parts)
+    split = extra * (size + 1)
+    # one batched rfft per part length: several times faster than an rfft per part
+    long = _power(x[:split].reshape(extra, size + 1)) if extra else np.zeros((0, 0))
+    short = _power(x[split:].reshape(parts - extra, size))
+    return [_bands(p, size + 1, fs_hz) for p in long] + [_bands(p, size, fs_hz) for p in short]
+
+
+def _power(rows: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The power spectrum of each row (the bands start well above DC: no mean is subtracted)."""
+    z = np.fft.rfft(rows, axis=1)
+    return z.real**2 + z.imag**2
+
+
+def _bands(power: NDArray[np.float64], n: int, fs_hz: float) -> dict[str, float]:
+    f = np.fft.rfftfreq(n, 1.0 / fs_hz)
     # the bins of each band [lo, hi) as a slice of the ascending frequencies, not a mask per band
     edges = np.searchsorted(f, np.geomspace(BAND_EDGES_FS[0] * fs_hz, BAND_EDGES_FS[1] * fs_hz, BANDS + 1))
-    total = float(spec[edges[0]:edges[-1]].sum())
-    out = {}
-    for i in range(BANDS):
-        band = float(spec[edges[i]:edges[i + 1]].sum())
-        out[f"band{i + 1}_rel_db"] = 10 * math.log10(max(band, _TINY) / max(total, _TINY))
-    return out
+    total = max(float(power[edges[0]:edges[-1]].sum()), _TINY)
+    return {f"band{i + 1}_rel_db": 10 * math.log10(max(float(power[edges[i]:edges[i + 1]].sum()), _TINY) / total)
+            for i in range(BANDS)}
 
 
 def record_features(shafts: list[ShaftSegments], x: NDArray[np.float64], fs_hz: float, *,
@@ -140,8 +153,8 @@ def record_features(shafts: list[ShaftSegments], x: NDArray[np.float64], fs_hz: 
         parts = np.array_split(np.arange(s.samples.shape[0]), n_seg)
         for j, idx in enumerate(parts):  # consecutive revolutions: a view, not a copy of the part
             per[j] |= _tsa_features(s.name, s.samples[idx[0]:idx[-1] + 1].mean(axis=0), s.teeth, reference=i == 0)
-    for j, chunk in enumerate(np.array_split(np.asarray(x, float), n_seg)):
-        per[j] |= _band_features(chunk, fs_hz)
+    for j, bands in enumerate(_band_features(np.asarray(x, float), fs_hz, n_seg)):
+        per[j] |= bands
     names = [k for k in per[0] if all(k in p and math.isfinite(p[k]) for p in per)]
     seg = {k: [p[k] for p in per] for k in names}
     values = {k: float(np.mean(v)) for k, v in seg.items()}
