@@ -20,13 +20,13 @@ from datetime import datetime, timedelta
 from typing import Any, TypeVar
 
 import numpy as np
-from sqlalchemy import delete, func, select
+from sqlalchemy import ColumnElement, delete, func, select
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
 from db.models import Analysis, Asset, InspectionChange, PrognosisSummary, Record, TwinCurveRow
 from twin.curves import fingerprint
-from twin.prognosis import Observations, RecordGroups, Summary, gaussian_loglik, group_records, update
+from twin.prognosis import Observations, RecordGroups, Summary, append_records, gaussian_loglik, group_records, update
 from twin.wear import WearSettings
 from twin.wear_law import TableGrid, WearRateTable, tabulate_wear_rate
 
@@ -50,7 +50,7 @@ PREPARING_RETRY_S = 15
 SUMMARY_VERSION = 2
 #: Part of the key of the kept record arrays (:class:`AssetRecords`): a change of what they hold or
 #: of how the records are read makes them stale.
-RECORDS_VERSION = 1
+RECORDS_VERSION = 2
 #: Store-key prefix of an asset's kept record arrays, followed by the asset's id and a hash.
 RECORDS_PREFIX = "prognosis-records-"
 
@@ -87,13 +87,16 @@ def table_key(ctx: TwinContext, settings: Settings) -> str:
 
 
 def _stored(s: Session, key: str, parse: Callable[[dict[str, np.ndarray]], T]) -> T | None:
-    """What the twin-curve store holds under ``key``, read by ``parse``, or None (a damaged row is
-    dropped: it is rebuilt)."""
-    row = s.scalar(select(TwinCurveRow).where(TwinCurveRow.key == key))
+    """What the twin-curve store holds under ``key``, read by ``parse``, or None."""
+    return _parsed(s, s.scalar(select(TwinCurveRow).where(TwinCurveRow.key == key)), parse)
+
+
+def _parsed(s: Session, row: TwinCurveRow | None, parse: Callable[[dict[str, np.ndarray]], T]) -> T | None:
+    """A twin-curve store row read by ``parse``, or None (a damaged row is dropped: it is rebuilt)."""
     if row is None:
         return None
     try:
-        return parse(_from_bytes(row.arrays, key))
+        return parse(_from_bytes(row.arrays, row.key))
     except (ValueError, KeyError, OSError):
         s.delete(row)
         s.commit()
@@ -140,27 +143,6 @@ def _date(at: datetime, hours: float | None, calendar_per_hour: float) -> str | 
         return (at + timedelta(hours=hours * calendar_per_hour)).isoformat()
     except OverflowError:
         return None
-
-
-def _profiles(loglik_json: list[str | None], depth: np.ndarray, lo: np.ndarray, hi: np.ndarray
-              ) -> tuple[np.ndarray, np.ndarray, int, int]:
-    """The likelihood rows on one grid: issue 17's profiles (JSON text) where present, on its fixed
-    grid, the Gaussian fallback elsewhere, a flat row for records without a depth. Returns the grid,
-    the rows and how many rows are profiles and fallbacks."""
-    given = {i: json.loads(text) for i, text in enumerate(loglik_json) if text is not None}
-    given = {i: g for i, g in given.items() if isinstance(g, dict) and g.get("depth_um") and g.get("value")}
-    grid = FALLBACK_GRID_UM
-    if given:
-        first = np.asarray(next(iter(given.values()))["depth_um"], dtype=float)
-        # the profiles' own range, on a uniform grid at least as fine as theirs
-        grid = np.linspace(float(first[0]), float(first[-1]), max(2 * first.size, 2))
-    rows = np.zeros((depth.size, grid.size))
-    fallback = np.isfinite(depth) & np.isfinite(lo) & np.isfinite(hi)
-    fallback[list(given)] = False
-    rows[fallback] = gaussian_loglik(grid, depth[fallback], np.stack([lo[fallback], hi[fallback]], axis=1))
-    for i, g in given.items():
-        rows[i] = np.interp(grid, np.asarray(g["depth_um"], float), np.asarray(g["value"], float))
-    return grid, rows, len(given), int(fallback.sum())
 
 
 def _linear(hours: np.ndarray, depth: np.ndarray, lo: np.ndarray, hi: np.ndarray, limit_um: float) -> dict[str, Any]:
@@ -213,10 +195,16 @@ def recent_load_spread(table: WearRateTable, hours: np.ndarray, speed_rpm: np.nd
     return float(np.sqrt(var / n_eff))
 
 
+def _records_basis(asset: Asset, table: str) -> str:
+    """What the asset's kept record arrays were made on: the table's key (gearbox and settings) and
+    the asset (its id may be reused by a new asset). Kept arrays of another basis are rebuilt."""
+    return hashlib.sha256(repr((RECORDS_VERSION, table, asset.id, asset.created_at)).encode()).hexdigest()
+
+
 def _keys(s: Session, asset: Asset, table: str) -> tuple[str, str]:
     """The store key of the asset's record arrays and a hash of everything the answer depends on,
     from three aggregates that the indexes answer alone (about a millisecond each for 10,000
-    records). The records' key: the table's key (gearbox and settings), the records with operating
+    records). The records' key: their basis (:func:`_records_basis`), the records with operating
     hours (count, last id: a record's hours and given point never change) and their analyses (count,
     last id, last ``created_at``, which every analysis and re-analysis writes anew, in the same row
     as the depth and the profile). The answer's: that, the wear limit and the inspections' change
@@ -227,7 +215,7 @@ def _keys(s: Session, asset: Asset, table: str) -> tuple[str, str]:
                          .where(Analysis.asset_id == asset.id)).one()
     changes = s.execute(select(func.count(), func.max(InspectionChange.id)).where(InspectionChange.asset_id == asset.id)).one()
     prefix = f"{RECORDS_PREFIX}{asset.id}-"
-    digest = hashlib.sha256(repr((RECORDS_VERSION, table, asset.created_at, tuple(records), tuple(analyses))).encode())
+    digest = hashlib.sha256(repr((_records_basis(asset, table), tuple(records), tuple(analyses))).encode())
     records_key = prefix + digest.hexdigest()[:64 - len(prefix)]  # the store's keys are 64 characters
     text = repr((SUMMARY_VERSION, records_key, asset.wear_limit_um, tuple(changes)))
     return records_key, hashlib.sha256(text.encode()).hexdigest()
@@ -239,9 +227,10 @@ def prognosis(s: Session, asset_id: int, monitor: Monitor) -> dict[str, Any] | N
 
     The answer is kept per asset under :func:`_keys`: while the inputs are unchanged a GET is
     that key and one row's lookup, and a new record, analysis or inspection change runs the update
-    once (an inspection change alone with the asset's kept record arrays, :func:`asset_records`).
-    Without the asset's wear-rate table (a new gearbox or new table settings) the table is
-    built in the background, never inside a request, and the answer is None (the route's 202)."""
+    once (an inspection change with the asset's kept record arrays, a new record with them and the
+    new rows appended, :func:`asset_records`). Without the asset's wear-rate table (a new gearbox or
+    new table settings) the table is built in the background, never inside a request, and the
+    answer is None (the route's 202)."""
     asset = get_or_404(s, Asset, asset_id)
     ctx = asset_context(asset)
     key = table_key(ctx, monitor.settings)
@@ -254,7 +243,7 @@ def prognosis(s: Session, asset_id: int, monitor: Monitor) -> dict[str, Any] | N
         # in the background, in one of the build slots twin curves use (the same CPU)
         monitor.build_in_background(key, lambda: build_table(monitor.sessions, asset_id, monitor.settings))
         return None
-    body = _answer(s, asset, ctx, table, asset_records(s, asset_id, ctx, table, records_key))
+    body = _answer(s, asset, ctx, table, asset_records(s, asset, ctx, table, records_key, _records_basis(asset, key)))
     if kept is None:
         s.add(PrognosisSummary(asset_id=asset_id, inputs_key=inputs, body=body))
     else:
@@ -267,52 +256,117 @@ def prognosis(s: Session, asset_id: int, monitor: Monitor) -> dict[str, Any] | N
 
 
 @dataclass(frozen=True, slots=True)
+class RowAggregates:
+    """Aggregates of a set of the rows the update reads (records with operating hours joined to
+    their analyses) that change when one of the rows does: how many (a deletion or a new analysis
+    of an old record), the last record and analysis ids (0 without), the last analysis write (a
+    re-analysis rewrites ``created_at``) and the first and last recording times (None without)."""
+
+    count: int
+    last_record_id: int
+    last_analysis_id: int
+    last_analysed_at: datetime | None
+    first_at: datetime | None
+    last_at: datetime | None
+
+    def then(self, later: RowAggregates) -> RowAggregates:
+        """The aggregates of these rows and ``later`` ones (records after these, recorded since)."""
+        if not self.count or not later.count:
+            return later if later.count else self
+        assert self.last_analysed_at is not None and later.last_analysed_at is not None
+        return RowAggregates(self.count + later.count, later.last_record_id, max(self.last_analysis_id, later.last_analysis_id),
+                             max(self.last_analysed_at, later.last_analysed_at), self.first_at, later.last_at)
+
+    def to_arrays(self) -> dict[str, np.ndarray]:
+        times = [np.str_("" if t is None else t.isoformat()) for t in (self.last_analysed_at, self.first_at, self.last_at)]
+        return {"seen_ids": np.array([self.count, self.last_record_id, self.last_analysis_id]), "seen_times": np.array(times)}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray]) -> RowAggregates:
+        count, record_id, analysis_id = (int(x) for x in arrays["seen_ids"])
+        analysed_at, first_at, last_at = (datetime.fromisoformat(str(t)) if str(t) else None for t in arrays["seen_times"])
+        return cls(count, record_id, analysis_id, analysed_at, first_at, last_at)
+
+
+def _aggregates(s: Session, asset_id: int, which: ColumnElement[bool]) -> RowAggregates:
+    """:class:`RowAggregates` of the asset's rows the update reads that ``which`` selects."""
+    count, record_id, analysis_id, analysed_at, first_at, last_at = s.execute(
+        select(func.count(), func.max(Record.id), func.max(Analysis.id), func.max(Analysis.created_at),
+               func.min(Record.recorded_at), func.max(Record.recorded_at))
+        .join(Analysis, Analysis.record_id == Record.id)
+        .where(Record.asset_id == asset_id, Record.operating_hours.is_not(None), which)).one()
+    return RowAggregates(count, record_id or 0, analysis_id or 0, analysed_at, first_at, last_at)
+
+
+@dataclass(frozen=True, slots=True)
 class AssetRecords:
     """The asset's records as the update reads them (those with operating hours, in their order):
     everything the answer needs but the inspections and the wear limit. ``groups`` for the update;
     the vibration depths and their 95 % intervals (um, NaN without) for the linear fit; how many
-    records carry a likelihood profile and how many the Gaussian fallback; the first and last
-    record times (None without records)."""
+    records carry a likelihood profile and how many the Gaussian fallback; ``basis``
+    (:func:`_records_basis`) and ``seen``, the aggregates of the rows read, to tell whether rows
+    were only appended since."""
 
+    basis: str
     groups: RecordGroups
     depth_um: np.ndarray
     lo_um: np.ndarray
     hi_um: np.ndarray
     profiles: int
     fallbacks: int
-    first_at: datetime | None
-    last_at: datetime | None
+    seen: RowAggregates
 
     def to_arrays(self) -> dict[str, np.ndarray]:
-        times = [np.str_("" if t is None else t.isoformat()) for t in (self.first_at, self.last_at)]
-        return {**{f"groups_{k}": v for k, v in self.groups.to_arrays().items()}, "depth_um": self.depth_um,
-                "lo_um": self.lo_um, "hi_um": self.hi_um, "counts": np.array([self.profiles, self.fallbacks]),
-                "first_at": times[0], "last_at": times[1]}
+        return {"basis": np.str_(self.basis), **{f"groups_{k}": v for k, v in self.groups.to_arrays().items()},
+                "depth_um": self.depth_um, "lo_um": self.lo_um, "hi_um": self.hi_um,
+                "counts": np.array([self.profiles, self.fallbacks]), **self.seen.to_arrays()}
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray]) -> AssetRecords:
         groups = RecordGroups.from_arrays({k.removeprefix("groups_"): v for k, v in arrays.items() if k.startswith("groups_")})
-        first, last = (datetime.fromisoformat(str(arrays[k])) if str(arrays[k]) else None for k in ("first_at", "last_at"))
         profiles, fallbacks = (int(x) for x in arrays["counts"])
-        return cls(groups, arrays["depth_um"], arrays["lo_um"], arrays["hi_um"], profiles, fallbacks, first, last)
+        return cls(str(arrays["basis"]), groups, arrays["depth_um"], arrays["lo_um"], arrays["hi_um"], profiles, fallbacks,
+                   RowAggregates.from_arrays(arrays))
 
 
-def asset_records(s: Session, asset_id: int, ctx: TwinContext, table: WearRateTable, key: str) -> AssetRecords:
-    """The asset's record arrays kept under ``key`` (:func:`_keys`), else read from its records and
-    analyses and added to the session under it, in place of the asset's older ones (the caller
-    commits). Reading and grouping 10,000 rows is most of an update's time, and an inspection
-    change leaves them as they were."""
-    kept = _stored(s, key, AssetRecords.from_arrays)
-    if kept is not None:
+def asset_records(s: Session, asset: Asset, ctx: TwinContext, table: WearRateTable, key: str, basis: str) -> AssetRecords:
+    """The asset's record arrays: those kept under ``key`` (:func:`_keys`); else the kept ones with
+    the rows appended since, when nothing else changed (:func:`_appended`); else read anew from its
+    records and analyses. Added to the session under ``key`` in place of the asset's older ones (the
+    caller commits). Reading and grouping 10,000 rows is most of an update's time; an inspection
+    change leaves them as they were, and a new record (a day's, in service) adds one row."""
+    prefix = f"{RECORDS_PREFIX}{asset.id}-"
+    row = s.scalar(select(TwinCurveRow).where(TwinCurveRow.key.startswith(prefix)).order_by(TwinCurveRow.id.desc()).limit(1))
+    found = None if row is None else row.key
+    kept = _parsed(s, row, AssetRecords.from_arrays)
+    if kept is not None and found == key:
         return kept
-    records = _read_records(s, asset_id, ctx, table)
-    s.execute(delete(TwinCurveRow).where(TwinCurveRow.key.startswith(f"{RECORDS_PREFIX}{asset_id}-")))
+    records = _appended(s, asset.id, ctx, table, kept) if kept is not None and kept.basis == basis else None
+    if records is None:
+        records = _read_records(s, asset.id, ctx, table, basis)
+    s.execute(delete(TwinCurveRow).where(TwinCurveRow.key.startswith(prefix)))
     s.add(TwinCurveRow(key=key, arrays=_to_bytes(records.to_arrays(), key)))
     return records
 
 
-def _read_records(s: Session, asset_id: int, ctx: TwinContext, table: WearRateTable) -> AssetRecords:
-    """The asset's records with operating hours, from one query of the columns the update reads."""
+@dataclass(frozen=True, slots=True)
+class _Rows:
+    """Read rows' columns, in the update's order: hours, speed and torque (the nominal where not
+    given, issue 17's fitted torque first), vibration depth and 95 % interval (um, NaN without), and
+    each row's ``wear.loglik`` as JSON text (None without)."""
+
+    hours: np.ndarray
+    speed_rpm: np.ndarray
+    torque_nm: np.ndarray
+    depth_um: np.ndarray
+    lo_um: np.ndarray
+    hi_um: np.ndarray
+    loglik_json: list[str | None]
+
+
+def _read_rows(s: Session, asset_id: int, ctx: TwinContext, which: ColumnElement[bool]) -> _Rows:
+    """The asset's rows with operating hours that ``which`` selects, from one query of the columns
+    the update reads."""
     nominal_rpm, nominal_nm = ctx.op.speed_rpm, ctx.op.torque_nm
     wear = Analysis.payload["wear"]
     # JSON as text: most analyses have neither key, and decoding every null row costs more than the
@@ -321,7 +375,7 @@ def _read_records(s: Session, asset_id: int, ctx: TwinContext, table: WearRateTa
         select(Record.operating_hours, Record.speed_rpm, Record.torque_nm, Analysis.wear_depth_um, Analysis.wear_lo_um,
                Analysis.wear_hi_um, wear["loglik"].as_string(), wear["operating_point"]["torque_nm"].as_float())
         .join(Analysis, Analysis.record_id == Record.id)
-        .where(Record.asset_id == asset_id, Record.operating_hours.is_not(None))
+        .where(Record.asset_id == asset_id, Record.operating_hours.is_not(None), which)
         .order_by(Record.operating_hours, Record.id)).all()
     cols = list(zip(*rows)) if rows else [()] * 8
 
@@ -329,16 +383,77 @@ def _read_records(s: Session, asset_id: int, ctx: TwinContext, table: WearRateTa
         values = np.array(cols[k], dtype=float)  # None becomes NaN
         return np.where(np.isnan(values), default, values)
 
-    hours = column(0)
-    speed = column(1, nominal_rpm)
     # issue 17's fitted torque, else the record's given torque, else the nominal
     torque = np.where(np.isfinite(column(7)), column(7), column(2, nominal_nm))
-    depth, lo, hi = column(3), column(4), column(5)
-    grid, loglik, profiles, fallbacks = _profiles(list(cols[6]), depth, lo, hi)
-    first_at, last_at = s.execute(select(func.min(Record.recorded_at), func.max(Record.recorded_at))
-                                  .where(Record.asset_id == asset_id, Record.operating_hours.is_not(None))).one()
-    return AssetRecords(group_records(table, hours, speed, torque, grid, loglik), depth, lo, hi, profiles, fallbacks,
-                        first_at, last_at)
+    return _Rows(column(0), column(1, nominal_rpm), torque, column(3), column(4), column(5), list(cols[6]))
+
+
+def _given_profiles(rows: _Rows) -> dict[int, dict[str, Any]]:
+    """Issue 17's profiles among the rows, by row."""
+    given = {i: json.loads(text) for i, text in enumerate(rows.loglik_json) if text is not None}
+    return {i: g for i, g in given.items() if isinstance(g, dict) and g.get("depth_um") and g.get("value")}
+
+
+def _profile_grid(given: dict[int, dict[str, Any]]) -> np.ndarray:
+    """The common depth grid of the likelihood rows: the first profile's range on a uniform grid at
+    least as fine as its own, FALLBACK_GRID_UM without profiles."""
+    if not given:
+        return FALLBACK_GRID_UM
+    first = np.asarray(next(iter(given.values()))["depth_um"], dtype=float)
+    return np.linspace(float(first[0]), float(first[-1]), max(2 * first.size, 2))
+
+
+def _profiles(rows: _Rows, given: dict[int, dict[str, Any]], grid: np.ndarray) -> tuple[np.ndarray, int, int]:
+    """The likelihood rows on ``grid``: the ``given`` profiles where present, the Gaussian fallback
+    elsewhere, a flat row for records without a depth. Returns the rows and how many rows are
+    profiles and fallbacks."""
+    depth, lo, hi = rows.depth_um, rows.lo_um, rows.hi_um
+    out = np.zeros((depth.size, grid.size))
+    fallback = np.isfinite(depth) & np.isfinite(lo) & np.isfinite(hi)
+    fallback[list(given)] = False
+    out[fallback] = gaussian_loglik(grid, depth[fallback], np.stack([lo[fallback], hi[fallback]], axis=1))
+    for i, g in given.items():
+        out[i] = np.interp(grid, np.asarray(g["depth_um"], float), np.asarray(g["value"], float))
+    return out, len(given), int(fallback.sum())
+
+
+def _read_records(s: Session, asset_id: int, ctx: TwinContext, table: WearRateTable, basis: str) -> AssetRecords:
+    """The asset's records with operating hours, read and grouped anew."""
+    rows = _read_rows(s, asset_id, ctx, Record.id > 0)
+    given = _given_profiles(rows)
+    grid = _profile_grid(given)
+    loglik, profiles, fallbacks = _profiles(rows, given, grid)
+    return AssetRecords(basis, group_records(table, rows.hours, rows.speed_rpm, rows.torque_nm, grid, loglik),
+                        rows.depth_um, rows.lo_um, rows.hi_um, profiles, fallbacks, _aggregates(s, asset_id, Record.id > 0))
+
+
+def _appended(s: Session, asset_id: int, ctx: TwinContext, table: WearRateTable, kept: AssetRecords) -> AssetRecords | None:
+    """``kept`` with the rows added since appended, when that is all that changed: the rows it read
+    are as they were (:class:`RowAggregates`: no deletion, re-analysis or late analysis among them),
+    and the new rows' records come after its last one (higher ids, operating hours from its last
+    on, recorded since its newest, likelihoods on its grid). None otherwise (rebuild): a backfill or
+    an out-of-order upload sorts among the kept rows."""
+    last = kept.seen.last_record_id
+    if _aggregates(s, asset_id, Record.id <= last) != kept.seen:
+        return None
+    later = _aggregates(s, asset_id, Record.id > last)
+    if not later.count:
+        return kept  # the change was elsewhere (a record without hours or not yet analysed)
+    groups = kept.groups
+    if kept.seen.last_at is not None and later.first_at is not None and later.first_at < kept.seen.last_at:
+        return None
+    rows = _read_rows(s, asset_id, ctx, Record.id > last)
+    if groups.record_hours.size and rows.hours[0] < groups.record_hours[-1]:
+        return None
+    given = _given_profiles(rows)
+    grid = groups.loglik_depth_um if kept.profiles else _profile_grid(given)
+    if not np.array_equal(grid, groups.loglik_depth_um):
+        return None  # the first profile sets the grid of every row
+    loglik, profiles, fallbacks = _profiles(rows, given, grid)
+    appended = append_records(table, groups, rows.hours, rows.speed_rpm, rows.torque_nm, loglik)
+    return AssetRecords(kept.basis, appended, np.concatenate([kept.depth_um, rows.depth_um]),
+                        np.concatenate([kept.lo_um, rows.lo_um]), np.concatenate([kept.hi_um, rows.hi_um]),
+                        kept.profiles + profiles, kept.fallbacks + fallbacks, kept.seen.then(later))
 
 
 def _answer(s: Session, asset: Asset, ctx: TwinContext, table: WearRateTable, records: AssetRecords) -> dict[str, Any]:
@@ -351,7 +466,7 @@ def _answer(s: Session, asset: Asset, ctx: TwinContext, table: WearRateTable, re
                        np.array([x.max_wear_depth_um for x in found], float),
                        np.array([x.uncertainty_um for x in found], float),
                        np.array([0 if x.member == "driver" else 1 for x in found], dtype=np.intp))
-    first_at, last_at = records.first_at, records.last_at
+    first_at, last_at = records.seen.first_at, records.seen.last_at
     times = [t for t in (last_at, *[x.inspected_at for x in found]) if t is not None]
     now_hours = float(max(hours.max(initial=0.0), obs.inspection_hours.max(initial=0.0)))
     at = max(times) if times else asset.created_at

@@ -24,9 +24,12 @@ from twin.errors import SpecError
 from twin.wear_law import WearRateTable, integrate_segments, rate_clock, row_interp
 
 #: Records are pooled into at most this many consecutive groups (profiles summed, evaluated at the
-#: group's mean hours); below it every record is its own group. 10,000 hourly records in 64 groups
-#: is 157 h per group: the profiles of a group are evaluated at its mean depth (its trend is lost, the
-#: trajectory's shape over 64 groups is not).
+#: group's mean hours); below it every record is its own group. The groups hold a power of two of
+#: records each (the last one partial), the smallest that keeps their count within MAX_GROUPS, so
+#: that a new record joins the last group or opens one and the groups made so far stay as they were
+#: (when the count would pass MAX_GROUPS, neighbouring pairs merge): 10,000 hourly records are 40
+#: groups of 256 h. The profiles of a group are evaluated at its mean depth (its trend is lost, the
+#: trajectory's shape over 33-64 groups is not).
 MAX_GROUPS = 64
 SCALE_POINTS = 33
 BIAS_POINTS = 13
@@ -78,71 +81,143 @@ class Prior:
 @dataclass(frozen=True, slots=True)
 class RecordGroups:
     """The records' part of the update, which the inspections do not change (so a caller can keep
-    it while only inspections change: pooling 10,000 records costs more than the rest of the update).
+    it while only inspections change, and extend it by :func:`append_records` as records arrive:
+    pooling 10,000 records costs more than the rest of the update).
 
     ``record_*`` (N,): hours (increasing) and the operating point from that record to the next.
-    ``end_hours`` (M,): the last hours of each of the M consecutive groups (M = 0 without records);
-    ``fraction`` (M,): where the group's mean hours lie between the previous group's end and its own;
-    ``load_factor`` (M, D): the time-weighted mean rho row of the intervals the group spans, on the
-    table given to :func:`group_records` (:func:`update` must be given the same table);
-    ``loglik`` (M, G): the group's summed profiles on ``loglik_depth_um``, 0 at each row's maximum.
-    Made by :func:`group_records`.
+    ``group_size``: records per group, the smallest power of two that keeps M = ceil(N / group_size)
+    consecutive groups within MAX_GROUPS, the last one partial. Per group, the sums that appending a record or merging
+    two groups adds exactly: ``hours_sum`` (M,) of its records' hours; ``span_hours`` (M,) of the
+    intervals ending at its records (the first from 0 h); ``load_sum`` (M, D) of each of those
+    intervals' rho row (the point of the record before it; the first record's for the first) times
+    its hours, on the table given to :func:`group_records` (:func:`update` must be given the same
+    table); ``loglik_sum`` (M, G) of its records' profiles on ``loglik_depth_um``. The update reads
+    them through ``end_hours``, ``fraction``, ``load_factor`` and ``loglik``.
     """
 
     record_hours: NDArray[np.float64]
     record_speed_rpm: NDArray[np.float64]
     record_torque_nm: NDArray[np.float64]
     loglik_depth_um: NDArray[np.float64]
-    end_hours: NDArray[np.float64]
-    fraction: NDArray[np.float64]
-    load_factor: NDArray[np.float64]
-    loglik: NDArray[np.float64]
+    group_size: int
+    hours_sum: NDArray[np.float64]
+    span_hours: NDArray[np.float64]
+    load_sum: NDArray[np.float64]
+    loglik_sum: NDArray[np.float64]
+
+    @property
+    def end_hours(self) -> NDArray[np.float64]:
+        """(M,) the last record's hours of each group."""
+        n = self.record_hours.size
+        return self.record_hours[np.minimum(np.arange(1, self.hours_sum.size + 1) * self.group_size, n) - 1]
+
+    @property
+    def fraction(self) -> NDArray[np.float64]:
+        """(M,) where each group's mean hours lie between the previous group's end and its own."""
+        n, size = self.record_hours.size, self.group_size
+        counts = np.minimum(np.arange(1, self.hours_sum.size + 1) * size, n) - np.arange(self.hours_sum.size) * size
+        ends = self.end_hours
+        begins = np.concatenate([[0.0], ends[:-1]])
+        return np.where(ends > begins, (self.hours_sum / np.maximum(counts, 1) - begins) / np.maximum(ends - begins, 1e-300), 1.0)
+
+    @property
+    def load_factor(self) -> NDArray[np.float64]:
+        """(M, D) the time-weighted mean rho row of the intervals each group spans. A group that
+        spans no hours ends a segment of no hours in :func:`update`, whose rho is never used: 1 (the
+        reference point) keeps it finite."""
+        span = self.span_hours[:, None]
+        return np.where(span > 0, self.load_sum / np.maximum(span, 1e-300), 1.0)
+
+    @property
+    def loglik(self) -> NDArray[np.float64]:
+        """(M, G) each group's summed profiles, 0 at each row's maximum."""
+        return self.loglik_sum - self.loglik_sum.max(axis=1, keepdims=True, initial=-np.inf)
 
     def to_arrays(self) -> dict[str, NDArray[np.float64]]:
-        return {f.name: getattr(self, f.name) for f in fields(self)}
+        return {f.name: np.asarray(getattr(self, f.name)) for f in fields(self)}
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, NDArray[np.float64]]) -> RecordGroups:
-        return cls(**{f.name: np.asarray(arrays[f.name], dtype=float) for f in fields(cls)})
+        values = {f.name: np.asarray(arrays[f.name], dtype=float) for f in fields(cls) if f.name != "group_size"}
+        return cls(**values, group_size=int(arrays["group_size"]))
+
+
+def _empty_groups(table: WearRateTable, loglik_depth_um: NDArray[np.float64]) -> RecordGroups:
+    none = np.zeros(0)
+    return RecordGroups(none, none, none, loglik_depth_um, 1, none, none, np.zeros((0, table.depth_um.size)),
+                        np.zeros((0, loglik_depth_um.size)))
 
 
 def group_records(table: WearRateTable, record_hours: NDArray[np.float64], record_speed_rpm: NDArray[np.float64],
                   record_torque_nm: NDArray[np.float64], loglik_depth_um: NDArray[np.float64],
                   loglik: NDArray[np.float64]) -> RecordGroups:
-    """Pool the records into at most MAX_GROUPS consecutive groups for :func:`update`.
+    """Pool the records into at most MAX_GROUPS consecutive groups for :func:`update`: the records
+    appended to no records, so that pooling at once and appending give the same groups.
 
     ``record_*`` (N,) as in :class:`RecordGroups`; ``loglik`` (N, G) the records' log-likelihood
     profiles on ``loglik_depth_um`` (uniform, G >= 2), or N = 0. An interval ending at record i ran
     at record i-1's point (the first at record 0's).
     """
-    n = record_hours.size
-    if record_speed_rpm.size != n or record_torque_nm.size != n or loglik.shape[0] != n:
-        raise SpecError("records", n, "need hours, speed, torque and a likelihood row per record")
-    if n and np.any(np.diff(record_hours) < 0):
-        raise SpecError("record_hours", record_hours[:5].tolist(), "must be increasing")
     g = loglik_depth_um
-    if g.size < 2 or loglik.shape[1] != g.size or not np.allclose(np.diff(g), g[1] - g[0]) or g[1] <= g[0]:
-        raise SpecError("loglik_depth_um", g.size, "must be a uniform increasing grid matching the profiles")
-    if not n:
-        return RecordGroups(record_hours, record_speed_rpm, record_torque_nm, g, np.zeros(0), np.zeros(0),
-                            np.zeros((0, table.depth_um.size)), np.zeros((0, g.size)))
-    size = max(1, math.ceil(n / MAX_GROUPS))
-    starts = np.arange(0, n, size)
-    last = np.minimum(starts + size, n) - 1
-    ends = record_hours[last]
-    rho = table.load_factor(record_speed_rpm, record_torque_nm)  # (N, D)
-    dt = np.diff(record_hours, prepend=0.0)
-    run = rho[np.maximum(np.arange(n) - 1, 0)]
-    span = np.add.reduceat(dt, starts)
-    pooled = np.add.reduceat(run * dt[:, None], starts, axis=0)
-    pooled = np.where(span[:, None] > 0, pooled / np.maximum(span, 1e-300)[:, None], run[last])
-    # group profiles summed; a group is evaluated at its depth interpolated to its mean hours
-    pooled_ll = np.add.reduceat(loglik, starts, axis=0)
-    pooled_ll -= pooled_ll.max(axis=1, keepdims=True)
-    mean_hours = np.add.reduceat(record_hours, starts) / np.diff(np.append(starts, n))
-    begins = np.concatenate([[0.0], ends[:-1]])
-    frac = np.where(ends > begins, (mean_hours - begins) / np.maximum(ends - begins, 1e-300), 1.0)
-    return RecordGroups(record_hours, record_speed_rpm, record_torque_nm, g, ends, frac, pooled, pooled_ll)
+    if g.size < 2 or not np.allclose(np.diff(g), g[1] - g[0]) or g[1] <= g[0]:
+        raise SpecError("loglik_depth_um", g.size, "must be a uniform increasing grid")
+    return append_records(table, _empty_groups(table, g), record_hours, record_speed_rpm, record_torque_nm, loglik)
+
+
+def _merged(x: NDArray[np.float64], factor: int) -> NDArray[np.float64]:
+    """Groups' sums with each run of ``factor`` neighbours (the last run partial) merged into one."""
+    return np.add.reduceat(x, np.arange(0, x.shape[0], factor), axis=0) if x.shape[0] and factor > 1 else x
+
+
+def append_records(table: WearRateTable, groups: RecordGroups, record_hours: NDArray[np.float64],
+                   record_speed_rpm: NDArray[np.float64], record_torque_nm: NDArray[np.float64],
+                   loglik: NDArray[np.float64]) -> RecordGroups:
+    """``groups`` with K more records after its last one (``record_*`` (K,) as in
+    :class:`RecordGroups`, hours from the last one's on; ``loglik`` (K, G) on the groups' grid):
+    they fill the last group and open new ones, and when the groups would pass MAX_GROUPS,
+    neighbouring ones merge (the group size doubles) until they do not. ``table``: the one the
+    groups were made on."""
+    k = record_hours.size
+    if record_speed_rpm.size != k or record_torque_nm.size != k or loglik.shape[0] != k:
+        raise SpecError("records", k, "need hours, speed, torque and a likelihood row per record")
+    if loglik.shape[1] != groups.loglik_depth_um.size:
+        raise SpecError("loglik", loglik.shape, f"must be rows on the groups' grid of {groups.loglik_depth_um.size} points")
+    if groups.load_sum.shape[1] != table.depth_um.size:
+        raise SpecError("groups", groups.load_sum.shape, f"were made on another table (its depth grid has {table.depth_um.size} points)")
+    n0 = groups.record_hours.size
+    previous = np.concatenate([groups.record_hours[-1:], record_hours])
+    if np.any(np.diff(previous) < 0):
+        raise SpecError("record_hours", record_hours[:5].tolist(), "must be increasing, from the groups' last record on")
+    if not k:
+        return groups
+    n = n0 + k
+    size = groups.group_size
+    while -(-n // size) > MAX_GROUPS:
+        size *= 2
+    factor = size // groups.group_size
+    hours_sum, span, load_sum, ll_sum = (_merged(x, factor) for x in (groups.hours_sum, groups.span_hours,
+                                                                       groups.load_sum, groups.loglik_sum))
+    # the new records' own terms: the interval ending at each ran at the record before it
+    rho = table.load_factor(record_speed_rpm, record_torque_nm)  # (K, D)
+    before = table.load_factor(groups.record_speed_rpm[-1:], groups.record_torque_nm[-1:]) if n0 else rho[:1]
+    run = np.concatenate([before, rho[:-1]])
+    dt = np.diff(record_hours, prepend=groups.record_hours[-1] if n0 else 0.0)
+    # the chunk split where a group starts (the first piece fills the last kept group, if partial)
+    index = np.arange(n0, n)
+    starts = np.flatnonzero((index % size == 0) | (index == n0))
+    target = index[starts] // size
+    m = -(-n // size)
+    pad = m - hours_sum.shape[0]
+    hours_sum, span = np.pad(hours_sum, (0, pad)), np.pad(span, (0, pad))
+    load_sum, ll_sum = np.pad(load_sum, ((0, pad), (0, 0))), np.pad(ll_sum, ((0, pad), (0, 0)))
+    hours_sum[target] += np.add.reduceat(record_hours, starts)
+    span[target] += np.add.reduceat(dt, starts)
+    load_sum[target] += np.add.reduceat(run * dt[:, None], starts, axis=0)
+    ll_sum[target] += np.add.reduceat(loglik, starts, axis=0)
+    return RecordGroups(np.concatenate([groups.record_hours, record_hours]),
+                        np.concatenate([groups.record_speed_rpm, record_speed_rpm]),
+                        np.concatenate([groups.record_torque_nm, record_torque_nm]),
+                        groups.loglik_depth_um, size, hours_sum, span, load_sum, ll_sum)
 
 
 @dataclass(frozen=True, slots=True)
@@ -273,8 +348,8 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
     # at a group's end runs at the group's mean load factor; a segment ending at an inspection or
     # now at the point of the last record before it.
     rec = obs.records
-    if rec.load_factor.shape[1] != table.depth_um.size:
-        raise SpecError("records", rec.load_factor.shape, f"were grouped on another table (its depth grid has {table.depth_um.size} points)")
+    if rec.load_sum.shape[1] != table.depth_um.size:
+        raise SpecError("records", rec.load_sum.shape, f"were grouped on another table (its depth grid has {table.depth_um.size} points)")
     n_groups = rec.end_hours.size
     all_hours = np.concatenate([rec.end_hours, obs.inspection_hours, [now_hours]])
     order = np.argsort(all_hours, kind="stable")

@@ -7,9 +7,10 @@ from datetime import datetime, timedelta, timezone
 
 import numpy as np
 import pytest
+import sqlalchemy as sa
 from sqlalchemy import select
 
-from db.models import Analysis, Record, TwinCurveRow
+from db.models import Analysis, PrognosisSummary, Record, TwinCurveRow
 from db.session import make_engine, session_factory
 from service.settings import Settings
 from tests.service.helpers import PRESET, h
@@ -180,3 +181,98 @@ def test_an_inspection_change_reuses_the_asset_record_arrays(client, keys, asset
         kept = s.scalars(select(TwinCurveRow.key).where(TwinCurveRow.key.startswith(f"{prognosis.RECORDS_PREFIX}{asset['id']}-"))).all()
     engine.dispose()
     assert len(kept) == 1
+
+
+def _add_rows(settings: Settings, asset_id: int, hours: np.ndarray, *, profile_every: int = 0) -> None:
+    """Records (recorded at their hours after a start date) and their analyses, in bulk: depth and
+    interval, and issue 17's profile and fitted torque on every ``profile_every``-th row (none if 0)."""
+    engine = make_engine(settings.database)
+    t0 = datetime(2026, 1, 1, tzinfo=timezone.utc)
+    grid = np.linspace(0.0, 20.0, 41)
+    with session_factory(engine)() as s:
+        first = (s.scalar(select(sa.func.max(Record.id))) or 0) + 1
+        ids = range(first, first + hours.size)
+        s.execute(sa.insert(Record), [dict(id=i, asset_id=asset_id, recorded_at=t0 + timedelta(hours=float(x)),
+                                           operating_hours=float(x), torque_nm=450.0 + 10.0 * (i % 9), content_hash=f"{i:064d}",
+                                           blob=f"b{i}", filename="r.wav", size_bytes=1, fs_hz=12800.0, samples=1,
+                                           channels=["v"], read_options={}) for i, x in zip(ids, hours)])
+        rows = []
+        for i, x in zip(ids, hours):
+            depth = 1.0 + 0.01 * x + 0.3 * np.sin(i)
+            wear = {"depth_um": depth, "ci95_um": [depth - 1.5, depth + 1.5], "state": "healthy"}
+            if profile_every and i % profile_every == 0:
+                wear["loglik"] = {"depth_um": grid.tolist(), "value": (-0.5 * ((grid - depth) / 0.8) ** 2).tolist()}
+                wear["operating_point"] = {"torque_nm": 520.0, "torque_ci95_nm": [480.0, 560.0], "source": "fitted"}
+            rows.append(dict(record_id=i, asset_id=asset_id, recorded_at=t0 + timedelta(hours=float(x)), state="healthy",
+                             wear_depth_um=depth, wear_lo_um=depth - 1.5, wear_hi_um=depth + 1.5, payload={"wear": wear},
+                             metrics={}, code_version="test"))
+        s.execute(sa.insert(Analysis), rows)
+        s.commit()
+    engine.dispose()
+
+
+def _numbers(body: dict) -> list[float]:
+    """Every number of an answer, in order (dates as seconds)."""
+    if isinstance(body, dict):
+        return [x for k in sorted(body) for x in _numbers(body[k])]
+    if isinstance(body, list):
+        return [x for v in body for x in _numbers(v)]
+    if isinstance(body, str):
+        try:
+            return [datetime.fromisoformat(body).timestamp()]
+        except ValueError:
+            return []
+    return [] if body is None else [float(body)]
+
+
+def _rebuilt(client, settings: Settings, url: str, key: str, asset_id: int) -> dict:
+    """The answer from the asset's records read anew: its kept arrays and answer dropped."""
+    engine = make_engine(settings.database)
+    with session_factory(engine)() as s:
+        s.execute(sa.delete(TwinCurveRow).where(TwinCurveRow.key.startswith(f"prognosis-records-{asset_id}-")))
+        s.execute(sa.delete(PrognosisSummary).where(PrognosisSummary.asset_id == asset_id))
+        s.commit()
+    engine.dispose()
+    return client.get(url, headers=h(key)).json()
+
+
+def test_new_records_are_appended_to_the_kept_arrays_and_answer_as_a_rebuild(client, keys, asset, settings, monkeypatch) -> None:
+    """Rows added after the kept arrays' last record are read alone and appended (here across a
+    merge of the groups: 100 -> 140 records, 2 -> 4 per group): the same answer as reading every row
+    anew, to 1e-9. A re-analysis of an older row, or a new record whose operating hours sort among
+    the kept ones, reads every row anew."""
+    from service import prognosis
+
+    _add_rows(settings, asset["id"], np.arange(1.0, 101.0) * 6.0, profile_every=7)
+    url = f"/api/v1/assets/{asset['id']}/prognosis"
+    _prepared(client, url, keys["read"])
+    reads: list[int] = []
+    read_all = prognosis._read_records
+    monkeypatch.setattr(prognosis, "_read_records", lambda *args: reads.append(1) or read_all(*args))
+    for hours in (np.arange(101.0, 141.0) * 6.0, np.array([141.0 * 6.0])):
+        _add_rows(settings, asset["id"], hours, profile_every=7)
+        appended = client.get(url, headers=h(keys["read"])).json()
+        assert not reads, "the kept rows were read again although records were only appended"
+        assert appended["inputs"]["records"] == 100 + 40 + (hours.size == 1)
+        rebuilt = _rebuilt(client, settings, url, keys["read"], asset["id"])
+        assert reads == [1]
+        reads.clear()
+        assert rebuilt["inputs"] == appended["inputs"]
+        np.testing.assert_allclose(_numbers(appended), _numbers(rebuilt), rtol=1e-9)
+    # a re-analysis of an old row: read anew
+    engine = make_engine(settings.database)
+    with session_factory(engine)() as s:
+        row = s.scalars(select(Analysis).where(Analysis.asset_id == asset["id"]).order_by(Analysis.id)).first()
+        row.wear_depth_um, row.created_at = row.wear_depth_um + 1.0, datetime.now(timezone.utc)
+        s.commit()
+    engine.dispose()
+    client.get(url, headers=h(keys["read"]))
+    assert reads == [1]
+    # a new record among the kept ones' hours (an out-of-order upload): read anew
+    _add_rows(settings, asset["id"], np.array([300.5]))
+    assert client.get(url, headers=h(keys["read"])).json()["inputs"]["records"] == 142
+    assert reads == [1, 1]
+    # and one after them again: appended
+    _add_rows(settings, asset["id"], np.array([2000.0]))
+    assert client.get(url, headers=h(keys["read"])).json()["inputs"]["records"] == 143
+    assert reads == [1, 1]

@@ -6,7 +6,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from twin.prognosis import Observations, gaussian_loglik, group_records, update
+from twin.prognosis import MAX_GROUPS, Observations, append_records, gaussian_loglik, group_records, update
 from twin.wear_law import WearRateTable, depth_history_um, rate_clock
 
 DEPTH = np.arange(0.0, 40.25, 0.25)
@@ -82,3 +82,67 @@ def test_future_load_uncertainty_widens_the_interval_not_the_median() -> None:
     lo2, hi2 = unsure.hours_to_limit.ci90
     assert lo2 < lo and hi2 > hi
     assert unsure.hours_to_limit.median == pytest.approx(sure.hours_to_limit.median, rel=0.02)
+
+
+def _records(n: int, seed: int = 3) -> tuple[np.ndarray, ...]:
+    """n records: hours increasing with repeats and gaps, torque over the table, Gaussian profiles."""
+    rng = np.random.default_rng(seed)
+    hours = np.cumsum(rng.choice([0.0, 1.0, 24.0, 60.0], n))
+    torque = rng.uniform(300.0, 700.0, n)
+    grid = np.linspace(0.0, 40.0, 81)
+    depth = 0.002 * hours + rng.normal(0.0, 0.5, n)
+    loglik = gaussian_loglik(grid, depth, np.stack([depth - 1.0, depth + 1.0], axis=1))
+    return hours, np.full(n, 1500.0), torque, grid, loglik
+
+
+@pytest.mark.parametrize("n", [1, 63, 64, 65, 200, 1000])
+def test_pooling_at_once_equals_appending_one_by_one_and_in_chunks(n: int) -> None:
+    """The groups stay as they were as records arrive (log-structured: a power of two per group, the
+    last partial, neighbours merging past MAX_GROUPS): pooled at once, record by record or in
+    chunks, the same groups to 1e-12."""
+    table = _table()
+    hours, speed, torque, grid, loglik = _records(n)
+    at_once = group_records(table, hours, speed, torque, grid, loglik)
+    assert at_once.end_hours.size <= MAX_GROUPS and at_once.end_hours.size == -(-n // at_once.group_size)
+    assert n <= MAX_GROUPS or at_once.end_hours.size > MAX_GROUPS // 2
+    one_by_one = group_records(table, hours[:0], speed[:0], torque[:0], grid, loglik[:0])
+    for i in range(n):
+        one_by_one = append_records(table, one_by_one, hours[i:i + 1], speed[i:i + 1], torque[i:i + 1], loglik[i:i + 1])
+    cuts = np.unique(np.concatenate([[0, n], np.random.default_rng(n).integers(0, n, 5)]))
+    chunked = group_records(table, hours[:cuts[1]], speed[:cuts[1]], torque[:cuts[1]], grid, loglik[:cuts[1]])
+    for a, b in zip(cuts[1:-1], cuts[2:]):
+        chunked = append_records(table, chunked, hours[a:b], speed[a:b], torque[a:b], loglik[a:b])
+    for other in (one_by_one, chunked):
+        assert other.group_size == at_once.group_size
+        for name in ("record_hours", "hours_sum", "span_hours", "load_sum", "loglik_sum", "end_hours", "fraction", "load_factor"):
+            np.testing.assert_allclose(getattr(other, name), getattr(at_once, name), rtol=1e-12, atol=0, err_msg=name)
+        np.testing.assert_allclose(other.loglik, at_once.loglik, rtol=0, atol=1e-12 * np.abs(at_once.loglik_sum).max())
+
+
+def test_a_group_pools_its_records_as_the_update_reads_them() -> None:
+    """Each group: its mean hours between the previous group's end and its own, the time-weighted
+    mean rho of the intervals it spans (each at the record before it), its profiles summed."""
+    table = _table()
+    hours, speed, torque, grid, loglik = _records(300)
+    groups = group_records(table, hours, speed, torque, grid, loglik)
+    size = groups.group_size
+    assert size == 8  # the smallest power of two that keeps 300 records within 64 groups
+    rho = table.load_factor(speed, torque)
+    ran = rho[np.maximum(np.arange(hours.size) - 1, 0)]
+    dt = np.diff(hours, prepend=0.0)
+    g = 5
+    part = slice(g * size, (g + 1) * size)
+    begin = hours[g * size - 1]
+    assert groups.end_hours[g] == hours[(g + 1) * size - 1]
+    assert groups.fraction[g] == pytest.approx((hours[part].mean() - begin) / (groups.end_hours[g] - begin), rel=1e-12)
+    np.testing.assert_allclose(groups.load_factor[g], (ran[part] * dt[part, None]).sum(axis=0) / dt[part].sum(), rtol=1e-12)
+    summed = loglik[part].sum(axis=0)
+    np.testing.assert_allclose(groups.loglik[g], summed - summed.max(), atol=1e-9)
+
+
+def test_appending_refuses_records_before_the_last_one() -> None:
+    table = _table()
+    hours, speed, torque, grid, loglik = _records(10)
+    groups = group_records(table, hours, speed, torque, grid, loglik)
+    with pytest.raises(ValueError, match="from the groups' last record on"):
+        append_records(table, groups, hours[-1:] - 1.0, speed[:1], torque[:1], loglik[:1])
