@@ -253,7 +253,7 @@ def latency(client: TestClient, admin: str, settings: Settings) -> dict:
             assert r.status_code == 200, r.text
         out[label] = (float(np.percentile(times, 50)) * 1e3, float(np.percentile(times, 95)) * 1e3)
     out["inputs"] = client.get(f"/api/v1/assets/{asset_id}/prognosis", headers={"X-API-Key": admin}).json()["inputs"]
-    # a new record is a new input of the records' part too: all rows are read and grouped again
+    # a new record is a new input of the records' part too: its row is read and appended to the kept arrays
     times = []
     for k in range(20):
         at = np.array([10001.0 + k])
@@ -377,7 +377,7 @@ expects to score, whatever the truth.
 |---|---|---|
 | `GET .../prognosis` (the cached summary: inputs unchanged) | {lat['prognosis'][0]:.1f} | **{lat['prognosis'][1]:.1f}** |
 | `GET .../prognosis` after each inspection change (the update runs on the kept record arrays) | {lat['prognosis_update'][0]:.0f} | **{lat['prognosis_update'][1]:.0f}** |
-| `GET .../prognosis` after each new record (the update runs, all rows read and grouped again; 20 calls) | {lat['prognosis_record'][0]:.0f} | {lat['prognosis_record'][1]:.0f} |
+| `GET .../prognosis` after each new record (the update runs, the new row read and appended to the kept record arrays; 20 calls) | {lat['prognosis_record'][0]:.0f} | {lat['prognosis_record'][1]:.0f} |
 | baseline `GET .../wear-rate` over the same rows | {lat['wear_rate'][0]:.0f} | {lat['wear_rate'][1]:.0f} |
 
 `uptime` load average {lat['load'][0]:.1f} before, {os.getloadavg()[0]:.1f} after, on {os.cpu_count()} cores shared with
