@@ -141,12 +141,7 @@ def test_prognosis_answer_is_kept_until_an_input_changes(client, keys, asset, se
     monkeypatch.setattr(prognosis, "update", no_update)
     assert client.get(url, headers=h(keys["read"])).json() == first
     # a re-analysis rewrites an analysis in place (a new created_at and depth): the update runs again
-    engine = make_engine(settings.database)
-    with session_factory(engine)() as s:
-        row = s.scalars(select(Analysis).where(Analysis.asset_id == asset["id"]).order_by(Analysis.id)).first()
-        row.wear_depth_um, row.created_at = row.wear_depth_um + 1.0, datetime.now(timezone.utc)
-        s.commit()
-    engine.dispose()
+    _reanalyse_first(settings, asset["id"])
     monkeypatch.undo()
     again = client.get(url, headers=h(keys["read"]))
     assert again.status_code == 200 and again.json() != first
@@ -171,16 +166,23 @@ def test_an_inspection_change_reuses_the_asset_record_arrays(client, keys, asset
     assert inspected["inputs"]["inspections"] == 1 and inspected["inputs"]["records"] == first["inputs"]["records"]
     assert inspected["hours_to_limit"] != first["hours_to_limit"]
     monkeypatch.undo()
-    engine = make_engine(settings.database)
-    with session_factory(engine)() as s:
-        row = s.scalars(select(Analysis).where(Analysis.asset_id == asset["id"]).order_by(Analysis.id)).first()
-        row.wear_depth_um, row.created_at = row.wear_depth_um + 1.0, datetime.now(timezone.utc)
-        s.commit()
+    _reanalyse_first(settings, asset["id"])
     assert client.get(url, headers=h(keys["read"])).json()["expected_depth_um"] != inspected["expected_depth_um"]
+    engine = make_engine(settings.database)
     with session_factory(engine)() as s:
         kept = s.scalars(select(TwinCurveRow.key).where(TwinCurveRow.key.startswith(f"{prognosis.RECORDS_PREFIX}{asset['id']}-"))).all()
     engine.dispose()
     assert len(kept) == 1
+
+
+def _reanalyse_first(settings: Settings, asset_id: int) -> None:
+    """What a re-analysis does to the asset's first analysis: a new depth and ``created_at``, in place."""
+    engine = make_engine(settings.database)
+    with session_factory(engine)() as s:
+        row = s.scalars(select(Analysis).where(Analysis.asset_id == asset_id).order_by(Analysis.id)).first()
+        row.wear_depth_um, row.created_at = row.wear_depth_um + 1.0, datetime.now(timezone.utc)
+        s.commit()
+    engine.dispose()
 
 
 def _add_rows(settings: Settings, asset_id: int, hours: np.ndarray, *, profile_every: int = 0) -> None:
