@@ -50,7 +50,7 @@ from twin.geometry import mesh_geometry  # noqa: E402
 from twin.presets import preset  # noqa: E402
 from twin.prognosis import Observations, gaussian_loglik, group_records, update  # noqa: E402
 from twin.wear import LoadHistory, simulate_wear  # noqa: E402
-from twin.wear_law import WearRateTable, tabulate_wear_rate  # noqa: E402
+from twin.wear_law import WearRateTable, integrate_segments, tabulate_wear_rate  # noqa: E402
 
 PRESET = "paper-gb2-stage1"
 LIMIT_UM = 20.0
@@ -305,14 +305,73 @@ def accuracy(client: TestClient, admin: str, settings: Settings, seeds: range) -
     return "\n".join(summary), "\n".join(lines)
 
 
+def many_records() -> list[str]:
+    """The known fault with many records (docs/model.md): records drawn from the service table's own
+    law at s = 0.25 (nominal friction and speed, torque +-25 % a day, each a Gaussian profile of
+    0.5 um, no inspection), through the update with the service's grids and with denser coarse
+    grids, and grouped into more or fewer groups. Rows of the table."""
+    import twin.prognosis as tp
+
+    box, pair, op, geom = paper()
+    grid, wear_settings = table_settings(Settings())
+    table = tabulate_wear_rate(geom, pair, op, box.lubricant, grid, wear_settings)
+    rows = []
+    for n, step_h, cases in ((1000, 10.0, ((1024, None), (1024, (33, 13, 13)), (1024, (65, 25, 25)))),
+                             (10_000, 1.0, ((64, None), (32, (65, 25, 25)), (64, (65, 25, 25)), (128, (65, 25, 25))))):
+        rng = np.random.default_rng(5)
+        hours = np.arange(1, n + 1) * step_h
+        per_day = max(1, int(24 / step_h))
+        torque = op.torque_nm * np.repeat(rng.uniform(0.75, 1.25, n // per_day + 1), per_day)[:n]
+        speed = np.full(n, op.speed_rpm)
+        rho = table.load_factor(speed, torque)
+        run = np.concatenate([rho[:1], rho[:-1]])  # an interval runs at the point of the record before it
+        depth = integrate_segments(table, np.diff(hours, prepend=0.0), run, np.array([0.25]))[0]
+        measured = depth + 0.5 * rng.normal(size=n)
+        loglik = gaussian_loglik(FALLBACK_GRID_UM, measured, np.stack([measured - 0.98, measured + 0.98], axis=1))
+        now = float(hours[-1])
+        future = recent_load_factor(table, hours, speed, torque, now, (op.speed_rpm, op.torque_nm))
+        spread = recent_load_spread(table, hours, speed, torque, now)
+        for max_groups, coarse in cases:
+            # the grids are module constants of the update; set for this row alone, then restored
+            kept = tp.MAX_GROUPS, tp.COARSE_POINTS
+            tp.MAX_GROUPS, tp.COARSE_POINTS = max_groups, coarse or kept[1]
+            try:
+                groups = group_records(table, hours, speed, torque, FALLBACK_GRID_UM, loglik)
+                obs = Observations(groups, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.intp))
+                p = update(table, obs, now, LIMIT_UM, future, future_load_log_sigma=spread)
+            finally:
+                tp.MAX_GROUPS, tp.COARSE_POINTS = kept
+            lo, hi = p.wear_rate_scale.ci90
+            rows.append(f"| {n:,} every {step_h:g} h | {groups.hours_sum.size} x {groups.group_size} | "
+                        f"{' x '.join(map(str, coarse or kept[1]))}{'' if coarse else ' (the service)'} | "
+                        f"{p.wear_rate_scale.median:.3f} [{lo:.3f}, {hi:.3f}] | {'yes' if lo <= 0.25 <= hi else 'no'} | "
+                        f"{p.expected_depth_um.median:.2f} | {depth[-1]:.2f} |")
+            print(rows[-1], flush=True)
+    return rows
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--part", choices=("all", "accuracy", "latency", "oracle"), default="all",
-                        help="all: accuracy and latency; oracle: the accuracy cases with the twin at each machine's own friction")
+    parser.add_argument("--part", choices=("all", "accuracy", "latency", "oracle", "many"), default="all",
+                        help="all: accuracy and latency; oracle: the accuracy cases with the twin at each machine's own "
+                             "friction; many: the known fault with many records")
     parser.add_argument("--seed-sets", type=int, nargs="+", default=[0, 10, 20], metavar="FIRST",
                         help=f"first seed of each set of {MACHINES} machines (default: 0 10 20, i.e. seeds 0-9, 10-19 and 20-29)")
     args = parser.parse_args()
     command = " ".join(["`.venv/bin/python benchmarks/bench_prognosis.py", *sys.argv[1:]]) + "`"
+    if args.part == "many":
+        rows = many_records()
+        body = f"""Command: {command}. The known fault with many records (docs/model.md): records drawn from the
+service table's own wear law at s = 0.25 (nominal friction and speed, torque x0.75-1.25 a day, each record a
+Gaussian profile of 0.5 um, no inspection), through `twin.prognosis.update` with the service's grids and with
+denser coarse grids (s x b x c points), in more or fewer groups. Target: s recovered, its 90 % interval holding 0.25.
+
+| records | groups | coarse grid | s median [90 %] | interval holds 0.25 | depth now (um) | true depth now (um) |
+|---|---|---|---|---|---|---|
+{chr(10).join(rows)}"""
+        write_section("Twin prognosis: many records (bench_prognosis.py --part many)", body)
+        print(body)
+        return
     if args.part == "oracle":
         rows = [row for first in args.seed_sets for row in oracle(range(first, first + MACHINES))]
         body = f"""Command: {command}. The accuracy cases of "Twin prognosis" on `twin.prognosis.update` directly,
