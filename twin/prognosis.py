@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from twin.errors import SpecError
-from twin.wear_law import WearRateTable, integrate_segments, rate_clock, row_interp
+from twin.wear_law import WearRateTable, integrate_segments, interp_in_steps, rate_clock, row_interp
 
 #: Records are pooled into at most this many consecutive groups (profiles summed, evaluated at the
 #: group's mean hours); below it every record is its own group. The groups hold a power of two of
@@ -288,8 +288,7 @@ def _summary(values: NDArray[np.float64], weights: NDArray[np.float64], horizon:
 
 class _ProfileSum:
     """sum over the groups g of l_g((1 + c) h_g + b), the groups' pooled profiles read at the
-    vibration depths, on an (S, B, C) grid; linear interpolation on the profiles' uniform grid,
-    constant beyond it (as :func:`twin.wear_law.row_interp`).
+    vibration depths, on an (S, B, C) grid (:func:`twin.wear_law.interp_in_steps`).
 
     The work arrays (S, B, C, G), about 2 MB each, are allocated once per update and reused by every
     friction and pass: fresh ones per call were returned to the system and page-faulted in anew
@@ -298,32 +297,21 @@ class _ProfileSum:
     """
 
     def __init__(self, loglik: NDArray[np.float64], depth_um: NDArray[np.float64], size: int) -> None:
-        self._values = np.ascontiguousarray(loglik).ravel()
-        self._offsets = np.arange(loglik.shape[0]) * loglik.shape[1]  # flat row starts
-        self._start, self._step, self._last = float(depth_um[0]), float(depth_um[1] - depth_um[0]), depth_um.size - 1
-        self._q, self._lo, self._hi = np.empty(size), np.empty(size), np.empty(size)
+        self._rows = np.ascontiguousarray(loglik)
+        self._start, self._step = float(depth_um[0]), float(depth_um[1] - depth_um[0])
+        self._q, self._lo, self._out = np.empty(size), np.empty(size), np.empty(size)
         self._index = np.empty(size, dtype=np.intp)
 
     def __call__(self, h: NDArray[np.float64], bias: NDArray[np.float64], gain: NDArray[np.float64]) -> NDArray[np.float64]:
         """``h`` (S, G) depths, ``bias`` (B,), ``gain`` (C,): (S, B, C)."""
         shape = (h.shape[0], bias.size, gain.size, h.shape[1])
         n = math.prod(shape)
-        q, lo, hi = (a[:n].reshape(shape) for a in (self._q, self._lo, self._hi))
+        q, lo, out = (a[:n].reshape(shape) for a in (self._q, self._lo, self._out))
         index = self._index[:n].reshape(shape)
         # the position on the profiles' grid, in steps: ((1 + c) h + b - start) / step
         np.multiply((h / self._step)[:, None, None, :], (1.0 + gain)[None, None, :, None], out=q)
         q += ((bias - self._start) / self._step)[None, :, None, None]
-        np.clip(q, 0.0, self._last, out=q)
-        np.copyto(index, q, casting="unsafe")  # floor: q >= 0
-        np.minimum(index, self._last - 1, out=index)
-        q -= index  # the fraction
-        index += self._offsets
-        np.take(self._values, index, out=lo)
-        np.take(self._values[1:], index, out=hi)
-        hi -= lo
-        hi *= q
-        hi += lo
-        return hi.sum(axis=-1)
+        return interp_in_steps(self._rows, q, (index, lo, out)).sum(axis=-1)
 
 
 def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: float,
