@@ -307,18 +307,20 @@ def accuracy(client: TestClient, admin: str, settings: Settings, seeds: range) -
 
 def many_records() -> list[str]:
     """The known fault with many records (docs/model.md): records drawn from the service table's own
-    law at s = 0.25 (nominal friction and speed, torque +-25 % a day, each a Gaussian profile of
-    0.5 um, no inspection), through the update with the service's grids and with denser coarse
-    grids, and grouped into more or fewer groups. Rows of the table."""
+    law at s = 0.25 (nominal friction and speed, torque +-25 % a day, no inspection), each record's
+    profile Gaussian (0.5 um) or skewed (split normal, 0.3 um below its mode and 0.8 um above, the
+    measured depth drawn from it), through the update, grouped as the service groups them and into
+    fewer and more groups, two seeds. Rows of the table."""
     import twin.prognosis as tp
 
     box, pair, op, geom = paper()
     grid, wear_settings = table_settings(Settings())
     table = tabulate_wear_rate(geom, pair, op, box.lubricant, grid, wear_settings)
     rows = []
-    for n, step_h, cases in ((1000, 10.0, ((1024, None), (1024, (33, 13, 13)), (1024, (65, 25, 25)))),
-                             (10_000, 1.0, ((64, None), (32, (65, 25, 25)), (64, (65, 25, 25)), (128, (65, 25, 25))))):
-        rng = np.random.default_rng(5)
+    skewed_grid = np.arange(0.0, 40.05, 0.1)  # the stored profiles' spacing (dsp.wear.LOGLIK_GRID_UM)
+    for seed, shape, n, step_h, cases in ((seed, shape, *size) for seed in (5, 6) for shape in ("Gaussian", "skewed")
+                                          for size in ((1000, 10.0, (1024, 64)), (10_000, 1.0, (64, 32, 128)))):
+        rng = np.random.default_rng(seed)
         hours = np.arange(1, n + 1) * step_h
         per_day = max(1, int(24 / step_h))
         torque = op.torque_nm * np.repeat(rng.uniform(0.75, 1.25, n // per_day + 1), per_day)[:n]
@@ -326,26 +328,37 @@ def many_records() -> list[str]:
         rho = table.load_factor(speed, torque)
         run = np.concatenate([rho[:1], rho[:-1]])  # an interval runs at the point of the record before it
         depth = integrate_segments(table, np.diff(hours, prepend=0.0), run, np.array([0.25]))[0]
-        measured = depth + 0.5 * rng.normal(size=n)
-        loglik = gaussian_loglik(FALLBACK_GRID_UM, measured, np.stack([measured - 0.98, measured + 0.98], axis=1))
+        if shape == "Gaussian":
+            measured = depth + 0.5 * rng.normal(size=n)
+            profile_grid = FALLBACK_GRID_UM
+            loglik = gaussian_loglik(profile_grid, measured, np.stack([measured - 0.98, measured + 0.98], axis=1))
+        else:
+            below, above = 0.3, 0.8
+            measured = depth + np.where(rng.random(n) < below / (below + above), -below, above) * np.abs(rng.normal(size=n))
+            profile_grid = skewed_grid
+            x = profile_grid[None, :] - measured[:, None]
+            loglik = np.where(x > 0, -0.5 * (x / below) ** 2, -0.5 * (x / above) ** 2)
         now = float(hours[-1])
         future = recent_load_factor(table, hours, speed, torque, now, (op.speed_rpm, op.torque_nm))
         spread = recent_load_spread(table, hours, speed, torque, now)
-        for max_groups, coarse in cases:
-            # the grids are module constants of the update; set for this row alone, then restored
-            kept = tp.MAX_GROUPS, tp.COARSE_POINTS
-            tp.MAX_GROUPS, tp.COARSE_POINTS = max_groups, coarse or kept[1]
+        for max_groups in cases:
+            # the group limit is a module constant of the update; set for this row alone, then restored
+            kept = tp.MAX_GROUPS
+            tp.MAX_GROUPS = max_groups
             try:
-                groups = group_records(table, hours, speed, torque, FALLBACK_GRID_UM, loglik)
+                groups = group_records(table, hours, speed, torque, profile_grid, loglik)
                 obs = Observations(groups, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.intp))
+                t = time.perf_counter()
                 p = update(table, obs, now, LIMIT_UM, future, future_load_log_sigma=spread)
+                took_ms = (time.perf_counter() - t) * 1e3
             finally:
-                tp.MAX_GROUPS, tp.COARSE_POINTS = kept
+                tp.MAX_GROUPS = kept
             lo, hi = p.wear_rate_scale.ci90
-            rows.append(f"| {n:,} every {step_h:g} h | {groups.hours_sum.size} x {groups.group_size} | "
-                        f"{' x '.join(map(str, coarse or kept[1]))}{'' if coarse else ' (the service)'} | "
+            sizes = np.diff(np.append(groups.starts, n))
+            rows.append(f"| {seed} | {shape} | {n:,} every {step_h:g} h | {groups.span_hours.size} of {sizes[0]}-{sizes.max()}"
+                        f"{' (the service)' if max_groups == kept else ''} | "
                         f"{p.wear_rate_scale.median:.3f} [{lo:.3f}, {hi:.3f}] | {'yes' if lo <= 0.25 <= hi else 'no'} | "
-                        f"{p.expected_depth_um.median:.2f} | {depth[-1]:.2f} |")
+                        f"{p.expected_depth_um.median:.2f} | {depth[-1]:.2f} | {took_ms:.0f} |")
             print(rows[-1], flush=True)
     return rows
 
@@ -360,14 +373,18 @@ def main() -> None:
     args = parser.parse_args()
     command = " ".join(["`.venv/bin/python benchmarks/bench_prognosis.py", *sys.argv[1:]]) + "`"
     if args.part == "many":
+        load = os.getloadavg()
         rows = many_records()
         body = f"""Command: {command}. The known fault with many records (docs/model.md): records drawn from the
-service table's own wear law at s = 0.25 (nominal friction and speed, torque x0.75-1.25 a day, each record a
-Gaussian profile of 0.5 um, no inspection), through `twin.prognosis.update` with the service's grids and with
-denser coarse grids (s x b x c points), in more or fewer groups. Target: s recovered, its 90 % interval holding 0.25.
+service table's own wear law at s = 0.25 (nominal friction and speed, torque x0.75-1.25 a day, no
+inspection), each record's likelihood profile Gaussian (0.5 um, on the fallback's 0.5 um grid) or skewed (split
+normal, 0.3 um below its mode and 0.8 um above, the measured depth drawn from it, on a 0.1 um grid), through
+`twin.prognosis.update`, grouped as the service groups them and into fewer and more groups (groups of a to b
+records). Target: s recovered, its 90 % interval holding 0.25. Load average {load[0]:.1f} before and
+{os.getloadavg()[0]:.1f} after, on 2 cores.
 
-| records | groups | coarse grid | s median [90 %] | interval holds 0.25 | depth now (um) | true depth now (um) |
-|---|---|---|---|---|---|---|
+| seed | profiles | records | groups of records | s median [90 %] | interval holds 0.25 | depth now (um) | true depth now (um) | update (ms) |
+|---|---|---|---|---|---|---|---|---|
 {chr(10).join(rows)}"""
         write_section("Twin prognosis: many records (bench_prognosis.py --part many)", body)
         print(body)

@@ -47,10 +47,10 @@ Z90 = 1.6448536269514722
 PREPARING_RETRY_S = 15
 #: Part of every stored answer's key: a change of the answer's shape or of the update makes the
 #: stored answers stale.
-SUMMARY_VERSION = 2
+SUMMARY_VERSION = 3
 #: Part of the key of the kept record arrays (:class:`AssetRecords`): a change of what they hold or
 #: of how the records are read makes them stale.
-RECORDS_VERSION = 2
+RECORDS_VERSION = 3
 #: Store-key prefix of an asset's kept record arrays, followed by the asset's id and a hash.
 RECORDS_PREFIX = "prognosis-records-"
 

@@ -8,8 +8,10 @@ asset (calibration error plus model discrepancy; normal priors). The true maximu
 is h_i(s, f), integrated over the load history by :mod:`twin.wear_law`. An inspection j measures
 its member's depth with Gaussian error of its own uncertainty; a vibration record i contributes its
 single-record log-likelihood profile l_i(x) at x = (1 + c) h_i(s, f) + b. The posterior is
-evaluated on a grid over (log s, log f, b, c): exact up to the grid, no sampling. Pure arrays in, a
-frozen result out (no service).
+evaluated on a grid over (log s, log f) and, at each of its points, on a grid over (b, c) centred
+where that point's (b, c) posterior lies (s and c trade off along a ridge as thin as the records
+are many: a grid over (b, c) common to every s has no node on it). Exact up to the grids, no
+sampling. Pure arrays in, a frozen result out (no service).
 """
 
 from __future__ import annotations
@@ -21,22 +23,34 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from twin.errors import SpecError
-from twin.wear_law import WearRateTable, integrate_segments, interp_in_steps, rate_clock, row_interp
+from twin.wear_law import WearRateTable, integrate_segments, rate_clock, row_interp
 
-#: Records are pooled into at most this many consecutive groups (profiles summed, evaluated at the
-#: group's mean hours); below it every record is its own group. The groups hold a power of two of
-#: records each (the last one partial), the smallest that keeps their count within MAX_GROUPS, so
-#: that a new record joins the last group or opens one and the groups made so far stay as they were
-#: (when the count would pass MAX_GROUPS, neighbouring pairs merge): 10,000 hourly records are 40
-#: groups of 256 h. The profiles of a group are evaluated at its mean depth (its trend is lost, the
-#: trajectory's shape over 33-64 groups is not).
+#: Records are pooled into at most this many consecutive groups (profiles summed). Group k of level
+#: j holds records B_j(k) to B_j(k + 1) - 1, B_j(k) = floor(4^j k^2 GROUP_CURVE + 2^j k), at the
+#: lowest level that keeps the groups within MAX_GROUPS: the groups grow along the record count
+#: because wear slows (a group's depth must change little against its records' profile widths, and
+#: the first hours change most: 10,000 hourly records are 46 groups of 36 to 404 h, not 40 of 256 h;
+#: 20 records are 20 groups). B_{j+1}(k) = B_j(2k), so a new record joins the last group or opens
+#: one, the groups made so far stay as they were, and a level up merges neighbouring pairs. A group's
+#: summed profile is read at the mean of its records' model depths (:attr:`RecordGroups.reading`),
+#: where a sum of Gaussian profiles of equal width has its maximum: only the trend within each group
+#: is lost.
 MAX_GROUPS = 64
+GROUP_CURVE = 1.0 / 256.0
+#: Points of the wear-rate scale's grid: the coarse pass over +-GRID_SIGMAS prior sigma, then the
+#: fine passes over where the last one has mass.
+COARSE_SCALE_POINTS = 25
 SCALE_POINTS = 33
-BIAS_POINTS = 13
-GAIN_POINTS = 9
-#: The coarse grid only finds where the posterior has mass (its points within SUPPORT_NATS of the
-#: maximum, and one more each side, bound the fine grid): (s, b, c) points.
-COARSE_POINTS = (25, 9, 7)
+#: The bias and gain at each (s, f): LOCAL_POINTS x LOCAL_POINTS over +-LOCAL_SIGMAS in the axes of
+#: the Gaussian that the groups' quadratic parts and the priors give them, widened LOCAL_WIDEN
+#: times (a stored profile is not quadratic; a sum over a grid of spacing 1.2 sigma integrates a
+#: Gaussian to 1e-6).
+LOCAL_POINTS = 11
+LOCAL_SIGMAS = 4.0
+LOCAL_WIDEN = 1.5
+#: A group's quadratic part is fitted to its summed profile where it is within this many nats of
+#: its maximum (and at least at the maximum's node and its two neighbours).
+QUADRATIC_NATS = 8.0
 #: The friction factor's grid: this many points over +-FRICTION_SIGMAS prior sigma (within the
 #: table's tabulated factors), fixed (the records and inspections inform it weakly).
 FRICTION_POINTS = 5
@@ -46,7 +60,7 @@ LOAD_POINTS = 7
 #: The fine grid spans the coarse grid's points within this many nats of its maximum (and one more
 #: point each side): 20 nats leave out less than 1e-8 of the mass.
 SUPPORT_NATS = 20.0
-#: Grid half-width in prior standard deviations.
+#: The scale's coarse grid half-width in prior standard deviations.
 GRID_SIGMAS = 4.5
 
 
@@ -85,40 +99,56 @@ class RecordGroups:
     pooling 10,000 records costs more than the rest of the update).
 
     ``record_*`` (N,): hours (increasing) and the operating point from that record to the next.
-    ``group_size``: records per group, the smallest power of two that keeps M = ceil(N / group_size)
-    consecutive groups within MAX_GROUPS, the last one partial. Per group, the sums that appending a record or merging
-    two groups adds exactly: ``hours_sum`` (M,) of its records' hours; ``span_hours`` (M,) of the
+    ``level``: the grouping's level j (MAX_GROUPS), M groups, the last one partial. Per group, the
+    sums that appending a record or merging two groups adds exactly: ``span_hours`` (M,) of the
     intervals ending at its records (the first from 0 h); ``load_sum`` (M, D) of each of those
     intervals' rho row (the point of the record before it; the first record's for the first) times
     its hours, on the table given to :func:`group_records` (:func:`update` must be given the same
     table); ``loglik_sum`` (M, G) of its records' profiles on ``loglik_depth_um``. The update reads
-    them through ``end_hours``, ``fraction``, ``load_factor`` and ``loglik``.
+    them through ``end_hours``, ``reading``, ``load_factor`` and ``loglik``.
     """
 
     record_hours: NDArray[np.float64]
     record_speed_rpm: NDArray[np.float64]
     record_torque_nm: NDArray[np.float64]
     loglik_depth_um: NDArray[np.float64]
-    group_size: int
-    hours_sum: NDArray[np.float64]
+    level: int
     span_hours: NDArray[np.float64]
     load_sum: NDArray[np.float64]
     loglik_sum: NDArray[np.float64]
 
     @property
-    def end_hours(self) -> NDArray[np.float64]:
-        """(M,) the last record's hours of each group."""
-        n = self.record_hours.size
-        return self.record_hours[np.minimum(np.arange(1, self.hours_sum.size + 1) * self.group_size, n) - 1]
+    def starts(self) -> NDArray[np.intp]:
+        """(M,) each group's first record."""
+        return group_starts(self.level, self.record_hours.size)
 
     @property
-    def fraction(self) -> NDArray[np.float64]:
-        """(M,) where each group's mean hours lie between the previous group's end and its own."""
-        n, size = self.record_hours.size, self.group_size
-        counts = np.minimum(np.arange(1, self.hours_sum.size + 1) * size, n) - np.arange(self.hours_sum.size) * size
-        ends = self.end_hours
-        begins = np.concatenate([[0.0], ends[:-1]])
-        return np.where(ends > begins, (self.hours_sum / np.maximum(counts, 1) - begins) / np.maximum(ends - begins, 1e-300), 1.0)
+    def end_hours(self) -> NDArray[np.float64]:
+        """(M,) the last record's hours of each group."""
+        return self.record_hours[np.append(self.starts[1:], self.record_hours.size)[:self.span_hours.size] - 1]
+
+    @property
+    def reading(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Where each group's profile is read, hours and weights (M, 2): the two-point Gauss rule of
+        its records' hours (their mean, variance and skewness matched; the hours lie within the
+        group's first and last record's), whose weighted depth is its records' mean depth for a
+        depth cubic in time. From the records' hours, centred per group (raw power sums of 1e5 h
+        would lose a group of two records 1 h apart to rounding)."""
+        n, starts = self.record_hours.size, self.starts
+        if not n:
+            return np.zeros((0, 2)), np.zeros((0, 2))
+        counts = np.diff(np.append(starts, n))
+        mean = np.add.reduceat(self.record_hours, starts) / counts
+        dev = self.record_hours - np.repeat(mean, counts)
+        var = np.add.reduceat(dev**2, starts) / counts
+        sd = np.sqrt(var)
+        spread = sd > 1e-9 * (np.abs(mean) + 1.0)  # else one hour (rounding): no skewness to read
+        skew = np.divide(np.add.reduceat(dev**3, starts) / counts, sd**3, out=np.zeros_like(sd), where=spread)
+        root = np.sqrt(skew**2 + 4.0)
+        lo, hi = 0.5 * (skew - root), 0.5 * (skew + root)  # the standardised nodes: lo * hi = -1
+        hours = mean[:, None] + sd[:, None] * np.stack([lo, hi], axis=1)
+        weights = np.stack([hi, -lo], axis=1) / root[:, None]
+        return hours, weights
 
     @property
     def load_factor(self) -> NDArray[np.float64]:
@@ -138,13 +168,24 @@ class RecordGroups:
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, NDArray[np.float64]]) -> RecordGroups:
-        values = {f.name: np.asarray(arrays[f.name], dtype=float) for f in fields(cls) if f.name != "group_size"}
-        return cls(**values, group_size=int(arrays["group_size"]))
+        values = {f.name: np.asarray(arrays[f.name], dtype=float) for f in fields(cls) if f.name != "level"}
+        return cls(**values, level=int(arrays["level"]))
+
+
+def group_starts(level: int, n: int) -> NDArray[np.intp]:
+    """The first record of each group of ``n`` records at ``level`` (:data:`MAX_GROUPS`): the
+    B(k) < n. Exact in floating point (powers of two times integers below 2^53)."""
+    if n <= 0:
+        return np.zeros(0, dtype=np.intp)
+    a, c = 2.0**level, 4.0**level * GROUP_CURVE
+    count = int(math.ceil((-a + math.sqrt(a * a + 4 * c * n)) / (2 * c))) + 2  # the root of c k^2 + a k = n, and a margin
+    b = np.floor(c * np.arange(count, dtype=float) ** 2 + a * np.arange(count)).astype(np.intp)
+    return b[b < n]
 
 
 def _empty_groups(table: WearRateTable, loglik_depth_um: NDArray[np.float64]) -> RecordGroups:
     none = np.zeros(0)
-    return RecordGroups(none, none, none, loglik_depth_um, 1, none, none, np.zeros((0, table.depth_um.size)),
+    return RecordGroups(none, none, none, loglik_depth_um, 0, none, np.zeros((0, table.depth_um.size)),
                         np.zeros((0, loglik_depth_um.size)))
 
 
@@ -175,7 +216,7 @@ def append_records(table: WearRateTable, groups: RecordGroups, record_hours: NDA
     """``groups`` with K more records after its last one (``record_*`` (K,) as in
     :class:`RecordGroups`, hours from the last one's on; ``loglik`` (K, G) on the groups' grid):
     they fill the last group and open new ones, and when the groups would pass MAX_GROUPS,
-    neighbouring ones merge (the group size doubles) until they do not. ``table``: the one the
+    neighbouring ones merge (the level goes up) until they do not. ``table``: the one the
     groups were made on."""
     k = record_hours.size
     if record_speed_rpm.size != k or record_torque_nm.size != k or loglik.shape[0] != k:
@@ -191,33 +232,33 @@ def append_records(table: WearRateTable, groups: RecordGroups, record_hours: NDA
     if not k:
         return groups
     n = n0 + k
-    size = groups.group_size
-    while -(-n // size) > MAX_GROUPS:
-        size *= 2
-    factor = size // groups.group_size
-    hours_sum, span, load_sum, ll_sum = (_merged(x, factor) for x in (groups.hours_sum, groups.span_hours,
-                                                                       groups.load_sum, groups.loglik_sum))
+    level = groups.level
+    while group_starts(level, n).size > MAX_GROUPS:
+        level += 1
+    factor = 2 ** (level - groups.level)
+    span, load_sum, ll_sum = (_merged(x, factor) for x in (groups.span_hours, groups.load_sum, groups.loglik_sum))
     # the new records' own terms: the interval ending at each ran at the record before it
     rho = table.load_factor(record_speed_rpm, record_torque_nm)  # (K, D)
     before = table.load_factor(groups.record_speed_rpm[-1:], groups.record_torque_nm[-1:]) if n0 else rho[:1]
     run = np.concatenate([before, rho[:-1]])
     dt = np.diff(record_hours, prepend=groups.record_hours[-1] if n0 else 0.0)
     # the chunk split where a group starts (the first piece fills the last kept group, if partial)
+    first = group_starts(level, n)
     index = np.arange(n0, n)
-    starts = np.flatnonzero((index % size == 0) | (index == n0))
-    target = index[starts] // size
-    m = -(-n // size)
-    pad = m - hours_sum.shape[0]
-    hours_sum, span = np.pad(hours_sum, (0, pad)), np.pad(span, (0, pad))
+    group = np.searchsorted(first, index, side="right") - 1
+    starts = np.flatnonzero(np.diff(group, prepend=-1))
+    target = group[starts]
+    m = first.size
+    pad = m - span.shape[0]
+    span = np.pad(span, (0, pad))
     load_sum, ll_sum = np.pad(load_sum, ((0, pad), (0, 0))), np.pad(ll_sum, ((0, pad), (0, 0)))
-    hours_sum[target] += np.add.reduceat(record_hours, starts)
     span[target] += np.add.reduceat(dt, starts)
     load_sum[target] += np.add.reduceat(run * dt[:, None], starts, axis=0)
     ll_sum[target] += np.add.reduceat(loglik, starts, axis=0)
     return RecordGroups(np.concatenate([groups.record_hours, record_hours]),
                         np.concatenate([groups.record_speed_rpm, record_speed_rpm]),
                         np.concatenate([groups.record_torque_nm, record_torque_nm]),
-                        groups.loglik_depth_um, size, hours_sum, span, load_sum, ll_sum)
+                        groups.loglik_depth_um, level, span, load_sum, ll_sum)
 
 
 @dataclass(frozen=True, slots=True)
@@ -268,8 +309,6 @@ class Prognosis:
     hours_to_limit: Summary
     depth_ahead_um: tuple[tuple[float, Summary], ...]
     now_hours: float
-    scale_grid: NDArray[np.float64]
-    scale_weights: NDArray[np.float64]
 
 
 def _weighted_quantiles(values: NDArray[np.float64], weights: NDArray[np.float64], q: ArrayLike) -> NDArray[np.float64]:
@@ -286,32 +325,114 @@ def _summary(values: NDArray[np.float64], weights: NDArray[np.float64], horizon:
     return Summary(cap(mid), (cap(lo), cap(hi)))
 
 
-class _ProfileSum:
-    """sum over the groups g of l_g((1 + c) h_g + b), the groups' pooled profiles read at the
-    vibration depths, on an (S, B, C) grid (:func:`twin.wear_law.interp_in_steps`).
+def _quadratic_parts(rows: NDArray[np.float64], depth_um: NDArray[np.float64]
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Each summed profile (M, G), 0 at its maximum, as -kappa/2 (x - y)^2 + r(x): the vertex y
+    (M,), the curvature kappa (M,) (> 0; a profile with no concave top gets ~0 and its own maximum)
+    and the rest r on the grid (M, G), read by linear interpolation. A sum of Gaussian profiles is
+    quadratic, r = 0, and reading it is exact however narrow it is (read by linear interpolation
+    alone, 256 records of 0.5 um on a 0.5 um grid are out by up to 30 nats between the nodes); the
+    quadratic parts also locate the bias and gain (:func:`_local_grid`)."""
+    m, g = rows.shape
+    step = depth_um[1] - depth_um[0]
+    top = rows.argmax(axis=1)
+    centre = np.clip(top, 1, g - 2)
+    u = np.arange(g)[None, :] - centre[:, None]  # steps from the centre node
+    use = (rows >= -QUADRATIC_NATS) | (np.abs(u) <= 1)
+    finite = np.where(use, rows, 0.0)
+    basis = np.stack([np.ones((m, g)), u, u * u], axis=-1) * use[..., None]  # (M, G, 3)
+    a = np.linalg.solve(np.einsum("mgi,mgj->mij", basis, basis), np.einsum("mgi,mg->mi", basis, finite)[..., None])[..., 0]
+    concave = a[:, 2] < -1e-12
+    curvature = np.where(concave, -2.0 * a[:, 2], 1e-12) / step**2  # per um^2
+    vertex = np.where(concave, depth_um[centre] - step * a[:, 1] / (2.0 * np.where(concave, a[:, 2], -1.0)), depth_um[top])
+    peak = np.where(concave, a[:, 0] - a[:, 1] ** 2 / (4.0 * np.where(concave, a[:, 2], -1.0)), 0.0)
+    rest = rows - peak[:, None] + 0.5 * curvature[:, None] * (depth_um[None, :] - vertex[:, None]) ** 2
+    # a sum of Gaussian profiles leaves rounding alone, relative to the rows' own size
+    return vertex, curvature, np.where(np.abs(rest) <= 1e-9 * np.abs(rows) + 1e-6, 0.0, rest)
 
-    The work arrays (S, B, C, G), about 2 MB each, are allocated once per update and reused by every
+
+class _RestSum:
+    """sum over the groups g of r_g((1 + c) h_g + b), the groups' non-quadratic rest
+    (:func:`_quadratic_parts`) read at the vibration depths, at (S, Z) points of (b, c) per row of
+    depths; 0 without one (Gaussian profiles).
+
+    Read by cubic (four-node Lagrange) interpolation, not linear: a group's rest is a sum of its
+    records' rests read at one depth, so the error of reading each between the nodes adds up
+    instead of averaging out (for 256 records of a profile of 0.3 um on one side and 0.8 um on the
+    other, on a 0.25 um grid, linear reading is out by up to 10 nats between the nodes). The
+    cubic's coefficients per grid interval are made once; each read gathers four and sums them by
+    Horner's rule. Constant beyond the grid's ends.
+
+    The work arrays (S, Z, G), about 2 MB each, are allocated once per update and reused by every
     friction and pass: fresh ones per call were returned to the system and page-faulted in anew
     each time, which was most of the update's time (the answer for 10,000 records and 5 inspections:
     131 ms p50 with fresh arrays, 46 ms with these, at a load average of 1.8 on 2 cores).
     """
 
-    def __init__(self, loglik: NDArray[np.float64], depth_um: NDArray[np.float64], size: int) -> None:
-        self._rows = np.ascontiguousarray(loglik)
+    def __init__(self, rest: NDArray[np.float64], depth_um: NDArray[np.float64], size: int) -> None:
+        self.none = not np.any(rest)
         self._start, self._step = float(depth_um[0]), float(depth_um[1] - depth_um[0])
-        self._q, self._lo, self._out = np.empty(size), np.empty(size), np.empty(size)
-        self._index = np.empty(size, dtype=np.intp)
+        self._last = rest.shape[1] - 1
+        # interval j (1 <= j <= last - 2) through nodes j-1 .. j+2, in u = q - j: c0 + c1 u + c2 u^2 + c3 u^3
+        p0, p1, p2, p3 = (rest[:, k:k + self._last - 2] for k in range(4))
+        self._coef = [np.ascontiguousarray(c).ravel() for c in (
+            p1, -p0 / 3 - p1 / 2 + p2 - p3 / 6, p0 / 2 - p1 + p2 / 2, (p3 - p0) / 6 + (p1 - p2) / 2)]
+        self._rows = rest.shape[0]
+        n = 0 if self.none else size
+        self._q, self._a, self._out = np.empty(n), np.empty(n), np.empty(n)
+        self._index = np.empty(n, dtype=np.intp)
 
     def __call__(self, h: NDArray[np.float64], bias: NDArray[np.float64], gain: NDArray[np.float64]) -> NDArray[np.float64]:
-        """``h`` (S, G) depths, ``bias`` (B,), ``gain`` (C,): (S, B, C)."""
-        shape = (h.shape[0], bias.size, gain.size, h.shape[1])
+        """``h`` (S, G) depths, ``bias`` and ``gain`` (S, Z): (S, Z)."""
+        if self.none:
+            return np.zeros(bias.shape)
+        shape = bias.shape + (h.shape[1],)
         n = math.prod(shape)
-        q, lo, out = (a[:n].reshape(shape) for a in (self._q, self._lo, self._out))
+        q, a, out = (x[:n].reshape(shape) for x in (self._q, self._a, self._out))
         index = self._index[:n].reshape(shape)
         # the position on the profiles' grid, in steps: ((1 + c) h + b - start) / step
-        np.multiply((h / self._step)[:, None, None, :], (1.0 + gain)[None, None, :, None], out=q)
-        q += ((bias - self._start) / self._step)[None, :, None, None]
-        return interp_in_steps(self._rows, q, (index, lo, out)).sum(axis=-1)
+        np.multiply((h / self._step)[:, None, :], (1.0 + gain)[..., None], out=q)
+        q += ((bias - self._start) / self._step)[..., None]
+        np.clip(q, 0.0, self._last, out=q)
+        np.copyto(index, q, casting="unsafe")  # floor: q >= 0
+        np.clip(index, 1, self._last - 2, out=index)
+        q -= index  # u, in [-1, 2] at the grid's ends
+        index += np.arange(self._rows) * (self._last - 2) - 1  # flat: row g's interval j at g (last - 2) + j - 1
+        c0, c1, c2, c3 = self._coef
+        np.take(c3, index, out=out)
+        for c in (c2, c1, c0):
+            out *= q
+            np.take(c, index, out=a)
+            out += a
+        return out.sum(axis=-1)
+
+
+def _local_grid(h: NDArray[np.float64], vertex: NDArray[np.float64], curvature: NDArray[np.float64], prior: Prior
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """The (b, c) grid at each (s, f), from the groups' depths ``h`` (S, F, M) and quadratic parts:
+    the groups' vertices read y_g = (1 + c) h_g + b with precision kappa_g, so (b, c) given (s, f)
+    is Gaussian (weighted least squares with the priors); the grid spans its axes. Returns b and c
+    (S, F, Z), the log of each grid's cell area over the standard one (S, F), and the quadratic
+    parts' log-likelihood at the points (S, F, Z)."""
+    k = curvature
+    d = vertex - h  # what b + c h must explain
+    k0, k1, k2 = k.sum(), h @ k, (h * h) @ k
+    d0, d1, dd = d @ k, (h * d) @ k, (d * d) @ k
+    n00, n01, n11 = k0 + prior.bias_sigma_um**-2, k1, k2 + prior.gain_sigma**-2
+    det = n00 * n11 - n01**2
+    mean_b, mean_c = (n11 * d0 - n01 * d1) / det, (n00 * d1 - n01 * d0) / det
+    # the Cholesky factor of the covariance N^-1
+    l00 = np.sqrt(n11 / det)
+    l10 = -n01 / det / l00
+    l11 = np.sqrt(np.maximum(n00 / det - l10**2, 0.0)) + 1e-300
+    z = np.linspace(-LOCAL_SIGMAS, LOCAL_SIGMAS, LOCAL_POINTS)
+    z0, z1 = (x.ravel() for x in np.meshgrid(z, z, indexing="ij"))
+    w = LOCAL_WIDEN
+    bias = mean_b[..., None] + w * l00[..., None] * z0
+    gain = mean_c[..., None] + w * (l10[..., None] * z0 + l11[..., None] * z1)
+    quadratic = -0.5 * (dd[..., None] - 2 * bias * d0[..., None] - 2 * gain * d1[..., None] + bias**2 * k0
+                        + 2 * bias * gain * k1[..., None] + gain**2 * k2[..., None])
+    return bias, gain, np.log(w * w * l00 * l11), quadratic
 
 
 def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: float,
@@ -325,35 +446,36 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
 
     A vibration record reads x_i = (1 + c) h_i(s, f) + b; an inspection reads its member's share of
     h(s, f). f (the friction factor) is a fixed grid of FRICTION_POINTS over the table's friction
-    range; s, b and c a coarse grid over the prior, then a fine one where the posterior has mass.
+    range; s a coarse grid over the prior, then a fine one where the posterior has mass; b and c a
+    grid at each (s, f) where their posterior given (s, f) lies (:func:`_local_grid`).
     """
     prior = prior or Prior()
     if not (math.isfinite(limit_um) and limit_um > 0):
         raise SpecError("limit_um", limit_um, "must be > 0")
     if not (math.isfinite(future_load_log_sigma) and future_load_log_sigma >= 0):
         raise SpecError("future_load_log_sigma", future_load_log_sigma, "must be a finite number >= 0")
-    # evaluation times: the end of each record group, each inspection and now. The segment ending
-    # at a group's end runs at the group's mean load factor; a segment ending at an inspection or
-    # now at the point of the last record before it.
+    # evaluation times: the end of each record group and its two reading hours, each inspection
+    # and now. A segment ending at a group's end or reading hour runs at the group's mean load
+    # factor; a segment ending at an inspection or now at the point of the last record before it.
     rec = obs.records
     if rec.load_sum.shape[1] != table.depth_um.size:
         raise SpecError("records", rec.load_sum.shape, f"were grouped on another table (its depth grid has {table.depth_um.size} points)")
     n_groups = rec.end_hours.size
-    all_hours = np.concatenate([rec.end_hours, obs.inspection_hours, [now_hours]])
+    read, read_weights = rec.reading
+    all_hours = np.concatenate([rec.end_hours, read[:, 0], read[:, 1], obs.inspection_hours, [now_hours]])
     order = np.argsort(all_hours, kind="stable")
     t_sorted = all_hours[order]
     rho_sorted = np.empty((t_sorted.size, table.depth_um.size))
-    is_end = order < n_groups
+    is_group = order < 3 * n_groups
     if n_groups:
-        rho_sorted[is_end] = rec.load_factor[order[is_end]]
-        previous = np.maximum(np.searchsorted(rec.record_hours, t_sorted[~is_end], side="left") - 1, 0)
-        rho_sorted[~is_end] = table.load_factor(rec.record_speed_rpm[previous], rec.record_torque_nm[previous])
+        rho_sorted[is_group] = rec.load_factor[order[is_group] % n_groups]
+        previous = np.maximum(np.searchsorted(rec.record_hours, t_sorted[~is_group], side="left") - 1, 0)
+        rho_sorted[~is_group] = table.load_factor(rec.record_speed_rpm[previous], rec.record_torque_nm[previous])
     else:
         rho_sorted[:] = np.asarray(future_load_factor, dtype=float)[None]
     durations = np.diff(t_sorted, prepend=0.0)
-    frac = rec.fraction
-    profile_sum = _ProfileSum(rec.loglik, rec.loglik_depth_um,
-                              max(math.prod(COARSE_POINTS), SCALE_POINTS * BIAS_POINTS * GAIN_POINTS) * n_groups)
+    vertex, curvature, rest = _quadratic_parts(rec.loglik, rec.loglik_depth_um)
+    rest_sum = _RestSum(rest, rec.loglik_depth_um, max(COARSE_SCALE_POINTS, SCALE_POINTS) * LOCAL_POINTS**2 * n_groups)
     member = table.member_fraction[obs.inspection_member]  # (K, D)
 
     # the friction grid: +-FRICTION_SIGMAS prior sigma, within the tabulated factors
@@ -366,59 +488,58 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
     f_rate = table.reference_rate_at_friction(log_f)  # (F, D)
     lp_f = -0.5 * (log_f / prior.friction_log_sigma) ** 2
 
-    def depths(log_s: NDArray[np.float64], fk: NDArray[np.intp]) -> NDArray[np.float64]:
-        """Depth at each evaluation time, in input order: (S, F, T) at the friction points ``fk``."""
-        s = np.exp(log_s)
-        out = np.empty((s.size, fk.size, t_sorted.size))
-        for j, k in enumerate(fk):
-            out[:, j][:, order] = integrate_segments(table, durations, rho_sorted, s, f_rate[k])
+    def depths(log_s: NDArray[np.float64]) -> NDArray[np.float64]:
+        """Depth at each evaluation time, in input order: (S, F, T), ``log_s`` (F, S) each friction's."""
+        out = np.empty((log_s.shape[1], log_f.size, t_sorted.size))
+        for k in range(log_f.size):
+            out[:, k][:, order] = integrate_segments(table, durations, rho_sorted, np.exp(log_s[k]), f_rate[k])
         return out
 
-    def log_posterior(log_s: NDArray[np.float64], fk: NDArray[np.intp], bias: NDArray[np.float64],
-                      gain: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Log posterior on the (log s, log f[fk], b, c) grid, and the depth now at each (s, f)."""
-        lp_s = -0.5 * ((log_s - math.log(prior.scale_median)) / prior.scale_log_sigma) ** 2
-        lp_b = -0.5 * (bias / prior.bias_sigma_um) ** 2
-        lp_c = -0.5 * (gain / prior.gain_sigma) ** 2
-        at = depths(log_s, fk)
-        group_depth, inspect_depth = at[..., :n_groups], at[..., n_groups:-1]
-        lp_sf = lp_s[:, None] + lp_f[None, fk]
+    def log_posterior(log_s: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
+        """On the (log s, log f) grid (``log_s`` (F, S) each friction's): the log posterior at the
+        (b, c) points (S, F, Z), the log of their cell area (S, F), the points b and c (S, F, Z) and
+        the depth now (S, F)."""
+        lp_s = -0.5 * ((log_s.T - math.log(prior.scale_median)) / prior.scale_log_sigma) ** 2
+        at = depths(log_s)
+        m = n_groups
+        group_depth = read_weights[:, 0] * at[..., m:2 * m] + read_weights[:, 1] * at[..., 2 * m:3 * m]
+        inspect_depth = at[..., 3 * m:-1]
+        lp_sf = lp_s + lp_f[None, :]
         if obs.inspection_hours.size:
             flat = inspect_depth.reshape(-1, inspect_depth.shape[-1])
             frac_k = row_interp(member, table.depth_um, flat)
             z = (flat * frac_k - obs.inspection_depth_um[None, :]) / obs.inspection_sigma_um[None, :]
             lp_sf = lp_sf - 0.5 * (z**2).sum(axis=1).reshape(lp_sf.shape)
-        lp = (lp_sf[:, :, None, None] + lp_b[None, None, :, None] + lp_c[None, None, None, :])  # (S, F, B, C)
-        if n_groups:
-            prev = np.concatenate([np.zeros(group_depth.shape[:-1] + (1,)), group_depth[..., :-1]], axis=-1)
-            h_group = prev + (group_depth - prev) * frac  # (S, F, G)
-            for j in range(fk.size):  # one friction at a time: (S, B, C, G) at most
-                lp[:, j] += profile_sum(h_group[:, j], bias, gain)
-        return lp, at[..., -1]
+        bias, gain, log_area, quadratic = _local_grid(group_depth, vertex, curvature, prior)
+        lp = lp_sf[..., None] + quadratic - 0.5 * (bias / prior.bias_sigma_um) ** 2 - 0.5 * (gain / prior.gain_sigma) ** 2
+        if m and not rest_sum.none:
+            for k in range(log_f.size):  # one friction at a time: (S, Z, G) at most
+                lp[:, k] += rest_sum(group_depth[:, k], bias[:, k], gain[:, k])
+        return lp, log_area, bias, gain, at[..., -1]
 
-    def refined(values: NDArray[np.float64], mass: NDArray[np.bool_], axis: int, points: int) -> NDArray[np.float64]:
-        i = np.flatnonzero(mass.any(axis=tuple(a for a in range(4) if a != axis)))
-        return np.linspace(values[max(i[0] - 1, 0)], values[min(i[-1] + 1, values.size - 1)], points)
-
-    # a coarse grid over the prior (the friction grid's ends and middle), then twice a fine one over
-    # where the last grid's posterior has mass: the second pass resolves a posterior narrower than the
-    # first fine grid's spacing (10,000 records fix s within a percent)
-    log_s = math.log(prior.scale_median) + prior.scale_log_sigma * np.linspace(-GRID_SIGMAS, GRID_SIGMAS, COARSE_POINTS[0])
-    bias = prior.bias_sigma_um * np.linspace(-GRID_SIGMAS, GRID_SIGMAS, COARSE_POINTS[1])
-    gain = prior.gain_sigma * np.linspace(-GRID_SIGMAS, GRID_SIGMAS, COARSE_POINTS[2])
-    every = np.arange(log_f.size)
-    fk = np.unique([0, log_f.size // 2, log_f.size - 1])
-    for points in (COARSE_POINTS, (SCALE_POINTS, BIAS_POINTS, GAIN_POINTS), (SCALE_POINTS, BIAS_POINTS, GAIN_POINTS)):
-        if points is not COARSE_POINTS:
-            mass = log_post > log_post.max() - SUPPORT_NATS
-            log_s, bias, gain = refined(log_s, mass, 0, points[0]), refined(bias, mass, 2, points[1]), refined(gain, mass, 3, points[2])
-            fk = every
-        log_post, now_depth = log_posterior(log_s, fk, bias, gain)
-    s = np.exp(log_s)
-    post = np.exp(log_post - log_post.max())
-    post /= post.sum()
-    w_sf = post.sum(axis=(2, 3))  # (S, F)
-    w_b, w_c = post.sum(axis=(0, 1, 3)), post.sum(axis=(0, 1, 2))
+    # a coarse grid of s over the prior, then twice a fine one over where the last grid's posterior
+    # has mass, at each friction apart: s and f trade off, so that each friction's s has a
+    # posterior of its own, narrower than their union (10,000 records fix s within a percent at
+    # one friction, and two frictions' modes lie 40 % apart); the second pass resolves a posterior
+    # narrower than the first fine grid's spacing. Each friction's s integrated over its own grid.
+    log_s = np.tile(math.log(prior.scale_median) + prior.scale_log_sigma * np.linspace(-GRID_SIGMAS, GRID_SIGMAS, COARSE_SCALE_POINTS),
+                    (log_f.size, 1))  # (F, S)
+    for fine in (False, True, True):
+        if fine:
+            mass = log_marginal > log_marginal.max(axis=0) - SUPPORT_NATS  # (S, F)
+            first, last = mass.argmax(axis=0), mass.shape[0] - 1 - mass[::-1].argmax(axis=0)
+            rows = np.arange(log_f.size)
+            lo, hi = log_s[rows, np.maximum(first - 1, 0)], log_s[rows, np.minimum(last + 1, log_s.shape[1] - 1)]
+            log_s = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, SCALE_POINTS)[None, :]
+        lp, log_area, bias, gain, now_depth = log_posterior(log_s)
+        top = lp.max(axis=-1)
+        step = np.log(np.maximum(log_s[:, 1] - log_s[:, 0], 1e-300))  # (F,): each friction's grid spacing
+        log_marginal = top + np.log(np.exp(lp - top[..., None]).sum(axis=-1)) + log_area + step[None, :]  # (S, F)
+    s = np.exp(log_s.T)  # (S, F)
+    w_sf = np.exp(log_marginal - log_marginal.max())
+    w_sf /= w_sf.sum()
+    w_point = np.exp(lp + (log_area + step[None, :])[..., None] - log_marginal.max())  # (S, F, Z): sums to w_sf over Z
+    w_point /= w_point.sum()
 
     # time to the limit from the depth now at the expected load: T(h) = integral of dh / (g_ref,f rho)
     rho_future = np.asarray(future_load_factor, dtype=float)
@@ -442,7 +563,7 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
         return out
 
     now_clock = future_clock(now_depth)
-    to_limit = np.maximum(future_clock(np.full_like(now_depth, float(limit_um))) - now_clock, 0.0) / s[:, None]
+    to_limit = np.maximum(future_clock(np.full_like(now_depth, float(limit_um))) - now_clock, 0.0) / s
     w = w_sf.ravel()
     if future_load_log_sigma > 0:
         z, wz = np.polynomial.hermite_e.hermegauss(LOAD_POINTS)
@@ -451,10 +572,11 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
     else:
         load, wz = np.ones(1), np.ones(1)
     w_all = (w[:, None] * wz[None, :]).ravel()
-    ahead = tuple((float(a), _summary(np.stack([future_depth(now_clock + s[:, None] * a * q).ravel() for q in load], axis=1).ravel(),
+    ahead = tuple((float(a), _summary(np.stack([future_depth(now_clock + s * a * q).ravel() for q in load], axis=1).ravel(),
                                       w_all)) for a in ahead_h)
-    s_all = np.broadcast_to(s[:, None], w_sf.shape).ravel()
+    s_all = s.ravel()
     f_all = np.broadcast_to(np.exp(log_f)[None, :], w_sf.shape).ravel()
-    return Prognosis(_summary(s_all, w), _summary(bias, w_b), _summary(gain, w_c), _summary(f_all, w),
-                     _summary(now_depth.ravel(), w), _summary((to_limit.ravel()[:, None] / load[None, :]).ravel(), w_all, horizon_h),
-                     ahead, float(now_hours), s, w_sf.sum(axis=1))
+    return Prognosis(_summary(s_all, w), _summary(bias.ravel(), w_point.ravel()), _summary(gain.ravel(), w_point.ravel()),
+                     _summary(f_all, w), _summary(now_depth.ravel(), w),
+                     _summary((to_limit.ravel()[:, None] / load[None, :]).ravel(), w_all, horizon_h),
+                     ahead, float(now_hours))

@@ -6,13 +6,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from twin.prognosis import MAX_GROUPS, Observations, append_records, gaussian_loglik, group_records, update
+from twin.prognosis import MAX_GROUPS, Observations, append_records, gaussian_loglik, group_records, group_starts, update
 from twin.wear_law import WearRateTable, depth_history_um, rate_clock
 
 DEPTH = np.arange(0.0, 40.25, 0.25)
 TORQUE = np.array([0.5, 0.75, 1.0, 1.25, 1.5]) * 500.0
 FRICTION = np.exp(np.array([-0.6, -0.3, 0.0, 0.3, 0.6]))
 EXPONENT = 1.8
+BELOW, ABOVE = 0.3, 0.8
 
 
 def _rate(h: np.ndarray, friction: float = 1.0) -> np.ndarray:
@@ -103,7 +104,8 @@ def test_pooling_at_once_equals_appending_one_by_one_and_in_chunks(n: int) -> No
     table = _table()
     hours, speed, torque, grid, loglik = _records(n)
     at_once = group_records(table, hours, speed, torque, grid, loglik)
-    assert at_once.end_hours.size <= MAX_GROUPS and at_once.end_hours.size == -(-n // at_once.group_size)
+    assert at_once.end_hours.size <= MAX_GROUPS and at_once.end_hours.size == group_starts(at_once.level, n).size
+    assert at_once.level == 0 or group_starts(at_once.level - 1, n).size > MAX_GROUPS  # the lowest level that fits
     assert n <= MAX_GROUPS or at_once.end_hours.size > MAX_GROUPS // 2
     one_by_one = group_records(table, hours[:0], speed[:0], torque[:0], grid, loglik[:0])
     for i in range(n):
@@ -113,28 +115,34 @@ def test_pooling_at_once_equals_appending_one_by_one_and_in_chunks(n: int) -> No
     for a, b in zip(cuts[1:-1], cuts[2:]):
         chunked = append_records(table, chunked, hours[a:b], speed[a:b], torque[a:b], loglik[a:b])
     for other in (one_by_one, chunked):
-        assert other.group_size == at_once.group_size
-        for name in ("record_hours", "hours_sum", "span_hours", "load_sum", "loglik_sum", "end_hours", "fraction", "load_factor"):
+        assert other.level == at_once.level
+        for name in ("record_hours", "span_hours", "load_sum", "loglik_sum", "end_hours", "load_factor"):
             np.testing.assert_allclose(getattr(other, name), getattr(at_once, name), rtol=1e-12, atol=0, err_msg=name)
+        for a, b in zip(other.reading, at_once.reading):
+            np.testing.assert_allclose(a, b, rtol=1e-12, atol=0)
         np.testing.assert_allclose(other.loglik, at_once.loglik, rtol=0, atol=1e-12 * np.abs(at_once.loglik_sum).max())
 
 
 def test_a_group_pools_its_records_as_the_update_reads_them() -> None:
-    """Each group: its mean hours between the previous group's end and its own, the time-weighted
-    mean rho of the intervals it spans (each at the record before it), its profiles summed."""
+    """Each group: read where the two-point rule of its records' hours puts it (their mean depth
+    for a depth cubic in time), the time-weighted mean rho of the intervals it spans (each at the
+    record before it), its profiles summed."""
     table = _table()
     hours, speed, torque, grid, loglik = _records(300)
     groups = group_records(table, hours, speed, torque, grid, loglik)
-    size = groups.group_size
-    assert size == 8  # the smallest power of two that keeps 300 records within 64 groups
+    starts = groups.starts
+    sizes = np.diff(starts)
+    assert groups.level == 2 and sizes[0] < sizes[-1] and np.all(np.diff(sizes) >= -1)  # the groups grow along the records
     rho = table.load_factor(speed, torque)
     ran = rho[np.maximum(np.arange(hours.size) - 1, 0)]
     dt = np.diff(hours, prepend=0.0)
     g = 5
-    part = slice(g * size, (g + 1) * size)
-    begin = hours[g * size - 1]
-    assert groups.end_hours[g] == hours[(g + 1) * size - 1]
-    assert groups.fraction[g] == pytest.approx((hours[part].mean() - begin) / (groups.end_hours[g] - begin), rel=1e-12)
+    part = slice(starts[g], starts[g + 1])
+    assert groups.end_hours[g] == hours[starts[g + 1] - 1]
+    at, weights = groups.reading
+    assert hours[part].min() <= at[g, 0] <= at[g, 1] <= hours[part].max()
+    cubic = np.polynomial.Polynomial([0.3, -0.02, 4e-4, -3e-6])  # any depth cubic in time
+    assert weights[g] @ cubic(at[g]) == pytest.approx(cubic(hours[part]).mean(), rel=1e-9)
     np.testing.assert_allclose(groups.load_factor[g], (ran[part] * dt[part, None]).sum(axis=0) / dt[part].sum(), rtol=1e-12)
     summed = loglik[part].sum(axis=0)
     np.testing.assert_allclose(groups.loglik[g], summed - summed.max(), atol=1e-9)
@@ -146,3 +154,71 @@ def test_appending_refuses_records_before_the_last_one() -> None:
     groups = group_records(table, hours, speed, torque, grid, loglik)
     with pytest.raises(ValueError, match="from the groups' last record on"):
         append_records(table, groups, hours[-1:] - 1.0, speed[:1], torque[:1], loglik[:1])
+
+
+def _skewed_records(n: int, scale: float, seed: int) -> tuple[np.ndarray, ...]:
+    """n hourly records from the synthetic law at ``scale``, torque x0.75-1.25 a day, each with a
+    skewed (split-normal) likelihood profile: sigma 0.3 um below its mode, 0.8 um above, and the
+    measured depth drawn from that same model (so the profiles are honest, and not quadratic)."""
+    table = _table()
+    rng = np.random.default_rng(seed)
+    hours = np.arange(1.0, n + 1.0)
+    torque = 500.0 * np.repeat(rng.uniform(0.75, 1.25, n // 24 + 1), 24)[:n]
+    true = depth_history_um(table, hours, np.full(n, 1500.0), torque, scale)[0]
+    below, above = BELOW, ABOVE  # the measurement's spread below and above the true depth
+    low = rng.random(n) < below / (below + above)
+    measured = true + np.where(low, -below, above) * np.abs(rng.normal(size=n))
+    grid = np.arange(0.0, 40.25, 0.25)
+    x = grid[None, :] - measured[:, None]  # true depth minus the measurement
+    loglik = np.where(x > 0, -0.5 * (x / below) ** 2, -0.5 * (x / above) ** 2)
+    return table, hours, torque, grid, loglik, true
+
+
+@pytest.mark.parametrize("max_groups", [64, 16])
+def test_many_records_recover_the_scale_whatever_the_grouping(max_groups: int, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The known fault of the release before (docs/model.md): with thousands of records the grid
+    over (s, b, c) settled on the wrong point of the thin ridge along which s and the gain trade
+    off (s 37 % low, its interval excluding the truth), and a group's profiles were read at one
+    depth. 3,000 hourly records with skewed profiles, no inspection, in 48 groups and in 12: the
+    90 % intervals of the scale and of the depth now hold the truth, and the scale is within 10 %
+    (also so on seeds 12 and 13, which this test does not run)."""
+    import twin.prognosis as tp
+
+    monkeypatch.setattr(tp, "MAX_GROUPS", max_groups)
+    scale = 0.6
+    table, hours, torque, grid, loglik, true = _skewed_records(3000, scale, seed=11)
+    groups = group_records(table, hours, np.full(hours.size, 1500.0), torque, grid, loglik)
+    assert max_groups // 2 < groups.span_hours.size <= max_groups
+    none = np.zeros(0)
+    obs = Observations(groups, none, none, none, np.zeros(0, dtype=np.intp))
+    p = update(table, obs, float(hours[-1]), 30.0, table.load_factor([1500.0], [500.0])[0])
+    lo, hi = p.wear_rate_scale.ci90
+    assert lo <= scale <= hi and hi - lo < 0.25 * scale
+    assert p.wear_rate_scale.median == pytest.approx(scale, rel=0.10)
+    lo, hi = p.expected_depth_um.ci90
+    assert lo <= true[-1] <= hi
+
+
+def test_the_bias_and_gain_grid_integrates_them_out() -> None:
+    """At each (s, f) the bias and gain are summed over a grid of their own: a grid twice as fine
+    and twice as wide gives the same posterior (here skewed profiles, whose non-quadratic rest is
+    read on the grid, and one inspection). The scale, the depth and the hours to the limit agree to
+    1 % of their 90 % width; the bias's and gain's quantiles, read off the grids' points, to 5 %."""
+    import twin.prognosis as tp
+
+    table, hours, torque, grid, loglik, true = _skewed_records(240, 0.9, seed=4)
+    groups = group_records(table, hours, np.full(hours.size, 1500.0), torque, grid, loglik)
+    obs = Observations(groups, np.array([200.0]), np.array([true[199] + 0.3]), np.array([1.0]), np.array([1]))
+    answers = []
+    for points, widen in ((tp.LOCAL_POINTS, tp.LOCAL_WIDEN), (2 * tp.LOCAL_POINTS + 1, 2 * tp.LOCAL_WIDEN)):
+        with pytest.MonkeyPatch.context() as mp:
+            mp.setattr(tp, "LOCAL_POINTS", points)
+            mp.setattr(tp, "LOCAL_WIDEN", widen)
+            answers.append(update(table, obs, 240.0, 30.0, table.load_factor([1500.0], [500.0])[0]))
+    coarse, fine = answers
+    for name, tol in (("wear_rate_scale", 0.01), ("expected_depth_um", 0.01), ("hours_to_limit", 0.01), ("bias_um", 0.05),
+                      ("gain", 0.05)):
+        a, b = getattr(coarse, name), getattr(fine, name)
+        width = b.ci90[1] - b.ci90[0]
+        assert abs(a.median - b.median) < tol * width, name
+        assert np.allclose(a.ci90, b.ci90, atol=tol * width), name
