@@ -42,6 +42,7 @@ from _results import write_section  # noqa: E402
 from db.migrate import upgrade  # noqa: E402
 from db.models import Analysis, Record  # noqa: E402
 from db.session import make_engine, session_factory  # noqa: E402
+from dsp.wear import LOGLIK_GRID_UM  # noqa: E402
 from service.app import create_app  # noqa: E402
 from service.access.keys import create_key  # noqa: E402
 from service.prognosis import FALLBACK_GRID_UM, build_table, recent_load_factor, recent_load_spread, table_settings  # noqa: E402
@@ -100,9 +101,10 @@ def truth_of(seed: int) -> dict:
 
 
 def add_records(settings: Settings, asset_id: int, hours: np.ndarray, torque: np.ndarray, depth: np.ndarray,
-                sigma: np.ndarray) -> None:
+                sigma: np.ndarray, profiles: np.ndarray | None = None) -> None:
     """Records and their analyses as the service stores them (bulk inserts: 10,000 ORM objects
-    would take minutes on this machine)."""
+    would take minutes on this machine); ``profiles`` (N, G): likelihood rows on
+    dsp.wear.LOGLIK_GRID_UM stored as the analysis stores them (else the Gaussian fallback's)."""
     engine = make_engine(settings.database)
     with session_factory(engine)() as s:
         first = (s.scalar(sa.select(sa.func.max(Record.id))) or 0) + 1
@@ -113,11 +115,15 @@ def add_records(settings: Settings, asset_id: int, hours: np.ndarray, torque: np
                                            samples=1, channels=["v"], read_options={}, created_at=T0)
                                       for i, t, h, tq in zip(ids, at, hours, torque)])
         rows = []
-        for i, t, d, sg in zip(ids, at, depth, sigma):
+        grid = LOGLIK_GRID_UM.tolist()
+        for k, (i, t, d, sg) in enumerate(zip(ids, at, depth, sigma)):
             lo, hi = float(d - 1.96 * sg), float(d + 1.96 * sg)
+            wear = {"depth_um": float(d), "ci95_um": [lo, hi]}
+            if profiles is not None:
+                wear["loglik"] = {"depth_um": grid, "value": [round(float(v), 3) for v in profiles[k]]}
             rows.append(dict(record_id=i, asset_id=asset_id, recorded_at=t, state="healthy", wear_depth_um=float(d),
                              wear_lo_um=lo, wear_hi_um=hi, calibrated=False,
-                             payload={"wear": {"depth_um": float(d), "ci95_um": [lo, hi]}}, metrics={},
+                             payload={"wear": wear}, metrics={},
                              code_version="bench", created_at=T0))
         s.execute(sa.insert(Analysis), rows)
         s.commit()
@@ -216,16 +222,27 @@ def oracle(seeds: range) -> list[str]:
     return rows
 
 
-def latency(client: TestClient, admin: str, settings: Settings) -> dict:
+def skewed_profiles(measured: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """Likelihood rows on dsp.wear.LOGLIK_GRID_UM of a split normal at ``measured``: 0.6 sigma below
+    it, 1.4 sigma above (not quadratic, as the stored profiles are not)."""
+    x = LOGLIK_GRID_UM[None, :] - measured[:, None]
+    return np.where(x > 0, -0.5 * (x / (1.4 * sigma[:, None])) ** 2, -0.5 * (x / (0.6 * sigma[:, None])) ** 2)
+
+
+def latency(client: TestClient, admin: str, settings: Settings, profiles: bool) -> dict:
+    """The prognosis's answer times for 10,000 records and 5 inspections: records with the
+    Gaussian fallback, or with stored likelihood profiles (``profiles``)."""
     load = os.getloadavg()
-    r = client.post("/api/v1/assets", json={"name": "big", "preset": PRESET}, headers={"X-API-Key": admin})
+    r = client.post("/api/v1/assets", json={"name": f"big{int(profiles)}", "preset": PRESET}, headers={"X-API-Key": admin})
     asset_id = r.json()["id"]
     rng = np.random.default_rng(5)
     hours = np.arange(1.0, 10001.0)
     depth = 20.0 * (hours / 10000.0) ** 0.55
     sigma = 0.5 + 0.1 * depth
+    measured = depth + sigma * rng.normal(size=hours.size)
     t = time.perf_counter()
-    add_records(settings, asset_id, hours, 491.7 * rng.uniform(0.75, 1.25, hours.size), depth + sigma * rng.normal(size=hours.size), sigma)
+    add_records(settings, asset_id, hours, 491.7 * rng.uniform(0.75, 1.25, hours.size), measured, sigma,
+                skewed_profiles(measured, sigma) if profiles else None)
     fill_s = time.perf_counter() - t
     for at in (1000.0, 3000.0, 5000.0, 7000.0, 9000.0):
         made = client.post(f"/api/v1/assets/{asset_id}/inspections", headers={"X-API-Key": admin}, json={
@@ -233,6 +250,10 @@ def latency(client: TestClient, admin: str, settings: Settings) -> dict:
             "max_wear_depth_um": float(20.0 * (at / 10000.0) ** 0.55), "uncertainty_um": 1.0, "member": "driven",
             "method": "replica"})
     out = {"fill_s": fill_s, "load": load}
+    t = time.perf_counter()
+    r = client.get(f"/api/v1/assets/{asset_id}/prognosis", headers={"X-API-Key": admin})
+    assert r.status_code == 200, r.text
+    out["first_s"] = time.perf_counter() - t  # the record arrays built from the 10,000 rows
     # the update's own cost: each change of an inspection (here its note) is a new input
     times = []
     for k in range(20):
@@ -257,7 +278,9 @@ def latency(client: TestClient, admin: str, settings: Settings) -> dict:
     times = []
     for k in range(20):
         at = np.array([10001.0 + k])
-        add_records(settings, asset_id, at, np.array([491.7]), 20.0 * (at / 10000.0) ** 0.55, np.array([2.5]))
+        new = 20.0 * (at / 10000.0) ** 0.55
+        add_records(settings, asset_id, at, np.array([491.7]), new, np.array([2.5]),
+                    skewed_profiles(new, np.array([2.5])) if profiles else None)
         t = time.perf_counter()
         r = client.get(f"/api/v1/assets/{asset_id}/prognosis", headers={"X-API-Key": admin})
         times.append(time.perf_counter() - t)
@@ -420,7 +443,7 @@ the truth lies within the tolerance; what a calibrated posterior of that width s
             print(f"wear-rate table built in {table_s:.1f} s", flush=True)
             sets = [accuracy(client, admin, settings, range(first, first + MACHINES))
                     for first in (args.seed_sets if args.part in ("all", "accuracy") else [])]
-            lat = latency(client, admin, settings) if args.part in ("all", "latency") else None
+            lat = [latency(client, admin, settings, profiles) for profiles in (False, True)] if args.part in ("all", "latency") else None
         engine.dispose()
     if sets:
         body = f"""Command: {command} (paper GB2 stage 1, wear limit {LIMIT_UM:g} um;
@@ -446,18 +469,23 @@ expects to score, whatever the truth.
         write_section("Twin prognosis (bench_prognosis.py)", body)
         print(body)
     if lat is not None:
-        body = f"""Command: {command}; in-process HTTP client, SQLite, {lat['inputs']['records']} records and
-{lat['inputs']['inspections']} inspections, 40 calls each after one warm-up (20 for each update row), same run:
+        fallback, stored = lat
+        body = f"""Command: {command}; in-process HTTP client, SQLite, {fallback['inputs']['records']} records and
+{fallback['inputs']['inspections']} inspections, 40 calls each after one warm-up (20 for each update row), same run. Two
+assets: the records' likelihoods the Gaussian fallback (depth and 95 % interval only), or stored profiles
+(`wear.loglik` on dsp.wear.LOGLIK_GRID_UM, skewed, so that the update reads their non-quadratic rest too):
 
-| request | p50 ms | p95 ms |
-|---|---|---|
-| `GET .../prognosis` (the cached summary: inputs unchanged) | {lat['prognosis'][0]:.1f} | **{lat['prognosis'][1]:.1f}** |
-| `GET .../prognosis` after each inspection change (the update runs on the kept record arrays) | {lat['prognosis_update'][0]:.0f} | **{lat['prognosis_update'][1]:.0f}** |
-| `GET .../prognosis` after each new record (the update runs, the new row read and appended to the kept record arrays; 20 calls) | {lat['prognosis_record'][0]:.0f} | {lat['prognosis_record'][1]:.0f} |
-| baseline `GET .../wear-rate` over the same rows | {lat['wear_rate'][0]:.0f} | {lat['wear_rate'][1]:.0f} |
+| request | fallback p50 ms | p95 ms | stored profiles p50 ms | p95 ms |
+|---|---|---|---|---|
+| `GET .../prognosis` (the cached summary: inputs unchanged) | {fallback['prognosis'][0]:.1f} | **{fallback['prognosis'][1]:.1f}** | {stored['prognosis'][0]:.1f} | **{stored['prognosis'][1]:.1f}** |
+| `GET .../prognosis` after each inspection change (the update runs on the kept record arrays) | {fallback['prognosis_update'][0]:.0f} | **{fallback['prognosis_update'][1]:.0f}** | {stored['prognosis_update'][0]:.0f} | **{stored['prognosis_update'][1]:.0f}** |
+| `GET .../prognosis` after each new record (the update runs, the new row read and appended to the kept record arrays; 20 calls) | {fallback['prognosis_record'][0]:.0f} | {fallback['prognosis_record'][1]:.0f} | {stored['prognosis_record'][0]:.0f} | {stored['prognosis_record'][1]:.0f} |
+| baseline `GET .../wear-rate` over the same rows | {fallback['wear_rate'][0]:.0f} | {fallback['wear_rate'][1]:.0f} | {stored['wear_rate'][0]:.0f} | {stored['wear_rate'][1]:.0f} |
 
-`uptime` load average {lat['load'][0]:.1f} before, {os.getloadavg()[0]:.1f} after, on {os.cpu_count()} cores shared with
-other jobs. (Filling the 10,000 rows took {lat['fill_s']:.0f} s.)"""
+The first `GET .../prognosis` of each asset builds its record arrays from the 10,000 rows: {fallback['first_s']:.1f} s with
+the fallback, {stored['first_s']:.1f} s with stored profiles. `uptime` load average {fallback['load'][0]:.1f} before,
+{os.getloadavg()[0]:.1f} after, on {os.cpu_count()} cores shared with other jobs. (Filling the 10,000 rows took
+{fallback['fill_s']:.0f} s and {stored['fill_s']:.0f} s.)"""
         write_section("Twin prognosis latency (bench_prognosis.py)", body)
         print(body)
 

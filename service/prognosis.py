@@ -288,14 +288,20 @@ class RowAggregates:
         return cls(count, record_id, analysis_id, analysed_at, first_at, last_at)
 
 
-def _aggregates(s: Session, asset_id: int, which: ColumnElement[bool]) -> RowAggregates:
-    """:class:`RowAggregates` of the asset's rows the update reads that ``which`` selects."""
-    count, record_id, analysis_id, analysed_at, first_at, last_at = s.execute(
-        select(func.count(), func.max(Record.id), func.max(Analysis.id), func.max(Analysis.created_at),
+def _aggregates(s: Session, asset_id: int, after_id: int = 0) -> tuple[RowAggregates, RowAggregates]:
+    """:class:`RowAggregates` of the asset's rows the update reads, those of records up to
+    ``after_id`` and those after it: one pass over the rows (a pass over 10,000 joined rows is
+    about 10 ms in SQLite, most of a new record's answer time when it took one pass for each)."""
+    # from the analyses' index (ix_analyses_asset_record_created) and each record by its key: the
+    # analysis rows hold the payload before created_at, which with stored profiles cost 20 ms more
+    later = (Analysis.record_id > after_id).label("later")
+    found = {bool(row[0]): RowAggregates(row[1], row[2] or 0, row[3] or 0, row[4], row[5], row[6]) for row in s.execute(
+        select(later, func.count(), func.max(Record.id), func.max(Analysis.id), func.max(Analysis.created_at),
                func.min(Record.recorded_at), func.max(Record.recorded_at))
-        .join(Analysis, Analysis.record_id == Record.id)
-        .where(Record.asset_id == asset_id, Record.operating_hours.is_not(None), which)).one()
-    return RowAggregates(count, record_id or 0, analysis_id or 0, analysed_at, first_at, last_at)
+        .select_from(Analysis).join(Record, Record.id == Analysis.record_id)
+        .where(Analysis.asset_id == asset_id, Record.operating_hours.is_not(None)).group_by(later))}
+    none = RowAggregates(0, 0, 0, None, None, None)
+    return found.get(False, none), found.get(True, none)
 
 
 @dataclass(frozen=True, slots=True)
@@ -424,7 +430,7 @@ def _read_records(s: Session, asset_id: int, ctx: TwinContext, table: WearRateTa
     grid = _profile_grid(given)
     loglik, profiles, fallbacks = _profiles(rows, given, grid)
     return AssetRecords(basis, group_records(table, rows.hours, rows.speed_rpm, rows.torque_nm, grid, loglik),
-                        rows.depth_um, rows.lo_um, rows.hi_um, profiles, fallbacks, _aggregates(s, asset_id, Record.id > 0))
+                        rows.depth_um, rows.lo_um, rows.hi_um, profiles, fallbacks, _aggregates(s, asset_id)[1])
 
 
 def _appended(s: Session, asset_id: int, ctx: TwinContext, table: WearRateTable, kept: AssetRecords) -> AssetRecords | None:
@@ -434,9 +440,9 @@ def _appended(s: Session, asset_id: int, ctx: TwinContext, table: WearRateTable,
     on, recorded since its newest, likelihoods on its grid). None otherwise (rebuild): a backfill or
     an out-of-order upload sorts among the kept rows."""
     last = kept.seen.last_record_id
-    if _aggregates(s, asset_id, Record.id <= last) != kept.seen:
+    before, later = _aggregates(s, asset_id, last)
+    if before != kept.seen:
         return None
-    later = _aggregates(s, asset_id, Record.id > last)
     if not later.count:
         return kept  # the change was elsewhere (a record without hours or not yet analysed)
     groups = kept.groups

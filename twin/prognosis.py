@@ -46,6 +46,8 @@ SCALE_POINTS = 33
 #: times (a stored profile is not quadratic; a sum over a grid of spacing 1.2 sigma integrates a
 #: Gaussian to 1e-6).
 LOCAL_POINTS = 11
+#: The passes before the last only find where s has mass: 7 x 7 (b, c) points (spacing 2 sigma) suffice.
+COARSE_LOCAL_POINTS = 7
 LOCAL_SIGMAS = 4.0
 LOCAL_WIDEN = 1.5
 #: A group's quadratic part is fitted to its summed profile where it is within this many nats of
@@ -60,6 +62,9 @@ LOAD_POINTS = 7
 #: The fine grid spans the coarse grid's points within this many nats of its maximum (and one more
 #: point each side): 20 nats leave out less than 1e-8 of the mass.
 SUPPORT_NATS = 20.0
+#: A friction point whose posterior maximum on the first fine grid lies this far below the best
+#: one's carries less than 1e-11 of the mass: the last pass leaves it out.
+DEAD_NATS = 30.0
 #: The scale's coarse grid half-width in prior standard deviations.
 GRID_SIGMAS = 4.5
 
@@ -407,13 +412,13 @@ class _RestSum:
         return out.sum(axis=-1)
 
 
-def _local_grid(h: NDArray[np.float64], vertex: NDArray[np.float64], curvature: NDArray[np.float64], prior: Prior
-                ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+def _local_grid(h: NDArray[np.float64], vertex: NDArray[np.float64], curvature: NDArray[np.float64], prior: Prior,
+                points: int) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """The (b, c) grid at each (s, f), from the groups' depths ``h`` (S, F, M) and quadratic parts:
     the groups' vertices read y_g = (1 + c) h_g + b with precision kappa_g, so (b, c) given (s, f)
     is Gaussian (weighted least squares with the priors); the grid spans its axes. Returns b and c
     (S, F, Z), the log of each grid's cell area over the standard one (S, F), and the quadratic
-    parts' log-likelihood at the points (S, F, Z)."""
+    parts' log-likelihood at the points (S, F, Z), Z = ``points`` squared."""
     k = curvature
     d = vertex - h  # what b + c h must explain
     k0, k1, k2 = k.sum(), h @ k, (h * h) @ k
@@ -425,7 +430,7 @@ def _local_grid(h: NDArray[np.float64], vertex: NDArray[np.float64], curvature: 
     l00 = np.sqrt(n11 / det)
     l10 = -n01 / det / l00
     l11 = np.sqrt(np.maximum(n00 / det - l10**2, 0.0)) + 1e-300
-    z = np.linspace(-LOCAL_SIGMAS, LOCAL_SIGMAS, LOCAL_POINTS)
+    z = np.linspace(-LOCAL_SIGMAS, LOCAL_SIGMAS, points)
     z0, z1 = (x.ravel() for x in np.meshgrid(z, z, indexing="ij"))
     w = LOCAL_WIDEN
     bias = mean_b[..., None] + w * l00[..., None] * z0
@@ -475,7 +480,7 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
         rho_sorted[:] = np.asarray(future_load_factor, dtype=float)[None]
     durations = np.diff(t_sorted, prepend=0.0)
     vertex, curvature, rest = _quadratic_parts(rec.loglik, rec.loglik_depth_um)
-    rest_sum = _RestSum(rest, rec.loglik_depth_um, max(COARSE_SCALE_POINTS, SCALE_POINTS) * LOCAL_POINTS**2 * n_groups)
+    rest_sum = _RestSum(rest, rec.loglik_depth_um, max(COARSE_SCALE_POINTS * COARSE_LOCAL_POINTS**2, SCALE_POINTS * LOCAL_POINTS**2) * n_groups)
     member = table.member_fraction[obs.inspection_member]  # (K, D)
 
     # the friction grid: +-FRICTION_SIGMAS prior sigma, within the tabulated factors
@@ -495,10 +500,10 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
             out[:, k][:, order] = integrate_segments(table, durations, rho_sorted, np.exp(log_s[k]), f_rate[k])
         return out
 
-    def log_posterior(log_s: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
+    def log_posterior(log_s: NDArray[np.float64], points: int, live: NDArray[np.bool_]) -> tuple[NDArray[np.float64], ...]:
         """On the (log s, log f) grid (``log_s`` (F, S) each friction's): the log posterior at the
         (b, c) points (S, F, Z), the log of their cell area (S, F), the points b and c (S, F, Z) and
-        the depth now (S, F)."""
+        the depth now (S, F). The frictions not ``live`` lack the profiles' rest (their weight is 0)."""
         lp_s = -0.5 * ((log_s.T - math.log(prior.scale_median)) / prior.scale_log_sigma) ** 2
         at = depths(log_s)
         m = n_groups
@@ -510,10 +515,10 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
             frac_k = row_interp(member, table.depth_um, flat)
             z = (flat * frac_k - obs.inspection_depth_um[None, :]) / obs.inspection_sigma_um[None, :]
             lp_sf = lp_sf - 0.5 * (z**2).sum(axis=1).reshape(lp_sf.shape)
-        bias, gain, log_area, quadratic = _local_grid(group_depth, vertex, curvature, prior)
+        bias, gain, log_area, quadratic = _local_grid(group_depth, vertex, curvature, prior, points)
         lp = lp_sf[..., None] + quadratic - 0.5 * (bias / prior.bias_sigma_um) ** 2 - 0.5 * (gain / prior.gain_sigma) ** 2
         if m and not rest_sum.none:
-            for k in range(log_f.size):  # one friction at a time: (S, Z, G) at most
+            for k in np.flatnonzero(live):  # one friction at a time: (S, Z, G) at most
                 lp[:, k] += rest_sum(group_depth[:, k], bias[:, k], gain[:, k])
         return lp, log_area, bias, gain, at[..., -1]
 
@@ -524,21 +529,28 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
     # narrower than the first fine grid's spacing. Each friction's s integrated over its own grid.
     log_s = np.tile(math.log(prior.scale_median) + prior.scale_log_sigma * np.linspace(-GRID_SIGMAS, GRID_SIGMAS, COARSE_SCALE_POINTS),
                     (log_f.size, 1))  # (F, S)
-    for fine in (False, True, True):
+    live = np.ones(log_f.size, dtype=bool)
+    for fine, points in ((False, COARSE_LOCAL_POINTS), (True, COARSE_LOCAL_POINTS), (True, LOCAL_POINTS)):
         if fine:
             mass = log_marginal > log_marginal.max(axis=0) - SUPPORT_NATS  # (S, F)
             first, last = mass.argmax(axis=0), mass.shape[0] - 1 - mass[::-1].argmax(axis=0)
             rows = np.arange(log_f.size)
             lo, hi = log_s[rows, np.maximum(first - 1, 0)], log_s[rows, np.minimum(last + 1, log_s.shape[1] - 1)]
             log_s = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, SCALE_POINTS)[None, :]
-        lp, log_area, bias, gain, now_depth = log_posterior(log_s)
+        lp, log_area, bias, gain, now_depth = log_posterior(log_s, points, live)
         top = lp.max(axis=-1)
         step = np.log(np.maximum(log_s[:, 1] - log_s[:, 0], 1e-300))  # (F,): each friction's grid spacing
         log_marginal = top + np.log(np.exp(lp - top[..., None]).sum(axis=-1)) + log_area + step[None, :]  # (S, F)
+        log_marginal[:, ~live] = -np.inf
+        if fine:  # (the coarse grid of s can miss a friction's narrow peak by many nats)
+            # a friction whose best is DEAD_NATS below the best of all has no weight: the last pass
+            # leaves out its profiles' rest (most of the update's time with stored profiles)
+            live &= log_marginal.max(axis=0) > log_marginal.max() - DEAD_NATS
     s = np.exp(log_s.T)  # (S, F)
     w_sf = np.exp(log_marginal - log_marginal.max())
     w_sf /= w_sf.sum()
     w_point = np.exp(lp + (log_area + step[None, :])[..., None] - log_marginal.max())  # (S, F, Z): sums to w_sf over Z
+    w_point[:, ~live] = 0.0
     w_point /= w_point.sum()
 
     # time to the limit from the depth now at the expected load: T(h) = integral of dh / (g_ref,f rho)
