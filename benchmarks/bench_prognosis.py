@@ -328,62 +328,94 @@ def accuracy(client: TestClient, admin: str, settings: Settings, seeds: range) -
     return "\n".join(summary), "\n".join(lines)
 
 
-def many_records() -> list[str]:
-    """The known fault with many records (docs/model.md): records drawn from the service table's own
-    law at s = 0.25 (nominal friction and speed, torque +-25 % a day, no inspection), each record's
-    profile Gaussian (0.5 um) or skewed (split normal, 0.3 um below its mode and 0.8 um above, the
-    measured depth drawn from it), through the update, grouped as the service groups them and into
-    fewer and more groups, two seeds. Rows of the table."""
+#: The wear-rate scale of the records of --part many.
+MANY_SCALE = 0.25
+
+
+def many_case(table: WearRateTable, op, seed: int, shape: str, n: int, step_h: float) -> dict:
+    """One --part many record set: n records ``step_h`` apart from the table's law at MANY_SCALE,
+    nominal friction and speed, torque x0.75-1.25 a day, each record's likelihood profile Gaussian
+    (0.5 um, on the fallback's grid) or skewed (split normal, 0.3 um below its mode and 0.8 um
+    above, the measured depth drawn from it, on the stored profiles' 0.1 um spacing)."""
+    rng = np.random.default_rng(seed)
+    hours = np.arange(1, n + 1) * step_h
+    per_day = max(1, int(24 / step_h))
+    torque = op.torque_nm * np.repeat(rng.uniform(0.75, 1.25, n // per_day + 1), per_day)[:n]
+    speed = np.full(n, op.speed_rpm)
+    rho = table.load_factor(speed, torque)
+    run = np.concatenate([rho[:1], rho[:-1]])  # an interval runs at the point of the record before it
+    depth = integrate_segments(table, np.diff(hours, prepend=0.0), run, np.array([MANY_SCALE]))[0]
+    if shape == "Gaussian":
+        measured = depth + 0.5 * rng.normal(size=n)
+        grid = FALLBACK_GRID_UM
+        loglik = gaussian_loglik(grid, measured, np.stack([measured - 0.98, measured + 0.98], axis=1))
+    else:
+        below, above = 0.3, 0.8
+        measured = depth + np.where(rng.random(n) < below / (below + above), -below, above) * np.abs(rng.normal(size=n))
+        grid = np.arange(0.0, 40.05, 0.1)
+        x = grid[None, :] - measured[:, None]
+        loglik = np.where(x > 0, -0.5 * (x / below) ** 2, -0.5 * (x / above) ** 2)
+    now = float(hours[-1])
+    return {"hours": hours, "speed": speed, "torque": torque, "depth": depth, "grid": grid, "loglik": loglik, "now": now,
+            "future": recent_load_factor(table, hours, speed, torque, now, (op.speed_rpm, op.torque_nm)),
+            "spread": recent_load_spread(table, hours, speed, torque, now)}
+
+
+def many_update(table: WearRateTable, case: dict, max_groups: int) -> tuple:
+    """The update of a --part many case with no inspection, its records in at most ``max_groups``
+    groups: (the groups, the prognosis, the update's time in ms)."""
     import twin.prognosis as tp
+
+    kept = tp.MAX_GROUPS  # the group limit is a module constant of the update; set for this call alone
+    tp.MAX_GROUPS = max_groups
+    try:
+        groups = group_records(table, case["hours"], case["speed"], case["torque"], case["grid"], case["loglik"])
+        obs = Observations(groups, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.intp))
+        t = time.perf_counter()
+        p = update(table, obs, case["now"], LIMIT_UM, case["future"], future_load_log_sigma=case["spread"])
+        return groups, p, (time.perf_counter() - t) * 1e3
+    finally:
+        tp.MAX_GROUPS = kept
+
+
+def many_records() -> tuple[list[str], list[str]]:
+    """The known fault with many records (docs/model.md), through the update: two seeds grouped as
+    the service groups them and into fewer and more groups (rows of the first table), and the
+    service's grouping on 12 more seeds (rows of the coverage table)."""
+    from twin.prognosis import MAX_GROUPS
 
     box, pair, op, geom = paper()
     grid, wear_settings = table_settings(Settings())
     table = tabulate_wear_rate(geom, pair, op, box.lubricant, grid, wear_settings)
     rows = []
-    skewed_grid = np.arange(0.0, 40.05, 0.1)  # the stored profiles' spacing (dsp.wear.LOGLIK_GRID_UM)
     for seed, shape, n, step_h, cases in ((seed, shape, *size) for seed in (5, 6) for shape in ("Gaussian", "skewed")
-                                          for size in ((1000, 10.0, (1024, 64)), (10_000, 1.0, (64, 32, 128)))):
-        rng = np.random.default_rng(seed)
-        hours = np.arange(1, n + 1) * step_h
-        per_day = max(1, int(24 / step_h))
-        torque = op.torque_nm * np.repeat(rng.uniform(0.75, 1.25, n // per_day + 1), per_day)[:n]
-        speed = np.full(n, op.speed_rpm)
-        rho = table.load_factor(speed, torque)
-        run = np.concatenate([rho[:1], rho[:-1]])  # an interval runs at the point of the record before it
-        depth = integrate_segments(table, np.diff(hours, prepend=0.0), run, np.array([0.25]))[0]
-        if shape == "Gaussian":
-            measured = depth + 0.5 * rng.normal(size=n)
-            profile_grid = FALLBACK_GRID_UM
-            loglik = gaussian_loglik(profile_grid, measured, np.stack([measured - 0.98, measured + 0.98], axis=1))
-        else:
-            below, above = 0.3, 0.8
-            measured = depth + np.where(rng.random(n) < below / (below + above), -below, above) * np.abs(rng.normal(size=n))
-            profile_grid = skewed_grid
-            x = profile_grid[None, :] - measured[:, None]
-            loglik = np.where(x > 0, -0.5 * (x / below) ** 2, -0.5 * (x / above) ** 2)
-        now = float(hours[-1])
-        future = recent_load_factor(table, hours, speed, torque, now, (op.speed_rpm, op.torque_nm))
-        spread = recent_load_spread(table, hours, speed, torque, now)
+                                          for size in ((1000, 10.0, (1024, MAX_GROUPS)), (10_000, 1.0, (MAX_GROUPS, 32, 128)))):
+        case = many_case(table, op, seed, shape, n, step_h)
         for max_groups in cases:
-            # the group limit is a module constant of the update; set for this row alone, then restored
-            kept = tp.MAX_GROUPS
-            tp.MAX_GROUPS = max_groups
-            try:
-                groups = group_records(table, hours, speed, torque, profile_grid, loglik)
-                obs = Observations(groups, np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0, dtype=np.intp))
-                t = time.perf_counter()
-                p = update(table, obs, now, LIMIT_UM, future, future_load_log_sigma=spread)
-                took_ms = (time.perf_counter() - t) * 1e3
-            finally:
-                tp.MAX_GROUPS = kept
+            groups, p, took_ms = many_update(table, case, max_groups)
             lo, hi = p.wear_rate_scale.ci90
             sizes = np.diff(np.append(groups.starts, n))
             rows.append(f"| {seed} | {shape} | {n:,} every {step_h:g} h | {groups.span_hours.size} of {sizes[0]}-{sizes.max()}"
-                        f"{' (the service)' if max_groups == kept else ''} | "
-                        f"{p.wear_rate_scale.median:.3f} [{lo:.3f}, {hi:.3f}] | {'yes' if lo <= 0.25 <= hi else 'no'} | "
-                        f"{p.expected_depth_um.median:.2f} | {depth[-1]:.2f} | {took_ms:.0f} |")
+                        f"{' (the service)' if max_groups == MAX_GROUPS else ''} | "
+                        f"{p.wear_rate_scale.median:.3f} [{lo:.3f}, {hi:.3f}] | {'yes' if lo <= MANY_SCALE <= hi else 'no'} | "
+                        f"{p.expected_depth_um.median:.2f} | {case['depth'][-1]:.2f} | {took_ms:.0f} |")
             print(rows[-1], flush=True)
-    return rows
+    coverage = []
+    seeds = range(7, 19)
+    for shape, n, step_h in (("Gaussian", 10_000, 1.0), ("skewed", 10_000, 1.0), ("Gaussian", 1000, 10.0), ("skewed", 1000, 10.0)):
+        held, errors, depth_held = 0, [], 0
+        for seed in seeds:
+            case = many_case(table, op, seed, shape, n, step_h)
+            _, p, _ = many_update(table, case, MAX_GROUPS)
+            lo, hi = p.wear_rate_scale.ci90
+            held += lo <= MANY_SCALE <= hi
+            errors.append(p.wear_rate_scale.median / MANY_SCALE - 1.0)
+            dlo, dhi = p.expected_depth_um.ci90
+            depth_held += dlo <= case["depth"][-1] <= dhi
+        coverage.append(f"| {shape} | {n:,} every {step_h:g} h | {held} / {len(seeds)} | {depth_held} / {len(seeds)} | "
+                        f"{np.mean(errors):+.1%} | {np.max(np.abs(errors)):.1%} |")
+        print(coverage[-1], flush=True)
+    return rows, coverage
 
 
 def main() -> None:
@@ -397,7 +429,7 @@ def main() -> None:
     command = " ".join(["`.venv/bin/python benchmarks/bench_prognosis.py", *sys.argv[1:]]) + "`"
     if args.part == "many":
         load = os.getloadavg()
-        rows = many_records()
+        rows, coverage = many_records()
         body = f"""Command: {command}. The known fault with many records (docs/model.md): records drawn from the
 service table's own wear law at s = 0.25 (nominal friction and speed, torque x0.75-1.25 a day, no
 inspection), each record's likelihood profile Gaussian (0.5 um, on the fallback's 0.5 um grid) or skewed (split
@@ -408,7 +440,14 @@ records). Target: s recovered, its 90 % interval holding 0.25. Load average {loa
 
 | seed | profiles | records | groups of records | s median [90 %] | interval holds 0.25 | depth now (um) | true depth now (um) | update (ms) |
 |---|---|---|---|---|---|---|---|---|
-{chr(10).join(rows)}"""
+{chr(10).join(rows)}
+
+The service's grouping on seeds 7-18, the same records otherwise. Target: 90 % intervals holding the truth
+in about 90 % of the seeds.
+
+| profiles | records | s interval holds 0.25 | depth-now interval holds the truth | mean error of the s median | largest |
+|---|---|---|---|---|---|
+{chr(10).join(coverage)}"""
         write_section("Twin prognosis: many records (bench_prognosis.py --part many)", body)
         print(body)
         return

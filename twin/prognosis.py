@@ -29,8 +29,8 @@ from twin.wear_law import WearRateTable, integrate_segments, rate_clock, row_int
 #: j holds records B_j(k) to B_j(k + 1) - 1, B_j(k) = floor(4^j k^2 GROUP_CURVE + 2^j k), at the
 #: lowest level that keeps the groups within MAX_GROUPS: the groups grow along the record count
 #: because wear slows (a group's depth must change little against its records' profile widths, and
-#: the first hours change most: 10,000 hourly records are 46 groups of 36 to 404 h, not 40 of 256 h;
-#: 20 records are 20 groups). B_{j+1}(k) = B_j(2k), so a new record joins the last group or opens
+#: the first hours change most: 10,000 hourly records are 47 groups of 36 to 396 h, not 40 of 256 h;
+#: up to 16 records every record is its own group). B_{j+1}(k) = B_j(2k), so a new record joins the last group or opens
 #: one, the groups made so far stay as they were, and a level up merges neighbouring pairs. A group's
 #: summed profile is read at the mean of its records' model depths (:attr:`RecordGroups.reading`),
 #: where a sum of Gaussian profiles of equal width has its maximum: only the trend within each group
@@ -59,8 +59,8 @@ FRICTION_POINTS = 5
 FRICTION_SIGMAS = 3.0
 #: Gauss-Hermite points of the future load factor's uncertainty.
 LOAD_POINTS = 7
-#: The fine grid spans the coarse grid's points within this many nats of its maximum (and one more
-#: point each side): 20 nats leave out less than 1e-8 of the mass.
+#: Each friction's fine grid of s spans its last grid's points within this many nats of their
+#: maximum (and one more point each side): 20 nats leave out less than 1e-8 of the mass.
 SUPPORT_NATS = 20.0
 #: A friction point whose posterior maximum on the first fine grid lies this far below the best
 #: one's carries less than 1e-11 of the mass: the last pass leaves it out.

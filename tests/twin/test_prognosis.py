@@ -96,11 +96,11 @@ def _records(n: int, seed: int = 3) -> tuple[np.ndarray, ...]:
     return hours, np.full(n, 1500.0), torque, grid, loglik
 
 
-@pytest.mark.parametrize("n", [1, 63, 64, 65, 200, 1000])
+@pytest.mark.parametrize("n", [1, 17, 63, 64, 65, 200, 1000])
 def test_pooling_at_once_equals_appending_one_by_one_and_in_chunks(n: int) -> None:
-    """The groups stay as they were as records arrive (log-structured: a power of two per group, the
-    last partial, neighbours merging past MAX_GROUPS): pooled at once, record by record or in
-    chunks, the same groups to 1e-12."""
+    """The groups stay as they were as records arrive (log-structured: group boundaries that a level
+    up halves, the last group partial, neighbours merging past MAX_GROUPS): pooled at once, record
+    by record or in chunks, the same groups to 1e-12."""
     table = _table()
     hours, speed, torque, grid, loglik = _records(n)
     at_once = group_records(table, hours, speed, torque, grid, loglik)
