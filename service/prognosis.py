@@ -335,6 +335,12 @@ class AssetRecords:
                    RowAggregates.from_arrays(arrays))
 
 
+def forget_asset(s: Session, asset_id: int) -> None:
+    """Remove the asset's kept record arrays (the caller commits, with the asset's deletion): they
+    live in the twin-curve store under a key, not a foreign key, so nothing else removes them."""
+    s.execute(delete(TwinCurveRow).where(TwinCurveRow.key.startswith(f"{RECORDS_PREFIX}{asset_id}-")))
+
+
 def asset_records(s: Session, asset: Asset, ctx: TwinContext, table: WearRateTable, key: str, basis: str) -> AssetRecords:
     """The asset's record arrays: those kept under ``key`` (:func:`_keys`); else the kept ones with
     the rows appended since, when nothing else changed (:func:`_appended`); else read anew from its
@@ -394,10 +400,23 @@ def _read_rows(s: Session, asset_id: int, ctx: TwinContext, which: ColumnElement
     return _Rows(column(0), column(1, nominal_rpm), torque, column(3), column(4), column(5), list(cols[6]))
 
 
+def _usable(g: Any) -> bool:
+    """A stored profile the update can read: depths increasing and values finite, as many of each
+    (else the record enters by the Gaussian fallback of its depth and interval)."""
+    if not (isinstance(g, dict) and isinstance(g.get("depth_um"), list) and isinstance(g.get("value"), list)):
+        return False
+    try:
+        depth, value = np.asarray(g["depth_um"], dtype=float), np.asarray(g["value"], dtype=float)
+    except (TypeError, ValueError):
+        return False
+    return (depth.ndim == 1 and depth.size >= 2 and value.shape == depth.shape and bool(np.all(np.isfinite(depth)))
+            and bool(np.all(np.isfinite(value))) and bool(np.all(np.diff(depth) > 0)))
+
+
 def _given_profiles(rows: _Rows) -> dict[int, dict[str, Any]]:
-    """Issue 17's profiles among the rows, by row."""
+    """Issue 17's profiles among the rows, by row: those the update can read (:func:`_usable`)."""
     given = {i: json.loads(text) for i, text in enumerate(rows.loglik_json) if text is not None}
-    return {i: g for i, g in given.items() if isinstance(g, dict) and g.get("depth_um") and g.get("value")}
+    return {i: g for i, g in given.items() if _usable(g)}
 
 
 def _profile_grid(given: dict[int, dict[str, Any]]) -> np.ndarray:
@@ -406,7 +425,7 @@ def _profile_grid(given: dict[int, dict[str, Any]]) -> np.ndarray:
     if not given:
         return FALLBACK_GRID_UM
     first = np.asarray(next(iter(given.values()))["depth_um"], dtype=float)
-    return np.linspace(float(first[0]), float(first[-1]), max(2 * first.size, 2))
+    return np.linspace(float(first[0]), float(first[-1]), max(2 * first.size, 4))
 
 
 def _profiles(rows: _Rows, given: dict[int, dict[str, Any]], grid: np.ndarray) -> tuple[np.ndarray, int, int]:

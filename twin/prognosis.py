@@ -201,12 +201,13 @@ def group_records(table: WearRateTable, record_hours: NDArray[np.float64], recor
     appended to no records, so that pooling at once and appending give the same groups.
 
     ``record_*`` (N,) as in :class:`RecordGroups`; ``loglik`` (N, G) the records' log-likelihood
-    profiles on ``loglik_depth_um`` (uniform, G >= 2), or N = 0. An interval ending at record i ran
+    profiles on ``loglik_depth_um`` (uniform, G >= 4: the update reads them by cubic
+    interpolation), or N = 0. An interval ending at record i ran
     at record i-1's point (the first at record 0's).
     """
     g = loglik_depth_um
-    if g.size < 2 or not np.allclose(np.diff(g), g[1] - g[0]) or g[1] <= g[0]:
-        raise SpecError("loglik_depth_um", g.size, "must be a uniform increasing grid")
+    if g.size < 4 or not np.allclose(np.diff(g), g[1] - g[0]) or g[1] <= g[0]:
+        raise SpecError("loglik_depth_um", g.size, "must be a uniform increasing grid of at least 4 points")
     return append_records(table, _empty_groups(table, g), record_hours, record_speed_rpm, record_torque_nm, loglik)
 
 
@@ -228,6 +229,8 @@ def append_records(table: WearRateTable, groups: RecordGroups, record_hours: NDA
         raise SpecError("records", k, "need hours, speed, torque and a likelihood row per record")
     if loglik.shape[1] != groups.loglik_depth_um.size:
         raise SpecError("loglik", loglik.shape, f"must be rows on the groups' grid of {groups.loglik_depth_um.size} points")
+    if not np.all(np.isfinite(loglik)):
+        raise SpecError("loglik", loglik[~np.isfinite(loglik)][:3].tolist(), "must be finite (a floor, not -inf, for an impossible depth)")
     if groups.load_sum.shape[1] != table.depth_um.size:
         raise SpecError("groups", groups.load_sum.shape, f"were made on another table (its depth grid has {table.depth_um.size} points)")
     n0 = groups.record_hours.size
@@ -317,8 +320,13 @@ class Prognosis:
 
 
 def _weighted_quantiles(values: NDArray[np.float64], weights: NDArray[np.float64], q: ArrayLike) -> NDArray[np.float64]:
-    order = np.argsort(values, kind="stable")
-    v, w = values[order], weights[order]
+    """Quantiles ``q`` of the points ``values`` of ``weights`` (midpoint CDF, linear between). Points
+    of no weight (below 1e-12 of the total) are left out: between them and the first point of
+    weight the CDF is flat at 0, and a low quantile was read between their value and its (the
+    frictions the last pass leaves out, and those a few nats above that cut)."""
+    keep = weights > 1e-12 * weights.sum()
+    order = np.argsort(values[keep], kind="stable")
+    v, w = values[keep][order], weights[keep][order]
     cdf = np.cumsum(w) - 0.5 * w
     cdf /= w.sum()
     return np.interp(np.asarray(q, dtype=float), cdf, v)
@@ -334,10 +342,10 @@ def _quadratic_parts(rows: NDArray[np.float64], depth_um: NDArray[np.float64]
                      ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Each summed profile (M, G), 0 at its maximum, as -kappa/2 (x - y)^2 + r(x): the vertex y
     (M,), the curvature kappa (M,) (> 0; a profile with no concave top gets ~0 and its own maximum)
-    and the rest r on the grid (M, G), read by linear interpolation. A sum of Gaussian profiles is
-    quadratic, r = 0, and reading it is exact however narrow it is (read by linear interpolation
-    alone, 256 records of 0.5 um on a 0.5 um grid are out by up to 30 nats between the nodes); the
-    quadratic parts also locate the bias and gain (:func:`_local_grid`)."""
+    and the rest r on the grid (M, G), read by cubic interpolation (:class:`_RestSum`). A sum of
+    Gaussian profiles is quadratic, r = 0, and reading it is exact however narrow it is (read by
+    linear interpolation alone, 256 records of 0.5 um on a 0.5 um grid are out by up to 30 nats
+    between the nodes); the quadratic parts also locate the bias and gain (:func:`_local_grid`)."""
     m, g = rows.shape
     step = depth_um[1] - depth_um[0]
     top = rows.argmax(axis=1)
@@ -366,7 +374,9 @@ class _RestSum:
     instead of averaging out (for 256 records of a profile of 0.3 um on one side and 0.8 um on the
     other, on a 0.25 um grid, linear reading is out by up to 10 nats between the nodes). The
     cubic's coefficients per grid interval are made once; each read gathers four and sums them by
-    Horner's rule. Constant beyond the grid's ends.
+    Horner's rule. Constant beyond the grid's ends, where the quadratic part goes on: a Gaussian
+    profile reads as itself there, a stored profile cut off at its grid's end as the quadratic
+    fitted near its maximum (the release before held the whole profile constant beyond the grid).
 
     The work arrays (S, Z, G), about 2 MB each, are allocated once per update and reused by every
     friction and pass: fresh ones per call were returned to the system and page-faulted in anew
@@ -530,7 +540,8 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
     log_s = np.tile(math.log(prior.scale_median) + prior.scale_log_sigma * np.linspace(-GRID_SIGMAS, GRID_SIGMAS, COARSE_SCALE_POINTS),
                     (log_f.size, 1))  # (F, S)
     live = np.ones(log_f.size, dtype=bool)
-    for fine, points in ((False, COARSE_LOCAL_POINTS), (True, COARSE_LOCAL_POINTS), (True, LOCAL_POINTS)):
+    # (refine the s grids first; the points of (b, c); then find the frictions without weight)
+    for fine, points, prune in ((False, COARSE_LOCAL_POINTS, False), (True, COARSE_LOCAL_POINTS, True), (True, LOCAL_POINTS, False)):
         if fine:
             mass = log_marginal > log_marginal.max(axis=0) - SUPPORT_NATS  # (S, F)
             first, last = mass.argmax(axis=0), mass.shape[0] - 1 - mass[::-1].argmax(axis=0)
@@ -542,7 +553,7 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
         step = np.log(np.maximum(log_s[:, 1] - log_s[:, 0], 1e-300))  # (F,): each friction's grid spacing
         log_marginal = top + np.log(np.exp(lp - top[..., None]).sum(axis=-1)) + log_area + step[None, :]  # (S, F)
         log_marginal[:, ~live] = -np.inf
-        if fine:  # (the coarse grid of s can miss a friction's narrow peak by many nats)
+        if prune:  # on the first fine grid (the coarse one can miss a friction's narrow peak by many nats)
             # a friction whose best is DEAD_NATS below the best of all has no weight: the last pass
             # leaves out its profiles' rest (most of the update's time with stored profiles)
             live &= log_marginal.max(axis=0) > log_marginal.max() - DEAD_NATS

@@ -150,7 +150,7 @@ def test_prognosis_answer_is_kept_until_an_input_changes(client, keys, asset, se
 def test_an_inspection_change_reuses_the_asset_record_arrays(client, keys, asset, settings, monkeypatch) -> None:
     """The records' part of the update is kept under a key of the records and their analyses: an
     inspection change reruns the update without reading them again, a re-analysis reads them anew
-    and replaces the asset's kept arrays (one row per asset)."""
+    and replaces the asset's kept arrays (one row per asset), and deleting the asset removes them."""
     from service import prognosis
 
     _add_analyses(settings, asset["id"])
@@ -169,10 +169,16 @@ def test_an_inspection_change_reuses_the_asset_record_arrays(client, keys, asset
     _reanalyse_first(settings, asset["id"])
     assert client.get(url, headers=h(keys["read"])).json()["expected_depth_um"] != inspected["expected_depth_um"]
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s:
-        kept = s.scalars(select(TwinCurveRow.key).where(TwinCurveRow.key.startswith(f"{prognosis.RECORDS_PREFIX}{asset['id']}-"))).all()
+
+    def kept() -> list[str]:
+        with session_factory(engine)() as s:
+            return s.scalars(select(TwinCurveRow.key).where(TwinCurveRow.key.startswith(f"{prognosis.RECORDS_PREFIX}{asset['id']}-"))).all()
+
+    assert len(kept()) == 1
+    # deleting the asset deletes its kept arrays too (their key is no foreign key)
+    assert client.delete(f"/api/v1/assets/{asset['id']}", headers=h(keys["admin"])).status_code == 204
+    assert kept() == []
     engine.dispose()
-    assert len(kept) == 1
 
 
 def _reanalyse_first(settings: Settings, asset_id: int) -> None:
@@ -278,3 +284,16 @@ def test_new_records_are_appended_to_the_kept_arrays_and_answer_as_a_rebuild(cli
     _add_rows(settings, asset["id"], np.array([2000.0]))
     assert client.get(url, headers=h(keys["read"])).json()["inputs"]["records"] == 143
     assert reads == [1, 1]
+
+
+def test_a_stored_profile_the_update_cannot_read_falls_back_to_the_depth_and_interval() -> None:
+    """A profile with a null or infinite value, unsorted depths or lengths that differ is not read
+    (the update refuses non-finite rows); its record enters by the Gaussian fallback."""
+    from service.prognosis import _usable
+
+    grid = [0.0, 0.5, 1.0, 1.5]
+    assert _usable({"depth_um": grid, "value": [-2.0, -0.5, 0.0, -0.5]})
+    for bad in ({"depth_um": grid, "value": [-2.0, None, 0.0, -0.5]}, {"depth_um": grid, "value": [-2.0, float("-inf"), 0.0, -0.5]},
+                {"depth_um": grid, "value": [-2.0, 0.0]}, {"depth_um": [0.0, 1.0, 0.5, 1.5], "value": [-2.0, -0.5, 0.0, -0.5]},
+                {"depth_um": grid, "value": "x"}, [grid], None):
+        assert not _usable(bad), bad

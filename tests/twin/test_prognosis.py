@@ -74,7 +74,7 @@ def test_a_gain_in_the_vibration_depths_is_not_read_as_a_faster_wear_rate() -> N
 def test_future_load_uncertainty_widens_the_interval_not_the_median() -> None:
     table = _table()
     none = np.zeros(0)
-    obs = Observations(group_records(table, none, none, none, np.array([0.0, 1.0]), np.zeros((0, 2))), np.array([300.0]),
+    obs = Observations(group_records(table, none, none, none, np.arange(4.0), np.zeros((0, 4))), np.array([300.0]),
                        _truth(1.0, 1.0, np.array([300.0])), np.array([0.2]), np.array([1]))
     rho = table.load_factor([1500.0], [500.0])[0]
     sure = update(table, obs, 300.0, 20.0, rho)
@@ -222,3 +222,12 @@ def test_the_bias_and_gain_grid_integrates_them_out() -> None:
         width = b.ci90[1] - b.ci90[0]
         assert abs(a.median - b.median) < tol * width, name
         assert np.allclose(a.ci90, b.ci90, atol=tol * width), name
+
+
+def test_pooling_refuses_non_finite_profiles() -> None:
+    """-inf for an impossible depth would read as 0 nats once the quadratic part is split off."""
+    table = _table()
+    hours, speed, torque, grid, loglik = _records(3)
+    loglik[1, 0] = -np.inf
+    with pytest.raises(ValueError, match="must be finite"):
+        group_records(table, hours, speed, torque, grid, loglik)

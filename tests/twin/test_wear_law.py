@@ -76,7 +76,7 @@ def test_an_exact_inspection_recovers_the_scale_and_the_limit(paper) -> None:
     depth = truth.max_depth_m * 1e6
     limit_h = np.interp(limit_um, depth, truth.hours)
     none = np.zeros(0)
-    obs = Observations(group_records(table, none, none, none, np.array([0.0, 1.0]), np.zeros((0, 2))), np.array([300.0]),
+    obs = Observations(group_records(table, none, none, none, np.arange(4.0), np.zeros((0, 4))), np.array([300.0]),
                        np.array([np.interp(300.0, truth.hours, depth)]), np.array([0.05]), np.array([1]))
     p = update(table, obs, 300.0, limit_um, table.load_factor([op.speed_rpm], [op.torque_nm])[0])
     assert p.wear_rate_scale.median == pytest.approx(scale, rel=0.02)
