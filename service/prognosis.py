@@ -201,6 +201,11 @@ def _records_basis(asset: Asset, table: str) -> str:
     return hashlib.sha256(repr((RECORDS_VERSION, table, asset.id, asset.created_at)).encode()).hexdigest()
 
 
+def _records_prefix(asset_id: int) -> str:
+    """The start of the store key of the asset's kept record arrays (:func:`_keys`)."""
+    return f"{RECORDS_PREFIX}{asset_id}-"
+
+
 def _keys(s: Session, asset: Asset, table: str) -> tuple[str, str]:
     """The store key of the asset's record arrays and a hash of everything the answer depends on,
     from three aggregates that the indexes answer alone (about a millisecond each for 10,000
@@ -214,7 +219,7 @@ def _keys(s: Session, asset: Asset, table: str) -> tuple[str, str]:
     analyses = s.execute(select(func.count(), func.max(Analysis.id), func.max(Analysis.created_at))
                          .where(Analysis.asset_id == asset.id)).one()
     changes = s.execute(select(func.count(), func.max(InspectionChange.id)).where(InspectionChange.asset_id == asset.id)).one()
-    prefix = f"{RECORDS_PREFIX}{asset.id}-"
+    prefix = _records_prefix(asset.id)
     digest = hashlib.sha256(repr((_records_basis(asset, table), tuple(records), tuple(analyses))).encode())
     records_key = prefix + digest.hexdigest()[:64 - len(prefix)]  # the store's keys are 64 characters
     text = repr((SUMMARY_VERSION, records_key, asset.wear_limit_um, tuple(changes)))
@@ -336,9 +341,10 @@ class AssetRecords:
 
 
 def forget_asset(s: Session, asset_id: int) -> None:
-    """Remove the asset's kept record arrays (the caller commits, with the asset's deletion): they
-    live in the twin-curve store under a key, not a foreign key, so nothing else removes them."""
-    s.execute(delete(TwinCurveRow).where(TwinCurveRow.key.startswith(f"{RECORDS_PREFIX}{asset_id}-")))
+    """Remove the asset's kept record arrays (the caller commits): before newer ones are kept, and
+    with the asset's deletion (they live in the twin-curve store under a key, not a foreign key, so
+    nothing else removes them)."""
+    s.execute(delete(TwinCurveRow).where(TwinCurveRow.key.startswith(_records_prefix(asset_id))))
 
 
 def asset_records(s: Session, asset: Asset, ctx: TwinContext, table: WearRateTable, key: str, basis: str) -> AssetRecords:
@@ -347,8 +353,7 @@ def asset_records(s: Session, asset: Asset, ctx: TwinContext, table: WearRateTab
     records and analyses. Added to the session under ``key`` in place of the asset's older ones (the
     caller commits). Reading and grouping 10,000 rows is most of an update's time; an inspection
     change leaves them as they were, and a new record (a day's, in service) adds one row."""
-    prefix = f"{RECORDS_PREFIX}{asset.id}-"
-    row = s.scalar(select(TwinCurveRow).where(TwinCurveRow.key.startswith(prefix)).order_by(TwinCurveRow.id.desc()).limit(1))
+    row = s.scalar(select(TwinCurveRow).where(TwinCurveRow.key.startswith(_records_prefix(asset.id))).order_by(TwinCurveRow.id.desc()).limit(1))
     found = None if row is None else row.key
     kept = _parsed(s, row, AssetRecords.from_arrays)
     if kept is not None and found == key:
@@ -356,7 +361,7 @@ def asset_records(s: Session, asset: Asset, ctx: TwinContext, table: WearRateTab
     records = _appended(s, asset.id, ctx, table, kept) if kept is not None and kept.basis == basis else None
     if records is None:
         records = _read_records(s, asset.id, ctx, table, basis)
-    s.execute(delete(TwinCurveRow).where(TwinCurveRow.key.startswith(prefix)))
+    forget_asset(s, asset.id)
     s.add(TwinCurveRow(key=key, arrays=_to_bytes(records.to_arrays(), key)))
     return records
 
@@ -396,7 +401,8 @@ def _read_rows(s: Session, asset_id: int, ctx: TwinContext, which: ColumnElement
         return np.where(np.isnan(values), default, values)
 
     # issue 17's fitted torque, else the record's given torque, else the nominal
-    torque = np.where(np.isfinite(column(7)), column(7), column(2, nominal_nm))
+    fitted = column(7)
+    torque = np.where(np.isfinite(fitted), fitted, column(2, nominal_nm))
     return _Rows(column(0), column(1, nominal_rpm), torque, column(3), column(4), column(5), list(cols[6]))
 
 

@@ -249,18 +249,10 @@ def _reference_depth(table: WearRateTable, u_h: NDArray[np.float64], rate_um_h: 
 def row_interp(rows: NDArray[np.float64], depth_um: NDArray[np.float64], h: NDArray[np.float64]) -> NDArray[np.float64]:
     """rows[j](h[..., j]) by linear interpolation on the uniform ``depth_um``, constant beyond it.
     ``rows`` is (M, D), ``h`` is (..., M)."""
-    return interp_in_steps(rows, (h - depth_um[0]) / (depth_um[1] - depth_um[0]))
-
-
-def interp_in_steps(rows: NDArray[np.float64], q: NDArray[np.float64],
-                    work: tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.float64]] | None = None) -> NDArray[np.float64]:
-    """rows[j] at q[..., j] grid steps from its first node, linear, constant beyond the ends. ``q``
-    is overwritten (clipped, then the fractions); ``work``: (index, lower, out) arrays of q's shape
-    to fill instead of new ones (a caller that calls this on millions of points, again and again,
-    keeps them: fresh ones are page-faulted in anew each time)."""
+    q = (h - depth_um[0]) / (depth_um[1] - depth_um[0])  # in grid steps
     last = rows.shape[1] - 1
     np.clip(q, 0.0, last, out=q)
-    index, lo, out = work if work is not None else (np.empty(q.shape, dtype=np.intp), np.empty(q.shape), np.empty(q.shape))
+    index, lo, out = np.empty(q.shape, dtype=np.intp), np.empty(q.shape), np.empty(q.shape)
     # in place where it can be, and values[1:] for the upper neighbours: the update runs this on
     # millions of points, and each pass and temporary array left out is a tenth of its time
     np.copyto(index, q, casting="unsafe")  # floor: q >= 0

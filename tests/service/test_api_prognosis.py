@@ -128,17 +128,21 @@ def test_inspections_on_the_wear_trend_and_in_reports(client, keys, asset) -> No
     assert "inspection (95 % error bar)" in svg and "no wear estimates yet" not in svg
 
 
-def test_prognosis_answer_is_kept_until_an_input_changes(client, keys, asset, settings, monkeypatch) -> None:
+def _forbid(monkeypatch, name: str, why: str) -> None:
+    """Make ``service.prognosis.<name>`` fail the test with ``why`` if it is called."""
     from service import prognosis
 
+    def forbidden(*_args, **_kwargs):
+        raise AssertionError(why)
+
+    monkeypatch.setattr(prognosis, name, forbidden)
+
+
+def test_prognosis_answer_is_kept_until_an_input_changes(client, keys, asset, settings, monkeypatch) -> None:
     _add_analyses(settings, asset["id"])
     url = f"/api/v1/assets/{asset['id']}/prognosis"
     first = _prepared(client, url, keys["read"]).json()
-
-    def no_update(*_args, **_kwargs):
-        raise AssertionError("the update ran although no input changed")
-
-    monkeypatch.setattr(prognosis, "update", no_update)
+    _forbid(monkeypatch, "update", "the update ran although no input changed")
     assert client.get(url, headers=h(keys["read"])).json() == first
     # a re-analysis rewrites an analysis in place (a new created_at and depth): the update runs again
     _reanalyse_first(settings, asset["id"])
@@ -156,11 +160,7 @@ def test_an_inspection_change_reuses_the_asset_record_arrays(client, keys, asset
     _add_analyses(settings, asset["id"])
     url = f"/api/v1/assets/{asset['id']}/prognosis"
     first = _prepared(client, url, keys["read"]).json()
-
-    def no_read(*_args, **_kwargs):
-        raise AssertionError("the records were read again although only an inspection changed")
-
-    monkeypatch.setattr(prognosis, "_read_records", no_read)
+    _forbid(monkeypatch, "_read_records", "the records were read again although only an inspection changed")
     assert client.post(f"/api/v1/assets/{asset['id']}/inspections", json=INSPECTION, headers=h(keys["admin"])).status_code == 201
     inspected = client.get(url, headers=h(keys["read"])).json()
     assert inspected["inputs"]["inspections"] == 1 and inspected["inputs"]["records"] == first["inputs"]["records"]
