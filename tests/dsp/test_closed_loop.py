@@ -29,11 +29,6 @@ OFF_GRID = {
 }
 
 
-@pytest.fixture(scope="session")
-def curve_cache(tmp_path_factory):
-    return tmp_path_factory.mktemp("curves")
-
-
 @pytest.mark.contract
 def test_closed_loop_same_model(curve_cache) -> None:
     figures = summary(run_cases(20, curve_cache))

@@ -76,7 +76,7 @@ def test_download_unicode_filename_rfc6266(client, keys, asset) -> None:
     assert unquote(disposition.split("filename*=UTF-8''")[1]) == "振动.wav"
 
 
-NAMES = [(b"line\nbreak.wav", "line_break.wav"), (b"nul\x00byte.wav", "nul_byte.wav"),
+NAMES = [(b"nul\x00byte.wav", "nul_byte.wav"),
          (b"../../etc/passwd.wav", "passwd.wav"), (b"tab\tdel\x7f.wav", "tab_del_.wav")]
 
 
@@ -93,6 +93,16 @@ def test_filename_with_control_characters(client, keys, asset) -> None:
         got = _download(client, keys, record["id"])
         assert got.content == wav and got.headers["content-disposition"] == f'attachment; filename="{stored}"'
         assert client.get(f"/api/v1/records/{record['id']}", headers=h(keys["read"])).json()["filename"] == stored
+
+
+def test_filename_with_a_line_break_is_a_malformed_form(client, keys, asset) -> None:
+    """A bare LF inside a part's header breaks the header's framing (RFC 7578 headers end in CR LF):
+    the multipart parser refuses it as malformed, so the form is refused whole and nothing is stored."""
+    body, ctype = _raw_multipart(b"line\nbreak.wav", synthetic_wav(0.0, 0))
+    r = client.post(f"/api/v1/assets/{asset['id']}/records", content=body,
+                    headers={**h(keys["write"]), "Content-Type": ctype})
+    assert "multipart body is malformed" in _problem(r, 422)
+    assert _count(client, keys, asset) == 0
 
 
 def test_filename_helpers() -> None:
