@@ -259,6 +259,10 @@ class ReportSchedule(Base):
     webhook_url: Mapped[str | None] = mapped_column(String(500))
     enabled: Mapped[bool] = mapped_column(Boolean, default=True, nullable=False)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+    #: signs the webhook's body (X-Gearwatch-Signature), as a subscription's secret does; never shown
+    secret: Mapped[str | None] = mapped_column(Text)
+    #: why the outbound policy refuses ``webhook_url`` (found at the service's start); NULL: it does not
+    outbound_refused: Mapped[str | None] = mapped_column(String(300))
 
 
 class Report(Base):
@@ -305,6 +309,8 @@ class OutboxMessage(Base):
     #: foreign keys: the delivery log outlives neither and is never rewritten by a delete)
     subscription_id: Mapped[int | None] = mapped_column(Integer)
     event_id: Mapped[int | None] = mapped_column(Integer)
+    #: the report schedule a report's webhook is for (its secret signs it); a plain number likewise
+    schedule_id: Mapped[int | None] = mapped_column(Integer)
 
 
 class Subscription(Base):
@@ -323,6 +329,8 @@ class Subscription(Base):
     secret: Mapped[str | None] = mapped_column(Text)
     created_by: Mapped[str | None] = mapped_column(String(200))
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+    #: why the outbound policy refuses a webhook's ``target`` (found at the service's start); NULL: it does not
+    outbound_refused: Mapped[str | None] = mapped_column(String(300))
 
 
 class AnalysisView(Base):

@@ -4,7 +4,8 @@ Every error answers as RFC 9457 problem+json from one hierarchy (:class:`service
 and the twin's and DSP's errors, which are the user's input errors). Every ``/api`` route needs an
 API key of the right scope (``X-API-Key`` or ``Authorization: Bearer``). The database is created and
 migrated when the app starts, and the blob store's housekeeping runs then in a thread of its own
-(it is safe beside uploads, also of other processes: ``service.jobs.housekeeping``).
+(it is safe beside uploads, also of other processes: ``service.jobs.housekeeping``); the stored
+webhook targets are checked against the outbound policy then (``service.notify.stored_targets``).
 """
 
 from __future__ import annotations
@@ -49,6 +50,8 @@ from service.access.gate import ApiGate, check_metrics_access
 from service.api.deps import SessionDep
 from service.errors import ServiceError, database_unavailable, problem, validation_detail
 from service.jobs.housekeeping import housekeep
+from service.notify.outbound import OutboundPolicy
+from service.notify.stored_targets import recheck as recheck_stored_targets
 from service.metrics import Metrics, RequestMetrics
 from service.monitor import CODE_VERSION, Monitor
 from service.web.sessions import WebSessions, load_secret
@@ -89,6 +92,9 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         app.state.monitor = Monitor(settings, app.state.sessions)
         app.state.metrics = Metrics(app.state.sessions)
         app.state.web_sessions = WebSessions(app.state.sessions, load_secret(settings), settings.session_ttl_s)
+        app.state.outbound = OutboundPolicy.parse(settings.outbound_allow)
+        with app.state.sessions() as s:
+            recheck_stored_targets(s, app.state.outbound)
         app.state.queue = None
         if settings.queue_url:
             from service.jobs.queue import Queue

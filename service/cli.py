@@ -796,6 +796,7 @@ def scheduler_cmd(once: Annotated[bool, typer.Option(
     sessions = _sessions()
     settings = Settings()
     if once:
+        from service.notify.channels import senders
         from service.notify.outbox import Outbox
         from service.jobs.scheduler import ReportRunner
 
@@ -804,7 +805,8 @@ def scheduler_cmd(once: Annotated[bool, typer.Option(
         made = ReportRunner(sessions).run_due()
         with sessions() as s:
             stepped = tick(s)
-        drained = Outbox(sessions, settings.outbox_backoff_s).drain()
+        drained = Outbox(sessions, settings.outbox_backoff_s, senders=senders(settings),
+                         claim_lease_s=settings.outbox_claim_lease_s).drain()
         out.print(f"{len(made)} report(s) built; asset alarm rules stepped on {stepped} asset(s); "
                   f"{drained.delivered} notification(s) delivered"
                   + (f", {drained.failed} to be retried" if drained.failed else ""))

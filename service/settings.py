@@ -51,7 +51,13 @@ class Settings(BaseSettings):
     Alarm notifications (``service.notify.channels``): ``GEARWATCH_SMTP_URL`` (``smtp://user:pass@host:port``
     or ``smtps://``; STARTTLS when the server offers it), ``GEARWATCH_SMTP_FROM`` (the sender address),
     ``GEARWATCH_MQTT_URL`` (``mqtt://user:pass@host:port`` or ``mqtts://``), ``GEARWATCH_PUBLIC_URL``
-    (where people reach the dashboard: the e-mails link to the asset page under it).
+    (where people reach the dashboard: the e-mails link to the asset page under it). These servers
+    are the operator's, so the outbound policy does not apply to them.
+
+    ``GEARWATCH_OUTBOUND_ALLOW``: what webhooks (of subscriptions and report schedules) may reach
+    beyond globally routable addresses: comma-separated CIDRs and host names, e.g.
+    ``10.20.0.0/16,hooks.plant.internal`` (``service.notify.outbound``); empty, none. Only the
+    environment sets it: a target given through the API never widens it.
 
     ``GEARWATCH_QUEUE_URL``: ``redis://...`` or ``amqp://...`` selects queued mode (uploads are
     analysed by ``gearwatch worker`` processes through Dramatiq); unset, embedded mode.
@@ -107,6 +113,8 @@ class Settings(BaseSettings):
     smtp_from: str = "gearwatch@localhost"
     mqtt_url: SecretStr | None = None
     public_url: str = "http://127.0.0.1:8000"
+    #: checked (each entry a CIDR or a host name) when the outbound policy is built from it, at start
+    outbound_allow: str = ""
     #: The wear-rate table of the prognosis (issue 24): grid cells of each simulate_wear run, the
     #: speed and torque factors on the nominal point, and the deepest tabulated depth (um).
     wear_table_profile_cells: int = Field(default=20, ge=4, le=2000)

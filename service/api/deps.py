@@ -1,5 +1,5 @@
-"""Dependencies shared by the routers: the request's database session, the app's monitor, and API
-key scopes. Module-level, because FastAPI resolves the annotations of route signatures here."""
+"""Dependencies shared by the routers: the request's database session, the app's monitor and
+outbound policy, and API key scopes. Module-level, because FastAPI resolves the annotations of route signatures here."""
 
 from __future__ import annotations
 
@@ -12,6 +12,7 @@ from sqlalchemy.orm import Session
 from service.access.gate import principal
 from service.access.keys import Principal
 from service.monitor import Monitor
+from service.notify.outbound import OutboundPolicy
 
 
 def get_session(request: Request) -> Iterator[Session]:
@@ -43,3 +44,11 @@ def get_monitor(request: Request) -> Monitor:
 
 
 MonitorDep = Annotated[Monitor, Depends(get_monitor)]
+
+
+def get_outbound(request: Request) -> OutboundPolicy:
+    """The app's outbound policy (``GEARWATCH_OUTBOUND_ALLOW``), which every webhook target saved passes."""
+    return request.app.state.outbound
+
+
+OutboundDep = Annotated[OutboundPolicy, Depends(get_outbound)]

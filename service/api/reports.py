@@ -12,10 +12,11 @@ from sqlalchemy import func, select
 
 from db.models import Asset, Report, ReportSchedule
 
-from service.api.deps import SessionDep, scope
+from service.api.deps import OutboundDep, SessionDep, scope
 from service.errors import NotAcceptable, NotFound, ServiceError
 from service.reports.health import build_report, default_period
 from service.jobs.scheduler import check_schedule
+from service.notify.outbox import abandon_waiting
 from service.storage import commit_unique, get_or_404
 from service.params import DbInt
 from service.web.guard import stored_document
@@ -24,6 +25,9 @@ from service.fleet.export import negotiate
 router = APIRouter(prefix="/api/v1", tags=["reports"])
 
 FORMATS = ("json", "html")
+WEBHOOK_URL = ("receives each report's JSON summary: http or https, no credentials, to an address the outbound "
+               "policy admits (GEARWATCH_OUTBOUND_ALLOW opens private ones)")
+SECRET = "write-only: signs each webhook body, X-Gearwatch-Signature: sha256=<hex HMAC-SHA256>"
 
 
 class ScheduleCreate(BaseModel):
@@ -34,7 +38,8 @@ class ScheduleCreate(BaseModel):
     interval_s: DbInt | None = Field(default=None, description="Or a fixed period in seconds (>= 60).")
     anchor: datetime | None = Field(default=None, description="Start of the first period (default: now).")
     format: str = Field(default="html", pattern="^(json|html)$")
-    webhook_url: str | None = Field(default=None, max_length=500, pattern="^https?://")
+    webhook_url: str | None = Field(default=None, max_length=500, description=WEBHOOK_URL)
+    secret: str | None = Field(default=None, min_length=16, max_length=500, description=SECRET)
     enabled: bool = True
 
 
@@ -42,11 +47,11 @@ class ScheduleUpdate(BaseModel):
     model_config = ConfigDict(extra="forbid")
     # left out: unchanged; null is refused (422), as a schedule is on or off
     enabled: bool = Field(default=None)
-    webhook_url: str | None = Field(default=None, max_length=500, pattern="^https?://")
+    webhook_url: str | None = Field(default=None, max_length=500, description=WEBHOOK_URL)
+    secret: str | None = Field(default=None, min_length=16, max_length=500, description=SECRET + "; null removes it")
 
 
 class SchedulePublic(BaseModel):
-    model_config = ConfigDict(from_attributes=True)
     id: int
     name: str
     asset_id: int | None
@@ -55,8 +60,12 @@ class SchedulePublic(BaseModel):
     anchor: datetime
     format: str
     webhook_url: str | None
+    has_secret: bool
     enabled: bool
     created_at: datetime
+    outbound_refused: bool = Field(description="the outbound policy refuses the webhook_url (found at the "
+                                   "service's start): nothing is delivered to it until the policy allows it")
+    outbound_refused_reason: str | None = Field(description="why, when refused")
 
 
 class ReportBody(BaseModel):
@@ -71,6 +80,13 @@ def _utc(t: datetime | None) -> datetime | None:
     return t.replace(tzinfo=timezone.utc) if t.tzinfo is None else t.astimezone(timezone.utc)
 
 
+def _schedule_public(row: ReportSchedule) -> dict[str, Any]:
+    return {"id": row.id, "name": row.name, "asset_id": row.asset_id, "cron": row.cron, "interval_s": row.interval_s,
+            "anchor": row.anchor, "format": row.format, "webhook_url": row.webhook_url,
+            "has_secret": bool(row.secret), "enabled": row.enabled, "created_at": row.created_at,
+            "outbound_refused": row.outbound_refused is not None, "outbound_refused_reason": row.outbound_refused}
+
+
 def _report_public(r: Report) -> dict[str, Any]:
     return {"id": r.id, "schedule_id": r.schedule_id, "asset_id": r.asset_id, "period_start": r.period_start.isoformat(),
             "period_end": r.period_end.isoformat(), "created_at": r.created_at.isoformat(),
@@ -80,46 +96,65 @@ def _report_public(r: Report) -> dict[str, Any]:
 
 @router.post("/report-schedules", status_code=201, response_model=SchedulePublic, operation_id="createReportSchedule",
              dependencies=[scope("write")])
-def create_schedule(body: ScheduleCreate, session: SessionDep) -> Any:
+def create_schedule(body: ScheduleCreate, session: SessionDep, policy: OutboundDep) -> Any:
+    """A report schedule; a ``webhook_url`` the outbound policy refuses is a 422, the secret is
+    never shown again."""
     check_schedule(body.cron, body.interval_s)
+    if body.webhook_url is not None:
+        policy.admit(body.webhook_url, field="webhook_url")
     if body.asset_id is not None and session.get(Asset, body.asset_id) is None:
         raise NotFound(f"no asset with id {body.asset_id}")
     row = ReportSchedule(name=body.name, asset_id=body.asset_id, cron=body.cron, interval_s=body.interval_s,
                          anchor=_utc(body.anchor) or datetime.now(timezone.utc), format=body.format,
-                         webhook_url=body.webhook_url, enabled=body.enabled)
+                         webhook_url=body.webhook_url, secret=body.secret, enabled=body.enabled)
     session.add(row)
     commit_unique(session, f"a report schedule named {body.name!r} exists already")
-    return row
+    return _schedule_public(row)
 
 
 @router.get("/report-schedules", operation_id="listReportSchedules", dependencies=[scope("read")])
 def list_schedules(session: SessionDep, limit: Annotated[int, Query(ge=1, le=1000)] = 50,
-                   offset: Annotated[DbInt, Query(ge=0)] = 0) -> dict[str, Any]:
-    count = session.scalar(select(func.count(ReportSchedule.id))) or 0
-    rows = session.scalars(select(ReportSchedule).order_by(ReportSchedule.id).limit(limit).offset(offset)).all()
-    return {"data": [SchedulePublic.model_validate(r).model_dump(mode="json") for r in rows], "count": int(count)}
+                   offset: Annotated[DbInt, Query(ge=0)] = 0,
+                   outbound_refused: Annotated[bool | None, Query(
+                       description="true: only those whose webhook_url the outbound policy refuses; "
+                                   "false: the others")] = None) -> dict[str, Any]:
+    cond = [] if outbound_refused is None else [
+        ReportSchedule.outbound_refused.is_not(None) if outbound_refused else ReportSchedule.outbound_refused.is_(None)]
+    count = session.scalar(select(func.count(ReportSchedule.id)).where(*cond)) or 0
+    rows = session.scalars(select(ReportSchedule).where(*cond).order_by(ReportSchedule.id)
+                           .limit(limit).offset(offset)).all()
+    return {"data": [SchedulePublic.model_validate(_schedule_public(r)).model_dump(mode="json") for r in rows],
+            "count": int(count)}
 
 
 @router.get("/report-schedules/{schedule_id}", response_model=SchedulePublic, operation_id="getReportSchedule",
             dependencies=[scope("read")])
 def get_schedule(schedule_id: DbInt, session: SessionDep) -> Any:
-    return get_or_404(session, ReportSchedule, schedule_id)
+    return _schedule_public(get_or_404(session, ReportSchedule, schedule_id))
 
 
 @router.patch("/report-schedules/{schedule_id}", response_model=SchedulePublic, operation_id="updateReportSchedule",
               dependencies=[scope("write")])
-def update_schedule(schedule_id: DbInt, body: ScheduleUpdate, session: SessionDep) -> Any:
+def update_schedule(schedule_id: DbInt, body: ScheduleUpdate, session: SessionDep, policy: OutboundDep) -> Any:
+    """Switch a schedule on or off, change its webhook (checked by the outbound policy, 422) or its secret."""
     row = get_or_404(session, ReportSchedule, schedule_id)
-    for k, v in body.model_dump(exclude_unset=True).items():
+    changes = body.model_dump(exclude_unset=True)
+    if "webhook_url" in changes:
+        if changes["webhook_url"] is not None:
+            policy.admit(changes["webhook_url"], field="webhook_url")
+        row.outbound_refused = None  # a new target, which the policy admits now
+    for k, v in changes.items():
         setattr(row, k, v)
     session.commit()
-    return row
+    return _schedule_public(row)
 
 
 @router.delete("/report-schedules/{schedule_id}", status_code=204, operation_id="deleteReportSchedule",
                dependencies=[scope("admin")])
 def delete_schedule(schedule_id: DbInt, session: SessionDep) -> Response:
+    """Delete a schedule (its reports stay); its webhooks still waiting are given up."""
     session.delete(get_or_404(session, ReportSchedule, schedule_id))
+    abandon_waiting(session, f"report schedule {schedule_id} was deleted", schedule_id=schedule_id)
     session.commit()
     return Response(status_code=204)
 

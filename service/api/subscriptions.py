@@ -10,7 +10,7 @@ from fastapi import APIRouter, Query, Response
 from pydantic import BaseModel, ConfigDict, Field
 
 from service.notify import subscriptions as notifications
-from service.api.deps import SessionDep, scope
+from service.api.deps import OutboundDep, SessionDep, scope
 from service.access.keys import Principal
 from service.params import DbInt
 
@@ -26,8 +26,8 @@ class SubscriptionCreate(BaseModel):
     kinds: list[str] | None = Field(default=None, max_length=5, description="event kinds (raised, escalated, "
                                     "acknowledged, shelved, cleared); null: all")
     channel: str = Field(description="'webhook', 'email' or 'mqtt'")
-    target: str = Field(max_length=500, description="a URL (webhook), an e-mail address, or an MQTT topic prefix "
-                        "(no '#' or '+')")
+    target: str = Field(max_length=500, description="a URL (webhook: http or https, no credentials, to an address "
+                        "the outbound policy admits), an e-mail address, or an MQTT topic prefix (no '#' or '+')")
     secret: str | None = Field(default=None, min_length=16, max_length=500, description="webhook only, write-only: "
                                "signs each body, X-Gearwatch-Signature: sha256=<hex HMAC-SHA256>")
 
@@ -42,6 +42,9 @@ class SubscriptionPublic(BaseModel):
     has_secret: bool
     created_by: str | None
     created_at: datetime
+    outbound_refused: bool = Field(description="the outbound policy refuses the webhook's target (found at the "
+                                   "service's start): nothing is delivered to it until the policy allows it")
+    outbound_refused_reason: str | None = Field(description="why, when refused")
 
 
 class SubscriptionsPublic(BaseModel):
@@ -69,15 +72,17 @@ class DeliveriesPublic(BaseModel):
 
 
 @router.post("/subscriptions", status_code=201, response_model=SubscriptionPublic, operation_id="createSubscription")
-def create_subscription(body: SubscriptionCreate, session: SessionDep,
+def create_subscription(body: SubscriptionCreate, session: SessionDep, policy: OutboundDep,
                         who: Annotated[Principal, scope("admin")]) -> Any:
-    """Subscribe a channel to the alarm events of a subtree; the secret is never shown again."""
-    return notifications.create_subscription(session, body.model_dump(), who.name)
+    """Subscribe a channel to the alarm events of a subtree; the secret is never shown again. A
+    webhook target the outbound policy refuses is a 422."""
+    return notifications.create_subscription(session, body.model_dump(), who.name, policy=policy)
 
 
 @router.get("/subscriptions", response_model=SubscriptionsPublic, operation_id="listSubscriptions")
-def list_subscriptions(session: SessionDep) -> Any:
-    data = notifications.list_subscriptions(session)
+def list_subscriptions(session: SessionDep, outbound_refused: Annotated[bool | None, Query(
+        description="true: only those whose target the outbound policy refuses; false: the others")] = None) -> Any:
+    data = notifications.list_subscriptions(session, outbound_refused=outbound_refused)
     return {"data": data, "count": len(data)}
 
 

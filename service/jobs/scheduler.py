@@ -136,7 +136,7 @@ class ReportRunner:
                 s.flush()  # the report's id, for its webhook
                 if sched.webhook_url:
                     enqueue(s, "webhook", sched.webhook_url, {"report_id": report.id, "schedule": sched.name,
-                                                              **report.summary})
+                                                              **report.summary}, schedule_id=sched.id)
                 s.commit()
             except IntegrityError:
                 s.rollback()  # made by another scheduler: idempotent
@@ -158,7 +158,8 @@ class Scheduler:
 
     def __init__(self, sessions: sessionmaker[Session], settings: Settings, queue: Queue | None = None) -> None:
         self.runner = ReportRunner(sessions)
-        self.outbox = Outbox(sessions, settings.outbox_backoff_s, senders(settings), settings.outbox_claim_lease_s)
+        self.outbox = Outbox(sessions, settings.outbox_backoff_s, senders=senders(settings),
+                             claim_lease_s=settings.outbox_claim_lease_s)
         blobs = open_blob_store(settings)
 
         def alarm_tick() -> None:

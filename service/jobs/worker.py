@@ -122,9 +122,11 @@ def make_reports(rt: Runtime) -> None:
 
 
 def drain_outbox(rt: Runtime) -> None:
+    from service.notify.channels import senders
     from service.notify.outbox import Outbox
 
-    Outbox(rt.sessions, rt.settings.outbox_backoff_s).drain()
+    Outbox(rt.sessions, rt.settings.outbox_backoff_s, senders=senders(rt.settings),
+           claim_lease_s=rt.settings.outbox_claim_lease_s).drain()
 
 
 def declare(broker: dramatiq.Broker, settings: Settings) -> dict[str, dramatiq.Actor]:

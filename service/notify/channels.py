@@ -1,11 +1,14 @@
-"""The senders of alarm notifications beside the webhook (``service.notify.outbox.send_webhook``): e-mail
-over SMTP and MQTT. Each turns one outbox delivery into one message, the same bytes on every
+"""The senders of the outbox's messages: webhooks (through the outbound policy,
+``service.notify.outbound``), e-mail over SMTP and MQTT. Each turns one outbox delivery into one
+message, the same bytes on every
 attempt, carrying the delivery id (an ``X-Gearwatch-Delivery`` header and the ``Message-ID`` of
 an e-mail; the ``gearwatch-delivery`` user property of an MQTT v5 publication), so a receiver can
 deduplicate a message sent again after a crash between sending and recording it.
 
 A failure raises :class:`service.notify.outbox.DeliveryFailed`; an unreachable server says
-``server_down``, so the drain leaves that channel's other messages for its next tick.
+``server_down``, so the drain leaves that channel's other messages for its next tick. The SMTP
+server and the MQTT broker are the operator's (set in the environment), so the outbound policy,
+which guards the targets that API users give, does not apply to them.
 """
 
 from __future__ import annotations
@@ -25,7 +28,8 @@ from typing import Any
 from urllib.parse import unquote, urlsplit
 
 from service.errors import ServiceError
-from service.notify.outbox import DELIVERY_HEADER, SENDERS, Delivery, DeliveryFailed, Sender
+from service.notify.outbound import OutboundFailed, OutboundPolicy
+from service.notify.outbox import DELIVERY_HEADER, SIGNATURE_HEADER, Delivery, DeliveryFailed, Sender, signature
 from service.settings import Settings
 
 TIMEOUT_S = 10.0
@@ -57,6 +61,25 @@ def server_url(url: str, schemes: Mapping[str, int], setting: str) -> ServerUrl:
     return ServerUrl(parts.scheme, parts.hostname, port or schemes[parts.scheme],
                      None if parts.username is None else unquote(parts.username),
                      None if parts.password is None else unquote(parts.password))
+
+
+# -- webhook ----------------------------------------------------------------------------------------
+class WebhookSender:
+    """POSTs the body as JSON to the target URL through the outbound policy, signed
+    (``X-Gearwatch-Signature``) when the delivery has a secret; a 2xx is delivered. A failure says
+    only its class (``service.notify.outbound.FailureKind``): the delivery log is read over the API."""
+
+    def __init__(self, policy: OutboundPolicy, timeout_s: float = TIMEOUT_S) -> None:
+        self.policy, self.timeout_s = policy, timeout_s
+
+    def __call__(self, d: Delivery) -> None:
+        headers = {"Content-Type": "application/json", "User-Agent": "gearwatch", DELIVERY_HEADER: str(d.id)}
+        if d.secret:
+            headers[SIGNATURE_HEADER] = signature(d.secret, d.body)
+        try:
+            self.policy.post(d.target, d.body, headers, timeout_s=self.timeout_s)
+        except OutboundFailed as exc:
+            raise DeliveryFailed(str(exc), server_down=exc.kind in ("unreachable", "timeout")) from None
 
 
 # -- e-mail -----------------------------------------------------------------------------------------
@@ -212,7 +235,8 @@ class MqttSender:
 
 
 def senders(settings: Settings) -> dict[str, Sender]:
-    """Every channel's sender, configured from the settings."""
+    """Every channel's sender, configured from the settings (a :class:`ServiceError` quoting a bad
+    entry of ``GEARWATCH_OUTBOUND_ALLOW``)."""
     secret = lambda v: None if v is None else v.get_secret_value()  # noqa: E731
-    return {**SENDERS, "email": EmailSender(secret(settings.smtp_url), settings.smtp_from, settings.public_url),
+    return {"webhook": WebhookSender(OutboundPolicy.parse(settings.outbound_allow)), "email": EmailSender(secret(settings.smtp_url), settings.smtp_from, settings.public_url),
             "mqtt": MqttSender(secret(settings.mqtt_url))}

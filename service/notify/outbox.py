@@ -20,8 +20,6 @@ import hashlib
 import hmac
 import json
 import logging
-import urllib.error
-import urllib.request
 from collections.abc import Callable, Mapping
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -31,18 +29,18 @@ from typing import Any
 from sqlalchemy import or_, select, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from db.models import OutboxMessage, Subscription
+from db.models import OutboxMessage, ReportSchedule, Subscription
 
 from service.errors import ServiceError
+from service.notify.outbound import TIMEOUT_S
 
 log = logging.getLogger("gearwatch.outbox")
 
 DELIVERY_HEADER = "X-Gearwatch-Delivery"
 SIGNATURE_HEADER = "X-Gearwatch-Signature"
-WEBHOOK_TIMEOUT_S = 10.0
 #: A claimed row is another drainer's again after this (a drainer killed mid-delivery); longer
 #: than any one delivery takes.
-CLAIM_LEASE_S = 6 * WEBHOOK_TIMEOUT_S
+CLAIM_LEASE_S = 6 * TIMEOUT_S
 MAX_ATTEMPTS = 20
 #: With the default 30 s first backoff: 7 attempts within an hour, then one an hour (~14 h in all).
 MAX_BACKOFF_S = 3600.0
@@ -60,14 +58,14 @@ class DeliveryFailed(ServiceError):
         self.server_down = server_down
 
 
-#: The channels a message may name (their senders: ``SENDERS`` here, ``service.notify.channels`` for all).
+#: The channels a message may name (their senders: ``service.notify.channels.senders``).
 CHANNELS = ("webhook", "email", "mqtt")
 
 
 @dataclass(frozen=True, slots=True)
 class Delivery:
     """One attempt's view of a message: what a sender needs. ``body`` is the same bytes on every
-    attempt; ``secret`` is the subscription's webhook secret (None for a report's webhook)."""
+    attempt; ``secret`` signs a webhook: its subscription's or its report schedule's (None: unsigned)."""
 
     id: int
     channel: str
@@ -89,43 +87,31 @@ def signature(secret: str, body: bytes) -> str:
     return "sha256=" + hmac.new(secret.encode(), body, hashlib.sha256).hexdigest()
 
 
-def send_webhook(d: Delivery) -> None:
-    """POST the body as JSON to the target URL (signed when the delivery has a secret); any 2xx
-    answer is a delivery."""
-    url = d.target
-    headers = {"Content-Type": "application/json", "User-Agent": "gearwatch", DELIVERY_HEADER: str(d.id)}
-    if d.secret:
-        headers[SIGNATURE_HEADER] = signature(d.secret, d.body)
-    req = urllib.request.Request(url, data=d.body, method="POST", headers=headers)
-    try:
-        with urllib.request.urlopen(req, timeout=WEBHOOK_TIMEOUT_S) as resp:
-            status = resp.status
-    except urllib.error.HTTPError as exc:
-        raise DeliveryFailed(f"{url} answered HTTP {exc.code}") from None
-    except (urllib.error.URLError, OSError) as exc:
-        raise DeliveryFailed(f"{url} unreachable: {getattr(exc, 'reason', exc)}", server_down=True) from None
-    if not 200 <= status < 300:
-        raise DeliveryFailed(f"{url} answered HTTP {status}")
-
-
-SENDERS: Mapping[str, Sender] = {"webhook": send_webhook}
-
-
 def body_of(payload: dict[str, Any]) -> bytes:
     """The bytes sent for a payload: canonical JSON, so every attempt sends the same."""
     return json.dumps(payload, sort_keys=True, separators=(",", ":"), default=str).encode()
 
 
 def enqueue(s: Session, channel: str, target: str, payload: dict[str, Any], *, subscription_id: int | None = None,
-            event_id: int | None = None) -> OutboxMessage:
+            event_id: int | None = None, schedule_id: int | None = None) -> OutboxMessage:
     """Add a notification to the session's transaction (it is sent once that commits)."""
     if channel not in CHANNELS:
         raise ServiceError(f"outbox channel {channel!r} is unknown; channels: {', '.join(CHANNELS)}")
     msg = OutboxMessage(channel=channel, target=target, payload=payload, attempts=0,
                         next_attempt_at=datetime.now(timezone.utc), subscription_id=subscription_id,
-                        event_id=event_id)
+                        event_id=event_id, schedule_id=schedule_id)
     s.add(msg)
     return msg
+
+
+def abandon_waiting(s: Session, reason: str, *, subscription_id: int | None = None,
+                    schedule_id: int | None = None) -> None:
+    """Give up the messages still waiting of a subscription or a report schedule being deleted (in
+    the caller's transaction): their secret goes with it, and the delivery log stays."""
+    o = OutboxMessage
+    of = o.subscription_id == subscription_id if subscription_id is not None else o.schedule_id == schedule_id
+    s.execute(update(o).where(of, o.delivered_at.is_(None), o.abandoned_at.is_(None))
+              .values(abandoned_at=datetime.now(timezone.utc), last_error=reason))
 
 
 @dataclass(frozen=True, slots=True)
@@ -140,8 +126,8 @@ class Drained:
 class Outbox:
     """Drains the outbox of one database with the given senders (one per channel)."""
 
-    def __init__(self, sessions: sessionmaker[Session], backoff_s: float = 30.0,
-                 senders: Mapping[str, Sender] = SENDERS, claim_lease_s: float = CLAIM_LEASE_S) -> None:
+    def __init__(self, sessions: sessionmaker[Session], backoff_s: float = 30.0, *,
+                 senders: Mapping[str, Sender], claim_lease_s: float = CLAIM_LEASE_S) -> None:
         self.sessions = sessions
         self.backoff_s = backoff_s
         self.senders = senders
@@ -201,9 +187,11 @@ class Outbox:
 
     def _delivery(self, msg: OutboxMessage) -> Delivery:
         secret = None
-        if msg.subscription_id is not None:
+        if msg.subscription_id is not None or msg.schedule_id is not None:
             with self.sessions() as s:
-                secret = s.scalar(select(Subscription.secret).where(Subscription.id == msg.subscription_id))
+                secret = s.scalar(select(Subscription.secret).where(Subscription.id == msg.subscription_id)
+                                  if msg.subscription_id is not None else
+                                  select(ReportSchedule.secret).where(ReportSchedule.id == msg.schedule_id))
         return Delivery(msg.id, msg.channel, msg.target, body_of(msg.payload), msg.created_at, secret,
                         msg.subscription_id)
 

@@ -4,7 +4,8 @@ A subscription hears the events of the assets at its ``path`` and below whose le
 ``min_level`` (alert < danger) and whose kind is one of ``kinds`` (all when null), by ``channel``:
 
 - ``webhook``: the target URL gets the JSON of the event with its alarm and asset, signed with the
-  subscription's secret (``X-Gearwatch-Signature``);
+  subscription's secret (``X-Gearwatch-Signature``); the URL passes the outbound policy
+  (``service.notify.outbound``) when saved and at every delivery;
 - ``email``: the target address gets a plain-text and an HTML message (``service.notify.channels``);
 - ``mqtt``: the target is a topic prefix; each event goes to ``<prefix>/<path>/<asset_id>/events``,
   and every event of an asset under the path (whatever its kind or level: the state is a mirror,
@@ -22,7 +23,6 @@ from __future__ import annotations
 import re
 from datetime import datetime, timezone
 from typing import Any
-from urllib.parse import urlsplit
 
 from sqlalchemy import func, select, update
 from sqlalchemy.orm import Session
@@ -31,7 +31,8 @@ from db.models import Alarm, AlarmEvent, Analysis, Asset, OutboxMessage, Subscri
 
 from service.errors import InvalidInput
 from service.fleet.hierarchy import check_path, under
-from service.notify.outbox import CHANNELS, enqueue
+from service.notify.outbound import OutboundPolicy
+from service.notify.outbox import CHANNELS, abandon_waiting, enqueue
 from service.storage import get_or_404
 
 LEVELS = ("alert", "danger")
@@ -42,23 +43,14 @@ _ADDRESS = re.compile(r"[A-Za-z0-9.!#$%&'*+/=?^_`{|}~-]+@[A-Za-z0-9](?:[A-Za-z0-
 
 
 # -- checking ---------------------------------------------------------------------------------------
-def check_target(channel: str, target: str) -> str:
-    """The target as stored; 422 quoting it when it is no URL (webhook), address (email) or topic
-    prefix (mqtt: no wildcards ``#``/``+``, no empty level, not ``$``-reserved)."""
+def check_target(channel: str, target: str, policy: OutboundPolicy) -> str:
+    """The target as stored; 422 quoting it when it is no URL that ``policy`` admits (webhook),
+    no address (email) or no topic prefix (mqtt: no wildcards ``#``/``+``, no empty level, not
+    ``$``-reserved)."""
     if not isinstance(target, str) or not target or len(target) > MAX_TARGET:
         raise InvalidInput(f"target={str(target)[:40]!r}: give 1 to {MAX_TARGET} characters")
     if channel == "webhook":
-        try:
-            parts = urlsplit(target)
-            port_ok = parts.port is None or 0 < parts.port < 65536
-        except ValueError:
-            port_ok = False
-            parts = None
-        if parts is None or parts.scheme not in ("http", "https") or not parts.hostname or not port_ok \
-                or any(c.isspace() for c in target):
-            raise InvalidInput(f"target={target!r} is not an http:// or https:// URL with a host, e.g. "
-                               "'https://ops.example.com/gearwatch-hook'")
-        return target
+        return policy.admit(target, field="target")
     if channel == "email":
         if not _ADDRESS.fullmatch(target):
             raise InvalidInput(f"target={target!r} is not an e-mail address like 'ops@example.com'")
@@ -73,7 +65,7 @@ def check_target(channel: str, target: str) -> str:
     return prefix
 
 
-def check_subscription(fields: dict[str, Any]) -> dict[str, Any]:
+def check_subscription(fields: dict[str, Any], policy: OutboundPolicy) -> dict[str, Any]:
     """The fields of a new subscription as stored, or 422 naming the bad one."""
     channel = fields.get("channel")
     if channel not in CHANNELS:
@@ -91,25 +83,33 @@ def check_subscription(fields: dict[str, Any]) -> dict[str, Any]:
     if secret is not None and channel != "webhook":
         raise InvalidInput(f"secret is for webhooks only, not channel={channel!r}")
     return {"path": check_path(fields.get("path", "")), "min_level": level, "kinds": kinds, "channel": channel,
-            "target": check_target(channel, fields.get("target")), "secret": secret}
+            "target": check_target(channel, fields.get("target"), policy), "secret": secret}
 
 
 # -- the API's operations ---------------------------------------------------------------------------
 def subscription_public(sub: Subscription) -> dict[str, Any]:
     return {"id": sub.id, "path": sub.path, "min_level": sub.min_level, "kinds": sub.kinds, "channel": sub.channel,
             "target": sub.target, "has_secret": bool(sub.secret), "created_by": sub.created_by,
-            "created_at": sub.created_at.isoformat()}
+            "created_at": sub.created_at.isoformat(), "outbound_refused": sub.outbound_refused is not None,
+            "outbound_refused_reason": sub.outbound_refused}
 
 
-def create_subscription(s: Session, fields: dict[str, Any], by: str | None = None) -> dict[str, Any]:
-    sub = Subscription(**check_subscription(fields), created_by=by, created_at=datetime.now(timezone.utc))
+def create_subscription(s: Session, fields: dict[str, Any], by: str | None = None, *,
+                        policy: OutboundPolicy) -> dict[str, Any]:
+    sub = Subscription(**check_subscription(fields, policy), created_by=by, created_at=datetime.now(timezone.utc))
     s.add(sub)
     s.commit()
     return subscription_public(sub)
 
 
-def list_subscriptions(s: Session) -> list[dict[str, Any]]:
-    return [subscription_public(sub) for sub in s.scalars(select(Subscription).order_by(Subscription.id))]
+def list_subscriptions(s: Session, *, outbound_refused: bool | None = None) -> list[dict[str, Any]]:
+    """Every subscription; ``outbound_refused``: only those whose target the outbound policy
+    refuses (True) or admits (False)."""
+    q = select(Subscription).order_by(Subscription.id)
+    if outbound_refused is not None:
+        q = q.where(Subscription.outbound_refused.is_not(None) if outbound_refused
+                    else Subscription.outbound_refused.is_(None))
+    return [subscription_public(sub) for sub in s.scalars(q)]
 
 
 def get_subscription(s: Session, sub_id: int) -> dict[str, Any]:
@@ -119,9 +119,7 @@ def get_subscription(s: Session, sub_id: int) -> dict[str, Any]:
 def delete_subscription(s: Session, sub_id: int) -> None:
     """Delete a subscription; its waiting deliveries are given up (the delivery log stays)."""
     sub = get_or_404(s, Subscription, sub_id)
-    o = OutboxMessage
-    s.execute(update(o).where(o.subscription_id == sub_id, o.delivered_at.is_(None), o.abandoned_at.is_(None))
-              .values(abandoned_at=datetime.now(timezone.utc), last_error=f"subscription {sub_id} was deleted"))
+    abandon_waiting(s, f"subscription {sub_id} was deleted", subscription_id=sub_id)
     s.delete(sub)
     s.commit()
 

@@ -38,6 +38,7 @@ from db.session import make_engine, session_factory
 from service.alarms import store as alarm_store
 from service.notify import subscriptions as notifications
 from service.notify.channels import MQTT_DELIVERY_PROPERTY, senders
+from service.notify.outbound import OutboundPolicy
 from service.notify.outbox import DELIVERY_HEADER, SIGNATURE_HEADER, Outbox
 from tests.service.helpers import PRESET, h, synthetic_wav, upload
 
@@ -207,6 +208,13 @@ def _mail_payload(m) -> bytes:
 @pytest.fixture
 def prefix() -> str:
     return f"gwtest-{uuid.uuid4().hex[:10]}"
+
+
+@pytest.fixture(autouse=True)
+def loopback_allowed(monkeypatch) -> None:
+    """The webhook receiver listens on loopback, which the outbound policy refuses by default (also
+    for the scheduler processes started here, which inherit the environment)."""
+    monkeypatch.setenv("GEARWATCH_OUTBOUND_ALLOW", "127.0.0.1/32")
 
 
 @pytest.fixture
@@ -415,7 +423,8 @@ def test_receiver_down_smtp_refusing_and_the_scheduler_killed(settings, sessions
             for channel, target, secret in (("webhook", hook.url, SECRET), ("email", "ops@example.com", None),
                                             ("mqtt", prefix, None)):
                 notifications.create_subscription(s, {"path": "plant", "channel": channel, "target": target,
-                                                      "secret": secret})
+                                                      "secret": secret},
+                                                  policy=OutboundPolicy.parse(settings.outbound_allow))
             alarm_store.acknowledge(s, alarm_id, "operator", "seen")
         _shelve(sessions, alarm_id, 2)
         # the outage, drained in this process (as the scheduler does, on its tick)
@@ -514,7 +523,8 @@ def test_the_broker_restarted(settings, sessions, own_broker, prefix) -> None:
     try:
         asset_id, alarm_id = _alarm(sessions, path="")  # at the root: <prefix>/<asset_id>/...
         with sessions() as s:
-            notifications.create_subscription(s, {"channel": "mqtt", "target": prefix + "/"})
+            notifications.create_subscription(s, {"channel": "mqtt", "target": prefix + "/"},
+                                              policy=OutboundPolicy.parse(settings.outbound_allow))
             alarm_store.acknowledge(s, alarm_id, "operator", "seen")
         assert box.drain().delivered == 2  # the event and the state
         stop()

@@ -26,6 +26,7 @@ from db.models import OutboxMessage, Report, ReportSchedule
 from db.session import make_engine, session_factory
 from service.notify import outbox as outbox_module
 from service.errors import ServiceError
+from service.notify.channels import senders
 from service.notify.outbox import DELIVERY_HEADER, Outbox, body_of, enqueue
 from service.jobs.scheduler import ReportRunner
 
@@ -66,6 +67,13 @@ class Receiver:
         self.server.server_close()
 
 
+@pytest.fixture(autouse=True)
+def loopback_allowed(monkeypatch) -> None:
+    """The receivers listen on loopback, which the outbound policy refuses by default (also for the
+    scheduler processes started here, which inherit the environment)."""
+    monkeypatch.setenv("GEARWATCH_OUTBOUND_ALLOW", "127.0.0.1/32")
+
+
 @pytest.fixture
 def sessions(settings):
     upgrade(settings.database)
@@ -88,14 +96,14 @@ def _drain_until_done(box: Outbox, sessions, timeout_s: float = 20.0) -> None:
 
 
 @pytest.mark.contract
-def test_every_attempt_carries_the_delivery_id_and_the_same_payload(sessions) -> None:
+def test_every_attempt_carries_the_delivery_id_and_the_same_payload(sessions, settings) -> None:
     receiver = Receiver(fail_first=3)
     try:
         with sessions() as s:
             ids = [enqueue(s, "webhook", receiver.url, {"n": n, "nested": {"x": [1.5, None]}}) for n in range(2)]
             s.commit()
             ids = [m.id for m in ids]
-        box = Outbox(sessions, backoff_s=1.0)
+        box = Outbox(sessions, backoff_s=1.0, senders=senders(settings))
         t0 = datetime.now(timezone.utc)
         first = box.drain()
         t1 = datetime.now(timezone.utc)
@@ -122,14 +130,14 @@ def test_every_attempt_carries_the_delivery_id_and_the_same_payload(sessions) ->
 
 
 @pytest.mark.contract
-def test_one_claimant_per_message(sessions) -> None:
+def test_one_claimant_per_message(sessions, settings) -> None:
     receiver = Receiver(delay_s=0.02)
     try:
         with sessions() as s:
             for n in range(30):
                 enqueue(s, "webhook", receiver.url, {"n": n})
             s.commit()
-        boxes = [Outbox(sessions) for _ in range(4)]
+        boxes = [Outbox(sessions, senders=senders(settings)) for _ in range(4)]
         threads = [threading.Thread(target=b.drain) for b in boxes]
         for t in threads:
             t.start()
@@ -142,12 +150,12 @@ def test_one_claimant_per_message(sessions) -> None:
     assert all(m.attempts == 1 and m.delivered_at is not None for m in _pending(sessions))
 
 
-def test_a_message_is_given_up_after_its_attempts(sessions, monkeypatch) -> None:
+def test_a_message_is_given_up_after_its_attempts(sessions, settings, monkeypatch) -> None:
     monkeypatch.setattr(outbox_module, "MAX_ATTEMPTS", 3)
     with sessions() as s:
         enqueue(s, "webhook", "http://127.0.0.1:9/nothing", {"x": 1})
         s.commit()
-    box = Outbox(sessions, backoff_s=0.01)
+    box = Outbox(sessions, backoff_s=0.01, senders=senders(settings))
     for _ in range(3):
         time.sleep(0.05)
         box.drain()
