@@ -8,7 +8,8 @@ database yet, oldest first. The unique constraint on (schedule, period start) ma
 after a restart the first tick builds what came due while it was down (nothing skipped), and a
 second scheduler racing this one loses the insert instead of making a second report. A schedule's
 webhook is an outbox message written in the report's transaction (``service.notify.outbox``), which the
-scheduler delivers on its own tick, with retries that survive restarts. The scheduler also runs
+scheduler delivers on its own tick through the outbound policy (``service.notify.outbound``), signed
+with the schedule's secret when it has one, with retries that survive restarts. The scheduler also runs
 the blob store's housekeeping (``service.jobs.housekeeping``) every ``GEARWATCH_HOUSEKEEPING_INTERVAL_S``.
 In queued mode (a :class:`service.jobs.queue.Queue`) the reports and the outbox are jobs for the workers,
 and a sweeper puts records left ``queued`` past ``GEARWATCH_QUEUE_SWEEP_S`` on the queue again.

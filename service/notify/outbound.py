@@ -52,6 +52,8 @@ FailureKind = Literal["refused_by_policy", "unreachable", "timeout", "http_statu
 
 SETTING = "GEARWATCH_OUTBOUND_ALLOW"
 TIMEOUT_S = 10.0
+#: why a stored target that is no http(s) URL with a host is refused (the API never saves one)
+NOT_HTTP = "not an http or https URL with a host"
 _DEFAULT_PORTS = {"http": 80, "https": 443}
 _HOST_NAME = re.compile(r"[a-z0-9_](?:[a-z0-9_-]{0,62})(?:\.[a-z0-9_](?:[a-z0-9_-]{0,62}))*\.?")
 
@@ -250,7 +252,9 @@ class OutboundPolicy:
             target = self.check(url)
         except OutboundRefused as exc:
             raise OutboundFailed("refused_by_policy", reason=exc.reason) from None
-        except (InvalidInput, Unresolved):
+        except InvalidInput:
+            raise OutboundFailed("refused_by_policy", reason=NOT_HTTP) from None
+        except Unresolved:
             raise OutboundFailed("unreachable") from None
         sent = {**headers, "Host": target.host_header}
         extensions = {"sni_hostname": target.host} if target.scheme == "https" else {}

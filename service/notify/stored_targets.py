@@ -19,7 +19,7 @@ from sqlalchemy.orm import Session
 from db.models import ReportSchedule, Subscription
 
 from service.errors import InvalidInput
-from service.notify.outbound import OutboundPolicy, OutboundRefused, Unresolved
+from service.notify.outbound import NOT_HTTP, OutboundPolicy, OutboundRefused, Unresolved
 
 log = logging.getLogger("gearwatch.outbound")
 
@@ -39,7 +39,7 @@ def _refusal(policy: OutboundPolicy, url: str, previous: str | None) -> str | No
     except OutboundRefused as exc:
         return exc.reason
     except InvalidInput:
-        return "not an http or https URL with a host"
+        return NOT_HTTP
     except Unresolved:
         return previous
     return None

@@ -168,7 +168,7 @@ def test_planted_targets_are_marked_at_start_and_refused_at_delivery_without_a_c
     planted = [f"http://127.0.0.1:{p}/h", f"http://[::1]:{p}/h", f"http://localhost:{p}/h", f"http://0.0.0.0:{p}/h",
                f"http://2130706433:{p}/h", f"http://0x7f.1:{p}/h", f"http://017700000001:{p}/h",
                f"http://127.1:{p}/h", f"http://[::ffff:127.0.0.1]:{p}/h", f"http://user:pw@127.0.0.1:{p}/h",
-               "http://169.254.169.254/latest/meta-data/", f"http://10.0.0.1:{p}/h"]
+               "http://169.254.169.254/latest/meta-data/", f"http://10.0.0.1:{p}/h", f"gopher://127.0.0.1:{p}/h"]
     anchor = datetime.now(timezone.utc) - timedelta(seconds=70)
     with sessions() as s:  # as a database from before the policy holds them
         for i, url in enumerate(planted):
@@ -199,7 +199,9 @@ def test_planted_targets_are_marked_at_start_and_refused_at_delivery_without_a_c
         listener.close()
     errors = {m.last_error for m in _rows(sessions)}
     assert all(e.startswith("refused_by_policy: ") for e in errors), errors
-    assert "refused_by_policy: a loopback address" in errors and "refused_by_policy: a link-local address" in errors
+    assert {"refused_by_policy: a loopback address", "refused_by_policy: a link-local address",
+            "refused_by_policy: credentials in the URL", "refused_by_policy: not an http or https URL with a host",
+            "refused_by_policy: an IPv4-mapped IPv6 address", "refused_by_policy: an unspecified address"} <= errors
 
 
 # -- allowed receivers --------------------------------------------------------------------------------
