@@ -33,7 +33,7 @@ import logging
 import re
 import socket
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 from urllib.parse import urlsplit
 
@@ -121,7 +121,7 @@ class OutboundFailed(ServiceError):
 
 @dataclass(frozen=True, slots=True)
 class Target:
-    """A target the policy admitted: the URL's parts and the addresses checked, in the resolver's order."""
+    """A target URL's parts and (once the policy admitted it) the addresses checked, in the resolver's order."""
 
     url: str
     scheme: str
@@ -158,6 +158,43 @@ def _allow_list(text: str) -> tuple[tuple[IPNetwork, ...], frozenset[str]]:
     return tuple(nets), frozenset(names)
 
 
+def parse_target(url: str, *, field: str = "url") -> Target:
+    """The parts of ``url`` (no addresses yet); :class:`InvalidInput` (422) naming ``field`` when it
+    is no http(s) URL with a host, :class:`OutboundRefused` when it carries credentials."""
+    example = "e.g. 'https://ops.example.com/gearwatch-hook'"
+    try:
+        parts = urlsplit(url)
+        port = parts.port
+    except ValueError:
+        parts, port = None, None
+    if parts is None or parts.scheme not in _DEFAULT_PORTS or not parts.hostname \
+            or any(c.isspace() or ord(c) < 32 or c == "\\" for c in url) or port == 0:
+        raise InvalidInput(f"{field}={_shown(url)!r} is not an http:// or https:// URL with a host (the outbound "
+                           f"policy sends to http and https only), {example}")
+    if "@" in parts.netloc:
+        raise OutboundRefused(f"{field}={_shown(url)!r} is refused by the outbound policy: a URL with credentials "
+                              "(user:password@) is not sent; give the URL without them (a webhook is signed "
+                              "with its secret instead)", "credentials in the URL")
+    host = parts.hostname.rstrip(".") if ":" not in parts.hostname else parts.hostname
+    if ":" in host:
+        try:
+            ipaddress.IPv6Address(host)
+        except ValueError:
+            raise InvalidInput(f"{field}={_shown(url)!r}: [{host}] is not an IPv6 address, {example}") from None
+        header_host = f"[{host}]"
+    else:
+        try:
+            header_host = host.encode("idna").decode("ascii").lower()
+        except UnicodeError:
+            header_host = ""
+        if not _HOST_NAME.fullmatch(header_host):
+            raise InvalidInput(f"{field}={_shown(url)!r}: {host!r} is not a host name, {example}")
+        host = header_host
+    path = (parts.path or "/") + (f"?{parts.query}" if parts.query else "")
+    return Target(url, parts.scheme, host, port or _DEFAULT_PORTS[parts.scheme], path,
+                  header_host + (f":{port}" if port is not None else ""), ())
+
+
 @dataclass(frozen=True, slots=True)
 class OutboundPolicy:
     """What outbound requests may reach beyond the globally routable addresses: ``networks`` and
@@ -175,53 +212,18 @@ class OutboundPolicy:
         return cls(nets, names)
 
     def allows(self, addr: IPAddress) -> bool:
+        """Whether a request may go to ``addr``: globally routable, or in an allowed network."""
         return any(addr.version == n.version and addr in n for n in self.networks) or refusal(addr) is None
 
     # -- checking -------------------------------------------------------------------------------
-    def parse_url(self, url: str, *, field: str = "url") -> tuple[str, str, int, str, str]:
-        """``(scheme, host, port, path, host_header)`` of ``url``; :class:`InvalidInput` (422)
-        naming ``field`` when it is no http(s) URL with a host, :class:`OutboundRefused` when it
-        carries credentials."""
-        example = "e.g. 'https://ops.example.com/gearwatch-hook'"
-        try:
-            parts = urlsplit(url)
-            port = parts.port
-        except ValueError:
-            parts, port = None, None
-        if parts is None or parts.scheme not in _DEFAULT_PORTS or not parts.hostname \
-                or any(c.isspace() or ord(c) < 32 or c == "\\" for c in url) or port == 0:
-            raise InvalidInput(f"{field}={_shown(url)!r} is not an http:// or https:// URL with a host (the outbound "
-                               f"policy sends to http and https only), {example}")
-        if "@" in parts.netloc:
-            raise OutboundRefused(f"{field}={_shown(url)!r} is refused by the outbound policy: a URL with credentials "
-                                  "(user:password@) is not sent; give the URL without them (a webhook is signed "
-                                  "with its secret instead)", "credentials in the URL")
-        host = parts.hostname.rstrip(".") if ":" not in parts.hostname else parts.hostname
-        if ":" in host:
-            try:
-                ipaddress.IPv6Address(host)
-            except ValueError:
-                raise InvalidInput(f"{field}={_shown(url)!r}: [{host}] is not an IPv6 address, {example}") from None
-            header_host = f"[{host}]"
-        else:
-            try:
-                header_host = host.encode("idna").decode("ascii").lower()
-            except UnicodeError:
-                header_host = ""
-            if not _HOST_NAME.fullmatch(header_host):
-                raise InvalidInput(f"{field}={_shown(url)!r}: {host!r} is not a host name, {example}")
-            host = header_host
-        path = (parts.path or "/") + (f"?{parts.query}" if parts.query else "")
-        return (parts.scheme, host, port or _DEFAULT_PORTS[parts.scheme], path,
-                header_host + (f":{port}" if port is not None else ""))
-
     def check(self, url: str, *, field: str = "url") -> Target:
         """The target of ``url`` with its host resolved and every address checked;
         :class:`InvalidInput` / :class:`OutboundRefused` (422, naming ``field`` and the policy), or
         :class:`Unresolved` when the host does not resolve."""
-        scheme, host, port, path, host_header = self.parse_url(url, field=field)
+        target = parse_target(url, field=field)
+        host = target.host
         try:
-            infos = socket.getaddrinfo(host, port, type=socket.SOCK_STREAM)
+            infos = socket.getaddrinfo(host, target.port, type=socket.SOCK_STREAM)
         except (OSError, UnicodeError):
             raise Unresolved(f"{field}: the host {host!r} does not resolve") from None
         addresses = tuple(dict.fromkeys(ipaddress.ip_address(str(info[4][0])) for info in infos))
@@ -233,7 +235,7 @@ class OutboundPolicy:
                     said = f"{host} is {words}" if literal else f"{host} resolves to {words}"
                     raise OutboundRefused(f"{field}={_shown(url)!r} is refused by the outbound policy: {said}; "
                                           f"the operator may open it with {SETTING} (CIDRs and host names)", words)
-        return Target(url, scheme, host, port, path, host_header, addresses)
+        return replace(target, addresses=addresses)
 
     def admit(self, url: str, *, field: str = "url") -> str:
         """``url`` as stored when the policy admits it now (:meth:`check`); a host that does not

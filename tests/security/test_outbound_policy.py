@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import hmac
+import ipaddress
 import json
 import logging
 import select
@@ -325,8 +326,6 @@ def test_https_connects_to_the_checked_address_with_the_name_for_sni(monkeypatch
 def test_the_allow_list_setting() -> None:
     policy = OutboundPolicy.parse(" 10.20.0.0/16, fd00:1::/64,Hooks.Plant.Internal., ")
     assert policy.hosts == frozenset({"hooks.plant.internal"}) and len(policy.networks) == 2
-    import ipaddress
-
     assert policy.allows(ipaddress.ip_address("10.20.3.4")) and not policy.allows(ipaddress.ip_address("10.21.0.1"))
     assert not policy.allows(ipaddress.ip_address("::ffff:10.20.3.4"))  # exactly those: not the mapped form
     with pytest.raises(outbound.ServiceError, match="'10.0.0.0/33' is neither a CIDR"):
