@@ -45,7 +45,7 @@ from db.session import make_engine, session_factory  # noqa: E402
 from dsp.wear import LOGLIK_GRID_UM  # noqa: E402
 from service.app import create_app  # noqa: E402
 from service.access.keys import create_key  # noqa: E402
-from service.prognosis import FALLBACK_GRID_UM, build_table, recent_load_factor, recent_load_spread, table_settings  # noqa: E402
+from service.asset_prognosis import FALLBACK_GRID_UM, build_table, recent_load_factor, recent_load_spread, table_settings  # noqa: E402
 from service.settings import Settings  # noqa: E402
 from twin.geometry import mesh_geometry  # noqa: E402
 from twin.presets import preset  # noqa: E402

@@ -496,7 +496,7 @@ class InspectionChange(Base):
 
 class PrognosisSummary(Base):
     """The asset's last ``GET .../prognosis`` answer (issue 24) and the hash of the inputs it was
-    computed from (service/prognosis.py): a GET with the same inputs answers it without the update."""
+    computed from (service/asset_prognosis.py): a GET with the same inputs answers it without the update."""
 
     __tablename__ = "prognosis_summaries"
 

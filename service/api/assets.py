@@ -10,7 +10,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from db.models import Asset
 
-from service import prognosis
+from service import asset_prognosis
 from service.alarms import store as alarm_store
 from service.fleet import assets as asset_logic
 from service.api.deps import SessionDep, scope
@@ -118,6 +118,6 @@ def update_asset(asset_id: DbInt, body: AssetUpdate, session: SessionDep) -> Any
 
 @router.delete("/assets/{asset_id}", status_code=204, operation_id="deleteAsset", dependencies=[scope("admin")])
 def delete_asset(asset_id: DbInt, session: SessionDep) -> Response:
-    prognosis.forget_asset(session, asset_id)
+    asset_prognosis.forget_asset(session, asset_id)
     asset_logic.delete_asset(session, asset_id)
     return Response(status_code=204)

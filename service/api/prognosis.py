@@ -8,7 +8,7 @@ from fastapi import APIRouter, Response
 from fastapi.responses import JSONResponse
 from pydantic import BaseModel, ConfigDict, Field
 
-from service import prognosis
+from service import asset_prognosis
 from service.fleet import inspections
 from service.api.deps import MonitorDep, SessionDep, scope
 from service.access.keys import Principal
@@ -94,10 +94,10 @@ def get_prognosis(asset_id: DbInt, session: SessionDep, monitor: MonitorDep) -> 
     now, hours and date to the wear limit (90 % intervals), beside the data-only linear fit. 202
     with Retry-After while the wear-rate table of the asset's gearbox is being prepared: a request
     never waits for the build (seconds to minutes); ask again then."""
-    body = prognosis.prognosis(session, asset_id, monitor)
+    body = asset_prognosis.prognosis(session, asset_id, monitor)
     if body is not None:
         return body
-    wait = prognosis.PREPARING_RETRY_S
+    wait = asset_prognosis.PREPARING_RETRY_S
     return JSONResponse(Preparing(status="preparing", retry_after_s=wait, detail=(
         "the prognosis is being prepared: the wear-rate table of the asset's gearbox is being built; "
         f"ask again in {wait} s")).model_dump(), status_code=202, headers={"Retry-After": str(wait)})

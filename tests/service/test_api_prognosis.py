@@ -129,13 +129,13 @@ def test_inspections_on_the_wear_trend_and_in_reports(client, keys, asset) -> No
 
 
 def _forbid(monkeypatch, name: str, why: str) -> None:
-    """Make ``service.prognosis.<name>`` fail the test with ``why`` if it is called."""
-    from service import prognosis
+    """Make ``service.asset_prognosis.<name>`` fail the test with ``why`` if it is called."""
+    from service import asset_prognosis
 
     def forbidden(*_args, **_kwargs):
         raise AssertionError(why)
 
-    monkeypatch.setattr(prognosis, name, forbidden)
+    monkeypatch.setattr(asset_prognosis, name, forbidden)
 
 
 def test_prognosis_answer_is_kept_until_an_input_changes(client, keys, asset, settings, monkeypatch) -> None:
@@ -155,7 +155,7 @@ def test_an_inspection_change_reuses_the_asset_record_arrays(client, keys, asset
     """The records' part of the update is kept under a key of the records and their analyses: an
     inspection change reruns the update without reading them again, a re-analysis reads them anew
     and replaces the asset's kept arrays (one row per asset), and deleting the asset removes them."""
-    from service import prognosis
+    from service import asset_prognosis
 
     _add_analyses(settings, asset["id"])
     url = f"/api/v1/assets/{asset['id']}/prognosis"
@@ -172,7 +172,7 @@ def test_an_inspection_change_reuses_the_asset_record_arrays(client, keys, asset
 
     def kept() -> list[str]:
         with session_factory(engine)() as s:
-            return s.scalars(select(TwinCurveRow.key).where(TwinCurveRow.key.startswith(f"{prognosis.RECORDS_PREFIX}{asset['id']}-"))).all()
+            return s.scalars(select(TwinCurveRow.key).where(TwinCurveRow.key.startswith(f"{asset_prognosis.RECORDS_PREFIX}{asset['id']}-"))).all()
 
     assert len(kept()) == 1
     # deleting the asset deletes its kept arrays too (their key is no foreign key)
@@ -249,14 +249,14 @@ def test_new_records_are_appended_to_the_kept_arrays_and_answer_as_a_rebuild(cli
     merge of the groups: 100 -> 140 records, 2 -> 4 per group): the same answer as reading every row
     anew, to 1e-9. A re-analysis of an older row, or a new record whose operating hours sort among
     the kept ones, reads every row anew."""
-    from service import prognosis
+    from service import asset_prognosis
 
     _add_rows(settings, asset["id"], np.arange(1.0, 101.0) * 6.0, profile_every=7)
     url = f"/api/v1/assets/{asset['id']}/prognosis"
     _prepared(client, url, keys["read"])
     reads: list[int] = []
-    read_all = prognosis._read_records
-    monkeypatch.setattr(prognosis, "_read_records", lambda *args: reads.append(1) or read_all(*args))
+    read_all = asset_prognosis._read_records
+    monkeypatch.setattr(asset_prognosis, "_read_records", lambda *args: reads.append(1) or read_all(*args))
     for hours in (np.arange(101.0, 141.0) * 6.0, np.array([141.0 * 6.0])):
         _add_rows(settings, asset["id"], hours, profile_every=7)
         appended = client.get(url, headers=h(keys["read"])).json()
@@ -289,7 +289,7 @@ def test_new_records_are_appended_to_the_kept_arrays_and_answer_as_a_rebuild(cli
 def test_a_stored_profile_the_update_cannot_read_falls_back_to_the_depth_and_interval() -> None:
     """A profile with a null or infinite value, unsorted depths or lengths that differ is not read
     (the update refuses non-finite rows); its record enters by the Gaussian fallback."""
-    from service.prognosis import _usable
+    from service.asset_prognosis import _usable
 
     grid = [0.0, 0.5, 1.0, 1.5]
     assert _usable({"depth_um": grid, "value": [-2.0, -0.5, 0.0, -0.5]})

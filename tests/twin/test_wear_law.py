@@ -14,7 +14,7 @@ from twin.wear import LoadHistory, WearSettings, simulate_wear
 from twin.prognosis import Observations, group_records, update
 from twin.wear_law import TableGrid, depth_history_um, tabulate_wear_rate
 
-#: The coarse grid the service tabulates with (service/prognosis.py), both sides alike.
+#: The coarse grid the service tabulates with (service/asset_prognosis.py), both sides alike.
 SETTINGS = WearSettings(profile_cells=20, width_cells=12, max_update_hours=400.0)
 HOURS = tuple(float(h) for h in np.geomspace(2.0, 1200.0, 24))
 
