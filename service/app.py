@@ -52,6 +52,7 @@ from service.jobs.housekeeping import housekeep
 from service.metrics import Metrics, RequestMetrics
 from service.monitor import CODE_VERSION, Monitor
 from service.web.sessions import WebSessions, load_secret
+from service.web.signin import SignInRequired
 from service.settings import Settings
 from service.web.guard import WebGuard
 
@@ -174,8 +175,8 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         session.execute(text("SELECT 1"))
         return {"status": "ready", "assets": asset_logic.count_assets(session), "version": CODE_VERSION}
 
-    @app.exception_handler(web.SignInRequired)
-    async def sign_in(request: Request, exc: web.SignInRequired) -> Response:
+    @app.exception_handler(SignInRequired)
+    async def sign_in(request: Request, exc: SignInRequired) -> Response:
         return RedirectResponse(f"/login?next={quote(exc.next_url)}&message={quote(exc.message)}", status_code=303)
 
     for module in (routes_assets, routes_records, routes_dashboard, routes_reports, routes_keys, routes_alarms,

@@ -16,6 +16,7 @@ from service.alarms import store as alarm_store
 from service.errors import ServiceError
 from service.params import DbInt
 from service.fleet.hierarchy import prefixes, table_rows, tree
+from service.web.signin import user
 
 router = APIRouter(include_in_schema=False)
 #: Shelving choices of the form, hours (the API takes any time up to 30 days ahead).
@@ -50,8 +51,6 @@ def _back(next_url: str, fallback: str) -> str:
 
 
 def _act(request: Request, alarm_id: int, next_url: str, action: Any) -> Response:
-    from service.web.pages import user
-
     target = _back(next_url, "/")
     sep = "&" if "?" in target else "?"
     try:

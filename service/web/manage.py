@@ -24,7 +24,7 @@ from service.errors import InvalidInput, ServiceError, public_text
 from service.fleet import assets as asset_logic
 from service.params import DbInt
 from service.storage import get_or_404
-from service.web.pages import user
+from service.web.signin import user
 
 router = APIRouter(include_in_schema=False)
 

@@ -41,7 +41,6 @@ from service.web import alarms as web_alarms
 from service.fleet.trends import STATE_ORDER, fleet_health, latest_analyses, raw_series, state_of, trend, wear_rate
 from service.storage import get_or_404
 from service.errors import Forbidden, InvalidInput, NotFound, ServiceError, Unauthorized, public_text
-from service.access.keys import Principal, authorize
 from service.reports.health import build_report, default_period, environment, expected_at_sensor, gearbox_summary
 from service.uploads import receive_upload, store_upload
 from service.units import sensor_unit
@@ -52,6 +51,7 @@ from service.ingest.downloads import raw_download
 from service.jobs.queued import accept_upload
 from service.params import DbInt
 from service.web.guard import LOGIN_COOKIE, SESSION_COOKIE, stored_document
+from service.web.signin import user
 
 router = APIRouter(include_in_schema=False)
 RECORDS_PER_PAGE = 25
@@ -59,35 +59,6 @@ RECORDS_PER_PAGE = 25
 #: ``views.MAX_SPECTRA``): enough to see a line grow, few enough for the page's weight.
 PAGE_WATERFALL_RECORDS = 40
 INDICATOR_TRENDS = ("rms", "kurtosis", "raw_rms", "raw_kurtosis", "fm0", "fm4", "na4", "h1", "h2", "velocity_rms_mm_s")
-
-
-class SignInRequired(Exception):
-    """Raised by a page without a valid key: answered by a redirect to the sign-in form."""
-
-    def __init__(self, next_url: str, message: str = "") -> None:
-        self.next_url = next_url
-        self.message = message
-
-
-def user(request: Request, needed: str = "read") -> str:
-    """The name of the key the request acts for (by ``X-API-Key`` or by the session cookie), whose
-    scope covers ``needed``: :class:`SignInRequired` without one, :class:`Forbidden` below the scope."""
-    key = request.headers.get("x-api-key")
-    if key:
-        with request.app.state.sessions() as s:
-            try:
-                return authorize(s, key, needed)
-            except Unauthorized as exc:
-                raise SignInRequired(str(request.url.path), str(exc)) from None
-    cookie = request.cookies.get(SESSION_COOKIE)
-    signed_in = request.app.state.web_sessions.resolve(cookie)
-    if signed_in is None:
-        raise SignInRequired(str(request.url.path),
-                             "the session has ended (signed out, expired or its key revoked): sign in again"
-                             if cookie else "")
-    Principal(signed_in.key_name, signed_in.scope).require(needed)
-    request.state.session_cookie = cookie
-    return signed_in.key_name
 
 
 def _cookie(response: Response, request: Request, name: str, value: str, max_age: int | None = None) -> None:

@@ -1,0 +1,41 @@
+"""Who a dashboard request acts for: the key of its ``X-API-Key`` header or of its session cookie.
+
+Underneath every page module (the pages, their alarm actions and the management forms all ask
+:func:`user`), so that none of them imports another for it."""
+
+from __future__ import annotations
+
+from fastapi import Request
+
+from service.access.keys import Principal, authorize
+from service.errors import Unauthorized
+from service.web.guard import SESSION_COOKIE
+
+
+class SignInRequired(Exception):
+    """Raised by a page without a valid key: answered by a redirect to the sign-in form."""
+
+    def __init__(self, next_url: str, message: str = "") -> None:
+        self.next_url = next_url
+        self.message = message
+
+
+def user(request: Request, needed: str = "read") -> str:
+    """The name of the key the request acts for (by ``X-API-Key`` or by the session cookie), whose
+    scope covers ``needed``: :class:`SignInRequired` without one, :class:`Forbidden` below the scope."""
+    key = request.headers.get("x-api-key")
+    if key:
+        with request.app.state.sessions() as s:
+            try:
+                return authorize(s, key, needed)
+            except Unauthorized as exc:
+                raise SignInRequired(str(request.url.path), str(exc)) from None
+    cookie = request.cookies.get(SESSION_COOKIE)
+    signed_in = request.app.state.web_sessions.resolve(cookie)
+    if signed_in is None:
+        raise SignInRequired(str(request.url.path),
+                             "the session has ended (signed out, expired or its key revoked): sign in again"
+                             if cookie else "")
+    Principal(signed_in.key_name, signed_in.scope).require(needed)
+    request.state.session_cookie = cookie
+    return signed_in.key_name
