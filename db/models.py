@@ -457,7 +457,7 @@ class AlarmState(Base):
 
 class Inspection(Base):
     """A direct wear measurement of the asset at a stop (profilometer, replica, borescope), the
-    twin's strongest observation (issue 24). Changed only by admin keys; every change is kept in
+    twin's strongest observation (a depth measured, not inferred from the vibration). Changed only by admin keys; every change is kept in
     :class:`InspectionChange`."""
 
     __tablename__ = "inspections"
@@ -495,7 +495,7 @@ class InspectionChange(Base):
 
 
 class PrognosisSummary(Base):
-    """The asset's last ``GET .../prognosis`` answer (issue 24) and the hash of the inputs it was
+    """The asset's last ``GET .../prognosis`` answer and the hash of the inputs it was
     computed from (service/asset_prognosis.py): a GET with the same inputs answers it without the update."""
 
     __tablename__ = "prognosis_summaries"

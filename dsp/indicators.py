@@ -14,7 +14,8 @@ from dsp.tsa import mesh_orders, tsa_signals
 
 #: Indicators that need the tooth count (NaN without it), and every name :func:`gear_indicators` gives.
 TOOTH_INDICATORS = ("fm0", "fm4", "na4", "nb4", "m6a", "m8a", "energy_ratio", "sideband_level_factor")
-#: Of the raw vibration, not the TSA: a bearing's impulses average out of the TSA (issue 20, item 5).
+#: Of the raw vibration, not the TSA: a bearing's impulses are not locked to the shaft and average out of
+#: the TSA, so a bearing fault shows in these alone.
 RAW_INDICATORS = ("raw_rms", "raw_peak", "raw_kurtosis")
 INDICATOR_NAMES = ("rms", "peak", "crest_factor", "kurtosis", *TOOTH_INDICATORS, *RAW_INDICATORS)
 

@@ -1,10 +1,11 @@
-"""The asset's twin prognosis (issue 24): gather its load history, vibration likelihoods and
-inspections, hand them to :func:`twin.prognosis.update`, and answer in the contract's shape.
+"""The asset's twin prognosis: gather its load history, vibration likelihoods and inspections,
+hand them to :func:`twin.prognosis.update`, and answer in the shape ``GET .../prognosis`` promises.
 
-Per record: the operating point is the analysis's ``wear.operating_point.torque_nm`` (issue 17,
-fitted from the vibration) when present, else the record's given torque, else the asset's nominal;
-the speed is the record's given one or the nominal. The likelihood is the analysis's
-``wear.loglik`` profile (issue 17) when present, else a Gaussian from its ``depth_um`` and
+Per record: the operating point is the analysis's ``wear.operating_point.torque_nm`` (the load
+fitted from the vibration: the mesh harmonics grow with the load as well as with the wear) when
+present, else the record's given torque, else the asset's nominal; the speed is the record's given
+one or the nominal. The likelihood is the analysis's ``wear.loglik`` profile (the fit's
+log-likelihood over a grid of wear depths) when present, else a Gaussian from its ``depth_um`` and
 ``ci95_um`` (:func:`twin.prognosis.gaussian_loglik`: the fallback for records analysed before it).
 Only records with operating hours enter: the wear law runs on operating hours.
 """
@@ -37,7 +38,7 @@ from service.settings import Settings
 from service.analysis.twin_views import TwinContext
 from service.storage import get_or_404
 
-#: The common depth grid of the fallback profiles (um), when no record carries issue 17's grid.
+#: The common depth grid of the fallback profiles (um), when no record carries a profile's own grid.
 FALLBACK_GRID_UM = np.arange(0.0, 60.0 + 0.25, 0.5)
 #: Operating hours of the "recent load spectrum" the prognosis assumes from now on.
 RECENT_HOURS = 720.0
@@ -227,8 +228,8 @@ def _keys(s: Session, asset: Asset, table: str) -> tuple[str, str]:
 
 
 def prognosis(s: Session, asset_id: int, monitor: Monitor) -> dict[str, Any] | None:
-    """``GET /api/v1/assets/{id}/prognosis`` (contract of issue 24), or None while it is being
-    prepared.
+    """The answer of ``GET /api/v1/assets/{id}/prognosis`` (its schema in :mod:`service.api.prognosis`),
+    or None while it is being prepared.
 
     The answer is kept per asset under :func:`_keys`: while the inputs are unchanged a GET is
     that key and one row's lookup, and a new record, analysis or inspection change runs the update
@@ -369,7 +370,7 @@ def asset_records(s: Session, asset: Asset, ctx: TwinContext, table: WearRateTab
 @dataclass(frozen=True, slots=True)
 class _Rows:
     """Read rows' columns, in the update's order: hours, speed and torque (the nominal where not
-    given, issue 17's fitted torque first), vibration depth and 95 % interval (um, NaN without), and
+    given, the torque fitted from the vibration first), vibration depth and 95 % interval (um, NaN without), and
     each row's ``wear.loglik`` as JSON text (None without)."""
 
     hours: np.ndarray
@@ -400,7 +401,7 @@ def _read_rows(s: Session, asset_id: int, ctx: TwinContext, which: ColumnElement
         values = np.array(cols[k], dtype=float)  # None becomes NaN
         return np.where(np.isnan(values), default, values)
 
-    # issue 17's fitted torque, else the record's given torque, else the nominal
+    # the torque fitted from the vibration, else the record's given torque, else the nominal
     fitted = column(7)
     torque = np.where(np.isfinite(fitted), fitted, column(2, nominal_nm))
     return _Rows(column(0), column(1, nominal_rpm), torque, column(3), column(4), column(5), list(cols[6]))
@@ -420,7 +421,7 @@ def _usable(g: Any) -> bool:
 
 
 def _given_profiles(rows: _Rows) -> dict[int, dict[str, Any]]:
-    """Issue 17's profiles among the rows, by row: those the update can read (:func:`_usable`)."""
+    """The rows' stored likelihood profiles, by row: those the update can read (:func:`_usable`)."""
     given = {i: json.loads(text) for i, text in enumerate(rows.loglik_json) if text is not None}
     return {i: g for i, g in given.items() if _usable(g)}
 

@@ -107,7 +107,7 @@ class Settings(BaseSettings):
     smtp_from: str = "gearwatch@localhost"
     mqtt_url: SecretStr | None = None
     public_url: str = "http://127.0.0.1:8000"
-    #: The wear-rate table of the prognosis (issue 24): grid cells of each simulate_wear run, the
+    #: The wear-rate table the prognosis integrates the load history over: grid cells of each simulate_wear run, the
     #: speed and torque factors on the nominal point, and the deepest tabulated depth (um).
     wear_table_profile_cells: int = Field(default=20, ge=4, le=2000)
     wear_table_width_cells: int = Field(default=12, ge=4, le=2000)

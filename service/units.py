@@ -1,4 +1,6 @@
-"""Units as every output states them (issue 20, items 5, 6 and 15).
+"""Units as every output states them: an amplitude read in another unit than it is in (g for m/s^2)
+is off by ten, and a depth or an amplitude without its unit is read in whatever the reader's own
+instruments use.
 
 - The vibration's unit is the asset's ``sensor.unit`` (one of :data:`SENSOR_UNITS`; ``V`` needs
   ``sensor.sensitivity_v_per_m_s2``), or an upload's ``unit`` field for one record. The reader

@@ -80,7 +80,7 @@ class Prior:
     bench_closed_loop.py, about 0.6 um at 10 um, plus path drift); wide for an offset alone.
     gain_sigma 0.06: the same figure read as a relative error, which it is (the error of a
     calibration, a path or a load grows with the depth). friction_log_sigma 0.2: the spread of the
-    twin's friction coefficient that issue 13's mismatch benchmark assumes (bench_closed_loop.py
+    twin's friction coefficient that the friction-mismatch benchmark assumes (bench_closed_loop.py
     --mismatch, and the accuracy benchmark's machines: so these are the best case for this prior).
     """
 

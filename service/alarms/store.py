@@ -571,7 +571,9 @@ def standing_counts(s: Session, now: datetime | None = None) -> dict[str, int]:
     return {"alert": 0, "danger": 0} | {level: int(n) for level, n in rows}
 
 
-#: An asset's data are stale past this age where no ``data_age_h`` rule applies (issue 20, item 10).
+#: An asset's data are stale past this age where no ``data_age_h`` rule applies: a week without a
+#: record says that its sensor, collector or uploads have stopped, and its last estimate may no
+#: longer be the machine's.
 DEFAULT_STALE_H = 7 * 24.0
 
 

@@ -1,4 +1,4 @@
-"""The tracked wear estimate of an asset (issue 17): the newest record's depth from the profile
+"""The tracked wear estimate of an asset: the newest record's depth from the profile
 likelihoods of its run of records (:func:`dsp.wear.track`), stored with each analysis as
 ``wear.tracked`` and trended as ``wear_depth_tracked_um``.
 
@@ -9,8 +9,8 @@ hours when both records give them, else the time between their ``recorded_at`` (
 the running time). The rate is the curve's at the depth of the oldest record of the window (the
 twin's wear slows as the flank conforms, so that bounds the whole window). The factor: paper GB2
 stage 1 wears 1.7 x as fast at 1.5 x the nominal torque (`simulate_wear`, 400 h: 6.3, 8.2 and
-10.2 um at 1.0, 1.25 and 1.5 x), and a machine may wear faster than its twin (issue 20's wear-rate
-scale, log-normal sigma 0.7): 4 covers the operating range's top load on a machine wearing 2.3 x
+10.2 um at 1.0, 1.25 and 1.5 x), and a machine may wear faster than its twin (the prognosis's prior on
+the wear-rate scale, log-normal sigma 0.7): 4 covers the operating range's top load on a machine wearing 2.3 x
 as fast as its twin. Only the last ``TRACK_WINDOW`` records with a likelihood enter: over a longer
 run a stop followed by hard running is no longer a path of one mean rate (20 records a day apart,
 stopped for 10 then wearing at twice the mean rate: the interval held the truth in 72-100 % of

@@ -1,4 +1,4 @@
-"""Inspections (admin scope to change, read to list) and the twin prognosis of an asset (issue 24)."""
+"""Inspections (admin scope to change, read to list) and the twin prognosis of an asset."""
 
 from __future__ import annotations
 

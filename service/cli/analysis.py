@@ -45,7 +45,8 @@ from service.cli.common import (
 #: The commands of this module sit at the top of ``gearwatch`` (``add_typer`` without a name).
 analysis_app = typer.Typer()
 
-#: simulate's defaults: 10 s at 25.6 kHz (a common data collector's setting; issue 20, item 8).
+#: simulate's defaults: 10 s at 25.6 kHz, a common data collector's setting; 10 s hold 34 revolutions
+#: of the default gearbox's reference shaft (3.4 Hz) for the time-synchronous average.
 SIMULATE_DURATION_S = 10.0
 SIMULATE_FS_HZ = 25600.0
 

@@ -19,7 +19,7 @@ from service.errors import InvalidInput
 MAX_PATH_LENGTH = 500
 _SEGMENT = re.compile(r"[A-Za-z0-9._-]+")
 
-#: Worst first: active alarm levels, then the wear states (issue 11's vocabulary).
+#: Worst first: active alarm levels, then the wear states (:mod:`dsp.states`), most worn first.
 SEVERITY = ("danger", "alert", "severe", "moderate", "unexplained", "mild", "uninformative", "healthy", "no_model",
             "no data")
 #: States stored before that vocabulary, read as their successors.

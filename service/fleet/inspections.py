@@ -1,5 +1,6 @@
-"""Inspections: direct wear measurements of an asset at a stop (issue 24). Every change (create,
-update, delete) is kept in ``inspection_changes`` with the values and the key that made it."""
+"""Inspections: direct wear measurements of an asset at a stop (profilometer, replica, borescope),
+the prognosis's strongest observation. Every change (create, update, delete) is kept in
+``inspection_changes`` with the values and the key that made it."""
 
 from __future__ import annotations
 

@@ -92,7 +92,8 @@ class ChannelNotFound(IngestError):
 
 
 class FsMismatch(IngestError):
-    """A given fs that the file's own contradicts (issue 20, item 7)."""
+    """A given fs that the file's own contradicts: with the wrong rate every frequency (the shaft's, the
+    mesh's) is off by their ratio, and the analysis would look for the mesh where it is not."""
 
     status = 422
 

@@ -23,7 +23,7 @@ STATE_COLOURS = ("#1b7837", "#b8860b", "#d95f02", "#b2182b")
 INK = "#1a1a1a"
 
 
-#: A4 portrait, inches: every page of a report's PDF (issue 20, item 12).
+#: A4 portrait, inches: every page of a report's PDF, as the plant's offices print it.
 A4_IN = (8.27, 11.69)
 #: Report figures per A4 page of the PDF.
 FIGURES_PER_PAGE = 2
@@ -102,7 +102,8 @@ def wear_trend(points: list[dict[str, Any]], thresholds_um: list[float], limit_u
 def order_spectrum(plot: dict[str, Any], expected_sensor: list[float] | None, title: str,
                    parent: Parent | None = None) -> Parent:
     """The TSA order spectrum, the mesh harmonics marked, the twin's expected amplitude beside each,
-    the largest other line labelled with its order (issue 20, item 11)."""
+    the largest other line labelled with its order (where another stage's mesh or a bearing shows
+    first)."""
     fig = parent if parent is not None else _figure()
     ax = fig.add_subplot()
     orders = np.asarray(plot["order_spectrum"]["order"])

@@ -1,4 +1,4 @@
-"""What an asset's page or report cannot show, said in words (issue 20, item 1): an asset whose
+"""What an asset's page or report cannot show, said in words: an asset whose
 records have no wear estimate (a machine its preset does not describe, a record off the model's
 speed) still gets its page and its report, with whatever it has, and these sentences in place of
 the wear depth, the trend and the projection."""

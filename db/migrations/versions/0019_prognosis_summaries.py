@@ -1,7 +1,7 @@
 """prognosis summaries: the last GET .../prognosis answer of each asset and the hash of its inputs
 
 A GET whose inputs (records, analyses, inspection changes, wear limit, wear-rate table) hash to the
-stored key answers the stored body: a lookup instead of the update over every record (issue 24).
+stored key answers the stored body: a lookup instead of the update over every record.
 Two indexes let that key be counted from indexes alone: records by (asset, operating hours), which
 the update also reads in that order, and analyses by (asset, created_at).
 

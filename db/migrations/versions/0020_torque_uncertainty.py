@@ -1,4 +1,5 @@
-"""a record's torque uncertainty: the prior of the wear fit's torque (issue 17)
+"""a record's torque uncertainty: the prior of the wear fit's torque (the mesh
+harmonics grow with the load as well as with the wear)
 
 An upload's ``torque_uncertainty_pct`` (default 5 %) says how well its ``torque_nm`` is known;
 re-estimates read it back from the record.

@@ -1,6 +1,6 @@
 """an index of analyses by record with their write time: the prognosis's check that its kept
 record arrays are current reads max(created_at) and max(id) over an asset's joined rows from the
-index alone (issue 24)
+index alone
 
 Without it each analysis row is read for its ``created_at``, which lies after the payload: with
 stored likelihood profiles (2 KB a row, overflow pages in SQLite) 20 ms for 10,000 rows.
