@@ -8,7 +8,8 @@ from pathlib import Path
 
 import pytest
 
-from service.ingest.readers import HDF5_OUTSIDE, ReadOptions, UnreadableRecord, read_bytes
+from service.ingest.readers import ReadOptions, UnreadableRecord, read_bytes
+from service.ingest.structured_formats import HDF5_OUTSIDE
 from tests.security import bombs
 from tests.service.helpers import h, upload
 
