@@ -407,8 +407,8 @@ def _kill(proc: subprocess.Popen) -> None:
     proc.wait(timeout=30)
 
 
-@pytest.mark.contract
-@pytest.mark.parametrize("outage_s", [2.0, pytest.param(30.0, marks=pytest.mark.slow)])
+@pytest.mark.parametrize("outage_s", [pytest.param(2.0, marks=pytest.mark.contract),
+                                      pytest.param(30.0, marks=pytest.mark.slow)])
 def test_receiver_down_smtp_refusing_and_the_scheduler_killed(settings, sessions, mqtt_broker, prefix,
                                                               outage_s) -> None:
     host, port = mqtt_broker

@@ -78,7 +78,6 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-@pytest.mark.contract
 @pytest.mark.slow
 def test_concurrent_uploads_over_a_real_server(settings, keys) -> None:
     """8 threads x 50 uploads: 400 records stored and analysed, no 'database is locked', no lost row."""
