@@ -45,10 +45,13 @@ from service.api import subscriptions as routes_subscriptions
 from service.web import pages as web
 from service.web import alarms as web_alarms
 from service.web import manage as web_manage
+from service.access.front import METHODS, FrontDoor
 from service.access.gate import ApiGate, check_metrics_access
 from service.api.deps import SessionDep
 from service.errors import ServiceError, database_unavailable, problem, validation_detail
+from service.heavy import HeavyWork
 from service.jobs.housekeeping import housekeep
+from service.slots import Slots
 from service.metrics import Metrics, RequestMetrics
 from service.monitor import CODE_VERSION, Monitor
 from service.web.sessions import WebSessions, load_secret
@@ -56,7 +59,6 @@ from service.settings import Settings
 from service.web.guard import WebGuard
 
 log = logging.getLogger("gearwatch.api")
-METHODS = ("GET", "HEAD", "POST", "PUT", "PATCH", "DELETE", "OPTIONS")
 
 
 def allowed_methods(app: FastAPI, scope: Mapping[str, Any]) -> str:
@@ -88,6 +90,8 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         app.state.sessions = session_factory(engine)
         app.state.monitor = Monitor(settings, app.state.sessions)
         app.state.metrics = Metrics(app.state.sessions)
+        app.state.heavy = HeavyWork(Slots(settings.data_dir / "locks" / "heavy", settings.max_heavy_per_key),
+                                    app.state.monitor.curve_builds, settings.heavy_budget_s)
         app.state.web_sessions = WebSessions(app.state.sessions, load_secret(settings), settings.session_ttl_s)
         app.state.queue = None
         if settings.queue_url:
@@ -146,16 +150,12 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         unavailable = database_unavailable()
         return problem(503, detail=str(unavailable), instance=request.url.path, headers=unavailable.headers)
 
-    @app.exception_handler(Exception)
-    async def internal_error(request: Request, exc: Exception) -> JSONResponse:
-        log.exception("unhandled error on %s", request.url.path)
-        return problem(500, detail=f"{type(exc).__name__}: the error is logged; please report it",
-                       instance=request.url.path)
-
     # the gate inside the metrics, so its refusals are counted too
     app.add_middleware(ApiGate, max_json_bytes=settings.max_json_bytes)
     app.add_middleware(RequestMetrics)
     app.add_middleware(WebGuard)
+    # outermost: its 500s end with their answer, its refusals come before anything else
+    app.add_middleware(FrontDoor, hosts=settings.hosts, allow_of=lambda scope: allowed_methods(app, scope))
 
     @app.get("/metrics", operation_id="metrics", tags=["health"], response_class=Response,
              responses={200: {"content": {CONTENT_TYPE_LATEST: {}}}})
@@ -211,5 +211,6 @@ def serve_workers(settings: Settings, host: str, port: int, workers: int, with_s
         raise ServiceError("--with-scheduler runs in one process: with --workers, run `gearwatch scheduler` beside")
     upgrade(settings.database)  # once, before the workers race to
     os.environ.setdefault("PROMETHEUS_MULTIPROC_DIR", tempfile.mkdtemp(prefix="gearwatch-api-metrics-"))
+    os.environ["GEARWATCH_BIND_HOST"] = host  # each worker's app answers the Host names of this address
     uvicorn.run("service.app:create_served_app", factory=True, host=host, port=port, workers=workers,
                 http="service.server:EnvironmentGuardedH11Protocol")

@@ -771,7 +771,7 @@ def serve(host: Annotated[str, typer.Option("--host", help="Interface to listen 
     from service.server import guarded_protocol
     from service.settings import Settings
 
-    settings = Settings()
+    settings = Settings(bind_host=host)
     if workers == 1:
         uvicorn.run(create_served_app(settings, with_scheduler=with_scheduler), host=host, port=port,
                     http=guarded_protocol(settings))

@@ -352,6 +352,16 @@ class Monitor:
             self._stored_curves.add(key)
         return curve, key
 
+    def keep_curve(self, key: str, curve: CurveArrays) -> tuple[CurveArrays, str]:
+        """Hold and store a curve built elsewhere (a heavy request's process)."""
+        self._curves[key] = curve
+        if key not in self._stored_curves:
+            with self.sessions() as s:
+                self._store_curve(s, key, curve)
+                s.commit()
+            self._stored_curves.add(key)
+        return curve, key
+
     def _load_or_build(self, ctx: TwinContext, key: str, may_build: bool, wait: bool) -> CurveArrays:
         """From the database, else built (not stored: see :meth:`curve`)."""
         with self.sessions() as s:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from urllib.parse import urlsplit
 
 from platformdirs import user_cache_dir, user_data_dir
 from pydantic import Field, SecretStr
@@ -26,6 +27,14 @@ class Settings(BaseSettings):
     long ``gearwatch serve`` waits for a request's headers, between two chunks of its body, and the
     body rate it needs after the first 10 s; a connection past them is closed.
     ``GEARWATCH_MAX_UPLOADS_PER_KEY``: uploads one API key may run at once (429 with Retry-After beyond).
+    ``GEARWATCH_MAX_HEAVY_PER_KEY``: CPU-heavy requests (synthetic records, twin curves built for a
+    read) one API key may run at once (429 with Retry-After beyond); ``GEARWATCH_HEAVY_BUDGET_S``:
+    the seconds one may take before it is stopped (503).
+    ``GEARWATCH_REPORT_CATCHUP_MAX``: the most recent periods a schedule's catch-up makes (the older
+    ones are skipped, counted in the schedule's ``skipped_periods``).
+    ``GEARWATCH_ALLOWED_HOSTS``: the ``Host`` names the service answers (a JSON list; 400 for any
+    other); default: the address ``gearwatch serve`` binds (``GEARWATCH_BIND_HOST``), localhost,
+    127.0.0.1, ::1 and the host of ``GEARWATCH_PUBLIC_URL``.
     ``GEARWATCH_METRICS_TOKEN``: the Bearer token ``/metrics`` needs; unset, only loopback clients get it.
 
     ``GEARWATCH_SESSION_SECRET``: the key that signs dashboard session cookies and CSRF tokens
@@ -86,6 +95,13 @@ class Settings(BaseSettings):
     body_timeout_s: float = Field(default=60.0, gt=0)
     min_body_rate_bps: float = Field(default=10000.0, ge=0)
     max_uploads_per_key: int = Field(default=8, ge=1)
+    max_heavy_per_key: int = Field(default=2, ge=1)
+    heavy_budget_s: float = Field(default=120.0, gt=0)
+    report_catchup_max: int = Field(default=3, ge=1)
+    #: None: :meth:`hosts` (the bound address, loopback names and the public URL's host)
+    allowed_hosts: list[str] | None = None
+    #: the address ``gearwatch serve`` binds (it sets this for its app)
+    bind_host: str = "127.0.0.1"
     metrics_token: str | None = Field(default=None, min_length=16)
     #: Signs dashboard session cookies and CSRF tokens; None: the data directory's generated one.
     session_secret: SecretStr | None = Field(default=None, min_length=32)
@@ -124,6 +140,14 @@ class Settings(BaseSettings):
     #: loopback by default: the worker's metrics have no token (a container sets 0.0.0.0 on its
     #: private network, for Prometheus: docker/compose.scaled.yaml)
     worker_metrics_host: str = "127.0.0.1"
+
+    @property
+    def hosts(self) -> frozenset[str]:
+        """The ``Host`` names answered (lower case, without port)."""
+        if self.allowed_hosts is not None:
+            return frozenset(h.lower() for h in self.allowed_hosts)
+        public = urlsplit(self.public_url).hostname
+        return frozenset(h.lower() for h in (self.bind_host, "localhost", "127.0.0.1", "::1", public) if h)
 
     @property
     def database(self) -> str:

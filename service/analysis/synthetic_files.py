@@ -9,13 +9,15 @@ from __future__ import annotations
 
 import os
 import tempfile
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 from scipy.io import wavfile
 
-from twin.synthesis import SyntheticRecord
+from twin.synthesis import SynthesisSpec, SyntheticRecord
 
+from service.analysis.twin_views import TwinContext, simulate_record
 from service.errors import ServiceError
 
 RECORD_FORMATS = (".wav", ".npz", ".csv")
@@ -49,3 +51,22 @@ def write_record(record: SyntheticRecord, path: str | Path) -> Path:
         Path(tmp).unlink(missing_ok=True)
         raise
     return out
+
+
+@dataclass(frozen=True, slots=True)
+class SyntheticFile:
+    """A synthetic record as the bytes of its file, with its truth."""
+
+    data: bytes
+    wear_depth_um: float
+    hours: float
+    mesh_frequency_hz: float
+
+
+def synthetic_file(ctx: TwinContext, hours: float | None, depth_um: float | None, synthesis: SynthesisSpec,
+                   fmt: str) -> SyntheticFile:
+    """One synthetic record of ``ctx`` at a wear state, written as ``fmt`` (wav, npz or csv)."""
+    sim = simulate_record(ctx, hours=hours, depth_um=depth_um, synthesis=synthesis)
+    with tempfile.TemporaryDirectory(prefix="gearwatch-synth-") as tmp:
+        data = write_record(sim.record, Path(tmp) / f"synthetic.{fmt}").read_bytes()
+    return SyntheticFile(data, sim.record.wear_depth_um, sim.record.hours, sim.record.mesh_frequency_hz)

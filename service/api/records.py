@@ -11,10 +11,8 @@ from __future__ import annotations
 
 import asyncio
 import math
-import tempfile
 import time
 from datetime import datetime
-from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -34,14 +32,14 @@ from service.alarms import store as alarm_store
 from service.api.deps import MonitorDep, SessionDep, scope
 from service.access.keys import Principal
 from service.storage import get_or_404
-from service.errors import InvalidInput, NotFound, ServiceError, TooManyRequests
+from service.errors import Forbidden, InvalidInput, NotFound, TooManyRequests
 from service.ingest.filenames import content_disposition
 from service.ingest.downloads import raw_download
-from service.params import DbInt, parse_time
+from service.params import DB_INT_MAX, DbInt, parse_time
 from service.monitor import Monitor, asset_context, check_raw, rebuild_derived
-from service.analysis.pipeline import alternative_labels
-from service.analysis.synthetic_files import write_record
-from service.analysis.twin_views import simulate_record, spectrum_markers
+from service.analysis.pipeline import alternative_labels, analysis_curve
+from service.analysis.synthetic_files import synthetic_file
+from service.analysis.twin_views import spectrum_markers
 from service.analysis import views
 from service.api.dashboard import CSV_TOO
 from service.fleet import export
@@ -51,6 +49,8 @@ from service.jobs.queued import accept_upload
 router = APIRouter(prefix="/api/v1")
 
 MAX_SYNTHETIC_SAMPLES = 4_000_000
+SPEED_HELP = "Driver speed of the monitored stage, 1 to 100,000 rpm (default the asset's nominal)."
+TORQUE_HELP = "Driver torque of the monitored stage, 0 to 10^7 N m (default the asset's nominal)."
 #: What a refused upload tells the client to wait: about one upload's analysis.
 UPLOAD_RETRY_S = 5
 #: The longest ``?wait=`` of a queued upload, and how often it looks at its record meanwhile.
@@ -139,15 +139,19 @@ class BaselineBody(BaseModel):
 
 
 class SyntheticBody(BaseModel):
+    """The bounds are the upload table's (README): a wear state of a real gearbox, a record a real
+    data logger takes. They are checked before any work; the work itself has the heavy requests'
+    time budget (``service.heavy``), as 10^6 h of wear simulation is minutes of CPU."""
+
     model_config = ConfigDict(extra="forbid")
-    depth_um: float | None = Field(default=None, ge=0)
-    hours: float | None = Field(default=None, ge=0)
-    duration_s: float = Field(default=10.0, gt=0)
-    fs: float = Field(default=25600.0, gt=0)
-    snr_db: float = 20.0
-    gain: float = Field(default=1.0, gt=0)
-    seed: int = 0
-    path_seed: int = 0
+    depth_um: float | None = Field(default=None, ge=0, le=1000, description="Wear depth, 0 to 1000 um.")
+    hours: float | None = Field(default=None, ge=0, le=1e6, description="Operating hours, 0 to 10^6 h.")
+    duration_s: float = Field(default=10.0, gt=0, le=3600, description="Record length, over 0 to 3600 s.")
+    fs: float = Field(default=25600.0, ge=100, le=1e6, description="Sampling rate, 100 Hz to 1 MHz.")
+    snr_db: float = Field(default=20.0, ge=-40, le=200, description="Signal to noise ratio, -40 to 200 dB.")
+    gain: float = Field(default=1.0, gt=0, lt=1e9, description="Transfer-path gain, over 0 to below 10^9.")
+    seed: int = Field(default=0, ge=0, le=DB_INT_MAX)
+    path_seed: int = Field(default=0, ge=0, le=DB_INT_MAX)
     format: str = Field(default="wav", pattern="^(wav|npz|csv)$")
 
 
@@ -440,19 +444,39 @@ def clear_baselines(asset_id: DbInt, monitor: MonitorDep) -> dict[str, Any]:
     return {"asset_id": asset_id, "reestimated": monitor.clear_baselines(asset_id)}
 
 
+def _curve_context(monitor: Monitor, asset_id: int, speed_rpm: float | None, torque_nm: float | None) -> Any:
+    """The context of the asset's curve at the asked point, and the curve when it is built already
+    (None: it needs a build)."""
+    with monitor.sessions() as session:
+        asset = get_or_404(session, Asset, asset_id)
+        outside = outside_operating_range(asset, speed_rpm, torque_nm)
+        if outside is not None:
+            raise InvalidInput(outside)
+        ctx = asset_context(asset, speed_rpm)
+    try:
+        return ctx, monitor.curve(ctx, may_build=False)
+    except Forbidden:
+        return ctx, None
+
+
 @router.get("/assets/{asset_id}/twin/curve", operation_id="getTwinCurve", tags=["twin"])
-def twin_curve(asset_id: DbInt, session: SessionDep, monitor: MonitorDep, who: Annotated[Principal, scope("read")],
-               speed_rpm: float | None = None, torque_nm: float | None = None) -> dict[str, Any]:
+async def twin_curve(asset_id: DbInt, request: Request, monitor: MonitorDep, who: Annotated[Principal, scope("read")],
+                     speed_rpm: Annotated[float | None, Query(ge=1, le=1e5, description=SPEED_HELP)] = None,
+                     torque_nm: Annotated[float | None, Query(ge=0, le=1e7, description=TORQUE_HELP)] = None,
+                     ) -> dict[str, Any]:
     """The twin curve the asset's analyses use at its (or the given) operating point, which must
     lie inside the asset's ``operating_range`` (422 outside). A curve not built yet is built for a
-    key of scope write (a read key gets 403); at most ``GEARWATCH_MAX_CURVE_BUILDS`` builds run at
-    once (503 with Retry-After beyond)."""
-    asset = get_or_404(session, Asset, asset_id)
-    outside = outside_operating_range(asset, speed_rpm, torque_nm)
-    if outside is not None:
-        raise InvalidInput(outside)
-    ctx = asset_context(asset, speed_rpm)
-    curve, key = monitor.curve(ctx, may_build=who.covers("write"))
+    key of scope write (a read key gets 403), as a heavy request (``service.heavy``: at most
+    ``GEARWATCH_MAX_CURVE_BUILDS`` builds at once, 503 with Retry-After beyond;
+    ``GEARWATCH_MAX_HEAVY_PER_KEY`` per key, 429 beyond; stopped past ``GEARWATCH_HEAVY_BUDGET_S``)."""
+    ctx, held = await run_in_threadpool(_curve_context, monitor, asset_id, speed_rpm, torque_nm)
+    if held is None:
+        if not who.covers("write"):
+            raise Forbidden(f"the twin curve at speed_rpm={ctx.op.speed_rpm:g}, torque_nm={ctx.op.torque_nm:g} is "
+                            "not built yet, and building one needs scope 'write'")
+        built = await request.app.state.heavy.run(request, who.name, analysis_curve, ctx, monitor.settings.cache_dir)
+        held = await run_in_threadpool(monitor.keep_curve, built[1], built[0])
+    curve, key = held
     torque = curve.nominal_torque_nm if torque_nm is None else torque_nm
     # the curve holds a torque axis: the amplitudes at the asked torque, read off it
     amplitudes = np.stack([curve.at(d, torque) for d in curve.depth_um], axis=1)
@@ -469,25 +493,35 @@ MEDIA = {"wav": "audio/wav", "npz": "application/octet-stream", "csv": "text/csv
 
 
 @router.post("/assets/{asset_id}/twin/synthetic", operation_id="synthesizeRecord", tags=["twin"],
-             dependencies=[scope("read")], response_class=Response,
+             response_class=Response,
              responses={200: {"content": {"audio/wav": {}, "text/csv": {}, "application/octet-stream": {}}}})
-def synthetic_record(asset_id: DbInt, body: SyntheticBody, session: SessionDep) -> Response:
+async def synthetic_record(asset_id: DbInt, body: SyntheticBody, request: Request, monitor: MonitorDep,
+                           who: Annotated[Principal, scope("read")]) -> Response:
     """A synthetic record of the asset for a wear state (give ``depth_um`` or ``hours``): vibration
-    (channel 0, m/s^2) and a once-per-revolution tacho (channel 1); the truth is in the headers."""
-    asset = get_or_404(session, Asset, asset_id)
+    (channel 0, m/s^2) and a once-per-revolution tacho (channel 1); the truth is in the headers. A
+    heavy request (``service.heavy``): in a process of its own within ``GEARWATCH_HEAVY_BUDGET_S``,
+    at most ``GEARWATCH_MAX_HEAVY_PER_KEY`` at once per key."""
+    if (body.hours is None) == (body.depth_um is None):
+        raise InvalidInput(f"hours={body.hours!r}, depth_um={body.depth_um!r}: give exactly one of them")
     if body.duration_s * body.fs > MAX_SYNTHETIC_SAMPLES:
-        raise ServiceError(f"duration_s x fs = {body.duration_s * body.fs:.0f} samples is over {MAX_SYNTHETIC_SAMPLES}")
+        raise InvalidInput(f"duration_s x fs = {body.duration_s * body.fs:.0f} samples is over {MAX_SYNTHETIC_SAMPLES}")
+    if body.format == "wav" and body.fs != round(body.fs):
+        raise InvalidInput(f"fs={body.fs!r}: a WAV file needs an integer sampling rate; ask for npz or csv")
+    asset = await run_in_threadpool(_asset_of, monitor, asset_id)
     ctx = asset_context(asset)
     spec = SynthesisSpec(duration_s=body.duration_s, fs_hz=body.fs, snr_db=body.snr_db, gain=body.gain,
                          seed=body.seed, path_seed=body.path_seed,
                          other_mesh_orders=ctx.gearbox.other_mesh_orders(ctx.stage_index))
-    sim = simulate_record(ctx, hours=body.hours, depth_um=body.depth_um, synthesis=spec)
-    with tempfile.TemporaryDirectory(prefix="gearwatch-synth-") as tmp:
-        path = write_record(sim.record, Path(tmp) / f"synthetic.{body.format}")
-        data = path.read_bytes()
-    name = f"{asset.name}-{sim.record.wear_depth_um:.2f}um.{body.format}"
-    return Response(data, media_type=MEDIA[body.format], headers={
+    made = await request.app.state.heavy.run(request, who.name, synthetic_file, ctx, body.hours, body.depth_um, spec,
+                                             body.format)
+    name = f"{asset.name}-{made.wear_depth_um:.2f}um.{body.format}"
+    return Response(made.data, media_type=MEDIA[body.format], headers={
         "Content-Disposition": content_disposition(name),
-        "X-Gearwatch-Wear-Depth-Um": f"{sim.record.wear_depth_um:.6g}",
-        "X-Gearwatch-Hours": f"{sim.record.hours:.6g}",
-        "X-Gearwatch-Mesh-Frequency-Hz": f"{sim.record.mesh_frequency_hz:.6g}"})
+        "X-Gearwatch-Wear-Depth-Um": f"{made.wear_depth_um:.6g}",
+        "X-Gearwatch-Hours": f"{made.hours:.6g}",
+        "X-Gearwatch-Mesh-Frequency-Hz": f"{made.mesh_frequency_hz:.6g}"})
+
+
+def _asset_of(monitor: Monitor, asset_id: int) -> Asset:
+    with monitor.sessions() as session:
+        return get_or_404(session, Asset, asset_id)

@@ -92,7 +92,7 @@ def settings(tmp_path, curve_cache, database_url, blob_url) -> Settings:
     # a small wear-rate table for the prognosis (one speed, three torques, 8 x 6 cells): any test that
     # reaches GET .../prognosis (the schemathesis run does) builds it in seconds, not minutes
     return Settings(data_dir=tmp_path / "data", cache_dir=curve_cache, database_url=database_url, analysis_workers=0,
-                    blob_url=blob_url,
+                    blob_url=blob_url, allowed_hosts=["testserver", "127.0.0.1", "localhost"],
                     wear_table_profile_cells=8, wear_table_width_cells=6, wear_table_speed_factors=[1.0],
                     wear_table_torque_factors=[0.75, 1.0, 1.25], wear_table_depth_um=30.0)
 

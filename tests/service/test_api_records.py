@@ -281,7 +281,7 @@ def test_twin_curve_and_synthetic_record(client, keys, asset) -> None:
     assert bad.status_code == 422 and "exactly one" in bad.json()["detail"]
     huge = client.post(f"/api/v1/assets/{asset['id']}/twin/synthetic", json={"depth_um": 1, "duration_s": 1e4},
                        headers=h(rd))
-    assert huge.status_code == 400 and "samples" in huge.json()["detail"]
+    assert huge.status_code == 422 and "duration_s" in huge.json()["detail"]
     # what the twin synthesises, the service reads back
     up = upload(client, keys["write"], asset["id"], r.content, "synthetic.wav")
     assert up.status_code == 201 and up.json()["analysis"]["mesh"]["found"]

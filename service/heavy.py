@@ -1,0 +1,133 @@
+"""CPU-heavy requests (a synthetic record, a twin curve built for a read, ...): each runs in a
+process of its own that the request awaits, holding one of the build slots (the same CPU as the
+twin curves and wear-rate tables, ``GEARWATCH_MAX_CURVE_BUILDS``) and one of its key's heavy slots
+(``GEARWATCH_MAX_HEAVY_PER_KEY``, 429 with Retry-After beyond). The process is ended when the
+client goes away or the work passes its budget (``GEARWATCH_HEAVY_BUDGET_S``, 503): numpy loops of
+the twin have no point where a thread could be stopped, a process can always be terminated.
+
+The process is spawned, not forked: a fork of the server copies its threads' locks (the database
+pool's, the BLAS threads'), which the child could then wait on for ever.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import multiprocessing
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any, TypeVar
+
+from starlette.requests import Request
+
+from dsp.errors import DSPError
+from twin.errors import TwinError
+
+from service.errors import InvalidInput, ServiceError, TooManyRequests, Unavailable
+from service.slots import Slots
+
+T = TypeVar("T")
+
+#: How often the request looks at its work and at its client, s.
+POLL_S = 0.05
+#: What a refused heavy request tells the client to wait, s (about a curve build on a quiet core).
+HEAVY_RETRY_S = 15
+#: A terminated process gets this long to end before it is killed, s.
+STOP_S = 2.0
+
+
+class OverBudget(Unavailable):
+    """The work passed its time budget and was stopped."""
+
+
+@dataclass(frozen=True, slots=True)
+class _Failed:
+    """An exception of the child, as text: exceptions with their own ``__init__`` do not unpickle."""
+
+    input_error: bool
+    status: int
+    message: str
+
+
+def _child(conn: Any, fn: Callable[..., Any], args: tuple[Any, ...]) -> None:
+    try:
+        out: Any = fn(*args)
+    except (TwinError, DSPError) as exc:
+        out = _Failed(True, 422, str(exc))
+    except ServiceError as exc:
+        out = _Failed(False, exc.status, str(exc))
+    except Exception as exc:  # reported by the parent's 500 handler, with its type
+        out = _Failed(False, 500, f"{type(exc).__name__}: {exc}")
+    conn.send(out)
+    conn.close()
+
+
+def _raise(failed: _Failed) -> None:
+    if failed.input_error or failed.status == 422:
+        raise InvalidInput(failed.message)
+    if failed.status == 500:
+        raise RuntimeError(failed.message)
+    error = ServiceError(failed.message)
+    error.status = failed.status
+    raise error
+
+
+@dataclass(frozen=True, slots=True)
+class HeavyWork:
+    """Runs heavy work for requests: ``per_key`` slots grouped by key name, ``builds`` shared."""
+
+    per_key: Slots
+    builds: Slots
+    budget_s: float
+
+    async def run(self, request: Request, key_name: str, fn: Callable[..., T], *args: Any) -> T:
+        """``fn(*args)`` (a module-level function, its arguments and result picklable) in a process
+        of its own, for the request of the key ``key_name``."""
+        with self.per_key.hold(key_name) as mine:
+            if mine is None:
+                raise TooManyRequests(f"the key {key_name!r} has {self.per_key.size} heavy requests running "
+                                      "(GEARWATCH_MAX_HEAVY_PER_KEY); send this one when one of them is done",
+                                      HEAVY_RETRY_S)
+            with self.builds.hold() as slot:
+                if slot is None:
+                    raise Unavailable(f"{self.builds.size} twin computations are running (GEARWATCH_MAX_CURVE_BUILDS); "
+                                      "try again shortly", HEAVY_RETRY_S)
+                return await self._in_process(request, fn, args)
+
+    async def _in_process(self, request: Request, fn: Callable[..., T], args: tuple[Any, ...]) -> T:
+        ctx = multiprocessing.get_context("spawn")
+        receiving, sending = ctx.Pipe(duplex=False)
+        proc = ctx.Process(target=_child, args=(sending, fn, args), name="gearwatch-heavy", daemon=True)
+        await asyncio.to_thread(proc.start)  # a spawn takes a while: not on the event loop
+        sending.close()
+        deadline = time.monotonic() + self.budget_s
+        try:
+            while not receiving.poll():
+                if not proc.is_alive() and not receiving.poll():
+                    raise RuntimeError(f"the worker process ended with exit code {proc.exitcode}")
+                if await request.is_disconnected():
+                    raise Unavailable("the client went away; the work was stopped", HEAVY_RETRY_S)
+                if time.monotonic() > deadline:
+                    raise OverBudget(f"the work passed its budget of {self.budget_s:g} s (GEARWATCH_HEAVY_BUDGET_S) and "
+                                     "was stopped: ask for less (a shorter record, fewer hours of wear), or try again "
+                                     "when the server is less busy", HEAVY_RETRY_S)
+                await asyncio.sleep(POLL_S)
+            out = await asyncio.to_thread(receiving.recv)
+        finally:
+            receiving.close()
+            await asyncio.to_thread(_stop, proc)
+        if isinstance(out, _Failed):
+            _raise(out)
+        return out
+
+
+def _stop(proc: Any) -> None:
+    """End ``proc`` (done already, or stopped now) and reap it."""
+    proc.join(timeout=0.5)
+    if proc.is_alive():
+        proc.terminate()
+        proc.join(timeout=STOP_S)
+    if proc.is_alive():
+        proc.kill()
+        proc.join()
+    proc.close()
