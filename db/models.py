@@ -259,6 +259,8 @@ class ReportSchedule(Base):
     webhook_url: Mapped[str | None] = mapped_column(String(500))
     enabled: Mapped[bool] = mapped_column(Boolean, default=True, nullable=False)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+    #: due periods the catch-up skipped (older than its GEARWATCH_REPORT_CATCHUP_MAX most recent)
+    skipped_periods: Mapped[int] = mapped_column(Integer, default=0, server_default="0", nullable=False)
 
 
 class Report(Base):

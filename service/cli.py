@@ -801,7 +801,7 @@ def scheduler_cmd(once: Annotated[bool, typer.Option(
 
         from service.alarms.store import tick
 
-        made = ReportRunner(sessions).run_due()
+        made = ReportRunner(sessions, settings.report_catchup_max).run_due()
         with sessions() as s:
             stepped = tick(s)
         drained = Outbox(sessions, settings.outbox_backoff_s).drain()

@@ -33,6 +33,25 @@ def parse_time(name: str, value: str | None) -> datetime | None:
         raise InvalidInput(f"{name}={value!r} is out of range: in UTC it is before year 1 or after year 9999") from None
 
 
+#: Times taken (records, inspections, schedule anchors): the epoch (before it no digital record)
+#: to 2200 (times stay representable in every time zone and bucket arithmetic, and a schedule's
+#: periods from its anchor to now stay few).
+TIME_BOUNDS = (datetime(1970, 1, 1, tzinfo=timezone.utc), datetime(2200, 1, 1, tzinfo=timezone.utc))
+
+
+def check_time(name: str, value: datetime) -> datetime:
+    """``value`` in UTC, when within :data:`TIME_BOUNDS`; else :class:`InvalidInput` quoting it."""
+    try:
+        t = value.replace(tzinfo=timezone.utc) if value.tzinfo is None else value.astimezone(timezone.utc)
+    except OverflowError:  # year 1 east of UTC, or year 9999 west of it
+        t = None
+    lo, hi = TIME_BOUNDS
+    if t is None or not lo <= t < hi:
+        raise InvalidInput(f"{name}={value.isoformat()!r} is outside its bounds: give a time from 1970-01-01 to "
+                           "before 2200-01-01 (UTC)")
+    return t
+
+
 def parse_float(name: str, value: str | None) -> float | None:
     """A number; None for an empty value."""
     if value is None or value.strip() == "":

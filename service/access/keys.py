@@ -24,8 +24,21 @@ def hash_key(key: str) -> str:
     return hashlib.sha256(key.encode()).hexdigest()
 
 
+#: A key's name: printable (it is shown in logs, audit rows and the dashboard, where a CR LF
+#: would forge a line), without "/" (it is a path segment of ``DELETE /api/v1/keys/{name}``).
+NAME_PATTERN = r"^[^/\x00-\x1f\x7f-\x9f]{1,200}$"
+
+
+def check_name(name: str) -> str:
+    """``name`` when it is a key's name: 1-200 printable characters, no "/"."""
+    if not name or len(name) > 200 or not name.isprintable() or "/" in name:
+        raise InvalidInput(f"name={name!r}: give a name of 1-200 printable characters without '/'")
+    return name
+
+
 @dataclass(frozen=True, slots=True)
 class KeyInfo:
+    id: int
     name: str
     scope: str
     created_at: datetime
@@ -36,8 +49,7 @@ def create_key(session: Session, name: str, scope: str) -> str:
     """A new key (returned once, stored hashed)."""
     if scope not in SCOPES:
         raise InvalidInput(f"scope={scope!r}: choose one of {', '.join(SCOPES)}")
-    if not name or len(name) > 200:
-        raise InvalidInput(f"name={name!r}: give a name of 1-200 characters")
+    check_name(name)
     key = PREFIX + secrets.token_urlsafe(32)
     session.add(ApiKey(name=name, key_hash=hash_key(key), scope=scope))
     commit_unique(session, f"an API key named {name!r} exists already; revoke it or choose another name")
@@ -45,7 +57,7 @@ def create_key(session: Session, name: str, scope: str) -> str:
 
 
 def _info(row: ApiKey) -> KeyInfo:
-    return KeyInfo(row.name, row.scope, row.created_at, row.revoked_at)
+    return KeyInfo(row.id, row.name, row.scope, row.created_at, row.revoked_at)
 
 
 def list_keys(session: Session) -> list[KeyInfo]:
@@ -63,8 +75,14 @@ def get_key(session: Session, name: str) -> KeyInfo:
     return _info(_row(session, name))
 
 
-def revoke_key(session: Session, name: str) -> None:
-    row = _row(session, name)
+def revoke_key(session: Session, name: str | None = None, *, key_id: int | None = None) -> None:
+    """Revoke the key named ``name``, or the one with id ``key_id``."""
+    if key_id is not None:
+        row = session.get(ApiKey, key_id)
+        if row is None:
+            raise NotFound(f"no API key with id {key_id}")
+    else:
+        row = _row(session, name or "")
     if row.revoked_at is None:
         row.revoked_at = utcnow()
         # its dashboard sessions end with it (each request checks the key too)

@@ -29,6 +29,7 @@ from service.alarms.rules import Rule, Sample, State, Transition, check_rule, de
 from service.errors import Conflict, InvalidInput, NotFound
 from service.fleet.hierarchy import check_path, in_subtree, prefixes, under
 from service.storage import commit_unique, get_or_404
+from service.params import DB_INT_MAX
 
 ALARM_STATES = ("active", "acknowledged", "shelved", "cleared")
 EVENT_KINDS = ("raised", "escalated", "acknowledged", "shelved", "cleared")
@@ -527,8 +528,10 @@ def list_events(s: Session, *, cursor: str | None = None, limit: int = 100, orde
     poller can keep asking)."""
     after: int | None = None
     if cursor not in (None, ""):
-        if not cursor.isdigit():
-            raise InvalidInput(f"cursor={cursor!r} is not a cursor of this API (give the next_cursor of a page)")
+        # an event id: the ids are 32-bit (PostgreSQL INTEGER), beyond them the driver overflows
+        if not (cursor.isascii() and cursor.isdigit() and int(cursor) <= DB_INT_MAX):
+            raise InvalidInput(f"cursor={cursor!r} is not a cursor of this API (give the next_cursor of a page, "
+                               f"an event id from 0 to {DB_INT_MAX})")
         after = int(cursor)
     if kind is not None and kind not in EVENT_KINDS:
         raise InvalidInput(f"kind={kind!r}: choose one of {', '.join(EVENT_KINDS)}")

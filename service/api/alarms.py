@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from db.models import Asset
 
-from service.alarms import store as alarm_store
+from service.alarms import rules, store as alarm_store
 from service.api.deps import SessionDep, scope
 from service.access.keys import Principal
 from service.params import DbInt
@@ -20,44 +20,59 @@ from service.storage import get_or_404
 router = APIRouter(prefix="/api/v1", tags=["alarms"])
 
 PATH_QUERY = Query(description="a subtree: 'site/' matches site and below", max_length=500)
-LevelField = float | str | None
-LEVEL_HELP = "a number, or 'threshold:mild', 'threshold:moderate', 'threshold:severe' (the asset's own thresholds)"
+#: a level, a deadband: in the metric's unit; every metric's physical values lie within +-10^9
+#: (hours to the limit, data age in hours, um, mm/s, p-values, indicators)
+MetricValue = Annotated[float, Field(ge=-1e9, le=1e9)]
+Threshold = Literal["threshold:mild", "threshold:moderate", "threshold:severe"]
+LevelField = MetricValue | Threshold | None
+LEVEL_HELP = ("a number from -10^9 to 10^9, or 'threshold:mild', 'threshold:moderate', 'threshold:severe' "
+              "(the asset's own thresholds)")
+RULE_NAME = r"^[\w.-]{1,100}$"
+Metric = Literal[rules.METRICS]  # type: ignore[valid-type]
+SpeedRange = list[Annotated[float, Field(ge=0, le=1e5)]]
+TorqueRange = list[Annotated[float, Field(ge=0, le=1e7)]]
 
 
 class RuleCreate(BaseModel):
     """A rule; the fields are checked by ``service.alarms.rules.check_rule`` (422 naming the field)."""
 
     model_config = ConfigDict(extra="forbid")
-    name: str = Field(max_length=100)
+    name: str = Field(pattern=RULE_NAME, description="1-100 letters, digits, '-', '_' or '.'")
     path: str = Field(default="", max_length=500, description="the prefix it applies to; '' is the root")
-    metric: str
-    comparison: str = Field(default=">", description="'>': alarm above the levels, '<': below")
+    metric: Metric
+    comparison: Literal[">", "<"] = Field(default=">", description="'>': alarm above the levels, '<': below")
     alert: LevelField = Field(default=None, description=LEVEL_HELP)
     danger: LevelField = Field(default=None, description=LEVEL_HELP)
-    deadband: float = Field(default=0.0, description="clears once the value is back past the level by this much")
-    delay_records: int = Field(default=0, description="consecutive records beyond a level waited out before it raises")
-    delay_hours: float = Field(default=0.0, description="hours beyond a level before it raises")
-    speed_rpm_range: list[float] | None = None
-    torque_nm_range: list[float] | None = None
-    basis: str = Field(default="value", description="'bound': the 95 % interval end farthest from the alarm side")
+    deadband: float = Field(default=0.0, ge=0, le=1e9, description=(
+        "clears once the value is back past the level by this much, 0 to 10^9"))
+    delay_records: int = Field(default=0, ge=0, le=rules.MAX_DELAY_RECORDS, description=(
+        "consecutive records beyond a level waited out before it raises, 0 to 10,000"))
+    delay_hours: float = Field(default=0.0, ge=0, le=1e6, description="hours beyond a level before it raises, 0 to 10^6")
+    speed_rpm_range: SpeedRange | None = Field(default=None, min_length=2, max_length=2, description=(
+        "[lo, hi], 0 to 100,000 rpm"))
+    torque_nm_range: TorqueRange | None = Field(default=None, min_length=2, max_length=2, description=(
+        "[lo, hi], 0 to 10^7 N m"))
+    basis: Literal["value", "bound"] = Field(default="value", description=(
+        "'bound': the 95 % interval end farthest from the alarm side"))
     enabled: bool = True
 
 
 class RuleUpdate(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    name: str | None = Field(default=None, max_length=100)
-    path: str | None = Field(default=None, max_length=500)
-    metric: str | None = None
-    comparison: str | None = None
+    # left out: unchanged; null is refused (422) but where it means "none" (a level, a band)
+    name: str = Field(default=None, pattern=RULE_NAME)
+    path: str = Field(default=None, max_length=500)
+    metric: Metric = None
+    comparison: Literal[">", "<"] = None
     alert: LevelField = None
     danger: LevelField = None
-    deadband: float | None = None
-    delay_records: int | None = None
-    delay_hours: float | None = None
-    speed_rpm_range: list[float] | None = None
-    torque_nm_range: list[float] | None = None
-    basis: str | None = None
-    enabled: bool | None = None
+    deadband: float = Field(default=None, ge=0, le=1e9)
+    delay_records: int = Field(default=None, ge=0, le=rules.MAX_DELAY_RECORDS)
+    delay_hours: float = Field(default=None, ge=0, le=1e6)
+    speed_rpm_range: SpeedRange | None = Field(default=None, min_length=2, max_length=2)
+    torque_nm_range: TorqueRange | None = Field(default=None, min_length=2, max_length=2)
+    basis: Literal["value", "bound"] = None
+    enabled: bool = None
 
 
 class RulePublic(BaseModel):
@@ -210,7 +225,8 @@ def shelve(alarm_id: DbInt, body: ShelveBody, session: SessionDep, who: Annotate
 
 
 @router.get("/events", response_model=EventsPublic, operation_id="listEvents", dependencies=[scope("read")])
-def list_events(session: SessionDep, cursor: str | None = None, limit: Annotated[DbInt, Query(ge=1, le=1000)] = 100,
+def list_events(session: SessionDep, cursor: Annotated[str | None, Query(pattern=r"^[0-9]{0,10}$", description=(
+                    "the next_cursor of a page: an event id, 0 to 2^31-1"))] = None, limit: Annotated[DbInt, Query(ge=1, le=1000)] = 100,
                 order: Literal["asc", "desc"] = "asc", asset_id: DbInt | None = None, alarm_id: DbInt | None = None,
                 kind: Literal["raised", "escalated", "acknowledged", "shelved", "cleared"] | None = None,
                 path: Annotated[str | None, PATH_QUERY] = None) -> Any:

@@ -19,6 +19,20 @@ from service.params import DbInt
 router = APIRouter(prefix="/api/v1", tags=["assets"])
 
 
+#: a wear depth of the asset's thresholds and limit, um (the upload table's depth bound)
+Depth = Annotated[float, Field(gt=0, le=1000)]
+
+
+class OperatingRange(BaseModel):
+    """The asset's operating band: each ``[lo, hi]`` within the upload table's bounds."""
+
+    model_config = ConfigDict(extra="forbid")
+    speed_rpm: list[Annotated[float, Field(ge=1, le=1e5)]] | None = Field(
+        default=None, min_length=2, max_length=2, description="[lo, hi], 1 to 100,000 rpm")
+    torque_nm: list[Annotated[float, Field(ge=0, le=1e7)]] | None = Field(
+        default=None, min_length=2, max_length=2, description="[lo, hi], 0 to 10^7 N m")
+
+
 class AssetCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: str = Field(min_length=1, max_length=200)
@@ -26,11 +40,12 @@ class AssetCreate(BaseModel):
     gearbox: dict[str, Any] | None = None
     stage: DbInt | None = Field(default=None, ge=1)
     tags: list[str] = Field(default_factory=list)
-    thresholds_um: list[float] | None = None
-    wear_limit_um: float = asset_logic.DEFAULT_WEAR_LIMIT_UM
+    thresholds_um: list[Depth] | None = Field(default=None, min_length=3, max_length=3, description=(
+        "mild, moderate, severe: three increasing depths over 0 to 1000 um"))
+    wear_limit_um: Depth = Field(default=asset_logic.DEFAULT_WEAR_LIMIT_UM, description="over 0 to 1000 um")
     sensor: dict[str, Any] | None = None
     #: {"speed_rpm": [lo, hi], "torque_nm": [lo, hi]}; a key left out is nominal x [0.5, 1.5].
-    operating_range: dict[str, list[float]] | None = None
+    operating_range: OperatingRange | None = None
     #: "site/area/machine" ("" is the root): where alarm rules attach and the fleet tree groups.
     path: str = Field(default="", max_length=500)
     raw_retention_days: float | None = Field(default=None, gt=0, le=36500, description=(
@@ -42,10 +57,10 @@ class AssetUpdate(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: str | None = Field(default=None, min_length=1, max_length=200)
     tags: list[str] | None = None
-    thresholds_um: list[float] | None = None
-    wear_limit_um: float | None = None
+    thresholds_um: list[Depth] | None = Field(default=None, min_length=3, max_length=3)
+    wear_limit_um: Depth = Field(default=None, description="over 0 to 1000 um (null refused: an asset has a limit)")
     sensor: dict[str, Any] | None = None
-    operating_range: dict[str, list[float]] | None = None
+    operating_range: OperatingRange | None = None
     path: str | None = Field(default=None, max_length=500)
     raw_retention_days: float | None = Field(default=None, gt=0, le=36500, description=(
         "Days after which housekeeping removes the raw files of this asset's records (by recording time), "
@@ -84,10 +99,15 @@ class AssetsPublic(BaseModel):
     count: int
 
 
+def _range_of(rng: OperatingRange | None) -> dict[str, list[float]] | None:
+    return None if rng is None else rng.model_dump(exclude_none=True)
+
+
 @router.post("/assets", status_code=201, response_model=AssetPublic, operation_id="createAsset",
              dependencies=[scope("write")])
 def create_asset(body: AssetCreate, session: SessionDep) -> Any:
-    return asset_logic.create_asset(session, **body.model_dump())
+    return asset_logic.create_asset(session, **body.model_dump(exclude={"operating_range"}),
+                                    operating_range=_range_of(body.operating_range))
 
 
 @router.get("/assets", response_model=AssetsPublic, operation_id="listAssets", dependencies=[scope("read")])
@@ -108,7 +128,10 @@ def get_asset(asset_id: DbInt, session: SessionDep) -> Any:
 def update_asset(asset_id: DbInt, body: AssetUpdate, session: SessionDep) -> Any:
     asset = asset_logic.get_asset(session, asset_id)
     before = (asset.path, list(asset.thresholds_um))
-    asset = asset_logic.update_asset(session, asset_id, body.model_dump(exclude_unset=True))
+    changes = body.model_dump(exclude_unset=True)
+    if "operating_range" in changes:
+        changes["operating_range"] = _range_of(body.operating_range)
+    asset = asset_logic.update_asset(session, asset_id, changes)
     # the rules that apply, or their threshold levels, may have changed: the alarms follow
     if (asset.path, list(asset.thresholds_um)) != before:
         alarm_store.reevaluate(session, asset_id, "asset changed")

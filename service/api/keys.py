@@ -4,24 +4,26 @@ functions as ``gearwatch keys`` (:mod:`service.access.keys`)."""
 from __future__ import annotations
 
 from datetime import datetime
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Response
+from fastapi import APIRouter, Path, Response
 from pydantic import BaseModel, ConfigDict, Field
 
 from service.access import keys as key_logic
 from service.api.deps import SessionDep, scope
+from service.params import DbInt
 
 router = APIRouter(prefix="/api/v1", tags=["keys"], dependencies=[scope("admin")])
 
 
 class KeyCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    name: str = Field(min_length=1, max_length=200)
+    name: str = Field(pattern=key_logic.NAME_PATTERN, description="1-200 printable characters, no '/'")
     scope: Literal["read", "write", "admin"]
 
 
 class KeyPublic(BaseModel):
+    id: int = Field(description="Revokes it: DELETE /api/v1/keys/id/{id}")
     name: str
     scope: str
     created_at: datetime
@@ -38,7 +40,7 @@ class KeysPublic(BaseModel):
 
 
 def _public(info: key_logic.KeyInfo) -> dict[str, Any]:
-    return {"name": info.name, "scope": info.scope, "created_at": info.created_at, "revoked_at": info.revoked_at}
+    return {"id": info.id, "name": info.name, "scope": info.scope, "created_at": info.created_at, "revoked_at": info.revoked_at}
 
 
 @router.post("/keys", status_code=201, response_model=KeyCreated, operation_id="createKey")
@@ -54,7 +56,14 @@ def list_keys(session: SessionDep) -> Any:
 
 
 @router.delete("/keys/{name}", status_code=204, operation_id="revokeKey")
-def revoke_key(name: str, session: SessionDep) -> Response:
+def revoke_key(name: Annotated[str, Path(pattern=key_logic.NAME_PATTERN)], session: SessionDep) -> Response:
     """Revoke the key: every request with it is refused from now on (revoking a revoked key is a no-op)."""
     key_logic.revoke_key(session, name)
+    return Response(status_code=204)
+
+
+@router.delete("/keys/id/{key_id}", status_code=204, operation_id="revokeKeyById")
+def revoke_key_by_id(key_id: DbInt, session: SessionDep) -> Response:
+    """Revoke the key with this id (as :func:`revoke_key`; the id is in every answer about a key)."""
+    key_logic.revoke_key(session, key_id=key_id)
     return Response(status_code=204)

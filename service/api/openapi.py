@@ -5,7 +5,7 @@ schema). Which statuses an operation can answer follows from its shape, so they 
 from the generated document instead of by hand on each route: every ``/api`` operation needs a key
 (401, 403), and so does ``/metrics`` (its token, or loopback only); a path parameter or an id in the body names something that may not exist (404); any
 parameter or body can fail validation (422), or query values or a body contradict each other
-(400); a body can be too large or of the wrong type (413, 415) and a name created or changed by a
+(400, also for a ``Host`` the service does not answer, on every operation); a body can be too large or of the wrong type (413, 415) and a name created or changed by a
 JSON body can clash (409); an upload can be one too many
 of its key's (429). A status a route declares itself (406 of a report, 503 of a busy resource)
 gets the same problem content.
@@ -47,6 +47,7 @@ DESCRIPTIONS = {
     415: "The body's media type or the record's format is not supported",
     422: "A parameter or a field of the body has a bad value (the detail names it)",
     429: "Too many requests of this key at once; retry after the Retry-After seconds",
+    503: "Busy, or the work passed its time budget; retry after the Retry-After seconds",
 }
 
 BODY_METHODS = frozenset({"post", "put", "patch"})
@@ -74,8 +75,7 @@ def error_statuses(spec: dict[str, Any], path: str, method: str, operation: dict
         out.add(404)
     if params or body:
         out.add(422)
-    if body or any(p["in"] == "query" for p in params):
-        out.add(400)
+    out.add(400)  # a Host the service does not answer (GEARWATCH_ALLOWED_HOSTS), whatever else
     if body:
         out |= {413, 415}
         if any(name.endswith("_id") for name in _body_fields(spec, body)):

@@ -21,10 +21,10 @@ Admin = Annotated[Principal, scope("admin")]
 
 class InspectionCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    inspected_at: str = Field(max_length=64, description="ISO 8601 time of the inspection")
-    operating_hours: float = Field(description="running hours of the gearbox at the inspection, 0 to 10^6")
-    max_wear_depth_um: float = Field(description="the deepest wear measured on the member, um (0 to 1000)")
-    uncertainty_um: float = Field(description="1-sigma uncertainty of the depth, um (> 0)")
+    inspected_at: str = Field(max_length=64, description="ISO 8601 time of the inspection, 1970 to before 2200 (UTC)")
+    operating_hours: float = Field(ge=0, le=1e6, description="running hours of the gearbox at the inspection, 0 to 10^6")
+    max_wear_depth_um: float = Field(ge=0, le=1000, description="the deepest wear measured on the member, um (0 to 1000)")
+    uncertainty_um: float = Field(ge=0.001, le=1000, description="1-sigma uncertainty of the depth, um (0.001 to 1000)")
     member: Literal["driver", "driven"]
     method: Literal["profilometer", "replica", "visual", "other"]
     note: str | None = Field(default=None, max_length=2000)
@@ -32,12 +32,13 @@ class InspectionCreate(BaseModel):
 
 class InspectionUpdate(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    inspected_at: str | None = Field(default=None, max_length=64)
-    operating_hours: float | None = None
-    max_wear_depth_um: float | None = None
-    uncertainty_um: float | None = None
-    member: Literal["driver", "driven"] | None = None
-    method: Literal["profilometer", "replica", "visual", "other"] | None = None
+    # left out: unchanged; null is refused (422) but for the note
+    inspected_at: str = Field(default=None, max_length=64)
+    operating_hours: float = Field(default=None, ge=0, le=1e6)
+    max_wear_depth_um: float = Field(default=None, ge=0, le=1000)
+    uncertainty_um: float = Field(default=None, ge=0.001, le=1000)
+    member: Literal["driver", "driven"] = None
+    method: Literal["profilometer", "replica", "visual", "other"] = None
     note: str | None = Field(default=None, max_length=2000)
 
 

@@ -15,9 +15,9 @@ from db.models import Asset, Report, ReportSchedule
 from service.api.deps import SessionDep, scope
 from service.errors import NotAcceptable, NotFound, ServiceError
 from service.reports.health import build_report, default_period
-from service.jobs.scheduler import check_schedule
+from service.jobs.scheduler import MIN_INTERVAL_S, check_schedule
 from service.storage import commit_unique, get_or_404
-from service.params import DbInt
+from service.params import DB_INT_MAX, DbInt, check_time
 from service.web.guard import stored_document
 from service.fleet.export import negotiate
 
@@ -30,9 +30,12 @@ class ScheduleCreate(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: str = Field(min_length=1, max_length=200)
     asset_id: DbInt | None = Field(default=None, description="The asset; none for a fleet report.")
-    cron: str | None = Field(default=None, description="Crontab expression in UTC, e.g. '0 6 * * 1'.")
-    interval_s: DbInt | None = Field(default=None, description="Or a fixed period in seconds (>= 60).")
-    anchor: datetime | None = Field(default=None, description="Start of the first period (default: now).")
+    cron: str | None = Field(default=None, min_length=9, max_length=100, description=(
+        "Crontab expression in UTC, e.g. '0 6 * * 1'."))
+    interval_s: int | None = Field(default=None, ge=MIN_INTERVAL_S, le=DB_INT_MAX, description=(
+        "Or a fixed period in seconds, 60 to 2^31-1."))
+    anchor: datetime | None = Field(default=None, description=(
+        "Start of the first period, 1970-01-01 to before 2200-01-01 (UTC; default: now)."))
     format: str = Field(default="html", pattern="^(json|html)$")
     webhook_url: str | None = Field(default=None, max_length=500, pattern="^https?://")
     enabled: bool = True
@@ -57,18 +60,14 @@ class SchedulePublic(BaseModel):
     webhook_url: str | None
     enabled: bool
     created_at: datetime
+    skipped_periods: int = Field(default=0, description=(
+        "Due periods the catch-up did not make: it makes the most recent GEARWATCH_REPORT_CATCHUP_MAX ones"))
 
 
 class ReportBody(BaseModel):
     model_config = ConfigDict(extra="forbid", populate_by_name=True)
-    from_: datetime | None = Field(default=None, alias="from")
-    to: datetime | None = None
-
-
-def _utc(t: datetime | None) -> datetime | None:
-    if t is None:
-        return None
-    return t.replace(tzinfo=timezone.utc) if t.tzinfo is None else t.astimezone(timezone.utc)
+    from_: datetime | None = Field(default=None, alias="from", description="1970-01-01 to before 2200-01-01 (UTC)")
+    to: datetime | None = Field(default=None, description="1970-01-01 to before 2200-01-01 (UTC)")
 
 
 def _report_public(r: Report) -> dict[str, Any]:
@@ -82,10 +81,11 @@ def _report_public(r: Report) -> dict[str, Any]:
              dependencies=[scope("write")])
 def create_schedule(body: ScheduleCreate, session: SessionDep) -> Any:
     check_schedule(body.cron, body.interval_s)
+    anchor = datetime.now(timezone.utc) if body.anchor is None else check_time("anchor", body.anchor)
     if body.asset_id is not None and session.get(Asset, body.asset_id) is None:
         raise NotFound(f"no asset with id {body.asset_id}")
     row = ReportSchedule(name=body.name, asset_id=body.asset_id, cron=body.cron, interval_s=body.interval_s,
-                         anchor=_utc(body.anchor) or datetime.now(timezone.utc), format=body.format,
+                         anchor=anchor, format=body.format,
                          webhook_url=body.webhook_url, enabled=body.enabled)
     session.add(row)
     commit_unique(session, f"a report schedule named {body.name!r} exists already")
@@ -125,7 +125,8 @@ def delete_schedule(schedule_id: DbInt, session: SessionDep) -> Response:
 
 
 def _period(session: Any, asset_id: int | None, body: ReportBody | None) -> tuple[datetime, datetime]:
-    start, end = _utc(body.from_) if body else None, _utc(body.to) if body else None
+    start = None if body is None or body.from_ is None else check_time("from", body.from_)
+    end = None if body is None or body.to is None else check_time("to", body.to)
     if asset_id is not None and (start is None or end is None):
         d_start, d_end = default_period(session, asset_id)
         start, end = start or d_start, end or d_end

@@ -5,6 +5,9 @@ The API gives them for ``Accept: text/csv`` on the JSON routes; the pages link t
 
 Numbers are written as Python's ``repr`` (the shortest text that reads back as the same float), an
 absent value as an empty field, times in ISO 8601: the CSV parses back to the JSON's values.
+A text cell (a name, a file name, a tag) that starts with ``=``, ``+``, ``-``, ``@``, a tab or a CR
+gets a leading ``'``: a spreadsheet opening the table would run it as a formula (an asset named
+``=HYPERLINK(...)``); numbers are never text cells, so they stay numbers.
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ from sqlalchemy.orm import Session
 from db.models import Analysis, Baseline, Record
 
 CSV_MEDIA_TYPE = "text/csv"
+#: what a spreadsheet reads as the start of a formula (OWASP, "CSV injection")
+FORMULA_STARTS = ("=", "+", "-", "@", "\t", "\r")
 TREND_COLUMNS = ("t", "value", "lo", "hi")
 #: a line's trend over records: the trends' ``t,value``, then where in each record's spectrum it is
 LINE_COLUMNS = ("t", "value", "record_id", "x")
@@ -70,6 +75,8 @@ def _cell(value: Any) -> str:
         return "true" if value else "false"
     if isinstance(value, float):
         return repr(value)
+    if isinstance(value, str):
+        return "'" + value if value.startswith(FORMULA_STARTS) else value
     return str(value)
 
 

@@ -12,7 +12,7 @@ from sqlalchemy.orm import Session
 from db.models import Asset, Inspection, InspectionChange
 
 from service.errors import InvalidInput, NotFound
-from service.params import parse_time
+from service.params import check_time, parse_time
 from service.storage import get_or_404
 
 MEMBERS = ("driver", "driven")
@@ -28,6 +28,7 @@ def _checked(values: dict[str, Any]) -> dict[str, Any]:
         out["inspected_at"] = parse_time("inspected_at", out["inspected_at"])
         if out["inspected_at"] is None:
             raise InvalidInput("inspected_at is required: an ISO 8601 time, e.g. 2026-12-01T08:00:00Z")
+        check_time("inspected_at", out["inspected_at"])
     for name, (lo, hi) in BOUNDS.items():
         if name in out:
             v = out[name]

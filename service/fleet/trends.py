@@ -209,7 +209,7 @@ def wear_rate(s: Session, asset_id: int, limit_um: float | None = None) -> dict[
     out: dict[str, Any] = {"asset_id": asset_id, "wear_limit_um": limit, "points": len(rows), "basis": None,
                            "rate_um_per_hour": None, "rate_ci95": None, "current_depth_um": None,
                            "hours_to_limit": None, "hours_to_limit_ci95": None, "calendar_hours_to_limit": None,
-                           "date_to_limit": None, "date_to_limit_ci95": None}
+                           "date_to_limit": None, "date_to_limit_ci95": None, "date_to_limit_reason": None}
     if len(rows) < 2:
         out["note"] = "needs at least two wear estimates"
         return out
@@ -245,7 +245,22 @@ def wear_rate(s: Session, asset_id: int, limit_um: float | None = None) -> dict[
         out["calendar_hours_to_limit"] = None if ratio is None else out["hours_to_limit"] * ratio
         if ratio is not None:  # the dates, from the last estimate on, at the same ratio
             last = rows[-1][0] if rows[-1][0].tzinfo else rows[-1][0].replace(tzinfo=timezone.utc)
-            out["date_to_limit"] = (last + timedelta(hours=out["hours_to_limit"] * ratio)).isoformat()
-            out["date_to_limit_ci95"] = [None if h is None else (last + timedelta(hours=h * ratio)).isoformat()
+            out["date_to_limit"] = date_after(last, out["hours_to_limit"] * ratio)
+            out["date_to_limit_ci95"] = [None if h is None else date_after(last, h * ratio)
                                          for h in out["hours_to_limit_ci95"]]
+            if out["date_to_limit"] is None or None in out["date_to_limit_ci95"]:
+                out["date_to_limit_reason"] = BEYOND_HORIZON
     return out
+
+
+#: The last date a projection names: a datetime ends with year 9999, and a wear line that slow
+#: reaches its limit never in the gearbox's life.
+HORIZON = datetime(9999, 12, 31, 23, 59, 59, tzinfo=timezone.utc)
+BEYOND_HORIZON = "beyond 9999-12-31"
+
+
+def date_after(at: datetime, hours: float) -> str | None:
+    """``at`` plus ``hours`` (ISO 8601), or None past :data:`HORIZON`."""
+    if not math.isfinite(hours) or hours * 3600 > (HORIZON - at).total_seconds():
+        return None
+    return (at + timedelta(hours=hours)).isoformat()

@@ -18,14 +18,15 @@ from __future__ import annotations
 
 import logging
 import re
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
+from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 from typing import TYPE_CHECKING
 
 from apscheduler.schedulers.background import BackgroundScheduler
 from apscheduler.triggers.cron import CronTrigger
 from apscheduler.triggers.interval import IntervalTrigger
-from sqlalchemy import func, select
+from sqlalchemy import func, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
@@ -45,10 +46,11 @@ if TYPE_CHECKING:
 
 log = logging.getLogger("gearwatch.scheduler")
 
-#: Reports one tick builds per schedule at most; the next tick goes on (a long outage of a
-#: minute-interval schedule is caught up over several ticks, not in one).
-MAX_CATCH_UP = 50
 MIN_INTERVAL_S = 60
+#: The first span of a cron schedule's catch-up searched for its recent fire times (doubled until
+#: it holds enough), and the older fire times counted one by one at most.
+CRON_WINDOW = timedelta(days=1)
+MAX_COUNTED = 10_000
 
 
 _DOW = ("sun", "mon", "tue", "wed", "thu", "fri", "sat", "sun")
@@ -80,36 +82,78 @@ def check_schedule(cron: str | None, interval_s: int | None) -> None:
         raise ServiceError(f"interval_s={interval_s!r} must be >= {MIN_INTERVAL_S}")
 
 
-def periods(schedule: ReportSchedule, after: datetime | None, now: datetime) -> Iterator[tuple[datetime, datetime]]:
-    """Periods of ``schedule`` that ended by ``now`` and start at or after ``after`` (the end of the
-    last report), oldest first."""
+@dataclass(frozen=True, slots=True)
+class Due:
+    """The periods of a schedule to make now, oldest first, and how many older due ones are skipped
+    (``about``: counted from the mean gap of the fire times, past :data:`MAX_COUNTED` of them)."""
+
+    periods: list[tuple[datetime, datetime]]
+    skipped: int
+    about: bool = False
+
+
+def periods(schedule: ReportSchedule, after: datetime | None, now: datetime, most: int) -> Due:
+    """The most recent ``most`` periods of ``schedule`` that ended by ``now`` and start at or after
+    ``after`` (the end of the last report), and the count of the older ones: a catch-up after a
+    long stop makes the recent reports, not one per period since the anchor. The work is bounded by
+    ``most``, not by the time since the anchor."""
     anchor = schedule.anchor
     if schedule.interval_s is not None:
         step = timedelta(seconds=schedule.interval_s)
-        k = 0 if after is None or after <= anchor else int((after - anchor) / step)
-        while True:
-            start = anchor + k * step
-            end = start + step
-            if end > now:
-                return
-            if after is None or start >= after:
-                yield start, end
-            k += 1
+        first = 0 if after is None or after <= anchor else -((anchor - after) // step)  # ceil
+        last = (now - anchor) // step - 1  # the last period that ended by now
+        if last < first:
+            return Due([], 0)
+        keep = range(max(first, last - most + 1), last + 1)
+        return Due([(anchor + k * step, anchor + (k + 1) * step) for k in keep], keep.start - first)
     trigger = cron_trigger(schedule.cron or "")
-    prev = after or anchor
-    while True:
+    start = after or anchor
+    window = CRON_WINDOW
+    while True:  # widened until it holds most + 1 fire times (each kept period starts at a fire) or the start
+        lo = max(start, now - window)
+        fires = _fires(trigger, lo, now)
+        if len(fires) > most or lo == start:
+            break
+        window *= 2
+    if lo == start:
+        bounds = [start, *fires]
+        skipped, about = max(len(fires) - most, 0), False
+    else:
+        bounds = fires
+        older = _fires(trigger, start, lo, MAX_COUNTED)
+        about = len(older) >= MAX_COUNTED
+        if about:  # at the fires' mean gap: a minute's cron over decades is millions of fire times
+            gap = (fires[-1] - fires[0]) / (len(fires) - 1)
+            older_count = int((lo - start) / gap)
+        else:
+            older_count = len(older)
+        skipped = older_count + len(fires) - most
+    pairs = list(zip(bounds[:-1], bounds[1:]))[-most:]
+    return Due(pairs, skipped, about)
+
+
+def _fires(trigger: CronTrigger, after: datetime, until: datetime, most: int | None = None) -> list[datetime]:
+    """Fire times in (after, until], at most ``most`` of them."""
+    out: list[datetime] = []
+    prev = after
+    while most is None or len(out) < most:
         fire = trigger.get_next_fire_time(None, prev + timedelta(microseconds=1))
-        if fire is None or fire > now:
-            return
-        yield prev, fire
+        if fire is None or fire > until:
+            break
+        out.append(fire)
         prev = fire
+    return out
 
 
 class ReportRunner:
-    """Builds due reports (and their webhooks' outbox messages)."""
+    """Builds due reports (and their webhooks' outbox messages): of each schedule at most the
+    ``catchup_max`` most recent due periods (``GEARWATCH_REPORT_CATCHUP_MAX``); the older ones are
+    skipped, logged and added to the schedule's ``skipped_periods``."""
 
-    def __init__(self, sessions: sessionmaker[Session]) -> None:
+    def __init__(self, sessions: sessionmaker[Session],
+                 catchup_max: int = Settings.model_fields["report_catchup_max"].default) -> None:
         self.sessions = sessions
+        self.catchup_max = catchup_max
 
     def run_due(self, now: datetime | None = None) -> list[int]:
         """Build every due report; the ids of those this call made."""
@@ -121,13 +165,22 @@ class ReportRunner:
         for sched in schedules:
             with self.sessions() as s:
                 last = s.scalar(select(func.max(Report.period_end)).where(Report.schedule_id == sched.id))
-            for i, (start, end) in enumerate(periods(sched, last, now)):
-                if i >= MAX_CATCH_UP:
-                    break
+            due = periods(sched, last, now, self.catchup_max)
+            for i, (start, end) in enumerate(due.periods):
                 report_id = self._build(sched, start, end)
                 if report_id is not None:
                     made.append(report_id)
+                    if i == 0 and due.skipped:  # counted by the runner that made the first kept one
+                        self._skipped(sched, due, start)
         return made
+
+    def _skipped(self, sched: ReportSchedule, due: Due, first: datetime) -> None:
+        log.warning("schedule %s: catch-up skipped %s%d period(s) before %s (GEARWATCH_REPORT_CATCHUP_MAX=%d)",
+                    sched.name, "about " if due.about else "", due.skipped, first.isoformat(), self.catchup_max)
+        with self.sessions() as s:
+            s.execute(update(ReportSchedule).where(ReportSchedule.id == sched.id)
+                      .values(skipped_periods=ReportSchedule.skipped_periods + due.skipped))
+            s.commit()
 
     def _build(self, sched: ReportSchedule, start: datetime, end: datetime) -> int | None:
         with self.sessions() as s:
@@ -157,7 +210,7 @@ class Scheduler:
     its start already)."""
 
     def __init__(self, sessions: sessionmaker[Session], settings: Settings, queue: Queue | None = None) -> None:
-        self.runner = ReportRunner(sessions)
+        self.runner = ReportRunner(sessions, settings.report_catchup_max)
         self.outbox = Outbox(sessions, settings.outbox_backoff_s, senders(settings), settings.outbox_claim_lease_s)
         blobs = open_blob_store(settings)
 

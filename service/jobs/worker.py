@@ -118,7 +118,7 @@ def build_curve(rt: Runtime, asset_id: int, speed_rpm: float | None, torque_nm: 
 def make_reports(rt: Runtime) -> None:
     from service.jobs.scheduler import ReportRunner
 
-    ReportRunner(rt.sessions).run_due()
+    ReportRunner(rt.sessions, rt.settings.report_catchup_max).run_due()
 
 
 def drain_outbox(rt: Runtime) -> None:

@@ -73,7 +73,7 @@ def wear_trend(points: list[dict[str, Any]], thresholds_um: list[float], limit_u
             t0, t1 = (datetime.fromisoformat(rate[k]) for k in ("fit_start_at", "fit_end_at"))
             ax.plot([t0, t1], [rate["fit_start_depth_um"], rate["current_depth_um"]], color="#b35806",
                     linewidth=1.5, label="fitted wear rate")
-            if rate.get("calendar_hours_to_limit"):
+            if rate.get("calendar_hours_to_limit") and rate.get("date_to_limit"):  # not past the horizon
                 t_end = t1 + timedelta(hours=rate["calendar_hours_to_limit"])
                 ax.plot([t1, t_end], [rate["current_depth_um"], limit_um], color="#b35806", linestyle="--",
                         linewidth=1.5, label="projection to the limit")

@@ -167,6 +167,8 @@ def projection_text(rate: dict[str, Any], unit: str = "µm") -> str:
         text += f"; reached about {rate['date_to_limit'][:10]}"
         if dci[0] is not None:
             text += f" (95 % {dci[0][:10]} to {'open' if dci[1] is None else dci[1][:10]})"
+    elif rate.get("date_to_limit_reason"):
+        text += f"; the date {rate['date_to_limit_reason']}"
     return text
 
 

@@ -133,8 +133,9 @@ def wear_trend(points: list[dict[str, Any]], thresholds_um: Sequence[float], lim
     if points and rate and rate.get("fit_start_at") and rate.get("current_depth_um") is not None:
         t_fit0, t_fit1 = (datetime.fromisoformat(rate[k]).timestamp() for k in ("fit_start_at", "fit_end_at"))
         fitted = (t_fit0, rate["fit_start_depth_um"], t_fit1, rate["current_depth_um"])
-        if rate.get("calendar_hours_to_limit"):
+        if rate.get("calendar_hours_to_limit") and rate.get("date_to_limit"):
             # the fitted line continues, dashed, from its own end: no jump from the last estimate
+            # (not past the dates' horizon, where the time axis ends)
             t_end = max(t_end, t_fit1 + rate["calendar_hours_to_limit"] * 3600)
             projection = (t_fit1, rate["current_depth_um"], t_fit1 + rate["calendar_hours_to_limit"] * 3600, limit_um)
     top = max(max([p["hi"] for p in [*points, *inspections]]), limit_um) * 1.08

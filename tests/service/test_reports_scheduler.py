@@ -29,12 +29,12 @@ class _Sched:
 
 def test_periods_interval_and_cron() -> None:
     day = _Sched(T0, interval_s=86400)
-    got = list(periods(day, None, T0 + timedelta(days=3, hours=1)))
+    got = periods(day, None, T0 + timedelta(days=3, hours=1), 50).periods
     assert got == [(T0 + timedelta(days=k), T0 + timedelta(days=k + 1)) for k in range(3)]
-    assert list(periods(day, T0 + timedelta(days=2), T0 + timedelta(days=3, hours=1))) == [got[2]]
-    assert list(periods(day, None, T0 + timedelta(hours=23))) == []
+    assert periods(day, T0 + timedelta(days=2), T0 + timedelta(days=3, hours=1), 50).periods == [got[2]]
+    assert periods(day, None, T0 + timedelta(hours=23), 50).periods == []
     weekly = _Sched(T0, cron="0 6 * * 1")  # 2026-06-01 is a Monday
-    got = list(periods(weekly, None, datetime(2026, 6, 16, tzinfo=timezone.utc)))
+    got = periods(weekly, None, datetime(2026, 6, 16, tzinfo=timezone.utc), 50).periods
     assert got == [(T0, datetime(2026, 6, 1, 6, tzinfo=timezone.utc)),
                    (datetime(2026, 6, 1, 6, tzinfo=timezone.utc), datetime(2026, 6, 8, 6, tzinfo=timezone.utc)),
                    (datetime(2026, 6, 8, 6, tzinfo=timezone.utc), datetime(2026, 6, 15, 6, tzinfo=timezone.utc))]
@@ -54,11 +54,12 @@ def test_schedule_api_and_validation(client, keys, asset) -> None:
     ok = client.post("/api/v1/report-schedules", json={"name": "weekly", "asset_id": asset["id"], "cron": "0 6 * * 1"},
                      headers=w)
     assert ok.status_code == 201 and ok.json()["cron"] == "0 6 * * 1"
-    for body, words in [({"name": "x", "cron": "every day"}, "crontab"), ({"name": "x", "interval_s": 5}, ">= 60"),
+    for body, words in [({"name": "x", "cron": "every day"}, "crontab"),
+                        ({"name": "x", "interval_s": 5}, "greater than or equal to 60"),
                         ({"name": "x"}, "either"), ({"name": "x", "cron": "0 6 * * 1", "interval_s": 3600}, "either"),
                         ({"name": "x", "asset_id": 999, "interval_s": 3600}, "no asset")]:
         r = client.post("/api/v1/report-schedules", json=body, headers=w)
-        assert r.status_code in (400, 404) and words in r.json()["detail"], (body, r.text)
+        assert r.status_code in (400, 404, 422) and words in r.json()["detail"], (body, r.text)
     assert client.post("/api/v1/report-schedules", json={"name": "weekly", "interval_s": 3600},
                        headers=w).status_code == 409
     sid = ok.json()["id"]
