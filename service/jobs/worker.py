@@ -57,9 +57,20 @@ class Runtime:
     curve_builds: Counter
 
 
-@cache
+_runtime_guard = threading.Lock()
+
+
 def runtime() -> Runtime:
-    """This worker process's runtime (made on its first job: after the fork)."""
+    """This worker process's runtime, made once per process after the fork: by :class:`Boot`
+    before the worker threads start, or (a broker without the boot hook) by the first job, its
+    threads waiting. Alembic's migration context is module state, so two threads migrating at once
+    broke each other (``KeyError: 'config'``)."""
+    with _runtime_guard:
+        return _make_runtime()
+
+
+@cache
+def _make_runtime() -> Runtime:
     settings = Settings()
     upgrade(settings.database)
     sessions = session_factory(make_engine(settings.database))
@@ -127,6 +138,14 @@ def drain_outbox(rt: Runtime) -> None:
     Outbox(rt.sessions, rt.settings.outbox_backoff_s).drain()
 
 
+class Boot(dramatiq.Middleware):
+    """Makes the process's runtime (migrating the database first) when a worker process has
+    booted, before Dramatiq starts its worker threads."""
+
+    def after_process_boot(self, broker: dramatiq.Broker) -> None:
+        runtime()
+
+
 def declare(broker: dramatiq.Broker, settings: Settings) -> dict[str, dramatiq.Actor]:
     """The actors on ``broker``, by name."""
     backoff_ms = int(settings.job_backoff_s * 1000)
@@ -168,5 +187,6 @@ def serve_metrics() -> None:
 # Dramatiq's worker processes import this module and look for its module-level broker and actors
 _settings = Settings()
 broker = make_broker(_settings)
+broker.add_middleware(Boot())
 dramatiq.set_broker(broker)
 actors = declare(broker, _settings)
