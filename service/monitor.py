@@ -229,6 +229,9 @@ def asset_context(asset: Asset, speed_rpm: float | None = None) -> TwinContext:
     if speed_rpm is not None:
         steps = round((speed_rpm / nominal.op.speed_rpm - 1) / SPEED_GRID)
         speed = None if steps == 0 else nominal.op.speed_rpm * (1 + SPEED_GRID * steps)
+        if speed is not None and abs(speed / speed_rpm - 1) > SPEED_GRID:
+            # far below the nominal the grid's steps are coarse against the speed (1 rpm snapped to 0)
+            speed = float(f"{speed_rpm:.3g}")
     ctx = nominal if speed is None else context_for(box, asset.preset or asset.name, asset.stage, speed_rpm=speed)
     return replace(ctx, torque_range_nm=curve_torque_range(asset, ctx.op.torque_nm))
 
