@@ -459,7 +459,12 @@ def _curve_context(monitor: Monitor, asset_id: int, speed_rpm: float | None, tor
         return ctx, None
 
 
-@router.get("/assets/{asset_id}/twin/curve", operation_id="getTwinCurve", tags=["twin"])
+#: what a heavy request (``service.heavy``) may answer besides its result
+HEAVY = {429: {"description": "The key has GEARWATCH_MAX_HEAVY_PER_KEY heavy requests running; retry after Retry-After"},
+         503: {"description": "The build slots are taken, or the work passed GEARWATCH_HEAVY_BUDGET_S and was stopped"}}
+
+
+@router.get("/assets/{asset_id}/twin/curve", operation_id="getTwinCurve", tags=["twin"], responses=HEAVY)
 async def twin_curve(asset_id: DbInt, request: Request, monitor: MonitorDep, who: Annotated[Principal, scope("read")],
                      speed_rpm: Annotated[float | None, Query(ge=1, le=1e5, description=SPEED_HELP)] = None,
                      torque_nm: Annotated[float | None, Query(ge=0, le=1e7, description=TORQUE_HELP)] = None,
@@ -494,7 +499,7 @@ MEDIA = {"wav": "audio/wav", "npz": "application/octet-stream", "csv": "text/csv
 
 @router.post("/assets/{asset_id}/twin/synthetic", operation_id="synthesizeRecord", tags=["twin"],
              response_class=Response,
-             responses={200: {"content": {"audio/wav": {}, "text/csv": {}, "application/octet-stream": {}}}})
+             responses={200: {"content": {"audio/wav": {}, "text/csv": {}, "application/octet-stream": {}}}, **HEAVY})
 async def synthetic_record(asset_id: DbInt, body: SyntheticBody, request: Request, monitor: MonitorDep,
                            who: Annotated[Principal, scope("read")]) -> Response:
     """A synthetic record of the asset for a wear state (give ``depth_um`` or ``hours``): vibration

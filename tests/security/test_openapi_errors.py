@@ -42,9 +42,9 @@ def test_every_error_answer_is_documented_as_a_problem(spec) -> None:
     ("post", "/api/v1/assets", {400, 401, 403, 409, 413, 415, 422}),
     ("patch", "/api/v1/assets/{asset_id}", {400, 401, 403, 404, 409, 413, 415, 422}),
     ("get", "/api/v1/assets", {400, 401, 403, 422}),
-    ("get", "/api/v1/records/{record_id}", {401, 403, 404, 422}),
+    ("get", "/api/v1/records/{record_id}", {400, 401, 403, 404, 422}),
     ("post", "/api/v1/report-schedules", {400, 401, 403, 404, 409, 413, 415, 422}),
-    ("get", "/api/v1/reports/{report_id}", {401, 403, 404, 406, 422}),
+    ("get", "/api/v1/reports/{report_id}", {400, 401, 403, 404, 406, 422}),
 ])
 def test_the_statuses_each_operation_can_answer(spec, method, path, statuses) -> None:
     documented = {int(s) for s in spec["paths"][path][method]["responses"] if int(s) >= 400}

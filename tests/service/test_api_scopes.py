@@ -15,7 +15,7 @@ READ_POSTS = {("POST", "/api/v1/assets/{asset_id}/twin/synthetic")}
 #: deleting data and managing keys needs admin
 ADMIN = {("DELETE", "/api/v1/assets/{asset_id}"), ("DELETE", "/api/v1/records/{record_id}"),
          ("DELETE", "/api/v1/report-schedules/{schedule_id}"), ("POST", "/api/v1/keys"), ("GET", "/api/v1/keys"),
-         ("DELETE", "/api/v1/keys/{name}"),
+         ("DELETE", "/api/v1/keys/{name}"), ("DELETE", "/api/v1/keys/id/{key_id}"),
          # changing alarm rules needs admin too
          ("POST", "/api/v1/alarm-rules"), ("PATCH", "/api/v1/alarm-rules/{rule_id}"),
          ("DELETE", "/api/v1/alarm-rules/{rule_id}"),
