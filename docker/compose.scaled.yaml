@@ -31,6 +31,8 @@ x-gearwatch: &gearwatch
     GEARWATCH_METRICS_TOKEN: ${GEARWATCH_METRICS_TOKEN:?set GEARWATCH_METRICS_TOKEN in docker/.env}
     GEARWATCH_SESSION_SECRET: ${GEARWATCH_SESSION_SECRET:?set GEARWATCH_SESSION_SECRET in docker/.env}
     GEARWATCH_PUBLIC_URL: http://localhost:8000
+    # the names the API is reached by: nginx passes the client's Host on; Prometheus scrapes each replica
+    GEARWATCH_ALLOWED_HOSTS: '["localhost", "127.0.0.1", "::1", "api-1", "api-2"]'
     AWS_ENDPOINT_URL: http://minio:9000
     AWS_ACCESS_KEY_ID: gearwatch
     AWS_SECRET_ACCESS_KEY: ${MINIO_ROOT_PASSWORD:?set MINIO_ROOT_PASSWORD in docker/.env}

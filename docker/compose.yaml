@@ -18,6 +18,8 @@ x-gearwatch: &gearwatch
     GEARWATCH_DATA_DIR: /data
     GEARWATCH_CACHE_DIR: /cache
     GEARWATCH_METRICS_TOKEN: ${GEARWATCH_METRICS_TOKEN:?set GEARWATCH_METRICS_TOKEN (see the top of docker/compose.yaml)}
+    # the names the API is reached by: the published port, and Prometheus on the compose network
+    GEARWATCH_ALLOWED_HOSTS: '["localhost", "127.0.0.1", "::1", "api"]'
   volumes:
     - gearwatch-data:/data
     - gearwatch-cache:/cache

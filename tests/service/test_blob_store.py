@@ -37,7 +37,8 @@ CHUNK = 5 * MiB  # S3's smallest part
 @pytest.fixture
 def s3_settings(tmp_path, curve_cache, s3_server, database_url) -> Settings:
     return Settings(data_dir=tmp_path / "data", cache_dir=curve_cache, database_url=database_url,
-                    analysis_workers=0, blob_url=s3_server.url(), blob_chunk_bytes=CHUNK)
+                    analysis_workers=0, blob_url=s3_server.url(), blob_chunk_bytes=CHUNK,
+                    allowed_hosts=["testserver"])
 
 
 def _objects(server: S3Server, store: S3BlobStore) -> list[str]:

@@ -94,7 +94,7 @@ def test_prometheus_and_grafana_provisioning() -> None:
 
     token = "t" * 32
     with tempfile.TemporaryDirectory() as tmp, \
-            TestClient(create_app(Settings(data_dir=P(tmp), cache_dir=P(tmp), metrics_token=token))) as c:
+            TestClient(create_app(Settings(data_dir=P(tmp), cache_dir=P(tmp), metrics_token=token, allowed_hosts=["testserver"]))) as c:
         c.get("/healthz")
         exported = c.get("/metrics", headers={"Authorization": f"Bearer {token}"}).text
     for name in used:
@@ -120,7 +120,7 @@ def test_metrics_scraped_with_the_compose_token(tmp_path) -> None:
     job = yaml.safe_load((DOCKER / "prometheus" / "prometheus.yml").read_text())["scrape_configs"][0]
     assert job["authorization"] == {"type": "Bearer", "credentials_file": "/run/secrets/metrics_token"}
     token = "s3cret-token-of-the-deployment"
-    with TestClient(create_app(Settings(data_dir=tmp_path, cache_dir=tmp_path, metrics_token=token))) as c:
+    with TestClient(create_app(Settings(data_dir=tmp_path, cache_dir=tmp_path, metrics_token=token, allowed_hosts=["testserver"]))) as c:
         assert c.get("/metrics").status_code == 401
         assert c.get("/metrics", headers={"Authorization": "Bearer wrong-token-of-32-characters"}).status_code == 401
         ok = c.get("/metrics", headers={"Authorization": f"Bearer {token}"})
