@@ -2,7 +2,7 @@
 process of its own that the request awaits, holding one of the build slots (the same CPU as the
 twin curves and wear-rate tables, ``GEARWATCH_MAX_CURVE_BUILDS``) and one of its key's heavy slots
 (``GEARWATCH_MAX_HEAVY_PER_KEY``, 429 with Retry-After beyond). The process is ended when the
-client goes away or the work passes its budget (``GEARWATCH_HEAVY_BUDGET_S``, 503): numpy loops of
+client goes away or the work passes its budget (``GEARWATCH_HEAVY_BUDGET_S``, 422): numpy loops of
 the twin have no point where a thread could be stopped, a process can always be terminated.
 
 The process is spawned, not forked: a fork of the server copies its threads' locks (the database
@@ -36,8 +36,9 @@ HEAVY_RETRY_S = 15
 STOP_S = 2.0
 
 
-class OverBudget(Unavailable):
-    """The work passed its time budget and was stopped."""
+class OverBudget(InvalidInput):
+    """The work passed its time budget and was stopped: a 422, as it is the request that asks for
+    more than one request may cost (the same request on an idle server may fit, which the message says)."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -110,7 +111,7 @@ class HeavyWork:
                 if time.monotonic() > deadline:
                     raise OverBudget(f"the work passed its budget of {self.budget_s:g} s (GEARWATCH_HEAVY_BUDGET_S) and "
                                      "was stopped: ask for less (a shorter record, fewer hours of wear), or try again "
-                                     "when the server is less busy", HEAVY_RETRY_S)
+                                     "when the server is less busy")
                 await asyncio.sleep(POLL_S)
             out = await asyncio.to_thread(receiving.recv)
         finally:

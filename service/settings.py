@@ -29,7 +29,7 @@ class Settings(BaseSettings):
     ``GEARWATCH_MAX_UPLOADS_PER_KEY``: uploads one API key may run at once (429 with Retry-After beyond).
     ``GEARWATCH_MAX_HEAVY_PER_KEY``: CPU-heavy requests (synthetic records, twin curves built for a
     read) one API key may run at once (429 with Retry-After beyond); ``GEARWATCH_HEAVY_BUDGET_S``:
-    the seconds one may take before it is stopped (503).
+    the seconds one may take before it is stopped (422).
     ``GEARWATCH_REPORT_CATCHUP_MAX``: the most recent periods a schedule's catch-up makes (the older
     ones are skipped, counted in the schedule's ``skipped_periods``).
     ``GEARWATCH_ALLOWED_HOSTS``: the ``Host`` names the service answers (a JSON list; 400 for any

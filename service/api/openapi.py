@@ -47,7 +47,7 @@ DESCRIPTIONS = {
     415: "The body's media type or the record's format is not supported",
     422: "A parameter or a field of the body has a bad value (the detail names it)",
     429: "Too many requests of this key at once; retry after the Retry-After seconds",
-    503: "Busy, or the work passed its time budget; retry after the Retry-After seconds",
+    503: "Busy; retry after the Retry-After seconds",
 }
 
 BODY_METHODS = frozenset({"post", "put", "patch"})

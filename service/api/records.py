@@ -461,7 +461,7 @@ def _curve_context(monitor: Monitor, asset_id: int, speed_rpm: float | None, tor
 
 #: what a heavy request (``service.heavy``) may answer besides its result
 HEAVY = {429: {"description": "The key has GEARWATCH_MAX_HEAVY_PER_KEY heavy requests running; retry after Retry-After"},
-         503: {"description": "The build slots are taken, or the work passed GEARWATCH_HEAVY_BUDGET_S and was stopped"}}
+         503: {"description": "The build slots (GEARWATCH_MAX_CURVE_BUILDS) are taken; retry after Retry-After"}}
 
 
 @router.get("/assets/{asset_id}/twin/curve", operation_id="getTwinCurve", tags=["twin"], responses=HEAVY)
@@ -473,7 +473,7 @@ async def twin_curve(asset_id: DbInt, request: Request, monitor: MonitorDep, who
     lie inside the asset's ``operating_range`` (422 outside). A curve not built yet is built for a
     key of scope write (a read key gets 403), as a heavy request (``service.heavy``: at most
     ``GEARWATCH_MAX_CURVE_BUILDS`` builds at once, 503 with Retry-After beyond;
-    ``GEARWATCH_MAX_HEAVY_PER_KEY`` per key, 429 beyond; stopped past ``GEARWATCH_HEAVY_BUDGET_S``)."""
+    ``GEARWATCH_MAX_HEAVY_PER_KEY`` per key, 429 beyond; stopped past ``GEARWATCH_HEAVY_BUDGET_S``, 422)."""
     ctx, held = await run_in_threadpool(_curve_context, monitor, asset_id, speed_rpm, torque_nm)
     if held is None:
         if not who.covers("write"):

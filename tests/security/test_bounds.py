@@ -155,7 +155,7 @@ def test_a_heavy_request_is_stopped_at_its_budget_while_the_server_answers(setti
             stop.set()
             prober.join()
         elapsed = time.perf_counter() - t0
-    assert r.status_code == 503 and "GEARWATCH_HEAVY_BUDGET_S" in r.json()["detail"] and "retry-after" in r.headers
+    assert r.status_code == 422 and "GEARWATCH_HEAVY_BUDGET_S" in r.json()["detail"]
     assert elapsed < 2.0 + 8.0, elapsed  # the budget, and a process spawned on a busy machine
     assert latencies and max(latencies) < 0.1, max(latencies)
     assert not [p for p in multiprocessing.active_children() if p.name == "gearwatch-heavy"]
