@@ -358,6 +358,8 @@ class Monitor:
     def keep_curve(self, key: str, curve: CurveArrays) -> tuple[CurveArrays, str]:
         """Hold and store a curve built elsewhere (a heavy request's process)."""
         self._curves[key] = curve
+        while len(self._curves) > CURVES_HELD:
+            self._curves.pop(next(iter(self._curves)))  # the oldest
         if key not in self._stored_curves:
             with self.sessions() as s:
                 self._store_curve(s, key, curve)

@@ -21,7 +21,7 @@ def _post_raw(srv, path: str, body: bytes, headers: str = "") -> tuple[bytes, OS
     """POST ``body`` in full from one thread while another reads the answer (as a client that does
     not wait for the server before sending would)."""
     sock = srv.connect()
-    head = (f"POST {path} HTTP/1.1\r\nHost: gearwatch\r\nContent-Type: application/json\r\n"
+    head = (f"POST {path} HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Type: application/json\r\n"
             f"Content-Length: {len(body)}\r\n{headers}\r\n").encode()
     failed: list[OSError] = []
 

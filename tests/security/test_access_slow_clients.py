@@ -38,7 +38,7 @@ def multipart(data: bytes) -> bytes:
 def start_upload(srv, key: str, body: bytes, send_bytes: int) -> socket.socket:
     """An upload that declares all of ``body`` but sends only its first ``send_bytes``."""
     sock = srv.connect()
-    sock.sendall((f"POST /api/v1/assets/1/records HTTP/1.1\r\nHost: gearwatch\r\nX-API-Key: {key}\r\n"
+    sock.sendall((f"POST /api/v1/assets/1/records HTTP/1.1\r\nHost: 127.0.0.1\r\nX-API-Key: {key}\r\n"
                   f"Content-Type: multipart/form-data; boundary={BOUNDARY}\r\nContent-Length: {len(body)}\r\n\r\n"
                   ).encode() + body[:send_bytes])
     return sock
@@ -62,7 +62,7 @@ def wait_for(condition, timeout_s: float) -> bool:
 def test_half_sent_headers_are_closed_with_408(srv) -> None:
     sock = srv.connect()
     t0 = time.monotonic()
-    sock.sendall(b"POST /api/v1/assets HTTP/1.1\r\nHost: gearwatch\r\nContent-Le")
+    sock.sendall(b"POST /api/v1/assets HTTP/1.1\r\nHost: 127.0.0.1\r\nContent-Le")
     took, answer = closed_after(sock, t0)
     assert HEADER_TIMEOUT_S * 0.9 < took < HEADER_TIMEOUT_S + SLACK_S, took
     assert answer.startswith(b"HTTP/1.1 408 ")
@@ -74,7 +74,7 @@ def test_trickled_headers_are_closed_too(srv) -> None:
     sock.settimeout(0.2)
     t0 = time.monotonic()
     answer = None
-    for byte in b"GET /healthz HTTP/1.1\r\nHost: gearwatch\r\nX-Padding: " + b"a" * 100:
+    for byte in b"GET /healthz HTTP/1.1\r\nHost: 127.0.0.1\r\nX-Padding: " + b"a" * 100:
         try:
             sock.sendall(bytes([byte]))
         except OSError:  # closed (and reset) by the server
