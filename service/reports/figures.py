@@ -48,6 +48,10 @@ def _figure(width: float = 8.0, height: float = 3.6) -> Figure:
     return _canvas(figsize=(width, height), layout="constrained")
 
 
+#: the last date an axis may reach (a datetime, and so a date tick, ends in year 9999)
+LAST_DATE = datetime(9999, 1, 1)
+
+
 def wear_trend(points: list[dict[str, Any]], thresholds_um: list[float], limit_um: float,
                rate: dict[str, Any] | None, title: str, parent: Parent | None = None,
                empty: str = "no wear estimates in the period", inspections: list[dict[str, Any]] | None = None) -> Parent:
@@ -93,6 +97,12 @@ def wear_trend(points: list[dict[str, Any]], thresholds_um: list[float], limit_u
     ax.set_title(title, fontsize=10, loc="left")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8, loc="upper left")
+    if points or inspections:
+        from matplotlib.dates import date2num
+
+        # a projection far ahead widens the axis past year 9999, where dates (and so ticks) end
+        lo, hi = ax.get_xlim()
+        ax.set_xlim(lo, min(hi, float(date2num(LAST_DATE))))
     for label in ax.get_xticklabels():
         label.set_rotation(20)
         label.set_horizontalalignment("right")

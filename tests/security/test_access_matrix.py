@@ -14,6 +14,7 @@ from tests.service.helpers import PRESET, h
 from tests.service.test_api_scopes import ADMIN, SCOPES, api_routes, needed
 
 NEW_ADMIN_ROUTES = {("POST", "/api/v1/keys"), ("GET", "/api/v1/keys"), ("DELETE", "/api/v1/keys/{name}"),
+                    ("DELETE", "/api/v1/keys/id/{key_id}"),
                     ("DELETE", "/api/v1/assets/{asset_id}"), ("DELETE", "/api/v1/records/{record_id}"),
                     ("DELETE", "/api/v1/report-schedules/{schedule_id}"),
                     # changing alarm rules (issue 18) needs admin too
@@ -101,7 +102,7 @@ def test_key_api_create_list_revoke_and_the_cli_agrees(client, keys, settings, c
     data = listed.json()["data"]
     assert {k["name"] for k in data} >= {"read-key", "write-key", "admin-key", "ci"}
     assert listed.json()["count"] == len(data)
-    assert body["key"] not in listed.text and all(set(k) == {"name", "scope", "created_at", "revoked_at"} for k in data)
+    assert body["key"] not in listed.text and all(set(k) == {"id", "name", "scope", "created_at", "revoked_at"} for k in data)
     # the CLI sees the same store
     monkeypatch.setenv("GEARWATCH_DATABASE_URL", settings.database)
     code, out, err = cli("keys", "list", "--json")

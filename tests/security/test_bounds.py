@@ -25,10 +25,11 @@ import pytest
 import uvicorn
 from fastapi.testclient import TestClient
 
-from db.models import ReportSchedule
+from db.models import Analysis, Record, ReportSchedule
 from db.session import make_engine, session_factory
 from service.app import create_app
 from service.jobs.scheduler import ReportRunner
+from service.reports.figures import wear_trend
 from service.settings import Settings
 from service.slots import Slots
 from tests.service.helpers import PRESET, h, synthetic_wav, upload
@@ -182,7 +183,39 @@ def test_heavy_requests_per_key_are_bounded(client, keys, asset, settings) -> No
 
 
 # -- no 500s ---------------------------------------------------------------------------------------
+def _estimates(settings, asset_id: int, rows: list[tuple[str, float, float]]) -> None:
+    """Stored wear estimates (time, depth, half of the 95 % interval) without analysing records."""
+    engine = make_engine(settings.database)
+    with session_factory(engine)() as s:
+        for i, (at, depth, half) in enumerate(rows):
+            t = datetime.fromisoformat(at)
+            record = Record(asset_id=asset_id, recorded_at=t, content_hash=f"{i:064x}", blob=f"{i}", filename=f"{i}.wav",
+                            size_bytes=1, fs_hz=12800.0, samples=1, channels=["x"], read_options={})
+            s.add(record)
+            s.flush()
+            s.add(Analysis(record_id=record.id, asset_id=asset_id, recorded_at=t, payload={}, metrics={},
+                           code_version="test", wear_depth_um=depth, wear_lo_um=depth - half, wear_hi_um=depth + half))
+        s.commit()
+    engine.dispose()
+
+
+def test_wear_rate_dates_past_year_9999_are_null_with_their_reason(client, keys, asset, settings) -> None:
+    _estimates(settings, asset["id"], [("1970-01-02T00:00:00+00:00", 0.0, 0.5), ("2199-12-31T00:00:00+00:00", 1.0, 0.5)])
+    rate = client.get(f"/api/v1/assets/{asset['id']}/wear-rate", headers=h(keys["read"]))
+    assert rate.status_code == 200, rate.text
+    body = rate.json()
+    assert body["hours_to_limit"] is not None and None in (body["date_to_limit"], *body["date_to_limit_ci95"])
+    assert body["date_to_limit_reason"] == "beyond 9999-12-31"
+    # the report's chart of such a run: its time axis stops before the dates end
+    points = [{"t": "1970-01-02T00:00:00+00:00", "value": 0.0, "lo": -0.5, "hi": 0.5},
+              {"t": "2199-12-31T00:00:00+00:00", "value": 1.0, "lo": 0.5, "hi": 1.5}]
+    fig = wear_trend(points, [5.0, 10.0, 20.0], 30.0, body, "wear")
+    fig.canvas.draw()
+
+
+@pytest.mark.slow
 def test_projections_past_year_9999_are_null_with_their_reason(client, keys, asset) -> None:
+    """End to end: two analysed records 230 years apart, the wear rate, the asset page, a report."""
     w, aid = keys["write"], asset["id"]
     assert upload(client, w, aid, synthetic_wav(0.0, 0), baseline_depth_um=0,
                   recorded_at="1970-01-02T00:00:00Z").status_code == 201
