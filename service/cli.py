@@ -702,12 +702,13 @@ def keys_create(name: Annotated[str, typer.Option("--name", help="A name for the
                 scope: Annotated[str, typer.Option("--scope", help="read, write or admin.")],
                 as_json: JsonOpt = False) -> None:
     """Create an API key; it is printed once and stored hashed."""
-    from service.access.keys import create_key
+    from service.access.keys import create_key, get_key
 
     with _sessions()() as session:
         key = create_key(session, name, scope)
+        key_id = get_key(session, name).id
     if as_json:
-        _emit_json({"key": key, "name": name, "scope": scope})
+        _emit_json({"key": key, "id": key_id, "name": name, "scope": scope})
     else:
         out.print(key, markup=False, highlight=False)
 
@@ -720,7 +721,7 @@ def keys_list(as_json: JsonOpt = False) -> None:
 
     with _sessions()() as session:
         keys = list_keys(session)
-    rows = [{"name": k.name, "scope": k.scope, "created_at": k.created_at.isoformat(),
+    rows = [{"id": k.id, "name": k.name, "scope": k.scope, "created_at": k.created_at.isoformat(),
              "revoked_at": k.revoked_at.isoformat() if k.revoked_at else None} for k in keys]
     if as_json:
         _emit_json({"data": rows, "count": len(rows)})

@@ -42,7 +42,8 @@ def list_metrics(asset_id: DbInt, session: SessionDep) -> dict[str, Any]:
 
 
 @router.get("/assets/{asset_id}/wear-rate", operation_id="getWearRate", dependencies=[scope("read")])
-def get_wear_rate(asset_id: DbInt, session: SessionDep, limit_um: float | None = None) -> dict[str, Any]:
+def get_wear_rate(asset_id: DbInt, session: SessionDep, limit_um: Annotated[float | None, Query(
+        gt=0, le=1000, description="The wear limit, over 0 to 1000 um (default the asset's)")] = None) -> dict[str, Any]:
     """Wear rate and projected operating hours to the wear limit (the asset's, or ``limit_um``)."""
     return dashboard.wear_rate(session, asset_id, limit_um)
 

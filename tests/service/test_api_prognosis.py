@@ -52,7 +52,7 @@ def test_inspections_admin_only_and_every_change_kept(client, keys, asset) -> No
     made = r.json()
     assert made["max_wear_depth_um"] == 6.0 and made["created_by"] == "admin-key"
     bad = client.post(url, json={**INSPECTION, "uncertainty_um": -1}, headers=h(keys["admin"]))
-    assert bad.status_code == 422 and "uncertainty_um=-1" in bad.json()["detail"]
+    assert bad.status_code == 422 and "uncertainty_um" in bad.json()["detail"] and "0.001" in bad.json()["detail"]
     assert client.post(url, json={**INSPECTION, "inspected_at": "yesterday"}, headers=h(keys["admin"])).status_code == 422
     assert client.post(url, json={**INSPECTION, "member": "sun"}, headers=h(keys["admin"])).status_code == 422
     one = f"{url}/{made['id']}"

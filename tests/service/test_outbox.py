@@ -191,7 +191,8 @@ def _free_port() -> int:
 
 def _scheduler(settings) -> subprocess.Popen:
     env = {**os.environ, "GEARWATCH_DATABASE_URL": settings.database, "GEARWATCH_DATA_DIR": str(settings.data_dir),
-           "GEARWATCH_SCHEDULER_TICK_S": "0.3", "GEARWATCH_OUTBOX_TICK_S": "0.2", "GEARWATCH_OUTBOX_BACKOFF_S": "0.3"}
+           "GEARWATCH_SCHEDULER_TICK_S": "0.3", "GEARWATCH_OUTBOX_TICK_S": "0.2", "GEARWATCH_OUTBOX_BACKOFF_S": "0.3",
+           "GEARWATCH_REPORT_CATCHUP_MAX": "5"}  # the five periods below, none skipped
     exe = Path(sys.executable).with_name("gearwatch")
     return subprocess.Popen([str(exe), "scheduler"], env=env, start_new_session=True,
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
