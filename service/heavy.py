@@ -122,6 +122,30 @@ class HeavyWork:
         return out
 
 
+def run_in_process(fn: Callable[..., T], *args: Any, budget_s: float) -> T:
+    """``fn(*args)`` in a spawned process of its own, waited for in this thread (a background
+    build: no client to watch); past ``budget_s`` the process is ended (:class:`OverBudget`)."""
+    ctx = multiprocessing.get_context("spawn")
+    receiving, sending = ctx.Pipe(duplex=False)
+    proc = ctx.Process(target=_child, args=(sending, fn, args), name="gearwatch-heavy", daemon=True)
+    proc.start()
+    sending.close()
+    try:
+        deadline = time.monotonic() + budget_s
+        while not receiving.poll(POLL_S * 10):
+            if not proc.is_alive() and not receiving.poll():
+                raise RuntimeError(f"the worker process ended with exit code {proc.exitcode}")
+            if time.monotonic() > deadline:
+                raise OverBudget(f"the work passed its budget of {budget_s:g} s and was stopped")
+        out = receiving.recv()
+    finally:
+        receiving.close()
+        _stop(proc)
+    if isinstance(out, _Failed):
+        _raise(out)
+    return out
+
+
 def _stop(proc: Any) -> None:
     """End ``proc`` (done already, or stopped now) and reap it."""
     proc.join(timeout=0.5)

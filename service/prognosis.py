@@ -34,6 +34,7 @@ from service.fleet import trends as dashboard
 from service.fleet import inspections
 from service.monitor import Monitor, asset_context
 from service.settings import Settings
+from service.heavy import run_in_process
 from service.analysis.twin_views import TwinContext
 from service.storage import get_or_404
 
@@ -122,7 +123,10 @@ def build_table(sessions: sessionmaker[Session], asset_id: int, settings: Settin
     if table is not None:
         return table
     grid, wear_settings = table_settings(settings)
-    table = tabulate_wear_rate(ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, grid, wear_settings)
+    # in a process of its own, ended past its budget: a table of a large grid on a busy machine
+    # must not hold a build slot for ever
+    table = run_in_process(tabulate_wear_rate, ctx.geometry, ctx.pair, ctx.op, ctx.gearbox.lubricant, grid,
+                           wear_settings, budget_s=settings.wear_table_budget_s)
     with sessions() as s:
         try:
             s.add(TwinCurveRow(key=key, arrays=_to_bytes(table.to_arrays(), key)))

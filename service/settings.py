@@ -130,6 +130,9 @@ class Settings(BaseSettings):
     wear_table_speed_factors: list[float] = Field(default_factory=lambda: [0.75, 1.0, 1.25])
     wear_table_torque_factors: list[float] = Field(default_factory=lambda: [0.5, 0.75, 1.0, 1.25, 1.5])
     wear_table_depth_um: float = Field(default=40.0, gt=0)
+    #: seconds a wear-rate table's build may take (it is stopped beyond, and built again on the next
+    #: prognosis request): about 2 min on a loaded 2-core machine
+    wear_table_budget_s: float = Field(default=900.0, gt=0)
     queue_url: str | None = Field(default=None, pattern=r"^(redis|rediss|amqp|amqps)://")
     queue_namespace: str = Field(default="gearwatch", pattern=r"^[A-Za-z0-9_.-]{1,100}$")
     job_max_retries: int = Field(default=3, ge=1)
