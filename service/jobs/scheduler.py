@@ -4,9 +4,12 @@ A schedule's periods follow from its definition alone: an interval schedule's pe
 ``[anchor + k T, anchor + (k+1) T)``; a cron schedule's end at its fire times, each starting at the
 previous fire time (the first at the anchor). A period's report is due once the period has ended.
 Each tick (APScheduler, in its in-process thread pool) builds every due report that is not in the
-database yet, oldest first. The unique constraint on (schedule, period start) makes this idempotent:
-after a restart the first tick builds what came due while it was down (nothing skipped), and a
-second scheduler racing this one loses the insert instead of making a second report. A schedule's
+database yet, oldest first, at most the ``GEARWATCH_REPORT_CATCHUP_MAX`` most recent of a schedule:
+after a long stop (or for an anchor far back) the older due periods are skipped, logged and counted
+in the schedule's ``skipped_periods``, so a catch-up costs a few reports, not one per period since
+the anchor. The unique constraint on (schedule, period start) makes this idempotent: after a short
+restart the first tick builds what came due while it was down, and a second scheduler racing this
+one loses the insert instead of making a second report. A schedule's
 webhook is an outbox message written in the report's transaction (``service.notify.outbox``), which the
 scheduler delivers on its own tick, with retries that survive restarts. The scheduler also runs
 the blob store's housekeeping (``service.jobs.housekeeping``) every ``GEARWATCH_HOUSEKEEPING_INTERVAL_S``.
