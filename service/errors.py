@@ -112,9 +112,22 @@ def public_text(text: str) -> str:
     return _REPR.sub("the input", text)
 
 
+#: fields whose value a 422 does not repeat (an answer may end up in a log or a ticket)
+CONFIDENTIAL = ("secret", "password", "token", "key")
+
+
 def validation_detail(errors: Sequence[Mapping[str, Any]]) -> str:
-    """The ``detail`` of a 422 for a request that fails validation: ``where: what`` per error."""
-    return "; ".join("{}: {}".format(".".join(str(p) for p in e["loc"]), e["msg"]) for e in errors)
+    """The ``detail`` of a 422 for a request that fails validation: ``where: what`` per error, with
+    the value given when it is a number or a short text (a bound's message then quotes both)."""
+    def one(e: Mapping[str, Any]) -> str:
+        where = ".".join(str(p) for p in e["loc"])
+        given = e.get("input")
+        scalar = isinstance(given, (int, float)) or (isinstance(given, str) and len(given) <= 100)
+        if any(word in where.lower() for word in CONFIDENTIAL):
+            scalar = False
+        return f"{where}: {e['msg']}" + (f" (given {given!r})" if scalar else "")
+
+    return "; ".join(one(e) for e in errors)
 
 
 def problem(status: int, *, detail: str, instance: str | None = None,
