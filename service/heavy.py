@@ -96,16 +96,10 @@ class HeavyWork:
                 return await self._in_process(request, fn, args)
 
     async def _in_process(self, request: Request, fn: Callable[..., T], args: tuple[Any, ...]) -> T:
-        ctx = multiprocessing.get_context("spawn")
-        receiving, sending = ctx.Pipe(duplex=False)
-        proc = ctx.Process(target=_child, args=(sending, fn, args), name="gearwatch-heavy", daemon=True)
-        await asyncio.to_thread(proc.start)  # a spawn takes a while: not on the event loop
-        sending.close()
+        job = await asyncio.to_thread(_Job.start, fn, args)  # a spawn takes a while: not on the event loop
         deadline = time.monotonic() + self.budget_s
         try:
-            while not receiving.poll():
-                if not proc.is_alive() and not receiving.poll():
-                    raise RuntimeError(f"the worker process ended with exit code {proc.exitcode}")
+            while not job.done():
                 if await request.is_disconnected():
                     raise Unavailable("the client went away; the work was stopped", HEAVY_RETRY_S)
                 if time.monotonic() > deadline:
@@ -113,46 +107,66 @@ class HeavyWork:
                                      "was stopped: ask for less (a shorter record, fewer hours of wear), or try again "
                                      "when the server is less busy")
                 await asyncio.sleep(POLL_S)
-            out = await asyncio.to_thread(receiving.recv)
+            return await asyncio.to_thread(job.result)
         finally:
-            receiving.close()
-            await asyncio.to_thread(_stop, proc)
-        if isinstance(out, _Failed):
-            _raise(out)
-        return out
+            await asyncio.to_thread(job.stop)
 
 
 def run_in_process(fn: Callable[..., T], *args: Any, budget_s: float) -> T:
     """``fn(*args)`` in a spawned process of its own, waited for in this thread (a background
     build: no client to watch); past ``budget_s`` the process is ended (:class:`OverBudget`)."""
-    ctx = multiprocessing.get_context("spawn")
-    receiving, sending = ctx.Pipe(duplex=False)
-    proc = ctx.Process(target=_child, args=(sending, fn, args), name="gearwatch-heavy", daemon=True)
-    proc.start()
-    sending.close()
+    job = _Job.start(fn, args)
+    deadline = time.monotonic() + budget_s
     try:
-        deadline = time.monotonic() + budget_s
-        while not receiving.poll(POLL_S * 10):
-            if not proc.is_alive() and not receiving.poll():
-                raise RuntimeError(f"the worker process ended with exit code {proc.exitcode}")
+        while not job.done(wait_s=10 * POLL_S):
             if time.monotonic() > deadline:
                 raise OverBudget(f"the work passed its budget of {budget_s:g} s and was stopped")
-        out = receiving.recv()
+        return job.result()
     finally:
-        receiving.close()
-        _stop(proc)
-    if isinstance(out, _Failed):
-        _raise(out)
-    return out
+        job.stop()
 
 
-def _stop(proc: Any) -> None:
-    """End ``proc`` (done already, or stopped now) and reap it."""
-    proc.join(timeout=0.5)
-    if proc.is_alive():
-        proc.terminate()
-        proc.join(timeout=STOP_S)
-    if proc.is_alive():
-        proc.kill()
-        proc.join()
-    proc.close()
+@dataclass(frozen=True, slots=True)
+class _Job:
+    """``fn(*args)`` running in a spawned process, its answer coming through a pipe."""
+
+    proc: Any
+    receiving: Any
+
+    @classmethod
+    def start(cls, fn: Callable[..., Any], args: tuple[Any, ...]) -> _Job:
+        ctx = multiprocessing.get_context("spawn")
+        receiving, sending = ctx.Pipe(duplex=False)
+        proc = ctx.Process(target=_child, args=(sending, fn, args), name="gearwatch-heavy", daemon=True)
+        proc.start()
+        sending.close()
+        return cls(proc, receiving)
+
+    def done(self, wait_s: float = 0.0) -> bool:
+        """Whether the answer is there (waiting up to ``wait_s``); a process that ended without one
+        is a RuntimeError."""
+        if self.receiving.poll(wait_s):
+            return True
+        if not self.proc.is_alive() and not self.receiving.poll():
+            raise RuntimeError(f"the worker process ended with exit code {self.proc.exitcode}")
+        return False
+
+    def result(self) -> Any:
+        """The answer (call once :meth:`done`): ``fn``'s result, or its exception raised here."""
+        out = self.receiving.recv()
+        if isinstance(out, _Failed):
+            _raise(out)
+        return out
+
+    def stop(self) -> None:
+        """End the process (done already, or stopped now) and reap it."""
+        self.receiving.close()
+        proc = self.proc
+        proc.join(timeout=0.5)
+        if proc.is_alive():
+            proc.terminate()
+            proc.join(timeout=STOP_S)
+        if proc.is_alive():
+            proc.kill()
+            proc.join()
+        proc.close()

@@ -308,3 +308,18 @@ def test_trace_and_other_undeclared_methods_are_405(client, keys) -> None:
             r = client.request(method, path)
             assert r.status_code == 405 and r.headers["allow"], (method, path, r.status_code)
 
+
+
+def test_the_heavy_process_answers_its_errors_and_ends_at_its_budget() -> None:
+    from twin.synthesis import SynthesisSpec
+
+    from service.errors import InvalidInput
+    from service.heavy import OverBudget, run_in_process
+
+    with pytest.raises(InvalidInput, match="duration_s"):  # a twin input error of the child: a 422
+        run_in_process(SynthesisSpec, -1.0, 100.0, budget_s=60)
+    t0 = time.perf_counter()
+    with pytest.raises(OverBudget):
+        run_in_process(time.sleep, 60, budget_s=0.5)
+    assert time.perf_counter() - t0 < 10
+    assert not [p for p in multiprocessing.active_children() if p.name == "gearwatch-heavy"]
