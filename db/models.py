@@ -263,6 +263,8 @@ class ReportSchedule(Base):
     secret: Mapped[str | None] = mapped_column(Text)
     #: why the outbound policy refuses ``webhook_url`` (found at the service's start); NULL: it does not
     outbound_refused: Mapped[str | None] = mapped_column(String(300))
+    #: due periods the catch-up skipped (older than its GEARWATCH_REPORT_CATCHUP_MAX most recent)
+    skipped_periods: Mapped[int] = mapped_column(Integer, default=0, server_default="0", nullable=False)
 
 
 class Report(Base):

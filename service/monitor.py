@@ -229,6 +229,9 @@ def asset_context(asset: Asset, speed_rpm: float | None = None) -> TwinContext:
     if speed_rpm is not None:
         steps = round((speed_rpm / nominal.op.speed_rpm - 1) / SPEED_GRID)
         speed = None if steps == 0 else nominal.op.speed_rpm * (1 + SPEED_GRID * steps)
+        if speed is not None and abs(speed / speed_rpm - 1) > SPEED_GRID:
+            # far below the nominal the grid's steps are coarse against the speed (1 rpm snapped to 0)
+            speed = float(f"{speed_rpm:.3g}")
     ctx = nominal if speed is None else context_for(box, asset.preset or asset.name, asset.stage, speed_rpm=speed)
     return replace(ctx, torque_range_nm=curve_torque_range(asset, ctx.op.torque_nm))
 
@@ -346,6 +349,18 @@ class Monitor:
                 while len(self._curves) > CURVES_HELD:
                     self._curves.pop(next(iter(self._curves)))  # the oldest
         if store and key not in self._stored_curves:
+            with self.sessions() as s:
+                self._store_curve(s, key, curve)
+                s.commit()
+            self._stored_curves.add(key)
+        return curve, key
+
+    def keep_curve(self, key: str, curve: CurveArrays) -> tuple[CurveArrays, str]:
+        """Hold and store a curve built elsewhere (a heavy request's process)."""
+        self._curves[key] = curve
+        while len(self._curves) > CURVES_HELD:
+            self._curves.pop(next(iter(self._curves)))  # the oldest
+        if key not in self._stored_curves:
             with self.sessions() as s:
                 self._store_curve(s, key, curve)
                 s.commit()

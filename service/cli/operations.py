@@ -88,7 +88,7 @@ def serve(host: Annotated[str, typer.Option("--host", help="Interface to listen 
     from service.server import guarded_protocol
     from service.settings import Settings
 
-    settings = Settings()
+    settings = Settings(bind_host=host)
     if workers == 1:
         uvicorn.run(create_served_app(settings, with_scheduler=with_scheduler), host=host, port=port,
                     http=guarded_protocol(settings))
@@ -119,7 +119,7 @@ def scheduler_cmd(once: Annotated[bool, typer.Option(
 
         from service.alarms.store import tick
 
-        made = ReportRunner(sessions).run_due()
+        made = ReportRunner(sessions, settings.report_catchup_max).run_due()
         with sessions() as s:
             stepped = tick(s)
         drained = Outbox(sessions, settings.outbox_backoff_s, senders=senders(settings),
