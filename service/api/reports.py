@@ -83,7 +83,8 @@ def _schedule_public(row: ReportSchedule) -> dict[str, Any]:
     return {"id": row.id, "name": row.name, "asset_id": row.asset_id, "cron": row.cron, "interval_s": row.interval_s,
             "anchor": row.anchor, "format": row.format, "webhook_url": row.webhook_url,
             "has_secret": bool(row.secret), "enabled": row.enabled, "created_at": row.created_at,
-            "outbound_refused": row.outbound_refused is not None, "outbound_refused_reason": row.outbound_refused}
+            "outbound_refused": row.outbound_refused is not None, "outbound_refused_reason": row.outbound_refused,
+            "skipped_periods": row.skipped_periods}
 
 
 def _report_public(r: Report) -> dict[str, Any]:

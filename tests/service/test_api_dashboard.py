@@ -102,8 +102,9 @@ def test_wear_rate_and_projection(client, keys, run) -> None:
     assert r["hours_to_limit_ci95"][0] < r["hours_to_limit"] < r["hours_to_limit_ci95"][1]
     tight = client.get(f"/api/v1/assets/{aid}/wear-rate", params={"limit_um": 5}, headers=h(keys["read"])).json()
     assert tight["hours_to_limit"] == 0.0
+    # the schema's bound (over 0 to 1000 um), refused like every other bounded field
     assert client.get(f"/api/v1/assets/{aid}/wear-rate", params={"limit_um": -1},
-                      headers=h(keys["read"])).status_code == 400
+                      headers=h(keys["read"])).status_code == 422
 
 
 def test_rollups_match_the_analyses_after_changes(client, keys, run, settings) -> None:
