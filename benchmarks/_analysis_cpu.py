@@ -22,7 +22,10 @@ from typing import Any
 
 def timed(job: Any) -> float:
     """CPU seconds of one analysis in this process."""
-    from service.monitor import run_job
+    try:
+        from service.records.analyse import run_job
+    except ImportError:  # a revision before service/monitor.py was split
+        from service.monitor import run_job
 
     t0 = time.process_time()
     run_job(job)
@@ -35,8 +38,12 @@ def jobs(records: int, cache_dir: str) -> list[Any]:
     from db.migrate import upgrade
     from db.session import make_engine, session_factory
     from service.fleet import assets as asset_logic
-    from service.monitor import Monitor, UploadMeta
+    from service.monitor import Monitor
     from service.settings import Settings
+    try:
+        from service.records.meta import UploadMeta
+    except ImportError:  # a revision before service/monitor.py was split
+        from service.monitor import UploadMeta
     from tests.service.helpers import synthetic_wav, variant
 
     tmp = Path(tempfile.mkdtemp(prefix="gearwatch-bench-analysis-cpu-"))
@@ -68,11 +75,14 @@ def jobs(records: int, cache_dir: str) -> list[Any]:
 
 
 def measure(records: int, cache_dir: str) -> dict[str, Any]:
-    import service.monitor as monitor_module
-
     caught = jobs(records, cache_dir)
     # the pool's initializer as the service gives it (an older revision's is limit_memory alone)
-    init = getattr(monitor_module, "init_analysis_process", monitor_module.limit_memory)
+    try:
+        from service.records.analyse import init_analysis_process as init
+    except ImportError:  # a revision before service/monitor.py was split
+        import service.monitor as monitor_module
+
+        init = getattr(monitor_module, "init_analysis_process", None) or monitor_module.limit_memory
     with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn"), initializer=init,
                              initargs=(3 * 1024**3,)) as pool:
         pool.submit(timed, caught[0]).result()  # warm-up: imports, first allocations

@@ -28,7 +28,8 @@ def measure(requests: int, records: int, cache_dir: str, data_dir: str | None = 
     from service.fleet import assets as asset_logic
     from service.app import create_app
     from service.access.keys import create_key
-    from service.monitor import Monitor, UploadMeta
+    from service.monitor import Monitor
+    from service.records.meta import UploadMeta
     from service.settings import Settings
     from tests.service.helpers import synthetic_wav, variant
 

@@ -14,7 +14,10 @@ from dsp.analysis import measure
 from service.analysis import views
 from service.app import create_app as create_service_app
 from service.ingest.readers import read_bytes
-from service.monitor import Monitor, analysis_options, asset_context, meta_of
+from service.analysis.pipeline import analysis_options
+from service.curves.keys import asset_context
+from service.monitor import Monitor
+from service.records.meta import meta_of
 from service.settings import Settings
 
 

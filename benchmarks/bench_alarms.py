@@ -42,7 +42,8 @@ from db.migrate import upgrade  # noqa: E402
 from db.session import make_engine, session_factory  # noqa: E402
 from service.alarms import store as alarm_store  # noqa: E402
 from service.fleet import assets as asset_logic  # noqa: E402
-from service.monitor import Monitor, UploadMeta  # noqa: E402
+from service.monitor import Monitor  # noqa: E402
+from service.records.meta import UploadMeta  # noqa: E402
 from service.settings import Settings  # noqa: E402
 from tests.service.helpers import synthetic_wav, variant  # noqa: E402
 

@@ -33,7 +33,10 @@ from db.migrate import upgrade  # noqa: E402
 from db.session import make_engine, session_factory  # noqa: E402
 from service.fleet import assets as asset_logic  # noqa: E402
 from service.access.keys import create_key  # noqa: E402
-from service.monitor import Monitor, UploadMeta, asset_context, rebuild_derived  # noqa: E402
+from service.curves.keys import asset_context  # noqa: E402
+from service.monitor import Monitor  # noqa: E402
+from service.records.derived import rebuild_derived  # noqa: E402
+from service.records.meta import UploadMeta  # noqa: E402
 from service.settings import Settings  # noqa: E402
 from tests.service.helpers import synthetic_wav  # noqa: E402
 

@@ -41,7 +41,8 @@ from db.session import make_engine, session_factory  # noqa: E402
 from service.access.keys import create_key  # noqa: E402
 from service.app import create_app  # noqa: E402
 from service.fleet import assets as asset_logic  # noqa: E402
-from service.monitor import Monitor, UploadMeta  # noqa: E402
+from service.monitor import Monitor  # noqa: E402
+from service.records.meta import UploadMeta  # noqa: E402
 from service.settings import Settings  # noqa: E402
 from tests.service.helpers import synthetic_wav  # noqa: E402
 

@@ -50,7 +50,8 @@ from service.api.deps import SessionDep
 from service.errors import ServiceError, database_unavailable, problem, validation_detail
 from service.jobs.housekeeping import housekeep
 from service.metrics import Metrics, RequestMetrics
-from service.monitor import CODE_VERSION, Monitor
+from service.monitor import Monitor
+from service.records.rows import CODE_VERSION
 from service.web.sessions import WebSessions, load_secret
 from service.settings import Settings
 from service.web.guard import WebGuard

@@ -32,7 +32,8 @@ from twin.wear_law import TableGrid, WearRateTable, tabulate_wear_rate
 
 from service.fleet import trends as dashboard
 from service.fleet import inspections
-from service.monitor import Monitor, asset_context
+from service.curves.keys import asset_context
+from service.monitor import Monitor
 from service.settings import Settings
 from service.analysis.twin_views import TwinContext
 from service.storage import get_or_404

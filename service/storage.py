@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import re
-from typing import TypeVar
+from typing import Any, TypeVar
 
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session
 
-from service.errors import Conflict, NotFound
+from service.errors import Conflict, NotFound, ServiceError
 
 T = TypeVar("T")
 
@@ -29,3 +29,15 @@ def commit_unique(session: Session, conflict: str) -> None:
     except IntegrityError:
         session.rollback()
         raise Conflict(conflict) from None
+
+
+def insert_of(dialect: str) -> Any:
+    """The ``insert`` construct of the database ``dialect``, the one with ``on_conflict_do_*`` (the
+    rollups, the latest pointer and the twin curves are upserts)."""
+    if dialect == "sqlite":
+        from sqlalchemy.dialects.sqlite import insert
+    elif dialect == "postgresql":
+        from sqlalchemy.dialects.postgresql import insert
+    else:
+        raise ServiceError(f"database dialect {dialect!r} is not supported (use SQLite or PostgreSQL)")
+    return insert

@@ -29,7 +29,9 @@ from starlette.requests import ClientDisconnect, Request
 from service.ingest.blobs import BlobStore, Staged, StagingFile, UploadTooLarge
 from service.errors import InvalidInput, ServiceError
 from service.ingest.filenames import escaped_filename, safe_filename
-from service.monitor import Monitor, Stored, UploadMeta, check_bounds
+from service.monitor import Monitor
+from service.records.intake import Stored
+from service.records.meta import UploadMeta, check_bounds
 from service.params import parse_bool, parse_float, parse_time
 from service.units import record_unit
 

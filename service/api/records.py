@@ -38,7 +38,10 @@ from service.errors import InvalidInput, NotFound, ServiceError, TooManyRequests
 from service.ingest.filenames import content_disposition
 from service.ingest.downloads import raw_download
 from service.params import DbInt, parse_time
-from service.monitor import Monitor, asset_context, check_raw, rebuild_derived
+from service.curves.keys import asset_context
+from service.monitor import Monitor
+from service.records.derived import rebuild_derived
+from service.records.reanalyse import check_raw
 from service.analysis.pipeline import alternative_labels
 from service.analysis.synthetic_files import write_record
 from service.analysis.twin_views import simulate_record, spectrum_markers

@@ -14,7 +14,7 @@ from service.ingest.filenames import content_disposition
 def raw_download(blobs: BlobStore, record: Record) -> StreamingResponse:
     """The record's bytes under its stored file name. The blob is opened first, so a missing one is
     :class:`service.ingest.blobs.BlobGone` (a 410) before any byte; the caller checks the raw-file
-    retention (:func:`service.monitor.check_raw`) before."""
+    retention (:func:`service.records.reanalyse.check_raw`) before."""
     return StreamingResponse(blobs.chunks(record.blob), media_type="application/octet-stream",
                              headers={"Content-Disposition": content_disposition(record.filename),
                                       "Content-Length": str(record.size_bytes),

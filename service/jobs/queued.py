@@ -13,7 +13,6 @@ same record store one analysis (the unique ``analyses.record_id``).
 from __future__ import annotations
 
 import logging
-import math
 import threading
 import time
 from collections.abc import Callable
@@ -32,8 +31,11 @@ from twin.errors import TwinError
 from service.fleet.assets import nominal_operating_point, outside_operating_range
 from service.errors import ServiceError
 from service.ingest.readers import read_file
-from service.monitor import (AnalysisJob, BaselineError, Monitor, UploadMeta, asset_context, curve_key_of, meta_of,
-                             record_options)
+from service.curves.keys import asset_context, curve_key_of
+from service.monitor import Monitor
+from service.records.calibration import BaselineError, asset_baselines
+from service.records.intake import analysis_job
+from service.records.meta import UploadMeta, meta_of
 from service.jobs.queue import ANALYSE, Queue, QueueError
 from service.storage import get_or_404
 from service.analysis.twin_views import TwinContext
@@ -155,7 +157,7 @@ def analyse_record(monitor: Monitor, record_id: int, curve_built: Callable[[], N
             s.commit()
             return "skipped"
         asset = s.get(Asset, record.asset_id)
-        baselines = monitor._baselines(s, record.asset_id)
+        baselines = asset_baselines(s, record.asset_id)
     meta = queued_meta(record)
     ctx = asset_context(asset, record.speed_rpm)
     outside = outside_operating_range(asset, record.speed_rpm, record.torque_nm)
@@ -165,10 +167,8 @@ def analyse_record(monitor: Monitor, record_id: int, curve_built: Callable[[], N
     # through the monitor's analysis processes, as in embedded mode: the memory ceiling
     # (GEARWATCH_ANALYSIS_MEMORY_BYTES) holds in a worker too, and a crash ends a pool process, not the worker
     with monitor.raw_file(record) as path:
-        done = monitor.run_analysis(AnalysisJob(str(path), meta, monitor.read_options(asset, meta),
-                                                record_options(ctx, asset, meta), curve, key,
-                                                ctx.op.speed_rad_s / (2 * math.pi), baselines,
-                                                no_curve_reason=outside))
+        done = monitor.run_analysis(analysis_job(str(path), asset, meta, ctx, monitor.settings, curve, key, baselines,
+                                                 no_curve_reason=outside))
     with monitor.sessions() as s:
         # the row lock orders two workers finishing the same record: the second sees it analysed
         record = s.scalar(select(Record).where(Record.id == record_id).with_for_update())

@@ -107,7 +107,7 @@ def reanalyse(rt: Runtime, asset_id: int | None) -> None:
 
 def build_curve(rt: Runtime, asset_id: int, speed_rpm: float | None, torque_nm: float | None) -> None:
     from db.models import Asset
-    from service.monitor import asset_context
+    from service.curves.keys import asset_context
 
     with rt.sessions() as s:
         asset = s.get(Asset, asset_id)

@@ -34,7 +34,8 @@ from service.fleet.trends import fleet_health, known_metrics, state_of, trend, w
 from service.units import SENSOR_UNITS, indicator_label, sensor_unit, unit_label
 from service.storage import get_or_404
 from service.errors import ServiceError
-from service.monitor import CODE_VERSION, asset_context
+from service.curves.keys import asset_context
+from service.records.rows import CODE_VERSION
 
 #: Up to this many records in the period, the wear trend shows every record; beyond, daily buckets.
 RAW_TREND_MAX = 2000

@@ -47,7 +47,8 @@ from service.uploads import receive_upload, store_upload
 from service.units import sensor_unit
 from service.reports.figures import order_axis_label
 from service.analysis.twin_views import spectrum_markers
-from service.monitor import asset_context, check_raw
+from service.curves.keys import asset_context
+from service.records.reanalyse import check_raw
 from service.ingest.downloads import raw_download
 from service.jobs.queued import accept_upload
 from service.params import DbInt

@@ -20,7 +20,8 @@ from db.migrate import upgrade
 from db.session import make_engine, session_factory
 from service.fleet import assets as asset_logic
 from service.access.keys import create_key
-from service.monitor import Monitor, asset_context
+from service.curves.keys import asset_context
+from service.monitor import Monitor
 from service.settings import Settings
 
 PRESET = "paper-gb2-stage1"

@@ -12,7 +12,7 @@ import soundfile as sf
 from db.models import Asset
 from service.fleet.assets import nominal_operating_point
 from service.ingest.readers import ReadOptions, UnreadableRecord, read_bytes
-from service.monitor import FIELD_BOUNDS, UploadMeta
+from service.records.meta import FIELD_BOUNDS, UploadMeta
 from tests.service.helpers import PRESET, h, synthetic_wav, upload
 
 

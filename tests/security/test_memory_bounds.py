@@ -16,7 +16,8 @@ import pytest
 import soundfile as sf
 
 from service.ingest.readers import ReadOptions, RecordTooLarge, read_bytes
-from service.monitor import Monitor, UploadMeta
+from service.monitor import Monitor
+from service.records.meta import UploadMeta
 from tests.security import bombs
 from tests.security.procmem import analysis_processes, peak_mb, reset_peak
 from tests.security.server import start_server

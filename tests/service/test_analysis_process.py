@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[2]
 _PROBE = """
 import resource, sys
 import numpy as np
-from service.monitor import ANALYSIS_HEAP_KEEP_BYTES, ANALYSIS_MMAP_THRESHOLD_BYTES, keep_freed_memory
+from service.records.analyse import ANALYSIS_HEAP_KEEP_BYTES, ANALYSIS_MMAP_THRESHOLD_BYTES, keep_freed_memory
 if sys.argv[1] == "keep" and not keep_freed_memory(ANALYSIS_HEAP_KEEP_BYTES, ANALYSIS_MMAP_THRESHOLD_BYTES):
     print("unsupported")
     raise SystemExit

@@ -113,7 +113,7 @@ def test_rollups_match_the_analyses_after_changes(client, keys, run, settings) -
 
     from db.models import MetricRollup
     from db.session import make_engine, session_factory
-    from service.monitor import rebuild_derived
+    from service.records.derived import rebuild_derived
 
     aid, truth, recs = run
     engine = make_engine(settings.database)

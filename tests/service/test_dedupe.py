@@ -18,6 +18,7 @@ from db.models import Base, Record, UploadClaim
 from db.session import make_engine, session_factory
 from service import monitor as monitor_module
 from service.demo import ServerThread
+from service.records import intake
 from tests.service.helpers import PRESET, blob_files, h, synthetic_wav, upload, variant
 
 #: Tables an upload may write to; a rejected one must leave each of them as it was.
@@ -138,7 +139,7 @@ def test_a_rejected_upload_leaves_no_row(client, keys, asset, settings) -> None:
 def test_a_held_claim_is_renewed_while_its_analysis_runs(settings, keys, monkeypatch) -> None:
     from service.monitor import Monitor
 
-    monkeypatch.setattr(monitor_module, "CLAIM_LEASE_S", 0.6)
+    monkeypatch.setattr(intake, "CLAIM_LEASE_S", 0.6)
     engine = make_engine(settings.database)
     sessions = session_factory(engine)
     with sessions() as s:

@@ -138,7 +138,7 @@ def _warm_curve(cache: Path) -> None:
     """The preset's analysis curve into the session's cache before any worker starts: a build takes
     minutes on a loaded machine, and the tests time the queue, not the twin (the curve race builds
     a curve of its own)."""
-    from service.monitor import asset_context
+    from service.curves.keys import asset_context
     from service.analysis.pipeline import analysis_curve
 
     analysis_curve(asset_context(Asset(name=PRESET, preset=PRESET)), cache)

@@ -16,7 +16,9 @@ from db.models import AnalysisView
 from db.session import make_engine, session_factory
 from dsp.analysis import measure
 from service.ingest.readers import read_bytes
-from service.monitor import asset_context, meta_of, record_options
+from service.curves.keys import asset_context
+from service.records.intake import record_options
+from service.records.meta import meta_of
 from service.analysis.views import ENVELOPE_BINS, ENVELOPE_ORDERS, SPECTRUM_BINS, TSA_BUCKETS
 from tests.service.helpers import h, synthetic_wav, upload
 

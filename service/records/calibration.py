@@ -1,0 +1,201 @@
+"""An asset's calibration: its baselines (records at one known wear depth), the calibration they
+give against the twin, and the re-estimation of every analysis of the asset when they change (the
+wear is estimated again from each analysis's stored harmonics, no raw file read), with the tracked
+estimate over the asset's run of records."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+from sqlalchemy import delete, select
+from sqlalchemy.orm import Session, sessionmaker
+
+from db.models import Analysis, Asset, Baseline, Record
+from dsp.analysis import estimate_from_harmonics, wear_dict
+from dsp.errors import DSPError
+from dsp.wear import TORQUE_UNCERTAINTY_PCT, BaselineHarmonics, Calibration, CurveArrays, calibrate
+
+from service.alarms import store as alarm_store
+from service.analysis.baseline_data import local_fault_of
+from service.analysis.tracking import TRACK_WINDOW, RunPoint, loglik_of, profile_values, tracked
+from service.curves.keys import asset_context, curve_key_of, no_curve_wear
+from service.curves.store import CurveStore
+from service.errors import InvalidInput, NotFound, ServiceError
+from service.fleet.assets import outside_operating_range
+from service.records.derived import rebuild_derived
+from service.records.rows import analysis_of, fill_row
+from service.storage import get_or_404
+
+
+class BaselineError(InvalidInput):
+    """A baseline that cannot calibrate the asset."""
+
+
+def asset_baselines(s: Session, asset_id: int) -> list[tuple[float, dict[str, Any]]]:
+    """(depth, measurement) of the asset's baselines, each measurement with its record's given
+    torque and speed (``torque_nm``, ``speed_rpm``, None when not given): a baseline is
+    calibrated at its own operating point."""
+    rows = s.execute(select(Baseline.depth_um, Analysis.measured, Record.torque_nm, Record.speed_rpm)
+                     .join(Analysis, Analysis.record_id == Baseline.record_id)
+                     .join(Record, Record.id == Baseline.record_id)
+                     .where(Baseline.asset_id == asset_id).order_by(Baseline.id)).all()
+    return [(d, {**m, "torque_nm": t, "speed_rpm": n}) for d, m, t, n in rows if m and m.get("amplitude")]
+
+
+def baseline_curves(curves: CurveStore, asset: Asset, baselines: list[tuple[float, dict[str, Any]]], key: str | None,
+                    **how: bool) -> tuple[CurveArrays | None, ...]:
+    """Each baseline's twin at its own given speed, None where that is the curve ``key`` (the
+    record's); ``how``: :meth:`CurveStore.curve`'s ``store`` and ``wait``."""
+    out: list[CurveArrays | None] = []
+    for _, m in baselines:
+        ctx = asset_context(asset, m.get("speed_rpm"))
+        out.append(None if key is None or curve_key_of(ctx) == key else curves.curve(ctx, **how)[0])
+    return tuple(out)
+
+
+def calibration_of(baselines: list[tuple[float, dict[str, Any]]], curve: CurveArrays, teeth: int | None,
+                   own_curves: tuple[CurveArrays | None, ...] = ()) -> Calibration | None:
+    """The asset's calibration from its baselines' measurements, each at its own torque, with its
+    harmonics at its own frequencies (its measured speed x ``teeth``) and against the twin at its
+    own given speed (``own_curves``, aligned with ``baselines``; None or missing: ``curve``, the
+    record's)."""
+    if not baselines:
+        return None
+    depths = {round(d, 9) for d, _ in baselines}
+    if len(depths) > 1:
+        raise BaselineError(f"the asset's baselines have different wear depths {sorted(depths)} um: "
+                            "an asset is calibrated at one known wear state; clear the baselines first")
+    measured = [BaselineHarmonics(np.asarray(m["amplitude"], float), np.asarray(m["stderr"], float), m.get("torque_nm"),
+                                  m["shaft_hz"] * teeth if teeth and m.get("shaft_hz") else None,
+                                  own_curves[i] if i < len(own_curves) else None)
+                for i, (_, m) in enumerate(baselines)]
+    try:
+        return calibrate(measured, curve, baselines[0][0])
+    except DSPError as exc:
+        raise BaselineError(f"calibration failed: {exc}") from None
+
+
+def set_baseline(sessions: sessionmaker[Session], curves: CurveStore, asset_id: int, record_id: int,
+                 depth_um: float) -> int:
+    """Mark a record as a baseline at ``depth_um`` and re-estimate the asset's wear."""
+    if not (math.isfinite(depth_um) and depth_um >= 0):
+        raise ServiceError(f"depth_um={depth_um!r} must be a number >= 0")
+    with sessions() as s:
+        record = s.get(Record, record_id)
+        if record is None or record.asset_id != asset_id:
+            raise NotFound(f"asset {asset_id} has no record {record_id}")
+        analysis = analysis_of(s, record_id)
+        if not (analysis.measured or {}).get("mesh_found"):
+            raise BaselineError(f"record {record_id} shows no gear mesh, so it cannot be a calibration baseline")
+        outside = outside_operating_range(s.get(Asset, asset_id), record.speed_rpm, record.torque_nm)
+        if outside is not None:
+            raise BaselineError(f"a calibration baseline needs a twin curve at its operating point: {outside}")
+        others = {round(d, 9) for d, _ in asset_baselines(s, asset_id)}
+        if others and others != {round(depth_um, 9)}:
+            raise BaselineError(f"the asset's baselines are at {sorted(others)} um, not {depth_um} um: an asset "
+                                "is calibrated at one known wear state; clear the baselines first")
+        row = s.scalar(select(Baseline).where(Baseline.record_id == record_id))
+        if row is None:
+            s.add(Baseline(asset_id=asset_id, record_id=record_id, depth_um=depth_um))
+        else:
+            row.depth_um = depth_um
+        s.commit()
+    return reestimate(sessions, curves, asset_id)
+
+
+def clear_baselines(sessions: sessionmaker[Session], curves: CurveStore, asset_id: int) -> int:
+    """Remove the asset's baselines and re-estimate its wear (uncalibrated)."""
+    with sessions() as s:
+        get_or_404(s, Asset, asset_id)
+        s.execute(delete(Baseline).where(Baseline.asset_id == asset_id))
+        s.commit()
+    return reestimate(sessions, curves, asset_id)
+
+
+def reestimate(sessions: sessionmaker[Session], curves: CurveStore, asset_id: int, skip_record: int | None = None,
+               cause: str = "recalibration") -> int:
+    """Re-estimate the wear of every analysis of the asset from its stored harmonics (after a
+    change of the baselines) and re-evaluate its alarms (``cause`` on what that changes);
+    returns how many analyses changed."""
+    with sessions() as s:
+        asset = s.get(Asset, asset_id)
+        marks = asset_baselines(s, asset_id)
+        rows = s.scalars(select(Analysis).where(Analysis.asset_id == asset_id)).all()
+        changed = 0
+        at_speed: dict[float | None, tuple[CurveArrays, str, Calibration | None]] = {}
+        records = {r.id: r for r in s.scalars(select(Record).where(Record.asset_id == asset_id))}
+        for row in rows:
+            if row.record_id == skip_record or not row.measured or not row.measured.get("amplitude"):
+                continue
+            rec = records[row.record_id]
+            outside = outside_operating_range(asset, rec.speed_rpm, rec.torque_nm)
+            if outside is not None:  # the range may have changed since the analysis
+                fill_row(row, {**row.payload, "wear": no_curve_wear(outside), "curve": None}, row.measured, None)
+                changed += 1
+                continue
+            if rec.speed_rpm not in at_speed:
+                ctx = asset_context(asset, rec.speed_rpm)
+                curve, key = curves.curve(ctx, wait=True)
+                at_speed[rec.speed_rpm] = (curve, key, calibration_of(
+                    marks, curve, ctx.pair.driver.teeth, baseline_curves(curves, asset, marks, key, wait=True)))
+            curve, key, calibration = at_speed[rec.speed_rpm]
+            payload = reestimated(row.payload, row.measured, curve, calibration, asset, rec.torque_nm,
+                                  rec.torque_uncertainty_pct or TORQUE_UNCERTAINTY_PCT)
+            payload["curve"] = {"input_hash": key}
+            fill_row(row, payload, row.measured, key)
+            changed += 1
+        retrack(rows, records, at_speed)
+        s.flush()
+        rebuild_derived(s, asset_id)
+        alarm_store.reevaluate(s, asset_id, cause)
+        s.commit()
+    return changed
+
+
+def reestimated(payload: dict[str, Any], measured: dict[str, Any], curve: CurveArrays,
+                calibration: Calibration | None, asset: Asset, torque_nm: float | None,
+                torque_uncertainty_pct: float) -> dict[str, Any]:
+    """An analysis's payload with its wear estimated again from its stored harmonics."""
+    teeth = (payload.get("mesh") or {}).get("teeth")
+    mesh_hz = measured["shaft_hz"] * teeth if teeth and measured.get("shaft_hz") else None
+    wear, state, warnings = estimate_from_harmonics(measured["amplitude"], measured["stderr"], measured["mesh_found"],
+                                                    local_fault_of(measured), curve, calibration, tuple(asset.thresholds_um),
+                                                    speed_error=measured.get("speed_error"), torque_nm=torque_nm,
+                                                    torque_uncertainty_pct=torque_uncertainty_pct, mesh_hz=mesh_hz)
+    out = dict(payload)
+    out["wear"] = wear_dict(wear, state)
+    out["quality"] = {"warnings": list(measured.get("warnings", [])) + list(warnings),
+                      "errors": list((payload.get("quality") or {}).get("errors", []))}
+    return out
+
+
+def previous_run(s: Session, record: Record) -> list[RunPoint]:
+    """The asset's analyses with a depth before ``record`` (the last ``TRACK_WINDOW``), oldest first."""
+    loglik = Analysis.payload["wear"]["loglik"].as_string()
+    rows = s.execute(select(Analysis.recorded_at, Record.operating_hours, loglik)
+                     .join(Record, Record.id == Analysis.record_id)
+                     .where(Analysis.asset_id == record.asset_id, Analysis.record_id != record.id,
+                            Analysis.wear_depth_um.is_not(None), Analysis.recorded_at <= record.recorded_at)
+                     .order_by(Analysis.recorded_at.desc(), Analysis.id.desc()).limit(TRACK_WINDOW)).all()
+    return [RunPoint(t, h, profile_values(ll)) for t, h, ll in reversed(rows)]
+
+
+def retrack(rows: Sequence[Analysis], records: dict[int, Record],
+            curves: dict[float | None, tuple[CurveArrays, str, Calibration | None]]) -> None:
+    """The tracked estimate of every re-estimated analysis of an asset, in recording order."""
+    if not curves:
+        return
+    curve = next(iter(curves.values()))[0]
+    run: list[RunPoint] = []
+    for row in sorted(rows, key=lambda r: (r.recorded_at, r.id)):
+        wear = (row.payload or {}).get("wear")
+        ll = loglik_of(wear)
+        if ll is None:
+            continue
+        rec = records[row.record_id]
+        run.append(RunPoint(rec.recorded_at, rec.operating_hours, ll))
+        payload = {**row.payload, "wear": {**wear, "tracked": tracked(run[-TRACK_WINDOW:], curve)}}
+        fill_row(row, payload, row.measured, row.curve_hash)

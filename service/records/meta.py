@@ -1,0 +1,86 @@
+"""The form of an upload: its fields, their physical bounds, and the fields a stored record keeps
+to be read again."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from datetime import datetime, timezone
+
+from db.models import Record
+
+from service.errors import InvalidInput
+from service.ingest.readers import FS_BOUNDS_HZ
+
+#: Bounds of the upload's form fields, inclusive: (low, high, unit); outside them the value is not a
+#: physical one for a gearbox record (the README's table of upload fields lists them).
+FIELD_BOUNDS: dict[str, tuple[float, float, str]] = {
+    "fs": (FS_BOUNDS_HZ[0], FS_BOUNDS_HZ[1], "Hz"),
+    "speed_rpm": (1.0, 1e5, "rpm"),
+    "torque_nm": (0.0, 1e7, "N m"),
+    "torque_uncertainty_pct": (0.1, 99.0, "%"),
+    "operating_hours": (0.0, 1e6, "h"),
+    "baseline_depth_um": (0.0, 1e3, "um"),
+    "pulses_per_rev": (1, 10_000, "pulses"),
+}
+#: A torque this many times above or below the asset's nominal one is not its load.
+TORQUE_FACTOR = 10.0
+#: Record times taken: the epoch (before it no digital record) to 2200 (times stay representable
+#: in every time zone and bucket arithmetic).
+RECORDED_AT_BOUNDS = (datetime(1970, 1, 1, tzinfo=timezone.utc), datetime(2200, 1, 1, tzinfo=timezone.utc))
+
+
+def check_bounds(name: str, value: float | None) -> None:
+    """422 naming ``name`` and its bound when ``value`` (given) is not finite or outside
+    :data:`FIELD_BOUNDS`."""
+    if value is None:
+        return
+    lo, hi, unit = FIELD_BOUNDS[name]
+    if not (math.isfinite(value) and lo <= value <= hi):
+        raise InvalidInput(f"{name}={value!r} is outside its bounds: {name} must be a number from {lo:g} to {hi:g} "
+                           f"{unit}")
+
+
+@dataclass(frozen=True, slots=True)
+class UploadMeta:
+    """The form fields of an upload (``None``: not given)."""
+
+    recorded_at: datetime | None = None
+    operating_hours: float | None = None
+    speed_rpm: float | None = None
+    torque_nm: float | None = None
+    torque_uncertainty_pct: float | None = None
+    baseline_depth_um: float | None = None
+    fs: float | None = None
+    vibration_channel: str | None = None
+    tacho_channel: str | None = None
+    pulses_per_rev: int = 1
+    unit: str | None = None
+    force_fs: bool = False
+    filename: str = "upload"
+    original_filename: str | None = None
+
+    def check(self, nominal_torque_nm: float | None = None) -> None:
+        """The bounds of every field (:data:`FIELD_BOUNDS`; the torque also within
+        :data:`TORQUE_FACTOR` of the asset's nominal one, when given)."""
+        for name in ("operating_hours", "speed_rpm", "torque_nm", "torque_uncertainty_pct", "baseline_depth_um", "fs",
+                     "pulses_per_rev"):
+            check_bounds(name, getattr(self, name))
+        if self.torque_nm is not None and nominal_torque_nm is not None and nominal_torque_nm > 0:
+            lo, hi = nominal_torque_nm / TORQUE_FACTOR, nominal_torque_nm * TORQUE_FACTOR
+            if not lo <= self.torque_nm <= hi:
+                raise InvalidInput(f"torque_nm={self.torque_nm!r} is outside its bounds: within {TORQUE_FACTOR:g}x of "
+                                   f"the asset's nominal {nominal_torque_nm:.6g} N m, from {lo:.6g} to {hi:.6g} N m")
+        lo_t, hi_t = RECORDED_AT_BOUNDS
+        if self.recorded_at is not None and not lo_t <= self.recorded_at < hi_t:
+            raise InvalidInput(f"recorded_at={self.recorded_at.isoformat()!r} is outside its bounds: from "
+                               f"{lo_t.isoformat()} to before {hi_t.isoformat()}")
+
+
+def meta_of(record: Record) -> UploadMeta:
+    """The reading options a stored record was uploaded with (to read its raw file again)."""
+    ro = record.read_options or {}
+    return UploadMeta(fs=ro.get("fs"), vibration_channel=ro.get("vibration_channel"),
+                      tacho_channel=ro.get("tacho_channel"), pulses_per_rev=ro.get("pulses_per_rev") or 1,
+                      speed_rpm=record.speed_rpm, torque_nm=record.torque_nm,
+                      torque_uncertainty_pct=record.torque_uncertainty_pct, filename=record.filename)

@@ -1,0 +1,77 @@
+"""An analysis as a stored row: its payload, its trend metrics and the columns read from its wear,
+stamped with the code version that made it."""
+
+from __future__ import annotations
+
+import math
+from datetime import datetime, timezone
+from importlib.metadata import PackageNotFoundError, version
+from typing import Any
+
+from sqlalchemy import select
+from sqlalchemy.orm import Session
+
+from db.models import Analysis, Record
+
+from service.errors import NotFound
+
+try:
+    CODE_VERSION = version("gearwatch")
+except PackageNotFoundError:  # running from a source tree that is not installed
+    CODE_VERSION = "0.0.0+source"
+
+#: Mesh harmonics an analysis reports, and keeps as trend metrics (``h1`` ...).
+REPORTED_HARMONICS = 4
+
+
+def analysis_of(s: Session, record_id: int) -> Analysis:
+    """The stored analysis of a record; :class:`NotFound` when it has none."""
+    row = s.scalar(select(Analysis).where(Analysis.record_id == record_id))
+    if row is None:
+        raise NotFound(f"record {record_id} has no analysis; run `gearwatch reanalyze`")
+    return row
+
+
+def metrics_of(payload: dict[str, Any]) -> dict[str, list[float]]:
+    """Trend metrics of an analysis: name -> [value, lo, hi] (lo = hi = value without an interval)."""
+    out: dict[str, list[float]] = {}
+    wear = payload.get("wear")
+    if wear and wear.get("depth_um") is not None:  # no depth, no point in the trends and rollups
+        out["wear_depth_um"] = [wear["depth_um"], wear["ci95_um"][0], wear["ci95_um"][1]]
+        t = wear.get("tracked")
+        if t:
+            out["wear_depth_tracked_um"] = [t["depth_um"], t["ci95_um"][0], t["ci95_um"][1]]
+    for name, v in (payload.get("indicators") or {}).items():
+        if v is not None and math.isfinite(v):
+            out[name] = [v, v, v]
+    for h in payload.get("harmonics") or []:
+        if 1 <= h["k"] <= REPORTED_HARMONICS:
+            out[f"h{h['k']}"] = [h["amplitude"]] * 3
+    v = (payload.get("vibration_level") or {}).get("velocity_rms_mm_s")
+    if v is not None:
+        out["velocity_rms_mm_s"] = [v, v, v]
+    return out
+
+
+def fill_row(row: Analysis, payload: dict[str, Any], measured: dict[str, Any], key: str | None) -> None:
+    """Set every column of an analysis row from its payload, its measurement and its curve key."""
+    wear = payload.get("wear")
+    row.payload = payload
+    row.metrics = metrics_of(payload)
+    row.measured = measured
+    depth = None if wear is None else wear["depth_um"]
+    row.state = None if wear is None else wear["state"]
+    row.wear_depth_um = depth
+    row.wear_lo_um = None if depth is None else wear["ci95_um"][0]
+    row.wear_hi_um = None if depth is None else wear["ci95_um"][1]
+    row.calibrated = bool(depth is not None and wear.get("calibrated"))
+    row.code_version = CODE_VERSION
+    row.curve_hash = key
+    row.created_at = datetime.now(timezone.utc)
+
+
+def analysis_row(record: Record, payload: dict[str, Any], measured: dict[str, Any], key: str | None) -> Analysis:
+    """A new analysis row of ``record``."""
+    row = Analysis(record_id=record.id, asset_id=record.asset_id, recorded_at=record.recorded_at)
+    fill_row(row, payload, measured, key)
+    return row
