@@ -56,7 +56,8 @@ from service.notify.outbound import OutboundPolicy
 from service.notify.stored_targets import recheck as recheck_stored_targets
 from service.slots import Slots
 from service.metrics import Metrics, RequestMetrics
-from service.monitor import CODE_VERSION, Monitor
+from service.monitor import Monitor
+from service.records.rows import CODE_VERSION
 from service.web.sessions import WebSessions, load_secret
 from service.web.signin import SignInRequired
 from service.settings import Settings
@@ -95,7 +96,7 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         app.state.monitor = Monitor(settings, app.state.sessions)
         app.state.metrics = Metrics(app.state.sessions)
         app.state.heavy = HeavyWork(Slots(settings.data_dir / "locks" / "heavy", settings.max_heavy_per_key),
-                                    app.state.monitor.curve_builds, settings.heavy_budget_s)
+                                    app.state.monitor.curves.builds, settings.heavy_budget_s)
         app.state.web_sessions = WebSessions(app.state.sessions, load_secret(settings), settings.session_ttl_s)
         app.state.outbound = OutboundPolicy.parse(settings.outbound_allow)
         with app.state.sessions() as s:

@@ -36,7 +36,10 @@ from service.errors import Forbidden, InvalidInput, NotFound, TooManyRequests
 from service.ingest.filenames import content_disposition
 from service.ingest.downloads import raw_download
 from service.params import DB_INT_MAX, DbInt, parse_time
-from service.monitor import Monitor, asset_context, check_raw, rebuild_derived
+from service.curves.keys import asset_context
+from service.monitor import Monitor
+from service.records.derived import rebuild_derived
+from service.records.reanalyse import check_raw
 from service.analysis.pipeline import alternative_labels, analysis_curve
 from service.analysis.synthetic_files import synthetic_file
 from service.analysis.twin_views import spectrum_markers
@@ -480,7 +483,7 @@ async def twin_curve(asset_id: DbInt, request: Request, monitor: MonitorDep, who
             raise Forbidden(f"the twin curve at speed_rpm={ctx.op.speed_rpm:g}, torque_nm={ctx.op.torque_nm:g} is "
                             "not built yet, and building one needs scope 'write'")
         built = await request.app.state.heavy.run(request, who.name, analysis_curve, ctx, monitor.settings.cache_dir)
-        held = await run_in_threadpool(monitor.keep_curve, built[1], built[0])
+        held = await run_in_threadpool(monitor.curves.keep, built[1], built[0])
     curve, key = held
     torque = curve.nominal_torque_nm if torque_nm is None else torque_nm
     # the curve holds a torque axis: the amplitudes at the asked torque, read off it
