@@ -199,7 +199,7 @@ class Measurement:
 
 
 def _speed(rec: Recording, opt: AnalysisOptions, window: tuple[float, float] | None,
-           nominal: float | None) -> SpeedProfile:
+           nominal: float | None, spectrum: NDArray[np.complex128]) -> SpeedProfile:
     x = rec.vibration_signal
     if rec.tacho is not None:
         times = pulse_times(rec.tacho_signal, rec.fs_hz)
@@ -212,7 +212,7 @@ def _speed(rec: Recording, opt: AnalysisOptions, window: tuple[float, float] | N
         return speed_from_pulses(np.asarray(opt.pulse_times_s, float), opt.pulses_per_rev, source="pulse-times")
     if opt.teeth:
         kin = Kinematics(opt.teeth, tuple(opt.shaft_orders), tuple(opt.mesh_orders))
-        return speed_from_vibration(x, rec.fs_hz, kin, window_hz=window)
+        return speed_from_vibration(x, rec.fs_hz, kin, window_hz=window, spectrum=spectrum)
     if nominal is not None:
         return speed_constant(nominal, rec.duration_s)
     raise MissingSpeedReference("no speed reference: the record has no tacho and no speed; give --shaft-rpm, "
@@ -244,13 +244,15 @@ def measure(rec: Recording, opt: AnalysisOptions | None = None) -> Measurement:
     warnings = list(validate_recording(rec))
     meta_rpm = rec.metadata.get("speed_rpm")
     nominal, window = opt.speed_prior(float(meta_rpm) if isinstance(meta_rpm, (int, float)) and meta_rpm > 0 else None)
-    speed = _speed(rec, opt, window, nominal)
+    x = rec.vibration_signal.astype(np.float64, copy=False)
+    # the record's spectrum first: the tacho-less order tracking demodulates a band of it
+    cspec = real_spectrum(x)
+    speed = _speed(rec, opt, window, nominal, cspec)
     errors, speed_warnings = _speed_findings(speed, window, nominal)
     warnings += list(speed.warnings) + speed_warnings
     if speed.variation_pct > SPEED_VARIATION_WARN_PCT:
         warnings.append(f"speed varied by {speed.variation_pct:.1f} % over the record: order tracking compensates, "
                         "but the operating point is not steady")
-    x = rec.vibration_signal.astype(np.float64, copy=False)
     ppr = points_per_revolution(rec.fs_hz, speed.shaft_hz)
     angular = angular_resample(x, rec.fs_hz, speed, ppr)
     if angular.revolutions < FEW_REVOLUTIONS:
@@ -278,7 +280,6 @@ def measure(rec: Recording, opt: AnalysisOptions | None = None) -> Measurement:
                             f"{', '.join(f'{v:.1f}' for v in snr)} dB over the local floor, fewer than "
                             f"{MESH_HARMONICS_REQUIRED} reach {MESH_SNR_THRESHOLD_DB:g} dB; check the tooth count and the sensor")
     indicators = gear_indicators(tsa, teeth) | raw_indicators(x)
-    cspec = real_spectrum(x)
     velocity, velocity_band = band_velocity_rms_mm_s(cspec, x.size, rec.fs_hz)
     lo, hi = opt.envelope_band_hz or (rec.fs_hz / 6, 5 * rec.fs_hz / 12)
     envelope = envelope_spectrum(cspec, x.size, rec.fs_hz, lo, hi)

@@ -20,6 +20,7 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.fft import next_fast_len
 
 from dsp.errors import MissingSpeedReference
 
@@ -86,21 +87,40 @@ def angle_from_speeds(t_s: NDArray[np.float64], speed_hz: NDArray[np.float64], d
 
 
 def track_phase(x: NDArray[np.float64], fs_hz: float, knot_t: NDArray[np.float64], knot_rev: NDArray[np.float64],
-                order: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+                order: float, *, spectrum: NDArray[np.complex128] | None = None,
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Times and revolutions from the phase of the order-``order`` line around the angle given by
-    the knots (module docstring, step 2)."""
+    the knots (module docstring, step 2). ``spectrum``: the record's rfft, where the caller has it.
+
+    Only the band that the demodulation can bring within +-BAND_ORDERS of zero matters: the line's
+    frequency swept by the first angle's speed range, widened by the low-pass's half-width. That
+    band of the record's spectrum, brought to base band at a rate of a few times its width, is the
+    analytic line signal; it is demodulated there, so no full-length complex exponential or FFT is
+    made (the same numbers as demodulating the record, up to the leakage of lines far outside it).
+    """
     n = x.size
-    t = np.arange(n) / fs_hz
-    first = np.interp(t, knot_t, knot_rev)
-    z = (x - x.mean()) * np.exp(-2j * np.pi * order * first)
-    spec = np.fft.fft(z)
+    spec = np.fft.rfft(x) if spectrum is None else spectrum
     df = fs_hz / n
     shaft = float((knot_rev[-1] - knot_rev[0]) / (knot_t[-1] - knot_t[0]))
     half = int(math.floor(BAND_ORDERS * shaft / df))
+    speeds = np.diff(knot_rev) / np.diff(knot_t)
+    margin = half + 8  # bins: the low-pass's half-width and the window of its edges
+    k1 = max(1, int(math.floor(order * float(speeds.min()) / df)) - margin)
+    k2 = min(spec.size - 1, int(math.ceil(order * float(speeds.max()) / df)) + margin)
+    if k2 <= k1:
+        raise MissingSpeedReference(f"the order-{order:g} line lies beyond the record's band")
+    m = next_fast_len(4 * (k2 - k1 + 1))
+    band = np.zeros(m, dtype=complex)
+    band[: k2 - k1 + 1] = spec[k1:k2 + 1]
+    analytic = np.fft.ifft(band)  # the band at m equally spaced times, shifted down by k1 bins
+    t_low = np.arange(m) * (n / m) / fs_hz
+    # demodulated by the first angle at the line's order (the k1 shift taken back in the same phase)
+    cycles = order * np.interp(t_low, knot_t, knot_rev) - k1 * np.arange(m) / m
+    low = np.fft.fft(analytic * np.exp(-2j * np.pi * (cycles - np.floor(cycles))))
     size = 1 << int(math.ceil(math.log2(max(8, 4 * (2 * half + 1)))))
     band = np.zeros(size, dtype=complex)
-    band[: half + 1] = spec[: half + 1]
-    band[size - half:] = spec[n - half:] if half else band[size - half:]
+    band[: half + 1] = low[: half + 1]
+    band[size - half:] = low[m - half:] if half else band[size - half:]
     zd = np.fft.ifft(band)
     td = np.arange(size) * (n / size) / fs_hz
     psi = np.unwrap(np.angle(zd))

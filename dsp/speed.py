@@ -136,10 +136,12 @@ TRACK_LINES = 12
 
 
 def speed_from_vibration(x: NDArray[np.float64], fs_hz: float, kinematics: Kinematics | int, *,
-                         window_hz: tuple[float, float] | None = None) -> SpeedProfile:
+                         window_hz: tuple[float, float] | None = None,
+                         spectrum: NDArray[np.complex128] | None = None) -> SpeedProfile:
     """Shaft speed from the vibration alone: the joint-hypothesis search (:mod:`dsp.speedsearch`)
     over the plausible speeds, then order tracking (:mod:`dsp.orders`). ``window_hz``: the prior's
-    speed window (a nominal speed and its tolerance, or an operating range)."""
+    speed window (a nominal speed and its tolerance, or an operating range); ``spectrum``: the
+    record's rfft where the caller has it (the analysis makes it anyway; its DC bin may be zeroed)."""
     kin = Kinematics(kinematics) if isinstance(kinematics, int) else kinematics
     if not isinstance(kin.teeth, int) or kin.teeth < 1:
         raise MissingSpeedReference("finding the speed from the vibration needs the tooth count: give --teeth, "
@@ -158,7 +160,7 @@ def speed_from_vibration(x: NDArray[np.float64], fs_hz: float, kinematics: Kinem
             (np.exp(search.ramp * knot_t / duration) - 1) if abs(search.ramp) > 1e-9 else search.shaft_hz * knot_t
     if lines:
         try:
-            knot_t, knot_rev = track_phase(x, fs_hz, knot_t, knot_rev, lines[0][1])
+            knot_t, knot_rev = track_phase(x, fs_hz, knot_t, knot_rev, lines[0][1], spectrum=spectrum)
         except MissingSpeedReference:
             warnings.append(f"the order-{lines[0][1]:g} line could not be tracked: the angle follows the "
                             "short-time speed only")

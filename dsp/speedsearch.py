@@ -227,52 +227,57 @@ def _groups(kin: Kinematics | None) -> list[_Group]:
 
 
 class _Grid:
-    """Line strengths of one segment on a log-frequency grid from ``f0``, step ``LOG_STEP``: each
-    cell holds the strongest bin it covers (and the bin above its lower edge), masked cells NaN."""
+    """Line strengths of the segments (rows) on a log-frequency grid from ``f0``, step ``LOG_STEP``:
+    each cell holds the strongest bin it covers (and the bin above its lower edge), masked cells
+    NaN. The mains mask is the record's, so the cells that count (``present``) are the same in
+    every segment: the counts of :func:`_fill` are summed once for all segments."""
 
     def __init__(self, strength: NDArray[np.float64], mask: NDArray[np.bool_], df: float, f0: float, f1: float):
         cells = int(math.floor(math.log(f1 / f0) / LOG_STEP)) + 1
         edges = f0 * np.exp((np.arange(cells + 1) - 0.5) * LOG_STEP)
         s = np.where(mask, np.nan, strength)
-        s2 = np.fmax(s, np.concatenate([s[1:], s[-1:]]))  # the bracketing pair of a point between bins
-        start = np.clip((edges[:-1] / df).astype(np.int64), 0, s.size - 1)
+        s2 = np.fmax(s, np.concatenate([s[:, 1:], s[:, -1:]], axis=1))  # the bracketing pair of a point between bins
+        start = np.clip((edges[:-1] / df).astype(np.int64), 0, s.shape[1] - 1)
         # a cell narrower than a bin holds its bin pair; a wider one the maximum over its bins
         # (fmax.reduceat would ignore NaN; a masked bin inside a wide cell only hides that bin)
-        self.values = np.fmax.reduceat(s2, start)
-        self.values[start >= s.size - 1] = np.nan
-        # the cells as :func:`_fill` sums them, once per segment rather than once per line summed:
+        values = np.fmax.reduceat(s2, start, axis=1)
+        values[:, start >= s.shape[1] - 1] = np.nan
         # a masked cell adds nothing and is not counted
-        self.present = ~np.isnan(self.values)
-        self.filled = np.where(self.present, self.values, 0.0)
+        self.present = ~np.isnan(values[0])
+        self.filled = np.where(self.present, values, 0.0)
         self.f0, self.df = f0, df
         # the chance level and spread of the strength at a random frequency (bins, not log cells:
         # the predicted lines of a comb are evenly spread in frequency): the null of every group
-        band = s[int(f0 / df):int(f1 / df) + 1]
-        self.chance = float(np.nanmean(band))
-        self.spread = max(float(np.nanstd(band)), 1e-3)
+        band = s[:, int(f0 / df):int(f1 / df) + 1]
+        self.chance = np.nanmean(band, axis=1)[:, None]
+        self.spread = np.maximum(np.nanstd(band, axis=1), 1e-3)[:, None]
 
 
 def _fill(grid: _Grid, orders: NDArray[np.float64], u0: float,
           count: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Sum of the segment's line strengths at ``orders`` x each candidate, and how many were not masked."""
-    acc, n = np.zeros(count), np.zeros(count)
+    """Per segment, the sum of the line strengths at ``orders`` x each candidate (segments x
+    count), and how many of them were not masked (count)."""
+    acc, n = np.zeros((grid.filled.shape[0], count)), np.zeros(count)
+    cells = grid.present.size
     for o in orders:
         d = int(round((u0 + math.log(o) - math.log(grid.f0)) / LOG_STEP))
-        lo, hi = max(0, -d), min(count, grid.values.size - d)
+        lo, hi = max(0, -d), min(count, cells - d)
         if hi <= lo:
             continue
-        acc[lo:hi] += grid.filled[lo + d:hi + d]
+        acc[:, lo:hi] += grid.filled[:, lo + d:hi + d]
         n[lo:hi] += grid.present[lo + d:hi + d]
     return acc, n
 
 
 def _mean(acc: NDArray[np.float64], n: NDArray[np.float64]) -> NDArray[np.float64]:
-    return np.where(n > 0, acc / np.maximum(n, 1), 0.0)
+    """The mean strength of the counted points (0 where none counts: a masked point adds nothing,
+    so the sum is 0 there too)."""
+    return acc / np.maximum(n, 1)
 
 
 def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np.float64]:
     """sqrt(n) ((F + F_weakest class) / 2 - max(F_between, chance)) of one group of n points
-    (module docstring), in units of the segment's line-strength spread."""
+    (module docstring), in units of each segment's line-strength spread: segments x count."""
     k = np.arange(1, g.harmonics + 1)
     moduli = (2, 3) if g.harmonics >= 3 else (2,) if g.harmonics == 2 else ()
     classes = [(m, r) for m in moduli for r in range(m)]
@@ -285,9 +290,9 @@ def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np
     weakest = f_all.copy()
     for a, m in sums.values():
         weakest = np.where(m > 0, np.minimum(weakest, _mean(a, m)), weakest)
-    between = np.zeros(count)
+    between = np.zeros((grid.filled.shape[0], count))
     for fracs in ((0.5,), (1 / 3, 2 / 3)):
-        a, m = np.zeros(count), np.zeros(count)
+        a, m = np.zeros((grid.filled.shape[0], count)), np.zeros(count)
         for fr in fracs:
             aa, mm = _fill(grid, g.base * (k - fr), u0, count)
             a += aa
@@ -312,35 +317,32 @@ def _sideband_evidence(grid: _Grid, teeth: int, u0: float, count: int) -> NDArra
     and does not count (the skirt of a strong line is not a sideband)."""
     k = np.arange(1, MESH_HARMONICS + 1)
     speeds = np.exp(u0 + np.arange(count) * LOG_STEP)
-    acc, n = np.zeros(count), np.zeros(count)
+    acc, n = np.zeros((grid.filled.shape[0], count)), np.zeros(count)
     for j in range(1, SIDEBANDS + 1):
-        a1, n1 = _fill(grid, teeth * k + j, u0, count)
-        a2, n2 = _fill(grid, teeth * k - j, u0, count)
+        # only the sidebands clear of their line's own spread: a line smeared by slow speed wander
+        # (0.2 % is common) fills the bins beside it, which says nothing of a modulation
+        far = k[(k * teeth) * SIDEBAND_MIN_REL <= j]
+        if not far.size:
+            continue
+        a1, n1 = _fill(grid, teeth * far + j, u0, count)
+        a2, n2 = _fill(grid, teeth * far - j, u0, count)
         resolved = j * speeds >= 3 * grid.df
-        # and clear of the line's own spread: a line smeared by slow speed wander (0.2 % is common)
-        # fills the bins beside it, which says nothing of a modulation
-        near = (k * teeth) * SIDEBAND_MIN_REL > j
-        a1n, n1n = _fill(grid, teeth * k[near] + j, u0, count) if near.any() else (0.0, 0.0)
-        a2n, n2n = _fill(grid, teeth * k[near] - j, u0, count) if near.any() else (0.0, 0.0)
-        acc += np.where(resolved, a1 + a2 - a1n - a2n, 0.0)
-        n += np.where(resolved, n1 + n2 - n1n - n2n, 0.0)
+        acc += np.where(resolved, a1 + a2, 0.0)
+        n += np.where(resolved, n1 + n2, 0.0)
     return np.sqrt(n) * (_mean(acc, n) - grid.chance) / grid.spread
 
 
-def _scores(grids: list[_Grid], kin: Kinematics | None, u0: float,
+def _scores(grid: _Grid, kin: Kinematics | None, u0: float,
             count: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Per segment, the score of candidates f = exp(u0 + j LOG_STEP), j < count, and the reference
     shaft's own share of it: two (segments x count) arrays."""
     groups = _groups(kin)
-    total, shaft = np.zeros((len(grids), count)), np.zeros((len(grids), count))
-    for i, grid in enumerate(grids):
-        for g in groups:
-            e = g.weight * _group_evidence(grid, g, u0, count)
-            total[i] += e
-            if g is groups[0]:
-                shaft[i] = e
-        if kin is not None:
-            total[i] += WEIGHT_SIDEBANDS * _sideband_evidence(grid, kin.teeth, u0, count)
+    shaft = groups[0].weight * _group_evidence(grid, groups[0], u0, count)
+    total = shaft.copy()
+    for g in groups[1:]:
+        total += g.weight * _group_evidence(grid, g, u0, count)
+    if kin is not None:
+        total += WEIGHT_SIDEBANDS * _sideband_evidence(grid, kin.teeth, u0, count)
     return total, shaft
 
 
@@ -355,9 +357,7 @@ def _multiple_penalty(shaft: NDArray[np.float64]) -> NDArray[np.float64]:
         d = int(round(math.log(m) / LOG_STEP))
         if d >= count:
             break
-        shifted = np.full(count, -np.inf)
-        shifted[:count - d] = shaft[d:]
-        best = np.maximum(best, shifted)
+        np.maximum(best[:count - d], shaft[d:], out=best[:count - d])
     return np.where(best >= WEIGHT_SHAFT * SHAFT_EVIDENT, np.maximum(0.0, best - shaft), 0.0)
 
 
@@ -384,13 +384,12 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
         raise MissingSpeedReference(f"no shaft speed between {f_lo:.4g} and {f_hi:.4g} Hz fits this record's "
                                     "bandwidth and length")
     strength = np.clip((dbs - LINE_DB_LO) / (LINE_DB_HI - LINE_DB_LO), 0.0, 1.0)
-    grids = [_Grid(s, mask, df, f_line_lo, f_line_hi) for s in strength]
+    grid = _Grid(strength, mask, df, f_line_lo, f_line_hi)
     u0 = math.log(f_lo)
     count = int(math.log(f_hi / f_lo) / LOG_STEP) + 1
-    per_segment, per_segment_shaft = _scores(grids, kin, u0, count)
+    per_segment, per_segment_shaft = _scores(grid, kin, u0, count)
     tau = times / duration - 0.5
-    total, ramp_of = _along_ramps(per_segment, tau)
-    shaft, _ = _along_ramps(per_segment_shaft, tau)
+    (total, shaft), (ramp_of, _) = _along_ramps(np.stack([per_segment, per_segment_shaft]), tau)
     total = total - _multiple_penalty(np.nan_to_num(shaft, nan=-np.inf))
     u = u0 + np.arange(count) * LOG_STEP
     speeds = np.exp(u)
@@ -431,32 +430,38 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     return replace(search, line_levels=levels)
 
 
-def _along_ramps(per_segment: NDArray[np.float64], tau: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def _along_ramps(per_segment: NDArray[np.float64],
+                 tau: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The segments' scores summed along log-speed ramps (shifts of tau x ramp / LOG_STEP cells);
-    per candidate the best ramp's mean score and that ramp."""
-    count = per_segment.shape[1]
-    if per_segment.shape[0] < 2:
-        return per_segment[0], np.zeros(count)
+    per candidate the best ramp's mean score and that ramp. ``per_segment`` stacks kinds of score
+    (kinds x segments x candidates; each kind takes its own best ramp), so that the shifts are
+    walked once for all of them."""
+    kinds, segments, count = per_segment.shape
+    if segments < 2:
+        return per_segment[:, 0], np.zeros((kinds, count))
     step = 4 * LOG_STEP  # a segment at most one cell off the exact ramp
     ramps = np.arange(-RAMP_MAX, RAMP_MAX + step / 2, step)
-    best = np.full(count, -np.inf)
-    best_ramp = np.zeros(count)
-    segments = per_segment.shape[0]
-    for r in ramps:
-        acc = np.zeros(count)
+    best = np.full((kinds, count), -np.inf)
+    best_ramp = np.zeros((kinds, count))
+    acc = np.empty((kinds, count))
+    better = np.empty((kinds, count), dtype=bool)
+    # the smallest |ramp| first: a later ramp must score better (by more than rounding) to be
+    # taken, so that a tie keeps the steadier hypothesis
+    for r in sorted(ramps, key=abs):
+        acc.fill(0.0)
         # the candidates every segment's shifted score reaches: the intersection of their ranges
         first, end = 0, count
-        for seg, t in zip(per_segment, tau):
+        for s, t in enumerate(tau):
             d = int(round(r * t / LOG_STEP))
             lo, hi = max(0, -d), min(count, count - d)
-            acc[lo:hi] += seg[lo + d:hi + d]
+            acc[:, lo:hi] += per_segment[:, s, lo + d:hi + d]
             first, end = max(first, lo), min(end, hi)
-        mean = np.full(count, -np.inf)
-        mean[first:end] = acc[first:end] / segments
-        # a tie keeps the smaller |ramp|
-        better = (mean > best + 1e-12) | ((mean >= best - 1e-12) & (abs(r) < np.abs(best_ramp)) & np.isfinite(mean))
-        best = np.where(better, mean, best)
-        best_ramp = np.where(better, r, best_ramp)
+        mean = acc[:, first:end]
+        mean /= segments
+        b, w = best[:, first:end], better[:, first:end]
+        np.greater(mean, b + 1e-12, out=w)
+        np.copyto(b, mean, where=w)
+        np.copyto(best_ramp[:, first:end], r, where=w)
     return np.where(np.isfinite(best), best, np.nan), best_ramp
 
 
