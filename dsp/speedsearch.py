@@ -75,6 +75,14 @@ CLEAR_MARGIN = 0.6
 LEAVE_PRIOR_CONFIDENCE = 0.5
 #: Two candidates closer than this (relative) are the same speed.
 SAME_SPEED = 0.01
+#: The ramps are walked first for every RAMP_STRIDE-th candidate (the score's background and where
+#: its peaks lie), then for every candidate within REFINE_HALF of the REFINE_PEAKS best peaks, of
+#: the relatives of the REFINE_RELATED best, and of the chosen one's: a peak of the score is a
+#: plateau some ten candidates wide once the segments' ramps have blurred it.
+RAMP_STRIDE = 8
+REFINE_HALF = 3 * RAMP_STRIDE
+REFINE_PEAKS = 8
+REFINE_RELATED = 3
 
 
 @dataclass(frozen=True, slots=True)
@@ -346,19 +354,23 @@ def _scores(grid: _Grid, kin: Kinematics | None, u0: float,
     return total, shaft
 
 
-def _multiple_penalty(shaft: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Per candidate c, how much more shaft-line evidence its best integer multiple m c (m >= 2)
-    carries than c itself, where that multiple's is evident: a candidate whose mesh comb is
-    really the shaft-line series of a faster shaft (c = f / teeth in a spectrum rich in shaft
-    harmonics) loses to it, since the shaft lines it predicts itself are missing."""
-    count = shaft.size
-    best = np.full(count, -np.inf)
-    for m in range(2, shaft.size):
+def _multiple_penalty(shaft: NDArray[np.float64], stride: int, at: NDArray[np.int64], own: NDArray[np.float64],
+                      count: int) -> NDArray[np.float64]:
+    """Per candidate ``at`` (ascending, of ``count``), how much more shaft-line evidence its best
+    integer multiple m c (m >= 2) carries than its ``own``, where that multiple's is evident: a
+    candidate whose mesh comb is really the shaft-line series of a faster shaft (c = f / teeth in
+    a spectrum rich in shaft harmonics) loses to it, since the shaft lines it predicts itself are
+    missing. ``shaft``: the shaft evidence of every ``stride``-th candidate (shaft lines are low
+    orders, wide on the log grid: the nearest of those stands for a multiple)."""
+    best = np.full(at.size, -np.inf)
+    for m in range(2, count):
         d = int(round(math.log(m) / LOG_STEP))
-        if d >= count:
+        k = int(np.searchsorted(at, count - d))  # the candidates whose multiple is in range
+        if k == 0:
             break
-        np.maximum(best[:count - d], shaft[d:], out=best[:count - d])
-    return np.where(best >= WEIGHT_SHAFT * SHAFT_EVIDENT, np.maximum(0.0, best - shaft), 0.0)
+        near = np.minimum(np.floor((at[:k] + d) / stride + 0.5).astype(np.int64), shaft.size - 1)
+        np.maximum(best[:k], shaft[near], out=best[:k])
+    return np.where(best >= WEIGHT_SHAFT * SHAFT_EVIDENT, np.maximum(0.0, best - own), 0.0)
 
 
 def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *,
@@ -387,20 +399,74 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     grid = _Grid(strength, mask, df, f_line_lo, f_line_hi)
     u0 = math.log(f_lo)
     count = int(math.log(f_hi / f_lo) / LOG_STEP) + 1
-    per_segment, per_segment_shaft = _scores(grid, kin, u0, count)
-    tau = times / duration - 0.5
-    (total, shaft), (ramp_of, _) = _along_ramps(np.stack([per_segment, per_segment_shaft]), tau)
-    total = total - _multiple_penalty(np.nan_to_num(shaft, nan=-np.inf))
+    ramps = _Ramps(np.stack(_scores(grid, kin, u0, count)), times / duration - 0.5)
+    # every RAMP_STRIDE-th candidate first: the score's background, and where its peaks are
+    coarse = np.arange(0, count, RAMP_STRIDE)
+    (coarse_total, coarse_shaft), coarse_ramp = ramps.best(coarse)
+    coarse_shaft = np.nan_to_num(coarse_shaft, nan=-np.inf)
+    coarse_total = coarse_total - _multiple_penalty(coarse_shaft, RAMP_STRIDE, coarse, coarse_shaft, count)
+    coarse_total = np.where(np.isfinite(coarse_total), coarse_total, -np.inf)
+    finite = coarse_total[np.isfinite(coarse_total)]
+    background = float(np.median(finite))
+    spread = float(1.4826 * np.median(np.abs(finite - background))) or 1e-9
+    # then every candidate around the peaks and around their relatives, where the decision lies
+    at, total, ramp_of = coarse, coarse_total, coarse_ramp[0]
+    ratios = (1 / 3, 0.5, 2.0, 3.0) + (() if kin is None else (1 / kin.teeth, float(kin.teeth)))
+    relative_cells = int(round(SAME_SPEED / 2 / LOG_STEP)) + 1
+
+    def around(i: int, half: int) -> NDArray[np.int64]:
+        return np.arange(max(i - half, 0), min(i + half + 1, count))
+
+    def needed(i: int) -> list[NDArray[np.int64]]:
+        """Candidate i's neighbourhood (the ramps blur a peak over a few strides) and its relatives'."""
+        out = [around(i, REFINE_HALF)]
+        for r in ratios:
+            j = i + int(round(math.log(r) / LOG_STEP))
+            if -relative_cells <= j < count + relative_cells:
+                out.append(around(j, relative_cells))
+        return out
+
+    def refine(wanted: list[NDArray[np.int64]]) -> bool:
+        """Evaluate the wanted candidates not evaluated yet; whether there were any."""
+        nonlocal at, total, ramp_of
+        new = np.setdiff1d(np.concatenate(wanted), at) if wanted else at[:0]
+        if not new.size:
+            return False
+        (t, sh), r = ramps.best(new)
+        t = t - _multiple_penalty(coarse_shaft, RAMP_STRIDE, new, np.nan_to_num(sh, nan=-np.inf), count)
+        order = np.argsort(np.concatenate([at, new]), kind="stable")
+        at = np.concatenate([at, new])[order]
+        total = np.concatenate([total, np.where(np.isfinite(t), t, -np.inf)])[order]
+        ramp_of = np.concatenate([ramp_of, r[0]])[order]
+        return True
+
+    peaks = np.flatnonzero((coarse_total[1:-1] >= coarse_total[:-2]) & (coarse_total[1:-1] >= coarse_total[2:])) + 1
+    peaks = peaks[np.isfinite(coarse_total[peaks])]
+    top = [int(coarse[i]) for i in peaks[np.argsort(coarse_total[peaks])[::-1][:REFINE_PEAKS]]]
+    wanted = [around(i, REFINE_HALF) for i in top] + [w for i in top[:REFINE_RELATED] for w in needed(i)]
     u = u0 + np.arange(count) * LOG_STEP
-    speeds = np.exp(u)
-    total = np.where(np.isfinite(total), total, -np.inf)
-    background = float(np.median(total[np.isfinite(total)]))
-    spread = float(1.4826 * np.median(np.abs(total[np.isfinite(total)] - background))) or 1e-9
+    in_prior = (np.exp(u) >= window_hz[0]) & (np.exp(u) <= window_hz[1]) if window_hz is not None else None
+    teeth = None if kin is None else kin.teeth
+    while True:
+        refine(wanted)
+        chosen = [int(np.argmax(total))]
+        if in_prior is not None and in_prior[at].any():
+            inside = np.flatnonzero(in_prior[at])
+            chosen.append(int(inside[np.argmax(total[inside])]))
+        wanted = []
+        for i in chosen:
+            wanted += needed(int(at[i]))
+            # and the peaks it would name as alternatives, at full resolution too
+            for c in _alternatives(np.exp(u[at]), total, i, float(ramp_of[i]), teeth):
+                wanted.append(around(int(round((math.log(c.shaft_hz) - u0) / LOG_STEP)), REFINE_HALF))
+        if not refine(wanted):
+            break
+    speeds = np.exp(u[at])
 
     def judged(i: int) -> tuple[tuple[Candidate, ...], float, float]:
         """The alternatives of candidate i, its significance and its confidence: the relative
         margin over the best alternative, times how far it stands out of the score's background."""
-        alternatives = _alternatives(speeds, total, i, float(ramp_of[i]), None if kin is None else kin.teeth)
+        alternatives = _alternatives(speeds, total, i, float(ramp_of[i]), teeth)
         significance = (float(total[i]) - background) / spread
         rival = max((c.score for c in alternatives), default=0.0)
         margin = 1.0 - max(rival, 0.0) / total[i] if total[i] > 0 else 0.0
@@ -430,39 +496,46 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     return replace(search, line_levels=levels)
 
 
-def _along_ramps(per_segment: NDArray[np.float64],
-                 tau: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The segments' scores summed along log-speed ramps (shifts of tau x ramp / LOG_STEP cells);
-    per candidate the best ramp's mean score and that ramp. ``per_segment`` stacks kinds of score
-    (kinds x segments x candidates; each kind takes its own best ramp), so that the shifts are
-    walked once for all of them."""
-    kinds, segments, count = per_segment.shape
-    if segments < 2:
-        return per_segment[:, 0], np.zeros((kinds, count))
-    step = 4 * LOG_STEP  # a segment at most one cell off the exact ramp
-    ramps = np.arange(-RAMP_MAX, RAMP_MAX + step / 2, step)
-    best = np.full((kinds, count), -np.inf)
-    best_ramp = np.zeros((kinds, count))
-    acc = np.empty((kinds, count))
-    better = np.empty((kinds, count), dtype=bool)
-    # the smallest |ramp| first: a later ramp must score better (by more than rounding) to be
-    # taken, so that a tie keeps the steadier hypothesis
-    for r in sorted(ramps, key=abs):
-        acc.fill(0.0)
-        # the candidates every segment's shifted score reaches: the intersection of their ranges
-        first, end = 0, count
-        for s, t in enumerate(tau):
-            d = int(round(r * t / LOG_STEP))
-            lo, hi = max(0, -d), min(count, count - d)
-            acc[:, lo:hi] += per_segment[:, s, lo + d:hi + d]
-            first, end = max(first, lo), min(end, hi)
-        mean = acc[:, first:end]
-        mean /= segments
-        b, w = best[:, first:end], better[:, first:end]
-        np.greater(mean, b + 1e-12, out=w)
-        np.copyto(b, mean, where=w)
-        np.copyto(best_ramp[:, first:end], r, where=w)
-    return np.where(np.isfinite(best), best, np.nan), best_ramp
+class _Ramps:
+    """The segments' scores summed along log-speed ramps (shifts of tau x ramp / LOG_STEP cells):
+    per candidate asked for, the best ramp's mean score and that ramp, for each kind of score
+    stacked in ``per_segment`` (kinds x segments x candidates; each kind takes its own best ramp).
+    A shift beyond the candidate range reads -inf: that ramp does not count there."""
+
+    #: Ramps compared at once (one gather of the shifted scores per block).
+    BLOCK = 16
+
+    def __init__(self, per_segment: NDArray[np.float64], tau: NDArray[np.float64]):
+        kinds, segments, count = per_segment.shape
+        step = 4 * LOG_STEP  # a segment at most one cell off the exact ramp
+        ramps = np.arange(-RAMP_MAX, RAMP_MAX + step / 2, step) if segments > 1 else np.zeros(1)
+        # the smallest |ramp| first: a later one must score better (by more than rounding) to be
+        # taken, so that a tie keeps the steadier hypothesis
+        self.ramps = np.array(sorted(ramps, key=abs))
+        self.shifts = np.rint(self.ramps[:, None] * tau[None, :] / LOG_STEP).astype(np.int64)
+        pad = int(np.abs(self.shifts).max())
+        padded = np.full((kinds, segments, count + 2 * pad), -np.inf)
+        padded[:, :, pad:pad + count] = per_segment
+        self.flat = padded.reshape(kinds, -1)
+        self.origin = pad + np.arange(segments)[:, None] * (count + 2 * pad)  # (segments, 1)
+        self.segments, self.kinds = segments, kinds
+
+    def best(self, at: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(kinds x at.size) best mean scores (NaN where no ramp stays in range) and their ramps."""
+        best = np.full((self.kinds, at.size), -np.inf)
+        best_ramp = np.zeros((self.kinds, at.size))
+        base = self.origin + at[None, :]  # (segments, at)
+        for b in range(0, self.ramps.size, self.BLOCK):
+            shifts, ramps = self.shifts[b:b + self.BLOCK], self.ramps[b:b + self.BLOCK]
+            # (kinds, ramps, segments, at) -> the mean over the segments per ramp
+            mean = np.take(self.flat, base[None] + shifts[:, :, None], axis=1).sum(axis=2) / self.segments
+            top = mean.max(axis=1)
+            # the first (smallest |ramp|) of the block within rounding of its best
+            first = np.argmax(mean >= top[:, None, :] - 1e-12, axis=1)
+            better = top > best + 1e-12
+            np.copyto(best, top, where=better)
+            np.copyto(best_ramp, ramps[first], where=better)
+        return np.where(np.isfinite(best), best, np.nan), best_ramp
 
 
 def _alternatives(speeds: NDArray[np.float64], total: NDArray[np.float64], best: int, ramp: float,
