@@ -199,7 +199,7 @@ class Measurement:
 
 
 def _speed(rec: Recording, opt: AnalysisOptions, window: tuple[float, float] | None,
-           nominal: float | None, spectrum: NDArray[np.complex128]) -> SpeedProfile:
+           nominal: float | None, spectrum: NDArray[np.complex128] | None) -> SpeedProfile:
     x = rec.vibration_signal
     if rec.tacho is not None:
         times = pulse_times(rec.tacho_signal, rec.fs_hz)
@@ -245,8 +245,9 @@ def measure(rec: Recording, opt: AnalysisOptions | None = None) -> Measurement:
     meta_rpm = rec.metadata.get("speed_rpm")
     nominal, window = opt.speed_prior(float(meta_rpm) if isinstance(meta_rpm, (int, float)) and meta_rpm > 0 else None)
     x = rec.vibration_signal.astype(np.float64, copy=False)
-    # the record's spectrum first: the tacho-less order tracking demodulates a band of it
-    cspec = real_spectrum(x)
+    # the tacho-less order tracking demodulates a band of the record's spectrum: made first there
+    # (only there: held through the resampling, it would raise the tacho path's peak memory)
+    cspec = real_spectrum(x) if rec.tacho is None and opt.pulse_times_s is None and opt.teeth else None
     speed = _speed(rec, opt, window, nominal, cspec)
     errors, speed_warnings = _speed_findings(speed, window, nominal)
     warnings += list(speed.warnings) + speed_warnings
@@ -280,6 +281,8 @@ def measure(rec: Recording, opt: AnalysisOptions | None = None) -> Measurement:
                             f"{', '.join(f'{v:.1f}' for v in snr)} dB over the local floor, fewer than "
                             f"{MESH_HARMONICS_REQUIRED} reach {MESH_SNR_THRESHOLD_DB:g} dB; check the tooth count and the sensor")
     indicators = gear_indicators(tsa, teeth) | raw_indicators(x)
+    if cspec is None:
+        cspec = real_spectrum(x)
     velocity, velocity_band = band_velocity_rms_mm_s(cspec, x.size, rec.fs_hz)
     lo, hi = opt.envelope_band_hz or (rec.fs_hz / 6, 5 * rec.fs_hz / 12)
     envelope = envelope_spectrum(cspec, x.size, rec.fs_hz, lo, hi)
