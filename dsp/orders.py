@@ -41,8 +41,12 @@ def short_time_speed(x: NDArray[np.float64], fs_hz: float, coarse: NDArray[np.fl
     if x.size < 2 * n or not orders:
         return np.empty(0), np.empty(0)
     starts = np.arange(0, x.size - n + 1, hop)
-    frames = np.lib.stride_tricks.sliding_window_view(x, n)[starts]
-    power = np.abs(np.fft.rfft((frames - frames.mean(axis=1, keepdims=True)) * np.hanning(n), axis=1)) ** 2
+    frames = np.lib.stride_tricks.sliding_window_view(x, n)[::hop]  # a view: no copy of the windows
+    win = np.hanning(n)
+    spec = np.fft.rfft(frames * win, axis=1)
+    # each window's mean is taken out in the spectrum, at the bins read only: the transform of
+    # (x - mean) w is X_w - mean W
+    mean, win_spec = frames.mean(axis=1), np.fft.rfft(win)
     df = fs_hz / n
     centres = starts + n // 2
     f_coarse = coarse[centres]
@@ -50,13 +54,18 @@ def short_time_speed(x: NDArray[np.float64], fs_hz: float, coarse: NDArray[np.fl
     o = np.asarray(orders, dtype=float)
     # bins of every (window, candidate, line); the power interpolated linearly between bins
     pos = (f_coarse[:, None, None] * (1 + rel)[None, :, None] * o[None, None, :]) / df
-    ok = pos < power.shape[1] - 2
+    ok = pos < spec.shape[1] - 2
     pos = np.where(ok, pos, 0.0)
     i = pos.astype(np.int64)
     w = pos - i
-    rows = np.arange(power.shape[0])[:, None, None]
+    rows = np.arange(spec.shape[0])[:, None, None]
+    centred = mean[:, None, None]
+
+    def power(j: NDArray[np.int64]) -> NDArray[np.float64]:
+        return np.abs(spec[rows, j] - centred * win_spec[j]) ** 2
+
     # each line normalised by its own level in the window, so the strongest does not decide alone
-    p = (power[rows, i] * (1 - w) + power[rows, i + 1] * w) * ok
+    p = (power(i) * (1 - w) + power(i + 1) * w) * ok
     p /= np.maximum(p.max(axis=1, keepdims=True), 1e-300)
     score = p.sum(axis=2)
     best = np.clip(np.argmax(score, axis=1), 1, rel.size - 2)

@@ -144,16 +144,16 @@ def _segment_spectra(x: NDArray[np.float64], fs_hz: float) -> tuple[NDArray[np.f
     nfft = 1 << int(math.floor(math.log2(max(64, min(n // 2, 2.56 * fs_hz)))))
     hop = nfft // 2
     starts = np.arange(0, n - nfft + 1, hop)
-    win = np.hanning(nfft)
-    groups = np.array_split(starts, min(6, starts.size))
+    frames = np.lib.stride_tricks.sliding_window_view(x, nfft)[::hop]  # a view: no copy of the windows
+    centred = frames - frames.mean(axis=1, keepdims=True)
+    centred *= np.hanning(nfft)
+    power = np.abs(np.fft.rfft(centred, axis=1)) ** 2  # all windows in one transform
     spectra, times = [], []
-    for g in groups:
-        p = np.zeros(nfft // 2 + 1)
-        for s in g:
-            seg = x[s:s + nfft]
-            p += np.abs(np.fft.rfft((seg - seg.mean()) * win)) ** 2
-        spectra.append(np.sqrt(p / g.size))
+    first = 0
+    for g in np.array_split(starts, min(6, starts.size)):
+        spectra.append(np.sqrt(power[first:first + g.size].sum(axis=0) / g.size))
         times.append((g[0] + g[-1] + nfft) / 2 / fs_hz)
+        first += g.size
     return np.array(spectra), fs_hz / nfft, np.array(times)
 
 
@@ -252,7 +252,7 @@ class _Grid:
         values[:, start >= s.shape[1] - 1] = np.nan
         # a masked cell adds nothing and is not counted
         self.present = ~np.isnan(values[0])
-        self.filled = np.where(self.present, values, 0.0)
+        self.filled = np.where(self.present, values, 0.0).astype(np.float32)
         self.f0, self.df = f0, df
         # the chance level and spread of the strength at a random frequency (bins, not log cells:
         # the predicted lines of a comb are evenly spread in frequency): the null of every group
@@ -265,7 +265,7 @@ def _fill(grid: _Grid, orders: NDArray[np.float64], u0: float,
           count: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Per segment, the sum of the line strengths at ``orders`` x each candidate (segments x
     count), and how many of them were not masked (count)."""
-    acc, n = np.zeros((grid.filled.shape[0], count)), np.zeros(count)
+    acc, n = np.zeros((grid.filled.shape[0], count), dtype=np.float32), np.zeros(count)
     cells = grid.present.size
     for o in orders:
         d = int(round((u0 + math.log(o) - math.log(grid.f0)) / LOG_STEP))
