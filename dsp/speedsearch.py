@@ -34,6 +34,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.ndimage import maximum_filter1d
 
 from dsp.errors import MissingSpeedReference
 
@@ -399,10 +400,17 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     grid = _Grid(strength, mask, df, f_line_lo, f_line_hi)
     u0 = math.log(f_lo)
     count = int(math.log(f_hi / f_lo) / LOG_STEP) + 1
-    ramps = _Ramps(np.stack(_scores(grid, kin, u0, count)), times / duration - 0.5)
-    # every RAMP_STRIDE-th candidate first: the score's background, and where its peaks are
+    per_segment = np.stack(_scores(grid, kin, u0, count))
+    tau = times / duration - 0.5
+    ramps = _Ramps(per_segment, tau)
+    # every RAMP_STRIDE-th candidate first: the score's background; and a ceiling of the score of
+    # every candidate within half a stride of it (each segment's best within that half stride,
+    # walked along the same ramps), so that no peak between the strides can be missed
     coarse = np.arange(0, count, RAMP_STRIDE)
     (coarse_total, coarse_shaft), coarse_ramp = ramps.best(coarse)
+    (ceiling,), _ = _Ramps(maximum_filter1d(per_segment[:1], RAMP_STRIDE, axis=2, mode="constant",
+                                            cval=-np.inf), tau).best(coarse)
+    ceiling = np.where(np.isfinite(ceiling), ceiling, -np.inf)
     coarse_shaft = np.nan_to_num(coarse_shaft, nan=-np.inf)
     coarse_total = coarse_total - _multiple_penalty(coarse_shaft, RAMP_STRIDE, coarse, coarse_shaft, count)
     coarse_total = np.where(np.isfinite(coarse_total), coarse_total, -np.inf)
@@ -446,19 +454,30 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     wanted = [around(i, REFINE_HALF) for i in top] + [w for i in top[:REFINE_RELATED] for w in needed(i)]
     u = u0 + np.arange(count) * LOG_STEP
     in_prior = (np.exp(u) >= window_hz[0]) & (np.exp(u) <= window_hz[1]) if window_hz is not None else None
+    if in_prior is not None:
+        wanted.append(np.flatnonzero(in_prior))  # a prior's window is where the answer usually lies: all of it
     teeth = None if kin is None else kin.teeth
+    strides_done = np.zeros(coarse.size, dtype=bool)
     while True:
         refine(wanted)
         chosen = [int(np.argmax(total))]
         if in_prior is not None and in_prior[at].any():
             inside = np.flatnonzero(in_prior[at])
             chosen.append(int(inside[np.argmax(total[inside])]))
-        wanted = []
+        wanted, level = [], np.inf
         for i in chosen:
             wanted += needed(int(at[i]))
             # and the peaks it would name as alternatives, at full resolution too
-            for c in _alternatives(np.exp(u[at]), total, i, float(ramp_of[i]), teeth):
+            alternatives = _alternatives(np.exp(u[at]), total, i, float(ramp_of[i]), teeth)
+            for c in alternatives:
                 wanted.append(around(int(round((math.log(c.shaft_hz) - u0) / LOG_STEP)), REFINE_HALF))
+            # every stride whose ceiling reaches the best rival (or the level below which a rival
+            # leaves the confidence at 1) may hide a better candidate or rival: all of it too
+            rival = max((c.score for c in alternatives), default=-np.inf)
+            level = min(level, max(rival, (1 - CLEAR_MARGIN) * float(total[i])))
+        open_ = np.flatnonzero((ceiling >= level) & ~strides_done)
+        strides_done[open_] = True
+        wanted += [around(int(coarse[j]), RAMP_STRIDE // 2) for j in open_]
         if not refine(wanted):
             break
     speeds = np.exp(u[at])
