@@ -7,10 +7,20 @@ detection, the wear match. Baseline, in the same run: one numpy.fft.rfft of the 
 above the interpreter's baseline against the record's float64 size (both channels).
 
     .venv/bin/python benchmarks/bench_dsp.py
+    .venv/bin/python benchmarks/bench_dsp.py --profile [--before ../main]
+
+``--profile``: where the time of the tacho-less pipeline goes on the same record (cProfile, in-process,
+the curve cached), and with ``--before TREE`` the same split of another checkout's dsp (a child process
+with that tree first on PYTHONPATH) in the same run, for a before/after table.
 """
 
 from __future__ import annotations
 
+import cProfile
+import json
+import os
+import pstats
+import subprocess
 import sys
 import tempfile
 import time
@@ -33,6 +43,100 @@ from twin.synthesis import SynthesisSpec  # noqa: E402
 
 DURATION, FS = 30.0, 25600.0
 
+
+
+#: The steps of the tacho-less pipeline as cProfile names them ((module file, function) pairs; a
+#: step's time is its cumulative time). The ramp walk was ``_along_ramps`` before ``_Ramps.best``.
+STEPS = [
+    ("the whole pipeline (analyze)", [("dsp/analysis.py", "analyze")]),
+    ("speed from the vibration (search + tracking)", [("dsp/speed.py", "speed_from_vibration")]),
+    ("  search_speed", [("dsp/speedsearch.py", "search_speed")]),
+    ("    segment spectra (Hann windows, one rfft each)", [("dsp/speedsearch.py", "_segment_spectra")]),
+    ("    comb sums of every candidate (_scores)", [("dsp/speedsearch.py", "_scores")]),
+    ("    ramp walk (_along_ramps / _Ramps.best)", [("dsp/speedsearch.py", "_along_ramps"), ("dsp/speedsearch.py", "best")]),
+    ("    multiples' shaft penalty", [("dsp/speedsearch.py", "_multiple_penalty")]),
+    ("  short-time speed (windowed rffts)", [("dsp/orders.py", "short_time_speed")]),
+    ("  phase of one line (track_phase)", [("dsp/orders.py", "track_phase")]),
+]
+
+
+def _bare_setup():
+    """The benchmark's record without its tacho, the curve and the calibration, as in :func:`main`."""
+    from dsp.analysis import measure
+    from dsp.recording import Channel, Recording
+
+    ctx = resolve("paper-gb2-stage1")
+    tmp = Path(tempfile.mkdtemp(prefix="gearwatch-bench-"))
+    curve, _, _ = analysis_curve(ctx, tmp / "cache")
+    spec = SynthesisSpec(duration_s=DURATION, fs_hz=FS, snr_db=20.0, gain=2.0, path_seed=1, seed=1, speed_drift_pct=1.0,
+                         other_mesh_orders=ctx.gearbox.other_mesh_orders(0))
+    record = simulate_record(ctx, hours=None, depth_um=6.0, synthesis=spec).record
+    base = simulate_record(ctx, hours=None, depth_um=0.0, synthesis=spec).record
+    options = AnalysisOptions(teeth=59)
+    m0 = measure(read_record(write_record(base, tmp / "base.wav")), options)
+    cal = calibrate([BaselineHarmonics(m0.harmonics.amplitude, m0.harmonics.stderr, mesh_hz=m0.speed.shaft_hz * 59)], curve, 0.0)
+    bare = Recording(FS, (Channel("vibration", record.vibration.astype(np.float64)),), 0, None)
+    return bare, options, curve, cal
+
+
+def split() -> dict:
+    """Wall time of the tacho-less pipeline and of one rfft (best of runs, no profiler), and the
+    cumulative time of each step under cProfile (mean of 3 runs), ms; with the speed found."""
+    bare, options, curve, cal = _bare_setup()
+    x = bare.vibration_signal
+    result = analyze(bare, options, curve, cal)  # warm-up
+    t_fft, _ = best_of(20, lambda: np.fft.rfft(x))
+    t_bare, _ = best_of(5, lambda: analyze(bare, options, curve, cal))
+    profile = cProfile.Profile()
+    profile.enable()
+    for _ in range(3):
+        analyze(bare, options, curve, cal)
+    profile.disable()
+    stats = pstats.Stats(profile).stats
+    steps = {}
+    for label, names in STEPS:
+        steps[label] = 1e3 / 3 * sum(v[3] for (path, _, fn), v in stats.items()
+                                     if any(path.endswith(f) and fn == n for f, n in names))
+    import dsp
+    return {"tree": str(Path(dsp.__file__).resolve().parents[1]), "rfft_ms": t_fft * 1e3, "bare_ms": t_bare * 1e3,
+            "steps_ms": steps, "shaft_hz": result.measurement.speed.shaft_hz,
+            "confidence": result.measurement.speed.confidence}
+
+
+def profile_tacholess(before: str | None) -> None:
+    after = split()
+    runs = [after]
+    if before is not None:
+        env = {**os.environ, "PYTHONPATH": before}
+        out = subprocess.run([sys.executable, __file__, "--split-json"], env=env, check=True, capture_output=True,
+                             text=True).stdout
+        runs.insert(0, json.loads(out.strip().splitlines()[-1]))
+    names = ["before", "after"] if before is not None else ["this tree"]
+    lines = [
+        "Command: `.venv/bin/python benchmarks/bench_dsp.py --profile --before ../main` (before: the unchanged "
+        "checkout's dsp in a child process; after: this tree's, in-process; the same run, machine and record)",
+        "",
+        f"Record: bench_dsp's ({DURATION:g} s at {FS:g} Hz, 1 % speed drift) without its tacho, `analyze` with "
+        "`--teeth 59`, the twin curve cached. Wall: best of 5 without profiler; steps: cProfile, cumulative, mean of 3 "
+        "runs (the profiler adds its own overhead to steps of many calls).",
+        "",
+        "| | " + " | ".join(names) + " |",
+        "|---|" + "---|" * len(runs),
+        "| one `numpy.fft.rfft` of the record (wall) | " + " | ".join(f"{r['rfft_ms']:.1f} ms" for r in runs) + " |",
+        "| tacho-less pipeline (wall) | " + " | ".join(
+            f"**{r['bare_ms']:.0f} ms = {r['bare_ms'] / r['rfft_ms']:.1f} x**" for r in runs) + " |",
+    ]
+    for label, _ in STEPS:
+        cells = []
+        for r in runs:
+            ms = r["steps_ms"][label]
+            cells.append(f"{ms:.1f} ms ({ms / r['rfft_ms']:.1f} x)" if ms else "-")
+        lines.append(f"| {label.strip()} (profiled) | " + " | ".join(cells) + " |")
+    lines.append("| speed found, confidence | " + " | ".join(f"{r['shaft_hz']:.6f} Hz, {r['confidence']:.2f}"
+                                                          for r in runs) + " |")
+    body = "\n".join(lines)
+    write_section("DSP: where the tacho-less time goes (bench_dsp.py --profile)", body)
+    print(body)
 
 
 def main() -> None:
@@ -118,4 +222,9 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    if "--split-json" in sys.argv:
+        print(json.dumps(split()))
+    elif "--profile" in sys.argv:
+        profile_tacholess(sys.argv[sys.argv.index("--before") + 1] if "--before" in sys.argv else None)
+    else:
+        main()

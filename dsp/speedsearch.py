@@ -402,14 +402,13 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     count = int(math.log(f_hi / f_lo) / LOG_STEP) + 1
     per_segment = np.stack(_scores(grid, kin, u0, count))
     tau = times / duration - 0.5
-    ramps = _Ramps(per_segment, tau)
     # every RAMP_STRIDE-th candidate first: the score's background; and a ceiling of the score of
     # every candidate within half a stride of it (each segment's best within that half stride,
     # walked along the same ramps), so that no peak between the strides can be missed
+    ceiling = maximum_filter1d(per_segment[:1], RAMP_STRIDE, axis=2, mode="constant", cval=-np.inf)
+    ramps = _Ramps(np.concatenate([per_segment, ceiling]), tau)
     coarse = np.arange(0, count, RAMP_STRIDE)
-    (coarse_total, coarse_shaft), coarse_ramp = ramps.best(coarse)
-    (ceiling,), _ = _Ramps(maximum_filter1d(per_segment[:1], RAMP_STRIDE, axis=2, mode="constant",
-                                            cval=-np.inf), tau).best(coarse)
+    (coarse_total, coarse_shaft, ceiling), coarse_ramp = ramps.best(coarse)
     ceiling = np.where(np.isfinite(ceiling), ceiling, -np.inf)
     coarse_shaft = np.nan_to_num(coarse_shaft, nan=-np.inf)
     coarse_total = coarse_total - _multiple_penalty(coarse_shaft, RAMP_STRIDE, coarse, coarse_shaft, count)
@@ -440,7 +439,7 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
         new = np.setdiff1d(np.concatenate(wanted), at) if wanted else at[:0]
         if not new.size:
             return False
-        (t, sh), r = ramps.best(new)
+        (t, sh, _), r = ramps.best(new)
         t = t - _multiple_penalty(coarse_shaft, RAMP_STRIDE, new, np.nan_to_num(sh, nan=-np.inf), count)
         order = np.argsort(np.concatenate([at, new]), kind="stable")
         at = np.concatenate([at, new])[order]
@@ -532,22 +531,42 @@ class _Ramps:
         # taken, so that a tie keeps the steadier hypothesis
         self.ramps = np.array(sorted(ramps, key=abs))
         self.shifts = np.rint(self.ramps[:, None] * tau[None, :] / LOG_STEP).astype(np.int64)
-        pad = int(np.abs(self.shifts).max())
-        padded = np.full((kinds, segments, count + 2 * pad), -np.inf)
-        padded[:, :, pad:pad + count] = per_segment
-        self.flat = padded.reshape(kinds, -1)
-        self.origin = pad + np.arange(segments)[:, None] * (count + 2 * pad)  # (segments, 1)
+        self.pad = int(np.abs(self.shifts).max())
+        m = RAMP_STRIDE
+        length = -(-(count + 2 * self.pad) // m) * m
+        padded = np.full((kinds, segments, length), -np.inf)
+        padded[:, :, self.pad:self.pad + count] = per_segment
+        # stored phase by phase (every RAMP_STRIDE-th cell together): the walk of every stride's
+        # candidate then reads contiguous runs
+        self.phase = length // m
+        self.flat = np.ascontiguousarray(padded.reshape(kinds, segments, self.phase, m).swapaxes(2, 3)).reshape(kinds, -1)
+        self.origin = np.arange(segments) * length
         self.segments, self.kinds = segments, kinds
+
+    def _sums(self, at: NDArray[np.int64], shifts: NDArray[np.int64]) -> NDArray[np.float64]:
+        """(kinds x ramps x at) the segments' scores of candidates ``at`` summed along the ramps of
+        ``shifts`` (ramps x segments)."""
+        m = RAMP_STRIDE
+        e = self.pad + shifts
+        if at.size > 1 and at[0] % m == 0 and np.all(np.diff(at) == m):
+            # a run of strides: one contiguous run per ramp and segment
+            start = self.origin + (e % m) * self.phase + e // m + at[0] // m
+            out = np.zeros((self.kinds, shifts.shape[0], at.size))
+            for r, row in enumerate(start):
+                for a in row:
+                    out[:, r] += self.flat[:, a:a + at.size]
+            return out
+        pos = e[:, :, None] + at[None, None, :]
+        return np.take(self.flat, self.origin[None, :, None] + (pos % m) * self.phase + pos // m, axis=1).sum(axis=2)
 
     def best(self, at: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(kinds x at.size) best mean scores (NaN where no ramp stays in range) and their ramps."""
         best = np.full((self.kinds, at.size), -np.inf)
         best_ramp = np.zeros((self.kinds, at.size))
-        base = self.origin + at[None, :]  # (segments, at)
         for b in range(0, self.ramps.size, self.BLOCK):
             shifts, ramps = self.shifts[b:b + self.BLOCK], self.ramps[b:b + self.BLOCK]
             # (kinds, ramps, segments, at) -> the mean over the segments per ramp
-            mean = np.take(self.flat, base[None] + shifts[:, :, None], axis=1).sum(axis=2) / self.segments
+            mean = self._sums(at, shifts) / self.segments
             top = mean.max(axis=1)
             # the first (smallest |ramp|) of the block within rounding of its best
             first = np.argmax(mean >= top[:, None, :] - 1e-12, axis=1)
