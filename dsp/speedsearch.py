@@ -128,13 +128,17 @@ class SpeedSearch:
 
 
 def _floor(amp: NDArray[np.float64], block: int = 256) -> NDArray[np.float64]:
-    """A local noise floor: the median of blocks of ``block`` bins, interpolated between blocks."""
-    n = amp.size // block
+    """A local noise floor along the last axis (one per spectrum): the median of blocks of
+    ``block`` bins, interpolated between blocks."""
+    n = amp.shape[-1] // block
     if n < 2:
-        return np.full_like(amp, float(np.median(amp)) or 1e-300)
-    med = np.median(amp[: n * block].reshape(n, block), axis=1)
+        med = np.median(amp, axis=-1, keepdims=True)
+        return np.broadcast_to(np.where(med != 0, med, 1e-300), amp.shape).copy()
+    med = np.median(amp[..., : n * block].reshape(*amp.shape[:-1], n, block), axis=-1).reshape(-1, n)
     centres = (np.arange(n) + 0.5) * block
-    return np.maximum(np.interp(np.arange(amp.size), centres, med), 1e-300)
+    bins = np.arange(amp.shape[-1])
+    floor = np.array([np.interp(bins, centres, m) for m in med]).reshape(amp.shape)
+    return np.maximum(floor, 1e-300)
 
 
 def _segment_spectra(x: NDArray[np.float64], fs_hz: float) -> tuple[NDArray[np.float64], float, NDArray[np.float64]]:
@@ -363,14 +367,20 @@ def _multiple_penalty(shaft: NDArray[np.float64], stride: int, at: NDArray[np.in
     a spectrum rich in shaft harmonics) loses to it, since the shaft lines it predicts itself are
     missing. ``shaft``: the shaft evidence of every ``stride``-th candidate (shaft lines are low
     orders, wide on the log grid: the nearest of those stands for a multiple)."""
+    shifts = np.rint(np.log(np.arange(2, max(count, 3))) / LOG_STEP).astype(np.int64)
+    shifts = shifts[shifts < count]
+    ext = np.append(shaft, shaft[-1])  # the nearest stride of the last candidates may lie one beyond
     best = np.full(at.size, -np.inf)
-    for m in range(2, count):
-        d = int(round(math.log(m) / LOG_STEP))
-        k = int(np.searchsorted(at, count - d))  # the candidates whose multiple is in range
-        if k == 0:
-            break
-        near = np.minimum(np.floor((at[:k] + d) / stride + 0.5).astype(np.int64), shaft.size - 1)
-        np.maximum(best[:k], shaft[near], out=best[:k])
+    if at.size > 1 and at[0] == 0 and np.all(np.diff(at) == stride):
+        # every stride: each multiple is a shift by whole strides
+        for d in shifts:
+            k = -(-(count - d) // stride)  # the strides whose multiple is in range
+            e = int(np.floor(d / stride + 0.5))
+            np.maximum(best[:k], ext[e:e + k], out=best[:k])
+    elif at.size:
+        pos = at[None, :] + shifts[:, None]
+        near = np.minimum(np.floor(pos / stride + 0.5).astype(np.int64), ext.size - 1)
+        best = np.where(pos < count, ext[near], -np.inf).max(axis=0)
     return np.where(best >= WEIGHT_SHAFT * SHAFT_EVIDENT, np.maximum(0.0, best - own), 0.0)
 
 
@@ -381,7 +391,7 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     twice as high (then ``in_window`` is False: the machine runs off its prior)."""
     duration = x.size / fs_hz
     spectra, df, times = _segment_spectra(x, fs_hz)
-    dbs = np.array([_db(a) for a in spectra])
+    dbs = _db(spectra)
     mean_db = _db(np.sqrt(np.mean(spectra**2, axis=0)))
     mask, mains = _mains(mean_db, df, fs_hz)
     f_line_lo, f_line_hi = 4 * df, BAND_FRACTION * fs_hz
