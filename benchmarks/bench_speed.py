@@ -5,17 +5,26 @@ seeds 1-3 of paper-gb2-stage1 at nominal speed): other seeds, SNRs, speeds off t
 stages and tooth counts, with the traps of the acceptance tests. Per case: the speed error, the
 confidence, and whether a wrong speed (> 1 % off) came with a confidence above 0.5.
 
-    .venv/bin/python benchmarks/bench_speed.py
+    .venv/bin/python benchmarks/bench_speed.py [--before ../main]
+
+``--before TREE``: the same cases with another checkout's dsp (a child process with that tree first on
+PYTHONPATH) in the same run, side by side.
 """
 
 from __future__ import annotations
 
+import json
+import os
+import subprocess
 import sys
 import time
 from pathlib import Path
 
+# the repository for tests.dsp.traps, after PYTHONPATH's entries (sys.path is [this folder, PYTHONPATH...,
+# ...]): a tree given there (--before) comes first
+sys.path.insert(1 + len([p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p]),
+                str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from _results import write_section  # noqa: E402
 
@@ -36,9 +45,11 @@ CASES = [  # (label, preset, seed, snr, speed factor, trap)
 ]
 
 
-def main() -> None:
-    rows, wrong_confident, within = [], 0, 0
-    t0 = time.perf_counter()
+def run_cases() -> dict:
+    """Per case (label, speed error, confidence) with the dsp on the path, and the time taken."""
+    import dsp
+
+    out, t0 = [], time.perf_counter()
     for label, preset, seed, snr, factor, trap in CASES:
         ctx = traps.resolve(preset)
         rpm = ctx.op.speed_rad_s / (2 * 3.141592653589793) * 60 * factor
@@ -46,21 +57,46 @@ def main() -> None:
         tr = {"mains50": lambda t: traps.mains(t, 50.1), "mains60": lambda t: traps.mains(t, 59.9),
               "shaft": traps.shaft_harmonics, "bearing": traps.bearing_comb, None: lambda t: t}[trap](tr)
         p = speed_from_vibration(tr.vibration, tr.fs_hz, traps.kinematics(traps.resolve(preset, speed_rpm=rpm)))
-        err = p.shaft_hz / tr.shaft_hz - 1
-        within += abs(err) <= 2e-3
-        wrong_confident += abs(err) > 1e-2 and p.confidence > 0.5
-        rows.append(f"| {label} | {100 * err:+.3f} % | {p.confidence:.2f} |")
+        out.append((label, p.shaft_hz / tr.shaft_hz - 1, p.confidence))
+    return {"tree": str(Path(dsp.__file__).resolve().parents[1]), "cases": out, "seconds": time.perf_counter() - t0}
+
+
+def _summary(cases: list) -> tuple[int, int]:
+    within = sum(abs(err) <= 2e-3 for _, err, _ in cases)
+    wrong_confident = sum(abs(err) > 1e-2 and conf > 0.5 for _, err, conf in cases)
+    return within, wrong_confident
+
+
+def main(before: str | None = None) -> None:
+    runs = [run_cases()]
+    if before is not None:
+        out = subprocess.run([sys.executable, __file__, "--json"], env={**os.environ, "PYTHONPATH": before},
+                             check=True, capture_output=True, text=True).stdout
+        runs.insert(0, json.loads(out.strip().splitlines()[-1]))
+    names = ["before", "after"] if before is not None else [""]
+    summary = []
+    for name, r in zip(names, runs):
+        within, wrong = _summary(r["cases"])
+        summary.append(f"- {name + ': ' if name else ''}within 0.2 % of the true mean speed: **{within} of {len(CASES)}**; "
+                       f"wrong by > 1 % with confidence > 0.5: **{wrong}**. {r['seconds']:.0f} s in all (synthesis included).")
+    head = "| case | " + " | ".join(f"speed error{' ' + n if n else ''} | confidence{' ' + n if n else ''}"
+                                    for n in names) + " |"
+    rows = []
+    for i, (label, *_rest) in enumerate(runs[-1]["cases"]):
+        rows.append(f"| {label} | " + " | ".join(f"{100 * r['cases'][i][1]:+.3f} % | {r['cases'][i][2]:.2f}"
+                                                 for r in runs) + " |")
     body = "\n".join([
-        "Command: `.venv/bin/python benchmarks/bench_speed.py`",
+        "Command: `.venv/bin/python benchmarks/bench_speed.py" + (" --before ../main` (before: the unchanged checkout's "
+                                                                  "dsp in a child process, the same run)"
+                                                                  if before is not None else "`"),
         "",
         "Synthetic records of the twin (8 s at 25.6 kHz, 0.2 % RMS speed wander), tacho removed; the search "
         "knows the gearbox's orders; the method was tuned on seeds 1-3 of paper-gb2-stage1 at nominal speed.",
         "",
-        f"- Within 0.2 % of the true mean speed: **{within} of {len(CASES)}**; wrong by > 1 % with confidence > 0.5: "
-        f"**{wrong_confident}**. {time.perf_counter() - t0:.0f} s in all (synthesis included).",
+        *summary,
         "",
-        "| case | speed error | confidence |",
-        "|---|---|---|",
+        head,
+        "|---|" + "---|---|" * len(runs),
         *rows,
     ])
     write_section("DSP: tacho-less speed on held-out records (bench_speed.py)", body)
@@ -68,4 +104,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    if "--json" in sys.argv:
+        print(json.dumps(run_cases()))
+    else:
+        main(sys.argv[sys.argv.index("--before") + 1] if "--before" in sys.argv else None)

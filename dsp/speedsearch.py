@@ -24,7 +24,10 @@ gives a coarse speed trajectory that the order tracking (:mod:`dsp.orders`) refi
 
 Candidates are laid on a logarithmic grid (relative step ``LOG_STEP``) so that every predicted
 line is a fixed shift of the candidate index: a score over ~10^5 candidates costs a few hundred
-array additions.
+array additions. The ramps are walked coarse to fine (``RAMP_STRIDE``): every 8th candidate gives
+the score's background and a ceiling of its stretch; then every candidate is walked where the
+decision lies (the best peaks, their relatives, a prior's window, every stretch whose ceiling
+reaches the best rival), so that the best candidate and its rival are those of the full walk.
 """
 
 from __future__ import annotations
