@@ -79,14 +79,15 @@ CLEAR_MARGIN = 0.6
 LEAVE_PRIOR_CONFIDENCE = 0.5
 #: Two candidates closer than this (relative) are the same speed.
 SAME_SPEED = 0.01
-#: The ramps are walked first for every RAMP_STRIDE-th candidate (the score's background and where
-#: its peaks lie), then for every candidate within REFINE_HALF of the REFINE_PEAKS best peaks, of
-#: the relatives of the REFINE_RELATED best, and of the chosen one's: a peak of the score is a
-#: plateau some ten candidates wide once the segments' ramps have blurred it.
+#: The ramps are walked first for every RAMP_STRIDE-th candidate (the score's background, and a
+#: ceiling of each stride's stretch), then for every candidate within REFINE_HALF of the chosen one
+#: and of the alternatives it names (a peak of the score is a plateau some ten candidates wide
+#: once the segments' ramps have blurred it), and of every stretch whose ceiling reaches its best
+#: rival or ALTERNATIVE_SHARE of its score.
 RAMP_STRIDE = 8
-REFINE_HALF = 3 * RAMP_STRIDE
-REFINE_PEAKS = 8
-REFINE_RELATED = 3
+REFINE_HALF = 12
+#: Alternatives scoring this share of the best or more are exactly those of the full walk.
+ALTERNATIVE_SHARE = 0.25
 
 
 @dataclass(frozen=True, slots=True)
@@ -429,7 +430,8 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     finite = coarse_total[np.isfinite(coarse_total)]
     background = float(np.median(finite))
     spread = float(1.4826 * np.median(np.abs(finite - background))) or 1e-9
-    # then every candidate around the peaks and around their relatives, where the decision lies
+    # then every candidate where the decision lies: around the chosen one, its relatives and its
+    # alternatives, and in every stretch that could hide a better candidate or rival
     at, total, ramp_of = coarse, coarse_total, coarse_ramp[0]
     ratios = (1 / 3, 0.5, 2.0, 3.0) + (() if kin is None else (1 / kin.teeth, float(kin.teeth)))
     relative_cells = int(round(SAME_SPEED / 2 / LOG_STEP)) + 1
@@ -460,10 +462,7 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
         ramp_of = np.concatenate([ramp_of, r[0]])[order]
         return True
 
-    peaks = np.flatnonzero((coarse_total[1:-1] >= coarse_total[:-2]) & (coarse_total[1:-1] >= coarse_total[2:])) + 1
-    peaks = peaks[np.isfinite(coarse_total[peaks])]
-    top = [int(coarse[i]) for i in peaks[np.argsort(coarse_total[peaks])[::-1][:REFINE_PEAKS]]]
-    wanted = [around(i, REFINE_HALF) for i in top] + [w for i in top[:REFINE_RELATED] for w in needed(i)]
+    wanted: list[NDArray[np.int64]] = []
     u = u0 + np.arange(count) * LOG_STEP
     in_prior = (np.exp(u) >= window_hz[0]) & (np.exp(u) <= window_hz[1]) if window_hz is not None else None
     if in_prior is not None:
@@ -483,10 +482,10 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
             alternatives = _alternatives(np.exp(u[at]), total, i, float(ramp_of[i]), teeth)
             for c in alternatives:
                 wanted.append(around(int(round((math.log(c.shaft_hz) - u0) / LOG_STEP)), REFINE_HALF))
-            # every stride whose ceiling reaches the best rival (or the level below which a rival
-            # leaves the confidence at 1) may hide a better candidate or rival: all of it too
+            # every stretch whose ceiling reaches the best rival (or a quarter of the best score:
+            # the alternatives worth naming) may hide a better candidate or rival: all of it too
             rival = max((c.score for c in alternatives), default=-np.inf)
-            level = min(level, max(rival, (1 - CLEAR_MARGIN) * float(total[i])))
+            level = min(level, rival, ALTERNATIVE_SHARE * float(total[i]))
         open_ = np.flatnonzero((ceiling >= level) & ~strides_done)
         strides_done[open_] = True
         wanted += [around(int(coarse[j]), RAMP_STRIDE // 2) for j in open_]
