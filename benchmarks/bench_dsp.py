@@ -85,8 +85,12 @@ def split() -> dict:
     bare, options, curve, cal = _bare_setup()
     x = bare.vibration_signal
     result = analyze(bare, options, curve, cal)  # warm-up
-    t_fft, _ = best_of(20, lambda: np.fft.rfft(x))
-    t_bare, _ = best_of(5, lambda: analyze(bare, options, curve, cal))
+    # the baseline and the pipeline interleaved, best of each: on a shared machine both then meet
+    # the same load
+    t_fft = t_bare = float("inf")
+    for _ in range(7):
+        t_fft = min(t_fft, best_of(5, lambda: np.fft.rfft(x))[0])
+        t_bare = min(t_bare, best_of(1, lambda: analyze(bare, options, curve, cal))[0])
     profile = cProfile.Profile()
     profile.enable()
     for _ in range(3):
@@ -103,22 +107,31 @@ def split() -> dict:
             "confidence": result.measurement.speed.confidence}
 
 
+def _split_of(tree: str) -> dict:
+    out = subprocess.run([sys.executable, __file__, "--split-json"], env={**os.environ, "PYTHONPATH": tree},
+                         check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def _best(a: dict, b: dict) -> dict:
+    """The faster of two rounds of one tree (its wall times; the steps of the round it came from)."""
+    return a if a["bare_ms"] / a["rfft_ms"] <= b["bare_ms"] / b["rfft_ms"] else b
+
+
 def profile_tacholess(before: str | None) -> None:
-    after = split()
-    runs = [after]
-    if before is not None:
-        env = {**os.environ, "PYTHONPATH": before}
-        out = subprocess.run([sys.executable, __file__, "--split-json"], env=env, check=True, capture_output=True,
-                             text=True).stdout
-        runs.insert(0, json.loads(out.strip().splitlines()[-1]))
+    here = str(Path(__file__).resolve().parents[1])
+    # two rounds, the trees alternating, each tree's better round kept: the machine's load drifts
+    rounds = [[_split_of(t) for t in ([before, here] if before is not None else [here])] for _ in range(2)]
+    runs = [_best(a, b) for a, b in zip(*rounds)]
     names = ["before", "after"] if before is not None else ["this tree"]
     lines = [
         "Command: `.venv/bin/python benchmarks/bench_dsp.py --profile --before ../main` (before: the unchanged "
-        "checkout's dsp in a child process; after: this tree's, in-process; the same run, machine and record)",
+        "checkout's dsp, after: this tree's, each in a child process, two rounds alternating, each tree's better "
+        "round kept; the same run, machine and record)",
         "",
         f"Record: bench_dsp's ({DURATION:g} s at {FS:g} Hz, 1 % speed drift) without its tacho, `analyze` with "
-        "`--teeth 59`, the twin curve cached. Wall: best of 5 without profiler; steps: cProfile, cumulative, mean of 3 "
-        "runs (the profiler adds its own overhead to steps of many calls).",
+        "`--teeth 59`, the twin curve cached. Wall: best of 7 without profiler, interleaved with best-of-5 rffts; steps: "
+        "cProfile, cumulative, mean of 3 runs (the profiler adds its own overhead to steps of many calls).",
         "",
         "| | " + " | ".join(names) + " |",
         "|---|" + "---|" * len(runs),

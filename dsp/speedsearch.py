@@ -432,7 +432,7 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     spread = float(1.4826 * np.median(np.abs(finite - background))) or 1e-9
     # then every candidate where the decision lies: around the chosen one, its relatives and its
     # alternatives, and in every stretch that could hide a better candidate or rival
-    at, total, ramp_of = coarse, coarse_total, coarse_ramp[0]
+    at, total, ramp_of = coarse, coarse_total, coarse_ramp
     ratios = (1 / 3, 0.5, 2.0, 3.0) + (() if kin is None else (1 / kin.teeth, float(kin.teeth)))
     relative_cells = int(round(SAME_SPEED / 2 / LOG_STEP)) + 1
 
@@ -459,7 +459,7 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
         order = np.argsort(np.concatenate([at, new]), kind="stable")
         at = np.concatenate([at, new])[order]
         total = np.concatenate([total, np.where(np.isfinite(t), t, -np.inf)])[order]
-        ramp_of = np.concatenate([ramp_of, r[0]])[order]
+        ramp_of = np.concatenate([ramp_of, r])[order]
         return True
 
     wanted: list[NDArray[np.int64]] = []
@@ -572,19 +572,20 @@ class _Ramps:
         return np.take(self.flat, self.origin[None, :, None] + (pos % m) * self.phase + pos // m, axis=1).sum(axis=2)
 
     def best(self, at: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """(kinds x at.size) best mean scores (NaN where no ramp stays in range) and their ramps."""
+        """(kinds x at.size) best mean scores (NaN where no ramp stays in range), and the first
+        kind's best ramp (at.size)."""
         best = np.full((self.kinds, at.size), -np.inf)
-        best_ramp = np.zeros((self.kinds, at.size))
+        best_ramp = np.zeros(at.size)
         for b in range(0, self.ramps.size, self.BLOCK):
             shifts, ramps = self.shifts[b:b + self.BLOCK], self.ramps[b:b + self.BLOCK]
-            # (kinds, ramps, segments, at) -> the mean over the segments per ramp
+            # (kinds, ramps, at): the mean over the segments per ramp
             mean = self._sums(at, shifts) / self.segments
             top = mean.max(axis=1)
-            # the first (smallest |ramp|) of the block within rounding of its best
-            first = np.argmax(mean >= top[:, None, :] - 1e-12, axis=1)
             better = top > best + 1e-12
+            # the first (smallest |ramp|) of the block within rounding of its best
+            first = np.argmax(mean[0] >= top[0] - 1e-12, axis=0)
             np.copyto(best, top, where=better)
-            np.copyto(best_ramp, ramps[first], where=better)
+            np.copyto(best_ramp, ramps[first], where=better[0])
         return np.where(np.isfinite(best), best, np.nan), best_ramp
 
 
