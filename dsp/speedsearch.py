@@ -454,6 +454,8 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
         new = np.setdiff1d(np.concatenate(wanted), at) if wanted else at[:0]
         if not new.size:
             return False
+        if new.size > count // 4:  # a record without a clear comb: every candidate, in long runs
+            new = np.setdiff1d(np.arange(count), at)
         (t, sh, _), r = ramps.best(new)
         t = t - _multiple_penalty(coarse_shaft, RAMP_STRIDE, new, np.nan_to_num(sh, nan=-np.inf), count)
         order = np.argsort(np.concatenate([at, new]), kind="stable")
@@ -483,12 +485,14 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
             for c in alternatives:
                 wanted.append(around(int(round((math.log(c.shaft_hz) - u0) / LOG_STEP)), REFINE_HALF))
             # every stretch whose ceiling reaches the best rival (or a quarter of the best score:
-            # the alternatives worth naming) may hide a better candidate or rival: all of it too
+            # the alternatives worth naming; a rival under 0 counts as 0) may hide a better
+            # candidate or rival: all of it too
             rival = max((c.score for c in alternatives), default=-np.inf)
-            level = min(level, rival, ALTERNATIVE_SHARE * float(total[i]))
-        open_ = np.flatnonzero((ceiling >= level) & ~strides_done)
-        strides_done[open_] = True
-        wanted += [around(int(coarse[j]), RAMP_STRIDE // 2) for j in open_]
+            best_score = float(total[i])
+            level = min(level, max(min(rival, ALTERNATIVE_SHARE * best_score), min(best_score, 0.0)))
+        stretches = np.flatnonzero((ceiling >= level) & ~strides_done)
+        strides_done[stretches] = True
+        wanted += [around(int(coarse[j]), RAMP_STRIDE // 2) for j in stretches]
         if not refine(wanted):
             break
     speeds = np.exp(u[at])
@@ -534,6 +538,8 @@ class _Ramps:
 
     #: Ramps compared at once (one gather of the shifted scores per block).
     BLOCK = 16
+    #: Candidates of one stride phase in a row from which slices beat a gather.
+    RUN = 64
 
     def __init__(self, per_segment: NDArray[np.float64], tau: NDArray[np.float64]):
         kinds, segments, count = per_segment.shape
@@ -557,19 +563,32 @@ class _Ramps:
 
     def _sums(self, at: NDArray[np.int64], shifts: NDArray[np.int64]) -> NDArray[np.float64]:
         """(kinds x ramps x at) the segments' scores of candidates ``at`` summed along the ramps of
-        ``shifts`` (ramps x segments)."""
+        ``shifts`` (ramps x segments). Long runs of one stride phase are contiguous in storage and
+        summed slice by slice; the other candidates gathered."""
         m = RAMP_STRIDE
         e = self.pad + shifts
-        if at.size > 1 and at[0] % m == 0 and np.all(np.diff(at) == m):
-            # a run of strides: one contiguous run per ramp and segment
-            start = self.origin + (e % m) * self.phase + e // m + at[0] // m
-            out = np.zeros((self.kinds, shifts.shape[0], at.size))
+        out = np.empty((self.kinds, shifts.shape[0], at.size))
+        order = np.lexsort((at // m, at % m))  # by phase, then stride
+        phase, stride = at[order] % m, at[order] // m
+        runs = np.split(np.arange(at.size), np.flatnonzero((np.diff(phase) != 0) | (np.diff(stride) != 1)) + 1)
+        scattered = []
+        for run in runs:
+            if run.size < self.RUN:
+                scattered.append(order[run])
+                continue
+            p, size = int(phase[run[0]]), run.size
+            start = self.origin + ((e + p) % m) * self.phase + (e + p) // m + int(stride[run[0]])
+            acc = np.zeros((self.kinds, shifts.shape[0], size))
             for r, row in enumerate(start):
                 for a in row:
-                    out[:, r] += self.flat[:, a:a + at.size]
-            return out
-        pos = e[:, :, None] + at[None, None, :]
-        return np.take(self.flat, self.origin[None, :, None] + (pos % m) * self.phase + pos // m, axis=1).sum(axis=2)
+                    acc[:, r] += self.flat[:, a:a + size]
+            out[:, :, order[run]] = acc
+        if scattered:
+            rest = np.concatenate(scattered)
+            pos = e[:, :, None] + at[rest][None, None, :]
+            out[:, :, rest] = np.take(self.flat, self.origin[None, :, None] + (pos % m) * self.phase + pos // m,
+                                      axis=1).sum(axis=2)
+        return out
 
     def best(self, at: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(kinds x at.size) best mean scores (NaN where no ramp stays in range), and the first
