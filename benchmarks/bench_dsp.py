@@ -147,6 +147,21 @@ def profile_tacholess(before: str | None) -> None:
         lines.append(f"| {label.strip()} (profiled) | " + " | ".join(cells) + " |")
     lines.append("| speed found, confidence | " + " | ".join(f"{r['shaft_hz']:.6f} Hz, {r['confidence']:.2f}"
                                                           for r in runs) + " |")
+    last = runs[-1]
+    step = last["steps_ms"]
+    rest = step[STEPS[0][0]] - step[STEPS[1][0]]
+    fixed = [("the rest of the pipeline (TSA, spectra, indicators, wear)", rest),
+             ("the segment spectra", step[STEPS[3][0]]), ("the comb sums of every candidate", step[STEPS[4][0]]),
+             ("the short-time spectra", step[STEPS[7][0]])]
+    lines += [
+        "",
+        "What the method itself costs (after, profiled): " + ", ".join(f"{n} {ms / last['rfft_ms']:.1f} x"
+                                                                    for n, ms in fixed)
+        + f": **{sum(ms for _, ms in fixed) / last['rfft_ms']:.1f} x** before any ramp is walked. Those are "
+        "exact at the 2e-4 candidate grid, 6 segments of ~2.5 s windows and 1/4 s short-time windows; at most "
+        "15 x would need the comb sums from a decimated spectrum, that is other scores (and a new check of the "
+        "traps, the held-out set and the shared recordings), not the same scores faster.",
+    ]
     body = "\n".join(lines)
     write_section("DSP: where the tacho-less time goes (bench_dsp.py --profile)", body)
     print(body)

@@ -8,7 +8,9 @@ confidence, and whether a wrong speed (> 1 % off) came with a confidence above 0
     .venv/bin/python benchmarks/bench_speed.py [--before ../main]
 
 ``--before TREE``: the same cases with another checkout's dsp (a child process with that tree first on
-PYTHONPATH) in the same run, side by side.
+PYTHONPATH) in the same run, side by side. ``--checks``: the acceptance traps (tests/dsp/traps.py,
+seeds 7-9) and the shared recordings (../shared/data) instead: speed, confidence, the search's
+significance and, for the recordings, whether a mesh is found.
 """
 
 from __future__ import annotations
@@ -61,6 +63,72 @@ def run_cases() -> dict:
     return {"tree": str(Path(dsp.__file__).resolve().parents[1]), "cases": out, "seconds": time.perf_counter() - t0}
 
 
+def run_checks() -> dict:
+    """Per acceptance trap and shared recording: (label, speed error or speed in Hz, confidence,
+    significance, mesh found or None)."""
+    import numpy as np
+
+    import dsp
+    from dsp.analysis import AnalysisOptions, measure
+    from service.ingest.readers import ReadOptions, read_record
+
+    kin = traps.kinematics(traps.resolve("paper-gb2-stage1"))
+    nominal = traps.resolve("paper-gb2-stage1").op.speed_rad_s / (2 * np.pi)
+    b7 = traps.base(7)
+    made = {"mains 50 Hz": traps.mains(b7, 50.08), "mains 60 Hz": traps.mains(b7, 59.91),
+            "shaft harmonics": traps.shaft_harmonics(b7), "bearing comb": traps.bearing_comb(b7),
+            "no first harmonic": traps.without_first_mesh_harmonic(b7, 59), "10 dB SNR": traps.base(8, snr_db=10.0),
+            "ramp +5 %": traps.base(9, drift_pct=5.0, fluctuation_pct=0.0),
+            "ramp -5 %": traps.base(9, drift_pct=-5.0, fluctuation_pct=0.0),
+            "3 x nominal speed": traps.base(8, speed_rpm=3 * nominal * 60)}
+    out = []
+    for label, tr in made.items():
+        p = speed_from_vibration(tr.vibration, tr.fs_hz, kin)
+        out.append((f"trap: {label}", p.shaft_hz / tr.shaft_hz - 1, p.confidence, p.search.significance, None))
+    data = Path(__file__).resolve().parents[2] / "shared" / "data"
+    files = [(data / "spectraquest-gearbox" / f"{n}.csv.gz", 12800.0, c, 32) for n in ("h30hz0", "b30hz0") for c in range(4)]
+    files += [(data / "cwru-bearing" / f"{n}.mat", 12000.0, None, t) for n in ("IR007_0", "normal_0")
+              for t in (13, 23, 32, 47, 59, 80)]
+    for path, fs, channel, teeth in files:
+        if not path.exists():
+            continue
+        m = measure(read_record(path, ReadOptions(fs_hz=fs, vibration=channel)), AnalysisOptions(teeth=teeth))
+        label = f"{path.parent.name}/{path.name.split('.')[0]}{'' if channel is None else f' a{channel + 1}'} --teeth {teeth}"
+        out.append((label, m.speed.shaft_hz, m.speed.confidence, m.speed.search.significance, bool(m.mesh_found)))
+    return {"tree": str(Path(dsp.__file__).resolve().parents[1]), "checks": out}
+
+
+def checks(before: str | None) -> None:
+    runs = [run_checks()]
+    if before is not None:
+        out = subprocess.run([sys.executable, __file__, "--checks-json"], env={**os.environ, "PYTHONPATH": before},
+                             check=True, capture_output=True, text=True).stdout
+        runs.insert(0, json.loads(out.strip().splitlines()[-1]))
+    names = ["before", "after"] if before is not None else [""]
+    rows = []
+    for i, (label, *_rest) in enumerate(runs[-1]["checks"]):
+        cells = []
+        for r in runs:
+            _, v, conf, z, mesh = r["checks"][i]
+            speed = f"{v:.5f} Hz" if label[:5] != "trap:" else f"{100 * v:+.4f} %"
+            cells.append(f"{speed} | {conf:.2f} | {z:.1f} | {'-' if mesh is None else 'yes' if mesh else 'no'}")
+        rows.append(f"| {label} | " + " | ".join(cells) + " |")
+    body = "\n".join([
+        "Command: `.venv/bin/python benchmarks/bench_speed.py --checks" + (" --before ../main`" if before else "`"),
+        "",
+        "The acceptance traps of tests/dsp/test_speed_traps.py (seeds 7-9 of paper-gb2-stage1, 8 s, the gearbox's "
+        "orders; speed error) and the shared recordings (SpectraQuest at 12800 Hz with `--teeth 32`, CWRU with the "
+        "tooth counts of the tests: speed, mesh found), per tree: speed, confidence, significance z"
+        + ("; before: the unchanged checkout's dsp in a child process, the same run." if before else "."),
+        "",
+        "| record | " + " | ".join(f"speed {n} | confidence {n} | z {n} | mesh {n}" for n in names) + " |",
+        "|---|" + "---|---|---|---|" * len(runs),
+        *rows,
+    ])
+    write_section("DSP: tacho-less speed on the traps and shared recordings (bench_speed.py --checks)", body)
+    print(body)
+
+
 def _summary(cases: list) -> tuple[int, int]:
     within = sum(abs(err) <= 2e-3 for _, err, _ in cases)
     wrong_confident = sum(abs(err) > 1e-2 and conf > 0.5 for _, err, conf in cases)
@@ -104,7 +172,12 @@ def main(before: str | None = None) -> None:
 
 
 if __name__ == "__main__":
+    before = sys.argv[sys.argv.index("--before") + 1] if "--before" in sys.argv else None
     if "--json" in sys.argv:
         print(json.dumps(run_cases()))
+    elif "--checks-json" in sys.argv:
+        print(json.dumps(run_checks()))
+    elif "--checks" in sys.argv:
+        checks(before)
     else:
-        main(sys.argv[sys.argv.index("--before") + 1] if "--before" in sys.argv else None)
+        main(before)
