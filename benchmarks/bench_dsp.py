@@ -7,10 +7,20 @@ detection, the wear match. Baseline, in the same run: one numpy.fft.rfft of the 
 above the interpreter's baseline against the record's float64 size (both channels).
 
     .venv/bin/python benchmarks/bench_dsp.py
+    .venv/bin/python benchmarks/bench_dsp.py --profile [--before ../main]
+
+``--profile``: where the time of the tacho-less pipeline goes on the same record (cProfile, in-process,
+the curve cached), and with ``--before TREE`` the same split of another checkout's dsp (a child process
+with that tree first on PYTHONPATH) in the same run, for a before/after table.
 """
 
 from __future__ import annotations
 
+import cProfile
+import json
+import os
+import pstats
+import subprocess
 import sys
 import tempfile
 import time
@@ -33,6 +43,128 @@ from twin.synthesis import SynthesisSpec  # noqa: E402
 
 DURATION, FS = 30.0, 25600.0
 
+
+
+#: The steps of the tacho-less pipeline as cProfile names them ((module file, function) pairs; a
+#: step's time is its cumulative time). The ramp walk was ``_along_ramps`` before ``_Ramps.best``.
+STEPS = [
+    ("the whole pipeline (analyze)", [("dsp/analysis.py", "analyze")]),
+    ("speed from the vibration (search + tracking)", [("dsp/speed.py", "speed_from_vibration")]),
+    ("  search_speed", [("dsp/speedsearch.py", "search_speed")]),
+    ("    segment spectra (Hann windows, one rfft each)", [("dsp/speedsearch.py", "_segment_spectra")]),
+    ("    comb sums of every candidate (_scores)", [("dsp/speedsearch.py", "_scores")]),
+    ("    ramp walk (_along_ramps / _Ramps.best)", [("dsp/speedsearch.py", "_along_ramps"), ("dsp/speedsearch.py", "best")]),
+    ("    multiples' shaft penalty", [("dsp/speedsearch.py", "_multiple_penalty")]),
+    ("  short-time speed (windowed rffts)", [("dsp/orders.py", "short_time_speed")]),
+    ("  phase of one line (track_phase)", [("dsp/orders.py", "track_phase")]),
+]
+
+
+def _bare_setup():
+    """The benchmark's record without its tacho, the curve and the calibration, as in :func:`main`."""
+    from dsp.analysis import measure
+    from dsp.recording import Channel, Recording
+
+    ctx = resolve("paper-gb2-stage1")
+    tmp = Path(tempfile.mkdtemp(prefix="gearwatch-bench-"))
+    curve, _, _ = analysis_curve(ctx, tmp / "cache")
+    spec = SynthesisSpec(duration_s=DURATION, fs_hz=FS, snr_db=20.0, gain=2.0, path_seed=1, seed=1, speed_drift_pct=1.0,
+                         other_mesh_orders=ctx.gearbox.other_mesh_orders(0))
+    record = simulate_record(ctx, hours=None, depth_um=6.0, synthesis=spec).record
+    base = simulate_record(ctx, hours=None, depth_um=0.0, synthesis=spec).record
+    options = AnalysisOptions(teeth=59)
+    m0 = measure(read_record(write_record(base, tmp / "base.wav")), options)
+    cal = calibrate([BaselineHarmonics(m0.harmonics.amplitude, m0.harmonics.stderr, mesh_hz=m0.speed.shaft_hz * 59)], curve, 0.0)
+    bare = Recording(FS, (Channel("vibration", record.vibration.astype(np.float64)),), 0, None)
+    return bare, options, curve, cal
+
+
+def split() -> dict:
+    """Wall time of the tacho-less pipeline and of one rfft (best of runs, no profiler), and the
+    cumulative time of each step under cProfile (mean of 3 runs), ms; with the speed found."""
+    bare, options, curve, cal = _bare_setup()
+    x = bare.vibration_signal
+    result = analyze(bare, options, curve, cal)  # warm-up
+    # the baseline and the pipeline interleaved, best of each: on a shared machine both then meet
+    # the same load
+    t_fft = t_bare = float("inf")
+    for _ in range(7):
+        t_fft = min(t_fft, best_of(5, lambda: np.fft.rfft(x))[0])
+        t_bare = min(t_bare, best_of(1, lambda: analyze(bare, options, curve, cal))[0])
+    profile = cProfile.Profile()
+    profile.enable()
+    for _ in range(3):
+        analyze(bare, options, curve, cal)
+    profile.disable()
+    stats = pstats.Stats(profile).stats
+    steps = {}
+    for label, names in STEPS:
+        steps[label] = 1e3 / 3 * sum(v[3] for (path, _, fn), v in stats.items()
+                                     if any(path.endswith(f) and fn == n for f, n in names))
+    import dsp
+    return {"tree": str(Path(dsp.__file__).resolve().parents[1]), "rfft_ms": t_fft * 1e3, "bare_ms": t_bare * 1e3,
+            "steps_ms": steps, "shaft_hz": result.measurement.speed.shaft_hz,
+            "confidence": result.measurement.speed.confidence}
+
+
+def _split_of(tree: str) -> dict:
+    out = subprocess.run([sys.executable, __file__, "--split-json"], env={**os.environ, "PYTHONPATH": tree},
+                         check=True, capture_output=True, text=True).stdout
+    return json.loads(out.strip().splitlines()[-1])
+
+
+def _best(a: dict, b: dict) -> dict:
+    """The faster of two rounds of one tree (its wall times; the steps of the round it came from)."""
+    return a if a["bare_ms"] / a["rfft_ms"] <= b["bare_ms"] / b["rfft_ms"] else b
+
+
+def profile_tacholess(before: str | None) -> None:
+    here = str(Path(__file__).resolve().parents[1])
+    # two rounds, the trees alternating, each tree's better round kept: the machine's load drifts
+    rounds = [[_split_of(t) for t in ([before, here] if before is not None else [here])] for _ in range(2)]
+    runs = [_best(a, b) for a, b in zip(*rounds)]
+    names = ["before", "after"] if before is not None else ["this tree"]
+    lines = [
+        "Command: `.venv/bin/python benchmarks/bench_dsp.py --profile --before ../main` (before: the unchanged "
+        "checkout's dsp, after: this tree's, each in a child process, two rounds alternating, each tree's better "
+        "round kept; the same run, machine and record)",
+        "",
+        f"Record: bench_dsp's ({DURATION:g} s at {FS:g} Hz, 1 % speed drift) without its tacho, `analyze` with "
+        "`--teeth 59`, the twin curve cached. Wall: best of 7 without profiler, interleaved with best-of-5 rffts; steps: "
+        "cProfile, cumulative, mean of 3 runs (the profiler adds its own overhead to steps of many calls).",
+        "",
+        "| | " + " | ".join(names) + " |",
+        "|---|" + "---|" * len(runs),
+        "| one `numpy.fft.rfft` of the record (wall) | " + " | ".join(f"{r['rfft_ms']:.1f} ms" for r in runs) + " |",
+        "| tacho-less pipeline (wall) | " + " | ".join(
+            f"**{r['bare_ms']:.0f} ms = {r['bare_ms'] / r['rfft_ms']:.1f} x**" for r in runs) + " |",
+    ]
+    for label, _ in STEPS:
+        cells = []
+        for r in runs:
+            ms = r["steps_ms"][label]
+            cells.append(f"{ms:.1f} ms ({ms / r['rfft_ms']:.1f} x)" if ms else "-")
+        lines.append(f"| {label.strip()} (profiled) | " + " | ".join(cells) + " |")
+    lines.append("| speed found, confidence | " + " | ".join(f"{r['shaft_hz']:.6f} Hz, {r['confidence']:.2f}"
+                                                          for r in runs) + " |")
+    last = runs[-1]
+    step = last["steps_ms"]
+    rest = step[STEPS[0][0]] - step[STEPS[1][0]]
+    fixed = [("the rest of the pipeline (TSA, spectra, indicators, wear)", rest),
+             ("the segment spectra", step[STEPS[3][0]]), ("the comb sums of every candidate", step[STEPS[4][0]]),
+             ("the short-time spectra", step[STEPS[7][0]])]
+    lines += [
+        "",
+        "What the method itself costs (after, profiled): " + ", ".join(f"{n} {ms / last['rfft_ms']:.1f} x"
+                                                                    for n, ms in fixed)
+        + f": **{sum(ms for _, ms in fixed) / last['rfft_ms']:.1f} x** before any ramp is walked. Those are "
+        "exact at the 2e-4 candidate grid, 6 segments of ~2.5 s windows and 1/4 s short-time windows; at most "
+        "15 x would need the comb sums from a decimated spectrum, that is other scores (and a new check of the "
+        "traps, the held-out set and the shared recordings), not the same scores faster.",
+    ]
+    body = "\n".join(lines)
+    write_section("DSP: where the tacho-less time goes (bench_dsp.py --profile)", body)
+    print(body)
 
 
 def main() -> None:
@@ -118,4 +250,9 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    if "--split-json" in sys.argv:
+        print(json.dumps(split()))
+    elif "--profile" in sys.argv:
+        profile_tacholess(sys.argv[sys.argv.index("--before") + 1] if "--before" in sys.argv else None)
+    else:
+        main()

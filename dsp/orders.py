@@ -20,6 +20,7 @@ import math
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.fft import next_fast_len
 
 from dsp.errors import MissingSpeedReference
 
@@ -40,8 +41,12 @@ def short_time_speed(x: NDArray[np.float64], fs_hz: float, coarse: NDArray[np.fl
     if x.size < 2 * n or not orders:
         return np.empty(0), np.empty(0)
     starts = np.arange(0, x.size - n + 1, hop)
-    frames = np.lib.stride_tricks.sliding_window_view(x, n)[starts]
-    power = np.abs(np.fft.rfft((frames - frames.mean(axis=1, keepdims=True)) * np.hanning(n), axis=1)) ** 2
+    frames = np.lib.stride_tricks.sliding_window_view(x, n)[::hop]  # a view: no copy of the windows
+    win = np.hanning(n)
+    spec = np.fft.rfft(frames * win, axis=1)
+    # each window's mean is taken out in the spectrum, at the bins read only: the transform of
+    # (x - mean) w is X_w - mean W
+    mean, win_spec = frames.mean(axis=1), np.fft.rfft(win)
     df = fs_hz / n
     centres = starts + n // 2
     f_coarse = coarse[centres]
@@ -49,13 +54,18 @@ def short_time_speed(x: NDArray[np.float64], fs_hz: float, coarse: NDArray[np.fl
     o = np.asarray(orders, dtype=float)
     # bins of every (window, candidate, line); the power interpolated linearly between bins
     pos = (f_coarse[:, None, None] * (1 + rel)[None, :, None] * o[None, None, :]) / df
-    ok = pos < power.shape[1] - 2
+    ok = pos < spec.shape[1] - 2
     pos = np.where(ok, pos, 0.0)
     i = pos.astype(np.int64)
     w = pos - i
-    rows = np.arange(power.shape[0])[:, None, None]
+    rows = np.arange(spec.shape[0])[:, None, None]
+    centred = mean[:, None, None]
+
+    def power(j: NDArray[np.int64]) -> NDArray[np.float64]:
+        return np.abs(spec[rows, j] - centred * win_spec[j]) ** 2
+
     # each line normalised by its own level in the window, so the strongest does not decide alone
-    p = (power[rows, i] * (1 - w) + power[rows, i + 1] * w) * ok
+    p = (power(i) * (1 - w) + power(i + 1) * w) * ok
     p /= np.maximum(p.max(axis=1, keepdims=True), 1e-300)
     score = p.sum(axis=2)
     best = np.clip(np.argmax(score, axis=1), 1, rel.size - 2)
@@ -86,21 +96,40 @@ def angle_from_speeds(t_s: NDArray[np.float64], speed_hz: NDArray[np.float64], d
 
 
 def track_phase(x: NDArray[np.float64], fs_hz: float, knot_t: NDArray[np.float64], knot_rev: NDArray[np.float64],
-                order: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+                order: float, *, spectrum: NDArray[np.complex128] | None = None,
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Times and revolutions from the phase of the order-``order`` line around the angle given by
-    the knots (module docstring, step 2)."""
+    the knots (module docstring, step 2). ``spectrum``: the record's rfft, where the caller has it.
+
+    Only the band that the demodulation can bring within +-BAND_ORDERS of zero matters: the line's
+    frequency swept by the first angle's speed range, widened by the low-pass's half-width. That
+    band of the record's spectrum, brought to base band at a rate of a few times its width, is the
+    analytic line signal; it is demodulated there, so no full-length complex exponential or FFT is
+    made (the same numbers as demodulating the record, up to the leakage of lines far outside it).
+    """
     n = x.size
-    t = np.arange(n) / fs_hz
-    first = np.interp(t, knot_t, knot_rev)
-    z = (x - x.mean()) * np.exp(-2j * np.pi * order * first)
-    spec = np.fft.fft(z)
+    spec = np.fft.rfft(x) if spectrum is None else spectrum
     df = fs_hz / n
     shaft = float((knot_rev[-1] - knot_rev[0]) / (knot_t[-1] - knot_t[0]))
     half = int(math.floor(BAND_ORDERS * shaft / df))
+    speeds = np.diff(knot_rev) / np.diff(knot_t)
+    margin = half + 8  # bins: the low-pass's half-width and the window of its edges
+    k1 = max(1, int(math.floor(order * float(speeds.min()) / df)) - margin)
+    k2 = min(spec.size - 1, int(math.ceil(order * float(speeds.max()) / df)) + margin)
+    if k2 <= k1:
+        raise MissingSpeedReference(f"the order-{order:g} line lies beyond the record's band")
+    m = next_fast_len(4 * (k2 - k1 + 1))
+    band = np.zeros(m, dtype=complex)
+    band[: k2 - k1 + 1] = spec[k1:k2 + 1]
+    analytic = np.fft.ifft(band)  # the band at m equally spaced times, shifted down by k1 bins
+    t_low = np.arange(m) * (n / m) / fs_hz
+    # demodulated by the first angle at the line's order (the k1 shift taken back in the same phase)
+    cycles = order * np.interp(t_low, knot_t, knot_rev) - k1 * np.arange(m) / m
+    low = np.fft.fft(analytic * np.exp(-2j * np.pi * (cycles - np.floor(cycles))))
     size = 1 << int(math.ceil(math.log2(max(8, 4 * (2 * half + 1)))))
     band = np.zeros(size, dtype=complex)
-    band[: half + 1] = spec[: half + 1]
-    band[size - half:] = spec[n - half:] if half else band[size - half:]
+    band[: half + 1] = low[: half + 1]
+    band[size - half:] = low[m - half:] if half else band[size - half:]
     zd = np.fft.ifft(band)
     td = np.arange(size) * (n / size) / fs_hz
     psi = np.unwrap(np.angle(zd))

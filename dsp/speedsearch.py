@@ -24,7 +24,10 @@ gives a coarse speed trajectory that the order tracking (:mod:`dsp.orders`) refi
 
 Candidates are laid on a logarithmic grid (relative step ``LOG_STEP``) so that every predicted
 line is a fixed shift of the candidate index: a score over ~10^5 candidates costs a few hundred
-array additions.
+array additions. The ramps are walked coarse to fine (``RAMP_STRIDE``): every 8th candidate gives
+the score's background and a ceiling of its stretch; then every candidate is walked where the
+decision lies (the best peaks, their relatives, a prior's window, every stretch whose ceiling
+reaches the best rival), so that the best candidate and its rival are those of the full walk.
 """
 
 from __future__ import annotations
@@ -34,6 +37,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
+from scipy.ndimage import maximum_filter1d
 
 from dsp.errors import MissingSpeedReference
 
@@ -75,6 +79,15 @@ CLEAR_MARGIN = 0.6
 LEAVE_PRIOR_CONFIDENCE = 0.5
 #: Two candidates closer than this (relative) are the same speed.
 SAME_SPEED = 0.01
+#: The ramps are walked first for every RAMP_STRIDE-th candidate (the score's background, and a
+#: ceiling of each stride's stretch), then for every candidate within REFINE_HALF of the chosen one
+#: and of the alternatives it names (a peak of the score is a plateau some ten candidates wide
+#: once the segments' ramps have blurred it), and of every stretch whose ceiling reaches its best
+#: rival or ALTERNATIVE_SHARE of its score.
+RAMP_STRIDE = 8
+REFINE_HALF = 12
+#: Alternatives scoring this share of the best or more are exactly those of the full walk.
+ALTERNATIVE_SHARE = 0.25
 
 
 @dataclass(frozen=True, slots=True)
@@ -119,13 +132,17 @@ class SpeedSearch:
 
 
 def _floor(amp: NDArray[np.float64], block: int = 256) -> NDArray[np.float64]:
-    """A local noise floor: the median of blocks of ``block`` bins, interpolated between blocks."""
-    n = amp.size // block
+    """A local noise floor along the last axis (one per spectrum): the median of blocks of
+    ``block`` bins, interpolated between blocks."""
+    n = amp.shape[-1] // block
     if n < 2:
-        return np.full_like(amp, float(np.median(amp)) or 1e-300)
-    med = np.median(amp[: n * block].reshape(n, block), axis=1)
+        med = np.median(amp, axis=-1, keepdims=True)
+        return np.broadcast_to(np.where(med != 0, med, 1e-300), amp.shape).copy()
+    med = np.median(amp[..., : n * block].reshape(*amp.shape[:-1], n, block), axis=-1).reshape(-1, n)
     centres = (np.arange(n) + 0.5) * block
-    return np.maximum(np.interp(np.arange(amp.size), centres, med), 1e-300)
+    bins = np.arange(amp.shape[-1])
+    floor = np.array([np.interp(bins, centres, m) for m in med]).reshape(amp.shape)
+    return np.maximum(floor, 1e-300)
 
 
 def _segment_spectra(x: NDArray[np.float64], fs_hz: float) -> tuple[NDArray[np.float64], float, NDArray[np.float64]]:
@@ -136,16 +153,16 @@ def _segment_spectra(x: NDArray[np.float64], fs_hz: float) -> tuple[NDArray[np.f
     nfft = 1 << int(math.floor(math.log2(max(64, min(n // 2, 2.56 * fs_hz)))))
     hop = nfft // 2
     starts = np.arange(0, n - nfft + 1, hop)
-    win = np.hanning(nfft)
-    groups = np.array_split(starts, min(6, starts.size))
+    frames = np.lib.stride_tricks.sliding_window_view(x, nfft)[::hop]  # a view: no copy of the windows
+    centred = frames - frames.mean(axis=1, keepdims=True)
+    centred *= np.hanning(nfft)
+    power = np.abs(np.fft.rfft(centred, axis=1)) ** 2  # all windows in one transform
     spectra, times = [], []
-    for g in groups:
-        p = np.zeros(nfft // 2 + 1)
-        for s in g:
-            seg = x[s:s + nfft]
-            p += np.abs(np.fft.rfft((seg - seg.mean()) * win)) ** 2
-        spectra.append(np.sqrt(p / g.size))
+    first = 0
+    for g in np.array_split(starts, min(6, starts.size)):
+        spectra.append(np.sqrt(power[first:first + g.size].sum(axis=0) / g.size))
         times.append((g[0] + g[-1] + nfft) / 2 / fs_hz)
+        first += g.size
     return np.array(spectra), fs_hz / nfft, np.array(times)
 
 
@@ -227,52 +244,57 @@ def _groups(kin: Kinematics | None) -> list[_Group]:
 
 
 class _Grid:
-    """Line strengths of one segment on a log-frequency grid from ``f0``, step ``LOG_STEP``: each
-    cell holds the strongest bin it covers (and the bin above its lower edge), masked cells NaN."""
+    """Line strengths of the segments (rows) on a log-frequency grid from ``f0``, step ``LOG_STEP``:
+    each cell holds the strongest bin it covers (and the bin above its lower edge), masked cells
+    NaN. The mains mask is the record's, so the cells that count (``present``) are the same in
+    every segment: the counts of :func:`_fill` are summed once for all segments."""
 
     def __init__(self, strength: NDArray[np.float64], mask: NDArray[np.bool_], df: float, f0: float, f1: float):
         cells = int(math.floor(math.log(f1 / f0) / LOG_STEP)) + 1
         edges = f0 * np.exp((np.arange(cells + 1) - 0.5) * LOG_STEP)
         s = np.where(mask, np.nan, strength)
-        s2 = np.fmax(s, np.concatenate([s[1:], s[-1:]]))  # the bracketing pair of a point between bins
-        start = np.clip((edges[:-1] / df).astype(np.int64), 0, s.size - 1)
+        s2 = np.fmax(s, np.concatenate([s[:, 1:], s[:, -1:]], axis=1))  # the bracketing pair of a point between bins
+        start = np.clip((edges[:-1] / df).astype(np.int64), 0, s.shape[1] - 1)
         # a cell narrower than a bin holds its bin pair; a wider one the maximum over its bins
         # (fmax.reduceat would ignore NaN; a masked bin inside a wide cell only hides that bin)
-        self.values = np.fmax.reduceat(s2, start)
-        self.values[start >= s.size - 1] = np.nan
-        # the cells as :func:`_fill` sums them, once per segment rather than once per line summed:
+        values = np.fmax.reduceat(s2, start, axis=1)
+        values[:, start >= s.shape[1] - 1] = np.nan
         # a masked cell adds nothing and is not counted
-        self.present = ~np.isnan(self.values)
-        self.filled = np.where(self.present, self.values, 0.0)
+        self.present = ~np.isnan(values[0])
+        self.filled = np.where(self.present, values, 0.0).astype(np.float32)
         self.f0, self.df = f0, df
         # the chance level and spread of the strength at a random frequency (bins, not log cells:
         # the predicted lines of a comb are evenly spread in frequency): the null of every group
-        band = s[int(f0 / df):int(f1 / df) + 1]
-        self.chance = float(np.nanmean(band))
-        self.spread = max(float(np.nanstd(band)), 1e-3)
+        band = s[:, int(f0 / df):int(f1 / df) + 1]
+        self.chance = np.nanmean(band, axis=1)[:, None]
+        self.spread = np.maximum(np.nanstd(band, axis=1), 1e-3)[:, None]
 
 
 def _fill(grid: _Grid, orders: NDArray[np.float64], u0: float,
           count: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Sum of the segment's line strengths at ``orders`` x each candidate, and how many were not masked."""
-    acc, n = np.zeros(count), np.zeros(count)
+    """Per segment, the sum of the line strengths at ``orders`` x each candidate (segments x
+    count), and how many of them were not masked (count)."""
+    acc, n = np.zeros((grid.filled.shape[0], count), dtype=np.float32), np.zeros(count)
+    cells = grid.present.size
     for o in orders:
         d = int(round((u0 + math.log(o) - math.log(grid.f0)) / LOG_STEP))
-        lo, hi = max(0, -d), min(count, grid.values.size - d)
+        lo, hi = max(0, -d), min(count, cells - d)
         if hi <= lo:
             continue
-        acc[lo:hi] += grid.filled[lo + d:hi + d]
+        acc[:, lo:hi] += grid.filled[:, lo + d:hi + d]
         n[lo:hi] += grid.present[lo + d:hi + d]
     return acc, n
 
 
 def _mean(acc: NDArray[np.float64], n: NDArray[np.float64]) -> NDArray[np.float64]:
-    return np.where(n > 0, acc / np.maximum(n, 1), 0.0)
+    """The mean strength of the counted points (0 where none counts: a masked point adds nothing,
+    so the sum is 0 there too)."""
+    return acc / np.maximum(n, 1)
 
 
 def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np.float64]:
     """sqrt(n) ((F + F_weakest class) / 2 - max(F_between, chance)) of one group of n points
-    (module docstring), in units of the segment's line-strength spread."""
+    (module docstring), in units of each segment's line-strength spread: segments x count."""
     k = np.arange(1, g.harmonics + 1)
     moduli = (2, 3) if g.harmonics >= 3 else (2,) if g.harmonics == 2 else ()
     classes = [(m, r) for m in moduli for r in range(m)]
@@ -285,9 +307,9 @@ def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np
     weakest = f_all.copy()
     for a, m in sums.values():
         weakest = np.where(m > 0, np.minimum(weakest, _mean(a, m)), weakest)
-    between = np.zeros(count)
+    between = np.zeros((grid.filled.shape[0], count))
     for fracs in ((0.5,), (1 / 3, 2 / 3)):
-        a, m = np.zeros(count), np.zeros(count)
+        a, m = np.zeros((grid.filled.shape[0], count)), np.zeros(count)
         for fr in fracs:
             aa, mm = _fill(grid, g.base * (k - fr), u0, count)
             a += aa
@@ -312,53 +334,58 @@ def _sideband_evidence(grid: _Grid, teeth: int, u0: float, count: int) -> NDArra
     and does not count (the skirt of a strong line is not a sideband)."""
     k = np.arange(1, MESH_HARMONICS + 1)
     speeds = np.exp(u0 + np.arange(count) * LOG_STEP)
-    acc, n = np.zeros(count), np.zeros(count)
+    acc, n = np.zeros((grid.filled.shape[0], count)), np.zeros(count)
     for j in range(1, SIDEBANDS + 1):
-        a1, n1 = _fill(grid, teeth * k + j, u0, count)
-        a2, n2 = _fill(grid, teeth * k - j, u0, count)
+        # only the sidebands clear of their line's own spread: a line smeared by slow speed wander
+        # (0.2 % is common) fills the bins beside it, which says nothing of a modulation
+        far = k[(k * teeth) * SIDEBAND_MIN_REL <= j]
+        if not far.size:
+            continue
+        a1, n1 = _fill(grid, teeth * far + j, u0, count)
+        a2, n2 = _fill(grid, teeth * far - j, u0, count)
         resolved = j * speeds >= 3 * grid.df
-        # and clear of the line's own spread: a line smeared by slow speed wander (0.2 % is common)
-        # fills the bins beside it, which says nothing of a modulation
-        near = (k * teeth) * SIDEBAND_MIN_REL > j
-        a1n, n1n = _fill(grid, teeth * k[near] + j, u0, count) if near.any() else (0.0, 0.0)
-        a2n, n2n = _fill(grid, teeth * k[near] - j, u0, count) if near.any() else (0.0, 0.0)
-        acc += np.where(resolved, a1 + a2 - a1n - a2n, 0.0)
-        n += np.where(resolved, n1 + n2 - n1n - n2n, 0.0)
+        acc += np.where(resolved, a1 + a2, 0.0)
+        n += np.where(resolved, n1 + n2, 0.0)
     return np.sqrt(n) * (_mean(acc, n) - grid.chance) / grid.spread
 
 
-def _scores(grids: list[_Grid], kin: Kinematics | None, u0: float,
+def _scores(grid: _Grid, kin: Kinematics | None, u0: float,
             count: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Per segment, the score of candidates f = exp(u0 + j LOG_STEP), j < count, and the reference
     shaft's own share of it: two (segments x count) arrays."""
     groups = _groups(kin)
-    total, shaft = np.zeros((len(grids), count)), np.zeros((len(grids), count))
-    for i, grid in enumerate(grids):
-        for g in groups:
-            e = g.weight * _group_evidence(grid, g, u0, count)
-            total[i] += e
-            if g is groups[0]:
-                shaft[i] = e
-        if kin is not None:
-            total[i] += WEIGHT_SIDEBANDS * _sideband_evidence(grid, kin.teeth, u0, count)
+    shaft = groups[0].weight * _group_evidence(grid, groups[0], u0, count)
+    total = shaft.copy()
+    for g in groups[1:]:
+        total += g.weight * _group_evidence(grid, g, u0, count)
+    if kin is not None:
+        total += WEIGHT_SIDEBANDS * _sideband_evidence(grid, kin.teeth, u0, count)
     return total, shaft
 
 
-def _multiple_penalty(shaft: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Per candidate c, how much more shaft-line evidence its best integer multiple m c (m >= 2)
-    carries than c itself, where that multiple's is evident: a candidate whose mesh comb is
-    really the shaft-line series of a faster shaft (c = f / teeth in a spectrum rich in shaft
-    harmonics) loses to it, since the shaft lines it predicts itself are missing."""
-    count = shaft.size
-    best = np.full(count, -np.inf)
-    for m in range(2, shaft.size):
-        d = int(round(math.log(m) / LOG_STEP))
-        if d >= count:
-            break
-        shifted = np.full(count, -np.inf)
-        shifted[:count - d] = shaft[d:]
-        best = np.maximum(best, shifted)
-    return np.where(best >= WEIGHT_SHAFT * SHAFT_EVIDENT, np.maximum(0.0, best - shaft), 0.0)
+def _multiple_penalty(shaft: NDArray[np.float64], stride: int, at: NDArray[np.int64], own: NDArray[np.float64],
+                      count: int) -> NDArray[np.float64]:
+    """Per candidate ``at`` (ascending, of ``count``), how much more shaft-line evidence its best
+    integer multiple m c (m >= 2) carries than its ``own``, where that multiple's is evident: a
+    candidate whose mesh comb is really the shaft-line series of a faster shaft (c = f / teeth in
+    a spectrum rich in shaft harmonics) loses to it, since the shaft lines it predicts itself are
+    missing. ``shaft``: the shaft evidence of every ``stride``-th candidate (shaft lines are low
+    orders, wide on the log grid: the nearest of those stands for a multiple)."""
+    shifts = np.rint(np.log(np.arange(2, max(count, 3))) / LOG_STEP).astype(np.int64)
+    shifts = shifts[shifts < count]
+    ext = np.append(shaft, shaft[-1])  # the nearest stride of the last candidates may lie one beyond
+    best = np.full(at.size, -np.inf)
+    if at.size > 1 and at[0] == 0 and np.all(np.diff(at) == stride):
+        # every stride: each multiple is a shift by whole strides
+        for d in shifts:
+            k = -(-(count - d) // stride)  # the strides whose multiple is in range
+            e = int(np.floor(d / stride + 0.5))
+            np.maximum(best[:k], ext[e:e + k], out=best[:k])
+    elif at.size:
+        pos = at[None, :] + shifts[:, None]
+        near = np.minimum(np.floor(pos / stride + 0.5).astype(np.int64), ext.size - 1)
+        best = np.where(pos < count, ext[near], -np.inf).max(axis=0)
+    return np.where(best >= WEIGHT_SHAFT * SHAFT_EVIDENT, np.maximum(0.0, best - own), 0.0)
 
 
 def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *,
@@ -368,7 +395,7 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     twice as high (then ``in_window`` is False: the machine runs off its prior)."""
     duration = x.size / fs_hz
     spectra, df, times = _segment_spectra(x, fs_hz)
-    dbs = np.array([_db(a) for a in spectra])
+    dbs = _db(spectra)
     mean_db = _db(np.sqrt(np.mean(spectra**2, axis=0)))
     mask, mains = _mains(mean_db, df, fs_hz)
     f_line_lo, f_line_hi = 4 * df, BAND_FRACTION * fs_hz
@@ -384,24 +411,96 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
         raise MissingSpeedReference(f"no shaft speed between {f_lo:.4g} and {f_hi:.4g} Hz fits this record's "
                                     "bandwidth and length")
     strength = np.clip((dbs - LINE_DB_LO) / (LINE_DB_HI - LINE_DB_LO), 0.0, 1.0)
-    grids = [_Grid(s, mask, df, f_line_lo, f_line_hi) for s in strength]
+    grid = _Grid(strength, mask, df, f_line_lo, f_line_hi)
     u0 = math.log(f_lo)
     count = int(math.log(f_hi / f_lo) / LOG_STEP) + 1
-    per_segment, per_segment_shaft = _scores(grids, kin, u0, count)
+    per_segment = np.stack(_scores(grid, kin, u0, count))
     tau = times / duration - 0.5
-    total, ramp_of = _along_ramps(per_segment, tau)
-    shaft, _ = _along_ramps(per_segment_shaft, tau)
-    total = total - _multiple_penalty(np.nan_to_num(shaft, nan=-np.inf))
+    # every RAMP_STRIDE-th candidate first: the score's background; and a ceiling of the score of
+    # every candidate within half a stride of it (each segment's best within that half stride,
+    # walked along the same ramps), so that no peak between the strides can be missed
+    ceiling = maximum_filter1d(per_segment[:1], RAMP_STRIDE, axis=2, mode="constant", cval=-np.inf)
+    ramps = _Ramps(np.concatenate([per_segment, ceiling]), tau)
+    coarse = np.arange(0, count, RAMP_STRIDE)
+    (coarse_total, coarse_shaft, ceiling), coarse_ramp = ramps.best(coarse)
+    ceiling = np.where(np.isfinite(ceiling), ceiling, -np.inf)
+    coarse_shaft = np.nan_to_num(coarse_shaft, nan=-np.inf)
+    coarse_total = coarse_total - _multiple_penalty(coarse_shaft, RAMP_STRIDE, coarse, coarse_shaft, count)
+    coarse_total = np.where(np.isfinite(coarse_total), coarse_total, -np.inf)
+    finite = coarse_total[np.isfinite(coarse_total)]
+    background = float(np.median(finite))
+    spread = float(1.4826 * np.median(np.abs(finite - background))) or 1e-9
+    # then every candidate where the decision lies: around the chosen one, its relatives and its
+    # alternatives, and in every stretch that could hide a better candidate or rival
+    at, total, ramp_of = coarse, coarse_total, coarse_ramp
+    ratios = (1 / 3, 0.5, 2.0, 3.0) + (() if kin is None else (1 / kin.teeth, float(kin.teeth)))
+    relative_cells = int(round(SAME_SPEED / 2 / LOG_STEP)) + 1
+
+    def around(i: int, half: int) -> NDArray[np.int64]:
+        return np.arange(max(i - half, 0), min(i + half + 1, count))
+
+    def needed(i: int) -> list[NDArray[np.int64]]:
+        """Candidate i's neighbourhood (the ramps blur a peak over a few strides) and its relatives'."""
+        out = [around(i, REFINE_HALF)]
+        for r in ratios:
+            j = i + int(round(math.log(r) / LOG_STEP))
+            if -relative_cells <= j < count + relative_cells:
+                out.append(around(j, relative_cells))
+        return out
+
+    def refine(wanted: list[NDArray[np.int64]]) -> bool:
+        """Evaluate the wanted candidates not evaluated yet; whether there were any."""
+        nonlocal at, total, ramp_of
+        new = np.setdiff1d(np.concatenate(wanted), at) if wanted else at[:0]
+        if not new.size:
+            return False
+        if new.size > count // 4:  # a record without a clear comb: every candidate, in long runs
+            new = np.setdiff1d(np.arange(count), at)
+        (t, sh, _), r = ramps.best(new)
+        t = t - _multiple_penalty(coarse_shaft, RAMP_STRIDE, new, np.nan_to_num(sh, nan=-np.inf), count)
+        order = np.argsort(np.concatenate([at, new]), kind="stable")
+        at = np.concatenate([at, new])[order]
+        total = np.concatenate([total, np.where(np.isfinite(t), t, -np.inf)])[order]
+        ramp_of = np.concatenate([ramp_of, r])[order]
+        return True
+
+    wanted: list[NDArray[np.int64]] = []
     u = u0 + np.arange(count) * LOG_STEP
-    speeds = np.exp(u)
-    total = np.where(np.isfinite(total), total, -np.inf)
-    background = float(np.median(total[np.isfinite(total)]))
-    spread = float(1.4826 * np.median(np.abs(total[np.isfinite(total)] - background))) or 1e-9
+    in_prior = (np.exp(u) >= window_hz[0]) & (np.exp(u) <= window_hz[1]) if window_hz is not None else None
+    if in_prior is not None:
+        wanted.append(np.flatnonzero(in_prior))  # a prior's window is where the answer usually lies: all of it
+    teeth = None if kin is None else kin.teeth
+    strides_done = np.zeros(coarse.size, dtype=bool)
+    while True:
+        refine(wanted)
+        chosen = [int(np.argmax(total))]
+        if in_prior is not None and in_prior[at].any():
+            inside = np.flatnonzero(in_prior[at])
+            chosen.append(int(inside[np.argmax(total[inside])]))
+        wanted, level = [], np.inf
+        for i in chosen:
+            wanted += needed(int(at[i]))
+            # and the peaks it would name as alternatives, at full resolution too
+            alternatives = _alternatives(np.exp(u[at]), total, i, float(ramp_of[i]), teeth)
+            for c in alternatives:
+                wanted.append(around(int(round((math.log(c.shaft_hz) - u0) / LOG_STEP)), REFINE_HALF))
+            # every stretch whose ceiling reaches the best rival (or a quarter of the best score:
+            # the alternatives worth naming; a rival under 0 counts as 0) may hide a better
+            # candidate or rival: all of it too
+            rival = max((c.score for c in alternatives), default=-np.inf)
+            best_score = float(total[i])
+            level = min(level, max(min(rival, ALTERNATIVE_SHARE * best_score), min(best_score, 0.0)))
+        stretches = np.flatnonzero((ceiling >= level) & ~strides_done)
+        strides_done[stretches] = True
+        wanted += [around(int(coarse[j]), RAMP_STRIDE // 2) for j in stretches]
+        if not refine(wanted):
+            break
+    speeds = np.exp(u[at])
 
     def judged(i: int) -> tuple[tuple[Candidate, ...], float, float]:
         """The alternatives of candidate i, its significance and its confidence: the relative
         margin over the best alternative, times how far it stands out of the score's background."""
-        alternatives = _alternatives(speeds, total, i, float(ramp_of[i]), None if kin is None else kin.teeth)
+        alternatives = _alternatives(speeds, total, i, float(ramp_of[i]), teeth)
         significance = (float(total[i]) - background) / spread
         rival = max((c.score for c in alternatives), default=0.0)
         margin = 1.0 - max(rival, 0.0) / total[i] if total[i] > 0 else 0.0
@@ -431,33 +530,82 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     return replace(search, line_levels=levels)
 
 
-def _along_ramps(per_segment: NDArray[np.float64], tau: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The segments' scores summed along log-speed ramps (shifts of tau x ramp / LOG_STEP cells);
-    per candidate the best ramp's mean score and that ramp."""
-    count = per_segment.shape[1]
-    if per_segment.shape[0] < 2:
-        return per_segment[0], np.zeros(count)
-    step = 4 * LOG_STEP  # a segment at most one cell off the exact ramp
-    ramps = np.arange(-RAMP_MAX, RAMP_MAX + step / 2, step)
-    best = np.full(count, -np.inf)
-    best_ramp = np.zeros(count)
-    segments = per_segment.shape[0]
-    for r in ramps:
-        acc = np.zeros(count)
-        # the candidates every segment's shifted score reaches: the intersection of their ranges
-        first, end = 0, count
-        for seg, t in zip(per_segment, tau):
-            d = int(round(r * t / LOG_STEP))
-            lo, hi = max(0, -d), min(count, count - d)
-            acc[lo:hi] += seg[lo + d:hi + d]
-            first, end = max(first, lo), min(end, hi)
-        mean = np.full(count, -np.inf)
-        mean[first:end] = acc[first:end] / segments
-        # a tie keeps the smaller |ramp|
-        better = (mean > best + 1e-12) | ((mean >= best - 1e-12) & (abs(r) < np.abs(best_ramp)) & np.isfinite(mean))
-        best = np.where(better, mean, best)
-        best_ramp = np.where(better, r, best_ramp)
-    return np.where(np.isfinite(best), best, np.nan), best_ramp
+class _Ramps:
+    """The segments' scores summed along log-speed ramps (shifts of tau x ramp / LOG_STEP cells):
+    per candidate asked for, the best ramp's mean score and that ramp, for each kind of score
+    stacked in ``per_segment`` (kinds x segments x candidates; each kind takes its own best ramp).
+    A shift beyond the candidate range reads -inf: that ramp does not count there."""
+
+    #: Ramps compared at once (one gather of the shifted scores per block).
+    BLOCK = 16
+    #: Candidates of one stride phase in a row from which slices beat a gather.
+    RUN = 64
+
+    def __init__(self, per_segment: NDArray[np.float64], tau: NDArray[np.float64]):
+        kinds, segments, count = per_segment.shape
+        step = 4 * LOG_STEP  # a segment at most one cell off the exact ramp
+        ramps = np.arange(-RAMP_MAX, RAMP_MAX + step / 2, step) if segments > 1 else np.zeros(1)
+        # the smallest |ramp| first: a later one must score better (by more than rounding) to be
+        # taken, so that a tie keeps the steadier hypothesis
+        self.ramps = np.array(sorted(ramps, key=abs))
+        self.shifts = np.rint(self.ramps[:, None] * tau[None, :] / LOG_STEP).astype(np.int64)
+        self.pad = int(np.abs(self.shifts).max())
+        m = RAMP_STRIDE
+        length = -(-(count + 2 * self.pad) // m) * m
+        padded = np.full((kinds, segments, length), -np.inf)
+        padded[:, :, self.pad:self.pad + count] = per_segment
+        # stored phase by phase (every RAMP_STRIDE-th cell together): the walk of every stride's
+        # candidate then reads contiguous runs
+        self.phase = length // m
+        self.flat = np.ascontiguousarray(padded.reshape(kinds, segments, self.phase, m).swapaxes(2, 3)).reshape(kinds, -1)
+        self.origin = np.arange(segments) * length
+        self.segments, self.kinds = segments, kinds
+
+    def _sums(self, at: NDArray[np.int64], shifts: NDArray[np.int64]) -> NDArray[np.float64]:
+        """(kinds x ramps x at) the segments' scores of candidates ``at`` summed along the ramps of
+        ``shifts`` (ramps x segments). Long runs of one stride phase are contiguous in storage and
+        summed slice by slice; the other candidates gathered."""
+        m = RAMP_STRIDE
+        e = self.pad + shifts
+        out = np.empty((self.kinds, shifts.shape[0], at.size))
+        order = np.lexsort((at // m, at % m))  # by phase, then stride
+        phase, stride = at[order] % m, at[order] // m
+        runs = np.split(np.arange(at.size), np.flatnonzero((np.diff(phase) != 0) | (np.diff(stride) != 1)) + 1)
+        scattered = []
+        for run in runs:
+            if run.size < self.RUN:
+                scattered.append(order[run])
+                continue
+            p, size = int(phase[run[0]]), run.size
+            start = self.origin + ((e + p) % m) * self.phase + (e + p) // m + int(stride[run[0]])
+            acc = np.zeros((self.kinds, shifts.shape[0], size))
+            for r, row in enumerate(start):
+                for a in row:
+                    acc[:, r] += self.flat[:, a:a + size]
+            out[:, :, order[run]] = acc
+        if scattered:
+            rest = np.concatenate(scattered)
+            pos = e[:, :, None] + at[rest][None, None, :]
+            out[:, :, rest] = np.take(self.flat, self.origin[None, :, None] + (pos % m) * self.phase + pos // m,
+                                      axis=1).sum(axis=2)
+        return out
+
+    def best(self, at: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(kinds x at.size) best mean scores (NaN where no ramp stays in range), and the first
+        kind's best ramp (at.size)."""
+        best = np.full((self.kinds, at.size), -np.inf)
+        best_ramp = np.zeros(at.size)
+        for b in range(0, self.ramps.size, self.BLOCK):
+            shifts, ramps = self.shifts[b:b + self.BLOCK], self.ramps[b:b + self.BLOCK]
+            # (kinds, ramps, at): the mean over the segments per ramp
+            mean = self._sums(at, shifts) / self.segments
+            top = mean.max(axis=1)
+            better = top > best + 1e-12
+            # the first (smallest |ramp|) of the block within rounding of its best
+            first = np.argmax(mean[0] >= top[0] - 1e-12, axis=0)
+            np.copyto(best, top, where=better)
+            np.copyto(best_ramp, ramps[first], where=better[0])
+        return np.where(np.isfinite(best), best, np.nan), best_ramp
 
 
 def _alternatives(speeds: NDArray[np.float64], total: NDArray[np.float64], best: int, ramp: float,
