@@ -17,7 +17,7 @@ import io
 import json
 from collections.abc import Callable
 from dataclasses import dataclass
-from datetime import datetime, timedelta
+from datetime import datetime
 from typing import Any, TypeVar
 
 import numpy as np
@@ -143,12 +143,7 @@ def _summary(x: Summary) -> dict[str, Any]:
 
 
 def _date(at: datetime, hours: float | None, calendar_per_hour: float) -> str | None:
-    if hours is None:
-        return None
-    try:
-        return (at + timedelta(hours=hours * calendar_per_hour)).isoformat()
-    except OverflowError:
-        return None
+    return None if hours is None else dashboard.date_after(at, hours * calendar_per_hour)
 
 
 def _linear(hours: np.ndarray, depth: np.ndarray, lo: np.ndarray, hi: np.ndarray, limit_um: float) -> dict[str, Any]:

@@ -28,6 +28,7 @@ would let its reader scan the service's network through it.
 
 from __future__ import annotations
 
+import asyncio
 import ipaddress
 import logging
 import re
@@ -52,6 +53,9 @@ FailureKind = Literal["refused_by_policy", "unreachable", "timeout", "http_statu
 
 SETTING = "GEARWATCH_OUTBOUND_ALLOW"
 TIMEOUT_S = 10.0
+#: The whole request's deadline, in per-read timeouts: each read of a trickling answer may keep
+#: within the timeout, so the request as a whole is bounded too (the outbox's claim lease is longer).
+DEADLINE_FACTOR = 3.0
 #: why a stored target that is no http(s) URL with a host is refused (the API never saves one)
 NOT_HTTP = "not an http or https URL with a host"
 _DEFAULT_PORTS = {"http": 80, "https": 443}
@@ -258,26 +262,37 @@ class OutboundPolicy:
             raise OutboundFailed("refused_by_policy", reason=NOT_HTTP) from None
         except Unresolved:
             raise OutboundFailed("unreachable") from None
+        try:
+            return asyncio.run(asyncio.wait_for(self._send(target, body, headers, timeout_s),
+                                                timeout_s * DEADLINE_FACTOR))
+        except (TimeoutError, asyncio.TimeoutError):
+            raise OutboundFailed("timeout") from None
+
+    @staticmethod
+    async def _send(target: Target, body: bytes, headers: Mapping[str, str], timeout_s: float) -> int:
+        """The POST itself, address after address of the target (run under the whole request's
+        deadline by :meth:`post`: a receiver that sends its answer a byte at a time, each within the
+        per-read timeout, is cut off all the same)."""
         sent = {**headers, "Host": target.host_header}
         extensions = {"sni_hostname": target.host} if target.scheme == "https" else {}
-        with httpx.Client(timeout=timeout_s, follow_redirects=False, trust_env=False) as client:
+        async with httpx.AsyncClient(timeout=timeout_s, follow_redirects=False, trust_env=False) as client:
             for i, addr in enumerate(target.addresses):
                 ip = f"[{addr.compressed}]" if addr.version == 6 else addr.compressed
                 request = client.build_request("POST", f"{target.scheme}://{ip}:{target.port}{target.path}",
                                                content=body, headers=sent, extensions=extensions)
                 try:
-                    response = client.send(request, stream=True)
-                except httpx.ConnectError as exc:
-                    log.info("POST to %s (%s) did not connect: %s", target.host, addr, exc)
+                    response = await client.send(request, stream=True)
+                except (httpx.ConnectError, httpx.ConnectTimeout) as exc:
+                    log.info("POST to %s (%s) did not connect: %r", target.host, addr, exc)
                     if i + 1 < len(target.addresses):
                         continue  # the host's next address, as a resolving client would
-                    raise OutboundFailed("unreachable") from None
+                    raise OutboundFailed("timeout" if isinstance(exc, httpx.ConnectTimeout) else "unreachable") from None
                 except httpx.TimeoutException:
                     raise OutboundFailed("timeout") from None
                 except httpx.HTTPError as exc:
-                    log.info("POST to %s (%s) failed: %s", target.host, addr, exc)
+                    log.info("POST to %s (%s) failed: %r", target.host, addr, exc)
                     raise OutboundFailed("unreachable") from None
-                response.close()  # the status is the answer; the body is the receiver's business
+                await response.aclose()  # the status is the answer; the body is the receiver's business
                 if not 200 <= response.status_code < 300:
                     raise OutboundFailed("http_status", status=response.status_code)
                 return response.status_code

@@ -17,6 +17,7 @@ import logging
 import select
 import socket
 import threading
+import time
 import uuid
 from datetime import datetime, timedelta, timezone
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
@@ -266,6 +267,36 @@ def test_a_redirect_is_not_followed_and_the_log_keeps_coarse_classes(allowed, se
     assert all(m.delivered_at is None for m in _rows(sessions))
 
 
+def test_a_trickling_receiver_is_cut_off_at_the_whole_requests_deadline() -> None:
+    """A receiver that answers one byte at a time, each well within the per-read timeout, would hold
+    a delivery (and every webhook queued behind it) for as long as it likes: the request as a whole
+    has a deadline of DEADLINE_FACTOR per-read timeouts, and past it the delivery is a ``timeout``."""
+    server = socket.create_server(("127.0.0.1", 0))
+    stop = threading.Event()
+
+    def trickle() -> None:
+        conn, _ = server.accept()
+        with conn:
+            conn.recv(65536)
+            for byte in b"HTTP/1.1 200 OK\r\nX-Slow: " + b"a" * 10_000:
+                if stop.wait(0.1):
+                    return
+                conn.sendall(bytes([byte]))
+
+    thread = threading.Thread(target=trickle, daemon=True)
+    thread.start()
+    policy = OutboundPolicy.parse("127.0.0.1/32")
+    t0 = time.monotonic()
+    try:
+        with pytest.raises(outbound.OutboundFailed, match="timeout"):
+            policy.post(f"http://127.0.0.1:{server.getsockname()[1]}/h", b"{}", {}, timeout_s=0.5)
+    finally:
+        stop.set()
+        server.close()
+    elapsed = time.monotonic() - t0
+    assert 0.5 * outbound.DEADLINE_FACTOR <= elapsed < 0.5 * outbound.DEADLINE_FACTOR + 2.0, elapsed
+
+
 def test_an_allowed_host_name_connects_to_the_address_checked() -> None:
     """``localhost`` allowed by name: the connection goes to its address with ``Host: localhost``."""
     hook = Receiver()
@@ -312,11 +343,11 @@ def test_https_connects_to_the_checked_address_with_the_name_for_sni(monkeypatch
     _resolver(monkeypatch, {"hooks.example.com": ["93.184.216.34"]})
     sent: list[httpx.Request] = []
 
-    def send(self, request, **kwargs):
+    async def send(self, request, **kwargs):
         sent.append(request)
         return httpx.Response(204, request=request)
 
-    monkeypatch.setattr(httpx.Client, "send", send)
+    monkeypatch.setattr(httpx.AsyncClient, "send", send)
     assert OutboundPolicy().post("https://hooks.example.com/h?x=1#frag", b"{}", {"X-A": "1"}) == 204
     (req,) = sent
     assert str(req.url) == "https://93.184.216.34/h?x=1"  # the address checked, not the name
