@@ -60,10 +60,10 @@ STEPS = [
 ]
 
 
-def _bare_setup():
-    """The benchmark's record without its tacho, the curve and the calibration, as in :func:`main`."""
+def _case():
+    """The benchmark's worn record and its 0 um baseline (same machine and path), with the curve,
+    the calibration on the baseline and a scratch folder."""
     from dsp.analysis import measure
-    from dsp.recording import Channel, Recording
 
     ctx = resolve("paper-gb2-stage1")
     tmp = Path(tempfile.mkdtemp(prefix="gearwatch-bench-"))
@@ -75,6 +75,14 @@ def _bare_setup():
     options = AnalysisOptions(teeth=59)
     m0 = measure(read_record(write_record(base, tmp / "base.wav")), options)
     cal = calibrate([BaselineHarmonics(m0.harmonics.amplitude, m0.harmonics.stderr, mesh_hz=m0.speed.shaft_hz * 59)], curve, 0.0)
+    return tmp, record, options, curve, cal
+
+
+def _bare_setup():
+    """The benchmark's record without its tacho, the curve and the calibration, as in :func:`main`."""
+    from dsp.recording import Channel, Recording
+
+    _, record, options, curve, cal = _case()
     bare = Recording(FS, (Channel("vibration", record.vibration.astype(np.float64)),), 0, None)
     return bare, options, curve, cal
 
@@ -168,19 +176,10 @@ def profile_tacholess(before: str | None) -> None:
 
 
 def main() -> None:
-    ctx = resolve("paper-gb2-stage1")
-    tmp = Path(tempfile.mkdtemp(prefix="gearwatch-bench-"))
-    curve, _, _ = analysis_curve(ctx, tmp / "cache")
-    spec = SynthesisSpec(duration_s=DURATION, fs_hz=FS, snr_db=20.0, gain=2.0, path_seed=1, seed=1, speed_drift_pct=1.0,
-                         other_mesh_orders=ctx.gearbox.other_mesh_orders(0))
-    record = simulate_record(ctx, hours=None, depth_um=6.0, synthesis=spec).record
-    base = simulate_record(ctx, hours=None, depth_um=0.0, synthesis=spec).record
-    paths = {ext: write_record(record, tmp / f"rec{ext}") for ext in (".wav", ".npz", ".csv")}
-    options = AnalysisOptions(teeth=59)
-    base_rec = read_record(write_record(base, tmp / "base.wav"))
     from dsp.analysis import measure
-    m0 = measure(base_rec, options)
-    cal = calibrate([BaselineHarmonics(m0.harmonics.amplitude, m0.harmonics.stderr, mesh_hz=m0.speed.shaft_hz * 59)], curve, 0.0)
+
+    tmp, record, options, curve, cal = _case()
+    paths = {ext: write_record(record, tmp / f"rec{ext}") for ext in (".wav", ".npz", ".csv")}
 
     x = record.vibration.astype(np.float64)
     t_fft, _ = best_of(10, lambda: np.fft.rfft(x))
