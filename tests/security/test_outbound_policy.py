@@ -27,9 +27,7 @@ import pytest
 from fastapi.testclient import TestClient
 from sqlalchemy import select as sql_select
 
-from db.migrate import upgrade
 from db.models import Alarm, Asset, OutboxMessage, ReportSchedule, Subscription
-from db.session import make_engine, session_factory
 from service.alarms import store as alarm_store
 from service.app import create_app
 from service.jobs.scheduler import ReportRunner
@@ -128,14 +126,6 @@ class Listener:
     def close(self) -> None:
         for s in self.socks:
             s.close()
-
-
-@pytest.fixture
-def sessions(settings):
-    upgrade(settings.database)
-    engine = make_engine(settings.database)
-    yield session_factory(engine)
-    engine.dispose()
 
 
 def _alarm_event(sessions) -> None:

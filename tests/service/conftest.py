@@ -108,6 +108,15 @@ def keys(settings) -> dict[str, str]:
 
 
 @pytest.fixture
+def sessions(settings):
+    """A session factory on the test's migrated database, for tests that read or plant rows."""
+    upgrade(settings.database)
+    engine = make_engine(settings.database)
+    yield session_factory(engine)
+    engine.dispose()
+
+
+@pytest.fixture
 def client(settings, keys) -> Iterator[TestClient]:
     # a loopback client: /metrics answers loopback clients only when GEARWATCH_METRICS_TOKEN is unset
     with TestClient(create_app(settings), client=("127.0.0.1", 50000)) as c:

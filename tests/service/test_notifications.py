@@ -32,9 +32,7 @@ import pytest
 from pydantic import SecretStr
 from sqlalchemy import select
 
-from db.migrate import upgrade
 from db.models import Alarm, AlarmEvent, Asset, OutboxMessage
-from db.session import make_engine, session_factory
 from service.alarms import store as alarm_store
 from service.notify import subscriptions as notifications
 from service.notify.channels import MQTT_DELIVERY_PROPERTY, senders
@@ -215,14 +213,6 @@ def loopback_allowed(monkeypatch) -> None:
     """The webhook receiver listens on loopback, which the outbound policy refuses by default (also
     for the scheduler processes started here, which inherit the environment)."""
     monkeypatch.setenv("GEARWATCH_OUTBOUND_ALLOW", "127.0.0.1/32")
-
-
-@pytest.fixture
-def sessions(settings):
-    upgrade(settings.database)
-    engine = make_engine(settings.database)
-    yield session_factory(engine)
-    engine.dispose()
 
 
 def _subscribe(client, key, **body) -> dict:

@@ -21,9 +21,7 @@ from pathlib import Path
 import pytest
 from sqlalchemy import func, select
 
-from db.migrate import upgrade
 from db.models import OutboxMessage, Report, ReportSchedule
-from db.session import make_engine, session_factory
 from service.notify import outbox as outbox_module
 from service.errors import ServiceError
 from service.notify.channels import senders
@@ -72,14 +70,6 @@ def loopback_allowed(monkeypatch) -> None:
     """The receivers listen on loopback, which the outbound policy refuses by default (also for the
     scheduler processes started here, which inherit the environment)."""
     monkeypatch.setenv("GEARWATCH_OUTBOUND_ALLOW", "127.0.0.1/32")
-
-
-@pytest.fixture
-def sessions(settings):
-    upgrade(settings.database)
-    engine = make_engine(settings.database)
-    yield session_factory(engine)
-    engine.dispose()
 
 
 def _pending(sessions) -> list[OutboxMessage]:
