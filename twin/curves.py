@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, is_dataclass, replace
 
@@ -341,7 +340,7 @@ def curve_grid(
     total, done = speeds.size * torques.size, 0
     for i, n in enumerate(speeds):
         for j, t in enumerate(torques):
-            op = replace(reference_op, speed_rad_s=n * 2 * math.pi / 60, torque_nm=t)
+            op = replace(reference_op, speed_rpm=n, torque_nm=t)
             amps[i, j] = twin_curve(geom, pair, op, lubricant, states, spec, sensor, settings,
                                     reference_op=reference_op, excitation=excs).amplitudes_m_s2
             done += 1

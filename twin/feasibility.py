@@ -172,7 +172,7 @@ def range_corners(reference_op: OperatingPoint, speeds_rpm: tuple[float, float],
     out: list[OperatingPoint] = []
     for n in sorted(set(speeds_rpm)):
         for t in sorted(set(torques_nm)):
-            out.append(replace(reference_op, speed_rad_s=n * 2 * math.pi / 60, torque_nm=t))
+            out.append(replace(reference_op, speed_rpm=n, torque_nm=t))
     return tuple(out)
 
 

@@ -89,7 +89,7 @@ def _gb1() -> Gearbox:
 def _gb2() -> Gearbox:
     # GB2's input is GB1's output shaft: the 59-tooth wheel at 203.96 rpm and 491.6 N m.
     op = _gb1().stage_operating_point(1)
-    out = replace(op, speed_rad_s=op.speed_rad_s / GB1_STAGE2.gear_ratio, torque_nm=op.torque_nm * GB1_STAGE2.gear_ratio)
+    out = replace(op, speed_rpm=op.speed_rpm / GB1_STAGE2.gear_ratio, torque_nm=op.torque_nm * GB1_STAGE2.gear_ratio)
     return Gearbox("paper-gb2", (GB2_STAGE1, GB2_STAGE2), out, Lubricant(), 0,
                    "Paper GB2: 59/13 (low-speed, wears) -> 47/58 (high-speed) -> generator", _NOTES)
 

@@ -217,26 +217,27 @@ class Lubricant:
 
 @dataclass(frozen=True, slots=True)
 class OperatingPoint:
-    """Speed and torque of the driving member of one pair, and the bulk oil temperature."""
+    """Speed and torque of the driving member of one pair, and the bulk oil temperature. The speed is
+    kept in rpm as a gear file and a plant give it, so that it reads back exactly (1000 rpm, not
+    1000.0000000000001); the physics takes :attr:`speed_rad_s`."""
 
-    speed_rad_s: float
+    speed_rpm: float
     torque_nm: float
     bulk_temperature_k: float = 313.15
 
     def __post_init__(self) -> None:
-        _nonnegative("speed_rad_s", self.speed_rad_s)
+        _nonnegative("speed_rpm", self.speed_rpm)
         _nonnegative("torque_nm", self.torque_nm)
         if not (isinstance(self.bulk_temperature_k, (int, float)) and 200 <= self.bulk_temperature_k <= 500):
             raise SpecError("bulk_temperature_k", self.bulk_temperature_k, "must be in [200, 500] K")
 
     @classmethod
     def from_rpm(cls, speed_rpm: float, torque_nm: float, bulk_temperature_c: float = 40.0) -> OperatingPoint:
-        _nonnegative("speed_rpm", speed_rpm)
-        return cls(speed_rpm * 2 * math.pi / 60, torque_nm, bulk_temperature_c + 273.15)
+        return cls(speed_rpm, torque_nm, bulk_temperature_c + 273.15)
 
     @property
-    def speed_rpm(self) -> float:
-        return self.speed_rad_s * 60 / (2 * math.pi)
+    def speed_rad_s(self) -> float:
+        return self.speed_rpm * 2 * math.pi / 60
 
 
 @dataclass(frozen=True, slots=True)
@@ -310,11 +311,11 @@ class Gearbox:
         """Operating point of stage ``index``'s driver (lossless kinematics and torque)."""
         if not (0 <= index < len(self.stages)):
             raise SpecError("stage", index + 1, f"must be 1..{len(self.stages)}")
-        speed, torque = self.operating_point.speed_rad_s, self.operating_point.torque_nm
+        speed, torque = self.operating_point.speed_rpm, self.operating_point.torque_nm
         for pair in self.stages[:index]:
             speed /= pair.gear_ratio
             torque *= pair.gear_ratio
-        return replace(self.operating_point, speed_rad_s=speed, torque_nm=torque)
+        return replace(self.operating_point, speed_rpm=speed, torque_nm=torque)
 
     def other_mesh_orders(self, index: int) -> tuple[float, ...]:
         """Mesh orders of every other stage (and the companions) relative to stage ``index``'s driver shaft."""

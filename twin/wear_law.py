@@ -202,7 +202,7 @@ def tabulate_wear_rate(geom: MeshGeometry, pair: GearPair, nominal: OperatingPoi
         friction_rate[k] = _rate_on_grid(np.concatenate([[0.0], result.hours]), np.concatenate([[0.0], result.max_depth_m * 1e6]), depth)
     for i, n in enumerate(speeds):
         for j, torque in enumerate(torques):
-            op = replace(nominal, speed_rad_s=n * 2 * math.pi / 60, torque_nm=float(torque))
+            op = replace(nominal, speed_rpm=float(n), torque_nm=float(torque))
             result = simulate_wear(geom, pair, op, lubricant, grid.hours, settings, stop_depth_m=grid.depth_max_um * 1e-6)
             h = np.concatenate([[0.0], result.max_depth_m * 1e6])
             t = np.concatenate([[0.0], result.hours])

@@ -202,7 +202,7 @@ def _event(s: Session, alarm: Alarm, kind: str, at: datetime, *, key: str | None
     s.add(event)
     s.flush()  # its id: the notifications name it
     asset = s.get(Asset, alarm.asset_id)  # in the session already (locked or read by the caller)
-    notifications.on_event(s, asset, alarm, event, event_public(event, alarm.rule),
+    notifications.on_event(s, asset, alarm, event, event_public(event, alarm.rule, alarm.metric),
                            alarm_public(alarm, alarm.state, asset.name, asset.path))
 
 
@@ -571,10 +571,13 @@ def _one(s: Session, alarm_id: int, now: datetime) -> dict[str, Any]:
     return alarm_public(a, e, name, p)
 
 
-def event_public(e: AlarmEvent, rule: str | None = None) -> dict[str, Any]:
+def event_public(e: AlarmEvent, rule: str | None = None, metric: str | None = None) -> dict[str, Any]:
+    """An event as the API gives it, with its alarm's metric and that metric's unit (a value is
+    read in the unit it is in: 452.1 h of data age, not 452.1 of something)."""
     return {"id": e.id, "alarm_id": e.alarm_id, "asset_id": e.asset_id, "rule": rule, "kind": e.kind,
             "at": e.at.isoformat(), "by": e.by, "cause": e.cause, "level": e.level, "value": e.value,
-            "record_id": e.record_id, "comment": e.comment}
+            "record_id": e.record_id, "comment": e.comment, "metric": metric,
+            "unit": None if metric is None else METRIC_UNITS.get(metric)}
 
 
 def list_events(s: Session, *, cursor: str | None = None, limit: int = 100, order: str = "asc",
@@ -592,7 +595,7 @@ def list_events(s: Session, *, cursor: str | None = None, limit: int = 100, orde
         after = int(cursor)
     if kind is not None and kind not in EVENT_KINDS:
         raise InvalidInput(f"kind={kind!r}: choose one of {', '.join(EVENT_KINDS)}")
-    q = select(AlarmEvent, Alarm.rule).join(Alarm, Alarm.id == AlarmEvent.alarm_id)
+    q = select(AlarmEvent, Alarm.rule, Alarm.metric).join(Alarm, Alarm.id == AlarmEvent.alarm_id)
     if after is not None:
         q = q.where(AlarmEvent.id > after if order == "asc" else AlarmEvent.id < after)
     if asset_id is not None:
@@ -606,7 +609,7 @@ def list_events(s: Session, *, cursor: str | None = None, limit: int = 100, orde
     q = q.order_by(AlarmEvent.id.asc() if order == "asc" else AlarmEvent.id.desc()).limit(limit + 1)
     rows = s.execute(q).all()
     more = len(rows) > limit
-    data = [event_public(e, rule) for e, rule in rows[:limit]]
+    data = [event_public(e, rule, metric) for e, rule, metric in rows[:limit]]
     return {"data": data, "next_cursor": str(data[-1]["id"]) if data else cursor, "has_more": more}
 
 

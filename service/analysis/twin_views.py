@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from twin.contact import angular_speeds, mesh_frequency_hz
+from twin.contact import mesh_frequency_hz
 from twin.errors import SpecError
 from twin.geometry import MeshGeometry, mesh_geometry, total_contact_line_length
 from twin.lubrication import PAPER_LAMBDA, LubricationResult
@@ -30,7 +30,6 @@ from service.analysis.gearfile import load_gearbox
 DEFAULT_PRESET = "paper-gb2-stage1"
 #: The wear limit an analysis assumes unless told (the default severe threshold), um.
 DEFAULT_WEAR_LIMIT_UM = 20.0
-RPM_PER_RAD_S = 60 / (2 * math.pi)
 
 
 @dataclass(frozen=True, slots=True)
@@ -83,7 +82,7 @@ def context_for(box: Gearbox, source: str, stage: int | None = None, convention:
     if speed_rpm is not None:
         if not (math.isfinite(speed_rpm) and speed_rpm > 0):
             raise SpecError("--speed-rpm", speed_rpm, "must be a number > 0")
-        op = replace(op, speed_rad_s=speed_rpm / RPM_PER_RAD_S)
+        op = replace(op, speed_rpm=speed_rpm)
     if torque_nm is not None:
         if not (math.isfinite(torque_nm) and torque_nm >= 0):
             raise SpecError("--torque-nm", torque_nm, "must be a number >= 0")
@@ -101,7 +100,6 @@ def _pair_mm(values: tuple[float, float]) -> dict[str, float]:
 
 def geometry_payload(ctx: TwinContext) -> dict[str, Any]:
     g, pair, op = ctx.geometry, ctx.pair, ctx.op
-    w1, w2 = angular_speeds(pair, op)
     phase = np.linspace(0.0, 1.0, 2048, endpoint=False)
     length = total_contact_line_length(g, phase)
     return {
@@ -147,7 +145,7 @@ def geometry_payload(ctx: TwinContext) -> dict[str, Any]:
         },
         "mesh_frequency_hz": mesh_frequency_hz(pair, op),
         "mesh_period_ms": 1e3 / mesh_frequency_hz(pair, op) if op.speed_rad_s > 0 else None,
-        "shaft_speeds_rpm": {"driver": w1 * RPM_PER_RAD_S, "driven": w2 * RPM_PER_RAD_S},
+        "shaft_speeds_rpm": {"driver": op.speed_rpm, "driven": op.speed_rpm / pair.gear_ratio},
         "torque_nm": {"driver": op.torque_nm, "driven": op.torque_nm * pair.gear_ratio},
         "warnings": list(g.warnings),
     }

@@ -150,6 +150,8 @@ class EventPublic(BaseModel):
     value: float | None
     record_id: int | None
     comment: str | None
+    metric: str | None = Field(None, description="the alarm's metric (None for an alarm of no metric)")
+    unit: str | None = Field(None, description="the metric's unit, as the value is in (None: dimensionless)")
 
 
 class EventsPublic(BaseModel):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from decimal import Decimal
 from typing import Any
 
 from sqlalchemy import func, select
@@ -89,12 +90,17 @@ def operating_range_of(asset: Asset) -> dict[str, list[float]]:
     """The asset's operating range, each key filled with the default (nominal x [0.5, 1.5]) where
     the asset does not set it (no torque key where neither the asset nor its description gives one)."""
     speed, torque = nominal_operating_point(asset)
-    lo, hi = DEFAULT_RANGE_FACTORS
-    out = {"speed_rpm": [speed * lo, speed * hi]}
+    out = {"speed_rpm": [_scaled(speed, f) for f in DEFAULT_RANGE_FACTORS]}
     if torque is not None:
-        out["torque_nm"] = [torque * lo, torque * hi]
+        out["torque_nm"] = [_scaled(torque, f) for f in DEFAULT_RANGE_FACTORS]
     out.update(asset.operating_range or {})
     return out
+
+
+def _scaled(value: float, factor: float) -> float:
+    """``value`` x ``factor`` as the decimal a person writes (1.5 x 10.1 N m = 15.15, not
+    15.149999999999999): the default range derives from a typed input and carries its decimals."""
+    return float(Decimal(repr(float(value))) * Decimal(repr(factor)))
 
 
 def outside_operating_range(asset: Asset, speed_rpm: float | None, torque_nm: float | None) -> str | None:

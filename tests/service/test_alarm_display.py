@@ -35,6 +35,11 @@ def test_alarm_table_shows_current_value_units_and_both_times(client, keys) -> N
     assert re.search(r">80(\.\d+)? h<", row) and re.search(r">50(\.\d+)? h<", row), row
     # the record that was the newest at the raise, and the clock's time of the raise, each named
     assert f"record {then:%Y-%m-%d %H:%M}" in row and 'class="raised-clock"' in row, row
+    # the event history gives the raising value in its unit too, as the API's events do
+    event = re.search(r'<tr data-event="\d+">.*?</tr>', page, re.S).group(0)
+    assert re.search(r">50(\.\d+)? h<", event), event
+    raised = client.get(f"/api/v1/events?asset_id={a['id']}", headers=w).json()["data"][0]
+    assert (raised["metric"], raised["unit"]) == ("data_age_h", "h"), raised
 
 
 def _delivery(metric: str, value: float, interval: list[float] | None) -> Delivery:

@@ -7,7 +7,10 @@ import re
 
 import numpy as np
 
+from db.models import Asset
 from dsp.wear import even_grid
+from service.analysis.twin_views import context_for, geometry_payload
+from service.fleet.assets import asset_machine, operating_range_of
 from tests.service.helpers import PRESET, h, synthetic_wav, upload
 
 def _short(x: float) -> bool:
@@ -35,3 +38,16 @@ def test_upload_json_and_fleet_csv_carry_no_float_noise(client, keys) -> None:
         assert all(_short(x) for x in d["wear"]["ci95_um"]), d["wear"]["ci95_um"]
     fleet = client.get("/api/v1/fleet/health", headers={**w, "Accept": "text/csv"}).text
     assert not re.search(r"\d\.\d*(0{6,}|9{6,})\d", fleet), fleet
+
+
+def test_a_gear_files_speed_reads_back_as_given() -> None:
+    """A gear file's 1000 rpm is 1000 in the asset's default operating range and the twin's shaft
+    speeds (the twin keeps rpm; rad/s is derived for the physics only)."""
+    box = {"stages": [{"driver": {"teeth": 32}, "driven": {"teeth": 80}, "normal_module_mm": 1.5,
+                       "helix_angle_deg": 0.0, "face_width_mm": 12.0}],
+           "operating_point": {"speed_rpm": 1000, "torque_nm": 10.1}}
+    asset = Asset(name="rig", gearbox=box, preset=None, stage=None, operating_range=None)
+    assert operating_range_of(asset) == {"speed_rpm": [500.0, 1500.0], "torque_nm": [5.05, 15.15]}
+    ctx = context_for(asset_machine(asset), "rig", None)
+    assert ctx.op.speed_rpm == 1000 and geometry_payload(ctx)["shaft_speeds_rpm"]["driver"] == 1000
+    assert geometry_payload(ctx)["shaft_speeds_rpm"]["driven"] == 400

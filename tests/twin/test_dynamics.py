@@ -160,7 +160,7 @@ def test_spec_and_sensor_errors(stage1) -> None:
     with pytest.raises(SpecError, match="sensor"):
         Sensor((("gearbox_top", 1.0),))
     with pytest.raises(SpecError, match="speed"):
-        steady_response(healthy, spec, geom, pair, replace(op, speed_rad_s=0.0))
+        steady_response(healthy, spec, geom, pair, replace(op, speed_rpm=0.0))
     with pytest.raises(SpecError, match="wear_coupling"):
         MeshExcitation.from_stiffness(mesh_stiffness(geom, pair, op), geom, "partial")
 

@@ -34,7 +34,7 @@ def pair(**kw):
     (lambda: pair(centre_distance_m=-1.0), "centre_distance_m"),
     (lambda: pair(convention="metric"), "convention"),
     (lambda: Material(poisson_ratio=0.6), "poisson_ratio"),
-    (lambda: OperatingPoint(-1.0, 10.0), "speed_rad_s"),
+    (lambda: OperatingPoint(-1.0, 10.0), "speed_rpm"),
     (lambda: OperatingPoint(1.0, -10.0), "torque_nm"),
     (lambda: OperatingPoint.from_rpm(100, 10, bulk_temperature_c=-200), "bulk_temperature_k"),
 ])

@@ -202,7 +202,7 @@ def test_swap_roles_keeps_the_statistics() -> None:
     pair, geom, op, _ = case("paper-gb2-stage1")
     a = mesh_stiffness(geom, pair, op)
     swapped = pair.swapped()
-    op2 = replace(op, speed_rad_s=op.speed_rad_s / pair.gear_ratio, torque_nm=op.torque_nm * pair.gear_ratio)
+    op2 = replace(op, speed_rpm=op.speed_rpm / pair.gear_ratio, torque_nm=op.torque_nm * pair.gear_ratio)
     b = mesh_stiffness(mesh_geometry(swapped), swapped, op2)
     assert b.mean_n_per_m == pytest.approx(a.mean_n_per_m, rel=1e-4)
     assert b.max_n_per_m == pytest.approx(a.max_n_per_m, rel=2e-3)

@@ -70,7 +70,7 @@ def test_zero_load_gives_zero_wear(stage1) -> None:
 
 def test_zero_speed_gives_zero_wear(stage1) -> None:
     pair, geom, op, lub = stage1
-    result = simulate_wear(geom, pair, replace(op, speed_rad_s=0.0), lub, [720])
+    result = simulate_wear(geom, pair, replace(op, speed_rpm=0.0), lub, [720])
     assert np.all(result.depth_m == 0.0)
 
 
