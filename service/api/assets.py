@@ -128,11 +128,13 @@ def create_asset(body: AssetCreate, session: SessionDep, monitor: MonitorDep) ->
 
 
 @router.get("/assets", response_model=AssetsPublic, operation_id="listAssets", dependencies=[scope("read")])
-def list_assets(session: SessionDep, limit: Annotated[int, Query(ge=1, le=1000)] = 50,
+def list_assets(session: SessionDep, monitor: MonitorDep, limit: Annotated[int, Query(ge=1, le=1000)] = 50,
                 offset: Annotated[DbInt, Query(ge=0)] = 0, tag: str | None = None, state: str | None = None,
                 path: Annotated[str | None, Query(description="a subtree: 'site/' matches site and below")] = None) -> Any:
     rows, count = asset_logic.list_assets(session, limit=limit, offset=offset, tag=tag, state=state, path=path)
-    return {"data": rows, "count": count}
+    twins = monitor.builds.statuses(session, rows)
+    return {"data": [AssetPublic.model_validate(a).model_copy(update={"twin": twins[a.id]}) for a in rows],
+            "count": count}
 
 
 @router.get("/assets/{asset_id}", response_model=AssetPublic, operation_id="getAsset", dependencies=[scope("read")])

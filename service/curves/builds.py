@@ -183,24 +183,39 @@ class TwinBuilds:
     def status(self, s: Session, asset: Asset) -> dict[str, Any]:
         """The asset's ``twin``: the nominal curve's state, and its other curves'; ``none`` with the
         reason for an asset described by its kinematics alone."""
-        no_twin = asset_no_twin(asset)
-        if no_twin is not None:
-            return {"status": "none", "reason": no_twin, "at": None, "key": None, "curves": []}
-        key = curve_key_of(asset_context(asset))
-        rows = s.scalars(select(CurveBuild).where(CurveBuild.asset_id == asset.id).order_by(CurveBuild.speed_rpm)).all()
-        stored = set(s.scalars(select(TwinCurveRow.key).where(TwinCurveRow.key.in_([r.key for r in rows] + [key]))))
+        return self.statuses(s, [asset])[asset.id]
 
-        def entry(row: CurveBuild | None, k: str) -> dict[str, Any]:
+    def statuses(self, s: Session, assets: list[Asset]) -> dict[int, dict[str, Any]]:
+        """:meth:`status` of each asset by id, in two queries for all of them (a fleet's list)."""
+        out: dict[int, dict[str, Any]] = {}
+        keys: dict[int, str] = {}
+        for asset in assets:
+            no_twin = asset_no_twin(asset)
+            if no_twin is not None:
+                out[asset.id] = {"status": "none", "reason": no_twin, "at": None, "key": None, "curves": []}
+            else:
+                keys[asset.id] = curve_key_of(asset_context(asset))
+        if not keys:
+            return out
+        rows = s.scalars(select(CurveBuild).where(CurveBuild.asset_id.in_(list(keys)))
+                         .order_by(CurveBuild.asset_id, CurveBuild.speed_rpm)).all()
+        wanted = {r.key for r in rows} | set(keys.values())
+        stored = set(s.scalars(select(TwinCurveRow.key).where(TwinCurveRow.key.in_(wanted))))
+
+        def entry(row: CurveBuild | None, k: str, asset_id: int) -> dict[str, Any]:
             if k in stored:
                 return {"status": "ready", "reason": None, "at": None if row is None else row.at}
             if row is None:
                 return {"status": "none", "reason": "no build was asked for yet (an upload or POST "
-                                                    f"/api/v1/assets/{asset.id}/twin/rebuild starts one)", "at": None}
+                                                    f"/api/v1/assets/{asset_id}/twin/rebuild starts one)", "at": None}
             return {"status": row.state, "reason": row.reason, "at": row.at}
 
-        nominal = next((r for r in rows if r.key == key), None)
-        others = [{"speed_rpm": r.speed_rpm, "key": r.key, **entry(r, r.key)} for r in rows if r.key != key]
-        return {**entry(nominal, key), "key": key, "curves": others}
+        for asset_id, key in keys.items():
+            mine = [r for r in rows if r.asset_id == asset_id]
+            nominal = next((r for r in mine if r.key == key), None)
+            others = [{"speed_rpm": r.speed_rpm, "key": r.key, **entry(r, r.key, asset_id)} for r in mine if r.key != key]
+            out[asset_id] = {**entry(nominal, key, asset_id), "key": key, "curves": others}
+        return out
 
     def without_curve(self, asset: Asset, ctx: TwinContext, speed_rpm: float | None) -> tuple[str, str]:
         """(reason, reason code) of an analysis made while the curve of ``ctx`` is not available:

@@ -96,6 +96,13 @@ def test_a_build_past_the_timeout_fails_is_remembered_and_rebuilt_only_by_admin(
 def test_the_paper_gearbox_is_ready_at_once_from_the_cache(client, keys) -> None:
     r = client.post("/api/v1/assets", json={"name": "gb2", "preset": PRESET}, headers=h(keys["write"]))
     assert r.status_code == 201 and r.json()["twin"]["status"] == "ready", r.text
+    teeth = client.post("/api/v1/assets", json={"name": "teeth", "gearbox": {
+        "stages": [{"driver": {"teeth": 32}, "driven": {"teeth": 80}}], "operating_point": {"speed_rpm": 1800}}},
+        headers=h(keys["write"]))
+    assert teeth.status_code == 201, teeth.text
+    listed = {a["name"]: a["twin"] for a in client.get("/api/v1/assets", headers=h(keys["read"])).json()["data"]}
+    assert listed["gb2"]["status"] == "ready" and listed["gb2"]["key"] == r.json()["twin"]["key"], listed
+    assert listed["teeth"]["status"] == "none" and listed["teeth"]["reason"], listed
 
 
 @pytest.mark.parametrize("gearbox, parameter", [
