@@ -23,6 +23,7 @@ def test_heartbeat_then_listed_and_on_the_page(client, keys) -> None:
     assert r.status_code == 422 and "backlog" in r.text
     page = client.get("/agents", headers=h(keys["read"]))
     assert page.status_code == 200 and "daq-1" in page.text and "/data/daq" in page.text
+    assert 'href="/agents"' in client.get("/", headers=h(keys["read"])).text  # found from the fleet page
 
 
 def test_context_is_stored_and_returned(client, keys) -> None:
