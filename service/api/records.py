@@ -276,10 +276,8 @@ def _store_upload(monitor: Monitor, metrics: Any, asset_id: int, form: UploadFor
 
 def _accept_upload(monitor: Monitor, queue: Any, asset_id: int, form: UploadForm) -> tuple[dict[str, Any], bool]:
     accepted = accept_upload(monitor, queue, asset_id, form)
-    with monitor.sessions() as s:
-        baseline = _baseline_of(s, accepted.record.id)
-    return (_with_analysis(accepted.record, accepted.analysis, baseline, accepted.duplicate, accepted.differs),
-            accepted.duplicate)
+    return (_with_analysis(accepted.record, accepted.analysis, accepted.baseline_depth_um, accepted.duplicate,
+                           accepted.differs), accepted.duplicate)
 
 
 def _record_now(monitor: Monitor, record_id: int) -> dict[str, Any] | None:

@@ -33,15 +33,18 @@ import shutil
 import tempfile
 import zlib
 from pathlib import Path
-from typing import IO, Any
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import IO, Any, TypeVar
 
 import numpy as np
 
 from dsp.errors import DSPError, UnknownChannel
-from dsp.recording import Channel, Recording, build_recording, to_m_s2
+from dsp.recording import Channel, Recording, build_recording, channel_index, to_m_s2
 
 from service.ingest.delimited_text import read_text
 from service.ingest.raw_record import (
+    MIN_SAMPLES,
     ChannelNotFound,
     Column,
     FsMismatch,
@@ -57,8 +60,11 @@ from service.ingest.raw_record import (
 )
 from service.ingest.structured_formats import read_hdf5, read_mat5, read_npy, read_npz, read_tdms, read_uff, read_wav
 
-__all__ = ["FS_BOUNDS_HZ", "READING_KEYS", "ChannelNotFound", "MissingParameter", "ReadOptions", "RecordTooLarge",
-           "UnreadableRecord", "UnsupportedFormat", "read_bytes", "read_file", "read_record", "reading_of"]
+__all__ = ["FS_BOUNDS_HZ", "READING_KEYS", "ChannelNotFound", "MissingParameter", "ReadOptions", "RecordHeader",
+           "RecordTooLarge", "UnreadableRecord", "UnsupportedFormat", "probe_file", "read_bytes", "read_file",
+           "read_record", "reading_of"]
+
+T = TypeVar("T")
 
 #: The sampling rates a record may have, Hz: outside them no gear mesh can be resolved or the
 #: rate is not a sensor's (a bound of the upload field ``fs`` and of the rate a file carries).
@@ -100,6 +106,39 @@ def read_file(fh: IO[bytes], name: str = "", options: ReadOptions | None = None)
     """Read a seekable binary file into a validated Recording; nothing beyond the budgeted arrays
     is held in memory (a gzip-compressed binary format is decompressed into a temporary file)."""
     options = options or ReadOptions()
+    return _with_raw(fh, name, options, lambda raw: _recording(raw, options))
+
+
+@dataclass(frozen=True, slots=True)
+class RecordHeader:
+    """What a record's headers say, checked as :func:`read_file` checks them before it reads a
+    sample: the rate, the samples per channel, the channels that would be read, the vibration and
+    tacho channels where the headers and the options decide them (None: found from the samples,
+    the first pulse train being the tacho) and how the file is read (:data:`READING_KEYS`; the unit
+    keys absent while the vibration's channel, whose header may give the unit, is not known)."""
+
+    fs_hz: float
+    samples: int
+    channels: tuple[str, ...]
+    vibration: str | None
+    tacho: str | None
+    reading: dict[str, Any]
+
+
+def probe_file(fh: IO[bytes], name: str = "", options: ReadOptions | None = None) -> RecordHeader:
+    """:func:`read_file`'s checks that the headers decide, and none that needs the samples: the
+    size limits, the format, a damaged or truncated header, the declared shapes against the sample
+    budget, the rate (missing, out of bounds, contradicting the given fs), the named channels, the
+    channels' lengths and the vibration's unit. What only the samples show (NaN or Inf, a flat
+    vibration, a file whose only channel is a pulse train) is left to the reading of the analysis.
+    A text format (CSV, UFF) has no header of its shapes: it is parsed whole, as by :func:`read_file`;
+    so is a gzip-compressed file (its decompressed size is the limit's)."""
+    options = options or ReadOptions()
+    return _with_raw(fh, name, options, lambda raw: _header(raw, options))
+
+
+def _with_raw(fh: IO[bytes], name: str, options: ReadOptions, then: Callable[[RawRecord], T]) -> T:
+    """``then`` of the file's RawRecord (sniffed, dispatched to its reader), the RawRecord closed after."""
     label = name or "the upload"
     size = fh.seek(0, io.SEEK_END)
     fh.seek(0)
@@ -114,18 +153,15 @@ def read_file(fh: IO[bytes], name: str = "", options: ReadOptions | None = None)
         stream = io.BufferedReader(_Inflating(fh, options.max_bytes, label))
         head = stream.peek(512)[:512]
         if _is_text(head):
-            raw = _dispatch(stream, head, fmt_name, options)
-        else:
-            with tempfile.TemporaryFile(prefix="gearwatch-gunzip-") as tmp:
-                shutil.copyfileobj(stream, tmp, 1 << 20)
-                tmp.seek(0)
-                raw = _dispatch(tmp, head, fmt_name, options)
-                return _to_recording(raw, options)
-        return _to_recording(raw, options)
+            return _closed_after(_dispatch(stream, head, fmt_name, options), then)
+        with tempfile.TemporaryFile(prefix="gearwatch-gunzip-") as tmp:
+            shutil.copyfileobj(stream, tmp, 1 << 20)
+            tmp.seek(0)
+            return _closed_after(_dispatch(tmp, head, fmt_name, options), then)
     fh.seek(0)
     head = fh.read(512)
     fh.seek(0)
-    return _to_recording(_dispatch(fh, head, fmt_name, options), options)
+    return _closed_after(_dispatch(fh, head, fmt_name, options), then)
 
 
 class _Inflating(io.RawIOBase):
@@ -212,15 +248,16 @@ def _select(raw: RawRecord, options: ReadOptions) -> tuple[list[Column], dict[st
     return [cols[i] for i in chosen], meta
 
 
-def _to_recording(raw: RawRecord, options: ReadOptions) -> Recording:
+def _closed_after(raw: RawRecord, then: Callable[[RawRecord], T]) -> T:
     try:
-        return _recording(raw, options)
+        return then(raw)
     finally:
         if raw.close is not None:
             raw.close()
 
 
-def _recording(raw: RawRecord, options: ReadOptions) -> Recording:
+def _rate(raw: RawRecord, options: ReadOptions) -> tuple[float, str]:
+    """The record's sampling rate and where it came from (``file`` or ``given``), checked."""
     fs, fs_source = raw.fs_hz, "file"
     if options.fs_hz is not None:
         if raw.fs_hz is not None and not options.force_fs and not math.isclose(raw.fs_hz, options.fs_hz, rel_tol=FS_AGREE):
@@ -241,6 +278,60 @@ def _recording(raw: RawRecord, options: ReadOptions) -> Recording:
         raise UnreadableRecord(f"fs={fs!r} ({source}) is outside its bounds: fs must be from {lo:g} to {hi:g} Hz{field}")
     if not raw.channels:
         raise UnreadableRecord(f"the {raw.fmt} record holds no channel")
+    return fs, fs_source
+
+
+def _in_m_s2(data: np.ndarray, options: ReadOptions, column: Column) -> tuple[np.ndarray, dict[str, str]]:
+    """The vibration ``data`` of ``column`` in m/s^2 (float64), and the reading's unit keys."""
+    unit, unit_source, unit_field = vibration_unit(options, column)
+    try:
+        converted = to_m_s2(data.astype(np.float64, copy=False), unit, options.sensitivity_v_per_m_s2)
+    except DSPError as exc:
+        if unit_source != "file":
+            raise UnreadableRecord(str(exc)) from None
+        raise UnreadableRecord(f"the file's header gives the vibration's unit in {unit_field}: {exc}; or give the "
+                               "record's unit (--unit on the command line, the form field unit in the API)") from None
+    return converted, {"unit": unit, "unit_source": unit_source, **({"unit_field": unit_field} if unit_field else {})}
+
+
+def _header(raw: RawRecord, options: ReadOptions) -> RecordHeader:
+    """:func:`probe_file` of a dispatched file: :func:`_recording`'s checks up to the samples."""
+    fs, fs_source = _rate(raw, options)
+    columns, metadata = _select(raw, options)
+    names = [c.name for c in columns]
+    if "channels_not_read" in metadata:  # _select kept the vibration first, then the tacho
+        v, t = 0, 1 if len(columns) > 1 else None
+    else:
+        try:
+            v = None if options.vibration is None else channel_index(names, options.vibration, "vibration")
+            t = None if options.tacho is None else channel_index(names, options.tacho, "tacho")
+        except UnknownChannel as exc:
+            raise ChannelNotFound(str(exc)) from None
+        if v is not None and v == t:
+            raise UnreadableRecord(f"channel {names[v]!r} cannot be both the vibration and the tacho")
+        if v is None and t is not None:  # the vibration is the first other channel
+            v = next((i for i in range(len(columns)) if i != t), None)
+            if v is None:
+                raise UnreadableRecord("the only channel is a pulse train (a tacho): give a file with a vibration channel")
+        elif v is None and len(columns) == 1:
+            v = 0  # or a pulse train alone, which its samples show
+    lengths = sorted({c.size for c in columns})
+    if len(lengths) > 1:
+        raise UnreadableRecord(f"channels have different lengths {lengths}: give equally long channels")
+    if lengths[0] < MIN_SAMPLES:
+        raise UnreadableRecord(f"the record's channels have {lengths[0]} sample(s): a record needs thousands")
+    reading = {"fs_source": fs_source, **({"fs_field": raw.fs_field} if raw.fs_field else {})}
+    # the unit: the vibration column's, or the one all the columns that may be the vibration share
+    # (a WAV's, the user's or the sensor's); columns of other units wait for the samples to say which
+    candidates = [columns[v]] if v is not None else [c for i, c in enumerate(columns) if i != t]
+    if len({vibration_unit(options, c) for c in candidates}) == 1:
+        reading.update(_in_m_s2(np.zeros(1), options, candidates[0])[1])
+    return RecordHeader(fs, lengths[0], tuple(names), None if v is None else names[v], None if t is None else names[t],
+                        reading)
+
+
+def _recording(raw: RawRecord, options: ReadOptions) -> Recording:
+    fs, fs_source = _rate(raw, options)
     columns, metadata = _select(raw, options)
     # a reader or _select that left channels out kept the vibration first, then the tacho
     selected = "channels_not_read" in metadata
@@ -258,19 +349,12 @@ def _recording(raw: RawRecord, options: ReadOptions) -> Recording:
         rec = build_recording(fs, channels, vibration=0 if selected else options.vibration,
                               tacho=(1 if len(columns) > 1 else None) if selected else options.tacho,
                               metadata=metadata)
-        unit, unit_source, unit_field = vibration_unit(options, columns[rec.vibration])
         vib = rec.channels[rec.vibration]
-        try:
-            # the analysis works in float64; other channels (a tacho) may stay as read
-            converted = to_m_s2(vib.data.astype(np.float64, copy=False), unit, options.sensitivity_v_per_m_s2)
-        except DSPError as exc:
-            if unit_source != "file":
-                raise
-            raise UnreadableRecord(f"the file's header gives the vibration's unit in {unit_field}: {exc}; or give the "
-                                   "record's unit (--unit on the command line, the form field unit in the API)") from None
+        # the analysis works in float64; other channels (a tacho) may stay as read
+        converted, unit_keys = _in_m_s2(vib.data, options, columns[rec.vibration])
         chans = list(rec.channels)
         chans[rec.vibration] = Channel(vib.name, converted, "m/s^2")
-        meta = {**rec.metadata, "unit": unit, "unit_source": unit_source, **({"unit_field": unit_field} if unit_field else {})}
+        meta = {**rec.metadata, **unit_keys}
         rec = Recording(rec.fs_hz, tuple(chans), rec.vibration, rec.tacho, rec.candidates, meta)
     except UnknownChannel as exc:
         raise ChannelNotFound(str(exc)) from None

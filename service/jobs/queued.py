@@ -3,10 +3,13 @@
 twin curve built in the background, :mod:`service.curves.builds`), failures, the sweeper and re-queueing
 failed records.
 
-An accepted upload is checked before anything is stored as far as no analysis is needed: the form
-fields and their bounds, then the file read as the analysis reads it (format from the header,
-declared sizes, the sample budget; an unreadable file is a 4xx). Then its blob is committed and its
-record with ``status = "queued"``, and the id goes on the queue. A worker's job is idempotent: a
+An accepted upload is checked before anything is stored as far as its file's headers decide: the form
+fields and their bounds, then the file's headers as the analysis reads them (format, a damaged
+header, declared sizes against the sample budget, the rate, the named channels, the unit; any of
+them a 4xx), no sample decoded. Then its blob is committed and its record with ``status =
+"queued"``, and the id goes on the queue. What only the samples show (NaN or Inf, a flat
+vibration, a pulse train alone) fails the record in its worker at once (``failed``, ``error`` the
+reader's message, no retry), its raw file kept. A worker's job is idempotent: a
 record no longer ``queued`` (analysed, failed, deleted) is a no-op, and two workers finishing the
 same record store one analysis (the unique ``analyses.record_id``).
 """
@@ -21,13 +24,13 @@ from sqlalchemy import or_, select, update
 from sqlalchemy.exc import IntegrityError
 from sqlalchemy.orm import Session, sessionmaker
 
-from db.models import Analysis, Asset, Record
+from db.models import Analysis, Asset, Baseline, Record
 from dsp.errors import DSPError
 from twin.errors import TwinError
 
 from service.fleet.assets import nominal_operating_point, outside_operating_range
 from service.errors import ServiceError
-from service.ingest.readers import read_file, reading_of
+from service.ingest.readers import probe_file
 from service.monitor import Monitor
 from service.records.calibration import BaselineError, asset_baselines
 from service.records.intake import analysis_job, record_curve
@@ -52,6 +55,8 @@ class Accepted:
     analysis: Analysis | None
     duplicate: bool
     differs: tuple[str, ...] = ()  # as service.records.intake.Stored's
+    #: of a duplicate, the depth it is a calibration baseline at (a new record is none yet)
+    baseline_depth_um: float | None = None
 
 
 def accept_upload(monitor: Monitor, queue: Queue, asset_id: int, form: UploadForm) -> Accepted:
@@ -70,6 +75,8 @@ def accept_upload(monitor: Monitor, queue: Queue, asset_id: int, form: UploadFor
 
 
 def _accept(monitor: Monitor, asset_id: int, form: UploadForm) -> Accepted:
+    """The checks, the blob and the ``queued`` record in one database session (one connection
+    and transaction per upload: the acknowledgement waits for storage, not for round trips)."""
     meta = upload_meta(form)
     meta.check()
     staged = form.staged
@@ -79,26 +86,23 @@ def _accept(monitor: Monitor, asset_id: int, form: UploadForm) -> Accepted:
             meta.check(nominal_operating_point(asset)[1])
         existing = s.scalar(select(Record).where(Record.asset_id == asset_id, Record.content_hash == staged.digest))
         if existing is not None:
-            return Accepted(existing, _analysis(s, existing.id), True, tuple(differs(existing, meta)))
-    outside = outside_operating_range(asset, meta.speed_rpm, meta.torque_nm)
-    if outside is not None and meta.baseline_depth_um is not None:
-        raise BaselineError(f"a calibration baseline needs a twin curve at its operating point: {outside}")
-    # the reader's checks, as the analysis will make them: a file that fails here is a 4xx
-    with open(staged.path, "rb") as fh:
-        rec = read_file(fh, meta.filename, monitor.read_options(asset, meta))
-    channels, vibration = [c.name for c in rec.channels], rec.channels[rec.vibration].name
-    tacho = None if rec.tacho is None else rec.channels[rec.tacho].name
-    fs_hz, samples, reading = rec.fs_hz, rec.samples, reading_of(rec)
-    del rec  # the arrays go before the database work
-    rel = monitor.blobs.commit(staged)
-    now = datetime.now(timezone.utc)
-    with monitor.sessions() as s:
+            return _duplicate(s, existing, meta)
+        outside = outside_operating_range(asset, meta.speed_rpm, meta.torque_nm)
+        if outside is not None and meta.baseline_depth_um is not None:
+            raise BaselineError(f"a calibration baseline needs a twin curve at its operating point: {outside}")
+        # the reader's checks that the file's headers decide (a file that fails them is a 4xx); what
+        # only its samples show fails the record in its analysis, with the reader's message
+        with open(staged.path, "rb") as fh:
+            header = probe_file(fh, meta.filename, monitor.read_options(asset, meta))
+        rel = monitor.blobs.commit(staged)
+        now = datetime.now(timezone.utc)
         record = Record(asset_id=asset_id, recorded_at=meta.recorded_at or now, operating_hours=meta.operating_hours,
                         speed_rpm=meta.speed_rpm, torque_nm=meta.torque_nm,
                         torque_uncertainty_pct=meta.torque_uncertainty_pct, content_hash=staged.digest, blob=rel,
                         filename=meta.filename[:300], original_filename=meta.original_filename,
-                        size_bytes=staged.size, fs_hz=fs_hz, samples=samples, channels=channels, context=meta.context,
-                        read_options={**stored_read_options(meta, vibration, tacho, reading),
+                        size_bytes=staged.size, fs_hz=header.fs_hz, samples=header.samples,
+                        channels=list(header.channels), context=meta.context,
+                        read_options={**stored_read_options(meta, header.vibration, header.tacho, header.reading),
                                       "baseline_depth_um": meta.baseline_depth_um},
                         status="queued", queued_at=now)
         s.add(record)
@@ -110,8 +114,13 @@ def _accept(monitor: Monitor, asset_id: int, form: UploadForm) -> Accepted:
                                                      Record.content_hash == staged.digest))
             if existing is None:
                 raise
-            return Accepted(existing, _analysis(s, existing.id), True, tuple(differs(existing, meta)))
+            return _duplicate(s, existing, meta)
     return Accepted(record, None, False)
+
+
+def _duplicate(s: Session, existing: Record, meta: UploadMeta) -> Accepted:
+    return Accepted(existing, _analysis(s, existing.id), True, tuple(differs(existing, meta)),
+                    s.scalar(select(Baseline.depth_um).where(Baseline.record_id == existing.id)))
 
 
 def _analysis(s: Session, record_id: int) -> Analysis | None:
@@ -165,6 +174,11 @@ def analyse_record(monitor: Monitor, record_id: int) -> str:
             s.rollback()
             return "skipped"
         record.status, record.error = "analysed", None
+        # as the analysis read the file: the channel roles the samples decided (the upload's check
+        # read the headers alone)
+        record.fs_hz, record.samples, record.channels = done.fs_hz, done.samples, done.channels
+        record.read_options = {**(record.read_options or {}), "vibration": done.vibration, "tacho": done.tacho,
+                               "reading": done.reading}
         s.commit()
     if meta.baseline_depth_um is not None and baselines:
         monitor.reestimate(record.asset_id, skip_record=record_id)  # the new baseline recalibrates the others

@@ -126,7 +126,7 @@ def meta_of(record: Record) -> UploadMeta:
                       torque_uncertainty_pct=record.torque_uncertainty_pct, filename=record.filename)
 
 
-def stored_read_options(meta: UploadMeta, vibration: str, tacho: str | None,
+def stored_read_options(meta: UploadMeta, vibration: str | None, tacho: str | None,
                         reading: dict[str, Any]) -> dict[str, Any]:
     """A record's ``read_options``: the form's reading fields (to read its raw file again, as
     :func:`meta_of` does), the channels taken and how the file was read (``reading``:
