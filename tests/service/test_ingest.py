@@ -18,8 +18,11 @@ from service.ingest.readers import (
     RecordTooLarge,
     UnreadableRecord,
     UnsupportedFormat,
+    probe_file,
     read_bytes,
+    read_file,
     read_record,
+    reading_of,
 )
 
 FS = 8000
@@ -102,7 +105,7 @@ def test_npy_npz_mat_hdf5_tdms_uff_and_gzip(tmp_path) -> None:
     assert read_bytes(gzip.compress(raw), "x.wav.gz").fs_hz == FS
 
 
-@pytest.mark.parametrize("make, err, needle", [
+BAD_INPUTS = [
     (lambda: b"", UnreadableRecord, "empty"),
     (lambda: wav_bytes("PCM_16", VIB)[:60], UnreadableRecord, "truncated"),
     (lambda: b"RIFF\x00\x00\x00\x00WAVEjunkjunkjunk", UnreadableRecord, "WAV"),
@@ -114,7 +117,12 @@ def test_npy_npz_mat_hdf5_tdms_uff_and_gzip(tmp_path) -> None:
     (lambda: _npy(np.where(np.arange(100) == 50, np.nan, 1.0)), UnreadableRecord, "NaN"),
     (lambda: _npy(np.zeros(100)), UnreadableRecord, "flat"),
     (lambda: _npy(np.ones(1)), UnreadableRecord, "sample"),
-])
+]
+#: the bad inputs only their samples show (the others, their headers or their text)
+SAMPLES_ONLY = ("NaN", "flat")
+
+
+@pytest.mark.parametrize("make, err, needle", BAD_INPUTS)
 def test_bad_inputs(make, err, needle) -> None:
     with pytest.raises(err, match=needle):
         read_bytes(make(), "upload", ReadOptions(fs_hz=FS))
@@ -144,3 +152,62 @@ def test_missing_and_bad_fs_unknown_channel_and_gzip_bomb() -> None:
     bomb = gzip.compress(b"0" * (8 << 20))
     with pytest.raises(RecordTooLarge, match="decompresses"):
         read_bytes(bomb, "x.csv.gz", ReadOptions(fs_hz=FS, max_bytes=1 << 20))
+
+
+@pytest.mark.parametrize("make, err, needle", BAD_INPUTS)
+def test_probe_refuses_what_the_headers_decide(make, err, needle) -> None:
+    """A queued upload's check (probe_file) refuses as read_file does every bad input that its
+    headers (or its text) show, and lets through only what its samples alone show."""
+    data = make()
+    if needle in SAMPLES_ONLY:
+        header = probe_file(io.BytesIO(data), "upload", ReadOptions(fs_hz=FS))
+        assert (header.fs_hz, header.samples, header.channels) == (FS, 100, ("ch0",))
+        with pytest.raises(err, match=needle):
+            read_bytes(data, "upload", ReadOptions(fs_hz=FS))
+    else:
+        with pytest.raises(err, match=needle):
+            probe_file(io.BytesIO(data), "upload", ReadOptions(fs_hz=FS))
+
+
+def _formats(tmp_path) -> dict[str, bytes]:
+    """The same vibration and tacho in the formats whose headers declare their shapes, and a CSV."""
+    from nptdms import ChannelObject, TdmsWriter
+
+    two = np.column_stack([0.5 * VIB, TACHO / 10])
+    out = {"r.wav": wav_bytes("PCM_24", two), "r.wav.gz": gzip.compress(wav_bytes("FLOAT", two)),
+           "r.csv": ("time_s,acc,tacho\n" + "\n".join(f"{t:.6f},{v:.6f},{k}" for t, v, k in zip(T, VIB, TACHO))).encode(),
+           "r.npy": _npy(np.column_stack([VIB, TACHO])), "r.mat": _mat({"acc": VIB[:, None], "fs": float(FS)})}
+    buf = io.BytesIO()
+    np.savez(buf, vibration=VIB, tacho=TACHO, fs=np.float64(FS))
+    out["r.npz"] = buf.getvalue()
+    tdms = tmp_path / "x.tdms"
+    with TdmsWriter(tdms) as w:
+        w.write_segment([ChannelObject("g", "acc", VIB, properties={"wf_increment": 1 / FS, "unit_string": "g"}),
+                         ChannelObject("g", "tacho", TACHO, properties={"wf_increment": 1 / FS, "unit_string": "V"})])
+    out["r.tdms"] = tdms.read_bytes()
+    return out
+
+
+@pytest.mark.parametrize("given", [{}, {"tacho": 1}, {"vibration": 0}, {"vibration": 0, "tacho": 1}, {"unit": "g"}])
+def test_probe_agrees_with_the_reading(tmp_path, given) -> None:
+    """What probe_file says of a good record is what read_file finds: the rate, the length, the
+    channels, the roles and the reading keys it could decide without the samples (the tacho of
+    unnamed channels and a unit that differs between the candidate columns it leaves open)."""
+    for name, data in _formats(tmp_path).items():
+        options = ReadOptions(fs_hz=FS, **given)  # the rate the files carry, or the npy's
+        try:
+            rec = read_file(io.BytesIO(data), name, options)
+        except ChannelNotFound:  # a tacho index of a one-channel file: refused by both
+            with pytest.raises(ChannelNotFound):
+                probe_file(io.BytesIO(data), name, options)
+            continue
+        header = probe_file(io.BytesIO(data), name, options)
+        names = tuple(c.name for c in rec.channels)
+        assert (header.fs_hz, header.samples, header.channels) == (rec.fs_hz, rec.samples, names), name
+        assert header.vibration in (None, names[rec.vibration]), name
+        assert header.tacho in (None, None if rec.tacho is None else names[rec.tacho]), name
+        assert header.reading.items() <= reading_of(rec).items(), name
+        assert {"fs_source", "unit_source"} <= header.reading.keys() or name == "r.tdms", name
+        if "tacho" in given or len(names) == 1:
+            assert (header.vibration, header.tacho) == (names[rec.vibration], names[rec.tacho] if rec.tacho is not None
+                                                         else None), name
