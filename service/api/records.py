@@ -319,8 +319,9 @@ async def upload_record(asset_id: DbInt, request: Request, monitor: MonitorDep,
     with the stored record and its analysis. The body is streamed into the staging area as it
     arrives; the analysis and the database work run off the event loop. A key runs at most
     ``GEARWATCH_MAX_UPLOADS_PER_KEY`` uploads at once (429 with Retry-After beyond). In queued mode
-    (``GEARWATCH_QUEUE_URL``) every check that needs no analysis runs first (4xx, nothing stored);
-    the record is then stored ``queued``, its analysis put on the job queue, and the answer is 202
+    (``GEARWATCH_QUEUE_URL``) every check that the form and the file's headers decide runs first
+    (4xx, nothing stored; what only the samples show fails the record in its job, ``error`` saying
+    why); the record is then stored ``queued``, its analysis put on the job queue, and the answer is 202
     with ``Location`` to poll (or 201 with ``?wait=``, when the analysis ends in time)."""
     limit = monitor.settings.max_upload_bytes
     queue = getattr(request.app.state, "queue", None)
