@@ -22,6 +22,19 @@ database's growth (PostgreSQL's table and index sizes) and the blob bytes. ``--r
 
     .venv/bin/python benchmarks/bench_scale.py --stores --quick --record-s 30 --fs 25600
 
+Analysed records per second per worker core (``--per-core``, the figure docs/scaling.md sizes the
+workers by): distinct 30 s, 25.6 kHz records (``--record-s``, ``--fs``) of the paper's gearbox, with
+a tacho (vibration + tacho WAV) and without (the same vibration alone), accepted as queued mode
+accepts them and analysed by the queue worker's job (``service.jobs.queued.analyse_record``: the raw
+file read from the blob store, the analysis against the built twin curve, the analysis, views and
+rollups stored in PostgreSQL) in this process, the analysis in the job's own thread
+(``GEARWATCH_ANALYSIS_WORKERS=0``): one core's work, measured as the process's CPU seconds per job
+(PostgreSQL's own CPU, a few ms per record, is not in it). Baseline in the same run, interleaved:
+the least a worker does per record, the file read and one rfft of its vibration. ``--records`` of
+each kind; the kinds alternate against machine noise:
+
+    nice -n 10 .venv/bin/python benchmarks/bench_scale.py --per-core --records 8 --record-s 30 --fs 25600
+
 The database is one created for the run on the machine's PostgreSQL (127.0.0.1:5432), the Redis one
 the benchmark starts on a free port. Writes its section(s) of benchmarks/RESULTS.md.
 """
@@ -47,7 +60,7 @@ from sqlalchemy import select  # noqa: E402
 
 from benchmarks._results import write_section  # noqa: E402
 from db.migrate import upgrade  # noqa: E402
-from db.models import Analysis, Record  # noqa: E402
+from db.models import Analysis  # noqa: E402
 from db.session import make_engine, session_factory  # noqa: E402
 from service.access.keys import create_key  # noqa: E402
 from service.jobs.queue import ANALYSE, Queue  # noqa: E402
@@ -194,6 +207,85 @@ def queue_overhead(cluster: Cluster, settings: Settings, record_id: int, n: int 
     return statistics.median(samples)
 
 
+def per_core(db_url: str, redis_url: str, folder: Path, records: int, record_s: float, fs: float) -> dict:
+    """CPU seconds per worker job with and without a tacho, and of the read-plus-rfft baseline,
+    per record (module docstring); their medians and all samples."""
+    import io
+
+    import numpy as np
+    from scipy.io import wavfile
+
+    from service.curves.keys import asset_context
+    from service.fleet import assets as asset_logic
+    from service.ingest.readers import read_file
+    from service.jobs import queued as jobs
+    from service.monitor import Monitor
+    from service.uploads import UploadForm
+
+    cache = Path(os.environ.get("GEARWATCH_CACHE_DIR", Path(__file__).resolve().parents[1] / "build" / "bench-cache"))
+    settings = Settings(data_dir=folder / "data", cache_dir=cache, database_url=db_url, queue_url=redis_url,
+                        queue_namespace=f"bench-{uuid.uuid4().hex[:6]}", analysis_workers=0)
+    upgrade(db_url)
+    sessions = session_factory(make_engine(db_url))
+    with sessions() as s:
+        asset = asset_logic.create_asset(s, name="per-core", preset=PRESET)
+    monitor = Monitor(settings, sessions)
+    queue = Queue.of(settings)
+    monitor.curve(asset_context(asset))  # built (or read from the cache) before the timing
+
+    def without_tacho(wav: bytes) -> bytes:
+        rate, data = wavfile.read(io.BytesIO(wav))
+        buf = io.BytesIO()
+        wavfile.write(buf, rate, np.ascontiguousarray(data[:, 0]))
+        return buf.getvalue()
+
+    base = synthetic_wav(4.0, 1, duration_s=record_s, fs=fs)
+    cpu: dict[str, list[float]] = {"with tacho": [], "without tacho": [], "read + one rfft": []}
+    try:
+        for i in range(records + 1):  # the first of each kind warms up (imports, caches)
+            wav = variant(base, 30_000 + i)
+            for kind, blob in (("with tacho", wav), ("without tacho", without_tacho(wav))):
+                form = UploadForm(monitor.blobs.stage_bytes(blob, settings.max_upload_bytes), "r.wav", {})
+                record_id = jobs.accept_upload(monitor, queue, asset.id, form).record.id
+                t0 = time.process_time()
+                outcome = jobs.analyse_record(monitor, record_id)
+                if i:
+                    cpu[kind].append(time.process_time() - t0)
+                assert outcome == "analysed", outcome
+                with sessions() as s:  # against the twin curve, as a worker's job at the asset's operating point
+                    depth = s.scalar(select(Analysis.wear_depth_um).where(Analysis.record_id == record_id))
+                assert depth is not None, f"record {record_id} was analysed without its twin curve"
+            t0 = time.process_time()
+            rec = read_file(io.BytesIO(wav), "r.wav")
+            np.fft.rfft(rec.vibration_signal)
+            if i:
+                cpu["read + one rfft"].append(time.process_time() - t0)
+    finally:
+        queue.close()
+        monitor.close()
+        sessions.kw["bind"].dispose()
+    return {k: {"median_s": statistics.median(v), "samples_s": v} for k, v in cpu.items()}
+
+
+def write_per_core(result: dict, command: str, records: int, record_s: float, fs: float, load: tuple) -> None:
+    base = result["read + one rfft"]["median_s"]
+    rows = [f"| {kind} | {1 / r['median_s']:.2f} | {r['median_s'] * 1000:.0f} | {r['median_s'] / base:.0f} | "
+            f"{min(r['samples_s']) * 1000:.0f}-{max(r['samples_s']) * 1000:.0f} |" for kind, r in result.items()]
+    body = "\n".join([
+        f"Command: {command}", "",
+        f"{records} distinct {record_s:g} s records at {fs:g} Hz of each kind (the paper's stage 1, 4 um worn), "
+        "each accepted as queued mode does and analysed by the queue worker's job in one thread "
+        "(`service.jobs.queued.analyse_record`: blob read, analysis against the built twin curve, analysis, views "
+        "and rollups stored in PostgreSQL); CPU seconds of the process per job (PostgreSQL's own CPU not "
+        f"included). Machine load average {load[0]:.1f} before, {load[1]:.1f} after (2 cores shared).", "",
+        "| per record | **records/s per worker core** | CPU ms (median) | x the baseline | CPU ms (range) |",
+        "|---|---|---|---|---|", *rows, "",
+        "The baseline (the least a worker does with a record: read it, one rfft of its vibration) in the same run, "
+        "interleaved. docs/scaling.md sizes the workers from the two figures."])
+    write_section("Scale-out: analysed records per worker core (bench_scale.py --per-core)", body)
+    print(body)
+
+
 def _with_database(fn):
     made = shared_postgres_database(PG_ADMIN)
     if made is None:
@@ -214,11 +306,26 @@ def main() -> None:
     ap.add_argument("--clients", type=int, default=4)
     ap.add_argument("--stores", action="store_true", help="the blob stores too: directory and S3, queued, 1 worker")
     ap.add_argument("--quick", action="store_true", help="only the store modes, 6 uploads by 2 clients")
+    ap.add_argument("--per-core", action="store_true", help="only the analysed records per second per worker core")
+    ap.add_argument("--records", type=int, default=8, help="records of each kind for --per-core")
     ap.add_argument("--record-s", type=float, default=2.0, help="seconds per record")
     ap.add_argument("--fs", type=float, default=12800.0, help="sampling rate of the records, Hz")
     args = ap.parse_args()
     if args.quick:
         args.stores, args.uploads, args.clients = True, 6, 2
+    if args.per_core:
+        load0 = os.getloadavg()
+        with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmp:
+            redis = RedisServer.start(Path(tmp))
+            try:
+                result = _with_database(lambda db: per_core(db, redis.url, Path(tmp), args.records, args.record_s,
+                                                            args.fs))
+            finally:
+                redis.stop()
+        write_per_core(result, f"`nice -n 10 .venv/bin/python benchmarks/bench_scale.py --per-core --records "
+                       f"{args.records} --record-s {args.record_s:g} --fs {args.fs:g}`", args.records, args.record_s,
+                       args.fs, (load0[0], os.getloadavg()[0]))
+        return
     with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmp:
         root = Path(tmp)
         redis = RedisServer.start(root)
