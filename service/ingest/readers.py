@@ -17,6 +17,10 @@ A CSV is parsed as a stream of rows that stops at the budget; decompression (gzi
 MAT zlib elements, HDF5 filters) never produces more than the declared, budgeted arrays. An HDF5
 file (and so MAT v7.3) that refers to data outside itself is refused before any data is read.
 
+What the headers decide is also checked on its own, without a sample read (:func:`probe_file`,
+queued mode's acknowledgement of an upload): the same sniffing, readers, rate, budget and channel
+checks as :func:`read_file`, one code path up to the samples.
+
 This module is the front door (the names of ``__all__``): it sniffs the format, hands the file to
 its reader (:mod:`service.ingest.structured_formats`, :mod:`service.ingest.delimited_text`),
 picks the channels within the budget and builds the Recording; what the readers share, the errors
@@ -32,9 +36,9 @@ import re
 import shutil
 import tempfile
 import zlib
-from pathlib import Path
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import IO, Any, TypeVar
 
 import numpy as np
