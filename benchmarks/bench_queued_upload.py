@@ -17,6 +17,12 @@ gearbox.
 Throughput (uploads/s, median of the rounds), latency percentiles (all rounds pooled); target:
 queued >= 0.6 x the bare endpoint's throughput, its p99 <= 1.5 x the bare endpoint's.
 
+Before the rounds, the split of the acknowledgement's work, in this process, one upload at a time
+(medians over ``--split`` records): staging and hashing the body (what the bare endpoint does), the
+record's check as it was (``read_file``: every sample decoded, the roles found from them) and as it
+is (``probe_file``: the headers), committing the blob (fsync, rename, fsync of the folder) and the
+whole of ``accept_upload`` after the staging (the check, the commit, the database and the enqueue).
+
     nice -n 10 .venv/bin/python benchmarks/bench_queued_upload.py --rounds 3 --uploads-per-client 3 [--main-src DIR]
 """
 
@@ -99,6 +105,47 @@ def queued_endpoint(tmp: Path, redis_url: str, label: str) -> tuple[dict[str, st
     return env, f"/api/v1/assets/{asset.id}/records", key
 
 
+def split(env: dict[str, str], asset_id: int, records: list[bytes]) -> dict[str, float]:
+    """Median ms of each step of the acknowledgement (module docstring), on the endpoint's database,
+    blob store and queue."""
+    import io
+    import statistics
+
+    from service.ingest.readers import probe_file, read_file
+    from service.jobs.queued import accept_upload
+    from service.jobs.queue import Queue
+    from service.monitor import Monitor
+    from service.settings import Settings
+    from service.uploads import UploadForm
+
+    settings = Settings(**{k.removeprefix("GEARWATCH_").lower(): v for k, v in env.items()})
+    engine = make_engine(settings.database)
+    monitor = Monitor(settings, session_factory(engine))
+    queue = Queue.of(settings)
+    steps: dict[str, list[float]] = {}
+
+    def timed(name: str, fn):
+        t0 = time.perf_counter()
+        out = fn()
+        steps.setdefault(name, []).append((time.perf_counter() - t0) * 1000)
+        return out
+
+    try:
+        for body in records:
+            staged = timed("stage and hash the body", lambda: monitor.blobs.stage_bytes(body, settings.max_upload_bytes))
+            timed("check: read_file (every sample, as before)", lambda: read_file(io.BytesIO(body), "r.wav"))
+            timed("check: probe_file (the headers, now)", lambda: probe_file(io.BytesIO(body), "r.wav"))
+            timed("accept_upload after the staging (check, blob, database, enqueue)",
+                  lambda: accept_upload(monitor, queue, asset_id, UploadForm(staged, "r.wav", {})))
+            again = monitor.blobs.stage_bytes(body[:-8] + b"\x00" * 8, settings.max_upload_bytes)
+            timed("of which: commit the blob (fsync, rename, fsync the folder)", lambda: monitor.blobs.commit(again))
+    finally:
+        queue.close()
+        monitor.close()
+        engine.dispose()
+    return {k: statistics.median(v) for k, v in steps.items()}
+
+
 def drop(db_url: str) -> None:
     import sqlalchemy as sa
 
@@ -113,6 +160,7 @@ def main() -> None:
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--uploads-per-client", type=int, default=3)
     ap.add_argument("--main-src", type=Path, default=None, help="another tree (git archive), its queued mode beside")
+    ap.add_argument("--split", type=int, default=8, help="records for the split of the acknowledgement's work")
     args = ap.parse_args()
     n = CLIENTS * args.uploads_per_client
     base = synthetic_wav(4.0, 1, duration_s=30.0, fs=25600.0)
@@ -127,6 +175,7 @@ def main() -> None:
     try:
         queued_env, path, key = queued_endpoint(tmp, redis.url, "queued")
         envs.append(queued_env)
+        steps = split(queued_env, int(path.split("/")[-2]), [variant(base, 90_000 + i) for i in range(args.split)])
         endpoints = [("bare", "_bare_store_app:app", Path(__file__).parent, False, "/upload", {},
                       {"GEARWATCH_DATA_DIR": str(tmp / "bare")}, 201),
                      ("queued", "service.app:create_app", ROOT, True, path, {"X-API-Key": key}, queued_env, 202)]
@@ -180,7 +229,14 @@ def main() -> None:
             f"Machine load average {load0[0]:.1f} before, {load1[0]:.1f} after (2 cores shared with other "
             "agents' work). Throughput: median of the rounds; latency: all rounds pooled.\n\n"
             "| endpoint | uploads/s | p50 ms | p95 ms | p99 ms | failures |\n|---|---|---|---|---|---|\n"
-            + "\n".join(rows) + "\n\n" + "\n".join(summary) + "\n")
+            + "\n".join(rows) + "\n\n" + "\n".join(summary) + "\n\n"
+            f"Where the acknowledgement's time goes (in-process, one upload at a time, median of {args.split} records, "
+            "the same database, blob store and queue; ms):\n\n| step | ms |\n|---|---|\n"
+            + "\n".join(f"| {k} | {v:.1f} |" for k, v in steps.items()) + "\n\n"
+            "The check was the one step of the acknowledgement that did CPU work beyond the bare endpoint's: it now "
+            "reads the headers alone (format, declared sizes, budget, rate, channels, unit); the samples are read by "
+            "the worker's job, which reads them anyway. The database work is one session (one connection, one "
+            "transaction) per upload instead of three.\n")
     write_section("Service: queued upload at the speed of storage (bench_queued_upload.py)", body)
     print(body)
 
