@@ -192,7 +192,8 @@ def main() -> None:
             load(servers[name][1], upath, bodies[:n], headers, ok)  # warm-up round
         for r in range(args.rounds):
             chunk = bodies[(r + 1) * n:(r + 2) * n]
-            for name, _, _, _, upath, headers, _, ok in endpoints:
+            # the order alternates, so that no endpoint always follows the same one
+            for name, _, _, _, upath, headers, _, ok in (endpoints if r % 2 == 0 else endpoints[::-1]):
                 wall, lat, fail = load(servers[name][1], upath, chunk, headers, ok)
                 walls[name].append(wall)
                 lats[name] += lat
@@ -223,7 +224,8 @@ def main() -> None:
     cmd = (f"`nice -n 10 .venv/bin/python benchmarks/bench_queued_upload.py --rounds {args.rounds} "
            f"--uploads-per-client {args.uploads_per_client}{' --main-src DIR' if args.main_src else ''}`")
     body = (f"Command: {cmd}. Distinct 30 s, 25.6 kHz float32 WAV records ({len(base) / 1e6:.1f} MB, vibration + "
-            f"tacho), {args.rounds} interleaved rounds of {n} uploads per endpoint after a warm-up round, {CLIENTS} "
+            f"tacho), {args.rounds} interleaved rounds (in alternating order) of {n} uploads per endpoint after a "
+            f"warm-up round, {CLIENTS} "
             "concurrent clients (threads of the benchmark, on the same machine), one uvicorn worker per endpoint on "
             "loopback; queued mode on PostgreSQL (127.0.0.1) and a Redis of its own, no queue worker running. "
             f"Machine load average {load0[0]:.1f} before, {load1[0]:.1f} after (2 cores shared with other "
