@@ -1,8 +1,8 @@
 """Benchmark: queued mode's upload, acknowledged at the speed of storage.
 
 One uvicorn process (one worker, loopback) per endpoint, the same 8 concurrent clients (threads of
-this process, httpx) and the same rounds, interleaved between the endpoints against machine noise;
-each upload a distinct 30 s, 25.6 kHz float32 WAV (vibration + tacho, 6.1 MB) of the paper's
+this process, httpx) and the same rounds, interleaved between the endpoints against machine noise
+(in alternating order); each upload a distinct 30 s, 25.6 kHz float32 WAV (vibration + tacho, 6.1 MB) of the paper's
 gearbox.
 
 - **bare**: an endpoint that only streams the upload to disk and hashes it
