@@ -169,10 +169,10 @@ def test_queue_worker_job_keeps_the_memory_ceiling(settings, keys, asset) -> Non
             ids.append(queued._accept(monitor, asset["id"], UploadForm(staged, name, fields)).record.id)
         big, ok = ids
         with pytest.raises(RecordTooLarge, match="GEARWATCH_ANALYSIS_MEMORY_BYTES") as raised:
-            queued.analyse_record(monitor, big, lambda: None)
+            queued.analyse_record(monitor, big)
         assert queued.is_input_error(raised.value)
         assert queued.note_failure(monitor.sessions, big, raised.value, 3, final=True)
-        assert queued.analyse_record(monitor, ok, lambda: None) == "analysed"
+        assert queued.analyse_record(monitor, ok) == "analysed"
         with monitor.sessions() as s:
             assert s.get(Record, big).status == "failed" and "GEARWATCH_ANALYSIS_MEMORY_BYTES" in s.get(Record, big).error
             assert s.get(Record, ok).status == "analysed"
