@@ -276,10 +276,8 @@ def _store_upload(monitor: Monitor, metrics: Any, asset_id: int, form: UploadFor
 
 def _accept_upload(monitor: Monitor, queue: Any, asset_id: int, form: UploadForm) -> tuple[dict[str, Any], bool]:
     accepted = accept_upload(monitor, queue, asset_id, form)
-    with monitor.sessions() as s:
-        baseline = _baseline_of(s, accepted.record.id)
-    return (_with_analysis(accepted.record, accepted.analysis, baseline, accepted.duplicate, accepted.differs),
-            accepted.duplicate)
+    return (_with_analysis(accepted.record, accepted.analysis, accepted.baseline_depth_um, accepted.duplicate,
+                           accepted.differs), accepted.duplicate)
 
 
 def _record_now(monitor: Monitor, record_id: int) -> dict[str, Any] | None:
@@ -321,8 +319,9 @@ async def upload_record(asset_id: DbInt, request: Request, monitor: MonitorDep,
     with the stored record and its analysis. The body is streamed into the staging area as it
     arrives; the analysis and the database work run off the event loop. A key runs at most
     ``GEARWATCH_MAX_UPLOADS_PER_KEY`` uploads at once (429 with Retry-After beyond). In queued mode
-    (``GEARWATCH_QUEUE_URL``) every check that needs no analysis runs first (4xx, nothing stored);
-    the record is then stored ``queued``, its analysis put on the job queue, and the answer is 202
+    (``GEARWATCH_QUEUE_URL``) every check that the form and the file's headers decide runs first
+    (4xx, nothing stored; what only the samples show fails the record in its job, ``error`` saying
+    why); the record is then stored ``queued``, its analysis put on the job queue, and the answer is 202
     with ``Location`` to poll (or 201 with ``?wait=``, when the analysis ends in time)."""
     limit = monitor.settings.max_upload_bytes
     queue = getattr(request.app.state, "queue", None)
