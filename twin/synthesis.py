@@ -8,7 +8,9 @@ stages' meshes and broadband noise, with a once-per-revolution tachometer on the
 Randomness only through explicit generators: ``path_seed`` draws the transfer path (a function of
 frequency, :func:`transfer_path`, and the other meshes' levels), so a baseline and a later record on
 the same machine share it, also at another speed, where the harmonics read it at other frequencies;
-``seed`` draws only the noise and the speed fluctuation.
+``seed`` draws only the noise and the speed fluctuation. Several sensors of one machine (one
+period per position, from one dynamic solution) share the shaft's speed and each has a transfer
+path and noise of its own (the streams of channel 0 are those of a one-sensor record).
 """
 
 from __future__ import annotations
@@ -89,19 +91,26 @@ class SyntheticRecord:
     seed: int
     path_seed: int
     path_gains: NDArray[np.float64]  # |path| at the mesh harmonics 1..64 (or fewer, below Nyquist)
+    #: the second and later sensors' channels (m/s^2), each through its own path
+    more_vibration: tuple[NDArray[np.float32], ...] = ()
 
     @property
     def duration_s(self) -> float:
         return self.vibration.size / self.fs_hz
 
 
-def transfer_path(frequency_hz: NDArray[np.float64], path_seed: int) -> NDArray[np.complex128]:
+def _stream(seed: int, stream: int, channel: int) -> np.random.Generator:
+    """The random stream ``stream`` of ``seed`` for sensor ``channel`` (channel 0: the one-sensor stream)."""
+    return np.random.default_rng([seed, stream] if channel == 0 else [seed, stream, channel])
+
+
+def transfer_path(frequency_hz: NDArray[np.float64], path_seed: int, channel: int = 0) -> NDArray[np.complex128]:
     """The transfer path from mesh to sensor at ``frequency_hz``: smooth in frequency, as a structure
     is, with a few resonances (unit-gain single-degree-of-freedom responses, frequencies
     log-uniform over ``PATH_RESONANCE_BAND_HZ``) on a random ripple of sigma ``PATH_GAIN_SIGMA`` in
     log gain over log frequency. Normalised to a median gain of 1 over 100 Hz-10 kHz, so ``gain``
     of :class:`SynthesisSpec` sets the level."""
-    rng = np.random.default_rng([path_seed, 3])
+    rng = _stream(path_seed, 3, channel)
     f = np.asarray(frequency_hz, dtype=float)
     lo, hi = PATH_RESONANCE_BAND_HZ
     fr = np.exp(rng.uniform(math.log(lo), math.log(hi), PATH_RESONANCES))
@@ -147,18 +156,19 @@ def synthesize(
     periods: int = 1,
 ) -> SyntheticRecord:
     """A record of the sensor signal ``sensor_period_m_s2`` (one mesh period, equally spaced samples
-    of the steady response) on a shaft turning at ``shaft_hz`` with ``mesh_order`` teeth.
-    ``periods`` > 1: the signal spans that many mesh periods from the tacho's zero (imperfect gears,
-    :mod:`twin.imperfections`); the path treats each line as the mesh harmonic nearest to it."""
+    of the steady response; (sensors, samples) for several sensors) on a shaft turning at
+    ``shaft_hz`` with ``mesh_order`` teeth. ``periods`` > 1: the signal spans that many mesh periods
+    from the tacho's zero (imperfect gears, :mod:`twin.imperfections`); the path treats each line as
+    the mesh harmonic nearest to it."""
     period = np.asarray(sensor_period_m_s2, dtype=float)
-    if period.ndim != 1 or period.size < 8 or not np.all(np.isfinite(period)):
-        raise SpecError("sensor_period_m_s2", period.shape, "must be a finite 1-D period of >= 8 samples")
+    rows = period if period.ndim == 2 else period[None]
+    if period.ndim not in (1, 2) or rows.shape[0] < 1 or rows.shape[1] < 8 or not np.all(np.isfinite(rows)):
+        raise SpecError("sensor_period_m_s2", period.shape, "must be finite periods of >= 8 samples, 1-D or (sensors, samples)")
     if not (math.isfinite(shaft_hz) and shaft_hz > 0):
         raise SpecError("shaft_hz", shaft_hz, "must be > 0")
     n = int(round(spec.duration_s * spec.fs_hz))
     if n < 16:
         raise SpecError("duration_s", spec.duration_s, "gives fewer than 16 samples at this fs")
-    path_rng = np.random.default_rng([spec.path_seed, 1])
     rng = np.random.default_rng([spec.seed, 2])
     t = np.arange(n) / spec.fs_hz
     rel = _speed_profile(t, spec, rng)
@@ -169,31 +179,16 @@ def synthesize(
     mesh_hz_max = shaft_hz * mesh_order * float(rel.max())
     if isinstance(periods, bool) or not isinstance(periods, int) or periods < 1:
         raise SpecError("periods", periods, "must be an integer >= 1")
-    k_max = int(min(period.size // 2 - 1, math.floor(0.5 * spec.fs_hz / mesh_hz_max * periods * 0.98)))
+    k_max = int(min(rows.shape[1] // 2 - 1, math.floor(0.5 * spec.fs_hz / mesh_hz_max * periods * 0.98)))
     if k_max < 1:
         raise SpecError("fs_hz", spec.fs_hz, f"is below twice the mesh frequency ({mesh_hz_max:.1f} Hz)")
-    coeff = np.fft.rfft(period - period.mean()) / period.size
-    k = np.arange(1, k_max + 1)
-    # each line at its own frequency through the path (a span of several periods has lines between
-    # the mesh harmonics); the path at the mean speed, which the record's slow wander barely moves
-    path = spec.gain * transfer_path(k * shaft_hz * mesh_order / periods, spec.path_seed)
-    # the path-shaped period, band-limited below Nyquist, read at the instantaneous mesh phase
-    shaped = np.zeros(period.size // 2 + 1, dtype=complex)
-    shaped[k] = coeff[k] * path
-    table = np.fft.irfft(shaped * period.size, n=period.size)
     # a span of several mesh periods starts at the first tacho edge a trigger can see (revolution 1;
     # the edge at t = 0 has no low level before it), so the tooth count starts there
-    mesh_phase = np.mod((revs - 1 if periods > 1 else revs) * mesh_order / periods, 1.0) * period.size
-    i0 = mesh_phase.astype(np.int64) % period.size
-    frac = mesh_phase - np.floor(mesh_phase)
-    signal = table[i0] * (1 - frac) + table[(i0 + 1) % period.size] * frac
-    h1 = 2 * abs(shaped[periods])
-    for order in spec.other_mesh_orders:
-        if order * shaft_hz * float(rel.max()) < 0.5 * spec.fs_hz:
-            level = spec.other_mesh_level * h1 * math.exp(PATH_GAIN_SIGMA * path_rng.standard_normal())
-            signal = signal + level * np.cos(2 * np.pi * order * revs + path_rng.uniform(0, 2 * np.pi))
-    power = float(np.mean(signal**2))
-    noise = rng.standard_normal(n) * math.sqrt(power / 10 ** (spec.snr_db / 10)) if power > 0 else np.zeros(n)
+    mesh_phase = np.mod((revs - 1 if periods > 1 else revs) * mesh_order / periods, 1.0)
+    signals = []
+    for c, row in enumerate(rows):
+        noise_rng = rng if c == 0 else _stream(spec.seed, 2, c)
+        signals.append(_channel(row, c, revs, rel, mesh_phase, shaft_hz, mesh_order, periods, k_max, spec, noise_rng))
     # pulse edges ramp over TACHO_RISE_SAMPLES, as a DAQ's anti-alias filter leaves them: a sampled
     # perfect step would hide where within the sample interval the edge fell (+-0.5 sample jitter)
     per_sample = shaft_hz * rel / spec.fs_hz  # revolutions per sample
@@ -203,7 +198,36 @@ def synthesize(
     up = np.clip(0.5 + to_rise / TACHO_RISE_SAMPLES, 0.0, 1.0)
     down = np.clip(0.5 - to_fall / TACHO_RISE_SAMPLES, 0.0, 1.0)
     tacho = spec.tacho_volts * np.minimum(up, down)
-    return SyntheticRecord(spec.fs_hz, (signal + noise).astype(np.float32), tacho.astype(np.float32), shaft_hz,
+    return SyntheticRecord(spec.fs_hz, signals[0], tacho.astype(np.float32), shaft_hz,
                            mesh_order, shaft_hz * mesh_order, wear_depth_um, hours, spec.seed, spec.path_seed,
                            np.abs(spec.gain * transfer_path(np.arange(1, min(64, k_max // periods) + 1) * shaft_hz
-                                                            * mesh_order, spec.path_seed)))
+                                                            * mesh_order, spec.path_seed)), tuple(signals[1:]))
+
+
+def _channel(period: NDArray[np.float64], channel: int, revs: NDArray[np.float64], rel: NDArray[np.float64],
+             mesh_phase: NDArray[np.float64], shaft_hz: float, mesh_order: int, periods: int, k_max: int,
+             spec: SynthesisSpec, noise_rng: np.random.Generator) -> NDArray[np.float32]:
+    """One sensor's channel: its period through its own path, the other meshes and its noise."""
+    path_rng = _stream(spec.path_seed, 1, channel)
+    coeff = np.fft.rfft(period - period.mean()) / period.size
+    k = np.arange(1, k_max + 1)
+    # each line at its own frequency through the path (a span of several periods has lines between
+    # the mesh harmonics); the path at the mean speed, which the record's slow wander barely moves
+    path = spec.gain * transfer_path(k * shaft_hz * mesh_order / periods, spec.path_seed, channel)
+    # the path-shaped period, band-limited below Nyquist, read at the instantaneous mesh phase
+    shaped = np.zeros(period.size // 2 + 1, dtype=complex)
+    shaped[k] = coeff[k] * path
+    table = np.fft.irfft(shaped * period.size, n=period.size)
+    phase = mesh_phase * period.size
+    i0 = phase.astype(np.int64) % period.size
+    frac = phase - np.floor(phase)
+    signal = table[i0] * (1 - frac) + table[(i0 + 1) % period.size] * frac
+    h1 = 2 * abs(shaped[periods])
+    for order in spec.other_mesh_orders:
+        if order * shaft_hz * float(rel.max()) < 0.5 * spec.fs_hz:
+            level = spec.other_mesh_level * h1 * math.exp(PATH_GAIN_SIGMA * path_rng.standard_normal())
+            signal = signal + level * np.cos(2 * np.pi * order * revs + path_rng.uniform(0, 2 * np.pi))
+    power = float(np.mean(signal**2))
+    n = signal.size
+    noise = noise_rng.standard_normal(n) * math.sqrt(power / 10 ** (spec.snr_db / 10)) if power > 0 else np.zeros(n)
+    return (signal + noise).astype(np.float32)

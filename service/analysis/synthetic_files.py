@@ -2,13 +2,15 @@
 
 WAV: float32, channel 0 vibration (m/s^2), channel 1 tacho (V). NPZ: arrays ``vibration``,
 ``tacho`` and scalar ``fs``. CSV: header ``time_s,vibration,tacho`` (fs follows from the time
-column). Files are written to a temporary name and renamed, so a failure leaves no half file.
+column). A record of several sensors has one vibration channel per sensor, named by its position
+(``names``), before the tacho: WAV channels 0..n-1 and the tacho n; NPZ arrays and CSV columns by name. Files are written to a temporary name and renamed, so a failure leaves no half file.
 """
 
 from __future__ import annotations
 
 import os
 import tempfile
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -23,8 +25,13 @@ from service.errors import ServiceError
 RECORD_FORMATS = (".wav", ".npz", ".csv")
 
 
-def write_record(record: SyntheticRecord, path: str | Path) -> Path:
+def write_record(record: SyntheticRecord, path: str | Path, names: Sequence[str] = ()) -> Path:
+    """Write ``record``; ``names``: its vibration channels' names when it has several."""
     out = Path(path)
+    vibration = [record.vibration, *record.more_vibration]
+    labels = ["vibration"] if len(vibration) == 1 else list(names)
+    if len(labels) != len(vibration) or len(set(labels)) != len(labels) or "tacho" in labels:
+        raise ServiceError(f"channel names {labels} must be {len(vibration)} distinct names other than 'tacho'")
     suffix = out.suffix.lower()
     if suffix not in RECORD_FORMATS:
         raise ServiceError(f"--out {str(out)!r}: unsupported extension; use one of {', '.join(RECORD_FORMATS)}")
@@ -36,14 +43,15 @@ def write_record(record: SyntheticRecord, path: str | Path) -> Path:
     os.close(fd)
     try:
         if suffix == ".wav":
-            wavfile.write(tmp, int(round(record.fs_hz)), np.stack([record.vibration, record.tacho], axis=1))
+            wavfile.write(tmp, int(round(record.fs_hz)), np.stack([*vibration, record.tacho], axis=1))
         elif suffix == ".npz":
             with open(tmp, "wb") as fh:
-                np.savez(fh, vibration=record.vibration, tacho=record.tacho, fs=np.float64(record.fs_hz))
+                np.savez(fh, **dict(zip(labels, vibration)), tacho=record.tacho, fs=np.float64(record.fs_hz))
         else:
             t = np.arange(record.vibration.size) / record.fs_hz
-            np.savetxt(tmp, np.column_stack([t, record.vibration, record.tacho]), delimiter=",",
-                       header="time_s,vibration,tacho", comments="", fmt=("%.10f", "%.7g", "%.4g"))
+            np.savetxt(tmp, np.column_stack([t, *vibration, record.tacho]), delimiter=",",
+                       header=",".join(["time_s", *labels, "tacho"]), comments="",
+                       fmt=("%.10f", *["%.7g"] * len(vibration), "%.4g"))
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, out)

@@ -7,6 +7,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 from pathlib import Path
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -21,6 +22,7 @@ from twin.synthesis import SynthesisSpec, SyntheticRecord, synthesize
 from twin.curves import CurveSettings, TwinCurve, WearState, twin_curve, wear_states
 from twin.dynamics import DynamicsSpec, MeshExcitation, Sensor, default_dynamics_spec, steady_response
 from twin.kinematics import train_markers
+from twin.sensors import signal_at
 from twin.imperfections import WEAR_STEP, GearImperfections, imperfect_period
 from twin.stiffness import FlankWear, MeshStiffness, StiffnessSettings, equivalent_mass, gear_body, mesh_damping, mesh_stiffness
 from twin.wear import WearResult, WearSettings, simulate_wear
@@ -345,13 +347,14 @@ class Simulation:
 
 
 def simulate_record(ctx: TwinContext, *, hours: float | None, depth_um: float | None, synthesis: SynthesisSpec,
-                    changes: dict[str, float] | None = None, sensor: Sensor | None = None,
+                    changes: dict[str, float] | None = None, sensors: Sequence[Sensor] = (),
                     settings: CurveSettings | None = None, progress=None,
                     imperfections: GearImperfections | None = None, state: WearState | None = None) -> Simulation:
     """One synthetic record for a wear state; ``changes`` alter the dynamics for this record only
     (deliberate model mismatch against the twin); ``progress``: called with the fraction of the wear
     simulation done. ``state``: the wear state itself, made beforehand (then ``hours`` and
-    ``depth_um`` are None): many records of one machine share one wear simulation."""
+    ``depth_um`` are None): many records of one machine share one wear simulation. ``sensors``:
+    the positions to record (default the one at ``driven_y``), one channel each from one solve."""
     settings = settings or CurveSettings(harmonics=1)
     if state is None:
         if (hours is None) == (depth_um is None):
@@ -361,13 +364,16 @@ def simulate_record(ctx: TwinContext, *, hours: float | None, depth_um: float | 
     spec = dynamics_spec(ctx, changes)
     stiff = mesh_stiffness(ctx.geometry, ctx.pair, ctx.reference_op, settings.stiffness_settings(), wear=state.wear)
     exc = MeshExcitation.from_stiffness(stiff, ctx.geometry, settings.wear_coupling)
-    resp = steady_response(exc, spec, ctx.geometry, ctx.pair, ctx.op, sensor)
+    positions = list(sensors) or [Sensor()]
+    resp = steady_response(exc, spec, ctx.geometry, ctx.pair, ctx.op, positions[0])
     shaft_hz = ctx.op.speed_rad_s / (2 * math.pi)
-    signal, periods = resp.sensor_m_s2, 1
+    signal, periods = np.stack([resp.sensor_m_s2, *[signal_at(resp, s) for s in positions[1:]]]), 1
     if imperfections is not None and not imperfections.ideal:
-        signal, periods = imperfect_signal(ctx, state, stiff, exc, spec, resp.sensor_m_s2, imperfections, settings,
-                                           sensor)
-    record = synthesize(signal, shaft_hz, ctx.pair.driver.teeth, synthesis,
+        # the imperfect teeth's repeat span is a solve of its own per position
+        spans = [imperfect_signal(ctx, state, stiff, exc, spec, row, imperfections, settings, s)
+                 for row, s in zip(signal, positions)]
+        signal, periods = np.stack([x for x, _ in spans]), spans[0][1]
+    record = synthesize(signal if len(positions) > 1 else signal[0], shaft_hz, ctx.pair.driver.teeth, synthesis,
                         wear_depth_um=state.max_depth_m * 1e6, hours=state.hours, periods=periods)
     return Simulation(record, state, resp.solver, spec, resp.periodic)
 

@@ -25,6 +25,12 @@ router = APIRouter(prefix="/api/v1", tags=["assets"])
 Depth = Annotated[float, Field(gt=0, le=1000)]
 
 
+#: The asset's ``sensor`` object, as the API documents it.
+SENSOR_DOC = ("unit, sensitivity_v_per_m_s2, iso20816_boundaries_mm_s, and channels: a list of {channel (the file's "
+              "name or index), position (a twin coordinate such as driven_y, driver_z, or a weighted sum "
+              "'0.98*driven_y + 0.17*driven_z'), unit, sensitivity_v_per_m_s2}; without channels one sensor at "
+              "driven_y on the record's vibration channel")
+
 class OperatingRange(BaseModel):
     """The asset's operating band: each ``[lo, hi]`` within the upload table's bounds."""
 
@@ -45,7 +51,7 @@ class AssetCreate(BaseModel):
     thresholds_um: list[Depth] | None = Field(default=None, min_length=3, max_length=3, description=(
         "mild, moderate, severe: three increasing depths over 0 to 1000 um"))
     wear_limit_um: Depth = Field(default=asset_logic.DEFAULT_WEAR_LIMIT_UM, description="over 0 to 1000 um")
-    sensor: dict[str, Any] | None = None
+    sensor: dict[str, Any] | None = Field(default=None, description=SENSOR_DOC)
     #: {"speed_rpm": [lo, hi], "torque_nm": [lo, hi]}; a key left out is nominal x [0.5, 1.5].
     operating_range: OperatingRange | None = None
     #: "site/area/machine" ("" is the root): where alarm rules attach and the fleet tree groups.
@@ -61,7 +67,7 @@ class AssetUpdate(BaseModel):
     tags: list[str] | None = None
     thresholds_um: list[Depth] | None = Field(default=None, min_length=3, max_length=3)
     wear_limit_um: Depth = Field(default=None, description="over 0 to 1000 um (null refused: an asset has a limit)")
-    sensor: dict[str, Any] | None = None
+    sensor: dict[str, Any] | None = Field(default=None, description=SENSOR_DOC)
     operating_range: OperatingRange | None = None
     path: str | None = Field(default=None, max_length=500)
     raw_retention_days: float | None = Field(default=None, gt=0, le=36500, description=(

@@ -14,6 +14,7 @@ from rich.table import Table
 
 from dsp.analysis import NO_GEAR_MODEL, SPEED_TOLERANCE_PCT
 from twin.curves import CurveSettings
+from twin.dynamics import TRANSLATIONS
 from twin.presets import PRESET_NAMES
 from twin.synthesis import SynthesisSpec
 
@@ -90,6 +91,7 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
              runout_um: Annotated[float, typer.Option("--runout-um", help="Run-out (eccentricity) of each gear, um.")] = 0.0,
              tooth_damage: Annotated[list[str] | None, typer.Option("--tooth-damage", help="TOOTH:PCT: the tooth (from 0) loses PCT % of its mesh stiffness over its whole mesh cycle.")] = None,
              tooth_damage_member: Annotated[str, typer.Option("--tooth-damage-member", help="driver|driven: the gear of --tooth-damage (default the driven member, the paper's pinion).")] = "driven",
+             sensor: Annotated[list[str] | None, typer.Option("--sensor", help="POSITION: a sensor at a twin coordinate (driven_y, driver_z, ...) or a weighted sum ('0.98*driven_y + 0.17*driven_z'); repeat for one channel per position (default driven_y).")] = None,
              as_json: JsonOpt = False) -> None:
     """Synthesise a vibration record (vibration + tacho) for a wear state, with its ground truth."""
     for name, value in (("--hours", hours), ("--depth-um", depth_um), ("--duration", duration), ("--fs", fs)):
@@ -99,6 +101,13 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
 
     imperfections = imperfections_of(wear_scatter_pct, pitch_error_um, runout_um, tooth_damage or [],
                                      tooth_damage_member, path_seed)
+    from twin.sensors import position_label, sensor_of
+
+    sensors = [sensor_of(p) for p in sensor or []]
+    if len({s.weights for s in sensors}) != len(sensors):
+        raise ServiceError(f"--sensor {sensor}: each position once")
+    labels = [position_label(s) for s in sensors]
+    names = [label if label in TRANSLATIONS else f"vibration_{i + 1}" for i, label in enumerate(labels)]
     ctx = twin_context(preset, gear_file, stage, convention, speed_rpm, torque_nm)
     checked_scale(wear_rate_scale)
     if depth_um is not None and wear_rate_scale != 1.0:
@@ -123,8 +132,8 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
         sim = simulate_record(ctx, hours=None if hours is None else hours * wear_rate_scale, depth_um=depth_um,
                               synthesis=synthesis, changes=_parse_sets(set_ or []),
                               settings=CurveSettings(harmonics=1, wear_coupling=wear_coupling.value), progress=bar,
-                              imperfections=imperfections)
-    written = write_record(sim.record, out_path)
+                              imperfections=imperfections, sensors=sensors)
+    written = write_record(sim.record, out_path, names)
     rec = sim.record
     truth = {
         "wear_depth_um": rec.wear_depth_um,
@@ -147,6 +156,8 @@ def simulate(out_path: Annotated[Path, typer.Option("--out", help="Output file: 
         "wear_coupling": wear_coupling.value,
         "parameters": {k: v["value"] for k, v in sim.spec.parameters().items()},
         "imperfections": imperfections_truth(imperfections, ctx.pair.driver.teeth, ctx.pair.driven.teeth),
+        "sensors": [{"channel": n, "position": p} for n, p in zip(names, labels)] if sensors else
+                   [{"channel": "vibration", "position": "driven_y"}],
     }
     if as_json:
         emit_json(truth)

@@ -15,6 +15,7 @@ from twin.errors import TwinError
 from twin.spec import Gearbox
 
 from service.analysis.gearbox_description import Machine, machine_of
+from service.sensors import check_channels
 from service.units import check_sensor
 from service.errors import InvalidInput, ServiceError
 from service.fleet.hierarchy import check_path, in_subtree
@@ -122,6 +123,8 @@ def create_asset(session: Session, *, name: str, preset: str | None = None, gear
     refuse it before it is stored."""
     _check_spec(preset, gearbox, stage)
     check_sensor(sensor)
+    if sensor and "channels" in sensor:
+        check_channels(sensor["channels"])
     path = check_path(path)
     thresholds = list(thresholds_um or DEFAULT_THRESHOLDS_UM)
     _check_thresholds(thresholds, wear_limit_um)
@@ -176,6 +179,8 @@ def update_asset(session: Session, asset_id: int, changes: dict[str, Any],
     if "sensor" in changes and changes["sensor"] is None:  # as on create: no sensor data is {}
         changes = {**changes, "sensor": {}}
     check_sensor(changes.get("sensor"))
+    if changes.get("sensor") and "channels" in changes["sensor"]:
+        check_channels(changes["sensor"]["channels"])
     thresholds = changes.get("thresholds_um", asset.thresholds_um)
     limit = changes.get("wear_limit_um", asset.wear_limit_um)
     _check_thresholds(list(thresholds), limit)
