@@ -113,7 +113,8 @@ class CurveArrays:
     ``alternatives`` (twins, harmonics, states) the alternative twins there. ``torque_nm`` (T,)
     with ``torque_amplitudes`` (T, harmonics, states): the nominal twin over the torque range the
     fit may use (without them the torque is known). ``mesh_hz``: the curve's mesh frequency;
-    ``end_reason`` why its deepest state is its last (e.g. "1.5 x wear limit")."""
+    ``end_reason`` why its deepest state is its last (e.g. "1.5 x wear limit"). ``position``: the
+    sensor position it holds; ``more``: the curves of further positions from the same solves."""
 
     depth_um: NDArray[np.float64]
     hours: NDArray[np.float64]
@@ -125,6 +126,8 @@ class CurveArrays:
     nominal_torque_nm: float = float("nan")
     mesh_hz: float = float("nan")
     end_reason: str = ""
+    position: str = "driven_y"
+    more: tuple[CurveArrays, ...] = ()
 
     def __post_init__(self) -> None:
         d = np.asarray(self.depth_um, dtype=float)
@@ -156,6 +159,17 @@ class CurveArrays:
     @property
     def harmonics(self) -> int:
         return int(np.asarray(self.amplitudes).shape[0])
+
+    @property
+    def positions(self) -> tuple[str, ...]:
+        return (self.position, *[c.position for c in self.more])
+
+    def for_position(self, position: str) -> CurveArrays:
+        """The curve of one of its positions (DSPError naming the ones it holds otherwise)."""
+        for c in (self, *self.more):
+            if c.position == position:
+                return c
+        raise DSPError(f"the curve holds no sensor at {position!r}; it holds {', '.join(self.positions)}")
 
     @property
     def depth_end_um(self) -> float:

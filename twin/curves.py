@@ -23,6 +23,7 @@ from numpy.typing import NDArray
 from twin.dynamics import DynamicsSpec, MeshExcitation, Sensor, WearCoupling, steady_response
 from twin.errors import SpecError
 from twin.geometry import MeshGeometry, normal_tip_thickness_m
+from twin.sensors import signal_at
 from twin.spec import GearPair, Lubricant, OperatingPoint
 from twin.stiffness import FlankWear, MeshStiffness, StiffnessSettings, mesh_stiffness
 from twin.wear import WearSettings, simulate_wear
@@ -232,6 +233,9 @@ class TwinCurve:
     #: per state: the response is a stable period-1 orbit (False: a synchronous average, see
     #: :class:`twin.dynamics.SteadyResponse`)
     periodic: tuple[bool, ...] = ()
+    #: further sensor positions read from the same solves, and their amplitudes (positions, harmonics, states)
+    more_sensors: tuple[Sensor, ...] = ()
+    more_amplitudes_m_s2: NDArray[np.float64] | None = None
 
     @property
     def harmonics(self) -> int:
@@ -258,8 +262,11 @@ def twin_curve(
     *,
     reference_op: OperatingPoint | None = None,
     excitation: Sequence[MeshExcitation] | None = None,
+    more_sensors: Sequence[Sensor] = (),
 ) -> TwinCurve:
-    """The twin curve of ``states`` at operating point ``op`` (wear states made at ``reference_op``)."""
+    """The twin curve of ``states`` at operating point ``op`` (wear states made at ``reference_op``);
+    ``more_sensors``: further positions whose harmonics the same solves give (no further dynamics:
+    the response holds every coordinate's acceleration)."""
     settings = settings or CurveSettings()
     sensor = sensor or Sensor()
     excs = list(excitation) if excitation is not None else excitations(geom, pair, op, states, settings)
@@ -269,13 +276,17 @@ def twin_curve(
         res.append(steady_response(e, spec, geom, pair, op, sensor, initial=guess))
         guess = res[-1].states if res[-1].periodic else guess
     amps = np.stack([r.harmonics(count=settings.harmonics) for r in res], axis=1)
+    more = tuple(more_sensors)
+    more_amps = None if not more else np.stack([
+        np.stack([r.harmonics(signal_at(r, m), settings.harmonics) for r in res], axis=1) for m in more])
     integral = np.stack([r.integral_vibration(settings.harmonics) for r in res], axis=1)
     depth = np.array([s.max_depth_m for s in states]) * 1e6
     hours = np.array([s.hours for s in states])
     digest = fingerprint(pair, lubricant, op, reference_op or op, spec, sensor, settings,
-                         [(s.hours, None if s.wear is None else s.wear.depth_m) for s in states])
+                         [(s.hours, None if s.wear is None else s.wear.depth_m) for s in states], *([list(more)] if more else []))
     return TwinCurve(depth, hours, amps, integral, res[0].mesh_frequency_hz, op.speed_rpm, op.torque_nm, sensor,
-                     settings.wear_coupling, tuple(r.solver for r in res), digest, tuple(r.periodic for r in res))
+                     settings.wear_coupling, tuple(r.solver for r in res), digest, tuple(r.periodic for r in res),
+                     more, more_amps)
 
 
 @dataclass(frozen=True, slots=True)

@@ -19,6 +19,8 @@ from dsp.recording import Recording
 from dsp.wear import DEFAULT_THRESHOLDS_UM, STATE_MIN_PROBABILITY
 from dsp.wear import BaselineHarmonics, Calibration, CurveArrays, calibrate
 from twin.curves import CurveSettings, excitations_while_carrying, fingerprint, twin_curve, wear_states
+from twin.dynamics import Sensor
+from twin.sensors import DEFAULT_POSITION, position_label
 
 from service.errors import ServiceError
 from service.analysis.gearbox_description import train_options
@@ -68,12 +70,19 @@ def alternative_labels() -> tuple[str, ...]:
     return tuple(name(a) for a in PARAMETER_ALTERNATIVES)
 
 
+#: What a curve holds per sensor position (the further positions' under a prefix ``p<i>_``).
+POSITION_ARRAYS = ("amplitudes", "alternatives", "torque_amplitudes")
+
+
 def curve_to_bytes(curve: CurveArrays, key: str) -> bytes:
-    """The curve as NPZ bytes (for the disk cache and the database)."""
+    """The curve as NPZ bytes (for the disk cache and the database), with its further positions."""
     buf = io.BytesIO()
+    more = {f"p{i}_{name}": getattr(c, name) for i, c in enumerate(curve.more, 1) for name in POSITION_ARRAYS}
+    positions = {"positions": np.array(curve.positions)} if curve.more or curve.position != DEFAULT_POSITION else {}
     np.savez(buf, key=np.str_(key), depth_um=curve.depth_um, hours=curve.hours, amplitudes=curve.amplitudes,
              alternatives=curve.alternatives, torque_nm=curve.torque_nm, torque_amplitudes=curve.torque_amplitudes,
-             nominal_torque_nm=curve.nominal_torque_nm, mesh_hz=curve.mesh_hz, end_reason=np.str_(curve.end_reason))
+             nominal_torque_nm=curve.nominal_torque_nm, mesh_hz=curve.mesh_hz, end_reason=np.str_(curve.end_reason),
+             **positions, **more)
     return buf.getvalue()
 
 
@@ -82,9 +91,13 @@ def curve_from_bytes(data: bytes, key: str) -> CurveArrays:
     with np.load(io.BytesIO(data), allow_pickle=False) as z:
         if str(z["key"]) != key:
             raise ValueError("the stored curve belongs to other inputs")
-        return CurveArrays(z["depth_um"], z["hours"], z["amplitudes"], z["alternatives"], alternative_labels(),
-                           z["torque_nm"], z["torque_amplitudes"], float(z["nominal_torque_nm"]), float(z["mesh_hz"]),
-                           str(z["end_reason"]))
+        positions = [str(p) for p in z["positions"]] if "positions" in z.files else [DEFAULT_POSITION]
+        first = CurveArrays(z["depth_um"], z["hours"], z["amplitudes"], z["alternatives"], alternative_labels(),
+                            z["torque_nm"], z["torque_amplitudes"], float(z["nominal_torque_nm"]), float(z["mesh_hz"]),
+                            str(z["end_reason"]), positions[0])
+        more = tuple(replace(first, position=p, more=(), **{name: z[f"p{i}_{name}"] for name in POSITION_ARRAYS})
+                     for i, p in enumerate(positions[1:], 1))
+        return replace(first, more=more)
 
 
 def curve_torques_nm(ctx: TwinContext) -> tuple[float, ...]:
@@ -121,9 +134,12 @@ def analysis_depths_um(wear_limit_um: float) -> tuple[float, ...]:
 def curve_key(ctx: TwinContext, settings: CurveSettings) -> str:
     """The cache key: a hash of every input of the curve (its wear states follow the context's wear
     limit), computed without computing the curve."""
+    positions = [position_label(p) for p in ctx.positions]
+    # the one default sensor keeps the key curves had before sensors had positions
+    where = [] if positions in ([], [DEFAULT_POSITION]) else [positions]
     return fingerprint(ctx.pair, ctx.gearbox.lubricant, ctx.reference_op, ctx.op, dynamics_spec(ctx), settings,
                        list(analysis_depths_um(ctx.wear_limit_um)), list(PARAMETER_ALTERNATIVES),
-                       list(curve_torques_nm(ctx)), "analysis-curve-3")
+                       list(curve_torques_nm(ctx)), "analysis-curve-3", *where)
 
 
 def cached_curve(key: str, cache_dir: Path) -> CurveArrays | None:
@@ -161,21 +177,29 @@ def analysis_curve(ctx: TwinContext, cache_dir: Path | None, *,
     torques = curve_torques_nm(ctx)
     nominal_torque = nominal_curve_torque(ctx)
 
+    sensors = ctx.positions or (Sensor(),)
+
     def curve_with(s, torque_nm: float):
+        # every position from the same solves: the further ones are read off the response's coordinates
         return twin_curve(ctx.geometry, ctx.pair, replace(ctx.op, torque_nm=torque_nm), ctx.gearbox.lubricant, states,
-                          s, settings=settings, reference_op=ctx.reference_op, excitation=excs)
+                          s, sensors[0], settings=settings, reference_op=ctx.reference_op, excitation=excs,
+                          more_sensors=sensors[1:])
+
+    def at_position(c, i: int) -> np.ndarray:
+        return c.amplitudes_m_s2 if i == 0 else c.more_amplitudes_m_s2[i - 1]
 
     by_torque = {t: curve_with(spec, t) for t in torques}
     nominal = by_torque[nominal_torque]  # a node: the context's torque, or an end of the axis
     params = spec.parameters()
-    alternatives = np.stack([
-        curve_with(spec.with_values({k: params[k]["value"] * f for k, f in alt.items()}), nominal_torque).amplitudes_m_s2
-        for alt in PARAMETER_ALTERNATIVES])
+    alternative_curves = [curve_with(spec.with_values({k: params[k]["value"] * f for k, f in alt.items()}), nominal_torque)
+                          for alt in PARAMETER_ALTERNATIVES]
     # the states' depths are the asked ones up to the wear map's scaling round-off
-    arrays = CurveArrays(np.round(nominal.wear_depth_um, 9), nominal.hours, nominal.amplitudes_m_s2, alternatives,
-                         alternative_labels(), np.array(torques),
-                         np.stack([by_torque[t].amplitudes_m_s2 for t in torques]), nominal_torque,
-                         nominal.mesh_frequency_hz, reason)
+    per_position = [CurveArrays(np.round(nominal.wear_depth_um, 9), nominal.hours, at_position(nominal, i),
+                                np.stack([at_position(a, i) for a in alternative_curves]), alternative_labels(),
+                                np.array(torques), np.stack([at_position(by_torque[t], i) for t in torques]),
+                                nominal_torque, nominal.mesh_frequency_hz, reason, position_label(s))
+                    for i, s in enumerate(sensors)]
+    arrays = replace(per_position[0], more=tuple(per_position[1:]))
     if path is not None:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz")

@@ -50,6 +50,8 @@ class TwinContext:
     torque_range_nm: tuple[float, float] | None = None
     #: the wear limit of the monitored flank, um: the analysis curve reaches past it
     wear_limit_um: float = DEFAULT_WEAR_LIMIT_UM
+    #: the sensors' positions, the curve's first; empty: the one sensor at driven_y
+    positions: tuple[Sensor, ...] = ()
 
     @property
     def label(self) -> str:

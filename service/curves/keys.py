@@ -12,6 +12,7 @@ from service.analysis.gearbox_description import no_twin_reason, require_twin
 from service.analysis.pipeline import ANALYSIS_HARMONICS, curve_key
 from service.analysis.twin_views import TwinContext, context_for
 from service.fleet.assets import asset_machine, operating_range_of
+from service.sensors import positions_of, sensor_channels
 
 #: Operating points of uploads are snapped to these relative steps of the asset's nominal one, so a
 #: twin curve serves every record near it (the analysis warns beyond 2 % speed mismatch anyway).
@@ -37,7 +38,7 @@ def asset_context(asset: Asset, speed_rpm: float | None = None) -> TwinContext:
             speed = float(f"{speed_rpm:.3g}")
     ctx = nominal if speed is None else context_for(box, asset.preset or asset.name, asset.stage, speed_rpm=speed)
     return replace(ctx, torque_range_nm=curve_torque_range(asset, ctx.op.torque_nm),
-                   wear_limit_um=float(asset.wear_limit_um))
+                   wear_limit_um=float(asset.wear_limit_um), positions=positions_of(sensor_channels(asset.sensor)))
 
 
 def curve_torque_range(asset: Asset, nominal_torque_nm: float) -> tuple[float, float]:

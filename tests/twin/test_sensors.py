@@ -38,3 +38,27 @@ def test_several_sensors_share_speed_and_differ_in_path_and_noise() -> None:
     mesh_bin = int(round(100.0 * 2.0))  # 5 Hz x 20 teeth over 2 s
     for s in spectrum:
         assert s[mesh_bin - 3:mesh_bin + 4].max() > 20 * np.median(s)
+
+
+def test_curve_reads_every_position_from_the_same_solves() -> None:
+    from twin.curves import CurveSettings, twin_curve, wear_states
+    from twin.dynamics import default_dynamics_spec
+    from twin.geometry import mesh_geometry
+    from twin.presets import preset
+
+    box = preset("paper-gb2-stage1")
+    pair, op = box.stage(0), box.stage_operating_point(0)
+    geom = mesh_geometry(pair)
+    spec = default_dynamics_spec(geom, pair)
+    states = wear_states(geom, pair, op, box.lubricant, depths_m=[0.0, 8e-6])
+    quick = CurveSettings(harmonics=6, steps_per_mesh=256, slices=40)
+    more = (sensor_of("driver_z"), sensor_of("0.98*driven_y + 0.17*driven_z"))
+    one = twin_curve(geom, pair, op, box.lubricant, states, spec, settings=quick)
+    many = twin_curve(geom, pair, op, box.lubricant, states, spec, settings=quick, more_sensors=more)
+    assert np.array_equal(one.amplitudes_m_s2, many.amplitudes_m_s2) and one.more_amplitudes_m_s2 is None
+    assert many.more_amplitudes_m_s2.shape == (2, 6, 2) and many.input_hash != one.input_hash
+    alone = twin_curve(geom, pair, op, box.lubricant, states, spec, more[0], settings=quick)
+    np.testing.assert_allclose(many.more_amplitudes_m_s2[0], alone.amplitudes_m_s2, rtol=1e-9)
+    # another position sees another harmonic pattern, not a scaled copy of driven_y's
+    ratio = many.more_amplitudes_m_s2[0] / many.amplitudes_m_s2
+    assert np.ptp(np.log(ratio[:, 1])) > 0.1
