@@ -202,6 +202,7 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
                 torque_uncertainty_pct: Annotated[float, typer.Option("--torque-uncertainty-pct", help="Uncertainty of --torque-nm, %.")] = 5.0,
                 baseline_torque_nm: Annotated[float | None, typer.Option("--baseline-torque-nm", help="Torque of the --baseline records, N m (default: unknown, the nominal +- 10 %).")] = None,
                 wear_limit_um: Annotated[float, typer.Option("--wear-limit-um", help=f"Wear limit of the flank, {micro()}: the twin curve reaches 1.5 x past it, and the estimate gives the probability of exceeding it.")] = DEFAULT_WEAR_LIMIT_UM,
+                sensor: Annotated[list[str] | None, typer.Option("--sensor", help="CHANNEL=POSITION: a sensor on the file's channel (name or index) at a twin position (driven_y, driver_z, or '0.98*driven_y + 0.17*driven_z'); repeat for one wear estimate from all of them (--channel then picks one).")] = None,
                 as_json: JsonOpt = False) -> None:
     """Analyse a record: speed, TSA, mesh harmonics, indicators, and the wear estimate (with
     --torque-nm a prior on the record's load, else the load is fitted over --torque-range-nm)."""
@@ -213,6 +214,9 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
     from service.analysis.gearfile import load_description
     from service.ingest.readers import READING_KEYS, ReadOptions, read_record, reading_of
     from service.analysis.pipeline import analysis_curve, analysis_options, analysis_payload, baselines_of, calibration_from
+    from service.analysis.multi_sensor import (channel_calibrations, channel_read_options, chosen_channels, joint_wear,
+                                               read_channels, sensors_measured)
+    from service.sensors import positions_of
     from service.settings import Settings
 
     if shaft_rpm is not None and shaft_hz is not None:
@@ -234,6 +238,9 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
         record_unit(unit)
     read = ReadOptions(fs_hz=fs, vibration=channel, tacho=tacho_channel, unit=unit, sensitivity_v_per_m_s2=sensitivity,
                        force_fs=force_fs)
+    sensors = chosen_channels(sensor or [], channel)
+    if sensors:
+        read = channel_read_options(read, sensors[0])
     rec = read_record(file, read)
     curve = key = calibration = curve_shaft = no_twin = None
     # --teeth and a gear file of the kinematics alone are one kind of description: the train's orders, no twin
@@ -248,7 +255,8 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
     elif preset is not None or gear_file is not None:
         # the curve at the gearbox's own torque over the torque range; --torque-nm is a prior of the fit
         ctx = replace(twin_context(preset, gear_file, stage, ConventionChoice.iso, speed_rpm, None),
-                      torque_range_nm=_torque_range(torque_range_nm), wear_limit_um=wear_limit_um)
+                      torque_range_nm=_torque_range(torque_range_nm), wear_limit_um=wear_limit_um,
+                      positions=positions_of(sensors))
         curve_shaft = ctx.op.speed_rad_s / (2 * math.pi)
         options = replace(analysis_options(ctx, nominal_hz=nominal, tolerance_pct=speed_tolerance_pct,
                                            pulses_per_rev=pulses_per_rev),
@@ -268,6 +276,14 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
                                      curve_shaft_hz=curve_shaft, baselines=baselines_of(base_recs, options))
     if no_twin is not None:
         payload["wear"] = no_curve_wear(no_twin)
+    if len(sensors) > 1:
+        readings = read_channels(file, read, sensors, options)
+        payload["sensors"] = sensors_measured(readings)
+        if curve is not None:
+            cals = channel_calibrations([read_channels(b, read, sensors, options) for b in baseline or []], curve,
+                                        baseline_depth_um, baseline_torque_nm, options.teeth)
+            payload["wear"], left = joint_wear(payload["wear"], readings, curve, cals, options)
+            payload["quality"]["warnings"] += left
     payload["record"] = {"file": str(file), "fs": rec.fs_hz, "samples": rec.samples, **reading_of(rec),
                          "channels": [c.name for c in rec.channels],
                          "vibration_channel": rec.channels[rec.vibration].name,

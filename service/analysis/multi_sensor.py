@@ -1,0 +1,192 @@
+"""A record of several sensors: every configured channel measured, one wear estimate from all of
+them (:func:`dsp.wear_joint.estimate_joint`).
+
+The record's first configured channel is analysed as a one-sensor record is (speed, TSA,
+indicators, findings); the wear object then comes from every channel: ``wear.channels`` (those the
+estimate used), ``wear.per_channel`` (each channel's own estimate, its harmonics and why it was
+left out), ``wear.left_out``. Each channel is calibrated on the same channel of the baselines. An
+asset of one sensor answers as before sensors had positions.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dsp.analysis import AnalysisOptions, Measurement, measure, wear_dict
+from dsp.errors import DSPError
+from dsp.recording import Recording
+from dsp.states import WearState, state_of_bands
+from dsp.wear import BaselineHarmonics, Calibration, CurveArrays, calibrate
+from dsp.wear_joint import ChannelHarmonics, JointWearEstimate, channel_defect, estimate_joint
+
+from service.errors import InvalidInput, ServiceError
+from service.ingest.readers import ReadOptions, read_record
+from service.sensors import SensorChannel, check_channels, parse_cli_sensors
+
+#: The wear states a joint estimate does not replace: the record's own findings say why no depth.
+KEPT_REASONS = ("no_curve", "speed_mismatch", "local_fault")
+
+
+@dataclass(frozen=True, slots=True)
+class ChannelReading:
+    """One configured channel of a record: its measurement (None: it could not be measured, ``error``
+    says why) and its signal's defect (flat, clipped; None: none)."""
+
+    channel: SensorChannel
+    measurement: Measurement | None
+    defect: str | None = None
+    error: str | None = None
+
+    def harmonics(self) -> dict[str, Any]:
+        """What a re-estimate and a calibration need of the channel, as JSON."""
+        m = self.measurement
+        h = None if m is None else m.harmonics
+        return {"amplitude": None if h is None else [float(v) for v in h.amplitude],
+                "stderr": None if h is None else [float(v) for v in h.stderr],
+                "mesh_found": bool(m is not None and m.mesh_found),
+                "shaft_hz": None if m is None else float(m.speed.shaft_hz),
+                "defect": self.defect or self.error}
+
+
+def chosen_channels(items: Sequence[str], channel: str | None) -> list[SensorChannel]:
+    """The command line's ``--sensor CHANNEL=POSITION`` sensors, or the one of them ``--channel``
+    picks (empty without ``--sensor``)."""
+    sensors = check_channels(parse_cli_sensors(items)) if items else []
+    if channel is None or not sensors:
+        return sensors
+    picked = [s for s in sensors if str(s.channel) == channel]
+    if not picked:
+        raise InvalidInput(f"--channel {channel!r} is none of the --sensor channels "
+                           f"({', '.join(str(s.channel) for s in sensors)})")
+    return picked
+
+
+def sensors_measured(readings: Sequence[ChannelReading]) -> list[dict[str, Any]]:
+    """Per channel of a record of several sensors: its position, whether the mesh was found, the
+    speed it measured and its signal's defect (a trend of every channel, with or without a twin)."""
+    out = []
+    for r in readings:
+        m = r.measurement
+        out.append({"channel": r.channel.name, "position": r.channel.position,
+                    "mesh_found": bool(m is not None and m.mesh_found),
+                    "shaft_hz": None if m is None else float(m.speed.shaft_hz),
+                    "mesh_snr_db": None if m is None or m.mesh_snr_db is None else float(m.mesh_snr_db),
+                    "rms": None if m is None else _finite(m.indicators.get("raw_rms")),
+                    "defect": r.defect or r.error})
+    return out
+
+
+def _finite(v: Any) -> float | None:
+    return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else None
+
+
+def channel_read_options(read: ReadOptions, ch: SensorChannel) -> ReadOptions:
+    """The read of one channel: its name or index, its unit after the upload's (the upload's
+    ``unit``, then ``sensor.channels[].unit``, then ``sensor.unit``, then the file's header)."""
+    return replace(read, vibration=ch.channel, sensor_unit=ch.unit or read.sensor_unit,
+                   sensitivity_v_per_m_s2=ch.sensitivity_v_per_m_s2 or read.sensitivity_v_per_m_s2)
+
+
+def read_channels(path: str | Path, read: ReadOptions, channels: Sequence[SensorChannel],
+                  options: AnalysisOptions) -> list[ChannelReading]:
+    """Every configured channel of the record at ``path``, measured (the first must read: it is the
+    record's; a later one that cannot is left out of the estimate with the reason)."""
+    out = []
+    for i, ch in enumerate(channels):
+        try:
+            rec = read_record(path, channel_read_options(read, ch))
+        except ServiceError as exc:
+            if i == 0:
+                raise
+            out.append(ChannelReading(ch, None, error=str(exc)))
+            continue
+        out.append(reading_of(rec, ch, options))
+    return out
+
+
+def reading_of(rec: Recording, ch: SensorChannel, options: AnalysisOptions) -> ChannelReading:
+    """One channel's recording measured, with its signal checked."""
+    defect = channel_defect(rec.vibration_signal)
+    try:
+        return ChannelReading(ch, measure(rec, options), defect)
+    except DSPError as exc:
+        return ChannelReading(ch, None, defect, str(exc))
+
+
+def channel_calibrations(baselines: Sequence[Sequence[ChannelReading]], curve: CurveArrays, depth_um: float,
+                         torque_nm: float | None, teeth: int | None) -> list[Calibration | None]:
+    """Per channel, its path from the same channel of every baseline (None where a baseline shows no
+    mesh on it: that channel is then uncalibrated)."""
+    if not baselines:
+        return [None] * len(curve.positions)
+    out: list[Calibration | None] = []
+    for c in range(len(baselines[0])):
+        measured = []
+        for base in baselines:
+            m = base[c].measurement
+            if m is None or m.harmonics is None or not m.mesh_found or base[c].defect:
+                break
+            measured.append(BaselineHarmonics(m.harmonics.amplitude, m.harmonics.stderr, torque_nm,
+                                              m.speed.shaft_hz * teeth if teeth else None))
+        else:
+            out.append(calibrate(measured, curve.for_position(baselines[0][c].channel.position), depth_um))
+            continue
+        out.append(None)
+    return out
+
+
+def joint_wear(first_wear: dict[str, Any] | None, readings: Sequence[ChannelReading], curve: CurveArrays,
+               calibrations: Sequence[Calibration | None], options: AnalysisOptions
+               ) -> tuple[dict[str, Any] | None, list[str]]:
+    """The record's wear object from every channel and the warnings naming those left out;
+    ``first_wear`` is the first channel's (kept where the record's findings rule out a depth)."""
+    if first_wear is None or first_wear.get("reason_code") in KEPT_REASONS:
+        return first_wear, []
+    chans = []
+    for r, cal in zip(readings, calibrations):
+        m = r.measurement
+        found = m is not None and m.harmonics is not None and m.mesh_found
+        chans.append(ChannelHarmonics(r.channel.name, m.harmonics.amplitude if found else None,
+                                      m.harmonics.stderr if found else None, curve.for_position(r.channel.position),
+                                      cal, None if m is None or not options.teeth else m.speed.shaft_hz * options.teeth,
+                                      defect=r.defect or r.error))
+    try:
+        joint = estimate_joint(chans, torque_nm=options.torque_nm, torque_uncertainty_pct=options.torque_uncertainty_pct,
+                               thresholds_um=options.thresholds_um, wear_limit_um=options.wear_limit_um)
+    except DSPError as exc:
+        return first_wear, [f"no channel gives a wear estimate: {exc}"]
+    return _wear_object(joint, readings, options)
+
+
+def _wear_object(joint: JointWearEstimate, readings: Sequence[ChannelReading], options: AnalysisOptions
+                 ) -> tuple[dict[str, Any], list[str]]:
+    w = joint.estimate
+    if w.poor_fit:
+        state = WearState.without_depth("poor_fit", "the twin does not explain the mesh harmonics of any sensor at an "
+                                                    "admissible torque: check the sensors, their positions and the gear data")
+    else:
+        state = state_of_bands(w.bands, options.state_min_probability)
+    out = wear_dict(w, state) or {}
+    left = dict(joint.left_out)
+    own = dict(joint.per_channel)
+    per = []
+    for r in readings:
+        e = own.get(r.channel.name)
+        per.append({"channel": r.channel.name, "position": r.channel.position,
+                    "used": r.channel.name in joint.channels, "left_out": left.get(r.channel.name),
+                    "depth_um": None if e is None else e.depth_um,
+                    "ci95_um": None if e is None else list(e.ci95_um),
+                    "gof_p_value": None if e is None or not math.isfinite(e.gof_p_value) else e.gof_p_value,
+                    "harmonics": r.harmonics()})
+    out["channels"] = list(joint.channels)
+    out["per_channel"] = per
+    out["left_out"] = [{"channel": n, "reason": why} for n, why in joint.left_out]
+    out["channel_correlation"] = np.round(joint.correlation, 3).tolist()
+    warnings = [f"sensor {n} left out of the wear estimate: {why}" for n, why in joint.left_out]
+    return out, warnings
