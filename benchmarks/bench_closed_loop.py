@@ -547,9 +547,67 @@ def curve_cpu_table() -> None:
     write_section("DSP: the analysis curve past the wear limit, its build CPU (bench_closed_loop.py --curve-cpu)", body)
     print(body)
 
+def sensors_table(n: int = 20, seeds: tuple[int, ...] = (40, 41)) -> None:
+    """The continuous mismatch with 1, 2 and 3 sensor positions (tests/dsp/closed_loop_sensors.py),
+    and the worn record's second channel replaced by white noise or clipped."""
+    import os
+
+    from tests.dsp.closed_loop_sensors import MAX_TILT_DEG, POSITIONS, run_sensor_cases, sensor_summary
+
+    # the three positions' curve takes minutes: a GEARWATCH_CACHE_DIR that holds it is used
+    cache = Path(os.environ.get("GEARWATCH_CACHE_DIR") or tempfile.mkdtemp(prefix="gearwatch-curves-"))
+    t0 = time.perf_counter()
+    rows = []
+    for seed in seeds:
+        cases = run_sensor_cases(n, cache, seed=seed)
+        one = sensor_summary(cases, 1)
+        for count in (1, 2, 3):
+            f = sensor_summary(cases, count)
+            rows.append(f"| seed set {seed} | {count} ({', '.join(POSITIONS[:count])}) | {f['cases']} | "
+                        f"{100 * f['within_25pct_or_1um']:.0f} % | {100 * f['ci95_coverage']:.0f} % | "
+                        f"{f['median_halfwidth_um']:.2f} | {f['median_halfwidth_um'] / one['median_halfwidth_um']:.2f} | "
+                        f"{100 * f['no_depth']:.0f} % |")
+    spoilt = []
+    for how in ("noise", "clipped"):
+        cases = run_sensor_cases(6, cache, seed=43, counts=(1, 3), spoil={1: how})
+        out = sum(POSITIONS[1] in (c.estimates[3] or (0, 0, (), ()))[3] for c in cases)
+        inside = sum(c.estimates[3] is not None and c.estimates[1] is not None
+                     and c.estimates[1][1][0] <= c.estimates[3][0] <= c.estimates[1][1][1] for c in cases)
+        spoilt.append(f"| {POSITIONS[1]} {'replaced by white noise' if how == 'noise' else 'clipped at 30 % of its peak'} | "
+                      f"{len(cases)} | {out}/{len(cases)} | {inside}/{len(cases)} |")
+    elapsed = time.perf_counter() - t0
+    lines = [
+        "Command: `.venv/bin/python benchmarks/bench_closed_loop.py --mismatch --sensors`",
+        "",
+        f"{n} cases per seed set (new seed sets, not tuned on), the continuous mismatch of `--mismatch` (every factor",
+        "drawn per machine: torque, bearings, damping, friction, masses, viscosity, SNR 10-30 dB) at one speed step of",
+        "the curve (record speed x0.991-0.995 with its 1 % drift). One dynamic solution per record gives every",
+        f"sensor's channel; each channel has its own transfer path and noise, each sensor is tilted by up to {MAX_TILT_DEG:g}",
+        "degrees off its nominal direction (the estimator is told the nominal position), and the model error is",
+        "correlated between channels as one machine's dynamics make it. Each channel is calibrated on the same channel",
+        "of a 0 um baseline at its own torque. The 1-position row is today's single-channel estimate of the same records.",
+        "Targets with 2 or more positions: >= 90 % within 25 % (1 um below 4 um), >= 90 % coverage, median half-width",
+        "<= 0.7 x the single-channel one.",
+        "",
+        "| seed set | positions | n | within 25 % or 1 um | 95 % interval covers | median half-width (um) | x single | no depth |",
+        "|---|---|---|---|---|---|---|---|", *rows,
+        "",
+        "A spoiled channel of the worn record (seed set 43, 3 positions): left out of the joint estimate, and the joint",
+        "depth inside the single-channel (driven_y) interval:",
+        "",
+        "| channel | n | left out | joint depth in the single-channel interval |", "|---|---|---|---|", *spoilt,
+        "", f"Run time {elapsed:.0f} s.",
+    ]
+    body = "\n".join(lines)
+    write_section("DSP: wear from every sensor (bench_closed_loop.py --mismatch --sensors)", body)
+    print(body)
+
+
 if __name__ == "__main__":
     if "--imperfect" in sys.argv[1:]:
         imperfect_table()
+    elif "--mismatch" in sys.argv[1:] and "--sensors" in sys.argv[1:]:
+        sensors_table()
     elif "--mismatch" in sys.argv[1:]:
         mismatch_table()
     elif "--sensitivity" in sys.argv[1:]:

@@ -35,51 +35,55 @@ KEPT_REASONS = ("no_curve", "speed_mismatch", "local_fault")
 
 @dataclass(frozen=True, slots=True)
 class ChannelReading:
-    """One configured channel of a record: its measurement (None: it could not be measured, ``error``
-    says why) and its signal's defect (flat, clipped; None: none)."""
+    """One configured channel of a record and what its wear fit needs of it, as stored in the
+    analysis payload's ``sensors`` (``amplitude``, ``stderr``, ``mesh_found``, ``shaft_hz``,
+    ``defect``: flat, clipped, unreadable; None: none): a re-estimate needs no raw file."""
 
     channel: SensorChannel
-    measurement: Measurement | None
-    defect: str | None = None
-    error: str | None = None
+    harmonics: dict[str, Any]
 
-    def harmonics(self) -> dict[str, Any]:
-        """What a re-estimate and a calibration need of the channel, as JSON."""
-        m = self.measurement
-        h = None if m is None else m.harmonics
-        return {"amplitude": None if h is None else [float(v) for v in h.amplitude],
-                "stderr": None if h is None else [float(v) for v in h.stderr],
-                "mesh_found": bool(m is not None and m.mesh_found),
-                "shaft_hz": None if m is None else float(m.speed.shaft_hz),
-                "defect": self.defect or self.error}
+    @property
+    def defect(self) -> str | None:
+        return self.harmonics.get("defect")
+
+    def entry(self) -> dict[str, Any]:
+        return {"channel": self.channel.name, "position": self.channel.position, **self.harmonics}
 
 
 def chosen_channels(items: Sequence[str], channel: str | None) -> list[SensorChannel]:
     """The command line's ``--sensor CHANNEL=POSITION`` sensors, or the one of them ``--channel``
     picks (empty without ``--sensor``)."""
     sensors = check_channels(parse_cli_sensors(items)) if items else []
+    return picked_channels(sensors, channel, "--channel")
+
+
+def picked_channels(sensors: Sequence[SensorChannel], channel: str | int | None, what: str) -> list[SensorChannel]:
+    """The one configured channel ``channel`` names (an upload's ``vibration_channel``, the
+    command line's ``--channel``), or all of them when it names none."""
     if channel is None or not sensors:
-        return sensors
-    picked = [s for s in sensors if str(s.channel) == channel]
+        return list(sensors)
+    picked = [s for s in sensors if str(s.channel) == str(channel)]
     if not picked:
-        raise InvalidInput(f"--channel {channel!r} is none of the --sensor channels "
+        raise InvalidInput(f"{what} {channel!r} is none of the configured sensor channels "
                            f"({', '.join(str(s.channel) for s in sensors)})")
     return picked
 
 
 def sensors_measured(readings: Sequence[ChannelReading]) -> list[dict[str, Any]]:
-    """Per channel of a record of several sensors: its position, whether the mesh was found, the
-    speed it measured and its signal's defect (a trend of every channel, with or without a twin)."""
-    out = []
-    for r in readings:
-        m = r.measurement
-        out.append({"channel": r.channel.name, "position": r.channel.position,
-                    "mesh_found": bool(m is not None and m.mesh_found),
-                    "shaft_hz": None if m is None else float(m.speed.shaft_hz),
-                    "mesh_snr_db": None if m is None or m.mesh_snr_db is None else float(m.mesh_snr_db),
-                    "rms": None if m is None else _finite(m.indicators.get("raw_rms")),
-                    "defect": r.defect or r.error})
-    return out
+    """The payload's ``sensors``: per channel its position, whether the mesh was found, the speed
+    and mesh level it measured, its signal's defect and its harmonics (a trend of every channel,
+    with or without a twin)."""
+    return [r.entry() for r in readings]
+
+
+def stored_readings(sensors: Sequence[dict[str, Any]] | None, channels: Sequence[SensorChannel]) -> list[ChannelReading]:
+    """The readings of a stored payload's ``sensors`` for the configured ``channels`` (empty when
+    it lacks one of them: a record analysed before the sensors were configured)."""
+    by_name = {e.get("channel"): e for e in sensors or []}
+    if not channels or any(c.name not in by_name for c in channels):
+        return []
+    keys = ("amplitude", "stderr", "mesh_found", "shaft_hz", "mesh_snr_db", "rms", "defect")
+    return [ChannelReading(c, {k: by_name[c.name].get(k) for k in keys}) for c in channels]
 
 
 def _finite(v: Any) -> float | None:
@@ -104,7 +108,7 @@ def read_channels(path: str | Path, read: ReadOptions, channels: Sequence[Sensor
         except ServiceError as exc:
             if i == 0:
                 raise
-            out.append(ChannelReading(ch, None, error=str(exc)))
+            out.append(ChannelReading(ch, _harmonics(None, str(exc))))
             continue
         out.append(reading_of(rec, ch, options))
     return out
@@ -114,28 +118,42 @@ def reading_of(rec: Recording, ch: SensorChannel, options: AnalysisOptions) -> C
     """One channel's recording measured, with its signal checked."""
     defect = channel_defect(rec.vibration_signal)
     try:
-        return ChannelReading(ch, measure(rec, options), defect)
+        return ChannelReading(ch, _harmonics(measure(rec, options), defect))
     except DSPError as exc:
-        return ChannelReading(ch, None, defect, str(exc))
+        return ChannelReading(ch, _harmonics(None, defect or str(exc)))
 
 
-def channel_calibrations(baselines: Sequence[Sequence[ChannelReading]], curve: CurveArrays, depth_um: float,
-                         torque_nm: float | None, teeth: int | None) -> list[Calibration | None]:
-    """Per channel, its path from the same channel of every baseline (None where a baseline shows no
-    mesh on it: that channel is then uncalibrated)."""
+def _harmonics(m: Measurement | None, defect: str | None) -> dict[str, Any]:
+    h = None if m is None else m.harmonics
+    return {"amplitude": None if h is None else [float(v) for v in h.amplitude],
+            "stderr": None if h is None else [float(v) for v in h.stderr],
+            "mesh_found": bool(m is not None and m.mesh_found),
+            "shaft_hz": None if m is None else float(m.speed.shaft_hz),
+            "mesh_snr_db": None if m is None else _finite(m.mesh_snr_db),
+            "rms": None if m is None else _finite(m.indicators.get("raw_rms")),
+            "defect": defect}
+
+
+def channel_calibrations(baselines: Sequence[tuple[float, Sequence[ChannelReading], float | None]],
+                         curve: CurveArrays, teeth: int | None) -> list[Calibration | None]:
+    """Per channel, its path from the same channel of every baseline ((depth, readings, torque)
+    each, one depth): None where a baseline shows no mesh on it (that channel is then uncalibrated)."""
     if not baselines:
         return [None] * len(curve.positions)
+    depths = {d for d, _, _ in baselines}
+    if len(depths) > 1:
+        raise InvalidInput(f"the asset's baselines are at different wear depths {sorted(depths)} um: one depth calibrates")
     out: list[Calibration | None] = []
-    for c in range(len(baselines[0])):
+    for c, first in enumerate(baselines[0][1]):
         measured = []
-        for base in baselines:
-            m = base[c].measurement
-            if m is None or m.harmonics is None or not m.mesh_found or base[c].defect:
+        for _, readings, torque in baselines:
+            h = readings[c].harmonics
+            if not h.get("mesh_found") or h.get("defect") or not h.get("amplitude"):
                 break
-            measured.append(BaselineHarmonics(m.harmonics.amplitude, m.harmonics.stderr, torque_nm,
-                                              m.speed.shaft_hz * teeth if teeth else None))
+            measured.append(BaselineHarmonics(np.asarray(h["amplitude"], float), np.asarray(h["stderr"], float), torque,
+                                              h["shaft_hz"] * teeth if teeth and h.get("shaft_hz") else None))
         else:
-            out.append(calibrate(measured, curve.for_position(baselines[0][c].channel.position), depth_um))
+            out.append(calibrate(measured, curve.for_position(first.channel.position), baselines[0][0]))
             continue
         out.append(None)
     return out
@@ -150,12 +168,13 @@ def joint_wear(first_wear: dict[str, Any] | None, readings: Sequence[ChannelRead
         return first_wear, []
     chans = []
     for r, cal in zip(readings, calibrations):
-        m = r.measurement
-        found = m is not None and m.harmonics is not None and m.mesh_found
-        chans.append(ChannelHarmonics(r.channel.name, m.harmonics.amplitude if found else None,
-                                      m.harmonics.stderr if found else None, curve.for_position(r.channel.position),
-                                      cal, None if m is None or not options.teeth else m.speed.shaft_hz * options.teeth,
-                                      defect=r.defect or r.error))
+        h = r.harmonics
+        found = bool(h.get("mesh_found")) and h.get("amplitude") is not None
+        chans.append(ChannelHarmonics(r.channel.name, np.asarray(h["amplitude"], float) if found else None,
+                                      np.asarray(h["stderr"], float) if found else None,
+                                      curve.for_position(r.channel.position), cal,
+                                      h["shaft_hz"] * options.teeth if options.teeth and h.get("shaft_hz") else None,
+                                      defect=r.defect))
     try:
         joint = estimate_joint(chans, torque_nm=options.torque_nm, torque_uncertainty_pct=options.torque_uncertainty_pct,
                                thresholds_um=options.thresholds_um, wear_limit_um=options.wear_limit_um)
@@ -182,8 +201,7 @@ def _wear_object(joint: JointWearEstimate, readings: Sequence[ChannelReading], o
                     "used": r.channel.name in joint.channels, "left_out": left.get(r.channel.name),
                     "depth_um": None if e is None else e.depth_um,
                     "ci95_um": None if e is None else list(e.ci95_um),
-                    "gof_p_value": None if e is None or not math.isfinite(e.gof_p_value) else e.gof_p_value,
-                    "harmonics": r.harmonics()})
+                    "gof_p_value": None if e is None or not math.isfinite(e.gof_p_value) else e.gof_p_value})
     out["channels"] = list(joint.channels)
     out["per_channel"] = per
     out["left_out"] = [{"channel": n, "reason": why} for n, why in joint.left_out]

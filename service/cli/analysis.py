@@ -280,8 +280,8 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
         readings = read_channels(file, read, sensors, options)
         payload["sensors"] = sensors_measured(readings)
         if curve is not None:
-            cals = channel_calibrations([read_channels(b, read, sensors, options) for b in baseline or []], curve,
-                                        baseline_depth_um, baseline_torque_nm, options.teeth)
+            cals = channel_calibrations([(baseline_depth_um, read_channels(b, read, sensors, options), baseline_torque_nm)
+                                         for b in baseline or []], curve, options.teeth)
             payload["wear"], left = joint_wear(payload["wear"], readings, curve, cals, options)
             payload["quality"]["warnings"] += left
     payload["record"] = {"file": str(file), "fs": rec.fs_hz, "samples": rec.samples, **reading_of(rec),

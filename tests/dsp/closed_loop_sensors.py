@@ -120,14 +120,20 @@ def _measure(bench: SensorBench, rec) -> _Measured:
     return _Measured(m.harmonics, m.speed, bool(m.mesh_found), channel_defect(rec.vibration_signal))
 
 
+#: The continuous mismatch at one speed step of the curve: the records' speed x0.991-0.995 (with
+#: the record's 1 % drift the measured speed stays within the nominal curve's 1 % step), every
+#: other factor as :data:`PERTURBATION` draws it.
+ONE_SPEED_STEP = {**PERTURBATION, "speed": (0.991, 0.995)}
+
+
 def run_sensor_cases(n: int, cache_dir, *, seed: int, counts: tuple[int, ...] = (1, 2, 3),
-                     spoil: dict[int, str] | None = None) -> list[SensorCase]:
+                     spoil: dict[int, str] | None = None, duration_s: float = 30.0) -> list[SensorCase]:
     """``n`` seeded cases (module docstring); ``spoil`` spoils channels of the worn record."""
-    bench = SensorBench(cache_dir)
+    bench = SensorBench(cache_dir, duration_s=duration_s)
     rng = np.random.default_rng([seed, 40])
     out = []
     for i in range(n):
-        m = bench.machine(rng, dict(PERTURBATION), None)
+        m = bench.machine(rng, dict(ONE_SPEED_STEP), None)
         d = m["draws"]
         truth = float(rng.uniform(0.5, 18.0))
         tilts = rng.uniform(-MAX_TILT_DEG, MAX_TILT_DEG, len(POSITIONS))
