@@ -86,6 +86,21 @@ def stored_readings(sensors: Sequence[dict[str, Any]] | None, channels: Sequence
     return [ChannelReading(c, {k: by_name[c.name].get(k) for k in keys}) for c in channels]
 
 
+def curve_of_sensors(curve: CurveArrays, sensors: Sequence[SensorChannel]) -> CurveArrays:
+    """The curve of ``sensors``' positions in their order (the first its own, the others ``more``)."""
+    own = [curve.for_position(s.position) for s in sensors]
+    return replace(own[0], more=tuple(replace(c, more=()) for c in own[1:]))
+
+
+def first_channel_of(measured: dict[str, Any], sensor: SensorChannel) -> dict[str, Any]:
+    """A baseline's measurement with ``sensor``'s harmonics in place of its first channel's (the
+    calibration of a record whose analysed channel is that sensor); as stored without them."""
+    entry = next((e for e in measured.get("sensors") or [] if e.get("channel") == sensor.name), None)
+    if entry is None or not entry.get("amplitude"):
+        return measured
+    return {**measured, **{k: entry[k] for k in ("amplitude", "stderr", "mesh_found", "shaft_hz")}}
+
+
 def _finite(v: Any) -> float | None:
     return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else None
 
@@ -112,6 +127,11 @@ def read_channels(path: str | Path, read: ReadOptions, channels: Sequence[Sensor
             continue
         out.append(reading_of(rec, ch, options))
     return out
+
+
+def reading_from(m: Measurement, rec: Recording, ch: SensorChannel) -> ChannelReading:
+    """The reading of a channel already measured (the record's first)."""
+    return ChannelReading(ch, _harmonics(m, channel_defect(rec.vibration_signal)))
 
 
 def reading_of(rec: Recording, ch: SensorChannel, options: AnalysisOptions) -> ChannelReading:

@@ -18,6 +18,8 @@ from twin.errors import TwinError
 
 from service.analysis.baseline_data import baseline_data, keep_shaft_averages
 from service.child_process import as_child_of_the_server
+from service.analysis.multi_sensor import (channel_calibrations, joint_wear, read_channels, reading_from,
+                                           sensors_measured, stored_readings)
 from service.analysis.pipeline import analysis_payload
 from service.analysis.views import view_bytes
 from service.analysis.gearbox_description import no_curve_wear
@@ -26,6 +28,7 @@ from service.ingest.blobs import BlobGone
 from service.ingest.readers import ReadOptions, RecordTooLarge, read_file, reading_of
 from service.records.calibration import BaselineError, calibration_of
 from service.records.meta import UploadMeta
+from service.sensors import SensorChannel
 
 OUT_OF_MEMORY = ("the analysis of this record needs more memory than an analysis process may use "
                  "(GEARWATCH_ANALYSIS_MEMORY_BYTES); nothing was stored: send a shorter record")
@@ -51,6 +54,9 @@ class AnalysisJob:
     baseline_curves: tuple[CurveArrays | None, ...] = ()
     #: the reason code of ``no_curve_reason``: ``no_curve``, or ``curve_building`` while it is built
     no_curve_code: str = "no_curve"
+    #: the asset's configured sensors (``sensor.channels``, or the one an upload's vibration_channel
+    #: picks); empty: the one sensor of the record's vibration channel
+    sensors: tuple[SensorChannel, ...] = ()
 
 
 @dataclass(frozen=True, slots=True)
@@ -108,6 +114,8 @@ def run_job(job: AnalysisJob) -> AnalysisDone:
     payload, measured, _ = analysis_payload(rec, job.options, curve=job.curve, curve_key=job.curve_key,
                                             calibration=calibration, curve_shaft_hz=job.curve_shaft_hz, measurement=m,
                                             baselines=baseline_data([b for _, b in job.baselines]))
+    if len(job.sensors) > 1:
+        sensors_wear(job, payload, rec, m)
     if job.meta.baseline_depth_um is not None:
         keep_shaft_averages(measured, m)
     payload.pop("calibration", None)  # the service reports its calibration on the asset
@@ -116,6 +124,22 @@ def run_job(job: AnalysisJob) -> AnalysisDone:
     return AnalysisDone(rec.fs_hz, rec.samples, [c.name for c in rec.channels], rec.channels[rec.vibration].name,
                         None if rec.tacho is None else rec.channels[rec.tacho].name, payload, measured,
                         view_bytes(m, job.options.teeth), reading_of(rec))
+
+
+def sensors_wear(job: AnalysisJob, payload: dict[str, Any], rec: Any, m: Any) -> None:
+    """A record of several sensors: every channel measured into ``payload["sensors"]`` and, with a
+    curve, the wear from all of them, each channel calibrated on the same channel of the baselines."""
+    readings = [reading_from(m, rec, job.sensors[0]), *read_channels(job.path, job.read, job.sensors[1:], job.options)]
+    payload["sensors"] = sensors_measured(readings)
+    if job.curve is None:
+        return
+    marks = [(d, stored_readings(b.get("sensors"), job.sensors), b.get("torque_nm")) for d, b in job.baselines]
+    if job.meta.baseline_depth_um is not None:
+        marks.append((job.meta.baseline_depth_um, readings, job.meta.torque_nm))
+    marks = [x for x in marks if x[1]]
+    cals = channel_calibrations(marks, job.curve, job.options.teeth) if job.calibrate else [None] * len(readings)
+    payload["wear"], left = joint_wear(payload["wear"], readings, job.curve, cals, job.options)
+    payload["quality"]["warnings"] += left
 
 
 def run_job_in_worker(job: AnalysisJob) -> AnalysisDone | JobFailed:

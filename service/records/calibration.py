@@ -40,11 +40,14 @@ def asset_baselines(s: Session, asset_id: int) -> list[tuple[float, dict[str, An
     """(depth, measurement) of the asset's baselines, each measurement with its record's given
     torque and speed (``torque_nm``, ``speed_rpm``, None when not given): a baseline is
     calibrated at its own operating point."""
-    rows = s.execute(select(Baseline.depth_um, Analysis.measured, Record.torque_nm, Record.speed_rpm)
+    rows = s.execute(select(Baseline.depth_um, Analysis.measured, Record.torque_nm, Record.speed_rpm,
+                            Analysis.payload["sensors"])
                      .join(Analysis, Analysis.record_id == Baseline.record_id)
                      .join(Record, Record.id == Baseline.record_id)
                      .where(Baseline.asset_id == asset_id).order_by(Baseline.id)).all()
-    return [(d, {**m, "torque_nm": t, "speed_rpm": n}) for d, m, t, n in rows if m and m.get("amplitude")]
+    # a record of several sensors keeps every channel's harmonics in its payload's sensors
+    return [(d, {**m, "torque_nm": t, "speed_rpm": n, "sensors": sensors}) for d, m, t, n, sensors in rows
+            if m and m.get("amplitude")]
 
 
 def baseline_curves(curves: CurveStore, asset: Asset, baselines: list[tuple[float, dict[str, Any]]], key: str | None,

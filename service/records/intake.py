@@ -41,6 +41,7 @@ from dsp.wear import TORQUE_UNCERTAINTY_PCT, CurveArrays
 
 from service.alarms import store as alarm_store
 from service.analysis.gearbox_description import train_options
+from service.analysis.multi_sensor import channel_read_options, curve_of_sensors, first_channel_of, picked_channels
 from service.analysis.pipeline import analysis_options
 from service.analysis.tracking import RunPoint, loglik_of, tracked
 from service.analysis.twin_views import TwinContext
@@ -57,6 +58,7 @@ from service.records.calibration import BaselineError, asset_baselines, baseline
 from service.records.derived import add_derived
 from service.records.meta import UploadMeta, differs, stored_read_options
 from service.records.rows import CODE_VERSION, REPORTED_HARMONICS, analysis_of, analysis_row
+from service.sensors import SensorChannel, sensor_channels
 from service.settings import Settings
 from service.storage import get_or_404
 
@@ -343,9 +345,21 @@ def analysis_job(path: str, asset: Asset, meta: UploadMeta, ctx: TwinContext | N
     ``marks`` (each against its own ``baseline_curves``) unless ``calibrate`` is False; ``ctx`` None
     for an asset without a twin."""
     options = replace(record_options(ctx, asset, meta), state_min_probability=settings.state_min_probability)
-    return AnalysisJob(path, meta, read_options(asset, meta, settings), options, curve, key,
+    read = read_options(asset, meta, settings)
+    sensors: tuple[SensorChannel, ...] = ()
+    if (asset.sensor or {}).get("channels"):
+        # the upload's vibration_channel picks one of the configured sensors; its curve is its position's
+        sensors = tuple(picked_channels(sensor_channels(asset.sensor), _channel(meta.vibration_channel),
+                                        "vibration_channel"))
+        read = channel_read_options(read, sensors[0])
+        if curve is not None:
+            curve = curve_of_sensors(curve, sensors)
+            baseline_curves = tuple(None if c is None else curve_of_sensors(c, sensors) for c in baseline_curves)
+        marks = [(d, first_channel_of(m, sensors[0])) for d, m in marks]
+    return AnalysisJob(path, meta, read, options, curve, key,
                        None if ctx is None else ctx.op.speed_rad_s / (2 * math.pi), marks, calibrate=calibrate,
-                       no_curve_reason=no_curve_reason, baseline_curves=baseline_curves, no_curve_code=no_curve_code)
+                       no_curve_reason=no_curve_reason, baseline_curves=baseline_curves, no_curve_code=no_curve_code,
+                       sensors=sensors)
 
 
 def record_row(asset_id: int, staged: Staged, blob: str, recorded_at: datetime, meta: UploadMeta,

@@ -64,6 +64,17 @@ def metrics_of(payload: dict[str, Any]) -> dict[str, list[float]]:
     v = (payload.get("vibration_level") or {}).get("velocity_rms_mm_s")
     if v is not None:
         out["velocity_rms_mm_s"] = [v, v, v]
+    # every sensor of a record of several: its mesh harmonics, level and own wear estimate, by channel
+    for e in payload.get("sensors") or []:
+        name = e["channel"]
+        for k, a in enumerate((e.get("amplitude") or [])[:REPORTED_HARMONICS], 1):
+            out[f"{name}.h{k}"] = [a] * 3
+        for key in ("rms", "mesh_snr_db"):
+            if e.get(key) is not None and math.isfinite(e[key]):
+                out[f"{name}.{key}"] = [e[key]] * 3
+    for e in (wear or {}).get("per_channel") or []:
+        if e.get("depth_um") is not None:
+            out[f"{e['channel']}.wear_depth_um"] = [e["depth_um"], *e["ci95_um"]]
     return out
 
 
