@@ -33,12 +33,19 @@ def order_spectrum(tsa: NDArray[np.float64]) -> NDArray[np.float64]:
 @dataclass(frozen=True, slots=True)
 class Harmonics:
     """Mesh harmonics k = 1..K at orders k * teeth: amplitude of the average and its standard error
-    (from the scatter of the per-revolution complex amplitudes)."""
+    (from the scatter of the per-revolution complex amplitudes); ``segment_log_amplitude``
+    (SEGMENTS, K): the log amplitude of the average over each of the record's consecutive segments
+    (how the mesh wanders within the record, which the sensors of one gearbox share)."""
 
     k: NDArray[np.int64]
     orders: NDArray[np.int64]
     amplitude: NDArray[np.float64]
     stderr: NDArray[np.float64]
+    segment_log_amplitude: NDArray[np.float64] | None = None
+
+
+#: The record's segments of :attr:`Harmonics.segment_log_amplitude` (each needs a few revolutions).
+SEGMENTS = 8
 
 
 def mesh_harmonics(angular: AngularRecord, teeth: int, count: int) -> Harmonics:
@@ -52,7 +59,11 @@ def mesh_harmonics(angular: AngularRecord, teeth: int, count: int) -> Harmonics:
     mean = per_rev.mean(axis=0)
     n = per_rev.shape[0]
     stderr = np.sqrt(np.sum(np.abs(per_rev - mean) ** 2, axis=0) / max(n - 1, 1) / n)
-    return Harmonics(ks, orders, np.abs(mean), stderr)
+    segments = None
+    if n >= 4 * SEGMENTS:
+        parts = np.array_split(per_rev, SEGMENTS)
+        segments = np.log(np.maximum(np.stack([np.abs(p.mean(axis=0)) for p in parts]), 1e-300))
+    return Harmonics(ks, orders, np.abs(mean), stderr, segments)
 
 
 def sideband_amplitudes(spectrum: NDArray[np.float64], order: int, count: int = 3) -> NDArray[np.float64]:

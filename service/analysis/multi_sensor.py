@@ -82,7 +82,7 @@ def stored_readings(sensors: Sequence[dict[str, Any]] | None, channels: Sequence
     by_name = {e.get("channel"): e for e in sensors or []}
     if not channels or any(c.name not in by_name for c in channels):
         return []
-    keys = ("amplitude", "stderr", "mesh_found", "shaft_hz", "mesh_snr_db", "rms", "defect")
+    keys = ("amplitude", "stderr", "mesh_found", "shaft_hz", "mesh_snr_db", "rms", "segments", "defect")
     return [ChannelReading(c, {k: by_name[c.name].get(k) for k in keys}) for c in channels]
 
 
@@ -151,6 +151,8 @@ def _harmonics(m: Measurement | None, defect: str | None) -> dict[str, Any]:
             "shaft_hz": None if m is None else float(m.speed.shaft_hz),
             "mesh_snr_db": None if m is None else _finite(m.mesh_snr_db),
             "rms": None if m is None else _finite(m.indicators.get("raw_rms")),
+            "segments": None if h is None or h.segment_log_amplitude is None else
+            np.round(h.segment_log_amplitude, 4).tolist(),
             "defect": defect}
 
 
@@ -194,6 +196,7 @@ def joint_wear(first_wear: dict[str, Any] | None, readings: Sequence[ChannelRead
                                       np.asarray(h["stderr"], float) if found else None,
                                       curve.for_position(r.channel.position), cal,
                                       h["shaft_hz"] * options.teeth if options.teeth and h.get("shaft_hz") else None,
+                                      None if h.get("segments") is None else np.asarray(h["segments"], float),
                                       defect=r.defect))
     try:
         joint = estimate_joint(chans, torque_nm=options.torque_nm, torque_uncertainty_pct=options.torque_uncertainty_pct,

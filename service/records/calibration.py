@@ -14,7 +14,7 @@ from sqlalchemy import delete, select
 from sqlalchemy.orm import Session, sessionmaker
 
 from db.models import Analysis, Asset, Baseline, Record
-from dsp.analysis import estimate_from_harmonics, wear_dict
+from dsp.analysis import AnalysisOptions, estimate_from_harmonics, wear_dict
 from dsp.errors import DSPError
 from dsp.wear import TORQUE_UNCERTAINTY_PCT, BaselineHarmonics, Calibration, CurveArrays, calibrate
 
@@ -22,6 +22,7 @@ from service.alarms import store as alarm_store
 from service.analysis.baseline_data import local_fault_of
 from service.analysis.tracking import TRACK_WINDOW, RunPoint, loglik_of, profile_of, tracked
 from service.analysis.gearbox_description import no_curve_wear
+from service.analysis.multi_sensor import channel_calibrations, curve_of_sensors, joint_wear, stored_readings
 from service.curves.builds import TwinBuilds
 from service.curves.keys import asset_context, asset_no_twin, curve_key_of
 from service.curves.store import CurveStore
@@ -29,6 +30,7 @@ from service.errors import InvalidInput, NotFound, ServiceError
 from service.fleet.assets import outside_operating_range
 from service.records.derived import rebuild_derived
 from service.records.rows import analysis_of, fill_row
+from service.sensors import sensor_channels
 from service.storage import get_or_404
 
 
@@ -178,7 +180,7 @@ def reestimate(sessions: sessionmaker[Session], curves: CurveStore, asset_id: in
             curve, key, calibration = at_speed[rec.speed_rpm]
             payload = reestimated(row.payload, row.measured, curve, calibration, asset, rec.torque_nm,
                                   rec.torque_uncertainty_pct or TORQUE_UNCERTAINTY_PCT,
-                                  curves.settings.state_min_probability)
+                                  curves.settings.state_min_probability, marks=marks)
             payload["curve"] = {"input_hash": key}
             fill_row(row, payload, row.measured, key)
             changed += 1
@@ -212,9 +214,11 @@ def asset_changed(sessions: sessionmaker[Session], curves: CurveStore, s: Sessio
 
 def reestimated(payload: dict[str, Any], measured: dict[str, Any], curve: CurveArrays,
                 calibration: Calibration | None, asset: Asset, torque_nm: float | None,
-                torque_uncertainty_pct: float, state_min_probability: float) -> dict[str, Any]:
+                torque_uncertainty_pct: float, state_min_probability: float, *,
+                marks: Sequence[tuple[float, dict[str, Any]]] = ()) -> dict[str, Any]:
     """An analysis's payload with its wear estimated again from its stored harmonics (against the
-    asset's thresholds and wear limit)."""
+    asset's thresholds and wear limit); a record of several sensors from every channel's, each
+    calibrated on the same channel of the baselines ``marks``."""
     teeth = (payload.get("mesh") or {}).get("teeth")
     mesh_hz = measured["shaft_hz"] * teeth if teeth and measured.get("shaft_hz") else None
     wear, state, warnings = estimate_from_harmonics(measured["amplitude"], measured["stderr"], measured["mesh_found"],
@@ -225,6 +229,18 @@ def reestimated(payload: dict[str, Any], measured: dict[str, Any], curve: CurveA
                                                     state_min_probability=state_min_probability)
     out = dict(payload)
     out["wear"] = wear_dict(wear, state)
+    channels = sensor_channels(asset.sensor)
+    readings = stored_readings(payload.get("sensors"), channels) if len(channels) > 1 else []
+    if readings and set(curve.positions) >= {c.position for c in channels}:
+        options = AnalysisOptions(teeth=teeth, thresholds_um=tuple(asset.thresholds_um), torque_nm=torque_nm,
+                                  torque_uncertainty_pct=torque_uncertainty_pct, wear_limit_um=float(asset.wear_limit_um),
+                                  state_min_probability=state_min_probability)
+        per_channel = [(d, r, m.get("torque_nm")) for d, m in marks
+                       for r in [stored_readings(m.get("sensors"), channels)] if r]
+        cals = channel_calibrations(per_channel, curve_of_sensors(curve, channels), teeth) if per_channel else \
+            [None] * len(channels)
+        out["wear"], left = joint_wear(out["wear"], readings, curve_of_sensors(curve, channels), cals, options)
+        warnings = (*warnings, *left)
     out["quality"] = {"warnings": list(measured.get("warnings", [])) + list(warnings),
                       "errors": list((payload.get("quality") or {}).get("errors", []))}
     return out

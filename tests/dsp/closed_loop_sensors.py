@@ -101,7 +101,7 @@ class SensorBench(_Bench):
                                                b.speed.shaft_hz * self.teeth)], curve0.for_position(name), 0.0)
             chans.append(ChannelHarmonics(name, w.harmonics.amplitude if w.mesh_found else None, w.harmonics.stderr,
                                           curve.for_position(name), cal, w.speed.shaft_hz * self.teeth,
-                                          defect=w.defect))
+                                          w.harmonics.segment_log_amplitude, defect=w.defect))
         return estimate_joint(chans, torque_nm=torque_nm)
 
 
