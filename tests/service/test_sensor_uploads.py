@@ -44,3 +44,50 @@ def test_tooth_count_asset_with_four_sensors_trends_all_four(client, keys) -> No
     bad = upload(client, keys["write"], aid, gzip.decompress((SQ / "b30hz0.csv.gz").read_bytes()), "bad.csv", fs=12800,
                  vibration_channel="a9", recorded_at="2026-03-04T08:00:00Z")
     assert bad.status_code == 422 and "a9" in bad.json()["detail"], bad.text
+
+
+POSITIONS = ("driven_y", "driver_y", "driven_z")
+
+
+def _three_channel_npz(tmp_path, depth_um: float, seed: int) -> bytes:
+    from service.analysis.synthetic_files import write_record
+    from service.analysis.twin_views import resolve, simulate_record
+    from twin.sensors import sensor_of
+    from twin.synthesis import SynthesisSpec
+
+    ctx = resolve("paper-gb2-stage1")
+    spec = SynthesisSpec(duration_s=10.0, fs_hz=25600.0, snr_db=25.0, path_seed=11, seed=seed,
+                         other_mesh_orders=ctx.gearbox.other_mesh_orders(ctx.stage_index))
+    sim = simulate_record(ctx, hours=None, depth_um=depth_um, synthesis=spec, sensors=[sensor_of(p) for p in POSITIONS])
+    return write_record(sim.record, tmp_path / f"r{seed}.npz", POSITIONS).read_bytes()
+
+
+@pytest.mark.slow
+def test_twin_asset_with_three_sensors_estimates_from_all(client, keys, tmp_path) -> None:
+    import time
+
+    channels = [{"channel": p, "position": p} for p in POSITIONS]
+    r = client.post("/api/v1/assets", json={"name": "three", "preset": "paper-gb2-stage1",
+                                            "sensor": {"channels": channels}}, headers=h(keys["write"]))
+    assert r.status_code == 201, r.text
+    aid = r.json()["id"]
+    deadline = time.monotonic() + 1800  # the three positions' curve is built in the background
+    while client.get(f"/api/v1/assets/{aid}", headers=h(keys["read"])).json()["twin"]["status"] != "ready":
+        assert time.monotonic() < deadline, "the asset's curve was not built"
+        time.sleep(5)
+    base = upload(client, keys["write"], aid, _three_channel_npz(tmp_path, 0.0, 1), "base.npz", baseline_depth_um=0,
+                  recorded_at="2026-05-01T08:00:00Z")
+    assert base.status_code == 201, base.text
+    worn = upload(client, keys["write"], aid, _three_channel_npz(tmp_path, 7.0, 2), "worn.npz",
+                  recorded_at="2026-05-02T08:00:00Z")
+    assert worn.status_code == 201, worn.text
+    wear = worn.json()["analysis"]["wear"]
+    assert wear["channels"] == list(POSITIONS) and wear["calibrated"], wear
+    assert wear["ci95_um"][0] <= 7.0 <= wear["ci95_um"][1]
+    alone = wear["per_channel"][0]
+    assert alone["channel"] == "driven_y" and alone["ci95_um"][1] - alone["ci95_um"][0] >= wear["ci95_um"][1] - wear["ci95_um"][0]
+    from tests.security.test_sessions_dashboard import sign_in
+
+    sign_in(client, keys["read"])
+    page = client.get(f"/assets/{aid}/records/{worn.json()['id']}")
+    assert page.status_code == 200 and 'id="record-sensors"' in page.text and "driver_y (driver_y)" in page.text
