@@ -547,7 +547,7 @@ def curve_cpu_table() -> None:
     write_section("DSP: the analysis curve past the wear limit, its build CPU (bench_closed_loop.py --curve-cpu)", body)
     print(body)
 
-def sensors_table(n: int = 20, seeds: tuple[int, ...] = (40, 41)) -> None:
+def sensors_table(n: int = 12, seeds: tuple[int, ...] = (40, 41), duration_s: float = 15.0, spoilt_n: int = 4) -> None:
     """The continuous mismatch with 1, 2 and 3 sensor positions (tests/dsp/closed_loop_sensors.py),
     and the worn record's second channel replaced by white noise or clipped."""
     import os
@@ -559,7 +559,7 @@ def sensors_table(n: int = 20, seeds: tuple[int, ...] = (40, 41)) -> None:
     t0 = time.perf_counter()
     rows = []
     for seed in seeds:
-        cases = run_sensor_cases(n, cache, seed=seed)
+        cases = run_sensor_cases(n, cache, seed=seed, duration_s=duration_s)
         one = sensor_summary(cases, 1)
         for count in (1, 2, 3):
             f = sensor_summary(cases, count)
@@ -569,7 +569,7 @@ def sensors_table(n: int = 20, seeds: tuple[int, ...] = (40, 41)) -> None:
                         f"{100 * f['no_depth']:.0f} % |")
     spoilt = []
     for how in ("noise", "clipped"):
-        cases = run_sensor_cases(6, cache, seed=43, counts=(1, 3), spoil={1: how})
+        cases = run_sensor_cases(spoilt_n, cache, seed=43, counts=(1, 3), spoil={1: how}, duration_s=duration_s)
         out = sum(POSITIONS[1] in (c.estimates[3] or (0, 0, (), ()))[3] for c in cases)
         inside = sum(c.estimates[3] is not None and c.estimates[1] is not None
                      and c.estimates[1][1][0] <= c.estimates[3][0] <= c.estimates[1][1][1] for c in cases)
@@ -579,7 +579,8 @@ def sensors_table(n: int = 20, seeds: tuple[int, ...] = (40, 41)) -> None:
     lines = [
         "Command: `.venv/bin/python benchmarks/bench_closed_loop.py --mismatch --sensors`",
         "",
-        f"{n} cases per seed set (new seed sets, not tuned on), the continuous mismatch of `--mismatch` (every factor",
+        f"{n} cases per seed set (new seed sets, not tuned on; {duration_s:g} s records at 25.6 kHz, the machine's two",
+        "cores shared with other work kept the run short), the continuous mismatch of `--mismatch` (every factor",
         "drawn per machine: torque, bearings, damping, friction, masses, viscosity, SNR 10-30 dB) at one speed step of",
         "the curve (record speed x0.991-0.995 with its 1 % drift). One dynamic solution per record gives every",
         f"sensor's channel; each channel has its own transfer path and noise, each sensor is tilted by up to {MAX_TILT_DEG:g}",
