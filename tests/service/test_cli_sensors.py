@@ -1,14 +1,9 @@
 """`simulate --sensor` and `analyze --sensor`: one channel per position from one solution, every
-channel measured; the SpectraQuest rig's four accelerometers."""
+channel measured (the SpectraQuest rig's four accelerometers: tests/service/test_sensor_uploads.py)."""
 
 from __future__ import annotations
 
 import numpy as np
-import pytest
-
-from tests.conftest import SHARED
-
-SQ = SHARED / "data" / "spectraquest-gearbox"
 
 
 def test_simulate_writes_a_channel_per_position_and_analyze_reads_each(cli, cli_json, tmp_path) -> None:
@@ -33,12 +28,3 @@ def test_simulate_writes_a_channel_per_position_and_analyze_reads_each(cli, cli_
     code, _, err = cli("analyze", str(out), "--teeth", "59", "--sensor", "driven_y=driven_y", "--channel", "tacho")
     assert code != 0 and "--channel 'tacho'" in err
 
-
-@pytest.mark.skipif(not SQ.is_dir(), reason=f"shared recordings not found at {SQ}")
-def test_spectraquest_four_channels_each_find_mesh_and_speed(cli_json) -> None:
-    for name in ("h30hz0.csv.gz", "b30hz0.csv.gz"):
-        a = cli_json("analyze", str(SQ / name), "--fs", "12800", "--teeth", "32", "--sensor", "a1=driven_y",
-                     "--sensor", "a2=driven_z", "--sensor", "a3=driver_y", "--sensor", "a4=driver_z")
-        assert [s["channel"] for s in a["sensors"]] == ["a1", "a2", "a3", "a4"]
-        for s in a["sensors"]:
-            assert s["mesh_found"] and s["shaft_hz"] == pytest.approx(29.75, abs=0.1), (name, s)

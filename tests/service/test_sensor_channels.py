@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import pytest
-
 from tests.service.helpers import h
 
 
@@ -23,7 +21,7 @@ def test_channels_round_trip_and_patch(client, keys) -> None:
     assert kept["sensor"]["channels"] == channels  # nothing changed by the refused patch
 
 
-@pytest.mark.parametrize("channels, needle", [
+BAD = [
     ([], "non-empty list"),
     ("driven_y", "non-empty list"),
     ([{"channel": "a"}], "position is missing"),
@@ -38,9 +36,12 @@ def test_channels_round_trip_and_patch(client, keys) -> None:
     ([{"channel": "a", "position": "driven_y", "place": "left"}], "unknown field 'place'"),
     ([{"channel": "a", "position": "driven_y"}, {"channel": "b", "position": "1*driven_y"}], "repeats the position"),
     ([{"channel": "a", "position": "driven_y"}, {"channel": "a", "position": "driver_y"}], "repeats the channel"),
-])
-def test_bad_channels_are_422_naming_the_entry(client, keys, channels, needle) -> None:
-    r = client.post("/api/v1/assets", json={"name": "bad", "preset": "paper-gb2-stage1",
-                                            "sensor": {"channels": channels}}, headers=h(keys["write"]))
-    assert r.status_code == 422, r.text
-    assert needle in r.json()["detail"] and "sensor.channels" in r.json()["detail"]
+]
+
+
+def test_bad_channels_are_422_naming_the_entry(client, keys) -> None:
+    for channels, needle in BAD:
+        r = client.post("/api/v1/assets", json={"name": "bad", "preset": "paper-gb2-stage1",
+                                                "sensor": {"channels": channels}}, headers=h(keys["write"]))
+        assert r.status_code == 422, (channels, r.text)
+        assert needle in r.json()["detail"] and "sensor.channels" in r.json()["detail"], (channels, r.text)
