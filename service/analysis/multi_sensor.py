@@ -101,6 +101,12 @@ def first_channel_of(measured: dict[str, Any], sensor: SensorChannel) -> dict[st
     return {**measured, **{k: entry[k] for k in ("amplitude", "stderr", "mesh_found", "shaft_hz")}}
 
 
+def sensor_lines(wear: dict[str, Any] | None) -> list[str]:
+    """The sensors of a wear estimate from several, a line each: used, or left out and why."""
+    return [f"{c['channel']} ({c['position']}): " + ("used" if c.get("used") else f"left out: {c.get('left_out')}")
+            for c in (wear or {}).get("per_channel") or []]
+
+
 def _finite(v: Any) -> float | None:
     return float(v) if isinstance(v, (int, float)) and math.isfinite(v) else None
 

@@ -31,6 +31,7 @@ from service.analysis import findings, iso20816
 from service.analysis import views
 from service.fleet.trends import (estimate_of, fleet_health, informative_estimates, known_metrics, state_of, trend,
                                   wear_rate)
+from service.analysis.multi_sensor import sensor_lines
 from service.units import METRIC_UNITS, SENSOR_UNITS, indicator_label, page_text, sensor_unit, unit_label, value_text
 from service.storage import get_or_404
 from service.errors import ServiceError
@@ -152,6 +153,7 @@ def asset_summary(s: Session, asset: Asset, start: datetime, end: datetime) -> t
                      for f in findings.findings(None if latest is None else latest.payload)],
         "indicators": indicators,
         "harmonics": [] if latest is None else latest.payload.get("harmonics", []),
+        "sensors": [] if latest is None else sensor_lines((latest.payload or {}).get("wear")),
         "vibration_level": None if latest is None else iso20816.level(latest.payload, asset.sensor),
         "warnings": [] if latest is None else latest.payload.get("quality", {}).get("warnings", []),
         "wear_rate": rate,
@@ -257,6 +259,8 @@ def _summary_lines(summary: dict[str, Any]) -> list[tuple[str, str]]:
     lines.append(("Vibration level", f"{lvl['velocity_rms_mm_s']:.2f} mm/s r.m.s. ({lvl['band_hz'][0]:g}-"
                                      f"{lvl['band_hz'][1]:g} Hz), ISO 20816 zone {lvl['zone']}" if lvl else "not available"))
     lines.append(("Sensor unit", f"{a.get('sensor_unit') or 'm/s^2'} (amplitudes below in {unit})"))
+    if summary.get("sensors"):
+        lines.append(("Sensors", "; ".join(summary["sensors"])))
     lines.append(("Records", f"{summary['records_in_period']} in the period; {summary['baselines']} calibration baseline(s)"))
     if summary.get("missing"):
         lines += [("", ""), ("What is missing", "")] + [("  missing", x) for x in summary["missing"]]
