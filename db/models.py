@@ -484,6 +484,9 @@ class AlarmEvent(Base):
     record_id: Mapped[int | None] = mapped_column(Integer)
     comment: Mapped[str | None] = mapped_column(Text)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+    #: the audit row of the request that made a user's event (acknowledged, shelved): a plain number,
+    #: the audit trail's retention must not rewrite the alarm's history
+    audit_id: Mapped[int | None] = mapped_column(Integer)
 
 
 class AlarmState(Base):
@@ -536,6 +539,8 @@ class InspectionChange(Base):
     values: Mapped[dict] = mapped_column(JSON, nullable=False)
     by: Mapped[str] = mapped_column(String(200), nullable=False)
     at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+    #: the audit row of the request that made the change (a plain number, as ``AlarmEvent.audit_id``)
+    audit_id: Mapped[int | None] = mapped_column(Integer)
 
 
 class PrognosisSummary(Base):
@@ -564,3 +569,29 @@ class Agent(Base):
     sources: Mapped[list] = mapped_column(JSON, nullable=False, default=list)
     #: the API key the heartbeat came with
     key_name: Mapped[str] = mapped_column(String(200), nullable=False, default="")
+
+
+class AuditEntry(Base):
+    """One state-changing request of a user or a key (service/audit/): who (``actor_kind``, ``actor_name``),
+    what (``action``, the object it is about and its fields ``before`` and ``after``; ``changes``: the
+    other rows the request wrote), when and from where. Written in the transaction of the change.
+    ``asset_id`` is a plain number: the trail outlives the asset it names."""
+
+    __tablename__ = "audit_log"
+    __table_args__ = (Index("ix_audit_log_at", "at"), Index("ix_audit_log_object", "object_type", "object_id"),
+                      Index("ix_audit_log_actor", "actor_name"), Index("ix_audit_log_asset", "asset_id"))
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)
+    actor_kind: Mapped[str] = mapped_column(String(10), nullable=False)
+    actor_name: Mapped[str] = mapped_column(String(200), nullable=False)
+    action: Mapped[str] = mapped_column(String(100), nullable=False)
+    object_type: Mapped[str] = mapped_column(String(60), nullable=False)
+    object_id: Mapped[str | None] = mapped_column(String(200))
+    asset_id: Mapped[int | None] = mapped_column(Integer)
+    before: Mapped[dict | None] = mapped_column(JSON)
+    after: Mapped[dict | None] = mapped_column(JSON)
+    changes: Mapped[list] = mapped_column(JSON, nullable=False, default=list)
+    client: Mapped[str | None] = mapped_column(String(100))
+    #: the request: "METHOD path"
+    request: Mapped[str] = mapped_column(String(600), nullable=False)

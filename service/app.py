@@ -38,6 +38,7 @@ from service.api import docs_page
 from service.api import openapi as api_document
 from service.api import agents as routes_agents
 from service.api import alarms as routes_alarms
+from service.api import audit as routes_audit
 from service.api import assets as routes_assets
 from service.api import dashboard as routes_dashboard
 from service.api import keys as routes_keys
@@ -48,10 +49,12 @@ from service.api import subscriptions as routes_subscriptions
 from service.web import pages as web
 from service.web import agents as web_agents
 from service.web import alarms as web_alarms
+from service.web import audit as web_audit
 from service.web import manage as web_manage
 from service.access.front import METHODS, FrontDoor
 from service.access.gate import ApiGate, check_metrics_access
 from service.api.deps import SessionDep
+from service.audit import trail as audit_trail
 from service.errors import ServiceError, database_unavailable, problem, validation_detail
 from service.heavy import HeavyWork
 from service.jobs.housekeeping import housekeep
@@ -79,7 +82,8 @@ def allowed_methods(app: FastAPI, scope: Mapping[str, Any]) -> str:
 
 def _housekeeping(monitor: Monitor, grace_s: float) -> None:
     try:
-        housekeep(monitor.blobs, monitor.sessions, grace_s, retention_days=monitor.settings.raw_retention_days)
+        housekeep(monitor.blobs, monitor.sessions, grace_s, retention_days=monitor.settings.raw_retention_days,
+                  audit_retention_days=monitor.settings.audit_retention_days)
     except Exception:  # the start of the service must not depend on it; the scheduler runs it again
         log.exception("housekeeping at start failed")
 
@@ -96,6 +100,7 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         engine = make_engine(url)
         app.state.engine = engine
         app.state.sessions = session_factory(engine)
+        audit_trail.install(app.state.sessions)
         app.state.monitor = Monitor(settings, app.state.sessions)
         app.state.metrics = Metrics(app.state.sessions)
         app.state.heavy = HeavyWork(Slots(settings.data_dir / "locks" / "heavy", settings.max_heavy_per_key),
@@ -167,6 +172,8 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         unavailable = database_unavailable()
         return problem(503, detail=str(unavailable), instance=request.url.path, headers=unavailable.headers)
 
+    # innermost: a request's recording of its changes, read by the app's sessions (service/audit/trail.py)
+    app.add_middleware(audit_trail.AuditTrail)
     # the gate inside the metrics, so its refusals are counted too
     app.add_middleware(ApiGate, max_json_bytes=settings.max_json_bytes)
     app.add_middleware(RequestMetrics)
@@ -196,7 +203,8 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         return RedirectResponse(f"/login?next={quote(exc.next_url)}&message={quote(exc.message)}", status_code=303)
 
     for module in (routes_assets, routes_records, routes_dashboard, routes_reports, routes_keys, routes_alarms,
-                   routes_prognosis, routes_subscriptions, routes_agents, web, web_alarms, web_manage, web_agents):
+                   routes_prognosis, routes_subscriptions, routes_agents, routes_audit, web, web_alarms, web_manage, web_agents,
+                   web_audit):
         app.include_router(module.router)
     app.mount("/static", StaticFiles(packages=[("service", "static")]), name="static")
     api_document.install(app)

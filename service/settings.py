@@ -131,6 +131,8 @@ class Settings(BaseSettings):
     housekeeping_grace_s: float = Field(default=3600.0, ge=0)
     housekeeping_interval_s: float = Field(default=3600.0, gt=0)
     raw_retention_days: float | None = Field(default=None, gt=0)
+    #: days the audit trail keeps its rows (housekeeping deletes older ones); None: kept forever
+    audit_retention_days: float | None = Field(default=None, gt=0)
     blob_url: str | None = Field(default=None, min_length=1)
     blob_chunk_bytes: int = Field(default=8 * 1024 * 1024, ge=5 * 1024 * 1024)
     outbox_tick_s: float = Field(default=5.0, gt=0)

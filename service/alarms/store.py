@@ -574,7 +574,7 @@ def _one(s: Session, alarm_id: int, now: datetime) -> dict[str, Any]:
 def event_public(e: AlarmEvent, rule: str | None = None) -> dict[str, Any]:
     return {"id": e.id, "alarm_id": e.alarm_id, "asset_id": e.asset_id, "rule": rule, "kind": e.kind,
             "at": e.at.isoformat(), "by": e.by, "cause": e.cause, "level": e.level, "value": e.value,
-            "record_id": e.record_id, "comment": e.comment}
+            "record_id": e.record_id, "comment": e.comment, "audit_id": e.audit_id}
 
 
 def list_events(s: Session, *, cursor: str | None = None, limit: int = 100, order: str = "asc",

@@ -150,6 +150,8 @@ class EventPublic(BaseModel):
     value: float | None
     record_id: int | None
     comment: str | None
+    audit_id: int | None = Field(default=None, description="the audit row of the request that made a user's event "
+                                 "(GET /api/v1/audit); null for the system's")
 
 
 class EventsPublic(BaseModel):

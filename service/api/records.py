@@ -27,6 +27,7 @@ from db.models import Analysis, Asset, Baseline, Record
 from twin.synthesis import SynthesisSpec
 
 from service.access.gate import allow_body
+from service.audit.trail import about
 from service.fleet.assets import asset_machine, asset_stage_index, outside_operating_range
 from service.alarms import store as alarm_store
 from service.api.deps import MonitorDep, SessionDep, scope
@@ -480,7 +481,7 @@ def delete_record(record_id: DbInt, session: SessionDep, monitor: MonitorDep) ->
 
 
 @router.put("/records/{record_id}/baseline", operation_id="setBaseline", tags=["calibration"],
-            dependencies=[scope("write")])
+            dependencies=[scope("write"), about("baseline")])
 def set_baseline(record_id: DbInt, body: BaselineBody, session: SessionDep, monitor: MonitorDep) -> dict[str, Any]:
     """Mark the record as a calibration baseline at a known wear depth; the asset's wear estimates
     are recomputed with the new calibration."""
@@ -490,7 +491,7 @@ def set_baseline(record_id: DbInt, body: BaselineBody, session: SessionDep, moni
 
 
 @router.delete("/records/{record_id}/baseline", operation_id="unsetBaseline", tags=["calibration"],
-               dependencies=[scope("write")])
+               dependencies=[scope("write"), about("baseline")])
 def unset_baseline(record_id: DbInt, session: SessionDep, monitor: MonitorDep) -> dict[str, Any]:
     record = get_or_404(session, Record, record_id)
     row = session.scalar(select(Baseline).where(Baseline.record_id == record_id))
@@ -513,7 +514,7 @@ def list_baselines(asset_id: DbInt, session: SessionDep) -> dict[str, Any]:
 
 
 @router.delete("/assets/{asset_id}/baselines", operation_id="clearBaselines", tags=["calibration"],
-               dependencies=[scope("write")])
+               dependencies=[scope("write"), about("baseline")])
 def clear_baselines(asset_id: DbInt, monitor: MonitorDep) -> dict[str, Any]:
     return {"asset_id": asset_id, "reestimated": monitor.clear_baselines(asset_id)}
 

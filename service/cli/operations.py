@@ -187,13 +187,13 @@ def housekeeping_cmd(as_json: JsonOpt = False) -> None:
 
     settings = Settings()
     done = housekeep(open_blob_store(settings), migrated_sessions(), settings.housekeeping_grace_s,
-                     retention_days=settings.raw_retention_days)
+                     retention_days=settings.raw_retention_days, audit_retention_days=settings.audit_retention_days)
     if as_json:
         emit_json(done.to_dict())
     else:
         out.print(f"{done.raw_expired} record(s) past their raw-file retention; removed {done.staging_removed} "
                   f"staging file(s) and {done.blobs_removed} unreferenced blob(s), {done.bytes_freed} bytes; "
-                  f"{done.claims_removed} expired upload claim(s)")
+                  f"{done.claims_removed} expired upload claim(s), {done.audit_expired} audit row(s) past their retention")
 
 
 @operations_app.command("reanalyze")

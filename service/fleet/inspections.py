@@ -1,6 +1,7 @@
 """Inspections: direct wear measurements of an asset at a stop (profilometer, replica, borescope),
 the prognosis's strongest observation. Every change (create, update, delete) is kept in
-``inspection_changes`` with the values and the key that made it."""
+``inspection_changes`` with the values and the key that made it, and points to the audit row of the
+request that made it (``audit_id``)."""
 
 from __future__ import annotations
 
@@ -112,7 +113,7 @@ def history(s: Session, asset_id: int, inspection_id: int | None = None) -> list
     if inspection_id is not None:
         q = q.where(InspectionChange.inspection_id == inspection_id)
     return [{"id": c.id, "inspection_id": c.inspection_id, "action": c.action, "values": c.values, "by": c.by,
-             "at": c.at.isoformat()} for c in s.scalars(q.order_by(InspectionChange.id))]
+             "at": c.at.isoformat(), "audit_id": c.audit_id} for c in s.scalars(q.order_by(InspectionChange.id))]
 
 
 def trend_points(s: Session, asset_id: int) -> list[dict[str, Any]]:

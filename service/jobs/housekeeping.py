@@ -30,7 +30,8 @@ and the delete, where a second upload of the same unreferenced bytes could lose 
 ``410`` on its raw download; its analysis is stored). That needs an upload of bytes that no
 record has kept for the whole grace period (deleted or expired), arriving in that instant.
 
-Expired upload claims (of a process killed during an analysis) are removed as well.
+Expired upload claims (of a process killed during an analysis) are removed as well, and the audit
+trail's rows older than ``GEARWATCH_AUDIT_RETENTION_DAYS`` (unset: kept).
 """
 
 from __future__ import annotations
@@ -50,6 +51,7 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from db.models import Asset, Record, UploadClaim
 
+from service.audit.store import expire as expire_audit
 from service.ingest.blobs import BlobStore, DirectoryBlobStore, S3BlobStore
 
 log = logging.getLogger("gearwatch.housekeeping")
@@ -71,6 +73,7 @@ class Housekept:
     bytes_freed: int
     claims_removed: int
     raw_expired: int = 0
+    audit_expired: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -105,7 +108,7 @@ def _blobs(root: Path) -> Iterator[Path]:
 
 
 def housekeep(blobs: BlobStore, sessions: sessionmaker[Session], grace_s: float, now: float | None = None, *,
-              retention_days: float | None = None) -> Housekept:
+              retention_days: float | None = None, audit_retention_days: float | None = None) -> Housekept:
     """Mark the records past their raw-file retention, then remove stale staging files,
     unreferenced blobs and expired upload claims (module docstring)."""
     now = time.time() if now is None else now
@@ -127,10 +130,12 @@ def housekeep(blobs: BlobStore, sessions: sessionmaker[Session], grace_s: float,
         removed, size = _sweep_directory(blobs, sessions, cutoff)
     else:
         raise TypeError(f"housekeeping knows no blob store {blobs!r}")
-    out = Housekept(staging, removed, freed + size, _expired_claims(sessions), expired)
-    if staging or removed or out.claims_removed or expired:
+    audit = expire_audit(sessions, audit_retention_days, datetime.fromtimestamp(now, timezone.utc))
+    out = Housekept(staging, removed, freed + size, _expired_claims(sessions), expired, audit)
+    if staging or removed or out.claims_removed or expired or audit:
         log.info("housekeeping: %d raw file(s) expired, %d staging file(s), %d unreferenced blob(s), %d bytes, "
-                 "%d expired claim(s)", expired, staging, removed, out.bytes_freed, out.claims_removed)
+                 "%d expired claim(s), %d audit row(s) past retention", expired, staging, removed, out.bytes_freed,
+                 out.claims_removed, audit)
     return out
 
 

@@ -64,7 +64,7 @@ def _act(request: Request, alarm_id: int, next_url: str, action: Any) -> Respons
     return RedirectResponse(f"{target}{sep}message={quote(f'Alarm {alarm_id} {done}')}#alarms", status_code=303)
 
 
-@router.post("/alarms/{alarm_id}/ack")
+@router.post("/alarms/{alarm_id}/ack", name="acknowledgeAlarm")
 def ack_form(request: Request, alarm_id: DbInt, comment: Annotated[str, Form(max_length=2000)] = "",
              next: Annotated[str, Form()] = "/") -> Response:
     def action(s: Session, name: str) -> str:
@@ -74,7 +74,7 @@ def ack_form(request: Request, alarm_id: DbInt, comment: Annotated[str, Form(max
     return _act(request, alarm_id, next, action)
 
 
-@router.post("/alarms/{alarm_id}/shelve")
+@router.post("/alarms/{alarm_id}/shelve", name="shelveAlarm")
 def shelve_form(request: Request, alarm_id: DbInt, hours: Annotated[int, Form(ge=1, le=720)],
                 comment: Annotated[str, Form(max_length=2000)] = "", next: Annotated[str, Form()] = "/") -> Response:
     def action(s: Session, name: str) -> str:

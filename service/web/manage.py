@@ -20,6 +20,7 @@ from db.models import Analysis, Baseline, Record
 from twin.errors import TwinError
 from twin.spec import description_from_dict
 
+from service.audit.trail import about
 from service.analysis.gearfile import MAX_GEAR_FILE_BYTES, parse_gear_file
 from service.curves.feasibility import check_asset
 from service.errors import InvalidInput, ServiceError, public_text
@@ -47,7 +48,7 @@ def _gear_file(name: str, data: bytes) -> dict:
     return parsed
 
 
-@router.post("/assets/new")
+@router.post("/assets/new", name="createAsset")
 async def create_asset_form(request: Request) -> Response:
     """A multipart form (``csrf_token`` first): ``name``, ``preset`` or a ``gear_file``, ``path``."""
     try:
@@ -90,7 +91,7 @@ def _numbers(field: str, text: str, count: int) -> list[float] | None:
     return values
 
 
-@router.post("/assets/{asset_id}/settings")
+@router.post("/assets/{asset_id}/settings", name="updateAsset")
 def settings_form(request: Request, asset_id: DbInt, thresholds_um: Annotated[str, Form(max_length=200)],
                   wear_limit_um: Annotated[str, Form(max_length=50)], path: Annotated[str, Form(max_length=500)] = "",
                   unit: Annotated[str, Form(max_length=20)] = "m/s^2",
@@ -131,7 +132,7 @@ def settings_form(request: Request, asset_id: DbInt, thresholds_um: Annotated[st
     return _back(page, message="settings saved", anchor="#settings")
 
 
-@router.post("/assets/{asset_id}/inspections")
+@router.post("/assets/{asset_id}/inspections", name="createInspection")
 def inspection_form(request: Request, asset_id: DbInt, inspected_at: Annotated[str, Form(max_length=64)],
                     operating_hours: Annotated[str, Form(max_length=50)],
                     max_wear_depth_um: Annotated[str, Form(max_length=50)],
@@ -154,7 +155,7 @@ def inspection_form(request: Request, asset_id: DbInt, inspected_at: Annotated[s
                  f"{made['member']} at {made['operating_hours']:g} h", anchor="#inspections")
 
 
-@router.post("/records/{record_id}/baseline")
+@router.post("/records/{record_id}/baseline", name="setBaseline", dependencies=[about("baseline")])
 def baseline_form(request: Request, record_id: DbInt, depth_um: Annotated[str, Form(max_length=50)] = "0",
                   confirm: Annotated[str, Form(max_length=10)] = "") -> Response:
     """Mark the record as a calibration baseline at ``depth_um`` (as ``PUT /api/v1/records/{id}/baseline``).

@@ -55,6 +55,7 @@ from service.jobs.queued import accept_upload
 from service.params import DbInt
 from service.web.guard import LOGIN_COOKIE, SESSION_COOKIE, stored_document
 from service.web.signin import may, user
+from service.access.keys import Principal, authenticate
 
 router = APIRouter(include_in_schema=False)
 RECORDS_PER_PAGE = 25
@@ -95,12 +96,14 @@ def login_form(request: Request, next: str = "/", message: str = "") -> HTMLResp
     return render(request, "login.html.j2", next=next if next.startswith("/") else "/", message=message)
 
 
-@router.post("/login")
+@router.post("/login", name="signIn")
 def login(request: Request, key: Annotated[str, Form()], next: Annotated[str, Form()] = "/") -> Response:
     """Start a session for the key (the form's CSRF token and Origin are checked before: a sign-in
     cannot be forged from another site). A session the browser had is ended."""
     sessions = request.app.state.web_sessions
     try:
+        with request.app.state.sessions() as s:
+            request.state.principal = authenticate(s, key.strip())  # who the audit trail names
         cookie = sessions.start(key.strip())
     except Unauthorized as exc:
         return render(request, "login.html.j2", status=401, next=next, message=str(exc))
@@ -112,9 +115,13 @@ def login(request: Request, key: Annotated[str, Form()], next: Annotated[str, Fo
     return response
 
 
-@router.post("/logout")
+@router.post("/logout", name="signOut")
 def logout(request: Request) -> Response:
-    request.app.state.web_sessions.end(request.cookies.get(SESSION_COOKIE))
+    cookie = request.cookies.get(SESSION_COOKIE)
+    signed_in = request.app.state.web_sessions.resolve(cookie)
+    if signed_in is not None:  # who the audit trail names
+        request.state.principal = Principal(signed_in.key_name, signed_in.scope)
+    request.app.state.web_sessions.end(cookie)
     response = RedirectResponse("/login", status_code=303)
     response.delete_cookie(SESSION_COOKIE, httponly=True, samesite="strict")
     return response
@@ -484,7 +491,7 @@ def fleet_download(request: Request, path: str | None = None) -> Response:
     return export.csv_response(export.fleet_csv(fleet["assets"]), "fleet-health.csv")
 
 
-@router.post("/assets/{asset_id}/upload")
+@router.post("/assets/{asset_id}/upload", name="uploadRecord")
 async def upload_form(request: Request, asset_id: DbInt) -> Response:
     monitor = request.app.state.monitor
     base = f"/assets/{asset_id}"
@@ -533,7 +540,7 @@ def report_pdf(request: Request, report_id: DbInt) -> Response:
                         headers={"Content-Disposition": f'inline; filename="report-{report_id}.pdf"'})
 
 
-@router.post("/assets/{asset_id}/reports")
+@router.post("/assets/{asset_id}/reports", name="createAssetReport")
 def report_now(request: Request, asset_id: DbInt) -> Response:
     try:
         user(request, "write")

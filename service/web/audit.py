@@ -1,0 +1,41 @@
+"""The dashboard's audit page (admin scope, as ``GET /api/v1/audit``): the newest changes first,
+filtered as the API filters them, paged on with the API's cursor."""
+
+from __future__ import annotations
+
+import json
+from typing import Annotated
+from urllib.parse import urlencode
+
+from fastapi import APIRouter, Query, Request
+from fastapi.responses import HTMLResponse
+
+from service.audit import store
+from service.web.pages import render
+from service.web.signin import user
+
+router = APIRouter(include_in_schema=False)
+
+PAGE_ROWS = 100
+Text = Annotated[str | None, Query(max_length=200)]
+
+
+@router.get("/audit", response_class=HTMLResponse)
+def audit_page(request: Request, cursor: Annotated[str | None, Query(pattern=r"^[0-9]{0,10}$")] = None,
+               actor: Text = None, action: Text = None, object_type: Text = None, object_id: Text = None,
+               from_: Annotated[str | None, Query(alias="from", max_length=64)] = None,
+               to: Annotated[str | None, Query(max_length=64)] = None) -> HTMLResponse:
+    name = user(request, "admin")
+    filters = {"actor": actor or None, "action": action or None, "object_type": object_type or None,
+               "object_id": object_id or None, "from": from_ or None, "to": to or None}
+    which = store.AuditFilter(filters["actor"], None, filters["action"], filters["object_type"],
+                              filters["object_id"], None, filters["from"], filters["to"])
+    with request.app.state.sessions() as s:
+        body = store.page(s, which, cursor=cursor, limit=PAGE_ROWS, order="desc")
+    for row in body["data"]:
+        row["before_text"] = "" if row["before"] is None else json.dumps(row["before"], sort_keys=True)
+        row["after_text"] = "" if row["after"] is None else json.dumps(row["after"], sort_keys=True)
+    given = {k: v for k, v in filters.items() if v}
+    more = f"/audit?{urlencode(given | {'cursor': body['next_cursor']})}" if body["has_more"] else None
+    csv = f"/api/v1/audit.csv?{urlencode(given | {'order': 'desc'})}"
+    return render(request, "audit.html.j2", user=name, rows=body["data"], filters=filters, more=more, csv=csv)
