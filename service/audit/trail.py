@@ -32,6 +32,7 @@ Secrets (hashes of keys and sessions, webhook secrets) are never copied into the
 from __future__ import annotations
 
 import contextvars
+import json
 import logging
 import re
 from collections.abc import Iterable
@@ -91,16 +92,30 @@ def type_of(table: str) -> str:
             "asset_latest": "asset_latest", "audit_log": "audit_entry"}.get(table, table.removesuffix("s"))
 
 
+#: a value longer than this as JSON (a report's HTML, a large gear file) is named by its length: the
+#: trail says that it changed; the object itself keeps it
+MAX_VALUE_CHARS = 4000
+
+
 def plain(value: Any) -> Any:
-    """``value`` as JSON (times in ISO 8601, bytes by their length)."""
+    """``value`` as JSON (times in ISO 8601, bytes by their length, long values by theirs)."""
+    value = _plain(value)
+    if isinstance(value, (str, dict, list)):
+        size = len(value) if isinstance(value, str) else len(json.dumps(value))
+        if size > MAX_VALUE_CHARS:
+            return f"<{size} characters>"
+    return value
+
+
+def _plain(value: Any) -> Any:
     if isinstance(value, (datetime, date)):
         return value.isoformat()
     if isinstance(value, (bytes, bytearray, memoryview)):
         return f"<{len(value)} bytes>"
     if isinstance(value, dict):
-        return {str(k): plain(v) for k, v in value.items()}
+        return {str(k): _plain(v) for k, v in value.items()}
     if isinstance(value, (list, tuple)):
-        return [plain(v) for v in value]
+        return [_plain(v) for v in value]
     if value is None or isinstance(value, (str, int, float, bool)):
         return value
     return str(value)

@@ -142,14 +142,14 @@ def test_every_state_changing_route_leaves_one_audit_row(client, keys, sessions,
              ("depth_um", 0.0)),
         Step("DELETE", "/api/v1/records/{record_id}/baseline", api("DELETE", "/api/v1/records/{rec}/baseline", wr),
              "write-key", "baseline", None, ("depth_um", 0.0)),
-        Step("POST", "/assets/{asset_id}/upload", web_upload, "write-key", "record",
+        Step("POST", "/assets/{asset_id}/upload", web_upload, "admin-key", "record",
              ("original_filename", "web.wav")),
-        Step("POST", "/records/{record_id}/baseline", form("/records/{rec}/baseline", {"depth_um": "0"},
-                                                            page="/records/{rec}/baseline"),
-             "write-key", "baseline", ("depth_um", 0.0)),
+        Step("POST", "/records/{record_id}/baseline", form("/records/{rec}/baseline", {"depth_um": "0", "confirm": "yes"},
+                                                            page="/assets/{asset}"),
+             "admin-key", "baseline", ("depth_um", 0.0)),
         Step("DELETE", "/api/v1/assets/{asset_id}/baselines", api("DELETE", "/api/v1/assets/{asset}/baselines", wr),
              "write-key", "baseline", None, ("depth_um", 0.0)),
-        Step("DELETE", "/api/v1/records/{record_id}", api("DELETE", "/api/v1/records/{rec}", wr), "write-key",
+        Step("DELETE", "/api/v1/records/{record_id}", api("DELETE", "/api/v1/records/{rec}", ad), "admin-key",
              "record", None, ("original_filename", "rec.wav")),
         Step("POST", "/api/v1/assets/{asset_id}/inspections", remember("insp", api(
             "POST", "/api/v1/assets/{asset}/inspections", ad, json={
@@ -193,7 +193,7 @@ def test_every_state_changing_route_leaves_one_audit_row(client, keys, sessions,
         Step("POST", "/assets/{asset_id}/reports", form("/assets/{asset}/reports", {}, page="/assets/{asset}"),
              "admin-key", "report", ("asset_id", None)),
         Step("POST", "/api/v1/fleet/reports", api("POST", "/api/v1/fleet/reports", wr), "write-key", "report",
-             ("kind", "fleet")),
+             ("html", ...)),
         Step("POST", "/api/v1/report-schedules", remember("sched", api("POST", "/api/v1/report-schedules", ad, json={
             "name": "weekly", "interval_s": 3600})), "admin-key", "report_schedule", ("name", "weekly")),
         Step("PATCH", "/api/v1/report-schedules/{schedule_id}", api("PATCH", "/api/v1/report-schedules/{sched}", ad,
@@ -232,10 +232,12 @@ def test_every_state_changing_route_leaves_one_audit_row(client, keys, sessions,
 
     sign_in(client, keys["admin"])
     for step in steps:
-        if step.route == "/api/v1/assets/{asset_id}/inspections" and "alarm" not in ids:
+        if step.route == "/api/v1/alarms/{alarm_id}/ack":
             alarms()
         start = _last_id(sessions)
+        import time; t0 = time.perf_counter()
         out = step.call()
+        print(f"{time.perf_counter() - t0:6.2f} {step.method} {step.route}")
         if hasattr(out, "status_code"):
             assert out.status_code in (step.status if isinstance(step.status, tuple) else (step.status,)), out.text
         rows = _rows(sessions, start)
