@@ -112,6 +112,11 @@ def test_every_state_changing_route_leaves_one_audit_row(client, keys, sessions,
             return r
         return call
 
+    def reports_ready() -> None:
+        # an asset without records: its report draws no figure (seconds each on a loaded machine)
+        r = client.post("/api/v1/assets", json={"name": "reported", "preset": PRESET}, headers=wr)
+        ids["bare"] = r.json()["id"]
+
     def alarms() -> None:
         ids["alarm"] = _plant_alarm(sessions, ids["asset"], "wear-a")
         ids["alarm2"] = _plant_alarm(sessions, ids["asset"], "wear-b")
@@ -188,9 +193,9 @@ def test_every_state_changing_route_leaves_one_audit_row(client, keys, sessions,
              "admin-key", "alarm_rule", ("alert", 70.0), ("alert", 80.0)),
         Step("DELETE", "/api/v1/alarm-rules/{rule_id}", api("DELETE", "/api/v1/alarm-rules/{rule}", ad), "admin-key",
              "alarm_rule", None, ("alert", 70.0)),
-        Step("POST", "/api/v1/assets/{asset_id}/reports", api("POST", "/api/v1/assets/{asset}/reports", wr),
+        Step("POST", "/api/v1/assets/{asset_id}/reports", api("POST", "/api/v1/assets/{bare}/reports", wr),
              "write-key", "report", ("asset_id", None)),
-        Step("POST", "/assets/{asset_id}/reports", form("/assets/{asset}/reports", {}, page="/assets/{asset}"),
+        Step("POST", "/assets/{asset_id}/reports", form("/assets/{bare}/reports", {}, page="/assets/{bare}"),
              "admin-key", "report", ("asset_id", None)),
         Step("POST", "/api/v1/fleet/reports", api("POST", "/api/v1/fleet/reports", wr), "write-key", "report",
              ("html", ...)),
@@ -234,10 +239,10 @@ def test_every_state_changing_route_leaves_one_audit_row(client, keys, sessions,
     for step in steps:
         if step.route == "/api/v1/alarms/{alarm_id}/ack":
             alarms()
+        if step.route == "/api/v1/assets/{asset_id}/reports":
+            reports_ready()
         start = _last_id(sessions)
-        import time; t0 = time.perf_counter()
         out = step.call()
-        print(f"{time.perf_counter() - t0:6.2f} {step.method} {step.route}")
         if hasattr(out, "status_code"):
             assert out.status_code in (step.status if isinstance(step.status, tuple) else (step.status,)), out.text
         rows = _rows(sessions, start)
