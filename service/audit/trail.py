@@ -41,12 +41,14 @@ from datetime import date, datetime
 from typing import Any
 
 from fastapi import Depends, Request
-from sqlalchemy import event, insert, inspect, select, update
+from sqlalchemy import event, insert, inspect, select, tuple_, update
 from sqlalchemy.orm import Mapper, ORMExecuteState, Session, sessionmaker
 from sqlalchemy.orm.attributes import set_committed_value
 from starlette.types import ASGIApp, Receive, Scope, Send
 
 from db.models import AlarmEvent, AuditEntry, InspectionChange, utcnow
+
+from service.access.gate import PRINCIPAL
 
 log = logging.getLogger("gearwatch.audit")
 
@@ -78,8 +80,6 @@ class Actor:
 def actor_of(state: dict[str, Any]) -> Actor | None:
     """The principal a request was admitted as: the API gate's (``/api/``), or the dashboard's
     (:func:`service.web.signin.user` keeps it in the request's state)."""
-    from service.access.gate import PRINCIPAL
-
     who = state.get(PRINCIPAL) or state.get("principal")
     if who is None:
         return None
@@ -355,8 +355,6 @@ def _on_execute(state: ORMExecuteState) -> Any:
     elif before:
         pk = list(table.primary_key.columns)
         cond = [tuple(b[keys[c.name]] for c in pk) for b in before]
-        from sqlalchemy import tuple_
-
         rows = state.session.connection().execute(select(table).where(tuple_(*pk).in_(cond)))
         after = {_ident(mapper, a): a for a in ({keys[k]: v for k, v in r._mapping.items()} for r in rows)}
         for b in before:
