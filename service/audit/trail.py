@@ -35,7 +35,8 @@ import contextvars
 import json
 import logging
 import re
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import date, datetime
 from typing import Any
@@ -251,6 +252,18 @@ def current() -> Recording | None:
     return _current.get()
 
 
+@contextmanager
+def recording(scope: Scope) -> Iterator[Recording]:
+    """Record the changes made in this context (and the threads Starlette runs for it) as the
+    request ``scope``'s."""
+    rec = Recording(scope)
+    token = _current.set(rec)
+    try:
+        yield rec
+    finally:
+        _current.reset(token)
+
+
 class AuditTrail:
     """ASGI middleware: a :class:`Recording` for every request of a state-changing method."""
 
@@ -261,11 +274,8 @@ class AuditTrail:
         if scope["type"] != "http" or scope["method"] in SAFE_METHODS:
             await self.app(scope, receive, send)
             return
-        token = _current.set(Recording(scope))
-        try:
+        with recording(scope):
             await self.app(scope, receive, send)
-        finally:
-            _current.reset(token)
 
 
 # -- reading the changes ---------------------------------------------------------------------------
@@ -291,6 +301,8 @@ def _change_of(obj: Any, op: str) -> Change | None:
     mapper = state.mapper
     table = mapper.local_table.name
     loaded = dict(state.dict)
+    if table in DERIVED:  # counted only: no values read
+        return Change(table, _ident(mapper, loaded), op)
     if op == "update":
         before, after = {}, {}
         for attr in mapper.column_attrs:

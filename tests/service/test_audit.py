@@ -13,7 +13,6 @@ from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 from typing import Any
 
-import pytest
 from fastapi.routing import APIRoute, iter_route_contexts
 from sqlalchemy import func, select
 
@@ -293,7 +292,7 @@ def test_events_and_inspection_changes_point_to_their_audit_row(client, keys, as
     assert [(c["action"], c["by"], c["audit_id"]) for c in history] == [("create", "admin-key", change.audit_id)]
 
 
-def test_a_failed_change_leaves_no_row_and_a_rolled_back_one_none_either(client, keys, asset, sessions) -> None:
+def test_a_refused_change_leaves_no_row(client, keys, asset, sessions) -> None:
     start = _last_id(sessions)
     # refused before anything is written: unknown alarm, read key, duplicate name (rolled back)
     assert client.post("/api/v1/alarms/999/ack", json={}, headers=h(keys["write"])).status_code == 404
@@ -302,6 +301,33 @@ def test_a_failed_change_leaves_no_row_and_a_rolled_back_one_none_either(client,
     r = client.post("/api/v1/keys", json={"name": "write-key", "scope": "read"}, headers=h(keys["admin"]))
     assert r.status_code == 409
     assert _rows(sessions, start) == []
+
+
+def test_a_rolled_back_transaction_takes_its_changes_out_of_the_row(sessions) -> None:
+    """A request whose first transaction rolls back after its flush wrote the row, then commits
+    another change: one row, of the committed change only."""
+    from db.models import ApiKey
+    from service.access.gate import PRINCIPAL
+    from service.access.keys import Principal
+    from service.audit import trail
+
+    trail.install(sessions)
+    scope = {"type": "http", "method": "POST", "path": "/api/v1/keys", "client": ("10.0.0.7", 4000),
+             "state": {PRINCIPAL: Principal("ops", "admin")}}
+    with trail.recording(scope):
+        with sessions() as s:
+            s.add(ApiKey(name="dropped", key_hash="a" * 64, scope="read"))
+            s.flush()
+            assert s.scalar(select(func.count()).select_from(AuditEntry)) == 1  # written with the change
+            s.rollback()
+        with sessions() as s:
+            s.add(ApiKey(name="kept", key_hash="b" * 64, scope="read"))
+            s.commit()
+    with sessions() as s:
+        rows = list(s.scalars(select(AuditEntry)))
+    assert len(rows) == 1 and rows[0].after["name"] == "kept" and rows[0].changes == []
+    assert (rows[0].actor_name, rows[0].client, rows[0].object_type) == ("ops", "10.0.0.7", "api_key")
+    assert "key_hash" not in rows[0].after  # secrets stay out
 
 
 def _page_all(client, key, **params) -> list[dict]:
@@ -383,9 +409,20 @@ def test_housekeeping_trims_the_trail_past_its_retention(client, keys, settings,
             select(Asset.id).where(Asset.name == "r-1")))]
 
 
-@pytest.mark.parametrize("make", ["cli"])
-def test_changes_outside_a_request_leave_no_row(settings, sessions, make) -> None:
-    """The CLI's key creation runs on the host, not through a request: no caller to name."""
+def test_changes_outside_a_request_leave_no_row(sessions) -> None:
+    """The CLI's key creation runs on the host, not through a request: no caller to name, no row
+    (the same sessions write one inside a request)."""
+    from service.access.gate import PRINCIPAL
+    from service.access.keys import Principal
+    from service.audit import trail
+
+    trail.install(sessions)
     with sessions() as s:
         create_key(s, "from-cli", "read")
         assert s.scalar(select(func.count()).select_from(AuditEntry)) == 0
+    with trail.recording({"type": "http", "method": "POST", "path": "/api/v1/keys",
+                          "state": {PRINCIPAL: Principal("ops", "admin")}}):
+        with sessions() as s:
+            create_key(s, "from-api", "read")
+    with sessions() as s:
+        assert [e.after["name"] for e in s.scalars(select(AuditEntry))] == ["from-api"]
