@@ -28,7 +28,9 @@ ADMIN = {("DELETE", "/api/v1/assets/{asset_id}"), ("DELETE", "/api/v1/records/{r
          ("PATCH", "/api/v1/assets/{asset_id}/inspections/{inspection_id}"),
          ("DELETE", "/api/v1/assets/{asset_id}/inspections/{inspection_id}"),
          # a rebuild of a failed twin curve takes a build slot for minutes: admin only
-         ("POST", "/api/v1/assets/{asset_id}/twin/rebuild")}
+         ("POST", "/api/v1/assets/{asset_id}/twin/rebuild"),
+         # the audit trail names every key's and user's changes: admin only (issue 41)
+         ("GET", "/api/v1/audit"), ("GET", "/api/v1/audit.csv")}
 SCOPES = ("read", "write", "admin")
 
 
