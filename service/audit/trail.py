@@ -43,7 +43,7 @@ from typing import Any
 
 from fastapi import Depends, Request
 from sqlalchemy import event, insert, inspect, select, tuple_, update
-from sqlalchemy.orm import Mapper, ORMExecuteState, Session, sessionmaker
+from sqlalchemy.orm import Mapper, ORMExecuteState, Session, SessionTransaction, sessionmaker
 from sqlalchemy.orm.attributes import set_committed_value
 from starlette.types import ASGIApp, Receive, Scope, Send
 
@@ -396,10 +396,9 @@ def _record(session: Session, rec: Recording, changes: Iterable[Change], histori
     values = rec.row(actor)
     conn = session.connection()
     table = AuditEntry.__table__
-    if rec.entry_id is None:
+    if rec.entry_id is None or not conn.execute(update(table).where(table.c.id == rec.entry_id)
+                                                .values(**values)).rowcount:
         rec.entry_id = conn.execute(insert(table).values(at=utcnow(), **values)).inserted_primary_key[0]
-    else:
-        conn.execute(update(table).where(table.c.id == rec.entry_id).values(**values))
     for obj in histories:
         model = type(obj)
         conn.execute(update(model.__table__).where(model.__table__.c.id == obj.id).values(audit_id=rec.entry_id))
@@ -410,7 +409,11 @@ def _after_commit(session: Session) -> None:
     session.info.pop("gearwatch_audit_snapshot", None)
 
 
-def _after_rollback(session: Session) -> None:
+def _after_transaction_end(session: Session, transaction: SessionTransaction) -> None:
+    """A transaction that ends uncommitted (rolled back, or its session closed) takes its changes
+    back out of the request's recording."""
+    if transaction.parent is not None:
+        return
     snapshot = session.info.pop("gearwatch_audit_snapshot", None)
     if snapshot is not None:
         rec, entry_id, changes = snapshot
@@ -422,4 +425,4 @@ def install(sessions: sessionmaker[Session]) -> None:
     event.listen(sessions, "after_flush", _after_flush)
     event.listen(sessions, "do_orm_execute", _on_execute)
     event.listen(sessions, "after_commit", _after_commit)
-    event.listen(sessions, "after_rollback", _after_rollback)
+    event.listen(sessions, "after_transaction_end", _after_transaction_end)

@@ -314,18 +314,22 @@ def test_a_rolled_back_transaction_takes_its_changes_out_of_the_row(sessions) ->
     trail.install(sessions)
     scope = {"type": "http", "method": "POST", "path": "/api/v1/keys", "client": ("10.0.0.7", 4000),
              "state": {PRINCIPAL: Principal("ops", "admin")}}
-    with trail.recording(scope):
+    with trail.recording(scope) as rec:
         with sessions() as s:
             s.add(ApiKey(name="dropped", key_hash="a" * 64, scope="read"))
             s.flush()
             assert s.scalar(select(func.count()).select_from(AuditEntry)) == 1  # written with the change
             s.rollback()
+        with sessions() as s:  # closed without a commit: as a rollback
+            s.add(ApiKey(name="unsaved", key_hash="c" * 64, scope="read"))
+            s.flush()
         with sessions() as s:
             s.add(ApiKey(name="kept", key_hash="b" * 64, scope="read"))
             s.commit()
     with sessions() as s:
         rows = list(s.scalars(select(AuditEntry)))
     assert len(rows) == 1 and rows[0].after["name"] == "kept" and rows[0].changes == []
+    assert rec.entry_id == rows[0].id and [c.after["name"] for c in rec.changes.values()] == ["kept"]
     assert (rows[0].actor_name, rows[0].client, rows[0].object_type) == ("ops", "10.0.0.7", "api_key")
     assert "key_hash" not in rows[0].after  # secrets stay out
 
