@@ -17,8 +17,6 @@ from service.params import DbInt
 
 router = APIRouter(prefix="/api/v1", tags=["audit"], dependencies=[scope("admin")])
 
-#: one page of the CSV export at most (page on with ``cursor``, as the JSON)
-MAX_CSV_ROWS = 10_000
 
 
 class ActorPublic(BaseModel):
@@ -79,7 +77,7 @@ def list_audit(session: SessionDep, cursor: Cursor = None, limit: Annotated[DbIn
 @router.get("/audit.csv", operation_id="exportAudit", response_class=Response,
             responses={200: {"content": {"text/csv": {}}}})
 def export_audit(session: SessionDep, cursor: Cursor = None,
-                 limit: Annotated[DbInt, Query(ge=1, le=MAX_CSV_ROWS)] = MAX_CSV_ROWS,
+                 limit: Annotated[DbInt, Query(ge=1, le=store.MAX_CSV_ROWS)] = store.MAX_CSV_ROWS,
                  order: Literal["asc", "desc"] = "asc", actor: Text = None, actor_kind: Kind = None,
                  action: Text = None, object_type: Text = None, object_id: Text = None,
                  asset_id: DbInt | None = None, from_: From = None, to: To = None) -> Response:

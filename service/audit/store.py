@@ -17,6 +17,8 @@ from service.errors import InvalidInput
 from service.fleet.export import csv_text
 from service.params import DB_INT_MAX, parse_time
 
+#: one page of the CSV export at most (page on with ``cursor``, as the JSON)
+MAX_CSV_ROWS = 10_000
 CSV_COLUMNS = ("id", "at", "actor_kind", "actor_name", "action", "object_type", "object_id", "asset_id", "client",
                "request", "before", "after")
 

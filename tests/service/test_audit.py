@@ -390,6 +390,8 @@ def test_audit_api_filters_pages_exports_and_outlives_the_asset(client, keys, se
     sign_in(client, keys["admin"])
     page = client.get("/audit", params={"action": "deleteAsset"})
     assert page.status_code == 200 and "deleteAsset" in page.text and "createAsset" not in page.text
+    table = list(csv.DictReader(io.StringIO(client.get("/audit.csv", params={"object_type": "asset"}).text)))
+    assert [t["action"] for t in table] == ["deleteAsset", "updateAsset"] + ["createAsset"] * 3
     sign_in(client, keys["write"])
     assert client.get("/audit").status_code == 403
 
