@@ -161,6 +161,7 @@ class Recording:
     scope: Scope
     changes: dict[tuple[str, str], Change] = field(default_factory=dict)
     entry_id: int | None = None
+    open: bool = True
 
     def add(self, change: Change) -> None:
         key = (change.table, change.ident)
@@ -249,7 +250,9 @@ def about(object_type: str) -> Any:
 
 
 def current() -> Recording | None:
-    return _current.get()
+    """The recording of the request this code runs for, while that request runs."""
+    rec = _current.get()
+    return rec if rec is not None and rec.open else None
 
 
 @contextmanager
@@ -262,6 +265,9 @@ def recording(scope: Scope) -> Iterator[Recording]:
         yield rec
     finally:
         _current.reset(token)
+        # a thread the request started and that inherited its context (Python 3.14 may) writes
+        # as the system once the request has ended
+        rec.open = False
 
 
 class AuditTrail:
