@@ -149,8 +149,6 @@ class Change:
                       later.asset_id if later.asset_id is not None else self.asset_id)
 
     def public(self) -> dict[str, Any]:
-        if self.table in DERIVED:
-            return {"type": self.type, "id": self.ident, "op": self.op}
         return {"type": self.type, "id": self.ident, "op": self.op, "before": self.before, "after": self.after}
 
 
