@@ -579,7 +579,8 @@ class AuditEntry(Base):
 
     __tablename__ = "audit_log"
     __table_args__ = (Index("ix_audit_log_at", "at"), Index("ix_audit_log_object", "object_type", "object_id"),
-                      Index("ix_audit_log_actor", "actor_name"), Index("ix_audit_log_asset", "asset_id"))
+                      Index("ix_audit_log_actor", "actor_name"), Index("ix_audit_log_asset", "asset_id"),
+                      Index("ix_audit_log_path", "path"))
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)
     at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)
@@ -589,6 +590,9 @@ class AuditEntry(Base):
     object_type: Mapped[str] = mapped_column(String(60), nullable=False)
     object_id: Mapped[str | None] = mapped_column(String(200))
     asset_id: Mapped[int | None] = mapped_column(Integer)
+    #: where the object sits in the site/area/machine tree when it changed (its asset's path, a
+    #: rule's or subscription's own); null for objects of the whole tree (keys, sessions, fleet reports)
+    path: Mapped[str | None] = mapped_column(String(500))
     before: Mapped[dict | None] = mapped_column(JSON)
     after: Mapped[dict | None] = mapped_column(JSON)
     changes: Mapped[list] = mapped_column(JSON, nullable=False, default=list)

@@ -8,7 +8,7 @@ from datetime import datetime
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Query, Response
-from pydantic import BaseModel
+from pydantic import BaseModel, Field
 
 from service.api.deps import SessionDep, scope
 from service.audit import store
@@ -36,6 +36,7 @@ class AuditPublic(BaseModel):
     action: str
     object: ObjectPublic
     asset_id: int | None
+    path: str | None = Field(description="where the object sat in the site/area/machine tree; null: the whole tree's")
     before: dict[str, Any] | None
     after: dict[str, Any] | None
     changes: list[dict[str, Any]]
@@ -50,8 +51,9 @@ class AuditPagePublic(BaseModel):
 
 
 def _filter(actor: str | None, actor_kind: str | None, action: str | None, object_type: str | None,
-            object_id: str | None, asset_id: int | None, from_: str | None, to: str | None) -> store.AuditFilter:
-    return store.AuditFilter(actor, actor_kind, action, object_type, object_id, asset_id, from_, to)
+            object_id: str | None, asset_id: int | None, from_: str | None, to: str | None,
+            path: str | None) -> store.AuditFilter:
+    return store.AuditFilter(actor, actor_kind, action, object_type, object_id, asset_id, from_, to, path)
 
 
 Cursor = Annotated[str | None, Query(pattern=r"^[0-9]{0,10}$", description=(
@@ -60,17 +62,18 @@ Text = Annotated[str | None, Query(max_length=200)]
 From = Annotated[str | None, Query(alias="from", max_length=64, description="ISO 8601, from this time on")]
 To = Annotated[str | None, Query(max_length=64, description="ISO 8601, up to this time")]
 Kind = Annotated[Literal["user", "key"] | None, Query()]
+Subtree = Annotated[str | None, Query(max_length=500, description="a subtree: 'site/' matches site and below")]
 
 
 @router.get("/audit", response_model=AuditPagePublic, operation_id="listAudit")
 def list_audit(session: SessionDep, cursor: Cursor = None, limit: Annotated[DbInt, Query(ge=1, le=1000)] = 100,
                order: Literal["asc", "desc"] = "asc", actor: Text = None, actor_kind: Kind = None, action: Text = None,
                object_type: Text = None, object_id: Text = None, asset_id: DbInt | None = None, from_: From = None,
-               to: To = None) -> Any:
+               to: To = None, path: Subtree = None) -> Any:
     """Who changed what, when and from where: one row per state-changing request, with the fields
     of its object before and after. ``asc`` after ``cursor``, ``desc`` before it; pass
     ``next_cursor`` back for the next page."""
-    which = _filter(actor, actor_kind, action, object_type, object_id, asset_id, from_, to)
+    which = _filter(actor, actor_kind, action, object_type, object_id, asset_id, from_, to, path)
     return store.page(session, which, cursor=cursor, limit=limit, order=order)
 
 
@@ -80,10 +83,10 @@ def export_audit(session: SessionDep, cursor: Cursor = None,
                  limit: Annotated[DbInt, Query(ge=1, le=store.MAX_CSV_ROWS)] = store.MAX_CSV_ROWS,
                  order: Literal["asc", "desc"] = "asc", actor: Text = None, actor_kind: Kind = None,
                  action: Text = None, object_type: Text = None, object_id: Text = None,
-                 asset_id: DbInt | None = None, from_: From = None, to: To = None) -> Response:
+                 asset_id: DbInt | None = None, from_: From = None, to: To = None, path: Subtree = None) -> Response:
     """The rows of ``GET /api/v1/audit`` (same filters and paging) as CSV; ``before`` and ``after``
     as JSON text. ``X-Next-Cursor`` and ``X-Has-More`` continue it."""
-    which = _filter(actor, actor_kind, action, object_type, object_id, asset_id, from_, to)
+    which = _filter(actor, actor_kind, action, object_type, object_id, asset_id, from_, to, path)
     body = store.page(session, which, cursor=cursor, limit=limit, order=order)
     response = csv_response(store.as_csv(body["data"]), "audit.csv")
     response.headers["X-Next-Cursor"] = body["next_cursor"] or ""

@@ -15,17 +15,19 @@ from db.models import AuditEntry
 
 from service.errors import InvalidInput
 from service.fleet.export import csv_text
+from service.fleet.hierarchy import check_path, in_subtree
 from service.params import DB_INT_MAX, parse_time
 
 #: one page of the CSV export at most (page on with ``cursor``, as the JSON)
 MAX_CSV_ROWS = 10_000
-CSV_COLUMNS = ("id", "at", "actor_kind", "actor_name", "action", "object_type", "object_id", "asset_id", "client",
+CSV_COLUMNS = ("id", "at", "actor_kind", "actor_name", "action", "object_type", "object_id", "asset_id", "path", "client",
                "request", "before", "after")
 
 
 @dataclass(frozen=True, slots=True)
 class AuditFilter:
-    """Which rows: by actor (name, kind), action, object (type, id), asset and time range (ISO 8601)."""
+    """Which rows: by actor (name, kind), action, object (type, id), asset, subtree of the
+    site/area/machine tree (``path``: "site/" is the site and below) and time range (ISO 8601)."""
 
     actor: str | None = None
     actor_kind: str | None = None
@@ -35,6 +37,7 @@ class AuditFilter:
     asset_id: int | None = None
     from_: str | None = None
     to: str | None = None
+    path: str | None = None
 
     def where(self) -> list[Any]:
         cond = []
@@ -43,6 +46,8 @@ class AuditFilter:
                               (AuditEntry.object_id, self.object_id), (AuditEntry.asset_id, self.asset_id)):
             if value is not None:
                 cond.append(column == value)
+        if self.path is not None:
+            cond.append(in_subtree(AuditEntry.path, check_path(self.path)))
         start, end = parse_time("from", self.from_), parse_time("to", self.to)
         if start is not None and end is not None and end < start:
             raise InvalidInput(f"to={self.to!r} is before from={self.from_!r}")
@@ -55,7 +60,7 @@ class AuditFilter:
 
 def public(e: AuditEntry) -> dict[str, Any]:
     return {"id": e.id, "at": e.at.isoformat(), "actor": {"kind": e.actor_kind, "name": e.actor_name},
-            "action": e.action, "object": {"type": e.object_type, "id": e.object_id}, "asset_id": e.asset_id,
+            "action": e.action, "object": {"type": e.object_type, "id": e.object_id}, "asset_id": e.asset_id, "path": e.path,
             "before": e.before, "after": e.after, "changes": e.changes, "client": e.client, "request": e.request}
 
 

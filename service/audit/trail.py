@@ -35,7 +35,7 @@ import contextvars
 import json
 import logging
 import re
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import date, datetime
@@ -47,7 +47,7 @@ from sqlalchemy.orm import Mapper, ORMExecuteState, Session, SessionTransaction,
 from sqlalchemy.orm.attributes import set_committed_value
 from starlette.types import ASGIApp, Receive, Scope, Send
 
-from db.models import AlarmEvent, AuditEntry, InspectionChange, utcnow
+from db.models import AlarmEvent, Asset, AuditEntry, InspectionChange, utcnow
 
 from service.access.gate import PRINCIPAL
 
@@ -209,7 +209,8 @@ class Recording:
         first = next(iter(self.changes.values()))
         return first.type, first.ident, None
 
-    def row(self, actor: Actor) -> dict[str, Any]:
+    def row(self, actor: Actor, asset_path: Callable[[int], str | None]) -> dict[str, Any]:
+        """The audit row's values; ``asset_path`` reads an asset's path (as the transaction sees it)."""
         kind, ident, main = self.primary()
         others = [c.public() for c in self.changes.values() if c is not main and c.table not in DERIVED]
         counts: dict[tuple[str, str], int] = {}
@@ -224,11 +225,17 @@ class Recording:
             asset_id = main.asset_id
         if asset_id is None:
             asset_id = next((c.asset_id for c in self.changes.values() if c.asset_id is not None), None)
+        path = None
+        if main is not None and "path" in {**main.before, **main.after}:
+            path = main.after.get("path", main.before.get("path"))  # an asset's, a rule's, a subscription's
+        elif asset_id is not None:
+            gone = self.changes.get(("assets", str(asset_id)))
+            path = gone.before.get("path") if gone is not None and gone.op == "delete" else asset_path(asset_id)
         route = self.scope.get("route")
         action = getattr(route, "operation_id", None) or getattr(route, "name", None) or "unrouted"
         client = self.scope.get("client")
         return {"actor_kind": actor.kind, "actor_name": actor.name, "action": action, "object_type": kind,
-                "object_id": ident, "asset_id": asset_id,
+                "object_id": ident, "asset_id": asset_id, "path": path,
                 "before": None if main is None else main.before, "after": None if main is None else main.after,
                 "changes": others, "client": client[0] if client else None,
                 "request": f"{self.scope.get('method', '')} {self.scope.get('path', '')}"[:600]}
@@ -397,8 +404,10 @@ def _record(session: Session, rec: Recording, changes: Iterable[Change], histori
         session.info["gearwatch_audit_snapshot"] = (rec, rec.entry_id, dict(rec.changes))
     for c in changes:
         rec.add(c)
-    values = rec.row(actor)
     conn = session.connection()
+    assets = Asset.__table__
+    values = rec.row(actor, lambda asset_id: conn.execute(select(assets.c.path).where(assets.c.id == asset_id))
+                     .scalar())
     table = AuditEntry.__table__
     if rec.entry_id is None or not conn.execute(update(table).where(table.c.id == rec.entry_id)
                                                 .values(**values)).rowcount:

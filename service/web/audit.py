@@ -20,6 +20,7 @@ router = APIRouter(include_in_schema=False)
 
 PAGE_ROWS = 100
 Text = Annotated[str | None, Query(max_length=200)]
+Subtree = Annotated[str | None, Query(max_length=500)]
 
 
 From = Annotated[str | None, Query(alias="from", max_length=64)]
@@ -27,19 +28,19 @@ To = Annotated[str | None, Query(max_length=64)]
 
 
 def _filters(actor: str | None, action: str | None, object_type: str | None, object_id: str | None,
-             from_: str | None, to: str | None) -> tuple[dict[str, str | None], store.AuditFilter]:
+             from_: str | None, to: str | None, path: str | None) -> tuple[dict[str, str | None], store.AuditFilter]:
     """The form's filters (an empty field: no filter) and the rows they select."""
     filters = {"actor": actor or None, "action": action or None, "object_type": object_type or None,
-               "object_id": object_id or None, "from": from_ or None, "to": to or None}
+               "object_id": object_id or None, "from": from_ or None, "to": to or None, "path": path or None}
     return filters, store.AuditFilter(filters["actor"], None, filters["action"], filters["object_type"],
-                                      filters["object_id"], None, filters["from"], filters["to"])
+                                      filters["object_id"], None, filters["from"], filters["to"], filters["path"])
 
 
 @router.get("/audit.csv")
 def audit_csv(request: Request, actor: Text = None, action: Text = None, object_type: Text = None,
-              object_id: Text = None, from_: From = None, to: To = None) -> Response:
+              object_id: Text = None, from_: From = None, to: To = None, path: Subtree = None) -> Response:
     user(request, "admin")
-    _, which = _filters(actor, action, object_type, object_id, from_, to)
+    _, which = _filters(actor, action, object_type, object_id, from_, to, path)
     with request.app.state.sessions() as s:
         body = store.page(s, which, limit=store.MAX_CSV_ROWS, order="desc")
     return csv_response(store.as_csv(body["data"]), "audit.csv")
@@ -48,9 +49,9 @@ def audit_csv(request: Request, actor: Text = None, action: Text = None, object_
 @router.get("/audit", response_class=HTMLResponse)
 def audit_page(request: Request, cursor: Annotated[str | None, Query(pattern=r"^[0-9]{0,10}$")] = None,
                actor: Text = None, action: Text = None, object_type: Text = None, object_id: Text = None,
-               from_: From = None, to: To = None) -> HTMLResponse:
+               from_: From = None, to: To = None, path: Subtree = None) -> HTMLResponse:
     name = user(request, "admin")
-    filters, which = _filters(actor, action, object_type, object_id, from_, to)
+    filters, which = _filters(actor, action, object_type, object_id, from_, to, path)
     with request.app.state.sessions() as s:
         body = store.page(s, which, cursor=cursor, limit=PAGE_ROWS, order="desc")
     for row in body["data"]:

@@ -253,6 +253,10 @@ def test_every_state_changing_route_leaves_one_audit_row(client, keys, sessions,
         assert (row.actor_kind, row.actor_name) == ("key", step.actor), where
         assert row.object_type == step.object_type, f"{where}: {row.object_type} {row.changes}"
         assert row.client == "127.0.0.1" and row.request.startswith(step.method + " "), where
+        if row.object_type in ("asset", "record", "alarm", "inspection", "baseline") and row.asset_id == ids["asset"]:
+            assert row.path == "site-a/line-1", where  # where the object sits, for the per-site views
+        if row.object_type in ("api_key", "web_session"):
+            assert row.path is None and row.asset_id is None, where
         for side, want in (("after", step.after), ("before", step.before)):
             if want is None:
                 continue
@@ -349,8 +353,8 @@ def _page_all(client, key, **params) -> list[dict]:
 
 def test_audit_api_filters_pages_exports_and_outlives_the_asset(client, keys, settings, sessions) -> None:
     ad, wr = h(keys["admin"]), h(keys["write"])
-    made = [client.post("/api/v1/assets", json={"name": f"gb-{i}", "preset": PRESET}, headers=wr).json()
-            for i in range(3)]
+    made = [client.post("/api/v1/assets", json={"name": f"gb-{i}", "preset": PRESET, "path": f"site-{i}/l1"},
+                        headers=wr).json() for i in range(3)]
     assert client.patch(f"/api/v1/assets/{made[0]['id']}", json={"wear_limit_um": 25.0}, headers=ad).status_code == 200
     assert client.delete(f"/api/v1/assets/{made[0]['id']}", headers=ad).status_code == 204
     everything = _page_all(client, keys["admin"])
@@ -366,6 +370,10 @@ def test_audit_api_filters_pages_exports_and_outlives_the_asset(client, keys, se
     assert [r["action"] for r in of_first] == ["createAsset", "updateAsset", "deleteAsset"]
     assert [r["action"] for r in _page_all(client, keys["admin"], actor="admin-key")] == ["updateAsset", "deleteAsset"]
     assert len(_page_all(client, keys["admin"], action="createAsset")) == 3
+    # by the subtree the object sat in, the deleted asset's too
+    assert [r["action"] for r in _page_all(client, keys["admin"], path="site-0/")] == [
+        "createAsset", "updateAsset", "deleteAsset"]
+    assert [r["path"] for r in _page_all(client, keys["admin"], path="site-1")] == ["site-1/l1"]
     newest = client.get("/api/v1/audit", params={"order": "desc", "limit": 1}, headers=ad).json()
     assert newest["data"][0]["action"] == "deleteAsset" and newest["has_more"]
     older = client.get("/api/v1/audit", params={"order": "desc", "limit": 10, "cursor": newest["next_cursor"]},

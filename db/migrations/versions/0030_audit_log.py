@@ -25,6 +25,7 @@ def upgrade() -> None:
                     sa.Column("object_type", sa.String(60), nullable=False),
                     sa.Column("object_id", sa.String(200), nullable=True),
                     sa.Column("asset_id", sa.Integer(), nullable=True),
+                    sa.Column("path", sa.String(500), nullable=True),
                     sa.Column("before", sa.JSON(), nullable=True),
                     sa.Column("after", sa.JSON(), nullable=True),
                     sa.Column("changes", sa.JSON(), nullable=False),
@@ -34,6 +35,7 @@ def upgrade() -> None:
     op.create_index("ix_audit_log_object", "audit_log", ["object_type", "object_id"])
     op.create_index("ix_audit_log_actor", "audit_log", ["actor_name"])
     op.create_index("ix_audit_log_asset", "audit_log", ["asset_id"])
+    op.create_index("ix_audit_log_path", "audit_log", ["path"])
     # plain numbers (no foreign key, so no table copy on SQLite): the trail's retention must not
     # rewrite an alarm's or an inspection's history
     op.add_column("alarm_events", sa.Column("audit_id", sa.Integer(), nullable=True))
