@@ -29,7 +29,9 @@ NEW_ADMIN_ROUTES = {("POST", "/api/v1/keys"), ("GET", "/api/v1/keys"), ("DELETE"
                     ("PATCH", "/api/v1/assets/{asset_id}/inspections/{inspection_id}"),
                     ("DELETE", "/api/v1/assets/{asset_id}/inspections/{inspection_id}"),
                     # a rebuild of a twin curve whose build failed (a build is minutes of a core)
-                    ("POST", "/api/v1/assets/{asset_id}/twin/rebuild")}
+                    ("POST", "/api/v1/assets/{asset_id}/twin/rebuild"),
+                    # the audit trail (issue 41) names every caller's changes
+                    ("GET", "/api/v1/audit"), ("GET", "/api/v1/audit.csv")}
 
 
 @pytest.fixture
