@@ -463,7 +463,8 @@ class Alarm(Base):
 
 
 class AlarmEvent(Base):
-    """A transition of an alarm: the audit log, written once and never changed. ``key`` is unique
+    """A transition of an alarm: the alarm's history, written once and never changed (a person's
+    acknowledgement or shelving points to its request's row of the audit trail, ``audit_id``). ``key`` is unique
     per alarm ("raised", "escalated", "cleared"; user actions carry their time), so a re-evaluation
     that finds the same transition again adds nothing."""
 

@@ -234,7 +234,7 @@ def list_events(session: SessionDep, cursor: Annotated[str | None, Query(pattern
                 order: Literal["asc", "desc"] = "asc", asset_id: DbInt | None = None, alarm_id: DbInt | None = None,
                 kind: Literal["raised", "escalated", "acknowledged", "shelved", "cleared"] | None = None,
                 path: Annotated[str | None, PATH_QUERY] = None) -> Any:
-    """The alarm events (the audit log) by id: ``asc`` after ``cursor``, ``desc`` before it; pass
+    """The alarm events (the alarms' history; a person's event names its audit row) by id: ``asc`` after ``cursor``, ``desc`` before it; pass
     ``next_cursor`` back for the next page."""
     return alarm_store.list_events(session, cursor=cursor, limit=limit, order=order, asset_id=asset_id,
                                    alarm_id=alarm_id, kind=kind, path=path)
