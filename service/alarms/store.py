@@ -576,7 +576,7 @@ def event_public(e: AlarmEvent, rule: str | None = None, metric: str | None = No
     read in the unit it is in: 452.1 h of data age, not 452.1 of something)."""
     return {"id": e.id, "alarm_id": e.alarm_id, "asset_id": e.asset_id, "rule": rule, "kind": e.kind,
             "at": e.at.isoformat(), "by": e.by, "cause": e.cause, "level": e.level, "value": e.value,
-            "record_id": e.record_id, "comment": e.comment, "metric": metric,
+            "record_id": e.record_id, "comment": e.comment, "audit_id": e.audit_id, "metric": metric,
             "unit": None if metric is None else METRIC_UNITS.get(metric)}
 
 

@@ -152,6 +152,8 @@ class EventPublic(BaseModel):
     comment: str | None
     metric: str | None = Field(None, description="the alarm's metric (None for an alarm of no metric)")
     unit: str | None = Field(None, description="the metric's unit, as the value is in (None: dimensionless)")
+    audit_id: int | None = Field(default=None, description="the audit row of the request that made a user's event "
+                                 "(GET /api/v1/audit); null for the system's")
 
 
 class EventsPublic(BaseModel):
@@ -234,7 +236,7 @@ def list_events(session: SessionDep, cursor: Annotated[str | None, Query(pattern
                 order: Literal["asc", "desc"] = "asc", asset_id: DbInt | None = None, alarm_id: DbInt | None = None,
                 kind: Literal["raised", "escalated", "acknowledged", "shelved", "cleared"] | None = None,
                 path: Annotated[str | None, PATH_QUERY] = None) -> Any:
-    """The alarm events (the audit log) by id: ``asc`` after ``cursor``, ``desc`` before it; pass
+    """The alarm events (the alarms' history; a person's event names its audit row) by id: ``asc`` after ``cursor``, ``desc`` before it; pass
     ``next_cursor`` back for the next page."""
     return alarm_store.list_events(session, cursor=cursor, limit=limit, order=order, asset_id=asset_id,
                                    alarm_id=alarm_id, kind=kind, path=path)
