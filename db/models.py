@@ -75,21 +75,42 @@ class ApiKey(Base):
     name: Mapped[str] = mapped_column(String(200), nullable=False)
     key_hash: Mapped[str] = mapped_column(String(64), unique=True, nullable=False)
     scope: Mapped[str] = mapped_column(String(16), nullable=False)
+    #: the subtree the scope holds on ("" the whole tree)
+    path: Mapped[str] = mapped_column(String(500), nullable=False, default="", server_default="")
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
     revoked_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
     note: Mapped[str | None] = mapped_column(Text)
+
+
+class User(Base):
+    """A person signed in through the identity provider, known by its issuer and subject. The
+    grants (``[{"path", "role"}]``) are the ones the group claims of the last sign-in mapped to
+    (``GEARWATCH_OIDC_ROLE_MAP``): the provider stays the one place where people are managed."""
+
+    __tablename__ = "users"
+    __table_args__ = (UniqueConstraint("issuer", "subject"),)
+
+    id: Mapped[int] = mapped_column(Integer, primary_key=True)
+    issuer: Mapped[str] = mapped_column(String(500), nullable=False)
+    subject: Mapped[str] = mapped_column(String(255), nullable=False)
+    name: Mapped[str] = mapped_column(String(200), nullable=False)
+    grants: Mapped[list] = mapped_column(JSON, nullable=False, default=list)
+    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+    signed_in_at: Mapped[datetime | None] = mapped_column(UTCDateTime)
 
 
 class WebSession(Base):
     """A signed-in dashboard session: the SHA-256 of its random id (the browser's cookie holds the
     id, signed; the API key itself never leaves the server after sign-in), the key it acts for,
     when it ends. Revoking the key marks its sessions revoked, deleting it deletes them; signing out
-    deletes the row, and rows past their expiry are purged at the next sign-in."""
+    deletes the row, and rows past their expiry are purged at the next sign-in. A session is a
+    key's (``key_id``) or a user's (``user_id``), never both."""
 
     __tablename__ = "web_sessions"
 
     id_hash: Mapped[str] = mapped_column(String(64), primary_key=True)
-    key_id: Mapped[int] = mapped_column(ForeignKey("api_keys.id", ondelete="CASCADE"), index=True, nullable=False)
+    key_id: Mapped[int | None] = mapped_column(ForeignKey("api_keys.id", ondelete="CASCADE"), index=True)
+    user_id: Mapped[int | None] = mapped_column(ForeignKey("users.id", ondelete="CASCADE"), index=True)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
     expires_at: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)
     revoked_at: Mapped[datetime | None] = mapped_column(UTCDateTime)

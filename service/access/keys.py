@@ -1,5 +1,6 @@
 """API keys: created once and shown once, stored as SHA-256 (the keys are 256-bit random, so a
-plain hash is enough), with a scope: read < write < admin."""
+plain hash is enough), with a scope (read < write < admin) on a path prefix of the asset tree
+("" is the whole tree, what every key made before paths holds)."""
 
 from __future__ import annotations
 
@@ -13,10 +14,11 @@ from sqlalchemy.orm import Session
 
 from db.models import ApiKey, WebSession, utcnow
 
-from service.errors import Forbidden, InvalidInput, NotFound, Unauthorized
+from service.access.principal import ROLES, Grant, Principal
+from service.errors import InvalidInput, NotFound, Unauthorized
 from service.storage import commit_unique
 
-SCOPES = ("read", "write", "admin")
+SCOPES = ROLES
 PREFIX = "gw_"
 
 
@@ -43,21 +45,27 @@ class KeyInfo:
     scope: str
     created_at: datetime
     revoked_at: datetime | None
+    path: str = ""
 
 
-def create_key(session: Session, name: str, scope: str) -> str:
-    """A new key (returned once, stored hashed)."""
+def create_key(session: Session, name: str, scope: str, path: str = "", *, by: Principal | None = None) -> str:
+    """A new key (returned once, stored hashed) of ``scope`` on the subtree ``path``. Made by
+    ``by`` (a request's principal; None from the command line, which holds the database), it may
+    not reach beyond ``by``'s own rights."""
     if scope not in SCOPES:
         raise InvalidInput(f"scope={scope!r}: choose one of {', '.join(SCOPES)}")
     check_name(name)
+    grant = Grant.of(path, scope)
+    if by is not None:
+        by.require_grant(grant)
     key = PREFIX + secrets.token_urlsafe(32)
-    session.add(ApiKey(name=name, key_hash=hash_key(key), scope=scope))
+    session.add(ApiKey(name=name, key_hash=hash_key(key), scope=scope, path=grant.path))
     commit_unique(session, f"an API key named {name!r} exists already; revoke it or choose another name")
     return key
 
 
 def _info(row: ApiKey) -> KeyInfo:
-    return KeyInfo(row.id, row.name, row.scope, row.created_at, row.revoked_at)
+    return KeyInfo(row.id, row.name, row.scope, row.created_at, row.revoked_at, row.path)
 
 
 def list_keys(session: Session) -> list[KeyInfo]:
@@ -75,37 +83,22 @@ def get_key(session: Session, name: str) -> KeyInfo:
     return _info(_row(session, name))
 
 
+def key_by_id(session: Session, key_id: int) -> KeyInfo:
+    row = session.get(ApiKey, key_id)
+    if row is None:
+        raise NotFound(f"no API key with id {key_id}")
+    return _info(row)
+
+
 def revoke_key(session: Session, name: str | None = None, *, key_id: int | None = None) -> None:
     """Revoke the key named ``name``, or the one with id ``key_id``."""
-    if key_id is not None:
-        row = session.get(ApiKey, key_id)
-        if row is None:
-            raise NotFound(f"no API key with id {key_id}")
-    else:
-        row = _row(session, name or "")
+    row = session.get(ApiKey, key_by_id(session, key_id).id) if key_id is not None else _row(session, name or "")
     if row.revoked_at is None:
         row.revoked_at = utcnow()
         # its dashboard sessions end with it (each request checks the key too)
         session.execute(update(WebSession).where(WebSession.key_id == row.id, WebSession.revoked_at.is_(None))
                         .values(revoked_at=row.revoked_at))
         session.commit()
-
-
-@dataclass(frozen=True, slots=True)
-class Principal:
-    """Who sent a request: the name and scope of a valid, unrevoked key."""
-
-    name: str
-    scope: str
-
-    def covers(self, needed: str) -> bool:
-        return SCOPES.index(self.scope) >= SCOPES.index(needed)
-
-    def require(self, needed: str) -> str:
-        """The key's name when its scope covers ``needed``; :class:`Forbidden` naming both otherwise."""
-        if not self.covers(needed):
-            raise Forbidden(f"the key {self.name!r} has scope {self.scope!r}; this needs {needed!r}")
-        return self.name
 
 
 def key_from_headers(x_api_key: str | None, authorization: str | None) -> str | None:
@@ -125,9 +118,10 @@ def authenticate(session: Session, key: str | None) -> Principal:
     row = session.scalar(select(ApiKey).where(ApiKey.key_hash == hash_key(key)))
     if row is None or row.revoked_at is not None:
         raise Unauthorized("the API key is unknown or revoked")
-    return Principal(row.name, row.scope)
+    return Principal.key(row.name, row.scope, row.path)
 
 
-def authorize(session: Session, key: str | None, needed: str) -> str:
-    """The key's name when it is valid and its scope covers ``needed``."""
-    return authenticate(session, key).require(needed)
+def key_row(session: Session, key: str | None) -> ApiKey:
+    """The valid, unrevoked key row of ``key``; :class:`Unauthorized` otherwise."""
+    authenticate(session, key)
+    return session.scalars(select(ApiKey).where(ApiKey.key_hash == hash_key(key or ""))).one()

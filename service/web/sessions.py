@@ -1,11 +1,12 @@
 """Dashboard sign-in sessions, held server-side.
 
-Signing in with an API key starts a session: a random 256-bit id whose SHA-256 is stored in
-``web_sessions`` with the key it acts for and when it ends. The browser's cookie holds the id and
+Signing in with an API key, or through the identity provider as a user, starts a session: a
+random 256-bit id whose SHA-256 is stored in ``web_sessions`` with the key or user it acts for and
+when it ends. The browser's cookie holds the id and
 an HMAC of it (so a forged or altered cookie is refused before any database look-up); the API key
 never leaves the server after the sign-in form. Every request looks the session up with its key:
 an expired or signed-out session, or a revoked or deleted key, signs the browser out, and the
-key's scope is read at each request.
+key's scope (a user's grants) is read at each request.
 
 CSRF tokens are HMACs of the cookie they belong to (the session's, or before sign-in, a random
 pre-session cookie's), so a page's token is checked without storing it: a cross-site page can
@@ -21,17 +22,17 @@ import hashlib
 import hmac
 import os
 import secrets
-from dataclasses import dataclass
 from datetime import timedelta
 from pathlib import Path
 
-from sqlalchemy import delete, select
+from sqlalchemy import delete
 from sqlalchemy.orm import Session, sessionmaker
 
-from db.models import ApiKey, WebSession, utcnow
+from db.models import ApiKey, User, WebSession, utcnow
 
 from service.errors import ServiceError
-from service.access.keys import authorize
+from service.access.keys import key_row
+from service.access.principal import Grant, Principal
 from service.settings import Settings
 
 SECRET_FILE = "session-secret"
@@ -77,12 +78,9 @@ def _create_secret(path: Path) -> None:
         tmp.unlink(missing_ok=True)
 
 
-@dataclass(frozen=True, slots=True)
-class SignedIn:
-    """Who a dashboard request acts for."""
-
-    key_name: str
-    scope: str
+def user_principal(user: User) -> Principal:
+    """The principal of a user row: its name and the grants of its last sign-in."""
+    return Principal("user", user.name, tuple(Grant(g["path"], g["role"]) for g in user.grants))
 
 
 class WebSessions:
@@ -107,30 +105,40 @@ class WebSessions:
         """A new session for a valid, unrevoked ``key`` (any scope): its cookie value.
         :class:`service.errors.Unauthorized` for a bad key."""
         with self._sessions() as s:
-            key_id = s.scalar(select(ApiKey.id).where(ApiKey.name == authorize(s, key, "read")))
-            session_id = secrets.token_urlsafe(SECRET_BYTES)
-            now = utcnow()
-            # ended sessions are kept only until they would have expired
-            s.execute(delete(WebSession).where(WebSession.expires_at <= now))
-            s.add(WebSession(id_hash=_hash(session_id), key_id=key_id, created_at=now, expires_at=now + timedelta(seconds=self.ttl_s)))
-            s.commit()
+            return self._start(s, key_id=key_row(s, key).id)
+
+    def start_user(self, user_id: int) -> str:
+        """A new session for the user ``user_id`` (signed in by the identity provider): its cookie value."""
+        with self._sessions() as s:
+            return self._start(s, user_id=user_id)
+
+    def _start(self, s: Session, key_id: int | None = None, user_id: int | None = None) -> str:
+        session_id = secrets.token_urlsafe(SECRET_BYTES)
+        now = utcnow()
+        # ended sessions are kept only until they would have expired
+        s.execute(delete(WebSession).where(WebSession.expires_at <= now))
+        s.add(WebSession(id_hash=_hash(session_id), key_id=key_id, user_id=user_id, created_at=now,
+                         expires_at=now + timedelta(seconds=self.ttl_s)))
+        s.commit()
         return f"{session_id}.{self._mac('session', session_id)}"
 
-    def resolve(self, cookie: str | None) -> SignedIn | None:
+    def resolve(self, cookie: str | None) -> Principal | None:
         """Who the session of ``cookie`` acts for; None when the cookie is forged, the session is
         unknown, expired or revoked, or its key is revoked."""
         session_id = self._session_id(cookie)
         if session_id is None:
             return None
         with self._sessions() as s:
-            found = s.execute(select(WebSession, ApiKey).join(ApiKey, ApiKey.id == WebSession.key_id)
-                              .where(WebSession.id_hash == _hash(session_id))).first()
-        if found is None:
-            return None
-        web, key = found
-        if web.revoked_at is not None or web.expires_at <= utcnow() or key.revoked_at is not None:
-            return None
-        return SignedIn(key.name, key.scope)
+            web = s.get(WebSession, _hash(session_id))
+            if web is None or web.revoked_at is not None or web.expires_at <= utcnow():
+                return None
+            if web.user_id is not None:
+                user = s.get(User, web.user_id)
+                return None if user is None else user_principal(user)
+            key = s.get(ApiKey, web.key_id) if web.key_id is not None else None
+            if key is None or key.revoked_at is not None:
+                return None
+            return Principal.key(key.name, key.scope, key.path)
 
     def end(self, cookie: str | None) -> None:
         """Sign out: the session's row is deleted (a forged or unknown cookie changes nothing)."""

@@ -9,7 +9,8 @@ from typing import Any
 
 from fastapi import Request
 
-from service.access.keys import Principal, authenticate
+from service.access.keys import authenticate
+from service.access.principal import Principal
 from service.errors import Unauthorized
 from service.web.guard import SESSION_COOKIE
 
@@ -23,10 +24,19 @@ class SignInRequired(Exception):
 
 
 def user(request: Request, needed: str = "read") -> str:
-    """The name of the key the request acts for (by ``X-API-Key`` or by the session cookie), whose
-    scope covers ``needed``: :class:`SignInRequired` without one, :class:`Forbidden` below the scope.
-    The key (its :class:`Principal`) is kept in ``request.state.principal``: a page shows only the
-    forms its scope may send (:func:`may`)."""
+    """The name of the key or user the request acts for (by ``X-API-Key`` or by the session
+    cookie), whose scope covers ``needed`` somewhere: :class:`SignInRequired` without one,
+    :class:`Forbidden` below the scope. Its :class:`Principal` is kept in ``request.state.principal``:
+    a page shows only the forms its scope may send (:func:`may`), and the assets it reaches are
+    checked on their paths (:mod:`service.access.paths`)."""
+    return signed_in(request).require(needed)
+
+
+def signed_in(request: Request) -> Principal:
+    """The request's :class:`Principal` (see :func:`user`), found once per request."""
+    known = getattr(request.state, "principal", None)
+    if known is not None:
+        return known
     key = request.headers.get("x-api-key")
     if key:
         with request.app.state.sessions() as s:
@@ -35,18 +45,16 @@ def user(request: Request, needed: str = "read") -> str:
             except Unauthorized as exc:
                 raise SignInRequired(str(request.url.path), str(exc)) from None
         request.state.principal = principal  # the page shows what this key may do
-        return principal.require(needed)
+        return principal
     cookie = request.cookies.get(SESSION_COOKIE)
-    signed_in = request.app.state.web_sessions.resolve(cookie)
-    if signed_in is None:
+    principal = request.app.state.web_sessions.resolve(cookie)
+    if principal is None:
         raise SignInRequired(str(request.url.path),
                              "the session has ended (signed out, expired or its key revoked): sign in again"
                              if cookie else "")
-    principal = Principal(signed_in.key_name, signed_in.scope)
     request.state.principal = principal
-    principal.require(needed)
     request.state.session_cookie = cookie
-    return signed_in.key_name
+    return principal
 
 
 def may(request: Request) -> dict[str, Any]:
