@@ -18,7 +18,7 @@ from collections.abc import Mapping
 from typing import Any
 from urllib.parse import quote
 
-from fastapi import FastAPI, Request, Response
+from fastapi import Depends, FastAPI, Request, Response
 from prometheus_client import CONTENT_TYPE_LATEST
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, RedirectResponse
@@ -62,7 +62,7 @@ from service.metrics import Metrics, RequestMetrics
 from service.monitor import Monitor
 from service.records.rows import CODE_VERSION
 from service.web.sessions import WebSessions, load_secret
-from service.web.signin import SignInRequired
+from service.web.signin import SignInRequired, reach_objects
 from service.settings import Settings
 from service.web.guard import WebGuard
 
@@ -137,6 +137,7 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
             engine.dispose()
 
     app = FastAPI(title="gearwatch", version=CODE_VERSION, lifespan=lifespan, docs_url=None, redoc_url=None,
+                  dependencies=[Depends(reach_objects)],  # authorisation by path: service/access/paths.py
                   description="Gearbox condition monitoring with a physics digital twin.")
 
     @app.exception_handler(ServiceError)

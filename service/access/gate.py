@@ -28,7 +28,8 @@ from starlette.requests import Request
 from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from service.errors import ContentTooLarge, Forbidden, ServiceError, Unauthorized, database_unavailable, problem
-from service.access.keys import Principal, authenticate, key_from_headers
+from service.access.keys import authenticate, key_from_headers
+from service.access.principal import Principal
 
 API_PREFIX = "/api/"
 PRINCIPAL = "gearwatch_principal"

@@ -98,6 +98,15 @@ class Principal:
             raise Forbidden(f"{self.label} has scope {role!r} on {path or 'the whole tree'!r}; this needs {needed!r}")
         return self.name
 
+    def require_at(self, path: str, needed: str, what: str = "an asset") -> str:
+        """The name when the role on ``path`` covers ``needed``, for putting ``what`` there (a new
+        asset, a moved one, a rule, a subscription): :class:`Forbidden` otherwise."""
+        role = self.role_on(path)
+        if role is None or rank(role) < rank(needed):
+            raise Forbidden(f"{self.label} holds {role or 'no role'!r} on {path or 'the whole tree'!r}: putting "
+                            f"{what} there needs {needed!r}")
+        return self.name
+
     def require_tree(self, needed: str, what: str) -> str:
         """A role of ``needed`` on the whole tree (""), for whole-tree objects (``what`` names them)."""
         role = self.role_on("")
@@ -105,6 +114,11 @@ class Principal:
             raise Forbidden(f"{what} needs scope {needed!r} on the whole tree; {self.label} holds "
                             f"{', '.join(f'{g.role} on {g.path!r}' for g in self.grants) or 'no grant'}")
         return self.name
+
+    def sees_rule(self, path: str) -> bool:
+        """Whether an alarm rule at ``path`` applies to assets the principal sees: the rule is above
+        one of its paths (a root rule judges every asset) or within one."""
+        return any(under(g.path, path) or under(path, g.path) for g in self.grants)
 
     def within(self, column: Any, needed: str = "read") -> ColumnElement[bool]:
         """SQL: ``column`` (an asset path) lies in a subtree where the principal holds ``needed``."""

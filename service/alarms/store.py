@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 from datetime import datetime, timedelta, timezone
 from typing import Any
 
-from sqlalchemy import and_, bindparam, case, func, select, update
+from sqlalchemy import ColumnElement, and_, bindparam, case, func, select, update
 from sqlalchemy.orm import Session
 
 from db.models import Alarm, AlarmEvent, AlarmRule, AlarmState, Analysis, Asset, AssetLatest, ImplicitRuleStart, Record
@@ -458,9 +458,9 @@ def alarm_public(alarm: Alarm, state: str, asset: str, path: str) -> dict[str, A
 
 def list_alarms(s: Session, *, state: str | None = None, path: str | None = None, asset_id: int | None = None,
                 limit: int = 100, offset: int = 0, open_only: bool = False,
-                now: datetime | None = None) -> tuple[list[dict[str, Any]], int]:
+                now: datetime | None = None, within: ColumnElement[bool] | None = None) -> tuple[list[dict[str, Any]], int]:
     """Alarms (``open_only``: not cleared), standing ones first (danger before alert), then newest
-    first."""
+    first; ``within``: of the assets the caller may see."""
     now = now or _now()
     eff = effective_state(now).label("eff")
     cond = [Alarm.state != "cleared"] if open_only else []
@@ -472,6 +472,8 @@ def list_alarms(s: Session, *, state: str | None = None, path: str | None = None
         cond.append(in_subtree(Asset.path, check_path(path)))
     if asset_id is not None:
         cond.append(Alarm.asset_id == asset_id)
+    if within is not None:
+        cond.append(within)
     base = select(Alarm, eff, Asset.name, Asset.path).join(Asset, Asset.id == Alarm.asset_id).where(*cond)
     standing = case((eff.in_(("active", "acknowledged")), 0), else_=1)
     rows = s.execute(base.order_by(standing, case((Alarm.level == "danger", 0), else_=1), Alarm.raised_at.desc(),
@@ -579,7 +581,7 @@ def event_public(e: AlarmEvent, rule: str | None = None) -> dict[str, Any]:
 
 def list_events(s: Session, *, cursor: str | None = None, limit: int = 100, order: str = "asc",
                 asset_id: int | None = None, alarm_id: int | None = None, kind: str | None = None,
-                path: str | None = None) -> dict[str, Any]:
+                path: str | None = None, within: ColumnElement[bool] | None = None) -> dict[str, Any]:
     """Events by id (``asc``: after ``cursor``, oldest first; ``desc``: before it, newest first).
     ``next_cursor`` continues where this page ends (the same cursor again when it was empty, so a
     poller can keep asking)."""
@@ -601,8 +603,12 @@ def list_events(s: Session, *, cursor: str | None = None, limit: int = 100, orde
         q = q.where(AlarmEvent.alarm_id == alarm_id)
     if kind is not None:
         q = q.where(AlarmEvent.kind == kind)
+    if path is not None or within is not None:
+        q = q.join(Asset, Asset.id == AlarmEvent.asset_id)
     if path is not None:
-        q = q.join(Asset, Asset.id == AlarmEvent.asset_id).where(in_subtree(Asset.path, check_path(path)))
+        q = q.where(in_subtree(Asset.path, check_path(path)))
+    if within is not None:
+        q = q.where(within)
     q = q.order_by(AlarmEvent.id.asc() if order == "asc" else AlarmEvent.id.desc()).limit(limit + 1)
     rows = s.execute(q).all()
     more = len(rows) > limit

@@ -8,8 +8,9 @@ from typing import Annotated, Any
 from fastapi import APIRouter, Path
 from pydantic import BaseModel, ConfigDict, Field
 
-from service.access.keys import NAME_PATTERN, Principal
-from service.api.deps import SessionDep, scope
+from service.access.keys import NAME_PATTERN
+from service.access.principal import Principal
+from service.api.deps import CallerDep, SessionDep, scope
 from service.fleet import agents as agent_logic
 
 router = APIRouter(prefix="/api/v1", tags=["agents"])
@@ -53,6 +54,8 @@ def heartbeat(name: AgentName, body: Heartbeat, session: SessionDep,
 
 
 @router.get("/agents", response_model=list[AgentPublic], operation_id="listAgents", dependencies=[scope("read")])
-def list_agents(session: SessionDep) -> Any:
-    """Every agent that sent a heartbeat: when it was last seen, its backlog and version."""
+def list_agents(session: SessionDep, who: CallerDep) -> Any:
+    """Every agent that sent a heartbeat: when it was last seen, its backlog and version (agents
+    are of the whole tree: a reader of "" sees them)."""
+    who.require_tree("read", "the list of agents")
     return agent_logic.list_agents(session)

@@ -12,8 +12,9 @@ from pydantic import BaseModel, ConfigDict, Field
 from db.models import Asset
 
 from service.alarms import rules, store as alarm_store
-from service.api.deps import SessionDep, scope
-from service.access.keys import Principal
+from service.api.deps import CallerDep, SessionDep, scope
+from service.fleet.hierarchy import check_path
+from service.access.principal import Principal
 from service.params import DbInt
 from service.storage import get_or_404
 
@@ -159,16 +160,18 @@ class EventsPublic(BaseModel):
 
 
 @router.get("/alarm-rules", response_model=RulesPublic, operation_id="listAlarmRules", dependencies=[scope("read")])
-def list_rules(session: SessionDep, path: Annotated[str | None, PATH_QUERY] = None) -> Any:
-    """The explicit rules (of the ``path`` subtree) and the root's implicit defaults (``id`` null)."""
-    data = alarm_store.list_rules(session, path)
+def list_rules(session: SessionDep, who: CallerDep, path: Annotated[str | None, PATH_QUERY] = None) -> Any:
+    """The explicit rules (of the ``path`` subtree) and the root's implicit defaults (``id`` null):
+    those that apply to the caller's assets (above or within its paths)."""
+    data = [r for r in alarm_store.list_rules(session, path) if who.sees_rule(r["path"])]
     return {"data": data, "count": len(data)}
 
 
 @router.post("/alarm-rules", status_code=201, response_model=RulePublic, operation_id="createAlarmRule",
              dependencies=[scope("admin")])
-def create_rule(body: RuleCreate, session: SessionDep) -> Any:
+def create_rule(body: RuleCreate, session: SessionDep, who: CallerDep) -> Any:
     """Create a rule; the assets below its path are evaluated against it at once."""
+    who.require_at(check_path(body.path), "admin", "an alarm rule")
     return alarm_store.create_rule(session, body.model_dump())
 
 
@@ -180,7 +183,9 @@ def get_rule(rule_id: DbInt, session: SessionDep) -> Any:
 
 @router.patch("/alarm-rules/{rule_id}", response_model=RulePublic, operation_id="updateAlarmRule",
               dependencies=[scope("admin")])
-def update_rule(rule_id: DbInt, body: RuleUpdate, session: SessionDep) -> Any:
+def update_rule(rule_id: DbInt, body: RuleUpdate, session: SessionDep, who: CallerDep) -> Any:
+    if body.path is not None:
+        who.require_at(check_path(body.path), "admin", "an alarm rule")
     return alarm_store.update_rule(session, rule_id, body.model_dump(exclude_unset=True))
 
 
@@ -202,13 +207,13 @@ def asset_rules(asset_id: DbInt, session: SessionDep) -> Any:
 
 
 @router.get("/alarms", response_model=AlarmsPublic, operation_id="listAlarms", dependencies=[scope("read")])
-def list_alarms(session: SessionDep,
+def list_alarms(session: SessionDep, who: CallerDep,
                 state: Literal["active", "acknowledged", "shelved", "cleared"] | None = None,
                 path: Annotated[str | None, PATH_QUERY] = None, asset_id: DbInt | None = None,
                 limit: Annotated[DbInt, Query(ge=1, le=1000)] = 100, offset: Annotated[DbInt, Query(ge=0)] = 0) -> Any:
     """Alarms, standing ones first (danger before alert), then newest first."""
     data, count = alarm_store.list_alarms(session, state=state, path=path, asset_id=asset_id, limit=limit,
-                                          offset=offset)
+                                          offset=offset, within=who.within(Asset.path))
     return {"data": data, "count": count}
 
 
@@ -227,7 +232,7 @@ def shelve(alarm_id: DbInt, body: ShelveBody, session: SessionDep, who: Annotate
 
 
 @router.get("/events", response_model=EventsPublic, operation_id="listEvents", dependencies=[scope("read")])
-def list_events(session: SessionDep, cursor: Annotated[str | None, Query(pattern=r"^[0-9]{0,10}$", description=(
+def list_events(session: SessionDep, who: CallerDep, cursor: Annotated[str | None, Query(pattern=r"^[0-9]{0,10}$", description=(
                     "the next_cursor of a page: an event id, 0 to 2^31-1"))] = None, limit: Annotated[DbInt, Query(ge=1, le=1000)] = 100,
                 order: Literal["asc", "desc"] = "asc", asset_id: DbInt | None = None, alarm_id: DbInt | None = None,
                 kind: Literal["raised", "escalated", "acknowledged", "shelved", "cleared"] | None = None,
@@ -235,4 +240,4 @@ def list_events(session: SessionDep, cursor: Annotated[str | None, Query(pattern
     """The alarm events (the audit log) by id: ``asc`` after ``cursor``, ``desc`` before it; pass
     ``next_cursor`` back for the next page."""
     return alarm_store.list_events(session, cursor=cursor, limit=limit, order=order, asset_id=asset_id,
-                                   alarm_id=alarm_id, kind=kind, path=path)
+                                   alarm_id=alarm_id, kind=kind, path=path, within=who.within(Asset.path))

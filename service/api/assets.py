@@ -12,7 +12,8 @@ from db.models import Asset
 
 from service import asset_prognosis
 from service.fleet import assets as asset_logic
-from service.api.deps import MonitorDep, SessionDep, scope
+from service.api.deps import CallerDep, MonitorDep, SessionDep, scope
+from service.fleet.hierarchy import check_path
 from service.curves.feasibility import check_asset
 from service.monitor import Monitor
 from service.params import DbInt
@@ -118,9 +119,10 @@ def _check(monitor: Monitor) -> Any:
 
 @router.post("/assets", status_code=201, response_model=AssetPublic, operation_id="createAsset",
              dependencies=[scope("write")])
-def create_asset(body: AssetCreate, session: SessionDep, monitor: MonitorDep) -> Any:
+def create_asset(body: AssetCreate, session: SessionDep, monitor: MonitorDep, who: CallerDep) -> Any:
     """A new asset, its gearbox checked at once (the twin's feasibility over the operating range: 422
     naming the parameter and the bound) and its twin curve at the nominal speed built in the background."""
+    who.require_at(check_path(body.path), "write")
     asset = asset_logic.create_asset(session, **body.model_dump(exclude={"operating_range"}),
                                      operating_range=_range_of(body.operating_range), check=_check(monitor))
     monitor.builds.request_nominal(asset)
@@ -128,10 +130,11 @@ def create_asset(body: AssetCreate, session: SessionDep, monitor: MonitorDep) ->
 
 
 @router.get("/assets", response_model=AssetsPublic, operation_id="listAssets", dependencies=[scope("read")])
-def list_assets(session: SessionDep, limit: Annotated[int, Query(ge=1, le=1000)] = 50,
+def list_assets(session: SessionDep, who: CallerDep, limit: Annotated[int, Query(ge=1, le=1000)] = 50,
                 offset: Annotated[DbInt, Query(ge=0)] = 0, tag: str | None = None, state: str | None = None,
                 path: Annotated[str | None, Query(description="a subtree: 'site/' matches site and below")] = None) -> Any:
-    rows, count = asset_logic.list_assets(session, limit=limit, offset=offset, tag=tag, state=state, path=path)
+    rows, count = asset_logic.list_assets(session, limit=limit, offset=offset, tag=tag, state=state, path=path,
+                                          within=who.within(Asset.path))
     return {"data": rows, "count": count}
 
 
@@ -153,13 +156,15 @@ def rebuild_twin(asset_id: DbInt, session: SessionDep, monitor: MonitorDep) -> A
 
 @router.patch("/assets/{asset_id}", response_model=AssetPublic, operation_id="updateAsset",
               dependencies=[scope("write")])
-def update_asset(asset_id: DbInt, body: AssetUpdate, session: SessionDep, monitor: MonitorDep) -> Any:
+def update_asset(asset_id: DbInt, body: AssetUpdate, session: SessionDep, monitor: MonitorDep, who: CallerDep) -> Any:
     """Changed thresholds or wear limit re-estimate the asset's wear (a limit past its curve's reach
     builds a longer curve in the background, whose re-estimate gives the depths); a changed path
     re-evaluates its alarms; a changed operating range is checked as at creation."""
     asset = asset_logic.get_asset(session, asset_id)
     before = asset_settings(asset)
     changes = body.model_dump(exclude_unset=True)
+    if changes.get("path") is not None:  # moved: the caller must be a writer where it goes too
+        who.require_at(check_path(changes["path"]), "write")
     if "operating_range" in changes:
         changes["operating_range"] = _range_of(body.operating_range)
     asset = asset_logic.update_asset(session, asset_id, changes, check=_check(monitor))

@@ -13,7 +13,7 @@ from service.fleet import export
 from service.fleet import trends as dashboard
 from service.fleet.hierarchy import by_severity
 from service.storage import get_or_404
-from service.api.deps import SessionDep, scope
+from service.api.deps import CallerDep, SessionDep, scope
 from service.params import DbInt, parse_time
 
 router = APIRouter(prefix="/api/v1", tags=["dashboard"])
@@ -50,14 +50,14 @@ def get_wear_rate(asset_id: DbInt, session: SessionDep, limit_um: Annotated[floa
 
 
 @router.get("/fleet/health", operation_id="getFleetHealth", dependencies=[scope("read")], responses=CSV_TOO)
-def get_fleet_health(session: SessionDep, request: Request, path: Annotated[str | None, Query(
+def get_fleet_health(session: SessionDep, request: Request, who: CallerDep, path: Annotated[str | None, Query(
         description="a subtree: 'site/' matches site and below")] = None) -> Any:
     """Every asset (of the ``path`` subtree), worst first (the worse of its standing alarm and its
     latest informative estimate), each with its ``alarm_level`` (the highest standing alarm) and
     ``stale`` flag (older than its ``data_age_h`` rule); the wear of its latest record with a depth
     (``estimate``), and ``latest_flag`` when its latest record has none.
     ``Accept: text/csv``: the assets as a table (``wear_ci95_um`` as ``wear_lo_um,wear_hi_um``)."""
-    fleet = dashboard.fleet_health(session, path)
+    fleet = dashboard.fleet_health(session, path, within=who.within(Asset.path))
     alarm_store.annotate(session, fleet["assets"])
     by_severity(fleet["assets"])
     if export.wants_csv(request.headers.get("accept", "")):

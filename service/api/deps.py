@@ -10,7 +10,8 @@ from fastapi import Depends, Header, Request
 from sqlalchemy.orm import Session
 
 from service.access.gate import principal
-from service.access.keys import Principal
+from service.access.paths import check_reached
+from service.access.principal import Principal
 from service.monitor import Monitor
 from service.notify.outbound import OutboundPolicy
 
@@ -25,18 +26,29 @@ SessionDep = Annotated[Session, Depends(get_session)]
 
 
 def scope(needed: str) -> Any:
-    """A dependency that admits keys whose scope covers ``needed``. :class:`service.access.gate.ApiGate`
-    reads ``needed`` off it and checks it before the body is read; here the key holder it admitted
-    is handed to the route. The header parameters are unused but document the two ways to send a key."""
+    """A dependency that admits keys whose scope covers ``needed`` (somewhere, and on every object
+    the URL names: :func:`service.access.paths.check_reached`); the key holder
+    :class:`service.access.gate.ApiGate` admitted is handed to the route. The header parameters are
+    unused but document the two ways to send a key."""
 
     def dependency(request: Request, x_api_key: Annotated[str | None, Header()] = None,
                    authorization: Annotated[str | None, Header()] = None) -> Principal:
         who = principal(request)
         who.require(needed)
+        check_reached(request, who, needed)
         return who
 
     dependency.needed_scope = needed  # type: ignore[attr-defined]
     return Depends(dependency)
+
+
+def caller(request: Request) -> Principal:
+    """The request's principal, for routes whose scope is declared in ``dependencies=[scope(...)]``
+    and whose queries keep to its paths (:meth:`Principal.within`)."""
+    return principal(request)
+
+
+CallerDep = Annotated[Principal, Depends(caller)]
 
 
 def get_monitor(request: Request) -> Monitor:

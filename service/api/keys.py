@@ -63,7 +63,7 @@ def _mine(who: Principal, info: key_logic.KeyInfo) -> key_logic.KeyInfo:
 @router.post("/keys", status_code=201, response_model=KeyCreated, operation_id="createKey")
 def create_key(body: KeyCreate, session: SessionDep, who: Admin) -> Any:
     """A new key of ``scope`` on ``path``: the caller must hold admin there (nobody grants beyond their rights)."""
-    who.require_on(key_logic.Grant.of(body.path, "admin").path, "admin", "the path")
+    who.require_at(key_logic.Grant.of(body.path, "admin").path, "admin", "a key")
     key = key_logic.create_key(session, body.name, body.scope, body.path, by=who)
     return _public(key_logic.get_key(session, body.name)) | {"key": key}
 

@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from service import asset_prognosis
 from service.fleet import inspections
 from service.api.deps import MonitorDep, SessionDep, scope
-from service.access.keys import Principal
+from service.access.principal import Principal
 from service.params import DbInt
 
 router = APIRouter(prefix="/api/v1", tags=["prognosis"])

@@ -30,7 +30,7 @@ from service.access.gate import allow_body
 from service.fleet.assets import asset_machine, asset_stage_index, outside_operating_range
 from service.alarms import store as alarm_store
 from service.api.deps import MonitorDep, SessionDep, scope
-from service.access.keys import Principal
+from service.access.principal import Principal
 from service.storage import get_or_404
 from service.errors import Forbidden, InvalidInput, NotFound, TooManyRequests
 from service.ingest.filenames import content_disposition

@@ -12,7 +12,8 @@ from sqlalchemy import func, select
 
 from db.models import Asset, Report, ReportSchedule
 
-from service.api.deps import OutboundDep, SessionDep, scope
+from service.access.paths import of_visible_assets
+from service.api.deps import CallerDep, OutboundDep, SessionDep, scope
 from service.errors import NotAcceptable, NotFound, ServiceError
 from service.reports.health import build_report, default_period
 from service.jobs.scheduler import MIN_INTERVAL_S, check_schedule
@@ -96,15 +97,20 @@ def _report_public(r: Report) -> dict[str, Any]:
 
 @router.post("/report-schedules", status_code=201, response_model=SchedulePublic, operation_id="createReportSchedule",
              dependencies=[scope("write")])
-def create_schedule(body: ScheduleCreate, session: SessionDep, policy: OutboundDep) -> Any:
+def create_schedule(body: ScheduleCreate, session: SessionDep, policy: OutboundDep, who: CallerDep) -> Any:
     """A report schedule; a ``webhook_url`` the outbound policy refuses is a 422, the secret is
     never shown again."""
     check_schedule(body.cron, body.interval_s)
     if body.webhook_url is not None:
         policy.admit(body.webhook_url, field="webhook_url")
     anchor = datetime.now(timezone.utc) if body.anchor is None else check_time("anchor", body.anchor)
-    if body.asset_id is not None and session.get(Asset, body.asset_id) is None:
-        raise NotFound(f"no asset with id {body.asset_id}")
+    if body.asset_id is None:
+        who.require_tree("write", "a report schedule of the whole fleet")
+    else:
+        asset = session.get(Asset, body.asset_id)
+        if asset is None or not who.sees(asset.path):
+            raise NotFound(f"no asset with id {body.asset_id}")
+        who.require_on(asset.path, "write")
     row = ReportSchedule(name=body.name, asset_id=body.asset_id, cron=body.cron, interval_s=body.interval_s,
                          anchor=anchor, format=body.format,
                          webhook_url=body.webhook_url, secret=body.secret, enabled=body.enabled)
@@ -114,13 +120,15 @@ def create_schedule(body: ScheduleCreate, session: SessionDep, policy: OutboundD
 
 
 @router.get("/report-schedules", operation_id="listReportSchedules", dependencies=[scope("read")])
-def list_schedules(session: SessionDep, limit: Annotated[int, Query(ge=1, le=1000)] = 50,
+def list_schedules(session: SessionDep, who: CallerDep, limit: Annotated[int, Query(ge=1, le=1000)] = 50,
                    offset: Annotated[DbInt, Query(ge=0)] = 0,
                    outbound_refused: Annotated[bool | None, Query(
                        description="true: only those whose webhook_url the outbound policy refuses; "
                                    "false: the others")] = None) -> dict[str, Any]:
-    cond = [] if outbound_refused is None else [
-        ReportSchedule.outbound_refused.is_not(None) if outbound_refused else ReportSchedule.outbound_refused.is_(None)]
+    cond = [of_visible_assets(who, ReportSchedule.asset_id)]
+    if outbound_refused is not None:
+        cond.append(ReportSchedule.outbound_refused.is_not(None) if outbound_refused
+                    else ReportSchedule.outbound_refused.is_(None))
     count = session.scalar(select(func.count(ReportSchedule.id)).where(*cond)) or 0
     rows = session.scalars(select(ReportSchedule).where(*cond).order_by(ReportSchedule.id)
                            .limit(limit).offset(offset)).all()
@@ -186,7 +194,8 @@ def create_asset_report(asset_id: DbInt, session: SessionDep, body: ReportBody |
 
 
 @router.post("/fleet/reports", status_code=201, operation_id="createFleetReport", dependencies=[scope("write")])
-def create_fleet_report(session: SessionDep, body: ReportBody | None = None) -> dict[str, Any]:
+def create_fleet_report(session: SessionDep, who: CallerDep, body: ReportBody | None = None) -> dict[str, Any]:
+    who.require_tree("write", "a report of the whole fleet")
     start, end = _period(session, None, body)
     report = build_report(session, None, start, end)
     session.commit()
@@ -194,9 +203,9 @@ def create_fleet_report(session: SessionDep, body: ReportBody | None = None) -> 
 
 
 @router.get("/reports", operation_id="listReports", dependencies=[scope("read")])
-def list_reports(session: SessionDep, asset_id: DbInt | None = None, schedule_id: DbInt | None = None,
+def list_reports(session: SessionDep, who: CallerDep, asset_id: DbInt | None = None, schedule_id: DbInt | None = None,
                  limit: Annotated[int, Query(ge=1, le=1000)] = 50, offset: Annotated[DbInt, Query(ge=0)] = 0) -> dict[str, Any]:
-    cond = []
+    cond = [of_visible_assets(who, Report.asset_id)]
     if asset_id is not None:
         cond.append(Report.asset_id == asset_id)
     if schedule_id is not None:

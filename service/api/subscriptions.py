@@ -10,8 +10,9 @@ from fastapi import APIRouter, Query, Response
 from pydantic import BaseModel, ConfigDict, Field
 
 from service.notify import subscriptions as notifications
-from service.api.deps import OutboundDep, SessionDep, scope
-from service.access.keys import Principal
+from service.api.deps import CallerDep, OutboundDep, SessionDep, scope
+from service.fleet.hierarchy import check_path
+from service.access.principal import Principal
 from service.params import DbInt
 
 router = APIRouter(prefix="/api/v1", tags=["subscriptions"], dependencies=[scope("admin")])
@@ -75,14 +76,16 @@ class DeliveriesPublic(BaseModel):
 def create_subscription(body: SubscriptionCreate, session: SessionDep, policy: OutboundDep,
                         who: Annotated[Principal, scope("admin")]) -> Any:
     """Subscribe a channel to the alarm events of a subtree; the secret is never shown again. A
-    webhook target the outbound policy refuses is a 422."""
+    webhook target the outbound policy refuses is a 422. The caller must be an admin of the subtree."""
+    who.require_at(check_path(body.path), "admin", "a subscription")
     return notifications.create_subscription(session, body.model_dump(), who.name, policy=policy)
 
 
 @router.get("/subscriptions", response_model=SubscriptionsPublic, operation_id="listSubscriptions")
-def list_subscriptions(session: SessionDep, outbound_refused: Annotated[bool | None, Query(
+def list_subscriptions(session: SessionDep, who: CallerDep, outbound_refused: Annotated[bool | None, Query(
         description="true: only those whose target the outbound policy refuses; false: the others")] = None) -> Any:
-    data = notifications.list_subscriptions(session, outbound_refused=outbound_refused)
+    data = [sub for sub in notifications.list_subscriptions(session, outbound_refused=outbound_refused)
+            if who.role_on(sub["path"]) == "admin"]
     return {"data": data, "count": len(data)}
 
 

@@ -6,7 +6,7 @@ import math
 from collections.abc import Callable
 from typing import Any
 
-from sqlalchemy import func, select
+from sqlalchemy import ColumnElement, func, select
 from sqlalchemy.orm import Session
 
 from db.models import Asset
@@ -142,12 +142,16 @@ def get_asset(session: Session, asset_id: int) -> Asset:
 
 
 def list_assets(session: Session, *, limit: int = 50, offset: int = 0, tag: str | None = None,
-                state: str | None = None, path: str | None = None) -> tuple[list[Asset], int]:
+                state: str | None = None, path: str | None = None,
+                within: ColumnElement[bool] | None = None) -> tuple[list[Asset], int]:
     """Assets by id; ``tag`` keeps those with the tag, ``state`` those whose latest analysis has
-    that state ('no data' for assets without records), ``path`` those in that subtree."""
+    that state ('no data' for assets without records), ``path`` those in that subtree, ``within``
+    those the caller may see (:meth:`service.access.principal.Principal.within`)."""
     from service.fleet.trends import latest_states, state_of
 
     q = select(Asset).order_by(Asset.id)
+    if within is not None:
+        q = q.where(within)
     if path is not None:
         q = q.where(in_subtree(Asset.path, check_path(path)))
     rows = session.scalars(q).all()

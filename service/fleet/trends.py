@@ -16,7 +16,7 @@ from datetime import datetime, timedelta, timezone
 from typing import Any
 
 import numpy as np
-from sqlalchemy import func, select
+from sqlalchemy import ColumnElement, func, select
 from sqlalchemy.orm import Session
 
 from db.models import Analysis, Asset, AssetLatest, DailyRollup, MetricRollup, Record
@@ -175,8 +175,9 @@ def estimate_of(analysis_id: int, record_id: int, state: str | None, depth: floa
             "recorded_at": recorded_at.isoformat()}
 
 
-def fleet_health(s: Session, path: str | None = None) -> dict[str, Any]:
-    """``{"assets": [...], "counts": {state: n}}``, worst first; ``path``: only that subtree.
+def fleet_health(s: Session, path: str | None = None, within: ColumnElement[bool] | None = None) -> dict[str, Any]:
+    """``{"assets": [...], "counts": {state: n}}``, worst first; ``path``: only that subtree;
+    ``within``: only the assets the caller may see.
 
     Each asset: ``state``, ``wear_depth_um``, ``wear_ci95_um``, ``state_probability`` and
     ``p_over_limit`` of its latest informative estimate (its newest record with a depth;
@@ -192,6 +193,8 @@ def fleet_health(s: Session, path: str | None = None) -> dict[str, Any]:
          .outerjoin(latest, latest.asset_id == Asset.id).outerjoin(a, a.id == latest.analysis_id).order_by(Asset.id))
     if path is not None:
         q = q.where(in_subtree(Asset.path, check_path(path)))
+    if within is not None:
+        q = q.where(within)
     rows = s.connection().execute(q).all()
     # the estimate before an odd latest record: looked up only for the assets that have one
     odd = [r[0] for r in rows if r[4] is not None and r[11] is not None and r[8] is None]

@@ -10,7 +10,7 @@ from fastapi.responses import HTMLResponse
 
 from service.fleet.agents import list_agents
 from service.web.pages import render
-from service.web.signin import user
+from service.web.signin import signed_in, user
 
 router = APIRouter(include_in_schema=False)
 
@@ -18,6 +18,7 @@ router = APIRouter(include_in_schema=False)
 @router.get("/agents", response_class=HTMLResponse)
 def agents_page(request: Request) -> HTMLResponse:
     name = user(request)
+    signed_in(request).require_tree("read", "the list of agents")
     now = datetime.now(timezone.utc)
     with request.app.state.sessions() as s:
         rows = [{"name": a.name, "last_seen": a.last_seen.isoformat(timespec="seconds"),

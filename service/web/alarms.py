@@ -26,12 +26,13 @@ ALARMS_SHOWN = 25
 EVENTS_SHOWN = 50
 
 
-def fleet_view(s: Session, assets: list[dict[str, Any]], path: str | None) -> dict[str, Any]:
+def fleet_view(s: Session, assets: list[dict[str, Any]], path: str | None, within: Any = None) -> dict[str, Any]:
     """Annotate the fleet's assets with their alarm level and stale flag; the open alarms (standing
-    ones first) and the table rows of the tree, alarms first at every level."""
+    ones first; ``within``: of the assets the caller sees) and the table rows of the tree, alarms
+    first at every level."""
     alarm_store.annotate(s, assets)
     by_severity(assets)
-    alarms, count = alarm_store.list_alarms(s, path=path, limit=ALARMS_SHOWN, open_only=True)
+    alarms, count = alarm_store.list_alarms(s, path=path, limit=ALARMS_SHOWN, open_only=True, within=within)
     alarm_store.current_values(s, alarms)
     return {"alarms": alarms, "alarm_count": count, "rows": table_rows(tree(assets)), "path": path or "",
             "crumbs": prefixes(path or "")[1:], "shelve_hours": SHELVE_HOURS}

@@ -29,7 +29,8 @@ from service.params import DbInt, parse_float
 from service.records.calibration import asset_changed, asset_settings
 from service.storage import get_or_404
 from service.web.pages import render
-from service.web.signin import user
+from service.fleet.hierarchy import check_path
+from service.web.signin import signed_in, user
 
 router = APIRouter(include_in_schema=False)
 
@@ -64,11 +65,12 @@ async def create_asset_form(request: Request) -> Response:
             raise InvalidInput("name='': give the asset a name")
         if preset is None and gearbox is None:
             raise InvalidInput("choose a preset or upload a gear file")
+        path = check_path(str(form.get("path") or ""))
+        signed_in(request).require_at(path, "write")
         monitor = request.app.state.monitor
         with request.app.state.sessions() as s:
             # as the API: the twin's feasibility first, then the curve built in the background
-            asset = asset_logic.create_asset(s, name=name, preset=preset, gearbox=gearbox,
-                                             path=str(form.get("path") or ""),
+            asset = asset_logic.create_asset(s, name=name, preset=preset, gearbox=gearbox, path=path,
                                              check=lambda a: check_asset(a, monitor.settings))
             monitor.builds.request_nominal(asset)
             asset_id = asset.id
@@ -116,7 +118,8 @@ def settings_form(request: Request, asset_id: DbInt, thresholds_um: Annotated[st
                 sensor["sensitivity_v_per_m_s2"] = _numbers("sensitivity_v_per_m_s2", sensitivity_v_per_m_s2, 1)[0]
             if bounds is not None:
                 sensor["iso20816_boundaries_mm_s"] = bounds
-            changes = {"path": path.strip(), "sensor": sensor}
+            changes = {"path": check_path(path.strip()), "sensor": sensor}
+            signed_in(request).require_at(changes["path"], "write")  # moved: a writer where it goes too
             if thresholds is not None:
                 changes["thresholds_um"] = thresholds
             if limit is not None:

@@ -54,7 +54,7 @@ from service.ingest.downloads import raw_download
 from service.jobs.queued import accept_upload
 from service.params import DbInt
 from service.web.guard import LOGIN_COOKIE, SESSION_COOKIE, stored_document
-from service.web.signin import may, user
+from service.web.signin import may, signed_in, user
 
 router = APIRouter(include_in_schema=False)
 RECORDS_PER_PAGE = 25
@@ -120,11 +120,11 @@ def logout(request: Request) -> Response:
     return response
 
 
-def fleet_rows(s: Any, path: str | None = None) -> dict[str, Any]:
+def fleet_rows(s: Any, path: str | None = None, within: Any = None) -> dict[str, Any]:
     """Every asset with its latest state, wear and interval, last record and a sparkline of its daily
     mean wear (:mod:`service.fleet.sparklines`: kept with the latest-analysis pointers); worst first;
-    ``path``: one subtree."""
-    fleet = fleet_health(s, path)
+    ``path``: one subtree; ``within``: the assets the caller sees."""
+    fleet = fleet_health(s, path, within)
     series = sparklines.fleet_points(s)
     for a in fleet["assets"]:
         a["spark"] = sparklines.svg(series.get(a["id"]) or ())
@@ -135,9 +135,10 @@ def fleet_rows(s: Any, path: str | None = None) -> dict[str, Any]:
 @router.get("/", response_class=HTMLResponse)
 def fleet_page(request: Request, path: str | None = None, message: str = "", error: str = "") -> HTMLResponse:
     name = user(request)
+    within = signed_in(request).within(Asset.path)
     with request.app.state.sessions() as s:
-        fleet = fleet_rows(s, path or None)
-        alarms = web_alarms.fleet_view(s, fleet["assets"], path or None)
+        fleet = fleet_rows(s, path or None, within)
+        alarms = web_alarms.fleet_view(s, fleet["assets"], path or None, within)
     counts = sorted(((state, n) for state, n in fleet["counts"].items() if n), key=lambda kv: -STATE_ORDER.get(kv[0], 0))
     return render(request, "fleet.html.j2", user=name, assets=fleet["assets"], counts=counts, message=message,
                   error=error, here=str(request.url.path) + (f"?path={quote(path)}" if path else ""),
@@ -479,7 +480,7 @@ def fleet_download(request: Request, path: str | None = None) -> Response:
     """The fleet's health as CSV (as ``GET /api/v1/fleet/health``)."""
     user(request)
     with request.app.state.sessions() as s:
-        fleet = fleet_health(s, path or None)
+        fleet = fleet_health(s, path or None, signed_in(request).within(Asset.path))
         alarm_store.annotate(s, fleet["assets"])
     return export.csv_response(export.fleet_csv(fleet["assets"]), "fleet-health.csv")
 

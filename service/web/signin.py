@@ -9,7 +9,9 @@ from typing import Any
 
 from fastapi import Request
 
+from service.access.gate import API_PREFIX, principal as api_principal
 from service.access.keys import authenticate
+from service.access.paths import check_reached, named_objects, reach
 from service.access.principal import Principal
 from service.errors import Unauthorized
 from service.web.guard import SESSION_COOKIE
@@ -29,7 +31,10 @@ def user(request: Request, needed: str = "read") -> str:
     :class:`Forbidden` below the scope. Its :class:`Principal` is kept in ``request.state.principal``:
     a page shows only the forms its scope may send (:func:`may`), and the assets it reaches are
     checked on their paths (:mod:`service.access.paths`)."""
-    return signed_in(request).require(needed)
+    who = signed_in(request)
+    who.require(needed)
+    check_reached(request, who, needed)
+    return who.name
 
 
 def signed_in(request: Request) -> Principal:
@@ -55,6 +60,24 @@ def signed_in(request: Request) -> Principal:
     request.state.principal = principal
     request.state.session_cookie = cookie
     return principal
+
+
+def request_principal(request: Request) -> Principal:
+    """The principal of any request: the API key the gate admitted, or the dashboard's signed-in one."""
+    if request.url.path.startswith(API_PREFIX):
+        return api_principal(request)
+    return signed_in(request)
+
+
+def reach_objects(request: Request) -> None:
+    """The dependency of every route (see :mod:`service.access.paths`): the objects its URL names
+    must lie within the caller's paths, else 404."""
+    objects = named_objects(request.path_params)
+    if not objects:
+        return
+    who = request_principal(request)
+    with request.app.state.sessions() as s:
+        reach(request, who, s, objects)
 
 
 def may(request: Request) -> dict[str, Any]:
