@@ -49,6 +49,7 @@ from service.web import pages as web
 from service.web import agents as web_agents
 from service.web import alarms as web_alarms
 from service.web import manage as web_manage
+from service.web import oidc as web_oidc
 from service.access.front import METHODS, FrontDoor
 from service.access.gate import ApiGate, check_metrics_access
 from service.api.deps import SessionDep
@@ -101,6 +102,11 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         app.state.heavy = HeavyWork(Slots(settings.data_dir / "locks" / "heavy", settings.max_heavy_per_key),
                                     app.state.monitor.curves.builds, settings.heavy_budget_s)
         app.state.web_sessions = WebSessions(app.state.sessions, load_secret(settings), settings.session_ttl_s)
+        app.state.oidc = None
+        if settings.oidc_issuer:
+            from service.access.oidc import OidcClient
+
+            app.state.oidc = OidcClient(settings)
         app.state.outbound = OutboundPolicy.parse(settings.outbound_allow)
         with app.state.sessions() as s:
             recheck_stored_targets(s, app.state.outbound)
@@ -197,7 +203,7 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         return RedirectResponse(f"/login?next={quote(exc.next_url)}&message={quote(exc.message)}", status_code=303)
 
     for module in (routes_assets, routes_records, routes_dashboard, routes_reports, routes_keys, routes_alarms,
-                   routes_prognosis, routes_subscriptions, routes_agents, web, web_alarms, web_manage, web_agents):
+                   routes_prognosis, routes_subscriptions, routes_agents, web, web_alarms, web_manage, web_agents, web_oidc):
         app.include_router(module.router)
     app.mount("/static", StaticFiles(packages=[("service", "static")]), name="static")
     api_document.install(app)

@@ -4,12 +4,21 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Literal
 from urllib.parse import urlsplit
 
 from platformdirs import user_cache_dir, user_data_dir
 from dsp.wear import STATE_MIN_PROBABILITY
-from pydantic import Field, SecretStr
+from pydantic import BaseModel, ConfigDict, Field, SecretStr
 from pydantic_settings import BaseSettings, SettingsConfigDict
+
+
+class OidcGrant(BaseModel):
+    """A role on a subtree that membership of a provider's group gives."""
+
+    model_config = ConfigDict(extra="forbid")
+    role: Literal["read", "write", "admin"]
+    path: str = Field(default="", max_length=500)
 
 
 class Settings(BaseSettings):
@@ -126,6 +135,17 @@ class Settings(BaseSettings):
     session_secret: SecretStr | None = Field(default=None, min_length=32)
     #: Seconds a dashboard sign-in lasts (a working day by default).
     session_ttl_s: float = Field(default=8 * 3600.0, gt=0)
+    #: Sign-in through an OpenID Connect provider (service/access/oidc.py); None: API keys only.
+    oidc_issuer: str | None = Field(default=None, min_length=1)
+    oidc_client_id: str | None = Field(default=None, min_length=1)
+    oidc_client_secret: SecretStr | None = None
+    oidc_scopes: str = "openid profile email"
+    #: the ID token's claim that lists the user's groups
+    oidc_groups_claim: str = "groups"
+    #: JSON: group -> a role on a path, or a list of them: {"plant-a-admins": {"role": "admin", "path": "plant-a/"}}
+    oidc_role_map: dict[str, OidcGrant | list[OidcGrant]] = Field(default_factory=dict)
+    #: the callback URL registered at the provider; None: ``public_url`` + /auth/oidc/callback
+    oidc_redirect_url: str | None = None
     #: Staging files and unreferenced blobs younger than this (seconds, by mtime) are never removed:
     #: longer than any upload waits between its last write and its record's commit.
     housekeeping_grace_s: float = Field(default=3600.0, ge=0)

@@ -92,7 +92,8 @@ def render(request: Request, template: str, status: int = 200, **context: Any) -
 
 @router.get("/login", response_class=HTMLResponse)
 def login_form(request: Request, next: str = "/", message: str = "") -> HTMLResponse:
-    return render(request, "login.html.j2", next=next if next.startswith("/") else "/", message=message)
+    return render(request, "login.html.j2", next=next if next.startswith("/") else "/", message=message,
+                  oidc=getattr(request.app.state, "oidc", None) is not None)
 
 
 @router.post("/login")

@@ -18,8 +18,10 @@ in the data directory (created atomically, so processes sharing the directory ag
 
 from __future__ import annotations
 
+import base64
 import hashlib
 import hmac
+import json
 import os
 import secrets
 from datetime import timedelta
@@ -150,6 +152,21 @@ class WebSessions:
             if row is not None:
                 s.delete(row)
                 s.commit()
+
+    def seal(self, purpose: str, data: dict) -> str:
+        """``data`` (JSON) as a cookie value that only this service can have made: a sign-in under
+        way keeps its state, nonce and PKCE verifier so until the provider's callback."""
+        body = base64.urlsafe_b64encode(json.dumps(data, separators=(",", ":")).encode()).decode()
+        return f"{body}.{self._mac(purpose, body)}"
+
+    def unseal(self, purpose: str, value: str | None) -> dict | None:
+        """The data of a :meth:`seal` value of ``purpose``; None when it is missing or altered."""
+        if not value or "." not in value:
+            return None
+        body, mac = value.rsplit(".", 1)
+        if not hmac.compare_digest(mac, self._mac(purpose, body)):
+            return None
+        return json.loads(base64.urlsafe_b64decode(body.encode()))
 
     def csrf_token(self, cookie: str) -> str:
         """The CSRF token of the forms of a page served with ``cookie`` (a session's or a pre-session's)."""

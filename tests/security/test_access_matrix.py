@@ -104,7 +104,7 @@ def test_key_api_create_list_revoke_and_the_cli_agrees(client, keys, settings, c
     data = listed.json()["data"]
     assert {k["name"] for k in data} >= {"read-key", "write-key", "admin-key", "ci"}
     assert listed.json()["count"] == len(data)
-    assert body["key"] not in listed.text and all(set(k) == {"id", "name", "scope", "created_at", "revoked_at"} for k in data)
+    assert body["key"] not in listed.text and all(set(k) == {"id", "name", "scope", "path", "created_at", "revoked_at"} for k in data)
     # the CLI sees the same store
     monkeypatch.setenv("GEARWATCH_DATABASE_URL", settings.database)
     code, out, err = cli("keys", "list", "--json")
