@@ -5,6 +5,9 @@ wrongly signed or of another sign-in refused, a replayed code refused, sign-out 
 
 from __future__ import annotations
 
+import shutil
+import socket
+import tempfile
 from urllib.parse import parse_qs, urlsplit
 
 import pytest
@@ -13,6 +16,7 @@ from fastapi.testclient import TestClient
 
 from db.models import User
 from service.app import create_app
+from service.demo import ServerThread
 from service.web.guard import SESSION_COOKIE
 from service.web.oidc import PENDING_COOKIE
 from tests.service.helpers import ORIGIN, PRESET, csrf, h
@@ -129,3 +133,65 @@ def test_a_user_whose_groups_map_to_no_role_is_not_signed_in(sso, provider) -> N
     provider.user = {"sub": "u-4", "preferred_username": "zoe", "groups": ["visitors"]}
     r = client.get(_back_from_provider(_to_provider(client)), follow_redirects=False)
     assert r.status_code == 401 and "maps to a role" in r.text and SESSION_COOKIE not in client.cookies
+
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+CHROMEDRIVER = shutil.which("chromedriver")
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(CHROMIUM is None or CHROMEDRIVER is None,
+                    reason="browser test: Debian's chromium and chromium-driver are not installed")
+def test_sign_in_through_the_provider_in_chromium(settings, keys, provider) -> None:
+    """A person's sign-in: the sign-in page's link, the provider, back to the page asked for, on
+    the service served over HTTP; the other site's asset is not found; signing out ends it."""
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support import expected_conditions as EC
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    with socket.socket() as sock:
+        sock.bind(("127.0.0.1", 0))
+        port = sock.getsockname()[1]
+    base = f"http://127.0.0.1:{port}"
+    provider.client.redirect_uri = base + "/auth/oidc/callback"
+    provider.user = {"sub": "u-9", "preferred_username": "ana", "groups": ["site-a-techs"]}
+    configured = type(settings)(**settings.model_dump() | {
+        "oidc_issuer": provider.issuer, "oidc_client_id": "gearwatch", "oidc_client_secret": "client-secret-1",
+        "oidc_role_map": ROLE_MAP, "public_url": base})
+    app = create_app(configured)
+    server = ServerThread(app, "127.0.0.1", port)
+    server.start()
+    opts = webdriver.ChromeOptions()
+    opts.binary_location = CHROMIUM
+    profile = tempfile.mkdtemp(prefix="gearwatch-chromium-")
+    for flag in ("--headless=new", "--no-sandbox", "--disable-gpu", "--no-first-run", "--disable-dev-shm-usage",
+                 "--disable-background-networking", f"--user-data-dir={profile}"):
+        opts.add_argument(flag)
+    driver = webdriver.Chrome(service=Service(CHROMEDRIVER), options=opts)
+    driver.set_page_load_timeout(60)
+    try:
+        ids = {}
+        for site in ("site-a", "site-b"):
+            r = requests.post(base + "/api/v1/assets", json={"name": f"gb-{site}", "preset": PRESET,
+                                                              "path": f"{site}/m1"}, headers=h(keys["admin"]), timeout=30)
+            assert r.status_code == 201, r.text
+            ids[site] = r.json()["id"]
+        driver.get(f"{base}/assets/{ids['site-a']}")
+        WebDriverWait(driver, 60).until(EC.presence_of_element_located((By.ID, "oidc-sign-in"))).click()
+        WebDriverWait(driver, 60).until(EC.url_to_be(f"{base}/assets/{ids['site-a']}"))
+        assert driver.find_element(By.TAG_NAME, "h1").text.startswith("gb-site-a")
+        assert "ana" in driver.page_source
+        driver.get(f"{base}/assets/{ids['site-b']}")
+        assert "not found" in driver.page_source.lower()
+        driver.get(base + "/")
+        assert "gb-site-a" in driver.page_source and "gb-site-b" not in driver.page_source
+        driver.find_element(By.CSS_SELECTOR, "form[action='/logout'] button").click()
+        WebDriverWait(driver, 60).until(EC.url_contains("/login"))
+        driver.get(f"{base}/assets/{ids['site-a']}")
+        WebDriverWait(driver, 60).until(EC.url_contains("/login"))
+    finally:
+        driver.quit()
+        shutil.rmtree(profile, ignore_errors=True)
+        server.stop()
