@@ -15,6 +15,7 @@ from __future__ import annotations
 import threading
 from typing import Any
 
+import requests
 from authlib.common.security import generate_token
 from authlib.integrations.requests_client import OAuth2Session
 from authlib.oidc.core import CodeIDToken
@@ -58,8 +59,6 @@ class OidcClient:
                              token_endpoint_auth_method="client_secret_basic" if self.secret else "none")
 
     def _get(self, url: str) -> dict[str, Any]:
-        import requests
-
         try:
             response = requests.get(url, timeout=TIMEOUT_S)
             response.raise_for_status()
@@ -79,14 +78,13 @@ class OidcClient:
             return self._metadata
 
     def _key_set(self, refresh: bool = False) -> KeySet:
-        with self._lock:
-            if self._keys is None or refresh:
-                self._keys = None
-        if self._keys is None:
+        """The issuer's signing keys (fetched again with ``refresh``: the provider rotated them)."""
+        keys = self._keys
+        if keys is None or refresh:
             keys = self._get(self.metadata()["jwks_uri"])
             with self._lock:
                 self._keys = keys
-        return KeySet.import_key_set(self._keys)
+        return KeySet.import_key_set(keys)
 
     def begin(self, next_url: str) -> tuple[str, Pending]:
         """The provider's authorization URL, and what the callback must match."""

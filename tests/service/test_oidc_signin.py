@@ -26,11 +26,20 @@ CALLBACK = "http://testserver/auth/oidc/callback"
 ROLE_MAP = {"site-a-techs": {"role": "write", "path": "site-a/"}, "readers": [{"role": "read", "path": "site-b"}]}
 
 
-@pytest.fixture
-def provider():
+@pytest.fixture(scope="module")
+def running_provider():
     p = Provider("gearwatch", "client-secret-1", CALLBACK).start()
     yield p
     p.stop()
+
+
+@pytest.fixture
+def provider(running_provider):
+    """The provider (its keys made once per module: RSA keys take a while), behaving again."""
+    running_provider.mode = "good"
+    running_provider.client.redirect_uri = CALLBACK
+    running_provider.codes.clear()
+    return running_provider
 
 
 @pytest.fixture
@@ -98,6 +107,10 @@ def test_sign_in_maps_groups_to_a_site_role_and_sign_out_ends_it(sso, provider, 
 
 def test_a_replayed_code_is_refused(sso, provider) -> None:
     client, _ = sso
+    # a user whose groups map to no role is not signed in
+    provider.user = {"sub": "u-4", "preferred_username": "zoe", "groups": ["visitors"]}
+    r = client.get(_back_from_provider(_to_provider(client)), follow_redirects=False)
+    assert r.status_code == 401 and "maps to a role" in r.text and SESSION_COOKIE not in client.cookies
     provider.user = {"sub": "u-2", "preferred_username": "ben", "groups": ["readers"]}
     callback = _back_from_provider(_to_provider(client))
     pending = client.cookies[PENDING_COOKIE]
@@ -115,24 +128,22 @@ def test_a_replayed_code_is_refused(sso, provider) -> None:
     assert stranger.status_code == 401 and "state" in stranger.text
 
 
-@pytest.mark.parametrize("mode, words", [("tampered", "ID token is refused"), ("expired", "exp"),
-                                         ("wrong-key", "ID token is refused"), ("wrong-nonce", "nonce")])
-def test_a_bad_id_token_signs_nobody_in(sso, provider, sessions, mode, words) -> None:
+def test_a_bad_id_token_signs_nobody_in(sso, provider, sessions) -> None:
     client, _ = sso
     provider.user = {"sub": "u-3", "preferred_username": "eve", "groups": ["site-a-techs"]}
-    provider.mode = mode
-    r = client.get(_back_from_provider(_to_provider(client)), follow_redirects=False)
-    assert r.status_code == 401 and words in r.text, (mode, r.text[-800:])
-    assert SESSION_COOKIE not in client.cookies
+    for mode, words in (("tampered", "ID token is refused"), ("expired", "exp"), ("wrong-key", "ID token is refused"),
+                        ("wrong-nonce", "nonce")):
+        provider.mode = mode
+        r = client.get(_back_from_provider(_to_provider(client)), follow_redirects=False)
+        assert r.status_code == 401 and words in r.text, (mode, r.text[-800:])
+        assert SESSION_COOKIE not in client.cookies
     with sessions() as s:
         assert s.query(User).count() == 0
+    provider.mode = "good"  # the same provider and user, the token intact: signed in
+    assert client.get(_back_from_provider(_to_provider(client)), follow_redirects=False).status_code == 200
+    assert SESSION_COOKIE in client.cookies
 
 
-def test_a_user_whose_groups_map_to_no_role_is_not_signed_in(sso, provider) -> None:
-    client, _ = sso
-    provider.user = {"sub": "u-4", "preferred_username": "zoe", "groups": ["visitors"]}
-    r = client.get(_back_from_provider(_to_provider(client)), follow_redirects=False)
-    assert r.status_code == 401 and "maps to a role" in r.text and SESSION_COOKIE not in client.cookies
 
 
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
