@@ -66,6 +66,11 @@ def named_objects(path_params: Mapping[str, str]) -> dict[str, int]:
     return out
 
 
+#: objects that judge the assets below them (alarm rules): a reader of any asset below sees them,
+#: as the rules' list shows them; changing one still needs the role on its own path
+JUDGES_BELOW = frozenset({"rule_id"})
+
+
 def reach(request: Request, who: Principal, s: Session, objects: Mapping[str, int]) -> None:
     """Find the paths of ``objects`` and keep them on the request: :class:`NotFound` for one
     outside ``who``'s grants (an object that does not exist is left to the route's own 404)."""
@@ -73,16 +78,23 @@ def reach(request: Request, who: Principal, s: Session, objects: Mapping[str, in
     for name, object_id in objects.items():
         what, path_of = OBJECTS[name]
         path = path_of(s, object_id)
-        if path is not None:
+        if path is None:
+            continue
+        above = name in JUDGES_BELOW
+        if not (above and who.sees_rule(path)):
             who.require_on(path, "read", what)
-            reached.append(path)
+        reached.append((path, above))
     request.scope.setdefault("state", {})[REACHED] = tuple(reached)
 
 
 def check_reached(request: Request, who: Principal, needed: str) -> None:
     """The scope a route needs, on every path its URL reached (:func:`reach`)."""
-    for path in request.scope.get("state", {}).get(REACHED, ()):
-        who.require_on(path, needed)
+    for path, above in request.scope.get("state", {}).get(REACHED, ()):
+        if above and who.sees_rule(path):
+            if needed != "read":  # seen from below, changed only by a holder of the role on it
+                who.require_at(path, needed, "a change of the alarm rule")
+        else:
+            who.require_on(path, needed)
 
 
 def of_visible_assets(who: Principal, asset_id: Any, needed: str = "read") -> ColumnElement[bool]:

@@ -196,6 +196,13 @@ def test_nobody_puts_anything_in_the_other_site_or_the_whole_tree(sites) -> None
     assert client.post("/api/v1/alarm-rules", json=rule, headers=a).status_code == 403
     assert client.post("/api/v1/alarm-rules", json=rule | {"path": ""}, headers=a).status_code == 403
     assert client.post("/api/v1/alarm-rules", json=rule | {"path": "site-a"}, headers=a).status_code == 201
+    # a root rule judges site-a's assets: site-a reads it, only a holder of admin on "" changes it
+    root_rule = client.post("/api/v1/alarm-rules", json=rule | {"name": "root", "path": ""}, headers=h(root)).json()
+    assert client.get(f"/api/v1/alarm-rules/{root_rule['id']}", headers=a).status_code == 200
+    assert "root" in {r["name"] for r in client.get("/api/v1/alarm-rules", headers=a).json()["data"]}
+    assert client.patch(f"/api/v1/alarm-rules/{root_rule['id']}", json={"enabled": False}, headers=a).status_code == 403
+    assert client.delete(f"/api/v1/alarm-rules/{root_rule['id']}", headers=a).status_code == 403
+    assert client.delete(f"/api/v1/alarm-rules/{root_rule['id']}", headers=h(root)).status_code == 204
     sub = {"path": "site-b", "channel": "email", "target": "x@site-b.example"}
     assert client.post("/api/v1/subscriptions", json=sub, headers=a).status_code == 403
     schedule = {"name": "s", "asset_id": objects["site-b"]["asset_id"], "interval_s": 86400}
