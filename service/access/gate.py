@@ -5,8 +5,9 @@ check in a dependency comes too late: a 300 MB body without a key was read in fu
 :class:`ApiGate` is plain ASGI middleware in front of the application. For every ``/api/`` request
 it authenticates the key (``X-API-Key`` or ``Authorization: Bearer``) and answers 401 without
 reading the body, with ``Connection: close`` so the server drops the rest of what the client sends.
-The key's :class:`~service.access.keys.Principal` is left in the request's state; the scope each route
-needs stays declared and checked per route (:func:`service.api.deps.scope`).
+The key's :class:`~service.access.principal.Principal` is left in the request's state; the scope each
+route needs stays declared and checked per route (:func:`service.api.deps.scope`), on the paths of
+the objects its URL names (:mod:`service.access.paths`).
 
 It also caps every ``/api/`` body at ``GEARWATCH_MAX_JSON_BYTES``: 413 when the Content-Length
 says more, or as soon as the bytes the application receives pass it (a chunked body has no length).
