@@ -1,4 +1,4 @@
-"""Authorisation by path: keys (and users) holding roles on two sites each see and change only
+"""Authorisation by path: keys and users holding roles on two sites each see and change only
 their own site; an asset of the other site, and every object reached through it, is 404.
 
 Every route of the application is enumerated (the API and the dashboard, form posts included):
@@ -135,6 +135,18 @@ def _web_session(client: TestClient, key: str) -> tuple[dict[str, str], str]:
 BODIES = {("POST", "/api/v1/assets/{asset_id}/reports"): {"from": "2026-01-02T00:00:00Z", "to": "2026-01-01T00:00:00Z"}}
 
 
+def _user_session(client: TestClient, subject: str) -> tuple[dict[str, str], str]:
+    """A dashboard session of the user ``subject`` (as the provider's sign-in leaves it)."""
+    with client.app.state.sessions() as s:
+        user_id = s.query(User.id).filter_by(subject=subject).scalar()
+    cookie = {SESSION_COOKIE: client.app.state.web_sessions.start_user(user_id)}
+    client.cookies.clear()
+    client.cookies.update(cookie)
+    page = client.get("/")
+    assert f"tech-{subject[2:]}" in page.text
+    return cookie, csrf(page.text)
+
+
 def _call(client: TestClient, method: str, url: str, key: str, web: tuple[dict[str, str], str],
           body: object = None) -> object:
     if url.startswith("/api/"):
@@ -157,7 +169,8 @@ def test_every_route_is_classified(settings) -> None:
 
 def test_each_site_sees_and_changes_only_its_own(sites) -> None:
     client, _, keys, objects = sites
-    webs = {site: _web_session(client, key) for site, key in keys.items()}
+    # the pages: site-a's user of the identity provider, site-b's key signed in
+    webs = {"site-a": _user_session(client, "u-site-a"), "site-b": _web_session(client, keys["site-b"])}
     pairs = (("site-a", "site-b"), ("site-b", "site-a"))
     for me, other in pairs:
         for method, path in sorted(LISTS):
