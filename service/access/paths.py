@@ -61,7 +61,7 @@ def named_objects(path_params: Mapping[str, str]) -> dict[str, int]:
     """The object ids of a request's path parameters (a malformed one is left to the route's 422)."""
     out = {}
     for name, value in path_params.items():
-        if name in OBJECTS and str(value).isdigit() and int(value) <= DB_INT_MAX:
+        if name in OBJECTS and str(value).isascii() and str(value).isdigit() and int(value) <= DB_INT_MAX:
             out[name] = int(value)
     return out
 
