@@ -85,6 +85,10 @@ def may(request: Request) -> dict[str, Any]:
     (acknowledge, shelve, upload, settings, baselines, reports, new assets) and ``admin``
     (inspections). Nothing before :func:`user` has found the key."""
     principal = getattr(request.state, "principal", None)
+    paths = [] if principal is None else [g.path for g in principal.grants]
     return {"write": principal is not None and principal.covers("write"),
             "admin": principal is not None and principal.covers("admin"),
-            "scope": None if principal is None else principal.scope}
+            "scope": None if principal is None else principal.scope,
+            "who": "Your key" if principal is None or principal.kind == "key" else "You",
+            # a principal of part of the tree is told which part
+            "where": "" if "" in paths else " on " + ", ".join(paths)}

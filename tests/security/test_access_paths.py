@@ -258,7 +258,9 @@ def test_a_reader_of_one_site_and_writer_of_another_cannot_write_to_the_first(si
         s.commit()
         user_id = s.query(User.id).filter_by(subject="u-mixed").scalar()
     client.cookies.set(SESSION_COOKIE, client.app.state.web_sessions.start_user(user_id))
-    token = csrf(client.get("/").text)
+    fleet = client.get("/").text
+    token = csrf(fleet)
+    assert "You (write scope on site-a, site-b) may view" in fleet  # the page says where the user may act
     b, a = objects["site-b"], objects["site-a"]
     assert client.get(f"/assets/{b['asset_id']}").status_code == 200
     post = {"data": {"csrf_token": token, "comment": "seen"}, "headers": ORIGIN, "follow_redirects": False}
