@@ -18,7 +18,7 @@ from collections.abc import Mapping
 from typing import Any
 from urllib.parse import quote
 
-from fastapi import FastAPI, Request, Response
+from fastapi import Depends, FastAPI, Request, Response
 from prometheus_client import CONTENT_TYPE_LATEST
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse, RedirectResponse
@@ -51,6 +51,7 @@ from service.web import agents as web_agents
 from service.web import alarms as web_alarms
 from service.web import audit as web_audit
 from service.web import manage as web_manage
+from service.web import oidc as web_oidc
 from service.access.front import METHODS, FrontDoor
 from service.access.gate import ApiGate, check_metrics_access
 from service.api.deps import SessionDep
@@ -65,7 +66,7 @@ from service.metrics import Metrics, RequestMetrics
 from service.monitor import Monitor
 from service.records.rows import CODE_VERSION
 from service.web.sessions import WebSessions, load_secret
-from service.web.signin import SignInRequired
+from service.web.signin import SignInRequired, reach_objects
 from service.settings import Settings
 from service.web.guard import WebGuard
 
@@ -106,6 +107,11 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
         app.state.heavy = HeavyWork(Slots(settings.data_dir / "locks" / "heavy", settings.max_heavy_per_key),
                                     app.state.monitor.curves.builds, settings.heavy_budget_s)
         app.state.web_sessions = WebSessions(app.state.sessions, load_secret(settings), settings.session_ttl_s)
+        app.state.oidc = None
+        if settings.oidc_issuer:
+            from service.access.oidc import OidcClient
+
+            app.state.oidc = OidcClient(settings)
         app.state.outbound = OutboundPolicy.parse(settings.outbound_allow)
         with app.state.sessions() as s:
             recheck_stored_targets(s, app.state.outbound)
@@ -142,6 +148,7 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
             engine.dispose()
 
     app = FastAPI(title="gearwatch", version=CODE_VERSION, lifespan=lifespan, docs_url=None, redoc_url=None,
+                  dependencies=[Depends(reach_objects)],  # authorisation by path: service/access/paths.py
                   description="Gearbox condition monitoring with a physics digital twin.")
 
     @app.exception_handler(ServiceError)
@@ -204,7 +211,7 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
 
     for module in (routes_assets, routes_records, routes_dashboard, routes_reports, routes_keys, routes_alarms,
                    routes_prognosis, routes_subscriptions, routes_agents, routes_audit, web, web_alarms, web_manage, web_agents,
-                   web_audit):
+                   web_audit, web_oidc):
         app.include_router(module.router)
     app.mount("/static", StaticFiles(packages=[("service", "static")]), name="static")
     api_document.install(app)

@@ -54,8 +54,8 @@ from service.ingest.downloads import raw_download
 from service.jobs.queued import accept_upload
 from service.params import DbInt
 from service.web.guard import LOGIN_COOKIE, SESSION_COOKIE, stored_document
-from service.web.signin import may, user
-from service.access.keys import Principal, authenticate
+from service.web.signin import may, signed_in, user
+from service.access.keys import authenticate
 
 router = APIRouter(include_in_schema=False)
 RECORDS_PER_PAGE = 25
@@ -93,7 +93,8 @@ def render(request: Request, template: str, status: int = 200, **context: Any) -
 
 @router.get("/login", response_class=HTMLResponse)
 def login_form(request: Request, next: str = "/", message: str = "") -> HTMLResponse:
-    return render(request, "login.html.j2", next=next if next.startswith("/") else "/", message=message)
+    return render(request, "login.html.j2", next=next if next.startswith("/") else "/", message=message,
+                  oidc=getattr(request.app.state, "oidc", None) is not None)
 
 
 @router.post("/login", name="signIn")
@@ -118,20 +119,20 @@ def login(request: Request, key: Annotated[str, Form()], next: Annotated[str, Fo
 @router.post("/logout", name="signOut")
 def logout(request: Request) -> Response:
     cookie = request.cookies.get(SESSION_COOKIE)
-    signed_in = request.app.state.web_sessions.resolve(cookie)
-    if signed_in is not None:  # who the audit trail names
-        request.state.principal = Principal(signed_in.key_name, signed_in.scope)
+    who = request.app.state.web_sessions.resolve(cookie)
+    if who is not None:  # who the audit trail names
+        request.state.principal = who
     request.app.state.web_sessions.end(cookie)
     response = RedirectResponse("/login", status_code=303)
     response.delete_cookie(SESSION_COOKIE, httponly=True, samesite="strict")
     return response
 
 
-def fleet_rows(s: Any, path: str | None = None) -> dict[str, Any]:
+def fleet_rows(s: Any, path: str | None = None, within: Any = None) -> dict[str, Any]:
     """Every asset with its latest state, wear and interval, last record and a sparkline of its daily
     mean wear (:mod:`service.fleet.sparklines`: kept with the latest-analysis pointers); worst first;
-    ``path``: one subtree."""
-    fleet = fleet_health(s, path)
+    ``path``: one subtree; ``within``: the assets the caller sees."""
+    fleet = fleet_health(s, path, within)
     series = sparklines.fleet_points(s)
     for a in fleet["assets"]:
         a["spark"] = sparklines.svg(series.get(a["id"]) or ())
@@ -142,9 +143,10 @@ def fleet_rows(s: Any, path: str | None = None) -> dict[str, Any]:
 @router.get("/", response_class=HTMLResponse)
 def fleet_page(request: Request, path: str | None = None, message: str = "", error: str = "") -> HTMLResponse:
     name = user(request)
+    within = signed_in(request).within(Asset.path)
     with request.app.state.sessions() as s:
-        fleet = fleet_rows(s, path or None)
-        alarms = web_alarms.fleet_view(s, fleet["assets"], path or None)
+        fleet = fleet_rows(s, path or None, within)
+        alarms = web_alarms.fleet_view(s, fleet["assets"], path or None, within)
     counts = sorted(((state, n) for state, n in fleet["counts"].items() if n), key=lambda kv: -STATE_ORDER.get(kv[0], 0))
     return render(request, "fleet.html.j2", user=name, assets=fleet["assets"], counts=counts, message=message,
                   error=error, here=str(request.url.path) + (f"?path={quote(path)}" if path else ""),
@@ -486,7 +488,7 @@ def fleet_download(request: Request, path: str | None = None) -> Response:
     """The fleet's health as CSV (as ``GET /api/v1/fleet/health``)."""
     user(request)
     with request.app.state.sessions() as s:
-        fleet = fleet_health(s, path or None)
+        fleet = fleet_health(s, path or None, signed_in(request).within(Asset.path))
         alarm_store.annotate(s, fleet["assets"])
     return export.csv_response(export.fleet_csv(fleet["assets"]), "fleet-health.csv")
 
