@@ -13,7 +13,7 @@ from sqlalchemy import select
 from db.models import Analysis, PrognosisSummary, Record, TwinCurveRow
 from db.session import make_engine, session_factory
 from service.settings import Settings
-from tests.service.helpers import PRESET, h
+from tests.service.helpers import h
 
 INSPECTION = {"inspected_at": "2026-11-01T08:00:00Z", "operating_hours": 300.0, "max_wear_depth_um": 6.0,
               "uncertainty_um": 1.0, "member": "driven", "method": "profilometer", "note": "replica at stop 3"}

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from sqlalchemy import func, select
+from sqlalchemy import select
 
 from db.models import Record, UploadClaim
 from db.session import make_engine, session_factory
