@@ -10,7 +10,8 @@ from typing import Annotated, Any, Literal
 from fastapi import APIRouter, Query, Response
 from pydantic import BaseModel, Field
 
-from service.api.deps import SessionDep, scope
+from db.models import AuditEntry
+from service.api.deps import CallerDep, SessionDep, scope
 from service.audit import store
 from service.fleet.export import csv_response
 from service.params import DbInt
@@ -66,7 +67,7 @@ Subtree = Annotated[str | None, Query(max_length=500, description="a subtree: 's
 
 
 @router.get("/audit", response_model=AuditPagePublic, operation_id="listAudit")
-def list_audit(session: SessionDep, cursor: Cursor = None, limit: Annotated[DbInt, Query(ge=1, le=1000)] = 100,
+def list_audit(session: SessionDep, who: CallerDep, cursor: Cursor = None, limit: Annotated[DbInt, Query(ge=1, le=1000)] = 100,
                order: Literal["asc", "desc"] = "asc", actor: Text = None, actor_kind: Kind = None, action: Text = None,
                object_type: Text = None, object_id: Text = None, asset_id: DbInt | None = None, from_: From = None,
                to: To = None, path: Subtree = None) -> Any:
@@ -74,12 +75,13 @@ def list_audit(session: SessionDep, cursor: Cursor = None, limit: Annotated[DbIn
     of its object before and after. ``asc`` after ``cursor``, ``desc`` before it; pass
     ``next_cursor`` back for the next page."""
     which = _filter(actor, actor_kind, action, object_type, object_id, asset_id, from_, to, path)
-    return store.page(session, which, cursor=cursor, limit=limit, order=order)
+    return store.page(session, which, cursor=cursor, limit=limit, order=order,
+                      within=who.within(AuditEntry.path, "admin"))
 
 
 @router.get("/audit.csv", operation_id="exportAudit", response_class=Response,
             responses={200: {"content": {"text/csv": {}}}})
-def export_audit(session: SessionDep, cursor: Cursor = None,
+def export_audit(session: SessionDep, who: CallerDep, cursor: Cursor = None,
                  limit: Annotated[DbInt, Query(ge=1, le=store.MAX_CSV_ROWS)] = store.MAX_CSV_ROWS,
                  order: Literal["asc", "desc"] = "asc", actor: Text = None, actor_kind: Kind = None,
                  action: Text = None, object_type: Text = None, object_id: Text = None,
@@ -87,7 +89,8 @@ def export_audit(session: SessionDep, cursor: Cursor = None,
     """The rows of ``GET /api/v1/audit`` (same filters and paging) as CSV; ``before`` and ``after``
     as JSON text. ``X-Next-Cursor`` and ``X-Has-More`` continue it."""
     which = _filter(actor, actor_kind, action, object_type, object_id, asset_id, from_, to, path)
-    body = store.page(session, which, cursor=cursor, limit=limit, order=order)
+    body = store.page(session, which, cursor=cursor, limit=limit, order=order,
+                      within=who.within(AuditEntry.path, "admin"))
     response = csv_response(store.as_csv(body["data"]), "audit.csv")
     response.headers["X-Next-Cursor"] = body["next_cursor"] or ""
     response.headers["X-Has-More"] = "true" if body["has_more"] else "false"

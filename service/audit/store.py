@@ -74,12 +74,15 @@ def _after(cursor: str | None) -> int | None:
 
 
 def page(s: Session, which: AuditFilter, *, cursor: str | None = None, limit: int = 100,
-         order: str = "asc") -> dict[str, Any]:
+         order: str = "asc", within: Any = None) -> dict[str, Any]:
     """Rows by id (``asc``: after ``cursor``, oldest first; ``desc``: before it, newest first), as
     ``GET /api/v1/events``: ``next_cursor`` continues where this page ends (the same cursor again
-    when it was empty)."""
+    when it was empty). ``within``: SQL on ``AuditEntry.path``, the subtrees the reader administers
+    (a row of the whole tree, path null, only for an admin of the whole tree)."""
     after = _after(cursor)
     q = select(AuditEntry).where(*which.where())
+    if within is not None:
+        q = q.where(within)
     if after is not None:
         q = q.where(AuditEntry.id > after if order == "asc" else AuditEntry.id < after)
     q = q.order_by(AuditEntry.id.asc() if order == "asc" else AuditEntry.id.desc()).limit(limit + 1)

@@ -231,6 +231,7 @@ class Recording:
         elif asset_id is not None:
             gone = self.changes.get(("assets", str(asset_id)))
             path = gone.before.get("path") if gone is not None and gone.op == "delete" else asset_path(asset_id)
+        path = path or None  # "" (a key or a rule of the whole tree): the whole tree's, as null
         route = self.scope.get("route")
         action = getattr(route, "operation_id", None) or getattr(route, "name", None) or "unrouted"
         client = self.scope.get("client")

@@ -11,10 +11,11 @@ from urllib.parse import urlencode
 from fastapi import APIRouter, Query, Request
 from fastapi.responses import HTMLResponse, Response
 
+from db.models import AuditEntry
 from service.audit import store
 from service.fleet.export import csv_response
 from service.web.pages import render
-from service.web.signin import user
+from service.web.signin import signed_in, user
 
 router = APIRouter(include_in_schema=False)
 
@@ -42,7 +43,8 @@ def audit_csv(request: Request, actor: Text = None, action: Text = None, object_
     user(request, "admin")
     _, which = _filters(actor, action, object_type, object_id, from_, to, path)
     with request.app.state.sessions() as s:
-        body = store.page(s, which, limit=store.MAX_CSV_ROWS, order="desc")
+        body = store.page(s, which, limit=store.MAX_CSV_ROWS, order="desc",
+                          within=signed_in(request).within(AuditEntry.path, "admin"))
     return csv_response(store.as_csv(body["data"]), "audit.csv")
 
 
@@ -53,7 +55,8 @@ def audit_page(request: Request, cursor: Annotated[str | None, Query(pattern=r"^
     name = user(request, "admin")
     filters, which = _filters(actor, action, object_type, object_id, from_, to, path)
     with request.app.state.sessions() as s:
-        body = store.page(s, which, cursor=cursor, limit=PAGE_ROWS, order="desc")
+        body = store.page(s, which, cursor=cursor, limit=PAGE_ROWS, order="desc",
+                          within=signed_in(request).within(AuditEntry.path, "admin"))
     for row in body["data"]:
         row["before_text"] = "" if row["before"] is None else json.dumps(row["before"], sort_keys=True)
         row["after_text"] = "" if row["after"] is None else json.dumps(row["after"], sort_keys=True)

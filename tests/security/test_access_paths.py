@@ -27,7 +27,8 @@ from tests.service.helpers import ORIGIN, PRESET, csrf, h
 LISTS = {("GET", "/api/v1/assets"), ("GET", "/api/v1/fleet/health"), ("GET", "/api/v1/report-schedules"),
          ("GET", "/api/v1/reports"), ("GET", "/api/v1/alarm-rules"), ("GET", "/api/v1/alarms"),
          ("GET", "/api/v1/events"), ("GET", "/api/v1/subscriptions"), ("GET", "/api/v1/keys"),
-         ("GET", "/"), ("GET", "/fleet.csv"),
+         ("GET", "/"), ("GET", "/fleet.csv"), ("GET", "/api/v1/audit"), ("GET", "/api/v1/audit.csv"),
+         ("GET", "/audit"), ("GET", "/audit.csv"),
          ("POST", "/api/v1/assets"), ("POST", "/api/v1/report-schedules"), ("POST", "/api/v1/alarm-rules"),
          ("POST", "/api/v1/subscriptions"), ("POST", "/api/v1/keys"), ("POST", "/assets/new")}
 #: of the whole tree: a role on "" is needed
@@ -270,3 +271,15 @@ def test_a_reader_of_one_site_and_writer_of_another_cannot_write_to_the_first(si
     assert done.status_code == 303 and "acknowledged" in done.headers["location"], done.headers
     with sessions() as s:
         assert s.get(Alarm, b["alarm_id"]).state == "active" and s.get(Alarm, a["alarm_id"]).state == "acknowledged"
+
+
+def test_an_admin_of_a_site_reads_the_audit_trail_of_that_site_only(sites) -> None:
+    client, root, keys, _ = sites
+    every = client.get("/api/v1/audit?limit=1000", headers=h(root)).json()["data"]
+    assert {r["path"].split("/")[0] for r in every if r["path"]} == {"site-a", "site-b"}, every
+    for me in ("site-a", "site-b"):
+        mine = client.get("/api/v1/audit?limit=1000", headers=h(keys[me])).json()["data"]
+        assert mine and all(r["path"] is not None and r["path"].startswith(me + "/") for r in mine), mine
+        assert len(mine) < len(every)
+        csv_rows = client.get("/api/v1/audit.csv", headers=h(keys[me])).text.splitlines()[1:]
+        assert len(csv_rows) == len(mine) and not any(("site-b" if me == "site-a" else "site-a") in x for x in csv_rows)

@@ -312,12 +312,12 @@ def test_a_rolled_back_transaction_takes_its_changes_out_of_the_row(sessions) ->
     another change: one row, of the committed change only."""
     from db.models import ApiKey
     from service.access.gate import PRINCIPAL
-    from service.access.keys import Principal
+    from service.access.principal import Principal
     from service.audit import trail
 
     trail.install(sessions)
     scope = {"type": "http", "method": "POST", "path": "/api/v1/keys", "client": ("10.0.0.7", 4000),
-             "state": {PRINCIPAL: Principal("ops", "admin")}}
+             "state": {PRINCIPAL: Principal.key("ops", "admin")}}
     with trail.recording(scope) as rec:
         with sessions() as s:
             s.add(ApiKey(name="dropped", key_hash="a" * 64, scope="read"))
@@ -427,7 +427,7 @@ def test_changes_outside_a_request_leave_no_row(sessions) -> None:
     """The CLI's key creation runs on the host, not through a request: no caller to name, no row
     (the same sessions write one inside a request)."""
     from service.access.gate import PRINCIPAL
-    from service.access.keys import Principal
+    from service.access.principal import Principal
     from service.audit import trail
 
     trail.install(sessions)
@@ -435,7 +435,7 @@ def test_changes_outside_a_request_leave_no_row(sessions) -> None:
         create_key(s, "from-cli", "read")
         assert s.scalar(select(func.count()).select_from(AuditEntry)) == 0
     with trail.recording({"type": "http", "method": "POST", "path": "/api/v1/keys",
-                          "state": {PRINCIPAL: Principal("ops", "admin")}}):
+                          "state": {PRINCIPAL: Principal.key("ops", "admin")}}):
         with sessions() as s:
             create_key(s, "from-api", "read")
     with sessions() as s:
