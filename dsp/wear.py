@@ -99,6 +99,15 @@ LOGLIK_MAX_POINTS = 601
 #: (runs of the paper's gearbox 0 h to the wear limit; 0.4-0.7 meet the targets there), checked on
 #: seed set 24 (benchmarks/RESULTS.md).
 STATE_MIN_PROBABILITY = 0.65
+#: The bands' probabilities come from the profile likelihood raised to this power (a tempered, or
+#: power, likelihood). The likelihood's width serves the 95 % interval, which must cover the truth
+#: under every mismatch the twin claims to cover: conservative per-harmonic standard errors, the model
+#: sigma and the alternative twins' discrepancy at two standard deviations per end all widen it, so
+#: for a typical machine it is flatter than the depth's real scatter and bands integrated from it
+#: are too cautious (named bands stated at 0.8-0.9 were true in 97 %). The interval keeps the
+#: untempered likelihood; the exponent is the Brier score's best on calibration seed set 26 of
+#: benchmarks/bench_closed_loop.py --bands, checked on seed set 27 (benchmarks/RESULTS.md).
+BAND_LOGLIK_EXPONENT = 1.0
 DEPTH_GRID_POINTS = 401
 TORQUE_GRID_POINTS = 33
 #: Default state thresholds on the wear depth (um): a convention of gearwatch, not a standard.
@@ -334,8 +343,9 @@ class WearEstimate:
     ``at_range_edge`` where the best fit sits at an end of the curve; ``operating_point`` the
     fitted torque; ``gof_statistic`` (chi^2 / dof) with ``gof_p_value`` against its reference;
     ``loglik`` the profile log-likelihood on ``loglik_depth_um`` (:func:`loglik_grid`, 0 at its
-    maximum); ``bands`` the bands' probabilities from it; ``beyond_curve`` where the interval reaches
-    the curve's deep end (the truth may lie past it: the interval's top is the curve's end)."""
+    maximum); ``bands`` the bands' probabilities from it, tempered by :data:`BAND_LOGLIK_EXPONENT`;
+    ``beyond_curve`` where the interval reaches the curve's deep end (the truth may lie past it: the
+    interval's top is the curve's end)."""
 
     depth_um: float
     ci95_um: tuple[float, float]
@@ -568,7 +578,8 @@ def estimate_wear(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], 
                         classify(d, thresholds_um), calibration is not None, float(math.sqrt(chi2_min / k)), expected,
                         measured, best in (0, grid.size - 1), chi2_min, op, statistic,
                         gof_p_value(statistic, calibration is not None), loglik, stored_grid,
-                        band_probabilities(grid, scaled, thresholds_um, wear_limit_um), hi_i == grid.size - 1,
+                        band_probabilities(stored_grid, BAND_LOGLIK_EXPONENT * loglik, thresholds_um, wear_limit_um),
+                        hi_i == grid.size - 1,
                         labels, plausible)
 
 

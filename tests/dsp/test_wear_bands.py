@@ -107,3 +107,26 @@ def test_profiles_of_an_older_shorter_curve_join_the_tracked_estimate() -> None:
     assert isinstance(run[0].loglik, Profile) and len(run[0].loglik.value) == 201
     out = tracked(run, curve)
     assert out is not None and out["records"] == 3 and 17.0 < out["depth_um"] < 21.0
+
+
+def test_the_bands_are_the_tempered_stored_profile_and_sharper_than_it(paper_curve) -> None:
+    """The bands integrate the stored profile raised to BAND_LOGLIK_EXPONENT (what the benchmark
+    that chose the exponent recomputes from each estimate); the interval keeps the untempered one,
+    so the bands are sharper than the profile itself says."""
+    from dsp.wear import BAND_LOGLIK_EXPONENT
+
+    curve = paper_curve
+    rng = np.random.default_rng(37)
+    gains = np.exp(rng.normal(0.0, 0.5, curve.harmonics))
+    base_amp, base_err = _harmonics_at(curve, 0.0, gains, rng)
+    cal = calibrate([BaselineHarmonics(base_amp, base_err)], curve, 0.0)
+    amp, err = _harmonics_at(curve, 7.5, gains, rng)  # mid-band: tempering sharpens its band
+    wear, _, _ = estimate_from_harmonics(amp, err, True, False, curve, cal, wear_limit_um=20.0)
+    tempered = band_probabilities(wear.loglik_depth_um, BAND_LOGLIK_EXPONENT * wear.loglik, wear_limit_um=20.0)
+    np.testing.assert_allclose(wear.bands.probabilities, tempered.probabilities, atol=1e-12)
+    assert wear.bands.p_over_limit == pytest.approx(tempered.p_over_limit, abs=1e-12)
+    untempered = band_probabilities(wear.loglik_depth_um, wear.loglik, wear_limit_um=20.0)
+    assert BAND_LOGLIK_EXPONENT > 1 and wear.bands.state_probability > untempered.state_probability
+    # the 95 % interval is the untempered profile's: where it is within 3.84 / 2 of its top
+    inside = wear.loglik_depth_um[wear.loglik >= -0.5 * 3.84]
+    assert inside.min() == pytest.approx(wear.ci95_um[0], abs=0.11) and inside.max() == pytest.approx(wear.ci95_um[1], abs=0.11)
