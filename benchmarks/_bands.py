@@ -126,17 +126,15 @@ def _at_cutoff(cases, cutoff: float, exponent: float) -> tuple[int, int, int]:
 
 
 def _brier(cases, exponent: float) -> float:
-    """The bands' mean Brier score (sum over the four bands of (probability - truth)^2): a proper
-    score, so the exponent that minimises it states each band as often as it is true, and it stays
-    finite for a true band given no probability (the log score would let one case decide)."""
-    from dsp.wear import DEFAULT_THRESHOLDS_UM, STATES, classify
-
+    """The Brier score of what the state claims, the named (most probable) band with its probability:
+    the mean of (probability - 1 if the band is true else 0)^2. A proper score, so the exponent that
+    minimises it states the named band's probability as often as it is true, and it stays finite for a
+    band named at probability 1 and wrong (the log score would let one case decide)."""
     scores = []
     for t, w, _ in _stated(cases):
-        p = np.array(_bands(w, exponent).probabilities)
-        scores.append(float(np.sum((p - (np.array(STATES) == classify(t, DEFAULT_THRESHOLDS_UM))) ** 2)))
+        b = _bands(w, exponent)
+        scores.append((b.state_probability - _named(t, b.state)) ** 2)
     return float(np.mean(scores))
-
 
 
 def _limit_hours(curve) -> float:
@@ -169,20 +167,23 @@ def _runs_past_limit(bench, seed_set: int, runs: int, records: int = 9):
     return cases
 
 
-def _calibration_cases(bench, seed_set: int, machines: int, per_machine: int):
-    """Truths uniform over 0 to 1.3 x the limit on machines with the continuous mismatch of
-    --mismatch (every factor drawn per machine, the record's own load and speed per machine)."""
+def _calibration_machine(bench, seed_set: int, machine: int, per_machine: int):
+    """One machine of a calibration set, from its own seed (so the machines of a set can be made
+    apart): the continuous mismatch of --mismatch (every factor drawn, the record's own load and
+    speed), ``per_machine`` truths uniform over 0 to 1.3 x the limit."""
     from tests.dsp.closed_loop import PERTURBATION
 
-    rng = np.random.default_rng([seed_set, 37])
-    cases = []
-    for r in range(machines):
-        m = bench.machine(rng, dict(PERTURBATION), None)
-        d = m["draws"]
-        truths = rng.uniform(0.0, 1.3 * LIMIT_UM, per_machine)
-        cases += _interpolated_records(bench, m, truths, 1000 * seed_set + r, d["speed"], d["record_torque"],
-                                       d["baseline_torque"], rng)
-    return cases
+    rng = np.random.default_rng([seed_set, 37, machine])
+    m = bench.machine(rng, dict(PERTURBATION), None)
+    d = m["draws"]
+    truths = rng.uniform(0.0, 1.3 * LIMIT_UM, per_machine)
+    return _interpolated_records(bench, m, truths, 1000 * seed_set + machine, d["speed"], d["record_torque"],
+                                 d["baseline_torque"], rng)
+
+
+def _calibration_cases(bench, seed_set: int, machines: int, per_machine: int):
+    """A calibration set: ``machines`` machines (:func:`_calibration_machine`), their cases."""
+    return [c for r in range(machines) for c in _calibration_machine(bench, seed_set, r, per_machine)]
 
 
 def _calibration_table(cases, exponent: float) -> tuple[list[str], int, int]:
@@ -292,7 +293,7 @@ def bands_table(cache_dir: Path | None = None) -> None:
         "of cases where it is the true band against the 95 % binomial interval of the bin's mean probability (bins of",
         ">= 50 cases are judged).",
         "",
-        f"Exponent chosen on seed set 26: the lowest mean Brier score of the four bands' probabilities over "
+        f"Exponent chosen on seed set 26: the lowest Brier score of the named band's probability over "
         f"{EXPONENTS[0]:g} to {EXPONENTS[-1]:g} (step 0.1). Chosen: {exponent:g}; in use "
         f"(dsp.wear.BAND_LOGLIK_EXPONENT): {BAND_LOGLIK_EXPONENT:g}.",
         "",

@@ -7,6 +7,7 @@ analyses serve both halves."""
 from __future__ import annotations
 
 import json
+import time
 from datetime import datetime, timedelta, timezone
 
 import pytest
@@ -19,8 +20,10 @@ from tests.service.test_notifications import SECRET, HookReceiver, _free_port
 
 @pytest.fixture(autouse=True)
 def loopback_allowed(monkeypatch) -> None:
-    """The webhook receiver listens on loopback, which the outbound policy refuses by default."""
+    """The webhook receiver listens on loopback, which the outbound policy refuses by default; the
+    longer curve's build gets the time a loaded test machine needs (the default stops it at 300 s)."""
     monkeypatch.setenv("GEARWATCH_OUTBOUND_ALLOW", "127.0.0.1/32")
+    monkeypatch.setenv("GEARWATCH_CURVE_BUILD_TIMEOUT_S", "1800")
 
 
 @pytest.mark.slow
@@ -62,9 +65,16 @@ def test_a_run_past_the_limit_reaches_danger_and_a_webhook_then_a_longer_limit(c
     record_id = r.json()["id"]
     curve = client.get(f"/api/v1/assets/{asset['id']}/twin/curve", headers=rd).json()
     assert curve["depth_end_um"] == 30.0 and curve["end_reason"] == "1.5 x wear limit"
-    # a limit of 30 um needs states to 45 um: the curve is rebuilt and the record re-estimated
+    # a limit of 30 um needs states to 45 um: the curve is rebuilt in the background and the record re-estimated
     assert client.patch(f"/api/v1/assets/{asset['id']}", json={"wear_limit_um": 30.0}, headers=w).status_code == 200
+    deadline = time.monotonic() + 1800  # a curve of 20 states, on a loaded machine
+    while True:
+        again = client.get(f"/api/v1/records/{record_id}", headers=rd).json()["analysis"]["wear"]
+        if (again.get("loglik") or {}).get("depth_um", [0.0])[-1] >= 45.0:
+            break
+        twin = client.get(f"/api/v1/assets/{asset['id']}", headers=rd).json()["twin"]
+        assert twin["status"] != "failed" and time.monotonic() < deadline, (twin, again)
+        time.sleep(0.5)
     curve = client.get(f"/api/v1/assets/{asset['id']}/twin/curve", headers=rd).json()
     assert curve["depth_end_um"] >= 45.0
-    again = client.get(f"/api/v1/records/{record_id}", headers=rd).json()["analysis"]["wear"]
     assert again["loglik"]["depth_um"][-1] == curve["depth_end_um"] and again["p_over_limit"] < 0.5
