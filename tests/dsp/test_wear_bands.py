@@ -109,10 +109,10 @@ def test_profiles_of_an_older_shorter_curve_join_the_tracked_estimate() -> None:
     assert out is not None and out["records"] == 3 and 17.0 < out["depth_um"] < 21.0
 
 
-def test_the_bands_are_the_tempered_stored_profile_and_sharper_than_it(paper_curve) -> None:
+def test_the_bands_are_the_tempered_stored_profile_and_the_interval_the_untempered(paper_curve) -> None:
     """The bands integrate the stored profile raised to BAND_LOGLIK_EXPONENT (what the benchmark
-    that chose the exponent recomputes from each estimate); the interval keeps the untempered one,
-    so the bands are sharper than the profile itself says."""
+    that chose the exponent recomputes from each estimate); a larger exponent sharpens them; the 95 %
+    interval is the untempered profile's."""
     from dsp.wear import BAND_LOGLIK_EXPONENT
 
     curve = paper_curve
@@ -125,8 +125,8 @@ def test_the_bands_are_the_tempered_stored_profile_and_sharper_than_it(paper_cur
     tempered = band_probabilities(wear.loglik_depth_um, BAND_LOGLIK_EXPONENT * wear.loglik, wear_limit_um=20.0)
     np.testing.assert_allclose(wear.bands.probabilities, tempered.probabilities, atol=1e-12)
     assert wear.bands.p_over_limit == pytest.approx(tempered.p_over_limit, abs=1e-12)
-    untempered = band_probabilities(wear.loglik_depth_um, wear.loglik, wear_limit_um=20.0)
-    assert BAND_LOGLIK_EXPONENT > 1 and wear.bands.state_probability > untempered.state_probability
-    # the 95 % interval is the untempered profile's: where it is within 3.84 / 2 of its top
+    sharper = band_probabilities(wear.loglik_depth_um, 2 * BAND_LOGLIK_EXPONENT * wear.loglik, wear_limit_um=20.0)
+    assert wear.bands.state == sharper.state == "mild" and sharper.state_probability > wear.bands.state_probability
+    # the 95 % interval is where the untempered profile is within 3.84 / 2 of its top
     inside = wear.loglik_depth_um[wear.loglik >= -0.5 * 3.84]
     assert inside.min() == pytest.approx(wear.ci95_um[0], abs=0.11) and inside.max() == pytest.approx(wear.ci95_um[1], abs=0.11)
