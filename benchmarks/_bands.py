@@ -220,10 +220,22 @@ CALIBRATION_MACHINES, CALIBRATION_CASES = 8, 80
 CALIBRATION_HEAD = ["| probability | cases | mean probability | share true | 95 % interval | inside |", "|---|---|---|---|---|---|"]
 
 
+def _per_machine(cases, exponent: float, lo: float = 0.8, hi: float = 0.9) -> str:
+    """Each machine's named-band claims with a probability in [lo, hi): right / made (a machine's
+    mismatch biases all its estimates one way, so its cases are not independent)."""
+    out = []
+    for r in range(0, len(cases), CALIBRATION_CASES):
+        claims = [(t, b) for t, b in ((t, _bands(w, exponent)) for t, w, _ in _stated(cases[r:r + CALIBRATION_CASES]))
+                  if lo <= b.state_probability < hi]
+        out.append(f"{sum(_named(t, b.state) for t, b in claims)}/{len(claims)}")
+    return ", ".join(out)
+
+
 def _calibration_block(label: str, cases, exponent: float) -> list[str]:
     rows, judged, held = _calibration_table(cases, exponent)
     return [f"{label}, exponent {exponent:g}: {len(_stated(cases))} cases with a depth of {len(cases)}; "
-            f"Brier score {_brier(cases, exponent):.4f}; {held} of {judged} judged bins hold.", "",
+            f"Brier score {_brier(cases, exponent):.4f}; {held} of {judged} judged bins hold. Claims of 0.8-0.9 "
+            f"right, machine by machine: {_per_machine(cases, exponent)}.", "",
             *CALIBRATION_HEAD, *rows, ""]
 
 
@@ -291,7 +303,9 @@ def bands_table(cache_dir: Path | None = None) -> None:
         "records every 4 um from 0 to 28 um (at the case's load and speed), with complex Gaussian noise at the standard",
         "errors its noisy records there measured. Per bin of the named (most probable) band's probability: the share",
         "of cases where it is the true band against the 95 % binomial interval of the bin's mean probability (bins of",
-        ">= 50 cases are judged).",
+        ">= 50 cases are judged). The cases of one machine share its mismatch, which biases its estimates one way:",
+        "they are not independent, and a bin's share scatters over sets of few machines more than its binomial",
+        "interval allows (the claims of 0.8-0.9 machine by machine show it).",
         "",
         f"Exponent chosen on seed set 26: the lowest Brier score of the named band's probability over "
         f"{EXPONENTS[0]:g} to {EXPONENTS[-1]:g} (step 0.1). Chosen: {exponent:g}; in use "
@@ -300,9 +314,9 @@ def bands_table(cache_dir: Path | None = None) -> None:
         f"Brier score by exponent, seed set 26: {score_row}.",
         "",
         *_calibration_block("Seed set 26 (tuning), untempered", tune_cal, 1.0),
-        *_calibration_block("Seed set 26 (tuning), chosen", tune_cal, exponent),
+        *(_calibration_block("Seed set 26 (tuning), chosen", tune_cal, exponent) if exponent != 1.0 else []),
         *_calibration_block("Seed set 27 (check), untempered", check_cal, 1.0),
-        *_calibration_block("Seed set 27 (check), chosen", check_cal, exponent),
+        *(_calibration_block("Seed set 27 (check), chosen", check_cal, exponent) if exponent != 1.0 else []),
         f"CPU of the calibration cases {t1 - t0:.0f} s.",
         "",
         "### The state's cut-off, and past the limit (band probabilities at the chosen exponent)",
