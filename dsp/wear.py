@@ -99,15 +99,11 @@ LOGLIK_MAX_POINTS = 601
 #: (runs of the paper's gearbox 0 h to the wear limit; 0.4-0.7 meet the targets there), checked on
 #: seed set 24 (benchmarks/RESULTS.md).
 STATE_MIN_PROBABILITY = 0.65
-#: The bands' probabilities come from the profile likelihood raised to this power (a tempered, or
-#: power, likelihood; the 95 % interval keeps the untempered one). Chosen by the Brier score of the
-#: named band's probability on calibration seed set 26 of benchmarks/bench_closed_loop.py --bands
-#: (0.5-3 tried; 1 the best, 0.9 and 1.1 within 1e-4, 3 worse by 10 %) and checked on seed set 27
-#: (benchmarks/RESULTS.md). The likelihood's width is right on average over
-#: machines, not too wide: a machine's mismatch biases all of its estimates one way (on set 26 one
-#: machine's band claims of 0.8-0.9 were right 17 times in 17, another's 4 in 9), so on a few
-#: machines a bin's share scatters more than its binomial interval, which counts cases as
-#: independent, allows (an earlier set of 15 machines: claims of 0.8-0.9 right in 97 %).
+#: The bands integrate the profile likelihood raised to this power (a tempered likelihood; the
+#: interval keeps it untempered): 1, the best Brier score of the named band's probability on
+#: calibration seed set 26 of benchmarks/bench_closed_loop.py --bands (0.5-3 tried), checked on set 27.
+#: The width is right on average over machines; a machine's mismatch biases all its estimates one
+#: way, so a few machines scatter a bin's share past its binomial interval (docs/model.md).
 BAND_LOGLIK_EXPONENT = 1.0
 DEPTH_GRID_POINTS = 401
 TORQUE_GRID_POINTS = 33
