@@ -20,7 +20,7 @@ from dataclasses import asdict, dataclass, is_dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from twin.dynamics import DynamicsSpec, MeshExcitation, Sensor, WearCoupling, steady_response
+from twin.dynamics import DynamicsSpec, MeshExcitation, Sensor, WearCoupling, steady_responses
 from twin.errors import SpecError
 from twin.geometry import MeshGeometry, normal_tip_thickness_m
 from twin.spec import GearPair, Lubricant, OperatingPoint
@@ -103,10 +103,11 @@ def wear_states(
     target = float(d.max())
     horizon, longest = 720.0, 720.0 * 256
     short: set[float] = set()  # horizons run that fell short of the target
+    base = wear_settings or WearSettings()
     while True:
         grid = np.linspace(horizon / 20, horizon, 20)
         # the run stops at the first grid hour past the target: the states below it are the same
-        result = simulate_wear(geom, pair, op, lubricant, grid, wear_settings, progress=progress,
+        result = simulate_wear(geom, pair, op, lubricant, grid, horizon_settings(base, horizon), progress=progress,
                                stop_depth_m=target if target > 0 else None)
         reached = float(result.max_depth_m[-1])
         if target <= 0 or reached >= target or horizon >= longest:
@@ -148,6 +149,24 @@ def wear_states(
         scaled = result.depth_m[i] * (depth / result.max_depth_m[i])
         states.append(WearState(hours_eq, FlankWear(result.profile_s_m, result.width_z_m, scaled)))
     return states
+
+
+#: Wear updates per interval of a horizon's 20-hour grid at least (besides the increment cap).
+UPDATES_PER_GRID_INTERVAL = 4
+
+
+def horizon_settings(settings: WearSettings, horizon_hours: float) -> WearSettings:
+    """The wear settings of a run over ``horizon_hours``: the update interval capped at a quarter of
+    the grid interval (horizon / 80) instead of the fixed ``max_update_hours`` where that is longer.
+    A light load wears slowly, so its depth target lies at a long horizon; the load sharing changes
+    with the depth reached, not with the hours, and the increment cap (``max_increment_m`` per
+    update) still bounds the depth added between two load-sharing solves. Checked against the
+    fixed 36 h cap on a 5 % load spur pair over 11520 h: the depth maps agree within 0.8 % (depth)
+    and 0.4 % (normalised shape) at every grid hour (docs/model.md). Horizons up to 2880 h are unchanged."""
+    interval = horizon_hours / 20 / UPDATES_PER_GRID_INTERVAL
+    if interval <= settings.max_update_hours:
+        return settings
+    return replace(settings, max_update_hours=interval)
 
 
 def excitations(geom: MeshGeometry, pair: GearPair, op: OperatingPoint, states: Sequence[WearState],
@@ -260,22 +279,48 @@ def twin_curve(
     excitation: Sequence[MeshExcitation] | None = None,
 ) -> TwinCurve:
     """The twin curve of ``states`` at operating point ``op`` (wear states made at ``reference_op``)."""
+    return twin_curves(geom, pair, [op], lubricant, states, spec, sensor, settings, reference_op=reference_op,
+                       excitation=excitation)[0]
+
+
+def twin_curves(
+    geom: MeshGeometry,
+    pair: GearPair,
+    ops: Sequence[OperatingPoint],
+    lubricant: Lubricant,
+    states: Sequence[WearState],
+    spec: DynamicsSpec,
+    sensor: Sensor | None = None,
+    settings: CurveSettings | None = None,
+    *,
+    reference_op: OperatingPoint | None = None,
+    excitation: Sequence[MeshExcitation] | None = None,
+) -> list[TwinCurve]:
+    """The twin curves of ``states`` at each of ``ops``: per wear state one excitation, whose
+    linear periodic solution the operating points of one speed share
+    (:func:`twin.dynamics.steady_responses`)."""
     settings = settings or CurveSettings()
     sensor = sensor or Sensor()
-    excs = list(excitation) if excitation is not None else excitations(geom, pair, op, states, settings)
-    res: list = []
-    guess = None
+    ops = list(ops)
+    excs = list(excitation) if excitation is not None else excitations(geom, pair, ops[0], states,
+                                                                        settings)
+    res: list[list] = [[] for _ in ops]
+    guesses: list = [None] * len(ops)
     for e in excs:  # each wear state starts from the last periodic response (continuation in depth)
-        res.append(steady_response(e, spec, geom, pair, op, sensor, initial=guess))
-        guess = res[-1].states if res[-1].periodic else guess
-    amps = np.stack([r.harmonics(count=settings.harmonics) for r in res], axis=1)
-    integral = np.stack([r.integral_vibration(settings.harmonics) for r in res], axis=1)
+        for i, r in enumerate(steady_responses(e, spec, geom, pair, ops, sensor, initial=guesses)):
+            res[i].append(r)
+            guesses[i] = r.states if r.periodic else guesses[i]
     depth = np.array([s.max_depth_m for s in states]) * 1e6
     hours = np.array([s.hours for s in states])
-    digest = fingerprint(pair, lubricant, op, reference_op or op, spec, sensor, settings,
-                         [(s.hours, None if s.wear is None else s.wear.depth_m) for s in states])
-    return TwinCurve(depth, hours, amps, integral, res[0].mesh_frequency_hz, op.speed_rpm, op.torque_nm, sensor,
-                     settings.wear_coupling, tuple(r.solver for r in res), digest, tuple(r.periodic for r in res))
+    wear = [(s.hours, None if s.wear is None else s.wear.depth_m) for s in states]
+    out = []
+    for op, rs in zip(ops, res):
+        amps = np.stack([r.harmonics(count=settings.harmonics) for r in rs], axis=1)
+        integral = np.stack([r.integral_vibration(settings.harmonics) for r in rs], axis=1)
+        digest = fingerprint(pair, lubricant, op, reference_op or op, spec, sensor, settings, wear)
+        out.append(TwinCurve(depth, hours, amps, integral, rs[0].mesh_frequency_hz, op.speed_rpm, op.torque_nm, sensor,
+                             settings.wear_coupling, tuple(r.solver for r in rs), digest, tuple(r.periodic for r in rs)))
+    return out
 
 
 @dataclass(frozen=True, slots=True)
@@ -340,13 +385,14 @@ def curve_grid(
     amps = np.empty((speeds.size, torques.size, settings.harmonics, len(states)))
     total, done = speeds.size * torques.size, 0
     for i, n in enumerate(speeds):
-        for j, t in enumerate(torques):
-            op = replace(reference_op, speed_rad_s=n * 2 * math.pi / 60, torque_nm=t)
-            amps[i, j] = twin_curve(geom, pair, op, lubricant, states, spec, sensor, settings,
-                                    reference_op=reference_op, excitation=excs).amplitudes_m_s2
-            done += 1
-            if progress is not None:
-                progress(done / total)
+        ops = [replace(reference_op, speed_rad_s=n * 2 * math.pi / 60, torque_nm=t) for t in torques]
+        curves = twin_curves(geom, pair, ops, lubricant, states, spec, sensor, settings, reference_op=reference_op,
+                             excitation=excs)
+        for j, c in enumerate(curves):
+            amps[i, j] = c.amplitudes_m_s2
+        done += torques.size
+        if progress is not None:
+            progress(done / total)
     digest = fingerprint(pair, lubricant, reference_op, spec, sensor, settings, speeds, torques,
                          [(s.hours, None if s.wear is None else s.wear.depth_m) for s in states])
     return CurveGrid(speeds, torques, np.array([s.max_depth_m for s in states]) * 1e6,

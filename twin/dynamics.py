@@ -37,7 +37,7 @@ stiffness, expressed along the normal; bearing damping c = 2 zeta sqrt(k m) per 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from dataclasses import dataclass, field, fields, replace
 from typing import ClassVar, Literal
 
 import numpy as np
@@ -190,6 +190,11 @@ class MeshExcitation:
     arm_driver: NDArray[np.float64]
     arm_driven: NDArray[np.float64]
     coupling: WearCoupling = "full"
+    #: per phase row, the active-set sums of :func:`_sums` with every slice of the path in contact
+    #: on the drive side (8, rows), and the widest gap of those slices (-inf on a row without any):
+    #: the linear system that every load shares, computed once per excitation
+    full_contact_sums: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    widest_gap_n: NDArray[np.float64] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         shape = self.stiffness_n.shape
@@ -202,6 +207,14 @@ class MeshExcitation:
             raise SpecError("stiffness_n/gap_n", "negative", "stiffness and gaps must be >= 0")
         if self.coupling not in WEAR_COUPLINGS:
             raise SpecError("wear_coupling", self.coupling, f"must be one of {WEAR_COUPLINGS}")
+        on = self.stiffness_n > 0
+        k = np.where(on, self.stiffness_n, 0.0)
+        ke, sk = k * self.gap_n, self.slide_sign * k
+        ske = sk * self.gap_n
+        sums = np.stack([k.sum(1), ke.sum(1), sk.sum(1), ske.sum(1), (sk * self.arm_driver).sum(1),
+                         (ske * self.arm_driver).sum(1), (sk * self.arm_driven).sum(1), (ske * self.arm_driven).sum(1)])
+        object.__setattr__(self, "full_contact_sums", sums)
+        object.__setattr__(self, "widest_gap_n", np.where(on, self.gap_n, -np.inf).max(axis=1))
 
     @property
     def path_stiffness_n(self) -> NDArray[np.float64]:
@@ -406,6 +419,7 @@ class _Model:
         self.steps = self.samples // 2
         # an excitation may span several mesh periods (one tooth's cycle perturbed among them)
         self.h = periods / (self.f_mesh * self.steps)
+        self.force_bt_n = float(self.sys.drive[6] * self.sys.mass[6])
         self._tables: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
         self._terms: tuple | None = None
 
@@ -522,10 +536,12 @@ class _Model:
         return lost, bool(np.any(delta < -self.backlash_m))
 
     def response(self, states: NDArray[np.float64], solver: str, periods: int, *, periodic: bool = True,
-                 floquet: float = math.nan) -> SteadyResponse:
+                 floquet: float = math.nan, full_contact: bool = False) -> SteadyResponse:
+        """The response at the step states; ``full_contact``: every slice of the path is known to be
+        in contact on the drive side at every step (the active-set sums are the excitation's own)."""
         rows = np.arange(0, self.samples, 2)
         delta_n = states[:, :7] @ self.sys.g
-        sums = self.sums(rows, delta_n)
+        sums = self.exc.full_contact_sums[:, rows] if full_contact else self.sums(rows, delta_n)
         a, b = _matrices(self.sys, sums, rows)
         deriv = np.einsum("nij,nj->ni", a, states) + b
         q, v, acc = states[:, :7].T, states[:, 7:].T, deriv[:, 7:].T
@@ -540,37 +556,81 @@ class _Model:
         return SteadyResponse(t, q, v, acc, force, sensor, self.sensor, self.f_mesh, solver, lost, periods, back,
                               periodic, floquet)
 
-    def linear_orbit(self) -> NDArray[np.float64]:
-        """The periodic orbit with every slice in contact on the drive side (the linear system with
-        mesh-periodic coefficients): (I - Phi) x0 = q_total of the product of the affine RK4 maps."""
-        a, b = self.matrices_at(np.full(self.samples, np.inf))
-        p, q = _rk4_maps(a, b, self.h)
+
+
+@dataclass(frozen=True, slots=True)
+class _LinearPeriod:
+    """The periodic orbits of the linear system with every slice of the path in contact on the drive
+    side (mesh-periodic coefficients) for one excitation, spec and speed, at any load.
+
+    The system matrix A(t) does not depend on the transmitted force F_bt; the forcing is the worn
+    gap's term plus F_bt / m_e on the transmission error. The RK4 step maps x_{n+1} = P_n x_n + q_n
+    are affine, so the orbit (the fixed point of their product, (I - Phi) x_0 = c) and the RK4 stage
+    states are the gap's orbit plus F_bt times the unit force's: one monodromy serves every torque.
+    ``stage_dn`` holds the normal approaches at the four RK4 stages of every step (4, steps, 2: gap,
+    unit force) and ``stage_gap`` the widest gap on each stage's phase row (4, steps)."""
+
+    orbits: NDArray[np.float64]  # (steps, 14, 2)
+    stage_dn: NDArray[np.float64]
+    stage_gap: NDArray[np.float64]
+    floquet: float
+
+    @classmethod
+    def of(cls, model: _Model) -> _LinearPeriod:
+        rows = np.arange(model.samples + 1) % model.samples
+        a, b = _matrices(model.sys, model.exc.full_contact_sums[:, rows], rows)
+        b_unit = np.zeros_like(b)
+        b_unit[:, 13] = 1.0 / model.sys.mass[6]
+        forcing = np.stack([b - model.force_bt_n * b_unit, b_unit], axis=-1)  # (rows, 14, 2)
+        h = model.h
+        p, q = _rk4_maps(a, forcing, h)
         phi, acc = _compose(p, q)
         try:
             x0 = np.linalg.solve(np.eye(14) - phi, acc)
         except np.linalg.LinAlgError:
             raise TwinError("periodic solver: the one-period map is singular (an undamped resonance?)") from None
-        return _orbit(p, q, x0)
+        xs = _orbit(p, q, x0)
+        a0, ah = a[0:-1:2], a[1::2]
+        b0, bh = forcing[0:-1:2], forcing[1::2]
+        k1 = a0 @ xs + b0
+        k2 = ah @ (xs + 0.5 * h * k1) + bh
+        k3 = ah @ (xs + 0.5 * h * k2) + bh
+        stages = np.stack([xs, xs + 0.5 * h * k1, xs + 0.5 * h * k2, xs + h * k3])  # (4, steps, 14, 2)
+        dn = np.einsum("j,snjm->snm", model.sys.g, stages[:, :, :7])
+        widest = model.exc.widest_gap_n
+        stage_rows = np.stack([rows[0:-1:2], rows[1::2], rows[1::2], rows[2::2]])
+        return cls(xs, dn, widest[stage_rows], float(np.max(np.abs(np.linalg.eigvals(phi)))))
+
+    def orbit(self, force_bt_n: float) -> NDArray[np.float64]:
+        """The step states (steps, 14) of the linear orbit at transmitted force ``force_bt_n``."""
+        return self.orbits[..., 0] + force_bt_n * self.orbits[..., 1]
+
+    def exact(self, force_bt_n: float) -> bool:
+        """Whether every RK4 stage of that orbit keeps every slice in contact on the drive side: the
+        nonlinear one-period map then is the linear one there, and the orbit is its fixed point."""
+        dn = self.stage_dn[..., 0] + force_bt_n * self.stage_dn[..., 1]
+        return bool(np.all(dn > self.stage_gap))
 
 
 def _rk4_maps(a: NDArray[np.float64], b: NDArray[np.float64], h: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Affine one-step maps x_{n+1} = P_n x_n + q_n of classical RK4 for x' = A(t) x + b(t).
 
-    ``a``/``b`` hold the 2N+1 stage samples (t_n, t_n + h/2, t_{n+1}) of N steps, even rows at steps.
+    ``a``/``b`` hold the 2N+1 stage samples (t_n, t_n + h/2, t_{n+1}) of N steps, even rows at steps;
+    ``b`` (rows, 14, m) holds m forcings at once; q has shape (N, 14, m).
     """
     a0, ah, a1 = a[0:-1:2], a[1::2], a[2::2]
     b0, bh, b1 = b[0:-1:2], b[1::2], b[2::2]
     eye = np.eye(a.shape[-1])
     k1, c1 = a0, b0
-    k2, c2 = ah @ (eye + 0.5 * h * k1), np.einsum("nij,nj->ni", ah, 0.5 * h * c1) + bh
-    k3, c3 = ah @ (eye + 0.5 * h * k2), np.einsum("nij,nj->ni", ah, 0.5 * h * c2) + bh
-    k4, c4 = a1 @ (eye + h * k3), np.einsum("nij,nj->ni", a1, h * c3) + b1
+    k2, c2 = ah @ (eye + 0.5 * h * k1), ah @ (0.5 * h * c1) + bh
+    k3, c3 = ah @ (eye + 0.5 * h * k2), ah @ (0.5 * h * c2) + bh
+    k4, c4 = a1 @ (eye + h * k3), a1 @ (h * c3) + b1
     return eye + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), h / 6 * (c1 + 2 * c2 + 2 * c3 + c4)
 
 
 def _compose(p: NDArray[np.float64], q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The one-period map x_N = Phi x_0 + c of the step maps x_{n+1} = P_n x_n + q_n."""
-    phi, acc = np.eye(p.shape[-1]), np.zeros(p.shape[-1])
+    phi, acc = np.eye(p.shape[-1]), np.zeros(q.shape[1:])
     for pn, qn in zip(p, q):
         phi = pn @ phi
         acc = pn @ acc + qn
@@ -579,7 +639,7 @@ def _compose(p: NDArray[np.float64], q: NDArray[np.float64]) -> tuple[NDArray[np
 
 def _orbit(p: NDArray[np.float64], q: NDArray[np.float64], x0: NDArray[np.float64]) -> NDArray[np.float64]:
     """States x_0..x_{N-1} of x_{n+1} = P_n x_n + q_n from x_0."""
-    xs = np.empty((p.shape[0], x0.size))
+    xs = np.empty((p.shape[0], *x0.shape))
     x = x0
     for n in range(p.shape[0]):
         xs[n] = x
@@ -691,20 +751,56 @@ def steady_response(
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise SpecError(name, value, "must be an integer >= 1")
     model = _Model(spec, geom, pair, op, exc, sensor or Sensor(), periods)
-    start, origin = model.linear_orbit(), "the linear solution"
-    if initial is not None:
-        guess = np.asarray(initial, dtype=float)
-        if guess.shape != start.shape or not np.all(np.isfinite(guess)):
-            raise SpecError("initial", guess.shape, f"must be finite step states of shape {start.shape}")
-        shot = _newton(model, start, 0, tolerance)  # the linear solution may be exact: one evaluation
-        if not shot.converged:
+    return _steady(model, _LinearPeriod.of(model), initial, max_iterations, tolerance, periods, settle_periods,
+                   average_periods)
+
+
+def steady_responses(
+    exc: MeshExcitation,
+    spec: DynamicsSpec,
+    geom: MeshGeometry,
+    pair: GearPair,
+    ops: list[OperatingPoint] | tuple[OperatingPoint, ...],
+    sensor: Sensor | None = None,
+    *,
+    initial: list[NDArray[np.float64] | None] | None = None,
+) -> list[SteadyResponse]:
+    """:func:`steady_response` at each of ``ops`` (``initial``: one guess or None per point), the
+    linear periodic solution shared among the points of one speed (:class:`_LinearPeriod`: the
+    load only scales its forcing)."""
+    guesses = list(initial) if initial is not None else [None] * len(ops)
+    if len(guesses) != len(ops):
+        raise SpecError("initial", len(guesses), f"must give one guess (or None) per operating point ({len(ops)})")
+    linear: dict[float, _LinearPeriod] = {}
+    out = []
+    for op, guess in zip(ops, guesses):
+        model = _Model(spec, geom, pair, op, exc, sensor or Sensor())
+        lin = linear.get(op.speed_rad_s)
+        if lin is None:
+            lin = linear[op.speed_rad_s] = _LinearPeriod.of(model)
+        out.append(_steady(model, lin, guess, 8, 1e-9, 1, 24, 12))
+    return out
+
+
+def _steady(model: _Model, lin: _LinearPeriod, initial: NDArray[np.float64] | None, max_iterations: int,
+            tolerance: float, periods: int, settle_periods: int, average_periods: int) -> SteadyResponse:
+    """The steps of :func:`steady_response` from the model's linear periodic solution ``lin``."""
+    start, origin = lin.orbit(model.force_bt_n), "the linear solution"
+    if lin.exact(model.force_bt_n):  # no slice changes state: the linear orbit is the answer (0 iterations)
+        shot = _Shooting(start, True, 0, lin.floquet)
+    else:
+        if initial is not None:
+            guess = np.asarray(initial, dtype=float)
+            if guess.shape != start.shape or not np.all(np.isfinite(guess)):
+                raise SpecError("initial", guess.shape, f"must be finite step states of shape {start.shape}")
             start, origin = guess, "the nearby response"
-    if initial is None or not shot.converged:
         shot = _newton(model, start, max_iterations, tolerance)
     if shot.converged and shot.floquet < 1.0:
-        solver = ("periodic (linear shooting)" if shot.iterations == 0
-                  else f"periodic (Newton shooting, {shot.iterations} iterations)")
-        return model.response(shot.states, solver, 1, floquet=shot.floquet)
+        if shot.iterations == 0:
+            return model.response(shot.states, "periodic (linear shooting)", 1, floquet=shot.floquet,
+                                  full_contact=lin.exact(model.force_bt_n))
+        return model.response(shot.states, f"periodic (Newton shooting, {shot.iterations} iterations)", 1,
+                              floquet=shot.floquet)
     why = (f"Newton from {origin}: Floquet multiplier {shot.floquet:.3g} > 1" if shot.converged
            else f"Newton from {origin} did not converge")
     if periods > 1:

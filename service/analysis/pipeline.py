@@ -18,7 +18,7 @@ from dsp.analysis import SPEED_TOLERANCE_PCT, Analysis, AnalysisOptions, Baselin
 from dsp.recording import Recording
 from dsp.wear import DEFAULT_THRESHOLDS_UM, STATE_MIN_PROBABILITY
 from dsp.wear import BaselineHarmonics, Calibration, CurveArrays, calibrate
-from twin.curves import CurveSettings, excitations_while_carrying, fingerprint, twin_curve, wear_states
+from twin.curves import CurveSettings, excitations_while_carrying, fingerprint, twin_curve, twin_curves, wear_states
 
 from service.errors import ServiceError
 from service.analysis.gearbox_description import train_options
@@ -165,7 +165,10 @@ def analysis_curve(ctx: TwinContext, cache_dir: Path | None, *,
         return twin_curve(ctx.geometry, ctx.pair, replace(ctx.op, torque_nm=torque_nm), ctx.gearbox.lubricant, states,
                           s, settings=settings, reference_op=ctx.reference_op, excitation=excs)
 
-    by_torque = {t: curve_with(spec, t) for t in torques}
+    # the torques share each state's linear periodic solution (the load only scales its forcing)
+    by_torque = dict(zip(torques, twin_curves(ctx.geometry, ctx.pair, [replace(ctx.op, torque_nm=t) for t in torques],
+                                              ctx.gearbox.lubricant, states, spec, settings=settings,
+                                              reference_op=ctx.reference_op, excitation=excs)))
     nominal = by_torque[nominal_torque]  # a node: the context's torque, or an end of the axis
     params = spec.parameters()
     alternatives = np.stack([
