@@ -279,42 +279,41 @@ def twin_curve(
     excitation: Sequence[MeshExcitation] | None = None,
 ) -> TwinCurve:
     """The twin curve of ``states`` at operating point ``op`` (wear states made at ``reference_op``)."""
-    return twin_curves(geom, pair, [op], lubricant, states, spec, sensor, settings, reference_op=reference_op,
+    return twin_curves(geom, pair, [(spec, op)], lubricant, states, sensor, settings, reference_op=reference_op,
                        excitation=excitation)[0]
 
 
 def twin_curves(
     geom: MeshGeometry,
     pair: GearPair,
-    ops: Sequence[OperatingPoint],
+    points: Sequence[tuple[DynamicsSpec, OperatingPoint]],
     lubricant: Lubricant,
     states: Sequence[WearState],
-    spec: DynamicsSpec,
     sensor: Sensor | None = None,
     settings: CurveSettings | None = None,
     *,
     reference_op: OperatingPoint | None = None,
     excitation: Sequence[MeshExcitation] | None = None,
 ) -> list[TwinCurve]:
-    """The twin curves of ``states`` at each of ``ops``: per wear state one excitation, whose
-    linear periodic solution the operating points of one speed share
-    (:func:`twin.dynamics.steady_responses`)."""
+    """The twin curves of ``states`` at each (dynamics spec, operating point) of ``points``: per wear
+    state one excitation, solved at every point together (:func:`twin.dynamics.steady_responses`:
+    the linear periodic solution shared among the loads of a spec and speed, the time marching of
+    the points that need it in one loop)."""
     settings = settings or CurveSettings()
     sensor = sensor or Sensor()
-    ops = list(ops)
-    excs = list(excitation) if excitation is not None else excitations(geom, pair, ops[0], states,
-                                                                        settings)
-    res: list[list] = [[] for _ in ops]
-    guesses: list = [None] * len(ops)
+    points = list(points)
+    excs = list(excitation) if excitation is not None else excitations(geom, pair, points[0][1], states, settings)
+    res: list[list] = [[] for _ in points]
+    guesses: list = [None] * len(points)
     for e in excs:  # each wear state starts from the last periodic response (continuation in depth)
-        for i, r in enumerate(steady_responses(e, spec, geom, pair, ops, sensor, initial=guesses)):
+        for i, r in enumerate(steady_responses(e, geom, pair, points, sensor, initial=guesses)):
             res[i].append(r)
             guesses[i] = r.states if r.periodic else guesses[i]
     depth = np.array([s.max_depth_m for s in states]) * 1e6
     hours = np.array([s.hours for s in states])
     wear = [(s.hours, None if s.wear is None else s.wear.depth_m) for s in states]
     out = []
-    for op, rs in zip(ops, res):
+    for (spec, op), rs in zip(points, res):
         amps = np.stack([r.harmonics(count=settings.harmonics) for r in rs], axis=1)
         integral = np.stack([r.integral_vibration(settings.harmonics) for r in rs], axis=1)
         digest = fingerprint(pair, lubricant, op, reference_op or op, spec, sensor, settings, wear)
@@ -385,8 +384,8 @@ def curve_grid(
     amps = np.empty((speeds.size, torques.size, settings.harmonics, len(states)))
     total, done = speeds.size * torques.size, 0
     for i, n in enumerate(speeds):
-        ops = [replace(reference_op, speed_rad_s=n * 2 * math.pi / 60, torque_nm=t) for t in torques]
-        curves = twin_curves(geom, pair, ops, lubricant, states, spec, sensor, settings, reference_op=reference_op,
+        points = [(spec, replace(reference_op, speed_rad_s=n * 2 * math.pi / 60, torque_nm=t)) for t in torques]
+        curves = twin_curves(geom, pair, points, lubricant, states, sensor, settings, reference_op=reference_op,
                              excitation=excs)
         for j, c in enumerate(curves):
             amps[i, j] = c.amplitudes_m_s2

@@ -37,6 +37,7 @@ stiffness, expressed along the normal; bearing damping c = 2 zeta sqrt(k m) per 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields, replace
 from typing import ClassVar, Literal
 
@@ -53,6 +54,7 @@ COORDINATES: tuple[str, ...] = ("driver_y", "driver_z", "driver_x", "driven_y", 
 TRANSLATIONS: tuple[str, ...] = COORDINATES[:6]
 WearCoupling = Literal["paper", "full"]
 WEAR_COUPLINGS: tuple[str, ...] = ("paper", "full")
+SolverMethod = Literal["periodic", "time-marching"]
 #: Normal backlash of a spec made without a geometry, m (the AGMA 2002 minimum of a 74 mm, m 2 pair).
 DEFAULT_BACKLASH_M = 105e-6
 
@@ -497,37 +499,6 @@ class _Model:
             self._tables = (pick(gap), cum)
         return self._tables
 
-    def stepper(self):
-        """The RK4 step of one state (time marching), x -> x', at step ``i`` of the period."""
-        gaps, cum = self._lookup()
-        sys_, h, samples = self.sys, self.h, self.samples
-        g, mu, bl, kp = sys_.g, sys_.mu, self.backlash_m, self.k_path
-        kbm, cbm = sys_.k_bearing / sys_.mass, sys_.c_bearing / sys_.mass
-        forces = np.stack([sys_.b_normal, mu * sys_.b_friction, mu * sys_.b_moment_driver,
-                           mu * sys_.b_moment_driven], axis=1)
-        cpk = sys_.damping_per_stiffness
-
-        def field(x: NDArray[np.float64], r: int) -> NDArray[np.float64]:
-            q, v = x[:7], x[7:]
-            dn = float(g @ q)
-            s = cum[r, np.searchsorted(gaps[r], dn)]
-            ka, ke = s[0], s[1]
-            if dn < -bl:
-                ka, ke = ka + kp[r], ke - kp[r] * bl
-            w = dn + cpk[r] * float(g @ v)
-            coeff = np.array([ka * w - ke, s[2] * w - s[3], s[4] * w - s[5], s[6] * w - s[7]])
-            return np.concatenate([v, sys_.drive - kbm * q - cbm * v + forces @ coeff])
-
-        def step(x: NDArray[np.float64], i: int) -> NDArray[np.float64]:
-            r = 2 * i
-            k1 = field(x, r)
-            k2 = field(x + 0.5 * h * k1, r + 1)
-            k3 = field(x + 0.5 * h * k2, r + 1)
-            k4 = field(x + h * k3, (r + 2) % samples)
-            return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-
-        return step
-
     def flags(self, xs: NDArray[np.float64]) -> tuple[bool, bool]:
         """(contact loss, back contact) of the step states ``xs``: a slice of the path open on the
         drive side, the backlash closed."""
@@ -556,6 +527,46 @@ class _Model:
         return SteadyResponse(t, q, v, acc, force, sensor, self.sensor, self.f_mesh, solver, lost, periods, back,
                               periodic, floquet)
 
+
+
+def _stepper(models: list[_Model]):
+    """The RK4 step of time marching for ``models`` (one excitation and step, each its own spec and
+    load) at once: states (m, 14) -> next states at step ``i`` of the period. The active-set sums
+    come from the excitation's sorted gaps (:meth:`_Model._lookup`), one search per state."""
+    first = models[0]
+    gaps, cum = first._lookup()
+    h, samples, kp, g = first.h, first.samples, first.k_path, first.sys.g
+    if any(m.exc is not first.exc or m.h != h for m in models):
+        raise SpecError("models", len(models), "must share one excitation and one step to march together")
+    bl = np.array([m.backlash_m for m in models])
+    kbm = np.stack([m.sys.k_bearing / m.sys.mass for m in models])
+    cbm = np.stack([m.sys.c_bearing / m.sys.mass for m in models])
+    drive = np.stack([m.sys.drive for m in models])
+    forces = np.stack([np.stack([m.sys.b_normal, m.sys.mu * m.sys.b_friction, m.sys.mu * m.sys.b_moment_driver,
+                                 m.sys.mu * m.sys.b_moment_driven], axis=1) for m in models])  # (m, 7, 4)
+    cpk = np.stack([m.sys.damping_per_stiffness for m in models], axis=1)  # (rows, m)
+
+    def field(x: NDArray[np.float64], r: int) -> NDArray[np.float64]:
+        q, v = x[:, :7], x[:, 7:]
+        dn = q @ g
+        s = cum[r, np.searchsorted(gaps[r], dn)]  # (m, 8)
+        back = dn < -bl
+        ka = s[:, 0] + np.where(back, kp[r], 0.0)
+        ke = s[:, 1] - np.where(back, kp[r] * bl, 0.0)
+        w = dn + cpk[r] * (v @ g)
+        coeff = np.stack([ka * w - ke, s[:, 2] * w - s[:, 3], s[:, 4] * w - s[:, 5], s[:, 6] * w - s[:, 7]], axis=1)
+        acc = drive - kbm * q - cbm * v + np.einsum("mjk,mk->mj", forces, coeff)
+        return np.concatenate([v, acc], axis=1)
+
+    def step(x: NDArray[np.float64], i: int) -> NDArray[np.float64]:
+        r = 2 * i
+        k1 = field(x, r)
+        k2 = field(x + 0.5 * h * k1, r + 1)
+        k3 = field(x + 0.5 * h * k2, r + 1)
+        k4 = field(x + h * k3, (r + 2) % samples)
+        return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+    return step
 
 
 @dataclass(frozen=True, slots=True)
@@ -751,40 +762,53 @@ def steady_response(
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise SpecError(name, value, "must be an integer >= 1")
     model = _Model(spec, geom, pair, op, exc, sensor or Sensor(), periods)
-    return _steady(model, _LinearPeriod.of(model), initial, max_iterations, tolerance, periods, settle_periods,
-                   average_periods)
+    done, x0, why = _shoot(model, _LinearPeriod.of(model), initial, max_iterations, tolerance)
+    if done is not None:
+        return done
+    if periods > 1:
+        raise TwinError(f"periodic solver: no stable periodic response over {periods} mesh periods ({why})")
+    return _settle([model], [x0], settle_periods, average_periods, [why], max_iterations, tolerance)[0]
 
 
 def steady_responses(
     exc: MeshExcitation,
-    spec: DynamicsSpec,
     geom: MeshGeometry,
     pair: GearPair,
-    ops: list[OperatingPoint] | tuple[OperatingPoint, ...],
+    points: Sequence[tuple[DynamicsSpec, OperatingPoint]],
     sensor: Sensor | None = None,
     *,
-    initial: list[NDArray[np.float64] | None] | None = None,
+    initial: Sequence[NDArray[np.float64] | None] | None = None,
 ) -> list[SteadyResponse]:
-    """:func:`steady_response` at each of ``ops`` (``initial``: one guess or None per point), the
-    linear periodic solution shared among the points of one speed (:class:`_LinearPeriod`: the
-    load only scales its forcing)."""
-    guesses = list(initial) if initial is not None else [None] * len(ops)
-    if len(guesses) != len(ops):
-        raise SpecError("initial", len(guesses), f"must give one guess (or None) per operating point ({len(ops)})")
-    linear: dict[float, _LinearPeriod] = {}
-    out = []
-    for op, guess in zip(ops, guesses):
-        model = _Model(spec, geom, pair, op, exc, sensor or Sensor())
-        lin = linear.get(op.speed_rad_s)
-        if lin is None:
-            lin = linear[op.speed_rad_s] = _LinearPeriod.of(model)
-        out.append(_steady(model, lin, guess, 8, 1e-9, 1, 24, 12))
-    return out
+    """:func:`steady_response` (default settings) of one excitation at each (spec, operating point) of
+    ``points`` (``initial``: one guess or None per point). The points of one spec and speed share
+    the linear periodic solution (:class:`_LinearPeriod`: the load only scales its forcing), and
+    those that need time marching march together, one RK4 loop for all of them."""
+    guesses = list(initial) if initial is not None else [None] * len(points)
+    if len(guesses) != len(points):
+        raise SpecError("initial", len(guesses), f"must give one guess (or None) per point ({len(points)})")
+    models = [_Model(spec, geom, pair, op, exc, sensor or Sensor()) for spec, op in points]
+    linear: dict[tuple[DynamicsSpec, float], _LinearPeriod] = {}
+    out: list[SteadyResponse | None] = [None] * len(points)
+    pending: dict[float, list[tuple[int, NDArray[np.float64], str]]] = {}
+    for i, ((spec, op), model, guess) in enumerate(zip(points, models, guesses)):
+        key = (spec, op.speed_rad_s)
+        if key not in linear:
+            linear[key] = _LinearPeriod.of(model)
+        out[i], x0, why = _shoot(model, linear[key], guess, 8, 1e-9)
+        if out[i] is None:
+            pending.setdefault(model.h, []).append((i, x0, why))
+    for group in pending.values():
+        settled = _settle([models[i] for i, _, _ in group], [x0 for _, x0, _ in group], 24, 12,
+                          [why for _, _, why in group], 8, 1e-9)
+        for (i, _, _), r in zip(group, settled):
+            out[i] = r
+    return out  # type: ignore[return-value]
 
 
-def _steady(model: _Model, lin: _LinearPeriod, initial: NDArray[np.float64] | None, max_iterations: int,
-            tolerance: float, periods: int, settle_periods: int, average_periods: int) -> SteadyResponse:
-    """The steps of :func:`steady_response` from the model's linear periodic solution ``lin``."""
+def _shoot(model: _Model, lin: _LinearPeriod, initial: NDArray[np.float64] | None, max_iterations: int,
+           tolerance: float) -> tuple[SteadyResponse | None, NDArray[np.float64], str]:
+    """Steps 1-3 of :func:`steady_response` from the model's linear periodic solution ``lin``: the
+    stable period-1 response, or None with the state time marching starts from and why."""
     start, origin = lin.orbit(model.force_bt_n), "the linear solution"
     if lin.exact(model.force_bt_n):  # no slice changes state: the linear orbit is the answer (0 iterations)
         shot = _Shooting(start, True, 0, lin.floquet)
@@ -797,15 +821,13 @@ def _steady(model: _Model, lin: _LinearPeriod, initial: NDArray[np.float64] | No
         shot = _newton(model, start, max_iterations, tolerance)
     if shot.converged and shot.floquet < 1.0:
         if shot.iterations == 0:
-            return model.response(shot.states, "periodic (linear shooting)", 1, floquet=shot.floquet,
-                                  full_contact=lin.exact(model.force_bt_n))
-        return model.response(shot.states, f"periodic (Newton shooting, {shot.iterations} iterations)", 1,
-                              floquet=shot.floquet)
+            return (model.response(shot.states, "periodic (linear shooting)", 1, floquet=shot.floquet,
+                                   full_contact=lin.exact(model.force_bt_n)), start[0], "")
+        return (model.response(shot.states, f"periodic (Newton shooting, {shot.iterations} iterations)", 1,
+                               floquet=shot.floquet), start[0], "")
     why = (f"Newton from {origin}: Floquet multiplier {shot.floquet:.3g} > 1" if shot.converged
            else f"Newton from {origin} did not converge")
-    if periods > 1:
-        raise TwinError(f"periodic solver: no stable periodic response over {periods} mesh periods ({why})")
-    return _settle(model, start[0], settle_periods, average_periods, why, max_iterations, tolerance)
+    return None, start[0], why
 
 
 #: Mesh periods of time marching after which Newton is restarted from the marched period.
@@ -814,30 +836,43 @@ NEWTON_RESTARTS = (4, 12)
 RESTART_ITERATIONS = 4
 
 
-def _settle(model: _Model, x0: NDArray[np.float64], settle_periods: int, average_periods: int, why: str,
-            max_iterations: int, tolerance: float) -> SteadyResponse:
-    """Time marching from ``x0`` for at most ``settle_periods`` mesh periods (see steady_response)."""
-    march = _march(model, x0.copy())
-    history: list[NDArray[np.float64]] = []
+def _settle(models: list[_Model], x0s: list[NDArray[np.float64]], settle_periods: int, average_periods: int,
+            whys: list[str], max_iterations: int, tolerance: float) -> list[SteadyResponse]:
+    """Time marching of each model from its ``x0`` for at most ``settle_periods`` mesh periods (see
+    steady_response), the models marched together (one excitation and step): a model's answer is
+    taken at the period it settles or its Newton restart converges; the others march on."""
+    march = _march(models, np.stack(x0s))
+    history: list[list[NDArray[np.float64]]] = [[] for _ in models]
+    out: list[SteadyResponse | None] = [None] * len(models)
     for period in range(1, settle_periods + 1):
-        xs = next(march)
-        history.append(xs)
-        scale = np.max(np.abs(xs), axis=0) + 1e-300
-        for k in range(1, min(8, period - 1) + 1):
-            if np.max(np.abs(history[-1][0] - history[-1 - k][0]) / scale) < 1e-7:
-                cycle = history[-1 - k:-1]
-                if k == 1:
-                    return model.response(cycle[0], f"time marching (period-1 after {period} periods; {why})",
-                                          period)
-                return _average(model, cycle, f"time marching (period-{k} after {period} periods; {why})")
-        if period in NEWTON_RESTARTS:
-            shot = _newton(model, xs, min(max_iterations, RESTART_ITERATIONS), tolerance)
-            if shot.converged and shot.floquet < 1.0:
-                return model.response(shot.states, f"periodic (Newton shooting after {period} marched periods; "
-                                      f"{why})", period, floquet=shot.floquet)
-    count = min(average_periods, len(history))
-    return _average(model, history[-count:], f"time marching (not periodic within {settle_periods} periods, "
-                    f"averaged over the last {count}; {why})")
+        batch = next(march)
+        for j, (model, why) in enumerate(zip(models, whys)):
+            if out[j] is not None:
+                continue
+            xs = batch[j]
+            hist = history[j]
+            hist.append(xs)
+            scale = np.max(np.abs(xs), axis=0) + 1e-300
+            for k in range(1, min(8, period - 1) + 1):
+                if np.max(np.abs(hist[-1][0] - hist[-1 - k][0]) / scale) < 1e-7:
+                    cycle = hist[-1 - k:-1]
+                    out[j] = (model.response(cycle[0], f"time marching (period-1 after {period} periods; {why})", period)
+                              if k == 1 else
+                              _average(model, cycle, f"time marching (period-{k} after {period} periods; {why})"))
+                    break
+            if out[j] is None and period in NEWTON_RESTARTS:
+                shot = _newton(model, xs, min(max_iterations, RESTART_ITERATIONS), tolerance)
+                if shot.converged and shot.floquet < 1.0:
+                    out[j] = model.response(shot.states, f"periodic (Newton shooting after {period} marched periods; "
+                                            f"{why})", period, floquet=shot.floquet)
+        if all(r is not None for r in out):
+            break
+    for j, (model, why) in enumerate(zip(models, whys)):
+        if out[j] is None:
+            count = min(average_periods, len(history[j]))
+            out[j] = _average(model, history[j][-count:], f"time marching (not periodic within {settle_periods} "
+                              f"periods, averaged over the last {count}; {why})")
+    return out  # type: ignore[return-value]
 
 
 def _average(model: _Model, cycle: list[NDArray[np.float64]], solver: str) -> SteadyResponse:
@@ -851,13 +886,14 @@ def _average(model: _Model, cycle: list[NDArray[np.float64]], solver: str) -> St
                    back_contact=any(p.back_contact for p in parts))
 
 
-def _march(model: _Model, x: NDArray[np.float64]):
-    """Fixed-step RK4, one mesh period per iteration: yields the states at the period's steps."""
-    step, n = model.stepper(), model.steps
+def _march(models: list[_Model], x: NDArray[np.float64]):
+    """Fixed-step RK4 of the models together from states ``x`` (m, 14), one mesh period per
+    iteration: yields the states at the period's steps (m, steps, 14)."""
+    step, n = _stepper(models), models[0].steps
     while True:
-        xs = np.empty((n, 14))
+        xs = np.empty((x.shape[0], n, 14))
         for i in range(n):
-            xs[i] = x
+            xs[:, i] = x
             x = step(x, i)
         yield xs
 
@@ -877,8 +913,8 @@ def transient(exc: MeshExcitation, spec: DynamicsSpec, geom: MeshGeometry, pair:
     if isinstance(periods, bool) or not isinstance(periods, int) or not 1 <= periods <= 100_000:
         raise SpecError("periods", periods, "must be an integer in [1, 100000]")
     model = _Model(spec, geom, pair, op, exc, Sensor())
-    march = _march(model, np.zeros(14) if initial is None else np.asarray(initial, dtype=float).copy())
-    states = np.concatenate([next(march) for _ in range(periods)])
+    march = _march([model], (np.zeros(14) if initial is None else np.asarray(initial, dtype=float))[None].copy())
+    states = np.concatenate([next(march)[0] for _ in range(periods)])
     return TransientResponse(np.arange(states.shape[0]) * model.h, states)
 
 
@@ -901,10 +937,10 @@ def time_march(
     (relative) from one mesh period to the next; returns the last period (``periodic`` True: it
     settled to a period-1 response within the tolerance)."""
     model = _Model(spec, geom, pair, op, exc, sensor or Sensor())
-    march = _march(model, np.zeros(14) if initial is None else np.asarray(initial, dtype=float).copy())
+    march = _march([model], (np.zeros(14) if initial is None else np.asarray(initial, dtype=float))[None].copy())
     previous = None
     for period in range(1, max_periods + 1):
-        resp = model.response(next(march), "time marching (RK4)", period)
+        resp = model.response(next(march)[0], "time marching (RK4)", period)
         amps = resp.harmonics(count=harmonics)
         if previous is not None and period >= min_periods:
             if np.max(np.abs(amps - previous) / np.maximum(np.abs(amps), 1e-300)) < tolerance:

@@ -238,3 +238,108 @@ def check_pair(pair: GearPair, lubricant: Lubricant, reference_op: OperatingPoin
         return Feasibility(checks)
     more, solves = corner_dynamics(pair, reference_op, corners, where)
     return Feasibility(checks + more, solves)
+
+
+#: CPU seconds of the parts of a curve build (benchmarks/bench_solver.py, x86_64; the estimate's
+#: check against the built curves is in its RESULTS.md section): one load-sharing solve of the wear
+#: grid per contact element of its layout; one worn mesh stiffness; one periodic solve where every
+#: slice stays in contact (the linear orbit, shared among the torques of a wear state); one where
+#: the worn gap opens contacts (Newton shooting, bounded time marching when it is not period-1).
+WEAR_UPDATE_S_PER_ELEMENT = 1.1e-7
+WORN_STIFFNESS_S = 0.35
+LINEAR_SOLVE_S = 0.03
+CONTACT_LOSS_SOLVE_S = 1.0
+#: A worn state opens contacts (its solve is non-linear) where its deepest wear exceeds this many
+#: static approaches of the healthy mesh at the torque (the rig's Newton-against-marching table:
+#: contact lost from 2-3 um at 0.65-1.3 um of approach).
+CONTACT_LOSS_DEPTH_PER_APPROACH = 2.0
+#: The wear runs' longest horizon and the increment cap per update (twin.curves.wear_states, twin.wear)
+LONGEST_HORIZON_H = 720.0 * 256
+
+
+@dataclass(frozen=True, slots=True)
+class BuildEstimate:
+    """The predicted CPU cost of a curve build and what it is made of: ``states`` wear states (of the
+    asked depths, those the wear model reaches, ``reach_um``), ``solves`` periodic solves of which
+    ``contact_loss_solves`` open contacts, ``wear_updates`` load-sharing solves of the wear model,
+    and ``first_linear_torque_nm``: the lightest torque of the curve at which no state opens
+    contacts (None: none)."""
+
+    cpu_s: float
+    wear_cpu_s: float
+    stiffness_cpu_s: float
+    dynamics_cpu_s: float
+    states: int
+    reach_um: float
+    solves: int
+    contact_loss_solves: int
+    wear_updates: int
+    first_linear_torque_nm: float | None
+
+
+def static_approach_m(geom: MeshGeometry, pair: GearPair, op: OperatingPoint) -> float:
+    """The healthy mesh's mean static approach along the transverse line of action, F_bt / k_mean
+    (the coarse mesh stiffness; physics-reference 4.4)."""
+    from twin.stiffness import StiffnessSettings, mesh_stiffness
+
+    k = mesh_stiffness(geom, pair, op, StiffnessSettings(slices=24, points_per_mesh=128))
+    return op.torque_nm / geom.base_radius_m[0] / k.mean_n_per_m
+
+
+def estimate_build(geom: MeshGeometry, pair: GearPair, lubricant: Lubricant, reference_op: OperatingPoint,
+                   torques_nm: tuple[float, ...], nominal_torque_nm: float, depths_um: tuple[float, ...],
+                   alternatives: int) -> BuildEstimate:
+    """The predicted CPU seconds of the analysis curve (wear states at ``depths_um`` made at
+    ``reference_op``; a curve at each of ``torques_nm`` and ``alternatives`` more at the nominal):
+    a coarse wear run to the longest horizon gives the reach and the hours the depths need, the
+    healthy static approach at each torque which states open contacts (the depth against
+    :data:`CONTACT_LOSS_DEPTH_PER_APPROACH` approaches); the parts are counted and priced at the
+    constants above. A fraction of a second."""
+    from twin.curves import horizon_settings
+    from twin.wear import WearSettings, simulate_wear
+
+    target_m = max(depths_um) * 1e-6
+    coarse = WearSettings(profile_cells=10, width_cells=6)
+    hours = np.geomspace(36.0, LONGEST_HORIZON_H, 40)
+    run = simulate_wear(geom, pair, reference_op, lubricant, hours, horizon_settings(coarse, LONGEST_HORIZON_H),
+                        stop_depth_m=target_m)
+    reach_m = float(run.max_depth_m[-1])
+    reached = [d for d in depths_um if d * 1e-6 <= reach_m * (1 + 1e-9)]
+    needed_h = float(np.interp(min(target_m, reach_m), run.max_depth_m, run.hours))
+    base = WearSettings()
+    # the 720 h run, and beyond it (about) two longer horizons of 80 updates or one per increment
+    updates = 20 + (0 if needed_h <= 720.0 else 2 * 80) + int(min(target_m, reach_m) / base.max_increment_m)
+    tb = math.tan(geom.base_helix_angle_rad)
+    offsets = 2 * math.ceil((geom.path_length_m + geom.face_width_m * tb) / geom.base_pitch_transverse_m) + 1
+    elements = base.profile_cells * base.width_cells * offsets * base.width_cells
+    wear_s = updates * elements * WEAR_UPDATE_S_PER_ELEMENT
+    worn = [d for d in reached if d > 0]
+    stiffness_s = len(worn) * WORN_STIFFNESS_S
+    approach = {t: static_approach_m(geom, pair, replace(reference_op, torque_nm=t)) for t in set(torques_nm)}
+    approach.setdefault(nominal_torque_nm, static_approach_m(geom, pair, replace(reference_op, torque_nm=nominal_torque_nm)))
+
+    def opens(t: float) -> int:
+        return sum(d * 1e-6 > CONTACT_LOSS_DEPTH_PER_APPROACH * approach[t] for d in worn)
+
+    lossy = sum(opens(t) for t in torques_nm) + alternatives * opens(nominal_torque_nm)
+    solves = len(reached) * (len(torques_nm) + alternatives)
+    dynamics_s = lossy * CONTACT_LOSS_SOLVE_S + (solves - lossy) * LINEAR_SOLVE_S
+    linear = [t for t in sorted(torques_nm) if opens(t) == 0]
+    return BuildEstimate(wear_s + stiffness_s + dynamics_s, wear_s, stiffness_s, dynamics_s, len(reached),
+                         reach_m * 1e6, solves, lossy, updates, linear[0] if linear else None)
+
+
+def build_cost_check(estimate: BuildEstimate, bound_s: float, where: str = "stage") -> Check:
+    """The build-time check: refused when the estimate passes ``bound_s`` CPU seconds, naming the
+    torque range's lower end (a light load opens the worn contacts and the solves turn non-linear)."""
+    ok = estimate.cpu_s <= bound_s
+    hint = ("" if ok else
+            f": {estimate.contact_loss_solves} of its {estimate.solves} periodic solves lose tooth contact (a worn gap "
+            "wider than the light load's static approach) and each marches the mesh; "
+            + (f"raise operating_range.torque_nm's lower end towards {estimate.first_linear_torque_nm:.4g} N m"
+               if estimate.first_linear_torque_nm is not None else "raise operating_range.torque_nm"))
+    return Check("curve_build_cpu_s", "operating_range.torque_nm", estimate.cpu_s, f"<= {bound_s:g} s CPU",
+                 "ok" if ok else "refuse",
+                 f"{where}: the twin curve's build is estimated at {estimate.cpu_s:.1f} s CPU (wear {estimate.wear_cpu_s:.1f} s, "
+                 f"stiffness {estimate.stiffness_cpu_s:.1f} s, dynamics {estimate.dynamics_cpu_s:.1f} s over "
+                 f"{estimate.states} wear states to {estimate.reach_um:.3g} um){hint}")

@@ -18,7 +18,7 @@ from dsp.analysis import SPEED_TOLERANCE_PCT, Analysis, AnalysisOptions, Baselin
 from dsp.recording import Recording
 from dsp.wear import DEFAULT_THRESHOLDS_UM, STATE_MIN_PROBABILITY
 from dsp.wear import BaselineHarmonics, Calibration, CurveArrays, calibrate
-from twin.curves import CurveSettings, excitations_while_carrying, fingerprint, twin_curve, twin_curves, wear_states
+from twin.curves import CurveSettings, excitations_while_carrying, fingerprint, twin_curves, wear_states
 
 from service.errors import ServiceError
 from service.analysis.gearbox_description import train_options
@@ -161,19 +161,17 @@ def analysis_curve(ctx: TwinContext, cache_dir: Path | None, *,
     torques = curve_torques_nm(ctx)
     nominal_torque = nominal_curve_torque(ctx)
 
-    def curve_with(s, torque_nm: float):
-        return twin_curve(ctx.geometry, ctx.pair, replace(ctx.op, torque_nm=torque_nm), ctx.gearbox.lubricant, states,
-                          s, settings=settings, reference_op=ctx.reference_op, excitation=excs)
-
-    # the torques share each state's linear periodic solution (the load only scales its forcing)
-    by_torque = dict(zip(torques, twin_curves(ctx.geometry, ctx.pair, [replace(ctx.op, torque_nm=t) for t in torques],
-                                              ctx.gearbox.lubricant, states, spec, settings=settings,
-                                              reference_op=ctx.reference_op, excitation=excs)))
-    nominal = by_torque[nominal_torque]  # a node: the context's torque, or an end of the axis
     params = spec.parameters()
-    alternatives = np.stack([
-        curve_with(spec.with_values({k: params[k]["value"] * f for k, f in alt.items()}), nominal_torque).amplitudes_m_s2
-        for alt in PARAMETER_ALTERNATIVES])
+    alt_specs = [spec.with_values({k: params[k]["value"] * f for k, f in alt.items()}) for alt in PARAMETER_ALTERNATIVES]
+    nominal_op = replace(ctx.op, torque_nm=nominal_torque)
+    # one solve per wear state for every torque and alternative: they share the linear periodic
+    # solution where only the load differs, and march together where contact is lost
+    curves = twin_curves(ctx.geometry, ctx.pair, [(spec, replace(ctx.op, torque_nm=t)) for t in torques]
+                         + [(s, nominal_op) for s in alt_specs], ctx.gearbox.lubricant, states, settings=settings,
+                         reference_op=ctx.reference_op, excitation=excs)
+    by_torque = dict(zip(torques, curves))
+    nominal = by_torque[nominal_torque]  # a node: the context's torque, or an end of the axis
+    alternatives = np.stack([c.amplitudes_m_s2 for c in curves[len(torques):]])
     # the states' depths are the asked ones up to the wear map's scaling round-off
     arrays = CurveArrays(np.round(nominal.wear_depth_um, 9), nominal.hours, nominal.amplitudes_m_s2, alternatives,
                          alternative_labels(), np.array(torques),
