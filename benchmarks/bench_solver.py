@@ -25,6 +25,7 @@ import os
 import resource
 import sys
 import tempfile
+import threading
 from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
@@ -81,10 +82,11 @@ def rig_curves(tree: Path, gear_file: Path, cap_s: float) -> list[dict]:
 
 def analysis_case(tree: Path, source: str, cap_s: float) -> dict:
     cpu, code, out, err = run_timed([str(HERE / "_solver_case.py"), source], tree, cap_s)
-    if code == 0 and out.strip():
-        row = json.loads(out.strip().splitlines()[-1])
+    lines = out.strip().splitlines()
+    if code == 0 and lines:
+        row = json.loads(lines[-1])
     else:
-        row = {"source": source, "ok": False,
+        row = {**(json.loads(lines[0]) if lines else {}), "source": source, "ok": False,
                "error": f"stopped at the {cap_s:.0f} s CPU cap" if code < 0 else (err.strip().splitlines() or ["?"])[-1]}
     row["cpu_s"] = cpu
     print(f"{tree.name}: {Path(source).stem} {cpu:.1f} s {row.get('refused') or row.get('error') or 'built'}",
@@ -99,6 +101,9 @@ def main() -> None:
     parser.add_argument("--main-cap", type=float, default=60.0, help="the same for main's tree")
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--main-generated", type=int, default=0, help="generated gearboxes also run on main")
+    parser.add_argument("--raw", type=Path, default=None, help="keep every case's row here (JSON)")
+    parser.add_argument("--estimates-only", type=Path, default=None,
+                        help="a --raw file of an earlier run: only the estimates again (this tree), then the section")
     args = parser.parse_args()
 
     work = Path(tempfile.mkdtemp(prefix="gearwatch-bench-solver-"))
@@ -109,59 +114,148 @@ def main() -> None:
         files.append((box, path))
     rig_file = files[-1][1]
 
-    with ThreadPoolExecutor(args.jobs) as pool:
-        rig_new = pool.submit(rig_curves, TREE, rig_file, args.cap)
-        rig_old = pool.submit(rig_curves, args.main, rig_file, args.main_cap)
-        cases = ["paper-gb2-stage1"] + [str(p) for _, p in files]
-        new = [pool.submit(analysis_case, TREE, c, args.cap) for c in cases]
-        old = [pool.submit(analysis_case, args.main, c, args.main_cap) for c in cases[:1 + args.main_generated]]
-        rig_new, rig_old = rig_new.result(), rig_old.result()
-        new, old = [f.result() for f in new], [f.result() for f in old]
+    cases = ["paper-gb2-stage1"] + [str(p) for _, p in files]
+    desc = {str(p): b["description"] for b, p in files}
+    desc["paper-gb2-stage1"] = "the paper's gearbox (59/13 helical, 491.6 N m), the baseline"
+    lock = threading.Lock()
+    futures: dict[str, list] = {}
 
+    def publish() -> None:  # the section after every finished case, so a stopped run leaves its table
+        with lock:
+            write_section(SECTION, render(args, futures, desc))
+
+    if args.estimates_only is not None:
+        raw = json.loads(args.estimates_only.read_text())
+        for group, rows in raw.items():
+            futures[group] = [_Done(r) for r in rows]
+        for f in futures["new"]:
+            again = analysis_estimate(TREE, f.row["source"], work)
+            f.row.update({k: v for k, v in again.items() if k in ESTIMATE_FIELDS})
+        publish()
+        print(render(args, futures, desc))
+        return
+    with ThreadPoolExecutor(args.jobs) as pool:
+        futures["old"] = [pool.submit(analysis_case, args.main, c, args.main_cap)
+                          for c in cases[:1 + args.main_generated]]
+        futures["new"] = [pool.submit(analysis_case, TREE, c, args.cap) for c in cases]
+        futures["rig_new"] = [pool.submit(rig_curves, TREE, rig_file, args.cap)]
+        futures["rig_old"] = [pool.submit(rig_curves, args.main, rig_file, args.main_cap)]
+        for group in futures.values():
+            for f in group:
+                f.add_done_callback(lambda _: publish())
+    publish()
+    if args.raw is not None:
+        args.raw.write_text(json.dumps({k: [f.result() for f in v] for k, v in futures.items()}))
+    print(render(args, futures, desc))
+
+
+ESTIMATE_FIELDS = ("predicted_cpu_s", "estimate_cpu_s", "contact_loss_solves", "solves", "estimate_refuses",
+                   "estimate_message")
+
+
+class _Done:
+    """A finished case read back from a --raw file (the face of a done future)."""
+
+    def __init__(self, row) -> None:
+        self.row = row
+
+    def done(self) -> bool:
+        return True
+
+    def exception(self) -> None:
+        return None
+
+    def result(self):
+        return self.row
+
+
+def analysis_estimate(tree: Path, source: str, work: Path) -> dict:
+    """The estimate alone of one case (``_solver_case.py --estimate-only``), the gear file by name in ``work``."""
+    path = source if not source.endswith(".json") else str(work / Path(source).name)
+    _, code, out, err = run_timed([str(HERE / "_solver_case.py"), path, "--estimate-only"], tree, 60.0)
+    lines = out.strip().splitlines()
+    return json.loads(lines[0]) if code == 0 and lines else {}
+
+
+SECTION = "Light-load solver: Newton shooting, back-side contact, any gearbox (bench_solver.py)"
+
+
+def _done(group: list) -> list:
+    return [f.result() if f.done() and f.exception() is None else None for f in group]
+
+
+def render(args: argparse.Namespace, futures: dict[str, list], desc: dict[str, str]) -> str:
     def amps(row: dict) -> str:
         if "amplitudes" not in row:
             return row.get("error", "")
         a = row["amplitudes"]
         return "; ".join(f"h{k + 1} " + "/".join(f"{v:.3g}" for v in a[k]) for k in range(len(a)))
 
-    lines = [f"Command: `.venv/bin/python benchmarks/bench_solver.py --cap {args.cap:g} --main-cap {args.main_cap:g} "
-             f"--jobs {args.jobs}` (baseline: main's tree {args.main} in the same run; CPU seconds of each child "
-             f"process, user + system; cases stopped at {args.cap:g} s CPU, main's at {args.main_cap:g} s)", "",
+    new = _done(futures.get("new", []))
+    old = [r for r in _done(futures.get("old", [])) if r is not None]
+    rig_new = (_done(futures.get("rig_new", [])) or [None])[0]
+    rig_old = (_done(futures.get("rig_old", [])) or [None])[0]
+    finished = sum(r is not None for r in new)
+    lines = [f"Command: `nice -n 10 .venv/bin/python benchmarks/bench_solver.py --cap {args.cap:g} --main-cap "
+             f"{args.main_cap:g} --jobs {args.jobs}` (baseline: main's tree {args.main} in the same run; CPU seconds "
+             f"of each child process, user + system, and the build's own process time; cases stopped at {args.cap:g} s "
+             f"CPU, main's at {args.main_cap:g} s). "
+             + ("" if finished == len(new) else f"**In progress: {finished} of {len(new)} analysis curves done.**"), "",
              "### (a) The spur rig: `gearwatch twin curves --gear-file rig.json --depths-um 0,5,10,20 --torque-nm T`", "",
              "| torque | new CPU s | within 60 s | periodic | main CPU s | amplitudes at 0/5/10/20 um (m/s^2), new |",
              "|---|---|---|---|---|---|"]
-    for r_new, r_old in zip(rig_new, rig_old):
-        old_s = f"{r_old['cpu_s']:.1f}" + ("" if r_old["code"] == 0 else f" ({r_old.get('error', '')})")
-        lines.append(f"| {r_new['torque_nm']:g} N m | {r_new['cpu_s']:.1f} | "
-                     f"{'yes' if r_new['code'] == 0 and r_new['cpu_s'] <= BOUND_S else 'NO'} | {r_new.get('periodic')} | "
-                     f"{old_s} | {amps(r_new)} |")
-    lines += ["", "### (b) The 15-state analysis curve (15 depths x (9 torque nodes + 6 alternatives))", "",
-              f"Generated gearboxes: `benchmarks/gearbox_generator.py`, seed {SEED}.", "",
-              "| case | description | new CPU s | verdict | main CPU s |", "|---|---|---|---|---|"]
+    if rig_new is not None:
+        for r_new, r_old in zip(rig_new, rig_old or [None] * len(rig_new)):
+            old_s = "" if r_old is None else (f"{r_old['cpu_s']:.1f}" + ("" if r_old["code"] == 0 else f" ({r_old.get('error', '')})"))
+            lines.append(f"| {r_new['torque_nm']:g} N m | {r_new['cpu_s']:.1f} | "
+                         f"{'yes' if r_new['code'] == 0 and r_new['cpu_s'] <= BOUND_S else 'NO'} | {r_new.get('periodic')} | "
+                         f"{old_s} | {amps(r_new)} |")
+    else:
+        lines.append("| (not finished) | | | | | |")
+    lines += ["", "### (b) The 15-state analysis curve (15 depths x (9 torque nodes + 6 alternatives)), and the estimate at creation", "",
+              f"Generated gearboxes: `benchmarks/gearbox_generator.py`, seed {SEED}. \"predicted\": `twin.feasibility.estimate_build` "
+              "(its own CPU in brackets; a gearbox it puts over 60 s is refused at creation, 422); \"built\": the "
+              "analysis curve's own process time (whole child process in brackets).", "",
+              "| case | description | predicted CPU s | verdict at creation | built CPU s | build | main CPU s |",
+              "|---|---|---|---|---|---|---|"]
     old_by = {r["source"]: r for r in old}
-    desc = {str(p): b["description"] for b, p in files}
-    desc["paper-gb2-stage1"] = "the paper's gearbox (59/13 helical, 491.6 N m), the baseline"
     within = refused = over = 0
+    ratios = []
     for r in new:
+        if r is None:
+            continue
         name = Path(r["source"]).stem if r["source"].endswith(".json") else r["source"]
+        pred = r.get("predicted_cpu_s")
+        pred_s = "" if pred is None else f"{pred:.1f} ({r.get('estimate_cpu_s', 0):.2f})"
+        verdict = ("refused: " + r.get("estimate_message", "")) if r.get("estimate_refuses") else "accepted"
+        built_s = r.get("build_cpu_s")
         if r.get("ok"):
             ok = r["cpu_s"] <= BOUND_S
-            within += ok
-            over += not ok
-            verdict = f"built{'' if ok else ' — OVER 60 s'}"
+            build = f"built{'' if ok else ' — OVER 60 s'}"
         elif "refused" in r:
+            ok = False
+            build = f"not built: {r['refused']}"
+        else:
+            ok = False
+            build = f"NOT BUILT: {r.get('error', '')}"
+        if r.get("estimate_refuses"):
             refused += 1
-            verdict = f"would be refused: {r['refused']}"
+        elif ok:
+            within += 1
         else:
             over += 1
-            verdict = f"NOT BUILT: {r.get('error', '')}"
+        if pred is not None and r.get("ok"):
+            ratios.append(pred / r["cpu_s"])
+        built_txt = f"{built_s:.1f} ({r['cpu_s']:.1f})" if built_s is not None else f"> {r['cpu_s']:.1f}"
         o = old_by.get(r["source"])
         old_s = "" if o is None else (f"{o['cpu_s']:.1f}" if o.get("ok") else f"{o['cpu_s']:.1f} ({o.get('refused') or o.get('error')})")
-        lines.append(f"| {name} | {desc.get(r['source'], '')} | {r['cpu_s']:.1f} | {verdict} | {old_s} |")
-    lines += ["", f"- {within} of {len(new)} built within 60 s CPU, {refused} refused with a reason, {over} over the bound or not built."]
-    body = "\n".join(lines)
-    write_section("Light-load solver: Newton shooting, back-side contact, any gearbox (bench_solver.py)", body)
-    print(body)
+        lines.append(f"| {name} | {desc.get(r['source'], '')} | {pred_s} | {verdict} | {built_txt} | {build} | {old_s} |")
+    lines += ["", f"- Of {finished} cases: {within} accepted and built within 60 s CPU, {refused} refused at creation by "
+              f"the estimate, {over} accepted but over the bound or not built."]
+    if ratios:
+        lines.append(f"- Predicted / actual CPU of the built cases: {min(ratios):.2f} to {max(ratios):.2f} "
+                     f"(median {sorted(ratios)[len(ratios) // 2]:.2f}).")
+    return "\n".join(lines)
 
 
 if __name__ == "__main__":

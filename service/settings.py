@@ -26,7 +26,9 @@ class Settings(BaseSettings):
     ``GEARWATCH_MAX_CURVE_BUILDS``: twin curves built at once (503 with Retry-After beyond).
     ``GEARWATCH_CURVE_BUILD_TIMEOUT_S``: the seconds a twin-curve build may run (then it is stopped
     and fails, remembered); ``GEARWATCH_FEASIBILITY_BUDGET_S``: the seconds a new gearbox's dynamics
-    check may take (then the gearbox is refused, 422).
+    check may take (then the gearbox is refused, 422); ``GEARWATCH_CURVE_BUILD_BOUND_S``: the CPU
+    seconds a curve build is allowed by its estimate at creation (a gearbox estimated over it is
+    refused, 422, naming the torque range's lower end).
     ``GEARWATCH_HEADER_TIMEOUT_S``, ``GEARWATCH_BODY_TIMEOUT_S``, ``GEARWATCH_MIN_BODY_RATE_BPS``: how
     long ``gearwatch serve`` waits for a request's headers, between two chunks of its body, and the
     body rate it needs after the first 10 s; a connection past them is closed.
@@ -107,6 +109,9 @@ class Settings(BaseSettings):
     #: Seconds a twin-curve build may run (in a process of its own); past it the process is ended
     #: and the build fails with that reason, remembered until the asset changes or a rebuild.
     curve_build_timeout_s: float = Field(default=300.0, gt=0)
+    #: CPU seconds a twin-curve build is allowed by its estimate at creation
+    #: (twin.feasibility.estimate_build): a gearbox estimated over it is refused (422) at once.
+    curve_build_bound_s: float = Field(default=60.0, gt=0)
     #: Seconds the dynamics check of a new gearbox (the healthy mesh solved at the operating
     #: range's corners, in a process of its own) may take before the gearbox is refused.
     feasibility_budget_s: float = Field(default=30.0, gt=0)

@@ -404,10 +404,11 @@ class SteadyResponse:
 class _Model:
     """The equations of motion of one excitation, shared by the solvers: the RK4 step of the
     reference integrator, for one state (time marching) or for every step of a period at once
-    (the shooting residual and its Jacobian)."""
+    (the shooting residual and its Jacobian). ``tables``: the excitation's per-slice tables, shared
+    by the models of one excitation (they depend on it alone)."""
 
     def __init__(self, spec: DynamicsSpec, geom: MeshGeometry, pair: GearPair, op: OperatingPoint,
-                 exc: MeshExcitation, sensor: Sensor, periods: int = 1) -> None:
+                 exc: MeshExcitation, sensor: Sensor, periods: int = 1, tables: dict | None = None) -> None:
         if op.speed_rad_s <= 0:
             raise SpecError("speed_rpm", op.speed_rpm, "the dynamics needs a turning gear: speed > 0")
         self.exc, self.sensor = exc, sensor
@@ -422,8 +423,7 @@ class _Model:
         # an excitation may span several mesh periods (one tooth's cycle perturbed among them)
         self.h = periods / (self.f_mesh * self.steps)
         self.force_bt_n = float(self.sys.drive[6] * self.sys.mass[6])
-        self._tables: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
-        self._terms: tuple | None = None
+        self._shared: dict = {} if tables is None else tables
 
     def sums(self, rows: NDArray[np.intp], delta_n: NDArray[np.float64]) -> NDArray[np.float64]:
         return _sums(self.exc, self.k_path, self.backlash_m, rows, delta_n)
@@ -436,15 +436,16 @@ class _Model:
     def _parity_sums(self, parity: int, delta_n: NDArray[np.float64]) -> NDArray[np.float64]:
         """:func:`_sums` at every even (``parity`` 0) or odd (1) phase row, one approach per row, as
         one batched product of the active mask with the per-slice terms (the hot loop of Newton)."""
-        if self._terms is None:
+        if "terms" not in self._shared:
             exc = self.exc
             k = np.where(exc.stiffness_n > 0, exc.stiffness_n, 0.0)
             ke, s = k * exc.gap_n, exc.slide_sign
             terms = np.stack([k, ke, s * k, s * ke, s * k * exc.arm_driver, s * ke * exc.arm_driver,
                               s * k * exc.arm_driven, s * ke * exc.arm_driven], axis=-1)
             gap = np.where(k > 0, exc.gap_n, np.inf)  # a slice off the path never closes
-            self._terms = tuple((np.ascontiguousarray(terms[p::2]), np.ascontiguousarray(gap[p::2])) for p in (0, 1))
-        terms, gap = self._terms[parity]
+            self._shared["terms"] = tuple((np.ascontiguousarray(terms[p::2]), np.ascontiguousarray(gap[p::2]))
+                                          for p in (0, 1))
+        terms, gap = self._shared["terms"][parity]
         on = (gap < delta_n[:, None]).astype(float)
         out = np.matmul(on[:, None, :], terms)[:, 0, :].T.copy()
         sl = slice(parity, None, 2)
@@ -483,7 +484,7 @@ class _Model:
         """Per phase row, the slices' gaps in increasing order and the cumulative active-set sums
         (rows, slices + 1, 8): the drive-side sums of an approach delta are the row's sums up to
         the count of gaps below delta (what :func:`_sums` computes, for one state at a time)."""
-        if self._tables is None:
+        if "lookup" not in self._shared:
             exc = self.exc
             k = exc.stiffness_n
             gap = np.where(k > 0, exc.gap_n, np.inf)
@@ -496,8 +497,8 @@ class _Model:
                           s * kk * ee * rp], axis=-1)
             cum = np.zeros((k.shape[0], width + 1, 8))
             cum[:, 1:] = np.cumsum(q, axis=1)
-            self._tables = (pick(gap), cum)
-        return self._tables
+            self._shared["lookup"] = (pick(gap), cum)
+        return self._shared["lookup"]
 
     def flags(self, xs: NDArray[np.float64]) -> tuple[bool, bool]:
         """(contact loss, back contact) of the step states ``xs``: a slice of the path open on the
@@ -786,7 +787,8 @@ def steady_responses(
     guesses = list(initial) if initial is not None else [None] * len(points)
     if len(guesses) != len(points):
         raise SpecError("initial", len(guesses), f"must give one guess (or None) per point ({len(points)})")
-    models = [_Model(spec, geom, pair, op, exc, sensor or Sensor()) for spec, op in points]
+    tables: dict = {}
+    models = [_Model(spec, geom, pair, op, exc, sensor or Sensor(), tables=tables) for spec, op in points]
     linear: dict[tuple[DynamicsSpec, float], _LinearPeriod] = {}
     out: list[SteadyResponse | None] = [None] * len(points)
     pending: dict[float, list[tuple[int, NDArray[np.float64], str]]] = {}

@@ -19,6 +19,7 @@ from dsp.recording import Recording
 from dsp.wear import DEFAULT_THRESHOLDS_UM, STATE_MIN_PROBABILITY
 from dsp.wear import BaselineHarmonics, Calibration, CurveArrays, calibrate
 from twin.curves import CurveSettings, excitations_while_carrying, fingerprint, twin_curves, wear_states
+from twin.feasibility import BuildEstimate, estimate_build
 
 from service.errors import ServiceError
 from service.analysis.gearbox_description import train_options
@@ -187,6 +188,13 @@ def analysis_curve(ctx: TwinContext, cache_dir: Path | None, *,
         except OSError:
             Path(tmp).unlink(missing_ok=True)
     return arrays, key, False
+
+
+def build_estimate(ctx: TwinContext) -> BuildEstimate:
+    """The predicted CPU cost of :func:`analysis_curve` for ``ctx`` (its depths, torque axis and
+    parameter alternatives; :func:`twin.feasibility.estimate_build`), without building it."""
+    return estimate_build(ctx.geometry, ctx.pair, ctx.gearbox.lubricant, ctx.reference_op, curve_torques_nm(ctx),
+                          nominal_curve_torque(ctx), analysis_depths_um(ctx.wear_limit_um), len(PARAMETER_ALTERNATIVES))
 
 
 def baselines_of(baselines: list[Recording], options: AnalysisOptions) -> list[BaselineData]:

@@ -3,7 +3,9 @@ asset is created and when its operating range changes (:mod:`twin.feasibility`):
 twin cannot model is refused with a 422 naming the parameter and the bound, at once instead of
 after a curve build of minutes.
 
-The geometry and lubrication checks take well under a millisecond and run in the request. The
+The geometry and lubrication checks take well under a millisecond and run in the request, and so
+does the curve build's cost estimate (a fraction of a second, kept on disk): a build estimated past
+``GEARWATCH_CURVE_BUILD_BOUND_S`` CPU seconds is refused rather than run into the build timeout. The
 dynamics check (the healthy mesh's steady response at the range's four corners) runs in a process
 of its own under ``GEARWATCH_FEASIBILITY_BUDGET_S``: a response that does not settle can march for
 minutes, and a process can always be stopped. Its answer is kept on disk by a hash of its inputs.
@@ -21,10 +23,12 @@ from pathlib import Path
 
 from db.models import Asset
 from twin.curves import fingerprint
-from twin.feasibility import Check, CornerSolve, Feasibility, check_pair, corner_dynamics, range_corners
+from twin.feasibility import (BuildEstimate, Check, CornerSolve, Feasibility, build_cost_check, check_pair,
+                              corner_dynamics, range_corners)
 
 from service.analysis.gearbox_description import require_twin
-from service.curves.keys import asset_no_twin, curve_torque_range
+from service.analysis.pipeline import build_estimate
+from service.curves.keys import asset_context, asset_no_twin, curve_key_of, curve_torque_range
 from service.errors import InvalidInput
 from service.fleet.assets import asset_machine, operating_range_of
 from service.heavy import OverBudget, run_in_process
@@ -90,7 +94,29 @@ def check_asset(asset: Asset, settings: Settings) -> Feasibility:
         _keep(path, *solved)
     found = Feasibility(found.checks + solved[0], solved[1])
     _refuse(found)
+    found = Feasibility(found.checks + (_build_check(asset, settings, where),), found.corners)
+    _refuse(found)
     return found
+
+
+def _build_check(asset: Asset, settings: Settings, where: str) -> Check:
+    """The curve build's cost estimate at the asset's nominal speed against
+    ``GEARWATCH_CURVE_BUILD_BOUND_S`` (a fraction of a second; kept on disk by its inputs' hash)."""
+    ctx = asset_context(asset)
+    path = Path(settings.cache_dir) / f"build-estimate-{curve_key_of(ctx)[:32]}.json"
+    try:
+        estimate = BuildEstimate(**json.loads(path.read_text()))
+    except (OSError, ValueError, TypeError):
+        estimate = build_estimate(ctx)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".json")
+        try:
+            with os.fdopen(fd, "w") as fh:
+                json.dump(asdict(estimate), fh)
+            os.replace(tmp, path)
+        except OSError:
+            Path(tmp).unlink(missing_ok=True)
+    return build_cost_check(estimate, settings.curve_build_bound_s, where)
 
 
 def _refuse(found: Feasibility) -> None:

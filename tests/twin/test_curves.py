@@ -5,13 +5,15 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from twin.curves import CurveSettings, curve_grid, fingerprint, twin_curve, wear_states
+from twin.curves import CurveSettings, curve_grid, fingerprint, horizon_settings, twin_curve, wear_states
 from twin.dynamics import MeshExcitation, default_dynamics_spec, steady_response
 from twin.errors import SpecError
 from twin.geometry import mesh_geometry
 from twin.presets import preset
+from twin.spec import Gear, GearPair, Lubricant, OperatingPoint
 from twin.stiffness import StiffnessSettings, mesh_stiffness
 from twin.synthesis import SynthesisSpec, synthesize
+from twin.wear import WearSettings, simulate_wear
 
 HOURS = [0, 180, 360, 540, 720]
 
@@ -169,3 +171,22 @@ def test_synthesis_snr_and_errors(stage1) -> None:
         SynthesisSpec(duration_s=1.0, fs_hz=1000.0, seed=-1)
     with pytest.raises(SpecError, match="duration_s"):
         SynthesisSpec(duration_s=0.0, fs_hz=1000.0)
+
+
+def test_long_horizons_update_the_wear_less_often_at_the_same_depths() -> None:
+    """A depth-target run over a long horizon caps its update interval at a quarter of its grid
+    interval (horizon_settings) instead of 36 h: on the light-load spur rig (2.5 N m, 11520 h, a
+    coarse grid) its depth maps agree with the 36 h cap's within 1 % in depth and 0.5 % in shape
+    at every grid hour, with a quarter of the updates; horizons up to 2880 h are unchanged."""
+    pair = GearPair(Gear(32), Gear(80), 1.5e-3, 0.0, 12e-3)
+    geom = mesh_geometry(pair)
+    op = OperatingPoint.from_rpm(1800.0, 2.5)
+    coarse = WearSettings(profile_cells=10, width_cells=6)
+    assert horizon_settings(coarse, 2880.0) is coarse
+    hours = np.linspace(11520.0 / 20, 11520.0, 20)
+    fine = simulate_wear(geom, pair, op, Lubricant(), hours, coarse)
+    fast = simulate_wear(geom, pair, op, Lubricant(), hours, horizon_settings(coarse, 11520.0))
+    assert fast.updates * 4 <= fine.updates
+    for a, b in zip(fine.depth_m, fast.depth_m):
+        assert b.max() == pytest.approx(a.max(), rel=0.01)
+        assert np.abs(b / b.max() - a / a.max()).max() < 0.005

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 
 from twin.curves import CurveSettings, twin_curve, wear_states
-from twin.dynamics import MeshExcitation, default_backlash_m, default_dynamics_spec, steady_response, time_march
+from twin.dynamics import (MeshExcitation, default_backlash_m, default_dynamics_spec, steady_response,
+                           steady_responses, time_march)
 from twin.geometry import mesh_geometry
 from twin.presets import preset
 from twin.spec import Gear, GearPair, Lubricant, OperatingPoint
@@ -105,3 +106,21 @@ def test_back_flank_engages_at_a_tiny_load(rig) -> None:
         assert r.periodic is False and r.solver.startswith("time marching")
         assert np.all(np.isfinite(r.harmonics()))
     assert default_backlash_m(geom) == pytest.approx(2 / 3 * (0.06 + 0.0005 * 84 + 0.03 * 1.5) * 1e-3)
+
+
+def test_points_solved_together_answer_as_each_alone(rig) -> None:
+    """A 6 um worn flank of the rig at four loads and two specs, solved together (the linear solution
+    shared between loads, the marching of those that lose contact in one loop), gives each point's
+    own answer: the same solver path and harmonics within round-off."""
+    pair, geom, op, spec, excitation = rig
+    exc = excitation(6e-6)
+    other = spec.with_values({"mesh_damping_ratio": 0.1})
+    points = [(spec, replace(op, torque_nm=t)) for t in (2.0, 5.0, 20.0, 80.0)] + [(other, op)]
+    together = steady_responses(exc, geom, pair, points)
+    alone = [steady_response(exc, s, geom, pair, p) for s, p in points]
+    assert [r.solver for r in together] == [r.solver for r in alone]
+    assert any(r.solver.startswith("periodic (linear") for r in alone)  # the heavy loads stay in contact
+    assert any(not r.solver.startswith("periodic (linear") for r in alone)  # the light ones do not
+    for a, b in zip(together, alone):
+        np.testing.assert_allclose(a.harmonics(), b.harmonics(), rtol=1e-9)
+        assert a.periodic == b.periodic
