@@ -114,3 +114,21 @@ def test_a_gearbox_the_twin_cannot_model_is_refused_at_creation(client, keys, ge
     assert parameter in r.json()["detail"] and "must be" in r.json()["detail"]
     assert took < 2.0
     assert client.get("/api/v1/assets", headers=h(keys["read"])).json()["count"] == 0
+
+
+def test_a_gearbox_whose_curve_would_build_past_the_bound_is_refused_at_creation(client, keys, settings) -> None:
+    """The curve build's cost estimate runs at creation: over GEARWATCH_CURVE_BUILD_BOUND_S the asset
+    is refused with a 422 that names the torque range and the estimate, at once, and nothing is
+    stored; under it the same gearbox is accepted."""
+    settings.curve_build_bound_s = 0.5  # the paper's curve costs seconds: over this bound
+    t0 = time.perf_counter()
+    r = client.post("/api/v1/assets", json={"name": "costly", "preset": PRESET}, headers=h(keys["write"]))
+    took = time.perf_counter() - t0
+    assert r.status_code == 422, r.text
+    detail = r.json()["detail"]
+    assert "operating_range.torque_nm must be <= 0.5 s CPU" in detail and "estimated at" in detail
+    assert took < 10.0
+    assert client.get("/api/v1/assets", headers=h(keys["read"])).json()["count"] == 0
+    settings.curve_build_bound_s = 60.0
+    r = client.post("/api/v1/assets", json={"name": "costly", "preset": PRESET}, headers=h(keys["write"]))
+    assert r.status_code == 201, r.text
