@@ -331,7 +331,15 @@ def estimate_build(geom: MeshGeometry, pair: GearPair, lubricant: Lubricant, ref
 
 def build_cost_check(estimate: BuildEstimate, bound_s: float, where: str = "stage") -> Check:
     """The build-time check: refused when the estimate passes ``bound_s`` CPU seconds, naming the
-    torque range's lower end (a light load opens the worn contacts and the solves turn non-linear)."""
+    torque range's lower end (a light load opens the worn contacts and the solves turn non-linear),
+    or when the wear model reaches fewer than two of the curve's depths (no curve to fit a depth on)."""
+    if estimate.states < 2:
+        return Check("wear_reach_um", "operating_point.torque_nm", estimate.reach_um, "two wear states or more",
+                     "refuse", f"{where}: the wear model reaches only {estimate.reach_um:.3g} um in "
+                     f"{LONGEST_HORIZON_H:.0f} h at the nominal operating point, short of the twin curve's second "
+                     "depth: the flanks barely wear at this load (a thick oil film, lambda near full EHL), so no depth "
+                     "can be told from a record; a higher operating_point.torque_nm or a thinner film (lower "
+                     "lubricant.viscosity_pa_s, rougher flanks) gives a curve")
     ok = estimate.cpu_s <= bound_s
     hint = ("" if ok else
             f": {estimate.contact_loss_solves} of its {estimate.solves} periodic solves lose tooth contact (a worn gap "

@@ -154,7 +154,7 @@ def analysis_curve(ctx: TwinContext, cache_dir: Path | None, *,
     reason = REACH_REASON if len(states) == len(depths_um) else MODEL_REACH_REASON
     excs, worn_out = excitations_while_carrying(ctx.geometry, ctx.pair, ctx.reference_op, states, settings)
     if len(excs) < 2:
-        raise ServiceError(f"the twin's worn flanks stop carrying by {depths_um[1]:g} um ({worn_out}): no analysis curve")
+        raise ServiceError(f"the twin's worn flanks stop carrying by {depths_um[1]:g} um ({worn_out or MODEL_REACH_REASON}): no analysis curve")
     states = states[:len(excs)]
     reason = worn_out or reason
     spec = dynamics_spec(ctx)

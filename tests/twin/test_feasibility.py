@@ -7,11 +7,13 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 
+import numpy as np
 import pytest
 
-from twin.feasibility import check_pair, geometry_checks, range_corners
+from twin.feasibility import build_cost_check, check_pair, estimate_build, geometry_checks, range_corners
+from twin.geometry import mesh_geometry
 from twin.presets import preset
-from twin.spec import Gear, GearPair
+from twin.spec import Gear, GearPair, Lubricant, OperatingPoint
 
 
 def _pair(z1, z2, x1=None, x2=None, **kw):
@@ -80,3 +82,40 @@ def test_range_corners(speeds, torques, n) -> None:
     op = preset("paper-gb2-stage1").stage_operating_point(0)
     corners = range_corners(op, speeds, torques)
     assert len(corners) == n and all(c.bulk_temperature_k == op.bulk_temperature_k for c in corners)
+
+
+DEPTHS_UM = (0.0, 0.5, 1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 10.0, 12.0, 15.0, 20.0)
+
+
+def _rig_estimate(torque_nm: float):
+    pair = GearPair(Gear(32), Gear(80), 1.5e-3, 0.0, 12e-3)
+    op = OperatingPoint.from_rpm(1800.0, torque_nm)
+    torques = tuple(np.geomspace(torque_nm / 2, torque_nm * 1.5, 9))
+    return estimate_build(mesh_geometry(pair), pair, Lubricant(), op, torques, torque_nm, DEPTHS_UM, 6)
+
+
+def test_the_build_estimate_counts_the_solves_a_light_load_makes_non_linear() -> None:
+    """The rig at 5 N m loses tooth contact in most worn solves (deep wear against a static approach
+    of about a micrometre), at 50 N m in few: the estimate follows, is refused past the bound naming
+    the torque range (its own cost, a fraction of a second, is in bench_solver.py's section)."""
+    light, heavy = _rig_estimate(5.0), _rig_estimate(50.0)
+    assert light.states == heavy.states == len(DEPTHS_UM)
+    assert light.solves == heavy.solves == len(DEPTHS_UM) * 15
+    assert light.contact_loss_solves > 0.6 * light.solves > 3 * heavy.contact_loss_solves
+    assert light.cpu_s > heavy.cpu_s
+    assert light.first_linear_torque_nm is None and heavy.first_linear_torque_nm is not None
+    check = build_cost_check(light, bound_s=light.cpu_s / 2)
+    assert check.level == "refuse" and check.parameter == "operating_range.torque_nm"
+    assert "lose tooth contact" in check.message
+    assert build_cost_check(light, bound_s=light.cpu_s * 2).level == "ok"
+
+
+def test_a_pair_the_wear_model_barely_wears_is_refused_before_its_build() -> None:
+    """A large-module pair at 1.5 % of its rated load wears a fraction of the curve's second depth
+    in the wear model's longest horizon: no curve, so refused by the estimate, naming the load."""
+    pair = GearPair(Gear(22), Gear(107), 8e-3, math.radians(20.6), 87.4e-3)
+    op = OperatingPoint.from_rpm(2004.0, 98.6)
+    est = estimate_build(mesh_geometry(pair), pair, Lubricant(), op, (49.3, 98.6, 147.9), 98.6, DEPTHS_UM, 0)
+    assert est.states == 1 and est.reach_um < 0.5
+    check = build_cost_check(est, bound_s=60.0)
+    assert check.level == "refuse" and check.parameter == "operating_point.torque_nm"
