@@ -35,6 +35,10 @@ def main() -> None:
             print(json.dumps(out), flush=True)  # the estimate, should the build be stopped at the cap
         if "--estimate-only" in sys.argv:
             return
+        if "--skip-over" in sys.argv and out.get("predicted_cpu_s", 0.0) > float(sys.argv[sys.argv.index("--skip-over") + 1]):
+            out.update(ok=False, skipped=True, cpu_s=time.process_time() - t0)
+            print(json.dumps(out))
+            return
         t2 = time.process_time()
         curve, _, _ = analysis_curve(ctx, None)
         out["build_cpu_s"] = time.process_time() - t2

@@ -80,8 +80,9 @@ def rig_curves(tree: Path, gear_file: Path, cap_s: float) -> list[dict]:
     return rows
 
 
-def analysis_case(tree: Path, source: str, cap_s: float) -> dict:
-    cpu, code, out, err = run_timed([str(HERE / "_solver_case.py"), source], tree, cap_s)
+def analysis_case(tree: Path, source: str, cap_s: float, skip_over_s: float | None = None) -> dict:
+    extra = [] if skip_over_s is None else ["--skip-over", f"{skip_over_s:g}"]
+    cpu, code, out, err = run_timed([str(HERE / "_solver_case.py"), source, *extra], tree, cap_s)
     lines = out.strip().splitlines()
     if code == 0 and lines:
         row = json.loads(lines[-1])
@@ -102,6 +103,11 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--main-generated", type=int, default=0, help="generated gearboxes also run on main")
     parser.add_argument("--raw", type=Path, default=None, help="keep every case's row here (JSON)")
+    parser.add_argument("--skip-over", type=float, default=None,
+                        help="a case estimated over this many CPU seconds is refused at creation and not built")
+    parser.add_argument("--keep", type=Path, default=None,
+                        help="a --raw file of an earlier run of the same trees: its finished cases are taken as they are")
+    parser.add_argument("--no-main-rig", action="store_true", help="main's rig curves are not run")
     parser.add_argument("--estimates-only", type=Path, default=None,
                         help="a --raw file of an earlier run: only the estimates again (this tree), then the section")
     args = parser.parse_args()
@@ -134,15 +140,24 @@ def main() -> None:
         publish()
         print(render(args, futures, desc))
         return
+    kept = json.loads(args.keep.read_text()) if args.keep is not None else {}
+    kept_by = {(g, Path(r["source"]).name): r for g, rows in kept.items() for r in rows if isinstance(r, dict)}
+
+    def case(group: str, tree: Path, c: str, cap: float, skip: float | None = None):
+        row = kept_by.get((group, Path(c).name))
+        if row is not None:
+            return _Done({**row, "source": c})
+        return pool.submit(analysis_case, tree, c, cap, skip)
+
     with ThreadPoolExecutor(args.jobs) as pool:
-        futures["old"] = [pool.submit(analysis_case, args.main, c, args.main_cap)
-                          for c in cases[:1 + args.main_generated]]
-        futures["new"] = [pool.submit(analysis_case, TREE, c, args.cap) for c in cases]
+        futures["old"] = [case("old", args.main, c, args.main_cap) for c in cases[:1 + args.main_generated]]
+        futures["new"] = [case("new", TREE, c, args.cap, args.skip_over) for c in cases]
         futures["rig_new"] = [pool.submit(rig_curves, TREE, rig_file, args.cap)]
-        futures["rig_old"] = [pool.submit(rig_curves, args.main, rig_file, args.main_cap)]
+        futures["rig_old"] = [] if args.no_main_rig else [pool.submit(rig_curves, args.main, rig_file, args.main_cap)]
         for group in futures.values():
             for f in group:
-                f.add_done_callback(lambda _: publish())
+                if not isinstance(f, _Done):
+                    f.add_done_callback(lambda _: publish())
     publish()
     if args.raw is not None:
         args.raw.write_text(json.dumps({k: [f.result() for f in v] for k, v in futures.items()}))
@@ -196,8 +211,10 @@ def render(args: argparse.Namespace, futures: dict[str, list], desc: dict[str, s
     rig_new = (_done(futures.get("rig_new", [])) or [None])[0]
     rig_old = (_done(futures.get("rig_old", [])) or [None])[0]
     finished = sum(r is not None for r in new)
+    flags = (("" if args.skip_over is None else f" --skip-over {args.skip_over:g}")
+             + (" --no-main-rig" if args.no_main_rig else "") + ("" if args.keep is None else " --keep RAW"))
     lines = [f"Command: `nice -n 10 .venv/bin/python benchmarks/bench_solver.py --cap {args.cap:g} --main-cap "
-             f"{args.main_cap:g} --jobs {args.jobs}` (baseline: main's tree {args.main} in the same run; CPU seconds "
+             f"{args.main_cap:g} --jobs {args.jobs}{flags}` (baseline: main's tree {args.main} in the same run; CPU seconds "
              f"of each child process, user + system, and the build's own process time; cases stopped at {args.cap:g} s "
              f"CPU, main's at {args.main_cap:g} s). "
              + ("" if finished == len(new) else f"**In progress: {finished} of {len(new)} analysis curves done.**"), "",
@@ -229,7 +246,10 @@ def render(args: argparse.Namespace, futures: dict[str, list], desc: dict[str, s
         pred_s = "" if pred is None else f"{pred:.1f} ({r.get('estimate_cpu_s', 0):.2f})"
         verdict = ("refused: " + r.get("estimate_message", "")) if r.get("estimate_refuses") else "accepted"
         built_s = r.get("build_cpu_s")
-        if r.get("ok"):
+        if r.get("skipped"):
+            ok = False
+            build = f"not built (estimated over {args.skip_over:g} s: refused at creation)"
+        elif r.get("ok"):
             ok = r["cpu_s"] <= BOUND_S
             build = f"built{'' if ok else ' — OVER 60 s'}"
         elif "refused" in r:
@@ -246,7 +266,8 @@ def render(args: argparse.Namespace, futures: dict[str, list], desc: dict[str, s
             over += 1
         if pred is not None and r.get("ok"):
             ratios.append(pred / r["cpu_s"])
-        built_txt = f"{built_s:.1f} ({r['cpu_s']:.1f})" if built_s is not None else f"> {r['cpu_s']:.1f}"
+        built_txt = (f"{built_s:.1f} ({r['cpu_s']:.1f})" if built_s is not None else
+                     "" if r.get("skipped") else f"> {r['cpu_s']:.1f}")
         o = old_by.get(r["source"])
         old_s = "" if o is None else (f"{o['cpu_s']:.1f}" if o.get("ok") else f"{o['cpu_s']:.1f} ({o.get('refused') or o.get('error')})")
         lines.append(f"| {name} | {desc.get(r['source'], '')} | {pred_s} | {verdict} | {built_txt} | {build} | {old_s} |")

@@ -248,7 +248,10 @@ def check_pair(pair: GearPair, lubricant: Lubricant, reference_op: OperatingPoin
 WEAR_UPDATE_S_PER_ELEMENT = 1.1e-7
 WORN_STIFFNESS_S = 0.35
 LINEAR_SOLVE_S = 0.03
-CONTACT_LOSS_SOLVE_S = 1.0
+CONTACT_LOSS_SOLVE_S = 0.3
+#: the time marching of a wear state where some solve loses contact (its points march together,
+#: at most 24 mesh periods)
+MARCH_STATE_S = 1.0
 #: A worn state opens contacts (its solve is non-linear) where its deepest wear exceeds this many
 #: static approaches of the healthy mesh at the torque (the rig's Newton-against-marching table:
 #: contact lost from 2-3 um at 0.65-1.3 um of approach).
@@ -293,8 +296,9 @@ def estimate_build(geom: MeshGeometry, pair: GearPair, lubricant: Lubricant, ref
     ``reference_op``; a curve at each of ``torques_nm`` and ``alternatives`` more at the nominal):
     a coarse wear run to the longest horizon gives the reach and the hours the depths need, the
     healthy static approach at each torque which states open contacts (the depth against
-    :data:`CONTACT_LOSS_DEPTH_PER_APPROACH` approaches); the parts are counted and priced at the
-    constants above. A fraction of a second."""
+    :data:`CONTACT_LOSS_DEPTH_PER_APPROACH` approaches; a state losing contact at any torque
+    marches once for all its points); the parts are counted and priced at the constants above. A
+    fraction of a second."""
     from twin.curves import horizon_settings
     from twin.wear import WearSettings, simulate_wear
 
@@ -323,7 +327,9 @@ def estimate_build(geom: MeshGeometry, pair: GearPair, lubricant: Lubricant, ref
 
     lossy = sum(opens(t) for t in torques_nm) + alternatives * opens(nominal_torque_nm)
     solves = len(reached) * (len(torques_nm) + alternatives)
-    dynamics_s = lossy * CONTACT_LOSS_SOLVE_S + (solves - lossy) * LINEAR_SOLVE_S
+    marching_states = max([opens(t) for t in torques_nm] + [opens(nominal_torque_nm) if alternatives else 0])
+    dynamics_s = (lossy * CONTACT_LOSS_SOLVE_S + marching_states * MARCH_STATE_S
+                  + (solves - lossy) * LINEAR_SOLVE_S)
     linear = [t for t in sorted(torques_nm) if opens(t) == 0]
     return BuildEstimate(wear_s + stiffness_s + dynamics_s, wear_s, stiffness_s, dynamics_s, len(reached),
                          reach_m * 1e6, solves, lossy, updates, linear[0] if linear else None)
