@@ -152,8 +152,10 @@ def main() -> None:
     with ThreadPoolExecutor(args.jobs) as pool:
         futures["old"] = [case("old", args.main, c, args.main_cap) for c in cases[:1 + args.main_generated]]
         futures["new"] = [case("new", TREE, c, args.cap, args.skip_over) for c in cases]
-        futures["rig_new"] = [pool.submit(rig_curves, TREE, rig_file, args.cap)]
-        futures["rig_old"] = [] if args.no_main_rig else [pool.submit(rig_curves, args.main, rig_file, args.main_cap)]
+        futures["rig_new"] = ([_Done(kept["rig_new"][0])] if kept.get("rig_new") else
+                              [pool.submit(rig_curves, TREE, rig_file, args.cap)])
+        futures["rig_old"] = ([_Done(kept["rig_old"][0])] if kept.get("rig_old") else
+                              [] if args.no_main_rig else [pool.submit(rig_curves, args.main, rig_file, args.main_cap)])
         for group in futures.values():
             for f in group:
                 if not isinstance(f, _Done):
