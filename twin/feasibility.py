@@ -252,6 +252,11 @@ CONTACT_LOSS_SOLVE_S = 0.3
 #: the time marching of a wear state where some solve loses contact (its points march together,
 #: at most 24 mesh periods)
 MARCH_STATE_S = 1.0
+#: A helical mesh's contact lines cross the worn band obliquely: a slice that opens is a small
+#: share of the line in contact, the active set changes little and Newton converges in a few
+#: iterations; its contact-losing solves cost this share of a spur mesh's (the built helical cases
+#: of bench_solver.py).
+HELICAL_CONTACT_LOSS_FACTOR = 0.3
 #: A worn state opens contacts (its solve is non-linear) where its deepest wear exceeds this many
 #: static approaches of the healthy mesh at the torque (the rig's Newton-against-marching table:
 #: contact lost from 2-3 um at 0.65-1.3 um of approach).
@@ -328,7 +333,8 @@ def estimate_build(geom: MeshGeometry, pair: GearPair, lubricant: Lubricant, ref
     lossy = sum(opens(t) for t in torques_nm) + alternatives * opens(nominal_torque_nm)
     solves = len(reached) * (len(torques_nm) + alternatives)
     marching_states = max([opens(t) for t in torques_nm] + [opens(nominal_torque_nm) if alternatives else 0])
-    dynamics_s = (lossy * CONTACT_LOSS_SOLVE_S + marching_states * MARCH_STATE_S
+    per_loss = CONTACT_LOSS_SOLVE_S * (HELICAL_CONTACT_LOSS_FACTOR if geom.overlap_ratio > 0 else 1.0)
+    dynamics_s = (lossy * per_loss + marching_states * MARCH_STATE_S
                   + (solves - lossy) * LINEAR_SOLVE_S)
     linear = [t for t in sorted(torques_nm) if opens(t) == 0]
     return BuildEstimate(wear_s + stiffness_s + dynamics_s, wear_s, stiffness_s, dynamics_s, len(reached),
