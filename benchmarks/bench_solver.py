@@ -238,6 +238,7 @@ def render(args: argparse.Namespace, futures: dict[str, list], desc: dict[str, s
               "| case | description | predicted CPU s | verdict at creation | built CPU s | build | main CPU s |",
               "|---|---|---|---|---|---|---|"]
     old_by = {r["source"]: r for r in old}
+    by_name = {Path(k).name: v for k, v in desc.items()}
     within = refused = over = 0
     ratios = []
     for r in new:
@@ -272,7 +273,7 @@ def render(args: argparse.Namespace, futures: dict[str, list], desc: dict[str, s
                      "" if r.get("skipped") else f"> {r['cpu_s']:.1f}")
         o = old_by.get(r["source"])
         old_s = "" if o is None else (f"{o['cpu_s']:.1f}" if o.get("ok") else f"{o['cpu_s']:.1f} ({o.get('refused') or o.get('error')})")
-        lines.append(f"| {name} | {desc.get(r['source'], '')} | {pred_s} | {verdict} | {built_txt} | {build} | {old_s} |")
+        lines.append(f"| {name} | {desc.get(r['source']) or by_name.get(Path(r['source']).name, '')} | {pred_s} | {verdict} | {built_txt} | {build} | {old_s} |")
     lines += ["", f"- Of {finished} cases: {within} accepted and built within 60 s CPU, {refused} refused at creation by "
               f"the estimate, {over} accepted but over the bound or not built."]
     if ratios:
