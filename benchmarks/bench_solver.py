@@ -214,7 +214,8 @@ def render(args: argparse.Namespace, futures: dict[str, list], desc: dict[str, s
     rig_old = (_done(futures.get("rig_old", [])) or [None])[0]
     finished = sum(r is not None for r in new)
     flags = (("" if args.skip_over is None else f" --skip-over {args.skip_over:g}")
-             + (" --no-main-rig" if args.no_main_rig else "") + ("" if args.keep is None else " --keep RAW"))
+             + (" --no-main-rig" if args.no_main_rig else "") + ("" if args.keep is None else " --keep RAW")
+             + ("" if args.estimates_only is None else " --estimates-only RAW"))
     lines = [f"Command: `nice -n 10 .venv/bin/python benchmarks/bench_solver.py --cap {args.cap:g} --main-cap "
              f"{args.main_cap:g} --jobs {args.jobs}{flags}` (baseline: main's tree {args.main} in the same run; CPU seconds "
              f"of each child process, user + system, and the build's own process time; cases stopped at {args.cap:g} s "
