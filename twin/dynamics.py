@@ -37,7 +37,8 @@ stiffness, expressed along the normal; bearing damping c = 2 zeta sqrt(k m) per 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields, replace
+from collections.abc import Sequence
+from dataclasses import dataclass, field, fields, replace
 from typing import ClassVar, Literal
 
 import numpy as np
@@ -53,6 +54,7 @@ COORDINATES: tuple[str, ...] = ("driver_y", "driver_z", "driver_x", "driven_y", 
 TRANSLATIONS: tuple[str, ...] = COORDINATES[:6]
 WearCoupling = Literal["paper", "full"]
 WEAR_COUPLINGS: tuple[str, ...] = ("paper", "full")
+SolverMethod = Literal["periodic", "time-marching"]
 #: Normal backlash of a spec made without a geometry, m (the AGMA 2002 minimum of a 74 mm, m 2 pair).
 DEFAULT_BACKLASH_M = 105e-6
 
@@ -190,6 +192,11 @@ class MeshExcitation:
     arm_driver: NDArray[np.float64]
     arm_driven: NDArray[np.float64]
     coupling: WearCoupling = "full"
+    #: per phase row, the active-set sums of :func:`_sums` with every slice of the path in contact
+    #: on the drive side (8, rows), and the widest gap of those slices (-inf on a row without any):
+    #: the linear system that every load shares, computed once per excitation
+    full_contact_sums: NDArray[np.float64] = field(init=False, repr=False, compare=False)
+    widest_gap_n: NDArray[np.float64] = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         shape = self.stiffness_n.shape
@@ -202,6 +209,14 @@ class MeshExcitation:
             raise SpecError("stiffness_n/gap_n", "negative", "stiffness and gaps must be >= 0")
         if self.coupling not in WEAR_COUPLINGS:
             raise SpecError("wear_coupling", self.coupling, f"must be one of {WEAR_COUPLINGS}")
+        on = self.stiffness_n > 0
+        k = np.where(on, self.stiffness_n, 0.0)
+        ke, sk = k * self.gap_n, self.slide_sign * k
+        ske = sk * self.gap_n
+        sums = np.stack([k.sum(1), ke.sum(1), sk.sum(1), ske.sum(1), (sk * self.arm_driver).sum(1),
+                         (ske * self.arm_driver).sum(1), (sk * self.arm_driven).sum(1), (ske * self.arm_driven).sum(1)])
+        object.__setattr__(self, "full_contact_sums", sums)
+        object.__setattr__(self, "widest_gap_n", np.where(on, self.gap_n, -np.inf).max(axis=1))
 
     @property
     def path_stiffness_n(self) -> NDArray[np.float64]:
@@ -389,10 +404,11 @@ class SteadyResponse:
 class _Model:
     """The equations of motion of one excitation, shared by the solvers: the RK4 step of the
     reference integrator, for one state (time marching) or for every step of a period at once
-    (the shooting residual and its Jacobian)."""
+    (the shooting residual and its Jacobian). ``tables``: the excitation's per-slice tables, shared
+    by the models of one excitation (they depend on it alone)."""
 
     def __init__(self, spec: DynamicsSpec, geom: MeshGeometry, pair: GearPair, op: OperatingPoint,
-                 exc: MeshExcitation, sensor: Sensor, periods: int = 1) -> None:
+                 exc: MeshExcitation, sensor: Sensor, periods: int = 1, tables: dict | None = None) -> None:
         if op.speed_rad_s <= 0:
             raise SpecError("speed_rpm", op.speed_rpm, "the dynamics needs a turning gear: speed > 0")
         self.exc, self.sensor = exc, sensor
@@ -406,8 +422,8 @@ class _Model:
         self.steps = self.samples // 2
         # an excitation may span several mesh periods (one tooth's cycle perturbed among them)
         self.h = periods / (self.f_mesh * self.steps)
-        self._tables: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None
-        self._terms: tuple | None = None
+        self.force_bt_n = float(self.sys.drive[6] * self.sys.mass[6])
+        self._shared: dict = {} if tables is None else tables
 
     def sums(self, rows: NDArray[np.intp], delta_n: NDArray[np.float64]) -> NDArray[np.float64]:
         return _sums(self.exc, self.k_path, self.backlash_m, rows, delta_n)
@@ -420,15 +436,16 @@ class _Model:
     def _parity_sums(self, parity: int, delta_n: NDArray[np.float64]) -> NDArray[np.float64]:
         """:func:`_sums` at every even (``parity`` 0) or odd (1) phase row, one approach per row, as
         one batched product of the active mask with the per-slice terms (the hot loop of Newton)."""
-        if self._terms is None:
+        if "terms" not in self._shared:
             exc = self.exc
             k = np.where(exc.stiffness_n > 0, exc.stiffness_n, 0.0)
             ke, s = k * exc.gap_n, exc.slide_sign
             terms = np.stack([k, ke, s * k, s * ke, s * k * exc.arm_driver, s * ke * exc.arm_driver,
                               s * k * exc.arm_driven, s * ke * exc.arm_driven], axis=-1)
             gap = np.where(k > 0, exc.gap_n, np.inf)  # a slice off the path never closes
-            self._terms = tuple((np.ascontiguousarray(terms[p::2]), np.ascontiguousarray(gap[p::2])) for p in (0, 1))
-        terms, gap = self._terms[parity]
+            self._shared["terms"] = tuple((np.ascontiguousarray(terms[p::2]), np.ascontiguousarray(gap[p::2]))
+                                          for p in (0, 1))
+        terms, gap = self._shared["terms"][parity]
         on = (gap < delta_n[:, None]).astype(float)
         out = np.matmul(on[:, None, :], terms)[:, 0, :].T.copy()
         sl = slice(parity, None, 2)
@@ -467,7 +484,7 @@ class _Model:
         """Per phase row, the slices' gaps in increasing order and the cumulative active-set sums
         (rows, slices + 1, 8): the drive-side sums of an approach delta are the row's sums up to
         the count of gaps below delta (what :func:`_sums` computes, for one state at a time)."""
-        if self._tables is None:
+        if "lookup" not in self._shared:
             exc = self.exc
             k = exc.stiffness_n
             gap = np.where(k > 0, exc.gap_n, np.inf)
@@ -480,39 +497,8 @@ class _Model:
                           s * kk * ee * rp], axis=-1)
             cum = np.zeros((k.shape[0], width + 1, 8))
             cum[:, 1:] = np.cumsum(q, axis=1)
-            self._tables = (pick(gap), cum)
-        return self._tables
-
-    def stepper(self):
-        """The RK4 step of one state (time marching), x -> x', at step ``i`` of the period."""
-        gaps, cum = self._lookup()
-        sys_, h, samples = self.sys, self.h, self.samples
-        g, mu, bl, kp = sys_.g, sys_.mu, self.backlash_m, self.k_path
-        kbm, cbm = sys_.k_bearing / sys_.mass, sys_.c_bearing / sys_.mass
-        forces = np.stack([sys_.b_normal, mu * sys_.b_friction, mu * sys_.b_moment_driver,
-                           mu * sys_.b_moment_driven], axis=1)
-        cpk = sys_.damping_per_stiffness
-
-        def field(x: NDArray[np.float64], r: int) -> NDArray[np.float64]:
-            q, v = x[:7], x[7:]
-            dn = float(g @ q)
-            s = cum[r, np.searchsorted(gaps[r], dn)]
-            ka, ke = s[0], s[1]
-            if dn < -bl:
-                ka, ke = ka + kp[r], ke - kp[r] * bl
-            w = dn + cpk[r] * float(g @ v)
-            coeff = np.array([ka * w - ke, s[2] * w - s[3], s[4] * w - s[5], s[6] * w - s[7]])
-            return np.concatenate([v, sys_.drive - kbm * q - cbm * v + forces @ coeff])
-
-        def step(x: NDArray[np.float64], i: int) -> NDArray[np.float64]:
-            r = 2 * i
-            k1 = field(x, r)
-            k2 = field(x + 0.5 * h * k1, r + 1)
-            k3 = field(x + 0.5 * h * k2, r + 1)
-            k4 = field(x + h * k3, (r + 2) % samples)
-            return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-
-        return step
+            self._shared["lookup"] = (pick(gap), cum)
+        return self._shared["lookup"]
 
     def flags(self, xs: NDArray[np.float64]) -> tuple[bool, bool]:
         """(contact loss, back contact) of the step states ``xs``: a slice of the path open on the
@@ -522,10 +508,12 @@ class _Model:
         return lost, bool(np.any(delta < -self.backlash_m))
 
     def response(self, states: NDArray[np.float64], solver: str, periods: int, *, periodic: bool = True,
-                 floquet: float = math.nan) -> SteadyResponse:
+                 floquet: float = math.nan, full_contact: bool = False) -> SteadyResponse:
+        """The response at the step states; ``full_contact``: every slice of the path is known to be
+        in contact on the drive side at every step (the active-set sums are the excitation's own)."""
         rows = np.arange(0, self.samples, 2)
         delta_n = states[:, :7] @ self.sys.g
-        sums = self.sums(rows, delta_n)
+        sums = self.exc.full_contact_sums[:, rows] if full_contact else self.sums(rows, delta_n)
         a, b = _matrices(self.sys, sums, rows)
         deriv = np.einsum("nij,nj->ni", a, states) + b
         q, v, acc = states[:, :7].T, states[:, 7:].T, deriv[:, 7:].T
@@ -540,37 +528,121 @@ class _Model:
         return SteadyResponse(t, q, v, acc, force, sensor, self.sensor, self.f_mesh, solver, lost, periods, back,
                               periodic, floquet)
 
-    def linear_orbit(self) -> NDArray[np.float64]:
-        """The periodic orbit with every slice in contact on the drive side (the linear system with
-        mesh-periodic coefficients): (I - Phi) x0 = q_total of the product of the affine RK4 maps."""
-        a, b = self.matrices_at(np.full(self.samples, np.inf))
-        p, q = _rk4_maps(a, b, self.h)
+
+
+def _stepper(models: list[_Model]):
+    """The RK4 step of time marching for ``models`` (one excitation and step, each its own spec and
+    load) at once: states (m, 14) -> next states at step ``i`` of the period. The active-set sums
+    come from the excitation's sorted gaps (:meth:`_Model._lookup`), one search per state."""
+    first = models[0]
+    gaps, cum = first._lookup()
+    h, samples, kp, g = first.h, first.samples, first.k_path, first.sys.g
+    if any(m.exc is not first.exc or m.h != h for m in models):
+        raise SpecError("models", len(models), "must share one excitation and one step to march together")
+    bl = np.array([m.backlash_m for m in models])
+    kbm = np.stack([m.sys.k_bearing / m.sys.mass for m in models])
+    cbm = np.stack([m.sys.c_bearing / m.sys.mass for m in models])
+    drive = np.stack([m.sys.drive for m in models])
+    forces = np.stack([np.stack([m.sys.b_normal, m.sys.mu * m.sys.b_friction, m.sys.mu * m.sys.b_moment_driver,
+                                 m.sys.mu * m.sys.b_moment_driven], axis=1) for m in models])  # (m, 7, 4)
+    cpk = np.stack([m.sys.damping_per_stiffness for m in models], axis=1)  # (rows, m)
+
+    def field(x: NDArray[np.float64], r: int) -> NDArray[np.float64]:
+        q, v = x[:, :7], x[:, 7:]
+        dn = q @ g
+        s = cum[r, np.searchsorted(gaps[r], dn)]  # (m, 8)
+        back = dn < -bl
+        ka = s[:, 0] + np.where(back, kp[r], 0.0)
+        ke = s[:, 1] - np.where(back, kp[r] * bl, 0.0)
+        w = dn + cpk[r] * (v @ g)
+        coeff = np.stack([ka * w - ke, s[:, 2] * w - s[:, 3], s[:, 4] * w - s[:, 5], s[:, 6] * w - s[:, 7]], axis=1)
+        acc = drive - kbm * q - cbm * v + np.einsum("mjk,mk->mj", forces, coeff)
+        return np.concatenate([v, acc], axis=1)
+
+    def step(x: NDArray[np.float64], i: int) -> NDArray[np.float64]:
+        r = 2 * i
+        k1 = field(x, r)
+        k2 = field(x + 0.5 * h * k1, r + 1)
+        k3 = field(x + 0.5 * h * k2, r + 1)
+        k4 = field(x + h * k3, (r + 2) % samples)
+        return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+    return step
+
+
+@dataclass(frozen=True, slots=True)
+class _LinearPeriod:
+    """The periodic orbits of the linear system with every slice of the path in contact on the drive
+    side (mesh-periodic coefficients) for one excitation, spec and speed, at any load.
+
+    The system matrix A(t) does not depend on the transmitted force F_bt; the forcing is the worn
+    gap's term plus F_bt / m_e on the transmission error. The RK4 step maps x_{n+1} = P_n x_n + q_n
+    are affine, so the orbit (the fixed point of their product, (I - Phi) x_0 = c) and the RK4 stage
+    states are the gap's orbit plus F_bt times the unit force's: one monodromy serves every torque.
+    ``stage_dn`` holds the normal approaches at the four RK4 stages of every step (4, steps, 2: gap,
+    unit force) and ``stage_gap`` the widest gap on each stage's phase row (4, steps)."""
+
+    orbits: NDArray[np.float64]  # (steps, 14, 2)
+    stage_dn: NDArray[np.float64]
+    stage_gap: NDArray[np.float64]
+    floquet: float
+
+    @classmethod
+    def of(cls, model: _Model) -> _LinearPeriod:
+        rows = np.arange(model.samples + 1) % model.samples
+        a, b = _matrices(model.sys, model.exc.full_contact_sums[:, rows], rows)
+        b_unit = np.zeros_like(b)
+        b_unit[:, 13] = 1.0 / model.sys.mass[6]
+        forcing = np.stack([b - model.force_bt_n * b_unit, b_unit], axis=-1)  # (rows, 14, 2)
+        h = model.h
+        p, q = _rk4_maps(a, forcing, h)
         phi, acc = _compose(p, q)
         try:
             x0 = np.linalg.solve(np.eye(14) - phi, acc)
         except np.linalg.LinAlgError:
             raise TwinError("periodic solver: the one-period map is singular (an undamped resonance?)") from None
-        return _orbit(p, q, x0)
+        xs = _orbit(p, q, x0)
+        a0, ah = a[0:-1:2], a[1::2]
+        b0, bh = forcing[0:-1:2], forcing[1::2]
+        k1 = a0 @ xs + b0
+        k2 = ah @ (xs + 0.5 * h * k1) + bh
+        k3 = ah @ (xs + 0.5 * h * k2) + bh
+        stages = np.stack([xs, xs + 0.5 * h * k1, xs + 0.5 * h * k2, xs + h * k3])  # (4, steps, 14, 2)
+        dn = np.einsum("j,snjm->snm", model.sys.g, stages[:, :, :7])
+        widest = model.exc.widest_gap_n
+        stage_rows = np.stack([rows[0:-1:2], rows[1::2], rows[1::2], rows[2::2]])
+        return cls(xs, dn, widest[stage_rows], float(np.max(np.abs(np.linalg.eigvals(phi)))))
+
+    def orbit(self, force_bt_n: float) -> NDArray[np.float64]:
+        """The step states (steps, 14) of the linear orbit at transmitted force ``force_bt_n``."""
+        return self.orbits[..., 0] + force_bt_n * self.orbits[..., 1]
+
+    def exact(self, force_bt_n: float) -> bool:
+        """Whether every RK4 stage of that orbit keeps every slice in contact on the drive side: the
+        nonlinear one-period map then is the linear one there, and the orbit is its fixed point."""
+        dn = self.stage_dn[..., 0] + force_bt_n * self.stage_dn[..., 1]
+        return bool(np.all(dn > self.stage_gap))
 
 
 def _rk4_maps(a: NDArray[np.float64], b: NDArray[np.float64], h: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Affine one-step maps x_{n+1} = P_n x_n + q_n of classical RK4 for x' = A(t) x + b(t).
 
-    ``a``/``b`` hold the 2N+1 stage samples (t_n, t_n + h/2, t_{n+1}) of N steps, even rows at steps.
+    ``a``/``b`` hold the 2N+1 stage samples (t_n, t_n + h/2, t_{n+1}) of N steps, even rows at steps;
+    ``b`` (rows, 14, m) holds m forcings at once; q has shape (N, 14, m).
     """
     a0, ah, a1 = a[0:-1:2], a[1::2], a[2::2]
     b0, bh, b1 = b[0:-1:2], b[1::2], b[2::2]
     eye = np.eye(a.shape[-1])
     k1, c1 = a0, b0
-    k2, c2 = ah @ (eye + 0.5 * h * k1), np.einsum("nij,nj->ni", ah, 0.5 * h * c1) + bh
-    k3, c3 = ah @ (eye + 0.5 * h * k2), np.einsum("nij,nj->ni", ah, 0.5 * h * c2) + bh
-    k4, c4 = a1 @ (eye + h * k3), np.einsum("nij,nj->ni", a1, h * c3) + b1
+    k2, c2 = ah @ (eye + 0.5 * h * k1), ah @ (0.5 * h * c1) + bh
+    k3, c3 = ah @ (eye + 0.5 * h * k2), ah @ (0.5 * h * c2) + bh
+    k4, c4 = a1 @ (eye + h * k3), a1 @ (h * c3) + b1
     return eye + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), h / 6 * (c1 + 2 * c2 + 2 * c3 + c4)
 
 
 def _compose(p: NDArray[np.float64], q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """The one-period map x_N = Phi x_0 + c of the step maps x_{n+1} = P_n x_n + q_n."""
-    phi, acc = np.eye(p.shape[-1]), np.zeros(p.shape[-1])
+    phi, acc = np.eye(p.shape[-1]), np.zeros(q.shape[1:])
     for pn, qn in zip(p, q):
         phi = pn @ phi
         acc = pn @ acc + qn
@@ -579,7 +651,7 @@ def _compose(p: NDArray[np.float64], q: NDArray[np.float64]) -> tuple[NDArray[np
 
 def _orbit(p: NDArray[np.float64], q: NDArray[np.float64], x0: NDArray[np.float64]) -> NDArray[np.float64]:
     """States x_0..x_{N-1} of x_{n+1} = P_n x_n + q_n from x_0."""
-    xs = np.empty((p.shape[0], x0.size))
+    xs = np.empty((p.shape[0], *x0.shape))
     x = x0
     for n in range(p.shape[0]):
         xs[n] = x
@@ -691,25 +763,73 @@ def steady_response(
         if isinstance(value, bool) or not isinstance(value, int) or value < 1:
             raise SpecError(name, value, "must be an integer >= 1")
     model = _Model(spec, geom, pair, op, exc, sensor or Sensor(), periods)
-    start, origin = model.linear_orbit(), "the linear solution"
-    if initial is not None:
-        guess = np.asarray(initial, dtype=float)
-        if guess.shape != start.shape or not np.all(np.isfinite(guess)):
-            raise SpecError("initial", guess.shape, f"must be finite step states of shape {start.shape}")
-        shot = _newton(model, start, 0, tolerance)  # the linear solution may be exact: one evaluation
-        if not shot.converged:
-            start, origin = guess, "the nearby response"
-    if initial is None or not shot.converged:
-        shot = _newton(model, start, max_iterations, tolerance)
-    if shot.converged and shot.floquet < 1.0:
-        solver = ("periodic (linear shooting)" if shot.iterations == 0
-                  else f"periodic (Newton shooting, {shot.iterations} iterations)")
-        return model.response(shot.states, solver, 1, floquet=shot.floquet)
-    why = (f"Newton from {origin}: Floquet multiplier {shot.floquet:.3g} > 1" if shot.converged
-           else f"Newton from {origin} did not converge")
+    done, x0, why = _shoot(model, _LinearPeriod.of(model), initial, max_iterations, tolerance)
+    if done is not None:
+        return done
     if periods > 1:
         raise TwinError(f"periodic solver: no stable periodic response over {periods} mesh periods ({why})")
-    return _settle(model, start[0], settle_periods, average_periods, why, max_iterations, tolerance)
+    return _settle([model], [x0], settle_periods, average_periods, [why], max_iterations, tolerance)[0]
+
+
+def steady_responses(
+    exc: MeshExcitation,
+    geom: MeshGeometry,
+    pair: GearPair,
+    points: Sequence[tuple[DynamicsSpec, OperatingPoint]],
+    sensor: Sensor | None = None,
+    *,
+    initial: Sequence[NDArray[np.float64] | None] | None = None,
+) -> list[SteadyResponse]:
+    """:func:`steady_response` (default settings) of one excitation at each (spec, operating point) of
+    ``points`` (``initial``: one guess or None per point). The points of one spec and speed share
+    the linear periodic solution (:class:`_LinearPeriod`: the load only scales its forcing), and
+    those that need time marching march together, one RK4 loop for all of them."""
+    guesses = list(initial) if initial is not None else [None] * len(points)
+    if len(guesses) != len(points):
+        raise SpecError("initial", len(guesses), f"must give one guess (or None) per point ({len(points)})")
+    tables: dict = {}
+    models = [_Model(spec, geom, pair, op, exc, sensor or Sensor(), tables=tables) for spec, op in points]
+    linear: dict[tuple[DynamicsSpec, float], _LinearPeriod] = {}
+    out: list[SteadyResponse | None] = [None] * len(points)
+    pending: dict[float, list[tuple[int, NDArray[np.float64], str]]] = {}
+    for i, ((spec, op), model, guess) in enumerate(zip(points, models, guesses)):
+        key = (spec, op.speed_rad_s)
+        if key not in linear:
+            linear[key] = _LinearPeriod.of(model)
+        out[i], x0, why = _shoot(model, linear[key], guess, 8, 1e-9)
+        if out[i] is None:
+            pending.setdefault(model.h, []).append((i, x0, why))
+    for group in pending.values():
+        settled = _settle([models[i] for i, _, _ in group], [x0 for _, x0, _ in group], 24, 12,
+                          [why for _, _, why in group], 8, 1e-9)
+        for (i, _, _), r in zip(group, settled):
+            out[i] = r
+    return out  # type: ignore[return-value]
+
+
+def _shoot(model: _Model, lin: _LinearPeriod, initial: NDArray[np.float64] | None, max_iterations: int,
+           tolerance: float) -> tuple[SteadyResponse | None, NDArray[np.float64], str]:
+    """Steps 1-3 of :func:`steady_response` from the model's linear periodic solution ``lin``: the
+    stable period-1 response, or None with the state time marching starts from and why."""
+    start, origin = lin.orbit(model.force_bt_n), "the linear solution"
+    if lin.exact(model.force_bt_n):  # no slice changes state: the linear orbit is the answer (0 iterations)
+        shot = _Shooting(start, True, 0, lin.floquet)
+    else:
+        if initial is not None:
+            guess = np.asarray(initial, dtype=float)
+            if guess.shape != start.shape or not np.all(np.isfinite(guess)):
+                raise SpecError("initial", guess.shape, f"must be finite step states of shape {start.shape}")
+            start, origin = guess, "the nearby response"
+        shot = _newton(model, start, max_iterations, tolerance)
+    if shot.converged and shot.floquet < 1.0:
+        if shot.iterations == 0:
+            return (model.response(shot.states, "periodic (linear shooting)", 1, floquet=shot.floquet,
+                                   full_contact=lin.exact(model.force_bt_n)), start[0], "")
+        return (model.response(shot.states, f"periodic (Newton shooting, {shot.iterations} iterations)", 1,
+                               floquet=shot.floquet), start[0], "")
+    why = (f"Newton from {origin}: Floquet multiplier {shot.floquet:.3g} > 1" if shot.converged
+           else f"Newton from {origin} did not converge")
+    return None, start[0], why
 
 
 #: Mesh periods of time marching after which Newton is restarted from the marched period.
@@ -718,30 +838,43 @@ NEWTON_RESTARTS = (4, 12)
 RESTART_ITERATIONS = 4
 
 
-def _settle(model: _Model, x0: NDArray[np.float64], settle_periods: int, average_periods: int, why: str,
-            max_iterations: int, tolerance: float) -> SteadyResponse:
-    """Time marching from ``x0`` for at most ``settle_periods`` mesh periods (see steady_response)."""
-    march = _march(model, x0.copy())
-    history: list[NDArray[np.float64]] = []
+def _settle(models: list[_Model], x0s: list[NDArray[np.float64]], settle_periods: int, average_periods: int,
+            whys: list[str], max_iterations: int, tolerance: float) -> list[SteadyResponse]:
+    """Time marching of each model from its ``x0`` for at most ``settle_periods`` mesh periods (see
+    steady_response), the models marched together (one excitation and step): a model's answer is
+    taken at the period it settles or its Newton restart converges; the others march on."""
+    march = _march(models, np.stack(x0s))
+    history: list[list[NDArray[np.float64]]] = [[] for _ in models]
+    out: list[SteadyResponse | None] = [None] * len(models)
     for period in range(1, settle_periods + 1):
-        xs = next(march)
-        history.append(xs)
-        scale = np.max(np.abs(xs), axis=0) + 1e-300
-        for k in range(1, min(8, period - 1) + 1):
-            if np.max(np.abs(history[-1][0] - history[-1 - k][0]) / scale) < 1e-7:
-                cycle = history[-1 - k:-1]
-                if k == 1:
-                    return model.response(cycle[0], f"time marching (period-1 after {period} periods; {why})",
-                                          period)
-                return _average(model, cycle, f"time marching (period-{k} after {period} periods; {why})")
-        if period in NEWTON_RESTARTS:
-            shot = _newton(model, xs, min(max_iterations, RESTART_ITERATIONS), tolerance)
-            if shot.converged and shot.floquet < 1.0:
-                return model.response(shot.states, f"periodic (Newton shooting after {period} marched periods; "
-                                      f"{why})", period, floquet=shot.floquet)
-    count = min(average_periods, len(history))
-    return _average(model, history[-count:], f"time marching (not periodic within {settle_periods} periods, "
-                    f"averaged over the last {count}; {why})")
+        batch = next(march)
+        for j, (model, why) in enumerate(zip(models, whys)):
+            if out[j] is not None:
+                continue
+            xs = batch[j]
+            hist = history[j]
+            hist.append(xs)
+            scale = np.max(np.abs(xs), axis=0) + 1e-300
+            for k in range(1, min(8, period - 1) + 1):
+                if np.max(np.abs(hist[-1][0] - hist[-1 - k][0]) / scale) < 1e-7:
+                    cycle = hist[-1 - k:-1]
+                    out[j] = (model.response(cycle[0], f"time marching (period-1 after {period} periods; {why})", period)
+                              if k == 1 else
+                              _average(model, cycle, f"time marching (period-{k} after {period} periods; {why})"))
+                    break
+            if out[j] is None and period in NEWTON_RESTARTS:
+                shot = _newton(model, xs, min(max_iterations, RESTART_ITERATIONS), tolerance)
+                if shot.converged and shot.floquet < 1.0:
+                    out[j] = model.response(shot.states, f"periodic (Newton shooting after {period} marched periods; "
+                                            f"{why})", period, floquet=shot.floquet)
+        if all(r is not None for r in out):
+            break
+    for j, (model, why) in enumerate(zip(models, whys)):
+        if out[j] is None:
+            count = min(average_periods, len(history[j]))
+            out[j] = _average(model, history[j][-count:], f"time marching (not periodic within {settle_periods} "
+                              f"periods, averaged over the last {count}; {why})")
+    return out  # type: ignore[return-value]
 
 
 def _average(model: _Model, cycle: list[NDArray[np.float64]], solver: str) -> SteadyResponse:
@@ -755,13 +888,14 @@ def _average(model: _Model, cycle: list[NDArray[np.float64]], solver: str) -> St
                    back_contact=any(p.back_contact for p in parts))
 
 
-def _march(model: _Model, x: NDArray[np.float64]):
-    """Fixed-step RK4, one mesh period per iteration: yields the states at the period's steps."""
-    step, n = model.stepper(), model.steps
+def _march(models: list[_Model], x: NDArray[np.float64]):
+    """Fixed-step RK4 of the models together from states ``x`` (m, 14), one mesh period per
+    iteration: yields the states at the period's steps (m, steps, 14)."""
+    step, n = _stepper(models), models[0].steps
     while True:
-        xs = np.empty((n, 14))
+        xs = np.empty((x.shape[0], n, 14))
         for i in range(n):
-            xs[i] = x
+            xs[:, i] = x
             x = step(x, i)
         yield xs
 
@@ -781,8 +915,8 @@ def transient(exc: MeshExcitation, spec: DynamicsSpec, geom: MeshGeometry, pair:
     if isinstance(periods, bool) or not isinstance(periods, int) or not 1 <= periods <= 100_000:
         raise SpecError("periods", periods, "must be an integer in [1, 100000]")
     model = _Model(spec, geom, pair, op, exc, Sensor())
-    march = _march(model, np.zeros(14) if initial is None else np.asarray(initial, dtype=float).copy())
-    states = np.concatenate([next(march) for _ in range(periods)])
+    march = _march([model], (np.zeros(14) if initial is None else np.asarray(initial, dtype=float))[None].copy())
+    states = np.concatenate([next(march)[0] for _ in range(periods)])
     return TransientResponse(np.arange(states.shape[0]) * model.h, states)
 
 
@@ -805,10 +939,10 @@ def time_march(
     (relative) from one mesh period to the next; returns the last period (``periodic`` True: it
     settled to a period-1 response within the tolerance)."""
     model = _Model(spec, geom, pair, op, exc, sensor or Sensor())
-    march = _march(model, np.zeros(14) if initial is None else np.asarray(initial, dtype=float).copy())
+    march = _march([model], (np.zeros(14) if initial is None else np.asarray(initial, dtype=float))[None].copy())
     previous = None
     for period in range(1, max_periods + 1):
-        resp = model.response(next(march), "time marching (RK4)", period)
+        resp = model.response(next(march)[0], "time marching (RK4)", period)
         amps = resp.harmonics(count=harmonics)
         if previous is not None and period >= min_periods:
             if np.max(np.abs(amps - previous) / np.maximum(np.abs(amps), 1e-300)) < tolerance:

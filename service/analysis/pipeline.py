@@ -18,8 +18,9 @@ from dsp.analysis import SPEED_TOLERANCE_PCT, Analysis, AnalysisOptions, Baselin
 from dsp.recording import Recording
 from dsp.wear import DEFAULT_THRESHOLDS_UM, STATE_MIN_PROBABILITY
 from dsp.wear import BaselineHarmonics, Calibration, CurveArrays, calibrate
-from twin.curves import CurveSettings, excitations_while_carrying, fingerprint, twin_curve, wear_states
+from twin.curves import CurveSettings, excitations_while_carrying, fingerprint, twin_curves, wear_states
 from twin.dynamics import Sensor
+from twin.feasibility import BuildEstimate, estimate_build
 from twin.sensors import DEFAULT_POSITION, position_label
 
 from service.errors import ServiceError
@@ -169,7 +170,7 @@ def analysis_curve(ctx: TwinContext, cache_dir: Path | None, *,
     reason = REACH_REASON if len(states) == len(depths_um) else MODEL_REACH_REASON
     excs, worn_out = excitations_while_carrying(ctx.geometry, ctx.pair, ctx.reference_op, states, settings)
     if len(excs) < 2:
-        raise ServiceError(f"the twin's worn flanks stop carrying by {depths_um[1]:g} um ({worn_out}): no analysis curve")
+        raise ServiceError(f"the twin's worn flanks stop carrying by {depths_um[1]:g} um ({worn_out or MODEL_REACH_REASON}): no analysis curve")
     states = states[:len(excs)]
     reason = worn_out or reason
     spec = dynamics_spec(ctx)
@@ -178,21 +179,22 @@ def analysis_curve(ctx: TwinContext, cache_dir: Path | None, *,
     nominal_torque = nominal_curve_torque(ctx)
 
     sensors = ctx.positions or (Sensor(),)
-
-    def curve_with(s, torque_nm: float):
-        # every position from the same solves: the further ones are read off the response's coordinates
-        return twin_curve(ctx.geometry, ctx.pair, replace(ctx.op, torque_nm=torque_nm), ctx.gearbox.lubricant, states,
-                          s, sensors[0], settings=settings, reference_op=ctx.reference_op, excitation=excs,
-                          more_sensors=sensors[1:])
+    params = spec.parameters()
+    alt_specs = [spec.with_values({k: params[k]["value"] * f for k, f in alt.items()}) for alt in PARAMETER_ALTERNATIVES]
+    nominal_op = replace(ctx.op, torque_nm=nominal_torque)
+    # one solve per wear state for every torque and alternative: they share the linear periodic
+    # solution where only the load differs, and march together where contact is lost; every
+    # position from the same solves (the further ones read off the response's coordinates)
+    curves = twin_curves(ctx.geometry, ctx.pair, [(spec, replace(ctx.op, torque_nm=t)) for t in torques]
+                         + [(s, nominal_op) for s in alt_specs], ctx.gearbox.lubricant, states, sensors[0],
+                         settings=settings, reference_op=ctx.reference_op, excitation=excs, more_sensors=sensors[1:])
+    by_torque = dict(zip(torques, curves))
+    nominal = by_torque[nominal_torque]  # a node: the context's torque, or an end of the axis
+    alternative_curves = curves[len(torques):]
 
     def at_position(c, i: int) -> np.ndarray:
         return c.amplitudes_m_s2 if i == 0 else c.more_amplitudes_m_s2[i - 1]
 
-    by_torque = {t: curve_with(spec, t) for t in torques}
-    nominal = by_torque[nominal_torque]  # a node: the context's torque, or an end of the axis
-    params = spec.parameters()
-    alternative_curves = [curve_with(spec.with_values({k: params[k]["value"] * f for k, f in alt.items()}), nominal_torque)
-                          for alt in PARAMETER_ALTERNATIVES]
     # the states' depths are the asked ones up to the wear map's scaling round-off
     per_position = [CurveArrays(np.round(nominal.wear_depth_um, 9), nominal.hours, at_position(nominal, i),
                                 np.stack([at_position(a, i) for a in alternative_curves]), alternative_labels(),
@@ -210,6 +212,13 @@ def analysis_curve(ctx: TwinContext, cache_dir: Path | None, *,
         except OSError:
             Path(tmp).unlink(missing_ok=True)
     return arrays, key, False
+
+
+def build_estimate(ctx: TwinContext) -> BuildEstimate:
+    """The predicted CPU cost of :func:`analysis_curve` for ``ctx`` (its depths, torque axis and
+    parameter alternatives; :func:`twin.feasibility.estimate_build`), without building it."""
+    return estimate_build(ctx.geometry, ctx.pair, ctx.gearbox.lubricant, ctx.reference_op, curve_torques_nm(ctx),
+                          nominal_curve_torque(ctx), analysis_depths_um(ctx.wear_limit_um), len(PARAMETER_ALTERNATIVES))
 
 
 def baselines_of(baselines: list[Recording], options: AnalysisOptions) -> list[BaselineData]:
