@@ -17,8 +17,10 @@ Two steps after the speed search (:mod:`dsp.speedsearch`) has given the speed an
 from __future__ import annotations
 
 import math
+from typing import Callable
 
 import numpy as np
+import scipy.fft
 from numpy.typing import NDArray
 from scipy.fft import next_fast_len
 
@@ -32,40 +34,41 @@ ZOOM = 0.015
 BAND_ORDERS = 0.45
 
 
-def short_time_speed(x: NDArray[np.float64], fs_hz: float, coarse: NDArray[np.float64], orders: list[float],
-                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Window centre times (s) and speeds (Hz) from the lines at ``orders``; ``coarse`` is the
-    coarse speed at every sample."""
+def short_time_speed(x: NDArray[np.float64], fs_hz: float, coarse_hz: Callable[[NDArray[np.float64]], NDArray[np.float64]],
+                     orders: list[float]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Window centre times (s) and speeds (Hz) from the lines at ``orders``; ``coarse_hz`` gives the
+    coarse speed (Hz) at given times (s)."""
     n = 1 << max(9, int(round(math.log2(WINDOW_S * fs_hz))))
     hop = n // 2
     if x.size < 2 * n or not orders:
         return np.empty(0), np.empty(0)
     starts = np.arange(0, x.size - n + 1, hop)
-    frames = np.lib.stride_tricks.sliding_window_view(x, n)[::hop]  # a view: no copy of the windows
-    win = np.hanning(n)
-    spec = np.fft.rfft(frames * win, axis=1)
-    # each window's mean is taken out in the spectrum, at the bins read only: the transform of
-    # (x - mean) w is X_w - mean W
-    mean, win_spec = frames.mean(axis=1), np.fft.rfft(win)
-    df = fs_hz / n
     centres = starts + n // 2
-    f_coarse = coarse[centres]
+    f_coarse = np.asarray(coarse_hz(centres / fs_hz), dtype=float)
+    df = fs_hz / n
     rel = np.linspace(-ZOOM, ZOOM, 121)
     o = np.asarray(orders, dtype=float)
     # bins of every (window, candidate, line); the power interpolated linearly between bins
     pos = (f_coarse[:, None, None] * (1 + rel)[None, :, None] * o[None, None, :]) / df
-    ok = pos < spec.shape[1] - 2
+    ok = pos < n // 2 - 1
     pos = np.where(ok, pos, 0.0)
     i = pos.astype(np.int64)
     w = pos - i
-    rows = np.arange(spec.shape[0])[:, None, None]
-    centred = mean[:, None, None]
-
-    def power(j: NDArray[np.int64]) -> NDArray[np.float64]:
-        return np.abs(spec[rows, j] - centred * win_spec[j]) ** 2
-
+    # only the bins up to the highest one read are kept (the lines sit well below Nyquist); single
+    # precision: the power is compared between neighbouring bins of one line, far above its rounding
+    top = int(i.max()) + 2
+    frames = np.lib.stride_tricks.sliding_window_view(x, n)[::hop]  # a view: no copy of the windows
+    win = np.hanning(n)
+    windowed = frames.astype(np.float32)
+    windowed *= win.astype(np.float32)
+    spec = scipy.fft.rfft(windowed, axis=1)[:, :top]
+    # each window's mean is taken out in the spectrum, at the bins read only: the transform of
+    # (x - mean) w is X_w - mean W
+    spec -= (frames.mean(axis=1)[:, None] * np.fft.rfft(win)[None, :top]).astype(np.complex64)
+    power = (spec.real ** 2 + spec.imag ** 2).astype(np.float64)
+    rows = np.arange(power.shape[0])[:, None, None]
     # each line normalised by its own level in the window, so the strongest does not decide alone
-    p = (power(i) * (1 - w) + power(i + 1) * w) * ok
+    p = (power[rows, i] * (1 - w) + power[rows, i + 1] * w) * ok
     p /= np.maximum(p.max(axis=1, keepdims=True), 1e-300)
     score = p.sum(axis=2)
     best = np.clip(np.argmax(score, axis=1), 1, rel.size - 2)

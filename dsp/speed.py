@@ -149,9 +149,8 @@ def speed_from_vibration(x: NDArray[np.float64], fs_hz: float, kinematics: Kinem
     search = search_speed(x, fs_hz, kin, window_hz=window_hz)
     duration = x.size / fs_hz
     warnings: list[str] = []
-    coarse = search.speed_at(np.arange(x.size) / fs_hz)
     lines = sorted(((lvl, o) for o, lvl in search.line_levels.items() if lvl >= TRACK_LINE_DB), reverse=True)
-    t_s, f_s = short_time_speed(x, fs_hz, coarse, [o for _, o in lines[:TRACK_LINES]])
+    t_s, f_s = short_time_speed(x, fs_hz, search.speed_at, [o for _, o in lines[:TRACK_LINES]])
     if t_s.size >= 4:
         knot_t, knot_rev = angle_from_speeds(t_s, f_s, duration, fs_hz)
     else:

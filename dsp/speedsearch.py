@@ -36,6 +36,7 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+import scipy.fft
 from numpy.typing import NDArray
 from scipy.ndimage import maximum_filter1d
 
@@ -154,13 +155,17 @@ def _segment_spectra(x: NDArray[np.float64], fs_hz: float) -> tuple[NDArray[np.f
     hop = nfft // 2
     starts = np.arange(0, n - nfft + 1, hop)
     frames = np.lib.stride_tricks.sliding_window_view(x, nfft)[::hop]  # a view: no copy of the windows
-    centred = frames - frames.mean(axis=1, keepdims=True)
-    centred *= np.hanning(nfft)
-    power = np.abs(np.fft.rfft(centred, axis=1)) ** 2  # all windows in one transform
+    # single precision: the line strengths are levels over a floor 6-20 dB below them, far above
+    # its 1e-7 rounding; the one copy of the windows and their transform then cost half
+    centred = frames.astype(np.float32)
+    centred -= frames.mean(axis=1, keepdims=True).astype(np.float32)
+    centred *= np.hanning(nfft).astype(np.float32)
+    spec = scipy.fft.rfft(centred, axis=1)  # all windows in one transform
+    power = spec.real ** 2 + spec.imag ** 2
     spectra, times = [], []
     first = 0
     for g in np.array_split(starts, min(6, starts.size)):
-        spectra.append(np.sqrt(power[first:first + g.size].sum(axis=0) / g.size))
+        spectra.append(np.sqrt(power[first:first + g.size].sum(axis=0, dtype=np.float64) / g.size))
         times.append((g[0] + g[-1] + nfft) / 2 / fs_hz)
         first += g.size
     return np.array(spectra), fs_hz / nfft, np.array(times)
