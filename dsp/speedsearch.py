@@ -461,7 +461,7 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
             return False
         if new.size > count // 4:  # a record without a clear comb: every candidate, in long runs
             new = np.setdiff1d(np.arange(count), at)
-        (t, sh, _), r = ramps.best(new)
+        (t, sh), r = ramps.best(new, kinds=2)  # the ceiling is the coarse walk's alone
         t = t - _multiple_penalty(coarse_shaft, RAMP_STRIDE, new, np.nan_to_num(sh, nan=-np.inf), count)
         order = np.argsort(np.concatenate([at, new]), kind="stable")
         at = np.concatenate([at, new])[order]
@@ -539,7 +539,9 @@ class _Ramps:
     """The segments' scores summed along log-speed ramps (shifts of tau x ramp / LOG_STEP cells):
     per candidate asked for, the best ramp's mean score and that ramp, for each kind of score
     stacked in ``per_segment`` (kinds x segments x candidates; each kind takes its own best ramp).
-    A shift beyond the candidate range reads -inf: that ramp does not count there."""
+    A shift beyond the candidate range reads -inf: that ramp does not count there. The sums are
+    single precision: a score is a sum of a few hundred line strengths of 6 dB steps, and ramps
+    of the same shifts add the same numbers in the same order (a tie stays a tie)."""
 
     #: Ramps compared at once (one gather of the shifted scores per block).
     BLOCK = 16
@@ -557,53 +559,55 @@ class _Ramps:
         self.pad = int(np.abs(self.shifts).max())
         m = RAMP_STRIDE
         length = -(-(count + 2 * self.pad) // m) * m
-        padded = np.full((kinds, segments, length), -np.inf)
+        padded = np.full((kinds, segments, length), -np.inf, dtype=np.float32)
         padded[:, :, self.pad:self.pad + count] = per_segment
         # stored phase by phase (every RAMP_STRIDE-th cell together): the walk of every stride's
-        # candidate then reads contiguous runs
+        # candidate then reads contiguous runs; and as they are, for the gathers of scattered ones
         self.phase = length // m
         self.flat = np.ascontiguousarray(padded.reshape(kinds, segments, self.phase, m).swapaxes(2, 3)).reshape(kinds, -1)
+        self.natural = padded.reshape(kinds, -1)
         self.origin = np.arange(segments) * length
         self.segments, self.kinds = segments, kinds
 
-    def _sums(self, at: NDArray[np.int64], shifts: NDArray[np.int64]) -> NDArray[np.float64]:
+    def _sums(self, at: NDArray[np.int64], shifts: NDArray[np.int64], kinds: int) -> NDArray[np.float32]:
         """(kinds x ramps x at) the segments' scores of candidates ``at`` summed along the ramps of
-        ``shifts`` (ramps x segments). Long runs of one stride phase are contiguous in storage and
-        summed slice by slice; the other candidates gathered."""
+        ``shifts`` (ramps x segments), for the first ``kinds`` kinds. Long runs of one stride phase
+        are contiguous in storage and summed slice by slice; the other candidates gathered."""
         m = RAMP_STRIDE
         e = self.pad + shifts
-        out = np.empty((self.kinds, shifts.shape[0], at.size))
+        out = np.empty((kinds, shifts.shape[0], at.size), dtype=np.float32)
         order = np.lexsort((at // m, at % m))  # by phase, then stride
         phase, stride = at[order] % m, at[order] // m
         runs = np.split(np.arange(at.size), np.flatnonzero((np.diff(phase) != 0) | (np.diff(stride) != 1)) + 1)
         scattered = []
+        flat = self.flat[:kinds]
         for run in runs:
             if run.size < self.RUN:
                 scattered.append(order[run])
                 continue
             p, size = int(phase[run[0]]), run.size
             start = self.origin + ((e + p) % m) * self.phase + (e + p) // m + int(stride[run[0]])
-            acc = np.zeros((self.kinds, shifts.shape[0], size))
+            acc = np.zeros((kinds, shifts.shape[0], size), dtype=np.float32)
             for r, row in enumerate(start):
                 for a in row:
-                    acc[:, r] += self.flat[:, a:a + size]
+                    acc[:, r] += flat[:, a:a + size]
             out[:, :, order[run]] = acc
         if scattered:
             rest = np.concatenate(scattered)
-            pos = e[:, :, None] + at[rest][None, None, :]
-            out[:, :, rest] = np.take(self.flat, self.origin[None, :, None] + (pos % m) * self.phase + pos // m,
-                                      axis=1).sum(axis=2)
+            pos = (self.origin[None, :] + e)[:, :, None] + at[rest][None, None, :]
+            out[:, :, rest] = np.take(self.natural[:kinds], pos, axis=1).sum(axis=2)
         return out
 
-    def best(self, at: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """(kinds x at.size) best mean scores (NaN where no ramp stays in range), and the first
-        kind's best ramp (at.size)."""
-        best = np.full((self.kinds, at.size), -np.inf)
+    def best(self, at: NDArray[np.int64], kinds: int | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(kinds x at.size) best mean scores (NaN where no ramp stays in range) of the first
+        ``kinds`` kinds (all by default), and the first kind's best ramp (at.size)."""
+        kinds = self.kinds if kinds is None else kinds
+        best = np.full((kinds, at.size), -np.inf)
         best_ramp = np.zeros(at.size)
         for b in range(0, self.ramps.size, self.BLOCK):
             shifts, ramps = self.shifts[b:b + self.BLOCK], self.ramps[b:b + self.BLOCK]
             # (kinds, ramps, at): the mean over the segments per ramp
-            mean = self._sums(at, shifts) / self.segments
+            mean = self._sums(at, shifts, kinds).astype(np.float64) / self.segments
             top = mean.max(axis=1)
             better = top > best + 1e-12
             # the first (smallest |ramp|) of the block within rounding of its best
