@@ -271,15 +271,15 @@ class _Grid:
         # the chance level and spread of the strength at a random frequency (bins, not log cells:
         # the predicted lines of a comb are evenly spread in frequency): the null of every group
         band = s[:, int(f0 / df):int(f1 / df) + 1]
-        self.chance = np.nanmean(band, axis=1)[:, None]
-        self.spread = np.maximum(np.nanstd(band, axis=1), 1e-3)[:, None]
+        self.chance = np.nanmean(band, axis=1)[:, None].astype(np.float32)
+        self.spread = np.maximum(np.nanstd(band, axis=1), 1e-3)[:, None].astype(np.float32)
 
 
 def _fill(grid: _Grid, orders: NDArray[np.float64], u0: float,
           count: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Per segment, the sum of the line strengths at ``orders`` x each candidate (segments x
-    count), and how many of them were not masked (count)."""
-    acc, n = np.zeros((grid.filled.shape[0], count), dtype=np.float32), np.zeros(count)
+    count), and how many of them were not masked (count); single precision (counts stay exact)."""
+    acc, n = np.zeros((grid.filled.shape[0], count), dtype=np.float32), np.zeros(count, dtype=np.float32)
     cells = grid.present.size
     for o in orders:
         d = int(round((u0 + math.log(o) - math.log(grid.f0)) / LOG_STEP))
@@ -291,19 +291,26 @@ def _fill(grid: _Grid, orders: NDArray[np.float64], u0: float,
     return acc, n
 
 
-def _mean(acc: NDArray[np.float64], n: NDArray[np.float64]) -> NDArray[np.float64]:
+def _mean(acc: NDArray[np.float32], n: NDArray[np.float32]) -> NDArray[np.float32]:
     """The mean strength of the counted points (0 where none counts: a masked point adds nothing,
     so the sum is 0 there too)."""
-    return acc / np.maximum(n, 1)
+    return acc * (1 / np.maximum(n, 1))
 
 
-def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np.float64]:
+def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np.float32]:
     """sqrt(n) ((F + F_weakest class) / 2 - max(F_between, chance)) of one group of n points
-    (module docstring), in units of each segment's line-strength spread: segments x count."""
+    (module docstring), in units of each segment's line-strength spread: segments x count. (Where
+    no point counts, n = 0, F = 0 and so is the evidence.)"""
     k = np.arange(1, g.harmonics + 1)
     moduli = (2, 3) if g.harmonics >= 3 else (2,) if g.harmonics == 2 else ()
     classes = [(m, r) for m in moduli for r in range(m)]
-    sums = {c: _fill(grid, g.base * k[k % c[0] == c[1]], u0, count) for c in classes}
+    if moduli == (2, 3):
+        # the classes mod 2 and mod 3 joined from those mod 6: every line is added once, not twice
+        six = [_fill(grid, g.base * k[k % 6 == r], u0, count) for r in range(6)]
+        members = {(2, 0): (0, 2, 4), (2, 1): (1, 3, 5), (3, 0): (0, 3), (3, 1): (1, 4), (3, 2): (2, 5)}
+        sums = {c: (sum(six[r][0] for r in rs), sum(six[r][1] for r in rs)) for c, rs in members.items()}
+    else:
+        sums = {c: _fill(grid, g.base * k[k % c[0] == c[1]], u0, count) for c in classes}
     if 2 in moduli:
         acc, n = sums[(2, 0)][0] + sums[(2, 1)][0], sums[(2, 0)][1] + sums[(2, 1)][1]
     else:
@@ -311,46 +318,43 @@ def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np
     f_all = _mean(acc, n)
     weakest = f_all.copy()
     for a, m in sums.values():
-        weakest = np.where(m > 0, np.minimum(weakest, _mean(a, m)), weakest)
-    between = np.zeros((grid.filled.shape[0], count))
-    for fracs in ((0.5,), (1 / 3, 2 / 3)):
-        a, m = np.zeros((grid.filled.shape[0], count)), np.zeros(count)
-        for fr in fracs:
-            aa, mm = _fill(grid, g.base * (k - fr), u0, count)
-            a += aa
-            m += mm
-        between = np.maximum(between, _mean(a, m))
-    excess = between
+        np.minimum(weakest, _mean(a, m), out=weakest, where=(m > 0)[None, :])
+    between = np.maximum(_mean(*_fill(grid, g.base * (k - 0.5), u0, count)),
+                         _mean(*_fill(grid, np.concatenate([g.base * (k - 1 / 3), g.base * (k - 2 / 3)]), u0, count)))
     if g.base >= 8 and float(g.base).is_integer():
         # with an even tooth count the midpoints are integer shaft orders, where a rich spectrum has
         # lines anyway: only their excess over other off-comb integer orders (a quarter of the
         # mesh spacing away) says that the comb is a multiple of the true one
         q = round(g.base / 4)
-        a1, n1 = _fill(grid, g.base * k + q, u0, count)
-        a2, n2 = _fill(grid, g.base * k - q, u0, count)
-        excess = between - np.maximum(_mean(a1 + a2, n1 + n2), grid.chance) + grid.chance
-    null = np.maximum(excess, grid.chance)
-    return np.sqrt(n) * (np.where(n > 0, 0.5 * (f_all + weakest), 0.0) - null) / grid.spread
+        off = _mean(*_fill(grid, np.concatenate([g.base * k + q, g.base * k - q]), u0, count))
+        between -= np.maximum(off, grid.chance, out=off)
+        between += grid.chance
+    evidence = f_all
+    evidence += weakest
+    evidence *= 0.5
+    evidence -= np.maximum(between, grid.chance, out=between)
+    evidence *= np.sqrt(n)
+    evidence /= grid.spread
+    return evidence
 
 
-def _sideband_evidence(grid: _Grid, teeth: int, u0: float, count: int) -> NDArray[np.float64]:
+def _sideband_evidence(grid: _Grid, teeth: int, u0: float, count: int) -> NDArray[np.float32]:
     """sqrt(n) (F - chance) of the shaft sidebands k x teeth +- j (j = 1..3) of the mesh comb: a
     mesh modulated by its shaft. A sideband closer than 3 bins to its mesh line is not resolved
     and does not count (the skirt of a strong line is not a sideband)."""
     k = np.arange(1, MESH_HARMONICS + 1)
     speeds = np.exp(u0 + np.arange(count) * LOG_STEP)
-    acc, n = np.zeros((grid.filled.shape[0], count)), np.zeros(count)
+    acc, n = np.zeros((grid.filled.shape[0], count), dtype=np.float32), np.zeros(count, dtype=np.float32)
     for j in range(1, SIDEBANDS + 1):
         # only the sidebands clear of their line's own spread: a line smeared by slow speed wander
         # (0.2 % is common) fills the bins beside it, which says nothing of a modulation
         far = k[(k * teeth) * SIDEBAND_MIN_REL <= j]
         if not far.size:
             continue
-        a1, n1 = _fill(grid, teeth * far + j, u0, count)
-        a2, n2 = _fill(grid, teeth * far - j, u0, count)
-        resolved = j * speeds >= 3 * grid.df
-        acc += np.where(resolved, a1 + a2, 0.0)
-        n += np.where(resolved, n1 + n2, 0.0)
+        a, m = _fill(grid, np.concatenate([teeth * far + j, teeth * far - j]), u0, count)
+        resolved = int(np.searchsorted(j * speeds, 3 * grid.df))  # the candidates from here on (speeds rise)
+        acc[:, resolved:] += a[:, resolved:]
+        n[resolved:] += m[resolved:]
     return np.sqrt(n) * (_mean(acc, n) - grid.chance) / grid.spread
 
 
