@@ -573,31 +573,37 @@ class _Ramps:
         self.origin = np.arange(segments) * length
         self.segments, self.kinds = segments, kinds
 
-    def _sums(self, at: NDArray[np.int64], shifts: NDArray[np.int64], kinds: int) -> NDArray[np.float32]:
-        """(kinds x ramps x at) the segments' scores of candidates ``at`` summed along the ramps of
-        ``shifts`` (ramps x segments), for the first ``kinds`` kinds. Long runs of one stride phase
-        are contiguous in storage and summed slice by slice; the other candidates gathered."""
+    def _runs(self, at: NDArray[np.int64]) -> tuple[list[tuple[int, int, NDArray[np.int64]]], NDArray[np.int64]]:
+        """How the candidates ``at`` are read: the long runs of one stride phase, each as (phase,
+        first stride, positions in ``at``), and the positions of the others (gathered)."""
         m = RAMP_STRIDE
-        e = self.pad + shifts
-        out = np.empty((kinds, shifts.shape[0], at.size), dtype=np.float32)
         order = np.lexsort((at // m, at % m))  # by phase, then stride
         phase, stride = at[order] % m, at[order] // m
         runs = np.split(np.arange(at.size), np.flatnonzero((np.diff(phase) != 0) | (np.diff(stride) != 1)) + 1)
-        scattered = []
+        long = [(int(phase[r[0]]), int(stride[r[0]]), order[r]) for r in runs if r.size >= self.RUN]
+        rest = [order[r] for r in runs if r.size < self.RUN]
+        return long, np.concatenate(rest) if rest else np.zeros(0, dtype=np.int64)
+
+    def _sums(self, at: NDArray[np.int64], runs: tuple[list[tuple[int, int, NDArray[np.int64]]], NDArray[np.int64]],
+              shifts: NDArray[np.int64], kinds: int) -> NDArray[np.float32]:
+        """(kinds x ramps x at) the segments' scores of candidates ``at`` (read as ``runs`` says)
+        summed along the ramps of ``shifts`` (ramps x segments), for the first ``kinds`` kinds. Long
+        runs of one stride phase are contiguous in storage and summed slice by slice; the other
+        candidates gathered."""
+        m = RAMP_STRIDE
+        e = self.pad + shifts
+        out = np.empty((kinds, shifts.shape[0], at.size), dtype=np.float32)
         flat = self.flat[:kinds]
-        for run in runs:
-            if run.size < self.RUN:
-                scattered.append(order[run])
-                continue
-            p, size = int(phase[run[0]]), run.size
-            start = self.origin + ((e + p) % m) * self.phase + (e + p) // m + int(stride[run[0]])
+        long, rest = runs
+        for p, first, where in long:
+            size = where.size
+            start = self.origin + ((e + p) % m) * self.phase + (e + p) // m + first
             acc = np.zeros((kinds, shifts.shape[0], size), dtype=np.float32)
             for r, row in enumerate(start):
                 for a in row:
                     acc[:, r] += flat[:, a:a + size]
-            out[:, :, order[run]] = acc
-        if scattered:
-            rest = np.concatenate(scattered)
+            out[:, :, where] = acc
+        if rest.size:
             pos = (self.origin[None, :] + e)[:, :, None] + at[rest][None, None, :]
             out[:, :, rest] = np.take(self.natural[:kinds], pos, axis=1).sum(axis=2)
         return out
@@ -608,14 +614,16 @@ class _Ramps:
         kinds = self.kinds if kinds is None else kinds
         best = np.full((kinds, at.size), -np.inf)
         best_ramp = np.zeros(at.size)
+        runs = self._runs(at)
         for b in range(0, self.ramps.size, self.BLOCK):
             shifts, ramps = self.shifts[b:b + self.BLOCK], self.ramps[b:b + self.BLOCK]
-            # (kinds, ramps, at): the mean over the segments per ramp
-            mean = self._sums(at, shifts, kinds).astype(np.float64) / self.segments
-            top = mean.max(axis=1)
+            # (kinds, ramps, at): the sum over the segments per ramp
+            sums = self._sums(at, runs, shifts, kinds)
+            block_top = sums.max(axis=1)
+            top = block_top.astype(np.float64) / self.segments
             better = top > best + 1e-12
-            # the first (smallest |ramp|) of the block within rounding of its best
-            first = np.argmax(mean[0] >= top[0] - 1e-12, axis=0)
+            # the first (smallest |ramp|) of the block with its best sum
+            first = np.argmax(sums[0] >= block_top[0], axis=0)
             np.copyto(best, top, where=better)
             np.copyto(best_ramp, ramps[first], where=better[0])
         return np.where(np.isfinite(best), best, np.nan), best_ramp
