@@ -384,12 +384,16 @@ def _multiple_penalty(shaft: NDArray[np.float64], stride: int, at: NDArray[np.in
     shifts = shifts[shifts < count]
     ext = np.append(shaft, shaft[-1])  # the nearest stride of the last candidates may lie one beyond
     best = np.full(at.size, -np.inf)
+    sources = np.flatnonzero(ext >= WEIGHT_SHAFT * SHAFT_EVIDENT)  # only an evident multiple outranks
+    if not sources.size:
+        return np.zeros(at.size)
     if at.size > 1 and at[0] == 0 and np.all(np.diff(at) == stride):
-        # every stride: each multiple is a shift by whole strides
-        for d in shifts:
-            k = -(-(count - d) // stride)  # the strides whose multiple is in range
-            e = int(np.floor(d / stride + 0.5))
-            np.maximum(best[:k], ext[e:e + k], out=best[:k])
+        # every stride: each multiple is a shift by whole strides, so each evident stride reaches
+        # the strides one shift below it (those whose multiple is in range)
+        k = -(-(count - shifts) // stride)
+        j = sources[None, :] - np.floor(shifts / stride + 0.5).astype(np.int64)[:, None]
+        reach = (j >= 0) & (j < np.minimum(k, at.size)[:, None])
+        np.maximum.at(best, j[reach], np.broadcast_to(ext[sources], j.shape)[reach])
     elif at.size:
         pos = at[None, :] + shifts[:, None]
         near = np.minimum(np.floor(pos / stride + 0.5).astype(np.int64), ext.size - 1)
