@@ -464,11 +464,17 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     def refine(wanted: list[NDArray[np.int64]]) -> bool:
         """Evaluate the wanted candidates not evaluated yet; whether there were any."""
         nonlocal at, total, ramp_of
-        new = np.setdiff1d(np.concatenate(wanted), at) if wanted else at[:0]
+        fresh = np.zeros(count, dtype=bool)
+        if wanted:
+            fresh[np.concatenate(wanted)] = True
+        fresh[at] = False
+        new = np.flatnonzero(fresh)
         if not new.size:
             return False
         if new.size > count // 4:  # a record without a clear comb: every candidate, in long runs
-            new = np.setdiff1d(np.arange(count), at)
+            fresh[:] = True
+            fresh[at] = False
+            new = np.flatnonzero(fresh)
         (t, sh), r = ramps.best(new, kinds=2)  # the ceiling is the coarse walk's alone
         t = t - _multiple_penalty(coarse_shaft, RAMP_STRIDE, new, np.nan_to_num(sh, nan=-np.inf), count)
         order = np.argsort(np.concatenate([at, new]), kind="stable")
