@@ -51,7 +51,8 @@ def short_time_speed(x: NDArray[np.float64], fs_hz: float, coarse_hz: Callable[[
     # bins of every (window, candidate, line); the power interpolated linearly between bins
     pos = (f_coarse[:, None, None] * (1 + rel)[None, :, None] * o[None, None, :]) / df
     ok = pos < n // 2 - 1
-    pos = np.where(ok, pos, 0.0)
+    if not ok.all():
+        pos[~ok] = 0.0
     i = pos.astype(np.int64)
     w = pos - i
     # only the bins up to the highest one read are kept (the lines sit well below Nyquist); single
@@ -65,10 +66,13 @@ def short_time_speed(x: NDArray[np.float64], fs_hz: float, coarse_hz: Callable[[
     # each window's mean is taken out in the spectrum, at the bins read only: the transform of
     # (x - mean) w is X_w - mean W
     spec -= (frames.mean(axis=1)[:, None] * np.fft.rfft(win)[None, :top]).astype(np.complex64)
-    power = (spec.real ** 2 + spec.imag ** 2).astype(np.float64)
-    rows = np.arange(power.shape[0])[:, None, None]
+    power = (spec.real ** 2 + spec.imag ** 2).astype(np.float64).ravel()
+    flat = i + (np.arange(spec.shape[0]) * top)[:, None, None]  # (window, bin) in the flattened power
+    below = power.take(flat)
     # each line normalised by its own level in the window, so the strongest does not decide alone
-    p = (power[rows, i] * (1 - w) + power[rows, i + 1] * w) * ok
+    p = below + (power.take(flat + 1) - below) * w
+    if not ok.all():
+        p *= ok
     p /= np.maximum(p.max(axis=1, keepdims=True), 1e-300)
     score = p.sum(axis=2)
     best = np.clip(np.argmax(score, axis=1), 1, rel.size - 2)
