@@ -679,19 +679,14 @@ def _line_levels(dbs: NDArray[np.float64], mask: NDArray[np.bool_], df: float, t
     band (+-0.5 shaft orders along the trajectory) touches a mains line are left out."""
     speeds = search.speed_at(times)
     fmax = BAND_FRACTION * df * (dbs.shape[1] - 1) / 0.5
-    orders = [kin.teeth * k for k in range(1, MESH_HARMONICS + 1)] if kin is not None else list(range(1, SHAFT_HARMONICS + 1))
-    out: dict[float, float] = {}
-    for o in orders:
-        if (o + 0.5) * speeds.max() > min(fmax, BAND_FRACTION * 2 * df * (dbs.shape[1] - 1)):
-            break
-        level, clean = [], True
-        for seg, f in zip(dbs, speeds):
-            lo, hi = int((o - 0.5) * f / df), int(math.ceil((o + 0.5) * f / df))
-            if mask[lo:hi + 1].any():
-                clean = False
-                break
-            i = int(round(o * f / df))
-            level.append(float(seg[max(i - 1, 0):i + 2].max()))
-        if clean:
-            out[float(o)] = float(np.mean(level))
-    return out
+    orders = np.arange(1, MESH_HARMONICS + 1) * kin.teeth if kin is not None else np.arange(1, SHAFT_HARMONICS + 1)
+    orders = orders[(orders + 0.5) * speeds.max() <= min(fmax, BAND_FRACTION * 2 * df * (dbs.shape[1] - 1))]
+    # (order, segment): the tracking band's bins and the line's
+    lo = np.floor((orders[:, None] - 0.5) * speeds[None, :] / df).astype(np.int64)
+    hi = np.ceil((orders[:, None] + 0.5) * speeds[None, :] / df).astype(np.int64)
+    masked = np.concatenate([[0], np.cumsum(mask)])
+    touched = (masked[np.minimum(hi + 1, mask.size)] - masked[np.minimum(lo, mask.size)] > 0).any(axis=1)
+    i = np.rint(orders[:, None] * speeds[None, :] / df).astype(np.int64)
+    rows = np.arange(dbs.shape[0])[None, :]
+    peak = np.max([dbs[rows, np.clip(i + d, 0, dbs.shape[1] - 1)] for d in (-1, 0, 1)], axis=0)
+    return {float(o): float(np.mean(p)) for o, p, t in zip(orders, peak, touched) if not t}
