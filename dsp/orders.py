@@ -25,6 +25,7 @@ from numpy.typing import NDArray
 from scipy.fft import next_fast_len
 
 from dsp.errors import MissingSpeedReference
+from dsp.speedsearch import hann
 
 #: Short-time speed windows and their hop, s (at least 2**9 samples).
 WINDOW_S, HOP_S = 0.25, 0.125
@@ -59,13 +60,12 @@ def short_time_speed(x: NDArray[np.float64], fs_hz: float, coarse_hz: Callable[[
     # precision: the power is compared between neighbouring bins of one line, far above its rounding
     top = int(i.max()) + 2
     frames = np.lib.stride_tricks.sliding_window_view(x, n)[::hop]  # a view: no copy of the windows
-    win = np.hanning(n)
-    windowed = frames.astype(np.float32)
-    windowed *= win.astype(np.float32)
-    spec = scipy.fft.rfft(windowed, axis=1)[:, :top]
+    win = hann(n)
+    spec = scipy.fft.rfft(np.multiply(frames, win, out=np.empty(frames.shape, dtype=np.float32), casting="same_kind"),
+                          axis=1)[:, :top]
     # each window's mean is taken out in the spectrum, at the bins read only: the transform of
     # (x - mean) w is X_w - mean W
-    spec -= (frames.mean(axis=1)[:, None] * np.fft.rfft(win)[None, :top]).astype(np.complex64)
+    spec -= (frames.mean(axis=1)[:, None] * np.fft.rfft(win.astype(np.float64))[None, :top]).astype(np.complex64)
     power = (spec.real ** 2 + spec.imag ** 2).astype(np.float64).ravel()
     flat = i + (np.arange(spec.shape[0]) * top)[:, None, None]  # (window, bin) in the flattened power
     below = power.take(flat)

@@ -157,9 +157,10 @@ def _segment_spectra(x: NDArray[np.float64], fs_hz: float) -> tuple[NDArray[np.f
     frames = np.lib.stride_tricks.sliding_window_view(x, nfft)[::hop]  # a view: no copy of the windows
     # single precision: the line strengths are levels over a floor 6-20 dB below them, far above
     # its 1e-7 rounding; the one copy of the windows and their transform then cost half
-    centred = frames.astype(np.float32)
-    centred -= frames.mean(axis=1, keepdims=True).astype(np.float32)
-    centred *= np.hanning(nfft).astype(np.float32)
+    win = hann(nfft)
+    centred = np.multiply(frames, win, out=np.empty(frames.shape, dtype=np.float32), casting="same_kind")
+    for row, mean in zip(centred, frames.mean(axis=1)):
+        row -= np.float32(mean) * win  # (x - mean) w, the mean of each window out
     spec = scipy.fft.rfft(centred, axis=1)  # all windows in one transform
     power = spec.real ** 2 + spec.imag ** 2
     spectra, times = [], []
@@ -169,6 +170,11 @@ def _segment_spectra(x: NDArray[np.float64], fs_hz: float) -> tuple[NDArray[np.f
         times.append((g[0] + g[-1] + nfft) / 2 / fs_hz)
         first += g.size
     return np.array(spectra), fs_hz / nfft, np.array(times)
+
+
+def hann(n: int) -> NDArray[np.float32]:
+    """The symmetric Hann window of ``n`` points (as numpy.hanning), single precision."""
+    return (0.5 - 0.5 * np.cos(np.arange(n, dtype=np.float32) * np.float32(2 * np.pi / max(n - 1, 1)))).astype(np.float32)
 
 
 def _db(amp: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -633,7 +639,7 @@ class _Ramps:
             top = block_top.astype(np.float64) / self.segments
             better = top > best + 1e-12
             # the first (smallest |ramp|) of the block with its best sum
-            first = np.argmax(sums[0] >= block_top[0], axis=0)
+            first = np.argmax(sums[0], axis=0)
             np.copyto(best, top, where=better)
             np.copyto(best_ramp, ramps[first], where=better[0])
         return np.where(np.isfinite(best), best, np.nan), best_ramp
