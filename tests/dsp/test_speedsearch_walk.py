@@ -1,0 +1,73 @@
+"""The speed search's fast walks against their plain definitions: the ramp walk (contiguous runs of
+one stride phase summed slice by slice, scattered candidates gathered, single precision) against a
+sum over every ramp and segment, and the multiples' shaft penalty (scattered from the evident
+strides) against the maximum over every multiple, on random scores of several seeds."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from dsp.speedsearch import LOG_STEP, RAMP_STRIDE, SHAFT_EVIDENT, WEIGHT_SHAFT, _multiple_penalty, _Ramps
+
+
+def _walk(per_segment: np.ndarray, tau: np.ndarray, ramps: np.ndarray, at: np.ndarray) -> np.ndarray:
+    """Per kind and candidate, the best mean over the segments along any ramp (-inf where every
+    ramp leaves the candidate range)."""
+    kinds, segments, count = per_segment.shape
+    best = np.full((kinds, at.size), -np.inf)
+    for r in ramps:
+        pos = at[None, :] + np.rint(r * tau / LOG_STEP).astype(np.int64)[:, None]
+        inside = (pos >= 0) & (pos < count)
+        vals = np.where(inside[None], per_segment[:, np.arange(segments)[:, None], np.clip(pos, 0, count - 1)], -np.inf)
+        best = np.maximum(best, vals.sum(axis=1) / segments)
+    return best
+
+
+@pytest.mark.parametrize("seed", [3, 11, 29])
+def test_ramp_walk_is_the_best_ramp_of_every_candidate(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    count = 3000 + int(rng.integers(0, 500))
+    per_segment = rng.normal(0.0, 2.0, (2, 6, count))
+    per_segment[:, :, rng.integers(0, count, 5)] += 15.0  # a few strong combs
+    tau = np.sort(rng.uniform(-0.45, 0.45, 6))
+    walk = _Ramps(per_segment, tau)
+    coarse = np.arange(0, count, RAMP_STRIDE)  # the stride walk (slices)
+    scattered = np.unique(np.concatenate([np.arange(c, c + 20) for c in rng.integers(0, count - 20, 9)]))
+    for at in (coarse, scattered):
+        (total, shaft), ramp = walk.best(at)
+        expected = _walk(per_segment, tau, walk.ramps, at)
+        for got, want in zip((total, shaft), expected):
+            finite = np.isfinite(want)
+            assert np.array_equal(np.isfinite(got), finite)
+            np.testing.assert_allclose(got[finite], want[finite], rtol=1e-5, atol=1e-5)
+        # the ramp taken scores the best total
+        pos = at[None, :] + np.rint(ramp[:, None] * tau[None, :] / LOG_STEP).astype(np.int64).T
+        inside = np.isfinite(total)
+        along = per_segment[0, np.arange(6)[:, None], np.clip(pos, 0, count - 1)].mean(axis=0)
+        np.testing.assert_allclose(along[inside], total[inside], rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("seed", [5, 17])
+def test_multiple_penalty_is_the_best_evident_multiple(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    count, stride = 20000, RAMP_STRIDE
+    coarse = np.arange(0, count, stride)
+    shaft = rng.normal(0.0, 1.5, coarse.size)
+    shaft[rng.random(coarse.size) < 0.01] = 2.5 * WEIGHT_SHAFT * SHAFT_EVIDENT
+    multiples = [d for d in (round(math.log(m) / LOG_STEP) for m in range(2, count)) if d < count]
+    for at in (coarse, np.sort(rng.choice(count, 400, replace=False))):
+        own = rng.normal(0.0, 1.5, at.size)
+        best = np.full(at.size, -np.inf)
+        for d in multiples:
+            pos = at + d
+            near = np.minimum(np.floor(pos / stride + 0.5).astype(np.int64), coarse.size)
+            values = np.append(shaft, shaft[-1])[near]
+            best = np.maximum(best, np.where(pos < count, values, -np.inf))
+        expected = np.where(best >= WEIGHT_SHAFT * SHAFT_EVIDENT, np.maximum(0.0, best - own), 0.0)
+        got = _multiple_penalty(shaft, stride, at, own, count)
+        assert (got > 0).any()
+        np.testing.assert_array_equal(got, expected)
+    assert not _multiple_penalty(np.zeros(coarse.size), stride, coarse, np.zeros(coarse.size), count).any()
