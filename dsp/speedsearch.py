@@ -438,11 +438,15 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     # every RAMP_STRIDE-th candidate first: the score's background; and a ceiling of the score of
     # every candidate within half a stride of it (each segment's best within that half stride,
     # walked along the same ramps), so that no peak between the strides can be missed
-    ceiling = maximum_filter1d(per_segment[:1], RAMP_STRIDE, axis=2, mode="constant", cval=-np.inf)
-    ramps = _Ramps(np.concatenate([per_segment, ceiling]), tau)
+    ramps = _Ramps(per_segment, tau)
     coarse = np.arange(0, count, RAMP_STRIDE)
-    (coarse_total, coarse_shaft, ceiling), coarse_ramp = ramps.best(coarse)
-    ceiling = np.where(np.isfinite(ceiling), ceiling, -np.inf)
+    (coarse_total, coarse_shaft), coarse_ramp = ramps.best(coarse)
+    # the ceiling is walked only where a bound of it (each segment's best over its shifts) reaches
+    # the level asked for: elsewhere it lies below that level too
+    ceilings = _Ramps(maximum_filter1d(per_segment[:1], RAMP_STRIDE, axis=2, mode="constant", cval=-np.inf), tau)
+    ceiling_bound = ceilings.bound(coarse)[0]
+    ceiling = np.full(coarse.size, -np.inf)
+    ceiling_known = np.zeros(coarse.size, dtype=bool)
     coarse_shaft = np.nan_to_num(coarse_shaft, nan=-np.inf)
     coarse_total = coarse_total - _multiple_penalty(coarse_shaft, RAMP_STRIDE, coarse, coarse_shaft, count)
     coarse_total = np.where(np.isfinite(coarse_total), coarse_total, -np.inf)
@@ -481,7 +485,7 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
             fresh[:] = True
             fresh[at] = False
             new = np.flatnonzero(fresh)
-        (t, sh), r = ramps.best(new, kinds=2)  # the ceiling is the coarse walk's alone
+        (t, sh), r = ramps.best(new)
         t = t - _multiple_penalty(coarse_shaft, RAMP_STRIDE, new, np.nan_to_num(sh, nan=-np.inf), count)
         order = np.argsort(np.concatenate([at, new]), kind="stable")
         at = np.concatenate([at, new])[order]
@@ -515,6 +519,11 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
             rival = max((c.score for c in alternatives), default=-np.inf)
             best_score = float(total[i])
             level = min(level, max(min(rival, ALTERNATIVE_SHARE * best_score), min(best_score, 0.0)))
+        walk = np.flatnonzero((ceiling_bound >= level) & ~ceiling_known)
+        if walk.size:
+            (c,), _ = ceilings.best(coarse[walk])
+            ceiling[walk] = np.where(np.isfinite(c), c, -np.inf)
+            ceiling_known[walk] = True
         stretches = np.flatnonzero((ceiling >= level) & ~strides_done)
         strides_done[stretches] = True
         wanted += [around(int(coarse[j]), RAMP_STRIDE // 2) for j in stretches]
@@ -601,15 +610,14 @@ class _Ramps:
         return long, np.concatenate(rest) if rest else np.zeros(0, dtype=np.int64)
 
     def _sums(self, at: NDArray[np.int64], runs: tuple[list[tuple[int, int, NDArray[np.int64]]], NDArray[np.int64]],
-              shifts: NDArray[np.int64], kinds: int) -> NDArray[np.float32]:
+              shifts: NDArray[np.int64]) -> NDArray[np.float32]:
         """(kinds x ramps x at) the segments' scores of candidates ``at`` (read as ``runs`` says)
-        summed along the ramps of ``shifts`` (ramps x segments), for the first ``kinds`` kinds. Long
-        runs of one stride phase are contiguous in storage and summed slice by slice; the other
-        candidates gathered."""
+        summed along the ramps of ``shifts`` (ramps x segments). Long runs of one stride phase are
+        contiguous in storage and summed slice by slice; the other candidates gathered."""
         m = RAMP_STRIDE
         e = self.pad + shifts
+        kinds, flat = self.kinds, self.flat
         out = np.empty((kinds, shifts.shape[0], at.size), dtype=np.float32)
-        flat = self.flat[:kinds]
         long, rest = runs
         for p, first, where in long:
             size = where.size
@@ -621,20 +629,35 @@ class _Ramps:
             out[:, :, where] = acc
         if rest.size:
             pos = (self.origin[None, :] + e)[:, :, None] + at[rest][None, None, :]
-            out[:, :, rest] = np.take(self.natural[:kinds], pos, axis=1).sum(axis=2)
+            out[:, :, rest] = np.take(self.natural, pos, axis=1).sum(axis=2)
         return out
 
-    def best(self, at: NDArray[np.int64], kinds: int | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """(kinds x at.size) best mean scores (NaN where no ramp stays in range) of the first
-        ``kinds`` kinds (all by default), and the first kind's best ramp (at.size)."""
-        kinds = self.kinds if kinds is None else kinds
+    def bound(self, at: NDArray[np.int64]) -> NDArray[np.float64]:
+        """(kinds x at.size) an upper bound of :meth:`best`'s scores: the mean over the segments of
+        each one's best score over the shifts its ramps reach (the sum of maxima is at least the
+        maximum of the sums)."""
+        length = self.natural.shape[1] // self.segments
+        rows = self.natural.reshape(self.kinds, self.segments, length)
+        out = np.zeros((self.kinds, at.size))
+        for s in range(self.segments):
+            lo, hi = int(self.shifts[:, s].min()), int(self.shifts[:, s].max())
+            width = hi - lo + 1
+            # the window of ``width`` around index i starts at i - width // 2: here at a + pad + lo
+            top = maximum_filter1d(rows[:, s], width, axis=1, mode="constant", cval=-np.inf)
+            out += top[:, at + self.pad + lo + width // 2]
+        return out / self.segments
+
+    def best(self, at: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(kinds x at.size) best mean scores (NaN where no ramp stays in range), and the first
+        kind's best ramp (at.size)."""
+        kinds = self.kinds
         best = np.full((kinds, at.size), -np.inf)
         best_ramp = np.zeros(at.size)
         runs = self._runs(at)
         for b in range(0, self.ramps.size, self.BLOCK):
             shifts, ramps = self.shifts[b:b + self.BLOCK], self.ramps[b:b + self.BLOCK]
             # (kinds, ramps, at): the sum over the segments per ramp
-            sums = self._sums(at, runs, shifts, kinds)
+            sums = self._sums(at, runs, shifts)
             block_top = sums.max(axis=1)
             top = block_top.astype(np.float64) / self.segments
             better = top > best + 1e-12

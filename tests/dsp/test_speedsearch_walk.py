@@ -1,6 +1,6 @@
 """The speed search's fast walks against their plain definitions: the ramp walk (contiguous runs of
-one stride phase summed slice by slice, scattered candidates gathered, single precision) against a
-sum over every ramp and segment, and the multiples' shaft penalty (scattered from the evident
+one stride phase summed slice by slice, scattered candidates gathered, single precision) and its
+upper bound against a sum over every ramp and segment, and the multiples' shaft penalty (scattered from the evident
 strides) against the maximum over every multiple, on random scores of several seeds."""
 
 from __future__ import annotations
@@ -39,6 +39,7 @@ def test_ramp_walk_is_the_best_ramp_of_every_candidate(seed: int) -> None:
     for at in (coarse, scattered):
         (total, shaft), ramp = walk.best(at)
         expected = _walk(per_segment, tau, walk.ramps, at)
+        assert np.all(walk.bound(at) >= expected - 1e-5)  # the bound that spares most of the ceiling's walk
         for got, want in zip((total, shaft), expected):
             finite = np.isfinite(want)
             assert np.array_equal(np.isfinite(got), finite)
