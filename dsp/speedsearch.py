@@ -27,7 +27,10 @@ line is a fixed shift of the candidate index: a score over ~10^5 candidates cost
 array additions. The ramps are walked coarse to fine (``RAMP_STRIDE``): every 8th candidate gives
 the score's background and a ceiling of its stretch; then every candidate is walked where the
 decision lies (the best peaks, their relatives, a prior's window, every stretch whose ceiling
-reaches the best rival), so that the best candidate and its rival are those of the full walk.
+reaches the best rival), so that the best candidate and its rival are those of the full walk. A
+stretch's ceiling is itself walked only where a bound of it (each segment's best over the shifts
+its ramps reach) gets to the rival's level. Scores and walks are single precision: a line
+strength is known to a few per cent, far above the 1e-7 rounding, and half the bytes are moved.
 """
 
 from __future__ import annotations
