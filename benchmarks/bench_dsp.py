@@ -7,11 +7,12 @@ detection, the wear match. Baseline, in the same run: one numpy.fft.rfft of the 
 above the interpreter's baseline against the record's float64 size (both channels).
 
     .venv/bin/python benchmarks/bench_dsp.py
-    .venv/bin/python benchmarks/bench_dsp.py --profile [--before ../main]
+    .venv/bin/python benchmarks/bench_dsp.py --profile [--before ../main] [--rounds N]
 
 ``--profile``: where the time of the tacho-less pipeline goes on the same record (cProfile, in-process,
 the curve cached), and with ``--before TREE`` the same split of another checkout's dsp (a child process
-with that tree first on PYTHONPATH) in the same run, for a before/after table.
+with that tree first on PYTHONPATH) in the same run, for a before/after table; ``--rounds``: how
+many times each tree is run, alternating (2 by default; the best round of each is kept).
 """
 
 from __future__ import annotations
@@ -95,10 +96,13 @@ def split() -> dict:
     result = analyze(bare, options, curve, cal)  # warm-up
     # the baseline and the pipeline interleaved, best of each: on a shared machine both then meet
     # the same load
-    t_fft = t_bare = float("inf")
+    t_fft = t_bare = cpu_fft = cpu_bare = float("inf")
     for _ in range(7):
         t_fft = min(t_fft, best_of(5, lambda: np.fft.rfft(x))[0])
         t_bare = min(t_bare, best_of(1, lambda: analyze(bare, options, curve, cal))[0])
+        # the process's CPU time too: on a loaded machine the wall time holds the waits for a core
+        cpu_fft = min(cpu_fft, _cpu_of(lambda: np.fft.rfft(x)))
+        cpu_bare = min(cpu_bare, _cpu_of(lambda: analyze(bare, options, curve, cal)))
     profile = cProfile.Profile()
     profile.enable()
     for _ in range(3):
@@ -111,8 +115,16 @@ def split() -> dict:
                                      if any(path.endswith(f) and fn == n for f, n in names))
     import dsp
     return {"tree": str(Path(dsp.__file__).resolve().parents[1]), "rfft_ms": t_fft * 1e3, "bare_ms": t_bare * 1e3,
+            "rfft_cpu_ms": cpu_fft * 1e3, "bare_cpu_ms": cpu_bare * 1e3,
             "steps_ms": steps, "shaft_hz": result.measurement.speed.shaft_hz,
             "confidence": result.measurement.speed.confidence}
+
+
+def _cpu_of(fn) -> float:
+    """The process's CPU time of one call of ``fn``, s."""
+    t0 = time.process_time()
+    fn()
+    return time.process_time() - t0
 
 
 def _split_of(tree: str) -> dict:
@@ -121,21 +133,16 @@ def _split_of(tree: str) -> dict:
     return json.loads(out.strip().splitlines()[-1])
 
 
-def _best(a: dict, b: dict) -> dict:
-    """The faster of two rounds of one tree (its wall times; the steps of the round it came from)."""
-    return a if a["bare_ms"] / a["rfft_ms"] <= b["bare_ms"] / b["rfft_ms"] else b
-
-
-def profile_tacholess(before: str | None) -> None:
+def profile_tacholess(before: str | None, rounds_n: int = 2) -> None:
     here = str(Path(__file__).resolve().parents[1])
-    # two rounds, the trees alternating, each tree's better round kept: the machine's load drifts
-    rounds = [[_split_of(t) for t in ([before, here] if before is not None else [here])] for _ in range(2)]
-    runs = [_best(a, b) for a, b in zip(*rounds)]
+    # rounds, the trees alternating, each tree's better round kept: the machine's load drifts
+    rounds = [[_split_of(t) for t in ([before, here] if before is not None else [here])] for _ in range(rounds_n)]
+    runs = [min(tree_rounds, key=lambda r: r["bare_ms"] / r["rfft_ms"]) for tree_rounds in zip(*rounds)]
     names = ["before", "after"] if before is not None else ["this tree"]
     lines = [
-        "Command: `.venv/bin/python benchmarks/bench_dsp.py --profile --before ../main` (before: the unchanged "
-        "checkout's dsp, after: this tree's, each in a child process, two rounds alternating, each tree's better "
-        "round kept; the same run, machine and record)",
+        f"Command: `.venv/bin/python benchmarks/bench_dsp.py --profile --before ../main --rounds {rounds_n}` (before: "
+        f"the unchanged checkout's dsp, after: this tree's, each in a child process, {rounds_n} round(s) alternating, "
+        "each tree's best round kept; the same run, machine and record)",
         "",
         f"Record: bench_dsp's ({DURATION:g} s at {FS:g} Hz, 1 % speed drift) without its tacho, `analyze` with "
         "`--teeth 59`, the twin curve cached. Wall: best of 7 without profiler, interleaved with best-of-5 rffts; steps: "
@@ -146,6 +153,9 @@ def profile_tacholess(before: str | None) -> None:
         "| one `numpy.fft.rfft` of the record (wall) | " + " | ".join(f"{r['rfft_ms']:.1f} ms" for r in runs) + " |",
         "| tacho-less pipeline (wall) | " + " | ".join(
             f"**{r['bare_ms']:.0f} ms = {r['bare_ms'] / r['rfft_ms']:.1f} x**" for r in runs) + " |",
+        "| one rfft / tacho-less pipeline, CPU time of the process (best of 7) | " + " | ".join(
+            f"{r['rfft_cpu_ms']:.1f} ms / {r['bare_cpu_ms']:.0f} ms = **{r['bare_cpu_ms'] / r['rfft_cpu_ms']:.1f} x**"
+            for r in runs) + " |",
     ]
     for label, _ in STEPS:
         cells = []
@@ -165,10 +175,8 @@ def profile_tacholess(before: str | None) -> None:
         "",
         "What the method itself costs (after, profiled): " + ", ".join(f"{n} {ms / last['rfft_ms']:.1f} x"
                                                                     for n, ms in fixed)
-        + f": **{sum(ms for _, ms in fixed) / last['rfft_ms']:.1f} x** before any ramp is walked. Those are "
-        "exact at the 2e-4 candidate grid, 6 segments of ~2.5 s windows and 1/4 s short-time windows; at most "
-        "15 x would need the comb sums from a decimated spectrum, that is other scores (and a new check of the "
-        "traps, the held-out set and the shared recordings), not the same scores faster.",
+        + f": **{sum(ms for _, ms in fixed) / last['rfft_ms']:.1f} x** before any ramp is walked (the same scores "
+        "at the 2e-4 candidate grid, 6 segments of ~2.5 s windows and 1/4 s short-time windows).",
     ]
     body = "\n".join(lines)
     write_section("DSP: where the tacho-less time goes (bench_dsp.py --profile)", body)
@@ -252,6 +260,7 @@ if __name__ == "__main__":
     if "--split-json" in sys.argv:
         print(json.dumps(split()))
     elif "--profile" in sys.argv:
-        profile_tacholess(sys.argv[sys.argv.index("--before") + 1] if "--before" in sys.argv else None)
+        profile_tacholess(sys.argv[sys.argv.index("--before") + 1] if "--before" in sys.argv else None,
+                          int(sys.argv[sys.argv.index("--rounds") + 1]) if "--rounds" in sys.argv else 2)
     else:
         main()
