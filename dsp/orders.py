@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from scipy.fft import next_fast_len
 
 from dsp.errors import MissingSpeedReference
-from dsp.speedsearch import hann
+from dsp.linespectra import hann
 
 #: Short-time speed windows and their hop, s (at least 2**9 samples).
 WINDOW_S, HOP_S = 0.25, 0.125
