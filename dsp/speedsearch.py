@@ -27,7 +27,10 @@ line is a fixed shift of the candidate index: a score over ~10^5 candidates cost
 array additions. The ramps are walked coarse to fine (``RAMP_STRIDE``): every 8th candidate gives
 the score's background and a ceiling of its stretch; then every candidate is walked where the
 decision lies (the best peaks, their relatives, a prior's window, every stretch whose ceiling
-reaches the best rival), so that the best candidate and its rival are those of the full walk.
+reaches the best rival), so that the best candidate and its rival are those of the full walk. A
+stretch's ceiling is itself walked only where a bound of it (each segment's best over the shifts
+its ramps reach) gets to the rival's level. Scores and walks are single precision: a line
+strength is known to a few per cent, far above the 1e-7 rounding, and half the bytes are moved.
 """
 
 from __future__ import annotations
@@ -40,6 +43,7 @@ from numpy.typing import NDArray
 from scipy.ndimage import maximum_filter1d
 
 from dsp.errors import MissingSpeedReference
+from dsp.linespectra import LINE_DB_HI, LINE_DB_LO, level_db, mains_lines, segment_spectra
 
 #: Relative step of the candidate grid (and of the log-frequency grid of the spectrum).
 LOG_STEP = 2e-4
@@ -48,13 +52,6 @@ SHAFT_HARMONICS = 10
 MESH_HARMONICS = 64
 #: Lines are scored up to this fraction of fs (anti-alias filters roll off above).
 BAND_FRACTION = 0.45
-#: Line strength: 0 at LINE_DB_LO over the floor, 1 at LINE_DB_HI and above.
-LINE_DB_LO, LINE_DB_HI = 6.0, 20.0
-#: Mains: nominal frequencies, the search window around each harmonic's nominal frequency for the
-#: fundamental estimate, and the level a line must reach to be treated as mains.
-MAINS_HZ = (50.0, 60.0)
-MAINS_WINDOW = 0.005
-MAINS_LINE_DB = 10.0
 #: Group weights: the mesh comb carries the decision, the shafts and the other meshes confirm.
 WEIGHT_MESH, WEIGHT_SHAFT, WEIGHT_OTHERS = 1.0, 0.5, 0.5
 #: Shaft sidebands of the mesh comb scored (+-1..SIDEBANDS orders) and their weight.
@@ -131,98 +128,6 @@ class SpeedSearch:
         return self.shaft_hz * np.exp(self.ramp * (np.asarray(t_s) / self.duration_s - 0.5))
 
 
-def _floor(amp: NDArray[np.float64], block: int = 256) -> NDArray[np.float64]:
-    """A local noise floor along the last axis (one per spectrum): the median of blocks of
-    ``block`` bins, interpolated between blocks."""
-    n = amp.shape[-1] // block
-    if n < 2:
-        med = np.median(amp, axis=-1, keepdims=True)
-        return np.broadcast_to(np.where(med != 0, med, 1e-300), amp.shape).copy()
-    med = np.median(amp[..., : n * block].reshape(*amp.shape[:-1], n, block), axis=-1).reshape(-1, n)
-    centres = (np.arange(n) + 0.5) * block
-    bins = np.arange(amp.shape[-1])
-    floor = np.array([np.interp(bins, centres, m) for m in med]).reshape(amp.shape)
-    return np.maximum(floor, 1e-300)
-
-
-def _segment_spectra(x: NDArray[np.float64], fs_hz: float) -> tuple[NDArray[np.float64], float, NDArray[np.float64]]:
-    """Hann amplitude spectra of ~2.5 s windows (a power of two, at most half the record), 50 %
-    overlap, grouped into at most 6 segments (power averaged within a segment): (segments x bins,
-    bin width, segment centre times)."""
-    n = x.size
-    nfft = 1 << int(math.floor(math.log2(max(64, min(n // 2, 2.56 * fs_hz)))))
-    hop = nfft // 2
-    starts = np.arange(0, n - nfft + 1, hop)
-    frames = np.lib.stride_tricks.sliding_window_view(x, nfft)[::hop]  # a view: no copy of the windows
-    centred = frames - frames.mean(axis=1, keepdims=True)
-    centred *= np.hanning(nfft)
-    power = np.abs(np.fft.rfft(centred, axis=1)) ** 2  # all windows in one transform
-    spectra, times = [], []
-    first = 0
-    for g in np.array_split(starts, min(6, starts.size)):
-        spectra.append(np.sqrt(power[first:first + g.size].sum(axis=0) / g.size))
-        times.append((g[0] + g[-1] + nfft) / 2 / fs_hz)
-        first += g.size
-    return np.array(spectra), fs_hz / nfft, np.array(times)
-
-
-def _db(amp: NDArray[np.float64]) -> NDArray[np.float64]:
-    return 20 * np.log10(np.maximum(amp, 1e-300) / _floor(amp))
-
-
-def _mains(mean_db: NDArray[np.float64], df: float, fs_hz: float) -> tuple[NDArray[np.bool_], list[float]]:
-    """Bins of mains lines. For 50 and 60 Hz: the peaks (>= 10 dB) of its first four harmonics within
-    +-0.5 % of nominal each give a fundamental; at least two of them must agree (within 1.5 bins of
-    their harmonic), so that one machine line near a mains harmonic (a 200.6 Hz mesh beside 4 x
-    50 Hz) is not taken for mains, and no sub-harmonic series may stand beside them
-    (:func:`_machine_series`). Then every harmonic's line (bins >= 6 dB within 2 bins + 0.1 %
-    of it: the grid frequency wanders) is masked."""
-    mask = np.zeros(mean_db.size, dtype=bool)
-    found: list[float] = []
-    for base in MAINS_HZ:
-        peaks: list[tuple[float, int, float]] = []  # (level, harmonic, fundamental estimate)
-        for n in range(1, 5):
-            lo, hi = int(n * base * (1 - MAINS_WINDOW) / df), int(math.ceil(n * base * (1 + MAINS_WINDOW) / df))
-            if hi + 1 >= mean_db.size or lo < 2:
-                break
-            i = lo + int(np.argmax(mean_db[lo:hi + 1]))
-            # a line's peak inside the window: not the skirt of a stronger line beside it
-            if not (lo < i < hi and mean_db[i] >= max(mean_db[i - 1], mean_db[i + 1]) and mean_db[i] >= MAINS_LINE_DB):
-                continue
-            a, b, c = mean_db[i - 1], mean_db[i], mean_db[i + 1]
-            shift = 0.5 * (a - c) / (a - 2 * b + c) if (a - 2 * b + c) < 0 else 0.0
-            peaks.append((float(b), n, (i + shift) * df / n))
-        if not peaks:
-            continue
-        _, n0, fm = max(peaks)
-        agree = [n for _, n, f in peaks if abs(f - fm) * n <= 1.5 * df]
-        if len(agree) < 2 or _machine_series(mean_db, df, fm):
-            continue
-        found.append(fm)
-        for n in range(1, int(0.5 * fs_hz / fm) + 1):
-            tol = 2 * df + n * fm * 1e-3
-            lo, hi = max(int((n * fm - tol) / df), 0), min(int(math.ceil((n * fm + tol) / df)), mean_db.size - 1)
-            sl = slice(lo, hi + 1)
-            mask[sl] |= mean_db[sl] >= LINE_DB_LO
-    return mask, found
-
-
-def _machine_series(mean_db: NDArray[np.float64], df: float, fm: float) -> bool:
-    """Whether lines stand at fractions j/2 or j/3 of the would-be mains frequency (at least two of
-    the first few): mains has no sub-harmonics, a shaft at fm / 2 (30 Hz beside 60 Hz mains) has."""
-    for d in (2, 3):
-        hits = 0
-        for j in range(1, 4 * d + 1):
-            if j % d == 0:
-                continue
-            i = int(round(j * fm / d / df))
-            if 2 <= i < mean_db.size - 2 and mean_db[i - 1:i + 2].max() >= MAINS_LINE_DB:
-                hits += 1
-        if hits >= 2:
-            return True
-    return False
-
-
 @dataclass(frozen=True, slots=True)
 class _Group:
     """Lines ``base x k`` (k = 1..harmonics) and their weight in the score."""
@@ -266,15 +171,15 @@ class _Grid:
         # the chance level and spread of the strength at a random frequency (bins, not log cells:
         # the predicted lines of a comb are evenly spread in frequency): the null of every group
         band = s[:, int(f0 / df):int(f1 / df) + 1]
-        self.chance = np.nanmean(band, axis=1)[:, None]
-        self.spread = np.maximum(np.nanstd(band, axis=1), 1e-3)[:, None]
+        self.chance = np.nanmean(band, axis=1)[:, None].astype(np.float32)
+        self.spread = np.maximum(np.nanstd(band, axis=1), 1e-3)[:, None].astype(np.float32)
 
 
 def _fill(grid: _Grid, orders: NDArray[np.float64], u0: float,
           count: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Per segment, the sum of the line strengths at ``orders`` x each candidate (segments x
-    count), and how many of them were not masked (count)."""
-    acc, n = np.zeros((grid.filled.shape[0], count), dtype=np.float32), np.zeros(count)
+    count), and how many of them were not masked (count); single precision (counts stay exact)."""
+    acc, n = np.zeros((grid.filled.shape[0], count), dtype=np.float32), np.zeros(count, dtype=np.float32)
     cells = grid.present.size
     for o in orders:
         d = int(round((u0 + math.log(o) - math.log(grid.f0)) / LOG_STEP))
@@ -286,19 +191,26 @@ def _fill(grid: _Grid, orders: NDArray[np.float64], u0: float,
     return acc, n
 
 
-def _mean(acc: NDArray[np.float64], n: NDArray[np.float64]) -> NDArray[np.float64]:
+def _mean(acc: NDArray[np.float32], n: NDArray[np.float32]) -> NDArray[np.float32]:
     """The mean strength of the counted points (0 where none counts: a masked point adds nothing,
     so the sum is 0 there too)."""
-    return acc / np.maximum(n, 1)
+    return acc * (1 / np.maximum(n, 1))
 
 
-def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np.float64]:
+def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np.float32]:
     """sqrt(n) ((F + F_weakest class) / 2 - max(F_between, chance)) of one group of n points
-    (module docstring), in units of each segment's line-strength spread: segments x count."""
+    (module docstring), in units of each segment's line-strength spread: segments x count. (Where
+    no point counts, n = 0, F = 0 and so is the evidence.)"""
     k = np.arange(1, g.harmonics + 1)
     moduli = (2, 3) if g.harmonics >= 3 else (2,) if g.harmonics == 2 else ()
     classes = [(m, r) for m in moduli for r in range(m)]
-    sums = {c: _fill(grid, g.base * k[k % c[0] == c[1]], u0, count) for c in classes}
+    if moduli == (2, 3):
+        # the classes mod 2 and mod 3 joined from those mod 6: every line is added once, not twice
+        six = [_fill(grid, g.base * k[k % 6 == r], u0, count) for r in range(6)]
+        members = {(2, 0): (0, 2, 4), (2, 1): (1, 3, 5), (3, 0): (0, 3), (3, 1): (1, 4), (3, 2): (2, 5)}
+        sums = {c: (sum(six[r][0] for r in rs), sum(six[r][1] for r in rs)) for c, rs in members.items()}
+    else:
+        sums = {c: _fill(grid, g.base * k[k % c[0] == c[1]], u0, count) for c in classes}
     if 2 in moduli:
         acc, n = sums[(2, 0)][0] + sums[(2, 1)][0], sums[(2, 0)][1] + sums[(2, 1)][1]
     else:
@@ -306,46 +218,43 @@ def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np
     f_all = _mean(acc, n)
     weakest = f_all.copy()
     for a, m in sums.values():
-        weakest = np.where(m > 0, np.minimum(weakest, _mean(a, m)), weakest)
-    between = np.zeros((grid.filled.shape[0], count))
-    for fracs in ((0.5,), (1 / 3, 2 / 3)):
-        a, m = np.zeros((grid.filled.shape[0], count)), np.zeros(count)
-        for fr in fracs:
-            aa, mm = _fill(grid, g.base * (k - fr), u0, count)
-            a += aa
-            m += mm
-        between = np.maximum(between, _mean(a, m))
-    excess = between
+        np.minimum(weakest, _mean(a, m), out=weakest, where=(m > 0)[None, :])
+    between = np.maximum(_mean(*_fill(grid, g.base * (k - 0.5), u0, count)),
+                         _mean(*_fill(grid, np.concatenate([g.base * (k - 1 / 3), g.base * (k - 2 / 3)]), u0, count)))
     if g.base >= 8 and float(g.base).is_integer():
         # with an even tooth count the midpoints are integer shaft orders, where a rich spectrum has
         # lines anyway: only their excess over other off-comb integer orders (a quarter of the
         # mesh spacing away) says that the comb is a multiple of the true one
         q = round(g.base / 4)
-        a1, n1 = _fill(grid, g.base * k + q, u0, count)
-        a2, n2 = _fill(grid, g.base * k - q, u0, count)
-        excess = between - np.maximum(_mean(a1 + a2, n1 + n2), grid.chance) + grid.chance
-    null = np.maximum(excess, grid.chance)
-    return np.sqrt(n) * (np.where(n > 0, 0.5 * (f_all + weakest), 0.0) - null) / grid.spread
+        off = _mean(*_fill(grid, np.concatenate([g.base * k + q, g.base * k - q]), u0, count))
+        between -= np.maximum(off, grid.chance, out=off)
+        between += grid.chance
+    evidence = f_all
+    evidence += weakest
+    evidence *= 0.5
+    evidence -= np.maximum(between, grid.chance, out=between)
+    evidence *= np.sqrt(n)
+    evidence /= grid.spread
+    return evidence
 
 
-def _sideband_evidence(grid: _Grid, teeth: int, u0: float, count: int) -> NDArray[np.float64]:
+def _sideband_evidence(grid: _Grid, teeth: int, u0: float, count: int) -> NDArray[np.float32]:
     """sqrt(n) (F - chance) of the shaft sidebands k x teeth +- j (j = 1..3) of the mesh comb: a
     mesh modulated by its shaft. A sideband closer than 3 bins to its mesh line is not resolved
     and does not count (the skirt of a strong line is not a sideband)."""
     k = np.arange(1, MESH_HARMONICS + 1)
     speeds = np.exp(u0 + np.arange(count) * LOG_STEP)
-    acc, n = np.zeros((grid.filled.shape[0], count)), np.zeros(count)
+    acc, n = np.zeros((grid.filled.shape[0], count), dtype=np.float32), np.zeros(count, dtype=np.float32)
     for j in range(1, SIDEBANDS + 1):
         # only the sidebands clear of their line's own spread: a line smeared by slow speed wander
         # (0.2 % is common) fills the bins beside it, which says nothing of a modulation
         far = k[(k * teeth) * SIDEBAND_MIN_REL <= j]
         if not far.size:
             continue
-        a1, n1 = _fill(grid, teeth * far + j, u0, count)
-        a2, n2 = _fill(grid, teeth * far - j, u0, count)
-        resolved = j * speeds >= 3 * grid.df
-        acc += np.where(resolved, a1 + a2, 0.0)
-        n += np.where(resolved, n1 + n2, 0.0)
+        a, m = _fill(grid, np.concatenate([teeth * far + j, teeth * far - j]), u0, count)
+        resolved = int(np.searchsorted(j * speeds, 3 * grid.df))  # the candidates from here on (speeds rise)
+        acc[:, resolved:] += a[:, resolved:]
+        n[resolved:] += m[resolved:]
     return np.sqrt(n) * (_mean(acc, n) - grid.chance) / grid.spread
 
 
@@ -375,12 +284,16 @@ def _multiple_penalty(shaft: NDArray[np.float64], stride: int, at: NDArray[np.in
     shifts = shifts[shifts < count]
     ext = np.append(shaft, shaft[-1])  # the nearest stride of the last candidates may lie one beyond
     best = np.full(at.size, -np.inf)
+    sources = np.flatnonzero(ext >= WEIGHT_SHAFT * SHAFT_EVIDENT)  # only an evident multiple outranks
+    if not sources.size:
+        return np.zeros(at.size)
     if at.size > 1 and at[0] == 0 and np.all(np.diff(at) == stride):
-        # every stride: each multiple is a shift by whole strides
-        for d in shifts:
-            k = -(-(count - d) // stride)  # the strides whose multiple is in range
-            e = int(np.floor(d / stride + 0.5))
-            np.maximum(best[:k], ext[e:e + k], out=best[:k])
+        # every stride: each multiple is a shift by whole strides, so each evident stride reaches
+        # the strides one shift below it (those whose multiple is in range)
+        k = -(-(count - shifts) // stride)
+        j = sources[None, :] - np.floor(shifts / stride + 0.5).astype(np.int64)[:, None]
+        reach = (j >= 0) & (j < np.minimum(k, at.size)[:, None])
+        np.maximum.at(best, j[reach], np.broadcast_to(ext[sources], j.shape)[reach])
     elif at.size:
         pos = at[None, :] + shifts[:, None]
         near = np.minimum(np.floor(pos / stride + 0.5).astype(np.int64), ext.size - 1)
@@ -394,10 +307,10 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     prior's speed window; the best candidate inside it is taken unless one outside scores at least
     twice as high (then ``in_window`` is False: the machine runs off its prior)."""
     duration = x.size / fs_hz
-    spectra, df, times = _segment_spectra(x, fs_hz)
-    dbs = _db(spectra)
-    mean_db = _db(np.sqrt(np.mean(spectra**2, axis=0)))
-    mask, mains = _mains(mean_db, df, fs_hz)
+    spectra, df, times = segment_spectra(x, fs_hz)
+    dbs = level_db(spectra)
+    mean_db = level_db(np.sqrt(np.mean(spectra**2, axis=0)))
+    mask, mains = mains_lines(mean_db, df, fs_hz)
     f_line_lo, f_line_hi = 4 * df, BAND_FRACTION * fs_hz
     if kin is not None:
         f_lo = max(MIN_REVOLUTIONS / duration, f_line_lo / kin.teeth)
@@ -419,11 +332,15 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     # every RAMP_STRIDE-th candidate first: the score's background; and a ceiling of the score of
     # every candidate within half a stride of it (each segment's best within that half stride,
     # walked along the same ramps), so that no peak between the strides can be missed
-    ceiling = maximum_filter1d(per_segment[:1], RAMP_STRIDE, axis=2, mode="constant", cval=-np.inf)
-    ramps = _Ramps(np.concatenate([per_segment, ceiling]), tau)
+    ramps = _Ramps(per_segment, tau)
     coarse = np.arange(0, count, RAMP_STRIDE)
-    (coarse_total, coarse_shaft, ceiling), coarse_ramp = ramps.best(coarse)
-    ceiling = np.where(np.isfinite(ceiling), ceiling, -np.inf)
+    (coarse_total, coarse_shaft), coarse_ramp = ramps.best(coarse)
+    # the ceiling is walked only where a bound of it (each segment's best over its shifts) reaches
+    # the level asked for: elsewhere it lies below that level too
+    ceilings = _Ramps(maximum_filter1d(per_segment[:1], RAMP_STRIDE, axis=2, mode="constant", cval=-np.inf), tau)
+    ceiling_bound = ceilings.bound(coarse)[0]
+    ceiling = np.full(coarse.size, -np.inf)
+    ceiling_known = np.zeros(coarse.size, dtype=bool)
     coarse_shaft = np.nan_to_num(coarse_shaft, nan=-np.inf)
     coarse_total = coarse_total - _multiple_penalty(coarse_shaft, RAMP_STRIDE, coarse, coarse_shaft, count)
     coarse_total = np.where(np.isfinite(coarse_total), coarse_total, -np.inf)
@@ -451,12 +368,18 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     def refine(wanted: list[NDArray[np.int64]]) -> bool:
         """Evaluate the wanted candidates not evaluated yet; whether there were any."""
         nonlocal at, total, ramp_of
-        new = np.setdiff1d(np.concatenate(wanted), at) if wanted else at[:0]
+        fresh = np.zeros(count, dtype=bool)
+        if wanted:
+            fresh[np.concatenate(wanted)] = True
+        fresh[at] = False
+        new = np.flatnonzero(fresh)
         if not new.size:
             return False
         if new.size > count // 4:  # a record without a clear comb: every candidate, in long runs
-            new = np.setdiff1d(np.arange(count), at)
-        (t, sh, _), r = ramps.best(new)
+            fresh[:] = True
+            fresh[at] = False
+            new = np.flatnonzero(fresh)
+        (t, sh), r = ramps.best(new)
         t = t - _multiple_penalty(coarse_shaft, RAMP_STRIDE, new, np.nan_to_num(sh, nan=-np.inf), count)
         order = np.argsort(np.concatenate([at, new]), kind="stable")
         at = np.concatenate([at, new])[order]
@@ -490,6 +413,11 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
             rival = max((c.score for c in alternatives), default=-np.inf)
             best_score = float(total[i])
             level = min(level, max(min(rival, ALTERNATIVE_SHARE * best_score), min(best_score, 0.0)))
+        walk = np.flatnonzero((ceiling_bound >= level) & ~ceiling_known)
+        if walk.size:
+            (c,), _ = ceilings.best(coarse[walk])
+            ceiling[walk] = np.where(np.isfinite(c), c, -np.inf)
+            ceiling_known[walk] = True
         stretches = np.flatnonzero((ceiling >= level) & ~strides_done)
         strides_done[stretches] = True
         wanted += [around(int(coarse[j]), RAMP_STRIDE // 2) for j in stretches]
@@ -534,7 +462,9 @@ class _Ramps:
     """The segments' scores summed along log-speed ramps (shifts of tau x ramp / LOG_STEP cells):
     per candidate asked for, the best ramp's mean score and that ramp, for each kind of score
     stacked in ``per_segment`` (kinds x segments x candidates; each kind takes its own best ramp).
-    A shift beyond the candidate range reads -inf: that ramp does not count there."""
+    A shift beyond the candidate range reads -inf: that ramp does not count there. The sums are
+    single precision: a score is a sum of a few hundred line strengths of 6 dB steps, and ramps
+    of the same shifts add the same numbers in the same order (a tie stays a tie)."""
 
     #: Ramps compared at once (one gather of the shifted scores per block).
     BLOCK = 16
@@ -552,57 +482,81 @@ class _Ramps:
         self.pad = int(np.abs(self.shifts).max())
         m = RAMP_STRIDE
         length = -(-(count + 2 * self.pad) // m) * m
-        padded = np.full((kinds, segments, length), -np.inf)
+        padded = np.full((kinds, segments, length), -np.inf, dtype=np.float32)
         padded[:, :, self.pad:self.pad + count] = per_segment
         # stored phase by phase (every RAMP_STRIDE-th cell together): the walk of every stride's
-        # candidate then reads contiguous runs
+        # candidate then reads contiguous runs; and as they are, for the gathers of scattered ones
         self.phase = length // m
         self.flat = np.ascontiguousarray(padded.reshape(kinds, segments, self.phase, m).swapaxes(2, 3)).reshape(kinds, -1)
+        self.natural = padded.reshape(kinds, -1)
         self.origin = np.arange(segments) * length
         self.segments, self.kinds = segments, kinds
 
-    def _sums(self, at: NDArray[np.int64], shifts: NDArray[np.int64]) -> NDArray[np.float64]:
-        """(kinds x ramps x at) the segments' scores of candidates ``at`` summed along the ramps of
-        ``shifts`` (ramps x segments). Long runs of one stride phase are contiguous in storage and
-        summed slice by slice; the other candidates gathered."""
+    def _runs(self, at: NDArray[np.int64]) -> tuple[list[tuple[int, int, NDArray[np.int64]]], NDArray[np.int64]]:
+        """How the candidates ``at`` are read: the long runs of one stride phase, each as (phase,
+        first stride, positions in ``at``), and the positions of the others (gathered)."""
         m = RAMP_STRIDE
-        e = self.pad + shifts
-        out = np.empty((self.kinds, shifts.shape[0], at.size))
         order = np.lexsort((at // m, at % m))  # by phase, then stride
         phase, stride = at[order] % m, at[order] // m
         runs = np.split(np.arange(at.size), np.flatnonzero((np.diff(phase) != 0) | (np.diff(stride) != 1)) + 1)
-        scattered = []
-        for run in runs:
-            if run.size < self.RUN:
-                scattered.append(order[run])
-                continue
-            p, size = int(phase[run[0]]), run.size
-            start = self.origin + ((e + p) % m) * self.phase + (e + p) // m + int(stride[run[0]])
-            acc = np.zeros((self.kinds, shifts.shape[0], size))
+        long = [(int(phase[r[0]]), int(stride[r[0]]), order[r]) for r in runs if r.size >= self.RUN]
+        rest = [order[r] for r in runs if r.size < self.RUN]
+        return long, np.concatenate(rest) if rest else np.zeros(0, dtype=np.int64)
+
+    def _sums(self, at: NDArray[np.int64], runs: tuple[list[tuple[int, int, NDArray[np.int64]]], NDArray[np.int64]],
+              shifts: NDArray[np.int64]) -> NDArray[np.float32]:
+        """(kinds x ramps x at) the segments' scores of candidates ``at`` (read as ``runs`` says)
+        summed along the ramps of ``shifts`` (ramps x segments). Long runs of one stride phase are
+        contiguous in storage and summed slice by slice; the other candidates gathered."""
+        m = RAMP_STRIDE
+        e = self.pad + shifts
+        kinds, flat = self.kinds, self.flat
+        out = np.empty((kinds, shifts.shape[0], at.size), dtype=np.float32)
+        long, rest = runs
+        for p, first, where in long:
+            size = where.size
+            start = self.origin + ((e + p) % m) * self.phase + (e + p) // m + first
+            acc = np.zeros((kinds, shifts.shape[0], size), dtype=np.float32)
             for r, row in enumerate(start):
                 for a in row:
-                    acc[:, r] += self.flat[:, a:a + size]
-            out[:, :, order[run]] = acc
-        if scattered:
-            rest = np.concatenate(scattered)
-            pos = e[:, :, None] + at[rest][None, None, :]
-            out[:, :, rest] = np.take(self.flat, self.origin[None, :, None] + (pos % m) * self.phase + pos // m,
-                                      axis=1).sum(axis=2)
+                    acc[:, r] += flat[:, a:a + size]
+            out[:, :, where] = acc
+        if rest.size:
+            pos = (self.origin[None, :] + e)[:, :, None] + at[rest][None, None, :]
+            out[:, :, rest] = np.take(self.natural, pos, axis=1).sum(axis=2)
         return out
+
+    def bound(self, at: NDArray[np.int64]) -> NDArray[np.float64]:
+        """(kinds x at.size) an upper bound of :meth:`best`'s scores: the mean over the segments of
+        each one's best score over the shifts its ramps reach (the sum of maxima is at least the
+        maximum of the sums)."""
+        length = self.natural.shape[1] // self.segments
+        rows = self.natural.reshape(self.kinds, self.segments, length)
+        out = np.zeros((self.kinds, at.size))
+        for s in range(self.segments):
+            lo, hi = int(self.shifts[:, s].min()), int(self.shifts[:, s].max())
+            width = hi - lo + 1
+            # the window of ``width`` around index i starts at i - width // 2: here at a + pad + lo
+            top = maximum_filter1d(rows[:, s], width, axis=1, mode="constant", cval=-np.inf)
+            out += top[:, at + self.pad + lo + width // 2]
+        return out / self.segments
 
     def best(self, at: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """(kinds x at.size) best mean scores (NaN where no ramp stays in range), and the first
         kind's best ramp (at.size)."""
-        best = np.full((self.kinds, at.size), -np.inf)
+        kinds = self.kinds
+        best = np.full((kinds, at.size), -np.inf)
         best_ramp = np.zeros(at.size)
+        runs = self._runs(at)
         for b in range(0, self.ramps.size, self.BLOCK):
             shifts, ramps = self.shifts[b:b + self.BLOCK], self.ramps[b:b + self.BLOCK]
-            # (kinds, ramps, at): the mean over the segments per ramp
-            mean = self._sums(at, shifts) / self.segments
-            top = mean.max(axis=1)
+            # (kinds, ramps, at): the sum over the segments per ramp
+            sums = self._sums(at, runs, shifts)
+            block_top = sums.max(axis=1)
+            top = block_top.astype(np.float64) / self.segments
             better = top > best + 1e-12
-            # the first (smallest |ramp|) of the block within rounding of its best
-            first = np.argmax(mean[0] >= top[0] - 1e-12, axis=0)
+            # the first (smallest |ramp|) of the block with its best sum
+            first = np.argmax(sums[0], axis=0)
             np.copyto(best, top, where=better)
             np.copyto(best_ramp, ramps[first], where=better[0])
         return np.where(np.isfinite(best), best, np.nan), best_ramp
@@ -648,19 +602,14 @@ def _line_levels(dbs: NDArray[np.float64], mask: NDArray[np.bool_], df: float, t
     band (+-0.5 shaft orders along the trajectory) touches a mains line are left out."""
     speeds = search.speed_at(times)
     fmax = BAND_FRACTION * df * (dbs.shape[1] - 1) / 0.5
-    orders = [kin.teeth * k for k in range(1, MESH_HARMONICS + 1)] if kin is not None else list(range(1, SHAFT_HARMONICS + 1))
-    out: dict[float, float] = {}
-    for o in orders:
-        if (o + 0.5) * speeds.max() > min(fmax, BAND_FRACTION * 2 * df * (dbs.shape[1] - 1)):
-            break
-        level, clean = [], True
-        for seg, f in zip(dbs, speeds):
-            lo, hi = int((o - 0.5) * f / df), int(math.ceil((o + 0.5) * f / df))
-            if mask[lo:hi + 1].any():
-                clean = False
-                break
-            i = int(round(o * f / df))
-            level.append(float(seg[max(i - 1, 0):i + 2].max()))
-        if clean:
-            out[float(o)] = float(np.mean(level))
-    return out
+    orders = np.arange(1, MESH_HARMONICS + 1) * kin.teeth if kin is not None else np.arange(1, SHAFT_HARMONICS + 1)
+    orders = orders[(orders + 0.5) * speeds.max() <= min(fmax, BAND_FRACTION * 2 * df * (dbs.shape[1] - 1))]
+    # (order, segment): the tracking band's bins and the line's
+    lo = np.floor((orders[:, None] - 0.5) * speeds[None, :] / df).astype(np.int64)
+    hi = np.ceil((orders[:, None] + 0.5) * speeds[None, :] / df).astype(np.int64)
+    masked = np.concatenate([[0], np.cumsum(mask)])
+    touched = (masked[np.minimum(hi + 1, mask.size)] - masked[np.minimum(lo, mask.size)] > 0).any(axis=1)
+    i = np.rint(orders[:, None] * speeds[None, :] / df).astype(np.int64)
+    rows = np.arange(dbs.shape[0])[None, :]
+    peak = np.max([dbs[rows, np.clip(i + d, 0, dbs.shape[1] - 1)] for d in (-1, 0, 1)], axis=0)
+    return {float(o): float(np.mean(p)) for o, p, t in zip(orders, peak, touched) if not t}
