@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 from alembic import command
 from alembic.config import Config
@@ -17,8 +18,11 @@ def alembic_config(url: str) -> Config:
     return cfg
 
 
-def upgrade(url: str, revision: str = "head") -> None:
-    """Create or migrate the database at ``url`` to ``revision``."""
+def upgrade(url: str, revision: str = "head", blobs: Any = None) -> None:
+    """Create or migrate the database at ``url`` to ``revision``; ``blobs``: the blob store a
+    migration moves data to (``service.ingest.blobs.BlobStore``; None: the settings')."""
     if url.startswith("sqlite:///"):
         Path(url.removeprefix("sqlite:///")).parent.mkdir(parents=True, exist_ok=True)
-    command.upgrade(alembic_config(url), revision)
+    cfg = alembic_config(url)
+    cfg.attributes["blobs"] = blobs
+    command.upgrade(cfg, revision)

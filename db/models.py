@@ -5,8 +5,11 @@ from __future__ import annotations
 from datetime import datetime, timezone
 from typing import Any
 
-from sqlalchemy import JSON, Boolean, DateTime, Float, ForeignKey, Index, Integer, LargeBinary, String, Text, TypeDecorator, UniqueConstraint, text
+from sqlalchemy import JSON, event, Boolean, DateTime, Float, ForeignKey, Index, Integer, LargeBinary, String, Text, TypeDecorator, UniqueConstraint, text
 from sqlalchemy.orm import DeclarativeBase, Mapped, declared_attr, mapped_column
+
+from db.compact import CompactMeasured, CompactMetrics, CompactProfile
+from db.documents import analysis_document, remember_store
 
 
 def utcnow() -> datetime:
@@ -145,10 +148,16 @@ class Record(Base):
 
 
 class Analysis(Base):
-    """The current analysis of a record (one per record; ``gearwatch reanalyze`` replaces it). The
-    wear estimate has columns for queries; ``payload`` is the analysis object of the API and
-    ``measured`` the harmonic amplitudes and standard errors, so wear can be re-estimated after a
-    recalibration without reading the raw file again."""
+    """The current analysis of a record (one per record; ``gearwatch reanalyze`` replaces it), as a
+    compact row: the columns that queries filter, sort and trend on, and as compact binary
+    (``db.compact``) what the estimators read back per record: ``metrics`` (the trend metrics),
+    ``measured`` (the harmonic amplitudes and standard errors that a recalibration re-estimates
+    from) and ``loglik`` (the likelihood profile the tracked estimate and the prognosis read).
+
+    The full analysis (the API's analysis object, the whole measurement, the plotted arrays) is one
+    document in the blob store, named by ``doc`` (its SHA-256; ``service.records.documents``), read
+    through :attr:`payload`, :attr:`views` and :attr:`full_measured`. ``doc`` is null once the
+    document's retention removed it; the row then answers alone (:attr:`payload` is its summary)."""
 
     __tablename__ = "analyses"
     __table_args__ = (Index("ix_analyses_asset_time", "asset_id", "recorded_at"),
@@ -170,12 +179,38 @@ class Analysis(Base):
     state_probability: Mapped[float | None] = mapped_column(Float)
     p_over_limit: Mapped[float | None] = mapped_column(Float)
     calibrated: Mapped[bool] = mapped_column(Boolean, default=False, nullable=False)
-    payload: Mapped[dict] = mapped_column(JSON, nullable=False)
-    metrics: Mapped[dict] = mapped_column(JSON, nullable=False)
-    measured: Mapped[dict | None] = mapped_column(JSON)
+    #: the shaft speed the analysis measured (rpm) and the torque its wear estimate fitted (N m):
+    #: the alarm rules' operating point and the prognosis's inputs; null where none was found
+    speed_rpm: Mapped[float | None] = mapped_column(Float)
+    fitted_torque_nm: Mapped[float | None] = mapped_column(Float)
+    #: the change test's p-value against the asset's baselines (null: not tested)
+    change_p_value: Mapped[float | None] = mapped_column(Float)
+    metrics: Mapped[dict] = mapped_column(CompactMetrics, nullable=False)
+    measured: Mapped[dict | None] = mapped_column(CompactMeasured)
+    loglik: Mapped[dict | None] = mapped_column(CompactProfile)
+    #: the SHA-256 of the analysis document in the blob store; null: removed by its retention
+    doc: Mapped[str | None] = mapped_column(String(64))
     code_version: Mapped[str] = mapped_column(String(40), nullable=False)
     curve_hash: Mapped[str | None] = mapped_column(String(64))
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+
+    @property
+    def payload(self) -> dict[str, Any]:
+        """The analysis object of the API: the document's (:func:`analysis_document`)."""
+        return analysis_document(self).payload
+
+    @property
+    def views(self) -> bytes | None:
+        """The record's plot data (``service.analysis.views.view_bytes``); None without."""
+        return analysis_document(self).views
+
+    @property
+    def full_measured(self) -> dict[str, Any] | None:
+        """The whole measurement (the change features, a baseline's shaft averages), else the row's."""
+        return analysis_document(self).measured or self.measured
+
+
+event.listen(Analysis, "load", remember_store)
 
 
 class Baseline(Base):
@@ -356,18 +391,6 @@ class Subscription(Base):
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
     #: why the outbound policy refuses a webhook's ``target`` (found at the service's start); NULL: it does not
     outbound_refused: Mapped[str | None] = mapped_column(String(300))
-
-
-class AnalysisView(Base):
-    """What pages plot of a record's analysis, stored with it (``service.analysis.views``): compressed NPZ
-    arrays, in a table of their own so that queries over analyses never load them."""
-
-    __tablename__ = "analysis_views"
-
-    record_id: Mapped[int] = mapped_column(ForeignKey("records.id", ondelete="CASCADE"), primary_key=True)
-    arrays: Mapped[bytes] = mapped_column(LargeBinary, nullable=False)
-    code_version: Mapped[str] = mapped_column(String(40), nullable=False)
-    created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
 
 
 class UploadClaim(Base):

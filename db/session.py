@@ -6,6 +6,8 @@ from __future__ import annotations
 from sqlalchemy import Engine, create_engine, event
 from sqlalchemy.orm import Session, sessionmaker
 
+from db.documents import DOCUMENTS, DocumentStore, write_pending
+
 SQLITE_BUSY_TIMEOUT_MS = 30_000
 
 
@@ -25,5 +27,9 @@ def make_engine(url: str) -> Engine:
     return create_engine(url, pool_pre_ping=True)
 
 
-def session_factory(engine: Engine) -> sessionmaker[Session]:
-    return sessionmaker(engine, expire_on_commit=False)
+def session_factory(engine: Engine, documents: DocumentStore | None = None) -> sessionmaker[Session]:
+    """Sessions on ``engine``; ``documents``: where analysis documents are written and read
+    (``db.documents``; a session without cannot store an analysis or read its full document)."""
+    factory = sessionmaker(engine, expire_on_commit=False, info={DOCUMENTS: documents})
+    event.listen(factory, "before_flush", write_pending)
+    return factory

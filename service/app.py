@@ -29,10 +29,12 @@ from starlette.exceptions import HTTPException as StarletteHTTPException
 from starlette.routing import Match, Mount
 
 from db.migrate import upgrade
-from db.session import make_engine, session_factory
+from db.session import make_engine
 from dsp.errors import DSPError
 from twin.errors import TwinError
 
+from service.ingest.blobs import open_blob_store
+from service.records.documents import service_sessions
 from service.fleet import assets as asset_logic
 from service.api import docs_page
 from service.api import openapi as api_document
@@ -92,10 +94,10 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
 
     @asynccontextmanager
     async def lifespan(app: FastAPI):
-        upgrade(url)
+        upgrade(url, blobs=open_blob_store(settings))
         engine = make_engine(url)
         app.state.engine = engine
-        app.state.sessions = session_factory(engine)
+        app.state.sessions = service_sessions(settings, engine)
         app.state.monitor = Monitor(settings, app.state.sessions)
         app.state.metrics = Metrics(app.state.sessions)
         app.state.heavy = HeavyWork(Slots(settings.data_dir / "locks" / "heavy", settings.max_heavy_per_key),
@@ -227,7 +229,7 @@ def serve_workers(settings: Settings, host: str, port: int, workers: int, with_s
 
     if with_scheduler:
         raise ServiceError("--with-scheduler runs in one process: with --workers, run `gearwatch scheduler` beside")
-    upgrade(settings.database)  # once, before the workers race to
+    upgrade(settings.database, blobs=open_blob_store(settings))  # once, before the workers race to
     os.environ.setdefault("PROMETHEUS_MULTIPROC_DIR", tempfile.mkdtemp(prefix="gearwatch-api-metrics-"))
     os.environ["GEARWATCH_BIND_HOST"] = host  # each worker's app answers the Host names of this address
     uvicorn.run("service.app:create_served_app", factory=True, host=host, port=port, workers=workers,

@@ -14,7 +14,6 @@ from __future__ import annotations
 
 import hashlib
 import io
-import json
 from collections.abc import Callable
 from dataclasses import dataclass
 from datetime import datetime
@@ -374,7 +373,7 @@ def asset_records(s: Session, asset: Asset, ctx: TwinContext, table: WearRateTab
 class _Rows:
     """Read rows' columns, in the update's order: hours, speed and torque (the nominal where not
     given, the torque fitted from the vibration first), vibration depth and 95 % interval (um, NaN without), and
-    each row's ``wear.loglik`` as JSON text (None without)."""
+    each row's ``wear.loglik`` (None without)."""
 
     hours: np.ndarray
     speed_rpm: np.ndarray
@@ -382,19 +381,17 @@ class _Rows:
     depth_um: np.ndarray
     lo_um: np.ndarray
     hi_um: np.ndarray
-    loglik_json: list[str | None]
+    loglik: list[dict[str, Any] | None]
 
 
 def _read_rows(s: Session, asset_id: int, ctx: TwinContext, which: ColumnElement[bool]) -> _Rows:
     """The asset's rows with operating hours that ``which`` selects, from one query of the columns
     the update reads."""
     nominal_rpm, nominal_nm = ctx.op.speed_rpm, ctx.op.torque_nm
-    wear = Analysis.payload["wear"]
-    # JSON as text: most analyses have neither key, and decoding every null row costs more than the
-    # update; plain rows from the connection: the ORM's row processing of 10,000 rows costs as much
+    # plain rows from the connection: the ORM's row processing of 10,000 rows costs as much as the update
     rows = s.connection().execute(
         select(Record.operating_hours, Record.speed_rpm, Record.torque_nm, Analysis.wear_depth_um, Analysis.wear_lo_um,
-               Analysis.wear_hi_um, wear["loglik"].as_string(), wear["operating_point"]["torque_nm"].as_float())
+               Analysis.wear_hi_um, Analysis.loglik, Analysis.fitted_torque_nm)
         .join(Analysis, Analysis.record_id == Record.id)
         .where(Record.asset_id == asset_id, Record.operating_hours.is_not(None), which)
         .order_by(Record.operating_hours, Record.id)).all()
@@ -425,7 +422,7 @@ def _usable(g: Any) -> bool:
 
 def _given_profiles(rows: _Rows) -> dict[int, dict[str, Any]]:
     """The rows' stored likelihood profiles, by row: those the update can read (:func:`_usable`)."""
-    given = {i: json.loads(text) for i, text in enumerate(rows.loglik_json) if text is not None}
+    given = {i: g for i, g in enumerate(rows.loglik) if g is not None}
     return {i: g for i, g in given.items() if _usable(g)}
 
 

@@ -152,12 +152,14 @@ def revoke_demo_key(settings: Settings, name: str) -> None:
 @contextlib.contextmanager
 def _sessions(settings: Settings) -> Iterator[Session]:
     from db.migrate import upgrade
-    from db.session import make_engine, session_factory
+    from db.session import make_engine
+
+    from service.records.documents import service_sessions
 
     upgrade(settings.database)
     engine = make_engine(settings.database)
     try:
-        with session_factory(engine)() as s:
+        with service_sessions(settings, engine)() as s:
             yield s
     finally:
         engine.dispose()

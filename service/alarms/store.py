@@ -165,12 +165,11 @@ class Observation:
 
 
 def observation(analysis: Analysis, record: Record) -> Observation:
-    payload = analysis.payload or {}
     speed = record.speed_rpm
     if speed is None:  # not given with the upload: the analysis measured it
-        speed = (payload.get("speed") or {}).get("shaft_rpm")
+        speed = analysis.speed_rpm
     return Observation(analysis.recorded_at, record.id, analysis.metrics or {}, speed, record.torque_nm,
-                       (payload.get("change") or {}).get("p_value"), record.created_at)
+                       analysis.change_p_value, record.created_at)
 
 
 def sample_of(rule: Rule, obs: Observation) -> Sample:

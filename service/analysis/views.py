@@ -1,5 +1,5 @@
-"""What pages plot of an analysis, computed once with the analysis and stored with it (table
-``analysis_views``), so that no page, report or plot request reads or re-analyses a raw file:
+"""What pages plot of an analysis, computed once with the analysis and stored with it (in the
+analysis document beside the raw file: ``db.documents``), so that no page, report or plot request reads or re-analyses a raw file:
 
 - the TSA order spectrum up to ``5 x teeth + 3`` orders, at full resolution (one line per order:
   the TSA spans one revolution), which the report marks the mesh harmonics and the twin's
@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
-from db.models import AnalysisView, Record
+from db.models import Analysis, Record
 from dsp.analysis import Measurement
 from dsp.tsa import tsa_signals
 
@@ -153,13 +153,21 @@ def _no_view(record_id: int) -> NotFound:
                     "from the raw file")
 
 
+def _views(s: Session, record_id: int) -> bytes:
+    """The record's stored view data, from its analysis document; :class:`NotFound` without (no
+    analysis, or its document removed by GEARWATCH_ANALYSIS_DOC_RETENTION_DAYS)."""
+    row = s.scalar(select(Analysis).where(Analysis.record_id == record_id))
+    data = None if row is None else row.views
+    if data is None:
+        raise _no_view(record_id)
+    return data
+
+
 def order_spectrum_of(s: Session, record_id: int) -> dict[str, Any]:
     """The part of a record's plot data (:func:`plot_of`) that the asset page draws: ``teeth``,
     ``shaft_hz`` and ``order_spectrum``, read without decoding the other arrays (the page's budget is under
     upload load); :class:`NotFound` as :func:`plot_of`."""
-    data = s.scalar(select(AnalysisView.arrays).where(AnalysisView.record_id == record_id))
-    if data is None:
-        raise _no_view(record_id)
+    data = _views(s, record_id)
     with np.load(io.BytesIO(data), allow_pickle=False) as z:  # members are inflated when read
         teeth = int(z["teeth"]) or None  # 0: a machine without gears
         return {"record_id": record_id, "teeth": teeth, "shaft_hz": float(z["shaft_hz"]),
@@ -169,10 +177,7 @@ def order_spectrum_of(s: Session, record_id: int) -> dict[str, Any]:
 def plot_of(s: Session, record: Record) -> dict[str, Any]:
     """The stored plot data of a record; :class:`NotFound` when it has none (a record stored before
     view data were: ``gearwatch reanalyze`` fills them)."""
-    row = s.get(AnalysisView, record.id)
-    if row is None:
-        raise _no_view(record.id)
-    return plot_from_bytes(record.id, row.arrays)
+    return plot_from_bytes(record.id, _views(s, record.id))
 
 
 SpectrumKind = Literal["order", "hz", "envelope"]
@@ -252,11 +257,12 @@ def spectrum_from_bytes(data: bytes, kind: SpectrumKind) -> tuple[NDArray[np.flo
 def _latest_views(s: Session, asset_id: int, limit: int) -> list[tuple[int, datetime, bytes]]:
     """(record id, recorded at, view data) of the asset's latest ``limit`` records that have view
     data, oldest first."""
-    rows = s.execute(select(Record.id, Record.recorded_at, AnalysisView.arrays)
-                     .join(AnalysisView, AnalysisView.record_id == Record.id)
-                     .where(Record.asset_id == asset_id)
+    rows = s.execute(select(Record.id, Record.recorded_at, Analysis)
+                     .join(Analysis, Analysis.record_id == Record.id)
+                     .where(Record.asset_id == asset_id, Analysis.doc.is_not(None))
                      .order_by(Record.recorded_at.desc(), Record.id.desc()).limit(limit)).all()
-    return [tuple(r) for r in reversed(rows)]
+    out = [(record_id, at, a.views) for record_id, at, a in rows]
+    return [r for r in reversed(out) if r[2] is not None]
 
 
 def spectra_of(s: Session, asset_id: int, kind: SpectrumKind, limit: int) -> list[dict[str, Any]]:
@@ -273,10 +279,7 @@ def spectra_of(s: Session, asset_id: int, kind: SpectrumKind, limit: int) -> lis
 def record_spectrum(s: Session, record: Record, kind: SpectrumKind) -> dict[str, Any]:
     """One record's stored ``kind`` spectrum as :func:`spectra_of` gives each; :class:`NotFound`
     as :func:`plot_of` when it has none."""
-    row = s.get(AnalysisView, record.id)
-    if row is None:
-        raise _no_view(record.id)
-    x, amp = spectrum_from_bytes(row.arrays, kind)
+    x, amp = spectrum_from_bytes(_views(s, record.id), kind)
     return {"record_id": record.id, "recorded_at": record.recorded_at, "x": x.tolist(), "amplitude": amp.tolist()}
 
 
@@ -328,12 +331,3 @@ def line_trend(s: Session, asset_id: int, kind: SpectrumKind, x: float, width: f
         unit = "Hz" if kind == "hz" else "orders"
         raise InvalidInput(f"x={x!r} is outside the stored {kind} spectra of asset {asset_id}: 0 to {top:.6g} {unit}")
     return out
-
-
-def put_view(s: Session, record_id: int, data: bytes, code_version: str) -> None:
-    """Store (or replace) a record's view data in the session's transaction."""
-    row = s.get(AnalysisView, record_id)
-    if row is None:
-        s.add(AnalysisView(record_id=record_id, arrays=data, code_version=code_version))
-    else:
-        row.arrays, row.code_version = data, code_version

@@ -14,13 +14,13 @@ db_app = typer.Typer(help="The service's database.", no_args_is_help=True)
 def migrated_sessions() -> sessionmaker[Session]:
     """Sessions on the database of the settings, migrated to the current schema first."""
     from db.migrate import upgrade
-    from db.session import make_engine, session_factory
 
+    from service.records.documents import service_sessions
     from service.settings import Settings
 
-    url = Settings().database
-    upgrade(url)
-    return session_factory(make_engine(url))
+    settings = Settings()
+    upgrade(settings.database)
+    return service_sessions(settings)
 
 
 @db_app.command("upgrade")

@@ -38,6 +38,10 @@ if TYPE_CHECKING:
     from service.settings import Settings
 
 STAGING = ".staging"
+#: the namespaces of documents kept beside the raw files: each a folder (a key prefix) of its own,
+#: which the raw files' housekeeping does not read (``service.jobs.housekeeping``)
+ANALYSES, REPORTS = "analyses", "reports"
+DOCUMENT_SPACES = (ANALYSES, REPORTS)
 #: a committed blob's relative path (the records' ``blob`` column): ``<aa>/<sha256>``
 BLOB_REL = re.compile(r"([0-9a-f]{2})/(\1[0-9a-f]{62})")
 #: bytes per read of a stored blob when it is streamed out
@@ -138,8 +142,10 @@ class BlobStore(ABC):
         """Where the blobs live, for messages (no credentials in it)."""
 
     @staticmethod
-    def relpath(digest: str) -> str:
-        return f"{digest[:2]}/{digest}"
+    def relpath(digest: str, namespace: str = "") -> str:
+        """A blob's place: ``<aa>/<sha256>`` for raw files, ``<namespace>/<aa>/<sha256>`` for the
+        documents kept beside them (analysis documents, report bodies: :data:`DOCUMENT_SPACES`)."""
+        return f"{namespace}/{digest[:2]}/{digest}" if namespace else f"{digest[:2]}/{digest}"
 
     @staticmethod
     def _checked(rel: str) -> str:
@@ -172,9 +178,20 @@ class BlobStore(ABC):
         staged.path.unlink(missing_ok=True)
 
     @abstractmethod
-    def commit(self, staged: Staged) -> str:
+    def commit(self, staged: Staged, namespace: str = "") -> str:
         """Make a staged upload permanent (the staged file is gone afterwards); returns its
         relative path. Idempotent per content."""
+
+    def put_bytes(self, namespace: str, data: bytes) -> str:
+        """Store a document of ``namespace`` (committed, so durable, before this returns); its SHA-256."""
+        staged = self.stage_bytes(data, len(data))
+        self.commit(staged, namespace)
+        return staged.digest
+
+    def read_bytes(self, namespace: str, digest: str) -> bytes:
+        """A document of ``namespace`` in memory; :class:`BlobGone` when it is not there."""
+        with self.open(self.relpath(digest, namespace)) as fh:
+            return fh.read()
 
     @abstractmethod
     def open(self, rel: str) -> BinaryIO:
@@ -226,8 +243,8 @@ class DirectoryBlobStore(BlobStore):
             raise ServiceError(f"blob path {rel!r} leaves the blob store")
         return p
 
-    def commit(self, staged: Staged) -> str:
-        rel = self.relpath(staged.digest)
+    def commit(self, staged: Staged, namespace: str = "") -> str:
+        rel = self.relpath(staged.digest, namespace)
         final = self.root / rel
         try:
             if final.stat().st_size == staged.size:
@@ -317,8 +334,8 @@ class S3BlobStore(BlobStore):
         except ClientError:  # only a 404 gets here
             return None
 
-    def commit(self, staged: Staged) -> str:
-        rel = self.relpath(staged.digest)
+    def commit(self, staged: Staged, namespace: str = "") -> str:
+        rel = self.relpath(staged.digest, namespace)
         key = self.key(rel)
         try:
             head = self._head(key)
@@ -365,12 +382,13 @@ class S3BlobStore(BlobStore):
         return self._head(self.key(rel)) is not None
 
     # -- housekeeping ------------------------------------------------------------------------------
-    def blobs(self) -> Iterator[StoredBlob]:
-        """Every committed blob under the prefix (listed a page at a time)."""
+    def blobs(self, namespace: str = "") -> Iterator[StoredBlob]:
+        """Every committed blob under the prefix (listed a page at a time); of ``namespace``, its documents."""
         from botocore.exceptions import BotoCoreError, ClientError
 
         pages = self.client.get_paginator("list_objects_v2")
         start = f"{self.prefix}/" if self.prefix else ""
+        start += f"{namespace}/" if namespace else ""
         try:
             for page in pages.paginate(Bucket=self.bucket, Prefix=start):
                 for obj in page.get("Contents", []):
@@ -381,14 +399,14 @@ class S3BlobStore(BlobStore):
         except (BotoCoreError, ClientError) as exc:  # the run fails saying which store
             raise self._unavailable(exc, "list the blobs") from None
 
-    def mtime(self, digest: str) -> float | None:
+    def mtime(self, digest: str, namespace: str = "") -> float | None:
         """The blob's LastModified (Unix s), None when it is gone."""
-        head = self._head(self.key(self.relpath(digest)))
+        head = self._head(self.key(self.relpath(digest, namespace)))
         return None if head is None else head["LastModified"].timestamp()
 
-    def remove(self, digest: str) -> None:
+    def remove(self, digest: str, namespace: str = "") -> None:
         self._call("remove a blob", self.client.delete_object, Bucket=self.bucket,
-                   Key=self.key(self.relpath(digest)))
+                   Key=self.key(self.relpath(digest, namespace)))
 
 
 def open_blob_store(settings: Settings) -> BlobStore:

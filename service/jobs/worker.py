@@ -31,6 +31,7 @@ from db.models import Record
 from db.migrate import upgrade
 from db.session import make_engine, session_factory
 
+from service.records.documents import service_sessions
 from service.jobs import queued as jobs
 from service.metrics import JOB_BUCKETS
 from service.monitor import Monitor
@@ -73,7 +74,7 @@ def runtime() -> Runtime:
 def _make_runtime() -> Runtime:
     settings = Settings()
     upgrade(settings.database)
-    sessions = session_factory(make_engine(settings.database))
+    sessions = service_sessions(settings)
     registry = CollectorRegistry()  # in multiprocess mode the values go to PROMETHEUS_MULTIPROC_DIR
     monitor = Monitor(settings, sessions)
     built = Counter("gearwatch_curve_builds", "Twin curves this worker built", registry=registry)

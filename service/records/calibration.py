@@ -20,7 +20,7 @@ from dsp.wear import TORQUE_UNCERTAINTY_PCT, BaselineHarmonics, Calibration, Cur
 
 from service.alarms import store as alarm_store
 from service.analysis.baseline_data import local_fault_of
-from service.analysis.tracking import TRACK_WINDOW, RunPoint, loglik_of, profile_of, tracked
+from service.analysis.tracking import TRACK_WINDOW, RunPoint, profile_of, tracked
 from service.analysis.gearbox_description import no_curve_wear
 from service.curves.builds import TwinBuilds
 from service.curves.keys import asset_context, asset_no_twin, curve_key_of
@@ -28,7 +28,7 @@ from service.curves.store import CurveStore
 from service.errors import InvalidInput, NotFound, ServiceError
 from service.fleet.assets import outside_operating_range
 from service.records.derived import rebuild_derived
-from service.records.rows import analysis_of, fill_row
+from service.records.rows import analysis_of, refill_row
 from service.storage import get_or_404
 
 
@@ -40,11 +40,13 @@ def asset_baselines(s: Session, asset_id: int) -> list[tuple[float, dict[str, An
     """(depth, measurement) of the asset's baselines, each measurement with its record's given
     torque and speed (``torque_nm``, ``speed_rpm``, None when not given): a baseline is
     calibrated at its own operating point."""
-    rows = s.execute(select(Baseline.depth_um, Analysis.measured, Record.torque_nm, Record.speed_rpm)
+    rows = s.execute(select(Baseline.depth_um, Analysis, Record.torque_nm, Record.speed_rpm)
                      .join(Analysis, Analysis.record_id == Baseline.record_id)
                      .join(Record, Record.id == Baseline.record_id)
                      .where(Baseline.asset_id == asset_id).order_by(Baseline.id)).all()
-    return [(d, {**m, "torque_nm": t, "speed_rpm": n}) for d, m, t, n in rows if m and m.get("amplitude")]
+    # the whole measurement (its change features and shaft averages serve the change and local-fault tests)
+    out = [(d, a.full_measured, t, n) for d, a, t, n in rows]
+    return [(d, {**m, "torque_nm": t, "speed_rpm": n}) for d, m, t, n in out if m and m.get("amplitude")]
 
 
 def baseline_curves(curves: CurveStore, asset: Asset, baselines: list[tuple[float, dict[str, Any]]], key: str | None,
@@ -154,7 +156,7 @@ def reestimate(sessions: sessionmaker[Session], curves: CurveStore, asset_id: in
             rec = records[row.record_id]
             outside = outside_operating_range(asset, rec.speed_rpm, rec.torque_nm)
             if outside is not None:  # the range may have changed since the analysis
-                fill_row(row, {**row.payload, "wear": no_curve_wear(outside), "curve": None}, row.measured, None)
+                refill_row(row, {**row.payload, "wear": no_curve_wear(outside), "curve": None}, None)
                 changed += 1
                 continue
             if rec.speed_rpm not in at_speed and rec.speed_rpm not in waiting:
@@ -168,16 +170,15 @@ def reestimate(sessions: sessionmaker[Session], curves: CurveStore, asset_id: in
                         marks, curve, ctx.pair.driver.teeth,
                         baseline_curves(curves, asset, marks, key, builds=builds, wait=True)))
             if rec.speed_rpm in waiting:
-                fill_row(row, {**row.payload, "wear": no_curve_wear(*waiting[rec.speed_rpm]), "curve": None},
-                         row.measured, None)
+                refill_row(row, {**row.payload, "wear": no_curve_wear(*waiting[rec.speed_rpm]), "curve": None}, None)
                 changed += 1
                 continue
             curve, key, calibration = at_speed[rec.speed_rpm]
-            payload = reestimated(row.payload, row.measured, curve, calibration, asset, rec.torque_nm,
+            payload = reestimated(row.payload, row.full_measured, curve, calibration, asset, rec.torque_nm,
                                   rec.torque_uncertainty_pct or TORQUE_UNCERTAINTY_PCT,
                                   curves.settings.state_min_probability)
             payload["curve"] = {"input_hash": key}
-            fill_row(row, payload, row.measured, key)
+            refill_row(row, payload, key)
             changed += 1
         retrack(rows, records, at_speed)
         s.flush()
@@ -229,8 +230,7 @@ def reestimated(payload: dict[str, Any], measured: dict[str, Any], curve: CurveA
 
 def previous_run(s: Session, record: Record) -> list[RunPoint]:
     """The asset's analyses with a depth before ``record`` (the last ``TRACK_WINDOW``), oldest first."""
-    loglik = Analysis.payload["wear"]["loglik"].as_string()
-    rows = s.execute(select(Analysis.recorded_at, Record.operating_hours, loglik)
+    rows = s.execute(select(Analysis.recorded_at, Record.operating_hours, Analysis.loglik)
                      .join(Record, Record.id == Analysis.record_id)
                      .where(Analysis.asset_id == record.asset_id, Analysis.record_id != record.id,
                             Analysis.wear_depth_um.is_not(None), Analysis.recorded_at <= record.recorded_at)
@@ -246,11 +246,11 @@ def retrack(rows: Sequence[Analysis], records: dict[int, Record],
     curve = next(iter(curves.values()))[0]
     run: list[RunPoint] = []
     for row in sorted(rows, key=lambda r: (r.recorded_at, r.id)):
-        wear = (row.payload or {}).get("wear")
-        ll = loglik_of(wear)
+        ll = profile_of(row.loglik)
         if ll is None:
             continue
+        wear = row.payload["wear"]
         rec = records[row.record_id]
         run.append(RunPoint(rec.recorded_at, rec.operating_hours, ll))
         payload = {**row.payload, "wear": {**wear, "tracked": tracked(run[-TRACK_WINDOW:], curve)}}
-        fill_row(row, payload, row.measured, row.curve_hash)
+        refill_row(row, payload, row.curve_hash)

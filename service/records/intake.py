@@ -44,7 +44,6 @@ from service.analysis.gearbox_description import train_options
 from service.analysis.pipeline import analysis_options
 from service.analysis.tracking import RunPoint, loglik_of, tracked
 from service.analysis.twin_views import TwinContext
-from service.analysis.views import put_view
 from service.curves.keys import asset_context, asset_no_twin
 from service.curves.builds import TwinBuilds
 from service.curves.store import CurveStore
@@ -56,7 +55,7 @@ from service.records.analyse import AnalysisDone, AnalysisJob
 from service.records.calibration import BaselineError, asset_baselines, baseline_curves, previous_run, reestimate
 from service.records.derived import add_derived
 from service.records.meta import UploadMeta, differs, stored_read_options
-from service.records.rows import CODE_VERSION, REPORTED_HARMONICS, analysis_of, analysis_row
+from service.records.rows import REPORTED_HARMONICS, analysis_of, analysis_row
 from service.settings import Settings
 from service.storage import get_or_404
 
@@ -370,13 +369,12 @@ def store_analysis(s: Session, record: Record, done: AnalysisDone, key: str | No
     if curve is not None and (payload.get("wear") or {}).get("depth_um") is not None:
         run = previous_run(s, record) + [RunPoint(record.recorded_at, record.operating_hours, loglik_of(payload["wear"]))]
         payload = {**payload, "wear": {**payload["wear"], "tracked": tracked(run, curve)}}
-    row = analysis_row(record, payload, done.measured, key)
+    row = analysis_row(record, payload, done.measured, key, done.views)
     s.add(row)
     if baseline_depth_um is not None:
         s.add(Baseline(asset_id=record.asset_id, record_id=record.id, depth_um=baseline_depth_um))
     s.flush()
     alarm_store.on_analysis(s, record.asset_id, record, row, rules)  # before add_derived moves the latest pointer
-    put_view(s, record.id, done.views, CODE_VERSION)
     add_derived(s, row)
     if key is not None:
         curves.add(s, key, curve)

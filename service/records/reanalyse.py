@@ -15,7 +15,6 @@ from sqlalchemy.orm import Session, sessionmaker
 
 from db.models import Analysis, Asset, Baseline, Record
 
-from service.analysis.views import put_view
 from service.curves.keys import asset_context, asset_no_twin
 from service.curves.store import CurveStore
 from service.errors import Conflict, InvalidInput, NotFound
@@ -25,7 +24,7 @@ from service.records.analyse import AnalysisDone, AnalysisJob
 from service.records.calibration import reestimate
 from service.records.intake import analysis_job
 from service.records.meta import AMENDABLE, meta_of, stored_read_options
-from service.records.rows import CODE_VERSION, fill_row
+from service.records.rows import fill_row
 from service.settings import Settings
 from service.storage import get_or_404
 
@@ -112,8 +111,7 @@ def _reanalyze_one(s: Session, settings: Settings, blobs: BlobStore, curves: Cur
     if row is None:
         row = Analysis(record_id=record.id, asset_id=asset.id, recorded_at=record.recorded_at)
         s.add(row)
-    fill_row(row, done.payload, done.measured, key)
-    put_view(s, record.id, done.views, CODE_VERSION)
+    fill_row(row, done.payload, done.measured, key, done.views)
     s.flush()
 
 
@@ -168,8 +166,7 @@ def amend(settings: Settings, sessions: sessionmaker[Session], blobs: BlobStore,
         if row is None:
             row = Analysis(record_id=record_id, asset_id=asset_id, recorded_at=record.recorded_at)
             s.add(row)
-        fill_row(row, done.payload, done.measured, key)
-        put_view(s, record_id, done.views, CODE_VERSION)
+        fill_row(row, done.payload, done.measured, key, done.views)
         s.commit()
     log.info("record %d corrected (%s), analysed again", record_id, ", ".join(changed) or "nothing")
     reestimate(sessions, curves, asset_id, cause="record corrected")

@@ -11,6 +11,7 @@ from typing import Any
 from sqlalchemy import select
 from sqlalchemy.orm import Session
 
+from db.documents import AnalysisDocument, analysis_document, set_document
 from db.models import Analysis, Record
 from dsp.states import UNEXPLAINED
 
@@ -67,12 +68,20 @@ def metrics_of(payload: dict[str, Any]) -> dict[str, list[float]]:
     return out
 
 
-def fill_row(row: Analysis, payload: dict[str, Any], measured: dict[str, Any], key: str | None) -> None:
-    """Set every column of an analysis row from its payload, its measurement and its curve key."""
+#: what the row keeps of a measurement: what a re-estimate reads (``service.records.calibration``);
+#: the rest (the change features, a baseline's shaft averages) is in the document only
+ROW_MEASURED = ("amplitude", "stderr", "mesh_found", "fm4", "shaft_hz", "speed_error", "warnings", "local_fault_found")
+
+
+def fill_row(row: Analysis, payload: dict[str, Any], measured: dict[str, Any] | None, key: str | None,
+             views: bytes | None) -> None:
+    """Set every column of an analysis row from its payload, its measurement and its curve key, and
+    its document (``db.documents``: the payload, the whole measurement and the view data, written
+    to the blob store when the row is flushed)."""
     wear = payload.get("wear")
-    row.payload = payload
+    set_document(row, AnalysisDocument(payload, measured, views))
     row.metrics = metrics_of(payload)
-    row.measured = measured
+    row.measured = None if measured is None else {k: measured[k] for k in ROW_MEASURED if k in measured}
     depth = None if wear is None else wear["depth_um"]
     row.state = None if wear is None else wear["state"]
     row.wear_depth_um = depth
@@ -81,13 +90,39 @@ def fill_row(row: Analysis, payload: dict[str, Any], measured: dict[str, Any], k
     row.calibrated = bool(depth is not None and wear.get("calibrated"))
     row.state_probability = None if depth is None else wear.get("state_probability")
     row.p_over_limit = None if depth is None else wear.get("p_over_limit")
+    row.loglik = None if wear is None else _profile(wear.get("loglik"))
+    row.fitted_torque_nm = _number(((wear or {}).get("operating_point") or {}).get("torque_nm"))
+    row.speed_rpm = _number((payload.get("speed") or {}).get("shaft_rpm"))
+    row.change_p_value = _number((payload.get("change") or {}).get("p_value"))
     row.code_version = CODE_VERSION
     row.curve_hash = key
     row.created_at = datetime.now(timezone.utc)
 
 
-def analysis_row(record: Record, payload: dict[str, Any], measured: dict[str, Any], key: str | None) -> Analysis:
+def refill_row(row: Analysis, payload: dict[str, Any], key: str | None) -> None:
+    """:func:`fill_row` with a new payload of the same measurement: the document's measurement and
+    view data stay."""
+    doc = analysis_document(row)
+    fill_row(row, payload, doc.measured if not doc.expired else row.measured, key, doc.views)
+
+
+def _number(v: Any) -> float | None:
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) else None
+
+
+def _profile(ll: Any) -> dict[str, Any] | None:
+    """A likelihood profile the compact column can hold (depths and values paired), else None."""
+    if not isinstance(ll, dict):
+        return None
+    depth, value = ll.get("depth_um"), ll.get("value")
+    if not (isinstance(depth, list) and isinstance(value, list) and len(depth) == len(value) >= 2):
+        return None
+    return {"depth_um": depth, "value": value}
+
+
+def analysis_row(record: Record, payload: dict[str, Any], measured: dict[str, Any], key: str | None,
+                 views: bytes | None) -> Analysis:
     """A new analysis row of ``record``."""
     row = Analysis(record_id=record.id, asset_id=record.asset_id, recorded_at=record.recorded_at)
-    fill_row(row, payload, measured, key)
+    fill_row(row, payload, measured, key, views)
     return row

@@ -22,7 +22,7 @@ from jinja2 import Environment, PackageLoader, select_autoescape
 from sqlalchemy import func, select
 from sqlalchemy.orm import Session
 
-from db.models import Analysis, AnalysisView, Asset, Baseline, Record, Report
+from db.models import Analysis, Asset, Baseline, Record, Report
 
 from service.reports import figures
 from service.reports import gaps
@@ -91,11 +91,11 @@ def gearbox_summary(asset: Asset) -> dict[str, Any]:
 
 
 def _baseline_indicators(s: Session, asset_id: int) -> dict[str, float]:
-    rows = s.scalars(select(Analysis.payload).join(Baseline, Baseline.record_id == Analysis.record_id)
+    rows = s.scalars(select(Analysis).join(Baseline, Baseline.record_id == Analysis.record_id)
                      .where(Baseline.asset_id == asset_id)).all()
     values: dict[str, list[float]] = {}
-    for payload in rows:
-        for k, v in (payload.get("indicators") or {}).items():
+    for row in rows:
+        for k, v in (row.payload.get("indicators") or {}).items():
             if v is not None and math.isfinite(v):
                 values.setdefault(k, []).append(v)
     return {k: float(np.mean(v)) for k, v in values.items()}
@@ -155,7 +155,7 @@ def asset_summary(s: Session, asset: Asset, start: datetime, end: datetime) -> t
         "vibration_level": None if latest is None else iso20816.level(latest.payload, asset.sensor),
         "warnings": [] if latest is None else latest.payload.get("quality", {}).get("warnings", []),
         "wear_rate": rate,
-        "missing": gaps.missing(latest, rate, spectrum=latest is None or s.get(AnalysisView, latest.record_id) is not None),
+        "missing": gaps.missing(latest, rate, spectrum=latest is None or latest.views is not None),
         "wear_trend": points,
         "wear_trend_bucket": bucket,
         "inspections": inspections.trend_points(s, asset.id),

@@ -22,6 +22,7 @@ from db.migrate import upgrade
 from db.session import make_engine, session_factory
 from service.app import create_app
 from service.access.keys import create_key
+from service.records.documents import service_sessions
 from service.settings import Settings
 from tests.service.helpers import PRESET, h
 from tests.service.s3 import S3Server, s3_wanted
@@ -166,7 +167,7 @@ def sessions(settings):
     """A session factory on the test's migrated database, for tests that read or plant rows."""
     upgrade(settings.database)
     engine = make_engine(settings.database)
-    yield session_factory(engine)
+    yield service_sessions(settings, engine)
     engine.dispose()
 
 

@@ -62,14 +62,16 @@ def csrf(page_html: str) -> str:
 
 
 def blob_files(settings) -> list:
-    """Every file of the settings' blob store, committed or staged: in a directory store the files
-    under its folder; in an S3 store its objects and the local staging folder's files."""
-    from service.ingest.blobs import S3BlobStore, open_blob_store
+    """Every raw file of the settings' blob store, committed or staged (not the analysis documents
+    and report bodies beside them): in a directory store the files under its folder; in an S3
+    store its objects and the local staging folder's files."""
+    from service.ingest.blobs import DOCUMENT_SPACES, S3BlobStore, open_blob_store
 
     store = open_blob_store(settings)
     if isinstance(store, S3BlobStore):
         staged = [p for p in store.staging.iterdir() if p.is_file()] if store.staging.exists() else []
         return [store.relpath(b.digest) for b in store.blobs()] + staged
     root = store.root
-    return [p for p in root.rglob("*") if p.is_file()] if root.exists() else []
+    return ([p for p in root.rglob("*") if p.is_file() and p.relative_to(root).parts[0] not in DOCUMENT_SPACES]
+            if root.exists() else [])
 

@@ -6,13 +6,13 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 
 import numpy as np
 import pytest
-from sqlalchemy import delete, func, select
+from sqlalchemy import func, select, update
 
-from db.models import AnalysisView
+from db.models import Analysis
+from service.records.documents import service_sessions
 from db.session import make_engine, session_factory
 from dsp.analysis import measure
 from service.ingest.readers import read_bytes
@@ -20,7 +20,7 @@ from service.curves.keys import asset_context
 from service.records.intake import record_options
 from service.records.meta import meta_of
 from service.analysis.views import ENVELOPE_BINS, ENVELOPE_ORDERS, SPECTRUM_BINS, TSA_BUCKETS
-from tests.service.helpers import h, synthetic_wav, upload
+from tests.service.helpers import blob_files, h, synthetic_wav, upload
 
 TEETH = 59  # the driver of the paper's stage 1
 
@@ -80,8 +80,8 @@ def test_plot_data_are_stored_at_upload_and_match_the_raw_file(client, keys, ass
     assert env["order"][-1] > ENVELOPE_ORDERS - 1
     # small: a few tens of kB per analysis, whatever the record's length
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s:
-        size = s.scalar(select(func.length(AnalysisView.arrays)))
+    with service_sessions(settings, engine)() as s:
+        size = len(s.scalar(select(Analysis)).views)
     engine.dispose()
     assert size < 40_000
 
@@ -91,7 +91,8 @@ def test_pages_and_reports_render_with_the_blob_directory_gone(client, keys, ass
     upload(client, keys["write"], asset["id"], synthetic_wav(0.0, 0), baseline_depth_um=0)
     latest = upload(client, keys["write"], asset["id"], synthetic_wav(5.0, 1)).json()
     before = client.get(f"/api/v1/records/{latest['id']}/plot", headers=h(keys["read"])).json()
-    shutil.rmtree(settings.data_dir / "blobs")
+    for raw in blob_files(settings):  # the raw files, not the analysis documents beside them
+        raw.unlink()
     page = client.get(f"/assets/{asset['id']}", headers=h(keys["read"]))
     assert page.status_code == 200
     assert 'aria-label="Order spectrum of the latest record' in page.text
@@ -115,8 +116,8 @@ def test_reanalyze_fills_missing_view_data(client, keys, asset, settings, cli, m
     second = upload(client, keys["write"], asset["id"], synthetic_wav(5.0, 1)).json()
     before = client.get(f"/api/v1/records/{second['id']}/plot", headers=h(keys["read"])).json()
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s:  # as a database from before view data were stored
-        s.execute(delete(AnalysisView))
+    with session_factory(engine)() as s:  # as analyses whose documents retention removed
+        s.execute(update(Analysis).values(doc=None))
         s.commit()
     missing = client.get(f"/api/v1/records/{second['id']}/plot", headers=h(keys["read"]))
     assert missing.status_code == 404 and "gearwatch reanalyze" in missing.json()["detail"]
@@ -136,5 +137,5 @@ def test_reanalyze_fills_missing_view_data(client, keys, asset, settings, cli, m
     assert json.loads(out) == {"reanalyzed": 1, "raw_missing": 1}
     assert client.get(f"/api/v1/records/{first['id']}/plot", headers=h(keys["read"])).status_code == 200
     with session_factory(engine)() as s:
-        assert s.scalar(select(func.count()).select_from(AnalysisView)) == 2
+        assert s.scalar(select(func.count()).select_from(Analysis).where(Analysis.doc.is_not(None))) == 2
     engine.dispose()
