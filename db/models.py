@@ -9,7 +9,7 @@ from sqlalchemy import JSON, event, Boolean, DateTime, Float, ForeignKey, Index,
 from sqlalchemy.orm import DeclarativeBase, Mapped, declared_attr, mapped_column
 
 from db.compact import CompactMeasured, CompactMetrics, CompactProfile
-from db.documents import analysis_document, remember_store
+from db.documents import AnalysisDocument, analysis_document, remember_store, set_document
 
 
 def utcnow() -> datetime:
@@ -198,6 +198,12 @@ class Analysis(Base):
     def payload(self) -> dict[str, Any]:
         """The analysis object of the API: the document's (:func:`analysis_document`)."""
         return analysis_document(self).payload
+
+    @payload.setter
+    def payload(self, value: dict[str, Any]) -> None:
+        """A new analysis object alone (no measurement, no view data): ``service.records.rows.fill_row``
+        sets the whole document; this serves rows planted by hand."""
+        set_document(self, AnalysisDocument(value, None, None))
 
     @property
     def views(self) -> bytes | None:

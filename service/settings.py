@@ -51,6 +51,10 @@ class Settings(BaseSettings):
     ``GEARWATCH_RAW_RETENTION_DAYS``: records older than this (by recording time) lose their raw file
     to housekeeping, their analyses and stored views kept (unset: raw files are kept forever; an
     asset's ``raw_retention_days`` overrides it).
+    ``GEARWATCH_ANALYSIS_DOC_RETENTION_DAYS``: analyses older than this (by recording time) lose
+    their document in the blob store (the full analysis object and the plotted arrays) to
+    housekeeping; their compact rows stay, and pages and reports render from them (unset: kept
+    forever; a calibration baseline's document is always kept, the change tests read it).
     ``GEARWATCH_BLOB_URL``: where raw files live: a directory (default ``<data dir>/blobs``) or
     ``s3://bucket/prefix`` (S3-compatible object storage through boto3: endpoint and credentials
     from ``AWS_ENDPOINT_URL``, ``AWS_ACCESS_KEY_ID``, ``AWS_SECRET_ACCESS_KEY``, ``AWS_REGION``);
@@ -131,6 +135,7 @@ class Settings(BaseSettings):
     housekeeping_grace_s: float = Field(default=3600.0, ge=0)
     housekeeping_interval_s: float = Field(default=3600.0, gt=0)
     raw_retention_days: float | None = Field(default=None, gt=0)
+    analysis_doc_retention_days: float | None = Field(default=None, gt=0)
     blob_url: str | None = Field(default=None, min_length=1)
     blob_chunk_bytes: int = Field(default=8 * 1024 * 1024, ge=5 * 1024 * 1024)
     outbox_tick_s: float = Field(default=5.0, gt=0)

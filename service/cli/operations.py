@@ -187,7 +187,8 @@ def housekeeping_cmd(as_json: JsonOpt = False) -> None:
 
     settings = Settings()
     done = housekeep(open_blob_store(settings), migrated_sessions(), settings.housekeeping_grace_s,
-                     retention_days=settings.raw_retention_days)
+                     retention_days=settings.raw_retention_days,
+                     doc_retention_days=settings.analysis_doc_retention_days)
     if as_json:
         emit_json(done.to_dict())
     else:

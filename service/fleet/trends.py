@@ -2,7 +2,8 @@
 
 Bucketed trends read the rollups (hourly ``metric_rollups`` for hour buckets, ``metric_rollups_daily``
 for day and week buckets), so their cost grows with the number of hours or days in the range, not
-with the number of analyses. In a bucket, ``value`` is the mean (or min or
+with the number of analyses. An hour with a single analysis has no hourly rollup (it would copy the
+analysis: ``service.records.derived``); its bucket is that analysis's value. In a bucket, ``value`` is the mean (or min or
 max, ``agg``) of the metric, and ``lo``/``hi`` the lowest lower and highest upper interval bound (for
 metrics without an interval: the smallest and largest value): the band holds every record's interval.
 Bucketed ranges are whole hours (UTC); day and week buckets start at 00:00 UTC, weeks on Mondays.
@@ -16,9 +17,10 @@ from datetime import datetime, timedelta, timezone
 from typing import Any
 
 import numpy as np
-from sqlalchemy import func, select
+from sqlalchemy import LargeBinary, func, select, type_coerce
 from sqlalchemy.orm import Session
 
+from db.compact import decode_metrics
 from db.models import Analysis, Asset, AssetLatest, DailyRollup, MetricRollup, Record
 from dsp.states import FLEET_ORDER, NO_MODEL
 
@@ -96,6 +98,8 @@ def _bucket_points(s: Session, asset_id: int, metric: str, start: datetime | Non
         r, unit, width = DailyRollup, DailyRollup.day, width_h // 24
         first = last = lambda t: hour_of(t) // 24  # noqa: E731
         shift = _WEEK_SHIFT_H // 24 if width_h == BUCKET_HOURS["week"] else 0
+    if width_h == 1:
+        return _hour_points(s, asset_id, metric, start, end, agg)
     # floor division (SQLAlchemy 2 renders // as integer division on SQLite and PostgreSQL)
     key = ((unit + shift) // width).label("b")
     q = select(key, func.sum(r.n), func.sum(r.total), func.min(r.vmin), func.max(r.vmax), func.min(r.lo),
@@ -108,6 +112,35 @@ def _bucket_points(s: Session, asset_id: int, metric: str, start: datetime | Non
         value = total / n if agg == "mean" else (vmin if agg == "min" else vmax)
         t = EPOCH + timedelta(hours=(int(b) * width - shift) * step_h)
         points.append({"t": t.isoformat(), "value": value, "lo": lo, "hi": hi, "n": int(n)})
+    return points
+
+
+def _hour_points(s: Session, asset_id: int, metric: str, start: datetime | None, end: datetime,
+                 agg: str) -> list[dict[str, Any]]:
+    """Hour buckets: the hourly rollups of the hours with several analyses, the lone analysis's
+    metric in the others (its compact metrics decoded only there)."""
+    r = MetricRollup
+    q = select(r.hour, r.n, r.total, r.vmin, r.vmax, r.lo, r.hi).where(r.asset_id == asset_id, r.metric == metric,
+                                                                        r.hour <= hour_of(end))
+    a = select(Analysis.recorded_at, type_coerce(Analysis.metrics, LargeBinary)).where(
+        Analysis.asset_id == asset_id, Analysis.recorded_at < EPOCH + timedelta(hours=hour_of(end) + 1))
+    if start is not None:
+        q = q.where(r.hour >= hour_of(start))
+        a = a.where(Analysis.recorded_at >= EPOCH + timedelta(hours=hour_of(start)))
+    buckets = {int(h): (int(n), total, vmin, vmax, lo, hi) for h, n, total, vmin, vmax, lo, hi in s.execute(q)}
+    lone: dict[int, bytes | None] = {}
+    for t, data in s.execute(a):
+        h = hour_of(t)
+        lone[h] = None if h in lone else data  # a second analysis: the hour is rolled up
+    for h, data in lone.items():
+        v = None if data is None else decode_metrics(data).get(metric)
+        if v is not None:
+            buckets[h] = (1, v[0], v[0], v[0], v[1], v[2])
+    points = []
+    for h in sorted(buckets):
+        n, total, vmin, vmax, lo, hi = buckets[h]
+        value = total / n if agg == "mean" else (vmin if agg == "min" else vmax)
+        points.append({"t": (EPOCH + timedelta(hours=h)).isoformat(), "value": value, "lo": lo, "hi": hi, "n": n})
     return points
 
 

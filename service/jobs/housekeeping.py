@@ -30,6 +30,15 @@ and the delete, where a second upload of the same unreferenced bytes could lose 
 ``410`` on its raw download; its analysis is stored). That needs an upload of bytes that no
 record has kept for the whole grace period (deleted or expired), arriving in that instant.
 
+Analysis documents (``service.records.documents``, ``analyses/<aa>/<sha256>`` beside the raw
+files) have a retention of their own, ``GEARWATCH_ANALYSIS_DOC_RETENTION_DAYS``: an analysis older
+than it (by recording time) has its ``doc`` cleared, and its compact row answers alone from then
+on; a calibration baseline keeps its document (the change and local-fault tests of every upload
+read its measurement). A document no analysis names (expired, replaced by a re-analysis, or
+written for a transaction that rolled back) is removed once older than the grace period, its time
+read again just before the delete (a document is written just before its row commits, and writing
+the same document again renews its time).
+
 Expired upload claims (of a process killed during an analysis) are removed as well.
 """
 
@@ -48,9 +57,9 @@ from typing import Any
 from sqlalchemy import delete, select, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from db.models import Asset, Record, UploadClaim
+from db.models import Analysis, Asset, Baseline, Record, UploadClaim
 
-from service.ingest.blobs import BlobStore, DirectoryBlobStore, S3BlobStore
+from service.ingest.blobs import ANALYSES, BlobStore, DirectoryBlobStore, S3BlobStore, StoredBlob
 
 log = logging.getLogger("gearwatch.housekeeping")
 
@@ -71,6 +80,9 @@ class Housekept:
     bytes_freed: int
     claims_removed: int
     raw_expired: int = 0
+    #: analyses whose document passed its retention in this run, and documents removed
+    docs_expired: int = 0
+    documents_removed: int = 0
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -105,12 +117,14 @@ def _blobs(root: Path) -> Iterator[Path]:
 
 
 def housekeep(blobs: BlobStore, sessions: sessionmaker[Session], grace_s: float, now: float | None = None, *,
-              retention_days: float | None = None) -> Housekept:
-    """Mark the records past their raw-file retention, then remove stale staging files,
-    unreferenced blobs and expired upload claims (module docstring)."""
+              retention_days: float | None = None, doc_retention_days: float | None = None) -> Housekept:
+    """Mark the records past their raw-file retention and the analyses past their document's, then
+    remove stale staging files, unreferenced blobs and documents, and expired upload claims (module
+    docstring)."""
     now = time.time() if now is None else now
     cutoff = now - grace_s
     expired = expire_raw(sessions, retention_days, datetime.fromtimestamp(now, timezone.utc))
+    docs_expired = expire_documents(sessions, doc_retention_days, datetime.fromtimestamp(now, timezone.utc))
     # 1. staging files of uploads that never finished (a crash, a killed worker), and local copies
     # of object-store blobs a killed analysis left
     staging = freed = 0
@@ -127,11 +141,74 @@ def housekeep(blobs: BlobStore, sessions: sessionmaker[Session], grace_s: float,
         removed, size = _sweep_directory(blobs, sessions, cutoff)
     else:
         raise TypeError(f"housekeeping knows no blob store {blobs!r}")
-    out = Housekept(staging, removed, freed + size, _expired_claims(sessions), expired)
-    if staging or removed or out.claims_removed or expired:
-        log.info("housekeeping: %d raw file(s) expired, %d staging file(s), %d unreferenced blob(s), %d bytes, "
-                 "%d expired claim(s)", expired, staging, removed, out.bytes_freed, out.claims_removed)
+    documents, doc_bytes = _sweep_documents(blobs, sessions, cutoff)
+    out = Housekept(staging, removed, freed + size + doc_bytes, _expired_claims(sessions), expired, docs_expired,
+                    documents)
+    if staging or removed or out.claims_removed or expired or docs_expired or documents:
+        log.info("housekeeping: %d raw file(s) expired, %d analysis document(s) expired, %d staging file(s), "
+                 "%d unreferenced blob(s), %d unreferenced document(s), %d bytes, %d expired claim(s)", expired,
+                 docs_expired, staging, removed, documents, out.bytes_freed, out.claims_removed)
     return out
+
+
+def expire_documents(sessions: sessionmaker[Session], retention_days: float | None, now: datetime) -> int:
+    """Clear ``doc`` of the analyses recorded more than ``retention_days`` before ``now`` (None:
+    kept), except the baselines'; the analyses cleared."""
+    if retention_days is None:
+        return 0
+    with sessions() as s:
+        n = s.execute(update(Analysis).where(Analysis.recorded_at < now - timedelta(days=retention_days),
+                                             Analysis.doc.is_not(None),
+                                             Analysis.record_id.not_in(select(Baseline.record_id)))
+                      .values(doc=None).execution_options(synchronize_session=False)).rowcount
+        s.commit()
+    return int(n or 0)
+
+
+def _documents(blobs: BlobStore, namespace: str) -> Iterator[StoredBlob]:
+    if isinstance(blobs, S3BlobStore):
+        yield from blobs.blobs(namespace)
+    elif isinstance(blobs, DirectoryBlobStore):
+        root = blobs.root / namespace
+        for f in _blobs(root) if root.exists() else ():
+            st = _old(f, float("inf"))
+            if st is not None:
+                yield StoredBlob(f.name, st.st_size, st.st_mtime)
+    else:
+        raise TypeError(f"housekeeping knows no blob store {blobs!r}")
+
+
+def _document_mtime(blobs: BlobStore, namespace: str, digest: str) -> float | None:
+    if isinstance(blobs, S3BlobStore):
+        return blobs.mtime(digest, namespace)
+    st = _old(blobs.root / blobs.relpath(digest, namespace), float("inf"))
+    return None if st is None else st.st_mtime
+
+
+def _remove_document(blobs: BlobStore, namespace: str, digest: str) -> None:
+    if isinstance(blobs, S3BlobStore):
+        blobs.remove(digest, namespace)
+    else:
+        (blobs.root / blobs.relpath(digest, namespace)).unlink(missing_ok=True)
+
+
+def _sweep_documents(blobs: BlobStore, sessions: sessionmaker[Session], cutoff: float) -> tuple[int, int]:
+    """Analysis documents that no analysis names, older than ``cutoff``; (removed, bytes freed)."""
+    removed = freed = 0
+    batch = [b for b in _documents(blobs, ANALYSES) if b.mtime < cutoff]
+    for i in range(0, len(batch), BATCH):
+        part = batch[i:i + BATCH]
+        with sessions() as s:
+            named = set(s.scalars(select(Analysis.doc).where(Analysis.doc.in_([b.digest for b in part]))))
+        for b in part:
+            if b.digest in named:
+                continue
+            mtime = _document_mtime(blobs, ANALYSES, b.digest)
+            if mtime is None or mtime >= cutoff:  # gone, or written again just now
+                continue
+            _remove_document(blobs, ANALYSES, b.digest)
+            removed, freed = removed + 1, freed + b.size
+    return removed, freed
 
 
 def expire_raw(sessions: sessionmaker[Session], retention_days: float | None, now: datetime) -> int:

@@ -244,7 +244,8 @@ class Scheduler:
                 ("alarms", alarm_tick, settings.scheduler_tick_s, now),
                 ("outbox", outbox, settings.outbox_tick_s, now),
                 ("housekeeping", lambda: housekeep(blobs, sessions, settings.housekeeping_grace_s,
-                                                   retention_days=settings.raw_retention_days),
+                                                   retention_days=settings.raw_retention_days,
+                                                   doc_retention_days=settings.analysis_doc_retention_days),
                  settings.housekeeping_interval_s, now + timedelta(seconds=settings.housekeeping_interval_s)),
                 *jobs):
             self._aps.add_job(_logged(name, fn), IntervalTrigger(seconds=every), id=name, max_instances=1,

@@ -1,9 +1,13 @@
 """Data derived from the analyses of an asset: its hourly and daily metric rollups and its latest
-analysis, folded in per analysis and rebuilt whole after analyses were replaced or deleted."""
+analysis, folded in per analysis and rebuilt whole after analyses were replaced or deleted.
+
+An hourly rollup is kept only for an hour with two or more analyses of the asset: at the usual one
+record an hour it would copy the analysis row, metric by metric (some 20 rows per record); hour
+trends read a lone analysis's metrics instead (``service.fleet.trends``)."""
 
 from __future__ import annotations
 
-from datetime import datetime
+from datetime import datetime, timedelta
 from functools import lru_cache
 from typing import Any
 
@@ -13,7 +17,7 @@ from sqlalchemy.orm import Session
 from db.models import Analysis, AssetLatest, DailyRollup, MetricRollup
 
 from service.fleet import sparklines
-from service.fleet.trends import hour_of
+from service.fleet.trends import EPOCH, hour_of
 from service.storage import insert_of
 
 
@@ -45,11 +49,30 @@ def add_derived(s: Session, row: Analysis) -> None:
     base = [{"asset_id": row.asset_id, "metric": name, "n": 1, "total": v, "vmin": v, "vmax": v, "lo": lo, "hi": hi}
             for name, (v, lo, hi) in sorted(row.metrics.items())]
     if base:
-        s.execute(upserts[MetricRollup], [r | {"hour": hour} for r in base])
+        _add_hourly(s, row, hour, upserts[MetricRollup], base)
         s.execute(upserts[DailyRollup], [r | {"day": hour // 24} for r in base])
     s.execute(upserts[AssetLatest], {"asset_id": row.asset_id, "analysis_id": row.id, "recorded_at": row.recorded_at,
                                      "hour": hour})
     sparklines.refresh(s, row.asset_id)
+
+
+def _add_hourly(s: Session, row: Analysis, hour: int, upsert: Any, base: list[dict[str, Any]]) -> None:
+    """The hour's rollup: none for its first analysis, made from both at its second, folded in after."""
+    start = EPOCH + timedelta(hours=hour)
+    others = s.execute(select(Analysis.id, Analysis.metrics).where(
+        Analysis.asset_id == row.asset_id, Analysis.recorded_at >= start, Analysis.recorded_at < start + timedelta(hours=1),
+        Analysis.id != row.id).limit(2)).all()
+    if not others:
+        return
+    if len(others) >= 2:  # rolled up already
+        s.execute(upsert, [r | {"hour": hour} for r in base])
+        return
+    acc: dict[tuple[str, int], list[float]] = {}
+    for metrics in (others[0][1], row.metrics):
+        for name, (v, lo, hi) in (metrics or {}).items():
+            _fold(acc, (name, hour), [1, v, v, v, lo, hi])
+    s.execute(upsert, [{"asset_id": row.asset_id, "metric": name, "hour": h, "n": a[0], "total": a[1], "vmin": a[2],
+                        "vmax": a[3], "lo": a[4], "hi": a[5]} for (name, h), a in acc.items()])
 
 
 def rebuild_derived(s: Session, asset_id: int) -> None:
@@ -58,18 +81,21 @@ def rebuild_derived(s: Session, asset_id: int) -> None:
     for table in (MetricRollup, DailyRollup, AssetLatest):
         s.execute(delete(table).where(table.asset_id == asset_id))
     hourly: dict[tuple[str, int], list[float]] = {}
+    per_hour: dict[int, int] = {}
     latest: tuple[datetime, int] | None = None
     for aid, t, metrics in s.execute(select(Analysis.id, Analysis.recorded_at, Analysis.metrics)
                                      .where(Analysis.asset_id == asset_id)):
         if latest is None or (t, aid) > latest:
             latest = (t, aid)
         hour = hour_of(t)
+        per_hour[hour] = per_hour.get(hour, 0) + 1
         for name, (v, lo, hi) in (metrics or {}).items():
             _fold(hourly, (name, hour), [1, v, v, v, lo, hi])
     daily: dict[tuple[str, int], list[float]] = {}
     for (name, hour), a in hourly.items():
         _fold(daily, (name, hour // 24), list(a))
-    for table, key, acc in ((MetricRollup, "hour", hourly), (DailyRollup, "day", daily)):
+    dense = {k: a for k, a in hourly.items() if per_hour[k[1]] >= 2}
+    for table, key, acc in ((MetricRollup, "hour", dense), (DailyRollup, "day", daily)):
         rows = [{"asset_id": asset_id, "metric": name, key: when, "n": a[0], "total": a[1], "vmin": a[2], "vmax": a[3],
                  "lo": a[4], "hi": a[5]} for (name, when), a in acc.items()]
         for i in range(0, len(rows), 5000):

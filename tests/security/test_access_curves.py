@@ -11,7 +11,8 @@ from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
 from db.models import TwinCurveRow
-from db.session import make_engine, session_factory
+from service.records.documents import service_sessions
+from db.session import make_engine
 from service.app import create_app
 from service.slots import Slots
 from service.analysis.twin_views import resolve
@@ -40,7 +41,7 @@ def aid(client, keys) -> int:
 
 def curve_rows(settings) -> int:
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s:
+    with service_sessions(settings, engine)() as s:
         n = s.scalar(select(func.count(TwinCurveRow.id)))
     engine.dispose()
     return int(n or 0)

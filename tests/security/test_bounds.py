@@ -26,7 +26,8 @@ import uvicorn
 from fastapi.testclient import TestClient
 
 from db.models import Analysis, Record, ReportSchedule
-from db.session import make_engine, session_factory
+from service.records.documents import service_sessions
+from db.session import make_engine
 from service.app import create_app
 from service.jobs.scheduler import ReportRunner
 from service.reports.figures import wear_trend
@@ -106,7 +107,7 @@ def test_catch_up_makes_the_most_recent_periods_and_counts_the_others(client, ke
                                                           "format": "json"}, headers=w)
         assert r.status_code == 201, r.text
     engine = make_engine(settings.database)
-    sessions = session_factory(engine)
+    sessions = service_sessions(settings, engine)
     now = datetime(2026, 12, 1, 12, 0, 30, tzinfo=timezone.utc)
     t0 = time.perf_counter()
     made = ReportRunner(sessions, catchup_max=3).run_due(now)
@@ -186,7 +187,7 @@ def test_heavy_requests_per_key_are_bounded(client, keys, asset, settings) -> No
 def _estimates(settings, asset_id: int, rows: list[tuple[str, float, float]]) -> None:
     """Stored wear estimates (time, depth, half of the 95 % interval) without analysing records."""
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s:
+    with service_sessions(settings, engine)() as s:
         for i, (at, depth, half) in enumerate(rows):
             t = datetime.fromisoformat(at)
             record = Record(asset_id=asset_id, recorded_at=t, content_hash=f"{i:064x}", blob=f"{i}", filename=f"{i}.wav",

@@ -131,11 +131,12 @@ def _big_npy_gz() -> bytes:
 
 
 def _ceiling_monitor(settings) -> tuple[Monitor, object]:
-    from db.session import make_engine, session_factory
+    from service.records.documents import service_sessions
+    from db.session import make_engine
 
     engine = make_engine(settings.database)
     return Monitor(settings.model_copy(update={"analysis_workers": 1, "max_samples": 10**9,
-                                               "analysis_memory_bytes": CEILING}), session_factory(engine)), engine
+                                               "analysis_memory_bytes": CEILING}), service_sessions(settings, engine)), engine
 
 
 @pytest.mark.slow  # a process pool of its own and a 120 MB record: ~15 s

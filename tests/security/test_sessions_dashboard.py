@@ -20,7 +20,8 @@ from fastapi.testclient import TestClient
 from pydantic import SecretStr
 
 from db.models import WebSession, utcnow
-from db.session import make_engine, session_factory
+from service.records.documents import service_sessions
+from db.session import make_engine
 from service.web import manage as web_manage
 from service.web import pages as web
 from service.app import create_app
@@ -40,7 +41,7 @@ def sign_in(client: TestClient, key: str) -> str:
 
 def db_sessions(settings):
     engine = make_engine(settings.database)
-    return engine, session_factory(engine)
+    return engine, service_sessions(settings, engine)
 
 
 def count_sessions(settings) -> int:

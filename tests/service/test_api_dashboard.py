@@ -113,12 +113,13 @@ def test_rollups_match_the_analyses_after_changes(client, keys, run, settings) -
     from sqlalchemy import select
 
     from db.models import MetricRollup
-    from db.session import make_engine, session_factory
+    from service.records.documents import service_sessions
+    from db.session import make_engine
     from service.records.derived import rebuild_derived
 
     aid, truth, recs = run
     engine = make_engine(settings.database)
-    sessions = session_factory(engine)
+    sessions = service_sessions(settings, engine)
 
     def snapshot():
         with sessions() as s:

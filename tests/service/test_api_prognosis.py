@@ -11,9 +11,10 @@ import sqlalchemy as sa
 from sqlalchemy import select
 
 from db.models import Analysis, PrognosisSummary, Record, TwinCurveRow
+from service.records.documents import service_sessions
 from db.session import make_engine, session_factory
 from service.settings import Settings
-from tests.service.helpers import PRESET, h
+from tests.service.helpers import h
 
 INSPECTION = {"inspected_at": "2026-11-01T08:00:00Z", "operating_hours": 300.0, "max_wear_depth_um": 6.0,
               "uncertainty_um": 1.0, "member": "driven", "method": "profilometer", "note": "replica at stop 3"}
@@ -25,7 +26,7 @@ def _add_analyses(settings: Settings, asset_id: int) -> None:
     engine = make_engine(settings.database)
     t0 = datetime(2026, 10, 20, tzinfo=timezone.utc)
     grid = np.linspace(0.0, 20.0, 41)
-    with session_factory(engine)() as s:
+    with service_sessions(settings, engine)() as s:
         for i, hours in enumerate((24.0, 96.0, 192.0, 288.0)):
             depth = 1.0 + 0.018 * hours
             rec = Record(asset_id=asset_id, recorded_at=t0 + timedelta(hours=hours), operating_hours=hours,
@@ -184,7 +185,7 @@ def test_an_inspection_change_reuses_the_asset_record_arrays(client, keys, asset
 def _reanalyse_first(settings: Settings, asset_id: int) -> None:
     """What a re-analysis does to the asset's first analysis: a new depth and ``created_at``, in place."""
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s:
+    with service_sessions(settings, engine)() as s:
         row = s.scalars(select(Analysis).where(Analysis.asset_id == asset_id).order_by(Analysis.id)).first()
         row.wear_depth_um, row.created_at = row.wear_depth_um + 1.0, datetime.now(timezone.utc)
         s.commit()
@@ -197,7 +198,7 @@ def _add_rows(settings: Settings, asset_id: int, hours: np.ndarray, *, profile_e
     engine = make_engine(settings.database)
     t0 = datetime(2026, 1, 1, tzinfo=timezone.utc)
     grid = np.linspace(0.0, 20.0, 41)
-    with session_factory(engine)() as s:
+    with service_sessions(settings, engine)() as s:
         first = (s.scalar(select(sa.func.max(Record.id))) or 0) + 1
         ids = range(first, first + hours.size)
         s.execute(sa.insert(Record), [dict(id=i, asset_id=asset_id, recorded_at=t0 + timedelta(hours=float(x)),
@@ -236,7 +237,7 @@ def _numbers(body: dict) -> list[float]:
 def _rebuilt(client, settings: Settings, url: str, key: str, asset_id: int) -> dict:
     """The answer from the asset's records read anew: its kept arrays and answer dropped."""
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s:
+    with service_sessions(settings, engine)() as s:
         s.execute(sa.delete(TwinCurveRow).where(TwinCurveRow.key.startswith(f"prognosis-records-{asset_id}-")))
         s.execute(sa.delete(PrognosisSummary).where(PrognosisSummary.asset_id == asset_id))
         s.commit()
@@ -269,7 +270,7 @@ def test_new_records_are_appended_to_the_kept_arrays_and_answer_as_a_rebuild(cli
         np.testing.assert_allclose(_numbers(appended), _numbers(rebuilt), rtol=1e-9)
     # a re-analysis of an old row: read anew
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s:
+    with service_sessions(settings, engine)() as s:
         row = s.scalars(select(Analysis).where(Analysis.asset_id == asset["id"]).order_by(Analysis.id)).first()
         row.wear_depth_um, row.created_at = row.wear_depth_um + 1.0, datetime.now(timezone.utc)
         s.commit()

@@ -307,7 +307,8 @@ def test_curve_cached_in_database_and_shared_near_the_operating_point(client, ke
     from sqlalchemy import func, select
 
     from db.models import TwinCurveRow
-    from db.session import make_engine, session_factory
+    from service.records.documents import service_sessions
+    from db.session import make_engine
     from service.analysis.twin_views import resolve
 
     nominal_rpm = resolve(PRESET).op.speed_rpm
@@ -317,6 +318,6 @@ def test_curve_cached_in_database_and_shared_near_the_operating_point(client, ke
     assert second["speed_rpm"] == pytest.approx(nominal_rpm * 1.004)
     assert first["analysis"]["curve"]["input_hash"] == second["analysis"]["curve"]["input_hash"]
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s:
+    with service_sessions(settings, engine)() as s:
         assert s.scalar(select(func.count(TwinCurveRow.id))) == 1
     engine.dispose()

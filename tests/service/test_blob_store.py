@@ -18,7 +18,8 @@ import pytest
 from fastapi.testclient import TestClient
 
 from db.migrate import upgrade
-from db.session import make_engine, session_factory
+from service.records.documents import service_sessions
+from db.session import make_engine
 from service.app import create_app
 from service.access.keys import create_key
 from service.ingest.blobs import (BlobGone, BlobStoreUnavailable, BlobUrlError, DirectoryBlobStore, S3BlobStore,
@@ -66,7 +67,7 @@ def test_s3_smoke_upload_analysed_download_housekeeping(s3_settings, s3_server) 
     """Upload -> analysed -> raw download -> housekeeping, on an s3:// blob store."""
     upgrade(s3_settings.database)
     engine = make_engine(s3_settings.database)
-    sessions = session_factory(engine)
+    sessions = service_sessions(s3_settings, engine)
     with sessions() as s:
         key = create_key(s, "admin", "admin")
     data = synthetic_wav(0.0, 3, duration_s=2.0)

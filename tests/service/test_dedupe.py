@@ -15,7 +15,8 @@ import pytest
 from sqlalchemy import func, select
 
 from db.models import Base, Record, UploadClaim
-from db.session import make_engine, session_factory
+from service.records.documents import service_sessions
+from db.session import make_engine
 from service import monitor as monitor_module
 from service.demo import ServerThread
 from service.records import intake
@@ -38,7 +39,7 @@ def _analyses_total(text: str) -> float:
 
 def _counts(settings) -> dict[str, int]:
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s:
+    with service_sessions(settings, engine)() as s:
         out = {name: s.scalar(select(func.count()).select_from(Base.metadata.tables[name])) for name in UPLOAD_TABLES}
     engine.dispose()
     return out
@@ -107,13 +108,13 @@ def test_a_killed_uploads_claim_is_taken_over(client, keys, asset, settings) -> 
     import hashlib
 
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s:  # what a process killed during the analysis leaves
+    with service_sessions(settings, engine)() as s:  # what a process killed during the analysis leaves
         s.add(UploadClaim(asset_id=asset["id"], content_hash=hashlib.sha256(wav).hexdigest(),
                           claimed_until=datetime.now(timezone.utc) - timedelta(seconds=1)))
         s.commit()
     r = upload(client, keys["write"], asset["id"], wav)
     assert r.status_code == 201 and not r.json()["duplicate"]
-    with session_factory(engine)() as s:
+    with service_sessions(settings, engine)() as s:
         assert s.scalar(select(func.count()).select_from(UploadClaim)) == 0
         assert s.scalar(select(func.count(Record.id))) == 1
     engine.dispose()
@@ -142,7 +143,7 @@ def test_a_held_claim_is_renewed_while_its_analysis_runs(settings, keys, monkeyp
 
     monkeypatch.setattr(intake, "CLAIM_LEASE_S", 0.6)
     engine = make_engine(settings.database)
-    sessions = session_factory(engine)
+    sessions = service_sessions(settings, engine)
     with sessions() as s:
         from service.fleet.assets import create_asset
 

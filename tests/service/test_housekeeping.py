@@ -18,10 +18,11 @@ from pathlib import Path
 
 import httpx
 import pytest
-from sqlalchemy import func, select
+from sqlalchemy import select
 
 from db.models import Record, UploadClaim
-from db.session import make_engine, session_factory
+from service.records.documents import service_sessions
+from db.session import make_engine
 from service.ingest.blobs import DirectoryBlobStore as BlobStore
 from service.demo import ServerThread
 from service.jobs.housekeeping import housekeep
@@ -53,7 +54,7 @@ def _plant_staging(blobs: BlobStore, name: str, size: int, when: float = HOUR_AG
 
 def _sessions(settings):
     engine = make_engine(settings.database)
-    return engine, session_factory(engine)
+    return engine, service_sessions(settings, engine)
 
 
 def _check_store(settings) -> dict[str, str]:

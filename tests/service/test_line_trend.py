@@ -12,7 +12,8 @@ from datetime import datetime, timedelta, timezone
 
 import pytest
 
-from db.session import make_engine, session_factory
+from service.records.documents import service_sessions
+from db.session import make_engine
 from service.ingest.blobs import open_blob_store
 from service.jobs.housekeeping import housekeep
 from tests.service.helpers import PRESET, h, synthetic_wav, upload
@@ -169,7 +170,7 @@ def test_record_page_without_estimate_and_without_raw_file(client, keys, setting
     assert record["wear_depth_um"] is None
     engine = make_engine(settings.database)
     try:
-        done = housekeep(open_blob_store(settings), session_factory(engine), settings.housekeeping_grace_s,
+        done = housekeep(open_blob_store(settings), service_sessions(settings, engine), settings.housekeeping_grace_s,
                          now=time.time() + 7200, retention_days=30)
     finally:
         engine.dispose()

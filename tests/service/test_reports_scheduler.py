@@ -12,7 +12,8 @@ from fastapi.testclient import TestClient
 from sqlalchemy import func, select
 
 from db.models import Report
-from db.session import make_engine, session_factory
+from service.records.documents import service_sessions
+from db.session import make_engine
 from service.app import create_app
 from service.reports.health import build_report
 from service.api.reports import negotiate
@@ -107,7 +108,7 @@ def test_scheduled_reports_on_time_once_across_restarts(client, keys, asset, set
                                                       "anchor": anchor.isoformat()}, headers=h(keys["write"]))
     sid = r.json()["id"]
     engine = make_engine(settings.database)
-    sessions = session_factory(engine)
+    sessions = service_sessions(settings, engine)
     now = datetime.now(timezone.utc)
     first = ReportRunner(sessions)
     made = first.run_due(now)
@@ -159,7 +160,7 @@ def test_scheduler_command_once(settings, keys, cli, monkeypatch) -> None:
     monkeypatch.setenv("GEARWATCH_DATABASE_URL", settings.database)
     monkeypatch.setenv("GEARWATCH_DATA_DIR", str(settings.data_dir))
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s:
+    with service_sessions(settings, engine)() as s:
         from db.models import ReportSchedule
 
         # an hour before the midnight before last: two periods due at any time of day
@@ -170,7 +171,7 @@ def test_scheduler_command_once(settings, keys, cli, monkeypatch) -> None:
     code, out, err = cli("scheduler", "--once")
     assert code == 0 and "2 report(s)" in out, err
     assert cli("scheduler", "--once")[1].startswith("0 report(s)")
-    with session_factory(engine)() as s:
+    with service_sessions(settings, engine)() as s:
         assert s.scalar(select(func.count(Report.id))) == 2
     engine.dispose()
 
@@ -179,6 +180,6 @@ def test_build_report_rejects_empty_period(settings, keys) -> None:
     from service.errors import ServiceError
 
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s, pytest.raises(ServiceError, match="before"):
+    with service_sessions(settings, engine)() as s, pytest.raises(ServiceError, match="before"):
         build_report(s, None, T0, T0)
     engine.dispose()

@@ -13,7 +13,8 @@ import pytest
 from sqlalchemy import select
 
 from db.models import Record
-from db.session import make_engine, session_factory
+from service.records.documents import service_sessions
+from db.session import make_engine
 from service.ingest.blobs import open_blob_store
 from service.jobs.housekeeping import housekeep
 from tests.service.helpers import PRESET, h, synthetic_wav, upload
@@ -25,7 +26,7 @@ AFTER_GRACE = time.time() + 7200  # housekeeping's clock past the grace period o
 @pytest.fixture
 def sessions(settings):
     engine = make_engine(settings.database)
-    yield session_factory(engine)
+    yield service_sessions(settings, engine)
     engine.dispose()
 
 

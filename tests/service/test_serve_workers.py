@@ -18,7 +18,8 @@ import httpx
 import pytest
 
 from db.migrate import upgrade
-from db.session import make_engine, session_factory
+from service.records.documents import service_sessions
+from db.session import make_engine
 from service.access.keys import create_key
 from service.settings import Settings
 from tests.security.server import _free_port
@@ -36,7 +37,7 @@ def served(tmp_path):
     settings = Settings(data_dir=tmp_path / "data", cache_dir=tmp_path / "cache", database_url=None)
     upgrade(settings.database)
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s:
+    with service_sessions(settings, engine)() as s:
         key = create_key(s, "reader", "read")
     engine.dispose()
     metrics_dir = tmp_path / "metrics"

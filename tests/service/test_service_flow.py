@@ -14,6 +14,7 @@ import pytest
 from sqlalchemy import func, select
 
 from db.models import Analysis, Record
+from service.records.documents import service_sessions
 from db.session import make_engine, session_factory
 from service.access.keys import list_keys
 from service.demo import ServerThread, port_free
@@ -59,7 +60,7 @@ def test_full_flow(client, keys, settings) -> None:
         # midnights between 00:00 and 01:00 UTC)
         "anchor": (_last_midnight() - timedelta(hours=1)).isoformat()}).json()
     engine = make_engine(settings.database)
-    made = ReportRunner(session_factory(engine)).run_due()
+    made = ReportRunner(service_sessions(settings, engine)).run_due()
     engine.dispose()
     assert len(made) == 1
     reports = client.get("/api/v1/reports", params={"schedule_id": sched["id"]}, headers=rd).json()
@@ -129,7 +130,7 @@ def test_concurrent_uploads_over_a_real_server(settings, keys) -> None:
     assert errors == []
     assert len(set(ids)) == 400
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s:
+    with service_sessions(settings, engine)() as s:
         assert s.scalar(select(func.count(Record.id))) == 401
         assert s.scalar(select(func.count(Analysis.id)).where(Analysis.wear_depth_um.is_not(None))) == 401
     engine.dispose()

@@ -17,7 +17,8 @@ import httpx
 import pytest
 
 from db.migrate import upgrade
-from db.session import make_engine, session_factory
+from service.records.documents import service_sessions
+from db.session import make_engine
 from service.access.keys import create_key
 from service.settings import Settings
 from tests.service.helpers import PRESET, h, synthetic_wav
@@ -67,7 +68,7 @@ def test_a_stopped_server_leaves_no_process_and_no_traceback(tmp_path, how) -> N
     settings = Settings(data_dir=tmp_path / "data", cache_dir=tmp_path / "cache", analysis_workers=1)
     upgrade(settings.database)
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s:
+    with service_sessions(settings, engine)() as s:
         key = create_key(s, "w", "write")
     engine.dispose()
     with socket.socket() as sock:
@@ -142,7 +143,7 @@ def test_a_stopped_demo_leaves_no_process_no_traceback_and_no_key(tmp_path, curv
     from service.access.keys import list_keys
 
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s:
+    with service_sessions(settings, engine)() as s:
         keys = list_keys(s)
     engine.dispose()
     assert keys and all(k.revoked_at is not None for k in keys), keys  # the run's admin key ended with it

@@ -7,7 +7,8 @@ from __future__ import annotations
 from datetime import datetime, timedelta, timezone
 
 from db.models import AssetLatest
-from db.session import make_engine, session_factory
+from service.records.documents import service_sessions
+from db.session import make_engine
 from service.fleet import sparklines
 from tests.service.helpers import h, synthetic_wav, upload
 
@@ -15,7 +16,7 @@ from tests.service.helpers import h, synthetic_wav, upload
 def _kept_and_computed(settings, asset_id: int) -> tuple[list[float] | None, list[float]]:
     engine = make_engine(settings.database)
     try:
-        with session_factory(engine)() as s:
+        with service_sessions(settings, engine)() as s:
             kept = s.get(AssetLatest, asset_id).wear_spark_um
             return kept, sparklines.wear_points(s, [asset_id]).get(asset_id, [])
     finally:

@@ -13,7 +13,7 @@ from sqlalchemy import func, select, update
 
 from db.models import Analysis
 from service.records.documents import service_sessions
-from db.session import make_engine, session_factory
+from db.session import make_engine
 from dsp.analysis import measure
 from service.ingest.readers import read_bytes
 from service.curves.keys import asset_context
@@ -31,10 +31,10 @@ def _measurement(settings, record_id: int, wav: bytes):
     from service.monitor import Monitor
 
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s:
+    with service_sessions(settings, engine)() as s:
         record = s.get(Record, record_id)
         asset = s.get(Asset, record.asset_id)
-        monitor = Monitor(settings, session_factory(engine))
+        monitor = Monitor(settings, service_sessions(settings, engine))
         meta = meta_of(record)
         rec = read_bytes(wav, meta.filename, monitor.read_options(asset, meta))
         ctx = asset_context(asset, record.speed_rpm)
@@ -116,7 +116,7 @@ def test_reanalyze_fills_missing_view_data(client, keys, asset, settings, cli, m
     second = upload(client, keys["write"], asset["id"], synthetic_wav(5.0, 1)).json()
     before = client.get(f"/api/v1/records/{second['id']}/plot", headers=h(keys["read"])).json()
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s:  # as analyses whose documents retention removed
+    with service_sessions(settings, engine)() as s:  # as analyses whose documents retention removed
         s.execute(update(Analysis).values(doc=None))
         s.commit()
     missing = client.get(f"/api/v1/records/{second['id']}/plot", headers=h(keys["read"]))
@@ -136,6 +136,6 @@ def test_reanalyze_fills_missing_view_data(client, keys, asset, settings, cli, m
     assert code == 0, err
     assert json.loads(out) == {"reanalyzed": 1, "raw_missing": 1}
     assert client.get(f"/api/v1/records/{first['id']}/plot", headers=h(keys["read"])).status_code == 200
-    with session_factory(engine)() as s:
+    with service_sessions(settings, engine)() as s:
         assert s.scalar(select(func.count()).select_from(Analysis).where(Analysis.doc.is_not(None))) == 2
     engine.dispose()

@@ -3,8 +3,8 @@ document in the blob store (db.documents); the row keeps its query columns, the 
 torque and change p-value as columns, and the trend metrics, the re-estimate's measurement and the
 likelihood profile as compact binary (db.compact); analysis_views goes
 
-Batched, resumable and idempotent: rows move ``BATCH`` at a time, each batch committed on its own
-(a run killed midway keeps the batches done, and the next run carries on with the rows whose
+Batched, resumable and idempotent: rows are read ``BATCH`` at a time and each row's move commits on
+its own (outside the migration's transaction: a run killed midway keeps the rows done, and the next run carries on with the rows whose
 compact metrics are still null); a document is content-addressed, so writing one again is
 harmless, and one written for a batch that did not commit is unreferenced, which housekeeping
 removes. Every step looks at the schema first, so a run that stopped between them resumes.
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import json
 import math
+from datetime import datetime, timezone
 from typing import Any
 
 import sqlalchemy as sa
@@ -89,21 +90,38 @@ def _move(conn: sa.Connection) -> None:
         if has_views:
             arrays = dict(conn.execute(sa.select(views.c.record_id, views.c.arrays)
                                        .where(views.c.record_id.in_([r.record_id for r in rows]))).all())
-        with conn.begin():
-            for r in rows:
-                payload, metrics, measured = _json(r.payload), _json(r.metrics) or {}, _json(r.measured)
-                view = arrays.get(r.record_id)
-                doc = AnalysisDocument(payload, measured, None if view is None else bytes(view))
-                wear = payload.get("wear") or {}
-                conn.execute(sa.update(analyses).where(analyses.c.id == r.id).values(
-                    doc=blobs.put_bytes("analyses", doc.to_bytes()),
-                    metrics_bin=encode_metrics(metrics),
-                    measured_bin=None if measured is None else encode_measured(
-                        {k: measured[k] for k in ROW_MEASURED if k in measured}),
-                    loglik=_profile(wear.get("loglik")),
-                    fitted_torque_nm=_number((wear.get("operating_point") or {}).get("torque_nm")),
-                    speed_rpm=_number((payload.get("speed") or {}).get("shaft_rpm")),
-                    change_p_value=_number((payload.get("change") or {}).get("p_value"))))
+        for r in rows:
+            payload, metrics, measured = _json(r.payload), _json(r.metrics) or {}, _json(r.measured)
+            view = arrays.get(r.record_id)
+            doc = AnalysisDocument(payload, measured, None if view is None else bytes(view))
+            wear = payload.get("wear") or {}
+            conn.execute(sa.update(analyses).where(analyses.c.id == r.id).values(
+                doc=blobs.put_bytes("analyses", doc.to_bytes()),
+                metrics_bin=encode_metrics(metrics),
+                measured_bin=None if measured is None else encode_measured(
+                    {k: measured[k] for k in ROW_MEASURED if k in measured}),
+                loglik=_profile(wear.get("loglik")),
+                fitted_torque_nm=_number((wear.get("operating_point") or {}).get("torque_nm")),
+                speed_rpm=_number((payload.get("speed") or {}).get("shaft_rpm")),
+                change_p_value=_number((payload.get("change") or {}).get("p_value"))))
+
+
+def _drop_lone_hours(conn: sa.Connection) -> None:
+    """Hourly rollups are kept only for hours with two or more analyses (service.records.derived):
+    those of an asset's lone hours go (idempotent: a second run finds none)."""
+    analyses = sa.table("analyses", sa.column("asset_id"), sa.column("recorded_at", sa.DateTime()))
+    rollups = sa.table("metric_rollups", sa.column("asset_id"), sa.column("hour"))
+    for (asset_id,) in conn.execute(sa.select(analyses.c.asset_id).distinct()).all():
+        hours: dict[int, int] = {}
+        for (t,) in conn.execute(sa.select(analyses.c.recorded_at).where(analyses.c.asset_id == asset_id)):
+            if isinstance(t, str):
+                t = datetime.fromisoformat(t)
+            t = t.replace(tzinfo=timezone.utc) if t.tzinfo is None else t
+            h = math.floor(t.timestamp() / 3600)
+            hours[h] = hours.get(h, 0) + 1
+        lone = sorted(h for h, n in hours.items() if n == 1)
+        for i in range(0, len(lone), 500):
+            conn.execute(sa.delete(rollups).where(rollups.c.asset_id == asset_id, rollups.c.hour.in_(lone[i:i + 500])))
 
 
 def upgrade() -> None:
@@ -127,6 +145,7 @@ def upgrade() -> None:
         op.alter_column("analyses", "metrics", nullable=False)
     if sa.inspect(op.get_bind()).has_table("analysis_views"):
         op.drop_table("analysis_views")
+    _drop_lone_hours(op.get_bind())
 
 
 def downgrade() -> None:
