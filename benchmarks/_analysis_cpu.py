@@ -36,7 +36,7 @@ def jobs(records: int, cache_dir: str) -> list[Any]:
     """The analysis jobs of ``records`` distinct uploads to an asset with a 0 um baseline."""
     import service.monitor as monitor_module
     from db.migrate import upgrade
-    from db.session import make_engine, session_factory
+    from service.records.documents import service_sessions
     from service.fleet import assets as asset_logic
     from service.monitor import Monitor
     from service.settings import Settings
@@ -49,7 +49,7 @@ def jobs(records: int, cache_dir: str) -> list[Any]:
     tmp = Path(tempfile.mkdtemp(prefix="gearwatch-bench-analysis-cpu-"))
     settings = Settings(data_dir=tmp / "data", cache_dir=Path(cache_dir), analysis_workers=0)
     upgrade(settings.database)
-    sessions = session_factory(make_engine(settings.database))
+    sessions = service_sessions(settings)
     with sessions() as s:
         asset = asset_logic.create_asset(s, name="bench", preset="paper-gb2-stage1")
     monitor = Monitor(settings, sessions)

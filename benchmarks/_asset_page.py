@@ -24,7 +24,7 @@ def measure(requests: int, records: int, cache_dir: str, data_dir: str | None = 
     from sqlalchemy import event
 
     from db.migrate import upgrade
-    from db.session import make_engine, session_factory
+    from service.records.documents import service_sessions
     from service.fleet import assets as asset_logic
     from service.app import create_app
     from service.access.keys import create_key
@@ -37,7 +37,7 @@ def measure(requests: int, records: int, cache_dir: str, data_dir: str | None = 
     settings = Settings(data_dir=tmp, cache_dir=Path(cache_dir), analysis_workers=0)
     seeded = settings.database.startswith("sqlite") and (tmp / "gearwatch.db").exists()
     upgrade(settings.database)
-    sessions = session_factory(make_engine(settings.database))
+    sessions = service_sessions(settings)
     with sessions() as s:
         key = create_key(s, f"bench-{time.time_ns()}", "read")
         asset_id = 1 if seeded else asset_logic.create_asset(s, name="bench", preset="paper-gb2-stage1").id

@@ -54,6 +54,7 @@ from _results import write_section  # noqa: E402
 
 from db.migrate import upgrade  # noqa: E402
 from db.session import make_engine, session_factory  # noqa: E402
+from service.records.documents import service_sessions  # noqa: E402
 from service.fleet import assets as asset_logic  # noqa: E402
 from service.access.keys import create_key  # noqa: E402
 from service.curves.keys import asset_context  # noqa: E402
@@ -122,7 +123,7 @@ def _store(prefix: str) -> tuple[Settings, Path, Monitor, Any, str, str]:
     cache = Path(os.environ.get("GEARWATCH_CACHE_DIR", tmp / "cache"))
     settings = Settings(data_dir=tmp / "data", cache_dir=cache)
     upgrade(settings.database)
-    sessions = session_factory(make_engine(settings.database))
+    sessions = service_sessions(settings)
     with sessions() as s:
         write, read = create_key(s, "bench", "write"), create_key(s, "page", "read")
         asset = asset_logic.create_asset(s, name="bench", preset="paper-gb2-stage1")

@@ -36,8 +36,10 @@ sys.path.insert(0, str(ROOT))
 from _results import write_section  # noqa: E402
 
 from db.migrate import upgrade  # noqa: E402
-from db.models import AnalysisView, Record  # noqa: E402
-from db.session import make_engine, session_factory  # noqa: E402
+from db.models import Analysis, Record  # noqa: E402
+from service.records.documents import service_sessions  # noqa: E402
+from service.records.rows import analysis_row  # noqa: E402
+from sqlalchemy import select  # noqa: E402
 from service.access.keys import create_key  # noqa: E402
 from service.app import create_app  # noqa: E402
 from service.fleet import assets as asset_logic  # noqa: E402
@@ -61,7 +63,7 @@ def seed(records: int) -> tuple[Settings, int, str]:
     tmp = Path(tempfile.mkdtemp(prefix="gearwatch-bench-waterfall-"))
     settings = Settings(data_dir=tmp, cache_dir=ROOT / "build" / "bench-cache", analysis_workers=0)
     upgrade(settings.database)
-    sessions = session_factory(make_engine(settings.database))
+    sessions = service_sessions(settings)
     with sessions() as s:
         key = create_key(s, "bench-waterfall", "read")
         asset_id = asset_logic.create_asset(s, name="bench", preset="paper-gb2-stage1").id
@@ -72,15 +74,15 @@ def seed(records: int) -> tuple[Settings, int, str]:
     monitor.close()
     with sessions() as s:
         original = s.get(Record, first.record.id)
-        view = s.get(AnalysisView, original.id)
+        analysis = s.scalar(select(Analysis).where(Analysis.record_id == original.id))
         columns = {c.key: getattr(original, c.key) for c in Record.__table__.columns if c.key != "id"}
         for i in range(1, records):
             rec = Record(**{**columns, "recorded_at": t0 + timedelta(days=i), "operating_hours": 24.0 * i,
                             "content_hash": f"{i:064x}"})
             s.add(rec)
             s.flush()
-            s.add(AnalysisView(record_id=rec.id, arrays=_scaled(view.arrays, 1.0 + i / records),
-                               code_version=view.code_version))
+            s.add(analysis_row(rec, analysis.payload, analysis.full_measured, analysis.curve_hash,
+                               _scaled(analysis.views, 1.0 + i / records)))
         s.commit()
     return settings, asset_id, key
 

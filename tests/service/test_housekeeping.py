@@ -95,14 +95,14 @@ def test_housekeeping_removes_only_old_leftovers(client, keys, asset, settings, 
     assert code == 0, err
     assert json.loads(out) == {"staging_removed": 1, "blobs_removed": 2,
                                "bytes_freed": 5000 + 3800 + deleted["size_bytes"], "claims_removed": 0,
-                               "raw_expired": 0}
+                               "raw_expired": 0, "docs_expired": 0, "documents_removed": 0}
     assert kept_path.exists() and not gone_blob.exists() and not orphan.exists() and not stale.exists()
     assert young_orphan.exists() and fresh.exists()
     assert client.get(f"/api/v1/records/{kept['id']}/raw", headers=h(keys["read"])).status_code == 200
     # nothing old is left: a second run removes nothing
     code, out, _ = cli("housekeeping", "--json")
     assert json.loads(out) == {"staging_removed": 0, "blobs_removed": 0, "bytes_freed": 0, "claims_removed": 0,
-                               "raw_expired": 0}
+                               "raw_expired": 0, "docs_expired": 0, "documents_removed": 0}
 
 
 @pytest.mark.contract
