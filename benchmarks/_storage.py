@@ -13,6 +13,7 @@ real-looking numbers). The raw files are a few bytes each: their size is not in 
 from __future__ import annotations
 
 import io
+import sys
 import os
 import sqlite3
 import tempfile
@@ -159,8 +160,10 @@ def per_record(before: dict[str, int], after: dict[str, int], n: int) -> dict[st
 
 def storage_figures(n: int, record_s: float, fs: float) -> dict[str, Any]:
     """Per database: bytes per record per table, total; blob bytes per record (documents)."""
+    from service.records.rows import metrics_of
+
     done = analysed(record_s, fs)
-    out: dict[str, Any] = {"uploads": n}
+    out: dict[str, Any] = {"uploads": n, "metrics": metrics_of(done[-1].payload)}
     for db in ("sqlite", "postgresql"):
         tmp = Path(tempfile.mkdtemp(prefix=f"gearwatch-bench-storage-{db}-"))
         url = f"sqlite:///{tmp / 'gearwatch.db'}" if db == "sqlite" else _pg_database()
@@ -245,3 +248,64 @@ def trend_figures(metrics: dict[str, list[float]], assets: int = 1000, per_asset
             times.append((time.process_time() - t) * 1000)
         out["previous hour"] = {"p95_ms": float(np.percentile(times[1:], 95)), "points": len(rows)}
     return out
+
+
+def page_figures(previous: Path | None, rounds: int = 2) -> dict[str, dict[str, float]]:
+    """Asset and record page CPU p95 (ms) per code tree, blob store and document cache
+    (``benchmarks/_storage_pages.py`` in a process of its own per run), the trees' runs interleaved
+    ``rounds`` times; per case the median over rounds of each p95."""
+    import json
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    cases = [("this layout", root, store, cache) for store in ("dir", "s3") for cache in ("cached", "uncached")]
+    if previous is not None:
+        cases += [("previous layout", previous, store, "cached") for store in ("dir", "s3")]
+    got: dict[str, list[dict[str, float]]] = {}
+    for _ in range(rounds):
+        for label, tree, store, cache in cases:
+            run = subprocess.run([sys.executable, str(root / "benchmarks" / "_storage_pages.py"), store, cache],
+                                 cwd=tree, env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True,
+                                 check=True)
+            got.setdefault(f"{label}, {store}, {cache}", []).append(json.loads(run.stdout.strip().splitlines()[-1]))
+    return {k: {m: float(np.median([r[m] for r in v])) for m in v[0]} for k, v in got.items()}
+
+
+def capacity_rows(per_record_db: float, per_record_docs: float) -> list[str]:
+    """docs/scaling.md's capacity rows of the database and the documents, at one record an hour."""
+    out = []
+    for label, per in (("database growth per year", per_record_db), ("analysis documents per year", per_record_docs)):
+        cells = [f"{assets * 24 * 365 * per / 1e12:.2g} TB" for assets in (1_000, 10_000, 100_000)]
+        out.append(f"| {label} ({per / 1000:.1f} kB/record) | " + " | ".join(cells) + " |")
+    return out
+
+
+def section(command: str, storage: dict[str, Any], trends: dict[str, Any], pages: dict[str, dict[str, float]]) -> str:
+    n = storage["uploads"]
+    lines = [f"Command: {command}", "",
+             f"{n} uploads one record-hour apart through the upload's code path (``Monitor.upload``), the analysis "
+             f"step replaced by {SEEDS} real analyses of 30 s, 25.6 kHz records scaled per upload "
+             "(``benchmarks/_storage.py`` says why); database bytes per record per table, indexes included "
+             "(SQLite: ``dbstat``; PostgreSQL: ``pg_total_relation_size``), after one upload that stores the "
+             "asset's twin curve.", "", "| table | SQLite B/record | PostgreSQL B/record |", "|---|---|---|"]
+    tables = sorted(set(storage["sqlite"]["tables"]) | set(storage["postgresql"]["tables"]))
+    for t in tables:
+        lines.append(f"| {t} | {storage['sqlite']['tables'].get(t, 0):.0f} | "
+                     f"{storage['postgresql']['tables'].get(t, 0):.0f} |")
+    lines.append(f"| **all** | **{storage['sqlite']['total']:.0f}** | **{storage['postgresql']['total']:.0f}** |")
+    lines += ["", f"Blob bytes per record (the analysis document): {storage['sqlite']['blob_bytes_per_record']:.0f}; "
+              f"upload wall time with the analysis replaced: SQLite {storage['sqlite']['upload_s'] * 1000:.0f} ms, "
+              f"PostgreSQL {storage['postgresql']['upload_s'] * 1000:.0f} ms (shared machine).", "",
+              f"Trends at {trends['analyses']:,} analyses (SQLite), one asset's {trends['every record']['points']} "
+              "records, CPU ms p95:", "", "| trend | p95 ms | points |", "|---|---|---|"]
+    for k in ("every record", "hour", "day", "previous hour"):
+        label = "hour, previous layout's query (a rollup row per record)" if k == "previous hour" else k
+        lines.append(f"| {label} | {trends[k]['p95_ms']:.1f} | {trends[k]['points']} |")
+    lines += ["", "Asset and record page, process CPU ms p95 (median of the rounds; no upload load):", "",
+              "| code, blob store, document cache | asset page | record page |", "|---|---|---|"]
+    for k, v in pages.items():
+        lines.append(f"| {k} | {v['asset_p95_ms']:.1f} | {v['record_p95_ms']:.1f} |")
+    lines += ["", "Capacity at one record an hour per asset (1k / 10k / 100k assets), from the PostgreSQL figure:", "",
+              "| | 1k | 10k | 100k |", "|---|---|---|---|",
+              *capacity_rows(storage["postgresql"]["total"], storage["sqlite"]["blob_bytes_per_record"])]
+    return "\n".join(lines)

@@ -216,7 +216,15 @@ def main() -> None:
     ap.add_argument("--quick", action="store_true", help="only the store modes, 6 uploads by 2 clients")
     ap.add_argument("--record-s", type=float, default=2.0, help="seconds per record")
     ap.add_argument("--fs", type=float, default=12800.0, help="sampling rate of the records, Hz")
+    ap.add_argument("--storage", action="store_true", help="only the storage figures (issue 42): database bytes per "
+                    "record per table, blob bytes, trend and page CPU (benchmarks/_storage.py)")
+    ap.add_argument("--previous", type=Path, help="with --storage: a checkout of the previous release, whose pages "
+                    "are the baseline")
+    ap.add_argument("--trend-assets", type=int, default=1000, help="with --storage: assets of the trend database")
     args = ap.parse_args()
+    if args.storage:
+        storage_only(args)
+        return
     if args.quick:
         args.stores, args.uploads, args.clients = True, 6, 2
     with tempfile.TemporaryDirectory(prefix="bench-scale-") as tmp:
@@ -272,6 +280,22 @@ def main() -> None:
                          f"{r['worker_cpu_s']:.2f} | {r['db_bytes']:.0f} | {r['blob_bytes']} |")
         write_section("Scale-out II: blob stores (issue 23)", "\n".join(lines))
         print("\n".join(lines))
+
+
+def storage_only(args: argparse.Namespace) -> None:
+    """The storage figures (issue 42), their section of RESULTS.md."""
+    from benchmarks import _storage
+
+    storage = _storage.storage_figures(args.uploads, args.record_s, args.fs)
+    trends = _storage.trend_figures(storage["metrics"], args.trend_assets, 1000)
+    pages = _storage.page_figures(args.previous)
+    command = (f"`.venv/bin/python benchmarks/bench_scale.py --storage --uploads {args.uploads} --record-s "
+               f"{args.record_s:g} --fs {args.fs:g} --trend-assets {args.trend_assets}"
+               f"{' --previous ' + str(args.previous) if args.previous else ''}` (load average "
+               f"{os.getloadavg()[0]:.1f} at the end: the machine is shared)")
+    body = _storage.section(command, storage, trends, pages)
+    write_section("Storage: compact rows, documents in the blob store (issue 42)", body)
+    print(body)
 
 
 if __name__ == "__main__":

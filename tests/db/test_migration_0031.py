@@ -21,7 +21,7 @@ from service.app import create_app
 from service.ingest.blobs import ANALYSES, open_blob_store
 from service.settings import Settings
 from tests.db.fixtures.make_release_0026 import answer_paths, answers
-from tests.service.conftest import WEAR_TABLE, database_url, postgres_wanted  # noqa: F401 - database_url is a fixture
+from tests.service.conftest import WEAR_TABLE, postgres_wanted
 
 FIXTURE = Path(__file__).parent / "fixtures" / "release_0026.tar.gz"
 

@@ -40,6 +40,7 @@ def _add_analyses(settings: Settings, asset_id: int) -> None:
                 wear["operating_point"] = {"torque_nm": 520.0, "torque_ci95_nm": [480.0, 560.0], "source": "fitted"}
             s.add(Analysis(record_id=rec.id, asset_id=asset_id, recorded_at=rec.recorded_at, state="healthy",
                            wear_depth_um=depth, wear_lo_um=depth - 2.0, wear_hi_um=depth + 2.0, payload={"wear": wear},
+                           loglik=wear.get("loglik"), fitted_torque_nm=(wear.get("operating_point") or {}).get("torque_nm"),
                            metrics={}, code_version="test"))
         s.commit()
     engine.dispose()
