@@ -69,6 +69,14 @@ def test_document_retention_keeps_rows_pages_and_baselines(client, keys, asset, 
     assert client.get(f"/api/v1/records/{later['id']}/plot", headers=h(keys["read"])).status_code == 404
     for page in (f"/assets/{asset['id']}", f"/assets/{asset['id']}/records/{later['id']}"):
         assert client.get(page, headers=h(keys["read"])).status_code == 200, page
-    # the next upload is still tested against the baseline's stored measurement
-    third = upload(client, keys["write"], asset["id"], synthetic_wav(5.0, 2), recorded_at="2026-01-03T00:00:00Z")
-    assert third.status_code == 201 and third.json()["analysis"]["change"] is not None
+    # the next uploads are still tested against the baseline's stored measurement; two in one hour
+    # make that hour's rollup, which the hour trend reads
+    for seed, at in ((2, "2026-01-03T00:10:00Z"), (3, "2026-01-03T00:40:00Z")):
+        r = upload(client, keys["write"], asset["id"], synthetic_wav(5.0, seed), recorded_at=at)
+        assert r.status_code == 201 and r.json()["analysis"]["change"] is not None
+    rd = h(keys["read"])
+    raw = client.get(f"/api/v1/assets/{asset['id']}/trend?metric=rms", headers=rd).json()["points"]
+    hour = client.get(f"/api/v1/assets/{asset['id']}/trend?metric=rms&bucket=hour", headers=rd).json()["points"]
+    assert [p["n"] for p in hour] == [1, 1, 2]
+    assert hour[-1]["value"] == pytest.approx((raw[-1]["value"] + raw[-2]["value"]) / 2, rel=1e-12)
+    assert hour[-1]["hi"] == max(raw[-1]["hi"], raw[-2]["hi"]) and hour[0]["value"] == raw[0]["value"]

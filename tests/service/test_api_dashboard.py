@@ -130,9 +130,13 @@ def test_rollups_match_the_analyses_after_changes(client, keys, run, settings) -
     with sessions() as s:
         rebuild_derived(s, aid)
         s.commit()
-    assert snapshot() == incremental and len(incremental) > 6
+    # records 12 h apart: no hour holds two analyses, so no hourly rollup copies one
+    assert snapshot() == incremental == []
     engine.dispose()
     rd = h(keys["read"])
+    raw = client.get(f"/api/v1/assets/{aid}/trend", headers=rd).json()["points"]
+    hour = client.get(f"/api/v1/assets/{aid}/trend", params={"bucket": "hour"}, headers=rd).json()["points"]
+    assert [(p["value"], p["lo"], p["hi"], p["n"]) for p in hour] == [(q["value"], q["lo"], q["hi"], 1) for q in raw]
     assert client.delete(f"/api/v1/records/{recs[3]['id']}", headers=h(keys["admin"])).status_code == 204
     client.put(f"/api/v1/records/{recs[1]['id']}/baseline", json={"depth_um": 0.0}, headers=h(keys["write"]))
     raw = client.get(f"/api/v1/assets/{aid}/trend", headers=rd).json()["points"]

@@ -23,7 +23,7 @@ from service.records import intake
 from tests.service.helpers import PRESET, blob_files, h, synthetic_wav, upload, variant
 
 #: Tables an upload may write to; a rejected one must leave each of them as it was.
-UPLOAD_TABLES = ("records", "analyses", "analysis_views", "baselines", "twin_curves", "upload_claims", "metric_rollups",
+UPLOAD_TABLES = ("records", "analyses", "baselines", "twin_curves", "upload_claims", "metric_rollups",
                  "metric_rollups_daily", "asset_latest", "outbox")
 
 
@@ -135,7 +135,7 @@ def test_a_rejected_upload_leaves_no_row(client, keys, asset, settings) -> None:
     assert blob_files(settings) == []
     assert upload(client, keys["write"], asset["id"], synthetic_wav(0.0, 0)).status_code == 201
     counts = _counts(settings)
-    assert counts["twin_curves"] == 1 and counts["records"] == 1 and counts["analysis_views"] == 1
+    assert counts["twin_curves"] == 1 and counts["records"] == 1
 
 
 def test_a_held_claim_is_renewed_while_its_analysis_runs(settings, keys, monkeypatch) -> None:
