@@ -43,13 +43,13 @@ PG_ADMIN = os.environ.get("GEARWATCH_TEST_POSTGRES_URL", "postgresql+psycopg://p
 
 
 def scaled(obj: Any, f: float) -> Any:
-    """Every float of a JSON value times ``f`` (ints, flags and text kept)."""
+    """Every float of a JSON value times ``f`` (ints, flags, text and depth grids kept)."""
     if isinstance(obj, float):
         return obj * f
     if isinstance(obj, list):
         return [scaled(v, f) for v in obj]
-    if isinstance(obj, dict):
-        return {k: scaled(v, f) for k, v in obj.items()}
+    if isinstance(obj, dict):  # a depth grid stays the analysis's grid
+        return {k: v if k == "depth_um" and isinstance(v, list) else scaled(v, f) for k, v in obj.items()}
     return obj
 
 

@@ -2,7 +2,8 @@
 a few hundred bytes each instead of kilobytes of JSON text (the full analysis lives in its document
 in the blob store: ``service.records.documents``).
 
-Every encoding is zlib over a small layout (little-endian):
+Every encoding is a version byte and zlib (with the version's preset dictionary) over a small
+layout (little-endian):
 
 - metrics (:class:`CompactMetrics`): the names, newline-joined UTF-8, a 0 byte, then per metric a
   flag byte (0: ``lo == hi == value``, 1: an interval) and after all flags the float64 values
@@ -12,8 +13,8 @@ Every encoding is zlib over a small layout (little-endian):
   amplitudes and standard errors: their standard errors are far above float32's 6e-8 resolution).
 - likelihood profile (:class:`CompactProfile`): its depth grid as (start, step, count) when it is
   regular (``dsp.wear.loglik_grid`` makes it so) else float64, and its values, which the analysis
-  rounds to 0.001, as int32 thousandths, delta-encoded: lossless for those values, and the smooth
-  profile's small differences are what zlib packs.
+  rounds to 0.001, as int32 thousandths, their second differences: lossless for those values, and a
+  smooth, near-parabolic profile's second differences are small numbers that zlib packs.
 """
 
 from __future__ import annotations
@@ -28,6 +29,28 @@ from sqlalchemy import LargeBinary, TypeDecorator
 
 #: compression level: these are small, written once and read often
 LEVEL = 6
+#: zlib's preset dictionary (version 1, the first byte of every encoding): the metric names and
+#: measurement keys each row repeats, so that they cost a few bytes instead of their text; never
+#: changed once rows use it (a new dictionary is a new version byte)
+ZDICT_V1 = ("\n".join((
+    "unexplained", "local_fault_severity_db", "rms", "peak", "crest_factor", "kurtosis", "fm0", "fm4", "m6a", "m8a",
+    "na4", "nb4", "energy_ratio", "sideband_level_factor", "raw_rms", "raw_peak", "raw_kurtosis", "h1", "h2", "h3", "h4",
+    "velocity_rms_mm_s", "wear_depth_um", "p_over_limit", "wear_depth_tracked_um")) + "\0"
+    + '{"mesh_found":true,"fm4":,"shaft_hz":,"speed_error":null,"warnings":[],"local_fault_found":false,'
+    '"_arrays":[["amplitude",57],["stderr",57]]}').encode()
+_V1 = b"\x01"
+
+
+def _pack(raw: bytes) -> bytes:
+    z = zlib.compressobj(LEVEL, zdict=ZDICT_V1)
+    return _V1 + z.compress(raw) + z.flush()
+
+
+def _unpack(data: bytes) -> bytes:
+    if data[:1] != _V1:
+        raise CompactError(f"compact column of an unknown version {data[:1]!r}")
+    z = zlib.decompressobj(zdict=ZDICT_V1)
+    return z.decompress(data[1:]) + z.flush()
 
 
 class CompactError(ValueError):
@@ -47,11 +70,11 @@ def encode_metrics(metrics: dict[str, list[float]]) -> bytes:
             flags.append(1)
             values.extend((v, lo, hi))
     head = "\n".join(names).encode()
-    return zlib.compress(head + b"\0" + bytes(flags) + np.asarray(values, "<f8").tobytes(), LEVEL)
+    return _pack(head + b"\0" + bytes(flags) + np.asarray(values, "<f8").tobytes())
 
 
 def decode_metrics(data: bytes) -> dict[str, list[float]]:
-    raw = zlib.decompress(data)
+    raw = _unpack(data)
     cut = raw.index(b"\0")
     names = raw[:cut].decode().split("\n") if cut else []
     flags = raw[cut + 1:cut + 1 + len(names)]
@@ -81,11 +104,11 @@ def encode_measured(measured: dict[str, Any]) -> bytes:
     rest["_arrays"] = [[k, len(measured[k])] for k in arrays]
     head = json.dumps(rest, separators=(",", ":")).encode()
     body = b"".join(np.asarray(measured[k], "<f4").tobytes() for k in arrays)
-    return zlib.compress(struct.pack("<I", len(head)) + head + body, LEVEL)
+    return _pack(struct.pack("<I", len(head)) + head + body)
 
 
 def decode_measured(data: bytes) -> dict[str, Any]:
-    raw = zlib.decompress(data)
+    raw = _unpack(data)
     (n,) = struct.unpack_from("<I", raw)
     out = json.loads(raw[4:4 + n])
     at = 4 + n
@@ -103,11 +126,12 @@ def encode_profile(profile: dict[str, Any]) -> bytes:
         np.array_equal(np.round(depth[0] + np.arange(depth.size) * steps[0], 10), depth)
     grid = (struct.pack("<Bddi", 1, depth[0], steps[0], depth.size) if regular
             else struct.pack("<Bi", 0, depth.size) + depth.astype("<f8").tobytes())
-    return zlib.compress(grid + np.diff(thousandths, prepend=np.int32(0)).astype("<i4").tobytes(), LEVEL)
+    second = np.diff(np.diff(thousandths.astype(np.int64), prepend=0), prepend=0)
+    return _pack(grid + second.astype("<i4").tobytes())
 
 
 def decode_profile(data: bytes) -> dict[str, Any]:
-    raw = zlib.decompress(data)
+    raw = _unpack(data)
     if raw[0] == 1:
         _, start, step, n = struct.unpack_from("<Bddi", raw)
         depth = np.round(start + np.arange(n) * step, 10)
@@ -117,7 +141,7 @@ def decode_profile(data: bytes) -> dict[str, Any]:
         at = struct.calcsize("<Bi")
         depth = np.frombuffer(raw, "<f8", n, at)
         at += 8 * n
-    values = np.cumsum(np.frombuffer(raw, "<i4", n, at), dtype=np.int64)
+    values = np.cumsum(np.cumsum(np.frombuffer(raw, "<i4", n, at), dtype=np.int64))
     return {"depth_um": depth.tolist(), "value": [int(v) / 1000 for v in values]}
 
 
