@@ -267,7 +267,8 @@ def page_figures(previous: Path | None, rounds: int = 2) -> dict[str, dict[str, 
             run = subprocess.run([sys.executable, str(root / "benchmarks" / "_storage_pages.py"), store, cache],
                                  cwd=tree, env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True,
                                  check=True)
-            got.setdefault(f"{label}, {store}, {cache}", []).append(json.loads(run.stdout.strip().splitlines()[-1]))
+            name = f"{label}, {store}, {cache}" if tree == root else f"{label}, {store} (bulk in the database)"
+            got.setdefault(name, []).append(json.loads(run.stdout.strip().splitlines()[-1]))
     return {k: {m: float(np.median([r[m] for r in v])) for m in v[0]} for k, v in got.items()}
 
 
