@@ -16,8 +16,10 @@ import tracemalloc
 
 import pytest
 from fastapi.testclient import TestClient
+from sqlalchemy import select
 
 from db.migrate import upgrade
+from db.models import Analysis
 from service.records.documents import service_sessions
 from db.session import make_engine
 from service.app import create_app
@@ -79,7 +81,10 @@ def test_s3_smoke_upload_analysed_download_housekeeping(s3_settings, s3_server) 
         assert r.status_code == 201, r.text
         rec = r.json()
         assert rec["status"] == "analysed" and rec["analysis"] is not None and rec["raw"] == "present"
-        assert _objects(s3_server, store) == [f"{store.prefix}/{rec['content_hash'][:2]}/{rec['content_hash']}"]
+        with sessions() as s:  # the raw file and, beside it, the analysis document
+            doc = s.scalar(select(Analysis.doc).where(Analysis.record_id == rec["id"]))
+        assert sorted(_objects(s3_server, store)) == sorted([
+            f"{store.prefix}/{rec['content_hash'][:2]}/{rec['content_hash']}", f"{store.prefix}/analyses/{doc[:2]}/{doc}"])
         assert list(store.staging.iterdir()) == []  # the staged file went with the commit
         raw = client.get(f"/api/v1/records/{rec['id']}/raw", headers=h(key))
         assert raw.status_code == 200 and raw.content == data
@@ -90,7 +95,7 @@ def test_s3_smoke_upload_analysed_download_housekeeping(s3_settings, s3_server) 
         assert client.delete(f"/api/v1/records/{rec['id']}", headers=h(key)).status_code == 204
         assert housekeep(store, sessions, 3600).blobs_removed == 0  # younger than the grace period
         done = housekeep(store, sessions, 3600, now=time.time() + 7200)
-        assert (done.blobs_removed, done.bytes_freed) == (1, len(data))
+        assert (done.blobs_removed, done.documents_removed) == (1, 1) and done.bytes_freed > len(data)
         assert _objects(s3_server, store) == []
     engine.dispose()
 
