@@ -21,7 +21,7 @@ from sqlalchemy import func, select
 from db.migrate import upgrade
 from db.models import Analysis, Asset, Record, TwinCurveRow
 from db.session import make_engine, session_factory
-from service.ingest.blobs import S3BlobStore, open_blob_store
+from service.ingest.blobs import ANALYSES, S3BlobStore, open_blob_store
 from service.jobs.housekeeping import housekeep
 from service.access.keys import create_key
 from service.jobs.queue import ANALYSE, Queue
@@ -186,7 +186,9 @@ def _uploads_flow(inst: Installation, asset_id: int, n: int, first_seed: int, ti
     housekeep(open_blob_store(inst.settings), inst.sessions, 0.0)
     with inst.sessions() as s:
         referenced = set(s.scalars(select(Record.blob)))
-    assert _blob_files(inst) == referenced and len(referenced - before) == n
+        # and each analysis's document beside the raw files
+        docs = {f"analyses/{d[:2]}/{d}" for d in s.scalars(select(Analysis.doc)) if d is not None}
+    assert _blob_files(inst) == referenced | docs and len(referenced - before) == n and len(docs) >= n
 
 
 def _blob_url(request) -> str | None:
@@ -197,7 +199,8 @@ def _blob_url(request) -> str | None:
 def _blob_files(inst: Installation) -> set[str]:
     store = open_blob_store(inst.settings)
     if isinstance(store, S3BlobStore):
-        return {store.relpath(b.digest) for b in store.blobs()}
+        return ({store.relpath(b.digest) for b in store.blobs()}
+                | {store.relpath(b.digest, ANALYSES) for b in store.blobs(ANALYSES)})
     root = inst.settings.data_dir / "blobs"
     return {str(p.relative_to(root)) for p in root.rglob("*") if p.is_file() and "staging" not in p.parts}
 
