@@ -57,7 +57,7 @@ SAFE_METHODS = frozenset({"GET", "HEAD", "OPTIONS"})
 
 #: rows recomputed from the others (or a process's bookkeeping): counted, not listed field by field
 DERIVED = frozenset({"analyses", "twin_curves", "curve_builds", "metric_rollups", "metric_rollups_daily",
-                     "asset_latest", "outbox", "analysis_views", "upload_claims", "curve_claims",
+                     "asset_latest", "outbox", "upload_claims", "curve_claims",
                      "implicit_rule_starts", "alarm_states", "prognosis_summaries", "audit_log"})
 #: the histories kept beside their objects: they point to the audit row of the request that wrote them
 HISTORIES = {AlarmEvent.__tablename__: AlarmEvent, InspectionChange.__tablename__: InspectionChange}

@@ -28,7 +28,7 @@ from db.compact import encode_measured, encode_metrics, encode_profile
 from db.documents import AnalysisDocument
 
 revision = "0031"
-down_revision = "0026"
+down_revision = "0030"
 branch_labels = None
 depends_on = None
 
