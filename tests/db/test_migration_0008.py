@@ -60,7 +60,7 @@ def test_0008_rewrites_states_and_rollups(tmp_path) -> None:
                                       "n = n + 1, total = total + excluded.total, vmax = max(vmax, excluded.vmax), "
                                       "hi = max(hi, excluded.hi)"),
                               {"w": when, "v": wear["depth_um"], "lo": wear["ci95_um"][0], "hi": wear["ci95_um"][1]})
-    upgrade(url)
+    upgrade(url, "0030")  # the last layout with the payload in the row (0031 moves it out, one way)
     with engine.connect() as c:
         rows = c.execute(sa.text("SELECT state, wear_depth_um, payload, metrics FROM analyses ORDER BY id")).all()
         daily = c.execute(sa.text("SELECT n, total, vmax FROM metric_rollups_daily WHERE metric = 'wear_depth_um'")).all()

@@ -1,8 +1,8 @@
-"""Migration 0031 on a database made by the previous release (``fixtures/release_0026.tar.gz``, made
-by ``fixtures/make_release_0026.py`` with that release's code: four uploads and a report at
-migration 0026, and every API answer of them): upgraded in place, on SQLite or (with
+"""Migration 0031 on a database made by the previous release (``fixtures/release_0030.tar.gz``, made
+by ``fixtures/make_release_0030.py`` with that release's code: four uploads and a report at
+migration 0030, and every API answer of them): upgraded in place, on SQLite or (with
 ``GEARWATCH_TEST_DATABASE=postgresql``, the fixture's rows copied into a PostgreSQL database at
-0026) on PostgreSQL, the bulk is in the blob store and every answer is the same; a run that stops
+0030) on PostgreSQL, the bulk is in the blob store and every answer is the same; a run that stops
 midway resumes."""
 
 from __future__ import annotations
@@ -20,15 +20,15 @@ from db.session import make_engine
 from service.app import create_app
 from service.ingest.blobs import ANALYSES, open_blob_store
 from service.settings import Settings
-from tests.db.fixtures.make_release_0026 import answer_paths, answers
+from tests.db.fixtures.make_release_0030 import answer_paths, answers
 from tests.service.conftest import WEAR_TABLE, postgres_wanted
 
-FIXTURE = Path(__file__).parent / "fixtures" / "release_0026.tar.gz"
+FIXTURE = Path(__file__).parent / "fixtures" / "release_0030.tar.gz"
 
 
 def _copy_into(source_url: str, url: str) -> None:
-    """The fixture's rows into a database at 0026 (the same schema), table by table in key order."""
-    upgrade(url, "0026")
+    """The fixture's rows into a database at 0030 (the same schema), table by table in key order."""
+    upgrade(url, "0030")
     src, dst = make_engine(source_url), make_engine(url)
     meta = sa.MetaData()
     meta.reflect(dst)
@@ -74,7 +74,7 @@ class FailingStore:
         return self.blobs.put_bytes(namespace, data)
 
 
-def test_release_0026_upgrades_in_place_and_answers_the_same(release) -> None:
+def test_release_0030_upgrades_in_place_and_answers_the_same(release) -> None:
     settings, fixture = release
     blobs = open_blob_store(settings)
     with pytest.raises(OSError, match="went away"):

@@ -41,7 +41,7 @@ def test_upgrade_from_0002_fills_derived_tables(tmp_path) -> None:
         for hour, v in ((491907, 1.0), (491908, 3.0)):
             c.execute(sa.text("INSERT INTO metric_rollups VALUES (1, 'wear_depth_um', :h, 1, :v, :v, :v, :v, :v)"),
                       {"h": hour, "v": v})
-    upgrade(url)
+    upgrade(url, "0030")  # to go back down below: 0031 moves the payloads out one way
     with engine.connect() as c:
         daily = c.execute(sa.text("SELECT day, n, total, vmin, vmax FROM metric_rollups_daily")).all()
         latest = c.execute(sa.text("SELECT asset_id, analysis_id FROM asset_latest")).all()

@@ -163,7 +163,7 @@ def _plant(sessions, asset_id: int, rows: list[tuple[datetime, float | None, flo
             s.flush()
             wear = {"depth_um": depth, "ci95_um": [depth - 0.4, depth + 0.4], "state": extra.pop("state", "mild"),
                     "calibrated": True, **extra}
-            s.add(analysis_row(rec, {"wear": wear}, {}, None))
+            s.add(analysis_row(rec, {"wear": wear}, {}, None, None))
             ids.append(rec.id)
         s.flush()
         rebuild_derived(s, asset_id)
