@@ -22,7 +22,9 @@ import zlib
 from dataclasses import dataclass
 from typing import Any, Protocol
 
+from sqlalchemy import inspect as sa_inspect
 from sqlalchemy.orm import Session, object_session
+from sqlalchemy.orm.attributes import flag_modified
 
 MAGIC = b"GWAD\x01"
 #: the session ``info`` key of the document store
@@ -71,8 +73,11 @@ class DocumentStore(Protocol):
 
 
 def set_document(row: Any, doc: AnalysisDocument) -> None:
-    """Give an analysis row a new document, written when the session flushes the row."""
+    """Give an analysis row a new document, written when the session flushes the row (a stored row
+    is marked changed: the document is no mapped column, so the session would not flush it)."""
     setattr(row, _PENDING, doc)
+    if sa_inspect(row).persistent:
+        flag_modified(row, "doc")
 
 
 def analysis_document(row: Any) -> AnalysisDocument:
