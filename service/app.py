@@ -193,9 +193,10 @@ def create_app(settings: Settings | None = None, *, with_scheduler: bool = False
     @app.get("/metrics", operation_id="metrics", tags=["health"], response_class=Response,
              responses={200: {"content": {CONTENT_TYPE_LATEST: {}}}})
     def metrics_endpoint(request: Request) -> Response:
-        """Prometheus metrics (see :mod:`service.metrics`): with ``GEARWATCH_METRICS_TOKEN`` set, for
-        ``Authorization: Bearer TOKEN``; unset, for loopback clients only."""
-        check_metrics_access(request, settings.metrics_token)
+        """Prometheus metrics (see :mod:`service.metrics`): for an API key with a role on the whole
+        tree; with ``GEARWATCH_METRICS_TOKEN`` set, for ``Authorization: Bearer TOKEN``; unset, for
+        loopback clients."""
+        check_metrics_access(request, settings.metrics_token, request.app.state.sessions)
         return Response(request.app.state.metrics.render(), media_type=CONTENT_TYPE_LATEST)
 
     @app.get("/healthz", operation_id="healthz", tags=["health"])

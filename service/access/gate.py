@@ -14,14 +14,15 @@ says more, or as soon as the bytes the application receives pass it (a chunked b
 The cap is checked when the application first reads, so a route that streams a larger body under a
 limit of its own (the record upload) raises the cap for its request first (:func:`allow_body`).
 
-``/metrics`` is guarded by :func:`check_metrics_access`: a Bearer token when
-``GEARWATCH_METRICS_TOKEN`` is set, else loopback clients only.
+``/metrics`` is guarded by :func:`check_metrics_access`: an API key with a role on the whole tree,
+or a Bearer token when ``GEARWATCH_METRICS_TOKEN`` is set, else loopback clients only.
 """
 
 from __future__ import annotations
 
 import hmac
 import ipaddress
+from typing import Any
 
 from sqlalchemy.exc import InterfaceError, OperationalError
 from starlette.concurrency import run_in_threadpool
@@ -147,15 +148,29 @@ def _is_loopback(host: str | None) -> bool:
     return (mapped or addr).is_loopback
 
 
-def check_metrics_access(request: Request, token: str | None) -> None:
-    """``/metrics`` discloses asset names and wear: with ``token`` set, the request must carry it
-    as ``Authorization: Bearer TOKEN`` (401 otherwise); unset, only loopback clients get it (403)."""
-    if token is not None:
-        given = key_from_headers(None, request.headers.get("authorization"))
-        if given is None or not hmac.compare_digest(given.encode(), token.encode()):
-            raise Unauthorized("/metrics needs Authorization: Bearer with the token of GEARWATCH_METRICS_TOKEN")
+def check_metrics_access(request: Request, token: str | None, sessions: Any) -> None:
+    """``/metrics`` discloses every asset's name and wear, the whole tree's: it opens for an API key
+    whose holder has a role on the whole tree (as every whole-tree object), for the Bearer token of
+    ``GEARWATCH_METRICS_TOKEN`` (a scraper holds no key), and, with no token set, for loopback
+    clients (a scraper on the host). A key of a subtree is 403; with a token set, anything else 401."""
+    given = key_from_headers(request.headers.get("x-api-key"), request.headers.get("authorization"))
+    if token is not None and given is not None and hmac.compare_digest(given.encode(), token.encode()):
         return
+    if given is not None:
+        with sessions() as s:
+            try:
+                who: Principal | None = authenticate(s, given)
+            except Unauthorized:
+                who = None
+        if who is not None:
+            if who.role_on("") is None:
+                raise Forbidden(f"{who.label} holds no role on the whole tree; /metrics shows every asset's")
+            return
+    if token is not None:
+        raise Unauthorized("/metrics needs Authorization: Bearer with the token of GEARWATCH_METRICS_TOKEN, "
+                           "or an API key with a role on the whole tree")
     host = request.client.host if request.client else None
     if not _is_loopback(host):
         raise Forbidden(f"/metrics answers loopback clients only (this one is {host!r}); set GEARWATCH_METRICS_TOKEN "
-                        "to scrape it from elsewhere with a Bearer token")
+                        "to scrape it from elsewhere with a Bearer token, or send an API key with a role on the "
+                        "whole tree")

@@ -24,7 +24,7 @@ def test_with_token_only_the_token_opens_it(settings, keys, host) -> None:
     with _client(settings, host, metrics_token=TOKEN) as c:
         c.post("/api/v1/assets", json={"name": "secret-turbine", "preset": PRESET}, headers=h(keys["write"]))
         for headers in ({}, {"Authorization": "Bearer wrong"}, {"Authorization": f"Basic {TOKEN}"},
-                        {"X-API-Key": keys["admin"]}, {"Authorization": f"Bearer {TOKEN}x"}):
+                        {"X-API-Key": "not-a-key"}, {"Authorization": f"Bearer {TOKEN}x"}):
             r = c.get("/metrics", headers=headers)
             assert r.status_code == 401, (headers, r.status_code)
             assert r.headers["content-type"].startswith("application/problem+json")
@@ -61,3 +61,23 @@ def test_real_server_over_loopback_and_with_token(tmp_path) -> None:
     with serve(tmp_path / "token", metrics_token=TOKEN) as srv:
         assert httpx.get(f"{srv.url}/metrics").status_code == 401
         assert httpx.get(f"{srv.url}/metrics", headers={"Authorization": f"Bearer {TOKEN}"}).status_code == 200
+
+
+@pytest.mark.parametrize("host", ["127.0.0.1", "203.0.113.9"])
+@pytest.mark.parametrize("token", [None, TOKEN])
+def test_a_key_with_a_role_on_the_whole_tree_opens_it_a_key_of_a_site_does_not(settings, keys, sessions, host,
+                                                                                  token) -> None:
+    """/metrics shows every asset's wear: an object of the whole tree, for a role on "" (a read key
+    of the whole tree), not for a key of one site, wherever the request comes from."""
+    from service.access.keys import create_key
+
+    with sessions() as s:
+        site_admin = create_key(s, "site-admin", "admin", "site-a")
+    with _client(settings, host, metrics_token=token) as c:
+        c.post("/api/v1/assets", json={"name": "secret-turbine", "preset": PRESET}, headers=h(keys["write"]))
+        for key in (keys["read"], keys["admin"]):
+            for headers in ({"X-API-Key": key}, {"Authorization": f"Bearer {key}"}):
+                r = c.get("/metrics", headers=headers)
+                assert r.status_code == 200 and 'asset="secret-turbine"' in r.text, (headers, r.text[:300])
+        r = c.get("/metrics", headers={"X-API-Key": site_admin})
+        assert r.status_code == 403 and "secret-turbine" not in r.text and "whole tree" in r.json()["detail"], r.text
