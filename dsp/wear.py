@@ -44,6 +44,7 @@ from numpy.typing import NDArray
 from scipy import stats
 
 from dsp.errors import DSPError
+from dsp.marginal_chi2 import torque_depth_chi2
 
 #: Relative model error per harmonic assumed in every fit, beyond the alternatives' correlated
 #: discrepancy: what no alternative twin spans (masses, lubricant, their combinations). Chosen on
@@ -541,21 +542,7 @@ def estimate_wear(amplitudes: NDArray[np.float64], stderr: NDArray[np.float64], 
         else:
             delta = a - nominal
         columns.append(DISCREPANCY_SCALE * delta.T)  # (G, k)
-    # The residual at torque m is (1 - w) r_lo + w r_hi of the curve's own torques' residuals r, so
-    # its quadratic forms follow from theirs: no (M, k, G) array is built.
-    resid = (target[:, None] - on_grid).transpose(2, 0, 1)  # (G, T, k)
-    s_tt = resid @ (resid / var).transpose(0, 2, 1)  # (G, T, T)
-    chi2 = ((1 - w) ** 2 * s_tt[:, lo, lo] + 2 * w * (1 - w) * s_tt[:, lo, hi] + w**2 * s_tt[:, hi, hi]).T  # (M, G)
-    if columns:
-        u = np.stack(columns, axis=2)  # (G, k, J)
-        u_over = u / var[None, :, None]
-        b_t = resid @ u_over  # (G, T, J)
-        b = b_t[:, lo] * (1 - w)[None, :, None] + b_t[:, hi] * w[None, :, None]  # (G, M, J)
-        a_mat = np.eye(u.shape[2])[None] + u_over.transpose(0, 2, 1) @ u
-        chi2 = chi2 - np.sum((b @ np.linalg.inv(a_mat)) * b, axis=2).T
-    given = torque_nm is not None and lt.size > 1
-    if given:
-        chi2 = chi2 + ((lt - math.log(torque_nm)) / math.log1p(torque_uncertainty_pct / 100))[:, None] ** 2
+    chi2, given = torque_depth_chi2(target, on_grid, var, columns, lo, hi, w, lt, torque_nm, torque_uncertainty_pct)
     profile = chi2.min(axis=0)
     best = int(np.argmin(profile))
     best_m = int(np.argmin(chi2[:, best]))

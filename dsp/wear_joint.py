@@ -41,6 +41,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from dsp.errors import DSPError
+from dsp.marginal_chi2 import torque_depth_chi2
 from dsp.wear import (DEFAULT_THRESHOLDS_UM, DEPTH_GRID_POINTS, DISCREPANCY_SCALE, GOF_LOG_MEDIAN, MODEL_SIGMA,
                       TORQUE_GRID_POINTS, TORQUE_UNCERTAINTY_PCT, UNCALIBRATED_GAIN_SIGMA, UNCALIBRATED_PATH_SIGMA,
                       Calibration, CurveArrays, OperatingPointFit, WearEstimate, _interpolation, _interval,
@@ -285,18 +286,7 @@ def _joint(channels: Sequence[ChannelHarmonics], torque_nm: float | None, torque
     else:
         lt, lo, w = lt_curve, np.zeros(1, dtype=np.intp), np.zeros(1)
     hi = np.minimum(lo + 1, lt_curve.size - 1)
-    resid = (target[:, None] - on_grid).transpose(2, 0, 1)  # (G, T, K)
-    s_tt = resid @ (resid / var).transpose(0, 2, 1)
-    chi2 = ((1 - w) ** 2 * s_tt[:, lo, lo] + 2 * w * (1 - w) * s_tt[:, lo, hi] + w**2 * s_tt[:, hi, hi]).T  # (M, G)
-    u = np.stack(columns, axis=2)  # (G, K, J)
-    u_over = u / var[None, :, None]
-    b_t = resid @ u_over
-    b = b_t[:, lo] * (1 - w)[None, :, None] + b_t[:, hi] * w[None, :, None]
-    a_mat = np.eye(u.shape[2])[None] + u_over.transpose(0, 2, 1) @ u
-    chi2 = chi2 - np.sum((b @ np.linalg.inv(a_mat)) * b, axis=2).T
-    given = torque_nm is not None and lt.size > 1
-    if given:
-        chi2 = chi2 + ((lt - math.log(torque_nm)) / math.log1p(torque_uncertainty_pct / 100))[:, None] ** 2
+    chi2, given = torque_depth_chi2(target, on_grid, var, columns, lo, hi, w, lt, torque_nm, torque_uncertainty_pct)
     profile = chi2.min(axis=0)
     best = int(np.argmin(profile))
     best_m = int(np.argmin(chi2[:, best]))
