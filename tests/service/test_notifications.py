@@ -281,7 +281,9 @@ def test_a_wear_run_reaches_webhook_email_and_mqtt_once_per_event(client, keys, 
         a = client.post("/api/v1/assets", json={"name": "gb", "preset": PRESET, "path": "site-a/line-1/gb"},
                         headers=h(keys["write"])).json()
         assert client.post("/api/v1/alarm-rules", json=RULE, headers=h(adm)).status_code == 201
-        for i, depth in enumerate((0.0, 10.0, 20.0)):
+        # the last record past the rule's danger (15 um) and short of the 20 um wear limit, so that the
+        # implicit wear_limit rule stays quiet: this test follows one rule's events to every channel
+        for i, depth in enumerate((0.0, 10.0, 17.0)):
             form = {"recorded_at": (T0 + timedelta(hours=60 * i)).isoformat(), "operating_hours": 60 * i}
             if i == 0:
                 form["baseline_depth_um"] = 0
