@@ -12,6 +12,12 @@ the session's :class:`DocumentStore` (``session.info[DOCUMENTS]``, see ``db.sess
 row's ``doc`` to its SHA-256 before the row is written, so no committed row names a document that is
 not stored (a rolled-back one leaves an unreferenced document, which housekeeping removes).
 Documents are content-addressed and never change, so a store may cache them by name.
+
+A report's rendered body (its HTML and PDF) is a document of its own, a :class:`ReportDocument`
+(format version 1: ``GWRD`` and a version byte, a little-endian uint32 ``n``, ``n`` bytes of the
+zlib-compressed UTF-8 HTML, then the PDF's bytes as they are, already compressed, to the end; nothing
+when the report has none), given to a ``db.models.Report`` row and written the same way, in its own
+space of the store (``REPORTS``).
 """
 
 from __future__ import annotations
@@ -20,13 +26,16 @@ import json
 import struct
 import zlib
 from dataclasses import dataclass
-from typing import Any, Protocol
+from typing import Any, ClassVar, Protocol
 
 from sqlalchemy import inspect as sa_inspect
 from sqlalchemy.orm import Session, object_session
 from sqlalchemy.orm.attributes import flag_modified
 
 MAGIC = b"GWAD\x01"
+REPORT_MAGIC = b"GWRD\x01"
+#: the store's spaces of the two kinds of document (``service.ingest.blobs.DOCUMENT_SPACES``)
+ANALYSES, REPORTS = "analyses", "reports"
 #: the session ``info`` key of the document store
 DOCUMENTS = "analysis_documents"
 _PENDING, _LOADED, _STORE = "_gw_pending_doc", "_gw_doc", "_gw_doc_store"
@@ -45,6 +54,7 @@ class AnalysisDocument:
     measured: dict[str, Any] | None
     views: bytes | None
     expired: bool = False
+    SPACE: ClassVar[str] = ANALYSES
 
     def to_bytes(self) -> bytes:
         body = zlib.compress(json.dumps({"payload": self.payload, "measured": self.measured},
@@ -62,18 +72,52 @@ class AnalysisDocument:
         return AnalysisDocument(parts["payload"], parts["measured"], views or None)
 
 
+@dataclass(frozen=True, slots=True)
+class ReportDocument:
+    """One report's rendered body (module docstring)."""
+
+    html: str
+    pdf: bytes | None
+    SPACE: ClassVar[str] = REPORTS
+
+    def to_bytes(self) -> bytes:
+        body = zlib.compress(self.html.encode(), 6)
+        return REPORT_MAGIC + struct.pack("<I", len(body)) + body + (self.pdf or b"")
+
+    @staticmethod
+    def from_bytes(data: bytes) -> ReportDocument:
+        if data[:len(REPORT_MAGIC)] != REPORT_MAGIC:
+            raise DocumentError(f"not a report document (it starts {data[:8]!r}, not {REPORT_MAGIC!r})")
+        at = len(REPORT_MAGIC)
+        (n,) = struct.unpack_from("<I", data, at)
+        pdf = data[at + 4 + n:]
+        return ReportDocument(zlib.decompress(data[at + 4:at + 4 + n]).decode(), pdf or None)
+
+
+Document = AnalysisDocument | ReportDocument
+_KINDS: dict[str, Any] = {ANALYSES: AnalysisDocument, REPORTS: ReportDocument}
+
+
+def decode(space: str, data: bytes) -> Document:
+    """The document of ``space`` (``ANALYSES`` or ``REPORTS``) those bytes hold."""
+    kind = _KINDS.get(space)
+    if kind is None:
+        raise DocumentError(f"no kind of document lives in space {space!r} (known: {sorted(_KINDS)})")
+    return kind.from_bytes(data)
+
+
 class DocumentStore(Protocol):
-    """Where analysis documents live (``service.records.documents.BlobDocuments``)."""
+    """Where documents live (``service.records.documents.BlobDocuments``)."""
 
-    def put(self, data: bytes) -> str:
-        """Store a document's bytes; its SHA-256."""
+    def put(self, data: bytes, space: str = ANALYSES) -> str:
+        """Store a document's bytes in ``space``; its SHA-256."""
 
-    def get(self, digest: str) -> AnalysisDocument:
-        """The document of that SHA-256."""
+    def get(self, digest: str, space: str = ANALYSES) -> Document:
+        """The document of that SHA-256 in ``space``."""
 
 
-def set_document(row: Any, doc: AnalysisDocument) -> None:
-    """Give an analysis row a new document, written when the session flushes the row (a stored row
+def set_document(row: Any, doc: Document) -> None:
+    """Give an analysis row (or a report row) a new document, written when the session flushes the row (a stored row
     is marked changed: the document is no mapped column, so the session would not flush it)."""
     setattr(row, _PENDING, doc)
     if sa_inspect(row).persistent:
@@ -88,6 +132,18 @@ def analysis_document(row: Any) -> AnalysisDocument:
         return pending
     if row.doc is None:
         return AnalysisDocument(summary_payload(row), row.measured, None, expired=True)
+    return _stored(row, ANALYSES)
+
+
+def report_document(row: Any) -> ReportDocument | None:
+    """A report row's body: the one set and not yet flushed, else the stored one; None: none yet."""
+    pending = getattr(row, _PENDING, None)
+    if pending is not None:
+        return pending
+    return None if row.doc is None else _stored(row, REPORTS)
+
+
+def _stored(row: Any, space: str) -> Any:
     loaded = getattr(row, _LOADED, None)
     if loaded is not None and loaded[0] == row.doc:
         return loaded[1]
@@ -96,15 +152,15 @@ def analysis_document(row: Any) -> AnalysisDocument:
         s = object_session(row)
         store = None if s is None else s.info.get(DOCUMENTS)
     if store is None:
-        raise DocumentError(f"analysis {row.id} was read by a session without a document store; "
-                            "open sessions with db.session.session_factory(engine, documents)")
-    doc = store.get(row.doc)
+        raise DocumentError(f"{row.__tablename__} row {row.id} was read by a session without a document "
+                            "store; open sessions with db.session.session_factory(engine, documents)")
+    doc = store.get(row.doc, space)
     setattr(row, _LOADED, (row.doc, doc))
     return doc
 
 
 def remember_store(row: Any, context: Any) -> None:
-    """The ORM ``load`` event of analysis rows: the loading session's store stays with the row, so a
+    """The ORM ``load`` event of analysis and report rows: the loading session's store stays with the row, so a
     row read in a session that has closed since still reaches its document."""
     store = context.session.info.get(DOCUMENTS)
     if store is not None:
@@ -118,11 +174,11 @@ def write_pending(session: Session, _context: Any, _instances: Any) -> None:
         return
     store = session.info.get(DOCUMENTS)
     if store is None:
-        raise DocumentError("an analysis with a new document is flushed by a session without a document "
+        raise DocumentError(f"a {type(rows[0]).__name__} with a new document is flushed by a session without a document "
                             "store; open sessions with db.session.session_factory(engine, documents)")
     for row in rows:
         doc = getattr(row, _PENDING)
-        row.doc = store.put(doc.to_bytes())
+        row.doc = store.put(doc.to_bytes(), doc.SPACE)
         setattr(row, _LOADED, (row.doc, doc))
         setattr(row, _STORE, store)
         delattr(row, _PENDING)

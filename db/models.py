@@ -9,7 +9,7 @@ from sqlalchemy import JSON, event, Boolean, DateTime, Float, ForeignKey, Index,
 from sqlalchemy.orm import DeclarativeBase, Mapped, declared_attr, mapped_column
 
 from db.compact import CompactMeasured, CompactMetrics, CompactProfile
-from db.documents import AnalysisDocument, analysis_document, remember_store, set_document
+from db.documents import AnalysisDocument, ReportDocument, analysis_document, remember_store, report_document, set_document
 
 
 def utcnow() -> datetime:
@@ -365,9 +365,36 @@ class Report(Base):
     period_start: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)
     period_end: Mapped[datetime] = mapped_column(UTCDateTime, nullable=False)
     summary: Mapped[dict] = mapped_column(JSON, nullable=False)
-    html: Mapped[str] = mapped_column(Text, nullable=False)
-    pdf: Mapped[bytes | None] = mapped_column(LargeBinary)
+    #: the SHA-256 of the rendered body (HTML and PDF, ``db.documents.ReportDocument``) in the blob store
+    doc: Mapped[str | None] = mapped_column(String(64))
+    #: whether the body has a PDF (a listing says so without reading the body)
+    has_pdf: Mapped[bool] = mapped_column(Boolean, default=False, nullable=False)
     created_at: Mapped[datetime] = mapped_column(UTCDateTime, default=utcnow, nullable=False)
+
+    def _body(self) -> ReportDocument:
+        return report_document(self) or ReportDocument("", None)
+
+    @property
+    def html(self) -> str:
+        """The rendered HTML, read from the body in the blob store."""
+        return self._body().html
+
+    @html.setter
+    def html(self, value: str) -> None:
+        set_document(self, ReportDocument(value, self._body().pdf))
+
+    @property
+    def pdf(self) -> bytes | None:
+        """The rendered PDF (None: rendered without), read from the body in the blob store."""
+        return self._body().pdf
+
+    @pdf.setter
+    def pdf(self, value: bytes | None) -> None:
+        set_document(self, ReportDocument(self._body().html, value))
+        self.has_pdf = bool(value)
+
+
+event.listen(Report, "load", remember_store)
 
 
 class OutboxMessage(Base):

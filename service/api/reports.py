@@ -92,7 +92,7 @@ def _report_public(r: Report) -> dict[str, Any]:
     return {"id": r.id, "schedule_id": r.schedule_id, "asset_id": r.asset_id, "period_start": r.period_start.isoformat(),
             "period_end": r.period_end.isoformat(), "created_at": r.created_at.isoformat(),
             "state": r.summary.get("state"), "formats": ["application/json", "text/html"] + (
-                ["application/pdf"] if r.pdf else [])}
+                ["application/pdf"] if r.has_pdf else [])}
 
 
 @router.post("/report-schedules", status_code=201, response_model=SchedulePublic, operation_id="createReportSchedule",
@@ -220,7 +220,7 @@ def list_reports(session: SessionDep, who: CallerDep, asset_id: DbInt | None = N
                        406: {"description": "None of the accepted media types is available"}})
 def get_report(report_id: DbInt, request: Request, session: SessionDep) -> Response:
     report = get_or_404(session, Report, report_id)
-    offered = ["application/json", "text/html"] + (["application/pdf"] if report.pdf else [])
+    offered = ["application/json", "text/html"] + (["application/pdf"] if report.has_pdf else [])
     chosen = negotiate(request.headers.get("accept", ""), offered)
     if chosen is None:
         raise NotAcceptable(f"the report is available as {', '.join(offered)}")

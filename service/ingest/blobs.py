@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, BinaryIO
 from urllib.parse import urlsplit
 
+from db.documents import ANALYSES, REPORTS
 from service.errors import ContentTooLarge, ServiceError
 
 
@@ -40,7 +41,6 @@ if TYPE_CHECKING:
 STAGING = ".staging"
 #: the namespaces of documents kept beside the raw files: each a folder (a key prefix) of its own,
 #: which the raw files' housekeeping does not read (``service.jobs.housekeeping``)
-ANALYSES, REPORTS = "analyses", "reports"
 DOCUMENT_SPACES = (ANALYSES, REPORTS)
 #: a committed blob's relative path (the records' ``blob`` column): ``<aa>/<sha256>``
 BLOB_REL = re.compile(r"([0-9a-f]{2})/(\1[0-9a-f]{62})")

@@ -37,7 +37,9 @@ on; a calibration baseline keeps its document (the change and local-fault tests 
 read its measurement). A document no analysis names (expired, replaced by a re-analysis, or
 written for a transaction that rolled back) is removed once older than the grace period, its time
 read again just before the delete (a document is written just before its row commits, and writing
-the same document again renews its time).
+the same document again renews its time). Report bodies (``reports/<aa>/<sha256>``) have no
+retention; one no report names (its report deleted with its asset, or a rolled-back report) is
+removed the same way.
 
 Expired upload claims (of a process killed during an analysis) are removed as well, and the audit
 trail's rows older than ``GEARWATCH_AUDIT_RETENTION_DAYS`` (unset: kept).
@@ -58,10 +60,10 @@ from typing import Any
 from sqlalchemy import delete, select, update
 from sqlalchemy.orm import Session, sessionmaker
 
-from db.models import Analysis, Asset, Baseline, Record, UploadClaim
+from db.models import Analysis, Asset, Baseline, Record, Report, UploadClaim
 
 from service.audit.store import expire as expire_audit
-from service.ingest.blobs import ANALYSES, BlobStore, DirectoryBlobStore, S3BlobStore, StoredBlob
+from service.ingest.blobs import ANALYSES, REPORTS, BlobStore, DirectoryBlobStore, S3BlobStore, StoredBlob
 
 log = logging.getLogger("gearwatch.housekeeping")
 
@@ -199,21 +201,23 @@ def _remove_document(blobs: BlobStore, namespace: str, digest: str) -> None:
 
 
 def _sweep_documents(blobs: BlobStore, sessions: sessionmaker[Session], cutoff: float) -> tuple[int, int]:
-    """Analysis documents that no analysis names, older than ``cutoff``; (removed, bytes freed)."""
+    """Analysis documents that no analysis names and report bodies that no report names, older than
+    ``cutoff``; (removed, bytes freed)."""
     removed = freed = 0
-    batch = [b for b in _documents(blobs, ANALYSES) if b.mtime < cutoff]
-    for i in range(0, len(batch), BATCH):
-        part = batch[i:i + BATCH]
-        with sessions() as s:
-            named = set(s.scalars(select(Analysis.doc).where(Analysis.doc.in_([b.digest for b in part]))))
-        for b in part:
-            if b.digest in named:
-                continue
-            mtime = _document_mtime(blobs, ANALYSES, b.digest)
-            if mtime is None or mtime >= cutoff:  # gone, or written again just now
-                continue
-            _remove_document(blobs, ANALYSES, b.digest)
-            removed, freed = removed + 1, freed + b.size
+    for namespace, named_by in ((ANALYSES, Analysis.doc), (REPORTS, Report.doc)):
+        batch = [b for b in _documents(blobs, namespace) if b.mtime < cutoff]
+        for i in range(0, len(batch), BATCH):
+            part = batch[i:i + BATCH]
+            with sessions() as s:
+                named = set(s.scalars(select(named_by).where(named_by.in_([b.digest for b in part]))))
+            for b in part:
+                if b.digest in named:
+                    continue
+                mtime = _document_mtime(blobs, namespace, b.digest)
+                if mtime is None or mtime >= cutoff:  # gone, or written again just now
+                    continue
+                _remove_document(blobs, namespace, b.digest)
+                removed, freed = removed + 1, freed + b.size
     return removed, freed
 
 

@@ -13,9 +13,9 @@ from functools import lru_cache
 from sqlalchemy import Engine
 from sqlalchemy.orm import Session, sessionmaker
 
-from db.documents import AnalysisDocument
+from db.documents import ANALYSES, Document, decode
 from db.session import make_engine, session_factory
-from service.ingest.blobs import ANALYSES, BlobStore, open_blob_store
+from service.ingest.blobs import BlobStore, open_blob_store
 from service.settings import Settings
 
 #: decoded documents kept per process (each some 10 to 60 kB in memory)
@@ -23,7 +23,7 @@ CACHED_DOCUMENTS = 256
 
 
 class BlobDocuments:
-    """The :class:`db.documents.DocumentStore` of a blob store."""
+    """The :class:`db.documents.DocumentStore` of a blob store (analysis documents and report bodies)."""
 
     def __init__(self, blobs: BlobStore, cached: int = CACHED_DOCUMENTS) -> None:
         self.blobs = blobs
@@ -32,14 +32,14 @@ class BlobDocuments:
     def __repr__(self) -> str:
         return f"BlobDocuments({self.blobs!r})"
 
-    def put(self, data: bytes) -> str:
-        return self.blobs.put_bytes(ANALYSES, data)
+    def put(self, data: bytes, space: str = ANALYSES) -> str:
+        return self.blobs.put_bytes(space, data)
 
-    def get(self, digest: str) -> AnalysisDocument:
-        return self._get(digest)
+    def get(self, digest: str, space: str = ANALYSES) -> Document:
+        return self._get(digest, space)
 
-    def _read(self, digest: str) -> AnalysisDocument:
-        return AnalysisDocument.from_bytes(self.blobs.read_bytes(ANALYSES, digest))
+    def _read(self, digest: str, space: str) -> Document:
+        return decode(space, self.blobs.read_bytes(space, digest))
 
 
 def service_sessions(settings: Settings, engine: Engine | None = None,

@@ -193,7 +193,7 @@ def asset_page(request: Request, asset_id: DbInt, page: DbInt = 1, message: str 
             if pts:
                 indicator_trends.append(charts.indicator_view(metric, pts, span, rules, asset.thresholds_um))
         # not their HTML and PDF documents: ``pdf`` says whether there is one
-        reports = s.execute(select(Report.id, Report.period_start, Report.period_end, Report.pdf.is_not(None).label("pdf"))
+        reports = s.execute(select(Report.id, Report.period_start, Report.period_end, Report.has_pdf.label("pdf"))
                             .where(Report.asset_id == asset_id).order_by(Report.id.desc()).limit(10)).all()
         estimate = current_estimate(s, latest)
         # hand-made SVG (service.web.charts): matplotlib's figures cost more than the page may take
