@@ -182,9 +182,8 @@ class Analysis(Base):
 
     __tablename__ = "analyses"
     __table_args__ = (Index("ix_analyses_asset_time", "asset_id", "recorded_at"),
-                      # the prognosis inputs' key: count, last id and last analysed at, from the index alone
-                      Index("ix_analyses_asset_created", "asset_id", "created_at"),
-                      # the prognosis's check of its kept record arrays: the joined rows' last write and id
+                      # the prognosis's check of its kept record arrays (the joined rows' last write and
+                      # id) and its inputs' key (count, last id, last analysed at), from the index alone
                       Index("ix_analyses_asset_record_created", "asset_id", "record_id", "created_at", "id"))
 
     id: Mapped[int] = mapped_column(Integer, primary_key=True)

@@ -9,6 +9,7 @@ from sqlalchemy.orm import Session, sessionmaker
 from db.documents import DOCUMENTS, DocumentStore, write_pending
 
 SQLITE_BUSY_TIMEOUT_MS = 30_000
+SQLITE_PAGE_BYTES = 8192
 
 
 def make_engine(url: str) -> Engine:
@@ -18,6 +19,10 @@ def make_engine(url: str) -> Engine:
         @event.listens_for(engine, "connect")
         def _pragmas(dbapi_connection, _record) -> None:  # noqa: ANN001 - DBAPI types
             cur = dbapi_connection.cursor()
+            # a new database's pages (no effect on an existing one): an analysis row is some 1.5 kB,
+            # of which SQLite's default 4 KiB page holds two and leaves a quarter unused; 8 KiB
+            # (PostgreSQL's) holds five. Before WAL, which fixes the page size of the file it starts.
+            cur.execute(f"PRAGMA page_size={SQLITE_PAGE_BYTES}")
             cur.execute("PRAGMA journal_mode=WAL")
             cur.execute(f"PRAGMA busy_timeout={SQLITE_BUSY_TIMEOUT_MS}")
             cur.execute("PRAGMA foreign_keys=ON")

@@ -1,6 +1,8 @@
 """report bodies to the blob store: each report's rendered HTML and PDF move to one document
 (``db.documents.ReportDocument``) in the blob store's ``reports`` space; the row keeps its summary,
-the document's SHA-256 (``doc``) and whether it has a PDF (``has_pdf``); ``html`` and ``pdf`` go
+the document's SHA-256 (``doc``) and whether it has a PDF (``has_pdf``); ``html`` and ``pdf`` go;
+and the analyses' index ``ix_analyses_asset_created`` goes (``ix_analyses_asset_record_created``
+answers the same aggregates from the index alone)
 
 Batched, resumable and idempotent, as 0031: rows are read ``BATCH`` at a time and each row's move
 commits on its own (a run killed midway keeps the rows done, and the next carries on with those whose
@@ -73,6 +75,10 @@ def upgrade() -> None:
         for name in ("html", "pdf"):
             if name in _columns():
                 op.execute(f"ALTER TABLE reports DROP COLUMN {name}")
+
+
+    if "ix_analyses_asset_created" in {i["name"] for i in sa.inspect(op.get_bind()).get_indexes("analyses")}:
+        op.drop_index("ix_analyses_asset_created", table_name="analyses")
 
 
 def downgrade() -> None:
