@@ -197,7 +197,7 @@ def test_every_state_changing_route_leaves_one_audit_row(client, keys, sessions,
         Step("POST", "/assets/{asset_id}/reports", form("/assets/{bare}/reports", {}, page="/assets/{bare}"),
              "admin-key", "report", ("asset_id", None)),
         Step("POST", "/api/v1/fleet/reports", api("POST", "/api/v1/fleet/reports", wr), "write-key", "report",
-             ("html", ...)),
+             ("doc", ...)),  # the body lies in the object store, named by its digest
         Step("POST", "/api/v1/report-schedules", remember("sched", api("POST", "/api/v1/report-schedules", ad, json={
             "name": "weekly", "interval_s": 3600})), "admin-key", "report_schedule", ("name", "weekly")),
         Step("PATCH", "/api/v1/report-schedules/{schedule_id}", api("PATCH", "/api/v1/report-schedules/{sched}", ad,
