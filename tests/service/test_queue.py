@@ -262,6 +262,7 @@ def test_poison_record_fails_after_3_attempts_and_others_flow(inst, asset_id):
     shutil.rmtree(inst.settings.data_dir / "blobs" / "poison")
 
 
+@pytest.mark.slow  # a failure drill of the cluster: tens of seconds; in make test-all
 def test_worker_killed_mid_job_the_other_completes_it(inst, asset_id):
     answers = _upload_many(inst, asset_id, list(range(100, 112)))
     ids = [a.json()["id"] for a in answers]
@@ -275,6 +276,7 @@ def test_worker_killed_mid_job_the_other_completes_it(inst, asset_id):
         inst.cluster.start_worker(0)
 
 
+@pytest.mark.slow  # a failure drill of the cluster: tens of seconds; in make test-all
 def test_flushed_queue_the_sweeper_finishes_all_50(inst, asset_id, redis_server):
     inst.cluster.stop_worker(0)
     inst.cluster.stop_worker(1)
@@ -296,6 +298,7 @@ def test_flushed_queue_the_sweeper_finishes_all_50(inst, asset_id, redis_server)
         inst.cluster.stop_scheduler()
 
 
+@pytest.mark.slow  # a failure drill of the cluster: tens of seconds; in make test-all
 def test_postgres_stopped_5_s_under_load(inst, asset_id, postgres):
     own = postgres[1]
     if own is None:
@@ -404,6 +407,7 @@ def test_reanalyze_failed_queues_them_again(inst, asset_id, cli):
 RABBIT_URL = os.environ.get("GEARWATCH_TEST_AMQP_URL", "amqp://guest:guest@127.0.0.1:5672/%2F")
 
 
+@pytest.mark.slow  # a failure drill of the cluster: tens of seconds; in make test-all
 def test_amqp_smoke(tmp_path, postgres, curve_cache):
     pika = pytest.importorskip("pika")
     try:
