@@ -310,7 +310,7 @@ def main() -> None:
     ap.add_argument("--records", type=int, default=8, help="records of each kind for --per-core")
     ap.add_argument("--record-s", type=float, default=2.0, help="seconds per record")
     ap.add_argument("--fs", type=float, default=12800.0, help="sampling rate of the records, Hz")
-    ap.add_argument("--storage", action="store_true", help="only the storage figures (issue 42): database bytes per "
+    ap.add_argument("--storage", action="store_true", help="only the storage figures: database bytes per "
                     "record per table, blob bytes, trend and page CPU (benchmarks/_storage.py)")
     ap.add_argument("--previous", type=Path, help="with --storage: a checkout of the previous release, whose pages "
                     "are the baseline")
@@ -390,7 +390,7 @@ def main() -> None:
 
 
 def storage_only(args: argparse.Namespace) -> None:
-    """The storage figures (issue 42), their section of RESULTS.md."""
+    """The storage figures, their section of RESULTS.md."""
     from benchmarks import _storage
 
     storage = _storage.storage_figures(args.uploads, args.record_s, args.fs)
@@ -401,7 +401,7 @@ def storage_only(args: argparse.Namespace) -> None:
                f"{' --previous ' + str(args.previous) if args.previous else ''}` (load average "
                f"{os.getloadavg()[0]:.1f} at the end: the machine is shared)")
     body = _storage.section(command, storage, trends, pages)
-    write_section("Storage: compact rows, documents in the blob store (issue 42)", body)
+    write_section("Storage: compact rows, documents in the blob store", body)
     print(body)
 
 

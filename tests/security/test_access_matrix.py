@@ -30,7 +30,7 @@ NEW_ADMIN_ROUTES = {("POST", "/api/v1/keys"), ("GET", "/api/v1/keys"), ("DELETE"
                     ("DELETE", "/api/v1/assets/{asset_id}/inspections/{inspection_id}"),
                     # a rebuild of a twin curve whose build failed (a build is minutes of a core)
                     ("POST", "/api/v1/assets/{asset_id}/twin/rebuild"),
-                    # the audit trail (issue 41) names every caller's changes
+                    # the audit trail names every caller's changes
                     ("GET", "/api/v1/audit"), ("GET", "/api/v1/audit.csv")}
 
 

@@ -29,7 +29,7 @@ ADMIN = {("DELETE", "/api/v1/assets/{asset_id}"), ("DELETE", "/api/v1/records/{r
          ("DELETE", "/api/v1/assets/{asset_id}/inspections/{inspection_id}"),
          # a rebuild of a failed twin curve takes a build slot for minutes: admin only
          ("POST", "/api/v1/assets/{asset_id}/twin/rebuild"),
-         # the audit trail names every key's and user's changes: admin only (issue 41)
+         # the audit trail names every key's and user's changes: admin only
          ("GET", "/api/v1/audit"), ("GET", "/api/v1/audit.csv")}
 SCOPES = ("read", "write", "admin")
 

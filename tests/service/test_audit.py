@@ -1,4 +1,4 @@
-"""The audit trail (issue 41): every state-changing route of the API and of the dashboard's forms,
+"""The audit trail: every state-changing route of the API and of the dashboard's forms,
 enumerated from the application, leaves exactly one audit row naming its caller, its action, its
 object and the object's fields before and after, in the transaction of the change; the trail pages
 as the event log does, exports CSV, has its dashboard page, outlives the asset it names and is
