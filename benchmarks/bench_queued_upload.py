@@ -32,12 +32,10 @@ import argparse
 import os
 import sys
 import tempfile
-import threading
 import time
 import uuid
 from pathlib import Path
 
-import httpx
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -45,7 +43,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 sys.path.insert(0, str(ROOT))
 
 from _results import write_section  # noqa: E402
-from bench_service import start_uvicorn  # noqa: E402
+from bench_service import CLIENTS, load, start_uvicorn  # noqa: E402
 
 from db.migrate import upgrade  # noqa: E402
 from db.session import make_engine, session_factory  # noqa: E402
@@ -54,36 +52,7 @@ from service.fleet import assets as asset_logic  # noqa: E402
 from tests.service.helpers import PRESET, synthetic_wav, variant  # noqa: E402
 from tests.service.queue_cluster import RedisServer, shared_postgres_database  # noqa: E402
 
-CLIENTS = 8
 PG_ADMIN = os.environ.get("GEARWATCH_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/postgres")
-
-
-def load(url: str, path: str, bodies: list[bytes], headers: dict[str, str], ok: int) -> tuple[float, list[float], int]:
-    """The clients share ``bodies`` round-robin; (wall s, latencies s, answers other than ``ok``)."""
-    latencies: list[float] = []
-    failures = 0
-    lock = threading.Lock()
-
-    def client(k: int) -> None:
-        nonlocal failures
-        with httpx.Client(base_url=url, headers=headers, timeout=300) as c:
-            for body in bodies[k::CLIENTS]:
-                t0 = time.perf_counter()
-                r = c.post(path, files={"file": ("r.wav", body, "audio/wav")})
-                dt = time.perf_counter() - t0
-                with lock:
-                    latencies.append(dt)
-                    if r.status_code != ok:
-                        failures += 1
-                        print(f"{path}: {r.status_code} {r.text[:300]}", flush=True)
-
-    threads = [threading.Thread(target=client, args=(k,)) for k in range(CLIENTS)]
-    t0 = time.perf_counter()
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join()
-    return time.perf_counter() - t0, latencies, failures
 
 
 def queued_endpoint(tmp: Path, redis_url: str, label: str) -> tuple[dict[str, str], str, str]:
@@ -189,12 +158,12 @@ def main() -> None:
         fails = {e[0]: 0 for e in endpoints}
         for name, target, app_dir, factory, upath, headers, env, ok in endpoints:
             servers[name] = start_uvicorn(target, env, app_dir, factory, 1)
-            load(servers[name][1], upath, bodies[:n], headers, ok)  # warm-up round
+            load(servers[name][1], upath, bodies[:n], headers, (ok,))  # warm-up round
         for r in range(args.rounds):
             chunk = bodies[(r + 1) * n:(r + 2) * n]
             # the order alternates, so that no endpoint always follows the same one
             for name, _, _, _, upath, headers, _, ok in (endpoints if r % 2 == 0 else endpoints[::-1]):
-                wall, lat, fail = load(servers[name][1], upath, chunk, headers, ok)
+                wall, lat, fail = load(servers[name][1], upath, chunk, headers, (ok,))
                 walls[name].append(wall)
                 lats[name] += lat
                 fails[name] += fail

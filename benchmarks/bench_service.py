@@ -89,8 +89,10 @@ def start_uvicorn(target: str, env: dict[str, str], app_dir: Path, factory: bool
     raise RuntimeError(f"uvicorn {target} did not start")
 
 
-def load(url: str, path: str, bodies: list[bytes], headers: dict[str, str]) -> tuple[float, np.ndarray, int]:
-    """8 clients share the bodies round-robin; (wall s, latencies s, failures)."""
+def load(url: str, path: str, bodies: list[bytes], headers: dict[str, str],
+         ok: tuple[int, ...] = (200, 201)) -> tuple[float, np.ndarray, int]:
+    """8 clients share the bodies round-robin; (wall s, latencies s, answers other than ``ok``, each
+    printed)."""
     latencies: list[float] = []
     failures = 0
     lock = threading.Lock()
@@ -104,7 +106,9 @@ def load(url: str, path: str, bodies: list[bytes], headers: dict[str, str]) -> t
                 dt = time.perf_counter() - t0
                 with lock:
                     latencies.append(dt)
-                    failures += r.status_code not in (200, 201)
+                    if r.status_code not in ok:
+                        failures += 1
+                        print(f"{path}: {r.status_code} {r.text[:300]}", flush=True)
 
     threads = [threading.Thread(target=client, args=(k,)) for k in range(CLIENTS)]
     t0 = time.perf_counter()
