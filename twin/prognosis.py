@@ -541,13 +541,8 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
                     (log_f.size, 1))  # (F, S)
     live = np.ones(log_f.size, dtype=bool)
     # (refine the s grids first; the points of (b, c); then find the frictions without weight)
-    for fine, points, prune in ((False, COARSE_LOCAL_POINTS, False), (True, COARSE_LOCAL_POINTS, True), (True, LOCAL_POINTS, False)):
-        if fine:
-            mass = log_marginal > log_marginal.max(axis=0) - SUPPORT_NATS  # (S, F)
-            first, last = mass.argmax(axis=0), mass.shape[0] - 1 - mass[::-1].argmax(axis=0)
-            rows = np.arange(log_f.size)
-            lo, hi = log_s[rows, np.maximum(first - 1, 0)], log_s[rows, np.minimum(last + 1, log_s.shape[1] - 1)]
-            log_s = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, SCALE_POINTS)[None, :]
+    passes = ((COARSE_LOCAL_POINTS, False), (COARSE_LOCAL_POINTS, True), (LOCAL_POINTS, False))
+    for index, (points, prune) in enumerate(passes):
         lp, log_area, bias, gain, now_depth = log_posterior(log_s, points, live)
         top = lp.max(axis=-1)
         step = np.log(np.maximum(log_s[:, 1] - log_s[:, 0], 1e-300))  # (F,): each friction's grid spacing
@@ -557,6 +552,12 @@ def update(table: WearRateTable, obs: Observations, now_hours: float, limit_um: 
             # a friction whose best is DEAD_NATS below the best of all has no weight: the last pass
             # leaves out its profiles' rest (most of the update's time with stored profiles)
             live &= log_marginal.max(axis=0) > log_marginal.max() - DEAD_NATS
+        if index + 1 < len(passes):  # the next, fine grid spans where this one's posterior has mass
+            mass = log_marginal > log_marginal.max(axis=0) - SUPPORT_NATS  # (S, F)
+            first, last = mass.argmax(axis=0), mass.shape[0] - 1 - mass[::-1].argmax(axis=0)
+            rows = np.arange(log_f.size)
+            lo, hi = log_s[rows, np.maximum(first - 1, 0)], log_s[rows, np.minimum(last + 1, log_s.shape[1] - 1)]
+            log_s = lo[:, None] + (hi - lo)[:, None] * np.linspace(0.0, 1.0, SCALE_POINTS)[None, :]
     s = np.exp(log_s.T)  # (S, F)
     w_sf = np.exp(log_marginal - log_marginal.max())
     w_sf /= w_sf.sum()
