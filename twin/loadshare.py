@@ -3,8 +3,10 @@
 With rigid gear bodies every contact in the mesh sees the same approach delta along the transverse
 LOA; contact k carries F_k = k_k max(0, delta - e_k), where e_k is its local gap (worn depth of both
 flanks). The total must equal the transmitted force F. The force balance is piecewise linear and
-increasing in delta, so it is solved exactly: sort the gaps, and for m active contacts
-delta_m = (F + sum_{i<=m} k_i e_i) / sum_{i<=m} k_i, valid where e_(m) <= delta_m <= e_(m+1).
+increasing in delta, so it is solved exactly: for the active set A (the contacts with e_k < delta)
+delta = (F + sum_A k_k e_k) / sum_A k_k. Newton's method on the convex, piecewise-linear balance,
+started with every contact active (an approach at or above the solution), only ever drops contacts
+and stops at the exact active set in a few steps, without sorting the gaps.
 """
 
 from __future__ import annotations
@@ -26,24 +28,29 @@ def solve_approach(stiffness: ArrayLike, gap: ArrayLike, force: ArrayLike) -> ND
     e = np.asarray(gap, dtype=float)
     k, e = np.broadcast_arrays(k, e)
     f = np.broadcast_to(np.asarray(force, dtype=float), k.shape[:-1])
-    e_eff = np.where(k > 0, e, np.inf)
-    order = np.argsort(e_eff, axis=-1)
-    e_sorted = np.take_along_axis(e_eff, order, axis=-1)
-    k_sorted = np.take_along_axis(k, order, axis=-1)
-    finite = np.isfinite(e_sorted)
-    ke = np.where(finite, k_sorted * np.where(finite, e_sorted, 0.0), 0.0)
-    k_cum = np.cumsum(k_sorted, axis=-1)
-    ke_cum = np.cumsum(ke, axis=-1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        delta_m = (f[..., None] + ke_cum) / k_cum
-    nxt = np.concatenate([e_sorted[..., 1:], np.full(e_sorted.shape[:-1] + (1,), np.inf)], axis=-1)
-    valid = finite & (delta_m >= e_sorted) & (delta_m <= nxt)
-    if np.any((~valid.any(axis=-1)) & (f > 0)):
+    on = k > 0
+    if np.any((~on.any(axis=-1)) & (f > 0)):
         raise TwinError("load sharing: a mesh position has no contact to carry the load (all stiffness zero)")
-    # The first valid m is the solution; with f = 0 delta is the smallest gap (no load anywhere).
-    first = np.argmax(valid, axis=-1)
-    delta = np.take_along_axis(delta_m, first[..., None], axis=-1)[..., 0]
-    return np.where(f > 0, delta, np.where(np.isfinite(e_sorted[..., 0]), e_sorted[..., 0], 0.0))
+    n = k.shape[-1]
+    k_on = np.where(on, k, 0.0).reshape(-1, n)
+    ke = k_on * np.where(on, e, 0.0).reshape(-1, n)
+    gaps, force_rows = e.reshape(-1, n), np.ascontiguousarray(f).reshape(-1)
+    delta = np.empty(force_rows.shape)
+    rows = np.arange(force_rows.size)  # the cases whose active set may still change
+    active = on.reshape(-1, n)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        while rows.size:
+            # the tangent of the balance at delta, solved: its root lies between the solution and delta
+            d = (force_rows[rows] + (ke[rows] * active).sum(axis=1)) / (k_on[rows] * active).sum(axis=1)
+            delta[rows] = d
+            # only drops: from above the solution a contact never re-enters (rounding cannot cycle)
+            kept = active & (gaps[rows] < d[:, None])
+            moved = (kept != active).any(axis=1)
+            rows, active = rows[moved], kept[moved]
+    delta = delta.reshape(f.shape)
+    # with f = 0 delta is the smallest gap (no load anywhere)
+    smallest = np.where(on, e, np.inf).min(axis=-1, initial=np.inf)
+    return np.where(f > 0, delta, np.where(np.isfinite(smallest), smallest, 0.0))
 
 
 def contact_forces(stiffness: ArrayLike, gap: ArrayLike, force: ArrayLike) -> NDArray[np.float64]:

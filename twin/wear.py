@@ -208,8 +208,9 @@ def classify_region(s_m: float, pitch_point_m: float, path_length_m: float, memb
 
 @dataclass(frozen=True, slots=True)
 class _Mesh:
-    """Precomputed contact layout: for each grid cell, every contact in mesh at the instant the
-    reference tooth pair's contact line passes that cell."""
+    """Precomputed contact layout: for each grid cell (profile, width), every contact in mesh at the
+    instant the reference tooth pair's contact line passes that cell, the cell's own contact first
+    (last axis), the others on the path after it (padded with contacts of zero stiffness)."""
 
     s: NDArray[np.float64]
     z: NDArray[np.float64]
@@ -218,7 +219,6 @@ class _Mesh:
     frac: NDArray[np.float64]
     column: NDArray[np.intp]
     stiffness: NDArray[np.float64]
-    ref: int
 
 
 def profile_nodes(geom: MeshGeometry, cells: int) -> NDArray[np.float64]:
@@ -260,19 +260,20 @@ def _layout(geom: MeshGeometry, settings: WearSettings, stiffness_per_width: NDA
     stiffness = np.where(active, k_local * weight[None, None, None, :], 0.0)
     column = np.broadcast_to(np.arange(n_w)[None, None, None, :], pos.shape)
     shape = (n_p, n_w, offsets.size * n_w)
-    ref = int(n_max) * n_w  # offset 0, slice j == the cell's own column
-    return _Mesh(s, z, weight, idx0.reshape(shape), frac.reshape(shape),
-                 np.ascontiguousarray(column).reshape(shape), stiffness.reshape(shape), ref)
+    # only the contacts on the path share the load: keep those (most of the offsets x slices are
+    # off it at any instant), the cell's own (offset 0, slice j) first
+    own = (int(n_max) * n_w + np.arange(n_w))[None, :, None]
+    rank = np.where(np.arange(shape[2]) == own, 0, np.where(active.reshape(shape), 1, 2))
+    order = np.argsort(rank, axis=-1, kind="stable")[..., : int((rank < 2).sum(axis=-1).max())]
+    keep = lambda x: np.take_along_axis(np.ascontiguousarray(x).reshape(shape), order, axis=-1)  # noqa: E731
+    return _Mesh(s, z, weight, keep(idx0), keep(frac), keep(column), keep(stiffness))
 
 
 def _local_load(mesh: _Mesh, gap_m: NDArray[np.float64], force_n: float) -> NDArray[np.float64]:
     """Local w (N/m) at every node for gap map ``gap_m`` (profile x width), by exact load sharing."""
     e = gap_m[mesh.idx0, mesh.column] * (1 - mesh.frac) + gap_m[mesh.idx0 + 1, mesh.column] * mesh.frac
     delta = solve_approach(mesh.stiffness, e, force_n)
-    own = (mesh.ref + np.arange(mesh.z.size))[None, :, None]
-    e_ref = np.take_along_axis(e, own, axis=-1)[..., 0]
-    k_ref = np.take_along_axis(mesh.stiffness, own, axis=-1)[..., 0]
-    return k_ref * np.clip(delta - e_ref, 0.0, None) / mesh.weight[None, :]
+    return mesh.stiffness[..., 0] * np.clip(delta - e[..., 0], 0.0, None) / mesh.weight[None, :]
 
 
 @dataclass(frozen=True, slots=True)
