@@ -6,6 +6,7 @@ depth by scaling the reference wear map to it) -> worn stiffness and gap (:mod:`
 
 Over a grid of operating points the wear states and the worn stiffness are computed once (the
 slice stiffness and gaps do not depend on speed or load); only the dynamics runs per grid point.
+The states' stiffness shares what wear does not change (:func:`twin.stiffness.mesh_stiffness_model`).
 Every curve carries a content hash of all its inputs so a caller can cache it.
 """
 
@@ -24,7 +25,7 @@ from twin.errors import SpecError
 from twin.geometry import MeshGeometry, normal_tip_thickness_m
 from twin.sensors import signal_at
 from twin.spec import GearPair, Lubricant, OperatingPoint
-from twin.stiffness import FlankWear, MeshStiffness, StiffnessSettings, mesh_stiffness
+from twin.stiffness import FlankWear, MeshStiffness, StiffnessSettings, mesh_stiffness_model
 from twin.wear import WearSettings, simulate_wear
 
 CURVE_MODEL_VERSION = "twin-curve-1"
@@ -172,9 +173,8 @@ def horizon_settings(settings: WearSettings, horizon_hours: float) -> WearSettin
 def excitations(geom: MeshGeometry, pair: GearPair, op: OperatingPoint, states: Sequence[WearState],
                 settings: CurveSettings) -> list[MeshExcitation]:
     """The mesh excitation of every wear state (worn stiffness, and the gap with ``full`` coupling)."""
-    stiff = settings.stiffness_settings()
-    return [MeshExcitation.from_stiffness(mesh_stiffness(geom, pair, op, stiff, wear=s.wear), geom,
-                                          settings.wear_coupling) for s in states]
+    model = mesh_stiffness_model(geom, pair, settings.stiffness_settings())
+    return [MeshExcitation.from_stiffness(model.of(op, s.wear), geom, settings.wear_coupling) for s in states]
 
 
 #: Below this loaded transverse contact ratio the worn flanks no longer hand the load from one
@@ -194,13 +194,13 @@ def excitations_while_carrying(geom: MeshGeometry, pair: GearPair, op: Operating
     carry, and why the rest do not: None (all carry), "worn through the tip" (a member's wear reaches
     its tip thickness) or "contact ratio below 1" (:func:`loaded_contact_ratio` under
     :data:`MIN_LOADED_CONTACT_RATIO`)."""
-    stiff = settings.stiffness_settings()
+    model = mesh_stiffness_model(geom, pair, settings.stiffness_settings())
     tips = (normal_tip_thickness_m(geom, 0), normal_tip_thickness_m(geom, 1))
     out: list[MeshExcitation] = []
     for s in states:
         if s.wear is not None and any(float(s.wear.depth_m[m].max()) >= tips[m] for m in (0, 1)):
             return out, "worn through the tip"
-        k = mesh_stiffness(geom, pair, op, stiff, wear=s.wear)
+        k = model.of(op, s.wear)
         if loaded_contact_ratio(geom, k) < MIN_LOADED_CONTACT_RATIO:
             return out, "contact ratio below 1"
         out.append(MeshExcitation.from_stiffness(k, geom, settings.wear_coupling))

@@ -178,35 +178,117 @@ def member_compliance(
     loaded flank as a function of the flank's radius of curvature (columns broadcast against
     ``rho_m``'s trailing axes); it thins the sections it passes (reference 4.6).
     """
-    gear = pair.member("driver" if member == 0 else "driven")
-    mat = gear.material
-    e_mod, nu = mat.youngs_modulus_pa, mat.poisson_ratio
-    rb, rf = geom.base_radius_m[member], geom.root_radius_m[member]
-    x = geom.profile_shift[member]
-    a2 = half_tooth_angle_base(gear.teeth, x, geom)
-    rho = np.asarray(rho_m, dtype=float)
-    a1 = rho / rb - a2  # load angle at the contact (reference 4.2)
-    a_up = upper_section_angle(rb, rf, a2)
-    bending, shear, axial = involute_compliance(a1, a2, a_up, rb, e_mod, nu, nodes=nodes, member=member,
-                                                wear_depth_m=wear_depth_m, wear_rho_m=wear_rho_m)
-    ca1, sa1 = np.cos(a1), np.sin(a1)
-    if rf < rb:
-        # constant-thickness shank from the base circle down to the root circle (reference 4.2)
-        hb = rb * math.sin(a2)
-        x1 = rb * math.cos(a2) - math.sqrt(rf**2 - hb**2)
-        a0 = rb * (1 - ca1 * math.cos(a2))
-        bending = bending + ((a0 + x1 * ca1) ** 3 - a0**3) / (2 * ca1 * e_mod * hb**3)
-        shear = shear + 1.2 * (1 + nu) * ca1**2 * x1 / (e_mod * hb)
-        axial = axial + sa1**2 * x1 / (2 * e_mod * hb)
-        theta_f = math.asin(hb / rf)
-    else:
-        theta_f = a2 - float(involute(math.acos(rb / rf)))
-    h_f = rf / bore_radius(gear, rf)
-    lstar, mstar, pstar, qstar = sainsot_coefficients(np.asarray(theta_f), h_f)
-    u_f = rb / ca1 - rf
-    s_f = 2 * rf * theta_f
-    fillet = ca1**2 / e_mod * (lstar * (u_f / s_f) ** 2 + mstar * (u_f / s_f) + pstar * (1 + qstar * np.tan(a1) ** 2))
-    return bending, shear, axial, fillet
+    tooth = _MemberTooth.of(geom, pair, member, rho_m)
+    bending, shear, axial = involute_compliance(tooth.load_angle, tooth.a2, tooth.a_up, tooth.rb, tooth.e_mod,
+                                                tooth.nu, nodes=nodes, member=member, wear_depth_m=wear_depth_m,
+                                                wear_rho_m=wear_rho_m)
+    shank_bending, shank_shear, shank_axial, fillet = tooth.root_compliance()
+    return bending + shank_bending, shear + shank_shear, axial + shank_axial, fillet
+
+
+@dataclass(frozen=True, slots=True)
+class _MemberTooth:
+    """One member's tooth loaded at load angles ``load_angle`` (alpha_1 = rho / r_b - alpha_2)."""
+
+    geom: MeshGeometry
+    gear: Gear
+    member: int
+    load_angle: NDArray[np.float64]
+    a2: float
+    a_up: float
+    rb: float
+    e_mod: float
+    nu: float
+
+    @classmethod
+    def of(cls, geom: MeshGeometry, pair: GearPair, member: int, rho_m: ArrayLike) -> _MemberTooth:
+        gear = pair.member("driver" if member == 0 else "driven")
+        rb, rf = geom.base_radius_m[member], geom.root_radius_m[member]
+        a2 = half_tooth_angle_base(gear.teeth, geom.profile_shift[member], geom)
+        a1 = np.asarray(rho_m, dtype=float) / rb - a2  # load angle at the contact (reference 4.2)
+        return cls(geom, gear, member, a1, a2, upper_section_angle(rb, rf, a2), rb, gear.material.youngs_modulus_pa,
+                   gear.material.poisson_ratio)
+
+    def root_compliance(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """The parts wear does not reach: the shank's bending, shear and axial compliance (zero where
+        the root lies above the base circle) and the fillet foundation's (Eq. 23)."""
+        e_mod, nu, rb, a2 = self.e_mod, self.nu, self.rb, self.a2
+        rf = self.geom.root_radius_m[self.member]
+        a1 = self.load_angle
+        ca1, sa1 = np.cos(a1), np.sin(a1)
+        zero = np.zeros_like(a1)
+        if rf < rb:
+            # constant-thickness shank from the base circle down to the root circle (reference 4.2)
+            hb = rb * math.sin(a2)
+            x1 = rb * math.cos(a2) - math.sqrt(rf**2 - hb**2)
+            a0 = rb * (1 - ca1 * math.cos(a2))
+            shank = (((a0 + x1 * ca1) ** 3 - a0**3) / (2 * ca1 * e_mod * hb**3), 1.2 * (1 + nu) * ca1**2 * x1 / (e_mod * hb),
+                     sa1**2 * x1 / (2 * e_mod * hb))
+            theta_f = math.asin(hb / rf)
+        else:
+            shank = (zero, zero, zero)
+            theta_f = a2 - float(involute(math.acos(rb / rf)))
+        h_f = rf / bore_radius(self.gear, rf)
+        lstar, mstar, pstar, qstar = sainsot_coefficients(np.asarray(theta_f), h_f)
+        u_f = rb / ca1 - rf
+        s_f = 2 * rf * theta_f
+        fillet = ca1**2 / e_mod * (lstar * (u_f / s_f) ** 2 + mstar * (u_f / s_f) + pstar * (1 + qstar * np.tan(a1) ** 2))
+        return (*shank, fillet)
+
+
+@dataclass(frozen=True, slots=True)
+class _Sections:
+    """The Gauss-Legendre sections of the involute part of a tooth (physics-reference 4.2), (..., nodes):
+    the healthy half thickness over r_b, the flank's radius of curvature where each section meets
+    it (wear there thins the section), cos(alpha), and the integrands' weights without the
+    thickness: bending sum(w_b / h^3), shear sum(w_s / h), axial sum(w_a / h)."""
+
+    h_over_rb: NDArray[np.float64]
+    flank_rho_m: NDArray[np.float64]
+    cos_alpha: NDArray[np.float64]
+    bending_weight: NDArray[np.float64]
+    shear_weight: NDArray[np.float64]
+    axial_weight: NDArray[np.float64]
+
+    @classmethod
+    def of(cls, load_angle: NDArray[np.float64], a2: float, a_up: float, rb: float, e_mod: float, nu: float,
+           nodes: int) -> _Sections:
+        a1 = np.asarray(load_angle, dtype=float)
+        gx, gw = np.polynomial.legendre.leggauss(nodes)
+        lo = -a1
+        half = 0.5 * (a_up - lo)
+        alpha = lo[..., None] + half[..., None] * (gx + 1.0)  # (..., nodes)
+        weight = half[..., None] * gw
+        roll = a2 - alpha
+        cos_alpha = np.cos(alpha)
+        ca1 = np.cos(a1)[..., None]
+        sa1 = np.sin(a1)[..., None]
+        dx = roll * cos_alpha
+        arm = 1.0 + ca1 * (roll * np.sin(alpha) - cos_alpha)
+        return cls(np.sin(alpha) + roll * cos_alpha, rb * roll, cos_alpha, 3 * arm**2 * dx / (2 * e_mod) * weight,
+                   1.2 * (1 + nu) * dx * ca1**2 / e_mod * weight, dx * sa1**2 / (2 * e_mod) * weight)
+
+    def thinned(self, wear_m: NDArray[np.float64], rb: float, member: int) -> NDArray[np.float64]:
+        """h / r_b with the normal wear ``wear_m`` at the sections (h_w / cos(alpha) off the section's
+        thickness, reference 4.6); ``wear_m`` may hold a trailing axis of columns after the nodes."""
+        extra = wear_m.ndim - self.h_over_rb.ndim
+        at = lambda x: x.reshape(x.shape + (1,) * extra)  # noqa: E731
+        h = at(self.h_over_rb) - wear_m / (2 * rb * at(self.cos_alpha))
+        if np.any(h <= 0):
+            raise TwinError(
+                f"wear deeper than the tooth: the worn {('driver', 'driven')[member]} section thickness reaches zero "
+                f"(max wear {float(np.max(wear_m)) * 1e6:.1f} um)")
+        return h
+
+    def integrals(self, h: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Bending, shear and axial compliance per unit width (m^2/N) of sections of thickness h / r_b
+        (columns after the nodes as in :meth:`thinned`)."""
+        extra = h.ndim - self.h_over_rb.ndim
+        at = lambda x: x.reshape(x.shape + (1,) * extra)  # noqa: E731
+        axis = self.h_over_rb.ndim - 1
+        inv = 1.0 / h
+        return ((at(self.bending_weight) * (inv * inv * inv)).sum(axis), (at(self.shear_weight) * inv).sum(axis),
+                (at(self.axial_weight) * inv).sum(axis))
 
 
 def involute_compliance(
@@ -218,28 +300,11 @@ def involute_compliance(
     from the contact (alpha = -alpha_1) to ``a_up``: the closed integrands of physics-reference 4.2
     (paper Eq. 20-22) by ``nodes``-point Gauss-Legendre quadrature, vectorised over contacts."""
     a1 = np.asarray(load_angle, dtype=float)
-    gx, gw = np.polynomial.legendre.leggauss(nodes)
-    lo = -a1
-    half = 0.5 * (a_up - lo)
-    alpha = lo[..., None] + half[..., None] * (gx + 1.0)  # (..., nodes)
-    weight = half[..., None] * gw
-    roll = a2 - alpha
-    h_over_rb = np.sin(alpha) + roll * np.cos(alpha)
+    sec = _Sections.of(a1, a2, a_up, rb, e_mod, nu, nodes)
+    h = sec.h_over_rb
     if wear_depth_m is not None:
-        hw = _interp_wear(rb * roll, wear_rho_m, wear_depth_m, a1.shape)
-        h_over_rb = h_over_rb - hw / (2 * rb * np.cos(alpha))
-        if np.any(h_over_rb <= 0):
-            raise TwinError(
-                f"wear deeper than the tooth: the worn {('driver', 'driven')[member]} section thickness reaches zero "
-                f"(max wear {float(np.max(wear_depth_m)) * 1e6:.1f} um)")
-    ca1 = np.cos(a1)[..., None]
-    sa1 = np.sin(a1)[..., None]
-    dx = roll * np.cos(alpha)
-    arm = 1.0 + ca1 * (roll * np.sin(alpha) - np.cos(alpha))
-    bending = (3 * arm**2 * dx / (2 * e_mod * h_over_rb**3) * weight).sum(-1)
-    shear = (1.2 * (1 + nu) * dx * ca1**2 / (e_mod * h_over_rb) * weight).sum(-1)
-    axial = (dx * sa1**2 / (2 * e_mod * h_over_rb) * weight).sum(-1)
-    return bending, shear, axial
+        h = sec.thinned(_interp_wear(sec.flank_rho_m, wear_rho_m, wear_depth_m, a1.shape), rb, member)
+    return sec.integrals(h)
 
 
 def involute_compliance_quad(load_angle: float, a2: float, a_up: float, e_mod: float, nu: float,
@@ -267,21 +332,28 @@ def upper_section_angle(rb: float, rf: float, a2: float) -> float:
 
 
 def _interp_wear(rho_q: NDArray[np.float64], rho_nodes: NDArray[np.float64] | None,
-                 depth: NDArray[np.float64], lead_shape: tuple[int, ...]) -> NDArray[np.float64]:
-    """Wear depth at flank radii ``rho_q`` (lead..., nodes); ``depth`` (n_nodes, cols) with the columns
-    matching the last lead axis (or a single profile). Zero outside the worn (active) profile."""
+                 depth: NDArray[np.float64], lead_shape: tuple[int, ...] | None) -> NDArray[np.float64]:
+    """Wear depth at flank radii ``rho_q`` (lead..., nodes); ``depth`` (n_nodes, cols) with the
+    columns matching the last lead axis (``lead_shape``), or with ``lead_shape`` None every column
+    at every radius (lead..., nodes, cols), or a single profile. Zero outside the worn (active) profile."""
     if rho_nodes is None:
         raise SpecError("wear_rho_m", None, "is required with wear_depth_m")
     order = np.argsort(rho_nodes)
     r = rho_nodes[order]
     d = depth[order]
+    q = np.interp(rho_q, r, np.arange(r.size, dtype=float))
+    i0 = np.minimum(q.astype(np.intp), r.size - 2)
+    f = q - i0
+    inside = (rho_q >= r[0]) & (rho_q <= r[-1])
     if d.ndim == 1:
-        return np.interp(rho_q, r, d, left=0.0, right=0.0)
-    # one column per entry of the last lead axis
-    out = np.empty_like(rho_q)
-    for j in range(d.shape[1]):
-        out[..., j, :] = np.interp(rho_q[..., j, :], r, d[:, j], left=0.0, right=0.0)
-    return out
+        return np.where(inside, d[i0] * (1 - f) + d[i0 + 1] * f, 0.0)
+    if lead_shape is None:  # the rows of the profile table, whole
+        f, inside = f[..., None], inside[..., None]
+        return np.where(inside, np.take(d, i0, axis=0) * (1 - f) + np.take(d, i0 + 1, axis=0) * f, 0.0)
+    shape = tuple(lead_shape) + rho_q.shape[-1:]
+    i0, f, inside = (np.broadcast_to(x, shape) for x in (i0, f, inside))
+    col = np.arange(d.shape[1])[:, None]  # the last lead axis
+    return np.where(inside, d[i0, col] * (1 - f) + d[i0 + 1, col] * f, 0.0)
 
 
 def hertz_compliance_per_width(pair: GearPair) -> float:
@@ -324,8 +396,9 @@ class MeshStiffness:
     paper's coupling). ``static_te_m``: loaded static transmission error (approach) along the
     transverse LOA. ``single_pair_*``: one tooth pair over its whole engagement, phase in mesh
     periods from its first contact. ``slice_*`` arrays (phase, contacts) are the layout the
-    dynamic model needs: per-slice stiffness (N/m) and worn gap (m, transverse LOA);
-    ``slice_half_width_m`` is half the LOA extent of one slice's contact line (0 for spur gears).
+    dynamic model needs: per-slice stiffness (N/m), worn gap (m, transverse LOA) and LOA position of
+    the slices on the path at each phase (packed: a column is not one slice throughout, and the
+    padding has zero stiffness); ``slice_half_width_m`` is half the LOA extent of one slice's contact line (0 for spur gears).
     ``compliance_mean`` gives each component's mean per-width compliance over the path (m^2/N).
     ``direction`` says which direction the stiffness acts in; k_n = k_m / cos^2(beta_b).
     """
@@ -373,33 +446,173 @@ class MeshStiffness:
         return 2 * np.abs(spec[1:orders + 1])
 
 
-def _stiffness_table(geom: MeshGeometry, pair: GearPair, settings: StiffnessSettings,
-                     wear: FlankWear | None, z: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """k'(s) (N/m^2) tabulated on the path: (table,) healthy, or (table, slices) with wear."""
-    s_tab = np.linspace(geom.path_start_m, geom.path_end_m, settings.table_points)
-    if wear is None:
-        return s_tab, tooth_compliance(geom, pair, s_tab, nodes=settings.quadrature_nodes).stiffness_per_width
-    # the compliance integrals run per wear-grid column; slices interpolate between columns
-    zc = np.unique(np.clip(wear.width_z_m, 0.0, geom.face_width_m))
-    grid = np.broadcast_to(s_tab[:, None], (s_tab.size, zc.size))
-    k_cols = tooth_compliance(geom, pair, grid, nodes=settings.quadrature_nodes, wear=wear, z_m=zc).stiffness_per_width
-    if zc.size == 1:
-        return s_tab, np.repeat(k_cols, z.size, axis=1)
-    idx = np.clip(np.searchsorted(zc, z) - 1, 0, zc.size - 2)
-    w = np.clip((z - zc[idx]) / (zc[idx + 1] - zc[idx]), 0.0, 1.0)
-    return s_tab, k_cols[:, idx] * (1 - w) + k_cols[:, idx + 1] * w
+@dataclass(frozen=True, slots=True)
+class _Layout:
+    """Where the slices' contact lines sit at each sample, for the contacts on the path only: per
+    sample (row) its contacts packed in slice order, ``pos`` (samples, width) on the LOA (the
+    padding at the path's start, with zero stiffness); per contact (flat ``on`` into samples x
+    width) the in-path fraction ``inside`` of its strip, its slice ``col`` and the stiffness
+    table's row ``i0`` and weight ``frac`` at its position."""
+
+    pos: NDArray[np.float64]
+    on: NDArray[np.intp]
+    inside: NDArray[np.float64]
+    i0: NDArray[np.intp]
+    frac: NDArray[np.float64]
+    col: NDArray[np.intp]
+
+    @classmethod
+    def of(cls, geom: MeshGeometry, s_tab: NDArray[np.float64], z: NDArray[np.float64], s0: NDArray[np.float64]) -> _Layout:
+        dz = geom.face_width_m / z.size
+        tb = math.tan(geom.base_helix_angle_rad)
+        start, end = geom.path_start_m, geom.path_end_m
+        pos = s0[..., None] - z * tb
+        half = 0.5 * dz * tb  # a slice is a strip: its contact line spans +-half around its centre on the LOA
+        if half > 0:
+            # the strip enters and leaves the path gradually (its in-path fraction), so the total
+            # stiffness has no artificial steps at the slice-passing rate (which would excite and
+            # alias into the mesh harmonics of the dynamic response)
+            inside = np.clip((np.minimum(pos + half, end) - np.maximum(pos - half, start)) / (2 * half), 0.0, 1.0)
+        else:
+            tol = 1e-12 * geom.path_length_m
+            inside = ((pos >= start - tol) & (pos <= end + tol)).astype(float)  # spur: the whole line at once
+        col = np.broadcast_to(np.arange(z.size), pos.shape)
+        rows = pos.shape[0]
+        pos, inside, col = pos.reshape(rows, -1), inside.reshape(rows, -1), col.reshape(rows, -1)
+        row, full_col = np.nonzero(inside > 0)  # row-major: each row's contacts in slice order
+        counts = np.bincount(row, minlength=rows)
+        width = max(int(counts.max()), 1)
+        rank = np.arange(row.size) - np.repeat(np.cumsum(counts) - counts, counts)
+        on = row * width + rank
+        packed = np.full(rows * width, start)
+        packed[on] = pos[row, full_col]
+        q = np.clip((np.clip(packed[on], start, end) - s_tab[0]) / (s_tab[1] - s_tab[0]), 0.0, s_tab.size - 1.0)
+        i0 = np.minimum(q.astype(np.intp), s_tab.size - 2)
+        return cls(packed.reshape(rows, width), on, inside[row, full_col], i0, q - i0, col[row, full_col])
+
+    def stiffness(self, table: NDArray[np.float64], dz: float) -> NDArray[np.float64]:
+        """Slice stiffness (N/m) from the per-width table: (table,) healthy, (table, slices) worn."""
+        if table.ndim == 1:
+            lo, hi = table[self.i0], table[self.i0 + 1]
+        else:
+            flat, n = table.ravel(), table.shape[1]
+            lo, hi = flat[self.i0 * n + self.col], flat[(self.i0 + 1) * n + self.col]
+        k = np.zeros(self.pos.size)
+        k[self.on] = self.inside * (lo * (1 - self.frac) + hi * self.frac) * dz
+        return k.reshape(self.pos.shape)
 
 
-def _lookup(s_tab: NDArray[np.float64], table: NDArray[np.float64], pos: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Interpolate the table at positions ``pos`` (..., slices); column-wise where the table is 2-D."""
-    ds = s_tab[1] - s_tab[0]
-    q = np.clip((pos - s_tab[0]) / ds, 0.0, s_tab.size - 1.0)
-    i0 = np.minimum(q.astype(np.intp), s_tab.size - 2)
-    f = q - i0
-    if table.ndim == 1:
-        return table[i0] * (1 - f) + table[i0 + 1] * f
-    col = np.broadcast_to(np.arange(table.shape[1]), pos.shape)
-    return table[i0, col] * (1 - f) + table[i0 + 1, col] * f
+@dataclass(frozen=True, slots=True)
+class MeshStiffnessModel:
+    """What the stiffness of every wear state of one pair shares (:func:`mesh_stiffness_model`): the
+    compliance integrals' sections at the table's LOA positions (wear only thins them), the
+    shank, fillet and Hertz compliance (wear leaves them), the healthy table and stiffness, and
+    the slice layouts over a mesh period and over one pair's engagement. :meth:`of` gives the
+    stiffness of a wear state at an operating point."""
+
+    geom: MeshGeometry
+    settings: StiffnessSettings
+    z: NDArray[np.float64]
+    s_tab: NDArray[np.float64]
+    healthy_table: NDArray[np.float64]
+    sections: tuple[_Sections, _Sections]
+    #: per member and table position: the compliance wear does not change, Hertz counted once in member 0
+    fixed_compliance: NDArray[np.float64]
+    mesh: _Layout
+    single: _Layout
+    healthy_k: NDArray[np.float64]
+    healthy_single_n_per_m: NDArray[np.float64]
+    compliance_mean: dict[str, float]
+
+    def of(self, op: OperatingPoint, wear: FlankWear | None = None) -> MeshStiffness:
+        """TVMS of the helical pair, healthy or worn (paper Eq. 24-26, Fig. 12a; physics-reference
+        4.4-4.7); ``op`` supplies the transmitted load for load sharing and the static transmission error."""
+        geom, settings = self.geom, self.settings
+        if wear is not None and wear.max_depth_m == 0.0:
+            wear = None  # zero wear is the healthy flank, by the same arithmetic
+        n_t, n_s = settings.points_per_mesh, self.z.size
+        dz = geom.face_width_m / n_s
+        start, end = geom.path_start_m, geom.path_end_m
+        if wear is None:
+            k, single = self.healthy_k, self.healthy_single_n_per_m
+            gap = np.zeros_like(k)
+        else:
+            table = self._worn_table(wear)
+            k = self.mesh.stiffness(table, dz)
+            single = self.single.stiffness(table, dz).sum(axis=-1)
+            # the worn depth of both flanks at each contact on the path, along the transverse LOA
+            cols = wear.column(0, self.z) + wear.column(1, self.z)  # (profile nodes, slices)
+            pos = np.clip(self.mesh.pos.ravel()[self.mesh.on], start, end)
+            s_nodes = wear.profile_s_m
+            q = np.interp(pos, s_nodes, np.arange(s_nodes.size, dtype=float))
+            i0 = np.minimum(q.astype(np.intp), s_nodes.size - 2)
+            f = q - i0
+            inside = (pos >= s_nodes[0]) & (pos <= s_nodes[-1])
+            flat, n = cols.ravel(), cols.shape[1]
+            depth = np.where(inside, flat[i0 * n + self.mesh.col] * (1 - f) + flat[(i0 + 1) * n + self.mesh.col] * f, 0.0)
+            gap = np.zeros(k.size)
+            gap[self.mesh.on] = depth / math.cos(geom.base_helix_angle_rad)
+            gap = gap.reshape(k.shape)
+        _, force_bt, _ = transmitted_forces(geom, op)
+        geometric = k.sum(axis=1)
+        if force_bt > 0:
+            delta = solve_approach(k, gap, force_bt)
+            total = np.where(delta[:, None] > gap, k, 0.0).sum(axis=1)
+        else:
+            delta = np.zeros(n_t)
+            total = np.where(gap <= 0, k, 0.0).sum(axis=1)
+        n_eng = math.ceil(geom.total_contact_ratio)
+        half = 0.5 * dz * math.tan(geom.base_helix_angle_rad)
+        return MeshStiffness(np.arange(n_t) / n_t, total, geometric, delta, np.arange(n_eng * n_t) / n_t, single, k,
+                             gap, self.mesh.pos, self.compliance_mean, force_bt, geom.base_helix_angle_rad, half)
+
+    def _worn_table(self, wear: FlankWear) -> NDArray[np.float64]:
+        """k'(s) (N/m^2) on the table positions, per slice (table, slices): the compliance integrals
+        run per wear-grid column (Eq. 24), the slices interpolate between columns."""
+        geom = self.geom
+        zc = np.unique(np.clip(wear.width_z_m, 0.0, geom.face_width_m))
+        compliance = self.fixed_compliance.sum(axis=0)[:, None]
+        for m in (0, 1):
+            sec = self.sections[m]
+            rho_nodes = geom.radii_of_curvature(wear.profile_s_m)[m]
+            hw = _interp_wear(sec.flank_rho_m, rho_nodes, wear.column(m, zc), None)  # (table, nodes, columns)
+            bending, shear, axial = sec.integrals(sec.thinned(hw, geom.base_radius_m[m], m))
+            compliance = compliance + bending + shear + axial
+        k_cols = 1.0 / compliance
+        if zc.size == 1:
+            return np.repeat(k_cols, self.z.size, axis=1)
+        idx = np.clip(np.searchsorted(zc, self.z) - 1, 0, zc.size - 2)
+        w = np.clip((self.z - zc[idx]) / (zc[idx + 1] - zc[idx]), 0.0, 1.0)
+        return k_cols[:, idx] * (1 - w) + k_cols[:, idx + 1] * w
+
+
+def mesh_stiffness_model(geom: MeshGeometry, pair: GearPair, settings: StiffnessSettings | None = None) -> MeshStiffnessModel:
+    """The parts of :func:`mesh_stiffness` that do not depend on the wear or the load, computed once."""
+    settings = settings or StiffnessSettings()
+    n_s, n_t, nodes = settings.slices, settings.points_per_mesh, settings.quadrature_nodes
+    start, end = geom.path_start_m, geom.path_end_m
+    z = (np.arange(n_s) + 0.5) * geom.face_width_m / n_s
+    s_tab = np.linspace(start, end, settings.table_points)
+    rho = geom.radii_of_curvature(s_tab)
+    teeth = [_MemberTooth.of(geom, pair, m, rho[m]) for m in (0, 1)]
+    sections = tuple(_Sections.of(t.load_angle, t.a2, t.a_up, t.rb, t.e_mod, t.nu, nodes) for t in teeth)
+    fixed = np.stack([sum(t.root_compliance()) for t in teeth])
+    fixed[0] += hertz_compliance_per_width(pair)
+    healthy = 1.0 / (fixed.sum(axis=0) + sum(sum(sec.integrals(sec.h_over_rb)) for sec in sections))
+    pbt = geom.base_pitch_transverse_m
+    n_pairs = math.ceil((geom.path_length_m + geom.face_width_m * math.tan(geom.base_helix_angle_rad)) / pbt) + 1
+    phase = np.arange(n_t) / n_t
+    mesh = _Layout.of(geom, s_tab, z, start + (phase[:, None] + np.arange(n_pairs)) * pbt)  # pair j entered j periods ago
+    single = _Layout.of(geom, s_tab, z, start + np.arange(math.ceil(geom.total_contact_ratio) * n_t) / n_t * pbt)
+    dz = geom.face_width_m / n_s
+    comp = tooth_compliance(geom, pair, np.linspace(start, end, 201), nodes=nodes)
+    means = {
+        "hertz": float(comp.hertz.mean()),
+        **{f"{name}_{who}": float(getattr(comp, name)[i].mean())
+           for name in ("bending", "shear", "axial", "fillet") for i, who in enumerate(("driver", "driven"))},
+    }
+    return MeshStiffnessModel(geom, settings, z, s_tab, healthy, sections, fixed, mesh, single,
+                              mesh.stiffness(healthy, dz), single.stiffness(healthy, dz).sum(axis=-1), means)
 
 
 def mesh_stiffness(
@@ -410,83 +623,9 @@ def mesh_stiffness(
     *,
     wear: FlankWear | None = None,
 ) -> MeshStiffness:
-    """TVMS of the helical pair, healthy or worn (paper Eq. 24-26, Fig. 12a; physics-reference 4.4-4.7).
-
-    ``op`` supplies the transmitted load for load sharing and the static transmission error.
-    """
-    settings = settings or StiffnessSettings()
-    if wear is not None and wear.max_depth_m == 0.0:
-        wear = None  # zero wear is the healthy flank, by the same arithmetic
-    n_s, n_t = settings.slices, settings.points_per_mesh
-    b = geom.face_width_m
-    dz = b / n_s
-    z = (np.arange(n_s) + 0.5) * dz
-    tb = math.tan(geom.base_helix_angle_rad)
-    pbt = geom.base_pitch_transverse_m
-    s_tab, k_tab = _stiffness_table(geom, pair, settings, wear, z)
-    start, end = geom.path_start_m, geom.path_end_m
-    tol = 1e-12 * geom.path_length_m
-
-    half = 0.5 * dz * tb  # a slice is a strip: its contact line spans +-half around its centre on the LOA
-
-    def slice_layout(s0: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        pos = s0[..., None] - z * tb
-        if half > 0:
-            # the strip enters and leaves the path gradually (its in-path fraction), so the total
-            # stiffness has no artificial steps at the slice-passing rate (which would excite and
-            # alias into the mesh harmonics of the dynamic response)
-            inside = np.clip((np.minimum(pos + half, end) - np.maximum(pos - half, start)) / (2 * half), 0.0, 1.0)
-        else:
-            inside = ((pos >= start - tol) & (pos <= end + tol)).astype(float)  # spur: the whole line at once
-        k = inside * _lookup(s_tab, k_tab, np.clip(pos, start, end)) * dz
-        return pos, k
-
-    phase = np.arange(n_t) / n_t
-    n_pairs = math.ceil((geom.path_length_m + b * tb) / pbt) + 1
-    s0 = start + (phase[:, None] + np.arange(n_pairs)) * pbt  # (phase, pair): pair j entered j periods ago
-    pos, k = slice_layout(s0)  # (phase, pair, slice)
-    pos = pos.reshape(n_t, -1)
-    k = k.reshape(n_t, -1)
-    cos_bb = math.cos(geom.base_helix_angle_rad)
-    if wear is None:
-        gap = np.zeros_like(k)
-    else:
-        gap = np.zeros_like(k)
-        on = k > 0
-        for m in (0, 1):
-            cols = wear.column(m, z)  # (profile nodes, slices)
-            zi = np.broadcast_to(np.tile(np.arange(n_s), n_pairs), pos.shape)
-            gap += _interp_profile(wear.profile_s_m, cols, np.clip(pos, start, end), zi)
-        gap = np.where(on, gap / cos_bb, 0.0)
-    _, force_bt, _ = transmitted_forces(geom, op)
-    geometric = k.sum(axis=1)
-    if force_bt > 0:
-        delta = solve_approach(k, gap, force_bt)
-        total = np.where(delta[:, None] > gap, k, 0.0).sum(axis=1)
-    else:
-        delta = np.zeros(n_t)
-        total = np.where(gap <= 0, k, 0.0).sum(axis=1)
-    n_eng = math.ceil(geom.total_contact_ratio)
-    sp_phase = np.arange(n_eng * n_t) / n_t
-    _, k_single = slice_layout(start + sp_phase * pbt)
-    comp = tooth_compliance(geom, pair, np.linspace(start, end, 201), nodes=settings.quadrature_nodes)
-    means = {
-        "hertz": float(comp.hertz.mean()),
-        **{f"{name}_{who}": float(getattr(comp, name)[i].mean())
-           for name in ("bending", "shear", "axial", "fillet") for i, who in enumerate(("driver", "driven"))},
-    }
-    return MeshStiffness(phase, total, geometric, delta, sp_phase, k_single.sum(axis=-1), k, gap, pos, means,
-                         force_bt, geom.base_helix_angle_rad, half)
-
-
-def _interp_profile(s_nodes: NDArray[np.float64], cols: NDArray[np.float64], pos: NDArray[np.float64],
-                    col_index: NDArray[np.intp]) -> NDArray[np.float64]:
-    """Depth at LOA positions ``pos`` in the given columns of ``cols`` (profile nodes, columns)."""
-    q = np.interp(pos, s_nodes, np.arange(s_nodes.size, dtype=float))
-    i0 = np.minimum(q.astype(np.intp), s_nodes.size - 2)
-    f = q - i0
-    inside = (pos >= s_nodes[0]) & (pos <= s_nodes[-1])
-    return np.where(inside, cols[i0, col_index] * (1 - f) + cols[i0 + 1, col_index] * f, 0.0)
+    """TVMS of the helical pair, healthy or worn (:meth:`MeshStiffnessModel.of`); for many wear
+    states of one pair build the model once (:func:`mesh_stiffness_model`)."""
+    return mesh_stiffness_model(geom, pair, settings).of(op, wear)
 
 
 def equivalent_mass(inertia_driver: float, inertia_driven: float, rb_driver: float, rb_driven: float) -> float:
