@@ -32,6 +32,7 @@ from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
+from scipy import sparse
 
 from twin.contact import ehl_modulus, transmitted_forces
 from twin.errors import SpecError, TwinError
@@ -283,12 +284,10 @@ class _Sections:
     def integrals(self, h: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
         """Bending, shear and axial compliance per unit width (m^2/N) of sections of thickness h / r_b
         (columns after the nodes as in :meth:`thinned`)."""
-        extra = h.ndim - self.h_over_rb.ndim
-        at = lambda x: x.reshape(x.shape + (1,) * extra)  # noqa: E731
-        axis = self.h_over_rb.ndim - 1
+        path = "...n,...nc->...c" if h.ndim > self.h_over_rb.ndim else "...n,...n->..."
         inv = 1.0 / h
-        return ((at(self.bending_weight) * (inv * inv * inv)).sum(axis), (at(self.shear_weight) * inv).sum(axis),
-                (at(self.axial_weight) * inv).sum(axis))
+        return (np.einsum(path, self.bending_weight, inv * inv * inv), np.einsum(path, self.shear_weight, inv),
+                np.einsum(path, self.axial_weight, inv))
 
 
 def involute_compliance(
@@ -347,9 +346,12 @@ def _interp_wear(rho_q: NDArray[np.float64], rho_nodes: NDArray[np.float64] | No
     inside = (rho_q >= r[0]) & (rho_q <= r[-1])
     if d.ndim == 1:
         return np.where(inside, d[i0] * (1 - f) + d[i0 + 1] * f, 0.0)
-    if lead_shape is None:  # the rows of the profile table, whole
-        f, inside = f[..., None], inside[..., None]
-        return np.where(inside, np.take(d, i0, axis=0) * (1 - f) + np.take(d, i0 + 1, axis=0) * f, 0.0)
+    if lead_shape is None:  # every column: one sparse product with the interpolation weights
+        n = rho_q.size
+        weights = sparse.csr_matrix((np.stack([(1 - f) * inside, f * inside], axis=-1).ravel(),
+                                     (np.repeat(np.arange(n), 2), np.stack([i0, i0 + 1], axis=-1).ravel())),
+                                    shape=(n, r.size))
+        return (weights @ d).reshape(rho_q.shape + d.shape[1:])
     shape = tuple(lead_shape) + rho_q.shape[-1:]
     i0, f, inside = (np.broadcast_to(x, shape) for x in (i0, f, inside))
     col = np.arange(d.shape[1])[:, None]  # the last lead axis
