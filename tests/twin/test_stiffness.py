@@ -27,10 +27,11 @@ from twin.stiffness import (
     involute_compliance_quad,
     mesh_damping,
     mesh_stiffness,
+    mesh_stiffness_model,
     tooth_compliance,
     upper_section_angle,
 )
-from twin.wear import simulate_wear
+from twin.wear import WearSettings, simulate_wear
 
 
 def case(name: str, convention: str = "iso"):
@@ -242,3 +243,37 @@ def test_normal_direction_conversion() -> None:
     pair, geom, op, _ = case("paper-gb2-stage1")
     r = mesh_stiffness(geom, pair, op)
     assert r.normal_n_per_m.mean() / r.mean_n_per_m == pytest.approx(1.047, abs=1e-3)  # 1 / cos^2(beta_b)
+
+
+def test_a_shared_model_gives_each_wear_state_its_own_stiffness() -> None:
+    """One model serves a curve's states in any order (deeper first, healthy last): each state's
+    stiffness is the one a model of its own gives, so nothing of one state stays in the shared parts."""
+    pair, geom, op, lub = case("paper-gb2-stage1")
+    wear = simulate_wear(geom, pair, op, lub, [360, 720])
+    states = [FlankWear(wear.profile_s_m, wear.width_z_m, wear.depth_m[i]) for i in (1, 0)] + [None]
+    settings = StiffnessSettings(slices=40, points_per_mesh=128)
+    model = mesh_stiffness_model(geom, pair, settings)
+    shared = [model.of(op, w) for w in states]
+    for w, k in zip(states, shared):
+        own = mesh_stiffness(geom, pair, op, settings, wear=w)
+        for name in ("total_n_per_m", "static_te_m", "single_pair_n_per_m", "slice_stiffness_n_per_m", "slice_gap_m"):
+            assert np.array_equal(getattr(k, name), getattr(own, name)), name
+    assert shared[0].static_te_m.mean() > shared[1].static_te_m.mean() > shared[2].static_te_m.mean()
+
+
+def test_the_worn_table_matches_the_per_slice_compliance() -> None:
+    """The model's worn table (the wear at every section and column in one sparse product) equals
+    :func:`tooth_compliance` with the wear's own column at each slice, where the wear grid's columns
+    are the slices themselves."""
+    pair, geom, op, lub = case("paper-gb2-stage1")
+    model = mesh_stiffness_model(geom, pair, StiffnessSettings(slices=12, points_per_mesh=64, table_points=101))
+    run = simulate_wear(geom, pair, op, lub, [720], replace(WearSettings(), width_cells=12))
+    depth = np.stack([np.stack([np.interp(model.z, run.width_z_m, row) for row in run.depth_m[0, m]]) for m in (0, 1)])
+    wear = FlankWear(run.profile_s_m, model.z, depth)
+    grid = np.broadcast_to(model.s_tab[:, None], (model.s_tab.size, model.z.size))
+    per_slice = tooth_compliance(geom, pair, grid, wear=wear, z_m=model.z).stiffness_per_width
+    assert np.max(np.abs(model._worn_table(wear) / per_slice - 1)) < 1e-12
+    healthy = tooth_compliance(geom, pair, model.s_tab).stiffness_per_width
+    assert np.max(np.abs(model.healthy_table / healthy - 1)) < 1e-12
+    assert np.all(per_slice < healthy[:, None])  # worn flanks are thinner, so softer
+
