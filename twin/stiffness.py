@@ -27,7 +27,7 @@ the section's centroid shift from one-sided thinning is neglected.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -525,6 +525,8 @@ class MeshStiffnessModel:
     healthy_k: NDArray[np.float64]
     healthy_single_n_per_m: NDArray[np.float64]
     compliance_mean: dict[str, float]
+    #: the last wear profile grid's weights (:meth:`_profile_weights`)
+    profile_cache: dict = field(default_factory=dict, repr=False, compare=False)
 
     def of(self, op: OperatingPoint, wear: FlankWear | None = None) -> MeshStiffness:
         """TVMS of the helical pair, healthy or worn (paper Eq. 24-26, Fig. 12a; physics-reference
@@ -534,7 +536,6 @@ class MeshStiffnessModel:
             wear = None  # zero wear is the healthy flank, by the same arithmetic
         n_t, n_s = settings.points_per_mesh, self.z.size
         dz = geom.face_width_m / n_s
-        start, end = geom.path_start_m, geom.path_end_m
         if wear is None:
             k, single = self.healthy_k, self.healthy_single_n_per_m
             gap = np.zeros_like(k)
@@ -544,12 +545,7 @@ class MeshStiffnessModel:
             single = self.single.stiffness(table, dz).sum(axis=-1)
             # the worn depth of both flanks at each contact on the path, along the transverse LOA
             cols = wear.column(0, self.z) + wear.column(1, self.z)  # (profile nodes, slices)
-            pos = np.clip(self.mesh.pos.ravel()[self.mesh.on], start, end)
-            s_nodes = wear.profile_s_m
-            q = np.interp(pos, s_nodes, np.arange(s_nodes.size, dtype=float))
-            i0 = np.minimum(q.astype(np.intp), s_nodes.size - 2)
-            f = q - i0
-            inside = (pos >= s_nodes[0]) & (pos <= s_nodes[-1])
+            i0, f, inside = self._profile_weights(wear.profile_s_m)
             flat, n = cols.ravel(), cols.shape[1]
             depth = np.where(inside, flat[i0 * n + self.mesh.col] * (1 - f) + flat[(i0 + 1) * n + self.mesh.col] * f, 0.0)
             gap = np.zeros(k.size)
@@ -567,6 +563,17 @@ class MeshStiffnessModel:
         half = 0.5 * dz * math.tan(geom.base_helix_angle_rad)
         return MeshStiffness(np.arange(n_t) / n_t, total, geometric, delta, np.arange(n_eng * n_t) / n_t, single, k,
                              gap, self.mesh.pos, self.compliance_mean, force_bt, geom.base_helix_angle_rad, half)
+
+    def _profile_weights(self, s_nodes: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.float64], NDArray[np.bool_]]:
+        """Where the contacts on the path fall on a wear map's profile grid (node, weight, on the
+        grid); a curve's states share their grid, so the last one is kept."""
+        key = s_nodes.tobytes()
+        if self.profile_cache.get("key") != key:
+            pos = np.clip(self.mesh.pos.ravel()[self.mesh.on], self.geom.path_start_m, self.geom.path_end_m)
+            q = np.interp(pos, s_nodes, np.arange(s_nodes.size, dtype=float))
+            i0 = np.minimum(q.astype(np.intp), s_nodes.size - 2)
+            self.profile_cache.update(key=key, weights=(i0, q - i0, (pos >= s_nodes[0]) & (pos <= s_nodes[-1])))
+        return self.profile_cache["weights"]
 
     def _worn_table(self, wear: FlankWear) -> NDArray[np.float64]:
         """k'(s) (N/m^2) on the table positions, per slice (table, slices): the compliance integrals
