@@ -72,7 +72,7 @@ def child(out_path: str) -> None:
 
 
 def run_child(tree: Path, out_path: str) -> dict:
-    env = {**os.environ, "PYTHONPATH": str(tree)}
+    env = {**os.environ, "PYTHONPATH": str(tree), "PYTHONDONTWRITEBYTECODE": "1"}  # leave the trees as they are
     proc = subprocess.run([sys.executable, str(Path(__file__).resolve()), "--child", out_path], cwd=tree, env=env,
                           capture_output=True, text=True, check=False)
     if proc.returncode != 0:
