@@ -12,19 +12,30 @@ together, with a covariance that is not block-diagonal:
        channel's free gain in its own block;
     L: a column per harmonic index h, lambda_c sigma_model at channel c's h-th harmonic, with
        D_c reduced by lambda_c^2 sigma_model^2: the model error no alternative spans, correlated
-       between channels as rho_cc' = lambda_c lambda_c' (a one-factor model).
+       between channels as rho_cc' = lambda_c lambda_c' (a one-factor model);
+    N: a column per harmonic index h, kappa_c s_ch (s_ch channel c's relative standard error at
+       its h-th harmonic), with D_c reduced by kappa_c^2 s_ch^2: the measurement error the
+       channels share (a speed or load wander within the record), kappa_c kappa_c' = q_cc'.
 
 rho_cc' (between-channel correlation of the model error) cannot be estimated from one or two
-baselines; it is built from two witnesses and shrunk towards a prior:
+baselines. One mesh force drives every position: a linear structure carries it to each sensor
+through that sensor's own path, and the calibration divides the path out, so what is left of a
+model error in a channel's calibrated change is the mesh force's error, the same at every
+position; a position's own share is only how its path moves between the baselines' speed and the
+record's and the friction force's part across the line of action. The twin witnesses this:
     rho_alt: the correlation, over alternatives, harmonics and depths, of the alternatives'
-             predicted change at the two positions (how alike a model error moves both);
-    rho_seg: the correlation of the record's segment-to-segment log-amplitude scatter between the
-             two channels over their common harmonics (a load or speed wander within the record
-             moves every position together; noise does not);
-    rho = (n_alt rho_alt + n_seg rho_seg + N_PRIOR RHO_PRIOR) / (n_alt + n_seg + N_PRIOR),
+             predicted change at the two positions (how alike a model error moves both),
+shrunk towards the prior of that argument,
+    rho = (n_alt rho_alt + N_PRIOR RHO_PRIOR) / (n_alt + N_PRIOR),
 clipped to [0, RHO_MAX]; lambda_c^2 the mean of channel c's rho with the others. A positive rho
 makes the channels count as fewer witnesses than their number: the interval narrows less than
 independent channels would make it.
+
+q_cc' (between-channel correlation of the measurement error) is what the record's segments show:
+the correlation of the segment-to-segment log-amplitude scatter of the two channels over their
+common harmonics (noise is each channel's own, a wander within the record moves every position),
+clipped to [0, RHO_MAX]; 0 where the segments are not known. The segments witness the
+measurement, not the twin: they do not enter rho.
 
 A channel the caller flags (flat, clipped), one without an estimate of its own, or one whose own
 goodness of fit says the twin cannot explain it (p < GOF_ALPHA) is left out, with the reason.
@@ -42,15 +53,17 @@ from numpy.typing import NDArray
 
 from dsp.errors import DSPError
 from dsp.marginal_chi2 import torque_depth_chi2
-from dsp.wear import (DEFAULT_THRESHOLDS_UM, DEPTH_GRID_POINTS, DISCREPANCY_SCALE, GOF_LOG_MEDIAN, MODEL_SIGMA,
+from dsp.wear import (BAND_LOGLIK_EXPONENT, DEFAULT_THRESHOLDS_UM, DEPTH_GRID_POINTS, DISCREPANCY_SCALE, GOF_LOG_MEDIAN, MODEL_SIGMA,
                       TORQUE_GRID_POINTS, TORQUE_UNCERTAINTY_PCT, UNCALIBRATED_GAIN_SIGMA, UNCALIBRATED_PATH_SIGMA,
                       Calibration, CurveArrays, OperatingPointFit, WearEstimate, _interpolation, _interval,
                       _on_depths, _plausible_models, band_probabilities, classify, estimate_wear, even_grid,
                       gof_p_value, loglik_grid)
 
 #: Prior of the between-channel correlation of the model error and its weight (in witnesses): the
-#: mesh's excitation error is common to every position, its path to each is not; half way.
-RHO_PRIOR = 0.5
+#: mesh force's error is common to every position once the calibration has divided each path out;
+#: what a position keeps of its own (its path's move with the speed step between baseline and
+#: record, the friction force across the line of action) is the smaller part (module docstring).
+RHO_PRIOR = 0.9
 N_PRIOR = 6.0
 RHO_MAX = 0.95
 #: A channel whose samples sit at its two extreme values this often is clipped (a saturated
@@ -102,11 +115,9 @@ def channel_defect(signal: NDArray[np.float64]) -> str | None:
     return "clipped" if at_edge >= CLIPPED_SHARE * x.size else None
 
 
-def between_channel_correlation(deltas: Sequence[NDArray[np.float64]],
-                                segments: Sequence[NDArray[np.float64] | None]) -> NDArray[np.float64]:
-    """rho (channels x channels) from the alternatives' predicted changes per channel
-    (alternatives, harmonics, depths) and the record's segments per channel (segments, harmonics)
-    log amplitudes, shrunk to RHO_PRIOR (module docstring)."""
+def between_channel_correlation(deltas: Sequence[NDArray[np.float64]]) -> NDArray[np.float64]:
+    """rho (channels x channels) of the model error from the alternatives' predicted changes per
+    channel (alternatives, harmonics, depths), shrunk to RHO_PRIOR (module docstring)."""
     n = len(deltas)
     rho = np.eye(n)
     for a in range(n):
@@ -117,16 +128,27 @@ def between_channel_correlation(deltas: Sequence[NDArray[np.float64]],
             if x.size > 2 and np.std(x) > 0 and np.std(y) > 0:
                 num += deltas[a].shape[0] * float(np.corrcoef(x, y)[0, 1])
                 den += deltas[a].shape[0]
-            sa, sb = segments[a], segments[b]
-            if sa is not None and sb is not None and sa.shape[0] == sb.shape[0] and sa.shape[0] > 2:
-                k = min(sa.shape[1], sb.shape[1])
-                x = (sa[:, :k] - sa[:, :k].mean(axis=0)).ravel()
-                y = (sb[:, :k] - sb[:, :k].mean(axis=0)).ravel()
-                if np.std(x) > 0 and np.std(y) > 0:
-                    num += (sa.shape[0] - 1) * float(np.corrcoef(x, y)[0, 1])
-                    den += sa.shape[0] - 1
             rho[a, b] = rho[b, a] = float(np.clip(num / den, 0.0, RHO_MAX))
     return rho
+
+
+def measurement_correlation(segments: Sequence[NDArray[np.float64] | None]) -> NDArray[np.float64]:
+    """q (channels x channels) of the measurement error from the record's segments per channel
+    (segments, harmonics) log amplitudes: their scatter's correlation over common harmonics, 0
+    where a channel's segments are not known (module docstring)."""
+    n = len(segments)
+    q = np.eye(n)
+    for a in range(n):
+        for b in range(a + 1, n):
+            sa, sb = segments[a], segments[b]
+            if sa is None or sb is None or sa.shape[0] != sb.shape[0] or sa.shape[0] < 3:
+                continue
+            k = min(sa.shape[1], sb.shape[1])
+            x = (sa[:, :k] - sa[:, :k].mean(axis=0)).ravel()
+            y = (sb[:, :k] - sb[:, :k].mean(axis=0)).ravel()
+            if np.std(x) > 0 and np.std(y) > 0:
+                q[a, b] = q[b, a] = float(np.clip(np.corrcoef(x, y)[0, 1], 0.0, RHO_MAX))
+    return q
 
 
 @dataclass(frozen=True, slots=True)
@@ -137,6 +159,7 @@ class _Terms:
     amp: NDArray[np.float64]
     target: NDArray[np.float64]
     var: NDArray[np.float64]
+    noise: NDArray[np.float64]  # (k,): the relative standard error of each harmonic
     on_grid: NDArray[np.float64]  # (T, k, G)
     nominal: NDArray[np.float64]  # (k, G)
     torque_columns: NDArray[np.float64] | None  # (k, baselines) or None (uncalibrated)
@@ -177,7 +200,7 @@ def _terms(ch: ChannelHarmonics, grid: NDArray[np.float64], model_sigma: float) 
         target = np.log(amp)
         var = var + UNCALIBRATED_PATH_SIGMA**2
         deltas = [a - nominal for a in alt_on_grid]
-    return _Terms(k, amp, target, var, on_grid, nominal, cols,
+    return _Terms(k, amp, target, var, err / amp, on_grid, nominal, cols,
                   np.array(deltas) if deltas else np.zeros((0, k, grid.size)), alt_on_grid, gains, base)
 
 
@@ -236,16 +259,19 @@ def _joint(channels: Sequence[ChannelHarmonics], torque_nm: float | None, torque
                            "the positions of one gearbox come from the same solves")
     grid = even_grid(depth[0], depth[-1], grid_points)
     terms = [_terms(ch, grid, model_sigma) for ch in channels]
-    rho = between_channel_correlation([t.deltas for t in terms], [ch.segments for ch in channels])
+    rho = between_channel_correlation([t.deltas for t in terms])
     loading = np.sqrt(np.clip((rho.sum(axis=1) - 1) / (len(terms) - 1), 0.0, RHO_MAX))
+    q = measurement_correlation([ch.segments for ch in channels])
+    shared_noise = np.sqrt(np.clip((q.sum(axis=1) - 1) / (len(terms) - 1), 0.0, RHO_MAX))
     sizes = [t.k for t in terms]
     offsets = np.concatenate([[0], np.cumsum(sizes)])
     total = int(offsets[-1])
     target = np.concatenate([t.target for t in terms])
-    # the correlated share of each channel's model error moves into the factor columns (a harmonic
-    # index at least two channels hold)
+    # the correlated share of each channel's model and measurement error moves into the factor
+    # columns (a harmonic index at least two channels hold)
     shared = np.array([sum(h < t.k for t in terms) > 1 for h in range(max(sizes))])
-    var = np.concatenate([t.var - shared[:t.k] * (loading[c] * model_sigma) ** 2 for c, t in enumerate(terms)])
+    var = np.concatenate([t.var - shared[:t.k] * ((loading[c] * model_sigma) ** 2 + (shared_noise[c] * t.noise) ** 2)
+                          for c, t in enumerate(terms)])
     on_grid = np.concatenate([t.on_grid for t in terms], axis=1)  # (T, K, G)
     columns: list[NDArray[np.float64]] = []
 
@@ -279,6 +305,12 @@ def _joint(channels: Sequence[ChannelHarmonics], torque_nm: float | None, torque
             if h < t.k:
                 col[:, offsets[c] + h] = loading[c] * model_sigma
         columns.append(col)
+        if np.any(shared_noise > 0):
+            col = np.zeros((grid.size, total))
+            for c, t in enumerate(terms):
+                if h < t.k:
+                    col[:, offsets[c] + h] = shared_noise[c] * t.noise[h]
+            columns.append(col)
     lt_curve, _ = curve.log_table()
     if lt_curve.size > 1:
         lt = np.linspace(lt_curve[0], lt_curve[-1], TORQUE_GRID_POINTS)
@@ -321,6 +353,7 @@ def _joint(channels: Sequence[ChannelHarmonics], torque_nm: float | None, torque
                             classify(d, thresholds_um), all(calibrated), float(math.sqrt(chi2_min / total)), expected,
                             measured, best in (0, grid.size - 1), chi2_min, op, statistic,
                             gof_p_value(statistic, all(calibrated)), loglik, stored_grid,
-                            band_probabilities(grid, scaled, thresholds_um, wear_limit_um), hi_i == grid.size - 1,
+                            band_probabilities(stored_grid, BAND_LOGLIK_EXPONENT * loglik, thresholds_um, wear_limit_um),
+                            hi_i == grid.size - 1,
                             labels, plausible)
     return estimate, rho

@@ -3,12 +3,15 @@ benchmarks/bench_closed_loop.py --mismatch --sensors)."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from dsp.errors import DSPError
 from dsp.wear import BaselineHarmonics, CurveArrays, calibrate, estimate_wear
-from dsp.wear_joint import N_PRIOR, RHO_PRIOR, ChannelHarmonics, between_channel_correlation, channel_defect, estimate_joint
+from dsp.wear_joint import (N_PRIOR, RHO_PRIOR, ChannelHarmonics, between_channel_correlation, channel_defect,
+                             estimate_joint, measurement_correlation)
 
 DEPTHS = np.array([0.0, 2.0, 4.0, 6.0, 8.0, 10.0, 12.0, 15.0, 20.0])
 TORQUES = np.array([100.0, 150.0, 200.0])
@@ -90,7 +93,52 @@ def test_channel_defects_and_correlation_shrinkage() -> None:
     assert channel_defect(x) is None and channel_defect(np.zeros(100)) == "flat"
     assert channel_defect(np.clip(x, -0.5, 0.5)) == "clipped"
     same = np.random.default_rng(2).normal(size=(2, 5, 9))
-    rho = between_channel_correlation([same, same], [None, None])
-    assert 0.5 < rho[0, 1] < 0.95  # identical witnesses pull the prior up, shrinkage keeps it below one
-    opposed = between_channel_correlation([same, -same], [None, None])[0, 1]
+    rho = between_channel_correlation([same, same])
+    assert RHO_PRIOR < rho[0, 1] < 0.95  # identical witnesses pull the prior up, shrinkage keeps it below one
+    opposed = between_channel_correlation([same, -same])[0, 1]
     assert opposed == pytest.approx((N_PRIOR * RHO_PRIOR - 2) / (N_PRIOR + 2))  # two alternatives' witness against the prior
+
+
+def test_measurement_correlation_is_the_segments_shared_wander() -> None:
+    rng = np.random.default_rng(4)
+    wander = rng.normal(0.0, 0.1, (40, 1))  # a load wander moves every harmonic of both channels
+    a, b = wander + rng.normal(0.0, 0.1, (40, K)), wander + rng.normal(0.0, 0.1, (40, K))
+    q = measurement_correlation([a, b, None])
+    assert q[0, 1] == pytest.approx(0.5, abs=0.1)  # equal shares of wander and own noise
+    assert q[0, 2] == 0.0 and q[1, 2] == 0.0  # no segments: nothing shared assumed
+    independent = measurement_correlation([rng.normal(size=(40, K)), rng.normal(size=(40, K))])[0, 1]
+    assert independent < 0.1
+
+
+def test_the_tracked_estimate_reads_the_joint_profile() -> None:
+    """The service's wear object of several sensors stores the joint profile, and the tracked
+    estimate (what the prognosis reads) follows it, not the first channel's."""
+    from dsp.analysis import AnalysisOptions
+    from service.analysis.multi_sensor import ChannelReading, joint_wear
+    from service.analysis.tracking import RunPoint, loglik_of, tracked
+    from service.sensors import SensorChannel
+    from twin.sensors import sensor_of
+    from datetime import datetime, timedelta, timezone
+
+    positions = ("driven_y", "driver_y", "driven_z")
+    curves = [replace(_toy(p, 3), position=positions[p]) for p in range(3)]
+    first = replace(curves[0], more=tuple(curves[1:]))
+    points, joints = [], []
+    for i, truth in enumerate((6.0, 6.3, 6.6)):
+        chans = _case(curves, truth, 140.0, 300 + i)
+        readings = [ChannelReading(SensorChannel(f"a{c + 1}", sensor_of(positions[c])),
+                                   {"amplitude": ch.amplitude.tolist(), "stderr": ch.stderr.tolist(), "mesh_found": True,
+                                    "shaft_hz": None, "segments": None, "defect": None})
+                    for c, ch in enumerate(chans)]
+        wear, warnings = joint_wear({"depth_um": 0.0}, readings, first, [ch.calibration for ch in chans], AnalysisOptions())
+        joint = estimate_joint(chans)
+        alone = estimate_joint(chans[:1]).estimate
+        assert warnings == [] and wear["channels"] == ["a1", "a2", "a3"]
+        profile = loglik_of(wear)
+        assert np.allclose(profile.value, joint.estimate.loglik, atol=1e-3)
+        assert not np.allclose(profile.value, alone.loglik, atol=1e-2)
+        points.append(RunPoint(datetime(2026, 1, 1, tzinfo=timezone.utc) + timedelta(days=i), 100.0 * i, profile))
+        joints.append(joint.estimate)
+    t = tracked(points, first)
+    assert t is not None and t["records"] == 3
+    assert joints[-1].ci95_um[0] <= t["depth_um"] <= joints[-1].ci95_um[1]
