@@ -8,6 +8,7 @@ against the twin with `simulate --set`), each with a baseline record at 0 um thr
 
 from __future__ import annotations
 
+import math
 import sys
 import tempfile
 
@@ -294,26 +295,42 @@ def curve_cpu_table() -> None:
     write_section("DSP: the analysis curve past the wear limit, its build CPU (bench_closed_loop.py --curve-cpu)", body)
     print(body)
 
-def sensors_table(n: int = 12, seeds: tuple[int, ...] = (40, 41), duration_s: float = 15.0, spoilt_n: int = 4) -> None:
+def sensors_table(n: int = 20, seeds: tuple[int, ...] = (44, 45), duration_s: float = 15.0, spoilt_n: int = 4) -> None:
     """The continuous mismatch with 1, 2 and 3 sensor positions (tests/dsp/closed_loop_sensors.py),
+    the correlation of the positions' own depth errors and what it leaves a combination of them,
     and the worn record's second channel replaced by white noise or clipped."""
     import os
 
-    from tests.dsp.closed_loop_sensors import MAX_TILT_DEG, POSITIONS, run_sensor_cases, sensor_summary
+    from tests.dsp.closed_loop_sensors import (MAX_TILT_DEG, POSITIONS, own_error_correlation, run_sensor_cases,
+                                               sensor_summary)
 
     # the three positions' curve takes minutes: a GEARWATCH_CACHE_DIR that holds it is used
     cache = Path(os.environ.get("GEARWATCH_CACHE_DIR") or tempfile.mkdtemp(prefix="gearwatch-curves-"))
-    t0 = time.perf_counter()
-    rows = []
+    t0, c0 = time.perf_counter(), time.process_time()
+    rows, every = [], []
     for seed in seeds:
         cases = run_sensor_cases(n, cache, seed=seed, duration_s=duration_s)
+        every += cases
         one = sensor_summary(cases, 1)
         for count in (1, 2, 3):
             f = sensor_summary(cases, count)
             rows.append(f"| seed set {seed} | {count} ({', '.join(POSITIONS[:count])}) | {f['cases']} | "
                         f"{100 * f['within_25pct_or_1um']:.0f} % | {100 * f['ci95_coverage']:.0f} % | "
                         f"{f['median_halfwidth_um']:.2f} | {f['median_halfwidth_um'] / one['median_halfwidth_um']:.2f} | "
-                        f"{100 * f['no_depth']:.0f} % |")
+                        f"{f['depth_error_rms_um']:.2f} | {100 * f['no_depth']:.0f} % |")
+    one = sensor_summary(every, 1)
+    for count in (1, 2, 3):
+        f = sensor_summary(every, count)
+        rows.append(f"| **all {len(seeds)} sets** | {count} | {f['cases']} | {100 * f['within_25pct_or_1um']:.0f} % | "
+                    f"{100 * f['ci95_coverage']:.0f} % | {f['median_halfwidth_um']:.2f} | "
+                    f"{f['median_halfwidth_um'] / one['median_halfwidth_um']:.2f} | {f['depth_error_rms_um']:.2f} | "
+                    f"{100 * f['no_depth']:.0f} % |")
+    r = own_error_correlation(every)
+    errors = np.array([[d - c.truth_um for d in c.own_um] for c in every if all(d is not None for d in c.own_um)])
+    rms = np.sqrt(np.mean(errors**2, axis=0))
+    cov = np.cov(errors.T)
+    best = [math.sqrt(1 / float(np.ones(k) @ np.linalg.inv(cov[:k, :k]) @ np.ones(k)) / cov[0, 0]) for k in (2, 3)]
+    rho2, rho3 = r[0, 1], float(np.mean(r[np.triu_indices(3, 1)]))
     spoilt = []
     for how in ("noise", "clipped"):
         cases = run_sensor_cases(spoilt_n, cache, seed=43, counts=(1, 3), spoil={1: how}, duration_s=duration_s)
@@ -322,29 +339,39 @@ def sensors_table(n: int = 12, seeds: tuple[int, ...] = (40, 41), duration_s: fl
                      and c.estimates[1][1][0] <= c.estimates[3][0] <= c.estimates[1][1][1] for c in cases)
         spoilt.append(f"| {POSITIONS[1]} {'replaced by white noise' if how == 'noise' else 'clipped at 30 % of its peak'} | "
                       f"{len(cases)} | {out}/{len(cases)} | {inside}/{len(cases)} |")
-    elapsed = time.perf_counter() - t0
+    elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     lines = [
-        "Command: `.venv/bin/python benchmarks/bench_closed_loop.py --mismatch --sensors`",
+        "Command: `nice -n 10 .venv/bin/python benchmarks/bench_closed_loop.py --mismatch --sensors`",
         "",
-        f"{n} cases per seed set (new seed sets, not tuned on; {duration_s:g} s records at 25.6 kHz, the machine's two",
-        "cores shared with other work kept the run short), the continuous mismatch of `--mismatch` (every factor",
-        "drawn per machine: torque, bearings, damping, friction, masses, viscosity, SNR 10-30 dB) at one speed step of",
-        "the curve (record speed x0.991-0.995 with its 1 % drift). One dynamic solution per record gives every",
-        f"sensor's channel; each channel has its own transfer path and noise, each sensor is tilted by up to {MAX_TILT_DEG:g}",
-        "degrees off its nominal direction (the estimator is told the nominal position), and the model error is",
-        "correlated between channels as one machine's dynamics make it. Each channel is calibrated on the same channel",
-        "of a 0 um baseline at its own torque. The 1-position row is today's single-channel estimate of the same records.",
-        "Targets with 2 or more positions: >= 90 % within 25 % (1 um below 4 um), >= 90 % coverage, median half-width",
-        "<= 0.7 x the single-channel one.",
+        f"{n} cases per seed set on seed sets {', '.join(map(str, seeds))} (new: not looked at before this run; seed sets",
+        f"40 and 41 were the ones the estimator was studied on), {duration_s:g} s records at 25.6 kHz, the continuous",
+        "mismatch of `--mismatch` (every factor drawn per machine: torque, bearings, damping, friction, masses, viscosity,",
+        "SNR 10-30 dB) at one speed step of the curve (record speed x0.991-0.995 with its 1 % drift). One dynamic",
+        "solution per record gives every sensor's channel; each channel has its own transfer path and noise, each sensor",
+        f"is tilted by up to {MAX_TILT_DEG:g} degrees off its nominal direction (the estimator is told the nominal position),",
+        "and the model error is correlated between channels as one machine's dynamics make it. Each channel is",
+        "calibrated on the same channel of a 0 um baseline at its own torque. The 1-position row is today's",
+        "single-channel estimate of the same records. Targets with 2 or more positions: >= 90 % within 25 % (1 um",
+        "below 4 um), >= 90 % coverage, median half-width <= 0.7 x the single-channel one.",
         "",
-        "| seed set | positions | n | within 25 % or 1 um | 95 % interval covers | median half-width (um) | x single | no depth |",
-        "|---|---|---|---|---|---|---|---|", *rows,
+        "| seed set | positions | n | within 25 % or 1 um | 95 % interval covers | median half-width (um) | x single | "
+        "depth error RMS (um) | no depth |",
+        "|---|---|---|---|---|---|---|---|---|", *rows,
+        "",
+        f"What the positions share ({len(errors)} cases): each position's own estimate has a depth error RMS of "
+        + ", ".join(f"{p} {e:.2f} um" for p, e in zip(POSITIONS, rms))
+        + f"; the errors correlate {r[0, 1]:.2f} ({POSITIONS[0]}-{POSITIONS[1]}), {r[0, 2]:.2f} "
+        f"({POSITIONS[0]}-{POSITIONS[2]}), {r[1, 2]:.2f} ({POSITIONS[1]}-{POSITIONS[2]}). Estimates of equal accuracy "
+        f"correlated rho combine at best to sqrt((1 + rho) / 2) = {math.sqrt((1 + rho2) / 2):.2f} x one's standard "
+        f"deviation with two and sqrt((1 + 2 rho) / 3) = {math.sqrt((1 + 2 * rho3) / 3):.2f} x with three; the best "
+        f"weights for these very errors (chosen after the fact, out of any estimator's reach) give {best[0]:.2f} x "
+        f"and {best[1]:.2f} x.",
         "",
         "A spoiled channel of the worn record (seed set 43, 3 positions): left out of the joint estimate, and the joint",
         "depth inside the single-channel (driven_y) interval:",
         "",
         "| channel | n | left out | joint depth in the single-channel interval |", "|---|---|---|---|", *spoilt,
-        "", f"Run time {elapsed:.0f} s.",
+        "", f"Run time {elapsed:.0f} s wall, {cpu:.0f} s CPU.",
     ]
     body = "\n".join(lines)
     write_section("DSP: wear from every sensor (bench_closed_loop.py --mismatch --sensors)", body)

@@ -11,6 +11,7 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numpy.typing import NDArray
 
 from dsp.analysis import measure
 from dsp.recording import Channel, build_recording
@@ -34,10 +35,12 @@ _ACROSS = {"y": "z", "z": "y", "x": "y"}
 @dataclass(frozen=True)
 class SensorCase:
     """One record: the truth and per number of positions (1, 2, ...) the estimate (None: no
-    depth), its interval, the channels used and those left out."""
+    depth), its interval, the channels used and those left out; ``own_um`` each position's own
+    depth (None: none), from the fit of the most positions."""
 
     truth_um: float
     estimates: dict[int, tuple[float, tuple[float, float], tuple[str, ...], tuple[str, ...]] | None]
+    own_um: tuple[float | None, ...] = ()
 
     def within(self, n: int) -> bool:
         e = self.estimates[n]
@@ -141,7 +144,7 @@ def run_sensor_cases(n: int, cache_dir, *, seed: int, counts: tuple[int, ...] = 
         base = [_measure(bench, r) for r in bench.channels(m, 0.0, 1.0, d["baseline_torque"], 20_000 + i, sensors)]
         worn = [_measure(bench, r) for r in bench.channels(m, truth, d["speed"], d["record_torque"], 30_000 + i, sensors,
                                                            spoil)]
-        estimates = {}
+        estimates, own = {}, ()
         for count in counts:
             try:
                 j = bench.joint(base[:count], worn[:count], tuple(position_label(s) for s in SensorBench.positions[:count]))
@@ -150,13 +153,24 @@ def run_sensor_cases(n: int, cache_dir, *, seed: int, counts: tuple[int, ...] = 
                 continue
             e = j.estimate
             estimates[count] = None if e.poor_fit else (e.depth_um, e.ci95_um, j.channels, tuple(n for n, _ in j.left_out))
-        out.append(SensorCase(truth, estimates))
+            own = tuple(None if p is None else p.depth_um for _, p in j.per_channel)
+        out.append(SensorCase(truth, estimates, own))
     return out
 
 
 def sensor_summary(cases: list[SensorCase], count: int) -> dict[str, float]:
+    errors = [c.estimates[count][0] - c.truth_um for c in cases if c.estimates[count] is not None]
     return {"cases": len(cases),
+            "depth_error_rms_um": float(np.sqrt(np.mean(np.square(errors)))) if errors else float("nan"),
             "within_25pct_or_1um": float(np.mean([c.within(count) for c in cases])),
             "ci95_coverage": float(np.mean([c.covered(count) for c in cases])),
             "median_halfwidth_um": float(np.nanmedian([c.halfwidth_um(count) for c in cases])),
             "no_depth": float(np.mean([c.estimates[count] is None for c in cases]))}
+
+
+def own_error_correlation(cases: list[SensorCase]) -> NDArray[np.float64]:
+    """The correlation over cases of the positions' own depth errors (cases where every position
+    gives a depth): how much of a position's error every other position shares."""
+    errors = np.array([[d - c.truth_um for d in c.own_um] for c in cases
+                       if c.own_um and all(d is not None for d in c.own_um)])
+    return np.corrcoef(errors.T)
