@@ -19,13 +19,23 @@ def torque_depth_chi2(target: NDArray[np.float64], on_grid: NDArray[np.float64],
     given torque's prior entered it. ``on_grid`` (k, T, G) holds the curve's own torques; the
     residual at node m is (1 - w) r_lo + w r_hi of theirs, so its quadratic forms follow from theirs
     (no (M, k, G) array is built). The Gaussian ``columns`` (G, k) each (gains, model discrepancies)
-    are marginalised by the Woodbury identity: chi^2 - b^T (I + U^T V^-1 U)^-1 b."""
+    are marginalised by the Woodbury identity, chi^2 - b^T (I + U^T V^-1 U)^-1 b, in two steps:
+    the columns the same at every depth (gains, torque errors, shared model error) once into a
+    dense precision P = (V + U_c U_c^T)^-1, then those that vary with depth (the alternatives')
+    against P at each depth (the same chi^2, without a (G, J, J) inverse of every column)."""
     resid = (target[:, None] - on_grid).transpose(2, 0, 1)  # (G, T, k)
-    s_tt = resid @ (resid / var).transpose(0, 2, 1)  # (G, T, T)
+    constant = [c for c in columns if np.all(c == c[:1])]
+    varying = [c for c in columns if not np.all(c == c[:1])]
+    precision = np.diag(1 / var)
+    if constant:
+        u_c = np.stack([c[0] for c in constant], axis=1)  # (k, Jc)
+        u_over = u_c / var[:, None]
+        precision = precision - u_over @ np.linalg.solve(np.eye(u_c.shape[1]) + u_c.T @ u_over, u_over.T)
+    s_tt = resid @ precision @ resid.transpose(0, 2, 1)  # (G, T, T)
     chi2 = ((1 - w) ** 2 * s_tt[:, lo, lo] + 2 * w * (1 - w) * s_tt[:, lo, hi] + w**2 * s_tt[:, hi, hi]).T  # (M, G)
-    if columns:
-        u = np.stack(columns, axis=2)  # (G, k, J)
-        u_over = u / var[None, :, None]
+    if varying:
+        u = np.stack(varying, axis=2)  # (G, k, J)
+        u_over = precision[None] @ u
         b_t = resid @ u_over  # (G, T, J)
         b = b_t[:, lo] * (1 - w)[None, :, None] + b_t[:, hi] * w[None, :, None]  # (G, M, J)
         a_mat = np.eye(u.shape[2])[None] + u_over.transpose(0, 2, 1) @ u
