@@ -341,7 +341,7 @@ def sensors_table(n: int = 20, seeds: tuple[int, ...] = (44, 45), duration_s: fl
                       f"{len(cases)} | {out}/{len(cases)} | {inside}/{len(cases)} |")
     elapsed, cpu = time.perf_counter() - t0, time.process_time() - c0
     lines = [
-        "Command: `nice -n 10 .venv/bin/python benchmarks/bench_closed_loop.py --mismatch --sensors`",
+        "Command: `GEARWATCH_CACHE_DIR=<a cache dir> nice -n 10 .venv/bin/python benchmarks/bench_closed_loop.py --mismatch --sensors`",
         "",
         f"{n} cases per seed set on seed sets {', '.join(map(str, seeds))} (new: not looked at before this run; seed sets",
         f"40 and 41 were the ones the estimator was studied on), {duration_s:g} s records at 25.6 kHz, the continuous",
