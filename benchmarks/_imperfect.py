@@ -14,9 +14,10 @@ import numpy as np
 from dsp.recording import Channel, Recording, build_recording
 from service.analysis.twin_views import TwinContext, curve_states, dynamics_spec, resolve
 from twin.curves import CurveSettings
-from twin.dynamics import MeshExcitation, steady_response
+from twin.dynamics import MeshExcitation
 from twin.imperfections import (UNIT_GAP_M, WEAR_STEP, GearImperfections, place_cycles, cycle_sequences, one_cycle_response,
                                 pair_share, response_periods)
+from twin.shooting import steady_response
 from twin.stiffness import FlankWear, mesh_stiffness
 from twin.synthesis import SynthesisSpec, synthesize
 

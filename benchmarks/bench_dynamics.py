@@ -23,9 +23,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _results import write_section  # noqa: E402
 
 from twin.curves import CurveSettings, curve_grid, excitations, twin_curve, wear_states  # noqa: E402
-from twin.dynamics import default_dynamics_spec, steady_response, time_march  # noqa: E402
+from twin.dynamics import default_dynamics_spec  # noqa: E402
 from twin.geometry import mesh_geometry  # noqa: E402
+from twin.marching import time_march  # noqa: E402
 from twin.presets import preset  # noqa: E402
+from twin.shooting import steady_response  # noqa: E402
 
 HOURS = [0, 180, 360, 540, 720]
 CURVE_BUDGET_S, GRID_BUDGET_S = 5.0, 120.0

@@ -26,9 +26,11 @@ from _results import write_section  # noqa: E402
 from gearbox_generator import rig  # noqa: E402
 
 from twin.curves import CurveSettings, excitations, wear_states  # noqa: E402
-from twin.dynamics import default_dynamics_spec, steady_response, time_march  # noqa: E402
+from twin.dynamics import default_dynamics_spec  # noqa: E402
 from twin.errors import TwinError  # noqa: E402
 from twin.geometry import mesh_geometry  # noqa: E402
+from twin.marching import time_march  # noqa: E402
+from twin.shooting import steady_response  # noqa: E402
 from twin.spec import gearbox_from_dict  # noqa: E402
 
 DEPTHS_UM = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 12.0, 15.0, 20.0)

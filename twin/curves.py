@@ -2,7 +2,7 @@
 
 wear states (the wear model over operating hours at the reference condition, or a given maximum
 depth by scaling the reference wear map to it) -> worn stiffness and gap (:mod:`twin.stiffness`)
--> periodic steady response (:mod:`twin.dynamics`) -> sensor amplitudes of mesh harmonics 1..H.
+-> periodic steady response (:mod:`twin.shooting`) -> sensor amplitudes of mesh harmonics 1..H.
 
 Over a grid of operating points the wear states and the worn stiffness are computed once (the
 slice stiffness and gaps do not depend on speed or load); only the dynamics runs per grid point.
@@ -19,10 +19,11 @@ from dataclasses import asdict, dataclass, is_dataclass, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from twin.dynamics import DynamicsSpec, MeshExcitation, Sensor, WearCoupling, steady_responses
+from twin.dynamics import DynamicsSpec, MeshExcitation, Sensor, WearCoupling
 from twin.errors import SpecError
 from twin.geometry import MeshGeometry, normal_tip_thickness_m
 from twin.sensors import signal_at
+from twin.shooting import steady_responses
 from twin.spec import GearPair, Lubricant, OperatingPoint
 from twin.stiffness import FlankWear, MeshStiffness, StiffnessSettings, mesh_stiffness
 from twin.wear import WearSettings, simulate_wear
@@ -303,7 +304,7 @@ def twin_curves(
     more_sensors: Sequence[Sensor] = (),
 ) -> list[TwinCurve]:
     """The twin curves of ``states`` at each (dynamics spec, operating point) of ``points``: per wear
-    state one excitation, solved at every point together (:func:`twin.dynamics.steady_responses`:
+    state one excitation, solved at every point together (:func:`twin.shooting.steady_responses`:
     the linear periodic solution shared among the loads of a spec and speed, the time marching of
     the points that need it in one loop); ``more_sensors`` as :func:`twin_curve`'s."""
     settings = settings or CurveSettings()

@@ -32,12 +32,16 @@ mu F (u1 + u2)); see docs/model.md.
 
 Mesh damping c_m(t) = 2 xi sqrt(k_m(t) m_e) (Eq. 27), shared among slices in proportion to their
 stiffness, expressed along the normal; bearing damping c = 2 zeta sqrt(k m) per direction.
+
+This module is the model (its parameters, the mesh excitation, the equations of motion and their
+RK4 step, the response); the solvers are :mod:`twin.shooting` (the periodic orbit: linear
+shooting, Newton on the one-period map, marching to settle what is not period-1) and
+:mod:`twin.marching` (fixed-step time marching, the reference).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
 from dataclasses import dataclass, field, fields, replace
 from typing import ClassVar, Literal
 
@@ -45,7 +49,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from twin.contact import mesh_frequency_hz, transmitted_forces
-from twin.errors import SpecError, TwinError
+from twin.errors import SpecError
 from twin.geometry import MeshGeometry
 from twin.spec import GearPair, OperatingPoint
 from twin.stiffness import MeshStiffness, equivalent_mass, gear_body
@@ -54,7 +58,6 @@ COORDINATES: tuple[str, ...] = ("driver_y", "driver_z", "driver_x", "driven_y", 
 TRANSLATIONS: tuple[str, ...] = COORDINATES[:6]
 WearCoupling = Literal["paper", "full"]
 WEAR_COUPLINGS: tuple[str, ...] = ("paper", "full")
-SolverMethod = Literal["periodic", "time-marching"]
 #: Normal backlash of a spec made without a geometry, m (the AGMA 2002 minimum of a 74 mm, m 2 pair).
 DEFAULT_BACKLASH_M = 105e-6
 
@@ -320,7 +323,7 @@ def _sums(exc: MeshExcitation, k_path: NDArray[np.float64], backlash_m: float, r
     return out
 
 
-def _matrices(sys_: _System, sums: NDArray[np.float64], rows: NDArray[np.intp]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+def state_matrices(sys_: _System, sums: NDArray[np.float64], rows: NDArray[np.intp]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """State matrices A (n, 14, 14) and forcing b (n, 14) of the linear system at the given active sets."""
     n = sums.shape[1]
     cpk = sys_.damping_per_stiffness[rows]
@@ -401,8 +404,9 @@ class SteadyResponse:
         return np.sqrt((amps[0] ** 2 + amps[1] ** 2 + amps[2] ** 2) / 3)
 
 
-class _Model:
-    """The equations of motion of one excitation, shared by the solvers: the RK4 step of the
+class EquationsOfMotion:
+    """The equations of motion of one excitation (one spec, operating point and sensor), shared by
+    the solvers (:mod:`twin.shooting`, :mod:`twin.marching`): the RK4 step of the
     reference integrator, for one state (time marching) or for every step of a period at once
     (the shooting residual and its Jacobian). ``tables``: the excitation's per-slice tables, shared
     by the models of one excitation (they depend on it alone)."""
@@ -431,7 +435,7 @@ class _Model:
     def matrices_at(self, delta_n: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """A, b at all 2N+1 stage samples (the last wraps to the period start) for approaches delta_n."""
         rows = np.arange(self.samples + 1) % self.samples
-        return _matrices(self.sys, self.sums(rows, delta_n[rows]), rows)
+        return state_matrices(self.sys, self.sums(rows, delta_n[rows]), rows)
 
     def _parity_sums(self, parity: int, delta_n: NDArray[np.float64]) -> NDArray[np.float64]:
         """:func:`_sums` at every even (``parity`` 0) or odd (1) phase row, one approach per row, as
@@ -460,7 +464,7 @@ class _Model:
         """x' = A x + b at states ``y`` (steps, 14), y[n] at phase row 2n + ``parity``, and the A of
         each (its active set)."""
         rows = np.arange(parity, self.samples, 2)
-        a, b = _matrices(self.sys, self._parity_sums(parity, y[:, :7] @ self.sys.g), rows)
+        a, b = state_matrices(self.sys, self._parity_sums(parity, y[:, :7] @ self.sys.g), rows)
         return np.einsum("nij,nj->ni", a, y) + b, a
 
     def step_all(self, xs: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -480,7 +484,7 @@ class _Model:
         d4 = a4 @ (eye + h * d3)
         return xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), eye + h / 6 * (a1 + 2 * d2 + 2 * d3 + d4)
 
-    def _lookup(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def lookup(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Per phase row, the slices' gaps in increasing order and the cumulative active-set sums
         (rows, slices + 1, 8): the drive-side sums of an approach delta are the row's sums up to
         the count of gaps below delta (what :func:`_sums` computes, for one state at a time)."""
@@ -514,7 +518,7 @@ class _Model:
         rows = np.arange(0, self.samples, 2)
         delta_n = states[:, :7] @ self.sys.g
         sums = self.exc.full_contact_sums[:, rows] if full_contact else self.sums(rows, delta_n)
-        a, b = _matrices(self.sys, sums, rows)
+        a, b = state_matrices(self.sys, sums, rows)
         deriv = np.einsum("nij,nj->ni", a, states) + b
         q, v, acc = states[:, :7].T, states[:, 7:].T, deriv[:, 7:].T
         dvn = self.sys.g @ v
@@ -527,440 +531,6 @@ class _Model:
         lost, back = self.flags(states)
         return SteadyResponse(t, q, v, acc, force, sensor, self.sensor, self.f_mesh, solver, lost, periods, back,
                               periodic, floquet)
-
-
-
-def _stepper(models: list[_Model]):
-    """The RK4 step of time marching for ``models`` (one excitation and step, each its own spec and
-    load) at once: states (m, 14) -> next states at step ``i`` of the period. The active-set sums
-    come from the excitation's sorted gaps (:meth:`_Model._lookup`), one search per state."""
-    first = models[0]
-    gaps, cum = first._lookup()
-    h, samples, kp, g = first.h, first.samples, first.k_path, first.sys.g
-    if any(m.exc is not first.exc or m.h != h for m in models):
-        raise SpecError("models", len(models), "must share one excitation and one step to march together")
-    bl = np.array([m.backlash_m for m in models])
-    kbm = np.stack([m.sys.k_bearing / m.sys.mass for m in models])
-    cbm = np.stack([m.sys.c_bearing / m.sys.mass for m in models])
-    drive = np.stack([m.sys.drive for m in models])
-    forces = np.stack([np.stack([m.sys.b_normal, m.sys.mu * m.sys.b_friction, m.sys.mu * m.sys.b_moment_driver,
-                                 m.sys.mu * m.sys.b_moment_driven], axis=1) for m in models])  # (m, 7, 4)
-    cpk = np.stack([m.sys.damping_per_stiffness for m in models], axis=1)  # (rows, m)
-
-    def field(x: NDArray[np.float64], r: int) -> NDArray[np.float64]:
-        q, v = x[:, :7], x[:, 7:]
-        dn = q @ g
-        s = cum[r, np.searchsorted(gaps[r], dn)]  # (m, 8)
-        back = dn < -bl
-        ka = s[:, 0] + np.where(back, kp[r], 0.0)
-        ke = s[:, 1] - np.where(back, kp[r] * bl, 0.0)
-        w = dn + cpk[r] * (v @ g)
-        coeff = np.stack([ka * w - ke, s[:, 2] * w - s[:, 3], s[:, 4] * w - s[:, 5], s[:, 6] * w - s[:, 7]], axis=1)
-        acc = drive - kbm * q - cbm * v + np.einsum("mjk,mk->mj", forces, coeff)
-        return np.concatenate([v, acc], axis=1)
-
-    def step(x: NDArray[np.float64], i: int) -> NDArray[np.float64]:
-        r = 2 * i
-        k1 = field(x, r)
-        k2 = field(x + 0.5 * h * k1, r + 1)
-        k3 = field(x + 0.5 * h * k2, r + 1)
-        k4 = field(x + h * k3, (r + 2) % samples)
-        return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-
-    return step
-
-
-@dataclass(frozen=True, slots=True)
-class _LinearPeriod:
-    """The periodic orbits of the linear system with every slice of the path in contact on the drive
-    side (mesh-periodic coefficients) for one excitation, spec and speed, at any load.
-
-    The system matrix A(t) does not depend on the transmitted force F_bt; the forcing is the worn
-    gap's term plus F_bt / m_e on the transmission error. The RK4 step maps x_{n+1} = P_n x_n + q_n
-    are affine, so the orbit (the fixed point of their product, (I - Phi) x_0 = c) and the RK4 stage
-    states are the gap's orbit plus F_bt times the unit force's: one monodromy serves every torque.
-    ``stage_dn`` holds the normal approaches at the four RK4 stages of every step (4, steps, 2: gap,
-    unit force) and ``stage_gap`` the widest gap on each stage's phase row (4, steps)."""
-
-    orbits: NDArray[np.float64]  # (steps, 14, 2)
-    stage_dn: NDArray[np.float64]
-    stage_gap: NDArray[np.float64]
-    floquet: float
-
-    @classmethod
-    def of(cls, model: _Model) -> _LinearPeriod:
-        rows = np.arange(model.samples + 1) % model.samples
-        a, b = _matrices(model.sys, model.exc.full_contact_sums[:, rows], rows)
-        b_unit = np.zeros_like(b)
-        b_unit[:, 13] = 1.0 / model.sys.mass[6]
-        forcing = np.stack([b - model.force_bt_n * b_unit, b_unit], axis=-1)  # (rows, 14, 2)
-        h = model.h
-        p, q = _rk4_maps(a, forcing, h)
-        phi, acc = _compose(p, q)
-        try:
-            x0 = np.linalg.solve(np.eye(14) - phi, acc)
-        except np.linalg.LinAlgError:
-            raise TwinError("periodic solver: the one-period map is singular (an undamped resonance?)") from None
-        xs = _orbit(p, q, x0)
-        a0, ah = a[0:-1:2], a[1::2]
-        b0, bh = forcing[0:-1:2], forcing[1::2]
-        k1 = a0 @ xs + b0
-        k2 = ah @ (xs + 0.5 * h * k1) + bh
-        k3 = ah @ (xs + 0.5 * h * k2) + bh
-        stages = np.stack([xs, xs + 0.5 * h * k1, xs + 0.5 * h * k2, xs + h * k3])  # (4, steps, 14, 2)
-        dn = np.einsum("j,snjm->snm", model.sys.g, stages[:, :, :7])
-        widest = model.exc.widest_gap_n
-        stage_rows = np.stack([rows[0:-1:2], rows[1::2], rows[1::2], rows[2::2]])
-        return cls(xs, dn, widest[stage_rows], float(np.max(np.abs(np.linalg.eigvals(phi)))))
-
-    def orbit(self, force_bt_n: float) -> NDArray[np.float64]:
-        """The step states (steps, 14) of the linear orbit at transmitted force ``force_bt_n``."""
-        return self.orbits[..., 0] + force_bt_n * self.orbits[..., 1]
-
-    def exact(self, force_bt_n: float) -> bool:
-        """Whether every RK4 stage of that orbit keeps every slice in contact on the drive side: the
-        nonlinear one-period map then is the linear one there, and the orbit is its fixed point."""
-        dn = self.stage_dn[..., 0] + force_bt_n * self.stage_dn[..., 1]
-        return bool(np.all(dn > self.stage_gap))
-
-
-def _rk4_maps(a: NDArray[np.float64], b: NDArray[np.float64], h: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """Affine one-step maps x_{n+1} = P_n x_n + q_n of classical RK4 for x' = A(t) x + b(t).
-
-    ``a``/``b`` hold the 2N+1 stage samples (t_n, t_n + h/2, t_{n+1}) of N steps, even rows at steps;
-    ``b`` (rows, 14, m) holds m forcings at once; q has shape (N, 14, m).
-    """
-    a0, ah, a1 = a[0:-1:2], a[1::2], a[2::2]
-    b0, bh, b1 = b[0:-1:2], b[1::2], b[2::2]
-    eye = np.eye(a.shape[-1])
-    k1, c1 = a0, b0
-    k2, c2 = ah @ (eye + 0.5 * h * k1), ah @ (0.5 * h * c1) + bh
-    k3, c3 = ah @ (eye + 0.5 * h * k2), ah @ (0.5 * h * c2) + bh
-    k4, c4 = a1 @ (eye + h * k3), a1 @ (h * c3) + b1
-    return eye + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), h / 6 * (c1 + 2 * c2 + 2 * c3 + c4)
-
-
-def _compose(p: NDArray[np.float64], q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The one-period map x_N = Phi x_0 + c of the step maps x_{n+1} = P_n x_n + q_n."""
-    phi, acc = np.eye(p.shape[-1]), np.zeros(q.shape[1:])
-    for pn, qn in zip(p, q):
-        phi = pn @ phi
-        acc = pn @ acc + qn
-    return phi, acc
-
-
-def _orbit(p: NDArray[np.float64], q: NDArray[np.float64], x0: NDArray[np.float64]) -> NDArray[np.float64]:
-    """States x_0..x_{N-1} of x_{n+1} = P_n x_n + q_n from x_0."""
-    xs = np.empty((p.shape[0], *x0.shape))
-    x = x0
-    for n in range(p.shape[0]):
-        xs[n] = x
-        x = p[n] @ x + q[n]
-    return xs
-
-
-@dataclass(frozen=True, slots=True)
-class _Shooting:
-    """Result of Newton's method on the periodic orbit: the step states, whether it converged,
-    the iterations and the largest Floquet multiplier |mu| of the monodromy at the last iterate."""
-
-    states: NDArray[np.float64]
-    converged: bool
-    iterations: int
-    floquet: float
-
-
-#: Newton gives up when its merit has not fallen 4x over this many iterations.
-STALL_ITERATIONS = 3
-
-
-def _newton(model: _Model, xs: NDArray[np.float64], max_iterations: int, tolerance: float) -> _Shooting:
-    """Damped Newton on the periodic orbit of the RK4 map (shooting with every step a node).
-
-    Unknowns: the step states x_0..x_{N-1}; residuals R_n = Phi_n(x_n) - x_{n+1} (x_N = x_0), Phi_n
-    the RK4 step of time marching. The Newton correction solves dx_{n+1} = J_n dx_n + R_n around the
-    period: with the monodromy M = J_{N-1} ... J_0 and s the propagated residual,
-    (I - M) dx_0 = s, then dx_n forward. Steps are halved until the scaled residual
-    falls (at most twice; the best of the three is taken); ``tolerance`` is on max |R_n| / (the
-    largest |x| per state component).
-    """
-    scale = np.max(np.abs(xs), axis=0) + 1e-300
-    nxt, jac = model.step_all(xs)
-    res = nxt - np.roll(xs, -1, axis=0)
-    merit = float(np.sum((res / scale) ** 2))
-    history = [merit]
-    eye = np.eye(14)
-    for iteration in range(max_iterations + 1):
-        mono, s = _compose(jac, res)
-        if np.max(np.abs(res) / scale) < tolerance:
-            return _Shooting(xs, True, iteration, float(np.max(np.abs(np.linalg.eigvals(mono)))))
-        if iteration == max_iterations:
-            break
-        try:
-            dx0 = np.linalg.solve(eye - mono, s)
-        except np.linalg.LinAlgError:
-            break
-        dx = _orbit(jac, res, dx0)
-        best = None
-        for lam in (1.0, 0.5, 0.25):
-            trial = xs + lam * dx
-            t_next, t_jac = model.step_all(trial)
-            t_res = t_next - np.roll(trial, -1, axis=0)
-            t_merit = float(np.sum((t_res / scale) ** 2))
-            if best is None or t_merit < best[0]:
-                best = (t_merit, trial, t_jac, t_res)
-            if t_merit < merit:
-                break
-        merit, xs, jac, res = best
-        history.append(merit)
-        if len(history) > STALL_ITERATIONS and merit > 0.25 * history[-1 - STALL_ITERATIONS]:
-            break  # no progress: the orbit (if any) is not near; marching is cheaper than more steps
-    mono, _ = _compose(jac, res)
-    return _Shooting(xs, False, max_iterations, float(np.max(np.abs(np.linalg.eigvals(mono)))))
-
-
-def steady_response(
-    exc: MeshExcitation,
-    spec: DynamicsSpec,
-    geom: MeshGeometry,
-    pair: GearPair,
-    op: OperatingPoint,
-    sensor: Sensor | None = None,
-    *,
-    max_iterations: int = 8,
-    tolerance: float = 1e-9,
-    periods: int = 1,
-    settle_periods: int = 24,
-    average_periods: int = 12,
-    initial: NDArray[np.float64] | None = None,
-) -> SteadyResponse:
-    """Steady response by shooting with Newton on the RK4 one-period map, time marching when the
-    response is not a stable period-1 orbit.
-
-    1. The linear periodic solution (every slice in contact: each RK4 step is an affine map
-       x -> P_n x + q_n, the fixed point of their product solved directly) is the initial guess.
-    2. Damped Newton on the nonlinear one-period map (:func:`_newton`, at most ``max_iterations``):
-       the piecewise-linear mesh force with contact loss and back-side contact across the
-       backlash. Where no slice changes state, step 1 is already the answer (0 iterations).
-    3. Converged with every Floquet multiplier inside the unit circle: the stable period-1 orbit,
-       ``periodic`` True. Otherwise time marching from the initial guess, at most
-       ``settle_periods`` mesh periods, Newton restarted from the marched period after
-       :data:`NEWTON_RESTARTS` periods (marching brings it into the orbit's basin). A response
-       that repeats after k <= 8 periods is averaged over its k periods (k = 1: period-1 after
-       all), one that does not is averaged over the last ``average_periods``; ``periodic`` False
-       unless k = 1.
-
-    The step is T_m / (samples / 2), the excitation's phase samples being the RK4 half steps;
-    ``periods`` > 1: the excitation spans that many mesh periods (the step is scaled to match) and a
-    response that is not periodic in it is an error. ``initial``: the step states (steps, 14) of a
-    nearby response (:attr:`SteadyResponse.states`, e.g. the previous wear state's): where the
-    linear solution is not the answer, Newton starts from it, and marching too.
-    """
-    if isinstance(periods, bool) or not isinstance(periods, int) or periods < 1:
-        raise SpecError("periods", periods, "must be an integer >= 1")
-    for name, value in (("max_iterations", max_iterations), ("settle_periods", settle_periods),
-                        ("average_periods", average_periods)):
-        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-            raise SpecError(name, value, "must be an integer >= 1")
-    model = _Model(spec, geom, pair, op, exc, sensor or Sensor(), periods)
-    done, x0, why = _shoot(model, _LinearPeriod.of(model), initial, max_iterations, tolerance)
-    if done is not None:
-        return done
-    if periods > 1:
-        raise TwinError(f"periodic solver: no stable periodic response over {periods} mesh periods ({why})")
-    return _settle([model], [x0], settle_periods, average_periods, [why], max_iterations, tolerance)[0]
-
-
-def steady_responses(
-    exc: MeshExcitation,
-    geom: MeshGeometry,
-    pair: GearPair,
-    points: Sequence[tuple[DynamicsSpec, OperatingPoint]],
-    sensor: Sensor | None = None,
-    *,
-    initial: Sequence[NDArray[np.float64] | None] | None = None,
-) -> list[SteadyResponse]:
-    """:func:`steady_response` (default settings) of one excitation at each (spec, operating point) of
-    ``points`` (``initial``: one guess or None per point). The points of one spec and speed share
-    the linear periodic solution (:class:`_LinearPeriod`: the load only scales its forcing), and
-    those that need time marching march together, one RK4 loop for all of them."""
-    guesses = list(initial) if initial is not None else [None] * len(points)
-    if len(guesses) != len(points):
-        raise SpecError("initial", len(guesses), f"must give one guess (or None) per point ({len(points)})")
-    tables: dict = {}
-    models = [_Model(spec, geom, pair, op, exc, sensor or Sensor(), tables=tables) for spec, op in points]
-    linear: dict[tuple[DynamicsSpec, float], _LinearPeriod] = {}
-    out: list[SteadyResponse | None] = [None] * len(points)
-    pending: dict[float, list[tuple[int, NDArray[np.float64], str]]] = {}
-    for i, ((spec, op), model, guess) in enumerate(zip(points, models, guesses)):
-        key = (spec, op.speed_rad_s)
-        if key not in linear:
-            linear[key] = _LinearPeriod.of(model)
-        out[i], x0, why = _shoot(model, linear[key], guess, 8, 1e-9)
-        if out[i] is None:
-            pending.setdefault(model.h, []).append((i, x0, why))
-    for group in pending.values():
-        settled = _settle([models[i] for i, _, _ in group], [x0 for _, x0, _ in group], 24, 12,
-                          [why for _, _, why in group], 8, 1e-9)
-        for (i, _, _), r in zip(group, settled):
-            out[i] = r
-    return out  # type: ignore[return-value]
-
-
-def _shoot(model: _Model, lin: _LinearPeriod, initial: NDArray[np.float64] | None, max_iterations: int,
-           tolerance: float) -> tuple[SteadyResponse | None, NDArray[np.float64], str]:
-    """Steps 1-3 of :func:`steady_response` from the model's linear periodic solution ``lin``: the
-    stable period-1 response, or None with the state time marching starts from and why."""
-    start, origin = lin.orbit(model.force_bt_n), "the linear solution"
-    if lin.exact(model.force_bt_n):  # no slice changes state: the linear orbit is the answer (0 iterations)
-        shot = _Shooting(start, True, 0, lin.floquet)
-    else:
-        if initial is not None:
-            guess = np.asarray(initial, dtype=float)
-            if guess.shape != start.shape or not np.all(np.isfinite(guess)):
-                raise SpecError("initial", guess.shape, f"must be finite step states of shape {start.shape}")
-            start, origin = guess, "the nearby response"
-        shot = _newton(model, start, max_iterations, tolerance)
-    if shot.converged and shot.floquet < 1.0:
-        if shot.iterations == 0:
-            return (model.response(shot.states, "periodic (linear shooting)", 1, floquet=shot.floquet,
-                                   full_contact=lin.exact(model.force_bt_n)), start[0], "")
-        return (model.response(shot.states, f"periodic (Newton shooting, {shot.iterations} iterations)", 1,
-                               floquet=shot.floquet), start[0], "")
-    why = (f"Newton from {origin}: Floquet multiplier {shot.floquet:.3g} > 1" if shot.converged
-           else f"Newton from {origin} did not converge")
-    return None, start[0], why
-
-
-#: Mesh periods of time marching after which Newton is restarted from the marched period.
-NEWTON_RESTARTS = (4, 12)
-#: Newton iterations of a restart: near a period-1 orbit the piecewise-linear map converges in a few.
-RESTART_ITERATIONS = 4
-
-
-def _settle(models: list[_Model], x0s: list[NDArray[np.float64]], settle_periods: int, average_periods: int,
-            whys: list[str], max_iterations: int, tolerance: float) -> list[SteadyResponse]:
-    """Time marching of each model from its ``x0`` for at most ``settle_periods`` mesh periods (see
-    steady_response), the models marched together (one excitation and step): a model's answer is
-    taken at the period it settles or its Newton restart converges; the others march on."""
-    march = _march(models, np.stack(x0s))
-    history: list[list[NDArray[np.float64]]] = [[] for _ in models]
-    out: list[SteadyResponse | None] = [None] * len(models)
-    for period in range(1, settle_periods + 1):
-        batch = next(march)
-        for j, (model, why) in enumerate(zip(models, whys)):
-            if out[j] is not None:
-                continue
-            xs = batch[j]
-            hist = history[j]
-            hist.append(xs)
-            scale = np.max(np.abs(xs), axis=0) + 1e-300
-            for k in range(1, min(8, period - 1) + 1):
-                if np.max(np.abs(hist[-1][0] - hist[-1 - k][0]) / scale) < 1e-7:
-                    cycle = hist[-1 - k:-1]
-                    out[j] = (model.response(cycle[0], f"time marching (period-1 after {period} periods; {why})", period)
-                              if k == 1 else
-                              _average(model, cycle, f"time marching (period-{k} after {period} periods; {why})"))
-                    break
-            if out[j] is None and period in NEWTON_RESTARTS:
-                shot = _newton(model, xs, min(max_iterations, RESTART_ITERATIONS), tolerance)
-                if shot.converged and shot.floquet < 1.0:
-                    out[j] = model.response(shot.states, f"periodic (Newton shooting after {period} marched periods; "
-                                            f"{why})", period, floquet=shot.floquet)
-        if all(r is not None for r in out):
-            break
-    for j, (model, why) in enumerate(zip(models, whys)):
-        if out[j] is None:
-            count = min(average_periods, len(history[j]))
-            out[j] = _average(model, history[j][-count:], f"time marching (not periodic within {settle_periods} "
-                              f"periods, averaged over the last {count}; {why})")
-    return out  # type: ignore[return-value]
-
-
-def _average(model: _Model, cycle: list[NDArray[np.float64]], solver: str) -> SteadyResponse:
-    """The mesh-synchronous average of the responses of consecutive periods, ``periodic`` False."""
-    parts = [model.response(xs, solver, len(cycle), periodic=False) for xs in cycle]
-    mean = lambda name: np.mean([getattr(p, name) for p in parts], axis=0)  # noqa: E731
-    first = parts[0]
-    return replace(first, displacement_m=mean("displacement_m"), velocity_m_s=mean("velocity_m_s"),
-                   acceleration_m_s2=mean("acceleration_m_s2"), mesh_force_n=mean("mesh_force_n"),
-                   sensor_m_s2=mean("sensor_m_s2"), contact_loss=any(p.contact_loss for p in parts),
-                   back_contact=any(p.back_contact for p in parts))
-
-
-def _march(models: list[_Model], x: NDArray[np.float64]):
-    """Fixed-step RK4 of the models together from states ``x`` (m, 14), one mesh period per
-    iteration: yields the states at the period's steps (m, steps, 14)."""
-    step, n = _stepper(models), models[0].steps
-    while True:
-        xs = np.empty((x.shape[0], n, 14))
-        for i in range(n):
-            xs[:, i] = x
-            x = step(x, i)
-        yield xs
-
-
-@dataclass(frozen=True, slots=True)
-class TransientResponse:
-    """States (steps, 14) of a fixed-length RK4 run: positions in :data:`COORDINATES` order, then
-    velocities; ``time_s`` from the start."""
-
-    time_s: NDArray[np.float64]
-    states: NDArray[np.float64]
-
-
-def transient(exc: MeshExcitation, spec: DynamicsSpec, geom: MeshGeometry, pair: GearPair, op: OperatingPoint,
-              *, periods: int, initial: NDArray[np.float64] | None = None) -> TransientResponse:
-    """``periods`` mesh periods of RK4 from ``initial`` (default: rest), e.g. to watch transients die out."""
-    if isinstance(periods, bool) or not isinstance(periods, int) or not 1 <= periods <= 100_000:
-        raise SpecError("periods", periods, "must be an integer in [1, 100000]")
-    model = _Model(spec, geom, pair, op, exc, Sensor())
-    march = _march([model], (np.zeros(14) if initial is None else np.asarray(initial, dtype=float))[None].copy())
-    states = np.concatenate([next(march)[0] for _ in range(periods)])
-    return TransientResponse(np.arange(states.shape[0]) * model.h, states)
-
-
-def time_march(
-    exc: MeshExcitation,
-    spec: DynamicsSpec,
-    geom: MeshGeometry,
-    pair: GearPair,
-    op: OperatingPoint,
-    sensor: Sensor | None = None,
-    *,
-    initial: NDArray[np.float64] | None = None,
-    tolerance: float = 1e-3,
-    harmonics: int = 4,
-    min_periods: int = 3,
-    max_periods: int = 2000,
-) -> SteadyResponse:
-    """Reference solver: fixed-step RK4 (step T_m / (samples / 2)) from ``initial`` (default: rest)
-    until the sensor's harmonic amplitudes 1..``harmonics`` change by less than ``tolerance``
-    (relative) from one mesh period to the next; returns the last period (``periodic`` True: it
-    settled to a period-1 response within the tolerance)."""
-    model = _Model(spec, geom, pair, op, exc, sensor or Sensor())
-    march = _march([model], (np.zeros(14) if initial is None else np.asarray(initial, dtype=float))[None].copy())
-    previous = None
-    for period in range(1, max_periods + 1):
-        resp = model.response(next(march)[0], "time marching (RK4)", period)
-        amps = resp.harmonics(count=harmonics)
-        if previous is not None and period >= min_periods:
-            if np.max(np.abs(amps - previous) / np.maximum(np.abs(amps), 1e-300)) < tolerance:
-                return resp
-        previous = amps
-    raise TwinError(f"time marching did not settle within {max_periods} mesh periods (tolerance {tolerance})")
-
-
-def solve_response(exc: MeshExcitation, spec: DynamicsSpec, geom: MeshGeometry, pair: GearPair,
-                   op: OperatingPoint, sensor: Sensor | None = None, *,
-                   method: SolverMethod = "periodic") -> SteadyResponse:
-    """The steady response by either solver: ``periodic`` (:func:`steady_response`, what the service
-    uses) or ``time-marching`` (:func:`time_march` from rest, the reference)."""
-    if method == "periodic":
-        return steady_response(exc, spec, geom, pair, op, sensor)
-    if method == "time-marching":
-        return time_march(exc, spec, geom, pair, op, sensor)
-    raise SpecError("method", method, "must be 'periodic' or 'time-marching'")
 
 
 def natural_frequencies_hz(spec: DynamicsSpec, geom: MeshGeometry, mesh_stiffness_n_per_m: float) -> NDArray[np.float64]:

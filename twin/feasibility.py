@@ -21,7 +21,7 @@ built, each naming the parameter to change and the bound it breaks.
   film carries the load (full EHL), the asperity load share of the wear law (physics-reference
   3.2-3.4) is nil and the wear model has no flank shape to scale the curve's depths from; the
   range's corners are reported.
-* Dynamics (:mod:`twin.dynamics`): the healthy mesh's steady response solved at the operating
+* Dynamics (:mod:`twin.dynamics`, :mod:`twin.shooting`): the healthy mesh's steady response solved at the operating
   range's four corners (lowest and highest speed x lowest and highest torque) with the twin's own
   solver; a corner that does not solve (the active set and the marching do not settle) or gives a
   non-finite amplitude is refused. This module has no clock: the caller bounds the solves' time.
@@ -36,10 +36,11 @@ from typing import Literal
 import numpy as np
 
 from twin.curves import CurveSettings, WearState, excitations
-from twin.dynamics import default_dynamics_spec, solve_response
+from twin.dynamics import default_dynamics_spec
 from twin.errors import GeometryError, TwinError
 from twin.geometry import MeshGeometry, mesh_geometry, transverse_pressure_angle, undercut_free_min_shift
 from twin.lubrication import FULL_LAMBDA, lubrication_along_path
+from twin.shooting import solve_response
 from twin.spec import GearPair, Lubricant, OperatingPoint
 
 Level = Literal["ok", "warn", "refuse"]
@@ -197,7 +198,7 @@ def lubrication_check(geom: MeshGeometry, pair: GearPair, lubricant: Lubricant, 
 
 def corner_dynamics(pair: GearPair, reference_op: OperatingPoint, corners: tuple[OperatingPoint, ...],
                     where: str = "stage") -> tuple[tuple[Check, ...], tuple[CornerSolve, ...]]:
-    """The healthy mesh's steady response (:func:`~twin.dynamics.solve_response`) at each corner:
+    """The healthy mesh's steady response (:func:`~twin.shooting.solve_response`) at each corner:
     a check per corner (refused when the solve fails or an amplitude is not finite) and the solves."""
     geom = mesh_geometry(pair)
     exc = excitations(geom, pair, reference_op, [WearState(0.0, None)], CurveSettings(harmonics=CORNER_HARMONICS))[0]

@@ -6,7 +6,7 @@ it periodic in the revolution of the imperfect gear (``z`` mesh periods) or, wit
 imperfect, in the hunting period of the pair (``z1 z2 / gcd`` mesh periods: 767 for 59/13). The
 response over that span is built from the healthy periodic response by superposition, which is
 exact to first order in the perturbations because in contact the equations of motion are linear
-with mesh-periodic coefficients (:func:`twin.dynamics.steady_response`):
+with mesh-periodic coefficients (:func:`twin.shooting.steady_response`):
 
 * a **damaged tooth** (``stiffness_loss_pct`` of its stiffness over its whole mesh cycle, i.e. its
   engagement of about three mesh periods for the paper's helical pair): the mesh stiffness loses
@@ -36,9 +36,10 @@ from typing import Literal
 import numpy as np
 from numpy.typing import NDArray
 
-from twin.dynamics import DynamicsSpec, MeshExcitation, Sensor, steady_response
+from twin.dynamics import DynamicsSpec, MeshExcitation, Sensor
 from twin.errors import SpecError
 from twin.geometry import MeshGeometry
+from twin.shooting import steady_response
 from twin.spec import GearPair, OperatingPoint
 from twin.stiffness import MeshStiffness
 

@@ -20,9 +20,10 @@ from twin.presets import preset
 from twin.spec import Convention, Gearbox, GearPair, GearTrain, OperatingPoint
 from twin.synthesis import SynthesisSpec, SyntheticRecord, synthesize
 from twin.curves import CurveSettings, TwinCurve, WearState, twin_curve, wear_states
-from twin.dynamics import DynamicsSpec, MeshExcitation, Sensor, default_dynamics_spec, steady_response
+from twin.dynamics import DynamicsSpec, MeshExcitation, Sensor, default_dynamics_spec
 from twin.kinematics import train_markers
 from twin.sensors import signal_at
+from twin.shooting import steady_response
 from twin.imperfections import WEAR_STEP, GearImperfections, imperfect_period
 from twin.stiffness import FlankWear, MeshStiffness, StiffnessSettings, equivalent_mass, gear_body, mesh_damping, mesh_stiffness
 from twin.wear import WearResult, WearSettings, simulate_wear

@@ -6,10 +6,11 @@ import numpy as np
 import pytest
 
 from twin.curves import CurveSettings, curve_grid, fingerprint, horizon_settings, twin_curve, wear_states
-from twin.dynamics import MeshExcitation, default_dynamics_spec, steady_response
+from twin.dynamics import MeshExcitation, default_dynamics_spec
 from twin.errors import SpecError
 from twin.geometry import mesh_geometry
 from twin.presets import preset
+from twin.shooting import steady_response
 from twin.spec import Gear, GearPair, Lubricant, OperatingPoint
 from twin.stiffness import StiffnessSettings, mesh_stiffness
 from twin.synthesis import SynthesisSpec, synthesize

@@ -16,14 +16,12 @@ from twin.dynamics import (
     Sensor,
     default_dynamics_spec,
     natural_frequencies_hz,
-    solve_response,
-    steady_response,
-    time_march,
-    transient,
 )
 from twin.errors import SpecError
 from twin.geometry import mesh_geometry
+from twin.marching import time_march, transient
 from twin.presets import preset
+from twin.shooting import solve_response, steady_response
 from twin.spec import Gear, GearPair, OperatingPoint
 from twin.stiffness import FlankWear, StiffnessSettings, equivalent_mass, mesh_stiffness
 from twin.wear import simulate_wear

@@ -10,10 +10,11 @@ import numpy as np
 import pytest
 
 from twin.curves import CurveSettings, twin_curve, wear_states
-from twin.dynamics import (MeshExcitation, default_backlash_m, default_dynamics_spec, steady_response,
-                           steady_responses, time_march)
+from twin.dynamics import MeshExcitation, default_backlash_m, default_dynamics_spec
 from twin.geometry import mesh_geometry
+from twin.marching import time_march
 from twin.presets import preset
+from twin.shooting import steady_response, steady_responses
 from twin.spec import Gear, GearPair, Lubricant, OperatingPoint
 from twin.stiffness import FlankWear, StiffnessSettings, mesh_stiffness
 from twin.wear import simulate_wear

@@ -1,0 +1,352 @@
+"""The steady (mesh-periodic) response of the 8-DOF model (:mod:`twin.dynamics`) by shooting on
+the RK4 one-period map: the linear periodic solution with every slice in contact, damped Newton on
+the nonlinear map where slices open or the backlash closes, and time marching
+(:mod:`twin.marching`) with Newton restarts where the response is not a stable period-1 orbit.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+from twin.dynamics import DynamicsSpec, EquationsOfMotion, MeshExcitation, Sensor, SteadyResponse, state_matrices
+from twin.errors import SpecError, TwinError
+from twin.geometry import MeshGeometry
+from twin.marching import march_periods, time_march
+from twin.spec import GearPair, OperatingPoint
+
+SolverMethod = Literal["periodic", "time-marching"]
+
+
+@dataclass(frozen=True, slots=True)
+class _LinearPeriod:
+    """The periodic orbits of the linear system with every slice of the path in contact on the drive
+    side (mesh-periodic coefficients) for one excitation, spec and speed, at any load.
+
+    The system matrix A(t) does not depend on the transmitted force F_bt; the forcing is the worn
+    gap's term plus F_bt / m_e on the transmission error. The RK4 step maps x_{n+1} = P_n x_n + q_n
+    are affine, so the orbit (the fixed point of their product, (I - Phi) x_0 = c) and the RK4 stage
+    states are the gap's orbit plus F_bt times the unit force's: one monodromy serves every torque.
+    ``stage_dn`` holds the normal approaches at the four RK4 stages of every step (4, steps, 2: gap,
+    unit force) and ``stage_gap`` the widest gap on each stage's phase row (4, steps)."""
+
+    orbits: NDArray[np.float64]  # (steps, 14, 2)
+    stage_dn: NDArray[np.float64]
+    stage_gap: NDArray[np.float64]
+    floquet: float
+
+    @classmethod
+    def of(cls, model: EquationsOfMotion) -> _LinearPeriod:
+        rows = np.arange(model.samples + 1) % model.samples
+        a, b = state_matrices(model.sys, model.exc.full_contact_sums[:, rows], rows)
+        b_unit = np.zeros_like(b)
+        b_unit[:, 13] = 1.0 / model.sys.mass[6]
+        forcing = np.stack([b - model.force_bt_n * b_unit, b_unit], axis=-1)  # (rows, 14, 2)
+        h = model.h
+        p, q = _rk4_maps(a, forcing, h)
+        phi, acc = _compose(p, q)
+        try:
+            x0 = np.linalg.solve(np.eye(14) - phi, acc)
+        except np.linalg.LinAlgError:
+            raise TwinError("periodic solver: the one-period map is singular (an undamped resonance?)") from None
+        xs = _orbit(p, q, x0)
+        a0, ah = a[0:-1:2], a[1::2]
+        b0, bh = forcing[0:-1:2], forcing[1::2]
+        k1 = a0 @ xs + b0
+        k2 = ah @ (xs + 0.5 * h * k1) + bh
+        k3 = ah @ (xs + 0.5 * h * k2) + bh
+        stages = np.stack([xs, xs + 0.5 * h * k1, xs + 0.5 * h * k2, xs + h * k3])  # (4, steps, 14, 2)
+        dn = np.einsum("j,snjm->snm", model.sys.g, stages[:, :, :7])
+        widest = model.exc.widest_gap_n
+        stage_rows = np.stack([rows[0:-1:2], rows[1::2], rows[1::2], rows[2::2]])
+        return cls(xs, dn, widest[stage_rows], float(np.max(np.abs(np.linalg.eigvals(phi)))))
+
+    def orbit(self, force_bt_n: float) -> NDArray[np.float64]:
+        """The step states (steps, 14) of the linear orbit at transmitted force ``force_bt_n``."""
+        return self.orbits[..., 0] + force_bt_n * self.orbits[..., 1]
+
+    def exact(self, force_bt_n: float) -> bool:
+        """Whether every RK4 stage of that orbit keeps every slice in contact on the drive side: the
+        nonlinear one-period map then is the linear one there, and the orbit is its fixed point."""
+        dn = self.stage_dn[..., 0] + force_bt_n * self.stage_dn[..., 1]
+        return bool(np.all(dn > self.stage_gap))
+
+
+def _rk4_maps(a: NDArray[np.float64], b: NDArray[np.float64], h: float) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Affine one-step maps x_{n+1} = P_n x_n + q_n of classical RK4 for x' = A(t) x + b(t).
+
+    ``a``/``b`` hold the 2N+1 stage samples (t_n, t_n + h/2, t_{n+1}) of N steps, even rows at steps;
+    ``b`` (rows, 14, m) holds m forcings at once; q has shape (N, 14, m).
+    """
+    a0, ah, a1 = a[0:-1:2], a[1::2], a[2::2]
+    b0, bh, b1 = b[0:-1:2], b[1::2], b[2::2]
+    eye = np.eye(a.shape[-1])
+    k1, c1 = a0, b0
+    k2, c2 = ah @ (eye + 0.5 * h * k1), ah @ (0.5 * h * c1) + bh
+    k3, c3 = ah @ (eye + 0.5 * h * k2), ah @ (0.5 * h * c2) + bh
+    k4, c4 = a1 @ (eye + h * k3), a1 @ (h * c3) + b1
+    return eye + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), h / 6 * (c1 + 2 * c2 + 2 * c3 + c4)
+
+
+def _compose(p: NDArray[np.float64], q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """The one-period map x_N = Phi x_0 + c of the step maps x_{n+1} = P_n x_n + q_n."""
+    phi, acc = np.eye(p.shape[-1]), np.zeros(q.shape[1:])
+    for pn, qn in zip(p, q):
+        phi = pn @ phi
+        acc = pn @ acc + qn
+    return phi, acc
+
+
+def _orbit(p: NDArray[np.float64], q: NDArray[np.float64], x0: NDArray[np.float64]) -> NDArray[np.float64]:
+    """States x_0..x_{N-1} of x_{n+1} = P_n x_n + q_n from x_0."""
+    xs = np.empty((p.shape[0], *x0.shape))
+    x = x0
+    for n in range(p.shape[0]):
+        xs[n] = x
+        x = p[n] @ x + q[n]
+    return xs
+
+
+@dataclass(frozen=True, slots=True)
+class _Shooting:
+    """Result of Newton's method on the periodic orbit: the step states, whether it converged,
+    the iterations and the largest Floquet multiplier |mu| of the monodromy at the last iterate."""
+
+    states: NDArray[np.float64]
+    converged: bool
+    iterations: int
+    floquet: float
+
+
+#: Newton gives up when its merit has not fallen 4x over this many iterations.
+STALL_ITERATIONS = 3
+
+
+def _newton(model: EquationsOfMotion, xs: NDArray[np.float64], max_iterations: int, tolerance: float) -> _Shooting:
+    """Damped Newton on the periodic orbit of the RK4 map (shooting with every step a node).
+
+    Unknowns: the step states x_0..x_{N-1}; residuals R_n = Phi_n(x_n) - x_{n+1} (x_N = x_0), Phi_n
+    the RK4 step of time marching. The Newton correction solves dx_{n+1} = J_n dx_n + R_n around the
+    period: with the monodromy M = J_{N-1} ... J_0 and s the propagated residual,
+    (I - M) dx_0 = s, then dx_n forward. Steps are halved until the scaled residual
+    falls (at most twice; the best of the three is taken); ``tolerance`` is on max |R_n| / (the
+    largest |x| per state component).
+    """
+    scale = np.max(np.abs(xs), axis=0) + 1e-300
+    nxt, jac = model.step_all(xs)
+    res = nxt - np.roll(xs, -1, axis=0)
+    merit = float(np.sum((res / scale) ** 2))
+    history = [merit]
+    eye = np.eye(14)
+    for iteration in range(max_iterations + 1):
+        mono, s = _compose(jac, res)
+        if np.max(np.abs(res) / scale) < tolerance:
+            return _Shooting(xs, True, iteration, float(np.max(np.abs(np.linalg.eigvals(mono)))))
+        if iteration == max_iterations:
+            break
+        try:
+            dx0 = np.linalg.solve(eye - mono, s)
+        except np.linalg.LinAlgError:
+            break
+        dx = _orbit(jac, res, dx0)
+        best = None
+        for lam in (1.0, 0.5, 0.25):
+            trial = xs + lam * dx
+            t_next, t_jac = model.step_all(trial)
+            t_res = t_next - np.roll(trial, -1, axis=0)
+            t_merit = float(np.sum((t_res / scale) ** 2))
+            if best is None or t_merit < best[0]:
+                best = (t_merit, trial, t_jac, t_res)
+            if t_merit < merit:
+                break
+        merit, xs, jac, res = best
+        history.append(merit)
+        if len(history) > STALL_ITERATIONS and merit > 0.25 * history[-1 - STALL_ITERATIONS]:
+            break  # no progress: the orbit (if any) is not near; marching is cheaper than more steps
+    mono, _ = _compose(jac, res)
+    return _Shooting(xs, False, max_iterations, float(np.max(np.abs(np.linalg.eigvals(mono)))))
+
+
+def steady_response(
+    exc: MeshExcitation,
+    spec: DynamicsSpec,
+    geom: MeshGeometry,
+    pair: GearPair,
+    op: OperatingPoint,
+    sensor: Sensor | None = None,
+    *,
+    max_iterations: int = 8,
+    tolerance: float = 1e-9,
+    periods: int = 1,
+    settle_periods: int = 24,
+    average_periods: int = 12,
+    initial: NDArray[np.float64] | None = None,
+) -> SteadyResponse:
+    """Steady response by shooting with Newton on the RK4 one-period map, time marching when the
+    response is not a stable period-1 orbit.
+
+    1. The linear periodic solution (every slice in contact: each RK4 step is an affine map
+       x -> P_n x + q_n, the fixed point of their product solved directly) is the initial guess.
+    2. Damped Newton on the nonlinear one-period map (:func:`_newton`, at most ``max_iterations``):
+       the piecewise-linear mesh force with contact loss and back-side contact across the
+       backlash. Where no slice changes state, step 1 is already the answer (0 iterations).
+    3. Converged with every Floquet multiplier inside the unit circle: the stable period-1 orbit,
+       ``periodic`` True. Otherwise time marching from the initial guess, at most
+       ``settle_periods`` mesh periods, Newton restarted from the marched period after
+       :data:`NEWTON_RESTARTS` periods (marching brings it into the orbit's basin). A response
+       that repeats after k <= 8 periods is averaged over its k periods (k = 1: period-1 after
+       all), one that does not is averaged over the last ``average_periods``; ``periodic`` False
+       unless k = 1.
+
+    The step is T_m / (samples / 2), the excitation's phase samples being the RK4 half steps;
+    ``periods`` > 1: the excitation spans that many mesh periods (the step is scaled to match) and a
+    response that is not periodic in it is an error. ``initial``: the step states (steps, 14) of a
+    nearby response (:attr:`SteadyResponse.states`, e.g. the previous wear state's): where the
+    linear solution is not the answer, Newton starts from it, and marching too.
+    """
+    if isinstance(periods, bool) or not isinstance(periods, int) or periods < 1:
+        raise SpecError("periods", periods, "must be an integer >= 1")
+    for name, value in (("max_iterations", max_iterations), ("settle_periods", settle_periods),
+                        ("average_periods", average_periods)):
+        if isinstance(value, bool) or not isinstance(value, int) or value < 1:
+            raise SpecError(name, value, "must be an integer >= 1")
+    model = EquationsOfMotion(spec, geom, pair, op, exc, sensor or Sensor(), periods)
+    done, x0, why = _shoot(model, _LinearPeriod.of(model), initial, max_iterations, tolerance)
+    if done is not None:
+        return done
+    if periods > 1:
+        raise TwinError(f"periodic solver: no stable periodic response over {periods} mesh periods ({why})")
+    return _settle([model], [x0], settle_periods, average_periods, [why], max_iterations, tolerance)[0]
+
+
+def steady_responses(
+    exc: MeshExcitation,
+    geom: MeshGeometry,
+    pair: GearPair,
+    points: Sequence[tuple[DynamicsSpec, OperatingPoint]],
+    sensor: Sensor | None = None,
+    *,
+    initial: Sequence[NDArray[np.float64] | None] | None = None,
+) -> list[SteadyResponse]:
+    """:func:`steady_response` (default settings) of one excitation at each (spec, operating point) of
+    ``points`` (``initial``: one guess or None per point). The points of one spec and speed share
+    the linear periodic solution (:class:`_LinearPeriod`: the load only scales its forcing), and
+    those that need time marching march together, one RK4 loop for all of them."""
+    guesses = list(initial) if initial is not None else [None] * len(points)
+    if len(guesses) != len(points):
+        raise SpecError("initial", len(guesses), f"must give one guess (or None) per point ({len(points)})")
+    tables: dict = {}
+    models = [EquationsOfMotion(spec, geom, pair, op, exc, sensor or Sensor(), tables=tables) for spec, op in points]
+    linear: dict[tuple[DynamicsSpec, float], _LinearPeriod] = {}
+    out: list[SteadyResponse | None] = [None] * len(points)
+    pending: dict[float, list[tuple[int, NDArray[np.float64], str]]] = {}
+    for i, ((spec, op), model, guess) in enumerate(zip(points, models, guesses)):
+        key = (spec, op.speed_rad_s)
+        if key not in linear:
+            linear[key] = _LinearPeriod.of(model)
+        out[i], x0, why = _shoot(model, linear[key], guess, 8, 1e-9)
+        if out[i] is None:
+            pending.setdefault(model.h, []).append((i, x0, why))
+    for group in pending.values():
+        settled = _settle([models[i] for i, _, _ in group], [x0 for _, x0, _ in group], 24, 12,
+                          [why for _, _, why in group], 8, 1e-9)
+        for (i, _, _), r in zip(group, settled):
+            out[i] = r
+    return out  # type: ignore[return-value]
+
+
+def _shoot(model: EquationsOfMotion, lin: _LinearPeriod, initial: NDArray[np.float64] | None, max_iterations: int,
+           tolerance: float) -> tuple[SteadyResponse | None, NDArray[np.float64], str]:
+    """Steps 1-3 of :func:`steady_response` from the model's linear periodic solution ``lin``: the
+    stable period-1 response, or None with the state time marching starts from and why."""
+    start, origin = lin.orbit(model.force_bt_n), "the linear solution"
+    if lin.exact(model.force_bt_n):  # no slice changes state: the linear orbit is the answer (0 iterations)
+        shot = _Shooting(start, True, 0, lin.floquet)
+    else:
+        if initial is not None:
+            guess = np.asarray(initial, dtype=float)
+            if guess.shape != start.shape or not np.all(np.isfinite(guess)):
+                raise SpecError("initial", guess.shape, f"must be finite step states of shape {start.shape}")
+            start, origin = guess, "the nearby response"
+        shot = _newton(model, start, max_iterations, tolerance)
+    if shot.converged and shot.floquet < 1.0:
+        if shot.iterations == 0:
+            return (model.response(shot.states, "periodic (linear shooting)", 1, floquet=shot.floquet,
+                                   full_contact=lin.exact(model.force_bt_n)), start[0], "")
+        return (model.response(shot.states, f"periodic (Newton shooting, {shot.iterations} iterations)", 1,
+                               floquet=shot.floquet), start[0], "")
+    why = (f"Newton from {origin}: Floquet multiplier {shot.floquet:.3g} > 1" if shot.converged
+           else f"Newton from {origin} did not converge")
+    return None, start[0], why
+
+
+#: Mesh periods of time marching after which Newton is restarted from the marched period.
+NEWTON_RESTARTS = (4, 12)
+#: Newton iterations of a restart: near a period-1 orbit the piecewise-linear map converges in a few.
+RESTART_ITERATIONS = 4
+
+
+def _settle(models: list[EquationsOfMotion], x0s: list[NDArray[np.float64]], settle_periods: int, average_periods: int,
+            whys: list[str], max_iterations: int, tolerance: float) -> list[SteadyResponse]:
+    """Time marching of each model from its ``x0`` for at most ``settle_periods`` mesh periods (see
+    steady_response), the models marched together (one excitation and step): a model's answer is
+    taken at the period it settles or its Newton restart converges; the others march on."""
+    march = march_periods(models, np.stack(x0s))
+    history: list[list[NDArray[np.float64]]] = [[] for _ in models]
+    out: list[SteadyResponse | None] = [None] * len(models)
+    for period in range(1, settle_periods + 1):
+        batch = next(march)
+        for j, (model, why) in enumerate(zip(models, whys)):
+            if out[j] is not None:
+                continue
+            xs = batch[j]
+            hist = history[j]
+            hist.append(xs)
+            scale = np.max(np.abs(xs), axis=0) + 1e-300
+            for k in range(1, min(8, period - 1) + 1):
+                if np.max(np.abs(hist[-1][0] - hist[-1 - k][0]) / scale) < 1e-7:
+                    cycle = hist[-1 - k:-1]
+                    out[j] = (model.response(cycle[0], f"time marching (period-1 after {period} periods; {why})", period)
+                              if k == 1 else
+                              _average(model, cycle, f"time marching (period-{k} after {period} periods; {why})"))
+                    break
+            if out[j] is None and period in NEWTON_RESTARTS:
+                shot = _newton(model, xs, min(max_iterations, RESTART_ITERATIONS), tolerance)
+                if shot.converged and shot.floquet < 1.0:
+                    out[j] = model.response(shot.states, f"periodic (Newton shooting after {period} marched periods; "
+                                            f"{why})", period, floquet=shot.floquet)
+        if all(r is not None for r in out):
+            break
+    for j, (model, why) in enumerate(zip(models, whys)):
+        if out[j] is None:
+            count = min(average_periods, len(history[j]))
+            out[j] = _average(model, history[j][-count:], f"time marching (not periodic within {settle_periods} "
+                              f"periods, averaged over the last {count}; {why})")
+    return out  # type: ignore[return-value]
+
+
+def _average(model: EquationsOfMotion, cycle: list[NDArray[np.float64]], solver: str) -> SteadyResponse:
+    """The mesh-synchronous average of the responses of consecutive periods, ``periodic`` False."""
+    parts = [model.response(xs, solver, len(cycle), periodic=False) for xs in cycle]
+    mean = lambda name: np.mean([getattr(p, name) for p in parts], axis=0)  # noqa: E731
+    first = parts[0]
+    return replace(first, displacement_m=mean("displacement_m"), velocity_m_s=mean("velocity_m_s"),
+                   acceleration_m_s2=mean("acceleration_m_s2"), mesh_force_n=mean("mesh_force_n"),
+                   sensor_m_s2=mean("sensor_m_s2"), contact_loss=any(p.contact_loss for p in parts),
+                   back_contact=any(p.back_contact for p in parts))
+
+
+def solve_response(exc: MeshExcitation, spec: DynamicsSpec, geom: MeshGeometry, pair: GearPair,
+                   op: OperatingPoint, sensor: Sensor | None = None, *,
+                   method: SolverMethod = "periodic") -> SteadyResponse:
+    """The steady response by either solver: ``periodic`` (:func:`steady_response`, what the service
+    uses) or ``time-marching`` (:func:`time_march` from rest, the reference)."""
+    if method == "periodic":
+        return steady_response(exc, spec, geom, pair, op, sensor)
+    if method == "time-marching":
+        return time_march(exc, spec, geom, pair, op, sensor)
+    raise SpecError("method", method, "must be 'periodic' or 'time-marching'")
