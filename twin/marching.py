@@ -34,17 +34,23 @@ def _stepper(models: list[EquationsOfMotion]):
                                  m.sys.mu * m.sys.b_moment_driven], axis=1) for m in models])  # (m, 7, 4)
     cpk = np.stack([m.sys.damping_per_stiffness for m in models], axis=1)  # (rows, m)
 
+    # the cumulative sums as (stiffness-like, gap-like) pairs of the four force terms: normal, friction,
+    # friction moments on driver and driven; a term's force is pair[0] (delta_N + c/k delta_N') - pair[1]
+    pairs = cum.reshape(*cum.shape[:2], 4, 2)
+
     def field(x: NDArray[np.float64], r: int) -> NDArray[np.float64]:
         q, v = x[:, :7], x[:, 7:]
         dn = q @ g
-        s = cum[r, np.searchsorted(gaps[r], dn)]  # (m, 8)
-        back = dn < -bl
-        ka = s[:, 0] + np.where(back, kp[r], 0.0)
-        ke = s[:, 1] - np.where(back, kp[r] * bl, 0.0)
+        s = pairs[r, np.searchsorted(gaps[r], dn)]  # (m, 4, 2)
         w = dn + cpk[r] * (v @ g)
-        coeff = np.stack([ka * w - ke, s[:, 2] * w - s[:, 3], s[:, 4] * w - s[:, 5], s[:, 6] * w - s[:, 7]], axis=1)
-        acc = drive - kbm * q - cbm * v + np.einsum("mjk,mk->mj", forces, coeff)
-        return np.concatenate([v, acc], axis=1)
+        coeff = s[:, :, 0] * w[:, None] - s[:, :, 1]
+        back = dn < -bl
+        if back.any():  # the backlash closed: the back flanks, unworn and without friction, add to the normal term
+            ka = s[:, 0, 0] + np.where(back, kp[r], 0.0)
+            ke = s[:, 0, 1] - np.where(back, kp[r] * bl, 0.0)
+            coeff[:, 0] = ka * w - ke
+        acc = drive - kbm * q - cbm * v + np.matmul(forces, coeff[:, :, None])[:, :, 0]
+        return np.concatenate((v, acc), axis=1)
 
     def step(x: NDArray[np.float64], i: int) -> NDArray[np.float64]:
         r = 2 * i
