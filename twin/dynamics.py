@@ -195,7 +195,7 @@ class MeshExcitation:
     arm_driver: NDArray[np.float64]
     arm_driven: NDArray[np.float64]
     coupling: WearCoupling = "full"
-    #: per phase row, the active-set sums of :func:`_sums` with every slice of the path in contact
+    #: per phase row, the active-set sums of :meth:`EquationsOfMotion.sums` with every slice of the path in contact
     #: on the drive side (8, rows), and the widest gap of those slices (-inf on a row without any):
     #: the linear system that every load shares, computed once per excitation
     full_contact_sums: NDArray[np.float64] = field(init=False, repr=False, compare=False)
@@ -296,31 +296,6 @@ def _system(spec: DynamicsSpec, geom: MeshGeometry, op: OperatingPoint, exc: Mes
         c_per_k = np.where(k_path > 0, 2 * spec.mesh_damping_ratio * np.sqrt(me / k_path) / cb, 0.0)
     return _System(mass, kb, cbear, g, b_normal, b_friction, b_md, b_mp, drive, spec.friction_coefficient,
                    c_per_k, cb, sb)
-
-
-def _sums(exc: MeshExcitation, k_path: NDArray[np.float64], backlash_m: float, rows: NDArray[np.intp],
-          delta_n: NDArray[np.float64]) -> NDArray[np.float64]:
-    """Active-set sums at phase rows for approaches ``delta_n``: (8, len(rows)) holding
-    sum k, sum k e, sum s k, sum s k e, sum s k rho_g, sum s k e rho_g, sum s k rho_p, sum s k e rho_p.
-
-    Drive side: the slices with delta_N > e_k. Back side (delta_N < -j_bn, the backlash closed): every
-    slice of the path, unworn, without friction, so it adds k_path to sum k and -k_path j_bn to sum k e."""
-    k = exc.stiffness_n[rows]
-    e = exc.gap_n[rows]
-    on = (k > 0) & (e < delta_n[:, None])
-    ka = np.where(on, k, 0.0)
-    ke = ka * e
-    s = exc.slide_sign[rows]
-    rg, rp = exc.arm_driver[rows], exc.arm_driven[rows]
-    sk, ske = s * ka, s * ke
-    out = np.stack([ka.sum(1), ke.sum(1), sk.sum(1), ske.sum(1), (sk * rg).sum(1), (ske * rg).sum(1),
-                    (sk * rp).sum(1), (ske * rp).sum(1)])
-    back = delta_n < -backlash_m
-    if np.any(back):
-        kb = np.where(back, k_path[rows], 0.0)
-        out[0] += kb
-        out[1] -= kb * backlash_m
-    return out
 
 
 def state_matrices(sys_: _System, sums: NDArray[np.float64], rows: NDArray[np.intp]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -430,32 +405,18 @@ class EquationsOfMotion:
         self._shared: dict = {} if tables is None else tables
 
     def sums(self, rows: NDArray[np.intp], delta_n: NDArray[np.float64]) -> NDArray[np.float64]:
-        return _sums(self.exc, self.k_path, self.backlash_m, rows, delta_n)
+        """Active-set sums at phase ``rows`` for approaches ``delta_n``: (8, len(rows)) holding
+        sum k, sum k e, sum s k, sum s k e, sum s k rho_g, sum s k e rho_g, sum s k rho_p, sum s k e rho_p.
 
-    def matrices_at(self, delta_n: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """A, b at all 2N+1 stage samples (the last wraps to the period start) for approaches delta_n."""
-        rows = np.arange(self.samples + 1) % self.samples
-        return state_matrices(self.sys, self.sums(rows, delta_n[rows]), rows)
-
-    def _parity_sums(self, parity: int, delta_n: NDArray[np.float64]) -> NDArray[np.float64]:
-        """:func:`_sums` at every even (``parity`` 0) or odd (1) phase row, one approach per row, as
-        one batched product of the active mask with the per-slice terms (the hot loop of Newton)."""
-        if "terms" not in self._shared:
-            exc = self.exc
-            k = np.where(exc.stiffness_n > 0, exc.stiffness_n, 0.0)
-            ke, s = k * exc.gap_n, exc.slide_sign
-            terms = np.stack([k, ke, s * k, s * ke, s * k * exc.arm_driver, s * ke * exc.arm_driver,
-                              s * k * exc.arm_driven, s * ke * exc.arm_driven], axis=-1)
-            gap = np.where(k > 0, exc.gap_n, np.inf)  # a slice off the path never closes
-            self._shared["terms"] = tuple((np.ascontiguousarray(terms[p::2]), np.ascontiguousarray(gap[p::2]))
-                                          for p in (0, 1))
-        terms, gap = self._shared["terms"][parity]
-        on = (gap < delta_n[:, None]).astype(float)
-        out = np.matmul(on[:, None, :], terms)[:, 0, :].T.copy()
-        sl = slice(parity, None, 2)
+        Drive side: the slices with delta_N > e_k, read off the sorted gaps (:meth:`lookup`, as time
+        marching does). Back side (delta_N < -j_bn, the backlash closed): every slice of the path,
+        unworn, without friction, so it adds k_path to sum k and -k_path j_bn to sum k e."""
+        gaps, cum = self.lookup()
+        count = (gaps[rows] < delta_n[:, None]).sum(axis=1)
+        out = cum[rows, count].T.copy()
         back = delta_n < -self.backlash_m
         if np.any(back):
-            kb = np.where(back, self.k_path[sl], 0.0)
+            kb = np.where(back, self.k_path[rows], 0.0)
             out[0] += kb
             out[1] -= kb * self.backlash_m
         return out
@@ -464,7 +425,7 @@ class EquationsOfMotion:
         """x' = A x + b at states ``y`` (steps, 14), y[n] at phase row 2n + ``parity``, and the A of
         each (its active set)."""
         rows = np.arange(parity, self.samples, 2)
-        a, b = state_matrices(self.sys, self._parity_sums(parity, y[:, :7] @ self.sys.g), rows)
+        a, b = state_matrices(self.sys, self.sums(rows, y[:, :7] @ self.sys.g), rows)
         return np.einsum("nij,nj->ni", a, y) + b, a
 
     def step_all(self, xs: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -479,15 +440,20 @@ class EquationsOfMotion:
         k4, a4 = self._field(0, np.roll(xs + h * k3, 1, axis=0))
         k4, a4 = np.roll(k4, -1, axis=0), np.roll(a4, -1, axis=0)
         eye = np.eye(14)
-        d2 = a2 @ (eye + 0.5 * h * a1)
-        d3 = a3 @ (eye + 0.5 * h * d2)
-        d4 = a4 @ (eye + h * d3)
+
+        def times(a: NDArray[np.float64], m: NDArray[np.float64]) -> NDArray[np.float64]:
+            # A = [[0, I], [K, C]]: the upper half of A m is m's lower half, only the lower half is a product
+            return np.concatenate((m[:, 7:], a[:, 7:] @ m), axis=1)
+
+        d2 = times(a2, eye + 0.5 * h * a1)
+        d3 = times(a3, eye + 0.5 * h * d2)
+        d4 = times(a4, eye + h * d3)
         return xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), eye + h / 6 * (a1 + 2 * d2 + 2 * d3 + d4)
 
     def lookup(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Per phase row, the slices' gaps in increasing order and the cumulative active-set sums
         (rows, slices + 1, 8): the drive-side sums of an approach delta are the row's sums up to
-        the count of gaps below delta (what :func:`_sums` computes, for one state at a time)."""
+        the count of gaps below delta (:meth:`sums`; time marching, for one state at a time)."""
         if "lookup" not in self._shared:
             exc = self.exc
             k = exc.stiffness_n

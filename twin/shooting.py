@@ -111,6 +111,21 @@ def _orbit(p: NDArray[np.float64], q: NDArray[np.float64], x0: NDArray[np.float6
     return xs
 
 
+def _compose_tree(p: NDArray[np.float64], q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`_compose` in a balanced tree: neighbouring maps composed pairwise, log2(N) batched
+    products instead of N sequential ones (Newton's monodromy and propagated residual, where the
+    rounding of the association does not matter: Newton converges to the same orbit)."""
+    while p.shape[0] > 1:
+        if p.shape[0] % 2:  # fold the last map into its predecessor
+            last_p, last_q = p[-1] @ p[-2], p[-1] @ q[-2] + q[-1]
+            p, q = np.concatenate([p[:-2], last_p[None]]), np.concatenate([q[:-2], last_q[None]])
+            continue
+        odd = p[1::2]
+        q = np.einsum("nij,nj->ni", odd, q[0::2]) + q[1::2]
+        p = odd @ p[0::2]
+    return p[0], q[0]
+
+
 @dataclass(frozen=True, slots=True)
 class _Shooting:
     """Result of Newton's method on the periodic orbit: the step states, whether it converged,
@@ -143,7 +158,7 @@ def _newton(model: EquationsOfMotion, xs: NDArray[np.float64], max_iterations: i
     history = [merit]
     eye = np.eye(14)
     for iteration in range(max_iterations + 1):
-        mono, s = _compose(jac, res)
+        mono, s = _compose_tree(jac, res)
         if np.max(np.abs(res) / scale) < tolerance:
             return _Shooting(xs, True, iteration, float(np.max(np.abs(np.linalg.eigvals(mono)))))
         if iteration == max_iterations:
@@ -167,7 +182,7 @@ def _newton(model: EquationsOfMotion, xs: NDArray[np.float64], max_iterations: i
         history.append(merit)
         if len(history) > STALL_ITERATIONS and merit > 0.25 * history[-1 - STALL_ITERATIONS]:
             break  # no progress: the orbit (if any) is not near; marching is cheaper than more steps
-    mono, _ = _compose(jac, res)
+    mono, _ = _compose_tree(jac, res)
     return _Shooting(xs, False, max_iterations, float(np.max(np.abs(np.linalg.eigvals(mono)))))
 
 
@@ -234,8 +249,9 @@ def steady_responses(
 ) -> list[SteadyResponse]:
     """:func:`steady_response` (default settings) of one excitation at each (spec, operating point) of
     ``points`` (``initial``: one guess or None per point). The points of one spec and speed share
-    the linear periodic solution (:class:`_LinearPeriod`: the load only scales its forcing), and
-    those that need time marching march together, one RK4 loop for all of them."""
+    the linear periodic solution (:class:`_LinearPeriod`: the load only scales its forcing). A point
+    whose own Newton fails continues from a neighbour (:func:`_continue`) before it marches; those
+    that still need time marching march together, one RK4 loop for all of them."""
     guesses = list(initial) if initial is not None else [None] * len(points)
     if len(guesses) != len(points):
         raise SpecError("initial", len(guesses), f"must give one guess (or None) per point ({len(points)})")
@@ -243,20 +259,64 @@ def steady_responses(
     models = [EquationsOfMotion(spec, geom, pair, op, exc, sensor or Sensor(), tables=tables) for spec, op in points]
     linear: dict[tuple[DynamicsSpec, float], _LinearPeriod] = {}
     out: list[SteadyResponse | None] = [None] * len(points)
-    pending: dict[float, list[tuple[int, NDArray[np.float64], str]]] = {}
+    failed: list[tuple[int, NDArray[np.float64], str]] = []
     for i, ((spec, op), model, guess) in enumerate(zip(points, models, guesses)):
         key = (spec, op.speed_rad_s)
         if key not in linear:
             linear[key] = _LinearPeriod.of(model)
         out[i], x0, why = _shoot(model, linear[key], guess, 8, 1e-9)
         if out[i] is None:
-            pending.setdefault(model.h, []).append((i, x0, why))
+            failed.append((i, x0, why))
+    lins = [linear[(spec, op.speed_rad_s)] for spec, op in points]
+    pending: dict[float, list[tuple[int, NDArray[np.float64], str]]] = {}
+    for i, x0, why in _continue(points, models, lins, out, failed):
+        pending.setdefault(models[i].h, []).append((i, x0, why))
     for group in pending.values():
         settled = _settle([models[i] for i, _, _ in group], [x0 for _, x0, _ in group], 24, 12,
                           [why for _, _, why in group], 8, 1e-9)
         for (i, _, _), r in zip(group, settled):
             out[i] = r
     return out  # type: ignore[return-value]
+
+
+#: Distance of two points of different specs in :func:`_continue`, as a relative load difference.
+OTHER_SPEC_DISTANCE = 0.25
+
+
+def _continue(points: Sequence[tuple[DynamicsSpec, OperatingPoint]], models: list[EquationsOfMotion],
+              lins: list[_LinearPeriod], out: list[SteadyResponse | None],
+              failed: list[tuple[int, NDArray[np.float64], str]]) -> list[tuple[int, NDArray[np.float64], str]]:
+    """Continuation among the points of one excitation: each point whose own Newton failed, nearest
+    first, starts Newton (at most :data:`RESTART_ITERATIONS`) from the stable period-1 orbit of the
+    nearest solved point of its step (a neighbouring torque node, or the same load under another
+    spec), shifted by the difference of their linear orbits (the all-in-contact response's part of
+    the change). A neighbouring load's orbit lies far closer than the linear solution where the
+    worn contacts open for part of the period. Returns the points still unsolved, for marching
+    from their own start (the marched answer does not depend on the neighbours)."""
+    remaining, unsolved = list(failed), []
+
+    def distance(i: int, j: int) -> float:
+        fi, fj = models[i].force_bt_n, models[j].force_bt_n
+        return abs(fi - fj) / max(abs(fi), abs(fj), 1e-300) + (0.0 if points[i][0] == points[j][0] else OTHER_SPEC_DISTANCE)
+
+    while remaining:
+        solved = [j for j, r in enumerate(out) if r is not None and r.periodic]
+        pairs = [(distance(i, j), k, j) for k, (i, _, _) in enumerate(remaining) for j in solved
+                 if models[j].h == models[i].h]
+        if not pairs:
+            break
+        _, k, j = min(pairs)
+        i, x0, why = remaining.pop(k)
+        model, near = models[i], out[j]
+        assert near is not None
+        guess = near.states + (lins[i].orbit(model.force_bt_n) - lins[j].orbit(models[j].force_bt_n))
+        shot = _newton(model, guess, RESTART_ITERATIONS, 1e-9)
+        if shot.converged and shot.floquet < 1.0:
+            out[i] = model.response(shot.states, f"periodic (Newton shooting from a neighbouring point's orbit, "
+                                    f"{shot.iterations} iterations; {why})", 1, floquet=shot.floquet)
+        else:  # tried once: it marches
+            unsolved.append((i, x0, why))
+    return sorted(unsolved + remaining)
 
 
 def _shoot(model: EquationsOfMotion, lin: _LinearPeriod, initial: NDArray[np.float64] | None, max_iterations: int,
