@@ -108,6 +108,9 @@ def main() -> None:
     parser.add_argument("--keep", type=Path, default=None,
                         help="a --raw file of an earlier run of the same trees: its finished cases are taken as they are")
     parser.add_argument("--no-main-rig", action="store_true", help="main's rig curves are not run")
+    parser.add_argument("--cases", default=None,
+                        help="comma-separated case names (paper-gb2-stage1, gen-03-..., rig-...; a prefix such as gen-03 "
+                             "will do): only these in (b)")
     parser.add_argument("--estimates-only", type=Path, default=None,
                         help="a --raw file of an earlier run: only the estimates again (this tree), then the section")
     args = parser.parse_args()
@@ -121,6 +124,9 @@ def main() -> None:
     rig_file = files[-1][1]
 
     cases = ["paper-gb2-stage1"] + [str(p) for _, p in files]
+    if args.cases:
+        wanted = [w.strip() for w in args.cases.split(",") if w.strip()]
+        cases = [c for c in cases if any(Path(c).stem.startswith(w) for w in wanted)]
     desc = {str(p): b["description"] for b, p in files}
     desc["paper-gb2-stage1"] = "the paper's gearbox (59/13 helical, 491.6 N m), the baseline"
     lock = threading.Lock()
@@ -215,7 +221,9 @@ def render(args: argparse.Namespace, futures: dict[str, list], desc: dict[str, s
     finished = sum(r is not None for r in new)
     flags = (("" if args.skip_over is None else f" --skip-over {args.skip_over:g}")
              + (" --no-main-rig" if args.no_main_rig else "") + ("" if args.keep is None else " --keep RAW")
-             + ("" if args.estimates_only is None else " --estimates-only RAW"))
+             + ("" if args.estimates_only is None else " --estimates-only RAW")
+             + ("" if not args.cases else f" --cases {args.cases}")
+             + ("" if not args.main_generated else f" --main-generated {args.main_generated}"))
     lines = [f"Command: `nice -n 10 .venv/bin/python benchmarks/bench_solver.py --cap {args.cap:g} --main-cap "
              f"{args.main_cap:g} --jobs {args.jobs}{flags}` (baseline: main's tree {args.main} in the same run; CPU seconds "
              f"of each child process, user + system, and the build's own process time; cases stopped at {args.cap:g} s "
