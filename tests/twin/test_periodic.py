@@ -111,15 +111,23 @@ def test_back_flank_engages_at_a_tiny_load(rig) -> None:
 
 def test_points_solved_together_answer_as_each_alone(rig) -> None:
     """A 6 um worn flank of the rig at four loads and two specs, solved together (the linear solution
-    shared between loads, the marching of those that lose contact in one loop), gives each point's
-    own answer: the same solver path and harmonics within round-off."""
+    shared between loads, continuation from a neighbouring point, the marching of those that still
+    lose contact in one loop), gives each point's own answer: the same solver path, or for a point
+    that continued from a neighbour the same period-1 orbit that marching then Newton finds alone,
+    and harmonics within round-off."""
     pair, geom, op, spec, excitation = rig
     exc = excitation(6e-6)
     other = spec.with_values({"mesh_damping_ratio": 0.1})
     points = [(spec, replace(op, torque_nm=t)) for t in (2.0, 5.0, 20.0, 80.0)] + [(other, op)]
     together = steady_responses(exc, geom, pair, points)
     alone = [steady_response(exc, s, geom, pair, p) for s, p in points]
-    assert [r.solver for r in together] == [r.solver for r in alone]
+    continued = [r.solver.startswith("periodic (Newton shooting from a neighbouring point") for r in together]
+    assert any(continued)  # the 5 N m point: alone it marches 4 periods before Newton converges
+    for a, b, c in zip(together, alone, continued):
+        if c:
+            assert b.periodic and "marched periods" in b.solver
+        else:
+            assert a.solver == b.solver
     assert any(r.solver.startswith("periodic (linear") for r in alone)  # the heavy loads stay in contact
     assert any(not r.solver.startswith("periodic (linear") for r in alone)  # the light ones do not
     for a, b in zip(together, alone):
