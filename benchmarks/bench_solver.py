@@ -110,7 +110,7 @@ def main() -> None:
     parser.add_argument("--no-main-rig", action="store_true", help="main's rig curves are not run")
     parser.add_argument("--cases", default=None,
                         help="comma-separated case names (paper-gb2-stage1, gen-03-..., rig-...; a prefix such as gen-03 "
-                             "will do): only these in (b)")
+                             "will do): only these in (b), in this order (main runs the first 1 + --main-generated)")
     parser.add_argument("--estimates-only", type=Path, default=None,
                         help="a --raw file of an earlier run: only the estimates again (this tree), then the section")
     args = parser.parse_args()
@@ -126,7 +126,8 @@ def main() -> None:
     cases = ["paper-gb2-stage1"] + [str(p) for _, p in files]
     if args.cases:
         wanted = [w.strip() for w in args.cases.split(",") if w.strip()]
-        cases = [c for c in cases if any(Path(c).stem.startswith(w) for w in wanted)]
+        rank = {c: min((k for k, w in enumerate(wanted) if Path(c).stem.startswith(w)), default=None) for c in cases}
+        cases = sorted((c for c in cases if rank[c] is not None), key=lambda c: rank[c])  # in the order asked
     desc = {str(p): b["description"] for b, p in files}
     desc["paper-gb2-stage1"] = "the paper's gearbox (59/13 helical, 491.6 N m), the baseline"
     lock = threading.Lock()
@@ -155,13 +156,13 @@ def main() -> None:
             return _Done({**row, "source": c})
         return pool.submit(analysis_case, tree, c, cap, skip)
 
-    with ThreadPoolExecutor(args.jobs) as pool:
-        futures["old"] = [case("old", args.main, c, args.main_cap) for c in cases[:1 + args.main_generated]]
-        futures["new"] = [case("new", TREE, c, args.cap, args.skip_over) for c in cases]
+    with ThreadPoolExecutor(args.jobs) as pool:  # this tree's cases are queued first, main's after them
         futures["rig_new"] = ([_Done(kept["rig_new"][0])] if kept.get("rig_new") else
                               [pool.submit(rig_curves, TREE, rig_file, args.cap)])
+        futures["new"] = [case("new", TREE, c, args.cap, args.skip_over) for c in cases]
         futures["rig_old"] = ([_Done(kept["rig_old"][0])] if kept.get("rig_old") else
                               [] if args.no_main_rig else [pool.submit(rig_curves, args.main, rig_file, args.main_cap)])
+        futures["old"] = [case("old", args.main, c, args.main_cap) for c in cases[:1 + args.main_generated]]
         for group in futures.values():
             for f in group:
                 if not isinstance(f, _Done):
