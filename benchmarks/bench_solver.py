@@ -135,7 +135,7 @@ def main() -> None:
 
     def publish() -> None:  # the section after every finished case, so a stopped run leaves its table
         with lock:
-            write_section(SECTION, render(args, futures, desc))
+            write_section(SUBSET_SECTION if args.cases else SECTION, render(args, futures, desc))
 
     if args.estimates_only is not None:
         raw = json.loads(args.estimates_only.read_text())
@@ -202,6 +202,8 @@ def analysis_estimate(tree: Path, source: str, work: Path) -> dict:
 
 
 SECTION = "Light-load solver: Newton shooting, back-side contact, any gearbox (bench_solver.py)"
+#: a run of some of the cases (--cases) keeps the every-case table above and writes its own
+SUBSET_SECTION = "Light-load solver: continuation among the points, the rig and the cases refused for cost (bench_solver.py --cases)"
 
 
 def _done(group: list) -> list:
