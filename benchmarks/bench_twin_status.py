@@ -114,10 +114,9 @@ built in the run; "again": a second asset of the same gearbox, its corner solves
 
 A gearbox the twin cannot model (12 unshifted teeth at 20 deg): {refused}.
 
-`None` as the first upload's code: a depth was estimated (no reason code). The rig at 2.5 and 5 N m passes the
-creation checks (its healthy mesh solves at every corner) but its worn states still time-march past the timeout
-with the present solver: the build fails with its reason and is remembered; the solver work makes it fast.
-Measured on 2 cores shared with other jobs: the build times are this machine's under load.
+`None` as the first upload's code: a depth was estimated (no reason code). A 422 at creation quotes the check
+that refused the gearbox (for the rig at a light load: the build's cost estimate, `twin.feasibility.estimate_build`,
+over the 60 s CPU bound). Measured on 2 cores shared with other jobs: the times are this machine's under load.
 """
     write_section("Service: twin feasibility at creation, uploads while the curve builds (bench_twin_status.py)", body)
     return body
