@@ -108,6 +108,9 @@ def main() -> None:
     parser.add_argument("--keep", type=Path, default=None,
                         help="a --raw file of an earlier run of the same trees: its finished cases are taken as they are")
     parser.add_argument("--no-main-rig", action="store_true", help="main's rig curves are not run")
+    parser.add_argument("--cases", default=None,
+                        help="comma-separated case names (paper-gb2-stage1, gen-03-..., rig-...; a prefix such as gen-03 "
+                             "will do): only these in (b), in this order (main runs the first 1 + --main-generated)")
     parser.add_argument("--estimates-only", type=Path, default=None,
                         help="a --raw file of an earlier run: only the estimates again (this tree), then the section")
     args = parser.parse_args()
@@ -121,6 +124,10 @@ def main() -> None:
     rig_file = files[-1][1]
 
     cases = ["paper-gb2-stage1"] + [str(p) for _, p in files]
+    if args.cases:
+        wanted = [w.strip() for w in args.cases.split(",") if w.strip()]
+        rank = {c: min((k for k, w in enumerate(wanted) if Path(c).stem.startswith(w)), default=None) for c in cases}
+        cases = sorted((c for c in cases if rank[c] is not None), key=lambda c: rank[c])  # in the order asked
     desc = {str(p): b["description"] for b, p in files}
     desc["paper-gb2-stage1"] = "the paper's gearbox (59/13 helical, 491.6 N m), the baseline"
     lock = threading.Lock()
@@ -128,7 +135,7 @@ def main() -> None:
 
     def publish() -> None:  # the section after every finished case, so a stopped run leaves its table
         with lock:
-            write_section(SECTION, render(args, futures, desc))
+            write_section(SUBSET_SECTION if args.cases else SECTION, render(args, futures, desc))
 
     if args.estimates_only is not None:
         raw = json.loads(args.estimates_only.read_text())
@@ -149,13 +156,13 @@ def main() -> None:
             return _Done({**row, "source": c})
         return pool.submit(analysis_case, tree, c, cap, skip)
 
-    with ThreadPoolExecutor(args.jobs) as pool:
-        futures["old"] = [case("old", args.main, c, args.main_cap) for c in cases[:1 + args.main_generated]]
-        futures["new"] = [case("new", TREE, c, args.cap, args.skip_over) for c in cases]
+    with ThreadPoolExecutor(args.jobs) as pool:  # this tree's cases are queued first, main's after them
         futures["rig_new"] = ([_Done(kept["rig_new"][0])] if kept.get("rig_new") else
                               [pool.submit(rig_curves, TREE, rig_file, args.cap)])
+        futures["new"] = [case("new", TREE, c, args.cap, args.skip_over) for c in cases]
         futures["rig_old"] = ([_Done(kept["rig_old"][0])] if kept.get("rig_old") else
                               [] if args.no_main_rig else [pool.submit(rig_curves, args.main, rig_file, args.main_cap)])
+        futures["old"] = [case("old", args.main, c, args.main_cap) for c in cases[:1 + args.main_generated]]
         for group in futures.values():
             for f in group:
                 if not isinstance(f, _Done):
@@ -195,6 +202,8 @@ def analysis_estimate(tree: Path, source: str, work: Path) -> dict:
 
 
 SECTION = "Light-load solver: Newton shooting, back-side contact, any gearbox (bench_solver.py)"
+#: a run of some of the cases (--cases) keeps the every-case table above and writes its own
+SUBSET_SECTION = "Light-load solver: continuation among the points, the rig and the cases refused for cost (bench_solver.py --cases)"
 
 
 def _done(group: list) -> list:
@@ -215,7 +224,9 @@ def render(args: argparse.Namespace, futures: dict[str, list], desc: dict[str, s
     finished = sum(r is not None for r in new)
     flags = (("" if args.skip_over is None else f" --skip-over {args.skip_over:g}")
              + (" --no-main-rig" if args.no_main_rig else "") + ("" if args.keep is None else " --keep RAW")
-             + ("" if args.estimates_only is None else " --estimates-only RAW"))
+             + ("" if args.estimates_only is None else " --estimates-only RAW")
+             + ("" if not args.cases else f" --cases {args.cases}")
+             + ("" if not args.main_generated else f" --main-generated {args.main_generated}"))
     lines = [f"Command: `nice -n 10 .venv/bin/python benchmarks/bench_solver.py --cap {args.cap:g} --main-cap "
              f"{args.main_cap:g} --jobs {args.jobs}{flags}` (baseline: main's tree {args.main} in the same run; CPU seconds "
              f"of each child process, user + system, and the build's own process time; cases stopped at {args.cap:g} s "
