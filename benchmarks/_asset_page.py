@@ -24,7 +24,6 @@ def measure(requests: int, records: int, cache_dir: str, data_dir: str | None = 
     from sqlalchemy import event
 
     from db.migrate import upgrade
-    from service.records.documents import service_sessions
     from service.fleet import assets as asset_logic
     from service.app import create_app
     from service.access.keys import create_key
@@ -33,11 +32,13 @@ def measure(requests: int, records: int, cache_dir: str, data_dir: str | None = 
     from service.settings import Settings
     from tests.service.helpers import synthetic_wav, variant
 
+    from _storage_sessions import sessions_of
+
     tmp = Path(data_dir or tempfile.mkdtemp(prefix="gearwatch-bench-asset-page-"))
     settings = Settings(data_dir=tmp, cache_dir=Path(cache_dir), analysis_workers=0)
     seeded = settings.database.startswith("sqlite") and (tmp / "gearwatch.db").exists()
     upgrade(settings.database)
-    sessions = service_sessions(settings)
+    sessions = sessions_of(settings)
     with sessions() as s:
         key = create_key(s, f"bench-{time.time_ns()}", "read")
         asset_id = 1 if seeded else asset_logic.create_asset(s, name="bench", preset="paper-gb2-stage1").id

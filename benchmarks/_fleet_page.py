@@ -21,7 +21,7 @@ ASSETS = 1000
 ALARMS = 100
 
 
-def seed(url: str) -> str:
+def seed(settings: Any) -> str:
     """1,000 assets in 10 x 10 x 10, each with one record, its analysis, 30 days of daily rollups and
     the latest-analysis pointer; where the schema has them, the paths and 100 standing alarms with
     their raised events. Returns a read key."""
@@ -29,12 +29,17 @@ def seed(url: str) -> str:
 
     from db import models
     from db.migrate import upgrade
-    from db.session import make_engine, session_factory
+    from db.session import make_engine
     from service.access.keys import create_key
 
-    upgrade(url)
-    engine = make_engine(url)
+    from _storage_sessions import sessions_of
+
+    upgrade(settings.database)
+    engine = make_engine(settings.database)
     hierarchy = hasattr(models, "Alarm")
+    # a compact row names its document (none here: the fleet views read the row's columns); before,
+    # the analysis object was a column of the row
+    bulk_in_row = not hasattr(models.Analysis, "doc")
     now = datetime.now(timezone.utc)
     rng = np.random.default_rng(3)
     states = ("healthy", "mild", "moderate", "severe", "local fault suspected")
@@ -56,9 +61,9 @@ def seed(url: str) -> str:
                                     "samples": 1, "channels": [], "read_options": {}, "created_at": t})
         rows[models.Analysis].append({"id": aid, "record_id": aid, "asset_id": aid, "recorded_at": t,
                                       "state": states[i % 5], "wear_depth_um": d, "wear_lo_um": d - 0.5,
-                                      "wear_hi_um": d + 0.5, "calibrated": True, "payload": {},
+                                      "wear_hi_um": d + 0.5, "calibrated": True,
                                       "metrics": {"wear_depth_um": [d, d - 0.5, d + 0.5]}, "code_version": "bench",
-                                      "created_at": t})
+                                      "created_at": t} | ({"payload": {}} if bulk_in_row else {}))
         hour = int(t.timestamp() // 3600)
         rows[models.AssetLatest].append({"asset_id": aid, "analysis_id": aid, "recorded_at": t, "hour": hour})
         for k in range(30):
@@ -79,7 +84,7 @@ def seed(url: str) -> str:
     refresh = None
     if hasattr(models.AssetLatest, "wear_spark_um"):  # kept beside the latest pointer when an analysis is stored
         from service.fleet.sparklines import refresh
-    with session_factory(engine)() as s:
+    with sessions_of(settings, engine)() as s:
         key = create_key(s, "bench", "read")
         for aid in range(1, ASSETS + 1) if refresh is not None else ():
             refresh(s, aid)
@@ -102,7 +107,7 @@ def measure(requests: int) -> dict[str, Any]:
 
     tmp = Path(tempfile.mkdtemp(prefix="gearwatch-bench-fleet-"))
     settings = Settings(data_dir=tmp, cache_dir=tmp / "cache", analysis_workers=0)
-    headers = {"X-API-Key": seed(settings.database)}
+    headers = {"X-API-Key": seed(settings)}
     urls = ("/", "/api/v1/fleet/health")
     wall: dict[str, list[float]] = {u: [] for u in urls}
     cpu: dict[str, list[float]] = {u: [] for u in urls}

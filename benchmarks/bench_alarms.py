@@ -39,10 +39,11 @@ sys.path.insert(0, str(ROOT))
 from _results import write_section  # noqa: E402
 
 from db.migrate import upgrade  # noqa: E402
-from db.session import make_engine, session_factory  # noqa: E402
+from db.session import make_engine  # noqa: E402
 from service.alarms import store as alarm_store  # noqa: E402
 from service.fleet import assets as asset_logic  # noqa: E402
 from service.monitor import Monitor  # noqa: E402
+from service.records.documents import service_sessions  # noqa: E402
 from service.records.meta import UploadMeta  # noqa: E402
 from service.settings import Settings  # noqa: E402
 from tests.service.helpers import synthetic_wav, variant  # noqa: E402
@@ -72,7 +73,7 @@ def bench_uploads(n: int) -> str:
     settings = Settings(data_dir=tmp, cache_dir=ROOT / "build" / "bench-cache", analysis_workers=0)
     upgrade(settings.database)
     engine = make_engine(settings.database)
-    sessions = session_factory(engine)
+    sessions = service_sessions(settings, engine)
     with sessions() as s:
         ruled = asset_logic.create_asset(s, name="ruled", preset="paper-gb2-stage1", path=PATH).id
         bare = asset_logic.create_asset(s, name="bare", preset="paper-gb2-stage1", path="bare/gb").id

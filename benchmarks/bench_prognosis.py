@@ -41,11 +41,13 @@ from fastapi.testclient import TestClient  # noqa: E402
 from _results import write_section  # noqa: E402
 from db.migrate import upgrade  # noqa: E402
 from db.models import Analysis, Record  # noqa: E402
-from db.session import make_engine, session_factory  # noqa: E402
+from db.session import make_engine  # noqa: E402
 from dsp.wear import loglik_grid  # noqa: E402
 from service.app import create_app  # noqa: E402
 from service.access.keys import create_key  # noqa: E402
 from service.asset_prognosis import FALLBACK_GRID_UM, build_table, recent_load_factor, recent_load_spread, table_settings  # noqa: E402
+from service.records.documents import service_sessions  # noqa: E402
+from service.records.rows import row_columns  # noqa: E402
 from service.settings import Settings  # noqa: E402
 from twin.geometry import mesh_geometry  # noqa: E402
 from twin.presets import preset  # noqa: E402
@@ -110,7 +112,7 @@ def add_records(settings: Settings, asset_id: int, hours: np.ndarray, torque: np
     would take minutes on this machine); ``profiles`` (N, G): likelihood rows on
     LOGLIK_GRID_UM stored as the analysis stores them (else the Gaussian fallback's)."""
     engine = make_engine(settings.database)
-    with session_factory(engine)() as s:
+    with service_sessions(settings, engine)() as s:
         first = (s.scalar(sa.select(sa.func.max(Record.id))) or 0) + 1
         ids = range(first, first + hours.size)
         at = [T0 + timedelta(hours=float(h)) for h in hours]
@@ -122,13 +124,13 @@ def add_records(settings: Settings, asset_id: int, hours: np.ndarray, torque: np
         grid = LOGLIK_GRID_UM.tolist()
         for k, (i, t, d, sg) in enumerate(zip(ids, at, depth, sigma)):
             lo, hi = float(d - 1.96 * sg), float(d + 1.96 * sg)
-            wear = {"depth_um": float(d), "ci95_um": [lo, hi]}
+            wear = {"depth_um": float(d), "ci95_um": [lo, hi], "state": "healthy"}
             if profiles is not None:
                 wear["loglik"] = {"depth_um": grid, "value": [round(float(v), 3) for v in profiles[k]]}
-            rows.append(dict(record_id=i, asset_id=asset_id, recorded_at=t, state="healthy", wear_depth_um=float(d),
-                             wear_lo_um=lo, wear_hi_um=hi, calibrated=False,
-                             payload={"wear": wear}, metrics={},
-                             code_version="bench", created_at=T0))
+            # the row's columns as the service fills them (the profile in its compact column, which the
+            # prognosis reads); no document: the prognosis reads none
+            rows.append({**row_columns({"wear": wear}, None, None), "record_id": i, "asset_id": asset_id,
+                         "recorded_at": t, "created_at": T0})
         s.execute(sa.insert(Analysis), rows)
         s.commit()
     engine.dispose()
@@ -476,12 +478,13 @@ the truth lies within the tolerance; what a calibrated posterior of that width s
                             database_url=f"sqlite:///{tmp}/bench.db", analysis_workers=0)
         upgrade(settings.database)
         engine = make_engine(settings.database)
-        with session_factory(engine)() as s:
+        sessions = service_sessions(settings, engine)
+        with sessions() as s:
             admin = create_key(s, "bench-admin", "admin")
         with TestClient(create_app(settings), client=("127.0.0.1", 50000)) as client:
             r = client.post("/api/v1/assets", json={"name": "table", "preset": PRESET}, headers={"X-API-Key": admin})
             t, table_load = time.perf_counter(), os.getloadavg()[0]
-            build_table(session_factory(engine), r.json()["id"], settings)
+            build_table(sessions, r.json()["id"], settings)
             table_s = time.perf_counter() - t
             print(f"wear-rate table built in {table_s:.1f} s", flush=True)
             sets = [accuracy(client, admin, settings, range(first, first + MACHINES))

@@ -36,7 +36,9 @@ from service.access.keys import create_key  # noqa: E402
 from service.curves.keys import asset_context  # noqa: E402
 from service.monitor import Monitor  # noqa: E402
 from service.records.derived import rebuild_derived  # noqa: E402
+from service.records.documents import service_sessions  # noqa: E402
 from service.records.meta import UploadMeta  # noqa: E402
+from service.records.rows import row_columns  # noqa: E402
 from service.settings import Settings  # noqa: E402
 from tests.service.helpers import synthetic_wav  # noqa: E402
 
@@ -59,11 +61,12 @@ def seed(engine, asset_ids: list[int], per_asset: int, start: datetime, first_id
                          "content_hash": f"{aid:08x}{i:056x}", "blob": "none", "filename": "seed.wav", "size_bytes": 1,
                          "fs_hz": 25600.0, "samples": 1, "channels": [], "read_options": {}, "created_at": t})
             state = "healthy" if d < 5 else ("mild" if d < 10 else "moderate")
-            ans.append({"record_id": rid, "asset_id": aid, "recorded_at": t, "state": state, "wear_depth_um": d,
-                        "wear_lo_um": d - 0.4, "wear_hi_um": d + 0.4, "calibrated": True,
-                        "payload": {"wear": {"depth_um": d, "ci95_um": [d - 0.4, d + 0.4], "state": state}},
-                        "metrics": {"wear_depth_um": [d, d - 0.4, d + 0.4], "rms": [7.0 + 0.01 * i] * 3},
-                        "code_version": "bench", "created_at": t})
+            payload = {"wear": {"depth_um": d, "ci95_um": [d - 0.4, d + 0.4], "state": state, "calibrated": True},
+                       "indicators": {"rms": 7.0 + 0.01 * i}}
+            # the columns the service's row has; no document (the report and the fleet read the
+            # seeded rows' columns only, and a document each would be 10,000 to 720,000 files)
+            ans.append({**row_columns(payload, None, None), "record_id": rid, "asset_id": aid, "recorded_at": t,
+                        "created_at": t})
             rid += 1
         with engine.begin() as c:
             c.execute(sa.insert(Record), recs)
@@ -81,7 +84,7 @@ def bench_report(n: int = 10_000) -> str:
     settings = Settings(data_dir=tmp, cache_dir=Path(__import__("os").environ.get("GEARWATCH_CACHE_DIR", tmp / "cache")))
     upgrade(settings.database)
     engine = make_engine(settings.database)
-    sessions = session_factory(engine)
+    sessions = service_sessions(settings, engine)
     with sessions() as s:
         asset = asset_logic.create_asset(s, name="big", preset="paper-gb2-stage1")
     start = datetime(2025, 1, 1, tzinfo=timezone.utc)
@@ -139,7 +142,7 @@ def bench_fleet(n_assets: int = 1000, per_asset: int = 720) -> str:
     settings = Settings(data_dir=tmp, cache_dir=tmp / "cache")
     upgrade(settings.database)
     engine = make_engine(settings.database)
-    sessions = session_factory(engine)
+    sessions = service_sessions(settings, engine)
     ids = []
     with sessions() as s:
         key = create_key(s, "bench", "read")

@@ -84,30 +84,39 @@ def metrics_of(payload: dict[str, Any]) -> dict[str, list[float]]:
 ROW_MEASURED = ("amplitude", "stderr", "mesh_found", "fm4", "shaft_hz", "speed_error", "warnings", "local_fault_found")
 
 
+def row_columns(payload: dict[str, Any], measured: dict[str, Any] | None, key: str | None) -> dict[str, Any]:
+    """Every column of an analysis row but its record's (``record_id``, ``asset_id``,
+    ``recorded_at``) and its document's name, from its payload, its measurement and its curve key."""
+    wear = payload.get("wear")
+    depth = None if wear is None else wear["depth_um"]
+    return {
+        "metrics": metrics_of(payload),
+        "measured": None if measured is None else {k: measured[k] for k in ROW_MEASURED if k in measured},
+        "state": None if wear is None else wear["state"],
+        "wear_depth_um": depth,
+        "wear_lo_um": None if depth is None else wear["ci95_um"][0],
+        "wear_hi_um": None if depth is None else wear["ci95_um"][1],
+        "calibrated": bool(depth is not None and wear.get("calibrated")),
+        "state_probability": None if depth is None else wear.get("state_probability"),
+        "p_over_limit": None if depth is None else wear.get("p_over_limit"),
+        "loglik": None if wear is None else _profile(wear.get("loglik")),
+        "fitted_torque_nm": _number(((wear or {}).get("operating_point") or {}).get("torque_nm")),
+        "speed_rpm": _number((payload.get("speed") or {}).get("shaft_rpm")),
+        "change_p_value": _number((payload.get("change") or {}).get("p_value")),
+        "code_version": CODE_VERSION,
+        "curve_hash": key,
+        "created_at": datetime.now(timezone.utc),
+    }
+
+
 def fill_row(row: Analysis, payload: dict[str, Any], measured: dict[str, Any] | None, key: str | None,
              views: bytes | None) -> None:
-    """Set every column of an analysis row from its payload, its measurement and its curve key, and
-    its document (``db.documents``: the payload, the whole measurement and the view data, written
-    to the blob store when the row is flushed)."""
-    wear = payload.get("wear")
+    """Set every column of an analysis row (:func:`row_columns`) and its document (``db.documents``:
+    the payload, the whole measurement and the view data, written to the blob store when the row is
+    flushed)."""
     set_document(row, AnalysisDocument(payload, measured, views))
-    row.metrics = metrics_of(payload)
-    row.measured = None if measured is None else {k: measured[k] for k in ROW_MEASURED if k in measured}
-    depth = None if wear is None else wear["depth_um"]
-    row.state = None if wear is None else wear["state"]
-    row.wear_depth_um = depth
-    row.wear_lo_um = None if depth is None else wear["ci95_um"][0]
-    row.wear_hi_um = None if depth is None else wear["ci95_um"][1]
-    row.calibrated = bool(depth is not None and wear.get("calibrated"))
-    row.state_probability = None if depth is None else wear.get("state_probability")
-    row.p_over_limit = None if depth is None else wear.get("p_over_limit")
-    row.loglik = None if wear is None else _profile(wear.get("loglik"))
-    row.fitted_torque_nm = _number(((wear or {}).get("operating_point") or {}).get("torque_nm"))
-    row.speed_rpm = _number((payload.get("speed") or {}).get("shaft_rpm"))
-    row.change_p_value = _number((payload.get("change") or {}).get("p_value"))
-    row.code_version = CODE_VERSION
-    row.curve_hash = key
-    row.created_at = datetime.now(timezone.utc)
+    for name, value in row_columns(payload, measured, key).items():
+        setattr(row, name, value)
 
 
 def refill_row(row: Analysis, payload: dict[str, Any], key: str | None) -> None:
