@@ -22,7 +22,7 @@ from typing import Any
 #: Keys whose values are clocks, durations or versions: different on every run of the same code
 #: (a report's period ends when it is made).
 VOLATILE = {"created_at", "updated_at", "generated_at", "analysed_at", "started_at", "finished_at", "expires_at",
-            "code_version", "elapsed_s", "last_seen", "next_run_at", "period_end", "to"}
+            "code_version", "elapsed_s", "last_seen", "next_run_at", "period_end", "to", "marked_at"}
 VOLATILE_ENDINGS = ("_ms",)
 
 #: CLI runs compared (besides every command's --help).
@@ -96,20 +96,21 @@ def api_flow(work: Path, records: Path) -> list[dict[str, Any]]:
     from fastapi.testclient import TestClient
 
     from db.migrate import upgrade
-    from db.session import make_engine, session_factory
     from service.access.keys import create_key
     from service.app import create_app
     from service.settings import Settings
+
+    from _storage_sessions import sessions_of
 
     settings = Settings(data_dir=work / "data", cache_dir=work / "cache", database_url=f"sqlite:///{work / 'gw.db'}",
                         analysis_workers=0, wear_table_profile_cells=8, wear_table_width_cells=6,
                         wear_table_speed_factors=[1.0], wear_table_torque_factors=[0.75, 1.0, 1.25],
                         wear_table_depth_um=30.0)
     upgrade(settings.database)
-    engine = make_engine(settings.database)
-    with session_factory(engine)() as s:
+    sessions = sessions_of(settings)
+    with sessions() as s:
         key = create_key(s, "compare", "admin")
-    engine.dispose()
+    sessions.kw["bind"].dispose()
     hk = {"X-API-Key": key}
     seen: list[dict[str, Any]] = []
 
@@ -121,7 +122,8 @@ def api_flow(work: Path, records: Path) -> list[dict[str, Any]]:
             body = r.text if "html" not in r.headers.get("content-type", "") else f"<html {len(r.text)} chars>"
         seen.append({"request": f"{method} {path}", "status": r.status_code, "body": body})
 
-    with TestClient(create_app(settings), client=("127.0.0.1", 50000)) as c:
+    # a Host the service answers (``testserver``, the test client's own, is refused with a 400)
+    with TestClient(create_app(settings), base_url="http://localhost", client=("127.0.0.1", 50000)) as c:
         r = c.post("/api/v1/assets", json={"name": "gb2", "preset": "paper-gb2-stage1"}, headers=hk)
         keep("POST", "/api/v1/assets", r)
         aid = r.json()["id"]
