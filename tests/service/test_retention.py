@@ -12,7 +12,7 @@ from datetime import datetime, timedelta, timezone
 import pytest
 from sqlalchemy import select
 
-from db.models import Record
+from db.models import Analysis, Record
 from service.records.documents import service_sessions
 from db.session import make_engine
 from service.ingest.blobs import open_blob_store
@@ -87,16 +87,25 @@ def test_retention_is_validated_and_can_be_cleared(client, keys, asset) -> None:
     assert cleared.status_code == 200 and cleared.json()["raw_retention_days"] is None
 
 
-def test_housekeeping_cli_reports_raw_expired(client, keys, asset, settings, sessions, cli, monkeypatch) -> None:
-    upload(client, keys["write"], asset["id"], synthetic_wav(0.0, 2), recorded_at=DAYS_AGO_100)
+def test_housekeeping_cli_applies_both_retentions(client, keys, asset, settings, sessions, cli, monkeypatch) -> None:
+    old = upload(client, keys["write"], asset["id"], synthetic_wav(0.0, 2), recorded_at=DAYS_AGO_100).json()
+    new = upload(client, keys["write"], asset["id"], synthetic_wav(5.0, 3)).json()
     for name, value in (("GEARWATCH_DATABASE_URL", settings.database), ("GEARWATCH_DATA_DIR", str(settings.data_dir)),
-                        ("GEARWATCH_RAW_RETENTION_DAYS", "30")):
+                        ("GEARWATCH_RAW_RETENTION_DAYS", "30"), ("GEARWATCH_ANALYSIS_DOC_RETENTION_DAYS", "60")):
         monkeypatch.setenv(name, value)
     code, out, err = cli("housekeeping", "--json")
     assert code == 0, err
     got = json.loads(out)
-    # the contract's fields, and the new count; the fresh blob waits for the grace period
-    assert {k: got[k] for k in ("staging_removed", "blobs_removed", "bytes_freed", "raw_expired")} == {
-        "staging_removed": 0, "blobs_removed": 0, "bytes_freed": 0, "raw_expired": 1}
+    # the contract's fields, and the new counts; the fresh blob and document wait for the grace period
+    assert {k: got[k] for k in ("staging_removed", "blobs_removed", "bytes_freed", "raw_expired", "docs_expired",
+                                "documents_removed")} == {
+        "staging_removed": 0, "blobs_removed": 0, "bytes_freed": 0, "raw_expired": 1, "docs_expired": 1,
+        "documents_removed": 0}
     with sessions() as s:
-        assert s.scalar(select(Record.raw_expired_at)) is not None
+        expired = dict(s.execute(select(Record.id, Record.raw_expired_at)).all())
+        docs = dict(s.execute(select(Analysis.record_id, Analysis.doc)).all())
+    assert expired[old["id"]] is not None and expired[new["id"]] is None
+    assert docs[old["id"]] is None and docs[new["id"]] is not None
+    answer = client.get(f"/api/v1/records/{old['id']}", headers=h(keys["read"])).json()
+    assert answer["raw"] == "expired" and answer["analysis"]["document"] == "expired"
+    assert answer["analysis"]["wear"]["depth_um"] == old["analysis"]["wear"]["depth_um"]
