@@ -12,7 +12,6 @@ real-looking numbers). The raw files are a few bytes each: their size is not in 
 
 from __future__ import annotations
 
-import io
 import sys
 import os
 import sqlite3
@@ -38,27 +37,10 @@ from service.settings import Settings
 from tests.conftest import _curve_cache_dir
 from tests.service.helpers import synthetic_wav
 
+from benchmarks._storage_answers import scaled, scaled_views
+
 SEEDS = 3
 PG_ADMIN = os.environ.get("GEARWATCH_TEST_POSTGRES_URL", "postgresql+psycopg://postgres@127.0.0.1:5432/postgres")
-
-
-def scaled(obj: Any, f: float) -> Any:
-    """Every float of a JSON value times ``f`` (ints, flags, text and depth grids kept)."""
-    if isinstance(obj, float):
-        return obj * f
-    if isinstance(obj, list):
-        return [scaled(v, f) for v in obj]
-    if isinstance(obj, dict):  # a depth grid stays the analysis's grid
-        return {k: v if k == "depth_um" and isinstance(v, list) else scaled(v, f) for k, v in obj.items()}
-    return obj
-
-
-def scaled_views(data: bytes, f: float) -> bytes:
-    with np.load(io.BytesIO(data), allow_pickle=False) as z:
-        arrays = {k: (z[k] * f).astype(z[k].dtype) if z[k].dtype.kind == "f" else z[k] for k in z.files}
-    buf = io.BytesIO()
-    np.savez_compressed(buf, **arrays)
-    return buf.getvalue()
 
 
 def sqlite_bytes(path: Path) -> dict[str, int]:
@@ -270,6 +252,41 @@ def page_figures(previous: Path | None, rounds: int = 2) -> dict[str, dict[str, 
             name = f"{label}, {store}, {cache}" if tree == root else f"{label}, {store} (bulk in the database)"
             got.setdefault(name, []).append(json.loads(run.stdout.strip().splitlines()[-1]))
     return {k: {m: float(np.median([r[m] for r in v])) for m in v[0]} for k, v in got.items()}
+
+
+def answer_figures(previous: Path, n: int, sample: int, record_s: float, fs: float) -> dict[str, Any]:
+    """The API's answers for ``n`` uploads one record-hour apart (``benchmarks/_storage_answers.py``),
+    the same analyses on the previous layout's tree and on this one, each in a process of its own:
+    the requests asked, those answered identically (clocks, the code version and the data
+    directory taken out as ``compare_answers.py`` does) and the first differences."""
+    import json
+    import pickle
+    import subprocess
+    from dataclasses import asdict
+
+    from benchmarks.compare_answers import _differences, _normalised
+
+    root = Path(__file__).resolve().parents[1]
+    seeds = Path(tempfile.mkdtemp(prefix="gearwatch-bench-answers-seeds-")) / "seeds.pickle"
+    seeds.write_bytes(pickle.dumps([asdict(d) for d in analysed(record_s, fs)]))
+    got = {}
+    for label, tree in (("previous", previous), ("this", root)):
+        run = subprocess.run([sys.executable, str(root / "benchmarks" / "_storage_answers.py"), str(seeds), str(n),
+                              str(sample)], cwd=tree, env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True,
+                             text=True)
+        if run.returncode != 0:
+            raise SystemExit(f"the answers on {tree} failed:\n{run.stderr[-4000:]}")
+        out = json.loads(run.stdout.strip().splitlines()[-1])
+        got[label] = _normalised(out["answers"], [out["tmp"], str(tree)])
+    before, after = got["previous"], got["this"]
+    asked = sorted(set(before) | set(after))
+    same = [k for k in asked if before.get(k) == after.get(k)]
+    diffs = {k: (["only in this layout"] if k not in before else ["only in the previous layout"] if k not in after
+                 else _differences(before[k], after[k]))
+             for k in asked if k not in same}
+    routes = {k.rsplit(" record ", 1)[0] for k in asked}
+    return {"uploads": n, "records_sampled": sample, "routes": len(routes), "asked": len(asked), "same": len(same),
+            "ok": sum(1 for k in same if after[k][0] == 200), "differences": diffs}
 
 
 def capacity_rows(per_record_db: float, per_record_docs: float) -> list[str]:

@@ -315,7 +315,15 @@ def main() -> None:
     ap.add_argument("--previous", type=Path, help="with --storage: a checkout of the previous release, whose pages "
                     "are the baseline")
     ap.add_argument("--trend-assets", type=int, default=1000, help="with --storage: assets of the trend database")
+    ap.add_argument("--storage-answers", action="store_true", help="only the API's answers for --uploads uploads on "
+                    "the previous layout (--previous) and this one, compared (benchmarks/_storage_answers.py)")
+    ap.add_argument("--sample", type=int, default=25, help="with --storage-answers: records whose answers are asked")
     args = ap.parse_args()
+    if args.storage_answers:
+        if args.previous is None:
+            ap.error("--storage-answers needs --previous DIR")
+        storage_answers(args)
+        return
     if args.storage:
         storage_only(args)
         return
@@ -402,6 +410,32 @@ def storage_only(args: argparse.Namespace) -> None:
                f"{os.getloadavg()[0]:.1f} at the end: the machine is shared)")
     body = _storage.section(command, storage, trends, pages)
     write_section("Storage: compact rows, documents in the blob store", body)
+    print(body)
+
+
+def storage_answers(args: argparse.Namespace) -> None:
+    """The API's answers on both layouts compared, their section of RESULTS.md."""
+    from benchmarks import _storage
+
+    got = _storage.answer_figures(args.previous, args.uploads, args.sample, args.record_s, args.fs)
+    command = (f"`.venv/bin/python benchmarks/bench_scale.py --storage-answers --uploads {args.uploads} --sample "
+               f"{args.sample} --record-s {args.record_s:g} --fs {args.fs:g} --previous {args.previous}`")
+    lines = [f"Command: {command}", "",
+             f"{got['uploads']} uploads one record-hour apart (the first a 0 um baseline) through each tree's own "
+             f"upload path (``Monitor.upload``), the analysis step replaced by {_storage.SEEDS} real analyses of "
+             f"{args.record_s:g} s, {args.fs:g} Hz records made once in this tree and scaled per upload as the storage "
+             "figures do; then every `GET /api/v1/...` route of the tree's app that takes only the asset's and a "
+             f"record's id, for the asset and for {got['records_sampled']} records spread over the run "
+             "(benchmarks/_storage_answers.py). Clocks, the code version and the data directory are taken out as "
+             "compare_answers.py does; the rest compared as JSON (a file answer by its type, length and first bytes).",
+             "", f"**{got['same']} of {got['asked']} answers identical** ({got['routes']} routes; {got['ok']} of the "
+             "identical ones are 200s, the rest the same refusal on both)."]
+    if got["differences"]:
+        lines += ["", "Differences (the first three of each request):", ""]
+        for k, d in got["differences"].items():
+            lines.append(f"- `{k}`: " + "; ".join(f"`{x}`" for x in d[:3]))
+    body = "\n".join(lines)
+    write_section("Storage: API answers, previous layout and this (bench_scale.py --storage-answers)", body)
     print(body)
 
 
