@@ -26,6 +26,13 @@
     .venv/bin/python benchmarks/bench_service.py [--uploads-per-client 6] [--analyses 1000000]
     .venv/bin/python benchmarks/bench_service.py --only uploads --rounds 3 --uploads-per-client 3 --main-src DIR
     .venv/bin/python benchmarks/bench_service.py --only page --rounds 2 --uploads-per-client 4
+    nice -n 10 .venv/bin/python benchmarks/bench_service.py --only storage-page --rounds 3 --previous DIR
+
+5. Storage layouts (``--only storage-page``): part 3's asset page under part 3's upload load on the
+   previous storage layout (``--previous``: its checkout; the bulk of each analysis in the database)
+   and on this one (the bulk in the blob store), with the directory store and with S3 (moto's
+   server), each installation made by its own code through its CLI and API, in the same rounds.
+   Target: this layout's p95 within 10 % of the previous one's, per store.
 """
 
 from __future__ import annotations
@@ -39,6 +46,7 @@ import sys
 import tempfile
 import threading
 import time
+from dataclasses import dataclass
 from datetime import datetime, timedelta, timezone
 from pathlib import Path
 from typing import Any
@@ -142,13 +150,13 @@ def _close(monitor: Monitor) -> None:
     monitor.sessions.kw["bind"].dispose()
 
 
-def _main_endpoint(main_src: Path, cache: Path) -> tuple[dict[str, str], str]:
-    """The service as on another source tree (``git archive main | tar -x -C DIR``), for the same
-    run: its own data directory, and an admin key made by its CLI; (environment, key)."""
-    data = Path(tempfile.mkdtemp(prefix="gearwatch-bench-main-")) / "data"
-    env = {"PYTHONPATH": str(main_src), "GEARWATCH_DATA_DIR": str(data), "GEARWATCH_CACHE_DIR": str(cache)}
+def _tree_endpoint(tree: Path, cache: Path) -> tuple[dict[str, str], str]:
+    """The service as on another source tree (a checkout or ``git archive main | tar -x -C DIR``), for
+    the same run: its own data directory, and an admin key made by its CLI; (environment, key)."""
+    data = Path(tempfile.mkdtemp(prefix="gearwatch-bench-tree-")) / "data"
+    env = {"PYTHONPATH": str(tree), "GEARWATCH_DATA_DIR": str(data), "GEARWATCH_CACHE_DIR": str(cache)}
     made = subprocess.run([sys.executable, "-m", "service.cli", "keys", "create", "--name", "bench", "--scope", "admin",
-                           "--json"], env={**os.environ, **env}, cwd=main_src, capture_output=True, text=True, check=True)
+                           "--json"], env={**os.environ, **env}, cwd=tree, capture_output=True, text=True, check=True)
     return env, json.loads(made.stdout)["key"]
 
 
@@ -166,7 +174,7 @@ def bench_uploads(per_client: int, workers: int, rounds: int, main_src: Path | N
                  ("gearwatch", "service.app:create_app", ROOT, True, f"/api/v1/assets/{asset.id}/records",
                   {"X-API-Key": key}, env)]
     if main_src is not None:
-        main_env, main_key = _main_endpoint(main_src, cache)
+        main_env, main_key = _tree_endpoint(main_src, cache)
         endpoints.append(("main", "service.app:create_app", main_src, True, "/api/v1/assets/1/records",
                           {"X-API-Key": main_key}, env | main_env))
     walls: dict[str, list[float]] = {e[0]: [] for e in endpoints}
@@ -223,25 +231,66 @@ def bench_uploads(per_client: int, workers: int, rounds: int, main_src: Path | N
             f"{versus_main} Latency with 8 clients in flight on 2 cores is mostly queueing: each request waits for the ones ahead of it.\n")
 
 
-def _page_setup() -> tuple[Settings, Path, int, str, str, bytes]:
-    """A data directory with one asset, its baseline and a first record; (settings, cache, asset
-    id, write key, read key, the worn record every upload varies)."""
+@dataclass(frozen=True)
+class Site:
+    """Where a page-under-load run uploads and reads: its server's environment (data directory,
+    curve cache, and for another tree its PYTHONPATH and blob store), the asset, a write and a read key."""
+
+    env: dict[str, str]
+    asset_id: int
+    write: str
+    read: str
+
+
+def _worn() -> bytes:
+    """The worn record every upload of the page's load varies."""
+    return synthetic_wav(4.0, 1, duration_s=30.0, fs=25600.0)
+
+
+def _page_setup() -> Site:
+    """A data directory with one asset, its baseline and a first record, made by this tree's code."""
     settings, cache, monitor, asset, write, read = _store("gearwatch-bench-page-")
-    base = synthetic_wav(4.0, 1, duration_s=30.0, fs=25600.0)
-    monitor.upload(asset.id, variant(base, 1), UploadMeta())
+    monitor.upload(asset.id, variant(_worn(), 1), UploadMeta())
     _close(monitor)
-    return settings, cache, asset.id, write, read, base
+    return Site({"GEARWATCH_DATA_DIR": str(settings.data_dir), "GEARWATCH_CACHE_DIR": str(cache)}, asset.id, write, read)
 
 
-def page_under_load(target: str, samples: int, setup: tuple[Settings, Path, int, str, str, bytes],
-                    seed0: int, extra_env: dict[str, str] | None = None) -> tuple[np.ndarray, float, int]:
+def _tree_site(tree: Path, cache: Path, extra_env: dict[str, str]) -> Site:
+    """:func:`_page_setup` made by ``tree``'s own CLI and HTTP API (its schema, its storage layout:
+    no code of this tree touches its data), its server run with ``extra_env`` (a blob store)."""
+    env, key = _tree_endpoint(tree, cache)
+    env |= extra_env
+    # the curve's build on a loaded machine may take longer than a heavy request's budget and its timeout
+    proc, url = start_uvicorn("service.app:create_app", env | {"GEARWATCH_HEAVY_BUDGET_S": "1800",
+                                                             "GEARWATCH_CURVE_BUILD_TIMEOUT_S": "1800"}, tree, True, 1)
+    try:
+        with httpx.Client(base_url=url, headers={"X-API-Key": key}, timeout=1200) as c:
+            def ok(r: httpx.Response) -> httpx.Response:
+                assert r.status_code in (200, 201), f"{tree}: {r.request.url} answered {r.status_code} {r.text[:500]}"
+                return r
+
+            aid = ok(c.post("/api/v1/assets", json={"name": "bench", "preset": "paper-gb2-stage1"})).json()["id"]
+            ok(c.post(f"/api/v1/assets/{aid}/records", data={"baseline_depth_um": "0"},
+                      files={"file": ("b.wav", synthetic_wav(0.0, 0, duration_s=30.0, fs=25600.0))}))
+            # the twin curve (read from the cache, or built after the baseline's upload) before the timing
+            deadline = time.monotonic() + 1800
+            while (twin := ok(c.get(f"/api/v1/assets/{aid}")).json()["twin"])["status"] != "ready":
+                assert twin["status"] == "building" and time.monotonic() < deadline, f"{tree}: the twin curve: {twin}"
+                time.sleep(2)
+            ok(c.post(f"/api/v1/assets/{aid}/records", files={"file": ("r.wav", variant(_worn(), 1))}))
+    finally:
+        proc.terminate()
+        proc.wait(timeout=30)
+    return Site(env, aid, key, key)
+
+
+def page_under_load(target: str, samples: int, site: Site, seed0: int) -> tuple[np.ndarray, float, int]:
     """Asset-page latencies (s) with 8 upload clients running beside them; (latencies, uploads/s
     during the sampling, failures)."""
-    settings, cache, asset_id, write, read, base = setup
-    env = {"GEARWATCH_DATA_DIR": str(settings.data_dir), "GEARWATCH_CACHE_DIR": str(cache),
-           "GEARWATCH_ANALYSIS_WORKERS": str(os.cpu_count() or 1)} | (extra_env or {})
+    env = {"GEARWATCH_ANALYSIS_WORKERS": str(os.cpu_count() or 1)} | site.env
     app_dir = Path(__file__).parent if target.startswith("_") else Path(env.get("PYTHONPATH", ROOT))
     proc, url = start_uvicorn(target, env, app_dir, True, 1)
+    base = _worn()
     stop = threading.Event()
     seeds = iter(range(seed0, seed0 + 1_000_000))
     lock = threading.Lock()
@@ -250,11 +299,12 @@ def page_under_load(target: str, samples: int, setup: tuple[Settings, Path, int,
 
     def uploader() -> None:
         nonlocal failures
-        with httpx.Client(base_url=url, headers={"X-API-Key": write}, timeout=300) as c:
+        with httpx.Client(base_url=url, headers={"X-API-Key": site.write}, timeout=300) as c:
             while not stop.is_set():
                 with lock:
                     seed = next(seeds)
-                r = c.post(f"/api/v1/assets/{asset_id}/records", files={"file": ("r.wav", variant(base, seed), "audio/wav")})
+                r = c.post(f"/api/v1/assets/{site.asset_id}/records",
+                           files={"file": ("r.wav", variant(base, seed), "audio/wav")})
                 with lock:
                     uploaded.append(time.perf_counter())
                     failures += r.status_code != 201
@@ -264,13 +314,13 @@ def page_under_load(target: str, samples: int, setup: tuple[Settings, Path, int,
     try:
         for th in threads:
             th.start()
-        with httpx.Client(base_url=url, headers={"X-API-Key": read}, timeout=300) as c:
+        with httpx.Client(base_url=url, headers={"X-API-Key": site.read}, timeout=300) as c:
             while len(uploaded) < 2 * CLIENTS:  # the load running (and the analysis processes spawned)
                 time.sleep(0.1)
             t_start = time.perf_counter()
             for _ in range(samples):
                 t0 = time.perf_counter()
-                r = c.get(f"/assets/{asset_id}")
+                r = c.get(f"/assets/{site.asset_id}")
                 latencies.append(time.perf_counter() - t0)
                 assert r.status_code == 200 and "Order spectrum of the latest record" in r.text, r.text[:300]
             t_end = time.perf_counter()
@@ -282,23 +332,6 @@ def page_under_load(target: str, samples: int, setup: tuple[Settings, Path, int,
         proc.wait(timeout=30)
     during = sum(t_start <= t <= t_end for t in uploaded) / (t_end - t_start)
     return np.array(latencies), during, failures
-
-
-def _main_page_setup(main_src: Path) -> tuple[tuple[Settings, Path, int, str, str, bytes], dict[str, str]]:
-    """:func:`_page_setup` made by another source tree's code (its own schema); (setup, environment)."""
-    # the tree's packages imported first: bench_service puts this tree on the path when imported
-    code = ("import json, sys; import db, dsp, service, tests, twin; sys.path.insert(0, sys.argv[1]); "
-            "import bench_service as b; "
-            # and first again for the analysis processes it spawns, which import by sys.path afresh
-            "sys.path.insert(0, sys.argv[2]); "
-            "st, cache, aid, w, r, _ = b._page_setup(); "
-            "print(json.dumps([str(st.data_dir), str(cache), aid, w, r]))")
-    env = {**os.environ, "PYTHONPATH": str(main_src)}
-    out = subprocess.run([sys.executable, "-c", code, str(Path(__file__).parent), str(main_src)], env=env, cwd=main_src,
-                         capture_output=True, text=True, check=True).stdout
-    data, cache, aid, w, r = json.loads(out.strip().splitlines()[-1])
-    return (Settings(data_dir=Path(data), cache_dir=Path(cache)), Path(cache), aid, w, r,
-            synthetic_wav(4.0, 1, duration_s=30.0, fs=25600.0)), {"PYTHONPATH": str(main_src)}
 
 
 def page_cost(tree: Path, requests: int, records: int) -> dict[str, Any]:
@@ -343,18 +376,17 @@ def bench_analysis_cpu(records: int, main_src: Path | None) -> str:
 
 
 def bench_page(samples_before: int, samples_after: int, main_src: Path | None = None) -> str:
-    setup = _page_setup()
-    runs: list[tuple[str, str, int, int, Any, dict[str, str]]] = [
+    site = _page_setup()
+    runs: list[tuple[str, str, int, int, Site]] = [
         ("before stored views: plot re-read and measured from the raw file", "_rereading_app:create_app", samples_before,
-         10**6, setup, {})]
+         10**6, site)]
     if main_src is not None:
-        main_setup, main_env = _main_page_setup(main_src)
-        runs.append(("main's code (before this branch)", "service.app:create_app", samples_after, 3 * 10**6, main_setup,
-                     main_env))
-    runs.append(("this branch", "service.app:create_app", samples_after, 2 * 10**6, setup, {}))
+        runs.append(("main's code (before this branch)", "service.app:create_app", samples_after, 3 * 10**6,
+                     _tree_site(main_src, Path(site.env["GEARWATCH_CACHE_DIR"]), {})))
+    runs.append(("this branch", "service.app:create_app", samples_after, 2 * 10**6, site))
     rows, p95 = [], {}
-    for label, target, samples, seed0, where, extra_env in runs:
-        lat, rate, fails = page_under_load(target, samples, where, seed0, extra_env)
+    for label, target, samples, seed0, where in runs:
+        lat, rate, fails = page_under_load(target, samples, where, seed0)
         p95[label] = np.percentile(lat, 95) * 1000
         rows.append(f"| {label} | {samples} | {np.percentile(lat, 50) * 1000:.0f} | {p95[label]:.0f} | {lat.max() * 1000:.0f} | "
                     f"{rate:.2f} | {fails} |")
@@ -382,6 +414,60 @@ def bench_page(samples_before: int, samples_after: int, main_src: Path | None = 
             f"\n\n**Asset page p95 {after:.0f} ms** (target < 300 ms), before the stored views {before:.0f} ms "
             f"({before / after:.0f}x)" + (f", main's code {p95[runs[1][0]]:.0f} ms" if main_src is not None else "") +
             ".\n" + cost)
+
+
+def bench_storage_page(previous: Path, rounds: int, samples: int) -> str:
+    """The asset page under upload load (part 3's load) on the previous storage layout (the bulk of
+    each analysis in the database; ``previous``: its checkout) and this one (the bulk in the blob
+    store), each with the directory store and with S3 (moto's server): four installations made by
+    their own code, every round running each once, the order reversed every other round."""
+    from tests.service.s3 import S3Server
+
+    cache = Path(os.environ.get("GEARWATCH_CACHE_DIR", ROOT / "build" / "bench-cache"))
+    s3 = S3Server.start(Path(tempfile.mkdtemp(prefix="gearwatch-bench-moto-")) / "moto.log")
+    layouts = (("previous layout (bulk in the database)", previous), ("this layout (bulk in the blob store)", ROOT))
+    try:
+        sites = {(store, layout): _tree_site(tree, cache, {**s3.env, "GEARWATCH_BLOB_URL": s3.url()} if store == "S3" else {})
+                 for store in ("directory", "S3") for layout, tree in layouts}
+        lat: dict[tuple[str, str], list[np.ndarray]] = {k: [] for k in sites}
+        rates: dict[tuple[str, str], list[float]] = {k: [] for k in sites}
+        fails = dict.fromkeys(sites, 0)
+        for r in range(rounds):
+            for k in (list(sites) if r % 2 == 0 else list(sites)[::-1]):
+                got, rate, failed = page_under_load("service.app:create_app", samples, sites[k], 10**6 * (r + 1))
+                lat[k].append(got)
+                rates[k].append(rate)
+                fails[k] += failed
+                print(k, f"round {r}: p95 {np.percentile(got, 95) * 1000:.0f} ms, {rate:.2f} uploads/s", flush=True)
+    finally:
+        s3.stop()
+    rows, verdicts = [], []
+    for store in ("directory", "S3"):
+        p95 = {}
+        for layout, _ in layouts:
+            k = (store, layout)
+            pooled = np.concatenate(lat[k]) * 1000
+            p95[layout] = np.percentile(pooled, 95)
+            rounds_p95 = ", ".join(f"{np.percentile(x, 95) * 1000:.0f}" for x in lat[k])
+            rows.append(f"| {store} | {layout} | {pooled.size} | {np.percentile(pooled, 50):.0f} | {p95[layout]:.0f} | "
+                        f"{rounds_p95} | {np.median(rates[k]):.2f} | {fails[k]} |")
+        before, after = (p95[layout] for layout, _ in layouts)
+        per_round = [np.percentile(a, 95) / np.percentile(b, 95)
+                     for a, b in zip(lat[(store, layouts[1][0])], lat[(store, layouts[0][0])])]
+        verdicts.append(f"{store}: p95 {before:.0f} -> {after:.0f} ms, **{after / before - 1:+.0%}** "
+                        f"(rounds {', '.join(f'{x - 1:+.0%}' for x in per_round)}; target at most +10 %: "
+                        f"{'met' if after <= 1.10 * before else 'not met'})")
+    return (f"Asset page `GET /assets/{{id}}` one request at a time while {CLIENTS} clients keep uploading distinct "
+            "30 s, 25.6 kHz WAV records of the same asset to the same uvicorn process (part 3's load: 1 worker, "
+            "analysis processes = cores, the uploads' raw files in the same blob store), on the previous storage "
+            "layout (its checkout's code and schema: each analysis's payload, measurement and view arrays in the "
+            "database) and on this one (the compact row; the rest one document per analysis in the blob store, read "
+            f"through the per-process document cache). {rounds} rounds, each running the four installations once "
+            f"({samples} page requests each after {2 * CLIENTS} uploads of warm-up), the order reversed every other "
+            "round; wall time on loopback, the load generator in the same process as the page's client:\n\n"
+            "| blob store | layout | requests | p50 ms | p95 ms (all rounds) | p95 ms per round | uploads/s beside it "
+            "| upload failures |\n|---|---|---|---|---|---|---|---|\n" + "\n".join(rows) + "\n\n" +
+            "; ".join(verdicts) + ".\n")
 
 
 def seed_analyses(url: str, n: int) -> tuple[int, float]:
@@ -412,7 +498,7 @@ def seed_analyses(url: str, n: int) -> tuple[int, float]:
                          "filename": "r.wav", "size_bytes": 1, "fs_hz": 25600.0, "samples": 1, "channels": [],
                          "read_options": {}, "created_at": t})
             ans.append({"record_id": i + 1, "asset_id": 1, "recorded_at": t, "state": "mild", "wear_depth_um": d,
-                        "wear_lo_um": d - 0.5, "wear_hi_um": d + 0.5, "calibrated": True, "payload": {},
+                        "wear_lo_um": d - 0.5, "wear_hi_um": d + 0.5, "calibrated": True,
                         "metrics": {"wear_depth_um": [d, d - 0.5, d + 0.5]}, "code_version": "bench",
                         "created_at": t})
         with engine.begin() as c:
@@ -480,7 +566,7 @@ def main() -> None:
     ap.add_argument("--analyses", type=int, default=1_000_000)
     ap.add_argument("--workers", type=int, nargs="+", default=[1], help="uvicorn workers (each setting is run)")
     ap.add_argument("--rounds", type=int, default=3)
-    ap.add_argument("--only", choices=("uploads", "trend", "page"),
+    ap.add_argument("--only", choices=("uploads", "trend", "page", "storage-page"),
                     help="run one part (RESULTS.md is written for uploads + trend; for uploads alone, with the analysis's "
                          "CPU per upload; for page, which runs uploads too)")
     ap.add_argument("--page-samples", type=int, nargs=2, default=[15, 40], metavar=("BEFORE", "AFTER"))
@@ -488,7 +574,21 @@ def main() -> None:
                                                  "uploads measured in the same rounds")
     ap.add_argument("--analysis-records", type=int, default=10,
                     help="distinct records per revision and pass of the analysis CPU (--only uploads)")
+    ap.add_argument("--previous", type=Path, help="--only storage-page: a checkout of the previous storage layout "
+                                                  "(the parent of the compact rows' first commit)")
     args = ap.parse_args()
+    if args.only == "storage-page":
+        if args.previous is None:
+            ap.error("--only storage-page needs --previous DIR")
+        load_before = os.getloadavg()[0]
+        page = bench_storage_page(args.previous, args.rounds, args.page_samples[1])
+        print(page)
+        write_section("Storage: asset page under upload load, previous layout and this (bench_service.py --only "
+                      "storage-page)",
+                      f"Command: `nice -n 10 .venv/bin/python benchmarks/bench_service.py {' '.join(sys.argv[1:])}`\n\n"
+                      f"Load average of the machine (1 min) {load_before:.1f} before and {os.getloadavg()[0]:.1f} after "
+                      "the run, on 2 cores shared with other jobs: compare the rows of one run, not runs.\n\n" + page)
+        return
     if args.only == "page":
         load_before = os.getloadavg()[0]
         uploads = "\n".join(bench_uploads(args.uploads_per_client, w, args.rounds, args.main_src) for w in args.workers)
