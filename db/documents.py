@@ -109,8 +109,8 @@ def decode(space: str, data: bytes) -> Document:
 class DocumentStore(Protocol):
     """Where documents live (``service.records.documents.BlobDocuments``)."""
 
-    def put(self, data: bytes, space: str = ANALYSES) -> str:
-        """Store a document's bytes in ``space``; its SHA-256."""
+    def put(self, doc: Document) -> str:
+        """Store a document (its bytes in its ``SPACE``); its SHA-256."""
 
     def get(self, digest: str, space: str = ANALYSES) -> Document:
         """The document of that SHA-256 in ``space``."""
@@ -178,7 +178,7 @@ def write_pending(session: Session, _context: Any, _instances: Any) -> None:
                             "store; open sessions with db.session.session_factory(engine, documents)")
     for row in rows:
         doc = getattr(row, _PENDING)
-        row.doc = store.put(doc.to_bytes(), doc.SPACE)
+        row.doc = store.put(doc)
         setattr(row, _LOADED, (row.doc, doc))
         setattr(row, _STORE, store)
         delattr(row, _PENDING)

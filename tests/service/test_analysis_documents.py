@@ -80,3 +80,27 @@ def test_document_retention_keeps_rows_pages_and_baselines(client, keys, asset, 
     assert [p["n"] for p in hour] == [1, 1, 2]
     assert hour[-1]["value"] == pytest.approx((raw[-1]["value"] + raw[-2]["value"]) / 2, rel=1e-12)
     assert hour[-1]["hi"] == max(raw[-1]["hi"], raw[-2]["hi"]) and hour[0]["value"] == raw[0]["value"]
+
+
+def test_documents_written_or_read_are_kept_in_memory(tmp_path) -> None:
+    from db.documents import AnalysisDocument, ReportDocument
+    from service.ingest.blobs import REPORTS, BlobGone, DirectoryBlobStore
+    from service.records.documents import BlobDocuments
+
+    blobs = DirectoryBlobStore(tmp_path / "blobs")
+    docs, none_kept = BlobDocuments(blobs, cached=2), BlobDocuments(blobs, cached=0)
+    written = [AnalysisDocument({"wear": {"depth_um": float(i)}}, {"amplitude": [1.0, 2.0]}, b"views" * i)
+               for i in range(3)]
+    names = [docs.put(d) for d in written]
+    report = ReportDocument("<p>report</p>", None)
+    report_name = none_kept.put(report)
+    assert none_kept.get(names[2]) == written[2] and none_kept.get(report_name, REPORTS) == report  # read back
+    for name in names:
+        blobs.path(blobs.relpath(name, ANALYSES)).unlink()
+    # the store's last two documents answer without it (the latest analysis of an asset page under
+    # uploads); the oldest is read again, and is gone; a store that keeps none reads each time
+    assert docs.get(names[2]) == written[2] and docs.get(names[1]) == written[1]
+    with pytest.raises(BlobGone):
+        docs.get(names[0])
+    with pytest.raises(BlobGone):
+        none_kept.get(names[2])
