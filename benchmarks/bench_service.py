@@ -416,16 +416,18 @@ def bench_page(samples_before: int, samples_after: int, main_src: Path | None = 
             ".\n" + cost)
 
 
-def bench_storage_page(previous: Path, rounds: int, samples: int) -> str:
+def bench_storage_page(previous: Path, rounds: int, samples: int, others: list[tuple[str, Path]]) -> str:
     """The asset page under upload load (part 3's load) on the previous storage layout (the bulk of
-    each analysis in the database; ``previous``: its checkout) and this one (the bulk in the blob
-    store), each with the directory store and with S3 (moto's server): four installations made by
-    their own code, every round running each once, the order reversed every other round."""
+    each analysis in the database; ``previous``: its checkout), on this one (the bulk in the blob
+    store) and on ``others`` (label, checkout), each with the directory store and with S3 (moto's
+    server): installations made by their own code, every round running each once, the order
+    reversed every other round."""
     from tests.service.s3 import S3Server
 
     cache = Path(os.environ.get("GEARWATCH_CACHE_DIR", ROOT / "build" / "bench-cache"))
     s3 = S3Server.start(Path(tempfile.mkdtemp(prefix="gearwatch-bench-moto-")) / "moto.log")
-    layouts = (("previous layout (bulk in the database)", previous), ("this layout (bulk in the blob store)", ROOT))
+    layouts = (("previous layout (bulk in the database)", previous), *others,
+               ("this layout (bulk in the blob store)", ROOT))
     try:
         sites = {(store, layout): _tree_site(tree, cache, {**s3.env, "GEARWATCH_BLOB_URL": s3.url()} if store == "S3" else {})
                  for store in ("directory", "S3") for layout, tree in layouts}
@@ -451,18 +453,19 @@ def bench_storage_page(previous: Path, rounds: int, samples: int) -> str:
             rounds_p95 = ", ".join(f"{np.percentile(x, 95) * 1000:.0f}" for x in lat[k])
             rows.append(f"| {store} | {layout} | {pooled.size} | {np.percentile(pooled, 50):.0f} | {p95[layout]:.0f} | "
                         f"{rounds_p95} | {np.median(rates[k]):.2f} | {fails[k]} |")
-        before, after = (p95[layout] for layout, _ in layouts)
+        before, after = p95[layouts[0][0]], p95[layouts[-1][0]]
         per_round = [np.percentile(a, 95) / np.percentile(b, 95)
-                     for a, b in zip(lat[(store, layouts[1][0])], lat[(store, layouts[0][0])])]
-        verdicts.append(f"{store}: p95 {before:.0f} -> {after:.0f} ms, **{after / before - 1:+.0%}** "
+                     for a, b in zip(lat[(store, layouts[-1][0])], lat[(store, layouts[0][0])])]
+        beside = "".join(f", {label} {p95[label] / before - 1:+.0%}" for label, _ in layouts[1:-1])
+        verdicts.append(f"{store}: p95 {before:.0f} ms previous, {after:.0f} ms this layout, **{after / before - 1:+.0%}** "
                         f"(rounds {', '.join(f'{x - 1:+.0%}' for x in per_round)}; target at most +10 %: "
-                        f"{'met' if after <= 1.10 * before else 'not met'})")
+                        f"{'met' if after <= 1.10 * before else 'not met'}{beside})")
     return (f"Asset page `GET /assets/{{id}}` one request at a time while {CLIENTS} clients keep uploading distinct "
             "30 s, 25.6 kHz WAV records of the same asset to the same uvicorn process (part 3's load: 1 worker, "
             "analysis processes = cores, the uploads' raw files in the same blob store), on the previous storage "
             "layout (its checkout's code and schema: each analysis's payload, measurement and view arrays in the "
             "database) and on this one (the compact row; the rest one document per analysis in the blob store, read "
-            f"through the per-process document cache). {rounds} rounds, each running the four installations once "
+            f"through the per-process document cache). {rounds} rounds, each running the {len(sites)} installations once "
             f"({samples} page requests each after {2 * CLIENTS} uploads of warm-up), the order reversed every other "
             "round; wall time on loopback, the load generator in the same process as the page's client:\n\n"
             "| blob store | layout | requests | p50 ms | p95 ms (all rounds) | p95 ms per round | uploads/s beside it "
@@ -576,12 +579,15 @@ def main() -> None:
                     help="distinct records per revision and pass of the analysis CPU (--only uploads)")
     ap.add_argument("--previous", type=Path, help="--only storage-page: a checkout of the previous storage layout "
                                                   "(the parent of the compact rows' first commit)")
+    ap.add_argument("--also", nargs=2, action="append", default=[], metavar=("LABEL", "DIR"),
+                    help="--only storage-page: another checkout measured beside the two")
     args = ap.parse_args()
     if args.only == "storage-page":
         if args.previous is None:
             ap.error("--only storage-page needs --previous DIR")
         load_before = os.getloadavg()[0]
-        page = bench_storage_page(args.previous, args.rounds, args.page_samples[1])
+        page = bench_storage_page(args.previous, args.rounds, args.page_samples[1],
+                                  [(label, Path(tree)) for label, tree in args.also])
         print(page)
         write_section("Storage: asset page under upload load, previous layout and this (bench_service.py --only "
                       "storage-page)",
