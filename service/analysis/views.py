@@ -30,7 +30,7 @@ from typing import Any, Literal, cast, get_args
 import numpy as np
 from numpy.typing import NDArray
 from sqlalchemy import select
-from sqlalchemy.orm import Session
+from sqlalchemy.orm import Session, load_only
 
 from db.models import Analysis, Record
 from dsp.analysis import Measurement
@@ -156,7 +156,7 @@ def _no_view(record_id: int) -> NotFound:
 def _views(s: Session, record_id: int) -> bytes:
     """The record's stored view data, from its analysis document; :class:`NotFound` without (no
     analysis, or its document removed by GEARWATCH_ANALYSIS_DOC_RETENTION_DAYS)."""
-    row = s.scalar(select(Analysis).where(Analysis.record_id == record_id))
+    row = s.scalar(select(Analysis).options(load_only(Analysis.id, Analysis.doc)).where(Analysis.record_id == record_id))
     data = None if row is None else row.views
     if data is None:
         raise _no_view(record_id)
@@ -257,7 +257,10 @@ def spectrum_from_bytes(data: bytes, kind: SpectrumKind) -> tuple[NDArray[np.flo
 def _latest_views(s: Session, asset_id: int, limit: int) -> list[tuple[int, datetime, bytes]]:
     """(record id, recorded at, view data) of the asset's latest ``limit`` records that have view
     data, oldest first."""
+    # the rows' document names alone: a waterfall's 40 rows decoding their compact columns for
+    # nothing cost the asset page some 7 ms of CPU
     rows = s.execute(select(Record.id, Record.recorded_at, Analysis)
+                     .options(load_only(Analysis.id, Analysis.doc))
                      .join(Analysis, Analysis.record_id == Record.id)
                      .where(Record.asset_id == asset_id, Analysis.doc.is_not(None))
                      .order_by(Record.recorded_at.desc(), Record.id.desc()).limit(limit)).all()
