@@ -35,6 +35,13 @@ each kind; the kinds alternate against machine noise:
 
     nice -n 10 .venv/bin/python benchmarks/bench_scale.py --per-core --records 8 --record-s 30 --fs 25600
 
+The storage layouts' API answers (``--storage-answers``, ``benchmarks/_storage.py`` and
+``_storage_answers.py``): ``--uploads`` uploads one record-hour apart with the same analyses on the
+previous layout's checkout (``--previous``) and on this one, then every ``GET /api/v1`` route of
+the asset and of ``--sample`` of its records, compared:
+
+    .venv/bin/python benchmarks/bench_scale.py --storage-answers --uploads 1000 --record-s 30 --fs 25600 --previous DIR
+
 The database is one created for the run on the machine's PostgreSQL (127.0.0.1:5432), the Redis one
 the benchmark starts on a free port. Writes its section(s) of benchmarks/RESULTS.md.
 """
