@@ -254,6 +254,28 @@ def page_figures(previous: Path | None, rounds: int = 2) -> dict[str, dict[str, 
     return {k: {m: float(np.median([r[m] for r in v])) for m in v[0]} for k, v in got.items()}
 
 
+def fresh_page_figures(trees: list[tuple[str, Path]], rounds: int = 2) -> dict[str, dict[str, float]]:
+    """Asset and record page CPU (ms) per code tree (label, checkout) and blob store, a new upload
+    before each request (``benchmarks/_storage_pages.py ... fresh``, a process of its own per run),
+    the runs interleaved ``rounds`` times, the order reversed every other round; per case the
+    median over rounds of each figure."""
+    import json
+    import subprocess
+
+    root = Path(__file__).resolve().parents[1]
+    cases = [(label, tree, store) for store in ("dir", "s3") for label, tree in trees]
+    got: dict[str, list[dict[str, float]]] = {}
+    for r in range(rounds):
+        for label, tree, store in (cases if r % 2 == 0 else cases[::-1]):
+            run = subprocess.run([sys.executable, str(root / "benchmarks" / "_storage_pages.py"), store, "fresh"],
+                                 cwd=tree, env={**os.environ, "PYTHONPATH": str(tree)}, capture_output=True, text=True)
+            if run.returncode != 0:
+                raise SystemExit(f"the pages on {tree} failed:\n{run.stderr[-4000:]}")
+            got.setdefault(f"{label}, {store}", []).append(json.loads(run.stdout.strip().splitlines()[-1]))
+            print(label, store, got[f"{label}, {store}"][-1], flush=True)
+    return {k: {m: float(np.median([x[m] for x in v])) for m in v[0]} for k, v in got.items()}
+
+
 def answer_figures(previous: Path, n: int, sample: int, record_s: float, fs: float) -> dict[str, Any]:
     """The API's answers for ``n`` uploads one record-hour apart (``benchmarks/_storage_answers.py``),
     the same analyses on the previous layout's tree and on this one, each in a process of its own:

@@ -3,9 +3,11 @@ checkout and once with the previous release's, its package first on the path), t
 directory or (``s3``) moto's S3 server: ``RECORDS`` real uploads, then ``ROUNDS`` GETs of each page.
 Times are the process's CPU milliseconds (server and client in one process: on this shared machine
 wall time is mostly waiting for a core). ``uncached`` turns the per-process document cache off (every page reads its documents from the
-store), where the tree has one. Prints one JSON line.
+store), where the tree has one. ``fresh``: one more upload before each round, outside the timing, so
+that every asset page has a new latest analysis and a new record in its waterfall (as under
+uploads: the page's first read of the newest analysis). Prints one JSON line.
 
-    PYTHONPATH=<tree> python benchmarks/_storage_pages.py dir|s3 cached|uncached
+    PYTHONPATH=<tree> python benchmarks/_storage_pages.py dir|s3 cached|uncached|fresh
 """
 
 from __future__ import annotations
@@ -19,6 +21,8 @@ from pathlib import Path
 
 RECORDS = 8
 ROUNDS = 60
+#: rounds with an upload before each (``fresh``): each upload costs more than its page
+FRESH_ROUNDS = 40
 
 
 def p95(values: list[float]) -> float:
@@ -70,7 +74,13 @@ def main(store: str, cache: str) -> None:
                 assert r.status_code == 201, r.text
                 ids.append(r.json()["id"])
             times: dict[str, list[float]] = {"asset": [], "record": []}
-            for i in range(ROUNDS + 1):
+            for i in range((FRESH_ROUNDS if cache == "fresh" else ROUNDS) + 1):
+                if cache == "fresh":
+                    r = c.post(f"/api/v1/assets/{asset['id']}/records", headers=hk,
+                               data={"operating_hours": str(10.0 * (RECORDS + i)),
+                                     "recorded_at": f"2026-02-02T{i // 60:02d}:{i % 60:02d}:00Z"},
+                               files={"file": (f"f{i}.wav", synthetic_wav(1.0, 500 + i, duration_s=2.0))})
+                    assert r.status_code == 201, r.text
                 for name, url in (("asset", f"/assets/{asset['id']}"), ("record", f"/assets/{asset['id']}/records/{ids[i % RECORDS]}")):
                     t0 = time.process_time()  # the process's CPU: wall time here is mostly waiting for a core
                     r = c.get(url, headers=hk)
@@ -78,7 +88,8 @@ def main(store: str, cache: str) -> None:
                     assert r.status_code == 200, (url, r.status_code)
                     if i:
                         times[name].append(took)
-        print(json.dumps({"asset_p95_ms": p95(times["asset"]), "record_p95_ms": p95(times["record"])}))
+        print(json.dumps({"asset_p95_ms": p95(times["asset"]), "record_p95_ms": p95(times["record"]),
+                          "asset_p50_ms": statistics.median(times["asset"])}))
     finally:
         if server is not None:
             server.stop()

@@ -325,7 +325,16 @@ def main() -> None:
     ap.add_argument("--storage-answers", action="store_true", help="only the API's answers for --uploads uploads on "
                     "the previous layout (--previous) and this one, compared (benchmarks/_storage_answers.py)")
     ap.add_argument("--sample", type=int, default=25, help="with --storage-answers: records whose answers are asked")
+    ap.add_argument("--storage-pages", action="store_true", help="only the asset and record pages' CPU with a new "
+                    "upload before each request, on the previous layout (--previous), --also checkouts and this one")
+    ap.add_argument("--also", nargs=2, action="append", default=[], metavar=("LABEL", "DIR"),
+                    help="with --storage-pages: another checkout measured beside")
     args = ap.parse_args()
+    if args.storage_pages:
+        if args.previous is None:
+            ap.error("--storage-pages needs --previous DIR")
+        storage_pages(args)
+        return
     if args.storage_answers:
         if args.previous is None:
             ap.error("--storage-answers needs --previous DIR")
@@ -417,6 +426,36 @@ def storage_only(args: argparse.Namespace) -> None:
                f"{os.getloadavg()[0]:.1f} at the end: the machine is shared)")
     body = _storage.section(command, storage, trends, pages)
     write_section("Storage: compact rows, documents in the blob store", body)
+    print(body)
+
+
+def storage_pages(args: argparse.Namespace) -> None:
+    """The pages' CPU with a new upload before each request, their section of RESULTS.md."""
+    from benchmarks import _storage
+
+    load0 = os.getloadavg()[0]
+    trees = [("previous layout", args.previous), *[(label, Path(d)) for label, d in args.also],
+             ("this layout", Path(__file__).resolve().parents[1])]
+    got = _storage.fresh_page_figures(trees)
+    also = "".join(f" --also '{label}' {d}" for label, d in args.also)
+    lines = [f"Command: `nice -n 10 .venv/bin/python benchmarks/bench_scale.py --storage-pages --previous "
+             f"{args.previous}{also}` (load average {load0:.1f} before, {os.getloadavg()[0]:.1f} after: the machine is "
+             "shared)", "",
+             "Asset and record page in-process (ASGI), the blob store a directory or moto's S3 server, one asset with 8 "
+             "analysed 2 s records, then 40 rounds each with one more upload (outside the timing) and a GET of each "
+             "page: every asset page has a new latest analysis and a new record in its waterfall, as under uploads "
+             "(benchmarks/_storage_pages.py fresh). Process CPU ms per page (the figure the machine's other jobs "
+             "disturb least), median of 2 rounds per case, the cases interleaved:", "",
+             "| code, blob store | asset p50 ms | asset p95 ms | record p95 ms |", "|---|---|---|---|"]
+    for k, v in got.items():
+        lines.append(f"| {k} | {v['asset_p50_ms']:.1f} | {v['asset_p95_ms']:.1f} | {v['record_p95_ms']:.1f} |")
+    lines.append("")
+    for store in ("dir", "s3"):
+        before = got[f"previous layout, {store}"]["asset_p95_ms"]
+        lines.append(f"- {store}: asset page CPU p95 against the previous layout's: " + ", ".join(
+            f"{label} {got[f'{label}, {store}']['asset_p95_ms'] / before - 1:+.0%}" for label, _ in trees[1:]))
+    body = "\n".join(lines)
+    write_section("Storage: page CPU with a new upload before each request (bench_scale.py --storage-pages)", body)
     print(body)
 
 
