@@ -329,6 +329,7 @@ def main() -> None:
                     "upload before each request, on the previous layout (--previous), --also checkouts and this one")
     ap.add_argument("--also", nargs=2, action="append", default=[], metavar=("LABEL", "DIR"),
                     help="with --storage-pages: another checkout measured beside")
+    ap.add_argument("--page-rounds", type=int, default=2, help="with --storage-pages: rounds over the cases")
     args = ap.parse_args()
     if args.storage_pages:
         if args.previous is None:
@@ -436,16 +437,16 @@ def storage_pages(args: argparse.Namespace) -> None:
     load0 = os.getloadavg()[0]
     trees = [("previous layout", args.previous), *[(label, Path(d)) for label, d in args.also],
              ("this layout", Path(__file__).resolve().parents[1])]
-    got = _storage.fresh_page_figures(trees)
+    got = _storage.fresh_page_figures(trees, args.page_rounds)
     also = "".join(f" --also '{label}' {d}" for label, d in args.also)
-    lines = [f"Command: `nice -n 10 .venv/bin/python benchmarks/bench_scale.py --storage-pages --previous "
-             f"{args.previous}{also}` (load average {load0:.1f} before, {os.getloadavg()[0]:.1f} after: the machine is "
+    lines = [f"Command: `nice -n 10 .venv/bin/python benchmarks/bench_scale.py --storage-pages --page-rounds "
+             f"{args.page_rounds} --previous {args.previous}{also}` (load average {load0:.1f} before, {os.getloadavg()[0]:.1f} after: the machine is "
              "shared)", "",
              "Asset and record page in-process (ASGI), the blob store a directory or moto's S3 server, one asset with 8 "
              "analysed 2 s records, then 40 rounds each with one more upload (outside the timing) and a GET of each "
              "page: every asset page has a new latest analysis and a new record in its waterfall, as under uploads "
              "(benchmarks/_storage_pages.py fresh). Process CPU ms per page (the figure the machine's other jobs "
-             "disturb least), median of 2 rounds per case, the cases interleaved:", "",
+             f"disturb least), median of {args.page_rounds} round(s) per case, the cases interleaved:", "",
              "| code, blob store | asset p50 ms | asset p95 ms | record p95 ms |", "|---|---|---|---|"]
     for k, v in got.items():
         lines.append(f"| {k} | {v['asset_p50_ms']:.1f} | {v['asset_p95_ms']:.1f} | {v['record_p95_ms']:.1f} |")
