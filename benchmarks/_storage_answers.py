@@ -73,6 +73,7 @@ def answers(seeds: list[dict[str, Any]], n: int, sample: int) -> dict[str, Any]:
     from db.migrate import upgrade
     from service.access.keys import create_key
     from service.app import create_app
+    from service.curves.keys import asset_context
     from service.fleet import assets as asset_logic
     from service.monitor import Monitor
     from service.records.analyse import AnalysisDone
@@ -83,13 +84,17 @@ def answers(seeds: list[dict[str, Any]], n: int, sample: int) -> dict[str, Any]:
     from _storage_sessions import sessions_of
 
     tmp = Path(tempfile.mkdtemp(prefix="gearwatch-bench-answers-"))
-    settings = Settings(data_dir=tmp, cache_dir=_curve_cache_dir(), analysis_workers=0)
+    # a curve built on a loaded machine may take longer than the default timeout: an analysis
+    # without its curve answers differently, whatever the layout
+    settings = Settings(data_dir=tmp, cache_dir=_curve_cache_dir(), analysis_workers=0, curve_build_timeout_s=3600.0)
     upgrade(settings.database)
     sessions = sessions_of(settings)
     with sessions() as s:
-        asset_id = asset_logic.create_asset(s, name="answers", preset="paper-gb2-stage1").id
+        asset = asset_logic.create_asset(s, name="answers", preset="paper-gb2-stage1")
+        asset_id = asset.id
         key = create_key(s, "answers", "admin")
     monitor = Monitor(settings, sessions)
+    monitor.curve(asset_context(asset))  # the twin curve stored before the first upload, on both layouts
     counter = {"i": 0}
 
     def fake(_job: Any) -> Any:

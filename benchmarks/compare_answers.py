@@ -22,7 +22,7 @@ from typing import Any
 #: Keys whose values are clocks, durations or versions: different on every run of the same code
 #: (a report's period ends when it is made).
 VOLATILE = {"created_at", "updated_at", "generated_at", "analysed_at", "started_at", "finished_at", "expires_at",
-            "code_version", "elapsed_s", "last_seen", "next_run_at", "period_end", "to", "marked_at"}
+            "code_version", "elapsed_s", "last_seen", "next_run_at", "period_end", "to", "marked_at", "judges_from"}
 VOLATILE_ENDINGS = ("_ms",)
 
 #: CLI runs compared (besides every command's --help).
