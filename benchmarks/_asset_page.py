@@ -56,7 +56,7 @@ def measure(requests: int, records: int, cache_dir: str, data_dir: str | None = 
     url = f"/assets/{asset_id}"
     wall, cpu, queries = [], [], []
     app = create_app(settings)
-    with TestClient(app) as c:
+    with TestClient(app, base_url="http://localhost") as c:  # a Host the service answers
         engine = app.state.sessions.kw["bind"]
         count = [0]
         event.listen(engine, "before_cursor_execute", lambda *a, **k: count.__setitem__(0, count[0] + 1))

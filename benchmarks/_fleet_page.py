@@ -113,7 +113,7 @@ def measure(requests: int) -> dict[str, Any]:
     cpu: dict[str, list[float]] = {u: [] for u in urls}
     queries: dict[str, list[int]] = {u: [] for u in urls}
     app = create_app(settings)
-    with TestClient(app) as c:
+    with TestClient(app, base_url="http://localhost") as c:  # a Host the service answers
         count = [0]
         event.listen(app.state.sessions.kw["bind"], "before_cursor_execute",
                      lambda *a, **k: count.__setitem__(0, count[0] + 1))

@@ -78,7 +78,9 @@ def bench_uploads(n: int) -> str:
         ruled = asset_logic.create_asset(s, name="ruled", preset="paper-gb2-stage1", path=PATH).id
         bare = asset_logic.create_asset(s, name="bare", preset="paper-gb2-stage1", path="bare/gb").id
         fifty_rules(s)
-        n_rules = {a: len(alarm_store.rules_for(s, p)) for a, p in ((ruled, PATH), (bare, "bare/gb"))}
+        # the stored rules (the root's implicit defaults, id None, apply to both assets alike)
+        n_rules = {a: sum(r.id is not None for r in alarm_store.rules_for(s, p).values())
+                   for a, p in ((ruled, PATH), (bare, "bare/gb"))}
     assert n_rules == {ruled: 50, bare: 0}, n_rules
     monitor = Monitor(settings, sessions)
     base = synthetic_wav(6.0, 7, duration_s=30.0, fs=25600.0)

@@ -481,7 +481,7 @@ the truth lies within the tolerance; what a calibrated posterior of that width s
         sessions = service_sessions(settings, engine)
         with sessions() as s:
             admin = create_key(s, "bench-admin", "admin")
-        with TestClient(create_app(settings), client=("127.0.0.1", 50000)) as client:
+        with TestClient(create_app(settings), base_url="http://localhost", client=("127.0.0.1", 50000)) as client:
             r = client.post("/api/v1/assets", json={"name": "table", "preset": PRESET}, headers={"X-API-Key": admin})
             t, table_load = time.perf_counter(), os.getloadavg()[0]
             build_table(sessions, r.json()["id"], settings)

@@ -153,7 +153,7 @@ def bench_fleet(n_assets: int = 1000, per_asset: int = 720) -> str:
     seeded = time.perf_counter() - t0
     engine.dispose()
     page, api = [], []
-    with TestClient(create_app(settings)) as c:
+    with TestClient(create_app(settings), base_url="http://localhost") as c:  # a Host the service answers
         c.cookies.set("gearwatch_key", key)
         first = c.get("/")
         assert first.status_code == 200 and first.text.count('data-asset="') == n_assets

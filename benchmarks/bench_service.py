@@ -528,7 +528,7 @@ def bench_trend(n: int) -> str:
     with session_factory(engine)() as s:
         key = create_key(s, "bench", "read")
     times = []
-    with TestClient(create_app(settings)) as c:
+    with TestClient(create_app(settings), base_url="http://localhost") as c:  # a Host the service answers
         params = {"metric": "wear_depth_um", "bucket": "day"}
         first = c.get("/api/v1/assets/1/trend", params=params, headers={"X-API-Key": key})
         assert first.status_code == 200, first.text
