@@ -35,6 +35,13 @@ each kind; the kinds alternate against machine noise:
 
     nice -n 10 .venv/bin/python benchmarks/bench_scale.py --per-core --records 8 --record-s 30 --fs 25600
 
+The storage layouts' API answers (``--storage-answers``, ``benchmarks/_storage.py`` and
+``_storage_answers.py``): ``--uploads`` uploads one record-hour apart with the same analyses on the
+previous layout's checkout (``--previous``) and on this one, then every ``GET /api/v1`` route of
+the asset and of ``--sample`` of its records, compared:
+
+    .venv/bin/python benchmarks/bench_scale.py --storage-answers --uploads 1000 --record-s 30 --fs 25600 --previous DIR
+
 The database is one created for the run on the machine's PostgreSQL (127.0.0.1:5432), the Redis one
 the benchmark starts on a free port. Writes its section(s) of benchmarks/RESULTS.md.
 """
@@ -315,7 +322,25 @@ def main() -> None:
     ap.add_argument("--previous", type=Path, help="with --storage: a checkout of the previous release, whose pages "
                     "are the baseline")
     ap.add_argument("--trend-assets", type=int, default=1000, help="with --storage: assets of the trend database")
+    ap.add_argument("--storage-answers", action="store_true", help="only the API's answers for --uploads uploads on "
+                    "the previous layout (--previous) and this one, compared (benchmarks/_storage_answers.py)")
+    ap.add_argument("--sample", type=int, default=25, help="with --storage-answers: records whose answers are asked")
+    ap.add_argument("--storage-pages", action="store_true", help="only the asset and record pages' CPU with a new "
+                    "upload before each request, on the previous layout (--previous), --also checkouts and this one")
+    ap.add_argument("--also", nargs=2, action="append", default=[], metavar=("LABEL", "DIR"),
+                    help="with --storage-pages: another checkout measured beside")
+    ap.add_argument("--page-rounds", type=int, default=2, help="with --storage-pages: rounds over the cases")
     args = ap.parse_args()
+    if args.storage_pages:
+        if args.previous is None:
+            ap.error("--storage-pages needs --previous DIR")
+        storage_pages(args)
+        return
+    if args.storage_answers:
+        if args.previous is None:
+            ap.error("--storage-answers needs --previous DIR")
+        storage_answers(args)
+        return
     if args.storage:
         storage_only(args)
         return
@@ -402,6 +427,62 @@ def storage_only(args: argparse.Namespace) -> None:
                f"{os.getloadavg()[0]:.1f} at the end: the machine is shared)")
     body = _storage.section(command, storage, trends, pages)
     write_section("Storage: compact rows, documents in the blob store", body)
+    print(body)
+
+
+def storage_pages(args: argparse.Namespace) -> None:
+    """The pages' CPU with a new upload before each request, their section of RESULTS.md."""
+    from benchmarks import _storage
+
+    load0 = os.getloadavg()[0]
+    trees = [("previous layout", args.previous), *[(label, Path(d)) for label, d in args.also],
+             ("this layout", Path(__file__).resolve().parents[1])]
+    got = _storage.fresh_page_figures(trees, args.page_rounds)
+    also = "".join(f" --also '{label}' {d}" for label, d in args.also)
+    lines = [f"Command: `nice -n 10 .venv/bin/python benchmarks/bench_scale.py --storage-pages --page-rounds "
+             f"{args.page_rounds} --previous {args.previous}{also}` (load average {load0:.1f} before, {os.getloadavg()[0]:.1f} after: the machine is "
+             "shared)", "",
+             "Asset and record page in-process (ASGI), the blob store a directory or moto's S3 server, one asset with 8 "
+             "analysed 2 s records, then 40 rounds each with one more upload (outside the timing) and a GET of each "
+             "page: every asset page has a new latest analysis and a new record in its waterfall, as under uploads "
+             "(benchmarks/_storage_pages.py fresh). Process CPU ms per page (the figure the machine's other jobs "
+             f"disturb least), median of {args.page_rounds} round(s) per case, the cases interleaved:", "",
+             "| code, blob store | asset p50 ms | asset p95 ms | record p95 ms |", "|---|---|---|---|"]
+    for k, v in got.items():
+        lines.append(f"| {k} | {v['asset_p50_ms']:.1f} | {v['asset_p95_ms']:.1f} | {v['record_p95_ms']:.1f} |")
+    lines.append("")
+    for store in ("dir", "s3"):
+        before = got[f"previous layout, {store}"]["asset_p95_ms"]
+        lines.append(f"- {store}: asset page CPU p95 against the previous layout's: " + ", ".join(
+            f"{label} {got[f'{label}, {store}']['asset_p95_ms'] / before - 1:+.0%}" for label, _ in trees[1:]))
+    body = "\n".join(lines)
+    write_section("Storage: page CPU with a new upload before each request (bench_scale.py --storage-pages)", body)
+    print(body)
+
+
+def storage_answers(args: argparse.Namespace) -> None:
+    """The API's answers on both layouts compared, their section of RESULTS.md."""
+    from benchmarks import _storage
+
+    got = _storage.answer_figures(args.previous, args.uploads, args.sample, args.record_s, args.fs)
+    command = (f"`.venv/bin/python benchmarks/bench_scale.py --storage-answers --uploads {args.uploads} --sample "
+               f"{args.sample} --record-s {args.record_s:g} --fs {args.fs:g} --previous {args.previous}`")
+    lines = [f"Command: {command}", "",
+             f"{got['uploads']} uploads one record-hour apart (the first a 0 um baseline) through each tree's own "
+             f"upload path (``Monitor.upload``), the analysis step replaced by {_storage.SEEDS} real analyses of "
+             f"{args.record_s:g} s, {args.fs:g} Hz records made once in this tree and scaled per upload as the storage "
+             "figures do; then every `GET /api/v1/...` route of the tree's app that takes only the asset's and a "
+             f"record's id, for the asset and for {got['records_sampled']} records spread over the run "
+             "(benchmarks/_storage_answers.py). Clocks, the code version and the data directory are taken out as "
+             "compare_answers.py does; the rest compared as JSON (a file answer by its type, length and first bytes).",
+             "", f"**{got['same']} of {got['asked']} answers identical** ({got['routes']} routes; {got['ok']} of the "
+             "identical ones are 200s, the rest the same refusal on both)."]
+    if got["differences"]:
+        lines += ["", "Differences (the first three of each request):", ""]
+        for k, d in got["differences"].items():
+            lines.append(f"- `{k}`: " + "; ".join(f"`{x}`" for x in d[:3]))
+    body = "\n".join(lines)
+    write_section("Storage: API answers, previous layout and this (bench_scale.py --storage-answers)", body)
     print(body)
 
 
