@@ -553,8 +553,10 @@ async def twin_curve(asset_id: DbInt, request: Request, monitor: MonitorDep, who
         if not who.covers("write"):
             raise Forbidden(f"the twin curve at speed_rpm={ctx.op.speed_rpm:g}, torque_nm={ctx.op.torque_nm:g} is "
                             "not built yet, and building one needs scope 'write'")
-        built = await request.app.state.heavy.run(request, who.name, analysis_curve, ctx, monitor.settings.cache_dir)
-        held = await run_in_threadpool(monitor.curves.keep, built[1], built[0])
+        built, built_key, _ = await request.app.state.heavy.run(request, who.name, analysis_curve, ctx,
+                                                                  monitor.settings.cache_dir)
+        await run_in_threadpool(monitor.curves.keep, built_key, built)
+        held = built, built_key
     curve, key = held
     torque = curve.nominal_torque_nm if torque_nm is None else torque_nm
     # the curve holds a torque axis: the amplitudes at the asked torque, read off it

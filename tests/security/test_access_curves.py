@@ -63,6 +63,24 @@ def test_read_key_gets_cached_curves_only(client, keys, aid, settings) -> None:
     assert curve_rows(settings) == stored
 
 
+def test_write_key_builds_a_curve_the_database_lost(settings, keys, aid) -> None:
+    """A curve the database no longer holds (its row deleted) is built again for a write key, from the
+    disk cache here, stored, and answered: the request's own build path, not the background one."""
+    engine = make_engine(settings.database)
+    with service_sessions(settings, engine)() as s:
+        s.query(TwinCurveRow).delete()
+        s.commit()
+    engine.dispose()
+    with TestClient(create_app(settings)) as fresh:  # a new process's memory: nothing held
+        url = f"/api/v1/assets/{aid}/twin/curve"
+        assert fresh.get(url, headers=h(keys["read"])).status_code == 403
+        built = fresh.get(url, headers=h(keys["write"]))
+        assert built.status_code == 200, built.text
+        assert curve_rows(settings) == 1
+        again = fresh.get(url, headers=h(keys["read"]))
+        assert again.status_code == 200 and again.json()["input_hash"] == built.json()["input_hash"]
+
+
 @pytest.mark.parametrize("params, words", [
     ({"speed_rpm": NOMINAL_RPM * 0.49}, "speed_rpm="),
     ({"speed_rpm": NOMINAL_RPM * 1.51}, "speed_rpm="),
