@@ -110,7 +110,7 @@ def main() -> None:
     settings, asset_id, key = seed(args.records)
     headers = {"X-API-Key": key}
     n = args.records
-    with TestClient(create_app(settings)) as c:
+    with TestClient(create_app(settings), base_url="http://localhost") as c:  # a Host the service answers
         ids = [d["record_id"] for d in c.get(f"/api/v1/assets/{asset_id}/spectra", params={"limit": n},
                                              headers=headers).json()["data"]]
         assert len(ids) == n, len(ids)
