@@ -43,8 +43,15 @@ def rms(x: NDArray[np.float64]) -> float:
 def raw_indicators(x: NDArray[np.float64]) -> dict[str, float]:
     """``raw_rms``, ``raw_peak`` (largest absolute sample), ``raw_kurtosis``: of the record's vibration
     samples without their mean, in its units (m/s^2 once read), before any averaging."""
+    # one centred copy and one square of the 10^6 samples serve all three (each helper would make
+    # its own): the peak from the extremes, the kurtosis from the sums of d^2 and d^4
     d = x - x.mean()
-    return {"raw_rms": rms(d), "raw_peak": float(np.max(np.abs(d))), "raw_kurtosis": normalized_moment(d, 4)}
+    d2 = d * d
+    s2 = float(np.sum(d2))
+    peak = max(float(d.max()), -float(d.min()))
+    d2 *= d2
+    kurtosis = float(x.size * np.sum(d2) / s2 ** 2) if s2 > 0 else float("nan")
+    return {"raw_rms": math.sqrt(s2 / x.size), "raw_peak": peak, "raw_kurtosis": kurtosis}
 
 
 def gear_indicators(tsa: NDArray[np.float64], teeth: int | None) -> dict[str, float]:

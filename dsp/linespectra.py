@@ -46,7 +46,7 @@ def segment_spectra(x: NDArray[np.float64], fs_hz: float) -> tuple[NDArray[np.fl
     # its 1e-7 rounding; the one copy of the windows and their transform then cost half
     win = hann(nfft)
     centred = np.multiply(frames, win, out=np.empty(frames.shape, dtype=np.float32), casting="same_kind")
-    for row, mean in zip(centred, frames.mean(axis=1)):
+    for row, mean in zip(centred, half_overlap_means(x, nfft)):
         row -= np.float32(mean) * win  # (x - mean) w, the mean of each window out
     spec = scipy.fft.rfft(centred, axis=1)  # all windows in one transform
     power = spec.real ** 2 + spec.imag ** 2
@@ -57,6 +57,15 @@ def segment_spectra(x: NDArray[np.float64], fs_hz: float) -> tuple[NDArray[np.fl
         times.append((g[0] + g[-1] + nfft) / 2 / fs_hz)
         first += g.size
     return np.array(spectra), fs_hz / nfft, np.array(times)
+
+
+def half_overlap_means(x: NDArray[np.float64], n: int) -> NDArray[np.float64]:
+    """The means of the windows of ``n`` (even) samples of ``x`` at hops of n / 2: each window is
+    two half-windows, so the record is summed once in halves, not twice over in windows."""
+    hop = n // 2
+    count = (x.size - n) // hop + 1
+    halves = x[:(count + 1) * hop].reshape(count + 1, hop).sum(axis=1)
+    return (halves[:-1] + halves[1:]) / n
 
 
 def hann(n: int) -> NDArray[np.float32]:

@@ -25,7 +25,7 @@ from numpy.typing import NDArray
 from scipy.fft import next_fast_len
 
 from dsp.errors import MissingSpeedReference
-from dsp.linespectra import hann
+from dsp.linespectra import half_overlap_means, hann
 
 #: Short-time speed windows and their hop, s (at least 2**9 samples).
 WINDOW_S, HOP_S = 0.25, 0.125
@@ -65,7 +65,7 @@ def short_time_speed(x: NDArray[np.float64], fs_hz: float, coarse_hz: Callable[[
                           axis=1)[:, :top]
     # each window's mean is taken out in the spectrum, at the bins read only: the transform of
     # (x - mean) w is X_w - mean W
-    spec -= (frames.mean(axis=1)[:, None] * np.fft.rfft(win.astype(np.float64))[None, :top]).astype(np.complex64)
+    spec -= (half_overlap_means(x, n)[:, None] * np.fft.rfft(win.astype(np.float64))[None, :top]).astype(np.complex64)
     power = (spec.real ** 2 + spec.imag ** 2).astype(np.float64).ravel()
     flat = i + (np.arange(spec.shape[0]) * top)[:, None, None]  # (window, bin) in the flattened power
     below = power.take(flat)

@@ -40,7 +40,6 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.ndimage import maximum_filter1d
 
 from dsp.errors import MissingSpeedReference
 from dsp.linespectra import LINE_DB_HI, LINE_DB_LO, level_db, mains_lines, segment_spectra
@@ -165,8 +164,10 @@ class _Grid:
         values = np.fmax.reduceat(s2, start, axis=1)
         values[:, start >= s.shape[1] - 1] = np.nan
         # a masked cell adds nothing and is not counted
-        self.present = ~np.isnan(values[0])
-        self.filled = np.where(self.present, values, 0.0).astype(np.float32)
+        present = ~np.isnan(values[0])
+        self.filled = np.where(present, values, 0.0).astype(np.float32)
+        # 1 where a cell counts, in the sums' precision (added to a count without a cast per line)
+        self.present = present.astype(np.float32)
         self.f0, self.df = f0, df
         # the chance level and spread of the strength at a random frequency (bins, not log cells:
         # the predicted lines of a comb are evenly spread in frequency): the null of every group
@@ -193,8 +194,9 @@ def _fill(grid: _Grid, orders: NDArray[np.float64], u0: float,
 
 def _mean(acc: NDArray[np.float32], n: NDArray[np.float32]) -> NDArray[np.float32]:
     """The mean strength of the counted points (0 where none counts: a masked point adds nothing,
-    so the sum is 0 there too)."""
-    return acc * (1 / np.maximum(n, 1))
+    so the sum is 0 there too), in place of the sums ``acc`` (each sum is taken once)."""
+    acc *= 1 / np.maximum(n, 1)
+    return acc
 
 
 def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np.float32]:
@@ -337,7 +339,7 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     (coarse_total, coarse_shaft), coarse_ramp = ramps.best(coarse)
     # the ceiling is walked only where a bound of it (each segment's best over its shifts) reaches
     # the level asked for: elsewhere it lies below that level too
-    ceilings = _Ramps(maximum_filter1d(per_segment[:1], RAMP_STRIDE, axis=2, mode="constant", cval=-np.inf), tau)
+    ceilings = _Ramps(_stride_maxima(per_segment[:1]), tau)
     ceiling_bound = ceilings.bound(coarse)[0]
     ceiling = np.full(coarse.size, -np.inf)
     ceiling_known = np.zeros(coarse.size, dtype=bool)
@@ -458,6 +460,20 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     return replace(search, line_levels=levels)
 
 
+def _stride_maxima(scores: NDArray[np.float32]) -> NDArray[np.float32]:
+    """Along the last axis, each candidate's best over the RAMP_STRIDE candidates from
+    RAMP_STRIDE / 2 below it (the window of scipy's maximum_filter1d, -inf beyond the ends), by
+    doubling (RAMP_STRIDE a power of two): the best of pairs, of fours, of eights."""
+    m = RAMP_STRIDE
+    out = np.full(scores.shape[:-1] + (scores.shape[-1] + m - 1,), -np.inf, dtype=scores.dtype)
+    out[..., m // 2:m // 2 + scores.shape[-1]] = scores
+    width = 1
+    while width < m:
+        out = np.maximum(out[..., :-width], out[..., width:])
+        width *= 2
+    return out
+
+
 class _Ramps:
     """The segments' scores summed along log-speed ramps (shifts of tau x ramp / LOG_STEP cells):
     per candidate asked for, the best ramp's mean score and that ramp, for each kind of score
@@ -516,11 +532,19 @@ class _Ramps:
         for p, first, where in long:
             size = where.size
             start = self.origin + ((e + p) % m) * self.phase + (e + p) // m + first
-            acc = np.zeros((kinds, shifts.shape[0], size), dtype=np.float32)
+            # a run's candidates sit at evenly spaced places of ``at`` (every one, or every stride's
+            # phase of a stretch): summed in place where they are contiguous, else copied to a slice
+            step = int(where[1] - where[0]) if size > 1 else 1
+            even = step > 0 and where[-1] - where[0] == step * (size - 1) and bool(np.all(np.diff(where) == step))
+            place = slice(int(where[0]), int(where[-1]) + 1, step) if even else where
+            in_place = even and step == 1
+            acc = out[:, :, place] if in_place else np.empty((kinds, shifts.shape[0], size), dtype=np.float32)
+            acc[...] = 0
             for r, row in enumerate(start):
                 for a in row:
                     acc[:, r] += flat[:, a:a + size]
-            out[:, :, where] = acc
+            if not in_place:
+                out[:, :, place] = acc
         if rest.size:
             pos = (self.origin[None, :] + e)[:, :, None] + at[rest][None, None, :]
             out[:, :, rest] = np.take(self.natural, pos, axis=1).sum(axis=2)
@@ -528,17 +552,21 @@ class _Ramps:
 
     def bound(self, at: NDArray[np.int64]) -> NDArray[np.float64]:
         """(kinds x at.size) an upper bound of :meth:`best`'s scores: the mean over the segments of
-        each one's best score over the shifts its ramps reach (the sum of maxima is at least the
-        maximum of the sums)."""
+        each one's best score over the strides that the shifts of its ramps touch (the sum of
+        maxima is at least the maximum of the sums)."""
+        m = RAMP_STRIDE
         length = self.natural.shape[1] // self.segments
-        rows = self.natural.reshape(self.kinds, self.segments, length)
+        # each stride's best (the storage is a whole number of strides), and one stride of -inf
+        # beyond: the best over the strides that a window of shifts touches bounds the window's
+        blocks = self.natural.reshape(self.kinds, self.segments, length // m, m).max(axis=3)
+        blocks = np.concatenate([blocks, np.full((self.kinds, self.segments, 1), -np.inf, np.float32)], axis=2)
         out = np.zeros((self.kinds, at.size))
         for s in range(self.segments):
             lo, hi = int(self.shifts[:, s].min()), int(self.shifts[:, s].max())
-            width = hi - lo + 1
-            # the window of ``width`` around index i starts at i - width // 2: here at a + pad + lo
-            top = maximum_filter1d(rows[:, s], width, axis=1, mode="constant", cval=-np.inf)
-            out += top[:, at + self.pad + lo + width // 2]
+            # candidate a reads cells a + pad + lo .. a + pad + hi: at most (hi - lo) // m + 2 strides
+            width = (hi - lo) // m + 2
+            top = np.lib.stride_tricks.sliding_window_view(blocks[:, s], width, axis=1).max(axis=2)
+            out += top[:, (at + self.pad + lo) // m]
         return out / self.segments
 
     def best(self, at: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
@@ -555,10 +583,11 @@ class _Ramps:
             block_top = sums.max(axis=1)
             top = block_top.astype(np.float64) / self.segments
             better = top > best + 1e-12
-            # the first (smallest |ramp|) of the block with its best sum
-            first = np.argmax(sums[0], axis=0)
+            # the first (smallest |ramp|) of the block with its best sum, for the candidates it
+            # improves only (after the first block a few: an argmax down the ramps is slow)
             np.copyto(best, top, where=better)
-            np.copyto(best_ramp, ramps[first], where=better[0])
+            gained = np.flatnonzero(better[0])
+            best_ramp[gained] = ramps[np.argmax(sums[0][:, gained], axis=0)]
         return np.where(np.isfinite(best), best, np.nan), best_ramp
 
 

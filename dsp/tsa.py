@@ -34,19 +34,31 @@ def cubic_interpolate(x: NDArray[np.float64], position: NDArray[np.float64]) -> 
     return _cubic_padded(_pad(x), position, x.size)
 
 
+def _inner(x: NDArray[np.float64], lo: float, hi: float) -> bool:
+    """Whether positions within [lo, hi] have all four neighbours inside ``x``: then ``x`` itself
+    serves for its padded copy (:func:`_cubic_padded` with ``padded=False``). (A sample of margin
+    on either side: a position made between two grid times may round past the lower one.)"""
+    return lo >= 2.0 and hi <= x.size - 4.0
+
+
 def _pad(x: NDArray[np.float64]) -> NDArray[np.float64]:
     """``x`` with its end samples repeated (one before, two after), so that the four neighbours of
     every clamped position are plain offsets: no index clipping per point."""
     return np.concatenate([x[:1], x, x[-1:], x[-1:]])
 
 
-def _cubic_padded(xp: NDArray[np.float64], position: NDArray[np.float64], n: int) -> NDArray[np.float64]:
+def _cubic_padded(xp: NDArray[np.float64], position: NDArray[np.float64], n: int,
+                  padded: bool = True) -> NDArray[np.float64]:
+    """``xp``: the record padded by :func:`_pad`, or (``padded=False``) the record itself where every
+    position has its four neighbours inside it (:func:`_inner`)."""
     f = np.clip(position, 0.0, n - 1.0)
     i = f.astype(np.intp)
     f -= i
+    if not padded:
+        i -= 1  # the padded copy's index of x[i - 1] is i, the record's i - 1
     # the four gathers are fresh arrays, so the coefficients are worked in place in them: at a
     # block's size the temporaries cost more than the arithmetic
-    xm1, x0, x1, x2 = xp[i], xp[i + 1], xp[i + 2], xp[i + 3]
+    xm1, x0, x1, x2 = xp[i], xp[1:][i], xp[2:][i], xp[3:][i]
     d = x1
     d -= x0  # x1 - x0
     c3 = x2
@@ -113,11 +125,14 @@ def angular_resample(x: NDArray[np.float64], fs_hz: float, speed: SpeedProfile, 
     frac = np.arange(step) * (1.0 / step)
     slope = np.diff(t_coarse)
     block = 8
-    xp = _pad(x)
+    # the positions lie between the coarse grid's (linear in between): within the record's inner
+    # samples, as they do once the first and last samples are clear, no padded copy of it is made
+    padded = not _inner(x, float(t_coarse.min()), float(t_coarse.max()))
+    xp = _pad(x) if padded else x
     for a in range(0, n_rev, block):
         b = min(a + block, n_rev)
         position = slope[16 * a:16 * b, None] * frac[None, :] + t_coarse[16 * a:16 * b, None]
-        out[a:b] = _cubic_padded(xp, position.ravel(), x.size).reshape(b - a, points_per_rev)
+        out[a:b] = _cubic_padded(xp, position.ravel(), x.size, padded).reshape(b - a, points_per_rev)
     return AngularRecord(out)
 
 
