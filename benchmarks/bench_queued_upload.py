@@ -165,7 +165,7 @@ def main() -> None:
             for name, _, _, _, upath, headers, _, ok in (endpoints if r % 2 == 0 else endpoints[::-1]):
                 wall, lat, fail = load(servers[name][1], upath, chunk, headers, (ok,))
                 walls[name].append(wall)
-                lats[name] += lat
+                lats[name].extend(lat.tolist())
                 fails[name] += fail
                 print(name, r, f"{n / wall:.2f} uploads/s", flush=True)
     finally:

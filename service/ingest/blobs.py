@@ -182,6 +182,11 @@ class BlobStore(ABC):
         """Make a staged upload permanent (the staged file is gone afterwards); returns its
         relative path. Idempotent per content."""
 
+    def flush(self, staged: Staged) -> None:
+        """Write a staged upload's bytes through to the disk ahead of :meth:`commit` (which makes
+        them durable in any case), so that its wait for the disk can run beside other work: a
+        no-op where the commit sends the bytes elsewhere (object storage)."""
+
     def put_bytes(self, namespace: str, data: bytes) -> str:
         """Store a document of ``namespace`` (committed, so durable, before this returns); its SHA-256."""
         staged = self.stage_bytes(data, len(data))
@@ -257,12 +262,15 @@ class DirectoryBlobStore(BlobStore):
         except FileNotFoundError:
             pass
         final.parent.mkdir(parents=True, exist_ok=True)
-        with open(staged.path, "rb+") as fh:
-            os.fsync(fh.fileno())
+        self.flush(staged)  # (quick where :meth:`flush` ran already: nothing left to write)
         os.utime(staged.path)  # the grace period of housekeeping counts from the commit
         os.replace(staged.path, final)
         _fsync_dir(final.parent)
         return rel
+
+    def flush(self, staged: Staged) -> None:
+        with open(staged.path, "rb+") as fh:
+            os.fsync(fh.fileno())
 
     def open(self, rel: str) -> BinaryIO:
         try:

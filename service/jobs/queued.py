@@ -17,6 +17,7 @@ same record store one analysis (the unique ``analyses.record_id``).
 from __future__ import annotations
 
 import logging
+import threading
 from dataclasses import dataclass, replace
 from datetime import datetime, timedelta, timezone
 
@@ -30,6 +31,7 @@ from twin.errors import TwinError
 
 from service.fleet.assets import nominal_operating_point, outside_operating_range
 from service.errors import ServiceError
+from service.ingest.blobs import Staged
 from service.ingest.readers import probe_file
 from service.monitor import Monitor
 from service.records.calibration import BaselineError, asset_baselines
@@ -80,6 +82,26 @@ def _accept(monitor: Monitor, asset_id: int, form: UploadForm) -> Accepted:
     meta = upload_meta(form)
     meta.check()
     staged = form.staged
+    # the staged bytes go to the disk while the database answers the checks (the commit below then
+    # waits only for what is left, not for the whole file after the checks); a rejection discards
+    # the file all the same, so nothing is stored
+    flushing = threading.Thread(target=_flush, args=(monitor, staged), name="gearwatch-flush")
+    flushing.start()
+    try:
+        return _checked_and_stored(monitor, asset_id, meta, staged, flushing)
+    finally:
+        flushing.join()  # before the caller discards the staged file
+
+
+def _flush(monitor: Monitor, staged: Staged) -> None:
+    try:
+        monitor.blobs.flush(staged)
+    except OSError as exc:  # the commit writes it through itself, and says why if it cannot
+        log.info("the early write of %s did not run: %s", staged.path.name, exc)
+
+
+def _checked_and_stored(monitor: Monitor, asset_id: int, meta: UploadMeta, staged: Staged,
+                        flushing: threading.Thread) -> Accepted:
     with monitor.sessions() as s:
         asset = get_or_404(s, Asset, asset_id)
         if meta.torque_nm is not None:
@@ -94,6 +116,7 @@ def _accept(monitor: Monitor, asset_id: int, form: UploadForm) -> Accepted:
         # only its samples show fails the record in its analysis, with the reader's message
         with open(staged.path, "rb") as fh:
             header = probe_file(fh, meta.filename, monitor.read_options(asset, meta))
+        flushing.join()
         rel = monitor.blobs.commit(staged)
         now = datetime.now(timezone.utc)
         record = Record(asset_id=asset_id, recorded_at=meta.recorded_at or now, operating_hours=meta.operating_hours,
