@@ -64,7 +64,7 @@ def half_overlap_means(x: NDArray[np.float64], n: int) -> NDArray[np.float64]:
     two half-windows, so the record is summed once in halves, not twice over in windows."""
     hop = n // 2
     count = (x.size - n) // hop + 1
-    halves = x[:(count + 1) * hop].reshape(count + 1, hop).sum(axis=1)
+    halves = x[:(count + 1) * hop].reshape(count + 1, hop).sum(axis=1, dtype=np.float64)
     return (halves[:-1] + halves[1:]) / n
 
 

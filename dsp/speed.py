@@ -146,11 +146,14 @@ def speed_from_vibration(x: NDArray[np.float64], fs_hz: float, kinematics: Kinem
     if not isinstance(kin.teeth, int) or kin.teeth < 1:
         raise MissingSpeedReference("finding the speed from the vibration needs the tooth count: give --teeth, "
                                     "--preset or --gear-file, or a speed (--shaft-rpm) or a tacho")
-    search = search_speed(x, fs_hz, kin, window_hz=window_hz)
+    # the search's and the short-time spectra are single precision: one single-precision copy of the
+    # record serves both windowings (each would read the double-precision record twice over)
+    single = np.asarray(x, dtype=np.float32)
+    search = search_speed(single, fs_hz, kin, window_hz=window_hz)
     duration = x.size / fs_hz
     warnings: list[str] = []
     lines = sorted(((lvl, o) for o, lvl in search.line_levels.items() if lvl >= TRACK_LINE_DB), reverse=True)
-    t_s, f_s = short_time_speed(x, fs_hz, search.speed_at, [o for _, o in lines[:TRACK_LINES]])
+    t_s, f_s = short_time_speed(single, fs_hz, search.speed_at, [o for _, o in lines[:TRACK_LINES]])
     if t_s.size >= 4:
         knot_t, knot_rev = angle_from_speeds(t_s, f_s, duration, fs_hz)
     else:

@@ -281,14 +281,31 @@ def _multiple_penalty(shaft: NDArray[np.float64], stride: int, at: NDArray[np.in
     candidate whose mesh comb is really the shaft-line series of a faster shaft (c = f / teeth in
     a spectrum rich in shaft harmonics) loses to it, since the shaft lines it predicts itself are
     missing. ``shaft``: the shaft evidence of every ``stride``-th candidate (shaft lines are low
-    orders, wide on the log grid: the nearest of those stands for a multiple)."""
+    orders, wide on the log grid: the nearest of those stands for a multiple; only the evident
+    ones, :data:`SHAFT_EVIDENT`, count, so the others may be -inf)."""
+    return _penalty(_evident_multiple(shaft, stride, at, count), own)
+
+
+def _penalty(multiple: NDArray[np.float64], own: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The excess of an evident multiple's shaft evidence over the candidate's ``own`` (0 where
+    none is evident: there the own evidence need not be known)."""
+    out = np.zeros(multiple.shape)
+    hit = multiple >= WEIGHT_SHAFT * SHAFT_EVIDENT
+    out[hit] = np.maximum(0.0, multiple[hit] - own[hit])
+    return out
+
+
+def _evident_multiple(shaft: NDArray[np.float64], stride: int, at: NDArray[np.int64],
+                      count: int) -> NDArray[np.float64]:
+    """Per candidate ``at``, the shaft evidence of its best evident integer multiple (-inf where
+    none is evident); ``shaft`` as :func:`_multiple_penalty`'s."""
     shifts = np.rint(np.log(np.arange(2, max(count, 3))) / LOG_STEP).astype(np.int64)
     shifts = shifts[shifts < count]
     ext = np.append(shaft, shaft[-1])  # the nearest stride of the last candidates may lie one beyond
     best = np.full(at.size, -np.inf)
     sources = np.flatnonzero(ext >= WEIGHT_SHAFT * SHAFT_EVIDENT)  # only an evident multiple outranks
     if not sources.size:
-        return np.zeros(at.size)
+        return best
     if at.size > 1 and at[0] == 0 and np.all(np.diff(at) == stride):
         # every stride: each multiple is a shift by whole strides, so each evident stride reaches
         # the strides one shift below it (those whose multiple is in range)
@@ -300,7 +317,7 @@ def _multiple_penalty(shaft: NDArray[np.float64], stride: int, at: NDArray[np.in
         pos = at[None, :] + shifts[:, None]
         near = np.minimum(np.floor(pos / stride + 0.5).astype(np.int64), ext.size - 1)
         best = np.where(pos < count, ext[near], -np.inf).max(axis=0)
-    return np.where(best >= WEIGHT_SHAFT * SHAFT_EVIDENT, np.maximum(0.0, best - own), 0.0)
+    return best
 
 
 def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *,
@@ -336,15 +353,27 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     # walked along the same ramps), so that no peak between the strides can be missed
     ramps = _Ramps(per_segment, tau)
     coarse = np.arange(0, count, RAMP_STRIDE)
-    (coarse_total, coarse_shaft), coarse_ramp = ramps.best(coarse)
+    (coarse_total,), coarse_ramp = ramps.best(coarse, _TOTAL)
     # the ceiling is walked only where a bound of it (each segment's best over its shifts) reaches
     # the level asked for: elsewhere it lies below that level too
     ceilings = _Ramps(_stride_maxima(per_segment[:1]), tau)
     ceiling_bound = ceilings.bound(coarse)[0]
     ceiling = np.full(coarse.size, -np.inf)
     ceiling_known = np.zeros(coarse.size, dtype=bool)
-    coarse_shaft = np.nan_to_num(coarse_shaft, nan=-np.inf)
-    coarse_total = coarse_total - _multiple_penalty(coarse_shaft, RAMP_STRIDE, coarse, coarse_shaft, count)
+    # the strides' shaft evidence is walked only where it counts: where its bound makes it evident
+    # (a multiple that may outrank), then where an evident multiple meets a stride's own
+    coarse_shaft = np.full(coarse.size, -np.inf)
+
+    def walk_shaft(strides: NDArray[np.int64]) -> None:
+        (sh,), _ = ramps.best(coarse[strides], _SHAFT)
+        coarse_shaft[strides] = np.nan_to_num(sh, nan=-np.inf)
+
+    evident = np.flatnonzero(ramps.bound(coarse)[1] >= WEIGHT_SHAFT * SHAFT_EVIDENT)
+    walk_shaft(evident)
+    multiple = _evident_multiple(coarse_shaft, RAMP_STRIDE, coarse, count)
+    penalised = np.flatnonzero(multiple >= WEIGHT_SHAFT * SHAFT_EVIDENT)
+    walk_shaft(np.setdiff1d(penalised, evident))
+    coarse_total = coarse_total - _penalty(multiple, coarse_shaft)
     coarse_total = np.where(np.isfinite(coarse_total), coarse_total, -np.inf)
     finite = coarse_total[np.isfinite(coarse_total)]
     background = float(np.median(finite))
@@ -460,18 +489,28 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     return replace(search, line_levels=levels)
 
 
+def _window_maxima(values: NDArray[np.float32], width: int) -> NDArray[np.float32]:
+    """Along the last axis, the best of each ``width`` consecutive values (as many windows as fit):
+    the best of pairs, of fours, ... (doubling), then of the two overlapping powers of two that
+    cover each window. Exact (a maximum does not round)."""
+    span, best = 1, values
+    while 2 * span <= width:
+        best = np.maximum(best[..., :-span], best[..., span:])
+        span *= 2
+    return np.maximum(best[..., :best.shape[-1] - (width - span)], best[..., width - span:])
+
+
 def _stride_maxima(scores: NDArray[np.float32]) -> NDArray[np.float32]:
     """Along the last axis, each candidate's best over the RAMP_STRIDE candidates from
-    RAMP_STRIDE / 2 below it (the window of scipy's maximum_filter1d, -inf beyond the ends), by
-    doubling (RAMP_STRIDE a power of two): the best of pairs, of fours, of eights."""
+    RAMP_STRIDE / 2 below it (the window of scipy's maximum_filter1d, -inf beyond the ends)."""
     m = RAMP_STRIDE
-    out = np.full(scores.shape[:-1] + (scores.shape[-1] + m - 1,), -np.inf, dtype=scores.dtype)
-    out[..., m // 2:m // 2 + scores.shape[-1]] = scores
-    width = 1
-    while width < m:
-        out = np.maximum(out[..., :-width], out[..., width:])
-        width *= 2
-    return out
+    padded = np.full(scores.shape[:-1] + (scores.shape[-1] + m - 1,), -np.inf, dtype=scores.dtype)
+    padded[..., m // 2:m // 2 + scores.shape[-1]] = scores
+    return _window_maxima(padded, m)
+
+
+#: The kinds of score walked along the ramps (:class:`_Ramps`): the total, the reference shaft's share.
+_TOTAL, _SHAFT = slice(0, 1), slice(1, 2)
 
 
 class _Ramps:
@@ -520,13 +559,15 @@ class _Ramps:
         return long, np.concatenate(rest) if rest else np.zeros(0, dtype=np.int64)
 
     def _sums(self, at: NDArray[np.int64], runs: tuple[list[tuple[int, int, NDArray[np.int64]]], NDArray[np.int64]],
-              shifts: NDArray[np.int64]) -> NDArray[np.float32]:
+              shifts: NDArray[np.int64], which: slice) -> NDArray[np.float32]:
         """(kinds x ramps x at) the segments' scores of candidates ``at`` (read as ``runs`` says)
-        summed along the ramps of ``shifts`` (ramps x segments). Long runs of one stride phase are
-        contiguous in storage and summed slice by slice; the other candidates gathered."""
+        summed along the ramps of ``shifts`` (ramps x segments), for the kinds ``which``. Long runs of
+        one stride phase are contiguous in storage and summed slice by slice; the other candidates
+        gathered."""
         m = RAMP_STRIDE
         e = self.pad + shifts
-        kinds, flat = self.kinds, self.flat
+        flat, natural = self.flat[which], self.natural[which]
+        kinds = flat.shape[0]
         out = np.empty((kinds, shifts.shape[0], at.size), dtype=np.float32)
         long, rest = runs
         for p, first, where in long:
@@ -547,7 +588,7 @@ class _Ramps:
                 out[:, :, place] = acc
         if rest.size:
             pos = (self.origin[None, :] + e)[:, :, None] + at[rest][None, None, :]
-            out[:, :, rest] = np.take(self.natural, pos, axis=1).sum(axis=2)
+            out[:, :, rest] = np.take(natural, pos, axis=1).sum(axis=2)
         return out
 
     def bound(self, at: NDArray[np.int64]) -> NDArray[np.float64]:
@@ -565,21 +606,22 @@ class _Ramps:
             lo, hi = int(self.shifts[:, s].min()), int(self.shifts[:, s].max())
             # candidate a reads cells a + pad + lo .. a + pad + hi: at most (hi - lo) // m + 2 strides
             width = (hi - lo) // m + 2
-            top = np.lib.stride_tricks.sliding_window_view(blocks[:, s], width, axis=1).max(axis=2)
+            top = _window_maxima(blocks[:, s], width)
             out += top[:, (at + self.pad + lo) // m]
         return out / self.segments
 
-    def best(self, at: NDArray[np.int64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """(kinds x at.size) best mean scores (NaN where no ramp stays in range), and the first
-        kind's best ramp (at.size)."""
-        kinds = self.kinds
+    def best(self, at: NDArray[np.int64], which: slice = slice(None)) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """(kinds x at.size) best mean scores of the kinds ``which`` (NaN where no ramp stays in
+        range), and the first of them's best ramp (at.size). A kind's walk does not depend on the
+        others walked beside it."""
+        kinds = len(range(self.kinds)[which])
         best = np.full((kinds, at.size), -np.inf)
         best_ramp = np.zeros(at.size)
         runs = self._runs(at)
         for b in range(0, self.ramps.size, self.BLOCK):
             shifts, ramps = self.shifts[b:b + self.BLOCK], self.ramps[b:b + self.BLOCK]
             # (kinds, ramps, at): the sum over the segments per ramp
-            sums = self._sums(at, runs, shifts)
+            sums = self._sums(at, runs, shifts, which)
             block_top = sums.max(axis=1)
             top = block_top.astype(np.float64) / self.segments
             better = top > best + 1e-12

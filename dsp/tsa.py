@@ -51,11 +51,14 @@ def _cubic_padded(xp: NDArray[np.float64], position: NDArray[np.float64], n: int
                   padded: bool = True) -> NDArray[np.float64]:
     """``xp``: the record padded by :func:`_pad`, or (``padded=False``) the record itself where every
     position has its four neighbours inside it (:func:`_inner`)."""
-    f = np.clip(position, 0.0, n - 1.0)
+    if padded:
+        f = np.clip(position, 0.0, n - 1.0)
+    else:
+        # inner positions need no clamp; and one sample down, the index is the record's of x[i - 1]
+        # as the padded copy's is (the fraction is the same: the shift by one is exact)
+        f = position - 1.0
     i = f.astype(np.intp)
     f -= i
-    if not padded:
-        i -= 1  # the padded copy's index of x[i - 1] is i, the record's i - 1
     # the four gathers are fresh arrays, so the coefficients are worked in place in them: at a
     # block's size the temporaries cost more than the arithmetic
     xm1, x0, x1, x2 = xp[i], xp[1:][i], xp[2:][i], xp[3:][i]
