@@ -45,15 +45,19 @@ def segment_spectra(x: NDArray[np.float64], fs_hz: float) -> tuple[NDArray[np.fl
     # single precision: the line strengths are levels over a floor 6-20 dB below them, far above
     # its 1e-7 rounding; the one copy of the windows and their transform then cost half
     win = hann(nfft)
-    centred = np.multiply(frames, win, out=np.empty(frames.shape, dtype=np.float32), casting="same_kind")
-    for row, mean in zip(centred, half_overlap_means(x, nfft)):
-        row -= np.float32(mean) * win  # (x - mean) w, the mean of each window out
-    spec = scipy.fft.rfft(centred, axis=1)  # all windows in one transform
-    power = spec.real ** 2 + spec.imag ** 2
+    means = half_overlap_means(x, nfft)
     spectra, times = [], []
     first = 0
+    # a segment's windows at a time (their power summed in the order a sum over them adds it):
+    # the temporaries of all windows at once would be fresh memory of tens of MB
     for g in np.array_split(starts, min(6, starts.size)):
-        spectra.append(np.sqrt(power[first:first + g.size].sum(axis=0, dtype=np.float64) / g.size))
+        rows = slice(first, first + g.size)
+        centred = np.multiply(frames[rows], win, out=np.empty((g.size, nfft), dtype=np.float32), casting="same_kind")
+        for row, mean in zip(centred, means[rows]):
+            row -= np.float32(mean) * win  # (x - mean) w, the mean of each window out
+        spec = scipy.fft.rfft(centred, axis=1)
+        power = spec.real ** 2 + spec.imag ** 2
+        spectra.append(np.sqrt(power.sum(axis=0, dtype=np.float64) / g.size))
         times.append((g[0] + g[-1] + nfft) / 2 / fs_hz)
         first += g.size
     return np.array(spectra), fs_hz / nfft, np.array(times)

@@ -31,6 +31,8 @@ from dsp.linespectra import half_overlap_means, hann
 WINDOW_S, HOP_S = 0.25, 0.125
 #: The short-time speed is searched within this relative distance of the coarse trajectory.
 ZOOM = 0.015
+#: Short-time windows scored at once.
+WINDOW_BLOCK = 16
 #: Half-width of the demodulated band, in shaft orders.
 BAND_ORDERS = 0.45
 
@@ -49,6 +51,33 @@ def short_time_speed(x: NDArray[np.float64], fs_hz: float, coarse_hz: Callable[[
     df = fs_hz / n
     rel = np.linspace(-ZOOM, ZOOM, 121)
     o = np.asarray(orders, dtype=float)
+    frames = np.lib.stride_tricks.sliding_window_view(x, n)[::hop]  # a view: no copy of the windows
+    win = hann(n)
+    means = half_overlap_means(x, n)
+    win_spectrum = np.fft.rfft(win.astype(np.float64))
+    # windows in blocks: each window's score is its own, and a block's temporaries stay small
+    # (a whole record's at once are fresh memory of tens of MB, faulted in page by page)
+    score = np.empty((starts.size, rel.size))
+    for w0 in range(0, starts.size, WINDOW_BLOCK):
+        w1 = min(w0 + WINDOW_BLOCK, starts.size)
+        score[w0:w1] = _window_scores(frames[w0:w1], means[w0:w1], f_coarse[w0:w1], rel, o, df, win, win_spectrum)
+    best = np.clip(np.argmax(score, axis=1), 1, rel.size - 2)
+    r = np.arange(score.shape[0])
+    a, b, c = score[r, best - 1], score[r, best], score[r, best + 1]
+    denom = a - 2 * b + c
+    shift = np.where(denom < 0, 0.5 * (a - c) / np.where(denom < 0, denom, -1.0), 0.0)
+    step = rel[1] - rel[0]
+    speed = f_coarse * (1 + rel[best] + np.clip(shift, -1, 1) * step)
+    return centres / fs_hz, speed
+
+
+def _window_scores(frames: NDArray[np.float64], means: NDArray[np.float64], f_coarse: NDArray[np.float64],
+                   rel: NDArray[np.float64], o: NDArray[np.float64], df: float, win: NDArray[np.float32],
+                   win_spectrum: NDArray[np.complex128]) -> NDArray[np.float64]:
+    """(windows x candidates) how well the speeds f_coarse (1 + rel) of each window fill the lines
+    at orders ``o``: the sum over the lines of the power at order x speed, each line normalised by
+    its best over the candidates."""
+    n = frames.shape[1]
     # bins of every (window, candidate, line); the power interpolated linearly between bins
     pos = (f_coarse[:, None, None] * (1 + rel)[None, :, None] * o[None, None, :]) / df
     ok = pos < n // 2 - 1
@@ -59,13 +88,11 @@ def short_time_speed(x: NDArray[np.float64], fs_hz: float, coarse_hz: Callable[[
     # only the bins up to the highest one read are kept (the lines sit well below Nyquist); single
     # precision: the power is compared between neighbouring bins of one line, far above its rounding
     top = int(i.max()) + 2
-    frames = np.lib.stride_tricks.sliding_window_view(x, n)[::hop]  # a view: no copy of the windows
-    win = hann(n)
     spec = scipy.fft.rfft(np.multiply(frames, win, out=np.empty(frames.shape, dtype=np.float32), casting="same_kind"),
                           axis=1)[:, :top]
     # each window's mean is taken out in the spectrum, at the bins read only: the transform of
     # (x - mean) w is X_w - mean W
-    spec -= (half_overlap_means(x, n)[:, None] * np.fft.rfft(win.astype(np.float64))[None, :top]).astype(np.complex64)
+    spec -= (means[:, None] * win_spectrum[None, :top]).astype(np.complex64)
     power = (spec.real ** 2 + spec.imag ** 2).astype(np.float64).ravel()
     flat = i + (np.arange(spec.shape[0]) * top)[:, None, None]  # (window, bin) in the flattened power
     below = power.take(flat)
@@ -74,15 +101,7 @@ def short_time_speed(x: NDArray[np.float64], fs_hz: float, coarse_hz: Callable[[
     if not ok.all():
         p *= ok
     p /= np.maximum(p.max(axis=1, keepdims=True), 1e-300)
-    score = p.sum(axis=2)
-    best = np.clip(np.argmax(score, axis=1), 1, rel.size - 2)
-    r = np.arange(score.shape[0])
-    a, b, c = score[r, best - 1], score[r, best], score[r, best + 1]
-    denom = a - 2 * b + c
-    shift = np.where(denom < 0, 0.5 * (a - c) / np.where(denom < 0, denom, -1.0), 0.0)
-    step = rel[1] - rel[0]
-    speed = f_coarse * (1 + rel[best] + np.clip(shift, -1, 1) * step)
-    return centres / fs_hz, speed
+    return p.sum(axis=2)
 
 
 def angle_from_speeds(t_s: NDArray[np.float64], speed_hz: NDArray[np.float64], duration_s: float,

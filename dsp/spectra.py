@@ -172,7 +172,8 @@ def envelope_spectrum(spec: NDArray[np.complex128], n: int, fs_hz: float, band_l
     m = next_fast_len(max(16, i1 - i0 + 1))
     band = np.zeros(m, dtype=complex)
     band[: i1 - i0 + 1] = spec[i0:i1 + 1]
-    env = np.abs(np.fft.ifft(band)) * (m / n) * 2
+    env = np.abs(np.fft.ifft(band))
+    env *= (m / n) * 2  # in place: one record-sized temporary fewer
     amp = hann_amplitude(real_spectrum(env), m)
     fs_env = m * df
     return EnvelopeSpectrum(band_lo_hz, band_hi_hz, np.fft.rfftfreq(m, 1.0 / fs_env), amp)
