@@ -21,6 +21,7 @@ import cProfile
 import json
 import os
 import pstats
+import resource
 import subprocess
 import sys
 import tempfile
@@ -105,6 +106,11 @@ def split() -> dict:
         # the process's CPU time too: on a loaded machine the wall time holds the waits for a core
         cpu_fft = min(cpu_fft, _cpu_of(lambda: np.fft.rfft(x)))
         cpu_bare = min(cpu_bare, _cpu_of(lambda: analyze(bare, options, curve, cal)))
+    faults = {}
+    for name, fn in (("rfft", lambda: np.fft.rfft(x)), ("bare", lambda: analyze(bare, options, curve, cal))):
+        f0 = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+        fn()
+        faults[name] = resource.getrusage(resource.RUSAGE_SELF).ru_minflt - f0
     profile = cProfile.Profile()
     profile.enable()
     for _ in range(3):
@@ -117,7 +123,7 @@ def split() -> dict:
                                      if any(path.endswith(f) and fn == n for f, n in names))
     import dsp
     return {"tree": str(Path(dsp.__file__).resolve().parents[1]), "rfft_ms": t_fft * 1e3, "bare_ms": t_bare * 1e3,
-            "rfft_cpu_ms": cpu_fft * 1e3, "bare_cpu_ms": cpu_bare * 1e3,
+            "rfft_cpu_ms": cpu_fft * 1e3, "bare_cpu_ms": cpu_bare * 1e3, "faults": faults,
             "steps_ms": steps, "shaft_hz": result.measurement.speed.shaft_hz,
             "confidence": result.measurement.speed.confidence}
 
@@ -129,18 +135,29 @@ def _cpu_of(fn) -> float:
     return time.process_time() - t0
 
 
-def _split_of(tree: str) -> dict:
-    out = subprocess.run([sys.executable, __file__, "--split-json"], env={**os.environ, "PYTHONPATH": tree},
+#: glibc's allocator with its thresholds fixed: every temporary from the heap, none handed back.
+#: By default it maps a large block afresh (each page faulted in, some 3 us a page on this VM) or
+#: reuses the heap by thresholds that move with what was freed before: the same rfft of the record
+#: took 0 or ~3000 page faults (8 or 16 ms of CPU) after one tree's pipeline or the other's.
+FIXED_MALLOC = {"MALLOC_MMAP_THRESHOLD_": str(1 << 30), "MALLOC_TRIM_THRESHOLD_": str(1 << 30)}
+
+
+def _split_of(tree: str, fixed_malloc: bool) -> dict:
+    env = {**os.environ, "PYTHONPATH": tree, **(FIXED_MALLOC if fixed_malloc else {})}
+    out = subprocess.run([sys.executable, __file__, "--split-json"], env=env,
                          check=True, capture_output=True, text=True).stdout
-    return json.loads(out.strip().splitlines()[-1])
+    return {**json.loads(out.strip().splitlines()[-1]), "fixed_malloc": fixed_malloc}
 
 
 def profile_tacholess(before: str | None, rounds_n: int = 2) -> None:
     here = str(Path(__file__).resolve().parents[1])
-    # rounds, the trees alternating, each tree's better round kept: the machine's load drifts
-    rounds = [[_split_of(t) for t in ([before, here] if before is not None else [here])] for _ in range(rounds_n)]
+    trees = [before, here] if before is not None else [here]
+    # rounds, the trees (and the allocator's two settings) alternating, each one's better round
+    # kept: the machine's load drifts
+    rounds = [[_split_of(t, fixed) for fixed in (False, True) for t in trees] for _ in range(rounds_n)]
     runs = [min(tree_rounds, key=lambda r: r["bare_ms"] / r["rfft_ms"]) for tree_rounds in zip(*rounds)]
-    names = ["before", "after"] if before is not None else ["this tree"]
+    names = [f"{n}, {m}" for m in ("default malloc", "fixed malloc")
+             for n in (["before", "after"] if before is not None else ["this tree"])]
     lines = [
         f"Command: `.venv/bin/python benchmarks/bench_dsp.py --profile --before ../main --rounds {rounds_n}` (before: "
         f"the unchanged checkout's dsp, after: this tree's, each in a child process, {rounds_n} round(s) alternating, "
@@ -148,7 +165,10 @@ def profile_tacholess(before: str | None, rounds_n: int = 2) -> None:
         "",
         f"Record: bench_dsp's ({DURATION:g} s at {FS:g} Hz, 1 % speed drift) without its tacho, `analyze` with "
         "`--teeth 59`, the twin curve cached. Wall: best of 7 without profiler, interleaved with best-of-5 rffts; steps: "
-        "cProfile, cumulative, mean of 3 runs (the profiler adds its own overhead to steps of many calls).",
+        "cProfile, cumulative, mean of 3 runs (the profiler adds its own overhead to steps of many calls). "
+        "Each tree twice: with glibc's allocator as it comes (default malloc) and with its thresholds fixed "
+        f"({', '.join(f'{k}={v}' for k, v in FIXED_MALLOC.items())}: fixed malloc), since by default whether a "
+        "large temporary (the rfft's own output too) is faulted in afresh depends on what was freed before it.",
         "",
         "| | " + " | ".join(names) + " |",
         "|---|" + "---|" * len(runs),
@@ -158,6 +178,8 @@ def profile_tacholess(before: str | None, rounds_n: int = 2) -> None:
         "| one rfft / tacho-less pipeline, CPU time of the process (best of 7) | " + " | ".join(
             f"{r['rfft_cpu_ms']:.1f} ms / {r['bare_cpu_ms']:.0f} ms = **{r['bare_cpu_ms'] / r['rfft_cpu_ms']:.1f} x**"
             for r in runs) + " |",
+        "| page faults of one rfft / one pipeline (after the timed calls) | " + " | ".join(
+            f"{r['faults']['rfft']} / {r['faults']['bare']}" for r in runs) + " |",
     ]
     for label, _ in STEPS:
         cells = []
@@ -175,7 +197,7 @@ def profile_tacholess(before: str | None, rounds_n: int = 2) -> None:
              ("the short-time spectra", step[STEPS[7][0]])]
     lines += [
         "",
-        "What the method itself costs (after, profiled): " + ", ".join(f"{n} {ms / last['rfft_ms']:.1f} x"
+        "What the method itself costs (after, fixed malloc, profiled): " + ", ".join(f"{n} {ms / last['rfft_ms']:.1f} x"
                                                                     for n, ms in fixed)
         + f": **{sum(ms for _, ms in fixed) / last['rfft_ms']:.1f} x** before any ramp is walked (the same scores "
         "at the 2e-4 candidate grid, 6 segments of ~2.5 s windows and 1/4 s short-time windows).",
