@@ -107,7 +107,8 @@ def split(env: dict[str, str], asset_id: int, records: list[bytes]) -> dict[str,
             timed("accept_upload after the staging (check, blob, database, enqueue)",
                   lambda: accept_upload(monitor, queue, asset_id, UploadForm(staged, "r.wav", {})))
             again = monitor.blobs.stage_bytes(body[:-8] + b"\x00" * 8, settings.max_upload_bytes)
-            timed("of which: commit the blob (fsync, rename, fsync the folder)", lambda: monitor.blobs.commit(again))
+            timed("commit of a staged file not written through before (fsync, rename, fsync the folder)",
+                  lambda: monitor.blobs.commit(again))
     finally:
         queue.close()
         monitor.close()
@@ -207,7 +208,9 @@ def main() -> None:
             "The check was the one step of the acknowledgement that did CPU work beyond the bare endpoint's: it now "
             "reads the headers alone (format, declared sizes, budget, rate, channels, unit); the samples are read by "
             "the worker's job, which reads them anyway. The database work is one session (one connection, one "
-            "transaction) per upload instead of three.\n")
+            "transaction) per upload instead of three. The staged file is written through to the disk (its fsync) "
+            "in a thread while that session answers the checks, so the blob's commit waits only for what is left; "
+            "the commit still fsyncs it, renames it and fsyncs the folder, and a rejected upload stores nothing.\n")
     write_section("Service: queued upload at the speed of storage (bench_queued_upload.py)", body)
     print(body)
 

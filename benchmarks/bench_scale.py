@@ -220,13 +220,14 @@ def per_core(db_url: str, redis_url: str, folder: Path, records: int, record_s: 
     from service.ingest.readers import read_file
     from service.jobs import queued as jobs
     from service.monitor import Monitor
+    from service.records.documents import service_sessions
     from service.uploads import UploadForm
 
     cache = Path(os.environ.get("GEARWATCH_CACHE_DIR", Path(__file__).resolve().parents[1] / "build" / "bench-cache"))
     settings = Settings(data_dir=folder / "data", cache_dir=cache, database_url=db_url, queue_url=redis_url,
                         queue_namespace=f"bench-{uuid.uuid4().hex[:6]}", analysis_workers=0)
     upgrade(db_url)
-    sessions = session_factory(make_engine(db_url))
+    sessions = service_sessions(settings)  # analyses keep their documents in the blob store
     with sessions() as s:
         asset = asset_logic.create_asset(s, name="per-core", preset=PRESET)
     monitor = Monitor(settings, sessions)
