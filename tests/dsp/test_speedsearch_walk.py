@@ -1,7 +1,9 @@
 """The speed search's fast walks against their plain definitions: the ramp walk (contiguous runs of
 one stride phase summed slice by slice, scattered candidates gathered, single precision) and its
 upper bound against a sum over every ramp and segment, and the multiples' shaft penalty (scattered from the evident
-strides) against the maximum over every multiple, on random scores of several seeds."""
+strides) against the maximum over every multiple, on random scores of several seeds; a kind of score walked
+alone against the same kind walked beside the others, the window maxima by doubling against every window's
+maximum, and the windows' means from half-windows against the windows' own."""
 
 from __future__ import annotations
 
@@ -10,7 +12,9 @@ import math
 import numpy as np
 import pytest
 
-from dsp.speedsearch import LOG_STEP, RAMP_STRIDE, SHAFT_EVIDENT, WEIGHT_SHAFT, _multiple_penalty, _Ramps
+from dsp.linespectra import half_overlap_means
+from dsp.speedsearch import (LOG_STEP, RAMP_STRIDE, SHAFT_EVIDENT, WEIGHT_SHAFT, _SHAFT, _TOTAL, _multiple_penalty, _Ramps,
+                             _window_maxima)
 
 
 def _walk(per_segment: np.ndarray, tau: np.ndarray, ramps: np.ndarray, at: np.ndarray) -> np.ndarray:
@@ -72,3 +76,32 @@ def test_multiple_penalty_is_the_best_evident_multiple(seed: int) -> None:
         assert (got > 0).any()
         np.testing.assert_array_equal(got, expected)
     assert not _multiple_penalty(np.zeros(coarse.size), stride, coarse, np.zeros(coarse.size), count).any()
+
+
+@pytest.mark.parametrize("seed", [7, 23])
+def test_a_kind_walked_alone_is_the_kind_walked_beside_the_others(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    count = 2500
+    per_segment = rng.normal(0.0, 2.0, (2, 6, count))
+    walk = _Ramps(per_segment, np.sort(rng.uniform(-0.45, 0.45, 6)))
+    at = np.unique(np.concatenate([np.arange(0, count, RAMP_STRIDE), rng.integers(0, count, 300)]))
+    (total, shaft), ramp = walk.best(at)
+    (total_alone,), ramp_alone = walk.best(at, _TOTAL)
+    (shaft_alone,), _ = walk.best(at, _SHAFT)
+    np.testing.assert_array_equal(total_alone, total)
+    np.testing.assert_array_equal(ramp_alone, ramp)
+    np.testing.assert_array_equal(shaft_alone, shaft)
+
+
+@pytest.mark.parametrize("width", [1, 2, 3, 8, 33, 250])
+def test_window_maxima_are_the_maxima_of_every_window(width: int) -> None:
+    values = np.random.default_rng(width).normal(size=(2, 3, 700)).astype(np.float32)
+    expected = np.lib.stride_tricks.sliding_window_view(values, width, axis=2).max(axis=3)
+    np.testing.assert_array_equal(_window_maxima(values, width), expected)
+
+
+def test_half_overlap_means_are_the_windows_means() -> None:
+    x = np.random.default_rng(1).normal(3.0, 1.0, 100_003)
+    for n in (512, 8192):
+        windows = np.lib.stride_tricks.sliding_window_view(x, n)[:: n // 2]
+        np.testing.assert_allclose(half_overlap_means(x, n), windows.mean(axis=1), rtol=0, atol=1e-12)
