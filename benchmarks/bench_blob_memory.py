@@ -1,4 +1,4 @@
-"""Peak memory of an upload and a raw download through each blob store (issue 23: streamed, one
+"""Peak memory of an upload and a raw download through each blob store (streamed, one
 multipart part at a time; target: under 2x the part size above the baseline).
 
 An upload here is what the API does with one: the multipart body read from the ASGI stream in
@@ -82,7 +82,7 @@ def main() -> None:
              "| blob store | upload peak, MiB | download peak, MiB | under 2 x part |", "|---|---|---|---|"]
     for label, (up, down) in rows.items():
         lines.append(f"| {label} | {up / MiB:.2f} | {down / MiB:.2f} | {'yes' if max(up, down) < 2 * part else 'NO'} |")
-    write_section("Scale-out II: upload memory per blob store (issue 23)", "\n".join(lines))
+    write_section("Scale-out II: upload memory per blob store", "\n".join(lines))
     print("\n".join(lines))
 
 

@@ -1,4 +1,4 @@
-"""Acceptance figures of issue 16: baseline change detection and local faults.
+"""Acceptance figures of baseline change detection and local faults.
 
 Synthetic part: one machine with imperfect gears (benchmarks/_imperfect.py), a 2-record baseline at
 the nominal torque; 20 healthy records (new seeds, torque -3..+3 %), 10 with a damaged tooth of the

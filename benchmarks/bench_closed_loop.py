@@ -64,13 +64,13 @@ def main() -> None:
     print(body)
 
 
-#: Imperfect gears of the second table (issue 16): 5 % wear scatter, 1 um tooth position error,
+#: Imperfect gears of the second table: 5 % wear scatter, 1 um tooth position error,
 #: 5 um run-out, each case's machine drawn from its path seed.
 IMPERFECT = GearImperfections(wear_scatter_pct=5.0, pitch_error_um=1.0, runout_um=5.0)
 
 
 def imperfect_table(n: int = 8) -> None:
-    """The same seeded cases with ideal and with imperfect teeth (issue 16: within 5 points)."""
+    """The same seeded cases with ideal and with imperfect teeth (the target: within 5 points)."""
     cache = Path(tempfile.mkdtemp(prefix="gearwatch-curves-"))
     t0 = time.perf_counter()
     rows = [("ideal teeth", summary(run_cases(n, cache))),
@@ -129,7 +129,7 @@ def _unexplained_cases(cache: Path) -> list[str]:
 
 
 def unexplained_table() -> None:
-    """Issue 17: records the twin cannot explain, alone (they are also part of --mismatch)."""
+    """Records the twin cannot explain, alone (they are also part of --mismatch)."""
     cache = Path(tempfile.mkdtemp(prefix="gearwatch-curves-"))
     t0 = time.perf_counter()
     rows = _unexplained_cases(cache)
@@ -151,8 +151,8 @@ def _with_amplitude(m, amp):
 
 
 def mismatch_table() -> None:
-    """Issue 17: the continuous mismatch, the same model under load and speed, 0 um records at
-    another load, unexplained records and the tracked estimate."""
+    """The continuous mismatch of the twin against the plant, the same model under load and speed,
+    0 um records at another load, unexplained records and the tracked estimate."""
     from tests.dsp.closed_loop import SAME_MODEL, perturbed_summary, run_perturbed, run_tracked
 
     cache = Path(tempfile.mkdtemp(prefix="gearwatch-curves-"))
@@ -230,7 +230,7 @@ BANDS = ((1, 4), (5, 8), (9, 16), (17, 32), (33, 57))
 
 
 def sensitivity_table() -> None:
-    """Issue 17: each harmonic band's sensitivity (mean and RMS over the band of the change of log
+    """Each harmonic band's sensitivity (mean and RMS over the band of the change of log
     amplitude) to wear, torque, speed, the transfer path and the alternative twins' parameters."""
     from service.analysis.pipeline import analysis_curve
     from service.analysis.twin_views import context_for, resolve

@@ -1,4 +1,4 @@
-"""Twin prognosis (issue 24): hours to the wear limit on 10 seeded synthetic machines, and the
+"""Twin prognosis along the wear law: hours to the wear limit on 10 seeded synthetic machines, and the
 latency of GET /api/v1/assets/{id}/prognosis with 10,000 records and 5 inspections.
 
 Each machine has its own twin mismatch: a wear-rate scale s drawn log-normal (sigma 0.5) and a

@@ -1,5 +1,5 @@
 """Queued mode against embedded mode, and the S3 blob store beside the directory store, on this
-machine, in one run (issues 22 and 23).
+machine, in one run.
 
 For each mode, ``--uploads`` distinct records (2 s synthetic WAVs of the paper's stage 1) are
 uploaded by ``--clients`` clients to one ``gearwatch serve``; measured: uploads/s (records
@@ -12,13 +12,13 @@ the job's start is the worker's log line, its enqueue the benchmark's clock.
 
     .venv/bin/python benchmarks/bench_scale.py --uploads 24 --clients 4
 
-The blob stores (issue 23, ``--stores``): queued with 1 worker on the directory store and on an
+The blob stores (``--stores``): queued with 1 worker on the directory store and on an
 S3 store (moto's standalone server, the tests' local S3 server, started on a free port;
 ``GEARWATCH_BLOB_URL=s3://...``), uploads/s of both in the same run, and per record: the CPU
 seconds of the API's and of the worker's processes (their process trees, from /proc), the
 database's growth (PostgreSQL's table and index sizes) and the blob bytes. ``--record-s`` and
-``--fs`` give the records' length and rate (the capacity model of docs/scaling.md uses the issue's
-30 s at 25.6 kHz). ``--quick`` runs only the store modes, with 6 uploads by 2 clients:
+``--fs`` give the records' length and rate (the capacity model of docs/scaling.md uses a fleet's
+30 s records at 25.6 kHz). ``--quick`` runs only the store modes, with 6 uploads by 2 clients:
 
     .venv/bin/python benchmarks/bench_scale.py --stores --quick --record-s 30 --fs 25600
 
@@ -398,7 +398,7 @@ def main() -> None:
         overhead = [r["overhead_ms"] for r in results.values() if "overhead_ms" in r]
         lines += ["", f"Queue overhead per job (enqueue to start, empty queue, Redis, median of 20 no-op jobs): "
                   f"{statistics.median(overhead):.1f} ms."]
-        write_section("Scale-out: job queue (issue 22)", "\n".join(lines))
+        write_section("Scale-out: job queue", "\n".join(lines))
         print("\n".join(lines))
     if stores:
         lines = [f"Command: {command}", "",
@@ -411,7 +411,7 @@ def main() -> None:
         for label, r in stores.items():
             lines.append(f"| {label} | {r['uploads_per_s']:.3f} | {r['p95_s']:.1f} | {r['api_cpu_s']:.2f} | "
                          f"{r['worker_cpu_s']:.2f} | {r['db_bytes']:.0f} | {r['blob_bytes']} |")
-        write_section("Scale-out II: blob stores (issue 23)", "\n".join(lines))
+        write_section("Scale-out II: blob stores", "\n".join(lines))
         print("\n".join(lines))
 
 

@@ -1,4 +1,4 @@
-"""Benchmark: the waterfall of an asset's order spectra over 200 records (issue 21).
+"""Benchmark: the waterfall of an asset's order spectra over 200 records.
 
 One real analysed record (a 30 s, 25.6 kHz WAV of the paper's gearbox, uploaded in-process), then
 199 more records of the asset with that record's stored view data, each order spectrum scaled by

@@ -1,4 +1,4 @@
-# gearwatch scaled out on one or more hosts (issue 23): PostgreSQL, Redis as the job queue, two API
+# gearwatch scaled out on one or more hosts: PostgreSQL, Redis as the job queue, two API
 # replicas behind nginx on one port (:8000), two queue workers, the scheduler (due reports, alarm
 # ticks, housekeeping with the raw-file retention, the queue's sweeper), raw files in S3-compatible
 # object storage (MinIO here; any S3 endpoint through the AWS_* variables), Prometheus and Grafana.

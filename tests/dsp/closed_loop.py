@@ -120,8 +120,8 @@ class Perturbed:
         return float("nan") if self.ci95_um is None else (self.ci95_um[1] - self.ci95_um[0]) / 2
 
 
-#: The continuous mismatch of issue 17's benchmark: factor ranges drawn per case (log-uniform for
-#: the factor-type ones).
+#: The continuous mismatch between twin and plant of the accuracy benchmark: factor ranges drawn
+#: per case (log-uniform for the factor-type ones).
 PERTURBATION = {"record_torque": (0.75, 1.25), "baseline_torque": (0.9, 1.1), "speed": (0.97, 1.03),
                 "bearings": (0.6, 1.5), "damping": (0.5, 2.0), "friction": (0.5, 2.0), "driver_mass": (0.85, 1.15),
                 "driven_mass": (0.85, 1.15), "viscosity": (0.7, 1.3), "snr_db": (10.0, 30.0)}

@@ -1,6 +1,6 @@
 """Baseline change (dsp/change.py) and local faults (dsp/localfault.py) on angular records built
 here: a mesh of 13 teeth on its own shaft, white noise, and a damaged tooth as a dip of the mesh
-vibration over its engagement (issue 16). The synthetic-gear and real-record figures are in
+vibration over its engagement. The synthetic-gear and real-record figures are in
 benchmarks/bench_change.py."""
 
 from __future__ import annotations

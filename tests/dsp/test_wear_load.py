@@ -1,4 +1,4 @@
-"""The wear estimate under a changing load (issue 17): the torque profiled out, each baseline at
+"""The wear estimate under a changing load: the torque profiled out, each baseline at
 its own load, a record the twin cannot explain stated as such, and the tracked estimate. The seeded
 statistics are benchmarks/bench_closed_loop.py --mismatch; these are the contract's cases."""
 

@@ -1,4 +1,4 @@
-"""Item 1 of issue 13: the API key is checked before any body is read or validated, and ``/api``
+"""The API key is checked before any body is read or validated, and ``/api``
 bodies are capped at ``GEARWATCH_MAX_JSON_BYTES``."""
 
 from __future__ import annotations

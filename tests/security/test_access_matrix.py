@@ -1,4 +1,4 @@
-"""Item 4 of issue 13: every /api route by every kind of key (none, unknown, revoked, read, write,
+"""The access matrix: every /api route by every kind of key (none, unknown, revoked, read, write,
 admin), the admin routes (deletes, key management) included; the key API and the CLI share one
 store."""
 
@@ -17,14 +17,14 @@ NEW_ADMIN_ROUTES = {("POST", "/api/v1/keys"), ("GET", "/api/v1/keys"), ("DELETE"
                     ("DELETE", "/api/v1/keys/id/{key_id}"),
                     ("DELETE", "/api/v1/assets/{asset_id}"), ("DELETE", "/api/v1/records/{record_id}"),
                     ("DELETE", "/api/v1/report-schedules/{schedule_id}"),
-                    # changing alarm rules (issue 18) needs admin too
+                    # changing alarm rules needs admin too
                     ("POST", "/api/v1/alarm-rules"), ("PATCH", "/api/v1/alarm-rules/{rule_id}"),
                     ("DELETE", "/api/v1/alarm-rules/{rule_id}"),
-                    # subscriptions (issue 19) carry targets and secrets: admin only, reading too
+                    # notification subscriptions carry targets and secrets: admin only, reading too
                     ("POST", "/api/v1/subscriptions"), ("GET", "/api/v1/subscriptions"),
                     ("GET", "/api/v1/subscriptions/{subscription_id}"), ("DELETE", "/api/v1/subscriptions/{subscription_id}"),
                     ("GET", "/api/v1/subscriptions/{subscription_id}/deliveries"),
-                    # changing inspections (issue 24)
+                    # changing inspections (measured wear that updates the twin)
                     ("POST", "/api/v1/assets/{asset_id}/inspections"),
                     ("PATCH", "/api/v1/assets/{asset_id}/inspections/{inspection_id}"),
                     ("DELETE", "/api/v1/assets/{asset_id}/inspections/{inspection_id}"),

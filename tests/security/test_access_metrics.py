@@ -1,4 +1,4 @@
-"""Item 5 of issue 13: /metrics discloses asset names and wear, so it needs the Bearer token of
+"""/metrics discloses asset names and wear, so it needs the Bearer token of
 GEARWATCH_METRICS_TOKEN when that is set, and a loopback client when it is not. /docs and
 /openapi.json stay open (they hold no data)."""
 

@@ -1,4 +1,4 @@
-"""Item 3 of issue 13, against a real ``gearwatch serve``: half-sent headers and a stalled or
+"""Slow clients, against a real ``gearwatch serve``: half-sent headers and a stalled or
 trickling body are closed within their timeouts and leave no staging file; a key runs at most
 GEARWATCH_MAX_UPLOADS_PER_KEY uploads at once."""
 

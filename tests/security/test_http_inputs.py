@@ -1,4 +1,4 @@
-"""Integers of paths, queries and bodies beyond the databases' integer columns (issue 12 item 3):
+"""Integers of paths, queries and bodies beyond the databases' integer columns:
 each was a 500 from an overflow inside the driver (SQLite at 2^63:
 ``/api/v1/assets/9223372036854775808/records``, ``/api/v1/report-schedules?offset=18446744073709551616``;
 PostgreSQL's INTEGER already at 2^31); now a 422 naming the parameter, on both databases. Every

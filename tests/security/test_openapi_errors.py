@@ -1,4 +1,4 @@
-"""The error answers and their documentation (issue 13 item 7): every operation documents the
+"""The error answers and their documentation: every operation documents the
 problem+json answers it can give with the Problem schema, 405 names every allowed method in
 ``Allow``, each status has one title (every 422 "Unprocessable content"), and no detail carries a
 Python repr or a traceback."""

@@ -1,4 +1,4 @@
-"""Dashboard sessions, CSRF and the security headers (issue 13 item 6).
+"""Dashboard sessions, CSRF and the security headers.
 
 A session is held server-side and its cookie carries no key; revoking the key, expiry and signing
 out end it; a forged cookie is refused. Every form of every page carries the page's CSRF token (first

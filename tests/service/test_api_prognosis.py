@@ -1,4 +1,4 @@
-"""Inspections (admin changes, every change kept) and the twin prognosis contract (issue 24)."""
+"""Inspections (admin changes, every change kept) and the twin prognosis contract."""
 
 from __future__ import annotations
 
@@ -21,8 +21,8 @@ INSPECTION = {"inspected_at": "2026-11-01T08:00:00Z", "operating_hours": 300.0, 
 
 
 def _add_analyses(settings: Settings, asset_id: int) -> None:
-    """Stored analyses as issue 17 writes them (a profile and a fitted torque) and as older ones do
-    (depth and interval only)."""
+    """Stored analyses as the estimator with the fitted torque axis writes them (a profile and a
+    fitted torque) and as older ones do (depth and interval only)."""
     engine = make_engine(settings.database)
     t0 = datetime(2026, 10, 20, tzinfo=timezone.utc)
     grid = np.linspace(0.0, 20.0, 41)
@@ -195,7 +195,7 @@ def _reanalyse_first(settings: Settings, asset_id: int) -> None:
 
 def _add_rows(settings: Settings, asset_id: int, hours: np.ndarray, *, profile_every: int = 0) -> None:
     """Records (recorded at their hours after a start date) and their analyses, in bulk: depth and
-    interval, and issue 17's profile and fitted torque on every ``profile_every``-th row (none if 0)."""
+    interval, and the likelihood profile and fitted torque on every ``profile_every``-th row (none if 0)."""
     engine = make_engine(settings.database)
     t0 = datetime(2026, 1, 1, tzinfo=timezone.utc)
     grid = np.linspace(0.0, 20.0, 41)

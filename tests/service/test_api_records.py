@@ -44,7 +44,7 @@ def test_upload_contract_matches_analyze_json(client, keys, asset, cli_json, tmp
     assert set(a) >= set(cli_payload) - {"record"}
     assert set(a["wear"]) == set(cli_payload["wear"])
     assert set(a["indicators"]) == set(cli_payload["indicators"])
-    # issue 16: the first baseline has nothing to compare against; a later record of the same machine
+    # baseline change: the first baseline has nothing to compare against; a later record of the same machine
     # is tested against the stored baseline features and shaft averages (no raw file re-read)
     assert a["change"] is None and a["local_fault"]["found"] is False
     later = upload(client, keys["write"], asset["id"], synthetic_wav(0.0, 5), "later.wav").json()["analysis"]
@@ -214,7 +214,7 @@ def test_baseline_recalibrates_the_asset(client, keys, asset) -> None:
 
 
 def test_a_given_torque_is_the_fits_prior_and_kept(client, keys, asset) -> None:
-    """Issue 17: a record's torque_nm with torque_uncertainty_pct is a prior of the wear fit (source
+    """A record's torque_nm with torque_uncertainty_pct is a prior of the wear fit (source
     "given", an interval about as narrow as the prior), stored with the record and used again by a
     re-estimate; without them the torque is fitted."""
     aid, w = asset["id"], keys["write"]

@@ -19,11 +19,11 @@ ADMIN = {("DELETE", "/api/v1/assets/{asset_id}"), ("DELETE", "/api/v1/records/{r
          # changing alarm rules needs admin too
          ("POST", "/api/v1/alarm-rules"), ("PATCH", "/api/v1/alarm-rules/{rule_id}"),
          ("DELETE", "/api/v1/alarm-rules/{rule_id}"),
-         # subscriptions (issue 19) carry targets and secrets: admin only, reading too
+         # notification subscriptions carry targets and secrets: admin only, reading too
          ("POST", "/api/v1/subscriptions"), ("GET", "/api/v1/subscriptions"),
          ("GET", "/api/v1/subscriptions/{subscription_id}"), ("DELETE", "/api/v1/subscriptions/{subscription_id}"),
          ("GET", "/api/v1/subscriptions/{subscription_id}/deliveries"),
-         # inspections are changed only by admin keys (issue 24)
+         # inspections (measured wear that updates the twin) are changed only by admin keys
          ("POST", "/api/v1/assets/{asset_id}/inspections"),
          ("PATCH", "/api/v1/assets/{asset_id}/inspections/{inspection_id}"),
          ("DELETE", "/api/v1/assets/{asset_id}/inspections/{inspection_id}"),

@@ -1,4 +1,4 @@
-"""The blob store by URL (issue 23): the S3 store against moto's standalone server (a local S3
+"""The blob store by URL: the S3 store against moto's standalone server (a local S3
 protocol server in its own process, tests/service/s3.py), the URL choosing the store, and the
 memory an upload and a download take (streamed: one multipart part at a time).
 

@@ -62,7 +62,7 @@ def test_analyze_json_contract(cli, records, tmp_path, monkeypatch) -> None:
     assert isinstance(d["quality"]["warnings"], list)
     # the curve is cached: a second run reuses it
     assert list((tmp_path / "cache").glob("curve-*.npz"))
-    # issue 16: the change test against the --baseline, and the local-fault finding
+    # the baseline change test against the --baseline, and the local-fault finding
     assert set(d["change"]) >= {"statistic", "p_value", "significant", "drivers"}
     assert isinstance(d["change"]["significant"], bool) and 0 <= d["change"]["p_value"] <= 1
     assert all(set(x) == {"feature", "value", "baseline", "z"} for x in d["change"]["drivers"])
@@ -88,7 +88,7 @@ def test_analyze_without_gear_model_has_no_wear(cli, records) -> None:
 
 
 @pytest.mark.contract
-@pytest.mark.xfail(strict=True, reason="issue 16 open item: an impulse added to an 8 um record, judged against a 0 um "
+@pytest.mark.xfail(strict=True, reason="not yet met: an impulse added to an 8 um record, judged against a 0 um "
                    "baseline, is not found by the localised-energy test (the wear change dilutes it: 9.8 dB alone, "
                    "below the 12 dB threshold); the synthetic damaged-tooth figures are in benchmarks/RESULTS.md")
 def test_local_fault_is_not_reported_as_wear(cli, records, tmp_path, monkeypatch) -> None:

@@ -1,4 +1,4 @@
-"""`--wear-rate-scale S` on `gearwatch twin wear` and `gearwatch simulate` (issue 24): s multiplies
+"""`--wear-rate-scale S` on `gearwatch twin wear` and `gearwatch simulate`: s multiplies
 the wear coefficient, so the wear after H hours at s is the twin's after s H hours."""
 
 from __future__ import annotations

@@ -136,7 +136,7 @@ def _gearwatch_services(spec: dict) -> dict[str, dict]:
 
 @pytest.mark.contract
 def test_the_scaled_compose_runs_the_parts_with_commands_and_settings_that_exist() -> None:
-    """compose.scaled.yaml (issue 23): PostgreSQL, Redis, 2 API replicas behind one port, 2 workers,
+    """compose.scaled.yaml: PostgreSQL, Redis, 2 API replicas behind one port, 2 workers,
     the scheduler, Prometheus, Grafana and an S3-compatible store; every gearwatch command and
     option it runs is the CLI's, every GEARWATCH_ variable it sets or reads is a setting, the image's
     extras are the project's."""

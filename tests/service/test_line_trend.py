@@ -1,4 +1,4 @@
-"""Issue 21's remaining views: a line picked in a spectrum trended over the asset's records (API,
+"""The analyst's remaining views: a line picked in a spectrum trended over the asset's records (API,
 CSV, the pages' SVG), and the record page (metadata, quality, wear, its three spectra, the raw
 file or why it is gone), all from the stored spectra, never a raw file."""
 

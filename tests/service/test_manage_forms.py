@@ -1,4 +1,4 @@
-"""Managing assets from the dashboard (issue 21): create an asset from a preset or an uploaded gear
+"""Managing assets from the dashboard: create an asset from a preset or an uploaded gear
 file, change its settings, mark a record as a baseline; each through the page's form with its CSRF
 token, each refused without it (403, nothing changed) and for a key without the write scope."""
 

@@ -1,4 +1,4 @@
-"""Issue 20, "fifteen things a new user trips over": one test per item (the browser's widths and
+"""Fifteen things a new user tripped over in the dashboard, reports and CLI: one test per item (the browser's widths and
 axe-core are in test_browser.py; SIGTERM in test_shutdown.py)."""
 
 from __future__ import annotations

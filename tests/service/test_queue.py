@@ -1,6 +1,6 @@
-"""Queued mode (issue 22) on real servers started by the tests: 2 API processes and 2 Dramatiq
-workers over a Redis and a PostgreSQL of their own (see ``queue_cluster``); the faults of the
-issue (a worker killed mid-job, a flushed queue, PostgreSQL stopped, a poison record), the
+"""Queued mode on real servers started by the tests: 2 API processes and 2 Dramatiq
+workers over a Redis and a PostgreSQL of their own (see ``queue_cluster``); the faults a job
+queue must survive (a worker killed mid-job, a flushed queue, PostgreSQL stopped, a poison record), the
 curve-build race, and a smoke test over the machine's RabbitMQ."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Raw-file retention (issue 23): housekeeping removes the raw files of records older than
+"""Raw-file retention: housekeeping removes the raw files of records older than
 ``GEARWATCH_RAW_RETENTION_DAYS`` or their asset's ``raw_retention_days``; the records keep their
 analyses, stored views, trends and reports, say ``raw: "expired"``, and their raw download is a 410
 that says why. A blob shared by records of several assets goes only with the last of them."""

@@ -1,4 +1,4 @@
-"""``gearwatch serve --workers 2`` (issue 22, stateless API replicas): two uvicorn worker processes
+"""``gearwatch serve --workers 2`` (stateless API replicas): two uvicorn worker processes
 over one port and one database, and a ``/metrics`` that tells the whole server's story from
 whichever worker answers (prometheus-client multiprocess mode)."""
 

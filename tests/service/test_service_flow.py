@@ -42,7 +42,8 @@ def test_full_flow(client, keys, settings) -> None:
         assert wear["ci95_um"][0] - 0.5 <= depth <= wear["ci95_um"][1] + 0.5
     trend = client.get(f"/api/v1/assets/{asset['id']}/trend", params={"bucket": "day"}, headers=rd).json()
     assert len(trend["points"]) == 4 and np.all(np.diff([p["value"] for p in trend["points"]]) > 0)
-    # issue 17's contract: the fitted load, the goodness of fit, the stored profile, the tracked estimate
+    # the load-robust estimate's contract: the fitted load, the goodness of fit, the stored profile,
+    # the tracked estimate
     assert wear["operating_point"]["source"] == "fitted" and wear["operating_point"]["torque_nm"] > 0
     lo_t, hi_t = wear["operating_point"]["torque_ci95_nm"]
     assert lo_t <= wear["operating_point"]["torque_nm"] <= hi_t

@@ -1,4 +1,4 @@
-"""The analyst's views over the stored spectra (issue 21): the spectra of an asset's records as one
+"""The analyst's views over the stored spectra: the spectra of an asset's records as one
 answer (a waterfall's rows), read from the view data stored with each analysis."""
 
 from __future__ import annotations

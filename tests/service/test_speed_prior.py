@@ -23,7 +23,8 @@ def test_operating_range_is_the_speed_window(client, keys) -> None:
     assert a["speed"]["source"] == "tacho" and a["speed"]["range_hz"] == pytest.approx([5.0, 400 / 60])
     assert [e["code"] for e in a["quality"]["errors"]] == ["speed_mismatch"]
     # the asset's nominal point lies outside its own range too, so no curve is built for the upload
-    # (issue 13's rule); the measured speed's finding stands in quality.errors
+    # (a curve is built only for a nominal point inside the range); the measured speed's finding
+    # stands in quality.errors
     assert a["wear"] == a["wear"] | {"depth_um": None, "state": "no_model", "reason_code": "no_curve"}
     trend = client.get(f"/api/v1/assets/{aid}/trend", params={"metric": "wear_depth_um"}, headers=h(keys["read"]))
     assert trend.status_code == 400 and "not recorded" in trend.text  # no depth, no point: not even the metric

@@ -1,4 +1,4 @@
-"""Gears with imperfections (twin/imperfections.py, issue 16): the repeat span, the tooth layout of
+"""Gears with imperfections (twin/imperfections.py): the repeat span, the tooth layout of
 the mesh cycles, the superposition, and the synthesis over several mesh periods."""
 
 from __future__ import annotations

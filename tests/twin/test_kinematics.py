@@ -1,4 +1,4 @@
-"""Kinematic orders of the train and bearing defect orders (issue 21). The bearing tier checks the
+"""Kinematic orders of the train and bearing defect orders. The bearing tier checks the
 formulas against a hand calculation for a 6205 deep-groove ball bearing (9 balls of 7.94 mm on a
 39.04 mm pitch, 0 deg: the Case Western Reserve University bearing data's drive-end bearing, whose
 published defect frequencies in multiples of the shaft speed are BPFI 5.4152, BPFO 3.5848, FTF

@@ -1,5 +1,5 @@
 """The update's unknowns on a synthetic wear law (no simulate_wear: a power law in torque and a rate
-that falls with depth), where the truth is known exactly (issue 24)."""
+that falls with depth), where the truth is known exactly."""
 
 from __future__ import annotations
 

@@ -1,5 +1,5 @@
 """The wear law over a load history against simulate_wear carrying the worn profile, and the update
-recovering a machine's wear-rate scale from an inspection (issue 24)."""
+recovering a machine's wear-rate scale from an inspection."""
 
 from __future__ import annotations
 
