@@ -1,4 +1,4 @@
-"""Benchmark: alarms (issue "Alarms and events on a site / area / machine hierarchy").
+"""Benchmark: alarms and events on a site / area / machine hierarchy.
 
 1. Rule evaluation in the upload: ``Monitor.upload`` in-process (analysis in the calling thread, so
    the whole server-side time of an upload is measured, no network), distinct 30 s, 25.6 kHz WAV

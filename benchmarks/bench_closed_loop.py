@@ -1,4 +1,4 @@
-"""Accuracy figures of the wear estimate (issue "DSP"): the closed loop of tests/dsp, reported.
+"""Accuracy figures of the wear estimate: the closed loop of tests/dsp, reported.
 
 20 seeded cases with the twin on both sides, then 10 per model mismatch (the synthesis changed
 against the twin with `simulate --set`), each with a baseline record at 0 um through the same path.

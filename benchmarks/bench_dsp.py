@@ -1,4 +1,4 @@
-"""Benchmark: the analysis pipeline on a 30 s, 25.6 kHz record with vibration and tacho (issue "DSP").
+"""Benchmark: the analysis pipeline on a 30 s, 25.6 kHz record with vibration and tacho.
 
 Timed in-process (interpreter start and imports excluded, the twin curve already cached): read the
 WAV or NPY file, speed from the tacho, angular resampling and TSA, spectra, indicators, mesh

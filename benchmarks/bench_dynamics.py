@@ -1,5 +1,5 @@
-"""Benchmark: the periodic steady-state solver against time marching, and the twin-curve budgets
-(issue "Twin III"), for paper-gb2-stage1 at the test condition.
+"""Benchmark: the periodic steady-state solver against time marching, and the twin-curve budgets,
+for paper-gb2-stage1 at the test condition.
 
 Baseline, in the same run: the reference integrator, vectorised fixed-step RK4 at T_m/1024 from
 rest, marched until the sensor's harmonic amplitudes 1..4 change by less than 0.1 % from one mesh

@@ -1,4 +1,4 @@
-"""Benchmark: ingest safety (issue "Ingest safety").
+"""Benchmark: ingest safety.
 
 One ``gearwatch serve`` (a subprocess on loopback, one analysis process, the default settings:
 GEARWATCH_MAX_SAMPLES 16,000,000, GEARWATCH_ANALYSIS_MEMORY_BYTES 3 GiB). Each hostile record of

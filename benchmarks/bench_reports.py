@@ -1,4 +1,4 @@
-"""Benchmark: health reports and the dashboard (issue "Health reports").
+"""Benchmark: health reports and the dashboard.
 
 1. Report generation for an asset with 10,000 records over the period (seeded: one analysis an
    hour, the latest record a real 30 s, 25.6 kHz WAV analysed by the service, so the spectrum and TSA

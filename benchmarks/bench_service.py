@@ -1,4 +1,4 @@
-"""Benchmark: the service (issue "Service").
+"""Benchmark: the service.
 
 1. Uploads: uvicorn on loopback (one worker process, in a subprocess; gearwatch analyses in its
    default pool of analysis processes, one per core), 3 rounds interleaved between the endpoints

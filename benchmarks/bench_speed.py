@@ -1,4 +1,4 @@
-"""Benchmark: tacho-less speed on held-out synthetic records (issue "speed and orders").
+"""Benchmark: tacho-less speed on held-out synthetic records.
 
 The twin's records with the tacho removed, on cases the method was not tuned on (it was tuned on
 seeds 1-3 of paper-gb2-stage1 at nominal speed): other seeds, SNRs, speeds off the preset's, other

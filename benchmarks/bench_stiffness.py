@@ -1,4 +1,4 @@
-"""Benchmark: healthy and five worn mesh-stiffness curves for paper-gb2-stage1 (issue "Twin II").
+"""Benchmark: healthy and five worn mesh-stiffness curves for paper-gb2-stage1.
 
 512 points per mesh period, 120 slices (the defaults). The wear maps come from the wear model
 (computed first, timed separately). The quadrature is checked in the same run against

@@ -3,7 +3,7 @@ twin's reach): the feasibility check's cost at asset creation (geometry and lubr
 request, the corner dynamics in a spawned process, then from its disk cache), the time to a 422 for
 an upload without ``fs`` and to a stored ``curve_building`` record while the asset's curve builds,
 and the time until ``twin.status`` is ``ready``. Gearboxes: the paper's (the baseline, its curve
-cached) and the issue's laboratory rig (spur 32/80, m 1.5 mm, b 12 mm, 1800 rpm) at 2.5, 5 and 50 N m,
+cached) and a laboratory rig (spur 32/80, m 1.5 mm, b 12 mm, 1800 rpm) at 2.5, 5 and 50 N m,
 whose curves are built for real in the background (under ``GEARWATCH_CURVE_BUILD_TIMEOUT_S``).
 
     PYTHONPATH=. .venv/bin/python benchmarks/bench_twin_status.py [--timeout-s 300]

@@ -1,4 +1,4 @@
-"""Benchmark: the full mixed-EHL wear simulation to 720 h for paper-gb2-stage1 (issue "Twin I").
+"""Benchmark: the full mixed-EHL wear simulation to 720 h for paper-gb2-stage1.
 
 Measures wall time and peak traced memory of the default run, and the convergence of the 720 h
 maximum depth as the grid and the wear-update increment are refined. Baseline, in the same run:

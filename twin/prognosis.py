@@ -74,7 +74,7 @@ class Prior:
     """s ~ LogNormal(log median, log_sigma); b ~ Normal(0, bias_sigma_um); the vibration depths'
     gain c ~ Normal(0, gain_sigma); the friction factor f ~ LogNormal(0, friction_log_sigma).
 
-    log_sigma 0.7 (the issue's choice): the asperity-load variants alone span 1.7-27 um at the same
+    log_sigma 0.7 (chosen wide): the asperity-load variants alone span 1.7-27 um at the same
     inputs. bias_sigma_um 1 um: chosen before the gain, when b carried the relative error too
     (calibrated synthetic estimates under twin mismatch err by a median of up to 6 %,
     bench_closed_loop.py, about 0.6 um at 10 um, plus path drift); wide for an offset alone.

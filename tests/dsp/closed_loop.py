@@ -276,7 +276,7 @@ def run_tracked(records: int, cache_dir, *, seed: int, fixed_changes: dict[str, 
 
 
 def perturbed_summary(cases: list[Perturbed], *, band_um: tuple[float, float] = (8.0, 12.0)) -> dict[str, float]:
-    """The issue-17 figures of a case set: within 25 % or 1 um, coverage, unexplained share, the
+    """The mismatch figures of a case set: within 25 % or 1 um, coverage, unexplained share, the
     median half-width over truths in ``band_um``."""
     band = [c.halfwidth_um for c in cases if band_um[0] <= c.truth_um <= band_um[1] and c.ci95_um is not None]
     return {

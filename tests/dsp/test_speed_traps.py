@@ -1,4 +1,4 @@
-"""Speed without a tacho on the twin's records with traps (issue "speed and orders"): mains lines,
+"""Speed without a tacho on the twin's records with traps: mains lines,
 strong shaft harmonics, a missing first mesh harmonic, a bearing tone comb, +-5 % ramps, 10 dB SNR,
 a record at 3x the nominal speed. Seeds 7-9: the method was tuned on seeds 1-3."""
 

@@ -1,4 +1,4 @@
-"""Synthetic speed traps on the twin's records with the tacho removed (issue "speed and orders"):
+"""Synthetic speed traps on the twin's records with the tacho removed:
 each builder returns (vibration, fs, true mean shaft speed in Hz, true angle function)."""
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""Issue item 4, physically absurd inputs: each is a 422 naming the field and its bound, before any
+"""Physically absurd inputs: each is a 422 naming the field and its bound, before any
 analysis, and nothing is stored; values at the bounds are taken."""
 
 from __future__ import annotations

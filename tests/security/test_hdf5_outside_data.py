@@ -1,4 +1,4 @@
-"""Issue item 1, HDF5 files that read the server's files: external raw storage (also in a MAT
+"""HDF5 files that read the server's files: external raw storage (also in a MAT
 v7.3 file, which is HDF5), external links and virtual datasets are refused before any data is
 read, with one 422 whose text does not depend on whether the target exists; nothing is stored."""
 

@@ -1,4 +1,4 @@
-"""Issue item 2, memory is bounded: every decompression bomb and every file declaring more than it
+"""Memory is bounded: every decompression bomb and every file declaring more than it
 holds answers 413 (problem+json, nothing stored) from a real ``gearwatch serve``, with the peak
 resident memory (VmHWM) of the server process and of its analysis process under 512 MB; a file
 of many channels is read for its vibration and tacho alone; a record that passes the header

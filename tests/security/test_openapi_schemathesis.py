@@ -49,7 +49,7 @@ ANONYMOUS_EXAMPLES = 5
 KEY_HEADERS = ("x-api-key", "authorization")
 #: what no answer may hold: a traceback, a Python repr of an object
 LEAKS = (b"Traceback", b"object at 0x")
-#: the whole run (both keys) must stay inside the issue's budget
+#: the whole run (both keys) must stay inside a budget a CI job can afford
 BUDGET_S = 180.0
 
 

@@ -1,4 +1,4 @@
-"""Issue item 3, inputs that gave a 500: each is now a clear 4xx problem (or, for the file names,
+"""Inputs that gave a 500: each is now a clear 4xx problem (or, for the file names,
 a stored record whose name is safe and whose download works), with nothing stored on rejection."""
 
 from __future__ import annotations

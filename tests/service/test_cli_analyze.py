@@ -1,4 +1,4 @@
-"""CLI contract of `gearwatch analyze` (issue "DSP") and its errors."""
+"""CLI contract of `gearwatch analyze` and its errors."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""CLI contract of the twin commands (issue "Twin I"): names other tools rely on."""
+"""CLI contract of the twin commands: names other tools rely on."""
 
 from __future__ import annotations
 

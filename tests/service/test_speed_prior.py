@@ -1,5 +1,5 @@
-"""The speed prior of an upload and one answer for the CLI and the service (issue "speed and
-orders"): the asset's operating range is the speed window; a record outside it gets
+"""The speed prior of an upload and one answer for the CLI and the service:
+the asset's operating range is the speed window; a record outside it gets
 speed_mismatch and no depth, in the upload, the trends and the fleet view."""
 
 from __future__ import annotations

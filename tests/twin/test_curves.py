@@ -1,4 +1,4 @@
-"""Twin curves and synthetic records (issue "Twin III")."""
+"""Twin curves and synthetic records."""
 
 from __future__ import annotations
 

@@ -1,6 +1,6 @@
 """Mesh stiffness by the potential-energy method (paper Eq. 19-27; physics-reference section 4).
 
-Literature tier: the reference numbers of physics-reference 4.9 at the tolerance the issue sets.
+Literature tier: the reference numbers of physics-reference 4.9 at the literature tier's tolerance.
 Golden tier: our own values pinned tightly, so a change in the engine is seen.
 """
 
@@ -50,7 +50,7 @@ def test_reference_stage1_paper_convention(stage1_paper) -> None:
     r = stage1_paper
     assert r.mean_n_per_m == pytest.approx(5.16e8, rel=0.10)
     assert abs(r.peak_to_peak_ratio - 0.125) < 0.03
-    # golden: the engine reproduces the reference calculation far closer than the issue requires
+    # golden: the engine reproduces the reference calculation far closer than the literature tier requires
     assert r.mean_n_per_m == pytest.approx(5.160e8, rel=2e-3)
     assert (r.max_n_per_m, r.min_n_per_m) == pytest.approx((5.494e8, 4.852e8), rel=3e-3)
     assert r.single_pair_n_per_m.max() == pytest.approx(3.565e8, rel=2e-3)
