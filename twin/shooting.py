@@ -6,6 +6,7 @@ the nonlinear map where slices open or the backlash closes, and time marching
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from typing import Literal
@@ -48,12 +49,13 @@ class _LinearPeriod:
         forcing = np.stack([b - model.force_bt_n * b_unit, b_unit], axis=-1)  # (rows, 14, 2)
         h = model.h
         p, q = _rk4_maps(a, forcing, h)
-        phi, acc = _compose(p, q)
+        blocks = _Blocks.of(p, q)
+        phi, acc = blocks.compose()
         try:
             x0 = np.linalg.solve(np.eye(14) - phi, acc)
         except np.linalg.LinAlgError:
             raise TwinError("periodic solver: the one-period map is singular (an undamped resonance?)") from None
-        xs = _orbit(p, q, x0)
+        xs = blocks.orbit(x0)
         a0, ah = a[0:-1:2], a[1::2]
         b0, bh = forcing[0:-1:2], forcing[1::2]
         k1 = a0 @ xs + b0
@@ -92,27 +94,63 @@ def _rk4_maps(a: NDArray[np.float64], b: NDArray[np.float64], h: float) -> tuple
     return eye + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), h / 6 * (c1 + 2 * c2 + 2 * c3 + c4)
 
 
-def _compose(p: NDArray[np.float64], q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The one-period map x_N = Phi x_0 + c of the step maps x_{n+1} = P_n x_n + q_n."""
-    phi, acc = np.eye(p.shape[-1]), np.zeros(q.shape[1:])
-    for pn, qn in zip(p, q):
-        phi = pn @ phi
-        acc = pn @ acc + qn
-    return phi, acc
+@dataclass(frozen=True, slots=True)
+class _Blocks:
+    """The step maps x_{n+1} = P_n x_n + q_n of a period composed in blocks of L consecutive steps
+    (L about sqrt(N), the last block padded with identity steps): ``maps``/``shifts`` (blocks, L + 1,
+    ...) take a block's first state to each of its states, x_{bL+k} = maps[b, k] x_{bL} + shifts[b, k].
+    The products within the blocks are batched over the blocks (L batched products instead of N
+    small ones), and only the block ends are chained: the same maps, rounded in another order."""
+
+    maps: NDArray[np.float64]  # (blocks, L + 1, 14, 14)
+    shifts: NDArray[np.float64]  # (blocks, L + 1, 14, m)
+    steps: int
+
+    @classmethod
+    def of(cls, p: NDArray[np.float64], q: NDArray[np.float64]) -> _Blocks:
+        """``p`` (N, 14, 14), ``q`` (N, 14, m)."""
+        n, d = p.shape[0], p.shape[-1]
+        length = max(1, math.isqrt(n))
+        blocks = -(-n // length)
+        pad = blocks * length - n
+        if pad:
+            p = np.concatenate([p, np.broadcast_to(np.eye(d), (pad, d, d))])
+            q = np.concatenate([q, np.zeros((pad, *q.shape[1:]))])
+        pb = p.reshape(blocks, length, d, d)
+        qb = q.reshape(blocks, length, *q.shape[1:])
+        maps = np.empty((blocks, length + 1, d, d))
+        shifts = np.empty((blocks, length + 1, *q.shape[1:]))
+        maps[:, 0], shifts[:, 0] = np.eye(d), 0.0
+        for k in range(length):
+            maps[:, k + 1] = pb[:, k] @ maps[:, k]
+            shifts[:, k + 1] = pb[:, k] @ shifts[:, k] + qb[:, k]
+        return cls(maps, shifts, n)
+
+    def compose(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The one-period map x_N = Phi x_0 + c."""
+        phi, acc = self.maps[0, -1], self.shifts[0, -1]
+        for pb, qb in zip(self.maps[1:, -1], self.shifts[1:, -1]):
+            phi, acc = pb @ phi, pb @ acc + qb
+        return phi, acc
+
+    def orbit(self, x0: NDArray[np.float64]) -> NDArray[np.float64]:
+        """States x_0..x_{N-1} (N, 14, m) from x_0 (14, m)."""
+        starts = np.empty((self.maps.shape[0], *x0.shape))
+        x = x0
+        for b in range(starts.shape[0]):
+            starts[b] = x
+            x = self.maps[b, -1] @ x + self.shifts[b, -1]
+        xs = self.maps[:, :-1] @ starts[:, None] + self.shifts[:, :-1]
+        return xs.reshape(-1, *x0.shape)[:self.steps]
 
 
 def _orbit(p: NDArray[np.float64], q: NDArray[np.float64], x0: NDArray[np.float64]) -> NDArray[np.float64]:
-    """States x_0..x_{N-1} of x_{n+1} = P_n x_n + q_n from x_0."""
-    xs = np.empty((p.shape[0], *x0.shape))
-    x = x0
-    for n in range(p.shape[0]):
-        xs[n] = x
-        x = p[n] @ x + q[n]
-    return xs
+    """States x_0..x_{N-1} of x_{n+1} = P_n x_n + q_n from x_0 (14,)."""
+    return _Blocks.of(p, q[..., None]).orbit(x0[:, None])[..., 0]
 
 
 def _compose_tree(p: NDArray[np.float64], q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """:func:`_compose` in a balanced tree: neighbouring maps composed pairwise, log2(N) batched
+    """The one-period map (as :meth:`_Blocks.compose`) in a balanced tree: neighbouring maps composed pairwise, log2(N) batched
     products instead of N sequential ones (Newton's monodromy and propagated residual, where the
     rounding of the association does not matter: Newton converges to the same orbit)."""
     while p.shape[0] > 1:
