@@ -457,24 +457,27 @@ class EquationsOfMotion:
         if "lookup" not in self._shared:
             exc = self.exc
             k = exc.stiffness_n
-            gap = np.where(k > 0, exc.gap_n, np.inf)
-            width = max(int((k > 0).sum(1).max()), 1)
+            on = k > 0
+            gap = np.where(on, exc.gap_n, np.inf)
+            width = max(int(on.sum(1).max()), 1)
             order = np.argsort(gap, axis=1, kind="stable")[:, :width]
             pick = lambda x: np.take_along_axis(x, order, 1)  # noqa: E731
-            kk, ee = pick(np.where(k > 0, k, 0.0)), pick(np.where(k > 0, exc.gap_n, 0.0))
+            kk, ee = pick(np.where(on, k, 0.0)), pick(np.where(on, exc.gap_n, 0.0))
             s, rg, rp = pick(exc.slide_sign), pick(exc.arm_driver), pick(exc.arm_driven)
-            q = np.stack([kk, kk * ee, s * kk, s * kk * ee, s * kk * rg, s * kk * ee * rg, s * kk * rp,
-                          s * kk * ee * rp], axis=-1)
-            cum = np.zeros((k.shape[0], width + 1, 8))
-            cum[:, 1:] = np.cumsum(q, axis=1)
-            self._shared["lookup"] = (pick(gap), cum)
+            ke, sk = kk * ee, s * kk
+            ske = sk * ee
+            # the running sums along each row's contiguous slices, then laid out (rows, width + 1, 8)
+            cum = np.zeros((k.shape[0], 8, width + 1))
+            for j, x in enumerate((kk, ke, sk, ske, sk * rg, ske * rg, sk * rp, ske * rp)):
+                np.cumsum(x, axis=1, out=cum[:, j, 1:])
+            self._shared["lookup"] = (pick(gap), np.ascontiguousarray(cum.transpose(0, 2, 1)))
         return self._shared["lookup"]
 
     def flags(self, xs: NDArray[np.float64]) -> tuple[bool, bool]:
         """(contact loss, back contact) of the step states ``xs``: a slice of the path open on the
         drive side, the backlash closed."""
         delta = np.repeat(xs[:, :7] @ self.sys.g, 2)
-        lost = bool(np.any((self.exc.stiffness_n > 0) & (self.exc.gap_n >= delta[:, None])))
+        lost = bool(np.any(self.exc.widest_gap_n >= delta))  # some slice's gap at or past the approach
         return lost, bool(np.any(delta < -self.backlash_m))
 
     def response(self, states: NDArray[np.float64], solver: str, periods: int, *, periodic: bool = True,

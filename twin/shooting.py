@@ -82,16 +82,39 @@ def _rk4_maps(a: NDArray[np.float64], b: NDArray[np.float64], h: float) -> tuple
     """Affine one-step maps x_{n+1} = P_n x_n + q_n of classical RK4 for x' = A(t) x + b(t).
 
     ``a``/``b`` hold the 2N+1 stage samples (t_n, t_n + h/2, t_{n+1}) of N steps, even rows at steps;
-    ``b`` (rows, 14, m) holds m forcings at once; q has shape (N, 14, m).
+    ``b`` (rows, 14, m) holds m forcings at once; q has shape (N, 14, m). A is a first-order form
+    [[0, I], [K, C]] (:func:`twin.dynamics.state_matrices`): the upper half of A M is M's lower
+    half, so only the lower half is a product. P = I + h/6 (k1 + 2 k2 + 2 k3 + k4) with k1 = A_0,
+    k2 = A_h (I + h/2 k1), k3 = A_h (I + h/2 k2), k4 = A_1 (I + h k3).
     """
     a0, ah, a1 = a[0:-1:2], a[1::2], a[2::2]
     b0, bh, b1 = b[0:-1:2], b[1::2], b[2::2]
-    eye = np.eye(a.shape[-1])
-    k1, c1 = a0, b0
-    k2, c2 = ah @ (eye + 0.5 * h * k1), ah @ (0.5 * h * c1) + bh
-    k3, c3 = ah @ (eye + 0.5 * h * k2), ah @ (0.5 * h * c2) + bh
-    k4, c4 = a1 @ (eye + h * k3), a1 @ (h * c3) + b1
-    return eye + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), h / 6 * (c1 + 2 * c2 + 2 * c3 + c4)
+    half = a.shape[-1] // 2
+
+    def times(ak: NDArray[np.float64], m: NDArray[np.float64]) -> NDArray[np.float64]:
+        out = np.empty(m.shape)
+        out[:, :half] = m[:, half:]
+        np.matmul(ak[:, half:], m, out=out[:, half:])
+        return out
+
+    def plus_eye(m: NDArray[np.float64]) -> NDArray[np.float64]:
+        m.reshape(m.shape[0], -1)[:, ::m.shape[-1] + 1] += 1.0  # the diagonal: I + m without a full sum
+        return m
+
+    c1 = b0
+    c2 = ah @ (0.5 * h * c1) + bh
+    c3 = ah @ (0.5 * h * c2) + bh
+    c4 = a1 @ (h * c3) + b1
+    k2 = times(ah, plus_eye(0.5 * h * a0))
+    k3 = times(ah, plus_eye(0.5 * h * k2))
+    k4 = times(a1, plus_eye(h * k3))
+    k2 *= 2.0
+    k2 += a0
+    k3 *= 2.0
+    k2 += k3
+    k2 += k4
+    k2 *= h / 6
+    return plus_eye(k2), h / 6 * (c1 + 2 * c2 + 2 * c3 + c4)
 
 
 @dataclass(frozen=True, slots=True)
