@@ -216,10 +216,19 @@ class MeshExcitation:
         k = np.where(on, self.stiffness_n, 0.0)
         ke, sk = k * self.gap_n, self.slide_sign * k
         ske = sk * self.gap_n
-        sums = np.stack([k.sum(1), ke.sum(1), sk.sum(1), ske.sum(1), (sk * self.arm_driver).sum(1),
-                         (ske * self.arm_driver).sum(1), (sk * self.arm_driven).sum(1), (ske * self.arm_driven).sum(1)])
+        sums = np.empty((8, shape[0]))
+        for j, x in enumerate((k, ke, sk, ske)):
+            x.sum(1, out=sums[j])
+        # the moment sums through one scratch array: a state's excitation is built once and these
+        # (phase, slices) products are only summed
+        for j, (x, arm) in enumerate(((sk, self.arm_driver), (ske, self.arm_driver), (sk, self.arm_driven),
+                                      (ske, self.arm_driven)), start=4):
+            np.multiply(x, arm, out=k)
+            k.sum(1, out=sums[j])
         object.__setattr__(self, "full_contact_sums", sums)
-        object.__setattr__(self, "widest_gap_n", np.where(on, self.gap_n, -np.inf).max(axis=1))
+        np.copyto(ke, self.gap_n)
+        ke[~on] = -np.inf
+        object.__setattr__(self, "widest_gap_n", ke.max(axis=1))
 
     @property
     def path_stiffness_n(self) -> NDArray[np.float64]:
@@ -238,15 +247,23 @@ class MeshExcitation:
         cos_bb = math.cos(stiffness.base_helix_angle_rad)
         k = stiffness.slice_stiffness_n_per_m
         used = np.any(k > 0, axis=0)  # drop slices that never touch the path
-        k = k[:, used] / cos_bb**2
-        pos = stiffness.slice_position_m[:, used]
-        gap = stiffness.slice_gap_m[:, used] * cos_bb if coupling == "full" else np.zeros_like(k)
+        cols = slice(None) if used.all() else used  # a packed layout uses every column: no copies then
+        k = k[:, cols] / cos_bb**2
+        off = ~(k > 0)
+        pos = stiffness.slice_position_m[:, cols]
+        gap = stiffness.slice_gap_m[:, cols] * cos_bb if coupling == "full" else np.zeros_like(k)
+        gap[off] = 0.0
         # a slice's contact line crosses the pitch point over its LOA extent: its friction turns over
         # gradually (the mean sign over the strip); spur contact lines turn over at once
         half = stiffness.slice_half_width_m
-        sign = np.clip((pos - geom.pitch_point_m) / half, -1.0, 1.0) if half > 0 else np.sign(pos - geom.pitch_point_m)
-        return cls(stiffness.mesh_phase, k, np.where(k > 0, gap, 0.0), np.where(k > 0, sign, 0.0), pos,
-                   geom.line_of_action_m - pos, coupling)
+        sign = pos - geom.pitch_point_m
+        if half > 0:
+            sign /= half
+            np.clip(sign, -1.0, 1.0, out=sign)
+        else:
+            np.sign(sign, out=sign)
+        sign[off] = 0.0
+        return cls(stiffness.mesh_phase, k, gap, sign, pos, geom.line_of_action_m - pos, coupling)
 
 
 @dataclass(frozen=True, slots=True)
