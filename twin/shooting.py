@@ -58,11 +58,15 @@ class _LinearPeriod:
         xs = blocks.orbit(x0)
         a0, ah = a[0:-1:2], a[1::2]
         b0, bh = forcing[0:-1:2], forcing[1::2]
-        k1 = a0 @ xs + b0
-        k2 = ah @ (xs + 0.5 * h * k1) + bh
-        k3 = ah @ (xs + 0.5 * h * k2) + bh
-        stages = np.stack([xs, xs + 0.5 * h * k1, xs + 0.5 * h * k2, xs + h * k3])  # (4, steps, 14, 2)
-        dn = np.einsum("j,snjm->snm", model.sys.g, stages[:, :, :7])
+        # the approaches need the stages' displacements only: the upper half of k = A x + b is the
+        # velocity half of x (A = [[0, I], [K, C]], b = [0, f]), so of k1 and k2 only the lower half is
+        # a product, and k3 is not needed past its velocity half
+        pos, vel = xs[:, :7], xs[:, 7:]
+        acc1 = a0[:, 7:] @ xs + b0[:, 7:]
+        vel2 = vel + 0.5 * h * acc1
+        acc2 = ah[:, 7:] @ np.concatenate([pos + 0.5 * h * vel, vel2], axis=1) + bh[:, 7:]
+        stages = np.stack([pos, pos + 0.5 * h * vel, pos + 0.5 * h * vel2, pos + h * (vel + 0.5 * h * acc2)])
+        dn = np.einsum("j,snjm->snm", model.sys.g, stages)  # (4, steps, 2)
         widest = model.exc.widest_gap_n
         stage_rows = np.stack([rows[0:-1:2], rows[1::2], rows[1::2], rows[2::2]])
         return cls(xs, dn, widest[stage_rows], float(np.max(np.abs(np.linalg.eigvals(phi)))))
@@ -102,9 +106,9 @@ def _rk4_maps(a: NDArray[np.float64], b: NDArray[np.float64], h: float) -> tuple
         return m
 
     c1 = b0
-    c2 = ah @ (0.5 * h * c1) + bh
-    c3 = ah @ (0.5 * h * c2) + bh
-    c4 = a1 @ (h * c3) + b1
+    c2 = times(ah, 0.5 * h * c1) + bh
+    c3 = times(ah, 0.5 * h * c2) + bh
+    c4 = times(a1, h * c3) + b1
     k2 = times(ah, plus_eye(0.5 * h * a0))
     k3 = times(ah, plus_eye(0.5 * h * k2))
     k4 = times(a1, plus_eye(h * k3))
