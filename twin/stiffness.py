@@ -274,7 +274,8 @@ class _Sections:
         thickness, reference 4.6); ``wear_m`` may hold a trailing axis of columns after the nodes."""
         extra = wear_m.ndim - self.h_over_rb.ndim
         at = lambda x: x.reshape(x.shape + (1,) * extra)  # noqa: E731
-        h = at(self.h_over_rb) - wear_m / (2 * rb * at(self.cos_alpha))
+        h = wear_m / (2 * rb * at(self.cos_alpha))
+        np.subtract(at(self.h_over_rb), h, out=h)  # in place: a worn table is (table, nodes, columns)
         if np.any(h <= 0):
             raise TwinError(
                 f"wear deeper than the tooth: the worn {('driver', 'driven')[member]} section thickness reaches zero "
@@ -286,7 +287,9 @@ class _Sections:
         (columns after the nodes as in :meth:`thinned`)."""
         path = "...n,...nc->...c" if h.ndim > self.h_over_rb.ndim else "...n,...n->..."
         inv = 1.0 / h
-        return (np.einsum(path, self.bending_weight, inv * inv * inv), np.einsum(path, self.shear_weight, inv),
+        cube = inv * inv
+        cube *= inv
+        return (np.einsum(path, self.bending_weight, cube), np.einsum(path, self.shear_weight, inv),
                 np.einsum(path, self.axial_weight, inv))
 
 
