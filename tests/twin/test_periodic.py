@@ -133,3 +133,27 @@ def test_points_solved_together_answer_as_each_alone(rig) -> None:
     for a, b in zip(together, alone):
         np.testing.assert_allclose(a.harmonics(), b.harmonics(), rtol=1e-9)
         assert a.periodic == b.periodic
+
+
+@pytest.mark.parametrize("steps", [37, 64])
+def test_blocked_period_map_is_the_step_by_step_product(steps) -> None:
+    """The one-period map and orbit composed in blocks (the last block padded where the period's
+    steps are not a square) equal the maps applied one step after another, to round-off."""
+    from twin.shooting import _Blocks, _orbit
+
+    rng = np.random.default_rng(steps)
+    p = np.eye(14) + 0.05 * rng.normal(size=(steps, 14, 14))
+    q = rng.normal(size=(steps, 14, 2))
+    x0 = rng.normal(size=(14, 2))
+    phi, acc, xs, x = np.eye(14), np.zeros((14, 2)), [], x0
+    for pn, qn in zip(p, q):
+        phi, acc = pn @ phi, pn @ acc + qn
+        xs.append(x)
+        x = pn @ x + qn
+    blocks = _Blocks.of(p, q)
+    got_phi, got_acc = blocks.compose()
+    np.testing.assert_allclose(got_phi, phi, rtol=1e-12, atol=1e-12 * np.abs(phi).max())
+    np.testing.assert_allclose(got_acc, acc, rtol=1e-12, atol=1e-12 * np.abs(acc).max())
+    np.testing.assert_allclose(blocks.orbit(x0), np.array(xs), rtol=1e-12, atol=1e-12 * np.abs(xs).max())
+    np.testing.assert_allclose(_orbit(p, q[..., 0], x0[:, 0]), np.array(xs)[..., 0], rtol=1e-12,
+                               atol=1e-12 * np.abs(xs).max())
