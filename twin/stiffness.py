@@ -457,7 +457,8 @@ class _Layout:
     sample (row) its contacts packed in slice order, ``pos`` (samples, width) on the LOA (the
     padding at the path's start, with zero stiffness); per contact (flat ``on`` into samples x
     width) the in-path fraction ``inside`` of its strip, its slice ``col`` and the stiffness
-    table's row ``i0`` and weight ``frac`` at its position."""
+    table's row ``i0`` and weight ``frac`` at its position; ``cell`` its entry i0 x slices + col in a
+    worn (table, slices) table, flattened."""
 
     pos: NDArray[np.float64]
     on: NDArray[np.intp]
@@ -465,6 +466,7 @@ class _Layout:
     i0: NDArray[np.intp]
     frac: NDArray[np.float64]
     col: NDArray[np.intp]
+    cell: NDArray[np.intp]
 
     @classmethod
     def of(cls, geom: MeshGeometry, s_tab: NDArray[np.float64], z: NDArray[np.float64], s0: NDArray[np.float64]) -> _Layout:
@@ -493,15 +495,17 @@ class _Layout:
         packed[on] = pos[row, full_col]
         q = np.clip((np.clip(packed[on], start, end) - s_tab[0]) / (s_tab[1] - s_tab[0]), 0.0, s_tab.size - 1.0)
         i0 = np.minimum(q.astype(np.intp), s_tab.size - 2)
-        return cls(packed.reshape(rows, width), on, inside[row, full_col], i0, q - i0, col[row, full_col])
+        contact_col = col[row, full_col]
+        return cls(packed.reshape(rows, width), on, inside[row, full_col], i0, q - i0, contact_col,
+                   i0 * z.size + contact_col)
 
     def stiffness(self, table: NDArray[np.float64], dz: float) -> NDArray[np.float64]:
         """Slice stiffness (N/m) from the per-width table: (table,) healthy, (table, slices) worn."""
         if table.ndim == 1:
             lo, hi = table[self.i0], table[self.i0 + 1]
         else:
-            flat, n = table.ravel(), table.shape[1]
-            lo, hi = flat[self.i0 * n + self.col], flat[(self.i0 + 1) * n + self.col]
+            flat = table.ravel()
+            lo, hi = flat[self.cell], flat[table.shape[1]:][self.cell]  # rows i0 and i0 + 1
         k = np.zeros(self.pos.size)
         k[self.on] = self.inside * (lo * (1 - self.frac) + hi * self.frac) * dz
         return k.reshape(self.pos.shape)
