@@ -177,9 +177,10 @@ def _orbit(p: NDArray[np.float64], q: NDArray[np.float64], x0: NDArray[np.float6
 
 
 def _compose_tree(p: NDArray[np.float64], q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-    """The one-period map (as :meth:`_Blocks.compose`) in a balanced tree: neighbouring maps composed pairwise, log2(N) batched
-    products instead of N sequential ones (Newton's monodromy and propagated residual, where the
-    rounding of the association does not matter: Newton converges to the same orbit)."""
+    """The one-period map (as :meth:`_Blocks.compose`) in a balanced tree: neighbouring maps composed
+    pairwise, log2(N) batched products instead of N sequential ones (Newton's monodromy and
+    propagated residual, where the rounding of the association does not matter: Newton converges
+    to the same orbit)."""
     while p.shape[0] > 1:
         if p.shape[0] % 2:  # fold the last map into its predecessor
             last_p, last_q = p[-1] @ p[-2], p[-1] @ q[-2] + q[-1]
