@@ -216,10 +216,19 @@ class MeshExcitation:
         k = np.where(on, self.stiffness_n, 0.0)
         ke, sk = k * self.gap_n, self.slide_sign * k
         ske = sk * self.gap_n
-        sums = np.stack([k.sum(1), ke.sum(1), sk.sum(1), ske.sum(1), (sk * self.arm_driver).sum(1),
-                         (ske * self.arm_driver).sum(1), (sk * self.arm_driven).sum(1), (ske * self.arm_driven).sum(1)])
+        sums = np.empty((8, shape[0]))
+        for j, x in enumerate((k, ke, sk, ske)):
+            x.sum(1, out=sums[j])
+        # the moment sums through one scratch array: a state's excitation is built once and these
+        # (phase, slices) products are only summed
+        for j, (x, arm) in enumerate(((sk, self.arm_driver), (ske, self.arm_driver), (sk, self.arm_driven),
+                                      (ske, self.arm_driven)), start=4):
+            np.multiply(x, arm, out=k)
+            k.sum(1, out=sums[j])
         object.__setattr__(self, "full_contact_sums", sums)
-        object.__setattr__(self, "widest_gap_n", np.where(on, self.gap_n, -np.inf).max(axis=1))
+        np.copyto(ke, self.gap_n)
+        ke[~on] = -np.inf
+        object.__setattr__(self, "widest_gap_n", ke.max(axis=1))
 
     @property
     def path_stiffness_n(self) -> NDArray[np.float64]:
@@ -238,15 +247,23 @@ class MeshExcitation:
         cos_bb = math.cos(stiffness.base_helix_angle_rad)
         k = stiffness.slice_stiffness_n_per_m
         used = np.any(k > 0, axis=0)  # drop slices that never touch the path
-        k = k[:, used] / cos_bb**2
-        pos = stiffness.slice_position_m[:, used]
-        gap = stiffness.slice_gap_m[:, used] * cos_bb if coupling == "full" else np.zeros_like(k)
+        cols = slice(None) if used.all() else used  # a packed layout uses every column: no copies then
+        k = k[:, cols] / cos_bb**2
+        off = ~(k > 0)
+        pos = stiffness.slice_position_m[:, cols]
+        gap = stiffness.slice_gap_m[:, cols] * cos_bb if coupling == "full" else np.zeros_like(k)
+        gap[off] = 0.0
         # a slice's contact line crosses the pitch point over its LOA extent: its friction turns over
         # gradually (the mean sign over the strip); spur contact lines turn over at once
         half = stiffness.slice_half_width_m
-        sign = np.clip((pos - geom.pitch_point_m) / half, -1.0, 1.0) if half > 0 else np.sign(pos - geom.pitch_point_m)
-        return cls(stiffness.mesh_phase, k, np.where(k > 0, gap, 0.0), np.where(k > 0, sign, 0.0), pos,
-                   geom.line_of_action_m - pos, coupling)
+        sign = pos - geom.pitch_point_m
+        if half > 0:
+            sign /= half
+            np.clip(sign, -1.0, 1.0, out=sign)
+        else:
+            np.sign(sign, out=sign)
+        sign[off] = 0.0
+        return cls(stiffness.mesh_phase, k, gap, sign, pos, geom.line_of_action_m - pos, coupling)
 
 
 @dataclass(frozen=True, slots=True)
@@ -457,24 +474,27 @@ class EquationsOfMotion:
         if "lookup" not in self._shared:
             exc = self.exc
             k = exc.stiffness_n
-            gap = np.where(k > 0, exc.gap_n, np.inf)
-            width = max(int((k > 0).sum(1).max()), 1)
+            on = k > 0
+            gap = np.where(on, exc.gap_n, np.inf)
+            width = max(int(on.sum(1).max()), 1)
             order = np.argsort(gap, axis=1, kind="stable")[:, :width]
             pick = lambda x: np.take_along_axis(x, order, 1)  # noqa: E731
-            kk, ee = pick(np.where(k > 0, k, 0.0)), pick(np.where(k > 0, exc.gap_n, 0.0))
+            kk, ee = pick(np.where(on, k, 0.0)), pick(np.where(on, exc.gap_n, 0.0))
             s, rg, rp = pick(exc.slide_sign), pick(exc.arm_driver), pick(exc.arm_driven)
-            q = np.stack([kk, kk * ee, s * kk, s * kk * ee, s * kk * rg, s * kk * ee * rg, s * kk * rp,
-                          s * kk * ee * rp], axis=-1)
-            cum = np.zeros((k.shape[0], width + 1, 8))
-            cum[:, 1:] = np.cumsum(q, axis=1)
-            self._shared["lookup"] = (pick(gap), cum)
+            ke, sk = kk * ee, s * kk
+            ske = sk * ee
+            # the running sums along each row's contiguous slices, then laid out (rows, width + 1, 8)
+            cum = np.zeros((k.shape[0], 8, width + 1))
+            for j, x in enumerate((kk, ke, sk, ske, sk * rg, ske * rg, sk * rp, ske * rp)):
+                np.cumsum(x, axis=1, out=cum[:, j, 1:])
+            self._shared["lookup"] = (pick(gap), np.ascontiguousarray(cum.transpose(0, 2, 1)))
         return self._shared["lookup"]
 
     def flags(self, xs: NDArray[np.float64]) -> tuple[bool, bool]:
         """(contact loss, back contact) of the step states ``xs``: a slice of the path open on the
         drive side, the backlash closed."""
         delta = np.repeat(xs[:, :7] @ self.sys.g, 2)
-        lost = bool(np.any((self.exc.stiffness_n > 0) & (self.exc.gap_n >= delta[:, None])))
+        lost = bool(np.any(self.exc.widest_gap_n >= delta))  # some slice's gap at or past the approach
         return lost, bool(np.any(delta < -self.backlash_m))
 
     def response(self, states: NDArray[np.float64], solver: str, periods: int, *, periodic: bool = True,
