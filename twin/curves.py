@@ -313,10 +313,12 @@ def twin_curves(
     excs = list(excitation) if excitation is not None else excitations(geom, pair, points[0][1], states, settings)
     res: list[list] = [[] for _ in points]
     guesses: list = [None] * len(points)
+    irregular = [False] * len(points)
     for e in excs:  # each wear state starts from the last periodic response (continuation in depth)
-        for i, r in enumerate(steady_responses(e, geom, pair, points, sensor, initial=guesses)):
+        for i, r in enumerate(steady_responses(e, geom, pair, points, sensor, initial=guesses, irregular=irregular)):
             res[i].append(r)
             guesses[i] = r.states if r.periodic else guesses[i]
+            irregular[i] = not r.periodic
     depth = np.array([s.max_depth_m for s in states]) * 1e6
     hours = np.array([s.hours for s in states])
     wear = [(s.hours, None if s.wear is None else s.wear.depth_m) for s in states]

@@ -246,30 +246,41 @@ def steady_responses(
     sensor: Sensor | None = None,
     *,
     initial: Sequence[NDArray[np.float64] | None] | None = None,
+    irregular: Sequence[bool] | None = None,
 ) -> list[SteadyResponse]:
     """:func:`steady_response` (default settings) of one excitation at each (spec, operating point) of
     ``points`` (``initial``: one guess or None per point). The points of one spec and speed share
     the linear periodic solution (:class:`_LinearPeriod`: the load only scales its forcing). A point
     whose own Newton fails continues from a neighbour (:func:`_continue`) before it marches; those
-    that still need time marching march together, one RK4 loop for all of them."""
+    that still need time marching march together, one RK4 loop for all of them.
+
+    ``irregular``: per point, whether its response in the neighbouring, shallower wear state was
+    not period-1. Such a point, unless the linear orbit is exact, marches straight from its start
+    (its guess is an older state's orbit, and Newton from it or from a neighbour fails: see
+    docs/model.md); the march and its Newton restarts give the answer they always gave."""
     guesses = list(initial) if initial is not None else [None] * len(points)
     if len(guesses) != len(points):
         raise SpecError("initial", len(guesses), f"must give one guess (or None) per point ({len(points)})")
+    skip = list(irregular) if irregular is not None else [False] * len(points)
+    if len(skip) != len(points):
+        raise SpecError("irregular", len(skip), f"must give one flag per point ({len(points)})")
     tables: dict = {}
     models = [EquationsOfMotion(spec, geom, pair, op, exc, sensor or Sensor(), tables=tables) for spec, op in points]
     linear: dict[tuple[DynamicsSpec, float], _LinearPeriod] = {}
     out: list[SteadyResponse | None] = [None] * len(points)
     failed: list[tuple[int, NDArray[np.float64], str]] = []
+    marching: list[tuple[int, NDArray[np.float64], str]] = []
     for i, ((spec, op), model, guess) in enumerate(zip(points, models, guesses)):
         key = (spec, op.speed_rad_s)
         if key not in linear:
             linear[key] = _LinearPeriod.of(model)
-        out[i], x0, why = _shoot(model, linear[key], guess, 8, 1e-9)
-        if out[i] is None:
-            failed.append((i, x0, why))
+        out[i], x0, why = _shoot(model, linear[key], guess, 8, 1e-9, newton=not skip[i])
+        if out[i] is not None:
+            continue
+        (marching if skip[i] else failed).append((i, x0, why))
     lins = [linear[(spec, op.speed_rad_s)] for spec, op in points]
     pending: dict[float, list[tuple[int, NDArray[np.float64], str]]] = {}
-    for i, x0, why in _continue(points, models, lins, out, failed):
+    for i, x0, why in sorted(_continue(points, models, lins, out, failed) + marching):
         pending.setdefault(models[i].h, []).append((i, x0, why))
     for group in pending.values():
         settled = _settle([models[i] for i, _, _ in group], [x0 for _, x0, _ in group], 24, 12,
@@ -320,9 +331,10 @@ def _continue(points: Sequence[tuple[DynamicsSpec, OperatingPoint]], models: lis
 
 
 def _shoot(model: EquationsOfMotion, lin: _LinearPeriod, initial: NDArray[np.float64] | None, max_iterations: int,
-           tolerance: float) -> tuple[SteadyResponse | None, NDArray[np.float64], str]:
+           tolerance: float, *, newton: bool = True) -> tuple[SteadyResponse | None, NDArray[np.float64], str]:
     """Steps 1-3 of :func:`steady_response` from the model's linear periodic solution ``lin``: the
-    stable period-1 response, or None with the state time marching starts from and why."""
+    stable period-1 response, or None with the state time marching starts from and why
+    (``newton`` False: no Newton, only the exact linear orbit is taken)."""
     start, origin = lin.orbit(model.force_bt_n), "the linear solution"
     if lin.exact(model.force_bt_n):  # no slice changes state: the linear orbit is the answer (0 iterations)
         shot = _Shooting(start, True, 0, lin.floquet)
@@ -332,6 +344,8 @@ def _shoot(model: EquationsOfMotion, lin: _LinearPeriod, initial: NDArray[np.flo
             if guess.shape != start.shape or not np.all(np.isfinite(guess)):
                 raise SpecError("initial", guess.shape, f"must be finite step states of shape {start.shape}")
             start, origin = guess, "the nearby response"
+        if not newton:
+            return None, start[0], "no Newton: the shallower wear state's response was not period-1"
         shot = _newton(model, start, max_iterations, tolerance)
     if shot.converged and shot.floquet < 1.0:
         if shot.iterations == 0:
