@@ -364,13 +364,24 @@ NEWTON_RESTARTS = (4, 12)
 RESTART_ITERATIONS = 4
 
 
+#: Two halves of the averaged window whose harmonics 1-4 agree within this factor (|ln(A / A')|)
+#: end an irregular response's march: the average then moves less than the response's own
+#: sensitivity to its start state (see docs/model.md).
+SETTLED_LOG_RATIO = 0.1
+
+
 def _settle(models: list[EquationsOfMotion], x0s: list[NDArray[np.float64]], settle_periods: int, average_periods: int,
             whys: list[str], max_iterations: int, tolerance: float) -> list[SteadyResponse]:
     """Time marching of each model from its ``x0`` for at most ``settle_periods`` mesh periods (see
     steady_response), the models marched together (one excitation and step): a model's answer is
-    taken at the period it settles or its Newton restart converges; the others march on."""
+    taken at the period it settles or its Newton restart converges; the others march on. Over the
+    averaged window (the last ``average_periods``), a response whose halves' mesh harmonics agree
+    within :data:`SETTLED_LOG_RATIO` (tested at an even count of at least 4 periods) is averaged
+    over the window so far."""
     march = march_periods(models, np.stack(x0s))
     history: list[list[NDArray[np.float64]]] = [[] for _ in models]
+    window: list[list[SteadyResponse]] = [[] for _ in models]
+    first = max(settle_periods - average_periods + 1, 1)
     out: list[SteadyResponse | None] = [None] * len(models)
     for period in range(1, settle_periods + 1):
         batch = next(march)
@@ -393,25 +404,45 @@ def _settle(models: list[EquationsOfMotion], x0s: list[NDArray[np.float64]], set
                 if shot.converged and shot.floquet < 1.0:
                     out[j] = model.response(shot.states, f"periodic (Newton shooting after {period} marched periods; "
                                             f"{why})", period, floquet=shot.floquet)
+            if out[j] is None and period >= first:
+                parts = window[j]
+                parts.append(model.response(xs, "", 1, periodic=False))
+                if period < settle_periods and len(parts) >= 4 and len(parts) % 2 == 0 and _halves_agree(parts):
+                    out[j] = _mean_response(parts, f"time marching (not periodic within {period} periods, averaged "
+                                            f"over the last {len(parts)}, whose halves agree; {why})")
         if all(r is not None for r in out):
             break
     for j, (model, why) in enumerate(zip(models, whys)):
         if out[j] is None:
             count = min(average_periods, len(history[j]))
-            out[j] = _average(model, history[j][-count:], f"time marching (not periodic within {settle_periods} "
-                              f"periods, averaged over the last {count}; {why})")
+            solver = (f"time marching (not periodic within {settle_periods} periods, averaged over the last {count}; "
+                      f"{why})")
+            out[j] = (_mean_response(window[j], solver) if len(window[j]) == count
+                      else _average(model, history[j][-count:], solver))
     return out  # type: ignore[return-value]
+
+
+def _halves_agree(parts: list[SteadyResponse]) -> bool:
+    """Whether the synchronous averages of the two halves of ``parts`` have mesh harmonics 1-4
+    within :data:`SETTLED_LOG_RATIO` of each other."""
+    half = len(parts) // 2
+    amps = [_mean_response(p, "").harmonics(count=4) for p in (parts[:half], parts[half:])]
+    tiny = 1e-12 * max(float(np.max(amps[0])), float(np.max(amps[1])), 1e-300)
+    return bool(np.all(np.abs(np.log(np.maximum(amps[0], tiny) / np.maximum(amps[1], tiny))) <= SETTLED_LOG_RATIO))
 
 
 def _average(model: EquationsOfMotion, cycle: list[NDArray[np.float64]], solver: str) -> SteadyResponse:
     """The mesh-synchronous average of the responses of consecutive periods, ``periodic`` False."""
-    parts = [model.response(xs, solver, len(cycle), periodic=False) for xs in cycle]
+    return _mean_response([model.response(xs, solver, len(cycle), periodic=False) for xs in cycle], solver)
+
+
+def _mean_response(parts: list[SteadyResponse], solver: str) -> SteadyResponse:
+    """The mesh-synchronous average of the one-period responses ``parts``, ``periodic`` False."""
     mean = lambda name: np.mean([getattr(p, name) for p in parts], axis=0)  # noqa: E731
-    first = parts[0]
-    return replace(first, displacement_m=mean("displacement_m"), velocity_m_s=mean("velocity_m_s"),
+    return replace(parts[0], displacement_m=mean("displacement_m"), velocity_m_s=mean("velocity_m_s"),
                    acceleration_m_s2=mean("acceleration_m_s2"), mesh_force_n=mean("mesh_force_n"),
                    sensor_m_s2=mean("sensor_m_s2"), contact_loss=any(p.contact_loss for p in parts),
-                   back_contact=any(p.back_contact for p in parts))
+                   back_contact=any(p.back_contact for p in parts), solver=solver, periods=len(parts), periodic=False)
 
 
 def solve_response(exc: MeshExcitation, spec: DynamicsSpec, geom: MeshGeometry, pair: GearPair,
