@@ -246,8 +246,10 @@ def check_pair(pair: GearPair, lubricant: Lubricant, reference_op: OperatingPoin
 #: grid per contact element of its layout; one worn mesh stiffness; one periodic solve where every
 #: slice stays in contact (the linear orbit, shared among the torques of a wear state); one where
 #: the worn gap opens contacts (Newton shooting, bounded time marching when it is not period-1).
-WEAR_UPDATE_S_PER_ELEMENT = 1.1e-7
-WORN_STIFFNESS_S = 0.35
+#: The wear and stiffness prices keep 1.4-1.8x over what the paper's pair and the rig cost on the
+#: path-only wear layout and the shared worn-stiffness model (0.44 s of wear and 0.1 s a state).
+WEAR_UPDATE_S_PER_ELEMENT = 2.5e-8
+WORN_STIFFNESS_S = 0.15
 LINEAR_SOLVE_S = 0.03
 CONTACT_LOSS_SOLVE_S = 0.3
 #: the time marching of a wear state where some solve loses contact (its points march together,
