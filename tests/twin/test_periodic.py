@@ -133,3 +133,17 @@ def test_points_solved_together_answer_as_each_alone(rig) -> None:
     for a, b in zip(together, alone):
         np.testing.assert_allclose(a.harmonics(), b.harmonics(), rtol=1e-9)
         assert a.periodic == b.periodic
+
+
+def test_a_point_irregular_in_the_shallower_state_marches_at_once_to_the_same_answer(rig) -> None:
+    """A 10 um worn flank at 0.2 N m does not settle to period-1: flagged as irregular in the
+    shallower wear state, it skips Newton and marches from the same start, to the same average."""
+    pair, geom, op, spec, excitation = rig
+    exc = excitation(10e-6)
+    points = [(replace(spec, backlash_m=5e-6), replace(op, torque_nm=0.2))]
+    plain = steady_responses(exc, geom, pair, points)[0]
+    flagged = steady_responses(exc, geom, pair, points, irregular=[True])[0]
+    assert not plain.periodic and plain.solver.startswith("time marching")
+    assert "no Newton" in flagged.solver and "no Newton" not in plain.solver
+    np.testing.assert_array_equal(flagged.harmonics(), plain.harmonics())
+    assert flagged.periods == plain.periods
