@@ -312,30 +312,41 @@ def steady_responses(
     sensor: Sensor | None = None,
     *,
     initial: Sequence[NDArray[np.float64] | None] | None = None,
+    irregular: Sequence[bool] | None = None,
 ) -> list[SteadyResponse]:
     """:func:`steady_response` (default settings) of one excitation at each (spec, operating point) of
     ``points`` (``initial``: one guess or None per point). The points of one spec and speed share
     the linear periodic solution (:class:`_LinearPeriod`: the load only scales its forcing). A point
     whose own Newton fails continues from a neighbour (:func:`_continue`) before it marches; those
-    that still need time marching march together, one RK4 loop for all of them."""
+    that still need time marching march together, one RK4 loop for all of them.
+
+    ``irregular``: per point, whether its response in the neighbouring, shallower wear state was
+    not period-1. Such a point, unless the linear orbit is exact, marches straight from its start
+    (its guess is an older state's orbit, and Newton from it or from a neighbour fails: see
+    docs/model.md); the march and its Newton restarts give the answer they always gave."""
     guesses = list(initial) if initial is not None else [None] * len(points)
     if len(guesses) != len(points):
         raise SpecError("initial", len(guesses), f"must give one guess (or None) per point ({len(points)})")
+    skip = list(irregular) if irregular is not None else [False] * len(points)
+    if len(skip) != len(points):
+        raise SpecError("irregular", len(skip), f"must give one flag per point ({len(points)})")
     tables: dict = {}
     models = [EquationsOfMotion(spec, geom, pair, op, exc, sensor or Sensor(), tables=tables) for spec, op in points]
     linear: dict[tuple[DynamicsSpec, float], _LinearPeriod] = {}
     out: list[SteadyResponse | None] = [None] * len(points)
     failed: list[tuple[int, NDArray[np.float64], str]] = []
+    marching: list[tuple[int, NDArray[np.float64], str]] = []
     for i, ((spec, op), model, guess) in enumerate(zip(points, models, guesses)):
         key = (spec, op.speed_rad_s)
         if key not in linear:
             linear[key] = _LinearPeriod.of(model)
-        out[i], x0, why = _shoot(model, linear[key], guess, 8, 1e-9)
-        if out[i] is None:
-            failed.append((i, x0, why))
+        out[i], x0, why = _shoot(model, linear[key], guess, 8, 1e-9, newton=not skip[i])
+        if out[i] is not None:
+            continue
+        (marching if skip[i] else failed).append((i, x0, why))
     lins = [linear[(spec, op.speed_rad_s)] for spec, op in points]
     pending: dict[float, list[tuple[int, NDArray[np.float64], str]]] = {}
-    for i, x0, why in _continue(points, models, lins, out, failed):
+    for i, x0, why in sorted(_continue(points, models, lins, out, failed) + marching):
         pending.setdefault(models[i].h, []).append((i, x0, why))
     for group in pending.values():
         settled = _settle([models[i] for i, _, _ in group], [x0 for _, x0, _ in group], 24, 12,
@@ -386,9 +397,10 @@ def _continue(points: Sequence[tuple[DynamicsSpec, OperatingPoint]], models: lis
 
 
 def _shoot(model: EquationsOfMotion, lin: _LinearPeriod, initial: NDArray[np.float64] | None, max_iterations: int,
-           tolerance: float) -> tuple[SteadyResponse | None, NDArray[np.float64], str]:
+           tolerance: float, *, newton: bool = True) -> tuple[SteadyResponse | None, NDArray[np.float64], str]:
     """Steps 1-3 of :func:`steady_response` from the model's linear periodic solution ``lin``: the
-    stable period-1 response, or None with the state time marching starts from and why."""
+    stable period-1 response, or None with the state time marching starts from and why
+    (``newton`` False: no Newton, only the exact linear orbit is taken)."""
     start, origin = lin.orbit(model.force_bt_n), "the linear solution"
     if lin.exact(model.force_bt_n):  # no slice changes state: the linear orbit is the answer (0 iterations)
         shot = _Shooting(start, True, 0, lin.floquet)
@@ -398,6 +410,8 @@ def _shoot(model: EquationsOfMotion, lin: _LinearPeriod, initial: NDArray[np.flo
             if guess.shape != start.shape or not np.all(np.isfinite(guess)):
                 raise SpecError("initial", guess.shape, f"must be finite step states of shape {start.shape}")
             start, origin = guess, "the nearby response"
+        if not newton:
+            return None, start[0], "no Newton: the shallower wear state's response was not period-1"
         shot = _newton(model, start, max_iterations, tolerance)
     if shot.converged and shot.floquet < 1.0:
         if shot.iterations == 0:
@@ -416,13 +430,24 @@ NEWTON_RESTARTS = (4, 12)
 RESTART_ITERATIONS = 4
 
 
+#: Two halves of the averaged window whose harmonics 1-4 agree within this factor (|ln(A / A')|)
+#: end an irregular response's march: the average then moves less than the response's own
+#: sensitivity to its start state (see docs/model.md).
+SETTLED_LOG_RATIO = 0.1
+
+
 def _settle(models: list[EquationsOfMotion], x0s: list[NDArray[np.float64]], settle_periods: int, average_periods: int,
             whys: list[str], max_iterations: int, tolerance: float) -> list[SteadyResponse]:
     """Time marching of each model from its ``x0`` for at most ``settle_periods`` mesh periods (see
     steady_response), the models marched together (one excitation and step): a model's answer is
-    taken at the period it settles or its Newton restart converges; the others march on."""
+    taken at the period it settles or its Newton restart converges; the others march on. Over the
+    averaged window (the last ``average_periods``), a response whose halves' mesh harmonics agree
+    within :data:`SETTLED_LOG_RATIO` (tested at an even count of at least 4 periods) is averaged
+    over the window so far."""
     march = march_periods(models, np.stack(x0s))
     history: list[list[NDArray[np.float64]]] = [[] for _ in models]
+    window: list[list[SteadyResponse]] = [[] for _ in models]
+    first = max(settle_periods - average_periods + 1, 1)
     out: list[SteadyResponse | None] = [None] * len(models)
     for period in range(1, settle_periods + 1):
         batch = next(march)
@@ -445,25 +470,45 @@ def _settle(models: list[EquationsOfMotion], x0s: list[NDArray[np.float64]], set
                 if shot.converged and shot.floquet < 1.0:
                     out[j] = model.response(shot.states, f"periodic (Newton shooting after {period} marched periods; "
                                             f"{why})", period, floquet=shot.floquet)
+            if out[j] is None and period >= first:
+                parts = window[j]
+                parts.append(model.response(xs, "", 1, periodic=False))
+                if period < settle_periods and len(parts) >= 4 and len(parts) % 2 == 0 and _halves_agree(parts):
+                    out[j] = _mean_response(parts, f"time marching (not periodic within {period} periods, averaged "
+                                            f"over the last {len(parts)}, whose halves agree; {why})")
         if all(r is not None for r in out):
             break
     for j, (model, why) in enumerate(zip(models, whys)):
         if out[j] is None:
             count = min(average_periods, len(history[j]))
-            out[j] = _average(model, history[j][-count:], f"time marching (not periodic within {settle_periods} "
-                              f"periods, averaged over the last {count}; {why})")
+            solver = (f"time marching (not periodic within {settle_periods} periods, averaged over the last {count}; "
+                      f"{why})")
+            out[j] = (_mean_response(window[j], solver) if len(window[j]) == count
+                      else _average(model, history[j][-count:], solver))
     return out  # type: ignore[return-value]
+
+
+def _halves_agree(parts: list[SteadyResponse]) -> bool:
+    """Whether the synchronous averages of the two halves of ``parts`` have mesh harmonics 1-4
+    within :data:`SETTLED_LOG_RATIO` of each other."""
+    half = len(parts) // 2
+    amps = [_mean_response(p, "").harmonics(count=4) for p in (parts[:half], parts[half:])]
+    tiny = 1e-12 * max(float(np.max(amps[0])), float(np.max(amps[1])), 1e-300)
+    return bool(np.all(np.abs(np.log(np.maximum(amps[0], tiny) / np.maximum(amps[1], tiny))) <= SETTLED_LOG_RATIO))
 
 
 def _average(model: EquationsOfMotion, cycle: list[NDArray[np.float64]], solver: str) -> SteadyResponse:
     """The mesh-synchronous average of the responses of consecutive periods, ``periodic`` False."""
-    parts = [model.response(xs, solver, len(cycle), periodic=False) for xs in cycle]
+    return _mean_response([model.response(xs, solver, len(cycle), periodic=False) for xs in cycle], solver)
+
+
+def _mean_response(parts: list[SteadyResponse], solver: str) -> SteadyResponse:
+    """The mesh-synchronous average of the one-period responses ``parts``, ``periodic`` False."""
     mean = lambda name: np.mean([getattr(p, name) for p in parts], axis=0)  # noqa: E731
-    first = parts[0]
-    return replace(first, displacement_m=mean("displacement_m"), velocity_m_s=mean("velocity_m_s"),
+    return replace(parts[0], displacement_m=mean("displacement_m"), velocity_m_s=mean("velocity_m_s"),
                    acceleration_m_s2=mean("acceleration_m_s2"), mesh_force_n=mean("mesh_force_n"),
                    sensor_m_s2=mean("sensor_m_s2"), contact_loss=any(p.contact_loss for p in parts),
-                   back_contact=any(p.back_contact for p in parts))
+                   back_contact=any(p.back_contact for p in parts), solver=solver, periods=len(parts), periodic=False)
 
 
 def solve_response(exc: MeshExcitation, spec: DynamicsSpec, geom: MeshGeometry, pair: GearPair,
