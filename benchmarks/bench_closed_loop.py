@@ -307,24 +307,21 @@ def sensors_table(n: int = 20, seeds: tuple[int, ...] = (44, 45), duration_s: fl
     # the three positions' curve takes minutes: a GEARWATCH_CACHE_DIR that holds it is used
     cache = Path(os.environ.get("GEARWATCH_CACHE_DIR") or tempfile.mkdtemp(prefix="gearwatch-curves-"))
     t0, c0 = time.perf_counter(), time.process_time()
+    def row(label: str, positions: str, f: dict, one: dict) -> str:
+        return (f"| {label} | {positions} | {f['cases']} | {100 * f['within_25pct_or_1um']:.0f} % | "
+                f"{100 * f['ci95_coverage']:.0f} % | {f['median_halfwidth_um']:.2f} | "
+                f"{f['median_halfwidth_um'] / one['median_halfwidth_um']:.2f} | {f['depth_error_rms_um']:.2f} | "
+                f"{100 * f['no_depth']:.0f} % |")
+
     rows, every = [], []
     for seed in seeds:
         cases = run_sensor_cases(n, cache, seed=seed, duration_s=duration_s)
         every += cases
         one = sensor_summary(cases, 1)
-        for count in (1, 2, 3):
-            f = sensor_summary(cases, count)
-            rows.append(f"| seed set {seed} | {count} ({', '.join(POSITIONS[:count])}) | {f['cases']} | "
-                        f"{100 * f['within_25pct_or_1um']:.0f} % | {100 * f['ci95_coverage']:.0f} % | "
-                        f"{f['median_halfwidth_um']:.2f} | {f['median_halfwidth_um'] / one['median_halfwidth_um']:.2f} | "
-                        f"{f['depth_error_rms_um']:.2f} | {100 * f['no_depth']:.0f} % |")
+        rows += [row(f"seed set {seed}", f"{count} ({', '.join(POSITIONS[:count])})", sensor_summary(cases, count), one)
+                 for count in (1, 2, 3)]
     one = sensor_summary(every, 1)
-    for count in (1, 2, 3):
-        f = sensor_summary(every, count)
-        rows.append(f"| **all {len(seeds)} sets** | {count} | {f['cases']} | {100 * f['within_25pct_or_1um']:.0f} % | "
-                    f"{100 * f['ci95_coverage']:.0f} % | {f['median_halfwidth_um']:.2f} | "
-                    f"{f['median_halfwidth_um'] / one['median_halfwidth_um']:.2f} | {f['depth_error_rms_um']:.2f} | "
-                    f"{100 * f['no_depth']:.0f} % |")
+    rows += [row(f"**all {len(seeds)} sets**", str(count), sensor_summary(every, count), one) for count in (1, 2, 3)]
     r = own_error_correlation(every)
     errors = np.array([[d - c.truth_um for d in c.own_um] for c in every if all(d is not None for d in c.own_um)])
     rms = np.sqrt(np.mean(errors**2, axis=0))
