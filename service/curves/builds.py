@@ -133,23 +133,23 @@ class TwinBuilds:
         self._start(asset.id, key, ctx, speed_rpm)
         return row
 
-    def build_now(self, asset: Asset, ctx: TwinContext, speed_rpm: float | None = None) -> tuple[str, bool]:
+    def build_now(self, asset: Asset, ctx: TwinContext, speed_rpm: float | None = None) -> str:
         """The build of a queue worker's job, in this thread: the API that sent it holds the
-        ``building`` row, so the job builds unless the curve is stored or its build failed; (the
-        state afterwards, whether this call built it)."""
+        ``building`` row, so the job builds unless the curve is stored or its build failed; the
+        state afterwards."""
         key = curve_key_of(ctx)
         with self.sessions() as s:
             row = s.get(CurveBuild, (asset.id, key))
             if row is not None and row.state == "failed":
-                return "failed", False
+                return "failed"
             if s.scalar(select(TwinCurveRow.id).where(TwinCurveRow.key == key)) is not None or \
                     self.available(ctx) is not None:
                 self._set(s, asset.id, key, speed_rpm, "ready", None)
-                return "ready", False
+                return "ready"
             self._set(s, asset.id, key, speed_rpm, "building", None)
         self._run(asset.id, key, ctx, speed_rpm)
         with self.sessions() as s:
-            return s.get(CurveBuild, (asset.id, key)).state, True
+            return s.get(CurveBuild, (asset.id, key)).state
 
     @staticmethod
     def _detached(s: Session, row: CurveBuild) -> CurveBuild:

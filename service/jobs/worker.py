@@ -55,7 +55,6 @@ class Runtime:
     monitor: Monitor
     job_seconds: Histogram
     failures: Counter
-    curve_builds: Counter
 
 
 _runtime_guard = threading.Lock()
@@ -77,14 +76,13 @@ def _make_runtime() -> Runtime:
     sessions = service_sessions(settings)
     registry = CollectorRegistry()  # in multiprocess mode the values go to PROMETHEUS_MULTIPROC_DIR
     monitor = Monitor(settings, sessions)
-    built = Counter("gearwatch_curve_builds", "Twin curves this worker built", registry=registry)
-    monitor.builds.on_built = built.inc
+    # counted where a curve's row is added (a build, or a curve from the disk cache): once per curve
+    monitor.builds.on_built = Counter("gearwatch_curve_builds", "Twin curves this worker built", registry=registry).inc
     return Runtime(settings, sessions, monitor,
                    Histogram("gearwatch_job_seconds", "Time a queue job took", ["actor"], buckets=JOB_BUCKETS,
                              registry=registry),
                    Counter("gearwatch_job_failures", "Queue jobs that failed (each attempt)", ["actor"],
-                           registry=registry),
-                   built)
+                           registry=registry))
 
 
 def _timed(actor: str, fn: Any) -> Any:
@@ -130,9 +128,7 @@ def build_curve(rt: Runtime, asset_id: int, speed_rpm: float | None, torque_nm: 
     with rt.sessions() as s:
         asset = s.get(Asset, asset_id)
     if asset is not None and asset_no_twin(asset) is None:  # an asset of its kinematics alone has no curve
-        state, built = rt.monitor.builds.build_now(asset, asset_context(asset, speed_rpm), speed_rpm)
-        if built:
-            rt.curve_builds.inc()
+        state = rt.monitor.builds.build_now(asset, asset_context(asset, speed_rpm), speed_rpm)
         log.info("asset %d: twin curve at speed %s: %s", asset_id, speed_rpm, state)
 
 
