@@ -14,6 +14,7 @@ import csv
 import io
 import multiprocessing
 import socket
+import statistics
 import threading
 import time
 from collections.abc import Iterator
@@ -159,7 +160,13 @@ def test_a_heavy_request_is_stopped_at_its_budget_while_the_server_answers(setti
         elapsed = time.perf_counter() - t0
     assert r.status_code == 422 and "GEARWATCH_HEAVY_BUDGET_S" in r.json()["detail"]
     assert elapsed < 2.0 + 8.0, elapsed  # the budget, and a process spawned on a busy machine
-    assert latencies and max(latencies) < 0.1, max(latencies)
+    # The server answers while the work runs: work on the event loop, or in a thread holding the GIL,
+    # would hold the probes for most of the 2 s budget (every probe slow, or one as long as the work).
+    # One probe may meet a scheduler stall on a 2-core machine that runs the rest of the suite beside
+    # this test (0.59 s once in CI, at the spawn), so the typical probe and the longest are judged apart.
+    assert len(latencies) >= 10, latencies
+    p90 = statistics.quantiles(latencies, n=10)[-1]
+    assert statistics.median(latencies) < 0.05 and p90 < 0.1 and max(latencies) < 2.0 / 2, latencies
     assert not [p for p in multiprocessing.active_children() if p.name == "gearwatch-heavy"]
 
 
