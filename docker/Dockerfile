@@ -23,6 +23,7 @@ COPY --from=build /opt/gearwatch /opt/gearwatch
 ENV PATH=/opt/gearwatch/bin:$PATH \
     GEARWATCH_DATA_DIR=/data \
     GEARWATCH_CACHE_DIR=/cache \
+    NUMBA_CACHE_DIR=/cache/numba \
     PYTHONUNBUFFERED=1
 USER gearwatch
 VOLUME ["/data", "/cache"]

@@ -17,14 +17,13 @@ from twin.geometry import MeshGeometry
 from twin.spec import GearPair, OperatingPoint
 
 
-def _stepper(models: list[EquationsOfMotion]):
-    """The RK4 step of time marching for ``models`` (one excitation and step, each its own spec and
-    load) at once: states (m, 14) -> next states at step ``i`` of the period. The active-set sums
-    come from the excitation's sorted gaps (:meth:`EquationsOfMotion.lookup`), one search per state."""
+def _period_arrays(models: list[EquationsOfMotion]) -> tuple:
+    """The arrays of time marching for ``models`` (one excitation and step, each its own spec and
+    load): the phase rows' sorted gaps and active-set sums (:meth:`EquationsOfMotion.lookup`, one
+    search per state), and per model its backlash, bearings, drive and force terms."""
     first = models[0]
     gaps, cum = first.lookup()
-    h, samples, kp, g = first.h, first.samples, first.k_path, first.sys.g
-    if any(m.exc is not first.exc or m.h != h for m in models):
+    if any(m.exc is not first.exc or m.h != first.h for m in models):
         raise SpecError("models", len(models), "must share one excitation and one step to march together")
     bl = np.array([m.backlash_m for m in models])
     kbm = np.stack([m.sys.k_bearing / m.sys.mass for m in models])
@@ -32,46 +31,25 @@ def _stepper(models: list[EquationsOfMotion]):
     drive = np.stack([m.sys.drive for m in models])
     forces = np.stack([np.stack([m.sys.b_normal, m.sys.mu * m.sys.b_friction, m.sys.mu * m.sys.b_moment_driver,
                                  m.sys.mu * m.sys.b_moment_driven], axis=1) for m in models])  # (m, 7, 4)
-    cpk = np.stack([m.sys.damping_per_stiffness for m in models], axis=1)  # (rows, m)
-
+    cpk = np.ascontiguousarray(np.stack([m.sys.damping_per_stiffness for m in models], axis=1))  # (rows, m)
     # the cumulative sums as (stiffness-like, gap-like) pairs of the four force terms: normal, friction,
     # friction moments on driver and driven; a term's force is pair[0] (delta_N + c/k delta_N') - pair[1]
-    pairs = cum.reshape(*cum.shape[:2], 4, 2)
-
-    def field(x: NDArray[np.float64], r: int) -> NDArray[np.float64]:
-        q, v = x[:, :7], x[:, 7:]
-        dn = q @ g
-        s = pairs[r, np.searchsorted(gaps[r], dn)]  # (m, 4, 2)
-        w = dn + cpk[r] * (v @ g)
-        coeff = s[:, :, 0] * w[:, None] - s[:, :, 1]
-        back = dn < -bl
-        if back.any():  # the backlash closed: the back flanks, unworn and without friction, add to the normal term
-            ka = s[:, 0, 0] + np.where(back, kp[r], 0.0)
-            ke = s[:, 0, 1] - np.where(back, kp[r] * bl, 0.0)
-            coeff[:, 0] = ka * w - ke
-        acc = drive - kbm * q - cbm * v + np.matmul(forces, coeff[:, :, None])[:, :, 0]
-        return np.concatenate((v, acc), axis=1)
-
-    def step(x: NDArray[np.float64], i: int) -> NDArray[np.float64]:
-        r = 2 * i
-        k1 = field(x, r)
-        k2 = field(x + 0.5 * h * k1, r + 1)
-        k3 = field(x + 0.5 * h * k2, r + 1)
-        k4 = field(x + h * k3, (r + 2) % samples)
-        return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-
-    return step
+    pairs = np.ascontiguousarray(cum.reshape(*cum.shape[:2], 4, 2))
+    kp = np.ascontiguousarray(first.k_path, dtype=float)
+    return (float(first.h), int(first.samples), np.ascontiguousarray(first.sys.g, dtype=float),
+            np.ascontiguousarray(gaps), pairs, cpk, kp, bl, kbm, cbm, drive, np.ascontiguousarray(forces))
 
 
 def march_periods(models: list[EquationsOfMotion], x: NDArray[np.float64]) -> Iterator[NDArray[np.float64]]:
     """Fixed-step RK4 of the models together from states ``x`` (m, 14), one mesh period per
     iteration: yields the states at the period's steps (m, steps, 14)."""
-    step, n = _stepper(models), models[0].steps
+    from twin.marching_kernel import march_period  # numba's import, only where the mesh is marched
+
+    arrays, n = _period_arrays(models), models[0].steps
+    x = np.ascontiguousarray(x, dtype=float)
     while True:
         xs = np.empty((x.shape[0], n, 14))
-        for i in range(n):
-            xs[:, i] = x
-            x = step(x, i)
+        x = march_period(x, xs, *arrays)
         yield xs
 
 
