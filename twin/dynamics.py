@@ -438,34 +438,20 @@ class EquationsOfMotion:
             out[1] -= kb * self.backlash_m
         return out
 
-    def _field(self, parity: int, y: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """x' = A x + b at states ``y`` (steps, 14), y[n] at phase row 2n + ``parity``, and the A of
-        each (its active set)."""
-        rows = np.arange(parity, self.samples, 2)
-        a, b = state_matrices(self.sys, self.sums(rows, y[:, :7] @ self.sys.g), rows)
-        return np.einsum("nij,nj->ni", a, y) + b, a
-
     def step_all(self, xs: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """One RK4 step from each of the period's step states ``xs`` (steps, 14), every stage with its
         own active set as in time marching: the next states Phi_n(x_n) and the Jacobians dPhi_n/dx_n
-        (exact wherever no slice switches within the step: the field is affine per active set)."""
-        h = self.h
-        k1, a1 = self._field(0, xs)
-        k2, a2 = self._field(1, xs + 0.5 * h * k1)
-        k3, a3 = self._field(1, xs + 0.5 * h * k2)
-        # the last stage of step n sits at row 2n + 2, the first row of step n + 1 (rolled there and back)
-        k4, a4 = self._field(0, np.roll(xs + h * k3, 1, axis=0))
-        k4, a4 = np.roll(k4, -1, axis=0), np.roll(a4, -1, axis=0)
-        eye = np.eye(14)
+        (exact wherever no slice switches within the step: the field is affine per active set;
+        compiled, :func:`twin.rk4_kernels.period_steps`)."""
+        from twin.rk4_kernels import period_steps  # numba's import, only where a non-linear period is shot
 
-        def times(a: NDArray[np.float64], m: NDArray[np.float64]) -> NDArray[np.float64]:
-            # A = [[0, I], [K, C]]: the upper half of A m is m's lower half, only the lower half is a product
-            return np.concatenate((m[:, 7:], a[:, 7:] @ m), axis=1)
-
-        d2 = times(a2, eye + 0.5 * h * a1)
-        d3 = times(a3, eye + 0.5 * h * d2)
-        d4 = times(a4, eye + h * d3)
-        return xs + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4), eye + h / 6 * (a1 + 2 * d2 + 2 * d3 + d4)
+        s = self.sys
+        gaps, cum = self.lookup()
+        return period_steps(np.ascontiguousarray(xs, dtype=float), float(self.h), int(self.samples), s.g, gaps, cum,
+                            np.ascontiguousarray(self.k_path, dtype=float), float(self.backlash_m),
+                            np.ascontiguousarray(s.damping_per_stiffness, dtype=float), s.k_bearing / s.mass,
+                            s.c_bearing / s.mass, s.drive, s.b_normal, s.b_friction, s.b_moment_driver,
+                            s.b_moment_driven, float(s.mu))
 
     def lookup(self) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Per phase row, the slices' gaps in increasing order and the cumulative active-set sums

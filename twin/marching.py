@@ -43,7 +43,7 @@ def _period_arrays(models: list[EquationsOfMotion]) -> tuple:
 def march_periods(models: list[EquationsOfMotion], x: NDArray[np.float64]) -> Iterator[NDArray[np.float64]]:
     """Fixed-step RK4 of the models together from states ``x`` (m, 14), one mesh period per
     iteration: yields the states at the period's steps (m, steps, 14)."""
-    from twin.marching_kernel import march_period  # numba's import, only where the mesh is marched
+    from twin.rk4_kernels import march_period  # numba's import, only where the mesh is marched
 
     arrays, n = _period_arrays(models), models[0].steps
     x = np.ascontiguousarray(x, dtype=float)
