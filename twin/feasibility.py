@@ -241,20 +241,25 @@ def check_pair(pair: GearPair, lubricant: Lubricant, reference_op: OperatingPoin
     return Feasibility(checks + more, solves)
 
 
-#: CPU seconds of the parts of a curve build (benchmarks/bench_solver.py, x86_64; the estimate's
-#: check against the built curves is in its RESULTS.md section): one load-sharing solve of the wear
-#: grid per contact element of its layout; one worn mesh stiffness; one periodic solve where every
-#: slice stays in contact (the linear orbit, shared among the torques of a wear state); one where
-#: the worn gap opens contacts (Newton shooting, bounded time marching when it is not period-1).
-#: The wear and stiffness prices keep 1.4-1.8x over what the paper's pair and the rig cost on the
-#: path-only wear layout and the shared worn-stiffness model (0.44 s of wear and 0.1 s a state).
+#: CPU seconds of the parts of a curve build (benchmarks/bench_solver.py, x86_64, a core to itself; the
+#: estimate's check against the built curves is in its RESULTS.md section): one load-sharing solve of
+#: the wear grid per contact element of its layout; one worn mesh stiffness; one periodic solve where
+#: every slice stays in contact (the linear orbit, shared among the torques of a wear state); one where
+#: the worn gap opens contacts (Newton shooting, bounded time marching when it is not period-1, both
+#: compiled: twin/rk4_kernels.py). The wear and stiffness prices keep 1.4-1.8x over what the paper's
+#: pair and the rig cost on the path-only wear layout and the shared worn-stiffness model (0.44 s of
+#: wear and 0.1 s a state). A contact-losing spur solve cost 0.03-0.09 s over the 24 generated
+#: gearboxes and the rig (the most, 0.09 s, where most worn states are irregular and march their 24
+#: periods): priced at 0.12 s, above that worst case; a curve of 17 states then costs about 40 s even
+#: if every solve opens contacts, so the bound refuses only a longer or a costlier design (or a
+#: lower GEARWATCH_CURVE_BUILD_BOUND_S). CPU seconds of a shared, loaded core run up to 1.7x these.
 WEAR_UPDATE_S_PER_ELEMENT = 2.5e-8
 WORN_STIFFNESS_S = 0.15
-LINEAR_SOLVE_S = 0.03
-CONTACT_LOSS_SOLVE_S = 0.3
+LINEAR_SOLVE_S = 0.01
+CONTACT_LOSS_SOLVE_S = 0.12
 #: the time marching of a wear state where some solve loses contact (its points march together,
 #: at most 24 mesh periods)
-MARCH_STATE_S = 1.0
+MARCH_STATE_S = 0.3
 #: A helical mesh's contact lines cross the worn band obliquely: a slice that opens is a small
 #: share of the line in contact, the active set changes little and Newton converges in a few
 #: iterations; its contact-losing solves cost this share of a spur mesh's (the built helical cases
