@@ -31,7 +31,7 @@ from twin.errors import TwinError  # noqa: E402
 from twin.geometry import mesh_geometry  # noqa: E402
 from twin.marching import time_march  # noqa: E402
 from twin.shooting import steady_response  # noqa: E402
-from twin.spec import gearbox_from_dict  # noqa: E402
+from twin.gear_file import gearbox_from_dict  # noqa: E402
 
 DEPTHS_UM = (0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0, 12.0, 15.0, 20.0)
 TORQUES_NM = (2.5, 5.0)

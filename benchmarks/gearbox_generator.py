@@ -1,4 +1,4 @@
-"""Seeded gearboxes of the kind a new user brings, as gear files (the dicts ``twin.spec.gearbox_from_dict``
+"""Seeded gearboxes of the kind a new user brings, as gear files (the dicts ``twin.gear_file.gearbox_from_dict``
 reads, written as JSON for ``gearwatch twin curves --gear-file`` and the service).
 
 Two sets:

@@ -1,5 +1,5 @@
 """A machine as the user describes it (a gear file, an asset's ``preset`` or ``gearbox``, the CLI's
-``--teeth``): the one reading of a description (:func:`twin.spec.description_from_dict`) and what
+``--teeth``): the one reading of a description (:func:`twin.gear_file.description_from_dict`) and what
 the analysis takes from it whether it is a full gearbox or its kinematics alone.
 
 A full gearbox has a twin (and so a wear depth); a description of tooth counts only, or of
@@ -16,7 +16,8 @@ from dsp.analysis import SPEED_TOLERANCE_PCT, AnalysisOptions
 from dsp.wear import DEFAULT_THRESHOLDS_UM, STATE_MIN_PROBABILITY
 from twin.kinematics import shaft_orders
 from twin.presets import preset as load_preset
-from twin.spec import Gearbox, GearTrain, description_from_dict
+from twin.gear_file import description_from_dict
+from twin.spec import Gearbox, GearTrain
 
 from service.errors import InvalidInput
 

@@ -7,7 +7,8 @@ import tomllib
 from pathlib import Path
 from typing import Any
 
-from twin.spec import Gearbox, description_from_dict
+from twin.gear_file import description_from_dict
+from twin.spec import Gearbox
 
 from service.analysis.gearbox_description import Machine, require_twin
 from service.errors import GearFileError

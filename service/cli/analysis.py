@@ -208,7 +208,8 @@ def analyze_cmd(file: Annotated[Path, typer.Argument(help="The vibration record 
     --torque-nm a prior on the record's load, else the load is fitted over --torque-range-nm)."""
     from dsp.analysis import AnalysisOptions
 
-    from twin.spec import GearTrain, description_from_dict
+    from twin.gear_file import description_from_dict
+    from twin.spec import GearTrain
 
     from service.analysis.gearbox_description import no_curve_wear, no_twin_reason, teeth_description, train_options
     from service.analysis.gearfile import load_description

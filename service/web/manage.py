@@ -18,7 +18,7 @@ from starlette.datastructures import UploadFile
 
 from db.models import Analysis, Baseline, Record
 from twin.errors import TwinError
-from twin.spec import description_from_dict
+from twin.gear_file import description_from_dict
 
 from service.audit.trail import about
 from service.analysis.gearfile import MAX_GEAR_FILE_BYTES, parse_gear_file

@@ -193,7 +193,7 @@ def test_bearing_orders_are_drawn_on_the_order_spectrum() -> None:
     from service.web import charts
     from tests.twin.test_kinematics import GEAR_FILE
     from twin.kinematics import defect_orders
-    from twin.spec import gearbox_from_dict
+    from twin.gear_file import gearbox_from_dict
 
     box = gearbox_from_dict(GEAR_FILE)
     # the monitored stage 2: TSA on the intermediate shaft (3x input)

@@ -9,7 +9,8 @@ import pytest
 from twin.errors import GeometryError, SpecError, TwinError
 from twin.geometry import mesh_geometry
 from twin.presets import preset
-from twin.spec import Gear, Gearbox, GearPair, Material, OperatingPoint, gearbox_from_dict
+from twin.gear_file import gearbox_from_dict
+from twin.spec import Gear, Gearbox, GearPair, Material, OperatingPoint
 
 
 def pair(**kw):

@@ -13,7 +13,8 @@ import pytest
 from twin.errors import SpecError
 from twin.kinematics import defect_orders, shaft_orders, train_markers
 from twin.presets import preset
-from twin.spec import Bearing, gearbox_from_dict
+from twin.gear_file import gearbox_from_dict
+from twin.spec import Bearing
 
 B6205 = Bearing(balls=9, ball_diameter_m=7.94e-3, pitch_diameter_m=39.04e-3, contact_angle_rad=0.0)
 
@@ -101,7 +102,8 @@ def test_bad_bearings_are_refused_naming_the_field(bearing, field, words) -> Non
 
 
 def test_a_description_of_counts_or_bearings_is_a_train_with_the_gearbox_orders() -> None:
-    from twin.spec import GearTrain, description_from_dict
+    from twin.gear_file import description_from_dict
+    from twin.spec import GearTrain
 
     full = gearbox_from_dict(GEAR_FILE)
     assert description_from_dict(GEAR_FILE) == full  # a full description is the gearbox
@@ -145,7 +147,7 @@ B6205_FILE = {"balls": 9, "ball_diameter_mm": 7.94, "pitch_diameter_mm": 39.04}
     ({"bearings": [B6205_FILE], "monitored_stage": 2, "operating_point": {"speed_rpm": 1}}, "monitored_stage"),
 ])
 def test_bad_partial_descriptions_are_refused_naming_the_field(data, field) -> None:
-    from twin.spec import description_from_dict
+    from twin.gear_file import description_from_dict
 
     with pytest.raises(SpecError) as exc:
         description_from_dict(data)
