@@ -21,16 +21,30 @@ MAINS_LINE_DB = 10.0
 
 def noise_floor(amp: NDArray[np.float64], block: int = 256) -> NDArray[np.float64]:
     """A local noise floor along the last axis (one per spectrum): the median of blocks of
-    ``block`` bins, interpolated between blocks."""
+    ``block`` bins, interpolated linearly between the blocks' centres (held beyond the first and
+    the last), as numpy's median and interp give it."""
     n = amp.shape[-1] // block
     if n < 2:
         med = np.median(amp, axis=-1, keepdims=True)
         return np.broadcast_to(np.where(med != 0, med, 1e-300), amp.shape).copy()
-    med = np.median(amp[..., : n * block].reshape(*amp.shape[:-1], n, block), axis=-1).reshape(-1, n)
-    centres = (np.arange(n) + 0.5) * block
-    bins = np.arange(amp.shape[-1])
-    floor = np.array([np.interp(bins, centres, m) for m in med]).reshape(amp.shape)
-    return np.maximum(floor, 1e-300)
+    # each block sorted: a few hundred short sorts cost an eighth of as many partitions for two
+    # middle values; the median is the mean of those two (the middle one of an odd block)
+    ordered = np.sort(amp[..., : n * block].reshape(-1, n, block), axis=-1)
+    half = block // 2
+    med = (ordered[..., half - 1] + ordered[..., half]) / 2 if block % 2 == 0 else ordered[..., half]
+    # between two centres the bins sit at the same offsets from the lower one: the interpolation
+    # is slope x offset + median per block (interp's formula, without its search per bin)
+    c0 = 0.5 * block
+    first = math.ceil(c0)
+    offsets = (first - c0) + np.arange(block, dtype=np.float64)
+    slopes = (med[:, 1:] - med[:, :-1]) / float(block)
+    floor = np.empty((med.shape[0], amp.shape[-1]))
+    floor[:, :first] = med[:, :1]
+    inner = floor[:, first:first + (n - 1) * block].reshape(-1, n - 1, block)
+    np.multiply(slopes[:, :, None], offsets, out=inner)
+    inner += med[:, :-1, None]
+    floor[:, first + (n - 1) * block:] = med[:, -1:]
+    return np.maximum(floor, 1e-300, out=floor).reshape(amp.shape)
 
 
 def segment_spectra(x: NDArray[np.float64], fs_hz: float) -> tuple[NDArray[np.float64], float, NDArray[np.float64]]:

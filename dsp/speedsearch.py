@@ -581,9 +581,11 @@ class _Ramps:
             in_place = even and step == 1
             acc = out[:, :, place] if in_place else np.empty((kinds, shifts.shape[0], size), dtype=np.float32)
             acc[...] = 0
-            for r, row in enumerate(start):
-                for a in row:
-                    acc[:, r] += flat[:, a:a + size]
+            # each segment's slices of every ramp at once (rows of a window view: no copy of the
+            # storage), added in the segments' order as slice by slice
+            windows = np.lib.stride_tricks.sliding_window_view(flat, size, axis=1)
+            for s in range(start.shape[1]):
+                acc += windows[:, start[:, s]]
             if not in_place:
                 out[:, :, place] = acc
         if rest.size:
@@ -597,9 +599,11 @@ class _Ramps:
         maxima is at least the maximum of the sums)."""
         m = RAMP_STRIDE
         length = self.natural.shape[1] // self.segments
-        # each stride's best (the storage is a whole number of strides), and one stride of -inf
-        # beyond: the best over the strides that a window of shifts touches bounds the window's
-        blocks = self.natural.reshape(self.kinds, self.segments, length // m, m).max(axis=3)
+        # each stride's best (the storage is a whole number of strides), taken across the phases
+        # (whole rows of the phase-major storage, not a reduction of eight per stride), and one
+        # stride of -inf beyond: the best over the strides that a window of shifts touches bounds
+        # the window's
+        blocks = self.flat.reshape(self.kinds, self.segments, m, length // m).max(axis=2)
         blocks = np.concatenate([blocks, np.full((self.kinds, self.segments, 1), -np.inf, np.float32)], axis=2)
         out = np.zeros((self.kinds, at.size))
         for s in range(self.segments):
