@@ -159,9 +159,19 @@ class _Grid:
         s = np.where(mask, np.nan, strength)
         s2 = np.fmax(s, np.concatenate([s[:, 1:], s[:, -1:]], axis=1))  # the bracketing pair of a point between bins
         start = np.clip((edges[:-1] / df).astype(np.int64), 0, s.shape[1] - 1)
-        # a cell narrower than a bin holds its bin pair; a wider one the maximum over its bins
-        # (fmax.reduceat would ignore NaN; a masked bin inside a wide cell only hides that bin)
-        values = np.fmax.reduceat(s2, start, axis=1)
+        # a cell narrower than a bin holds its bin pair; a wider one the maximum over its bins, up to
+        # the next cell's first (fmax ignores NaN: a masked bin inside a wide cell only hides that
+        # bin), the last one up to the spectrum's end (as fmax.reduceat takes them). Most cells are
+        # narrower than a bin (below fs / (2 LOG_STEP nfft), some 2 kHz here): one gather serves
+        # them, and the few wide ones take their further bins a column at a time
+        values = np.take(s2, start, axis=1)
+        stop = np.append(start[1:], s2.shape[1])
+        values[:, -1] = np.fmax.reduce(s2[:, start[-1]:], axis=1)
+        width = stop[:-1] - start[:-1]
+        wide = np.flatnonzero(width > 1)
+        for k in range(1, int(width.max(initial=1))):
+            wide = wide[width[wide] > k]
+            values[:, wide] = np.fmax(values[:, wide], np.take(s2, start[wide] + k, axis=1))
         values[:, start >= s.shape[1] - 1] = np.nan
         # a masked cell adds nothing and is not counted
         present = ~np.isnan(values[0])
@@ -199,6 +209,17 @@ def _mean(acc: NDArray[np.float32], n: NDArray[np.float32]) -> NDArray[np.float3
     return acc
 
 
+def _summed(parts: list[tuple[NDArray[np.float32], NDArray[np.float32]]]) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """The sums (and counts) of a few :func:`_fill` results, added in their order into one new
+    pair of arrays (not a new array per term)."""
+    (acc, n), rest = parts[0], parts[1:]
+    acc, n = np.add(acc, rest[0][0]), np.add(n, rest[0][1])
+    for a, m in rest[1:]:
+        acc += a
+        n += m
+    return acc, n
+
+
 def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np.float32]:
     """sqrt(n) ((F + F_weakest class) / 2 - max(F_between, chance)) of one group of n points
     (module docstring), in units of each segment's line-strength spread: segments x count. (Where
@@ -210,7 +231,7 @@ def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np
         # the classes mod 2 and mod 3 joined from those mod 6: every line is added once, not twice
         six = [_fill(grid, g.base * k[k % 6 == r], u0, count) for r in range(6)]
         members = {(2, 0): (0, 2, 4), (2, 1): (1, 3, 5), (3, 0): (0, 3), (3, 1): (1, 4), (3, 2): (2, 5)}
-        sums = {c: (sum(six[r][0] for r in rs), sum(six[r][1] for r in rs)) for c, rs in members.items()}
+        sums = {c: _summed([six[r] for r in rs]) for c, rs in members.items()}
     else:
         sums = {c: _fill(grid, g.base * k[k % c[0] == c[1]], u0, count) for c in classes}
     if 2 in moduli:
@@ -221,8 +242,9 @@ def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np
     weakest = f_all.copy()
     for a, m in sums.values():
         np.minimum(weakest, _mean(a, m), out=weakest, where=(m > 0)[None, :])
-    between = np.maximum(_mean(*_fill(grid, g.base * (k - 0.5), u0, count)),
-                         _mean(*_fill(grid, np.concatenate([g.base * (k - 1 / 3), g.base * (k - 2 / 3)]), u0, count)))
+    between = _mean(*_fill(grid, g.base * (k - 0.5), u0, count))
+    np.maximum(between, _mean(*_fill(grid, np.concatenate([g.base * (k - 1 / 3), g.base * (k - 2 / 3)]), u0, count)),
+               out=between)
     if g.base >= 8 and float(g.base).is_integer():
         # with an even tooth count the midpoints are integer shaft orders, where a rich spectrum has
         # lines anyway: only their excess over other off-comb integer orders (a quarter of the
@@ -257,7 +279,11 @@ def _sideband_evidence(grid: _Grid, teeth: int, u0: float, count: int) -> NDArra
         resolved = int(np.searchsorted(j * speeds, 3 * grid.df))  # the candidates from here on (speeds rise)
         acc[:, resolved:] += a[:, resolved:]
         n[resolved:] += m[resolved:]
-    return np.sqrt(n) * (_mean(acc, n) - grid.chance) / grid.spread
+    evidence = _mean(acc, n)
+    evidence -= grid.chance
+    evidence *= np.sqrt(n)
+    evidence /= grid.spread
+    return evidence
 
 
 def _scores(grid: _Grid, kin: Kinematics | None, u0: float,
@@ -265,12 +291,18 @@ def _scores(grid: _Grid, kin: Kinematics | None, u0: float,
     """Per segment, the score of candidates f = exp(u0 + j LOG_STEP), j < count, and the reference
     shaft's own share of it: two (segments x count) arrays."""
     groups = _groups(kin)
-    shaft = groups[0].weight * _group_evidence(grid, groups[0], u0, count)
+    shaft = _group_evidence(grid, groups[0], u0, count)
+    shaft *= groups[0].weight
     total = shaft.copy()
+    # each group's evidence weighted in place (its own array) and added in the groups' order
     for g in groups[1:]:
-        total += g.weight * _group_evidence(grid, g, u0, count)
+        evidence = _group_evidence(grid, g, u0, count)
+        evidence *= g.weight
+        total += evidence
     if kin is not None:
-        total += WEIGHT_SIDEBANDS * _sideband_evidence(grid, kin.teeth, u0, count)
+        evidence = _sideband_evidence(grid, kin.teeth, u0, count)
+        evidence *= WEIGHT_SIDEBANDS
+        total += evidence
     return total, shaft
 
 
@@ -621,6 +653,8 @@ class _Ramps:
         kinds = len(range(self.kinds)[which])
         best = np.full((kinds, at.size), -np.inf)
         best_ramp = np.zeros(at.size)
+        if not at.size:  # nothing asked for (no stride to walk): no block of ramps to read
+            return np.full((kinds, 0), np.nan), best_ramp
         runs = self._runs(at)
         for b in range(0, self.ramps.size, self.BLOCK):
             shifts, ramps = self.shifts[b:b + self.BLOCK], self.ramps[b:b + self.BLOCK]
