@@ -67,8 +67,9 @@ def segment_spectra(x: NDArray[np.float64], fs_hz: float) -> tuple[NDArray[np.fl
     for g in np.array_split(starts, min(6, starts.size)):
         rows = slice(first, first + g.size)
         centred = np.multiply(frames[rows], win, out=np.empty((g.size, nfft), dtype=np.float32), casting="same_kind")
-        for row, mean in zip(centred, means[rows]):
-            row -= np.float32(mean) * win  # (x - mean) w, the mean of each window out
+        # (x - mean) w, the mean of each window out (the means rounded to single precision, then
+        # times the window: one product per window, all at once)
+        centred -= means[rows].astype(np.float32)[:, None] * win
         spec = scipy.fft.rfft(centred, axis=1)
         power = spec.real ** 2 + spec.imag ** 2
         spectra.append(np.sqrt(power.sum(axis=0, dtype=np.float64) / g.size))

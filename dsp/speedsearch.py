@@ -151,7 +151,8 @@ class _Grid:
     """Line strengths of the segments (rows) on a log-frequency grid from ``f0``, step ``LOG_STEP``:
     each cell holds the strongest bin it covers (and the bin above its lower edge), masked cells
     NaN. The mains mask is the record's, so the cells that count (``present``) are the same in
-    every segment: the counts of :func:`_fill` are summed once for all segments."""
+    every segment: the counts of :func:`_fill` are summed once for all segments, as one more row
+    beside the segments' (``rows``: segments x cells, then the 0/1 row of the cells that count)."""
 
     def __init__(self, strength: NDArray[np.float64], mask: NDArray[np.bool_], df: float, f0: float, f1: float):
         cells = int(math.floor(math.log(f1 / f0) / LOG_STEP)) + 1
@@ -175,9 +176,10 @@ class _Grid:
         values[:, start >= s.shape[1] - 1] = np.nan
         # a masked cell adds nothing and is not counted
         present = ~np.isnan(values[0])
-        self.filled = np.where(present, values, 0.0).astype(np.float32)
-        # 1 where a cell counts, in the sums' precision (added to a count without a cast per line)
-        self.present = present.astype(np.float32)
+        # below the segments' strengths, 1 where a cell counts, in the sums' precision: a line's
+        # strengths and its count are added by one slice (a count is exact in single precision)
+        self.rows = np.vstack([np.where(present, values, 0.0), present[None, :]]).astype(np.float32)
+        self.segments = values.shape[0]
         self.f0, self.df = f0, df
         # the chance level and spread of the strength at a random frequency (bins, not log cells:
         # the predicted lines of a comb are evenly spread in frequency): the null of every group
@@ -190,16 +192,15 @@ def _fill(grid: _Grid, orders: NDArray[np.float64], u0: float,
           count: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Per segment, the sum of the line strengths at ``orders`` x each candidate (segments x
     count), and how many of them were not masked (count); single precision (counts stay exact)."""
-    acc, n = np.zeros((grid.filled.shape[0], count), dtype=np.float32), np.zeros(count, dtype=np.float32)
-    cells = grid.present.size
+    summed = np.zeros((grid.rows.shape[0], count), dtype=np.float32)
+    cells = grid.rows.shape[1]
     for o in orders:
         d = int(round((u0 + math.log(o) - math.log(grid.f0)) / LOG_STEP))
         lo, hi = max(0, -d), min(count, cells - d)
         if hi <= lo:
             continue
-        acc[:, lo:hi] += grid.filled[:, lo + d:hi + d]
-        n[lo:hi] += grid.present[lo + d:hi + d]
-    return acc, n
+        summed[:, lo:hi] += grid.rows[:, lo + d:hi + d]
+    return summed[:-1], summed[-1]
 
 
 def _mean(acc: NDArray[np.float32], n: NDArray[np.float32]) -> NDArray[np.float32]:
@@ -268,7 +269,7 @@ def _sideband_evidence(grid: _Grid, teeth: int, u0: float, count: int) -> NDArra
     and does not count (the skirt of a strong line is not a sideband)."""
     k = np.arange(1, MESH_HARMONICS + 1)
     speeds = np.exp(u0 + np.arange(count) * LOG_STEP)
-    acc, n = np.zeros((grid.filled.shape[0], count), dtype=np.float32), np.zeros(count, dtype=np.float32)
+    acc, n = np.zeros((grid.segments, count), dtype=np.float32), np.zeros(count, dtype=np.float32)
     for j in range(1, SIDEBANDS + 1):
         # only the sidebands clear of their line's own spread: a line smeared by slow speed wander
         # (0.2 % is common) fills the bins beside it, which says nothing of a modulation
