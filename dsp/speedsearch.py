@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -307,16 +308,23 @@ def _scores(grid: _Grid, kin: Kinematics | None, u0: float,
     return total, shaft
 
 
-def _multiple_penalty(shaft: NDArray[np.float64], stride: int, at: NDArray[np.int64], own: NDArray[np.float64],
-                      count: int) -> NDArray[np.float64]:
+def _multiple_penalty(shaft: NDArray[np.float64], stride: int, at: NDArray[np.int64],
+                      own_at: Callable[[NDArray[np.int64]], NDArray[np.float64]], count: int) -> NDArray[np.float64]:
     """Per candidate ``at`` (ascending, of ``count``), how much more shaft-line evidence its best
-    integer multiple m c (m >= 2) carries than its ``own``, where that multiple's is evident: a
+    integer multiple m c (m >= 2) carries than its own, where that multiple's is evident: a
     candidate whose mesh comb is really the shaft-line series of a faster shaft (c = f / teeth in
     a spectrum rich in shaft harmonics) loses to it, since the shaft lines it predicts itself are
     missing. ``shaft``: the shaft evidence of every ``stride``-th candidate (shaft lines are low
     orders, wide on the log grid: the nearest of those stands for a multiple; only the evident
-    ones, :data:`SHAFT_EVIDENT`, count, so the others may be -inf)."""
-    return _penalty(_evident_multiple(shaft, stride, at, count), own)
+    ones, :data:`SHAFT_EVIDENT`, count, so the others may be -inf). ``own_at(i)``: the own shaft
+    evidence of the candidates at positions ``i`` of ``at``, asked for only where a multiple is
+    evident (elsewhere it is not needed: the walk of it is spared)."""
+    multiple = _evident_multiple(shaft, stride, at, count)
+    own = np.full(at.size, -np.inf)
+    hit = np.flatnonzero(multiple >= WEIGHT_SHAFT * SHAFT_EVIDENT)
+    if hit.size:
+        own[hit] = own_at(hit)
+    return _penalty(multiple, own)
 
 
 def _penalty(multiple: NDArray[np.float64], own: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -443,8 +451,13 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
             fresh[:] = True
             fresh[at] = False
             new = np.flatnonzero(fresh)
-        (t, sh), r = ramps.best(new)
-        t = t - _multiple_penalty(coarse_shaft, RAMP_STRIDE, new, np.nan_to_num(sh, nan=-np.inf), count)
+        (t,), r = ramps.best(new, _TOTAL)
+
+        def own_shaft(i: NDArray[np.int64]) -> NDArray[np.float64]:
+            (sh,), _ = ramps.best(new[i], _SHAFT)
+            return np.nan_to_num(sh, nan=-np.inf)
+
+        t = t - _multiple_penalty(coarse_shaft, RAMP_STRIDE, new, own_shaft, count)
         order = np.argsort(np.concatenate([at, new]), kind="stable")
         at = np.concatenate([at, new])[order]
         total = np.concatenate([total, np.where(np.isfinite(t), t, -np.inf)])[order]

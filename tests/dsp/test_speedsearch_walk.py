@@ -72,10 +72,18 @@ def test_multiple_penalty_is_the_best_evident_multiple(seed: int) -> None:
             values = np.append(shaft, shaft[-1])[near]
             best = np.maximum(best, np.where(pos < count, values, -np.inf))
         expected = np.where(best >= WEIGHT_SHAFT * SHAFT_EVIDENT, np.maximum(0.0, best - own), 0.0)
-        got = _multiple_penalty(shaft, stride, at, own, count)
+        asked: list[np.ndarray] = []
+
+        def own_at(i: np.ndarray, own: np.ndarray = own) -> np.ndarray:
+            asked.append(i)
+            return own[i]
+
+        got = _multiple_penalty(shaft, stride, at, own_at, count)
         assert (got > 0).any()
         np.testing.assert_array_equal(got, expected)
-    assert not _multiple_penalty(np.zeros(coarse.size), stride, coarse, np.zeros(coarse.size), count).any()
+        # the own evidence is asked for only where a multiple is evident (the rest is not walked)
+        assert len(asked) == 1 and np.array_equal(asked[0], np.flatnonzero(best >= WEIGHT_SHAFT * SHAFT_EVIDENT))
+    assert not _multiple_penalty(np.zeros(coarse.size), stride, coarse, lambda i: np.zeros(i.size), count).any()
 
 
 @pytest.mark.parametrize("seed", [7, 23])
@@ -91,6 +99,24 @@ def test_a_kind_walked_alone_is_the_kind_walked_beside_the_others(seed: int) -> 
     np.testing.assert_array_equal(total_alone, total)
     np.testing.assert_array_equal(ramp_alone, ramp)
     np.testing.assert_array_equal(shaft_alone, shaft)
+
+
+@pytest.mark.parametrize("seed", [2, 19])
+def test_a_candidate_walked_among_others_is_the_candidate_walked_among_a_few(seed: int) -> None:
+    """The walk of some candidates (the shaft share where a multiple is evident) is that of the
+    same candidates in a longer walk: a run of one stride phase summed by slices and the same
+    candidates gathered add the same numbers in the same order."""
+    rng = np.random.default_rng(seed)
+    count = 2600
+    per_segment = rng.normal(0.0, 2.0, (2, 6, count)).astype(np.float32)
+    walk = _Ramps(per_segment, np.sort(rng.uniform(-0.45, 0.45, 6)))
+    at = np.unique(np.concatenate([np.arange(0, count, RAMP_STRIDE), np.arange(700, 1500), rng.integers(0, count, 300)]))
+    (total, shaft), ramp = walk.best(at)
+    for part in (np.sort(rng.choice(at.size, 40, replace=False)), np.flatnonzero(at % RAMP_STRIDE == 0)[::3]):
+        (total_part, shaft_part), ramp_part = walk.best(at[part])
+        np.testing.assert_array_equal(total_part, total[part])
+        np.testing.assert_array_equal(shaft_part, shaft[part])
+        np.testing.assert_array_equal(ramp_part, ramp[part])
 
 
 @pytest.mark.parametrize("width", [1, 2, 3, 8, 33, 250])
