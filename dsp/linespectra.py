@@ -17,6 +17,8 @@ LINE_DB_LO, LINE_DB_HI = 6.0, 20.0
 MAINS_HZ = (50.0, 60.0)
 MAINS_WINDOW = 0.005
 MAINS_LINE_DB = 10.0
+#: Windows transformed at once (a multiple of the single-precision SIMD width the FFT vectorises over).
+FFT_BATCH = 8
 
 
 def noise_floor(amp: NDArray[np.float64], block: int = 256) -> NDArray[np.float64]:
@@ -60,19 +62,24 @@ def segment_spectra(x: NDArray[np.float64], fs_hz: float) -> tuple[NDArray[np.fl
     # its 1e-7 rounding; the one copy of the windows and their transform then cost half
     win = hann(nfft)
     means = half_overlap_means(x, nfft)
-    spectra, times = [], []
-    first = 0
-    # a segment's windows at a time (their power summed in the order a sum over them adds it):
-    # the temporaries of all windows at once would be fresh memory of tens of MB
-    for g in np.array_split(starts, min(6, starts.size)):
-        rows = slice(first, first + g.size)
-        centred = np.multiply(frames[rows], win, out=np.empty((g.size, nfft), dtype=np.float32), casting="same_kind")
+    # the windows' power, transformed FFT_BATCH windows at a time whatever their segment: the
+    # transform works on that many single-precision rows side by side (a segment's three or four
+    # windows leave lanes idle); a batch's temporaries stay a few MB
+    power = np.empty((starts.size, nfft // 2 + 1), dtype=np.float32)
+    for a in range(0, starts.size, FFT_BATCH):
+        rows = slice(a, min(a + FFT_BATCH, starts.size))
+        centred = np.multiply(frames[rows], win, out=np.empty((rows.stop - a, nfft), dtype=np.float32),
+                              casting="same_kind")
         # (x - mean) w, the mean of each window out (the means rounded to single precision, then
         # times the window: one product per window, all at once)
         centred -= means[rows].astype(np.float32)[:, None] * win
         spec = scipy.fft.rfft(centred, axis=1)
-        power = spec.real ** 2 + spec.imag ** 2
-        spectra.append(np.sqrt(power.sum(axis=0, dtype=np.float64) / g.size))
+        np.add(np.square(spec.real), np.square(spec.imag), out=power[rows])
+    spectra, times = [], []
+    first = 0
+    # a segment's power summed over its windows in their order
+    for g in np.array_split(starts, min(6, starts.size)):
+        spectra.append(np.sqrt(power[first:first + g.size].sum(axis=0, dtype=np.float64) / g.size))
         times.append((g[0] + g[-1] + nfft) / 2 / fs_hz)
         first += g.size
     return np.array(spectra), fs_hz / nfft, np.array(times)
