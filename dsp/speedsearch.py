@@ -37,7 +37,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Callable
+from typing import Callable, Union
 
 import numpy as np
 from numpy.typing import NDArray
@@ -557,6 +557,10 @@ def _stride_maxima(scores: NDArray[np.float32]) -> NDArray[np.float32]:
 
 #: The kinds of score walked along the ramps (:class:`_Ramps`): the total, the reference shaft's share.
 _TOTAL, _SHAFT = slice(0, 1), slice(1, 2)
+#: How a walk reads its candidates (:meth:`_Ramps._layout`): per long run of one stride phase (phase,
+#: first stride, places in the candidates, whether summed in place there, window view of the
+#: storage), and the candidates gathered.
+_Layout = tuple[list[tuple[int, int, Union[slice, NDArray[np.int64]], bool, NDArray[np.float32]]], NDArray[np.int64]]
 
 
 class _Ramps:
@@ -604,32 +608,43 @@ class _Ramps:
         rest = [order[r] for r in runs if r.size < self.RUN]
         return long, np.concatenate(rest) if rest else np.zeros(0, dtype=np.int64)
 
-    def _sums(self, at: NDArray[np.int64], runs: tuple[list[tuple[int, int, NDArray[np.int64]]], NDArray[np.int64]],
-              shifts: NDArray[np.int64], which: slice) -> NDArray[np.float32]:
-        """(kinds x ramps x at) the segments' scores of candidates ``at`` (read as ``runs`` says)
-        summed along the ramps of ``shifts`` (ramps x segments), for the kinds ``which``. Long runs of
-        one stride phase are contiguous in storage and summed slice by slice; the other candidates
-        gathered."""
-        m = RAMP_STRIDE
-        e = self.pad + shifts
-        flat, natural = self.flat[which], self.natural[which]
-        kinds = flat.shape[0]
-        out = np.empty((kinds, shifts.shape[0], at.size), dtype=np.float32)
-        long, rest = runs
+    def _layout(self, at: NDArray[np.int64], which: slice) -> _Layout:
+        """How :meth:`_sums` reads the candidates ``at`` for the kinds ``which``, the same for every
+        block of ramps: per long run of one stride phase (:meth:`_runs`) its phase, first stride,
+        places in ``at`` and whether they are contiguous there (then summed in place), and a window
+        view of the phase-major storage (a row per start: no copy); and the candidates gathered."""
+        long, rest = self._runs(at)
+        flat = self.flat[which]
+        prepared = []
         for p, first, where in long:
             size = where.size
-            start = self.origin + ((e + p) % m) * self.phase + (e + p) // m + first
             # a run's candidates sit at evenly spaced places of ``at`` (every one, or every stride's
             # phase of a stretch): summed in place where they are contiguous, else copied to a slice
             step = int(where[1] - where[0]) if size > 1 else 1
             even = step > 0 and where[-1] - where[0] == step * (size - 1) and bool(np.all(np.diff(where) == step))
             place = slice(int(where[0]), int(where[-1]) + 1, step) if even else where
-            in_place = even and step == 1
-            acc = out[:, :, place] if in_place else np.empty((kinds, shifts.shape[0], size), dtype=np.float32)
+            prepared.append((p, first, place, even and step == 1,
+                             np.lib.stride_tricks.sliding_window_view(flat, size, axis=1)))
+        return prepared, rest
+
+    def _sums(self, at: NDArray[np.int64], layout: _Layout, shifts: NDArray[np.int64],
+              which: slice) -> NDArray[np.float32]:
+        """(kinds x ramps x at) the segments' scores of candidates ``at`` (read as ``layout`` says,
+        :meth:`_layout`) summed along the ramps of ``shifts`` (ramps x segments), for the kinds
+        ``which``. Long runs of one stride phase are contiguous in storage and summed slice by
+        slice; the other candidates gathered."""
+        m = RAMP_STRIDE
+        e = self.pad + shifts
+        natural = self.natural[which]
+        kinds = natural.shape[0]
+        out = np.empty((kinds, shifts.shape[0], at.size), dtype=np.float32)
+        long, rest = layout
+        for p, first, place, in_place, windows in long:
+            start = self.origin + ((e + p) % m) * self.phase + (e + p) // m + first
+            acc = out[:, :, place] if in_place else np.empty((kinds, shifts.shape[0], windows.shape[2]), dtype=np.float32)
             acc[...] = 0
-            # each segment's slices of every ramp at once (rows of a window view: no copy of the
-            # storage), added in the segments' order as slice by slice
-            windows = np.lib.stride_tricks.sliding_window_view(flat, size, axis=1)
+            # each segment's slices of every ramp at once (rows of the window view), added in the
+            # segments' order as slice by slice
             for s in range(start.shape[1]):
                 acc += windows[:, start[:, s]]
             if not in_place:
@@ -669,11 +684,11 @@ class _Ramps:
         best_ramp = np.zeros(at.size)
         if not at.size:  # nothing asked for (no stride to walk): no block of ramps to read
             return np.full((kinds, 0), np.nan), best_ramp
-        runs = self._runs(at)
+        layout = self._layout(at, which)
         for b in range(0, self.ramps.size, self.BLOCK):
             shifts, ramps = self.shifts[b:b + self.BLOCK], self.ramps[b:b + self.BLOCK]
             # (kinds, ramps, at): the sum over the segments per ramp
-            sums = self._sums(at, runs, shifts, which)
+            sums = self._sums(at, layout, shifts, which)
             block_top = sums.max(axis=1)
             top = block_top.astype(np.float64) / self.segments
             better = top > best + 1e-12
