@@ -49,7 +49,8 @@ DURATION, FS = 30.0, 25600.0
 
 #: The steps of the tacho-less pipeline as cProfile names them ((module file, function) pairs; a
 #: step's time is its cumulative time). The ramp walk was ``_along_ramps`` before ``_Ramps.best``, the
-#: segment spectra ``speedsearch._segment_spectra`` before ``linespectra.segment_spectra``.
+#: segment spectra ``speedsearch._segment_spectra`` before ``linespectra.segment_spectra``, ``Ramps.best``
+#: in ``rampwalk`` since it left ``speedsearch``.
 STEPS = [
     ("the whole pipeline (analyze)", [("dsp/analysis.py", "analyze")]),
     ("speed from the vibration (search + tracking)", [("dsp/speed.py", "speed_from_vibration")]),
@@ -57,7 +58,8 @@ STEPS = [
     ("    segment spectra (Hann windows, one rfft each)", [("dsp/speedsearch.py", "_segment_spectra"),
                                                           ("dsp/linespectra.py", "segment_spectra")]),
     ("    comb sums of every candidate (_scores)", [("dsp/speedsearch.py", "_scores")]),
-    ("    ramp walk (_along_ramps / _Ramps.best)", [("dsp/speedsearch.py", "_along_ramps"), ("dsp/speedsearch.py", "best")]),
+    ("    ramp walk (_along_ramps / _Ramps.best)", [("dsp/speedsearch.py", "_along_ramps"), ("dsp/speedsearch.py", "best"),
+                                                ("dsp/rampwalk.py", "best")]),
     ("    multiples' shaft penalty", [("dsp/speedsearch.py", "_multiple_penalty")]),
     ("  short-time speed (windowed rffts)", [("dsp/orders.py", "short_time_speed")]),
     ("  phase of one line (track_phase)", [("dsp/orders.py", "track_phase")]),

@@ -37,13 +37,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from typing import Callable, Union
+from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from dsp.errors import MissingSpeedReference
 from dsp.linespectra import LINE_DB_HI, LINE_DB_LO, level_db, mains_lines, segment_spectra
+from dsp.rampwalk import RAMP_STRIDE, SHAFT, TOTAL, Ramps, stride_maxima
 
 #: Relative step of the candidate grid (and of the log-frequency grid of the spectrum).
 LOG_STEP = 2e-4
@@ -61,8 +62,6 @@ SIDEBAND_MIN_REL = 0.005
 WEIGHT_SIDEBANDS = 0.5
 #: Shaft-line evidence (in line-strength spreads) a multiple must carry to outrank a candidate.
 SHAFT_EVIDENT = 8.0
-#: Speed ramps searched: log(end speed / start speed) within +-RAMP_MAX.
-RAMP_MAX = 0.10
 #: The slowest candidate turns this often in the record (the average needs at least 3 whole
 #: revolutions after the tracker's trimmed ends).
 MIN_REVOLUTIONS = 5.0
@@ -76,12 +75,11 @@ CLEAR_MARGIN = 0.6
 LEAVE_PRIOR_CONFIDENCE = 0.5
 #: Two candidates closer than this (relative) are the same speed.
 SAME_SPEED = 0.01
-#: The ramps are walked first for every RAMP_STRIDE-th candidate (the score's background, and a
-#: ceiling of each stride's stretch), then for every candidate within REFINE_HALF of the chosen one
-#: and of the alternatives it names (a peak of the score is a plateau some ten candidates wide
-#: once the segments' ramps have blurred it), and of every stretch whose ceiling reaches its best
-#: rival or ALTERNATIVE_SHARE of its score.
-RAMP_STRIDE = 8
+#: The ramps are walked first for every RAMP_STRIDE-th candidate (:mod:`dsp.rampwalk`: the score's
+#: background, and a ceiling of each stride's stretch), then for every candidate within
+#: REFINE_HALF of the chosen one and of the alternatives it names (a peak of the score is a plateau
+#: some ten candidates wide once the segments' ramps have blurred it), and of every stretch whose
+#: ceiling reaches its best rival or ALTERNATIVE_SHARE of its score.
 REFINE_HALF = 12
 #: Alternatives scoring this share of the best or more are exactly those of the full walk.
 ALTERNATIVE_SHARE = 0.25
@@ -392,12 +390,12 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     # every RAMP_STRIDE-th candidate first: the score's background; and a ceiling of the score of
     # every candidate within half a stride of it (each segment's best within that half stride,
     # walked along the same ramps), so that no peak between the strides can be missed
-    ramps = _Ramps(per_segment, tau)
+    ramps = Ramps(per_segment, tau, LOG_STEP)
     coarse = np.arange(0, count, RAMP_STRIDE)
-    (coarse_total,), coarse_ramp = ramps.best(coarse, _TOTAL)
+    (coarse_total,), coarse_ramp = ramps.best(coarse, TOTAL)
     # the ceiling is walked only where a bound of it (each segment's best over its shifts) reaches
     # the level asked for: elsewhere it lies below that level too
-    ceilings = _Ramps(_stride_maxima(per_segment[:1]), tau)
+    ceilings = Ramps(stride_maxima(per_segment[:1]), tau, LOG_STEP)
     ceiling_bound = ceilings.bound(coarse)[0]
     ceiling = np.full(coarse.size, -np.inf)
     ceiling_known = np.zeros(coarse.size, dtype=bool)
@@ -406,7 +404,7 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     coarse_shaft = np.full(coarse.size, -np.inf)
 
     def walk_shaft(strides: NDArray[np.int64]) -> None:
-        (sh,), _ = ramps.best(coarse[strides], _SHAFT)
+        (sh,), _ = ramps.best(coarse[strides], SHAFT)
         coarse_shaft[strides] = np.nan_to_num(sh, nan=-np.inf)
 
     evident = np.flatnonzero(ramps.bound(coarse)[1] >= WEIGHT_SHAFT * SHAFT_EVIDENT)
@@ -451,10 +449,10 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
             fresh[:] = True
             fresh[at] = False
             new = np.flatnonzero(fresh)
-        (t,), r = ramps.best(new, _TOTAL)
+        (t,), r = ramps.best(new, TOTAL)
 
         def own_shaft(i: NDArray[np.int64]) -> NDArray[np.float64]:
-            (sh,), _ = ramps.best(new[i], _SHAFT)
+            (sh,), _ = ramps.best(new[i], SHAFT)
             return np.nan_to_num(sh, nan=-np.inf)
 
         t = t - _multiple_penalty(coarse_shaft, RAMP_STRIDE, new, own_shaft, count)
@@ -533,171 +531,6 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
                          background, significance, tuple(mains), {}, window_hz, in_window, duration)
     levels = _line_levels(dbs, mask, df, times, search, kin)
     return replace(search, line_levels=levels)
-
-
-def _window_maxima(values: NDArray[np.float32], width: int) -> NDArray[np.float32]:
-    """Along the last axis, the best of each ``width`` consecutive values (as many windows as fit):
-    the best of pairs, of fours, ... (doubling), then of the two overlapping powers of two that
-    cover each window. Exact (a maximum does not round)."""
-    span, best = 1, values
-    while 2 * span <= width:
-        best = np.maximum(best[..., :-span], best[..., span:])
-        span *= 2
-    return np.maximum(best[..., :best.shape[-1] - (width - span)], best[..., width - span:])
-
-
-def _stride_maxima(scores: NDArray[np.float32]) -> NDArray[np.float32]:
-    """Along the last axis, each candidate's best over the RAMP_STRIDE candidates from
-    RAMP_STRIDE / 2 below it (the window of scipy's maximum_filter1d, -inf beyond the ends)."""
-    m = RAMP_STRIDE
-    padded = np.full(scores.shape[:-1] + (scores.shape[-1] + m - 1,), -np.inf, dtype=scores.dtype)
-    padded[..., m // 2:m // 2 + scores.shape[-1]] = scores
-    return _window_maxima(padded, m)
-
-
-#: The kinds of score walked along the ramps (:class:`_Ramps`): the total, the reference shaft's share.
-_TOTAL, _SHAFT = slice(0, 1), slice(1, 2)
-#: How a walk reads its candidates (:meth:`_Ramps._layout`): per long run of one stride phase (phase,
-#: first stride, places in the candidates, whether summed in place there, window view of the
-#: storage), and the candidates gathered.
-_Layout = tuple[list[tuple[int, int, Union[slice, NDArray[np.int64]], bool, NDArray[np.float32]]], NDArray[np.int64]]
-
-
-class _Ramps:
-    """The segments' scores summed along log-speed ramps (shifts of tau x ramp / LOG_STEP cells):
-    per candidate asked for, the best ramp's mean score and that ramp, for each kind of score
-    stacked in ``per_segment`` (kinds x segments x candidates; each kind takes its own best ramp).
-    A shift beyond the candidate range reads -inf: that ramp does not count there. The sums are
-    single precision: a score is a sum of a few hundred line strengths of 6 dB steps, and ramps
-    of the same shifts add the same numbers in the same order (a tie stays a tie)."""
-
-    #: Ramps compared at once (one gather of the shifted scores per block).
-    BLOCK = 16
-    #: Candidates of one stride phase in a row from which slices beat a gather.
-    RUN = 64
-
-    def __init__(self, per_segment: NDArray[np.float64], tau: NDArray[np.float64]):
-        kinds, segments, count = per_segment.shape
-        step = 4 * LOG_STEP  # a segment at most one cell off the exact ramp
-        ramps = np.arange(-RAMP_MAX, RAMP_MAX + step / 2, step) if segments > 1 else np.zeros(1)
-        # the smallest |ramp| first: a later one must score better (by more than rounding) to be
-        # taken, so that a tie keeps the steadier hypothesis
-        self.ramps = np.array(sorted(ramps, key=abs))
-        self.shifts = np.rint(self.ramps[:, None] * tau[None, :] / LOG_STEP).astype(np.int64)
-        self.pad = int(np.abs(self.shifts).max())
-        m = RAMP_STRIDE
-        length = -(-(count + 2 * self.pad) // m) * m
-        padded = np.full((kinds, segments, length), -np.inf, dtype=np.float32)
-        padded[:, :, self.pad:self.pad + count] = per_segment
-        # stored phase by phase (every RAMP_STRIDE-th cell together): the walk of every stride's
-        # candidate then reads contiguous runs; and as they are, for the gathers of scattered ones
-        self.phase = length // m
-        self.flat = np.ascontiguousarray(padded.reshape(kinds, segments, self.phase, m).swapaxes(2, 3)).reshape(kinds, -1)
-        self.natural = padded.reshape(kinds, -1)
-        self.origin = np.arange(segments) * length
-        self.segments, self.kinds = segments, kinds
-
-    def _runs(self, at: NDArray[np.int64]) -> tuple[list[tuple[int, int, NDArray[np.int64]]], NDArray[np.int64]]:
-        """How the candidates ``at`` are read: the long runs of one stride phase, each as (phase,
-        first stride, positions in ``at``), and the positions of the others (gathered)."""
-        m = RAMP_STRIDE
-        order = np.lexsort((at // m, at % m))  # by phase, then stride
-        phase, stride = at[order] % m, at[order] // m
-        runs = np.split(np.arange(at.size), np.flatnonzero((np.diff(phase) != 0) | (np.diff(stride) != 1)) + 1)
-        long = [(int(phase[r[0]]), int(stride[r[0]]), order[r]) for r in runs if r.size >= self.RUN]
-        rest = [order[r] for r in runs if r.size < self.RUN]
-        return long, np.concatenate(rest) if rest else np.zeros(0, dtype=np.int64)
-
-    def _layout(self, at: NDArray[np.int64], which: slice) -> _Layout:
-        """How :meth:`_sums` reads the candidates ``at`` for the kinds ``which``, the same for every
-        block of ramps: per long run of one stride phase (:meth:`_runs`) its phase, first stride,
-        places in ``at`` and whether they are contiguous there (then summed in place), and a window
-        view of the phase-major storage (a row per start: no copy); and the candidates gathered."""
-        long, rest = self._runs(at)
-        flat = self.flat[which]
-        prepared = []
-        for p, first, where in long:
-            size = where.size
-            # a run's candidates sit at evenly spaced places of ``at`` (every one, or every stride's
-            # phase of a stretch): summed in place where they are contiguous, else copied to a slice
-            step = int(where[1] - where[0]) if size > 1 else 1
-            even = step > 0 and where[-1] - where[0] == step * (size - 1) and bool(np.all(np.diff(where) == step))
-            place = slice(int(where[0]), int(where[-1]) + 1, step) if even else where
-            prepared.append((p, first, place, even and step == 1,
-                             np.lib.stride_tricks.sliding_window_view(flat, size, axis=1)))
-        return prepared, rest
-
-    def _sums(self, at: NDArray[np.int64], layout: _Layout, shifts: NDArray[np.int64],
-              which: slice) -> NDArray[np.float32]:
-        """(kinds x ramps x at) the segments' scores of candidates ``at`` (read as ``layout`` says,
-        :meth:`_layout`) summed along the ramps of ``shifts`` (ramps x segments), for the kinds
-        ``which``. Long runs of one stride phase are contiguous in storage and summed slice by
-        slice; the other candidates gathered."""
-        m = RAMP_STRIDE
-        e = self.pad + shifts
-        natural = self.natural[which]
-        kinds = natural.shape[0]
-        out = np.empty((kinds, shifts.shape[0], at.size), dtype=np.float32)
-        long, rest = layout
-        for p, first, place, in_place, windows in long:
-            start = self.origin + ((e + p) % m) * self.phase + (e + p) // m + first
-            acc = out[:, :, place] if in_place else np.empty((kinds, shifts.shape[0], windows.shape[2]), dtype=np.float32)
-            acc[...] = 0
-            # each segment's slices of every ramp at once (rows of the window view), added in the
-            # segments' order as slice by slice
-            for s in range(start.shape[1]):
-                acc += windows[:, start[:, s]]
-            if not in_place:
-                out[:, :, place] = acc
-        if rest.size:
-            pos = (self.origin[None, :] + e)[:, :, None] + at[rest][None, None, :]
-            out[:, :, rest] = np.take(natural, pos, axis=1).sum(axis=2)
-        return out
-
-    def bound(self, at: NDArray[np.int64]) -> NDArray[np.float64]:
-        """(kinds x at.size) an upper bound of :meth:`best`'s scores: the mean over the segments of
-        each one's best score over the strides that the shifts of its ramps touch (the sum of
-        maxima is at least the maximum of the sums)."""
-        m = RAMP_STRIDE
-        length = self.natural.shape[1] // self.segments
-        # each stride's best (the storage is a whole number of strides), taken across the phases
-        # (whole rows of the phase-major storage, not a reduction of eight per stride), and one
-        # stride of -inf beyond: the best over the strides that a window of shifts touches bounds
-        # the window's
-        blocks = self.flat.reshape(self.kinds, self.segments, m, length // m).max(axis=2)
-        blocks = np.concatenate([blocks, np.full((self.kinds, self.segments, 1), -np.inf, np.float32)], axis=2)
-        out = np.zeros((self.kinds, at.size))
-        for s in range(self.segments):
-            lo, hi = int(self.shifts[:, s].min()), int(self.shifts[:, s].max())
-            # candidate a reads cells a + pad + lo .. a + pad + hi: at most (hi - lo) // m + 2 strides
-            width = (hi - lo) // m + 2
-            top = _window_maxima(blocks[:, s], width)
-            out += top[:, (at + self.pad + lo) // m]
-        return out / self.segments
-
-    def best(self, at: NDArray[np.int64], which: slice = slice(None)) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """(kinds x at.size) best mean scores of the kinds ``which`` (NaN where no ramp stays in
-        range), and the first of them's best ramp (at.size). A kind's walk does not depend on the
-        others walked beside it."""
-        kinds = len(range(self.kinds)[which])
-        best = np.full((kinds, at.size), -np.inf)
-        best_ramp = np.zeros(at.size)
-        if not at.size:  # nothing asked for (no stride to walk): no block of ramps to read
-            return np.full((kinds, 0), np.nan), best_ramp
-        layout = self._layout(at, which)
-        for b in range(0, self.ramps.size, self.BLOCK):
-            shifts, ramps = self.shifts[b:b + self.BLOCK], self.ramps[b:b + self.BLOCK]
-            # (kinds, ramps, at): the sum over the segments per ramp
-            sums = self._sums(at, layout, shifts, which)
-            block_top = sums.max(axis=1)
-            top = block_top.astype(np.float64) / self.segments
-            better = top > best + 1e-12
-            # the first (smallest |ramp|) of the block with its best sum, for the candidates it
-            # improves only (after the first block a few: an argmax down the ramps is slow)
-            np.copyto(best, top, where=better)
-            gained = np.flatnonzero(better[0])
-            best_ramp[gained] = ramps[np.argmax(sums[0][:, gained], axis=0)]
-        return np.where(np.isfinite(best), best, np.nan), best_ramp
 
 
 def _alternatives(speeds: NDArray[np.float64], total: NDArray[np.float64], best: int, ramp: float,

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from dsp.linespectra import half_overlap_means
-from dsp.speedsearch import (LOG_STEP, RAMP_STRIDE, SHAFT_EVIDENT, WEIGHT_SHAFT, _SHAFT, _TOTAL, _multiple_penalty, _Ramps,
-                             _window_maxima)
+from dsp.rampwalk import RAMP_STRIDE, SHAFT, TOTAL, Ramps, window_maxima
+from dsp.speedsearch import LOG_STEP, SHAFT_EVIDENT, WEIGHT_SHAFT, _multiple_penalty
 
 
 def _walk(per_segment: np.ndarray, tau: np.ndarray, ramps: np.ndarray, at: np.ndarray) -> np.ndarray:
@@ -37,7 +37,7 @@ def test_ramp_walk_is_the_best_ramp_of_every_candidate(seed: int) -> None:
     per_segment = rng.normal(0.0, 2.0, (2, 6, count))
     per_segment[:, :, rng.integers(0, count, 5)] += 15.0  # a few strong combs
     tau = np.sort(rng.uniform(-0.45, 0.45, 6))
-    walk = _Ramps(per_segment, tau)
+    walk = Ramps(per_segment, tau, LOG_STEP)
     coarse = np.arange(0, count, RAMP_STRIDE)  # the stride walk (slices)
     scattered = np.unique(np.concatenate([np.arange(c, c + 20) for c in rng.integers(0, count - 20, 9)]))
     for at in (coarse, scattered):
@@ -91,11 +91,11 @@ def test_a_kind_walked_alone_is_the_kind_walked_beside_the_others(seed: int) -> 
     rng = np.random.default_rng(seed)
     count = 2500
     per_segment = rng.normal(0.0, 2.0, (2, 6, count))
-    walk = _Ramps(per_segment, np.sort(rng.uniform(-0.45, 0.45, 6)))
+    walk = Ramps(per_segment, np.sort(rng.uniform(-0.45, 0.45, 6)), LOG_STEP)
     at = np.unique(np.concatenate([np.arange(0, count, RAMP_STRIDE), rng.integers(0, count, 300)]))
     (total, shaft), ramp = walk.best(at)
-    (total_alone,), ramp_alone = walk.best(at, _TOTAL)
-    (shaft_alone,), _ = walk.best(at, _SHAFT)
+    (total_alone,), ramp_alone = walk.best(at, TOTAL)
+    (shaft_alone,), _ = walk.best(at, SHAFT)
     np.testing.assert_array_equal(total_alone, total)
     np.testing.assert_array_equal(ramp_alone, ramp)
     np.testing.assert_array_equal(shaft_alone, shaft)
@@ -109,7 +109,7 @@ def test_a_candidate_walked_among_others_is_the_candidate_walked_among_a_few(see
     rng = np.random.default_rng(seed)
     count = 2600
     per_segment = rng.normal(0.0, 2.0, (2, 6, count)).astype(np.float32)
-    walk = _Ramps(per_segment, np.sort(rng.uniform(-0.45, 0.45, 6)))
+    walk = Ramps(per_segment, np.sort(rng.uniform(-0.45, 0.45, 6)), LOG_STEP)
     at = np.unique(np.concatenate([np.arange(0, count, RAMP_STRIDE), np.arange(700, 1500), rng.integers(0, count, 300)]))
     (total, shaft), ramp = walk.best(at)
     for part in (np.sort(rng.choice(at.size, 40, replace=False)), np.flatnonzero(at % RAMP_STRIDE == 0)[::3]):
@@ -123,7 +123,7 @@ def test_a_candidate_walked_among_others_is_the_candidate_walked_among_a_few(see
 def test_window_maxima_are_the_maxima_of_every_window(width: int) -> None:
     values = np.random.default_rng(width).normal(size=(2, 3, 700)).astype(np.float32)
     expected = np.lib.stride_tricks.sliding_window_view(values, width, axis=2).max(axis=3)
-    np.testing.assert_array_equal(_window_maxima(values, width), expected)
+    np.testing.assert_array_equal(window_maxima(values, width), expected)
 
 
 def test_half_overlap_means_are_the_windows_means() -> None:
