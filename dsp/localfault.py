@@ -90,7 +90,8 @@ class ShaftAverage:
         a = self.angular.samples
         if a.shape[0] < 2:
             return float("nan")
-        return float(np.mean(np.var(a, axis=0, ddof=1)) / a.shape[0])
+        # about the TSA already made (numpy.var's own mean is the same mean over the revolutions)
+        return float(np.mean(np.var(a, axis=0, ddof=1, mean=self.tsa[None, :])) / a.shape[0])
 
 
 def shaft_average(x: NDArray[np.float64], fs_hz: float, speed: SpeedProfile, *, name: str, order: float,

@@ -12,7 +12,7 @@ harmonics' first-order sidebands.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import NDArray
@@ -87,6 +87,8 @@ class AngularRecord:
     """The record at equal shaft angles: ``revolutions`` x ``points_per_rev`` samples."""
 
     samples: NDArray[np.float64]
+    #: the TSA once made (the measurement, its indicators and the shaft's local-fault test all read it)
+    _tsa: NDArray[np.float64] | None = field(default=None, init=False, repr=False, compare=False)
 
     @property
     def revolutions(self) -> int:
@@ -97,8 +99,13 @@ class AngularRecord:
         return self.samples.shape[1]
 
     def tsa(self) -> NDArray[np.float64]:
-        """The time-synchronous average: the mean over revolutions."""
-        return self.samples.mean(axis=0)
+        """The time-synchronous average: the mean over revolutions (made once; read-only, since
+        every reader shares it)."""
+        if self._tsa is None:
+            tsa = self.samples.mean(axis=0)
+            tsa.flags.writeable = False
+            object.__setattr__(self, "_tsa", tsa)
+        return self._tsa
 
 
 def angular_resample(x: NDArray[np.float64], fs_hz: float, speed: SpeedProfile, points_per_rev: int) -> AngularRecord:
