@@ -119,7 +119,9 @@ def _band_features(x: NDArray[np.float64], fs_hz: float, parts: int) -> list[dic
     # one batched rfft per part length: several times faster than an rfft per part
     long = _power(x[:split].reshape(extra, size + 1)) if extra else np.zeros((0, 0))
     short = _power(x[split:].reshape(parts - extra, size))
-    return [_bands(p, size + 1, fs_hz) for p in long] + [_bands(p, size, fs_hz) for p in short]
+    # the band edges once per part length (not a frequency axis per part)
+    long_edges, short_edges = _band_edges(size + 1, fs_hz), _band_edges(size, fs_hz)
+    return [_bands(p, long_edges) for p in long] + [_bands(p, short_edges) for p in short]
 
 
 def _power(rows: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -128,10 +130,14 @@ def _power(rows: NDArray[np.float64]) -> NDArray[np.float64]:
     return z.real**2 + z.imag**2
 
 
-def _bands(power: NDArray[np.float64], n: int, fs_hz: float) -> dict[str, float]:
+def _band_edges(n: int, fs_hz: float) -> NDArray[np.int64]:
+    """The first bin of each band (and the end of the last) in the rfft of ``n`` samples: the bins
+    of each band [lo, hi) as a slice of the ascending frequencies, not a mask per band."""
     f = np.fft.rfftfreq(n, 1.0 / fs_hz)
-    # the bins of each band [lo, hi) as a slice of the ascending frequencies, not a mask per band
-    edges = np.searchsorted(f, np.geomspace(BAND_EDGES_FS[0] * fs_hz, BAND_EDGES_FS[1] * fs_hz, BANDS + 1))
+    return np.searchsorted(f, np.geomspace(BAND_EDGES_FS[0] * fs_hz, BAND_EDGES_FS[1] * fs_hz, BANDS + 1))
+
+
+def _bands(power: NDArray[np.float64], edges: NDArray[np.int64]) -> dict[str, float]:
     total = max(float(power[edges[0]:edges[-1]].sum()), _TINY)
     return {f"band{i + 1}_rel_db": 10 * math.log10(max(float(power[edges[i]:edges[i + 1]].sum()), _TINY) / total)
             for i in range(BANDS)}
