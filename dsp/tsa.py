@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -161,11 +162,20 @@ def mesh_orders(teeth: int, points_per_rev: int) -> list[int]:
     return [k * teeth for k in range(1, points_per_rev // (2 * teeth) + 1) if k * teeth < points_per_rev // 2]
 
 
-def _kept(spec: NDArray[np.complex128], orders: set[int], n: int) -> NDArray[np.float64]:
-    """The signal of ``n`` samples made of the orders ``orders`` of its spectrum ``spec``."""
-    mask = np.zeros(spec.size, dtype=bool)
-    mask[[o for o in orders if 0 < o < spec.size]] = True
-    return np.fft.irfft(np.where(mask, spec, 0.0), n=n)
+@lru_cache(maxsize=16)
+def _order_masks(teeth: int, n: int, shaft_orders: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """The bins of an rfft of ``n`` samples kept by the regular signal (shaft orders
+    1..shaft_orders and the mesh harmonics) and by the mesh harmonics' first-order sidebands: the
+    same for every TSA of one shaft (a record's segments, its baselines), made once (read-only)."""
+    size = n // 2 + 1
+    mesh = mesh_orders(teeth, n)
+    masks = []
+    for orders in (set(range(1, shaft_orders + 1)) | set(mesh), {o + d for o in mesh for d in (-1, 1)}):
+        mask = np.zeros(size, dtype=bool)
+        mask[[o for o in orders if 0 < o < size]] = True
+        mask.flags.writeable = False
+        masks.append(mask)
+    return masks[0], masks[1]
 
 
 def tsa_signals(tsa: NDArray[np.float64], teeth: int, shaft_orders: int = 3) -> TsaSignals:
@@ -173,9 +183,9 @@ def tsa_signals(tsa: NDArray[np.float64], teeth: int, shaft_orders: int = 3) -> 
     without its mean and its regular signal: tsaresidual) and difference (the residual without the
     mesh harmonics' first-order sidebands: tsadifference) signals, from one FFT of the TSA."""
     spec = np.fft.rfft(tsa)
-    mesh = mesh_orders(teeth, tsa.size)
-    regular = _kept(spec, set(range(1, shaft_orders + 1)) | set(mesh), tsa.size)
+    regular_bins, sideband_bins = _order_masks(teeth, tsa.size, shaft_orders)
+    regular = np.fft.irfft(np.where(regular_bins, spec, 0.0), n=tsa.size)
     residual = tsa - tsa.mean() - regular
-    difference = residual - _kept(spec, {o + d for o in mesh for d in (-1, 1)}, tsa.size)
+    difference = residual - np.fft.irfft(np.where(sideband_bins, spec, 0.0), n=tsa.size)
     return TsaSignals(spec, regular, residual, difference)
 
