@@ -168,7 +168,8 @@ def validate_recording(rec: Recording) -> list[str]:
         raise InvalidRecording(f"the vibration channel {name!r} is flat (all samples {lo:g}): check the sensor and cabling")
     warnings = [str(w) for w in rec.metadata.get("read_warnings") or ()]
     level = peak * (1 - 1e-6)
-    at_max = np.count_nonzero(x >= level) + np.count_nonzero(x <= -level)
+    # a side whose extreme stays inside the level has no sample at it: no pass over the record
+    at_max = (np.count_nonzero(x >= level) if hi >= level else 0) + (np.count_nonzero(x <= -level) if lo <= -level else 0)
     if at_max >= max(0.001 * x.size, 10):
         warnings.append(f"clipping: {at_max} samples at the extreme value {peak:.4g}; reduce the input gain")
     if rec.tacho is not None and float(np.ptp(rec.channels[rec.tacho].data)) == 0:
