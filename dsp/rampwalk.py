@@ -50,8 +50,10 @@ _Layout = tuple[list[tuple[int, int, Union[slice, NDArray[np.int64]], bool, NDAr
 class Ramps:
     """The segments' scores summed along log-speed ramps (shifts of tau x ramp / ``log_step`` cells):
     per candidate asked for, the best ramp's mean score and that ramp, for each kind of score
-    stacked in ``per_segment`` (kinds x segments x candidates; each kind takes its own best ramp).
-    A shift beyond the candidate range reads -inf: that ramp does not count there. The sums are
+    stacked in ``per_segment`` (kinds x segments x candidates; each kind takes its own best ramp),
+    ``tau`` the segments' centre times as fractions of the record from its middle, ``log_step``
+    the candidate grid's relative step. A shift beyond the candidate range reads -inf: that ramp
+    does not count there. The sums are
     single precision: a score is a sum of a few hundred line strengths of 6 dB steps, and ramps
     of the same shifts add the same numbers in the same order (a tie stays a tie)."""
 

@@ -162,8 +162,8 @@ class _Grid:
         # a cell narrower than a bin holds its bin pair; a wider one the maximum over its bins, up to
         # the next cell's first (fmax ignores NaN: a masked bin inside a wide cell only hides that
         # bin), the last one up to the spectrum's end (as fmax.reduceat takes them). Most cells are
-        # narrower than a bin (below fs / (2 LOG_STEP nfft), some 2 kHz here): one gather serves
-        # them, and the few wide ones take their further bins a column at a time
+        # narrower than a bin (below df / LOG_STEP, some 2 kHz with 2.56 s windows): one gather
+        # serves them, and the few wide ones take their further bins a column at a time
         values = np.take(s2, start, axis=1)
         stop = np.append(start[1:], s2.shape[1])
         values[:, -1] = np.fmax.reduce(s2[:, start[-1]:], axis=1)
