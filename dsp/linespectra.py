@@ -17,20 +17,36 @@ LINE_DB_LO, LINE_DB_HI = 6.0, 20.0
 MAINS_HZ = (50.0, 60.0)
 MAINS_WINDOW = 0.005
 MAINS_LINE_DB = 10.0
+#: Windows transformed at once (a multiple of the single-precision SIMD width the FFT vectorises over).
+FFT_BATCH = 8
 
 
 def noise_floor(amp: NDArray[np.float64], block: int = 256) -> NDArray[np.float64]:
     """A local noise floor along the last axis (one per spectrum): the median of blocks of
-    ``block`` bins, interpolated between blocks."""
+    ``block`` bins, interpolated linearly between the blocks' centres (held beyond the first and
+    the last), as numpy's median and interp give it."""
     n = amp.shape[-1] // block
     if n < 2:
         med = np.median(amp, axis=-1, keepdims=True)
         return np.broadcast_to(np.where(med != 0, med, 1e-300), amp.shape).copy()
-    med = np.median(amp[..., : n * block].reshape(*amp.shape[:-1], n, block), axis=-1).reshape(-1, n)
-    centres = (np.arange(n) + 0.5) * block
-    bins = np.arange(amp.shape[-1])
-    floor = np.array([np.interp(bins, centres, m) for m in med]).reshape(amp.shape)
-    return np.maximum(floor, 1e-300)
+    # each block sorted: a few hundred short sorts cost an eighth of as many partitions for two
+    # middle values; the median is the mean of those two (the middle one of an odd block)
+    ordered = np.sort(amp[..., : n * block].reshape(-1, n, block), axis=-1)
+    half = block // 2
+    med = (ordered[..., half - 1] + ordered[..., half]) / 2 if block % 2 == 0 else ordered[..., half]
+    # between two centres the bins sit at the same offsets from the lower one: the interpolation
+    # is slope x offset + median per block (interp's formula, without its search per bin)
+    c0 = 0.5 * block
+    first = math.ceil(c0)
+    offsets = (first - c0) + np.arange(block, dtype=np.float64)
+    slopes = (med[:, 1:] - med[:, :-1]) / float(block)
+    floor = np.empty((med.shape[0], amp.shape[-1]))
+    floor[:, :first] = med[:, :1]
+    inner = floor[:, first:first + (n - 1) * block].reshape(-1, n - 1, block)
+    np.multiply(slopes[:, :, None], offsets, out=inner)
+    inner += med[:, :-1, None]
+    floor[:, first + (n - 1) * block:] = med[:, -1:]
+    return np.maximum(floor, 1e-300, out=floor).reshape(amp.shape)
 
 
 def segment_spectra(x: NDArray[np.float64], fs_hz: float) -> tuple[NDArray[np.float64], float, NDArray[np.float64]]:
@@ -46,18 +62,24 @@ def segment_spectra(x: NDArray[np.float64], fs_hz: float) -> tuple[NDArray[np.fl
     # its 1e-7 rounding; the one copy of the windows and their transform then cost half
     win = hann(nfft)
     means = half_overlap_means(x, nfft)
+    # the windows' power, transformed FFT_BATCH windows at a time whatever their segment: the
+    # transform works on that many single-precision rows side by side (a segment's three or four
+    # windows leave lanes idle); a batch's temporaries stay a few MB
+    power = np.empty((starts.size, nfft // 2 + 1), dtype=np.float32)
+    for a in range(0, starts.size, FFT_BATCH):
+        rows = slice(a, min(a + FFT_BATCH, starts.size))
+        centred = np.multiply(frames[rows], win, out=np.empty((rows.stop - a, nfft), dtype=np.float32),
+                              casting="same_kind")
+        # (x - mean) w, the mean of each window out (the means rounded to single precision, then
+        # times the window: one product per window, all at once)
+        centred -= means[rows].astype(np.float32)[:, None] * win
+        spec = scipy.fft.rfft(centred, axis=1)
+        np.add(np.square(spec.real), np.square(spec.imag), out=power[rows])
     spectra, times = [], []
     first = 0
-    # a segment's windows at a time (their power summed in the order a sum over them adds it):
-    # the temporaries of all windows at once would be fresh memory of tens of MB
+    # a segment's power summed over its windows in their order
     for g in np.array_split(starts, min(6, starts.size)):
-        rows = slice(first, first + g.size)
-        centred = np.multiply(frames[rows], win, out=np.empty((g.size, nfft), dtype=np.float32), casting="same_kind")
-        for row, mean in zip(centred, means[rows]):
-            row -= np.float32(mean) * win  # (x - mean) w, the mean of each window out
-        spec = scipy.fft.rfft(centred, axis=1)
-        power = spec.real ** 2 + spec.imag ** 2
-        spectra.append(np.sqrt(power.sum(axis=0, dtype=np.float64) / g.size))
+        spectra.append(np.sqrt(power[first:first + g.size].sum(axis=0, dtype=np.float64) / g.size))
         times.append((g[0] + g[-1] + nfft) / 2 / fs_hz)
         first += g.size
     return np.array(spectra), fs_hz / nfft, np.array(times)

@@ -37,12 +37,14 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
+from typing import Callable
 
 import numpy as np
 from numpy.typing import NDArray
 
 from dsp.errors import MissingSpeedReference
 from dsp.linespectra import LINE_DB_HI, LINE_DB_LO, level_db, mains_lines, segment_spectra
+from dsp.rampwalk import RAMP_STRIDE, SHAFT, TOTAL, Ramps, stride_maxima
 
 #: Relative step of the candidate grid (and of the log-frequency grid of the spectrum).
 LOG_STEP = 2e-4
@@ -60,8 +62,6 @@ SIDEBAND_MIN_REL = 0.005
 WEIGHT_SIDEBANDS = 0.5
 #: Shaft-line evidence (in line-strength spreads) a multiple must carry to outrank a candidate.
 SHAFT_EVIDENT = 8.0
-#: Speed ramps searched: log(end speed / start speed) within +-RAMP_MAX.
-RAMP_MAX = 0.10
 #: The slowest candidate turns this often in the record (the average needs at least 3 whole
 #: revolutions after the tracker's trimmed ends).
 MIN_REVOLUTIONS = 5.0
@@ -75,12 +75,11 @@ CLEAR_MARGIN = 0.6
 LEAVE_PRIOR_CONFIDENCE = 0.5
 #: Two candidates closer than this (relative) are the same speed.
 SAME_SPEED = 0.01
-#: The ramps are walked first for every RAMP_STRIDE-th candidate (the score's background, and a
-#: ceiling of each stride's stretch), then for every candidate within REFINE_HALF of the chosen one
-#: and of the alternatives it names (a peak of the score is a plateau some ten candidates wide
-#: once the segments' ramps have blurred it), and of every stretch whose ceiling reaches its best
-#: rival or ALTERNATIVE_SHARE of its score.
-RAMP_STRIDE = 8
+#: The ramps are walked first for every RAMP_STRIDE-th candidate (:mod:`dsp.rampwalk`: the score's
+#: background, and a ceiling of each stride's stretch), then for every candidate within
+#: REFINE_HALF of the chosen one and of the alternatives it names (a peak of the score is a plateau
+#: some ten candidates wide once the segments' ramps have blurred it), and of every stretch whose
+#: ceiling reaches its best rival or ALTERNATIVE_SHARE of its score.
 REFINE_HALF = 12
 #: Alternatives scoring this share of the best or more are exactly those of the full walk.
 ALTERNATIVE_SHARE = 0.25
@@ -151,7 +150,8 @@ class _Grid:
     """Line strengths of the segments (rows) on a log-frequency grid from ``f0``, step ``LOG_STEP``:
     each cell holds the strongest bin it covers (and the bin above its lower edge), masked cells
     NaN. The mains mask is the record's, so the cells that count (``present``) are the same in
-    every segment: the counts of :func:`_fill` are summed once for all segments."""
+    every segment: the counts of :func:`_fill` are summed once for all segments, as one more row
+    beside the segments' (``rows``: segments x cells, then the 0/1 row of the cells that count)."""
 
     def __init__(self, strength: NDArray[np.float64], mask: NDArray[np.bool_], df: float, f0: float, f1: float):
         cells = int(math.floor(math.log(f1 / f0) / LOG_STEP)) + 1
@@ -159,15 +159,26 @@ class _Grid:
         s = np.where(mask, np.nan, strength)
         s2 = np.fmax(s, np.concatenate([s[:, 1:], s[:, -1:]], axis=1))  # the bracketing pair of a point between bins
         start = np.clip((edges[:-1] / df).astype(np.int64), 0, s.shape[1] - 1)
-        # a cell narrower than a bin holds its bin pair; a wider one the maximum over its bins
-        # (fmax.reduceat would ignore NaN; a masked bin inside a wide cell only hides that bin)
-        values = np.fmax.reduceat(s2, start, axis=1)
+        # a cell narrower than a bin holds its bin pair; a wider one the maximum over its bins, up to
+        # the next cell's first (fmax ignores NaN: a masked bin inside a wide cell only hides that
+        # bin), the last one up to the spectrum's end (as fmax.reduceat takes them). Most cells are
+        # narrower than a bin (below df / LOG_STEP, some 2 kHz with 2.56 s windows): one gather
+        # serves them, and the few wide ones take their further bins a column at a time
+        values = np.take(s2, start, axis=1)
+        stop = np.append(start[1:], s2.shape[1])
+        values[:, -1] = np.fmax.reduce(s2[:, start[-1]:], axis=1)
+        width = stop[:-1] - start[:-1]
+        wide = np.flatnonzero(width > 1)
+        for k in range(1, int(width.max(initial=1))):
+            wide = wide[width[wide] > k]
+            values[:, wide] = np.fmax(values[:, wide], np.take(s2, start[wide] + k, axis=1))
         values[:, start >= s.shape[1] - 1] = np.nan
         # a masked cell adds nothing and is not counted
         present = ~np.isnan(values[0])
-        self.filled = np.where(present, values, 0.0).astype(np.float32)
-        # 1 where a cell counts, in the sums' precision (added to a count without a cast per line)
-        self.present = present.astype(np.float32)
+        # below the segments' strengths, 1 where a cell counts, in the sums' precision: a line's
+        # strengths and its count are added by one slice (a count is exact in single precision)
+        self.rows = np.vstack([np.where(present, values, 0.0), present[None, :]]).astype(np.float32)
+        self.segments = values.shape[0]
         self.f0, self.df = f0, df
         # the chance level and spread of the strength at a random frequency (bins, not log cells:
         # the predicted lines of a comb are evenly spread in frequency): the null of every group
@@ -180,16 +191,15 @@ def _fill(grid: _Grid, orders: NDArray[np.float64], u0: float,
           count: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Per segment, the sum of the line strengths at ``orders`` x each candidate (segments x
     count), and how many of them were not masked (count); single precision (counts stay exact)."""
-    acc, n = np.zeros((grid.filled.shape[0], count), dtype=np.float32), np.zeros(count, dtype=np.float32)
-    cells = grid.present.size
+    summed = np.zeros((grid.rows.shape[0], count), dtype=np.float32)
+    cells = grid.rows.shape[1]
     for o in orders:
         d = int(round((u0 + math.log(o) - math.log(grid.f0)) / LOG_STEP))
         lo, hi = max(0, -d), min(count, cells - d)
         if hi <= lo:
             continue
-        acc[:, lo:hi] += grid.filled[:, lo + d:hi + d]
-        n[lo:hi] += grid.present[lo + d:hi + d]
-    return acc, n
+        summed[:, lo:hi] += grid.rows[:, lo + d:hi + d]
+    return summed[:-1], summed[-1]
 
 
 def _mean(acc: NDArray[np.float32], n: NDArray[np.float32]) -> NDArray[np.float32]:
@@ -197,6 +207,17 @@ def _mean(acc: NDArray[np.float32], n: NDArray[np.float32]) -> NDArray[np.float3
     so the sum is 0 there too), in place of the sums ``acc`` (each sum is taken once)."""
     acc *= 1 / np.maximum(n, 1)
     return acc
+
+
+def _summed(parts: list[tuple[NDArray[np.float32], NDArray[np.float32]]]) -> tuple[NDArray[np.float32], NDArray[np.float32]]:
+    """The sums (and counts) of a few :func:`_fill` results, added in their order into one new
+    pair of arrays (not a new array per term)."""
+    (acc, n), rest = parts[0], parts[1:]
+    acc, n = np.add(acc, rest[0][0]), np.add(n, rest[0][1])
+    for a, m in rest[1:]:
+        acc += a
+        n += m
+    return acc, n
 
 
 def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np.float32]:
@@ -210,7 +231,7 @@ def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np
         # the classes mod 2 and mod 3 joined from those mod 6: every line is added once, not twice
         six = [_fill(grid, g.base * k[k % 6 == r], u0, count) for r in range(6)]
         members = {(2, 0): (0, 2, 4), (2, 1): (1, 3, 5), (3, 0): (0, 3), (3, 1): (1, 4), (3, 2): (2, 5)}
-        sums = {c: (sum(six[r][0] for r in rs), sum(six[r][1] for r in rs)) for c, rs in members.items()}
+        sums = {c: _summed([six[r] for r in rs]) for c, rs in members.items()}
     else:
         sums = {c: _fill(grid, g.base * k[k % c[0] == c[1]], u0, count) for c in classes}
     if 2 in moduli:
@@ -221,8 +242,9 @@ def _group_evidence(grid: _Grid, g: _Group, u0: float, count: int) -> NDArray[np
     weakest = f_all.copy()
     for a, m in sums.values():
         np.minimum(weakest, _mean(a, m), out=weakest, where=(m > 0)[None, :])
-    between = np.maximum(_mean(*_fill(grid, g.base * (k - 0.5), u0, count)),
-                         _mean(*_fill(grid, np.concatenate([g.base * (k - 1 / 3), g.base * (k - 2 / 3)]), u0, count)))
+    between = _mean(*_fill(grid, g.base * (k - 0.5), u0, count))
+    np.maximum(between, _mean(*_fill(grid, np.concatenate([g.base * (k - 1 / 3), g.base * (k - 2 / 3)]), u0, count)),
+               out=between)
     if g.base >= 8 and float(g.base).is_integer():
         # with an even tooth count the midpoints are integer shaft orders, where a rich spectrum has
         # lines anyway: only their excess over other off-comb integer orders (a quarter of the
@@ -246,7 +268,7 @@ def _sideband_evidence(grid: _Grid, teeth: int, u0: float, count: int) -> NDArra
     and does not count (the skirt of a strong line is not a sideband)."""
     k = np.arange(1, MESH_HARMONICS + 1)
     speeds = np.exp(u0 + np.arange(count) * LOG_STEP)
-    acc, n = np.zeros((grid.filled.shape[0], count), dtype=np.float32), np.zeros(count, dtype=np.float32)
+    acc, n = np.zeros((grid.segments, count), dtype=np.float32), np.zeros(count, dtype=np.float32)
     for j in range(1, SIDEBANDS + 1):
         # only the sidebands clear of their line's own spread: a line smeared by slow speed wander
         # (0.2 % is common) fills the bins beside it, which says nothing of a modulation
@@ -257,7 +279,11 @@ def _sideband_evidence(grid: _Grid, teeth: int, u0: float, count: int) -> NDArra
         resolved = int(np.searchsorted(j * speeds, 3 * grid.df))  # the candidates from here on (speeds rise)
         acc[:, resolved:] += a[:, resolved:]
         n[resolved:] += m[resolved:]
-    return np.sqrt(n) * (_mean(acc, n) - grid.chance) / grid.spread
+    evidence = _mean(acc, n)
+    evidence -= grid.chance
+    evidence *= np.sqrt(n)
+    evidence /= grid.spread
+    return evidence
 
 
 def _scores(grid: _Grid, kin: Kinematics | None, u0: float,
@@ -265,25 +291,38 @@ def _scores(grid: _Grid, kin: Kinematics | None, u0: float,
     """Per segment, the score of candidates f = exp(u0 + j LOG_STEP), j < count, and the reference
     shaft's own share of it: two (segments x count) arrays."""
     groups = _groups(kin)
-    shaft = groups[0].weight * _group_evidence(grid, groups[0], u0, count)
+    shaft = _group_evidence(grid, groups[0], u0, count)
+    shaft *= groups[0].weight
     total = shaft.copy()
+    # each group's evidence weighted in place (its own array) and added in the groups' order
     for g in groups[1:]:
-        total += g.weight * _group_evidence(grid, g, u0, count)
+        evidence = _group_evidence(grid, g, u0, count)
+        evidence *= g.weight
+        total += evidence
     if kin is not None:
-        total += WEIGHT_SIDEBANDS * _sideband_evidence(grid, kin.teeth, u0, count)
+        evidence = _sideband_evidence(grid, kin.teeth, u0, count)
+        evidence *= WEIGHT_SIDEBANDS
+        total += evidence
     return total, shaft
 
 
-def _multiple_penalty(shaft: NDArray[np.float64], stride: int, at: NDArray[np.int64], own: NDArray[np.float64],
-                      count: int) -> NDArray[np.float64]:
+def _multiple_penalty(shaft: NDArray[np.float64], stride: int, at: NDArray[np.int64],
+                      own_at: Callable[[NDArray[np.int64]], NDArray[np.float64]], count: int) -> NDArray[np.float64]:
     """Per candidate ``at`` (ascending, of ``count``), how much more shaft-line evidence its best
-    integer multiple m c (m >= 2) carries than its ``own``, where that multiple's is evident: a
+    integer multiple m c (m >= 2) carries than its own, where that multiple's is evident: a
     candidate whose mesh comb is really the shaft-line series of a faster shaft (c = f / teeth in
     a spectrum rich in shaft harmonics) loses to it, since the shaft lines it predicts itself are
     missing. ``shaft``: the shaft evidence of every ``stride``-th candidate (shaft lines are low
     orders, wide on the log grid: the nearest of those stands for a multiple; only the evident
-    ones, :data:`SHAFT_EVIDENT`, count, so the others may be -inf)."""
-    return _penalty(_evident_multiple(shaft, stride, at, count), own)
+    ones, :data:`SHAFT_EVIDENT`, count, so the others may be -inf). ``own_at(i)``: the own shaft
+    evidence of the candidates at positions ``i`` of ``at``, asked for only where a multiple is
+    evident (elsewhere it is not needed: the walk of it is spared)."""
+    multiple = _evident_multiple(shaft, stride, at, count)
+    own = np.full(at.size, -np.inf)
+    hit = np.flatnonzero(multiple >= WEIGHT_SHAFT * SHAFT_EVIDENT)
+    if hit.size:
+        own[hit] = own_at(hit)
+    return _penalty(multiple, own)
 
 
 def _penalty(multiple: NDArray[np.float64], own: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -351,12 +390,12 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     # every RAMP_STRIDE-th candidate first: the score's background; and a ceiling of the score of
     # every candidate within half a stride of it (each segment's best within that half stride,
     # walked along the same ramps), so that no peak between the strides can be missed
-    ramps = _Ramps(per_segment, tau)
+    ramps = Ramps(per_segment, tau, LOG_STEP)
     coarse = np.arange(0, count, RAMP_STRIDE)
-    (coarse_total,), coarse_ramp = ramps.best(coarse, _TOTAL)
+    (coarse_total,), coarse_ramp = ramps.best(coarse, TOTAL)
     # the ceiling is walked only where a bound of it (each segment's best over its shifts) reaches
     # the level asked for: elsewhere it lies below that level too
-    ceilings = _Ramps(_stride_maxima(per_segment[:1]), tau)
+    ceilings = Ramps(stride_maxima(per_segment[:1]), tau, LOG_STEP)
     ceiling_bound = ceilings.bound(coarse)[0]
     ceiling = np.full(coarse.size, -np.inf)
     ceiling_known = np.zeros(coarse.size, dtype=bool)
@@ -365,7 +404,7 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
     coarse_shaft = np.full(coarse.size, -np.inf)
 
     def walk_shaft(strides: NDArray[np.int64]) -> None:
-        (sh,), _ = ramps.best(coarse[strides], _SHAFT)
+        (sh,), _ = ramps.best(coarse[strides], SHAFT)
         coarse_shaft[strides] = np.nan_to_num(sh, nan=-np.inf)
 
     evident = np.flatnonzero(ramps.bound(coarse)[1] >= WEIGHT_SHAFT * SHAFT_EVIDENT)
@@ -410,8 +449,13 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
             fresh[:] = True
             fresh[at] = False
             new = np.flatnonzero(fresh)
-        (t, sh), r = ramps.best(new)
-        t = t - _multiple_penalty(coarse_shaft, RAMP_STRIDE, new, np.nan_to_num(sh, nan=-np.inf), count)
+        (t,), r = ramps.best(new, TOTAL)
+
+        def own_shaft(i: NDArray[np.int64]) -> NDArray[np.float64]:
+            (sh,), _ = ramps.best(new[i], SHAFT)
+            return np.nan_to_num(sh, nan=-np.inf)
+
+        t = t - _multiple_penalty(coarse_shaft, RAMP_STRIDE, new, own_shaft, count)
         order = np.argsort(np.concatenate([at, new]), kind="stable")
         at = np.concatenate([at, new])[order]
         total = np.concatenate([total, np.where(np.isfinite(t), t, -np.inf)])[order]
@@ -487,150 +531,6 @@ def search_speed(x: NDArray[np.float64], fs_hz: float, kin: Kinematics | None, *
                          background, significance, tuple(mains), {}, window_hz, in_window, duration)
     levels = _line_levels(dbs, mask, df, times, search, kin)
     return replace(search, line_levels=levels)
-
-
-def _window_maxima(values: NDArray[np.float32], width: int) -> NDArray[np.float32]:
-    """Along the last axis, the best of each ``width`` consecutive values (as many windows as fit):
-    the best of pairs, of fours, ... (doubling), then of the two overlapping powers of two that
-    cover each window. Exact (a maximum does not round)."""
-    span, best = 1, values
-    while 2 * span <= width:
-        best = np.maximum(best[..., :-span], best[..., span:])
-        span *= 2
-    return np.maximum(best[..., :best.shape[-1] - (width - span)], best[..., width - span:])
-
-
-def _stride_maxima(scores: NDArray[np.float32]) -> NDArray[np.float32]:
-    """Along the last axis, each candidate's best over the RAMP_STRIDE candidates from
-    RAMP_STRIDE / 2 below it (the window of scipy's maximum_filter1d, -inf beyond the ends)."""
-    m = RAMP_STRIDE
-    padded = np.full(scores.shape[:-1] + (scores.shape[-1] + m - 1,), -np.inf, dtype=scores.dtype)
-    padded[..., m // 2:m // 2 + scores.shape[-1]] = scores
-    return _window_maxima(padded, m)
-
-
-#: The kinds of score walked along the ramps (:class:`_Ramps`): the total, the reference shaft's share.
-_TOTAL, _SHAFT = slice(0, 1), slice(1, 2)
-
-
-class _Ramps:
-    """The segments' scores summed along log-speed ramps (shifts of tau x ramp / LOG_STEP cells):
-    per candidate asked for, the best ramp's mean score and that ramp, for each kind of score
-    stacked in ``per_segment`` (kinds x segments x candidates; each kind takes its own best ramp).
-    A shift beyond the candidate range reads -inf: that ramp does not count there. The sums are
-    single precision: a score is a sum of a few hundred line strengths of 6 dB steps, and ramps
-    of the same shifts add the same numbers in the same order (a tie stays a tie)."""
-
-    #: Ramps compared at once (one gather of the shifted scores per block).
-    BLOCK = 16
-    #: Candidates of one stride phase in a row from which slices beat a gather.
-    RUN = 64
-
-    def __init__(self, per_segment: NDArray[np.float64], tau: NDArray[np.float64]):
-        kinds, segments, count = per_segment.shape
-        step = 4 * LOG_STEP  # a segment at most one cell off the exact ramp
-        ramps = np.arange(-RAMP_MAX, RAMP_MAX + step / 2, step) if segments > 1 else np.zeros(1)
-        # the smallest |ramp| first: a later one must score better (by more than rounding) to be
-        # taken, so that a tie keeps the steadier hypothesis
-        self.ramps = np.array(sorted(ramps, key=abs))
-        self.shifts = np.rint(self.ramps[:, None] * tau[None, :] / LOG_STEP).astype(np.int64)
-        self.pad = int(np.abs(self.shifts).max())
-        m = RAMP_STRIDE
-        length = -(-(count + 2 * self.pad) // m) * m
-        padded = np.full((kinds, segments, length), -np.inf, dtype=np.float32)
-        padded[:, :, self.pad:self.pad + count] = per_segment
-        # stored phase by phase (every RAMP_STRIDE-th cell together): the walk of every stride's
-        # candidate then reads contiguous runs; and as they are, for the gathers of scattered ones
-        self.phase = length // m
-        self.flat = np.ascontiguousarray(padded.reshape(kinds, segments, self.phase, m).swapaxes(2, 3)).reshape(kinds, -1)
-        self.natural = padded.reshape(kinds, -1)
-        self.origin = np.arange(segments) * length
-        self.segments, self.kinds = segments, kinds
-
-    def _runs(self, at: NDArray[np.int64]) -> tuple[list[tuple[int, int, NDArray[np.int64]]], NDArray[np.int64]]:
-        """How the candidates ``at`` are read: the long runs of one stride phase, each as (phase,
-        first stride, positions in ``at``), and the positions of the others (gathered)."""
-        m = RAMP_STRIDE
-        order = np.lexsort((at // m, at % m))  # by phase, then stride
-        phase, stride = at[order] % m, at[order] // m
-        runs = np.split(np.arange(at.size), np.flatnonzero((np.diff(phase) != 0) | (np.diff(stride) != 1)) + 1)
-        long = [(int(phase[r[0]]), int(stride[r[0]]), order[r]) for r in runs if r.size >= self.RUN]
-        rest = [order[r] for r in runs if r.size < self.RUN]
-        return long, np.concatenate(rest) if rest else np.zeros(0, dtype=np.int64)
-
-    def _sums(self, at: NDArray[np.int64], runs: tuple[list[tuple[int, int, NDArray[np.int64]]], NDArray[np.int64]],
-              shifts: NDArray[np.int64], which: slice) -> NDArray[np.float32]:
-        """(kinds x ramps x at) the segments' scores of candidates ``at`` (read as ``runs`` says)
-        summed along the ramps of ``shifts`` (ramps x segments), for the kinds ``which``. Long runs of
-        one stride phase are contiguous in storage and summed slice by slice; the other candidates
-        gathered."""
-        m = RAMP_STRIDE
-        e = self.pad + shifts
-        flat, natural = self.flat[which], self.natural[which]
-        kinds = flat.shape[0]
-        out = np.empty((kinds, shifts.shape[0], at.size), dtype=np.float32)
-        long, rest = runs
-        for p, first, where in long:
-            size = where.size
-            start = self.origin + ((e + p) % m) * self.phase + (e + p) // m + first
-            # a run's candidates sit at evenly spaced places of ``at`` (every one, or every stride's
-            # phase of a stretch): summed in place where they are contiguous, else copied to a slice
-            step = int(where[1] - where[0]) if size > 1 else 1
-            even = step > 0 and where[-1] - where[0] == step * (size - 1) and bool(np.all(np.diff(where) == step))
-            place = slice(int(where[0]), int(where[-1]) + 1, step) if even else where
-            in_place = even and step == 1
-            acc = out[:, :, place] if in_place else np.empty((kinds, shifts.shape[0], size), dtype=np.float32)
-            acc[...] = 0
-            for r, row in enumerate(start):
-                for a in row:
-                    acc[:, r] += flat[:, a:a + size]
-            if not in_place:
-                out[:, :, place] = acc
-        if rest.size:
-            pos = (self.origin[None, :] + e)[:, :, None] + at[rest][None, None, :]
-            out[:, :, rest] = np.take(natural, pos, axis=1).sum(axis=2)
-        return out
-
-    def bound(self, at: NDArray[np.int64]) -> NDArray[np.float64]:
-        """(kinds x at.size) an upper bound of :meth:`best`'s scores: the mean over the segments of
-        each one's best score over the strides that the shifts of its ramps touch (the sum of
-        maxima is at least the maximum of the sums)."""
-        m = RAMP_STRIDE
-        length = self.natural.shape[1] // self.segments
-        # each stride's best (the storage is a whole number of strides), and one stride of -inf
-        # beyond: the best over the strides that a window of shifts touches bounds the window's
-        blocks = self.natural.reshape(self.kinds, self.segments, length // m, m).max(axis=3)
-        blocks = np.concatenate([blocks, np.full((self.kinds, self.segments, 1), -np.inf, np.float32)], axis=2)
-        out = np.zeros((self.kinds, at.size))
-        for s in range(self.segments):
-            lo, hi = int(self.shifts[:, s].min()), int(self.shifts[:, s].max())
-            # candidate a reads cells a + pad + lo .. a + pad + hi: at most (hi - lo) // m + 2 strides
-            width = (hi - lo) // m + 2
-            top = _window_maxima(blocks[:, s], width)
-            out += top[:, (at + self.pad + lo) // m]
-        return out / self.segments
-
-    def best(self, at: NDArray[np.int64], which: slice = slice(None)) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """(kinds x at.size) best mean scores of the kinds ``which`` (NaN where no ramp stays in
-        range), and the first of them's best ramp (at.size). A kind's walk does not depend on the
-        others walked beside it."""
-        kinds = len(range(self.kinds)[which])
-        best = np.full((kinds, at.size), -np.inf)
-        best_ramp = np.zeros(at.size)
-        runs = self._runs(at)
-        for b in range(0, self.ramps.size, self.BLOCK):
-            shifts, ramps = self.shifts[b:b + self.BLOCK], self.ramps[b:b + self.BLOCK]
-            # (kinds, ramps, at): the sum over the segments per ramp
-            sums = self._sums(at, runs, shifts, which)
-            block_top = sums.max(axis=1)
-            top = block_top.astype(np.float64) / self.segments
-            better = top > best + 1e-12
-            # the first (smallest |ramp|) of the block with its best sum, for the candidates it
-            # improves only (after the first block a few: an argmax down the ramps is slow)
-            np.copyto(best, top, where=better)
-            gained = np.flatnonzero(better[0])
-            best_ramp[gained] = ramps[np.argmax(sums[0][:, gained], axis=0)]
-        return np.where(np.isfinite(best), best, np.nan), best_ramp
 
 
 def _alternatives(speeds: NDArray[np.float64], total: NDArray[np.float64], best: int, ramp: float,
