@@ -10,9 +10,9 @@ import numpy as np
 import pytest
 
 from twin.curves import CurveSettings, twin_curve, wear_states
-from twin.dynamics import MeshExcitation, default_backlash_m, default_dynamics_spec
+from twin.dynamics import EquationsOfMotion, MeshExcitation, Sensor, default_backlash_m, default_dynamics_spec
 from twin.geometry import mesh_geometry
-from twin.marching import time_march
+from twin.marching import march_periods, time_march
 from twin.presets import preset
 from twin.shooting import steady_response, steady_responses
 from twin.spec import Gear, GearPair, Lubricant, OperatingPoint
@@ -171,3 +171,29 @@ def test_a_point_irregular_in_the_shallower_state_marches_at_once_to_the_same_an
     assert "no Newton" in flagged.solver and "no Newton" not in plain.solver
     np.testing.assert_array_equal(flagged.harmonics(), plain.harmonics())
     assert flagged.periods == plain.periods
+
+
+def test_newtons_period_steps_are_the_marching_steps_and_their_jacobians(rig) -> None:
+    """The two compiled RK4 loops (twin/rk4_kernels.py), on a 10 um worn flank at 0.2 N m where slices
+    open and the back flanks strike: Newton's step from each state of a marched period lands on the
+    marching's next state, and its Jacobian is the derivative of that step (central differences; the
+    step is affine per active set, so they agree wherever a 1e-7 perturbation switches no slice)."""
+    pair, geom, op, spec, excitation = rig
+    model = EquationsOfMotion(replace(spec, backlash_m=5e-6), geom, pair, replace(op, torque_nm=0.2),
+                              excitation(10e-6), Sensor())
+    march = march_periods([model], np.zeros((1, 14)))
+    for _ in range(40):  # from rest into the irregular motion, to a period with an impact
+        xs = next(march)[0]
+        delta = xs[:, :7] @ model.sys.g
+        if np.any(delta < -model.backlash_m) and np.any(model.exc.widest_gap_n[::2] >= delta):
+            break
+    else:
+        pytest.fail("no period of the march opened a slice and closed the backlash")
+    after = next(march)[0][0]
+    nxt, jac = model.step_all(xs)
+    scale = np.abs(xs).max(axis=0)
+    np.testing.assert_allclose(nxt, np.vstack([xs[1:], after]), rtol=0, atol=1e-12 * scale.max())
+    dx = 1e-7 * np.random.default_rng(5).standard_normal(xs.shape) * scale
+    fd = (model.step_all(xs + dx)[0] - model.step_all(xs - dx)[0]) / 2
+    err = np.abs(np.einsum("nij,nj->ni", jac, dx) - fd).max(axis=1) / np.abs(fd).max(axis=1)
+    assert np.mean(err < 1e-6) > 0.99, np.sort(err)[-5:]
