@@ -151,8 +151,8 @@ def test_a_heavy_request_is_stopped_at_its_budget_while_the_server_answers(setti
         prober = threading.Thread(target=probe)
         prober.start()
         t0 = time.perf_counter()
-        try:  # 10^5 h of wear: valid, and ~20 s of CPU
-            r = httpx.post(f"{url}/api/v1/assets/{asset['id']}/twin/synthetic", json={"hours": 1e5, "duration_s": 1},
+        try:  # 10^6 h of wear: valid, and ~25 s of CPU before the wear model finds a tooth worn through
+            r = httpx.post(f"{url}/api/v1/assets/{asset['id']}/twin/synthetic", json={"hours": 1e6, "duration_s": 1},
                            headers=h(keys["read"]), timeout=60)
         finally:
             stop.set()
@@ -173,7 +173,7 @@ def test_a_heavy_request_is_stopped_at_its_budget_while_the_server_answers(setti
 def test_a_heavy_request_ends_with_its_client(settings, keys, asset) -> None:
     with served(settings) as url:
         with pytest.raises(httpx.ReadTimeout):
-            httpx.post(f"{url}/api/v1/assets/{asset['id']}/twin/synthetic", json={"hours": 1e5, "duration_s": 1},
+            httpx.post(f"{url}/api/v1/assets/{asset['id']}/twin/synthetic", json={"hours": 1e6, "duration_s": 1},
                        headers=h(keys["read"]), timeout=4)
         deadline = time.monotonic() + 5
         while [p for p in multiprocessing.active_children() if p.name == "gearwatch-heavy"]:
