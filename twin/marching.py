@@ -18,21 +18,26 @@ from twin.spec import GearPair, OperatingPoint
 
 
 def _period_arrays(models: list[EquationsOfMotion]) -> tuple:
-    """The arguments of :func:`twin.rk4_kernels.march_period` for ``models`` (one excitation and
-    step, each its own spec and load): the phase rows' sorted gaps and active-set sums
-    (:meth:`EquationsOfMotion.lookup`, one search per state), and per model a row of its backlash,
-    damping per stiffness, bearings, drive and force terms."""
+    """The arrays of time marching for ``models`` (one excitation and step, each its own spec and
+    load): the phase rows' sorted gaps and active-set sums (:meth:`EquationsOfMotion.lookup`, one
+    search per state), and per model its backlash, bearings, drive and force terms."""
     first = models[0]
+    gaps, cum = first.lookup()
     if any(m.exc is not first.exc or m.h != first.h for m in models):
         raise SpecError("models", len(models), "must share one excitation and one step to march together")
-    gaps, cum = first.lookup()
-    rows = lambda f: np.ascontiguousarray(np.stack([f(m) for m in models]), dtype=float)  # noqa: E731
-    return (float(first.h), int(first.samples), np.ascontiguousarray(first.sys.g, dtype=float), gaps, cum,
-            np.ascontiguousarray(first.k_path, dtype=float), rows(lambda m: m.backlash_m),
-            rows(lambda m: m.sys.damping_per_stiffness), rows(lambda m: m.sys.k_bearing / m.sys.mass),
-            rows(lambda m: m.sys.c_bearing / m.sys.mass), rows(lambda m: m.sys.drive), rows(lambda m: m.sys.b_normal),
-            rows(lambda m: m.sys.b_friction), rows(lambda m: m.sys.b_moment_driver),
-            rows(lambda m: m.sys.b_moment_driven), rows(lambda m: m.sys.mu))
+    bl = np.array([m.backlash_m for m in models])
+    kbm = np.stack([m.sys.k_bearing / m.sys.mass for m in models])
+    cbm = np.stack([m.sys.c_bearing / m.sys.mass for m in models])
+    drive = np.stack([m.sys.drive for m in models])
+    forces = np.stack([np.stack([m.sys.b_normal, m.sys.mu * m.sys.b_friction, m.sys.mu * m.sys.b_moment_driver,
+                                 m.sys.mu * m.sys.b_moment_driven], axis=1) for m in models])  # (m, 7, 4)
+    cpk = np.ascontiguousarray(np.stack([m.sys.damping_per_stiffness for m in models], axis=1))  # (rows, m)
+    # the cumulative sums as (stiffness-like, gap-like) pairs of the four force terms: normal, friction,
+    # friction moments on driver and driven; a term's force is pair[0] (delta_N + c/k delta_N') - pair[1]
+    pairs = np.ascontiguousarray(cum.reshape(*cum.shape[:2], 4, 2))
+    kp = np.ascontiguousarray(first.k_path, dtype=float)
+    return (float(first.h), int(first.samples), np.ascontiguousarray(first.sys.g, dtype=float),
+            np.ascontiguousarray(gaps), pairs, cpk, kp, bl, kbm, cbm, drive, np.ascontiguousarray(forces))
 
 
 def march_periods(models: list[EquationsOfMotion], x: NDArray[np.float64]) -> Iterator[NDArray[np.float64]]:
