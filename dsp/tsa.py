@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
-from functools import lru_cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -162,18 +161,15 @@ def mesh_orders(teeth: int, points_per_rev: int) -> list[int]:
     return [k * teeth for k in range(1, points_per_rev // (2 * teeth) + 1) if k * teeth < points_per_rev // 2]
 
 
-@lru_cache(maxsize=16)
 def _order_masks(teeth: int, n: int, shaft_orders: int) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
     """The bins of an rfft of ``n`` samples kept by the regular signal (shaft orders
-    1..shaft_orders and the mesh harmonics) and by the mesh harmonics' first-order sidebands: the
-    same for every TSA of one shaft (a record's segments, its baselines), made once (read-only)."""
+    1..shaft_orders and the mesh harmonics) and by the mesh harmonics' first-order sidebands."""
     size = n // 2 + 1
     mesh = mesh_orders(teeth, n)
     masks = []
     for orders in (set(range(1, shaft_orders + 1)) | set(mesh), {o + d for o in mesh for d in (-1, 1)}):
         mask = np.zeros(size, dtype=bool)
         mask[[o for o in orders if 0 < o < size]] = True
-        mask.flags.writeable = False
         masks.append(mask)
     return masks[0], masks[1]
 
